@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-test: $(STAMP)
+# Lint and types first, so that style and types cannot drift from the suite.
+test: $(STAMP) lint
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

@@ -67,7 +67,8 @@ def paper_setting(seeds: int, with_paper: bool) -> None:
         speed = [r["paper"][1] / r["global"][1] for r in rows]
         print(f"global >= paper: {above}/{len(rows)} seeds; mean gain {gain:+.3f}%")
         print(
-            f"speed-up global vs paper on the same instances: median {statistics.median(speed):.0f}x, "
+            "speed-up global vs paper on the same instances: "
+            f"median {statistics.median(speed):.0f}x, "
             f"min {min(speed):.0f}x (target >= 50x); paper median "
             f"{statistics.median(r['paper'][1] for r in rows):.2f} s"
         )
@@ -88,7 +89,8 @@ def online(seeds: int) -> None:
                 times.append(time.perf_counter() - started)
         times_ms = np.array(times) * 1e3
         print(
-            f"{policy:>9}: median {np.median(times_ms):.2f} ms, p99 {np.percentile(times_ms, 99):.2f} ms "
+            f"{policy:>9}: median {np.median(times_ms):.2f} ms, "
+            f"p99 {np.percentile(times_ms, 99):.2f} ms "
             f"over {len(times)} decisions (target: median <= 5 ms)"
         )
 
@@ -106,7 +108,8 @@ def scale() -> None:
         )
         assert ub is not None
         print(
-            f"{n:5d} {duration:8.1f} {users:4d} {secs:8.2f} {rate:11.3f} {ub:11.3f} {rate / ub:8.5f}",
+            f"{n:5d} {duration:8.1f} {users:4d} {secs:8.2f} "
+            f"{rate:11.3f} {ub:11.3f} {rate / ub:8.5f}",
             flush=True,
         )
     print("target: N = 1000 in <= 5 s")
