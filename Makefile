@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install test lint typecheck run plan-demo bench clean
+.PHONY: install test lint typecheck run plan-demo bench clean browser
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,18 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The dashboard's browser tests drive the system Chromium (Debian's package; Playwright's
+# own browser download cannot work offline).  CI runs as root on a fresh machine, so it is
+# installed here when missing; elsewhere the browser tests skip and say why.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+	      || echo "make: could not install chromium; the browser tests will skip"; \
+	  else echo "make: chromium is missing and this is not root; the browser tests will skip"; fi; }
+
 # Lint and types first, so that style and types cannot drift from the suite.
-test: $(STAMP) lint
+test: $(STAMP) lint browser
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

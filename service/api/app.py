@@ -21,7 +21,7 @@ from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.api.routes import health, plans, sessions, vehicles
+from service.api.routes import events, health, plans, sessions, ui, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
 from service.settings import Settings, get_settings
@@ -39,6 +39,15 @@ Not listed below (OpenAPI has no WebSockets): `WS /v1/sessions/{session_id}/stre
 takes the same JSON messages as `POST /v1/sessions/{session_id}/slots` and answers
 each with the same decision JSON, or an error message (the HTTP error body plus
 `status`); the token may also be given as `?token=`.
+
+`GET /v1/sessions/{session_id}/events` is a server-sent event stream (`text/event-stream`)
+for watching a session: a `session` event (the history plus `start_m`, `end_m`,
+`max_power_w`, `min_rates_bps_hz`, `airspace`, `slot_groups`), a `decision` event per
+stored slot (the slot answer plus the slot's `groups` as posted, from any replica), then
+`end` (`{"status": "complete" | "ended"}`).  The token is the usual header (read it with
+`fetch`, not `EventSource`), so it is never in a URL.
+
+The dashboard is at `/ui/` (`/` redirects there); it uses only these routes.
 
 Errors are JSON `{"error", "detail", ...}`; 422 adds `field`, the dotted path of the
 first bad field (also at the start of `detail`), or `infeasible`, the planner's diagnosis.
@@ -99,6 +108,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, plans, sessions, vehicles):
         app.include_router(module.router)
     app.include_router(sessions.stream_router)
+    app.include_router(events.router)
+    app.include_router(ui.router)
+    app.mount("/ui/static", ui.assets, name="ui-static")
     effective = settings or get_settings()
     if effective.cors_origins:
         app.add_middleware(

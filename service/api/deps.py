@@ -11,7 +11,7 @@ included), so the check needs no hop either.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from hmac import compare_digest
 from typing import Annotated
 
@@ -20,6 +20,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from service.api.errors import ForbiddenError, ServiceUnavailableError, UnauthorizedError
+from service.api.feed import SessionFeed
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
 from service.api.workers import WorkerPool
@@ -41,6 +42,8 @@ class AppState:
         Processes deciding online slots (separate, so a long plan never delays a slot).
     fleet : Fleet
     metrics : Metrics
+    feed : SessionFeed
+        Wakes this process's watchers of a session's event feed.
     """
 
     settings: Settings
@@ -49,6 +52,7 @@ class AppState:
     slot_pool: WorkerPool
     fleet: Fleet
     metrics: Metrics
+    feed: SessionFeed = field(default_factory=SessionFeed)
 
 
 _bearer = HTTPBearer(auto_error=False, description="the value of SKYCAST_API_TOKEN")

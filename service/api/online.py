@@ -206,6 +206,7 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
         ) from None
     if not stored:
         raise NotFoundError(f"session {session_id!r} was ended")
+    state.feed.publish(session_id)
     return decision_json(decision)
 
 
@@ -250,5 +251,6 @@ async def end_session(state: AppState, session_id: str) -> dict[str, Any]:
     record = await asyncio.to_thread(state.repo.end_session, session_id)
     if record is None:
         raise NotFoundError(f"no active session {session_id!r}")
+    state.feed.publish(session_id)
     decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
     return history_json(record, decisions)

@@ -197,6 +197,28 @@ class SessionOut(_Out):
     created_at: datetime
 
 
+class SessionSummary(_Out):
+    """One active session in ``GET /v1/sessions``."""
+
+    id: str
+    created_at: datetime
+    status: str
+    slot: int
+    slots: int
+    policy: str
+    groups: list[str]
+
+
+class SessionPage(_Out):
+    """A page of active sessions, newest first."""
+
+    items: list[SessionSummary]
+    total: int
+    limit: int
+    offset: int
+    next_offset: int | None
+
+
 class OriginIn(_In):
     lat_deg: Annotated[float, Field(ge=-90, le=90)]
     lon_deg: Annotated[float, Field(ge=-180, le=180)]
@@ -242,6 +264,10 @@ class VehicleOut(_Out):
     heartbeat_age_s: float | None = None
     link_error: str | None = None
     last_upload: dict[str, Any] | None = None
+    position_m: list[float] | None = Field(
+        default=None,
+        description="[east_m, north_m] of the position in the frame of the last upload's origin",
+    )
 
 
 class VehicleList(_Out):

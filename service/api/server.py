@@ -66,12 +66,19 @@ def base_url(sock: socket.socket) -> str:
 
 
 def make_server(
-    app: FastAPI, log_level: str = "warning", ws_max_size: int = 16 * 2**20
+    app: FastAPI,
+    log_level: str = "warning",
+    ws_max_size: int = 16 * 2**20,
+    root_path: str = "",
 ) -> uvicorn.Server:
-    """A uvicorn server for ``app`` (no signal handlers when run off the main thread)."""
+    """A uvicorn server for ``app`` (no signal handlers when run off the main thread).
+
+    ``root_path`` is the path prefix a reverse proxy serves the app under (and strips).
+    """
     install_log_redaction()
     config = uvicorn.Config(
         app,
+        root_path=root_path,
         log_level=log_level,
         ws_max_size=ws_max_size,
         lifespan="on",
@@ -81,10 +88,14 @@ def make_server(
 
 
 def serve_forever(
-    app: FastAPI, sock: socket.socket, on_started: Callable[[str], None], log_level: str = "info"
+    app: FastAPI,
+    sock: socket.socket,
+    on_started: Callable[[str], None],
+    log_level: str = "info",
+    root_path: str = "",
 ) -> None:
     """Serve on ``sock`` until SIGINT/SIGTERM; call ``on_started(url)`` once up."""
-    server = make_server(app, log_level)
+    server = make_server(app, log_level, root_path=root_path)
 
     async def main() -> None:
         task = asyncio.create_task(server.serve(sockets=[sock]))

@@ -37,6 +37,12 @@ def register(subparsers: Any) -> None:
         help="flight speed-up of the mock vehicle (default 5)",
     )
     p.add_argument(
+        "--root-path",
+        default="",
+        metavar="PREFIX",
+        help="path prefix a reverse proxy serves skycast under and strips, e.g. /skycast",
+    )
+    p.add_argument(
         "--log-level", default="info", choices=("critical", "error", "warning", "info", "debug")
     )
     p.set_defaults(handler=_serve)
@@ -60,6 +66,9 @@ def _serve(args: argparse.Namespace) -> int:
         raise CliError(f"bad SKYCAST_* setting: {exc}", EXIT_BAD_INPUT) from exc
     host = args.host or settings.host
     port = settings.port if args.port is None else args.port
+    root_path = args.root_path.rstrip("/")
+    if root_path and not root_path.startswith("/"):
+        raise CliError(f"--root-path: must start with '/', got {args.root_path!r}")
     if not 0 <= port <= 65535:
         raise CliError(f"--port: must be between 0 and 65535, got {port}")
     mock = None
@@ -78,7 +87,11 @@ def _serve(args: argparse.Namespace) -> int:
     )
 
     def started(url: str) -> None:
-        print(f"skycast: serving on {url}  (API docs: {url}/docs)", flush=True)
+        print(
+            f"skycast: serving on {url}  (dashboard: {url}/ui/, API docs: {url}/docs)"
+            + (f"; behind a proxy at {root_path}/" if root_path else ""),
+            flush=True,
+        )
         for name, connection in sorted(vehicles.items()):
             print(f"skycast: vehicle {name!r} at {connection}", flush=True)
         if settings.token is None:
@@ -89,7 +102,9 @@ def _serve(args: argparse.Namespace) -> int:
             )
 
     try:
-        serve_forever(create_app(settings), sock, started, log_level=args.log_level)
+        serve_forever(
+            create_app(settings), sock, started, log_level=args.log_level, root_path=root_path
+        )
     finally:
         sock.close()
         if mock is not None:

@@ -249,6 +249,38 @@ class Repository:
             int(last or 0),
         )
 
+    def list_sessions(self, limit: int, offset: int) -> tuple[list[SessionRecord], int]:
+        """A page of active sessions (not ended), newest first, and their total count."""
+        with self._tx() as s:
+            active = SessionRow.status == "active"
+            total = s.scalar(select(func.count()).select_from(SessionRow).where(active)) or 0
+            last = (
+                select(DecisionRow.session_pk, func.max(DecisionRow.slot).label("last"))
+                .group_by(DecisionRow.session_pk)
+                .subquery()
+            )
+            rows = s.execute(
+                select(SessionRow, last.c.last)
+                .outerjoin(last, last.c.session_pk == SessionRow.pk)
+                .where(active)
+                .order_by(SessionRow.pk.desc())
+                .limit(limit)
+                .offset(offset)
+            )
+            records = [
+                SessionRecord(
+                    row.pk,
+                    row.id,
+                    _aware(row.created_at),
+                    dict(row.config),
+                    row.slots,
+                    row.status,
+                    int(last_slot or 0),
+                )
+                for row, last_slot in rows
+            ]
+            return records, int(total)
+
     def get_session(self, session_id: str) -> SessionRecord | None:
         """The session (with its last decided slot), or None."""
         with self._tx() as s:
@@ -279,6 +311,18 @@ class Repository:
                 .order_by(DecisionRow.slot)
             )
             return [_decision(r) for r in rows]
+
+    def decisions_after(
+        self, session_pk: int, after_slot: int
+    ) -> list[tuple[DecisionRecord, dict[str, Any]]]:
+        """The decisions of slots after ``after_slot`` with the slot bodies that decided them."""
+        with self._tx() as s:
+            rows = s.scalars(
+                select(DecisionRow)
+                .where(DecisionRow.session_pk == session_pk, DecisionRow.slot > after_slot)
+                .order_by(DecisionRow.slot)
+            )
+            return [(_decision(r), dict(r.body)) for r in rows]
 
     def add_decision(self, session_pk: int, body: dict[str, Any], record: DecisionRecord) -> bool:
         """Commit a decision; False when the session was ended meanwhile.

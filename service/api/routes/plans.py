@@ -118,6 +118,16 @@ async def get_plan(plan_id: str, repo: RepoDep) -> dict[str, Any]:
 
 
 @router.get(
+    "/{plan_id}/request",
+    summary="The request a stored plan was solved from",
+    responses={**ERRORS, 404: {"model": ErrorOut}},
+)
+async def get_plan_request(plan_id: str, repo: RepoDep) -> dict[str, Any]:
+    """The stored request body (users, minimum rates, ``max_power_w``), as validated."""
+    return (await _plan(repo, plan_id)).request
+
+
+@router.get(
     "/{plan_id}/mission",
     summary="The plan as a MAVLink mission: items, QGroundControl .plan or QGC WPL 110",
     responses={

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import json
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
@@ -18,6 +18,7 @@ from service.api.schemas import (
     ErrorOut,
     SessionCreated,
     SessionOut,
+    SessionPage,
     SessionRequest,
     SlotDecisionOut,
     SlotUpdate,
@@ -45,6 +46,34 @@ WS_CLOSE_POLICY = 1008
 async def create_session(body: SessionRequest, state: StateDep) -> dict[str, Any]:
     """Store the session's configuration; the UAV is at the start point, slot 0."""
     return await online.create_session(state, body)
+
+
+@router.get(
+    "", response_model=SessionPage, summary="List active sessions, newest first", responses=ERRORS
+)
+async def list_sessions(
+    state: StateDep,
+    limit: Annotated[
+        int, Query(ge=1, le=1000, description="page size (capped by the server)")
+    ] = 20,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> dict[str, Any]:
+    """Sessions not ended (``active`` or ``complete``), paged like ``GET /v1/plans``."""
+    limit = min(limit, state.settings.page_size_max)
+    records, total = await asyncio.to_thread(state.repo.list_sessions, limit, offset)
+    items = []
+    for record in records:
+        history = online.history_json(record, [])
+        items.append({k: history[k] for k in ("id", "created_at", "status", "policy", "groups")})
+        items[-1].update(slot=record.last_slot, slots=record.slots)
+    following = offset + len(records)
+    return {
+        "items": items,
+        "total": total,
+        "limit": limit,
+        "offset": offset,
+        "next_offset": following if following < total else None,
+    }
 
 
 @router.post(

@@ -46,10 +46,34 @@ def upload_json(record: UploadRecord) -> dict[str, Any]:
     }
 
 
+def local_position_m(status: dict[str, Any], last: UploadRecord | None) -> list[float] | None:
+    """The vehicle's position in the local east-north frame of its last upload's origin.
+
+    That is the frame of the plan it was given, so the dashboard can draw the
+    vehicle over the plan; None without a position report or an upload.
+    """
+    position = status.get("position")
+    if last is None or not isinstance(position, dict) or not last.origin:
+        return None
+    import pymap3d
+
+    o = last.origin
+    east, north, _ = pymap3d.geodetic2enu(
+        position["lat_deg"],
+        position["lon_deg"],
+        position["alt_m"],
+        o["lat_deg"],
+        o["lon_deg"],
+        o.get("alt_m", 0.0),
+    )
+    return [round(float(east), 3), round(float(north), 3)]
+
+
 async def _status(state: StateDep, name: str) -> dict[str, Any]:
     status = await asyncio.to_thread(state.fleet.status, name)
     last = await asyncio.to_thread(state.repo.last_upload, name)
     status["last_upload"] = upload_json(last) if last is not None else None
+    status["position_m"] = local_position_m(status, last)
     return status
 
 
@@ -134,4 +158,5 @@ async def start_mission(
     status = await asyncio.to_thread(state.fleet.start, name, arm=arm)
     last = await asyncio.to_thread(state.repo.last_upload, name)
     status["last_upload"] = upload_json(last) if last is not None else None
+    status["position_m"] = local_position_m(status, last)
     return status

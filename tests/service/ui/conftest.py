@@ -1,0 +1,183 @@
+"""Browser fixtures: the system Chromium driven by Playwright, and a real ``skycast serve``.
+
+Chromium is Debian's package (``make test`` installs it when it is missing and runs as
+root); Playwright's own browser download is never used.  Each test gets a fresh
+browser context (a new, empty profile).  Screenshots go to ``tests/artifacts/``
+(git-ignored).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavlink_bridge import MockAutopilot
+from tests.service.conftest import TOKEN
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
+URL = re.compile(r"serving on (http://\S+)")
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+# What Chromium logs for an HTTP error answer that the page expects and shows (a 401
+# before the token is given, a 422 of the form); any other console error fails a test.
+EXPECTED_HTTP = re.compile(r"Failed to load resource: the server responded with a status of (\d+)")
+
+
+@dataclass
+class Served:
+    """A running ``skycast serve`` subprocess."""
+
+    process: subprocess.Popen[str]
+    url: str
+    token: str | None
+    mock: MockAutopilot | None = None
+
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+
+def start_serve(
+    tmp: Path,
+    *,
+    token: str | None,
+    root_path: str = "",
+    vehicles: dict[str, str] | None = None,
+) -> Served:
+    """``skycast serve`` on a free loopback port with a SQLite file under ``tmp``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SKYCAST_")}
+    env.update(
+        SKYCAST_DATABASE_URL=f"sqlite:///{tmp / 'skycast.db'}",
+        SKYCAST_PLAN_WORKERS="1",
+        SKYCAST_SLOT_WORKERS="1",
+        SKYCAST_VEHICLES=json.dumps(vehicles or {}),
+    )
+    if token:
+        env["SKYCAST_API_TOKEN"] = token
+    args = [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0"]
+    args += ["--log-level", "warning"]
+    if root_path:
+        args += ["--root-path", root_path]
+    process = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=tmp
+    )
+    deadline = time.monotonic() + 90
+    assert process.stdout is not None
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line and process.poll() is not None:
+            break
+        match = URL.search(line)
+        if match:
+            return Served(process, match.group(1), token)
+    process.kill()
+    raise AssertionError("skycast serve did not print its URL")
+
+
+def stop_serve(served: Served) -> None:
+    served.process.terminate()
+    try:
+        served.process.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        served.process.kill()
+        served.process.wait(timeout=10)
+
+
+@pytest.fixture(scope="session")
+def chromium() -> Iterator[Any]:
+    """A headless system Chromium (skips with the reason when there is none)."""
+    path = shutil.which("chromium")
+    if path is None:
+        pytest.skip("no chromium on PATH (make test installs Debian's chromium when run as root)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=path, args=CHROMIUM_FLAGS, headless=True
+        )
+        yield browser
+        browser.close()
+
+
+@pytest.fixture(scope="session")
+def mock_vehicle() -> Iterator[MockAutopilot]:
+    """A mock ArduCopter in this process, so that a test can act as a second ground station."""
+    with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=20.0, boot_time_s=0.5) as mock:
+        yield mock
+
+
+@pytest.fixture(scope="session")
+def served(
+    tmp_path_factory: pytest.TempPathFactory, mock_vehicle: MockAutopilot
+) -> Iterator[Served]:
+    """The service with a token and the mock vehicle ``uav1``."""
+    server = start_serve(
+        tmp_path_factory.mktemp("ui"), token=TOKEN, vehicles={"uav1": mock_vehicle.connection}
+    )
+    server.mock = mock_vehicle
+    yield server
+    stop_serve(server)
+
+
+@dataclass
+class Console:
+    """Console errors and uncaught exceptions of a page."""
+
+    errors: list[str] = field(default_factory=list)
+    allowed_statuses: set[int] = field(default_factory=set)
+
+    def on_console(self, message: Any) -> None:
+        if message.type != "error":
+            return
+        match = EXPECTED_HTTP.search(message.text)
+        if match and int(match.group(1)) in self.allowed_statuses:
+            return
+        self.errors.append(message.text)
+
+    def on_error(self, error: Any) -> None:
+        self.errors.append(f"uncaught: {error}")
+
+
+@pytest.fixture
+def console() -> Console:
+    return Console()
+
+
+@pytest.fixture
+def page(chromium: Any, served: Served, console: Console) -> Iterator[Any]:
+    """A page in a fresh context that already holds the token (the auth test makes its own)."""
+    context = chromium.new_context(viewport={"width": 1280, "height": 800})
+    context.add_init_script(f"window.sessionStorage.setItem('skycast.token', {json.dumps(TOKEN)})")
+    page = context.new_page()
+    page.set_default_timeout(20_000)
+    page.on("console", console.on_console)
+    page.on("pageerror", console.on_error)
+    yield page
+    context.close()
+    assert console.errors == [], f"console errors: {console.errors}"
+
+
+def screenshot(page: Any, name: str) -> Path:
+    """Save a full-page screenshot under tests/artifacts/."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / name
+    page.screenshot(path=str(path), full_page=True)
+    return path
