@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from planner.bnb import Disks, Trees, maximise, polish
+from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
@@ -71,6 +72,10 @@ class OnlineConfig(Platform):
         (``"greedy"`` default, ``"receding"``) and ``reachability`` (default true).
         """
         platform, _ = parse_platform(request, users_required=False)
+        if platform.energy_budget_j is not None:
+            raise InvalidProblem(
+                "uav.energy_budget_j", "is not supported by online sessions (offline plans only)"
+            )
         policy = request.get("policy", "greedy")
         reachability = request.get("reachability", True)
         if not isinstance(reachability, bool):
@@ -93,6 +98,9 @@ class SlotDecision:
     power_w: FloatArray  # (G,)
     rates_bps_hz: FloatArray  # (G,)
     end_miss_m: float = 0.0  # at slot N: distance left to the end point (0 when reached)
+    # issue 12: propulsion of this slot's flight from the previous breaking point
+    propulsion_power_w: float = 0.0
+    propulsion_energy_j: float = 0.0
 
     @property
     def total_rate_bps_hz(self) -> float:
@@ -138,12 +146,15 @@ def decide(
     allocation = optimal_power(gains, config.min_rate_bps_hz, config.max_power_w)
     if not allocation.feasible:
         raise _slot_infeasible(config, n, gains)
+    energy = slot_energy_j(config.propulsion, previous_m, point, config.slot_duration_s)
     return SlotDecision(
         slot=n,
         breaking_point_m=point,
         power_w=allocation.power_w,
         rates_bps_hz=rates_bps_hz(gains, allocation.power_w),
         end_miss_m=miss,
+        propulsion_power_w=energy / config.slot_duration_s,
+        propulsion_energy_j=energy,
     )
 
 
@@ -306,3 +317,7 @@ class OnlinePlanner:
     @property
     def total_rate_bps_hz(self) -> float:
         return float(sum(d.total_rate_bps_hz for d in self.decisions))
+
+    @property
+    def propulsion_energy_j(self) -> float:
+        return float(sum(d.propulsion_energy_j for d in self.decisions))

@@ -12,6 +12,7 @@ import numpy as np
 from planner._socp import project_to_speed_limit
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
+from planner.energy import flight_energy
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray
@@ -36,6 +37,9 @@ class PlanResult:
     iterations: list[float]  # true total rate after each ASM iteration (entry 0: start point)
     solve_time_s: float
     notes: list[str] = field(default_factory=list)
+    # issue 12: propulsion of the reported trajectory (planner.energy)
+    propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
+    propulsion_energy_j: float = field(default=0.0, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (the result schema of the README)."""
@@ -55,6 +59,8 @@ class PlanResult:
             ],
             "solve_time_s": self.solve_time_s,
             "notes": list(self.notes),
+            "propulsion_energy_j": self.propulsion_energy_j,
+            "propulsion_power_w": self.propulsion_power_w.tolist(),
         }
 
 
@@ -210,6 +216,7 @@ def plan(problem: Problem) -> PlanResult:
             problem, start.breaking_points_m, power, problem.method, problem.max_iterations
         )
     final = outcome.evaluation
+    flight = flight_energy(problem.propulsion, final.breaking_points_m, problem.slot_duration_s)
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -224,6 +231,8 @@ def plan(problem: Problem) -> PlanResult:
         iterations=outcome.history,
         solve_time_s=time.perf_counter() - started,
         notes=notes,
+        propulsion_power_w=flight.power_w,
+        propulsion_energy_j=flight.energy_j,
     )
 
 

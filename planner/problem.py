@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
 
@@ -51,6 +52,10 @@ class Platform:
     noise_power_dbw: float
     group_names: tuple[str, ...]
     min_rate_bps_hz: FloatArray
+    # --- issue 12 (research extensions): propulsion energy; defaults keep the paper's model.
+    propulsion: Propulsion = field(default=DEFAULT_PROPULSION, kw_only=True)
+    energy_budget_j: float | None = field(default=None, kw_only=True)
+    # --- end issue 12
 
     @property
     def n_groups(self) -> int:
@@ -208,6 +213,15 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     altitude = _number(_get(uav, "altitude_m", "uav"), "uav.altitude_m", positive=True)
     speed = _number(_get(uav, "max_speed_mps", "uav"), "uav.max_speed_mps", positive=True)
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
+    # issue 12: optional propulsion parameters and energy budget
+    propulsion = (
+        parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
+    )
+    budget = (
+        _number(uav["energy_budget_j"], "uav.energy_budget_j", positive=True)
+        if "energy_budget_j" in uav
+        else None
+    )
 
     horizon = _get(request, "horizon", "")
     duration = _number(_get(horizon, "duration_s", "horizon"), "horizon.duration_s", positive=True)
@@ -259,6 +273,8 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
         noise_power_dbw=noise,
         group_names=tuple(names),
         min_rate_bps_hz=np.array(rates),
+        propulsion=propulsion,
+        energy_budget_j=budget,
     )
     return platform, list(groups)
 
@@ -284,6 +300,11 @@ def problem_from_request(request: Any) -> Problem:
         for n in range(platform.slots)
     ]
     users_m, present = pack_users(per_slot)
+    if platform.energy_budget_j is not None and method == "paper":
+        raise InvalidProblem(
+            "uav.energy_budget_j",
+            "is not supported by the paper method (use global or asm)",
+        )
     return Problem(
         **platform.fields(),
         users_m=users_m,

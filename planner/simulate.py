@@ -66,6 +66,8 @@ def simulate(
             "altitude_m": problem.altitude_m,
             "groups": list(problem.group_names),
             "end_miss_m": last.end_miss_m,
+            "propulsion_energy_j": online.propulsion_energy_j,
+            "propulsion_power_w": [d.propulsion_power_w for d in online.decisions],
         },
         "offline": offline,
         "reached_end": last.end_miss_m == 0.0,

@@ -22,7 +22,10 @@ import json
 import time
 from typing import Any
 
+import numpy as np
+
 from planner import Infeasible, InvalidProblem, OnlineConfig
+from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
@@ -137,8 +140,44 @@ async def _load(
     return found
 
 
+def _propulsion(config: dict[str, Any]) -> Propulsion:
+    uav = config["uav"]
+    return parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
+
+
+def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """Issue 12: propulsion power of every decided slot and the energy so far."""
+    horizon = config["horizon"]
+    tau = float(horizon["duration_s"]) / int(horizon["slots"])
+    points = np.array(
+        [list(config["uav"]["start_m"])] + [d.breaking_point_m for d in decisions], dtype=float
+    )
+    flight = flight_energy(_propulsion(config), points, tau)
+    return {
+        "propulsion_power_w": flight.power_w.tolist(),
+        "propulsion_energy_j": flight.energy_j,
+    }
+
+
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
-    """Decide (or replay) one slot of a session; the decision JSON."""
+    """Decide (or replay) one slot of a session; the decision JSON.
+
+    Issue 12: the answer also has ``propulsion_power_w`` (this slot's, W) and
+    ``propulsion_energy_j`` (the session's energy up to this slot, J, like the
+    cumulative ``total_rate_bps_hz``), recomputed from the stored breaking points.
+    """
+    answer = await _decide_slot(state, session_id, update)
+    record = await asyncio.to_thread(state.repo.get_session, session_id)
+    if record is None:
+        return answer
+    decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
+    flight = _flight_json(record.config, [d for d in decisions if d.slot <= update.slot])
+    answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
+    answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
+    return answer
+
+
+async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
     digest = body_digest(update)
@@ -233,6 +272,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         "slot_duration_s": float(horizon["duration_s"]) / int(horizon["slots"]),
         "altitude_m": float(config["uav"]["altitude_m"]),
         "created_at": record.created_at,
+        **_flight_json(config, decisions),
     }
 
 

@@ -28,12 +28,33 @@ class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
 
+class Propulsion(_In):
+    """Rotary-wing parameters of Zeng, Xu, Zhang (TWC 2019), SI units; defaults: their Table I."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    weight_n: PositiveFloat = 20.0
+    air_density_kg_m3: PositiveFloat = 1.225
+    rotor_radius_m: PositiveFloat = 0.4
+    rotor_disc_area_m2: PositiveFloat = 0.503
+    blade_angular_velocity_rad_s: PositiveFloat = 300.0
+    tip_speed_mps: PositiveFloat = 120.0
+    rotor_solidity: PositiveFloat = 0.05
+    fuselage_drag_ratio: PositiveFloat = 0.6
+    induced_power_correction: NonNegativeFloat = 0.1
+    profile_drag_coefficient: PositiveFloat = 0.012
+
+
 class Uav(_In):
     start_m: Point
     end_m: Point
     altitude_m: PositiveFloat
     max_speed_mps: PositiveFloat
     max_power_w: PositiveFloat
+    propulsion: Propulsion | None = Field(default=None, description="rotary-wing parameters")
+    energy_budget_j: PositiveFloat | None = Field(
+        default=None, description="most propulsion energy the plan may use (global, asm)"
+    )
 
 
 class Horizon(_In):
@@ -96,6 +117,8 @@ class PlanOut(_Out):
     iterations: list[Iteration]
     solve_time_s: float
     notes: list[str] = []
+    propulsion_energy_j: float | None = None
+    propulsion_power_w: list[float] | None = None
 
 
 class PlanSummary(_Out):
@@ -177,6 +200,8 @@ class SlotDecisionOut(_Out):
     total_rate_bps_hz: float
     slot_rate_bps_hz: float
     end_miss_m: float
+    propulsion_power_w: float | None = None
+    propulsion_energy_j: float | None = None
 
 
 class SessionOut(_Out):
@@ -195,6 +220,8 @@ class SessionOut(_Out):
     slot_duration_s: float
     altitude_m: float
     created_at: datetime
+    propulsion_power_w: list[float] = []
+    propulsion_energy_j: float = 0.0
 
 
 class OriginIn(_In):

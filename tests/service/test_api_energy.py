@@ -1,0 +1,63 @@
+"""Issue 12 over HTTP: propulsion energy in plans, slot answers and session history; bad input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from planner.energy import DEFAULT_PROPULSION
+from tests.service.conftest import AsgiClient, paper_request, session_request, slot_body
+
+
+def _power(speed_mps: float) -> float:
+    return float(DEFAULT_PROPULSION.power_w(speed_mps))
+
+
+def test_plan_reports_propulsion_energy(api: AsgiClient) -> None:
+    response = api.post("/v1/plans", json=paper_request())
+    assert response.status_code == 201, response.text
+    plan = response.json()
+    q, tau = plan["breaking_points_m"], plan["slot_duration_s"]
+    expected = [_power(math.dist(q[n], q[n - 1]) / tau) for n in range(1, len(q))]
+    assert plan["propulsion_power_w"] == pytest.approx(expected, rel=1e-9)
+    assert plan["propulsion_energy_j"] == pytest.approx(tau * sum(expected), rel=1e-9)
+    stored = api.get(f"/v1/plans/{plan['id']}").json()
+    assert stored["propulsion_energy_j"] == plan["propulsion_energy_j"]
+
+
+def test_session_slots_and_history_report_propulsion(api: AsgiClient) -> None:
+    created = api.post("/v1/sessions", json=session_request())
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    previous, energy = [-40.0, 0.0], 0.0
+    tau = 10.0 / 6
+    for n in range(1, 4):
+        answer = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n)).json()
+        slot_power = _power(math.dist(previous, answer["breaking_point_m"]) / tau)
+        energy += tau * slot_power
+        assert answer["propulsion_power_w"] == pytest.approx(slot_power, rel=1e-9)
+        assert answer["propulsion_energy_j"] == pytest.approx(energy, rel=1e-9)  # cumulative
+        previous = answer["breaking_point_m"]
+    replay = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(2)).json()
+    assert replay["propulsion_energy_j"] < energy  # slot 2's cumulative value, not the latest
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert len(history["propulsion_power_w"]) == 3
+    assert history["propulsion_energy_j"] == pytest.approx(energy, rel=1e-9)
+
+
+def test_bad_propulsion_is_422_naming_the_field(api: AsgiClient) -> None:
+    request = paper_request()
+    request["uav"]["propulsion"] = {"weight_n": -3.0}
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 422
+    assert "uav.propulsion.weight_n" in response.json()["field"]
+
+
+def test_paper_with_energy_budget_is_422(api: AsgiClient) -> None:
+    request = paper_request()
+    request["solver"] = {"method": "paper"}
+    request["uav"]["energy_budget_j"] = 3000.0
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 422
+    assert response.json()["field"] == "uav.energy_budget_j"
