@@ -33,6 +33,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
+from planner._energy_cone import EnergyBudget, energy_rows
 from planner.errors import SolverFailed
 from planner.model import BoolArray, FloatArray, normalised_gains
 
@@ -59,8 +60,12 @@ def socp_trajectory_step(
     max_step_m: float,
     min_rate_bps_hz: FloatArray,
     trust_radius_m: float | None = None,
+    energy: EnergyBudget | None = None,
 ) -> FloatArray:
     """One trajectory step (see module docstring); returns the new ``q[0..N]``.
+
+    ``energy`` (issue 12) adds the propulsion-energy budget as a convex
+    restriction (:mod:`planner._energy_cone`).
 
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
     stay fixed.  With ``trust_radius_m`` every point moves at most that far,
@@ -161,6 +166,17 @@ def socp_trajectory_step(
         b_t[0::3] = 1.0
         blocks_b.append(b_t)
         cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
+
+    if energy is not None:  # --- issue 12: the energy budget's rows and variables
+        n_new, e_blocks, e_rhs, e_cones = energy_rows(q0, energy, scale, n_q + n_l)
+        blocks_a = [
+            sparse.hstack([blk, sparse.coo_matrix((blk.shape[0], n_new))]) for blk in blocks_a
+        ]
+        blocks_a += e_blocks
+        blocks_b += e_rhs
+        cones.extend(e_cones)
+        p_diag = np.concatenate([p_diag, np.zeros(n_new)])
+        lin = np.concatenate([lin, np.zeros(n_new)])
 
     x = _solve(
         p_diag,

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner._energy_cone import EnergyBudget
 from planner._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
@@ -72,6 +73,19 @@ def _exact_power(problem: Problem, q: FloatArray, _previous: FloatArray) -> Floa
 def _socp_step(
     problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None = None
 ) -> FloatArray:
+    if problem.energy_budget_j is not None:
+        # Issue 12: a budget met with equality leaves the programme almost empty; a step
+        # the solver cannot take keeps the trajectory (the alternation then stops).
+        try:
+            return _socp_call(problem, q, power_w, trust_m)
+        except SolverFailed:
+            return q
+    return _socp_call(problem, q, power_w, trust_m)
+
+
+def _socp_call(
+    problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None
+) -> FloatArray:
     return socp_trajectory_step(
         q,
         power_w,
@@ -82,6 +96,9 @@ def _socp_step(
         max_step_m=problem.max_step_m,
         min_rate_bps_hz=problem.min_rate_bps_hz,
         trust_radius_m=trust_m,
+        energy=None
+        if problem.energy_budget_j is None
+        else EnergyBudget(problem.propulsion, problem.slot_duration_s, problem.energy_budget_j),
     )
 
 

@@ -258,13 +258,14 @@ def _lower_hull(x: FloatArray, y: FloatArray) -> FloatArray:
 
 
 def least_energy_path(
-    start_m: FloatArray, end_m: FloatArray, slots: int, step_m: float
+    start_m: FloatArray, end_m: FloatArray, slots: int, step_m: float, side: float = 1.0
 ) -> FloatArray:
     r"""Breaking points ``(N+1, 2)`` from start to end with every move exactly ``step_m`` long.
 
     Equal chords of one circular arc (for ``step_m * N`` above the gap), the
     straight line otherwise: the least-energy path when ``step_m`` is the
-    least-energy speed times :math:`\tau`.
+    least-energy speed times :math:`\tau`.  ``side`` (+1 or -1) picks which
+    of the two mirror-image arcs.
     """
     start = np.asarray(start_m, dtype=np.float64)
     end = np.asarray(end_m, dtype=np.float64)
@@ -297,7 +298,7 @@ def least_energy_path(
     sweep = slots * angle
     # Circle through start and end: centre on the perpendicular bisector, sweep about it.
     axis = (end - start) / gap if gap > 0 else np.array([1.0, 0.0])
-    normal = np.array([-axis[1], axis[0]])
+    normal = np.array([-axis[1], axis[0]]) * (1.0 if side >= 0 else -1.0)
     mid_point = 0.5 * (start + end)
     offset = radius * math.cos(0.5 * sweep)  # signed distance of the centre from the chord
     centre = mid_point + normal * offset

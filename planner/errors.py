@@ -53,11 +53,19 @@ class Infeasible(PlannerError):
     slots: Sequence[SlotInfeasibility]
     max_common_min_rate_bps_hz: float
     detail: str = field(default="")
+    #: Issue 12: set when the energy budget is the cause; the least propulsion energy (J)
+    #: any plan needs to reach the end point within the horizon.
+    least_energy_j: float | None = None
 
     def __post_init__(self) -> None:
         super().__init__(str(self))
 
     def __str__(self) -> str:
+        if self.least_energy_j is not None:
+            return (
+                f"infeasible energy budget: {self.detail}; the least propulsion energy that "
+                f"reaches the end point within the horizon is {self.least_energy_j:.6g} J"
+            )
         parts = [
             f"slot {s.slot}: groups {', '.join(s.groups)} "
             f"(needs {s.required_power_w:.4g} W at best)"

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.energy import flight_energy
 from planner.model import FloatArray, IntArray, normalised_gains, rates_bps_hz, segment_lengths
 from planner.power import optimal_power, slot_scorer
 from planner.problem import DISTANCE_RTOL, Problem
@@ -93,6 +94,20 @@ def evaluate(
 #: Tolerances of :func:`is_feasible`: rates (absolute, bit/s/Hz) and the power budget (relative).
 RATE_ATOL_BPS_HZ = 1e-12
 POWER_RTOL = 1e-12
+#: Issue 12: relative tolerance of the energy budget.
+ENERGY_RTOL = 1e-9
+
+
+def propulsion_energy_j(problem: Problem, q: FloatArray) -> float:
+    """Issue 12: propulsion energy of the trajectory ``q`` (:mod:`planner.energy`)."""
+    return flight_energy(problem.propulsion, q, problem.slot_duration_s).energy_j
+
+
+def within_energy_budget(problem: Problem, q: FloatArray) -> bool:
+    """Issue 12: True without a budget, else whether ``q``'s energy keeps ``energy_budget_j``."""
+    if problem.energy_budget_j is None:
+        return True
+    return propulsion_energy_j(problem, q) <= problem.energy_budget_j * (1.0 + ENERGY_RTOL)
 
 
 def is_feasible(problem: Problem, q: FloatArray, power_w: FloatArray, rates: FloatArray) -> bool:
@@ -102,6 +117,8 @@ def is_feasible(problem: Problem, q: FloatArray, power_w: FloatArray, rates: Flo
     if not (np.array_equal(q[0], problem.start_m) and np.array_equal(q[-1], problem.end_m)):
         return False
     if np.any(segment_lengths(q) > problem.max_step_m * (1.0 + DISTANCE_RTOL)):
+        return False
+    if not within_energy_budget(problem, q):  # issue 12
         return False
     if np.any(power_w < 0.0) or np.any(
         power_w.sum(axis=1) > problem.max_power_w * (1.0 + POWER_RTOL)

@@ -88,8 +88,15 @@ def _footprint(reach_cells: float) -> np.ndarray:
     return np.asarray((ii**2 + jj**2) <= reach_cells**2)
 
 
-def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | None:
-    """Near-global trajectory ``(N+1, 2)`` from the lattice DP; None if no lattice path is feasible.
+def lattice_search(
+    problem: Problem, relax_cells: float = 0.0, energy_weight: float = 0.0
+) -> FloatArray | None:
+    r"""Near-global trajectory ``(N+1, 2)`` from the lattice DP; None if no lattice path is found.
+
+    With ``energy_weight`` :math:`\lambda > 0` (issue 12) every stage also pays
+    :math:`\lambda` times its propulsion energy (a Lagrangian relaxation of the
+    energy budget, :mod:`planner.budget`): the flat dilation becomes a non-flat
+    one whose structuring element is minus the energy of each move.
 
     With ``relax_cells > 0`` every move may exceed its limit by that many
     lattice cells: a lattice path then keeps up with a UAV flying at full
@@ -130,7 +137,9 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
     ]
     best: list[np.ndarray] = []
     first = d_start <= reach[0]
-    best.append(np.where(first & lens[0], head[0] * values[0], -np.inf))
+    # --- issue 12: energy penalty of each stage's move (0 without a budget: unchanged DP)
+    cost = _StageCost(problem, lengths, h, energy_weight)
+    best.append(np.where(first & lens[0], head[0] * values[0] - cost.of(0, d_start), -np.inf))
 
     def carry(s: int) -> np.ndarray:
         # Value at stage s-1 plus its share of stage s (no share when a stage is one slot).
@@ -138,12 +147,21 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
 
     for s in range(1, len(inner)):
         carried = carry(s)
-        dilated = ndimage.maximum_filter(
-            carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
-        )
+        if cost.active:
+            dilated = ndimage.grey_dilation(
+                carried,
+                footprint=_footprint(reach[s] / h),
+                structure=cost.structure(s, reach[s] / h),
+                mode="constant",
+                cval=-np.inf,
+            )
+        else:
+            dilated = ndimage.maximum_filter(
+                carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
+            )
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = carry(len(inner))
-    last = np.where(d_end <= reach[-1], last, -np.inf)
+    last = np.where(d_end <= reach[-1], last - cost.of(stages - 1, d_end), -np.inf)
     if not np.isfinite(last.max()):
         return None
     # Backtrack through the stages.
@@ -155,11 +173,39 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
         lo_i, lo_j = max(0, i - r), max(0, j - r)
         window = carried[lo_i : i + r + 1, lo_j : j + r + 1]
         near = np.linalg.norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j], axis=-1)
-        window = np.where(near <= reach[s], window, -np.inf)
+        window = np.where(near <= reach[s], window - cost.of(s, near), -np.inf)
         k = np.unravel_index(int(np.argmax(window)), window.shape)
         picks.append((lo_i + int(k[0]), lo_j + int(k[1])))
     stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
     return _interpolate(stage_points, ends)
+
+
+class _StageCost:
+    r"""Issue 12: :math:`\lambda` times the propulsion energy of a stage's straight move."""
+
+    def __init__(
+        self, problem: Problem, lengths: np.ndarray, spacing_m: float, weight: float
+    ) -> None:
+        self.active = weight > 0.0
+        self.problem, self.lengths, self.spacing_m, self.weight = (
+            problem,
+            lengths,
+            spacing_m,
+            weight,
+        )
+
+    def of(self, stage: int, distance_m: FloatArray | float) -> FloatArray | float:
+        if not self.active:
+            return 0.0
+        slots = int(self.lengths[stage])
+        tau = self.problem.slot_duration_s
+        speed = np.asarray(distance_m) / (slots * tau)
+        return np.asarray(self.weight * slots * tau * self.problem.propulsion.power_w(speed))
+
+    def structure(self, stage: int, reach_cells: float) -> np.ndarray:
+        r = math.floor(reach_cells)
+        ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+        return -np.asarray(self.of(stage, np.hypot(ii, jj) * self.spacing_m))
 
 
 def _interpolate(stage_points: FloatArray, ends: np.ndarray) -> FloatArray:
@@ -175,9 +221,22 @@ def _interpolate(stage_points: FloatArray, ends: np.ndarray) -> FloatArray:
 
 
 def tube_refine(
-    problem: Problem, q: FloatArray, patch_m: float, rounds: int = 10, shrink: float = 2.5
+    problem: Problem,
+    q: FloatArray,
+    patch_m: float,
+    rounds: int = 10,
+    shrink: float = 2.5,
+    energy_weight: float = 0.0,
 ) -> FloatArray:
-    """Refine a feasible path by DP over 9 x 9 patches around it (never worse, stays feasible)."""
+    """Refine a feasible path by DP over 9 x 9 patches around it (never worse, stays feasible).
+
+    ``energy_weight`` (issue 12): every move also pays that multiple of its energy.
+    """
+    tau = problem.slot_duration_s
+
+    def penalty(distance_m: FloatArray) -> FloatArray:
+        return np.asarray(energy_weight * tau * problem.propulsion.power_w(distance_m / tau))
+
     n, step = problem.slots, problem.max_step_m
     ticks = np.arange(-4, 5) / 4.0
     offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
@@ -189,17 +248,25 @@ def tube_refine(
         cand = q[inner][:, None, :] + patch_m * offsets[None]  # (N-1, 81, 2)
         cand[:, centre] = q[inner]
         vals = values_at(problem, inner - 1, cand)
-        score = np.where(
-            np.linalg.norm(cand[0] - problem.start_m, axis=-1) <= step, vals[0], -np.inf
-        )
+        first_move = np.linalg.norm(cand[0] - problem.start_m, axis=-1)
+        score = np.where(first_move <= step, vals[0], -np.inf)
+        if energy_weight > 0.0:
+            score = score - penalty(first_move)
         linked = _links(cand, step)  # linked[k-1, i, j]: cand[k, i] within reach of cand[k-1, j]
         back = np.zeros((n - 1, len(offsets)), dtype=np.intp)
         rows = np.arange(len(offsets))
         for k in range(1, n - 1):
             total = np.where(linked[k - 1], score[None, :], -np.inf)
+            if energy_weight > 0.0:
+                total = total - penalty(
+                    np.linalg.norm(cand[k][:, None] - cand[k - 1][None], axis=-1)
+                )
             back[k] = total.argmax(axis=1)
             score = total[rows, back[k]] + vals[k]
-        score = np.where(np.linalg.norm(cand[-1] - problem.end_m, axis=-1) <= step, score, -np.inf)
+        last_move = np.linalg.norm(cand[-1] - problem.end_m, axis=-1)
+        score = np.where(last_move <= step, score, -np.inf)
+        if energy_weight > 0.0:
+            score = score - penalty(last_move)
         pick = int(score.argmax())
         if not np.isfinite(score[pick]):
             break  # cannot happen from a feasible path; keep it unchanged

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -12,6 +12,7 @@ import numpy as np
 from planner._socp import project_to_speed_limit
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
+from planner.budget import budget_start, check_budget
 from planner.energy import flight_energy
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
@@ -169,6 +170,9 @@ def plan(problem: Problem) -> PlanResult:
     started = time.perf_counter()
     notes: list[str] = []
     bound: float | None = None
+    if problem.energy_budget_j is not None:  # issue 12: planner.budget
+        outcome, bound = _plan_with_budget(problem, notes)
+        return _result(problem, outcome, bound, notes, started)
     gap = float(np.linalg.norm(problem.end_m - problem.start_m))
     if gap >= problem.slots * problem.max_step_m * (1.0 - FORCED_RTOL):
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
@@ -215,6 +219,12 @@ def plan(problem: Problem) -> PlanResult:
         outcome = alternate(
             problem, start.breaking_points_m, power, problem.method, problem.max_iterations
         )
+    return _result(problem, outcome, bound, notes, started)
+
+
+def _result(
+    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: float
+) -> PlanResult:
     final = outcome.evaluation
     flight = flight_energy(problem.propulsion, final.breaking_points_m, problem.slot_duration_s)
     return PlanResult(
@@ -234,6 +244,50 @@ def plan(problem: Problem) -> PlanResult:
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
     )
+
+
+def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, float | None]:
+    """Issue 12: ``global`` and ``asm`` under ``uav.energy_budget_j`` (:mod:`planner.budget`)."""
+    least = check_budget(problem)
+    budget = problem.energy_budget_j
+    assert budget is not None
+    notes.append(f"energy budget {budget:.6g} J; the least energy of any plan is {least:.6g} J")
+    relaxed = replace(problem, energy_budget_j=None)
+    candidates: list[Evaluation] = []
+    bound: float | None = None
+    if problem.method == "global":
+        plain = plan(relaxed)
+        bound = plain.upper_bound_bps_hz
+        if plain.propulsion_energy_j <= budget:
+            notes.append("the plan without the budget keeps it")
+            notes.extend(plain.notes)
+            evaluation = evaluate(problem, plain.breaking_points_m, plain.power_w)
+            return AsmOutcome(
+                evaluation, list(plain.iterations), plain.status == "converged"
+            ), bound
+        notes.append(
+            f"the plan without the budget uses {plain.propulsion_energy_j:.6g} J: "
+            "Lagrangian lattice search"
+        )
+        scale = plain.total_rate_bps_hz
+        trust = _refine_trust_radius_m(problem)
+    else:
+        line = evaluate(relaxed, straight_line(relaxed))
+        scale = line.total_rate_bps_hz if line.feasible else float(problem.slots)
+        trust = None
+
+    start = budget_start(problem, candidates, notes, lambda: scale)
+    outcome = alternate(
+        problem,
+        start.breaking_points_m,
+        start.power_w,
+        "asm",
+        problem.max_iterations,
+        trust_radius_m=trust,
+        min_gain_rel=REFINE_MIN_GAIN_REL_SHORT if trust is not None else 0.0,
+    )
+    notes.append("then asm iterations that keep the budget")
+    return outcome, bound
 
 
 def plan_request(request: Mapping[str, Any]) -> dict[str, Any]:

@@ -134,8 +134,8 @@ def field_path(loc: Sequence[int | str]) -> str:
 
 
 def infeasible_body(exc: Infeasible) -> dict[str, Any]:
-    """The planner's diagnosis as an error body."""
-    return {
+    """The planner's diagnosis as an error body (``least_energy_j``: the budget is the cause)."""
+    body: dict[str, Any] = {
         "error": "infeasible",
         "detail": " ".join(str(exc).split()),
         "infeasible": {
@@ -146,6 +146,9 @@ def infeasible_body(exc: Infeasible) -> dict[str, Any]:
             "max_common_min_rate_bps_hz": exc.max_common_min_rate_bps_hz,
         },
     }
+    if exc.least_energy_j is not None:
+        body["infeasible"]["least_energy_j"] = exc.least_energy_j
+    return body
 
 
 def error_response(exc: BaseException) -> tuple[int, dict[str, Any], dict[str, str]]:

@@ -103,6 +103,7 @@ def encode_error(exc: BaseException) -> ErrorTuple:
             "slots": [[s.slot, list(s.groups), float(s.required_power_w)] for s in exc.slots],
             "max_common_min_rate_bps_hz": float(exc.max_common_min_rate_bps_hz),
             "detail": exc.detail,
+            "least_energy_j": exc.least_energy_j,
         }
     if isinstance(exc, SolverFailed):
         return "solver_failed", {"message": str(exc)}
@@ -117,7 +118,12 @@ def decode_error(kind: str, data: dict[str, Any]) -> Exception:
         return InvalidProblem(data["field"], data["message"])
     if kind == "infeasible":
         slots = [SlotInfeasibility(int(s), tuple(g), float(p)) for s, g, p in data["slots"]]
-        return Infeasible(slots, float(data["max_common_min_rate_bps_hz"]), data.get("detail", ""))
+        return Infeasible(
+            slots,
+            float(data["max_common_min_rate_bps_hz"]),
+            data.get("detail", ""),
+            least_energy_j=data.get("least_energy_j"),
+        )
     if kind == "solver_failed":
         return SolverFailed(data["message"])
     if kind == "planner":

@@ -61,3 +61,29 @@ def test_paper_with_energy_budget_is_422(api: AsgiClient) -> None:
     response = api.post("/v1/plans", json=request)
     assert response.status_code == 422
     assert response.json()["field"] == "uav.energy_budget_j"
+
+
+def test_budget_below_least_energy_is_422_infeasible_with_the_least_energy(
+    api: AsgiClient,
+) -> None:
+    request = paper_request()
+    request["uav"]["energy_budget_j"] = 1000.0  # least: 10 s at about 126 W
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 422
+    body = response.json()
+    assert body["error"] == "infeasible"
+    assert body["infeasible"]["least_energy_j"] == pytest.approx(1260.2, abs=0.5)
+    assert "least propulsion energy" in body["detail"]
+
+
+def test_cli_plan_with_infeasible_budget_exits_3(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from service.cli import main
+
+    request = paper_request()
+    request["uav"]["energy_budget_j"] = 1000.0
+    path = tmp_path / "req.json"
+    path.write_text(json.dumps(request))
+    assert main(["plan", str(path)]) == 3
+    assert "least propulsion energy" in capsys.readouterr().err
