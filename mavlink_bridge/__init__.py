@@ -16,22 +16,34 @@ Mission encoding (:mod:`mavlink_bridge.encoding`, :mod:`mavlink_bridge.exports`)
     ``to_qgc_plan(mission) -> dict``  (QGroundControl ``.plan``)
     ``to_wpl(mission) -> str``  (``QGC WPL 110``)
 
+Geofence (:mod:`mavlink_bridge.fence`)
+    ``build_fence(airspace, origin) -> Fence``: the plan's ``airspace``
+    (``boundary_m``, ``no_fly`` polygons / circles, local metres) as
+    ``MISSION_ITEM_INT`` fence items (``mission_type`` 1, frame 0): 5001 for
+    the boundary's vertices, 5002 for each no-fly polygon's (param1 = vertex
+    count), 5004 for each circle (param1 = radius).  The zones as given: no
+    approximation, the margin not applied.  ``fence_for_result(result,
+    origin) -> Fence | None`` reads the result's ``airspace`` echo.
+
 Vehicle operations (:mod:`mavlink_bridge.api`, :mod:`mavlink_bridge.link`), connection strings
 ``tcp:HOST:PORT``, ``udpin:HOST:PORT``, ``udpout:HOST:PORT``
-    ``upload_mission(connection, mission, *, settings=None) -> UploadReport``
+    ``upload_mission(connection, mission, *, settings=None, fence=None) -> UploadReport``
         Blocking: connect, wait (bounded) for a heartbeat and for the vehicle
         to leave BOOT, upload, download back, compare item by item.  Returns
         only a verified report (``items_sent``, ``verified=True``,
         ``opaque_id``, ``elapsed_s``); raises a :class:`BridgeError` otherwise.
-    ``download_mission(connection, *, settings=None) -> list[MissionItem]``
+        With a ``fence`` the fence is uploaded and verified first
+        (``fence_items_sent``, ``fence_verified``).
+    ``download_mission(connection, *, settings=None, mission_type=0) -> list[MissionItem]``
     ``start_mission(connection, *, settings=None, arm=True) -> VehicleStatus``
         ArduPilot: mode GUIDED, arm, ``MAV_CMD_MISSION_START`` (which switches
         ArduCopter to AUTO).  PX4: arm, ``MAV_CMD_MISSION_START``.
     ``read_status(connection, *, settings=None, wait_s=1.5) -> VehicleStatus``
         Heartbeat age, armed, mode, current item, reached items, position.
     ``VehicleLink(connection, *, settings=None)``
-        A long-lived, thread-safe link: ``.status()``, ``.upload(mission)``,
-        ``.download()``, ``.clear()``, ``.start(arm=True)``,
+        A long-lived, thread-safe link: ``.status()``, ``.upload(mission,
+        fence=None)``, ``.upload_fence(fence)``, ``.download(mission_type=0)``,
+        ``.clear(mission_type=0)``, ``.start(arm=True)``,
         ``.wait_reached(seq, timeout_s, on_status=None)``, ``.close()``; also a
         context manager.
     ``TransferSettings(timeout_s=1.5, item_timeout_s=0.25, retries=5, ...)``
@@ -41,7 +53,9 @@ Mock autopilot (:mod:`mavlink_bridge.mock`)
     speedup=1.0, faults=None, boot_time_s=3.0, ...)`` with ``.start()``,
     ``.stop()``, context manager, ``.port`` (the bound port, also for port 0),
     ``.connection`` (what to pass to the functions above), ``.go_silent()``,
-    ``.resume()``; ``FaultConfig(drop, duplicate, reorder, delay_ms,
+    ``.resume()``, ``.fence()``, ``.rally()``, ``.fence_status()``; fence and
+    rally points stored apart from the mission, ``FENCE_STATUS`` sent while a
+    fence is stored; ``FaultConfig(drop, duplicate, reorder, delay_ms,
     error_ack, silent_after_items, seed)``.
 
 Errors (:mod:`mavlink_bridge.errors`)
@@ -75,6 +89,7 @@ from mavlink_bridge.errors import (
     VerificationMismatchError,
 )
 from mavlink_bridge.exports import to_qgc_plan, to_wpl
+from mavlink_bridge.fence import Fence, FenceCircle, FencePolygon, build_fence, fence_for_result
 from mavlink_bridge.link import VehicleLink
 from mavlink_bridge.mock import FaultConfig, MockAutopilot
 from mavlink_bridge.protocol import TransferSettings
@@ -85,6 +100,9 @@ __all__ = [
     "BridgeError",
     "BridgeInputError",
     "FaultConfig",
+    "Fence",
+    "FenceCircle",
+    "FencePolygon",
     "HoldRounding",
     "LinkError",
     "Mission",
@@ -99,8 +117,10 @@ __all__ = [
     "VehicleLink",
     "VehicleStatus",
     "VerificationMismatchError",
+    "build_fence",
     "build_mission",
     "download_mission",
+    "fence_for_result",
     "mission_items_json",
     "parse_plan_result",
     "read_status",

@@ -7,6 +7,7 @@ Each function wraps a :class:`~mavlink_bridge.link.VehicleLink`; keep a
 from __future__ import annotations
 
 from mavlink_bridge.encoding import Mission, MissionItem
+from mavlink_bridge.fence import Fence
 from mavlink_bridge.link import VehicleLink
 from mavlink_bridge.protocol import TransferSettings
 from mavlink_bridge.status import VehicleStatus
@@ -14,23 +15,29 @@ from mavlink_bridge.verify import UploadReport
 
 
 def upload_mission(
-    connection: str, mission: Mission, *, settings: TransferSettings | None = None
+    connection: str,
+    mission: Mission,
+    *,
+    settings: TransferSettings | None = None,
+    fence: Fence | None = None,
 ) -> UploadReport:
     """Connect, wait for the vehicle to be ready, upload, read back and verify.
 
-    Returns only a verified :class:`UploadReport`; raises a
-    :class:`~mavlink_bridge.errors.BridgeError` otherwise.
+    With a ``fence``, the fence is uploaded and verified first (see
+    :meth:`VehicleLink.upload`).  Returns only a verified
+    :class:`UploadReport`; raises a :class:`~mavlink_bridge.errors.BridgeError`
+    otherwise.
     """
     with VehicleLink(connection, settings=settings) as link:
-        return link.upload(mission)
+        return link.upload(mission, fence)
 
 
 def download_mission(
-    connection: str, *, settings: TransferSettings | None = None
+    connection: str, *, settings: TransferSettings | None = None, mission_type: int = 0
 ) -> list[MissionItem]:
-    """Connect and download the vehicle's mission (as the vehicle reports it)."""
+    """Connect and download the vehicle's mission (0), fence (1) or rally points (2)."""
     with VehicleLink(connection, settings=settings) as link:
-        return link.download()
+        return link.download(mission_type)
 
 
 def start_mission(

@@ -10,6 +10,7 @@ functions open a link, do one thing and close it.
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 import time
@@ -18,7 +19,7 @@ from types import TracebackType
 from typing import Protocol
 
 from mavlink_bridge.codec import Message, mavlink
-from mavlink_bridge.encoding import Mission, MissionItem
+from mavlink_bridge.encoding import MAV_MISSION_TYPE_MISSION, Mission, MissionItem
 from mavlink_bridge.errors import (
     BridgeError,
     LinkError,
@@ -30,6 +31,7 @@ from mavlink_bridge.errors import (
     VehicleNotReadyError,
     VerificationMismatchError,
 )
+from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, Fence
 from mavlink_bridge.protocol import CommandClient, MissionClient, TransferResult, TransferSettings
 from mavlink_bridge.status import StatusTracker, VehicleStatus
 from mavlink_bridge.transport import MavlinkTransport
@@ -213,23 +215,30 @@ class VehicleLink:
         self._target()
         return self.status()
 
-    def download(self) -> list[MissionItem]:
-        """Download the vehicle's mission, as the vehicle reports it."""
-        with self._op_lock:
-            return list(self._download(self._wait_ready()).items)
+    def _settings_for(self, mission_type: int) -> TransferSettings:
+        if mission_type == self.settings.mission_type:
+            return self.settings
+        return dataclasses.replace(self.settings, mission_type=mission_type)
 
-    def _download(self, target: tuple[int, int]) -> TransferResult:
-        client = MissionClient(*target, settings=self.settings)
+    def download(self, mission_type: int = MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
+        """Download the vehicle's mission (0), fence (1) or rally points (2), as it reports them."""
+        with self._op_lock:
+            return list(self._download(self._wait_ready(), mission_type).items)
+
+    def _download(
+        self, target: tuple[int, int], mission_type: int = MAV_MISSION_TYPE_MISSION
+    ) -> TransferResult:
+        client = MissionClient(*target, settings=self._settings_for(mission_type))
         self._transfer(client, client.download(self._clock()), 700)
         if client.error is not None:
             raise client.error
         assert client.result is not None
         return client.result
 
-    def clear(self) -> None:
-        """Clear the vehicle's mission."""
+    def clear(self, mission_type: int = MAV_MISSION_TYPE_MISSION) -> None:
+        """Clear the vehicle's mission (0), fence (1) or rally points (2)."""
         with self._op_lock:
-            client = MissionClient(*self._wait_ready(), settings=self.settings)
+            client = MissionClient(*self._wait_ready(), settings=self._settings_for(mission_type))
             self._transfer(client, client.clear(self._clock()), 0)
             if client.error is not None:
                 raise client.error
@@ -242,13 +251,20 @@ class VehicleLink:
             if client.error is not None:
                 raise client.error
 
-    def upload(self, mission: Mission) -> UploadReport:
-        """Upload ``mission``, read it back and verify it item by item.
+    def upload(self, mission: Mission, fence: Fence | None = None) -> UploadReport:
+        """Upload ``mission`` (and ``fence``), read back and verify item by item.
+
+        With a ``fence`` the fence goes first (``mission_type`` 1), verified by
+        its own read-back, then the mission; a failing fence upload raises
+        before the mission is touched, so a vehicle never gets a new mission
+        without the fence that came with it.
 
         Returns
         -------
         UploadReport
-            Only for a verified upload.
+            Only for a verified upload; ``fence_items_sent`` /
+            ``fence_verified`` say what the fence upload did (0 / None without
+            a fence).
 
         Raises
         ------
@@ -260,54 +276,101 @@ class VehicleLink:
         with self._op_lock:
             start = self._clock()
             target = self._wait_ready()
-            items = list(mission.items)
-            unconfirmed: BridgeError | None = None
-            attempts, opaque_id, resends = 0, 0, 0
-            while True:
-                attempts += 1
-                client = MissionClient(*target, settings=self.settings)
-                self._transfer(client, client.upload(items, self._clock()), len(items))
-                resends += client.resends
-                if client.result is not None:
-                    opaque_id = client.result.opaque_id
-                    break
-                error = client.error
-                assert error is not None
-                if (
-                    isinstance(error, MissionNoSpaceError)
-                    and attempts <= self.settings.busy_retries
-                ):
-                    time.sleep(0.2)  # let the STATUSTEXT that follows the ACK arrive
-                    texts = " ".join(self._tracker.snapshot(0.0).status_texts)
-                    if self._tracker.booting() or "Only 0 items" in texts:
-                        self._wait_ready()
-                        continue
-                # ArduPilot answers a resent last item with MISSION_ERROR once it
-                # has completed the upload; a lost final ACK looks the same.  The
-                # read-back decides.
-                if client.all_items_sent and isinstance(
-                    error, (TransferTimeoutError, MissionError)
-                ):
-                    unconfirmed = error
-                    break
-                raise error
-            readback = self._verify_download(target, settle=unconfirmed is not None)
-            diffs = compare_items(items, readback.items, ignore_seq0=mission.include_home)
-            if diffs:
-                if unconfirmed is not None:
-                    diffs.insert(0, f"upload unconfirmed ({unconfirmed})")
-                raise VerificationMismatchError(diffs)
-            return UploadReport(
-                items_sent=len(items),
-                verified=True,
-                opaque_id=opaque_id or readback.opaque_id,
-                elapsed_s=self._clock() - start,
-                ack_received=unconfirmed is None,
-                attempts=attempts,
-                resends=resends + readback.resends,
+            fence_report: UploadReport | None = None
+            if fence is not None:
+                fence_report = self._upload_items(
+                    target, list(fence.items), MAV_MISSION_TYPE_FENCE, False, start
+                )
+            report = self._upload_items(
+                target, list(mission.items), MAV_MISSION_TYPE_MISSION, mission.include_home, start
+            )
+            if fence_report is None:
+                return report
+            return dataclasses.replace(
+                report,
+                fence_items_sent=fence_report.items_sent,
+                fence_verified=fence_report.verified,
+                fence_opaque_id=fence_report.opaque_id,
             )
 
-    def _verify_download(self, target: tuple[int, int], *, settle: bool) -> TransferResult:
+    def upload_fence(self, fence: Fence) -> UploadReport:
+        """Upload only ``fence`` (``mission_type`` 1), read it back and verify it.
+
+        The report's ``items_sent`` / ``verified`` and ``fence_items_sent`` /
+        ``fence_verified`` both describe the fence.
+        """
+        with self._op_lock:
+            start = self._clock()
+            target = self._wait_ready()
+            report = self._upload_items(
+                target, list(fence.items), MAV_MISSION_TYPE_FENCE, False, start
+            )
+            return dataclasses.replace(
+                report,
+                fence_items_sent=report.items_sent,
+                fence_verified=report.verified,
+                fence_opaque_id=report.opaque_id,
+            )
+
+    def _upload_items(
+        self,
+        target: tuple[int, int],
+        items: list[MissionItem],
+        mission_type: int,
+        ignore_seq0: bool,
+        start: float,
+    ) -> UploadReport:
+        settings = self._settings_for(mission_type)
+        unconfirmed: BridgeError | None = None
+        attempts, opaque_id, resends = 0, 0, 0
+        while True:
+            attempts += 1
+            client = MissionClient(*target, settings=settings)
+            self._transfer(client, client.upload(items, self._clock()), len(items))
+            resends += client.resends
+            if client.result is not None:
+                opaque_id = client.result.opaque_id
+                break
+            error = client.error
+            assert error is not None
+            if isinstance(error, MissionNoSpaceError) and attempts <= self.settings.busy_retries:
+                time.sleep(0.2)  # let the STATUSTEXT that follows the ACK arrive
+                texts = " ".join(self._tracker.snapshot(0.0).status_texts)
+                if self._tracker.booting() or "Only 0 items" in texts:
+                    self._wait_ready()
+                    continue
+            # ArduPilot answers a resent last item with MISSION_ERROR once it
+            # has completed the upload; a lost final ACK looks the same.  The
+            # read-back decides.
+            if client.all_items_sent and isinstance(error, (TransferTimeoutError, MissionError)):
+                unconfirmed = error
+                break
+            raise error
+        readback = self._verify_download(
+            target, settle=unconfirmed is not None, mission_type=mission_type
+        )
+        diffs = compare_items(items, readback.items, ignore_seq0=ignore_seq0)
+        if diffs:
+            if unconfirmed is not None:
+                diffs.insert(0, f"upload unconfirmed ({unconfirmed})")
+            raise VerificationMismatchError(diffs)
+        return UploadReport(
+            items_sent=len(items),
+            verified=True,
+            opaque_id=opaque_id or readback.opaque_id,
+            elapsed_s=self._clock() - start,
+            ack_received=unconfirmed is None,
+            attempts=attempts,
+            resends=resends + readback.resends,
+        )
+
+    def _verify_download(
+        self,
+        target: tuple[int, int],
+        *,
+        settle: bool,
+        mission_type: int = MAV_MISSION_TYPE_MISSION,
+    ) -> TransferResult:
         # MISSION_ACK carries no sequence number: a late answer to a resent item
         # (e.g. ArduPilot's MISSION_ERROR) can land in the read-back.  Let such
         # stragglers pass first, and read once more if the read-back itself
@@ -317,9 +380,9 @@ class VehicleLink:
                 _Idle(self._clock() + self.settings.timeout_s), [], self.settings.timeout_s + 1
             )
         try:
-            return self._download(target)
+            return self._download(target, mission_type)
         except (MissionResultError, TransferTimeoutError):
-            return self._download(target)
+            return self._download(target, mission_type)
 
     def command(self, command: int, params: Sequence[float], name: str = "") -> None:
         """Send one COMMAND_LONG and wait for ACCEPTED (bounded retries)."""

@@ -39,11 +39,21 @@ from mavlink_bridge.errors import (
     TransferTimeoutError,
     error_for_result,
 )
+from mavlink_bridge.fence import (
+    ARDUPILOT_MAX_POLYGON_VERTICES,
+    FENCE_COMMANDS,
+    FENCE_POLYGON_COMMANDS,
+    MAV_MISSION_TYPE_FENCE,
+    fence_items_result,
+    fence_limits_hint,
+)
 
 MAV_MISSION_ACCEPTED = 0
 MAV_MISSION_ERROR = 1
 MAV_MISSION_UNSUPPORTED_FRAME = 2
+MAV_MISSION_UNSUPPORTED = 3
 MAV_MISSION_NO_SPACE = 4
+MAV_MISSION_INVALID_PARAM1 = 6
 MAV_MISSION_INVALID_PARAM5_X = 10
 MAV_MISSION_INVALID_PARAM6_Y = 11
 MAV_MISSION_INVALID_SEQUENCE = 13
@@ -331,7 +341,16 @@ class MissionClient:
             return []  # recoverable: the vehicle re-requests what it expects
         if code != MAV_MISSION_ACCEPTED:
             texts = f"; vehicle said: {' / '.join(self.status_texts)}" if self.status_texts else ""
-            self._fail(error_for_result(code, where + texts))
+            hint = ""
+            if self.operation == "upload" and self.settings.mission_type == MAV_MISSION_TYPE_FENCE:
+                if code == MAV_MISSION_NO_SPACE:
+                    hint = "; " + fence_limits_hint(self._items)
+                elif code == MAV_MISSION_INVALID_PARAM1:
+                    hint = (
+                        f"; a polygon may have at most {ARDUPILOT_MAX_POLYGON_VERTICES} "
+                        "vertices on ArduPilot (param1 is the vertex count)"
+                    )
+            self._fail(error_for_result(code, where + texts + hint))
             return []
         if self.operation == "upload":
             if not self.all_items_sent:
@@ -529,6 +548,51 @@ def ardupilot_stored(item: MissionItem) -> MissionItem:
     )
 
 
+def ardupilot_fence_stored(item: MissionItem) -> MissionItem:
+    """Return a fence item as ArduPilot stores and reports it back.
+
+    ArduPilot keeps the type, latitude/longitude and the vertex count (a
+    uint8) or radius (a float) of each fence item; a download reports them in
+    frame 0 with z, param2-4, ``current`` and ``autocontinue`` all 0.
+    """
+    param1 = codec.float32(item.param1)
+    if item.command in FENCE_POLYGON_COMMANDS:
+        param1 = float(int(param1))
+    return replace(
+        item,
+        frame=0,
+        current=0,
+        autocontinue=0,
+        param1=param1,
+        param2=0.0,
+        param3=0.0,
+        param4=0.0,
+        z=0.0,
+    )
+
+
+FENCE_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+
+
+def fence_item_result(item: MissionItem) -> int:
+    """Validate one fence item as ArduPilot does (``MAV_MISSION_RESULT``)."""
+    if item.frame not in FENCE_FRAMES:
+        return MAV_MISSION_UNSUPPORTED_FRAME
+    if not math.isfinite(item.param1):
+        return MAV_MISSION_INVALID_PARAM1
+    if item.command not in FENCE_COMMANDS:
+        return MAV_MISSION_UNSUPPORTED
+    if item.command in FENCE_POLYGON_COMMANDS and not (
+        0 <= item.param1 <= ARDUPILOT_MAX_POLYGON_VERTICES
+    ):
+        return MAV_MISSION_INVALID_PARAM1
+    if abs(item.x) > 900_000_000:
+        return MAV_MISSION_INVALID_PARAM5_X
+    if abs(item.y) > 1_800_000_000:
+        return MAV_MISSION_INVALID_PARAM6_Y
+    return MAV_MISSION_ACCEPTED
+
+
 @dataclass
 class ServerConfig:
     """How a :class:`MissionServer` behaves.
@@ -547,6 +611,16 @@ class ServerConfig:
     rerequest_interval_s, upload_timeout_s : float
         ArduPilot re-sends its request after 1 s of silence and cancels the
         upload after 8 s.
+    mission_type : int
+        The ``MAV_MISSION_TYPE`` this server stores (0 mission, 1 fence, 2
+        rally); messages of other types are ignored, so one server per type
+        can share a link.
+    item_check : callable or None
+        Validates each received item (a ``MAV_MISSION_RESULT``); None uses the
+        mission's positional checks.
+    items_check : callable or None
+        Validates the complete upload before it is committed (a reason, or
+        None); a reason answers MAV_MISSION_ERROR with a STATUSTEXT.
     """
 
     request_int: bool = False
@@ -556,6 +630,8 @@ class ServerConfig:
     rerequest_interval_s: float = 1.0
     upload_timeout_s: float = 8.0
     mission_type: int = 0
+    item_check: Callable[[MissionItem], int] | None = None
+    items_check: Callable[[list[MissionItem]], str | None] | None = None
 
     @classmethod
     def for_flavor(cls, flavor: str, **overrides: object) -> ServerConfig:
@@ -566,6 +642,24 @@ class ServerConfig:
             base: dict[str, object] = {"request_int": True, "home_at_seq0": False, "store": None}
             return cls(**{**base, **overrides})  # type: ignore[arg-type]
         raise BridgeInputError("flavor", f"must be 'ardupilot' or 'px4', got {flavor!r}")
+
+    @classmethod
+    def fence_for_flavor(cls, flavor: str, **overrides: object) -> ServerConfig:
+        """Return the fence server's config (``mission_type`` 1, no home item).
+
+        ArduPilot rewrites items as :func:`ardupilot_fence_stored`; both
+        flavours validate items with :func:`fence_item_result` and refuse a
+        fence whose polygons disagree with their vertex counts.
+        """
+        fence: dict[str, object] = {
+            "mission_type": MAV_MISSION_TYPE_FENCE,
+            "home_at_seq0": False,
+            "item_check": fence_item_result,
+            "items_check": fence_items_result,
+        }
+        if flavor == "ardupilot":
+            fence["store"] = ardupilot_fence_stored
+        return cls.for_flavor(flavor, **{**fence, **overrides})
 
 
 Outgoing = tuple[Hashable, Message]
@@ -699,7 +793,7 @@ class MissionServer:
         if peer != up.peer:
             return [self._ack(link, peer, MAV_MISSION_DENIED)]
         item = codec.item_from_message(msg)
-        result = self._validate(item)
+        result = (self.config.item_check or self._validate)(item)
         if result == MAV_MISSION_ACCEPTED and self.error_ack and self.error_ack[1] == item.seq:
             result = self.error_ack[0]
         if result != MAV_MISSION_ACCEPTED:
@@ -712,6 +806,12 @@ class MissionServer:
         if len(up.staging) < up.count:
             return [self._request(up, len(up.staging), now)]
         self.upload = None
+        problem = self.config.items_check(up.staging) if self.config.items_check else None
+        if problem is not None:
+            text = codec.mavlink.MAVLink_statustext_message(
+                MAV_SEVERITY_WARNING, f"Rejected: {problem}"[:50].encode()
+            )
+            return [self._ack(link, peer, MAV_MISSION_ERROR), (link, text)]
         self._commit(up.staging)
         return [self._ack(link, peer, MAV_MISSION_ACCEPTED, self.opaque_id)]
 

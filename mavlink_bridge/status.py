@@ -1,4 +1,4 @@
-"""Vehicle progress: HEARTBEAT, MISSION_CURRENT, MISSION_ITEM_REACHED, GLOBAL_POSITION_INT.
+"""Vehicle progress: HEARTBEAT, MISSION_CURRENT, MISSION_ITEM_REACHED, positions, FENCE_STATUS.
 
 :class:`StatusTracker` is fed every received message (with the local time)
 and produces immutable :class:`VehicleStatus` snapshots.  Reached items are
@@ -73,6 +73,10 @@ class VehicleStatus:
         Vehicle clock of the latest position report.
     status_texts : tuple of str
         The last few STATUSTEXT messages.
+    fence_breached : bool or None
+        FENCE_STATUS ``breach_status`` (None: no FENCE_STATUS heard).
+    fence_breach_count : int or None
+        FENCE_STATUS ``breach_count``: breaches since boot.
     """
 
     heartbeat_age_s: float | None
@@ -87,6 +91,8 @@ class VehicleStatus:
     position: Position | None = None
     time_boot_s: float | None = None
     status_texts: tuple[str, ...] = ()
+    fence_breached: bool | None = None
+    fence_breach_count: int | None = None
 
     @property
     def connected(self) -> bool:
@@ -115,6 +121,7 @@ class StatusTracker:
         self._position: Position | None = None
         self._time_boot_s: float | None = None
         self._texts: list[str] = []
+        self._fence: tuple[bool, int] | None = None
 
     def update(self, msg: Message, now: float) -> None:
         """Take in one received message."""
@@ -142,6 +149,8 @@ class StatusTracker:
                 self._reached.setdefault(int(msg.seq), self._time_boot_s or 0.0)
             elif kind == "STATUSTEXT":
                 self._texts = [*self._texts[-9:], str(msg.text)]
+            elif kind == "FENCE_STATUS":
+                self._fence = (bool(msg.breach_status), int(msg.breach_count))
 
     def reset_progress(self) -> None:
         """Forget reached items (before starting a mission)."""
@@ -181,4 +190,6 @@ class StatusTracker:
                 position=self._position,
                 time_boot_s=self._time_boot_s,
                 status_texts=tuple(self._texts),
+                fence_breached=None if self._fence is None else self._fence[0],
+                fence_breach_count=None if self._fence is None else self._fence[1],
             )

@@ -105,6 +105,13 @@ class UploadReport:
         Uploads started (more than 1 after NO_SPACE while booting).
     resends : int
         Messages resent after timeouts.
+    fence_items_sent : int
+        Fence items (``mission_type`` 1) uploaded before the mission (0: none).
+    fence_verified : bool or None
+        True when the fence was read back and matched; None when no fence was
+        uploaded (an unverified fence raises instead).
+    fence_opaque_id : int
+        The vehicle's id of the new fence (0 if none or not given).
     """
 
     items_sent: int
@@ -114,6 +121,9 @@ class UploadReport:
     ack_received: bool = True
     attempts: int = 1
     resends: int = 0
+    fence_items_sent: int = 0
+    fence_verified: bool | None = None
+    fence_opaque_id: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe dict; ``elapsed`` repeats ``elapsed_s`` for the report contract."""

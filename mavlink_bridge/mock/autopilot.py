@@ -24,8 +24,10 @@ from typing import Any
 from mavlink_bridge.codec import Codec, Message
 from mavlink_bridge.encoding import MissionItem, Origin
 from mavlink_bridge.errors import BridgeInputError, LinkError
+from mavlink_bridge.fence import MAV_MISSION_TYPE_RALLY, PX4_MAX_FENCE_ITEMS
 from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe
-from mavlink_bridge.mock.vehicle import VehicleSim
+from mavlink_bridge.mock.geofence import FenceMonitor
+from mavlink_bridge.mock.vehicle import SIM_STEP_S, VehicleSim
 from mavlink_bridge.protocol import MissionServer, ServerConfig
 
 DEFAULT_HOME = Origin(47.397742, 8.545594, 488.0)
@@ -72,6 +74,16 @@ class MockAutopilot:
     telemetry_hz : float
         GLOBAL_POSITION_INT rate (wall clock).
     system_id : int
+    fence_capacity, rally_capacity : int or None
+        Largest fence / rally upload accepted (beyond it NO_SPACE).  The fence
+        default is a knob, not a measured board limit: 255 items for
+        ArduPilot, PX4's 64 for PX4.
+
+    Fence (``mission_type`` 1) and rally points (2) are stored by their own
+    :class:`~mavlink_bridge.protocol.MissionServer` each, apart from the
+    mission; while a fence is stored the vehicle checks its path against it
+    (:class:`~mavlink_bridge.mock.geofence.FenceMonitor`) and sends
+    ``FENCE_STATUS`` at 1 Hz and at once when the breach status changes.
     """
 
     def __init__(
@@ -88,6 +100,8 @@ class MockAutopilot:
         upload_timeout_s: float = 8.0,
         telemetry_hz: float = 10.0,
         system_id: int = 1,
+        fence_capacity: int | None = None,
+        rally_capacity: int = 100,
     ) -> None:
         match = _LISTEN.match(listen)
         if match is None:
@@ -117,6 +131,14 @@ class MockAutopilot:
         self.server.error_ack = self.faults.error_ack
         self.server.on_item = self._on_item
         self.server.on_mission_changed = lambda: self.sim.mission_changed(self.server.items)
+        self._init_fence_and_rally(
+            flavor,
+            home,
+            fence_capacity,
+            rally_capacity,
+            rerequest_interval_s=rerequest_interval_s,
+            upload_timeout_s=upload_timeout_s,
+        )
         self._rng = random.Random(self.faults.seed)
         self._codec = Codec(system_id, 1)
         self._lock = threading.RLock()
@@ -205,6 +227,28 @@ class MockAutopilot:
         with self._lock:
             return list(self.server.items)
 
+    def fence(self) -> list[MissionItem]:
+        """The stored fence items (``mission_type`` 1), as a download reports them."""
+        with self._lock:
+            return list(self.fence_server.items)
+
+    def rally(self) -> list[MissionItem]:
+        """The stored rally points (``mission_type`` 2)."""
+        with self._lock:
+            return list(self.rally_server.items)
+
+    def fence_status(self) -> dict[str, Any]:
+        """What FENCE_STATUS reports, plus where each breach began (vehicle frame)."""
+        with self._lock:
+            monitor = self.fence_monitor
+            return {
+                "active": monitor.active,
+                "breach_status": int(monitor.breached),
+                "breach_count": monitor.breach_count,
+                "breach_time_s": monitor.breach_time_s,
+                "breaches": [(b.time_s, b.east_m, b.north_m) for b in monitor.breaches],
+            }
+
     def fault_counts(self) -> dict[str, int]:
         """Messages dropped / duplicated / reordered so far, both directions."""
         with self._lock:
@@ -215,6 +259,53 @@ class MockAutopilot:
             }
 
     # -- internals ---------------------------------------------------------------
+    def _init_fence_and_rally(
+        self,
+        flavor: str,
+        home: Origin,
+        fence_capacity: int | None,
+        rally_capacity: int,
+        **timing: float,
+    ) -> None:
+        if fence_capacity is None:
+            fence_capacity = PX4_MAX_FENCE_ITEMS if flavor == "px4" else 255
+        self.fence_monitor = FenceMonitor(home)
+        self.fence_server = MissionServer(
+            ServerConfig.fence_for_flavor(flavor, capacity=fence_capacity, **timing),
+            self.sim.home_item,
+        )
+        self.fence_server.on_mission_changed = lambda: self.fence_monitor.load(
+            self.fence_server.items
+        )
+        self.rally_server = MissionServer(
+            ServerConfig.for_flavor(
+                flavor,
+                mission_type=MAV_MISSION_TYPE_RALLY,
+                home_at_seq0=False,
+                store=None,
+                capacity=rally_capacity,
+                **timing,
+            ),
+            self.sim.home_item,
+        )
+
+    def _servers(self) -> tuple[MissionServer, ...]:
+        return (self.server, self.fence_server, self.rally_server)
+
+    def _step_sim(self, dt_s: float) -> None:
+        """Advance the vehicle; with a fence, in 10 ms steps, each chord checked."""
+        if not self.fence_monitor.active:
+            self.sim.step(dt_s)
+            return
+        left = dt_s
+        while left > 1e-12:
+            step = min(SIM_STEP_S, left)
+            before = (self.sim.enu[0], self.sim.enu[1])
+            self.sim.step(step)
+            after = (self.sim.enu[0], self.sim.enu[1])
+            self.fence_monitor.update(before, after, self.sim.time_s, self.sim.armed)
+            left -= step
+
     def _on_item(self, seq: int) -> None:
         limit = self.faults.silent_after_items
         if limit is not None and seq + 1 >= limit:
@@ -268,7 +359,8 @@ class MockAutopilot:
         if kind == "MISSION_SET_CURRENT":
             self.sim.set_current(int(msg.seq))
             return [(None, self.sim.mission_current_msg())]
-        return self.server.receive(msg, now, link)
+        # Each server answers only its own mission_type.
+        return [out for server in self._servers() for out in server.receive(msg, now, link)]
 
     def _receive(self, key: selectors.SelectorKey, now: float) -> list[tuple[Hashable, Message]]:
         sock = key.fileobj
@@ -309,7 +401,7 @@ class MockAutopilot:
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._sock, selectors.EVENT_READ, None)
         start = last = time.monotonic()
-        next_heartbeat = next_position = next_current = next_home = start
+        next_heartbeat = next_position = next_current = next_home = next_fence = start
         last_state: tuple[bool, bool, str] | None = None
         try:
             while not self._stop.is_set():
@@ -325,10 +417,18 @@ class MockAutopilot:
                                 out += self._handle(due, link, now)
                         self._write(peer, [] if self._silent else peer.outbound.due(now))
                     booting = now - start < self.boot_time_s
-                    self.server.ready = self.sim.booted = not booting
-                    self.sim.step((now - last) * self.speedup)
+                    self.sim.booted = not booting
+                    for server in self._servers():
+                        server.ready = not booting
+                    self._step_sim((now - last) * self.speedup)
                     last = now
-                    out += self.server.poll(now)
+                    for server in self._servers():
+                        out += server.poll(now)
+                    if self.fence_monitor.active and (
+                        now >= next_fence or self.fence_monitor.changed
+                    ):
+                        out.append((None, self.fence_monitor.status_msg()))
+                        next_fence = now + 1.0
                     out += [(None, m) for m in self.sim.outbox]
                     self.sim.outbox.clear()
                     state = (booting, self.sim.armed, self.sim.mode)
