@@ -5,6 +5,10 @@ temporary directory, unless ``--database-url``), then, over real HTTP:
 plans the paper's scenario, runs an online session against users moving by
 the paper's random way point model, uploads the plan to the mock as a
 verified mission, flies it (sped up) and prints a short report.
+
+With ``--url`` it drives a service that already runs (``make run``) instead,
+with its configured vehicle, pausing ``--slot-delay-s`` between slots, so that
+the session and the flight can be watched on that service's dashboard.
 """
 
 from __future__ import annotations
@@ -30,6 +34,20 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated users")
     p.add_argument("--database-url", help="keep the demo's data here instead of a temporary SQLite")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument(
+        "--url",
+        help="drive this running service (e.g. http://127.0.0.1:8000, token from "
+        "SKYCAST_API_TOKEN) instead of starting one; watch it on URL/ui/",
+    )
+    p.add_argument(
+        "--vehicle", help="with --url: the configured vehicle to fly (default: the first one)"
+    )
+    p.add_argument(
+        "--slot-delay-s",
+        type=float,
+        default=None,
+        help="pause between slots (default 0.5 s with --url, else 0)",
+    )
     p.set_defaults(handler=_demo)
 
 
@@ -40,7 +58,9 @@ def _check(response: Any, expected: int, what: str) -> dict[str, Any]:
     return body
 
 
-def _online(client: Any, request: dict[str, Any], seed: int) -> dict[str, Any]:
+def _online(
+    client: Any, request: dict[str, Any], seed: int, slot_delay_s: float = 0.0, watch: str = ""
+) -> dict[str, Any]:
     import numpy as np
 
     from planner.mobility import Area, rwp_step
@@ -50,6 +70,8 @@ def _online(client: Any, request: dict[str, Any], seed: int) -> dict[str, Any]:
         {"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]} for g in request["groups"]
     ]
     created = _check(client.post("/v1/sessions", json=session), 201, "create session")
+    if watch:
+        print(f"skycast demo: watch the session at {watch}/ui/#/sessions/{created['id']}")
     rng = np.random.default_rng(seed)
     area = Area(np.zeros(2), 50.0)
     users = [
@@ -76,6 +98,7 @@ def _online(client: Any, request: dict[str, Any], seed: int) -> dict[str, Any]:
         )
         latencies.append(time.perf_counter() - started)
         users = [rwp_step(rng, p, (0.0, 3.0), slot_s, area) for p in users]
+        time.sleep(slot_delay_s)
     return {
         "session": created["id"],
         "slots": created["slots"],
@@ -85,7 +108,9 @@ def _online(client: Any, request: dict[str, Any], seed: int) -> dict[str, Any]:
     }
 
 
-def _fly(client: Any, plan: dict[str, Any], speedup: float) -> dict[str, Any]:
+def _fly(
+    client: Any, plan: dict[str, Any], speedup: float, vehicle: str = "demo"
+) -> dict[str, Any]:
     from mavlink_bridge.mock import DEFAULT_HOME
 
     origin = {
@@ -94,18 +119,20 @@ def _fly(client: Any, plan: dict[str, Any], speedup: float) -> dict[str, Any]:
         "alt_m": DEFAULT_HOME.alt_m,
     }
     upload = _check(
-        client.post("/v1/vehicles/demo/mission", json={"plan_id": plan["id"], "origin": origin}),
+        client.post(
+            f"/v1/vehicles/{vehicle}/mission", json={"plan_id": plan["id"], "origin": origin}
+        ),
         200,
         "upload",
     )
-    _check(client.post("/v1/vehicles/demo/start"), 200, "start")
+    _check(client.post(f"/v1/vehicles/{vehicle}/start"), 200, "start")
     last = upload["items_sent"] - 1
     flight_s = len(plan["power_w"]) * plan["slot_duration_s"]
     deadline = time.monotonic() + 3 * flight_s / speedup + 30
     started = time.monotonic()
     status: dict[str, Any] = {}
     while time.monotonic() < deadline:
-        status = _check(client.get("/v1/vehicles/demo"), 200, "status")
+        status = _check(client.get(f"/v1/vehicles/{vehicle}"), 200, "status")
         if last in status["reached_items"]:
             break
         time.sleep(0.1)
@@ -130,6 +157,8 @@ def _demo(args: argparse.Namespace) -> int:
     from service.settings import Settings
 
     request = json.loads(resources.files("planner").joinpath("examples/paper.json").read_text())
+    if args.url:
+        return _demo_remote(args, request)
     with (
         tempfile.TemporaryDirectory(prefix="skycast-demo-") as tmp,
         MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=1.0) as mock,
@@ -151,8 +180,49 @@ def _demo(args: argparse.Namespace) -> int:
                 f"mock autopilot at {mock.connection}"
             )
             plan = _check(client.post("/v1/plans", json=request), 201, "plan")
-            online = _online(client, request, args.seed)
+            online = _online(client, request, args.seed, args.slot_delay_s or 0.0)
             flight = _fly(client, plan, args.speedup)
+    _report(args, plan, online, flight)
+    return 0
+
+
+def _demo_remote(args: argparse.Namespace, request: dict[str, Any]) -> int:
+    """The same tour against a running service (``--url``), watchable on its dashboard."""
+    import os
+
+    import httpx
+
+    url = str(args.url).rstrip("/")
+    token = os.environ.get("SKYCAST_API_TOKEN")
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    delay = 0.5 if args.slot_delay_s is None else args.slot_delay_s
+    try:
+        with httpx.Client(base_url=url, headers=headers, timeout=DEMO_TIMEOUT_S) as client:
+            vehicles = _check(client.get("/v1/vehicles"), 200, "vehicles")["items"]
+            names = [v["name"] for v in vehicles]
+            vehicle = args.vehicle or (names[0] if names else None)
+            if vehicle is not None and vehicle not in names:
+                raise CliError(f"--vehicle: {vehicle!r} is not configured there ({names})")
+            print(f"skycast demo: driving {url} (dashboard {url}/ui/)")
+            plan = _check(client.post("/v1/plans", json=request), 201, "plan")
+            print(f"skycast demo: plan at {url}/ui/#/plans/{plan['id']}")
+            online = _online(client, request, args.seed, delay, watch=url)
+            flight = None
+            if vehicle is not None:
+                print(f"skycast demo: flying on {vehicle!r}: {url}/ui/#/vehicles")
+                flight = _fly(client, plan, args.speedup, vehicle)
+    except httpx.HTTPError as exc:
+        raise CliError(f"--url: {url}: {exc}") from exc
+    _report(args, plan, online, flight)
+    return 0
+
+
+def _report(
+    args: argparse.Namespace,
+    plan: dict[str, Any],
+    online: dict[str, Any],
+    flight: dict[str, Any] | None,
+) -> None:
     report = {
         "plan": {
             "id": plan["id"],
@@ -168,7 +238,6 @@ def _demo(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_report(report)
-    return 0
 
 
 def _print_report(report: dict[str, Any]) -> None:
@@ -185,6 +254,9 @@ def _print_report(report: dict[str, Any]) -> None:
         f"end point {'reached' if online['reached_end'] else 'MISSED'}, "
         f"median slot round trip {online['median_slot_ms']:.1f} ms"
     )
+    if flight is None:
+        print("mission  not flown: the service has no vehicle configured")
+        return
     print(
         f"mission  {flight['items_sent']} items uploaded and verified in "
         f"{flight['upload_s']:.2f} s; "

@@ -23,6 +23,7 @@ from service.settings import Settings
 from service.ui import STATIC_DIR
 from tests.service.conftest import (
     AUTH,
+    TOKEN,
     AsgiClient,
     make_settings,
     paper_request,
@@ -208,3 +209,24 @@ def test_vehicle_position_in_the_frame_of_the_last_upload() -> None:
     assert east == pytest.approx(0.0, abs=0.01) and north == pytest.approx(10.0, abs=0.05)
     assert local_position_m({"position": None}, upload) is None
     assert local_position_m(status, None) is None
+
+
+def test_demo_drives_a_running_service_to_watch_on_its_dashboard(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mavlink_bridge import MockAutopilot
+    from service.cli import main
+
+    monkeypatch.setenv("SKYCAST_API_TOKEN", TOKEN)
+    with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=20.0, boot_time_s=0.5) as mock:
+        settings = make_settings(tmp_path, vehicles={"uav1": mock.connection})
+        with ServerThread(create_app(settings)) as server:
+            code = main(["demo", "--url", server.url, "--slot-delay-s", "0", "--json"])
+            out = capsys.readouterr().out
+            sessions = httpx.get(f"{server.url}/v1/sessions", headers=AUTH).json()["items"]
+    assert code == 0
+    report = json.loads(out[out.index("{") :])
+    sid = report["online"]["session"]
+    assert f"{server.url}/ui/#/sessions/{sid}" in out
+    assert [(s["id"], s["slot"], s["status"]) for s in sessions] == [(sid, 6, "complete")]
+    assert report["flight"]["verified"] is True and report["flight"]["reached_items"] >= 7

@@ -252,7 +252,7 @@
       yaxis: { title: { text: "north (m)" }, showgrid: true, gridcolor: "#e4e8ec", zeroline: false,
         scaleanchor: "x", scaleratio: 1, range: [ymin - 1.4 * pad, ymax + pad] },
       shapes, annotations,
-      legend: { orientation: "h", x: 0, y: -0.2, yanchor: "top", font: { size: 11 } },
+      legend: { orientation: "h", x: 0, y: -0.24, yanchor: "top", font: { size: 11 } },
       hovermode: "closest", plot_bgcolor: "#fff",
     };
     return Plotly.react(div, traces, layout, PLOT_CONFIG);

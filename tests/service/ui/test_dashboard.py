@@ -286,3 +286,31 @@ def test_the_vehicle_panel_follows_the_autopilot(
     )
     assert route_count(page, "vehicle-map") == len(plan["breaking_points_m"])
     screenshot(page, "vehicles.png")
+
+
+def test_keyboard_reaches_the_views_and_a_narrow_window_does_not_overflow(
+    page: Any, served: Served, console: Console
+) -> None:
+    open_view(page, served, "plans", "plans")
+    for _ in range(12):
+        page.keyboard.press("Tab")
+        if page.evaluate("document.activeElement.textContent") == "New plan":
+            break
+    else:
+        pytest.fail("Tab never reached the 'New plan' link")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-ready=new]")
+    page.focus("#editor")
+    page.keyboard.press("Tab")
+    assert page.evaluate("document.activeElement.id") == "submit-plan"
+
+    plan = httpx.post(
+        f"{served.url}/v1/plans", json=paper_request(), headers=served.auth(), timeout=60
+    ).json()
+    page.set_viewport_size({"width": 420, "height": 800})
+    open_view(page, served, f"plans/{plan['id']}", "plan")
+    assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+    for chart in ("plan-map", "plan-rate", "plan-power", "plan-total"):
+        box = page.locator(f"#{chart}").bounding_box()
+        assert box is not None and box["width"] <= 420 and box["height"] > 150
+    screenshot(page, "plan-view-narrow.png")
