@@ -159,6 +159,16 @@ def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dic
     }
 
 
+def answer_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """The slot answer for the last of ``decisions`` (slots 1..n, in order), as
+    :func:`decide_slot` gives it; the session event feed sends the same."""
+    answer = decision_json(decisions[-1])
+    flight = _flight_json(config, decisions)
+    answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
+    answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
+    return answer
+
+
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
     """Decide (or replay) one slot of a session; the decision JSON.
 

@@ -13,8 +13,8 @@ Events (``event:`` name, ``data:`` one JSON object)::
     session   the history of GET /v1/sessions/{id}, plus start_m, end_m, max_power_w,
               min_rates_bps_hz, airspace (or null) and slot_groups (each decided
               slot's groups and users, as posted)
-    decision  the decision JSON of the slot answer, plus the slot's groups as posted
-              (the event id is the slot)
+    decision  the slot answer (as POST .../slots gives it), plus the slot's groups as
+              posted (the event id is the slot)
     end       {"status": "complete" | "ended"}
 
 A comment line (``: keep-alive``) is sent every ``KEEPALIVE_S`` seconds of silence.
@@ -34,7 +34,7 @@ from fastapi.responses import StreamingResponse
 
 from service.api.deps import Authorized, StateDep
 from service.api.errors import NotFoundError
-from service.api.online import decision_json, history_json
+from service.api.online import answer_json, history_json
 from service.api.schemas import ErrorOut
 from service.db import DecisionRecord, SessionRecord
 
@@ -72,7 +72,8 @@ async def _stream(state: StateDep, record: SessionRecord) -> AsyncIterator[str]:
     with state.feed.subscribe(record.id) as wake:
         decided = await asyncio.to_thread(repo.decisions_after, record.pk, 0)
         yield sse("session", snapshot(record, decided))
-        last = decided[-1][0].slot if decided else 0
+        decisions = [d for d, _ in decided]
+        last = decisions[-1].slot if decisions else 0
         quiet_since = time.monotonic()
         while True:
             if last >= record.slots:
@@ -84,7 +85,11 @@ async def _stream(state: StateDep, record: SessionRecord) -> AsyncIterator[str]:
             current = await asyncio.to_thread(repo.get_session, record.id)
             fresh = await asyncio.to_thread(repo.decisions_after, record.pk, last)
             for decision, body in fresh:
-                message = {**decision_json(decision), "groups": body.get("groups", [])}
+                decisions.append(decision)
+                message = {
+                    **answer_json(record.config, decisions),
+                    "groups": body.get("groups", []),
+                }
                 yield sse("decision", message, decision.slot)
                 last = decision.slot
                 quiet_since = time.monotonic()

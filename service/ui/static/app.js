@@ -635,6 +635,8 @@
     const controller = new AbortController();
     feed = controller;
     let chain = Promise.resolve();
+    let firstDrawn;
+    const drawn = new Promise((resolve) => { firstDrawn = resolve; });
     const onEvent = (type, data) => {
       if (type === "session") {
         state.history = data;
@@ -651,21 +653,25 @@
       } else if (type === "end") {
         state.ended = data.status;
       } else return;
-      chain = chain.then(redraw); // draw in order, never two Plotly.react at once
+      chain = chain.then(redraw).then(firstDrawn); // in order, never two Plotly.react at once
     };
     // Reconnect (bounded back-off) when the stream drops before the session ends.
-    for (let attempt = 0; !controller.signal.aborted && !state.ended; attempt += 1) {
-      try {
-        await readEvents(`v1/sessions/${id}/events`, controller.signal, onEvent);
-        attempt = 0;
-      } catch (err) {
-        if (controller.signal.aborted) return;
-        if (err instanceof ApiError && err.status === 404) { showBanner(err.message); return; }
-        showBanner(`session feed interrupted (${err.message}); reconnecting…`);
+    const follow = async () => {
+      for (let attempt = 0; !controller.signal.aborted && !state.ended; attempt += 1) {
+        try {
+          await readEvents(`v1/sessions/${id}/events`, controller.signal, onEvent);
+          attempt = 0;
+        } catch (err) {
+          if (controller.signal.aborted) return;
+          if (err instanceof ApiError) { showBanner(`HTTP ${err.status}: ${err.message}`); firstDrawn(); return; }
+          showBanner(`session feed interrupted (${err.message}); reconnecting…`);
+        }
+        if (!state.ended) await new Promise((r) => setTimeout(r, Math.min(5000, 500 * (attempt + 1))));
+        else showBanner("");
       }
-      if (!state.ended) await new Promise((r) => setTimeout(r, Math.min(5000, 500 * (attempt + 1))));
-      else showBanner("");
-    }
+    };
+    follow();
+    await drawn; // the view is ready once the session is drawn; the feed goes on
   }
 
   // ---------------------------------------------------------------- vehicles

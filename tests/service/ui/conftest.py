@@ -124,13 +124,24 @@ def mock_vehicle() -> Iterator[MockAutopilot]:
         yield mock
 
 
+ROOT_PATH = "/skycast"
+
+
 @pytest.fixture(scope="session")
 def served(
     tmp_path_factory: pytest.TempPathFactory, mock_vehicle: MockAutopilot
 ) -> Iterator[Served]:
-    """The service with a token and the mock vehicle ``uav1``."""
+    """The service with a token and the mock vehicle ``uav1``, run with ``--root-path``.
+
+    The tests reach it directly (the paths a proxy would forward, prefix stripped) and,
+    in ``test_root_path.py``, through a reverse proxy under ``ROOT_PATH``: one server
+    start for both (each start costs seconds on a loaded machine).
+    """
     server = start_serve(
-        tmp_path_factory.mktemp("ui"), token=TOKEN, vehicles={"uav1": mock_vehicle.connection}
+        tmp_path_factory.mktemp("ui"),
+        token=TOKEN,
+        root_path=ROOT_PATH,
+        vehicles={"uav1": mock_vehicle.connection},
     )
     server.mock = mock_vehicle
     yield server
@@ -161,17 +172,38 @@ def console() -> Console:
     return Console()
 
 
-@pytest.fixture
-def page(chromium: Any, served: Served, console: Console) -> Iterator[Any]:
-    """A page in a fresh context that already holds the token (the auth test makes its own)."""
-    context = chromium.new_context(viewport={"width": 1280, "height": 800})
+def token_context(chromium: Any, **options: Any) -> Any:
+    """A fresh browser context whose pages already hold the token in session storage."""
+    context = chromium.new_context(**{"viewport": {"width": 1280, "height": 800}, **options})
     context.add_init_script(f"window.sessionStorage.setItem('skycast.token', {json.dumps(TOKEN)})")
+    return context
+
+
+@pytest.fixture(scope="session")
+def shared_page(chromium: Any, served: Served) -> Iterator[Any]:
+    """One page for the tests that only move between views (hash routes, no reload).
+
+    Loading the page parses plotly.js (4.8 MB), seconds on a loaded machine; the tests
+    that need a fresh profile (token prompt, second browser, proxy) make their own.
+    """
+    context = token_context(chromium)
     page = context.new_page()
     page.set_default_timeout(20_000)
-    page.on("console", console.on_console)
-    page.on("pageerror", console.on_error)
+    page.goto(f"{served.url}/ui/")
+    page.wait_for_selector("body[data-ready]")
     yield page
     context.close()
+
+
+@pytest.fixture
+def page(shared_page: Any, console: Console) -> Iterator[Any]:
+    """The shared page with this test's console watch; any console error fails the test."""
+    shared_page.on("console", console.on_console)
+    shared_page.on("pageerror", console.on_error)
+    shared_page.set_viewport_size({"width": 1280, "height": 800})
+    yield shared_page
+    shared_page.remove_listener("console", console.on_console)
+    shared_page.remove_listener("pageerror", console.on_error)
     assert console.errors == [], f"console errors: {console.errors}"
 
 

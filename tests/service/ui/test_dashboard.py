@@ -15,7 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from tests.service.conftest import TOKEN, paper_request, session_request, slot_body
-from tests.service.ui.conftest import Console, Served, screenshot
+from tests.service.ui.conftest import Console, Served, screenshot, token_context
 
 TRACES = """(id) => document.getElementById(id).data.map((t) => ({
     kind: t.meta && t.meta.kind, group: (t.meta && t.meta.group) || null,
@@ -43,7 +43,14 @@ def route_count(page: Any, element_id: str) -> int:
 
 
 def open_view(page: Any, served: Served, fragment: str, ready: str) -> None:
-    page.goto(f"{served.url}/ui/#/{fragment}")
+    """Go to a view by its hash route (the page is not reloaded) and wait until it is drawn."""
+    assert page.url.startswith(f"{served.url}/ui/")
+    page.evaluate(
+        """(hash) => { document.body.dataset.ready = "";
+             if (location.hash === hash) window.dispatchEvent(new HashChangeEvent("hashchange"));
+             else location.hash = hash; }""",
+        f"#/{fragment}",
+    )
     page.wait_for_selector(f"body[data-ready={ready}]")
 
 
@@ -150,7 +157,7 @@ def test_the_token_prompt_asks_once_and_shows_the_401(
     urls: list[str] = []
     page.on("request", lambda r: urls.append(r.url))
     try:
-        page.goto(f"{served.url}/")
+        page.goto(f"{served.url}/ui/")
         dialog = page.locator("#token-dialog")
         dialog.wait_for(state="visible")
         page.fill("#token-input", "wrong-token")
@@ -177,16 +184,16 @@ def test_a_live_session_appears_slot_by_slot_in_two_browsers(
     chromium: Any, page: Any, served: Served, console: Console
 ) -> None:
     created = httpx.post(
-        f"{served.url}/v1/sessions", json=session_request(6), headers=served.auth()
+        f"{served.url}/v1/sessions", json=session_request(4), headers=served.auth()
     ).json()
     sid = created["id"]
-    second = chromium.new_context(viewport={"width": 700, "height": 900})
-    second.add_init_script(f"window.sessionStorage.setItem('skycast.token', {json.dumps(TOKEN)})")
+    second = token_context(chromium, viewport={"width": 700, "height": 900})
     watcher = second.new_page()
     watcher.on("pageerror", console.on_error)
     try:
+        watcher.goto(f"{served.url}/ui/#/sessions/{sid}")
+        open_view(page, served, f"sessions/{sid}", "session")
         for p in (page, watcher):
-            p.goto(f"{served.url}/ui/#/sessions/{sid}")
             p.wait_for_function(
                 "(id) => { const d = document.getElementById(id).data; return d && d.length > 0; }",
                 arg="session-map",
@@ -216,7 +223,7 @@ def test_a_live_session_appears_slot_by_slot_in_two_browsers(
             assert sum(len(t["users"]) for t in users) == 15
             if n > 1:  # every user is a track with one marker per decided slot
                 assert {len(t["x"]) for t in users} == {n}
-            if n == 3:
+            if n == 2:
                 screenshot(page, "live-session.png")
         page.wait_for_function(
             "document.getElementById('session-facts').innerText.includes('complete')"
