@@ -4,6 +4,14 @@ Both describe the same items as :func:`~mavlink_bridge.encoding.build_mission`.
 The ``.plan`` keeps home out of the item list (it is ``plannedHomePosition``)
 and writes positions in degrees with the non-INT frame, as QGroundControl
 does; the WPL file lists every item, home first, one tab-separated line each.
+
+The ``.plan`` also carries the plan's geofence (:class:`~mavlink_bridge.fence.Fence`)
+in its ``geoFence`` section, version 2, as QGroundControl writes it: each
+polygon ``{"inclusion": bool, "polygon": [[lat, lon], ...], "version": 1}``,
+each circle ``{"circle": {"center": [lat, lon], "radius": r}, "inclusion":
+false, "version": 1}``, with the same rounded coordinates as the uploaded
+fence items.  The WPL format has no place for a fence: :func:`to_wpl` writes
+the mission only (the CLI says so on standard error).
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from mavlink_bridge.encoding import (
     MissionItem,
     home_item,
 )
+from mavlink_bridge.fence import Fence
 
 # The plan files carry float degrees, so the *_INT frames become their float twins.
 _FLOAT_FRAME = {
@@ -51,12 +60,39 @@ def _home_item(mission: Mission) -> MissionItem | None:
     return None
 
 
-def to_qgc_plan(mission: Mission) -> dict[str, Any]:
-    """Return the mission as a QGroundControl ``.plan`` document.
+def qgc_geofence(fence: Fence | None) -> dict[str, Any]:
+    """The ``geoFence`` section (version 2) of a ``.plan`` for ``fence`` (empty for None)."""
+    if fence is None:
+        return {"circles": [], "polygons": [], "version": 2}
+    return {
+        "circles": [
+            {
+                "circle": {"center": [c.center_deg[0], c.center_deg[1]], "radius": c.radius_m},
+                "inclusion": c.inclusion,
+                "version": 1,
+            }
+            for c in fence.circles
+        ],
+        "polygons": [
+            {
+                "inclusion": p.inclusion,
+                "polygon": [[lat, lon] for lat, lon in p.vertices_deg],
+                "version": 1,
+            }
+            for p in fence.polygons
+        ],
+        "version": 2,
+    }
+
+
+def to_qgc_plan(mission: Mission, fence: Fence | None = None) -> dict[str, Any]:
+    """Return the mission (and its geofence) as a QGroundControl ``.plan`` document.
 
     Parameters
     ----------
     mission : Mission
+    fence : Fence, optional
+        Written to ``geoFence``; without it the section is empty.
 
     Returns
     -------
@@ -64,7 +100,7 @@ def to_qgc_plan(mission: Mission) -> dict[str, Any]:
         ``fileType`` "Plan", ``version`` 1, a ``mission`` of version 2 with
         ``SimpleItem`` items, ``plannedHomePosition`` [lat, lon, alt],
         ``cruiseSpeed`` and ``hoverSpeed`` (the first commanded segment speed),
-        and empty ``geoFence`` / ``rallyPoints``.  Serialise with ``json.dump``.
+        the ``geoFence`` and an empty ``rallyPoints``.  Serialise with ``json.dump``.
     """
     home = _home_item(mission)
     body = mission.items[1:] if home is not None else mission.items
@@ -99,7 +135,7 @@ def to_qgc_plan(mission: Mission) -> dict[str, Any]:
         "fileType": "Plan",
         "version": 1,
         "groundStation": "skycast",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": qgc_geofence(fence),
         "rallyPoints": {"points": [], "version": 2},
         "mission": {
             "version": 2,

@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING, Any
 from service.cli import EXIT_BAD_INPUT, CliError
 
 if TYPE_CHECKING:
-    from mavlink_bridge import Mission, TransferSettings
+    from mavlink_bridge import Fence, Mission, TransferSettings
+
+MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
 
 
 def register(subparsers: Any) -> None:
@@ -36,6 +38,11 @@ def register(subparsers: Any) -> None:
             help="what to do after the last breaking point (default hover)",
         )
         p.add_argument("--no-home", action="store_true", help="no home placeholder at seq 0 (PX4)")
+        p.add_argument(
+            "--no-fence",
+            action="store_true",
+            help="leave out the plan's airspace geofence (uploaded / exported by default)",
+        )
 
     def link_options(p: argparse.ArgumentParser) -> None:
         p.add_argument(
@@ -47,13 +54,25 @@ def register(subparsers: Any) -> None:
         p.add_argument("--timeout-s", type=float, default=1.5, help="protocol timeout (1.5 s)")
         p.add_argument("--retries", type=int, default=5, help="resends before giving up (5)")
 
-    up = sub.add_parser("upload", help="upload a plan as a mission and verify it by read-back")
+    up = sub.add_parser(
+        "upload",
+        help="upload a plan as a mission (and its airspace as the geofence), verified by read-back",
+    )
     mission_options(up)
     link_options(up)
     up.set_defaults(handler=_upload)
 
-    down = sub.add_parser("download", help="download the vehicle's mission as JSON items")
+    down = sub.add_parser(
+        "download", help="download the vehicle's mission, geofence or rally points as JSON items"
+    )
     link_options(down)
+    down.add_argument(
+        "--type",
+        choices=tuple(MISSION_TYPES),
+        default="mission",
+        dest="mission_type",
+        help="which store: mission (0, default), fence (1) or rally (2)",
+    )
     down.add_argument("-o", "--output", help="write the JSON here instead of standard output")
     down.set_defaults(handler=_download)
 
@@ -109,23 +128,27 @@ def _origin(text: str) -> tuple[float, float, float]:
     return values[0], values[1], values[2]
 
 
-def _mission(args: argparse.Namespace) -> Mission:
-    from mavlink_bridge import BridgeInputError, Origin, build_mission
+def _mission(args: argparse.Namespace) -> tuple[Mission, Fence | None]:
+    """The plan's mission and, unless ``--no-fence``, its airspace geofence (or None)."""
+    from mavlink_bridge import BridgeInputError, Origin, build_mission, fence_for_result
 
     try:
         origin = Origin(*_origin(args.origin))
-        return build_mission(
-            _read_json(args.result),
+        result = _read_json(args.result)
+        mission = build_mission(
+            result,
             origin,
             takeoff=not args.no_takeoff,
             finish=args.finish,
             include_home=not args.no_home,
         )
+        fence = None if args.no_fence else fence_for_result(result, origin)
     except BridgeInputError as exc:
         raise CliError(
             f"{args.result}: {exc}" if not exc.field.startswith("origin") else f"--{exc}",
             EXIT_BAD_INPUT,
         ) from exc
+    return mission, fence
 
 
 def _settings(args: argparse.Namespace) -> TransferSettings:
@@ -148,18 +171,19 @@ def _link(args: argparse.Namespace) -> Any:
 
 
 def _upload(args: argparse.Namespace) -> int:
-    mission = _mission(args)
+    mission, fence = _mission(args)
     with _link(args) as link:
-        report = link.upload(mission)
+        report = link.upload(mission, fence)
     out = report.to_dict()
     out["max_hold_rounding_error_s"] = mission.max_hold_error_s
+    out["fence"] = fence.summary() if fence is not None else None
     _write(json.dumps(out, indent=2) + "\n", None)
     return 0
 
 
 def _download(args: argparse.Namespace) -> int:
     with _link(args) as link:
-        items = link.download()
+        items = link.download(MISSION_TYPES[args.mission_type])
     _write(json.dumps([item.to_dict() for item in items], indent=2) + "\n", args.output)
     return 0
 
@@ -167,11 +191,16 @@ def _download(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from mavlink_bridge import to_qgc_plan, to_wpl
 
-    mission = _mission(args)
+    mission, fence = _mission(args)
     if args.file_format == "qgc-plan":
-        text = json.dumps(to_qgc_plan(mission), indent=2) + "\n"
+        text = json.dumps(to_qgc_plan(mission, fence), indent=2) + "\n"
     else:
         text = to_wpl(mission)
+        if fence is not None:
+            sys.stderr.write(
+                f"skycast: the WPL format has no geofence: {fence.summary()} not written "
+                "(use --format qgc-plan, or `skycast mission upload`, to keep it)\n"
+            )
     _write(text, args.output)
     return 0
 
