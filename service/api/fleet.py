@@ -11,9 +11,18 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Mapping
 from typing import Any
 
-from mavlink_bridge import Mission, UploadReport, VehicleLink, VehicleStatus
+from mavlink_bridge import (
+    Fence,
+    Mission,
+    Origin,
+    UploadReport,
+    VehicleLink,
+    VehicleStatus,
+    fence_for_result,
+)
 from mavlink_bridge.errors import BridgeError, LinkError
 from service.api.errors import NotFoundError, is_bridge_kind
 
@@ -32,6 +41,19 @@ def upload_outcome(exc: BaseException | None) -> str:
         if is_bridge_kind(exc, stem):
             return outcome
     return "error"
+
+
+def plan_fence(
+    result: Mapping[str, Any], request: Mapping[str, Any], origin: Origin
+) -> Fence | None:
+    """The geofence of a stored plan: its result's ``airspace`` echo, else its request's.
+
+    None when the plan has no airspace (nothing is uploaded or exported then).
+    """
+    airspace = result.get("airspace")
+    if airspace is None:
+        airspace = request.get("airspace")
+    return None if airspace is None else fence_for_result({"airspace": airspace}, origin)
 
 
 class Fleet:
@@ -108,11 +130,11 @@ class Fleet:
             status = link.status()
         return {**base, **_status_dict(status), "link_error": self._errors.get(name)}
 
-    def upload(self, name: str, mission: Mission) -> UploadReport:
-        """Upload and verify ``mission`` (blocking, bounded by the bridge's timeouts)."""
+    def upload(self, name: str, mission: Mission, fence: Fence | None = None) -> UploadReport:
+        """Upload and verify ``fence`` (if any), then ``mission`` (blocking, bounded)."""
         link, _ = self._link(name)
         try:
-            return link.upload(mission)
+            return link.upload(mission, fence)
         except LinkError as exc:
             self._drop(name, exc)
             raise

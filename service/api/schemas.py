@@ -213,6 +213,10 @@ class MissionUpload(_In):
     takeoff: bool = True
     finish: Literal["hover", "land", "rtl"] = "hover"
     include_home: bool = True
+    fence: bool = Field(
+        default=True,
+        description="upload the plan's airspace as the vehicle's geofence first (when it has one)",
+    )
 
 
 class StartRequest(_In):
@@ -231,6 +235,10 @@ class UploadOut(_Out):
     verified: bool
     opaque_id: int
     elapsed_s: float
+    fence_items_sent: int = Field(default=0, description="geofence items uploaded (0: none)")
+    fence_verified: bool | None = Field(
+        default=None, description="geofence read back and matched; null when none was uploaded"
+    )
 
 
 class VehicleOut(_Out):

@@ -13,6 +13,7 @@ from mavlink_bridge import Origin, build_mission, mission_items_json, to_qgc_pla
 from planner import Infeasible, InvalidProblem
 from service.api.deps import Authorized, RepoDep, StateDep
 from service.api.errors import NotFoundError, SolveTimeoutError
+from service.api.fleet import plan_fence
 from service.api.online import check_plan_limits
 from service.api.schemas import ErrorOut, PlanOut, PlanPage, PlanRequest, PlanSummary
 from service.db import PlanRecord
@@ -138,17 +139,34 @@ async def plan_mission(
     takeoff: bool = True,
     finish: Literal["hover", "land", "rtl"] = "hover",
     include_home: bool = True,
+    fence: Annotated[
+        bool, Query(description="qgc-plan: write the plan's airspace as the geoFence")
+    ] = True,
 ) -> Response:
-    """Encode the stored plan anchored at (lat, lon, alt); ``wpl`` is text, the others JSON."""
+    """Encode the stored plan anchored at (lat, lon, alt); ``wpl`` is text, the others JSON.
+
+    ``qgc-plan`` carries the plan's airspace (if any) as its ``geoFence``; ``wpl``
+    has no place for it and says so in an ``X-Skycast-Warning`` header.
+    """
     record = await _plan(repo, plan_id)
+    origin = Origin(lat, lon, alt)
     mission = build_mission(
         record.result,
-        Origin(lat, lon, alt),
+        origin,
         takeoff=takeoff,
         finish=finish,
         include_home=include_home,
     )
+    geofence = plan_fence(record.result, record.request, origin) if fence else None
     if format == "wpl":
-        return PlainTextResponse(to_wpl(mission))
-    document: Any = to_qgc_plan(mission) if format == "qgc-plan" else mission_items_json(mission)
+        headers = {}
+        if geofence is not None:
+            headers["X-Skycast-Warning"] = (
+                f"the WPL format has no geofence: {geofence.summary()} not included "
+                "(use format=qgc-plan)"
+            )
+        return PlainTextResponse(to_wpl(mission), headers=headers)
+    document: Any = (
+        to_qgc_plan(mission, geofence) if format == "qgc-plan" else mission_items_json(mission)
+    )
     return JSONResponse(document)

@@ -10,7 +10,7 @@ from fastapi import APIRouter
 from mavlink_bridge import Origin, build_mission
 from service.api.deps import Authorized, StateDep, VehicleControl
 from service.api.errors import NotFoundError
-from service.api.fleet import upload_outcome
+from service.api.fleet import plan_fence, upload_outcome
 from service.api.schemas import (
     ErrorOut,
     MissionUpload,
@@ -82,22 +82,27 @@ async def get_vehicle(name: str, state: StateDep) -> dict[str, Any]:
 async def upload_mission(name: str, body: MissionUpload, state: StateDep) -> dict[str, Any]:
     """Build the stored plan's mission at ``origin``, upload it, read it back, compare.
 
-    Every attempt is stored; a failure answers 502/504 with the bridge's error.
+    When the plan has airspace (and ``fence`` is not false) its geofence is
+    uploaded first, verified by its own read-back (``fence_items_sent``,
+    ``fence_verified``).  Every attempt is stored; a failure answers 502/504
+    with the bridge's error.
     """
     state.fleet.connection(name)
     plan = await asyncio.to_thread(state.repo.get_plan, body.plan_id)
     if plan is None:
         raise NotFoundError(f"no plan {body.plan_id!r}")
     origin = body.origin.model_dump(mode="json")
+    anchor = Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m)
     mission = build_mission(
         plan.result,
-        Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m),
+        anchor,
         takeoff=body.takeoff,
         finish=body.finish,
         include_home=body.include_home,
     )
+    fence = plan_fence(plan.result, plan.request, anchor) if body.fence else None
     try:
-        report = await asyncio.to_thread(state.fleet.upload, name, mission)
+        report = await asyncio.to_thread(state.fleet.upload, name, mission, fence)
     except Exception as exc:
         outcome = upload_outcome(exc)
         state.metrics.uploads.labels(name, outcome).inc()
@@ -106,6 +111,8 @@ async def upload_mission(name: str, body: MissionUpload, state: StateDep) -> dic
             "verified": False,
             "opaque_id": 0,
             "elapsed_s": 0.0,
+            "fence_items_sent": len(fence.items) if fence is not None else 0,
+            "fence_verified": False if fence is not None else None,
             "error": type(exc).__name__,
             "detail": " ".join(str(exc).split()),
         }
