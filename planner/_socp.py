@@ -34,7 +34,7 @@ import numpy as np
 from scipy import sparse
 
 from planner.errors import SolverFailed
-from planner.model import BoolArray, FloatArray, normalised_gains
+from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
 
 #: Speed limit used inside the cone programme, relative: solver tolerances
 #: never push a move past the true limit.
@@ -59,8 +59,14 @@ def socp_trajectory_step(
     max_step_m: float,
     min_rate_bps_hz: FloatArray,
     trust_radius_m: float | None = None,
+    halfplanes: tuple[IntArray, FloatArray, FloatArray, IntArray] | None = None,
 ) -> FloatArray:
     """One trajectory step (see module docstring); returns the new ``q[0..N]``.
+
+    ``halfplanes = (segment, normal, offset, frozen)`` (airspace, from
+    :meth:`planner.airspace.AirspaceGeometry.separating_halfplanes`) adds the
+    linear constraints ``normal[k] . q[s] >= offset[k]`` for both ends ``s`` of
+    segment ``segment[k]`` and keeps the breaking points ``frozen`` where they are.
 
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
     stay fixed.  With ``trust_radius_m`` every point moves at most that far,
@@ -162,6 +168,9 @@ def socp_trajectory_step(
         blocks_b.append(b_t)
         cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
 
+    if halfplanes is not None:
+        _halfplane_rows(halfplanes, q0, scale, n_q + n_l, blocks_a, blocks_b, cones)
+
     x = _solve(
         p_diag,
         lin,
@@ -177,6 +186,40 @@ def socp_trajectory_step(
         # A solution of reduced accuracy may overstep the limit by a hair: pull it back.
         q = project_to_speed_limit(q, max_step_m)
     return q
+
+
+def _halfplane_rows(
+    halfplanes: tuple[IntArray, FloatArray, FloatArray, IntArray],
+    q0: FloatArray,
+    scale: float,
+    n_vars: int,
+    blocks_a: list[sparse.coo_matrix],
+    blocks_b: list[FloatArray],
+    cones: list[object],
+) -> None:
+    """Airspace rows: ``a . (q0[k] + scale x_k) >= b`` as ``b' - A x >= 0`` for both ends k of
+    each segment; frozen ``x_k = 0``."""
+    segment, normal, offset, frozen = halfplanes
+    index = np.concatenate([segment, segment + 1])  # both ends of each segment
+    normal, offset = np.vstack([normal, normal]), np.concatenate([offset, offset])
+    n_slots = len(q0) - 1
+    movable = (index >= 1) & (index <= n_slots - 1)
+    index, normal, offset = index[movable], normal[movable], offset[movable]
+    if len(index):
+        k = len(index)
+        rows = np.concatenate([np.arange(k), np.arange(k)])
+        cols = np.concatenate([2 * (index - 1), 2 * (index - 1) + 1])
+        vals = np.concatenate([-scale * normal[:, 0], -scale * normal[:, 1]])
+        blocks_a.append(sparse.coo_matrix((vals, (rows, cols)), shape=(k, n_vars)))
+        blocks_b.append(np.einsum("kd,kd->k", normal, q0[index]) - offset)
+        cones.append(clarabel.NonnegativeConeT(k))
+    frozen = frozen[(frozen >= 1) & (frozen <= n_slots - 1)]
+    if len(frozen):
+        k = 2 * len(frozen)
+        cols = np.concatenate([2 * (frozen - 1), 2 * (frozen - 1) + 1])
+        blocks_a.append(sparse.coo_matrix((np.ones(k), (np.arange(k), cols)), shape=(k, n_vars)))
+        blocks_b.append(np.zeros(k))
+        cones.append(clarabel.ZeroConeT(k))
 
 
 def _speed_block(

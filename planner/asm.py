@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner._socp import socp_trajectory_step
+from planner.airspace import geometry
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
 from planner.model import FloatArray
@@ -72,6 +73,14 @@ def _exact_power(problem: Problem, q: FloatArray, _previous: FloatArray) -> Floa
 def _socp_step(
     problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None = None
 ) -> FloatArray:
+    halfplanes = None
+    if problem.airspace is not None:
+        # Separating lines at the current iterate for every zone piece the step can reach:
+        # within the trust radius, or (no trust region) anywhere the path can go.
+        reach = trust_m if trust_m is not None else problem.slots * problem.max_step_m
+        halfplanes = geometry(problem.airspace, problem.max_step_m).separating_halfplanes(
+            q, 2.0 * reach
+        )
     return socp_trajectory_step(
         q,
         power_w,
@@ -82,6 +91,7 @@ def _socp_step(
         max_step_m=problem.max_step_m,
         min_rate_bps_hz=problem.min_rate_bps_hz,
         trust_radius_m=trust_m,
+        halfplanes=halfplanes,
     )
 
 
@@ -271,5 +281,9 @@ def _accept_trajectory(
         power = p_old if method == "paper" else _exact_power(problem, trial, p_old)
         check = evaluate(problem, trial, power)
         if check.feasible and check.total_rate_bps_hz >= value_old - 1e-12:
+            if problem.airspace is not None and not geometry(
+                problem.airspace, problem.max_step_m
+            ).path_allowed(trial):
+                continue  # the separating lines keep it allowed; this is the exact check
             return check
     return None

@@ -7,6 +7,7 @@ that callers never depend on the solver stack.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -67,6 +68,35 @@ class Infeasible(PlannerError):
         return (
             f"infeasible QoS: {where}; the largest common minimum rate that would be "
             f"feasible is {self.max_common_min_rate_bps_hz:.6g} bit/s/Hz"
+        )
+
+
+@dataclass
+class AirspaceInfeasible(Infeasible):
+    r"""The zones and the boundary leave no path from start to end within the horizon.
+
+    ``shortest_path_m`` is the shortest allowed path (``inf``: the end is cut
+    off); ``max_path_m`` is :math:`N S_{\max}`, the longest path the horizon allows.
+    """
+
+    shortest_path_m: float = math.inf
+    max_path_m: float = 0.0
+
+    def __str__(self) -> str:
+        if not math.isfinite(self.shortest_path_m):
+            return (
+                "infeasible airspace: no allowed path joins uav.start_m and uav.end_m "
+                "(the no-fly zones and the boundary cut the end off)"
+            )
+        if self.detail:
+            return (
+                f"infeasible airspace: the shortest allowed path from uav.start_m to uav.end_m "
+                f"is {self.shortest_path_m:.6g} m (N*S_max = {self.max_path_m:.6g} m), but "
+                f"{self.detail}"
+            )
+        return (
+            f"infeasible airspace: the shortest allowed path from uav.start_m to uav.end_m is "
+            f"{self.shortest_path_m:.6g} m, but N*S_max = {self.max_path_m:.6g} m can be flown"
         )
 
 

@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from planner.airspace import AirspaceGeometry, geometry
 from planner.evaluation import lattice_values, straight_line, values_at
-from planner.model import FloatArray
+from planner.model import BoolArray, FloatArray, IntArray
 from planner.problem import Problem
 
 #: Lattice points over the search box (about).
@@ -97,6 +98,8 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
     up to a cell), at the price of a path that must be projected back onto
     the speed limit (:func:`planner._socp.project_to_speed_limit`).
     """
+    if problem.airspace is not None:
+        return _lattice_search_airspace(problem, relax_cells)
     n = problem.slots
     if n == 1:
         return straight_line(problem)
@@ -183,6 +186,7 @@ def tube_refine(
     offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
     centre = len(offsets) // 2  # offset (0, 0): the current path
     inner = np.arange(1, n)
+    geom = None if problem.airspace is None else geometry(problem.airspace, step)
     for _ in range(rounds):
         if n < 2:
             break
@@ -193,6 +197,10 @@ def tube_refine(
             np.linalg.norm(cand[0] - problem.start_m, axis=-1) <= step, vals[0], -np.inf
         )
         linked = _links(cand, step)  # linked[k-1, i, j]: cand[k, i] within reach of cand[k-1, j]
+        if geom is not None:  # airspace: only allowed points and segments (the path is one)
+            vals, score, first_last = _tube_airspace(
+                geom, problem, q, cand, vals, score, linked, patch_m * math.sqrt(2.0), centre
+            )
         back = np.zeros((n - 1, len(offsets)), dtype=np.intp)
         rows = np.arange(len(offsets))
         for k in range(1, n - 1):
@@ -200,6 +208,8 @@ def tube_refine(
             back[k] = total.argmax(axis=1)
             score = total[rows, back[k]] + vals[k]
         score = np.where(np.linalg.norm(cand[-1] - problem.end_m, axis=-1) <= step, score, -np.inf)
+        if geom is not None:
+            score = np.where(first_last, score, -np.inf)
         pick = int(score.argmax())
         if not np.isfinite(score[pick]):
             break  # cannot happen from a feasible path; keep it unchanged
@@ -222,3 +232,201 @@ def _links(cand: FloatArray, step: float, chunk: int = 128) -> np.ndarray:
         dy = cand[lo:hi, :, None, 1] - cand[lo - 1 : hi - 1, None, :, 1]
         out[lo - 1 : hi - 1] = dx * dx + dy * dy <= step * step
     return out
+
+
+# --------------------------------------------------------------------------- airspace
+
+
+def _airspace_box(problem: Problem, geom: AirspaceGeometry) -> FloatArray:
+    """The search box, grown to hold the path with the fewest slots around the zones."""
+    box = search_box(problem)
+    _, path = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if path is None:
+        return box
+    return np.concatenate([np.minimum(box[:2], path.min(0)), np.maximum(box[2:], path.max(0))])
+
+
+def _move_mask(
+    geom: AirspaceGeometry, grid: FloatArray, offsets: IntArray, h: float, usable: BoolArray
+) -> BoolArray:
+    """``(O, nx, ny)``: the move by ``offsets[o]`` cells *into* cell ``(i, j)`` is allowed."""
+    nx, ny = usable.shape
+    flat_usable = usable.ravel()
+    clear = np.zeros(nx * ny)
+    clear[flat_usable] = geom.clearance_m(grid.reshape(-1, 2)[flat_usable])
+    clear = clear.reshape(nx, ny)
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    pad_usable = np.pad(usable, r, constant_values=False)
+    pad_clear = np.pad(clear, r)
+    ok = np.zeros((len(offsets), nx, ny), dtype=bool)
+    todo_o: list[IntArray] = []
+    todo_i: list[IntArray] = []
+    todo_j: list[IntArray] = []
+    for o, (di, dj) in enumerate(offsets):
+        src_usable = pad_usable[r - di : r - di + nx, r - dj : r - dj + ny]
+        src_clear = pad_clear[r - di : r - di + nx, r - dj : r - dj + ny]
+        both = usable & src_usable
+        sure = both & (clear + src_clear >= math.hypot(di, dj) * h)
+        ok[o] = sure
+        ii, jj = np.nonzero(both & ~sure)
+        todo_o.append(np.full(len(ii), o))
+        todo_i.append(ii)
+        todo_j.append(jj)
+    oo, ii, jj = np.concatenate(todo_o), np.concatenate(todo_i), np.concatenate(todo_j)
+    if len(oo):
+        src = grid[ii - offsets[oo, 0], jj - offsets[oo, 1]]
+        ok[oo, ii, jj] = geom.segments_allowed(src, grid[ii, jj])
+    return ok
+
+
+def _masked_dilate(
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, reach_cells: float
+) -> tuple[FloatArray, IntArray]:
+    """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell,
+    and the offset index that attains it."""
+    nx, ny = carried.shape
+    sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    pad = np.pad(carried, r, constant_values=-np.inf)
+    stack = np.stack(
+        [pad[r - di : r - di + nx, r - dj : r - dj + ny] for di, dj in offsets[sel]]
+    )
+    stack = np.where(ok[sel], stack, -np.inf)
+    arg = stack.argmax(axis=0)
+    return np.take_along_axis(stack, arg[None], axis=0)[0], sel[arg]
+
+
+def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray | None:
+    """:func:`lattice_search` with an airspace: cells and moves outside it are excluded.
+
+    The same stages and lenses as without zones; the dilation becomes a max over
+    the allowed moves of each cell (a move of a stage flown in several slots is
+    one straight line, tested whole).
+    """
+    assert problem.airspace is not None
+    step = problem.max_step_m
+    geom = geometry(problem.airspace, step)
+    n = problem.slots
+    if n == 1:
+        line = straight_line(problem)
+        return line if geom.path_allowed(line) else None
+    box = _airspace_box(problem, geom)
+    plan = plan_lattice(problem, box)
+    h = plan.spacing_m
+    xs = np.arange(box[0], box[2] + 0.5 * h, h)
+    ys = np.arange(box[1], box[3] + 0.5 * h, h)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+    flat = grid.reshape(-1, 2)
+    ends = plan.stage_ends
+    lengths = np.diff(ends)
+    if len(ends) == 2:
+        line = straight_line(problem)
+        return line if geom.path_allowed(line) else None
+    inner = ends[1:-1]
+    values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
+    d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
+    d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
+    head = (lengths + 1) / 2.0
+    tail = (lengths - 1) / 2.0
+    extra = relax_cells * h
+    reach = lengths * step * MOVE_SHRINK + extra
+    stages = len(lengths)
+    lens = [
+        (d_start <= ends[s] * step * MOVE_SHRINK + s * extra)
+        & (d_end <= (n - ends[s]) * step * MOVE_SHRINK + (stages - s) * extra)
+        for s in range(1, len(ends) - 1)
+    ]
+    usable = np.logical_or.reduce(lens) & geom.points_allowed(flat).reshape(grid.shape[:2])
+    lens = [m & usable for m in lens]
+    top = float(reach[1:-1].max()) / h if len(reach) > 2 else 0.0
+    r = math.floor(top)
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    keep = ii**2 + jj**2 <= top**2
+    offsets = np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
+    ok = _move_mask(geom, grid, offsets, h, usable)
+    cells = np.flatnonzero(usable.ravel())
+    first = np.zeros(flat.shape[0], dtype=bool)
+    near = cells[d_start.ravel()[cells] <= reach[0]]
+    from_start = np.broadcast_to(problem.start_m, (len(near), 2))
+    first[near] = geom.segments_allowed(from_start, flat[near])
+    final = np.zeros(flat.shape[0], dtype=bool)
+    near = cells[d_end.ravel()[cells] <= reach[-1]]
+    final[near] = geom.segments_allowed(flat[near], np.broadcast_to(problem.end_m, (len(near), 2)))
+    best: list[np.ndarray] = [
+        np.where(first.reshape(usable.shape) & lens[0], head[0] * values[0], -np.inf)
+    ]
+    args: list[IntArray] = []
+
+    def carry(s: int) -> np.ndarray:
+        return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
+
+    for s in range(1, len(inner)):
+        dilated, arg = _masked_dilate(carry(s), offsets, ok, reach[s] / h)
+        best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
+        args.append(arg)
+    last = np.where(final.reshape(usable.shape), carry(len(inner)), -np.inf)
+    if not np.isfinite(last.max()):
+        return None
+    picks = [tuple(int(v) for v in np.unravel_index(int(np.argmax(last)), last.shape))]
+    for s in range(len(inner) - 1, 0, -1):
+        i, j = picks[-1]
+        o = int(args[s - 1][i, j])
+        picks.append((i - int(offsets[o, 0]), j - int(offsets[o, 1])))
+    stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
+    return _interpolate(stage_points, ends)
+
+
+def _tube_airspace(
+    geom: AirspaceGeometry,
+    problem: Problem,
+    q: FloatArray,
+    cand: FloatArray,
+    vals: FloatArray,
+    score: FloatArray,
+    linked: BoolArray,
+    moved_m: float,
+    centre: int,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Restrict one tube round to the airspace (``linked`` is updated in place).
+
+    A candidate moves at most ``moved_m`` from the current path, so a candidate
+    segment stays within ``moved_m`` of the current one and can only meet the
+    zone pieces that are that close to it.  For each of them the current
+    segment's separating line (:meth:`AirspaceGeometry.separating_halfplanes`)
+    is kept: a candidate segment whose two ends are on the free side of every
+    such line is allowed (the other candidates are dropped, soundly).  Returns
+    the values and the first slot's score with the dropped candidates at
+    ``-inf``, and which last candidates may fly to the end.
+    """
+    k_slots, m, _ = cand.shape
+    segment, normal, offset, frozen = geom.separating_halfplanes(q, moved_m * (1 + 1e-9), 0.0)
+    # ok_tail[s, i]: a candidate for q[s] (s = 1..N-1) meets segment s's lines (s -> s+1);
+    # ok_head[s, i]: a candidate for q[s+1] meets them.
+    ok_tail = np.ones((k_slots + 1, m), dtype=bool)
+    ok_head = np.ones((k_slots + 1, m), dtype=bool)
+    for s_id in np.unique(segment):
+        rows = segment == s_id
+        a, b = normal[rows], offset[rows]
+        if s_id >= 1:
+            ok_tail[s_id] = np.all(cand[s_id - 1] @ a.T >= b, axis=1)
+        if s_id <= k_slots - 1:
+            ok_head[s_id] = np.all(cand[s_id] @ a.T >= b, axis=1)
+    allowed = np.ones((k_slots, m), dtype=bool)
+    for f in frozen:
+        if 1 <= f <= k_slots:
+            allowed[f - 1] = False
+    allowed[:, centre] = True
+    vals = np.where(allowed, vals, -np.inf)
+    first = allowed[0] & ok_head[0]
+    first[centre] = True
+    score = np.where(first, score, -np.inf)
+    for k in range(1, k_slots):
+        # Link from cand[k-1] (q[k]) to cand[k] (q[k+1]): segment k.
+        head_ok = ok_head[k] & allowed[k]
+        tail_ok = ok_tail[k] & allowed[k - 1]
+        pairs = linked[k - 1] & head_ok[:, None] & tail_ok[None, :]
+        pairs[centre, centre] = True
+        linked[k - 1] = pairs
+    last = allowed[-1] & ok_tail[k_slots]
+    last[centre] = True
+    return vals, score, last

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.airspace import geometry, path_clearance_m, resample_path
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
@@ -93,6 +94,9 @@ class SlotDecision:
     power_w: FloatArray  # (G,)
     rates_bps_hz: FloatArray  # (G,)
     end_miss_m: float = 0.0  # at slot N: distance left to the end point (0 when reached)
+    #: With an airspace: the smallest distance (m) of this slot's segment to a zone or the
+    #: boundary; None without one.
+    airspace_clearance_m: float | None = None
 
     @property
     def total_rate_bps_hz(self) -> float:
@@ -123,7 +127,9 @@ def decide(
     users_m, present = _slot_users(config, users)
     previous_m = np.asarray(previous_m, dtype=np.float64)
     step = config.max_step_m
-    if n == total:
+    if n == total and config.airspace is not None:
+        point, miss = _airspace_last_point(config, previous_m)
+    elif n == total:
         gap = float(np.linalg.norm(config.end_m - previous_m))
         if gap <= step * (1 + 1e-9):
             point, miss = config.end_m.copy(), 0.0
@@ -138,12 +144,16 @@ def decide(
     allocation = optimal_power(gains, config.min_rate_bps_hz, config.max_power_w)
     if not allocation.feasible:
         raise _slot_infeasible(config, n, gains)
+    clearance = None
+    if config.airspace is not None:
+        clearance = path_clearance_m(config.airspace, np.stack([previous_m, point]))
     return SlotDecision(
         slot=n,
         breaking_point_m=point,
         power_w=allocation.power_w,
         rates_bps_hz=rates_bps_hz(gains, allocation.power_w),
         end_miss_m=miss,
+        airspace_clearance_m=clearance,
     )
 
 
@@ -174,6 +184,7 @@ def _greedy_point(
         centres.append(config.end_m)
         radii.append(step * (config.slots - n))
     if (forced := _touching_point(centres, radii)) is not None:
+        # With an airspace, reachability keeps this straight move allowed (the end is seen).
         gains = normalised_gains(forced, users_m, present, config.altitude_m, config.gamma0)
         if not np.isfinite(slot_scorer(config.min_rate_bps_hz, config.max_power_w)(gains)):
             raise _slot_infeasible(config, n, gains)
@@ -200,7 +211,11 @@ def _greedy_point(
     # The branch and bound leaves the maximiser within a few final cells; zoom in from there.
     zoom = 2e-3 * float(np.max(box[2:] - box[:2]))
     point, _ = polish(trees, disks, score, found.point_m, np.array([max(zoom, 1e-6)]), iterations=6)
-    return _into_disks(np.asarray(point[0]), centres, radii)
+    point = _into_disks(np.asarray(point[0]), centres, radii)
+    if config.airspace is not None:
+        # The search above ignores the zones (it bounds them); keep its point if allowed.
+        return _airspace_point(config, n, previous_m, users_m, present, point)
+    return point
 
 
 def _touching_point(centres: list[FloatArray], radii: list[float]) -> FloatArray | None:
@@ -246,13 +261,143 @@ def _receding_point(
         min_rate_bps_hz=config.min_rate_bps_hz,
         users_m=np.repeat(users_m[None], remaining, axis=0),
         present=np.repeat(present[None], remaining, axis=0),
+        airspace=config.airspace,
     )
     path = lattice_search(sub)
     if path is None:
         # Nothing feasible over the whole remaining horizon: fall back to the best next slot.
         return _greedy_point(replace(config, policy="greedy"), n, previous_m, users_m, present)
     path = tube_refine(sub, path, 4.0 * plan_lattice(sub, search_box(sub)).spacing_m, rounds=5)
+    if config.airspace is not None and config.reachability:
+        # Keep the invariant every later slot relies on: the end stays reachable by the
+        # slot count of the zones' graph (the lattice path may round a zone more tightly).
+        geom = geometry(config.airspace, config.max_step_m)
+        reach = geom.end_reach(config.end_m, config.max_step_m)
+        if geom.slots_to_end(path[1:2], reach, config.slots - n)[0] > config.slots - n:
+            return _greedy_point(replace(config, policy="greedy"), n, previous_m, users_m, present)
     return np.asarray(path[1])
+
+
+#: Candidates of the airspace greedy search: rings (fractions of S_max) and angles.
+AIR_RINGS = 8
+AIR_ANGLES = 32
+AIR_BATCH = 48
+AIR_ZOOM_STEPS = 6
+
+
+def _airspace_point(
+    config: OnlineConfig,
+    n: int,
+    previous_m: FloatArray,
+    users_m: FloatArray,
+    present: np.ndarray,
+    unconstrained_m: FloatArray,
+) -> FloatArray:
+    r"""The greedy decision with an airspace.
+
+    Allowed: the segment from ``q[n-1]`` stays in the airspace and, with
+    reachability, the end can still be reached around the zones in the
+    remaining :math:`N - n` slots (eq. ``qmobile`` with the zones:
+    :meth:`planner.airspace.AirspaceGeometry.slots_to_end`).  The
+    unconstrained maximiser is kept when it is allowed (it is then optimal);
+    otherwise the best allowed point among rings of candidates within
+    :math:`S_{\max}` is zoomed in on.  When no candidate is allowed the UAV
+    flies one slot along the allowed path with the fewest slots.
+    """
+    assert config.airspace is not None
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+    remaining = config.slots - n
+    reach = geom.end_reach(config.end_m, step) if config.reachability else None
+    score = slot_scorer(config.min_rate_bps_hz, config.max_power_w)
+
+    def allowed(points: FloatArray) -> np.ndarray:
+        ok = geom.points_allowed(points)
+        idx = np.flatnonzero(ok)
+        ok[idx] = geom.segments_allowed(np.broadcast_to(previous_m, (len(idx), 2)), points[idx])
+        if reach is not None:
+            idx = np.flatnonzero(ok)
+            ok[idx] = geom.slots_to_end(points[idx], reach, remaining) <= remaining
+        return ok
+
+    def values(points: FloatArray) -> FloatArray:
+        gains = normalised_gains(points, users_m, present, config.altitude_m, config.gamma0)
+        out = np.asarray(score(gains), dtype=np.float64)
+        inside = np.linalg.norm(points - previous_m, axis=1) <= step
+        if reach is not None:
+            inside &= np.linalg.norm(points - config.end_m, axis=1) <= remaining * step
+        return np.where(inside, out, -np.inf)
+
+    if allowed(unconstrained_m[None])[0]:
+        return unconstrained_m
+    rings = step * (1.0 - 1e-9) * np.arange(1, AIR_RINGS + 1) / AIR_RINGS
+    angles = 2.0 * np.pi * np.arange(AIR_ANGLES) / AIR_ANGLES
+    ring_pts = previous_m + (
+        rings[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
+    ).reshape(-1, 2)
+    cands = np.vstack([previous_m[None], ring_pts, unconstrained_m[None]])
+    vals = values(cands)
+    order = np.argsort(-vals, kind="stable")
+    order = order[np.isfinite(vals[order])]
+    best: FloatArray | None = None
+    best_val = -np.inf
+    for lo in range(0, len(order), AIR_BATCH):
+        batch = order[lo : lo + AIR_BATCH]
+        ok = allowed(cands[batch])
+        if ok.any():
+            k = batch[int(np.argmax(ok))]
+            best, best_val = cands[k], float(vals[k])
+            break
+    if best is None:
+        return _airspace_fallback(config, n, previous_m, users_m, present)
+    ticks = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+    local = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
+    radius = step / AIR_RINGS
+    for _ in range(AIR_ZOOM_STEPS):
+        trial = best + radius * local
+        trial_vals = values(trial)
+        better = np.flatnonzero(trial_vals > best_val)
+        if len(better):
+            better = better[np.argsort(-trial_vals[better], kind="stable")]
+            ok = allowed(trial[better])
+            if ok.any():
+                k = better[int(np.argmax(ok))]
+                best, best_val = trial[k], float(trial_vals[k])
+        radius /= 2.0
+    return best
+
+
+def _airspace_fallback(
+    config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: np.ndarray
+) -> FloatArray:
+    """One slot along the allowed path with the fewest slots (QoS checked by the caller)."""
+    assert config.airspace is not None
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+    _, polyline = geom.shortest_path(previous_m, config.end_m, step)
+    path = None if polyline is None else resample_path(polyline, config.slots - n + 1, step)
+    if path is None:
+        gains = normalised_gains(previous_m, users_m, present, config.altitude_m, config.gamma0)
+        raise _slot_infeasible(config, n, gains)
+    return np.asarray(path[1])
+
+
+def _airspace_last_point(config: OnlineConfig, previous_m: FloatArray) -> tuple[FloatArray, float]:
+    """Slot N with an airspace: the end if it can be flown to, else as far along the
+    allowed path to it as one move goes (without reachability); and the miss."""
+    assert config.airspace is not None
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+    gap = float(np.linalg.norm(config.end_m - previous_m))
+    if gap <= step * (1 + 1e-9) and geom.segments_allowed(previous_m[None], config.end_m[None])[0]:
+        return config.end_m.copy(), 0.0
+    _, polyline = geom.shortest_path(previous_m, config.end_m)
+    if polyline is None:
+        return previous_m.copy(), gap
+    piece = polyline[1] - polyline[0]
+    length = float(np.linalg.norm(piece))
+    point = polyline[0] + piece * min(1.0, step * (1 - 1e-12) / max(length, 1e-300))
+    return point, float(np.linalg.norm(config.end_m - point))
 
 
 def greedy_path(problem: Problem) -> FloatArray | None:

@@ -10,8 +10,10 @@ from typing import Any
 import numpy as np
 
 from planner._socp import project_to_speed_limit
+from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
+from planner.errors import AirspaceInfeasible, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray
@@ -36,6 +38,9 @@ class PlanResult:
     iterations: list[float]  # true total rate after each ASM iteration (entry 0: start point)
     solve_time_s: float
     notes: list[str] = field(default_factory=list)
+    #: The request's airspace (echoed) and the flown path's smallest distance to it (m).
+    airspace: Airspace | None = None
+    airspace_clearance_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (the result schema of the README)."""
@@ -55,11 +60,42 @@ class PlanResult:
             ],
             "solve_time_s": self.solve_time_s,
             "notes": list(self.notes),
+            "airspace_clearance_m": self.airspace_clearance_m,
+            "airspace": None if self.airspace is None else self.airspace.to_dict(),
         }
+
+
+def _airspace_path(problem: Problem) -> FloatArray | None:
+    """Airspace only: the allowed path with the fewest slots, flown with a breaking point at
+    each bend and the spare slots spread over the longest moves (None if it needs > N)."""
+    assert problem.airspace is not None
+    geom = geometry(problem.airspace, problem.max_step_m)
+    _, polyline = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if polyline is None:
+        return None
+    q = resample_path(polyline, problem.slots, problem.max_step_m)
+    return q if q is not None and geom.path_allowed(q) else None
+
+
+def _airspace_ok(problem: Problem, q: FloatArray | None) -> bool:
+    """True without airspace; with it, every point and segment of ``q`` is allowed."""
+    if q is None or problem.airspace is None:
+        return q is not None
+    return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
+
+
+def _start_path(problem: Problem) -> FloatArray | None:
+    """The straight line, or with an airspace the fewest-slot allowed path (if one fits)."""
+    if problem.airspace is None:
+        return straight_line(problem)
+    line = straight_line(problem)
+    return line if _airspace_ok(problem, line) else _airspace_path(problem)
 
 
 def _feasible_start(problem: Problem, notes: list[str]) -> Evaluation:
     """The straight line at constant speed, or the lattice path when that misses a minimum rate."""
+    if problem.airspace is not None:
+        return _feasible_start_airspace(problem, notes)
     line = evaluate(problem, straight_line(problem))
     if line.feasible:
         notes.append("started from the straight line flown at constant speed")
@@ -69,6 +105,39 @@ def _feasible_start(problem: Problem, notes: list[str]) -> Evaluation:
         raise diagnose(problem)
     notes.append("the straight line misses a minimum rate: started from the lattice search path")
     return start
+
+
+def _feasible_start_airspace(problem: Problem, notes: list[str]) -> Evaluation:
+    """:func:`_feasible_start` with an airspace: the shortest allowed path, else the lattice."""
+    path = _start_path(problem)
+    if path is not None and (start := evaluate(problem, path)).feasible:
+        notes.append("started from the allowed path with the fewest slots, at constant speed")
+        return start
+    path = lattice_search(problem)
+    if path is None or not (start := evaluate(problem, path)).feasible:
+        raise _airspace_diagnosis(problem)
+    notes.append("the shortest allowed path misses a minimum rate: started from the lattice path")
+    return start
+
+
+def _airspace_diagnosis(problem: Problem) -> PlannerError:
+    """Infeasible with an airspace: the path cannot fit (slots), or the QoS diagnosis."""
+    assert problem.airspace is not None
+    geom = geometry(problem.airspace, problem.max_step_m)
+    slots, _ = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if slots > problem.slots and lattice_search(problem) is None:
+        length, _ = geom.shortest_path(problem.start_m, problem.end_m)
+        return AirspaceInfeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            shortest_path_m=length,
+            max_path_m=problem.slots * problem.max_step_m,
+            detail=(
+                f"flown in straight moves of at most S_max that stay out of the zones it "
+                f"needs {slots:.0f} slots, the horizon has {problem.slots}"
+            ),
+        )
+    return diagnose(problem)
 
 
 #: The refinement of ``global`` stops when an iteration gains less than this fraction
@@ -126,13 +195,15 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
     short = problem.slots <= GREEDY_SEED_MAX_SLOTS
     if short:
         seeds["greedy path"] = greedy_path(problem)
+    if problem.airspace is not None:
+        seeds["fewest-slot allowed path"] = _airspace_path(problem)
     rounds = TUBE_ROUNDS if short else TUBE_ROUNDS_LONG
     trial = TUBE_TRIAL_ROUNDS
     patch = 4.0 * spacing
     best: Evaluation | None = None
     best_name = ""
     for name, path in seeds.items():
-        if path is None or not evaluate(problem, path).feasible:
+        if path is None or not evaluate(problem, path).feasible or not _airspace_ok(problem, path):
             continue
         refined = evaluate(problem, tube_refine(problem, path, patch, rounds=trial))
         if best is None or refined.total_rate_bps_hz > best.total_rate_bps_hz:
@@ -143,7 +214,7 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
             problem, tube_refine(problem, best.breaking_points_m, fine, rounds=rounds - trial)
         )
     if best is None:
-        raise diagnose(problem)
+        raise diagnose(problem) if problem.airspace is None else _airspace_diagnosis(problem)
     notes.append(
         f"seeds: {', '.join(seeds)}; best after tube refinement: {best_name}; then asm iterations"
     )
@@ -167,6 +238,14 @@ def plan(problem: Problem) -> PlanResult:
     if gap >= problem.slots * problem.max_step_m * (1.0 - FORCED_RTOL):
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
         line = evaluate(problem, straight_line(problem))
+        if problem.airspace is not None and not _airspace_ok(problem, line.breaking_points_m):
+            length, _ = geometry(problem.airspace).shortest_path(problem.start_m, problem.end_m)
+            raise AirspaceInfeasible(
+                slots=[],
+                max_common_min_rate_bps_hz=0.0,
+                shortest_path_m=length,
+                max_path_m=problem.slots * problem.max_step_m,
+            )
         if not line.feasible:
             raise diagnose(problem)
         notes.append("start and end are N * S_max apart: the straight line is the only trajectory")
@@ -188,9 +267,11 @@ def plan(problem: Problem) -> PlanResult:
             else REFINE_MIN_GAIN_REL,
         )
         if problem.slots <= ASM_START_MAX_SLOTS:
-            # One more start: the asm alternation from the straight line; keep the better.
-            line = evaluate(problem, straight_line(problem))
-            if line.feasible:
+            # One more start: the asm alternation from the straight line (with an airspace:
+            # the fewest-slot allowed path); keep the better.
+            path = _start_path(problem)
+            line = evaluate(problem, straight_line(problem) if path is None else path)
+            if path is not None and line.feasible:
                 local = alternate(
                     problem, line.breaking_points_m, line.power_w, "asm", problem.max_iterations
                 )
@@ -210,6 +291,11 @@ def plan(problem: Problem) -> PlanResult:
             problem, start.breaking_points_m, power, problem.method, problem.max_iterations
         )
     final = outcome.evaluation
+    clearance = None
+    if problem.airspace is not None:
+        if not _airspace_ok(problem, final.breaking_points_m):
+            raise PlannerError("internal: the planned path leaves the allowed airspace")
+        clearance = path_clearance_m(problem.airspace, final.breaking_points_m)
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -224,6 +310,8 @@ def plan(problem: Problem) -> PlanResult:
         iterations=outcome.history,
         solve_time_s=time.perf_counter() - started,
         notes=notes,
+        airspace=problem.airspace,
+        airspace_clearance_m=clearance,
     )
 
 

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import InvalidProblem
+from planner.airspace import Airspace, check_endpoint, geometry, parse_airspace
+from planner.errors import AirspaceInfeasible, InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
 
 METHODS = ("global", "asm", "paper")
@@ -51,6 +52,8 @@ class Platform:
     noise_power_dbw: float
     group_names: tuple[str, ...]
     min_rate_bps_hz: FloatArray
+    #: The allowed airspace (:mod:`planner.airspace`); None: fly anywhere (as before it existed).
+    airspace: Airspace | None = field(default=None, kw_only=True)
 
     @property
     def n_groups(self) -> int:
@@ -247,6 +250,10 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
             f"is {gap:.6g} m from uav.start_m but at most {speed * duration:.6g} m "
             f"can be flown in {duration:g} s at {speed:g} m/s",
         )
+    airspace = parse_airspace(request.get("airspace"))
+    if airspace is not None:
+        check_endpoint(airspace, start, "uav.start_m")
+        check_endpoint(airspace, end, "uav.end_m")
     platform = Platform(
         start_m=start,
         end_m=end,
@@ -259,8 +266,30 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
         noise_power_dbw=noise,
         group_names=tuple(names),
         min_rate_bps_hz=np.array(rates),
+        airspace=airspace,
     )
+    if airspace is not None:
+        check_reachable(platform)
     return platform, list(groups)
+
+
+def check_reachable(platform: Platform) -> None:
+    r"""Raise :class:`AirspaceInfeasible` when no allowed path joins start and end in time.
+
+    The shortest allowed path (visibility graph around the zones grown by the
+    margin) must be at most :math:`N S_{\max}` long.
+    """
+    if platform.airspace is None:
+        return
+    length, _ = geometry(platform.airspace).shortest_path(platform.start_m, platform.end_m)
+    limit = platform.slots * platform.max_step_m
+    if length > limit * (1.0 + DISTANCE_RTOL):
+        raise AirspaceInfeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            shortest_path_m=length,
+            max_path_m=limit,
+        )
 
 
 def problem_from_request(request: Any) -> Problem:
@@ -279,6 +308,12 @@ def problem_from_request(request: Any) -> Problem:
         tracks_by_group.append(tracks)
         user_names.append(tuple(unames))
     method, max_iterations = _solver_options(request.get("solver", {}))
+    if method == "paper" and platform.airspace is not None:
+        raise InvalidProblem(
+            "solver.method",
+            "paper does not support airspace (its geometric programme cannot express "
+            "no-fly zones or a boundary); use global or asm",
+        )
     per_slot = [
         [np.stack([t[n] for t in tracks]) for tracks in tracks_by_group]
         for n in range(platform.slots)

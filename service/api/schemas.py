@@ -63,6 +63,24 @@ class Solver(_In):
     max_iterations: Annotated[int, Field(ge=1)] | None = None
 
 
+class NoFlyZone(_In):
+    """A zone to stay out of: ``polygon_m`` (simple polygon) or ``center_m`` + ``radius_m``."""
+
+    name: Annotated[str, Field(min_length=1)] | None = None
+    polygon_m: list[Point] | None = Field(default=None, description="vertices, metres")
+    center_m: Point | None = None
+    radius_m: PositiveFloat | None = None
+
+
+class AirspaceIn(_In):
+    """The allowed airspace: stay inside ``boundary_m``, out of every ``no_fly`` zone, and at
+    least ``margin_m`` from both (README, section Airspace)."""
+
+    boundary_m: list[Point] | None = Field(default=None, description="simple polygon, metres")
+    no_fly: list[NoFlyZone] | None = None
+    margin_m: NonNegativeFloat = 0.0
+
+
 class PlanRequest(_In):
     """The planner's request schema (``skycast plan`` input)."""
 
@@ -71,6 +89,7 @@ class PlanRequest(_In):
     channel: Channel
     groups: Annotated[list[PlanGroup], Field(min_length=1)]
     solver: Solver | None = None
+    airspace: AirspaceIn | None = None
 
 
 class Iteration(_Out):
@@ -96,6 +115,10 @@ class PlanOut(_Out):
     iterations: list[Iteration]
     solve_time_s: float
     notes: list[str] = []
+    airspace_clearance_m: float | None = Field(
+        default=None, description="smallest distance of the path to a zone or the boundary"
+    )
+    airspace: dict[str, Any] | None = Field(default=None, description="the request's, normalised")
 
 
 class PlanSummary(_Out):
@@ -136,6 +159,7 @@ class SessionRequest(_In):
     groups: Annotated[list[SessionGroup], Field(min_length=1)]
     policy: Literal["greedy", "receding"] = "greedy"
     reachability: bool = True
+    airspace: AirspaceIn | None = None
 
 
 class SessionCreated(_Out):
