@@ -27,7 +27,7 @@ from planner.errors import Infeasible, InvalidProblem, PlannerError, SlotInfeasi
 from planner.evaluation import Evaluation, evaluate
 from planner.online import OnlineConfig, OnlinePlanner, SlotDecision, decide
 from planner.plan import PlanResult, plan, plan_request
-from planner.problem import METHODS, Problem, pack_users, problem_from_request
+from planner.problem import METHODS, Problem, check_finite, pack_users, problem_from_request
 from planner.simulate import simulate
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "SlotDecision",
     "SlotInfeasibility",
     "SolverFailed",
+    "check_finite",
     "decide",
     "evaluate",
     "pack_users",

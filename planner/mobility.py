@@ -88,3 +88,54 @@ def simulate_tracks(
             current = resized
         tracks.append([p.copy() for p in current])
     return tracks
+
+
+#: One user's position in one slot, or ``None`` when the user is absent (JSON ``null``).
+MaybePoint = list[float] | None
+
+
+def user_tracks_json(tracks: list[list[FloatArray]]) -> list[list[list[MaybePoint]]]:
+    """Realised tracks as ``tracks_m[n][g][k]``: user k of group g in slot n, or ``None``.
+
+    Users are indexed by identity (order of first appearance), so column k of
+    every slot is the same person; ``None`` means that person is absent in
+    slot n, as a ``null`` entry of a request's ``track_m``.  Identities follow
+    :func:`simulate_tracks`: from one slot to the next the first
+    ``min(U_{n-1}, U_n)`` users are the ones who stayed, the others are
+    newcomers.  Present users keep their order, so the users present in a
+    slot, in identity order, are exactly ``tracks[n][g]``.
+    """
+    if not tracks:
+        return []
+    n_groups = len(tracks[0])
+    ids: list[list[list[int]]] = []  # ids[n][g]: identity of each present user
+    next_id = [0] * n_groups
+    for n, slot in enumerate(tracks):
+        row: list[list[int]] = []
+        for g, users in enumerate(slot):
+            stay = ids[n - 1][g][: len(users)] if n else []
+            fresh = list(range(next_id[g], next_id[g] + len(users) - len(stay)))
+            next_id[g] += len(fresh)
+            row.append(stay + fresh)
+        ids.append(row)
+    out: list[list[list[MaybePoint]]] = []
+    for n, slot in enumerate(tracks):
+        row_json: list[list[MaybePoint]] = []
+        for g, users in enumerate(slot):
+            column: list[MaybePoint] = [None] * next_id[g]
+            for k, point in zip(ids[n][g], np.asarray(users).reshape(-1, 2), strict=True):
+                column[k] = [float(point[0]), float(point[1])]
+            row_json.append(column)
+        out.append(row_json)
+    return out
+
+
+def present_users(tracks_m: list[list[list[MaybePoint]]]) -> list[list[FloatArray]]:
+    """The inverse of :func:`user_tracks_json`: ``tracks[n][g] -> (U_ng, 2)`` present users."""
+    return [
+        [
+            np.array([p for p in users if p is not None], dtype=np.float64).reshape(-1, 2)
+            for users in slot
+        ]
+        for slot in tracks_m
+    ]

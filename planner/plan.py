@@ -37,6 +37,21 @@ class PlanResult:
     solve_time_s: float
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def optimality_gap(self) -> float | None:
+        r"""The certified relative gap :math:`(\bar R - R) / \bar R`, ``None`` without a bound.
+
+        :math:`\bar R` is ``upper_bound_bps_hz`` (a true upper bound of the
+        continuous problem) and :math:`R` the plan's total rate; the optimum
+        lies in :math:`[R, \bar R]`, so the plan is within this fraction of it.
+        """
+        bound = self.upper_bound_bps_hz
+        if bound is None:
+            return None
+        if bound <= 0.0:
+            return 0.0
+        return max(0.0, (bound - self.total_rate_bps_hz) / bound)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (the result schema of the README)."""
         return {
@@ -47,6 +62,7 @@ class PlanResult:
             "rates_bps_hz": self.rates_bps_hz.tolist(),
             "total_rate_bps_hz": self.total_rate_bps_hz,
             "upper_bound_bps_hz": self.upper_bound_bps_hz,
+            "optimality_gap": self.optimality_gap,
             "slot_duration_s": self.slot_duration_s,
             "altitude_m": self.altitude_m,
             "groups": list(self.group_names),

@@ -9,8 +9,15 @@ of ``POST /v1/plans``)::
      "channel": {"ref_gain_db": mu0_db, "noise_power_dbw": sigma2_dbw},
      "groups": [{"name": "g1", "min_rate_bps_hz": c,
                  "users": [{"name": "u1", "position_m": [x, y]},
-                           {"name": "u2", "track_m": [[x, y], ...N rows]}]}],
+                           {"name": "u2", "track_m": [[x, y], null, ...N rows]}]}],
      "solver": {"method": "global" | "asm" | "paper", "max_iterations": 50}}
+
+A ``null`` entry of ``track_m`` means that the user is absent in that slot
+(users who join and leave); a group with nobody present in a slot gets no
+power, no rate and no minimum rate there.  Every number anywhere in the
+request must be finite: ``NaN``, ``Infinity`` and ``-Infinity`` (which
+Python's ``json`` module reads and writes) are rejected naming their dotted
+path, e.g. ``groups[1].users[0].track_m[3][0]``.
 
 :func:`problem_from_request` checks everything and raises
 :class:`~planner.errors.InvalidProblem` naming the first bad field.
@@ -121,6 +128,36 @@ def pack_users(
 # --------------------------------------------------------------------------- parsing
 
 
+def non_finite(value: Any, path: str = "") -> tuple[str, float] | None:
+    """The dotted path and value of the first non-finite number in a JSON document.
+
+    ``{"uav": {"altitude_m": nan}}`` -> ``("uav.altitude_m", nan)``; list items
+    are ``[i]`` (``groups[1].users[0].track_m[3][0]``); the document itself
+    is ``"request"``.  ``None`` when every number is finite.
+    """
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (path or "request", value)
+    items: Any = ()
+    if isinstance(value, Mapping):
+        items = ((f"{path}.{key}" if path else str(key), item) for key, item in value.items())
+    elif isinstance(value, list | tuple):
+        items = ((f"{path}[{i}]", item) for i, item in enumerate(value))
+    for subpath, item in items:
+        found = non_finite(item, subpath)
+        if found is not None:
+            return found
+    return None
+
+
+def check_finite(request: Any) -> None:
+    """Raise :class:`InvalidProblem` naming the first ``NaN``/``Infinity`` in ``request``."""
+    found = non_finite(request)
+    if found is not None:
+        path, number = found
+        constant = "NaN" if math.isnan(number) else ("Infinity" if number > 0 else "-Infinity")
+        raise InvalidProblem(path, f"must be finite, got {constant}")
+
+
 def _get(obj: Any, key: str, path: str) -> Any:
     if not isinstance(obj, Mapping):
         raise InvalidProblem(path, "must be an object")
@@ -155,13 +192,20 @@ def _name(value: Any, path: str) -> str:
 
 
 def _track(value: Any, path: str, slots: int) -> FloatArray:
+    """A ``(N, 2)`` track; rows of NaN where the entry is ``null`` (the user is absent)."""
     if not isinstance(value, Sequence) or isinstance(value, str):
         raise InvalidProblem(path, "must be a list of points")
     if len(value) != slots:
         raise InvalidProblem(
-            path, f"must have one point per slot: {slots} points, got {len(value)}"
+            path, f"must have one point per slot (null: absent): {slots} entries, got {len(value)}"
         )
-    return np.stack([_point(p, f"{path}[{i}]") for i, p in enumerate(value)])
+    absent = np.full(2, np.nan)
+    track = np.stack(
+        [absent if p is None else _point(p, f"{path}[{i}]") for i, p in enumerate(value)]
+    )
+    if np.isnan(track[:, 0]).all():
+        raise InvalidProblem(path, "is null in every slot: the user is never present")
+    return track
 
 
 def _users(
@@ -200,6 +244,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     Returns the platform and the raw group objects (for the caller to read users from).
     With ``users_required=False`` (online sessions) a group's ``users`` may be absent.
     """
+    check_finite(request)
     if not isinstance(request, Mapping):
         raise InvalidProblem("request", "must be a JSON object")
     uav = _get(request, "uav", "")
@@ -279,8 +324,12 @@ def problem_from_request(request: Any) -> Problem:
         tracks_by_group.append(tracks)
         user_names.append(tuple(unames))
     method, max_iterations = _solver_options(request.get("solver", {}))
+    # Users absent in a slot (NaN rows, from ``null``) are left out of it.
     per_slot = [
-        [np.stack([t[n] for t in tracks]) for tracks in tracks_by_group]
+        [
+            np.array([t[n] for t in tracks if not np.isnan(t[n, 0])]).reshape(-1, 2)
+            for tracks in tracks_by_group
+        ]
         for n in range(platform.slots)
     ]
     users_m, present = pack_users(per_slot)

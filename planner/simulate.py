@@ -4,6 +4,12 @@
 online policy slot by slot on them, then plans offline on the same realised
 tracks (the oracle that knew them in advance).  Both results have the shape
 of the plan result, plus the tracks so that anyone can re-evaluate them.
+
+``tracks_m[n][g][k]`` is user k of group g in slot n+1, ``None`` (JSON
+``null``) when that user is absent; column k is one person throughout.  A
+plan request whose ``groups[g].users[k].track_m`` is
+``[tracks_m[n][g][k] for n in range(N)]`` (same platform and groups)
+reproduces the ``offline`` result exactly.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.mobility import Area, simulate_tracks
+from planner.mobility import Area, simulate_tracks, user_tracks_json
 from planner.online import OnlineConfig, OnlinePlanner
 from planner.plan import plan
 from planner.problem import Problem, pack_users
@@ -69,7 +75,7 @@ def simulate(
         },
         "offline": offline,
         "reached_end": last.end_miss_m == 0.0,
-        "tracks_m": [[users.tolist() for users in slot] for slot in tracks],
+        "tracks_m": user_tracks_json(tracks),
     }
 
 

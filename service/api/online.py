@@ -22,7 +22,7 @@ import json
 import time
 from typing import Any
 
-from planner import Infeasible, InvalidProblem, OnlineConfig
+from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
@@ -74,6 +74,7 @@ def decision_json(record: DecisionRecord) -> dict[str, Any]:
 
 async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any]:
     """Validate (limits, then the planner's own checks) and store a new session."""
+    check_finite(body.model_dump(exclude_unset=True))  # JSON mode would write NaN as null
     config = body.model_dump(mode="json", exclude_unset=True)
     config.setdefault("policy", body.policy)
     _check_limits(state, body.horizon.slots, len(body.groups))

@@ -49,7 +49,9 @@ class Channel(_In):
 class PlanUser(_In):
     name: Annotated[str, Field(min_length=1)] | None = None
     position_m: Point | None = Field(default=None, description="fixed position (one of the two)")
-    track_m: list[Point] | None = Field(default=None, description="one position per slot")
+    track_m: list[Point | None] | None = Field(
+        default=None, description="one position per slot; null: the user is absent in that slot"
+    )
 
 
 class PlanGroup(_In):
@@ -90,6 +92,7 @@ class PlanOut(_Out):
     rates_bps_hz: list[list[float]]
     total_rate_bps_hz: float
     upper_bound_bps_hz: float | None = None
+    optimality_gap: float | None = None
     slot_duration_s: float
     altitude_m: float
     groups: list[str]

@@ -40,21 +40,21 @@ def register(sub: Any) -> None:
 
 
 def read_json(path: str) -> Any:
-    """Read a JSON document; a bad file or bad JSON is a bad-input error."""
+    """Read a JSON document; a bad file or bad JSON is a bad-input error.
+
+    ``NaN``, ``Infinity`` and ``-Infinity`` are read as floats, so that the
+    planner's validation rejects them naming their field (``uav.altitude_m``).
+    """
     try:
         text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise CliError(f"{path}: cannot read: {exc.strerror}", EXIT_BAD_INPUT) from exc
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise CliError(
             f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
         ) from exc
-
-
-def _reject_constant(name: str) -> float:
-    raise CliError(f"request: {name} is not a valid number (numbers must be finite)")
 
 
 def write_json(document: Any, output: str | None) -> None:

@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 
+from planner.mobility import present_users
 from service.reproduce.claims import Row, curve, ok_rows
 from service.reproduce.experiments import EXPERIMENTS, METHODS
 
@@ -37,7 +38,7 @@ def _figure(width: float, height: float) -> Any:
 def _slot_users(row: Row, slot: int = 0) -> list[Any]:
     """Group g's ``(U, 2)`` users in ``slot`` (0-based) for fixed users or realised tracks."""
     if row.outcome.tracks_m:
-        return [np.asarray(u, float).reshape(-1, 2) for u in row.outcome.tracks_m[slot]]
+        return present_users([row.outcome.tracks_m[slot]])[0]
     groups = row.run.task.request["groups"]
     return [np.array([u["position_m"] for u in g["users"]], float).reshape(-1, 2) for g in groups]
 
@@ -64,13 +65,14 @@ def _users(
 
 
 def _tracks(ax: Any, row: Row) -> None:
-    """Each user's realised track as a faint line (users keep their index while present)."""
+    """Each user's realised track as a faint line (broken where the user is absent)."""
     tracks = row.outcome.tracks_m
     colours = _group_colours(len(tracks[0]))
     for g, colour in enumerate(colours):
-        width = min(len(slot[g]) for slot in tracks)
-        for u in range(width):
-            path = np.array([slot[g][u] for slot in tracks])
+        for u in range(len(tracks[0][g])):
+            path = np.array(
+                [slot[g][u] if slot[g][u] is not None else [np.nan, np.nan] for slot in tracks]
+            )
             ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.8, alpha=0.5)
 
 

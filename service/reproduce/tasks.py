@@ -39,7 +39,13 @@ from planner import (
     problem_from_request,
     simulate,
 )
-from planner.mobility import Area, simulate_tracks
+from planner.mobility import (
+    Area,
+    MaybePoint,
+    present_users,
+    simulate_tracks,
+    user_tracks_json,
+)
 from planner.model import FloatArray
 
 #: Statuses of an :class:`Outcome`.
@@ -103,7 +109,7 @@ class Outcome:
     end_miss_m: float | None = None
     offline_total_rate_bps_hz: float | None = None
     offline_breaking_points_m: list[list[float]] = field(default_factory=list)
-    tracks_m: list[list[list[list[float]]]] = field(default_factory=list)
+    tracks_m: list[list[list[MaybePoint]]] = field(default_factory=list)
     message: str = ""
 
     @property
@@ -141,10 +147,10 @@ def realised_problem(task: Task) -> tuple[Problem, Tracks | None]:
     return replace(problem, users_m=users_m, present=present), tracks
 
 
-def _tracks_json(tracks: Tracks | None) -> list[list[list[list[float]]]]:
+def _tracks_json(tracks: Tracks | None) -> list[list[list[MaybePoint]]]:
     if tracks is None:
         return []
-    return [[np.asarray(users).tolist() for users in slot] for slot in tracks]
+    return user_tracks_json(tracks)
 
 
 def _verify(problem: Problem, breaking_points_m: Any, power_w: Any, total: float) -> bool:
@@ -188,9 +194,7 @@ def _run_online(task: Task) -> Outcome:
     )
     wall_s = time.perf_counter() - started
     online, offline = doc["online"], doc["offline"]
-    tracks = [
-        [np.asarray(users, float).reshape(-1, 2) for users in slot] for slot in doc["tracks_m"]
-    ]
+    tracks = present_users(doc["tracks_m"])
     users_m, present = pack_users(tracks)
     realised = replace(problem, users_m=users_m, present=present)
     # The online path is verified only where it claims to be a valid plan (it reached the end).

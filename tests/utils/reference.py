@@ -18,12 +18,17 @@ def db(value: float) -> float:
 
 
 def slot_users(request: dict[str, Any], slot: int) -> list[list[Point]]:
-    """Users' positions in ``slot`` (1-based) per group, from a plan request."""
+    """Users' positions in ``slot`` (1-based) per group, from a plan request.
+
+    A ``null`` entry of a ``track_m`` means the user is absent in that slot.
+    """
     groups = []
     for group in request["groups"]:
         users = []
         for user in group["users"]:
-            users.append(user["position_m"] if "position_m" in user else user["track_m"][slot - 1])
+            point = user["position_m"] if "position_m" in user else user["track_m"][slot - 1]
+            if point is not None:
+                users.append(point)
         groups.append(users)
     return groups
 
@@ -79,16 +84,18 @@ def check_result(request: dict[str, Any], result: dict[str, Any], rtol: float = 
         p = result["power_w"][k - 1]
         assert all(x >= 0.0 for x in p)
         assert sum(p) <= uav["max_power_w"] * (1 + 1e-12)
+        present = slot_users(request, k)
         got = rates(
             q[k],
-            slot_users(request, k),
+            present,
             p,
             uav["altitude_m"],
             channel["ref_gain_db"],
             channel["noise_power_dbw"],
         )
         for g, group in enumerate(request["groups"]):
-            assert got[g] >= group["min_rate_bps_hz"] - 1e-9, (
+            # A group with nobody present in the slot has no minimum rate there.
+            assert not present[g] or got[g] >= group["min_rate_bps_hz"] - 1e-9, (
                 f"slot {k} group {g} below its minimum rate"
             )
             assert math.isclose(

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 
 from mavlink_bridge import Origin, build_mission, mission_items_json, to_qgc_plan, to_wpl
-from planner import Infeasible, InvalidProblem
+from planner import Infeasible, InvalidProblem, check_finite
 from service.api.deps import Authorized, RepoDep, StateDep
 from service.api.errors import NotFoundError, SolveTimeoutError
 from service.api.online import check_plan_limits
@@ -39,6 +39,8 @@ def plan_json(record: PlanRecord) -> dict[str, Any]:
 )
 async def create_plan(body: PlanRequest, state: StateDep) -> dict[str, Any]:
     """Solve the request in a solver process; 422 (field, infeasible QoS), 504 past the limit."""
+    # JSON mode would turn a NaN in an unknown key into null: check the Python values first.
+    check_finite(body.model_dump(exclude_unset=True))
     request = body.model_dump(mode="json", exclude_unset=True)
     check_plan_limits(state, request)
     # The planner's own validation runs in the worker (it is linear in the number of

@@ -1,0 +1,65 @@
+"""Requests that exercise every field of the request schemas (for generated tests)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _platform() -> dict[str, Any]:
+    return {
+        "uav": {
+            "start_m": [-20.0, 0.0],
+            "end_m": [20.0, 0.0],
+            "altitude_m": 25.0,
+            "max_speed_mps": 10.0,
+            "max_power_w": 2.0,
+        },
+        "horizon": {"duration_s": 6.0, "slots": 3},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+    }
+
+
+def _users() -> list[list[dict[str, Any]]]:
+    return [
+        [
+            {"name": "u1", "position_m": [3.5, -12.0]},
+            {"name": "u2", "track_m": [[0.0, 5.0], [1.0, 5.0], None]},
+        ],
+        [{"name": "u1", "track_m": [[-10.0, 10.0], [-9.0, 10.0], [-8.0, 10.0]]}],
+    ]
+
+
+def rich_plan_request() -> dict[str, Any]:
+    """A valid ``POST /v1/plans`` request with every field (a fixed user, tracks, a null)."""
+    return {
+        **_platform(),
+        "groups": [
+            {"name": f"g{g + 1}", "min_rate_bps_hz": 0.25, "users": users}
+            for g, users in enumerate(_users())
+        ],
+        "solver": {"method": "asm", "max_iterations": 5},
+    }
+
+
+def rich_session_request() -> dict[str, Any]:
+    """A valid ``POST /v1/sessions`` body with every field (groups carry users too)."""
+    return {
+        **_platform(),
+        "groups": [
+            {"name": f"g{g + 1}", "min_rate_bps_hz": 0.25, "users": users}
+            for g, users in enumerate(_users())
+        ],
+        "policy": "greedy",
+        "reachability": True,
+    }
+
+
+def rich_slot_update() -> dict[str, Any]:
+    """A valid slot-1 update of :func:`rich_session_request`'s session."""
+    return {
+        "slot": 1,
+        "groups": [
+            {"name": "g1", "users": [{"name": "u1", "position_m": [3.5, -12.0]}]},
+            {"name": "g2", "users": [{"name": "u1", "position_m": [-10.0, 10.0]}]},
+        ],
+    }
