@@ -21,7 +21,12 @@ from service.api.app import create_app
 from service.api.schemas import PlanRequest, SessionRequest, SlotUpdate
 from service.api.server import ServerThread
 from tests.service.conftest import AUTH, AsgiClient, make_settings
-from tests.utils.requests import rich_plan_request, rich_session_request, rich_slot_update
+from tests.utils.requests import (
+    rich_plan_request,
+    rich_session_request,
+    rich_slot_update,
+    valid_session_request,
+)
 from tests.utils.schema_walk import (
     dotted,
     numeric_leaves,
@@ -89,7 +94,7 @@ def test_sessions_name_every_non_finite_field(api: AsgiClient) -> None:
 
 
 def test_slot_updates_name_every_non_finite_field(api: AsgiClient) -> None:
-    created = api.post("/v1/sessions", json=rich_session_request())
+    created = api.post("/v1/sessions", json=valid_session_request())
     assert created.status_code == 201, created.text
     url = f"/v1/sessions/{created.json()['id']}/slots"
     base = rich_slot_update()
@@ -107,7 +112,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
 
 
 def test_websocket_slot_updates_name_every_non_finite_field(server: ServerThread) -> None:
-    created = httpx.post(f"{server.url}/v1/sessions", json=rich_session_request(), headers=AUTH)
+    created = httpx.post(f"{server.url}/v1/sessions", json=valid_session_request(), headers=AUTH)
     assert created.status_code == 201, created.text
     url = server.url.replace("http://", "ws://") + f"/v1/sessions/{created.json()['id']}/stream"
     base = rich_slot_update()

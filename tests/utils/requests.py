@@ -13,6 +13,20 @@ def _platform() -> dict[str, Any]:
             "altitude_m": 25.0,
             "max_speed_mps": 10.0,
             "max_power_w": 2.0,
+            # Zeng, Xu, Zhang (TWC 2019) Table I, every field given; a budget that binds nothing.
+            "propulsion": {
+                "weight_n": 20.0,
+                "air_density_kg_m3": 1.225,
+                "rotor_radius_m": 0.4,
+                "rotor_disc_area_m2": 0.503,
+                "blade_angular_velocity_rad_s": 300.0,
+                "tip_speed_mps": 120.0,
+                "rotor_solidity": 0.05,
+                "fuselage_drag_ratio": 0.6,
+                "induced_power_correction": 0.1,
+                "profile_drag_coefficient": 0.012,
+            },
+            "energy_budget_j": 1.0e7,
         },
         "horizon": {"duration_s": 6.0, "slots": 3},
         "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
@@ -42,7 +56,11 @@ def rich_plan_request() -> dict[str, Any]:
 
 
 def rich_session_request() -> dict[str, Any]:
-    """A valid ``POST /v1/sessions`` body with every field (groups carry users too)."""
+    """A ``POST /v1/sessions`` body with every field of the schema (groups carry users too).
+
+    It passes the schema; the planner refuses ``uav.energy_budget_j`` for sessions,
+    so a session to post slot updates to comes from :func:`valid_session_request`.
+    """
     return {
         **_platform(),
         "groups": [
@@ -54,8 +72,15 @@ def rich_session_request() -> dict[str, Any]:
     }
 
 
+def valid_session_request() -> dict[str, Any]:
+    """:func:`rich_session_request` without the fields sessions refuse (``energy_budget_j``)."""
+    request = rich_session_request()
+    del request["uav"]["energy_budget_j"]
+    return request
+
+
 def rich_slot_update() -> dict[str, Any]:
-    """A valid slot-1 update of :func:`rich_session_request`'s session."""
+    """A valid slot-1 update of :func:`valid_session_request`'s session."""
     return {
         "slot": 1,
         "groups": [
