@@ -104,7 +104,12 @@ def test_default_request_gives_yesterdays_result_bit_for_bit(case: str) -> None:
     result = _without_time(plan_request(copy.deepcopy(stored["request"])))
     for key, value in stored["result"].items():
         assert result[key] == value, key
-    assert set(result) - set(stored["result"]) == {"propulsion_energy_j", "propulsion_power_w"}
+    # New result keys since the baseline: issue 12's propulsion, issue 11's optimality_gap.
+    assert set(result) - set(stored["result"]) == {
+        "propulsion_energy_j",
+        "propulsion_power_w",
+        "optimality_gap",
+    }
 
 
 def test_online_decisions_unchanged_bit_for_bit() -> None:
