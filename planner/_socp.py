@@ -33,6 +33,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
+from planner._energy_cone import EnergyBudget, energy_rows
 from planner.errors import SolverFailed
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
 
@@ -60,6 +61,7 @@ def socp_trajectory_step(
     min_rate_bps_hz: FloatArray,
     trust_radius_m: float | None = None,
     halfplanes: tuple[IntArray, FloatArray, FloatArray, IntArray] | None = None,
+    energy: EnergyBudget | None = None,
 ) -> FloatArray:
     """One trajectory step (see module docstring); returns the new ``q[0..N]``.
 
@@ -67,6 +69,9 @@ def socp_trajectory_step(
     :meth:`planner.airspace.AirspaceGeometry.separating_halfplanes`) adds the
     linear constraints ``normal[k] . q[s] >= offset[k]`` for both ends ``s`` of
     segment ``segment[k]`` and keeps the breaking points ``frozen`` where they are.
+
+    ``energy`` (issue 12) adds the propulsion-energy budget as a convex
+    restriction (:mod:`planner._energy_cone`).
 
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
     stay fixed.  With ``trust_radius_m`` every point moves at most that far,
@@ -170,6 +175,16 @@ def socp_trajectory_step(
 
     if halfplanes is not None:
         _halfplane_rows(halfplanes, q0, scale, n_q + n_l, blocks_a, blocks_b, cones)
+    if energy is not None:  # --- issue 12: the energy budget's rows and variables
+        n_new, e_blocks, e_rhs, e_cones = energy_rows(q0, energy, scale, n_q + n_l)
+        blocks_a = [
+            sparse.hstack([blk, sparse.coo_matrix((blk.shape[0], n_new))]) for blk in blocks_a
+        ]
+        blocks_a += e_blocks
+        blocks_b += e_rhs
+        cones.extend(e_cones)
+        p_diag = np.concatenate([p_diag, np.zeros(n_new)])
+        lin = np.concatenate([lin, np.zeros(n_new)])
 
     x = _solve(
         p_diag,

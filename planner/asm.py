@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner._energy_cone import EnergyBudget
 from planner._socp import socp_trajectory_step
 from planner.airspace import geometry
 from planner.errors import PlannerError, SolverFailed
@@ -73,6 +74,19 @@ def _exact_power(problem: Problem, q: FloatArray, _previous: FloatArray) -> Floa
 def _socp_step(
     problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None = None
 ) -> FloatArray:
+    if problem.energy_budget_j is not None:
+        # Issue 12: a budget met with equality leaves the programme almost empty; a step
+        # the solver cannot take keeps the trajectory (the alternation then stops).
+        try:
+            return _socp_call(problem, q, power_w, trust_m)
+        except SolverFailed:
+            return q
+    return _socp_call(problem, q, power_w, trust_m)
+
+
+def _socp_call(
+    problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None
+) -> FloatArray:
     halfplanes = None
     if problem.airspace is not None:
         # Separating lines at the current iterate for every zone piece the step can reach:
@@ -92,6 +106,9 @@ def _socp_step(
         min_rate_bps_hz=problem.min_rate_bps_hz,
         trust_radius_m=trust_m,
         halfplanes=halfplanes,
+        energy=None
+        if problem.energy_budget_j is None
+        else EnergyBudget(problem.propulsion, problem.slot_duration_s, problem.energy_budget_j),
     )
 
 

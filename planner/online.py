@@ -35,6 +35,7 @@ import numpy as np
 
 from planner.airspace import geometry, path_clearance_m, resample_path
 from planner.bnb import Disks, Trees, maximise, polish
+from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
@@ -72,6 +73,10 @@ class OnlineConfig(Platform):
         (``"greedy"`` default, ``"receding"``) and ``reachability`` (default true).
         """
         platform, _ = parse_platform(request, users_required=False)
+        if platform.energy_budget_j is not None:
+            raise InvalidProblem(
+                "uav.energy_budget_j", "is not supported by online sessions (offline plans only)"
+            )
         policy = request.get("policy", "greedy")
         reachability = request.get("reachability", True)
         if not isinstance(reachability, bool):
@@ -97,6 +102,9 @@ class SlotDecision:
     #: With an airspace: the smallest distance (m) of this slot's segment to a zone or the
     #: boundary; None without one.
     airspace_clearance_m: float | None = None
+    # issue 12: propulsion of this slot's flight from the previous breaking point
+    propulsion_power_w: float = 0.0
+    propulsion_energy_j: float = 0.0
 
     @property
     def total_rate_bps_hz(self) -> float:
@@ -108,7 +116,12 @@ def _slot_users(config: OnlineConfig, users: Sequence[FloatArray]) -> tuple[Floa
         raise InvalidProblem(
             "groups", f"expected {len(config.group_names)} groups, got {len(users)}"
         )
-    packed, present = pack_users([[np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in users]])
+    arrays = [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in users]
+    for g, arr in enumerate(arrays):
+        if not np.all(np.isfinite(arr)):
+            u = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+            raise InvalidProblem(f"groups[{g}].users[{u}].position_m", "must be finite")
+    packed, present = pack_users([arrays])
     return packed[0], present[0]
 
 
@@ -147,6 +160,7 @@ def decide(
     clearance = None
     if config.airspace is not None:
         clearance = path_clearance_m(config.airspace, np.stack([previous_m, point]))
+    energy = slot_energy_j(config.propulsion, previous_m, point, config.slot_duration_s)
     return SlotDecision(
         slot=n,
         breaking_point_m=point,
@@ -154,6 +168,8 @@ def decide(
         rates_bps_hz=rates_bps_hz(gains, allocation.power_w),
         end_miss_m=miss,
         airspace_clearance_m=clearance,
+        propulsion_power_w=energy / config.slot_duration_s,
+        propulsion_energy_j=energy,
     )
 
 
@@ -451,3 +467,7 @@ class OnlinePlanner:
     @property
     def total_rate_bps_hz(self) -> float:
         return float(sum(d.total_rate_bps_hz for d in self.decisions))
+
+    @property
+    def propulsion_energy_j(self) -> float:
+        return float(sum(d.propulsion_energy_j for d in self.decisions))

@@ -9,8 +9,15 @@ of ``POST /v1/plans``)::
      "channel": {"ref_gain_db": mu0_db, "noise_power_dbw": sigma2_dbw},
      "groups": [{"name": "g1", "min_rate_bps_hz": c,
                  "users": [{"name": "u1", "position_m": [x, y]},
-                           {"name": "u2", "track_m": [[x, y], ...N rows]}]}],
+                           {"name": "u2", "track_m": [[x, y], null, ...N rows]}]}],
      "solver": {"method": "global" | "asm" | "paper", "max_iterations": 50}}
+
+A ``null`` entry of ``track_m`` means that the user is absent in that slot
+(users who join and leave); a group with nobody present in a slot gets no
+power, no rate and no minimum rate there.  Every number anywhere in the
+request must be finite: ``NaN``, ``Infinity`` and ``-Infinity`` (which
+Python's ``json`` module reads and writes) are rejected naming their dotted
+path, e.g. ``groups[1].users[0].track_m[3][0]``.
 
 :func:`problem_from_request` checks everything and raises
 :class:`~planner.errors.InvalidProblem` naming the first bad field.
@@ -27,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from planner.airspace import Airspace, check_endpoint, geometry, parse_airspace
+from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import AirspaceInfeasible, InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
 
@@ -54,6 +62,10 @@ class Platform:
     min_rate_bps_hz: FloatArray
     #: The allowed airspace (:mod:`planner.airspace`); None: fly anywhere (as before it existed).
     airspace: Airspace | None = field(default=None, kw_only=True)
+    # --- issue 12 (research extensions): propulsion energy; defaults keep the paper's model.
+    propulsion: Propulsion = field(default=DEFAULT_PROPULSION, kw_only=True)
+    energy_budget_j: float | None = field(default=None, kw_only=True)
+    # --- end issue 12
 
     @property
     def n_groups(self) -> int:
@@ -124,6 +136,36 @@ def pack_users(
 # --------------------------------------------------------------------------- parsing
 
 
+def non_finite(value: Any, path: str = "") -> tuple[str, float] | None:
+    """The dotted path and value of the first non-finite number in a JSON document.
+
+    ``{"uav": {"altitude_m": nan}}`` -> ``("uav.altitude_m", nan)``; list items
+    are ``[i]`` (``groups[1].users[0].track_m[3][0]``); the document itself
+    is ``"request"``.  ``None`` when every number is finite.
+    """
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (path or "request", value)
+    items: Any = ()
+    if isinstance(value, Mapping):
+        items = ((f"{path}.{key}" if path else str(key), item) for key, item in value.items())
+    elif isinstance(value, list | tuple):
+        items = ((f"{path}[{i}]", item) for i, item in enumerate(value))
+    for subpath, item in items:
+        found = non_finite(item, subpath)
+        if found is not None:
+            return found
+    return None
+
+
+def check_finite(request: Any) -> None:
+    """Raise :class:`InvalidProblem` naming the first ``NaN``/``Infinity`` in ``request``."""
+    found = non_finite(request)
+    if found is not None:
+        path, number = found
+        constant = "NaN" if math.isnan(number) else ("Infinity" if number > 0 else "-Infinity")
+        raise InvalidProblem(path, f"must be finite, got {constant}")
+
+
 def _get(obj: Any, key: str, path: str) -> Any:
     if not isinstance(obj, Mapping):
         raise InvalidProblem(path, "must be an object")
@@ -158,13 +200,20 @@ def _name(value: Any, path: str) -> str:
 
 
 def _track(value: Any, path: str, slots: int) -> FloatArray:
+    """A ``(N, 2)`` track; rows of NaN where the entry is ``null`` (the user is absent)."""
     if not isinstance(value, Sequence) or isinstance(value, str):
         raise InvalidProblem(path, "must be a list of points")
     if len(value) != slots:
         raise InvalidProblem(
-            path, f"must have one point per slot: {slots} points, got {len(value)}"
+            path, f"must have one point per slot (null: absent): {slots} entries, got {len(value)}"
         )
-    return np.stack([_point(p, f"{path}[{i}]") for i, p in enumerate(value)])
+    absent = np.full(2, np.nan)
+    track = np.stack(
+        [absent if p is None else _point(p, f"{path}[{i}]") for i, p in enumerate(value)]
+    )
+    if np.isnan(track[:, 0]).all():
+        raise InvalidProblem(path, "is null in every slot: the user is never present")
+    return track
 
 
 def _users(
@@ -203,6 +252,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     Returns the platform and the raw group objects (for the caller to read users from).
     With ``users_required=False`` (online sessions) a group's ``users`` may be absent.
     """
+    check_finite(request)
     if not isinstance(request, Mapping):
         raise InvalidProblem("request", "must be a JSON object")
     uav = _get(request, "uav", "")
@@ -211,6 +261,15 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     altitude = _number(_get(uav, "altitude_m", "uav"), "uav.altitude_m", positive=True)
     speed = _number(_get(uav, "max_speed_mps", "uav"), "uav.max_speed_mps", positive=True)
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
+    # issue 12: optional propulsion parameters and energy budget
+    propulsion = (
+        parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
+    )
+    budget = (
+        _number(uav["energy_budget_j"], "uav.energy_budget_j", positive=True)
+        if "energy_budget_j" in uav
+        else None
+    )
 
     horizon = _get(request, "horizon", "")
     duration = _number(_get(horizon, "duration_s", "horizon"), "horizon.duration_s", positive=True)
@@ -267,6 +326,8 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
         group_names=tuple(names),
         min_rate_bps_hz=np.array(rates),
         airspace=airspace,
+        propulsion=propulsion,
+        energy_budget_j=budget,
     )
     if airspace is not None:
         check_reachable(platform)
@@ -314,11 +375,20 @@ def problem_from_request(request: Any) -> Problem:
             "paper does not support airspace (its geometric programme cannot express "
             "no-fly zones or a boundary); use global or asm",
         )
+    # Users absent in a slot (NaN rows, from ``null``) are left out of it.
     per_slot = [
-        [np.stack([t[n] for t in tracks]) for tracks in tracks_by_group]
+        [
+            np.array([t[n] for t in tracks if not np.isnan(t[n, 0])]).reshape(-1, 2)
+            for tracks in tracks_by_group
+        ]
         for n in range(platform.slots)
     ]
     users_m, present = pack_users(per_slot)
+    if platform.energy_budget_j is not None and method == "paper":
+        raise InvalidProblem(
+            "uav.energy_budget_j",
+            "is not supported by the paper method (use global or asm)",
+        )
     return Problem(
         **platform.fields(),
         users_m=users_m,
