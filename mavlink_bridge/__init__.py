@@ -42,7 +42,8 @@ Vehicle operations (:mod:`mavlink_bridge.api`, :mod:`mavlink_bridge.link`), conn
         Heartbeat age, armed, mode, current item, reached items, position.
     ``VehicleLink(connection, *, settings=None)``
         A long-lived, thread-safe link: ``.status()``, ``.upload(mission,
-        fence=None)``, ``.upload_fence(fence)``, ``.download(mission_type=0)``,
+        fence=None)``, ``.upload_fence(fence)``, ``.upload_rally(items)``,
+        ``.download(mission_type=0)``,
         ``.clear(mission_type=0)``, ``.start(arm=True)``,
         ``.wait_reached(seq, timeout_s, on_status=None)``, ``.close()``; also a
         context manager.

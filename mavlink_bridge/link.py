@@ -31,7 +31,7 @@ from mavlink_bridge.errors import (
     VehicleNotReadyError,
     VerificationMismatchError,
 )
-from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, Fence
+from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY, Fence
 from mavlink_bridge.protocol import CommandClient, MissionClient, TransferResult, TransferSettings
 from mavlink_bridge.status import StatusTracker, VehicleStatus
 from mavlink_bridge.transport import MavlinkTransport
@@ -311,6 +311,13 @@ class VehicleLink:
                 fence_verified=report.verified,
                 fence_opaque_id=report.opaque_id,
             )
+
+    def upload_rally(self, items: Sequence[MissionItem]) -> UploadReport:
+        """Upload rally points (``mission_type`` 2, e.g. ``MAV_CMD_NAV_RALLY_POINT``), verified."""
+        with self._op_lock:
+            start = self._clock()
+            target = self._wait_ready()
+            return self._upload_items(target, list(items), MAV_MISSION_TYPE_RALLY, False, start)
 
     def _upload_items(
         self,

@@ -23,7 +23,7 @@ from fence_helpers import (
     geodetic,
 )
 
-from mavlink_bridge import MockAutopilot, VehicleLink, build_mission, errors
+from mavlink_bridge import FaultConfig, MockAutopilot, VehicleLink, build_mission, errors
 from mavlink_bridge.encoding import MissionItem
 from mavlink_bridge.fence import build_fence, fence_for_result
 
@@ -56,11 +56,31 @@ def test_mission_and_fence_upload_verified_and_stored_apart(
         assert len(mock.mission()) == len(mission.items)
         assert all(i.mission_type == 0 for i in link.download())
         # Rally points (mission_type 2) are a third store; clearing one type keeps the others.
-        rally_report = link._upload_items(link._wait_ready(), RALLY, 2, False, time.monotonic())
+        rally_report = link.upload_rally(RALLY)
         assert rally_report.verified and len(mock.rally()) == 2
         link.clear(1)
         assert mock.fence() == [] and link.download(1) == []
         assert len(mock.rally()) == 2 and len(mock.mission()) == len(mission.items)
+
+
+def test_lossy_fence_uploads_verify_or_fail_clearly(mock_factory: Factory) -> None:
+    faults = FaultConfig(drop=0.2, duplicate=0.05, reorder=0.05, seed=5)
+    mock = mock_factory(faults=faults, rerequest_interval_s=0.25)
+    fence = build_fence(AIRSPACE, ORIGIN)
+    outcomes = []
+    with VehicleLink(mock.connection, settings=FAST) as link:
+        for _ in range(4):
+            try:
+                report = link.upload_fence(fence)
+            except errors.BridgeError as exc:
+                outcomes.append(type(exc).__name__)
+                continue
+            assert report.fence_verified
+            # A reported success always means the vehicle holds this fence.
+            assert [i.to_dict() for i in mock.fence()] == [i.to_dict() for i in fence.items]
+            outcomes.append("ok")
+    assert outcomes.count("ok") >= 3, outcomes
+    assert sum(mock.fault_counts().values()) > 0
 
 
 def test_upload_fence_alone_and_a_mission_without_fence_leaves_it(mock: MockAutopilot) -> None:
