@@ -17,7 +17,7 @@ import pymap3d
 import pytest
 
 from mavlink_bridge import MockAutopilot, Origin
-from tests.service.conftest import AsgiClient, make_settings
+from tests.service.conftest import AsgiClient, make_settings, paper_request
 
 ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 QUERY = {"lat": ORIGIN["lat_deg"], "lon": ORIGIN["lon_deg"], "alt": ORIGIN["alt_m"]}
@@ -159,3 +159,69 @@ def test_upload_sends_the_fence_and_the_flight_never_breaches(
     assert last in status["reached_items"], status
     assert (status["fence_breached"], status["fence_breach_count"]) == (False, 0)
     assert mock.fence_status()["breach_count"] == 0
+
+
+# -- end to end: the planner's plan with airspace, flown by the mock -----------------------------
+
+PLANNED_AIRSPACE: dict[str, Any] = {
+    "boundary_m": [[-60, -40], [60, -40], [60, 40], [-60, 40]],
+    "no_fly": [
+        {"name": "school", "polygon_m": [[-5, -8], [5, -8], [5, 8], [-5, 8]]},
+        {"name": "mast", "center_m": [22, -4], "radius_m": 4},
+    ],
+    "margin_m": 1,
+}
+
+
+@pytest.fixture
+def mock_at_start() -> Iterator[MockAutopilot]:
+    """A fresh mock standing at the paper's start (-40, 0), where its plans begin.
+
+    Fresh for each flight: a vehicle left hovering at the end of one plan would
+    fly straight back to the next plan's q[0] -- through the school, a real
+    breach that no plan covers.
+    """
+    lat, lon, _ = pymap3d.enu2geodetic(-40.0, 0.0, 0.0, ORIGIN["lat_deg"], ORIGIN["lon_deg"], 0.0)
+    home = Origin(float(lat), float(lon), ORIGIN["alt_m"])
+    with MockAutopilot("tcp:127.0.0.1:0", speedup=20.0, boot_time_s=0.0, home=home) as vehicle:
+        yield vehicle
+
+
+@pytest.mark.parametrize("method", ["asm", "global"])
+def test_planned_airspace_plan_is_uploaded_with_its_fence_and_flown_without_breach(
+    mock_at_start: MockAutopilot, tmp_path: Any, method: str
+) -> None:
+    settings = make_settings(tmp_path, vehicles={"uav1": mock_at_start.connection})
+    api = AsgiClient(settings, headers={"Authorization": f"Bearer {settings.token}"})
+    try:
+        request = paper_request()
+        request["solver"] = {"method": method}
+        request["airspace"] = PLANNED_AIRSPACE
+        created = api.post("/v1/plans", json=request, timeout=120)
+        assert created.status_code == 201, created.text
+        plan = created.json()
+        assert plan["airspace"]["no_fly"][1] == PLANNED_AIRSPACE["no_fly"][1]  # the echo
+        assert plan["airspace_clearance_m"] >= 1 - 1e-6
+        geofence = api.get(
+            f"/v1/plans/{plan['id']}/mission", params={**QUERY, "format": "qgc-plan"}
+        ).json()["geoFence"]
+        assert [p["inclusion"] for p in geofence["polygons"]] == [True, False]
+        assert [c["circle"]["radius"] for c in geofence["circles"]] == [4]
+        body = {"plan_id": plan["id"], "origin": ORIGIN}
+        report = api.post("/v1/vehicles/uav1/mission", json=body, timeout=60).json()
+        assert (report["verified"], report["fence_items_sent"], report["fence_verified"]) == (
+            True, 9, True,
+        )  # fmt: skip
+        assert api.post("/v1/vehicles/uav1/start", timeout=60).status_code == 200
+        last = report["items_sent"] - 1
+        deadline = time.monotonic() + 30
+        status: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            status = api.get("/v1/vehicles/uav1").json()
+            if last in status["reached_items"] and status["fence_breach_count"] is not None:
+                break
+            time.sleep(0.2)
+        assert last in status["reached_items"], status
+        assert (status["fence_breached"], status["fence_breach_count"]) == (False, 0)
+    finally:
+        api.close()
