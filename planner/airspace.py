@@ -323,6 +323,9 @@ class AirspaceGeometry:
         for shape in [self.hull, *blockers]:
             if shape is not None:
                 shapely.prepare(shape)
+        self._blocker_union = shapely.union_all(blockers) if blockers else None
+        if self._blocker_union is not None:
+            shapely.prepare(self._blocker_union)
         edges = [b.boundary for b in blockers]
         if self.hull is not None:
             edges.append(self.hull.exterior)
@@ -374,33 +377,63 @@ class AirspaceGeometry:
         if len(a) == 0:
             return ok
         if len(self.disk_radii_m):
-            dist, _ = _point_segment_distance(self.disk_centres_m, a, b)
-            ok &= np.all(dist >= self.disk_radii_m, axis=1)
+            ok &= self.segments_clear_of_disks(a, b)
         if self.hull is not None:
             ends = np.vstack([a, b])
             inside = shapely.intersects_xy(self.hull, ends[:, 0], ends[:, 1])
             ok &= inside[: len(a)] & inside[len(a) :]
-        if self.blockers and ok.any():
-            lo, hi = np.minimum(a, b), np.maximum(a, b)
-            boxes = self.blocker_boxes
-            meets = (
-                np.all(lo[:, None, :] <= boxes[None, :, 2:], axis=2)
-                & np.all(hi[:, None, :] >= boxes[None, :, :2], axis=2)
-                & ok[:, None]
-            )
-            todo = np.flatnonzero(meets.any(axis=1))
-            if len(todo):
-                lines = np.empty(len(a), dtype=object)
-                moved = np.any(a[todo] != b[todo], axis=1)
-                lines[todo[moved]] = shapely.linestrings(
-                    np.stack([a[todo[moved]], b[todo[moved]]], axis=1)
-                )
-                lines[todo[~moved]] = shapely.points(a[todo[~moved]])
-                for k, shape in enumerate(self.blockers):
-                    rows = np.flatnonzero(meets[:, k] & ok)
-                    if len(rows):
-                        ok[rows] = ~shapely.intersects(shape, lines[rows])
+        if self.blockers:
+            idx = np.flatnonzero(ok)
+            ok[idx] = self.segments_clear_of_blockers(a[idx], b[idx])
         return ok
+
+    def segments_clear_of_disks(self, a: FloatArray, b: FloatArray) -> BoolArray:
+        """``(S,)``: the segments keep out of every (planning) disk; exact."""
+        if not len(self.disk_radii_m) or not len(a):
+            return np.ones(len(a), dtype=bool)
+        dist, _ = _point_segment_distance(self.disk_centres_m, a, b)
+        return np.asarray(np.all(dist >= self.disk_radii_m, axis=1))
+
+    def segments_clear_of_blockers(self, a: FloatArray, b: FloatArray) -> BoolArray:
+        """``(S,)``: the segments meet no polygon blocker (zones, pockets of the boundary).
+
+        Only the segments whose box meets a blocker's box are handed to shapely.
+        """
+        ok = np.ones(len(a), dtype=bool)
+        if not self.blockers or not len(a):
+            return ok
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        boxes = self.blocker_boxes
+        meets = np.all(lo[:, None, :] <= boxes[None, :, 2:], axis=2) & np.all(
+            hi[:, None, :] >= boxes[None, :, :2], axis=2
+        )
+        todo = np.flatnonzero(meets.any(axis=1))
+        if not len(todo):
+            return ok
+        lines = np.empty(len(a), dtype=object)
+        moved = np.any(a[todo] != b[todo], axis=1)
+        lines[todo[moved]] = shapely.linestrings(np.stack([a[todo[moved]], b[todo[moved]]], axis=1))
+        lines[todo[~moved]] = shapely.points(a[todo[~moved]])
+        for k, shape in enumerate(self.blockers):
+            rows = np.flatnonzero(meets[:, k] & ok)
+            if len(rows):
+                ok[rows] = ~shapely.intersects(shape, lines[rows])
+        return ok
+
+    def disk_clearance_m(self, points_m: FloatArray) -> FloatArray:
+        """``(P,)`` distance to the nearest planning disk (``inf`` without disks)."""
+        p = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+        if not len(self.disk_radii_m):
+            return np.full(len(p), np.inf)
+        d = np.linalg.norm(p[:, None, :] - self.disk_centres_m[None], axis=-1)
+        return np.asarray(np.maximum(np.min(d - self.disk_radii_m, axis=1), 0.0))
+
+    def blocker_clearance_m(self, points_m: FloatArray) -> FloatArray:
+        """``(P,)`` distance to the nearest polygon blocker (``inf`` without any)."""
+        p = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+        if not self.blockers:
+            return np.full(len(p), np.inf)
+        return np.asarray(shapely.distance(self._blocker_union, shapely.points(p)))
 
     def segment_clearance_m(self, a_m: FloatArray, b_m: FloatArray) -> FloatArray:
         """``(S,)`` distance of each segment ``a -> b`` to the planning forbidden set (0 if it
@@ -609,15 +642,15 @@ class AirspaceGeometry:
         cost = _slots(np.linalg.norm(p[pi] - nodes[vi], axis=1), step) + kv[vi]
         worth = cost <= limit
         pi, vi, cost = pi[worth], vi[worth], cost[worth]
-        # Cheapest vertex first: the first visible one gives the point's count, so most
-        # points need one or two visibility tests rather than one per vertex.
+        # Cheapest vertex first: when it is visible it gives the point's count, so most
+        # points need one visibility test; the others test every vertex at once.
         order = np.lexsort((cost, pi))
         pi, vi, cost = pi[order], vi[order], cost[order]
         head = np.ones(len(pi), dtype=bool)
         head[1:] = pi[1:] != pi[:-1]
         rank = np.arange(len(pi)) - np.maximum.accumulate(np.where(head, np.arange(len(pi)), 0))
         resolved = np.zeros(len(p), dtype=bool)
-        for r in range(3):
+        for r in range(1):
             sel = np.flatnonzero((rank == r) & ~resolved[pi])
             if len(sel) == 0:
                 break
@@ -625,7 +658,7 @@ class AirspaceGeometry:
             hit = sel[ok]
             out[pi[hit]] = np.minimum(out[pi[hit]], cost[hit])
             resolved[pi[hit]] = True
-        rest = np.flatnonzero((rank >= 3) & ~resolved[pi])
+        rest = np.flatnonzero((rank >= 1) & ~resolved[pi])
         if len(rest):
             ok = self.segments_allowed(p[pi[rest]], nodes[vi[rest]])
             np.minimum.at(out, pi[rest][ok], cost[rest][ok])

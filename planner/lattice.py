@@ -316,34 +316,74 @@ def _airspace_box(problem: Problem, geom: AirspaceGeometry) -> FloatArray:
 def _move_mask(
     geom: AirspaceGeometry, grid: FloatArray, offsets: IntArray, h: float, usable: BoolArray
 ) -> BoolArray:
-    """``(O, nx, ny)``: the move by ``offsets[o]`` cells *into* cell ``(i, j)`` is allowed."""
+    """``(O, nx, ny)``: the move by ``offsets[o]`` cells *into* cell ``(i, j)`` is allowed.
+
+    Both cells must be usable (allowed points in the lens, hence in the hull of
+    the boundary, which is convex).  Disks and polygon blockers are then tested
+    apart: a move whose two ends' clearances to them cover its length is clear
+    of them, the others are tested exactly (disks with numpy, polygons with
+    shapely), each segment once (a move and its reverse are the same segment).
+    """
     nx, ny = usable.shape
-    flat_usable = usable.ravel()
-    clear = np.zeros(nx * ny)
-    clear[flat_usable] = geom.clearance_m(grid.reshape(-1, 2)[flat_usable])
-    clear = clear.reshape(nx, ny)
-    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    o_count = len(offsets)
+    r = int(np.abs(offsets).max()) if o_count else 0
+    flat = grid.reshape(-1, 2)
+    sel = usable.ravel()
+    c_disk = np.zeros(nx * ny)
+    c_poly = np.zeros(nx * ny)
+    c_disk[sel] = geom.disk_clearance_m(flat[sel])
+    c_poly[sel] = geom.blocker_clearance_m(flat[sel])
     pad_usable = np.pad(usable, r, constant_values=False)
-    pad_clear = np.pad(clear, r)
-    ok = np.zeros((len(offsets), nx, ny), dtype=bool)
-    todo_o: list[IntArray] = []
-    todo_i: list[IntArray] = []
-    todo_j: list[IntArray] = []
-    for o, (di, dj) in enumerate(offsets):
-        src_usable = pad_usable[r - di : r - di + nx, r - dj : r - dj + ny]
-        src_clear = pad_clear[r - di : r - di + nx, r - dj : r - dj + ny]
-        both = usable & src_usable
-        sure = both & (clear + src_clear >= math.hypot(di, dj) * h)
-        ok[o] = sure
-        ii, jj = np.nonzero(both & ~sure)
-        todo_o.append(np.full(len(ii), o))
-        todo_i.append(ii)
-        todo_j.append(jj)
-    oo, ii, jj = np.concatenate(todo_o), np.concatenate(todo_i), np.concatenate(todo_j)
-    if len(oo):
-        src = grid[ii - offsets[oo, 0], jj - offsets[oo, 1]]
-        ok[oo, ii, jj] = geom.segments_allowed(src, grid[ii, jj])
+    ii, jj = np.nonzero(usable)  # destinations
+    si = ii[None, :] - offsets[:, 0, None]  # (O, C) sources
+    sj = jj[None, :] - offsets[:, 1, None]
+    both = pad_usable[si + r, sj + r]
+    # Each segment once: keep offsets pointing into the upper half plane (and +x on the axis).
+    upper = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0))
+    both &= upper[:, None]
+    oo, cc = np.nonzero(both)
+    dst = ii[cc] * ny + jj[cc]
+    src = si[oo, cc] * ny + sj[oo, cc]
+    length = np.hypot(offsets[oo, 0], offsets[oo, 1]) * h
+    good = np.ones(len(oo), dtype=bool)
+    need = c_disk[dst] + c_disk[src] < length
+    good[need] = geom.segments_clear_of_disks(flat[src[need]], flat[dst[need]])
+    need = good & (c_poly[dst] + c_poly[src] < length)
+    good[need] = geom.segments_clear_of_blockers(flat[src[need]], flat[dst[need]])
+    ok = np.zeros((o_count, nx, ny), dtype=bool)
+    ok[oo, ii[cc], jj[cc]] = good
+    # The reverse move (offset -o, into the source cell) is the same segment.
+    reverse = {tuple(o): k for k, o in enumerate(offsets.tolist())}
+    back = np.array([reverse[(-int(a), -int(b))] for a, b in offsets], dtype=np.intp)
+    ok[back[oo], si[oo, cc], sj[oo, cc]] = good
+    if o_count and (zero := np.flatnonzero((offsets[:, 0] == 0) & (offsets[:, 1] == 0))).size:
+        ok[zero[0]] = usable  # staying put
     return ok
+
+
+_MASKS: dict[tuple[object, ...], tuple[IntArray, BoolArray, BoolArray]] = {}
+
+
+def _cached_move_mask(
+    geom: AirspaceGeometry, grid: FloatArray, offsets: IntArray, h: float, usable: BoolArray
+) -> BoolArray:
+    """:func:`_move_mask`, reused across the relaxed and strict searches of one problem.
+
+    A mask over more cells and a larger footprint on the same grid serves a
+    smaller one (cells outside the smaller set are never reached: their values
+    are ``-inf``).  One entry is kept (the last problem's).
+    """
+    key = (id(geom), grid.shape, float(grid[0, 0, 0]), float(grid[0, 0, 1]), h)
+    found = _MASKS.get(key)
+    if found is not None:
+        have, cells, mask = found
+        index = {tuple(o): k for k, o in enumerate(have.tolist())}
+        if np.all(cells >= usable) and all(tuple(o) in index for o in offsets.tolist()):
+            return mask[[index[tuple(o)] for o in offsets.tolist()]]
+    mask = _move_mask(geom, grid, offsets, h, usable)
+    _MASKS.clear()
+    _MASKS[key] = (offsets, usable, mask)
+    return mask
 
 
 def _masked_dilate(
@@ -410,7 +450,7 @@ def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray
     ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
     keep = ii**2 + jj**2 <= top**2
     offsets = np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
-    ok = _move_mask(geom, grid, offsets, h, usable)
+    ok = _cached_move_mask(geom, grid, offsets, h, usable)
     cells = np.flatnonzero(usable.ravel())
     first = np.zeros(flat.shape[0], dtype=bool)
     near = cells[d_start.ravel()[cells] <= reach[0]]

@@ -297,8 +297,10 @@ def _receding_point(
 #: Candidates of the airspace greedy search: rings (fractions of S_max) and angles.
 AIR_RINGS = 8
 AIR_ANGLES = 32
-AIR_BATCH = 48
-AIR_ZOOM_STEPS = 6
+AIR_BATCH = 64
+#: The best allowed candidate is zoomed in on twice, each time over a 9 x 9 grid.
+AIR_ZOOM_STEPS = 2
+AIR_ZOOM_GRID = 9
 
 
 def _airspace_point(
@@ -328,9 +330,8 @@ def _airspace_point(
     score = slot_scorer(config.min_rate_bps_hz, config.max_power_w)
 
     def allowed(points: FloatArray) -> np.ndarray:
-        ok = geom.points_allowed(points)
-        idx = np.flatnonzero(ok)
-        ok[idx] = geom.segments_allowed(np.broadcast_to(previous_m, (len(idx), 2)), points[idx])
+        # A segment is allowed only if its end point is: one test covers both.
+        ok = geom.segments_allowed(np.broadcast_to(previous_m, points.shape), points)
         if reach is not None:
             idx = np.flatnonzero(ok)
             ok[idx] = geom.slots_to_end(points[idx], reach, remaining) <= remaining
@@ -366,7 +367,7 @@ def _airspace_point(
             break
     if best is None:
         return _airspace_fallback(config, n, previous_m, users_m, present)
-    ticks = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+    ticks = np.linspace(-1.0, 1.0, AIR_ZOOM_GRID)
     local = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
     radius = step / AIR_RINGS
     for _ in range(AIR_ZOOM_STEPS):
@@ -374,12 +375,12 @@ def _airspace_point(
         trial_vals = values(trial)
         better = np.flatnonzero(trial_vals > best_val)
         if len(better):
-            better = better[np.argsort(-trial_vals[better], kind="stable")]
+            better = better[np.argsort(-trial_vals[better], kind="stable")][:AIR_BATCH]
             ok = allowed(trial[better])
             if ok.any():
                 k = better[int(np.argmax(ok))]
                 best, best_val = trial[k], float(trial_vals[k])
-        radius /= 2.0
+        radius /= AIR_ZOOM_GRID - 1
     return best
 
 

@@ -179,6 +179,12 @@ TUBE_SHRINK = 2.5
 #: Largest horizon for which the asm alternation from the straight line is one more
 #: start (its cone programmes have every user of every slot, no trust region).
 ASM_START_MAX_SLOTS = 30
+#: With an airspace: whether the greedy path seeds the search and whether the asm
+#: alternation from the fewest-slot allowed path is one more start.  Off: on the
+#: airspace benchmark (bench/bench_airspace.py, 8 seeds) neither changed any result,
+#: and together they cost about a quarter of the solve time.
+AIRSPACE_GREEDY_SEED = False
+AIRSPACE_ASM_START = False
 #: Largest horizon for which the greedy path seeds the global search (it costs
 #: one branch and bound per slot).
 GREEDY_SEED_MAX_SLOTS = 200
@@ -216,7 +222,7 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
         else project_to_speed_limit(relaxed, problem.max_step_m),
     }
     short = problem.slots <= GREEDY_SEED_MAX_SLOTS
-    if short:
+    if short and (problem.airspace is None or AIRSPACE_GREEDY_SEED):
         seeds["greedy path"] = greedy_path(problem)
     if problem.airspace is not None:
         seeds["fewest-slot allowed path"] = _airspace_path(problem)
@@ -292,7 +298,9 @@ def plan(problem: Problem) -> PlanResult:
             if problem.slots <= GREEDY_SEED_MAX_SLOTS
             else REFINE_MIN_GAIN_REL,
         )
-        if problem.slots <= ASM_START_MAX_SLOTS:
+        if problem.slots <= ASM_START_MAX_SLOTS and (
+            problem.airspace is None or AIRSPACE_ASM_START
+        ):
             # One more start: the asm alternation from the straight line (with an airspace:
             # the fewest-slot allowed path); keep the better.
             path = _start_path(problem)
