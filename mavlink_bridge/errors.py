@@ -93,6 +93,35 @@ class CommandFailedError(BridgeError):
         self.result = result
 
 
+class VehicleRefusedError(BridgeError):
+    """The vehicle refused to do what a flight needs (arm, mode, take off, a target).
+
+    Parameters
+    ----------
+    message : str
+        What was refused, with the vehicle's own words.
+    reasons : list of str, optional
+        The vehicle's STATUSTEXT reasons, oldest first (e.g. ``"Arm: Need
+        Position Estimate"``).
+    command : int, optional
+        The ``MAV_CMD`` id refused.
+    result : int, optional
+        The ``MAV_RESULT`` of its COMMAND_ACK.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        reasons: list[str] | None = None,
+        command: int | None = None,
+        result: int | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.reasons = list(reasons or [])
+        self.command = command
+        self.result = result
+
+
 class MissionResultError(BridgeError):
     """The vehicle answered with a ``MISSION_ACK`` carrying an error code.
 

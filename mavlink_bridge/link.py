@@ -10,6 +10,7 @@ functions open a link, do one thing and close it.
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -41,6 +42,7 @@ MAV_CMD_MISSION_START = 300
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 COPTER_MODE_GUIDED = 4
 HEARTBEAT_PERIOD_S = 1.0
+logger = logging.getLogger(__name__)
 
 
 class _Machine(Protocol):
@@ -101,6 +103,7 @@ class VehicleLink:
         self._heard = threading.Condition()
         self._stop = threading.Event()
         self._link_error: BridgeError | None = None
+        self._listeners: list[Callable[[Message], None]] = []
         self._thread = threading.Thread(
             target=self._reader, name=f"mavlink {connection}", daemon=True
         )
@@ -127,6 +130,11 @@ class VehicleLink:
             if msg is None:
                 continue
             self._tracker.update(msg, self._clock())
+            for listener in self._listeners:
+                try:
+                    listener(msg)
+                except Exception:  # a listener's bug must not take the link down
+                    logger.exception("VehicleLink listener %r failed", listener)
             inbox = self._inbox
             if inbox is not None:
                 inbox.put(msg)
@@ -202,6 +210,29 @@ class VehicleLink:
 
     def _transfer(self, client: MissionClient, first: list[Message], count: int) -> None:
         self._run(client, first, self._budget(count))
+
+    # -- listeners -----------------------------------------------------------
+    def add_listener(self, callback: Callable[[Message], None]) -> None:
+        """Call ``callback(msg)`` for every message received (from the reader thread).
+
+        The callback must be quick and must not raise; it runs before any
+        operation sees the message.
+        """
+        self._listeners = [*self._listeners, callback]
+
+    def remove_listener(self, callback: Callable[[Message], None]) -> None:
+        """Stop calling ``callback`` (no error if it was not registered)."""
+        self._listeners = [c for c in self._listeners if c is not callback]
+
+    def send(self, msg: Message) -> None:
+        """Send one message on the link as it is (thread-safe)."""
+        self._check_link()
+        self._transport.send(msg)
+
+    @property
+    def connection(self) -> str:
+        """The connection string this link was opened with."""
+        return self._transport.connection
 
     # -- operations ----------------------------------------------------------
     def status(self) -> VehicleStatus:
