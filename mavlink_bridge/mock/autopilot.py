@@ -24,8 +24,15 @@ from typing import Any
 from mavlink_bridge.codec import Codec, Message
 from mavlink_bridge.encoding import MissionItem, Origin
 from mavlink_bridge.errors import BridgeInputError, LinkError
+from mavlink_bridge.mock import guided
 from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe
-from mavlink_bridge.mock.vehicle import VehicleSim
+from mavlink_bridge.mock.vehicle import (
+    ACCELERATION_M_S2,
+    COPTER_MODES,
+    MAX_SPEED_M_S,
+    PX4_MODES,
+    VehicleSim,
+)
 from mavlink_bridge.protocol import MissionServer, ServerConfig
 
 DEFAULT_HOME = Origin(47.397742, 8.545594, 488.0)
@@ -70,8 +77,11 @@ class MockAutopilot:
     rerequest_interval_s, upload_timeout_s : float
         The vehicle side's re-request period and upload give-up time.
     telemetry_hz : float
-        GLOBAL_POSITION_INT rate (wall clock).
+        GLOBAL_POSITION_INT rate (wall clock) until a SET_MESSAGE_INTERVAL
+        sets one (in vehicle time, so it scales with ``speedup``).
     system_id : int
+    max_speed_mps, acceleration_mps2 : float
+        The vehicle's speed cap and the acceleration of guided legs.
     """
 
     def __init__(
@@ -88,6 +98,8 @@ class MockAutopilot:
         upload_timeout_s: float = 8.0,
         telemetry_hz: float = 10.0,
         system_id: int = 1,
+        max_speed_mps: float = MAX_SPEED_M_S,
+        acceleration_mps2: float = ACCELERATION_M_S2,
     ) -> None:
         match = _LISTEN.match(listen)
         if match is None:
@@ -112,7 +124,15 @@ class MockAutopilot:
             rerequest_interval_s=rerequest_interval_s,
             upload_timeout_s=upload_timeout_s,
         )
-        self.sim = VehicleSim(flavor, home)
+        for name, value in (
+            ("max_speed_mps", max_speed_mps),
+            ("acceleration_mps2", acceleration_mps2),
+        ):
+            if not value > 0:
+                raise BridgeInputError(name, f"must be > 0, got {value!r}")
+        self.sim = VehicleSim(
+            flavor, home, max_speed_mps=max_speed_mps, acceleration_mps2=acceleration_mps2
+        )
         self.server = MissionServer(config, self.sim.home_item)
         self.server.error_ack = self.faults.error_ack
         self.server.on_item = self._on_item
@@ -125,6 +145,8 @@ class MockAutopilot:
         self._sock: socket.socket | None = None
         self._peers: dict[Hashable, _Peer] = {}
         self._silent = False
+        self._silent_until: float | None = None
+        self._targets: list[dict[str, Any]] = []
         self._greet = False
         self._retired = {"dropped": 0, "duplicated": 0, "reordered": 0}
         self.received_messages = 0
@@ -190,15 +212,64 @@ class MockAutopilot:
     ) -> None:
         self.stop()
 
-    def go_silent(self) -> None:
-        """Stop sending and answering anything (the vehicle vanished)."""
+    def go_silent(self, duration_s: float | None = None) -> None:
+        """Stop sending and answering anything (the vehicle vanished).
+
+        With ``duration_s`` (wall seconds) the link comes back by itself
+        after that long; otherwise :meth:`resume` ends it.  The vehicle goes
+        on flying meanwhile.
+        """
         with self._lock:
             self._silent = True
+            self._silent_until = None if duration_s is None else time.monotonic() + duration_s
 
     def resume(self) -> None:
         """End :meth:`go_silent`."""
         with self._lock:
-            self._silent = False
+            self._silent, self._silent_until = False, None
+
+    def switch_mode(self, mode: str) -> None:
+        """Change the flight mode now, as a pilot's switch or another GCS would.
+
+        Parameters
+        ----------
+        mode : str
+            A mode name of the flavour (ArduPilot ``"LOITER"``, ``"RTL"``,
+            ``"LAND"``, ``"GUIDED"``, ...; PX4 ``"AUTO.LOITER"``, ``"POSCTL"``...).
+
+        Raises
+        ------
+        BridgeInputError
+            Unknown mode name.
+        """
+        table = COPTER_MODES if self.flavor == "ardupilot" else PX4_MODES
+        if mode not in table:
+            raise BridgeInputError("mode", f"must be one of {', '.join(table)}, got {mode!r}")
+        with self._lock:
+            self.sim.set_mode_name(mode)
+
+    def state(self) -> dict[str, Any]:
+        """The vehicle as the mock sees it: mode, armed, east/north/up metres, speed."""
+        with self._lock:
+            sim = self.sim
+            return {
+                "mode": sim.mode,
+                "armed": sim.armed,
+                "enu_m": tuple(sim.enu),
+                "ground_speed_mps": sim.ground_speed_mps,
+                "guided_speed_mps": sim.guided_speed_mps,
+                "time_s": sim.time_s,
+            }
+
+    def targets_received(self) -> list[dict[str, Any]]:
+        """Every SET_POSITION_TARGET_GLOBAL_INT / DO_REPOSITION received, oldest first.
+
+        Each: ``received_monotonic`` (``time.monotonic()`` on arrival),
+        ``kind``, ``frame``, ``type_mask``, ``lat_e7``, ``lon_e7``, ``z``,
+        ``accepted`` (False when ignored, e.g. outside GUIDED), ``mode``.
+        """
+        with self._lock:
+            return [dict(t) for t in self._targets]
 
     def mission(self) -> list[MissionItem]:
         """The mission as stored (before home substitution)."""
@@ -260,8 +331,17 @@ class MockAutopilot:
         if getattr(msg, "target_system", 0) not in (0, self.system_id):
             return []
         kind = msg.get_type()
-        if kind == "COMMAND_LONG":
-            return [(link, m) for m in self.sim.command(msg)]
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            out = self.sim.command(msg)
+            if kind == "COMMAND_INT" and int(msg.command) == guided.MAV_CMD_DO_REPOSITION:
+                self._log_target(msg, "DO_REPOSITION", now, int(out[-1].result) == 0)
+            return [(link, m) for m in out]
+        if kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            before = self.sim.guided_target
+            echo = guided.position_target(self.sim, msg)
+            accepted = bool(echo) or self.sim.guided_target is not before
+            self._log_target(msg, kind, now, accepted)
+            return [(None, m) for m in echo]
         if kind == "SET_MODE":
             self.sim.set_mode(int(msg.custom_mode))
             return []
@@ -269,6 +349,22 @@ class MockAutopilot:
             self.sim.set_current(int(msg.seq))
             return [(None, self.sim.mission_current_msg())]
         return self.server.receive(msg, now, link)
+
+    def _log_target(self, msg: Message, kind: str, now: float, accepted: bool) -> None:
+        is_int = kind == "DO_REPOSITION"
+        self._targets.append(
+            {
+                "received_monotonic": now,
+                "kind": kind,
+                "frame": int(msg.frame if is_int else msg.coordinate_frame),
+                "type_mask": None if is_int else int(msg.type_mask),
+                "lat_e7": int(msg.x if is_int else msg.lat_int),
+                "lon_e7": int(msg.y if is_int else msg.lon_int),
+                "z": float(msg.z if is_int else msg.alt),
+                "accepted": accepted,
+                "mode": self.sim.mode,
+            }
+        )
 
     def _receive(self, key: selectors.SelectorKey, now: float) -> list[tuple[Hashable, Message]]:
         sock = key.fileobj
@@ -304,18 +400,34 @@ class MockAutopilot:
                     out += self._handle(due, link, now)
         return out
 
+    def _position_period_s(self) -> float:
+        interval = self.sim.message_intervals_s.get(guided.GLOBAL_POSITION_INT_ID)
+        if interval is None:
+            return self.telemetry_period_s
+        return min(interval / self.speedup, 3600.0)
+
+    def _target_stream(self) -> list[Message]:
+        # ArduCopter streams its guided target; PX4 has no such echo.
+        sim = self.sim
+        if sim.flavor == "ardupilot" and sim.mode == "GUIDED" and sim.guided_target is not None:
+            return [guided.target_echo(sim)]
+        return []
+
     def _loop(self) -> None:
         assert self._sock is not None
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._sock, selectors.EVENT_READ, None)
         start = last = time.monotonic()
-        next_heartbeat = next_position = next_current = next_home = start
+        next_heartbeat = next_current = next_home = next_echo = start
+        last_position = start - self.telemetry_period_s
         last_state: tuple[bool, bool, str] | None = None
         try:
             while not self._stop.is_set():
                 events = self._selector.select(timeout=TICK_S)
                 with self._lock:
                     now = time.monotonic()
+                    if self._silent_until is not None and now >= self._silent_until:
+                        self._silent, self._silent_until = False, None
                     out: list[tuple[Hashable, Message]] = []
                     for key, _ in events:
                         out += self._receive(key, now)
@@ -337,9 +449,13 @@ class MockAutopilot:
                         # 1 Hz, and at once on a mode or arming change.
                         out.append((None, self.sim.heartbeat(booting)))
                         next_heartbeat, last_state = now + 1.0, state
-                    if now >= next_position:
+                    # Re-evaluated every tick so a new SET_MESSAGE_INTERVAL applies at once.
+                    if now >= last_position + self._position_period_s():
                         out.append((None, self.sim.position_msg()))
-                        next_position = now + self.telemetry_period_s
+                        last_position = now
+                    if now >= next_echo:
+                        out += [(None, m) for m in self._target_stream()]
+                        next_echo = now + 1.0
                     if now >= next_current or self.sim.current_changed:
                         out.append((None, self.sim.mission_current_msg()))
                         self.sim.current_changed = False

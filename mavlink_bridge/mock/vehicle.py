@@ -1,7 +1,10 @@
 """Kinematic copter for the mock autopilot: commands, modes and mission flight.
 
-The vehicle flies straight lines at the commanded ground speed (no
-acceleration), climbs at 2.5 m/s and descends at 1.5 m/s, in a local
+Mission legs are flown in straight lines at the commanded ground speed (no
+acceleration: the mission timing tests pin that model); guided legs
+(:mod:`mavlink_bridge.mock.guided`) accelerate and brake at
+``acceleration_mps2`` and stop at each target.  The vehicle climbs at 2.5 m/s
+and descends at 1.5 m/s, in a local
 east-north-up frame at home converted with pymap3d.  Its clock runs
 ``speedup`` times faster than the wall clock and is advanced in small fixed
 steps, so arrival times are exact to the step whatever the host's load;
@@ -20,10 +23,13 @@ import pymap3d
 
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin, home_item
+from mavlink_bridge.mock import guided
 
 CLIMB_M_S = 2.5
 DESCENT_M_S = 1.5
 DEFAULT_SPEED_M_S = 5.0
+MAX_SPEED_M_S = 15.0
+ACCELERATION_M_S2 = 2.5
 SIM_STEP_S = 0.01
 ARRIVAL_M = 1e-6
 COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
@@ -35,6 +41,7 @@ PX4_MODES = {
     "AUTO.RTL": 4 << 16 | 5 << 24,
     "AUTO.LAND": 4 << 16 | 6 << 24,
     "AUTO.TAKEOFF": 4 << 16 | 2 << 24,
+    "OFFBOARD": 6 << 16,
 }
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
@@ -50,6 +57,8 @@ class _Leg:
     hold_until_s: float | None = None
     seq: int | None = None
     lands: bool = False
+    guided: bool = False
+    accelerates: bool = False
 
 
 class VehicleSim:
@@ -60,11 +69,20 @@ class VehicleSim:
     flavor : {"ardupilot", "px4"}
     home : Origin
         Where the vehicle sits at boot.
-    items : callable returning list of MissionItem
-        The stored mission (from the mission server).
+    max_speed_mps : float
+        Commanded speeds above this are capped.
+    acceleration_mps2 : float
+        Acceleration and braking of guided legs.
     """
 
-    def __init__(self, flavor: str, home: Origin) -> None:
+    def __init__(
+        self,
+        flavor: str,
+        home: Origin,
+        *,
+        max_speed_mps: float = MAX_SPEED_M_S,
+        acceleration_mps2: float = ACCELERATION_M_S2,
+    ) -> None:
         self.flavor = flavor
         self.home = home
         self.time_s = 0.0
@@ -80,6 +98,13 @@ class VehicleSim:
         self.outbox: list[Message] = []
         self.booted = False
         self.current_changed = True
+        self.max_speed_mps = max_speed_mps
+        self.acceleration_mps2 = acceleration_mps2
+        self.guided_speed_mps = DEFAULT_SPEED_M_S
+        # (lat * 1e7, lon * 1e7, metres above home) of the guided target.
+        self.guided_target: tuple[int, int, float] | None = None
+        self.message_intervals_s: dict[int, float] = {}
+        self.ground_speed_mps = 0.0
 
     # -- telemetry -------------------------------------------------------------
     def position_msg(self) -> Message:
@@ -149,10 +174,19 @@ class VehicleSim:
         names = [name for name, number in table.items() if number == int(custom_mode)]
         if not names:
             return False
-        name = names[0]
+        return self.set_mode_name(names[0])
+
+    def set_mode_name(self, name: str) -> bool:
+        """Switch to mode ``name`` (a key of the flavour's mode table)."""
         if name in ("AUTO", "AUTO.MISSION"):
             return self.start_mission()
+        if name == self.mode:
+            return True  # ArduCopter: no re-initialisation for the same mode
         self.mode, self.running = name, False
+        self.guided_target = None
+        self.ground_speed_mps = 0.0
+        if name == "GUIDED":
+            self.guided_speed_mps = DEFAULT_SPEED_M_S  # ArduCopter resets it on entry
         if name in ("LAND", "AUTO.LAND"):
             self.leg = _Leg((self.enu[0], self.enu[1], 0.0), DESCENT_M_S, lands=True)
         elif name in ("RTL", "AUTO.RTL"):
@@ -164,11 +198,8 @@ class VehicleSim:
     def command(self, msg: Message) -> list[Message]:
         """Handle COMMAND_LONG; returns COMMAND_ACK (and any requested message)."""
         cmd = int(msg.command)
-        if cmd == 400:  # COMPONENT_ARM_DISARM
-            if not self.booted:
-                return [self._ack(cmd, MAV_RESULT_FAILED)]
-            self.armed = msg.param1 > 0.5
-            return [self._ack(cmd, MAV_RESULT_ACCEPTED)]
+        if cmd in guided.COMMANDS:
+            return guided.command(self, msg)
         if cmd == 176:  # DO_SET_MODE
             mode = (
                 int(msg.param2)
@@ -181,11 +212,6 @@ class VehicleSim:
         if cmd == 300:  # MISSION_START
             ok = self.armed and self.start_mission(int(msg.param1))
             return [self._ack(cmd, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED)]
-        if cmd == 22:  # NAV_TAKEOFF in GUIDED
-            if not self.armed or self.mode not in ("GUIDED", "AUTO.TAKEOFF", "POSCTL"):
-                return [self._ack(cmd, MAV_RESULT_FAILED)]
-            self.leg = _Leg((self.enu[0], self.enu[1], float(msg.param7)), CLIMB_M_S)
-            return [self._ack(cmd, MAV_RESULT_ACCEPTED)]
         if cmd == 512 and int(msg.param1) == 242:  # REQUEST_MESSAGE HOME_POSITION
             return [self._ack(cmd, MAV_RESULT_ACCEPTED), self.home_msg()]
         if cmd in (520, 512) and int(msg.param1) in (148, 1):  # autopilot capabilities
@@ -204,9 +230,23 @@ class VehicleSim:
                 1,
             )
             return [self._ack(cmd, MAV_RESULT_ACCEPTED), version]
-        if cmd == 511:  # SET_MESSAGE_INTERVAL: streams are fixed here
-            return [self._ack(cmd, MAV_RESULT_ACCEPTED)]
         return [self._ack(cmd, MAV_RESULT_UNSUPPORTED)]
+
+    # -- guided flight (commands in mavlink_bridge.mock.guided) --------------------
+    def stop(self) -> None:
+        """Stop where the vehicle is (hold position)."""
+        self.leg = _Leg()
+        self.ground_speed_mps = 0.0
+
+    def climb_to(self, up_m: float) -> None:
+        """Climb (or descend) vertically to ``up_m`` above home."""
+        self.leg = _Leg((self.enu[0], self.enu[1], up_m), CLIMB_M_S, guided=True)
+
+    def fly_to(self, target_enu: tuple[float, float, float], lat_e7: int, lon_e7: int) -> None:
+        """Fly to a guided target at the guided speed, accelerating and braking."""
+        self.guided_target = (lat_e7, lon_e7, target_enu[2])
+        speed = min(self.guided_speed_mps, self.max_speed_mps)
+        self.leg = _Leg(target_enu, speed, guided=True, accelerates=True)
 
     def set_current(self, seq: int) -> None:
         """MISSION_SET_CURRENT: jump to ``seq``."""
@@ -288,6 +328,14 @@ class VehicleSim:
             return
         if leg.lands:
             self.armed = False
+        if leg.guided:
+            saved, self.time_s = self.time_s, at_s
+            self.outbox.append(self.position_msg())
+            self.time_s = saved
+            if self.mode == "AUTO.TAKEOFF":
+                self.mode = "AUTO.LOITER"  # PX4 holds at the top of a take-off
+            self.leg = _Leg()
+            return
         if leg.seq is None or not self.running:
             self.leg = _Leg()
             return
@@ -329,6 +377,9 @@ class VehicleSim:
             return
         delta = [leg.target[i] - self.enu[i] for i in range(3)]
         dist = math.sqrt(sum(d * d for d in delta))
+        if leg.accelerates:
+            self._guided_substep(delta, dist, dt)
+            return
         if dist <= leg.speed_m_s * dt or dist < ARRIVAL_M:
             used = dist / leg.speed_m_s if leg.speed_m_s > 0 else 0.0
             self.enu = list(leg.target)
@@ -339,4 +390,26 @@ class VehicleSim:
             return
         scale = leg.speed_m_s * dt / dist
         self.enu = [self.enu[i] + delta[i] * scale for i in range(3)]
+        self.time_s = t0 + dt
+
+    def _guided_substep(self, delta: list[float], dist: float, dt: float) -> None:
+        # Trapezoidal speed: accelerate at a, cruise at the commanded speed, and
+        # brake so as to stop at the target (v <= sqrt(2 a d)).
+        leg, a = self.leg, self.acceleration_mps2
+        speed = min(
+            leg.speed_m_s,
+            self.ground_speed_mps + a * dt,
+            math.sqrt(2.0 * a * dist),
+        )
+        speed = max(speed, a * dt)  # never stall just short of the target
+        t0 = self.time_s
+        if dist <= speed * dt or dist < ARRIVAL_M:
+            self.enu = list(leg.target) if leg.target is not None else self.enu
+            self.ground_speed_mps = 0.0
+            self.time_s = t0 + (dist / speed if speed > 0 else 0.0)
+            self._reached(self.time_s)
+            return
+        scale = speed * dt / dist
+        self.enu = [self.enu[i] + delta[i] * scale for i in range(3)]
+        self.ground_speed_mps = speed
         self.time_s = t0 + dt
