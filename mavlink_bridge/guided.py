@@ -74,6 +74,25 @@ class GuidedFlight:
         """Start the flight (GUIDED, arm, take off, q[0]) and the driver thread."""
         raise NotImplementedError
 
+    def wait_accepted(self, timeout_s: float) -> dict[str, Any]:
+        """Block until the vehicle accepted control (bounded); return :meth:`view`.
+
+        Accepted: GUIDED set (ArduPilot), arming accepted and, with
+        ``takeoff``, NAV_TAKEOFF acknowledged.  Arming refusals while the
+        vehicle is not ready are waited out for ``settings.arm_timeout_s``.
+
+        Raises
+        ------
+        VehicleRefusedError
+            The vehicle refused (``reasons`` = its STATUSTEXTs; the message
+            ends with the last one).
+        TransferTimeoutError
+            No HEARTBEAT / no COMMAND_ACK in time (or ``timeout_s`` passed).
+        LinkError
+            The link broke.
+        """
+        raise NotImplementedError
+
     def wait_ready(self, timeout_s: float) -> dict[str, Any]:
         """Block until the flight left ``preparing`` (bounded); return :meth:`view`.
 
