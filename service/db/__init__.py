@@ -1,5 +1,12 @@
 """Persistence: SQLAlchemy 2 models and the repository the API uses."""
 
+from service.db.flights import (
+    ClaimRecord,
+    FlightRecord,
+    FlightStore,
+    SessionFlyingError,
+    VehicleClaimedError,
+)
 from service.db.repository import (
     DecisionRecord,
     PlanRecord,
@@ -11,11 +18,16 @@ from service.db.repository import (
 )
 
 __all__ = [
+    "ClaimRecord",
     "DecisionRecord",
+    "FlightRecord",
+    "FlightStore",
     "PlanRecord",
     "Repository",
+    "SessionFlyingError",
     "SessionRecord",
     "SlotTakenError",
     "UploadRecord",
+    "VehicleClaimedError",
     "make_engine",
 ]

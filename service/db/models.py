@@ -1,6 +1,9 @@
-"""Tables: plans, online sessions with every decided slot, and mission uploads.
+"""Tables: plans, online sessions with every decided slot, mission uploads, live flights
+and vehicle claims.
 
-Rows are append-only except ``sessions.status`` / ``ended_at``.  Every table
+Rows are append-only except ``sessions.status`` / ``ended_at``, a flight's
+state columns (rewritten on every state change) and the claims (one row per
+vehicle while a flight controls it).  Every other table
 has an integer surrogate key ``pk`` (insertion order: "newest first" without
 relying on clock resolution) and a public string ``id``.  JSON columns hold
 the planner's own request/result documents unchanged.
@@ -91,3 +94,53 @@ class UploadRow(Base):
     outcome: Mapped[str] = mapped_column(String(32))
     origin: Mapped[dict[str, Any]] = mapped_column(JSON)
     report: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class FlightRow(Base):
+    """One live flight of an online session on a configured vehicle.
+
+    ``snapshot`` is the flight controller's own resumable state and ``view``
+    the last ``GET .../flight`` body (targets and events included); both are
+    rewritten on every state change, target sent and target reached, so that
+    another process can show the flight or resume it after a restart.
+    ``abort_action`` is an operator's abort asked on a replica that does not
+    drive the flight; the driving instance carries it out.
+    """
+
+    __tablename__ = "flights"
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    id: Mapped[str] = mapped_column(String(32), unique=True, index=True)
+    session_pk: Mapped[int] = mapped_column(
+        ForeignKey("sessions.pk", ondelete="CASCADE"), index=True
+    )
+    session_id: Mapped[str] = mapped_column(String(32), index=True)
+    vehicle: Mapped[str] = mapped_column(String(64), index=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    state: Mapped[str] = mapped_column(String(16), index=True)
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    snapshot: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    view: Mapped[dict[str, Any]] = mapped_column(JSON)
+    abort_action: Mapped[str | None] = mapped_column(String(8), nullable=True)
+
+
+class VehicleClaimRow(Base):
+    """Which flight controls a vehicle; the primary key is the vehicle's name.
+
+    Two replicas claiming one vehicle race on the insert: the database lets
+    exactly one row in.  ``owner`` is the instance driving the flight; it
+    renews ``renewed_at`` while it lives, and another instance may take over
+    a claim whose lease ran out (compare-and-set on ``epoch``).
+    """
+
+    __tablename__ = "vehicle_claims"
+
+    vehicle: Mapped[str] = mapped_column(String(64), primary_key=True)
+    session_id: Mapped[str] = mapped_column(String(32))
+    flight_id: Mapped[str] = mapped_column(String(32), unique=True)
+    owner: Mapped[str] = mapped_column(String(64))
+    epoch: Mapped[int] = mapped_column(Integer, default=0)
+    claimed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    renewed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -22,6 +22,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.db.flights import FlightStore
 from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
 
 SQLITE_BUSY_TIMEOUT_S = 15.0
@@ -170,6 +171,7 @@ class Repository:
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self._sessions = sessionmaker(engine, expire_on_commit=False)
+        self.flights = FlightStore(self._tx)
 
     @contextmanager
     def _tx(self) -> Iterator[Session]:
@@ -270,12 +272,12 @@ class Repository:
             by_slot = {r.slot: _decision(r) for r in rows}
             return record, by_slot.get(slot - 1), by_slot.get(slot)
 
-    def decisions(self, session_pk: int) -> list[DecisionRecord]:
-        """Every decided slot of a session, in slot order."""
+    def decisions(self, session_pk: int, after_slot: int = 0) -> list[DecisionRecord]:
+        """Every decided slot of a session after ``after_slot``, in slot order."""
         with self._tx() as s:
             rows = s.scalars(
                 select(DecisionRow)
-                .where(DecisionRow.session_pk == session_pk)
+                .where(DecisionRow.session_pk == session_pk, DecisionRow.slot > after_slot)
                 .order_by(DecisionRow.slot)
             )
             return [_decision(r) for r in rows]
