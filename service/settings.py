@@ -60,6 +60,20 @@ class Settings(BaseSettings):
     vehicle_status_wait_s : float
         How long ``GET /v1/vehicles/{name}`` waits for a first heartbeat on a
         freshly opened link.
+    flight_arm_timeout_s : float
+        Live flight: how long the vehicle may refuse to arm (ArduCopter does for
+        about 40 s after boot while its EKF settles) before ``POST .../flight``
+        gives up with the vehicle's last reason.
+    flight_lease_s : float
+        Live flight: an instance renews its vehicle claims every fifth of this;
+        a claim not renewed for this long (the instance died) is taken over by
+        another instance (or the restarted one), which resumes the flight.
+    flight_poll_s : float
+        Live flight: how often the driving instance looks in the database for
+        slots decided by other replicas and for abort requests.
+    flight_late_fraction : float
+        A target reached more than this fraction of a slot after its schedule
+        counts in ``skycast_flight_targets_late_total``.
     """
 
     model_config = SettingsConfigDict(
@@ -84,6 +98,10 @@ class Settings(BaseSettings):
     cors_origins: list[str] = Field(default_factory=list)
     sqlite_synchronous: str = Field(default="NORMAL", pattern="^(NORMAL|FULL|EXTRA)$")
     vehicle_status_wait_s: float = Field(default=1.0, ge=0)
+    flight_arm_timeout_s: float = Field(default=120.0, gt=0)
+    flight_lease_s: float = Field(default=5.0, gt=0)
+    flight_poll_s: float = Field(default=0.25, gt=0)
+    flight_late_fraction: float = Field(default=0.15, ge=0)
 
     @field_validator("api_token")
     @classmethod

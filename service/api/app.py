@@ -19,9 +19,10 @@ from fastapi.middleware.cors import CORSMiddleware
 from service.api.deps import AppState
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
+from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.api.routes import health, plans, sessions, vehicles
+from service.api.routes import flights, health, plans, sessions, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
 from service.settings import Settings, get_settings
@@ -39,6 +40,10 @@ Not listed below (OpenAPI has no WebSockets): `WS /v1/sessions/{session_id}/stre
 takes the same JSON messages as `POST /v1/sessions/{session_id}/slots` and answers
 each with the same decision JSON, or an error message (the HTTP error body plus
 `status`); the token may also be given as `?token=`.
+`WS /v1/vehicles/{name}/telemetry` (same token rules) sends one JSON message per
+vehicle position (at most 10 per second), per live-flight state change, per target
+sent and per target reached, each with `type`: `position`, `flight`, `target`,
+`reached` or `status` (the vehicle's STATUSTEXT).
 
 Errors are JSON `{"error", "detail", ...}`; 422 adds `field`, the dotted path of the
 first bad field (also at the start of `detail`), or `infeasible`, the planner's diagnosis.
@@ -69,10 +74,12 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     except TimeoutError:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
-    app.state.skycast = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics)
+    live = FlightManager(settings, repo, fleet, metrics).start()
+    app.state.skycast = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     try:
         yield
     finally:
+        await asyncio.to_thread(live.close)
         await asyncio.gather(plan_pool.close(), slot_pool.close())
         await asyncio.to_thread(fleet.close)
         await asyncio.to_thread(repo.dispose)
@@ -96,9 +103,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.dependency_overrides[get_settings] = lambda: settings
     app.state.metrics = metrics = Metrics()
     install_error_handlers(app)
-    for module in (health, plans, sessions, vehicles):
+    for module in (health, plans, sessions, flights, vehicles):
         app.include_router(module.router)
     app.include_router(sessions.stream_router)
+    app.include_router(vehicles.stream_router)
     effective = settings or get_settings()
     if effective.cors_origins:
         app.add_middleware(

@@ -15,12 +15,14 @@ from dataclasses import dataclass
 from hmac import compare_digest
 from typing import Annotated
 
-from fastapi import Depends
+from fastapi import Depends, WebSocket
+from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from service.api.errors import ForbiddenError, ServiceUnavailableError, UnauthorizedError
 from service.api.fleet import Fleet
+from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.workers import WorkerPool
 from service.db import Repository
@@ -41,6 +43,8 @@ class AppState:
         Processes deciding online slots (separate, so a long plan never delays a slot).
     fleet : Fleet
     metrics : Metrics
+    flights : FlightManager
+        The live flights this instance drives (and the vehicle telemetry hub).
     """
 
     settings: Settings
@@ -49,6 +53,7 @@ class AppState:
     slot_pool: WorkerPool
     fleet: Fleet
     metrics: Metrics
+    flights: FlightManager
 
 
 _bearer = HTTPBearer(auto_error=False, description="the value of SKYCAST_API_TOKEN")
@@ -72,12 +77,38 @@ StateDep = Annotated[AppState, Depends(get_state)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
+def presented_token(conn: HTTPConnection) -> str | None:
+    """A WebSocket's token: ``Authorization: Bearer`` or else ``?token=``."""
+    header = conn.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    if scheme.lower() == "bearer" and value.strip():
+        return value.strip()
+    return conn.query_params.get("token")
+
+
 def token_matches(settings: Settings, presented: str | None) -> bool:
     """True when no token is configured or ``presented`` equals it (constant time)."""
     expected = settings.token
     if expected is None:
         return True
     return presented is not None and compare_digest(presented.encode(), expected.encode())
+
+
+WS_CLOSE_POLICY = 1008
+
+
+async def websocket_allowed(websocket: WebSocket, settings: Settings) -> bool:
+    """Check a WebSocket's token before accepting it; refuse it (HTTP 401) when wrong."""
+    if token_matches(settings, presented_token(websocket)):
+        return True
+    denial = JSONResponse(
+        {"error": "unauthorized", "detail": "a valid token is required"}, status_code=401
+    )
+    try:
+        await websocket.send_denial_response(denial)
+    except RuntimeError:  # the server lacks the denial extension
+        await websocket.close(code=WS_CLOSE_POLICY)
+    return False
 
 
 async def require_token(

@@ -8,7 +8,8 @@ Error bodies share one shape::
 ``groups[0].users[1].track_m``) and ``errors`` (all of them); ``infeasible``
 adds ``infeasible`` (the planner's diagnosis: ``slots`` with ``slot``,
 ``groups``, ``required_power_w``, and ``max_common_min_rate_bps_hz``);
-vehicle errors add ``kind`` (the bridge's exception class).  No answer ever
+vehicle errors add ``kind`` (the bridge's exception class) and, when the
+vehicle refused with STATUSTEXT reasons, ``reasons``.  No answer ever
 carries a traceback: unexpected exceptions are logged and answered as a
 structured 500.
 """
@@ -173,13 +174,16 @@ def error_response(exc: BaseException) -> tuple[int, dict[str, Any], dict[str, s
         status = 502
         if is_bridge_kind(exc, "TransferTimeout"):
             status = 504
-        elif is_bridge_kind(exc, "CommandFailed"):
+        elif is_bridge_kind(exc, "CommandFailed") or is_bridge_kind(exc, "VehicleRefused"):
             status = 409  # the vehicle refused the command in its current state
         vehicle: dict[str, Any] = {
             "error": "vehicle_error",
             "kind": type(exc).__name__,
             "detail": " ".join(str(exc).split()),
         }
+        reasons = getattr(exc, "reasons", None)
+        if isinstance(reasons, list) and reasons:
+            vehicle["reasons"] = [str(r) for r in reasons]  # the vehicle's own STATUSTEXTs
         return status, vehicle, {}
     if isinstance(exc, RequestValidationError):
         errors = [

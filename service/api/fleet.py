@@ -88,6 +88,10 @@ class Fleet:
         if link is not None:
             link.close()
 
+    def link(self, name: str) -> VehicleLink:
+        """The open link to ``name`` (opened now if needed; live flights drive it)."""
+        return self._link(name)[0]
+
     def status(self, name: str) -> dict[str, Any]:
         """Link status, heartbeat age and mission progress (never raises for link trouble)."""
         connection = self.connection(name)

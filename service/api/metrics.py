@@ -63,6 +63,13 @@ class Metrics:
         ``skycast_websocket_messages_total{outcome}``.
     workers_ready : Gauge
         ``skycast_workers_ready{pool}``.
+    flight_targets_sent, flight_targets_reached, flight_targets_late : Counter
+        ``skycast_flight_targets_{sent,reached,late}_total{vehicle}``: live-flight
+        targets sent to the vehicle, reached within the acceptance radius, and
+        reached later than ``SKYCAST_FLIGHT_LATE_FRACTION`` of a slot after schedule.
+    flight_command_seconds : Histogram
+        ``skycast_flight_command_latency_seconds{vehicle}``: from the slot update's
+        arrival (HTTP or WebSocket) to its SET_POSITION_TARGET leaving the service.
     """
 
     def __init__(self) -> None:
@@ -101,6 +108,32 @@ class Metrics:
         )
         self.workers_ready = Gauge(
             "skycast_workers_ready", "Solver processes ready", ["pool"], registry=self.registry
+        )
+
+        self.flight_targets_sent = Counter(
+            "skycast_flight_targets_sent_total",
+            "Live-flight targets sent to the vehicle",
+            ["vehicle"],
+            registry=self.registry,
+        )
+        self.flight_targets_reached = Counter(
+            "skycast_flight_targets_reached_total",
+            "Live-flight targets reached within the acceptance radius",
+            ["vehicle"],
+            registry=self.registry,
+        )
+        self.flight_targets_late = Counter(
+            "skycast_flight_targets_late_total",
+            "Live-flight targets reached late (beyond the tolerated fraction of a slot)",
+            ["vehicle"],
+            registry=self.registry,
+        )
+        self.flight_command_seconds = Histogram(
+            "skycast_flight_command_latency_seconds",
+            "Slot update received -> its position target sent to the vehicle",
+            ["vehicle"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
         )
 
     def render(self) -> bytes:

@@ -138,7 +138,22 @@ async def _load(
 
 
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
-    """Decide (or replay) one slot of a session; the decision JSON."""
+    """Decide (or replay) one slot of a session; the decision JSON.
+
+    When this instance flies the session live, the stored decision (the
+    replayed one for a re-sent slot, which the flight does not fly twice)
+    becomes the vehicle's next target before the answer goes out.
+    """
+    arrived = time.perf_counter()
+    answer = await _decide_slot(state, session_id, update)
+    if state.flights.live_for_session(session_id) is not None:
+        await asyncio.to_thread(
+            state.flights.decided, session_id, answer["slot"], answer["breaking_point_m"], arrived
+        )
+    return answer
+
+
+async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
     digest = body_digest(update)
@@ -246,7 +261,8 @@ async def session_history(state: AppState, session_id: str) -> dict[str, Any]:
 
 
 async def end_session(state: AppState, session_id: str) -> dict[str, Any]:
-    """``DELETE /v1/sessions/{id}``: mark it ended; its final history (status ``ended``)."""
+    """``DELETE /v1/sessions/{id}``: abort its live flight with hold, then mark it ended."""
+    await asyncio.to_thread(state.flights.end_session, session_id)
     record = await asyncio.to_thread(state.repo.end_session, session_id)
     if record is None:
         raise NotFoundError(f"no active session {session_id!r}")

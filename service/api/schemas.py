@@ -219,6 +219,70 @@ class StartRequest(_In):
     arm: bool = True
 
 
+class FlightOrigin(OriginIn):
+    """Geodetic anchor of the session's east-north frame."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    alt_m: Annotated[float, Field(ge=-1e5, le=1e5)]
+
+
+class FlightRequest(_In):
+    """Fly an online session live on a configured vehicle, slot by slot."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    origin: FlightOrigin
+    takeoff: bool = True
+    finish: Literal["hover", "land", "rtl"] = "hover"
+    acceptance_radius_m: Annotated[float, Field(gt=0, le=1000)] = 2.0
+    on_stall: Literal["hold", "rtl", "land"] = "hold"
+    stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
+    speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
+
+
+class AbortRequest(_In):
+    """The operator takes the vehicle back."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    action: Literal["hold", "rtl", "land"] = "hold"
+
+
+class GeoPosition(_Out):
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+class FlightTarget(_Out):
+    """One slot's target: when it was sent, scheduled and reached (ISO 8601 UTC)."""
+
+    slot: int
+    target_m: list[float]
+    sent_at: str | None = None
+    reached_at: str | None = None
+    scheduled_at: str | None = None
+    late_s: float | None = None
+    miss_m: float | None = None
+
+
+class FlightOut(_Out):
+    """A live flight (``GET /v1/sessions/{id}/flight``)."""
+
+    id: str
+    session: str
+    state: str
+    vehicle: str
+    slot: int
+    position_m: list[float] | None = None
+    position: GeoPosition | None = None
+    targets: list[FlightTarget]
+    events: list[dict[str, Any]]
+    reason: str | None = None
+
+
 class UploadOut(_Out):
     """The verified-upload report, as stored."""
 
@@ -242,6 +306,12 @@ class VehicleOut(_Out):
     heartbeat_age_s: float | None = None
     link_error: str | None = None
     last_upload: dict[str, Any] | None = None
+    controlled_by: str | None = Field(
+        default=None, description="the session whose live flight controls the vehicle"
+    )
+    flight: dict[str, Any] | None = Field(
+        default=None, description="that flight: id, session, state"
+    )
 
 
 class VehicleList(_Out):

@@ -8,11 +8,10 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from service.api import online
-from service.api.deps import Authorized, StateDep, state_of, token_matches
+from service.api.deps import Authorized, StateDep, state_of, websocket_allowed
 from service.api.errors import NotFoundError, PayloadTooLargeError, error_response
 from service.api.schemas import (
     ErrorOut,
@@ -32,7 +31,6 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": ErrorOut},
 }
 WS_CLOSE_NOT_FOUND = 4404
-WS_CLOSE_POLICY = 1008
 
 
 @router.post(
@@ -75,16 +73,11 @@ async def get_session(session_id: str, state: StateDep) -> dict[str, Any]:
     "/{session_id}", response_model=SessionOut, summary="End a session", responses=ERRORS
 )
 async def delete_session(session_id: str, state: StateDep) -> dict[str, Any]:
-    """End the session (its rows stay in the database); afterwards its routes answer 404."""
+    """End the session (its rows stay in the database); afterwards its routes answer 404.
+
+    A live flight of the session is aborted with ``hold`` first.
+    """
     return await online.end_session(state, session_id)
-
-
-def _presented_token(websocket: WebSocket) -> str | None:
-    header = websocket.headers.get("authorization", "")
-    scheme, _, value = header.partition(" ")
-    if scheme.lower() == "bearer" and value.strip():
-        return value.strip()
-    return websocket.query_params.get("token")
 
 
 def _error_message(exc: BaseException) -> dict[str, Any]:
@@ -118,14 +111,7 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
     except when the session does not exist or ends (close code 4404).
     """
     state = state_of(websocket)
-    if not token_matches(state.settings, _presented_token(websocket)):
-        denial = JSONResponse(
-            {"error": "unauthorized", "detail": "a valid token is required"}, status_code=401
-        )
-        try:
-            await websocket.send_denial_response(denial)
-        except RuntimeError:  # the server lacks the denial extension
-            await websocket.close(code=WS_CLOSE_POLICY)
+    if not await websocket_allowed(websocket, state.settings):
         return
     await websocket.accept()
     record = await asyncio.to_thread(state.repo.get_session, session_id)

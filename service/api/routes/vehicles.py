@@ -1,15 +1,16 @@
-"""``/v1/vehicles``: configured vehicles, verified mission upload, mission start."""
+"""``/v1/vehicles``: configured vehicles, verified mission upload, mission start, telemetry."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from mavlink_bridge import Origin, build_mission
-from service.api.deps import Authorized, StateDep, VehicleControl
-from service.api.errors import NotFoundError
+from service.api.deps import Authorized, StateDep, VehicleControl, state_of, websocket_allowed
+from service.api.errors import NotFoundError, error_response
 from service.api.fleet import upload_outcome
 from service.api.schemas import (
     ErrorOut,
@@ -22,6 +23,9 @@ from service.api.schemas import (
 from service.db import UploadRecord
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"], dependencies=[Authorized])
+stream_router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
+WS_CLOSE_NOT_FOUND = 4404
+WS_CLOSE_UNAVAILABLE = 1011
 ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"model": ErrorOut}}
 CONTROL_ERRORS: dict[int | str, dict[str, Any]] = {
     **ERRORS,
@@ -50,6 +54,9 @@ async def _status(state: StateDep, name: str) -> dict[str, Any]:
     status = await asyncio.to_thread(state.fleet.status, name)
     last = await asyncio.to_thread(state.repo.last_upload, name)
     status["last_upload"] = upload_json(last) if last is not None else None
+    flight = await asyncio.to_thread(state.flights.controller_of, name)
+    status["controlled_by"] = flight["session"] if flight is not None else None
+    status["flight"] = flight
     return status
 
 
@@ -67,7 +74,10 @@ async def list_vehicles(state: StateDep) -> dict[str, Any]:
     responses=ERRORS,
 )
 async def get_vehicle(name: str, state: StateDep) -> dict[str, Any]:
-    """The vehicle's latest telemetry (``connected`` false with ``link_error`` when unreachable)."""
+    """The vehicle's latest telemetry (``connected`` false with ``link_error`` when unreachable).
+
+    ``controlled_by`` names the session whose live flight controls the vehicle.
+    """
     state.fleet.connection(name)
     return await _status(state, name)
 
@@ -134,4 +144,71 @@ async def start_mission(
     status = await asyncio.to_thread(state.fleet.start, name, arm=arm)
     last = await asyncio.to_thread(state.repo.last_upload, name)
     status["last_upload"] = upload_json(last) if last is not None else None
+    flight = await asyncio.to_thread(state.flights.controller_of, name)
+    status["controlled_by"] = flight["session"] if flight is not None else None
+    status["flight"] = flight
     return status
+
+
+def _error_message(exc: BaseException) -> dict[str, Any]:
+    status, body, _ = error_response(exc)
+    return {**body, "status": status}
+
+
+@stream_router.websocket("/{name}/telemetry")
+async def telemetry(websocket: WebSocket, name: str) -> None:
+    """Vehicle telemetry as JSON text messages, each with ``type``.
+
+    ``position`` (GLOBAL_POSITION_INT: ``position`` lat/lon/alt, ``position_m``
+    during a flight; at most 10 per second), ``flight`` (a live flight's state
+    change), ``target`` (a target sent), ``reached`` (a target reached) and
+    ``status`` (the vehicle's STATUSTEXT).  When a flight controls the vehicle
+    the first message is a ``flight`` message with its state.  Same token rules
+    as the session stream; an unknown vehicle gets an error message and close
+    code 4404.
+    """
+    state = state_of(websocket)
+    if not await websocket_allowed(websocket, state.settings):
+        return
+    await websocket.accept()
+    try:
+        state.fleet.connection(name)
+    except NotFoundError as exc:
+        await websocket.send_json(_error_message(exc))
+        await websocket.close(code=WS_CLOSE_NOT_FOUND)
+        return
+    hub = state.flights.telemetry
+    try:
+        subscriber = await asyncio.to_thread(hub.subscribe, name, asyncio.get_running_loop())
+    except Exception as exc:
+        await websocket.send_json(_error_message(exc))
+        await websocket.close(code=WS_CLOSE_UNAVAILABLE)
+        return
+    receiver = asyncio.create_task(_drain(websocket))
+    try:
+        current = await asyncio.to_thread(state.flights.controller_of, name)
+        if current is not None:
+            await websocket.send_json({"type": "flight", "vehicle": name, **current})
+        while not receiver.done():
+            getter = asyncio.create_task(subscriber.queue.get())
+            done, _ = await asyncio.wait({getter, receiver}, return_when=asyncio.FIRST_COMPLETED)
+            if getter not in done:
+                getter.cancel()
+                break
+            await websocket.send_json(getter.result())
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        hub.unsubscribe(subscriber)
+        receiver.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await receiver
+
+
+async def _drain(websocket: WebSocket) -> None:
+    """Read (and ignore) what the client sends, until it goes away."""
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+        while True:
+            message = await websocket.receive()
+            if message.get("type") == "websocket.disconnect":
+                return

@@ -1,0 +1,566 @@
+"""Live flights: the service drives one :class:`~mavlink_bridge.guided.GuidedFlight` per flying
+session, persists it on every change and shares it with the other replicas.
+
+Who flies what is decided in the database, not in memory: a flight and its
+vehicle's claim are stored together (:meth:`~service.db.FlightStore.create`;
+the claim's key is the vehicle name, so exactly one of two racing replicas
+wins).  The instance that won drives the flight over the Fleet's link and
+renews the claim's lease.  Every event of the flight (state change, target
+sent, target reached) marks it dirty; a writer thread stores the
+controller's snapshot and view, so that
+
+* any replica answers ``GET .../flight`` (its own live view, or the stored one);
+* a slot decided on another replica reaches the driving one within
+  ``SKYCAST_FLIGHT_POLL_S`` (it reads the decisions it has not flown yet);
+* an instance killed mid-flight is replaced: once its lease has run out,
+  another instance (or the restarted one) takes the claim over and resumes
+  the flight from the stored snapshot, then flies the decisions it has not
+  flown.  The vehicle holds its last target meanwhile.  A target sent in the
+  last instant before the kill and not yet stored is sent once more on
+  resume (the same target again, which a position-holding autopilot treats
+  as the target it already has), never a slot twice in sequence.
+
+The flight's final state and the claim's release are one transaction.  On a
+graceful shutdown the flights are left flying (claims kept): the next
+instance resumes them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from mavlink_bridge import Origin
+from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, TargetCheck
+from mavlink_bridge.guided import GuidedFlight
+from service.api.errors import ConflictError, NotFoundError
+from service.api.fleet import Fleet
+from service.api.metrics import Metrics
+from service.api.schemas import FlightRequest
+from service.api.telemetry import TelemetryHub
+from service.db import (
+    ClaimRecord,
+    FlightRecord,
+    Repository,
+    SessionFlyingError,
+    VehicleClaimedError,
+)
+from service.db.repository import new_id
+from service.settings import Settings
+
+log = logging.getLogger("skycast.flights")
+TERMINAL = frozenset(str(s) for s in TERMINAL_STATES)
+SOFT_SAVE_PERIOD_S = 1.0  # positions alone refresh the stored view at most this often
+ABORT_WAIT_S = 5.0
+
+
+def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
+    """The session's extra target check (the controller's ``target_check`` hook).
+
+    This is where the airspace check goes (issue 9): a function of the previous
+    and next target in the session's east-north frame that returns a reason to
+    refuse the segment.  The planner has no airspace module yet, so there is
+    none; the controller's own check (reach within ``max_speed_mps`` * tau plus
+    the acceptance radius, at the plan altitude) always runs.
+    """
+    del config
+    return None
+
+
+def flight_settings(config: dict[str, Any], slots: int, body: FlightRequest) -> FlightSettings:
+    """The controller's settings from a session's stored configuration and the flight request."""
+    uav, horizon = config["uav"], config["horizon"]
+    return FlightSettings(
+        altitude_m=float(uav["altitude_m"]),
+        max_speed_mps=float(uav["max_speed_mps"]),
+        slot_duration_s=float(horizon["duration_s"]) / int(horizon["slots"]),
+        slots=slots,
+        speedup=body.speedup,
+        acceptance_radius_m=body.acceptance_radius_m,
+        stall_slots=body.stall_slots,
+        on_stall=body.on_stall,
+        finish=body.finish,
+        takeoff=body.takeoff,
+    )
+
+
+@dataclass(eq=False)
+class LiveFlight:
+    """A flight this instance drives."""
+
+    id: str
+    session_id: str
+    session_pk: int
+    vehicle: str
+    slot_wall_s: float
+    guided: GuidedFlight | None = None
+    received: dict[int, float] = field(default_factory=dict)  # slot -> perf_counter at arrival
+    dirty: bool = True
+    soft: bool = False
+    saved_at: float = 0.0
+    retired: bool = False
+    abort_applied: str | None = None
+
+    def view(self) -> dict[str, Any]:
+        """The ``GET .../flight`` body."""
+        assert self.guided is not None
+        return {
+            **self.guided.view(),
+            "id": self.id,
+            "session": self.session_id,
+            "vehicle": self.vehicle,
+        }
+
+
+def stored_view(record: FlightRecord) -> dict[str, Any]:
+    """A stored flight's last view (what another replica saw)."""
+    return {
+        **record.view,
+        "id": record.id,
+        "session": record.session_id,
+        "vehicle": record.vehicle,
+        "state": record.state,
+    }
+
+
+class FlightManager:
+    """The live flights of one instance.
+
+    Parameters
+    ----------
+    settings : Settings
+    repo : Repository
+    fleet : Fleet
+    metrics : Metrics
+    """
+
+    def __init__(self, settings: Settings, repo: Repository, fleet: Fleet, metrics: Metrics):
+        self.settings = settings
+        self.repo = repo
+        self.fleet = fleet
+        self.metrics = metrics
+        self.owner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        self.telemetry = TelemetryHub(fleet.link)
+        self._live: dict[str, LiveFlight] = {}
+        self._cv = threading.Condition()
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._write_loop, name="flight-writer", daemon=True),
+            threading.Thread(target=self._supervise_loop, name="flight-supervisor", daemon=True),
+        ]
+
+    # -- lifecycle -----------------------------------------------------------------
+    def start(self) -> FlightManager:
+        """Start the writer and the supervisor (which resumes orphaned flights)."""
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def close(self) -> None:
+        """Store every live flight and stop driving it; the vehicles keep their targets."""
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        for thread in self._threads:
+            thread.join(timeout=10)
+        for live in self._all():
+            try:
+                self._save(live)
+            except Exception:
+                log.exception("flight %s: could not store its last state", live.id)
+            if live.guided is not None:
+                live.guided.close()
+        self.telemetry.close()
+
+    def _all(self) -> list[LiveFlight]:
+        with self._cv:
+            return list(self._live.values())
+
+    def live_for_session(self, session_id: str) -> LiveFlight | None:
+        """This instance's live flight of ``session_id``, if it drives one."""
+        return next((f for f in self._all() if f.session_id == session_id), None)
+
+    def live_for_vehicle(self, vehicle: str) -> LiveFlight | None:
+        """This instance's live flight on ``vehicle``, if it drives one."""
+        return next((f for f in self._all() if f.vehicle == vehicle), None)
+
+    # -- starting ------------------------------------------------------------------
+    def start_flight(self, session_id: str, body: FlightRequest) -> dict[str, Any]:
+        """``POST /v1/sessions/{id}/flight`` (blocking): claim, take control, answer.
+
+        Returns once the vehicle accepted control (GUIDED, armed, take-off
+        acknowledged), with the flight still ``preparing``.
+        """
+        session = self.repo.get_session(session_id)
+        if session is None or session.status != "active":
+            raise NotFoundError(f"no active session {session_id!r}")
+        self.fleet.connection(body.vehicle)  # 404 for an unknown vehicle
+        if session.last_slot != 0:
+            raise ConflictError(
+                f"a live flight starts at slot 0; session {session_id} is at slot "
+                f"{session.last_slot}",
+                slot=session.last_slot,
+            )
+        config = session.config
+        settings = flight_settings(config, session.slots, body)
+        origin = Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m)
+        start_m = (float(config["uav"]["start_m"][0]), float(config["uav"]["start_m"][1]))
+        flight_id = new_id()
+        initial = {
+            "state": "preparing",
+            "slot": 0,
+            "position_m": None,
+            "position": None,
+            "targets": [],
+            "events": [],
+            "reason": None,
+        }
+        try:
+            self.repo.flights.create(
+                flight_id=flight_id,
+                session_pk=session.pk,
+                session_id=session_id,
+                vehicle=body.vehicle,
+                owner=self.owner,
+                state="preparing",
+                request=body.model_dump(mode="json"),
+                view=initial,
+            )
+        except VehicleClaimedError as exc:
+            holder = exc.claim.session_id if exc.claim is not None else None
+            raise ConflictError(
+                f"vehicle {body.vehicle!r} is controlled by session {holder}",
+                vehicle=body.vehicle,
+                session=holder,
+            ) from None
+        except SessionFlyingError as exc:
+            raise ConflictError(
+                f"session {session_id} already flies vehicle {exc.flight.vehicle!r}",
+                vehicle=exc.flight.vehicle,
+                session=session_id,
+            ) from None
+        live = LiveFlight(flight_id, session_id, session.pk, body.vehicle, settings.slot_wall_s)
+        try:
+            link = self.fleet.link(body.vehicle)
+            live.guided = GuidedFlight(
+                link,
+                settings,
+                origin,
+                start_m,
+                on_event=self._listener(live),
+                target_check=target_check_for(config),
+            )
+            self._register(live, origin)
+            live.guided.start()
+            self._save(live)
+            live.guided.wait_accepted(self.settings.flight_arm_timeout_s + 30.0)
+        except BaseException as exc:
+            self._fail_start(live, initial, exc)
+            raise
+        return live.view()
+
+    def _fail_start(self, live: LiveFlight, initial: dict[str, Any], exc: BaseException) -> None:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        guided = live.guided
+        view, snapshot = {**initial, "state": "failed", "reason": reason}, None
+        if guided is not None:
+            try:
+                if guided.state not in TERMINAL:
+                    guided.abort("hold")
+                view = {**guided.view(), "state": "failed", "reason": reason}
+                snapshot = guided.snapshot()
+            except Exception:
+                log.exception("flight %s: could not abort after a failed start", live.id)
+        self._retire(live)
+        self.repo.flights.save(live.id, state="failed", view=view, snapshot=snapshot, ended=True)
+
+    def _register(self, live: LiveFlight, origin: Origin | None) -> None:
+        with self._cv:
+            self._live[live.id] = live
+        self.telemetry.set_origin(live.vehicle, origin)
+
+    def _retire(self, live: LiveFlight) -> None:
+        with self._cv:
+            if live.retired:
+                return
+            live.retired = True
+            self._live.pop(live.id, None)
+        self.telemetry.set_origin(live.vehicle, None)
+        if live.guided is not None:
+            live.guided.close()
+
+    # -- events and persistence --------------------------------------------------
+    def _listener(self, live: LiveFlight) -> Callable[[dict[str, Any]], None]:
+        def on_event(event: dict[str, Any]) -> None:
+            kind = event.get("type")
+            if kind == "target":
+                self.metrics.flight_targets_sent.labels(live.vehicle).inc()
+                arrived = live.received.pop(int(event.get("slot", -1)), None)
+                if arrived is not None:
+                    self.metrics.flight_command_seconds.labels(live.vehicle).observe(
+                        time.perf_counter() - arrived
+                    )
+            elif kind == "reached":
+                self.metrics.flight_targets_reached.labels(live.vehicle).inc()
+                late_s = event.get("late_s")
+                tolerance_s = self.settings.flight_late_fraction * live.slot_wall_s
+                if isinstance(late_s, (int, float)) and late_s > tolerance_s:
+                    self.metrics.flight_targets_late.labels(live.vehicle).inc()
+            if kind != "position":  # positions come from the link listener, thinned
+                self.telemetry.publish(
+                    live.vehicle, {**event, "vehicle": live.vehicle, "session": live.session_id}
+                )
+            with self._cv:
+                if kind == "position":
+                    live.soft = True
+                else:
+                    live.dirty = True
+                self._cv.notify_all()
+
+        return on_event
+
+    def _save(self, live: LiveFlight) -> None:
+        guided = live.guided
+        if guided is None:
+            return
+        state = guided.state
+        view = live.view()
+        ended = state in TERMINAL
+        self.repo.flights.save(
+            live.id, state=state, view=view, snapshot=guided.snapshot(), ended=ended
+        )
+        live.saved_at = time.monotonic()
+        if ended:
+            log.info("flight %s ended: %s (%s)", live.id, state, view.get("reason"))
+            self._retire(live)
+
+    def _due(self, now: float) -> list[LiveFlight]:
+        due = []
+        for live in self._live.values():
+            if live.dirty or (live.soft and now - live.saved_at >= SOFT_SAVE_PERIOD_S):
+                live.dirty = live.soft = False
+                due.append(live)
+        return due
+
+    def _write_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._cv:
+                self._cv.wait_for(
+                    lambda: self._stop.is_set() or bool(self._due_probe()), timeout=0.5
+                )
+                batch = self._due(time.monotonic())
+            for live in batch:
+                try:
+                    self._save(live)
+                except Exception:
+                    log.exception("flight %s: could not store its state (retrying)", live.id)
+                    with self._cv:
+                        live.dirty = True
+                    self._stop.wait(0.5)
+
+    def _due_probe(self) -> bool:
+        now = time.monotonic()
+        return any(
+            f.dirty or (f.soft and now - f.saved_at >= SOFT_SAVE_PERIOD_S)
+            for f in self._live.values()
+        )
+
+    # -- decisions, aborts -------------------------------------------------------
+    def decided(self, session_id: str, slot: int, target_m: list[float], arrived: float) -> None:
+        """A stored decision of ``session_id`` (blocking, quick): fly it if this instance drives."""
+        live = self.live_for_session(session_id)
+        if live is None or live.guided is None:
+            return
+        live.received.setdefault(slot, arrived)
+        try:
+            live.guided.decide(slot, (float(target_m[0]), float(target_m[1])))
+        except BridgeError as exc:
+            log.warning("flight %s: slot %d not flown: %s", live.id, slot, exc)
+
+    def _feed_stored(self, live: LiveFlight) -> None:
+        """Fly the stored decisions the controller has not flown (other replicas, a resume)."""
+        guided = live.guided
+        if guided is None:
+            return
+        flown = int(guided.view().get("slot") or 0)
+        for decision in self.repo.decisions(live.session_pk, after_slot=flown):
+            east_m, north_m = decision.breaking_point_m
+            guided.decide(decision.slot, (east_m, north_m))
+
+    def view(self, session_id: str) -> dict[str, Any]:
+        """``GET /v1/sessions/{id}/flight``: the live view here, else the stored one."""
+        session = self.repo.get_session(session_id)
+        if session is None or session.status != "active":
+            raise NotFoundError(f"no active session {session_id!r}")
+        live = self.live_for_session(session_id)
+        if live is not None and live.guided is not None:
+            return live.view()
+        record = self.repo.flights.latest(session_id)
+        if record is None:
+            raise NotFoundError(f"session {session_id} has no flight")
+        return stored_view(record)
+
+    def abort(self, session_id: str, action: str, *, require_active: bool = True) -> dict[str, Any]:
+        """``POST .../flight/abort``: hold, RTL or land, here or through the driving instance."""
+        if require_active:
+            session = self.repo.get_session(session_id)
+            if session is None or session.status != "active":
+                raise NotFoundError(f"no active session {session_id!r}")
+        live = self.live_for_session(session_id)
+        if live is not None and live.guided is not None:
+            live.guided.abort(action)
+            end = time.monotonic() + ABORT_WAIT_S
+            while live.guided.state not in TERMINAL and time.monotonic() < end:
+                time.sleep(0.02)
+            view = live.view()
+            with self._cv:
+                live.dirty = True
+                self._cv.notify_all()
+            return view
+        record = self.repo.flights.latest(session_id)
+        if record is None:
+            raise NotFoundError(f"session {session_id} has no flight")
+        if record.ended_at is not None:
+            raise ConflictError(
+                f"the flight of session {session_id} has ended ({record.state})",
+                state=record.state,
+            )
+        self.repo.flights.request_abort(record.id, action)
+        # The driving instance sees the request within a poll; a dead one's successor
+        # applies it when it takes the flight over.
+        end = time.monotonic() + ABORT_WAIT_S + self.settings.flight_poll_s
+        while time.monotonic() < end:
+            current = self.repo.flights.get(record.id)
+            if current is not None and current.ended_at is not None:
+                return stored_view(current)
+            time.sleep(0.05)
+        current = self.repo.flights.get(record.id)
+        return stored_view(current if current is not None else record)
+
+    def end_session(self, session_id: str) -> None:
+        """``DELETE /v1/sessions/{id}``: a flight that has not ended is aborted with hold first."""
+        live = self.live_for_session(session_id)
+        record = self.repo.flights.latest(session_id)
+        if live is None and (record is None or record.ended_at is not None):
+            return
+        with contextlib.suppress(ConflictError):  # it ended meanwhile
+            self.abort(session_id, "hold", require_active=False)
+
+    def controller_of(self, vehicle: str) -> dict[str, Any] | None:
+        """Which flight controls ``vehicle`` (id, session, state), or None."""
+        claim = self.repo.flights.claim(vehicle)
+        if claim is None:
+            return None
+        live = self.live_for_vehicle(vehicle)
+        if live is not None and live.guided is not None and live.id == claim.flight_id:
+            state = live.guided.state
+        else:
+            record = self.repo.flights.get(claim.flight_id)
+            state = record.state if record is not None else "unknown"
+        return {"id": claim.flight_id, "session": claim.session_id, "state": state}
+
+    # -- supervision: decisions from other replicas, aborts, leases, take-over ---
+    def _supervise_loop(self) -> None:
+        lease_s = self.settings.flight_lease_s
+        renew_every_s = lease_s / 5
+        next_renew = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                for live in self._all():
+                    self._poll_flight(live)
+                if now >= next_renew:
+                    next_renew = now + renew_every_s
+                    self._renew()
+                    self._adopt_orphans(lease_s)
+            except Exception:
+                log.exception("flight supervision failed (retrying)")
+            self._stop.wait(self.settings.flight_poll_s)
+
+    def _poll_flight(self, live: LiveFlight) -> None:
+        guided = live.guided
+        if guided is None or live.retired:
+            return
+        record = self.repo.flights.get(live.id)
+        if record is None:
+            return
+        if record.abort_action is not None and live.abort_applied is None:
+            live.abort_applied = record.abort_action
+            log.info("flight %s: abort %s asked through the database", live.id, record.abort_action)
+            guided.abort(record.abort_action)
+            return
+        session = self.repo.get_session(live.session_id)
+        if session is not None and session.status != "active" and live.abort_applied is None:
+            live.abort_applied = "hold"
+            guided.abort("hold")
+            return
+        if guided.state not in TERMINAL:
+            self._feed_stored(live)
+
+    def _renew(self) -> None:
+        lives = self._all()
+        held = self.repo.flights.renew(self.owner, [f.id for f in lives])
+        for live in lives:
+            if live.id not in held and not live.retired:
+                log.warning("flight %s: another instance took it over; stop driving", live.id)
+                self._retire(live)
+
+    def _adopt_orphans(self, lease_s: float) -> None:
+        for claim in self.repo.flights.claims():
+            if claim.owner == self.owner or claim.vehicle not in self.fleet.vehicles:
+                continue
+            if claim.age_s() < lease_s:
+                continue
+            taken = self.repo.flights.take_over(claim, self.owner)
+            if taken is not None:
+                self._resume(taken)
+
+    def _resume(self, claim: ClaimRecord) -> None:
+        record = self.repo.flights.get(claim.flight_id)
+        if record is None or record.ended_at is not None:
+            self.repo.flights.release(claim.flight_id)
+            return
+        if record.snapshot is None:
+            reason = "the service stopped before the flight's first snapshot was stored"
+            self.repo.flights.save(
+                record.id,
+                state="failed",
+                view={**record.view, "state": "failed", "reason": reason},
+                snapshot=None,
+                ended=True,
+            )
+            return
+        session = self.repo.get_session(record.session_id)
+        config = session.config if session is not None else {}
+        request = FlightRequest.model_validate(record.request)
+        origin = Origin(request.origin.lat_deg, request.origin.lon_deg, request.origin.alt_m)
+        slot_wall_s = 1.0
+        if session is not None:
+            slot_wall_s = flight_settings(config, session.slots, request).slot_wall_s
+        live = LiveFlight(
+            record.id, record.session_id, record.session_pk, record.vehicle, slot_wall_s
+        )
+        try:
+            link = self.fleet.link(record.vehicle)
+            live.guided = GuidedFlight.resume(
+                link,
+                record.snapshot,
+                on_event=self._listener(live),
+                target_check=target_check_for(config),
+            )
+        except BridgeError as exc:
+            # Not registered, so the claim is not renewed: tried again once the lease runs out.
+            log.warning("flight %s: cannot resume on %s yet: %s", record.id, record.vehicle, exc)
+            return
+        self._register(live, origin)
+        log.info("flight %s: resumed on %s at state %s", record.id, record.vehicle, record.state)
+        self._poll_flight(live)

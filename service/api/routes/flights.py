@@ -1,0 +1,68 @@
+"""``/v1/sessions/{id}/flight``: an online session flown live on a configured vehicle."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from fastapi import APIRouter
+
+from service.api.deps import Authorized, StateDep, VehicleControl
+from service.api.schemas import AbortRequest, ErrorOut, FlightOut, FlightRequest
+
+router = APIRouter(prefix="/v1/sessions", tags=["flights"], dependencies=[Authorized])
+ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"model": ErrorOut}}
+
+
+@router.post(
+    "/{session_id}/flight",
+    status_code=202,
+    response_model=FlightOut,
+    summary="Fly the session live on a vehicle",
+    responses={
+        **ERRORS,
+        403: {"model": ErrorOut},
+        409: {
+            "model": ErrorOut,
+            "description": "another flight holds the vehicle (``session`` names it), the session "
+            "is not at slot 0, or the vehicle refused (``detail`` has its own words)",
+        },
+        422: {"model": ErrorOut},
+        502: {"model": ErrorOut, "description": "the vehicle answered unexpectedly"},
+        504: {"model": ErrorOut, "description": "the vehicle did not answer in time"},
+    },
+    dependencies=[VehicleControl],
+)
+async def start_flight(session_id: str, body: FlightRequest, state: StateDep) -> dict[str, Any]:
+    """Claim the vehicle and take control: GUIDED, arm, take off, fly to q[0].
+
+    Answered once the vehicle accepted control (state ``preparing``; ``ready``
+    at q[0]).  From then on every decided slot is the vehicle's next target.
+    """
+    return await asyncio.to_thread(state.flights.start_flight, session_id, body)
+
+
+@router.get(
+    "/{session_id}/flight",
+    response_model=FlightOut,
+    summary="The session's live flight",
+    responses=ERRORS,
+)
+async def get_flight(session_id: str, state: StateDep) -> dict[str, Any]:
+    """State, slot, position, every target (sent, scheduled, reached, late, miss) and events."""
+    return await asyncio.to_thread(state.flights.view, session_id)
+
+
+@router.post(
+    "/{session_id}/flight/abort",
+    response_model=FlightOut,
+    summary="Take the vehicle back",
+    responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
+    dependencies=[VehicleControl],
+)
+async def abort_flight(
+    session_id: str, state: StateDep, body: AbortRequest | None = None
+) -> dict[str, Any]:
+    """Hold (LOITER), RTL or land now; the flight ends ``aborted`` and frees the vehicle."""
+    action = body.action if body is not None else "hold"
+    return await asyncio.to_thread(state.flights.abort, session_id, action)

@@ -1,0 +1,89 @@
+"""Shared pieces of the live-flight tests: a flyable session, the flight body, bounded waits."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import httpx
+
+from mavlink_bridge import MockAutopilot
+from mavlink_bridge.mock import DEFAULT_HOME
+from tests.service.conftest import AUTH, session_request
+
+SPEEDUP = 20.0
+ORIGIN = {
+    "lat_deg": DEFAULT_HOME.lat_deg,
+    "lon_deg": DEFAULT_HOME.lon_deg,
+    "alt_m": DEFAULT_HOME.alt_m,
+}
+
+
+def flight_session(slots: int = 6) -> dict[str, Any]:
+    """The paper's session with 5 s slots and 5 m/s: legs a multicopter can follow."""
+    body = session_request(slots)
+    body["horizon"]["duration_s"] = 5.0 * slots
+    body["uav"]["max_speed_mps"] = 5.0
+    return body
+
+
+def flight_body(vehicle: str, **overrides: Any) -> dict[str, Any]:
+    """A ``POST .../flight`` body at the mock's home, at the tests' speed-up."""
+    body: dict[str, Any] = {
+        "vehicle": vehicle,
+        "origin": dict(ORIGIN),
+        "takeoff": True,
+        "finish": "hover",
+        "acceptance_radius_m": 2,
+        "on_stall": "hold",
+        "speedup": SPEEDUP,
+    }
+    body.update(overrides)
+    return body
+
+
+def new_session(client: httpx.Client, slots: int = 6) -> str:
+    response = client.post("/v1/sessions", json=flight_session(slots), headers=AUTH)
+    assert response.status_code == 201, response.text
+    return str(response.json()["id"])
+
+
+def wait_flight(
+    client: httpx.Client, sid: str, states: set[str], timeout_s: float = 30.0
+) -> dict[str, Any]:
+    """Poll ``GET .../flight`` until its state is one of ``states`` (bounded)."""
+    end = time.monotonic() + timeout_s
+    flight: dict[str, Any] = {}
+    while time.monotonic() < end:
+        response = client.get(f"/v1/sessions/{sid}/flight", headers=AUTH)
+        assert response.status_code == 200, response.text
+        flight = response.json()
+        if flight["state"] in states:
+            return flight
+        time.sleep(0.05)
+    raise AssertionError(f"flight never reached {sorted(states)}: {flight}")
+
+
+def wait_until(predicate: Any, timeout_s: float = 20.0, what: str = "condition") -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def accepted_targets(mock: MockAutopilot) -> list[dict[str, Any]]:
+    """The position targets the mock flew (not ignored), oldest first."""
+    return [t for t in mock.targets_received() if t["accepted"]]
+
+
+def distance_m(a: list[float], b: list[float]) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def telemetry_url(server_url: str, name: str, token: str | None = None) -> str:
+    """``ws://.../v1/vehicles/{name}/telemetry`` (with ``?token=`` when given)."""
+    query = f"?token={token}" if token else ""
+    return server_url.replace("http://", "ws://") + f"/v1/vehicles/{name}/telemetry{query}"
