@@ -10,16 +10,30 @@ hands every telemetry event and state change to ``on_event``.
 
 from __future__ import annotations
 
+import logging
+import queue
+import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
+from mavlink_bridge.codec import Message
 from mavlink_bridge.encoding import Origin
-from mavlink_bridge.flight import FlightController, FlightSettings, TargetCheck
+from mavlink_bridge.errors import BridgeError, TransferTimeoutError, VehicleRefusedError
+from mavlink_bridge.flight import (
+    TERMINAL_STATES,
+    FlightController,
+    FlightSettings,
+    FlightState,
+    TargetCheck,
+)
 from mavlink_bridge.link import VehicleLink
 
 __all__ = ["GuidedFlight"]
 
 EventCallback = Callable[[dict[str, Any]], None]
+log = logging.getLogger(__name__)
+MAX_WAIT_S = 0.05  # the driver loop wakes at least this often
 
 
 class GuidedFlight:
@@ -34,13 +48,16 @@ class GuidedFlight:
     start_enu_m : (float, float)
         q[0].
     on_event : callable, optional
-        Called (from the driver thread) with every event dict of
-        :meth:`FlightController.drain_events`; state changes are ``type:
-        "flight"`` events.  It must not block.
+        Called with every event dict of :meth:`FlightController.drain_events`
+        (state changes are ``type: "flight"`` events), in order, from the
+        driver thread or from the thread calling :meth:`decide` /
+        :meth:`abort`.  It must be quick and must not raise.
     target_check : callable, optional
         Passed to the controller.
     clock : callable, optional
         Wall clock (``time.time``).
+    controller : FlightController, optional
+        An existing controller (:meth:`resume` passes the restored one).
     """
 
     def __init__(
@@ -55,7 +72,18 @@ class GuidedFlight:
         clock: Callable[[], float] | None = None,
         controller: FlightController | None = None,
     ) -> None:
-        raise NotImplementedError
+        self.link = link
+        self._clock = clock or time.time
+        self.controller = controller or FlightController(
+            settings, origin, start_enu_m, self._clock(), target_check=target_check
+        )
+        self._on_event = on_event
+        self._inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
+        self._lock = threading.RLock()
+        self._changed = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._started = False
 
     @classmethod
     def resume(
@@ -67,12 +95,113 @@ class GuidedFlight:
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
     ) -> GuidedFlight:
-        """Re-attach to a flight from :meth:`snapshot` (after a restart); already running."""
-        raise NotImplementedError
+        """Re-attach to a flight from :meth:`snapshot` (after a restart); already running.
+
+        Nothing is sent on re-attaching: the vehicle holds its last target,
+        and the next decided slot is flown as usual.
+        """
+        now = (clock or time.time)()
+        controller = FlightController.restore(snapshot, now, target_check=target_check)
+        flight = cls(
+            link,
+            controller.settings,
+            controller.origin,
+            controller.start_enu_m,
+            on_event=on_event,
+            clock=clock,
+            controller=controller,
+        )
+        flight._started = True
+        flight._run_thread()
+        return flight
+
+    # -- driving ----------------------------------------------------------------
+    def _run_thread(self) -> None:
+        self.link.add_listener(self._inbox.put)
+        self._thread = threading.Thread(target=self._loop, name="guided-flight", daemon=True)
+        self._thread.start()
+
+    def _send(self, out: list[Message]) -> None:
+        for msg in out:
+            try:
+                self.link.send(msg)
+            except BridgeError as exc:  # the controller sees the silence as link_lost
+                log.warning("guided flight: send failed: %s", exc)
+                return
+
+    def _after(self, out: list[Message]) -> None:
+        """Send ``out``, hand the events over, wake the waiters (lock held)."""
+        self._send(out)
+        for event in self.controller.drain_events():
+            if self._on_event is not None:
+                try:
+                    self._on_event(event)
+                except Exception:  # a listener's bug must not stop the flight
+                    log.exception("guided flight: on_event failed")
+        self._changed.notify_all()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                deadline = self.controller.deadline()
+            now = self._clock()
+            wait = MAX_WAIT_S if deadline is None else min(max(deadline - now, 0.0), MAX_WAIT_S)
+            try:
+                msg: Message | None = self._inbox.get(timeout=wait)
+            except queue.Empty:
+                msg = None
+            with self._lock:
+                out: list[Message] = []
+                while msg is not None:
+                    out += self.controller.receive(msg, self._clock())
+                    try:
+                        msg = self._inbox.get_nowait()
+                    except queue.Empty:
+                        msg = None
+                out += self.controller.poll(self._clock())
+                self._after(out)
 
     def start(self) -> None:
         """Start the flight (GUIDED, arm, take off, q[0]) and the driver thread."""
-        raise NotImplementedError
+        with self._lock:
+            if self._started:
+                return
+            self._started = True
+            self._run_thread()
+            self._after(self.controller.start(self._clock()))
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float) -> dict[str, Any]:
+        end = time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                c = self.controller
+                if c.state is FlightState.FAILED and c.failure is not None:
+                    raise self._error(c.failure)
+                if done():
+                    return c.view()
+                if c.state in TERMINAL_STATES:
+                    raise VehicleRefusedError(
+                        f"flight ended while waiting: {c.state} ({c.reason})", list(c.reasons)
+                    )
+                left = end - time.monotonic()
+                if left <= 0:
+                    last = f"; vehicle said: {c.reasons[-1]}" if c.reasons else ""
+                    raise TransferTimeoutError(
+                        f"flight still {c.state} after {timeout_s:g} s{last}"
+                    )
+                self._changed.wait(min(left, 0.1))
+
+    @staticmethod
+    def _error(failure: dict[str, Any]) -> BridgeError:
+        reason = str(failure.get("reason"))
+        if failure.get("kind") == "timeout":
+            return TransferTimeoutError(reason)
+        return VehicleRefusedError(
+            reason,
+            list(failure.get("reasons") or []),
+            failure.get("command"),
+            failure.get("result"),
+        )
 
     def wait_accepted(self, timeout_s: float) -> dict[str, Any]:
         """Block until the vehicle accepted control (bounded); return :meth:`view`.
@@ -88,10 +217,8 @@ class GuidedFlight:
             ends with the last one).
         TransferTimeoutError
             No HEARTBEAT / no COMMAND_ACK in time (or ``timeout_s`` passed).
-        LinkError
-            The link broke.
         """
-        raise NotImplementedError
+        return self._wait(lambda: self.controller.accepted, timeout_s)
 
     def wait_ready(self, timeout_s: float) -> dict[str, Any]:
         """Block until the flight left ``preparing`` (bounded); return :meth:`view`.
@@ -103,29 +230,69 @@ class GuidedFlight:
         TransferTimeoutError
             It did not answer in time.
         """
-        raise NotImplementedError
+        return self._wait(lambda: self.controller.state is not FlightState.PREPARING, timeout_s)
+
+    def wait_state(self, states: set[str], timeout_s: float) -> dict[str, Any]:
+        """Block until the state is one of ``states`` (bounded); return :meth:`view`.
+
+        Raises
+        ------
+        TransferTimeoutError
+            Not reached in ``timeout_s``.
+        """
+        end = time.monotonic() + timeout_s
+        with self._lock:
+            while self.controller.state not in states:
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise TransferTimeoutError(
+                        f"flight {self.controller.state}, not {sorted(states)}, "
+                        f"after {timeout_s:g} s"
+                    )
+                self._changed.wait(min(left, 0.1))
+            return self.controller.view()
 
     def decide(self, slot: int, target_enu_m: tuple[float, float]) -> None:
-        """Fly slot ``slot``'s decided target (idempotent per slot)."""
-        raise NotImplementedError
+        """Fly slot ``slot``'s decided target at once (idempotent per slot).
+
+        Raises
+        ------
+        BridgeInputError
+            A slot outside 1..N or a malformed target.
+        """
+        with self._lock:
+            self._after(self.controller.decide(slot, target_enu_m, self._clock()))
 
     def abort(self, action: str = "hold") -> None:
         """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"``."""
-        raise NotImplementedError
+        with self._lock:
+            self._after(self.controller.abort(action, self._clock()))
 
     @property
     def state(self) -> str:
         """The controller's state."""
-        raise NotImplementedError
+        with self._lock:
+            return str(self.controller.state)
 
     def view(self) -> dict[str, Any]:
         """:meth:`FlightController.view` (thread-safe)."""
-        raise NotImplementedError
+        with self._lock:
+            return self.controller.view()
 
     def snapshot(self) -> dict[str, Any]:
         """:meth:`FlightController.snapshot` (thread-safe)."""
-        raise NotImplementedError
+        with self._lock:
+            return self.controller.snapshot()
 
     def close(self) -> None:
         """Stop the driver thread (the link stays open; the vehicle keeps its target)."""
-        raise NotImplementedError
+        self._stop.set()
+        self.link.remove_listener(self._inbox.put)
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def __enter__(self) -> GuidedFlight:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -222,7 +222,8 @@ class VehicleLink:
 
     def remove_listener(self, callback: Callable[[Message], None]) -> None:
         """Stop calling ``callback`` (no error if it was not registered)."""
-        self._listeners = [c for c in self._listeners if c is not callback]
+        # == rather than is: a bound method is a new object at every access.
+        self._listeners = [c for c in self._listeners if c != callback]
 
     def send(self, msg: Message) -> None:
         """Send one message on the link as it is (thread-safe)."""
