@@ -70,7 +70,9 @@ class Channel(_In):
 class PlanUser(_In):
     name: Annotated[str, Field(min_length=1)] | None = None
     position_m: Point | None = Field(default=None, description="fixed position (one of the two)")
-    track_m: list[Point] | None = Field(default=None, description="one position per slot")
+    track_m: list[Point | None] | None = Field(
+        default=None, description="one position per slot; null: the user is absent in that slot"
+    )
 
 
 class PlanGroup(_In):
@@ -111,6 +113,7 @@ class PlanOut(_Out):
     rates_bps_hz: list[list[float]]
     total_rate_bps_hz: float
     upper_bound_bps_hz: float | None = None
+    optimality_gap: float | None = None
     slot_duration_s: float
     altitude_m: float
     groups: list[str]
@@ -240,6 +243,10 @@ class MissionUpload(_In):
     takeoff: bool = True
     finish: Literal["hover", "land", "rtl"] = "hover"
     include_home: bool = True
+    fence: bool = Field(
+        default=True,
+        description="upload the plan's airspace as the vehicle's geofence first (when it has one)",
+    )
 
 
 class StartRequest(_In):
@@ -322,6 +329,10 @@ class UploadOut(_Out):
     verified: bool
     opaque_id: int
     elapsed_s: float
+    fence_items_sent: int = Field(default=0, description="geofence items uploaded (0: none)")
+    fence_verified: bool | None = Field(
+        default=None, description="geofence read back and matched; null when none was uploaded"
+    )
 
 
 class VehicleOut(_Out):
