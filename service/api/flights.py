@@ -76,7 +76,9 @@ def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
     return None
 
 
-def flight_settings(config: dict[str, Any], slots: int, body: FlightRequest) -> FlightSettings:
+def flight_settings(
+    config: dict[str, Any], slots: int, body: FlightRequest, arm_timeout_s: float = 120.0
+) -> FlightSettings:
     """The controller's settings from a session's stored configuration and the flight request."""
     uav, horizon = config["uav"], config["horizon"]
     return FlightSettings(
@@ -90,6 +92,7 @@ def flight_settings(config: dict[str, Any], slots: int, body: FlightRequest) -> 
         on_stall=body.on_stall,
         finish=body.finish,
         takeoff=body.takeoff,
+        arm_timeout_s=arm_timeout_s,
     )
 
 
@@ -211,7 +214,7 @@ class FlightManager:
                 slot=session.last_slot,
             )
         config = session.config
-        settings = flight_settings(config, session.slots, body)
+        settings = flight_settings(config, session.slots, body, self.settings.flight_arm_timeout_s)
         origin = Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m)
         start_m = (float(config["uav"]["start_m"][0]), float(config["uav"]["start_m"][1]))
         flight_id = new_id()

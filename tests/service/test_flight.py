@@ -26,10 +26,13 @@ from service.api.server import ServerThread
 from tests.service.conftest import AUTH, TOKEN, make_settings, slot_body
 from tests.service.flight_helpers import (
     SPEEDUP,
+    accepted_targets,
+    distance_m,
     flight_body,
     new_session,
     telemetry_url,
     wait_flight,
+    wait_until,
 )
 
 Vehicle = Callable[..., tuple[str, MockAutopilot]]
@@ -80,6 +83,11 @@ def _decide(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
     response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
     assert response.status_code == 200, response.text
     return dict(response.json())
+
+
+def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
+    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+    return any(t["slot"] == slot and t["reached_at"] for t in targets)
 
 
 def _ready(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[str, Any]:
@@ -133,3 +141,207 @@ def test_telemetry_streams_positions_without_a_flight_at_most_10_hz(
     with connect(telemetry_url(server.url, "nope", TOKEN), open_timeout=10) as ws:
         error = json.loads(ws.recv(timeout=5))
         assert error["status"] == 404
+
+
+# -- the request -------------------------------------------------------------------
+def test_a_vehicle_that_refuses_to_arm_is_409_with_its_own_words(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle(boot_time_s=600.0)  # still booting: ArduPilot refuses to arm
+    sid = new_session(client)
+    response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    assert response.status_code == 409, response.text
+    body = response.json()
+    assert body["error"] == "vehicle_error" and "Arm:" in body["detail"]
+    flight = client.get(f"/v1/sessions/{sid}/flight").json()
+    assert flight["state"] == "failed" and "Arm:" in flight["reason"]
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+
+
+def test_a_vehicle_that_does_not_answer_is_504(client: httpx.Client, vehicle: Vehicle) -> None:
+    name, mock = vehicle()
+    mock.go_silent()
+    sid = new_session(client)
+    response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    assert response.status_code == 504, response.text
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+
+
+# -- flying ------------------------------------------------------------------------
+def test_every_decided_slot_is_flown_once_and_reached(
+    client: httpx.Client, server: ServerThread, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    ready = _ready(client, sid, name, stall_slots=200)  # paced below: never stalled
+    assert ready["slot"] == 0 and distance_m(ready["position_m"], [-40.0, 0.0]) <= 2.0
+    status = client.get(f"/v1/vehicles/{name}").json()
+    assert status["controlled_by"] == sid and status["flight"]["state"] == "ready"
+    before = len(accepted_targets(mock))
+    ws_url = server.url.replace("http://", "ws://") + f"/v1/sessions/{sid}/stream"
+    decisions = []
+    with connect(ws_url, additional_headers=AUTH, open_timeout=10) as ws:
+        for n in range(1, 7):
+            if n % 2:
+                decisions.append(_decide(client, sid, n))
+            else:
+                ws.send(json.dumps(slot_body(n)))
+                decisions.append(json.loads(ws.recv(timeout=15)))
+            # The stored decision became the next target before the answer went out.
+            assert len(accepted_targets(mock)) == before + n
+            flight = wait_flight(client, sid, {"flying", "waiting", "finishing", "done"})
+            assert flight["slot"] == n
+            # Paced like an operator who waits for each breaking point (the legs take
+            # longer than a slot at this speed-up), so that every one can be reached.
+            wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
+    assert _decide(client, sid, 3) == decisions[2]  # a re-sent slot is answered, not re-flown
+    done = wait_flight(client, sid, {"done"})
+    assert len(accepted_targets(mock)) == before + 6
+    targets = {t["slot"]: t for t in done["targets"]}
+    for n, decision in enumerate(decisions, start=1):
+        target = targets[n]
+        assert target["target_m"] == decision["breaking_point_m"]
+        assert target["sent_at"] and target["scheduled_at"] and target["reached_at"]
+        assert target["miss_m"] is not None and target["miss_m"] <= 2.0
+        assert isinstance(target["late_s"], float)
+    assert done["targets"][-1]["target_m"] == [40.0, 0.0]
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+    metrics = httpx.get(f"{server.url}/metrics").text
+    assert f'skycast_flight_targets_sent_total{{vehicle="{name}"}}' in metrics
+    assert f'skycast_flight_command_latency_seconds_count{{vehicle="{name}"}} 6.0' in metrics
+
+
+def test_a_second_flight_for_the_vehicle_is_409_naming_the_holder(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle()
+    first, second = new_session(client), new_session(client)
+    _start(client, first, name)
+    response = client.post(f"/v1/sessions/{second}/flight", json=flight_body(name))
+    assert response.status_code == 409
+    assert response.json()["session"] == first and first in response.json()["detail"]
+    again = client.post(f"/v1/sessions/{first}/flight", json=flight_body(name))
+    assert again.status_code == 409
+    client.post(f"/v1/sessions/{first}/flight/abort", json={"action": "land"})
+
+
+def test_pilot_override_stops_every_target_and_the_session_goes_on(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name)
+    _decide(client, sid, 1)
+    mock.switch_mode("LOITER")
+    flight = wait_flight(client, sid, {"overridden"})
+    sent = len(mock.targets_received())
+    for n in (2, 3):
+        _decide(client, sid, n)  # still decided and stored
+    time.sleep(0.5)
+    assert len(mock.targets_received()) == sent  # never fight the pilot
+    assert mock.state()["mode"] == "LOITER"
+    assert flight["reason"]
+    assert client.get(f"/v1/sessions/{sid}").json()["slot"] == 3
+
+
+def test_link_loss_and_recovery_resend_the_latest_target(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    # A slot is 0.25 s here and the link counts as lost after 3 s: no stall meanwhile.
+    _ready(client, sid, name, stall_slots=200)
+    _decide(client, sid, 1)
+    mock.go_silent(4.0)
+    wait_flight(client, sid, {"link_lost"}, timeout_s=10)
+    decision = _decide(client, sid, 2)  # recorded while the link is down
+    flight = wait_flight(client, sid, {"flying", "waiting"}, timeout_s=15)
+    assert flight["slot"] == 2
+    last = accepted_targets(mock)[-1]
+    assert (last["lat_e7"], last["lon_e7"]) != (0, 0)
+    wait_until(lambda: mock.state()["mode"] == "GUIDED", what="GUIDED after recovery")
+    targets = {t["slot"]: t for t in flight["targets"]}
+    assert targets[2]["target_m"] == decision["breaking_point_m"]
+
+
+def test_no_decision_waits_then_stalls_and_runs_on_stall(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name, on_stall="land", stall_slots=2)
+    _decide(client, sid, 1)
+    wait_flight(client, sid, {"waiting"}, timeout_s=10)
+    stalled = wait_flight(client, sid, {"stalled"}, timeout_s=10)
+    assert stalled["reason"]
+    wait_until(lambda: mock.state()["mode"] == "LAND", what="LAND on stall")
+
+
+def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name, stall_slots=5)
+    _decide(client, sid, 1)
+    wait_flight(client, sid, {"waiting"}, timeout_s=10)
+    sent = len(accepted_targets(mock))
+    _decide(client, sid, 2)
+    assert len(accepted_targets(mock)) == sent + 1
+    flight = wait_flight(client, sid, {"flying", "waiting"})
+    wait_until(
+        lambda: client.get(f"/v1/sessions/{sid}/flight").json()["targets"][-1]["reached_at"],
+        what="slot 2 reached",
+    )
+    flight = client.get(f"/v1/sessions/{sid}/flight").json()
+    late = {t["slot"]: t for t in flight["targets"]}[2]
+    assert late["late_s"] > 0  # decided after its deadline, so reached after its schedule
+
+
+def test_abort_hands_the_vehicle_back_and_frees_it(client: httpx.Client, vehicle: Vehicle) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name)
+    _decide(client, sid, 1)
+    response = client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "rtl"})
+    assert response.status_code == 200, response.text
+    assert response.json()["state"] == "aborted"
+    wait_until(lambda: mock.state()["mode"] == "RTL", what="RTL")
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+    assert client.post(f"/v1/sessions/{sid}/flight/abort", json={}).status_code == 409
+    bad = client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "loop"})
+    assert bad.status_code == 422 and bad.json()["field"] == "action"
+
+
+def test_delete_of_a_flying_session_holds_first(client: httpx.Client, vehicle: Vehicle) -> None:
+    name, mock = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name)
+    _decide(client, sid, 1)
+    assert client.delete(f"/v1/sessions/{sid}").status_code == 200
+    wait_until(lambda: mock.state()["mode"] == "LOITER", what="hold (LOITER)")
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+    assert client.get(f"/v1/sessions/{sid}/flight").status_code == 404
+
+
+# -- telemetry ---------------------------------------------------------------------
+def test_telemetry_carries_flight_target_and_reached_messages(
+    client: httpx.Client, server: ServerThread, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle()
+    sid = new_session(client)
+    with connect(telemetry_url(server.url, name), additional_headers=AUTH, open_timeout=10) as ws:
+        _ready(client, sid, name)
+        _decide(client, sid, 1)
+        seen: dict[str, list[dict[str, Any]]] = {}
+        end = time.monotonic() + 20
+        while time.monotonic() < end and not (
+            any(m.get("slot") == 1 for m in seen.get("reached", []))
+        ):
+            message = json.loads(ws.recv(timeout=5))
+            seen.setdefault(message["type"], []).append(message)
+    assert {"position", "flight", "target", "reached"} <= set(seen)
+    assert any(m["state"] == "ready" for m in seen["flight"])
+    assert any(m.get("slot") == 1 for m in seen["target"])
+    assert all("position_m" in m for m in seen["position"][-3:])  # the flight's frame
+    client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "hold"})
