@@ -17,6 +17,7 @@ structured 500.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,7 +28,7 @@ from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mavlink_bridge.errors import BridgeError
-from planner import Infeasible, InvalidProblem, PlannerError, SolverFailed
+from planner import AirspaceInfeasible, Infeasible, InvalidProblem, PlannerError, SolverFailed
 from service.api.tasks import WorkerError
 
 log = logging.getLogger("skycast.errors")
@@ -149,6 +150,11 @@ def infeasible_body(exc: Infeasible) -> dict[str, Any]:
     }
     if exc.least_energy_j is not None:
         body["infeasible"]["least_energy_j"] = exc.least_energy_j
+    if isinstance(exc, AirspaceInfeasible):  # issue 9: no allowed path fits the horizon
+        body["infeasible"]["shortest_path_m"] = (
+            exc.shortest_path_m if math.isfinite(exc.shortest_path_m) else None
+        )
+        body["infeasible"]["max_path_m"] = exc.max_path_m
     return body
 
 
