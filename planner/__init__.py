@@ -23,15 +23,23 @@ certified upper bound).  Units: metres (local east-north), seconds, watts,
 dB / dBW for the channel, bit/s/Hz for rates.
 """
 
-from planner.errors import Infeasible, InvalidProblem, PlannerError, SlotInfeasibility, SolverFailed
+from planner.errors import (
+    AirspaceInfeasible,
+    Infeasible,
+    InvalidProblem,
+    PlannerError,
+    SlotInfeasibility,
+    SolverFailed,
+)
 from planner.evaluation import Evaluation, evaluate
 from planner.online import OnlineConfig, OnlinePlanner, SlotDecision, decide
 from planner.plan import PlanResult, plan, plan_request
-from planner.problem import METHODS, Problem, pack_users, problem_from_request
+from planner.problem import METHODS, Problem, check_finite, pack_users, problem_from_request
 from planner.simulate import simulate
 
 __all__ = [
     "METHODS",
+    "AirspaceInfeasible",
     "Evaluation",
     "Infeasible",
     "InvalidProblem",
@@ -43,6 +51,7 @@ __all__ = [
     "SlotDecision",
     "SlotInfeasibility",
     "SolverFailed",
+    "check_finite",
     "decide",
     "evaluate",
     "pack_users",

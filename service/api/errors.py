@@ -8,7 +8,8 @@ Error bodies share one shape::
 ``groups[0].users[1].track_m``) and ``errors`` (all of them); ``infeasible``
 adds ``infeasible`` (the planner's diagnosis: ``slots`` with ``slot``,
 ``groups``, ``required_power_w``, and ``max_common_min_rate_bps_hz``);
-vehicle errors add ``kind`` (the bridge's exception class).  No answer ever
+vehicle errors add ``kind`` (the bridge's exception class) and, when the
+vehicle refused with STATUSTEXT reasons, ``reasons``.  No answer ever
 carries a traceback: unexpected exceptions are logged and answered as a
 structured 500.
 """
@@ -16,6 +17,7 @@ structured 500.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,7 +28,7 @@ from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mavlink_bridge.errors import BridgeError
-from planner import Infeasible, InvalidProblem, PlannerError, SolverFailed
+from planner import AirspaceInfeasible, Infeasible, InvalidProblem, PlannerError, SolverFailed
 from service.api.tasks import WorkerError
 
 log = logging.getLogger("skycast.errors")
@@ -148,6 +150,11 @@ def infeasible_body(exc: Infeasible) -> dict[str, Any]:
     }
     if exc.least_energy_j is not None:
         body["infeasible"]["least_energy_j"] = exc.least_energy_j
+    if isinstance(exc, AirspaceInfeasible):  # issue 9: no allowed path fits the horizon
+        body["infeasible"]["shortest_path_m"] = (
+            exc.shortest_path_m if math.isfinite(exc.shortest_path_m) else None
+        )
+        body["infeasible"]["max_path_m"] = exc.max_path_m
     return body
 
 
@@ -176,13 +183,16 @@ def error_response(exc: BaseException) -> tuple[int, dict[str, Any], dict[str, s
         status = 502
         if is_bridge_kind(exc, "TransferTimeout"):
             status = 504
-        elif is_bridge_kind(exc, "CommandFailed"):
+        elif is_bridge_kind(exc, "CommandFailed") or is_bridge_kind(exc, "VehicleRefused"):
             status = 409  # the vehicle refused the command in its current state
         vehicle: dict[str, Any] = {
             "error": "vehicle_error",
             "kind": type(exc).__name__,
             "detail": " ".join(str(exc).split()),
         }
+        reasons = getattr(exc, "reasons", None)
+        if isinstance(reasons, list) and reasons:
+            vehicle["reasons"] = [str(r) for r in reasons]  # the vehicle's own STATUSTEXTs
         return status, vehicle, {}
     if isinstance(exc, RequestValidationError):
         errors = [
