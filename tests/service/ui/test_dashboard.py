@@ -321,3 +321,32 @@ def test_keyboard_reaches_the_views_and_a_narrow_window_does_not_overflow(
         box = page.locator(f"#{chart}").bounding_box()
         assert box is not None and box["width"] <= 420 and box["height"] > 150
     screenshot(page, "plan-view-narrow.png")
+
+
+def test_a_plan_with_airspace_draws_the_boundary_and_the_zones(
+    page: Any, served: Served, console: Console
+) -> None:
+    request = paper_request()
+    request["airspace"] = {
+        "boundary_m": [[-60, -50], [60, -50], [60, 40], [-60, 40]],
+        "no_fly": [
+            {"name": "school", "polygon_m": [[-10, -4], [0, -4], [0, 6], [-10, 6]]},
+            {"name": "mast", "center_m": [20, 12], "radius_m": 4},
+        ],
+        "margin_m": 1,
+    }
+    response = httpx.post(f"{served.url}/v1/plans", json=request, headers=served.auth(), timeout=60)
+    assert response.status_code == 201, response.text
+    plan = response.json()
+    open_view(page, served, f"plans/{plan['id']}", "plan")
+    drawn = traces(page, "plan-map")
+    (boundary,) = kinds(drawn, "boundary")
+    assert [[x, y] for x, y in zip(boundary["x"], boundary["y"], strict=True)][:4] == request[
+        "airspace"
+    ]["boundary_m"]
+    assert len(kinds(drawn, "no_fly")) == 2
+    shapes = page.evaluate("document.getElementById('plan-map').layout.shapes")
+    assert any(s["type"] == "circle" and s["x0"] == 16 and s["x1"] == 24 for s in shapes)
+    clearance = plan["airspace_clearance_m"]
+    assert f"{clearance:.2f} m" in page.inner_text("#plan-facts")
+    screenshot(page, "plan-airspace.png")
