@@ -618,7 +618,11 @@ class AirspaceGeometry:
         return _end_reach(self, (float(end_m[0]), float(end_m[1])), float(step_m))
 
     def slots_to_end(
-        self, points_m: FloatArray, reach: EndReach, limit: float = math.inf
+        self,
+        points_m: FloatArray,
+        reach: EndReach,
+        limit: float = math.inf,
+        max_rounds: int | None = None,
     ) -> FloatArray:
         r"""Least slots ``(P,)`` to fly from each point to the end (see module docstring).
 
@@ -626,6 +630,9 @@ class AirspaceGeometry:
         \min_v \lceil |q - v| / S \rceil + K(v))` over the graph vertices ``v``
         visible from ``q``; ``inf`` when the end cannot be reached at all.  Counts
         above ``limit`` may be reported as ``inf`` (their vertices are not tested).
+        With ``max_rounds`` only the cheapest ``max_rounds`` vertices of each point
+        are tested, one batch per rank, and a point none of them sees gets ``inf``:
+        the count is then an upper bound (sound for "can the end be reached").
         """
         p = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
         step = reach.step_m
@@ -650,7 +657,8 @@ class AirspaceGeometry:
         head[1:] = pi[1:] != pi[:-1]
         rank = np.arange(len(pi)) - np.maximum.accumulate(np.where(head, np.arange(len(pi)), 0))
         resolved = np.zeros(len(p), dtype=bool)
-        for r in range(1):
+        rounds = 1 if max_rounds is None else max_rounds
+        for r in range(rounds):
             sel = np.flatnonzero((rank == r) & ~resolved[pi])
             if len(sel) == 0:
                 break
@@ -658,8 +666,8 @@ class AirspaceGeometry:
             hit = sel[ok]
             out[pi[hit]] = np.minimum(out[pi[hit]], cost[hit])
             resolved[pi[hit]] = True
-        rest = np.flatnonzero((rank >= 1) & ~resolved[pi])
-        if len(rest):
+        rest = np.flatnonzero((rank >= rounds) & ~resolved[pi])
+        if len(rest) and max_rounds is None:
             ok = self.segments_allowed(p[pi[rest]], nodes[vi[rest]])
             np.minimum.at(out, pi[rest][ok], cost[rest][ok])
         return out

@@ -296,11 +296,15 @@ def _receding_point(
 
 #: Candidates of the airspace greedy search: rings (fractions of S_max) and angles.
 AIR_RINGS = 8
-AIR_ANGLES = 32
-AIR_BATCH = 64
+AIR_ANGLES = 24
+AIR_BATCH = 32
+#: Graph vertices tried per candidate (cheapest first) to prove the end reachable.
+AIR_ROUNDS = 3
 #: The best allowed candidate is zoomed in on twice, each time over a 9 x 9 grid.
 AIR_ZOOM_STEPS = 2
 AIR_ZOOM_GRID = 9
+#: Of a zoom grid, only the best few better points are tested (best first).
+AIR_ZOOM_BEST = 12
 
 
 def _airspace_point(
@@ -334,7 +338,8 @@ def _airspace_point(
         ok = geom.segments_allowed(np.broadcast_to(previous_m, points.shape), points)
         if reach is not None:
             idx = np.flatnonzero(ok)
-            ok[idx] = geom.slots_to_end(points[idx], reach, remaining) <= remaining
+            counts = geom.slots_to_end(points[idx], reach, remaining, max_rounds=AIR_ROUNDS)
+            ok[idx] = counts <= remaining
         return ok
 
     def values(points: FloatArray) -> FloatArray:
@@ -375,7 +380,7 @@ def _airspace_point(
         trial_vals = values(trial)
         better = np.flatnonzero(trial_vals > best_val)
         if len(better):
-            better = better[np.argsort(-trial_vals[better], kind="stable")][:AIR_BATCH]
+            better = better[np.argsort(-trial_vals[better], kind="stable")][:AIR_ZOOM_BEST]
             ok = allowed(trial[better])
             if ok.any():
                 k = better[int(np.argmax(ok))]

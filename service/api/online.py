@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import itertools
 import json
 import time
 from typing import Any
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
+from planner.airspace import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
@@ -160,6 +162,23 @@ def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dic
     }
 
 
+def _airspace_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """Issue 9: the session's airspace (normalised) and each decided segment's clearance (m)."""
+    airspace = parse_airspace(config.get("airspace"))
+    if airspace is None:
+        return {"airspace": None, "airspace_clearance_m": None, "slot_clearance_m": []}
+    points = [list(config["uav"]["start_m"])] + [d.breaking_point_m for d in decisions]
+    per_slot = [
+        path_clearance_m(airspace, np.array([a, b], dtype=float))
+        for a, b in itertools.pairwise(points)
+    ]
+    return {
+        "airspace": airspace.to_dict(),
+        "airspace_clearance_m": min(per_slot) if per_slot else None,
+        "slot_clearance_m": per_slot,
+    }
+
+
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
     """Decide (or replay) one slot of a session; the decision JSON.
 
@@ -184,6 +203,10 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     flight = _flight_json(record.config, [d for d in decisions if d.slot <= update.slot])
     answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
     answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
+    # Issue 9: this slot's segment's smallest distance to a zone or the boundary (null without).
+    airspace = _airspace_json(record.config, [d for d in decisions if d.slot <= update.slot])
+    slots = airspace["slot_clearance_m"]
+    answer["airspace_clearance_m"] = slots[-1] if slots else None
     return answer
 
 
@@ -283,6 +306,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         "altitude_m": float(config["uav"]["altitude_m"]),
         "created_at": record.created_at,
         **_flight_json(config, decisions),
+        **_airspace_json(config, decisions),
     }
 
 

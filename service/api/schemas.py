@@ -229,6 +229,9 @@ class SlotDecisionOut(_Out):
     end_miss_m: float
     propulsion_power_w: float | None = None
     propulsion_energy_j: float | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="this slot's segment's smallest distance to a zone or boundary"
+    )
 
 
 class SessionOut(_Out):
@@ -249,6 +252,11 @@ class SessionOut(_Out):
     created_at: datetime
     propulsion_power_w: list[float] = []
     propulsion_energy_j: float = 0.0
+    airspace: dict[str, Any] | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="the flown path's smallest distance to a zone or boundary"
+    )
+    slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
 
 
 class OriginIn(_In):

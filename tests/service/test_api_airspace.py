@@ -94,6 +94,13 @@ def test_session_with_airspace_decides_allowed_slots(api: AsgiClient) -> None:
     for n in range(1, 7):
         response = api.post(url, json={"slot": n, "groups": users})
         assert response.status_code == 200, response.text
-        points.append(response.json()["breaking_point_m"])
+        decision = response.json()
+        points.append(decision["breaking_point_m"])
+        own = assert_path_clear(AIRSPACE, points[-2:])
+        assert decision["airspace_clearance_m"] == pytest.approx(own, abs=1e-9)
     assert points[-1] == [40.0, 0.0]
-    assert_path_clear(AIRSPACE, points)
+    clearance = assert_path_clear(AIRSPACE, points)
+    history = api.get(f"/v1/sessions/{created.json()['id']}").json()
+    assert history["airspace"]["margin_m"] == 2.0
+    assert history["airspace_clearance_m"] == pytest.approx(clearance, abs=1e-9)
+    assert len(history["slot_clearance_m"]) == 6
