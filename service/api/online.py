@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import itertools
 import json
 import time
 from typing import Any
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
+from planner.airspace import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
@@ -160,14 +162,43 @@ def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dic
     }
 
 
+def _airspace_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """Issue 9: the session's airspace (normalised) and each decided segment's clearance (m)."""
+    airspace = parse_airspace(config.get("airspace"))
+    if airspace is None:
+        return {"airspace": None, "airspace_clearance_m": None, "slot_clearance_m": []}
+    points = [list(config["uav"]["start_m"])] + [d.breaking_point_m for d in decisions]
+    per_slot = [
+        path_clearance_m(airspace, np.array([a, b], dtype=float))
+        for a, b in itertools.pairwise(points)
+    ]
+    return {
+        "airspace": airspace.to_dict(),
+        "airspace_clearance_m": min(per_slot) if per_slot else None,
+        "slot_clearance_m": per_slot,
+    }
+
+
+def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """What a slot answer adds to the stored decision of the last of ``decisions``.
+
+    Issue 12: ``propulsion_power_w`` (that slot's, W) and ``propulsion_energy_j`` (the
+    session's energy up to it, J); issue 9: ``airspace_clearance_m`` (that slot's
+    segment's smallest distance to a zone or the boundary, null without airspace).
+    """
+    flight = _flight_json(config, decisions)
+    slots = _airspace_json(config, decisions)["slot_clearance_m"]
+    return {
+        "propulsion_power_w": flight["propulsion_power_w"][-1],
+        "propulsion_energy_j": flight["propulsion_energy_j"],
+        "airspace_clearance_m": slots[-1] if slots else None,
+    }
+
+
 def answer_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
     """The slot answer for the last of ``decisions`` (slots 1..n, in order), as
     :func:`decide_slot` gives it; the session event feed sends the same."""
-    answer = decision_json(decisions[-1])
-    flight = _flight_json(config, decisions)
-    answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
-    answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
-    return answer
+    return {**decision_json(decisions[-1]), **answer_extras(config, decisions)}
 
 
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
@@ -191,9 +222,7 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     if record is None:
         return answer
     decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
-    flight = _flight_json(record.config, [d for d in decisions if d.slot <= update.slot])
-    answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
-    answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
+    answer.update(answer_extras(record.config, [d for d in decisions if d.slot <= update.slot]))
     return answer
 
 
@@ -294,6 +323,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         "altitude_m": float(config["uav"]["altitude_m"]),
         "created_at": record.created_at,
         **_flight_json(config, decisions),
+        **_airspace_json(config, decisions),
     }
 
 

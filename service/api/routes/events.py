@@ -62,7 +62,7 @@ def snapshot(
         "end_m": list(uav["end_m"]),
         "max_power_w": float(uav["max_power_w"]),
         "min_rates_bps_hz": [float(g["min_rate_bps_hz"]) for g in config["groups"]],
-        "airspace": config.get("airspace"),
+        "airspace": history.get("airspace", config.get("airspace")),
         "slot_groups": [body.get("groups", []) for _, body in decided],
     }
 
