@@ -49,8 +49,11 @@ sent and per target reached, each with `type`: `position`, `flight`, `target`,
 for watching a session: a `session` event (the history plus `start_m`, `end_m`,
 `max_power_w`, `min_rates_bps_hz`, `airspace`, `slot_groups`), a `decision` event per
 stored slot (the slot answer plus the slot's `groups` as posted, from any replica), then
-`end` (`{"status": "complete" | "ended"}`).  The token is the usual header (read it with
-`fetch`, not `EventSource`), so it is never in a URL.
+`flight` (`{"id", "vehicle", "state"}`, once, when the session is flown live), then `end`
+(`{"status": "complete" | "ended"}`).  The token is the usual header (read it with
+`fetch`, not `EventSource`), so it is never in a URL.  A browser's WebSocket, which
+cannot set headers, may send the token as the subprotocol
+`skycast.bearer.<base64url(token)>` next to `skycast` (answered with `skycast`).
 
 The dashboard is at `/ui/` (`/` redirects there); it uses only these routes.
 

@@ -11,6 +11,8 @@ included), so the check needs no hop either.
 
 from __future__ import annotations
 
+import base64
+import binascii
 from dataclasses import dataclass, field
 from hmac import compare_digest
 from typing import Annotated
@@ -81,13 +83,44 @@ StateDep = Annotated[AppState, Depends(get_state)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
+WS_SUBPROTOCOL = "skycast"
+WS_TOKEN_PREFIX = "skycast.bearer."
+
+
+def _offered_subprotocols(conn: HTTPConnection) -> list[str]:
+    header = conn.headers.get("sec-websocket-protocol", "")
+    return [p.strip() for p in header.split(",") if p.strip()]
+
+
+def _subprotocol_token(conn: HTTPConnection) -> str | None:
+    for offered in _offered_subprotocols(conn):
+        if offered.startswith(WS_TOKEN_PREFIX):
+            encoded = offered[len(WS_TOKEN_PREFIX) :]
+            try:
+                return base64.urlsafe_b64decode(encoded + "=" * (-len(encoded) % 4)).decode()
+            except (binascii.Error, UnicodeDecodeError):
+                return None
+    return None
+
+
 def presented_token(conn: HTTPConnection) -> str | None:
-    """A WebSocket's token: ``Authorization: Bearer`` or else ``?token=``."""
+    """A WebSocket's token: ``Authorization: Bearer``, else a ``skycast.bearer.<base64url>``
+    subprotocol (what a browser can send: it cannot set headers on a WebSocket, and a
+    header keeps the token out of URLs and logs), else ``?token=``."""
     header = conn.headers.get("authorization", "")
     scheme, _, value = header.partition(" ")
     if scheme.lower() == "bearer" and value.strip():
         return value.strip()
+    from_protocol = _subprotocol_token(conn)
+    if from_protocol is not None:
+        return from_protocol
     return conn.query_params.get("token")
+
+
+def accepted_subprotocol(conn: HTTPConnection) -> str | None:
+    """``skycast`` when the client offered it (a browser that sent its token as a
+    subprotocol must get one back), else None; the token protocol is never echoed."""
+    return WS_SUBPROTOCOL if WS_SUBPROTOCOL in _offered_subprotocols(conn) else None
 
 
 def token_matches(settings: Settings, presented: str | None) -> bool:

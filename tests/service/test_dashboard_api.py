@@ -230,3 +230,27 @@ def test_demo_drives_a_running_service_to_watch_on_its_dashboard(
     assert f"{server.url}/ui/#/sessions/{sid}" in out
     assert [(s["id"], s["slot"], s["status"]) for s in sessions] == [(sid, 6, "complete")]
     assert report["flight"]["verified"] is True and report["flight"]["reached_items"] >= 7
+
+
+def test_a_browser_websocket_sends_its_token_as_a_subprotocol(tmp_path: Path) -> None:
+    import base64
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    def protocol(token: str) -> Any:
+        encoded = base64.urlsafe_b64encode(token.encode()).decode().rstrip("=")
+        return f"skycast.bearer.{encoded}"
+
+    with ServerThread(create_app(make_settings(tmp_path))) as server:
+        sid = httpx.post(f"{server.url}/v1/sessions", json=session_request(3), headers=AUTH)
+        url = server.url.replace("http://", "ws://") + f"/v1/sessions/{sid.json()['id']}/stream"
+        with connect(url, subprotocols=["skycast", protocol(TOKEN)], open_timeout=10) as ws:
+            assert ws.subprotocol == "skycast"  # the token protocol is never echoed
+            ws.send(json.dumps(slot_body(1)))
+            assert json.loads(ws.recv(timeout=30))["slot"] == 1
+        with pytest.raises(InvalidStatus) as denied:
+            connect(url, subprotocols=["skycast", protocol("wrong")], open_timeout=10)
+        assert denied.value.response.status_code == 401
+        with pytest.raises(InvalidStatus):
+            connect(url, subprotocols=["skycast", "skycast.bearer.%%%"], open_timeout=10)

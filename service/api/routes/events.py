@@ -15,6 +15,9 @@ Events (``event:`` name, ``data:`` one JSON object)::
               slot's groups and users, as posted)
     decision  the slot answer (as POST .../slots gives it), plus the slot's groups as
               posted (the event id is the slot)
+    flight    {"id", "vehicle", "state"} of the session's live flight (issue 8), once, as
+              soon as the feed finds it (at the start, or when it starts later); follow
+              it with GET /v1/sessions/{id}/flight and WS /v1/vehicles/{name}/telemetry
     end       {"status": "complete" | "ended"}
 
 A comment line (``: keep-alive``) is sent every ``KEEPALIVE_S`` seconds of silence.
@@ -67,6 +70,15 @@ def snapshot(
     }
 
 
+def _flight_summary(state: StateDep, session_id: str) -> dict[str, Any] | None:
+    """The session's live flight (id, vehicle, state), or None (blocking)."""
+    try:
+        view = state.flights.view(session_id)
+    except NotFoundError:
+        return None
+    return {"id": view.get("id"), "vehicle": view.get("vehicle"), "state": view.get("state")}
+
+
 async def _stream(state: StateDep, record: SessionRecord) -> AsyncIterator[str]:
     repo = state.repo
     with state.feed.subscribe(record.id) as wake:
@@ -75,7 +87,15 @@ async def _stream(state: StateDep, record: SessionRecord) -> AsyncIterator[str]:
         decisions = [d for d, _ in decided]
         last = decisions[-1].slot if decisions else 0
         quiet_since = time.monotonic()
+        flight_seen, looked = False, False
         while True:
+            # A flight starts at slot 0 only: look at the start, then until slot 1 is in.
+            if not flight_seen and (not looked or last <= 1):
+                looked = True
+                flight = await asyncio.to_thread(_flight_summary, state, record.id)
+                if flight is not None:
+                    flight_seen = True
+                    yield sse("flight", flight)
             if last >= record.slots:
                 yield sse("end", {"status": "complete"})
                 return

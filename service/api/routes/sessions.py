@@ -11,7 +11,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
 from service.api import online
-from service.api.deps import Authorized, StateDep, state_of, websocket_allowed
+from service.api.deps import Authorized, StateDep, accepted_subprotocol, state_of, websocket_allowed
 from service.api.errors import NotFoundError, PayloadTooLargeError, error_response
 from service.api.schemas import (
     ErrorOut,
@@ -142,7 +142,7 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
     state = state_of(websocket)
     if not await websocket_allowed(websocket, state.settings):
         return
-    await websocket.accept()
+    await websocket.accept(subprotocol=accepted_subprotocol(websocket))
     record = await asyncio.to_thread(state.repo.get_session, session_id)
     if record is None or record.status != "active":
         await websocket.send_json(

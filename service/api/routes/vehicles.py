@@ -9,7 +9,14 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from mavlink_bridge import Origin, build_mission
-from service.api.deps import Authorized, StateDep, VehicleControl, state_of, websocket_allowed
+from service.api.deps import (
+    Authorized,
+    StateDep,
+    VehicleControl,
+    accepted_subprotocol,
+    state_of,
+    websocket_allowed,
+)
 from service.api.errors import NotFoundError, error_response
 from service.api.fleet import plan_fence, upload_outcome
 from service.api.schemas import (
@@ -202,7 +209,7 @@ async def telemetry(websocket: WebSocket, name: str) -> None:
     state = state_of(websocket)
     if not await websocket_allowed(websocket, state.settings):
         return
-    await websocket.accept()
+    await websocket.accept(subprotocol=accepted_subprotocol(websocket))
     try:
         state.fleet.connection(name)
     except NotFoundError as exc:

@@ -92,6 +92,20 @@
     return body;
   }
 
+  // A WebSocket to a public route.  Browsers cannot set headers on a WebSocket, so the
+  // token goes as a subprotocol ("skycast.bearer.<base64url>"), never in the URL.
+  function openSocket(path) {
+    const url = new URL(path, API);
+    url.protocol = url.protocol === "https:" ? "wss:" : "ws:";
+    const protocols = ["skycast"];
+    const t = token();
+    if (t) {
+      const b64 = btoa(String.fromCharCode(...new TextEncoder().encode(t)));
+      protocols.push(`skycast.bearer.${b64.replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, "")}`);
+    }
+    return new WebSocket(url, protocols);
+  }
+
   function showBanner(message) {
     const banner = $("#banner");
     banner.textContent = message || "";
@@ -612,19 +626,31 @@
     return [...byKey.values()].map((u) => Object.assign(u, { fixed: u.points.length === 1 }));
   }
 
+  function flightFacts(view) {
+    if (!view) return [];
+    const targets = view.targets || [];
+    const reached = targets.filter((t) => t.reached_at);
+    const late = reached.length ? reached[reached.length - 1].late_s : null;
+    const out = [["flight", `${view.state}${view.reason ? ` (${view.reason})` : ""}`], ["vehicle", view.vehicle],
+      ["targets reached", `${reached.length} / ${targets.length}`]];
+    if (late !== null && late !== undefined) out.push(["last target late", `${fmt(late, 2)} s`]);
+    return out;
+  }
+
   async function showSession(id) {
-    const state = { history: null, slotGroups: [], ended: null };
+    const state = { history: null, slotGroups: [], ended: null, flight: null, trail: [], socket: null };
     const redraw = async () => {
       const h = state.history;
       facts($("#session-facts"), [
         ["status", state.ended || h.status], ["policy", h.policy], ["slot", `${h.slot} / ${h.slots}`],
         ["total rate", `${fmt(h.total_rate_bps_hz)} bit/s/Hz`], ["slot length", `${fmt(h.slot_duration_s, 3)} s`],
-        ["altitude", `${fmt(h.altitude_m, 1)} m`], ["created", when(h.created_at)],
+        ["altitude", `${fmt(h.altitude_m, 1)} m`], ["created", when(h.created_at)], ...flightFacts(state.flight),
       ]);
+      const vehicle = state.flight && state.trail.length ? { name: state.flight.vehicle, trail: state.trail } : null;
       await drawMap($("#session-map"), {
         points: h.breaking_points_m, start: h.start_m || h.breaking_points_m[0], end: h.end_m || h.breaking_points_m[0],
         groups: h.groups, users: sessionUsers(h.groups, state.slotGroups), airspace: h.airspace,
-        pending: h.slot < h.slots && h.end_m, title: `session: ${h.slot} of ${h.slots} slots decided`,
+        pending: h.slot < h.slots && h.end_m, title: `session: ${h.slot} of ${h.slots} slots decided`, vehicle,
       });
       await drawCharts("session", {
         groups: h.groups, slots: h.slots, rates: h.rates_bps_hz, powers: h.power_w, minRates: h.min_rates_bps_hz,
@@ -652,9 +678,46 @@
         state.slotGroups.push(data.groups || []);
       } else if (type === "end") {
         state.ended = data.status;
+      } else if (type === "flight") {
+        followFlight(data);
+        return;
       } else return;
       chain = chain.then(redraw).then(firstDrawn); // in order, never two Plotly.react at once
     };
+    // Issue 8's live flight: its state from GET .../flight, the vehicle from its telemetry.
+    let refresh = null;
+    const flightView = async () => {
+      try {
+        state.flight = await api(`v1/sessions/${id}/flight`);
+      } catch (err) { /* the flight ended with the session: keep the last view */ }
+    };
+    const followFlight = (summary) => {
+      if (state.socket || controller.signal.aborted) return;
+      state.flight = Object.assign({ vehicle: summary.vehicle, state: summary.state, targets: [] }, state.flight || {});
+      const socket = openSocket(`v1/vehicles/${encodeURIComponent(summary.vehicle)}/telemetry`);
+      state.socket = socket;
+      controller.signal.addEventListener("abort", () => socket.close());
+      const later = () => {
+        if (refresh) return;
+        refresh = setTimeout(async () => {
+          refresh = null;
+          await flightView();
+          if (state.history) chain = chain.then(redraw);
+        }, 250);
+      };
+      socket.addEventListener("message", (ev) => {
+        const msg = JSON.parse(ev.data);
+        if (msg.type === "position" && msg.position_m) {
+          const last = state.trail[state.trail.length - 1];
+          if (!last || Math.hypot(last[0] - msg.position_m[0], last[1] - msg.position_m[1]) > 0.2) state.trail.push(msg.position_m);
+          state.trail = state.trail.slice(-3000);
+        }
+        later();
+      });
+      socket.addEventListener("close", () => { state.socket = null; });
+      later();
+    };
+
     // Reconnect (bounded back-off) when the stream drops before the session ends.
     const follow = async () => {
       for (let attempt = 0; !controller.signal.aborted && !state.ended; attempt += 1) {

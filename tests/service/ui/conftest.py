@@ -128,8 +128,17 @@ ROOT_PATH = "/skycast"
 
 
 @pytest.fixture(scope="session")
+def flight_vehicle() -> Iterator[MockAutopilot]:
+    """A second mock (``uav2``) for the live-flight test, untouched by the others."""
+    with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=20.0, boot_time_s=0.3) as mock:
+        yield mock
+
+
+@pytest.fixture(scope="session")
 def served(
-    tmp_path_factory: pytest.TempPathFactory, mock_vehicle: MockAutopilot
+    tmp_path_factory: pytest.TempPathFactory,
+    mock_vehicle: MockAutopilot,
+    flight_vehicle: MockAutopilot,
 ) -> Iterator[Served]:
     """The service with a token and the mock vehicle ``uav1``, run with ``--root-path``.
 
@@ -141,7 +150,7 @@ def served(
         tmp_path_factory.mktemp("ui"),
         token=TOKEN,
         root_path=ROOT_PATH,
-        vehicles={"uav1": mock_vehicle.connection},
+        vehicles={"uav1": mock_vehicle.connection, "uav2": flight_vehicle.connection},
     )
     server.mock = mock_vehicle
     yield server

@@ -42,6 +42,18 @@ def route_count(page: Any, element_id: str) -> int:
     return count
 
 
+def fact(page: Any, element_id: str, name: str) -> str:
+    """The value shown beside ``name`` in a header of facts."""
+    value: str = page.evaluate(
+        """([id, name]) => { for (const d of document.querySelectorAll(`#${id} div`))
+             if (d.querySelector('dt').textContent === name)
+               return d.querySelector('dd').textContent;
+             return null; }""",
+        [element_id, name],
+    )
+    return value
+
+
 def open_view(page: Any, served: Served, fragment: str, ready: str) -> None:
     """Go to a view by its hash route (the page is not reloaded) and wait until it is drawn."""
     assert page.url.startswith(f"{served.url}/ui/")
@@ -350,3 +362,44 @@ def test_a_plan_with_airspace_draws_the_boundary_and_the_zones(
     clearance = plan["airspace_clearance_m"]
     assert f"{clearance:.2f} m" in page.inner_text("#plan-facts")
     screenshot(page, "plan-airspace.png")
+
+
+def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
+    page: Any, served: Served, console: Console
+) -> None:
+    from tests.service.flight_helpers import flight_body, flight_session, wait_flight, wait_until
+
+    def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
+        targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+        return any(t["slot"] == slot and t["reached_at"] for t in targets)
+
+    with httpx.Client(base_url=served.url, headers=served.auth(), timeout=60) as client:
+        sid = client.post("/v1/sessions", json=flight_session(4)).json()["id"]
+        started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("uav2"))
+        assert started.status_code == 202, started.text
+        open_view(page, served, f"sessions/{sid}", "session")
+        facts = page.locator("#session-facts")
+        facts.filter(has_text="uav2").wait_for(timeout=15_000)
+        wait_flight(client, sid, {"ready"})
+        facts.filter(has_text="ready").wait_for(timeout=15_000)
+        for n in (1, 2, 3, 4):
+            answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+            assert answer.status_code == 200, answer.text
+            # Paced like an operator who waits for each breaking point (a new target
+            # replaces the previous one), as the live-flight tests do.
+            wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
+        # The vehicle's telemetry (WebSocket, token as a subprotocol) draws it on the map.
+        page.wait_for_function(
+            """() => { const d = document.getElementById('session-map').data;
+                 const v = d.find((t) => t.meta && t.meta.kind === 'vehicle_trail');
+                 return v && v.x.length >= 5; }""",
+            timeout=20_000,
+        )
+        wait_flight(client, sid, {"done"}, timeout_s=40)
+        facts.filter(has_text="done").wait_for(timeout=15_000)
+        assert fact(page, "session-facts", "targets reached") == "4 / 4"
+        view = client.get(f"/v1/sessions/{sid}/flight").json()
+    trail = kinds(traces(page, "session-map"), "vehicle_trail")[0]
+    end = [trail["x"][-1], trail["y"][-1]]
+    assert abs(end[0] - view["position_m"][0]) < 3 and abs(end[1] - view["position_m"][1]) < 3
+    screenshot(page, "live-flight.png")
