@@ -335,6 +335,11 @@ class AirspaceGeometry:
         self._pieces = self._convex_pieces()
         self._graph = self._visibility_graph()
 
+    @property
+    def graph_vertices_m(self) -> FloatArray:
+        """``(V, 2)`` vertices of the visibility graph (all in the free space)."""
+        return self._graph[0]
+
     # ---- points and segments (planning set)
 
     def points_allowed(self, points_m: FloatArray) -> BoolArray:
@@ -353,6 +358,26 @@ class AirspaceGeometry:
             if len(near):
                 ok[near] = ~shapely.intersects_xy(shape, p[near, 0], p[near, 1])
         return ok
+
+    def cells_forbidden(self, centre_m: FloatArray, half_m: FloatArray) -> BoolArray:
+        """``(C,)``: the whole box ``centre +- half`` is forbidden (inside one disk or one
+        polygon blocker, or outside the hull), by the depth of its centre."""
+        c = np.asarray(centre_m, dtype=np.float64).reshape(-1, 2)
+        reach = np.hypot(half_m[:, 0], half_m[:, 1])
+        out = np.zeros(len(c), dtype=bool)
+        if len(self.disk_radii_m):
+            d = np.linalg.norm(c[:, None, :] - self.disk_centres_m[None], axis=-1)
+            out |= np.any(self.disk_radii_m - d >= reach[:, None], axis=1)
+        pts = shapely.points(c)
+        if self.hull is not None:
+            outside = ~shapely.intersects_xy(self.hull, c[:, 0], c[:, 1])
+            out |= outside & (shapely.distance(self.hull, pts) >= reach)
+        for shape in self.blockers:
+            inside = shapely.contains_xy(shape, c[:, 0], c[:, 1])
+            if inside.any():
+                depth = shapely.distance(shape.boundary, pts[inside])
+                out[np.flatnonzero(inside)[depth >= reach[inside]]] = True
+        return out
 
     def clearance_m(self, points_m: FloatArray) -> FloatArray:
         """``(P,)`` distance to the planning forbidden set (0 for points in it).

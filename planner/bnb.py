@@ -26,12 +26,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
 
 Score = Callable[[FloatArray], FloatArray]
+
+
+class AllowedRegion(Protocol):
+    """What :func:`maximise` asks of an airspace (:class:`planner.airspace.AirspaceGeometry`)."""
+
+    def points_allowed(self, points_m: FloatArray) -> BoolArray: ...
+
+    def cells_forbidden(self, centre_m: FloatArray, half_m: FloatArray) -> BoolArray: ...
 DEBUG = False
 
 
@@ -117,8 +126,13 @@ def maximise(
     initial_grid: int = 8,
     max_cells: int = 8192,
     split: int = 2,
+    airspace: AllowedRegion | None = None,
 ) -> BnBResult:
     """Maximise ``score(a(q))`` over each problem's region (see module docstring).
+
+    With ``airspace`` (issue 9) the region also excludes what it forbids: a cell
+    it wholly forbids is dropped and a candidate it forbids is not taken (the
+    bound stays valid; the branch and bound just prunes more).
 
     Two layouts: one problem per tree (``disks.tree == arange(K)``), whose
     cells each serve one problem and take as candidate their centre moved
@@ -147,6 +161,8 @@ def maximise(
                 seeds, trees.users_m[0], trees.present[0], trees.altitude_m, trees.gamma0
             )
         )
+        if airspace is not None:
+            ok &= airspace.points_allowed(seeds)
         state.offer(owner[ok], values[ok], seeds[ok])
 
     # A cell splits into split x split children; offsets of their centres in half-widths.
@@ -178,6 +194,9 @@ def maximise(
             )
         )
         upper_cell, value_cell = both[: len(centre)], both[len(centre) :]
+        if airspace is not None:  # --- issue 9: forbidden cells and candidates
+            upper_cell = np.where(airspace.cells_forbidden(centre, half), -np.inf, upper_cell)
+            value_cell = np.where(airspace.points_allowed(probe), value_cell, -np.inf)
         keep = (
             _shared_step(state, disks, centre, half, upper_cell, value_cell)
             if shared

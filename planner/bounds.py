@@ -19,6 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from planner.airspace import AirspaceGeometry, geometry
 from planner.bnb import Disks, Trees, maximise
 from planner.errors import Infeasible, SlotInfeasibility
 from planner.lattice import lattice_search, search_box
@@ -53,6 +54,14 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
     return trees, Disks(tree=tree, centres=centres, radii=radii)
 
 
+def _allowed(problem: Problem) -> AirspaceGeometry | None:
+    """Issue 9: the diagnosis searches only the allowed airspace (the upper bound of
+    ``global`` does not: the bound without zones is valid and cheaper)."""
+    if problem.airspace is None:
+        return None
+    return geometry(problem.airspace, problem.max_step_m)
+
+
 def upper_bound(problem: Problem) -> float:
     """Certified upper bound of the optimal total rate (bit/s/Hz), see module docstring."""
     trees, disks = _lens_problems(problem)
@@ -69,7 +78,12 @@ def diagnose(problem: Problem) -> Infeasible:
     budget = problem.max_power_w
     rates = problem.min_rate_bps_hz
     margin = maximise(
-        trees, disks, lambda a: budget - min_total_power(a, rates), rel_gap=1e-6, max_depth=30
+        trees,
+        disks,
+        lambda a: budget - min_total_power(a, rates),
+        rel_gap=1e-6,
+        max_depth=30,
+        airspace=_allowed(problem),
     )
     slots: list[SlotInfeasibility] = []
     for k in np.flatnonzero(margin.upper < 0.0):
@@ -109,7 +123,12 @@ def largest_common_rate(problem: Problem, bisections: int = 12) -> float:
     trees, disks = _lens_problems(problem)
     budget = problem.max_power_w
     best = maximise(
-        trees, disks, lambda a: max_common_rate(a, budget, 40), rel_gap=1e-6, max_depth=30
+        trees,
+        disks,
+        lambda a: max_common_rate(a, budget, 40),
+        rel_gap=1e-6,
+        max_depth=30,
+        airspace=_allowed(problem),
     )
     hi = float(np.min(best.value))
     if not np.isfinite(hi) or hi <= 0.0:

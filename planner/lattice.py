@@ -305,12 +305,25 @@ def _links(cand: FloatArray, step: float, chunk: int = 128) -> np.ndarray:
 
 
 def _airspace_box(problem: Problem, geom: AirspaceGeometry) -> FloatArray:
-    """The search box, grown to hold the path with the fewest slots around the zones."""
+    r"""The search box, grown to hold every visibility-graph vertex a path could use.
+
+    A path in the horizon stays in the ellipse :math:`|q - q_0| + |q - q_N| \le N
+    S_{\max}`; the allowed paths around the zones bend only at graph vertices,
+    so the box of the users, the ends and those vertices in the ellipse holds one.
+    """
     box = search_box(problem)
-    _, path = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
-    if path is None:
+    nodes = geom.graph_vertices_m
+    if not len(nodes):
         return box
-    return np.concatenate([np.minimum(box[:2], path.min(0)), np.maximum(box[2:], path.max(0))])
+    span = problem.slots * problem.max_step_m * (1 + 1e-9)
+    near = nodes[
+        np.linalg.norm(nodes - problem.start_m, axis=1)
+        + np.linalg.norm(nodes - problem.end_m, axis=1)
+        <= span
+    ]
+    if not len(near):
+        return box
+    return np.concatenate([np.minimum(box[:2], near.min(0)), np.maximum(box[2:], near.max(0))])
 
 
 def _move_mask(
@@ -387,20 +400,34 @@ def _cached_move_mask(
 
 
 def _masked_dilate(
-    carried: FloatArray, offsets: IntArray, ok: BoolArray, reach_cells: float
-) -> tuple[FloatArray, IntArray]:
-    """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell,
-    and the offset index that attains it."""
-    nx, ny = carried.shape
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, reach_cells: float, usable: BoolArray
+) -> FloatArray:
+    """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell.
+
+    Where every such move is allowed this is the plain dilation (a maximum filter);
+    only the usable cells with a forbidden move are gathered move by move.
+    """
     sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
+    out = np.asarray(
+        ndimage.maximum_filter(
+            carried, footprint=_footprint(reach_cells), mode="constant", cval=-np.inf
+        )
+    )
+    ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
+    if len(ci):
+        out[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)
+    return out
+
+
+def _gather(
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, ci: IntArray, cj: IntArray
+) -> FloatArray:
+    """``(O, C)``: ``carried`` at the source of each move into cells ``(ci, cj)``, ``-inf`` where
+    the move is not allowed or leaves the grid."""
     r = int(np.abs(offsets).max()) if len(offsets) else 0
     pad = np.pad(carried, r, constant_values=-np.inf)
-    stack = np.stack(
-        [pad[r - di : r - di + nx, r - dj : r - dj + ny] for di, dj in offsets[sel]]
-    )
-    stack = np.where(ok[sel], stack, -np.inf)
-    arg = stack.argmax(axis=0)
-    return np.take_along_axis(stack, arg[None], axis=0)[0], sel[arg]
+    vals = pad[r - offsets[:, 0, None] + ci[None], r - offsets[:, 1, None] + cj[None]]
+    return np.where(ok[:, ci, cj], vals, -np.inf)
 
 
 def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray | None:
@@ -462,22 +489,22 @@ def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray
     best: list[np.ndarray] = [
         np.where(first.reshape(usable.shape) & lens[0], head[0] * values[0], -np.inf)
     ]
-    args: list[IntArray] = []
 
     def carry(s: int) -> np.ndarray:
         return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
 
     for s in range(1, len(inner)):
-        dilated, arg = _masked_dilate(carry(s), offsets, ok, reach[s] / h)
+        dilated = _masked_dilate(carry(s), offsets, ok, reach[s] / h, usable)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
-        args.append(arg)
     last = np.where(final.reshape(usable.shape), carry(len(inner)), -np.inf)
     if not np.isfinite(last.max()):
         return None
     picks = [tuple(int(v) for v in np.unravel_index(int(np.argmax(last)), last.shape))]
     for s in range(len(inner) - 1, 0, -1):
         i, j = picks[-1]
-        o = int(args[s - 1][i, j])
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach[s] / h)
+        moves = _gather(carry(s), offsets[sel], ok[sel], np.array([i]), np.array([j]))[:, 0]
+        o = int(sel[int(np.argmax(moves))])
         picks.append((i - int(offsets[o, 0]), j - int(offsets[o, 1])))
     stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
     return _interpolate(stage_points, ends)

@@ -215,9 +215,11 @@ def test_zone_touching_the_start_is_left_without_entering_it() -> None:
         assert result["breaking_points_m"][0] == [-40.0, 0.0]
 
 
-zone = st.one_of(
-    st.tuples(st.just("circle"), st.floats(-25, 25), st.floats(-12, 12), st.floats(2, 7)),
-    st.tuples(st.just("square"), st.floats(-25, 25), st.floats(-12, 12), st.floats(2, 7)),
+zone = st.tuples(
+    st.sampled_from(["circle", "square", "ell"]),
+    st.floats(-25, 25),
+    st.floats(-12, 12),
+    st.floats(2, 7),
 )
 
 
@@ -226,18 +228,19 @@ def _zones(spec: list[tuple[str, float, float, float]]) -> list[dict[str, Any]]:
     for k, (kind, x, y, r) in enumerate(spec):
         if kind == "circle":
             out.append({"name": f"z{k}", "center_m": [x, y], "radius_m": r})
-        else:
-            out.append(
-                {
-                    "name": f"z{k}",
-                    "polygon_m": [
-                        [x - r, y - r],
-                        [x + r, y - r],
-                        [x + r * 0.5, y + r],
-                        [x - r, y + r],
-                    ],
-                }
-            )
+        elif kind == "square":  # a convex quadrilateral
+            corners = [[-r, -r], [r, -r], [0.5 * r, r], [-r, r]]
+            out.append({"name": f"z{k}", "polygon_m": [[x + a, y + b] for a, b in corners]})
+        else:  # an L: not convex
+            corners = [
+                [-r, -r],
+                [r, -r],
+                [r, -0.2 * r],
+                [-0.2 * r, -0.2 * r],
+                [-0.2 * r, r],
+                [-r, r],
+            ]
+            out.append({"name": f"z{k}", "polygon_m": [[x + a, y + b] for a, b in corners]})
     return out
 
 
@@ -334,3 +337,20 @@ def test_session_creation_checks_the_airspace() -> None:
     with pytest.raises(InvalidProblem) as info:
         OnlineConfig.from_request(bad)
     assert info.value.field == "uav.start_m"
+
+
+@pytest.mark.parametrize("method", ["asm", "global"])
+def test_qos_lost_only_to_a_zone_names_the_slot_and_group(method: str) -> None:
+    """The user of slot 3 stands 5 m off the straight line; a zone of 10 m around it keeps the
+    UAV too far for 11.5 bit/s/Hz there, and only there."""
+    request = paper_request(0, groups=1, users=1, method=method)
+    xs = np.linspace(-40.0, 40.0, 7)[1:]
+    request["groups"][0]["users"] = [{"name": "u", "track_m": [[float(x), 5.0] for x in xs]}]
+    request["groups"][0]["min_rate_bps_hz"] = 11.5
+    assert plan_request(copy.deepcopy(request))["total_rate_bps_hz"] > 0  # fine without it
+    request["airspace"] = {"no_fly": [{"name": "park", "center_m": [0, 5], "radius_m": 10}]}
+    with pytest.raises(Infeasible) as info:
+        plan(problem_from_request(request))
+    assert not isinstance(info.value, AirspaceInfeasible)
+    assert [(s.slot, s.groups) for s in info.value.slots] == [(3, ("g1",))]
+    assert 0 < info.value.max_common_min_rate_bps_hz < 11.5
