@@ -24,6 +24,9 @@ Geofence (:mod:`mavlink_bridge.fence`)
     count), 5004 for each circle (param1 = radius).  The zones as given: no
     approximation, the margin not applied.  ``fence_for_result(result,
     origin) -> Fence | None`` reads the result's ``airspace`` echo.
+    ``airspace_target_check(airspace)``: ``(prev_m, next_m) -> reason | None``
+    for a live flight's ``target_check`` (a segment may not enter a no-fly
+    zone or leave the boundary; :class:`FenceGeometry`, shapely, circles exact).
 
 Vehicle operations (:mod:`mavlink_bridge.api`, :mod:`mavlink_bridge.link`), connection strings
 ``tcp:HOST:PORT``, ``udpin:HOST:PORT``, ``udpout:HOST:PORT``
@@ -91,6 +94,7 @@ from mavlink_bridge.errors import (
 )
 from mavlink_bridge.exports import to_qgc_plan, to_wpl
 from mavlink_bridge.fence import Fence, FenceCircle, FencePolygon, build_fence, fence_for_result
+from mavlink_bridge.fence_geometry import FenceGeometry, airspace_target_check
 from mavlink_bridge.link import VehicleLink
 from mavlink_bridge.mock import FaultConfig, MockAutopilot
 from mavlink_bridge.protocol import TransferSettings
@@ -103,6 +107,7 @@ __all__ = [
     "FaultConfig",
     "Fence",
     "FenceCircle",
+    "FenceGeometry",
     "FencePolygon",
     "HoldRounding",
     "LinkError",
@@ -118,6 +123,7 @@ __all__ = [
     "VehicleLink",
     "VehicleStatus",
     "VerificationMismatchError",
+    "airspace_target_check",
     "build_fence",
     "build_mission",
     "download_mission",

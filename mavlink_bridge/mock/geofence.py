@@ -1,8 +1,9 @@
 """The mock autopilot's geofence check and its ``FENCE_STATUS``.
 
 :class:`FenceMonitor` turns the stored fence items (``mission_type`` 1) into
-shapely geometry in the vehicle's east-north frame at home (pymap3d, as the
-vehicle simulation does) and checks every piece of the flown path against
+a :class:`~mavlink_bridge.fence_geometry.FenceGeometry` in the vehicle's
+east-north frame at home (pymap3d, as the vehicle simulation does) and
+checks every piece of the flown path against
 it: the straight chord between two consecutive position samples of the
 vehicle clock (the autopilot samples every ``SIM_STEP_S`` = 10 ms of vehicle
 time) must stay inside every inclusion polygon / circle and out of the
@@ -19,22 +20,14 @@ no action on a breach (``breach_mitigation`` = ``FENCE_MITIGATE_NONE``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import pymap3d
-import shapely
-from shapely.geometry.base import BaseGeometry
 
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin
-from mavlink_bridge.fence import (
-    FENCE_POLYGON_COMMANDS,
-    MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
-    MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-    MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-)
+from mavlink_bridge.fence_geometry import FenceGeometry
 
 FENCE_BREACH_NONE = 0
 FENCE_BREACH_BOUNDARY = 3
@@ -61,10 +54,7 @@ class FenceMonitor:
 
     def __init__(self, home: Origin) -> None:
         self.home = home
-        self._inclusions: list[BaseGeometry] = []
-        self._exclusions: list[BaseGeometry] = []
-        self._inclusion_circles: list[tuple[float, float, float]] = []
-        self._exclusion_circles: list[tuple[float, float, float]] = []
+        self._geometry = FenceGeometry(())
         self.breached = False
         self.breach_count = 0
         self.breach_time_s = 0.0
@@ -74,12 +64,7 @@ class FenceMonitor:
     @property
     def active(self) -> bool:
         """True when a fence is stored."""
-        return bool(
-            self._inclusions
-            or self._exclusions
-            or self._inclusion_circles
-            or self._exclusion_circles
-        )
+        return not self._geometry.empty
 
     def _enu(self, item: MissionItem) -> tuple[float, float]:
         east, north, _ = pymap3d.geodetic2enu(
@@ -89,45 +74,12 @@ class FenceMonitor:
 
     def load(self, items: Sequence[MissionItem]) -> None:
         """Replace the fence with ``items`` (as the fence server committed them)."""
-        self._inclusions, self._exclusions = [], []
-        self._inclusion_circles, self._exclusion_circles = [], []
-        index = 0
-        while index < len(items):
-            item = items[index]
-            if item.command in FENCE_POLYGON_COMMANDS:
-                count = int(item.param1)
-                polygon = shapely.Polygon([self._enu(i) for i in items[index : index + count]])
-                shapely.prepare(polygon)
-                if item.command == MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
-                    self._inclusions.append(polygon)
-                else:
-                    self._exclusions.append(polygon)
-                index += max(count, 1)
-                continue
-            if item.command == MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION:
-                self._exclusion_circles.append((*self._enu(item), float(item.param1)))
-            elif item.command == MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION:
-                self._inclusion_circles.append((*self._enu(item), float(item.param1)))
-            index += 1
+        self._geometry = FenceGeometry.from_items(items, self._enu)
         self.changed = True
 
     def outside(self, start_m: tuple[float, float], end_m: tuple[float, float]) -> bool:
         """True when the chord ``start_m`` -> ``end_m`` leaves the allowed region."""
-        path = shapely.Point(end_m) if start_m == end_m else shapely.LineString([start_m, end_m])
-        if any(not polygon.covers(path) for polygon in self._inclusions):
-            return True
-        if any(
-            polygon.intersects(path) and not polygon.touches(path) for polygon in self._exclusions
-        ):
-            return True
-        for east, north, radius in self._inclusion_circles:
-            # The farthest point of a segment from a centre is one of its ends.
-            if max(math.dist(start_m, (east, north)), math.dist(end_m, (east, north))) > radius:
-                return True
-        return any(
-            path.distance(shapely.Point(east, north)) < radius
-            for east, north, radius in self._exclusion_circles
-        )
+        return self._geometry.outside(start_m, end_m)
 
     def update(
         self,

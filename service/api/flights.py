@@ -38,7 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from mavlink_bridge import Origin
+from mavlink_bridge import Origin, airspace_target_check
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, TargetCheck
 from mavlink_bridge.guided import GuidedFlight
@@ -66,14 +66,16 @@ ABORT_WAIT_S = 5.0
 def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
     """The session's extra target check (the controller's ``target_check`` hook).
 
-    This is where the airspace check goes (issue 9): a function of the previous
-    and next target in the session's east-north frame that returns a reason to
-    refuse the segment.  The planner has no airspace module yet, so there is
-    none; the controller's own check (reach within ``max_speed_mps`` * tau plus
-    the acceptance radius, at the plan altitude) always runs.
+    With ``airspace`` in the session's request, every target is checked before
+    it is sent: the straight segment from the previous target may not enter a
+    no-fly zone or leave the boundary -- the zones as the geofence holds them,
+    without the planner's margin (:func:`mavlink_bridge.airspace_target_check`);
+    a refused target is never sent and the flight holds with the reason.
+    Without airspace there is no extra check; the controller's own check (reach
+    within ``max_speed_mps`` * tau plus the acceptance radius, at the plan
+    altitude) always runs.
     """
-    del config
-    return None
+    return airspace_target_check(config.get("airspace"))
 
 
 def flight_settings(

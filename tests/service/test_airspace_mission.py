@@ -225,3 +225,13 @@ def test_planned_airspace_plan_is_uploaded_with_its_fence_and_flown_without_brea
         assert (status["fence_breached"], status["fence_breach_count"]) == (False, 0)
     finally:
         api.close()
+
+
+def test_live_flight_target_check_comes_from_the_session_airspace() -> None:
+    from service.api.flights import target_check_for
+
+    assert target_check_for({"uav": {}}) is None
+    check = target_check_for({"airspace": AIRSPACE})
+    assert check is not None
+    assert check((-20.0, -20.0), (20.0, -20.0)) is None
+    assert "enters no-fly zone 'school'" in (check((-20.0, 0.0), (20.0, 0.0)) or "")
