@@ -179,6 +179,28 @@ def _airspace_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
     }
 
 
+def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """What a slot answer adds to the stored decision of the last of ``decisions``.
+
+    Issue 12: ``propulsion_power_w`` (that slot's, W) and ``propulsion_energy_j`` (the
+    session's energy up to it, J); issue 9: ``airspace_clearance_m`` (that slot's
+    segment's smallest distance to a zone or the boundary, null without airspace).
+    """
+    flight = _flight_json(config, decisions)
+    slots = _airspace_json(config, decisions)["slot_clearance_m"]
+    return {
+        "propulsion_power_w": flight["propulsion_power_w"][-1],
+        "propulsion_energy_j": flight["propulsion_energy_j"],
+        "airspace_clearance_m": slots[-1] if slots else None,
+    }
+
+
+def answer_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """The slot answer for the last of ``decisions`` (slots 1..n, in order), as
+    :func:`decide_slot` gives it; the session event feed sends the same."""
+    return {**decision_json(decisions[-1]), **answer_extras(config, decisions)}
+
+
 async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
     """Decide (or replay) one slot of a session; the decision JSON.
 
@@ -200,13 +222,7 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     if record is None:
         return answer
     decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
-    flight = _flight_json(record.config, [d for d in decisions if d.slot <= update.slot])
-    answer["propulsion_power_w"] = flight["propulsion_power_w"][-1]
-    answer["propulsion_energy_j"] = flight["propulsion_energy_j"]
-    # Issue 9: this slot's segment's smallest distance to a zone or the boundary (null without).
-    airspace = _airspace_json(record.config, [d for d in decisions if d.slot <= update.slot])
-    slots = airspace["slot_clearance_m"]
-    answer["airspace_clearance_m"] = slots[-1] if slots else None
+    answer.update(answer_extras(record.config, [d for d in decisions if d.slot <= update.slot]))
     return answer
 
 
@@ -278,6 +294,7 @@ async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> 
         ) from None
     if not stored:
         raise NotFoundError(f"session {session_id!r} was ended")
+    state.feed.publish(session_id)
     return decision_json(decision)
 
 
@@ -325,5 +342,6 @@ async def end_session(state: AppState, session_id: str) -> dict[str, Any]:
     record = await asyncio.to_thread(state.repo.end_session, session_id)
     if record is None:
         raise NotFoundError(f"no active session {session_id!r}")
+    state.feed.publish(session_id)
     decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
     return history_json(record, decisions)
