@@ -13,6 +13,7 @@ from typing import Any
 import httpx
 import pytest
 from pymavlink import mavutil
+from shapely import LineString, Point
 
 from tests.service.conftest import TOKEN, paper_request, session_request, slot_body
 from tests.service.ui.conftest import Console, Served, screenshot, token_context
@@ -377,10 +378,12 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
         sid = client.post("/v1/sessions", json=flight_session(4)).json()["id"]
         started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("uav2"))
         assert started.status_code == 202, started.text
+        # Opened once the vehicle holds at q0 (its climb and transit from home to q0 are
+        # not part of the session's path, which the trail is checked against below).
+        wait_flight(client, sid, {"ready"})
         open_view(page, served, f"sessions/{sid}", "session")
         facts = page.locator("#session-facts")
         facts.filter(has_text="uav2").wait_for(timeout=15_000)
-        wait_flight(client, sid, {"ready"})
         facts.filter(has_text="ready").wait_for(timeout=15_000)
         for n in (1, 2, 3, 4):
             answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
@@ -398,8 +401,14 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
         wait_flight(client, sid, {"done"}, timeout_s=40)
         facts.filter(has_text="done").wait_for(timeout=15_000)
         assert fact(page, "session-facts", "targets reached") == "4 / 4"
-        view = client.get(f"/v1/sessions/{sid}/flight").json()
+        points = client.get(f"/v1/sessions/{sid}").json()["breaking_points_m"]
+    # The trail follows the decided breaking points: every sample within 3 m of the path
+    # q0 → q4, and it gets to the last leg (telemetry is at most 10 Hz of wall time while
+    # the mock flies 20 times faster, so the samples are metres apart).
     trail = kinds(traces(page, "session-map"), "vehicle_trail")[0]
-    end = [trail["x"][-1], trail["y"][-1]]
-    assert abs(end[0] - view["position_m"][0]) < 3 and abs(end[1] - view["position_m"][1]) < 3
+    samples = list(zip(trail["x"], trail["y"], strict=True))
+    path = LineString(points)
+    far = [(p, round(path.distance(Point(p)), 2)) for p in samples if path.distance(Point(p)) > 3.0]
+    assert far == [], (far, points)
+    assert samples[-1][0] > points[-2][0]
     screenshot(page, "live-flight.png")
