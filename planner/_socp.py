@@ -34,8 +34,9 @@ import numpy as np
 from scipy import sparse
 
 from planner._energy_cone import EnergyBudget, energy_rows
+from planner.channel import ChannelModel
 from planner.errors import SolverFailed
-from planner.model import BoolArray, FloatArray, normalised_gains
+from planner.model import BoolArray, FloatArray, normalised_gains, worst_sq_range
 
 #: Speed limit used inside the cone programme, relative: solver tolerances
 #: never push a move past the true limit.
@@ -61,11 +62,17 @@ def socp_trajectory_step(
     min_rate_bps_hz: FloatArray,
     trust_radius_m: float | None = None,
     energy: EnergyBudget | None = None,
+    channel: ChannelModel | None = None,
 ) -> FloatArray:
     """One trajectory step (see module docstring); returns the new ``q[0..N]``.
 
     ``energy`` (issue 12) adds the propulsion-energy budget as a convex
-    restriction (:mod:`planner._energy_cone`).
+    restriction (:mod:`planner._energy_cone`).  ``channel`` (issue 12) replaces
+    the free-space gain: the weights are then the slopes of the true rate in
+    ``L`` at the current point (a first-order model, not a minorant: the ASM's
+    acceptance test on the true model keeps the iterates feasible and
+    monotone) and the minimum rates stay exact bounds on ``L`` (the gain is
+    monotone in ``L``).
 
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
     stay fixed.  With ``trust_radius_m`` every point moves at most that far,
@@ -86,6 +93,16 @@ def socp_trajectory_step(
     l0 = gamma0 / np.where(present, gains, 1.0)  # current L (m^2) of present groups
     base = interf + beta * l0
     weight = beta * power_w / (math.log(2.0) * base * (base + power_w))  # -f'(L0)
+    los = channel is not None and not channel.free_space
+    if los:  # --- issue 12: u = 1 / a(L) and its slope replace beta * L and beta
+        assert channel is not None
+        gains = normalised_gains(q0[1:], users_m, present, altitude_m, gamma0, channel)
+        stronger = gains[:, None, :] > gains[:, :, None]
+        interf = np.einsum("ngj,nj->ng", stronger.astype(np.float64), power_w)
+        l0 = worst_sq_range(q0[1:], users_m, altitude_m)
+        u0, slope = channel.inverse_gain_slope(gamma0, altitude_m, l0)
+        base = interf + u0
+        weight = slope * power_w / (math.log(2.0) * base * (base + power_w))
 
     rows_n, rows_g = np.nonzero(present[:-1])  # L variables: slots 1..N-1 (row n), present
     n_q = 2 * (n_slots - 1)
@@ -114,6 +131,9 @@ def socp_trajectory_step(
         power_w[rows_n, rows_g][need] / np.expm1(rate[need] * math.log(2.0))
         - interf[rows_n, rows_g][need]
     ) / beta
+    if los:
+        assert channel is not None
+        lmax = channel.sq_range_for_inverse_gain(gamma0, altitude_m, lmax * beta)
     if need.any():
         k = int(need.sum())
         blocks_a.append(

@@ -99,6 +99,7 @@ def _socp_call(
         energy=None
         if problem.energy_budget_j is None
         else EnergyBudget(problem.propulsion, problem.slot_duration_s, problem.energy_budget_j),
+        channel=problem.channel_model,
     )
 
 

@@ -25,10 +25,11 @@ slots), so that each cell is bounded and evaluated once for all of them.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
 
 Score = Callable[[FloatArray], FloatArray]
@@ -44,6 +45,7 @@ class Trees:
     box: FloatArray  # (K, 4): xmin, ymin, xmax, ymax of the search domain
     altitude_m: float
     gamma0: float
+    channel: ChannelModel | None = field(default=None, kw_only=True)  # issue 12
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,13 @@ def cell_gain_bound(
     gx *= gx
     gy *= gy
     gx += gy
-    gains = trees.gamma0 / (trees.altitude_m**2 + gx.max(axis=-1))
+    if trees.channel is not None and not trees.channel.free_space:
+        # Issue 12: the gain falls with the distance, so the nearest point bounds it too.
+        gains = trees.channel.gains(
+            trees.gamma0, trees.altitude_m, trees.altitude_m**2 + gx.max(axis=-1)
+        )
+    else:
+        gains = trees.gamma0 / (trees.altitude_m**2 + gx.max(axis=-1))
     return gains if present.all() else np.where(present, gains, 0.0)
 
 
@@ -144,7 +152,12 @@ def maximise(
         ok = _inside(seeds, disks.centres[owner], disks.radii[owner])
         values = score(
             normalised_gains(
-                seeds, trees.users_m[0], trees.present[0], trees.altitude_m, trees.gamma0
+                seeds,
+                trees.users_m[0],
+                trees.present[0],
+                trees.altitude_m,
+                trees.gamma0,
+                trees.channel,
             )
         )
         state.offer(owner[ok], values[ok], seeds[ok])
@@ -173,7 +186,9 @@ def maximise(
             np.concatenate(
                 [
                     cell_gain_bound(centre, half, users, present, trees),
-                    normalised_gains(probe, users, present, trees.altitude_m, trees.gamma0),
+                    normalised_gains(
+                        probe, users, present, trees.altitude_m, trees.gamma0, trees.channel
+                    ),
                 ]
             )
         )
@@ -341,7 +356,9 @@ def polish(
     value = np.full(n_problems, -np.inf)
     for _ in range(iterations):
         cand = (point[:, None, :] + step[:, None, None] * offsets[None]).reshape(-1, 2)
-        vals = score(normalised_gains(cand, users, present, trees.altitude_m, trees.gamma0))
+        vals = score(
+            normalised_gains(cand, users, present, trees.altitude_m, trees.gamma0, trees.channel)
+        )
         vals = np.where(_inside(cand, centres, radii), vals, -np.inf).reshape(n_problems, n_off)
         pick = vals.argmax(axis=1)
         better = vals[rows, pick] > value

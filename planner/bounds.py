@@ -33,7 +33,12 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
     box = search_box(problem)
     if problem.users_fixed:
         trees = Trees(
-            problem.users_m[:1], problem.present[:1], box[None], problem.altitude_m, problem.gamma0
+            problem.users_m[:1],
+            problem.present[:1],
+            box[None],
+            problem.altitude_m,
+            problem.gamma0,
+            channel=problem.channel_model,
         )
         tree = np.zeros(n, dtype=np.intp)
     else:
@@ -43,6 +48,7 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
             np.repeat(box[None], n, 0),
             problem.altitude_m,
             problem.gamma0,
+            channel=problem.channel_model,
         )
         tree = np.arange(n)
     centres = np.stack(
@@ -77,7 +83,12 @@ def diagnose(problem: Problem) -> Infeasible:
         if not np.all(np.isfinite(point)):
             point = problem.end_m if k == problem.slots - 1 else disks.centres[k, 0]
         gains = normalised_gains(
-            point, problem.users_m[k], problem.present[k], problem.altitude_m, problem.gamma0
+            point,
+            problem.users_m[k],
+            problem.present[k],
+            problem.altitude_m,
+            problem.gamma0,
+            problem.channel_model,
         )
         short = groups_short_of_power(gains, rates, budget)
         names = tuple(name for name, s in zip(problem.group_names, short, strict=True) if s)

@@ -15,7 +15,12 @@ from planner.problem import DISTANCE_RTOL, Problem
 def trajectory_gains(problem: Problem, breaking_points_m: FloatArray) -> FloatArray:
     """Normalised gains ``(N, G)`` of every slot along ``q[0..N]`` (slot n uses q[n])."""
     return normalised_gains(
-        breaking_points_m[1:], problem.users_m, problem.present, problem.altitude_m, problem.gamma0
+        breaking_points_m[1:],
+        problem.users_m,
+        problem.present,
+        problem.altitude_m,
+        problem.gamma0,
+        problem.channel_model,
     )
 
 
@@ -34,7 +39,9 @@ def values_at(problem: Problem, rows: IntArray, points_m: FloatArray) -> FloatAr
     rows = np.asarray(rows, dtype=np.intp)
     users = problem.users_m[rows][:, None]
     present = problem.present[rows][:, None]
-    gains = normalised_gains(points_m, users, present, problem.altitude_m, problem.gamma0)
+    gains = normalised_gains(
+        points_m, users, present, problem.altitude_m, problem.gamma0, problem.channel_model
+    )
     return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
 

@@ -24,8 +24,13 @@ Conventions
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner.channel import ChannelModel
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -72,12 +77,18 @@ def normalised_gains(
     present: BoolArray,
     altitude_m: float,
     gamma0: float,
+    channel: ChannelModel | None = None,
 ) -> FloatArray:
     r"""Normalised worst-user gains :math:`a_g = \gamma_0 / L_g` (0 for an empty group).
 
     ``points`` has shape ``(N, 2)`` (breaking points q[1..N]) or any shape
-    ``(..., 2)`` that broadcasts against ``users[..., :, :, :]``.
+    ``(..., 2)`` that broadcasts against ``users[..., :, :, :]``.  ``channel``
+    (issue 12, :mod:`planner.channel`) replaces the free-space gain; its gain
+    falls with the distance, so the farthest user is the one of least gain.
     """
+    if channel is not None and not channel.free_space:
+        gains = channel.gains(gamma0, altitude_m, worst_sq_range(points, users, altitude_m))
+        return gains if present.all() else np.where(present, gains, 0.0)
     gains = gamma0 / worst_sq_range(points, users, altitude_m)
     if present.all():
         return gains

@@ -142,7 +142,9 @@ def decide(
         point, miss = _greedy_point(config, n, previous_m, users_m, present), 0.0
     else:
         point, miss = _receding_point(config, n, previous_m, users_m, present), 0.0
-    gains = normalised_gains(point, users_m, present, config.altitude_m, config.gamma0)
+    gains = normalised_gains(
+        point, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+    )
     allocation = optimal_power(gains, config.min_rate_bps_hz, config.max_power_w)
     if not allocation.feasible:
         raise _slot_infeasible(config, n, gains)
@@ -185,7 +187,9 @@ def _greedy_point(
         centres.append(config.end_m)
         radii.append(step * (config.slots - n))
     if (forced := _touching_point(centres, radii)) is not None:
-        gains = normalised_gains(forced, users_m, present, config.altitude_m, config.gamma0)
+        gains = normalised_gains(
+            forced, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+        )
         if not np.isfinite(slot_scorer(config.min_rate_bps_hz, config.max_power_w)(gains)):
             raise _slot_infeasible(config, n, gains)
         return forced
@@ -197,7 +201,14 @@ def _greedy_point(
     for centre, radius in zip(centres, slack, strict=True):
         lo, hi = np.maximum(lo, centre - radius), np.minimum(hi, centre + radius)
     box = np.concatenate([lo, np.maximum(hi, lo)])
-    trees = Trees(users_m[None], present[None], box[None], config.altitude_m, config.gamma0)
+    trees = Trees(
+        users_m[None],
+        present[None],
+        box[None],
+        config.altitude_m,
+        config.gamma0,
+        channel=config.channel_model,
+    )
     disks = Disks(tree=np.zeros(1, dtype=np.intp), centres=np.array([centres]), radii=slack[None])
     rates, budget = config.min_rate_bps_hz, config.max_power_w
     score = slot_scorer(rates, budget)
@@ -206,7 +217,9 @@ def _greedy_point(
         # No position within reach meets the minimum rates: report the best one could do.
         margin = maximise(trees, disks, lambda a: budget - min_total_power(a, rates), max_depth=24)
         start = margin.point_m[0] if np.all(np.isfinite(margin.point_m[0])) else previous_m
-        gains = normalised_gains(start, users_m, present, config.altitude_m, config.gamma0)
+        gains = normalised_gains(
+            start, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+        )
         raise _slot_infeasible(config, n, gains)
     # The branch and bound leaves the maximiser within a few final cells; zoom in from there.
     zoom = 2e-3 * float(np.max(box[2:] - box[:2]))
@@ -257,6 +270,8 @@ def _receding_point(
         min_rate_bps_hz=config.min_rate_bps_hz,
         users_m=np.repeat(users_m[None], remaining, axis=0),
         present=np.repeat(present[None], remaining, axis=0),
+        propulsion=config.propulsion,  # issue 12
+        channel_model=config.channel_model,
     )
     path = lattice_search(sub)
     if path is None:

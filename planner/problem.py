@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
 from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
@@ -55,6 +56,7 @@ class Platform:
     # --- issue 12 (research extensions): propulsion energy; defaults keep the paper's model.
     propulsion: Propulsion = field(default=DEFAULT_PROPULSION, kw_only=True)
     energy_budget_j: float | None = field(default=None, kw_only=True)
+    channel_model: ChannelModel = field(default=FREE_SPACE, kw_only=True)
     # --- end issue 12
 
     @property
@@ -214,9 +216,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     speed = _number(_get(uav, "max_speed_mps", "uav"), "uav.max_speed_mps", positive=True)
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
     # issue 12: optional propulsion parameters and energy budget
-    propulsion = (
-        parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
-    )
+    propulsion = parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
     budget = (
         _number(uav["energy_budget_j"], "uav.energy_budget_j", positive=True)
         if "energy_budget_j" in uav
@@ -233,6 +233,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     channel = _get(request, "channel", "")
     ref_gain = _number(_get(channel, "ref_gain_db", "channel"), "channel.ref_gain_db")
     noise = _number(_get(channel, "noise_power_dbw", "channel"), "channel.noise_power_dbw")
+    channel_model = parse_channel_model(channel)  # issue 12
 
     groups = _get(request, "groups", "")
     if not isinstance(groups, Sequence) or isinstance(groups, str) or not groups:
@@ -275,6 +276,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
         min_rate_bps_hz=np.array(rates),
         propulsion=propulsion,
         energy_budget_j=budget,
+        channel_model=channel_model,
     )
     return platform, list(groups)
 
@@ -304,6 +306,11 @@ def problem_from_request(request: Any) -> Problem:
         raise InvalidProblem(
             "uav.energy_budget_j",
             "is not supported by the paper method (use global or asm)",
+        )
+    if not platform.channel_model.free_space and method == "paper":
+        raise InvalidProblem(
+            "channel.model",
+            "the paper method supports only the paper's free_space model (use global or asm)",
         )
     return Problem(
         **platform.fields(),

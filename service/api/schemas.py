@@ -62,9 +62,27 @@ class Horizon(_In):
     slots: Annotated[int, Field(ge=1)]
 
 
+class Los(_In):
+    """Al-Hourani et al. (2014) parameters: P_LoS = 1 / (1 + a exp(-b (theta_deg - a)))."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    a: PositiveFloat
+    b: PositiveFloat
+    eta_los_db: NonNegativeFloat
+    eta_nlos_db: NonNegativeFloat
+
+
 class Channel(_In):
     ref_gain_db: float
     noise_power_dbw: float
+    model: Literal["free_space", "probabilistic_los"] = Field(
+        default="free_space", description="free_space (the paper's) or probabilistic_los"
+    )
+    environment: Literal["suburban", "urban", "dense_urban", "highrise"] | None = Field(
+        default=None, description="probabilistic_los: (a, b, eta_LoS, eta_NLoS) by name"
+    )
+    los: Los | None = Field(default=None, description="probabilistic_los: the four numbers")
 
 
 class PlanUser(_In):

@@ -87,3 +87,26 @@ def test_cli_plan_with_infeasible_budget_exits_3(tmp_path, capsys) -> None:  # t
     path.write_text(json.dumps(request))
     assert main(["plan", str(path)]) == 3
     assert "least propulsion energy" in capsys.readouterr().err
+
+
+def test_los_channel_plan_and_session(api: AsgiClient) -> None:
+    request = paper_request()
+    request["channel"].update({"model": "probabilistic_los", "environment": "suburban"})
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 201, response.text
+    free = api.post("/v1/plans", json=paper_request()).json()
+    assert response.json()["total_rate_bps_hz"] < free["total_rate_bps_hz"]
+    session = session_request()
+    session["channel"].update({"model": "probabilistic_los", "environment": "suburban"})
+    created = api.post("/v1/sessions", json=session)
+    assert created.status_code == 201, created.text
+    answer = api.post(f"/v1/sessions/{created.json()['id']}/slots", json=slot_body(1))
+    assert answer.status_code == 200, answer.text
+
+
+def test_unknown_environment_is_422(api: AsgiClient) -> None:
+    request = paper_request()
+    request["channel"].update({"model": "probabilistic_los", "environment": "rural"})
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 422
+    assert response.json()["field"] == "channel.environment"
