@@ -29,7 +29,13 @@ def _platform() -> dict[str, Any]:
             "energy_budget_j": 1.0e7,
         },
         "horizon": {"duration_s": 6.0, "slots": 3},
-        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        # Issue 12: the probabilistic LoS channel with its four numbers by name (urban).
+        "channel": {
+            "ref_gain_db": -30.0,
+            "noise_power_dbw": -90.0,
+            "model": "probabilistic_los",
+            "los": {"a": 9.61, "b": 0.16, "eta_los_db": 1.0, "eta_nlos_db": 20.0},
+        },
     }
 
 
