@@ -56,7 +56,7 @@ def socp_trajectory_step(
     users_m: FloatArray,
     present: BoolArray,
     *,
-    altitude_m: float,
+    altitude_m: float | FloatArray,
     gamma0: float,
     max_step_m: float,
     min_rate_bps_hz: FloatArray,
@@ -85,8 +85,11 @@ def socp_trajectory_step(
     n_slots, n_groups, n_users, _ = users_m.shape
     if n_slots < 2:
         return q0.copy()
-    unit = altitude_m
-    gains = normalised_gains(q0[1:], users_m, present, altitude_m, gamma0)
+    # Issue 12: ``altitude_m`` may be one altitude per slot (N values, a fixed profile).
+    per_slot = np.ndim(altitude_m) == 1
+    alt_col: float | FloatArray = np.asarray(altitude_m)[:, None] if per_slot else altitude_m
+    unit = float(np.mean(altitude_m)) if per_slot else float(altitude_m)
+    gains = normalised_gains(q0[1:], users_m, present, alt_col, gamma0)
     stronger = gains[:, None, :] > gains[:, :, None]
     interf = np.einsum("ngj,nj->ng", stronger.astype(np.float64), power_w)  # A_g[n], W
     beta = 1.0 / gamma0
@@ -96,11 +99,11 @@ def socp_trajectory_step(
     los = channel is not None and not channel.free_space
     if los:  # --- issue 12: u = 1 / a(L) and its slope replace beta * L and beta
         assert channel is not None
-        gains = normalised_gains(q0[1:], users_m, present, altitude_m, gamma0, channel)
+        gains = normalised_gains(q0[1:], users_m, present, alt_col, gamma0, channel)
         stronger = gains[:, None, :] > gains[:, :, None]
         interf = np.einsum("ngj,nj->ng", stronger.astype(np.float64), power_w)
-        l0 = worst_sq_range(q0[1:], users_m, altitude_m)
-        u0, slope = channel.inverse_gain_slope(gamma0, altitude_m, l0)
+        l0 = worst_sq_range(q0[1:], users_m, alt_col)
+        u0, slope = channel.inverse_gain_slope(gamma0, alt_col, l0)
         base = interf + u0
         weight = slope * power_w / (math.log(2.0) * base * (base + power_w))
 
@@ -133,7 +136,8 @@ def socp_trajectory_step(
     ) / beta
     if los:
         assert channel is not None
-        lmax = channel.sq_range_for_inverse_gain(gamma0, altitude_m, lmax * beta)
+        alt_need = np.broadcast_to(alt_col, gains.shape)[rows_n, rows_g][need]
+        lmax = channel.sq_range_for_inverse_gain(gamma0, alt_need, lmax * beta)
     if need.any():
         k = int(need.sum())
         blocks_a.append(
@@ -145,7 +149,7 @@ def socp_trajectory_step(
         cones.append(clarabel.NonnegativeConeT(k))
 
     # Worst-user epigraphs: ||[2(q - r), L - H^2 - 1]|| <= L - H^2 + 1 (SOC of dimension 4).
-    h2 = (altitude_m / unit) ** 2
+    h2: float | FloatArray = (altitude_m / unit) ** 2 if not per_slot else 0.0
     wanted = np.zeros((n_slots - 1, n_groups, n_users), dtype=bool)
     wanted[rows_n, rows_g] = True
     # Padding repeats a group's first user: one cone for each distinct position.
@@ -154,6 +158,8 @@ def socp_trajectory_step(
         dist = np.linalg.norm(users_m[:-1] - q0[1:-1, None, None, :], axis=-1)
         wanted &= dist >= dist.max(axis=-1, keepdims=True) - 2.0 * trust_radius_m
     pair_n, pair_g, pair_u = np.nonzero(wanted)
+    if per_slot:  # issue 12: each cone at its slot's altitude
+        h2 = (np.asarray(altitude_m)[pair_n] / unit) ** 2
     r = (users_m[pair_n, pair_g, pair_u] - q0[1:-1][pair_n]) / unit  # from the current point
     m = len(pair_n)
     base_row = 4 * np.arange(m)

@@ -91,7 +91,9 @@ def _socp_call(
         power_w,
         problem.users_m,
         problem.present,
-        altitude_m=problem.altitude_m,
+        altitude_m=problem.altitude_m
+        if problem.slot_altitudes_m is None
+        else problem.slot_altitudes_m,
         gamma0=problem.gamma0,
         max_step_m=problem.max_step_m,
         min_rate_bps_hz=problem.min_rate_bps_hz,

@@ -24,6 +24,7 @@ slots), so that each cell is bounded and evaluated once for all of them.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -46,6 +47,8 @@ class Trees:
     altitude_m: float
     gamma0: float
     channel: ChannelModel | None = field(default=None, kw_only=True)  # issue 12
+    #: Issue 12: the altitude is a variable in ``[min, max]`` (bounds over the whole range).
+    altitude_range_m: tuple[float, float] | None = field(default=None, kw_only=True)
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,9 @@ def cell_gain_bound(
     gx *= gx
     gy *= gy
     gx += gy
-    if trees.channel is not None and not trees.channel.free_space:
+    if trees.altitude_range_m is not None:
+        gains = _range_gain_bound(trees, gx.max(axis=-1))
+    elif trees.channel is not None and not trees.channel.free_space:
         # Issue 12: the gain falls with the distance, so the nearest point bounds it too.
         gains = trees.channel.gains(
             trees.gamma0, trees.altitude_m, trees.altitude_m**2 + gx.max(axis=-1)
@@ -85,6 +90,55 @@ def cell_gain_bound(
     else:
         gains = trees.gamma0 / (trees.altitude_m**2 + gx.max(axis=-1))
     return gains if present.all() else np.where(present, gains, 0.0)
+
+
+#: Issue 12: sub-intervals of the altitude range in the cell bound, levels of the probes.
+ALTITUDE_BOUND_PIECES = 48
+ALTITUDE_PROBE_LEVELS = 12
+
+
+def _range_gain_bound(trees: Trees, sq_distance_m2: FloatArray) -> FloatArray:
+    r"""Issue 12: :math:`\max_{H \in [H_{\min}, H_{\max}]} a(H, d)` bounded from above.
+
+    On a piece :math:`[H_k, H_{k+1}]` the free-space factor is largest at
+    :math:`H_k` and the excess loss least at :math:`H_{k+1}` (the highest
+    elevation), so :math:`\gamma_0 / (H_k^2 + d^2) \cdot 10^{-\ell(H_{k+1}, d)/10}`
+    bounds the gain there; the bound is the largest over the pieces.
+    """
+    assert trees.altitude_range_m is not None
+    lo, hi = trees.altitude_range_m
+    free = trees.channel is None or trees.channel.free_space
+    if free or hi <= lo:
+        return np.asarray(trees.gamma0 / (lo**2 + sq_distance_m2))
+    assert trees.channel is not None
+    edges = np.linspace(lo, hi, ALTITUDE_BOUND_PIECES + 1)
+    best = np.zeros_like(sq_distance_m2)
+    for h_lo, h_hi in itertools.pairwise(edges):
+        loss = trees.channel.excess_loss_db(h_hi, h_hi**2 + sq_distance_m2)
+        bound = trees.gamma0 / (h_lo**2 + sq_distance_m2) * 10.0 ** (-loss / 10.0)
+        np.maximum(best, bound, out=best)
+    return best
+
+
+def _gains(points: FloatArray, users: FloatArray, present: BoolArray, trees: Trees) -> FloatArray:
+    """Gains at candidate points; issue 12: with an altitude range, each group's best level."""
+    if trees.altitude_range_m is None:
+        return normalised_gains(
+            points, users, present, trees.altitude_m, trees.gamma0, trees.channel
+        )
+    lo, hi = trees.altitude_range_m
+    levels = np.linspace(lo, hi, ALTITUDE_PROBE_LEVELS) if hi > lo else np.array([lo])
+    if trees.channel is None or trees.channel.free_space:
+        levels = levels[:1]
+    return np.asarray(
+        np.max(
+            [
+                normalised_gains(points, users, present, z, trees.gamma0, trees.channel)
+                for z in levels
+            ],
+            axis=0,
+        )
+    )
 
 
 def _inside(points: FloatArray, centres: FloatArray, radii: FloatArray) -> BoolArray:
@@ -150,16 +204,7 @@ def maximise(
         )
         owner = np.repeat(np.arange(n_problems), disks.centres.shape[1])
         ok = _inside(seeds, disks.centres[owner], disks.radii[owner])
-        values = score(
-            normalised_gains(
-                seeds,
-                trees.users_m[0],
-                trees.present[0],
-                trees.altitude_m,
-                trees.gamma0,
-                trees.channel,
-            )
-        )
+        values = score(_gains(seeds, trees.users_m[0], trees.present[0], trees))
         state.offer(owner[ok], values[ok], seeds[ok])
 
     # A cell splits into split x split children; offsets of their centres in half-widths.
@@ -186,9 +231,7 @@ def maximise(
             np.concatenate(
                 [
                     cell_gain_bound(centre, half, users, present, trees),
-                    normalised_gains(
-                        probe, users, present, trees.altitude_m, trees.gamma0, trees.channel
-                    ),
+                    _gains(probe, users, present, trees),
                 ]
             )
         )
@@ -356,9 +399,7 @@ def polish(
     value = np.full(n_problems, -np.inf)
     for _ in range(iterations):
         cand = (point[:, None, :] + step[:, None, None] * offsets[None]).reshape(-1, 2)
-        vals = score(
-            normalised_gains(cand, users, present, trees.altitude_m, trees.gamma0, trees.channel)
-        )
+        vals = score(_gains(cand, users, present, trees))
         vals = np.where(_inside(cand, centres, radii), vals, -np.inf).reshape(n_problems, n_off)
         pick = vals.argmax(axis=1)
         better = vals[rows, pick] > value

@@ -27,6 +27,12 @@ from planner.power import groups_short_of_power, max_common_rate, min_total_powe
 from planner.problem import Problem
 
 
+def _range(problem: Problem) -> tuple[float, float] | None:
+    """Issue 12: the altitude range the bounds must cover (None: the one altitude)."""
+    spec = problem.altitude_range
+    return None if spec is None else (spec.min_m, spec.max_m)
+
+
 def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
     n, step = problem.slots, problem.max_step_m
     slot = np.arange(1, n + 1)
@@ -39,6 +45,7 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
             problem.altitude_m,
             problem.gamma0,
             channel=problem.channel_model,
+            altitude_range_m=_range(problem),
         )
         tree = np.zeros(n, dtype=np.intp)
     else:
@@ -49,6 +56,7 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
             problem.altitude_m,
             problem.gamma0,
             channel=problem.channel_model,
+            altitude_range_m=_range(problem),
         )
         tree = np.arange(n)
     centres = np.stack(

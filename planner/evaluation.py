@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from planner.altitude import altitude_grid
 from planner.energy import flight_energy
 from planner.model import FloatArray, IntArray, normalised_gains, rates_bps_hz, segment_lengths
 from planner.power import optimal_power, slot_scorer
@@ -18,7 +19,7 @@ def trajectory_gains(problem: Problem, breaking_points_m: FloatArray) -> FloatAr
         breaking_points_m[1:],
         problem.users_m,
         problem.present,
-        problem.altitude_m,
+        _slot_altitudes(problem),
         problem.gamma0,
         problem.channel_model,
     )
@@ -40,7 +41,14 @@ def values_at(problem: Problem, rows: IntArray, points_m: FloatArray) -> FloatAr
     users = problem.users_m[rows][:, None]
     present = problem.present[rows][:, None]
     gains = normalised_gains(
-        points_m, users, present, problem.altitude_m, problem.gamma0, problem.channel_model
+        points_m,
+        users,
+        present,
+        problem.altitude_m
+        if problem.slot_altitudes_m is None
+        else problem.slot_altitudes_m[rows][:, None, None],
+        problem.gamma0,
+        problem.channel_model,
     )
     return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
@@ -53,7 +61,9 @@ def lattice_values(
     Slots with identical users are evaluated once.
     """
     rows = np.asarray(rows, dtype=np.intp)
-    if problem.users_fixed:
+    if problem.altitude_range is not None and problem.slot_altitudes_m is None:
+        return _best_altitude_values(problem, rows, points_m, chunk)
+    if problem.users_fixed and problem.slot_altitudes_m is None:
         once = values_at(problem, rows[:1], points_m[None])
         return np.repeat(once, len(rows), axis=0)
     per_row = max(1, chunk // max(1, points_m.shape[0] * problem.users_m[0].size))
@@ -64,6 +74,35 @@ def lattice_values(
             problem, part, np.broadcast_to(points_m, (len(part), *points_m.shape))
         )
     return out
+
+
+def _slot_altitudes(problem: Problem) -> float | FloatArray:
+    """Issue 12: the altitude of every slot, ``(N, 1)``, or the one altitude."""
+    if problem.slot_altitudes_m is None:
+        return problem.altitude_m
+    return problem.slot_altitudes_m[:, None]
+
+
+#: Issue 12: altitudes tried per lattice point when the altitude is a variable.
+LATTICE_ALTITUDE_LEVELS = 25
+
+
+def _best_altitude_values(
+    problem: Problem, rows: IntArray, points_m: FloatArray, chunk: int
+) -> FloatArray:
+    """Issue 12: each point's best value over an altitude grid (the climb limit relaxed)."""
+    assert problem.altitude_range is not None
+    spec = problem.altitude_range
+    levels = (
+        np.array([spec.min_m])
+        if problem.channel_model.free_space
+        else altitude_grid(spec, LATTICE_ALTITUDE_LEVELS)
+    )
+    best = np.full((len(rows), len(points_m)), -np.inf)
+    for z in levels:
+        fixed = replace(problem, slot_altitudes_m=np.full(problem.slots, float(z)))
+        np.maximum(best, lattice_values(fixed, rows, points_m, chunk), out=best)
+    return best
 
 
 @dataclass(frozen=True)

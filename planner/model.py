@@ -59,7 +59,9 @@ def horizontal_sq_distance(points: FloatArray, users: FloatArray) -> FloatArray:
     return np.asarray(np.einsum("...k,...k->...", diff, diff))
 
 
-def worst_sq_range(points: FloatArray, users: FloatArray, altitude_m: float) -> FloatArray:
+def worst_sq_range(
+    points: FloatArray, users: FloatArray, altitude_m: float | FloatArray
+) -> FloatArray:
     r""":math:`L_g = H^2 + \max_u \lVert q - r_{g,u} \rVert^2`, shape ``(..., G)``."""
     # Written per axis: on small arrays this is several times faster than a reduction
     # over the last axis, and this sits in the inner loop of every search.
@@ -75,7 +77,7 @@ def normalised_gains(
     points: FloatArray,
     users: FloatArray,
     present: BoolArray,
-    altitude_m: float,
+    altitude_m: float | FloatArray,
     gamma0: float,
     channel: ChannelModel | None = None,
 ) -> FloatArray:

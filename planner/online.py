@@ -76,6 +76,10 @@ class OnlineConfig(Platform):
             raise InvalidProblem(
                 "uav.energy_budget_j", "is not supported by online sessions (offline plans only)"
             )
+        if platform.altitude_range is not None:
+            raise InvalidProblem(
+                "uav.altitude_m", "online sessions fly at a fixed altitude (a number)"
+            )
         policy = request.get("policy", "greedy")
         reachability = request.get("reachability", True)
         if not isinstance(reachability, bool):

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from planner._socp import project_to_speed_limit
+from planner.altitude_plan import plan_altitude
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
 from planner.budget import budget_start, check_budget
@@ -41,6 +42,7 @@ class PlanResult:
     # issue 12: propulsion of the reported trajectory (planner.energy)
     propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
     propulsion_energy_j: float = field(default=0.0, kw_only=True)
+    altitudes_m: FloatArray | None = field(default=None, kw_only=True)  # N+1, altitude range only
 
     @property
     def optimality_gap(self) -> float | None:
@@ -78,6 +80,7 @@ class PlanResult:
             "notes": list(self.notes),
             "propulsion_energy_j": self.propulsion_energy_j,
             "propulsion_power_w": self.propulsion_power_w.tolist(),
+            **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
         }
 
 
@@ -189,6 +192,9 @@ def plan(problem: Problem) -> PlanResult:
     if problem.energy_budget_j is not None:  # issue 12: planner.budget
         outcome, bound = _plan_with_budget(problem, notes)
         return _result(problem, outcome, bound, notes, started)
+    if problem.altitude_range is not None:  # issue 12: planner.altitude_plan
+        outcome, altitudes, bound = plan_altitude(problem, notes)
+        return _result(problem, outcome, bound, notes, started, altitudes)
     gap = float(np.linalg.norm(problem.end_m - problem.start_m))
     if gap >= problem.slots * problem.max_step_m * (1.0 - FORCED_RTOL):
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
@@ -239,10 +245,17 @@ def plan(problem: Problem) -> PlanResult:
 
 
 def _result(
-    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: float
+    problem: Problem,
+    outcome: AsmOutcome,
+    bound: float | None,
+    notes: list[str],
+    started: float,
+    altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     final = outcome.evaluation
-    flight = flight_energy(problem.propulsion, final.breaking_points_m, problem.slot_duration_s)
+    flight = flight_energy(
+        problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m
+    )
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -252,13 +265,14 @@ def _result(
         total_rate_bps_hz=final.total_rate_bps_hz,
         upper_bound_bps_hz=bound,
         slot_duration_s=problem.slot_duration_s,
-        altitude_m=problem.altitude_m,
+        altitude_m=problem.altitude_m if altitudes_m is None else float(altitudes_m[0]),
         group_names=problem.group_names,
         iterations=outcome.history,
         solve_time_s=time.perf_counter() - started,
         notes=notes,
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
+        altitudes_m=altitudes_m,
     )
 
 

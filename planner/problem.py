@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.altitude import AltitudeRange, check_reachable, parse_altitude
 from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
 from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import InvalidProblem
@@ -64,6 +65,10 @@ class Platform:
     propulsion: Propulsion = field(default=DEFAULT_PROPULSION, kw_only=True)
     energy_budget_j: float | None = field(default=None, kw_only=True)
     channel_model: ChannelModel = field(default=FREE_SPACE, kw_only=True)
+    altitude_range: AltitudeRange | None = field(default=None, kw_only=True)
+    #: A fixed altitude profile for slots 1..N (N values) that replaces ``altitude_m``
+    #: (set by planner.altitude_plan while it searches; never parsed from a request).
+    slot_altitudes_m: FloatArray | None = field(default=None, kw_only=True)
     # --- end issue 12
 
     @property
@@ -257,7 +262,8 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     uav = _get(request, "uav", "")
     start = _point(_get(uav, "start_m", "uav"), "uav.start_m")
     end = _point(_get(uav, "end_m", "uav"), "uav.end_m")
-    altitude = _number(_get(uav, "altitude_m", "uav"), "uav.altitude_m", positive=True)
+    _get(uav, "altitude_m", "uav")
+    altitude, altitude_range = parse_altitude(uav)  # issue 12: a number or {"min", "max"}
     speed = _number(_get(uav, "max_speed_mps", "uav"), "uav.max_speed_mps", positive=True)
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
     # issue 12: optional propulsion parameters and energy budget
@@ -322,7 +328,10 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
         propulsion=propulsion,
         energy_budget_j=budget,
         channel_model=channel_model,
+        altitude_range=altitude_range,
     )
+    if altitude_range is not None:
+        check_reachable(altitude_range, slots, duration / slots)
     return platform, list(groups)
 
 
@@ -356,6 +365,15 @@ def problem_from_request(request: Any) -> Problem:
             "uav.energy_budget_j",
             "is not supported by the paper method (use global or asm)",
         )
+    if platform.altitude_range is not None:
+        if method == "paper":
+            raise InvalidProblem(
+                "uav.altitude_m", "the paper method supports only a fixed altitude (a number)"
+            )
+        if platform.energy_budget_j is not None:
+            raise InvalidProblem(
+                "uav.energy_budget_j", "is not supported together with an altitude range (yet)"
+            )
     if not platform.channel_model.free_space and method == "paper":
         raise InvalidProblem(
             "channel.model",

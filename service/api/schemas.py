@@ -45,10 +45,27 @@ class Propulsion(_In):
     profile_drag_coefficient: PositiveFloat = 0.012
 
 
+#: Issue 12: ``uav.altitude_m`` is a number, or a range ``{"min": m, "max": m}`` (then also
+#: ``max_climb_mps``, ``start_altitude_m``, ``end_altitude_m``); the planner checks both forms
+#: and names the field (a pydantic union would name its branches in the error path).
+AltitudeIn = Annotated[
+    Any,
+    Field(
+        description='H in metres, or {"min": m, "max": m} for a chosen altitude per point',
+        json_schema_extra={
+            "anyOf": [
+                {"type": "number", "exclusiveMinimum": 0},
+                {"type": "object", "description": '{"min": m, "max": m}'},
+            ]
+        },
+    ),
+]
+
+
 class Uav(_In):
     start_m: Point
     end_m: Point
-    altitude_m: PositiveFloat
+    altitude_m: AltitudeIn
     max_speed_mps: PositiveFloat
     max_power_w: PositiveFloat
     propulsion: Propulsion | None = Field(default=None, description="rotary-wing parameters")
@@ -140,6 +157,7 @@ class PlanOut(_Out):
     notes: list[str] = []
     propulsion_energy_j: float | None = None
     propulsion_power_w: list[float] | None = None
+    # ``altitudes_m`` (N+1 values) passes through (extra keys) when the altitude is a range.
 
 
 class PlanSummary(_Out):

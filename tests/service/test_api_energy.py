@@ -110,3 +110,25 @@ def test_unknown_environment_is_422(api: AsgiClient) -> None:
     response = api.post("/v1/plans", json=request)
     assert response.status_code == 422
     assert response.json()["field"] == "channel.environment"
+
+
+def test_altitude_range_plan_over_http(api: AsgiClient) -> None:
+    request = paper_request()
+    request["uav"]["altitude_m"] = {"min": 20.0, "max": 120.0}
+    request["channel"].update({"model": "probabilistic_los", "environment": "urban"})
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 201, response.text
+    plan = response.json()
+    assert len(plan["altitudes_m"]) == len(plan["breaking_points_m"])
+    assert plan["altitude_m"] == plan["altitudes_m"][0]
+    plain = api.post("/v1/plans", json=paper_request()).json()
+    assert "altitudes_m" not in plain
+
+
+def test_altitude_range_for_paper_is_422(api: AsgiClient) -> None:
+    request = paper_request()
+    request["solver"] = {"method": "paper"}
+    request["uav"]["altitude_m"] = {"min": 20.0, "max": 120.0}
+    response = api.post("/v1/plans", json=request)
+    assert response.status_code == 422
+    assert response.json()["field"] == "uav.altitude_m"
