@@ -10,11 +10,13 @@ from typing import Any
 import numpy as np
 
 from planner._socp import project_to_speed_limit
+from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
 from planner.altitude_plan import plan_altitude
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
 from planner.budget import budget_start, check_budget
 from planner.energy import flight_energy
+from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray
@@ -39,6 +41,9 @@ class PlanResult:
     iterations: list[float]  # true total rate after each ASM iteration (entry 0: start point)
     solve_time_s: float
     notes: list[str] = field(default_factory=list)
+    #: The request's airspace (echoed) and the flown path's smallest distance to it (m).
+    airspace: Airspace | None = None
+    airspace_clearance_m: float | None = None
     # issue 12: propulsion of the reported trajectory (planner.energy)
     propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
     propulsion_energy_j: float = field(default=0.0, kw_only=True)
@@ -78,14 +83,45 @@ class PlanResult:
             ],
             "solve_time_s": self.solve_time_s,
             "notes": list(self.notes),
+            "airspace_clearance_m": self.airspace_clearance_m,
+            "airspace": None if self.airspace is None else self.airspace.to_dict(),
             "propulsion_energy_j": self.propulsion_energy_j,
             "propulsion_power_w": self.propulsion_power_w.tolist(),
             **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
         }
 
 
+def _airspace_path(problem: Problem) -> FloatArray | None:
+    """Airspace only: the allowed path with the fewest slots, flown with a breaking point at
+    each bend and the spare slots spread over the longest moves (None if it needs > N)."""
+    assert problem.airspace is not None
+    geom = geometry(problem.airspace, problem.max_step_m)
+    _, polyline = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if polyline is None:
+        return None
+    q = resample_path(polyline, problem.slots, problem.max_step_m)
+    return q if q is not None and geom.path_allowed(q) else None
+
+
+def _airspace_ok(problem: Problem, q: FloatArray | None) -> bool:
+    """True without airspace; with it, every point and segment of ``q`` is allowed."""
+    if q is None or problem.airspace is None:
+        return q is not None
+    return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
+
+
+def _start_path(problem: Problem) -> FloatArray | None:
+    """The straight line, or with an airspace the fewest-slot allowed path (if one fits)."""
+    if problem.airspace is None:
+        return straight_line(problem)
+    line = straight_line(problem)
+    return line if _airspace_ok(problem, line) else _airspace_path(problem)
+
+
 def _feasible_start(problem: Problem, notes: list[str]) -> Evaluation:
     """The straight line at constant speed, or the lattice path when that misses a minimum rate."""
+    if problem.airspace is not None:
+        return _feasible_start_airspace(problem, notes)
     line = evaluate(problem, straight_line(problem))
     if line.feasible:
         notes.append("started from the straight line flown at constant speed")
@@ -95,6 +131,39 @@ def _feasible_start(problem: Problem, notes: list[str]) -> Evaluation:
         raise diagnose(problem)
     notes.append("the straight line misses a minimum rate: started from the lattice search path")
     return start
+
+
+def _feasible_start_airspace(problem: Problem, notes: list[str]) -> Evaluation:
+    """:func:`_feasible_start` with an airspace: the shortest allowed path, else the lattice."""
+    path = _start_path(problem)
+    if path is not None and (start := evaluate(problem, path)).feasible:
+        notes.append("started from the allowed path with the fewest slots, at constant speed")
+        return start
+    path = lattice_search(problem)
+    if path is None or not (start := evaluate(problem, path)).feasible:
+        raise _airspace_diagnosis(problem)
+    notes.append("the shortest allowed path misses a minimum rate: started from the lattice path")
+    return start
+
+
+def _airspace_diagnosis(problem: Problem) -> PlannerError:
+    """Infeasible with an airspace: the path cannot fit (slots), or the QoS diagnosis."""
+    assert problem.airspace is not None
+    geom = geometry(problem.airspace, problem.max_step_m)
+    slots, _ = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if slots > problem.slots and lattice_search(problem) is None:
+        length, _ = geom.shortest_path(problem.start_m, problem.end_m)
+        return AirspaceInfeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            shortest_path_m=length,
+            max_path_m=problem.slots * problem.max_step_m,
+            detail=(
+                f"flown in straight moves of at most S_max that stay out of the zones it "
+                f"needs {slots:.0f} slots, the horizon has {problem.slots}"
+            ),
+        )
+    return diagnose(problem)
 
 
 #: The refinement of ``global`` stops when an iteration gains less than this fraction
@@ -113,6 +182,12 @@ TUBE_SHRINK = 2.5
 #: Largest horizon for which the asm alternation from the straight line is one more
 #: start (its cone programmes have every user of every slot, no trust region).
 ASM_START_MAX_SLOTS = 30
+#: With an airspace: whether the greedy path seeds the search and whether the asm
+#: alternation from the fewest-slot allowed path is one more start.  Off: on the
+#: airspace benchmark (bench/bench_airspace.py, 8 seeds) neither changed any result,
+#: and together they cost about a quarter of the solve time.
+AIRSPACE_GREEDY_SEED = False
+AIRSPACE_ASM_START = False
 #: Largest horizon for which the greedy path seeds the global search (it costs
 #: one branch and bound per slot).
 GREEDY_SEED_MAX_SLOTS = 200
@@ -150,15 +225,17 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
         else project_to_speed_limit(relaxed, problem.max_step_m),
     }
     short = problem.slots <= GREEDY_SEED_MAX_SLOTS
-    if short:
+    if short and (problem.airspace is None or AIRSPACE_GREEDY_SEED):
         seeds["greedy path"] = greedy_path(problem)
+    if problem.airspace is not None:
+        seeds["fewest-slot allowed path"] = _airspace_path(problem)
     rounds = TUBE_ROUNDS if short else TUBE_ROUNDS_LONG
     trial = TUBE_TRIAL_ROUNDS
     patch = 4.0 * spacing
     best: Evaluation | None = None
     best_name = ""
     for name, path in seeds.items():
-        if path is None or not evaluate(problem, path).feasible:
+        if path is None or not evaluate(problem, path).feasible or not _airspace_ok(problem, path):
             continue
         refined = evaluate(problem, tube_refine(problem, path, patch, rounds=trial))
         if best is None or refined.total_rate_bps_hz > best.total_rate_bps_hz:
@@ -169,7 +246,7 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
             problem, tube_refine(problem, best.breaking_points_m, fine, rounds=rounds - trial)
         )
     if best is None:
-        raise diagnose(problem)
+        raise diagnose(problem) if problem.airspace is None else _airspace_diagnosis(problem)
     notes.append(
         f"seeds: {', '.join(seeds)}; best after tube refinement: {best_name}; then asm iterations"
     )
@@ -199,6 +276,14 @@ def plan(problem: Problem) -> PlanResult:
     if gap >= problem.slots * problem.max_step_m * (1.0 - FORCED_RTOL):
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
         line = evaluate(problem, straight_line(problem))
+        if problem.airspace is not None and not _airspace_ok(problem, line.breaking_points_m):
+            length, _ = geometry(problem.airspace).shortest_path(problem.start_m, problem.end_m)
+            raise AirspaceInfeasible(
+                slots=[],
+                max_common_min_rate_bps_hz=0.0,
+                shortest_path_m=length,
+                max_path_m=problem.slots * problem.max_step_m,
+            )
         if not line.feasible:
             raise diagnose(problem)
         notes.append("start and end are N * S_max apart: the straight line is the only trajectory")
@@ -219,10 +304,14 @@ def plan(problem: Problem) -> PlanResult:
             if problem.slots <= GREEDY_SEED_MAX_SLOTS
             else REFINE_MIN_GAIN_REL,
         )
-        if problem.slots <= ASM_START_MAX_SLOTS:
-            # One more start: the asm alternation from the straight line; keep the better.
-            line = evaluate(problem, straight_line(problem))
-            if line.feasible:
+        if problem.slots <= ASM_START_MAX_SLOTS and (
+            problem.airspace is None or AIRSPACE_ASM_START
+        ):
+            # One more start: the asm alternation from the straight line (with an airspace:
+            # the fewest-slot allowed path); keep the better.
+            path = _start_path(problem)
+            line = evaluate(problem, straight_line(problem) if path is None else path)
+            if path is not None and line.feasible:
                 local = alternate(
                     problem, line.breaking_points_m, line.power_w, "asm", problem.max_iterations
                 )
@@ -253,6 +342,11 @@ def _result(
     altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     final = outcome.evaluation
+    clearance = None
+    if problem.airspace is not None:
+        if not _airspace_ok(problem, final.breaking_points_m):
+            raise PlannerError("internal: the planned path leaves the allowed airspace")
+        clearance = path_clearance_m(problem.airspace, final.breaking_points_m)
     flight = flight_energy(
         problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m
     )
@@ -270,6 +364,8 @@ def _result(
         iterations=outcome.history,
         solve_time_s=time.perf_counter() - started,
         notes=notes,
+        airspace=problem.airspace,
+        airspace_clearance_m=clearance,
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
         altitudes_m=altitudes_m,
@@ -285,6 +381,22 @@ def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, f
     relaxed = replace(problem, energy_budget_j=None)
     candidates: list[Evaluation] = []
     bound: float | None = None
+    if problem.airspace is not None:
+        # The Lagrangian search does not know the airspace yet: only a budget the plan
+        # without it keeps is supported together with an airspace.
+        plain = plan(relaxed)
+        if plain.propulsion_energy_j > budget:
+            raise InvalidProblem(
+                "uav.energy_budget_j",
+                "a binding budget is not supported together with an airspace (yet): the plan "
+                f"without the budget uses {plain.propulsion_energy_j:.6g} J",
+            )
+        notes.append("the plan without the budget keeps it")
+        notes.extend(plain.notes)
+        evaluation = evaluate(problem, plain.breaking_points_m, plain.power_w)
+        return AsmOutcome(
+            evaluation, list(plain.iterations), plain.status == "converged"
+        ), plain.upper_bound_bps_hz
     if problem.method == "global":
         plain = plan(relaxed)
         bound = plain.upper_bound_bps_hz

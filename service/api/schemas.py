@@ -121,6 +121,24 @@ class Solver(_In):
     max_iterations: Annotated[int, Field(ge=1)] | None = None
 
 
+class NoFlyZone(_In):
+    """A zone to stay out of: ``polygon_m`` (simple polygon) or ``center_m`` + ``radius_m``."""
+
+    name: Annotated[str, Field(min_length=1)] | None = None
+    polygon_m: list[Point] | None = Field(default=None, description="vertices, metres")
+    center_m: Point | None = None
+    radius_m: PositiveFloat | None = None
+
+
+class AirspaceIn(_In):
+    """The allowed airspace: stay inside ``boundary_m``, out of every ``no_fly`` zone, and at
+    least ``margin_m`` from both (README, section Airspace)."""
+
+    boundary_m: list[Point] | None = Field(default=None, description="simple polygon, metres")
+    no_fly: list[NoFlyZone] | None = None
+    margin_m: NonNegativeFloat = 0.0
+
+
 class PlanRequest(_In):
     """The planner's request schema (``skycast plan`` input)."""
 
@@ -129,6 +147,7 @@ class PlanRequest(_In):
     channel: Channel
     groups: Annotated[list[PlanGroup], Field(min_length=1)]
     solver: Solver | None = None
+    airspace: AirspaceIn | None = None
 
 
 class Iteration(_Out):
@@ -155,6 +174,10 @@ class PlanOut(_Out):
     iterations: list[Iteration]
     solve_time_s: float
     notes: list[str] = []
+    airspace_clearance_m: float | None = Field(
+        default=None, description="smallest distance of the path to a zone or the boundary"
+    )
+    airspace: dict[str, Any] | None = Field(default=None, description="the request's, normalised")
     propulsion_energy_j: float | None = None
     propulsion_power_w: list[float] | None = None
     # ``altitudes_m`` (N+1 values) passes through (extra keys) when the altitude is a range.
@@ -198,6 +221,7 @@ class SessionRequest(_In):
     groups: Annotated[list[SessionGroup], Field(min_length=1)]
     policy: Literal["greedy", "receding"] = "greedy"
     reachability: bool = True
+    airspace: AirspaceIn | None = None
 
 
 class SessionCreated(_Out):
@@ -241,6 +265,9 @@ class SlotDecisionOut(_Out):
     end_miss_m: float
     propulsion_power_w: float | None = None
     propulsion_energy_j: float | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="this slot's segment's smallest distance to a zone or boundary"
+    )
 
 
 class SessionOut(_Out):
@@ -261,6 +288,11 @@ class SessionOut(_Out):
     created_at: datetime
     propulsion_power_w: list[float] = []
     propulsion_energy_j: float = 0.0
+    airspace: dict[str, Any] | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="the flown path's smallest distance to a zone or boundary"
+    )
+    slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
 
 
 class OriginIn(_In):
@@ -287,6 +319,70 @@ class MissionUpload(_In):
 
 class StartRequest(_In):
     arm: bool = True
+
+
+class FlightOrigin(OriginIn):
+    """Geodetic anchor of the session's east-north frame."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    alt_m: Annotated[float, Field(ge=-1e5, le=1e5)]
+
+
+class FlightRequest(_In):
+    """Fly an online session live on a configured vehicle, slot by slot."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    origin: FlightOrigin
+    takeoff: bool = True
+    finish: Literal["hover", "land", "rtl"] = "hover"
+    acceptance_radius_m: Annotated[float, Field(gt=0, le=1000)] = 2.0
+    on_stall: Literal["hold", "rtl", "land"] = "hold"
+    stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
+    speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
+
+
+class AbortRequest(_In):
+    """The operator takes the vehicle back."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    action: Literal["hold", "rtl", "land"] = "hold"
+
+
+class GeoPosition(_Out):
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+class FlightTarget(_Out):
+    """One slot's target: when it was sent, scheduled and reached (ISO 8601 UTC)."""
+
+    slot: int
+    target_m: list[float]
+    sent_at: str | None = None
+    reached_at: str | None = None
+    scheduled_at: str | None = None
+    late_s: float | None = None
+    miss_m: float | None = None
+
+
+class FlightOut(_Out):
+    """A live flight (``GET /v1/sessions/{id}/flight``)."""
+
+    id: str
+    session: str
+    state: str
+    vehicle: str
+    slot: int
+    position_m: list[float] | None = None
+    position: GeoPosition | None = None
+    targets: list[FlightTarget]
+    events: list[dict[str, Any]]
+    reason: str | None = None
 
 
 class UploadOut(_Out):
@@ -316,6 +412,12 @@ class VehicleOut(_Out):
     heartbeat_age_s: float | None = None
     link_error: str | None = None
     last_upload: dict[str, Any] | None = None
+    controlled_by: str | None = Field(
+        default=None, description="the session whose live flight controls the vehicle"
+    )
+    flight: dict[str, Any] | None = Field(
+        default=None, description="that flight: id, session, state"
+    )
 
 
 class VehicleList(_Out):

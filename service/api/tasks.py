@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from planner import (
+    AirspaceInfeasible,
     Infeasible,
     InvalidProblem,
     OnlineConfig,
@@ -104,6 +105,10 @@ def encode_error(exc: BaseException) -> ErrorTuple:
             "max_common_min_rate_bps_hz": float(exc.max_common_min_rate_bps_hz),
             "detail": exc.detail,
             "least_energy_j": exc.least_energy_j,
+            # issue 9: the zones leave no path (shortest allowed path vs N * S_max)
+            "airspace": [exc.shortest_path_m, exc.max_path_m]
+            if isinstance(exc, AirspaceInfeasible)
+            else None,
         }
     if isinstance(exc, SolverFailed):
         return "solver_failed", {"message": str(exc)}
@@ -118,6 +123,15 @@ def decode_error(kind: str, data: dict[str, Any]) -> Exception:
         return InvalidProblem(data["field"], data["message"])
     if kind == "infeasible":
         slots = [SlotInfeasibility(int(s), tuple(g), float(p)) for s, g, p in data["slots"]]
+        if data.get("airspace") is not None:
+            shortest, longest = data["airspace"]
+            return AirspaceInfeasible(
+                slots,
+                float(data["max_common_min_rate_bps_hz"]),
+                data.get("detail", ""),
+                shortest_path_m=float(shortest),
+                max_path_m=float(longest),
+            )
         return Infeasible(
             slots,
             float(data["max_common_min_rate_bps_hz"]),

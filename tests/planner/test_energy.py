@@ -104,12 +104,16 @@ def test_default_request_gives_yesterdays_result_bit_for_bit(case: str) -> None:
     result = _without_time(plan_request(copy.deepcopy(stored["request"])))
     for key, value in stored["result"].items():
         assert result[key] == value, key
-    # New result keys since the baseline: issue 12's propulsion, issue 11's optimality_gap.
+    # New result keys since the baseline: issue 12's propulsion, issue 11's optimality_gap,
+    # issue 9's airspace (null without one).
     assert set(result) - set(stored["result"]) == {
         "propulsion_energy_j",
         "propulsion_power_w",
         "optimality_gap",
+        "airspace",
+        "airspace_clearance_m",
     }
+    assert result["airspace"] is None and result["airspace_clearance_m"] is None
 
 
 def test_online_decisions_unchanged_bit_for_bit() -> None:
