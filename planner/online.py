@@ -44,9 +44,11 @@ from planner.power import (
     optimal_power,
     slot_scorer,
 )
-from planner.problem import Platform, Problem, pack_users, parse_platform
+from planner.problem import PLATFORM_KEYS, Platform, Problem, pack_users, parse_platform
 
 POLICIES = ("greedy", "receding")
+#: Top-level keys of an online session request (planner.strict: anything else is an error).
+SESSION_KEYS = PLATFORM_KEYS | {"policy", "reachability"}
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,7 @@ class OnlineConfig(Platform):
         (``name``, ``min_rate_bps_hz``, optional ``users``), optional ``policy``
         (``"greedy"`` default, ``"receding"``) and ``reachability`` (default true).
         """
-        platform, _ = parse_platform(request, users_required=False)
+        platform, _ = parse_platform(request, users_required=False, top_keys=SESSION_KEYS)
         policy = request.get("policy", "greedy")
         reachability = request.get("reachability", True)
         if not isinstance(reachability, bool):

@@ -28,12 +28,26 @@ import numpy as np
 
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
+from planner.strict import check_keys
 
 METHODS = ("global", "asm", "paper")
 DEFAULT_METHOD = "global"
 DEFAULT_MAX_ITERATIONS = {"global": 50, "asm": 50, "paper": 30}
 #: Relative slack allowed when comparing a distance with a limit.
 DISTANCE_RTOL = 1e-9
+
+# The keys each request object may hold (planner.strict: anything else is an error).
+# A parser that reads a new field adds its name here, next to the code that reads it.
+#: Top-level keys shared by plan requests and online sessions.
+PLATFORM_KEYS = frozenset({"uav", "horizon", "channel", "groups"})
+#: Top-level keys of a plan request (``skycast plan``, ``POST /v1/plans``).
+REQUEST_KEYS = PLATFORM_KEYS | {"solver"}
+UAV_KEYS = frozenset({"start_m", "end_m", "altitude_m", "max_speed_mps", "max_power_w"})
+HORIZON_KEYS = frozenset({"duration_s", "slots"})
+CHANNEL_KEYS = frozenset({"ref_gain_db", "noise_power_dbw"})
+GROUP_KEYS = frozenset({"name", "min_rate_bps_hz", "users"})
+USER_KEYS = frozenset({"name", "position_m", "track_m"})
+SOLVER_KEYS = frozenset({"method", "max_iterations"})
 
 
 @dataclass(frozen=True)
@@ -178,6 +192,7 @@ def _users(
         upath = f"{path}.users[{u}]"
         if not isinstance(user, Mapping):
             raise InvalidProblem(upath, "must be an object")
+        check_keys(user, USER_KEYS, upath)
         name = _name(user["name"], f"{upath}.name") if "name" in user else f"u{u + 1}"
         if name in names:
             raise InvalidProblem(f"{upath}.name", f"duplicate user name {name!r} in the group")
@@ -194,15 +209,20 @@ def _users(
     return tracks, names
 
 
-def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platform, list[Any]]:
+def parse_platform(
+    request: Any, *, users_required: bool = True, top_keys: frozenset[str] = REQUEST_KEYS
+) -> tuple[Platform, list[Any]]:
     """Validate ``uav``, ``horizon``, ``channel`` and the groups' names and rates.
 
     Returns the platform and the raw group objects (for the caller to read users from).
     With ``users_required=False`` (online sessions) a group's ``users`` may be absent.
+    ``top_keys`` are the top-level keys the caller accepts (every other one is an error).
     """
     if not isinstance(request, Mapping):
         raise InvalidProblem("request", "must be a JSON object")
+    check_keys(request, top_keys, "")
     uav = _get(request, "uav", "")
+    check_keys(uav, UAV_KEYS, "uav")
     start = _point(_get(uav, "start_m", "uav"), "uav.start_m")
     end = _point(_get(uav, "end_m", "uav"), "uav.end_m")
     altitude = _number(_get(uav, "altitude_m", "uav"), "uav.altitude_m", positive=True)
@@ -210,6 +230,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
 
     horizon = _get(request, "horizon", "")
+    check_keys(horizon, HORIZON_KEYS, "horizon")
     duration = _number(_get(horizon, "duration_s", "horizon"), "horizon.duration_s", positive=True)
     slots_raw = _get(horizon, "slots", "horizon")
     if isinstance(slots_raw, bool) or not isinstance(slots_raw, int) or slots_raw < 1:
@@ -217,6 +238,7 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     slots = int(slots_raw)
 
     channel = _get(request, "channel", "")
+    check_keys(channel, CHANNEL_KEYS, "channel")
     ref_gain = _number(_get(channel, "ref_gain_db", "channel"), "channel.ref_gain_db")
     noise = _number(_get(channel, "noise_power_dbw", "channel"), "channel.noise_power_dbw")
 
@@ -227,6 +249,9 @@ def parse_platform(request: Any, *, users_required: bool = True) -> tuple[Platfo
     rates: list[float] = []
     for g, group in enumerate(groups):
         gpath = f"groups[{g}]"
+        if not isinstance(group, Mapping):
+            raise InvalidProblem(gpath, "must be an object")
+        check_keys(group, GROUP_KEYS, gpath)
         name = _name(_get(group, "name", gpath), f"{gpath}.name")
         if name in names:
             raise InvalidProblem(f"{gpath}.name", f"duplicate group name {name!r}")
@@ -297,6 +322,7 @@ def problem_from_request(request: Any) -> Problem:
 def _solver_options(solver: Any) -> tuple[str, int]:
     if not isinstance(solver, Mapping):
         raise InvalidProblem("solver", "must be an object")
+    check_keys(solver, SOLVER_KEYS, "solver")
     method = solver.get("method", DEFAULT_METHOD)
     if method not in METHODS:
         raise InvalidProblem(
@@ -309,7 +335,4 @@ def _solver_options(solver: Any) -> tuple[str, int]:
         or max_iterations < 1
     ):
         raise InvalidProblem("solver.max_iterations", "must be a positive integer")
-    unknown = set(solver) - {"method", "max_iterations"}
-    if unknown:
-        raise InvalidProblem(f"solver.{sorted(unknown)[0]}", "is not a known solver option")
     return str(method), int(max_iterations)

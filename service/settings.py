@@ -10,15 +10,66 @@ tests override through ``app.dependency_overrides``) when it starts.
 from __future__ import annotations
 
 import ipaddress
+import json
+import os
+import re
 from functools import lru_cache
+from typing import Any, TypeVar
 
-from pydantic import Field, SecretStr, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, ValidationError, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict, SettingsError
 
 DEFAULT_DATABASE_URL = "sqlite:///./var/skycast.db"
 
 
-class Settings(BaseSettings):
+PREFIX = "SKYCAST_"
+_CONFIG = SettingsConfigDict(env_prefix=PREFIX, env_file=".env", extra="ignore", frozen=True)
+
+
+def machine_memory_bytes() -> int:
+    """Physical memory of this machine (bytes); 8 GiB when the OS does not say."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+class Limits(BaseSettings):
+    """The bounds on one request, shared by the service and the command line.
+
+    ``skycast plan`` and ``skycast simulate`` read the same ``SKYCAST_*`` variables
+    (and accept flags of the same names), so a request the service would refuse is
+    refused on the command line too.
+
+    Attributes
+    ----------
+    max_body_bytes : int
+        Largest request body (and WebSocket message, and request file); 413 / exit 2 beyond.
+    max_slots, max_groups, max_users_per_group : int
+        Limits on ``horizon.slots``, the number of groups and users per group.
+    memory_budget_mb : float or None
+        The memory one solve may need, as estimated before it starts from N, G,
+        the users and the method (:func:`planner.budget.estimate_memory_bytes`);
+        unset: half of the machine's memory.
+    """
+
+    model_config = _CONFIG
+
+    max_body_bytes: int = Field(default=1_000_000, ge=1024)
+    max_slots: int = Field(default=1000, ge=1)
+    max_groups: int = Field(default=16, ge=1)
+    max_users_per_group: int = Field(default=200, ge=1)
+    memory_budget_mb: float | None = Field(default=None, gt=0)
+
+    @property
+    def memory_budget_bytes(self) -> int:
+        """:attr:`memory_budget_mb` in bytes (half the machine's memory when unset)."""
+        if self.memory_budget_mb is None:
+            return machine_memory_bytes() // 2
+        return int(self.memory_budget_mb * 2**20)
+
+
+class Settings(Limits):
     """All knobs of the HTTP service.
 
     Attributes
@@ -44,10 +95,8 @@ class Settings(BaseSettings):
     plan_worker_nice : int
         Niceness added to plan workers (default 10): long solves yield the CPU
         to the event loop and to online decisions.
-    max_body_bytes : int
-        Largest request body (and WebSocket message); 413 beyond.
-    max_slots, max_groups, max_users_per_group : int
-        Limits on ``horizon.slots``, the number of groups and users per group.
+    max_body_bytes, max_slots, max_groups, max_users_per_group, memory_budget_mb
+        See :class:`Limits`.
     page_size_max : int
         Largest ``limit`` of ``GET /v1/plans``.
     cors_origins : list of str
@@ -60,11 +109,13 @@ class Settings(BaseSettings):
     vehicle_status_wait_s : float
         How long ``GET /v1/vehicles/{name}`` waits for a first heartbeat on a
         freshly opened link.
+    max_origin_offset_m : float
+        A mission upload whose origin is farther than this from the vehicle's
+        home position is refused (409) unless the request says
+        ``"allow_origin_offset": true``.
     """
 
-    model_config = SettingsConfigDict(
-        env_prefix="SKYCAST_", env_file=".env", extra="ignore", frozen=True
-    )
+    model_config = _CONFIG
 
     api_token: SecretStr | None = None
     database_url: str = DEFAULT_DATABASE_URL
@@ -76,14 +127,11 @@ class Settings(BaseSettings):
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
     plan_worker_nice: int = Field(default=10, ge=0, le=19)
-    max_body_bytes: int = Field(default=1_000_000, ge=1024)
-    max_slots: int = Field(default=1000, ge=1)
-    max_groups: int = Field(default=16, ge=1)
-    max_users_per_group: int = Field(default=200, ge=1)
     page_size_max: int = Field(default=100, ge=1)
     cors_origins: list[str] = Field(default_factory=list)
     sqlite_synchronous: str = Field(default="NORMAL", pattern="^(NORMAL|FULL|EXTRA)$")
     vehicle_status_wait_s: float = Field(default=1.0, ge=0)
+    max_origin_offset_m: float = Field(default=500.0, gt=0)
 
     @field_validator("api_token")
     @classmethod
@@ -117,3 +165,82 @@ def get_settings() -> Settings:
     Settings
     """
     return Settings()
+
+
+class SettingsProblem(Exception):
+    """A setting that cannot be used; ``variable`` is its environment name.
+
+    ``str()`` is the one line ``skycast serve`` prints before exiting 2.
+    """
+
+    def __init__(self, variable: str, message: str) -> None:
+        super().__init__(f"{variable}: {message}")
+        self.variable = variable
+        self.message = message
+
+
+_FIELD_IN_ERROR = re.compile(r'field "([^"]+)"')
+S = TypeVar("S", bound=BaseSettings)
+
+
+def load_settings(**overrides: Any) -> Settings:
+    """Read :class:`Settings` from the environment; a bad value is a :class:`SettingsProblem`.
+
+    The problem names the variable (``SKYCAST_VEHICLES``) and, for a value that is
+    not JSON, the JSON error with its position.
+    """
+    return _load(Settings, overrides)
+
+
+def load_limits(**overrides: Any) -> Limits:
+    """Read only the :class:`Limits` (the command line's planner commands)."""
+    return _load(Limits, overrides)
+
+
+def _load(cls: type[S], overrides: dict[str, Any]) -> S:
+    try:
+        return cls(**overrides)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = [str(p) for p in first.get("loc", ())]
+        variable = PREFIX + (loc[0].upper() if loc else "?")
+        where = f" (at {'.'.join(loc[1:])})" if len(loc) > 1 else ""
+        raise SettingsProblem(variable, f"{first['msg']}{where}") from exc
+    except SettingsError as exc:  # a complex value (dict, list) that is not JSON
+        match = _FIELD_IN_ERROR.search(str(exc))
+        variable = PREFIX + (match.group(1).upper() if match else "?")
+        cause = exc.__cause__
+        if isinstance(cause, json.JSONDecodeError):
+            reason = f"not valid JSON: {cause.msg} at line {cause.lineno} column {cause.colno}"
+        else:
+            reason = f"cannot be parsed: {cause or exc}"
+        raise SettingsProblem(variable, reason) from exc
+
+
+def check_settings(settings: Settings) -> None:
+    """What :class:`Settings` cannot check alone: the database URL, every vehicle's connection.
+
+    Raises
+    ------
+    SettingsProblem
+        naming the variable (and the vehicle).
+    """
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    from mavlink_bridge.errors import BridgeError
+    from mavlink_bridge.transport import parse_connection
+
+    try:
+        make_url(settings.database_url)
+    except ArgumentError as exc:
+        raise SettingsProblem(f"{PREFIX}DATABASE_URL", f"not a database URL: {exc}") from exc
+
+    for name, connection in sorted(settings.vehicles.items()):
+        if not name.strip():
+            raise SettingsProblem(f"{PREFIX}VEHICLES", "a vehicle name is empty")
+        try:
+            parse_connection(connection)
+        except BridgeError as exc:
+            message = getattr(exc, "message", str(exc))
+            raise SettingsProblem(f"{PREFIX}VEHICLES", f"vehicle {name!r}: {message}") from exc

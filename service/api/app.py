@@ -16,11 +16,11 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
-from service.api.deps import AppState
+from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
-from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
 from service.api.routes import health, plans, sessions, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
@@ -91,7 +91,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     -------
     FastAPI
     """
-    app = FastAPI(title="skycast", version="0.1.0", description=DESCRIPTION, lifespan=lifespan)
+    app = FastAPI(
+        title="skycast",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        dependencies=[StrictQuery],
+    )
     if settings is not None:
         app.dependency_overrides[get_settings] = lambda: settings
     app.state.metrics = metrics = Metrics()
@@ -112,6 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         state: AppState | None = getattr(app.state, "skycast", None)
         return state.settings.max_body_bytes if state is not None else effective.max_body_bytes
 
+    app.add_middleware(JsonBodyMiddleware)
     app.add_middleware(BodyLimitMiddleware, limit=body_limit)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app

@@ -13,13 +13,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from hmac import compare_digest
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
 from starlette.requests import HTTPConnection
 
-from service.api.errors import ForbiddenError, ServiceUnavailableError, UnauthorizedError
+from planner.strict import unknown_key_message
+from service.api.errors import (
+    ForbiddenError,
+    RequestInvalidError,
+    ServiceUnavailableError,
+    UnauthorizedError,
+)
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
 from service.api.workers import WorkerPool
@@ -108,3 +117,43 @@ async def get_repo(state: StateDep) -> Repository:
 
 
 RepoDep = Annotated[Repository, Depends(get_repo)]
+
+
+_QUERY_KEYS: dict[int, frozenset[str]] = {}
+
+
+def query_keys(route: APIRoute) -> frozenset[str]:
+    """The query parameter names ``route`` declares (cached per route)."""
+    keys = _QUERY_KEYS.get(id(route))
+    if keys is None:
+        names: set[str] = set()
+        pending: list[Dependant] = [route.dependant]
+        while pending:
+            dependant = pending.pop()
+            pending.extend(dependant.dependencies)
+            for param in dependant.query_params:
+                names.add(param.alias)
+                annotation: Any = getattr(param.field_info, "annotation", None)
+                if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+                    # A query parameter model (FastAPI >= 0.115): its fields are the names.
+                    names.update(f.alias or n for n, f in annotation.model_fields.items())
+        keys = _QUERY_KEYS[id(route)] = frozenset(names)
+    return keys
+
+
+async def reject_unknown_query(conn: HTTPConnection) -> None:
+    """Every HTTP route: a query parameter the route does not declare is a 422 naming it.
+
+    Installed on the application, so a new route gets the rule with no extra code:
+    its declared ``Query`` parameters are the allowed set.
+    """
+    route = conn.scope.get("route")
+    if conn.scope.get("type") != "http" or not isinstance(route, APIRoute):
+        return
+    allowed = query_keys(route)
+    for key in conn.query_params:
+        if key not in allowed:
+            raise RequestInvalidError(key, unknown_key_message(key, allowed))
+
+
+StrictQuery = Depends(reject_unknown_query)

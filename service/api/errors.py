@@ -15,8 +15,9 @@ structured 500.
 
 from __future__ import annotations
 
+import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -27,6 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mavlink_bridge.errors import BridgeError
 from planner import Infeasible, InvalidProblem, PlannerError, SolverFailed
+from service.api.schemas import UNKNOWN_FIELD
 from service.api.tasks import WorkerError
 
 log = logging.getLogger("skycast.errors")
@@ -90,6 +92,51 @@ class RequestInvalidError(ServiceError):
         self.field = field
 
 
+class InvalidJsonError(ServiceError):
+    """422 ``invalid_json``: the body is not JSON; ``line`` and ``column`` (1-based) say where."""
+
+    status, code = 422, "invalid_json"
+
+    def __init__(self, reason: str, document: str | bytes, position: int) -> None:
+        text = document.decode("utf-8", "replace") if isinstance(document, bytes) else document
+        line = text.count("\n", 0, position) + 1
+        column = position - text.rfind("\n", 0, position)
+        super().__init__(
+            f"body: not valid JSON: {reason} at line {line} column {column}",
+            field="body",
+            line=line,
+            column=column,
+        )
+
+    @classmethod
+    def from_decode_error(cls, exc: json.JSONDecodeError) -> InvalidJsonError:
+        """From :class:`json.JSONDecodeError` (message, document, character offset)."""
+        return cls(exc.msg, exc.doc, exc.pos)
+
+
+class UnsupportedMediaTypeError(ServiceError):
+    """415: a request body that is not declared ``Content-Type: application/json``."""
+
+    status, code = 415, "unsupported_media_type"
+
+
+class MisconfiguredError(ServiceError):
+    """500 ``misconfigured``: the server's configuration, not the request, is wrong.
+
+    Logged once per distinct message (an operator must fix it; repeating it on every
+    request would bury it), never answered as 422, which would blame the client.
+    """
+
+    status, code = 500, "misconfigured"
+    _logged: set[str] = set()  # noqa: RUF012 (class-wide on purpose: once per process)
+
+    def __init__(self, detail: str, **extra: Any) -> None:
+        super().__init__(detail, **extra)
+        if detail not in MisconfiguredError._logged:
+            MisconfiguredError._logged.add(detail)
+            log.error("configuration error: %s", detail)
+
+
 class SolveTimeoutError(ServiceError):
     """504: a plan or slot decision exceeded its time limit."""
 
@@ -131,6 +178,32 @@ def field_path(loc: Sequence[int | str]) -> str:
         elif not str(part).startswith("function-"):
             out += f".{part}" if out else str(part)
     return out or "body"
+
+
+def validation_item(error: Mapping[str, Any]) -> dict[str, str]:
+    """One pydantic/FastAPI error as ``{"field", "message"}``; an unknown key names itself."""
+    path = field_path(error.get("loc", ()))
+    message = str(error.get("msg", "invalid"))
+    kind = error.get("type")
+    ctx = error.get("ctx") or {}
+    if kind == UNKNOWN_FIELD and "key" in ctx:
+        path = str(ctx["key"]) if path == "body" else f"{path}.{ctx['key']}"
+    elif kind == "extra_forbidden":
+        message = "unknown field"
+    return {"field": path, "message": message}
+
+
+def invalid_json_response(
+    error: Mapping[str, Any], document: Any
+) -> tuple[int, dict[str, Any], dict[str, str]]:
+    """FastAPI's ``json_invalid`` error as 422 ``invalid_json`` with line and column."""
+    loc = list(error.get("loc", ()))
+    position = loc[1] if len(loc) > 1 and isinstance(loc[1], int) else 0
+    reason = str((error.get("ctx") or {}).get("error", "JSON decode error"))
+    if not isinstance(document, str | bytes):
+        document = ""
+    err = InvalidJsonError(reason, document, position)
+    return err.status, err.body(), {}
 
 
 def infeasible_body(exc: Infeasible) -> dict[str, Any]:
@@ -182,10 +255,10 @@ def error_response(exc: BaseException) -> tuple[int, dict[str, Any], dict[str, s
         }
         return status, vehicle, {}
     if isinstance(exc, RequestValidationError):
-        errors = [
-            {"field": field_path(e.get("loc", ())), "message": str(e.get("msg", "invalid"))}
-            for e in exc.errors()
-        ]
+        raw = list(exc.errors())
+        if raw and raw[0].get("type") == "json_invalid":
+            return invalid_json_response(raw[0], getattr(exc, "body", None))
+        errors = [validation_item(e) for e in raw]
         first = errors[0] if errors else {"field": "body", "message": "invalid request"}
         body: dict[str, Any] = {
             "error": "invalid_request",

@@ -15,7 +15,7 @@ from typing import Any
 
 from mavlink_bridge import Mission, UploadReport, VehicleLink, VehicleStatus
 from mavlink_bridge.errors import BridgeError, LinkError
-from service.api.errors import NotFoundError, is_bridge_kind
+from service.api.errors import MisconfiguredError, NotFoundError, is_bridge_kind
 
 
 def upload_outcome(exc: BaseException | None) -> str:
@@ -76,6 +76,13 @@ class Fleet:
                 link = VehicleLink(connection)
             except BridgeError as exc:
                 self._errors[name] = " ".join(str(exc).split())
+                if isinstance(exc, ValueError):
+                    # A malformed connection string is the operator's, not the client's.
+                    raise MisconfiguredError(
+                        f"SKYCAST_VEHICLES: vehicle {name!r}: "
+                        f"{getattr(exc, 'message', exc)}; fix the setting and restart",
+                        vehicle=name,
+                    ) from exc
                 raise
             self._links[name] = link
             self._errors.pop(name, None)

@@ -1,4 +1,4 @@
-"""Pure ASGI middleware: request latency metrics and the request body size limit.
+"""Pure ASGI middleware: request latency metrics, the body size limit and the body media type.
 
 Pure ASGI (not ``BaseHTTPMiddleware``) so that nothing buffers bodies and
 WebSocket connections pass straight through.
@@ -110,12 +110,56 @@ class BodyLimitMiddleware:
                 await _reject(send, limit)
 
 
+def is_json_media_type(value: str) -> bool:
+    """``application/json`` or ``application/<something>+json`` (parameters ignored)."""
+    media = value.split(";", 1)[0].strip().lower()
+    return media == "application/json" or (
+        media.startswith("application/") and media.endswith("+json")
+    )
+
+
+class JsonBodyMiddleware:
+    """Answer 415 to an HTTP request under ``prefix`` whose body is not declared JSON.
+
+    A body sent without ``Content-Type: application/json`` (curl's ``--data`` alone
+    says ``application/x-www-form-urlencoded``) would otherwise be validated as
+    bytes and answered with a puzzling "valid dictionary" error.  Requests without
+    a body (``Content-Length: 0`` or none) pass.
+    """
+
+    def __init__(self, app: ASGIApp, prefix: str = "/v1/") -> None:
+        self.app = app
+        self.prefix = prefix
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not str(scope.get("path", "")).startswith(self.prefix):
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers", ()))
+        length = headers.get(b"content-length", b"").strip()
+        has_body = b"transfer-encoding" in headers or (length not in (b"", b"0"))
+        declared = headers.get(b"content-type", b"").decode("latin-1")
+        if has_body and not is_json_media_type(declared):
+            got = f"Content-Type {declared!r}" if declared else "no Content-Type"
+            detail = (
+                f"the request body must be JSON sent with Content-Type: application/json "
+                f"(got {got}); with curl add -H 'Content-Type: application/json'"
+            )
+            await _send_json(send, 415, {"error": "unsupported_media_type", "detail": detail})
+            return
+        await self.app(scope, receive, send)
+
+
 async def _reject(send: Send, limit: int) -> None:
-    body = json.dumps({"error": "payload_too_large", "detail": _detail(limit)}).encode()
+    await _send_json(send, 413, {"error": "payload_too_large", "detail": _detail(limit)})
+
+
+async def _send_json(send: Send, status: int, document: dict[str, str]) -> None:
+    body = json.dumps(document).encode()
     await send(
         {
             "type": "http.response.start",
-            "status": 413,
+            "status": status,
             "headers": [
                 (b"content-type", b"application/json"),
                 (b"content-length", str(len(body)).encode()),

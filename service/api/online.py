@@ -142,6 +142,9 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
     digest = body_digest(update)
+    # The body is checked against the session first (422 for an unknown or repeated
+    # group), so a bad body for a decided slot is a 422 too, not a 409.
+    users = users_by_group(state, _group_names(record.config), update)
     if existing is not None:
         if existing.body_sha256 == digest:
             return decision_json(existing)
@@ -162,7 +165,6 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
             slot=slot,
             last_slot=record.last_slot,
         )
-    users = users_by_group(state, _group_names(record.config), update)
     previous_m = (
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )

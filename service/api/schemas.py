@@ -1,9 +1,14 @@
 """Pydantic models of the HTTP contract (they are what ``/docs`` and ``/openapi.json`` show).
 
 Request models check types and shapes strictly (no string-to-number coercion,
-finite numbers only); the planner then checks the semantics (track lengths,
-reachability, ...) and names the field the same way.  Field names and units
-are those of the planner's request/result schema.
+finite numbers only) and refuse unknown keys (``extra="forbid"``, which the
+OpenAPI document shows as ``additionalProperties: false``); the planner then
+checks the semantics (track lengths, reachability, ...) and names the field the
+same way.  Field names and units are those of the planner's request/result schema.
+
+A request model derives from :class:`StrictIn`: a new field is declared on the
+model (and, for the planner's requests, in the planner's key set next to the
+parser that reads it, see :mod:`planner.strict`); nothing else is needed.
 """
 
 from __future__ import annotations
@@ -11,24 +16,58 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
+
+from planner.strict import unknown_key_message
 
 Point = Annotated[list[float], Field(min_length=2, max_length=2, description="[east_m, north_m]")]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 
 
-class _In(BaseModel):
-    """Strict input: numbers are numbers, finite; unknown keys are passed through."""
+#: Error type of an unknown key; ``ctx["key"]`` is the key (``service.api.errors`` appends
+#: it to the location, so ``field`` is the key's own path).
+UNKNOWN_FIELD = "unknown_field"
 
-    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="allow")
+
+class StrictIn(BaseModel):
+    """Strict input: numbers are numbers, finite; an unknown key is a 422 naming it.
+
+    The check runs before the fields are validated, so the answer names the key
+    and the nearest known one (``solvr: unknown field; did you mean solver?``).
+    """
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
+
+    @classmethod
+    def allowed_keys(cls) -> frozenset[str]:
+        """The keys this model accepts (field names and their aliases)."""
+        keys = set(cls.model_fields)
+        keys.update(f.alias for f in cls.model_fields.values() if f.alias)
+        return frozenset(keys)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_unknown_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            allowed = cls.allowed_keys()
+            for key in data:
+                if key not in allowed:
+                    raise PydanticCustomError(
+                        UNKNOWN_FIELD,
+                        "{message}",
+                        {"key": str(key), "message": unknown_key_message(str(key), allowed)},
+                    )
+        return data
+
 
 
 class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
 
-class Uav(_In):
+class Uav(StrictIn):
     start_m: Point
     end_m: Point
     altitude_m: PositiveFloat
@@ -36,34 +75,34 @@ class Uav(_In):
     max_power_w: PositiveFloat
 
 
-class Horizon(_In):
+class Horizon(StrictIn):
     duration_s: PositiveFloat
     slots: Annotated[int, Field(ge=1)]
 
 
-class Channel(_In):
+class Channel(StrictIn):
     ref_gain_db: float
     noise_power_dbw: float
 
 
-class PlanUser(_In):
+class PlanUser(StrictIn):
     name: Annotated[str, Field(min_length=1)] | None = None
     position_m: Point | None = Field(default=None, description="fixed position (one of the two)")
     track_m: list[Point] | None = Field(default=None, description="one position per slot")
 
 
-class PlanGroup(_In):
+class PlanGroup(StrictIn):
     name: Annotated[str, Field(min_length=1)]
     min_rate_bps_hz: NonNegativeFloat
     users: Annotated[list[PlanUser], Field(min_length=1)]
 
 
-class Solver(_In):
+class Solver(StrictIn):
     method: Literal["global", "asm", "paper"] = "global"
     max_iterations: Annotated[int, Field(ge=1)] | None = None
 
 
-class PlanRequest(_In):
+class PlanRequest(StrictIn):
     """The planner's request schema (``skycast plan`` input)."""
 
     uav: Uav
@@ -119,7 +158,7 @@ class PlanPage(_Out):
     next_offset: int | None
 
 
-class SessionGroup(_In):
+class SessionGroup(StrictIn):
     name: Annotated[str, Field(min_length=1)]
     min_rate_bps_hz: NonNegativeFloat
     users: list[PlanUser] | None = Field(
@@ -127,7 +166,7 @@ class SessionGroup(_In):
     )
 
 
-class SessionRequest(_In):
+class SessionRequest(StrictIn):
     """An online session: the platform, the groups' minimum rates and the policy."""
 
     uav: Uav
@@ -148,20 +187,18 @@ class SessionCreated(_Out):
     status: str
 
 
-class SlotUser(_In):
+class SlotUser(StrictIn):
     name: Annotated[str, Field(min_length=1)] | None = None
     position_m: Point
 
 
-class SlotGroup(_In):
+class SlotGroup(StrictIn):
     name: Annotated[str, Field(min_length=1)]
     users: list[SlotUser] = []
 
 
-class SlotUpdate(_In):
+class SlotUpdate(StrictIn):
     """The users' positions at slot ``slot``; a group left out is empty in this slot."""
-
-    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
 
     slot: Annotated[int, Field(ge=1)]
     groups: list[SlotGroup] = []
@@ -197,16 +234,16 @@ class SessionOut(_Out):
     created_at: datetime
 
 
-class OriginIn(_In):
+class OriginIn(StrictIn):
+    """The geodetic anchor of the local frame; ``alt_m`` (AMSL) is required, never 0 by default."""
+
     lat_deg: Annotated[float, Field(ge=-90, le=90)]
     lon_deg: Annotated[float, Field(ge=-180, le=180)]
-    alt_m: Annotated[float, Field(ge=-1e5, le=1e5)] = 0.0
+    alt_m: Annotated[float, Field(ge=-1e5, le=1e5)]
 
 
-class MissionUpload(_In):
+class MissionUpload(StrictIn):
     """Which stored plan to fly, anchored where."""
-
-    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid")
 
     plan_id: Annotated[str, Field(min_length=1, max_length=64)]
     origin: OriginIn
@@ -215,7 +252,7 @@ class MissionUpload(_In):
     include_home: bool = True
 
 
-class StartRequest(_In):
+class StartRequest(StrictIn):
     arm: bool = True
 
 

@@ -43,21 +43,15 @@ def register(subparsers: Any) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from pydantic import ValidationError
-    from pydantic_settings import SettingsError
-
     from service.api.app import create_app
     from service.api.server import bind, serve_forever
-    from service.settings import Settings
+    from service.settings import SettingsProblem, check_settings, load_settings
 
     try:
-        settings = Settings()
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        name = "SKYCAST_" + "_".join(str(p) for p in first["loc"][:1]).upper()
-        raise CliError(f"{name}: {first['msg']}", EXIT_BAD_INPUT) from exc
-    except SettingsError as exc:  # e.g. SKYCAST_VEHICLES that is not JSON
-        raise CliError(f"bad SKYCAST_* setting: {exc}", EXIT_BAD_INPUT) from exc
+        settings = load_settings()
+        check_settings(settings)
+    except SettingsProblem as exc:
+        raise CliError(str(exc), EXIT_BAD_INPUT) from exc
     host = args.host or settings.host
     port = settings.port if args.port is None else args.port
     if not 0 <= port <= 65535:

@@ -61,7 +61,14 @@ BAD = [
     ),
     (["groups", 0, "users"], [], "groups[0].users: must contain at least one user"),
     (["solver", "method"], "simplex", "solver.method: must be one of global, asm, paper"),
-    (["solver", "max_iter"], 3, "solver.max_iter: is not a known solver option"),
+    (["solver", "max_iter"], 3, "solver.max_iter: unknown field; did you mean max_iterations?"),
+    (["solvr"], {"method": "asm"}, "solvr: unknown field; did you mean solver?"),
+    (["uav", "max_sped_mps"], 3, "uav.max_sped_mps: unknown field; did you mean max_speed_mps?"),
+    (["horizon", "slot"], 3, "horizon.slot: unknown field; did you mean slots?"),
+    (["channel", "noise_dbw"], 3, "channel.noise_dbw: unknown field"),
+    (["groups", 0, "min_rate"], 1, "groups[0].min_rate: unknown field; did you mean min_rate_bps"),
+    (["groups", 0, "users", 1, "pos"], [0, 0], "groups[0].users[1].pos: unknown field"),
+    (["policy"], "greedy", "policy: unknown field"),
 ]
 
 

@@ -153,10 +153,12 @@ def test_mission_export_in_three_formats(api: AsgiClient, plan: dict) -> None:
 
 def test_mission_export_errors(api: AsgiClient, plan: dict) -> None:
     url = f"/v1/plans/{plan['id']}/mission"
-    assert api.get(url, params={"lat": 91, "lon": 0}).json()["field"] == "lat"
-    assert api.get(url, params={"lat": 0, "lon": 0, "format": "kml"}).status_code == 422
-    assert api.get(url, params={"lon": 0}).json()["field"] == "lat"
-    assert api.get("/v1/plans/nope/mission", params={"lat": 0, "lon": 0}).status_code == 404
+    assert api.get(url, params={"lat": 91, "lon": 0, "alt": 0}).json()["field"] == "lat"
+    assert api.get(url, params={"lat": 0, "lon": 0, "alt": 0, "format": "kml"}).status_code == 422
+    assert api.get(url, params={"lon": 0, "alt": 0}).json()["field"] == "lat"
+    assert api.get(url, params={"lat": 0, "lon": 0}).json()["field"] == "alt"  # no silent 0
+    where = {"lat": 0, "lon": 0, "alt": 0}
+    assert api.get("/v1/plans/nope/mission", params=where).status_code == 404
 
 
 def test_body_over_the_limit_is_413(small_api: AsgiClient) -> None:

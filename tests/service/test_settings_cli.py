@@ -107,7 +107,9 @@ def test_serve_reports_a_bad_setting_in_one_line(
 ) -> None:
     monkeypatch.setenv("SKYCAST_VEHICLES", "not json")
     assert main(["serve", "--port", "0"]) == 2
-    assert "vehicles" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("error: SKYCAST_VEHICLES: not valid JSON: Expecting value at line 1")
 
 
 def test_demo_plans_runs_online_uploads_and_flies(capsys: pytest.CaptureFixture[str]) -> None:
@@ -128,3 +130,59 @@ def test_sqlite_file_is_wal_with_the_configured_synchronous(tmp_path: Path) -> N
             assert conn.execute(text("PRAGMA synchronous")).scalar() == code
         engine.dispose()
     assert (tmp_path / "var").is_dir()  # the directory is made
+
+
+@pytest.mark.parametrize(
+    ("variable", "value", "message"),
+    [
+        ("SKYCAST_VEHICLES", '{"uavx": "tpc:127.0.0.1:1"}', "SKYCAST_VEHICLES: vehicle 'uavx': "),
+        ("SKYCAST_VEHICLES", '{"uav1": "tcp:127.0.0.1:70000"}', "SKYCAST_VEHICLES: vehicle 'uav1'"),
+        ("SKYCAST_VEHICLES", '{"uav1": tcp}', "SKYCAST_VEHICLES: not valid JSON: Expecting value"),
+        ("SKYCAST_VEHICLES", '["tcp:127.0.0.1:1"]', "SKYCAST_VEHICLES: Input should be"),
+        ("SKYCAST_PORT", "eighty", "SKYCAST_PORT: Input should be a valid integer"),
+        ("SKYCAST_MAX_SLOTS", "0", "SKYCAST_MAX_SLOTS: Input should be greater than"),
+        ("SKYCAST_CORS_ORIGINS", "http://x", "SKYCAST_CORS_ORIGINS: not valid JSON"),
+        ("SKYCAST_SQLITE_SYNCHRONOUS", "OFF", "SKYCAST_SQLITE_SYNCHRONOUS: String should match"),
+        ("SKYCAST_MEMORY_BUDGET_MB", "-1", "SKYCAST_MEMORY_BUDGET_MB: Input should be greater"),
+        ("SKYCAST_MAX_ORIGIN_OFFSET_M", "far", "SKYCAST_MAX_ORIGIN_OFFSET_M: Input should be"),
+        ("SKYCAST_DATABASE_URL", "not a url", "SKYCAST_DATABASE_URL: not a database URL"),
+    ],
+)
+def test_serve_checks_every_setting_before_it_listens(
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    variable: str,
+    value: str,
+    message: str,
+) -> None:
+    monkeypatch.setenv(variable, value)
+    bound: list[object] = []
+    monkeypatch.setattr("service.api.server.bind", lambda *a: bound.append(a))
+    assert main(["serve", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"error: {message}"), err
+    assert not bound  # refused before it listens
+
+
+def test_a_bad_vehicle_setting_in_the_api_is_500_misconfigured_logged_once(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    settings = make_settings(tmp_path, vehicles={"uavx": "tpc:127.0.0.1:1"})
+    client = AsgiClient(settings, headers={"Authorization": f"Bearer {settings.token}"})
+    try:
+        plan_id = client.post("/v1/plans", json=paper_request()).json()["id"]
+        origin = {"lat_deg": 47.4, "lon_deg": 8.5, "alt_m": 488.0}
+        with caplog.at_level("ERROR", logger="skycast.errors"):
+            for _ in range(2):
+                response = client.post(
+                    "/v1/vehicles/uavx/mission", json={"plan_id": plan_id, "origin": origin}
+                )
+                assert response.status_code == 500, response.text
+                body = response.json()
+                assert body["error"] == "misconfigured" and "field" not in body
+                assert body["detail"].startswith("SKYCAST_VEHICLES: vehicle 'uavx'")
+        logged = [r for r in caplog.records if "SKYCAST_VEHICLES" in r.getMessage()]
+        assert len(logged) == 1
+    finally:
+        client.close()

@@ -58,7 +58,8 @@ def test_errors_are_messages_and_the_socket_stays_open(server: ServerThread) -> 
     with connect(_ws(server, f"/v1/sessions/{sid}/stream?token={TOKEN}"), open_timeout=10) as ws:
         ws.send("{not json")
         error = json.loads(ws.recv(timeout=10))
-        assert error["status"] == 422 and error["error"] == "invalid_request"
+        assert error["status"] == 422 and error["error"] == "invalid_json"
+        assert (error["line"], error["column"]) == (1, 2)
         ws.send(json.dumps(slot_body(2)))
         assert json.loads(ws.recv(timeout=10))["status"] == 409
         body = slot_body(1)

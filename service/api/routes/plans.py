@@ -133,7 +133,9 @@ async def plan_mission(
     *,
     lat: Annotated[float, Query(ge=-90, le=90, description="origin latitude, degrees")],
     lon: Annotated[float, Query(ge=-180, le=180, description="origin longitude, degrees")],
-    alt: Annotated[float, Query(ge=-1e5, le=1e5, description="origin altitude AMSL, m")] = 0.0,
+    alt: Annotated[
+        float, Query(ge=-1e5, le=1e5, description="origin altitude AMSL, m (required)")
+    ],
     format: Annotated[Literal["items", "qgc-plan", "wpl"], Query()] = "items",
     takeoff: bool = True,
     finish: Literal["hover", "land", "rtl"] = "hover",

@@ -13,7 +13,12 @@ from pydantic import ValidationError
 
 from service.api import online
 from service.api.deps import Authorized, StateDep, state_of, token_matches
-from service.api.errors import NotFoundError, PayloadTooLargeError, error_response
+from service.api.errors import (
+    InvalidJsonError,
+    NotFoundError,
+    PayloadTooLargeError,
+    error_response,
+)
 from service.api.schemas import (
     ErrorOut,
     SessionCreated,
@@ -100,9 +105,7 @@ def _parse(text: str, limit: int) -> SlotUpdate:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise RequestValidationError(
-            [{"loc": ("body",), "msg": f"not valid JSON: {exc.msg}", "type": "json_invalid"}]
-        ) from exc
+        raise InvalidJsonError.from_decode_error(exc) from exc
     try:
         return SlotUpdate.model_validate(data)
     except ValidationError as exc:
