@@ -15,6 +15,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi_offline import FastAPIOffline
 
 from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
@@ -91,12 +92,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     -------
     FastAPI
     """
-    app = FastAPI(
+    # /docs and /redoc load Swagger UI and ReDoc from the installed fastapi-offline
+    # package (served under /static-offline-docs), never from a CDN: a field laptop
+    # without internet still has its API documentation.  No validator badge either
+    # (Swagger UI would fetch it from validator.swagger.io).
+    app = FastAPIOffline(
         title="skycast",
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
         dependencies=[StrictQuery],
+        swagger_ui_parameters={"validatorUrl": None},
     )
     if settings is not None:
         app.dependency_overrides[get_settings] = lambda: settings

@@ -25,35 +25,35 @@ from typing import Any
 import numpy as np
 
 from planner import Infeasible, InvalidProblem, OnlineConfig
+from planner.budget import RequestLimits, check_request_limits
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
+from planner.problem import DEFAULT_METHOD
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
 from service.db import DecisionRecord, SessionRecord, SlotTakenError
 
 
-def _check_limits(state: AppState, slots: int, groups: int) -> None:
+def request_limits(state: AppState) -> RequestLimits:
+    """The settings' limits, named by their environment variables."""
     s = state.settings
-    if slots > s.max_slots:
-        raise RequestInvalidError(
-            "horizon.slots", f"at most {s.max_slots} slots are allowed, got {slots}"
-        )
-    if groups > s.max_groups:
-        raise RequestInvalidError(
-            "groups", f"at most {s.max_groups} groups are allowed, got {groups}"
-        )
+    return RequestLimits(
+        max_slots=s.max_slots,
+        max_groups=s.max_groups,
+        max_users_per_group=s.max_users_per_group,
+        memory_budget_bytes=s.memory_budget_bytes,
+        slots_name="SKYCAST_MAX_SLOTS",
+        groups_name="SKYCAST_MAX_GROUPS",
+        users_name="SKYCAST_MAX_USERS_PER_GROUP",
+        memory_name="SKYCAST_MEMORY_BUDGET_MB",
+    )
 
 
 def check_plan_limits(state: AppState, request: dict[str, Any]) -> None:
-    """Apply the slot, group and user limits to a plan request (422 naming the field)."""
-    groups = request["groups"]
-    _check_limits(state, int(request["horizon"]["slots"]), len(groups))
-    limit = state.settings.max_users_per_group
-    for g, group in enumerate(groups):
-        if len(group.get("users", ())) > limit:
-            raise RequestInvalidError(
-                f"groups[{g}].users", f"at most {limit} users per group are allowed"
-            )
+    """Slot, group, user and memory limits of a plan request (422 naming field and setting)."""
+    solver = request.get("solver") or {}
+    method = str(solver.get("method", DEFAULT_METHOD)) if isinstance(solver, dict) else None
+    check_request_limits(request, request_limits(state), method=method)
 
 
 def body_digest(update: SlotUpdate) -> str:
@@ -79,7 +79,7 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
     """Validate (limits, then the planner's own checks) and store a new session."""
     config = body.model_dump(mode="json", exclude_unset=True)
     config.setdefault("policy", body.policy)
-    _check_limits(state, body.horizon.slots, len(body.groups))
+    check_request_limits(config, request_limits(state))
     online = OnlineConfig.from_request(config)
     record = await asyncio.to_thread(state.repo.create_session, config, online.slots)
     return {

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+import signal
 import socket
 import threading
 import time
@@ -65,6 +66,46 @@ def base_url(sock: socket.socket) -> str:
     return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
 
 
+#: Seconds in-flight requests get to finish after SIGINT/SIGTERM before they are cancelled.
+GRACEFUL_SHUTDOWN_S = 5
+
+
+class QuietServer(uvicorn.Server):
+    """uvicorn's server, stopping on SIGINT or SIGTERM and then returning normally.
+
+    uvicorn re-raises the signal after its graceful shutdown, which turns an
+    orderly stop into exit 130 (Ctrl-C) or death by SIGTERM; here the stop is the
+    expected way out and ``skycast serve`` exits 0.  A second Ctrl-C still forces it.
+    """
+
+    def handle_exit(self, sig: int, frame: object) -> None:
+        if self.should_exit and sig == signal.SIGINT:
+            self.force_exit = True
+        else:
+            self.should_exit = True
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        """uvicorn's shutdown; just before its grace ends, solves still running get 503.
+
+        uvicorn cancels requests still running when the grace is over (logging a
+        traceback each); a solve that would not finish is answered first instead:
+        503 ``unavailable``, "the service is stopping; retry".
+        """
+        loop = asyncio.get_running_loop()
+        handle = loop.call_later(max(0.0, GRACEFUL_SHUTDOWN_S - 1.0), self._abort_solves)
+        try:
+            await super().shutdown(sockets)
+        finally:
+            handle.cancel()
+
+    def _abort_solves(self) -> None:
+        state = getattr(getattr(self.config.app, "state", None), "skycast", None)
+        for pool in (getattr(state, "plan_pool", None), getattr(state, "slot_pool", None)):
+            abort = getattr(pool, "abort", None)
+            if callable(abort):
+                abort("the service is stopping; retry")
+
+
 def make_server(
     app: FastAPI, log_level: str = "warning", ws_max_size: int = 16 * 2**20
 ) -> uvicorn.Server:
@@ -75,9 +116,9 @@ def make_server(
         log_level=log_level,
         ws_max_size=ws_max_size,
         lifespan="on",
-        timeout_graceful_shutdown=5,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
     )
-    return uvicorn.Server(config)
+    return QuietServer(config)
 
 
 def serve_forever(

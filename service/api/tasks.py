@@ -10,6 +10,7 @@ error handler maps them to HTTP answers.
 from __future__ import annotations
 
 import os
+import signal
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -151,7 +152,16 @@ def worker_main(conn: Connection) -> None:
 
 
 def main(argv: list[str]) -> int:
-    """``python -m service.api.tasks FD [NICE]``: serve tasks on the inherited socket ``FD``."""
+    """``python -m service.api.tasks FD [NICE]``: serve tasks on the inherited socket ``FD``.
+
+    SIGINT and SIGTERM are ignored: a Ctrl-C in the terminal (sent to the whole
+    process group) or a service manager's SIGTERM to every process must not kill
+    workers under the service, which tells them to stop (``None`` on the socket)
+    during its own orderly shutdown, or kills them past its grace time.  A worker
+    whose service is gone sees its socket close and exits.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if len(argv) > 1 and int(argv[1]) > 0:
         os.nice(int(argv[1]))
     conn = Connection(int(argv[0]))

@@ -63,6 +63,8 @@ class WorkerPool:
         self._idle: asyncio.Queue[_Worker] = asyncio.Queue()
         self._workers: set[_Worker] = set()
         self._closed = False
+        self._aborted: str | None = None
+        self._waiting: set[asyncio.Future[_Worker]] = set()
         self._start_failures = 0
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -99,6 +101,9 @@ class WorkerPool:
                 pass_fds=(theirs.fileno(),),
                 stdin=subprocess.DEVNULL,
                 close_fds=True,
+                # Its own process group: a Ctrl-C in the terminal reaches the service,
+                # which stops its workers itself (they are told, not found dead).
+                process_group=0,
             )
         finally:
             theirs.close()
@@ -162,6 +167,19 @@ class WorkerPool:
         worker = self._spawn()
         self._watch(worker)
 
+    def abort(self, reason: str) -> None:
+        """Fail every queued and running task with 503 ``reason`` (shutdown past its grace).
+
+        Their requests are answered (503, retry) instead of being cancelled mid-flight;
+        the processes are stopped by :meth:`close`, and no new task is accepted.
+        """
+        self._aborted = reason
+        for getter in list(self._waiting):
+            getter.cancel()
+        for worker in self._workers:
+            if worker.reply is not None and not worker.reply.done():
+                worker.reply.set_exception(ServiceUnavailableError(reason))
+
     async def close(self) -> None:
         """Stop every process (running tasks are abandoned)."""
         self._closed = True
@@ -187,13 +205,23 @@ class WorkerPool:
         Exception
             The task's own error, rebuilt by :func:`~service.api.tasks.decode_error`.
         """
-        if self._closed:
-            raise ServiceUnavailableError(f"the {self.name} pool is shut down")
+        if self._closed or self._aborted is not None:
+            raise ServiceUnavailableError(
+                self._aborted or f"the {self.name} pool is shut down"
+            )
         started = time.monotonic()
+        getter = asyncio.ensure_future(self._idle.get())
+        self._waiting.add(getter)
         try:
-            worker = await asyncio.wait_for(self._idle.get(), timeout_s)
+            worker = await asyncio.wait_for(getter, timeout_s)
         except TimeoutError:
             raise SolveTimeoutError(self.name, timeout_s, queued=True) from None
+        except asyncio.CancelledError:
+            if self._aborted is not None and getter.cancelled():
+                raise ServiceUnavailableError(self._aborted) from None
+            raise
+        finally:
+            self._waiting.discard(getter)
         if worker not in self._workers:  # retired while idle: take the next one
             return await self.run(
                 task, payload, max(0.001, timeout_s - (time.monotonic() - started))
@@ -217,7 +245,8 @@ class WorkerPool:
             elif worker in self._workers:
                 # Timed out, cancelled or broken: the process may still be computing.
                 self._retire(worker)
-                self._replace()
+                if self._aborted is None:
+                    self._replace()
         if kind == "ok":
             return result
         raise decode_error(*result)

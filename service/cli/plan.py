@@ -11,11 +11,67 @@ from typing import Any
 
 from service.cli import EXIT_BAD_INPUT, CliError
 
+#: The limit flags: (flag, attribute of service.settings.Limits, type, help); each defaults
+#: to the setting SKYCAST_<ATTRIBUTE>.
+LIMIT_FLAGS = (
+    ("--max-slots", "max_slots", int, "most horizon.slots"),
+    ("--max-groups", "max_groups", int, "most groups"),
+    ("--max-users-per-group", "max_users_per_group", int, "most users in one group"),
+    ("--max-body-bytes", "max_body_bytes", int, "largest request file"),
+    (
+        "--memory-budget-mb",
+        "memory_budget_mb",
+        float,
+        "most memory a solve may need, estimated before it starts (default: half the machine's)",
+    ),
+)
+
+
+def add_limit_flags(parser: argparse.ArgumentParser) -> None:
+    """The service's request limits, as flags (defaults: the same ``SKYCAST_*`` settings)."""
+    group = parser.add_argument_group(
+        "limits", "the service's limits; each defaults to its SKYCAST_* setting"
+    )
+    for flag, attr, kind, text in LIMIT_FLAGS:
+        group.add_argument(
+            flag, dest=attr, type=kind, metavar="N", help=f"{text} (SKYCAST_{attr.upper()})"
+        )
+
+
+def limits_from(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``(Limits, RequestLimits)``: the flags over the ``SKYCAST_*`` settings, named."""
+    from planner.budget import RequestLimits
+    from service.settings import SettingsProblem, load_limits
+
+    given = {attr: getattr(args, attr) for _, attr, _, _ in LIMIT_FLAGS}
+    try:
+        limits = load_limits(**{k: v for k, v in given.items() if v is not None})
+    except SettingsProblem as exc:
+        flag = next(f for f, a, _, _ in LIMIT_FLAGS if exc.variable == f"SKYCAST_{a.upper()}")
+        raise CliError(f"{exc.variable} / {flag}: {exc.message}") from exc
+
+    def name(attr: str) -> str:
+        flag = next(f for f, a, _, _ in LIMIT_FLAGS if a == attr)
+        return f"{flag}" if given[attr] is not None else f"SKYCAST_{attr.upper()} or {flag}"
+
+    named = RequestLimits(
+        max_slots=limits.max_slots,
+        max_groups=limits.max_groups,
+        max_users_per_group=limits.max_users_per_group,
+        memory_budget_bytes=limits.memory_budget_bytes,
+        slots_name=name("max_slots"),
+        groups_name=name("max_groups"),
+        users_name=name("max_users_per_group"),
+        memory_name=name("memory_budget_mb"),
+    )
+    return limits, named
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("plan", help="plan a trajectory and power allocation (offline)")
     p.add_argument("request", help="request JSON file ('-' for standard input)")
     p.add_argument("-o", "--output", help="write the result JSON here instead of standard output")
+    add_limit_flags(p)
     p.set_defaults(handler=_plan)
 
     s = sub.add_parser("simulate", help="run the online mode against simulated users")
@@ -36,15 +92,29 @@ def register(sub: Any) -> None:
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("-o", "--output", help="write the JSON here instead of standard output")
+    add_limit_flags(s)
     s.set_defaults(handler=_simulate)
 
 
-def read_json(path: str) -> Any:
-    """Read a JSON document; a bad file or bad JSON is a bad-input error."""
+def read_json(path: str, max_bytes: int | None = None, limit_name: str = "the limit") -> Any:
+    """Read a JSON document; a bad file, bad JSON or a file over ``max_bytes`` is bad input."""
     try:
-        text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
+        if path == "-":
+            data = sys.stdin.buffer.read(max_bytes + 1 if max_bytes else -1)
+        else:
+            file = Path(path)
+            if max_bytes is not None and file.is_file() and file.stat().st_size > max_bytes:
+                data = b"x" * (max_bytes + 1)
+            else:
+                data = file.read_bytes()
     except OSError as exc:
         raise CliError(f"{path}: cannot read: {exc.strerror}", EXIT_BAD_INPUT) from exc
+    if max_bytes is not None and len(data) > max_bytes:
+        raise CliError(f"{path}: larger than {max_bytes} bytes ({limit_name})")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CliError(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from exc
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
@@ -68,10 +138,30 @@ def write_json(document: Any, output: str | None) -> None:
         sys.stdout.write(text + "\n")
 
 
+def _read_limited(args: argparse.Namespace, method_of: bool) -> Any:
+    """The request, refused (exit 2, naming the limit) when over any of the service's limits."""
+    from planner.budget import check_request_limits
+    from planner.problem import DEFAULT_METHOD
+
+    limits, named = limits_from(args)
+    body_name = (
+        "--max-body-bytes"
+        if args.max_body_bytes is not None
+        else "SKYCAST_MAX_BODY_BYTES or --max-body-bytes"
+    )
+    request = read_json(args.request, limits.max_body_bytes, body_name)
+    method = None
+    if method_of and isinstance(request, dict):
+        solver = request.get("solver") or {}
+        method = str(solver.get("method", DEFAULT_METHOD)) if isinstance(solver, dict) else None
+    check_request_limits(request, named, method=method)
+    return request
+
+
 def _plan(args: argparse.Namespace) -> int:
     from planner import plan_request
 
-    write_json(plan_request(read_json(args.request)), args.output)
+    write_json(plan_request(_read_limited(args, method_of=True)), args.output)
     return 0
 
 
@@ -98,7 +188,7 @@ def _simulate(args: argparse.Namespace) -> int:
         math.isfinite(args.area_radius) and args.area_radius > 0
     ):
         raise CliError("--area-radius: must be a positive number of metres")
-    problem = problem_from_request(read_json(args.request))
+    problem = problem_from_request(_read_limited(args, method_of=False))
     area = Area(np.zeros(2), args.area_radius) if args.area_radius else None
     document = simulate(
         problem,

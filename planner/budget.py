@@ -1,0 +1,152 @@
+"""How much memory a solve will need, estimated before it starts, and the refusal past a budget.
+
+A solve's memory grows with the horizon N, the groups G and the users U per
+group: the cone programmes of ``asm`` hold one constraint per slot, group and
+user, and ``global`` evaluates patches of candidate positions for every slot
+and user.  :func:`estimate_memory_bytes` is an affine model per method in the
+number of slot-user terms :math:`N \\sum_g U_g`, fitted to the peak resident
+memory measured by ``bench/bench_memory.py`` (the fit and the measurements are
+in that script's output and issue 13's note) and rounded up, so that a request
+it admits does not exhaust the machine; :func:`check_memory` refuses one past
+the budget with :class:`~planner.errors.InvalidProblem` naming the limit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from planner.errors import InvalidProblem
+
+MIB = 2**20
+#: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported).
+BASE_BYTES = 200 * MIB
+#: Bytes per slot-user term N * sum(U_g), per method (measured, then rounded up).
+BYTES_PER_TERM = {"global": 40_000, "asm": 40_000, "paper": 40_000}
+
+
+def estimate_memory_bytes(method: str, slots: int, groups: int, users_per_group: float) -> int:
+    """Peak memory (bytes) a ``method`` solve of N slots, G groups, U users per group needs.
+
+    Parameters
+    ----------
+    method : str
+        ``global``, ``asm`` or ``paper``.
+    slots, groups : int
+    users_per_group : float
+        The mean number of users per group (the largest when unsure).
+
+    Returns
+    -------
+    int
+    """
+    per_term = BYTES_PER_TERM.get(method, max(BYTES_PER_TERM.values()))
+    terms = float(slots) * float(groups) * float(max(users_per_group, 1.0))
+    return int(BASE_BYTES + per_term * terms)
+
+
+def check_memory(
+    method: str,
+    slots: int,
+    groups: int,
+    users_per_group: float,
+    budget_bytes: int,
+    limit_name: str = "the memory budget",
+) -> None:
+    """Refuse a solve whose estimated memory exceeds ``budget_bytes``.
+
+    Raises
+    ------
+    InvalidProblem
+        on ``horizon.slots``, naming the estimate, the budget and ``limit_name``
+        (the setting or flag that raises it).
+    """
+    need = estimate_memory_bytes(method, slots, groups, users_per_group)
+    if need > budget_bytes:
+        raise InvalidProblem(
+            "horizon.slots",
+            f"a {method} solve of {slots} slots, {groups} groups and "
+            f"{users_per_group:g} users per group needs about {need / MIB:,.0f} MiB, over "
+            f"{limit_name} of {budget_bytes / MIB:,.0f} MiB; use fewer slots or users, or "
+            f"raise {limit_name}",
+        )
+
+
+@dataclass(frozen=True)
+class RequestLimits:
+    """The bounds of one request; ``names`` say which setting or flag sets each bound.
+
+    The service and the command line share the numbers (``SKYCAST_MAX_SLOTS``, ...)
+    and pass their own names, so a refusal says what to change.
+    """
+
+    max_slots: int
+    max_groups: int
+    max_users_per_group: int
+    memory_budget_bytes: int
+    slots_name: str = "the slot limit"
+    groups_name: str = "the group limit"
+    users_name: str = "the user limit"
+    memory_name: str = "the memory budget"
+
+
+def _count(value: Any) -> int | None:
+    return len(value) if isinstance(value, Sequence) and not isinstance(value, str) else None
+
+
+def check_request_limits(request: Any, limits: RequestLimits, *, method: str | None = None) -> None:
+    """Refuse a raw request (not yet validated) over the limits, before anything is allocated.
+
+    Checks ``horizon.slots``, the number of groups and of users per group, and,
+    when ``method`` is given (offline plans), the memory estimate of that method.
+    Malformed parts are left to the parser, which names them.
+
+    Raises
+    ------
+    InvalidProblem
+        naming the field and the limit's setting (``limits.*_name``).
+    """
+    if not isinstance(request, Mapping):
+        return
+    horizon = request.get("horizon")
+    slots = horizon.get("slots") if isinstance(horizon, Mapping) else None
+    if isinstance(slots, bool) or not isinstance(slots, int):
+        slots = None
+    if slots is not None and slots > limits.max_slots:
+        raise InvalidProblem(
+            "horizon.slots",
+            f"at most {limits.max_slots} slots are allowed ({limits.slots_name}), got {slots}",
+        )
+    groups = request.get("groups")
+    n_groups = _count(groups)
+    if n_groups is not None and n_groups > limits.max_groups:
+        raise InvalidProblem(
+            "groups",
+            f"at most {limits.max_groups} groups are allowed ({limits.groups_name}), "
+            f"got {n_groups}",
+        )
+    most_users = 0
+    for g, group in enumerate(groups if isinstance(groups, Sequence) and n_groups else ()):
+        users = _count(group.get("users")) if isinstance(group, Mapping) else None
+        if users is None:
+            continue
+        if users > limits.max_users_per_group:
+            raise InvalidProblem(
+                f"groups[{g}].users",
+                f"at most {limits.max_users_per_group} users per group are allowed "
+                f"({limits.users_name}), got {users}",
+            )
+        most_users = max(most_users, users)
+    if method is not None and slots is not None and n_groups:
+        check_memory(
+            method, slots, n_groups, most_users, limits.memory_budget_bytes, limits.memory_name
+        )
+
+
+__all__ = [
+    "RequestLimits",
+    "check_memory",
+    "check_request_limits",
+    "estimate_memory_bytes",
+]
