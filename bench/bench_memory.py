@@ -12,7 +12,7 @@ U_g=5, T=10 s) with ``horizon.slots`` changed, as in the report that filed
 issue 13.  For each method the horizon doubles from ``--start`` until a solve
 needs more than the budget (or fails, or times out); the table shows every
 step, and the last line per method the largest N that fit, its time and
-:func:`planner.budget.estimate_memory_bytes` beside the measurement.
+:func:`planner.resources.estimate_memory_bytes` beside the measurement.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner.budget import estimate_memory_bytes  # noqa: E402
+from planner.resources import estimate_memory_bytes  # noqa: E402
 
 CHILD = """
 import json, resource, sys, time

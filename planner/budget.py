@@ -1,152 +1,158 @@
-"""How much memory a solve will need, estimated before it starts, and the refusal past a budget.
+r"""Issue 12: plans under a propulsion-energy budget (``uav.energy_budget_j``).
 
-A solve's memory grows with the horizon N, the groups G and the users U per
-group: the cone programmes of ``asm`` hold one constraint per slot, group and
-user, and ``global`` evaluates patches of candidate positions for every slot
-and user.  :func:`estimate_memory_bytes` is an affine model per method in the
-number of slot-user terms :math:`N \\sum_g U_g`, fitted to the peak resident
-memory measured by ``bench/bench_memory.py`` (the fit and the measurements are
-in that script's output and issue 13's note) and rounded up, so that a request
-it admits does not exhaust the machine; :func:`check_memory` refuses one past
-the budget with :class:`~planner.errors.InvalidProblem` naming the limit.
+``global``
+    1. The least energy any plan needs, :func:`planner.energy.least_energy_j`:
+       a smaller budget is :class:`~planner.errors.Infeasible` (stating it).
+    2. The plain ``global`` plan; if it keeps the budget it is optimal for it too.
+    3. Otherwise a Lagrangian relaxation: the lattice DP and its tube refinement
+       maximise :math:`\sum_n R_n(q[n]) - \lambda E(q)`, with the multiplier
+       :math:`\lambda` found by bisection (the smallest one whose path keeps the
+       budget); the least-energy path (:func:`planner.energy.least_energy_path`)
+       and the straight line are further candidates.
+    4. The best candidate that keeps the budget and every minimum rate is refined
+       by ``asm`` iterations whose trajectory step keeps the budget
+       (:mod:`planner._energy_cone`).
+    The reported upper bound is the plain one (it ignores the budget, so it
+    stays valid, but it is not tightened by it).
+``asm``
+    From the straight line if it keeps the budget, else from the least-energy
+    path, else from the Lagrangian lattice path; then the ``asm`` iterations.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable
+from dataclasses import replace
 
-from planner.errors import InvalidProblem
+import numpy as np
 
-MIB = 2**20
-#: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported).
-BASE_BYTES = 200 * MIB
-#: Bytes per slot-user term N * sum(U_g), per method (measured, then rounded up).
-BYTES_PER_TERM = {"global": 40_000, "asm": 40_000, "paper": 40_000}
+from planner.energy import least_energy_j, least_energy_path, least_energy_speed_mps
+from planner.errors import Infeasible
+from planner.evaluation import Evaluation, evaluate, propulsion_energy_j, straight_line
+from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
+from planner.model import FloatArray
+from planner.problem import Problem
 
-
-def estimate_memory_bytes(method: str, slots: int, groups: int, users_per_group: float) -> int:
-    """Peak memory (bytes) a ``method`` solve of N slots, G groups, U users per group needs.
-
-    Parameters
-    ----------
-    method : str
-        ``global``, ``asm`` or ``paper``.
-    slots, groups : int
-    users_per_group : float
-        The mean number of users per group (the largest when unsure).
-
-    Returns
-    -------
-    int
-    """
-    per_term = BYTES_PER_TERM.get(method, max(BYTES_PER_TERM.values()))
-    terms = float(slots) * float(groups) * float(max(users_per_group, 1.0))
-    return int(BASE_BYTES + per_term * terms)
+#: Bisection steps on the multiplier, and the range it is searched in (times rate / energy).
+MULTIPLIER_STEPS = 8
+MULTIPLIER_MAX_DOUBLINGS = 12
+LAGRANGE_TUBE_ROUNDS = 4
 
 
-def check_memory(
-    method: str,
-    slots: int,
-    groups: int,
-    users_per_group: float,
-    budget_bytes: int,
-    limit_name: str = "the memory budget",
-) -> None:
-    """Refuse a solve whose estimated memory exceeds ``budget_bytes``.
+def least_energy(problem: Problem) -> float:
+    """Least propulsion energy (J) of any plan of ``problem`` (level flight)."""
+    gap = float(np.linalg.norm(problem.end_m - problem.start_m))
+    return least_energy_j(
+        problem.propulsion, gap, problem.slots, problem.slot_duration_s, problem.max_speed_mps
+    )
 
-    Raises
-    ------
-    InvalidProblem
-        on ``horizon.slots``, naming the estimate, the budget and ``limit_name``
-        (the setting or flag that raises it).
-    """
-    need = estimate_memory_bytes(method, slots, groups, users_per_group)
-    if need > budget_bytes:
-        raise InvalidProblem(
-            "horizon.slots",
-            f"a {method} solve of {slots} slots, {groups} groups and "
-            f"{users_per_group:g} users per group needs about {need / MIB:,.0f} MiB, over "
-            f"{limit_name} of {budget_bytes / MIB:,.0f} MiB; use fewer slots or users, or "
-            f"raise {limit_name}",
+
+def check_budget(problem: Problem) -> float:
+    """Raise :class:`Infeasible` when the budget is below the least energy; return that energy."""
+    least = least_energy(problem)
+    budget = problem.energy_budget_j
+    if budget is not None and budget < least * (1.0 - 1e-9):
+        raise Infeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            detail=f"uav.energy_budget_j is {budget:.6g} J",
+            least_energy_j=least,
         )
+    return least
 
 
-@dataclass(frozen=True)
-class RequestLimits:
-    """The bounds of one request; ``names`` say which setting or flag sets each bound.
+def least_energy_trajectory(problem: Problem, side: float = 1.0) -> FloatArray:
+    """A path of ``problem`` that uses exactly the least energy (``side``: which mirror arc)."""
+    gap = float(np.linalg.norm(problem.end_m - problem.start_m))
+    tau = problem.slot_duration_s
+    speed = least_energy_speed_mps(
+        problem.propulsion, gap, problem.slots, tau, problem.max_speed_mps
+    )
+    step = min(speed * tau, problem.max_step_m * (1.0 - 1e-12))
+    return least_energy_path(
+        problem.start_m, problem.end_m, problem.slots, max(step, 0.0), side=side
+    )
 
-    The service and the command line share the numbers (``SKYCAST_MAX_SLOTS``, ...)
-    and pass their own names, so a refusal says what to change.
+
+def lagrangian_candidates(problem: Problem, rate_scale: float) -> list[Evaluation]:
+    """Feasible (budget and minimum rates) paths of the Lagrangian lattice search.
+
+    ``rate_scale`` (bit/s/Hz) sets the first multiplier, ``rate_scale / budget``;
+    it is doubled until the path keeps the budget, then bisected.
     """
+    budget = problem.energy_budget_j
+    assert budget is not None
+    relaxed = replace(problem, energy_budget_j=None)
+    patch = 4.0 * plan_lattice(relaxed, search_box(relaxed)).spacing_m
+    found: list[Evaluation] = []
 
-    max_slots: int
-    max_groups: int
-    max_users_per_group: int
-    memory_budget_bytes: int
-    slots_name: str = "the slot limit"
-    groups_name: str = "the group limit"
-    users_name: str = "the user limit"
-    memory_name: str = "the memory budget"
+    def path_for(weight: float) -> FloatArray | None:
+        path = lattice_search(relaxed, energy_weight=weight)
+        if path is None or not evaluate(relaxed, path).feasible:
+            return None
+        return tube_refine(relaxed, path, patch, rounds=LAGRANGE_TUBE_ROUNDS, energy_weight=weight)
+
+    def keeps(weight: float) -> bool | None:
+        path = path_for(weight)
+        if path is None:
+            return None
+        trial = evaluate(problem, path)
+        if trial.feasible:
+            found.append(trial)
+        return propulsion_energy_j(problem, path) <= budget
+
+    lo, hi = 0.0, rate_scale / budget
+    for _ in range(MULTIPLIER_MAX_DOUBLINGS):
+        ok = keeps(hi)
+        if ok is None:
+            return found
+        if ok:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        return found
+    for _ in range(MULTIPLIER_STEPS):
+        mid = 0.5 * (lo + hi)
+        ok = keeps(mid)
+        if ok is None:
+            break
+        lo, hi = (lo, mid) if ok else (mid, hi)
+    return found
 
 
-def _count(value: Any) -> int | None:
-    return len(value) if isinstance(value, Sequence) and not isinstance(value, str) else None
-
-
-def check_request_limits(request: Any, limits: RequestLimits, *, method: str | None = None) -> None:
-    """Refuse a raw request (not yet validated) over the limits, before anything is allocated.
-
-    Checks ``horizon.slots``, the number of groups and of users per group, and,
-    when ``method`` is given (offline plans), the memory estimate of that method.
-    Malformed parts are left to the parser, which names them.
-
-    Raises
-    ------
-    InvalidProblem
-        naming the field and the limit's setting (``limits.*_name``).
-    """
-    if not isinstance(request, Mapping):
-        return
-    horizon = request.get("horizon")
-    slots = horizon.get("slots") if isinstance(horizon, Mapping) else None
-    if isinstance(slots, bool) or not isinstance(slots, int):
-        slots = None
-    if slots is not None and slots > limits.max_slots:
-        raise InvalidProblem(
-            "horizon.slots",
-            f"at most {limits.max_slots} slots are allowed ({limits.slots_name}), got {slots}",
-        )
-    groups = request.get("groups")
-    n_groups = _count(groups)
-    if n_groups is not None and n_groups > limits.max_groups:
-        raise InvalidProblem(
-            "groups",
-            f"at most {limits.max_groups} groups are allowed ({limits.groups_name}), "
-            f"got {n_groups}",
-        )
-    most_users = 0
-    for g, group in enumerate(groups if isinstance(groups, Sequence) and n_groups else ()):
-        users = _count(group.get("users")) if isinstance(group, Mapping) else None
-        if users is None:
-            continue
-        if users > limits.max_users_per_group:
-            raise InvalidProblem(
-                f"groups[{g}].users",
-                f"at most {limits.max_users_per_group} users per group are allowed "
-                f"({limits.users_name}), got {users}",
+def budget_start(
+    problem: Problem,
+    candidates: list[Evaluation],
+    notes: list[str],
+    rate_scale: Callable[[], float],
+) -> Evaluation:
+    """The best feasible start: given candidates, the straight line, the least-energy path,
+    and (when none of those is feasible) the Lagrangian lattice paths."""
+    pool = [c for c in candidates if c.feasible]
+    for name, path in (
+        ("straight line", straight_line(problem)),
+        ("least-energy path (left arc)", least_energy_trajectory(problem, 1.0)),
+        ("least-energy path (right arc)", least_energy_trajectory(problem, -1.0)),
+    ):
+        trial = evaluate(problem, path)
+        if trial.feasible:
+            pool.append(trial)
+            notes.append(f"energy budget: the {name} keeps it")
+    if not pool or problem.method == "global":
+        lagrange = lagrangian_candidates(problem, rate_scale())
+        if lagrange:
+            notes.append(
+                f"energy budget: {len(lagrange)} Lagrangian lattice paths (multiplier bisection)"
             )
-        most_users = max(most_users, users)
-    if method is not None and slots is not None and n_groups:
-        check_memory(
-            method, slots, n_groups, most_users, limits.memory_budget_bytes, limits.memory_name
+        pool += lagrange
+    if not pool:
+        raise Infeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            detail=(
+                f"uav.energy_budget_j is {problem.energy_budget_j:.6g} J and no trajectory "
+                "found within it meets every minimum rate"
+            ),
+            least_energy_j=least_energy(problem),
         )
-
-
-__all__ = [
-    "RequestLimits",
-    "check_memory",
-    "check_request_limits",
-    "estimate_memory_bytes",
-]
+    return max(pool, key=lambda e: e.total_rate_bps_hz)

@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from planner.airspace import AirspaceGeometry, geometry
 from planner.evaluation import lattice_values, straight_line, values_at
-from planner.model import FloatArray
+from planner.model import BoolArray, FloatArray, IntArray
 from planner.problem import Problem
 
 #: Lattice points over the search box (about).
@@ -88,8 +89,15 @@ def _footprint(reach_cells: float) -> np.ndarray:
     return np.asarray((ii**2 + jj**2) <= reach_cells**2)
 
 
-def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | None:
-    """Near-global trajectory ``(N+1, 2)`` from the lattice DP; None if no lattice path is feasible.
+def lattice_search(
+    problem: Problem, relax_cells: float = 0.0, energy_weight: float = 0.0
+) -> FloatArray | None:
+    r"""Near-global trajectory ``(N+1, 2)`` from the lattice DP; None if no lattice path is found.
+
+    With ``energy_weight`` :math:`\lambda > 0` (issue 12) every stage also pays
+    :math:`\lambda` times its propulsion energy (a Lagrangian relaxation of the
+    energy budget, :mod:`planner.budget`): the flat dilation becomes a non-flat
+    one whose structuring element is minus the energy of each move.
 
     With ``relax_cells > 0`` every move may exceed its limit by that many
     lattice cells: a lattice path then keeps up with a UAV flying at full
@@ -97,6 +105,8 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
     up to a cell), at the price of a path that must be projected back onto
     the speed limit (:func:`planner._socp.project_to_speed_limit`).
     """
+    if problem.airspace is not None:
+        return _lattice_search_airspace(problem, relax_cells)
     n = problem.slots
     if n == 1:
         return straight_line(problem)
@@ -130,7 +140,9 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
     ]
     best: list[np.ndarray] = []
     first = d_start <= reach[0]
-    best.append(np.where(first & lens[0], head[0] * values[0], -np.inf))
+    # --- issue 12: energy penalty of each stage's move (0 without a budget: unchanged DP)
+    cost = _StageCost(problem, lengths, h, energy_weight)
+    best.append(np.where(first & lens[0], head[0] * values[0] - cost.of(0, d_start), -np.inf))
 
     def carry(s: int) -> np.ndarray:
         # Value at stage s-1 plus its share of stage s (no share when a stage is one slot).
@@ -138,12 +150,21 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
 
     for s in range(1, len(inner)):
         carried = carry(s)
-        dilated = ndimage.maximum_filter(
-            carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
-        )
+        if cost.active:
+            dilated = ndimage.grey_dilation(
+                carried,
+                footprint=_footprint(reach[s] / h),
+                structure=cost.structure(s, reach[s] / h),
+                mode="constant",
+                cval=-np.inf,
+            )
+        else:
+            dilated = ndimage.maximum_filter(
+                carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
+            )
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = carry(len(inner))
-    last = np.where(d_end <= reach[-1], last, -np.inf)
+    last = np.where(d_end <= reach[-1], last - cost.of(stages - 1, d_end), -np.inf)
     if not np.isfinite(last.max()):
         return None
     # Backtrack through the stages.
@@ -155,11 +176,39 @@ def lattice_search(problem: Problem, relax_cells: float = 0.0) -> FloatArray | N
         lo_i, lo_j = max(0, i - r), max(0, j - r)
         window = carried[lo_i : i + r + 1, lo_j : j + r + 1]
         near = np.linalg.norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j], axis=-1)
-        window = np.where(near <= reach[s], window, -np.inf)
+        window = np.where(near <= reach[s], window - cost.of(s, near), -np.inf)
         k = np.unravel_index(int(np.argmax(window)), window.shape)
         picks.append((lo_i + int(k[0]), lo_j + int(k[1])))
     stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
     return _interpolate(stage_points, ends)
+
+
+class _StageCost:
+    r"""Issue 12: :math:`\lambda` times the propulsion energy of a stage's straight move."""
+
+    def __init__(
+        self, problem: Problem, lengths: np.ndarray, spacing_m: float, weight: float
+    ) -> None:
+        self.active = weight > 0.0
+        self.problem, self.lengths, self.spacing_m, self.weight = (
+            problem,
+            lengths,
+            spacing_m,
+            weight,
+        )
+
+    def of(self, stage: int, distance_m: FloatArray | float) -> FloatArray | float:
+        if not self.active:
+            return 0.0
+        slots = int(self.lengths[stage])
+        tau = self.problem.slot_duration_s
+        speed = np.asarray(distance_m) / (slots * tau)
+        return np.asarray(self.weight * slots * tau * self.problem.propulsion.power_w(speed))
+
+    def structure(self, stage: int, reach_cells: float) -> np.ndarray:
+        r = math.floor(reach_cells)
+        ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+        return -np.asarray(self.of(stage, np.hypot(ii, jj) * self.spacing_m))
 
 
 def _interpolate(stage_points: FloatArray, ends: np.ndarray) -> FloatArray:
@@ -175,31 +224,59 @@ def _interpolate(stage_points: FloatArray, ends: np.ndarray) -> FloatArray:
 
 
 def tube_refine(
-    problem: Problem, q: FloatArray, patch_m: float, rounds: int = 10, shrink: float = 2.5
+    problem: Problem,
+    q: FloatArray,
+    patch_m: float,
+    rounds: int = 10,
+    shrink: float = 2.5,
+    energy_weight: float = 0.0,
 ) -> FloatArray:
-    """Refine a feasible path by DP over 9 x 9 patches around it (never worse, stays feasible)."""
+    """Refine a feasible path by DP over 9 x 9 patches around it (never worse, stays feasible).
+
+    ``energy_weight`` (issue 12): every move also pays that multiple of its energy.
+    """
+    tau = problem.slot_duration_s
+
+    def penalty(distance_m: FloatArray) -> FloatArray:
+        return np.asarray(energy_weight * tau * problem.propulsion.power_w(distance_m / tau))
+
     n, step = problem.slots, problem.max_step_m
     ticks = np.arange(-4, 5) / 4.0
     offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
     centre = len(offsets) // 2  # offset (0, 0): the current path
     inner = np.arange(1, n)
+    geom = None if problem.airspace is None else geometry(problem.airspace, step)
     for _ in range(rounds):
         if n < 2:
             break
         cand = q[inner][:, None, :] + patch_m * offsets[None]  # (N-1, 81, 2)
         cand[:, centre] = q[inner]
         vals = values_at(problem, inner - 1, cand)
-        score = np.where(
-            np.linalg.norm(cand[0] - problem.start_m, axis=-1) <= step, vals[0], -np.inf
-        )
+        first_move = np.linalg.norm(cand[0] - problem.start_m, axis=-1)
+        score = np.where(first_move <= step, vals[0], -np.inf)
+        if energy_weight > 0.0:
+            score = score - penalty(first_move)
         linked = _links(cand, step)  # linked[k-1, i, j]: cand[k, i] within reach of cand[k-1, j]
+        if geom is not None:  # airspace: only allowed points and segments (the path is one)
+            vals, score, first_last = _tube_airspace(
+                geom, problem, q, cand, vals, score, linked, patch_m * math.sqrt(2.0), centre
+            )
         back = np.zeros((n - 1, len(offsets)), dtype=np.intp)
         rows = np.arange(len(offsets))
         for k in range(1, n - 1):
             total = np.where(linked[k - 1], score[None, :], -np.inf)
+            if energy_weight > 0.0:
+                total = total - penalty(
+                    np.linalg.norm(cand[k][:, None] - cand[k - 1][None], axis=-1)
+                )
             back[k] = total.argmax(axis=1)
             score = total[rows, back[k]] + vals[k]
-        score = np.where(np.linalg.norm(cand[-1] - problem.end_m, axis=-1) <= step, score, -np.inf)
+        last_move = np.linalg.norm(cand[-1] - problem.end_m, axis=-1)
+        score = np.where(last_move <= step, score, -np.inf)
+        if energy_weight > 0.0:
+            score = score - penalty(last_move)
+        if geom is not None:
+            score = np.where(first_last, score, -np.inf)
         pick = int(score.argmax())
         if not np.isfinite(score[pick]):
             break  # cannot happen from a feasible path; keep it unchanged
@@ -222,3 +299,201 @@ def _links(cand: FloatArray, step: float, chunk: int = 128) -> np.ndarray:
         dy = cand[lo:hi, :, None, 1] - cand[lo - 1 : hi - 1, None, :, 1]
         out[lo - 1 : hi - 1] = dx * dx + dy * dy <= step * step
     return out
+
+
+# --------------------------------------------------------------------------- airspace
+
+
+def _airspace_box(problem: Problem, geom: AirspaceGeometry) -> FloatArray:
+    """The search box, grown to hold the path with the fewest slots around the zones."""
+    box = search_box(problem)
+    _, path = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    if path is None:
+        return box
+    return np.concatenate([np.minimum(box[:2], path.min(0)), np.maximum(box[2:], path.max(0))])
+
+
+def _move_mask(
+    geom: AirspaceGeometry, grid: FloatArray, offsets: IntArray, h: float, usable: BoolArray
+) -> BoolArray:
+    """``(O, nx, ny)``: the move by ``offsets[o]`` cells *into* cell ``(i, j)`` is allowed."""
+    nx, ny = usable.shape
+    flat_usable = usable.ravel()
+    clear = np.zeros(nx * ny)
+    clear[flat_usable] = geom.clearance_m(grid.reshape(-1, 2)[flat_usable])
+    clear = clear.reshape(nx, ny)
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    pad_usable = np.pad(usable, r, constant_values=False)
+    pad_clear = np.pad(clear, r)
+    ok = np.zeros((len(offsets), nx, ny), dtype=bool)
+    todo_o: list[IntArray] = []
+    todo_i: list[IntArray] = []
+    todo_j: list[IntArray] = []
+    for o, (di, dj) in enumerate(offsets):
+        src_usable = pad_usable[r - di : r - di + nx, r - dj : r - dj + ny]
+        src_clear = pad_clear[r - di : r - di + nx, r - dj : r - dj + ny]
+        both = usable & src_usable
+        sure = both & (clear + src_clear >= math.hypot(di, dj) * h)
+        ok[o] = sure
+        ii, jj = np.nonzero(both & ~sure)
+        todo_o.append(np.full(len(ii), o))
+        todo_i.append(ii)
+        todo_j.append(jj)
+    oo, ii, jj = np.concatenate(todo_o), np.concatenate(todo_i), np.concatenate(todo_j)
+    if len(oo):
+        src = grid[ii - offsets[oo, 0], jj - offsets[oo, 1]]
+        ok[oo, ii, jj] = geom.segments_allowed(src, grid[ii, jj])
+    return ok
+
+
+def _masked_dilate(
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, reach_cells: float
+) -> tuple[FloatArray, IntArray]:
+    """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell,
+    and the offset index that attains it."""
+    nx, ny = carried.shape
+    sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    pad = np.pad(carried, r, constant_values=-np.inf)
+    stack = np.stack(
+        [pad[r - di : r - di + nx, r - dj : r - dj + ny] for di, dj in offsets[sel]]
+    )
+    stack = np.where(ok[sel], stack, -np.inf)
+    arg = stack.argmax(axis=0)
+    return np.take_along_axis(stack, arg[None], axis=0)[0], sel[arg]
+
+
+def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray | None:
+    """:func:`lattice_search` with an airspace: cells and moves outside it are excluded.
+
+    The same stages and lenses as without zones; the dilation becomes a max over
+    the allowed moves of each cell (a move of a stage flown in several slots is
+    one straight line, tested whole).
+    """
+    assert problem.airspace is not None
+    step = problem.max_step_m
+    geom = geometry(problem.airspace, step)
+    n = problem.slots
+    if n == 1:
+        line = straight_line(problem)
+        return line if geom.path_allowed(line) else None
+    box = _airspace_box(problem, geom)
+    plan = plan_lattice(problem, box)
+    h = plan.spacing_m
+    xs = np.arange(box[0], box[2] + 0.5 * h, h)
+    ys = np.arange(box[1], box[3] + 0.5 * h, h)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+    flat = grid.reshape(-1, 2)
+    ends = plan.stage_ends
+    lengths = np.diff(ends)
+    if len(ends) == 2:
+        line = straight_line(problem)
+        return line if geom.path_allowed(line) else None
+    inner = ends[1:-1]
+    values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
+    d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
+    d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
+    head = (lengths + 1) / 2.0
+    tail = (lengths - 1) / 2.0
+    extra = relax_cells * h
+    reach = lengths * step * MOVE_SHRINK + extra
+    stages = len(lengths)
+    lens = [
+        (d_start <= ends[s] * step * MOVE_SHRINK + s * extra)
+        & (d_end <= (n - ends[s]) * step * MOVE_SHRINK + (stages - s) * extra)
+        for s in range(1, len(ends) - 1)
+    ]
+    usable = np.logical_or.reduce(lens) & geom.points_allowed(flat).reshape(grid.shape[:2])
+    lens = [m & usable for m in lens]
+    top = float(reach[1:-1].max()) / h if len(reach) > 2 else 0.0
+    r = math.floor(top)
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    keep = ii**2 + jj**2 <= top**2
+    offsets = np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
+    ok = _move_mask(geom, grid, offsets, h, usable)
+    cells = np.flatnonzero(usable.ravel())
+    first = np.zeros(flat.shape[0], dtype=bool)
+    near = cells[d_start.ravel()[cells] <= reach[0]]
+    from_start = np.broadcast_to(problem.start_m, (len(near), 2))
+    first[near] = geom.segments_allowed(from_start, flat[near])
+    final = np.zeros(flat.shape[0], dtype=bool)
+    near = cells[d_end.ravel()[cells] <= reach[-1]]
+    final[near] = geom.segments_allowed(flat[near], np.broadcast_to(problem.end_m, (len(near), 2)))
+    best: list[np.ndarray] = [
+        np.where(first.reshape(usable.shape) & lens[0], head[0] * values[0], -np.inf)
+    ]
+    args: list[IntArray] = []
+
+    def carry(s: int) -> np.ndarray:
+        return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
+
+    for s in range(1, len(inner)):
+        dilated, arg = _masked_dilate(carry(s), offsets, ok, reach[s] / h)
+        best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
+        args.append(arg)
+    last = np.where(final.reshape(usable.shape), carry(len(inner)), -np.inf)
+    if not np.isfinite(last.max()):
+        return None
+    picks = [tuple(int(v) for v in np.unravel_index(int(np.argmax(last)), last.shape))]
+    for s in range(len(inner) - 1, 0, -1):
+        i, j = picks[-1]
+        o = int(args[s - 1][i, j])
+        picks.append((i - int(offsets[o, 0]), j - int(offsets[o, 1])))
+    stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
+    return _interpolate(stage_points, ends)
+
+
+def _tube_airspace(
+    geom: AirspaceGeometry,
+    problem: Problem,
+    q: FloatArray,
+    cand: FloatArray,
+    vals: FloatArray,
+    score: FloatArray,
+    linked: BoolArray,
+    moved_m: float,
+    centre: int,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Restrict one tube round to the airspace (``linked`` is updated in place).
+
+    A candidate moves at most ``moved_m`` from the current path, so a candidate
+    segment stays within ``moved_m`` of the current one and can only meet the
+    zone pieces that are that close to it.  For each of them the current
+    segment's separating line (:meth:`AirspaceGeometry.separating_halfplanes`)
+    is kept: a candidate segment whose two ends are on the free side of every
+    such line is allowed (the other candidates are dropped, soundly).  Returns
+    the values and the first slot's score with the dropped candidates at
+    ``-inf``, and which last candidates may fly to the end.
+    """
+    k_slots, m, _ = cand.shape
+    segment, normal, offset, frozen = geom.separating_halfplanes(q, moved_m * (1 + 1e-9), 0.0)
+    # ok_tail[s, i]: a candidate for q[s] (s = 1..N-1) meets segment s's lines (s -> s+1);
+    # ok_head[s, i]: a candidate for q[s+1] meets them.
+    ok_tail = np.ones((k_slots + 1, m), dtype=bool)
+    ok_head = np.ones((k_slots + 1, m), dtype=bool)
+    for s_id in np.unique(segment):
+        rows = segment == s_id
+        a, b = normal[rows], offset[rows]
+        if s_id >= 1:
+            ok_tail[s_id] = np.all(cand[s_id - 1] @ a.T >= b, axis=1)
+        if s_id <= k_slots - 1:
+            ok_head[s_id] = np.all(cand[s_id] @ a.T >= b, axis=1)
+    allowed = np.ones((k_slots, m), dtype=bool)
+    for f in frozen:
+        if 1 <= f <= k_slots:
+            allowed[f - 1] = False
+    allowed[:, centre] = True
+    vals = np.where(allowed, vals, -np.inf)
+    first = allowed[0] & ok_head[0]
+    first[centre] = True
+    score = np.where(first, score, -np.inf)
+    for k in range(1, k_slots):
+        # Link from cand[k-1] (q[k]) to cand[k] (q[k+1]): segment k.
+        head_ok = ok_head[k] & allowed[k]
+        tail_ok = ok_tail[k] & allowed[k - 1]
+        pairs = linked[k - 1] & head_ok[:, None] & tail_ok[None, :]
+        pairs[centre, centre] = True
+        linked[k - 1] = pairs
+    last = allowed[-1] & ok_tail[k_slots]
+    last[centre] = True
+    return vals, score, last

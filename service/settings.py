@@ -49,7 +49,7 @@ class Limits(BaseSettings):
         Limits on ``horizon.slots``, the number of groups and users per group.
     memory_budget_mb : float or None
         The memory one solve may need, as estimated before it starts from N, G,
-        the users and the method (:func:`planner.budget.estimate_memory_bytes`);
+        the users and the method (:func:`planner.resources.estimate_memory_bytes`);
         unset: half of the machine's memory.
     """
 

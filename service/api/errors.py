@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -27,7 +28,7 @@ from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mavlink_bridge.errors import BridgeError
-from planner import Infeasible, InvalidProblem, PlannerError, SolverFailed
+from planner import AirspaceInfeasible, Infeasible, InvalidProblem, PlannerError, SolverFailed
 from service.api.schemas import UNKNOWN_FIELD
 from service.api.tasks import WorkerError
 
@@ -207,8 +208,8 @@ def invalid_json_response(
 
 
 def infeasible_body(exc: Infeasible) -> dict[str, Any]:
-    """The planner's diagnosis as an error body."""
-    return {
+    """The planner's diagnosis as an error body (``least_energy_j``: the budget is the cause)."""
+    body: dict[str, Any] = {
         "error": "infeasible",
         "detail": " ".join(str(exc).split()),
         "infeasible": {
@@ -219,6 +220,14 @@ def infeasible_body(exc: Infeasible) -> dict[str, Any]:
             "max_common_min_rate_bps_hz": exc.max_common_min_rate_bps_hz,
         },
     }
+    if exc.least_energy_j is not None:
+        body["infeasible"]["least_energy_j"] = exc.least_energy_j
+    if isinstance(exc, AirspaceInfeasible):  # issue 9: no allowed path fits the horizon
+        body["infeasible"]["shortest_path_m"] = (
+            exc.shortest_path_m if math.isfinite(exc.shortest_path_m) else None
+        )
+        body["infeasible"]["max_path_m"] = exc.max_path_m
+    return body
 
 
 def error_response(exc: BaseException) -> tuple[int, dict[str, Any], dict[str, str]]:

@@ -107,7 +107,9 @@ class Channel(StrictIn):
 class PlanUser(StrictIn):
     name: Annotated[str, Field(min_length=1)] | None = None
     position_m: Point | None = Field(default=None, description="fixed position (one of the two)")
-    track_m: list[Point] | None = Field(default=None, description="one position per slot")
+    track_m: list[Point | None] | None = Field(
+        default=None, description="one position per slot; null: the user is absent in that slot"
+    )
 
 
 class PlanGroup(StrictIn):
@@ -121,6 +123,24 @@ class Solver(StrictIn):
     max_iterations: Annotated[int, Field(ge=1)] | None = None
 
 
+class NoFlyZone(StrictIn):
+    """A zone to stay out of: ``polygon_m`` (simple polygon) or ``center_m`` + ``radius_m``."""
+
+    name: Annotated[str, Field(min_length=1)] | None = None
+    polygon_m: list[Point] | None = Field(default=None, description="vertices, metres")
+    center_m: Point | None = None
+    radius_m: PositiveFloat | None = None
+
+
+class AirspaceIn(StrictIn):
+    """The allowed airspace: stay inside ``boundary_m``, out of every ``no_fly`` zone, and at
+    least ``margin_m`` from both (README, section Airspace)."""
+
+    boundary_m: list[Point] | None = Field(default=None, description="simple polygon, metres")
+    no_fly: list[NoFlyZone] | None = None
+    margin_m: NonNegativeFloat = 0.0
+
+
 class PlanRequest(StrictIn):
     """The planner's request schema (``skycast plan`` input)."""
 
@@ -129,6 +149,7 @@ class PlanRequest(StrictIn):
     channel: Channel
     groups: Annotated[list[PlanGroup], Field(min_length=1)]
     solver: Solver | None = None
+    airspace: AirspaceIn | None = None
 
 
 class Iteration(_Out):
@@ -148,12 +169,17 @@ class PlanOut(_Out):
     rates_bps_hz: list[list[float]]
     total_rate_bps_hz: float
     upper_bound_bps_hz: float | None = None
+    optimality_gap: float | None = None
     slot_duration_s: float
     altitude_m: float
     groups: list[str]
     iterations: list[Iteration]
     solve_time_s: float
     notes: list[str] = []
+    airspace_clearance_m: float | None = Field(
+        default=None, description="smallest distance of the path to a zone or the boundary"
+    )
+    airspace: dict[str, Any] | None = Field(default=None, description="the request's, normalised")
     propulsion_energy_j: float | None = None
     propulsion_power_w: list[float] | None = None
 
@@ -196,6 +222,7 @@ class SessionRequest(StrictIn):
     groups: Annotated[list[SessionGroup], Field(min_length=1)]
     policy: Literal["greedy", "receding"] = "greedy"
     reachability: bool = True
+    airspace: AirspaceIn | None = None
 
 
 class SessionCreated(_Out):
@@ -275,6 +302,10 @@ class MissionUpload(StrictIn):
     takeoff: bool = True
     finish: Literal["hover", "land", "rtl"] = "hover"
     include_home: bool = True
+    fence: bool = Field(
+        default=True,
+        description="upload the plan's airspace as the vehicle's geofence first (when it has one)",
+    )
 
 
 class StartRequest(StrictIn):
@@ -293,6 +324,10 @@ class UploadOut(_Out):
     verified: bool
     opaque_id: int
     elapsed_s: float
+    fence_items_sent: int = Field(default=0, description="geofence items uploaded (0: none)")
+    fence_verified: bool | None = Field(
+        default=None, description="geofence read back and matched; null when none was uploaded"
+    )
 
 
 class VehicleOut(_Out):

@@ -40,7 +40,7 @@ def add_limit_flags(parser: argparse.ArgumentParser) -> None:
 
 def limits_from(args: argparse.Namespace) -> tuple[Any, Any]:
     """``(Limits, RequestLimits)``: the flags over the ``SKYCAST_*`` settings, named."""
-    from planner.budget import RequestLimits
+    from planner.resources import RequestLimits
     from service.settings import SettingsProblem, load_limits
 
     given = {attr: getattr(args, attr) for _, attr, _, _ in LIMIT_FLAGS}
@@ -97,7 +97,11 @@ def register(sub: Any) -> None:
 
 
 def read_json(path: str, max_bytes: int | None = None, limit_name: str = "the limit") -> Any:
-    """Read a JSON document; a bad file, bad JSON or a file over ``max_bytes`` is bad input."""
+    """Read a JSON document; a bad file, bad JSON or a file over ``max_bytes`` is bad input.
+
+    ``NaN``, ``Infinity`` and ``-Infinity`` are read as floats, so that the
+    planner's validation rejects them naming their field (``uav.altitude_m``).
+    """
     try:
         if path == "-":
             data = sys.stdin.buffer.read(max_bytes + 1 if max_bytes else -1)
@@ -116,15 +120,11 @@ def read_json(path: str, max_bytes: int | None = None, limit_name: str = "the li
     except UnicodeDecodeError as exc:
         raise CliError(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from exc
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise CliError(
             f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
         ) from exc
-
-
-def _reject_constant(name: str) -> float:
-    raise CliError(f"request: {name} is not a valid number (numbers must be finite)")
 
 
 def write_json(document: Any, output: str | None) -> None:
@@ -140,8 +140,8 @@ def write_json(document: Any, output: str | None) -> None:
 
 def _read_limited(args: argparse.Namespace, method_of: bool) -> Any:
     """The request, refused (exit 2, naming the limit) when over any of the service's limits."""
-    from planner.budget import check_request_limits
     from planner.problem import DEFAULT_METHOD
+    from planner.resources import check_request_limits
 
     limits, named = limits_from(args)
     body_name = (

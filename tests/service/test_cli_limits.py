@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from planner.budget import check_memory, estimate_memory_bytes
 from planner.errors import InvalidProblem
+from planner.resources import check_memory, estimate_memory_bytes
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "planner" / "examples" / "paper.json"
 
