@@ -264,6 +264,9 @@ class SlotDecisionOut(_Out):
     end_miss_m: float
     propulsion_power_w: float | None = None
     propulsion_energy_j: float | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="this slot's segment's smallest distance to a zone or boundary"
+    )
 
 
 class SessionOut(_Out):
@@ -284,6 +287,11 @@ class SessionOut(_Out):
     created_at: datetime
     propulsion_power_w: list[float] = []
     propulsion_energy_j: float = 0.0
+    airspace: dict[str, Any] | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="the flown path's smallest distance to a zone or boundary"
+    )
+    slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
 
 
 class OriginIn(StrictIn):
@@ -310,6 +318,64 @@ class MissionUpload(StrictIn):
 
 class StartRequest(StrictIn):
     arm: bool = True
+
+
+class FlightOrigin(OriginIn):
+    """Geodetic anchor of the session's east-north frame."""
+
+    alt_m: Annotated[float, Field(ge=-1e5, le=1e5)]
+
+
+class FlightRequest(StrictIn):
+    """Fly an online session live on a configured vehicle, slot by slot."""
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    origin: FlightOrigin
+    takeoff: bool = True
+    finish: Literal["hover", "land", "rtl"] = "hover"
+    acceptance_radius_m: Annotated[float, Field(gt=0, le=1000)] = 2.0
+    on_stall: Literal["hold", "rtl", "land"] = "hold"
+    stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
+    speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
+
+
+class AbortRequest(StrictIn):
+    """The operator takes the vehicle back."""
+
+    action: Literal["hold", "rtl", "land"] = "hold"
+
+
+class GeoPosition(_Out):
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+class FlightTarget(_Out):
+    """One slot's target: when it was sent, scheduled and reached (ISO 8601 UTC)."""
+
+    slot: int
+    target_m: list[float]
+    sent_at: str | None = None
+    reached_at: str | None = None
+    scheduled_at: str | None = None
+    late_s: float | None = None
+    miss_m: float | None = None
+
+
+class FlightOut(_Out):
+    """A live flight (``GET /v1/sessions/{id}/flight``)."""
+
+    id: str
+    session: str
+    state: str
+    vehicle: str
+    slot: int
+    position_m: list[float] | None = None
+    position: GeoPosition | None = None
+    targets: list[FlightTarget]
+    events: list[dict[str, Any]]
+    reason: str | None = None
 
 
 class UploadOut(_Out):
@@ -339,6 +405,12 @@ class VehicleOut(_Out):
     heartbeat_age_s: float | None = None
     link_error: str | None = None
     last_upload: dict[str, Any] | None = None
+    controlled_by: str | None = Field(
+        default=None, description="the session whose live flight controls the vehicle"
+    )
+    flight: dict[str, Any] | None = Field(
+        default=None, description="that flight: id, session, state"
+    )
 
 
 class VehicleList(_Out):
