@@ -294,6 +294,28 @@ class SessionOut(_Out):
     slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
 
 
+class SessionSummary(_Out):
+    """One active session in ``GET /v1/sessions``."""
+
+    id: str
+    created_at: datetime
+    status: str
+    slot: int
+    slots: int
+    policy: str
+    groups: list[str]
+
+
+class SessionPage(_Out):
+    """A page of active sessions, newest first."""
+
+    items: list[SessionSummary]
+    total: int
+    limit: int
+    offset: int
+    next_offset: int | None
+
+
 class OriginIn(StrictIn):
     """The geodetic anchor of the local frame; ``alt_m`` (AMSL) is required, never 0 by default."""
 
@@ -410,6 +432,10 @@ class VehicleOut(_Out):
     )
     flight: dict[str, Any] | None = Field(
         default=None, description="that flight: id, session, state"
+    )
+    position_m: list[float] | None = Field(
+        default=None,
+        description="[east_m, north_m] of the position in the frame of the last upload's origin",
     )
 
 
