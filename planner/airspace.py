@@ -60,6 +60,11 @@ from shapely.validation import explain_validity
 
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, IntArray
+from planner.strict import check_keys
+
+#: The keys of ``airspace`` and of each of its ``no_fly`` zones (planner.strict).
+AIRSPACE_KEYS = frozenset({"boundary_m", "no_fly", "margin_m"})
+ZONE_KEYS = frozenset({"name", "polygon_m", "center_m", "radius_m"})
 
 #: How far inside its margin a path may come (m): a path may touch a zone.
 TOUCH_TOL_M = 1e-7
@@ -156,9 +161,7 @@ def parse_airspace(value: Any, path: str = "airspace") -> Airspace | None:
         return None
     if not isinstance(value, Mapping):
         raise InvalidProblem(path, "must be an object")
-    unknown = set(value) - {"boundary_m", "no_fly", "margin_m"}
-    if unknown:
-        raise InvalidProblem(f"{path}.{sorted(unknown)[0]}", "is not a known airspace field")
+    check_keys(value, AIRSPACE_KEYS, path)
     boundary_raw = value.get("boundary_m")
     boundary = None if boundary_raw is None else _polygon(boundary_raw, f"{path}.boundary_m")
     margin = _number(value.get("margin_m", 0.0), f"{path}.margin_m")
@@ -175,9 +178,7 @@ def parse_airspace(value: Any, path: str = "airspace") -> Airspace | None:
         zpath = f"{path}.no_fly[{i}]"
         if not isinstance(raw, Mapping):
             raise InvalidProblem(zpath, "must be an object")
-        unknown = set(raw) - {"name", "polygon_m", "center_m", "radius_m"}
-        if unknown:
-            raise InvalidProblem(f"{zpath}.{sorted(unknown)[0]}", "is not a known zone field")
+        check_keys(raw, ZONE_KEYS, zpath)
         name = raw.get("name", f"zone {i + 1}")
         if not isinstance(name, str) or not name.strip():
             raise InvalidProblem(f"{zpath}.name", "must be a non-empty string")
@@ -335,6 +336,11 @@ class AirspaceGeometry:
         self._pieces = self._convex_pieces()
         self._graph = self._visibility_graph()
 
+    @property
+    def graph_vertices_m(self) -> FloatArray:
+        """``(V, 2)`` vertices of the visibility graph (all in the free space)."""
+        return self._graph[0]
+
     # ---- points and segments (planning set)
 
     def points_allowed(self, points_m: FloatArray) -> BoolArray:
@@ -353,6 +359,26 @@ class AirspaceGeometry:
             if len(near):
                 ok[near] = ~shapely.intersects_xy(shape, p[near, 0], p[near, 1])
         return ok
+
+    def cells_forbidden(self, centre_m: FloatArray, half_m: FloatArray) -> BoolArray:
+        """``(C,)``: the whole box ``centre +- half`` is forbidden (inside one disk or one
+        polygon blocker, or outside the hull), by the depth of its centre."""
+        c = np.asarray(centre_m, dtype=np.float64).reshape(-1, 2)
+        reach = np.hypot(half_m[:, 0], half_m[:, 1])
+        out = np.zeros(len(c), dtype=bool)
+        if len(self.disk_radii_m):
+            d = np.linalg.norm(c[:, None, :] - self.disk_centres_m[None], axis=-1)
+            out |= np.any(self.disk_radii_m - d >= reach[:, None], axis=1)
+        pts = shapely.points(c)
+        if self.hull is not None:
+            outside = ~shapely.intersects_xy(self.hull, c[:, 0], c[:, 1])
+            out |= outside & (shapely.distance(self.hull, pts) >= reach)
+        for shape in self.blockers:
+            inside = shapely.contains_xy(shape, c[:, 0], c[:, 1])
+            if inside.any():
+                depth = shapely.distance(shape.boundary, pts[inside])
+                out[np.flatnonzero(inside)[depth >= reach[inside]]] = True
+        return out
 
     def clearance_m(self, points_m: FloatArray) -> FloatArray:
         """``(P,)`` distance to the planning forbidden set (0 for points in it).

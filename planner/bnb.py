@@ -27,6 +27,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -34,6 +35,14 @@ from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
 
 Score = Callable[[FloatArray], FloatArray]
+
+
+class AllowedRegion(Protocol):
+    """What :func:`maximise` asks of an airspace (:class:`planner.airspace.AirspaceGeometry`)."""
+
+    def points_allowed(self, points_m: FloatArray) -> BoolArray: ...
+
+    def cells_forbidden(self, centre_m: FloatArray, half_m: FloatArray) -> BoolArray: ...
 DEBUG = False
 
 
@@ -179,8 +188,13 @@ def maximise(
     initial_grid: int = 8,
     max_cells: int = 8192,
     split: int = 2,
+    airspace: AllowedRegion | None = None,
 ) -> BnBResult:
     """Maximise ``score(a(q))`` over each problem's region (see module docstring).
+
+    With ``airspace`` (issue 9) the region also excludes what it forbids: a cell
+    it wholly forbids is dropped and a candidate it forbids is not taken (the
+    bound stays valid; the branch and bound just prunes more).
 
     Two layouts: one problem per tree (``disks.tree == arange(K)``), whose
     cells each serve one problem and take as candidate their centre moved
@@ -205,6 +219,8 @@ def maximise(
         owner = np.repeat(np.arange(n_problems), disks.centres.shape[1])
         ok = _inside(seeds, disks.centres[owner], disks.radii[owner])
         values = score(_gains(seeds, trees.users_m[0], trees.present[0], trees))
+        if airspace is not None:
+            ok &= airspace.points_allowed(seeds)
         state.offer(owner[ok], values[ok], seeds[ok])
 
     # A cell splits into split x split children; offsets of their centres in half-widths.
@@ -236,6 +252,9 @@ def maximise(
             )
         )
         upper_cell, value_cell = both[: len(centre)], both[len(centre) :]
+        if airspace is not None:  # --- issue 9: forbidden cells and candidates
+            upper_cell = np.where(airspace.cells_forbidden(centre, half), -np.inf, upper_cell)
+            value_cell = np.where(airspace.points_allowed(probe), value_cell, -np.inf)
         keep = (
             _shared_step(state, disks, centre, half, upper_cell, value_cell)
             if shared

@@ -15,14 +15,15 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi_offline import FastAPIOffline
 
-from service.api.deps import AppState
+from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
-from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.api.routes import flights, health, plans, sessions, vehicles
+from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
+from service.api.routes import events, flights, health, plans, sessions, ui, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
 from service.settings import Settings, get_settings
@@ -44,6 +45,15 @@ each with the same decision JSON, or an error message (the HTTP error body plus
 vehicle position (at most 10 per second), per live-flight state change, per target
 sent and per target reached, each with `type`: `position`, `flight`, `target`,
 `reached` or `status` (the vehicle's STATUSTEXT).
+
+`GET /v1/sessions/{session_id}/events` is a server-sent event stream (`text/event-stream`)
+for watching a session: a `session` event (the history plus `start_m`, `end_m`,
+`max_power_w`, `min_rates_bps_hz`, `airspace`, `slot_groups`), a `decision` event per
+stored slot (the slot answer plus the slot's `groups` as posted, from any replica), then
+`end` (`{"status": "complete" | "ended"}`).  The token is the usual header (read it with
+`fetch`, not `EventSource`), so it is never in a URL.
+
+The dashboard is at `/ui/` (`/` redirects there); it uses only these routes.
 
 Errors are JSON `{"error", "detail", ...}`; 422 adds `field`, the dotted path of the
 first bad field (also at the start of `detail`), or `infeasible`, the planner's diagnosis.
@@ -98,7 +108,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     -------
     FastAPI
     """
-    app = FastAPI(title="skycast", version="0.1.0", description=DESCRIPTION, lifespan=lifespan)
+    # /docs and /redoc load Swagger UI and ReDoc from the installed fastapi-offline
+    # package (served under /static-offline-docs), never from a CDN: a field laptop
+    # without internet still has its API documentation.  No validator badge either
+    # (Swagger UI would fetch it from validator.swagger.io).
+    app = FastAPIOffline(
+        title="skycast",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        dependencies=[StrictQuery],
+        swagger_ui_parameters={"validatorUrl": None},
+    )
     if settings is not None:
         app.dependency_overrides[get_settings] = lambda: settings
     app.state.metrics = metrics = Metrics()
@@ -107,6 +128,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.include_router(sessions.stream_router)
     app.include_router(vehicles.stream_router)
+    app.include_router(events.router)
+    app.include_router(ui.router)
+    app.mount("/ui/static", ui.assets, name="ui-static")
     effective = settings or get_settings()
     if effective.cors_origins:
         app.add_middleware(
@@ -120,6 +144,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         state: AppState | None = getattr(app.state, "skycast", None)
         return state.settings.max_body_bytes if state is not None else effective.max_body_bytes
 
+    app.add_middleware(JsonBodyMiddleware)
     app.add_middleware(BodyLimitMiddleware, limit=body_limit)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app

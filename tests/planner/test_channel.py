@@ -184,7 +184,8 @@ def test_online_decisions_use_the_los_channel(policy: str) -> None:
     from planner import OnlineConfig, decide
 
     request = _los_request("urban", "global")
-    config = OnlineConfig.from_request(dict(request, policy=policy))
+    session = {k: v for k, v in request.items() if k != "solver"}
+    config = OnlineConfig.from_request(dict(session, policy=policy))
     problem = problem_from_request(request)
     users = [problem.users_m[0, g] for g in range(problem.n_groups)]
     d = decide(config, 1, config.start_m, users)

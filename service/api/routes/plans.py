@@ -121,6 +121,16 @@ async def get_plan(plan_id: str, repo: RepoDep) -> dict[str, Any]:
 
 
 @router.get(
+    "/{plan_id}/request",
+    summary="The request a stored plan was solved from",
+    responses={**ERRORS, 404: {"model": ErrorOut}},
+)
+async def get_plan_request(plan_id: str, repo: RepoDep) -> dict[str, Any]:
+    """The stored request body (users, minimum rates, ``max_power_w``), as validated."""
+    return (await _plan(repo, plan_id)).request
+
+
+@router.get(
     "/{plan_id}/mission",
     summary="The plan as a MAVLink mission: items, QGroundControl .plan or QGC WPL 110",
     responses={
@@ -136,7 +146,9 @@ async def plan_mission(
     *,
     lat: Annotated[float, Query(ge=-90, le=90, description="origin latitude, degrees")],
     lon: Annotated[float, Query(ge=-180, le=180, description="origin longitude, degrees")],
-    alt: Annotated[float, Query(ge=-1e5, le=1e5, description="origin altitude AMSL, m")] = 0.0,
+    alt: Annotated[
+        float, Query(ge=-1e5, le=1e5, description="origin altitude AMSL, m (required)")
+    ],
     format: Annotated[Literal["items", "qgc-plan", "wpl"], Query()] = "items",
     takeoff: bool = True,
     finish: Literal["hover", "land", "rtl"] = "hover",
