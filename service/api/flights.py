@@ -38,7 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from mavlink_bridge import Origin, airspace_target_check
+from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, TargetCheck
 from mavlink_bridge.guided import GuidedFlight
@@ -256,6 +256,11 @@ class FlightManager:
         live = LiveFlight(flight_id, session_id, session.pk, body.vehicle, settings.slot_wall_s)
         try:
             link = self.fleet.link(body.vehicle)
+            # The session's airspace becomes the vehicle's geofence before it takes off
+            # (verified by read-back; a failure fails the start like any bridge error).
+            fence = fence_for_result(config, origin) if body.fence else None
+            if fence is not None:
+                link.upload_fence(fence)
             live.guided = GuidedFlight(
                 link,
                 settings,

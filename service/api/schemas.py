@@ -328,6 +328,10 @@ class FlightRequest(_In):
     on_stall: Literal["hold", "rtl", "land"] = "hold"
     stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
     speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
+    fence: bool = Field(
+        default=True,
+        description="upload the session's airspace as the vehicle's geofence before take-off",
+    )
 
 
 class AbortRequest(_In):

@@ -1,0 +1,110 @@
+"""A live flight of a session with airspace: fence first, every target checked, no breach.
+
+A real uvicorn, the mock autopilot over real MAVLink on loopback (speed-up
+20), the online planner deciding every slot around a zone across the
+straight line.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import pytest
+
+from mavlink_bridge import MockAutopilot
+from service.api.app import create_app
+from service.api.server import ServerThread
+from tests.service.conftest import AUTH, make_settings, slot_body
+from tests.service.flight_helpers import (
+    SPEEDUP,
+    flight_body,
+    flight_session,
+    wait_flight,
+    wait_until,
+)
+
+# A zone across the straight line from (-40, 0) to (40, 0), clear of the take-off
+# at the origin and of the transit from there to the start.
+AIRSPACE: dict[str, Any] = {
+    "boundary_m": [[-80, -60], [80, -60], [80, 60], [-80, 60]],
+    "no_fly": [
+        {"name": "school", "polygon_m": [[15, -6], [25, -6], [25, 6], [15, 6]]},
+        {"name": "mast", "center_m": [-20, -12], "radius_m": 4},
+    ],
+    "margin_m": 1,
+}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    settings = make_settings(
+        tmp_path_factory.mktemp("airspace-flight"), flight_arm_timeout_s=3.0, flight_poll_s=0.1
+    )
+    thread = ServerThread(create_app(settings)).start()
+    yield thread
+    thread.stop()
+
+
+@pytest.fixture
+def client(server: ServerThread) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, headers=AUTH, timeout=60) as c:
+        yield c
+
+
+@pytest.fixture
+def mock(server: ServerThread) -> Iterator[tuple[str, MockAutopilot]]:
+    vehicle = MockAutopilot("tcp:127.0.0.1:0", speedup=SPEEDUP, boot_time_s=0.3).start()
+    name = f"uav-{uuid.uuid4().hex[:6]}"
+    # Test-only: the fleet's table is the configured one (SKYCAST_VEHICLES) otherwise.
+    server.app.state.skycast.fleet.vehicles[name] = vehicle.connection
+    yield name, vehicle
+    vehicle.stop()
+
+
+def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
+    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+    return any(t["slot"] == slot and t["reached_at"] for t in targets)
+
+
+def test_live_flight_with_airspace_uploads_the_fence_and_never_breaches(
+    client: httpx.Client, mock: tuple[str, MockAutopilot]
+) -> None:
+    name, vehicle = mock
+    session = flight_session(6)
+    session["airspace"] = AIRSPACE
+    created = client.post("/v1/sessions", json=session)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    assert started.status_code == 202, started.text
+    # The fence was uploaded and verified before take-off.
+    assert [i.command for i in vehicle.fence()] == [5001] * 4 + [5002] * 4 + [5004]
+    wait_flight(client, sid, {"ready"})
+    for n in range(1, 7):
+        decided = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+        assert decided.status_code == 200, decided.text
+        flight = wait_flight(client, sid, {"flying", "waiting", "finishing", "done", "failed"})
+        assert flight["state"] != "failed", flight["reason"]  # no planned target was refused
+        wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
+    done = wait_flight(client, sid, {"done"})
+    assert done["targets"][-1]["target_m"] == [40.0, 0.0]
+    status = vehicle.fence_status()
+    assert status["active"] and status["breach_count"] == 0, status["breaches"]
+    seen = client.get(f"/v1/vehicles/{name}").json()
+    assert (seen["fence_breached"], seen["fence_breach_count"]) == (False, 0)
+
+
+def test_live_flight_fence_false_leaves_the_fence_alone(
+    client: httpx.Client, mock: tuple[str, MockAutopilot]
+) -> None:
+    name, vehicle = mock
+    session = flight_session(6)
+    session["airspace"] = AIRSPACE
+    sid = client.post("/v1/sessions", json=session).json()["id"]
+    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, fence=False))
+    assert started.status_code == 202, started.text
+    assert vehicle.fence() == []
+    assert client.delete(f"/v1/sessions/{sid}").status_code == 200  # ends the flight
