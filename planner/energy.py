@@ -33,6 +33,7 @@ import numpy as np
 
 from planner.errors import InvalidProblem
 from planner.model import FloatArray
+from planner.strict import check_keys
 
 #: Speed grid of the convexity check and of the least-power search (points over [0, V_max]).
 _GRID = 4001
@@ -115,12 +116,7 @@ def parse_propulsion(value: Any, path: str = "uav.propulsion") -> Propulsion:
     """``uav.propulsion``: any of :data:`PROPULSION_FIELDS`, positive numbers (``k`` may be 0)."""
     if not isinstance(value, Mapping):
         raise InvalidProblem(path, "must be an object")
-    unknown = sorted(set(value) - set(PROPULSION_FIELDS))
-    if unknown:
-        raise InvalidProblem(
-            f"{path}.{unknown[0]}",
-            f"is not a propulsion parameter (known: {', '.join(PROPULSION_FIELDS)})",
-        )
+    check_keys(value, PROPULSION_FIELDS, path)
     given: dict[str, float] = {}
     for name, raw in value.items():
         fpath = f"{path}.{name}"

@@ -15,13 +15,14 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi_offline import FastAPIOffline
 
-from service.api.deps import AppState
+from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
-from service.api.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
 from service.api.routes import events, flights, health, plans, sessions, ui, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
@@ -107,7 +108,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     -------
     FastAPI
     """
-    app = FastAPI(title="skycast", version="0.1.0", description=DESCRIPTION, lifespan=lifespan)
+    # /docs and /redoc load Swagger UI and ReDoc from the installed fastapi-offline
+    # package (served under /static-offline-docs), never from a CDN: a field laptop
+    # without internet still has its API documentation.  No validator badge either
+    # (Swagger UI would fetch it from validator.swagger.io).
+    app = FastAPIOffline(
+        title="skycast",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        dependencies=[StrictQuery],
+        swagger_ui_parameters={"validatorUrl": None},
+    )
     if settings is not None:
         app.dependency_overrides[get_settings] = lambda: settings
     app.state.metrics = metrics = Metrics()
@@ -132,6 +144,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         state: AppState | None = getattr(app.state, "skycast", None)
         return state.settings.max_body_bytes if state is not None else effective.max_body_bytes
 
+    app.add_middleware(JsonBodyMiddleware)
     app.add_middleware(BodyLimitMiddleware, limit=body_limit)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app
