@@ -17,7 +17,8 @@ last  finish: nothing for ``"hover"``, ``MAV_CMD_NAV_LAND`` at the last point
       for ``"land"``, ``MAV_CMD_NAV_RETURN_TO_LAUNCH`` for ``"rtl"``
 ====  =====================================================================
 
-Waypoints use ``MAV_FRAME_GLOBAL_RELATIVE_ALT_INT`` at the plan altitude, so
+Waypoints use ``MAV_FRAME_GLOBAL_RELATIVE_ALT_INT`` at the plan altitude (issue 12: at
+the plan's ``altitudes_m[n]`` when it has them, the speed then from the 3D segment), so
 the vehicle reaches q[n] at ``n * slot_duration_s`` after q[0].  A run of
 consecutive coincident points (closer than ``merge_tolerance_m``) becomes one
 waypoint whose param1 holds for the run's duration; ArduCopter stores that
@@ -165,6 +166,8 @@ class Mission:
     altitude_m: float
     slot_duration_s: float
     speeds_m_s: tuple[float, ...] = field(default=())
+    #: Issue 12: the plan's per-point altitudes (empty for a constant-altitude plan).
+    altitudes_m: tuple[float, ...] = field(default=())
 
     @property
     def max_hold_error_s(self) -> float:
@@ -242,6 +245,20 @@ def parse_plan_result(result: Mapping[str, Any]) -> tuple[list[tuple[float, floa
     return points, slot_s, altitude_m
 
 
+def parse_altitudes(result: Mapping[str, Any], points: int) -> list[float] | None:
+    """Issue 12: the optional ``altitudes_m`` of a plan result (one per breaking point, > 0 m)."""
+    if "altitudes_m" not in result or result["altitudes_m"] is None:
+        return None
+    raw = result["altitudes_m"]
+    if not isinstance(raw, Sequence) or isinstance(raw, (str, bytes)) or len(raw) != points:
+        raise BridgeInputError("altitudes_m", f"must be a list of {points} altitudes (m)")
+    out = [_number(v, f"altitudes_m[{i}]") for i, v in enumerate(raw)]
+    for i, v in enumerate(out):
+        if v <= 0:
+            raise BridgeInputError(f"altitudes_m[{i}]", f"must be > 0, got {v!r}")
+    return out
+
+
 def _lat_lon_e7(origin: Origin, east_m: float, north_m: float) -> tuple[int, int]:
     lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, origin.lat_deg, origin.lon_deg, 0.0)
     return round(float(lat) * 1e7), round(float(lon) * 1e7)
@@ -287,6 +304,19 @@ def build_mission(
         On a malformed result or argument, naming the field.
     """
     points, slot_s, altitude_m = parse_plan_result(result)
+    # --- issue 12: per-point altitudes (frame 6, relative to home) and 3D segment speeds
+    altitudes = parse_altitudes(result, len(points))
+    if altitudes is not None:
+        altitude_m = altitudes[0]
+
+    def alt(n: int) -> float:
+        return altitude_m if altitudes is None else altitudes[n]
+
+    def segment_m(a: int, b: int) -> float:
+        flat = math.dist(points[a], points[b])
+        return flat if altitudes is None else math.hypot(flat, altitudes[a] - altitudes[b])
+
+    # --- end issue 12
     if finish not in FINISH_ACTIONS:
         raise BridgeInputError("finish", f"must be one of {', '.join(FINISH_ACTIONS)}")
     if not isinstance(origin, Origin):
@@ -321,7 +351,9 @@ def build_mission(
     groups: list[list[int]] = [[0, 0]]
     for n in range(1, len(points)):
         prev = points[groups[-1][0]]
-        if math.dist(points[n], prev) < merge_tolerance_m:
+        if math.dist(points[n], prev) < merge_tolerance_m and (
+            altitudes is None or abs(altitudes[n] - altitudes[groups[-1][0]]) < merge_tolerance_m
+        ):
             groups[-1][1] = n
         else:
             groups.append([n, n])
@@ -332,7 +364,7 @@ def build_mission(
     for g, (first, last) in enumerate(groups):
         if g > 0:
             prev_last = groups[g - 1][1]
-            speed = math.dist(points[first], points[prev_last]) / slot_s
+            speed = segment_m(first, prev_last) / slot_s
             speeds.append(speed)
             add(MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, (1.0, speed, -1.0, 0.0))
         requested = (last - first) * slot_s
@@ -344,7 +376,7 @@ def build_mission(
             (commanded, 0.0, 0.0, math.nan),
             x=lat_e7,
             y=lon_e7,
-            z=altitude_m,
+            z=alt(first),
         )
         if last > first:
             holds.append(
@@ -377,6 +409,7 @@ def build_mission(
         altitude_m=altitude_m,
         slot_duration_s=slot_s,
         speeds_m_s=tuple(speeds),
+        altitudes_m=() if altitudes is None else tuple(altitudes),
     )
 
 

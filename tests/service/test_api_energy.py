@@ -132,3 +132,21 @@ def test_altitude_range_for_paper_is_422(api: AsgiClient) -> None:
     response = api.post("/v1/plans", json=request)
     assert response.status_code == 422
     assert response.json()["field"] == "uav.altitude_m"
+
+
+def test_mission_of_an_altitude_range_plan_flies_its_altitudes(api: AsgiClient) -> None:
+    request = paper_request()
+    request["uav"]["altitude_m"] = {"min": 20.0, "max": 120.0}
+    request["channel"].update({"model": "probabilistic_los", "environment": "dense_urban"})
+    request["groups"] = [dict(g, min_rate_bps_hz=0.05) for g in request["groups"]]
+    plan = api.post("/v1/plans", json=request).json()
+    response = api.get(
+        f"/v1/plans/{plan['id']}/mission",
+        params={"format": "items", "lat": 47.397742, "lon": 8.545594, "alt": 488},
+    )
+    assert response.status_code == 200, response.text
+    body = response.json()
+    items = body["items"] if isinstance(body, dict) else body
+    waypoints = [i for i in items[1:] if i["command"] == 16]
+    assert {w["z"] for w in waypoints} <= set(plan["altitudes_m"])
+    assert waypoints[0]["z"] == plan["altitudes_m"][0]
