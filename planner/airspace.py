@@ -60,6 +60,11 @@ from shapely.validation import explain_validity
 
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, IntArray
+from planner.strict import check_keys
+
+#: The keys of ``airspace`` and of each of its ``no_fly`` zones (planner.strict).
+AIRSPACE_KEYS = frozenset({"boundary_m", "no_fly", "margin_m"})
+ZONE_KEYS = frozenset({"name", "polygon_m", "center_m", "radius_m"})
 
 #: How far inside its margin a path may come (m): a path may touch a zone.
 TOUCH_TOL_M = 1e-7
@@ -156,9 +161,7 @@ def parse_airspace(value: Any, path: str = "airspace") -> Airspace | None:
         return None
     if not isinstance(value, Mapping):
         raise InvalidProblem(path, "must be an object")
-    unknown = set(value) - {"boundary_m", "no_fly", "margin_m"}
-    if unknown:
-        raise InvalidProblem(f"{path}.{sorted(unknown)[0]}", "is not a known airspace field")
+    check_keys(value, AIRSPACE_KEYS, path)
     boundary_raw = value.get("boundary_m")
     boundary = None if boundary_raw is None else _polygon(boundary_raw, f"{path}.boundary_m")
     margin = _number(value.get("margin_m", 0.0), f"{path}.margin_m")
@@ -175,9 +178,7 @@ def parse_airspace(value: Any, path: str = "airspace") -> Airspace | None:
         zpath = f"{path}.no_fly[{i}]"
         if not isinstance(raw, Mapping):
             raise InvalidProblem(zpath, "must be an object")
-        unknown = set(raw) - {"name", "polygon_m", "center_m", "radius_m"}
-        if unknown:
-            raise InvalidProblem(f"{zpath}.{sorted(unknown)[0]}", "is not a known zone field")
+        check_keys(raw, ZONE_KEYS, zpath)
         name = raw.get("name", f"zone {i + 1}")
         if not isinstance(name, str) or not name.strip():
             raise InvalidProblem(f"{zpath}.name", "must be a non-empty string")

@@ -11,11 +11,12 @@ import numpy as np
 
 from planner._socp import project_to_speed_limit
 from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
+from planner.altitude_plan import plan_altitude
 from planner.asm import AsmOutcome, alternate, paper_initial_power
 from planner.bounds import diagnose, upper_bound
 from planner.budget import budget_start, check_budget
 from planner.energy import flight_energy
-from planner.errors import AirspaceInfeasible, PlannerError
+from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray
@@ -46,6 +47,7 @@ class PlanResult:
     # issue 12: propulsion of the reported trajectory (planner.energy)
     propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
     propulsion_energy_j: float = field(default=0.0, kw_only=True)
+    altitudes_m: FloatArray | None = field(default=None, kw_only=True)  # N+1, altitude range only
 
     @property
     def optimality_gap(self) -> float | None:
@@ -85,6 +87,7 @@ class PlanResult:
             "airspace": None if self.airspace is None else self.airspace.to_dict(),
             "propulsion_energy_j": self.propulsion_energy_j,
             "propulsion_power_w": self.propulsion_power_w.tolist(),
+            **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
         }
 
 
@@ -266,6 +269,9 @@ def plan(problem: Problem) -> PlanResult:
     if problem.energy_budget_j is not None:  # issue 12: planner.budget
         outcome, bound = _plan_with_budget(problem, notes)
         return _result(problem, outcome, bound, notes, started)
+    if problem.altitude_range is not None:  # issue 12: planner.altitude_plan
+        outcome, altitudes, bound = plan_altitude(problem, notes)
+        return _result(problem, outcome, bound, notes, started, altitudes)
     gap = float(np.linalg.norm(problem.end_m - problem.start_m))
     if gap >= problem.slots * problem.max_step_m * (1.0 - FORCED_RTOL):
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
@@ -328,7 +334,12 @@ def plan(problem: Problem) -> PlanResult:
 
 
 def _result(
-    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: float
+    problem: Problem,
+    outcome: AsmOutcome,
+    bound: float | None,
+    notes: list[str],
+    started: float,
+    altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     final = outcome.evaluation
     clearance = None
@@ -336,7 +347,9 @@ def _result(
         if not _airspace_ok(problem, final.breaking_points_m):
             raise PlannerError("internal: the planned path leaves the allowed airspace")
         clearance = path_clearance_m(problem.airspace, final.breaking_points_m)
-    flight = flight_energy(problem.propulsion, final.breaking_points_m, problem.slot_duration_s)
+    flight = flight_energy(
+        problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m
+    )
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -346,7 +359,7 @@ def _result(
         total_rate_bps_hz=final.total_rate_bps_hz,
         upper_bound_bps_hz=bound,
         slot_duration_s=problem.slot_duration_s,
-        altitude_m=problem.altitude_m,
+        altitude_m=problem.altitude_m if altitudes_m is None else float(altitudes_m[0]),
         group_names=problem.group_names,
         iterations=outcome.history,
         solve_time_s=time.perf_counter() - started,
@@ -355,6 +368,7 @@ def _result(
         airspace_clearance_m=clearance,
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
+        altitudes_m=altitudes_m,
     )
 
 
@@ -367,6 +381,22 @@ def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, f
     relaxed = replace(problem, energy_budget_j=None)
     candidates: list[Evaluation] = []
     bound: float | None = None
+    if problem.airspace is not None:
+        # The Lagrangian search does not know the airspace yet: only a budget the plan
+        # without it keeps is supported together with an airspace.
+        plain = plan(relaxed)
+        if plain.propulsion_energy_j > budget:
+            raise InvalidProblem(
+                "uav.energy_budget_j",
+                "a binding budget is not supported together with an airspace (yet): the plan "
+                f"without the budget uses {plain.propulsion_energy_j:.6g} J",
+            )
+        notes.append("the plan without the budget keeps it")
+        notes.extend(plain.notes)
+        evaluation = evaluate(problem, plain.breaking_points_m, plain.power_w)
+        return AsmOutcome(
+            evaluation, list(plain.iterations), plain.status == "converged"
+        ), plain.upper_bound_bps_hz
     if problem.method == "global":
         plain = plan(relaxed)
         bound = plain.upper_bound_bps_hz
