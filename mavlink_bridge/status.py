@@ -73,6 +73,8 @@ class VehicleStatus:
         Vehicle clock of the latest position report.
     status_texts : tuple of str
         The last few STATUSTEXT messages.
+    home : Position or None
+        The vehicle's home from HOME_POSITION (``relative_alt_m`` 0), None until reported.
     fence_breached : bool or None
         FENCE_STATUS ``breach_status`` (None: no FENCE_STATUS heard).
     fence_breach_count : int or None
@@ -93,6 +95,12 @@ class VehicleStatus:
     status_texts: tuple[str, ...] = ()
     fence_breached: bool | None = None
     fence_breach_count: int | None = None
+    home: Position | None = None
+
+    @property
+    def flying_mission(self) -> bool:
+        """Armed in a mission mode (ArduPilot ``AUTO``, PX4 ``MISSION``): a mission is flown."""
+        return self.armed and (self.mode.upper().startswith("AUTO") or self.mode == "MISSION")
 
     @property
     def connected(self) -> bool:
@@ -122,6 +130,7 @@ class StatusTracker:
         self._time_boot_s: float | None = None
         self._texts: list[str] = []
         self._fence: tuple[bool, int] | None = None
+        self._home: Position | None = None
 
     def update(self, msg: Message, now: float) -> None:
         """Take in one received message."""
@@ -151,6 +160,10 @@ class StatusTracker:
                 self._texts = [*self._texts[-9:], str(msg.text)]
             elif kind == "FENCE_STATUS":
                 self._fence = (bool(msg.breach_status), int(msg.breach_count))
+            elif kind == "HOME_POSITION":
+                self._home = Position(
+                    msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0, 0.0
+                )
 
     def reset_progress(self) -> None:
         """Forget reached items (before starting a mission)."""
@@ -192,4 +205,5 @@ class StatusTracker:
                 status_texts=tuple(self._texts),
                 fence_breached=None if self._fence is None else self._fence[0],
                 fence_breach_count=None if self._fence is None else self._fence[1],
+                home=self._home,
             )

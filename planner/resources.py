@@ -20,10 +20,16 @@ from typing import Any
 from planner.errors import InvalidProblem
 
 MIB = 2**20
-#: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported).
-BASE_BYTES = 200 * MIB
-#: Bytes per slot-user term N * sum(U_g), per method (measured, then rounded up).
-BYTES_PER_TERM = {"global": 40_000, "asm": 40_000, "paper": 40_000}
+#: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported),
+#: rounded up from the 66-84 MiB measured at N = 100.
+BASE_BYTES = 100 * MIB
+#: Bytes per slot-user term N * G * U, per method.  Measured on the paper's instance
+#: (G=3, U_g=5) with ``bench/bench_memory.py``: ``global`` grew 6.8 KB per term from
+#: N = 3200 to 6400 (382 -> 707 MiB), and the field report of N = 100000 (over 24 GB,
+#: killed) means at least 16 KB per term at that size, so 17 KB; ``asm`` grew 3.4 KB
+#: per term up to N = 1600, doubled for safety; ``paper`` is taken as ``asm`` (the
+#: same cone programmes, geometric ones instead), its time limits it long before memory.
+BYTES_PER_TERM = {"global": 17_000, "asm": 7_000, "paper": 7_000}
 
 
 def estimate_memory_bytes(method: str, slots: int, groups: int, users_per_group: float) -> int:

@@ -9,6 +9,7 @@ worker thread; the links themselves are thread-safe
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Mapping
@@ -25,6 +26,11 @@ from mavlink_bridge import (
 )
 from mavlink_bridge.errors import BridgeError, LinkError
 from service.api.errors import MisconfiguredError, NotFoundError, is_bridge_kind
+
+MAV_CMD_REQUEST_MESSAGE = 512
+MAVLINK_MSG_ID_HOME_POSITION = 242
+#: How long an upload waits for the HOME_POSITION it asked for.
+HOME_WAIT_S = 1.0
 
 
 def upload_outcome(exc: BaseException | None) -> str:
@@ -140,6 +146,31 @@ class Fleet:
             time.sleep(0.05)
             status = link.status()
         return {**base, **_status_dict(status), "link_error": self._errors.get(name)}
+
+    def safety_status(self, name: str) -> VehicleStatus | None:
+        """The status the upload checks need (mode, armed, home); None when unreachable.
+
+        Waits (bounded) for a first heartbeat on a fresh link, and asks for
+        HOME_POSITION (``MAV_CMD_REQUEST_MESSAGE``) when none has been heard yet.
+        """
+        try:
+            link, fresh = self._link(name)
+        except BridgeError:
+            return None
+        status = link.status()
+        end = time.monotonic() + (self.status_wait_s if fresh else 0.0)
+        while status.heartbeat_age_s is None and time.monotonic() < end:
+            time.sleep(0.05)
+            status = link.status()
+        if not status.connected or status.home is not None:
+            return status
+        with contextlib.suppress(BridgeError):
+            link.command(MAV_CMD_REQUEST_MESSAGE, [MAVLINK_MSG_ID_HOME_POSITION], "HOME_POSITION")
+        end = time.monotonic() + HOME_WAIT_S
+        while status.home is None and time.monotonic() < end:
+            time.sleep(0.05)
+            status = link.status()
+        return status
 
     def upload(self, name: str, mission: Mission, fence: Fence | None = None) -> UploadReport:
         """Upload and verify ``fence`` (if any), then ``mission`` (blocking, bounded)."""

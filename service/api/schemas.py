@@ -336,6 +336,15 @@ class MissionUpload(StrictIn):
         default=True,
         description="upload the plan's airspace as the vehicle's geofence first (when it has one)",
     )
+    replace_active: bool = Field(
+        default=False,
+        description="replace the mission of a vehicle that is armed and flying one (else 409)",
+    )
+    allow_origin_offset: bool = Field(
+        default=False,
+        description="accept an origin farther than SKYCAST_MAX_ORIGIN_OFFSET_M from the "
+        "vehicle's home (else 409)",
+    )
 
 
 class StartRequest(StrictIn):

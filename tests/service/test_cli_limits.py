@@ -24,10 +24,20 @@ def _request(**horizon: Any) -> dict[str, Any]:
     return request
 
 
+#: The refusal must come in under 5 s of the child's CPU time (user + system: what the
+#: child itself spends, which a machine loaded by other jobs does not inflate); its wall
+#: time is bounded more loosely for the same reason.
+CPU_LIMIT_S = 5.0
+WALL_LIMIT_S = 20.0
+
+
 def _skycast_measured(
     args: list[str], stdin: str, env: dict[str, str] | None = None
 ) -> tuple[int, str, float, int]:
-    """Run ``skycast`` in a child: (exit code, stderr, wall seconds, the child's peak RSS bytes)."""
+    """Run ``skycast`` in a child: (exit code, stderr, CPU seconds, the child's peak RSS bytes).
+
+    Asserts the wall-time bound itself.
+    """
     started = time.monotonic()
     child = subprocess.Popen(
         [sys.executable, "-m", "service", *args],
@@ -43,21 +53,22 @@ def _skycast_measured(
     child.stdout.read()
     _, status, usage = os.wait4(child.pid, 0)
     child.returncode = os.waitstatus_to_exitcode(status)
-    return child.returncode, err, time.monotonic() - started, usage.ru_maxrss * 1024
+    assert time.monotonic() - started < WALL_LIMIT_S
+    return child.returncode, err, usage.ru_utime + usage.ru_stime, usage.ru_maxrss * 1024
 
 
 def test_the_100000_slot_request_is_refused_by_the_slot_limit_fast_and_small() -> None:
-    code, err, wall_s, rss = _skycast_measured(["plan", "-"], json.dumps(_request(slots=100_000)))
+    code, err, cpu_s, rss = _skycast_measured(["plan", "-"], json.dumps(_request(slots=100_000)))
     assert code == 2, err
     assert err == (
         "error: horizon.slots: at most 1000 slots are allowed "
         "(SKYCAST_MAX_SLOTS or --max-slots), got 100000\n"
     )
-    assert wall_s < 5.0 and rss < 2**30
+    assert cpu_s < CPU_LIMIT_S and rss < 2**30
 
 
 def test_past_the_slot_limit_the_memory_guard_refuses_it_fast_and_small() -> None:
-    code, err, wall_s, rss = _skycast_measured(
+    code, err, cpu_s, rss = _skycast_measured(
         ["plan", "-", "--max-slots", "200000"],
         json.dumps(_request(slots=100_000)),
         env={"SKYCAST_MEMORY_BUDGET_MB": "4096"},
@@ -66,7 +77,7 @@ def test_past_the_slot_limit_the_memory_guard_refuses_it_fast_and_small() -> Non
     assert err.startswith("error: horizon.slots: a global solve of 100000 slots, 3 groups and 5 ")
     assert "over SKYCAST_MEMORY_BUDGET_MB or --memory-budget-mb of 4,096 MiB" in err
     assert err.count("\n") == 1
-    assert wall_s < 5.0 and rss < 2**30
+    assert cpu_s < CPU_LIMIT_S and rss < 2**30
 
 
 def test_limits_come_from_the_same_settings_and_flags_override_them(tmp_path: Path) -> None:

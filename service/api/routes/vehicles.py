@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from typing import Any
 
+import pymap3d
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from mavlink_bridge import Origin, build_mission
+from mavlink_bridge import Origin, VehicleStatus, build_mission
 from service.api.deps import Authorized, StateDep, VehicleControl, state_of, websocket_allowed
-from service.api.errors import NotFoundError, error_response
+from service.api.errors import ConflictError, NotFoundError, error_response
 from service.api.fleet import plan_fence, upload_outcome
 from service.api.schemas import (
     ErrorOut,
@@ -30,6 +32,11 @@ ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"mode
 CONTROL_ERRORS: dict[int | str, dict[str, Any]] = {
     **ERRORS,
     403: {"model": ErrorOut},
+    409: {
+        "model": ErrorOut,
+        "description": "upload: the vehicle is flying a mission, or the origin is far from its "
+        "home; start: the vehicle refused the command",
+    },
     413: {"model": ErrorOut},
     422: {"model": ErrorOut},
     502: {"model": ErrorOut, "description": "the vehicle refused or the read-back differed"},
@@ -127,6 +134,13 @@ async def upload_mission(name: str, body: MissionUpload, state: StateDep) -> dic
         raise NotFoundError(f"no plan {body.plan_id!r}")
     origin = body.origin.model_dump(mode="json")
     anchor = Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m)
+    offset_m = check_upload_safety(
+        name,
+        await asyncio.to_thread(state.fleet.safety_status, name),
+        anchor,
+        body,
+        state.settings.max_origin_offset_m,
+    )
     mission = build_mission(
         plan.result,
         anchor,
@@ -153,10 +167,59 @@ async def upload_mission(name: str, body: MissionUpload, state: StateDep) -> dic
         await asyncio.to_thread(state.repo.add_upload, name, plan.id, outcome, origin, failure)
         raise
     state.metrics.uploads.labels(name, "verified").inc()
+    stored = {**report.to_dict(), "origin_home_offset_m": offset_m}
     record = await asyncio.to_thread(
-        state.repo.add_upload, name, plan.id, "verified", origin, report.to_dict()
+        state.repo.add_upload, name, plan.id, "verified", origin, stored
     )
     return upload_json(record)
+
+
+def check_upload_safety(
+    name: str,
+    status: VehicleStatus | None,
+    origin: Origin,
+    body: MissionUpload,
+    max_offset_m: float,
+) -> float | None:
+    """409 before an upload that would replace a flown mission or misplace the new one.
+
+    Returns the origin's horizontal distance from the vehicle's home (m), or None
+    when the vehicle has not reported a home (nothing to compare; the report says so).
+
+    Raises
+    ------
+    ConflictError
+        The vehicle is armed and flying a mission (unless ``replace_active``), or the
+        origin is farther than ``max_offset_m`` from its home (unless
+        ``allow_origin_offset``); the message names both positions and the override.
+    """
+    if status is None:
+        return None
+    if status.flying_mission and not body.replace_active:
+        raise ConflictError(
+            f"vehicle {name!r} is armed and flying a mission in {status.mode}: uploading "
+            f'would replace the mission it is flying; send "replace_active": true to do so',
+            vehicle=name,
+            mode=status.mode,
+        )
+    home = status.home
+    if home is None:
+        return None
+    east, north, _ = pymap3d.geodetic2enu(
+        origin.lat_deg, origin.lon_deg, origin.alt_m, home.lat_deg, home.lon_deg, home.alt_m
+    )
+    offset_m = float(math.hypot(east, north))
+    if offset_m > max_offset_m and not body.allow_origin_offset:
+        raise ConflictError(
+            f"the origin ({origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.alt_m:g} m) is "
+            f"{offset_m:.0f} m from vehicle {name!r}'s home ({home.lat_deg:.7f}, "
+            f"{home.lon_deg:.7f}, {home.alt_m:g} m), more than SKYCAST_MAX_ORIGIN_OFFSET_M = "
+            f'{max_offset_m:g} m; check the origin, or send "allow_origin_offset": true',
+            vehicle=name,
+            origin_home_offset_m=round(offset_m, 1),
+            home={"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
+        )
+    return offset_m
 
 
 @router.post(
