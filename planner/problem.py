@@ -34,6 +34,9 @@ from typing import Any
 import numpy as np
 
 from planner.airspace import Airspace, check_endpoint, geometry, parse_airspace
+from planner.altitude import AltitudeRange, parse_altitude
+from planner.altitude import check_reachable as check_climb_reachable
+from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
 from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import AirspaceInfeasible, InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
@@ -54,9 +57,12 @@ REQUEST_KEYS = PLATFORM_KEYS | {"solver"}
 UAV_KEYS = frozenset(
     {"start_m", "end_m", "altitude_m", "max_speed_mps", "max_power_w"}
     | {"propulsion", "energy_budget_j"}  # issue 12
+    | {"max_climb_mps", "start_altitude_m", "end_altitude_m"}  # issue 12: altitude range
 )
 HORIZON_KEYS = frozenset({"duration_s", "slots"})
-CHANNEL_KEYS = frozenset({"ref_gain_db", "noise_power_dbw"})
+CHANNEL_KEYS = frozenset(
+    {"ref_gain_db", "noise_power_dbw"} | {"model", "environment", "los"}  # issue 12
+)
 GROUP_KEYS = frozenset({"name", "min_rate_bps_hz", "users"})
 USER_KEYS = frozenset({"name", "position_m", "track_m"})
 SOLVER_KEYS = frozenset({"method", "max_iterations"})
@@ -82,6 +88,11 @@ class Platform:
     # --- issue 12 (research extensions): propulsion energy; defaults keep the paper's model.
     propulsion: Propulsion = field(default=DEFAULT_PROPULSION, kw_only=True)
     energy_budget_j: float | None = field(default=None, kw_only=True)
+    channel_model: ChannelModel = field(default=FREE_SPACE, kw_only=True)
+    altitude_range: AltitudeRange | None = field(default=None, kw_only=True)
+    #: A fixed altitude profile for slots 1..N (N values) that replaces ``altitude_m``
+    #: (set by planner.altitude_plan while it searches; never parsed from a request).
+    slot_altitudes_m: FloatArray | None = field(default=None, kw_only=True)
     # --- end issue 12
 
     @property
@@ -281,13 +292,12 @@ def parse_platform(
     check_keys(uav, UAV_KEYS, "uav")
     start = _point(_get(uav, "start_m", "uav"), "uav.start_m")
     end = _point(_get(uav, "end_m", "uav"), "uav.end_m")
-    altitude = _number(_get(uav, "altitude_m", "uav"), "uav.altitude_m", positive=True)
+    _get(uav, "altitude_m", "uav")
+    altitude, altitude_range = parse_altitude(uav)  # issue 12: a number or {"min", "max"}
     speed = _number(_get(uav, "max_speed_mps", "uav"), "uav.max_speed_mps", positive=True)
     power = _number(_get(uav, "max_power_w", "uav"), "uav.max_power_w", positive=True)
     # issue 12: optional propulsion parameters and energy budget
-    propulsion = (
-        parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
-    )
+    propulsion = parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
     budget = (
         _number(uav["energy_budget_j"], "uav.energy_budget_j", positive=True)
         if "energy_budget_j" in uav
@@ -306,6 +316,7 @@ def parse_platform(
     check_keys(channel, CHANNEL_KEYS, "channel")
     ref_gain = _number(_get(channel, "ref_gain_db", "channel"), "channel.ref_gain_db")
     noise = _number(_get(channel, "noise_power_dbw", "channel"), "channel.noise_power_dbw")
+    channel_model = parse_channel_model(channel)  # issue 12
 
     groups = _get(request, "groups", "")
     if not isinstance(groups, Sequence) or isinstance(groups, str) or not groups:
@@ -356,7 +367,11 @@ def parse_platform(
         airspace=airspace,
         propulsion=propulsion,
         energy_budget_j=budget,
+        channel_model=channel_model,
+        altitude_range=altitude_range,
     )
+    if altitude_range is not None:
+        check_climb_reachable(altitude_range, slots, duration / slots)
     if airspace is not None:
         check_reachable(platform)
     return platform, list(groups)
@@ -416,6 +431,24 @@ def problem_from_request(request: Any) -> Problem:
         raise InvalidProblem(
             "uav.energy_budget_j",
             "is not supported by the paper method (use global or asm)",
+        )
+    if platform.airspace is not None and platform.altitude_range is not None:  # issue 12 + 9
+        raise InvalidProblem(
+            "uav.altitude_m", "a range is not supported together with an airspace (yet)"
+        )
+    if platform.altitude_range is not None:
+        if method == "paper":
+            raise InvalidProblem(
+                "uav.altitude_m", "the paper method supports only a fixed altitude (a number)"
+            )
+        if platform.energy_budget_j is not None:
+            raise InvalidProblem(
+                "uav.energy_budget_j", "is not supported together with an altitude range (yet)"
+            )
+    if not platform.channel_model.free_space and method == "paper":
+        raise InvalidProblem(
+            "channel.model",
+            "the paper method supports only the paper's free_space model (use global or asm)",
         )
     return Problem(
         **platform.fields(),
