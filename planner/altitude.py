@@ -23,6 +23,7 @@ import numpy as np
 
 from planner.errors import InvalidProblem
 from planner.model import FloatArray
+from planner.strict import check_keys
 
 DEFAULT_MAX_CLIMB_MPS = 3.0
 
@@ -37,6 +38,9 @@ class AltitudeRange:
     start_m: float | None = None
     end_m: float | None = None
 
+
+#: The keys of a range ``uav.altitude_m`` (planner.strict: anything else is an error).
+RANGE_KEYS = frozenset({"min", "max"})
 
 def _number(value: Any, path: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -66,9 +70,7 @@ def parse_altitude(uav: Mapping[str, Any]) -> tuple[float, AltitudeRange | None]
                 f"uav.{extras[0]}", 'applies only with a range uav.altitude_m {"min", "max"}'
             )
         return value, None
-    unknown = sorted(set(raw) - {"min", "max"})
-    if unknown:
-        raise InvalidProblem(f"uav.altitude_m.{unknown[0]}", 'is not a range bound ("min", "max")')
+    check_keys(raw, RANGE_KEYS, "uav.altitude_m")
     bounds: dict[str, float] = {}
     for key in ("min", "max"):
         if key not in raw:

@@ -92,7 +92,16 @@ AltitudeIn = Annotated[
         json_schema_extra={
             "anyOf": [
                 {"type": "number", "exclusiveMinimum": 0},
-                {"type": "object", "description": '{"min": m, "max": m}'},
+                {
+                    "type": "object",
+                    "description": '{"min": m, "max": m}',
+                    "properties": {
+                        "min": {"type": "number", "exclusiveMinimum": 0},
+                        "max": {"type": "number", "exclusiveMinimum": 0},
+                    },
+                    "required": ["min", "max"],
+                    "additionalProperties": False,
+                },
             ]
         },
     ),
