@@ -11,6 +11,7 @@ functions open a link, do one thing and close it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import queue
 import threading
@@ -23,6 +24,7 @@ from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MAV_MISSION_TYPE_MISSION, Mission, MissionItem
 from mavlink_bridge.errors import (
     BridgeError,
+    CommandFailedError,
     LinkError,
     MissionError,
     MissionNoSpaceError,
@@ -30,6 +32,7 @@ from mavlink_bridge.errors import (
     NoHeartbeatError,
     TransferTimeoutError,
     VehicleNotReadyError,
+    VehicleRefusedError,
     VerificationMismatchError,
 )
 from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY, Fence
@@ -44,6 +47,7 @@ MAV_CMD_MISSION_START = 300
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 COPTER_MODE_GUIDED = 4
 HEARTBEAT_PERIOD_S = 1.0
+ARM_RETRY_S = 2.0
 logger = logging.getLogger(__name__)
 
 
@@ -173,12 +177,11 @@ class VehicleLink:
         assert self._tracker.target is not None
         return self._tracker.target
 
-    def _wait_ready(self) -> tuple[int, int]:
+    def _wait_ready(self, timeout_s: float | None = None) -> tuple[int, int]:
         target = self._target()
-        if not self._wait_for(lambda: not self._tracker.booting(), self.settings.ready_timeout_s):
-            raise VehicleNotReadyError(
-                f"vehicle still in MAV_STATE_BOOT after {self.settings.ready_timeout_s:g} s"
-            )
+        timeout_s = self.settings.ready_timeout_s if timeout_s is None else timeout_s
+        if not self._wait_for(lambda: not self._tracker.booting(), timeout_s):
+            raise VehicleNotReadyError(f"vehicle still in MAV_STATE_BOOT after {timeout_s:g} s")
         return target
 
     def _run(self, machine: _Machine, first: Sequence[Message], budget_s: float) -> None:
@@ -443,15 +446,34 @@ class VehicleLink:
         if client.error is not None:
             raise client.error
 
-    def start(self, *, arm: bool = True) -> VehicleStatus:
+    def start(
+        self,
+        *,
+        arm: bool = True,
+        arm_timeout_s: float = 120.0,
+        on_refusal: Callable[[str], None] | None = None,
+    ) -> VehicleStatus:
         """Arm and start the uploaded mission.
 
         ArduPilot (Copter) arms in GUIDED and switches to AUTO itself on
         ``MAV_CMD_MISSION_START``, so the mode is first set to GUIDED; PX4 is
         armed and started directly.  Reached items are reset.
+
+        A vehicle that is not ready yet (still booting, or refusing to arm
+        while its EKF settles, as ArduCopter does for about 40 s after boot)
+        is waited for, up to ``arm_timeout_s``: the arm command is repeated
+        every :data:`ARM_RETRY_S` and each STATUSTEXT reason the vehicle gives
+        is passed to ``on_refusal``.
+
+        Raises
+        ------
+        VehicleRefusedError
+            Still refusing after ``arm_timeout_s``; the message ends with the
+            vehicle's last reason, ``reasons`` holds them all.
         """
         with self._op_lock:
-            target = self._wait_ready()
+            # Not _wait_ready: a booting vehicle refuses to arm and says why.
+            target = self._target()
             status = self.status()
             if status.autopilot == "ardupilot":
                 self._command(
@@ -462,9 +484,43 @@ class VehicleLink:
                 )
             self._tracker.reset_progress()
             if arm and not status.armed:
-                self._command(target, MAV_CMD_COMPONENT_ARM_DISARM, [1], "ARM")
+                self._arm_when_ready(target, arm_timeout_s, on_refusal)
             self._command(target, MAV_CMD_MISSION_START, [0, 0], "MISSION_START")
             return self.status()
+
+    def _texts_after(self, count: int) -> bool:
+        return self._tracker.texts_received > count
+
+    def _arm_when_ready(
+        self,
+        target: tuple[int, int],
+        timeout_s: float,
+        on_refusal: Callable[[str], None] | None,
+    ) -> None:
+        end = self._clock() + timeout_s
+        reasons: list[str] = []
+        while True:
+            seen = self._tracker.texts_received
+            try:
+                self._command(target, MAV_CMD_COMPONENT_ARM_DISARM, [1], "ARM")
+                return
+            except CommandFailedError as exc:
+                # The reason follows (or precedes) the refusal by a few ms.
+                self._wait_for(functools.partial(self._texts_after, seen), 0.3)
+                new = self._tracker.texts_since(seen)
+                for text in new:
+                    if on_refusal is not None:
+                        on_refusal(text)
+                reasons += new
+                if self._clock() + ARM_RETRY_S > end:
+                    last = f": {reasons[-1]}" if reasons else " (the vehicle gave no reason)"
+                    raise VehicleRefusedError(
+                        f"vehicle not armable within {timeout_s:g} s: {exc}{last}",
+                        reasons,
+                        exc.command,
+                        exc.result,
+                    ) from exc
+            self._wait_for(lambda: False, ARM_RETRY_S)
 
     def wait_reached(
         self, seq: int, timeout_s: float, on_status: Callable[[VehicleStatus], None] | None = None

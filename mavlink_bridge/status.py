@@ -121,6 +121,7 @@ class StatusTracker:
         self._position: Position | None = None
         self._time_boot_s: float | None = None
         self._texts: list[str] = []
+        self.texts_received = 0  # STATUSTEXTs ever received (to find the new ones)
         self._fence: tuple[bool, int] | None = None
 
     def update(self, msg: Message, now: float) -> None:
@@ -149,8 +150,15 @@ class StatusTracker:
                 self._reached.setdefault(int(msg.seq), self._time_boot_s or 0.0)
             elif kind == "STATUSTEXT":
                 self._texts = [*self._texts[-9:], str(msg.text)]
+                self.texts_received += 1
             elif kind == "FENCE_STATUS":
                 self._fence = (bool(msg.breach_status), int(msg.breach_count))
+
+    def texts_since(self, count: int) -> list[str]:
+        """The STATUSTEXTs received after the first ``count`` (at most the last 10)."""
+        with self._lock:
+            new = self.texts_received - count
+            return list(self._texts[-new:]) if new > 0 else []
 
     def reset_progress(self) -> None:
         """Forget reached items (before starting a mission)."""

@@ -85,6 +85,10 @@ class MockAutopilot:
     system_id : int
     max_speed_mps, acceleration_mps2 : float
         The vehicle's speed cap and the acceleration of guided legs.
+    ekf_settle_s : float
+        Seconds after boot during which arming is still refused ("Arm: Need
+        Position Estimate") although the vehicle reports STANDBY, as
+        ArduCopter SITL does for about 40 s while its EKF settles.
     fence_capacity, rally_capacity : int or None
         Largest fence / rally upload accepted (beyond it NO_SPACE).  The fence
         default is a knob, not a measured board limit: 255 items for
@@ -113,6 +117,7 @@ class MockAutopilot:
         system_id: int = 1,
         max_speed_mps: float = MAX_SPEED_M_S,
         acceleration_mps2: float = ACCELERATION_M_S2,
+        ekf_settle_s: float = 0.0,
         fence_capacity: int | None = None,
         rally_capacity: int = 100,
     ) -> None:
@@ -145,6 +150,9 @@ class MockAutopilot:
         ):
             if not value > 0:
                 raise BridgeInputError(name, f"must be > 0, got {value!r}")
+        if not ekf_settle_s >= 0:
+            raise BridgeInputError("ekf_settle_s", f"must be >= 0, got {ekf_settle_s!r}")
+        self.ekf_settle_s = float(ekf_settle_s)
         self.sim = VehicleSim(
             flavor, home, max_speed_mps=max_speed_mps, acceleration_mps2=acceleration_mps2
         )
@@ -531,6 +539,7 @@ class MockAutopilot:
                         self._write(peer, [] if self._silent else peer.outbound.due(now))
                     booting = now - start < self.boot_time_s
                     self.sim.booted = not booting
+                    self.sim.armable = now - start >= self.boot_time_s + self.ekf_settle_s
                     for server in self._servers():
                         server.ready = not booting
                     self._step_sim((now - last) * self.speedup)

@@ -5,8 +5,8 @@ the mission code so that each can change alone.  The behaviour follows what
 ArduCopter does (and PX4 with the ``px4`` flavour):
 
 * ``MAV_CMD_COMPONENT_ARM_DISARM`` is refused with ``MAV_RESULT_FAILED`` and
-  a STATUSTEXT reason while the vehicle boots (ArduPilot: ``"Arm: Need
-  Position Estimate"``) or in a mode that cannot arm; disarming in the air
+  a STATUSTEXT reason while the vehicle boots or its estimator settles
+  (ArduPilot: ``"Arm: Need Position Estimate"``) or in a mode that cannot arm; disarming in the air
   needs the force magic number 21196.
 * ``MAV_CMD_NAV_TAKEOFF``: ArduPilot only in GUIDED and armed, param7 metres
   above home; PX4 switches to ``AUTO.TAKEOFF``, param7 AMSL, and holds
@@ -105,7 +105,7 @@ def _arm(sim: VehicleSim, msg: Message) -> list[Message]:
     if msg.param1 > 0.5:
         if sim.armed:
             return [_ack(cmd, MAV_RESULT_ACCEPTED)]
-        if not sim.booted:
+        if not sim.booted or not sim.armable:
             return [statustext(NOT_READY_TEXT[sim.flavor]), _ack(cmd, MAV_RESULT_FAILED)]
         if sim.mode not in ARMABLE[sim.flavor]:
             return [statustext(MODE_TEXT[sim.flavor]), _ack(cmd, MAV_RESULT_FAILED)]

@@ -97,6 +97,7 @@ class VehicleSim:
         self.leg = _Leg()
         self.outbox: list[Message] = []
         self.booted = False
+        self.armable = True  # False while the estimator settles after boot
         self.current_changed = True
         self.max_speed_mps = max_speed_mps
         self.acceleration_mps2 = acceleration_mps2

@@ -91,6 +91,12 @@ def register(subparsers: Any) -> None:
         help="give up after this long without the last item reached (3600 s)",
     )
     fly.add_argument("--no-arm", action="store_true", help="do not send the arm command")
+    fly.add_argument(
+        "--arm-timeout-s",
+        type=float,
+        default=120.0,
+        help="wait this long for the vehicle to become armable, showing its reasons (120 s)",
+    )
     fly.set_defaults(handler=_fly)
 
 
@@ -161,11 +167,11 @@ def _settings(args: argparse.Namespace) -> TransferSettings:
         raise CliError(f"--{option}: {exc.message}", EXIT_BAD_INPUT) from exc
 
 
-def _link(args: argparse.Namespace) -> Any:
+def _link(args: argparse.Namespace, settings: Any = None) -> Any:
     from mavlink_bridge import BridgeInputError, VehicleLink
 
     try:
-        return VehicleLink(args.connect, settings=_settings(args))
+        return VehicleLink(args.connect, settings=settings or _settings(args))
     except BridgeInputError as exc:
         raise CliError(f"--connect: {exc.message}", EXIT_BAD_INPUT) from exc
 
@@ -209,7 +215,23 @@ def _fly(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    with _link(args) as link:
+    from mavlink_bridge import BridgeInputError, TransferSettings
+    from mavlink_bridge.timeline import breaking_point_timeline
+
+    if not (math.isfinite(args.arm_timeout_s) and args.arm_timeout_s > 0):
+        raise CliError(f"--arm-timeout-s: must be > 0, got {args.arm_timeout_s!r}")
+    try:
+        # A vehicle still booting is waited for as long as arming is.
+        settings = TransferSettings(
+            timeout_s=args.timeout_s,
+            retries=args.retries,
+            ready_timeout_s=max(10.0, args.arm_timeout_s),
+        )
+    except BridgeInputError as exc:
+        option = exc.field.removeprefix("settings.").replace("_", "-")
+        raise CliError(f"--{option}: {exc.message}", EXIT_BAD_INPUT) from exc
+    console = Console(stderr=True)
+    with _link(args, settings) as link:
         items = link.download()
         if len(items) < 2:
             raise CliError("the vehicle holds no mission to fly; upload one first", 5)
@@ -217,14 +239,18 @@ def _fly(args: argparse.Namespace) -> int:
         first = 1 if link.wait_heartbeat().autopilot == "ardupilot" else 0
         # Only NAV commands (ids below 100) are ever reported as reached.
         navigation = [i.seq for i in items if i.command < 100 and i.seq >= first]
-        link.start(arm=not args.no_arm)
+
+        def refused(reason: str) -> None:
+            console.print(f"waiting for the vehicle to be armable: {reason}", markup=False)
+
+        link.start(arm=not args.no_arm, arm_timeout_s=args.arm_timeout_s, on_refusal=refused)
         columns = (
             TextColumn("{task.description}"),
             BarColumn(),
             TextColumn("item {task.fields[seq]}"),
             TimeElapsedColumn(),
         )
-        with Progress(*columns, console=Console(stderr=True)) as bar:
+        with Progress(*columns, console=console) as bar:
             task = bar.add_task("flying", total=len(navigation), seq="-")
 
             def show(status: Any) -> None:
@@ -237,6 +263,19 @@ def _fly(args: argparse.Namespace) -> int:
                 )
 
             status = link.wait_reached(last, args.max_time_s, on_status=show)
-    summary = {"reached_items": list(status.reached_items), "last_item": last, "mode": status.mode}
+    timeline = breaking_point_timeline(items, status.reached_at_s, first_seq=first)
+    for row in timeline:
+        reached = "not reached" if row["reached_s"] is None else f"reached {row['reached_s']:.2f} s"
+        late = "" if row["late_s"] is None else f" (late {row['late_s']:+.2f} s)"
+        where = f"q[{row['n']}] item {row['seq']}"
+        console.print(
+            f"{where}: scheduled {row['scheduled_s']:.2f} s, {reached}{late}", markup=False
+        )
+    summary = {
+        "reached_items": list(status.reached_items),
+        "last_item": last,
+        "mode": status.mode,
+        "breaking_points": timeline,
+    }
     _write(json.dumps(summary) + "\n", None)
     return 0

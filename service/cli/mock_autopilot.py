@@ -30,6 +30,21 @@ def register(subparsers: Any) -> None:
         default=3.0,
         help="seconds in MAV_STATE_BOOT before missions are accepted",
     )
+    p.add_argument(
+        "--ekf-settle-s",
+        type=float,
+        default=0.0,
+        help="seconds after boot during which arming is still refused, as SITL's EKF (0)",
+    )
+    p.add_argument(
+        "--max-speed-mps", type=float, default=15.0, help="the vehicle's speed cap (15 m/s)"
+    )
+    p.add_argument(
+        "--acceleration-mps2",
+        type=float,
+        default=2.5,
+        help="acceleration and braking of guided legs (2.5 m/s^2, ArduCopter-like)",
+    )
     p.add_argument("--home", metavar="LAT,LON,ALT", help="home position (deg, deg, m AMSL)")
     p.add_argument(
         "--drop",
@@ -89,7 +104,15 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
         mock = MockAutopilot(
-            args.listen, args.flavor, args.speedup, faults, args.boot_time_s, home=_home(args.home)
+            args.listen,
+            args.flavor,
+            args.speedup,
+            faults,
+            args.boot_time_s,
+            home=_home(args.home),
+            ekf_settle_s=args.ekf_settle_s,
+            max_speed_mps=args.max_speed_mps,
+            acceleration_mps2=args.acceleration_mps2,
         )
     except BridgeInputError as exc:
         raise CliError(f"--{exc.field.replace('_', '-')}: {exc.message}", EXIT_BAD_INPUT) from exc
