@@ -14,13 +14,14 @@ reproduces the ``offline`` result exactly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from planner.mobility import Area, simulate_tracks, user_tracks_json
-from planner.online import OnlineConfig, OnlinePlanner
+from planner.online import OnlineConfig, OnlinePlanner, SlotDecision
 from planner.plan import plan
 from planner.problem import Problem, pack_users
 
@@ -34,12 +35,15 @@ def simulate(
     poisson_rate: float | None = None,
     seed: int = 0,
     area: Area | None = None,
+    on_slot: Callable[[SlotDecision], None] | None = None,
 ) -> dict[str, Any]:
     """Run one simulation; returns the ``skycast simulate`` JSON (see README).
 
     The users start at the problem's slot-1 positions; ``area`` defaults to
     the disk around the origin holding them all, at least 50 m in radius
-    (the paper's coverage radius).
+    (the paper's coverage radius).  ``on_slot`` is called with each slot's
+    decision as soon as it is made, and may block (a caller flying the
+    decisions waits there for the slot's real time).
     """
     rng = np.random.default_rng(seed)
     initial = [problem.users_m[0, g][: _count(problem, g)] for g in range(problem.n_groups)]
@@ -54,7 +58,9 @@ def simulate(
     config = OnlineConfig.from_problem(problem, policy=policy, reachability=reachability)
     online = OnlinePlanner(config)
     for slot_users in tracks:
-        online.step(slot_users)
+        decision = online.step(slot_users)
+        if on_slot is not None:
+            on_slot(decision)
     last = online.decisions[-1]
     users_m, present = pack_users(tracks)
     realised = replace(problem, users_m=users_m, present=present)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.cli import EXIT_BAD_INPUT, CliError
+from service.cli import EXIT_BAD_INPUT, CliError, live
 
 
 def register(sub: Any) -> None:
@@ -36,6 +36,7 @@ def register(sub: Any) -> None:
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("-o", "--output", help="write the JSON here instead of standard output")
+    live.add_arguments(s)
     s.set_defaults(handler=_simulate)
 
 
@@ -100,14 +101,18 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError("--area-radius: must be a positive number of metres")
     problem = problem_from_request(read_json(args.request))
     area = Area(np.zeros(2), args.area_radius) if args.area_radius else None
-    document = simulate(
-        problem,
-        policy=args.policy,
-        reachability=not args.no_reachability,
-        user_speed_mps=speed,
-        poisson_rate=args.poisson,
-        seed=args.seed,
-        area=area,
-    )
+    def run(**kw: Any) -> dict[str, Any]:
+        return simulate(
+            problem,
+            policy=args.policy,
+            reachability=not args.no_reachability,
+            user_speed_mps=speed,
+            poisson_rate=args.poisson,
+            seed=args.seed,
+            area=area,
+            **kw,
+        )
+
+    document = run() if args.fly is None else live.fly(args, problem, run)
     write_json(document, args.output)
     return 0
