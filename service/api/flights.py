@@ -61,6 +61,7 @@ log = logging.getLogger("skycast.flights")
 TERMINAL = frozenset(str(s) for s in TERMINAL_STATES)
 SOFT_SAVE_PERIOD_S = 1.0  # positions alone refresh the stored view at most this often
 ABORT_WAIT_S = 5.0
+IN_FLIGHT_GRACE_S = 2.0  # a slot update being decided here is not also fed from the database
 
 
 def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
@@ -378,6 +379,19 @@ class FlightManager:
         )
 
     # -- decisions, aborts -------------------------------------------------------
+    def arriving(self, session_id: str, slot: int, arrived: float) -> bool:
+        """A slot update came in (not yet decided); True when this instance flies the session.
+
+        The slot is then left to :meth:`decided` (the request's own path) rather
+        than to the supervisor's look in the database, and its latency is measured
+        from ``arrived`` (``time.perf_counter()``).
+        """
+        live = self.live_for_session(session_id)
+        if live is None:
+            return False
+        live.received.setdefault(slot, arrived)
+        return True
+
     def decided(self, session_id: str, slot: int, target_m: list[float], arrived: float) -> None:
         """A stored decision of ``session_id`` (blocking, quick): fly it if this instance drives."""
         live = self.live_for_session(session_id)
@@ -395,7 +409,11 @@ class FlightManager:
         if guided is None:
             return
         flown = int(guided.view().get("slot") or 0)
+        now = time.perf_counter()
         for decision in self.repo.decisions(live.session_pk, after_slot=flown):
+            arrived = live.received.get(decision.slot)
+            if arrived is not None and now - arrived < IN_FLIGHT_GRACE_S:
+                continue  # its request is about to hand it over itself
             east_m, north_m = decision.breaking_point_m
             guided.decide(decision.slot, (east_m, north_m))
 

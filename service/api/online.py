@@ -172,8 +172,9 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     cumulative ``total_rate_bps_hz``), recomputed from the stored breaking points.
     """
     arrived = time.perf_counter()
+    flying = state.flights.arriving(session_id, update.slot, arrived)
     answer = await _decide_slot(state, session_id, update)
-    if state.flights.live_for_session(session_id) is not None:
+    if flying:
         await asyncio.to_thread(
             state.flights.decided, session_id, answer["slot"], answer["breaking_point_m"], arrived
         )
