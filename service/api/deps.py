@@ -11,7 +11,7 @@ included), so the check needs no hop either.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from hmac import compare_digest
 from typing import Annotated
 
@@ -21,6 +21,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from service.api.errors import ForbiddenError, ServiceUnavailableError, UnauthorizedError
+from service.api.feed import SessionFeed
 from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
@@ -45,6 +46,8 @@ class AppState:
     metrics : Metrics
     flights : FlightManager
         The live flights this instance drives (and the vehicle telemetry hub).
+    feed : SessionFeed
+        Wakes this process's watchers of a session's event feed.
     """
 
     settings: Settings
@@ -54,6 +57,7 @@ class AppState:
     fleet: Fleet
     metrics: Metrics
     flights: FlightManager
+    feed: SessionFeed = field(default_factory=SessionFeed)
 
 
 _bearer = HTTPBearer(auto_error=False, description="the value of SKYCAST_API_TOKEN")

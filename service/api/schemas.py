@@ -229,6 +229,9 @@ class SlotDecisionOut(_Out):
     end_miss_m: float
     propulsion_power_w: float | None = None
     propulsion_energy_j: float | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="this slot's segment's smallest distance to a zone or boundary"
+    )
 
 
 class SessionOut(_Out):
@@ -249,6 +252,33 @@ class SessionOut(_Out):
     created_at: datetime
     propulsion_power_w: list[float] = []
     propulsion_energy_j: float = 0.0
+    airspace: dict[str, Any] | None = None
+    airspace_clearance_m: float | None = Field(
+        default=None, description="the flown path's smallest distance to a zone or boundary"
+    )
+    slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
+
+
+class SessionSummary(_Out):
+    """One active session in ``GET /v1/sessions``."""
+
+    id: str
+    created_at: datetime
+    status: str
+    slot: int
+    slots: int
+    policy: str
+    groups: list[str]
+
+
+class SessionPage(_Out):
+    """A page of active sessions, newest first."""
+
+    items: list[SessionSummary]
+    total: int
+    limit: int
+    offset: int
+    next_offset: int | None
 
 
 class OriginIn(_In):
@@ -373,6 +403,10 @@ class VehicleOut(_Out):
     )
     flight: dict[str, Any] | None = Field(
         default=None, description="that flight: id, session, state"
+    )
+    position_m: list[float] | None = Field(
+        default=None,
+        description="[east_m, north_m] of the position in the frame of the last upload's origin",
     )
 
 
