@@ -683,6 +683,11 @@ class FlightController:
     def _after_arm(self, now: float) -> list[Message]:
         s = self.settings
         self._next_arm = None
+        if s.takeoff and self.position_m is None:
+            # Whether to take off depends on where the vehicle is (a resumed
+            # flight may find it in the air): wait for its first position.
+            self._goto_phase("position", now)
+            return []
         airborne = self.position_m is not None and self.position_m[2] > 1.0
         if s.takeoff and not airborne:
             self._goto_phase("takeoff", now)
@@ -808,7 +813,9 @@ class FlightController:
         )
         out: list[Message] = []
         if self._state is FlightState.PREPARING:
-            if self._phase == "climb":
+            if self._phase == "position":
+                out += self._after_arm(now)
+            elif self._phase == "climb":
                 out += self._check_climb(now)
             elif self._phase == "q0" and self._q0_sent_at is not None:
                 distance = self._distance_to(self.start_enu_m)

@@ -181,6 +181,7 @@ def fly_to_ready(
     """Walk preparing -> ready with a cooperative vehicle; return everything sent."""
     sent = run(c, v, c.start(now), now)
     sent += feed(c, v, v.heartbeat(), now)
+    sent += feed(c, v, v.position(), now)  # on the ground at home
     sent += feed(c, v, v.heartbeat(), now)
     v.at(0.0, 0.0, c.settings.altitude_m)
     sent += feed(c, v, v.position(), now)

@@ -130,6 +130,7 @@ def test_arming_refused_while_not_ready_is_waited_out_with_reasons() -> None:
     v.refuse_arm = ["Arm: Need Position Estimate", "Arm: Gyros inconsistent"]
     run(c, v, c.start(T0), T0)
     feed(c, v, v.heartbeat(), T0)
+    feed(c, v, v.position(), T0)
     assert c.state == "preparing" and not v.armed
     assert c.deadline() == pytest.approx(T0 + 2.0)
     out = tick(c, v, T0 + 2.0)
@@ -502,3 +503,23 @@ def test_random_messages_do_not_crash() -> None:
             c.receive(m, T0 + i * 0.01)
         c.poll(T0 + i * 0.01)
     assert c.state in ("flying", "failed", "waiting")
+
+
+def test_restore_while_climbing_does_not_take_off_again() -> None:
+    c = FlightController(settings(), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    run(c, v, c.start(T0), T0)
+    feed(c, v, v.heartbeat(), T0)
+    sent = feed(c, v, v.position(), T0)
+    assert of(sent, "COMMAND_LONG", 22) and c.accepted
+    r = FlightController.restore(c.snapshot(), T0 + 2)
+    assert r.state == "preparing"
+    sent = feed(r, v, v.heartbeat(), T0 + 2)
+    v.at(0.0, 0.0, 15.0)
+    sent += feed(r, v, v.position(), T0 + 3)
+    v.at(0.0, 0.0, 30.0)
+    sent += feed(r, v, v.position(), T0 + 9)
+    assert not of(sent, "COMMAND_LONG", 22)
+    assert of(sent, "SET_POSITION_TARGET_GLOBAL_INT")
+    sent = feed(r, v, v.position(), T0 + 9.5)
+    assert r.state == "ready"
