@@ -28,34 +28,34 @@ import numpy as np
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
 from planner.airspace import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
+from planner.problem import DEFAULT_METHOD
+from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
 from service.db import DecisionRecord, SessionRecord, SlotTakenError
 
 
-def _check_limits(state: AppState, slots: int, groups: int) -> None:
+def request_limits(state: AppState) -> RequestLimits:
+    """The settings' limits, named by their environment variables."""
     s = state.settings
-    if slots > s.max_slots:
-        raise RequestInvalidError(
-            "horizon.slots", f"at most {s.max_slots} slots are allowed, got {slots}"
-        )
-    if groups > s.max_groups:
-        raise RequestInvalidError(
-            "groups", f"at most {s.max_groups} groups are allowed, got {groups}"
-        )
+    return RequestLimits(
+        max_slots=s.max_slots,
+        max_groups=s.max_groups,
+        max_users_per_group=s.max_users_per_group,
+        memory_budget_bytes=s.memory_budget_bytes,
+        slots_name="SKYCAST_MAX_SLOTS",
+        groups_name="SKYCAST_MAX_GROUPS",
+        users_name="SKYCAST_MAX_USERS_PER_GROUP",
+        memory_name="SKYCAST_MEMORY_BUDGET_MB",
+    )
 
 
 def check_plan_limits(state: AppState, request: dict[str, Any]) -> None:
-    """Apply the slot, group and user limits to a plan request (422 naming the field)."""
-    groups = request["groups"]
-    _check_limits(state, int(request["horizon"]["slots"]), len(groups))
-    limit = state.settings.max_users_per_group
-    for g, group in enumerate(groups):
-        if len(group.get("users", ())) > limit:
-            raise RequestInvalidError(
-                f"groups[{g}].users", f"at most {limit} users per group are allowed"
-            )
+    """Slot, group, user and memory limits of a plan request (422 naming field and setting)."""
+    solver = request.get("solver") or {}
+    method = str(solver.get("method", DEFAULT_METHOD)) if isinstance(solver, dict) else None
+    check_request_limits(request, request_limits(state), method=method)
 
 
 def body_digest(update: SlotUpdate) -> str:
@@ -82,7 +82,7 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
     check_finite(body.model_dump(exclude_unset=True))  # JSON mode would write NaN as null
     config = body.model_dump(mode="json", exclude_unset=True)
     config.setdefault("policy", body.policy)
-    _check_limits(state, body.horizon.slots, len(body.groups))
+    check_request_limits(config, request_limits(state))
     online = OnlineConfig.from_request(config)
     record = await asyncio.to_thread(state.repo.create_session, config, online.slots)
     return {
@@ -231,6 +231,9 @@ async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> 
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
     digest = body_digest(update)
+    # The body is checked against the session first (422 for an unknown or repeated
+    # group), so a bad body for a decided slot is a 422 too, not a 409.
+    users = users_by_group(state, _group_names(record.config), update)
     if existing is not None:
         if existing.body_sha256 == digest:
             return decision_json(existing)
@@ -251,7 +254,6 @@ async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> 
             slot=slot,
             last_slot=record.last_slot,
         )
-    users = users_by_group(state, _group_names(record.config), update)
     previous_m = (
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )
