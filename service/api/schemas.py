@@ -82,16 +82,38 @@ class Propulsion(StrictIn):
     profile_drag_coefficient: PositiveFloat = 0.012
 
 
+#: Issue 12: ``uav.altitude_m`` is a number, or a range ``{"min": m, "max": m}`` (then also
+#: ``max_climb_mps``, ``start_altitude_m``, ``end_altitude_m``); the planner checks both forms
+#: and names the field (a pydantic union would name its branches in the error path).
+AltitudeIn = Annotated[
+    Any,
+    Field(
+        description='H in metres, or {"min": m, "max": m} for a chosen altitude per point',
+        json_schema_extra={
+            "anyOf": [
+                {"type": "number", "exclusiveMinimum": 0},
+                {"type": "object", "description": '{"min": m, "max": m}'},
+            ]
+        },
+    ),
+]
+#: Issue 12: with an altitude range only; the planner checks them (numbers, finite, > 0).
+AltitudeOption = Annotated[Any, Field(default=None, description="with an altitude range only")]
+
+
 class Uav(StrictIn):
     start_m: Point
     end_m: Point
-    altitude_m: PositiveFloat
+    altitude_m: AltitudeIn
     max_speed_mps: PositiveFloat
     max_power_w: PositiveFloat
     propulsion: Propulsion | None = Field(default=None, description="rotary-wing parameters")
     energy_budget_j: PositiveFloat | None = Field(
         default=None, description="most propulsion energy the plan may use (global, asm)"
     )
+    max_climb_mps: AltitudeOption = None
+    start_altitude_m: AltitudeOption = None
+    end_altitude_m: AltitudeOption = None
 
 
 class Horizon(StrictIn):
@@ -99,9 +121,25 @@ class Horizon(StrictIn):
     slots: Annotated[int, Field(ge=1)]
 
 
+class Los(StrictIn):
+    """Al-Hourani et al. (2014) parameters: P_LoS = 1 / (1 + a exp(-b (theta_deg - a)))."""
+
+    a: PositiveFloat
+    b: PositiveFloat
+    eta_los_db: NonNegativeFloat
+    eta_nlos_db: NonNegativeFloat
+
+
 class Channel(StrictIn):
     ref_gain_db: float
     noise_power_dbw: float
+    model: Literal["free_space", "probabilistic_los"] = Field(
+        default="free_space", description="free_space (the paper's) or probabilistic_los"
+    )
+    environment: Literal["suburban", "urban", "dense_urban", "highrise"] | None = Field(
+        default=None, description="probabilistic_los: (a, b, eta_LoS, eta_NLoS) by name"
+    )
+    los: Los | None = Field(default=None, description="probabilistic_los: the four numbers")
 
 
 class PlanUser(StrictIn):
@@ -182,6 +220,7 @@ class PlanOut(_Out):
     airspace: dict[str, Any] | None = Field(default=None, description="the request's, normalised")
     propulsion_energy_j: float | None = None
     propulsion_power_w: list[float] | None = None
+    # ``altitudes_m`` (N+1 values) passes through (extra keys) when the altitude is a range.
 
 
 class PlanSummary(_Out):
@@ -359,6 +398,10 @@ class FlightRequest(StrictIn):
     on_stall: Literal["hold", "rtl", "land"] = "hold"
     stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
     speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
+    fence: bool = Field(
+        default=True,
+        description="upload the session's airspace as the vehicle's geofence before take-off",
+    )
 
 
 class AbortRequest(StrictIn):
