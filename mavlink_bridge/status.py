@@ -129,6 +129,7 @@ class StatusTracker:
         self._position: Position | None = None
         self._time_boot_s: float | None = None
         self._texts: list[str] = []
+        self.texts_received = 0  # STATUSTEXTs ever received (to find the new ones)
         self._fence: tuple[bool, int] | None = None
         self._home: Position | None = None
 
@@ -158,12 +159,19 @@ class StatusTracker:
                 self._reached.setdefault(int(msg.seq), self._time_boot_s or 0.0)
             elif kind == "STATUSTEXT":
                 self._texts = [*self._texts[-9:], str(msg.text)]
+                self.texts_received += 1
             elif kind == "FENCE_STATUS":
                 self._fence = (bool(msg.breach_status), int(msg.breach_count))
             elif kind == "HOME_POSITION":
                 self._home = Position(
                     msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0, 0.0
                 )
+
+    def texts_since(self, count: int) -> list[str]:
+        """The STATUSTEXTs received after the first ``count`` (at most the last 10)."""
+        with self._lock:
+            new = self.texts_received - count
+            return list(self._texts[-new:]) if new > 0 else []
 
     def reset_progress(self) -> None:
         """Forget reached items (before starting a mission)."""
