@@ -100,10 +100,11 @@ def main() -> None:
             row = measure(method, slots, cap, args.timeout_s)
             peak = row.get("max_rss_b")
             elapsed = row.get("elapsed_s")
+            shown_time = "" if elapsed is None else f"{float(str(elapsed)):.2f}"
+            shown_peak = "" if peak is None else f"{int(str(peak)) / 2**20:.0f}"
             print(
-                f"{method:8} {slots:7d} {row['outcome']:>22} "
-                f"{elapsed if elapsed is None else f'{elapsed:9.2f}':>9} "
-                f"{'' if peak is None else f'{int(peak) / 2**20:9.0f}':>9} {est / 2**20:9.0f}",
+                f"{method:8} {slots:7d} {row['outcome']:>22} {shown_time:>9} "
+                f"{shown_peak:>9} {est / 2**20:9.0f}",
                 flush=True,
             )
             if row["outcome"] != "ok" or int(str(peak)) > budget:
