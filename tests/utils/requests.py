@@ -29,6 +29,15 @@ def _platform() -> dict[str, Any]:
             "energy_budget_j": 1.0e7,
         },
         "horizon": {"duration_s": 6.0, "slots": 3},
+        # Issue 9: airspace with every kind of zone, clear of the straight line.
+        "airspace": {
+            "boundary_m": [[-100.0, -100.0], [100.0, -100.0], [100.0, 100.0], [-100.0, 100.0]],
+            "no_fly": [
+                {"name": "school", "polygon_m": [[50.0, 50.0], [60.0, 50.0], [60.0, 60.0]]},
+                {"name": "mast", "center_m": [-50.0, 50.0], "radius_m": 5.0},
+            ],
+            "margin_m": 1.0,
+        },
         # Issue 12: the probabilistic LoS channel with its four numbers by name (urban).
         "channel": {
             "ref_gain_db": -30.0,
