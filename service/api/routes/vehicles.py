@@ -73,7 +73,6 @@ def local_position_m(status: dict[str, Any], last: UploadRecord | None) -> list[
     position = status.get("position")
     if last is None or not isinstance(position, dict) or not last.origin:
         return None
-
     o = last.origin
     east, north, _ = pymap3d.geodetic2enu(
         position["lat_deg"],
