@@ -11,8 +11,9 @@ import numpy as np
 
 from planner._socp import project_to_speed_limit
 from planner.asm import AsmOutcome, alternate, paper_initial_power
-from planner.bounds import diagnose, upper_bound
+from planner.bounds import diagnose
 from planner.budget import budget_start, check_budget
+from planner.certificate import certified_bound
 from planner.energy import flight_energy
 from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
@@ -223,7 +224,7 @@ def plan(problem: Problem) -> PlanResult:
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")
                     outcome = local
-        bound = upper_bound(problem)
+        bound = certified_bound(problem, outcome.evaluation.total_rate_bps_hz)
     else:
         start = _feasible_start(problem, notes)
         power = start.power_w

@@ -103,6 +103,10 @@ def test_default_request_gives_yesterdays_result_bit_for_bit(case: str) -> None:
     stored = json.loads(BASELINE.read_text())[case]
     result = _without_time(plan_request(copy.deepcopy(stored["request"])))
     for key, value in stored["result"].items():
+        if key == "upper_bound_bps_hz" and value is not None:
+            # Issue 11 tightened global's certificate: never looser, still above the plan.
+            assert result["total_rate_bps_hz"] <= result[key] <= value, key
+            continue
         assert result[key] == value, key
     # New result keys since the baseline: issue 12's propulsion, issue 11's optimality_gap.
     assert set(result) - set(stored["result"]) == {
