@@ -1,22 +1,33 @@
-"""Planner benchmark: the figures issue 2 asks for, printed as tables.
+"""Planner benchmark: the figures issues 2 and 11 ask for, printed as tables.
 
     .venv/bin/python bench/bench_planner.py            # everything (slow: `paper`)
     .venv/bin/python bench/bench_planner.py --seeds 5  # fewer instances
+    # before/after in one run: a checkout of the older planner, timed alternately
+    git archive 51eae5c planner | tar -x -C /tmp/base
+    .venv/bin/python bench/bench_planner.py --baseline /tmp/base
 
 1. The paper's setting (G=3, U_g=5, N=6, T=10 s, users uniform in a disk of
-   50 m, start (-40, 0), end (40, 0)), one instance per seed: total rate and
-   solve time of ``paper``, ``asm`` and ``global``, ``global``'s certified
-   upper bound; then the summary the issue's targets are stated in.
+   50 m, start (-40, 0), end (40, 0)), one instance per seed: per method the
+   total rate and solve time, ``global``'s certified upper bound and
+   ``optimality_gap``; then the summary the issues' targets are stated in.
+   The same with U_g=10 (``global`` and ``asm``).
 2. One online slot decision, in process, for both policies.
 3. Scale of ``global``: N = 10, 100, 1000 slots with G=4, U_g=10, both with
    the horizon fixed (T = 10 s, slots get shorter) and with the slot length
    fixed (T = N * 10/6 s); then users per group at N = 100.
+
+With ``--baseline DIR`` every ``global`` instance is also solved by the
+planner package found in DIR (a subprocess, called alternately with this
+one, so that both see the same machine load) and the ratios are printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,6 +40,47 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner import OnlineConfig, decide, plan, problem_from_request
 from tests.planner.conftest import paper_request
 
+Row = dict[str, Any]
+
+#: The baseline worker: one request per line in, one result per line out.
+_WORKER = """
+import json, sys, time
+from planner import plan, problem_from_request
+for line in sys.stdin:
+    request = json.loads(line)
+    started = time.perf_counter()
+    result = plan(problem_from_request(request))
+    elapsed = time.perf_counter() - started
+    print(json.dumps([result.total_rate_bps_hz, elapsed, result.upper_bound_bps_hz]), flush=True)
+"""
+
+
+class Baseline:
+    """An older planner in a subprocess (``PYTHONPATH=DIR``)."""
+
+    def __init__(self, directory: str) -> None:
+        env = dict(os.environ, PYTHONPATH=directory)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _WORKER],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=directory,
+        )
+
+    def plan(self, request: dict[str, Any]) -> tuple[float, float, float | None]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        rate, secs, bound = json.loads(self.proc.stdout.readline())
+        return float(rate), float(secs), bound
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=30)
+
 
 def _plan(request: dict[str, Any]) -> tuple[float, float, float | None]:
     started = time.perf_counter()
@@ -36,41 +88,90 @@ def _plan(request: dict[str, Any]) -> tuple[float, float, float | None]:
     return result.total_rate_bps_hz, time.perf_counter() - started, result.upper_bound_bps_hz
 
 
-def paper_setting(seeds: int, with_paper: bool) -> None:
-    print("== 1. Paper setting: G=3, U_g=5, N=6, T=10 s, C_rsv=0.25, start (-40,0), end (40,0) ==")
-    methods = ["paper", "asm", "global"] if with_paper else ["asm", "global"]
-    head = " ".join(f"{m + ' rate':>12} {m + ' ms':>10}" for m in methods)
-    print(f"{'seed':>4} {head} {'upper':>10} {'global/ub':>9}")
-    rows = []
+def _gap(rate: float, bound: float | None) -> float:
+    return float("nan") if bound is None else (bound - rate) / bound
+
+
+def paper_setting(
+    seeds: int, users: int, methods: list[str], baseline: Baseline | None
+) -> list[Row]:
+    print(
+        f"\n== 1. Paper setting: G=3, U_g={users}, N=6, T=10 s, C_rsv=0.25, "
+        "start (-40,0), end (40,0) =="
+    )
+    print(
+        f"{'seed':>4} {'method':>8} {'rate':>10} {'bound':>10} {'gap %':>8} {'ms':>9}"
+        + (f" {'before ms':>9} {'before rate':>11} {'before gap %':>12}" if baseline else "")
+    )
+    rows: list[Row] = []
     for seed in range(seeds):
-        row: dict[str, Any] = {}
+        row: Row = {}
         for method in methods:
-            rate, secs, ub = _plan(paper_request(seed, method=method))
-            row[method] = (rate, secs)
-            if method == "global":
-                row["ub"] = ub
+            request = paper_request(seed, users=users, method=method)
+            if method == "global" and baseline is not None:
+                row["before"] = baseline.plan(request)
+            rate, secs, bound = _plan(request)
+            row[method] = (rate, secs, bound)
+            line = (
+                f"{seed:4d} {method:>8} {rate:10.4f} "
+                + (
+                    f"{bound:10.4f} {_gap(rate, bound) * 100:8.4f}"
+                    if bound
+                    else f"{'-':>10} {'-':>8}"
+                )
+                + f" {secs * 1e3:9.1f}"
+            )
+            if method == "global" and "before" in row:
+                b_rate, b_secs, b_bound = row["before"]
+                line += f" {b_secs * 1e3:9.1f} {b_rate:11.4f} {_gap(b_rate, b_bound) * 100:12.4f}"
+            print(line, flush=True)
         rows.append(row)
-        cells = " ".join(f"{row[m][0]:12.4f} {row[m][1] * 1e3:10.1f}" for m in methods)
-        print(
-            f"{seed:4d} {cells} {row['ub']:10.4f} {row['global'][0] / row['ub']:9.5f}", flush=True
-        )
+    _summary(rows, methods)
+    return rows
+
+
+def _summary(rows: list[Row], methods: list[str]) -> None:
     g_times = [r["global"][1] for r in rows]
-    print(f"global median solve time: {statistics.median(g_times) * 1e3:.1f} ms (target <= 100 ms)")
-    close = sum(r["global"][0] >= 0.995 * r["ub"] for r in rows)
-    print(f"global >= 99.5% of its upper bound: {close}/{len(rows)} seeds (target >= half)")
-    above_asm = sum(r["global"][0] >= r["asm"][0] - 1e-9 for r in rows)
-    gain_asm = statistics.mean(r["global"][0] / r["asm"][0] - 1 for r in rows) * 100
-    print(f"global >= asm: {above_asm}/{len(rows)} seeds; mean gain {gain_asm:+.3f}%")
-    if with_paper:
+    gaps = np.array([_gap(r["global"][0], r["global"][2]) for r in rows]) * 100
+    print(f"global median solve time: {statistics.median(g_times) * 1e3:.1f} ms (target <= 20 ms)")
+    print(
+        "global optimality_gap: "
+        f"max {gaps.max():.4f} %, median {np.median(gaps):.4f} %, "
+        f"quartiles {np.percentile(gaps, 25):.4f} / {np.percentile(gaps, 75):.4f} %; "
+        f"<= 0.5 %: {(gaps <= 0.5).sum()}/{len(rows)} (target all), "
+        f"<= 0.1 %: {(gaps <= 0.1).sum()}/{len(rows)} (target >= half)"
+    )
+    if "asm" in methods:
+        above_asm = sum(r["global"][0] >= r["asm"][0] - 1e-9 for r in rows)
+        gain_asm = statistics.mean(r["global"][0] / r["asm"][0] - 1 for r in rows) * 100
+        print(f"global >= asm: {above_asm}/{len(rows)} seeds; mean gain {gain_asm:+.3f}%")
+    if "paper" in methods:
         above = sum(r["global"][0] >= r["paper"][0] - 1e-9 for r in rows)
         gain = statistics.mean(r["global"][0] / r["paper"][0] - 1 for r in rows) * 100
-        speed = [r["paper"][1] / r["global"][1] for r in rows]
+        paper_median = statistics.median(r["paper"][1] for r in rows)
+        per_seed = [r["paper"][1] / r["global"][1] for r in rows]
         print(f"global >= paper: {above}/{len(rows)} seeds; mean gain {gain:+.3f}%")
         print(
             "speed-up global vs paper on the same instances: "
-            f"median {statistics.median(speed):.0f}x, "
-            f"min {min(speed):.0f}x (target >= 50x); paper median "
-            f"{statistics.median(r['paper'][1] for r in rows):.2f} s"
+            f"medians {paper_median / statistics.median(g_times):.0f}x (target >= 300x), "
+            f"per seed median {statistics.median(per_seed):.0f}x, min {min(per_seed):.0f}x; "
+            f"paper median {paper_median:.2f} s"
+        )
+    if rows and "before" in rows[0]:
+        before_t = [r["before"][1] for r in rows]
+        lower = sum(r["global"][0] < r["before"][0] - 1e-9 for r in rows)
+        ratio = [r["before"][1] / r["global"][1] for r in rows]
+        print(
+            "global before/after (same run, alternating): median time "
+            f"{statistics.median(before_t) * 1e3:.1f} -> {statistics.median(g_times) * 1e3:.1f} ms "
+            f"(x{statistics.median(before_t) / statistics.median(g_times):.2f}; per seed "
+            f"min x{min(ratio):.2f}, max x{max(ratio):.2f}); seeds with a lower rate than "
+            f"before: {lower}/{len(rows)}"
+        )
+        before_gaps = np.array([_gap(r["before"][0], r["before"][2]) for r in rows]) * 100
+        print(
+            f"gap before: max {before_gaps.max():.4f} %, median {np.median(before_gaps):.4f} %, "
+            f"<= 0.5 %: {(before_gaps <= 0.5).sum()}/{len(rows)}"
         )
 
 
@@ -91,28 +192,33 @@ def online(seeds: int) -> None:
         print(
             f"{policy:>9}: median {np.median(times_ms):.2f} ms, "
             f"p99 {np.percentile(times_ms, 99):.2f} ms "
-            f"over {len(times)} decisions (target: median <= 5 ms)"
+            f"over {len(times)} decisions (target: median <= 1 ms, p99 <= 3 ms)"
         )
 
 
-def scale() -> None:
+def scale(baseline: Baseline | None) -> None:
     print("\n== 3. Scale of global (G=4, U_g=10 unless stated) ==")
-    print(f"{'N':>5} {'T s':>8} {'U_g':>4} {'seconds':>8} {'rate':>11} {'upper':>11} {'ratio':>8}")
+    print(
+        f"{'N':>5} {'T s':>8} {'U_g':>4} {'seconds':>8} {'rate':>11} {'upper':>11} {'ratio':>8}"
+        + (f" {'before s':>9} {'before rate':>11}" if baseline else "")
+    )
     cases = [(n, 10.0, 10) for n in (10, 100, 1000)] + [
         (n, n * 10 / 6, 10) for n in (10, 100, 1000)
     ]
     cases += [(100, 10.0, u) for u in (5, 20, 40)]
     for n, duration, users in cases:
-        rate, secs, ub = _plan(
-            paper_request(0, groups=4, users=users, slots=n, duration_s=duration)
-        )
+        request = paper_request(0, groups=4, users=users, slots=n, duration_s=duration)
+        before = baseline.plan(request) if baseline is not None else None
+        rate, secs, ub = _plan(request)
         assert ub is not None
-        print(
+        line = (
             f"{n:5d} {duration:8.1f} {users:4d} {secs:8.2f} "
-            f"{rate:11.3f} {ub:11.3f} {rate / ub:8.5f}",
-            flush=True,
+            f"{rate:11.3f} {ub:11.3f} {rate / ub:8.5f}"
         )
-    print("target: N = 1000 in <= 5 s")
+        if before is not None:
+            line += f" {before[1]:9.2f} {before[0]:11.3f}"
+        print(line, flush=True)
+    print("target: N = 1000, G = 4, U_g = 10, T = 10 s in <= 1 s")
 
 
 def main() -> None:
@@ -122,13 +228,21 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--no-paper", action="store_true", help="skip the slow paper method")
     parser.add_argument("--only", choices=("paper", "online", "scale"))
+    parser.add_argument("--baseline", metavar="DIR", help="an older checkout to compare with")
     args = parser.parse_args()
-    if args.only in (None, "paper"):
-        paper_setting(args.seeds, not args.no_paper)
-    if args.only in (None, "online"):
-        online(min(args.seeds, 10))
-    if args.only in (None, "scale"):
-        scale()
+    baseline = Baseline(args.baseline) if args.baseline else None
+    try:
+        if args.only in (None, "paper"):
+            methods = ["asm", "global"] if args.no_paper else ["paper", "asm", "global"]
+            paper_setting(args.seeds, 5, methods, baseline)
+            paper_setting(args.seeds, 10, ["asm", "global"], baseline)
+        if args.only in (None, "online"):
+            online(min(args.seeds, 10))
+        if args.only in (None, "scale"):
+            scale(baseline)
+    finally:
+        if baseline is not None:
+            baseline.close()
 
 
 if __name__ == "__main__":

@@ -44,8 +44,9 @@ Why the bound is valid
        programme.  So after every level
        :math:`\max(\text{DP over kept cells}, \max \theta)` is a valid bound,
        and the smallest of them is returned.  :math:`\theta` is the plan's
-       own total when it is known (a path through a dropped cell cannot
-       beat the plan), raised only when the cell budget demands it.
+       own total plus half the target gap when the plan is known (a path
+       through a dropped cell cannot beat the plan by more), raised only
+       when the cell budget demands it.
     5. *Rounding.* Slot values use the minimum rates themselves (not the
        closed form's tiny safety margin, which would make them a hair too
        small), distances are compared with a relative slack, and the result
@@ -83,7 +84,9 @@ MAX_LEVELS = 12
 #: Most cells over all slots at one level.
 MAX_CELLS = 60_000
 #: Stop refining once the bound is within this fraction of the plan's total.
-TARGET_GAP = 5e-4
+TARGET_GAP = 8e-4
+#: Share of the target gap spent on pruning (cells within it of the plan are dropped).
+PRUNE_SHARE = 0.5
 #: Relative slack on distances and on the bound itself (rounding errs upward).
 DIST_SLACK = 1e-9
 BOUND_SLACK = 1e-12
@@ -129,71 +132,81 @@ def _spread_bits(k: np.ndarray) -> np.ndarray:
     return k
 
 
-def _relaxed_max(
-    dst: FloatArray, src: FloatArray, src_value: FloatArray, half: float, reach: float
-) -> FloatArray:
-    """For each cell of ``dst``: the best ``src_value`` over cells of ``src`` within ``reach``.
+class _Quadtree:
+    """The cells of one slot at one level, as a quadtree for range maxima within reach.
 
-    Exact, by a quadtree over the sources walked for all destinations at once.
-    The sources are sorted in Morton order, so that every quadtree node is a
-    contiguous run.  A node whose every cell centre is within reach of a
-    destination's centre counts with its best value (the centres' distance
-    bounds the cells'), a node whose cells are all out of reach is skipped, a
-    node whose best value cannot improve the destination's answer is dropped,
-    and only the rest is split; at the leaves cells are compared one by one.
+    The cells are sorted in Morton order, so that every quadtree node is a
+    contiguous run of cells; built once, it serves the forward and the
+    backward programme with different values.
     """
-    out = np.full(len(dst), -np.inf)
-    finite = np.isfinite(src_value)
-    if not len(dst) or not finite.any():
+
+    def __init__(self, cells: FloatArray, half: float) -> None:
+        self.side = 2.0 * half
+        origin = cells.min(axis=0) - half if len(cells) else np.zeros(2)
+        key = np.floor((cells - origin) / self.side).astype(np.int64)
+        depth = int(key.max()).bit_length() if len(cells) else 0
+        self.depth = max(0, min(depth, 20) - 2)
+        code = (_spread_bits(key[:, 0]) << np.uint64(1)) | _spread_bits(key[:, 1])
+        self.order = np.argsort(code, kind="stable")
+        code, key = code[self.order], key[self.order]
+        self.starts: list[np.ndarray] = []
+        self.boxes: list[FloatArray] = []  # (xlo, ylo, xhi, yhi) of member centres
+        for j in range(self.depth + 1):
+            shifted = code >> np.uint64(2 * j)
+            first = np.flatnonzero(np.r_[True, shifted[1:] != shifted[:-1]])
+            lo = origin + ((key[first] >> j) << j) * self.side + half
+            self.starts.append(first)
+            self.boxes.append(np.concatenate([lo, lo + (2**j - 1) * self.side], axis=1))
+        # Children of the nodes of depth j: the runs of depth j-1 starting inside theirs.
+        self.children: list[tuple[np.ndarray, np.ndarray]] = [(np.empty(0), np.empty(0))]
+        for j in range(1, self.depth + 1):
+            ends = np.r_[self.starts[j][1:], len(code)]
+            c0 = np.searchsorted(self.starts[j - 1], self.starts[j])
+            self.children.append((c0, np.searchsorted(self.starts[j - 1], ends) - c0))
+
+    def best_within(self, dst: FloatArray, value: FloatArray, reach: float) -> FloatArray:
+        """For each cell of ``dst``: the best ``value`` over the tree's cells within ``reach``.
+
+        Exact.  A node whose every cell centre is within reach of a
+        destination's centre counts with its best value (the centres' distance
+        bounds the cells'), a node whose cells are all out of reach is
+        skipped, a node whose best value cannot improve the destination's
+        answer is dropped, and only the rest is split; at the leaves cells
+        are compared one by one.
+        """
+        out = np.full(len(dst), -np.inf)
+        if not len(dst) or not len(value) or not np.isfinite(value).any():
+            return out
+        value = value[self.order]
+        side, limit = self.side, reach * reach
+        top_nodes = len(self.starts[self.depth])
+        pair_d = np.repeat(np.arange(len(dst)), top_nodes)
+        pair_n = np.tile(np.arange(top_nodes), len(dst))
+        for j in range(self.depth, -1, -1):
+            top = np.maximum.reduceat(value, self.starts[j])
+            keep = top[pair_n] > out[pair_d]
+            pair_d, pair_n = pair_d[keep], pair_n[keep]
+            dc, bx = dst[pair_d], self.boxes[j][pair_n]
+            gx = np.maximum(np.maximum(bx[:, 0] - dc[:, 0], dc[:, 0] - bx[:, 2]) - side, 0.0)
+            gy = np.maximum(np.maximum(bx[:, 1] - dc[:, 1], dc[:, 1] - bx[:, 3]) - side, 0.0)
+            meets = gx * gx + gy * gy <= limit
+            if j == 0:
+                np.maximum.at(out, pair_d[meets], top[pair_n[meets]])
+                break
+            fx = np.maximum(np.abs(dc[:, 0] - bx[:, 0]), np.abs(dc[:, 0] - bx[:, 2]))
+            fy = np.maximum(np.abs(dc[:, 1] - bx[:, 1]), np.abs(dc[:, 1] - bx[:, 3]))
+            full = fx * fx + fy * fy <= limit
+            np.maximum.at(out, pair_d[full], top[pair_n[full]])
+            split = meets & ~full
+            pair_d, pair_n = pair_d[split], pair_n[split]
+            c0, count = self.children[j]
+            n_child = count[pair_n]
+            offset = np.arange(int(n_child.sum())) - np.repeat(
+                np.cumsum(n_child) - n_child, n_child
+            )
+            pair_n = np.repeat(c0[pair_n], n_child) + offset
+            pair_d = np.repeat(pair_d, n_child)
         return out
-    src, value = src[finite], src_value[finite]
-    side, limit = 2.0 * half, reach * reach
-    origin = src.min(axis=0) - half
-    key = np.floor((src - origin) / side).astype(np.int64)
-    depth = int(max(1, int(key.max()) + 1) - 1).bit_length()
-    depth = max(0, min(depth, 20) - 2)
-    code = (_spread_bits(key[:, 0]) << np.uint64(1)) | _spread_bits(key[:, 1])
-    order = np.argsort(code, kind="stable")
-    code, key, value = code[order], key[order], value[order]
-    # Node runs per depth j (0: the cells): first member, best value, box of member centres.
-    starts: list[np.ndarray] = []
-    tops: list[FloatArray] = []
-    boxes: list[FloatArray] = []
-    for j in range(depth + 1):
-        shifted = code >> np.uint64(2 * j)
-        first = np.flatnonzero(np.r_[True, shifted[1:] != shifted[:-1]])
-        corner = (key[first] >> j) << j
-        lo = origin + corner * side + half
-        starts.append(first)
-        tops.append(np.maximum.reduceat(value, first))
-        boxes.append(np.concatenate([lo, lo + (2**j - 1) * side], axis=1))
-    pair_d = np.repeat(np.arange(len(dst)), len(starts[depth]))
-    pair_n = np.tile(np.arange(len(starts[depth])), len(dst))
-    for j in range(depth, -1, -1):
-        box, top = boxes[j], tops[j]
-        dc, bx = dst[pair_d], box[pair_n]
-        gx = np.maximum(np.maximum(bx[:, 0] - dc[:, 0], dc[:, 0] - bx[:, 2]) - side, 0.0)
-        gy = np.maximum(np.maximum(bx[:, 1] - dc[:, 1], dc[:, 1] - bx[:, 3]) - side, 0.0)
-        meets = gx * gx + gy * gy <= limit
-        if j == 0:
-            np.maximum.at(out, pair_d[meets], top[pair_n[meets]])
-            break
-        fx = np.maximum(np.abs(dc[:, 0] - bx[:, 0]), np.abs(dc[:, 0] - bx[:, 2]))
-        fy = np.maximum(np.abs(dc[:, 1] - bx[:, 1]), np.abs(dc[:, 1] - bx[:, 3]))
-        full = fx * fx + fy * fy <= limit
-        np.maximum.at(out, pair_d[full], top[pair_n[full]])
-        split = meets & ~full
-        split &= top[pair_n] > out[pair_d]
-        pair_d, pair_n = pair_d[split], pair_n[split]
-        # Children: the runs of depth j-1 that start inside the node's run.
-        ends = np.r_[starts[j][1:], len(code)]
-        c0 = np.searchsorted(starts[j - 1], starts[j][pair_n])
-        c1 = np.searchsorted(starts[j - 1], ends[pair_n])
-        n_child = c1 - c0
-        offset = np.arange(int(n_child.sum())) - np.repeat(np.cumsum(n_child) - n_child, n_child)
-        pair_n = np.repeat(c0, n_child) + offset
-        pair_d = np.repeat(pair_d, n_child)
-    return out
 
 
 def path_upper_bound(
@@ -233,7 +246,13 @@ def path_upper_bound(
     half = side / 2.0
     inner = n - 1  # slots 1..N-1 carry free points
     cells = [_in_lens(problem, grid, half, k) for k in range(1, n)]
-    threshold = -np.inf if lower_bps_hz is None else float(lower_bps_hz)
+    # Dropping the cells that cannot beat the plan by half the target gap costs at most
+    # that half in the bound (the stopping rule allows the whole of it).
+    threshold = (
+        -np.inf
+        if lower_bps_hz is None
+        else float(lower_bps_hz) + PRUNE_SHARE * target_gap * abs(float(lower_bps_hz))
+    )
     dropped = -np.inf
     best = math.inf
     for _level in range(max_levels):
@@ -245,21 +264,18 @@ def path_upper_bound(
             # Every path crosses a dropped cell (or none is feasible at all).
             best = min(best, dropped)
             break
+        trees = [_Quadtree(c, half) for c in cells]
         forward = [
             np.where(_point_dist(cells[0], half, problem.start_m) <= reach, values[0], -np.inf)
         ]
         for k in range(1, inner):
-            forward.append(
-                values[k] + _relaxed_max(cells[k], cells[k - 1], forward[k - 1], half, reach)
-            )
+            forward.append(values[k] + trees[k - 1].best_within(cells[k], forward[k - 1], reach))
         backward = [np.empty(0)] * inner
         backward[-1] = np.where(
             _point_dist(cells[-1], half, problem.end_m) <= reach, end_value, -np.inf
         )
         for k in range(inner - 2, -1, -1):
-            backward[k] = _relaxed_max(
-                cells[k], cells[k + 1], values[k + 1] + backward[k + 1], half, reach
-            )
+            backward[k] = trees[k + 1].best_within(cells[k], values[k + 1] + backward[k + 1], reach)
         through = [f + b for f, b in zip(forward, backward, strict=True)]
         chain = float(max(t.max() for t in through))
         level_bound = max(chain, dropped)
@@ -297,6 +313,8 @@ def certified_bound(problem: Problem, total_bps_hz: float) -> float:
     (:func:`path_upper_bound`, up to :data:`PATH_BOUND_MAX_SLOTS` slots), and
     the smaller of the two (both are valid).
     """
+    if problem.slots == 1:
+        return path_upper_bound(problem, total_bps_hz)  # exact: the one point is the end
     per_slot = upper_bound(problem)
     if per_slot - total_bps_hz <= TARGET_GAP * abs(per_slot):
         return per_slot
