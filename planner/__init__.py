@@ -23,7 +23,14 @@ certified upper bound).  Units: metres (local east-north), seconds, watts,
 dB / dBW for the channel, bit/s/Hz for rates.
 """
 
-from planner.errors import Infeasible, InvalidProblem, PlannerError, SlotInfeasibility, SolverFailed
+from planner.errors import (
+    AirspaceInfeasible,
+    Infeasible,
+    InvalidProblem,
+    PlannerError,
+    SlotInfeasibility,
+    SolverFailed,
+)
 from planner.evaluation import Evaluation, evaluate
 from planner.online import OnlineConfig, OnlinePlanner, SlotDecision, decide
 from planner.plan import PlanResult, plan, plan_request
@@ -32,6 +39,7 @@ from planner.simulate import simulate
 
 __all__ = [
     "METHODS",
+    "AirspaceInfeasible",
     "Evaluation",
     "Infeasible",
     "InvalidProblem",
