@@ -311,14 +311,17 @@ def certified_bound(problem: Problem, total_bps_hz: float) -> float:
     The per-slot bound (:func:`planner.bounds.upper_bound`) first; when it
     leaves more than :data:`TARGET_GAP`, the path-coupled bound
     (:func:`path_upper_bound`, up to :data:`PATH_BOUND_MAX_SLOTS` slots), and
-    the smaller of the two (both are valid).
+    the smaller of the two (both are valid).  With an airspace (issue 9) the
+    per-slot bound only, as before.
     """
     if problem.slots == 1:
         return path_upper_bound(problem, total_bps_hz)  # exact: the one point is the end
     per_slot = upper_bound(problem)
     if per_slot - total_bps_hz <= TARGET_GAP * abs(per_slot):
         return per_slot
-    if problem.slots > PATH_BOUND_MAX_SLOTS:
+    if problem.slots > PATH_BOUND_MAX_SLOTS or getattr(problem, "airspace", None) is not None:
+        # With an airspace the plan is held below the free optimum the cells bound, so
+        # pruning against it would keep every cell: the per-slot bound stands (as before).
         return per_slot
     path = path_upper_bound(problem, total_bps_hz)
     # Below the plan's total can only be rounding: then the per-slot bound stands alone.
