@@ -48,10 +48,11 @@ import json, sys, time
 from planner import plan, problem_from_request
 for line in sys.stdin:
     request = json.loads(line)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     result = plan(problem_from_request(request))
-    elapsed = time.perf_counter() - started
-    print(json.dumps([result.total_rate_bps_hz, elapsed, result.upper_bound_bps_hz]), flush=True)
+    elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
+    print(json.dumps([result.total_rate_bps_hz, elapsed, result.upper_bound_bps_hz, cpu]),
+          flush=True)
 """
 
 
@@ -69,12 +70,12 @@ class Baseline:
             cwd=directory,
         )
 
-    def plan(self, request: dict[str, Any]) -> tuple[float, float, float | None]:
+    def plan(self, request: dict[str, Any]) -> tuple[float, float, float | None, float]:
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self.proc.stdin.write(json.dumps(request) + "\n")
         self.proc.stdin.flush()
-        rate, secs, bound = json.loads(self.proc.stdout.readline())
-        return float(rate), float(secs), bound
+        rate, secs, bound, cpu = json.loads(self.proc.stdout.readline())
+        return float(rate), float(secs), bound, float(cpu)
 
     def close(self) -> None:
         if self.proc.stdin is not None:
@@ -82,10 +83,16 @@ class Baseline:
         self.proc.wait(timeout=30)
 
 
-def _plan(request: dict[str, Any]) -> tuple[float, float, float | None]:
-    started = time.perf_counter()
+def _plan(request: dict[str, Any]) -> tuple[float, float, float | None, float]:
+    """Total rate, wall time (s), bound, CPU time of this process (s)."""
+    started, cpu = time.perf_counter(), time.process_time()
     result = plan(problem_from_request(request))
-    return result.total_rate_bps_hz, time.perf_counter() - started, result.upper_bound_bps_hz
+    return (
+        result.total_rate_bps_hz,
+        time.perf_counter() - started,
+        result.upper_bound_bps_hz,
+        time.process_time() - cpu,
+    )
 
 
 def _gap(rate: float, bound: float | None) -> float:
@@ -100,7 +107,7 @@ def paper_setting(
         "start (-40,0), end (40,0) =="
     )
     print(
-        f"{'seed':>4} {'method':>8} {'rate':>10} {'bound':>10} {'gap %':>8} {'ms':>9}"
+        f"{'seed':>4} {'method':>8} {'rate':>10} {'bound':>10} {'gap %':>8} {'ms':>9} {'cpu ms':>9}"
         + (f" {'before ms':>9} {'before rate':>11} {'before gap %':>12}" if baseline else "")
     )
     rows: list[Row] = []
@@ -110,8 +117,8 @@ def paper_setting(
             request = paper_request(seed, users=users, method=method)
             if method == "global" and baseline is not None:
                 row["before"] = baseline.plan(request)
-            rate, secs, bound = _plan(request)
-            row[method] = (rate, secs, bound)
+            rate, secs, bound, cpu = _plan(request)
+            row[method] = (rate, secs, bound, cpu)
             line = (
                 f"{seed:4d} {method:>8} {rate:10.4f} "
                 + (
@@ -119,10 +126,10 @@ def paper_setting(
                     if bound
                     else f"{'-':>10} {'-':>8}"
                 )
-                + f" {secs * 1e3:9.1f}"
+                + f" {secs * 1e3:9.1f} {cpu * 1e3:9.1f}"
             )
             if method == "global" and "before" in row:
-                b_rate, b_secs, b_bound = row["before"]
+                b_rate, b_secs, b_bound, _ = row["before"]
                 line += f" {b_secs * 1e3:9.1f} {b_rate:11.4f} {_gap(b_rate, b_bound) * 100:12.4f}"
             print(line, flush=True)
         rows.append(row)
@@ -132,8 +139,12 @@ def paper_setting(
 
 def _summary(rows: list[Row], methods: list[str]) -> None:
     g_times = [r["global"][1] for r in rows]
+    g_cpu = [r["global"][3] for r in rows]
     gaps = np.array([_gap(r["global"][0], r["global"][2]) for r in rows]) * 100
-    print(f"global median solve time: {statistics.median(g_times) * 1e3:.1f} ms (target <= 20 ms)")
+    print(
+        f"global median solve time: {statistics.median(g_times) * 1e3:.1f} ms wall "
+        f"(target <= 20 ms), {statistics.median(g_cpu) * 1e3:.1f} ms CPU"
+    )
     print(
         "global optimality_gap: "
         f"max {gaps.max():.4f} %, median {np.median(gaps):.4f} %, "
@@ -159,6 +170,7 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
         )
     if rows and "before" in rows[0]:
         before_t = [r["before"][1] for r in rows]
+        before_cpu = [r["before"][3] for r in rows]
         lower = sum(r["global"][0] < r["before"][0] - 1e-9 for r in rows)
         ratio = [r["before"][1] / r["global"][1] for r in rows]
         print(
@@ -166,7 +178,8 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
             f"{statistics.median(before_t) * 1e3:.1f} -> {statistics.median(g_times) * 1e3:.1f} ms "
             f"(x{statistics.median(before_t) / statistics.median(g_times):.2f}; per seed "
             f"min x{min(ratio):.2f}, max x{max(ratio):.2f}); seeds with a lower rate than "
-            f"before: {lower}/{len(rows)}"
+            f"before: {lower}/{len(rows)}; median CPU {statistics.median(before_cpu) * 1e3:.1f} "
+            f"-> {statistics.median(g_cpu) * 1e3:.1f} ms"
         )
         before_gaps = np.array([_gap(r["before"][0], r["before"][2]) for r in rows]) * 100
         print(
@@ -178,20 +191,23 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
 def online(seeds: int) -> None:
     print("\n== 2. Online slot decision, in process (G=3, U_g=5, N=6, T=12 s) ==")
     for policy in ("greedy", "receding"):
-        times = []
+        times: list[float] = []
+        cpus: list[float] = []
         for seed in range(seeds):
             problem = problem_from_request(paper_request(seed, slots=6, duration_s=12.0))
             config = OnlineConfig.from_problem(problem, policy=policy)
             users = [problem.users_m[0, g] for g in range(problem.n_groups)]
             q = config.start_m
             for n in range(1, config.slots + 1):
-                started = time.perf_counter()
+                started, cpu = time.perf_counter(), time.process_time()
                 q = decide(config, n, q, users).breaking_point_m
                 times.append(time.perf_counter() - started)
-        times_ms = np.array(times) * 1e3
+                cpus.append(time.process_time() - cpu)
+        times_ms, cpu_ms = np.array(times) * 1e3, np.array(cpus) * 1e3
         print(
             f"{policy:>9}: median {np.median(times_ms):.2f} ms, "
-            f"p99 {np.percentile(times_ms, 99):.2f} ms "
+            f"p99 {np.percentile(times_ms, 99):.2f} ms wall; "
+            f"CPU median {np.median(cpu_ms):.2f} ms, p99 {np.percentile(cpu_ms, 99):.2f} ms; "
             f"over {len(times)} decisions (target: median <= 1 ms, p99 <= 3 ms)"
         )
 
@@ -209,7 +225,7 @@ def scale(baseline: Baseline | None) -> None:
     for n, duration, users in cases:
         request = paper_request(0, groups=4, users=users, slots=n, duration_s=duration)
         before = baseline.plan(request) if baseline is not None else None
-        rate, secs, ub = _plan(request)
+        rate, secs, ub, _ = _plan(request)
         assert ub is not None
         line = (
             f"{n:5d} {duration:8.1f} {users:4d} {secs:8.2f} "

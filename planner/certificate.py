@@ -80,11 +80,11 @@ PATH_BOUND_MAX_SLOTS = 60
 #: Cells per side of the box at the coarsest level (about).
 FIRST_CELLS_PER_SIDE = 24
 #: Refinement levels (each halves the cell side).
-MAX_LEVELS = 12
+MAX_LEVELS = 10
 #: Most cells over all slots at one level.
-MAX_CELLS = 60_000
+MAX_CELLS = 30_000
 #: Stop refining once the bound is within this fraction of the plan's total.
-TARGET_GAP = 8e-4
+TARGET_GAP = 9e-4
 #: Share of the target gap spent on pruning (cells within it of the plan are dropped).
 PRUNE_SHARE = 0.5
 #: Relative slack on distances and on the bound itself (rounding errs upward).
