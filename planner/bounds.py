@@ -28,13 +28,25 @@ from planner.power import groups_short_of_power, max_common_rate, min_total_powe
 from planner.problem import Problem
 
 
+def _range(problem: Problem) -> tuple[float, float] | None:
+    """Issue 12: the altitude range the bounds must cover (None: the one altitude)."""
+    spec = problem.altitude_range
+    return None if spec is None else (spec.min_m, spec.max_m)
+
+
 def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
     n, step = problem.slots, problem.max_step_m
     slot = np.arange(1, n + 1)
     box = search_box(problem)
     if problem.users_fixed:
         trees = Trees(
-            problem.users_m[:1], problem.present[:1], box[None], problem.altitude_m, problem.gamma0
+            problem.users_m[:1],
+            problem.present[:1],
+            box[None],
+            problem.altitude_m,
+            problem.gamma0,
+            channel=problem.channel_model,
+            altitude_range_m=_range(problem),
         )
         tree = np.zeros(n, dtype=np.intp)
     else:
@@ -44,6 +56,8 @@ def _lens_problems(problem: Problem) -> tuple[Trees, Disks]:
             np.repeat(box[None], n, 0),
             problem.altitude_m,
             problem.gamma0,
+            channel=problem.channel_model,
+            altitude_range_m=_range(problem),
         )
         tree = np.arange(n)
     centres = np.stack(
@@ -91,7 +105,12 @@ def diagnose(problem: Problem) -> Infeasible:
         if not np.all(np.isfinite(point)):
             point = problem.end_m if k == problem.slots - 1 else disks.centres[k, 0]
         gains = normalised_gains(
-            point, problem.users_m[k], problem.present[k], problem.altitude_m, problem.gamma0
+            point,
+            problem.users_m[k],
+            problem.present[k],
+            problem.altitude_m,
+            problem.gamma0,
+            problem.channel_model,
         )
         short = groups_short_of_power(gains, rates, budget)
         names = tuple(name for name, s in zip(problem.group_names, short, strict=True) if s)
