@@ -68,6 +68,7 @@ import math
 
 import numpy as np
 
+from planner.bnb import Trees, cell_gain_bound
 from planner.bounds import upper_bound
 from planner.lattice import search_box
 from planner.model import BoolArray, FloatArray
@@ -97,18 +98,31 @@ BLOCK_CELLS = 4
 DEBUG = False
 
 
+def _trees(problem: Problem) -> Trees:
+    """The problem's users, channel and altitude (range) as :mod:`planner.bnb` bounds them."""
+    spec = getattr(problem, "altitude_range", None)
+    return Trees(
+        problem.users_m,
+        problem.present,
+        np.zeros((len(problem.users_m), 4)),
+        problem.altitude_m,
+        problem.gamma0,
+        channel=getattr(problem, "channel_model", None),
+        altitude_range_m=None if spec is None else (spec.min_m, spec.max_m),
+    )
+
+
 def _cell_scores(
     problem: Problem, row: int, centre: FloatArray, half: float, rates: FloatArray
 ) -> FloatArray:
-    """:math:`\\bar R_n(B)` of square cells of half-side ``half`` at ``centre (C, 2)``."""
-    users = problem.users_m[row]  # (G, U, 2)
-    present = problem.present[row]
-    gx = np.maximum(np.abs(users[..., 0] - centre[:, 0, None, None]) - half, 0.0)
-    gy = np.maximum(np.abs(users[..., 1] - centre[:, 1, None, None]) - half, 0.0)
-    worst = (gx * gx + gy * gy).max(axis=-1)  # (C, G)
-    gains = problem.gamma0 / (problem.altitude_m**2 + worst)
-    if not present.all():
-        gains = np.where(present, gains, 0.0)
+    """:math:`\bar R_n(B)` of square cells of half-side ``half`` at ``centre (C, 2)``.
+
+    The gain bound is :func:`planner.bnb.cell_gain_bound`'s, so that it covers
+    every channel model and altitude range the branch and bound covers.
+    """
+    trees = _trees(problem)
+    halves = np.full((len(centre), 2), half)
+    gains = cell_gain_bound(centre, halves, trees.users_m[row], trees.present[row], trees)
     return np.asarray(slot_scorer(rates, problem.max_power_w)(gains))
 
 
@@ -227,13 +241,9 @@ def path_upper_bound(
     """
     n, step = problem.slots, problem.max_step_m
     rates = np.maximum(problem.min_rate_bps_hz - QOS_MARGIN_BPS_HZ, 0.0)
-    scorer = slot_scorer(rates, problem.max_power_w)
-    end_gains = problem.gamma0 / (
-        problem.altitude_m**2
-        + ((problem.users_m[n - 1] - problem.end_m) ** 2).sum(axis=-1).max(axis=-1)
-    )
-    end_gains = np.where(problem.present[n - 1], end_gains, 0.0)
-    end_value = float(scorer(end_gains[None])[0])
+    # The fixed end point as a cell of no width: its exact value (or, with an altitude
+    # range, the bound over the range).
+    end_value = float(_cell_scores(problem, n - 1, problem.end_m[None], 0.0, rates)[0])
     if n == 1 or not math.isfinite(end_value):
         return _inflate(end_value)
     reach = step * (1.0 + DIST_SLACK)
@@ -319,7 +329,11 @@ def certified_bound(problem: Problem, total_bps_hz: float) -> float:
     per_slot = upper_bound(problem)
     if per_slot - total_bps_hz <= TARGET_GAP * abs(per_slot):
         return per_slot
-    if problem.slots > PATH_BOUND_MAX_SLOTS or getattr(problem, "airspace", None) is not None:
+    if (
+        problem.slots > PATH_BOUND_MAX_SLOTS
+        or getattr(problem, "airspace", None) is not None
+        or getattr(problem, "slot_altitudes_m", None) is not None
+    ):
         # With an airspace the plan is held below the free optimum the cells bound, so
         # pruning against it would keep every cell: the per-slot bound stands (as before).
         return per_slot

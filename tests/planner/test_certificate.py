@@ -21,7 +21,7 @@ from planner.problem import Problem
 from tests.planner.conftest import paper_request
 
 
-def _small(seed: int, slots: int, groups: int, moving: bool) -> Problem:
+def _small(seed: int, slots: int, groups: int, moving: bool, los: bool = False) -> Problem:
     request = paper_request(
         seed,
         groups=groups,
@@ -32,6 +32,8 @@ def _small(seed: int, slots: int, groups: int, moving: bool) -> Problem:
         end=(12.0, 0.0),
         radius_m=15.0,
     )
+    if los:  # issue 12's probabilistic LoS channel: the cell bound must cover it too
+        request["channel"].update(model="probabilistic_los", environment="urban")
     if moving:  # users on tracks, the first one absent in the last slot
         rng = np.random.default_rng(seed)
         for group in request["groups"]:
@@ -79,11 +81,12 @@ def exhaustive_best(problem: Problem, spacing_m: float) -> float:
     slots=st.integers(2, 4),
     groups=st.integers(1, 3),
     moving=st.booleans(),
+    los=st.booleans(),
 )
 def test_bound_is_never_below_exhaustive_search_nor_the_plan(
-    seed: int, slots: int, groups: int, moving: bool
+    seed: int, slots: int, groups: int, moving: bool, los: bool
 ) -> None:
-    problem = _small(seed, slots, groups, moving)
+    problem = _small(seed, slots, groups, moving, los)
     result = plan(problem)
     best = exhaustive_best(problem, spacing_m=0.6)
     bound = result.upper_bound_bps_hz
