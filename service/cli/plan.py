@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.cli import EXIT_BAD_INPUT, CliError
+from service.cli import EXIT_BAD_INPUT, CliError, live
 
 #: The limit flags: (flag, attribute of service.settings.Limits, type, help); each defaults
 #: to the setting SKYCAST_<ATTRIBUTE>.
@@ -92,6 +92,7 @@ def register(sub: Any) -> None:
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("-o", "--output", help="write the JSON here instead of standard output")
+    live.add_arguments(s)
     add_limit_flags(s)
     s.set_defaults(handler=_simulate)
 
@@ -190,14 +191,19 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError("--area-radius: must be a positive number of metres")
     problem = problem_from_request(_read_limited(args, method_of=False))
     area = Area(np.zeros(2), args.area_radius) if args.area_radius else None
-    document = simulate(
-        problem,
-        policy=args.policy,
-        reachability=not args.no_reachability,
-        user_speed_mps=speed,
-        poisson_rate=args.poisson,
-        seed=args.seed,
-        area=area,
-    )
+
+    def run(**kw: Any) -> dict[str, Any]:
+        return simulate(
+            problem,
+            policy=args.policy,
+            reachability=not args.no_reachability,
+            user_speed_mps=speed,
+            poisson_rate=args.poisson,
+            seed=args.seed,
+            area=area,
+            **kw,
+        )
+
+    document = run() if args.fly is None else live.fly(args, problem, run)
     write_json(document, args.output)
     return 0
