@@ -58,18 +58,6 @@ def _users() -> list[list[dict[str, Any]]]:
     ]
 
 
-def _airspace() -> dict[str, Any]:
-    """Every airspace field (issue 9), far from the path so that it binds nothing."""
-    return {
-        "boundary_m": [[-60.0, -60.0], [60.0, -60.0], [60.0, 60.0], [-60.0, 60.0]],
-        "no_fly": [
-            {"name": "tower", "polygon_m": [[40.0, 40.0], [45.0, 40.0], [45.0, 45.0]]},
-            {"name": "school", "center_m": [-40.0, 40.0], "radius_m": 3.0},
-        ],
-        "margin_m": 0.5,
-    }
-
-
 def rich_plan_request() -> dict[str, Any]:
     """A valid ``POST /v1/plans`` request with every field (a fixed user, tracks, a null)."""
     return {
@@ -79,7 +67,6 @@ def rich_plan_request() -> dict[str, Any]:
             for g, users in enumerate(_users())
         ],
         "solver": {"method": "asm", "max_iterations": 5},
-        "airspace": _airspace(),
     }
 
 
@@ -97,7 +84,6 @@ def rich_session_request() -> dict[str, Any]:
         ],
         "policy": "greedy",
         "reachability": True,
-        "airspace": _airspace(),
     }
 
 
