@@ -773,9 +773,48 @@
         "aria-pressed": String(selectedVehicle === v.name) })), dl);
   }
 
+  // The selected vehicle's telemetry (issue 8's WS /v1/vehicles/{name}/telemetry): during a
+  // live flight its positions come in the flight's local frame (position_m), several a second.
+  let telemetry = null;
+
+  function closeTelemetry() {
+    if (telemetry) telemetry.socket.close();
+    telemetry = null;
+  }
+
+  function ensureTelemetry(name) {
+    if (telemetry && telemetry.name === name) return telemetry;
+    closeTelemetry();
+    const t = { name, socket: openSocket(`v1/vehicles/${encodeURIComponent(name)}/telemetry`), trail: [], timer: null };
+    t.socket.addEventListener("message", (ev) => {
+      const msg = JSON.parse(ev.data);
+      if (msg.type !== "position" || !msg.position_m) return;
+      const last = t.trail[t.trail.length - 1];
+      if (!last || Math.hypot(last[0] - msg.position_m[0], last[1] - msg.position_m[1]) > 0.2) t.trail.push(msg.position_m);
+      t.trail = t.trail.slice(-3000);
+      if (!t.timer && t.draw) t.timer = setTimeout(() => { t.timer = null; if (telemetry === t && t.draw) t.draw(); }, 250);
+    });
+    telemetry = t;
+    return t;
+  }
+
   async function drawVehicleMap(v) {
     const up = v.last_upload;
     const div = $("#vehicle-map");
+    if (v.controlled_by) {
+      // A live flight: the controlling session's decided path and the telemetry trail.
+      const t = ensureTelemetry(v.name);
+      const h = await api(`v1/sessions/${v.controlled_by}`);
+      div.hidden = false;
+      t.draw = () => drawMap(div, {
+        points: h.breaking_points_m, start: h.breaking_points_m[0], end: h.breaking_points_m[h.breaking_points_m.length - 1],
+        groups: h.groups, users: [], airspace: h.airspace, vehicle: t.trail.length ? { name: v.name, trail: t.trail } : null,
+        title: `${v.name}: live flight of session ${v.controlled_by} (${v.flight ? v.flight.state : ""})`,
+      });
+      await t.draw();
+      return;
+    }
+    closeTelemetry();
     if (!up || !up.plan_id) { div.hidden = true; return; }
     div.hidden = false;
     if (!vehiclePlan || vehiclePlan.id !== up.plan_id) {
@@ -830,6 +869,7 @@
     const r = route();
     if (feed) { feed.abort(); feed = null; }
     clearTimeout(vehicleTimer);
+    if (r.view !== "vehicles") closeTelemetry();
     showBanner("");
     document.querySelectorAll("main > section").forEach((s) => { s.hidden = s.dataset.view !== r.view; });
     const tab = { plan: "plans", session: "sessions" }[r.view] || r.view;

@@ -381,6 +381,18 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
         # Opened once the vehicle holds at q0 (its climb and transit from home to q0 are
         # not part of the session's path, which the trail is checked against below).
         wait_flight(client, sid, {"ready"})
+        # The vehicle panel names the controlling session and draws the vehicle from its
+        # telemetry over that session's path.
+        open_view(page, served, "vehicles", "vehicles")
+        card = page.locator("article.vehicle[data-name=uav2]")
+        card.get_by_role("button", name="uav2").click()
+        card.locator(f"[data-field=controlled_by] a[href='#/sessions/{sid}']").wait_for()
+        page.wait_for_function(
+            """() => { const d = document.getElementById('vehicle-map').data;
+                 return d && d.some((t) => t.meta && t.meta.kind === 'vehicle')
+                   && document.getElementById('vehicle-map').layout.title.text
+                        .includes('live flight'); }"""
+        )
         open_view(page, served, f"sessions/{sid}", "session")
         facts = page.locator("#session-facts")
         facts.filter(has_text="uav2").wait_for(timeout=15_000)
