@@ -126,6 +126,9 @@ class MockAutopilot:
             raise BridgeInputError("speedup", f"must be > 0, got {speedup!r}")
         if boot_time_s < 0:
             raise BridgeInputError("boot_time_s", f"must be >= 0, got {boot_time_s!r}")
+        for store, size in (("fence_capacity", fence_capacity), ("rally_capacity", rally_capacity)):
+            if size is not None and size < 0:
+                raise BridgeInputError(store, f"must be >= 0, got {size!r}")
         # udpout: the vehicle sends to a ground station listening there (SITL's --out).
         self.scheme = {"tcpin": "tcp", "udpin": "udp"}.get(match.group(1), match.group(1))
         self.host, self.port = match.group(2), int(match.group(3))

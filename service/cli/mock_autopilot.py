@@ -57,6 +57,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--seed", type=int, help="seed of the fault generator")
     p.add_argument(
+        "--fence-capacity",
+        type=int,
+        metavar="N",
+        help="largest geofence upload accepted, beyond it NO_SPACE (default 255; px4 64)",
+    )
+    p.add_argument(
         "--duration-s", type=float, help="stop after this many seconds (default: run until Ctrl-C)"
     )
     p.set_defaults(handler=_run)
@@ -89,7 +95,13 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
         mock = MockAutopilot(
-            args.listen, args.flavor, args.speedup, faults, args.boot_time_s, home=_home(args.home)
+            args.listen,
+            args.flavor,
+            args.speedup,
+            faults,
+            args.boot_time_s,
+            home=_home(args.home),
+            fence_capacity=args.fence_capacity,
         )
     except BridgeInputError as exc:
         raise CliError(f"--{exc.field.replace('_', '-')}: {exc.message}", EXIT_BAD_INPUT) from exc
@@ -108,4 +120,10 @@ def _run(args: argparse.Namespace) -> int:
             pass
         finally:
             signal.signal(signal.SIGTERM, previous)
+        fence = mock.fence_status()
+        if fence["active"]:
+            print(
+                f"geofence: {len(mock.fence())} items, {fence['breach_count']} breach(es)",
+                file=sys.stderr,
+            )
     return 0

@@ -207,3 +207,15 @@ def test_cli_bad_airspace_is_exit_2_naming_the_field(
                  "-o", str(tmp_path / "x.plan")])  # fmt: skip
     assert code == 2
     assert "airspace.no_fly[1].radius_m" in capsys.readouterr().err
+
+
+def test_mock_autopilot_fence_capacity_option(
+    mock_factory: Callable[..., MockAutopilot], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--fence-capacity", "-1"]) == 2
+    assert "--fence-capacity: must be >= 0" in capsys.readouterr().err
+    small = mock_factory(fence_capacity=4)
+    fence = fence_for_result(airspace_result(AROUND), ORIGIN)
+    assert fence is not None
+    with VehicleLink(small.connection) as link, pytest.raises(Exception, match="PX4 stores 64"):
+        link.upload_fence(fence)
