@@ -295,11 +295,8 @@ def describe_fence_items(items: Sequence[MissionItem]) -> str:
         item = items[index]
         if item.command in FENCE_POLYGON_COMMANDS:
             count = max(int(item.param1), 1)
-            kind = (
-                "inclusion"
-                if item.command == MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
-                else ("exclusion")
-            )
+            inclusion = item.command == MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            kind = "inclusion" if inclusion else "exclusion"
             parts.append(f"{kind} polygon of {count} vertices")
             index += count
             continue
