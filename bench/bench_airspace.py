@@ -61,11 +61,18 @@ def offline(seeds: int) -> None:
             request = paper_request(seed)
             if airspace is not None:
                 request["airspace"] = airspace
-            started = time.perf_counter()
-            result = plan(problem_from_request(request))
-            out.append((result.total_rate_bps_hz, time.perf_counter() - started))
+            problem = problem_from_request(request)
+            started, cpu = time.perf_counter(), time.process_time()
+            result = plan(problem)
+            out.append(
+                (
+                    result.total_rate_bps_hz,
+                    time.perf_counter() - started,
+                    time.process_time() - cpu,
+                )
+            )
         rows.append(out)
-        (r0, t0), (r1, t1) = out
+        (r0, t0, _), (r1, t1, _) = out
         print(
             f"{seed:4d} {r0:10.4f} {t0 * 1e3:8.1f} {r1:11.4f} {t1 * 1e3:9.1f} {r1 / r0:7.4f}",
             flush=True,
@@ -75,6 +82,13 @@ def offline(seeds: int) -> None:
     print(
         f"global median time: {t_plain * 1e3:.1f} ms without zones, {t_zones * 1e3:.1f} ms "
         f"with zones: {t_zones / t_plain:.2f}x (target <= 2x)"
+    )
+    c_plain = statistics.median(r[0][2] for r in rows)
+    c_zones = statistics.median(r[1][2] for r in rows)
+    print(
+        f"global median CPU time (this process; steadier on a loaded machine): "
+        f"{c_plain * 1e3:.1f} ms without zones, {c_zones * 1e3:.1f} ms with zones: "
+        f"{c_zones / c_plain:.2f}x"
     )
     mean0 = statistics.mean(r[0][0] for r in rows)
     mean1 = statistics.mean(r[1][0] for r in rows)
@@ -88,7 +102,7 @@ def online(seeds: int) -> None:
     print("\n== 2. Online slot decision, in process (G=3, U_g=5, N=6, T=12 s) ==")
     for policy in ("greedy", "receding"):
         for with_zones in (False, True):
-            times = []
+            times, cpu_times = [], []
             for seed in range(seeds):
                 request = paper_request(seed, slots=6, duration_s=12.0)
                 if with_zones:
@@ -96,17 +110,22 @@ def online(seeds: int) -> None:
                 problem = problem_from_request(request)
                 config = OnlineConfig.from_problem(problem, policy=policy)
                 users = [problem.users_m[0, g] for g in range(problem.n_groups)]
-                decide(config, 1, config.start_m, users)  # per-process geometry cache warm
+                # Warm the per-process caches (the zones' geometry and graph, built once
+                # per session and process; the first decision of a session pays for them).
+                decide(config, 1, config.start_m, users)
                 q = config.start_m
                 for n in range(1, config.slots + 1):
-                    started = time.perf_counter()
+                    started, cpu = time.perf_counter(), time.process_time()
                     q = decide(config, n, q, users).breaking_point_m
                     times.append(time.perf_counter() - started)
+                    cpu_times.append(time.process_time() - cpu)
             ms = np.array(times) * 1e3
+            cpu_ms = np.median(cpu_times) * 1e3
             label = "with zones" if with_zones else "no zones"
             print(
                 f"{policy:>9} {label:>10}: median {np.median(ms):.2f} ms, "
-                f"p99 {np.percentile(ms, 99):.2f} ms over {len(ms)} decisions"
+                f"p99 {np.percentile(ms, 99):.2f} ms over {len(ms)} decisions, "
+                f"CPU median {cpu_ms:.2f} ms"
                 + (" (target: median <= 5 ms)" if with_zones and policy == "greedy" else "")
             )
 

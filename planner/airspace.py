@@ -233,13 +233,15 @@ def _signed_distance(zone: NoFlyZone, here: Point) -> float:
     return float(Point(zone.center_m).distance(here) - zone.radius_m)
 
 
-def path_clearance_m(airspace: Airspace, breaking_points_m: FloatArray) -> float:
+def path_clearance_m(airspace: Airspace, breaking_points_m: FloatArray) -> float | None:
     """Smallest distance (m) of the flown path q[0..N] to a no-fly zone or the boundary.
 
     Circles are measured exactly (distance to the centre minus the radius);
     the path is the polyline of its breaking points.  A path that enters a
-    zone has clearance 0.
+    zone has clearance 0.  None when the airspace has neither zones nor a boundary.
     """
+    if airspace.boundary_m is None and not airspace.no_fly:
+        return None
     q = np.asarray(breaking_points_m, dtype=np.float64)
     path = LineString(q) if len(q) > 1 and np.any(q[1:] != q[:1]) else Point(q[0])
     best = math.inf

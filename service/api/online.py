@@ -174,7 +174,9 @@ def _airspace_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
     ]
     return {
         "airspace": airspace.to_dict(),
-        "airspace_clearance_m": min(per_slot) if per_slot else None,
+        "airspace_clearance_m": min(c for c in per_slot if c is not None)
+        if any(c is not None for c in per_slot)
+        else None,
         "slot_clearance_m": per_slot,
     }
 

@@ -256,7 +256,7 @@ class SessionOut(_Out):
     airspace_clearance_m: float | None = Field(
         default=None, description="the flown path's smallest distance to a zone or boundary"
     )
-    slot_clearance_m: list[float] = Field(default=[], description="per decided slot (m)")
+    slot_clearance_m: list[float | None] = Field(default=[], description="per decided slot (m)")
 
 
 class SessionSummary(_Out):

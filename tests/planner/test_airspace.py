@@ -354,3 +354,23 @@ def test_qos_lost_only_to_a_zone_names_the_slot_and_group(method: str) -> None:
     assert not isinstance(info.value, AirspaceInfeasible)
     assert [(s.slot, s.groups) for s in info.value.slots] == [(3, ("g1",))]
     assert 0 < info.value.max_common_min_rate_bps_hz < 11.5
+
+
+def test_an_empty_airspace_is_allowed_and_has_no_clearance() -> None:
+    result = plan_request(_with({}, 0, method="asm"))
+    assert result["airspace"] == {"boundary_m": None, "no_fly": [], "margin_m": 0.0}
+    assert result["airspace_clearance_m"] is None
+    assert result["total_rate_bps_hz"] == plan_request(_with(None, 0, method="asm"))[
+        "total_rate_bps_hz"
+    ]
+
+
+def test_an_energy_budget_with_airspace_keeps_both() -> None:
+    """Issue 12's budget and the airspace together: every start the budget search tries must
+    also be allowed, and the asm steps keep both constraints."""
+    request = _with(AIRSPACE, 0, method="asm")
+    plain = plan_request(copy.deepcopy(request))
+    request["uav"]["energy_budget_j"] = 0.995 * plain["propulsion_energy_j"]
+    result = plan_request(request)
+    assert result["propulsion_energy_j"] <= request["uav"]["energy_budget_j"] * (1 + 1e-9)
+    assert assert_path_clear(AIRSPACE, result["breaking_points_m"]) >= AIRSPACE["margin_m"] - 1e-6

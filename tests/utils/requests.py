@@ -30,6 +30,15 @@ def _platform() -> dict[str, Any]:
         },
         "horizon": {"duration_s": 6.0, "slots": 3},
         "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        # Issue 9: every airspace field, away from the straight line (it binds nothing).
+        "airspace": {
+            "boundary_m": [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]],
+            "no_fly": [
+                {"name": "school", "polygon_m": [[-5.0, 20.0], [5.0, 20.0], [5.0, 25.0]]},
+                {"name": "mast", "center_m": [0.0, -25.0], "radius_m": 2.0},
+            ],
+            "margin_m": 0.5,
+        },
     }
 
 
