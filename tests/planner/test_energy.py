@@ -120,7 +120,8 @@ def test_online_decisions_unchanged_bit_for_bit() -> None:
     stored = json.loads(BASELINE.read_text())["online"]
     problem = problem_from_request(stored["request"])
     for policy, rows in stored["decisions"].items():
-        config = OnlineConfig.from_request(dict(stored["request"], policy=policy))
+        session = {k: v for k, v in stored["request"].items() if k != "solver"}  # strict keys
+        config = OnlineConfig.from_request(dict(session, policy=policy))
         previous = config.start_m
         for n, row in enumerate(rows, start=1):
             users = [problem.users_m[n - 1, g] for g in range(problem.n_groups)]
