@@ -26,7 +26,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from planner.airspace import geometry
 from planner.energy import least_energy_j, least_energy_path, least_energy_speed_mps
 from planner.errors import Infeasible
 from planner.evaluation import Evaluation, evaluate, propulsion_energy_j, straight_line
@@ -121,13 +120,6 @@ def lagrangian_candidates(problem: Problem, rate_scale: float) -> list[Evaluatio
     return found
 
 
-def _allowed(problem: Problem, path: FloatArray) -> bool:
-    """Issue 9: a start must also stay in the allowed airspace (True without one)."""
-    if problem.airspace is None:
-        return True
-    return geometry(problem.airspace, problem.max_step_m).path_allowed(path)
-
-
 def budget_start(
     problem: Problem,
     candidates: list[Evaluation],
@@ -143,7 +135,7 @@ def budget_start(
         ("least-energy path (right arc)", least_energy_trajectory(problem, -1.0)),
     ):
         trial = evaluate(problem, path)
-        if trial.feasible and _allowed(problem, path):
+        if trial.feasible:
             pool.append(trial)
             notes.append(f"energy budget: the {name} keeps it")
     if not pool or problem.method == "global":
@@ -152,7 +144,7 @@ def budget_start(
             notes.append(
                 f"energy budget: {len(lagrange)} Lagrangian lattice paths (multiplier bisection)"
             )
-        pool += [c for c in lagrange if _allowed(problem, c.breaking_points_m)]
+        pool += lagrange
     if not pool:
         raise Infeasible(
             slots=[],

@@ -364,7 +364,9 @@ def _airspace_point(
         return ok
 
     def values(points: FloatArray) -> FloatArray:
-        gains = normalised_gains(points, users_m, present, config.altitude_m, config.gamma0)
+        gains = normalised_gains(
+            points, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+        )
         out = np.asarray(score(gains), dtype=np.float64)
         inside = np.linalg.norm(points - previous_m, axis=1) <= step
         if reach is not None:
@@ -420,7 +422,9 @@ def _airspace_fallback(
     _, polyline = geom.shortest_path(previous_m, config.end_m, step)
     path = None if polyline is None else resample_path(polyline, config.slots - n + 1, step)
     if path is None:
-        gains = normalised_gains(previous_m, users_m, present, config.altitude_m, config.gamma0)
+        gains = normalised_gains(
+            previous_m, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+        )
         raise _slot_infeasible(config, n, gains)
     return np.asarray(path[1])
 

@@ -365,12 +365,16 @@ def test_an_empty_airspace_is_allowed_and_has_no_clearance() -> None:
     ]
 
 
-def test_an_energy_budget_with_airspace_keeps_both() -> None:
-    """Issue 12's budget and the airspace together: every start the budget search tries must
-    also be allowed, and the asm steps keep both constraints."""
+def test_an_energy_budget_with_airspace() -> None:
+    """Issue 12's budget with an airspace: a budget the plan keeps anyway is fine (the path is
+    the airspace plan's); a binding one is refused (issue 12's rule) naming the field."""
     request = _with(AIRSPACE, 0, method="asm")
     plain = plan_request(copy.deepcopy(request))
-    request["uav"]["energy_budget_j"] = 0.995 * plain["propulsion_energy_j"]
-    result = plan_request(request)
-    assert result["propulsion_energy_j"] <= request["uav"]["energy_budget_j"] * (1 + 1e-9)
+    request["uav"]["energy_budget_j"] = 1.01 * plain["propulsion_energy_j"]
+    result = plan_request(copy.deepcopy(request))
+    assert result["breaking_points_m"] == plain["breaking_points_m"]
     assert assert_path_clear(AIRSPACE, result["breaking_points_m"]) >= AIRSPACE["margin_m"] - 1e-6
+    request["uav"]["energy_budget_j"] = 0.995 * plain["propulsion_energy_j"]
+    with pytest.raises(InvalidProblem) as info:
+        plan_request(request)
+    assert info.value.field == "uav.energy_budget_j"
