@@ -17,11 +17,17 @@ import pytest
 from planner import InvalidProblem, plan, problem_from_request
 from planner.online import OnlineConfig
 from service.cli import main
-from tests.utils.requests import rich_plan_request, rich_session_request
+from tests.utils.requests import rich_plan_request, rich_session_request, with_altitude_range
 from tests.utils.schema_walk import dotted, numeric_leaves, replaced
 
 CONSTANTS = {"NaN": float("nan"), "Infinity": float("inf"), "-Infinity": float("-inf")}
 PLAN_LEAVES = list(numeric_leaves(rich_plan_request()))
+RANGE_LEAVES = [
+    leaf
+    for leaf in numeric_leaves(with_altitude_range(rich_plan_request()))
+    if leaf[:2] in {("uav", "altitude_m"), ("uav", "max_climb_mps")}
+    or leaf[1:2] in {("start_altitude_m",), ("end_altitude_m",)}
+]
 SESSION_LEAVES = list(numeric_leaves(rich_session_request()))
 
 
@@ -45,6 +51,15 @@ def test_plan_request_names_the_non_finite_field(leaf: tuple, constant: str) -> 
         problem_from_request(replaced(rich_plan_request(), leaf, CONSTANTS[constant]))
     assert info.value.field == dotted(leaf)
     assert str(info.value) == f"{dotted(leaf)}: must be finite, got {constant}"
+
+
+@pytest.mark.parametrize("constant", CONSTANTS)
+@pytest.mark.parametrize("leaf", RANGE_LEAVES, ids=dotted)
+def test_altitude_range_fields_name_the_non_finite_field(leaf: tuple, constant: str) -> None:
+    base = with_altitude_range(rich_plan_request())
+    with pytest.raises(InvalidProblem) as info:
+        problem_from_request(replaced(base, leaf, CONSTANTS[constant]))
+    assert info.value.field == dotted(leaf)
 
 
 @pytest.mark.parametrize("constant", CONSTANTS)

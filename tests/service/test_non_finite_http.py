@@ -26,6 +26,7 @@ from tests.utils.requests import (
     rich_session_request,
     rich_slot_update,
     valid_session_request,
+    with_altitude_range,
 )
 from tests.utils.schema_walk import (
     dotted,
@@ -52,14 +53,28 @@ def test_rich_requests_cover_every_numeric_field_of_the_schema(
     model: type[BaseModel], doc: dict
 ) -> None:
     schema = schema_numeric_fields(model.model_json_schema())
-    leaves = {shape(p) for p in numeric_leaves(doc)}
+    forms = [doc, with_altitude_range(doc)] if "uav" in doc else [doc]
+    leaves = {shape(p) for form in forms for p in numeric_leaves(form)}
     assert schema, "the schema walk found no numeric field"
     assert schema <= leaves, f"numeric fields not exercised: {sorted(schema - leaves)}"
-    model.model_validate(doc)  # and the rich request is itself valid
+    for form in forms:
+        model.model_validate(form)  # and the rich requests are themselves valid
 
 
 def _cases(doc: dict) -> list[tuple[tuple, str]]:
     return [(leaf, c) for leaf in numeric_leaves(doc) for c in CONSTANTS]
+
+
+def test_plans_and_sessions_name_non_finite_altitude_range_fields(api: AsgiClient) -> None:
+    for url, base in (
+        ("/v1/plans", with_altitude_range(rich_plan_request())),
+        ("/v1/sessions", with_altitude_range(rich_session_request())),
+    ):
+        for leaf, constant in _cases(base):
+            if "altitude" not in dotted(leaf) and "climb" not in dotted(leaf):
+                continue
+            text = json.dumps(replaced(base, leaf, CONSTANTS[constant]))
+            _check(api.post(url, content=text, headers=JSON), leaf)
 
 
 def _check(response: httpx.Response, leaf: tuple) -> None:

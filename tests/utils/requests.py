@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 
@@ -103,3 +104,18 @@ def rich_slot_update() -> dict[str, Any]:
             {"name": "g2", "users": [{"name": "u1", "position_m": [-10.0, 10.0]}]},
         ],
     }
+
+
+def with_altitude_range(request: dict[str, Any]) -> dict[str, Any]:
+    """The other form of ``uav.altitude_m`` (issue 12): a range, with its companion fields.
+
+    A request holds one form only, so the schema walk covers the union of both.
+    """
+    out = copy.deepcopy(request)
+    out["uav"].update(
+        altitude_m={"min": 20.0, "max": 30.0},
+        max_climb_mps=2.0,
+        start_altitude_m=25.0,
+        end_altitude_m=25.0,
+    )
+    return out
