@@ -102,8 +102,8 @@ def cell_gain_bound(
 
 
 #: Issue 12: sub-intervals of the altitude range in the cell bound, levels of the probes.
-ALTITUDE_BOUND_PIECES = 48
-ALTITUDE_PROBE_LEVELS = 12
+ALTITUDE_BOUND_PIECES = 32
+ALTITUDE_PROBE_LEVELS = 8
 
 
 def _range_gain_bound(trees: Trees, sq_distance_m2: FloatArray) -> FloatArray:

@@ -81,7 +81,14 @@ def upper_bound(problem: Problem) -> float:
     trees, disks = _lens_problems(problem)
     rates, budget = problem.min_rate_bps_hz, problem.max_power_w
     result = maximise(
-        trees, disks, slot_scorer(rates, budget), rel_gap=1e-4, max_depth=30, max_cells=2048
+        trees,
+        disks,
+        slot_scorer(rates, budget),
+        rel_gap=1e-4,
+        # Issue 12: with an altitude range the relaxation (each group at its own best
+        # altitude) leaves a gap no depth closes; fewer levels cost little in the bound.
+        max_depth=30 if problem.altitude_range is None else 12,
+        max_cells=2048,
     )
     return float(result.upper.sum())
 

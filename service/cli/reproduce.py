@@ -21,6 +21,8 @@ NAMES = {
     "fig8": "online vs offline on the same realised tracks",
     "fig9": "online without the reachability constraint qmobile",
     "fig13new": "Poisson-varying groups: total rate vs P_max and λ",
+    "energy": "extension: total rate vs propulsion-energy budget",
+    "altitude": "extension: total rate vs altitude range per environment",
 }
 DEFAULT_SEEDS = 5
 #: Distinct ``paper`` instances per run (Algorithm 1 takes tens of seconds each).

@@ -112,6 +112,9 @@ def monotone_verdict(
     )
     parts = []
     for method in methods:
+        if not any(r.run.variant == method for r in rows):
+            parts.append(f"`{method}`: not run")
+            continue
         good, total, worst = monotone(rows, method, experiment.x, increasing, strict)
         text = f"`{method}` mean rate by {experiment.x} ({_fmt_curve(rows, method, experiment.x)})"
         if total:
@@ -127,9 +130,15 @@ def mobile_verdict(rows: Sequence[Row], methods: Sequence[str]) -> Verdict:
     parts, good, total = [], 0, 0
     for method in methods:
         mine = [r for r in rows if r.run.variant == method]
+        if not mine:
+            parts.append(f"`{method}`: not run")
+            continue
         valid = [r for r in mine if r.outcome.ok and r.outcome.verified]
         good, total = good + len(valid), total + len(mine)
-        mean = np.mean([r.outcome.total_rate_bps_hz for r in valid]) if valid else float("nan")
+        if not valid:
+            parts.append(f"`{method}`: 0/{len(mine)} verified plans")
+            continue
+        mean = np.mean([r.outcome.total_rate_bps_hz for r in valid])
         parts.append(f"`{method}`: {len(valid)}/{len(mine)} verified plans, mean rate {mean:.2f}")
     return Verdict(
         "mobileuser", EXPERIMENTS["mobileuser"].claim, "; ".join(parts), _grade(good, total)
@@ -227,6 +236,60 @@ def poisson_verdict(rows: Sequence[Row]) -> Verdict:
     return Verdict("fig13new", EXPERIMENTS["fig13new"].claim, "; ".join(parts), _grade(good, total))
 
 
+def energy_verdict(rows: Sequence[Row]) -> Verdict:
+    """Issue 12: rate non-decreasing in the budget (global judged, asm reported)."""
+    experiment = EXPERIMENTS["energy"]
+    parts = []
+    for method in ("global", "asm"):
+        good, total, worst = monotone(rows, method, "budget_J", True)
+        points = curve(rows, method, "budget_J")
+        if not points:
+            parts.append(f"`{method}`: no result")
+            continue
+        used = [
+            r.outcome.propulsion_energy_j / r.run.task.request["uav"]["energy_budget_j"]
+            for r in ok_rows(rows, method)
+            if r.outcome.propulsion_energy_j is not None
+        ]
+        parts.append(
+            f"`{method}` mean rate {points[0][1]:.2f} at the least energy "
+            f"({points[0][0]:.0f} J) to {points[-1][1]:.2f} unconstrained "
+            f"({points[-1][0]:.0f} J); non-decreasing on {good}/{total} seeds (worst step "
+            f"against: {100 * worst:.2f} %); energy used / budget at most {max(used):.6f}"
+        )
+    failed = sum(not r.outcome.ok for r in rows)
+    if failed:
+        parts.append(f"{failed} run(s) infeasible or failed (see the CSV)")
+    good, total, _ = monotone(rows, "global", "budget_J", True)
+    return Verdict("energy", experiment.claim, "; ".join(parts), _grade(good, total))
+
+
+def altitude_verdict(rows: Sequence[Row]) -> Verdict:
+    """Issue 12: per environment, rate non-decreasing in H_max; where the UAV flies."""
+    from service.reproduce.experiments import ENVIRONMENTS
+
+    experiment = EXPERIMENTS["altitude"]
+    parts, good_all, total_all = [], 0, 0
+    for e, env in enumerate(ENVIRONMENTS):
+        mine = [r for r in rows if r.run.params.get("environment") == float(e)]
+        good, total, worst = monotone(mine, "global", "H_max_m", True)
+        good_all, total_all = good_all + good, total_all + total
+        top = max((r.run.params["H_max_m"] for r in mine), default=0.0)
+        widest = [r for r in ok_rows(mine, "global") if r.run.params["H_max_m"] == top]
+        heights = [z for r in widest for z in r.outcome.altitudes_m[1:]]
+        where = (
+            f"altitudes {min(heights):.1f}-{max(heights):.1f} m (mean {np.mean(heights):.1f})"
+            if heights
+            else "no result"
+        )
+        parts.append(
+            f"{env}: mean rate by H_max ({_fmt_curve(mine, 'global', 'H_max_m')}); "
+            f"non-decreasing on {good}/{total} seeds (worst {100 * worst:.2f} %); "
+            f"range [20, {top:g}] m: {where}"
+        )
+    return Verdict("altitude", experiment.claim, "; ".join(parts), _grade(good_all, total_all))
+
+
 def verdicts(rows_by_experiment: dict[str, list[Row]], methods: Sequence[str]) -> list[Verdict]:
     """One :class:`Verdict` per experiment present in ``rows_by_experiment``."""
 
@@ -242,5 +305,7 @@ def verdicts(rows_by_experiment: dict[str, list[Row]], methods: Sequence[str]) -
         "fig8": online_verdict,
         "fig9": reachability_verdict,
         "fig13new": poisson_verdict,
+        "energy": energy_verdict,  # issue 12
+        "altitude": altitude_verdict,
     }
     return [judges[name](rows) for name, rows in rows_by_experiment.items()]

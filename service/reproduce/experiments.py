@@ -268,6 +268,65 @@ def fig13new(s: Settings) -> list[Run]:
     return runs
 
 
+# --- issue 12: research extensions (energy budget, altitude range per environment)
+#: Budgets of ``energy``: from the least energy any plan needs to the most any plan can
+#: use (every slot at the worst speed up to V_max), i.e. to unconstrained.
+ENERGY_STEPS = ((0.0, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0), (0.0, 0.2, 0.5, 1.0))
+ENVIRONMENTS = ("free_space", "urban", "dense_urban")
+ALTITUDE_MAX = ((20.0, 40.0, 60.0, 100.0, 150.0), (20.0, 60.0, 150.0))
+ALTITUDE_MIN_M = 20.0
+
+
+def energy_budgets(settings: Settings, duration_s: float, slots: int) -> list[float]:
+    """The swept budgets (J): least energy to the largest any plan can use."""
+    from planner.energy import DEFAULT_PROPULSION, least_energy_j
+
+    gap = float(
+        np.hypot(settings.end_m[0] - settings.start_m[0], settings.end_m[1] - settings.start_m[1])
+    )
+    tau = duration_s / slots
+    least = least_energy_j(DEFAULT_PROPULSION, gap, slots, tau, 10.0)
+    most = float(np.max(DEFAULT_PROPULSION.power_w(np.linspace(0.0, 10.0, 1001)))) * duration_s
+    steps = ENERGY_STEPS[1] if settings.quick else ENERGY_STEPS[0]
+    return [least + f * (most - least) for f in steps]
+
+
+def energy(s: Settings) -> list[Run]:
+    runs: list[Run] = []
+    kw: dict[str, Any] = {"duration_s": 10.0, "slots": 6, "min_rate_bps_hz": 0.25}
+    if not reachable(s, 10.0):
+        return runs
+    budgets = energy_budgets(s, 10.0, 6)
+    for seed in s.seeds:
+        groups = list(user_pool(seed)[:3, :5])
+        for k, budget in enumerate(budgets):
+            for method in ("global", "asm"):
+                req = request(s, groups, method=method, **kw)
+                req["uav"]["energy_budget_j"] = float(budget)
+                params = {"budget_J": round(float(budget), 3), "step": float(k)}
+                runs.append(Run("energy", seed, params, method, Task("plan", req)))
+    return runs
+
+
+def altitude(s: Settings) -> list[Run]:
+    runs: list[Run] = []
+    kw: dict[str, Any] = {"duration_s": 10.0, "slots": 6, "min_rate_bps_hz": 0.1}
+    if not reachable(s, 10.0):
+        return runs
+    tops = ALTITUDE_MAX[1] if s.quick else ALTITUDE_MAX[0]
+    for seed in s.seeds:
+        groups = list(user_pool(seed)[:3, :5])
+        for e, env in enumerate(ENVIRONMENTS):
+            for top in tops:
+                req = request(s, groups, method="global", **kw)
+                req["uav"]["altitude_m"] = {"min": ALTITUDE_MIN_M, "max": float(top)}
+                if env != "free_space":
+                    req["channel"].update(model="probabilistic_los", environment=env)
+                params = {"H_max_m": float(top), "environment": float(e)}
+                runs.append(Run("altitude", seed, params, "global", Task("plan", req)))
+    return runs
+
+
 def limit_paper(runs: dict[str, list[Run]], budget: int | None) -> dict[str, list[Run]]:
     """Keep at most ``budget`` distinct ``paper`` instances, spread over the experiments.
 
@@ -352,6 +411,23 @@ EXPERIMENTS: dict[str, Experiment] = {
             "it unchanged.",
             "P_max_w",
             fig13new,
+        ),
+        Experiment(
+            "energy",
+            "Research extension: total rate vs propulsion-energy budget (Zeng et al. 2019)",
+            "A larger energy budget never lowers the optimal total rate (the feasible sets are "
+            "nested), from the least energy any plan needs up to the unconstrained plan.",
+            "budget_J",
+            energy,
+        ),
+        Experiment(
+            "altitude",
+            "Research extension: total rate vs altitude range [20 m, H_max] per environment",
+            "A wider altitude range never lowers the optimal total rate; under free space the "
+            "lowest altitude is optimal, under probabilistic LoS (Al-Hourani et al. 2014) the "
+            "UAV climbs in denser environments.",
+            "H_max_m",
+            altitude,
         ),
     )
 }

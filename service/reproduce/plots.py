@@ -60,7 +60,7 @@ def _users(
                 color=colour,
                 marker=marker,
                 alpha=alpha,
-                label=f"group {g + 1}" if label and len(groups) <= 6 else None,
+                label=f"group {g + 1}" if label else None,
             )
 
 
@@ -103,19 +103,57 @@ def _method_path(ax: Any, row: Row) -> None:
     _path(ax, row.outcome.breaking_points_m, STYLE[row.run.variant], row.run.variant, ls, marker)
 
 
-def _band(ax: Any, points: Any, colour: Any, label: str, ls: str = "-") -> None:
+#: Marker shape, size and fill per method: curves that coincide stay distinguishable.
+MARKERS = {"paper": ("s", 10, "none"), "asm": ("^", 7, None), "global": ("o", 4, None)}
+#: Axis labels (with units) of the swept parameters.
+XLABELS = {
+    "T_s": "T (s)",
+    "N": "N (slots)",
+    "U_g": "users per group U_g",
+    "G": "number of groups G",
+    "P_max_w": "P_max (W)",
+    "budget_J": "propulsion-energy budget (J)",
+    "H_max_m": "H_max (m), range [20 m, H_max]",
+    "seed": "seed",
+}
+
+
+def _legend_below(ax: Any, ncol: int = 3, fontsize: float = 6) -> None:
+    """The legend under the axes (never over the data)."""
+    handles, _labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(
+            fontsize=fontsize,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.2),
+            ncol=ncol,
+            frameon=False,
+        )
+
+
+def _band(ax: Any, points: Any, colour: Any, label: str, ls: str = "-", method: str = "") -> None:
     """A mean line over ``points[:, 0]`` with the min-max band (columns of :func:`curve`)."""
     if len(points) == 0:
         return
-    ax.plot(points[:, 0], points[:, 1], marker="o", color=colour, ls=ls, label=label)
+    marker, size, face = MARKERS.get(method, ("o", 5, None))
+    ax.plot(
+        points[:, 0],
+        points[:, 1],
+        marker=marker,
+        ms=size,
+        mfc=face,
+        color=colour,
+        ls=ls,
+        label=label,
+    )
     ax.fill_between(points[:, 0], points[:, 2], points[:, 3], color=colour, alpha=0.15)
 
 
 def _rate_axes(ax: Any, xlabel: str) -> None:
-    ax.set_xlabel(xlabel)
+    ax.set_xlabel(XLABELS.get(xlabel, xlabel))
     ax.set_ylabel("total rate (bit/s/Hz)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    _legend_below(ax, ncol=1, fontsize=7)
 
 
 def _rate_curve(ax: Any, rows: Sequence[Row], x: str) -> None:
@@ -125,7 +163,7 @@ def _rate_curve(ax: Any, rows: Sequence[Row], x: str) -> None:
         if len(points):
             lo, hi = int(points[:, 4].min()), int(points[:, 4].max())
             count = f"{lo}" if lo == hi else f"{lo}-{hi}"
-            _band(ax, points, STYLE[method], f"{method} ({count} seed(s) per point)")
+            _band(ax, points, STYLE[method], f"{method} ({count} seed(s) per point)", method=method)
     _rate_axes(ax, x)
 
 
@@ -153,7 +191,7 @@ def sweep_figure(name: str, rows: Sequence[Row]) -> Any:
     if shown is not None:
         _users(left, _slot_users(shown))
         _frame(left, shown, f"{name}: global trajectories, seed {shown.run.seed}")
-    left.legend(fontsize=7, loc="best")
+    _legend_below(left, ncol=3)
     _rate_curve(right, rows, x)
     right.set_title(f"{name}: total rate vs {x} (mean, min-max over seeds)", fontsize=9)
     return fig
@@ -174,7 +212,7 @@ def panels_figure(name: str, rows: Sequence[Row]) -> Any:
         if row is not None:
             _users(ax, _slot_users(row))
             _frame(ax, row, f"{x} = {value:g} (seed {row.run.seed})")
-        ax.legend(fontsize=6)
+        _legend_below(ax, ncol=4 if value > 6 else 3)
     _rate_curve(axes[-1], rows, x)
     axes[-1].set_title(f"{name}: total rate vs {x}", fontsize=9)
     return fig
@@ -202,7 +240,17 @@ def mobile_figure(name: str, rows: Sequence[Row]) -> Any:
         if other is not None:
             _method_path(last, other)
     _frame(last, row, f"{name}: trajectories on known tracks (seed {row.run.seed})")
-    last.legend(fontsize=6)
+    _legend_below(last, ncol=3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    groups = [(h, t) for h, t in zip(handles, labels, strict=True) if t.startswith("group")]
+    if groups:
+        fig.legend(
+            [h for h, _ in groups],
+            [f"users of {t}" for _, t in groups],
+            loc="outside lower center",
+            ncol=len(groups),
+            fontsize=7,
+        )
     for ax in axes[slots + 1 :]:
         ax.set_axis_off()
     return fig
@@ -234,20 +282,31 @@ def online_figure(name: str, rows: Sequence[Row]) -> Any:
             last = row.outcome.breaking_points_m[-1]
             left.plot(*last, marker="x", color=STYLE[variant], ms=9, mew=2, ls="none")
     _frame(left, online, f"{name}: seed {online.run.seed} (users at slot N, tracks faint)")
-    left.legend(fontsize=6)
-    seeds = sorted({r.run.seed for r in rows})
-    width = 0.8 / max(1, len(variants))
-    lowest = np.inf
+    _legend_below(left, ncol=2)
+    # Every seed, as a dot per seed and the mean with the min-max spread, on an axis from 0.
+    rng = np.random.default_rng(0)
     for k, variant in enumerate(variants):
-        rates = {r.run.seed: r.outcome.total_rate_bps_hz for r in ok_rows(rows, variant)}
-        heights = [rates.get(seed, np.nan) for seed in seeds]
-        lowest = min(lowest, np.nanmin(heights))
-        x = np.arange(len(seeds)) + k * width
-        right.bar(x, heights, width, color=STYLE[variant], label=variant)
-    right.set_xticks(np.arange(len(seeds)) + 0.4 - width / 2, [str(seed) for seed in seeds])
-    right.set_ylim(bottom=0.97 * lowest)  # the differences are a few percent at most
-    _rate_axes(right, "seed")
-    right.set_title("total rate per seed (axis starts at 97 % of the lowest)", fontsize=9)
+        rates = np.array([r.outcome.total_rate_bps_hz for r in ok_rows(rows, variant)])
+        if not len(rates):
+            continue
+        jitter = k + rng.uniform(-0.12, 0.12, size=len(rates))
+        right.scatter(jitter, rates, s=14, color=STYLE[variant], alpha=0.7)
+        mean = float(rates.mean())
+        right.errorbar(
+            [k + 0.3],
+            [mean],
+            yerr=[[mean - rates.min()], [rates.max() - mean]],
+            fmt="D",
+            color=STYLE[variant],
+            capsize=4,
+            label=f"{variant}: mean {mean:.2f} over {len(rates)} seed(s)",
+        )
+    right.set_xticks(range(len(variants)), variants, rotation=20, fontsize=7)
+    right.set_ylim(bottom=0.0, top=1.1 * max(right.get_ylim()[1], 1e-9))
+    right.set_ylabel("total rate (bit/s/Hz)")
+    right.grid(alpha=0.3)
+    _legend_below(right, ncol=1, fontsize=7)
+    right.set_title("total rate, every seed (dots), mean and min-max; axis from 0", fontsize=9)
     return fig
 
 
@@ -267,7 +326,7 @@ def poisson_figure(name: str, rows: Sequence[Row]) -> Any:
             _path(ax, q[: n + 2], STYLE["online-greedy"], "online greedy so far")
             sizes = ", ".join(str(len(g)) for g in groups)
             _frame(ax, sample, f"λ = {lambdas[-1]:g}, slot {n + 1}: users per group {sizes}")
-            ax.legend(fontsize=6)
+            _legend_below(ax, ncol=3)
     shades = colormaps["plasma"](np.linspace(0.0, 0.8, len(lambdas)))
     ax = axes[2]
     for rate, shade in zip(lambdas, shades, strict=True):
@@ -275,9 +334,99 @@ def poisson_figure(name: str, rows: Sequence[Row]) -> Any:
         for variant, ls in (("online-greedy", "-"), ("global", "--")):
             points = np.array(curve(mine, variant, "P_max_w"))
             _band(ax, points, shade, f"λ={rate:g} {variant}", ls)
+    ax.plot([], [], color="k", ls="-", label="solid: online greedy")
+    ax.plot([], [], color="k", ls="--", label="dashed: offline global")
     ax.set_xscale("log", base=2)
-    _rate_axes(ax, "P_max (W)")
+    _rate_axes(ax, "P_max_w")
     ax.set_title(f"{name}: online greedy (solid), offline global (dashed)", fontsize=9)
+    return fig
+
+
+def energy_figure(name: str, rows: Sequence[Row]) -> Any:
+    """Issue 12: rate vs budget (global, asm) and the trajectories at three budgets."""
+    fig = _figure(11, 4.8)
+    left, right = fig.subplots(1, 2)
+    budgets = sorted({r.run.params["budget_J"] for r in rows})
+    picks = [budgets[0], budgets[len(budgets) // 2], budgets[-1]] if budgets else []
+    shades = colormaps["viridis"](np.linspace(0.0, 0.85, max(1, len(picks))))
+    shown = None
+    for budget, shade in zip(picks, shades, strict=True):
+        row = _first(rows, "global", budget_J=budget)
+        if row is not None:
+            shown = shown or row
+            energy = row.outcome.propulsion_energy_j or float("nan")
+            _path(
+                left,
+                row.outcome.breaking_points_m,
+                shade,
+                f"budget {budget:.0f} J (uses {energy:.0f} J)",
+            )
+    if shown is not None:
+        _users(left, _slot_users(shown))
+        _frame(left, shown, f"{name}: global trajectories, seed {shown.run.seed}")
+    _legend_below(left, ncol=2)
+    for method in ("global", "asm"):
+        points = np.array(curve(rows, method, "budget_J"))
+        if len(points):
+            _band(
+                ax=right,
+                points=points,
+                colour=STYLE[method],
+                label=f"{method} ({int(points[:, 4].min())} seed(s) per point)",
+                method=method,
+            )
+    if budgets:
+        right.axvline(budgets[0], color="0.5", ls=":", lw=1)
+        right.annotate(
+            "least energy",
+            (budgets[0], 0.02),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            color="0.4",
+            rotation=90,
+            ha="right",
+        )
+    _rate_axes(right, "budget_J")
+    right.set_title(f"{name}: total rate vs energy budget (mean, min-max over seeds)", fontsize=9)
+    return fig
+
+
+def altitude_figure(name: str, rows: Sequence[Row]) -> Any:
+    """Issue 12: rate vs H_max per environment, and the altitude profiles of one seed."""
+    from service.reproduce.experiments import ENVIRONMENTS
+
+    fig = _figure(11, 4.8)
+    left, right = fig.subplots(1, 2)
+    shades = {"free_space": "tab:blue", "urban": "tab:orange", "dense_urban": "tab:red"}
+    marks = {"free_space": "o", "urban": "^", "dense_urban": "s"}
+    seed = min((r.run.seed for r in ok_rows(rows, "global")), default=None)
+    for e, env in enumerate(ENVIRONMENTS):
+        mine = [r for r in rows if r.run.params.get("environment") == float(e)]
+        points = np.array(curve(mine, "global", "H_max_m"))
+        if len(points):
+            left.plot(points[:, 0], points[:, 1], marker=marks[env], color=shades[env], label=env)
+            left.fill_between(
+                points[:, 0], points[:, 2], points[:, 3], color=shades[env], alpha=0.15
+            )
+        top = max((r.run.params["H_max_m"] for r in mine), default=None)
+        for r in ok_rows(mine, "global"):
+            if r.run.seed == seed and r.run.params["H_max_m"] == top and r.outcome.altitudes_m:
+                z = r.outcome.altitudes_m
+                right.plot(
+                    range(len(z)),
+                    z,
+                    marker=marks[env],
+                    color=shades[env],
+                    label=f"{env}: range [20, {top:g}] m",
+                )
+    _rate_axes(left, "H_max_m")
+    left.set_title(f"{name}: total rate vs altitude range (global, mean, min-max)", fontsize=9)
+    right.set_xlabel("breaking point n")
+    right.set_ylabel("altitude z[n] (m)")
+    right.grid(alpha=0.3)
+    right.set_ylim(bottom=0.0)
+    _legend_below(right, ncol=1, fontsize=7)
+    right.set_title(f"chosen altitude profiles, seed {seed}", fontsize=9)
     return fig
 
 
@@ -290,6 +439,8 @@ DRAW: dict[str, Callable[[str, Sequence[Row]], Any]] = {
     "fig8": online_figure,
     "fig9": online_figure,
     "fig13new": poisson_figure,
+    "energy": energy_figure,
+    "altitude": altitude_figure,
 }
 
 

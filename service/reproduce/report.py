@@ -33,6 +33,8 @@ CSV_FIELDS = (
     "end_miss_m",
     "offline_total_rate_bps_hz",
     "message",
+    "propulsion_energy_j",
+    "altitudes_m",
 )
 
 
@@ -67,6 +69,8 @@ def write_csv(path: Path, rows: Sequence[Row]) -> None:
                 o.end_miss_m,
                 o.offline_total_rate_bps_hz,
                 o.message,
+                o.propulsion_energy_j,
+                " ".join(f"{z:.3f}" for z in o.altitudes_m),
             ]
             writer.writerow(
                 [

@@ -39,6 +39,7 @@ from planner import (
     problem_from_request,
     simulate,
 )
+from planner.altitude_plan import at_profile
 from planner.mobility import (
     Area,
     MaybePoint,
@@ -111,6 +112,9 @@ class Outcome:
     offline_breaking_points_m: list[list[float]] = field(default_factory=list)
     tracks_m: list[list[list[MaybePoint]]] = field(default_factory=list)
     message: str = ""
+    # issue 12: the plan's propulsion energy and (altitude range) its profile
+    propulsion_energy_j: float | None = None
+    altitudes_m: list[float] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -164,6 +168,9 @@ def _verify(problem: Problem, breaking_points_m: Any, power_w: Any, total: float
 def _run_plan(task: Task) -> Outcome:
     problem, tracks = realised_problem(task)
     result = plan(problem)
+    checked = problem
+    if result.altitudes_m is not None:  # issue 12: verify each slot at its altitude
+        checked = at_profile(problem, result.altitudes_m)
     return Outcome(
         status=OK,
         total_rate_bps_hz=result.total_rate_bps_hz,
@@ -171,9 +178,11 @@ def _run_plan(task: Task) -> Outcome:
         upper_bound_bps_hz=result.upper_bound_bps_hz,
         breaking_points_m=result.breaking_points_m.tolist(),
         verified=_verify(
-            problem, result.breaking_points_m, result.power_w, result.total_rate_bps_hz
+            checked, result.breaking_points_m, result.power_w, result.total_rate_bps_hz
         ),
         tracks_m=_tracks_json(tracks),
+        propulsion_energy_j=result.propulsion_energy_j,
+        altitudes_m=[] if result.altitudes_m is None else result.altitudes_m.tolist(),
     )
 
 
