@@ -73,6 +73,8 @@ class VehicleStatus:
         Vehicle clock of the latest position report.
     status_texts : tuple of str
         The last few STATUSTEXT messages.
+    home : Position or None
+        The vehicle's home from HOME_POSITION (``relative_alt_m`` 0), None until reported.
     fence_breached : bool or None
         FENCE_STATUS ``breach_status`` (None: no FENCE_STATUS heard).
     fence_breach_count : int or None
@@ -93,6 +95,12 @@ class VehicleStatus:
     status_texts: tuple[str, ...] = ()
     fence_breached: bool | None = None
     fence_breach_count: int | None = None
+    home: Position | None = None
+
+    @property
+    def flying_mission(self) -> bool:
+        """Armed in a mission mode (ArduPilot ``AUTO``, PX4 ``MISSION``): a mission is flown."""
+        return self.armed and (self.mode.upper().startswith("AUTO") or self.mode == "MISSION")
 
     @property
     def connected(self) -> bool:
@@ -121,7 +129,9 @@ class StatusTracker:
         self._position: Position | None = None
         self._time_boot_s: float | None = None
         self._texts: list[str] = []
+        self.texts_received = 0  # STATUSTEXTs ever received (to find the new ones)
         self._fence: tuple[bool, int] | None = None
+        self._home: Position | None = None
 
     def update(self, msg: Message, now: float) -> None:
         """Take in one received message."""
@@ -149,8 +159,19 @@ class StatusTracker:
                 self._reached.setdefault(int(msg.seq), self._time_boot_s or 0.0)
             elif kind == "STATUSTEXT":
                 self._texts = [*self._texts[-9:], str(msg.text)]
+                self.texts_received += 1
             elif kind == "FENCE_STATUS":
                 self._fence = (bool(msg.breach_status), int(msg.breach_count))
+            elif kind == "HOME_POSITION":
+                self._home = Position(
+                    msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0, 0.0
+                )
+
+    def texts_since(self, count: int) -> list[str]:
+        """The STATUSTEXTs received after the first ``count`` (at most the last 10)."""
+        with self._lock:
+            new = self.texts_received - count
+            return list(self._texts[-new:]) if new > 0 else []
 
     def reset_progress(self) -> None:
         """Forget reached items (before starting a mission)."""
@@ -192,4 +213,5 @@ class StatusTracker:
                 status_texts=tuple(self._texts),
                 fence_breached=None if self._fence is None else self._fence[0],
                 fence_breach_count=None if self._fence is None else self._fence[1],
+                home=self._home,
             )

@@ -13,8 +13,9 @@ from planner._socp import project_to_speed_limit
 from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
 from planner.altitude_plan import plan_altitude
 from planner.asm import AsmOutcome, alternate, paper_initial_power
-from planner.bounds import diagnose, upper_bound
+from planner.bounds import diagnose
 from planner.budget import budget_start, check_budget
+from planner.certificate import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
@@ -318,7 +319,7 @@ def plan(problem: Problem) -> PlanResult:
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")
                     outcome = local
-        bound = upper_bound(problem)
+        bound = certified_bound(problem, outcome.evaluation.total_rate_bps_hz)
     else:
         start = _feasible_start(problem, notes)
         power = start.power_w
