@@ -11,7 +11,14 @@ import pymap3d
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from mavlink_bridge import Origin, VehicleStatus, build_mission
-from service.api.deps import Authorized, StateDep, VehicleControl, state_of, websocket_allowed
+from service.api.deps import (
+    Authorized,
+    StateDep,
+    VehicleControl,
+    accepted_subprotocol,
+    state_of,
+    websocket_allowed,
+)
 from service.api.errors import ConflictError, NotFoundError, error_response
 from service.api.fleet import plan_fence, upload_outcome
 from service.api.schemas import (
@@ -66,8 +73,6 @@ def local_position_m(status: dict[str, Any], last: UploadRecord | None) -> list[
     position = status.get("position")
     if last is None or not isinstance(position, dict) or not last.origin:
         return None
-    import pymap3d
-
     o = last.origin
     east, north, _ = pymap3d.geodetic2enu(
         position["lat_deg"],
@@ -265,7 +270,7 @@ async def telemetry(websocket: WebSocket, name: str) -> None:
     state = state_of(websocket)
     if not await websocket_allowed(websocket, state.settings):
         return
-    await websocket.accept()
+    await websocket.accept(subprotocol=accepted_subprotocol(websocket))
     try:
         state.fleet.connection(name)
     except NotFoundError as exc:
