@@ -99,12 +99,15 @@ def to_qgc_plan(mission: Mission, fence: Fence | None = None) -> dict[str, Any]:
     dict
         ``fileType`` "Plan", ``version`` 1, a ``mission`` of version 2 with
         ``SimpleItem`` items, ``plannedHomePosition`` [lat, lon, alt],
-        ``cruiseSpeed`` and ``hoverSpeed`` (the first commanded segment speed),
+        ``cruiseSpeed`` (the plan's top commanded segment speed: QGroundControl
+        shows it as the mission's speed and uses it for time estimates),
+        ``hoverSpeed`` (the first commanded segment speed),
         the ``geoFence`` and an empty ``rallyPoints``.  Serialise with ``json.dump``.
     """
     home = _home_item(mission)
     body = mission.items[1:] if home is not None else mission.items
     hover_speed = mission.speeds_m_s[0] if mission.speeds_m_s else DEFAULT_HOVER_SPEED_M_S
+    cruise_speed = max(mission.speeds_m_s) if mission.speeds_m_s else DEFAULT_CRUISE_SPEED_M_S
     items: list[dict[str, Any]] = []
     for jump_id, item in enumerate(body, start=1):
         lat, lon = _degrees(item)
@@ -144,7 +147,7 @@ def to_qgc_plan(mission: Mission, fence: Fence | None = None) -> dict[str, Any]:
             else MAV_AUTOPILOT_PX4,
             "vehicleType": MAV_TYPE_QUADROTOR,
             "globalPlanAltitudeMode": 1,
-            "cruiseSpeed": DEFAULT_CRUISE_SPEED_M_S,
+            "cruiseSpeed": cruise_speed,
             "hoverSpeed": hover_speed,
             "plannedHomePosition": [origin.lat_deg, origin.lon_deg, origin.alt_m],
             "items": items,

@@ -126,7 +126,5 @@ class UploadReport:
     fence_opaque_id: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dict; ``elapsed`` repeats ``elapsed_s`` for the report contract."""
-        out = asdict(self)
-        out["elapsed"] = self.elapsed_s
-        return out
+        """JSON-safe dict (the time is ``elapsed_s`` only: one name, its unit in it)."""
+        return asdict(self)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Sequence
 
@@ -52,11 +53,45 @@ class CliError(Exception):
         self.exit_code = exit_code
 
 
+def package_version() -> str:
+    """The installed skycast distribution's version (``pyproject.toml``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("skycast")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "unknown (not installed)"
+
+
+#: An option value that starts with a minus and holds a comma: a list of numbers such as
+#: ``--user-speed -1,2``, ``--origin -33.86,151.21,20`` or ``--start -20,0``.  argparse
+#: takes a token starting with ``-`` for an option unless it is one plain number.
+_NEGATIVE_LIST = re.compile(r"^-\d[^,\s]*(,[^,\s]+)+$|^-\.\d[^,\s]*(,[^,\s]+)+$")
+
+
+def glue_negative_values(argv: Sequence[str]) -> list[str]:
+    """``["--user-speed", "-1,2"]`` -> ``["--user-speed=-1,2"]`` so argparse accepts it."""
+    out: list[str] = []
+    for token in argv:
+        previous = out[-1] if out else ""
+        if (
+            _NEGATIVE_LIST.match(token)
+            and previous.startswith("--")
+            and "=" not in previous
+            and len(previous) > 2
+        ):
+            out[-1] = f"{previous}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="skycast",
         description="Plan, serve and fly NOMA multicast UAV trajectories.",
     )
+    parser.add_argument("--version", action="version", version=f"skycast {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in _COMMAND_MODULES:
         try:
@@ -90,7 +125,7 @@ def _exit_code_for(exc: BaseException) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(glue_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         code = args.handler(args)
     except KeyboardInterrupt:

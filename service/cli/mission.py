@@ -79,7 +79,7 @@ def register(subparsers: Any) -> None:
     exp = sub.add_parser("export", help="write a plan as a QGroundControl .plan or WPL file")
     mission_options(exp)
     exp.add_argument("--format", required=True, choices=("qgc-plan", "wpl"), dest="file_format")
-    exp.add_argument("-o", "--output", required=True, help="file to write")
+    exp.add_argument("-o", "--output", required=True, help="file to write ('-': standard output)")
     exp.set_defaults(handler=_export)
 
     fly = sub.add_parser("fly", help="arm, start the uploaded mission and follow it")
@@ -108,7 +108,9 @@ def _read_json(path: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CliError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}") from exc
+        raise CliError(
+            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from exc
 
 
 def _write(text: str, output: str | None) -> None:
@@ -141,6 +143,15 @@ def _mission(args: argparse.Namespace) -> tuple[Mission, Fence | None]:
     try:
         origin = Origin(*_origin(args.origin))
         result = _read_json(args.result)
+        if (
+            isinstance(result, dict)
+            and "breaking_points_m" not in result
+            and {"uav", "horizon"} <= set(result)
+        ):
+            raise CliError(
+                f"{args.result}: this is a plan request, not a plan result; plan it first "
+                f"(skycast plan {args.result} -o result.json) and give the result"
+            )
         mission = build_mission(
             result,
             origin,
@@ -207,7 +218,7 @@ def _export(args: argparse.Namespace) -> int:
                 f"skycast: the WPL format has no geofence: {fence.summary()} not written "
                 "(use --format qgc-plan, or `skycast mission upload`, to keep it)\n"
             )
-    _write(text, args.output)
+    _write(text, None if args.output == "-" else args.output)
     return 0
 
 

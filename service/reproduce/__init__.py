@@ -15,6 +15,7 @@ Usage::
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -71,6 +72,15 @@ def reproduce(
         require_matplotlib()
     started = time.perf_counter()
     built = {name: EXPERIMENTS[name].build(settings) for name in names}
+    empty = [name for name, batch in built.items() if not batch]
+    if empty:
+        gap = math.dist(settings.start_m, settings.end_m)
+        raise ReproduceError(
+            f"--start/--end: {', '.join(empty)} would run no instance with --start "
+            f"{settings.start_m[0]:g},{settings.start_m[1]:g} --end {settings.end_m[0]:g},"
+            f"{settings.end_m[1]:g}: the end is {gap:g} m from the start, beyond what its "
+            f"horizon can fly at V_max; choose closer points"
+        )
     runs = limit_paper(built, settings.paper_budget)
     tasks = [run.task for batch in runs.values() for run in batch]
     outcomes = run_tasks(tasks, config)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from pathlib import Path
@@ -27,9 +28,12 @@ def test_plans_without_altitudes_encode_byte_for_byte_as_before(case: str) -> No
     stored = json.loads(BASELINE.read_text())[case]
     mission = build_mission(stored["result"], ORIGIN, **stored["kwargs"])
     assert json.dumps(mission_items_json(mission)) == json.dumps(stored["items"])
-    assert json.dumps(to_qgc_plan(mission), sort_keys=True) == json.dumps(
-        stored["qgc"], sort_keys=True
-    )
+    qgc, before = to_qgc_plan(mission), copy.deepcopy(stored["qgc"])
+    # Issue 13 changed one field on purpose: cruiseSpeed is the plan's top segment speed
+    # (it was a constant 15 m/s); everything else is as before.
+    assert qgc["mission"].pop("cruiseSpeed") == max(mission.speeds_m_s)
+    before["mission"].pop("cruiseSpeed")
+    assert json.dumps(qgc, sort_keys=True) == json.dumps(before, sort_keys=True)
     assert to_wpl(mission) == stored["wpl"]
     assert mission.altitudes_m == ()
 

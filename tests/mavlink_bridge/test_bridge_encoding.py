@@ -173,6 +173,8 @@ def test_qgc_plan_document() -> None:
     assert len(body["items"]) == len(mission.items) - 1  # home is plannedHomePosition
     assert all(i["type"] == "SimpleItem" for i in body["items"])
     assert body["hoverSpeed"] == pytest.approx(25.0) and body["cruiseSpeed"] > 0
+    speeds = [i.param2 for i in mission.items if i.command == SPEED]
+    assert body["cruiseSpeed"] == max(speeds)  # the top segment speed, not a constant
     waypoint = body["items"][1]
     assert waypoint["frame"] == 3 and waypoint["params"][4] == pytest.approx(47.397742)
     json.dumps(plan, allow_nan=False)

@@ -35,7 +35,8 @@ def test_upload_verifies_over_tcp(mock: MockAutopilot) -> None:
     assert report.elapsed_s < 5
     stored = mock.mission()
     assert [i.x for i in stored[1:]] == [i.x for i in mission.items[1:]]
-    assert report.to_dict()["elapsed"] == report.elapsed_s
+    assert report.to_dict()["elapsed_s"] == report.elapsed_s
+    assert "elapsed" not in report.to_dict()  # one name for the time, with its unit
 
 
 def test_upload_verifies_over_udp(mock_factory: Factory) -> None:
