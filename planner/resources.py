@@ -3,8 +3,9 @@
 A solve's memory grows with the horizon N, the groups G and the users U per
 group: the cone programmes of ``asm`` hold one constraint per slot, group and
 user, and ``global`` evaluates patches of candidate positions for every slot
-and user.  :func:`estimate_memory_bytes` is an affine model per method in the
-number of slot-user terms :math:`N \\sum_g U_g`, fitted to the peak resident
+and user.  :func:`estimate_memory_bytes` is a model per method in the number of
+slot-user terms :math:`N G U` (affine for ``global`` and ``asm``, cubic for
+``paper``, whose geometric programmes grow much faster), fitted to the peak resident
 memory measured by ``bench/bench_memory.py`` (the fit and the measurements are
 in that script's output and issue 13's note) and rounded up, so that a request
 it admits does not exhaust the machine; :func:`check_memory` refuses one past
@@ -23,13 +24,17 @@ MIB = 2**20
 #: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported),
 #: rounded up from the 66-84 MiB measured at N = 100.
 BASE_BYTES = 100 * MIB
-#: Bytes per slot-user term N * G * U, per method.  Measured on the paper's instance
-#: (G=3, U_g=5) with ``bench/bench_memory.py``: ``global`` grew 6.8 KB per term from
-#: N = 3200 to 6400 (382 -> 707 MiB), and the field report of N = 100000 (over 24 GB,
-#: killed) means at least 16 KB per term at that size, so 17 KB; ``asm`` grew 3.4 KB
-#: per term up to N = 1600, doubled for safety; ``paper`` is taken as ``asm`` (the
-#: same cone programmes, geometric ones instead), its time limits it long before memory.
-BYTES_PER_TERM = {"global": 17_000, "asm": 7_000, "paper": 7_000}
+#: Bytes per slot-user term N * G * U for ``global`` and ``asm``.  Measured on the paper's
+#: instance (G=3, U_g=5) with ``bench/bench_memory.py``: ``global`` grew 6.8 KB per term
+#: from N = 3200 to 6400 (382 -> 707 MiB), and the field report of N = 100000 (over 24 GB,
+#: killed) means at least 16 KB per term at that size, so 17 KB; ``asm`` grew 3.4 KB per
+#: term up to N = 1600, doubled for safety.
+BYTES_PER_TERM = {"global": 17_000, "asm": 7_000}
+#: ``paper`` (geometric programmes through cvxpy) grows with the cube of the terms:
+#: 275 MiB at N = 6 and 1576 MiB at N = 12 (G=3, U_g=5), out of a 5 GiB address space at
+#: N = 24; fitted as 2.4e-4 MiB * terms**3 above the base (within 15 % at N = 3, 6, 12),
+#: plus a quarter for safety.
+PAPER_MIB_PER_TERM_CUBED = 3.0e-4
 
 
 def estimate_memory_bytes(method: str, slots: int, groups: int, users_per_group: float) -> int:
@@ -47,8 +52,10 @@ def estimate_memory_bytes(method: str, slots: int, groups: int, users_per_group:
     -------
     int
     """
-    per_term = BYTES_PER_TERM.get(method, max(BYTES_PER_TERM.values()))
     terms = float(slots) * float(groups) * float(max(users_per_group, 1.0))
+    if method == "paper":
+        return int(BASE_BYTES + PAPER_MIB_PER_TERM_CUBED * MIB * terms**3)
+    per_term = BYTES_PER_TERM.get(method, max(BYTES_PER_TERM.values()))
     return int(BASE_BYTES + per_term * terms)
 
 
