@@ -1,0 +1,211 @@
+"""Live flight across a kill -9 of the service, and two real service processes on one database.
+
+``skycast serve`` runs as a subprocess (the deployment entry point); the mock
+autopilot runs in the test process and keeps flying while the service is dead.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from mavlink_bridge import MockAutopilot
+from tests.service.conftest import AUTH, TOKEN, slot_body
+from tests.service.flight_helpers import (
+    SPEEDUP,
+    accepted_targets,
+    flight_body,
+    new_session,
+    wait_flight,
+    wait_until,
+)
+
+URL = re.compile(r"serving on (http://\S+)")
+LEASE_S = 1.5
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
+
+
+def _serve(tmp_path: Path, vehicles: dict[str, str], database_url: str | None = None) -> Any:
+    env = dict(
+        os.environ,
+        SKYCAST_DATABASE_URL=database_url or f"sqlite:///{tmp_path / 'db.sqlite'}",
+        SKYCAST_API_TOKEN=TOKEN,
+        SKYCAST_PLAN_WORKERS="1",
+        SKYCAST_SLOT_WORKERS="1",
+        SKYCAST_VEHICLES=json.dumps(vehicles),
+        SKYCAST_FLIGHT_LEASE_S=str(LEASE_S),
+        SKYCAST_FLIGHT_POLL_S="0.1",
+        SKYCAST_FLIGHT_ARM_TIMEOUT_S="30",
+    )
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0",
+         "--log-level", "warning"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )  # fmt: skip
+    deadline = time.monotonic() + 90
+    assert process.stdout is not None
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line and process.poll() is not None:
+            break
+        match = URL.search(line)
+        if match:
+            return process, match.group(1)
+    process.kill()
+    raise AssertionError("skycast serve did not print its URL")
+
+
+def _kill(process: subprocess.Popen[str], sig: int = signal.SIGKILL) -> None:
+    process.send_signal(sig)
+    try:
+        process.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=10)
+
+
+@pytest.fixture
+def mock() -> Iterator[MockAutopilot]:
+    with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=SPEEDUP, boot_time_s=0.3) as vehicle:
+        yield vehicle
+
+
+def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
+    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+    return any(t["slot"] == slot and t["reached_at"] for t in targets)
+
+
+def _fly_slot(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
+    response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
+    assert response.status_code == 200, response.text
+    wait_until(lambda: _reached(client, sid, slot), what=f"slot {slot} reached")
+    return dict(response.json())
+
+
+def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
+    tmp_path: Path, mock: MockAutopilot
+) -> None:
+    vehicles = {"uav1": mock.connection}
+    process, url = _serve(tmp_path, vehicles)
+    try:
+        with httpx.Client(base_url=url, headers=AUTH, timeout=60) as client:
+            sid = new_session(client)
+            body = flight_body("uav1", stall_slots=1000)  # the downtime must not stall it
+            started = client.post(f"/v1/sessions/{sid}/flight", json=body)
+            assert started.status_code == 202, started.text
+            wait_flight(client, sid, {"ready"})
+            before = [_fly_slot(client, sid, n) for n in (1, 2)]
+    finally:
+        _kill(process)  # no graceful shutdown: the claim and the snapshot stay as they were
+    sent_before = accepted_targets(mock)
+    assert mock.state()["mode"] == "GUIDED"  # the vehicle holds its last target meanwhile
+    process, url = _serve(tmp_path, vehicles)
+    try:
+        with httpx.Client(base_url=url, headers=AUTH, timeout=60) as client:
+            stored = client.get(f"/v1/sessions/{sid}/flight").json()
+            assert stored["slot"] == 2 and stored["vehicle"] == "uav1"
+            assert client.get("/v1/vehicles/uav1").json()["controlled_by"] == sid
+            # A re-sent decided slot is replayed, not flown again.
+            replay = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(2))
+            assert replay.json()["breaking_point_m"] == before[1]["breaking_point_m"]
+            after = [_fly_slot(client, sid, n) for n in (3, 4, 5, 6)]
+            done = wait_flight(client, sid, {"done"})
+            assert any("resumed" in str(e.get("text", "")) for e in done["events"])
+            assert client.get("/v1/vehicles/uav1").json()["controlled_by"] is None
+    finally:
+        _kill(process, signal.SIGTERM)
+    sent = accepted_targets(mock)
+    assert sent[: len(sent_before)] == sent_before
+    new = sent[len(sent_before) :]
+    assert len(new) == 4  # slots 3..6, each once; nothing sent on re-attaching
+    flown = {t["slot"]: t for t in done["targets"]}
+    for n, decision in zip(range(1, 7), before + after, strict=True):
+        assert flown[n]["target_m"] == decision["breaking_point_m"]
+        assert flown[n]["reached_at"] is not None
+
+
+def _database(backend: str, tmp_path: Path) -> str:
+    if backend == "sqlite":
+        return f"sqlite:///{tmp_path / 'shared.sqlite'}"
+    pytest.importorskip("psycopg")
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(PG_URL)
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except Exception as exc:
+        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
+    finally:
+        engine.dispose()
+    return PG_URL
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_two_service_processes_claim_one_vehicle_at_once_exactly_one_flies(
+    tmp_path: Path, mock: MockAutopilot, backend: str
+) -> None:
+    # A vehicle name of its own: the PostgreSQL database is shared with other test runs.
+    name = f"uav-{uuid.uuid4().hex[:8]}"
+    vehicles = {name: mock.connection}
+    url = _database(backend, tmp_path)
+    (a, url_a), (b, url_b) = _serve(tmp_path, vehicles, url), _serve(tmp_path, vehicles, url)
+    try:
+        with (
+            httpx.Client(base_url=url_a, headers=AUTH, timeout=60) as ca,
+            httpx.Client(base_url=url_b, headers=AUTH, timeout=60) as cb,
+        ):
+            sid_a, sid_b = new_session(ca), new_session(cb)
+
+            async def race() -> list[httpx.Response]:
+                async with httpx.AsyncClient(headers=AUTH, timeout=60) as client:
+                    return list(
+                        await asyncio.gather(
+                            client.post(f"{url_a}/v1/sessions/{sid_a}/flight",
+                                        json=flight_body(name, stall_slots=1000)),
+                            client.post(f"{url_b}/v1/sessions/{sid_b}/flight",
+                                        json=flight_body(name, stall_slots=1000)),
+                        )
+                    )  # fmt: skip
+
+            answers = asyncio.run(race())
+            codes = sorted(r.status_code for r in answers)
+            assert codes == [202, 409], [r.text for r in answers]
+            winner = next(r for r in answers if r.status_code == 202).json()["session"]
+            loser = next(r for r in answers if r.status_code == 409).json()
+            assert loser["session"] == winner and winner in loser["detail"]
+            for c in (ca, cb):
+                assert c.get(f"/v1/vehicles/{name}").json()["controlled_by"] == winner
+            # The winner's slots may be decided on either replica; the driving one flies them.
+            driver, other = (ca, cb) if winner == sid_a else (cb, ca)
+            wait_flight(driver, winner, {"ready"})
+            sent = len(accepted_targets(mock))
+            decision = other.post(f"/v1/sessions/{winner}/slots", json=slot_body(1))
+            assert decision.status_code == 200, decision.text
+            wait_until(lambda: len(accepted_targets(mock)) == sent + 1, what="slot 1 flown")
+            flight = wait_flight(other, winner, {"flying", "waiting"})
+            assert flight["slot"] == 1
+            aborted = other.post(f"/v1/sessions/{winner}/flight/abort", json={"action": "land"})
+            assert aborted.status_code == 200 and aborted.json()["state"] == "aborted"
+            wait_until(lambda: mock.state()["mode"] == "LAND", what="LAND")
+            assert driver.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+    finally:
+        _kill(a, signal.SIGTERM)
+        _kill(b, signal.SIGTERM)
