@@ -130,6 +130,7 @@ PX4_MODE_PARAMS = {
 ECHO_TOLERANCE_E7 = 5
 ECHO_TOLERANCE_ALT_M = 0.05
 HISTORY = 50  # events kept in the view
+MIN_POSITION_RATE_HZ = 4.0
 REASONS = 10  # STATUSTEXTs kept
 SNAPSHOT_VERSION = 1
 # Commands of the preparation, kept across a link loss (they are re-sent after it).
@@ -245,6 +246,12 @@ class FlightSettings:
             raise BridgeInputError("finish", f"must be one of {', '.join(FINISH_ACTIONS)}")
         if self.command_retries < 0:
             raise BridgeInputError("command_retries", "must be >= 0")
+        if self.position_rate_hz < MIN_POSITION_RATE_HZ:
+            raise BridgeInputError(
+                "position_rate_hz",
+                f"must be >= {MIN_POSITION_RATE_HZ:g} Hz (reached is judged on it), "
+                f"got {self.position_rate_hz!r}",
+            )
 
     @property
     def slot_wall_s(self) -> float:

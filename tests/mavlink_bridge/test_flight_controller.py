@@ -453,6 +453,8 @@ def test_bad_snapshot_and_settings_name_the_field() -> None:
         FlightSettings(altitude_m=30, max_speed_mps=0, slot_duration_s=1, slots=1)
     with pytest.raises(BridgeInputError, match="on_stall"):
         settings(on_stall="panic")
+    with pytest.raises(BridgeInputError, match="position_rate_hz"):
+        settings(position_rate_hz=2.0)
 
 
 def test_view_shape() -> None:
