@@ -92,7 +92,16 @@ AltitudeIn = Annotated[
         json_schema_extra={
             "anyOf": [
                 {"type": "number", "exclusiveMinimum": 0},
-                {"type": "object", "description": '{"min": m, "max": m}'},
+                {
+                    "type": "object",
+                    "description": '{"min": m, "max": m}',
+                    "properties": {
+                        "min": {"type": "number", "exclusiveMinimum": 0},
+                        "max": {"type": "number", "exclusiveMinimum": 0},
+                    },
+                    "required": ["min", "max"],
+                    "additionalProperties": False,
+                },
             ]
         },
     ),
@@ -374,6 +383,15 @@ class MissionUpload(StrictIn):
     fence: bool = Field(
         default=True,
         description="upload the plan's airspace as the vehicle's geofence first (when it has one)",
+    )
+    replace_active: bool = Field(
+        default=False,
+        description="replace the mission of a vehicle that is armed and flying one (else 409)",
+    )
+    allow_origin_offset: bool = Field(
+        default=False,
+        description="accept an origin farther than SKYCAST_MAX_ORIGIN_OFFSET_M from the "
+        "vehicle's home (else 409)",
     )
 
 
