@@ -216,9 +216,9 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     flying = state.flights.arriving(session_id, update.slot, arrived)
     answer = await _decide_slot(state, session_id, update)
     if flying:
-        await asyncio.to_thread(
-            state.flights.decided, session_id, answer["slot"], answer["breaking_point_m"], arrived
-        )
+        # Inline, not in a thread: handing over is a locked, non-blocking socket send
+        # (microseconds), and a thread hop would add to the command latency.
+        state.flights.decided(session_id, answer["slot"], answer["breaking_point_m"], arrived)
     record = await asyncio.to_thread(state.repo.get_session, session_id)
     if record is None:
         return answer
