@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 
@@ -29,21 +30,21 @@ def _platform() -> dict[str, Any]:
             "energy_budget_j": 1.0e7,
         },
         "horizon": {"duration_s": 6.0, "slots": 3},
-        # Issue 9: airspace with every kind of zone, clear of the straight line.
-        "airspace": {
-            "boundary_m": [[-100.0, -100.0], [100.0, -100.0], [100.0, 100.0], [-100.0, 100.0]],
-            "no_fly": [
-                {"name": "school", "polygon_m": [[50.0, 50.0], [60.0, 50.0], [60.0, 60.0]]},
-                {"name": "mast", "center_m": [-50.0, 50.0], "radius_m": 5.0},
-            ],
-            "margin_m": 1.0,
-        },
         # Issue 12: the probabilistic LoS channel with its four numbers by name (urban).
         "channel": {
             "ref_gain_db": -30.0,
             "noise_power_dbw": -90.0,
             "model": "probabilistic_los",
             "los": {"a": 9.61, "b": 0.16, "eta_los_db": 1.0, "eta_nlos_db": 20.0},
+        },
+        # Issue 9: every airspace field, away from the straight line (it binds nothing).
+        "airspace": {
+            "boundary_m": [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]],
+            "no_fly": [
+                {"name": "school", "polygon_m": [[-5.0, 20.0], [5.0, 20.0], [5.0, 25.0]]},
+                {"name": "mast", "center_m": [0.0, -25.0], "radius_m": 2.0},
+            ],
+            "margin_m": 0.5,
         },
     }
 
@@ -103,3 +104,18 @@ def rich_slot_update() -> dict[str, Any]:
             {"name": "g2", "users": [{"name": "u1", "position_m": [-10.0, 10.0]}]},
         ],
     }
+
+
+def with_altitude_range(request: dict[str, Any]) -> dict[str, Any]:
+    """The other form of ``uav.altitude_m`` (issue 12): a range, with its companion fields.
+
+    A request holds one form only, so the schema walk covers the union of both.
+    """
+    out = copy.deepcopy(request)
+    out["uav"].update(
+        altitude_m={"min": 20.0, "max": 30.0},
+        max_climb_mps=2.0,
+        start_altitude_m=25.0,
+        end_altitude_m=25.0,
+    )
+    return out

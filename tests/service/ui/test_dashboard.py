@@ -13,6 +13,7 @@ from typing import Any
 import httpx
 import pytest
 from pymavlink import mavutil
+from shapely import LineString, Point
 
 from tests.service.conftest import TOKEN, paper_request, session_request, slot_body
 from tests.service.ui.conftest import Console, Served, screenshot, token_context
@@ -40,6 +41,18 @@ def route_count(page: Any, element_id: str) -> int:
         element_id,
     )
     return count
+
+
+def fact(page: Any, element_id: str, name: str) -> str:
+    """The value shown beside ``name`` in a header of facts."""
+    value: str = page.evaluate(
+        """([id, name]) => { for (const d of document.querySelectorAll(`#${id} div`))
+             if (d.querySelector('dt').textContent === name)
+               return d.querySelector('dd').textContent;
+             return null; }""",
+        [element_id, name],
+    )
+    return value
 
 
 def open_view(page: Any, served: Served, fragment: str, ready: str) -> None:
@@ -350,3 +363,52 @@ def test_a_plan_with_airspace_draws_the_boundary_and_the_zones(
     clearance = plan["airspace_clearance_m"]
     assert f"{clearance:.2f} m" in page.inner_text("#plan-facts")
     screenshot(page, "plan-airspace.png")
+
+
+def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
+    page: Any, served: Served, console: Console
+) -> None:
+    from tests.service.flight_helpers import flight_body, flight_session, wait_flight, wait_until
+
+    def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
+        targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+        return any(t["slot"] == slot and t["reached_at"] for t in targets)
+
+    with httpx.Client(base_url=served.url, headers=served.auth(), timeout=60) as client:
+        sid = client.post("/v1/sessions", json=flight_session(4)).json()["id"]
+        started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("uav2"))
+        assert started.status_code == 202, started.text
+        # Opened once the vehicle holds at q0 (its climb and transit from home to q0 are
+        # not part of the session's path, which the trail is checked against below).
+        wait_flight(client, sid, {"ready"})
+        open_view(page, served, f"sessions/{sid}", "session")
+        facts = page.locator("#session-facts")
+        facts.filter(has_text="uav2").wait_for(timeout=15_000)
+        facts.filter(has_text="ready").wait_for(timeout=15_000)
+        for n in (1, 2, 3, 4):
+            answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+            assert answer.status_code == 200, answer.text
+            # Paced like an operator who waits for each breaking point (a new target
+            # replaces the previous one), as the live-flight tests do.
+            wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
+        # The vehicle's telemetry (WebSocket, token as a subprotocol) draws it on the map.
+        page.wait_for_function(
+            """() => { const d = document.getElementById('session-map').data;
+                 const v = d.find((t) => t.meta && t.meta.kind === 'vehicle_trail');
+                 return v && v.x.length >= 5; }""",
+            timeout=20_000,
+        )
+        wait_flight(client, sid, {"done"}, timeout_s=40)
+        facts.filter(has_text="done").wait_for(timeout=15_000)
+        assert fact(page, "session-facts", "targets reached") == "4 / 4"
+        points = client.get(f"/v1/sessions/{sid}").json()["breaking_points_m"]
+    # The trail follows the decided breaking points: every sample within 3 m of the path
+    # q0 → q4, and it gets to the last leg (telemetry is at most 10 Hz of wall time while
+    # the mock flies 20 times faster, so the samples are metres apart).
+    trail = kinds(traces(page, "session-map"), "vehicle_trail")[0]
+    samples = list(zip(trail["x"], trail["y"], strict=True))
+    path = LineString(points)
+    far = [(p, round(path.distance(Point(p)), 2)) for p in samples if path.distance(Point(p)) > 3.0]
+    assert far == [], (far, points)
+    assert samples[-1][0] > points[-2][0]
+    screenshot(page, "live-flight.png")
