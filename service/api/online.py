@@ -174,7 +174,9 @@ def _airspace_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
     ]
     return {
         "airspace": airspace.to_dict(),
-        "airspace_clearance_m": min(per_slot) if per_slot else None,
+        "airspace_clearance_m": min(c for c in per_slot if c is not None)
+        if any(c is not None for c in per_slot)
+        else None,
         "slot_clearance_m": per_slot,
     }
 
@@ -216,9 +218,9 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     flying = state.flights.arriving(session_id, update.slot, arrived)
     answer = await _decide_slot(state, session_id, update)
     if flying:
-        await asyncio.to_thread(
-            state.flights.decided, session_id, answer["slot"], answer["breaking_point_m"], arrived
-        )
+        # Inline, not in a thread: handing over is a locked, non-blocking socket send
+        # (microseconds), and a thread hop would add to the command latency.
+        state.flights.decided(session_id, answer["slot"], answer["breaking_point_m"], arrived)
     record = await asyncio.to_thread(state.repo.get_session, session_id)
     if record is None:
         return answer
