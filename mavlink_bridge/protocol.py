@@ -345,6 +345,11 @@ class MissionClient:
             if self.operation == "upload" and self.settings.mission_type == MAV_MISSION_TYPE_FENCE:
                 if code == MAV_MISSION_NO_SPACE:
                     hint = "; " + fence_limits_hint(self._items)
+                elif code == MAV_MISSION_UNSUPPORTED:
+                    hint = (
+                        "; the vehicle takes no fence through the mission protocol "
+                        "(mission_type 1): upload without it (--no-fence, \"fence\": false)"
+                    )
                 elif code == MAV_MISSION_INVALID_PARAM1:
                     hint = (
                         f"; a polygon may have at most {ARDUPILOT_MAX_POLYGON_VERTICES} "

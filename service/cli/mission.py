@@ -282,11 +282,19 @@ def _fly(args: argparse.Namespace) -> int:
         console.print(
             f"{where}: scheduled {row['scheduled_s']:.2f} s, {reached}{late}", markup=False
         )
+    if status.fence_breach_count:
+        console.print(
+            f"geofence: {status.fence_breach_count} breach(es) reported (FENCE_STATUS)",
+            markup=False,
+        )
     summary = {
         "reached_items": list(status.reached_items),
         "last_item": last,
         "mode": status.mode,
         "breaking_points": timeline,
+        # FENCE_STATUS as last heard (null: the vehicle sent none, e.g. no fence stored).
+        "fence_breached": status.fence_breached,
+        "fence_breach_count": status.fence_breach_count,
     }
     _write(json.dumps(summary) + "\n", None)
     return 0

@@ -18,7 +18,7 @@ from bridge_helpers import ORIGIN, FakeClock, mission_of_size, wire
 from fence_helpers import AIRSPACE, AROUND
 
 from mavlink_bridge import errors
-from mavlink_bridge.codec import Codec, Message
+from mavlink_bridge.codec import Codec, Message, mission_ack
 from mavlink_bridge.encoding import MissionItem
 from mavlink_bridge.fence import (
     MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
@@ -295,3 +295,13 @@ def test_shapely_agrees_the_around_path_keeps_the_margin() -> None:
     boundary = shapely.Polygon(AIRSPACE["boundary_m"])
     assert path.distance(school) >= 2 and path.distance(mast) >= 2
     assert boundary.buffer(-2).covers(path)
+
+
+def test_a_vehicle_without_fence_support_says_how_to_fly_without_it(clock: FakeClock) -> None:
+    client = MissionClient(settings=FENCE_SETTINGS)
+    client.upload(build_fence(AIRSPACE, ORIGIN).items, clock())
+    answer = mission_ack(255, 190, 3, 1)  # MAV_MISSION_UNSUPPORTED, mission_type 1
+    for msg in wire([answer], Codec(1, 1), Codec(255, 190)):
+        client.receive(msg, clock())
+    assert isinstance(client.error, errors.MissionUnsupportedError)
+    assert "--no-fence" in str(client.error)

@@ -16,7 +16,7 @@ from typing import Any
 import pymap3d
 import pytest
 from bridge_helpers import ORIGIN
-from fence_helpers import AIRSPACE, AROUND, airspace_result
+from fence_helpers import AIRSPACE, AROUND, THROUGH_SCHOOL, airspace_result, geodetic
 
 from mavlink_bridge import (
     MockAutopilot,
@@ -219,3 +219,26 @@ def test_mock_autopilot_fence_capacity_option(
     assert fence is not None
     with VehicleLink(small.connection) as link, pytest.raises(Exception, match="PX4 stores 64"):
         link.upload_fence(fence)
+
+
+@pytest.mark.parametrize(("points", "breaches"), [(AROUND, False), (THROUGH_SCHOOL, True)])
+def test_cli_fly_reports_the_fence_status(
+    mock_factory: Callable[..., MockAutopilot],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    points: list[list[float]],
+    breaches: bool,
+) -> None:
+    # The vehicle stands at q[0]; slow enough (5x) that a 1 Hz FENCE_STATUS reaches the fly link.
+    mock = mock_factory(speedup=5.0, home=geodetic(points[0]))
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(airspace_result(points)), encoding="utf-8")
+    assert main(upload_args(path, mock)) == 0
+    capsys.readouterr()
+    assert main(["mission", "fly", "--connect", mock.connection, "--max-time-s", "60"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["last_item"] in summary["reached_items"]
+    assert summary["fence_breach_count"] is not None  # FENCE_STATUS was heard
+    assert (summary["fence_breach_count"] >= 1) is breaches
+    assert ("geofence:" in captured.err) is breaches
