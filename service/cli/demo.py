@@ -4,7 +4,9 @@ Starts a mock ArduPilot autopilot and the service in-process (SQLite in a
 temporary directory, unless ``--database-url``), then, over real HTTP:
 plans the paper's scenario, runs an online session against users moving by
 the paper's random way point model, uploads the plan to the mock as a
-verified mission, flies it (sped up) and prints a short report.
+verified mission, flies it (sped up), then flies a second online session
+live, slot by slot, on a second mock (:mod:`service.cli.demo_live`) and
+prints a short report.
 
 With ``--url`` it drives a service that already runs (``make run``) instead,
 with its configured vehicle, pausing ``--slot-delay-s`` between slots, so that
@@ -21,8 +23,10 @@ from importlib import resources
 from typing import Any
 
 from service.cli import EXIT_VEHICLE, CliError
+from service.cli.demo_live import describe, fly_live
 
 DEMO_TIMEOUT_S = 120.0
+LIVE_VEHICLE = "demo-live"
 
 
 def register(subparsers: Any) -> None:
@@ -162,10 +166,11 @@ def _demo(args: argparse.Namespace) -> int:
     with (
         tempfile.TemporaryDirectory(prefix="skycast-demo-") as tmp,
         MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=1.0) as mock,
+        MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=1.0) as live,
     ):
         settings = Settings(
             database_url=args.database_url or f"sqlite:///{tmp}/demo.db",
-            vehicles={"demo": mock.connection},
+            vehicles={"demo": mock.connection, LIVE_VEHICLE: live.connection},
             api_token=None,
             host="127.0.0.1",
             plan_workers=1,
@@ -182,7 +187,8 @@ def _demo(args: argparse.Namespace) -> int:
             plan = _check(client.post("/v1/plans", json=request), 201, "plan")
             online = _online(client, request, args.seed, args.slot_delay_s or 0.0)
             flight = _fly(client, plan, args.speedup)
-    _report(args, plan, online, flight)
+            flown = fly_live(client, request, LIVE_VEHICLE, args.speedup, args.seed)
+    _report(args, plan, online, flight, flown)
     return 0
 
 
@@ -222,6 +228,7 @@ def _report(
     plan: dict[str, Any],
     online: dict[str, Any],
     flight: dict[str, Any] | None,
+    live: dict[str, Any] | None = None,
 ) -> None:
     report = {
         "plan": {
@@ -233,6 +240,7 @@ def _report(
         },
         "online": online,
         "flight": flight,
+        "live": live,
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -263,3 +271,5 @@ def _print_report(report: dict[str, Any]) -> None:
         f"flown at {flight['speedup']:g}x: {flight['reached_items']} items reached in "
         f"{flight['flight_wall_s']:.1f} s wall time"
     )
+    if report.get("live") is not None:
+        print(describe(report["live"]))
