@@ -28,9 +28,10 @@ import numpy as np
 from planner.altitude import AltitudeRange, best_profile, lowest_profile
 from planner.asm import AsmOutcome, alternate
 from planner.bounds import diagnose, upper_bound
-from planner.evaluation import Evaluation, evaluate, straight_line, values_at
+from planner.evaluation import Evaluation, evaluate, straight_line
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
-from planner.model import FloatArray
+from planner.model import FloatArray, worst_sq_range
+from planner.power import slot_scorer
 from planner.problem import Problem
 
 #: Rounds of (horizontal step, altitude step).
@@ -47,14 +48,14 @@ def profile_for(problem: Problem, q: FloatArray) -> FloatArray | None:
     """The best altitude profile for the horizontal path ``q`` (grid DP)."""
     spec = problem.altitude_range
     assert spec is not None
-    rows = np.arange(problem.slots)
 
     def slot_values(grid: FloatArray) -> FloatArray:
-        out = np.empty((problem.slots, len(grid)))
-        for k, z in enumerate(grid):
-            fixed = replace(problem, slot_altitudes_m=np.full(problem.slots, float(z)))
-            out[:, k] = values_at(fixed, rows, q[1:, None, :])[:, 0]
-        return out
+        # The worst horizontal distances do not depend on the altitude: once, then every level.
+        d2 = worst_sq_range(q[1:], problem.users_m, 0.0)  # (N, G)
+        z = grid[None, :, None]
+        gains = problem.channel_model.gains(problem.gamma0, z, z * z + d2[:, None, :])
+        gains = np.where(problem.present[:, None, :], gains, 0.0)
+        return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
     if problem.channel_model.free_space:
         # Every gain falls with the altitude: the lowest admissible profile is optimal.

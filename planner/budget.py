@@ -34,9 +34,9 @@ from planner.model import FloatArray
 from planner.problem import Problem
 
 #: Bisection steps on the multiplier, and the range it is searched in (times rate / energy).
-MULTIPLIER_STEPS = 8
+MULTIPLIER_STEPS = 6
 MULTIPLIER_MAX_DOUBLINGS = 12
-LAGRANGE_TUBE_ROUNDS = 4
+LAGRANGE_TUBE_ROUNDS = 3
 
 
 def least_energy(problem: Problem) -> float:

@@ -1,0 +1,118 @@
+"""Issue 12 benchmark: ``global`` with the energy budget and with a variable altitude.
+
+    .venv/bin/python bench/bench_research.py            # 20 seeds
+    .venv/bin/python bench/bench_research.py --seeds 5
+
+The paper's setting (G=3, U_g=5, N=6, T=10 s, users uniform in a disk of
+50 m, start (-40, 0), end (40, 0), H = 25 m), one instance per seed, solved
+by ``global`` in these variants, alternately per seed (same machine load):
+
+* ``plain``: the request as today;
+* ``budget``: ``uav.energy_budget_j`` halfway between the least energy any
+  plan needs and the energy of the plain plan (so that it binds);
+* ``range free``: ``uav.altitude_m = {"min": 20, "max": 150}``, free space;
+* ``range urban``: the same range under ``probabilistic_los`` / ``urban``;
+* ``plain urban``: fixed 25 m under ``urban`` (the reference of the line above).
+
+Printed: median and mean solve time per variant, the ratio of medians to
+``plain`` (targets: ``budget`` and ``range`` at most 3x), and the mean rates.
+Solve time is the planner's own ``solve_time_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planner import plan, problem_from_request
+from planner.budget import least_energy
+
+
+def paper_request(seed: int) -> dict[str, Any]:
+    rng = np.random.default_rng(seed)
+    groups = []
+    for g in range(3):
+        r = 50.0 * np.sqrt(rng.uniform(size=5))
+        theta = rng.uniform(0.0, 2 * np.pi, 5)
+        users = [
+            {
+                "name": f"u{u + 1}",
+                "position_m": [float(r[u] * np.cos(theta[u])), float(r[u] * np.sin(theta[u]))],
+            }
+            for u in range(5)
+        ]
+        groups.append({"name": f"g{g + 1}", "min_rate_bps_hz": 0.25, "users": users})
+    return {
+        "uav": {
+            "start_m": [-40.0, 0.0],
+            "end_m": [40.0, 0.0],
+            "altitude_m": 25.0,
+            "max_speed_mps": 10.0,
+            "max_power_w": 2.0,
+        },
+        "horizon": {"duration_s": 10.0, "slots": 6},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "groups": groups,
+        "solver": {"method": "global"},
+    }
+
+
+def variants(seed: int) -> dict[str, dict[str, Any]]:
+    base = paper_request(seed)
+    out = {"plain": base}
+    ranged = copy.deepcopy(base)
+    ranged["uav"]["altitude_m"] = {"min": 20.0, "max": 150.0}
+    out["range free"] = ranged
+    urban = copy.deepcopy(ranged)
+    urban["channel"].update(model="probabilistic_los", environment="urban")
+    out["range urban"] = urban
+    fixed_urban = copy.deepcopy(base)
+    fixed_urban["channel"].update(model="probabilistic_los", environment="urban")
+    out["plain urban"] = fixed_urban
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    args = parser.parse_args()
+    times: dict[str, list[float]] = {}
+    rates: dict[str, list[float]] = {}
+    for seed in range(args.seeds):
+        for name, request in variants(seed).items():
+            result = plan(problem_from_request(request))
+            times.setdefault(name, []).append(result.solve_time_s)
+            rates.setdefault(name, []).append(result.total_rate_bps_hz)
+            if name == "plain":
+                least = least_energy(problem_from_request(request))
+                budgeted = copy.deepcopy(request)
+                budgeted["uav"]["energy_budget_j"] = 0.5 * (least + result.propulsion_energy_j)
+                other = plan(problem_from_request(budgeted))
+                times.setdefault("budget", []).append(other.solve_time_s)
+                rates.setdefault("budget", []).append(other.total_rate_bps_hz)
+    plain = statistics.median(times["plain"])
+    urban = statistics.median(times["plain urban"])
+    print(f"global on the paper's setting, {args.seeds} seeds (solve_time_s of each plan)")
+    print(f"{'variant':<12} {'median s':>9} {'mean s':>8} {'x plain':>8} {'mean rate':>10}")
+    for name in ("plain", "budget", "range free", "plain urban", "range urban"):
+        med = statistics.median(times[name])
+        print(
+            f"{name:<12} {med:9.3f} {statistics.mean(times[name]):8.3f} {med / plain:8.2f} "
+            f"{statistics.mean(rates[name]):10.3f}"
+        )
+    print(
+        f"range urban / plain urban (median): {statistics.median(times['range urban']) / urban:.2f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
