@@ -10,6 +10,7 @@ functions open a link, do one thing and close it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import logging
@@ -37,13 +38,15 @@ from mavlink_bridge.errors import (
 )
 from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY, Fence
 from mavlink_bridge.protocol import CommandClient, MissionClient, TransferResult, TransferSettings
-from mavlink_bridge.status import StatusTracker, VehicleStatus
+from mavlink_bridge.status import Position, StatusTracker, VehicleStatus
 from mavlink_bridge.transport import MavlinkTransport
 from mavlink_bridge.verify import UploadReport, compare_items
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_MISSION_START = 300
+MAV_CMD_REQUEST_MESSAGE = 512
+MAVLINK_MSG_ID_HOME_POSITION = 242
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 COPTER_MODE_GUIDED = 4
 HEARTBEAT_PERIOD_S = 1.0
@@ -249,6 +252,22 @@ class VehicleLink:
         """Block until an autopilot HEARTBEAT arrives (bounded); return the status."""
         self._target()
         return self.status()
+
+    def home(self, wait_s: float = 1.0) -> Position | None:
+        """The vehicle's home position; asked for (``MAV_CMD_REQUEST_MESSAGE``) when not heard.
+
+        Returns None when the vehicle does not report one within ``wait_s``.
+        """
+        status = self.wait_heartbeat()
+        if status.home is not None:
+            return status.home
+        with contextlib.suppress(BridgeError):
+            self.command(MAV_CMD_REQUEST_MESSAGE, [MAVLINK_MSG_ID_HOME_POSITION], "HOME_POSITION")
+        end = time.monotonic() + wait_s
+        while status.home is None and time.monotonic() < end:
+            time.sleep(0.05)
+            status = self.status()
+        return status.home
 
     def _settings_for(self, mission_type: int) -> TransferSettings:
         if mission_type == self.settings.mission_type:

@@ -27,8 +27,6 @@ from mavlink_bridge import (
 from mavlink_bridge.errors import BridgeError, LinkError
 from service.api.errors import MisconfiguredError, NotFoundError, is_bridge_kind
 
-MAV_CMD_REQUEST_MESSAGE = 512
-MAVLINK_MSG_ID_HOME_POSITION = 242
 #: How long an upload waits for the HOME_POSITION it asked for.
 HOME_WAIT_S = 1.0
 
@@ -165,12 +163,8 @@ class Fleet:
         if not status.connected or status.home is not None:
             return status
         with contextlib.suppress(BridgeError):
-            link.command(MAV_CMD_REQUEST_MESSAGE, [MAVLINK_MSG_ID_HOME_POSITION], "HOME_POSITION")
-        end = time.monotonic() + HOME_WAIT_S
-        while status.home is None and time.monotonic() < end:
-            time.sleep(0.05)
-            status = link.status()
-        return status
+            link.home(HOME_WAIT_S)
+        return link.status()
 
     def upload(self, name: str, mission: Mission, fence: Fence | None = None) -> UploadReport:
         """Upload and verify ``fence`` (if any), then ``mission`` (blocking, bounded)."""

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from service.cli import EXIT_BAD_INPUT, CliError
+from service.cli import EXIT_BAD_INPUT, EXIT_VEHICLE, CliError
 
 if TYPE_CHECKING:
     from mavlink_bridge import Fence, Mission, TransferSettings
@@ -60,6 +61,24 @@ def register(subparsers: Any) -> None:
     )
     mission_options(up)
     link_options(up)
+    up.add_argument(
+        "--replace-active",
+        action="store_true",
+        help="replace the mission of a vehicle that is armed and flying one (refused otherwise)",
+    )
+    up.add_argument(
+        "--max-origin-offset-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="refuse an origin farther than M from the vehicle's home "
+        "(default SKYCAST_MAX_ORIGIN_OFFSET_M or 500)",
+    )
+    up.add_argument(
+        "--allow-origin-offset",
+        action="store_true",
+        help="accept an origin however far from the vehicle's home",
+    )
     up.set_defaults(handler=_upload)
 
     down = sub.add_parser(
@@ -187,9 +206,55 @@ def _link(args: argparse.Namespace, settings: Any = None) -> Any:
         raise CliError(f"--connect: {exc.message}", EXIT_BAD_INPUT) from exc
 
 
+def _max_origin_offset_m(args: argparse.Namespace) -> float:
+    if args.max_origin_offset_m is not None:
+        value, name = float(args.max_origin_offset_m), "--max-origin-offset-m"
+    else:
+        raw = os.environ.get("SKYCAST_MAX_ORIGIN_OFFSET_M", "500")
+        name = "SKYCAST_MAX_ORIGIN_OFFSET_M"
+        try:
+            value = float(raw)
+        except ValueError:
+            value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise CliError(f"{name}: must be a positive number of metres")
+    return value
+
+
+def _check_upload_safety(args: argparse.Namespace, link: Any, mission: Mission) -> None:
+    """Exit 5 before replacing a mission being flown or anchoring one far from home."""
+    import pymap3d
+
+    status = link.wait_heartbeat()
+    if status.flying_mission and not args.replace_active:
+        raise CliError(
+            f"the vehicle is armed and flying a mission in {status.mode}: uploading would "
+            "replace the mission it is flying; add --replace-active to do so",
+            EXIT_VEHICLE,
+        )
+    limit = _max_origin_offset_m(args)
+    home = link.home()
+    if home is None or args.allow_origin_offset:
+        return
+    origin = mission.origin
+    east, north, _ = pymap3d.geodetic2enu(
+        origin.lat_deg, origin.lon_deg, origin.alt_m, home.lat_deg, home.lon_deg, home.alt_m
+    )
+    offset = math.hypot(east, north)
+    if offset > limit:
+        raise CliError(
+            f"--origin ({origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.alt_m:g} m) is "
+            f"{offset:.0f} m from the vehicle's home ({home.lat_deg:.7f}, {home.lon_deg:.7f}, "
+            f"{home.alt_m:g} m), more than {limit:g} m; check the origin, or add "
+            "--allow-origin-offset",
+            EXIT_VEHICLE,
+        )
+
+
 def _upload(args: argparse.Namespace) -> int:
     mission, fence = _mission(args)
     with _link(args) as link:
+        _check_upload_safety(args, link, mission)
         report = link.upload(mission, fence)
     out = report.to_dict()
     out["max_hold_rounding_error_s"] = mission.max_hold_error_s
