@@ -137,3 +137,59 @@ def test_an_in_flight_request_is_finished_or_cancelled_within_the_grace_time(
     assert not client.is_alive()
     assert outcome.get("status") in (201, 503), outcome  # finished, or answered "retry"
     assert "Traceback" not in err and "died" not in err, err
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _make_run_ready() -> bool:
+    """``make run`` would not reinstall first (the install stamp is up to date)."""
+    if not (ROOT / ".venv" / ".installed-stamp").exists():
+        return False
+    try:
+        probe = subprocess.run(
+            ["make", "-q", ".venv/.installed-stamp"],
+            cwd=ROOT,
+            capture_output=True,
+            timeout=30,
+            check=False,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return probe.returncode == 0
+
+
+@pytest.mark.skipif(not _make_run_ready(), reason="needs make and an installed .venv")
+def test_ctrl_c_on_make_run_is_quiet(tmp_path: Path) -> None:
+    """The service under ``make run`` stops quietly: no "error: interrupted", no make "Error 130".
+
+    GNU make itself, having received the terminal's SIGINT too, waits for its recipe
+    (which exits 0) and then re-raises the signal on itself (``fatal_error_signal``), so
+    make's own status is death by SIGINT, whatever the recipe did; it prints nothing.
+    """
+    env = {
+        **os.environ,
+        "SKYCAST_DATABASE_URL": f"sqlite:///{tmp_path / 'skycast.db'}",
+        "SKYCAST_PLAN_WORKERS": "1",
+        "SKYCAST_SLOT_WORKERS": "1",
+    }
+    process = subprocess.Popen(
+        ["make", "--no-print-directory", "run", "PORT=0"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    assert process.stdout is not None
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line or "serving on" in line:
+            break
+    assert process.poll() is None, process.stderr.read() if process.stderr else ""
+    code, err = _stop(process, "ctrl-c")
+    assert code in (0, -signal.SIGINT), err
+    for noise in ("Error", "interrupted", "Interrupt", "Traceback", "died"):
+        assert noise not in err, err
