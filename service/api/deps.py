@@ -218,6 +218,8 @@ async def reject_unknown_query(conn: HTTPConnection) -> None:
     route = conn.scope.get("route")
     if conn.scope.get("type") != "http" or not isinstance(route, APIRoute):
         return
+    if not route.include_in_schema:
+        return  # pages for browsers (/docs, /redoc, /ui/): not part of the API contract
     allowed = query_keys(route)
     for key in conn.query_params:
         if key not in allowed:

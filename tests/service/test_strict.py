@@ -286,3 +286,7 @@ def test_a_body_that_is_not_declared_json_is_415_with_a_hint(
         headers={"content-type": "application/json; charset=utf-8"},
     )
     assert ok.status_code == 422  # declared JSON: validated (and found incomplete)
+
+
+def test_browser_pages_are_not_api_and_ignore_query_strings(api: AsgiClient) -> None:
+    assert api.get("/docs", params={"v": "2"}, headers={"Authorization": ""}).status_code == 200
