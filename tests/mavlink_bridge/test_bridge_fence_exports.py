@@ -16,7 +16,7 @@ from typing import Any
 import pymap3d
 import pytest
 from bridge_helpers import ORIGIN
-from fence_helpers import AIRSPACE, AROUND, airspace_result
+from fence_helpers import AIRSPACE, AROUND, THROUGH_SCHOOL, airspace_result, geodetic
 
 from mavlink_bridge import (
     MockAutopilot,
@@ -207,3 +207,38 @@ def test_cli_bad_airspace_is_exit_2_naming_the_field(
                  "-o", str(tmp_path / "x.plan")])  # fmt: skip
     assert code == 2
     assert "airspace.no_fly[1].radius_m" in capsys.readouterr().err
+
+
+def test_mock_autopilot_fence_capacity_option(
+    mock_factory: Callable[..., MockAutopilot], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--fence-capacity", "-1"]) == 2
+    assert "--fence-capacity: must be >= 0" in capsys.readouterr().err
+    small = mock_factory(fence_capacity=4)
+    fence = fence_for_result(airspace_result(AROUND), ORIGIN)
+    assert fence is not None
+    with VehicleLink(small.connection) as link, pytest.raises(Exception, match="PX4 stores 64"):
+        link.upload_fence(fence)
+
+
+@pytest.mark.parametrize(("points", "breaches"), [(AROUND, False), (THROUGH_SCHOOL, True)])
+def test_cli_fly_reports_the_fence_status(
+    mock_factory: Callable[..., MockAutopilot],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    points: list[list[float]],
+    breaches: bool,
+) -> None:
+    # The vehicle stands at q[0]; slow enough (5x) that a 1 Hz FENCE_STATUS reaches the fly link.
+    mock = mock_factory(speedup=5.0, home=geodetic(points[0]))
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(airspace_result(points)), encoding="utf-8")
+    assert main(upload_args(path, mock)) == 0
+    capsys.readouterr()
+    assert main(["mission", "fly", "--connect", mock.connection, "--max-time-s", "60"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["last_item"] in summary["reached_items"]
+    assert summary["fence_breach_count"] is not None  # FENCE_STATUS was heard
+    assert (summary["fence_breach_count"] >= 1) is breaches
+    assert ("geofence:" in captured.err) is breaches
