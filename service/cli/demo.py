@@ -34,7 +34,12 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "demo", help="plan, run online, upload and fly against a mock autopilot"
     )
-    p.add_argument("--speedup", type=float, default=10.0, help="mock flight speed-up (default 10)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        help="mock flight speed-up (default 10; with --url 5, make run's mock)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated users")
     p.add_argument("--database-url", help="keep the demo's data here instead of a temporary SQLite")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -75,7 +80,10 @@ def _online(
     ]
     created = _check(client.post("/v1/sessions", json=session), 201, "create session")
     if watch:
-        print(f"skycast demo: watch the session at {watch}/ui/#/sessions/{created['id']}")
+        print(
+            f"skycast demo: watch the session at {watch}/ui/#/sessions/{created['id']}",
+            flush=True,
+        )
     rng = np.random.default_rng(seed)
     area = Area(np.zeros(2), 50.0)
     users = [
@@ -162,7 +170,11 @@ def _demo(args: argparse.Namespace) -> int:
 
     request = json.loads(resources.files("planner").joinpath("examples/paper.json").read_text())
     if args.url:
+        if args.speedup is None:
+            args.speedup = 5.0  # skycast serve --mock-vehicle's default (make run)
         return _demo_remote(args, request)
+    if args.speedup is None:
+        args.speedup = 10.0
     with (
         tempfile.TemporaryDirectory(prefix="skycast-demo-") as tmp,
         MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=1.0) as mock,
@@ -213,13 +225,22 @@ def _demo_remote(args: argparse.Namespace, request: dict[str, Any]) -> int:
             plan = _check(client.post("/v1/plans", json=request), 201, "plan")
             print(f"skycast demo: plan at {url}/ui/#/plans/{plan['id']}")
             online = _online(client, request, args.seed, delay, watch=url)
-            flight = None
+            flight = flown = None
             if vehicle is not None:
-                print(f"skycast demo: flying on {vehicle!r}: {url}/ui/#/vehicles")
+
+                def announce(sid: str) -> None:
+                    print(
+                        f"skycast demo: flying a session live on {vehicle!r}: "
+                        f"watch it at {url}/ui/#/sessions/{sid}",
+                        flush=True,
+                    )
+
+                flown = fly_live(client, request, vehicle, args.speedup, args.seed, announce)
+                print(f"skycast demo: flying the plan as a mission: {url}/ui/#/vehicles")
                 flight = _fly(client, plan, args.speedup, vehicle)
     except httpx.HTTPError as exc:
         raise CliError(f"--url: {url}: {exc}") from exc
-    _report(args, plan, online, flight)
+    _report(args, plan, online, flight, flown)
     return 0
 
 

@@ -12,6 +12,7 @@ the service's command-latency histogram.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from service.cli import EXIT_VEHICLE, CliError
@@ -52,9 +53,18 @@ def _metric(text: str, prefix: str) -> float:
 
 
 def fly_live(
-    client: Any, request: dict[str, Any], vehicle: str, speedup: float, seed: int
+    client: Any,
+    request: dict[str, Any],
+    vehicle: str,
+    speedup: float,
+    seed: int,
+    announce: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Fly one online session live on ``vehicle``; the leg's report."""
+    """Fly one online session live on ``vehicle``; the leg's report.
+
+    ``announce`` is called with the session id as soon as it exists (``demo --url``
+    prints where to watch it).
+    """
     import numpy as np
 
     from mavlink_bridge.mock import DEFAULT_HOME
@@ -68,6 +78,8 @@ def fly_live(
         {"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]} for g in request["groups"]
     ]
     sid = _ok(client.post("/v1/sessions", json=session), 201, "live session")["id"]
+    if announce is not None:
+        announce(sid)
     origin = {"lat_deg": DEFAULT_HOME.lat_deg, "lon_deg": DEFAULT_HOME.lon_deg,
               "alt_m": DEFAULT_HOME.alt_m}  # fmt: skip
     body = {"vehicle": vehicle, "origin": origin, "finish": "land", "speedup": speedup}

@@ -221,14 +221,20 @@ def test_demo_drives_a_running_service_to_watch_on_its_dashboard(
     with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=20.0, boot_time_s=0.5) as mock:
         settings = make_settings(tmp_path, vehicles={"uav1": mock.connection})
         with ServerThread(create_app(settings)) as server:
-            code = main(["demo", "--url", server.url, "--slot-delay-s", "0", "--json"])
+            args = ["demo", "--url", server.url, "--slot-delay-s", "0", "--speedup", "20"]
+            code = main([*args, "--json"])
             out = capsys.readouterr().out
             sessions = httpx.get(f"{server.url}/v1/sessions", headers=AUTH).json()["items"]
     assert code == 0
     report = json.loads(out[out.index("{") :])
-    sid = report["online"]["session"]
+    sid, live = report["online"]["session"], report["live"]["session"]
     assert f"{server.url}/ui/#/sessions/{sid}" in out
-    assert [(s["id"], s["slot"], s["status"]) for s in sessions] == [(sid, 6, "complete")]
+    assert f"{server.url}/ui/#/sessions/{live}" in out  # the live flight's session
+    assert [(s["id"], s["slot"], s["status"]) for s in sessions] == [
+        (live, 6, "complete"),
+        (sid, 6, "complete"),
+    ]
+    assert report["live"]["state"] == "done" and report["live"]["vehicle"] == "uav1"
     assert report["flight"]["verified"] is True and report["flight"]["reached_items"] >= 7
 
 
