@@ -23,8 +23,9 @@ from websockets.sync.client import connect
 from mavlink_bridge import MockAutopilot
 from service.api.app import create_app
 from service.api.server import ServerThread
-from tests.service.conftest import AUTH, TOKEN, make_settings, slot_body
+from tests.service.conftest import AUTH, TOKEN, make_settings, paper_request, slot_body
 from tests.service.flight_helpers import (
+    ORIGIN,
     SPEEDUP,
     accepted_targets,
     distance_m,
@@ -345,3 +346,20 @@ def test_telemetry_carries_flight_target_and_reached_messages(
     assert any(m.get("slot") == 1 for m in seen["target"])
     assert all("position_m" in m for m in seen["position"][-3:])  # the flight's frame
     client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "hold"})
+
+
+def test_mission_upload_and_start_are_409_while_a_live_flight_controls_the_vehicle(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle()
+    sid = new_session(client)
+    _ready(client, sid, name)
+    plan = client.post("/v1/plans", json=paper_request())
+    assert plan.status_code == 201, plan.text
+    upload = client.post(
+        f"/v1/vehicles/{name}/mission", json={"plan_id": plan.json()["id"], "origin": ORIGIN}
+    )
+    assert upload.status_code == 409 and upload.json()["session"] == sid
+    start = client.post(f"/v1/vehicles/{name}/start")
+    assert start.status_code == 409 and sid in start.json()["detail"]
+    client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "land"})

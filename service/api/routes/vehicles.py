@@ -42,7 +42,8 @@ CONTROL_ERRORS: dict[int | str, dict[str, Any]] = {
     409: {
         "model": ErrorOut,
         "description": "upload: the vehicle is flying a mission, or the origin is far from its "
-        "home; start: the vehicle refused the command",
+        "home; start: the vehicle refused the command; both: a live flight controls the "
+        "vehicle (``session`` names it)",
     },
     413: {"model": ErrorOut},
     422: {"model": ErrorOut},
@@ -118,6 +119,18 @@ async def get_vehicle(name: str, state: StateDep) -> dict[str, Any]:
     return await _status(state, name)
 
 
+async def _not_flying(state: StateDep, name: str) -> None:
+    """409 when a live flight controls ``name``: a mission must not fight it."""
+    claim = await asyncio.to_thread(state.repo.flights.claim, name)
+    if claim is not None:
+        raise ConflictError(
+            f"vehicle {name!r} is controlled by the live flight of session {claim.session_id}; "
+            f"abort it first (POST /v1/sessions/{claim.session_id}/flight/abort)",
+            vehicle=name,
+            session=claim.session_id,
+        )
+
+
 @router.post(
     "/{name}/mission",
     response_model=UploadOut,
@@ -134,6 +147,7 @@ async def upload_mission(name: str, body: MissionUpload, state: StateDep) -> dic
     with the bridge's error.
     """
     state.fleet.connection(name)
+    await _not_flying(state, name)
     plan = await asyncio.to_thread(state.repo.get_plan, body.plan_id)
     if plan is None:
         raise NotFoundError(f"no plan {body.plan_id!r}")
@@ -237,8 +251,12 @@ def check_upload_safety(
 async def start_mission(
     name: str, state: StateDep, body: StartRequest | None = None
 ) -> dict[str, Any]:
-    """ArduPilot: GUIDED, arm, MISSION_START (AUTO); PX4: arm, MISSION_START.  The status after."""
+    """ArduPilot: GUIDED, arm, MISSION_START (AUTO); PX4: arm, MISSION_START.  The status after.
+
+    409 while a live flight controls the vehicle (as for the upload).
+    """
     state.fleet.connection(name)
+    await _not_flying(state, name)
     arm = body.arm if body is not None else True
     status = await asyncio.to_thread(state.fleet.start, name, arm=arm)
     last = await asyncio.to_thread(state.repo.last_upload, name)
