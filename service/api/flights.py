@@ -157,6 +157,7 @@ class FlightManager:
         self.owner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self.telemetry = TelemetryHub(fleet.link)
         self._live: dict[str, LiveFlight] = {}
+        self._relayed: dict[str, dict[str, Any]] = {}  # vehicle -> what was relayed
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._threads = [
@@ -506,6 +507,7 @@ class FlightManager:
             try:
                 for live in self._all():
                     self._poll_flight(live)
+                self._relay_remote()
                 if now >= next_renew:
                     next_renew = now + renew_every_s
                     self._renew()
@@ -513,6 +515,54 @@ class FlightManager:
             except Exception:
                 log.exception("flight supervision failed (retrying)")
             self._stop.wait(self.settings.flight_poll_s)
+
+    def _relay_remote(self) -> None:
+        """Telemetry of flights another replica drives, from their stored views.
+
+        For each vehicle followed here but not flown here: a ``flight`` message
+        when the stored state changes, a ``target`` / ``reached`` message for each
+        target newly sent / reached (within a poll of the driver storing it).
+        """
+        for vehicle in self.telemetry.followed():
+            if self.live_for_vehicle(vehicle) is not None:
+                self._relayed.pop(vehicle, None)
+                continue
+            claim = self.repo.flights.claim(vehicle)
+            seen = self._relayed.get(vehicle)
+            flight_id = claim.flight_id if claim is not None else (seen or {}).get("id")
+            if flight_id is None:
+                continue
+            record = self.repo.flights.get(flight_id)
+            if record is None:
+                continue
+            if seen is None or seen["id"] != record.id:
+                # First sight: what happened before is in GET .../flight, not replayed here.
+                targets = record.view.get("targets", [])
+                seen = {
+                    "id": record.id,
+                    "state": None,
+                    "sent": {t.get("slot") for t in targets if t.get("sent_at")},
+                    "reached": {t.get("slot") for t in targets if t.get("reached_at")},
+                }
+                self._relayed[vehicle] = seen
+            base = {"vehicle": vehicle, "session": record.session_id, "flight": record.id}
+            for target in record.view.get("targets", []):
+                slot = target.get("slot")
+                if target.get("sent_at") and slot not in seen["sent"]:
+                    seen["sent"].add(slot)
+                    self.telemetry.publish(vehicle, {"type": "target", **base, **target})
+                if target.get("reached_at") and slot not in seen["reached"]:
+                    seen["reached"].add(slot)
+                    self.telemetry.publish(vehicle, {"type": "reached", **base, **target})
+            if record.state != seen["state"]:
+                seen["state"] = record.state
+                self.telemetry.publish(
+                    vehicle,
+                    {"type": "flight", **base, "state": record.state,
+                     "slot": record.view.get("slot"), "reason": record.view.get("reason")},
+                )  # fmt: skip
+            if record.ended_at is not None:
+                self._relayed.pop(vehicle, None)
 
     def _poll_flight(self, live: LiveFlight) -> None:
         guided = live.guided

@@ -163,6 +163,11 @@ class TelemetryHub:
         with self._lock:
             return len(self._subscribers.get(vehicle, ()))
 
+    def followed(self) -> list[str]:
+        """The vehicles that have at least one subscriber."""
+        with self._lock:
+            return [v for v, subs in self._subscribers.items() if subs]
+
     def close(self) -> None:
         """Remove every link listener."""
         with self._lock:
