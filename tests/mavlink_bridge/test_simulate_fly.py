@@ -36,10 +36,11 @@ REQUEST = {
 }
 
 
+@pytest.mark.parametrize("flavor", ["ardupilot", "px4"])
 def test_simulate_flies_every_slot_and_reports_the_flight(
-    mock_factory: Factory, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    mock_factory: Factory, tmp_path: Path, capsys: pytest.CaptureFixture[str], flavor: str
 ) -> None:
-    mock = mock_factory(speedup=10.0)
+    mock = mock_factory(speedup=10.0, flavor=flavor)
     request = tmp_path / "request.json"
     request.write_text(json.dumps(REQUEST), encoding="utf-8")
     args = ["simulate", str(request), "--policy", "greedy", "--mobility", "rwp", "--seed", "3"]
@@ -58,6 +59,8 @@ def test_simulate_flies_every_slot_and_reports_the_flight(
         assert t["reached_at"] is not None and t["miss_m"] <= 2.0
     assert "slot 4/4  target [20.0, 0.0] m" in captured.err
     assert "late" in captured.err
+    kind = "SET_POSITION_TARGET_GLOBAL_INT" if flavor == "ardupilot" else "DO_REPOSITION"
+    assert [t["kind"] for t in mock.targets_received()] == [kind] * 5  # q[0] + one per slot
 
 
 def test_simulate_fly_needs_an_origin(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
