@@ -50,7 +50,7 @@ def register(sub: Any) -> None:
         "--out", required=True, metavar="DIR", help="output directory (created if missing)"
     )
     p.add_argument(
-        "--quick", action="store_true", help="one seed and shorter sweeps (under a minute)"
+        "--quick", action="store_true", help="one seed and shorter sweeps"
     )
     p.add_argument(
         "--only",

@@ -302,6 +302,7 @@ def online_figure(name: str, rows: Sequence[Row]) -> Any:
             label=f"{variant}: mean {mean:.2f} over {len(rates)} seed(s)",
         )
     right.set_xticks(range(len(variants)), variants, rotation=20, fontsize=7)
+    right.set_xlim(-0.5, len(variants) - 0.3)
     right.set_ylim(bottom=0.0, top=1.1 * max(right.get_ylim()[1], 1e-9))
     right.set_ylabel("total rate (bit/s/Hz)")
     right.grid(alpha=0.3)
