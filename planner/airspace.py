@@ -28,11 +28,16 @@ Three versions of the forbidden set, from tight to loose:
     :data:`TOUCH_TOL_M` lets a path touch a zone (and a start on a zone's
     edge leave it) while its clearance stays :math:`\ge m - \tau`.
 *graph*
-    the planning set grown by :data:`GRAPH_GAP_M` more, circles as
-    circumscribed polygons: the vertices of the visibility graph
-    (:meth:`AirspaceGeometry.shortest_path`) lie strictly in the planning
-    free space, so that a path along it keeps a positive distance to every
-    planning piece (the separating lines of the trajectory step need one).
+    the vertices of the visibility graph lie on rings around the planning
+    set: at :data:`GRAPH_GAP_M` (circles as circumscribed polygons, polygons
+    and the boundary offset with mitred corners) and, with a step, at
+    :data:`RING_STEPS` times :math:`S_{\max}`; two vertices are joined where
+    the segment between them is allowed.  The vertices lie strictly in the
+    planning free space, so a path along the graph keeps a positive distance
+    to the planning pieces except where an edge grazes one (the separating
+    lines of the trajectory step need a positive distance; a grazing segment's
+    points are frozen instead), and moves of length :math:`S_{\max}` can round
+    a zone on the outer rings.
 
 Reachability (eq. ``qmobile`` with zones): the UAV can fly from ``q`` to the
 end in ``m`` slots if the slots needed along a visibility-graph path, with
@@ -40,7 +45,9 @@ a breaking point at every bend, :math:`\sum_k \lceil \ell_k / S_{\max}
 \rceil`, is at most ``m`` (a chord that skips a bend could cut the zone's
 corner, so bends are flown through).  :meth:`AirspaceGeometry.slots_to_end`
 computes the least such count with a shortest path over integer edge
-weights.
+weights (from the end, once per end point and step).  The rule is
+sufficient: the path it counts can always be flown, so a decision that
+keeps it never strands the UAV.
 """
 
 from __future__ import annotations

@@ -37,6 +37,15 @@ def _platform() -> dict[str, Any]:
             "model": "probabilistic_los",
             "los": {"a": 9.61, "b": 0.16, "eta_los_db": 1.0, "eta_nlos_db": 20.0},
         },
+        # Issue 9: every airspace field, away from the straight line (it binds nothing).
+        "airspace": {
+            "boundary_m": [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]],
+            "no_fly": [
+                {"name": "school", "polygon_m": [[-5.0, 20.0], [5.0, 20.0], [5.0, 25.0]]},
+                {"name": "mast", "center_m": [0.0, -25.0], "radius_m": 2.0},
+            ],
+            "margin_m": 0.5,
+        },
     }
 
 
