@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.errors import InvalidProblem
 from planner.mobility import Area, simulate_tracks, user_tracks_json
 from planner.online import OnlineConfig, OnlinePlanner, SlotDecision
 from planner.plan import plan
@@ -55,6 +56,11 @@ def simulate(
     tracks = simulate_tracks(
         rng, initial, problem.slots, problem.slot_duration_s, user_speed_mps, area, poisson_rate
     )
+    # Issue 12: the online policies fly at one altitude and know no energy budget.
+    if problem.energy_budget_j is not None:
+        raise InvalidProblem("uav.energy_budget_j", "is not supported online (simulate)")
+    if problem.altitude_range is not None:
+        raise InvalidProblem("uav.altitude_m", "online policies fly at a fixed altitude (a number)")
     config = OnlineConfig.from_problem(problem, policy=policy, reachability=reachability)
     online = OnlinePlanner(config)
     for slot_users in tracks:

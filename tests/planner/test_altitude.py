@@ -168,3 +168,22 @@ def test_paper_method_rejects_an_altitude_range() -> None:
 def test_fixed_altitude_results_have_no_altitudes_key() -> None:
     result = plan_request(paper_request(0, groups=1, users=2, slots=4))
     assert "altitudes_m" not in result
+
+
+@pytest.mark.parametrize(
+    ("uav", "field"),
+    [
+        ({"altitude_m": {"min": 20, "max": 60}}, "uav.altitude_m"),
+        ({"energy_budget_j": 5e3}, "uav.energy_budget_j"),
+    ],
+)
+def test_simulate_refuses_options_the_online_policies_ignore(
+    uav: dict[str, Any], field: str
+) -> None:
+    from planner import simulate
+
+    request = paper_request(0, groups=1, users=2, slots=4)
+    request["uav"].update(uav)
+    with pytest.raises(InvalidProblem) as err:
+        simulate(problem_from_request(request))
+    assert err.value.field == field
