@@ -376,7 +376,9 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
 
     with httpx.Client(base_url=served.url, headers=served.auth(), timeout=60) as client:
         sid = client.post("/v1/sessions", json=flight_session(4)).json()["id"]
-        started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("uav2"))
+        started = client.post(
+            f"/v1/sessions/{sid}/flight", json=flight_body("uav2", stall_slots=200)
+        )
         assert started.status_code == 202, started.text
         # Opened once the vehicle holds at q0 (its climb and transit from home to q0 are
         # not part of the session's path, which the trail is checked against below).
@@ -401,7 +403,8 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
             answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
             assert answer.status_code == 200, answer.text
             # Paced like an operator who waits for each breaking point (a new target
-            # replaces the previous one), as the live-flight tests do.
+            # replaces the previous one), as the live-flight tests do; stall_slots=200
+            # so that a slow (loaded) machine's pacing never counts as a stalled stream.
             wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
         # The vehicle's telemetry (WebSocket, token as a subprotocol) draws it on the map.
         page.wait_for_function(
