@@ -143,13 +143,28 @@ def token_matches(settings: Settings, presented: str | None) -> bool:
 WS_CLOSE_POLICY = 1008
 
 
+#: The only query parameter a WebSocket route takes.
+WEBSOCKET_QUERY_KEYS = frozenset({"token"})
+
+
 async def websocket_allowed(websocket: WebSocket, settings: Settings) -> bool:
-    """Check a WebSocket's token before accepting it; refuse it (HTTP 401) when wrong."""
-    if token_matches(settings, presented_token(websocket)):
+    """Check a WebSocket's query string and token before accepting it.
+
+    An unknown query parameter is refused with HTTP 422 naming it (the strictness
+    rule of every route), a wrong token with HTTP 401.
+    """
+    unknown = [k for k in websocket.query_params if k not in WEBSOCKET_QUERY_KEYS]
+    if unknown:
+        error = RequestInvalidError(
+            unknown[0], unknown_key_message(unknown[0], WEBSOCKET_QUERY_KEYS)
+        )
+        denial = JSONResponse(error.body(), status_code=error.status)
+    elif token_matches(settings, presented_token(websocket)):
         return True
-    denial = JSONResponse(
-        {"error": "unauthorized", "detail": "a valid token is required"}, status_code=401
-    )
+    else:
+        denial = JSONResponse(
+            {"error": "unauthorized", "detail": "a valid token is required"}, status_code=401
+        )
     try:
         await websocket.send_denial_response(denial)
     except RuntimeError:  # the server lacks the denial extension

@@ -83,6 +83,20 @@ def test_without_a_valid_token_the_handshake_is_401(server: ServerThread, query:
     assert caught.value.response.status_code == 401
 
 
+def test_an_unknown_query_parameter_refuses_the_handshake_with_422(server: ServerThread) -> None:
+    sid = _session(server)
+    with pytest.raises(InvalidStatus) as caught:
+        connect(
+            _ws(server, f"/v1/sessions/{sid}/stream?tokn={TOKEN}"),
+            additional_headers=AUTH,
+            open_timeout=10,
+        )
+    response = caught.value.response
+    assert response.status_code == 422
+    body = json.loads(response.body or b"{}")
+    assert body["detail"] == "tokn: unknown field; did you mean token?"
+
+
 def test_unknown_session_gets_an_error_message_then_close_4404(server: ServerThread) -> None:
     with connect(
         _ws(server, "/v1/sessions/nope/stream"), additional_headers=AUTH, open_timeout=10
