@@ -231,7 +231,7 @@ def test_pilot_override_stops_every_target_and_the_session_goes_on(
 ) -> None:
     name, mock = vehicle()
     sid = new_session(client)
-    _ready(client, sid, name)
+    _ready(client, sid, name, stall_slots=200)  # a stall would put it in LOITER itself
     _decide(client, sid, 1)
     mock.switch_mode("LOITER")
     flight = wait_flight(client, sid, {"overridden"})
@@ -279,17 +279,16 @@ def test_no_decision_waits_then_stalls_and_runs_on_stall(
 
 
 def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
-    client: httpx.Client, vehicle: Vehicle
+    client: httpx.Client, server: ServerThread, vehicle: Vehicle
 ) -> None:
     name, mock = vehicle()
     sid = new_session(client)
-    _ready(client, sid, name, stall_slots=5)
+    _ready(client, sid, name, stall_slots=200)  # slots are 0.25 s: no stall on a busy machine
     _decide(client, sid, 1)
     wait_flight(client, sid, {"waiting"}, timeout_s=10)
     sent = len(accepted_targets(mock))
     _decide(client, sid, 2)
     assert len(accepted_targets(mock)) == sent + 1
-    flight = wait_flight(client, sid, {"flying", "waiting"})
     wait_until(
         lambda: client.get(f"/v1/sessions/{sid}/flight").json()["targets"][-1]["reached_at"],
         what="slot 2 reached",
@@ -297,6 +296,14 @@ def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
     flight = client.get(f"/v1/sessions/{sid}/flight").json()
     late = {t["slot"]: t for t in flight["targets"]}[2]
     assert late["late_s"] > 0  # decided after its deadline, so reached after its schedule
+    # The late counter counts the targets reached more than 0.15 of a (0.25 s) slot late.
+    tolerance_s = 0.15 * 5.0 / SPEEDUP
+    expected = sum(
+        1 for t in flight["targets"] if t["late_s"] is not None and t["late_s"] > tolerance_s
+    )
+    metrics = httpx.get(f"{server.url}/metrics").text
+    line = f'skycast_flight_targets_late_total{{vehicle="{name}"}} {float(expected)}'
+    assert expected >= 1 and line in metrics
 
 
 def test_abort_hands_the_vehicle_back_and_frees_it(client: httpx.Client, vehicle: Vehicle) -> None:
