@@ -77,6 +77,12 @@ ZONE_KEYS = frozenset({"name", "polygon_m", "center_m", "radius_m"})
 TOUCH_TOL_M = 1e-7
 #: Extra growth of the visibility graph's obstacles over the planning ones (m).
 GRAPH_GAP_M = 1e-3
+#: Extra growth of the pieces behind the separating lines of the trajectory step over
+#: the true zones grown by the margin (m).  The interior-point solver meets a half-plane
+#: only to its tolerance, and a path that hugs a zone converges onto the zone's edge, so
+#: without this gap an accepted step could cut a corner by a fraction of a micrometre
+#: (found by the property test: 3.5e-7 m of an L-shaped zone's corner, asm, seed 19).
+SEPARATION_GAP_M = 1e-5
 #: Extra rings of graph vertices around the zones, in units of S_max (see :func:`geometry`).
 RING_STEPS = (0.15, 0.35)
 #: Vertices of the circumscribed polygon of a circle in the visibility graph.
@@ -342,7 +348,8 @@ class AirspaceGeometry:
         self.region_edges = shapely.union_all(edges) if edges else None
         if self.region_edges is not None:
             shapely.prepare(self.region_edges)
-        self._pieces = self._convex_pieces()
+        self._pieces = self._convex_pieces(safe=True)
+        self._touch_pieces = self._convex_pieces(safe=False)
         self._graph = self._visibility_graph()
 
     @property
@@ -493,13 +500,19 @@ class AirspaceGeometry:
 
     # ---- separating lines (for the trajectory step)
 
-    def _convex_pieces(self) -> list[FloatArray]:
-        """Triangles of the planning polygons and of the outside of the boundary."""
-        shapes = list(self.zone_shapes)
-        if self.inside is not None:
-            x0, y0, x1, y1 = self.inside.bounds
+    def _convex_pieces(self, safe: bool) -> list[FloatArray]:
+        """Triangles of the zones and of the outside of the boundary, grown by the margin
+        plus :data:`SEPARATION_GAP_M` (``safe``: so the separating lines keep a true
+        clearance) or by the planning growth (margin less :data:`TOUCH_TOL_M`)."""
+        grow = self.airspace.margin_m + (SEPARATION_GAP_M if safe else -TOUCH_TOL_M)
+        shapes = [
+            _mitre(Polygon(z.polygon_m), grow) for z in self.airspace.no_fly if z.polygon_m
+        ]
+        if self.airspace.boundary_m is not None:
+            inside = _mitre(Polygon(self.airspace.boundary_m), -grow)
+            x0, y0, x1, y1 = inside.bounds
             pad = 10.0 * max(x1 - x0, y1 - y0, 1.0)
-            shapes.append(box(x0 - pad, y0 - pad, x1 + pad, y1 + pad).difference(self.inside))
+            shapes.append(box(x0 - pad, y0 - pad, x1 + pad, y1 + pad).difference(inside))
         pieces: list[FloatArray] = []
         for shape in shapes:
             tris = shapely.constrained_delaunay_triangles(shape)
@@ -528,6 +541,30 @@ class AirspaceGeometry:
         breaking-point indices ``frozen`` (0..N).
         """
         q = np.asarray(breaking_points_m, dtype=np.float64)
+        seg, normal, offset, touching = self._halfplanes(q, reach_m, gap_m, safe=True)
+        if len(touching) == 0:
+            return seg, normal, offset, touching
+        # A segment that touches the grown pieces (a start on a zone's edge) is separated
+        # from the planning pieces instead, as before the extra gap; only if it touches
+        # those too are its ends frozen.
+        old_seg, old_normal, old_offset, old_touching = self._halfplanes(
+            q, reach_m, gap_m, safe=False
+        )
+        keep = ~np.isin(seg, touching)
+        take = np.isin(old_seg, touching)
+        frozen = np.unique(np.concatenate([old_touching, old_touching + 1])).astype(np.intp)
+        return (
+            np.concatenate([seg[keep], old_seg[take]]).astype(np.intp),
+            np.concatenate([normal[keep], old_normal[take]]),
+            np.concatenate([offset[keep], old_offset[take]]),
+            frozen,
+        )
+
+    def _halfplanes(
+        self, q: FloatArray, reach_m: float, gap_m: float, safe: bool
+    ) -> tuple[IntArray, FloatArray, FloatArray, IntArray]:
+        """:meth:`separating_halfplanes` against one set of pieces; the last array holds
+        the segments that touch a piece (no separating line)."""
         a, b = q[:-1], q[1:]
         idx: list[IntArray] = []
         normals: list[FloatArray] = []
@@ -535,28 +572,30 @@ class AirspaceGeometry:
         frozen: list[int] = []
         if len(self.disk_radii_m):
             dist, t = _point_segment_distance(self.disk_centres_m, a, b)
-            gap = dist - self.disk_radii_m
+            radii = self.disk_radii_m + ((TOUCH_TOL_M + SEPARATION_GAP_M) if safe else 0.0)
+            gap = dist - radii
             seg, disk = np.nonzero(gap <= reach_m)
             near = a[seg] + t[seg, disk, None] * (b[seg] - a[seg])
             normal = near - self.disk_centres_m[disk]
             length = np.linalg.norm(normal, axis=1)
             touching = gap[seg, disk] <= 1e-12
-            frozen += [int(s) for s in seg[touching]] + [int(s) + 1 for s in seg[touching]]
+            frozen += [int(s) for s in seg[touching]]
             keep = ~touching
             seg, disk, normal = seg[keep], disk[keep], normal[keep] / length[keep, None]
             off = (
                 np.einsum("sk,sk->s", normal, self.disk_centres_m[disk])
-                + self.disk_radii_m[disk]
+                + radii[disk]
                 + np.minimum(gap_m, 0.5 * gap[seg, disk])
             )
             idx.append(seg)
             normals.append(normal)
             offsets.append(off)
-        if self._pieces:
+        pieces = self._pieces if safe else self._touch_pieces
+        if pieces:
             lines = shapely.linestrings(np.stack([a, b], axis=1))
             moved = np.any(a != b, axis=1)
             lines[~moved] = shapely.points(a[~moved])
-            tris = shapely.polygons(np.stack(self._pieces))
+            tris = shapely.polygons(np.stack(pieces))
             dist = shapely.distance(lines[:, None], tris[None, :])
             seg, tri = np.nonzero(dist <= reach_m)
             if len(seg):
@@ -565,7 +604,7 @@ class AirspaceGeometry:
                 normal = ends[:, 0] - ends[:, 1]
                 length = np.linalg.norm(normal, axis=1)
                 touching = length <= 1e-12
-                frozen += [int(s) for s in seg[touching]] + [int(s) + 1 for s in seg[touching]]
+                frozen += [int(s) for s in seg[touching]]
                 keep = ~touching
                 seg, normal, length = seg[keep], normal[keep], length[keep]
                 normal = normal / length[:, None]
@@ -588,6 +627,7 @@ class AirspaceGeometry:
             np.concatenate(offsets),
             np.array(sorted(set(frozen)), dtype=np.intp),
         )
+
 
     # ---- shortest allowed paths (visibility graph)
 
