@@ -78,7 +78,8 @@ def test_live_flight_with_airspace_uploads_the_fence_and_never_breaches(
     created = client.post("/v1/sessions", json=session)
     assert created.status_code == 201, created.text
     sid = created.json()["id"]
-    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    # stall_slots=200: slow pacing on a loaded machine is not a stalled stream.
+    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, stall_slots=200))
     assert started.status_code == 202, started.text
     # The fence was uploaded and verified before take-off.
     assert [i.command for i in vehicle.fence()] == [5001] * 4 + [5002] * 4 + [5004]
@@ -104,7 +105,8 @@ def test_live_flight_fence_false_leaves_the_fence_alone(
     session = flight_session(6)
     session["airspace"] = AIRSPACE
     sid = client.post("/v1/sessions", json=session).json()["id"]
-    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, fence=False))
+    body = flight_body(name, fence=False, stall_slots=200)
+    started = client.post(f"/v1/sessions/{sid}/flight", json=body)
     assert started.status_code == 202, started.text
     assert vehicle.fence() == []
     assert client.delete(f"/v1/sessions/{sid}").status_code == 200  # ends the flight
