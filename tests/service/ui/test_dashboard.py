@@ -6,6 +6,7 @@ its element (``div.data``), and the breaking-point labels are SVG text.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from typing import Any
@@ -329,7 +330,14 @@ def test_keyboard_reaches_the_views_and_a_narrow_window_does_not_overflow(
     ).json()
     page.set_viewport_size({"width": 420, "height": 800})
     open_view(page, served, f"plans/{plan['id']}", "plan")
-    assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+    # Plotly resizes its charts on a debounced window resize: wait (bounded) for the
+    # layout to settle, then check it.
+    fits = "document.documentElement.scrollWidth <= window.innerWidth"
+    with contextlib.suppress(Exception):  # a timeout: the assertion below reports it
+        page.wait_for_function(fits, timeout=10_000)
+    assert page.evaluate(fits), page.evaluate(
+        "[document.documentElement.scrollWidth, window.innerWidth]"
+    )
     for chart in ("plan-map", "plan-rate", "plan-power", "plan-total"):
         box = page.locator(f"#{chart}").bounding_box()
         assert box is not None and box["width"] <= 420 and box["height"] > 150
