@@ -315,7 +315,12 @@ def test_abort_hands_the_vehicle_back_and_frees_it(client: httpx.Client, vehicle
     assert response.status_code == 200, response.text
     assert response.json()["state"] == "aborted"
     wait_until(lambda: mock.state()["mode"] == "RTL", what="RTL")
-    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+    # The claim is released in the transaction that stores the final state, which the
+    # flight's own thread writes just after the abort answer: a bounded wait, not a sleep.
+    wait_until(
+        lambda: client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None,
+        what="claim released",
+    )
     assert client.post(f"/v1/sessions/{sid}/flight/abort", json={}).status_code == 409
     bad = client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "loop"})
     assert bad.status_code == 422 and bad.json()["field"] == "action"
