@@ -10,8 +10,11 @@ moment it is made; the next is decided one slot (tau / speedup) later.
 Printed: whether every target was reached (within the acceptance radius), the
 fraction reached no later than 15 % of a slot after its schedule (target
 >= 90 %), the worst lateness (vehicle seconds and fraction of a slot), the
-worst miss distance, and the legs' lengths against what the physics allows
-(a leg d flown from standstill to standstill at speed v takes d/v + v/a).
+worst miss distance, and for every target not reached on time the physics
+argument: where the vehicle was and how fast it moved when the target
+arrived (the mock logs both), and the least time any vehicle limited to
+``max_speed_mps`` and ``accel_mps2`` would need from there to enter the
+acceptance radius, against the time it had before the next target replaced it.
 
     .venv/bin/python bench/bench_flight.py                 # the issue's setting
     .venv/bin/python bench/bench_flight.py --seed 4 --speedup 5
@@ -20,6 +23,7 @@ worst miss distance, and the legs' lengths against what the physics allows
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import statistics
@@ -46,11 +50,53 @@ def request(slots: int, slot_s: float, max_speed_mps: float) -> dict[str, Any]:
     return req
 
 
-def min_slot_s(distance_m: float, max_speed_mps: float, accel_mps2: float) -> float:
-    """Shortest time to fly ``distance_m`` from standstill to standstill."""
-    if distance_m <= max_speed_mps**2 / accel_mps2:
-        return 2.0 * math.sqrt(distance_m / accel_mps2)  # triangle: never at full speed
-    return distance_m / max_speed_mps + max_speed_mps / accel_mps2
+def time_to_radius_s(
+    distance_m: float, along_mps: float, max_speed_mps: float, accel_mps2: float
+) -> float:
+    """Least time to close ``distance_m`` starting at ``along_mps`` towards it.
+
+    A lower bound for any vehicle whose speed is at most ``max_speed_mps``
+    and whose acceleration is at most ``accel_mps2``: it speeds up at once,
+    never brakes and has no sideways velocity to cancel (a real one needs
+    more).  ``along_mps`` < 0 is a vehicle moving away.
+    """
+    v, a, s, u = max_speed_mps, accel_mps2, max(distance_m, 0.0), min(along_mps, max_speed_mps)
+    ramp_m = (v * v - u * u) / (2.0 * a)  # net distance while speeding up from u to v
+    if s <= ramp_m:
+        return (-u + math.sqrt(u * u + 2.0 * a * s)) / a
+    return (v - u) / a + (s - ramp_m) / v
+
+
+def longest_leg_m(slot_s: float, max_speed_mps: float, accel_mps2: float, radius_m: float) -> float:
+    """The longest leg a vehicle at rest can enter the radius of within one slot."""
+    v, a = max_speed_mps, accel_mps2
+    if slot_s <= v / a:
+        return radius_m + a * slot_s * slot_s / 2.0
+    return radius_m + v * (slot_s - v / (2.0 * a))
+
+
+def arrivals(mock: MockAutopilot, controller: Any) -> dict[int, dict[str, Any]]:
+    """Slot -> the mock's record of its target's arrival (vehicle time, position, velocity)."""
+    received = [
+        t for t in mock.targets_received() if t["accepted"] and t["kind"] != "DO_REPOSITION"
+    ]
+    out: dict[int, dict[str, Any]] = {}
+    for slot in sorted(controller.targets):
+        target = controller.targets[slot]
+        if target.sent_at is None:
+            continue
+        for record in received:
+            if (record["lat_e7"], record["lon_e7"]) == (target.lat_e7, target.lon_e7):
+                out[slot] = record
+                break
+    return out
+
+
+def wait_at_rest(mock: MockAutopilot, timeout_s: float) -> None:
+    """Block (bounded) until the vehicle hovers: ready is declared at the radius, still braking."""
+    end = time.monotonic() + timeout_s
+    while mock.state()["ground_speed_mps"] > 0.0 and time.monotonic() < end:
+        time.sleep(0.01)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,22 +119,23 @@ def main(argv: list[str] | None = None) -> int:
         home=ORIGIN,
         acceleration_mps2=args.accel_mps2,
     ).start()
-    settings = FlightSettings(
-        altitude_m=problem.altitude_m,
-        max_speed_mps=problem.max_speed_mps,
-        slot_duration_s=problem.slot_duration_s,
-        slots=problem.slots,
-        speedup=args.speedup,
-        acceleration_mps2=args.accel_mps2,
-        position_rate_hz=10.0,
+    settings = FlightSettings.from_plan(
+        problem, speedup=args.speedup, acceleration_mps2=args.accel_mps2, position_rate_hz=10.0
     )
     start = (float(problem.start_m[0]), float(problem.start_m[1]))
     t1: list[float] = []
+    positions: list[float] = []  # wall time of every GLOBAL_POSITION_INT the flight took in
+
+    def on_event(event: dict[str, Any]) -> None:
+        if event["type"] == "position":
+            positions.append(time.time())
+
     try:
         with VehicleLink(mock.connection, settings=TransferSettings()) as link:
-            flight = GuidedFlight(link, settings, ORIGIN, start)
+            flight = GuidedFlight(link, settings, ORIGIN, start, on_event=on_event)
             flight.start()
             flight.wait_ready(120.0)
+            wait_at_rest(mock, 10.0)  # the session starts with the vehicle hovering at q[0]
 
             def on_slot(decision: Any) -> None:
                 if not t1:
@@ -108,20 +155,41 @@ def main(argv: list[str] | None = None) -> int:
             )
             view = flight.wait_state({"done", "failed", "overridden", "stalled"}, 60.0)
             flight.close()
+            arrived = arrivals(mock, flight.controller)
     finally:
         mock.stop()
+    report(args, settings, problem, document, view, arrived)
+    flown_s = args.slots * settings.slot_wall_s
+    during = [t for t in positions if t1 and t1[0] <= t <= t1[0] + flown_s]
+    gaps = [b - a for a, b in itertools.pairwise(during)]
+    if gaps:
+        print(
+            f"position reports while flying: {len(during) / (args.slots * args.slot_s):.1f} per "
+            f"vehicle second (asked {settings.position_rate_hz:g} Hz), widest gap "
+            f"{max(gaps) * args.speedup:.2f} vehicle s"
+        )
+    return 0
 
+
+def report(
+    args: argparse.Namespace,
+    settings: FlightSettings,
+    problem: Any,
+    document: dict[str, Any],
+    view: dict[str, Any],
+    arrived: dict[int, dict[str, Any]],
+) -> None:
+    """Print the figures and, per target not reached on time, the physics argument."""
     targets = view["targets"]
     points = document["online"]["breaking_points_m"]
     legs = [math.dist(points[n - 1], points[n]) for n in range(1, len(points))]
-    slot_wall = settings.slot_wall_s
+    radius, v, a = settings.acceptance_radius_m, args.max_speed_mps, args.accel_mps2
     reached = [t for t in targets if t["reached_at"] is not None]
     late_vehicle_s = [t["late_s"] * args.speedup for t in reached]
     on_time = [s for s in late_vehicle_s if s <= args.tolerance * args.slot_s]
-    fits = sum(min_slot_s(d, args.max_speed_mps, args.accel_mps2) <= args.slot_s for d in legs)
+    longest = longest_leg_m(args.slot_s, v, a, radius)
     print(f"flight: {view['state']}, {len(targets)} targets sent of {problem.slots} slots")
     every = len(reached) == len(targets) == problem.slots
-    radius = settings.acceptance_radius_m
     print(f"every target reached: {every} ({len(reached)}/{len(targets)} within {radius:g} m)")
     print(
         f"reached within {args.tolerance:.0%} of a slot ({args.tolerance * args.slot_s:.2f} s) "
@@ -137,22 +205,47 @@ def main(argv: list[str] | None = None) -> int:
     print(f"worst miss distance: {max(misses, default=float('nan')):.2f} m")
     print(
         f"legs: median {statistics.median(legs):.1f} m, longest {max(legs):.1f} m of "
-        f"{args.max_speed_mps * args.slot_s:.1f} m allowed; {fits}/{len(legs)} fit a "
-        f"{args.slot_s:g} s slot with {args.accel_mps2:g} m/s^2 (d/v + v/a)"
+        f"{v * args.slot_s:.1f} m allowed; {sum(d > longest for d in legs)}/{len(legs)} are "
+        f"longer than {longest:.1f} m, the most a vehicle at rest can close to {radius:g} m "
+        f"in one {args.slot_s:g} s slot at <= {v:g} m/s and <= {a:g} m/s^2"
     )
-    print(f"(speedup {args.speedup:g}: one slot is {slot_wall * 1000:.0f} ms of wall time)")
+    wall_ms = settings.slot_wall_s * 1000
+    print(f"(speedup {args.speedup:g}: one slot is {wall_ms:.0f} ms of wall time)")
+    impossible = 0
     for t in targets:
         late = None if t["late_s"] is None else t["late_s"] * args.speedup
         if late is not None and late <= args.tolerance * args.slot_s:
             continue
-        d = legs[t["slot"] - 1]
-        need = min_slot_s(d, args.max_speed_mps, args.accel_mps2)
+        record, after = arrived.get(t["slot"]), arrived.get(t["slot"] + 1)
         shown = "not reached" if late is None else f"late {late:+.2f} s"
-        print(
-            f"  slot {t['slot']:2d}: leg {d:5.1f} m needs >= {need:.2f} s; {shown}, "
-            f"closest {t['miss_m']:.2f} m"
+        if record is None:
+            print(f"  slot {t['slot']:2d}: {shown}; its arrival at the mock was not logged")
+            continue
+        target = (t["target_m"][0], t["target_m"][1], settings.altitude_m)
+        gap = [target[i] - record["enu_m"][i] for i in range(3)]
+        distance = math.sqrt(sum(g * g for g in gap))
+        vel = record["velocity_enu_mps"]
+        along = sum(vel[i] * gap[i] for i in range(3)) / distance if distance > 0 else 0.0
+        need = time_to_radius_s(distance - radius, along, v, a)
+        had = (
+            after["time_s"] - record["time_s"]
+            if after is not None
+            else (args.tolerance + 1.0) * args.slot_s  # the last: on time until +tolerance
         )
-    return 0
+        verdict = "no such vehicle can" if need > had else "a vehicle could"
+        impossible += need > had
+        print(
+            f"  slot {t['slot']:2d}: {shown}, closest {t['miss_m']:.2f} m; leg "
+            f"{legs[t['slot'] - 1]:.1f} m, sent {distance:.1f} m away at {along:+.2f} m/s "
+            f"towards it (speed {math.sqrt(sum(x * x for x in vel)):.2f}); entering "
+            f"{radius:g} m needs >= {need:.2f} s, it had {had:.2f} s: {verdict}"
+        )
+    best = (len(targets) - impossible) / max(len(targets), 1)
+    print(
+        f"physics: {impossible} of {len(targets)} targets could not be reached on time by any "
+        f"vehicle at <= {v:g} m/s and <= {a:g} m/s^2 from the state it was in when the target "
+        f"arrived (best possible {best:.1%} on this flight)"
+    )
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Protocol
 
 import pymap3d
 
@@ -68,6 +68,19 @@ ABORT_ACTIONS = STALL_ACTIONS
 
 # (previous target [east, north] m, next target [east, north] m) -> reason or None.
 TargetCheck = Callable[[tuple[float, float], tuple[float, float]], "str | None"]
+
+
+class PlanTiming(Protocol):
+    """What a flight needs of a plan (the planner's ``Problem`` has it)."""
+
+    @property
+    def altitude_m(self) -> float: ...
+    @property
+    def max_speed_mps(self) -> float: ...
+    @property
+    def slot_duration_s(self) -> float: ...
+    @property
+    def slots(self) -> int: ...
 
 
 class FlightState(enum.StrEnum):
@@ -253,6 +266,22 @@ class FlightSettings:
                 f"got {self.position_rate_hz!r}",
             )
 
+    @classmethod
+    def from_plan(cls, plan: PlanTiming, **settings: Any) -> FlightSettings:
+        """The settings of a plan's flight: its altitude, speed, slot length and slots.
+
+        ``plan`` is anything with ``altitude_m``, ``max_speed_mps``,
+        ``slot_duration_s`` and ``slots`` (a planner ``Problem``); the other
+        fields come from ``settings``.
+        """
+        return cls(
+            altitude_m=float(plan.altitude_m),
+            max_speed_mps=float(plan.max_speed_mps),
+            slot_duration_s=float(plan.slot_duration_s),
+            slots=int(plan.slots),
+            **settings,
+        )
+
     @property
     def slot_wall_s(self) -> float:
         """One slot in wall seconds (tau / speedup)."""
@@ -314,20 +343,41 @@ def iso(t: float | None) -> str | None:
 
 
 def required_speed_mps(
-    distance_m: float, time_s: float, acceleration_mps2: float, max_speed_mps: float
+    distance_m: float,
+    time_s: float,
+    acceleration_mps2: float,
+    max_speed_mps: float,
+    *,
+    along_mps: float = 0.0,
+    across_mps: float = 0.0,
 ) -> float:
-    """Speed v that flies ``distance_m`` from standstill to standstill in ``time_s``.
+    """Speed v that flies ``distance_m`` to a standstill at the target in ``time_s``.
 
     A vehicle that accelerates and brakes at a and cruises at v needs
-    d/v + v/a; the smaller root of v^2 - a T v + a d = 0 is returned, capped
-    at ``max_speed_mps``.  When no v makes it in time, the fastest useful
-    speed sqrt(a d) (a triangle profile), capped, is returned.
+    d/v + v/a from a standstill; the smaller root of v^2 - a T v + a d = 0 is
+    returned, capped at ``max_speed_mps``.  A vehicle already moving at u
+    towards the target (``along_mps``, < 0 away from it) needs
+    v/a - u/a + (d + u^2/(2a))/v, whose smaller root is taken the same way
+    (and, when it is below u, the speed it must slow down to); its sideways
+    speed (``across_mps``) is taken to cost |w|/a first (the vehicle's
+    acceleration is shared, so this errs towards a faster, earlier arrival).
+    When no v makes it in time, the fastest useful speed sqrt(a d + u^2/2)
+    (a triangle profile), capped, is returned.
 
-    .. math:: v = \\frac{aT - \\sqrt{a^2T^2 - 4ad}}{2}
+    .. math:: v = \\frac{aT + u - \\sqrt{(aT + u)^2 - 4ad - 2u^2}}{2}
     """
-    a, d, t = acceleration_mps2, max(distance_m, 0.0), time_s
-    disc = a * a * t * t - 4.0 * a * d
-    v = (a * t - math.sqrt(disc)) / 2.0 if t > 0 and disc >= 0 else math.sqrt(a * d)
+    a, d = acceleration_mps2, max(distance_m, 0.0)
+    u = min(along_mps, max_speed_mps)
+    t = time_s - abs(across_mps) / a
+    b = a * t + u
+    disc = b * b - 4.0 * a * d - 2.0 * u * u
+    if t > 0 and disc >= 0:
+        v = (b - math.sqrt(disc)) / 2.0
+        if v < u:  # faster than needed already: slow down to v on the way
+            cruise_m = d - u * u / (2.0 * a)
+            v = cruise_m / (t - u / a) if cruise_m > 0 and t > u / a else u
+    else:
+        v = math.sqrt(max(a * d + u * u / 2.0, 0.0))
     return min(v, max_speed_mps)
 
 
@@ -381,6 +431,7 @@ class FlightController:
         self.home_amsl_m: float | None = None
         self.position: dict[str, float] | None = None  # lat_deg, lon_deg, alt_m, relative_alt_m
         self.position_m: tuple[float, float, float] | None = None  # east, north, up
+        self.velocity_mps: tuple[float, float] = (0.0, 0.0)  # east, north (GLOBAL_POSITION_INT)
         self.reasons: list[str] = []
         # Control.
         self._control_modes: frozenset[str] = frozenset()
@@ -811,6 +862,7 @@ class FlightController:
         }
         e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, self.origin.lat_deg, self.origin.lon_deg, 0.0)
         self.position_m = (float(e), float(n), msg.relative_alt / 1000.0)
+        self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
         self._event(
             "position",
             now,
@@ -1223,7 +1275,15 @@ class FlightController:
             else self.settings.slot_duration_s
         )
         s = self.settings
-        speed = required_speed_mps(distance, time_left_s, s.acceleration_mps2, s.max_speed_mps)
+        along, across = self._velocity_towards(start, target.target_m, distance)
+        speed = required_speed_mps(
+            distance,
+            time_left_s,
+            s.acceleration_mps2,
+            s.max_speed_mps,
+            along_mps=along,
+            across_mps=across,
+        )
         speed = min(max(speed, s.min_speed_mps), s.max_speed_mps)
         out, lat_e7, lon_e7 = self._speed_and_target(target.target_m, speed, now)
         target.sent_at, target.speed_mps = now, speed
@@ -1241,6 +1301,16 @@ class FlightController:
         )
         self._enter(self._flying_or_waiting(now), now)
         return out
+
+    def _velocity_towards(
+        self, start: Any, target_m: tuple[float, float], distance_m: float
+    ) -> tuple[float, float]:
+        """The vehicle's velocity along and across the leg ``start`` -> ``target_m``, m/s."""
+        if self.position_m is None or distance_m <= 0:
+            return 0.0, 0.0
+        ux, uy = (target_m[0] - start[0]) / distance_m, (target_m[1] - start[1]) / distance_m
+        ve, vn = self.velocity_mps
+        return ve * ux + vn * uy, -ve * uy + vn * ux
 
     def _finish(self, now: float) -> list[Message]:
         action = self.settings.finish

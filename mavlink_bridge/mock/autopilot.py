@@ -291,6 +291,7 @@ class MockAutopilot:
                 "armed": sim.armed,
                 "enu_m": tuple(sim.enu),
                 "ground_speed_mps": sim.ground_speed_mps,
+                "velocity_enu_mps": tuple(sim.velocity_mps),
                 "guided_speed_mps": sim.guided_speed_mps,
                 "time_s": sim.time_s,
             }
@@ -300,7 +301,9 @@ class MockAutopilot:
 
         Each: ``received_monotonic`` (``time.monotonic()`` on arrival),
         ``kind``, ``frame``, ``type_mask``, ``lat_e7``, ``lon_e7``, ``z``,
-        ``accepted`` (False when ignored, e.g. outside GUIDED), ``mode``.
+        ``accepted`` (False when ignored, e.g. outside GUIDED), ``mode``, and
+        the vehicle then: ``time_s`` (its clock), ``enu_m`` and
+        ``velocity_enu_mps`` (just before the target took effect).
         """
         with self._lock:
             return [dict(t) for t in self._targets]
@@ -467,6 +470,9 @@ class MockAutopilot:
                 "z": float(msg.z if is_int else msg.alt),
                 "accepted": accepted,
                 "mode": self.sim.mode,
+                "time_s": self.sim.time_s,
+                "enu_m": tuple(self.sim.enu),
+                "velocity_enu_mps": tuple(self.sim.velocity_mps),
             }
         )
 
@@ -532,6 +538,15 @@ class MockAutopilot:
                     now = time.monotonic()
                     if self._silent_until is not None and now >= self._silent_until:
                         self._silent, self._silent_until = False, None
+                    booting = now - start < self.boot_time_s
+                    self.sim.booted = not booting
+                    self.sim.armable = now - start >= self.boot_time_s + self.ekf_settle_s
+                    for server in self._servers():
+                        server.ready = not booting
+                    # The vehicle is brought to `now` before the messages that
+                    # arrived are handled: a new target acts from its arrival on.
+                    self._step_sim((now - last) * self.speedup)
+                    last = now
                     out: list[tuple[Hashable, Message]] = []
                     for key, _ in events:
                         out += self._receive(key, now)
@@ -540,13 +555,6 @@ class MockAutopilot:
                             if not self._silent:
                                 out += self._handle(due, link, now)
                         self._write(peer, [] if self._silent else peer.outbound.due(now))
-                    booting = now - start < self.boot_time_s
-                    self.sim.booted = not booting
-                    self.sim.armable = now - start >= self.boot_time_s + self.ekf_settle_s
-                    for server in self._servers():
-                        server.ready = not booting
-                    self._step_sim((now - last) * self.speedup)
-                    last = now
                     for server in self._servers():
                         out += server.poll(now)
                     if self.fence_monitor.active and (
@@ -563,9 +571,11 @@ class MockAutopilot:
                         out.append((None, self.sim.heartbeat(booting)))
                         next_heartbeat, last_state = now + 1.0, state
                     # Re-evaluated every tick so a new SET_MESSAGE_INTERVAL applies at once.
-                    if now >= last_position + self._position_period_s():
+                    period = self._position_period_s()
+                    if now >= last_position + period:
                         out.append((None, self.sim.position_msg()))
-                        last_position = now
+                        # Keep the asked rate on average (the loop ticks every TICK_S).
+                        last_position = max(last_position + period, now - period)
                     if now >= next_echo:
                         out += [(None, m) for m in self._target_stream()]
                         next_echo = now + 1.0

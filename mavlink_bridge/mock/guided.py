@@ -24,7 +24,9 @@ ArduCopter does (and PX4 with the ``px4`` flavour):
   microseconds of vehicle time (0 default, -1 off).
 
 Guided legs accelerate and brake at ``acceleration_mps2`` and stop at each
-target, so a leg of length d at speed v takes about d/v + v/a.
+target, so a leg of length d at speed v takes about d/v + v/a from a
+standstill; a target that arrives in flight starts from the velocity the
+vehicle has (a vector: turning costs acceleration too), as in ArduCopter.
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 Mission legs are flown in straight lines at the commanded ground speed (no
 acceleration: the mission timing tests pin that model); guided legs
 (:mod:`mavlink_bridge.mock.guided`) accelerate and brake at
-``acceleration_mps2`` and stop at each target.  The vehicle climbs at 2.5 m/s
-and descends at 1.5 m/s, in a local
+``acceleration_mps2`` (a limit on the change of the velocity vector) and
+stop at each target.  The vehicle climbs at 2.5 m/s and descends at 1.5 m/s,
+in a local
 east-north-up frame at home converted with pymap3d.  Its clock runs
 ``speedup`` times faster than the wall clock and is advanced in small fixed
 steps, so arrival times are exact to the step whatever the host's load;
@@ -105,23 +106,31 @@ class VehicleSim:
         # (lat * 1e7, lon * 1e7, metres above home) of the guided target.
         self.guided_target: tuple[int, int, float] | None = None
         self.message_intervals_s: dict[int, float] = {}
-        self.ground_speed_mps = 0.0
+        # Velocity east/north/up (m/s) on guided legs: kept when a new target
+        # arrives, as ArduCopter's position controller keeps it.
+        self.velocity_mps = [0.0, 0.0, 0.0]
+
+    @property
+    def ground_speed_mps(self) -> float:
+        """Speed along the guided leg (norm of the velocity), m/s."""
+        return math.sqrt(sum(v * v for v in self.velocity_mps))
 
     # -- telemetry -------------------------------------------------------------
     def position_msg(self) -> Message:
-        """GLOBAL_POSITION_INT at the vehicle's clock."""
+        """GLOBAL_POSITION_INT at the vehicle's clock (velocity north/east/down, cm/s)."""
         lat, lon, alt = pymap3d.enu2geodetic(
             *self.enu, self.home.lat_deg, self.home.lon_deg, self.home.alt_m
         )
+        east, north, up = self.velocity_mps
         return mavlink.MAVLink_global_position_int_message(
             int(self.time_s * 1000) & 0xFFFFFFFF,
             round(float(lat) * 1e7),
             round(float(lon) * 1e7),
             round(float(alt) * 1000),
             round(self.enu[2] * 1000),
-            0,
-            0,
-            0,
+            round(north * 100),
+            round(east * 100),
+            round(-up * 100),
             65535,
         )
 
@@ -185,7 +194,7 @@ class VehicleSim:
             return True  # ArduCopter: no re-initialisation for the same mode
         self.mode, self.running = name, False
         self.guided_target = None
-        self.ground_speed_mps = 0.0
+        self.velocity_mps = [0.0, 0.0, 0.0]
         if name == "GUIDED":
             self.guided_speed_mps = DEFAULT_SPEED_M_S  # ArduCopter resets it on entry
         if name in ("LAND", "AUTO.LAND"):
@@ -237,14 +246,19 @@ class VehicleSim:
     def stop(self) -> None:
         """Stop where the vehicle is (hold position)."""
         self.leg = _Leg()
-        self.ground_speed_mps = 0.0
+        self.velocity_mps = [0.0, 0.0, 0.0]
 
     def climb_to(self, up_m: float) -> None:
         """Climb (or descend) vertically to ``up_m`` above home."""
+        self.velocity_mps = [0.0, 0.0, 0.0]  # the climb is modelled at constant rate
         self.leg = _Leg((self.enu[0], self.enu[1], up_m), CLIMB_M_S, guided=True)
 
     def fly_to(self, target_enu: tuple[float, float, float], lat_e7: int, lon_e7: int) -> None:
-        """Fly to a guided target at the guided speed, accelerating and braking."""
+        """Fly to a guided target at the guided speed, accelerating and braking.
+
+        The velocity the vehicle has is kept: a target that arrives in flight
+        is turned towards within the acceleration limit, not at once.
+        """
         self.guided_target = (lat_e7, lon_e7, target_enu[2])
         speed = min(self.guided_speed_mps, self.max_speed_mps)
         self.leg = _Leg(target_enu, speed, guided=True, accelerates=True)
@@ -394,23 +408,29 @@ class VehicleSim:
         self.time_s = t0 + dt
 
     def _guided_substep(self, delta: list[float], dist: float, dt: float) -> None:
-        # Trapezoidal speed: accelerate at a, cruise at the commanded speed, and
-        # brake so as to stop at the target (v <= sqrt(2 a d)).
+        # ArduCopter's position controller: the velocity vector is steered
+        # towards the target at the commanded speed, braking so as to stop
+        # there (|v| <= sqrt(2 a d)), and it changes by at most a * dt per step
+        # in any direction, so a new target arriving in flight is turned
+        # towards with the vehicle's momentum (never at once).  On a straight
+        # leg from a standstill this is the trapezoid d/v + v/a.
         leg, a = self.leg, self.acceleration_mps2
-        speed = min(
-            leg.speed_m_s,
-            self.ground_speed_mps + a * dt,
-            math.sqrt(2.0 * a * dist),
-        )
-        speed = max(speed, a * dt)  # never stall just short of the target
+        wanted = min(leg.speed_m_s, math.sqrt(2.0 * a * dist))
+        v_des = [d / dist * wanted for d in delta] if dist > 0 else [0.0, 0.0, 0.0]
+        dv = [v_des[i] - self.velocity_mps[i] for i in range(3)]
+        dv_norm = math.sqrt(sum(d * d for d in dv))
+        if dv_norm > a * dt:
+            dv = [d * a * dt / dv_norm for d in dv]
+        self.velocity_mps = [self.velocity_mps[i] + dv[i] for i in range(3)]
+        speed = self.ground_speed_mps
         t0 = self.time_s
-        if dist <= speed * dt or dist < ARRIVAL_M:
+        step = max(speed, a * dt) * dt  # never stall just short of the target
+        braked = speed <= math.sqrt(2.0 * a * dist) + 2.0 * a * dt
+        if dist < ARRIVAL_M or (dist <= step and braked):
             self.enu = list(leg.target) if leg.target is not None else self.enu
-            self.ground_speed_mps = 0.0
-            self.time_s = t0 + (dist / speed if speed > 0 else 0.0)
+            self.velocity_mps = [0.0, 0.0, 0.0]
+            self.time_s = t0 + min(dist / max(speed, a * dt), dt)
             self._reached(self.time_s)
             return
-        scale = speed * dt / dist
-        self.enu = [self.enu[i] + delta[i] * scale for i in range(3)]
-        self.ground_speed_mps = speed
+        self.enu = [self.enu[i] + self.velocity_mps[i] * dt for i in range(3)]
         self.time_s = t0 + dt

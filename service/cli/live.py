@@ -74,11 +74,8 @@ def fly(
         if not (math.isfinite(value) and value > 0):
             raise CliError(f"--{name.replace('_', '-')}: must be > 0, got {value!r}")
     try:
-        settings = FlightSettings(
-            altitude_m=problem.altitude_m,
-            max_speed_mps=problem.max_speed_mps,
-            slot_duration_s=problem.slot_duration_s,
-            slots=problem.slots,
+        settings = FlightSettings.from_plan(
+            problem,
             speedup=args.speedup,
             acceptance_radius_m=args.acceptance_radius_m,
             finish=args.finish,

@@ -39,6 +39,7 @@ class ScriptedVehicle:
         self.armed = False
         self.home_alt_m = home_alt_m
         self.enu = (0.0, 0.0, 0.0)
+        self.velocity_enu = (0.0, 0.0, 0.0)  # m/s, reported in GLOBAL_POSITION_INT
         self.refuse_arm: list[str] = []  # STATUSTEXT reasons; one is used per refusal
         self.echo = True
         self.sent: list[Message] = []  # everything the controller sent, in order
@@ -61,6 +62,7 @@ class ScriptedVehicle:
 
     def position(self) -> Message:
         e, n, u = self.enu
+        ve, vn, vu = self.velocity_enu
         lat, lon, alt = pymap3d.enu2geodetic(e, n, u, ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)
         return self._wire(
             mavlink.MAVLink_global_position_int_message(
@@ -69,9 +71,9 @@ class ScriptedVehicle:
                 round(lon * 1e7),
                 round(alt * 1000),
                 round(u * 1000),
-                0,
-                0,
-                0,
+                round(vn * 100),
+                round(ve * 100),
+                round(-vu * 100),
                 65535,
             )
         )
