@@ -27,6 +27,7 @@ instance resumes them.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import os
@@ -45,8 +46,9 @@ from mavlink_bridge.guided import GuidedFlight
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
+from service.api.relay import TelemetryRelay
 from service.api.schemas import FlightRequest
-from service.api.telemetry import TelemetryHub
+from service.api.telemetry import Subscriber, TelemetryHub
 from service.db import (
     ClaimRecord,
     FlightRecord,
@@ -157,7 +159,7 @@ class FlightManager:
         self.owner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self.telemetry = TelemetryHub(fleet.link)
         self._live: dict[str, LiveFlight] = {}
-        self._relayed: dict[str, dict[str, Any]] = {}  # vehicle -> what was relayed
+        self.relay = TelemetryRelay(repo.flights, self.telemetry.publish)
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._threads = [
@@ -308,7 +310,25 @@ class FlightManager:
             self._live.pop(live.id, None)
         self.telemetry.set_origin(live.vehicle, None)
         if live.guided is not None:
+            # What this instance published itself is not relayed from the database again.
+            if self.relay.following(live.vehicle):
+                self.relay.local(live.vehicle, live.id, live.guided.view()["events"])
             live.guided.close()
+
+    def subscribe(self, vehicle: str, loop: asyncio.AbstractEventLoop) -> Subscriber:
+        """A new telemetry client of ``vehicle`` (blocking: may open the vehicle's link).
+
+        The flight's events stored before this call are history to it; it gets
+        every later one, from this instance's own flight or relayed from another's.
+        """
+        self.fleet.link(vehicle)  # opened before the relay's lock is taken
+        live = self.live_for_vehicle(vehicle)
+        local = None
+        if live is not None and live.guided is not None:
+            local = (live.id, live.guided.view()["events"])
+        return self.relay.subscribe(
+            vehicle, lambda: self.telemetry.subscribe(vehicle, loop), local
+        )
 
     # -- events and persistence --------------------------------------------------
     def _listener(self, live: LiveFlight) -> Callable[[dict[str, Any]], None]:
@@ -519,50 +539,15 @@ class FlightManager:
     def _relay_remote(self) -> None:
         """Telemetry of flights another replica drives, from their stored views.
 
-        For each vehicle followed here but not flown here: a ``flight`` message
-        when the stored state changes, a ``target`` / ``reached`` message for each
-        target newly sent / reached (within a poll of the driver storing it).
+        For each vehicle followed here and not flown here, the events stored
+        since the last poll (:class:`~service.api.relay.TelemetryRelay`).  A
+        flight flown here publishes its own; its cursor moves past them when
+        this instance stops driving it (:meth:`_retire`).
         """
+        self.relay.keep_only(self.telemetry.followed)
         for vehicle in self.telemetry.followed():
-            if self.live_for_vehicle(vehicle) is not None:
-                self._relayed.pop(vehicle, None)
-                continue
-            claim = self.repo.flights.claim(vehicle)
-            seen = self._relayed.get(vehicle)
-            flight_id = claim.flight_id if claim is not None else (seen or {}).get("id")
-            if flight_id is None:
-                continue
-            record = self.repo.flights.get(flight_id)
-            if record is None:
-                continue
-            if seen is None or seen["id"] != record.id:
-                # First sight: what happened before is in GET .../flight, not replayed here.
-                targets = record.view.get("targets", [])
-                seen = {
-                    "id": record.id,
-                    "state": None,
-                    "sent": {t.get("slot") for t in targets if t.get("sent_at")},
-                    "reached": {t.get("slot") for t in targets if t.get("reached_at")},
-                }
-                self._relayed[vehicle] = seen
-            base = {"vehicle": vehicle, "session": record.session_id, "flight": record.id}
-            for target in record.view.get("targets", []):
-                slot = target.get("slot")
-                if target.get("sent_at") and slot not in seen["sent"]:
-                    seen["sent"].add(slot)
-                    self.telemetry.publish(vehicle, {"type": "target", **base, **target})
-                if target.get("reached_at") and slot not in seen["reached"]:
-                    seen["reached"].add(slot)
-                    self.telemetry.publish(vehicle, {"type": "reached", **base, **target})
-            if record.state != seen["state"]:
-                seen["state"] = record.state
-                self.telemetry.publish(
-                    vehicle,
-                    {"type": "flight", **base, "state": record.state,
-                     "slot": record.view.get("slot"), "reason": record.view.get("reason")},
-                )  # fmt: skip
-            if record.ended_at is not None:
-                self._relayed.pop(vehicle, None)
+            if self.live_for_vehicle(vehicle) is None:
+                self.relay.poll(vehicle)
 
     def _poll_flight(self, live: LiveFlight) -> None:
         guided = live.guided
@@ -639,6 +624,8 @@ class FlightManager:
             # Not registered, so the claim is not renewed: tried again once the lease runs out.
             log.warning("flight %s: cannot resume on %s yet: %s", record.id, record.vehicle, exc)
             return
+        if self.relay.following(record.vehicle):
+            self.relay.poll(record.vehicle)  # what the last driver stored, before this one's own
         self._register(live, origin)
         log.info("flight %s: resumed on %s at state %s", record.id, record.vehicle, record.state)
         self._poll_flight(live)

@@ -15,12 +15,13 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
+from websockets.sync.client import ClientConnection, connect
 
 from mavlink_bridge import MockAutopilot
 from tests.service.conftest import AUTH, TOKEN, slot_body
@@ -29,6 +30,7 @@ from tests.service.flight_helpers import (
     accepted_targets,
     flight_body,
     new_session,
+    telemetry_url,
     wait_flight,
     wait_until,
 )
@@ -141,6 +143,20 @@ def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
         assert flown[n]["reached_at"] is not None
 
 
+def _messages_until(
+    ws: ClientConnection, last: Callable[[dict[str, Any]], bool], within_s: float = 60.0
+) -> list[dict[str, Any]]:
+    """The telemetry messages up to the first one that ``last`` accepts (bounded)."""
+    messages: list[dict[str, Any]] = []
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        message = json.loads(ws.recv(timeout=max(0.1, end - time.monotonic())))
+        messages.append(message)
+        if last(message):
+            return messages
+    raise AssertionError(f"no closing message within {within_s} s: {messages[-5:]}")
+
+
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
@@ -196,18 +212,49 @@ def test_two_service_processes_claim_one_vehicle_at_once_exactly_one_flies(
             # The winner's slots may be decided on either replica; the driving one flies them.
             driver, other = (ca, cb) if winner == sid_a else (cb, ca)
             wait_flight(driver, winner, {"ready"})
+            # Stored as ready (the q[0] target and its reach with it) before the other
+            # replica's client subscribes: that much is history to the client.
+            wait_flight(other, winner, {"ready"})
             sent = len(accepted_targets(mock))
-            # A slot decided on the replica that does not drive the flight is flown by the
-            # one that does.  (Relaying that flight's target events on the other replica's
-            # telemetry WebSocket is not asserted: it was unreliable in the last runs, see
-            # the closing note of issue 8.)
-            decision = other.post(f"/v1/sessions/{winner}/slots", json=slot_body(1))
-            assert decision.status_code == 200, decision.text
-            wait_until(lambda: len(accepted_targets(mock)) == sent + 1, what="slot 1 flown")
-            flight = wait_flight(other, winner, {"flying", "waiting"})
-            assert flight["slot"] == 1
-            aborted = other.post(f"/v1/sessions/{winner}/flight/abort", json={"action": "land"})
-            assert aborted.status_code == 200 and aborted.json()["state"] == "aborted"
+            other_url = url_b if driver is ca else url_a
+            with connect(telemetry_url(other_url, name, TOKEN), open_timeout=10) as ws:
+                # The first message (the flight's state) is sent once the client is subscribed.
+                first = json.loads(ws.recv(timeout=30))
+                assert first["type"] == "flight" and first["session"] == winner, first
+                # Slot 1 goes to the driver, which flies and stores it within milliseconds:
+                # before the other replica's next poll, yet after the subscription, so it is
+                # relayed.  Slot 2 is decided on the other replica and flown by the driver.
+                for slot, client in ((1, driver), (2, other)):
+                    decision = client.post(f"/v1/sessions/{winner}/slots", json=slot_body(slot))
+                    assert decision.status_code == 200, decision.text
+                    wait_until(
+                        lambda n=slot: len(accepted_targets(mock)) == sent + n,
+                        what=f"slot {slot} flown",
+                    )
+                wait_until(
+                    lambda: other.get(f"/v1/sessions/{winner}/flight").json()["slot"] == 2,
+                    what="slot 2 in the stored view",
+                )
+                flight = other.get(f"/v1/sessions/{winner}/flight").json()
+                assert flight["state"] in {"flying", "waiting"}
+                aborted = other.post(
+                    f"/v1/sessions/{winner}/flight/abort", json={"action": "land"}
+                )
+                assert aborted.status_code == 200 and aborted.json()["state"] == "aborted"
+                # The other replica relays the flight's events stored after the client
+                # subscribed, each once and in order, up to the abort.
+                messages = _messages_until(
+                    ws, lambda m: m["type"] == "flight" and m.get("state") == "aborted"
+                )
+            kinds: dict[str, list[dict[str, Any]]] = {}
+            for message in messages:
+                kinds.setdefault(message["type"], []).append(message)
+            assert [m["slot"] for m in kinds["target"]] == [1, 2]  # not q[0]: history
+            assert all(m["session"] == winner for m in kinds["target"] + kinds["flight"])
+            assert [m["target_m"] for m in kinds["target"]] == [
+                t["target_m"] for t in flight["targets"] if t["slot"] in (1, 2)
+            ]
+            assert "position" in kinds
             wait_until(lambda: mock.state()["mode"] == "LAND", what="LAND")
             wait_until(
                 lambda: driver.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None,

@@ -297,7 +297,9 @@ async def telemetry(websocket: WebSocket, name: str) -> None:
         return
     hub = state.flights.telemetry
     try:
-        subscriber = await asyncio.to_thread(hub.subscribe, name, asyncio.get_running_loop())
+        subscriber = await asyncio.to_thread(
+            state.flights.subscribe, name, asyncio.get_running_loop()
+        )
     except Exception as exc:
         await websocket.send_json(_error_message(exc))
         await websocket.close(code=WS_CLOSE_UNAVAILABLE)
