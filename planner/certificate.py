@@ -93,8 +93,6 @@ DIST_SLACK = 1e-9
 BOUND_SLACK = 1e-12
 #: Pairs of cells examined at once in the move relaxation (memory bound).
 PAIR_CHUNK = 1 << 22
-#: Side of the blocks of source cells in the move relaxation, in cells.
-BLOCK_CELLS = 4
 DEBUG = False
 
 
@@ -132,95 +130,39 @@ def _point_dist(centre: FloatArray, half: float, point: FloatArray) -> FloatArra
     return np.asarray(np.sqrt((g * g).sum(axis=-1)))
 
 
-def _spread_bits(k: np.ndarray) -> np.ndarray:
-    """Interleave zeros between the bits of non-negative integers below 2**21 (Morton codes)."""
-    k = k.astype(np.uint64) & np.uint64(0x1FFFFF)
-    for shift, mask in (
-        (32, 0x1F00000000FFFF),
-        (16, 0x1F0000FF0000FF),
-        (8, 0x100F00F00F00F00F),
-        (4, 0x10C30C30C30C30C3),
-        (2, 0x1249249249249249),
-    ):
-        k = (k | (k << np.uint64(shift))) & np.uint64(mask)
-    return k
+def best_within(
+    src: FloatArray, value: FloatArray, dst: FloatArray, half: float, reach: float
+) -> FloatArray:
+    """For each cell of ``dst``: the best ``value`` over the cells ``src`` within ``reach``.
 
-
-class _Quadtree:
-    """The cells of one slot at one level, as a quadtree for range maxima within reach.
-
-    The cells are sorted in Morton order, so that every quadtree node is a
-    contiguous run of cells; built once, it serves the forward and the
-    backward programme with different values.
+    All cells are squares of half-side ``half``; two cells are within reach when
+    their distance (the gap between the squares, not between the centres) is at
+    most ``reach``.  Exact: the sources are taken best first, in blocks that
+    double in size, and a destination is settled by the first source in reach
+    (no later one can beat it).  In the programme's tubes most destinations are
+    settled by the first few sources, so the work stays near linear.
     """
-
-    def __init__(self, cells: FloatArray, half: float) -> None:
-        self.side = 2.0 * half
-        origin = cells.min(axis=0) - half if len(cells) else np.zeros(2)
-        key = np.floor((cells - origin) / self.side).astype(np.int64)
-        depth = int(key.max()).bit_length() if len(cells) else 0
-        self.depth = max(0, min(depth, 20) - 2)
-        code = (_spread_bits(key[:, 0]) << np.uint64(1)) | _spread_bits(key[:, 1])
-        self.order = np.argsort(code, kind="stable")
-        code, key = code[self.order], key[self.order]
-        self.starts: list[np.ndarray] = []
-        self.boxes: list[FloatArray] = []  # (xlo, ylo, xhi, yhi) of member centres
-        for j in range(self.depth + 1):
-            shifted = code >> np.uint64(2 * j)
-            first = np.flatnonzero(np.r_[True, shifted[1:] != shifted[:-1]])
-            lo = origin + ((key[first] >> j) << j) * self.side + half
-            self.starts.append(first)
-            self.boxes.append(np.concatenate([lo, lo + (2**j - 1) * self.side], axis=1))
-        # Children of the nodes of depth j: the runs of depth j-1 starting inside theirs.
-        self.children: list[tuple[np.ndarray, np.ndarray]] = [(np.empty(0), np.empty(0))]
-        for j in range(1, self.depth + 1):
-            ends = np.r_[self.starts[j][1:], len(code)]
-            c0 = np.searchsorted(self.starts[j - 1], self.starts[j])
-            self.children.append((c0, np.searchsorted(self.starts[j - 1], ends) - c0))
-
-    def best_within(self, dst: FloatArray, value: FloatArray, reach: float) -> FloatArray:
-        """For each cell of ``dst``: the best ``value`` over the tree's cells within ``reach``.
-
-        Exact.  A node whose every cell centre is within reach of a
-        destination's centre counts with its best value (the centres' distance
-        bounds the cells'), a node whose cells are all out of reach is
-        skipped, a node whose best value cannot improve the destination's
-        answer is dropped, and only the rest is split; at the leaves cells
-        are compared one by one.
-        """
-        out = np.full(len(dst), -np.inf)
-        if not len(dst) or not len(value) or not np.isfinite(value).any():
-            return out
-        value = value[self.order]
-        side, limit = self.side, reach * reach
-        top_nodes = len(self.starts[self.depth])
-        pair_d = np.repeat(np.arange(len(dst)), top_nodes)
-        pair_n = np.tile(np.arange(top_nodes), len(dst))
-        for j in range(self.depth, -1, -1):
-            top = np.maximum.reduceat(value, self.starts[j])
-            keep = top[pair_n] > out[pair_d]
-            pair_d, pair_n = pair_d[keep], pair_n[keep]
-            dc, bx = dst[pair_d], self.boxes[j][pair_n]
-            gx = np.maximum(np.maximum(bx[:, 0] - dc[:, 0], dc[:, 0] - bx[:, 2]) - side, 0.0)
-            gy = np.maximum(np.maximum(bx[:, 1] - dc[:, 1], dc[:, 1] - bx[:, 3]) - side, 0.0)
-            meets = gx * gx + gy * gy <= limit
-            if j == 0:
-                np.maximum.at(out, pair_d[meets], top[pair_n[meets]])
-                break
-            fx = np.maximum(np.abs(dc[:, 0] - bx[:, 0]), np.abs(dc[:, 0] - bx[:, 2]))
-            fy = np.maximum(np.abs(dc[:, 1] - bx[:, 1]), np.abs(dc[:, 1] - bx[:, 3]))
-            full = fx * fx + fy * fy <= limit
-            np.maximum.at(out, pair_d[full], top[pair_n[full]])
-            split = meets & ~full
-            pair_d, pair_n = pair_d[split], pair_n[split]
-            c0, count = self.children[j]
-            n_child = count[pair_n]
-            offset = np.arange(int(n_child.sum())) - np.repeat(
-                np.cumsum(n_child) - n_child, n_child
-            )
-            pair_n = np.repeat(c0[pair_n], n_child) + offset
-            pair_d = np.repeat(pair_d, n_child)
+    out = np.full(len(dst), -np.inf)
+    finite = np.isfinite(value)
+    if not len(dst) or not finite.any():
         return out
+    order = np.argsort(-value[finite], kind="stable")
+    sx, sy = src[finite][order, 0], src[finite][order, 1]
+    ranked = value[finite][order]
+    side, limit = 2.0 * half, reach * reach
+    pending = np.arange(len(dst))
+    lo, size = 0, 4
+    while len(pending) and lo < len(ranked):
+        size = max(1, min(size, PAIR_CHUNK // len(pending)))
+        hi = min(lo + size, len(ranked))
+        gx = np.maximum(np.abs(dst[pending, 0, None] - sx[None, lo:hi]) - side, 0.0)
+        gy = np.maximum(np.abs(dst[pending, 1, None] - sy[None, lo:hi]) - side, 0.0)
+        hit = gx * gx + gy * gy <= limit
+        settled = hit.any(axis=1)
+        out[pending[settled]] = ranked[lo + hit[settled].argmax(axis=1)]
+        pending = pending[~settled]
+        lo, size = hi, 4 * size
+    return out
 
 
 def path_upper_bound(
@@ -274,18 +216,21 @@ def path_upper_bound(
             # Every path crosses a dropped cell (or none is feasible at all).
             best = min(best, dropped)
             break
-        trees = [_Quadtree(c, half) for c in cells]
         forward = [
             np.where(_point_dist(cells[0], half, problem.start_m) <= reach, values[0], -np.inf)
         ]
         for k in range(1, inner):
-            forward.append(values[k] + trees[k - 1].best_within(cells[k], forward[k - 1], reach))
+            forward.append(
+                values[k] + best_within(cells[k - 1], forward[k - 1], cells[k], half, reach)
+            )
         backward = [np.empty(0)] * inner
         backward[-1] = np.where(
             _point_dist(cells[-1], half, problem.end_m) <= reach, end_value, -np.inf
         )
         for k in range(inner - 2, -1, -1):
-            backward[k] = trees[k + 1].best_within(cells[k], values[k + 1] + backward[k + 1], reach)
+            backward[k] = best_within(
+                cells[k + 1], values[k + 1] + backward[k + 1], cells[k], half, reach
+            )
         through = [f + b for f, b in zip(forward, backward, strict=True)]
         chain = float(max(t.max() for t in through))
         level_bound = max(chain, dropped)

@@ -89,6 +89,35 @@ def _footprint(reach_cells: float) -> np.ndarray:
     return np.asarray((ii**2 + jj**2) <= reach_cells**2)
 
 
+def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
+    """Max of ``values`` over the disk :func:`_footprint` around every cell (``-inf`` outside).
+
+    Equal to ``ndimage.maximum_filter(values, footprint=_footprint(reach_cells),
+    mode="constant", cval=-inf)``, computed row by row of the disk: each row
+    of the footprint is an interval, a one-dimensional running maximum
+    (linear time in the grid whatever its width), shifted into place.  A max
+    is exact, so the result is the same to the last bit.
+    """
+    foot = _footprint(reach_cells)
+    r = foot.shape[0] // 2
+    out = np.full(values.shape, -np.inf)
+    rows: dict[int, FloatArray] = {}
+    for di in range(-min(r, len(out) - 1), min(r, len(out) - 1) + 1):
+        width = int(np.flatnonzero(foot[di + r]).max()) - r  # |jj| <= width in this row
+        if width not in rows:
+            rows[width] = np.asarray(
+                ndimage.maximum_filter1d(
+                    values, 2 * width + 1, axis=1, mode="constant", cval=-np.inf
+                )
+            )
+        row = rows[width]
+        if di >= 0:  # out[i] sees values[i + di]
+            np.maximum(out[: len(out) - di], row[di:], out=out[: len(out) - di])
+        else:
+            np.maximum(out[-di:], row[: len(row) + di], out=out[-di:])
+    return out
+
+
 def lattice_search(
     problem: Problem, relax_cells: float = 0.0, energy_weight: float = 0.0
 ) -> FloatArray | None:
@@ -159,9 +188,7 @@ def lattice_search(
                 cval=-np.inf,
             )
         else:
-            dilated = ndimage.maximum_filter(
-                carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
-            )
+            dilated = disk_max(carried, reach[s] / h)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = carry(len(inner))
     last = np.where(d_end <= reach[-1], last - cost.of(stages - 1, d_end), -np.inf)
@@ -408,11 +435,7 @@ def _masked_dilate(
     only the usable cells with a forbidden move are gathered move by move.
     """
     sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
-    out = np.asarray(
-        ndimage.maximum_filter(
-            carried, footprint=_footprint(reach_cells), mode="constant", cval=-np.inf
-        )
-    )
+    out = disk_max(carried, reach_cells)
     ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
     if len(ci):
         out[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from planner import plan, problem_from_request
 from planner.bounds import upper_bound
-from planner.certificate import path_upper_bound
+from planner.certificate import best_within, path_upper_bound
 from planner.evaluation import values_at
 from planner.lattice import search_box
 from planner.problem import Problem
@@ -121,3 +121,29 @@ def test_one_slot_and_other_methods() -> None:
     asm = plan(problem_from_request(paper_request(1, method="asm", slots=3)))
     assert asm.upper_bound_bps_hz is None and asm.optimality_gap is None
     assert asm.to_dict()["optimality_gap"] is None
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    n_src=st.integers(0, 300),
+    n_dst=st.integers(1, 200),
+    reach_cells=st.floats(0.0, 12.0),
+)
+def test_best_within_equals_brute_force_over_grid_cells(
+    seed: int, n_src: int, n_dst: int, reach_cells: float
+) -> None:
+    """The move relaxation's range maximum is exact: the max over every source cell whose
+    gap to the destination cell is within reach (some values -inf, ties included)."""
+    rng = np.random.default_rng(seed)
+    half = 0.5
+    src = (rng.integers(-20, 20, size=(n_src, 2)) + 0.5).astype(float)
+    dst = (rng.integers(-20, 20, size=(n_dst, 2)) + 0.5).astype(float)
+    value = np.round(rng.normal(size=n_src), 1)  # ties on purpose
+    value[rng.uniform(size=n_src) < 0.2] = -np.inf
+    reach = reach_cells * 2.0 * half
+    got = best_within(src, value, dst, half, reach)
+    gap = np.maximum(np.abs(dst[:, None] - src[None]) - 2.0 * half, 0.0)
+    within = (gap**2).sum(axis=-1) <= reach * reach
+    expected = np.where(within, value[None], -np.inf).max(axis=1, initial=-np.inf)
+    np.testing.assert_array_equal(got, expected)

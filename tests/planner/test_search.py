@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 from planner import evaluate, plan, problem_from_request
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.bounds import upper_bound
 from planner.evaluation import values_at
-from planner.lattice import lattice_search
+from planner.lattice import _footprint, disk_max, lattice_search
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request
@@ -84,3 +85,18 @@ def test_lattice_search_returns_a_feasible_trajectory() -> None:
     path = lattice_search(problem)
     assert path is not None
     assert evaluate(problem, path).feasible
+
+
+def test_disk_max_equals_the_footprint_maximum_filter_to_the_last_bit() -> None:
+    """The lattice DP's row-by-row dilation is scipy's footprint filter, on random grids
+    with -inf cells, ties, reaches below one cell and wider than the grid."""
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        shape = tuple(int(v) for v in rng.integers(1, 40, size=2))
+        values = np.round(rng.normal(size=shape), 1)
+        values[rng.uniform(size=shape) < 0.3] = -np.inf
+        reach = float(rng.uniform(0.0, 12.0)) if trial else 0.0
+        expected = ndimage.maximum_filter(
+            values, footprint=_footprint(reach), mode="constant", cval=-np.inf
+        )
+        np.testing.assert_array_equal(disk_max(values, reach), expected)
