@@ -28,6 +28,7 @@ dominate the run time.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import clarabel
 import numpy as np
@@ -129,7 +130,7 @@ def socp_trajectory_step(
     p_diag = np.concatenate([np.full(n_q, 2.0 * _PROX), np.zeros(n_l)])
     lin = np.concatenate([np.zeros(n_q), weight[rows_n, rows_g] * unit**2])
 
-    blocks_a: list[sparse.coo_matrix] = []
+    blocks_a: list[Triplets | sparse.coo_matrix] = []
     blocks_b: list[FloatArray] = []
     cones: list[object] = []
 
@@ -146,11 +147,7 @@ def socp_trajectory_step(
         lmax = channel.sq_range_for_inverse_gain(gamma0, alt_need, lmax * beta)
     if need.any():
         k = int(need.sum())
-        blocks_a.append(
-            sparse.coo_matrix(
-                (np.ones(k), (np.arange(k), n_q + np.flatnonzero(need))), shape=(k, n_q + n_l)
-            )
-        )
+        blocks_a.append(Triplets(np.arange(k), n_q + np.flatnonzero(need), np.ones(k), k))
         blocks_b.append(lmax / unit**2)
         cones.append(clarabel.NonnegativeConeT(k))
 
@@ -175,13 +172,13 @@ def socp_trajectory_step(
     cols = np.concatenate([lcol, qx, qy, lcol])
     moves = np.full(m, -2.0 * k_move)
     vals = np.concatenate([-np.ones(m), moves, moves, -np.ones(m)])
-    blocks_a.append(sparse.coo_matrix((vals, (rows, cols)), shape=(4 * m, n_q + n_l)))
+    blocks_a.append(Triplets(rows, cols, vals, 4 * m))
     b = np.empty(4 * m)
     b[0::4], b[1::4], b[2::4], b[3::4] = 1.0 - h2, -2.0 * r[:, 0], -2.0 * r[:, 1], -h2 - 1.0
     blocks_b.append(b)
     cones.extend(clarabel.SecondOrderConeT(4) for _ in range(m))
 
-    speed_a, speed_b, speed_cones = _speed_block(q0, max_step_m, scale, n_q + n_l)
+    speed_a, speed_b, speed_cones = _speed_block(q0, max_step_m, scale)
     blocks_a.append(speed_a)
     blocks_b.append(speed_b)
     cones.extend(speed_cones)
@@ -191,9 +188,7 @@ def socp_trajectory_step(
         k = n_slots - 1
         rows = np.concatenate([3 * np.arange(k) + 1, 3 * np.arange(k) + 2])
         cols = np.concatenate([2 * np.arange(k), 2 * np.arange(k) + 1])
-        blocks_a.append(
-            sparse.coo_matrix((-np.ones(2 * k), (rows, cols)), shape=(3 * k, n_q + n_l))
-        )
+        blocks_a.append(Triplets(rows, cols, -np.ones(2 * k), 3 * k))
         b_t = np.zeros(3 * k)
         b_t[0::3] = 1.0
         blocks_b.append(b_t)
@@ -203,10 +198,7 @@ def socp_trajectory_step(
         _halfplane_rows(halfplanes, q0, scale, n_q + n_l, blocks_a, blocks_b, cones)
     if energy is not None:  # --- issue 12: the energy budget's rows and variables
         n_new, e_blocks, e_rhs, e_cones = energy_rows(q0, energy, scale, n_q + n_l)
-        blocks_a = [
-            sparse.hstack([blk, sparse.coo_matrix((blk.shape[0], n_new))]) for blk in blocks_a
-        ]
-        blocks_a += e_blocks
+        blocks_a += e_blocks  # the earlier rows have no entries in the new columns
         blocks_b += e_rhs
         cones.extend(e_cones)
         p_diag = np.concatenate([p_diag, np.zeros(n_new)])
@@ -215,7 +207,7 @@ def socp_trajectory_step(
     x = _solve(
         p_diag,
         lin,
-        sparse.vstack(blocks_a).tocsc(),
+        _stack_csc(blocks_a, len(lin)),
         np.concatenate(blocks_b),
         cones,
         "trajectory SOCP",
@@ -229,12 +221,44 @@ def socp_trajectory_step(
     return q
 
 
+class Triplets(NamedTuple):
+    """Rows of a constraint matrix as coordinates (a ``coo_matrix`` without scipy's checks)."""
+
+    row: IntArray
+    col: IntArray
+    data: FloatArray
+    n_rows: int
+
+
+def _n_rows(block: Triplets | sparse.coo_matrix) -> int:
+    return block.n_rows if isinstance(block, Triplets) else int(block.shape[0])
+
+
+def _stack_csc(blocks: list[Triplets | sparse.coo_matrix], n_cols: int) -> sparse.csc_matrix:
+    """The blocks stacked row-wise, ``n_cols`` wide, in canonical CSC form.
+
+    The same matrix as ``sparse.vstack(blocks).tocsc()`` (entries sorted by row
+    within each column, no duplicates: no block repeats a coordinate), built
+    with one sort: the trajectory step is rebuilt at every ASM iteration.
+    """
+    offsets = np.cumsum([0] + [_n_rows(blk) for blk in blocks])
+    rows = np.concatenate([blk.row + off for blk, off in zip(blocks, offsets, strict=False)])
+    cols = np.concatenate([blk.col for blk in blocks])
+    data = np.concatenate([blk.data for blk in blocks]).astype(np.float64)
+    order = np.lexsort((rows, cols))
+    indptr = np.zeros(n_cols + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=n_cols), out=indptr[1:])
+    return sparse.csc_matrix(
+        (data[order], rows[order].astype(np.int64), indptr), shape=(int(offsets[-1]), n_cols)
+    )
+
+
 def _halfplane_rows(
     halfplanes: tuple[IntArray, FloatArray, FloatArray, IntArray],
     q0: FloatArray,
     scale: float,
     n_vars: int,
-    blocks_a: list[sparse.coo_matrix],
+    blocks_a: list[Triplets | sparse.coo_matrix],
     blocks_b: list[FloatArray],
     cones: list[object],
 ) -> None:
@@ -264,11 +288,11 @@ def _halfplane_rows(
 
 
 def _speed_block(
-    q_ref: FloatArray, max_step_m: float, scale: float, n_vars: int
-) -> tuple[sparse.coo_matrix, FloatArray, list[object]]:
+    q_ref: FloatArray, max_step_m: float, scale: float
+) -> tuple[Triplets, FloatArray, list[object]]:
     """Rows of ``||q[n] - q[n-1]|| <= S_max``, n = 1..N, in the moves ``x = (q - q_ref) / scale``.
 
-    The moves of q[1..N-1] are the first ``2(N-1)`` of ``n_vars`` variables;
+    The moves of q[1..N-1] are the first ``2(N-1)`` variables;
     q[0] and q[N] do not move.  Each cone is divided by ``scale``.
     """
     n_slots = len(q_ref) - 1
@@ -287,9 +311,8 @@ def _speed_block(
         rows_s += [row[head], row[tail]]
         cols_s += [2 * seg[head] + axis, 2 * (seg[tail] - 1) + axis]
         vals_s += [-np.ones(int(head.sum())), np.ones(int(tail.sum()))]
-    a = sparse.coo_matrix(
-        (np.concatenate(vals_s), (np.concatenate(rows_s), np.concatenate(cols_s))),
-        shape=(3 * n_slots, n_vars),
+    a = Triplets(
+        np.concatenate(rows_s), np.concatenate(cols_s), np.concatenate(vals_s), 3 * n_slots
     )
     return a, b_s, [clarabel.SecondOrderConeT(3) for _ in range(n_slots)]
 
@@ -319,7 +342,7 @@ def _solve(
         settings.max_iter = max_iter
         usable += [clarabel.SolverStatus.MaxIterations, clarabel.SolverStatus.InsufficientProgress]
     try:
-        solver = clarabel.DefaultSolver(sparse.diags(p_diag).tocsc(), lin, a, b, cones, settings)
+        solver = clarabel.DefaultSolver(_diagonal_csc(p_diag), lin, a, b, cones, settings)
         solution = solver.solve()
     except Exception as exc:  # Clarabel raises plain exceptions on bad data
         raise SolverFailed(f"{what} could not be solved: {exc}") from exc
@@ -327,6 +350,18 @@ def _solve(
     if solution.status not in usable or not np.all(np.isfinite(x)):
         raise SolverFailed(f"{what}: Clarabel status {solution.status}")
     return x
+
+
+def _diagonal_csc(diagonal: FloatArray) -> sparse.csc_matrix:
+    """``sparse.diags(diagonal).tocsc()``: the non-zero entries only."""
+    n = len(diagonal)
+    nonzero = diagonal != 0.0
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(nonzero, out=indptr[1:])
+    return sparse.csc_matrix(
+        (diagonal[nonzero].astype(np.float64), np.flatnonzero(nonzero).astype(np.int64), indptr),
+        shape=(n, n),
+    )
 
 
 def project_to_speed_limit(target_m: FloatArray, max_step_m: float) -> FloatArray:
@@ -342,8 +377,8 @@ def project_to_speed_limit(target_m: FloatArray, max_step_m: float) -> FloatArra
     if n_slots < 2:
         return target_m.copy()
     n_q = 2 * (n_slots - 1)
-    a, b, cones = _speed_block(target_m, max_step_m, max_step_m, n_q)
-    x = _solve(np.full(n_q, 2.0), np.zeros(n_q), a.tocsc(), b, cones, "speed projection")
+    a, b, cones = _speed_block(target_m, max_step_m, max_step_m)
+    x = _solve(np.full(n_q, 2.0), np.zeros(n_q), _stack_csc([a], n_q), b, cones, "speed projection")
     q = target_m.copy()
     q[1:-1] += x.reshape(-1, 2) * max_step_m
     return q

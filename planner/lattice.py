@@ -278,7 +278,7 @@ def tube_refine(
             break
         cand = q[inner][:, None, :] + patch_m * offsets[None]  # (N-1, 81, 2)
         cand[:, centre] = q[inner]
-        vals = values_at(problem, inner - 1, cand)
+        vals = _tube_values(problem, inner, cand)
         first_move = np.linalg.norm(cand[0] - problem.start_m, axis=-1)
         score = np.where(first_move <= step, vals[0], -np.inf)
         if energy_weight > 0.0:
@@ -317,14 +317,43 @@ def tube_refine(
     return q
 
 
-def _links(cand: FloatArray, step: float, chunk: int = 128) -> np.ndarray:
-    """``(K-1, M, M)`` booleans: ``||cand[k, i] - cand[k-1, j]|| <= step``, memory-bounded."""
-    out = np.empty((len(cand) - 1, cand.shape[1], cand.shape[1]), dtype=bool)
-    for lo in range(1, len(cand), chunk):
-        hi = min(lo + chunk, len(cand))
-        dx = cand[lo:hi, :, None, 0] - cand[lo - 1 : hi - 1, None, :, 0]
-        dy = cand[lo:hi, :, None, 1] - cand[lo - 1 : hi - 1, None, :, 1]
-        out[lo - 1 : hi - 1] = dx * dx + dy * dy <= step * step
+#: Elements of the distance arrays of one block of slots in the tube (cache-sized blocks:
+#: long horizons were slowed down by arrays of tens of MB, for the same arithmetic).
+TUBE_BLOCK_ELEMENTS = 1 << 17
+
+
+def _tube_values(problem: Problem, inner: IntArray, cand: FloatArray) -> FloatArray:
+    """``values_at(problem, inner - 1, cand)``, block by block of slots (the same values)."""
+    per_slot = cand.shape[1] * problem.users_m[0].size
+    block = max(1, TUBE_BLOCK_ELEMENTS // max(1, per_slot))
+    if block >= len(inner):
+        return values_at(problem, inner - 1, cand)
+    out = np.empty(cand.shape[:2])
+    for lo in range(0, len(inner), block):
+        out[lo : lo + block] = values_at(problem, inner[lo : lo + block] - 1, cand[lo : lo + block])
+    return out
+
+
+def _links(cand: FloatArray, step: float) -> np.ndarray:
+    """``(K-1, M, M)`` booleans: ``||cand[k, i] - cand[k-1, j]|| <= step``, memory-bounded.
+
+    Computed in place in cache-sized blocks of slots (the same arithmetic as
+    ``dx * dx + dy * dy <= step * step``, so the same booleans).
+    """
+    k_slots, m, _ = cand.shape
+    out = np.empty((k_slots - 1, m, m), dtype=bool)
+    chunk = max(1, min(k_slots - 1, TUBE_BLOCK_ELEMENTS // max(1, m * m)))
+    bx, by = np.empty((chunk, m, m)), np.empty((chunk, m, m))
+    limit = step * step
+    for lo in range(1, k_slots, chunk):
+        hi = min(lo + chunk, k_slots)
+        x, y = bx[: hi - lo], by[: hi - lo]
+        np.subtract(cand[lo:hi, :, None, 0], cand[lo - 1 : hi - 1, None, :, 0], out=x)
+        np.subtract(cand[lo:hi, :, None, 1], cand[lo - 1 : hi - 1, None, :, 1], out=y)
+        np.multiply(x, x, out=x)
+        np.multiply(y, y, out=y)
+        np.add(x, y, out=x)
+        np.less_equal(x, limit, out=out[lo - 1 : hi - 1])
     return out
 
 

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, sparse
 
 from planner import evaluate, plan, problem_from_request
+from planner._socp import Triplets, _diagonal_csc, _stack_csc
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.bounds import upper_bound
 from planner.evaluation import values_at
-from planner.lattice import _footprint, disk_max, lattice_search
+from planner.lattice import _footprint, _links, _tube_values, disk_max, lattice_search
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request
@@ -100,3 +101,51 @@ def test_disk_max_equals_the_footprint_maximum_filter_to_the_last_bit() -> None:
             values, footprint=_footprint(reach), mode="constant", cval=-np.inf
         )
         np.testing.assert_array_equal(disk_max(values, reach), expected)
+
+
+def test_tube_links_and_blocked_values_equal_the_plain_formulas() -> None:
+    """The tube's in-place, block-by-block kernels give the plain formulas' booleans and
+    values exactly (a long horizon spans several blocks; moves at the limit included)."""
+    problem = problem_from_request(paper_request(2, groups=3, users=6, slots=300, duration_s=30.0))
+    rng = np.random.default_rng(5)
+    inner = np.arange(1, problem.slots)
+    cand = rng.normal(size=(len(inner), 81, 2)) * 20.0
+    cand[1:, 0] = cand[:-1, 0] + [problem.max_step_m, 0.0]  # exactly one step apart
+    step = problem.max_step_m
+    dx = cand[1:, :, None, 0] - cand[:-1, None, :, 0]
+    dy = cand[1:, :, None, 1] - cand[:-1, None, :, 1]
+    np.testing.assert_array_equal(_links(cand, step), dx * dx + dy * dy <= step * step)
+    np.testing.assert_array_equal(
+        _tube_values(problem, inner, cand), values_at(problem, inner - 1, cand)
+    )
+
+
+def test_stacked_constraint_matrix_equals_scipy_vstack() -> None:
+    """The trajectory step's constraint matrix is ``sparse.vstack(...).tocsc()`` exactly."""
+    rng = np.random.default_rng(11)
+    blocks = []
+    for n_rows in (3, 1, 7, 4):
+        k = int(rng.integers(1, 3 * n_rows))
+        cells = rng.choice(n_rows * 9, size=k, replace=False)
+        blocks.append(Triplets(cells // 9, cells % 9, rng.normal(size=k), n_rows))
+    blocks.append(
+        sparse.coo_matrix(([2.0, -1.0], ([0, 1], [8, 0])), shape=(2, 9))
+    )  # scipy blocks mix in
+    as_coo = [
+        b
+        if sparse.issparse(b)
+        else sparse.coo_matrix((b.data, (b.row, b.col)), shape=(b.n_rows, 9))
+        for b in blocks
+    ]
+    expected = sparse.vstack(as_coo).tocsc()
+    got = _stack_csc(blocks, 9)
+    assert got.shape == expected.shape
+    np.testing.assert_array_equal(got.indptr, expected.indptr)
+    np.testing.assert_array_equal(got.indices, expected.indices)
+    np.testing.assert_array_equal(got.data, expected.data)
+    diagonal = np.array([2.0, 0.0, 1e-6, 0.0])
+    diag = _diagonal_csc(diagonal)
+    ref = sparse.diags(diagonal).tocsc()
+    np.testing.assert_array_equal(diag.indptr, ref.indptr)
+    np.testing.assert_array_equal(diag.indices, ref.indices)
+    np.testing.assert_array_equal(diag.data, ref.data)
