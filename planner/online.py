@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 
 from planner.airspace import geometry, path_clearance_m, resample_path
-from planner.bnb import Disks, Trees, maximise, polish
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
@@ -45,8 +44,10 @@ from planner.power import (
     min_total_power,
     optimal_power,
     slot_scorer,
+    slot_scorer_columns,
 )
 from planner.problem import PLATFORM_KEYS, Platform, Problem, pack_users, parse_platform
+from planner.slot_search import SlotRegion, maximise_one, polish_one
 
 POLICIES = ("greedy", "receding")
 #: Top-level keys of an online session request (planner.strict: anything else is an error).
@@ -223,30 +224,31 @@ def _greedy_point(
     for centre, radius in zip(centres, slack, strict=True):
         lo, hi = np.maximum(lo, centre - radius), np.minimum(hi, centre + radius)
     box = np.concatenate([lo, np.maximum(hi, lo)])
-    trees = Trees(
-        users_m[None],
-        present[None],
-        box[None],
+    region = SlotRegion(
+        users_m,
+        present,
         config.altitude_m,
         config.gamma0,
+        np.array(centres),
+        slack,
+        box,
         channel=config.channel_model,
     )
-    disks = Disks(tree=np.zeros(1, dtype=np.intp), centres=np.array([centres]), radii=slack[None])
     rates, budget = config.min_rate_bps_hz, config.max_power_w
-    score = slot_scorer(rates, budget)
-    found = maximise(trees, disks, score, rel_gap=1e-4, max_depth=16, initial_grid=8, split=4)
-    if not np.isfinite(found.value[0]):
+    score = slot_scorer_columns(rates, budget)
+    found = maximise_one(region, score, rel_gap=1e-4, max_depth=16, initial_grid=8, split=4)
+    if not np.isfinite(found.value):
         # No position within reach meets the minimum rates: report the best one could do.
-        margin = maximise(trees, disks, lambda a: budget - min_total_power(a, rates), max_depth=24)
-        start = margin.point_m[0] if np.all(np.isfinite(margin.point_m[0])) else previous_m
+        margin = maximise_one(region, lambda a: budget - min_total_power(a.T, rates), max_depth=24)
+        start = margin.point_m if np.all(np.isfinite(margin.point_m)) else previous_m
         gains = normalised_gains(
             start, users_m, present, config.altitude_m, config.gamma0, config.channel_model
         )
         raise _slot_infeasible(config, n, gains)
     # The branch and bound leaves the maximiser within a few final cells; zoom in from there.
     zoom = 2e-3 * float(np.max(box[2:] - box[:2]))
-    point, _ = polish(trees, disks, score, found.point_m, np.array([max(zoom, 1e-6)]), iterations=6)
-    point = _into_disks(np.asarray(point[0]), centres, radii)
+    point, _ = polish_one(region, score, found.point_m, max(zoom, 1e-6), iterations=6)
+    point = _into_disks(np.asarray(point), centres, radii)
     if config.airspace is not None:
         # The search above ignores the zones (it bounds them); keep its point if allowed.
         return _airspace_point(config, n, previous_m, users_m, present, point)

@@ -175,6 +175,62 @@ def slot_scorer(
     return general
 
 
+def slot_scorer_columns(
+    min_rate_bps_hz: FloatArray, max_power_w: float
+) -> Callable[[FloatArray], FloatArray]:
+    """:func:`slot_scorer` for gains laid out ``(G, P)``, one column per point.
+
+    The layout of :mod:`planner.slot_search`: numpy reduces and sorts along a
+    short last axis many times slower than it combines whole rows, so here the
+    groups are sorted by a network of row-wise maxima and minima.  With equal
+    minimum rates the arithmetic is the row layout's, in the same order (the
+    same values to the last bit); otherwise the gains are handed to
+    :func:`slot_scorer` transposed.
+    """
+    by_rows = slot_scorer(min_rate_bps_hz, max_power_w)
+    rates = np.asarray(min_rate_bps_hz, dtype=np.float64)
+    if not (rates.ndim == 1 and len(rates) and np.all(rates == rates[0])):
+        return lambda gains: by_rows(gains.T)
+    budget = float(max_power_w)
+    rate = float(rates[0]) + QOS_MARGIN_BPS_HZ if rates[0] > 0.0 else 0.0
+    keep, grow = 2.0 ** (-rate), 2.0**rate - 1.0
+
+    def columns(gains: FloatArray) -> FloatArray:
+        a = _sorted_rows_descending(gains)
+        if a[-1].size and a[-1].min() > 0.0:
+            inv_a = [1.0 / row for row in a]
+            total = np.full(a[0].shape, budget)
+            for k in range(len(a) - 1, 0, -1):
+                total += inv_a[k]
+                total *= keep
+                total -= inv_a[k]
+            value = np.log2(1.0 + a[0] * np.maximum(total, 0.0))
+            value += rate * (len(a) - 1)
+            return np.where((total < grow * inv_a[0]) | (total < 0.0), -np.inf, value)
+        # Some group is empty somewhere: the row layout's general case, row by row.
+        return by_rows(np.stack(a, axis=-1))
+
+    return columns
+
+
+#: Most groups sorted by the network of :func:`_sorted_rows_descending` (more: ``np.sort``).
+NETWORK_GROUPS = 8
+
+
+def _sorted_rows_descending(gains: FloatArray) -> list[FloatArray]:
+    """The rows of ``gains (G, P)`` sorted column-wise, largest first (odd-even transposition)."""
+    if len(gains) > NETWORK_GROUPS:
+        return list(np.sort(gains, axis=0)[::-1])
+    rows = list(gains)
+    for r in range(len(rows)):
+        for i in range(r % 2, len(rows) - 1, 2):
+            rows[i], rows[i + 1] = (
+                np.maximum(rows[i], rows[i + 1]),
+                np.minimum(rows[i], rows[i + 1]),
+            )
+    return rows
+
+
 def min_total_power(gains: FloatArray, min_rate_bps_hz: FloatArray) -> FloatArray:
     r"""Least total power that meets every minimum rate, shape ``(...)``.
 

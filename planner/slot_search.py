@@ -1,0 +1,302 @@
+r"""One slot's certified maximisation, lean: the online greedy decision's hot path.
+
+The online greedy policy (:mod:`planner.online`) maximises one slot's value
+:math:`V(a(q))` over the intersection of a few disks (the speed limit and the
+reachability constraint, eq. ``qmobile``) and a box.  :func:`planner.bnb.maximise`
+solves that, and many problems at once; with a single problem most of its time
+is numpy's per-call overhead, not arithmetic.  :func:`maximise_one` runs the
+same branch and bound (the same cells, probes, bounds, pruning and budget, so
+the same point, value and bound to the last bit, see
+``tests/planner/test_slot_search.py``; only a thin box starts from near-square
+cells, :func:`_grid_counts`) with the per-problem constants prepared once and
+every depth in a few calls:
+
+* every cell of a depth has the same half-width, so the cell bound
+
+  .. math:: \bar a_g(B) = \frac{\gamma_0}{H^2 + \max_u \operatorname{dist}^2(B, r_{g,u})}
+
+  and the gains at the cells' probes are computed together, as one array of
+  points with a per-row half-width (0 for a probe: the distance to a point);
+* points are held as coordinate rows and the users as ``(U, G, 1)``, so the
+  worst user of each group is a maximum over the leading axis: the gains come
+  out ``(G, P)``, one column per point, and ``score`` takes them so
+  (:func:`planner.power.slot_scorer_columns`).
+
+:func:`polish_one` is :func:`planner.bnb.polish` for one problem.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import numpy as np
+
+from planner.channel import ChannelModel
+from planner.model import BoolArray, FloatArray
+
+#: ``gains (G, P) -> values (P,)``: non-decreasing in every gain.
+Score = Callable[[FloatArray], FloatArray]
+
+
+@dataclass(frozen=True)
+class SlotRegion:
+    """One slot problem: users ``(G, U, 2)`` (padded), the disks and the search box."""
+
+    users_m: FloatArray  # (G, U, 2)
+    present: BoolArray  # (G,)
+    altitude_m: float
+    gamma0: float
+    centres_m: FloatArray  # (D, 2)
+    radii_m: FloatArray  # (D,)
+    box: FloatArray  # (4,): xmin, ymin, xmax, ymax
+    channel: ChannelModel | None = None
+
+
+@dataclass(frozen=True)
+class SlotOptimum:
+    point_m: FloatArray  # (2,) best point found (NaN when none is feasible)
+    value: float  # its value (-inf when none)
+    upper: float  # certified upper bound over the region
+
+
+@lru_cache(maxsize=16)
+def _stencil(ticks: tuple[float, ...]) -> tuple[FloatArray, FloatArray]:
+    """Offsets ``(x, y)`` of a square stencil over ``ticks`` (read-only, shared)."""
+    t = np.array(ticks)
+    x, y = (a.ravel() for a in np.meshgrid(t, t, indexing="ij"))
+    x.flags.writeable = y.flags.writeable = False
+    return x, y
+
+
+def _split_stencil(split: int) -> tuple[FloatArray, FloatArray]:
+    """Children's centres in half-widths of the child: a cell split ``split x split``."""
+    return _stencil(tuple(float(v) for v in 2.0 * np.arange(split) - (split - 1)))
+
+
+@lru_cache(maxsize=64)
+def _grid_stencil(nx: int, ny: int) -> tuple[FloatArray, FloatArray]:
+    """Centres of an ``nx x ny`` grid over the unit square (read-only, shared)."""
+    ticks_x, ticks_y = (np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny
+    x, y = (a.ravel() for a in np.meshgrid(ticks_x, ticks_y, indexing="ij"))
+    x.flags.writeable = y.flags.writeable = False
+    return x, y
+
+
+#: Boxes more elongated than this get an elongated initial grid of near-square cells.
+SQUARE_ASPECT = 2.0
+
+
+def _grid_counts(span: FloatArray, initial_grid: int) -> tuple[int, int]:
+    """Initial cells per axis: ``initial_grid`` each, unless the box is thin.
+
+    A thin box (a lens between two nearly touching disks) split evenly gives thin
+    cells whose bounds stay loose along their long side for many depths; its cells
+    are made near-square instead, at most ``4 initial_grid**2`` of them.
+    """
+    long, short = float(span.max()), float(span.min())
+    if long <= SQUARE_ASPECT * short or long <= 0.0:
+        return initial_grid, initial_grid
+    most = 4 * initial_grid**2
+    aspect = long / short if short > long / most else float(most)
+    few = max(1, round(initial_grid / math.sqrt(aspect)))
+    many = min(math.ceil(aspect * few), most // few)
+    return (many, few) if span[0] >= span[1] else (few, many)
+
+
+#: The stencil of :func:`polish_one`.
+POLISH_TICKS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+def _binding_disks(region: SlotRegion, grow_m: float, projects: bool) -> BoolArray:
+    """The disks that can change a test or a projection of a search; the others are dropped.
+
+    Disk ``d`` is dropped when it holds, with a margin against rounding, either
+    another kept disk ``e`` (before it when the search ``projects``: a point
+    projected onto ``e`` or tested inside ``e`` is then inside ``d``, and a cell
+    that meets ``e`` meets ``d``), or the box grown by ``grow_m`` together with
+    the centres of the disks before it (every point a search tests or projects
+    lies in that hull).  Either way its test always passes and its projection
+    never moves a point: dropping it changes no result.
+    """
+    centres = np.asarray(region.centres_m, dtype=np.float64)
+    radii = np.asarray(region.radii_m, dtype=np.float64)
+    box = np.asarray(region.box, dtype=np.float64)
+    lo, hi = box[:2] - grow_m, box[2:] + grow_m
+    corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+    keep = np.ones(len(radii), dtype=bool)
+    for d in range(len(radii)):
+        inner = radii[d] * (1.0 - 1e-9)
+        held = np.vstack([corners, centres[:d]])
+        if np.all(np.sum((held - centres[d]) ** 2, axis=1) <= inner**2):
+            keep[d] = False
+            continue
+        for e in range(len(radii)):
+            if e == d or not keep[e] or (projects and e > d):
+                continue
+            if float(np.linalg.norm(centres[e] - centres[d])) + radii[e] <= inner:
+                keep[d] = False
+                break
+    return keep
+
+
+class _Prepared:
+    """Constants of one region, laid out for the vectorised steps: users ``(U, G, 1)``, so
+    that the worst user is a maximum over the leading axis (whole rows, no short-axis
+    reduction) and the gains come out ``(G, P)``."""
+
+    def __init__(self, region: SlotRegion, grow_m: float = 0.0, projects: bool = True) -> None:
+        users = np.asarray(region.users_m, dtype=np.float64)
+        self.ux = np.ascontiguousarray(users[..., 0].T)[..., None]  # (U, G, 1)
+        self.uy = np.ascontiguousarray(users[..., 1].T)[..., None]
+        self.all_present = bool(region.present.all())
+        self.present = np.asarray(region.present)[:, None]
+        self.h2 = float(region.altitude_m) ** 2
+        self.altitude_m = float(region.altitude_m)
+        self.gamma0 = float(region.gamma0)
+        channel = region.channel
+        self.channel = None if channel is None or channel.free_space else channel
+        keep = _binding_disks(region, grow_m, projects)
+        self.centres = np.asarray(region.centres_m, dtype=np.float64)[keep]  # (D, 2)
+        self.radii = np.asarray(region.radii_m, dtype=np.float64)[keep]  # (D,)
+        self.r2 = self.radii**2
+
+    def gains(
+        self, px: FloatArray, py: FloatArray, hx: FloatArray | float, hy: FloatArray | float
+    ) -> FloatArray:
+        """Gain bounds ``(G, P)`` over boxes of half-widths ``(hx, hy)`` around ``(px, py)``
+        (``(P,)`` each, or scalars); a half-width of 0 gives the gain at the point itself."""
+        gx = np.abs(self.ux - px)
+        gx -= hx
+        np.maximum(gx, 0.0, out=gx)
+        gy = np.abs(self.uy - py)
+        gy -= hy
+        np.maximum(gy, 0.0, out=gy)
+        gx *= gx
+        gy *= gy
+        gx += gy
+        sq = self.h2 + gx.max(axis=0)
+        if self.channel is not None:
+            gains = self.channel.gains(self.gamma0, self.altitude_m, sq)
+        else:
+            gains = self.gamma0 / sq
+        return gains if self.all_present else np.where(self.present, gains, 0.0)
+
+    def project(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """One pass of radial projections onto the disks (as :func:`planner.bnb._project`)."""
+        for (cx, cy), radius in zip(self.centres, self.radii, strict=True):
+            ox, oy = x - cx, y - cy
+            dist = np.sqrt(ox * ox + oy * oy)
+            scale = radius * (1.0 - 1e-12) / np.maximum(dist, 1e-300)
+            out = dist > radius
+            x = np.where(out, cx + ox * scale, x)
+            y = np.where(out, cy + oy * scale, y)
+        return x, y
+
+    def inside(self, x: FloatArray, y: FloatArray) -> BoolArray:
+        ok = np.ones(len(x), dtype=bool)
+        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
+            ox, oy = x - cx, y - cy
+            ok &= ox * ox + oy * oy <= r2
+        return ok
+
+    def meets(self, x: FloatArray, y: FloatArray, half: FloatArray) -> BoolArray:
+        ok = np.ones(len(x), dtype=bool)
+        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
+            gx = np.abs(cx - x)
+            gx -= half[0]
+            np.maximum(gx, 0.0, out=gx)
+            gy = np.abs(cy - y)
+            gy -= half[1]
+            np.maximum(gy, 0.0, out=gy)
+            ok &= gx * gx + gy * gy <= r2
+        return ok
+
+
+def maximise_one(
+    region: SlotRegion,
+    score: Score,
+    *,
+    rel_gap: float = 1e-4,
+    abs_gap: float = 1e-9,
+    max_depth: int = 40,
+    initial_grid: int = 8,
+    max_cells: int = 8192,
+    split: int = 2,
+) -> SlotOptimum:
+    """:func:`planner.bnb.maximise` for one problem (one tree, one set of disks).
+
+    The returned ``upper`` bounds ``score(a(q))`` over the region whatever the
+    budget (cells dropped by ``max_cells`` keep counting with their bounds).
+    """
+    prep = _Prepared(region)
+    box = np.asarray(region.box, dtype=np.float64)
+    off_x, off_y = _split_stencil(split)
+    span = box[2:] - box[:2]
+    counts = _grid_counts(span, initial_grid)
+    gx, gy = _grid_stencil(*counts)
+    x = box[0] + gx * span[0]
+    y = box[1] + gy * span[1]
+    half = span / (2 * np.array(counts))
+    lower, dropped, remaining = -np.inf, -np.inf, -np.inf
+    best = np.full(2, np.nan)
+    for _ in range(max_depth):
+        count = len(x)
+        probe_x, probe_y = prep.project(x, y)
+        hx = np.zeros(2 * count)
+        hy = np.zeros(2 * count)
+        hx[:count], hy[:count] = half
+        both = score(prep.gains(np.concatenate([x, probe_x]), np.concatenate([y, probe_y]), hx, hy))
+        upper, value = both[:count], both[count:]
+        meets = prep.meets(x, y, half)
+        ok = prep.inside(probe_x, probe_y) & meets
+        if ok.any():
+            cand = np.where(ok, value, -np.inf)
+            k = int(cand.argmax())
+            if cand[k] > lower:
+                lower, best = float(cand[k]), np.array([probe_x[k], probe_y[k]])
+        tolerance = max(abs_gap, rel_gap * abs(lower if np.isfinite(lower) else 0.0))
+        active = meets & (upper > lower + tolerance)
+        gone = meets & ~active
+        if gone.any():
+            dropped = max(dropped, float(upper[gone].max()))
+        if not active.any():
+            remaining = -np.inf
+            break
+        remaining = float(upper[active].max())
+        if int(active.sum()) * split * split > max_cells:
+            idx = np.flatnonzero(active)
+            order = idx[np.argsort(-upper[idx], kind="stable")]
+            lost = order[max_cells // (split * split) :]
+            active[lost] = False
+            dropped = max(dropped, float(upper[lost].max()))
+        half = half / split
+        x = (x[active][:, None] + off_x * half[0]).ravel()
+        y = (y[active][:, None] + off_y * half[1]).ravel()
+    return SlotOptimum(point_m=best, value=lower, upper=max(lower, dropped, remaining))
+
+
+def polish_one(
+    region: SlotRegion, score: Score, point_m: FloatArray, step_m: float, *, iterations: int = 24
+) -> tuple[FloatArray, float]:
+    """:func:`planner.bnb.polish` for one problem: a zoom search that never leaves the
+    region and never worsens (5 x 5 stencil, the step halved each iteration)."""
+    # The points move at most ``2 step`` from the start, and look ``step`` further.
+    prep = _Prepared(
+        replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
+        grow_m=3.0 * float(step_m),
+    )
+    off_x, off_y = _stencil(POLISH_TICKS)
+    point = np.asarray(point_m, dtype=np.float64).copy()
+    value = -np.inf
+    step = float(step_m)
+    for _ in range(iterations):
+        x, y = point[0] + step * off_x, point[1] + step * off_y
+        vals = np.where(prep.inside(x, y), score(prep.gains(x, y, 0.0, 0.0)), -np.inf)
+        k = int(vals.argmax())
+        if vals[k] > value:
+            point, value = np.array([x[k], y[k]]), float(vals[k])
+        step *= 0.5
+    return point, value
