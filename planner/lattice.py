@@ -89,6 +89,35 @@ def _footprint(reach_cells: float) -> np.ndarray:
     return np.asarray((ii**2 + jj**2) <= reach_cells**2)
 
 
+def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
+    """Max of ``values`` over the disk :func:`_footprint` around every cell (``-inf`` outside).
+
+    Equal to ``ndimage.maximum_filter(values, footprint=_footprint(reach_cells),
+    mode="constant", cval=-inf)``, computed row by row of the disk: each row
+    of the footprint is an interval, a one-dimensional running maximum
+    (linear time in the grid whatever its width), shifted into place.  A max
+    is exact, so the result is the same to the last bit.
+    """
+    foot = _footprint(reach_cells)
+    r = foot.shape[0] // 2
+    out = np.full(values.shape, -np.inf)
+    rows: dict[int, FloatArray] = {}
+    for di in range(-min(r, len(out) - 1), min(r, len(out) - 1) + 1):
+        width = int(np.flatnonzero(foot[di + r]).max()) - r  # |jj| <= width in this row
+        if width not in rows:
+            rows[width] = np.asarray(
+                ndimage.maximum_filter1d(
+                    values, 2 * width + 1, axis=1, mode="constant", cval=-np.inf
+                )
+            )
+        row = rows[width]
+        if di >= 0:  # out[i] sees values[i + di]
+            np.maximum(out[: len(out) - di], row[di:], out=out[: len(out) - di])
+        else:
+            np.maximum(out[-di:], row[: len(row) + di], out=out[-di:])
+    return out
+
+
 def lattice_search(
     problem: Problem, relax_cells: float = 0.0, energy_weight: float = 0.0
 ) -> FloatArray | None:
@@ -159,9 +188,7 @@ def lattice_search(
                 cval=-np.inf,
             )
         else:
-            dilated = ndimage.maximum_filter(
-                carried, footprint=_footprint(reach[s] / h), mode="constant", cval=-np.inf
-            )
+            dilated = disk_max(carried, reach[s] / h)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = carry(len(inner))
     last = np.where(d_end <= reach[-1], last - cost.of(stages - 1, d_end), -np.inf)
@@ -251,7 +278,7 @@ def tube_refine(
             break
         cand = q[inner][:, None, :] + patch_m * offsets[None]  # (N-1, 81, 2)
         cand[:, centre] = q[inner]
-        vals = values_at(problem, inner - 1, cand)
+        vals = _tube_values(problem, inner, cand)
         first_move = np.linalg.norm(cand[0] - problem.start_m, axis=-1)
         score = np.where(first_move <= step, vals[0], -np.inf)
         if energy_weight > 0.0:
@@ -290,14 +317,43 @@ def tube_refine(
     return q
 
 
-def _links(cand: FloatArray, step: float, chunk: int = 128) -> np.ndarray:
-    """``(K-1, M, M)`` booleans: ``||cand[k, i] - cand[k-1, j]|| <= step``, memory-bounded."""
-    out = np.empty((len(cand) - 1, cand.shape[1], cand.shape[1]), dtype=bool)
-    for lo in range(1, len(cand), chunk):
-        hi = min(lo + chunk, len(cand))
-        dx = cand[lo:hi, :, None, 0] - cand[lo - 1 : hi - 1, None, :, 0]
-        dy = cand[lo:hi, :, None, 1] - cand[lo - 1 : hi - 1, None, :, 1]
-        out[lo - 1 : hi - 1] = dx * dx + dy * dy <= step * step
+#: Elements of the distance arrays of one block of slots in the tube (cache-sized blocks:
+#: long horizons were slowed down by arrays of tens of MB, for the same arithmetic).
+TUBE_BLOCK_ELEMENTS = 1 << 17
+
+
+def _tube_values(problem: Problem, inner: IntArray, cand: FloatArray) -> FloatArray:
+    """``values_at(problem, inner - 1, cand)``, block by block of slots (the same values)."""
+    per_slot = cand.shape[1] * problem.users_m[0].size
+    block = max(1, TUBE_BLOCK_ELEMENTS // max(1, per_slot))
+    if block >= len(inner):
+        return values_at(problem, inner - 1, cand)
+    out = np.empty(cand.shape[:2])
+    for lo in range(0, len(inner), block):
+        out[lo : lo + block] = values_at(problem, inner[lo : lo + block] - 1, cand[lo : lo + block])
+    return out
+
+
+def _links(cand: FloatArray, step: float) -> np.ndarray:
+    """``(K-1, M, M)`` booleans: ``||cand[k, i] - cand[k-1, j]|| <= step``, memory-bounded.
+
+    Computed in place in cache-sized blocks of slots (the same arithmetic as
+    ``dx * dx + dy * dy <= step * step``, so the same booleans).
+    """
+    k_slots, m, _ = cand.shape
+    out = np.empty((k_slots - 1, m, m), dtype=bool)
+    chunk = max(1, min(k_slots - 1, TUBE_BLOCK_ELEMENTS // max(1, m * m)))
+    bx, by = np.empty((chunk, m, m)), np.empty((chunk, m, m))
+    limit = step * step
+    for lo in range(1, k_slots, chunk):
+        hi = min(lo + chunk, k_slots)
+        x, y = bx[: hi - lo], by[: hi - lo]
+        np.subtract(cand[lo:hi, :, None, 0], cand[lo - 1 : hi - 1, None, :, 0], out=x)
+        np.subtract(cand[lo:hi, :, None, 1], cand[lo - 1 : hi - 1, None, :, 1], out=y)
+        np.multiply(x, x, out=x)
+        np.multiply(y, y, out=y)
+        np.add(x, y, out=x)
+        np.less_equal(x, limit, out=out[lo - 1 : hi - 1])
     return out
 
 
@@ -408,11 +464,7 @@ def _masked_dilate(
     only the usable cells with a forbidden move are gathered move by move.
     """
     sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
-    out = np.asarray(
-        ndimage.maximum_filter(
-            carried, footprint=_footprint(reach_cells), mode="constant", cval=-np.inf
-        )
-    )
+    out = disk_max(carried, reach_cells)
     ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
     if len(ci):
         out[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)
