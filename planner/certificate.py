@@ -223,22 +223,23 @@ def path_upper_bound(
             forward.append(
                 values[k] + best_within(cells[k - 1], forward[k - 1], cells[k], half, reach)
             )
-        backward = [np.empty(0)] * inner
-        backward[-1] = np.where(
-            _point_dist(cells[-1], half, problem.end_m) <= reach, end_value, -np.inf
-        )
-        for k in range(inner - 2, -1, -1):
-            backward[k] = best_within(
-                cells[k + 1], values[k + 1] + backward[k + 1], cells[k], half, reach
-            )
-        through = [f + b for f, b in zip(forward, backward, strict=True)]
-        chain = float(max(t.max() for t in through))
+        last = np.where(_point_dist(cells[-1], half, problem.end_m) <= reach, end_value, -np.inf)
+        # The best cell chain, from the forward programme alone (the backward one is needed
+        # only for pruning, so the last level skips it).
+        chain = float((forward[-1] + last).max())
         level_bound = max(chain, dropped)
         best = min(best, level_bound)
         if DEBUG:
             print(_level, [len(c) for c in cells], level_bound, dropped)
         if lower_bps_hz is not None and best - lower_bps_hz <= target_gap * abs(best):
             break
+        backward = [np.empty(0)] * inner
+        backward[-1] = last
+        for k in range(inner - 2, -1, -1):
+            backward[k] = best_within(
+                cells[k + 1], values[k + 1] + backward[k + 1], cells[k], half, reach
+            )
+        through = [f + b for f, b in zip(forward, backward, strict=True)]
         # Keep the cells some chain through which beats the threshold; respect the budget.
         total_kept = sum(int((t > threshold).sum()) for t in through)
         cut = threshold
