@@ -262,15 +262,27 @@ def tube_refine(
 
     ``energy_weight`` (issue 12): every move also pays that multiple of its energy.
     """
+    if problem.airspace is None and energy_weight == 0.0:
+        return np.asarray(tube_refine_many(problem, q[None], patch_m, rounds, shrink)[0])
+    return _tube_refine_sequential(problem, q, patch_m, rounds, shrink, energy_weight)
+
+
+def _tube_refine_sequential(
+    problem: Problem,
+    q: FloatArray,
+    patch_m: float,
+    rounds: int,
+    shrink: float,
+    energy_weight: float,
+) -> FloatArray:
+    """:func:`tube_refine` one path at a time, with an airspace and energy penalties too."""
     tau = problem.slot_duration_s
 
     def penalty(distance_m: FloatArray) -> FloatArray:
         return np.asarray(energy_weight * tau * problem.propulsion.power_w(distance_m / tau))
 
     n, step = problem.slots, problem.max_step_m
-    ticks = np.arange(-4, 5) / 4.0
-    offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
-    centre = len(offsets) // 2  # offset (0, 0): the current path
+    offsets, centre = _patch_offsets()  # centre: offset (0, 0), the current path
     inner = np.arange(1, n)
     geom = None if problem.airspace is None else geometry(problem.airspace, step)
     for _ in range(rounds):
@@ -332,6 +344,68 @@ def _tube_values(problem: Problem, inner: IntArray, cand: FloatArray) -> FloatAr
     for lo in range(0, len(inner), block):
         out[lo : lo + block] = values_at(problem, inner[lo : lo + block] - 1, cand[lo : lo + block])
     return out
+
+
+def _patch_offsets() -> tuple[FloatArray, int]:
+    """The 81 offsets of a 9 x 9 patch (in patch units) and the index of ``(0, 0)``."""
+    ticks = np.arange(-4, 5) / 4.0
+    offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
+    return offsets, len(offsets) // 2
+
+
+def tube_refine_many(
+    problem: Problem, paths: FloatArray, patch_m: float, rounds: int = 10, shrink: float = 2.5
+) -> FloatArray:
+    """:func:`tube_refine` of several paths ``(B, N+1, 2)`` at once (no airspace, no energy).
+
+    Each path gets exactly the rounds :func:`tube_refine` would give it alone
+    (the same arithmetic, element by element), the numpy calls being shared
+    by the batch: on short horizons they, not the arithmetic, take the time.
+    """
+    n, step = problem.slots, problem.max_step_m
+    offsets, centre = _patch_offsets()
+    inner = np.arange(1, n)
+    q = np.array(paths, dtype=np.float64)
+    batch, m = len(q), len(offsets)
+    active = np.ones(batch, dtype=bool)  # a path whose round finds nothing stops (as alone)
+    seeds = np.arange(batch)
+    for _ in range(rounds):
+        if n < 2 or not active.any():
+            break
+        cand = q[:, inner][:, :, None, :] + patch_m * offsets[None, None]  # (B, N-1, 81, 2)
+        cand[:, :, centre] = q[:, inner]
+        vals = _tube_values(problem, inner, cand.transpose(1, 0, 2, 3).reshape(n - 1, -1, 2))
+        vals = vals.reshape(n - 1, batch, m).transpose(1, 0, 2)
+        first_move = np.linalg.norm(cand[:, 0] - problem.start_m, axis=-1)
+        score = np.where(first_move <= step, vals[:, 0], -np.inf)  # (B, 81)
+        linked = _links_many(cand, step)
+        back = np.zeros((batch, n - 1, m), dtype=np.intp)
+        for k in range(1, n - 1):
+            total = np.where(linked[:, k - 1], score[:, None, :], -np.inf)
+            back[:, k] = total.argmax(axis=2)
+            score = np.take_along_axis(total, back[:, k, :, None], axis=2)[..., 0] + vals[:, k]
+        last_move = np.linalg.norm(cand[:, -1] - problem.end_m, axis=-1)
+        score = np.where(last_move <= step, score, -np.inf)
+        pick = score.argmax(axis=1)
+        # Cannot happen from a feasible path; such a path is kept unchanged, as alone.
+        active &= np.isfinite(score[seeds, pick])
+        path = np.empty((batch, n - 1, 2))
+        for k in range(n - 2, -1, -1):
+            path[:, k] = cand[seeds, k, pick]
+            pick = back[seeds, k, pick]
+        q[:, inner] = np.where(active[:, None, None], path, q[:, inner])
+        patch_m /= shrink
+    return q
+
+
+def _links_many(cand: FloatArray, step: float) -> np.ndarray:
+    """:func:`_links` of every path of a batch ``(B, K, M, 2)``: ``(B, K-1, M, M)``."""
+    b, k_slots, m, _ = cand.shape
+    if b * (k_slots - 1) * m * m <= TUBE_BLOCK_ELEMENTS:  # small: one broadcast for all
+        dx = cand[:, 1:, :, None, 0] - cand[:, :-1, None, :, 0]
+        dy = cand[:, 1:, :, None, 1] - cand[:, :-1, None, :, 1]
+        return np.asarray(dx * dx + dy * dy <= step * step)
+    return np.stack([_links(c, step) for c in cand])
 
 
 def _links(cand: FloatArray, step: float) -> np.ndarray:

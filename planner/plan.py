@@ -19,7 +19,13 @@ from planner.certificate import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
-from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
+from planner.lattice import (
+    lattice_search,
+    plan_lattice,
+    search_box,
+    tube_refine,
+    tube_refine_many,
+)
 from planner.model import FloatArray
 from planner.online import greedy_path
 from planner.problem import Problem, problem_from_request
@@ -235,10 +241,21 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
     patch = 4.0 * spacing
     best: Evaluation | None = None
     best_name = ""
-    for name, path in seeds.items():
-        if path is None or not evaluate(problem, path).feasible or not _airspace_ok(problem, path):
-            continue
-        refined = evaluate(problem, tube_refine(problem, path, patch, rounds=trial))
+    usable = {
+        name: path
+        for name, path in seeds.items()
+        if path is not None and evaluate(problem, path).feasible and _airspace_ok(problem, path)
+    }
+    if usable and problem.airspace is None:  # the same rounds, the seeds in one batch
+        refined_paths = list(
+            tube_refine_many(problem, np.stack(list(usable.values())), patch, trial)
+        )
+    else:
+        refined_paths = [
+            tube_refine(problem, path, patch, rounds=trial) for path in usable.values()
+        ]
+    for name, path in zip(usable, refined_paths, strict=True):
+        refined = evaluate(problem, path)
         if best is None or refined.total_rate_bps_hz > best.total_rate_bps_hz:
             best, best_name = refined, name
     if best is not None and rounds > trial:

@@ -10,7 +10,16 @@ from planner._socp import Triplets, _diagonal_csc, _stack_csc
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.bounds import upper_bound
 from planner.evaluation import values_at
-from planner.lattice import _footprint, _links, _tube_values, disk_max, lattice_search
+from planner.lattice import (
+    _footprint,
+    _links,
+    _tube_refine_sequential,
+    _tube_values,
+    disk_max,
+    lattice_search,
+    tube_refine,
+    tube_refine_many,
+)
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request
@@ -149,3 +158,20 @@ def test_stacked_constraint_matrix_equals_scipy_vstack() -> None:
     np.testing.assert_array_equal(diag.indptr, ref.indptr)
     np.testing.assert_array_equal(diag.indices, ref.indices)
     np.testing.assert_array_equal(diag.data, ref.data)
+
+
+def test_batched_tube_refinement_equals_each_path_refined_alone() -> None:
+    """``tube_refine_many`` gives every seed exactly the rounds the one-path loop gives it
+    (lattice, straight and bent seeds; short and long horizons, more users)."""
+    for seed, kwargs in [(0, {}), (4, {"users": 10}), (9, {"slots": 40, "duration_s": 60.0})]:
+        problem = problem_from_request(paper_request(seed, **kwargs))
+        line = np.linspace(problem.start_m, problem.end_m, problem.slots + 1)
+        bent = line.copy()
+        bent[1:-1, 1] += 0.3 * problem.max_step_m * np.sin(np.arange(1, problem.slots))
+        seeds = [lattice_search(problem), line, bent]
+        paths = [s for s in seeds if s is not None]
+        batch = tube_refine_many(problem, np.stack(paths), 3.0, rounds=5)
+        for path, got in zip(paths, batch, strict=True):
+            alone = _tube_refine_sequential(problem, path, 3.0, 5, 2.5, 0.0)
+            np.testing.assert_array_equal(got, alone)
+            np.testing.assert_array_equal(tube_refine(problem, path, 3.0, rounds=5), alone)
