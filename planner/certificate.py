@@ -155,9 +155,16 @@ def best_within(
     while len(pending) and lo < len(ranked):
         size = max(1, min(size, PAIR_CHUNK // len(pending)))
         hi = min(lo + size, len(ranked))
-        gx = np.maximum(np.abs(dst[pending, 0, None] - sx[None, lo:hi]) - side, 0.0)
-        gy = np.maximum(np.abs(dst[pending, 1, None] - sy[None, lo:hi]) - side, 0.0)
-        hit = gx * gx + gy * gy <= limit
+        gx = np.abs(dst[pending, 0, None] - sx[None, lo:hi])
+        gx -= side
+        np.maximum(gx, 0.0, out=gx)
+        gx *= gx
+        gy = np.abs(dst[pending, 1, None] - sy[None, lo:hi])
+        gy -= side
+        np.maximum(gy, 0.0, out=gy)
+        gy *= gy
+        gx += gy
+        hit = gx <= limit
         settled = hit.any(axis=1)
         out[pending[settled]] = ranked[lo + hit[settled].argmax(axis=1)]
         pending = pending[~settled]
