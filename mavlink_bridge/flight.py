@@ -33,355 +33,81 @@ the GUIDED speed and the latest target re-sent), ``overridden`` (the mode
 left GUIDED: nothing is ever sent again), ``aborted`` (the operator took the
 vehicle back), ``failed`` (a refused command, a target that fails its check,
 a target the vehicle silently dropped).
+
+The pieces around this core: :mod:`mavlink_bridge.flight_settings`
+(:class:`FlightSettings`, :class:`FlightState`),
+:mod:`mavlink_bridge.flight_targets` (the target records, their speed and
+reach check) and :mod:`mavlink_bridge.flight_encoding` (the ArduPilot and
+PX4 messages); their public names are importable from here as well.
 """
 
 from __future__ import annotations
 
-import enum
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, fields
-from datetime import UTC, datetime
-from typing import Any, Protocol
+from typing import Any
 
-import pymap3d
-
-from mavlink_bridge.codec import Message, mavlink
-from mavlink_bridge.encoding import Origin
+from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
+from mavlink_bridge.flight_base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
+from mavlink_bridge.flight_encoding import (
+    GLOBAL_POSITION_INT_ID,
+    HOME_POSITION_ID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_AUTOPILOT_PX4,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_IN_PROGRESS,
+    MAV_TYPE_GCS,
+    Command,
+    echo_matches,
+    enu_of,
+    mode_name,
+    new_command,
+    takeoff_params,
+)
+from mavlink_bridge.flight_settings import (
+    ABORT_ACTIONS,
+    ACTIVE_STATES,
+    FINISH_ACTIONS,
+    STALL_ACTIONS,
+    TERMINAL_STATES,
+    FlightSettings,
+    FlightState,
+    PlanTiming,
+    TargetCheck,
+)
+from mavlink_bridge.flight_targets import Target, iso, point, reach_check, required_speed_mps
 
 __all__ = [
+    "ABORT_ACTIONS",
+    "ACTIVE_STATES",
     "FINISH_ACTIONS",
+    "HISTORY",
+    "SNAPSHOT_VERSION",
     "STALL_ACTIONS",
+    "TERMINAL_STATES",
     "FlightController",
     "FlightSettings",
     "FlightState",
+    "PlanTiming",
     "TargetCheck",
     "iso",
     "mode_name",
     "required_speed_mps",
 ]
 
-FINISH_ACTIONS = ("hover", "land", "rtl")
-STALL_ACTIONS = ("hold", "rtl", "land")
-ABORT_ACTIONS = STALL_ACTIONS
-
-# (previous target [east, north] m, next target [east, north] m) -> reason or None.
-TargetCheck = Callable[[tuple[float, float], tuple[float, float]], "str | None"]
-
-
-class PlanTiming(Protocol):
-    """What a flight needs of a plan (the planner's ``Problem`` has it)."""
-
-    @property
-    def altitude_m(self) -> float: ...
-    @property
-    def max_speed_mps(self) -> float: ...
-    @property
-    def slot_duration_s(self) -> float: ...
-    @property
-    def slots(self) -> int: ...
-
-
-class FlightState(enum.StrEnum):
-    """Where a live flight is (the ``state`` field of ``GET .../flight``)."""
-
-    PREPARING = "preparing"
-    READY = "ready"
-    FLYING = "flying"
-    WAITING = "waiting"
-    STALLED = "stalled"
-    LINK_LOST = "link_lost"
-    OVERRIDDEN = "overridden"
-    FINISHING = "finishing"
-    DONE = "done"
-    ABORTED = "aborted"
-    FAILED = "failed"
-
-
-TERMINAL_STATES = frozenset(
-    {FlightState.DONE, FlightState.ABORTED, FlightState.FAILED, FlightState.OVERRIDDEN}
-)
-ACTIVE_STATES = frozenset({FlightState.FLYING, FlightState.WAITING})
-
-# MAVLink numbers of the guided-control contract.
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_DO_CHANGE_SPEED = 178
-MAV_CMD_DO_REPOSITION = 192
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_GLOBAL_INT = 5
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-POSITION_ONLY_TYPE_MASK = 3576  # 0x0DF8: ignore velocity, acceleration, yaw, yaw rate
-SPEED_TYPE_GROUND = 1.0
-MAV_DO_REPOSITION_FLAGS_CHANGE_MODE = 1.0
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1.0
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_IN_PROGRESS = 5
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-GLOBAL_POSITION_INT_ID = 33.0
-HOME_POSITION_ID = 242.0
-COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
-# PX4 (main mode, sub mode) as DO_SET_MODE params 2 and 3 take them.
-PX4_MAIN_AUTO = 4
-PX4_MODE_PARAMS = {
-    "POSCTL": (3, 0),
-    "TAKEOFF": (4, 2),
-    "HOLD": (4, 3),
-    "MISSION": (4, 4),
-    "RTL": (4, 5),
-    "LAND": (4, 6),
-    "OFFBOARD": (6, 0),
-}
-# An echo matches what was sent within a few centimetres (ArduPilot goes through cm).
-ECHO_TOLERANCE_E7 = 5
-ECHO_TOLERANCE_ALT_M = 0.05
-HISTORY = 50  # events kept in the view
-MIN_POSITION_RATE_HZ = 4.0
 REASONS = 10  # STATUSTEXTs kept
-SNAPSHOT_VERSION = 1
 # Commands of the preparation, kept across a link loss (they are re-sent after it).
 PREPARING_PURPOSES = frozenset({"guided", "arm", "takeoff", "interval", "home"})
 # Commands whose failure does not stop the flight.
 MINOR_PURPOSES = frozenset({"interval", "home", "hold", "finish", "abort"})
 
 
-@dataclass(frozen=True)
-class FlightSettings:
-    """How one live flight is flown.
-
-    Attributes
-    ----------
-    altitude_m : float
-        Plan altitude above home, metres (every target is flown there).
-    max_speed_mps : float
-        The plan's maximum UAV speed; the commanded speed never exceeds it.
-    slot_duration_s : float
-        The plan's slot length tau, in the vehicle's seconds (divided by
-        ``speedup`` for the wall clock).
-    slots : int
-        N, the number of slots; slot N's target is the end point.
-    speedup : float
-        Vehicle clock rate relative to the wall clock (> 1 only for a
-        simulator running faster than real time).
-    acceptance_radius_m : float
-        A target is reached when GLOBAL_POSITION_INT is within this distance.
-    stall_slots : int
-        Slots without a decision before ``on_stall`` runs.
-    on_stall, finish : str
-        ``"hold"|"rtl"|"land"`` and ``"hover"|"land"|"rtl"``.
-    takeoff : bool
-        Take off to ``altitude_m`` (False: the vehicle is already flying).
-    arm_timeout_s, link_timeout_s, command_timeout_s : float
-        Wall seconds: arming readiness wait, HEARTBEAT silence that counts as
-        a lost link, COMMAND_ACK wait before a resend.
-    command_retries : int
-        Resends of an unacknowledged command before the flight fails.
-    position_rate_hz : float
-        GLOBAL_POSITION_INT rate asked with SET_MESSAGE_INTERVAL (>= 4).
-    acceleration_mps2 : float
-        Assumed vehicle acceleration, used to size the commanded speed so a
-        leg of length d is flown in d/v + v/a within the slot.
-    echo_timeout_s : float
-        Wall seconds within which ArduPilot must echo a sent target
-        (POSITION_TARGET_GLOBAL_INT) before the target counts as dropped.
-    takeoff_timeout_s : float
-        Wall seconds allowed to reach q[0] (climb and first leg).
-    heartbeat_timeout_s : float
-        Wall seconds to wait for the first autopilot HEARTBEAT.
-    arm_retry_s : float
-        Wall seconds between arming attempts while the vehicle refuses.
-    min_speed_mps : float
-        Floor of the commanded speed (a hover slot still sends a speed).
-    """
-
-    altitude_m: float
-    max_speed_mps: float
-    slot_duration_s: float
-    slots: int
-    speedup: float = 1.0
-    acceptance_radius_m: float = 2.0
-    stall_slots: int = 3
-    on_stall: str = "hold"
-    finish: str = "hover"
-    takeoff: bool = True
-    arm_timeout_s: float = 120.0
-    link_timeout_s: float = 3.0
-    position_rate_hz: float = 4.0
-    command_timeout_s: float = 1.5
-    command_retries: int = 5
-    acceleration_mps2: float = 2.5
-    echo_timeout_s: float = 3.0
-    takeoff_timeout_s: float = 300.0
-    heartbeat_timeout_s: float = 10.0
-    arm_retry_s: float = 2.0
-    min_speed_mps: float = 0.5
-
-    def __post_init__(self) -> None:
-        positive = (
-            "altitude_m",
-            "max_speed_mps",
-            "slot_duration_s",
-            "speedup",
-            "acceptance_radius_m",
-            "arm_timeout_s",
-            "link_timeout_s",
-            "position_rate_hz",
-            "command_timeout_s",
-            "acceleration_mps2",
-            "echo_timeout_s",
-            "takeoff_timeout_s",
-            "heartbeat_timeout_s",
-            "arm_retry_s",
-            "min_speed_mps",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise BridgeInputError(name, f"must be a number, got {value!r}")
-            if not math.isfinite(value) or value <= 0:
-                raise BridgeInputError(name, f"must be a finite number > 0, got {value!r}")
-        if isinstance(self.slots, bool) or not isinstance(self.slots, int) or self.slots < 1:
-            raise BridgeInputError("slots", f"must be an integer >= 1, got {self.slots!r}")
-        if not isinstance(self.stall_slots, int) or self.stall_slots < 1:
-            raise BridgeInputError(
-                "stall_slots", f"must be an integer >= 1, got {self.stall_slots!r}"
-            )
-        if self.on_stall not in STALL_ACTIONS:
-            raise BridgeInputError("on_stall", f"must be one of {', '.join(STALL_ACTIONS)}")
-        if self.finish not in FINISH_ACTIONS:
-            raise BridgeInputError("finish", f"must be one of {', '.join(FINISH_ACTIONS)}")
-        if self.command_retries < 0:
-            raise BridgeInputError("command_retries", "must be >= 0")
-        if self.position_rate_hz < MIN_POSITION_RATE_HZ:
-            raise BridgeInputError(
-                "position_rate_hz",
-                f"must be >= {MIN_POSITION_RATE_HZ:g} Hz (reached is judged on it), "
-                f"got {self.position_rate_hz!r}",
-            )
-
-    @classmethod
-    def from_plan(cls, plan: PlanTiming, **settings: Any) -> FlightSettings:
-        """The settings of a plan's flight: its altitude, speed, slot length and slots.
-
-        ``plan`` is anything with ``altitude_m``, ``max_speed_mps``,
-        ``slot_duration_s`` and ``slots`` (a planner ``Problem``); the other
-        fields come from ``settings``.
-        """
-        return cls(
-            altitude_m=float(plan.altitude_m),
-            max_speed_mps=float(plan.max_speed_mps),
-            slot_duration_s=float(plan.slot_duration_s),
-            slots=int(plan.slots),
-            **settings,
-        )
-
-    @property
-    def slot_wall_s(self) -> float:
-        """One slot in wall seconds (tau / speedup)."""
-        return self.slot_duration_s / self.speedup
-
-
-@dataclass
-class _Command:
-    """One COMMAND_LONG / COMMAND_INT awaiting its COMMAND_ACK."""
-
-    command: int
-    params: list[float]
-    name: str
-    purpose: str
-    sent_at: float
-    tries: int = 1
-    confirmation: int = 0
-    as_int: tuple[int, int, int, float] | None = None  # frame, x, y, z for COMMAND_INT
-
-
-@dataclass
-class _Target:
-    """What happened to one slot's target (a row of ``targets`` in the view)."""
-
-    slot: int
-    target_m: tuple[float, float]
-    decided_at: float
-    sent_at: float | None = None
-    reached_at: float | None = None
-    scheduled_at: float | None = None
-    miss_m: float | None = None
-    speed_mps: float | None = None
-    lat_e7: int = 0
-    lon_e7: int = 0
-    echoed: bool = False
-
-    def row(self) -> dict[str, Any]:
-        late = (
-            None
-            if self.reached_at is None or self.scheduled_at is None
-            else round(self.reached_at - self.scheduled_at, 3)
-        )
-        return {
-            "slot": self.slot,
-            "target_m": [self.target_m[0], self.target_m[1]],
-            "sent_at": iso(self.sent_at),
-            "reached_at": iso(self.reached_at),
-            "scheduled_at": iso(self.scheduled_at),
-            "late_s": late,
-            "miss_m": None if self.miss_m is None else round(self.miss_m, 3),
-        }
-
-
-def iso(t: float | None) -> str | None:
-    """Wall seconds -> ISO 8601 UTC with milliseconds (``...Z``), None stays None."""
-    if t is None:
-        return None
-    return datetime.fromtimestamp(t, UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def required_speed_mps(
-    distance_m: float,
-    time_s: float,
-    acceleration_mps2: float,
-    max_speed_mps: float,
-    *,
-    along_mps: float = 0.0,
-    across_mps: float = 0.0,
-) -> float:
-    """Speed v that flies ``distance_m`` to a standstill at the target in ``time_s``.
-
-    A vehicle that accelerates and brakes at a and cruises at v needs
-    d/v + v/a from a standstill; the smaller root of v^2 - a T v + a d = 0 is
-    returned, capped at ``max_speed_mps``.  A vehicle already moving at u
-    towards the target (``along_mps``, < 0 away from it) needs
-    v/a - u/a + (d + u^2/(2a))/v, whose smaller root is taken the same way
-    (and, when it is below u, the speed it must slow down to); its sideways
-    speed (``across_mps``) is taken to cost |w|/a first (the vehicle's
-    acceleration is shared, so this errs towards a faster, earlier arrival).
-    When no v makes it in time, the fastest useful speed sqrt(a d + u^2/2)
-    (a triangle profile), capped, is returned.
-
-    .. math:: v = \\frac{aT + u - \\sqrt{(aT + u)^2 - 4ad - 2u^2}}{2}
-    """
-    a, d = acceleration_mps2, max(distance_m, 0.0)
-    u = min(along_mps, max_speed_mps)
-    t = time_s - abs(across_mps) / a
-    b = a * t + u
-    disc = b * b - 4.0 * a * d - 2.0 * u * u
-    if t > 0 and disc >= 0:
-        v = (b - math.sqrt(disc)) / 2.0
-        if v < u:  # faster than needed already: slow down to v on the way
-            cruise_m = d - u * u / (2.0 * a)
-            v = cruise_m / (t - u / a) if cruise_m > 0 and t > u / a else u
-    else:
-        v = math.sqrt(max(a * d + u * u / 2.0, 0.0))
-    return min(v, max_speed_mps)
-
-
-class FlightController:
+class FlightController(FlightControllerBase):
     """The ground side of one live guided flight (sans-IO).
 
     Parameters
@@ -397,92 +123,6 @@ class FlightController:
         Extra check of each target (e.g. airspace): ``(prev_enu, next_enu)``
         -> a reason to refuse it, or None.
     """
-
-    def __init__(
-        self,
-        settings: FlightSettings,
-        origin: Origin,
-        start_enu_m: tuple[float, float],
-        now: float,
-        *,
-        target_check: TargetCheck | None = None,
-    ) -> None:
-        if not isinstance(settings, FlightSettings):
-            raise BridgeInputError("settings", "must be a FlightSettings")
-        if not isinstance(origin, Origin):
-            raise BridgeInputError("origin", "must be an Origin(lat_deg, lon_deg, alt_m)")
-        self.settings = settings
-        self.origin = origin
-        self.start_enu_m = _point(start_enu_m, "start_enu_m")
-        self.target_check = target_check
-        self.created_at = now
-        self._state = FlightState.PREPARING
-        self._phase = "idle"  # preparing: idle, connect, mode, arm, takeoff, climb, q0
-        self._phase_since = now
-        self._reason: str | None = None
-        self.failure: dict[str, Any] | None = None
-        # The vehicle, as learnt from its messages.
-        self.target_system: int | None = None
-        self.target_component = 1
-        self.autopilot: str | None = None  # "ardupilot" | "px4"
-        self.custom_mode: int | None = None
-        self.armed = False
-        self.last_heartbeat: float | None = None
-        self.home_amsl_m: float | None = None
-        self.position: dict[str, float] | None = None  # lat_deg, lon_deg, alt_m, relative_alt_m
-        self.position_m: tuple[float, float, float] | None = None  # east, north, up
-        self.velocity_mps: tuple[float, float] = (0.0, 0.0)  # east, north (GLOBAL_POSITION_INT)
-        self.reasons: list[str] = []
-        # Control.
-        self._control_modes: frozenset[str] = frozenset()
-        self._mode_confirmed = False
-        self._pending: dict[int, _Command] = {}
-        self._arm_started: float | None = None
-        self._next_arm: float | None = None
-        self._accepted = False
-        self._resume_state: FlightState | None = None
-        self._hold_pending = False
-        # Slots.
-        self.t1: float | None = None
-        self.decisions: dict[int, tuple[float, float]] = {}
-        self.targets: dict[int, _Target] = {}
-        self._slot = 0  # last slot whose target was sent
-        self._current: _Target | None = None  # the target being flown (slot >= 1)
-        self._q0_sent_at: float | None = None
-        self._q0_reached = False
-        self._echo_deadline: float | None = None
-        self._echo_resent = False
-        self._finish_deadline: float | None = None
-        self._events: list[dict[str, Any]] = []
-        self._history: list[dict[str, Any]] = []
-
-    # ------------------------------------------------------------------------
-    # properties
-    # ------------------------------------------------------------------------
-    @property
-    def state(self) -> FlightState:
-        """The current :class:`FlightState`."""
-        return self._state
-
-    @property
-    def slot(self) -> int:
-        """The last slot whose target was sent (0 before slot 1)."""
-        return self._slot
-
-    @property
-    def reason(self) -> str | None:
-        """Why the flight is stalled / failed / overridden / aborted (None otherwise)."""
-        return self._reason
-
-    @property
-    def accepted(self) -> bool:
-        """True once the vehicle took control: GUIDED, armed, take-off acknowledged."""
-        return self._accepted
-
-    @property
-    def px4(self) -> bool:
-        """The vehicle is a PX4 (HEARTBEAT autopilot 12)."""
-        return self.autopilot == "px4"
 
     def deadline(self) -> float | None:
         """When :meth:`poll` must next be called (wall seconds), None if never."""
@@ -508,132 +148,8 @@ class FlightController:
         return min(times) if times else None
 
     # ------------------------------------------------------------------------
-    # geometry and messages
-    # ------------------------------------------------------------------------
-    def _geodetic_e7(self, east_m: float, north_m: float) -> tuple[int, int]:
-        lat, lon, _ = pymap3d.enu2geodetic(
-            east_m, north_m, 0.0, self.origin.lat_deg, self.origin.lon_deg, 0.0
-        )
-        return round(float(lat) * 1e7), round(float(lon) * 1e7)
-
-    def _home_amsl(self) -> float:
-        if self.home_amsl_m is not None:
-            return self.home_amsl_m
-        if self.position is not None:
-            return self.position["alt_m"] - self.position["relative_alt_m"]
-        return self.origin.alt_m
-
-    def _distance_to(self, target_m: tuple[float, float]) -> float | None:
-        if self.position_m is None:
-            return None
-        e, n, u = self.position_m
-        return math.dist((e, n, u), (target_m[0], target_m[1], self.settings.altitude_m))
-
-    def _command(
-        self,
-        command: int,
-        params: list[float],
-        name: str,
-        purpose: str,
-        now: float,
-        *,
-        as_int: tuple[int, int, int, float] | None = None,
-    ) -> list[Message]:
-        cmd = _Command(command, [*params, *[0.0] * (7 - len(params))], name, purpose, now)
-        cmd.as_int = as_int
-        self._pending[command] = cmd
-        return [self._command_message(cmd)]
-
-    def _command_message(self, cmd: _Command) -> Message:
-        ts, tc = self.target_system or 1, self.target_component
-        if cmd.as_int is not None:
-            frame, x, y, z = cmd.as_int
-            p = cmd.params
-            return mavlink.MAVLink_command_int_message(
-                ts, tc, frame, cmd.command, 0, 0, p[0], p[1], p[2], p[3], x, y, z
-            )
-        return mavlink.MAVLink_command_long_message(
-            ts, tc, cmd.command, cmd.confirmation, *cmd.params
-        )
-
-    def _mode_params(self, mode: str) -> list[float]:
-        if self.px4:
-            main, sub = PX4_MODE_PARAMS[mode]
-            return [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub]
-        return [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODES[mode]]
-
-    def _set_mode(self, mode: str, purpose: str, now: float) -> list[Message]:
-        """Command a mode (a name of :data:`COPTER_MODES`, or hold/rtl/land for PX4)."""
-        self._control_modes = frozenset({self._mode_key(mode)})
-        self._mode_confirmed = False
-        return self._command(
-            MAV_CMD_DO_SET_MODE, self._mode_params(mode), f"SET_MODE {mode}", purpose, now
-        )
-
-    def _mode_key(self, mode: str) -> str:
-        return f"px4:{mode}" if self.px4 else mode
-
-    def _vehicle_mode(self) -> str | None:
-        if self.custom_mode is None:
-            return None
-        return mode_name(self.autopilot or "ardupilot", self.custom_mode)
-
-    def _speed_and_target(
-        self, target_m: tuple[float, float], speed_mps: float, now: float
-    ) -> tuple[list[Message], int, int]:
-        """The guided-control encoding of one target (speed first, then the position)."""
-        lat_e7, lon_e7 = self._geodetic_e7(*target_m)
-        alt = self.settings.altitude_m
-        if self.px4:
-            z = self._home_amsl() + alt
-            out = self._command(
-                MAV_CMD_DO_REPOSITION,
-                [speed_mps, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, math.nan],
-                "DO_REPOSITION",
-                "target",
-                now,
-                as_int=(MAV_FRAME_GLOBAL, lat_e7, lon_e7, z),
-            )
-            return out, lat_e7, lon_e7
-        out = self._command(
-            MAV_CMD_DO_CHANGE_SPEED,
-            [SPEED_TYPE_GROUND, speed_mps, -1.0, 0.0],
-            "DO_CHANGE_SPEED",
-            "speed",
-            now,
-        )
-        out.append(
-            mavlink.MAVLink_set_position_target_global_int_message(
-                0,
-                self.target_system or 1,
-                self.target_component,
-                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                POSITION_ONLY_TYPE_MASK,
-                lat_e7,
-                lon_e7,
-                alt,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
-        )
-        self._echo_deadline = now + self.settings.echo_timeout_s
-        return out, lat_e7, lon_e7
-
-    # ------------------------------------------------------------------------
     # state changes, events
     # ------------------------------------------------------------------------
-    def _event(self, kind: str, now: float, **fields: Any) -> None:
-        event = {"type": kind, "time": iso(now), **fields}
-        self._events.append(event)
-        if kind != "position":
-            self._history = [*self._history[-(HISTORY - 1) :], event]
-
     def _enter(self, state: FlightState, now: float, reason: str | None = None) -> None:
         if state is self._state and reason == self._reason:
             return
@@ -667,22 +183,6 @@ class FlightController:
         self._enter(FlightState.FAILED, now, reason)
         return out
 
-    def _hold_mode(self) -> str:
-        return "HOLD" if self.px4 else "LOITER"
-
-    def _action_mode(self, action: str) -> str:
-        return {"hold": self._hold_mode(), "rtl": "RTL", "land": "LAND"}[action]
-
-    def drain_events(self) -> list[dict[str, Any]]:
-        """Telemetry events since the last call; each has a ``type``.
-
-        ``position`` (every GLOBAL_POSITION_INT), ``flight`` (a state change),
-        ``target`` (a target sent), ``reached`` (a target reached), ``status``
-        (a STATUSTEXT or a note from the controller).
-        """
-        events, self._events = self._events, []
-        return events
-
     # ------------------------------------------------------------------------
     # inputs
     # ------------------------------------------------------------------------
@@ -713,14 +213,16 @@ class FlightController:
         """Heartbeat known: ask for telemetry and home, then set the control mode."""
         rate_us = 1e6 / self.settings.position_rate_hz
         out = self._command(
-            MAV_CMD_SET_MESSAGE_INTERVAL,
-            [GLOBAL_POSITION_INT_ID, rate_us],
-            "SET_MESSAGE_INTERVAL",
-            "interval",
-            now,
+            new_command(
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                [GLOBAL_POSITION_INT_ID, rate_us],
+                "SET_MESSAGE_INTERVAL",
+                "interval",
+                now,
+            )
         )
         out += self._command(
-            MAV_CMD_REQUEST_MESSAGE, [HOME_POSITION_ID], "REQUEST_MESSAGE", "home", now
+            new_command(MAV_CMD_REQUEST_MESSAGE, [HOME_POSITION_ID], "REQUEST_MESSAGE", "home", now)
         )
         if self.px4:
             # PX4 flies DO_REPOSITION in Hold; arming happens in the mode it is in.
@@ -736,7 +238,7 @@ class FlightController:
         if self._arm_started is None:
             self._arm_started = now
         self._next_arm = None
-        return self._command(MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", "arm", now)
+        return self._command(new_command(MAV_CMD_COMPONENT_ARM_DISARM, [1.0], "ARM", "arm", now))
 
     def _after_arm(self, now: float) -> list[Message]:
         s = self.settings
@@ -749,12 +251,10 @@ class FlightController:
         airborne = self.position_m is not None and self.position_m[2] > 1.0
         if s.takeoff and not airborne:
             self._goto_phase("takeoff", now)
-            if self.px4:
-                z = self._home_amsl() + s.altitude_m
-                params = [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, z]
-            else:
-                params = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s.altitude_m]
-            return self._command(MAV_CMD_NAV_TAKEOFF, params, "NAV_TAKEOFF", "takeoff", now)
+            params = takeoff_params(self.px4, s.altitude_m, self._home_amsl())
+            return self._command(
+                new_command(MAV_CMD_NAV_TAKEOFF, params, "NAV_TAKEOFF", "takeoff", now)
+            )
         self._accepted = True
         self._goto_phase("climb", now)
         return self._check_climb(now)
@@ -860,8 +360,8 @@ class FlightController:
             "alt_m": msg.alt / 1000.0,
             "relative_alt_m": msg.relative_alt / 1000.0,
         }
-        e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, self.origin.lat_deg, self.origin.lon_deg, 0.0)
-        self.position_m = (float(e), float(n), msg.relative_alt / 1000.0)
+        e, n = enu_of(self.origin, lat, lon)
+        self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
         self._event(
             "position",
@@ -927,7 +427,7 @@ class FlightController:
             return self._accepted_command(cmd, now)
         return self._refused_command(cmd, result, now)
 
-    def _accepted_command(self, cmd: _Command, now: float) -> list[Message]:
+    def _accepted_command(self, cmd: Command, now: float) -> list[Message]:
         purpose = cmd.purpose
         if purpose == "guided" and self._phase == "mode":
             self._goto_phase("arm", now)
@@ -943,7 +443,7 @@ class FlightController:
             self._current.echoed = True  # PX4: the ACK is all there is
         return []
 
-    def _refused_command(self, cmd: _Command, result: int, now: float) -> list[Message]:
+    def _refused_command(self, cmd: Command, result: int, now: float) -> list[Message]:
         purpose = cmd.purpose
         name = f"{cmd.name} ({cmd.command})"
         last = f": {self.reasons[-1]}" if self.reasons else ""
@@ -985,13 +485,7 @@ class FlightController:
         else:
             return []
         alt_amsl = self._home_amsl() + self.settings.altitude_m
-        same = (
-            int(msg.coordinate_frame) in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
-            and abs(int(msg.lat_int) - lat_e7) <= ECHO_TOLERANCE_E7
-            and abs(int(msg.lon_int) - lon_e7) <= ECHO_TOLERANCE_E7
-            and abs(float(msg.alt) - alt_amsl) <= ECHO_TOLERANCE_ALT_M
-        )
-        if same:
+        if echo_matches(msg, lat_e7, lon_e7, alt_amsl):
             self._echo_deadline = None
             self._echo_resent = False
             if target is not None:
@@ -1198,19 +692,10 @@ class FlightController:
 
     def _check_target(self, slot: int, target_m: tuple[float, float]) -> str | None:
         """Why slot ``slot``'s target must not be sent (None: it may)."""
-        s = self.settings
-        known = [n for n in self.decisions if n < slot]
-        prev_slot = max(known, default=0)
-        prev_m = self.decisions[prev_slot] if prev_slot else self.start_enu_m
-        gap = slot - prev_slot
-        limit = s.max_speed_mps * s.slot_duration_s * gap + s.acceptance_radius_m
-        leg = math.dist(prev_m, target_m)
-        if leg > limit + 1e-9:
-            return (
-                f"slot {slot} target {list(target_m)} is {leg:.2f} m from slot {prev_slot}'s,"
-                f" more than max_speed_mps * slot_duration_s (+ acceptance radius) = {limit:.2f} m"
-            )
-        return self._run_check(prev_m, target_m)
+        reason, prev_m = reach_check(
+            self.settings, self.decisions, self.start_enu_m, slot, target_m
+        )
+        return reason if reason is not None else self._run_check(prev_m, target_m)
 
     def decide(self, slot: int, target_enu_m: tuple[float, float], now: float) -> list[Message]:
         """The session decided slot ``slot`` (1..N): fly to its target.
@@ -1233,14 +718,14 @@ class FlightController:
             raise BridgeInputError(
                 "slot", f"must be an integer in 1..{self.settings.slots}, got {slot!r}"
             )
-        target = _point(target_enu_m, "target_enu_m")
+        target = point(target_enu_m, "target_enu_m")
         if slot in self.decisions or slot <= self._slot:
             return []
         if self.t1 is None:  # the flight's clock starts with slot 1's decision
             self.t1 = now - (slot - 1) * self.settings.slot_wall_s
         check = self._check_target(slot, target)
         self.decisions[slot] = target
-        record = _Target(slot, target, now, scheduled_at=self._scheduled(slot))
+        record = Target(slot, target, now, scheduled_at=self._scheduled(slot))
         self.targets[slot] = record
         if check is not None:
             if self._state in TERMINAL_STATES:
@@ -1339,170 +824,3 @@ class FlightController:
         self._next_arm = None
         self._enter(FlightState.ABORTED, now, f"aborted by the operator: {action}")
         return out
-
-    # ------------------------------------------------------------------------
-    # outputs
-    # ------------------------------------------------------------------------
-    def view(self) -> dict[str, Any]:
-        """The ``GET .../flight`` body minus what only the service knows."""
-        position = None
-        if self.position is not None:
-            position = {k: self.position[k] for k in ("lat_deg", "lon_deg", "alt_m")}
-        return {
-            "state": str(self._state),
-            "slot": self._slot,
-            "position_m": (
-                None
-                if self.position_m is None
-                else [round(self.position_m[0], 3), round(self.position_m[1], 3)]
-            ),
-            "position": position,
-            "targets": [self.targets[n].row() for n in sorted(self.targets)],
-            "events": list(self._history),
-            "reason": self._reason,
-        }
-
-    def snapshot(self) -> dict[str, Any]:
-        """Everything needed to resume this flight in another process (JSON-able)."""
-        s = self.settings
-        return {
-            "version": SNAPSHOT_VERSION,
-            "settings": {f.name: getattr(s, f.name) for f in fields(s)},
-            "origin": [self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m],
-            "start_enu_m": list(self.start_enu_m),
-            "created_at": self.created_at,
-            "state": str(self._state),
-            "phase": self._phase,
-            "reason": self._reason,
-            "failure": self.failure,
-            "target_system": self.target_system,
-            "target_component": self.target_component,
-            "autopilot": self.autopilot,
-            "home_amsl_m": self.home_amsl_m,
-            "control_modes": sorted(self._control_modes),
-            "accepted": self._accepted,
-            "resume_state": None if self._resume_state is None else str(self._resume_state),
-            "t1": self.t1,
-            "slot": self._slot,
-            "decisions": {str(k): list(v) for k, v in self.decisions.items()},
-            "targets": [
-                {
-                    "slot": t.slot,
-                    "target_m": list(t.target_m),
-                    "decided_at": t.decided_at,
-                    "sent_at": t.sent_at,
-                    "reached_at": t.reached_at,
-                    "scheduled_at": t.scheduled_at,
-                    "miss_m": t.miss_m,
-                    "speed_mps": t.speed_mps,
-                    "lat_e7": t.lat_e7,
-                    "lon_e7": t.lon_e7,
-                }
-                for t in self.targets.values()
-            ],
-            "history": list(self._history),
-            "reasons": list(self.reasons),
-        }
-
-    @classmethod
-    def restore(
-        cls,
-        snapshot: dict[str, Any],
-        now: float,
-        *,
-        target_check: TargetCheck | None = None,
-    ) -> FlightController:
-        """Rebuild a controller from :meth:`snapshot` (the vehicle held its target meanwhile).
-
-        Nothing is sent on restore: the vehicle keeps flying (or holding) the
-        last target; the next decided slot is flown as usual.  The vehicle
-        must still be in the control mode when its first HEARTBEAT arrives,
-        or the flight is ``overridden``.
-        """
-        try:
-            if snapshot.get("version") != SNAPSHOT_VERSION:
-                raise BridgeInputError("snapshot.version", f"expected {SNAPSHOT_VERSION}")
-            settings = FlightSettings(**snapshot["settings"])
-            origin = Origin(*snapshot["origin"])
-            flight = cls(
-                settings,
-                origin,
-                tuple(snapshot["start_enu_m"]),
-                snapshot["created_at"],
-                target_check=target_check,
-            )
-            flight._state = FlightState(snapshot["state"])
-            flight._phase = snapshot["phase"]
-            flight._phase_since = now
-            flight._reason = snapshot["reason"]
-            flight.failure = snapshot["failure"]
-            flight.target_system = snapshot["target_system"]
-            flight.target_component = snapshot["target_component"]
-            flight.autopilot = snapshot["autopilot"]
-            flight.home_amsl_m = snapshot["home_amsl_m"]
-            flight._control_modes = frozenset(snapshot["control_modes"])
-            flight._mode_confirmed = True
-            flight._accepted = snapshot["accepted"]
-            resume = snapshot["resume_state"]
-            flight._resume_state = None if resume is None else FlightState(resume)
-            flight.t1 = snapshot["t1"]
-            flight._slot = snapshot["slot"]
-            flight.decisions = {int(k): (v[0], v[1]) for k, v in snapshot["decisions"].items()}
-            for row in snapshot["targets"]:
-                target = _Target(
-                    row["slot"],
-                    (row["target_m"][0], row["target_m"][1]),
-                    row["decided_at"],
-                    row["sent_at"],
-                    row["reached_at"],
-                    row["scheduled_at"],
-                    row["miss_m"],
-                    row["speed_mps"],
-                    row["lat_e7"],
-                    row["lon_e7"],
-                    echoed=True,
-                )
-                flight.targets[target.slot] = target
-            flight._current = flight.targets.get(flight._slot)
-            flight._history = list(snapshot["history"])
-            flight.reasons = list(snapshot["reasons"])
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
-        # The link is judged afresh: one link timeout from now.
-        flight.last_heartbeat = now if flight.target_system is not None else None
-        if flight._state is FlightState.PREPARING and flight._phase not in ("idle", "connect"):
-            # Re-run the preparation from the top: every step is idempotent.
-            flight._phase = "connect"
-            flight._mode_confirmed = False
-            flight.last_heartbeat = None
-        flight._event("status", now, text="flight resumed from a snapshot")
-        return flight
-
-
-def _point(value: Any, name: str) -> tuple[float, float]:
-    if (
-        not isinstance(value, (tuple, list))
-        or len(value) != 2
-        or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in value
-        )
-    ):
-        raise BridgeInputError(
-            name, f"must be a finite [east, north] pair in metres, got {value!r}"
-        )
-    return float(value[0]), float(value[1])
-
-
-def mode_name(autopilot: str, custom_mode: int) -> str:
-    """A HEARTBEAT custom_mode as a name: ArduCopter's, or PX4's main/sub mode."""
-    if autopilot == "px4":
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        for name, (m, sb) in PX4_MODE_PARAMS.items():
-            if m == main and (sb == sub or main != PX4_MAIN_AUTO):
-                return name
-        return f"PX4_{main}_{sub}"
-    for name, number in COPTER_MODES.items():
-        if number == custom_mode:
-            return name
-    return f"MODE_{custom_mode}"

@@ -1,0 +1,329 @@
+"""What a live flight's controller knows and says: its state, its messages, its outputs.
+
+:class:`FlightControllerBase` holds everything
+:class:`mavlink_bridge.flight.FlightController` learns and keeps (the vehicle
+as its messages describe it, the commands awaiting an answer, the decided
+slots and their targets, the events), builds the commands it sends, and
+gives its outputs: :meth:`~FlightControllerBase.view`, the events and the
+:meth:`~FlightControllerBase.snapshot` that another process resumes from.
+The transitions (inputs, deadlines, failsafes) are all in
+:mod:`mavlink_bridge.flight`; nothing here changes the flight's state
+except :meth:`~FlightControllerBase.restore`, which rebuilds it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from typing import Any, Self
+
+from mavlink_bridge.codec import Message
+from mavlink_bridge.encoding import Origin
+from mavlink_bridge.errors import BridgeInputError
+from mavlink_bridge.flight_encoding import (
+    MAV_CMD_DO_SET_MODE,
+    Command,
+    change_speed,
+    geodetic_e7,
+    mode_key,
+    mode_name,
+    mode_params,
+    new_command,
+    position_target,
+    reposition,
+)
+from mavlink_bridge.flight_settings import FlightSettings, FlightState, TargetCheck
+from mavlink_bridge.flight_targets import Target, iso, point
+
+__all__ = ["HISTORY", "SNAPSHOT_VERSION", "FlightControllerBase"]
+
+HISTORY = 50  # events kept in the view
+SNAPSHOT_VERSION = 1
+
+
+class FlightControllerBase:
+    """The state and the outputs of a :class:`~mavlink_bridge.flight.FlightController`.
+
+    Parameters are those of :class:`~mavlink_bridge.flight.FlightController`.
+    """
+
+    def __init__(
+        self,
+        settings: FlightSettings,
+        origin: Origin,
+        start_enu_m: tuple[float, float],
+        now: float,
+        *,
+        target_check: TargetCheck | None = None,
+    ) -> None:
+        if not isinstance(settings, FlightSettings):
+            raise BridgeInputError("settings", "must be a FlightSettings")
+        if not isinstance(origin, Origin):
+            raise BridgeInputError("origin", "must be an Origin(lat_deg, lon_deg, alt_m)")
+        self.settings = settings
+        self.origin = origin
+        self.start_enu_m = point(start_enu_m, "start_enu_m")
+        self.target_check = target_check
+        self.created_at = now
+        self._state = FlightState.PREPARING
+        self._phase = "idle"  # preparing: idle, connect, mode, arm, takeoff, climb, q0
+        self._phase_since = now
+        self._reason: str | None = None
+        self.failure: dict[str, Any] | None = None
+        # The vehicle, as learnt from its messages.
+        self.target_system: int | None = None
+        self.target_component = 1
+        self.autopilot: str | None = None  # "ardupilot" | "px4"
+        self.custom_mode: int | None = None
+        self.armed = False
+        self.last_heartbeat: float | None = None
+        self.home_amsl_m: float | None = None
+        self.position: dict[str, float] | None = None  # lat_deg, lon_deg, alt_m, relative_alt_m
+        self.position_m: tuple[float, float, float] | None = None  # east, north, up
+        self.velocity_mps: tuple[float, float] = (0.0, 0.0)  # east, north (GLOBAL_POSITION_INT)
+        self.reasons: list[str] = []
+        # Control.
+        self._control_modes: frozenset[str] = frozenset()
+        self._mode_confirmed = False
+        self._pending: dict[int, Command] = {}
+        self._arm_started: float | None = None
+        self._next_arm: float | None = None
+        self._accepted = False
+        self._resume_state: FlightState | None = None
+        self._hold_pending = False
+        # Slots.
+        self.t1: float | None = None
+        self.decisions: dict[int, tuple[float, float]] = {}
+        self.targets: dict[int, Target] = {}
+        self._slot = 0  # last slot whose target was sent
+        self._current: Target | None = None  # the target being flown (slot >= 1)
+        self._q0_sent_at: float | None = None
+        self._q0_reached = False
+        self._echo_deadline: float | None = None
+        self._echo_resent = False
+        self._finish_deadline: float | None = None
+        self._events: list[dict[str, Any]] = []
+        self._history: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------------
+    # properties
+    # ------------------------------------------------------------------------
+    @property
+    def state(self) -> FlightState:
+        """The current :class:`FlightState`."""
+        return self._state
+
+    @property
+    def slot(self) -> int:
+        """The last slot whose target was sent (0 before slot 1)."""
+        return self._slot
+
+    @property
+    def reason(self) -> str | None:
+        """Why the flight is stalled / failed / overridden / aborted (None otherwise)."""
+        return self._reason
+
+    @property
+    def accepted(self) -> bool:
+        """True once the vehicle took control: GUIDED, armed, take-off acknowledged."""
+        return self._accepted
+
+    @property
+    def px4(self) -> bool:
+        """The vehicle is a PX4 (HEARTBEAT autopilot 12)."""
+        return self.autopilot == "px4"
+
+    # ------------------------------------------------------------------------
+    # geometry and messages
+    # ------------------------------------------------------------------------
+    def _geodetic_e7(self, east_m: float, north_m: float) -> tuple[int, int]:
+        return geodetic_e7(self.origin, east_m, north_m)
+
+    def _home_amsl(self) -> float:
+        if self.home_amsl_m is not None:
+            return self.home_amsl_m
+        if self.position is not None:
+            return self.position["alt_m"] - self.position["relative_alt_m"]
+        return self.origin.alt_m
+
+    def _distance_to(self, target_m: tuple[float, float]) -> float | None:
+        if self.position_m is None:
+            return None
+        e, n, u = self.position_m
+        return math.dist((e, n, u), (target_m[0], target_m[1], self.settings.altitude_m))
+
+    def _command(self, cmd: Command) -> list[Message]:
+        self._pending[cmd.command] = cmd
+        return [self._command_message(cmd)]
+
+    def _command_message(self, cmd: Command) -> Message:
+        return cmd.message(self.target_system or 1, self.target_component)
+
+    def _set_mode(self, mode: str, purpose: str, now: float) -> list[Message]:
+        """Command a mode (a name of :data:`COPTER_MODES`, or hold/rtl/land for PX4)."""
+        self._control_modes = frozenset({self._mode_key(mode)})
+        self._mode_confirmed = False
+        return self._command(
+            new_command(
+                MAV_CMD_DO_SET_MODE, mode_params(mode, self.px4), f"SET_MODE {mode}", purpose, now
+            )
+        )
+
+    def _mode_key(self, mode: str) -> str:
+        return mode_key(mode, self.px4)
+
+    def _vehicle_mode(self) -> str | None:
+        if self.custom_mode is None:
+            return None
+        return mode_name(self.autopilot or "ardupilot", self.custom_mode)
+
+    def _speed_and_target(
+        self, target_m: tuple[float, float], speed_mps: float, now: float
+    ) -> tuple[list[Message], int, int]:
+        """The guided-control encoding of one target (speed first, then the position)."""
+        lat_e7, lon_e7 = self._geodetic_e7(*target_m)
+        alt = self.settings.altitude_m
+        if self.px4:
+            z = self._home_amsl() + alt
+            out = self._command(reposition(speed_mps, lat_e7, lon_e7, z, now))
+            return out, lat_e7, lon_e7
+        out = self._command(change_speed(speed_mps, now))
+        out.append(
+            position_target(self.target_system or 1, self.target_component, lat_e7, lon_e7, alt)
+        )
+        self._echo_deadline = now + self.settings.echo_timeout_s
+        return out, lat_e7, lon_e7
+
+    def _hold_mode(self) -> str:
+        return "HOLD" if self.px4 else "LOITER"
+
+    def _action_mode(self, action: str) -> str:
+        return {"hold": self._hold_mode(), "rtl": "RTL", "land": "LAND"}[action]
+
+    def _event(self, kind: str, now: float, **fields: Any) -> None:
+        event = {"type": kind, "time": iso(now), **fields}
+        self._events.append(event)
+        if kind != "position":
+            self._history = [*self._history[-(HISTORY - 1) :], event]
+
+    def drain_events(self) -> list[dict[str, Any]]:
+        """Telemetry events since the last call; each has a ``type``.
+
+        ``position`` (every GLOBAL_POSITION_INT), ``flight`` (a state change),
+        ``target`` (a target sent), ``reached`` (a target reached), ``status``
+        (a STATUSTEXT or a note from the controller).
+        """
+        events, self._events = self._events, []
+        return events
+
+    # ------------------------------------------------------------------------
+    # outputs
+    # ------------------------------------------------------------------------
+    def view(self) -> dict[str, Any]:
+        """The ``GET .../flight`` body minus what only the service knows."""
+        position = None
+        if self.position is not None:
+            position = {k: self.position[k] for k in ("lat_deg", "lon_deg", "alt_m")}
+        return {
+            "state": str(self._state),
+            "slot": self._slot,
+            "position_m": (
+                None
+                if self.position_m is None
+                else [round(self.position_m[0], 3), round(self.position_m[1], 3)]
+            ),
+            "position": position,
+            "targets": [self.targets[n].row() for n in sorted(self.targets)],
+            "events": list(self._history),
+            "reason": self._reason,
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything needed to resume this flight in another process (JSON-able)."""
+        s = self.settings
+        return {
+            "version": SNAPSHOT_VERSION,
+            "settings": {f.name: getattr(s, f.name) for f in fields(s)},
+            "origin": [self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m],
+            "start_enu_m": list(self.start_enu_m),
+            "created_at": self.created_at,
+            "state": str(self._state),
+            "phase": self._phase,
+            "reason": self._reason,
+            "failure": self.failure,
+            "target_system": self.target_system,
+            "target_component": self.target_component,
+            "autopilot": self.autopilot,
+            "home_amsl_m": self.home_amsl_m,
+            "control_modes": sorted(self._control_modes),
+            "accepted": self._accepted,
+            "resume_state": None if self._resume_state is None else str(self._resume_state),
+            "t1": self.t1,
+            "slot": self._slot,
+            "decisions": {str(k): list(v) for k, v in self.decisions.items()},
+            "targets": [t.snapshot() for t in self.targets.values()],
+            "history": list(self._history),
+            "reasons": list(self.reasons),
+        }
+
+    @classmethod
+    def restore(
+        cls,
+        snapshot: dict[str, Any],
+        now: float,
+        *,
+        target_check: TargetCheck | None = None,
+    ) -> Self:
+        """Rebuild a controller from :meth:`snapshot` (the vehicle held its target meanwhile).
+
+        Nothing is sent on restore: the vehicle keeps flying (or holding) the
+        last target; the next decided slot is flown as usual.  The vehicle
+        must still be in the control mode when its first HEARTBEAT arrives,
+        or the flight is ``overridden``.
+        """
+        try:
+            if snapshot.get("version") != SNAPSHOT_VERSION:
+                raise BridgeInputError("snapshot.version", f"expected {SNAPSHOT_VERSION}")
+            settings = FlightSettings(**snapshot["settings"])
+            origin = Origin(*snapshot["origin"])
+            flight = cls(
+                settings,
+                origin,
+                tuple(snapshot["start_enu_m"]),
+                snapshot["created_at"],
+                target_check=target_check,
+            )
+            flight._state = FlightState(snapshot["state"])
+            flight._phase = snapshot["phase"]
+            flight._phase_since = now
+            flight._reason = snapshot["reason"]
+            flight.failure = snapshot["failure"]
+            flight.target_system = snapshot["target_system"]
+            flight.target_component = snapshot["target_component"]
+            flight.autopilot = snapshot["autopilot"]
+            flight.home_amsl_m = snapshot["home_amsl_m"]
+            flight._control_modes = frozenset(snapshot["control_modes"])
+            flight._mode_confirmed = True
+            flight._accepted = snapshot["accepted"]
+            resume = snapshot["resume_state"]
+            flight._resume_state = None if resume is None else FlightState(resume)
+            flight.t1 = snapshot["t1"]
+            flight._slot = snapshot["slot"]
+            flight.decisions = {int(k): (v[0], v[1]) for k, v in snapshot["decisions"].items()}
+            for row in snapshot["targets"]:
+                target = Target.from_snapshot(row)
+                flight.targets[target.slot] = target
+            flight._current = flight.targets.get(flight._slot)
+            flight._history = list(snapshot["history"])
+            flight.reasons = list(snapshot["reasons"])
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
+        # The link is judged afresh: one link timeout from now.
+        flight.last_heartbeat = now if flight.target_system is not None else None
+        if flight._state is FlightState.PREPARING and flight._phase not in ("idle", "connect"):
+            # Re-run the preparation from the top: every step is idempotent.
+            flight._phase = "connect"
+            flight._mode_confirmed = False
+            flight.last_heartbeat = None
+        flight._event("status", now, text="flight resumed from a snapshot")
+        return flight
