@@ -12,7 +12,9 @@ quadrilateral of 4-7 m near x = -20, 0 and 20 m).  Printed:
    time; then the median times and their ratio (target <= 2x), and the rate
    with zones beside the rate without them.
 2. One online slot decision with the zones, in process, for both policies
-   (target: greedy median <= 5 ms), beside the same decisions without them.
+   (target: median <= 5 ms), beside the same decisions without them; with
+   ``--baseline DIR`` (``git archive REV planner | tar -x -C DIR``) also the
+   older planner's decisions at the same states, alternately, and the ratios.
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner import OnlineConfig, decide, plan, problem_from_request
+from bench_planner import online_decisions
+
+from planner import plan, problem_from_request
 from tests.planner.conftest import paper_request
 
 
@@ -98,36 +102,12 @@ def offline(seeds: int) -> None:
     )
 
 
-def online(seeds: int) -> None:
+def online(seeds: int, baseline_dir: str | None) -> None:
     print("\n== 2. Online slot decision, in process (G=3, U_g=5, N=6, T=12 s) ==")
-    for policy in ("greedy", "receding"):
-        for with_zones in (False, True):
-            times, cpu_times = [], []
-            for seed in range(seeds):
-                request = paper_request(seed, slots=6, duration_s=12.0)
-                if with_zones:
-                    request["airspace"] = zones(seed)
-                problem = problem_from_request(request)
-                config = OnlineConfig.from_problem(problem, policy=policy)
-                users = [problem.users_m[0, g] for g in range(problem.n_groups)]
-                # Warm the per-process caches (the zones' geometry and graph, built once
-                # per session and process; the first decision of a session pays for them).
-                decide(config, 1, config.start_m, users)
-                q = config.start_m
-                for n in range(1, config.slots + 1):
-                    started, cpu = time.perf_counter(), time.process_time()
-                    q = decide(config, n, q, users).breaking_point_m
-                    times.append(time.perf_counter() - started)
-                    cpu_times.append(time.process_time() - cpu)
-            ms = np.array(times) * 1e3
-            cpu_ms = np.median(cpu_times) * 1e3
-            label = "with zones" if with_zones else "no zones"
-            print(
-                f"{policy:>9} {label:>10}: median {np.median(ms):.2f} ms, "
-                f"p99 {np.percentile(ms, 99):.2f} ms over {len(ms)} decisions, "
-                f"CPU median {cpu_ms:.2f} ms"
-                + (" (target: median <= 5 ms)" if with_zones and policy == "greedy" else "")
-            )
+    online_decisions(seeds, baseline_dir=baseline_dir, label=" no zones")
+    online_decisions(
+        seeds, zones, baseline_dir, target="median <= 5 ms (issue 9)", label=" with zones"
+    )
 
 
 def main() -> None:
@@ -136,11 +116,14 @@ def main() -> None:
     )
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--only", choices=("offline", "online"))
+    parser.add_argument(
+        "--baseline", metavar="DIR", help="an older planner to time online decisions against"
+    )
     args = parser.parse_args()
     if args.only in (None, "offline"):
         offline(args.seeds)
     if args.only in (None, "online"):
-        online(min(args.seeds, 10))
+        online(min(args.seeds, 10), args.baseline)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@
 
 With ``--baseline DIR`` every ``global`` instance is also solved by the
 planner package found in DIR (a subprocess, called alternately with this
-one, so that both see the same machine load) and the ratios are printed.
+one, so that both see the same machine load) and the ratios are printed;
+so is every online decision, at the same state (previous point, users) as
+this run's, with the change of the slot's rate.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +41,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner import OnlineConfig, decide, plan, problem_from_request
+from planner.model import normalised_gains
+from planner.power import slot_scorer
+from planner.receding import lattice_receding_plan, receding_plan_free
 from tests.planner.conftest import paper_request
 
 Row = dict[str, Any]
@@ -59,10 +65,10 @@ for line in sys.stdin:
 class Baseline:
     """An older planner in a subprocess (``PYTHONPATH=DIR``)."""
 
-    def __init__(self, directory: str) -> None:
+    def __init__(self, directory: str, script: str = _WORKER) -> None:
         env = dict(os.environ, PYTHONPATH=directory)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _WORKER],
+            [sys.executable, "-c", script],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -188,28 +194,192 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
         )
 
 
-def online(seeds: int) -> None:
-    print("\n== 2. Online slot decision, in process (G=3, U_g=5, N=6, T=12 s) ==")
-    for policy in ("greedy", "receding"):
-        times: list[float] = []
-        cpus: list[float] = []
-        for seed in range(seeds):
-            problem = problem_from_request(paper_request(seed, slots=6, duration_s=12.0))
-            config = OnlineConfig.from_problem(problem, policy=policy)
-            users = [problem.users_m[0, g] for g in range(problem.n_groups)]
-            q = config.start_m
-            for n in range(1, config.slots + 1):
-                started, cpu = time.perf_counter(), time.process_time()
-                q = decide(config, n, q, users).breaking_point_m
-                times.append(time.perf_counter() - started)
-                cpus.append(time.process_time() - cpu)
-        times_ms, cpu_ms = np.array(times) * 1e3, np.array(cpus) * 1e3
+#: The online baseline worker: one decision per line in (the request only the first time a
+#: session key is seen), its wall and CPU time, total rate and breaking point out.
+_ONLINE_WORKER = """
+import json, sys, time
+import numpy as np
+from planner import OnlineConfig, decide, problem_from_request
+sessions = {}
+for line in sys.stdin:
+    msg = json.loads(line)
+    if msg["key"] not in sessions:
+        problem = problem_from_request(msg["request"])
+        config = OnlineConfig.from_problem(problem, policy=msg["policy"])
+        users = [problem.users_m[0, g] for g in range(problem.n_groups)]
+        decide(config, 1, config.start_m, users)  # warm the per-process caches
+        sessions[msg["key"]] = (config, users)
+    config, users = sessions[msg["key"]]
+    q = np.array(msg["q"], dtype=np.float64)
+    started, cpu = time.perf_counter(), time.process_time()
+    d = decide(config, msg["slot"], q, users)
+    elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
+    print(json.dumps([elapsed, cpu, d.total_rate_bps_hz]), flush=True)
+"""
+
+
+class OnlineBaseline(Baseline):
+    """Online decisions of an older planner in a subprocess, at states this run gives it."""
+
+    def __init__(self, directory: str) -> None:
+        super().__init__(directory, _ONLINE_WORKER)
+        self.seen: set[str] = set()
+
+    def decide(
+        self, key: str, request: dict[str, Any], policy: str, slot: int, q: np.ndarray
+    ) -> tuple[float, float, float]:
+        """Wall time, CPU time and total rate of the baseline's decision at this state."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        msg: dict[str, Any] = {"key": key, "policy": policy, "slot": slot, "q": q.tolist()}
+        if key not in self.seen:
+            msg["request"] = request
+            self.seen.add(key)
+        self.proc.stdin.write(json.dumps(msg) + "\n")
+        self.proc.stdin.flush()
+        wall, cpu, rate = json.loads(self.proc.stdout.readline())
+        return float(wall), float(cpu), float(rate)
+
+
+def online_decisions(
+    seeds: int,
+    airspace: Callable[[int], dict[str, Any]] | None = None,
+    baseline_dir: str | None = None,
+    target: str = "median <= 1 ms, p99 <= 3 ms",
+    label: str = "",
+) -> None:
+    """Time one online slot decision per state of each flight, for both policies.
+
+    With ``baseline_dir`` the older planner decides at every same state right after
+    this one (alternately, so that both see the same load): time ratios and the
+    change of the slot's total rate are printed.  For ``receding`` without zones,
+    the planned horizon value of :func:`planner.receding.receding_plan_free` is
+    compared with the offline search's plan from the same state.
+    """
+    baseline = OnlineBaseline(baseline_dir) if baseline_dir else None
+    try:
+        for policy in ("greedy", "receding"):
+            rows = _online_policy(seeds, policy, airspace, baseline)
+            _online_summary(f"{policy}{label}", rows, baseline is not None, target)
+            if policy == "receding" and airspace is None:
+                _receding_quality(seeds)
+    finally:
+        if baseline is not None:
+            baseline.close()
+
+
+def _online_policy(
+    seeds: int,
+    policy: str,
+    airspace: Callable[[int], dict[str, Any]] | None,
+    baseline: OnlineBaseline | None,
+) -> list[tuple[float, float, float, tuple[float, float, float] | None]]:
+    rows: list[tuple[float, float, float, tuple[float, float, float] | None]] = []
+    for seed in range(seeds):
+        request = paper_request(seed, slots=6, duration_s=12.0)
+        if airspace is not None:
+            request["airspace"] = airspace(seed)
+        problem = problem_from_request(request)
+        config = OnlineConfig.from_problem(problem, policy=policy)
+        users = [problem.users_m[0, g] for g in range(problem.n_groups)]
+        # Warm the per-process caches (with zones: the geometry and graph, built once per
+        # session and process; the first decision of a session pays for them).
+        decide(config, 1, config.start_m, users)
+        q = config.start_m
+        for n in range(1, config.slots + 1):
+            started, cpu = time.perf_counter(), time.process_time()
+            decision = decide(config, n, q, users)
+            wall, cpu = time.perf_counter() - started, time.process_time() - cpu
+            before = (
+                None
+                if baseline is None
+                else baseline.decide(f"{policy}-{seed}", request, policy, n, q)
+            )
+            rows.append((wall, cpu, decision.total_rate_bps_hz, before))
+            q = decision.breaking_point_m
+    return rows
+
+
+def _online_summary(
+    policy: str,
+    rows: list[tuple[float, float, float, tuple[float, float, float] | None]],
+    with_baseline: bool,
+    target: str,
+) -> None:
+    wall = np.array([r[0] for r in rows]) * 1e3
+    cpu = np.array([r[1] for r in rows]) * 1e3
+    print(
+        f"{policy:>9}: median {np.median(wall):.2f} ms, "
+        f"p99 {np.percentile(wall, 99):.2f} ms wall; "
+        f"CPU median {np.median(cpu):.2f} ms, p99 {np.percentile(cpu, 99):.2f} ms; "
+        f"over {len(rows)} decisions (target: {target})"
+    )
+    if not with_baseline:
+        return
+    b_wall = np.array([r[3][0] for r in rows if r[3] is not None]) * 1e3
+    b_cpu = np.array([r[3][1] for r in rows if r[3] is not None]) * 1e3
+    change = np.array([(r[2] - r[3][2]) / abs(r[3][2]) for r in rows if r[3] is not None])
+    print(
+        f"{'before':>9}: median {np.median(b_wall):.2f} ms, "
+        f"p99 {np.percentile(b_wall, 99):.2f} ms wall; CPU median {np.median(b_cpu):.2f} ms; "
+        f"ratio of medians x{np.median(b_wall) / np.median(wall):.2f} wall, "
+        f"x{np.median(b_cpu) / np.median(cpu):.2f} CPU, of p99 "
+        f"x{np.percentile(b_wall, 99) / np.percentile(wall, 99):.2f}"
+    )
+    print(
+        f"{'':>9}  slot rate at the same state, (after - before) / before: "
+        f"min {change.min():+.2e}, median {np.median(change):+.2e}, max {change.max():+.2e}; "
+        f"lower by > 1e-9: {(change < -1e-9).sum()}/{len(change)}, "
+        f"higher by > 1e-9: {(change > 1e-9).sum()}/{len(change)}"
+    )
+
+
+def _receding_quality(seeds: int) -> None:
+    """Planned horizon value (sum of slot values) of the receding plan against the offline
+    search's plan (lattice DP and tube, the receding decision before), per flight state."""
+    change: list[float] = []
+    for seed in range(seeds):
+        problem = problem_from_request(paper_request(seed, slots=6, duration_s=12.0))
+        config = OnlineConfig.from_problem(problem, policy="receding")
+        users_m, present = problem.users_m[0], problem.present[0]
+        score = slot_scorer(config.min_rate_bps_hz, config.max_power_w)
+        q = config.start_m
+        for n in range(1, config.slots - 1):  # one slot before the end both are the greedy
+            plans = [
+                receding_plan_free(config, n, q, users_m, present),
+                lattice_receding_plan(config, n, q, users_m, present),
+            ]
+            if all(p is not None for p in plans):
+                after, before = (
+                    float(
+                        score(
+                            normalised_gains(
+                                p[1:-1],
+                                users_m[None],
+                                present[None],
+                                config.altitude_m,
+                                config.gamma0,
+                                config.channel_model,
+                            )
+                        ).sum()
+                    )
+                    for p in plans
+                    if p is not None
+                )
+                change.append((after - before) / abs(before))
+            q = decide(config, n, q, list(users_m)).breaking_point_m
+    if change:
+        c = np.array(change)
         print(
-            f"{policy:>9}: median {np.median(times_ms):.2f} ms, "
-            f"p99 {np.percentile(times_ms, 99):.2f} ms wall; "
-            f"CPU median {np.median(cpu_ms):.2f} ms, p99 {np.percentile(cpu_ms, 99):.2f} ms; "
-            f"over {len(times)} decisions (target: median <= 1 ms, p99 <= 3 ms)"
+            f"{'':>9}  receding planned horizon value vs the offline search's plan, same state: "
+            f"min {c.min():+.2e}, median {np.median(c):+.2e}, mean {c.mean():+.2e}, "
+            f"max {c.max():+.2e}; lower by > 1e-6: {(c < -1e-6).sum()}, "
+            f"higher by > 1e-6: {(c > 1e-6).sum()} of {len(c)}"
         )
+
+
+def online(seeds: int, baseline_dir: str | None = None) -> None:
+    print("\n== 2. Online slot decision, in process (G=3, U_g=5, N=6, T=12 s) ==")
+    online_decisions(seeds, baseline_dir=baseline_dir)
 
 
 def scale(baseline: Baseline | None) -> None:
@@ -253,7 +423,7 @@ def main() -> None:
             paper_setting(args.seeds, 5, methods, baseline)
             paper_setting(args.seeds, 10, ["asm", "global"], baseline)
         if args.only in (None, "online"):
-            online(min(args.seeds, 10))
+            online(min(args.seeds, 10), args.baseline)
         if args.only in (None, "scale"):
             scale(baseline)
     finally:

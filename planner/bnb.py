@@ -32,7 +32,7 @@ from typing import Protocol
 import numpy as np
 
 from planner.channel import ChannelModel
-from planner.model import BoolArray, FloatArray, IntArray, normalised_gains
+from planner.model import BoolArray, FloatArray, IntArray, max_last_axis, normalised_gains
 
 Score = Callable[[FloatArray], FloatArray]
 
@@ -90,14 +90,14 @@ def cell_gain_bound(
     gy *= gy
     gx += gy
     if trees.altitude_range_m is not None:
-        gains = _range_gain_bound(trees, gx.max(axis=-1))
+        gains = _range_gain_bound(trees, max_last_axis(gx))
     elif trees.channel is not None and not trees.channel.free_space:
         # Issue 12: the gain falls with the distance, so the nearest point bounds it too.
         gains = trees.channel.gains(
-            trees.gamma0, trees.altitude_m, trees.altitude_m**2 + gx.max(axis=-1)
+            trees.gamma0, trees.altitude_m, trees.altitude_m**2 + max_last_axis(gx)
         )
     else:
-        gains = trees.gamma0 / (trees.altitude_m**2 + gx.max(axis=-1))
+        gains = trees.gamma0 / (trees.altitude_m**2 + max_last_axis(gx))
     return gains if present.all() else np.where(present, gains, 0.0)
 
 

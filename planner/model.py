@@ -70,7 +70,27 @@ def worst_sq_range(
     dx *= dx
     dy *= dy
     dx += dy
-    return np.asarray(altitude_m**2 + dx.max(axis=-1))
+    return np.asarray(altitude_m**2 + max_last_axis(dx))
+
+
+#: Widest last axis that :func:`max_last_axis` folds slice by slice.
+FOLD_WIDTH = 64
+
+
+def max_last_axis(values: FloatArray) -> FloatArray:
+    """``values.max(axis=-1)``, the same to the last bit (a max is exact), faster on a short axis.
+
+    numpy reduces a short contiguous last axis (the users of a group, a handful)
+    an order of magnitude slower than it combines whole strided slices, so the
+    slices are folded with ``np.maximum`` (NaN propagates either way).
+    """
+    width = values.shape[-1]
+    if width == 0 or width > FOLD_WIDTH:
+        return np.asarray(values.max(axis=-1))
+    out = values[..., 0].copy()
+    for u in range(1, width):
+        np.maximum(out, values[..., u], out=out)
+    return out
 
 
 def normalised_gains(

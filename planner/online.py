@@ -36,7 +36,6 @@ import numpy as np
 from planner.airspace import geometry, path_clearance_m, resample_path
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
-from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
 from planner.power import (
     groups_short_of_power,
@@ -47,6 +46,7 @@ from planner.power import (
     slot_scorer_columns,
 )
 from planner.problem import PLATFORM_KEYS, Platform, Problem, pack_users, parse_platform
+from planner.receding import lattice_receding_plan, receding_plan_free
 from planner.slot_search import SlotRegion, maximise_one, polish_one
 
 POLICIES = ("greedy", "receding")
@@ -283,38 +283,25 @@ def _into_disks(point: FloatArray, centres: list[FloatArray], radii: list[float]
 def _receding_point(
     config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: np.ndarray
 ) -> FloatArray:
-    remaining = config.slots - n + 1
-    sub = Problem(
-        start_m=previous_m,
-        end_m=config.end_m,
-        altitude_m=config.altitude_m,
-        max_speed_mps=config.max_speed_mps,
-        max_power_w=config.max_power_w,
-        duration_s=config.duration_s * remaining / config.slots,
-        slots=remaining,
-        ref_gain_db=config.ref_gain_db,
-        noise_power_dbw=config.noise_power_dbw,
-        group_names=config.group_names,
-        min_rate_bps_hz=config.min_rate_bps_hz,
-        users_m=np.repeat(users_m[None], remaining, axis=0),
-        present=np.repeat(present[None], remaining, axis=0),
-        propulsion=config.propulsion,  # issue 12
-        channel_model=config.channel_model,
-        airspace=config.airspace,
-    )
-    path = lattice_search(sub)
-    if path is None:
+    plan = None
+    if config.airspace is not None:
+        plan = lattice_receding_plan(config, n, previous_m, users_m, present)
+    elif config.slots - n + 1 > 2:  # one slot before the end: the greedy point (certified)
+        plan = receding_plan_free(config, n, previous_m, users_m, present)
+    if plan is None or not _end_still_reachable(config, n, plan[1]):
         # Nothing feasible over the whole remaining horizon: fall back to the best next slot.
         return _greedy_point(replace(config, policy="greedy"), n, previous_m, users_m, present)
-    path = tube_refine(sub, path, 4.0 * plan_lattice(sub, search_box(sub)).spacing_m, rounds=5)
-    if config.airspace is not None and config.reachability:
-        # Keep the invariant every later slot relies on: the end stays reachable by the
-        # slot count of the zones' graph (the lattice path may round a zone more tightly).
-        geom = geometry(config.airspace, config.max_step_m)
-        reach = geom.end_reach(config.end_m, config.max_step_m)
-        if geom.slots_to_end(path[1:2], reach, config.slots - n)[0] > config.slots - n:
-            return _greedy_point(replace(config, policy="greedy"), n, previous_m, users_m, present)
-    return np.asarray(path[1])
+    return np.asarray(plan[1])
+
+
+def _end_still_reachable(config: OnlineConfig, n: int, point_m: FloatArray) -> bool:
+    """Keep the invariant every later slot relies on: with zones, the end stays reachable by
+    the slot count of the zones' graph (a lattice path may round a zone more tightly)."""
+    if config.airspace is None or not config.reachability:
+        return True
+    geom = geometry(config.airspace, config.max_step_m)
+    reach = geom.end_reach(config.end_m, config.max_step_m)
+    return bool(geom.slots_to_end(point_m[None], reach, config.slots - n)[0] <= config.slots - n)
 
 
 #: Candidates of the airspace greedy search: rings (fractions of S_max) and angles.

@@ -85,8 +85,9 @@ def _grid_stencil(nx: int, ny: int) -> tuple[FloatArray, FloatArray]:
     return x, y
 
 
-#: Boxes more elongated than this get an elongated initial grid of near-square cells.
-SQUARE_ASPECT = 2.0
+#: Boxes more elongated than this (a lens between nearly touching disks, which took 3.5 ms
+#: split evenly) get an elongated initial grid of near-square cells.
+SQUARE_ASPECT = 8.0
 
 
 def _grid_counts(span: FloatArray, initial_grid: int) -> tuple[int, int]:
@@ -300,3 +301,19 @@ def polish_one(
             point, value = np.array([x[k], y[k]]), float(vals[k])
         step *= 0.5
     return point, value
+
+
+def slot_values(
+    users_m: FloatArray,
+    present: BoolArray,
+    altitude_m: float,
+    gamma0: float,
+    score: Score,
+    channel: ChannelModel | None = None,
+) -> Callable[[FloatArray, FloatArray], FloatArray]:
+    """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region)."""
+    none = np.zeros((0, 2))
+    prep = _Prepared(
+        SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], np.zeros(4), channel)
+    )
+    return lambda x, y: score(prep.gains(x, y, 0.0, 0.0))

@@ -7,7 +7,7 @@ import pytest
 
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.channel import ChannelModel
-from planner.model import normalised_gains
+from planner.model import max_last_axis, normalised_gains
 from planner.power import slot_scorer, slot_scorer_columns
 from planner.slot_search import SlotRegion, _binding_disks, maximise_one, polish_one
 
@@ -122,3 +122,12 @@ def test_only_disks_that_cannot_matter_are_dropped() -> None:
     # A disk held only by a later disk stays when the search projects (the order matters).
     assert keep([6.0, 45.0, 5.0]) == [True, True, True]
     assert keep([6.0, 45.0, 5.0], projects=False) == [False, True, True]
+
+
+def test_folded_max_equals_numpy_max() -> None:
+    rng = np.random.default_rng(5)
+    for shape in [(7, 3, 1), (5, 2, 5), (4, 81, 3, 6), (3, 64), (2, 65), (3, 0, 4)]:
+        values = rng.normal(size=shape)
+        if values.size:
+            values.flat[:: max(1, values.size // 5)] = np.nan
+        np.testing.assert_array_equal(max_last_axis(values), values.max(axis=-1))

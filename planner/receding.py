@@ -1,0 +1,236 @@
+r"""The receding-horizon online decision (policy ``receding``), without an airspace.
+
+At slot ``n`` the UAV at :math:`q_0 = q[n-1]` plans the ``m = N - n + 1`` slots
+left as if the users stayed where they are now, and flies the plan's first
+step.  The users being fixed, every slot of the plan has the same value
+:math:`V(q)` (:mod:`planner.power`), and the plan solves
+
+.. math:: \max_{q_1..q_{m-1}} \sum_{k=1}^{m-1} V(q_k) \quad\text{s.t.}\quad
+          \lVert q_k - q_{k-1} \rVert \le S_{\max},\; q_m = q[N]
+
+(eq. ``optimizationproblemmain`` restricted to the horizon; the last slot's
+value is a constant).  As :func:`planner.lattice.lattice_search` and
+:func:`planner.lattice.tube_refine` do for a whole plan, a dynamic programme
+over a lattice finds the plan's shape and a tube refinement its detail, but
+the fixed users make both cheaper:
+
+* ``V`` is computed once on the lattice, in the column layout of
+  :mod:`planner.slot_search`;
+* the lattice need only resolve a move into a few cells
+  (:data:`CELLS_PER_STEP`, the least the offline lattice allows), since the
+  tube refinement starts from a patch of two cells; it covers the horizon's
+  reachable lens only;
+* with one slot left before the end (``m = 2``) the plan is a single point:
+  the greedy decision's certified branch and bound solves it exactly.
+
+Quality against the offline lattice and tube of the previous receding
+decision is printed by ``bench/bench_planner.py --only online`` (planned
+horizon value and flown total, per instance).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from planner.lattice import (
+    MOVE_SHRINK,
+    disk_max,
+    lattice_search,
+    plan_lattice,
+    search_box,
+    tube_refine,
+)
+from planner.model import BoolArray, FloatArray
+from planner.power import slot_scorer_columns
+from planner.problem import Problem
+from planner.slot_search import slot_values
+
+if TYPE_CHECKING:
+    from planner.online import OnlineConfig
+
+#: Lattice cells one move spans (the plan's shape only; the tube refines it).
+CELLS_PER_STEP = 8.0
+#: Tube refinement: rounds, first patch's half-width (in moves) and its shrink per round.
+#: A first patch of a whole move lets the tube correct a lattice point that the lattice
+#: could only place a few cells off (a first move to the edge of the reachable disk).
+TUBE_ROUNDS = 6
+TUBE_PATCH_STEPS = 1.0
+TUBE_SHRINK = 2.5
+#: Candidates per slot in a tube round: a (2K+1) x (2K+1) patch.
+TUBE_HALF = 4
+
+#: ``values(x, y) -> V`` at points given as coordinate rows ``(P,)``.
+Values = Callable[[FloatArray, FloatArray], FloatArray]
+
+
+def receding_plan(
+    values: Values,
+    start_m: FloatArray,
+    end_m: FloatArray,
+    slots: int,
+    step_m: float,
+    box: FloatArray,
+) -> FloatArray | None:
+    """The plan ``q_0..q_m`` (``(m+1, 2)``, ``m = slots``) from ``start_m`` to ``end_m``.
+
+    ``box`` (``xmin, ymin, xmax, ymax``) holds the users and both ends: no plan
+    leaving it is better (:mod:`planner.bnb`: projecting onto it shortens every
+    user distance and every move).  None when the lattice holds no path (the
+    lens of the horizon is thinner than a cell); the caller then decides otherwise.
+    """
+    path = _lattice_plan(values, np.stack([start_m, end_m]), slots, step_m, box)
+    if path is None:
+        return None
+    return tube(values, path, step_m, TUBE_PATCH_STEPS * step_m)
+
+
+def _lattice_plan(
+    values: Values, ends_m: FloatArray, slots: int, step_m: float, box: FloatArray
+) -> FloatArray | None:
+    """Dynamic programme over the lattice (one stage per slot) from ``ends_m[0]`` to
+    ``ends_m[1]``, then backtracking."""
+    start_m, end_m = ends_m
+    m = slots
+    h = step_m / CELLS_PER_STEP
+    reach = (m - 1) * step_m
+    lo = np.maximum(np.maximum(start_m, end_m) - reach, box[:2])
+    hi = np.minimum(np.minimum(start_m, end_m) + reach, box[2:])
+    if np.any(hi < lo):
+        return None
+    xs = np.arange(lo[0], hi[0] + 0.5 * h, h)
+    ys = np.arange(lo[1], hi[1] + 0.5 * h, h)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    value = values(gx.ravel(), gy.ravel()).reshape(gx.shape)
+    d_start = np.hypot(gx - start_m[0], gy - start_m[1])
+    d_end = np.hypot(gx - end_m[0], gy - end_m[1])
+    move = step_m * MOVE_SHRINK
+    best = [np.where((d_start <= move) & (d_end <= (m - 1) * move), value, -np.inf)]
+    for k in range(2, m):
+        lens = (d_start <= k * move) & (d_end <= (m - k) * move)
+        best.append(np.where(lens, disk_max(best[-1], move / h) + value, -np.inf))
+    last = best[-1]
+    if not np.isfinite(last.max()):
+        return None
+    top = np.unravel_index(int(np.argmax(last)), last.shape)
+    picks: list[tuple[int, int]] = [(int(top[0]), int(top[1]))]
+    r = math.floor(move / h)
+    for k in range(m - 3, -1, -1):
+        i, j = picks[-1]
+        lo_i, lo_j = max(0, i - r), max(0, j - r)
+        window = best[k][lo_i : i + r + 1, lo_j : j + r + 1]
+        near = np.hypot(
+            gx[lo_i : i + r + 1, lo_j : j + r + 1] - gx[i, j],
+            gy[lo_i : i + r + 1, lo_j : j + r + 1] - gy[i, j],
+        )
+        window = np.where(near <= move, window, -np.inf)
+        a, b = np.unravel_index(int(np.argmax(window)), window.shape)
+        picks.append((lo_i + int(a), lo_j + int(b)))
+    inner = [[gx[p], gy[p]] for p in reversed(picks)]
+    return np.vstack([start_m, np.array(inner), end_m])
+
+
+def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatArray:
+    """Refine a feasible plan ``q (m+1, 2)``: per round a DP over a patch of candidates
+    around each inner point (the current point among them, so it never gets worse)."""
+    q = np.array(q, dtype=np.float64)
+    inner = len(q) - 2
+    if inner < 1:
+        return q
+    ticks = np.arange(-TUBE_HALF, TUBE_HALF + 1) / TUBE_HALF
+    off_x, off_y = (a.ravel() for a in np.meshgrid(ticks, ticks, indexing="ij"))
+    offsets = np.stack([off_x, off_y], axis=1)
+    spread_sq = (off_x[:, None] - off_x[None]) ** 2 + (off_y[:, None] - off_y[None]) ** 2
+    width = len(off_x)
+    centre = width // 2  # offset (0, 0): the current plan
+    rows = np.arange(width)
+    s2 = step_m * step_m
+    for _ in range(TUBE_ROUNDS):
+        cx = q[1:-1, 0, None] + patch_m * off_x  # (inner, width)
+        cy = q[1:-1, 1, None] + patch_m * off_y
+        cx[:, centre], cy[:, centre] = q[1:-1, 0], q[1:-1, 1]
+        vals = values(cx.ravel(), cy.ravel()).reshape(inner, width)
+        first = (cx[0] - q[0, 0]) ** 2 + (cy[0] - q[0, 1]) ** 2 <= s2
+        score = np.where(first, vals[0], -np.inf)
+        # Consecutive patches whose every pair is within a move (with a margin against
+        # rounding): the best predecessor is the same for every candidate.
+        gap = np.diff(q[1:-1], axis=0)  # (inner - 1, 2)
+        reach = np.hypot(gap[:, 0], gap[:, 1]) + 2.0 * math.sqrt(2.0) * patch_m
+        partial = reach > step_m * (1.0 - 1e-12)
+        # Candidate j of point k reaches candidate i of point k+1 when
+        # |d + p (o_i - o_j)|^2 = |d|^2 + 2 p d.(o_i - o_j) + p^2 |o_i - o_j|^2 <= S^2,
+        # with a margin of 1e-12 against rounding (never a move longer than S); the
+        # current plan's own move (centre to centre) is always kept.
+        along = (gap @ offsets.T) * (2.0 * patch_m)  # (inner - 1, width): 2 p d.o_i
+        slack = s2 * (1.0 - 1e-12) - np.einsum("kc,kc->k", gap, gap)
+        spread = spread_sq * (patch_m * patch_m)
+        back = np.zeros((inner, width), dtype=np.intp)
+        for k in range(1, inner):
+            if partial[k - 1]:
+                ok = (along[k - 1][:, None] - along[k - 1][None, :]) + spread <= slack[k - 1]
+                ok[centre, centre] = True
+                total = np.where(ok, score, -np.inf)
+                back[k] = total.argmax(axis=1)
+                score = total[rows, back[k]] + vals[k]
+            else:
+                back[k] = int(score.argmax())
+                score = score[back[k]] + vals[k]
+        last = (cx[-1] - q[-1, 0]) ** 2 + (cy[-1] - q[-1, 1]) ** 2 <= s2
+        score = np.where(last, score, -np.inf)
+        pick = int(score.argmax())
+        if not np.isfinite(score[pick]):
+            break  # cannot happen from a feasible plan; keep it unchanged
+        for k in range(inner - 1, -1, -1):
+            q[k + 1] = cx[k, pick], cy[k, pick]
+            pick = int(back[k, pick])
+        patch_m /= TUBE_SHRINK
+    return q
+
+
+def receding_plan_free(
+    config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: BoolArray
+) -> FloatArray | None:
+    """The receding plan ``q[n-1..N]`` at slot ``n`` without an airspace (:func:`receding_plan`)."""
+    score = slot_scorer_columns(config.min_rate_bps_hz, config.max_power_w)
+    values = slot_values(
+        users_m, present, config.altitude_m, config.gamma0, score, config.channel_model
+    )
+    pts = users_m[np.broadcast_to(present[:, None], users_m.shape[:-1])].reshape(-1, 2)
+    pts = np.vstack([pts, previous_m, config.end_m])
+    box = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+    remaining = config.slots - n + 1
+    return receding_plan(values, previous_m, config.end_m, remaining, config.max_step_m, box)
+
+
+def lattice_receding_plan(
+    config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: BoolArray
+) -> FloatArray | None:
+    """The receding plan ``q[n-1..N]`` by the offline search (:func:`planner.lattice.
+    lattice_search` and :func:`~planner.lattice.tube_refine`): with an airspace, and the
+    reference the benchmark compares :func:`receding_plan_free` with."""
+    remaining = config.slots - n + 1
+    sub = Problem(
+        start_m=previous_m,
+        end_m=config.end_m,
+        altitude_m=config.altitude_m,
+        max_speed_mps=config.max_speed_mps,
+        max_power_w=config.max_power_w,
+        duration_s=config.duration_s * remaining / config.slots,
+        slots=remaining,
+        ref_gain_db=config.ref_gain_db,
+        noise_power_dbw=config.noise_power_dbw,
+        group_names=config.group_names,
+        min_rate_bps_hz=config.min_rate_bps_hz,
+        users_m=np.repeat(users_m[None], remaining, axis=0),
+        present=np.repeat(present[None], remaining, axis=0),
+        propulsion=config.propulsion,  # issue 12
+        channel_model=config.channel_model,
+        airspace=config.airspace,
+    )
+    path = lattice_search(sub)
+    if path is None:
+        return None
+    return tube_refine(sub, path, 4.0 * plan_lattice(sub, search_box(sub)).spacing_m, rounds=5)

@@ -1,0 +1,79 @@
+"""The receding-horizon decision without an airspace (planner.receding)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import OnlineConfig, decide, problem_from_request
+from planner.model import normalised_gains
+from planner.power import slot_scorer, slot_scorer_columns
+from planner.receding import _lattice_plan, receding_plan, tube
+from planner.slot_search import slot_values
+from tests.planner.conftest import paper_request
+
+
+def _setting(seed: int, slots: int = 6, duration_s: float = 12.0, **kw):
+    problem = problem_from_request(paper_request(seed, slots=slots, duration_s=duration_s, **kw))
+    config = OnlineConfig.from_problem(problem, policy="receding")
+    users, present = problem.users_m[0], problem.present[0]
+    score = slot_scorer_columns(config.min_rate_bps_hz, config.max_power_w)
+    values = slot_values(users, present, config.altitude_m, config.gamma0, score)
+    pts = np.vstack([users.reshape(-1, 2), config.start_m, config.end_m])
+    box = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+    return config, users, present, values, box
+
+
+def _plan_value(config: OnlineConfig, users, present, q: np.ndarray) -> float:
+    gains = normalised_gains(q[1:-1], users[None], present[None], 25.0, config.gamma0)
+    return float(slot_scorer(config.min_rate_bps_hz, config.max_power_w)(gains).sum())
+
+
+def _assert_feasible(q: np.ndarray, start, end, step: float) -> None:
+    assert np.array_equal(q[0], start) and np.array_equal(q[-1], end)
+    assert np.all(np.linalg.norm(np.diff(q, axis=0), axis=1) <= step * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_plans_are_feasible_and_the_tube_never_worsens_the_lattice_plan(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    config, users, present, values, box = _setting(seed, slots=int(rng.integers(4, 10)))
+    step = config.max_step_m
+    for _ in range(4):
+        slots = int(rng.integers(3, config.slots + 1))
+        # A start from which the end is reachable in the slots left (sometimes only just).
+        direction = rng.normal(size=2)
+        reach = slots * step * rng.uniform(0.3, 0.999)
+        start = config.end_m + direction / np.linalg.norm(direction) * reach
+        lattice = _lattice_plan(values, np.stack([start, config.end_m]), slots, step, box)
+        plan = receding_plan(values, start, config.end_m, slots, step, box)
+        assert (lattice is None) == (plan is None)
+        if lattice is None:
+            continue
+        _assert_feasible(lattice, start, config.end_m, step)
+        _assert_feasible(plan, start, config.end_m, step)
+        assert _plan_value(config, users, present, plan) >= _plan_value(
+            config, users, present, lattice
+        )
+
+
+def test_tube_keeps_a_plan_that_flies_at_full_speed_feasible() -> None:
+    config, users, present, values, _ = _setting(2)
+    step = config.max_step_m
+    line = config.end_m + np.array([-3 * step, 0.0]) * np.linspace(1.0, 0.0, 4)[:, None]
+    refined = tube(values, line, step, step)
+    _assert_feasible(refined, line[0], line[-1], step)
+    assert _plan_value(config, users, present, refined) >= _plan_value(config, users, present, line)
+
+
+def test_one_slot_before_the_end_receding_decides_as_greedy() -> None:
+    config, users, _, _, _ = _setting(4)
+    previous = config.end_m + np.array([-15.0, 6.0])
+    n = config.slots - 1
+    greedy = OnlineConfig.from_problem(
+        problem_from_request(paper_request(4, slots=6, duration_s=12.0))
+    )
+    group_users = list(users)
+    receding_point = decide(config, n, previous, group_users).breaking_point_m
+    greedy_point = decide(greedy, n, previous, group_users).breaking_point_m
+    assert np.array_equal(receding_point, greedy_point)
