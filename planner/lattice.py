@@ -530,18 +530,39 @@ def _cached_move_mask(
 
 
 def _masked_dilate(
-    carried: FloatArray, offsets: IntArray, ok: BoolArray, reach_cells: float, usable: BoolArray
+    carried: FloatArray,
+    offsets: IntArray,
+    ok: BoolArray,
+    reach_cells: float,
+    usable: BoolArray,
+    memo: dict[float, tuple[IntArray, IntArray, IntArray, int]] | None = None,
 ) -> FloatArray:
     """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell.
 
     Where every such move is allowed this is the plain dilation (a maximum filter);
-    only the usable cells with a forbidden move are gathered move by move.
+    only the usable cells with a forbidden move are gathered move by move.  The
+    cells and the sources of their moves depend on the reach only, so ``memo``
+    keeps them for the next stage of the same search (the same values).
     """
-    sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
     out = disk_max(carried, reach_cells)
-    ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
+    found = None if memo is None else memo.get(reach_cells)
+    if found is None:
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
+        ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
+        r = int(np.abs(offsets[sel]).max()) if len(sel) else 0
+        width = carried.shape[1] + 2 * r
+        source = (r - offsets[sel, 0, None] + ci[None]) * width + (
+            r - offsets[sel, 1, None] + cj[None]
+        )
+        # A forbidden move reads the sentinel past the padded grid: -inf.
+        source = np.where(ok[sel][:, ci, cj], source, (carried.shape[0] + 2 * r) * width)
+        found = (ci, cj, source, r)
+        if memo is not None:
+            memo[reach_cells] = found
+    ci, cj, source, r = found
     if len(ci):
-        out[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)
+        pad = np.pad(carried, r, constant_values=-np.inf).ravel()
+        out[ci, cj] = np.append(pad, -np.inf)[source].max(axis=0)
     return out
 
 
@@ -619,8 +640,9 @@ def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray
     def carry(s: int) -> np.ndarray:
         return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
 
+    memo: dict[float, tuple[IntArray, IntArray, IntArray, int]] = {}
     for s in range(1, len(inner)):
-        dilated = _masked_dilate(carry(s), offsets, ok, reach[s] / h, usable)
+        dilated = _masked_dilate(carry(s), offsets, ok, reach[s] / h, usable, memo)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = np.where(final.reshape(usable.shape), carry(len(inner)), -np.inf)
     if not np.isfinite(last.max()):
