@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planner.airspace import geometry
 from planner.lattice import (
     MOVE_SHRINK,
     disk_max,
@@ -47,6 +48,7 @@ from planner.lattice import (
 from planner.model import BoolArray, FloatArray
 from planner.power import slot_scorer_columns
 from planner.problem import Problem
+from planner.receding_airspace import airspace_lattice_plan, session_lattice
 from planner.slot_search import slot_values
 
 if TYPE_CHECKING:
@@ -230,7 +232,47 @@ def lattice_receding_plan(
         channel_model=config.channel_model,
         airspace=config.airspace,
     )
-    path = lattice_search(sub)
+    if config.airspace is None:
+        path = lattice_search(sub)
+        spacing = plan_lattice(sub, search_box(sub)).spacing_m
+    else:
+        path = _airspace_path(config, sub, users_m, present)
+        spacing = config.max_step_m / CELLS_PER_STEP
+        if path is None:  # the session lattice misses a thin lens: the problem's own lattice
+            path = lattice_search(sub)
+            spacing = plan_lattice(sub, search_box(sub)).spacing_m
     if path is None:
         return None
-    return tube_refine(sub, path, 4.0 * plan_lattice(sub, search_box(sub)).spacing_m, rounds=5)
+    return tube_refine(sub, path, 4.0 * spacing, rounds=5)
+
+
+def _airspace_path(
+    config: OnlineConfig, sub: Problem, users_m: FloatArray, present: BoolArray
+) -> FloatArray | None:
+    """The lattice plan with zones, on the session's lattice (:mod:`planner.receding_airspace`):
+    within the box of the users, both ends and the zones' graph vertices a plan can use."""
+    assert config.airspace is not None
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+    lat = session_lattice(
+        config.airspace,
+        step,
+        (float(config.start_m[0]), float(config.start_m[1])),
+        (float(config.end_m[0]), float(config.end_m[1])),
+        config.slots * step,
+        CELLS_PER_STEP,
+    )
+    start, end = sub.start_m, sub.end_m
+    nodes = geom.graph_vertices_m
+    span = sub.slots * step * (1 + 1e-9)
+    near = nodes[
+        np.linalg.norm(nodes - start, axis=1) + np.linalg.norm(nodes - end, axis=1) <= span
+    ]
+    pts = users_m[np.broadcast_to(present[:, None], users_m.shape[:-1])].reshape(-1, 2)
+    pts = np.vstack([pts, start, end, near.reshape(-1, 2)])
+    box = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+    score = slot_scorer_columns(config.min_rate_bps_hz, config.max_power_w)
+    values = slot_values(
+        users_m, present, config.altitude_m, config.gamma0, score, config.channel_model
+    )
+    return airspace_lattice_plan(values, geom, lat, np.stack([start, end]), sub.slots, step, box)

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from planner import OnlineConfig, decide, problem_from_request
+from planner.airspace import geometry
 from planner.model import normalised_gains
 from planner.power import slot_scorer, slot_scorer_columns
-from planner.receding import _lattice_plan, receding_plan, tube
+from planner.receding import _lattice_plan, lattice_receding_plan, receding_plan, tube
+from planner.receding_airspace import session_lattice
 from planner.slot_search import slot_values
 from tests.planner.conftest import paper_request
 
@@ -77,3 +79,55 @@ def test_one_slot_before_the_end_receding_decides_as_greedy() -> None:
     receding_point = decide(config, n, previous, group_users).breaking_point_m
     greedy_point = decide(greedy, n, previous, group_users).breaking_point_m
     assert np.array_equal(receding_point, greedy_point)
+
+
+ZONES = {
+    "boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]],
+    "no_fly": [
+        {"name": "a", "center_m": [-20.0, 1.0], "radius_m": 6.0},
+        {"name": "b", "polygon_m": [[-5, -6], [6, -5], [5, 6], [-4, 5]]},
+        {"name": "c", "center_m": [21.0, -2.0], "radius_m": 5.0},
+    ],
+    "margin_m": 1.0,
+}
+
+
+def test_session_lattice_moves_are_the_airspace_segment_tests() -> None:
+    request = paper_request(0, slots=6, duration_s=12.0)
+    request["airspace"] = ZONES
+    config = OnlineConfig.from_problem(problem_from_request(request), policy="receding")
+    step = config.max_step_m
+    start, end = tuple(config.start_m.tolist()), tuple(config.end_m.tolist())
+    lat = session_lattice(config.airspace, step, start, end, config.slots * step, 8.0)
+    geom = geometry(config.airspace, step)
+    rng = np.random.default_rng(0)
+    nx, ny = lat.usable.shape
+    for _ in range(400):
+        o = int(rng.integers(len(lat.offsets)))
+        i, j = int(rng.integers(nx)), int(rng.integers(ny))
+        si, sj = i - int(lat.offsets[o, 0]), j - int(lat.offsets[o, 1])
+        if not (0 <= si < nx and 0 <= sj < ny and lat.usable[i, j] and lat.usable[si, sj]):
+            assert not lat.ok[o, i, j]
+            continue
+        a = np.array([[lat.xs[si], lat.ys[sj]]])
+        b = np.array([[lat.xs[i], lat.ys[j]]])
+        assert lat.ok[o, i, j] == geom.segments_allowed(a, b)[0]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_receding_with_zones_flies_allowed_plans_to_the_end(seed: int) -> None:
+    request = paper_request(seed, slots=6, duration_s=12.0)
+    request["airspace"] = ZONES
+    problem = problem_from_request(request)
+    config = OnlineConfig.from_problem(problem, policy="receding")
+    geom = geometry(config.airspace, config.max_step_m)
+    users_m, present = problem.users_m[0], problem.present[0]
+    q = config.start_m
+    for n in range(1, config.slots + 1):
+        if n < config.slots:
+            plan = lattice_receding_plan(config, n, q, users_m, present)
+            if plan is not None:
+                _assert_feasible(plan, q, config.end_m, config.max_step_m)
+                assert geom.path_allowed(plan)
+        q = decide(config, n, q, list(users_m)).breaking_point_m
+    assert np.array_equal(q, config.end_m)
