@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import math
 import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from mavlink_bridge import MockAutopilot
 from mavlink_bridge.mock import DEFAULT_HOME
-from tests.service.conftest import AUTH, session_request
+from service.api.app import create_app
+from service.api.server import ServerThread
+from tests.service.conftest import AUTH, make_settings, session_request, slot_body
 
 SPEEDUP = 20.0
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
 ORIGIN = {
     "lat_deg": DEFAULT_HOME.lat_deg,
     "lon_deg": DEFAULT_HOME.lon_deg,
@@ -87,3 +94,62 @@ def telemetry_url(server_url: str, name: str, token: str | None = None) -> str:
     """``ws://.../v1/vehicles/{name}/telemetry`` (with ``?token=`` when given)."""
     query = f"?token={token}" if token else ""
     return server_url.replace("http://", "ws://") + f"/v1/vehicles/{name}/telemetry{query}"
+
+
+def flight_server(path: Path) -> Iterator[ServerThread]:
+    """A real uvicorn for the live-flight tests (arming waited 3 s, flights polled at 10 Hz)."""
+    settings = make_settings(path, flight_arm_timeout_s=3.0, flight_poll_s=0.1)
+    thread = ServerThread(create_app(settings)).start()
+    try:
+        yield thread
+    finally:
+        thread.stop()
+
+
+def flight_client(server: ServerThread) -> Iterator[httpx.Client]:
+    """An authorised client of ``server``."""
+    with httpx.Client(base_url=server.url, headers=AUTH, timeout=60) as client:
+        yield client
+
+
+def fleet_mock(server: ServerThread, **options: Any) -> tuple[str, MockAutopilot]:
+    """Start a mock (speed-up 20) and add it to the running server's fleet under a fresh name.
+
+    The caller stops the mock.
+    """
+    mock = MockAutopilot(
+        listen="tcp:127.0.0.1:0", **{"speedup": SPEEDUP, "boot_time_s": 0.3, **options}
+    ).start()
+    name = f"uav-{uuid.uuid4().hex[:6]}"
+    # Test-only: the fleet's table is the configured one (SKYCAST_VEHICLES) otherwise.
+    server.app.state.skycast.fleet.vehicles[name] = mock.connection
+    return name, mock
+
+
+def reached(client: httpx.Client, sid: str, slot: int) -> bool:
+    """Slot ``slot``'s target has a ``reached_at``."""
+    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+    return any(t["slot"] == slot and t["reached_at"] for t in targets)
+
+
+def decide(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
+    """``POST .../slots`` for ``slot`` (200 expected); the decision."""
+    response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
+    assert response.status_code == 200, response.text
+    return dict(response.json())
+
+
+def postgres_url() -> str:
+    """The machine's PostgreSQL test database, or skip when there is none."""
+    pytest.importorskip("psycopg")
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(PG_URL)
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except Exception as exc:
+        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
+    finally:
+        engine.dispose()
+    return PG_URL

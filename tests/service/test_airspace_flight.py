@@ -7,7 +7,6 @@ straight line.
 
 from __future__ import annotations
 
-import uuid
 from collections.abc import Iterator
 from typing import Any
 
@@ -15,13 +14,15 @@ import httpx
 import pytest
 
 from mavlink_bridge import MockAutopilot
-from service.api.app import create_app
 from service.api.server import ServerThread
-from tests.service.conftest import AUTH, make_settings, slot_body
 from tests.service.flight_helpers import (
-    SPEEDUP,
+    decide,
+    fleet_mock,
     flight_body,
+    flight_client,
+    flight_server,
     flight_session,
+    reached,
     wait_flight,
     wait_until,
 )
@@ -40,33 +41,19 @@ AIRSPACE: dict[str, Any] = {
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    settings = make_settings(
-        tmp_path_factory.mktemp("airspace-flight"), flight_arm_timeout_s=3.0, flight_poll_s=0.1
-    )
-    thread = ServerThread(create_app(settings)).start()
-    yield thread
-    thread.stop()
+    yield from flight_server(tmp_path_factory.mktemp("airspace-flight"))
 
 
 @pytest.fixture
 def client(server: ServerThread) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, headers=AUTH, timeout=60) as c:
-        yield c
+    yield from flight_client(server)
 
 
 @pytest.fixture
 def mock(server: ServerThread) -> Iterator[tuple[str, MockAutopilot]]:
-    vehicle = MockAutopilot("tcp:127.0.0.1:0", speedup=SPEEDUP, boot_time_s=0.3).start()
-    name = f"uav-{uuid.uuid4().hex[:6]}"
-    # Test-only: the fleet's table is the configured one (SKYCAST_VEHICLES) otherwise.
-    server.app.state.skycast.fleet.vehicles[name] = vehicle.connection
+    name, vehicle = fleet_mock(server)
     yield name, vehicle
     vehicle.stop()
-
-
-def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
-    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
-    return any(t["slot"] == slot and t["reached_at"] for t in targets)
 
 
 def test_live_flight_with_airspace_uploads_the_fence_and_never_breaches(
@@ -85,11 +72,10 @@ def test_live_flight_with_airspace_uploads_the_fence_and_never_breaches(
     assert [i.command for i in vehicle.fence()] == [5001] * 4 + [5002] * 4 + [5004]
     wait_flight(client, sid, {"ready"})
     for n in range(1, 7):
-        decided = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
-        assert decided.status_code == 200, decided.text
+        decide(client, sid, n)
         flight = wait_flight(client, sid, {"flying", "waiting", "finishing", "done", "failed"})
         assert flight["state"] != "failed", flight["reason"]  # no planned target was refused
-        wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
+        wait_until(lambda n=n: reached(client, sid, n), what=f"slot {n} reached")
     done = wait_flight(client, sid, {"done"})
     assert done["targets"][-1]["target_m"] == [40.0, 0.0]
     status = vehicle.fence_status()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -21,16 +20,20 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot
-from service.api.app import create_app
 from service.api.server import ServerThread
-from tests.service.conftest import AUTH, TOKEN, make_settings, paper_request, slot_body
+from tests.service.conftest import AUTH, TOKEN, paper_request, slot_body
 from tests.service.flight_helpers import (
     ORIGIN,
     SPEEDUP,
     accepted_targets,
+    decide,
     distance_m,
+    fleet_mock,
     flight_body,
+    flight_client,
+    flight_server,
     new_session,
+    reached,
     telemetry_url,
     wait_flight,
     wait_until,
@@ -41,18 +44,12 @@ Vehicle = Callable[..., tuple[str, MockAutopilot]]
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    settings = make_settings(
-        tmp_path_factory.mktemp("flight"), flight_arm_timeout_s=3.0, flight_poll_s=0.1
-    )
-    thread = ServerThread(create_app(settings)).start()
-    yield thread
-    thread.stop()
+    yield from flight_server(tmp_path_factory.mktemp("flight"))
 
 
 @pytest.fixture
 def client(server: ServerThread) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, headers=AUTH, timeout=60) as c:
-        yield c
+    yield from flight_client(server)
 
 
 @pytest.fixture
@@ -61,12 +58,8 @@ def vehicle(server: ServerThread) -> Iterator[Vehicle]:
     mocks: list[MockAutopilot] = []
 
     def make(**kwargs: Any) -> tuple[str, MockAutopilot]:
-        options: dict[str, Any] = {"speedup": SPEEDUP, "boot_time_s": 0.3, **kwargs}
-        mock = MockAutopilot(listen="tcp:127.0.0.1:0", **options).start()
+        name, mock = fleet_mock(server, **kwargs)
         mocks.append(mock)
-        name = f"uav-{uuid.uuid4().hex[:6]}"
-        # Test-only: the fleet's table is the configured one (SKYCAST_VEHICLES) otherwise.
-        server.app.state.skycast.fleet.vehicles[name] = mock.connection
         return name, mock
 
     yield make
@@ -78,17 +71,6 @@ def _start(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[
     response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, **overrides))
     assert response.status_code == 202, response.text
     return dict(response.json())
-
-
-def _decide(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
-    response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
-    assert response.status_code == 200, response.text
-    return dict(response.json())
-
-
-def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
-    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
-    return any(t["slot"] == slot and t["reached_at"] for t in targets)
 
 
 def _ready(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[str, Any]:
@@ -118,7 +100,7 @@ def test_unknown_vehicle_is_404_and_unknown_session_is_404(client: httpx.Client)
 def test_session_not_at_slot_0_is_409(client: httpx.Client, vehicle: Vehicle) -> None:
     name, _ = vehicle()
     sid = new_session(client)
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
     assert response.status_code == 409 and "slot 1" in response.json()["detail"]
 
@@ -169,7 +151,7 @@ def test_a_vehicle_that_does_not_answer_is_504(client: httpx.Client, vehicle: Ve
 
 
 # -- flying ------------------------------------------------------------------------
-def test_every_decided_slot_is_flown_once_and_reached(
+def test_every_decided_slot_is_flown_once_andreached(
     client: httpx.Client, server: ServerThread, vehicle: Vehicle
 ) -> None:
     name, mock = vehicle()
@@ -184,7 +166,7 @@ def test_every_decided_slot_is_flown_once_and_reached(
     with connect(ws_url, additional_headers=AUTH, open_timeout=10) as ws:
         for n in range(1, 7):
             if n % 2:
-                decisions.append(_decide(client, sid, n))
+                decisions.append(decide(client, sid, n))
             else:
                 ws.send(json.dumps(slot_body(n)))
                 decisions.append(json.loads(ws.recv(timeout=15)))
@@ -194,8 +176,8 @@ def test_every_decided_slot_is_flown_once_and_reached(
             assert flight["slot"] == n
             # Paced like an operator who waits for each breaking point (the legs take
             # longer than a slot at this speed-up), so that every one can be reached.
-            wait_until(lambda n=n: _reached(client, sid, n), what=f"slot {n} reached")
-    assert _decide(client, sid, 3) == decisions[2]  # a re-sent slot is answered, not re-flown
+            wait_until(lambda n=n: reached(client, sid, n), what=f"slot {n} reached")
+    assert decide(client, sid, 3) == decisions[2]  # a re-sent slot is answered, not re-flown
     done = wait_flight(client, sid, {"done"})
     assert len(accepted_targets(mock)) == before + 6
     targets = {t["slot"]: t for t in done["targets"]}
@@ -232,12 +214,12 @@ def test_pilot_override_stops_every_target_and_the_session_goes_on(
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name, stall_slots=200)  # a stall would put it in LOITER itself
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     mock.switch_mode("LOITER")
     flight = wait_flight(client, sid, {"overridden"})
     sent = len(mock.targets_received())
     for n in (2, 3):
-        _decide(client, sid, n)  # still decided and stored
+        decide(client, sid, n)  # still decided and stored
     time.sleep(0.5)
     assert len(mock.targets_received()) == sent  # never fight the pilot
     assert mock.state()["mode"] == "LOITER"
@@ -252,10 +234,10 @@ def test_link_loss_and_recovery_resend_the_latest_target(
     sid = new_session(client)
     # A slot is 0.25 s here and the link counts as lost after 3 s: no stall meanwhile.
     _ready(client, sid, name, stall_slots=200)
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     mock.go_silent(4.0)
     wait_flight(client, sid, {"link_lost"}, timeout_s=10)
-    decision = _decide(client, sid, 2)  # recorded while the link is down
+    decision = decide(client, sid, 2)  # recorded while the link is down
     flight = wait_flight(client, sid, {"flying", "waiting"}, timeout_s=15)
     assert flight["slot"] == 2
     last = accepted_targets(mock)[-1]
@@ -271,7 +253,7 @@ def test_no_decision_waits_then_stalls_and_runs_on_stall(
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name, on_stall="land", stall_slots=2)
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     wait_flight(client, sid, {"waiting"}, timeout_s=10)
     stalled = wait_flight(client, sid, {"stalled"}, timeout_s=10)
     assert stalled["reason"]
@@ -284,10 +266,10 @@ def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name, stall_slots=200)  # slots are 0.25 s: no stall on a busy machine
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     wait_flight(client, sid, {"waiting"}, timeout_s=10)
     sent = len(accepted_targets(mock))
-    _decide(client, sid, 2)
+    decide(client, sid, 2)
     assert len(accepted_targets(mock)) == sent + 1
     wait_until(
         lambda: client.get(f"/v1/sessions/{sid}/flight").json()["targets"][-1]["reached_at"],
@@ -310,7 +292,7 @@ def test_abort_hands_the_vehicle_back_and_frees_it(client: httpx.Client, vehicle
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name)
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     response = client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "rtl"})
     assert response.status_code == 200, response.text
     assert response.json()["state"] == "aborted"
@@ -330,7 +312,7 @@ def test_delete_of_a_flying_session_holds_first(client: httpx.Client, vehicle: V
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name)
-    _decide(client, sid, 1)
+    decide(client, sid, 1)
     assert client.delete(f"/v1/sessions/{sid}").status_code == 200
     wait_until(lambda: mock.state()["mode"] == "LOITER", what="hold (LOITER)")
     assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
@@ -345,7 +327,7 @@ def test_telemetry_carries_flight_target_and_reached_messages(
     sid = new_session(client)
     with connect(telemetry_url(server.url, name), additional_headers=AUTH, open_timeout=10) as ws:
         _ready(client, sid, name)
-        _decide(client, sid, 1)
+        decide(client, sid, 1)
         seen: dict[str, list[dict[str, Any]]] = {}
         end = time.monotonic() + 20
         while time.monotonic() < end and not (

@@ -28,8 +28,11 @@ from tests.service.conftest import AUTH, TOKEN, slot_body
 from tests.service.flight_helpers import (
     SPEEDUP,
     accepted_targets,
+    decide,
     flight_body,
     new_session,
+    postgres_url,
+    reached,
     telemetry_url,
     wait_flight,
     wait_until,
@@ -37,7 +40,6 @@ from tests.service.flight_helpers import (
 
 URL = re.compile(r"serving on (http://\S+)")
 LEASE_S = 1.5
-PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
 
 
 def _serve(tmp_path: Path, vehicles: dict[str, str], database_url: str | None = None) -> Any:
@@ -89,16 +91,10 @@ def mock() -> Iterator[MockAutopilot]:
         yield vehicle
 
 
-def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
-    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
-    return any(t["slot"] == slot and t["reached_at"] for t in targets)
-
-
 def _fly_slot(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
-    response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
-    assert response.status_code == 200, response.text
-    wait_until(lambda: _reached(client, sid, slot), what=f"slot {slot} reached")
-    return dict(response.json())
+    decision = decide(client, sid, slot)
+    wait_until(lambda: reached(client, sid, slot), what=f"slot {slot} reached")
+    return decision
 
 
 def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
@@ -160,18 +156,7 @@ def _messages_until(
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    pytest.importorskip("psycopg")
-    from sqlalchemy import create_engine, text
-
-    engine = create_engine(PG_URL)
-    try:
-        with engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except Exception as exc:
-        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
-    finally:
-        engine.dispose()
-    return PG_URL
+    return postgres_url()
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
