@@ -30,16 +30,17 @@ horizon value and flown total, per instance).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy import ndimage
 
 from planner.airspace import geometry
 from planner.lattice import (
     MOVE_SHRINK,
-    disk_max,
     lattice_search,
     plan_lattice,
     search_box,
@@ -111,15 +112,15 @@ def _lattice_plan(
     d_end = np.hypot(gx - end_m[0], gy - end_m[1])
     move = step_m * MOVE_SHRINK
     best = [np.where((d_start <= move) & (d_end <= (m - 1) * move), value, -np.inf)]
+    r = math.floor(move / h)
     for k in range(2, m):
         lens = (d_start <= k * move) & (d_end <= (m - k) * move)
-        best.append(np.where(lens, disk_max(best[-1], move / h) + value, -np.inf))
+        best.append(np.where(lens, _dilate_onto(best[-1], lens, move / h, r) + value, -np.inf))
     last = best[-1]
     if not np.isfinite(last.max()):
         return None
     top = np.unravel_index(int(np.argmax(last)), last.shape)
     picks: list[tuple[int, int]] = [(int(top[0]), int(top[1]))]
-    r = math.floor(move / h)
     for k in range(m - 3, -1, -1):
         i, j = picks[-1]
         lo_i, lo_j = max(0, i - r), max(0, j - r)
@@ -133,6 +134,45 @@ def _lattice_plan(
         picks.append((lo_i + int(a), lo_j + int(b)))
     inner = [[gx[p], gy[p]] for p in reversed(picks)]
     return np.vstack([start_m, np.array(inner), end_m])
+
+
+@functools.lru_cache(maxsize=32)
+def _staircase(reach_cells: float) -> tuple[tuple[int, int], ...]:
+    """The disk footprint ``ii**2 + jj**2 <= reach**2`` as a union of centred rectangles
+    ``|jj| <= w, |ii| <= d``: one per corner of its staircase."""
+    r = math.floor(reach_cells)
+    widths = [math.isqrt(math.floor(reach_cells**2 - di * di)) for di in range(r + 1)]
+    # Guard the integer square root against rounding of the real radius.
+    widths = [w - (w * w + di * di > reach_cells**2) for di, w in enumerate(widths)]
+    corners = [(w, d) for d, w in enumerate(widths) if d == r or widths[d + 1] < w]
+    return tuple(corners)
+
+
+def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
+    """Max of ``values`` over the disk of ``reach_cells`` around every cell (``-inf`` off the
+    grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
+    :func:`_staircase`, each a separable pair of running maxima (a max is exact, so the
+    result is the same to the last bit)."""
+    out: FloatArray | None = None
+    for w, d in _staircase(reach_cells):
+        rows = ndimage.maximum_filter1d(values, 2 * w + 1, axis=1, mode="constant", cval=-np.inf)
+        rect = ndimage.maximum_filter1d(rows, 2 * d + 1, axis=0, mode="constant", cval=-np.inf)
+        out = rect if out is None else np.maximum(out, rect, out=out)
+    assert out is not None
+    return out
+
+
+def _dilate_onto(carried: FloatArray, lens: BoolArray, reach_cells: float, r: int) -> FloatArray:
+    """:func:`planner.lattice.disk_max` of ``carried``, exact on the cells of ``lens`` (and
+    ``-inf`` away from them): only the box of the lens grown by the footprint is dilated."""
+    out = np.full(carried.shape, -np.inf)
+    ii, jj = np.nonzero(lens)
+    if not len(ii):
+        return out
+    i0, i1 = max(0, int(ii.min()) - r), min(carried.shape[0], int(ii.max()) + r + 1)
+    j0, j1 = max(0, int(jj.min()) - r), min(carried.shape[1], int(jj.max()) + r + 1)
+    out[i0:i1, j0:j1] = disk_dilation(carried[i0:i1, j0:j1], reach_cells)
+    return out
 
 
 def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatArray:

@@ -144,14 +144,16 @@ def _binding_disks(region: SlotRegion, grow_m: float, projects: bool) -> BoolArr
 
 
 class _Prepared:
-    """Constants of one region, laid out for the vectorised steps: users ``(U, G, 1)``, so
-    that the worst user is a maximum over the leading axis (whole rows, no short-axis
-    reduction) and the gains come out ``(G, P)``."""
+    """Constants of one region, laid out for the vectorised steps.
+
+    Points are ``(2, P)`` arrays (a row per coordinate) and the users ``(2, U, G, 1)``,
+    so that both coordinates go through one call, the worst user is a maximum over a
+    leading axis (whole rows, no short-axis reduction) and the gains come out ``(G, P)``.
+    """
 
     def __init__(self, region: SlotRegion, grow_m: float = 0.0, projects: bool = True) -> None:
-        users = np.asarray(region.users_m, dtype=np.float64)
-        self.ux = np.ascontiguousarray(users[..., 0].T)[..., None]  # (U, G, 1)
-        self.uy = np.ascontiguousarray(users[..., 1].T)[..., None]
+        users = np.asarray(region.users_m, dtype=np.float64)  # (G, U, 2)
+        self.users = np.ascontiguousarray(users.transpose(2, 1, 0))[..., None]  # (2, U, G, 1)
         self.all_present = bool(region.present.all())
         self.present = np.asarray(region.present)[:, None]
         self.h2 = float(region.altitude_m) ** 2
@@ -160,60 +162,50 @@ class _Prepared:
         channel = region.channel
         self.channel = None if channel is None or channel.free_space else channel
         keep = _binding_disks(region, grow_m, projects)
-        self.centres = np.asarray(region.centres_m, dtype=np.float64)[keep]  # (D, 2)
+        centres = np.asarray(region.centres_m, dtype=np.float64)[keep]  # (D, 2)
         self.radii = np.asarray(region.radii_m, dtype=np.float64)[keep]  # (D,)
-        self.r2 = self.radii**2
+        self.disk_centres = [c[:, None] for c in centres]  # D x (2, 1)
+        self.centres = np.ascontiguousarray(centres.T)[..., None]  # (2, D, 1)
+        self.r2 = (self.radii**2)[:, None]  # (D, 1)
 
-    def gains(
-        self, px: FloatArray, py: FloatArray, hx: FloatArray | float, hy: FloatArray | float
-    ) -> FloatArray:
-        """Gain bounds ``(G, P)`` over boxes of half-widths ``(hx, hy)`` around ``(px, py)``
-        (``(P,)`` each, or scalars); a half-width of 0 gives the gain at the point itself."""
-        gx = np.abs(self.ux - px)
-        gx -= hx
-        np.maximum(gx, 0.0, out=gx)
-        gy = np.abs(self.uy - py)
-        gy -= hy
-        np.maximum(gy, 0.0, out=gy)
-        gx *= gx
-        gy *= gy
-        gx += gy
-        sq = self.h2 + gx.max(axis=0)
+    def gains(self, pts: FloatArray, half: FloatArray | None = None) -> FloatArray:
+        """Gain bounds ``(G, P)`` over boxes of half-widths ``half (2, P)`` around the points
+        ``pts (2, P)``; without ``half`` (or where it is 0) the gains at the points."""
+        g = np.abs(self.users - pts[:, None, None, :])  # (2, U, G, P)
+        if half is not None:
+            g -= half[:, None, None, :]
+            np.maximum(g, 0.0, out=g)
+        g *= g
+        sq = self.h2 + (g[0] + g[1]).max(axis=0)
         if self.channel is not None:
             gains = self.channel.gains(self.gamma0, self.altitude_m, sq)
         else:
             gains = self.gamma0 / sq
         return gains if self.all_present else np.where(self.present, gains, 0.0)
 
-    def project(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def project(self, pts: FloatArray) -> FloatArray:
         """One pass of radial projections onto the disks (as :func:`planner.bnb._project`)."""
-        for (cx, cy), radius in zip(self.centres, self.radii, strict=True):
-            ox, oy = x - cx, y - cy
-            dist = np.sqrt(ox * ox + oy * oy)
+        for centre, radius in zip(self.disk_centres, self.radii, strict=True):
+            off = pts - centre
+            sq = off * off
+            dist = np.sqrt(sq[0] + sq[1])
             scale = radius * (1.0 - 1e-12) / np.maximum(dist, 1e-300)
-            out = dist > radius
-            x = np.where(out, cx + ox * scale, x)
-            y = np.where(out, cy + oy * scale, y)
-        return x, y
+            pts = np.where(dist > radius, centre + off * scale, pts)
+        return pts
 
-    def inside(self, x: FloatArray, y: FloatArray) -> BoolArray:
-        ok = np.ones(len(x), dtype=bool)
-        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
-            ox, oy = x - cx, y - cy
-            ok &= ox * ox + oy * oy <= r2
-        return ok
+    def inside(self, pts: FloatArray) -> BoolArray:
+        """``(P,)``: the points are in every disk."""
+        d = pts[:, None, :] - self.centres  # (2, D, P)
+        d *= d
+        return np.asarray(np.all(d[0] + d[1] <= self.r2, axis=0))
 
-    def meets(self, x: FloatArray, y: FloatArray, half: FloatArray) -> BoolArray:
-        ok = np.ones(len(x), dtype=bool)
-        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
-            gx = np.abs(cx - x)
-            gx -= half[0]
-            np.maximum(gx, 0.0, out=gx)
-            gy = np.abs(cy - y)
-            gy -= half[1]
-            np.maximum(gy, 0.0, out=gy)
-            ok &= gx * gx + gy * gy <= r2
-        return ok
+    def meets(self, pts: FloatArray, half: FloatArray) -> BoolArray:
+        """``(P,)``: the boxes of half-widths ``half (2,)`` around the points meet every disk."""
+        gap = np.abs(self.centres - pts[:, None, :])
+        gap -= half[:, None, None]
+        np.maximum(gap, 0.0, out=gap)
+        gap *= gap
+        return np.asarray(np.all(gap[0] + gap[1] <= self.r2, axis=0))
 
 
 def maximise_one(
@@ -234,30 +226,27 @@ def maximise_one(
     """
     prep = _Prepared(region)
     box = np.asarray(region.box, dtype=np.float64)
-    off_x, off_y = _split_stencil(split)
+    offsets = np.stack(_split_stencil(split))[:, None, :]  # (2, 1, split**2)
     span = box[2:] - box[:2]
     counts = _grid_counts(span, initial_grid)
-    gx, gy = _grid_stencil(*counts)
-    x = box[0] + gx * span[0]
-    y = box[1] + gy * span[1]
+    pts = box[:2, None] + np.stack(_grid_stencil(*counts)) * span[:, None]  # (2, C)
     half = span / (2 * np.array(counts))
     lower, dropped, remaining = -np.inf, -np.inf, -np.inf
     best = np.full(2, np.nan)
     for _ in range(max_depth):
-        count = len(x)
-        probe_x, probe_y = prep.project(x, y)
-        hx = np.zeros(2 * count)
-        hy = np.zeros(2 * count)
-        hx[:count], hy[:count] = half
-        both = score(prep.gains(np.concatenate([x, probe_x]), np.concatenate([y, probe_y]), hx, hy))
+        count = pts.shape[1]
+        probe = prep.project(pts)
+        widths = np.zeros((2, 2 * count))
+        widths[:, :count] = half[:, None]
+        both = score(prep.gains(np.concatenate([pts, probe], axis=1), widths))
         upper, value = both[:count], both[count:]
-        meets = prep.meets(x, y, half)
-        ok = prep.inside(probe_x, probe_y) & meets
+        meets = prep.meets(pts, half)
+        ok = prep.inside(probe) & meets
         if ok.any():
             cand = np.where(ok, value, -np.inf)
             k = int(cand.argmax())
             if cand[k] > lower:
-                lower, best = float(cand[k]), np.array([probe_x[k], probe_y[k]])
+                lower, best = float(cand[k]), probe[:, k].copy()
         tolerance = max(abs_gap, rel_gap * abs(lower if np.isfinite(lower) else 0.0))
         active = meets & (upper > lower + tolerance)
         gone = meets & ~active
@@ -274,8 +263,7 @@ def maximise_one(
             active[lost] = False
             dropped = max(dropped, float(upper[lost].max()))
         half = half / split
-        x = (x[active][:, None] + off_x * half[0]).ravel()
-        y = (y[active][:, None] + off_y * half[1]).ravel()
+        pts = (pts[:, active, None] + offsets * half[:, None, None]).reshape(2, -1)
     return SlotOptimum(point_m=best, value=lower, upper=max(lower, dropped, remaining))
 
 
@@ -289,16 +277,16 @@ def polish_one(
         replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
         grow_m=3.0 * float(step_m),
     )
-    off_x, off_y = _stencil(POLISH_TICKS)
+    offsets = np.stack(_stencil(POLISH_TICKS))  # (2, 25)
     point = np.asarray(point_m, dtype=np.float64).copy()
     value = -np.inf
     step = float(step_m)
     for _ in range(iterations):
-        x, y = point[0] + step * off_x, point[1] + step * off_y
-        vals = np.where(prep.inside(x, y), score(prep.gains(x, y, 0.0, 0.0)), -np.inf)
+        cand = point[:, None] + step * offsets
+        vals = np.where(prep.inside(cand), score(prep.gains(cand)), -np.inf)
         k = int(vals.argmax())
         if vals[k] > value:
-            point, value = np.array([x[k], y[k]]), float(vals[k])
+            point, value = cand[:, k].copy(), float(vals[k])
         step *= 0.5
     return point, value
 
@@ -316,4 +304,4 @@ def slot_values(
     prep = _Prepared(
         SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], np.zeros(4), channel)
     )
-    return lambda x, y: score(prep.gains(x, y, 0.0, 0.0))
+    return lambda x, y: score(prep.gains(np.stack([x, y])))

@@ -7,9 +7,16 @@ import pytest
 
 from planner import OnlineConfig, decide, problem_from_request
 from planner.airspace import geometry
+from planner.lattice import disk_max
 from planner.model import normalised_gains
 from planner.power import slot_scorer, slot_scorer_columns
-from planner.receding import _lattice_plan, lattice_receding_plan, receding_plan, tube
+from planner.receding import (
+    _lattice_plan,
+    disk_dilation,
+    lattice_receding_plan,
+    receding_plan,
+    tube,
+)
 from planner.receding_airspace import session_lattice
 from planner.slot_search import slot_values
 from tests.planner.conftest import paper_request
@@ -131,3 +138,12 @@ def test_receding_with_zones_flies_allowed_plans_to_the_end(seed: int) -> None:
                 assert geom.path_allowed(plan)
         q = decide(config, n, q, list(users_m)).breaking_point_m
     assert np.array_equal(q, config.end_m)
+
+
+def test_staircase_dilation_equals_the_disk_maximum_filter() -> None:
+    rng = np.random.default_rng(0)
+    for reach in [0.5, 1.0, 2.999999, 3.0, 4.4, 8.0 * (1 - 1e-9), 8.0, 8.5, 12.3]:
+        for shape in [(40, 32), (5, 7), (1, 9), (30, 3)]:
+            values = rng.normal(size=shape)
+            values[rng.uniform(size=shape) < 0.3] = -np.inf
+            assert np.array_equal(disk_dilation(values, reach), disk_max(values, reach))
