@@ -399,13 +399,15 @@ def tube_refine_many(
 
 
 def _links_many(cand: FloatArray, step: float) -> np.ndarray:
-    """:func:`_links` of every path of a batch ``(B, K, M, 2)``: ``(B, K-1, M, M)``."""
+    """:func:`_links` of every path of a batch ``(B, K, M, 2)``: ``(B, K-1, M, M)``.
+
+    The paths are laid end to end and linked in one pass; the links between one
+    path's last slot and the next path's first are dropped.
+    """
     b, k_slots, m, _ = cand.shape
-    if b * (k_slots - 1) * m * m <= TUBE_BLOCK_ELEMENTS:  # small: one broadcast for all
-        dx = cand[:, 1:, :, None, 0] - cand[:, :-1, None, :, 0]
-        dy = cand[:, 1:, :, None, 1] - cand[:, :-1, None, :, 1]
-        return np.asarray(dx * dx + dy * dy <= step * step)
-    return np.stack([_links(c, step) for c in cand])
+    every = _links(cand.reshape(b * k_slots, m, 2), step)  # (B K - 1, M, M)
+    every = np.concatenate([every, np.empty((1, m, m), dtype=bool)])
+    return every.reshape(b, k_slots, m, m)[:, :-1]
 
 
 def _links(cand: FloatArray, step: float) -> np.ndarray:
