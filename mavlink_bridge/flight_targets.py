@@ -9,7 +9,7 @@ sent (the service may add its own, e.g. the airspace).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -34,23 +34,34 @@ class Target:
     lat_e7: int = 0
     lon_e7: int = 0
     echoed: bool = False
+    _row: tuple[tuple[Any, ...], dict[str, Any]] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     def row(self) -> dict[str, Any]:
-        """The row of ``targets`` in ``GET .../flight``."""
-        late = (
-            None
-            if self.reached_at is None or self.scheduled_at is None
-            else round(self.reached_at - self.scheduled_at, 3)
-        )
-        return {
-            "slot": self.slot,
-            "target_m": [self.target_m[0], self.target_m[1]],
-            "sent_at": iso(self.sent_at),
-            "reached_at": iso(self.reached_at),
-            "scheduled_at": iso(self.scheduled_at),
-            "late_s": late,
-            "miss_m": None if self.miss_m is None else round(self.miss_m, 3),
-        }
+        """The row of ``targets`` in ``GET .../flight`` (a new dict at every call)."""
+        # Formatted once per change: the view is built under the flight's lock,
+        # with every target of a long session in it.
+        key = (self.slot, self.target_m, self.sent_at, self.reached_at, self.scheduled_at,
+               self.miss_m)  # fmt: skip
+        if self._row is None or self._row[0] != key:
+            late = (
+                None
+                if self.reached_at is None or self.scheduled_at is None
+                else round(self.reached_at - self.scheduled_at, 3)
+            )
+            fresh: dict[str, Any] = {
+                "slot": self.slot,
+                "target_m": [self.target_m[0], self.target_m[1]],
+                "sent_at": iso(self.sent_at),
+                "reached_at": iso(self.reached_at),
+                "scheduled_at": iso(self.scheduled_at),
+                "late_s": late,
+                "miss_m": None if self.miss_m is None else round(self.miss_m, 3),
+            }
+            self._row = (key, fresh)
+        row = self._row[1]
+        return {**row, "target_m": list(row["target_m"])}
 
     def snapshot(self) -> dict[str, Any]:
         """This record as JSON-able data (:meth:`FlightController.snapshot`)."""
