@@ -27,7 +27,8 @@ from stored history by any process.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -235,7 +236,7 @@ def _greedy_point(
         channel=config.channel_model,
     )
     rates, budget = config.min_rate_bps_hz, config.max_power_w
-    score = slot_scorer_columns(rates, budget)
+    score = _columns_scorer(rates.tobytes(), budget)
     found = maximise_one(region, score, rel_gap=1e-4, max_depth=16, initial_grid=8, split=4)
     if not np.isfinite(found.value):
         # No position within reach meets the minimum rates: report the best one could do.
@@ -255,6 +256,12 @@ def _greedy_point(
     return point
 
 
+@functools.lru_cache(maxsize=64)
+def _columns_scorer(rates: bytes, budget_w: float) -> Callable[[FloatArray], FloatArray]:
+    """:func:`planner.power.slot_scorer_columns`, built once per session's rates and budget."""
+    return slot_scorer_columns(np.frombuffer(rates, dtype=np.float64), budget_w)
+
+
 def _touching_point(centres: list[FloatArray], radii: list[float]) -> FloatArray | None:
     """The one admissible point when two disks only touch (the UAV must fly at full speed).
 
@@ -272,11 +279,15 @@ def _touching_point(centres: list[FloatArray], radii: list[float]) -> FloatArray
 def _into_disks(point: FloatArray, centres: list[FloatArray], radii: list[float]) -> FloatArray:
     """Remove the search's 1e-9 m slack: the point meets every disk constraint exactly."""
     for _ in range(3):
+        moved = False
         for centre, radius in zip(centres, radii, strict=True):
             off = point - centre
             dist = float(np.linalg.norm(off))
             if dist > radius:
                 point = centre + off * (radius / dist) * (1 - 1e-15)
+                moved = True
+        if not moved:  # a pass that moves nothing is followed by ones that move nothing
+            break
     return point
 
 

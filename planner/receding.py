@@ -36,9 +36,9 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage
 
 from planner.airspace import geometry
+from planner.dilation import disk_dilation
 from planner.lattice import (
     MOVE_SHRINK,
     lattice_search,
@@ -57,14 +57,14 @@ if TYPE_CHECKING:
 
 #: Lattice cells one move spans (the plan's shape only; the tube refines it).
 CELLS_PER_STEP = 8.0
-#: Tube refinement: rounds, first patch's half-width (in moves) and its shrink per round.
-#: A first patch of a whole move lets the tube correct a lattice point that the lattice
-#: could only place a few cells off (a first move to the edge of the reachable disk).
-TUBE_ROUNDS = 6
+#: Tube refinement: the rounds, each a patch of (2K+1) x (2K+1) candidates per point and
+#: its half-width (in units of the first patch, of half-width :data:`TUBE_PATCH_STEPS`
+#: moves).  A first patch of a whole move lets the tube correct a lattice point that the
+#: lattice could only place a few cells off (a first move to the edge of the reachable
+#: disk).  Fewer candidates in the later rounds (5 x 5) lost 1e-4 of the planned value
+#: on a third of the states for no measurable time.
 TUBE_PATCH_STEPS = 1.0
-TUBE_SHRINK = 2.5
-#: Candidates per slot in a tube round: a (2K+1) x (2K+1) patch.
-TUBE_HALF = 4
+TUBE_SCHEDULE: tuple[tuple[int, float], ...] = tuple((4, 2.5**-k) for k in range(6))
 
 #: ``values(x, y) -> V`` at points given as coordinate rows ``(P,)``.
 Values = Callable[[FloatArray, FloatArray], FloatArray]
@@ -136,32 +136,6 @@ def _lattice_plan(
     return np.vstack([start_m, np.array(inner), end_m])
 
 
-@functools.lru_cache(maxsize=32)
-def _staircase(reach_cells: float) -> tuple[tuple[int, int], ...]:
-    """The disk footprint ``ii**2 + jj**2 <= reach**2`` as a union of centred rectangles
-    ``|jj| <= w, |ii| <= d``: one per corner of its staircase."""
-    r = math.floor(reach_cells)
-    widths = [math.isqrt(math.floor(reach_cells**2 - di * di)) for di in range(r + 1)]
-    # Guard the integer square root against rounding of the real radius.
-    widths = [w - (w * w + di * di > reach_cells**2) for di, w in enumerate(widths)]
-    corners = [(w, d) for d, w in enumerate(widths) if d == r or widths[d + 1] < w]
-    return tuple(corners)
-
-
-def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
-    """Max of ``values`` over the disk of ``reach_cells`` around every cell (``-inf`` off the
-    grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
-    :func:`_staircase`, each a separable pair of running maxima (a max is exact, so the
-    result is the same to the last bit)."""
-    out: FloatArray | None = None
-    for w, d in _staircase(reach_cells):
-        rows = ndimage.maximum_filter1d(values, 2 * w + 1, axis=1, mode="constant", cval=-np.inf)
-        rect = ndimage.maximum_filter1d(rows, 2 * d + 1, axis=0, mode="constant", cval=-np.inf)
-        out = rect if out is None else np.maximum(out, rect, out=out)
-    assert out is not None
-    return out
-
-
 def _dilate_onto(carried: FloatArray, lens: BoolArray, reach_cells: float, r: int) -> FloatArray:
     """:func:`planner.lattice.disk_max` of ``carried``, exact on the cells of ``lens`` (and
     ``-inf`` away from them): only the box of the lens grown by the footprint is dilated."""
@@ -175,48 +149,54 @@ def _dilate_onto(carried: FloatArray, lens: BoolArray, reach_cells: float, r: in
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _patch(half: int) -> tuple[FloatArray, FloatArray, int]:
+    """A ``(2 half + 1)^2`` patch: offsets ``(W, 2)`` in patch units, their squared pairwise
+    distances ``(W, W)`` and the index of ``(0, 0)`` (read-only)."""
+    ticks = np.arange(-half, half + 1) / half
+    offsets = np.stack([a.ravel() for a in np.meshgrid(ticks, ticks, indexing="ij")], axis=1)
+    spread = np.sum((offsets[:, None, :] - offsets[None, :, :]) ** 2, axis=-1)
+    offsets.flags.writeable = spread.flags.writeable = False
+    return offsets, spread, len(offsets) // 2
+
+
 def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatArray:
     """Refine a feasible plan ``q (m+1, 2)``: per round a DP over a patch of candidates
-    around each inner point (the current point among them, so it never gets worse)."""
+    around each inner point (the current point among them, so it never gets worse);
+    the rounds of :data:`TUBE_SCHEDULE`, from ``patch_m``."""
     q = np.array(q, dtype=np.float64)
     inner = len(q) - 2
     if inner < 1:
         return q
-    ticks = np.arange(-TUBE_HALF, TUBE_HALF + 1) / TUBE_HALF
-    off_x, off_y = (a.ravel() for a in np.meshgrid(ticks, ticks, indexing="ij"))
-    offsets = np.stack([off_x, off_y], axis=1)
-    spread_sq = (off_x[:, None] - off_x[None]) ** 2 + (off_y[:, None] - off_y[None]) ** 2
-    width = len(off_x)
-    centre = width // 2  # offset (0, 0): the current plan
-    rows = np.arange(width)
     s2 = step_m * step_m
-    for _ in range(TUBE_ROUNDS):
-        cx = q[1:-1, 0, None] + patch_m * off_x  # (inner, width)
-        cy = q[1:-1, 1, None] + patch_m * off_y
-        cx[:, centre], cy[:, centre] = q[1:-1, 0], q[1:-1, 1]
-        vals = values(cx.ravel(), cy.ravel()).reshape(inner, width)
+    for half, scale in TUBE_SCHEDULE:
+        offsets, spread_sq, centre = _patch(half)
+        p = patch_m * scale
+        cand = q[1:-1, :, None] + p * offsets.T[None]  # (inner, 2, width)
+        cand[:, :, centre] = q[1:-1]
+        cx, cy = cand[:, 0], cand[:, 1]
+        vals = values(cx.ravel(), cy.ravel()).reshape(cx.shape)
         first = (cx[0] - q[0, 0]) ** 2 + (cy[0] - q[0, 1]) ** 2 <= s2
         score = np.where(first, vals[0], -np.inf)
         # Consecutive patches whose every pair is within a move (with a margin against
         # rounding): the best predecessor is the same for every candidate.
         gap = np.diff(q[1:-1], axis=0)  # (inner - 1, 2)
-        reach = np.hypot(gap[:, 0], gap[:, 1]) + 2.0 * math.sqrt(2.0) * patch_m
-        partial = reach > step_m * (1.0 - 1e-12)
+        partial = np.hypot(gap[:, 0], gap[:, 1]) + 2.0 * math.sqrt(2.0) * p > step_m * (1.0 - 1e-12)
         # Candidate j of point k reaches candidate i of point k+1 when
         # |d + p (o_i - o_j)|^2 = |d|^2 + 2 p d.(o_i - o_j) + p^2 |o_i - o_j|^2 <= S^2,
         # with a margin of 1e-12 against rounding (never a move longer than S); the
         # current plan's own move (centre to centre) is always kept.
-        along = (gap @ offsets.T) * (2.0 * patch_m)  # (inner - 1, width): 2 p d.o_i
+        along = (gap @ offsets.T) * (2.0 * p)  # (inner - 1, width): 2 p d.o_i
         slack = s2 * (1.0 - 1e-12) - np.einsum("kc,kc->k", gap, gap)
-        spread = spread_sq * (patch_m * patch_m)
-        back = np.zeros((inner, width), dtype=np.intp)
+        spread = spread_sq * (p * p)
+        back = np.zeros(vals.shape, dtype=np.intp)
         for k in range(1, inner):
             if partial[k - 1]:
                 ok = (along[k - 1][:, None] - along[k - 1][None, :]) + spread <= slack[k - 1]
                 ok[centre, centre] = True
                 total = np.where(ok, score, -np.inf)
                 back[k] = total.argmax(axis=1)
-                score = total[rows, back[k]] + vals[k]
+                score = np.take_along_axis(total, back[k][:, None], axis=1)[:, 0] + vals[k]
             else:
                 back[k] = int(score.argmax())
                 score = score[back[k]] + vals[k]
@@ -228,7 +208,6 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         for k in range(inner - 1, -1, -1):
             q[k + 1] = cx[k, pick], cy[k, pick]
             pick = int(back[k, pick])
-        patch_m /= TUBE_SHRINK
     return q
 
 

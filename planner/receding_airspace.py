@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.airspace import Airspace, AirspaceGeometry, geometry
-from planner.lattice import MOVE_SHRINK, _gather, _move_mask, disk_max
+from planner.dilation import disk_dilation
+from planner.lattice import MOVE_SHRINK, _move_mask
 from planner.model import BoolArray, FloatArray, IntArray
 
 
@@ -59,7 +60,7 @@ def _ellipse_box(start: FloatArray, end: FloatArray, span_m: float) -> FloatArra
     return np.concatenate([centre - half, centre + half])
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=32)
 def session_lattice(
     airspace: Airspace,
     step_m: float,
@@ -135,7 +136,7 @@ def airspace_lattice_plan(
     reach_cells = move / lat.spacing_m
     for k in range(2, m):
         lens = usable & (d_start <= k * move) & (d_end <= (m - k) * move)
-        dilated = disk_max(best[-1], reach_cells)
+        dilated = disk_dilation(best[-1], reach_cells)
         pi, pj = np.nonzero(partial & lens)
         if len(pi):
             dilated[pi, pj] = _gather(best[-1], lat.offsets, ok, pi, pj).max(axis=0)
@@ -157,3 +158,15 @@ def airspace_lattice_plan(
         picks.append((i - int(lat.offsets[o, 0]), j - int(lat.offsets[o, 1])))
     inner = np.array([[gx[p], gy[p]] for p in reversed(picks)])
     return np.vstack([start_m, inner, end_m])
+
+
+def _gather(
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, ci: IntArray, cj: IntArray
+) -> FloatArray:
+    """``(O, C)``: ``carried`` at the source of each move into cells ``(ci, cj)``, ``-inf``
+    where the move is not allowed or its source is off the grid."""
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    pad = np.full((carried.shape[0] + 2 * r, carried.shape[1] + 2 * r), -np.inf)
+    pad[r : r + carried.shape[0], r : r + carried.shape[1]] = carried
+    vals = pad[r - offsets[:, 0, None] + ci[None], r - offsets[:, 1, None] + cj[None]]
+    return np.where(ok[:, ci, cj], vals, -np.inf)

@@ -63,26 +63,30 @@ class SlotOptimum:
 
 
 @lru_cache(maxsize=16)
-def _stencil(ticks: tuple[float, ...]) -> tuple[FloatArray, FloatArray]:
-    """Offsets ``(x, y)`` of a square stencil over ``ticks`` (read-only, shared)."""
+def _stencil(ticks: tuple[float, ...]) -> FloatArray:
+    """Offsets ``(2, K*K)`` of a square stencil over ``ticks`` (read-only, shared)."""
     t = np.array(ticks)
-    x, y = (a.ravel() for a in np.meshgrid(t, t, indexing="ij"))
-    x.flags.writeable = y.flags.writeable = False
-    return x, y
+    out = np.stack([a.ravel() for a in np.meshgrid(t, t, indexing="ij")])
+    out.flags.writeable = False
+    return out
 
 
-def _split_stencil(split: int) -> tuple[FloatArray, FloatArray]:
-    """Children's centres in half-widths of the child: a cell split ``split x split``."""
-    return _stencil(tuple(float(v) for v in 2.0 * np.arange(split) - (split - 1)))
+@lru_cache(maxsize=16)
+def _split_stencil(split: int) -> FloatArray:
+    """Children's centres ``(2, 1, split**2)`` in half-widths of the child."""
+    ticks = tuple(float(v) for v in 2.0 * np.arange(split) - (split - 1))
+    out = _stencil(ticks)[:, None, :]
+    out.flags.writeable = False
+    return out
 
 
 @lru_cache(maxsize=64)
-def _grid_stencil(nx: int, ny: int) -> tuple[FloatArray, FloatArray]:
-    """Centres of an ``nx x ny`` grid over the unit square (read-only, shared)."""
+def _grid_stencil(nx: int, ny: int) -> FloatArray:
+    """Centres ``(2, nx*ny)`` of an ``nx x ny`` grid over the unit square (read-only)."""
     ticks_x, ticks_y = (np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny
-    x, y = (a.ravel() for a in np.meshgrid(ticks_x, ticks_y, indexing="ij"))
-    x.flags.writeable = y.flags.writeable = False
-    return x, y
+    out = np.stack([a.ravel() for a in np.meshgrid(ticks_x, ticks_y, indexing="ij")])
+    out.flags.writeable = False
+    return out
 
 
 #: Boxes more elongated than this (a lens between nearly touching disks, which took 3.5 ms
@@ -122,22 +126,24 @@ def _binding_disks(region: SlotRegion, grow_m: float, projects: bool) -> BoolArr
     lies in that hull).  Either way its test always passes and its projection
     never moves a point: dropping it changes no result.
     """
-    centres = np.asarray(region.centres_m, dtype=np.float64)
-    radii = np.asarray(region.radii_m, dtype=np.float64)
-    box = np.asarray(region.box, dtype=np.float64)
-    lo, hi = box[:2] - grow_m, box[2:] + grow_m
-    corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+    # Plain floats: a handful of disks and corners, numpy calls would dominate.
+    centres: list[tuple[float, float]] = [
+        (x, y) for x, y in np.asarray(region.centres_m, dtype=np.float64).reshape(-1, 2).tolist()
+    ]
+    radii: list[float] = np.asarray(region.radii_m, dtype=np.float64).reshape(-1).tolist()
+    x0, y0, x1, y1 = np.asarray(region.box, dtype=np.float64).tolist()
+    corners = [(x, y) for x in (x0 - grow_m, x1 + grow_m) for y in (y0 - grow_m, y1 + grow_m)]
     keep = np.ones(len(radii), dtype=bool)
-    for d in range(len(radii)):
-        inner = radii[d] * (1.0 - 1e-9)
-        held = np.vstack([corners, centres[:d]])
-        if np.all(np.sum((held - centres[d]) ** 2, axis=1) <= inner**2):
+    for d, ((cx, cy), radius) in enumerate(zip(centres, radii, strict=True)):
+        inner = radius * (1.0 - 1e-9)
+        held = corners + centres[:d]
+        if all((x - cx) ** 2 + (y - cy) ** 2 <= inner**2 for x, y in held):
             keep[d] = False
             continue
-        for e in range(len(radii)):
+        for e, ((ex, ey), other) in enumerate(zip(centres, radii, strict=True)):
             if e == d or not keep[e] or (projects and e > d):
                 continue
-            if float(np.linalg.norm(centres[e] - centres[d])) + radii[e] <= inner:
+            if math.hypot(ex - cx, ey - cy) + other <= inner:
                 keep[d] = False
                 break
     return keep
@@ -226,10 +232,10 @@ def maximise_one(
     """
     prep = _Prepared(region)
     box = np.asarray(region.box, dtype=np.float64)
-    offsets = np.stack(_split_stencil(split))[:, None, :]  # (2, 1, split**2)
+    offsets = _split_stencil(split)  # (2, 1, split**2)
     span = box[2:] - box[:2]
     counts = _grid_counts(span, initial_grid)
-    pts = box[:2, None] + np.stack(_grid_stencil(*counts)) * span[:, None]  # (2, C)
+    pts = box[:2, None] + _grid_stencil(*counts) * span[:, None]  # (2, C)
     half = span / (2 * np.array(counts))
     lower, dropped, remaining = -np.inf, -np.inf, -np.inf
     best = np.full(2, np.nan)
@@ -277,7 +283,7 @@ def polish_one(
         replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
         grow_m=3.0 * float(step_m),
     )
-    offsets = np.stack(_stencil(POLISH_TICKS))  # (2, 25)
+    offsets = _stencil(POLISH_TICKS)  # (2, 25)
     point = np.asarray(point_m, dtype=np.float64).copy()
     value = -np.inf
     step = float(step_m)

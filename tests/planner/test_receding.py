@@ -7,12 +7,12 @@ import pytest
 
 from planner import OnlineConfig, decide, problem_from_request
 from planner.airspace import geometry
+from planner.dilation import disk_dilation
 from planner.lattice import disk_max
 from planner.model import normalised_gains
 from planner.power import slot_scorer, slot_scorer_columns
 from planner.receding import (
     _lattice_plan,
-    disk_dilation,
     lattice_receding_plan,
     receding_plan,
     tube,
