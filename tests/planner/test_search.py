@@ -12,7 +12,9 @@ from planner.bounds import upper_bound
 from planner.evaluation import values_at
 from planner.lattice import (
     _footprint,
+    _gather,
     _links,
+    _masked_dilate,
     _tube_refine_sequential,
     _tube_values,
     disk_max,
@@ -175,3 +177,26 @@ def test_batched_tube_refinement_equals_each_path_refined_alone() -> None:
             alone = _tube_refine_sequential(problem, path, 3.0, 5, 2.5, 0.0)
             np.testing.assert_array_equal(got, alone)
             np.testing.assert_array_equal(tube_refine(problem, path, 3.0, rounds=5), alone)
+
+
+def test_masked_dilation_with_kept_moves_equals_the_move_by_move_gather() -> None:
+    """The airspace dilation (cells with a forbidden move gathered through a kept index,
+    reused across stages) equals the plain max over each cell's allowed moves."""
+    rng = np.random.default_rng(8)
+    shape = (23, 17)
+    r = 4
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    offsets = np.stack([ii.ravel(), jj.ravel()], axis=1).astype(np.intp)
+    ok = rng.uniform(size=(len(offsets), *shape)) < 0.85
+    usable = rng.uniform(size=shape) < 0.9
+    memo: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+    for reach in (3.2, 3.2, 4.0, 1.5):  # a repeated reach reads the memo
+        carried = np.round(rng.normal(size=shape), 1)
+        carried[rng.uniform(size=shape) < 0.2] = -np.inf
+        got = _masked_dilate(carried, offsets, ok, reach, usable, memo)
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach)
+        expected = disk_max(carried, reach)
+        ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
+        expected[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(_masked_dilate(carried, offsets, ok, reach, usable), got)
