@@ -206,7 +206,8 @@ def slot_scorer_columns(
                 total -= inv_a[k]
             value = np.log2(1.0 + a[0] * np.maximum(total, 0.0))
             value += rate * (len(a) - 1)
-            return np.where((total < grow * inv_a[0]) | (total < 0.0), -np.inf, value)
+            # grow / a >= 0, so this also rejects total < 0 (the row layout's second test).
+            return np.where(total < grow * inv_a[0], -np.inf, value)
         # Some group is empty somewhere: the row layout's general case, row by row.
         return by_rows(np.stack(a, axis=-1))
 

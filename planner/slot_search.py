@@ -189,6 +189,19 @@ class _Prepared:
             gains = self.gamma0 / sq
         return gains if self.all_present else np.where(self.present, gains, 0.0)
 
+    def holds_box(self, lo: FloatArray, hi: FloatArray) -> bool:
+        """The box ``[lo, hi]`` lies inside every disk, with a margin against rounding: then
+        every point in it passes :meth:`inside`, every cell in it :meth:`meets`, and
+        :meth:`project` leaves it unmoved."""
+        (x0, y0), (x1, y1) = lo.tolist(), hi.tolist()
+        for (cx, cy), r2 in zip(
+            self.centres[:, :, 0].T.tolist(), self.r2[:, 0].tolist(), strict=True
+        ):
+            dx, dy = max(cx - x0, x1 - cx), max(cy - y0, y1 - cy)
+            if dx * dx + dy * dy > r2 * (1.0 - 1e-9):
+                return False
+        return True
+
     def project(self, pts: FloatArray) -> FloatArray:
         """One pass of radial projections onto the disks (as :func:`planner.bnb._project`)."""
         for centre, radius in zip(self.disk_centres, self.radii, strict=True):
@@ -241,13 +254,16 @@ def maximise_one(
     best = np.full(2, np.nan)
     for _ in range(max_depth):
         count = pts.shape[1]
-        probe = prep.project(pts)
+        # Cells all inside the disks (the search has closed in on an interior maximiser):
+        # every test passes and the probes are the centres.
+        interior = prep.holds_box(pts.min(axis=1) - half, pts.max(axis=1) + half)
+        probe = pts if interior else prep.project(pts)
         widths = np.zeros((2, 2 * count))
         widths[:, :count] = half[:, None]
         both = score(prep.gains(np.concatenate([pts, probe], axis=1), widths))
         upper, value = both[:count], both[count:]
-        meets = prep.meets(pts, half)
-        ok = prep.inside(probe) & meets
+        meets = np.ones(count, dtype=bool) if interior else prep.meets(pts, half)
+        ok = meets if interior else prep.inside(probe) & meets
         if ok.any():
             cand = np.where(ok, value, -np.inf)
             k = int(cand.argmax())
@@ -289,7 +305,9 @@ def polish_one(
     step = float(step_m)
     for _ in range(iterations):
         cand = point[:, None] + step * offsets
-        vals = np.where(prep.inside(cand), score(prep.gains(cand)), -np.inf)
+        vals = score(prep.gains(cand))
+        if not prep.holds_box(point - step, point + step):
+            vals = np.where(prep.inside(cand), vals, -np.inf)
         k = int(vals.argmax())
         if vals[k] > value:
             point, value = cand[:, k].copy(), float(vals[k])
