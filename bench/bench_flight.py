@@ -109,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--user-speed-mps", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tolerance", type=float, default=0.15, help="fraction of a slot (0.15)")
+    p.add_argument(
+        "--position-rate-hz",
+        type=float,
+        default=20.0,
+        help="GLOBAL_POSITION_INT rate asked, vehicle time (20; reached is judged on it)",
+    )
     args = p.parse_args(argv)
 
     problem = problem_from_request(request(args.slots, args.slot_s, args.max_speed_mps))
@@ -120,7 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         acceleration_mps2=args.accel_mps2,
     ).start()
     settings = FlightSettings.from_plan(
-        problem, speedup=args.speedup, acceleration_mps2=args.accel_mps2, position_rate_hz=10.0
+        problem,
+        speedup=args.speedup,
+        acceleration_mps2=args.accel_mps2,
+        position_rate_hz=args.position_rate_hz,
     )
     start = (float(problem.start_m[0]), float(problem.start_m[1]))
     t1: list[float] = []
