@@ -405,7 +405,7 @@ def _links_many(cand: FloatArray, step: float) -> np.ndarray:
     path's last slot and the next path's first are dropped.
     """
     b, k_slots, m, _ = cand.shape
-    every = _links(cand.reshape(b * k_slots, m, 2), step)  # (B K - 1, M, M)
+    every = _links_patches(cand.reshape(b * k_slots, m, 2), step)  # (B K - 1, M, M)
     every = np.concatenate([every, np.empty((1, m, m), dtype=bool)])
     return every.reshape(b, k_slots, m, m)[:, :-1]
 
@@ -431,6 +431,37 @@ def _links(cand: FloatArray, step: float) -> np.ndarray:
         np.add(x, y, out=x)
         np.less_equal(x, limit, out=out[lo - 1 : hi - 1])
     return out
+
+
+def _links_patches(cand: FloatArray, step: float) -> np.ndarray:
+    """:func:`_links` of candidates on the 9 x 9 patches of :func:`_patch_offsets`.
+
+    A candidate's x depends only on its patch row and its y only on its column
+    (``cand[k, 9 a + b] = q[k] + patch (t_a, t_b)``, the centre being ``q[k]``
+    itself), so the squared differences are taken per (row, row) and
+    (column, column) pair, 9 x 9 each, and only their sum and the comparison
+    per candidate pair: the same operands and operations as :func:`_links`,
+    hence the same booleans (tested).  Other shapes go to :func:`_links`.
+    """
+    k_slots, m, _ = cand.shape
+    side = math.isqrt(m)
+    if side * side != m or k_slots < 2:
+        return _links(cand, step)
+    x, y = cand[:, ::side, 0], cand[:, :side, 1]  # (K, 9): patch rows' x, columns' y
+    dx = x[1:, :, None] - x[:-1, None, :]  # (K-1, a, c): cand[k] row a, cand[k-1] row c
+    dx *= dx
+    dy = y[1:, :, None] - y[:-1, None, :]  # (K-1, b, d)
+    dy *= dy
+    out = np.empty((k_slots - 1, side, side, side, side), dtype=bool)  # (k, a, b, c, d)
+    chunk = max(1, min(k_slots - 1, TUBE_BLOCK_ELEMENTS // max(1, m * m)))
+    buf = np.empty((chunk, side, side, side, side))
+    limit = step * step
+    for lo in range(0, k_slots - 1, chunk):
+        hi = min(lo + chunk, k_slots - 1)
+        total = buf[: hi - lo]
+        np.add(dx[lo:hi, :, None, :, None], dy[lo:hi, None, :, None, :], out=total)
+        np.less_equal(total, limit, out=out[lo:hi])
+    return out.reshape(k_slots - 1, m, m)
 
 
 # --------------------------------------------------------------------------- airspace
