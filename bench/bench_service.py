@@ -4,10 +4,11 @@ Runs ``skycast serve`` as a subprocess (the deployment entry point: SQLite in
 a temporary directory, 2 plan workers, 1 slot worker) and measures it from
 this process over loopback::
 
-    .venv/bin/python bench/bench_service.py [--slots 200] [--plans 24]
+    .venv/bin/python bench/bench_service.py [--slots 200] [--plans 24] [--only-slots]
 
-Targets (issue 4): slot round trip p99 <= 20 ms at G=3, U_g=5; /healthz p99
-<= 10 ms while 2 solves run.  Not a test: it prints a table.
+Targets: slot round trip p99 <= 8 ms at G=3, U_g=5, HTTP and WebSocket (issue 11;
+issue 4 asked for 20 ms); /healthz p99 <= 10 ms while 2 solves run.  Not a test:
+it prints a table.  ``--only-slots`` measures the two round trips alone.
 """
 
 from __future__ import annotations
@@ -226,30 +227,43 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--slots", type=int, default=200, help="slots per online session")
     parser.add_argument("--plans", type=int, default=24, help="plans for the throughput figure")
+    parser.add_argument(
+        "--only-slots", action="store_true", help="the slot round trips only (no plans)"
+    )
     args = parser.parse_args()
     warmup = 10
+    health: list[float] = []
     with tempfile.TemporaryDirectory(prefix="skycast-bench-") as tmp:
         process, url = start_server(tmp)
         try:
             http = bench_http(url, args.slots, warmup)
             ws = bench_ws(url, args.slots, warmup)
-            health, solve_s = bench_healthz_under_solves(url)
-            rate, wall = bench_plans_per_second(url, args.plans)
-            executors = bench_executors()
+            if not args.only_slots:
+                health, solve_s = bench_healthz_under_solves(url)
+                rate, wall = bench_plans_per_second(url, args.plans)
+                executors = bench_executors()
         finally:
             process.terminate()
             process.wait(timeout=30)
     cores = os.cpu_count()
-    print(f"skycast service benchmark ({cores} cores; G=3, U_g=5; greedy policy; SQLite WAL)")
+    load = f"{os.getloadavg()[0]:.2f}"
+    print(
+        f"skycast service benchmark ({cores} cores, load {load}; G=3, U_g=5; greedy policy; "
+        "SQLite WAL)"
+    )
     print(f"{'figure':<44}{'median':>10}{'p99':>10}{'n':>8}  target")
     rows = [
-        ("online slot round trip, HTTP (ms)", http, "p99 <= 20 ms"),
-        ("online slot round trip, WebSocket (ms)", ws, "p99 <= 20 ms"),
+        ("online slot round trip, HTTP (ms)", http, "p99 <= 8 ms"),
+        ("online slot round trip, WebSocket (ms)", ws, "p99 <= 8 ms"),
         ("/healthz while 2 solves run (ms)", health, "p99 <= 10 ms"),
     ]
     for name, values, target in rows:
+        if not values:
+            continue
         ms = [v * 1e3 for v in values]
         print(f"{name:<44}{statistics.median(ms):>10.2f}{pct(ms, 99):>10.2f}{len(ms):>8}  {target}")
+    if args.only_slots:
+        return 0
     print(f"  (the solves: 'global', N={HEAVY_SLOTS}, {solve_s:.1f} s each over HTTP)")
     print(
         f"plans per second, 'global' on the paper's scenario, 2 plan workers: {rate:.2f} "

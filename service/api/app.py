@@ -9,6 +9,7 @@ resolves to (a test's ``dependency_overrides`` included) and kept in
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -64,9 +65,11 @@ first bad field (also at the start of `detail`), or `infeasible`, the planner's 
 
 
 def resolve_settings(app: FastAPI) -> Settings:
-    """The settings the app's ``get_settings`` dependency yields (overrides honoured)."""
-    provider = app.dependency_overrides.get(get_settings, get_settings)
-    settings = provider()
+    """The instance's settings: an override of the ``get_settings`` dependency, else the
+    settings given to :func:`create_app`, else the environment's."""
+    provider = app.dependency_overrides.get(get_settings)
+    given: Settings | None = getattr(app.state, "given_settings", None)
+    settings = provider() if provider is not None else given or get_settings()
     assert isinstance(settings, Settings)
     return settings
 
@@ -89,6 +92,13 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
     live = FlightManager(settings, repo, fleet, metrics).start()
     app.state.skycast = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
+    # Everything imported and built so far lives as long as the process: out of the
+    # collector's sight, a full collection walks only what requests create.  With the
+    # planner, FastAPI and pymavlink loaded, each full collection otherwise held the
+    # GIL for 50-120 ms, about once a second under a slot stream -- the p99 of a
+    # slot's round trip (bench/bench_flight_latency.py).
+    gc.collect()
+    gc.freeze()
     try:
         yield
     finally:
@@ -104,8 +114,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     Parameters
     ----------
     settings : Settings, optional
-        Use these instead of the environment (installed as the override of
-        :func:`~service.settings.get_settings`).
+        Use these instead of the environment.  They are kept on ``app.state``,
+        not installed in ``app.dependency_overrides``: with any override there,
+        FastAPI re-analyses every dependency's signature on every request
+        (about a millisecond per slot update); an override set there by a test
+        still wins.
 
     Returns
     -------
@@ -123,8 +136,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dependencies=[StrictQuery],
         swagger_ui_parameters={"validatorUrl": None},
     )
-    if settings is not None:
-        app.dependency_overrides[get_settings] = lambda: settings
+    app.state.given_settings = settings
     app.state.metrics = metrics = Metrics()
     install_error_handlers(app)
     for module in (health, plans, sessions, flights, vehicles):

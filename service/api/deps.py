@@ -38,7 +38,7 @@ from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.workers import WorkerPool
 from service.db import Repository
-from service.settings import Settings, get_settings
+from service.settings import Settings
 
 
 @dataclass
@@ -88,8 +88,13 @@ async def get_state(conn: HTTPConnection) -> AppState:
     return state_of(conn)
 
 
+async def get_instance_settings(conn: HTTPConnection) -> Settings:
+    """The settings the instance was started with (what the lifespan resolved)."""
+    return state_of(conn).settings
+
+
 StateDep = Annotated[AppState, Depends(get_state)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+SettingsDep = Annotated[Settings, Depends(get_instance_settings)]
 
 
 WS_SUBPROTOCOL = "skycast"

@@ -58,9 +58,11 @@ def check_plan_limits(state: AppState, request: dict[str, Any]) -> None:
     check_request_limits(request, request_limits(state), method=method)
 
 
-def body_digest(update: SlotUpdate) -> str:
+def body_digest(body: SlotUpdate | dict[str, Any]) -> str:
     """SHA-256 of the canonical JSON of a slot update (what "the same body" means)."""
-    text = json.dumps(update.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    if isinstance(body, SlotUpdate):
+        body = body.model_dump(mode="json")
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -187,13 +189,21 @@ def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> di
     Issue 12: ``propulsion_power_w`` (that slot's, W) and ``propulsion_energy_j`` (the
     session's energy up to it, J); issue 9: ``airspace_clearance_m`` (that slot's
     segment's smallest distance to a zone or the boundary, null without airspace).
+    The energy is summed over every slot as the history's is (the same figure to
+    the last bit); the clearance is that of the last segment only.
     """
     flight = _flight_json(config, decisions)
-    slots = _airspace_json(config, decisions)["slot_clearance_m"]
+    airspace = parse_airspace(config.get("airspace"))
+    clearance = None
+    if airspace is not None and decisions:
+        start_m = config["uav"]["start_m"]
+        previous = decisions[-2].breaking_point_m if len(decisions) > 1 else start_m
+        segment = np.array([list(previous), decisions[-1].breaking_point_m], dtype=float)
+        clearance = path_clearance_m(airspace, segment)
     return {
         "propulsion_power_w": flight["propulsion_power_w"][-1],
         "propulsion_energy_j": flight["propulsion_energy_j"],
-        "airspace_clearance_m": slots[-1] if slots else None,
+        "airspace_clearance_m": clearance,
     }
 
 
@@ -216,29 +226,34 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     """
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
-    answer = await _decide_slot(state, session_id, update)
+    record, answer = await _decide_slot(state, session_id, update)
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.
         state.flights.decided(session_id, answer["slot"], answer["breaking_point_m"], arrived)
-    record = await asyncio.to_thread(state.repo.get_session, session_id)
-    if record is None:
-        return answer
-    decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
-    answer.update(answer_extras(record.config, [d for d in decisions if d.slot <= update.slot]))
+    # Slots 1..slot are decided (and immutable): known here, else read once.
+    decisions = state.repo.known_decisions(record.pk, update.slot)
+    if decisions is None:
+        decisions = await asyncio.to_thread(
+            state.repo.decisions, record.pk, 0, through_slot=update.slot
+        )
+    answer.update(answer_extras(record.config, decisions))
     return answer
 
 
-async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
+async def _decide_slot(
+    state: AppState, session_id: str, update: SlotUpdate
+) -> tuple[SessionRecord, dict[str, Any]]:
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
-    digest = body_digest(update)
+    body = update.model_dump(mode="json")
+    digest = body_digest(body)
     # The body is checked against the session first (422 for an unknown or repeated
     # group), so a bad body for a decided slot is a 422 too, not a 409.
     users = users_by_group(state, _group_names(record.config), update)
     if existing is not None:
         if existing.body_sha256 == digest:
-            return decision_json(existing)
+            return record, decision_json(existing)
         raise ConflictError(
             f"slot {slot} was already decided with a different body",
             slot=slot,
@@ -287,20 +302,18 @@ async def _decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> 
         end_miss_m=result["end_miss_m"],
     )
     try:
-        stored = await asyncio.to_thread(
-            state.repo.add_decision, record.pk, update.model_dump(mode="json"), decision
-        )
+        stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)
     except SlotTakenError:
         _, _, winner = await _load(state, session_id, slot)
         if winner is not None and winner.body_sha256 == digest:
-            return decision_json(winner)
+            return record, decision_json(winner)
         raise ConflictError(
             f"slot {slot} was decided concurrently with a different body", slot=slot
         ) from None
     if not stored:
         raise NotFoundError(f"session {session_id!r} was ended")
     state.feed.publish(session_id)
-    return decision_json(decision)
+    return record, decision_json(decision)
 
 
 def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict[str, Any]:

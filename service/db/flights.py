@@ -14,15 +14,14 @@ stores the flight's final state.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from datetime import UTC, datetime
-from typing import Any, Protocol
+from datetime import datetime
+from typing import Any
 
 from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
 
+from service.db.base import Store, aware, aware_or_none
 from service.db.models import FlightRow, VehicleClaimRow, utcnow
 
 
@@ -79,14 +78,6 @@ class ClaimRecord:
         return ((now or utcnow()) - self.renewed_at).total_seconds()
 
 
-class _Transactions(Protocol):
-    def __call__(self) -> AbstractContextManager[Session]: ...
-
-
-def _aware(moment: datetime) -> datetime:
-    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
-
-
 def _flight(row: FlightRow) -> FlightRecord:
     return FlightRecord(
         pk=row.pk,
@@ -98,9 +89,9 @@ def _flight(row: FlightRow) -> FlightRecord:
         request=dict(row.request),
         snapshot=dict(row.snapshot) if row.snapshot is not None else None,
         view=dict(row.view),
-        created_at=_aware(row.created_at),
-        updated_at=_aware(row.updated_at),
-        ended_at=_aware(row.ended_at) if row.ended_at is not None else None,
+        created_at=aware(row.created_at),
+        updated_at=aware(row.updated_at),
+        ended_at=aware_or_none(row.ended_at),
         abort_action=row.abort_action,
     )
 
@@ -112,22 +103,13 @@ def _claim(row: VehicleClaimRow) -> ClaimRecord:
         flight_id=row.flight_id,
         owner=row.owner,
         epoch=row.epoch,
-        claimed_at=_aware(row.claimed_at),
-        renewed_at=_aware(row.renewed_at),
+        claimed_at=aware(row.claimed_at),
+        renewed_at=aware(row.renewed_at),
     )
 
 
-class FlightStore:
-    """Blocking access to ``flights`` and ``vehicle_claims`` (one transaction per call).
-
-    Parameters
-    ----------
-    tx : callable
-        Returns a context manager yielding a session inside a transaction.
-    """
-
-    def __init__(self, tx: _Transactions) -> None:
-        self._tx = tx
+class FlightStore(Store):
+    """Blocking access to ``flights`` and ``vehicle_claims`` (one transaction per call)."""
 
     def create(
         self,
@@ -194,28 +176,17 @@ class FlightStore:
 
     def get(self, flight_id: str) -> FlightRecord | None:
         """The flight with this id, or None."""
-        with self._tx() as s:
-            row = s.scalar(select(FlightRow).where(FlightRow.id == flight_id))
-            return _flight(row) if row is not None else None
+        return self._one(select(FlightRow).where(FlightRow.id == flight_id), _flight)
 
     def latest(self, session_id: str) -> FlightRecord | None:
         """The session's most recent flight, or None."""
-        with self._tx() as s:
-            row = s.scalar(
-                select(FlightRow)
-                .where(FlightRow.session_id == session_id)
-                .order_by(FlightRow.pk.desc())
-                .limit(1)
-            )
-            return _flight(row) if row is not None else None
+        return self._newest(FlightRow, FlightRow.session_id == session_id, _flight)
 
     def unended(self) -> list[FlightRecord]:
         """Every flight that has not ended, oldest first."""
-        with self._tx() as s:
-            rows = s.scalars(
-                select(FlightRow).where(FlightRow.ended_at.is_(None)).order_by(FlightRow.pk)
-            )
-            return [_flight(r) for r in rows]
+        return self._all(
+            select(FlightRow).where(FlightRow.ended_at.is_(None)).order_by(FlightRow.pk), _flight
+        )
 
     def save(
         self,
@@ -268,9 +239,7 @@ class FlightStore:
 
     def claims(self) -> list[ClaimRecord]:
         """Every claim, by vehicle name."""
-        with self._tx() as s:
-            rows = s.scalars(select(VehicleClaimRow).order_by(VehicleClaimRow.vehicle))
-            return [_claim(r) for r in rows]
+        return self._all(select(VehicleClaimRow).order_by(VehicleClaimRow.vehicle), _claim)
 
     def renew(self, owner: str, flight_ids: Iterator[str] | list[str]) -> set[str]:
         """Renew ``owner``'s claims of ``flight_ids``; the ids it still holds."""

@@ -12,75 +12,65 @@ from __future__ import annotations
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, func, select, text
+from sqlalchemy import (
+    Connection,
+    Engine,
+    bindparam,
+    create_engine,
+    event,
+    func,
+    insert,
+    select,
+    text,
+)
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.db.base import Store, aware
+from service.db.cache import SessionCache
 from service.db.flights import FlightStore
 from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
+from service.db.records import (
+    DecisionRecord,
+    PlanRecord,
+    SessionRecord,
+    UploadRecord,
+    decision_record,
+    plan_record,
+    upload_record,
+)
+
+__all__ = [
+    "DecisionRecord",
+    "PlanRecord",
+    "Repository",
+    "SessionRecord",
+    "SlotTakenError",
+    "UploadRecord",
+    "make_engine",
+    "new_id",
+]
 
 SQLITE_BUSY_TIMEOUT_S = 15.0
+#: The columns of a decision (not the slot body, which only the event feed reads).
+DECISION_COLUMNS = (
+    DecisionRow.slot,
+    DecisionRow.body_sha256,
+    DecisionRow.breaking_point_m,
+    DecisionRow.power_w,
+    DecisionRow.rates_bps_hz,
+    DecisionRow.slot_rate_bps_hz,
+    DecisionRow.total_rate_bps_hz,
+    DecisionRow.end_miss_m,
+)
 
 
 class SlotTakenError(Exception):
     """Another request already stored a decision for this slot."""
-
-
-@dataclass(frozen=True)
-class PlanRecord:
-    """A stored plan."""
-
-    id: str
-    created_at: datetime
-    method: str
-    request: dict[str, Any]
-    result: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class SessionRecord:
-    """A stored online session (``last_slot``: the last decided slot, 0 before any)."""
-
-    pk: int
-    id: str
-    created_at: datetime
-    config: dict[str, Any]
-    slots: int
-    status: str
-    last_slot: int
-
-
-@dataclass(frozen=True)
-class DecisionRecord:
-    """One decided slot; ``total_rate_bps_hz`` is cumulative up to this slot."""
-
-    slot: int
-    body_sha256: str
-    breaking_point_m: list[float]
-    power_w: list[float]
-    rates_bps_hz: list[float]
-    slot_rate_bps_hz: float
-    total_rate_bps_hz: float
-    end_miss_m: float
-
-
-@dataclass(frozen=True)
-class UploadRecord:
-    """One mission upload attempt."""
-
-    id: str
-    created_at: datetime
-    vehicle: str
-    plan_id: str
-    outcome: str
-    origin: dict[str, Any]
-    report: dict[str, Any]
 
 
 def new_id() -> str:
@@ -96,7 +86,9 @@ def make_engine(url: str, *, sqlite_synchronous: str = "NORMAL") -> Engine:
     url : str
         SQLAlchemy database URL.
     sqlite_synchronous : str
-        ``PRAGMA synchronous`` for SQLite files.
+        ``PRAGMA synchronous`` for SQLite files (``NORMAL``: in WAL mode a commit
+        does not wait for the disk, a checkpoint does; a power cut may lose the
+        last commits but never corrupts the file).
 
     Returns
     -------
@@ -124,44 +116,52 @@ def make_engine(url: str, *, sqlite_synchronous: str = "NORMAL") -> Engine:
     return engine
 
 
-def _aware(moment: datetime) -> datetime:
-    """SQLite returns naive datetimes: they were stored as UTC."""
-    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
-
-
-def _decision(row: DecisionRow) -> DecisionRecord:
-    return DecisionRecord(
-        slot=row.slot,
-        body_sha256=row.body_sha256,
-        breaking_point_m=list(row.breaking_point_m),
-        power_w=list(row.power_w),
-        rates_bps_hz=list(row.rates_bps_hz),
-        slot_rate_bps_hz=row.slot_rate_bps_hz,
-        total_rate_bps_hz=row.total_rate_bps_hz,
-        end_miss_m=row.end_miss_m,
+def _last_slot() -> Any:
+    """The last decided slot of the session row selected (a correlated subquery)."""
+    return (
+        select(func.max(DecisionRow.slot))
+        .where(DecisionRow.session_pk == SessionRow.pk)
+        .scalar_subquery()
     )
 
 
-def _plan(row: PlanRow) -> PlanRecord:
-    return PlanRecord(
-        row.id, _aware(row.created_at), row.method, dict(row.request), dict(row.result)
+# The statements of a slot update, built once: executed on a plain connection
+# with bound parameters, they cost a fifth of the ORM forms (measured: an insert
+# and a status read 0.12 ms against 0.63 ms through the ORM session).
+_SESSION_STATE = select(SessionRow.pk, SessionRow.status, _last_slot()).where(
+    SessionRow.id == bindparam("id")
+)
+_SESSION_FIXED = select(SessionRow.config, SessionRow.slots, SessionRow.created_at).where(
+    SessionRow.pk == bindparam("pk")
+)
+_SESSION_STATUS = select(SessionRow.status).where(SessionRow.pk == bindparam("pk"))
+_DECISIONS_AT = select(*DECISION_COLUMNS).where(
+    DecisionRow.session_pk == bindparam("pk"),
+    DecisionRow.slot.in_(bindparam("slots", expanding=True)),
+)
+_DECISIONS_AFTER = (
+    select(*DECISION_COLUMNS)
+    .where(DecisionRow.session_pk == bindparam("pk"), DecisionRow.slot > bindparam("after"))
+    .order_by(DecisionRow.slot)
+)
+_DECISIONS_BETWEEN = (
+    select(*DECISION_COLUMNS)
+    .where(
+        DecisionRow.session_pk == bindparam("pk"),
+        DecisionRow.slot > bindparam("after"),
+        DecisionRow.slot <= bindparam("through"),
     )
+    .order_by(DecisionRow.slot)
+)
+_INSERT_DECISION = insert(Base.metadata.tables[DecisionRow.__tablename__])
 
 
-def _upload(row: UploadRow) -> UploadRecord:
-    return UploadRecord(
-        row.id,
-        _aware(row.created_at),
-        row.vehicle,
-        row.plan_id,
-        row.outcome,
-        dict(row.origin),
-        dict(row.report),
-    )
-
-
-class Repository:
+class Repository(Store):
     """Blocking data access over one engine.
+
+    A session's fixed part and its decisions are kept in a :class:`SessionCache`
+    (they never change once stored); its status and last slot are read on
+    every call.
 
     Parameters
     ----------
@@ -171,10 +171,12 @@ class Repository:
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self._sessions = sessionmaker(engine, expire_on_commit=False)
+        super().__init__(self._begin)
+        self.cache = SessionCache()
         self.flights = FlightStore(self._tx)
 
     @contextmanager
-    def _tx(self) -> Iterator[Session]:
+    def _begin(self) -> Iterator[Session]:
         with self._sessions.begin() as session:
             yield session
 
@@ -208,13 +210,11 @@ class Repository:
             )
             s.add(row)
             s.flush()
-            return _plan(row)
+            return plan_record(row)
 
     def get_plan(self, plan_id: str) -> PlanRecord | None:
         """The plan with this id, or None."""
-        with self._tx() as s:
-            row = s.scalar(select(PlanRow).where(PlanRow.id == plan_id))
-            return _plan(row) if row is not None else None
+        return self._one(select(PlanRow).where(PlanRow.id == plan_id), plan_record)
 
     def list_plans(self, limit: int, offset: int) -> tuple[list[PlanRecord], int]:
         """A page of plans, newest first, and the total count."""
@@ -223,7 +223,7 @@ class Repository:
             rows = s.scalars(
                 select(PlanRow).order_by(PlanRow.pk.desc()).limit(limit).offset(offset)
             )
-            return [_plan(r) for r in rows], int(total)
+            return [plan_record(r) for r in rows], int(total)
 
     # -- sessions ----------------------------------------------------------------
     def create_session(self, config: dict[str, Any], slots: int) -> SessionRecord:
@@ -234,21 +234,23 @@ class Repository:
             )
             s.add(row)
             s.flush()
-            return SessionRecord(row.pk, row.id, row.created_at, dict(config), slots, "active", 0)
+            pk, session_id, created_at = row.pk, row.id, aware(row.created_at)
+        fixed = self.cache.put(pk, session_id, dict(config), slots, created_at)
+        return SessionRecord(pk, session_id, created_at, fixed.config, slots, "active", 0)
 
-    def _session(self, s: Session, session_id: str) -> SessionRecord | None:
-        row = s.scalar(select(SessionRow).where(SessionRow.id == session_id))
-        if row is None:
+    def _session(self, conn: Connection, session_id: str) -> SessionRecord | None:
+        found = conn.execute(_SESSION_STATE, {"id": session_id}).first()
+        if found is None:
             return None
-        last = s.scalar(select(func.max(DecisionRow.slot)).where(DecisionRow.session_pk == row.pk))
+        pk, status, last = found
+        fixed = self.cache.session(pk, session_id)
+        if fixed is None:
+            row = conn.execute(_SESSION_FIXED, {"pk": pk}).one()
+            fixed = self.cache.put(
+                pk, session_id, dict(row.config), row.slots, aware(row.created_at)
+            )
         return SessionRecord(
-            row.pk,
-            row.id,
-            _aware(row.created_at),
-            dict(row.config),
-            row.slots,
-            row.status,
-            int(last or 0),
+            pk, session_id, fixed.created_at, fixed.config, fixed.slots, status, int(last or 0)
         )
 
     def list_sessions(self, limit: int, offset: int) -> tuple[list[SessionRecord], int]:
@@ -256,14 +258,8 @@ class Repository:
         with self._tx() as s:
             active = SessionRow.status == "active"
             total = s.scalar(select(func.count()).select_from(SessionRow).where(active)) or 0
-            last = (
-                select(DecisionRow.session_pk, func.max(DecisionRow.slot).label("last"))
-                .group_by(DecisionRow.session_pk)
-                .subquery()
-            )
             rows = s.execute(
-                select(SessionRow, last.c.last)
-                .outerjoin(last, last.c.session_pk == SessionRow.pk)
+                select(SessionRow, _last_slot())
                 .where(active)
                 .order_by(SessionRow.pk.desc())
                 .limit(limit)
@@ -273,7 +269,7 @@ class Repository:
                 SessionRecord(
                     row.pk,
                     row.id,
-                    _aware(row.created_at),
+                    aware(row.created_at),
                     dict(row.config),
                     row.slots,
                     row.status,
@@ -285,34 +281,57 @@ class Repository:
 
     def get_session(self, session_id: str) -> SessionRecord | None:
         """The session (with its last decided slot), or None."""
-        with self._tx() as s:
-            return self._session(s, session_id)
+        with self.engine.begin() as conn:
+            return self._session(conn, session_id)
 
     def session_state(
         self, session_id: str, slot: int
     ) -> tuple[SessionRecord, DecisionRecord | None, DecisionRecord | None] | None:
         """The session, the decision of ``slot - 1`` and that of ``slot`` (each may be None)."""
-        with self._tx() as s:
-            record = self._session(s, session_id)
+        with self.engine.begin() as conn:
+            record = self._session(conn, session_id)
             if record is None:
                 return None
-            rows = s.scalars(
-                select(DecisionRow).where(
-                    DecisionRow.session_pk == record.pk, DecisionRow.slot.in_((slot - 1, slot))
-                )
-            )
-            by_slot = {r.slot: _decision(r) for r in rows}
-            return record, by_slot.get(slot - 1), by_slot.get(slot)
+            wanted = [n for n in (slot - 1, slot) if 1 <= n <= record.last_slot]
+            known = {n: self.cache.decision(record.pk, n) for n in wanted}
+            missing = [n for n, d in known.items() if d is None]
+            if missing:
+                rows = conn.execute(_DECISIONS_AT, {"pk": record.pk, "slots": missing})
+                fetched = [decision_record(r) for r in rows]
+                self.cache.add(record.pk, fetched)
+                known.update({d.slot: d for d in fetched})
+            return record, known.get(slot - 1), known.get(slot)
 
-    def decisions(self, session_pk: int, after_slot: int = 0) -> list[DecisionRecord]:
-        """Every decided slot of a session after ``after_slot``, in slot order."""
-        with self._tx() as s:
-            rows = s.scalars(
-                select(DecisionRow)
-                .where(DecisionRow.session_pk == session_pk, DecisionRow.slot > after_slot)
-                .order_by(DecisionRow.slot)
-            )
-            return [_decision(r) for r in rows]
+    def known_decisions(self, session_pk: int, through_slot: int) -> list[DecisionRecord] | None:
+        """Slots 1..``through_slot`` from the cache without blocking; None when one is missing."""
+        known = self.cache.decisions(session_pk, 0, through_slot)
+        return known if len(known) == through_slot else None
+
+    def decisions(
+        self, session_pk: int, after_slot: int = 0, through_slot: int | None = None
+    ) -> list[DecisionRecord]:
+        """The decided slots of a session after ``after_slot`` (through ``through_slot``),
+        in slot order.  Only the slots not known here yet are read."""
+        if through_slot is not None:
+            cached = self.cache.decisions(session_pk, after_slot, through_slot)
+            if len(cached) == max(0, through_slot - after_slot):
+                return cached
+        known = self.cache.through(session_pk)
+        start = max(after_slot, known)  # every slot up to ``known`` is in the cache
+        fetched = self._read_decisions(session_pk, start, through_slot)
+        self.cache.add(session_pk, fetched)
+        head = self.cache.decisions(session_pk, after_slot, start)
+        if len(head) != start - after_slot:  # forgotten meanwhile (LRU): read them all
+            return self._read_decisions(session_pk, after_slot, through_slot)
+        return head + fetched
+
+    def _read_decisions(
+        self, session_pk: int, after_slot: int, through_slot: int | None
+    ) -> list[DecisionRecord]:
+        params = {"pk": session_pk, "after": after_slot, "through": through_slot}
+        query = _DECISIONS_AFTER if through_slot is None else _DECISIONS_BETWEEN
+        with self.engine.begin() as conn:
+            return [decision_record(r) for r in conn.execute(query, params)]
 
     def decisions_after(
         self, session_pk: int, after_slot: int
@@ -324,7 +343,7 @@ class Repository:
                 .where(DecisionRow.session_pk == session_pk, DecisionRow.slot > after_slot)
                 .order_by(DecisionRow.slot)
             )
-            return [(_decision(r), dict(r.body)) for r in rows]
+            return [(decision_record(r), dict(r.body)) for r in rows]
 
     def add_decision(self, session_pk: int, body: dict[str, Any], record: DecisionRecord) -> bool:
         """Commit a decision; False when the session was ended meanwhile.
@@ -334,30 +353,30 @@ class Repository:
         SlotTakenError
             When a decision for this slot exists already (another replica won).
         """
-        try:
-            with self._tx() as s:
-                s.add(
-                    DecisionRow(
-                        session_pk=session_pk,
-                        slot=record.slot,
-                        body_sha256=record.body_sha256,
-                        body=body,
-                        breaking_point_m=record.breaking_point_m,
-                        power_w=record.power_w,
-                        rates_bps_hz=record.rates_bps_hz,
-                        slot_rate_bps_hz=record.slot_rate_bps_hz,
-                        total_rate_bps_hz=record.total_rate_bps_hz,
-                        end_miss_m=record.end_miss_m,
-                        decided_at=utcnow(),
-                    )
-                )
-                s.flush()
-                status = s.scalar(select(SessionRow.status).where(SessionRow.pk == session_pk))
-                if status != "active":
-                    s.rollback()
-                    return False
-        except IntegrityError as exc:
-            raise SlotTakenError(str(record.slot)) from exc
+        values = {
+            "session_pk": session_pk,
+            "slot": record.slot,
+            "body_sha256": record.body_sha256,
+            "body": body,
+            "breaking_point_m": record.breaking_point_m,
+            "power_w": record.power_w,
+            "rates_bps_hz": record.rates_bps_hz,
+            "slot_rate_bps_hz": record.slot_rate_bps_hz,
+            "total_rate_bps_hz": record.total_rate_bps_hz,
+            "end_miss_m": record.end_miss_m,
+            "decided_at": utcnow(),
+        }
+        with self.engine.connect() as conn, conn.begin() as transaction:
+            try:
+                # The insert comes first: it takes SQLite's write lock before the status
+                # read, so an end of the session cannot slip in between.
+                conn.execute(_INSERT_DECISION, values)
+            except IntegrityError as exc:
+                raise SlotTakenError(str(record.slot)) from exc
+            if conn.execute(_SESSION_STATUS, {"pk": session_pk}).scalar() != "active":
+                transaction.rollback()
+                return False
+        self.cache.add(session_pk, [record])
         return True
 
     def end_session(self, session_id: str) -> SessionRecord | None:
@@ -391,15 +410,8 @@ class Repository:
             )
             s.add(row)
             s.flush()
-            return _upload(row)
+            return upload_record(row)
 
     def last_upload(self, vehicle: str) -> UploadRecord | None:
         """The latest upload attempt to ``vehicle``, or None."""
-        with self._tx() as s:
-            row = s.scalar(
-                select(UploadRow)
-                .where(UploadRow.vehicle == vehicle)
-                .order_by(UploadRow.pk.desc())
-                .limit(1)
-            )
-            return _upload(row) if row is not None else None
+        return self._newest(UploadRow, UploadRow.vehicle == vehicle, upload_record)

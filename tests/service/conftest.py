@@ -22,6 +22,24 @@ T = TypeVar("T")
 EXAMPLE = Path(__file__).resolve().parents[2] / "planner" / "examples" / "paper.json"
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
+#: The machine's PostgreSQL (trust auth, database ``test``), shared with other test runs.
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
+
+
+def machine_postgres_url() -> str:
+    """:data:`PG_URL` when that PostgreSQL answers; the calling test is skipped otherwise."""
+    pytest.importorskip("psycopg")
+    from service.db import make_engine
+
+    engine = make_engine(PG_URL)
+    try:
+        with engine.connect() as conn:
+            conn.exec_driver_sql("SELECT 1")
+    except Exception as exc:
+        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
+    finally:
+        engine.dispose()
+    return PG_URL
 
 
 def paper_request() -> dict[str, Any]:

@@ -86,6 +86,12 @@ def _decide(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
     return dict(response.json())
 
 
+def _wait_targets(mock: MockAutopilot, count: int) -> None:
+    """Wait (bounded) until the mock has flown ``count`` targets; never more than that."""
+    wait_until(lambda: len(accepted_targets(mock)) >= count, what=f"{count} targets flown")
+    assert len(accepted_targets(mock)) == count
+
+
 def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
     targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
     return any(t["slot"] == slot and t["reached_at"] for t in targets)
@@ -188,8 +194,12 @@ def test_every_decided_slot_is_flown_once_and_reached(
             else:
                 ws.send(json.dumps(slot_body(n)))
                 decisions.append(json.loads(ws.recv(timeout=15)))
-            # The stored decision became the next target before the answer went out.
-            assert len(accepted_targets(mock)) == before + n
+            # The stored decision was sent as the next target before the answer went out
+            # (the live view says so at once); the mock reads it off its socket in its own
+            # thread, so the vehicle's side is waited for, bounded.
+            sent_view = client.get(f"/v1/sessions/{sid}/flight").json()
+            assert any(t["slot"] == n and t["sent_at"] for t in sent_view["targets"])
+            _wait_targets(mock, before + n)
             flight = wait_flight(client, sid, {"flying", "waiting", "finishing", "done"})
             assert flight["slot"] == n
             # Paced like an operator who waits for each breaking point (the legs take
@@ -288,7 +298,7 @@ def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
     wait_flight(client, sid, {"waiting"}, timeout_s=10)
     sent = len(accepted_targets(mock))
     _decide(client, sid, 2)
-    assert len(accepted_targets(mock)) == sent + 1
+    _wait_targets(mock, sent + 1)
     wait_until(
         lambda: client.get(f"/v1/sessions/{sid}/flight").json()["targets"][-1]["reached_at"],
         what="slot 2 reached",

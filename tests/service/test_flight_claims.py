@@ -6,17 +6,15 @@ from __future__ import annotations
 
 import multiprocessing
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import text
 
 from service.db import Repository, SessionFlyingError, VehicleClaimedError, make_engine
+from tests.service.conftest import machine_postgres_url
 
 ROUNDS = 12
-PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
 
 
 def _claimant(url: str, name: str, sessions: list[tuple[int, str]], vehicles: list[str],
@@ -85,17 +83,8 @@ def test_two_processes_claiming_one_vehicle_on_sqlite_exactly_one_wins(tmp_path:
 
 
 @pytest.fixture(scope="module")
-def machine_postgres() -> Iterator[str]:
-    pytest.importorskip("psycopg")
-    engine = make_engine(PG_URL)
-    try:
-        with engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except Exception as exc:
-        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
-    finally:
-        engine.dispose()
-    yield PG_URL
+def machine_postgres() -> str:
+    return machine_postgres_url()
 
 
 def test_two_processes_claiming_one_vehicle_on_postgresql_exactly_one_wins(

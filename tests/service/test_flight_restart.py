@@ -24,7 +24,7 @@ import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from mavlink_bridge import MockAutopilot
-from tests.service.conftest import AUTH, TOKEN, slot_body
+from tests.service.conftest import AUTH, TOKEN, machine_postgres_url, slot_body
 from tests.service.flight_helpers import (
     SPEEDUP,
     accepted_targets,
@@ -37,7 +37,6 @@ from tests.service.flight_helpers import (
 
 URL = re.compile(r"serving on (http://\S+)")
 LEASE_S = 1.5
-PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
 
 
 def _serve(tmp_path: Path, vehicles: dict[str, str], database_url: str | None = None) -> Any:
@@ -160,18 +159,7 @@ def _messages_until(
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    pytest.importorskip("psycopg")
-    from sqlalchemy import create_engine, text
-
-    engine = create_engine(PG_URL)
-    try:
-        with engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except Exception as exc:
-        pytest.skip(f"no PostgreSQL at 127.0.0.1:5432/test: {exc}")
-    finally:
-        engine.dispose()
-    return PG_URL
+    return machine_postgres_url()
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])

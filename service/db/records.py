@@ -1,0 +1,98 @@
+"""The plain frozen records the repository returns (nothing ORM-bound leaves it)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from service.db.base import aware
+from service.db.models import PlanRow, UploadRow
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """A stored plan."""
+
+    id: str
+    created_at: datetime
+    method: str
+    request: dict[str, Any]
+    result: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SessionRecord:
+    """A stored online session (``last_slot``: the last decided slot, 0 before any).
+
+    ``config`` may be shared with other readers (see :mod:`service.db.cache`): read-only.
+    """
+
+    pk: int
+    id: str
+    created_at: datetime
+    config: dict[str, Any]
+    slots: int
+    status: str
+    last_slot: int
+
+
+@dataclass(frozen=True)
+class DecisionRecord:
+    """One decided slot; ``total_rate_bps_hz`` is cumulative up to this slot."""
+
+    slot: int
+    body_sha256: str
+    breaking_point_m: list[float]
+    power_w: list[float]
+    rates_bps_hz: list[float]
+    slot_rate_bps_hz: float
+    total_rate_bps_hz: float
+    end_miss_m: float
+
+
+@dataclass(frozen=True)
+class UploadRecord:
+    """One mission upload attempt."""
+
+    id: str
+    created_at: datetime
+    vehicle: str
+    plan_id: str
+    outcome: str
+    origin: dict[str, Any]
+    report: dict[str, Any]
+
+
+def decision_record(row: Any) -> DecisionRecord:
+    """A decision from a ``session_slots`` row (ORM object or selected columns)."""
+    return DecisionRecord(
+        slot=row.slot,
+        body_sha256=row.body_sha256,
+        breaking_point_m=list(row.breaking_point_m),
+        power_w=list(row.power_w),
+        rates_bps_hz=list(row.rates_bps_hz),
+        slot_rate_bps_hz=row.slot_rate_bps_hz,
+        total_rate_bps_hz=row.total_rate_bps_hz,
+        end_miss_m=row.end_miss_m,
+    )
+
+
+def plan_record(row: PlanRow) -> PlanRecord:
+    """A plan from its row."""
+    return PlanRecord(
+        row.id, aware(row.created_at), row.method, dict(row.request), dict(row.result)
+    )
+
+
+def upload_record(row: UploadRow) -> UploadRecord:
+    """An upload attempt from its row."""
+    return UploadRecord(
+        row.id,
+        aware(row.created_at),
+        row.vehicle,
+        row.plan_id,
+        row.outcome,
+        dict(row.origin),
+        dict(row.report),
+    )
