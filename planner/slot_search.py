@@ -63,30 +63,35 @@ class SlotOptimum:
 
 
 @lru_cache(maxsize=16)
-def _stencil(ticks: tuple[float, ...]) -> tuple[FloatArray, FloatArray]:
-    """Offsets ``(x, y)`` of a square stencil over ``ticks`` (read-only, shared)."""
+def _stencil(ticks: tuple[float, ...]) -> FloatArray:
+    """Offsets ``(2, K*K)`` of a square stencil over ``ticks`` (read-only, shared)."""
     t = np.array(ticks)
-    x, y = (a.ravel() for a in np.meshgrid(t, t, indexing="ij"))
-    x.flags.writeable = y.flags.writeable = False
-    return x, y
+    out = np.stack([a.ravel() for a in np.meshgrid(t, t, indexing="ij")])
+    out.flags.writeable = False
+    return out
 
 
-def _split_stencil(split: int) -> tuple[FloatArray, FloatArray]:
-    """Children's centres in half-widths of the child: a cell split ``split x split``."""
-    return _stencil(tuple(float(v) for v in 2.0 * np.arange(split) - (split - 1)))
+@lru_cache(maxsize=16)
+def _split_stencil(split: int) -> FloatArray:
+    """Children's centres ``(2, 1, split**2)`` in half-widths of the child."""
+    ticks = tuple(float(v) for v in 2.0 * np.arange(split) - (split - 1))
+    out = _stencil(ticks)[:, None, :]
+    out.flags.writeable = False
+    return out
 
 
 @lru_cache(maxsize=64)
-def _grid_stencil(nx: int, ny: int) -> tuple[FloatArray, FloatArray]:
-    """Centres of an ``nx x ny`` grid over the unit square (read-only, shared)."""
+def _grid_stencil(nx: int, ny: int) -> FloatArray:
+    """Centres ``(2, nx*ny)`` of an ``nx x ny`` grid over the unit square (read-only)."""
     ticks_x, ticks_y = (np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny
-    x, y = (a.ravel() for a in np.meshgrid(ticks_x, ticks_y, indexing="ij"))
-    x.flags.writeable = y.flags.writeable = False
-    return x, y
+    out = np.stack([a.ravel() for a in np.meshgrid(ticks_x, ticks_y, indexing="ij")])
+    out.flags.writeable = False
+    return out
 
 
-#: Boxes more elongated than this get an elongated initial grid of near-square cells.
-SQUARE_ASPECT = 2.0
+#: Boxes more elongated than this (a lens between nearly touching disks, which took 3.5 ms
+#: split evenly) get an elongated initial grid of near-square cells.
+SQUARE_ASPECT = 8.0
 
 
 def _grid_counts(span: FloatArray, initial_grid: int) -> tuple[int, int]:
@@ -121,36 +126,40 @@ def _binding_disks(region: SlotRegion, grow_m: float, projects: bool) -> BoolArr
     lies in that hull).  Either way its test always passes and its projection
     never moves a point: dropping it changes no result.
     """
-    centres = np.asarray(region.centres_m, dtype=np.float64)
-    radii = np.asarray(region.radii_m, dtype=np.float64)
-    box = np.asarray(region.box, dtype=np.float64)
-    lo, hi = box[:2] - grow_m, box[2:] + grow_m
-    corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+    # Plain floats: a handful of disks and corners, numpy calls would dominate.
+    centres: list[tuple[float, float]] = [
+        (x, y) for x, y in np.asarray(region.centres_m, dtype=np.float64).reshape(-1, 2).tolist()
+    ]
+    radii: list[float] = np.asarray(region.radii_m, dtype=np.float64).reshape(-1).tolist()
+    x0, y0, x1, y1 = np.asarray(region.box, dtype=np.float64).tolist()
+    corners = [(x, y) for x in (x0 - grow_m, x1 + grow_m) for y in (y0 - grow_m, y1 + grow_m)]
     keep = np.ones(len(radii), dtype=bool)
-    for d in range(len(radii)):
-        inner = radii[d] * (1.0 - 1e-9)
-        held = np.vstack([corners, centres[:d]])
-        if np.all(np.sum((held - centres[d]) ** 2, axis=1) <= inner**2):
+    for d, ((cx, cy), radius) in enumerate(zip(centres, radii, strict=True)):
+        inner = radius * (1.0 - 1e-9)
+        held = corners + centres[:d]
+        if all((x - cx) ** 2 + (y - cy) ** 2 <= inner**2 for x, y in held):
             keep[d] = False
             continue
-        for e in range(len(radii)):
+        for e, ((ex, ey), other) in enumerate(zip(centres, radii, strict=True)):
             if e == d or not keep[e] or (projects and e > d):
                 continue
-            if float(np.linalg.norm(centres[e] - centres[d])) + radii[e] <= inner:
+            if math.hypot(ex - cx, ey - cy) + other <= inner:
                 keep[d] = False
                 break
     return keep
 
 
 class _Prepared:
-    """Constants of one region, laid out for the vectorised steps: users ``(U, G, 1)``, so
-    that the worst user is a maximum over the leading axis (whole rows, no short-axis
-    reduction) and the gains come out ``(G, P)``."""
+    """Constants of one region, laid out for the vectorised steps.
+
+    Points are ``(2, P)`` arrays (a row per coordinate) and the users ``(2, U, G, 1)``,
+    so that both coordinates go through one call, the worst user is a maximum over a
+    leading axis (whole rows, no short-axis reduction) and the gains come out ``(G, P)``.
+    """
 
     def __init__(self, region: SlotRegion, grow_m: float = 0.0, projects: bool = True) -> None:
-        users = np.asarray(region.users_m, dtype=np.float64)
-        self.ux = np.ascontiguousarray(users[..., 0].T)[..., None]  # (U, G, 1)
-        self.uy = np.ascontiguousarray(users[..., 1].T)[..., None]
+        users = np.asarray(region.users_m, dtype=np.float64)  # (G, U, 2)
+        self.users = np.ascontiguousarray(users.transpose(2, 1, 0))[..., None]  # (2, U, G, 1)
         self.all_present = bool(region.present.all())
         self.present = np.asarray(region.present)[:, None]
         self.h2 = float(region.altitude_m) ** 2
@@ -159,60 +168,50 @@ class _Prepared:
         channel = region.channel
         self.channel = None if channel is None or channel.free_space else channel
         keep = _binding_disks(region, grow_m, projects)
-        self.centres = np.asarray(region.centres_m, dtype=np.float64)[keep]  # (D, 2)
+        centres = np.asarray(region.centres_m, dtype=np.float64)[keep]  # (D, 2)
         self.radii = np.asarray(region.radii_m, dtype=np.float64)[keep]  # (D,)
-        self.r2 = self.radii**2
+        self.disk_centres = [c[:, None] for c in centres]  # D x (2, 1)
+        self.centres = np.ascontiguousarray(centres.T)[..., None]  # (2, D, 1)
+        self.r2 = (self.radii**2)[:, None]  # (D, 1)
 
-    def gains(
-        self, px: FloatArray, py: FloatArray, hx: FloatArray | float, hy: FloatArray | float
-    ) -> FloatArray:
-        """Gain bounds ``(G, P)`` over boxes of half-widths ``(hx, hy)`` around ``(px, py)``
-        (``(P,)`` each, or scalars); a half-width of 0 gives the gain at the point itself."""
-        gx = np.abs(self.ux - px)
-        gx -= hx
-        np.maximum(gx, 0.0, out=gx)
-        gy = np.abs(self.uy - py)
-        gy -= hy
-        np.maximum(gy, 0.0, out=gy)
-        gx *= gx
-        gy *= gy
-        gx += gy
-        sq = self.h2 + gx.max(axis=0)
+    def gains(self, pts: FloatArray, half: FloatArray | None = None) -> FloatArray:
+        """Gain bounds ``(G, P)`` over boxes of half-widths ``half (2, P)`` around the points
+        ``pts (2, P)``; without ``half`` (or where it is 0) the gains at the points."""
+        g = np.abs(self.users - pts[:, None, None, :])  # (2, U, G, P)
+        if half is not None:
+            g -= half[:, None, None, :]
+            np.maximum(g, 0.0, out=g)
+        g *= g
+        sq = self.h2 + (g[0] + g[1]).max(axis=0)
         if self.channel is not None:
             gains = self.channel.gains(self.gamma0, self.altitude_m, sq)
         else:
             gains = self.gamma0 / sq
         return gains if self.all_present else np.where(self.present, gains, 0.0)
 
-    def project(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def project(self, pts: FloatArray) -> FloatArray:
         """One pass of radial projections onto the disks (as :func:`planner.bnb._project`)."""
-        for (cx, cy), radius in zip(self.centres, self.radii, strict=True):
-            ox, oy = x - cx, y - cy
-            dist = np.sqrt(ox * ox + oy * oy)
+        for centre, radius in zip(self.disk_centres, self.radii, strict=True):
+            off = pts - centre
+            sq = off * off
+            dist = np.sqrt(sq[0] + sq[1])
             scale = radius * (1.0 - 1e-12) / np.maximum(dist, 1e-300)
-            out = dist > radius
-            x = np.where(out, cx + ox * scale, x)
-            y = np.where(out, cy + oy * scale, y)
-        return x, y
+            pts = np.where(dist > radius, centre + off * scale, pts)
+        return pts
 
-    def inside(self, x: FloatArray, y: FloatArray) -> BoolArray:
-        ok = np.ones(len(x), dtype=bool)
-        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
-            ox, oy = x - cx, y - cy
-            ok &= ox * ox + oy * oy <= r2
-        return ok
+    def inside(self, pts: FloatArray) -> BoolArray:
+        """``(P,)``: the points are in every disk."""
+        d = pts[:, None, :] - self.centres  # (2, D, P)
+        d *= d
+        return np.asarray(np.all(d[0] + d[1] <= self.r2, axis=0))
 
-    def meets(self, x: FloatArray, y: FloatArray, half: FloatArray) -> BoolArray:
-        ok = np.ones(len(x), dtype=bool)
-        for (cx, cy), r2 in zip(self.centres, self.r2, strict=True):
-            gx = np.abs(cx - x)
-            gx -= half[0]
-            np.maximum(gx, 0.0, out=gx)
-            gy = np.abs(cy - y)
-            gy -= half[1]
-            np.maximum(gy, 0.0, out=gy)
-            ok &= gx * gx + gy * gy <= r2
-        return ok
+    def meets(self, pts: FloatArray, half: FloatArray) -> BoolArray:
+        """``(P,)``: the boxes of half-widths ``half (2,)`` around the points meet every disk."""
+        gap = np.abs(self.centres - pts[:, None, :])
+        gap -= half[:, None, None]
+        np.maximum(gap, 0.0, out=gap)
+        gap *= gap
+        return np.asarray(np.all(gap[0] + gap[1] <= self.r2, axis=0))
 
 
 def maximise_one(
@@ -233,30 +232,27 @@ def maximise_one(
     """
     prep = _Prepared(region)
     box = np.asarray(region.box, dtype=np.float64)
-    off_x, off_y = _split_stencil(split)
+    offsets = _split_stencil(split)  # (2, 1, split**2)
     span = box[2:] - box[:2]
     counts = _grid_counts(span, initial_grid)
-    gx, gy = _grid_stencil(*counts)
-    x = box[0] + gx * span[0]
-    y = box[1] + gy * span[1]
+    pts = box[:2, None] + _grid_stencil(*counts) * span[:, None]  # (2, C)
     half = span / (2 * np.array(counts))
     lower, dropped, remaining = -np.inf, -np.inf, -np.inf
     best = np.full(2, np.nan)
     for _ in range(max_depth):
-        count = len(x)
-        probe_x, probe_y = prep.project(x, y)
-        hx = np.zeros(2 * count)
-        hy = np.zeros(2 * count)
-        hx[:count], hy[:count] = half
-        both = score(prep.gains(np.concatenate([x, probe_x]), np.concatenate([y, probe_y]), hx, hy))
+        count = pts.shape[1]
+        probe = prep.project(pts)
+        widths = np.zeros((2, 2 * count))
+        widths[:, :count] = half[:, None]
+        both = score(prep.gains(np.concatenate([pts, probe], axis=1), widths))
         upper, value = both[:count], both[count:]
-        meets = prep.meets(x, y, half)
-        ok = prep.inside(probe_x, probe_y) & meets
+        meets = prep.meets(pts, half)
+        ok = prep.inside(probe) & meets
         if ok.any():
             cand = np.where(ok, value, -np.inf)
             k = int(cand.argmax())
             if cand[k] > lower:
-                lower, best = float(cand[k]), np.array([probe_x[k], probe_y[k]])
+                lower, best = float(cand[k]), probe[:, k].copy()
         tolerance = max(abs_gap, rel_gap * abs(lower if np.isfinite(lower) else 0.0))
         active = meets & (upper > lower + tolerance)
         gone = meets & ~active
@@ -273,8 +269,7 @@ def maximise_one(
             active[lost] = False
             dropped = max(dropped, float(upper[lost].max()))
         half = half / split
-        x = (x[active][:, None] + off_x * half[0]).ravel()
-        y = (y[active][:, None] + off_y * half[1]).ravel()
+        pts = (pts[:, active, None] + offsets * half[:, None, None]).reshape(2, -1)
     return SlotOptimum(point_m=best, value=lower, upper=max(lower, dropped, remaining))
 
 
@@ -288,15 +283,31 @@ def polish_one(
         replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
         grow_m=3.0 * float(step_m),
     )
-    off_x, off_y = _stencil(POLISH_TICKS)
+    offsets = _stencil(POLISH_TICKS)  # (2, 25)
     point = np.asarray(point_m, dtype=np.float64).copy()
     value = -np.inf
     step = float(step_m)
     for _ in range(iterations):
-        x, y = point[0] + step * off_x, point[1] + step * off_y
-        vals = np.where(prep.inside(x, y), score(prep.gains(x, y, 0.0, 0.0)), -np.inf)
+        cand = point[:, None] + step * offsets
+        vals = np.where(prep.inside(cand), score(prep.gains(cand)), -np.inf)
         k = int(vals.argmax())
         if vals[k] > value:
-            point, value = np.array([x[k], y[k]]), float(vals[k])
+            point, value = cand[:, k].copy(), float(vals[k])
         step *= 0.5
     return point, value
+
+
+def slot_values(
+    users_m: FloatArray,
+    present: BoolArray,
+    altitude_m: float,
+    gamma0: float,
+    score: Score,
+    channel: ChannelModel | None = None,
+) -> Callable[[FloatArray, FloatArray], FloatArray]:
+    """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region)."""
+    none = np.zeros((0, 2))
+    prep = _Prepared(
+        SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], np.zeros(4), channel)
+    )
+    return lambda x, y: score(prep.gains(np.stack([x, y])))

@@ -10,7 +10,18 @@ from planner._socp import Triplets, _diagonal_csc, _stack_csc
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.bounds import upper_bound
 from planner.evaluation import values_at
-from planner.lattice import _footprint, _links, _tube_values, disk_max, lattice_search
+from planner.lattice import (
+    _footprint,
+    _gather,
+    _links,
+    _masked_dilate,
+    _tube_refine_sequential,
+    _tube_values,
+    disk_max,
+    lattice_search,
+    tube_refine,
+    tube_refine_many,
+)
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request
@@ -149,3 +160,43 @@ def test_stacked_constraint_matrix_equals_scipy_vstack() -> None:
     np.testing.assert_array_equal(diag.indptr, ref.indptr)
     np.testing.assert_array_equal(diag.indices, ref.indices)
     np.testing.assert_array_equal(diag.data, ref.data)
+
+
+def test_batched_tube_refinement_equals_each_path_refined_alone() -> None:
+    """``tube_refine_many`` gives every seed exactly the rounds the one-path loop gives it
+    (lattice, straight and bent seeds; short and long horizons, more users)."""
+    for seed, kwargs in [(0, {}), (4, {"users": 10}), (9, {"slots": 40, "duration_s": 60.0})]:
+        problem = problem_from_request(paper_request(seed, **kwargs))
+        line = np.linspace(problem.start_m, problem.end_m, problem.slots + 1)
+        bent = line.copy()
+        bent[1:-1, 1] += 0.3 * problem.max_step_m * np.sin(np.arange(1, problem.slots))
+        seeds = [lattice_search(problem), line, bent]
+        paths = [s for s in seeds if s is not None]
+        batch = tube_refine_many(problem, np.stack(paths), 3.0, rounds=5)
+        for path, got in zip(paths, batch, strict=True):
+            alone = _tube_refine_sequential(problem, path, 3.0, 5, 2.5, 0.0)
+            np.testing.assert_array_equal(got, alone)
+            np.testing.assert_array_equal(tube_refine(problem, path, 3.0, rounds=5), alone)
+
+
+def test_masked_dilation_with_kept_moves_equals_the_move_by_move_gather() -> None:
+    """The airspace dilation (cells with a forbidden move gathered through a kept index,
+    reused across stages) equals the plain max over each cell's allowed moves."""
+    rng = np.random.default_rng(8)
+    shape = (23, 17)
+    r = 4
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    offsets = np.stack([ii.ravel(), jj.ravel()], axis=1).astype(np.intp)
+    ok = rng.uniform(size=(len(offsets), *shape)) < 0.85
+    usable = rng.uniform(size=shape) < 0.9
+    memo: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+    for reach in (3.2, 3.2, 4.0, 1.5):  # a repeated reach reads the memo
+        carried = np.round(rng.normal(size=shape), 1)
+        carried[rng.uniform(size=shape) < 0.2] = -np.inf
+        got = _masked_dilate(carried, offsets, ok, reach, usable, memo)
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach)
+        expected = disk_max(carried, reach)
+        ci, cj = np.nonzero(usable & ~np.all(ok[sel], axis=0))
+        expected[ci, cj] = _gather(carried, offsets[sel], ok[sel], ci, cj).max(axis=0)
+        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(_masked_dilate(carried, offsets, ok, reach, usable), got)

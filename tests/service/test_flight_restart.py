@@ -24,12 +24,15 @@ import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from mavlink_bridge import MockAutopilot
-from tests.service.conftest import AUTH, TOKEN, machine_postgres_url, slot_body
+from tests.service.conftest import AUTH, TOKEN, slot_body
 from tests.service.flight_helpers import (
     SPEEDUP,
     accepted_targets,
+    decide,
     flight_body,
     new_session,
+    postgres_url,
+    reached,
     telemetry_url,
     wait_flight,
     wait_until,
@@ -88,16 +91,10 @@ def mock() -> Iterator[MockAutopilot]:
         yield vehicle
 
 
-def _reached(client: httpx.Client, sid: str, slot: int) -> bool:
-    targets = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
-    return any(t["slot"] == slot and t["reached_at"] for t in targets)
-
-
 def _fly_slot(client: httpx.Client, sid: str, slot: int) -> dict[str, Any]:
-    response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot))
-    assert response.status_code == 200, response.text
-    wait_until(lambda: _reached(client, sid, slot), what=f"slot {slot} reached")
-    return dict(response.json())
+    decision = decide(client, sid, slot)
+    wait_until(lambda: reached(client, sid, slot), what=f"slot {slot} reached")
+    return decision
 
 
 def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
@@ -159,7 +156,7 @@ def _messages_until(
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    return machine_postgres_url()
+    return postgres_url()
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
