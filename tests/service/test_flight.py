@@ -73,6 +73,12 @@ def _start(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[
     return dict(response.json())
 
 
+def _wait_targets(mock: MockAutopilot, count: int) -> None:
+    """Wait (bounded) until the mock has flown ``count`` targets; never more than that."""
+    wait_until(lambda: len(accepted_targets(mock)) >= count, what=f"{count} targets flown")
+    assert len(accepted_targets(mock)) == count
+
+
 def _ready(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[str, Any]:
     started = _start(client, sid, name, **overrides)
     assert started["state"] == "preparing" and started["vehicle"] == name
@@ -170,8 +176,12 @@ def test_every_decided_slot_is_flown_once_andreached(
             else:
                 ws.send(json.dumps(slot_body(n)))
                 decisions.append(json.loads(ws.recv(timeout=15)))
-            # The stored decision became the next target before the answer went out.
-            assert len(accepted_targets(mock)) == before + n
+            # The stored decision was sent as the next target before the answer went out
+            # (the live view says so at once); the mock reads it off its socket in its own
+            # thread, so the vehicle's side is waited for, bounded.
+            sent_view = client.get(f"/v1/sessions/{sid}/flight").json()
+            assert any(t["slot"] == n and t["sent_at"] for t in sent_view["targets"])
+            _wait_targets(mock, before + n)
             flight = wait_flight(client, sid, {"flying", "waiting", "finishing", "done"})
             assert flight["slot"] == n
             # Paced like an operator who waits for each breaking point (the legs take
@@ -214,7 +224,9 @@ def test_pilot_override_stops_every_target_and_the_session_goes_on(
     name, mock = vehicle()
     sid = new_session(client)
     _ready(client, sid, name, stall_slots=200)  # a stall would put it in LOITER itself
+    before = len(accepted_targets(mock))
     decide(client, sid, 1)
+    _wait_targets(mock, before + 1)  # slot 1 is at the vehicle, then the pilot takes over
     mock.switch_mode("LOITER")
     flight = wait_flight(client, sid, {"overridden"})
     sent = len(mock.targets_received())
@@ -234,7 +246,9 @@ def test_link_loss_and_recovery_resend_the_latest_target(
     sid = new_session(client)
     # A slot is 0.25 s here and the link counts as lost after 3 s: no stall meanwhile.
     _ready(client, sid, name, stall_slots=200)
+    before = len(accepted_targets(mock))
     decide(client, sid, 1)
+    _wait_targets(mock, before + 1)  # flown, then the link drops
     mock.go_silent(4.0)
     wait_flight(client, sid, {"link_lost"}, timeout_s=10)
     decision = decide(client, sid, 2)  # recorded while the link is down
@@ -270,7 +284,7 @@ def test_a_late_decision_after_waiting_is_flown_with_its_lateness(
     wait_flight(client, sid, {"waiting"}, timeout_s=10)
     sent = len(accepted_targets(mock))
     decide(client, sid, 2)
-    assert len(accepted_targets(mock)) == sent + 1
+    _wait_targets(mock, sent + 1)
     wait_until(
         lambda: client.get(f"/v1/sessions/{sid}/flight").json()["targets"][-1]["reached_at"],
         what="slot 2 reached",
