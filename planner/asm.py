@@ -298,8 +298,8 @@ def _accept_trajectory(
     for k in range(_BACKTRACKS + 1):
         trial = q_old + (0.5**k) * (q_new - q_old)
         trial[0], trial[-1] = problem.start_m, problem.end_m
-        power = p_old if method == "paper" else _exact_power(problem, trial, p_old)
-        check = evaluate(problem, trial, power)
+        # asm: evaluate's own exact power, i.e. _exact_power's, from gains computed once.
+        check = evaluate(problem, trial, p_old if method == "paper" else None)
         if check.feasible and check.total_rate_bps_hz >= value_old - 1e-12:
             if problem.airspace is not None and not geometry(
                 problem.airspace, problem.max_step_m

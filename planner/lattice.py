@@ -383,7 +383,7 @@ def tube_refine_many(
         for k in range(1, n - 1):
             total = np.where(linked[:, k - 1], score[:, None, :], -np.inf)
             back[:, k] = total.argmax(axis=2)
-            score = np.take_along_axis(total, back[:, k, :, None], axis=2)[..., 0] + vals[:, k]
+            score = total.max(axis=2) + vals[:, k]  # the value at the argmax
         last_move = np.linalg.norm(cand[:, -1] - problem.end_m, axis=-1)
         score = np.where(last_move <= step, score, -np.inf)
         pick = score.argmax(axis=1)
