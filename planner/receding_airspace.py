@@ -42,6 +42,11 @@ class SessionLattice:
     offsets: IntArray  # (O, 2): moves of at most one slot, in cells
     ok: BoolArray  # (O, nx, ny): the move by offsets[o] into cell (i, j) is allowed
     all_ok: BoolArray  # (nx, ny): every move into the cell is allowed
+    #: ``(nx, ny)``: the row of :attr:`sources` of a usable cell with a disallowed move, else -1
+    partial_row: IntArray
+    #: ``(R, O)``: flat source cell ``i * ny + j`` of each allowed move into a partial cell,
+    #: ``nx * ny`` (the ``-inf`` sentinel of :func:`_partial_moves_max`) where it is not
+    sources: IntArray
 
 
 def _ellipse_box(start: FloatArray, end: FloatArray, span_m: float) -> FloatArray:
@@ -92,9 +97,37 @@ def session_lattice(
     offsets = np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
     ok = _move_mask(geom, grid, offsets, h, usable)
     all_ok = np.all(ok, axis=0)
-    for a in (xs, ys, usable, offsets, ok, all_ok):
+    partial_row, sources = _move_sources(usable & ~all_ok, offsets, ok)
+    for a in (xs, ys, usable, offsets, ok, all_ok, partial_row, sources):
         a.flags.writeable = False
-    return SessionLattice(h, xs, ys, usable, offsets, ok, all_ok)
+    return SessionLattice(h, xs, ys, usable, offsets, ok, all_ok, partial_row, sources)
+
+
+def _move_sources(
+    partial: BoolArray, offsets: IntArray, ok: BoolArray
+) -> tuple[IntArray, IntArray]:
+    """The move table of the partial cells (see :class:`SessionLattice`)."""
+    nx, ny = partial.shape
+    ci, cj = np.nonzero(partial)
+    row = np.full((nx, ny), -1, dtype=np.intp)
+    row[ci, cj] = np.arange(len(ci))
+    si = ci[:, None] - offsets[None, :, 0]
+    sj = cj[:, None] - offsets[None, :, 1]
+    allowed = ok[:, ci, cj].T & (si >= 0) & (si < nx) & (sj >= 0) & (sj < ny)
+    return row, np.where(allowed, si * ny + sj, nx * ny).astype(np.intp)
+
+
+def _partial_moves_max(
+    lat: SessionLattice, carried: FloatArray, i0: int, j0: int, pi: IntArray, pj: IntArray
+) -> FloatArray:
+    """``(C,)``: the best of ``carried`` (the window at ``(i0, j0)`` of the session grid)
+    over the allowed moves into the partial cells ``(pi, pj)`` of the window (``-inf``
+    where none): :func:`_gather`'s maximum, by the session's move table."""
+    nx, ny = lat.usable.shape
+    flat = np.full(nx * ny + 1, -np.inf)
+    flat[:-1].reshape(nx, ny)[i0 : i0 + carried.shape[0], j0 : j0 + carried.shape[1]] = carried
+    rows = lat.partial_row[pi + i0, pj + j0]
+    return np.asarray(flat[lat.sources[rows]].max(axis=1))
 
 
 def airspace_lattice_plan(
@@ -139,7 +172,7 @@ def airspace_lattice_plan(
         dilated = disk_dilation(best[-1], reach_cells)
         pi, pj = np.nonzero(partial & lens)
         if len(pi):
-            dilated[pi, pj] = _gather(best[-1], lat.offsets, ok, pi, pj).max(axis=0)
+            dilated[pi, pj] = _partial_moves_max(lat, best[-1], i0, j0, pi, pj)
         best.append(np.where(lens, dilated + value, -np.inf))
     final = np.isfinite(best[-1]) & (d_end <= move)
     ci, cj = np.nonzero(final)

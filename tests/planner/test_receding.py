@@ -17,7 +17,7 @@ from planner.receding import (
     receding_plan,
     tube,
 )
-from planner.receding_airspace import session_lattice
+from planner.receding_airspace import _gather, _partial_moves_max, session_lattice
 from planner.slot_search import slot_values
 from tests.planner.conftest import paper_request
 
@@ -99,14 +99,18 @@ ZONES = {
 }
 
 
-def test_session_lattice_moves_are_the_airspace_segment_tests() -> None:
-    request = paper_request(0, slots=6, duration_s=12.0)
+def _zoned_lattice(seed: int):
+    request = paper_request(seed, slots=6, duration_s=12.0)
     request["airspace"] = ZONES
     config = OnlineConfig.from_problem(problem_from_request(request), policy="receding")
     step = config.max_step_m
     start, end = tuple(config.start_m.tolist()), tuple(config.end_m.tolist())
-    lat = session_lattice(config.airspace, step, start, end, config.slots * step, 8.0)
-    geom = geometry(config.airspace, step)
+    return config, session_lattice(config.airspace, step, start, end, config.slots * step, 8.0)
+
+
+def test_session_lattice_moves_are_the_airspace_segment_tests() -> None:
+    config, lat = _zoned_lattice(0)
+    geom = geometry(config.airspace, config.max_step_m)
     rng = np.random.default_rng(0)
     nx, ny = lat.usable.shape
     for _ in range(400):
@@ -119,6 +123,26 @@ def test_session_lattice_moves_are_the_airspace_segment_tests() -> None:
         a = np.array([[lat.xs[si], lat.ys[sj]]])
         b = np.array([[lat.xs[i], lat.ys[j]]])
         assert lat.ok[o, i, j] == geom.segments_allowed(a, b)[0]
+
+
+def test_partial_moves_by_the_move_table_equal_the_move_by_move_gather() -> None:
+    _, lat = _zoned_lattice(1)
+    nx, ny = lat.usable.shape
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(20):
+        i0, j0 = int(rng.integers(nx // 2)), int(rng.integers(ny // 2))
+        i1, j1 = int(rng.integers(i0 + 1, nx + 1)), int(rng.integers(j0 + 1, ny + 1))
+        carried = rng.normal(size=(i1 - i0, j1 - j0))
+        carried[rng.random(carried.shape) < 0.3] = -np.inf
+        partial = lat.usable[i0:i1, j0:j1] & ~lat.all_ok[i0:i1, j0:j1]
+        pi, pj = np.nonzero(partial)
+        ok = lat.ok[:, i0:i1, j0:j1]
+        expected = _gather(carried, lat.offsets, ok, pi, pj).max(axis=0)
+        got = _partial_moves_max(lat, carried, i0, j0, pi, pj)
+        np.testing.assert_array_equal(got, expected)
+        checked += len(pi)
+    assert checked > 100
 
 
 @pytest.mark.parametrize("seed", range(4))
