@@ -14,6 +14,14 @@ Printed: p50, p99 and max over the slots, beside the HTTP round trip of the
 same requests and the mean time of the planner's decision (the service's
 ``skycast_solve_duration_seconds``); the issue's target is p99 <= 25 ms.
 
+The HTTP round trip is the target's latency plus the rest of the answer (the
+energy and clearance figures from the decided slots, kept in memory).  It used
+to show a p99 of ~140 ms: full garbage collections of the whole process (the
+planner, FastAPI and pymavlink loaded: 50-120 ms each, about one a second
+here), which the service now avoids by freezing its start-up objects, and a
+re-read of every decision with its slot body after each hand-over.  Neither
+was the vehicle link: pymavlink's TCP client and the mock set TCP_NODELAY.
+
     .venv/bin/python bench/bench_flight_latency.py            # 200 slots
     .venv/bin/python bench/bench_flight_latency.py --slots 50 --json
 """

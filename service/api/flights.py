@@ -513,7 +513,7 @@ class FlightManager:
         if live is not None and live.guided is not None and live.id == claim.flight_id:
             state = live.guided.state
         else:
-            record = self.repo.flights.get(claim.flight_id)
+            record = self.repo.flights.status(claim.flight_id)
             state = record.state if record is not None else "unknown"
         return {"id": claim.flight_id, "session": claim.session_id, "state": state}
 
@@ -553,7 +553,7 @@ class FlightManager:
         guided = live.guided
         if guided is None or live.retired:
             return
-        record = self.repo.flights.get(live.id)
+        record = self.repo.flights.status(live.id)  # not the view and snapshot: a poll
         if record is None:
             return
         if record.abort_action is not None and live.abort_applied is None:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Protocol, TypeVar
 
-from service.db import ClaimRecord, FlightRecord
+from service.db import ClaimRecord, FlightRecord, FlightStatus
 
 log = logging.getLogger("skycast.flights")
 RELAYED_TYPES = frozenset({"flight", "target", "reached"})
@@ -45,6 +45,8 @@ class FlightSource(Protocol):
     def claim(self, vehicle: str) -> ClaimRecord | None: ...
 
     def get(self, flight_id: str) -> FlightRecord | None: ...
+
+    def status(self, flight_id: str) -> FlightStatus | None: ...
 
 
 def event_key(event: dict[str, Any]) -> str:
@@ -168,13 +170,14 @@ class TelemetryRelay:
         if current is not None:
             # A flight that started after the cursor was taken is new from its first event.
             cursor.flight_id = current
+            status = self._store.status(current)
+            if status is None or status.updated_at == cursor.updated_at:
+                return  # nothing stored since the last look: its view is not read
             record = self._store.get(current)
             if record is not None:
                 self._relay(vehicle, cursor, record)
 
     def _relay(self, vehicle: str, cursor: Cursor, record: FlightRecord) -> None:
-        if cursor.updated_at is not None and record.updated_at == cursor.updated_at:
-            return
         history = _history(record)
         fresh = new_events(cursor.seen, history)
         if cursor.seen and len(fresh) == len(history) and history:

@@ -3,6 +3,7 @@
 from service.db.flights import (
     ClaimRecord,
     FlightRecord,
+    FlightStatus,
     FlightStore,
     SessionFlyingError,
     VehicleClaimedError,
@@ -21,6 +22,7 @@ __all__ = [
     "ClaimRecord",
     "DecisionRecord",
     "FlightRecord",
+    "FlightStatus",
     "FlightStore",
     "PlanRecord",
     "Repository",

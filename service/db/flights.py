@@ -62,6 +62,16 @@ class FlightRecord:
 
 
 @dataclass(frozen=True)
+class FlightStatus:
+    """The small columns of a stored flight: what a poll needs, without view and snapshot."""
+
+    state: str
+    updated_at: datetime
+    ended_at: datetime | None
+    abort_action: str | None
+
+
+@dataclass(frozen=True)
 class ClaimRecord:
     """Who controls a vehicle: the flight, its session and the instance driving it."""
 
@@ -177,6 +187,19 @@ class FlightStore(Store):
     def get(self, flight_id: str) -> FlightRecord | None:
         """The flight with this id, or None."""
         return self._one(select(FlightRow).where(FlightRow.id == flight_id), _flight)
+
+    def status(self, flight_id: str) -> FlightStatus | None:
+        """State, update time, end and asked abort of a flight (its JSON is not read)."""
+        small = select(FlightRow.state, FlightRow.updated_at, FlightRow.ended_at)
+        with self._tx() as s:
+            row = s.execute(
+                small.add_columns(FlightRow.abort_action).where(FlightRow.id == flight_id)
+            ).first()
+            if row is None:
+                return None
+            return FlightStatus(
+                row.state, aware(row.updated_at), aware_or_none(row.ended_at), row.abort_action
+            )
 
     def latest(self, session_id: str) -> FlightRecord | None:
         """The session's most recent flight, or None."""

@@ -11,7 +11,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from service.api.relay import TelemetryRelay, event_key, new_events
-from service.db import ClaimRecord, FlightRecord
+from service.db import ClaimRecord, FlightRecord, FlightStatus
 
 T0 = datetime(2026, 12, 15, tzinfo=UTC)
 WINDOW = 50  # the controller's stored history (mavlink_bridge.flight.HISTORY)
@@ -55,6 +55,10 @@ class FakeStore:
         if flight_id is None:
             return None
         return ClaimRecord(vehicle, "s1", flight_id, "driver", 0, T0, T0)
+
+    def status(self, flight_id: str) -> FlightStatus | None:
+        flight = self.flights.get(flight_id)
+        return None if flight is None else FlightStatus("flying", flight["updated"], None, None)
 
     def get(self, flight_id: str) -> FlightRecord | None:
         self.reads += 1
@@ -219,6 +223,19 @@ def test_events_this_instance_published_itself_are_not_relayed_again() -> None:
     store.emit("f1", "target", slot=3)  # the next driver's
     relay.poll("uav1")
     assert _slots(inbox) == [3]
+
+
+def test_an_unchanged_flight_is_not_read_again() -> None:
+    store, clients, relay = _setup()
+    store.start("f1")
+    inbox = relay.subscribe("uav1", clients.add)
+    store.emit("f1", "target", slot=1)
+    relay.poll("uav1")
+    reads = store.reads
+    relay.poll("uav1")
+    relay.poll("uav1")
+    assert store.reads == reads + 2  # the claim each time; the flight's view not at all
+    assert _slots(inbox) == [1]
 
 
 def test_cursors_of_vehicles_nobody_follows_are_forgotten() -> None:
