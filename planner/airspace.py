@@ -350,6 +350,11 @@ class AirspaceGeometry:
             shapely.prepare(self.region_edges)
         self._pieces = self._convex_pieces(safe=True)
         self._touch_pieces = self._convex_pieces(safe=False)
+        # The pieces as shapely polygons, built once (the separating lines' hot path).
+        self._piece_shapes = {
+            safe: shapely.polygons(np.stack(pieces)) if pieces else None
+            for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
+        }
         self._graph = self._visibility_graph()
 
     @property
@@ -590,12 +595,12 @@ class AirspaceGeometry:
             idx.append(seg)
             normals.append(normal)
             offsets.append(off)
-        pieces = self._pieces if safe else self._touch_pieces
-        if pieces:
+        tris = self._piece_shapes[safe]
+        if tris is not None:
             lines = shapely.linestrings(np.stack([a, b], axis=1))
             moved = np.any(a != b, axis=1)
-            lines[~moved] = shapely.points(a[~moved])
-            tris = shapely.polygons(np.stack(pieces))
+            if not moved.all():
+                lines[~moved] = shapely.points(a[~moved])
             dist = shapely.distance(lines[:, None], tris[None, :])
             seg, tri = np.nonzero(dist <= reach_m)
             if len(seg):
