@@ -196,7 +196,8 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
                 ok[centre, centre] = True
                 total = np.where(ok, score, -np.inf)
                 back[k] = total.argmax(axis=1)
-                score = np.take_along_axis(total, back[k][:, None], axis=1)[:, 0] + vals[k]
+                # The row's maximum is the value at its argmax (the same float).
+                score = total.max(axis=1) + vals[k]
             else:
                 back[k] = int(score.argmax())
                 score = score[back[k]] + vals[k]

@@ -177,12 +177,16 @@ class _Prepared:
     def gains(self, pts: FloatArray, half: FloatArray | None = None) -> FloatArray:
         """Gain bounds ``(G, P)`` over boxes of half-widths ``half (2, P)`` around the points
         ``pts (2, P)``; without ``half`` (or where it is 0) the gains at the points."""
-        g = np.abs(self.users - pts[:, None, None, :])  # (2, U, G, P)
+        # In place: a large temporary is a fresh mapping (page faults) every time.
+        g = self.users - pts[:, None, None, :]  # (2, U, G, P)
         if half is not None:
+            np.abs(g, out=g)
             g -= half[:, None, None, :]
             np.maximum(g, 0.0, out=g)
-        g *= g
-        sq = self.h2 + (g[0] + g[1]).max(axis=0)
+        g *= g  # |d|^2 = d^2 to the bit: no absolute value without half-widths
+        dist = g[0]
+        dist += g[1]
+        sq = self.h2 + dist.max(axis=0)
         if self.channel is not None:
             gains = self.channel.gains(self.gamma0, self.altitude_m, sq)
         else:
