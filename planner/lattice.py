@@ -119,7 +119,11 @@ def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
 
 
 def lattice_search(
-    problem: Problem, relax_cells: float = 0.0, energy_weight: float = 0.0
+    problem: Problem,
+    relax_cells: float = 0.0,
+    energy_weight: float = 0.0,
+    *,
+    memo: dict[bytes, FloatArray] | None = None,
 ) -> FloatArray | None:
     r"""Near-global trajectory ``(N+1, 2)`` from the lattice DP; None if no lattice path is found.
 
@@ -133,9 +137,13 @@ def lattice_search(
     speed (which a strict lattice cannot: its moves fall short of ``S_max`` by
     up to a cell), at the price of a path that must be projected back onto
     the speed limit (:func:`planner._socp.project_to_speed_limit`).
+
+    ``memo`` (a dict the caller keeps for one problem) holds the lattice's slot
+    values, so that searches of the same problem with other ``relax_cells``
+    value the grid once (the grid depends on the problem only).
     """
     if problem.airspace is not None:
-        return _lattice_search_airspace(problem, relax_cells)
+        return _lattice_search_airspace(problem, relax_cells, memo)
     n = problem.slots
     if n == 1:
         return straight_line(problem)
@@ -145,13 +153,12 @@ def lattice_search(
     xs = np.arange(box[0], box[2] + 0.5 * h, h)
     ys = np.arange(box[1], box[3] + 0.5 * h, h)
     grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (nx, ny, 2)
-    flat = grid.reshape(-1, 2)
     ends = plan.stage_ends
     lengths = np.diff(ends)  # slots per stage
     if len(ends) == 2:
         return straight_line(problem)
     inner = ends[1:-1]  # slots at interior stage ends
-    values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
+    values = _stage_values(problem, inner, grid, box, memo)
     step = problem.max_step_m
     d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
     d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
@@ -208,6 +215,24 @@ def lattice_search(
         picks.append((lo_i + int(k[0]), lo_j + int(k[1])))
     stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
     return _interpolate(stage_points, ends)
+
+
+def _stage_values(
+    problem: Problem,
+    inner: np.ndarray,
+    grid: FloatArray,
+    box: FloatArray,
+    memo: dict[bytes, FloatArray] | None,
+) -> FloatArray:
+    """Slot values ``(stages, nx, ny)`` of the lattice ``grid`` at the interior stage ends."""
+    key = np.concatenate([box, grid.shape, grid[:2, :2].ravel(), inner]).tobytes()
+    values = None if memo is None else memo.get(key)
+    if values is None:
+        flat = grid.reshape(-1, 2)
+        values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
+        if memo is not None:
+            memo[key] = values
+    return values
 
 
 class _StageCost:
@@ -610,7 +635,9 @@ def _gather(
     return np.where(ok[:, ci, cj], vals, -np.inf)
 
 
-def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray | None:
+def _lattice_search_airspace(
+    problem: Problem, relax_cells: float, values_memo: dict[bytes, FloatArray] | None = None
+) -> FloatArray | None:
     """:func:`lattice_search` with an airspace: cells and moves outside it are excluded.
 
     The same stages and lenses as without zones; the dilation becomes a max over
@@ -637,7 +664,7 @@ def _lattice_search_airspace(problem: Problem, relax_cells: float) -> FloatArray
         line = straight_line(problem)
         return line if geom.path_allowed(line) else None
     inner = ends[1:-1]
-    values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
+    values = _stage_values(problem, inner, grid, box, values_memo)
     d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
     d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
     head = (lengths + 1) / 2.0

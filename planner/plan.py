@@ -224,9 +224,10 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
     after refinement: every seed gets the coarse rounds, the best the fine ones.
     """
     spacing = plan_lattice(problem, search_box(problem)).spacing_m
-    relaxed = lattice_search(problem, relax_cells=RELAX_CELLS)
+    memo: dict[bytes, FloatArray] = {}  # the two searches value the same grid
+    relaxed = lattice_search(problem, relax_cells=RELAX_CELLS, memo=memo)
     seeds = {
-        "lattice dynamic programme": lattice_search(problem),
+        "lattice dynamic programme": lattice_search(problem, memo=memo),
         "relaxed lattice dynamic programme": None
         if relaxed is None
         else project_to_speed_limit(relaxed, problem.max_step_m),
