@@ -42,7 +42,7 @@ from planner.power import (
     groups_short_of_power,
     max_common_rate,
     min_total_power,
-    optimal_power,
+    point_power,
     slot_scorer,
     slot_scorer_columns,
 )
@@ -164,8 +164,8 @@ def decide(
     gains = normalised_gains(
         point, users_m, present, config.altitude_m, config.gamma0, config.channel_model
     )
-    allocation = optimal_power(gains, config.min_rate_bps_hz, config.max_power_w)
-    if not allocation.feasible:
+    power_w, feasible = point_power(gains, config.min_rate_bps_hz, config.max_power_w)
+    if not feasible:
         raise _slot_infeasible(config, n, gains)
     clearance = None
     if config.airspace is not None:
@@ -174,8 +174,8 @@ def decide(
     return SlotDecision(
         slot=n,
         breaking_point_m=point,
-        power_w=allocation.power_w,
-        rates_bps_hz=rates_bps_hz(gains, allocation.power_w),
+        power_w=power_w,
+        rates_bps_hz=rates_bps_hz(gains, power_w),
         end_miss_m=miss,
         airspace_clearance_m=clearance,
         propulsion_power_w=energy / config.slot_duration_s,

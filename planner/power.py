@@ -36,6 +36,7 @@ Groups with no user (gain 0) get no power, no rate and no requirement.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -110,6 +111,50 @@ def optimal_power(
         )
     value = np.where(feasible, value, -np.inf)
     return PowerAllocation(power_w=power, feasible=feasible, value_bps_hz=value)
+
+
+def point_power(
+    gains: FloatArray, min_rate_bps_hz: FloatArray, max_power_w: float
+) -> tuple[FloatArray, bool]:
+    """:func:`optimal_power` of one point's gains ``(G,)``: ``(power_w, feasible)``, the same
+    power to the bit (tested) in plain floats (an online decision's last step; numpy calls on
+    a handful of groups cost more than the arithmetic).  The powers of 2 and the sum stay
+    numpy's, as there; more than :data:`NETWORK_GROUPS` groups take :func:`optimal_power`.
+    """
+    gains = np.asarray(gains, dtype=np.float64)
+    n_groups = len(gains)
+    if gains.ndim != 1 or not 1 <= n_groups <= NETWORK_GROUPS:
+        allocation = optimal_power(gains, min_rate_bps_hz, max_power_w)
+        return allocation.power_w, bool(allocation.feasible)
+    order = np.argsort(-gains, kind="stable")
+    a_arr = gains[order]
+    rates = np.broadcast_to(np.asarray(min_rate_bps_hz, dtype=np.float64), gains.shape)[order]
+    c_arr = np.where(a_arr > 0.0, rates, 0.0)
+    c_arr = np.where(c_arr > 0.0, c_arr + QOS_MARGIN_BPS_HZ, 0.0)
+    a: list[float] = a_arr.tolist()
+    shrink: list[float] = (2.0 ** (-c_arr)).tolist()
+    inv_a = [1.0 / x if x > 0.0 else 0.0 for x in a]
+    budget = float(max_power_w)
+    cumulative = [0.0] * n_groups
+    cumulative[-1] = budget
+    for k in range(n_groups - 1, 0, -1):
+        cumulative[k - 1] = shrink[k] * cumulative[k] - (1.0 - shrink[k]) * inv_a[k]
+    strongest_needs = float(2.0 ** c_arr[0] - 1.0) * inv_a[0]
+    feasible = cumulative[0] >= strongest_needs and cumulative[0] >= 0.0
+    if not feasible:
+        return np.zeros(n_groups), False
+    steps = [cumulative[0] - 0.0] + [cumulative[k] - cumulative[k - 1] for k in range(1, n_groups)]
+    kept = [_at_least_zero(x) if g > 0.0 else 0.0 for x, g in zip(steps, a, strict=True)]
+    excess = _at_least_zero(float(np.sum(np.array(kept))) - budget)
+    kept[0] = _at_least_zero(kept[0] - excess)
+    power = np.empty(n_groups)
+    power[order] = kept
+    return power, True
+
+
+def _at_least_zero(x: float) -> float:
+    """``np.maximum(x, 0.0)`` of a float: ``x`` when ``x >= 0`` (a signed zero too) or NaN."""
+    return x if x >= 0.0 or math.isnan(x) else 0.0
 
 
 def slot_value(gains: FloatArray, min_rate_bps_hz: FloatArray, max_power_w: float) -> FloatArray:

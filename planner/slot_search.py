@@ -278,11 +278,12 @@ def maximise_one(
         gone = meets & ~active
         if gone.any():
             dropped = max(dropped, float(upper[gone].max()))
-        if not active.any():
+        live = int(np.count_nonzero(active))
+        if not live:
             remaining = -np.inf
             break
         remaining = float(upper[active].max())
-        if int(active.sum()) * split * split > max_cells:
+        if live * split * split > max_cells:
             idx = np.flatnonzero(active)
             order = idx[np.argsort(-upper[idx], kind="stable")]
             lost = order[max_cells // (split * split) :]

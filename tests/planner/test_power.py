@@ -14,6 +14,7 @@ from planner.power import (
     max_common_rate,
     min_total_power,
     optimal_power,
+    point_power,
     slot_scorer,
     slot_value,
 )
@@ -122,3 +123,27 @@ def test_groups_short_of_power_are_the_weakest_ones() -> None:
     gains = np.array([[5000.0, 1000.0, 0.1]])  # the last needs (2**0.5 - 1) / 0.1 > 2 W
     short = groups_short_of_power(gains, np.array([0.5, 0.5, 0.5]), 2.0)
     assert short.tolist() == [[False, False, True]]
+
+
+def test_point_power_is_optimal_power_to_the_bit() -> None:
+    rng = np.random.default_rng(0)
+    feasible = 0
+    for _ in range(4000):
+        n_groups = int(rng.integers(1, 10))
+        gains = 10.0 ** rng.uniform(-4, 1, n_groups)
+        if rng.random() < 0.2:
+            gains[rng.random(n_groups) < 0.3] = 0.0  # empty groups
+        if rng.random() < 0.1 and n_groups > 1:
+            gains[1] = gains[0]  # a tie in the SIC order
+        if rng.random() < 0.5:
+            rates = rng.choice([0.0, 0.1, 0.5, 1.0, 2.0, rng.uniform(0, 3)], size=n_groups)
+        else:
+            rates = np.full(n_groups, rng.choice([0.0, 0.5, rng.uniform(0, 3)]))
+        budget = float(10.0 ** rng.uniform(-2, 1))
+        reference = optimal_power(gains, rates, budget)
+        power, ok = point_power(gains, rates, budget)
+        assert ok == bool(reference.feasible)
+        np.testing.assert_array_equal(power, reference.power_w)
+        assert np.array_equal(np.signbit(power), np.signbit(reference.power_w))
+        feasible += ok
+    assert 400 < feasible < 3600  # both outcomes exercised
