@@ -24,6 +24,7 @@ solved over a lattice of candidate positions finds a near-global trajectory.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -89,6 +90,14 @@ def _footprint(reach_cells: float) -> np.ndarray:
     return np.asarray((ii**2 + jj**2) <= reach_cells**2)
 
 
+@functools.lru_cache(maxsize=64)
+def _row_widths(reach_cells: float) -> tuple[int, ...]:
+    """Half-width of every row of :func:`_footprint` (row ``di + r``: ``|jj| <= width``)."""
+    foot = _footprint(reach_cells)
+    r = foot.shape[0] // 2
+    return tuple(int(np.flatnonzero(row).max()) - r for row in foot)
+
+
 def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
     """Max of ``values`` over the disk :func:`_footprint` around every cell (``-inf`` outside).
 
@@ -98,12 +107,12 @@ def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
     (linear time in the grid whatever its width), shifted into place.  A max
     is exact, so the result is the same to the last bit.
     """
-    foot = _footprint(reach_cells)
-    r = foot.shape[0] // 2
+    widths = _row_widths(reach_cells)
+    r = len(widths) // 2
     out = np.full(values.shape, -np.inf)
     rows: dict[int, FloatArray] = {}
     for di in range(-min(r, len(out) - 1), min(r, len(out) - 1) + 1):
-        width = int(np.flatnonzero(foot[di + r]).max()) - r  # |jj| <= width in this row
+        width = widths[di + r]
         if width not in rows:
             rows[width] = np.asarray(
                 ndimage.maximum_filter1d(
