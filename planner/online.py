@@ -125,11 +125,12 @@ def _slot_users(config: OnlineConfig, users: Sequence[FloatArray]) -> tuple[Floa
             "groups", f"expected {len(config.group_names)} groups, got {len(users)}"
         )
     arrays = [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in users]
-    for g, arr in enumerate(arrays):
-        if not np.all(np.isfinite(arr)):
-            u = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
-            raise InvalidProblem(f"groups[{g}].users[{u}].position_m", "must be finite")
     packed, present = pack_users([arrays])
+    if not np.isfinite(packed).all():  # one test; the first bad user is named below
+        for g, arr in enumerate(arrays):
+            if not np.all(np.isfinite(arr)):
+                u = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+                raise InvalidProblem(f"groups[{g}].users[{u}].position_m", "must be finite")
     return packed[0], present[0]
 
 

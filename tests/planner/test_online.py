@@ -123,6 +123,16 @@ def test_wrong_number_of_groups_and_bad_slot_are_invalid() -> None:
         decide(config, 0, config.start_m, users)
 
 
+def test_the_first_non_finite_user_is_named() -> None:
+    config, users = _config(7)
+    bad = [np.array(u, dtype=np.float64) for u in users]
+    bad[1][1, 0] = np.nan
+    bad[2][0, 1] = np.inf
+    with pytest.raises(InvalidProblem) as caught:
+        decide(config, 1, config.start_m, bad)
+    assert caught.value.field == "groups[1].users[1].position_m"
+
+
 def test_unservable_slot_raises_infeasible_with_the_groups() -> None:
     config, _ = _config(8, min_rate=3.0)
     far = [np.array([[0.0, 0.0]]), np.array([[400.0, 400.0]]), np.array([[-400.0, 300.0]])]
