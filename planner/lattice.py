@@ -439,8 +439,11 @@ def _links_many(cand: FloatArray, step: float) -> np.ndarray:
     path's last slot and the next path's first are dropped.
     """
     b, k_slots, m, _ = cand.shape
-    every = _links_patches(cand.reshape(b * k_slots, m, 2), step)  # (B K - 1, M, M)
-    every = np.concatenate([every, np.empty((1, m, m), dtype=bool)])
+    flat = cand.reshape(b * k_slots, m, 2)
+    if math.isqrt(m) ** 2 != m or b * k_slots < 2:
+        every = np.concatenate([_links(flat, step), np.empty((1, m, m), dtype=bool)])
+    else:
+        every = _links_patches(flat, step)  # (B K, M, M), the last row unset
     return every.reshape(b, k_slots, m, m)[:, :-1]
 
 
@@ -475,18 +478,18 @@ def _links_patches(cand: FloatArray, step: float) -> np.ndarray:
     itself), so the squared differences are taken per (row, row) and
     (column, column) pair, 9 x 9 each, and only their sum and the comparison
     per candidate pair: the same operands and operations as :func:`_links`,
-    hence the same booleans (tested).  Other shapes go to :func:`_links`.
+    hence the same booleans (tested).  Returns ``(K, M, M)``, ``_links``'s rows
+    and one more, not set: the room that lets :func:`_links_many` reshape the
+    batch without a copy.  ``M`` must be a square and ``K >= 2``.
     """
     k_slots, m, _ = cand.shape
     side = math.isqrt(m)
-    if side * side != m or k_slots < 2:
-        return _links(cand, step)
     x, y = cand[:, ::side, 0], cand[:, :side, 1]  # (K, 9): patch rows' x, columns' y
     dx = x[1:, :, None] - x[:-1, None, :]  # (K-1, a, c): cand[k] row a, cand[k-1] row c
     dx *= dx
     dy = y[1:, :, None] - y[:-1, None, :]  # (K-1, b, d)
     dy *= dy
-    out = np.empty((k_slots - 1, side, side, side, side), dtype=bool)  # (k, a, b, c, d)
+    out = np.empty((k_slots, side, side, side, side), dtype=bool)  # (k, a, b, c, d)
     chunk = max(1, min(k_slots - 1, TUBE_BLOCK_ELEMENTS // max(1, m * m)))
     buf = np.empty((chunk, side, side, side, side))
     limit = step * step
@@ -495,7 +498,7 @@ def _links_patches(cand: FloatArray, step: float) -> np.ndarray:
         total = buf[: hi - lo]
         np.add(dx[lo:hi, :, None, :, None], dy[lo:hi, None, :, None, :], out=total)
         np.less_equal(total, limit, out=out[lo:hi])
-    return out.reshape(k_slots - 1, m, m)
+    return out.reshape(k_slots, m, m)
 
 
 # --------------------------------------------------------------------------- airspace
