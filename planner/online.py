@@ -48,7 +48,7 @@ from planner.power import (
 )
 from planner.problem import PLATFORM_KEYS, Platform, Problem, pack_users, parse_platform
 from planner.receding import lattice_receding_plan, receding_plan_free
-from planner.slot_search import SlotRegion, maximise_one, polish_one
+from planner.slot_search import FINE_POLISH_TICKS, SlotRegion, maximise_one, polish_one
 
 POLICIES = ("greedy", "receding")
 #: Top-level keys of an online session request (planner.strict: anything else is an error).
@@ -249,7 +249,17 @@ def _greedy_point(
         raise _slot_infeasible(config, n, gains)
     # The branch and bound leaves the maximiser within a few final cells; zoom in from there.
     zoom = 2e-3 * float(np.max(box[2:] - box[:2]))
-    point, _ = polish_one(region, score, found.point_m, max(zoom, 1e-6), iterations=6)
+    # A 9 x 9 stencil quartered 3 times: the resolution of 6 halvings of 5 x 5, in half the
+    # calls.  It never worsens the certified point (value within ``rel_gap`` of the bound).
+    point, _ = polish_one(
+        region,
+        score,
+        found.point_m,
+        max(zoom, 1e-6),
+        iterations=3,
+        ticks=FINE_POLISH_TICKS,
+        shrink=0.25,
+    )
     point = _into_disks(np.asarray(point), centres, radii)
     if config.airspace is not None:
         # The search above ignores the zones (it bounds them); keep its point if allowed.

@@ -113,6 +113,9 @@ def _grid_counts(span: FloatArray, initial_grid: int) -> tuple[int, int]:
 
 #: The stencil of :func:`polish_one`.
 POLISH_TICKS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+#: A 9 x 9 stencil: with the step quartered, the resolution of :data:`POLISH_TICKS`
+#: halved, in half the iterations (numpy's per-call cost, not the points, dominates).
+FINE_POLISH_TICKS = tuple(k / 4.0 for k in range(-4, 5))
 
 
 def _binding_disks(region: SlotRegion, grow_m: float, projects: bool) -> BoolArray:
@@ -295,16 +298,27 @@ def maximise_one(
 
 
 def polish_one(
-    region: SlotRegion, score: Score, point_m: FloatArray, step_m: float, *, iterations: int = 24
+    region: SlotRegion,
+    score: Score,
+    point_m: FloatArray,
+    step_m: float,
+    *,
+    iterations: int = 24,
+    ticks: tuple[float, ...] = POLISH_TICKS,
+    shrink: float = 0.5,
 ) -> tuple[FloatArray, float]:
     """:func:`planner.bnb.polish` for one problem: a zoom search that never leaves the
-    region and never worsens (5 x 5 stencil, the step halved each iteration)."""
-    # The points move at most ``2 step`` from the start, and look ``step`` further.
+    region and never worsens (by default a 5 x 5 stencil, the step halved each iteration;
+    ``ticks`` and ``shrink`` give another stencil, e.g. :data:`FINE_POLISH_TICKS` with
+    ``shrink=0.25``: the same final resolution in half the iterations)."""
+    # The points move at most ``step / (1 - shrink)`` from the start, and look ``step``
+    # further (``max(ticks) <= 1``).
+    assert 0.0 < shrink <= 0.5 and max(abs(t) for t in ticks) <= 1.0
     prep = _Prepared(
         replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
         grow_m=3.0 * float(step_m),
     )
-    offsets = _stencil(POLISH_TICKS)  # (2, 25)
+    offsets = _stencil(ticks)  # (2, K*K)
     point = np.asarray(point_m, dtype=np.float64).copy()
     value = -np.inf
     step = float(step_m)
@@ -316,7 +330,7 @@ def polish_one(
         k = int(vals.argmax())
         if vals[k] > value:
             point, value = cand[:, k].copy(), float(vals[k])
-        step *= 0.5
+        step *= shrink
     return point, value
 
 
