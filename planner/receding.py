@@ -50,7 +50,7 @@ from planner.model import BoolArray, FloatArray
 from planner.power import slot_scorer_columns
 from planner.problem import Problem
 from planner.receding_airspace import airspace_lattice_plan, session_lattice
-from planner.slot_search import slot_values
+from planner.slot_search import SlotValues, slot_values
 
 if TYPE_CHECKING:
     from planner.online import OnlineConfig
@@ -107,7 +107,10 @@ def _lattice_plan(
     xs = np.arange(lo[0], hi[0] + 0.5 * h, h)
     ys = np.arange(lo[1], hi[1] + 0.5 * h, h)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    value = values(gx.ravel(), gy.ravel()).reshape(gx.shape)
+    if isinstance(values, SlotValues):
+        value = values.grid(xs[None], ys[None])[0]  # the same floats, per axis
+    else:
+        value = values(gx.ravel(), gy.ravel()).reshape(gx.shape)
     d_start = np.hypot(gx - start_m[0], gy - start_m[1])
     d_end = np.hypot(gx - end_m[0], gy - end_m[1])
     move = step_m * MOVE_SHRINK
@@ -175,7 +178,14 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         cand = q[1:-1, :, None] + p * offsets.T[None]  # (inner, 2, width)
         cand[:, :, centre] = q[1:-1]
         cx, cy = cand[:, 0], cand[:, 1]
-        vals = values(cx.ravel(), cy.ravel()).reshape(cx.shape)
+        if isinstance(values, SlotValues):
+            # The patch is a grid per point: the same floats as at ``cand`` (the centre's
+            # offset is 0), its squared offsets computed per axis.
+            ticks = p * offsets[: 2 * half + 1, 1]
+            grid = values.grid(q[1:-1, 0, None] + ticks, q[1:-1, 1, None] + ticks)
+            vals = grid.reshape(cx.shape)
+        else:
+            vals = values(cx.ravel(), cy.ravel()).reshape(cx.shape)
         first = (cx[0] - q[0, 0]) ** 2 + (cy[0] - q[0, 1]) ** 2 <= s2
         score = np.where(first, vals[0], -np.inf)
         # Consecutive patches whose every pair is within a move (with a margin against

@@ -334,6 +334,38 @@ def polish_one(
     return point, value
 
 
+class SlotValues:
+    """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region),
+    and :meth:`grid` for the points of per-row grids (the same floats, fewer operations)."""
+
+    def __init__(self, prep: _Prepared, score: Score) -> None:
+        self._prep, self._score = prep, score
+
+    def __call__(self, x: FloatArray, y: FloatArray) -> FloatArray:
+        return self._score(self._prep.gains(np.stack([x, y])))
+
+    def grid(self, xs: FloatArray, ys: FloatArray) -> FloatArray:
+        """Values ``(K, A, B)`` at the points ``(xs[k, a], ys[k, b])``: equal, to the bit,
+        to ``self(x, y)`` at those points flattened (the squared offsets per axis are
+        the same floats, only computed once per coordinate; then summed x first)."""
+        prep = self._prep
+        dx = prep.users[0][..., None] - xs  # (U, G, K, A)
+        dx *= dx
+        dy = prep.users[1][..., None] - ys  # (U, G, K, B)
+        dy *= dy
+        dist = dx[..., :, None] + dy[..., None, :]  # (U, G, K, A, B)
+        sq = prep.h2 + dist.max(axis=0)
+        shape = sq.shape[1:]
+        sq = sq.reshape(len(sq), -1)
+        if prep.channel is not None:
+            gains = prep.channel.gains(prep.gamma0, prep.altitude_m, sq)
+        else:
+            gains = prep.gamma0 / sq
+        if not prep.all_present:
+            gains = np.where(prep.present, gains, 0.0)
+        return self._score(gains).reshape(shape)
+
+
 def slot_values(
     users_m: FloatArray,
     present: BoolArray,
@@ -341,10 +373,10 @@ def slot_values(
     gamma0: float,
     score: Score,
     channel: ChannelModel | None = None,
-) -> Callable[[FloatArray, FloatArray], FloatArray]:
+) -> SlotValues:
     """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region)."""
     none = np.zeros((0, 2))
     prep = _Prepared(
         SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], np.zeros(4), channel)
     )
-    return lambda x, y: score(prep.gains(np.stack([x, y])))
+    return SlotValues(prep, score)

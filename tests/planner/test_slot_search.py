@@ -9,7 +9,14 @@ from planner.bnb import Disks, Trees, maximise, polish
 from planner.channel import ChannelModel
 from planner.model import max_last_axis, normalised_gains
 from planner.power import slot_scorer, slot_scorer_columns
-from planner.slot_search import SlotRegion, _binding_disks, maximise_one, polish_one
+from planner.slot_search import (
+    FINE_POLISH_TICKS,
+    SlotRegion,
+    _binding_disks,
+    maximise_one,
+    polish_one,
+    slot_values,
+)
 
 GAMMA0 = 1e6
 SEARCH = {"rel_gap": 1e-4, "max_depth": 16, "initial_grid": 8, "split": 4}
@@ -131,3 +138,46 @@ def test_folded_max_equals_numpy_max() -> None:
         if values.size:
             values.flat[:: max(1, values.size // 5)] = np.nan
         np.testing.assert_array_equal(max_last_axis(values), values.max(axis=-1))
+
+
+def test_grid_values_equal_the_values_at_the_grid_points_to_the_bit() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        region, rates = _instance(rng)
+        values = slot_values(
+            region.users_m,
+            region.present,
+            region.altitude_m,
+            GAMMA0,
+            slot_scorer_columns(rates, 2.0),
+            region.channel,
+        )
+        rows, a, b = int(rng.integers(1, 5)), int(rng.integers(1, 12)), int(rng.integers(1, 12))
+        xs, ys = rng.uniform(-60, 60, (rows, a)), rng.uniform(-60, 60, (rows, b))
+        x = np.broadcast_to(xs[:, :, None], (rows, a, b)).ravel()
+        y = np.broadcast_to(ys[:, None, :], (rows, a, b)).ravel()
+        grid = values.grid(xs, ys)
+        assert grid.shape == (rows, a, b)
+        np.testing.assert_array_equal(grid.ravel(), values(x, y))
+
+
+def test_fine_polish_stays_in_the_region_and_never_worsens_the_start() -> None:
+    rng = np.random.default_rng(21)
+    better = 0
+    for _ in range(60):
+        region, rates = _instance(rng)
+        score = slot_scorer_columns(rates, 2.0)
+        found = maximise_one(region, score, **SEARCH)
+        if not np.isfinite(found.value):
+            continue
+        zoom = 2e-3 * float(np.max(region.box[2:] - region.box[:2]))
+        fine = {"iterations": 3, "ticks": FINE_POLISH_TICKS, "shrink": 0.25}
+        point, value = polish_one(region, score, found.point_m, zoom, **fine)
+        _, coarse = polish_one(region, score, found.point_m, zoom, iterations=6)
+        assert value >= found.value and value <= found.upper
+        assert np.all(np.linalg.norm(point - region.centres_m, axis=-1) <= region.radii_m)
+        # The certified gap holds, and the fine stencil is as good as six halvings here.
+        assert value >= found.upper - 1e-4 * abs(found.upper) - 1e-9
+        assert value >= coarse - 1e-5 * abs(coarse)
+        better += value > found.value
+    assert better > 0
