@@ -187,11 +187,24 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
             f"before: {lower}/{len(rows)}; median CPU {statistics.median(before_cpu) * 1e3:.1f} "
             f"-> {statistics.median(g_cpu) * 1e3:.1f} ms"
         )
+        _rate_changes([(r["global"][0], r["before"][0]) for r in rows], "seeds")
         before_gaps = np.array([_gap(r["before"][0], r["before"][2]) for r in rows]) * 100
         print(
             f"gap before: max {before_gaps.max():.4f} %, median {np.median(before_gaps):.4f} %, "
             f"<= 0.5 %: {(before_gaps <= 0.5).sum()}/{len(rows)}"
         )
+
+
+def _rate_changes(pairs: list[tuple[float, float]], what: str) -> None:
+    """(after, before) totals: the largest relative decrease and the counts beyond 1e-9."""
+    change = np.array([(after - before) / abs(before) for after, before in pairs])
+    print(
+        "total rate vs before, (after - before) / before: largest decrease "
+        f"{max(0.0, -float(change.min())):.2e}, "
+        f"largest increase {max(0.0, float(change.max())):.2e}; "
+        f"{what} lower by > 1e-9: {(change < -1e-9).sum()}/{len(change)}, "
+        f"higher by > 1e-9: {(change > 1e-9).sum()}/{len(change)}"
+    )
 
 
 #: The online baseline worker: one decision per line in (the request only the first time a
@@ -392,6 +405,7 @@ def scale(baseline: Baseline | None) -> None:
         (n, n * 10 / 6, 10) for n in (10, 100, 1000)
     ]
     cases += [(100, 10.0, u) for u in (5, 20, 40)]
+    pairs: list[tuple[float, float]] = []
     for n, duration, users in cases:
         request = paper_request(0, groups=4, users=users, slots=n, duration_s=duration)
         before = baseline.plan(request) if baseline is not None else None
@@ -403,7 +417,10 @@ def scale(baseline: Baseline | None) -> None:
         )
         if before is not None:
             line += f" {before[1]:9.2f} {before[0]:11.3f}"
+            pairs.append((rate, before[0]))
         print(line, flush=True)
+    if pairs:
+        _rate_changes(pairs, "cases")
     print("target: N = 1000, G = 4, U_g = 10, T = 10 s in <= 1 s")
 
 

@@ -55,6 +55,11 @@ DC_MAX_ITERATIONS = 50
 #: it ``asm`` ends 0.1-1.3 % lower; 0.01, 0.1 and 0.5 give the same results.
 STEP_SLACK_BPS_HZ = 1e-2
 
+#: An alternation given a rival total stops once it trails the rival by more than this
+#: fraction of it, or by more than this many times its last gain (see :func:`alternate`).
+RIVAL_REL = 1e-4
+RIVAL_GAINS = 10.0
+
 TrajectoryStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
 PowerStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
 
@@ -212,6 +217,7 @@ def alternate(
     trust_radius_m: float | None = None,
     min_gain_rel: float = 0.0,
     step_slack_bps_hz: float | None = None,
+    rival_bps_hz: float | None = None,
 ) -> AsmOutcome:
     """Run the ASM from a feasible ``(q, power_w)`` (see module docstring).
 
@@ -225,6 +231,11 @@ def alternate(
     and the step may not lengthen its worst distance at all (the alternation
     then stalls near its start); the slack lets it trade, and the exact power
     of the new point, on which the step is judged, takes the slack back.
+    ``rival_bps_hz`` (a total another start already reached) also stops the
+    iterations once the objective is below it by more than
+    :data:`RIVAL_GAINS` times the last iteration's gain: the alternation has
+    settled in a lower basin (its gains shrink geometrically there), and the
+    caller keeps the rival.
     """
     if step_slack_bps_hz is None:
         step_slack_bps_hz = STEP_SLACK_BPS_HZ
@@ -267,8 +278,16 @@ def alternate(
         ):
             outcome.converged = True
             break
+        if rival_bps_hz is not None and _trails(outcome.history[-1], gain, rival_bps_hz):
+            break
     outcome.evaluation = current
     return outcome
+
+
+def _trails(value: float, gain: float, rival: float) -> bool:
+    """Whether an alternation at ``value`` that last gained ``gain`` has lost to ``rival``."""
+    deficit = rival - value
+    return deficit > RIVAL_REL * abs(rival) or deficit > RIVAL_GAINS * gain
 
 
 def _slackened(problem: Problem, q: FloatArray, power_w: FloatArray, slack: float) -> FloatArray:

@@ -332,7 +332,13 @@ def plan(problem: Problem) -> PlanResult:
             line = evaluate(problem, straight_line(problem) if path is None else path)
             if path is not None and line.feasible:
                 local = alternate(
-                    problem, line.breaking_points_m, line.power_w, "asm", problem.max_iterations
+                    problem,
+                    line.breaking_points_m,
+                    line.power_w,
+                    "asm",
+                    problem.max_iterations,
+                    min_gain_rel=REFINE_MIN_GAIN_REL_SHORT,
+                    rival_bps_hz=outcome.evaluation.total_rate_bps_hz,
                 )
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")

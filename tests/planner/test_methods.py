@@ -92,3 +92,25 @@ def test_single_slot() -> None:
     result = plan_request(request)
     check_result(request, result)
     assert len(result["breaking_points_m"]) == 2
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_asm_alternation_against_a_rival(seed: int) -> None:
+    """A rival far above stops the alternation after one iteration; one far below changes
+    nothing (the same iterates as without a rival)."""
+    from planner.asm import alternate
+    from planner.evaluation import evaluate, straight_line
+
+    problem = problem_from_request(paper_request(seed, method="asm"))
+    line = evaluate(problem, straight_line(problem))
+    free = alternate(problem, line.breaking_points_m, line.power_w, "asm", 20)
+    assert len(free.history) > 2
+    below = alternate(
+        problem, line.breaking_points_m, line.power_w, "asm", 20, rival_bps_hz=0.0
+    )
+    assert below.history == free.history
+    above = alternate(
+        problem, line.breaking_points_m, line.power_w, "asm", 20, rival_bps_hz=2 * free.history[-1]
+    )
+    assert above.history == free.history[:2]
+    assert not above.converged
