@@ -55,13 +55,37 @@ DC_MAX_ITERATIONS = 50
 #: it ``asm`` ends 0.1-1.3 % lower; 0.01, 0.1 and 0.5 give the same results.
 STEP_SLACK_BPS_HZ = 1e-2
 
-#: An alternation given a rival total stops once it trails the rival by more than this
-#: fraction of it, or by more than this many times its last gain (see :func:`alternate`).
+#: An alternation given a :class:`Rival` stops once it trails the rival's total by more
+#: than this fraction of it, or by more than this many times its last gain.
 RIVAL_REL = 1e-4
 RIVAL_GAINS = 10.0
 
 TrajectoryStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
 PowerStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
+
+
+@dataclass(frozen=True)
+class Rival:
+    """A plan another start reached: its total, its path, and the radius within which the
+    refinement that produced it found nothing more to gain (its trust radius)."""
+
+    total_bps_hz: float
+    path_m: FloatArray
+    radius_m: float
+
+    def beats(self, value: float, gain: float, q: FloatArray) -> bool:
+        """Whether an alternation at ``(q, value)`` that last gained ``gain`` is lost to it.
+
+        It is when it trails by more than :data:`RIVAL_REL` (a lower basin), by more than
+        :data:`RIVAL_GAINS` times its last gain (its gains shrink geometrically, so it
+        settles below), or when it does not lead and every point of ``q`` is within the
+        radius of the rival's path (it is heading for the rival's own optimum).
+        """
+        deficit = self.total_bps_hz - value
+        if deficit > RIVAL_REL * abs(self.total_bps_hz) or deficit > RIVAL_GAINS * gain:
+            return True
+        near = float(np.linalg.norm(q - self.path_m, axis=1).max()) <= self.radius_m
+        return deficit >= 0.0 and near
 
 
 @dataclass
@@ -217,7 +241,7 @@ def alternate(
     trust_radius_m: float | None = None,
     min_gain_rel: float = 0.0,
     step_slack_bps_hz: float | None = None,
-    rival_bps_hz: float | None = None,
+    rival: Rival | None = None,
 ) -> AsmOutcome:
     """Run the ASM from a feasible ``(q, power_w)`` (see module docstring).
 
@@ -231,11 +255,9 @@ def alternate(
     and the step may not lengthen its worst distance at all (the alternation
     then stalls near its start); the slack lets it trade, and the exact power
     of the new point, on which the step is judged, takes the slack back.
-    ``rival_bps_hz`` (a total another start already reached) also stops the
-    iterations once the objective is below it by more than
-    :data:`RIVAL_GAINS` times the last iteration's gain: the alternation has
-    settled in a lower basin (its gains shrink geometrically there), and the
-    caller keeps the rival.
+    ``rival`` (a plan another start reached) also stops the iterations once
+    :meth:`Rival.beats` says this alternation is lost to it; the caller keeps
+    the rival then.
     """
     if step_slack_bps_hz is None:
         step_slack_bps_hz = STEP_SLACK_BPS_HZ
@@ -278,16 +300,10 @@ def alternate(
         ):
             outcome.converged = True
             break
-        if rival_bps_hz is not None and _trails(outcome.history[-1], gain, rival_bps_hz):
+        if rival is not None and rival.beats(outcome.history[-1], gain, q_new):
             break
     outcome.evaluation = current
     return outcome
-
-
-def _trails(value: float, gain: float, rival: float) -> bool:
-    """Whether an alternation at ``value`` that last gained ``gain`` has lost to ``rival``."""
-    deficit = rival - value
-    return deficit > RIVAL_REL * abs(rival) or deficit > RIVAL_GAINS * gain
 
 
 def _slackened(problem: Problem, q: FloatArray, power_w: FloatArray, slack: float) -> FloatArray:

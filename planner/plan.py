@@ -12,7 +12,7 @@ import numpy as np
 from planner._socp import project_to_speed_limit
 from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
 from planner.altitude_plan import plan_altitude
-from planner.asm import AsmOutcome, alternate, paper_initial_power
+from planner.asm import AsmOutcome, Rival, alternate, paper_initial_power
 from planner.bounds import diagnose
 from planner.budget import budget_start, check_budget
 from planner.certificate import certified_bound
@@ -338,7 +338,11 @@ def plan(problem: Problem) -> PlanResult:
                     "asm",
                     problem.max_iterations,
                     min_gain_rel=REFINE_MIN_GAIN_REL_SHORT,
-                    rival_bps_hz=outcome.evaluation.total_rate_bps_hz,
+                    rival=Rival(
+                        outcome.evaluation.total_rate_bps_hz,
+                        outcome.evaluation.breaking_points_m,
+                        trust,
+                    ),
                 )
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")

@@ -98,19 +98,26 @@ def test_single_slot() -> None:
 def test_asm_alternation_against_a_rival(seed: int) -> None:
     """A rival far above stops the alternation after one iteration; one far below changes
     nothing (the same iterates as without a rival)."""
-    from planner.asm import alternate
+    from planner.asm import Rival, alternate
     from planner.evaluation import evaluate, straight_line
 
     problem = problem_from_request(paper_request(seed, method="asm"))
     line = evaluate(problem, straight_line(problem))
     free = alternate(problem, line.breaking_points_m, line.power_w, "asm", 20)
     assert len(free.history) > 2
+    far = line.breaking_points_m + 1e3
     below = alternate(
-        problem, line.breaking_points_m, line.power_w, "asm", 20, rival_bps_hz=0.0
+        problem, line.breaking_points_m, line.power_w, "asm", 20, rival=Rival(0.0, far, 1.0)
     )
     assert below.history == free.history
+    top = 2 * free.history[-1]
     above = alternate(
-        problem, line.breaking_points_m, line.power_w, "asm", 20, rival_bps_hz=2 * free.history[-1]
+        problem, line.breaking_points_m, line.power_w, "asm", 20, rival=Rival(top, far, 1.0)
     )
     assert above.history == free.history[:2]
     assert not above.converged
+    # Its own end as the rival, just above its total: it stops once within the radius.
+    end = free.evaluation.breaking_points_m
+    near = Rival(free.history[-1] + 1e-12, end, 1e3)
+    stopped = alternate(problem, line.breaking_points_m, line.power_w, "asm", 20, rival=near)
+    assert stopped.history == free.history[:2]
