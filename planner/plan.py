@@ -12,7 +12,7 @@ import numpy as np
 from planner._socp import project_to_speed_limit
 from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
 from planner.altitude_plan import plan_altitude
-from planner.asm import AsmOutcome, alternate, paper_initial_power
+from planner.asm import AsmOutcome, Rival, alternate, paper_initial_power
 from planner.bounds import diagnose
 from planner.budget import budget_start, check_budget
 from planner.certificate import certified_bound
@@ -332,7 +332,17 @@ def plan(problem: Problem) -> PlanResult:
             line = evaluate(problem, straight_line(problem) if path is None else path)
             if path is not None and line.feasible:
                 local = alternate(
-                    problem, line.breaking_points_m, line.power_w, "asm", problem.max_iterations
+                    problem,
+                    line.breaking_points_m,
+                    line.power_w,
+                    "asm",
+                    problem.max_iterations,
+                    min_gain_rel=REFINE_MIN_GAIN_REL_SHORT,
+                    rival=Rival(
+                        outcome.evaluation.total_rate_bps_hz,
+                        outcome.evaluation.breaking_points_m,
+                        trust,
+                    ),
                 )
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")
