@@ -106,11 +106,14 @@ def _lattice_plan(
         return None
     xs = np.arange(lo[0], hi[0] + 0.5 * h, h)
     ys = np.arange(lo[1], hi[1] + 0.5 * h, h)
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    # The grid's coordinates as a column and a row: broadcasting gives the same floats as
+    # the full meshgrid, without building it.
+    gx, gy = xs[:, None], ys[None, :]
     if isinstance(values, SlotValues):
         value = values.grid(xs[None], ys[None])[0]  # the same floats, per axis
     else:
-        value = values(gx.ravel(), gy.ravel()).reshape(gx.shape)
+        fx, fy = np.meshgrid(xs, ys, indexing="ij")
+        value = values(fx.ravel(), fy.ravel()).reshape(fx.shape)
     d_start = np.hypot(gx - start_m[0], gy - start_m[1])
     d_end = np.hypot(gx - end_m[0], gy - end_m[1])
     move = step_m * MOVE_SHRINK
@@ -129,13 +132,13 @@ def _lattice_plan(
         lo_i, lo_j = max(0, i - r), max(0, j - r)
         window = best[k][lo_i : i + r + 1, lo_j : j + r + 1]
         near = np.hypot(
-            gx[lo_i : i + r + 1, lo_j : j + r + 1] - gx[i, j],
-            gy[lo_i : i + r + 1, lo_j : j + r + 1] - gy[i, j],
+            xs[lo_i : i + r + 1, None] - xs[i],
+            ys[None, lo_j : j + r + 1] - ys[j],
         )
         window = np.where(near <= move, window, -np.inf)
         a, b = np.unravel_index(int(np.argmax(window)), window.shape)
         picks.append((lo_i + int(a), lo_j + int(b)))
-    inner = [[gx[p], gy[p]] for p in reversed(picks)]
+    inner = [[xs[i], ys[j]] for i, j in reversed(picks)]
     return np.vstack([start_m, np.array(inner), end_m])
 
 
@@ -190,7 +193,7 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         score = np.where(first, vals[0], -np.inf)
         # Consecutive patches whose every pair is within a move (with a margin against
         # rounding): the best predecessor is the same for every candidate.
-        gap = np.diff(q[1:-1], axis=0)  # (inner - 1, 2)
+        gap = q[2:-1] - q[1:-2]  # (inner - 1, 2), as np.diff
         partial = np.hypot(gap[:, 0], gap[:, 1]) + 2.0 * math.sqrt(2.0) * p > step_m * (1.0 - 1e-12)
         # Candidate j of point k reaches candidate i of point k+1 when
         # |d + p (o_i - o_j)|^2 = |d|^2 + 2 p d.(o_i - o_j) + p^2 |o_i - o_j|^2 <= S^2,
