@@ -242,6 +242,7 @@ def alternate(
     min_gain_rel: float = 0.0,
     step_slack_bps_hz: float | None = None,
     rival: Rival | None = None,
+    evaluated: Evaluation | None = None,
 ) -> AsmOutcome:
     """Run the ASM from a feasible ``(q, power_w)`` (see module docstring).
 
@@ -257,14 +258,18 @@ def alternate(
     of the new point, on which the step is judged, takes the slack back.
     ``rival`` (a plan another start reached) also stops the iterations once
     :meth:`Rival.beats` says this alternation is lost to it; the caller keeps
-    the rival then.
+    the rival then.  ``evaluated`` is ``evaluate(problem, q, power_w)`` when the
+    caller has it (the same object is then not computed again).
     """
     if step_slack_bps_hz is None:
         step_slack_bps_hz = STEP_SLACK_BPS_HZ
     trajectory_step, power_step = STEPS[method]
     if trust_radius_m is not None and method == "asm":
         trajectory_step = functools.partial(_socp_step, trust_m=trust_radius_m)
-    current = evaluate(problem, q, power_w)
+    given = evaluated is not None and evaluated.breaking_points_m is q
+    if evaluated is None or not given or evaluated.power_w is not power_w:
+        evaluated = evaluate(problem, q, power_w)
+    current = evaluated
     if not current.feasible:
         raise PlannerError("internal: the ASM start point is not feasible")
     outcome = AsmOutcome(evaluation=current, history=[current.total_rate_bps_hz])

@@ -322,6 +322,7 @@ def plan(problem: Problem) -> PlanResult:
             min_gain_rel=REFINE_MIN_GAIN_REL_SHORT
             if problem.slots <= GREEDY_SEED_MAX_SLOTS
             else REFINE_MIN_GAIN_REL,
+            evaluated=start,
         )
         if problem.slots <= ASM_START_MAX_SLOTS and (
             problem.airspace is None or AIRSPACE_ASM_START
@@ -343,6 +344,7 @@ def plan(problem: Problem) -> PlanResult:
                         outcome.evaluation.breaking_points_m,
                         trust,
                     ),
+                    evaluated=line,
                 )
                 if local.evaluation.total_rate_bps_hz > outcome.evaluation.total_rate_bps_hz:
                     notes.append("the asm alternation from the straight line ended higher: kept")

@@ -121,3 +121,17 @@ def test_asm_alternation_against_a_rival(seed: int) -> None:
     near = Rival(free.history[-1] + 1e-12, end, 1e3)
     stopped = alternate(problem, line.breaking_points_m, line.power_w, "asm", 20, rival=near)
     assert stopped.history == free.history[:2]
+
+
+def test_asm_alternation_from_a_given_evaluation_is_the_same() -> None:
+    from planner.asm import alternate
+    from planner.evaluation import evaluate, straight_line
+
+    problem = problem_from_request(paper_request(1, method="asm"))
+    line = evaluate(problem, straight_line(problem))
+    fresh = alternate(problem, line.breaking_points_m, line.power_w, "asm", 20)
+    given = alternate(
+        problem, line.breaking_points_m, line.power_w, "asm", 20, evaluated=line
+    )
+    assert given.history == fresh.history
+    assert np.array_equal(given.evaluation.breaking_points_m, fresh.evaluation.breaking_points_m)
