@@ -44,9 +44,11 @@ Why the bound is valid
        programme.  So after every level
        :math:`\max(\text{DP over kept cells}, \max \theta)` is a valid bound,
        and the smallest of them is returned.  :math:`\theta` is the plan's
-       own total plus half the target gap when the plan is known (a path
-       through a dropped cell cannot beat the plan by more), raised only
-       when the cell budget demands it.
+       own total plus a share (``PRUNE_SHARE``) of the target gap when the
+       plan is known (a path through a dropped cell cannot beat the plan by
+       more), raised only when the cell budget demands it.  Any
+       :math:`\theta` keeps the bound valid; the share only trades levels
+       against the cells kept.
     5. *Rounding.* Slot values use the minimum rates themselves (not the
        closed form's tiny safety margin, which would make them a hair too
        small), distances are compared with a relative slack, and the result
@@ -86,8 +88,11 @@ MAX_LEVELS = 10
 MAX_CELLS = 30_000
 #: Stop refining once the bound is within this fraction of the plan's total.
 TARGET_GAP = 9e-4
-#: Share of the target gap spent on pruning (cells within it of the plan are dropped).
-PRUNE_SHARE = 0.5
+#: Share of the target gap spent on pruning (cells within it of the plan are dropped; the
+#: rest is left to the cell chain).  0.8 rather than 0.5: on the bench's 13 of 40
+#: paper-scale instances that need the path bound, about 25 % less time, the same
+#: largest gap (0.087 %), median there 0.052 -> 0.072 %.
+PRUNE_SHARE = 0.8
 #: Relative slack on distances and on the bound itself (rounding errs upward).
 DIST_SLACK = 1e-9
 BOUND_SLACK = 1e-12
@@ -205,8 +210,8 @@ def path_upper_bound(
     half = side / 2.0
     inner = n - 1  # slots 1..N-1 carry free points
     cells = [_in_lens(problem, grid, half, k) for k in range(1, n)]
-    # Dropping the cells that cannot beat the plan by half the target gap costs at most
-    # that half in the bound (the stopping rule allows the whole of it).
+    # Dropping the cells that cannot beat the plan by PRUNE_SHARE of the target gap costs
+    # at most that share in the bound (the stopping rule allows the whole of it).
     threshold = (
         -np.inf
         if lower_bps_hz is None
