@@ -161,7 +161,17 @@ def _summary(rows: list[Row], methods: list[str]) -> None:
     if "asm" in methods:
         above_asm = sum(r["global"][0] >= r["asm"][0] - 1e-9 for r in rows)
         gain_asm = statistics.mean(r["global"][0] / r["asm"][0] - 1 for r in rows) * 100
-        print(f"global >= asm: {above_asm}/{len(rows)} seeds; mean gain {gain_asm:+.3f}%")
+        shortfall = max(r["asm"][0] - r["global"][0] for r in rows)
+        trail = (
+            f"; the others trail asm by at most {shortfall:.2g} bit/s/Hz "
+            f"({shortfall / min(r['asm'][0] for r in rows):.1g} relative)"
+            if above_asm < len(rows)
+            else ""
+        )
+        print(
+            f"global >= asm: {above_asm}/{len(rows)} seeds (within 1e-9){trail}; "
+            f"mean gain {gain_asm:+.3f}%"
+        )
     if "paper" in methods:
         above = sum(r["global"][0] >= r["paper"][0] - 1e-9 for r in rows)
         gain = statistics.mean(r["global"][0] / r["paper"][0] - 1 for r in rows) * 100
