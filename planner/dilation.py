@@ -36,10 +36,19 @@ def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
     grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
     :func:`_staircase`, each a separable pair of running maxima (a max is exact, so the
     result is the same to the last bit)."""
+    # Into preallocated outputs: scipy then skips building (and zeroing) a fresh array on
+    # each call, a large part of a call's cost at these sizes; the same values.
     out: FloatArray | None = None
+    rows = np.empty(values.shape)
+    rect = np.empty(values.shape)
     for w, d in _staircase(reach_cells):
-        rows = ndimage.maximum_filter1d(values, 2 * w + 1, axis=1, mode="constant", cval=-np.inf)
-        rect = ndimage.maximum_filter1d(rows, 2 * d + 1, axis=0, mode="constant", cval=-np.inf)
-        out = rect if out is None else np.maximum(out, rect, out=out)
+        ndimage.maximum_filter1d(
+            values, 2 * w + 1, axis=1, output=rows, mode="constant", cval=-np.inf
+        )
+        target = rect if out is not None else np.empty(values.shape)
+        ndimage.maximum_filter1d(
+            rows, 2 * d + 1, axis=0, output=target, mode="constant", cval=-np.inf
+        )
+        out = target if out is None else np.maximum(out, rect, out=out)
     assert out is not None
     return out

@@ -46,7 +46,7 @@ from planner.lattice import (
     search_box,
     tube_refine,
 )
-from planner.model import BoolArray, FloatArray
+from planner.model import BoolArray, FloatArray, IntArray
 from planner.power import slot_scorer_columns
 from planner.problem import Problem
 from planner.receding_airspace import airspace_lattice_plan, session_lattice
@@ -166,6 +166,14 @@ def _patch(half: int) -> tuple[FloatArray, FloatArray, int]:
     return offsets, spread, len(offsets) // 2
 
 
+@functools.lru_cache(maxsize=8)
+def _row_starts(width: int) -> IntArray:
+    """The flat index of each row's first entry in a ``(width, width)`` array (read-only)."""
+    rows = np.arange(width) * width
+    rows.flags.writeable = False
+    return rows
+
+
 def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatArray:
     """Refine a feasible plan ``q (m+1, 2)``: per round a DP over a patch of candidates
     around each inner point (the current point among them, so it never gets worse);
@@ -203,14 +211,16 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         slack = s2 * (1.0 - 1e-12) - np.einsum("kc,kc->k", gap, gap)
         spread = spread_sq * (p * p)
         back = np.zeros(vals.shape, dtype=np.intp)
+        rows = _row_starts(len(offsets))
         for k in range(1, inner):
             if partial[k - 1]:
                 ok = (along[k - 1][:, None] - along[k - 1][None, :]) + spread <= slack[k - 1]
                 ok[centre, centre] = True
                 total = np.where(ok, score, -np.inf)
                 back[k] = total.argmax(axis=1)
-                # The row's maximum is the value at its argmax (the same float).
-                score = total.max(axis=1) + vals[k]
+                # The value at each row's argmax (its maximum, the same float), gathered
+                # flat: cheaper than a second reduction.
+                score = total.ravel()[rows + back[k]] + vals[k]
             else:
                 back[k] = int(score.argmax())
                 score = score[back[k]] + vals[k]
