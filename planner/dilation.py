@@ -4,8 +4,9 @@ r"""Grey-scale dilation of a lattice by a disk, exact, for the receding searches
 ``scipy.ndimage.maximum_filter`` with the disk footprint) to the last bit: a
 max is exact, so any decomposition of the footprint into pieces whose union
 it is gives the same result.  Here the pieces are the rectangles of the
-footprint's staircase, each a separable pair of running maxima (linear time
-in the grid whatever the radius), a handful of scipy calls per dilation.
+footprint's staircase, each the max of a few blocks of a two-dimensional sparse
+table of numpy maxima over shifted slices (a few microseconds each at
+the receding lattices' sizes, where a scipy filter call costs ~10).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import functools
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from planner.model import FloatArray
 
@@ -34,21 +34,38 @@ def _staircase(reach_cells: float) -> tuple[tuple[int, int], ...]:
 def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
     """Max of ``values`` over the disk of ``reach_cells`` around every cell (``-inf`` off the
     grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
-    :func:`_staircase`, each a separable pair of running maxima (a max is exact, so the
-    result is the same to the last bit)."""
-    # Into preallocated outputs: scipy then skips building (and zeroing) a fresh array on
-    # each call, a large part of a call's cost at these sizes; the same values.
+    :func:`_staircase` (a max is exact, so the result is the same to the last bit).
+
+    A two-dimensional sparse table: the maxima over blocks of ``2**a x 2**b`` cells by
+    doubling, then each rectangle as the max of (at most) four overlapping blocks.  Whole-
+    array numpy maxima over shifted slices cost a fraction of a scipy filter call at the
+    receding lattices' sizes."""
+    corners = _staircase(reach_cells)
+    n0, n1 = values.shape
+    pad0, pad1 = max(d for _, d in corners), max(w for w, _ in corners)
+    padded = np.full((n0 + 2 * pad0, n1 + 2 * pad1), -np.inf)
+    padded[pad0 : pad0 + n0, pad1 : pad1 + n1] = values
+    # blocks[(a, b)][i, j]: the max of padded[i : i + 2**a, j : j + 2**b].
+    blocks = {(0, 0): padded}
+    for w, d in corners:
+        b, a = (2 * w + 1).bit_length() - 1, (2 * d + 1).bit_length() - 1
+        for bb in range(1, b + 1):
+            if (0, bb) not in blocks:
+                t, k = blocks[(0, bb - 1)], 2 ** (bb - 1)
+                blocks[(0, bb)] = np.maximum(t[:, :-k], t[:, k:])
+        for aa in range(1, a + 1):
+            if (aa, b) not in blocks:
+                t, k = blocks[(aa - 1, b)], 2 ** (aa - 1)
+                blocks[(aa, b)] = np.maximum(t[:-k], t[k:])
     out: FloatArray | None = None
-    rows = np.empty(values.shape)
-    rect = np.empty(values.shape)
-    for w, d in _staircase(reach_cells):
-        ndimage.maximum_filter1d(
-            values, 2 * w + 1, axis=1, output=rows, mode="constant", cval=-np.inf
-        )
-        target = rect if out is not None else np.empty(values.shape)
-        ndimage.maximum_filter1d(
-            rows, 2 * d + 1, axis=0, output=target, mode="constant", cval=-np.inf
-        )
-        out = target if out is None else np.maximum(out, rect, out=out)
+    for w, d in corners:
+        b, a = (2 * w + 1).bit_length() - 1, (2 * d + 1).bit_length() - 1
+        t = blocks[(a, b)]
+        rows = sorted({pad0 - d, pad0 + d + 1 - 2**a})
+        cols = sorted({pad1 - w, pad1 + w + 1 - 2**b})
+        for i in rows:
+            for j in cols:
+                piece = t[i : i + n0, j : j + n1]
+                out = piece.copy() if out is None else np.maximum(out, piece, out=out)
     assert out is not None
     return out

@@ -166,8 +166,9 @@ def test_receding_with_zones_flies_allowed_plans_to_the_end(seed: int) -> None:
 
 def test_staircase_dilation_equals_the_disk_maximum_filter() -> None:
     rng = np.random.default_rng(0)
-    for reach in [0.5, 1.0, 2.999999, 3.0, 4.4, 8.0 * (1 - 1e-9), 8.0, 8.5, 12.3]:
-        for shape in [(40, 32), (5, 7), (1, 9), (30, 3)]:
+    # 7.05 and 1.5: staircases with a corner of width 0 (a single column).
+    for reach in [0.5, 1.0, 1.5, 2.999999, 3.0, 4.4, 7.05, 8.0 * (1 - 1e-9), 8.0, 8.5, 12.3]:
+        for shape in [(40, 32), (5, 7), (1, 9), (30, 3), (2, 2), (17, 64)]:
             values = rng.normal(size=shape)
             values[rng.uniform(size=shape) < 0.3] = -np.inf
             assert np.array_equal(disk_dilation(values, reach), disk_max(values, reach))
