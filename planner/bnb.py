@@ -209,6 +209,7 @@ def maximise(
     if not shared and not np.array_equal(disks.tree, np.arange(len(trees.box))):
         raise ValueError("maximise: one tree per problem, or one tree for all problems")
     state = _Search(n_problems, rel_gap, abs_gap)
+    lens = _SharedDisks(disks) if shared else None
     if shared:
         # Candidates that cells may never reach: a region reduced to a point, for one.
         seeds = _project(
@@ -256,8 +257,8 @@ def maximise(
             upper_cell = np.where(airspace.cells_forbidden(centre, half), -np.inf, upper_cell)
             value_cell = np.where(airspace.points_allowed(probe), value_cell, -np.inf)
         keep = (
-            _shared_step(state, disks, centre, half, upper_cell, value_cell)
-            if shared
+            _shared_step(state, lens, centre, half, upper_cell, value_cell)
+            if lens is not None
             else _paired_step(state, disks, cell_tree, centre, half, probe, upper_cell, value_cell)
         )
         if DEBUG:
@@ -270,9 +271,7 @@ def maximise(
             order = idx[np.argsort(-upper_cell[idx], kind="stable")]
             lost = order[max_cells // (split * split) :]
             keep[lost] = False
-            state.drop_cells(
-                disks, cell_tree[lost], centre[lost], half[lost], upper_cell[lost], shared
-            )
+            state.drop_cells(lens, cell_tree[lost], centre[lost], half[lost], upper_cell[lost])
         centre, half, cell_tree = centre[keep], half[keep], cell_tree[keep]
         child = half / split
         centre = (centre[:, None, :] + offsets[None] * child[:, None, :]).reshape(-1, 2)
@@ -311,41 +310,66 @@ class _Search:
 
     def drop_cells(
         self,
-        disks: Disks,
+        lens: _SharedDisks | None,
         cell_tree: np.ndarray,
         centre: FloatArray,
         half: FloatArray,
         upper: FloatArray,
-        shared: bool,
     ) -> None:
-        if shared:
+        if lens is not None:
             cols = np.flatnonzero(self.open)
-            meets = _meets_shared(disks, centre, half, cols)
+            meets = lens.meets(centre, half, cols)
             gone = np.where(meets, upper[:, None], -np.inf).max(axis=0, initial=-np.inf)
             self.dropped[cols] = np.maximum(self.dropped[cols], gone)
         else:
             np.maximum.at(self.dropped, cell_tree, upper)
 
 
-def _meets_shared(
-    disks: Disks, centre: FloatArray, half: FloatArray, cols: np.ndarray | None = None
-) -> BoolArray:
-    """``(C, B)``: cell meets every disk of problem b (shared tree), for problems ``cols``."""
-    centres = disks.centres if cols is None else disks.centres[cols]
-    radii = disks.radii if cols is None else disks.radii[cols]
-    meets = np.ones((len(centre), len(centres)), dtype=bool)
-    for d in range(centres.shape[1]):
-        # The disks' centres may differ per problem; the distance is computed per pair.
-        gap = np.maximum(
-            np.abs(centres[None, :, d, :] - centre[:, None, :]) - half[:, None, :], 0.0
-        )
-        meets &= np.einsum("cbk,cbk->cb", gap, gap) <= radii[None, :, d] ** 2
-    return meets
+class _SharedDisks:
+    """The problems' disks in the shared layout (one tree, every problem tested per cell).
+
+    When every problem has the same disk centres (the per-slot lens of
+    :mod:`planner.bounds`: the start and the end, with radii per slot) a cell's
+    distance to a centre is computed once and compared with every problem's
+    radius; otherwise per (cell, problem) pair.  Both are the same operations
+    on the same operands, so the comparisons are the same bits either way
+    (``tests/planner/test_bnb_shared.py``).
+    """
+
+    def __init__(self, disks: Disks, *, common: bool | None = None) -> None:
+        if common is None:
+            common = bool(np.all(disks.centres == disks.centres[:1]))
+        self.common = common
+        self.centres = disks.centres[:1] if common else disks.centres  # (1 or B, D, 2)
+        self.radii_sq = disks.radii**2  # (B, D)
+
+    def _centres(self, cols: np.ndarray) -> FloatArray:
+        return self.centres if self.common else self.centres[cols]
+
+    def meets(self, centre: FloatArray, half: FloatArray, cols: np.ndarray) -> BoolArray:
+        """``(C, len(cols))``: the cell meets every disk of problem ``cols[b]``."""
+        centres = self._centres(cols)
+        out = np.ones((len(centre), len(cols)), dtype=bool)
+        for d in range(centres.shape[1]):
+            gap = np.maximum(
+                np.abs(centres[None, :, d, :] - centre[:, None, :]) - half[:, None, :], 0.0
+            )
+            out &= np.einsum("cbk,cbk->cb", gap, gap) <= self.radii_sq[None, cols, d]
+        return out
+
+    def holds(self, centre: FloatArray, cols: np.ndarray) -> BoolArray:
+        """``(C, len(cols))``: the cell's centre is inside every disk of problem ``cols[b]``."""
+        centres = self._centres(cols)
+        out = np.ones((len(centre), len(cols)), dtype=bool)
+        for d in range(centres.shape[1]):
+            off = centres[None, :, d, :] - centre[:, None, :]
+            out &= np.einsum("cbk,cbk->cb", off, off) <= self.radii_sq[None, cols, d]
+        return out
 
 
 def _shared_step(
     state: _Search,
-    disks: Disks,
+    lens: _SharedDisks,
     centre: FloatArray,
     half: FloatArray,
     upper: FloatArray,
@@ -353,11 +377,8 @@ def _shared_step(
 ) -> BoolArray:
     # Only problems whose gap is still open need looking at.
     cols = np.flatnonzero(state.open)
-    meets = _meets_shared(disks, centre, half, cols)
-    holds = np.ones_like(meets)
-    for d in range(disks.centres.shape[1]):
-        off = disks.centres[None, cols, d, :] - centre[:, None, :]
-        holds &= np.einsum("cbk,cbk->cb", off, off) <= disks.radii[None, cols, d] ** 2
+    meets = lens.meets(centre, half, cols)
+    holds = lens.holds(centre, cols)
     cand = np.where(holds, value[:, None], -np.inf)
     pick = cand.argmax(axis=0)
     state.offer(cols, cand[pick, np.arange(len(cols))], centre[pick])

@@ -21,7 +21,6 @@ import numpy as np
 
 from planner.airspace import AirspaceGeometry, geometry
 from planner.bnb import Disks, Trees, maximise
-from planner.bnb_batch import maximise_shared
 from planner.errors import Infeasible, SlotInfeasibility
 from planner.lattice import lattice_search, search_box
 from planner.model import normalised_gains
@@ -81,7 +80,7 @@ def upper_bound(problem: Problem) -> float:
     """Certified upper bound of the optimal total rate (bit/s/Hz), see module docstring."""
     trees, disks = _lens_problems(problem)
     rates, budget = problem.min_rate_bps_hz, problem.max_power_w
-    result = maximise_shared(
+    result = maximise(
         trees,
         disks,
         slot_scorer(rates, budget),
