@@ -9,10 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import re
 import signal
-import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -37,8 +34,8 @@ from tests.service.flight_helpers import (
     wait_flight,
     wait_until,
 )
+from tests.utils.serve import start_serve, stop_process
 
-URL = re.compile(r"serving on (http://\S+)")
 LEASE_S = 1.5
 
 
@@ -54,35 +51,7 @@ def _serve(tmp_path: Path, vehicles: dict[str, str], database_url: str | None = 
         SKYCAST_FLIGHT_POLL_S="0.1",
         SKYCAST_FLIGHT_ARM_TIMEOUT_S="30",
     )
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0",
-         "--log-level", "warning"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-    )  # fmt: skip
-    deadline = time.monotonic() + 90
-    assert process.stdout is not None
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line and process.poll() is not None:
-            break
-        match = URL.search(line)
-        if match:
-            return process, match.group(1)
-    process.kill()
-    raise AssertionError("skycast serve did not print its URL")
-
-
-def _kill(process: subprocess.Popen[str], sig: int = signal.SIGKILL) -> None:
-    process.send_signal(sig)
-    try:
-        process.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait(timeout=10)
+    return start_serve(env, tmp_path)
 
 
 @pytest.fixture
@@ -111,7 +80,8 @@ def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
             wait_flight(client, sid, {"ready"})
             before = [_fly_slot(client, sid, n) for n in (1, 2)]
     finally:
-        _kill(process)  # no graceful shutdown: the claim and the snapshot stay as they were
+        # No graceful shutdown: the claim and the snapshot stay as they were.
+        stop_process(process, signal.SIGKILL)
     sent_before = accepted_targets(mock)
     assert mock.state()["mode"] == "GUIDED"  # the vehicle holds its last target meanwhile
     process, url = _serve(tmp_path, vehicles)
@@ -128,7 +98,7 @@ def test_kill_9_mid_flight_then_restart_resumes_and_flies_nothing_twice(
             assert any("resumed" in str(e.get("text", "")) for e in done["events"])
             assert client.get("/v1/vehicles/uav1").json()["controlled_by"] is None
     finally:
-        _kill(process, signal.SIGTERM)
+        stop_process(process, signal.SIGTERM)
     sent = accepted_targets(mock)
     assert sent[: len(sent_before)] == sent_before
     new = sent[len(sent_before) :]
@@ -246,5 +216,5 @@ def test_two_service_processes_claim_one_vehicle_at_once_exactly_one_flies(
                 what="claim released",
             )
     finally:
-        _kill(a, signal.SIGTERM)
-        _kill(b, signal.SIGTERM)
+        stop_process(a, signal.SIGTERM)
+        stop_process(b, signal.SIGTERM)

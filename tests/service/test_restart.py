@@ -4,18 +4,14 @@ the session continues where it was and the stored plan is still there."""
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import httpx
 
 from tests.service.conftest import AUTH, TOKEN, paper_request, session_request, slot_body
-
-URL = re.compile(r"serving on (http://\S+)")
+from tests.utils.serve import start_serve, stop_process
 
 
 def _start(tmp_path: Path) -> tuple[subprocess.Popen[str], str]:
@@ -26,48 +22,7 @@ def _start(tmp_path: Path) -> tuple[subprocess.Popen[str], str]:
         SKYCAST_PLAN_WORKERS="1",
         SKYCAST_SLOT_WORKERS="1",
     )
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "service",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            "0",
-            "--log-level",
-            "warning",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-    )
-    deadline = time.monotonic() + 90
-    assert process.stdout is not None
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line and process.poll() is not None:
-            break
-        match = URL.search(line)
-        if match:
-            return process, match.group(1)
-    process.kill()
-    raise AssertionError("skycast serve did not print its URL")
-
-
-def _stop(process: subprocess.Popen[str], sig: int) -> bool:
-    """Send ``sig``; True when the process exited by itself within 20 s."""
-    process.send_signal(sig)
-    try:
-        process.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait(timeout=10)
-        return False
-    return True
+    return start_serve(env, tmp_path)
 
 
 def test_restart_mid_session_loses_nothing(tmp_path: Path) -> None:
@@ -82,7 +37,7 @@ def test_restart_mid_session_loses_nothing(tmp_path: Path) -> None:
             for n in (1, 2, 3)
         ]
     finally:
-        _stop(process, signal.SIGKILL)  # no graceful shutdown: answered means committed
+        stop_process(process, signal.SIGKILL)  # no graceful shutdown: answered means committed
     process, url = _start(tmp_path)
     try:
         history = httpx.get(f"{url}/v1/sessions/{sid}", headers=AUTH).json()
@@ -102,6 +57,6 @@ def test_restart_mid_session_loses_nothing(tmp_path: Path) -> None:
             and stored.json()["breaking_points_m"] == plan["breaking_points_m"]
         )
     finally:
-        graceful = _stop(process, signal.SIGTERM)
+        graceful = stop_process(process, signal.SIGTERM)
     # uvicorn shuts down (lifespan, workers) and then re-raises SIGTERM by design.
     assert graceful and process.returncode in (0, -signal.SIGTERM)

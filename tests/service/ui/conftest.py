@@ -12,9 +12,8 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,9 +23,10 @@ import pytest
 
 from mavlink_bridge import MockAutopilot
 from tests.service.conftest import TOKEN
+from tests.utils.serve import start_serve as spawn_serve
+from tests.utils.serve import stop_process
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
-URL = re.compile(r"serving on (http://\S+)")
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -72,33 +72,13 @@ def start_serve(
     )
     if token:
         env["SKYCAST_API_TOKEN"] = token
-    args = [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0"]
-    args += ["--log-level", "warning"]
-    if root_path:
-        args += ["--root-path", root_path]
-    process = subprocess.Popen(
-        args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=tmp
-    )
-    deadline = time.monotonic() + 90
-    assert process.stdout is not None
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line and process.poll() is not None:
-            break
-        match = URL.search(line)
-        if match:
-            return Served(process, match.group(1), token)
-    process.kill()
-    raise AssertionError("skycast serve did not print its URL")
+    extra = ["--root-path", root_path] if root_path else []
+    process, url = spawn_serve(env, tmp, extra)
+    return Served(process, url, token)
 
 
 def stop_serve(served: Served) -> None:
-    served.process.terminate()
-    try:
-        served.process.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        served.process.kill()
-        served.process.wait(timeout=10)
+    stop_process(served.process, signal.SIGTERM)
 
 
 @pytest.fixture(scope="session")
