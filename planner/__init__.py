@@ -16,6 +16,8 @@ Public API (plain data in, plain data out)::
 
     from planner import simulate                   # online vs offline on simulated users
 
+    from planner import warm_up                    # compile the kernels before serving
+
 Methods (``request["solver"]["method"]``): ``"paper"`` (Algorithm 1 as
 published), ``"asm"`` (exact power + SOCP trajectory step), ``"global"``
 (default: lattice dynamic programme, then ``asm`` refinement, with a
@@ -23,6 +25,7 @@ certified upper bound).  Units: metres (local east-north), seconds, watts,
 dB / dBW for the channel, bit/s/Hz for rates.
 """
 
+from planner._jit import warm_up
 from planner.errors import (
     AirspaceInfeasible,
     Infeasible,
@@ -59,4 +62,5 @@ __all__ = [
     "plan_request",
     "problem_from_request",
     "simulate",
+    "warm_up",
 ]

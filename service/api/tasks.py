@@ -28,6 +28,7 @@ from planner import (
     SolverFailed,
     decide,
     plan_request,
+    warm_up,
 )
 
 ErrorTuple = tuple[str, dict[str, Any]]
@@ -149,9 +150,12 @@ def decode_error(kind: str, data: dict[str, Any]) -> Exception:
 def worker_main(conn: Connection) -> None:
     """Serve tasks from ``conn`` until it closes or receives None.
 
-    Sends ``("ready", None)`` once imports are done, then for each
-    ``(task, payload)`` one of ``("ok", result)`` or ``("error", (kind, data))``.
+    Sends ``("ready", None)`` once imports are done and the planner's compiled
+    kernels are loaded (:func:`planner.warm_up`: no request waits for the
+    compiler), then for each ``(task, payload)`` one of ``("ok", result)`` or
+    ``("error", (kind, data))``.
     """
+    warm_up()
     conn.send(("ready", None))
     while True:
         try:

@@ -87,6 +87,11 @@ def fly(
         raise CliError(f"--fly: {exc}", EXIT_BAD_INPUT) from exc
     console = Console(stderr=True)
     start = (float(problem.start_m[0]), float(problem.start_m[1]))
+    # Compile (or load) the planner's kernels before the vehicle is armed, so that no
+    # slot's decision waits for the compiler while it flies.
+    from planner import warm_up
+
+    warm_up()
     with link:
         flight = GuidedFlight(link, settings, origin, start)
         try:

@@ -1,0 +1,98 @@
+"""Compiled kernels: numba where it is installed and not switched off (issue 11).
+
+The planner's hot loops are small: a few hundred candidate points, a dozen
+users, a handful of groups.  At that size numpy spends most of its time in
+per-call overhead, so a loop compiled once does the same arithmetic several
+times faster.  Every kernel keeps a numpy twin, the *pure path*, which stays
+the reference: the tests run both on the same inputs and compare them, and
+``SKYCAST_JIT=0`` (or numba missing) makes the planner use the pure path only.
+
+Usage, in a planner module::
+
+    from planner import _jit
+
+    @_jit.kernel
+    def _best_within_loop(...): ...      # plain loops over arrays, nopython mode
+
+    def best_within(...):
+        if _jit.enabled():
+            return _best_within_loop(...)
+        ...                              # the numpy twin
+
+Kernels compile lazily on first call and are cached on disk (numba's
+``cache=True``: beside the source, or in the user's cache directory where the
+package is read-only), so only a machine's first call pays the compilation.
+:func:`warm_up` plans a small problem with every method, which compiles (or
+loads) every kernel with the argument types the planner really uses; the
+service calls it in every process before it reports ready, so that no request
+and no live-flight decision waits for the compiler.
+
+Kernels are compiled without ``fastmath``: IEEE arithmetic as numpy does it,
+so that a kernel differs from its twin only by the order of additions.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any, TypeVar, cast
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: Environment variable that switches the compiled kernels off ("0").
+ENV = "SKYCAST_JIT"
+
+_numba: ModuleType | None
+try:  # numba is a dependency; the pure path covers a machine where it cannot load
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised by SKYCAST_JIT=0 instead
+    _numba = None
+
+#: Whether numba imported at all (independent of the switch).
+AVAILABLE = _numba is not None
+_enabled = AVAILABLE and os.environ.get(ENV, "1").strip() != "0"
+
+
+def enabled() -> bool:
+    """Whether the planner uses its compiled kernels now (see :func:`set_enabled`)."""
+    return _enabled
+
+
+def set_enabled(on: bool) -> bool:
+    """Switch the kernels on or off in this process; returns the previous setting.
+
+    For tests and benchmarks that compare the two paths in one process.
+    Switching on where numba is missing raises ``RuntimeError``.
+    """
+    global _enabled
+    if on and not AVAILABLE:
+        raise RuntimeError("numba is not installed: the compiled kernels are unavailable")
+    previous, _enabled = _enabled, on
+    return previous
+
+
+def kernel(func: F) -> F:
+    """Compile ``func`` with numba's nopython mode (lazily, cached on disk).
+
+    Without numba the function is returned as it is (it would run as plain,
+    slow Python; callers take their numpy twin instead, see :func:`enabled`).
+    """
+    if _numba is None:  # pragma: no cover
+        return func
+    return cast(F, _numba.njit(cache=True, nogil=True, error_model="numpy")(func))
+
+
+def warm_up() -> float:
+    """Compile or load every kernel by planning small problems; returns the seconds taken.
+
+    Does nothing (and returns 0.0) when the kernels are off.
+    """
+    if not _enabled:
+        return 0.0
+    started = time.perf_counter()
+    from planner.warmup import exercise
+
+    exercise()
+    return time.perf_counter() - started

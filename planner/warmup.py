@@ -1,0 +1,46 @@
+"""Small problems that run every compiled kernel once (see :func:`planner._jit.warm_up`).
+
+The bundled paper example (``planner/examples/paper.json``) is planned with
+``global`` with and without an airspace, and one online decision of each
+policy is taken, so that every kernel meets the argument types it meets in
+service.  What the plans say is not used.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from importlib import resources
+from typing import Any
+
+from planner.online import POLICIES, OnlineConfig, decide
+from planner.plan import plan
+from planner.problem import problem_from_request
+
+#: A boundary and one zone off the straight line, so that the airspace paths run too.
+_AIRSPACE: dict[str, Any] = {
+    "boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]],
+    "no_fly": [{"name": "warm-up", "center_m": [0.0, 8.0], "radius_m": 6.0}],
+}
+
+
+def example_request() -> dict[str, Any]:
+    """The bundled paper example as a request dictionary."""
+    text = resources.files("planner").joinpath("examples/paper.json").read_text()
+    request: dict[str, Any] = json.loads(text)
+    return request
+
+
+def exercise() -> None:
+    """Plan and decide on the example: every kernel compiled (or loaded from the cache)."""
+    base = example_request()
+    with_zone = copy.deepcopy(base)
+    with_zone["airspace"] = copy.deepcopy(_AIRSPACE)
+    for request in (base, with_zone):
+        problem = problem_from_request(request)
+        plan(problem)
+        for policy in POLICIES:
+            config = OnlineConfig.from_problem(problem, policy=policy)
+            users = [problem.users_m[0, g] for g in range(problem.n_groups)]
+            decision = decide(config, 1, config.start_m, users)
+            decide(config, 2, decision.breaking_point_m, users)
