@@ -6,13 +6,18 @@ STAMP := $(VENV)/.installed-stamp
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install test lint typecheck run plan-demo bench clean browser
+.PHONY: install test lint typecheck run plan-demo bench clean browser warm
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev,plots,dask]'
 	touch $(STAMP)
+
+# Compile (or load from numba's cache) the planner's kernels once, before the suite, so
+# that no test's subprocess or server start pays the compiler (planner/_jit.py).
+warm: $(STAMP)
+	@$(PY) -c "import planner; print(f'planner kernels ready in {planner.warm_up():.1f} s')"
 
 install: $(STAMP)
 
@@ -27,7 +32,7 @@ browser:
 	  else echo "make: chromium is missing and this is not root; the browser tests will skip"; fi; }
 
 # Lint and types first, so that style and types cannot drift from the suite.
-test: $(STAMP) lint browser
+test: $(STAMP) lint browser warm
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
@@ -36,7 +41,7 @@ lint: $(STAMP)
 
 # The service on $(HOST):$(PORT) with the embedded SQLite (./var) and a mock autopilot
 # configured as vehicle "uav1"; prints the API docs URL.  Ctrl-C stops both.
-run: $(STAMP)
+run: $(STAMP) warm
 	$(VENV)/bin/skycast serve --host $(HOST) --port $(PORT) --mock-vehicle uav1
 
 plan-demo: $(STAMP)

@@ -23,6 +23,11 @@ RUN useradd --system --uid 10001 --home-dir /var/lib/skycast --shell /usr/sbin/n
 COPY --from=build /dist/*.whl /tmp/wheels/
 # psycopg: so that SKYCAST_DATABASE_URL=postgresql+psycopg://... works in the same image.
 RUN pip install --no-cache-dir /tmp/wheels/*.whl "psycopg[binary]>=3.1" && rm -rf /tmp/wheels
+# The planner's compiled kernels (numba), built once into the image; the service user may
+# add to the cache (a kernel meeting new argument types compiles and is kept).
+ENV NUMBA_CACHE_DIR=/var/cache/skycast/numba
+RUN mkdir -p "$NUMBA_CACHE_DIR" && python -c "import planner; planner.warm_up()" \
+    && chown -R skycast:skycast /var/cache/skycast
 USER skycast
 WORKDIR /var/lib/skycast
 VOLUME ["/var/lib/skycast"]

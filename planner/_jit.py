@@ -81,7 +81,13 @@ def kernel(func: F) -> F:
     """
     if _numba is None:  # pragma: no cover
         return func
-    return cast(F, _numba.njit(cache=True, nogil=True, error_model="numpy")(func))
+    try:
+        compiled = _numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+    except RuntimeError:  # pragma: no cover - no writable cache location at all
+        # numba refuses cache=True when neither the package's __pycache__ nor the
+        # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
+        compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
+    return cast(F, compiled)
 
 
 def warm_up() -> float:
