@@ -230,13 +230,39 @@ def slot_scorer_columns(
     groups are sorted by a network of row-wise maxima and minima.  With equal
     minimum rates the arithmetic is the row layout's, in the same order (the
     same values to the last bit); otherwise the gains are handed to
-    :func:`slot_scorer` transposed.
+    :func:`slot_scorer` transposed.  The result is a :class:`ColumnScorer`, whose
+    constants the compiled searches of :mod:`planner._slot_kernels` read.
     """
-    by_rows = slot_scorer(min_rate_bps_hz, max_power_w)
-    rates = np.asarray(min_rate_bps_hz, dtype=np.float64)
+    return ColumnScorer(min_rate_bps_hz, max_power_w)
+
+
+class ColumnScorer:
+    """The callable of :func:`slot_scorer_columns`, with its constants for compiled kernels.
+
+    ``uniform``: every minimum rate equal, ``rate`` (with :data:`QOS_MARGIN_BPS_HZ`, 0 when
+    none), ``keep`` :math:`= 2^{-c}` and ``grow`` :math:`= 2^c - 1`; ``rates`` and
+    ``budget_w`` as given (``rates`` a writable contiguous float64 copy).
+    """
+
+    def __init__(self, min_rate_bps_hz: FloatArray, max_power_w: float) -> None:
+        # A writable copy: numba compiles a read-only array (np.frombuffer's) separately.
+        rates = np.array(min_rate_bps_hz, dtype=np.float64)
+        self.rates = rates
+        self.budget_w = float(max_power_w)
+        self.uniform = bool(rates.ndim == 1 and len(rates) and np.all(rates == rates[0]))
+        self.rate = float(rates[0]) + QOS_MARGIN_BPS_HZ if self.uniform and rates[0] > 0.0 else 0.0
+        self.keep, self.grow = 2.0 ** (-self.rate), 2.0**self.rate - 1.0
+        self._score = _columns(rates, self.budget_w)
+
+    def __call__(self, gains: FloatArray) -> FloatArray:
+        return self._score(gains)
+
+
+def _columns(rates: FloatArray, budget: float) -> Callable[[FloatArray], FloatArray]:
+    """The numpy body of :class:`ColumnScorer`."""
+    by_rows = slot_scorer(rates, budget)
     if not (rates.ndim == 1 and len(rates) and np.all(rates == rates[0])):
         return lambda gains: by_rows(gains.T)
-    budget = float(max_power_w)
     rate = float(rates[0]) + QOS_MARGIN_BPS_HZ if rates[0] > 0.0 else 0.0
     keep, grow = 2.0 ** (-rate), 2.0**rate - 1.0
 

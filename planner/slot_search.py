@@ -34,8 +34,11 @@ from functools import lru_cache
 
 import numpy as np
 
+from planner import _jit
+from planner._slot_kernels import maximise_kernel, polish_kernel
 from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray
+from planner.power import QOS_MARGIN_BPS_HZ, ColumnScorer
 
 #: ``gains (G, P) -> values (P,)``: non-decreasing in every gain.
 Score = Callable[[FloatArray], FloatArray]
@@ -249,7 +252,21 @@ def maximise_one(
 
     The returned ``upper`` bounds ``score(a(q))`` over the region whatever the
     budget (cells dropped by ``max_cells`` keep counting with their bounds).
+    With the compiled kernels on, a free-space region scored by a
+    :class:`~planner.power.ColumnScorer` is searched by
+    :func:`planner._slot_kernels.maximise_kernel` (the same search as loops).
     """
+    if (compiled := _compiled(region, score)) is not None:
+        box = np.array(region.box, dtype=np.float64)  # writable: one signature
+        out = maximise_kernel(
+            *compiled,
+            _kernel_disks(region, 0.0),
+            box,
+            np.array(_grid_counts(box[2:] - box[:2], initial_grid), dtype=np.int64),
+            np.array([rel_gap, abs_gap], dtype=np.float64),
+            np.array([max_depth, max_cells, split], dtype=np.int64),
+        )
+        return SlotOptimum(point_m=out[:2].copy(), value=float(out[2]), upper=float(out[3]))
     prep = _Prepared(region)
     box = np.asarray(region.box, dtype=np.float64)
     offsets = _split_stencil(split)  # (2, 1, split**2)
@@ -314,10 +331,18 @@ def polish_one(
     # The points move at most ``step / (1 - shrink)`` from the start, and look ``step``
     # further (``max(ticks) <= 1``).
     assert 0.0 < shrink <= 0.5 and max(abs(t) for t in ticks) <= 1.0
-    prep = _Prepared(
-        replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2)),
-        grow_m=3.0 * float(step_m),
-    )
+    moved = replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2))
+    if (compiled := _compiled(region, score)) is not None:
+        out = polish_kernel(
+            *compiled,
+            np.array(point_m, dtype=np.float64),
+            np.array(ticks, dtype=np.float64),
+            np.array([step_m, shrink], dtype=np.float64),
+            _kernel_disks(moved, 3.0 * float(step_m)),
+            int(iterations),
+        )
+        return out[:2].copy(), float(out[2])
+    prep = _Prepared(moved, grow_m=3.0 * float(step_m))
     offsets = _stencil(ticks)  # (2, K*K)
     point = np.asarray(point_m, dtype=np.float64).copy()
     value = -np.inf
@@ -332,6 +357,41 @@ def polish_one(
             point, value = cand[:, k].copy(), float(vals[k])
         step *= shrink
     return point, value
+
+
+def _compiled(
+    region: SlotRegion, score: Score
+) -> tuple[FloatArray, BoolArray, FloatArray, FloatArray, FloatArray] | None:
+    """The kernels' first inputs when they apply (kernels on, free space, a
+    :class:`~planner.power.ColumnScorer` of as many rates as groups): users ``(2, G, U)``,
+    ``present (G,)``, ``[H^2, gamma0]``, the rates and the scorer's constants
+    (:data:`planner._slot_kernels.SCORER`); else None (the numpy path).  Every array is a
+    fresh writable one: numba compiles a read-only array separately."""
+    channel = region.channel
+    if not _jit.enabled() or not isinstance(score, ColumnScorer):
+        return None
+    if channel is not None and not channel.free_space:
+        return None
+    users = np.asarray(region.users_m, dtype=np.float64)
+    if score.rates.shape != (users.shape[0],):
+        return None
+    constants = [float(score.uniform), score.rate, score.keep, score.grow, score.budget_w]
+    return (
+        np.array(users.transpose(2, 0, 1), order="C"),
+        np.array(region.present, dtype=np.bool_),
+        np.array([float(region.altitude_m) ** 2, float(region.gamma0)]),
+        score.rates,
+        np.array([*constants, QOS_MARGIN_BPS_HZ]),
+    )
+
+
+def _kernel_disks(region: SlotRegion, grow_m: float) -> FloatArray:
+    """The binding disks (:func:`_binding_disks`) as the kernels take them: ``(3, D)``,
+    centres' x, y and radii."""
+    keep = _binding_disks(region, grow_m, True)
+    centres = np.asarray(region.centres_m, dtype=np.float64).reshape(-1, 2)[keep]
+    radii = np.asarray(region.radii_m, dtype=np.float64).reshape(-1)[keep]
+    return np.array(np.vstack([centres.T, radii[None]]), order="C")
 
 
 class SlotValues:

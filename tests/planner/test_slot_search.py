@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
+from planner import _jit
 from planner.bnb import Disks, Trees, maximise, polish
 from planner.channel import ChannelModel
 from planner.model import max_last_axis, normalised_gains
@@ -20,6 +23,25 @@ from planner.slot_search import (
 
 GAMMA0 = 1e6
 SEARCH = {"rel_gap": 1e-4, "max_depth": 16, "initial_grid": 8, "split": 4}
+
+
+@pytest.fixture
+def numpy_twin() -> Iterator[None]:
+    """The numpy path (the compiled kernels off): the one compared with the reference to the
+    bit (the kernels are compared with it in test_slot_kernels.py)."""
+    previous = _jit.set_enabled(False)
+    yield
+    _jit.set_enabled(previous)
+
+
+@pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
+def either_path(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Both paths, where a property (not the bits) is tested."""
+    if request.param and not _jit.AVAILABLE:
+        pytest.skip("numba is not installed")
+    previous = _jit.set_enabled(request.param)
+    yield
+    _jit.set_enabled(previous)
 
 
 def _instance(rng: np.random.Generator, thin: bool = False) -> tuple[SlotRegion, np.ndarray]:
@@ -54,6 +76,7 @@ def _reference(region: SlotRegion, rates: np.ndarray) -> tuple[Trees, Disks]:
 
 
 @pytest.mark.parametrize("seed", range(6))
+@pytest.mark.usefixtures("numpy_twin")
 def test_same_point_value_and_bound_as_the_reference_branch_and_bound(seed: int) -> None:
     rng = np.random.default_rng(seed)
     for _ in range(40):
@@ -89,6 +112,7 @@ def _dense_max(region: SlotRegion, rates: np.ndarray, n: int = 801) -> float:
     return float(slot_scorer(rates, 2.0)(gains).max())
 
 
+@pytest.mark.usefixtures("either_path")
 def test_a_thin_lens_is_bounded_and_its_maximum_found() -> None:
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -161,6 +185,7 @@ def test_grid_values_equal_the_values_at_the_grid_points_to_the_bit() -> None:
         np.testing.assert_array_equal(grid.ravel(), values(x, y))
 
 
+@pytest.mark.usefixtures("either_path")
 def test_fine_polish_stays_in_the_region_and_never_worsens_the_start() -> None:
     rng = np.random.default_rng(21)
     better = 0

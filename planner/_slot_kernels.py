@@ -1,0 +1,315 @@
+r"""Compiled kernels of the one-slot search (:mod:`planner.slot_search`), free-space channel.
+
+:func:`maximise_kernel` and :func:`polish_kernel` are :func:`planner.slot_search.maximise_one`
+and :func:`~planner.slot_search.polish_one` as plain loops: the same cells in the same
+order, the same probes, bounds, pruning and budget, the same arithmetic operation by
+operation (the gain bound of a cell, the radial projections, the disk tests, the closed-form
+value of :func:`planner.power.slot_scorer`).  They differ from their numpy twins only where
+numpy's ``log2`` and ``exp2`` (vectorised, SIMD) round differently from the C library's
+(by one unit in the last place, on about 0.1 % of arguments), which can reorder two
+values equal to ~1e-16 relative; ``tests/planner/test_slot_kernels.py`` compares them.
+
+The value of one point (:func:`_value`) takes its gains ``a (G,)``:
+
+.. math:: V(a) = \sum_{k \ge 2} c_{(k)} + \log_2\bigl(1 + a_{(1)} \max(S_1, 0)\bigr),
+          \qquad S_{k-1} = 2^{-c_{(k)}} (S_k + 1/a_{(k)}) - 1/a_{(k)},\; S_G = P_{\max},
+
+``-inf`` unless :math:`S_1 \ge (2^{c_{(1)}} - 1)/a_{(1)}` and :math:`S_1 \ge 0`
+(:mod:`planner.power`, eq. ``optmiationproblempowermain``).  With equal minimum rates
+(``uniform``) no requirement follows its group through the sort, as in
+:func:`planner.power.slot_scorer`'s ``uniform``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner import _jit
+from planner.model import BoolArray, FloatArray, IntArray
+
+#: The layout of a kernel's ``scorer`` constants: every minimum rate equal (1.0) or not
+#: (0.0), that rate with the QoS margin (0 when none), ``2^-rate``, ``2^rate - 1``, the power
+#: budget (W) and :data:`planner.power.QOS_MARGIN_BPS_HZ`.
+SCORER = ("uniform", "rate", "keep", "grow", "budget_w", "margin")
+
+
+@_jit.kernel
+def _value(a: FloatArray, order: FloatArray, rates: FloatArray, scorer: FloatArray) -> float:
+    """The slot value of the gains ``a (G,)`` (sorted in place, strongest first);
+    ``order (G,)`` is scratch space for the general case's permutation; ``scorer`` is
+    :data:`SCORER`'s constants."""
+    n = a.shape[0]
+    uniform, rate, keep, grow = scorer[0] != 0.0, scorer[1], scorer[2], scorer[3]
+    budget, margin = scorer[4], scorer[5]
+    if uniform:
+        # Insertion sort, largest first: the sorted values do not depend on the algorithm.
+        for i in range(1, n):
+            x = a[i]
+            j = i - 1
+            while j >= 0 and a[j] < x:
+                a[j + 1] = a[j]
+                j -= 1
+            a[j + 1] = x
+        total = budget
+        served = 0
+        for k in range(n - 1, 0, -1):
+            if a[k] > 0.0:
+                inv = 1.0 / a[k]
+                total = keep * (total + inv) - inv
+                served += 1
+        inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
+        if not (total >= grow * inv0 and total >= 0.0):
+            return -np.inf
+        return float(served * rate + math.log2(1.0 + a[0] * max(total, 0.0)))
+    # General requirements: a stable sort of the groups by gain, strongest first
+    # (``np.argsort(-a, kind="stable")``), carrying each group's rate.
+    for i in range(n):
+        order[i] = rates[i]
+    for i in range(1, n):
+        x, c = a[i], order[i]
+        j = i - 1
+        while j >= 0 and a[j] < x:
+            a[j + 1] = a[j]
+            order[j + 1] = order[j]
+            j -= 1
+        a[j + 1] = x
+        order[j + 1] = c
+    for k in range(n):
+        c = order[k] if a[k] > 0.0 else 0.0
+        order[k] = c + margin if c > 0.0 else 0.0
+    total = budget
+    for k in range(n - 1, 0, -1):
+        inv = 1.0 / a[k] if a[k] > 0.0 else 0.0
+        total = 2.0 ** (-order[k]) * (total + inv) - inv
+    inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
+    if not (total >= (2.0 ** order[0] - 1.0) * inv0 and total >= 0.0):
+        return -np.inf
+    # numpy's order of the sum over the last axis: the first term plus the rest from 0.
+    rest = 0.0
+    for k in range(2, n):
+        rest += order[k]
+    required = order[1] + rest if n > 1 else 0.0
+    return required + math.log2(1.0 + a[0] * max(total, 0.0))
+
+
+@_jit.kernel
+def _point_value(
+    x: float,
+    y: float,
+    hx: float,
+    hy: float,
+    users: FloatArray,
+    present: BoolArray,
+    channel: FloatArray,
+    a: FloatArray,
+    order: FloatArray,
+    rates: FloatArray,
+    scorer: FloatArray,
+) -> float:
+    """The value at the worst-user gains over the box ``[x -+ hx] x [y -+ hy]`` (a point when
+    both half-widths are 0), as :meth:`planner.slot_search._Prepared.gains` then the score."""
+    _, groups, count = users.shape
+    h2, gamma0 = channel[0], channel[1]
+    for g in range(groups):
+        if not present[g]:
+            a[g] = 0.0
+            continue
+        worst = -np.inf
+        for u in range(count):
+            dx = max(abs(users[0, g, u] - x) - hx, 0.0)
+            dy = max(abs(users[1, g, u] - y) - hy, 0.0)
+            worst = max(worst, dx * dx + dy * dy)
+        a[g] = gamma0 / (h2 + worst)
+    return _value(a, order, rates, scorer)
+
+
+@_jit.kernel
+def _holds_box(x0: float, y0: float, x1: float, y1: float, disks: FloatArray) -> bool:
+    """:meth:`planner.slot_search._Prepared.holds_box`."""
+    for d in range(disks.shape[1]):
+        cx, cy, r = disks[0, d], disks[1, d], disks[2, d]
+        dx = max(cx - x0, x1 - cx)
+        dy = max(cy - y0, y1 - cy)
+        if dx * dx + dy * dy > r * r * (1.0 - 1e-9):
+            return False
+    return True
+
+
+@_jit.kernel
+def _inside(x: float, y: float, disks: FloatArray) -> bool:
+    """:meth:`planner.slot_search._Prepared.inside` of one point."""
+    for d in range(disks.shape[1]):
+        dx = x - disks[0, d]
+        dy = y - disks[1, d]
+        r = disks[2, d]
+        if not dx * dx + dy * dy <= r * r:
+            return False
+    return True
+
+
+@_jit.kernel
+def maximise_kernel(
+    users: FloatArray,
+    present: BoolArray,
+    channel: FloatArray,
+    rates: FloatArray,
+    scorer: FloatArray,
+    disks: FloatArray,
+    box: FloatArray,
+    grid: IntArray,
+    gaps: FloatArray,
+    limits: IntArray,
+) -> FloatArray:
+    """:func:`planner.slot_search.maximise_one`: ``[x, y, value, upper]`` (NaN point and
+    ``-inf`` value when nothing is feasible).
+
+    ``users (2, G, U)``, ``present (G,)``, ``channel``: ``[H^2, gamma0]``, ``rates (G,)``,
+    ``scorer`` (:data:`SCORER`), ``disks (3, D)`` (centres' x, y and radii), ``box``,
+    ``grid``: the initial cells per axis, ``gaps``: ``[rel_gap, abs_gap]``, ``limits``:
+    ``[max_depth, max_cells, split]``.
+    """
+    a = np.empty(users.shape[1])
+    order = np.empty(users.shape[1])
+    nx, ny = grid[0], grid[1]
+    rel_gap, abs_gap = gaps[0], gaps[1]
+    max_depth, max_cells, split = limits[0], limits[1], limits[2]
+    cx, cy, radii = disks[0], disks[1], disks[2]
+    r2 = radii * radii
+    span_x, span_y = box[2] - box[0], box[3] - box[1]
+    count = nx * ny
+    px = np.empty(count)
+    py = np.empty(count)
+    for i in range(nx):
+        for j in range(ny):
+            px[i * ny + j] = box[0] + (i + 0.5) / nx * span_x
+            py[i * ny + j] = box[1] + (j + 0.5) / ny * span_y
+    half_x, half_y = span_x / (2 * nx), span_y / (2 * ny)
+    kids = split * split
+    ticks = np.empty(split)
+    for i in range(split):
+        ticks[i] = 2.0 * i - (split - 1)
+    lower, dropped, remaining = -np.inf, -np.inf, -np.inf
+    best_x, best_y = np.nan, np.nan
+    for _ in range(max_depth):
+        count = px.shape[0]
+        lo_x, lo_y, hi_x, hi_y = np.inf, np.inf, -np.inf, -np.inf
+        for i in range(count):
+            lo_x, hi_x = min(lo_x, px[i]), max(hi_x, px[i])
+            lo_y, hi_y = min(lo_y, py[i]), max(hi_y, py[i])
+        lo_x, lo_y, hi_x, hi_y = lo_x - half_x, lo_y - half_y, hi_x + half_x, hi_y + half_y
+        interior = _holds_box(lo_x, lo_y, hi_x, hi_y, disks)
+        upper = np.empty(count)
+        meets = np.empty(count, dtype=np.bool_)
+        found, best_v, bx, by = False, -np.inf, np.nan, np.nan
+        for i in range(count):
+            x, y = px[i], py[i]
+            upper[i] = _point_value(
+                x, y, half_x, half_y, users, present, channel, a, order, rates, scorer
+            )
+            meets[i] = True
+            ok = True
+            if not interior:
+                for d in range(cx.shape[0]):
+                    gx = max(abs(cx[d] - px[i]) - half_x, 0.0)
+                    gy = max(abs(cy[d] - py[i]) - half_y, 0.0)
+                    if not gx * gx + gy * gy <= r2[d]:
+                        meets[i] = False
+                        break
+                # The probe: one pass of radial projections onto the disks.
+                for d in range(cx.shape[0]):
+                    ox, oy = x - cx[d], y - cy[d]
+                    dist = math.sqrt(ox * ox + oy * oy)
+                    if dist > radii[d]:
+                        scale = radii[d] * (1.0 - 1e-12) / max(dist, 1e-300)
+                        x, y = cx[d] + ox * scale, cy[d] + oy * scale
+                ok = meets[i] and _inside(x, y, disks)
+            if ok:
+                value = _point_value(
+                    x, y, 0.0, 0.0, users, present, channel, a, order, rates, scorer
+                )
+                # The first largest value, as numpy's argmax.
+                if not found or value > best_v:
+                    found, best_v, bx, by = True, value, x, y
+        if found and best_v > lower:
+            lower, best_x, best_y = best_v, bx, by
+        tolerance = max(abs_gap, rel_gap * abs(lower if np.isfinite(lower) else 0.0))
+        live = 0
+        remaining = -np.inf
+        active = np.empty(count, dtype=np.bool_)
+        for i in range(count):
+            active[i] = meets[i] and upper[i] > lower + tolerance
+            if active[i]:
+                live += 1
+                remaining = max(remaining, upper[i])
+            elif meets[i]:
+                dropped = max(dropped, upper[i])
+        if live == 0:
+            remaining = -np.inf
+            break
+        if live * kids > max_cells:
+            idx = np.flatnonzero(active)
+            ranked = idx[np.argsort(-upper[idx], kind="mergesort")]
+            for i in ranked[max_cells // kids :]:
+                active[i] = False
+                dropped = max(dropped, upper[i])
+            live = max_cells // kids
+        half_x, half_y = half_x / split, half_y / split
+        nxt_x = np.empty(live * kids)
+        nxt_y = np.empty(live * kids)
+        m = 0
+        for i in range(count):
+            if not active[i]:
+                continue
+            for s in range(split):
+                for t in range(split):
+                    nxt_x[m] = px[i] + ticks[s] * half_x
+                    nxt_y[m] = py[i] + ticks[t] * half_y
+                    m += 1
+        px, py = nxt_x, nxt_y
+    out = np.empty(4)
+    out[0], out[1], out[2] = best_x, best_y, lower
+    out[3] = max(lower, dropped, remaining)
+    return out
+
+
+@_jit.kernel
+def polish_kernel(
+    users: FloatArray,
+    present: BoolArray,
+    channel: FloatArray,
+    rates: FloatArray,
+    scorer: FloatArray,
+    point: FloatArray,
+    ticks: FloatArray,
+    zoom: FloatArray,
+    disks: FloatArray,
+    iterations: int,
+) -> FloatArray:
+    """:func:`planner.slot_search.polish_one`: ``[x, y, value]``; ``zoom``: ``[step, shrink]``,
+    the other inputs as :func:`maximise_kernel`'s."""
+    a = np.empty(users.shape[1])
+    order = np.empty(users.shape[1])
+    step, shrink = zoom[0], zoom[1]
+    x, y, value = point[0], point[1], -np.inf
+    k = ticks.shape[0]
+    for _ in range(iterations):
+        check = not _holds_box(x - step, y - step, x + step, y + step, disks)
+        best_v, best_x, best_y = -np.inf, np.nan, np.nan
+        first = True
+        for i in range(k):
+            for j in range(k):
+                qx, qy = x + step * ticks[i], y + step * ticks[j]
+                v = _point_value(qx, qy, 0.0, 0.0, users, present, channel, a, order, rates, scorer)
+                if check and not _inside(qx, qy, disks):
+                    v = -np.inf
+                if first or v > best_v:
+                    best_v, best_x, best_y = v, qx, qy
+                    first = False
+        if best_v > value:
+            x, y, value = best_x, best_y, best_v
+        step *= shrink
+    out = np.empty(3)
+    out[0], out[1], out[2] = x, y, value
+    return out

@@ -1,0 +1,186 @@
+"""The compiled one-slot search (planner._slot_kernels) against its numpy twin."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+from planner import _jit
+from planner._slot_kernels import _value, maximise_kernel, polish_kernel
+from planner.channel import ChannelModel
+from planner.online import POLICIES, OnlineConfig, decide, greedy_path
+from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer, slot_scorer_columns
+from planner.problem import problem_from_request
+from planner.slot_search import (
+    FINE_POLISH_TICKS,
+    SlotOptimum,
+    SlotRegion,
+    _compiled,
+    maximise_one,
+    polish_one,
+)
+from planner.warmup import example_request
+
+pytestmark = pytest.mark.skipif(not _jit.AVAILABLE, reason="numba is not installed")
+
+GAMMA0 = 1e6
+SEARCH = {"rel_gap": 1e-4, "max_depth": 16, "initial_grid": 8, "split": 4}
+FINE = {"iterations": 3, "ticks": FINE_POLISH_TICKS, "shrink": 0.25}
+
+
+@contextmanager
+def jit(on: bool) -> Iterator[None]:
+    previous = _jit.set_enabled(on)
+    try:
+        yield
+    finally:
+        _jit.set_enabled(previous)
+
+
+def _instance(rng: np.random.Generator, kind: int) -> tuple[SlotRegion, np.ndarray]:
+    """Free-space regions: random, thin lenses, one group or user, absent groups, no disk."""
+    groups = 1 if kind == 1 else int(rng.integers(1, 7))
+    users = 1 if kind == 2 else int(rng.integers(1, 8))
+    positions = rng.uniform(-50, 50, (groups, users, 2))
+    present = rng.uniform(size=groups) < (0.6 if kind == 3 else 0.9)
+    present[int(rng.integers(groups))] = True
+    rates = rng.uniform(0, 0.6, groups)
+    if rng.uniform() < 0.5:
+        rates = np.full(groups, rng.choice([0.0, 0.25, 1.0]))
+    centres = np.array([rng.uniform(-40, 40, 2), rng.uniform(-40, 40, 2)])
+    radii = np.array([rng.uniform(5, 30), rng.uniform(20, 100)])
+    box = np.array([-50.0, -50.0, 50.0, 50.0])
+    if kind == 4:  # a lens between two nearly touching disks
+        radii[1] = float(np.linalg.norm(centres[1] - centres[0])) - radii[0] + 0.05
+        ends = np.vstack([centres - radii[:, None], centres + radii[:, None]])
+        box = np.concatenate([ends[:2].max(axis=0), ends[2:].min(axis=0)])
+    if kind == 5:  # no disk at all: the box alone
+        centres, radii = np.zeros((0, 2)), np.zeros(0)
+    if kind == 6:  # a disk of infinite radius (never binds) beside a finite one
+        radii[1] = np.inf
+    region = SlotRegion(positions, present, 25.0, GAMMA0, centres, radii, box)
+    return region, rates
+
+
+def _both(region: SlotRegion, rates: np.ndarray) -> list[tuple[SlotOptimum, np.ndarray, float]]:
+    out = []
+    for on in (False, True):
+        with jit(on):
+            score = slot_scorer_columns(rates, 2.0)
+            found = maximise_one(region, score, **SEARCH)
+            start = found.point_m if np.isfinite(found.value) else region.centres_m[0]
+            point, value = polish_one(region, score, start, 0.2, **FINE)
+        out.append((found, point, value))
+    return out
+
+
+def _close(a: float, b: float) -> bool:
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return a == b
+    return abs(a - b) <= 1e-13 * max(1.0, abs(a))
+
+
+@pytest.mark.parametrize("kind", range(7))
+def test_compiled_search_and_polish_equal_the_numpy_twin(kind: int) -> None:
+    rng = np.random.default_rng(100 + kind)
+    same_points = 0
+    cases = 80
+    for _ in range(cases):
+        region, rates = _instance(rng, kind)
+        (ref, ref_point, ref_value), (got, point, value) = _both(region, rates)
+        # The values differ at most by numpy's SIMD log2 against the C library's (an ulp).
+        assert _close(got.value, ref.value) and _close(got.upper, ref.upper)
+        assert _close(value, ref_value)
+        if not np.isfinite(ref.value):
+            assert np.all(np.isnan(got.point_m)) and np.all(np.isnan(ref.point_m))
+        same_points += np.array_equal(got.point_m, ref.point_m, equal_nan=True) and np.array_equal(
+            point, ref_point
+        )
+    # An ulp can reorder two near-equal candidates; it almost never does.
+    assert same_points >= cases - 2
+
+
+def test_an_infeasible_region_gives_no_point_either_way() -> None:
+    rng = np.random.default_rng(7)
+    region, _ = _instance(rng, 0)
+    rates = np.full(len(region.present), 40.0)  # far beyond what 2 W can carry
+    (ref, _, ref_value), (got, _, value) = _both(region, rates)
+    assert ref.value == got.value == -np.inf and ref.upper == got.upper == -np.inf
+    assert np.all(np.isnan(got.point_m)) and value == ref_value == -np.inf
+
+
+def test_a_box_shrunk_to_a_point_is_searched_alike() -> None:
+    users = np.array([[[3.0, 4.0], [-1.0, 2.0]]])
+    region = SlotRegion(
+        users, np.ones(1, bool), 25.0, GAMMA0, np.zeros((1, 2)), np.array([10.0]), np.zeros(4)
+    )
+    (ref, _, _), (got, _, _) = _both(region, np.array([0.25]))
+    assert np.isfinite(got.value) and got.value == ref.value
+    assert np.array_equal(got.point_m, ref.point_m)
+
+
+def test_the_compiled_value_equals_the_numpy_scorer() -> None:
+    rng = np.random.default_rng(3)
+    ulps = total = 0
+    for groups in range(1, 10):
+        gains = rng.uniform(0.0, 5e3, (300, groups))
+        gains[rng.uniform(size=gains.shape) < 0.1] = 0.0
+        gains[:5] = 0.0
+        gains[5:10] = gains[5:10, :1]  # ties
+        gains[10, 0] = np.inf
+        for rates in (np.full(groups, 0.25), rng.uniform(0.0, 0.5, groups), np.zeros(groups)):
+            expected = slot_scorer(rates, 2.0)(gains)
+            scorer = slot_scorer_columns(rates, 2.0)
+            assert np.array_equal(scorer(np.ascontiguousarray(gains.T)), expected)
+            uniform = bool(np.all(rates == rates[0]))
+            rate = float(rates[0]) + QOS_MARGIN_BPS_HZ if uniform and rates[0] > 0 else 0.0
+            constants = np.array(
+                [uniform, rate, 2.0 ** (-rate), 2.0**rate - 1.0, 2.0, QOS_MARGIN_BPS_HZ]
+            )
+            scratch = np.empty(groups)
+            got = np.array([_value(r.copy(), scratch, rates, constants) for r in gains])
+            np.testing.assert_array_equal(np.isfinite(got), np.isfinite(expected))
+            np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0.0)
+            ulps += int(np.count_nonzero(got != expected))
+            total += got.size
+    assert ulps <= total // 20  # log2 and exp2 round alike on most arguments
+
+
+def test_the_kernels_are_taken_only_where_they_apply() -> None:
+    rng = np.random.default_rng(1)
+    region, rates = _instance(rng, 0)
+    score = slot_scorer_columns(rates, 2.0)
+    with jit(True):
+        assert _compiled(region, score) is not None
+        assert _compiled(region, slot_scorer(rates, 2.0)) is None  # a plain callable
+        urban = ChannelModel("probabilistic_los", 9.61, 0.16, 1.0, 20.0)
+        assert _compiled(region.__class__(**{**region.__dict__, "channel": urban}), score) is None
+        assert _compiled(region, slot_scorer_columns(np.append(rates, 0.1), 2.0)) is None
+    with jit(False):
+        assert _compiled(region, score) is None
+
+
+def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> None:
+    with jit(True):
+        _jit.warm_up()
+        kernels = (maximise_kernel, polish_kernel)
+        compiled = [list(k.signatures) for k in kernels]  # type: ignore[attr-defined]
+        assert all(len(s) == 1 for s in compiled), [[str(x) for x in s] for s in compiled]
+        request = example_request()
+        request["groups"][0]["min_rate_bps_hz"] = 0.1  # unequal rates: the general value
+        problem = problem_from_request(request)
+        assert greedy_path(problem) is not None
+        for policy in POLICIES:
+            config = OnlineConfig.from_problem(problem, policy=policy)
+            decide(config, 1, config.start_m, list(problem.users_m[0]))
+        # Read-only inputs (np.frombuffer's rates, a frozen problem's arrays) are copied.
+        region, rates = _instance(np.random.default_rng(2), 0)
+        for array in (region.users_m, region.present, region.centres_m, region.box):
+            array.flags.writeable = False
+        frozen = np.frombuffer(rates.tobytes(), dtype=np.float64)
+        found = maximise_one(region, slot_scorer_columns(frozen, 2.0), **SEARCH)
+        polish_one(region, slot_scorer_columns(frozen, 2.0), found.point_m, 0.2, **FINE)
+        assert [list(k.signatures) for k in kernels] == compiled  # type: ignore[attr-defined]
