@@ -16,7 +16,9 @@ import math
 
 import numpy as np
 
-from planner.model import FloatArray
+from planner import _jit
+from planner._lattice_kernels import row_dilation
+from planner.model import FloatArray, IntArray
 
 
 @functools.lru_cache(maxsize=32)
@@ -31,6 +33,20 @@ def _staircase(reach_cells: float) -> tuple[tuple[int, int], ...]:
     return tuple(corners)
 
 
+@functools.lru_cache(maxsize=32)
+def _row_widths(reach_cells: float) -> IntArray:
+    """The half-width of every row ``di = -r..r`` of the footprint (read-only), from
+    :func:`_staircase`: row ``di`` is in every rectangle with ``d >= |di|``, the widest
+    of them the first."""
+    corners = _staircase(reach_cells)
+    r = max(d for _, d in corners)
+    widths = np.array(
+        [next(w for w, d in corners if d >= abs(di)) for di in range(-r, r + 1)], dtype=np.intp
+    )
+    widths.flags.writeable = False
+    return widths
+
+
 def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
     """Max of ``values`` over the disk of ``reach_cells`` around every cell (``-inf`` off the
     grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
@@ -40,6 +56,11 @@ def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
     doubling, then each rectangle as the max of (at most) four overlapping blocks.  Whole-
     array numpy maxima over shifted slices cost a fraction of a scipy filter call at the
     receding lattices' sizes."""
+    if _jit.enabled():
+        result = np.empty(values.shape)
+        widths = _row_widths(reach_cells)
+        row_dilation(np.ascontiguousarray(values, dtype=np.float64), widths, result)
+        return result
     corners = _staircase(reach_cells)
     n0, n1 = values.shape
     pad0, pad1 = max(d for _, d in corners), max(w for w, _ in corners)

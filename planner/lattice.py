@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from planner import _jit
+from planner._lattice_kernels import row_dilation, tube_round_many
 from planner.airspace import AirspaceGeometry, geometry
 from planner.evaluation import lattice_values, straight_line, values_at
 from planner.model import BoolArray, FloatArray, IntArray
@@ -98,6 +100,14 @@ def _row_widths(reach_cells: float) -> tuple[int, ...]:
     return tuple(int(np.flatnonzero(row).max()) - r for row in foot)
 
 
+@functools.lru_cache(maxsize=64)
+def _widths(reach_cells: float) -> IntArray:
+    """:func:`_row_widths` as a read-only array (the kernel's argument)."""
+    widths = np.array(_row_widths(reach_cells), dtype=np.intp)
+    widths.flags.writeable = False
+    return widths
+
+
 def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
     """Max of ``values`` over the disk :func:`_footprint` around every cell (``-inf`` outside).
 
@@ -107,6 +117,10 @@ def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
     (linear time in the grid whatever its width), shifted into place.  A max
     is exact, so the result is the same to the last bit.
     """
+    if _jit.enabled():
+        out = np.empty(values.shape)
+        row_dilation(np.ascontiguousarray(values, dtype=np.float64), _widths(reach_cells), out)
+        return out
     widths = _row_widths(reach_cells)
     r = len(widths) // 2
     out = np.full(values.shape, -np.inf)
@@ -402,7 +416,6 @@ def tube_refine_many(
     q = np.array(paths, dtype=np.float64)
     batch, m = len(q), len(offsets)
     active = np.ones(batch, dtype=bool)  # a path whose round finds nothing stops (as alone)
-    seeds = np.arange(batch)
     for _ in range(rounds):
         if n < 2 or not active.any():
             break
@@ -410,26 +423,46 @@ def tube_refine_many(
         cand[:, :, centre] = q[:, inner]
         vals = _tube_values(problem, inner, cand.transpose(1, 0, 2, 3).reshape(n - 1, -1, 2))
         vals = vals.reshape(n - 1, batch, m).transpose(1, 0, 2)
-        first_move = np.linalg.norm(cand[:, 0] - problem.start_m, axis=-1)
-        score = np.where(first_move <= step, vals[:, 0], -np.inf)  # (B, 81)
-        linked = _links_many(cand, step)
-        back = np.zeros((batch, n - 1, m), dtype=np.intp)
-        for k in range(1, n - 1):
-            total = np.where(linked[:, k - 1], score[:, None, :], -np.inf)
-            back[:, k] = total.argmax(axis=2)
-            score = total.max(axis=2) + vals[:, k]  # the value at the argmax
-        last_move = np.linalg.norm(cand[:, -1] - problem.end_m, axis=-1)
-        score = np.where(last_move <= step, score, -np.inf)
-        pick = score.argmax(axis=1)
+        args = (
+            np.ascontiguousarray(cand),
+            np.ascontiguousarray(vals),
+            np.ascontiguousarray(problem.start_m, dtype=np.float64),
+            np.ascontiguousarray(problem.end_m, dtype=np.float64),
+            float(step),
+        )
+        path, found = tube_round_many(*args) if _jit.enabled() else _tube_round_many(*args)
         # Cannot happen from a feasible path; such a path is kept unchanged, as alone.
-        active &= np.isfinite(score[seeds, pick])
-        path = np.empty((batch, n - 1, 2))
-        for k in range(n - 2, -1, -1):
-            path[:, k] = cand[seeds, k, pick]
-            pick = back[seeds, k, pick]
+        active &= found
         q[:, inner] = np.where(active[:, None, None], path, q[:, inner])
         patch_m /= shrink
     return q
+
+
+def _tube_round_many(
+    cand: FloatArray, vals: FloatArray, start_m: FloatArray, end_m: FloatArray, step: float
+) -> tuple[FloatArray, BoolArray]:
+    """The DP of one round of :func:`tube_refine_many` over candidates ``(B, K, M, 2)`` of
+    values ``(B, K, M)``: the best path ``(B, K, 2)`` of each batch entry, and whether it
+    is finite (the numpy twin of :func:`planner._lattice_kernels.tube_round_many`)."""
+    batch, k_slots, m = vals.shape
+    seeds = np.arange(batch)
+    first_move = np.linalg.norm(cand[:, 0] - start_m, axis=-1)
+    score = np.where(first_move <= step, vals[:, 0], -np.inf)  # (B, M)
+    linked = _links_many(cand, step)
+    back = np.zeros((batch, k_slots, m), dtype=np.intp)
+    for k in range(1, k_slots):
+        total = np.where(linked[:, k - 1], score[:, None, :], -np.inf)
+        back[:, k] = total.argmax(axis=2)
+        score = total.max(axis=2) + vals[:, k]  # the value at the argmax
+    last_move = np.linalg.norm(cand[:, -1] - end_m, axis=-1)
+    score = np.where(last_move <= step, score, -np.inf)
+    pick = score.argmax(axis=1)
+    found = np.isfinite(score[seeds, pick])
+    path = np.empty((batch, k_slots, 2))
+    for k in range(k_slots - 1, -1, -1):
+        path[:, k] = cand[seeds, k, pick]
+        pick = back[seeds, k, pick]
+    return path, found
 
 
 def _links_many(cand: FloatArray, step: float) -> np.ndarray:

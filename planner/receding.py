@@ -37,6 +37,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planner import _jit
+from planner._lattice_kernels import receding_tube_round
 from planner.airspace import geometry
 from planner.dilation import disk_dilation
 from planner.lattice import (
@@ -197,8 +199,6 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
             vals = grid.reshape(cx.shape)
         else:
             vals = values(cx.ravel(), cy.ravel()).reshape(cx.shape)
-        first = (cx[0] - q[0, 0]) ** 2 + (cy[0] - q[0, 1]) ** 2 <= s2
-        score = np.where(first, vals[0], -np.inf)
         # Consecutive patches whose every pair is within a move (with a margin against
         # rounding): the best predecessor is the same for every candidate.
         gap = q[2:-1] - q[1:-2]  # (inner - 1, 2), as np.diff
@@ -210,29 +210,69 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         along = (gap @ offsets.T) * (2.0 * p)  # (inner - 1, width): 2 p d.o_i
         slack = s2 * (1.0 - 1e-12) - np.einsum("kc,kc->k", gap, gap)
         spread = spread_sq * (p * p)
-        back = np.zeros(vals.shape, dtype=np.intp)
-        rows = _row_starts(len(offsets))
-        for k in range(1, inner):
-            if partial[k - 1]:
-                ok = (along[k - 1][:, None] - along[k - 1][None, :]) + spread <= slack[k - 1]
-                ok[centre, centre] = True
-                total = np.where(ok, score, -np.inf)
-                back[k] = total.argmax(axis=1)
-                # The value at each row's argmax (its maximum, the same float), gathered
-                # flat: cheaper than a second reduction.
-                score = total.ravel()[rows + back[k]] + vals[k]
-            else:
-                back[k] = int(score.argmax())
-                score = score[back[k]] + vals[k]
-        last = (cx[-1] - q[-1, 0]) ** 2 + (cy[-1] - q[-1, 1]) ** 2 <= s2
-        score = np.where(last, score, -np.inf)
-        pick = int(score.argmax())
-        if not np.isfinite(score[pick]):
+        args = (
+            np.ascontiguousarray(cx),
+            np.ascontiguousarray(cy),
+            np.ascontiguousarray(vals, dtype=np.float64),
+            np.ascontiguousarray(q[[0, -1]]),
+            float(s2),
+            partial,
+            np.ascontiguousarray(along),
+            slack,
+            np.ascontiguousarray(spread),
+            centre,
+        )
+        picks = receding_tube_round(*args) if _jit.enabled() else _tube_round(*args)
+        if picks[0] < 0:
             break  # cannot happen from a feasible plan; keep it unchanged
-        for k in range(inner - 1, -1, -1):
-            q[k + 1] = cx[k, pick], cy[k, pick]
-            pick = int(back[k, pick])
+        ks = np.arange(inner)
+        q[1:-1, 0] = cx[ks, picks]
+        q[1:-1, 1] = cy[ks, picks]
     return q
+
+
+def _tube_round(
+    cx: FloatArray,
+    cy: FloatArray,
+    vals: FloatArray,
+    ends: FloatArray,
+    s2: float,
+    partial: BoolArray,
+    along: FloatArray,
+    slack: FloatArray,
+    spread: FloatArray,
+    centre: int,
+) -> IntArray:
+    """One round's DP over the patches (the numpy twin of
+    :func:`planner._lattice_kernels.receding_tube_round`): the candidate picked for each
+    inner point, ``-1`` everywhere when no plan is finite."""
+    inner = len(vals)
+    first = (cx[0] - ends[0, 0]) ** 2 + (cy[0] - ends[0, 1]) ** 2 <= s2
+    score = np.where(first, vals[0], -np.inf)
+    back = np.zeros(vals.shape, dtype=np.intp)
+    rows = _row_starts(vals.shape[1])
+    for k in range(1, inner):
+        if partial[k - 1]:
+            ok = (along[k - 1][:, None] - along[k - 1][None, :]) + spread <= slack[k - 1]
+            ok[centre, centre] = True
+            total = np.where(ok, score, -np.inf)
+            back[k] = total.argmax(axis=1)
+            # The value at each row's argmax (its maximum, the same float), gathered
+            # flat: cheaper than a second reduction.
+            score = total.ravel()[rows + back[k]] + vals[k]
+        else:
+            back[k] = int(score.argmax())
+            score = score[back[k]] + vals[k]
+    last = (cx[-1] - ends[1, 0]) ** 2 + (cy[-1] - ends[1, 1]) ** 2 <= s2
+    score = np.where(last, score, -np.inf)
+    picks = np.full(inner, -1, dtype=np.intp)
+    pick = int(score.argmax())
+    if not np.isfinite(score[pick]):
+        return picks
+    for k in range(inner - 1, -1, -1):
+        picks[k] = pick
+        pick = int(back[k, pick])
+    return picks
 
 
 def receding_plan_free(

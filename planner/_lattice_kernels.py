@@ -1,0 +1,236 @@
+r"""Compiled kernels of the lattice and tube searches (:mod:`planner._jit`).
+
+Each kernel does, loop by loop, the arithmetic of a numpy twin that stays in
+its caller (:mod:`planner.lattice`, :mod:`planner.receding`,
+:mod:`planner.dilation`), so that the two give the same floats and the same
+choices:
+
+* a maximum is exact, whatever the order its operands are met in, so the
+  dilations equal their twins to the bit;
+* an ``argmax`` is the first maximum (the first NaN, where there is one), as
+  numpy's;
+* sums and products are formed from the same operands in the same order as
+  the twin's (``dx * dx + dy * dy``, then the comparison), without fastmath.
+
+The numpy twins spend most of their time in per-call overhead at the
+planner's sizes (a few dozen slots of 81 candidates, lattices of a few
+thousand cells); these loops do the same work in one call.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner import _jit
+from planner.model import BoolArray, FloatArray, IntArray
+
+
+@_jit.kernel
+def _first_max(row: FloatArray) -> int:
+    """``np.argmax(row)``: the first maximum, or the first NaN."""
+    best = -np.inf
+    arg = 0
+    for j in range(row.shape[0]):
+        v = row[j]
+        if math.isnan(v):
+            return j
+        if v > best:
+            best = v
+            arg = j
+    return arg
+
+
+@_jit.kernel
+def _masked_first_max(score: FloatArray, mask: BoolArray) -> tuple[int, float]:
+    """``np.argmax`` of ``np.where(mask, score, -inf)`` and the value there."""
+    best = -np.inf
+    arg = 0
+    for j in range(score.shape[0]):
+        v = score[j] if mask[j] else -np.inf
+        if math.isnan(v):
+            return j, v
+        if v > best:
+            best = v
+            arg = j
+    return arg, best
+
+
+@_jit.kernel
+def tube_round_many(
+    cand: FloatArray, vals: FloatArray, start: FloatArray, end: FloatArray, step: float
+) -> tuple[FloatArray, BoolArray]:
+    r"""One round of :func:`planner.lattice.tube_refine_many` after the values.
+
+    ``cand (B, K, M, 2)`` candidates of the inner points of each path, ``vals (B, K, M)``
+    their values.  Returns the best path ``(B, K, 2)`` through the candidates (moves
+    :math:`\lVert c_k - c_{k-1} \rVert \le S` from ``start`` to ``end``) and whether
+    one was found (a finite score) per path.
+    """
+    batch, k_slots, m = vals.shape
+    limit = step * step
+    path = np.empty((batch, k_slots, 2))
+    found = np.zeros(batch, dtype=np.bool_)
+    back = np.zeros((k_slots, m), dtype=np.intp)
+    score = np.empty(m)
+    nxt = np.empty(m)
+    linked = np.empty(m, dtype=np.bool_)
+    for b in range(batch):
+        for i in range(m):
+            dx = cand[b, 0, i, 0] - start[0]
+            dy = cand[b, 0, i, 1] - start[1]
+            score[i] = vals[b, 0, i] if math.sqrt(dx * dx + dy * dy) <= step else -np.inf
+        for k in range(1, k_slots):
+            for i in range(m):
+                xi = cand[b, k, i, 0]
+                yi = cand[b, k, i, 1]
+                for j in range(m):
+                    dx = xi - cand[b, k - 1, j, 0]
+                    dy = yi - cand[b, k - 1, j, 1]
+                    linked[j] = dx * dx + dy * dy <= limit
+                arg, best = _masked_first_max(score, linked)
+                back[k, i] = arg
+                nxt[i] = best + vals[b, k, i]
+            score[:] = nxt
+        for i in range(m):
+            dx = cand[b, k_slots - 1, i, 0] - end[0]
+            dy = cand[b, k_slots - 1, i, 1] - end[1]
+            if not math.sqrt(dx * dx + dy * dy) <= step:
+                score[i] = -np.inf
+        pick = _first_max(score)
+        found[b] = np.isfinite(score[pick])
+        for k in range(k_slots - 1, -1, -1):
+            path[b, k, 0] = cand[b, k, pick, 0]
+            path[b, k, 1] = cand[b, k, pick, 1]
+            pick = back[k, pick]
+    return path, found
+
+
+@_jit.kernel
+def receding_tube_round(
+    cx: FloatArray,
+    cy: FloatArray,
+    vals: FloatArray,
+    ends: FloatArray,
+    s2: float,
+    partial: BoolArray,
+    along: FloatArray,
+    slack: FloatArray,
+    spread: FloatArray,
+    centre: int,
+) -> IntArray:
+    r"""One round of :func:`planner.receding.tube` after the values: the candidate index of
+    each inner point on the best plan, ``(inner,)``, or ``-1`` everywhere if none is finite.
+
+    ``cx, cy, vals (inner, W)``; ``ends (2, 2)`` the plan's first and last points;
+    ``partial, along, slack`` per link as the twin computes them, ``spread (W, W)`` the
+    scaled squared offsets.
+    """
+    inner, w = vals.shape
+    back = np.zeros((inner, w), dtype=np.intp)
+    score = np.empty(w)
+    nxt = np.empty(w)
+    ok = np.empty(w, dtype=np.bool_)
+    for i in range(w):
+        dx = cx[0, i] - ends[0, 0]
+        dy = cy[0, i] - ends[0, 1]
+        score[i] = vals[0, i] if dx * dx + dy * dy <= s2 else -np.inf
+    for k in range(1, inner):
+        if partial[k - 1]:
+            a = along[k - 1]
+            lim = slack[k - 1]
+            for i in range(w):
+                for j in range(w):
+                    ok[j] = (a[i] - a[j]) + spread[i, j] <= lim
+                if i == centre:
+                    ok[centre] = True
+                arg, best = _masked_first_max(score, ok)
+                back[k, i] = arg
+                nxt[i] = best + vals[k, i]
+            score[:] = nxt
+        else:
+            arg = _first_max(score)
+            top = score[arg]
+            for i in range(w):
+                back[k, i] = arg
+                score[i] = top + vals[k, i]
+    for i in range(w):
+        dx = cx[inner - 1, i] - ends[1, 0]
+        dy = cy[inner - 1, i] - ends[1, 1]
+        if not dx * dx + dy * dy <= s2:
+            score[i] = -np.inf
+    picks = np.full(inner, -1, dtype=np.intp)
+    pick = _first_max(score)
+    if not np.isfinite(score[pick]):
+        return picks
+    for k in range(inner - 1, -1, -1):
+        picks[k] = pick
+        pick = back[k, pick]
+    return picks
+
+
+@_jit.kernel
+def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
+    r"""``out[i, j] = max(values[i + d, j + e])`` over the footprint rows ``d = -r..r``,
+    ``|e| <= widths[d + r]`` (``-inf`` off the grid): :func:`planner.lattice.disk_max`.
+
+    Each distinct width's running maximum along a row is the max of two blocks of a
+    one-dimensional sparse table of ``2**a`` cells (van Herk-like, exact: a max).
+    """
+    n0, n1 = values.shape
+    r = widths.shape[0] // 2
+    top = 0
+    for d in range(widths.shape[0]):
+        top = max(top, widths[d])
+    levels = 0
+    while (1 << (levels + 1)) <= 2 * top + 1:
+        levels += 1
+    pad = top
+    width = n1 + 2 * pad
+    # table[a, i, p]: max of the padded row i over [p, p + 2**a)
+    table = np.full((levels + 1, n0, width), -np.inf)
+    for i in range(n0):
+        for j in range(n1):
+            table[0, i, pad + j] = values[i, j]
+    for a in range(1, levels + 1):
+        half = 1 << (a - 1)
+        for i in range(n0):
+            for p in range(width - half):
+                u = table[a - 1, i, p]
+                v = table[a - 1, i, p + half]
+                table[a, i, p] = u if (u >= v or math.isnan(u)) else v
+    # rows[w, i, j]: max of values[i, j - w .. j + w]
+    rows = np.full((top + 1, n0, n1), -np.inf)
+    done = np.zeros(top + 1, dtype=np.bool_)
+    for d in range(widths.shape[0]):
+        wd = widths[d]
+        if wd < 0 or done[wd]:
+            continue
+        done[wd] = True
+        span = 2 * wd + 1
+        a = 0
+        while (1 << (a + 1)) <= span:
+            a += 1
+        off = span - (1 << a)
+        for i in range(n0):
+            for j in range(n1):
+                u = table[a, i, pad + j - wd]
+                v = table[a, i, pad + j - wd + off]
+                rows[wd, i, j] = u if (u >= v or math.isnan(u)) else v
+    for i in range(n0):
+        for j in range(n1):
+            out[i, j] = -np.inf
+    for d in range(-r, r + 1):
+        wd = widths[d + r]
+        if wd < 0:
+            continue
+        lo = max(0, -d)
+        hi = min(n0, n0 - d)
+        for i in range(lo, hi):
+            src = rows[wd, i + d]
+            for j in range(n1):
+                u = out[i, j]
+                v = src[j]
+                if not (u >= v or math.isnan(u)):
+                    out[i, j] = v
