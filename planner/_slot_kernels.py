@@ -150,13 +150,57 @@ def _inside(x: float, y: float, disks: FloatArray) -> bool:
 
 
 @_jit.kernel
+def binding_disks(
+    centres: FloatArray, radii: FloatArray, box: FloatArray, grow_m: float, projects: bool
+) -> FloatArray:
+    """:func:`planner.slot_search._binding_disks`, the kept disks as ``(3, D)``: the centres'
+    x, y and the radii (``centres (D, 2)``, ``radii (D,)``, ``box (4,)``)."""
+    count = radii.shape[0]
+    keep = np.ones(count, dtype=np.bool_)
+    corners = np.empty((4, 2))
+    for i in range(2):
+        for j in range(2):
+            corners[2 * i + j, 0] = box[0] - grow_m if i == 0 else box[2] + grow_m
+            corners[2 * i + j, 1] = box[1] - grow_m if j == 0 else box[3] + grow_m
+    kept = 0
+    for d in range(count):
+        cx, cy = centres[d, 0], centres[d, 1]
+        inner = radii[d] * (1.0 - 1e-9)
+        held = True
+        for k in range(4 + d):  # the grown box's corners, then the centres before d
+            x, y = corners[k, 0], corners[k, 1]
+            if k >= 4:
+                x, y = centres[k - 4, 0], centres[k - 4, 1]
+            if not (x - cx) ** 2 + (y - cy) ** 2 <= inner**2:
+                held = False
+                break
+        if not held:
+            for e in range(count):
+                if e == d or not keep[e] or (projects and e > d):
+                    continue
+                if math.hypot(centres[e, 0] - cx, centres[e, 1] - cy) + radii[e] <= inner:
+                    held = True
+                    break
+        keep[d] = not held
+        kept += not held
+    out = np.empty((3, kept))
+    m = 0
+    for d in range(count):
+        if keep[d]:
+            out[0, m], out[1, m], out[2, m] = centres[d, 0], centres[d, 1], radii[d]
+            m += 1
+    return out
+
+
+@_jit.kernel
 def maximise_kernel(
     users: FloatArray,
     present: BoolArray,
     channel: FloatArray,
     rates: FloatArray,
     scorer: FloatArray,
-    disks: FloatArray,
+    centres: FloatArray,
+    radii_m: FloatArray,
     box: FloatArray,
     grid: IntArray,
     gaps: FloatArray,
@@ -166,7 +210,7 @@ def maximise_kernel(
     ``-inf`` value when nothing is feasible).
 
     ``users (2, G, U)``, ``present (G,)``, ``channel``: ``[H^2, gamma0]``, ``rates (G,)``,
-    ``scorer`` (:data:`SCORER`), ``disks (3, D)`` (centres' x, y and radii), ``box``,
+    ``scorer`` (:data:`SCORER`), the disks' ``centres (D, 2)`` and ``radii_m (D,)``, ``box``,
     ``grid``: the initial cells per axis, ``gaps``: ``[rel_gap, abs_gap]``, ``limits``:
     ``[max_depth, max_cells, split]``.
     """
@@ -175,6 +219,7 @@ def maximise_kernel(
     nx, ny = grid[0], grid[1]
     rel_gap, abs_gap = gaps[0], gaps[1]
     max_depth, max_cells, split = limits[0], limits[1], limits[2]
+    disks = binding_disks(centres, radii_m, box, 0.0, True)
     cx, cy, radii = disks[0], disks[1], disks[2]
     r2 = radii * radii
     span_x, span_y = box[2] - box[0], box[3] - box[1]
@@ -284,11 +329,14 @@ def polish_kernel(
     point: FloatArray,
     ticks: FloatArray,
     zoom: FloatArray,
-    disks: FloatArray,
+    centres: FloatArray,
+    radii_m: FloatArray,
     iterations: int,
 ) -> FloatArray:
     """:func:`planner.slot_search.polish_one`: ``[x, y, value]``; ``zoom``: ``[step, shrink]``,
     the other inputs as :func:`maximise_kernel`'s."""
+    around = np.array([point[0], point[1], point[0], point[1]])
+    disks = binding_disks(centres, radii_m, around, 3.0 * zoom[0], True)
     a = np.empty(users.shape[1])
     order = np.empty(users.shape[1])
     step, shrink = zoom[0], zoom[1]

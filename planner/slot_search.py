@@ -260,7 +260,7 @@ def maximise_one(
         box = np.array(region.box, dtype=np.float64)  # writable: one signature
         out = maximise_kernel(
             *compiled,
-            _kernel_disks(region, 0.0),
+            *_kernel_disks(region),
             box,
             np.array(_grid_counts(box[2:] - box[:2], initial_grid), dtype=np.int64),
             np.array([rel_gap, abs_gap], dtype=np.float64),
@@ -331,17 +331,17 @@ def polish_one(
     # The points move at most ``step / (1 - shrink)`` from the start, and look ``step``
     # further (``max(ticks) <= 1``).
     assert 0.0 < shrink <= 0.5 and max(abs(t) for t in ticks) <= 1.0
-    moved = replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2))
     if (compiled := _compiled(region, score)) is not None:
         out = polish_kernel(
             *compiled,
             np.array(point_m, dtype=np.float64),
             np.array(ticks, dtype=np.float64),
             np.array([step_m, shrink], dtype=np.float64),
-            _kernel_disks(moved, 3.0 * float(step_m)),
+            *_kernel_disks(region),
             int(iterations),
         )
         return out[:2].copy(), float(out[2])
+    moved = replace(region, box=np.tile(np.asarray(point_m, dtype=np.float64), 2))
     prep = _Prepared(moved, grow_m=3.0 * float(step_m))
     offsets = _stencil(ticks)  # (2, K*K)
     point = np.asarray(point_m, dtype=np.float64).copy()
@@ -385,13 +385,11 @@ def _compiled(
     )
 
 
-def _kernel_disks(region: SlotRegion, grow_m: float) -> FloatArray:
-    """The binding disks (:func:`_binding_disks`) as the kernels take them: ``(3, D)``,
-    centres' x, y and radii."""
-    keep = _binding_disks(region, grow_m, True)
-    centres = np.asarray(region.centres_m, dtype=np.float64).reshape(-1, 2)[keep]
-    radii = np.asarray(region.radii_m, dtype=np.float64).reshape(-1)[keep]
-    return np.array(np.vstack([centres.T, radii[None]]), order="C")
+def _kernel_disks(region: SlotRegion) -> tuple[FloatArray, FloatArray]:
+    """The disks as the kernels take them, centres ``(D, 2)`` and radii ``(D,)`` (fresh
+    writable arrays); the kernels drop the ones that cannot bind (:func:`_binding_disks`)."""
+    centres = np.array(region.centres_m, dtype=np.float64, order="C").reshape(-1, 2)
+    return centres, np.array(region.radii_m, dtype=np.float64).reshape(-1)
 
 
 class SlotValues:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner import _jit
-from planner._slot_kernels import _value, maximise_kernel, polish_kernel
+from planner._slot_kernels import _value, binding_disks, maximise_kernel, polish_kernel
 from planner.channel import ChannelModel
 from planner.online import POLICIES, OnlineConfig, decide, greedy_path
 from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer, slot_scorer_columns
@@ -18,6 +18,7 @@ from planner.slot_search import (
     FINE_POLISH_TICKS,
     SlotOptimum,
     SlotRegion,
+    _binding_disks,
     _compiled,
     maximise_one,
     polish_one,
@@ -184,3 +185,29 @@ def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> N
         found = maximise_one(region, slot_scorer_columns(frozen, 2.0), **SEARCH)
         polish_one(region, slot_scorer_columns(frozen, 2.0), found.point_m, 0.2, **FINE)
         assert [list(k.signatures) for k in kernels] == compiled  # type: ignore[attr-defined]
+
+
+def test_the_compiled_binding_disks_are_the_python_ones() -> None:
+    rng = np.random.default_rng(12)
+    dropped = 0
+    for case in range(400):
+        count = int(rng.integers(0, 5))
+        centres = rng.uniform(-30, 30, (count, 2))
+        radii = rng.uniform(1, 120, count)
+        if case % 7 == 0 and count:
+            radii[0] = np.inf
+        if case % 5 == 0 and count > 1:  # a disk just holding another, at the margin
+            gap = float(np.hypot(*(centres[1] - centres[0])))
+            radii[1] = (gap + radii[0]) / (1.0 - 1e-9) * (1.0 + rng.choice([-1e-15, 0.0, 1e-12]))
+        lo = rng.uniform(-20, 0, 2)
+        box = np.concatenate([lo, lo + rng.uniform(0, 20, 2)])
+        grow = float(rng.choice([0.0, 0.5]))
+        users = np.zeros((1, 1, 2))
+        region = SlotRegion(users, np.ones(1, bool), 25.0, GAMMA0, centres, radii, box)
+        for projects in (True, False):
+            keep = _binding_disks(region, grow, projects)
+            got = binding_disks(centres, radii, box, grow, projects)
+            expected = np.vstack([centres[keep].T, radii[keep][None]])
+            np.testing.assert_array_equal(got, expected)
+            dropped += count - int(keep.sum())
+    assert dropped > 100
