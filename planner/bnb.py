@@ -31,6 +31,7 @@ from typing import Protocol
 
 import numpy as np
 
+from planner import _cert_kernels, _jit
 from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray, IntArray, max_last_axis, normalised_gains
 
@@ -43,6 +44,8 @@ class AllowedRegion(Protocol):
     def points_allowed(self, points_m: FloatArray) -> BoolArray: ...
 
     def cells_forbidden(self, centre_m: FloatArray, half_m: FloatArray) -> BoolArray: ...
+
+
 DEBUG = False
 
 
@@ -99,6 +102,34 @@ def cell_gain_bound(
     else:
         gains = trees.gamma0 / (trees.altitude_m**2 + max_last_axis(gx))
     return gains if present.all() else np.where(present, gains, 0.0)
+
+
+def free_space_gains(
+    trees: Trees,
+    centre: FloatArray,
+    half: FloatArray,
+    probe: FloatArray | None,
+    rows: IntArray,
+) -> FloatArray | None:
+    """The compiled :func:`cell_gain_bound` of cells ``(C, 2)`` (half-sides ``(C, 2)``), then
+    :func:`_gains` at ``probe (C, 2)`` if given, in one ``(C or 2C, G)`` array; cell ``i``
+    sees the users of tree ``rows[i]``.  ``None`` when the kernels are off or the channel is
+    not free space at one altitude (the numpy functions cover those).
+    """
+    if not _jit.enabled() or trees.altitude_range_m is not None:
+        return None
+    if trees.channel is not None and not trees.channel.free_space:
+        return None
+    return _cert_kernels.gain_bounds(
+        np.ascontiguousarray(centre, dtype=np.float64),
+        np.ascontiguousarray(half, dtype=np.float64),
+        np.ascontiguousarray(centre[:0] if probe is None else probe, dtype=np.float64),
+        np.ascontiguousarray(rows, dtype=np.intp),
+        np.ascontiguousarray(trees.users_m, dtype=np.float64),
+        np.ascontiguousarray(trees.present, dtype=np.bool_),
+        float(trees.altitude_m) ** 2,
+        float(trees.gamma0),
+    )
 
 
 #: Issue 12: sub-intervals of the altitude range in the cell bound, levels of the probes.
@@ -244,23 +275,42 @@ def maximise(
             if shared
             else _project(centre, disks.centres[cell_tree], disks.radii[cell_tree], passes=1)
         )
-        both = score(
-            np.concatenate(
+        rows = cell_tree if not shared and len(trees.box) > 1 else np.zeros(len(centre), np.intp)
+        gains = free_space_gains(trees, centre, half, probe, rows)
+        if gains is None:
+            gains = np.concatenate(
                 [
                     cell_gain_bound(centre, half, users, present, trees),
                     _gains(probe, users, present, trees),
                 ]
             )
-        )
+        both = score(gains)
         upper_cell, value_cell = both[: len(centre)], both[len(centre) :]
         if airspace is not None:  # --- issue 9: forbidden cells and candidates
             upper_cell = np.where(airspace.cells_forbidden(centre, half), -np.inf, upper_cell)
             value_cell = np.where(airspace.points_allowed(probe), value_cell, -np.inf)
-        keep = (
-            _shared_step(state, lens, centre, half, upper_cell, value_cell)
-            if lens is not None
-            else _paired_step(state, disks, cell_tree, centre, half, probe, upper_cell, value_cell)
-        )
+        if lens is not None and _jit.enabled():
+            keep = _cert_kernels.shared_step(
+                np.ascontiguousarray(centre),
+                np.ascontiguousarray(half),
+                np.ascontiguousarray(upper_cell),
+                np.ascontiguousarray(value_cell),
+                lens.centres_c,
+                lens.radii_sq_c,
+                state.lower,
+                state.best,
+                state.dropped,
+                state.remaining,
+                state.open,
+                float(state.rel_gap),
+                float(state.abs_gap),
+            )
+        elif lens is not None:
+            keep = _shared_step(state, lens, centre, half, upper_cell, value_cell)
+        else:
+            keep = _paired_step(
+                state, disks, cell_tree, centre, half, probe, upper_cell, value_cell
+            )
         if DEBUG:
             print(depth, len(centre), int(keep.sum()))
         if not keep.any():
@@ -342,6 +392,9 @@ class _SharedDisks:
         self.common = common
         self.centres = disks.centres[:1] if common else disks.centres  # (1 or B, D, 2)
         self.radii_sq = disks.radii**2  # (B, D)
+        # Contiguous float64 copies for the compiled step (planner._cert_kernels.shared_step).
+        self.centres_c = np.ascontiguousarray(self.centres, dtype=np.float64)
+        self.radii_sq_c = np.ascontiguousarray(self.radii_sq, dtype=np.float64)
 
     def _centres(self, cols: np.ndarray) -> FloatArray:
         return self.centres if self.common else self.centres[cols]

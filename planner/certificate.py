@@ -70,7 +70,8 @@ import math
 
 import numpy as np
 
-from planner.bnb import Trees, cell_gain_bound
+from planner import _cert_kernels, _jit
+from planner.bnb import Trees, cell_gain_bound, free_space_gains
 from planner.bounds import upper_bound
 from planner.lattice import search_box
 from planner.model import BoolArray, FloatArray
@@ -99,6 +100,8 @@ BOUND_SLACK = 1e-12
 #: Pairs of cells examined at once in the move relaxation (memory bound).
 PAIR_CHUNK = 1 << 22
 DEBUG = False
+#: A cell's four children: their centres' offsets in half-sides of a child.
+_CHILDREN = np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]])
 
 
 def _trees(problem: Problem) -> Trees:
@@ -146,7 +149,11 @@ def best_within(
     double in size, and a destination is settled by the first source in reach
     (no later one can beat it).  In the programme's tubes most destinations are
     settled by the first few sources, so the work stays near linear.
+    The compiled kernel (:func:`planner._cert_kernels.best_within`) settles each
+    destination by the first source in reach the same way, one source at a time.
     """
+    if _jit.enabled():
+        return _cert_kernels.best_within(_floats(src), _floats(value), _floats(dst), half, reach)
     out = np.full(len(dst), -np.inf)
     finite = np.isfinite(value)
     if not len(dst) or not finite.any():
@@ -201,22 +208,13 @@ def path_upper_bound(
     if n == 1 or not math.isfinite(end_value):
         return _inflate(end_value)
     reach = step * (1.0 + DIST_SLACK)
-    box = search_box(problem)
-    span = np.maximum(box[2:] - box[:2], 0.0)
-    side = max(float(span.max()), step) / FIRST_CELLS_PER_SIDE
-    counts = np.maximum(np.ceil(span / side), 1).astype(int)
-    ii, jj = np.meshgrid(np.arange(counts[0]), np.arange(counts[1]), indexing="ij")
-    grid = box[:2] + (np.stack([ii.ravel(), jj.ravel()], axis=-1) + 0.5) * side
-    half = side / 2.0
+    if _jit.enabled():
+        return _inflate(
+            _path_levels_compiled(problem, rates, end_value, lower_bps_hz, target_gap, max_levels)
+        )
     inner = n - 1  # slots 1..N-1 carry free points
-    cells = [_in_lens(problem, grid, half, k) for k in range(1, n)]
-    # Dropping the cells that cannot beat the plan by PRUNE_SHARE of the target gap costs
-    # at most that share in the bound (the stopping rule allows the whole of it).
-    threshold = (
-        -np.inf
-        if lower_bps_hz is None
-        else float(lower_bps_hz) + PRUNE_SHARE * target_gap * abs(float(lower_bps_hz))
-    )
+    cells, half = _first_cells(problem)
+    threshold = _threshold(lower_bps_hz, target_gap)
     dropped = -np.inf
     best = math.inf
     for _level in range(max_levels):
@@ -265,12 +263,109 @@ def path_upper_bound(
         if not any(m.any() for m in kept):
             break
         half /= 2.0
-        offsets = np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]]) * half
+        offsets = _CHILDREN * half
         cells = [
             _in_lens(problem, (c[m][:, None, :] + offsets[None]).reshape(-1, 2), half, k + 1)
             for k, (c, m) in enumerate(zip(cells, kept, strict=True))
         ]
     return _inflate(best)
+
+
+def _path_levels_compiled(
+    problem: Problem,
+    rates: FloatArray,
+    end_value: float,
+    lower_bps_hz: float | None,
+    target_gap: float,
+    max_levels: int,
+) -> float:
+    """:func:`path_upper_bound`'s levels with the compiled kernels: the same levels, the same
+    values (before the inflation).
+
+    Every slot's cells sit in one array, slot after slot (``layer`` is the slot
+    index, ``bounds`` where each slot's cells begin), so that a level scores its
+    cells in one call and runs its whole programme in two kernels
+    (:func:`planner._cert_kernels.chain_forward` and ``chain_backward``).
+    """
+    n = problem.slots
+    reach = lens_step = problem.max_step_m * (1.0 + DIST_SLACK)
+    inner = n - 1
+    per_slot, half = _first_cells(problem)
+    cells = np.concatenate(per_slot)
+    layer = np.repeat(np.arange(inner), [len(c) for c in per_slot])
+    score = slot_scorer(rates, problem.max_power_w)
+    trees = _trees(problem)
+    start_x, start_y = (float(v) for v in problem.start_m)
+    threshold = _threshold(lower_bps_hz, target_gap)
+    dropped = -np.inf
+    best = math.inf
+    for _level in range(max_levels):
+        halves = np.full((len(cells), 2), half)
+        gains = free_space_gains(trees, cells, halves, None, layer)
+        if gains is None:
+            gains = cell_gain_bound(
+                cells, halves, trees.users_m[layer], trees.present[layer], trees
+            )
+        values = np.asarray(score(gains))
+        finite = np.isfinite(values)
+        cells, layer, values = cells[finite], layer[finite], values[finite]
+        bounds = np.searchsorted(layer, np.arange(inner + 1))
+        if (np.diff(bounds) == 0).any():
+            best = min(best, dropped)
+            break
+        cells = np.ascontiguousarray(cells)
+        forward = _cert_kernels.chain_forward(cells, bounds, values, half, reach, start_x, start_y)
+        tail = cells[bounds[-2] :]
+        last = np.where(_point_dist(tail, half, problem.end_m) <= reach, end_value, -np.inf)
+        chain = float((forward[bounds[-2] :] + last).max())
+        best = min(best, max(chain, dropped))
+        if lower_bps_hz is not None and best - lower_bps_hz <= target_gap * abs(best):
+            break
+        through = forward + _cert_kernels.chain_backward(cells, bounds, values, half, reach, last)
+        cut = threshold
+        if 4 * int((through > threshold).sum()) > MAX_CELLS:
+            cut = max(cut, float(np.sort(through)[::-1][MAX_CELLS // 4]))
+        kept = through > cut
+        if not kept.all():
+            dropped = max(dropped, float(through[~kept].max()))
+        if not kept.any():
+            break
+        half /= 2.0
+        cells = (cells[kept][:, None, :] + _CHILDREN[None] * half).reshape(-1, 2)
+        layer = np.repeat(layer[kept], 4)
+        slot = layer + 1
+        inside = (_point_dist(cells, half, problem.start_m) <= slot * lens_step) & (
+            _point_dist(cells, half, problem.end_m) <= (n - slot) * lens_step
+        )
+        cells, layer = cells[inside], layer[inside]
+    return best
+
+
+def _first_cells(problem: Problem) -> tuple[list[FloatArray], float]:
+    """The coarsest level: each free slot's grid cells that meet its lens, and their half-side."""
+    box = search_box(problem)
+    span = np.maximum(box[2:] - box[:2], 0.0)
+    side = max(float(span.max()), problem.max_step_m) / FIRST_CELLS_PER_SIDE
+    counts = np.maximum(np.ceil(span / side), 1).astype(int)
+    ii, jj = np.meshgrid(np.arange(counts[0]), np.arange(counts[1]), indexing="ij")
+    grid = box[:2] + (np.stack([ii.ravel(), jj.ravel()], axis=-1) + 0.5) * side
+    half = side / 2.0
+    return [_in_lens(problem, grid, half, k) for k in range(1, problem.slots)], half
+
+
+def _threshold(lower_bps_hz: float | None, target_gap: float) -> float:
+    r"""The pruning threshold :math:`\theta` (``-inf`` without a plan).
+
+    Dropping the cells that cannot beat the plan by PRUNE_SHARE of the target gap costs
+    at most that share in the bound (the stopping rule allows the whole of it).
+    """
+    if lower_bps_hz is None:
+        return -math.inf
+    return float(lower_bps_hz) + PRUNE_SHARE * target_gap * abs(float(lower_bps_hz))
+
+
+def _floats(values: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(values, dtype=np.float64)
 
 
 def certified_bound(problem: Problem, total_bps_hz: float) -> float:

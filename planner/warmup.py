@@ -13,6 +13,7 @@ import json
 from importlib import resources
 from typing import Any
 
+from planner.certificate import path_upper_bound
 from planner.online import POLICIES, OnlineConfig, decide
 from planner.plan import plan
 from planner.problem import problem_from_request
@@ -39,6 +40,8 @@ def exercise() -> None:
     for request in (base, with_zone):
         problem = problem_from_request(request)
         plan(problem)
+        if request is base:  # global's path certificate: the example's plan does not need it
+            path_upper_bound(problem, max_levels=2)
         for policy in POLICIES:
             config = OnlineConfig.from_problem(problem, policy=policy)
             users = [problem.users_m[0, g] for g in range(problem.n_groups)]
