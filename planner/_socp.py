@@ -35,6 +35,7 @@ import numpy as np
 from scipy import sparse
 
 from planner._energy_cone import EnergyBudget, energy_rows
+from planner._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains, worst_sq_range
@@ -49,6 +50,9 @@ TOL_FEAS = 1e-8
 #: degenerate (with the exact power every weak group's worst distance may not
 #: grow), which can cost Clarabel 80-150 iterations for a last digit no one uses.
 SOCP_MAX_ITER = 40
+#: Whether a row with one candidate user is written as a quadratic in the moves instead of an
+#: L variable and its cone (the same optimum; off only to compare with the full programme).
+SINGLE_ROWS_AS_QUADRATICS = True
 
 
 def socp_trajectory_step(
@@ -66,7 +70,7 @@ def socp_trajectory_step(
     energy: EnergyBudget | None = None,
     channel: ChannelModel | None = None,
 ) -> FloatArray:
-    """One trajectory step (see module docstring); returns the new ``q[0..N]``.
+    r"""One trajectory step (see module docstring); returns the new ``q[0..N]``.
 
     ``halfplanes = (segment, normal, offset, frozen)`` (airspace, from
     :meth:`planner.airspace.AirspaceGeometry.separating_halfplanes`) adds the
@@ -82,14 +86,18 @@ def socp_trajectory_step(
     monotone in ``L``).
 
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
-    stay fixed.  With ``trust_radius_m`` every point moves at most that far,
-    and a user farther than ``2 * trust_radius_m`` inside its group's worst
-    distance (which no move can make the worst) gets no cone: on long
-    horizons this shrinks the programme several times over.  Raises
+    stay fixed.  With ``trust_radius_m`` every point moves at most that far.
+    Only users that can be their group's worst somewhere the step may go get
+    a cone (:func:`planner._worst_users.worst_candidates`), and a row (slot,
+    group) left with one such user has no ``L`` variable: its term is the
+    quadratic :math:`w (H^2 + \lVert q - r \rVert^2)` in the objective and its
+    minimum rate a cone on ``q`` alone, dropped where no point of the trust
+    region can reach it (on long horizons most rows; the programme is several
+    times smaller and has the same optimum).  Raises
     :class:`~planner.errors.SolverFailed` when Clarabel does not solve it.
     """
     q0 = breaking_points_m
-    n_slots, n_groups, n_users, _ = users_m.shape
+    n_slots, _, n_users, _ = users_m.shape
     if n_slots < 2:
         return q0.copy()
     # Issue 12: ``altitude_m`` may be one altitude per slot (N values, a fixed profile).
@@ -114,69 +122,110 @@ def socp_trajectory_step(
         base = interf + u0
         weight = slope * power_w / (math.log(2.0) * base * (base + power_w))
 
-    rows_n, rows_g = np.nonzero(present[:-1])  # L variables: slots 1..N-1 (row n), present
+    rows_n, rows_g = np.nonzero(present[:-1])  # slots 1..N-1 (row n), present groups
     n_q = 2 * (n_slots - 1)
-    n_l = len(rows_n)
-    l_index = np.full((n_slots - 1, n_groups), -1)
-    l_index[rows_n, rows_g] = n_q + np.arange(n_l)
-
     # The trajectory variables are the moves x = (q - q0) / scale: with short slots
     # (or a small trust radius) the moves are tiny against the positions, and the
     # interior-point iterations suffer unless they are of order one.
     scale = trust_radius_m if trust_radius_m is not None else unit
     k_move = scale / unit
 
-    # Objective.
-    p_diag = np.concatenate([np.full(n_q, 2.0 * _PROX), np.zeros(n_l)])
-    lin = np.concatenate([np.zeros(n_q), weight[rows_n, rows_g] * unit**2])
+    # The users that can be their group's worst within reach (planner._worst_users).
+    exists = np.ones((len(rows_n), n_users), dtype=bool)
+    exists[:, 1:] = np.any(users_m[rows_n, rows_g, 1:] != users_m[rows_n, rows_g, :1], axis=-1)
+    wanted = worst_candidates(users_m[rows_n, rows_g], q0[1:-1][rows_n], exists, trust_radius_m)
+    single = (wanted.sum(axis=1) == 1) & SINGLE_ROWS_AS_QUADRATICS
+    n_l = int((~single).sum())
+    l_col = np.full(len(rows_n), -1)
+    l_col[~single] = n_q + np.arange(n_l)
+
+    # Squared altitudes (units of ``unit``) and objective weights of the rows.
+    h2_row = (np.asarray(altitude_m)[rows_n] / unit) ** 2 if per_slot else np.ones(len(rows_n))
+    c_row = weight[rows_n, rows_g] * unit**2
+    rate = min_rate_bps_hz[rows_g]
+    need = rate > 0.0
+    lmax = np.full(len(rows_n), np.inf)
+    lmax[need] = (
+        power_w[rows_n, rows_g][need] / np.expm1(rate[need] * math.log(2.0))
+        - interf[rows_n, rows_g][need]
+    ) / beta
+    if los and need.any():
+        assert channel is not None
+        alt_need = np.broadcast_to(alt_col, gains.shape)[rows_n, rows_g][need]
+        lmax[need] = channel.sq_range_for_inverse_gain(gamma0, alt_need, lmax[need] * beta)
+    lmax /= unit**2
+
+    # Objective.  A row with one candidate has L = H^2 + ||k x - r||^2 at the optimum
+    # (w >= 0 pushes L down onto its only cone), so c L is written as that quadratic
+    # in x: c (h2 + |r|^2) - 2 c k r . x + c k^2 |x|^2 (the constant dropped).
+    r_single = (users_m[rows_n, rows_g, np.argmax(wanted, axis=1)] - q0[1:-1][rows_n]) / unit
+    s_n = rows_n[single]
+    c_s = c_row[single]
+    curv = np.bincount(s_n, weights=2.0 * c_s * k_move**2, minlength=n_slots - 1)
+    p_diag = np.concatenate([np.repeat(2.0 * _PROX + curv, 2), np.zeros(n_l)])
+    pull = -2.0 * k_move * c_s[:, None] * r_single[single]
+    lin = np.concatenate(
+        [
+            np.bincount(
+                np.concatenate([2 * s_n, 2 * s_n + 1]),
+                weights=np.concatenate([pull[:, 0], pull[:, 1]]),
+                minlength=n_q,
+            ),
+            c_row[~single],
+        ]
+    )
 
     blocks_a: list[Triplets | sparse.coo_matrix] = []
     blocks_b: list[FloatArray] = []
     cones: list[object] = []
 
-    # Minimum rates as upper bounds on L.
-    rate = min_rate_bps_hz[rows_g]
-    need = rate > 0.0
-    lmax = (
-        power_w[rows_n, rows_g][need] / np.expm1(rate[need] * math.log(2.0))
-        - interf[rows_n, rows_g][need]
-    ) / beta
-    if los:
-        assert channel is not None
-        alt_need = np.broadcast_to(alt_col, gains.shape)[rows_n, rows_g][need]
-        lmax = channel.sq_range_for_inverse_gain(gamma0, alt_need, lmax * beta)
-    if need.any():
-        k = int(need.sum())
-        blocks_a.append(Triplets(np.arange(k), n_q + np.flatnonzero(need), np.ones(k), k))
-        blocks_b.append(lmax / unit**2)
+    # Minimum rates as upper bounds on L (f is monotone): rows with several candidates
+    # bound their L variable, rows with one bound ||k x - r||^2 <= Lmax - H^2 (a cone),
+    # unless no point of the trust region can reach it.
+    bound_l = need & ~single
+    if bound_l.any():
+        k = int(bound_l.sum())
+        blocks_a.append(Triplets(np.arange(k), l_col[bound_l], np.ones(k), k))
+        blocks_b.append(lmax[bound_l])
         cones.append(clarabel.NonnegativeConeT(k))
-
-    # Worst-user epigraphs: ||[2(q - r), L - H^2 - 1]|| <= L - H^2 + 1 (SOC of dimension 4).
-    h2: float | FloatArray = (altitude_m / unit) ** 2 if not per_slot else 0.0
-    wanted = np.zeros((n_slots - 1, n_groups, n_users), dtype=bool)
-    wanted[rows_n, rows_g] = True
-    # Padding repeats a group's first user: one cone for each distinct position.
-    wanted[:, :, 1:] &= np.any(users_m[:-1, :, 1:] != users_m[:-1, :, :1], axis=-1)
+    room = lmax - h2_row
+    radius = np.where(room >= 0.0, np.sqrt(np.maximum(room, 0.0)), room)  # < 0: infeasible
+    bound_q = need & single
     if trust_radius_m is not None:
-        dist = np.linalg.norm(users_m[:-1] - q0[1:-1, None, None, :], axis=-1)
-        wanted &= dist >= dist.max(axis=-1, keepdims=True) - 2.0 * trust_radius_m
-    pair_n, pair_g, pair_u = np.nonzero(wanted)
-    if per_slot:  # issue 12: each cone at its slot's altitude
-        h2 = (np.asarray(altitude_m)[pair_n] / unit) ** 2
-    r = (users_m[pair_n, pair_g, pair_u] - q0[1:-1][pair_n]) / unit  # from the current point
-    m = len(pair_n)
-    base_row = 4 * np.arange(m)
-    lcol = l_index[pair_n, pair_g]
-    qx, qy = 2 * pair_n, 2 * pair_n + 1
-    rows = np.concatenate([base_row, base_row + 1, base_row + 2, base_row + 3])
-    cols = np.concatenate([lcol, qx, qy, lcol])
-    moves = np.full(m, -2.0 * k_move)
-    vals = np.concatenate([-np.ones(m), moves, moves, -np.ones(m)])
-    blocks_a.append(Triplets(rows, cols, vals, 4 * m))
-    b = np.empty(4 * m)
-    b[0::4], b[1::4], b[2::4], b[3::4] = 1.0 - h2, -2.0 * r[:, 0], -2.0 * r[:, 1], -h2 - 1.0
-    blocks_b.append(b)
-    cones.extend(clarabel.SecondOrderConeT(4) for _ in range(m))
+        reach = np.hypot(r_single[:, 0], r_single[:, 1]) + k_move
+        bound_q &= ~(reach <= radius * (1.0 - 1e-7))
+    if bound_q.any():
+        k = int(bound_q.sum())
+        qn = rows_n[bound_q]
+        rows = np.concatenate([3 * np.arange(k) + 1, 3 * np.arange(k) + 2])
+        cols = np.concatenate([2 * qn, 2 * qn + 1])
+        blocks_a.append(Triplets(rows, cols, np.full(2 * k, -k_move), 3 * k))
+        b_r = np.empty(3 * k)
+        b_r[0::3], b_r[1::3], b_r[2::3] = radius[bound_q], -r_single[bound_q, 0], -r_single[
+            bound_q, 1
+        ]
+        blocks_b.append(b_r)
+        cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
+
+    # Worst-user epigraphs of the other rows: ||[2(q - r), L - H^2 - 1]|| <= L - H^2 + 1.
+    pair_m, pair_u = np.nonzero(wanted & ~single[:, None])
+    pair_n = rows_n[pair_m]
+    h2 = h2_row[pair_m]
+    r = (users_m[pair_n, rows_g[pair_m], pair_u] - q0[1:-1][pair_n]) / unit
+    m = len(pair_m)
+    if m:
+        base_row = 4 * np.arange(m)
+        lcol = l_col[pair_m]
+        qx, qy = 2 * pair_n, 2 * pair_n + 1
+        rows = np.concatenate([base_row, base_row + 1, base_row + 2, base_row + 3])
+        cols = np.concatenate([lcol, qx, qy, lcol])
+        moves = np.full(m, -2.0 * k_move)
+        vals = np.concatenate([-np.ones(m), moves, moves, -np.ones(m)])
+        blocks_a.append(Triplets(rows, cols, vals, 4 * m))
+        b = np.empty(4 * m)
+        b[0::4], b[1::4], b[2::4], b[3::4] = 1.0 - h2, -2.0 * r[:, 0], -2.0 * r[:, 1], -h2 - 1.0
+        blocks_b.append(b)
+        cones.extend(clarabel.SecondOrderConeT(4) for _ in range(m))
 
     speed_a, speed_b, speed_cones = _speed_block(q0, max_step_m, scale)
     blocks_a.append(speed_a)

@@ -55,7 +55,8 @@ def test_paper_method_on_a_small_instance() -> None:
 def test_global_is_at_least_asm_and_below_its_bound(seed: int) -> None:
     g = plan(problem_from_request(paper_request(seed, method="global")))
     a = plan(problem_from_request(paper_request(seed, method="asm")))
-    assert g.total_rate_bps_hz >= a.total_rate_bps_hz - 1e-9
+    # Relative: global's refinement itself stops at gains below 1e-9 of the total (plan.py).
+    assert g.total_rate_bps_hz >= a.total_rate_bps_hz * (1.0 - 1e-9)
     assert g.upper_bound_bps_hz is not None
     assert g.total_rate_bps_hz <= g.upper_bound_bps_hz + 1e-9
     assert a.upper_bound_bps_hz is None

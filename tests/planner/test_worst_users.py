@@ -1,0 +1,111 @@
+"""The trajectory step's pruning of users who cannot be their group's worst, and its programme
+with single-candidate rows as quadratics: the same worst distances, the same steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import _socp
+from planner._worst_users import worst_candidates
+from planner.asm import _slackened, _socp_call
+from planner.evaluation import evaluate, straight_line
+from planner.problem import problem_from_request
+from tests.planner.conftest import paper_request
+
+
+def _groups(rng: np.random.Generator, rows: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random groups with duplicates, collinear runs and clusters mixed in."""
+    users = rng.uniform(-50.0, 50.0, size=(rows, width, 2))
+    for m in range(rows):
+        kind = m % 4
+        if kind == 1 and width > 2:  # repeated positions (padding, co-located users)
+            users[m, rng.integers(1, width)] = users[m, rng.integers(0, width)]
+        elif kind == 2:  # on one line
+            t = rng.uniform(-1.0, 1.0, size=width)
+            users[m] = np.outer(t, rng.normal(size=2)) * 40.0 + rng.normal(size=2)
+        elif kind == 3:  # a tight cluster and a far user
+            users[m] = rng.normal(size=(width, 2)) * 0.5
+            users[m, 0] = rng.uniform(-50.0, 50.0, size=2)
+    return users, np.ones((rows, width), dtype=bool)
+
+
+def _farthest(users: np.ndarray, keep: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(P, M) largest squared distance from each point to the kept users of each row."""
+    d2 = ((points[:, None, None, :] - users[None]) ** 2).sum(-1)
+    return np.where(keep[None], d2, -np.inf).max(-1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("trust", [None, 0.5, 3.0, 30.0])
+def test_kept_users_have_the_same_farthest_distance_everywhere_in_reach(
+    seed: int, trust: float | None
+) -> None:
+    rng = np.random.default_rng(seed)
+    rows, width = 24, int(rng.integers(1, 11))
+    users, wanted = _groups(rng, rows, width)
+    wanted[:, 1:] &= rng.uniform(size=(rows, width - 1)) < 0.85  # some users absent
+    centre = rng.uniform(-40.0, 40.0, size=(rows, 2))
+    keep = worst_candidates(users, centre, wanted, trust)
+    assert not np.any(keep & ~wanted)
+    assert np.all(keep.any(axis=1))
+    # Points in the trust disk (its boundary included), or anywhere without one.
+    radius = 200.0 if trust is None else trust
+    angle = rng.uniform(0.0, 2 * np.pi, size=400)
+    length = radius * np.sqrt(rng.uniform(size=400))
+    length[:100] = radius
+    offsets = np.stack([np.cos(angle), np.sin(angle)], axis=1) * length[:, None]
+    for m in range(rows):
+        points = centre[m] + offsets
+        full = _farthest(users[m : m + 1], wanted[m : m + 1], points)
+        kept = _farthest(users[m : m + 1], keep[m : m + 1], points)
+        np.testing.assert_allclose(kept, full, rtol=1e-12, atol=0.0)
+
+
+def test_a_user_inside_the_hull_and_a_dominated_user_are_dropped() -> None:
+    users = np.array([[[-10.0, 0.0], [10.0, 0.0], [0.0, 10.0], [0.0, 2.0], [10.0, 0.0]]])
+    wanted = np.ones((1, 5), dtype=bool)
+    keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, None)
+    # (0, 2) is inside the triangle, the second (10, 0) repeats the first.
+    assert keep.tolist() == [[True, True, True, False, False]]
+    # From (0, -30) within 1 m, (0, 10) is the farthest by far: every other is dominated.
+    keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, 1.0)
+    assert keep.tolist() == [[False, False, True, False, False]]
+    # Within 40 m the point may reach either side: the three vertices stay.
+    keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, 40.0)
+    assert keep.tolist() == [[True, True, True, False, False]]
+
+
+def test_single_users_and_rows() -> None:
+    users = np.array([[[1.0, 2.0]], [[3.0, 4.0]]])
+    keep = worst_candidates(users, np.zeros((2, 2)), np.ones((2, 1), dtype=bool), 1.0)
+    assert keep.tolist() == [[True], [True]]
+    empty = worst_candidates(np.zeros((0, 3, 2)), np.zeros((0, 2)), np.ones((0, 3), bool), None)
+    assert empty.shape == (0, 3)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("trust", [None, 2.0, 8.0])
+def test_the_pruned_programme_takes_the_full_programmes_step(
+    seed: int, trust: float | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    problem = problem_from_request(paper_request(seed, slots=8, users=6))
+    rng = np.random.default_rng(seed)
+    q = straight_line(problem)
+    q[1:-1] += rng.uniform(-0.8, 0.8, size=(len(q) - 2, 2))  # off the line, within the limit
+    start = evaluate(problem, q)
+    assert start.feasible
+    power = _slackened(problem, q, start.power_w, 1e-2)
+    pruned = _socp_call(problem, q, power, trust)
+    monkeypatch.setattr(_socp, "SINGLE_ROWS_AS_QUADRATICS", False)
+    monkeypatch.setattr(_socp, "worst_candidates", lambda users, points, wanted, trust: wanted)
+    full = _socp_call(problem, q, power, trust)
+    assert float(np.abs(pruned - q).max()) > 1e-3  # the step moves
+    # Equal to the solver's accuracy (measured: <= 1.1e-4 m apart, rates within 8e-8); a
+    # missing cone that binds moves a point by metres.
+    np.testing.assert_allclose(pruned, full, rtol=0.0, atol=5e-4)
+    np.testing.assert_allclose(
+        evaluate(problem, pruned).total_rate_bps_hz,
+        evaluate(problem, full).total_rate_bps_hz,
+        rtol=1e-7,
+    )
