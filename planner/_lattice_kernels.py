@@ -234,3 +234,27 @@ def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
                 v = src[j]
                 if not (u >= v or math.isnan(u)):
                     out[i, j] = v
+
+
+@_jit.kernel
+def worst_sq_distance(points: FloatArray, users: FloatArray) -> FloatArray:
+    r"""``(S, M, G)``: :math:`\max_u \lVert r_{g,u} - p \rVert^2` for the points ``(S, M, 2)``
+    of each slot and its users ``(S, G, U, 2)``, as :func:`planner.model.worst_sq_range`
+    forms it (``dx * dx + dy * dy`` per user, then their maximum) without the altitude."""
+    slots, m, _ = points.shape
+    groups, users_per = users.shape[1], users.shape[2]
+    out = np.empty((slots, m, groups))
+    for s in range(slots):
+        for i in range(m):
+            px = points[s, i, 0]
+            py = points[s, i, 1]
+            for g in range(groups):
+                top = -np.inf
+                for u in range(users_per):
+                    dx = users[s, g, u, 0] - px
+                    dy = users[s, g, u, 1] - py
+                    v = dx * dx + dy * dy
+                    if not (top >= v or math.isnan(top)):
+                        top = v
+                out[s, i, g] = top
+    return out

@@ -32,10 +32,11 @@ import numpy as np
 from scipy import ndimage
 
 from planner import _jit
-from planner._lattice_kernels import row_dilation, tube_round_many
+from planner._lattice_kernels import row_dilation, tube_round_many, worst_sq_distance
 from planner.airspace import AirspaceGeometry, geometry
 from planner.evaluation import lattice_values, straight_line, values_at
 from planner.model import BoolArray, FloatArray, IntArray
+from planner.power import slot_scorer
 from planner.problem import Problem
 
 #: Lattice points over the search box (about).
@@ -386,12 +387,39 @@ def _tube_values(problem: Problem, inner: IntArray, cand: FloatArray) -> FloatAr
     """``values_at(problem, inner - 1, cand)``, block by block of slots (the same values)."""
     per_slot = cand.shape[1] * problem.users_m[0].size
     block = max(1, TUBE_BLOCK_ELEMENTS // max(1, per_slot))
+    values = _compiled_values if _jit.enabled() else values_at
     if block >= len(inner):
-        return values_at(problem, inner - 1, cand)
+        return values(problem, inner - 1, cand)
     out = np.empty(cand.shape[:2])
     for lo in range(0, len(inner), block):
-        out[lo : lo + block] = values_at(problem, inner[lo : lo + block] - 1, cand[lo : lo + block])
+        out[lo : lo + block] = values(problem, inner[lo : lo + block] - 1, cand[lo : lo + block])
     return out
+
+
+def _compiled_values(problem: Problem, rows: IntArray, points_m: FloatArray) -> FloatArray:
+    """:func:`planner.evaluation.values_at` with the worst users' squared distances from
+    :func:`planner._lattice_kernels.worst_sq_distance`: the same operands, the same floats
+    (the altitude, the gains and the scorer as :func:`planner.model.normalised_gains` and
+    ``values_at`` apply them)."""
+    altitude = (
+        problem.altitude_m
+        if problem.slot_altitudes_m is None
+        else problem.slot_altitudes_m[rows][:, None, None]
+    )
+    far = worst_sq_distance(
+        np.ascontiguousarray(points_m, dtype=np.float64),
+        np.ascontiguousarray(problem.users_m[rows], dtype=np.float64),
+    )
+    sq = altitude**2 + far
+    channel = problem.channel_model
+    if channel is not None and not channel.free_space:
+        gains = channel.gains(problem.gamma0, altitude, sq)
+    else:
+        gains = problem.gamma0 / sq
+    present = problem.present[rows][:, None]
+    if not present.all():
+        gains = np.where(present, gains, 0.0)
+    return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
 
 def _patch_offsets() -> tuple[FloatArray, int]:

@@ -6,6 +6,8 @@ maxima, the DPs take the first maximum as numpy's argmax does.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Iterator
 
 import numpy as np
@@ -13,9 +15,16 @@ import pytest
 from scipy import ndimage
 
 from planner import _jit
-from planner._lattice_kernels import receding_tube_round, row_dilation, tube_round_many
+from planner._lattice_kernels import (
+    receding_tube_round,
+    row_dilation,
+    tube_round_many,
+    worst_sq_distance,
+)
 from planner.dilation import disk_dilation
+from planner.evaluation import values_at
 from planner.lattice import (
+    _compiled_values,
     _footprint,
     _patch_offsets,
     _tube_round_many,
@@ -23,7 +32,8 @@ from planner.lattice import (
     disk_max,
     tube_refine_many,
 )
-from planner.problem import problem_from_request
+from planner.model import worst_sq_range
+from planner.problem import Problem, problem_from_request
 from planner.receding import _patch, _tube_round, tube
 from tests.planner.conftest import paper_request
 
@@ -200,3 +210,50 @@ def test_tube_refine_many_and_receding_tube_are_the_same_with_and_without_kernel
     pure, compiled = _both(tube, values, line, problem.max_step_m, problem.max_step_m)
     assert not np.array_equal(np.asarray(pure), line)
     np.testing.assert_array_equal(compiled, pure)
+
+
+def _problem_variants() -> Iterator[object]:
+    base = paper_request(5, slots=7)
+    yield problem_from_request(base)
+    yield problem_from_request(paper_request(5, slots=7, min_rate=3.0))  # far points infeasible
+    los = copy.deepcopy(base)
+    los["channel"].update({"model": "probabilistic_los", "environment": "urban"})
+    yield problem_from_request(los)
+    churn = copy.deepcopy(base)
+    for user in churn["groups"][1]["users"]:  # group 2 absent in slots 2 and 3
+        user["track_m"] = [None if n in (1, 2) else user["position_m"] for n in range(7)]
+        del user["position_m"]
+    yield problem_from_request(churn)
+    problem = problem_from_request(base)
+    yield dataclasses.replace(
+        problem, slot_altitudes_m=np.linspace(20.0, 40.0, problem.slots), users_m=problem.users_m
+    )
+
+
+def test_compiled_values_equal_values_at() -> None:
+    rng = np.random.default_rng(11)
+    offsets, _ = _patch_offsets()
+    kinds = set()
+    for problem in _problem_variants():
+        assert isinstance(problem, Problem)
+        rows = np.array([0, 1, 2, 4, 6])
+        pts = rng.uniform(-150.0, 150.0, size=(len(rows), 1, 2)) + 3.0 * offsets[None]
+        pts[0, :3] = problem.users_m[0, 0, 0]  # on a user: the nearest distance is zero
+        got = _compiled_values(problem, rows, pts)
+        ref = values_at(problem, rows, pts)
+        np.testing.assert_array_equal(got, ref)
+        kinds.add((bool(np.isinf(ref).any()), bool(np.isfinite(ref).any())))
+    assert (True, True) in kinds  # -inf and finite values met
+
+
+def test_worst_sq_distance_equals_the_model_and_propagates_nan() -> None:
+    rng = np.random.default_rng(5)
+    pts = rng.normal(scale=30.0, size=(4, 9, 2))
+    users = rng.normal(scale=30.0, size=(4, 3, 6, 2))
+    users[1, 2] = users[1, 2, :1]  # padded group: one user repeated
+    got = worst_sq_distance(pts, users)
+    np.testing.assert_array_equal(0.0**2 + got, worst_sq_range(pts, users[:, None], 0.0))
+    users[2, 0, 3, 1] = np.nan
+    got = worst_sq_distance(pts, users)
+    assert np.isnan(got[2, :, 0]).all() and not np.isnan(got[2, :, 1:]).any()
+    assert worst_sq_distance(np.zeros((0, 9, 2)), np.zeros((0, 3, 6, 2))).shape == (0, 9, 3)
