@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from planner import _jit
 from planner.model import BoolArray, FloatArray
 
 #: Relative margin on the trust radius and on the squared distances (keeps users near a tie).
@@ -47,8 +48,16 @@ def worst_candidates(
 
     ``users_m`` is ``(M, U, 2)`` (one row per group and slot), ``points_m`` the
     current point of each row ``(M, 2)``; ``wanted`` marks the users that
-    exist (every row has at least one).  See the module docstring.
+    exist (every row has at least one).  See the module docstring.  With the
+    compiled kernels on, :func:`_candidates_loop` does the same arithmetic.
     """
+    if _jit.enabled():
+        return _candidates_loop(
+            np.ascontiguousarray(users_m, dtype=np.float64),
+            np.ascontiguousarray(points_m, dtype=np.float64),
+            np.ascontiguousarray(wanted, dtype=np.bool_),
+            -1.0 if trust_radius_m is None else float(trust_radius_m),
+        )
     keep = wanted.copy()
     n_rows, width = keep.shape
     if width < 2 or n_rows == 0:
@@ -89,3 +98,76 @@ def _inside_hull(users_m: FloatArray, keep: BoolArray) -> BoolArray:
     enough = other.sum(axis=2) >= 3
     inside: BoolArray = keep & enough & (widest < math.pi - _ANGLE_MARGIN)
     return inside
+
+
+@_jit.kernel
+def _candidates_loop(
+    users_m: FloatArray, points_m: FloatArray, wanted: BoolArray, trust_radius_m: float
+) -> BoolArray:
+    """:func:`worst_candidates` row by row (``trust_radius_m < 0``: no trust region)."""
+    n_rows, width = wanted.shape
+    keep = wanted.copy()
+    if width < 2 or n_rows == 0:
+        return keep
+    distinct = np.empty(width, dtype=np.bool_)
+    free = np.empty(width, dtype=np.bool_)
+    d2 = np.empty(width)
+    angles = np.empty(width)
+    for m in range(n_rows):
+        for u in range(width):  # a repeat of an earlier wanted user
+            distinct[u] = wanted[m, u]
+            for v in range(u):
+                if wanted[m, u] and wanted[m, v]:
+                    dx = users_m[m, u, 0] - users_m[m, v, 0]
+                    dy = users_m[m, u, 1] - users_m[m, v, 1]
+                    if dx * dx + dy * dy == 0.0:
+                        distinct[u] = False
+        for u in range(width):
+            free[u] = distinct[u]
+        if trust_radius_m >= 0.0:
+            for u in range(width):
+                ox = users_m[m, u, 0] - points_m[m, 0]
+                oy = users_m[m, u, 1] - points_m[m, 1]
+                d2[u] = ox * ox + oy * oy
+            for u in range(width):
+                if not distinct[u]:
+                    continue
+                for v in range(width):
+                    if not distinct[v]:
+                        continue
+                    dx = users_m[m, u, 0] - users_m[m, v, 0]
+                    dy = users_m[m, u, 1] - users_m[m, v, 1]
+                    sep2 = dx * dx + dy * dy
+                    reach = 2.0 * trust_radius_m * (1.0 + _RADIUS_MARGIN) * math.sqrt(sep2)
+                    slack = _ROUND_MARGIN * (d2[v] + d2[u])
+                    if sep2 > 0.0 and d2[v] - d2[u] > reach + slack:
+                        free[u] = False
+                        break
+        count = 0
+        for u in range(width):
+            keep[m, u] = free[u]
+            if free[u]:
+                count += 1
+        if count < 4:
+            continue
+        for u in range(width):  # strictly inside the hull of the other kept users
+            if not free[u]:
+                continue
+            k = 0
+            unknown = False  # a NaN direction (non-finite positions): the twin keeps the user
+            for v in range(width):
+                if free[v] and v != u:
+                    angles[k] = math.atan2(
+                        users_m[m, v, 1] - users_m[m, u, 1], users_m[m, v, 0] - users_m[m, u, 0]
+                    )
+                    unknown |= math.isnan(angles[k])
+                    k += 1
+            if unknown:
+                continue
+            ordered = np.sort(angles[:k])
+            widest = ordered[0] + 2.0 * math.pi - ordered[k - 1]
+            for j in range(1, k):
+                widest = max(widest, ordered[j] - ordered[j - 1])
+            if widest < math.pi - _ANGLE_MARGIN:
+                keep[m, u] = False
+    return keep

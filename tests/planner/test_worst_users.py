@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner import _socp
+from planner import _jit, _socp
 from planner._worst_users import worst_candidates
 from planner.asm import _slackened, _socp_call
 from planner.evaluation import evaluate, straight_line
@@ -109,3 +109,34 @@ def test_the_pruned_programme_takes_the_full_programmes_step(
         evaluate(problem, full).total_rate_bps_hz,
         rtol=1e-7,
     )
+
+
+def _random_rows(rng: np.random.Generator, rows: int, width: int) -> tuple[np.ndarray, ...]:
+    users, wanted = _groups(rng, rows, width)
+    wanted[:, 1:] &= rng.uniform(size=(rows, width - 1)) < 0.8
+    if rows and width > 1:
+        special = rng.uniform(size=(rows, width)) < 0.05
+        users[special, rng.integers(0, 2)] = rng.choice([np.inf, -np.inf, np.nan])
+    return users, rng.uniform(-40.0, 40.0, size=(rows, 2)), wanted
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba not installed")
+@pytest.mark.parametrize("seed", range(12))
+def test_kernel_equals_numpy_twin(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    rows = [0, 1, 40][seed % 3]
+    width = [1, 2, 4, 10][seed % 4]
+    users, centre, wanted = _random_rows(rng, rows, width)
+    for trust in (None, 0.0, 0.7, 5.0, 60.0, np.inf):
+        previous = _jit.set_enabled(False)
+        try:
+            with np.errstate(invalid="ignore"):  # inf - inf in the twin
+                twin = worst_candidates(users, centre, wanted, trust)
+            _jit.set_enabled(True)
+            compiled = worst_candidates(users, centre, wanted, trust)
+        finally:
+            _jit.set_enabled(previous)
+        assert compiled.dtype == np.bool_ and compiled.shape == wanted.shape
+        assert np.array_equal(compiled, twin), trust
+    if rows == 40 and width == 10:
+        assert not np.array_equal(twin, wanted)  # the case prunes something
