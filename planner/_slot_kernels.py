@@ -36,33 +36,92 @@ SCORER = ("uniform", "rate", "keep", "grow", "budget_w", "margin")
 
 
 @_jit.kernel
+def _uniform_parts(a: FloatArray, scorer: FloatArray) -> tuple[float, int, bool]:
+    """Equal minimum rates: sort ``a (G,)`` in place, strongest first, and return the
+    argument of the strongest group's ``log2``, the number of other groups served and
+    whether the point is feasible (the value is ``served * rate + log2(arg)``)."""
+    n = a.shape[0]
+    keep, grow, budget = scorer[2], scorer[3], scorer[4]
+    # Insertion sort, largest first: the sorted values do not depend on the algorithm.
+    for i in range(1, n):
+        x = a[i]
+        j = i - 1
+        while j >= 0 and a[j] < x:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = x
+    total = budget
+    served = 0
+    for k in range(n - 1, 0, -1):
+        if a[k] > 0.0:
+            inv = 1.0 / a[k]
+            total = keep * (total + inv) - inv
+            served += 1
+    inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
+    feasible = total >= grow * inv0 and total >= 0.0
+    return 1.0 + a[0] * max(total, 0.0), served, feasible
+
+
+@_jit.kernel
+def grid_parts(
+    users: FloatArray,
+    present: BoolArray,
+    channel: FloatArray,
+    xs: FloatArray,
+    ys: FloatArray,
+    scorer: FloatArray,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:meth:`planner.slot_search.SlotValues.grid` with equal minimum rates, but the ``log2``:
+    at the points ``(xs[k, a], ys[k, b])``, flattened ``(K * A * B,)``, the argument of the
+    strongest group's ``log2``, the rate of the others and whether the point is feasible.
+    The caller takes numpy's ``log2`` (the twin's, to the bit).  ``users (2, G, U)``, the
+    other inputs as :func:`maximise_kernel`'s."""
+    _, groups, size = users.shape
+    rows, cols_a = xs.shape
+    cols_b = ys.shape[1]
+    h2, gamma0, rate = channel[0], channel[1], scorer[1]
+    count = rows * cols_a * cols_b
+    arg, base = np.empty(count), np.empty(count)
+    feasible = np.empty(count, dtype=np.bool_)
+    dx2 = np.empty((cols_a, groups, size))
+    dy2 = np.empty((cols_b, groups, size))
+    a = np.empty(groups)
+    m = 0
+    for k in range(rows):
+        # The squared offsets per axis, as the twin's (the same floats), then summed x first.
+        for i in range(cols_a):
+            for g in range(groups):
+                for u in range(size):
+                    d = users[0, g, u] - xs[k, i]
+                    dx2[i, g, u] = d * d
+        for j in range(cols_b):
+            for g in range(groups):
+                for u in range(size):
+                    d = users[1, g, u] - ys[k, j]
+                    dy2[j, g, u] = d * d
+        for i in range(cols_a):
+            for j in range(cols_b):
+                for g in range(groups):
+                    worst = -np.inf
+                    for u in range(size):
+                        worst = max(worst, dx2[i, g, u] + dy2[j, g, u])
+                    a[g] = gamma0 / (h2 + worst) if present[g] else 0.0
+                arg[m], served, feasible[m] = _uniform_parts(a, scorer)
+                base[m] = served * rate
+                m += 1
+    return arg, base, feasible
+
+
+@_jit.kernel
 def _value(a: FloatArray, order: FloatArray, rates: FloatArray, scorer: FloatArray) -> float:
     """The slot value of the gains ``a (G,)`` (sorted in place, strongest first);
     ``order (G,)`` is scratch space for the general case's permutation; ``scorer`` is
     :data:`SCORER`'s constants."""
     n = a.shape[0]
-    uniform, rate, keep, grow = scorer[0] != 0.0, scorer[1], scorer[2], scorer[3]
-    budget, margin = scorer[4], scorer[5]
+    uniform, rate, budget, margin = scorer[0] != 0.0, scorer[1], scorer[4], scorer[5]
     if uniform:
-        # Insertion sort, largest first: the sorted values do not depend on the algorithm.
-        for i in range(1, n):
-            x = a[i]
-            j = i - 1
-            while j >= 0 and a[j] < x:
-                a[j + 1] = a[j]
-                j -= 1
-            a[j + 1] = x
-        total = budget
-        served = 0
-        for k in range(n - 1, 0, -1):
-            if a[k] > 0.0:
-                inv = 1.0 / a[k]
-                total = keep * (total + inv) - inv
-                served += 1
-        inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
-        if not (total >= grow * inv0 and total >= 0.0):
-            return -np.inf
-        return float(served * rate + math.log2(1.0 + a[0] * max(total, 0.0)))
+        arg, served, feasible = _uniform_parts(a, scorer)
+        return float(served * rate + math.log2(arg)) if feasible else -np.inf
     # General requirements: a stable sort of the groups by gain, strongest first
     # (``np.argsort(-a, kind="stable")``), carrying each group's rate.
     for i in range(n):
@@ -113,15 +172,14 @@ def _point_value(
     _, groups, count = users.shape
     h2, gamma0 = channel[0], channel[1]
     for g in range(groups):
-        if not present[g]:
-            a[g] = 0.0
-            continue
-        worst = -np.inf
-        for u in range(count):
-            dx = max(abs(users[0, g, u] - x) - hx, 0.0)
-            dy = max(abs(users[1, g, u] - y) - hy, 0.0)
-            worst = max(worst, dx * dx + dy * dy)
-        a[g] = gamma0 / (h2 + worst)
+        a[g] = 0.0
+        if present[g]:
+            worst = -np.inf
+            for u in range(count):
+                dx = max(abs(users[0, g, u] - x) - hx, 0.0)
+                dy = max(abs(users[1, g, u] - y) - hy, 0.0)
+                worst = max(worst, dx * dx + dy * dy)
+            a[g] = gamma0 / (h2 + worst)
     return _value(a, order, rates, scorer)
 
 

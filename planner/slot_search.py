@@ -35,7 +35,7 @@ from functools import lru_cache
 import numpy as np
 
 from planner import _jit
-from planner._slot_kernels import maximise_kernel, polish_kernel
+from planner._slot_kernels import grid_parts, maximise_kernel, polish_kernel
 from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray
 from planner.power import QOS_MARGIN_BPS_HZ, ColumnScorer
@@ -396,8 +396,12 @@ class SlotValues:
     """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region),
     and :meth:`grid` for the points of per-row grids (the same floats, fewer operations)."""
 
-    def __init__(self, prep: _Prepared, score: Score) -> None:
+    def __init__(self, prep: _Prepared, score: Score, region: SlotRegion) -> None:
         self._prep, self._score = prep, score
+        compiled = _compiled(region, score)
+        #: The inputs of :func:`planner._slot_kernels.grid_parts` when it applies (equal
+        #: minimum rates; :func:`_compiled`); fixed when made (the switch included).
+        self._kernel = compiled if compiled is not None and compiled[4][0] else None
 
     def __call__(self, x: FloatArray, y: FloatArray) -> FloatArray:
         return self._score(self._prep.gains(np.stack([x, y])))
@@ -405,7 +409,18 @@ class SlotValues:
     def grid(self, xs: FloatArray, ys: FloatArray) -> FloatArray:
         """Values ``(K, A, B)`` at the points ``(xs[k, a], ys[k, b])``: equal, to the bit,
         to ``self(x, y)`` at those points flattened (the squared offsets per axis are
-        the same floats, only computed once per coordinate; then summed x first)."""
+        the same floats, only computed once per coordinate; then summed x first).  With the
+        kernels on and equal minimum rates, all but numpy's ``log2`` compiled (the same
+        floats: :func:`planner._slot_kernels.grid_parts`)."""
+        if self._kernel is not None and _jit.enabled():
+            users, present, channel, _, scorer = self._kernel
+            rows = np.array(xs, dtype=np.float64, order="C", ndmin=2)
+            cols = np.array(ys, dtype=np.float64, order="C", ndmin=2)
+            arg, base, feasible = grid_parts(users, present, channel, rows, cols, scorer)
+            values = np.log2(arg)
+            values += base
+            values[~feasible] = -np.inf
+            return values.reshape(rows.shape[0], rows.shape[1], cols.shape[1])
         prep = self._prep
         dx = prep.users[0][..., None] - xs  # (U, G, K, A)
         dx *= dx
@@ -433,8 +448,6 @@ def slot_values(
     channel: ChannelModel | None = None,
 ) -> SlotValues:
     """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region)."""
-    none = np.zeros((0, 2))
-    prep = _Prepared(
-        SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], np.zeros(4), channel)
-    )
-    return SlotValues(prep, score)
+    none, box = np.zeros((0, 2)), np.zeros(4)
+    region = SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], box, channel)
+    return SlotValues(_Prepared(region), score, region)

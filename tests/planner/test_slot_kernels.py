@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from planner import _jit
-from planner._slot_kernels import _value, binding_disks, maximise_kernel, polish_kernel
+from planner._slot_kernels import (
+    _value,
+    binding_disks,
+    grid_parts,
+    maximise_kernel,
+    polish_kernel,
+)
 from planner.channel import ChannelModel
 from planner.online import POLICIES, OnlineConfig, decide, greedy_path
 from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer, slot_scorer_columns
@@ -22,6 +28,7 @@ from planner.slot_search import (
     _compiled,
     maximise_one,
     polish_one,
+    slot_values,
 )
 from planner.warmup import example_request
 
@@ -167,7 +174,7 @@ def test_the_kernels_are_taken_only_where_they_apply() -> None:
 def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> None:
     with jit(True):
         _jit.warm_up()
-        kernels = (maximise_kernel, polish_kernel)
+        kernels = (maximise_kernel, polish_kernel, grid_parts)
         compiled = [list(k.signatures) for k in kernels]  # type: ignore[attr-defined]
         assert all(len(s) == 1 for s in compiled), [[str(x) for x in s] for s in compiled]
         request = example_request()
@@ -211,3 +218,32 @@ def test_the_compiled_binding_disks_are_the_python_ones() -> None:
             np.testing.assert_array_equal(got, expected)
             dropped += count - int(keep.sum())
     assert dropped > 100
+
+
+def test_compiled_grid_values_equal_the_numpy_twin_to_the_bit() -> None:
+    rng = np.random.default_rng(31)
+    compared = 0
+    for case in range(120):
+        region, rates = _instance(rng, case % 4)
+        rates = np.full(len(rates), rates[0])  # the kernel's case: equal minimum rates
+        if case % 9 == 0:
+            rates[:] = 40.0  # nowhere feasible
+        rows, a, b = int(rng.integers(1, 5)), int(rng.integers(1, 12)), int(rng.integers(1, 12))
+        xs, ys = rng.uniform(-60, 60, (rows, a)), rng.uniform(-60, 60, (rows, b))
+        grids = []
+        for on in (False, True):
+            with jit(on):
+                values = slot_values(
+                    region.users_m, region.present, 25.0, GAMMA0, slot_scorer_columns(rates, 2.0)
+                )
+                assert (values._kernel is not None) == on
+                grids.append(values.grid(xs, ys))
+        np.testing.assert_array_equal(grids[1], grids[0])
+        compared += grids[0].size
+    assert compared > 1000
+    # An empty axis gives an empty grid either way.
+    for on in (False, True):
+        with jit(on):
+            score = slot_scorer_columns(rates, 2.0)
+            values = slot_values(region.users_m, region.present, 25.0, GAMMA0, score)
+            assert values.grid(np.zeros((2, 0)), np.zeros((2, 3))).shape == (2, 0, 3)
