@@ -257,3 +257,50 @@ def test_maximise_is_the_same_bits_with_and_without_kernels(seed: int) -> None:
             assert np.isfinite(twin.upper).all()
             for name in ("point_m", "value", "upper"):
                 np.testing.assert_array_equal(getattr(compiled, name), getattr(twin, name))
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    rows=st.integers(0, 50),
+    groups=st.integers(1, 6),
+    rate=st.sampled_from([0.0, 0.25, 1.0, 3.0]),
+    budget=st.sampled_from([0.5, 2.0, 40.0]),
+    absent=st.sampled_from([0.0, 0.2]),
+)
+def test_uniform_scorer_equals_slot_scorer(
+    seed: int, rows: int, groups: int, rate: float, budget: float, absent: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    gains = 10.0 ** rng.uniform(-1, 4, size=(rows, groups))  # feasible and infeasible rows
+    gains[rng.uniform(size=(rows, groups)) < absent] = 0.0  # absent groups: the other branch
+    if rows and seed % 5 == 0:
+        gains[0, 0] = np.inf  # a cell on top of every user at no altitude
+    gains[: rows // 3, : groups // 2] = gains[: rows // 3, :1]  # ties
+    rates = np.full(groups, rate)
+    with np.errstate(invalid="ignore"):  # inf * 0 in the scorer itself (an infinite gain)
+        want = slot_scorer(rates, budget)(gains)
+    with jit(True):
+        got = _cert_kernels.uniform_scorer(rates, budget)(gains)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)
+    if rows:
+        single = gains[-1:]
+        with jit(True):
+            np.testing.assert_array_equal(
+                _cert_kernels.uniform_scorer(rates, budget)(single),
+                slot_scorer(rates, budget)(single),
+            )
+
+
+def test_uniform_scorer_falls_back_to_slot_scorer() -> None:
+    gains = np.array([[5.0, 1.0, 30.0], [0.2, 0.0, 9.0]])
+    uneven = np.array([0.25, 0.5, 0.25])
+    with jit(True):
+        np.testing.assert_array_equal(
+            _cert_kernels.uniform_scorer(uneven, 2.0)(gains), slot_scorer(uneven, 2.0)(gains)
+        )
+        even = _cert_kernels.uniform_scorer(np.full(3, 0.25), 2.0)
+        assert np.isfinite(even(gains)).all()
+        one_point = even(gains[0])  # not a batch of rows: slot_scorer's own
+        assert one_point.shape == () and one_point == even(gains[:1])[0]
