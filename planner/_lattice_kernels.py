@@ -171,15 +171,52 @@ def receding_tube_round(
 
 
 @_jit.kernel
-def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
-    r"""``out[i, j] = max(values[i + d, j + e])`` over the footprint rows ``d = -r..r``,
-    ``|e| <= widths[d + r]`` (``-inf`` off the grid): :func:`planner.lattice.disk_max`.
+def receding_tube_step(
+    q: FloatArray,
+    offsets: FloatArray,
+    p: float,
+    vals: FloatArray,
+    s2: float,
+    partial: BoolArray,
+    along: FloatArray,
+    slack: FloatArray,
+    spread: FloatArray,
+    centre: int,
+) -> bool:
+    """:func:`receding_tube_round` with the candidates ``q[k] + p * offsets`` (the centre
+    ``q[k]`` itself) formed as the twin forms them; moves ``q``'s inner points to the
+    picks in place.  Returns whether a finite plan was found (``q`` unchanged if not)."""
+    inner = q.shape[0] - 2
+    w = offsets.shape[0]
+    cx = np.empty((inner, w))
+    cy = np.empty((inner, w))
+    for k in range(inner):
+        for i in range(w):
+            cx[k, i] = q[k + 1, 0] + p * offsets[i, 0]
+            cy[k, i] = q[k + 1, 1] + p * offsets[i, 1]
+        cx[k, centre] = q[k + 1, 0]
+        cy[k, centre] = q[k + 1, 1]
+    ends = np.empty((2, 2))
+    ends[0, 0], ends[0, 1] = q[0, 0], q[0, 1]
+    ends[1, 0], ends[1, 1] = q[inner + 1, 0], q[inner + 1, 1]
+    picks = receding_tube_round(cx, cy, vals, ends, s2, partial, along, slack, spread, centre)
+    if inner and picks[0] < 0:
+        return False
+    for k in range(inner):
+        q[k + 1, 0] = cx[k, picks[k]]
+        q[k + 1, 1] = cy[k, picks[k]]
+    return True
 
-    Each distinct width's running maximum along a row is the max of two blocks of a
-    one-dimensional sparse table of ``2**a`` cells (van Herk-like, exact: a max).
+
+@_jit.kernel
+def _row_maxima(values: FloatArray, widths: IntArray) -> FloatArray:
+    """``rows[w, i, j]``: the max of ``values[i, j - w .. j + w]`` (``-inf`` off the grid) for
+    every width ``w`` in ``widths`` (other planes are left ``-inf``).
+
+    Each is the max of two blocks of a one-dimensional sparse table of ``2**a`` cells
+    (exact: a max; NaN propagates as in ``np.maximum``).
     """
     n0, n1 = values.shape
-    r = widths.shape[0] // 2
     top = 0
     for d in range(widths.shape[0]):
         top = max(top, widths[d])
@@ -200,12 +237,11 @@ def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
                 u = table[a - 1, i, p]
                 v = table[a - 1, i, p + half]
                 table[a, i, p] = u if (u >= v or math.isnan(u)) else v
-    # rows[w, i, j]: max of values[i, j - w .. j + w]
     rows = np.full((top + 1, n0, n1), -np.inf)
     done = np.zeros(top + 1, dtype=np.bool_)
     for d in range(widths.shape[0]):
         wd = widths[d]
-        if wd < 0 or done[wd]:
+        if done[wd]:
             continue
         done[wd] = True
         span = 2 * wd + 1
@@ -218,22 +254,59 @@ def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
                 u = table[a, i, pad + j - wd]
                 v = table[a, i, pad + j - wd + off]
                 rows[wd, i, j] = u if (u >= v or math.isnan(u)) else v
+    return rows
+
+
+@_jit.kernel
+def _disk_at(rows: FloatArray, widths: IntArray, i: int, j: int) -> float:
+    """The max over the footprint rows around cell ``(i, j)`` (see :func:`row_dilation`)."""
+    n0 = rows.shape[1]
+    r = widths.shape[0] // 2
+    best = -np.inf
+    for d in range(max(-r, -i), min(r, n0 - 1 - i) + 1):
+        v = rows[widths[d + r], i + d, j]
+        if not (best >= v or math.isnan(best)):
+            best = v
+    return best
+
+
+@_jit.kernel
+def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
+    r"""``out[i, j] = max(values[i + d, j + e])`` over the footprint rows ``d = -r..r``,
+    ``|e| <= widths[d + r]`` (``-inf`` off the grid): :func:`planner.lattice.disk_max`."""
+    rows = _row_maxima(values, widths)
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            out[i, j] = _disk_at(rows, widths, i, j)
+
+
+@_jit.kernel
+def receding_forward(
+    value: FloatArray,
+    d_start: FloatArray,
+    d_end: FloatArray,
+    move: float,
+    slots: int,
+    widths: IntArray,
+) -> FloatArray:
+    r"""The forward pass of :func:`planner.receding._lattice_plan`: ``best (slots - 1, nx, ny)``,
+    ``best[k - 1]`` the best value of ``k`` slots ending in each cell of the lens
+    ``d_start <= k move, d_end <= (slots - k) move`` (``-inf`` elsewhere)."""
+    n0, n1 = value.shape
+    best = np.empty((max(slots - 1, 1), n0, n1))
     for i in range(n0):
         for j in range(n1):
-            out[i, j] = -np.inf
-    for d in range(-r, r + 1):
-        wd = widths[d + r]
-        if wd < 0:
-            continue
-        lo = max(0, -d)
-        hi = min(n0, n0 - d)
-        for i in range(lo, hi):
-            src = rows[wd, i + d]
+            lens = d_start[i, j] <= move and d_end[i, j] <= (slots - 1) * move
+            best[0, i, j] = value[i, j] if lens else -np.inf
+    for k in range(2, slots):
+        rows = _row_maxima(best[k - 2], widths)
+        for i in range(n0):
             for j in range(n1):
-                u = out[i, j]
-                v = src[j]
-                if not (u >= v or math.isnan(u)):
-                    out[i, j] = v
+                if d_start[i, j] <= k * move and d_end[i, j] <= (slots - k) * move:
+                    best[k - 1, i, j] = _disk_at(rows, widths, i, j) + value[i, j]
+                else:
+                    best[k - 1, i, j] = -np.inf
+    return best
 
 
 @_jit.kernel

@@ -38,9 +38,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner import _jit
-from planner._lattice_kernels import receding_tube_round
+from planner._lattice_kernels import receding_forward, receding_tube_step
 from planner.airspace import geometry
-from planner.dilation import disk_dilation
+from planner.dilation import _row_widths, disk_dilation
 from planner.lattice import (
     MOVE_SHRINK,
     lattice_search,
@@ -119,11 +119,22 @@ def _lattice_plan(
     d_start = np.hypot(gx - start_m[0], gy - start_m[1])
     d_end = np.hypot(gx - end_m[0], gy - end_m[1])
     move = step_m * MOVE_SHRINK
-    best = [np.where((d_start <= move) & (d_end <= (m - 1) * move), value, -np.inf)]
     r = math.floor(move / h)
-    for k in range(2, m):
-        lens = (d_start <= k * move) & (d_end <= (m - k) * move)
-        best.append(np.where(lens, _dilate_onto(best[-1], lens, move / h, r) + value, -np.inf))
+    best: list[FloatArray] | FloatArray
+    if _jit.enabled():
+        best = receding_forward(
+            np.ascontiguousarray(value, dtype=np.float64),
+            np.ascontiguousarray(d_start),
+            np.ascontiguousarray(d_end),
+            move,
+            m,
+            _row_widths(move / h),
+        )
+    else:
+        best = [np.where((d_start <= move) & (d_end <= (m - 1) * move), value, -np.inf)]
+        for k in range(2, m):
+            lens = (d_start <= k * move) & (d_end <= (m - k) * move)
+            best.append(np.where(lens, _dilate_onto(best[-1], lens, move / h, r) + value, -np.inf))
     last = best[-1]
     if not np.isfinite(last.max()):
         return None
@@ -185,20 +196,20 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
     if inner < 1:
         return q
     s2 = step_m * step_m
+    compiled = _jit.enabled()
     for half, scale in TUBE_SCHEDULE:
         offsets, spread_sq, centre = _patch(half)
         p = patch_m * scale
-        cand = q[1:-1, :, None] + p * offsets.T[None]  # (inner, 2, width)
-        cand[:, :, centre] = q[1:-1]
-        cx, cy = cand[:, 0], cand[:, 1]
         if isinstance(values, SlotValues):
-            # The patch is a grid per point: the same floats as at ``cand`` (the centre's
-            # offset is 0), its squared offsets computed per axis.
+            # The patch is a grid per point: the same floats as at the candidates (the
+            # centre's offset is 0), its squared offsets computed per axis.
             ticks = p * offsets[: 2 * half + 1, 1]
             grid = values.grid(q[1:-1, 0, None] + ticks, q[1:-1, 1, None] + ticks)
-            vals = grid.reshape(cx.shape)
+            vals = grid.reshape(inner, len(offsets))
+            cand = None
         else:
-            vals = values(cx.ravel(), cy.ravel()).reshape(cx.shape)
+            cand = _candidates(q, offsets, p, centre)
+            vals = values(cand[:, 0].ravel(), cand[:, 1].ravel()).reshape(inner, len(offsets))
         # Consecutive patches whose every pair is within a move (with a margin against
         # rounding): the best predecessor is the same for every candidate.
         gap = q[2:-1] - q[1:-2]  # (inner - 1, 2), as np.diff
@@ -207,28 +218,34 @@ def tube(values: Values, q: FloatArray, step_m: float, patch_m: float) -> FloatA
         # |d + p (o_i - o_j)|^2 = |d|^2 + 2 p d.(o_i - o_j) + p^2 |o_i - o_j|^2 <= S^2,
         # with a margin of 1e-12 against rounding (never a move longer than S); the
         # current plan's own move (centre to centre) is always kept.
-        along = (gap @ offsets.T) * (2.0 * p)  # (inner - 1, width): 2 p d.o_i
+        along = np.ascontiguousarray((gap @ offsets.T) * (2.0 * p))  # (inner - 1, width)
         slack = s2 * (1.0 - 1e-12) - np.einsum("kc,kc->k", gap, gap)
         spread = spread_sq * (p * p)
-        args = (
-            np.ascontiguousarray(cx),
-            np.ascontiguousarray(cy),
-            np.ascontiguousarray(vals, dtype=np.float64),
-            np.ascontiguousarray(q[[0, -1]]),
-            float(s2),
-            partial,
-            np.ascontiguousarray(along),
-            slack,
-            np.ascontiguousarray(spread),
-            centre,
-        )
-        picks = receding_tube_round(*args) if _jit.enabled() else _tube_round(*args)
+        vals = np.ascontiguousarray(vals, dtype=np.float64)
+        if compiled:
+            if not receding_tube_step(
+                q, offsets, p, vals, s2, partial, along, slack, spread, centre
+            ):
+                break  # cannot happen from a feasible plan; keep it unchanged
+            continue
+        if cand is None:
+            cand = _candidates(q, offsets, p, centre)
+        cx, cy = cand[:, 0], cand[:, 1]
+        picks = _tube_round(cx, cy, vals, q[[0, -1]], s2, partial, along, slack, spread, centre)
         if picks[0] < 0:
             break  # cannot happen from a feasible plan; keep it unchanged
         ks = np.arange(inner)
         q[1:-1, 0] = cx[ks, picks]
         q[1:-1, 1] = cy[ks, picks]
     return q
+
+
+def _candidates(q: FloatArray, offsets: FloatArray, p: float, centre: int) -> FloatArray:
+    """``(inner, 2, width)``: the patch of half-width ``p`` around each inner point of ``q``
+    (the centre is the point itself)."""
+    cand = q[1:-1, :, None] + p * offsets.T[None]
+    cand[:, :, centre] = q[1:-1]
+    return cand
 
 
 def _tube_round(

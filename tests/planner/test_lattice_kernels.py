@@ -17,6 +17,7 @@ from scipy import ndimage
 from planner import _jit
 from planner._lattice_kernels import (
     receding_tube_round,
+    receding_tube_step,
     row_dilation,
     tube_round_many,
     worst_sq_distance,
@@ -33,8 +34,10 @@ from planner.lattice import (
     tube_refine_many,
 )
 from planner.model import worst_sq_range
+from planner.power import slot_scorer_columns
 from planner.problem import Problem, problem_from_request
-from planner.receding import _patch, _tube_round, tube
+from planner.receding import _candidates, _lattice_plan, _patch, _tube_round, tube
+from planner.slot_search import slot_values
 from tests.planner.conftest import paper_request
 
 
@@ -257,3 +260,59 @@ def test_worst_sq_distance_equals_the_model_and_propagates_nan() -> None:
     got = worst_sq_distance(pts, users)
     assert np.isnan(got[2, :, 0]).all() and not np.isnan(got[2, :, 1:]).any()
     assert worst_sq_distance(np.zeros((0, 9, 2)), np.zeros((0, 3, 6, 2))).shape == (0, 9, 3)
+
+
+@pytest.mark.parametrize("inner", [1, 3, 8])
+def test_receding_tube_step_equals_the_twin_applied(inner: int) -> None:
+    rng = np.random.default_rng(200 + inner)
+    moved = kept = 0
+    for half in (2, 4):
+        offsets, spread_sq, centre = _patch(half)
+        for p, dead in ((0.05, False), (0.4, False), (2.0, False), (0.4, True)):
+            q = np.cumsum(rng.normal(scale=0.5, size=(inner + 2, 2)), axis=0)
+            vals = rng.normal(size=(inner, len(offsets)))
+            vals[rng.random(vals.shape) < 0.3] = -np.inf
+            if dead:  # no candidate for the last point: no finite plan
+                vals[-1] = -np.inf
+            gap = q[2:-1] - q[1:-2]
+            partial = rng.random(inner - 1) < 0.7
+            along = np.ascontiguousarray((gap @ offsets.T) * (2.0 * p))
+            slack = 1.0 - 1e-12 - np.einsum("kc,kc->k", gap, gap)
+            spread = spread_sq * (p * p)
+            args = (vals, 1.0, partial, along, slack, spread, centre)
+            cand = _candidates(q, offsets, p, centre)
+            picks = _tube_round(cand[:, 0], cand[:, 1], vals, q[[0, -1]], *args[1:])
+            got = q.copy()
+            found = receding_tube_step(got, offsets, p, *args)
+            assert found == (picks[0] >= 0)
+            if found:
+                want = q.copy()
+                want[1:-1] = cand[np.arange(inner), :, picks]
+                np.testing.assert_array_equal(got, want)
+                moved += int(not np.array_equal(got, q))
+            else:
+                np.testing.assert_array_equal(got, q)
+                kept += 1
+    assert moved and kept
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_receding_lattice_plan_and_tube_are_the_same_with_and_without_kernels(seed: int) -> None:
+    problem = problem_from_request(paper_request(seed, slots=6, duration_s=12.0))
+    users, present = problem.users_m[0], problem.present[0]
+    score = slot_scorer_columns(problem.min_rate_bps_hz, problem.max_power_w)
+    values = slot_values(users, present, problem.altitude_m, problem.gamma0, score)
+    pts = np.vstack([users.reshape(-1, 2), problem.start_m, problem.end_m])
+    box = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+    step = problem.max_step_m
+    ends = np.stack([problem.start_m, problem.end_m])
+    for slots in (2, 3, 5, 6, 9):
+        pure, compiled = _both(_lattice_plan, values, ends, slots, step, box)
+        if slots <= 4:  # the ends are 80 m apart: no lattice path in so few slots
+            assert pure is None and compiled is None
+            continue
+        assert pure is not None and compiled is not None
+        np.testing.assert_array_equal(compiled, pure)
+        refined = _both(tube, values, pure, step, step)
+        assert not np.array_equal(np.asarray(refined[0]), pure)
+        np.testing.assert_array_equal(refined[1], refined[0])
