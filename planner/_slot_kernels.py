@@ -42,14 +42,13 @@ def _uniform_parts(a: FloatArray, scorer: FloatArray) -> tuple[float, int, bool]
     whether the point is feasible (the value is ``served * rate + log2(arg)``)."""
     n = a.shape[0]
     keep, grow, budget = scorer[2], scorer[3], scorer[4]
-    # Insertion sort, largest first: the sorted values do not depend on the algorithm.
-    for i in range(1, n):
-        x = a[i]
-        j = i - 1
-        while j >= 0 and a[j] < x:
-            a[j + 1] = a[j]
-            j -= 1
-        a[j + 1] = x
+    # Odd-even transposition, largest first, without branches (the sorted values do not
+    # depend on the algorithm): a handful of groups in random order.
+    for r in range(n):
+        for i in range(r % 2, n - 1, 2):
+            x, y = a[i], a[i + 1]
+            a[i] = x if x > y else y
+            a[i + 1] = y if x > y else x
     total = budget
     served = 0
     for k in range(n - 1, 0, -1):
@@ -60,6 +59,12 @@ def _uniform_parts(a: FloatArray, scorer: FloatArray) -> tuple[float, int, bool]
     inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
     feasible = total >= grow * inv0 and total >= 0.0
     return 1.0 + a[0] * max(total, 0.0), served, feasible
+
+
+@_jit.kernel
+def _log_value(arg: float, served: int, feasible: bool, rate: float) -> float:
+    """The value from :func:`_uniform_parts`: ``served * rate + log2(arg)``, or ``-inf``."""
+    return float(served * rate + math.log2(arg)) if feasible else -np.inf
 
 
 @_jit.kernel
@@ -120,8 +125,7 @@ def _value(a: FloatArray, order: FloatArray, rates: FloatArray, scorer: FloatArr
     n = a.shape[0]
     uniform, rate, budget, margin = scorer[0] != 0.0, scorer[1], scorer[4], scorer[5]
     if uniform:
-        arg, served, feasible = _uniform_parts(a, scorer)
-        return float(served * rate + math.log2(arg)) if feasible else -np.inf
+        return _log_value(*_uniform_parts(a, scorer), rate)
     # General requirements: a stable sort of the groups by gain, strongest first
     # (``np.argsort(-a, kind="stable")``), carrying each group's rate.
     for i in range(n):
@@ -154,7 +158,7 @@ def _value(a: FloatArray, order: FloatArray, rates: FloatArray, scorer: FloatArr
 
 
 @_jit.kernel
-def _point_value(
+def _box_gains(
     x: float,
     y: float,
     hx: float,
@@ -163,12 +167,13 @@ def _point_value(
     present: BoolArray,
     channel: FloatArray,
     a: FloatArray,
-    order: FloatArray,
-    rates: FloatArray,
-    scorer: FloatArray,
-) -> float:
-    """The value at the worst-user gains over the box ``[x -+ hx] x [y -+ hy]`` (a point when
-    both half-widths are 0), as :meth:`planner.slot_search._Prepared.gains` then the score."""
+) -> None:
+    """``a (G,)``: the worst-user gains over the box ``[x -+ hx] x [y -+ hy]`` (at the point
+    when both half-widths are 0), as :meth:`planner.slot_search._Prepared.gains`.
+
+    The kernels call this and :func:`_uniform_parts` directly from their loops, not through
+    a function that calls them: each nested call of a compiled function with arrays costs
+    reference counts, several times the arithmetic here."""
     _, groups, count = users.shape
     h2, gamma0 = channel[0], channel[1]
     for g in range(groups):
@@ -180,7 +185,6 @@ def _point_value(
                 dy = max(abs(users[1, g, u] - y) - hy, 0.0)
                 worst = max(worst, dx * dx + dy * dy)
             a[g] = gamma0 / (h2 + worst)
-    return _value(a, order, rates, scorer)
 
 
 @_jit.kernel
@@ -277,6 +281,7 @@ def maximise_kernel(
     nx, ny = grid[0], grid[1]
     rel_gap, abs_gap = gaps[0], gaps[1]
     max_depth, max_cells, split = limits[0], limits[1], limits[2]
+    uniform, rate = scorer[0] != 0.0, scorer[1]
     disks = binding_disks(centres, radii_m, box, 0.0, True)
     cx, cy, radii = disks[0], disks[1], disks[2]
     r2 = radii * radii
@@ -308,9 +313,11 @@ def maximise_kernel(
         found, best_v, bx, by = False, -np.inf, np.nan, np.nan
         for i in range(count):
             x, y = px[i], py[i]
-            upper[i] = _point_value(
-                x, y, half_x, half_y, users, present, channel, a, order, rates, scorer
-            )
+            _box_gains(x, y, half_x, half_y, users, present, channel, a)
+            if uniform:
+                upper[i] = _log_value(*_uniform_parts(a, scorer), rate)
+            else:
+                upper[i] = _value(a, order, rates, scorer)
             meets[i] = True
             ok = True
             if not interior:
@@ -329,9 +336,11 @@ def maximise_kernel(
                         x, y = cx[d] + ox * scale, cy[d] + oy * scale
                 ok = meets[i] and _inside(x, y, disks)
             if ok:
-                value = _point_value(
-                    x, y, 0.0, 0.0, users, present, channel, a, order, rates, scorer
-                )
+                _box_gains(x, y, 0.0, 0.0, users, present, channel, a)
+                if uniform:
+                    value = _log_value(*_uniform_parts(a, scorer), rate)
+                else:
+                    value = _value(a, order, rates, scorer)
                 # The first largest value, as numpy's argmax.
                 if not found or value > best_v:
                     found, best_v, bx, by = True, value, x, y
@@ -398,6 +407,7 @@ def polish_kernel(
     a = np.empty(users.shape[1])
     order = np.empty(users.shape[1])
     step, shrink = zoom[0], zoom[1]
+    uniform, rate = scorer[0] != 0.0, scorer[1]
     x, y, value = point[0], point[1], -np.inf
     k = ticks.shape[0]
     for _ in range(iterations):
@@ -407,7 +417,11 @@ def polish_kernel(
         for i in range(k):
             for j in range(k):
                 qx, qy = x + step * ticks[i], y + step * ticks[j]
-                v = _point_value(qx, qy, 0.0, 0.0, users, present, channel, a, order, rates, scorer)
+                _box_gains(qx, qy, 0.0, 0.0, users, present, channel, a)
+                if uniform:
+                    v = _log_value(*_uniform_parts(a, scorer), rate)
+                else:
+                    v = _value(a, order, rates, scorer)
                 if check and not _inside(qx, qy, disks):
                     v = -np.inf
                 if first or v > best_v:
