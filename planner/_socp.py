@@ -133,7 +133,19 @@ def socp_trajectory_step(
     # The users that can be their group's worst within reach (planner._worst_users).
     exists = np.ones((len(rows_n), n_users), dtype=bool)
     exists[:, 1:] = np.any(users_m[rows_n, rows_g, 1:] != users_m[rows_n, rows_g, :1], axis=-1)
-    wanted = worst_candidates(users_m[rows_n, rows_g], q0[1:-1][rows_n], exists, trust_radius_m)
+    # Without a trust region, q[n] stays within n S_max of q[0] and (N - n) S_max of q[N].
+    slot = (rows_n + 1).astype(np.float64)
+    lens = None
+    if trust_radius_m is None:
+        lens = (
+            np.repeat(q0[:1], len(rows_n), axis=0),
+            slot * max_step_m,
+            np.repeat(q0[-1:], len(rows_n), axis=0),
+            (n_slots - slot) * max_step_m,
+        )
+    wanted = worst_candidates(
+        users_m[rows_n, rows_g], q0[1:-1][rows_n], exists, trust_radius_m, lens
+    )
     single = (wanted.sum(axis=1) == 1) & SINGLE_ROWS_AS_QUADRATICS
     n_l = int((~single).sum())
     l_col = np.full(len(rows_n), -1)
@@ -201,9 +213,11 @@ def socp_trajectory_step(
         cols = np.concatenate([2 * qn, 2 * qn + 1])
         blocks_a.append(Triplets(rows, cols, np.full(2 * k, -k_move), 3 * k))
         b_r = np.empty(3 * k)
-        b_r[0::3], b_r[1::3], b_r[2::3] = radius[bound_q], -r_single[bound_q, 0], -r_single[
-            bound_q, 1
-        ]
+        b_r[0::3], b_r[1::3], b_r[2::3] = (
+            radius[bound_q],
+            -r_single[bound_q, 0],
+            -r_single[bound_q, 1],
+        )
         blocks_b.append(b_r)
         cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
 

@@ -98,7 +98,9 @@ def test_the_pruned_programme_takes_the_full_programmes_step(
     power = _slackened(problem, q, start.power_w, 1e-2)
     pruned = _socp_call(problem, q, power, trust)
     monkeypatch.setattr(_socp, "SINGLE_ROWS_AS_QUADRATICS", False)
-    monkeypatch.setattr(_socp, "worst_candidates", lambda users, points, wanted, trust: wanted)
+    monkeypatch.setattr(
+        _socp, "worst_candidates", lambda users, points, wanted, trust, lens=None: wanted
+    )
     full = _socp_call(problem, q, power, trust)
     assert float(np.abs(pruned - q).max()) > 1e-3  # the step moves
     # Equal to the solver's accuracy (measured: <= 1.1e-4 m apart, rates within 8e-8); a
@@ -127,16 +129,67 @@ def test_kernel_equals_numpy_twin(seed: int) -> None:
     rows = [0, 1, 40][seed % 3]
     width = [1, 2, 4, 10][seed % 4]
     users, centre, wanted = _random_rows(rng, rows, width)
-    for trust in (None, 0.0, 0.7, 5.0, 60.0, np.inf):
+    lens = _lens(rng, rows)
+    for trust, region in [(t, None) for t in (None, 0.0, 0.7, 5.0, 60.0, np.inf)] + [(None, lens)]:
         previous = _jit.set_enabled(False)
         try:
             with np.errstate(invalid="ignore"):  # inf - inf in the twin
-                twin = worst_candidates(users, centre, wanted, trust)
+                twin = worst_candidates(users, centre, wanted, trust, region)
             _jit.set_enabled(True)
-            compiled = worst_candidates(users, centre, wanted, trust)
+            compiled = worst_candidates(users, centre, wanted, trust, region)
         finally:
             _jit.set_enabled(previous)
         assert compiled.dtype == np.bool_ and compiled.shape == wanted.shape
         assert np.array_equal(compiled, twin), trust
     if rows == 40 and width == 10:
         assert not np.array_equal(twin, wanted)  # the case prunes something
+
+
+def _lens(rng: np.random.Generator, rows: int) -> tuple[np.ndarray, ...]:
+    """Two disks per row that overlap (partly, or one inside the other)."""
+    a = rng.uniform(-60.0, 60.0, size=(rows, 2))
+    b = a + rng.normal(size=(rows, 2)) * 30.0
+    gap = np.linalg.norm(b - a, axis=1)
+    ra = rng.uniform(0.0, 1.0, size=rows) * 80.0
+    rb = np.maximum(gap - ra, 0.0) + rng.uniform(0.0, 1.0, size=rows) * 60.0 + 1e-3
+    ra[::5] = 0.0  # a point: the lens is a single position, or empty-looking at a corner
+    return a, ra, b, rb
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kept_users_have_the_same_farthest_distance_everywhere_in_the_lens(seed: int) -> None:
+    rng = np.random.default_rng(50 + seed)
+    rows, width = 30, int(rng.integers(2, 11))
+    users, wanted = _groups(rng, rows, width)
+    lens = _lens(rng, rows)
+    centre = rng.uniform(-40.0, 40.0, size=(rows, 2))
+    keep = worst_candidates(users, centre, wanted, None, lens)
+    hull_only = worst_candidates(users, centre, wanted, None)
+    assert not np.any(keep & ~wanted) and np.all(keep.any(axis=1))
+    a, ra, b, rb = lens
+    for m in range(rows):
+        # Points of the lens: samples of disk a kept where they are in disk b, plus the corners.
+        angle = rng.uniform(0.0, 2 * np.pi, size=4000)
+        length = ra[m] * np.sqrt(rng.uniform(size=4000))
+        length[:1000] = ra[m]
+        points = a[m] + np.stack([np.cos(angle), np.sin(angle)], axis=1) * length[:, None]
+        points = points[np.linalg.norm(points - b[m], axis=1) <= rb[m]]
+        if not len(points):
+            continue
+        full = _farthest(users[m : m + 1], wanted[m : m + 1], points)
+        kept = _farthest(users[m : m + 1], keep[m : m + 1], points)
+        np.testing.assert_allclose(kept, full, rtol=1e-12, atol=0.0)
+    assert np.sum(keep) < np.sum(hull_only)  # the lens prunes more than the hull
+
+
+def test_a_narrow_lens_keeps_only_the_far_side() -> None:
+    users = np.array([[[-10.0, 0.0], [10.0, 0.0], [0.0, 10.0]]])
+    wanted = np.ones((1, 3), dtype=bool)
+    # The point stays within 1 m of (0, -30): (0, 10) is the farthest from all of it.
+    lens = (np.array([[0.0, -30.0]]), np.array([1.0]), np.array([[0.0, -30.5]]), np.array([3.0]))
+    keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, None, lens)
+    assert keep.tolist() == [[False, False, True]]
+    # Reaching x = +-20 both lower corners can be the farthest from some point.
+    lens = (np.array([[0.0, -30.0]]), np.array([40.0]), np.array([[0.0, -60.0]]), np.array([50.0]))
+    keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, None, lens)
+    assert keep.tolist() == [[True, True, True]]
