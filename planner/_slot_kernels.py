@@ -68,6 +68,24 @@ def _log_value(arg: float, served: int, feasible: bool, rate: float) -> float:
 
 
 @_jit.kernel
+def scorer_parts(gains: FloatArray, scorer: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:func:`planner.power.slot_scorer` with equal minimum rates, but the ``log2``: for each
+    row of ``gains (P, G)``, the argument of the strongest group's ``log2``, the rate of the
+    others and whether the row is feasible (the caller takes numpy's ``log2``, the twin's)."""
+    count, groups = gains.shape
+    rate = scorer[1]
+    arg, base = np.empty(count), np.empty(count)
+    feasible = np.empty(count, dtype=np.bool_)
+    a = np.empty(groups)
+    for m in range(count):
+        for g in range(groups):
+            a[g] = gains[m, g]
+        arg[m], served, feasible[m] = _uniform_parts(a, scorer)
+        base[m] = served * rate
+    return arg, base, feasible
+
+
+@_jit.kernel
 def grid_parts(
     users: FloatArray,
     present: BoolArray,

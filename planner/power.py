@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner import _jit
+from planner._slot_kernels import scorer_parts
 from planner.model import BoolArray, FloatArray, IntArray
 
 #: Extra rate (bit/s/Hz) the closed form gives to each group held at its
@@ -176,8 +178,11 @@ def slot_scorer(
         # Equal requirements need no permutation along with the gains.
         rate = float(rates[0]) + QOS_MARGIN_BPS_HZ if rates[0] > 0.0 else 0.0
         keep, grow = 2.0 ** (-rate), 2.0**rate - 1.0
+        constants = np.array([1.0, rate, keep, grow, budget, QOS_MARGIN_BPS_HZ])
 
         def uniform(gains: FloatArray) -> FloatArray:
+            if _jit.enabled() and gains.ndim and gains.shape[-1]:
+                return compiled_uniform(gains, constants)
             a = np.sort(gains, axis=-1)[..., ::-1]
             if a.size and a[..., -1].min() > 0.0:
                 return every_group_present(a)
@@ -218,6 +223,19 @@ def slot_scorer(
         return np.where(feasible, value, -np.inf)
 
     return general
+
+
+def compiled_uniform(gains: FloatArray, constants: FloatArray) -> FloatArray:
+    """:func:`slot_scorer`'s equal-rate values by :func:`planner._slot_kernels.scorer_parts`
+    and numpy's ``log2``: the twin's values to the bit (tested)."""
+    flat = np.ascontiguousarray(gains, dtype=np.float64).reshape(-1, gains.shape[-1])
+    if not flat.flags.writeable:  # numba compiles a read-only array separately
+        flat = flat.copy()
+    arg, base, feasible = scorer_parts(flat, constants)
+    values = np.log2(arg)
+    values += base
+    values[~feasible] = -np.inf
+    return values.reshape(gains.shape[:-1])
 
 
 def slot_scorer_columns(

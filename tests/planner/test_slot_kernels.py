@@ -15,6 +15,7 @@ from planner._slot_kernels import (
     grid_parts,
     maximise_kernel,
     polish_kernel,
+    scorer_parts,
 )
 from planner.channel import ChannelModel
 from planner.online import POLICIES, OnlineConfig, decide, greedy_path
@@ -174,7 +175,7 @@ def test_the_kernels_are_taken_only_where_they_apply() -> None:
 def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> None:
     with jit(True):
         _jit.warm_up()
-        kernels = (maximise_kernel, polish_kernel, grid_parts)
+        kernels = (maximise_kernel, polish_kernel, grid_parts, scorer_parts)
         compiled = [list(k.signatures) for k in kernels]  # type: ignore[attr-defined]
         assert all(len(s) == 1 for s in compiled), [[str(x) for x in s] for s in compiled]
         request = example_request()
@@ -247,3 +248,32 @@ def test_compiled_grid_values_equal_the_numpy_twin_to_the_bit() -> None:
             score = slot_scorer_columns(rates, 2.0)
             values = slot_values(region.users_m, region.present, 25.0, GAMMA0, score)
             assert values.grid(np.zeros((2, 0)), np.zeros((2, 3))).shape == (2, 0, 3)
+
+
+def test_compiled_equal_rate_scorer_equals_the_numpy_twin_to_the_bit() -> None:
+    rng = np.random.default_rng(41)
+    compared = 0
+    for groups in range(1, 10):
+        for shape in [(0,), (1,), (7, 33), (2, 3, 5)]:
+            gains = rng.uniform(0.0, 5e3, (*shape, groups))
+            flat = gains.reshape(-1, groups)
+            flat[rng.uniform(size=flat.shape) < 0.15] = 0.0
+            if len(flat) > 4:
+                flat[0] = 0.0  # nobody anywhere
+                flat[1] = flat[1, :1]  # ties
+                flat[2, 0] = np.inf
+                flat[3] *= 1e-6  # far: infeasible at the higher rate
+            for rate in (0.0, 0.25, 2.0):
+                rates = np.full(groups, rate)
+                with jit(False), np.errstate(invalid="ignore"):  # inf * 0 at the inf gain
+                    expected = slot_scorer(rates, 2.0)(gains)
+                with jit(True):
+                    got = slot_scorer(rates, 2.0)(gains)
+                    frozen = gains.copy()
+                    frozen.flags.writeable = False
+                    again = slot_scorer(rates, 2.0)(frozen[..., ::1])
+                assert got.shape == expected.shape == shape
+                np.testing.assert_array_equal(got, expected)
+                np.testing.assert_array_equal(again, expected)
+                compared += got.size
+    assert compared > 5000
