@@ -27,6 +27,7 @@ dominate the run time.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -50,6 +51,9 @@ TOL_FEAS = 1e-8
 #: degenerate (with the exact power every weak group's worst distance may not
 #: grow), which can cost Clarabel 80-150 iterations for a last digit no one uses.
 SOCP_MAX_ITER = 40
+#: Clarabel copies each cone's description: one object serves every cone of a size.
+_SOC3 = clarabel.SecondOrderConeT(3)
+_SOC4 = clarabel.SecondOrderConeT(4)
 #: Whether a row with one candidate user is written as a quadratic in the moves instead of an
 #: L variable and its cone (the same optimum; off only to compare with the full programme).
 SINGLE_ROWS_AS_QUADRATICS = True
@@ -219,7 +223,7 @@ def socp_trajectory_step(
             -r_single[bound_q, 1],
         )
         blocks_b.append(b_r)
-        cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
+        cones.extend([_SOC3] * k)
 
     # Worst-user epigraphs of the other rows: ||[2(q - r), L - H^2 - 1]|| <= L - H^2 + 1.
     pair_m, pair_u = np.nonzero(wanted & ~single[:, None])
@@ -239,7 +243,7 @@ def socp_trajectory_step(
         b = np.empty(4 * m)
         b[0::4], b[1::4], b[2::4], b[3::4] = 1.0 - h2, -2.0 * r[:, 0], -2.0 * r[:, 1], -h2 - 1.0
         blocks_b.append(b)
-        cones.extend(clarabel.SecondOrderConeT(4) for _ in range(m))
+        cones.extend([_SOC4] * m)
 
     speed_a, speed_b, speed_cones = _speed_block(q0, max_step_m, scale)
     blocks_a.append(speed_a)
@@ -248,14 +252,10 @@ def socp_trajectory_step(
 
     if trust_radius_m is not None:
         # ||q[n] - q0[n]|| <= rho, i.e. ||x[n]|| <= 1: rows [1, x] in SOC(3), n = 1..N-1.
-        k = n_slots - 1
-        rows = np.concatenate([3 * np.arange(k) + 1, 3 * np.arange(k) + 2])
-        cols = np.concatenate([2 * np.arange(k), 2 * np.arange(k) + 1])
-        blocks_a.append(Triplets(rows, cols, -np.ones(2 * k), 3 * k))
-        b_t = np.zeros(3 * k)
-        b_t[0::3] = 1.0
-        blocks_b.append(b_t)
-        cones.extend(clarabel.SecondOrderConeT(3) for _ in range(k))
+        trust_a, trust_b = _trust_pattern(n_slots)
+        blocks_a.append(trust_a)
+        blocks_b.append(trust_b)
+        cones.extend([_SOC3] * (n_slots - 1))
 
     if halfplanes is not None:
         _halfplane_rows(halfplanes, q0, scale, n_q + n_l, blocks_a, blocks_b, cones)
@@ -350,6 +350,42 @@ def _halfplane_rows(
         cones.append(clarabel.ZeroConeT(k))
 
 
+@functools.lru_cache(maxsize=64)
+def _speed_pattern(n_slots: int) -> Triplets:
+    """The coefficients of :func:`_speed_block` (they depend on ``N`` only; read-only)."""
+    seg = np.arange(n_slots)  # segment k joins q[k] and q[k+1]
+    head = seg < n_slots - 1  # q[k+1] moves
+    tail = seg > 0  # q[k] moves
+    rows_s: list[IntArray] = []
+    cols_s: list[IntArray] = []
+    vals_s: list[FloatArray] = []
+    for axis in (0, 1):
+        row = 3 * seg + 1 + axis
+        rows_s += [row[head], row[tail]]
+        cols_s += [2 * seg[head] + axis, 2 * (seg[tail] - 1) + axis]
+        vals_s += [-np.ones(int(head.sum())), np.ones(int(tail.sum()))]
+    pattern = Triplets(
+        np.concatenate(rows_s), np.concatenate(cols_s), np.concatenate(vals_s), 3 * n_slots
+    )
+    for part in pattern[:3]:
+        part.flags.writeable = False
+    return pattern
+
+
+@functools.lru_cache(maxsize=64)
+def _trust_pattern(n_slots: int) -> tuple[Triplets, FloatArray]:
+    """``||x[n]|| <= 1`` as rows ``[1, x]`` in SOC(3), n = 1..N-1 (read-only)."""
+    k = n_slots - 1
+    rows = np.concatenate([3 * np.arange(k) + 1, 3 * np.arange(k) + 2])
+    cols = np.concatenate([2 * np.arange(k), 2 * np.arange(k) + 1])
+    b_t = np.zeros(3 * k)
+    b_t[0::3] = 1.0
+    pattern = Triplets(rows, cols, -np.ones(2 * k), 3 * k)
+    for part in (*pattern[:3], b_t):
+        part.flags.writeable = False
+    return pattern, b_t
+
+
 def _speed_block(
     q_ref: FloatArray, max_step_m: float, scale: float
 ) -> tuple[Triplets, FloatArray, list[object]]:
@@ -359,25 +395,11 @@ def _speed_block(
     q[0] and q[N] do not move.  Each cone is divided by ``scale``.
     """
     n_slots = len(q_ref) - 1
-    rows_s: list[np.ndarray] = []
-    cols_s: list[np.ndarray] = []
-    vals_s: list[np.ndarray] = []
-    b_s = np.zeros(3 * n_slots)
+    b_s = np.empty(3 * n_slots)
     b_s[0::3] = max_step_m * _STEP_SHRINK / scale
     delta = np.diff(q_ref, axis=0) / scale
     b_s[1::3], b_s[2::3] = delta[:, 0], delta[:, 1]
-    seg = np.arange(n_slots)  # segment k joins q[k] and q[k+1]
-    head = seg < n_slots - 1  # q[k+1] moves
-    tail = seg > 0  # q[k] moves
-    for axis in (0, 1):
-        row = 3 * seg + 1 + axis
-        rows_s += [row[head], row[tail]]
-        cols_s += [2 * seg[head] + axis, 2 * (seg[tail] - 1) + axis]
-        vals_s += [-np.ones(int(head.sum())), np.ones(int(tail.sum()))]
-    a = Triplets(
-        np.concatenate(rows_s), np.concatenate(cols_s), np.concatenate(vals_s), 3 * n_slots
-    )
-    return a, b_s, [clarabel.SecondOrderConeT(3) for _ in range(n_slots)]
+    return _speed_pattern(n_slots), b_s, [_SOC3] * n_slots
 
 
 def _solve(
