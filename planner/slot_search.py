@@ -396,15 +396,22 @@ class SlotValues:
     """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region),
     and :meth:`grid` for the points of per-row grids (the same floats, fewer operations)."""
 
-    def __init__(self, prep: _Prepared, score: Score, region: SlotRegion) -> None:
-        self._prep, self._score = prep, score
+    def __init__(self, region: SlotRegion, score: Score) -> None:
+        self._region, self._score = region, score
+        self._prepared: _Prepared | None = None
         compiled = _compiled(region, score)
         #: The inputs of :func:`planner._slot_kernels.grid_parts` when it applies (equal
         #: minimum rates; :func:`_compiled`); fixed when made (the switch included).
         self._kernel = compiled if compiled is not None and compiled[4][0] else None
 
     def __call__(self, x: FloatArray, y: FloatArray) -> FloatArray:
-        return self._score(self._prep.gains(np.stack([x, y])))
+        return self._score(self._prep().gains(np.stack([x, y])))
+
+    def _prep(self) -> _Prepared:
+        """The numpy path's layout, made on first use (the compiled grid does without)."""
+        if self._prepared is None:
+            self._prepared = _Prepared(self._region)
+        return self._prepared
 
     def grid(self, xs: FloatArray, ys: FloatArray) -> FloatArray:
         """Values ``(K, A, B)`` at the points ``(xs[k, a], ys[k, b])``: equal, to the bit,
@@ -421,7 +428,7 @@ class SlotValues:
             values += base
             values[~feasible] = -np.inf
             return values.reshape(rows.shape[0], rows.shape[1], cols.shape[1])
-        prep = self._prep
+        prep = self._prep()
         dx = prep.users[0][..., None] - xs  # (U, G, K, A)
         dx *= dx
         dy = prep.users[1][..., None] - ys  # (U, G, K, B)
@@ -450,4 +457,4 @@ def slot_values(
     """``(x, y) -> score(a(q))`` at points given as coordinate rows ``(P,)`` (no region)."""
     none, box = np.zeros((0, 2)), np.zeros(4)
     region = SlotRegion(users_m, present, altitude_m, gamma0, none, none[:, 0], box, channel)
-    return SlotValues(_Prepared(region), score, region)
+    return SlotValues(region, score)
