@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import clarabel
 import numpy as np
@@ -297,7 +297,29 @@ def _n_rows(block: Triplets | sparse.coo_matrix) -> int:
     return block.n_rows if isinstance(block, Triplets) else int(block.shape[0])
 
 
-def _stack_csc(blocks: list[Triplets | sparse.coo_matrix], n_cols: int) -> sparse.csc_matrix:
+class Csc(NamedTuple):
+    """A matrix in canonical CSC form as Clarabel's Python interface reads it.
+
+    It reads these attributes of a scipy ``csc_matrix``; this carries them
+    without scipy's construction checks, and as lists, which it converts
+    faster than arrays (the step is rebuilt at every ASM iteration).
+    """
+
+    data: list[float]
+    indices: list[int]
+    indptr: list[int]
+    nnz: int
+    shape: tuple[int, int]
+    has_canonical_format: bool = True
+
+    def to_scipy(self) -> sparse.csc_matrix:
+        return sparse.csc_matrix(
+            (np.array(self.data), np.array(self.indices), np.array(self.indptr)),
+            shape=self.shape,
+        )
+
+
+def _stack_csc(blocks: list[Triplets | sparse.coo_matrix], n_cols: int) -> Csc:
     """The blocks stacked row-wise, ``n_cols`` wide, in canonical CSC form.
 
     The same matrix as ``sparse.vstack(blocks).tocsc()`` (entries sorted by row
@@ -311,8 +333,12 @@ def _stack_csc(blocks: list[Triplets | sparse.coo_matrix], n_cols: int) -> spars
     order = np.lexsort((rows, cols))
     indptr = np.zeros(n_cols + 1, dtype=np.int64)
     np.cumsum(np.bincount(cols, minlength=n_cols), out=indptr[1:])
-    return sparse.csc_matrix(
-        (data[order], rows[order].astype(np.int64), indptr), shape=(int(offsets[-1]), n_cols)
+    return Csc(
+        data[order].tolist(),
+        rows[order].tolist(),
+        indptr.tolist(),
+        len(order),
+        (int(offsets[-1]), n_cols),
     )
 
 
@@ -405,7 +431,7 @@ def _speed_block(
 def _solve(
     p_diag: FloatArray,
     lin: FloatArray,
-    a: sparse.csc_matrix,
+    a: Csc,
     b: FloatArray,
     cones: list[object],
     what: str,
@@ -427,8 +453,7 @@ def _solve(
         settings.max_iter = max_iter
         usable += [clarabel.SolverStatus.MaxIterations, clarabel.SolverStatus.InsufficientProgress]
     try:
-        solver = clarabel.DefaultSolver(_diagonal_csc(p_diag), lin, a, b, cones, settings)
-        solution = solver.solve()
+        solution = _new_solver(_diagonal_csc(p_diag), lin, a, b, cones, settings).solve()
     except Exception as exc:  # Clarabel raises plain exceptions on bad data
         raise SolverFailed(f"{what} could not be solved: {exc}") from exc
     x = np.asarray(solution.x)
@@ -437,16 +462,29 @@ def _solve(
     return x
 
 
-def _diagonal_csc(diagonal: FloatArray) -> sparse.csc_matrix:
+def _diagonal_csc(diagonal: FloatArray) -> Csc:
     """``sparse.diags(diagonal).tocsc()``: the non-zero entries only."""
     n = len(diagonal)
     nonzero = diagonal != 0.0
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(nonzero, out=indptr[1:])
-    return sparse.csc_matrix(
-        (diagonal[nonzero].astype(np.float64), np.flatnonzero(nonzero).astype(np.int64), indptr),
-        shape=(n, n),
+    return Csc(
+        diagonal[nonzero].astype(np.float64).tolist(),
+        np.flatnonzero(nonzero).tolist(),
+        indptr.tolist(),
+        int(indptr[-1]),
+        (n, n),
     )
+
+
+def _new_solver(
+    p: Csc, lin: FloatArray, a: Csc, b: FloatArray, cones: list[object], settings: object
+) -> Any:
+    """Clarabel's solver for the data; scipy matrices for a Clarabel that wants its type."""
+    try:
+        return clarabel.DefaultSolver(p, lin.tolist(), a, b.tolist(), cones, settings)
+    except (TypeError, AttributeError):
+        return clarabel.DefaultSolver(p.to_scipy(), lin, a.to_scipy(), b, cones, settings)
 
 
 def project_to_speed_limit(target_m: FloatArray, max_step_m: float) -> FloatArray:

@@ -1,10 +1,12 @@
-"""The trajectory step's pruning of users who cannot be their group's worst, and its programme
-with single-candidate rows as quadratics: the same worst distances, the same steps."""
+"""The asm trajectory step: its pruning of users who cannot be their group's worst (the same
+worst distances everywhere in reach; kernel = numpy twin), its programme with single-candidate
+rows as quadratics (the same steps), and the matrices it hands Clarabel."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import sparse
 
 from planner import _jit, _socp
 from planner._worst_users import worst_candidates
@@ -193,3 +195,29 @@ def test_a_narrow_lens_keeps_only_the_far_side() -> None:
     lens = (np.array([[0.0, -30.0]]), np.array([40.0]), np.array([[0.0, -60.0]]), np.array([50.0]))
     keep = worst_candidates(users, np.array([[0.0, -30.0]]), wanted, None, lens)
     assert keep.tolist() == [[True, True, True]]
+
+
+def test_a_clarabel_that_wants_scipy_matrices_gets_them(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The step hands Clarabel list-backed CSC data; one that rejects it gets scipy's type,
+    and the step is the same."""
+    problem = problem_from_request(paper_request(3))
+    q = straight_line(problem)
+    power = _slackened(problem, q, evaluate(problem, q).power_w, 1e-2)
+    direct = _socp_call(problem, q, power, 2.0)
+    real = _socp.clarabel.DefaultSolver
+    seen: list[str] = []
+
+    def scipy_only(p, lin, a, b, cones, settings):  # type: ignore[no-untyped-def]
+        if not isinstance(a, sparse.csc_matrix) or not isinstance(p, sparse.csc_matrix):
+            seen.append("rejected")
+            raise TypeError("argument 'A': expected scipy.sparse.csc_matrix")
+        seen.append("scipy")
+        return real(p, lin, a, b, cones, settings)
+
+    monkeypatch.setattr(_socp.clarabel, "DefaultSolver", scipy_only)
+    fallback = _socp_call(problem, q, power, 2.0)
+    assert seen == ["rejected", "scipy"]
+    np.testing.assert_array_equal(fallback, direct)
+    csc = _socp._stack_csc([_socp._speed_block(q, problem.max_step_m, 1.0)[0]], 10)
+    ref = csc.to_scipy()
+    assert ref.has_canonical_format and ref.nnz == csc.nnz and ref.shape == csc.shape
