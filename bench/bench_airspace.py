@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_planner import online_decisions
+from bench_planner import kernels_ready, online_decisions
 
 from planner import plan, problem_from_request
 from tests.planner.conftest import paper_request
@@ -120,6 +120,7 @@ def main() -> None:
         "--baseline", metavar="DIR", help="an older planner to time online decisions against"
     )
     args = parser.parse_args()
+    kernels_ready()
     if args.only in (None, "offline"):
         offline(args.seeds)
     if args.only in (None, "online"):

@@ -40,7 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner import OnlineConfig, decide, plan, problem_from_request
+from planner import OnlineConfig, _jit, decide, plan, problem_from_request, warm_up
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from planner.receding import lattice_receding_plan, receding_plan_free
@@ -51,7 +51,9 @@ Row = dict[str, Any]
 #: The baseline worker: one request per line in, one result per line out.
 _WORKER = """
 import json, sys, time
+import planner
 from planner import plan, problem_from_request
+getattr(planner, "warm_up", lambda: 0.0)()
 for line in sys.stdin:
     request = json.loads(line)
     started, cpu = time.perf_counter(), time.process_time()
@@ -60,6 +62,14 @@ for line in sys.stdin:
     print(json.dumps([result.total_rate_bps_hz, elapsed, result.upper_bound_bps_hz, cpu]),
           flush=True)
 """
+
+
+def kernels_ready() -> None:
+    """Compile or load the planner's kernels before anything is timed, and say so."""
+    if not _jit.enabled():
+        print(f"compiled kernels: off ({_jit.ENV}=0 or numba missing): the numpy twins run")
+        return
+    print(f"compiled kernels: on, ready in {warm_up():.1f} s (compiled or loaded from the cache)")
 
 
 class Baseline:
@@ -222,7 +232,9 @@ def _rate_changes(pairs: list[tuple[float, float]], what: str) -> None:
 _ONLINE_WORKER = """
 import json, sys, time
 import numpy as np
+import planner
 from planner import OnlineConfig, decide, problem_from_request
+getattr(planner, "warm_up", lambda: 0.0)()
 sessions = {}
 for line in sys.stdin:
     msg = json.loads(line)
@@ -443,6 +455,7 @@ def main() -> None:
     parser.add_argument("--only", choices=("paper", "online", "scale"))
     parser.add_argument("--baseline", metavar="DIR", help="an older checkout to compare with")
     args = parser.parse_args()
+    kernels_ready()
     baseline = Baseline(args.baseline) if args.baseline else None
     try:
         if args.only in (None, "paper"):

@@ -32,6 +32,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench_planner import kernels_ready
+
 from planner import plan, problem_from_request
 from planner.budget import least_energy
 
@@ -84,6 +86,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     args = parser.parse_args()
+    kernels_ready()
     times: dict[str, list[float]] = {}
     rates: dict[str, list[float]] = {}
     for seed in range(args.seeds):
