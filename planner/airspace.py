@@ -65,6 +65,7 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.validation import explain_validity
 
+from planner import _airspace_kernels, _jit
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, IntArray
 from planner.strict import check_keys
@@ -285,6 +286,8 @@ def _point_segment_distance(
 ) -> tuple[FloatArray, FloatArray]:
     """Distance ``(S, D)`` from segments ``a->b (S, 2)`` to points ``centre (D, 2)``, and the
     parameter ``t (S, D)`` of the closest point ``a + t (b - a)``."""
+    if _jit.enabled():
+        return _airspace_kernels.point_segment_distance(centre, a, b)
     d = b - a
     dd = np.einsum("sk,sk->s", d, d)
     rel = centre[None, :, :] - a[:, None, :]
@@ -355,6 +358,13 @@ class AirspaceGeometry:
             safe: shapely.polygons(np.stack(pieces)) if pieces else None
             for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
         }
+        self._packed = _airspace_kernels.Packed(
+            self.disk_centres_m,
+            self.disk_radii_m,
+            None if self.hull is None else np.asarray(self.hull.exterior.coords),
+            [[np.asarray(r.coords) for r in shapely.get_rings(b)] for b in blockers],
+            self.blocker_boxes,
+        )
         self._graph = self._visibility_graph()
 
     @property
@@ -367,6 +377,8 @@ class AirspaceGeometry:
     def points_allowed(self, points_m: FloatArray) -> BoolArray:
         """``(P,)``: the points lie in the planning free space (touching allowed)."""
         p = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+        if _jit.enabled():  # a point is a segment of length zero (conservative, see the kernels)
+            return self._packed.segments_allowed(p, p)
         ok = np.ones(len(p), dtype=bool)
         if len(self.disk_radii_m):
             d = np.linalg.norm(p[:, None, :] - self.disk_centres_m[None], axis=-1)
@@ -423,6 +435,8 @@ class AirspaceGeometry:
         ok = np.ones(len(a), dtype=bool)
         if len(a) == 0:
             return ok
+        if _jit.enabled():
+            return self._packed.segments_allowed(a, b)
         if len(self.disk_radii_m):
             ok &= self.segments_clear_of_disks(a, b)
         if self.hull is not None:
@@ -438,6 +452,8 @@ class AirspaceGeometry:
         """``(S,)``: the segments keep out of every (planning) disk; exact."""
         if not len(self.disk_radii_m) or not len(a):
             return np.ones(len(a), dtype=bool)
+        if _jit.enabled():  # conservative by a hair (see planner._airspace_kernels)
+            return self._packed.segments_allowed(a, b, hull=False, blockers=False)
         dist, _ = _point_segment_distance(self.disk_centres_m, a, b)
         return np.asarray(np.all(dist >= self.disk_radii_m, axis=1))
 
@@ -449,6 +465,8 @@ class AirspaceGeometry:
         ok = np.ones(len(a), dtype=bool)
         if not self.blockers or not len(a):
             return ok
+        if _jit.enabled():  # conservative by a hair (see planner._airspace_kernels)
+            return self._packed.segments_allowed(a, b, disks=False, hull=False)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         boxes = self.blocker_boxes
         meets = np.all(lo[:, None, :] <= boxes[None, :, 2:], axis=2) & np.all(
@@ -510,9 +528,7 @@ class AirspaceGeometry:
         plus :data:`SEPARATION_GAP_M` (``safe``: so the separating lines keep a true
         clearance) or by the planning growth (margin less :data:`TOUCH_TOL_M`)."""
         grow = self.airspace.margin_m + (SEPARATION_GAP_M if safe else -TOUCH_TOL_M)
-        shapes = [
-            _mitre(Polygon(z.polygon_m), grow) for z in self.airspace.no_fly if z.polygon_m
-        ]
+        shapes = [_mitre(Polygon(z.polygon_m), grow) for z in self.airspace.no_fly if z.polygon_m]
         if self.airspace.boundary_m is not None:
             inside = _mitre(Polygon(self.airspace.boundary_m), -grow)
             x0, y0, x1, y1 = inside.bounds
@@ -613,9 +629,7 @@ class AirspaceGeometry:
                 keep = ~touching
                 seg, normal, length = seg[keep], normal[keep], length[keep]
                 normal = normal / length[:, None]
-                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(
-                    gap_m, 0.5 * length
-                )
+                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
                 idx.append(seg)
                 normals.append(normal)
                 offsets.append(off)
@@ -632,7 +646,6 @@ class AirspaceGeometry:
             np.concatenate(offsets),
             np.array(sorted(set(frozen)), dtype=np.intp),
         )
-
 
     # ---- shortest allowed paths (visibility graph)
 

@@ -1,0 +1,276 @@
+r"""Compiled segment and point tests of the airspace (issue 11; see :mod:`planner._jit`).
+
+The planner asks :class:`planner.airspace.AirspaceGeometry` whether a few
+thousand short segments keep out of a handful of disks and polygons.  shapely
+answers exactly but spends most of its time building one ``LineString`` per
+segment; these loops answer the same question from the polygons' edges.
+
+They are *conservative*: a kernel may call an allowed segment blocked, never a
+blocked one allowed.  Each test blocks a segment that comes within
+:math:`\tau_s = ` :data:`REL_TOL` :math:`\cdot \max(1, |x|_\infty)` of a
+piece (the scale of the coordinates involved), where shapely would block only
+a segment that meets it.  Why this covers every rounding error:
+
+* two segments that truly cross are reported crossing by the signs of the four
+  orientations unless one orientation is wrong, which needs an end point within
+  a few ulps (:math:`\approx 10^{-15}` of the scale) of the other segment's line;
+  the end point is then within the same distance of the other *segment* or the
+  other segment's nearer end is within it of the first one, so one of the four
+  end-point distances is :math:`\le \tau_s`;
+* a segment inside a polygon without meeting its edges has its first end
+  inside; the crossing count (a ray towards +x, half-open in y) errs only for a
+  point within a few ulps of an edge, which the distance test blocks;
+* a disk is met when the distance of its centre to the segment is at most the
+  radius; the kernel blocks it up to the radius plus :math:`\tau_s`;
+* a point is in the convex hull (closed) only if it is at least :math:`\tau_s`
+  inside every edge's line.
+
+The numpy twins are shapely's exact tests in :mod:`planner.airspace`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner import _jit
+from planner.model import BoolArray, FloatArray, IntArray
+
+#: Relative tolerance (to the coordinates' scale) by which the kernels err toward "blocked".
+REL_TOL = 1e-10
+
+
+@_jit.kernel
+def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from the point ``p`` to the segment ``a -> b``."""
+    dx, dy = bx - ax, by - ay
+    dd = dx * dx + dy * dy
+    t = 0.0
+    if dd > 0.0:
+        t = ((px - ax) * dx + (py - ay) * dy) / dd
+        t = min(max(t, 0.0), 1.0)
+    ex, ey = px - (ax + t * dx), py - (ay + t * dy)
+    return math.sqrt(ex * ex + ey * ey)
+
+
+@_jit.kernel
+def _segments_near(
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    cx: float,
+    cy: float,
+    dx: float,
+    dy: float,
+    tol: float,
+) -> bool:
+    """Segments ``a -> b`` and ``c -> d`` cross or come within ``tol`` (conservative)."""
+    o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    if ((o1 > 0.0 and o2 < 0.0) or (o1 < 0.0 and o2 > 0.0)) and (
+        (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0)
+    ):
+        return True
+    if _point_segment(cx, cy, ax, ay, bx, by) <= tol:
+        return True
+    if _point_segment(dx, dy, ax, ay, bx, by) <= tol:
+        return True
+    if _point_segment(ax, ay, cx, cy, dx, dy) <= tol:
+        return True
+    return _point_segment(bx, by, cx, cy, dx, dy) <= tol
+
+
+@_jit.kernel
+def _polygon_blocks(
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    edges: FloatArray,
+    start: int,
+    stop: int,
+    tol: float,
+) -> bool:
+    """The segment meets (or comes within ``tol`` of) the polygon whose ring edges are
+    ``edges[start:stop]`` (rows ``x0, y0, x1, y1``; every ring, holes included)."""
+    inside = False
+    for e in range(start, stop):
+        cx, cy, dx, dy = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+        if _segments_near(ax, ay, bx, by, cx, cy, dx, dy, tol):
+            return True
+        if (cy > ay) != (dy > ay):
+            x_cross = cx + (ay - cy) * (dx - cx) / (dy - cy)
+            if ax < x_cross:
+                inside = not inside
+    return inside
+
+
+@_jit.kernel
+def _scale(ax: float, ay: float, bx: float, by: float, base: float) -> float:
+    return max(base, abs(ax), abs(ay), abs(bx), abs(by))
+
+
+@_jit.kernel
+def _segments_allowed_loop(
+    a: FloatArray,
+    b: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    hull: FloatArray,
+    edges: FloatArray,
+    starts: IntArray,
+    boxes: FloatArray,
+    base: float,
+    rel: float,
+) -> BoolArray:
+    """``(S,)``: segment ``a[s] -> b[s]`` keeps out of every disk and polygon (the polygon
+    ``k`` has the edges ``starts[k]:starts[k + 1]`` and the box ``boxes[k]``) and both its
+    ends lie in the convex hull ``hull`` (edge rows, counter-clockwise; no rows: no hull)."""
+    n = a.shape[0]
+    ok = np.ones(n, dtype=np.bool_)
+    for s in range(n):
+        ax, ay, bx, by = a[s, 0], a[s, 1], b[s, 0], b[s, 1]
+        tol = rel * _scale(ax, ay, bx, by, base)
+        for d in range(centres.shape[0]):
+            if _point_segment(centres[d, 0], centres[d, 1], ax, ay, bx, by) <= radii[d] + tol:
+                ok[s] = False
+                break
+        if not ok[s]:
+            continue
+        for h in range(hull.shape[0]):
+            cx, cy, dx, dy = hull[h, 0], hull[h, 1], hull[h, 2], hull[h, 3]
+            ex, ey = dx - cx, dy - cy
+            length = math.sqrt(ex * ex + ey * ey)
+            if length == 0.0:
+                continue
+            if (ex * (ay - cy) - ey * (ax - cx)) < tol * length or (
+                ex * (by - cy) - ey * (bx - cx)
+            ) < tol * length:
+                ok[s] = False
+                break
+        if not ok[s]:
+            continue
+        lox, hix = min(ax, bx) - tol, max(ax, bx) + tol
+        loy, hiy = min(ay, by) - tol, max(ay, by) + tol
+        for k in range(boxes.shape[0]):
+            if lox > boxes[k, 2] or hix < boxes[k, 0] or loy > boxes[k, 3] or hiy < boxes[k, 1]:
+                continue
+            if _polygon_blocks(ax, ay, bx, by, edges, starts[k], starts[k + 1], tol):
+                ok[s] = False
+                break
+    return ok
+
+
+@_jit.kernel
+def _point_segment_distance_loop(
+    centre: FloatArray, a: FloatArray, b: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`planner.airspace._point_segment_distance` as loops (the same operations)."""
+    n, m = a.shape[0], centre.shape[0]
+    dist = np.empty((n, m))
+    tt = np.empty((n, m))
+    for s in range(n):
+        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
+        dd = dx * dx + dy * dy
+        for k in range(m):
+            t = 0.0
+            if dd > 0.0:
+                t = ((centre[k, 0] - a[s, 0]) * dx + (centre[k, 1] - a[s, 1]) * dy) / dd
+                t = min(max(t, 0.0), 1.0)
+            ex = centre[k, 0] - (a[s, 0] + t * dx)
+            ey = centre[k, 1] - (a[s, 1] + t * dy)
+            dist[s, k] = math.sqrt(ex * ex + ey * ey)
+            tt[s, k] = t
+    return dist, tt
+
+
+# --------------------------------------------------------------------------- packing
+
+
+def ring_edges(rings: list[FloatArray]) -> FloatArray:
+    """``(E, 4)`` edge rows ``x0, y0, x1, y1`` of closed rings (last vertex = first)."""
+    rows = [np.hstack([r[:-1], r[1:]]) for r in rings if len(r) > 1]
+    if not rows:
+        return np.zeros((0, 4))
+    return np.ascontiguousarray(np.vstack(rows), dtype=np.float64)
+
+
+def ccw_ring(ring: FloatArray) -> FloatArray:
+    """The closed ring ``ring`` counter-clockwise (shoelace sign)."""
+    x, y = ring[:, 0], ring[:, 1]
+    area2 = float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]))
+    return ring if area2 >= 0.0 else ring[::-1].copy()
+
+
+def _plain(x: FloatArray) -> FloatArray:
+    """``x`` as a writeable C-contiguous float64 array: the one layout the kernels are
+    compiled for (a read-only view, e.g. from ``np.broadcast_to``, would compile anew)."""
+    return np.require(x, dtype=np.float64, requirements=["C", "W"])
+
+
+class Packed:
+    """An airspace's planning pieces as contiguous float64 arrays for the kernels."""
+
+    def __init__(
+        self,
+        centres: FloatArray,
+        radii: FloatArray,
+        hull_ring: FloatArray | None,
+        blocker_rings: list[list[FloatArray]],
+        blocker_boxes: FloatArray,
+    ) -> None:
+        self.centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 2)
+        self.radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+        self.hull = np.zeros((0, 4)) if hull_ring is None else ring_edges([ccw_ring(hull_ring)])
+        per = [ring_edges(rings) for rings in blocker_rings]
+        self.edges = (
+            np.ascontiguousarray(np.vstack(per)) if per else np.zeros((0, 4), dtype=np.float64)
+        )
+        self.starts = np.concatenate([[0], np.cumsum([len(e) for e in per])]).astype(np.int64)
+        self.boxes = np.ascontiguousarray(blocker_boxes, dtype=np.float64).reshape(-1, 4)
+        coords = [self.centres.ravel(), self.edges.ravel(), self.hull.ravel()]
+        self.base = max(1.0, float(np.max(np.abs(np.concatenate(coords)), initial=0.0)))
+        self.no_disks = (np.zeros((0, 2)), np.zeros(0))
+        self.no_hull = np.zeros((0, 4))
+        self.no_blockers = (np.zeros((0, 4)), np.zeros(1, dtype=np.int64), np.zeros((0, 4)))
+
+    def segments_allowed(
+        self,
+        a: FloatArray,
+        b: FloatArray,
+        disks: bool = True,
+        hull: bool = True,
+        blockers: bool = True,
+    ) -> BoolArray:
+        """The kernel's test of the chosen pieces (see :func:`_segments_allowed_loop`)."""
+        a, b = _plain(a).reshape(-1, 2), _plain(b).reshape(-1, 2)
+        centres, radii = (self.centres, self.radii) if disks else self.no_disks
+        edges, starts, boxes = (
+            (self.edges, self.starts, self.boxes) if blockers else self.no_blockers
+        )
+        return np.asarray(
+            _segments_allowed_loop(
+                a,
+                b,
+                centres,
+                radii,
+                self.hull if hull else self.no_hull,
+                edges,
+                starts,
+                boxes,
+                self.base,
+                REL_TOL,
+            )
+        )
+
+
+def point_segment_distance(
+    centre: FloatArray, a: FloatArray, b: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The kernel of :func:`planner.airspace._point_segment_distance`."""
+    dist, t = _point_segment_distance_loop(_plain(centre), _plain(a), _plain(b))
+    return np.asarray(dist), np.asarray(t)

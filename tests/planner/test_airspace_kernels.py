@@ -1,0 +1,228 @@
+"""The airspace kernels (planner._airspace_kernels) against shapely's exact tests.
+
+The kernels may only be more conservative than shapely: every segment or point
+shapely calls blocked stays blocked; one the kernel blocks and shapely allows
+must lie within the kernel's tolerance of a piece.  Segments are drawn near the
+pieces' edges and vertices: along edges (collinear), ending on edges or
+vertices, tangent to disks, degenerate (a point).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Point
+
+from planner import _jit
+from planner._airspace_kernels import REL_TOL, point_segment_distance
+from planner.airspace import (
+    AirspaceGeometry,
+    _point_segment_distance,
+    geometry,
+    parse_airspace,
+)
+
+
+def _airspaces() -> Iterator[dict[str, object]]:
+    yield {  # the airspace benchmark's kind: a box, a disk and two quadrilaterals
+        "boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]],
+        "no_fly": [
+            {"name": "a", "center_m": [-20, 1.5], "radius_m": 5.0},
+            {"name": "b", "polygon_m": [[-5, -5], [5, -4], [4.5, 5], [-3.5, 4.5]]},
+            {"name": "c", "polygon_m": [[16, -6], [26, -4], [25, 6], [17, 5]]},
+        ],
+        "margin_m": 1.0,
+    }
+    yield {  # a non-convex boundary (pockets) and a U-shaped zone whose growth has a hole
+        "boundary_m": [[-50, -40], [50, -40], [50, 40], [0, 10], [-50, 40]],
+        "no_fly": [
+            {
+                "name": "u",
+                "polygon_m": [
+                    [-10, -10],
+                    [10, -10],
+                    [10, 10],
+                    [1, 10],
+                    [1, -5],
+                    [-1, -5],
+                    [-1, 10],
+                    [-10, 10],
+                ],
+            },
+            {"name": "m", "center_m": [25, -20], "radius_m": 3.0},
+        ],
+        "margin_m": 0.6,
+    }
+    yield {"boundary_m": None, "no_fly": [{"name": "t", "polygon_m": [[0, 0], [4, 0], [0, 3]]}]}
+
+
+def _geometries() -> Iterator[AirspaceGeometry]:
+    for raw in _airspaces():
+        airspace = parse_airspace(raw)
+        assert airspace is not None
+        yield geometry(airspace)
+
+
+def _near_points(geom: AirspaceGeometry, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Points on, beside and beyond the pieces' vertices and edges, and random ones."""
+    rings = [np.asarray(r.coords) for b in geom.blockers for r in shapely.get_rings(b)]
+    if geom.hull is not None:
+        rings.append(np.asarray(geom.hull.exterior.coords))
+    for c, r in zip(geom.disk_centres_m, geom.disk_radii_m, strict=True):
+        angle = rng.uniform(0, 2 * np.pi, 8)
+        rings.append(c + r * np.stack([np.cos(angle), np.sin(angle)], axis=1))
+    verts = np.vstack([ring[:-1] for ring in rings])
+    edges_a = np.vstack([ring[:-1] for ring in rings])
+    edges_b = np.vstack([ring[1:] for ring in rings])
+    out = [verts]
+    k = rng.integers(0, len(edges_a), n)
+    t = rng.choice([0.0, 0.5, 1.0, -0.3, 1.4, 1e-9, 1 - 1e-12], n)
+    t = np.where(rng.uniform(size=n) < 0.5, rng.uniform(-0.5, 1.5, n), t)
+    on_line = edges_a[k] + t[:, None] * (edges_b[k] - edges_a[k])
+    out.append(on_line)
+    out.append(
+        on_line + rng.choice([1e-12, 1e-9, 1e-6, 1e-3, 0.5], (n, 1)) * rng.normal(size=(n, 2))
+    )
+    lo, hi = verts.min(axis=0) - 5, verts.max(axis=0) + 5
+    out.append(rng.uniform(lo, hi, (n, 2)))
+    return np.vstack(out)
+
+
+def _segments(geom: AirspaceGeometry, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    p = _near_points(geom, rng, 400)
+    i, j = rng.integers(0, len(p), (2, 3000))
+    j[:100] = i[:100]  # points (degenerate segments)
+    return p[i], p[j]
+
+
+def _shapely_distance(geom: AirspaceGeometry, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of each segment to the planning forbidden set (0 in it), by shapely."""
+    lines = np.array(
+        [
+            Point(x) if np.array_equal(x, y) else shapely.LineString([x, y])
+            for x, y in zip(a, b, strict=True)
+        ]
+    )
+    out = np.full(len(a), np.inf)
+    for c, r in zip(geom.disk_centres_m, geom.disk_radii_m, strict=True):
+        out = np.minimum(out, shapely.distance(Point(c), lines) - r)
+    for blocker in geom.blockers:
+        out = np.minimum(out, shapely.distance(blocker, lines))
+    if geom.hull is not None:
+        out = np.minimum(out, shapely.distance(geom.hull.exterior, lines))
+    return np.maximum(out, 0.0)
+
+
+def _both(func: object, *args: object) -> tuple[np.ndarray, np.ndarray]:
+    assert callable(func)
+    previous = _jit.set_enabled(False)
+    try:
+        pure = np.asarray(func(*args))
+        _jit.set_enabled(True)
+        return pure, np.asarray(func(*args))
+    finally:
+        _jit.set_enabled(previous)
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+@pytest.mark.parametrize("seed", range(3))
+def test_kernel_blocks_every_segment_shapely_blocks(seed: int) -> None:
+    for geom in _geometries():
+        a, b = _segments(geom, seed)
+        scale = np.maximum(geom._packed.base, np.abs(np.hstack([a, b])).max(axis=1))
+        distance = _shapely_distance(geom, a, b)
+        tests = (
+            (geom.segments_allowed, (a, b)),
+            (geom.segments_clear_of_disks, (a, b)),
+            (geom.segments_clear_of_blockers, (a, b)),
+        )
+        for func, args in tests:
+            pure, fast = _both(func, *args)
+            assert not np.any(fast & ~pure), "the kernel allowed a segment shapely blocks"
+            extra = fast != pure
+            # what only the kernel blocks lies within its tolerance of a piece
+            assert np.all(distance[extra] <= 2 * REL_TOL * scale[extra])
+        pure, fast = _both(geom.points_allowed, a)
+        assert not np.any(fast & ~pure)
+        assert np.all(
+            distance[:100][pure[:100] != fast[:100]]
+            <= 2 * REL_TOL * scale[:100][pure[:100] != fast[:100]]
+        )
+        # and the cases near the tolerance are really exercised: both answers occur
+        pure, _ = _both(geom.segments_allowed, a, b)
+        assert pure.any() and (~pure).any()
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+def test_touching_segments_are_blocked_by_both() -> None:
+    geom = next(_geometries())
+    blocker = geom.blockers[0]
+    ring = np.asarray(blocker.exterior.coords)
+    c = geom.disk_centres_m[0]
+    r = geom.disk_radii_m[0]
+    a = np.array(
+        [
+            ring[0] - (ring[1] - ring[0]),
+            ring[0],
+            0.5 * (ring[0] + ring[1]),
+            c + np.array([r, -1.0]),
+            c + np.array([0.0, 0.999 * r]),
+        ]
+    )
+    b = np.array(
+        [
+            ring[1],
+            ring[0] + [-3.0, -3.0],
+            ring[1] + [0.0, 0.0],
+            c + np.array([r, 1.0]),
+            c + np.array([0.0, 0.999 * r]),
+        ]
+    )
+    pure, fast = _both(geom.segments_allowed, a, b)
+    assert not pure.any()
+    assert not fast.any()
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+def test_empty_and_single_inputs() -> None:
+    geom = next(_geometries())
+    empty = np.zeros((0, 2))
+    for func in (
+        geom.segments_allowed,
+        geom.segments_clear_of_disks,
+        geom.segments_clear_of_blockers,
+    ):
+        pure, fast = _both(func, empty, empty)
+        assert pure.shape == fast.shape == (0,)
+    pure, fast = _both(geom.points_allowed, empty)
+    assert pure.shape == fast.shape == (0,)
+    one = np.array([[0.0, 30.0]])
+    pure, fast = _both(geom.segments_allowed, one, one + 1.0)
+    assert pure.tolist() == fast.tolist() == [True]
+    far = np.array([[1e6, 0.0]])  # outside the hull
+    pure, fast = _both(geom.points_allowed, far)
+    assert pure.tolist() == fast.tolist() == [False]
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+@pytest.mark.parametrize("seed", range(4))
+def test_point_segment_distance_kernel_matches_its_twin(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for s, d in ((0, 3), (1, 1), (5, 0), (40, 4)):
+        a = rng.normal(scale=20, size=(s, 2))
+        b = a + rng.normal(scale=5, size=(s, 2))
+        if s > 3:
+            b[:3] = a[:3]  # degenerate segments
+        c = rng.normal(scale=20, size=(d, 2))
+        pure, fast = _both(_point_segment_distance, c, a, b)
+        direct = point_segment_distance(c, a, b)
+        np.testing.assert_array_equal(fast, direct)
+        np.testing.assert_array_equal(pure, fast)
+    c = np.array([[np.inf, 0.0], [1.0, 2.0]])
+    a, b = np.array([[0.0, 0.0]]), np.array([[1.0, 1.0]])
+    pure, fast = _both(_point_segment_distance, c, a, b)
+    np.testing.assert_array_equal(pure, fast)
