@@ -188,6 +188,101 @@ def _point_segment_distance_loop(
     return dist, tt
 
 
+@_jit.kernel
+def _closest_on_segment(
+    px: float, py: float, ax: float, ay: float, bx: float, by: float
+) -> tuple[float, float, float]:
+    """The point of the segment ``a -> b`` closest to ``p``, and its distance."""
+    dx, dy = bx - ax, by - ay
+    dd = dx * dx + dy * dy
+    t = 0.0
+    if dd > 0.0:
+        t = ((px - ax) * dx + (py - ay) * dy) / dd
+        t = min(max(t, 0.0), 1.0)
+    qx, qy = ax + t * dx, ay + t * dy
+    ex, ey = px - qx, py - qy
+    return math.sqrt(ex * ex + ey * ey), qx, qy
+
+
+@_jit.kernel
+def _segment_triangle(
+    ax: float, ay: float, bx: float, by: float, tri: FloatArray, t: int
+) -> tuple[float, float, float, float, float]:
+    """Distance from the segment ``a -> b`` to the triangle ``tri[t]`` (rows ``x0, y0, x1,
+    y1, x2, y2``) and a closest pair ``(on the segment, on the triangle)``; 0 (with a common
+    point twice) when they meet."""
+    x0, y0, x1, y1, x2, y2 = tri[t, 0], tri[t, 1], tri[t, 2], tri[t, 3], tri[t, 4], tri[t, 5]
+    for k in range(2):
+        px, py = (ax, ay) if k == 0 else (bx, by)
+        s0 = (x1 - x0) * (py - y0) - (y1 - y0) * (px - x0)
+        s1 = (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1)
+        s2 = (x0 - x2) * (py - y2) - (y0 - y2) * (px - x2)
+        if (s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0) or (s0 <= 0.0 and s1 <= 0.0 and s2 <= 0.0):
+            return 0.0, px, py, px, py
+    best, sx, sy, qx, qy = math.inf, ax, ay, ax, ay
+    for e in range(3):
+        cx, cy = tri[t, 2 * e], tri[t, 2 * e + 1]
+        dx, dy = tri[t, (2 * e + 2) % 6], tri[t, (2 * e + 3) % 6]
+        o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+        o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+        o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+        if ((o1 > 0.0 and o2 < 0.0) or (o1 < 0.0 and o2 > 0.0)) and (
+            (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0)
+        ):
+            f = o3 / (o3 - o4)  # where a -> b crosses the edge
+            ux, uy = ax + f * (bx - ax), ay + f * (by - ay)
+            return 0.0, ux, uy, ux, uy
+        d, ux, uy = _closest_on_segment(cx, cy, ax, ay, bx, by)
+        if d < best:
+            best, sx, sy, qx, qy = d, ux, uy, cx, cy
+        d, ux, uy = _closest_on_segment(dx, dy, ax, ay, bx, by)
+        if d < best:
+            best, sx, sy, qx, qy = d, ux, uy, dx, dy
+        d, ux, uy = _closest_on_segment(ax, ay, cx, cy, dx, dy)
+        if d < best:
+            best, sx, sy, qx, qy = d, ax, ay, ux, uy
+        d, ux, uy = _closest_on_segment(bx, by, cx, cy, dx, dy)
+        if d < best:
+            best, sx, sy, qx, qy = d, bx, by, ux, uy
+    return best, sx, sy, qx, qy
+
+
+@_jit.kernel
+def _triangles_within_loop(
+    a: FloatArray, b: FloatArray, tris: FloatArray, reach: float
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """The pairs (segment, triangle) within ``reach`` of each other, segment-major, with
+    their distance and closest points ``(K, 4)``: ``x, y`` on the segment, then on the
+    triangle."""
+    n, m = a.shape[0], tris.shape[0]
+    seg = np.empty(n * m, dtype=np.int64)
+    tri = np.empty(n * m, dtype=np.int64)
+    dist = np.empty(n * m)
+    ends = np.empty((n * m, 4))
+    k = 0
+    for s in range(n):
+        ax, ay, bx, by = a[s, 0], a[s, 1], b[s, 0], b[s, 1]
+        for t in range(m):
+            d, sx, sy, qx, qy = _segment_triangle(ax, ay, bx, by, tris, t)
+            if d <= reach:
+                seg[k], tri[k], dist[k] = s, t, d
+                ends[k, 0], ends[k, 1], ends[k, 2], ends[k, 3] = sx, sy, qx, qy
+                k += 1
+    return seg[:k], tri[:k], dist[:k], ends[:k]
+
+
+def triangles_within(
+    a: FloatArray, b: FloatArray, tris: FloatArray, reach_m: float
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """The kernel of the separating lines' search (see :func:`_triangles_within_loop`);
+    ``reach_m`` is widened by a hair (a piece more is one valid constraint more)."""
+    seg, tri, dist, ends = _triangles_within_loop(
+        _plain(a), _plain(b), tris, float(reach_m) * (1.0 + 1e-12) + 1e-12
+    )
+    return np.asarray(seg), np.asarray(tri), np.asarray(dist), np.asarray(ends)
+
+
 # --------------------------------------------------------------------------- packing
 
 

@@ -52,6 +52,7 @@ keeps it never strands the UAV.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -358,6 +359,10 @@ class AirspaceGeometry:
             safe: shapely.polygons(np.stack(pieces)) if pieces else None
             for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
         }
+        self._piece_rows = {
+            safe: np.ascontiguousarray(np.reshape(pieces, (-1, 6)), dtype=np.float64)
+            for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
+        }
         self._packed = _airspace_kernels.Packed(
             self.disk_centres_m,
             self.disk_radii_m,
@@ -366,6 +371,17 @@ class AirspaceGeometry:
             self.blocker_boxes,
         )
         self._graph = self._visibility_graph()
+
+    def with_rings(self, ring_offsets_m: tuple[float, ...]) -> AirspaceGeometry:
+        """This geometry with the extra rings ``ring_offsets_m`` in its visibility graph.
+
+        The same as ``AirspaceGeometry(self.airspace, ring_offsets_m)``; the shapely
+        objects and the kernels' arrays (read-only after construction) are shared.
+        """
+        other = copy.copy(self)
+        other._extra_rings = ring_offsets_m
+        other._graph = other._visibility_graph()
+        return other
 
     @property
     def graph_vertices_m(self) -> FloatArray:
@@ -612,7 +628,24 @@ class AirspaceGeometry:
             normals.append(normal)
             offsets.append(off)
         tris = self._piece_shapes[safe]
-        if tris is not None:
+        if tris is not None and _jit.enabled():
+            seg, _, _, pair = _airspace_kernels.triangles_within(
+                a, b, self._piece_rows[safe], reach_m
+            )
+            if len(seg):
+                ends = pair.reshape(-1, 2, 2)
+                normal = ends[:, 0] - ends[:, 1]
+                length = np.linalg.norm(normal, axis=1)
+                touching = length <= 1e-12
+                frozen += [int(s) for s in seg[touching]]
+                keep = ~touching
+                seg, normal, length = seg[keep], normal[keep], length[keep]
+                normal = normal / length[:, None]
+                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
+                idx.append(seg)
+                normals.append(normal)
+                offsets.append(off)
+        elif tris is not None:
             lines = shapely.linestrings(np.stack([a, b], axis=1))
             moved = np.any(a != b, axis=1)
             if not moved.all():
@@ -829,8 +862,9 @@ def geometry(airspace: Airspace, step_m: float | None = None) -> AirspaceGeometr
     the zone), so the slot counts of :meth:`AirspaceGeometry.slots_to_end` come
     close to the least number of slots.
     """
-    rings = () if step_m is None else tuple(f * step_m for f in RING_STEPS)
-    return AirspaceGeometry(airspace, rings)
+    if step_m is None:
+        return AirspaceGeometry(airspace)
+    return geometry(airspace).with_rings(tuple(f * step_m for f in RING_STEPS))
 
 
 def resample_path(polyline_m: FloatArray, slots: int, step_m: float) -> FloatArray | None:

@@ -17,8 +17,9 @@ import shapely
 from shapely.geometry import Point
 
 from planner import _jit
-from planner._airspace_kernels import REL_TOL, point_segment_distance
+from planner._airspace_kernels import REL_TOL, point_segment_distance, triangles_within
 from planner.airspace import (
+    RING_STEPS,
     AirspaceGeometry,
     _point_segment_distance,
     geometry,
@@ -226,3 +227,72 @@ def test_point_segment_distance_kernel_matches_its_twin(seed: int) -> None:
     a, b = np.array([[0.0, 0.0]]), np.array([[1.0, 1.0]])
     pure, fast = _both(_point_segment_distance, c, a, b)
     np.testing.assert_array_equal(pure, fast)
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+@pytest.mark.parametrize("seed", range(3))
+def test_triangle_distances_match_shapely(seed: int) -> None:
+    for geom in _geometries():
+        a, b = _segments(geom, seed)
+        rows = geom._piece_rows[True]
+        tris = geom._piece_shapes[True]
+        assert tris is not None
+        reach = 2.0
+        seg, tri, dist, ends = triangles_within(a, b, rows, reach)
+        lines = np.array(
+            [
+                Point(x) if np.array_equal(x, y) else shapely.LineString([x, y])
+                for x, y in zip(a, b, strict=True)
+            ]
+        )
+        exact = shapely.distance(lines[:, None], tris[None, :])
+        want_seg, want_tri = np.nonzero(exact <= reach)
+        got = set(zip(seg.tolist(), tri.tolist(), strict=True))
+        assert set(zip(want_seg.tolist(), want_tri.tolist(), strict=True)) <= got
+        np.testing.assert_allclose(dist, exact[seg, tri], rtol=0, atol=1e-12)
+        # the closest pair lies on the segment and on the triangle, at that distance
+        np.testing.assert_allclose(
+            np.linalg.norm(ends[:, :2] - ends[:, 2:], axis=1), dist, rtol=0, atol=1e-12
+        )
+        on_line = shapely.distance(lines[seg], shapely.points(ends[:, :2]))
+        on_tri = shapely.distance(tris[tri], shapely.points(ends[:, 2:]))
+        assert on_line.max() <= 1e-12 and on_tri.max() <= 1e-12
+        assert (dist == 0.0).any() and (dist > 0.5).any()
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+@pytest.mark.parametrize("seed", range(3))
+def test_separating_halfplanes_kernel_matches_its_twin(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    compared = 0
+    for geom in _geometries():
+        nodes = geom.graph_vertices_m
+        for _ in range(30):
+            q = nodes[rng.integers(0, len(nodes), 7)]  # a path that may graze the pieces
+            previous = _jit.set_enabled(False)
+            try:
+                pure = geom.separating_halfplanes(q, 3.0)
+                _jit.set_enabled(True)
+                fast = geom.separating_halfplanes(q, 3.0)
+            finally:
+                _jit.set_enabled(previous)
+            np.testing.assert_array_equal(pure[3], fast[3])  # frozen
+            np.testing.assert_array_equal(pure[0], fast[0])  # segments, in order
+            np.testing.assert_allclose(fast[1], pure[1], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(fast[2], pure[2], rtol=0, atol=1e-9)
+            compared += len(pure[0])
+    assert compared > 100
+
+
+def test_geometry_with_a_step_shares_the_pieces_and_builds_the_same_graph() -> None:
+    for raw in _airspaces():
+        airspace = parse_airspace(raw)
+        assert airspace is not None
+        step = 4.0
+        shared = geometry(airspace, step)
+        fresh = AirspaceGeometry(airspace, tuple(f * step for f in RING_STEPS))
+        assert shared.blockers is geometry(airspace).blockers
+        assert len(shared.graph_vertices_m) > len(geometry(airspace).graph_vertices_m)
+        np.testing.assert_array_equal(shared.graph_vertices_m, fresh.graph_vertices_m)
+        for mine, theirs in zip(shared._edges, fresh._edges, strict=True):
+            np.testing.assert_array_equal(mine, theirs)
