@@ -98,23 +98,36 @@ class PlanResult:
         }
 
 
-def _airspace_path(problem: Problem) -> FloatArray | None:
+def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -> FloatArray | None:
     """Airspace only: the allowed path with the fewest slots, flown with a breaking point at
-    each bend and the spare slots spread over the longest moves (None if it needs > N)."""
+    each bend and the spare slots spread over the longest moves (None if it needs > N).
+
+    ``checked`` (see :func:`_airspace_ok`) records the path's check."""
     assert problem.airspace is not None
     geom = geometry(problem.airspace, problem.max_step_m)
     _, polyline = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
     if polyline is None:
         return None
     q = resample_path(polyline, problem.slots, problem.max_step_m)
-    return q if q is not None and geom.path_allowed(q) else None
+    return q if q is not None and _airspace_ok(problem, q, checked) else None
 
 
-def _airspace_ok(problem: Problem, q: FloatArray | None) -> bool:
-    """True without airspace; with it, every point and segment of ``q`` is allowed."""
+def _airspace_ok(
+    problem: Problem, q: FloatArray | None, checked: dict[bytes, bool] | None = None
+) -> bool:
+    """True without airspace; with it, every point and segment of ``q`` is allowed.
+
+    ``checked`` maps the bytes of paths (``(N+1, 2)`` float64) already checked in
+    this plan to their answer: the same path is not tested twice (the answer is
+    a function of the path's floats alone)."""
     if q is None or problem.airspace is None:
         return q is not None
-    return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
+    if checked is None:
+        return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
+    key = np.ascontiguousarray(q, dtype=np.float64).tobytes()
+    if key not in checked:
+        checked[key] = geometry(problem.airspace, problem.max_step_m).path_allowed(q)
+    return checked[key]
 
 
 def _start_path(problem: Problem) -> FloatArray | None:
@@ -235,8 +248,9 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
     short = problem.slots <= GREEDY_SEED_MAX_SLOTS
     if short and (problem.airspace is None or AIRSPACE_GREEDY_SEED):
         seeds["greedy path"] = greedy_path(problem)
+    checked: dict[bytes, bool] = {}
     if problem.airspace is not None:
-        seeds["fewest-slot allowed path"] = _airspace_path(problem)
+        seeds["fewest-slot allowed path"] = _airspace_path(problem, checked)
     rounds = TUBE_ROUNDS if short else TUBE_ROUNDS_LONG
     trial = TUBE_TRIAL_ROUNDS
     patch = 4.0 * spacing
@@ -245,16 +259,16 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
     usable = {
         name: path
         for name, path in seeds.items()
-        if path is not None and evaluate(problem, path).feasible and _airspace_ok(problem, path)
+        if path is not None
+        and evaluate(problem, path).feasible
+        and _airspace_ok(problem, path, checked)
     }
     if usable and problem.airspace is None:  # the same rounds, the seeds in one batch
         refined_paths = list(
             tube_refine_many(problem, np.stack(list(usable.values())), patch, trial)
         )
     else:
-        refined_paths = [
-            tube_refine(problem, path, patch, rounds=trial) for path in usable.values()
-        ]
+        refined_paths = _refine_distinct(problem, list(usable.values()), patch, trial)
     for name, path in zip(usable, refined_paths, strict=True):
         refined = evaluate(problem, path)
         if best is None or refined.total_rate_bps_hz > best.total_rate_bps_hz:
@@ -270,6 +284,22 @@ def _global_start(problem: Problem, notes: list[str]) -> Evaluation:
         f"seeds: {', '.join(seeds)}; best after tube refinement: {best_name}; then asm iterations"
     )
     return best
+
+
+def _refine_distinct(
+    problem: Problem, paths: list[FloatArray], patch_m: float, rounds: int
+) -> list[FloatArray]:
+    """``[tube_refine(problem, q, patch_m, rounds=rounds) for q in paths]``, each distinct
+    path refined once (the refinement is a function of the path's floats: a seed equal to
+    an earlier one gets that one's result; it cannot win, the earlier one is kept on ties)."""
+    done: dict[bytes, FloatArray] = {}
+    out = []
+    for q in paths:
+        key = np.ascontiguousarray(q, dtype=np.float64).tobytes()
+        if key not in done:
+            done[key] = tube_refine(problem, q, patch_m, rounds=rounds)
+        out.append(done[key])
+    return out
 
 
 def plan(problem: Problem) -> PlanResult:
