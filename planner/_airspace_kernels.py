@@ -42,16 +42,25 @@ REL_TOL = 1e-10
 
 
 @_jit.kernel
-def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    """Distance from the point ``p`` to the segment ``a -> b``."""
+def _closest_on_segment(
+    px: float, py: float, ax: float, ay: float, bx: float, by: float
+) -> tuple[float, float, float]:
+    """The point of the segment ``a -> b`` closest to ``p``, and its distance."""
     dx, dy = bx - ax, by - ay
     dd = dx * dx + dy * dy
     t = 0.0
     if dd > 0.0:
         t = ((px - ax) * dx + (py - ay) * dy) / dd
         t = min(max(t, 0.0), 1.0)
-    ex, ey = px - (ax + t * dx), py - (ay + t * dy)
-    return math.sqrt(ex * ex + ey * ey)
+    qx, qy = ax + t * dx, ay + t * dy
+    ex, ey = px - qx, py - qy
+    return math.sqrt(ex * ex + ey * ey), qx, qy
+
+
+@_jit.kernel
+def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from the point ``p`` to the segment ``a -> b``."""
+    return _closest_on_segment(px, py, ax, ay, bx, by)[0]
 
 
 @_jit.kernel
@@ -186,22 +195,6 @@ def _point_segment_distance_loop(
             dist[s, k] = math.sqrt(ex * ex + ey * ey)
             tt[s, k] = t
     return dist, tt
-
-
-@_jit.kernel
-def _closest_on_segment(
-    px: float, py: float, ax: float, ay: float, bx: float, by: float
-) -> tuple[float, float, float]:
-    """The point of the segment ``a -> b`` closest to ``p``, and its distance."""
-    dx, dy = bx - ax, by - ay
-    dd = dx * dx + dy * dy
-    t = 0.0
-    if dd > 0.0:
-        t = ((px - ax) * dx + (py - ay) * dy) / dd
-        t = min(max(t, 0.0), 1.0)
-    qx, qy = ax + t * dx, ay + t * dy
-    ex, ey = px - qx, py - qy
-    return math.sqrt(ex * ex + ey * ey), qx, qy
 
 
 @_jit.kernel

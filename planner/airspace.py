@@ -627,45 +627,19 @@ class AirspaceGeometry:
             idx.append(seg)
             normals.append(normal)
             offsets.append(off)
-        tris = self._piece_shapes[safe]
-        if tris is not None and _jit.enabled():
-            seg, _, _, pair = _airspace_kernels.triangles_within(
-                a, b, self._piece_rows[safe], reach_m
-            )
-            if len(seg):
-                ends = pair.reshape(-1, 2, 2)
-                normal = ends[:, 0] - ends[:, 1]
-                length = np.linalg.norm(normal, axis=1)
-                touching = length <= 1e-12
-                frozen += [int(s) for s in seg[touching]]
-                keep = ~touching
-                seg, normal, length = seg[keep], normal[keep], length[keep]
-                normal = normal / length[:, None]
-                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
-                idx.append(seg)
-                normals.append(normal)
-                offsets.append(off)
-        elif tris is not None:
-            lines = shapely.linestrings(np.stack([a, b], axis=1))
-            moved = np.any(a != b, axis=1)
-            if not moved.all():
-                lines[~moved] = shapely.points(a[~moved])
-            dist = shapely.distance(lines[:, None], tris[None, :])
-            seg, tri = np.nonzero(dist <= reach_m)
-            if len(seg):
-                short = shapely.shortest_line(lines[seg], tris[tri])
-                ends = shapely.get_coordinates(short).reshape(-1, 2, 2)
-                normal = ends[:, 0] - ends[:, 1]
-                length = np.linalg.norm(normal, axis=1)
-                touching = length <= 1e-12
-                frozen += [int(s) for s in seg[touching]]
-                keep = ~touching
-                seg, normal, length = seg[keep], normal[keep], length[keep]
-                normal = normal / length[:, None]
-                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
-                idx.append(seg)
-                normals.append(normal)
-                offsets.append(off)
+        seg, ends = self._triangle_pairs(a, b, reach_m, safe)
+        if len(seg):
+            normal = ends[:, 0] - ends[:, 1]
+            length = np.linalg.norm(normal, axis=1)
+            touching = length <= 1e-12
+            frozen += [int(s) for s in seg[touching]]
+            keep = ~touching
+            seg, normal, length = seg[keep], normal[keep], length[keep]
+            normal = normal / length[:, None]
+            off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
+            idx.append(seg)
+            normals.append(normal)
+            offsets.append(off)
         if not idx:
             return (
                 np.zeros(0, dtype=np.intp),
@@ -679,6 +653,29 @@ class AirspaceGeometry:
             np.concatenate(offsets),
             np.array(sorted(set(frozen)), dtype=np.intp),
         )
+
+    def _triangle_pairs(
+        self, a: FloatArray, b: FloatArray, reach_m: float, safe: bool
+    ) -> tuple[IntArray, FloatArray]:
+        """The (segment, triangle) pairs within ``reach_m`` (segment-major): the segments
+        and the closest points ``(K, 2, 2)``, on the segment then on the triangle."""
+        tris = self._piece_shapes[safe]
+        if tris is None:
+            return np.zeros(0, dtype=np.intp), np.zeros((0, 2, 2))
+        if _jit.enabled():
+            rows = self._piece_rows[safe]
+            seg, _, _, pair = _airspace_kernels.triangles_within(a, b, rows, reach_m)
+            return seg, pair.reshape(-1, 2, 2)
+        lines = shapely.linestrings(np.stack([a, b], axis=1))
+        moved = np.any(a != b, axis=1)
+        if not moved.all():
+            lines[~moved] = shapely.points(a[~moved])
+        dist = shapely.distance(lines[:, None], tris[None, :])
+        seg, tri = np.nonzero(dist <= reach_m)
+        if not len(seg):
+            return seg, np.zeros((0, 2, 2))
+        short = shapely.shortest_line(lines[seg], tris[tri])
+        return seg, shapely.get_coordinates(short).reshape(-1, 2, 2)
 
     # ---- shortest allowed paths (visibility graph)
 
