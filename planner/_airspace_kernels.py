@@ -265,14 +265,107 @@ def _triangles_within_loop(
     return seg[:k], tri[:k], dist[:k], ends[:k]
 
 
+@_jit.kernel
+def _halfplanes_loop(
+    a: FloatArray,
+    b: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    tris: FloatArray,
+    reach: float,
+    tri_reach: float,
+    gap: float,
+) -> tuple[IntArray, FloatArray, FloatArray, IntArray]:
+    """:meth:`planner.airspace.AirspaceGeometry._halfplanes` as loops: the separating lines
+    of the disks (segment-major), then of the triangles (segment-major), and the touching
+    segments (in the order found)."""
+    n, nd, nt = a.shape[0], centres.shape[0], tris.shape[0]
+    size = n * (nd + nt)
+    seg = np.empty(size, dtype=np.int64)
+    normal = np.empty((size, 2))
+    offset = np.empty(size)
+    touching = np.empty(size, dtype=np.int64)
+    k = 0
+    f = 0
+    for s in range(n):
+        ax, ay = a[s, 0], a[s, 1]
+        dx, dy = b[s, 0] - ax, b[s, 1] - ay
+        dd = dx * dx + dy * dy
+        for c in range(nd):
+            t = 0.0
+            if dd > 0.0:
+                t = ((centres[c, 0] - ax) * dx + (centres[c, 1] - ay) * dy) / dd
+                t = min(max(t, 0.0), 1.0)
+            ex = centres[c, 0] - (ax + t * dx)
+            ey = centres[c, 1] - (ay + t * dy)
+            g = math.sqrt(ex * ex + ey * ey) - radii[c]
+            if not g <= reach:
+                continue
+            if g <= 1e-12:
+                touching[f] = s
+                f += 1
+                continue
+            nx = (ax + t * dx) - centres[c, 0]
+            ny = (ay + t * dy) - centres[c, 1]
+            length = math.sqrt(nx * nx + ny * ny)
+            nx, ny = nx / length, ny / length
+            seg[k], normal[k, 0], normal[k, 1] = s, nx, ny
+            offset[k] = (nx * centres[c, 0] + ny * centres[c, 1]) + radii[c] + min(gap, 0.5 * g)
+            k += 1
+    for s in range(n):
+        ax, ay, bx, by = a[s, 0], a[s, 1], b[s, 0], b[s, 1]
+        for t in range(nt):
+            d, sx, sy, qx, qy = _segment_triangle(ax, ay, bx, by, tris, t)
+            if not d <= tri_reach:
+                continue
+            nx, ny = sx - qx, sy - qy
+            length = math.sqrt(nx * nx + ny * ny)
+            if length <= 1e-12:
+                touching[f] = s
+                f += 1
+                continue
+            nx, ny = nx / length, ny / length
+            seg[k], normal[k, 0], normal[k, 1] = s, nx, ny
+            offset[k] = (nx * qx + ny * qy) + min(gap, 0.5 * length)
+            k += 1
+    return seg[:k], normal[:k], offset[:k], touching[:f]
+
+
+def halfplanes(
+    a: FloatArray,
+    b: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    tris: FloatArray,
+    reach_m: float,
+    gap_m: float,
+) -> tuple[IntArray, FloatArray, FloatArray, IntArray]:
+    """The kernel of the separating lines (see :func:`_halfplanes_loop`); the triangles'
+    reach is widened by a hair as in :func:`triangles_within`."""
+    seg, normal, offset, touching = _halfplanes_loop(
+        _plain(a),
+        _plain(b),
+        centres,
+        radii,
+        tris,
+        float(reach_m),
+        _widened(reach_m),
+        float(gap_m),
+    )
+    return np.asarray(seg), np.asarray(normal), np.asarray(offset), np.asarray(touching)
+
+
+def _widened(reach_m: float) -> float:
+    return float(reach_m) * (1.0 + 1e-12) + 1e-12
+
+
 def triangles_within(
     a: FloatArray, b: FloatArray, tris: FloatArray, reach_m: float
 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
-    """The kernel of the separating lines' search (see :func:`_triangles_within_loop`);
-    ``reach_m`` is widened by a hair (a piece more is one valid constraint more)."""
-    seg, tri, dist, ends = _triangles_within_loop(
-        _plain(a), _plain(b), tris, float(reach_m) * (1.0 + 1e-12) + 1e-12
-    )
+    """The pairs of :func:`_triangles_within_loop` (the triangle distances of
+    :func:`_halfplanes_loop`, which the tests compare with shapely's); ``reach_m`` is
+    widened by a hair (a piece more is one valid constraint more)."""
+    seg, tri, dist, ends = _triangles_within_loop(_plain(a), _plain(b), tris, _widened(reach_m))
     return np.asarray(seg), np.asarray(tri), np.asarray(dist), np.asarray(ends)
 
 
@@ -297,7 +390,9 @@ def ccw_ring(ring: FloatArray) -> FloatArray:
 def _plain(x: FloatArray) -> FloatArray:
     """``x`` as a writeable C-contiguous float64 array: the one layout the kernels are
     compiled for (a read-only view, e.g. from ``np.broadcast_to``, would compile anew)."""
-    return np.require(x, dtype=np.float64, requirements=["C", "W"])
+    if x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable:
+        return x
+    return np.array(x, dtype=np.float64, order="C")
 
 
 class Packed:

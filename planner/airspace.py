@@ -352,17 +352,6 @@ class AirspaceGeometry:
         self.region_edges = shapely.union_all(edges) if edges else None
         if self.region_edges is not None:
             shapely.prepare(self.region_edges)
-        self._pieces = self._convex_pieces(safe=True)
-        self._touch_pieces = self._convex_pieces(safe=False)
-        # The pieces as shapely polygons, built once (the separating lines' hot path).
-        self._piece_shapes = {
-            safe: shapely.polygons(np.stack(pieces)) if pieces else None
-            for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
-        }
-        self._piece_rows = {
-            safe: np.ascontiguousarray(np.reshape(pieces, (-1, 6)), dtype=np.float64)
-            for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
-        }
         self._packed = _airspace_kernels.Packed(
             self.disk_centres_m,
             self.disk_radii_m,
@@ -371,6 +360,28 @@ class AirspaceGeometry:
             self.blocker_boxes,
         )
         self._graph = self._visibility_graph()
+
+    @functools.cached_property
+    def _piece_coords(self) -> dict[bool, FloatArray]:
+        """``(T, 3, 2)`` triangles behind the separating lines, ``safe`` or not (see
+        :meth:`_convex_pieces`); built on first use (only a step asks for them)."""
+        return {safe: self._convex_pieces(safe) for safe in (True, False)}
+
+    @functools.cached_property
+    def _piece_shapes(self) -> dict[bool, Any]:
+        """The triangles as shapely polygons (None without any), for the numpy twin."""
+        return {
+            safe: shapely.polygons(tris) if len(tris) else None
+            for safe, tris in self._piece_coords.items()
+        }
+
+    @functools.cached_property
+    def _piece_rows(self) -> dict[bool, FloatArray]:
+        """The triangles as rows ``x0, y0, x1, y1, x2, y2`` for the kernels."""
+        return {
+            safe: np.ascontiguousarray(tris.reshape(-1, 6), dtype=np.float64)
+            for safe, tris in self._piece_coords.items()
+        }
 
     def with_rings(self, ring_offsets_m: tuple[float, ...]) -> AirspaceGeometry:
         """This geometry with the extra rings ``ring_offsets_m`` in its visibility graph.
@@ -539,7 +550,7 @@ class AirspaceGeometry:
 
     # ---- separating lines (for the trajectory step)
 
-    def _convex_pieces(self, safe: bool) -> list[FloatArray]:
+    def _convex_pieces(self, safe: bool) -> FloatArray:
         """Triangles of the zones and of the outside of the boundary, grown by the margin
         plus :data:`SEPARATION_GAP_M` (``safe``: so the separating lines keep a true
         clearance) or by the planning growth (margin less :data:`TOUCH_TOL_M`)."""
@@ -552,12 +563,12 @@ class AirspaceGeometry:
             shapes.append(box(x0 - pad, y0 - pad, x1 + pad, y1 + pad).difference(inside))
         pieces: list[FloatArray] = []
         for shape in shapes:
-            tris = shapely.constrained_delaunay_triangles(shape)
-            for tri in shapely.get_parts(tris):
-                coords = np.asarray(tri.exterior.coords)[:3]
-                if abs(Polygon(coords).area) > 0.0:
-                    pieces.append(coords)
-        return pieces
+            tris = shapely.get_parts(shapely.constrained_delaunay_triangles(shape))
+            if not len(tris):
+                continue
+            coords = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
+            pieces.append(coords[np.abs(shapely.area(shapely.polygons(coords))) > 0.0])
+        return np.concatenate(pieces) if pieces else np.zeros((0, 3, 2))
 
     def separating_halfplanes(
         self, breaking_points_m: FloatArray, reach_m: float, gap_m: float = GRAPH_GAP_M
@@ -603,6 +614,12 @@ class AirspaceGeometry:
         """:meth:`separating_halfplanes` against one set of pieces; the last array holds
         the segments that touch a piece (no separating line)."""
         a, b = q[:-1], q[1:]
+        if _jit.enabled():
+            radii = self.disk_radii_m + ((TOUCH_TOL_M + SEPARATION_GAP_M) if safe else 0.0)
+            seg, normal, offset, touch = _airspace_kernels.halfplanes(
+                a, b, self._packed.centres, radii, self._piece_rows[safe], reach_m, gap_m
+            )
+            return seg.astype(np.intp), normal, offset, np.unique(touch).astype(np.intp)
         idx: list[IntArray] = []
         normals: list[FloatArray] = []
         offsets: list[FloatArray] = []
@@ -658,14 +675,11 @@ class AirspaceGeometry:
         self, a: FloatArray, b: FloatArray, reach_m: float, safe: bool
     ) -> tuple[IntArray, FloatArray]:
         """The (segment, triangle) pairs within ``reach_m`` (segment-major): the segments
-        and the closest points ``(K, 2, 2)``, on the segment then on the triangle."""
+        and the closest points ``(K, 2, 2)``, on the segment then on the triangle (shapely;
+        the kernel's twin)."""
         tris = self._piece_shapes[safe]
         if tris is None:
             return np.zeros(0, dtype=np.intp), np.zeros((0, 2, 2))
-        if _jit.enabled():
-            rows = self._piece_rows[safe]
-            seg, _, _, pair = _airspace_kernels.triangles_within(a, b, rows, reach_m)
-            return seg, pair.reshape(-1, 2, 2)
         lines = shapely.linestrings(np.stack([a, b], axis=1))
         moved = np.any(a != b, axis=1)
         if not moved.all():

@@ -20,6 +20,7 @@ from planner import _jit
 from planner._airspace_kernels import REL_TOL, point_segment_distance, triangles_within
 from planner.airspace import (
     RING_STEPS,
+    TOUCH_TOL_M,
     AirspaceGeometry,
     _point_segment_distance,
     geometry,
@@ -264,11 +265,15 @@ def test_triangle_distances_match_shapely(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(3))
 def test_separating_halfplanes_kernel_matches_its_twin(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    compared = 0
+    compared = frozen = 0
     for geom in _geometries():
         nodes = geom.graph_vertices_m
         for _ in range(30):
             q = nodes[rng.integers(0, len(nodes), 7)]  # a path that may graze the pieces
+            if rng.uniform() < 0.3:  # a start on a piece (a touching segment: frozen ends)
+                q[0] = np.asarray(geom.blockers[0].exterior.coords)[0]
+            elif rng.uniform() < 0.3 and len(geom.disk_radii_m):
+                q[0] = geom.disk_centres_m[0] + [geom.disk_radii_m[0] + TOUCH_TOL_M, 0.0]
             previous = _jit.set_enabled(False)
             try:
                 pure = geom.separating_halfplanes(q, 3.0)
@@ -281,7 +286,8 @@ def test_separating_halfplanes_kernel_matches_its_twin(seed: int) -> None:
             np.testing.assert_allclose(fast[1], pure[1], rtol=0, atol=1e-9)
             np.testing.assert_allclose(fast[2], pure[2], rtol=0, atol=1e-9)
             compared += len(pure[0])
-    assert compared > 100
+            frozen += len(pure[3])
+    assert compared > 100 and frozen > 5
 
 
 def test_geometry_with_a_step_shares_the_pieces_and_builds_the_same_graph() -> None:
