@@ -331,3 +331,209 @@ def worst_sq_distance(points: FloatArray, users: FloatArray) -> FloatArray:
                         top = v
                 out[s, i, g] = top
     return out
+
+
+# --------------------------------------------------------------------------- airspace
+
+
+@_jit.kernel
+def move_pairs(
+    usable: BoolArray, offsets: IntArray, upper: BoolArray
+) -> tuple[IntArray, IntArray, IntArray]:
+    """The moves of :func:`planner.lattice._move_mask` to test: ``(move, destination,
+    source)`` of every move by an ``upper`` offset between two usable cells (flat cell
+    indices ``i * ny + j``), offset by offset, the destinations in C order (as
+    ``np.nonzero`` lists them)."""
+    nx, ny = usable.shape
+    count = 0
+    for i in range(nx):
+        for j in range(ny):
+            if usable[i, j]:
+                count += 1
+    o_count = offsets.shape[0]
+    top = 0
+    for o in range(o_count):
+        if upper[o]:
+            top += count
+    po = np.empty(top, dtype=np.intp)
+    pd = np.empty(top, dtype=np.intp)
+    ps = np.empty(top, dtype=np.intp)
+    n = 0
+    for o in range(o_count):
+        if not upper[o]:
+            continue
+        di, dj = offsets[o, 0], offsets[o, 1]
+        for i in range(nx):
+            si = i - di
+            if si < 0 or si >= nx:
+                continue
+            for j in range(ny):
+                sj = j - dj
+                if usable[i, j] and sj >= 0 and sj < ny and usable[si, sj]:
+                    po[n] = o
+                    pd[n] = i * ny + j
+                    ps[n] = si * ny + sj
+                    n += 1
+    return po[:n], pd[:n], ps[:n]
+
+
+@_jit.kernel
+def pairs_to_test(
+    pair: IntArray,
+    dst: IntArray,
+    src: IntArray,
+    length: FloatArray,
+    clearance: FloatArray,
+    good: BoolArray,
+) -> IntArray:
+    """Indices of the pairs still ``good`` whose two ends' clearances do not cover the move:
+    ``clearance[dst] + clearance[src] < length[pair]``, as the twin compares them."""
+    out = np.empty(pair.shape[0], dtype=np.intp)
+    n = 0
+    for k in range(pair.shape[0]):
+        if good[k] and clearance[dst[k]] + clearance[src[k]] < length[pair[k]]:
+            out[n] = k
+            n += 1
+    return out[:n]
+
+
+@_jit.kernel
+def fill_move_mask(
+    usable: BoolArray,
+    offsets: IntArray,
+    back: IntArray,
+    zero: int,
+    pair: IntArray,
+    dst: IntArray,
+    src: IntArray,
+    good: BoolArray,
+) -> BoolArray:
+    """``ok (O, nx, ny)`` of :func:`planner.lattice._move_mask` from the tested pairs: each
+    pair's move into its destination and the reverse move (offset ``back[o]``) into its
+    source; staying put (offset ``zero``, ``-1`` if none) is allowed in every usable cell."""
+    nx, ny = usable.shape
+    ok = np.zeros((offsets.shape[0], nx, ny), dtype=np.bool_)
+    for k in range(pair.shape[0]):
+        if good[k]:
+            o = pair[k]
+            d, s = dst[k], src[k]
+            ok[o, d // ny, d % ny] = True
+            ok[back[o], s // ny, s % ny] = True
+    if zero >= 0:
+        for i in range(nx):
+            for j in range(ny):
+                ok[zero, i, j] = usable[i, j]
+    return ok
+
+
+@_jit.kernel
+def partial_moves(
+    usable: BoolArray, offsets: IntArray, ok: BoolArray, sel: IntArray
+) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """The usable cells ``(ci, cj)`` (C order) where a move ``offsets[sel[k]]`` is not
+    allowed, and the flat sources ``i * ny + j`` of the allowed moves into them that start
+    on the grid: those of cell ``c`` are ``source[start[c] : start[c + 1]]``."""
+    nx, ny = usable.shape
+    ci = np.empty(nx * ny, dtype=np.intp)
+    cj = np.empty(nx * ny, dtype=np.intp)
+    n = 0
+    for i in range(nx):
+        for j in range(ny):
+            if not usable[i, j]:
+                continue
+            for k in range(sel.shape[0]):
+                if not ok[sel[k], i, j]:
+                    ci[n] = i
+                    cj[n] = j
+                    n += 1
+                    break
+    start = np.zeros(n + 1, dtype=np.intp)
+    source = np.empty(n * max(sel.shape[0], 1), dtype=np.intp)
+    m = 0
+    for c in range(n):
+        i, j = ci[c], cj[c]
+        for k in range(sel.shape[0]):
+            o = sel[k]
+            si, sj = i - offsets[o, 0], j - offsets[o, 1]
+            if ok[o, i, j] and si >= 0 and si < nx and sj >= 0 and sj < ny:
+                source[m] = si * ny + sj
+                m += 1
+        start[c + 1] = m
+    return ci[:n], cj[:n], start, source[:m]
+
+
+@_jit.kernel
+def masked_moves_max(
+    carried: FloatArray,
+    ci: IntArray,
+    cj: IntArray,
+    start: IntArray,
+    source: IntArray,
+    out: FloatArray,
+) -> None:
+    """``out[ci, cj]``: the max of ``carried`` (flat) over each cell's sources of
+    :func:`partial_moves` (``-inf`` where none), as :func:`planner.lattice._masked_dilate`
+    gathers them (NaN propagates)."""
+    flat = carried.ravel()
+    for c in range(ci.shape[0]):
+        best = -np.inf
+        for k in range(start[c], start[c + 1]):
+            v = flat[source[k]]
+            if not (best >= v or math.isnan(best)):
+                best = v
+        out[ci[c], cj[c]] = best
+
+
+@_jit.kernel
+def tube_round_masked(
+    cand: FloatArray,
+    vals: FloatArray,
+    score0: FloatArray,
+    head_ok: BoolArray,
+    tail_ok: BoolArray,
+    last_ok: BoolArray,
+    end: FloatArray,
+    step: float,
+    centre: int,
+) -> tuple[FloatArray, bool]:
+    r"""The DP of one round of :func:`planner.lattice._tube_refine_sequential` with an
+    airspace (no energy): ``cand (K, M, 2)``, ``vals (K, M)`` and the first slot's
+    ``score0 (M)`` with the dropped candidates at ``-inf``; the move from ``cand[k-1, j]``
+    to ``cand[k, i]`` is linked when within ``step`` and ``head_ok[k, i]``,
+    ``tail_ok[k, j]`` (the centre to the centre always); the last candidate must reach
+    ``end`` and be ``last_ok``.  Returns the best path ``(K, 2)`` and whether it is finite
+    (the path is undefined if not)."""
+    k_slots, m = vals.shape
+    limit = step * step
+    back = np.zeros((k_slots, m), dtype=np.intp)
+    score = score0.copy()
+    nxt = np.empty(m)
+    linked = np.empty(m, dtype=np.bool_)
+    for k in range(1, k_slots):
+        for i in range(m):
+            xi = cand[k, i, 0]
+            yi = cand[k, i, 1]
+            hi = head_ok[k, i]
+            for j in range(m):
+                dx = xi - cand[k - 1, j, 0]
+                dy = yi - cand[k - 1, j, 1]
+                linked[j] = dx * dx + dy * dy <= limit and hi and tail_ok[k, j]
+            if i == centre:
+                linked[centre] = True
+            arg, best = _masked_first_max(score, linked)
+            back[k, i] = arg
+            nxt[i] = best + vals[k, i]
+        score[:] = nxt
+    for i in range(m):
+        dx = cand[k_slots - 1, i, 0] - end[0]
+        dy = cand[k_slots - 1, i, 1] - end[1]
+        if not (math.sqrt(dx * dx + dy * dy) <= step and last_ok[i]):
+            score[i] = -np.inf
+    pick = _first_max(score)
+    found = bool(np.isfinite(score[pick]))
+    path = np.empty((k_slots, 2))
+    for k in range(k_slots - 1, -1, -1):
+        path[k, 0] = cand[k, pick, 0]
+        path[k, 1] = cand[k, pick, 1]
+        pick = back[k, pick]
+    return path, found

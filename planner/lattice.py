@@ -32,7 +32,17 @@ import numpy as np
 from scipy import ndimage
 
 from planner import _jit
-from planner._lattice_kernels import row_dilation, tube_round_many, worst_sq_distance
+from planner._lattice_kernels import (
+    fill_move_mask,
+    masked_moves_max,
+    move_pairs,
+    pairs_to_test,
+    partial_moves,
+    row_dilation,
+    tube_round_many,
+    tube_round_masked,
+    worst_sq_distance,
+)
 from planner.airspace import AirspaceGeometry, geometry
 from planner.evaluation import lattice_values, straight_line, values_at
 from planner.model import BoolArray, FloatArray, IntArray
@@ -344,10 +354,18 @@ def _tube_refine_sequential(
         score = np.where(first_move <= step, vals[0], -np.inf)
         if energy_weight > 0.0:
             score = score - penalty(first_move)
+        if geom is not None and energy_weight == 0.0 and _jit.enabled():
+            ends = (problem.end_m, float(step))
+            moved = _tube_round_compiled(geom, q, cand, vals, score, patch_m, centre, ends)
+            if moved is None:
+                break  # cannot happen from a feasible path; keep it unchanged
+            q = moved
+            patch_m /= shrink
+            continue
         linked = _links(cand, step)  # linked[k-1, i, j]: cand[k, i] within reach of cand[k-1, j]
         if geom is not None:  # airspace: only allowed points and segments (the path is one)
             vals, score, first_last = _tube_airspace(
-                geom, problem, q, cand, vals, score, linked, patch_m * math.sqrt(2.0), centre
+                geom, q, cand, vals, score, linked, patch_m * math.sqrt(2.0), centre
             )
         back = np.zeros((n - 1, len(offsets)), dtype=np.intp)
         rows = np.arange(len(offsets))
@@ -607,6 +625,8 @@ def _move_mask(
     c_poly = np.zeros(nx * ny)
     c_disk[sel] = geom.disk_clearance_m(flat[sel])
     c_poly[sel] = geom.blocker_clearance_m(flat[sel])
+    if _jit.enabled():
+        return _move_mask_compiled(geom, flat, offsets, h, usable, c_disk, c_poly)
     pad_usable = np.pad(usable, r, constant_values=False)
     ii, jj = np.nonzero(usable)  # destinations
     si = ii[None, :] - offsets[:, 0, None]  # (O, C) sources
@@ -635,6 +655,38 @@ def _move_mask(
     return ok
 
 
+def _move_mask_compiled(
+    geom: AirspaceGeometry,
+    flat: FloatArray,
+    offsets: IntArray,
+    h: float,
+    usable: BoolArray,
+    c_disk: FloatArray,
+    c_poly: FloatArray,
+) -> BoolArray:
+    """:func:`_move_mask` with its bookkeeping in kernels: the same pairs tested against
+    the same geometry, so the same mask."""
+    offsets = np.ascontiguousarray(offsets, dtype=np.intp)
+    usable = np.ascontiguousarray(usable, dtype=np.bool_)
+    upper = (offsets[:, 1] > 0) | ((offsets[:, 1] == 0) & (offsets[:, 0] > 0))
+    pair, dst, src = move_pairs(usable, offsets, upper)
+    length = np.hypot(offsets[:, 0], offsets[:, 1]) * h
+    good = np.ones(len(pair), dtype=bool)
+    points = np.ascontiguousarray(flat, dtype=np.float64)
+    need = pairs_to_test(pair, dst, src, length, c_disk, good)
+    if len(need):
+        good[need] = geom.segments_clear_of_disks(points[src[need]], points[dst[need]])
+    need = pairs_to_test(pair, dst, src, length, c_poly, good)
+    if len(need):
+        good[need] = geom.segments_clear_of_blockers(points[src[need]], points[dst[need]])
+    reverse = {tuple(o): k for k, o in enumerate(offsets.tolist())}
+    back = np.array([reverse[(-int(a), -int(b))] for a, b in offsets], dtype=np.intp)
+    zero = np.flatnonzero((offsets[:, 0] == 0) & (offsets[:, 1] == 0))
+    return fill_move_mask(
+        usable, offsets, back, int(zero[0]) if zero.size else -1, pair, dst, src, good
+    )
+
+
 _MASKS: dict[tuple[object, ...], tuple[IntArray, BoolArray, BoolArray]] = {}
 
 
@@ -660,13 +712,18 @@ def _cached_move_mask(
     return mask
 
 
+#: Per reach, the partial cells of :func:`_masked_dilate` and their moves (four arrays:
+#: the twin's and the kernel's own layouts).
+_DilationMemo = dict[float, tuple[IntArray, IntArray, IntArray, IntArray]]
+
+
 def _masked_dilate(
     carried: FloatArray,
     offsets: IntArray,
     ok: BoolArray,
     reach_cells: float,
     usable: BoolArray,
-    memo: dict[float, tuple[IntArray, IntArray, IntArray, int]] | None = None,
+    memo: _DilationMemo | None = None,
 ) -> FloatArray:
     """Max of ``carried`` over the allowed moves of length <= ``reach_cells`` into each cell.
 
@@ -676,6 +733,8 @@ def _masked_dilate(
     keeps them for the next stage of the same search (the same values).
     """
     out = disk_max(carried, reach_cells)
+    if _jit.enabled():
+        return _masked_dilate_compiled(carried, offsets, ok, reach_cells, usable, out, memo)
     found = None if memo is None else memo.get(reach_cells)
     if found is None:
         sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
@@ -687,13 +746,45 @@ def _masked_dilate(
         )
         # A forbidden move reads the sentinel past the padded grid: -inf.
         source = np.where(ok[sel][:, ci, cj], source, (carried.shape[0] + 2 * r) * width)
-        found = (ci, cj, source, r)
+        found = (ci, cj, source, np.array([r], dtype=np.intp))
         if memo is not None:
             memo[reach_cells] = found
-    ci, cj, source, r = found
+    ci, cj, source, pad_r = found
+    r = int(pad_r[0])
     if len(ci):
         pad = np.pad(carried, r, constant_values=-np.inf).ravel()
         out[ci, cj] = np.append(pad, -np.inf)[source].max(axis=0)
+    return out
+
+
+def _masked_dilate_compiled(
+    carried: FloatArray,
+    offsets: IntArray,
+    ok: BoolArray,
+    reach_cells: float,
+    usable: BoolArray,
+    out: FloatArray,
+    memo: _DilationMemo | None,
+) -> FloatArray:
+    """:func:`_masked_dilate`'s gather by :func:`planner._lattice_kernels.masked_moves_max`
+    (a max over the same moves: the same floats); ``memo`` keeps the selected moves and
+    the partial cells and their moves' sources per reach."""
+    found = None if memo is None else memo.get(reach_cells)
+    if found is None:
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
+        found = partial_moves(
+            np.ascontiguousarray(usable, dtype=np.bool_),
+            np.ascontiguousarray(offsets, dtype=np.intp),
+            np.ascontiguousarray(ok, dtype=np.bool_),
+            sel,
+        )
+        if memo is not None:
+            memo[reach_cells] = found
+    ci, cj, start, source = found
+    if len(ci):
+        masked_moves_max(
+            np.ascontiguousarray(carried, dtype=np.float64), ci, cj, start, source, out
+        )
     return out
 
 
@@ -773,7 +864,7 @@ def _lattice_search_airspace(
     def carry(s: int) -> np.ndarray:
         return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
 
-    memo: dict[float, tuple[IntArray, IntArray, IntArray, int]] = {}
+    memo: _DilationMemo = {}
     for s in range(1, len(inner)):
         dilated = _masked_dilate(carry(s), offsets, ok, reach[s] / h, usable, memo)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
@@ -791,9 +882,91 @@ def _lattice_search_airspace(
     return _interpolate(stage_points, ends)
 
 
+def _tube_round_compiled(
+    geom: AirspaceGeometry,
+    q: FloatArray,
+    cand: FloatArray,
+    vals: FloatArray,
+    score: FloatArray,
+    patch_m: float,
+    centre: int,
+    end_step: tuple[FloatArray, float],
+) -> FloatArray | None:
+    """One airspace round of :func:`_tube_refine_sequential` (no energy) by
+    :func:`planner._lattice_kernels.tube_round_masked`: the links formed and masked
+    inside the kernel as :func:`_links` and :func:`_tube_airspace` form them, the same
+    DP; ``end_step`` is the end point and ``S_max``.  Returns the new path, or None if the
+    round found none."""
+    masks = _tube_masks(geom, q, cand, patch_m * math.sqrt(2.0), centre)
+    vals, score, last, head_ok, tail_ok = _masked_round(vals, score, masks, centre)
+    path, found = tube_round_masked(
+        np.ascontiguousarray(cand, dtype=np.float64),
+        np.ascontiguousarray(vals, dtype=np.float64),
+        np.ascontiguousarray(score, dtype=np.float64),
+        head_ok,
+        tail_ok,
+        last,
+        np.ascontiguousarray(end_step[0], dtype=np.float64),
+        end_step[1],
+        centre,
+    )
+    if not found:
+        return None
+    out = q.copy()
+    out[1:-1] = path
+    return out
+
+
+def _tube_masks(
+    geom: AirspaceGeometry, q: FloatArray, cand: FloatArray, moved_m: float, centre: int
+) -> tuple[BoolArray, BoolArray, BoolArray]:
+    """``(allowed, ok_head, ok_tail)`` of :func:`_tube_airspace`: ``allowed (K, M)`` the
+    candidates that may move (the centre always), ``ok_tail[s, i]`` a candidate for ``q[s]``
+    on the free side of segment ``s``'s lines, ``ok_head[s, i]`` one for ``q[s+1]``."""
+    k_slots, m, _ = cand.shape
+    segment, normal, offset, frozen = geom.separating_halfplanes(q, moved_m * (1 + 1e-9), 0.0)
+    ok_tail = np.ones((k_slots + 1, m), dtype=bool)
+    ok_head = np.ones((k_slots + 1, m), dtype=bool)
+    for s_id in np.unique(segment):
+        rows = segment == s_id
+        a, b = normal[rows], offset[rows]
+        if s_id >= 1:
+            ok_tail[s_id] = np.all(cand[s_id - 1] @ a.T >= b, axis=1)
+        if s_id <= k_slots - 1:
+            ok_head[s_id] = np.all(cand[s_id] @ a.T >= b, axis=1)
+    allowed = np.ones((k_slots, m), dtype=bool)
+    for f in frozen:
+        if 1 <= f <= k_slots:
+            allowed[f - 1] = False
+    allowed[:, centre] = True
+    return allowed, ok_head, ok_tail
+
+
+def _masked_round(
+    vals: FloatArray,
+    score: FloatArray,
+    masks: tuple[BoolArray, BoolArray, BoolArray],
+    centre: int,
+) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray, BoolArray]:
+    """The values, the first score and the last candidates of :func:`_tube_airspace`, and
+    per slot ``k`` the candidates whose links in (``head_ok[k]``) and out
+    (``tail_ok[k]``, of slot ``k - 1``) are kept: ``(K, M)`` each, row 0 unused."""
+    allowed, ok_head, ok_tail = masks
+    k_slots = len(allowed)
+    vals = np.where(allowed, vals, -np.inf)
+    first = allowed[0] & ok_head[0]
+    first[centre] = True
+    score = np.where(first, score, -np.inf)
+    head_ok = ok_head[:k_slots] & allowed
+    tail_ok = np.ones_like(head_ok)
+    tail_ok[1:] = ok_tail[1:k_slots] & allowed[:-1]
+    last = allowed[-1] & ok_tail[k_slots]
+    last[centre] = True
+    return vals, score, last, head_ok, tail_ok
+
+
 def _tube_airspace(
     geom: AirspaceGeometry,
-    problem: Problem,
     q: FloatArray,
     cand: FloatArray,
     vals: FloatArray,
@@ -813,35 +986,11 @@ def _tube_airspace(
     the values and the first slot's score with the dropped candidates at
     ``-inf``, and which last candidates may fly to the end.
     """
-    k_slots, m, _ = cand.shape
-    segment, normal, offset, frozen = geom.separating_halfplanes(q, moved_m * (1 + 1e-9), 0.0)
-    # ok_tail[s, i]: a candidate for q[s] (s = 1..N-1) meets segment s's lines (s -> s+1);
-    # ok_head[s, i]: a candidate for q[s+1] meets them.
-    ok_tail = np.ones((k_slots + 1, m), dtype=bool)
-    ok_head = np.ones((k_slots + 1, m), dtype=bool)
-    for s_id in np.unique(segment):
-        rows = segment == s_id
-        a, b = normal[rows], offset[rows]
-        if s_id >= 1:
-            ok_tail[s_id] = np.all(cand[s_id - 1] @ a.T >= b, axis=1)
-        if s_id <= k_slots - 1:
-            ok_head[s_id] = np.all(cand[s_id] @ a.T >= b, axis=1)
-    allowed = np.ones((k_slots, m), dtype=bool)
-    for f in frozen:
-        if 1 <= f <= k_slots:
-            allowed[f - 1] = False
-    allowed[:, centre] = True
-    vals = np.where(allowed, vals, -np.inf)
-    first = allowed[0] & ok_head[0]
-    first[centre] = True
-    score = np.where(first, score, -np.inf)
-    for k in range(1, k_slots):
+    masks = _tube_masks(geom, q, cand, moved_m, centre)
+    vals, score, last, head_ok, tail_ok = _masked_round(vals, score, masks, centre)
+    for k in range(1, len(vals)):
         # Link from cand[k-1] (q[k]) to cand[k] (q[k+1]): segment k.
-        head_ok = ok_head[k] & allowed[k]
-        tail_ok = ok_tail[k] & allowed[k - 1]
-        pairs = linked[k - 1] & head_ok[:, None] & tail_ok[None, :]
+        pairs = linked[k - 1] & head_ok[k][:, None] & tail_ok[k][None, :]
         pairs[centre, centre] = True
         linked[k - 1] = pairs
-    last = allowed[-1] & ok_tail[k_slots]
-    last[centre] = True
     return vals, score, last

@@ -1,0 +1,261 @@
+"""The airspace kernels of the lattice and tube searches against their numpy twins.
+
+The move mask, the masked dilation and the tube's masked DP must give the twins'
+booleans, floats and paths exactly (they test the same segments and take maxima).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from planner import _jit
+from planner.airspace import AirspaceGeometry, geometry, parse_airspace
+from planner.lattice import (
+    _masked_dilate,
+    _move_mask,
+    lattice_search,
+    tube_refine,
+)
+from planner.problem import problem_from_request
+from tests.planner.conftest import paper_request
+
+pytestmark = pytest.mark.skipif(not _jit.AVAILABLE, reason="numba is not installed")
+
+
+def _both(func: Any, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
+    """``func(*args)`` with the kernels off, then on (the switch restored after)."""
+    previous = _jit.set_enabled(False)
+    try:
+        pure = func(*args, **kwargs)
+        _jit.set_enabled(True)
+        return pure, func(*args, **kwargs)
+    finally:
+        _jit.set_enabled(previous)
+
+
+def _zones(seed: int, bench: bool = False) -> dict[str, Any]:
+    """A boundary (convex or not) and up to three zones (disks and polygons); ``bench``:
+    three zones across the straight line (-40, 0) -> (40, 0), as the airspace benchmark's."""
+    rng = np.random.default_rng(seed)
+    zones: list[dict[str, Any]] = []
+    for k in range(3 if bench else int(rng.integers(0, 4))):
+        if bench:
+            cx, cy = 20.0 * (k - 1) + rng.uniform(-3, 3), rng.uniform(-4, 4)
+            r = rng.uniform(4, 7)
+        else:
+            cx, cy = rng.uniform(-25, 25), rng.uniform(-12, 12)
+            r = rng.uniform(2, 7)
+        if rng.uniform() < 0.5:
+            zones.append({"name": f"z{k}", "center_m": [cx, cy], "radius_m": r})
+        else:
+            corners = [[-r, -r], [r, -0.8 * r], [0.9 * r, r], [-0.7 * r, 0.9 * r]]
+            zones.append({"name": f"z{k}", "polygon_m": [[cx + a, cy + b] for a, b in corners]})
+    boundary = [[-60, -50], [60, -50], [60, 50], [-60, 50]]
+    if seed % 3 == 0 and not bench:  # a notch: the hull's pockets become polygon blockers
+        boundary = [[-60, -50], [60, -50], [60, 50], [0, 20], [-60, 50]]
+    margin = 1.0 if bench else float(rng.uniform(0, 2))
+    return {"boundary_m": boundary, "no_fly": zones, "margin_m": margin}
+
+
+def _geometry(seed: int) -> AirspaceGeometry:
+    airspace = parse_airspace(_zones(seed))
+    assert airspace is not None
+    return geometry(airspace, 5.0)
+
+
+def _offsets(reach: float) -> np.ndarray:
+    r = math.floor(reach)
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    keep = ii**2 + jj**2 <= reach**2
+    return np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
+
+
+def _cases() -> Iterator[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]]:
+    """``(seed, grid, offsets, h, usable)``: random lattices over random airspaces."""
+    rng = np.random.default_rng(7)
+    for seed in range(9):
+        geom = _geometry(seed)
+        h = float(rng.uniform(1.5, 4.0))
+        nx, ny = int(rng.integers(1, 30)), int(rng.integers(1, 25))
+        x0, y0 = rng.uniform(-55, -20), rng.uniform(-45, -10)
+        grid = np.stack(
+            np.meshgrid(x0 + h * np.arange(nx), y0 + h * np.arange(ny), indexing="ij"), axis=-1
+        )
+        usable = geom.points_allowed(grid.reshape(-1, 2)).reshape(nx, ny)
+        usable &= rng.random((nx, ny)) < 0.9
+        reach = float(rng.uniform(0.5, 6.0))
+        yield seed, grid, _offsets(reach), h, usable
+    # Edge cases: nothing usable, one cell, only the zero move.
+    geom = _geometry(1)
+    grid = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0), indexing="ij"), axis=-1)
+    yield 1, grid, _offsets(2.0), 1.0, np.zeros((4, 3), dtype=bool)
+    yield 1, grid[:1, :1], _offsets(2.0), 1.0, np.ones((1, 1), dtype=bool)
+    yield 1, grid, _offsets(0.5), 1.0, np.ones((4, 3), dtype=bool)
+
+
+CASES = list(_cases())
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_move_mask_kernel_equals_the_twin(case: int) -> None:
+    seed, grid, offsets, h, usable = CASES[case]
+    geom = _geometry(seed)
+    pure, compiled = _both(_move_mask, geom, grid, offsets, h, usable)
+    assert pure.shape == compiled.shape == (len(offsets), *usable.shape)
+    assert np.array_equal(pure, compiled)
+
+
+def test_move_mask_forbids_moves_across_a_zone() -> None:
+    """A pinned case: the moves across a disk are forbidden, those beside it allowed."""
+    airspace = parse_airspace({"no_fly": [{"name": "d", "center_m": [0.0, 0.0], "radius_m": 1.0}]})
+    assert airspace is not None
+    geom = geometry(airspace, 5.0)
+    xs = np.arange(-3.0, 4.0)
+    grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1)
+    usable = geom.points_allowed(grid.reshape(-1, 2)).reshape(grid.shape[:2])
+    offsets = _offsets(6.0)
+    for ok in _both(_move_mask, geom, grid, offsets, 1.0, usable):
+        across = int(np.flatnonzero((offsets[:, 0] == 6) & (offsets[:, 1] == 0))[0])
+        assert not ok[across, 6, 3]  # (-3, 0) -> (3, 0) crosses the disk
+        assert ok[across, 6, 0]  # (-3, -3) -> (3, -3) passes beside it
+        zero = int(np.flatnonzero((offsets[:, 0] == 0) & (offsets[:, 1] == 0))[0])
+        assert np.array_equal(ok[zero], usable)
+
+
+def _dilation_inputs(rng: np.random.Generator) -> Iterator[tuple[np.ndarray, ...]]:
+    for seed, grid, offsets, h, usable in CASES:
+        ok = _move_mask(_geometry(seed), grid, offsets, h, usable)
+        carried = rng.normal(size=usable.shape)
+        carried[rng.random(usable.shape) < 0.3] = -np.inf
+        carried[rng.random(usable.shape) < 0.2] = 0.25  # ties
+        carried[~usable] = -np.inf
+        yield carried, offsets, ok, usable
+
+
+@pytest.mark.parametrize("reach_scale", [0.3, 0.7, 1.0])
+def test_masked_dilate_kernel_equals_the_twin(reach_scale: float) -> None:
+    rng = np.random.default_rng(3)
+    for carried, offsets, ok, usable in _dilation_inputs(rng):
+        reach = reach_scale * float(np.abs(offsets).max(initial=0)) + 1e-9
+        pure, compiled = _both(_masked_dilate, carried, offsets, ok, reach, usable)
+        assert np.array_equal(pure, compiled)
+        # the memo (the next stage of a search) gives the same values again
+        memo_pure: dict[float, Any] = {}
+        memo_kernel: dict[float, Any] = {}
+        for _ in range(2):
+            previous = _jit.set_enabled(False)
+            try:
+                again_pure = _masked_dilate(carried, offsets, ok, reach, usable, memo_pure)
+                _jit.set_enabled(True)
+                again = _masked_dilate(carried, offsets, ok, reach, usable, memo_kernel)
+            finally:
+                _jit.set_enabled(previous)
+            assert np.array_equal(again_pure, pure)
+            assert np.array_equal(again, pure)
+
+
+def test_masked_dilate_reads_only_allowed_moves() -> None:
+    """One allowed move: the dilated cell takes that source's value, not the larger one."""
+    offsets = _offsets(1.0)
+    usable = np.ones((3, 3), dtype=bool)
+    ok = np.ones((len(offsets), 3, 3), dtype=bool)
+    ok[:, 1, 1] = False
+    o = int(np.flatnonzero((offsets[:, 0] == 1) & (offsets[:, 1] == 0))[0])  # from (0, 1)
+    ok[o, 1, 1] = True
+    carried = np.zeros((3, 3))
+    carried[0, 1], carried[2, 1] = 1.0, 5.0
+    for out in _both(_masked_dilate, carried, offsets, ok, 1.0, usable):
+        assert out[1, 1] == 1.0
+        assert out[2, 0] == 5.0  # its neighbour (2, 1)
+        assert out[1, 0] == 0.0  # (2, 1) is diagonal: out of reach 1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_lattice_search_and_tube_are_the_same_with_and_without_kernels(seed: int) -> None:
+    """The whole airspace search and refinement: bit-identical paths."""
+    request = paper_request(seed)
+    request["airspace"] = _zones(100 + seed, bench=seed % 2 == 0)
+    problem = problem_from_request(request)
+    for relax in (0.0, 1.0):
+        pure, compiled = _both(lattice_search, problem, relax)
+        assert (pure is None) == (compiled is None)
+        if pure is None:
+            continue
+        assert np.array_equal(pure, compiled)
+        if relax == 0.0:
+            refined_pure, refined = _both(tube_refine, problem, pure, 4.0, 6)
+            assert np.array_equal(refined_pure, refined)
+            assert not np.array_equal(refined, pure)  # the refinement moved the path
+
+
+
+def _masked_round_reference(
+    cand: np.ndarray,
+    vals: np.ndarray,
+    score: np.ndarray,
+    head_ok: np.ndarray,
+    tail_ok: np.ndarray,
+    last_ok: np.ndarray,
+    end: np.ndarray,
+    step: float,
+    centre: int,
+) -> tuple[np.ndarray, bool]:
+    """The numpy DP of :func:`planner.lattice._tube_refine_sequential` with the links of
+    :func:`planner.lattice._links` masked as :func:`planner.lattice._tube_airspace` does."""
+    from planner.lattice import _links
+
+    k_slots, m = vals.shape
+    linked = _links(cand, step)
+    back = np.zeros((k_slots, m), dtype=np.intp)
+    rows = np.arange(m)
+    for k in range(1, k_slots):
+        pairs = linked[k - 1] & head_ok[k][:, None] & tail_ok[k][None, :]
+        pairs[centre, centre] = True
+        total = np.where(pairs, score[None, :], -np.inf)
+        back[k] = total.argmax(axis=1)
+        score = total[rows, back[k]] + vals[k]
+    last_move = np.linalg.norm(cand[-1] - end, axis=-1)
+    score = np.where((last_move <= step) & last_ok, score, -np.inf)
+    pick = int(score.argmax())
+    path = np.empty((k_slots, 2))
+    for k in range(k_slots - 1, -1, -1):
+        path[k] = cand[k, pick]
+        pick = int(back[k, pick])
+    return path, bool(np.isfinite(score.max()))
+
+
+@pytest.mark.parametrize("slots", [1, 2, 5, 9])
+def test_tube_round_masked_kernel_equals_the_reference(slots: int) -> None:
+    from planner._lattice_kernels import tube_round_masked
+    from planner.lattice import _patch_offsets
+
+    rng = np.random.default_rng(slots)
+    offsets, centre = _patch_offsets()
+    m = len(offsets)
+    for trial in range(12):
+        q = np.cumsum(rng.uniform(0.0, 3.0, size=(slots + 2, 2)), axis=0)
+        cand = q[1:-1, None, :] + rng.uniform(0.5, 3.0) * offsets[None]
+        cand[:, centre] = q[1:-1]
+        vals = rng.normal(size=(slots, m))
+        vals[rng.random(vals.shape) < 0.2] = -np.inf
+        vals[rng.random(vals.shape) < 0.2] = 0.5  # ties
+        score = np.where(rng.random(m) < 0.8, vals[0], -np.inf)
+        head_ok = rng.random((slots, m)) < (0.9 if trial % 3 else 0.0)
+        tail_ok = rng.random((slots, m)) < (0.9 if trial % 3 else 0.0)
+        last_ok = rng.random(m) < 0.9
+        last_ok[centre] = True
+        step = float(np.linalg.norm(np.diff(q, axis=0), axis=1).max()) * rng.uniform(1.0, 1.5)
+        args = (cand, vals, score, head_ok, tail_ok, last_ok, q[-1], step, centre)
+        want, want_found = _masked_round_reference(*args)
+        path, found = tube_round_masked(*args)
+        assert found == want_found
+        if found:
+            assert np.array_equal(path, want)
+        if trial % 3 == 0 and found and np.isfinite(vals[:, centre]).all():
+            # no link but the centre's: the current path is the only one
+            assert np.array_equal(path[1:], q[2:-1])
