@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -104,12 +105,30 @@ def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -
 
     ``checked`` (see :func:`_airspace_ok`) records the path's check."""
     assert problem.airspace is not None
-    geom = geometry(problem.airspace, problem.max_step_m)
-    _, polyline = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
+    polyline = _fewest_slot_polyline(
+        problem.airspace,
+        problem.max_step_m,
+        np.ascontiguousarray(problem.start_m, dtype=np.float64).tobytes(),
+        np.ascontiguousarray(problem.end_m, dtype=np.float64).tobytes(),
+    )
     if polyline is None:
         return None
     q = resample_path(polyline, problem.slots, problem.max_step_m)
     return q if q is not None and _airspace_ok(problem, q, checked) else None
+
+
+@functools.lru_cache(maxsize=64)
+def _fewest_slot_polyline(
+    airspace: Airspace, step_m: float, start: bytes, end: bytes
+) -> FloatArray | None:
+    """The fewest-slot allowed polyline between two points (their exact floats), remembered
+    per airspace and step: plans in one operating area between the same points (a depot)
+    do not search the visibility graph again.  Read-only (it is shared)."""
+    geom = geometry(airspace, step_m)
+    _, polyline = geom.shortest_path(np.frombuffer(start), np.frombuffer(end), step_m)
+    if polyline is not None:
+        polyline.setflags(write=False)
+    return polyline
 
 
 def _airspace_ok(

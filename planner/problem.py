@@ -26,6 +26,7 @@ path, e.g. ``groups[1].users[0].track_m[3][0]``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -385,7 +386,7 @@ def check_reachable(platform: Platform) -> None:
     """
     if platform.airspace is None:
         return
-    length, _ = geometry(platform.airspace).shortest_path(platform.start_m, platform.end_m)
+    length = shortest_length_m(platform.airspace, platform.start_m, platform.end_m)
     limit = platform.slots * platform.max_step_m
     if length > limit * (1.0 + DISTANCE_RTOL):
         raise AirspaceInfeasible(
@@ -394,6 +395,24 @@ def check_reachable(platform: Platform) -> None:
             shortest_path_m=length,
             max_path_m=limit,
         )
+
+
+def shortest_length_m(airspace: Airspace, start_m: FloatArray, end_m: FloatArray) -> float:
+    """The length of the shortest allowed path from ``start_m`` to ``end_m`` (``inf``: cut
+    off), over the visibility graph without step rings (:func:`planner.airspace.geometry`).
+
+    Remembered per airspace and end points (their exact floats): requests that share
+    them (one operating area, one depot) do not search the graph again.
+    """
+    start = np.ascontiguousarray(start_m, dtype=np.float64).tobytes()
+    end = np.ascontiguousarray(end_m, dtype=np.float64).tobytes()
+    return _shortest_length_m(airspace, start, end)
+
+
+@functools.lru_cache(maxsize=256)
+def _shortest_length_m(airspace: Airspace, start: bytes, end: bytes) -> float:
+    length, _ = geometry(airspace).shortest_path(np.frombuffer(start), np.frombuffer(end))
+    return length
 
 
 def problem_from_request(request: Any) -> Problem:
