@@ -52,6 +52,7 @@ keeps it never strands the UAV.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -358,6 +359,10 @@ class AirspaceGeometry:
             safe: shapely.polygons(np.stack(pieces)) if pieces else None
             for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
         }
+        self._piece_rows = {
+            safe: np.ascontiguousarray(np.reshape(pieces, (-1, 6)), dtype=np.float64)
+            for safe, pieces in ((True, self._pieces), (False, self._touch_pieces))
+        }
         self._packed = _airspace_kernels.Packed(
             self.disk_centres_m,
             self.disk_radii_m,
@@ -366,6 +371,17 @@ class AirspaceGeometry:
             self.blocker_boxes,
         )
         self._graph = self._visibility_graph()
+
+    def with_rings(self, ring_offsets_m: tuple[float, ...]) -> AirspaceGeometry:
+        """This geometry with the extra rings ``ring_offsets_m`` in its visibility graph.
+
+        The same as ``AirspaceGeometry(self.airspace, ring_offsets_m)``; the shapely
+        objects and the kernels' arrays (read-only after construction) are shared.
+        """
+        other = copy.copy(self)
+        other._extra_rings = ring_offsets_m
+        other._graph = other._visibility_graph()
+        return other
 
     @property
     def graph_vertices_m(self) -> FloatArray:
@@ -611,28 +627,19 @@ class AirspaceGeometry:
             idx.append(seg)
             normals.append(normal)
             offsets.append(off)
-        tris = self._piece_shapes[safe]
-        if tris is not None:
-            lines = shapely.linestrings(np.stack([a, b], axis=1))
-            moved = np.any(a != b, axis=1)
-            if not moved.all():
-                lines[~moved] = shapely.points(a[~moved])
-            dist = shapely.distance(lines[:, None], tris[None, :])
-            seg, tri = np.nonzero(dist <= reach_m)
-            if len(seg):
-                short = shapely.shortest_line(lines[seg], tris[tri])
-                ends = shapely.get_coordinates(short).reshape(-1, 2, 2)
-                normal = ends[:, 0] - ends[:, 1]
-                length = np.linalg.norm(normal, axis=1)
-                touching = length <= 1e-12
-                frozen += [int(s) for s in seg[touching]]
-                keep = ~touching
-                seg, normal, length = seg[keep], normal[keep], length[keep]
-                normal = normal / length[:, None]
-                off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
-                idx.append(seg)
-                normals.append(normal)
-                offsets.append(off)
+        seg, ends = self._triangle_pairs(a, b, reach_m, safe)
+        if len(seg):
+            normal = ends[:, 0] - ends[:, 1]
+            length = np.linalg.norm(normal, axis=1)
+            touching = length <= 1e-12
+            frozen += [int(s) for s in seg[touching]]
+            keep = ~touching
+            seg, normal, length = seg[keep], normal[keep], length[keep]
+            normal = normal / length[:, None]
+            off = np.einsum("sk,sk->s", normal, ends[keep, 1]) + np.minimum(gap_m, 0.5 * length)
+            idx.append(seg)
+            normals.append(normal)
+            offsets.append(off)
         if not idx:
             return (
                 np.zeros(0, dtype=np.intp),
@@ -646,6 +653,29 @@ class AirspaceGeometry:
             np.concatenate(offsets),
             np.array(sorted(set(frozen)), dtype=np.intp),
         )
+
+    def _triangle_pairs(
+        self, a: FloatArray, b: FloatArray, reach_m: float, safe: bool
+    ) -> tuple[IntArray, FloatArray]:
+        """The (segment, triangle) pairs within ``reach_m`` (segment-major): the segments
+        and the closest points ``(K, 2, 2)``, on the segment then on the triangle."""
+        tris = self._piece_shapes[safe]
+        if tris is None:
+            return np.zeros(0, dtype=np.intp), np.zeros((0, 2, 2))
+        if _jit.enabled():
+            rows = self._piece_rows[safe]
+            seg, _, _, pair = _airspace_kernels.triangles_within(a, b, rows, reach_m)
+            return seg, pair.reshape(-1, 2, 2)
+        lines = shapely.linestrings(np.stack([a, b], axis=1))
+        moved = np.any(a != b, axis=1)
+        if not moved.all():
+            lines[~moved] = shapely.points(a[~moved])
+        dist = shapely.distance(lines[:, None], tris[None, :])
+        seg, tri = np.nonzero(dist <= reach_m)
+        if not len(seg):
+            return seg, np.zeros((0, 2, 2))
+        short = shapely.shortest_line(lines[seg], tris[tri])
+        return seg, shapely.get_coordinates(short).reshape(-1, 2, 2)
 
     # ---- shortest allowed paths (visibility graph)
 
@@ -829,8 +859,9 @@ def geometry(airspace: Airspace, step_m: float | None = None) -> AirspaceGeometr
     the zone), so the slot counts of :meth:`AirspaceGeometry.slots_to_end` come
     close to the least number of slots.
     """
-    rings = () if step_m is None else tuple(f * step_m for f in RING_STEPS)
-    return AirspaceGeometry(airspace, rings)
+    if step_m is None:
+        return AirspaceGeometry(airspace)
+    return geometry(airspace).with_rings(tuple(f * step_m for f in RING_STEPS))
 
 
 def resample_path(polyline_m: FloatArray, slots: int, step_m: float) -> FloatArray | None:
