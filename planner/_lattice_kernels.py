@@ -427,64 +427,6 @@ def fill_move_mask(
 
 
 @_jit.kernel
-def partial_moves(
-    usable: BoolArray, offsets: IntArray, ok: BoolArray, sel: IntArray
-) -> tuple[IntArray, IntArray, IntArray, IntArray]:
-    """The usable cells ``(ci, cj)`` (C order) where a move ``offsets[sel[k]]`` is not
-    allowed, and the flat sources ``i * ny + j`` of the allowed moves into them that start
-    on the grid: those of cell ``c`` are ``source[start[c] : start[c + 1]]``."""
-    nx, ny = usable.shape
-    ci = np.empty(nx * ny, dtype=np.intp)
-    cj = np.empty(nx * ny, dtype=np.intp)
-    n = 0
-    for i in range(nx):
-        for j in range(ny):
-            if not usable[i, j]:
-                continue
-            for k in range(sel.shape[0]):
-                if not ok[sel[k], i, j]:
-                    ci[n] = i
-                    cj[n] = j
-                    n += 1
-                    break
-    start = np.zeros(n + 1, dtype=np.intp)
-    source = np.empty(n * max(sel.shape[0], 1), dtype=np.intp)
-    m = 0
-    for c in range(n):
-        i, j = ci[c], cj[c]
-        for k in range(sel.shape[0]):
-            o = sel[k]
-            si, sj = i - offsets[o, 0], j - offsets[o, 1]
-            if ok[o, i, j] and si >= 0 and si < nx and sj >= 0 and sj < ny:
-                source[m] = si * ny + sj
-                m += 1
-        start[c + 1] = m
-    return ci[:n], cj[:n], start, source[:m]
-
-
-@_jit.kernel
-def masked_moves_max(
-    carried: FloatArray,
-    ci: IntArray,
-    cj: IntArray,
-    start: IntArray,
-    source: IntArray,
-    out: FloatArray,
-) -> None:
-    """``out[ci, cj]``: the max of ``carried`` (flat) over each cell's sources of
-    :func:`partial_moves` (``-inf`` where none), as :func:`planner.lattice._masked_dilate`
-    gathers them (NaN propagates)."""
-    flat = carried.ravel()
-    for c in range(ci.shape[0]):
-        best = -np.inf
-        for k in range(start[c], start[c + 1]):
-            v = flat[source[k]]
-            if not (best >= v or math.isnan(best)):
-                best = v
-        out[ci[c], cj[c]] = best
-
-
-@_jit.kernel
 def tube_round_masked(
     cand: FloatArray,
     vals: FloatArray,
@@ -537,3 +479,55 @@ def tube_round_masked(
         path[k, 1] = cand[k, pick, 1]
         pick = back[k, pick]
     return path, found
+
+
+@_jit.kernel
+def masked_stage(
+    carried: FloatArray,
+    offsets: IntArray,
+    ok_cells: BoolArray,
+    lens: BoolArray,
+    values: FloatArray,
+    head: float,
+) -> FloatArray:
+    r"""One stage of :func:`planner.lattice._lattice_search_airspace`: in the cells of
+    ``lens``, the max of ``carried`` over the allowed moves into the cell plus ``head``
+    times its value, ``-inf`` elsewhere (``np.where(lens, dilated + head * values, -inf)``
+    with the masked dilation).  ``ok_cells (nx, ny, O)``: the move by ``offsets[o]`` into
+    the cell is allowed (the mask cell-major, so that a cell's moves are adjacent)."""
+    nx, ny = carried.shape
+    out = np.empty((nx, ny))
+    for i in range(nx):
+        for j in range(ny):
+            if not lens[i, j]:
+                out[i, j] = -np.inf
+                continue
+            best = -np.inf
+            for o in range(offsets.shape[0]):
+                if not ok_cells[i, j, o]:
+                    continue
+                si, sj = i - offsets[o, 0], j - offsets[o, 1]
+                if si < 0 or si >= nx or sj < 0 or sj >= ny:
+                    continue
+                v = carried[si, sj]
+                if not (best >= v or math.isnan(best)):
+                    best = v
+            out[i, j] = best + head * values[i, j]
+    return out
+
+
+@_jit.kernel
+def best_move(
+    carried: FloatArray, offsets: IntArray, ok: BoolArray, sel: IntArray, i: int, j: int
+) -> int:
+    """The first ``k`` maximising ``carried`` at the source of the move ``offsets[sel[k]]``
+    into cell ``(i, j)`` (``-inf`` where not allowed or off the grid): ``np.argmax`` of
+    :func:`planner.lattice._gather`'s column."""
+    nx, ny = carried.shape
+    moves = np.full(sel.shape[0], -np.inf)
+    for k in range(sel.shape[0]):
+        o = sel[k]
+        si, sj = i - offsets[o, 0], j - offsets[o, 1]
+        if ok[o, i, j] and si >= 0 and si < nx and sj >= 0 and sj < ny:
+            moves[k] = carried[si, sj]
+    return _first_max(moves)

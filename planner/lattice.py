@@ -33,11 +33,11 @@ from scipy import ndimage
 
 from planner import _jit
 from planner._lattice_kernels import (
+    best_move,
     fill_move_mask,
-    masked_moves_max,
+    masked_stage,
     move_pairs,
     pairs_to_test,
-    partial_moves,
     row_dilation,
     tube_round_many,
     tube_round_masked,
@@ -712,9 +712,8 @@ def _cached_move_mask(
     return mask
 
 
-#: Per reach, the partial cells of :func:`_masked_dilate` and their moves (four arrays:
-#: the twin's and the kernel's own layouts).
-_DilationMemo = dict[float, tuple[IntArray, IntArray, IntArray, IntArray]]
+#: Per reach, the partial cells of :func:`_masked_dilate`, their moves' sources and the pad.
+_DilationMemo = dict[float, tuple[IntArray, IntArray, IntArray, int]]
 
 
 def _masked_dilate(
@@ -733,8 +732,6 @@ def _masked_dilate(
     keeps them for the next stage of the same search (the same values).
     """
     out = disk_max(carried, reach_cells)
-    if _jit.enabled():
-        return _masked_dilate_compiled(carried, offsets, ok, reach_cells, usable, out, memo)
     found = None if memo is None else memo.get(reach_cells)
     if found is None:
         sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
@@ -746,46 +743,33 @@ def _masked_dilate(
         )
         # A forbidden move reads the sentinel past the padded grid: -inf.
         source = np.where(ok[sel][:, ci, cj], source, (carried.shape[0] + 2 * r) * width)
-        found = (ci, cj, source, np.array([r], dtype=np.intp))
+        found = (ci, cj, source, r)
         if memo is not None:
             memo[reach_cells] = found
-    ci, cj, source, pad_r = found
-    r = int(pad_r[0])
+    ci, cj, source, r = found
     if len(ci):
         pad = np.pad(carried, r, constant_values=-np.inf).ravel()
         out[ci, cj] = np.append(pad, -np.inf)[source].max(axis=0)
     return out
 
 
-def _masked_dilate_compiled(
-    carried: FloatArray,
+def _cell_major(
     offsets: IntArray,
     ok: BoolArray,
     reach_cells: float,
-    usable: BoolArray,
-    out: FloatArray,
-    memo: _DilationMemo | None,
-) -> FloatArray:
-    """:func:`_masked_dilate`'s gather by :func:`planner._lattice_kernels.masked_moves_max`
-    (a max over the same moves: the same floats); ``memo`` keeps the selected moves and
-    the partial cells and their moves' sources per reach."""
-    found = None if memo is None else memo.get(reach_cells)
+    memo: dict[float, tuple[IntArray, BoolArray]],
+) -> tuple[IntArray, BoolArray]:
+    """The moves of length <= ``reach_cells`` and their mask cell-major ``(nx, ny, O')``
+    (the argument of :func:`planner._lattice_kernels.masked_stage`), made once per reach."""
+    found = memo.get(reach_cells)
     if found is None:
         sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
-        found = partial_moves(
-            np.ascontiguousarray(usable, dtype=np.bool_),
-            np.ascontiguousarray(offsets, dtype=np.intp),
-            np.ascontiguousarray(ok, dtype=np.bool_),
-            sel,
+        found = (
+            np.ascontiguousarray(offsets[sel], dtype=np.intp),
+            np.ascontiguousarray(ok[sel].transpose(1, 2, 0), dtype=np.bool_),
         )
-        if memo is not None:
-            memo[reach_cells] = found
-    ci, cj, start, source = found
-    if len(ci):
-        masked_moves_max(
-            np.ascontiguousarray(carried, dtype=np.float64), ci, cj, start, source, out
-        )
-    return out
+        memo[reach_cells] = found
+    return found
 
 
 def _gather(
@@ -864,8 +848,23 @@ def _lattice_search_airspace(
     def carry(s: int) -> np.ndarray:
         return best[s - 1] + tail[s] * values[s - 1] if tail[s] > 0 else best[s - 1]
 
+    compiled = _jit.enabled()
     memo: _DilationMemo = {}
+    cell_major: dict[float, tuple[IntArray, BoolArray]] = {}  # per reach, for the kernel
     for s in range(1, len(inner)):
+        if compiled:
+            stage_moves, ok_cells = _cell_major(offsets, ok, reach[s] / h, cell_major)
+            best.append(
+                masked_stage(
+                    np.ascontiguousarray(carry(s), dtype=np.float64),
+                    stage_moves,
+                    ok_cells,
+                    np.ascontiguousarray(lens[s], dtype=np.bool_),
+                    np.ascontiguousarray(values[s], dtype=np.float64),
+                    float(head[s]),
+                )
+            )
+            continue
         dilated = _masked_dilate(carry(s), offsets, ok, reach[s] / h, usable, memo)
         best.append(np.where(lens[s], dilated + head[s] * values[s], -np.inf))
     last = np.where(final.reshape(usable.shape), carry(len(inner)), -np.inf)
@@ -875,8 +874,12 @@ def _lattice_search_airspace(
     for s in range(len(inner) - 1, 0, -1):
         i, j = picks[-1]
         sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach[s] / h)
-        moves = _gather(carry(s), offsets[sel], ok[sel], np.array([i]), np.array([j]))[:, 0]
-        o = int(sel[int(np.argmax(moves))])
+        if compiled:
+            carried = np.ascontiguousarray(carry(s), dtype=np.float64)
+            o = int(sel[best_move(carried, offsets, ok, sel, i, j)])
+        else:
+            moves = _gather(carry(s), offsets[sel], ok[sel], np.array([i]), np.array([j]))[:, 0]
+            o = int(sel[int(np.argmax(moves))])
         picks.append((i - int(offsets[o, 0]), j - int(offsets[o, 1])))
     stage_points = np.vstack([problem.start_m, *[grid[p] for p in reversed(picks)], problem.end_m])
     return _interpolate(stage_points, ends)

@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 
 from planner import _jit
+from planner._lattice_kernels import best_move, masked_stage
 from planner.airspace import AirspaceGeometry, geometry, parse_airspace
 from planner.lattice import (
+    _cell_major,
+    _gather,
     _masked_dilate,
     _move_mask,
     lattice_search,
@@ -137,30 +140,56 @@ def _dilation_inputs(rng: np.random.Generator) -> Iterator[tuple[np.ndarray, ...
         yield carried, offsets, ok, usable
 
 
+def _stage_twin(
+    carried: np.ndarray,
+    offsets: np.ndarray,
+    ok: np.ndarray,
+    reach: float,
+    usable: np.ndarray,
+    lens: np.ndarray,
+    values: np.ndarray,
+    head: float,
+) -> np.ndarray:
+    """The numpy stage of ``_lattice_search_airspace`` (its memo used twice, as there)."""
+    previous = _jit.set_enabled(False)
+    try:
+        memo: dict[float, Any] = {}
+        first = _masked_dilate(carried, offsets, ok, reach, usable, memo)
+        again = _masked_dilate(carried, offsets, ok, reach, usable, memo)
+        assert np.array_equal(first, again)
+        return np.where(lens, first + head * values, -np.inf)
+    finally:
+        _jit.set_enabled(previous)
+
+
+def _stage_kernel(
+    carried: np.ndarray,
+    offsets: np.ndarray,
+    ok: np.ndarray,
+    reach: float,
+    lens: np.ndarray,
+    values: np.ndarray,
+    head: float,
+) -> np.ndarray:
+    moves, ok_cells = _cell_major(offsets, ok, reach, {})
+    return np.asarray(masked_stage(carried, moves, ok_cells, lens, values, head))
+
+
 @pytest.mark.parametrize("reach_scale", [0.3, 0.7, 1.0])
-def test_masked_dilate_kernel_equals_the_twin(reach_scale: float) -> None:
+def test_masked_stage_kernel_equals_the_twin(reach_scale: float) -> None:
     rng = np.random.default_rng(3)
     for carried, offsets, ok, usable in _dilation_inputs(rng):
         reach = reach_scale * float(np.abs(offsets).max(initial=0)) + 1e-9
-        pure, compiled = _both(_masked_dilate, carried, offsets, ok, reach, usable)
-        assert np.array_equal(pure, compiled)
-        # the memo (the next stage of a search) gives the same values again
-        memo_pure: dict[float, Any] = {}
-        memo_kernel: dict[float, Any] = {}
-        for _ in range(2):
-            previous = _jit.set_enabled(False)
-            try:
-                again_pure = _masked_dilate(carried, offsets, ok, reach, usable, memo_pure)
-                _jit.set_enabled(True)
-                again = _masked_dilate(carried, offsets, ok, reach, usable, memo_kernel)
-            finally:
-                _jit.set_enabled(previous)
-            assert np.array_equal(again_pure, pure)
-            assert np.array_equal(again, pure)
+        lens = usable & (rng.random(usable.shape) < 0.8)
+        values = rng.normal(size=usable.shape)
+        head = float(rng.choice([0.5, 1.0, 1.5]))
+        want = _stage_twin(carried, offsets, ok, reach, usable, lens, values, head)
+        got = _stage_kernel(carried, offsets, ok, reach, lens, values, head)
+        assert np.array_equal(want, got)
 
 
-def test_masked_dilate_reads_only_allowed_moves() -> None:
-    """One allowed move: the dilated cell takes that source's value, not the larger one."""
+def test_masked_stage_reads_only_allowed_moves() -> None:
+    """One allowed move: the cell takes that source's value, not the larger one."""
     offsets = _offsets(1.0)
     usable = np.ones((3, 3), dtype=bool)
     ok = np.ones((len(offsets), 3, 3), dtype=bool)
@@ -169,10 +198,29 @@ def test_masked_dilate_reads_only_allowed_moves() -> None:
     ok[o, 1, 1] = True
     carried = np.zeros((3, 3))
     carried[0, 1], carried[2, 1] = 1.0, 5.0
-    for out in _both(_masked_dilate, carried, offsets, ok, 1.0, usable):
+    values = np.zeros((3, 3))
+    lens = usable.copy()
+    lens[0, 0] = False
+    for out in (
+        _stage_twin(carried, offsets, ok, 1.0, usable, lens, values, 1.0),
+        _stage_kernel(carried, offsets, ok, 1.0, lens, values, 1.0),
+    ):
         assert out[1, 1] == 1.0
         assert out[2, 0] == 5.0  # its neighbour (2, 1)
         assert out[1, 0] == 0.0  # (2, 1) is diagonal: out of reach 1
+        assert out[0, 0] == -np.inf  # outside the lens
+
+
+def test_best_move_is_the_first_argmax_of_the_gather() -> None:
+    rng = np.random.default_rng(5)
+    for carried, offsets, ok, _ in _dilation_inputs(rng):
+        nx, ny = carried.shape
+        reach = 0.6 * float(np.abs(offsets).max(initial=0)) + 1e-9
+        sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach)
+        for _ in range(10):
+            i, j = int(rng.integers(nx)), int(rng.integers(ny))
+            column = _gather(carried, offsets[sel], ok[sel], np.array([i]), np.array([j]))
+            assert best_move(carried, offsets, ok, sel, i, j) == int(np.argmax(column[:, 0]))
 
 
 @pytest.mark.parametrize("seed", range(6))
