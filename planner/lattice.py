@@ -679,12 +679,23 @@ def _move_mask_compiled(
     need = pairs_to_test(pair, dst, src, length, c_poly, good)
     if len(need):
         good[need] = geom.segments_clear_of_blockers(points[src[need]], points[dst[need]])
-    reverse = {tuple(o): k for k, o in enumerate(offsets.tolist())}
-    back = np.array([reverse[(-int(a), -int(b))] for a, b in offsets], dtype=np.intp)
+    back = _reverse_offsets(offsets)
     zero = np.flatnonzero((offsets[:, 0] == 0) & (offsets[:, 1] == 0))
     return fill_move_mask(
         usable, offsets, back, int(zero[0]) if zero.size else -1, pair, dst, src, good
     )
+
+
+def _reverse_offsets(offsets: IntArray) -> IntArray:
+    """``back[k]``: the index of ``-offsets[k]`` in ``offsets`` (a symmetric set)."""
+    r = int(np.abs(offsets).max()) if len(offsets) else 0
+    side = 2 * r + 1
+    index = np.full(side * side, -1, dtype=np.intp)
+    index[(offsets[:, 0] + r) * side + offsets[:, 1] + r] = np.arange(len(offsets))
+    back: IntArray = np.asarray(index[(r - offsets[:, 0]) * side + r - offsets[:, 1]])
+    if np.any(back < 0):
+        raise ValueError("the move offsets are not symmetric")
+    return back
 
 
 _MASKS: dict[tuple[object, ...], tuple[IntArray, BoolArray, BoolArray]] = {}
