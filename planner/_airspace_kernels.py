@@ -175,6 +175,31 @@ def _segments_allowed_loop(
 
 
 @_jit.kernel
+def _blocker_clearance_loop(
+    p: FloatArray, edges: FloatArray, starts: IntArray, base: float, rel: float
+) -> FloatArray:
+    """``(P,)`` distance of each point to the nearest polygon (0 inside), less the
+    tolerance: never more than the exact distance (a lower bound for clearance tests)."""
+    out = np.empty(p.shape[0])
+    for i in range(p.shape[0]):
+        px, py = p[i, 0], p[i, 1]
+        tol = rel * max(base, abs(px), abs(py))
+        best = math.inf
+        for k in range(starts.shape[0] - 1):
+            inside = False
+            for e in range(starts[k], starts[k + 1]):
+                cx, cy, dx, dy = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+                best = min(best, _point_segment(px, py, cx, cy, dx, dy))
+                if (cy > py) != (dy > py) and px < cx + (py - cy) * (dx - cx) / (dy - cy):
+                    inside = not inside
+            if inside:
+                best = 0.0
+                break
+        out[i] = max(best - tol, 0.0)
+    return out
+
+
+@_jit.kernel
 def _point_segment_distance_loop(
     centre: FloatArray, a: FloatArray, b: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -420,6 +445,14 @@ class Packed:
         self.no_disks = (np.zeros((0, 2)), np.zeros(0))
         self.no_hull = np.zeros((0, 4))
         self.no_blockers = (np.zeros((0, 4)), np.zeros(1, dtype=np.int64), np.zeros((0, 4)))
+
+    def blocker_clearance(self, p: FloatArray) -> FloatArray:
+        """The kernel's lower bound of the distance to the polygon blockers."""
+        return np.asarray(
+            _blocker_clearance_loop(
+                _plain(p).reshape(-1, 2), self.edges, self.starts, self.base, REL_TOL
+            )
+        )
 
     def segments_allowed(
         self,

@@ -521,10 +521,13 @@ class AirspaceGeometry:
         return np.asarray(np.maximum(np.min(d - self.disk_radii_m, axis=1), 0.0))
 
     def blocker_clearance_m(self, points_m: FloatArray) -> FloatArray:
-        """``(P,)`` distance to the nearest polygon blocker (``inf`` without any)."""
+        """``(P,)`` distance to the nearest polygon blocker (``inf`` without any; with the
+        kernels less a hair: never more than the exact distance)."""
         p = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
         if not self.blockers:
             return np.full(len(p), np.inf)
+        if _jit.enabled():  # at most the exact distance, by a hair (see the kernels)
+            return self._packed.blocker_clearance(p)
         return np.asarray(shapely.distance(self._blocker_union, shapely.points(p)))
 
     def segment_clearance_m(self, a_m: FloatArray, b_m: FloatArray) -> FloatArray:
@@ -747,7 +750,10 @@ class AirspaceGeometry:
         w = lens if weight == "length" else _slots(lens, step_m) + 1e-6 * lens / step_m
         # csgraph treats explicit zeros as missing edges: zero-length edges get a hair.
         graph = csr_matrix((np.maximum(w, 1e-300), (rows, cols)), shape=(v + 1, v + 1))
-        dist, pred = dijkstra(graph, directed=False, indices=v, return_predecessors=True)
+        # Every edge is given both ways with the same weight, so the directed search is the
+        # undirected one (whose second scan of each vertex, over the transpose, never
+        # improves a value) at a third of the time.
+        dist, pred = dijkstra(graph, directed=True, indices=v, return_predecessors=True)
         return np.asarray(dist), np.asarray(pred)
 
     def end_reach(self, end_m: FloatArray, step_m: float) -> EndReach:

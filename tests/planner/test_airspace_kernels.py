@@ -14,6 +14,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Point
 
 from planner import _jit
@@ -23,6 +25,7 @@ from planner.airspace import (
     TOUCH_TOL_M,
     AirspaceGeometry,
     _point_segment_distance,
+    _slots,
     geometry,
     parse_airspace,
 )
@@ -302,3 +305,62 @@ def test_geometry_with_a_step_shares_the_pieces_and_builds_the_same_graph() -> N
         np.testing.assert_array_equal(shared.graph_vertices_m, fresh.graph_vertices_m)
         for mine, theirs in zip(shared._edges, fresh._edges, strict=True):
             np.testing.assert_array_equal(mine, theirs)
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+@pytest.mark.parametrize("seed", range(3))
+def test_blocker_clearance_kernel_is_a_tight_lower_bound(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for geom in _geometries():
+        p = _near_points(geom, rng, 500)
+        scale = np.maximum(geom._packed.base, np.abs(p).max(axis=1))
+        pure, fast = _both(geom.blocker_clearance_m, p)
+        assert np.all(fast <= pure), "the kernel over-estimated a clearance"
+        assert np.all(pure - fast <= REL_TOL * scale + 1e-12)
+        assert (pure == 0.0).any() and (pure > 1.0).any()
+    pure, fast = _both(next(_geometries()).blocker_clearance_m, np.zeros((0, 2)))
+    assert pure.shape == fast.shape == (0,)
+
+
+def _random_zones(seed: int) -> dict[str, object]:
+    """A box and three random disks or quadrilaterals across the line y = 0."""
+    rng = np.random.default_rng(seed)
+    zones: list[dict[str, object]] = []
+    for k, x in enumerate((-20.0, 0.0, 20.0)):
+        cx, cy, r = x + rng.uniform(-3, 3), rng.uniform(-4, 4), rng.uniform(4, 7)
+        if rng.uniform() < 0.5:
+            zones.append({"name": f"z{k}", "center_m": [cx, cy], "radius_m": r})
+        else:
+            corners = [[-r, -r], [r, -0.8 * r], [0.9 * r, r], [-0.7 * r, 0.9 * r]]
+            zones.append({"name": f"z{k}", "polygon_m": [[cx + u, cy + v] for u, v in corners]})
+    return {"boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]], "no_fly": zones}
+
+
+def test_graph_search_is_scipys_undirected_search() -> None:
+    """The directed search over both directions of every edge gives the undirected
+    search's distances and predecessors, ties included (sources on graph vertices)."""
+    rng = np.random.default_rng(5)
+    compared = 0
+    for raw in [*_airspaces(), *[_random_zones(s) for s in range(6)]]:
+        airspace = parse_airspace(raw)
+        assert airspace is not None
+        geom = geometry(airspace, 4.0)
+        nodes = geom.graph_vertices_m
+        lo, hi = nodes.min(axis=0), nodes.max(axis=0)
+        for source in [*rng.uniform(lo, hi, (4, 2)), nodes[0], nodes[-1]]:
+            v = len(nodes)
+            i, j, lengths = geom._edges
+            si = np.flatnonzero(geom.segments_allowed(np.broadcast_to(source, (v, 2)), nodes))
+            rows = np.concatenate([i, j, np.full(len(si), v), si])
+            cols = np.concatenate([j, i, si, np.full(len(si), v)])
+            reach = np.linalg.norm(nodes[si] - source, axis=1)
+            lens = np.concatenate([lengths, lengths, reach, reach])
+            for weight in ("length", "slots"):
+                w = lens if weight == "length" else _slots(lens, 4.0) + 1e-6 * lens / 4.0
+                graph = csr_matrix((np.maximum(w, 1e-300), (rows, cols)), shape=(v + 1, v + 1))
+                want = dijkstra(graph, directed=False, indices=v, return_predecessors=True)
+                got = geom._search(source, nodes, weight, 4.0)
+                np.testing.assert_array_equal(got[0], want[0])
+                np.testing.assert_array_equal(got[1], want[1])
+                compared += int(np.isfinite(want[0]).sum())
+    assert compared > 1000
