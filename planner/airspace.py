@@ -356,7 +356,11 @@ class AirspaceGeometry:
             self.disk_centres_m,
             self.disk_radii_m,
             None if self.hull is None else np.asarray(self.hull.exterior.coords),
-            [[np.asarray(r.coords) for r in shapely.get_rings(b)] for b in blockers],
+            # every ring of every part: a zone shrunk by TOUCH_TOL_M (margin 0) may split
+            [
+                [np.asarray(r.coords) for r in shapely.get_rings(shapely.get_parts(b))]
+                for b in blockers
+            ],
             self.blocker_boxes,
         )
         self._graph = self._visibility_graph()

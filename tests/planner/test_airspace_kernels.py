@@ -364,3 +364,34 @@ def test_graph_search_is_scipys_undirected_search() -> None:
                 np.testing.assert_array_equal(got[1], want[1])
                 compared += int(np.isfinite(want[0]).sum())
     assert compared > 1000
+
+
+@pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
+def test_a_zone_that_splits_when_shrunk_blocks_with_every_part() -> None:
+    # margin 0: the zone is shrunk by TOUCH_TOL_M and its 1e-7 m neck vanishes
+    neck = 0.5e-7
+    zone = [
+        [0, 0],
+        [4, 0],
+        [4, 2 - neck],
+        [6, 2 - neck],
+        [6, 0],
+        [10, 0],
+        [10, 4],
+        [6, 4],
+        [6, 2 + neck],
+        [4, 2 + neck],
+        [4, 4],
+        [0, 4],
+    ]
+    airspace = parse_airspace({"no_fly": [{"name": "split", "polygon_m": zone}]})
+    assert airspace is not None
+    geom = geometry(airspace)
+    assert len(shapely.get_parts(geom.blockers[0])) == 2
+    a = np.array([[2.0, -1.0], [8.0, -1.0], [2.0, 2.0], [-1.0, 5.0]])
+    b = np.array([[2.0, 5.0], [8.0, 5.0], [2.0, 2.0], [11.0, 5.0]])
+    pure, fast = _both(geom.segments_allowed, a, b)
+    assert pure.tolist() == fast.tolist() == [False, False, False, True]
+    pure, fast = _both(geom.blocker_clearance_m, np.array([[8.0, 2.0], [8.0, 6.0]]))
+    assert fast[0] == pure[0] == 0.0
+    assert fast[1] == pytest.approx(pure[1], abs=1e-9)
