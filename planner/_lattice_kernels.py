@@ -531,3 +531,31 @@ def best_move(
         if ok[o, i, j] and si >= 0 and si < nx and sj >= 0 and sj < ny:
             moves[k] = carried[si, sj]
     return _first_max(moves)
+
+
+@_jit.kernel
+def halfplane_sides(
+    cand: FloatArray,
+    segment: IntArray,
+    normal: FloatArray,
+    offset: FloatArray,
+    tol: float,
+    ok_tail: BoolArray,
+    ok_head: BoolArray,
+) -> None:
+    r"""Clear ``ok_tail[s, i]`` (candidate ``cand[s-1, i]``, for ``q[s]``) and ``ok_head[s, i]``
+    (``cand[s, i]``, for ``q[s+1]``) where the candidate is not on the free side of a line
+    ``normal[r] . x >= offset[r]`` of segment ``s = segment[r]`` by the margin
+    :math:`\mathrm{tol}\,(1 + |x_0| + |x_1| + |b|)` (:func:`planner.lattice._tube_masks`)."""
+    k_slots, m, _ = cand.shape
+    for r in range(segment.shape[0]):
+        s = segment[r]
+        a0, a1, b = normal[r, 0], normal[r, 1], offset[r]
+        for k, out in ((s - 1, ok_tail), (s, ok_head)):
+            if k < 0 or k >= k_slots:
+                continue
+            for i in range(m):
+                x0, x1 = cand[k, i, 0], cand[k, i, 1]
+                margin = tol * (1.0 + abs(x0) + abs(x1) + abs(b))
+                if not x0 * a0 + x1 * a1 - b >= margin:
+                    out[s, i] = False

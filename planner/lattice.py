@@ -35,6 +35,7 @@ from planner import _jit
 from planner._lattice_kernels import (
     best_move,
     fill_move_mask,
+    halfplane_sides,
     masked_stage,
     move_pairs,
     pairs_to_test,
@@ -941,19 +942,46 @@ def _tube_masks(
     segment, normal, offset, frozen = geom.separating_halfplanes(q, moved_m * (1 + 1e-9), 0.0)
     ok_tail = np.ones((k_slots + 1, m), dtype=bool)
     ok_head = np.ones((k_slots + 1, m), dtype=bool)
-    for s_id in np.unique(segment):
-        rows = segment == s_id
-        a, b = normal[rows], offset[rows]
-        if s_id >= 1:
-            ok_tail[s_id] = np.all(cand[s_id - 1] @ a.T >= b, axis=1)
-        if s_id <= k_slots - 1:
-            ok_head[s_id] = np.all(cand[s_id] @ a.T >= b, axis=1)
+    if _jit.enabled():
+        halfplane_sides(
+            np.ascontiguousarray(cand, dtype=np.float64),
+            np.ascontiguousarray(segment, dtype=np.intp),
+            np.ascontiguousarray(normal, dtype=np.float64).reshape(-1, 2),
+            np.ascontiguousarray(offset, dtype=np.float64),
+            HALFPLANE_TOL,
+            ok_tail,
+            ok_head,
+        )
+    else:
+        for s_id in np.unique(segment):
+            rows = segment == s_id
+            a, b = normal[rows], offset[rows]
+            if s_id >= 1:
+                ok_tail[s_id] = _free_side(cand[s_id - 1], a, b)
+            if s_id <= k_slots - 1:
+                ok_head[s_id] = _free_side(cand[s_id], a, b)
     allowed = np.ones((k_slots, m), dtype=bool)
     for f in frozen:
         if 1 <= f <= k_slots:
             allowed[f - 1] = False
     allowed[:, centre] = True
     return allowed, ok_head, ok_tail
+
+
+#: Relative margin by which a tube candidate must clear a separating line (of the scale
+#: ``1 + |x| + |b|``): far above the rounding of the dot product however it is formed, so a
+#: candidate passed here passes the exact test too (fewer candidates, never more).
+HALFPLANE_TOL = 1e-12
+
+
+def _free_side(points: FloatArray, normal: FloatArray, offset: FloatArray) -> BoolArray:
+    """``(M,)``: each point is on the free side of every line ``normal[r] . x >= offset[r]``
+    by the margin of :data:`HALFPLANE_TOL` (the arithmetic of
+    :func:`planner._lattice_kernels.halfplane_sides`)."""
+    x0, x1 = points[:, 0, None], points[:, 1, None]
+    margin = HALFPLANE_TOL * (1.0 + np.abs(x0) + np.abs(x1) + np.abs(offset[None, :]))
+    side = x0 * normal[None, :, 0] + x1 * normal[None, :, 1] - offset[None, :]
+    return np.asarray(np.all(side >= margin, axis=1))
 
 
 def _masked_round(

@@ -307,3 +307,46 @@ def test_tube_round_masked_kernel_equals_the_reference(slots: int) -> None:
         if trial % 3 == 0 and found and np.isfinite(vals[:, centre]).all():
             # no link but the centre's: the current path is the only one
             assert np.array_equal(path[1:], q[2:-1])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None:
+    from planner.lattice import HALFPLANE_TOL, _patch_offsets, _tube_masks
+
+    rng = np.random.default_rng(seed)
+    geom = _geometry(seed)
+    offsets, centre = _patch_offsets()
+    slots = int(rng.integers(1, 8))
+    q = np.linspace([-45.0, rng.uniform(-20, 20)], [45.0, rng.uniform(-20, 20)], slots + 2)
+    q[1:-1] += rng.normal(scale=3.0, size=(slots, 2))
+    patch = float(rng.uniform(0.5, 6.0))
+    cand = q[1:-1, None, :] + patch * offsets[None]
+    cand[:, centre] = q[1:-1]
+    pure, compiled = _both(_tube_masks, geom, q, cand, patch * math.sqrt(2.0), centre)
+    for a, b in zip(pure, compiled, strict=True):
+        assert np.array_equal(a, b)
+    # every kept candidate clears its lines by the margin, in exact terms too
+    segment, normal, offset, _ = geom.separating_halfplanes(q, patch * math.sqrt(2.0), 0.0)
+    _, ok_head, ok_tail = compiled
+    for r in range(len(segment)):
+        s = int(segment[r])
+        for k, ok in ((s - 1, ok_tail[s]), (s, ok_head[s])):
+            if 0 <= k < slots:
+                side = cand[k] @ normal[r] - offset[r]
+                assert np.all(side[ok] >= 0.0)
+                assert not np.any(ok & (side < HALFPLANE_TOL))
+
+
+def test_free_side_drops_a_point_on_the_line() -> None:
+    """A point exactly on the line, or within the margin, is not on the free side."""
+    from planner._lattice_kernels import halfplane_sides
+    from planner.lattice import HALFPLANE_TOL, _free_side
+
+    points = np.array([[[1.0, 0.0], [1.0 + 1e-14, 5.0], [1.5, -2.0], [0.5, 0.0]]])
+    normal, offset = np.array([[1.0, 0.0]]), np.array([1.0])
+    want = np.array([False, False, True, False])
+    assert np.array_equal(_free_side(points[0], normal, offset), want)
+    tail, head = np.ones((2, 4), dtype=bool), np.ones((2, 4), dtype=bool)
+    halfplane_sides(points, np.array([0], dtype=np.intp), normal, offset, HALFPLANE_TOL, tail, head)
+    assert np.array_equal(head[0], want)
+    assert tail.all()  # segment 0 has no tail candidates (q[0] is fixed)
