@@ -16,7 +16,9 @@
    the horizon fixed (T = 10 s, slots get shorter) and with the slot length
    fixed (T = N * 10/6 s); then users per group at N = 100.
 
-With ``--baseline DIR`` every ``global`` instance is also solved by the
+With ``--twins`` the baseline is this planner with its compiled kernels off
+(``SKYCAST_JIT=0``): what numba buys, in one run.  With ``--baseline DIR``
+every ``global`` instance is also solved by the
 planner package found in DIR (a subprocess, called alternately with this
 one, so that both see the same machine load) and the ratios are printed;
 so is every online decision, at the same state (previous point, users) as
@@ -72,11 +74,15 @@ def kernels_ready() -> None:
     print(f"compiled kernels: on, ready in {warm_up():.1f} s (compiled or loaded from the cache)")
 
 
+#: Extra environment of the baseline workers (``--twins``: this planner, kernels off).
+BASELINE_ENV: dict[str, str] = {}
+
+
 class Baseline:
     """An older planner in a subprocess (``PYTHONPATH=DIR``)."""
 
     def __init__(self, directory: str, script: str = _WORKER) -> None:
-        env = dict(os.environ, PYTHONPATH=directory)
+        env = dict(os.environ, PYTHONPATH=directory, **BASELINE_ENV)
         self.proc = subprocess.Popen(
             [sys.executable, "-c", script],
             stdin=subprocess.PIPE,
@@ -454,7 +460,15 @@ def main() -> None:
     parser.add_argument("--no-paper", action="store_true", help="skip the slow paper method")
     parser.add_argument("--only", choices=("paper", "online", "scale"))
     parser.add_argument("--baseline", metavar="DIR", help="an older checkout to compare with")
+    parser.add_argument(
+        "--twins",
+        action="store_true",
+        help="compare with this planner's numpy twins (SKYCAST_JIT=0) instead of --baseline",
+    )
     args = parser.parse_args()
+    if args.twins:
+        args.baseline = str(Path(__file__).resolve().parents[1])
+        BASELINE_ENV[_jit.ENV] = "0"
     kernels_ready()
     baseline = Baseline(args.baseline) if args.baseline else None
     try:
