@@ -1,9 +1,9 @@
 r"""Compiled kernels of the lattice and tube searches (:mod:`planner._jit`).
 
 Each kernel does, loop by loop, the arithmetic of a numpy twin that stays in
-its caller (:mod:`planner.lattice`, :mod:`planner.receding`,
-:mod:`planner.dilation`), so that the two give the same floats and the same
-choices:
+its caller (:mod:`planner.lattice`, :mod:`planner.lattice_airspace`,
+:mod:`planner.receding`, :mod:`planner.dilation`), so that the two give the
+same floats and the same choices:
 
 * a maximum is exact, whatever the order its operands are met in, so the
   dilations equal their twins to the bit;
@@ -340,7 +340,7 @@ def worst_sq_distance(points: FloatArray, users: FloatArray) -> FloatArray:
 def move_pairs(
     usable: BoolArray, offsets: IntArray, upper: BoolArray
 ) -> tuple[IntArray, IntArray, IntArray]:
-    """The moves of :func:`planner.lattice._move_mask` to test: ``(move, destination,
+    """The moves of :func:`planner.lattice_airspace.move_mask` to test: ``(move, destination,
     source)`` of every move by an ``upper`` offset between two usable cells (flat cell
     indices ``i * ny + j``), offset by offset, the destinations in C order (as
     ``np.nonzero`` lists them)."""
@@ -408,7 +408,7 @@ def fill_move_mask(
     src: IntArray,
     good: BoolArray,
 ) -> BoolArray:
-    """``ok (O, nx, ny)`` of :func:`planner.lattice._move_mask` from the tested pairs: each
+    """``ok (O, nx, ny)`` of :func:`planner.lattice_airspace.move_mask` from the tested pairs: each
     pair's move into its destination and the reverse move (offset ``back[o]``) into its
     source; staying put (offset ``zero``, ``-1`` if none) is allowed in every usable cell."""
     nx, ny = usable.shape
@@ -490,7 +490,7 @@ def masked_stage(
     values: FloatArray,
     head: float,
 ) -> FloatArray:
-    r"""One stage of :func:`planner.lattice._lattice_search_airspace`: in the cells of
+    r"""One stage of :func:`planner.lattice_airspace._lattice_search_airspace`: in the cells of
     ``lens``, the max of ``carried`` over the allowed moves into the cell plus ``head``
     times its value, ``-inf`` elsewhere (``np.where(lens, dilated + head * values, -inf)``
     with the masked dilation).  ``ok_cells (nx, ny, O)``: the move by ``offsets[o]`` into
@@ -522,7 +522,7 @@ def best_move(
 ) -> int:
     """The first ``k`` maximising ``carried`` at the source of the move ``offsets[sel[k]]``
     into cell ``(i, j)`` (``-inf`` where not allowed or off the grid): ``np.argmax`` of
-    :func:`planner.lattice._gather`'s column."""
+    :func:`planner.lattice_airspace._gather`'s column."""
     nx, ny = carried.shape
     moves = np.full(sel.shape[0], -np.inf)
     for k in range(sel.shape[0]):
@@ -546,7 +546,8 @@ def halfplane_sides(
     r"""Clear ``ok_tail[s, i]`` (candidate ``cand[s-1, i]``, for ``q[s]``) and ``ok_head[s, i]``
     (``cand[s, i]``, for ``q[s+1]``) where the candidate is not on the free side of a line
     ``normal[r] . x >= offset[r]`` of segment ``s = segment[r]`` by the margin
-    :math:`\mathrm{tol}\,(1 + |x_0| + |x_1| + |b|)` (:func:`planner.lattice._tube_masks`)."""
+    :math:`\mathrm{tol}\,(1 + |x_0| + |x_1| + |b|)`
+    (:func:`planner.lattice_airspace._tube_masks`)."""
     k_slots, m, _ = cand.shape
     for r in range(segment.shape[0]):
         s = segment[r]

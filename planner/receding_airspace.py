@@ -27,7 +27,8 @@ import numpy as np
 
 from planner.airspace import Airspace, AirspaceGeometry, geometry
 from planner.dilation import disk_dilation
-from planner.lattice import MOVE_SHRINK, _move_mask
+from planner.lattice import MOVE_SHRINK
+from planner.lattice_airspace import move_mask
 from planner.model import BoolArray, FloatArray, IntArray
 
 
@@ -95,7 +96,7 @@ def session_lattice(
     ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
     keep = ii**2 + jj**2 <= reach**2
     offsets = np.stack([ii[keep], jj[keep]], axis=1).astype(np.intp)
-    ok = _move_mask(geom, grid, offsets, h, usable)
+    ok = move_mask(geom, grid, offsets, h, usable)
     all_ok = np.all(ok, axis=0)
     partial_row, sources = _move_sources(usable & ~all_ok, offsets, ok)
     for a in (xs, ys, usable, offsets, ok, all_ok, partial_row, sources):

@@ -154,6 +154,7 @@ def test_without_airspace_no_airspace_code_runs(monkeypatch: pytest.MonkeyPatch)
         monkeypatch.setattr(planner.airspace, name, boom)
     for module in (
         "planner.lattice",
+        "planner.lattice_airspace",
         "planner.plan",
         "planner.online",
         "planner.asm",

@@ -16,14 +16,8 @@ import pytest
 from planner import _jit
 from planner._lattice_kernels import best_move, masked_stage
 from planner.airspace import AirspaceGeometry, geometry, parse_airspace
-from planner.lattice import (
-    _cell_major,
-    _gather,
-    _masked_dilate,
-    _move_mask,
-    lattice_search,
-    tube_refine,
-)
+from planner.lattice import lattice_search, tube_refine
+from planner.lattice_airspace import _cell_major, _gather, _masked_dilate, move_mask
 from planner.problem import problem_from_request
 from tests.planner.conftest import paper_request
 
@@ -108,7 +102,7 @@ CASES = list(_cases())
 def test_move_mask_kernel_equals_the_twin(case: int) -> None:
     seed, grid, offsets, h, usable = CASES[case]
     geom = _geometry(seed)
-    pure, compiled = _both(_move_mask, geom, grid, offsets, h, usable)
+    pure, compiled = _both(move_mask, geom, grid, offsets, h, usable)
     assert pure.shape == compiled.shape == (len(offsets), *usable.shape)
     assert np.array_equal(pure, compiled)
 
@@ -122,7 +116,7 @@ def test_move_mask_forbids_moves_across_a_zone() -> None:
     grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1)
     usable = geom.points_allowed(grid.reshape(-1, 2)).reshape(grid.shape[:2])
     offsets = _offsets(6.0)
-    for ok in _both(_move_mask, geom, grid, offsets, 1.0, usable):
+    for ok in _both(move_mask, geom, grid, offsets, 1.0, usable):
         across = int(np.flatnonzero((offsets[:, 0] == 6) & (offsets[:, 1] == 0))[0])
         assert not ok[across, 6, 3]  # (-3, 0) -> (3, 0) crosses the disk
         assert ok[across, 6, 0]  # (-3, -3) -> (3, -3) passes beside it
@@ -132,7 +126,7 @@ def test_move_mask_forbids_moves_across_a_zone() -> None:
 
 def _dilation_inputs(rng: np.random.Generator) -> Iterator[tuple[np.ndarray, ...]]:
     for seed, grid, offsets, h, usable in CASES:
-        ok = _move_mask(_geometry(seed), grid, offsets, h, usable)
+        ok = move_mask(_geometry(seed), grid, offsets, h, usable)
         carried = rng.normal(size=usable.shape)
         carried[rng.random(usable.shape) < 0.3] = -np.inf
         carried[rng.random(usable.shape) < 0.2] = 0.25  # ties
@@ -150,7 +144,8 @@ def _stage_twin(
     values: np.ndarray,
     head: float,
 ) -> np.ndarray:
-    """The numpy stage of ``_lattice_search_airspace`` (its memo used twice, as there)."""
+    """The numpy stage of :func:`planner.lattice_airspace._lattice_search_airspace` (its memo
+    used twice, as there)."""
     previous = _jit.set_enabled(False)
     try:
         memo: dict[float, Any] = {}
@@ -254,7 +249,8 @@ def _masked_round_reference(
     centre: int,
 ) -> tuple[np.ndarray, bool]:
     """The numpy DP of :func:`planner.lattice._tube_refine_sequential` with the links of
-    :func:`planner.lattice._links` masked as :func:`planner.lattice._tube_airspace` does."""
+    :func:`planner.lattice._links` masked as
+    :func:`planner.lattice_airspace._tube_airspace` does."""
     from planner.lattice import _links
 
     k_slots, m = vals.shape
@@ -311,7 +307,8 @@ def test_tube_round_masked_kernel_equals_the_reference(slots: int) -> None:
 
 @pytest.mark.parametrize("seed", range(8))
 def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None:
-    from planner.lattice import HALFPLANE_TOL, _patch_offsets, _tube_masks
+    from planner.lattice import _patch_offsets
+    from planner.lattice_airspace import HALFPLANE_TOL, _tube_masks
 
     rng = np.random.default_rng(seed)
     geom = _geometry(seed)
@@ -340,7 +337,7 @@ def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None
 def test_free_side_drops_a_point_on_the_line() -> None:
     """A point exactly on the line, or within the margin, is not on the free side."""
     from planner._lattice_kernels import halfplane_sides
-    from planner.lattice import HALFPLANE_TOL, _free_side
+    from planner.lattice_airspace import HALFPLANE_TOL, _free_side
 
     points = np.array([[[1.0, 0.0], [1.0 + 1e-14, 5.0], [1.5, -2.0], [0.5, 0.0]]])
     normal, offset = np.array([[1.0, 0.0]]), np.array([1.0])

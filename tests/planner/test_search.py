@@ -12,9 +12,7 @@ from planner.bounds import upper_bound
 from planner.evaluation import values_at
 from planner.lattice import (
     _footprint,
-    _gather,
     _links,
-    _masked_dilate,
     _tube_refine_sequential,
     _tube_values,
     disk_max,
@@ -22,6 +20,7 @@ from planner.lattice import (
     tube_refine,
     tube_refine_many,
 )
+from planner.lattice_airspace import _gather, _masked_dilate
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request
