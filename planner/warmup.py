@@ -18,10 +18,15 @@ from planner.online import POLICIES, OnlineConfig, decide
 from planner.plan import plan
 from planner.problem import problem_from_request
 
-#: A boundary and one zone off the straight line, so that the airspace paths run too.
+#: A boundary, a disk and a polygon across the straight line, so that the airspace paths
+#: run too (a polygon blocker takes kernels that disks do not).
 _AIRSPACE: dict[str, Any] = {
     "boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]],
-    "no_fly": [{"name": "warm-up", "center_m": [0.0, 8.0], "radius_m": 6.0}],
+    "no_fly": [
+        {"name": "warm-up disk", "center_m": [-15.0, 2.0], "radius_m": 5.0},
+        {"name": "warm-up polygon", "polygon_m": [[12, -4], [18, -3], [17, 5], [11, 4]]},
+    ],
+    "margin_m": 1.0,
 }
 
 
