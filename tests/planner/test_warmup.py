@@ -20,9 +20,11 @@ import planner
 from numba.core.registry import CPUDispatcher
 from planner import OnlineConfig, decide, plan, problem_from_request, warm_up
 from tests.planner.conftest import paper_request
+from tests.planner.test_airspace_kernels import _airspaces
 
 warm_up()
-modules = [importlib.import_module(f"planner.{m.name}") for m in pkgutil.iter_modules(planner.__path__)]
+names = [m.name for m in pkgutil.iter_modules(planner.__path__)]
+modules = [importlib.import_module(f"planner.{name}") for name in names]
 
 def signatures():
     return {
@@ -31,15 +33,7 @@ def signatures():
     }
 
 before = signatures()
-zones = {
-    "boundary_m": [[-60, -50], [60, -50], [60, 50], [-60, 50]],
-    "no_fly": [
-        {"name": "a", "center_m": [-20.5, 1.0], "radius_m": 5.5},
-        {"name": "b", "polygon_m": [[-5, -6], [6, -5], [5, 6], [-4, 5]]},
-        {"name": "c", "polygon_m": [[15, -3], [25, -4], [24, 4], [16, 5]]},
-    ],
-    "margin_m": 1.0,
-}
+zones = next(_airspaces())  # the airspace benchmark's kind: a disk and two quadrilaterals
 requests = []
 for seed in range(3):
     requests.append(paper_request(seed))
