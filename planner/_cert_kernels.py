@@ -11,9 +11,6 @@ runs both on the same inputs):
 * :func:`best_within` -- :func:`planner.certificate.best_within`'s range
   maximum, and :func:`chain_forward` / :func:`chain_backward`, the path
   programme of one level over every slot's cells at once;
-* :func:`uniform_scorer` -- :func:`planner.power.slot_scorer` with equal minimum
-  rates: the kernel :func:`uniform_log_terms` does everything but the logarithm,
-  which stays numpy's ``np.log2`` (a compiled ``log2`` may round differently);
 * :func:`shared_step` -- one depth of :func:`planner.bnb.maximise` in the
   shared layout (``planner.bnb._shared_step`` with ``_SharedDisks``).
 
@@ -22,13 +19,10 @@ Maxima follow ``np.maximum``: a NaN propagates (:func:`_maximum`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from planner import _jit
 from planner.model import BoolArray, FloatArray, IntArray
-from planner.power import ColumnScorer, slot_scorer
 
 
 @_jit.kernel
@@ -272,81 +266,3 @@ def shared_step(
         remaining[b] = kept
         open_[b] = active
     return keep
-
-
-@_jit.kernel
-def uniform_log_terms(
-    gains: FloatArray, rate: float, keep: float, grow: float, budget_w: float
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """:func:`planner.power.slot_scorer`'s ``uniform`` scorer up to its ``log2``.
-
-    For gains ``(M, G)`` (every minimum rate equal): the argument of the logarithm
-    :math:`1 + a_{(1)} \\max(S_1, 0)`, the rate served to the other groups, and the
-    feasibility, each with the scorer's operations in its order; the value is
-    ``np.where(feasible, served + np.log2(argument), -inf)`` (:func:`uniform_scorer`).
-    As there, the batch takes the all-groups-present branch when every row's weakest
-    gain is positive (its feasibility test is the negation of the other's).
-    """
-    n_rows, n_groups = gains.shape[0], gains.shape[1]
-    sorted_gains = np.empty((n_rows, n_groups))
-    every_present = n_rows > 0 and n_groups > 0
-    for i in range(n_rows):
-        a = sorted_gains[i]
-        a[:] = gains[i]
-        # Insertion sort, largest first: the same sorted values as numpy's (np.sort here
-        # allocates per row, twice as slow on the searches' few groups).
-        for m in range(1, n_groups):
-            x = a[m]
-            j = m - 1
-            while j >= 0 and a[j] < x:
-                a[j + 1] = a[j]
-                j -= 1
-            a[j + 1] = x
-        if not (a[n_groups - 1] > 0.0):
-            every_present = False
-    argument = np.empty(n_rows)
-    served = np.empty(n_rows)
-    feasible = np.empty(n_rows, dtype=np.bool_)
-    for i in range(n_rows):
-        a = sorted_gains[i]
-        total = budget_w
-        count = 0
-        for k in range(n_groups - 1, 0, -1):
-            if a[k] > 0.0:
-                inv = 1.0 / a[k]
-                total = keep * (total + inv) - inv
-                count += 1
-        inv0 = 1.0 / a[0] if a[0] > 0.0 else 0.0
-        if every_present:
-            feasible[i] = not (total < grow * inv0 or total < 0.0)
-        else:
-            feasible[i] = total >= grow * inv0 and total >= 0.0
-        argument[i] = 1.0 + a[0] * _maximum(total, 0.0)
-        served[i] = count * rate
-    return argument, served, feasible
-
-
-def uniform_scorer(
-    min_rate_bps_hz: FloatArray, max_power_w: float
-) -> Callable[[FloatArray], FloatArray]:
-    """:func:`planner.power.slot_scorer`, the same values to the bit: with equal minimum
-    rates and the kernels on, :func:`uniform_log_terms` and numpy's ``log2``; otherwise the
-    scorer itself.  The constants are :class:`planner.power.ColumnScorer`'s, which
-    ``slot_scorer`` computes the same way."""
-    exact = slot_scorer(min_rate_bps_hz, max_power_w)
-    constants = ColumnScorer(min_rate_bps_hz, max_power_w)
-    if not constants.uniform:
-        return exact
-    rate, keep, grow = constants.rate, constants.keep, constants.grow
-    budget = constants.budget_w
-
-    def score(gains: FloatArray) -> FloatArray:
-        if not _jit.enabled() or gains.ndim != 2:
-            return exact(gains)
-        argument, served, feasible = uniform_log_terms(
-            np.ascontiguousarray(gains, dtype=np.float64), rate, keep, grow, budget
-        )
-        served += np.log2(argument)
-        return np.where(feasible, served, -np.inf)
-
-    return score

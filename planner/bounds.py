@@ -19,13 +19,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from planner._cert_kernels import uniform_scorer
 from planner.airspace import AirspaceGeometry, geometry
 from planner.bnb import Disks, Trees, maximise
 from planner.errors import Infeasible, SlotInfeasibility
 from planner.lattice import lattice_search, search_box
 from planner.model import normalised_gains
-from planner.power import groups_short_of_power, max_common_rate, min_total_power
+from planner.power import groups_short_of_power, max_common_rate, min_total_power, slot_scorer
 from planner.problem import Problem
 
 
@@ -84,7 +83,7 @@ def upper_bound(problem: Problem) -> float:
     result = maximise(
         trees,
         disks,
-        uniform_scorer(rates, budget),  # slot_scorer's values, compiled but for the log2
+        slot_scorer(rates, budget),
         rel_gap=1e-4,
         # Issue 12: with an altitude range the relaxation (each group at its own best
         # altitude) leaves a gap no depth closes; fewer levels cost little in the bound.

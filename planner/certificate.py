@@ -293,7 +293,7 @@ def _path_levels_compiled(
     per_slot, half = _first_cells(problem)
     cells = np.concatenate(per_slot)
     layer = np.repeat(np.arange(inner), [len(c) for c in per_slot])
-    score = _cert_kernels.uniform_scorer(rates, problem.max_power_w)
+    score = slot_scorer(rates, problem.max_power_w)
     trees = _trees(problem)
     start_x, start_y = (float(v) for v in problem.start_m)
     threshold = _threshold(lower_bps_hz, target_gap)
