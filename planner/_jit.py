@@ -35,7 +35,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from types import ModuleType
 from typing import Any, TypeVar, cast
 
@@ -71,6 +72,16 @@ def set_enabled(on: bool) -> bool:
         raise RuntimeError("numba is not installed: the compiled kernels are unavailable")
     previous, _enabled = _enabled, on
     return previous
+
+
+@contextmanager
+def switched(on: bool) -> Iterator[None]:
+    """The kernels on (or off) for the duration of a ``with`` block (see :func:`set_enabled`)."""
+    previous = set_enabled(on)
+    try:
+        yield
+    finally:
+        set_enabled(previous)
 
 
 def kernel(func: F) -> F:

@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from planner import _jit
+
 
 def paper_request(
     seed: int,
@@ -63,3 +65,14 @@ def paper_request(
 @pytest.fixture
 def make_request():
     return paper_request
+
+
+def both(func: Any, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
+    """``func(*args, **kwargs)`` on the numpy twins, then on the compiled kernels (the
+    switch restored after): the pair a kernel test compares."""
+    with _jit.switched(False):
+        twin = func(*args, **kwargs)
+    with _jit.switched(True):
+        compiled = func(*args, **kwargs)
+    return twin, compiled
+

@@ -29,6 +29,7 @@ from planner.airspace import (
     geometry,
     parse_airspace,
 )
+from tests.planner.conftest import both
 
 
 def _airspaces() -> Iterator[dict[str, object]]:
@@ -123,14 +124,8 @@ def _shapely_distance(geom: AirspaceGeometry, a: np.ndarray, b: np.ndarray) -> n
 
 
 def _both(func: object, *args: object) -> tuple[np.ndarray, np.ndarray]:
-    assert callable(func)
-    previous = _jit.set_enabled(False)
-    try:
-        pure = np.asarray(func(*args))
-        _jit.set_enabled(True)
-        return pure, np.asarray(func(*args))
-    finally:
-        _jit.set_enabled(previous)
+    pure, fast = both(func, *args)
+    return np.asarray(pure), np.asarray(fast)
 
 
 @pytest.mark.skipif(not _jit.AVAILABLE, reason="numba missing")
@@ -277,13 +272,7 @@ def test_separating_halfplanes_kernel_matches_its_twin(seed: int) -> None:
                 q[0] = np.asarray(geom.blockers[0].exterior.coords)[0]
             elif rng.uniform() < 0.3 and len(geom.disk_radii_m):
                 q[0] = geom.disk_centres_m[0] + [geom.disk_radii_m[0] + TOUCH_TOL_M, 0.0]
-            previous = _jit.set_enabled(False)
-            try:
-                pure = geom.separating_halfplanes(q, 3.0)
-                _jit.set_enabled(True)
-                fast = geom.separating_halfplanes(q, 3.0)
-            finally:
-                _jit.set_enabled(previous)
+            pure, fast = both(geom.separating_halfplanes, q, 3.0)
             np.testing.assert_array_equal(pure[3], fast[3])  # frozen
             np.testing.assert_array_equal(pure[0], fast[0])  # segments, in order
             np.testing.assert_allclose(fast[1], pure[1], rtol=0, atol=1e-9)

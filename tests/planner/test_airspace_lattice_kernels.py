@@ -19,20 +19,9 @@ from planner.airspace import AirspaceGeometry, geometry, parse_airspace
 from planner.lattice import lattice_search, tube_refine
 from planner.lattice_airspace import _cell_major, _gather, _masked_dilate, move_mask
 from planner.problem import problem_from_request
-from tests.planner.conftest import paper_request
+from tests.planner.conftest import both, paper_request
 
 pytestmark = pytest.mark.skipif(not _jit.AVAILABLE, reason="numba is not installed")
-
-
-def _both(func: Any, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
-    """``func(*args)`` with the kernels off, then on (the switch restored after)."""
-    previous = _jit.set_enabled(False)
-    try:
-        pure = func(*args, **kwargs)
-        _jit.set_enabled(True)
-        return pure, func(*args, **kwargs)
-    finally:
-        _jit.set_enabled(previous)
 
 
 def _zones(seed: int, bench: bool = False) -> dict[str, Any]:
@@ -102,7 +91,7 @@ CASES = list(_cases())
 def test_move_mask_kernel_equals_the_twin(case: int) -> None:
     seed, grid, offsets, h, usable = CASES[case]
     geom = _geometry(seed)
-    pure, compiled = _both(move_mask, geom, grid, offsets, h, usable)
+    pure, compiled = both(move_mask, geom, grid, offsets, h, usable)
     assert pure.shape == compiled.shape == (len(offsets), *usable.shape)
     assert np.array_equal(pure, compiled)
 
@@ -116,7 +105,7 @@ def test_move_mask_forbids_moves_across_a_zone() -> None:
     grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1)
     usable = geom.points_allowed(grid.reshape(-1, 2)).reshape(grid.shape[:2])
     offsets = _offsets(6.0)
-    for ok in _both(move_mask, geom, grid, offsets, 1.0, usable):
+    for ok in both(move_mask, geom, grid, offsets, 1.0, usable):
         across = int(np.flatnonzero((offsets[:, 0] == 6) & (offsets[:, 1] == 0))[0])
         assert not ok[across, 6, 3]  # (-3, 0) -> (3, 0) crosses the disk
         assert ok[across, 6, 0]  # (-3, -3) -> (3, -3) passes beside it
@@ -225,13 +214,13 @@ def test_lattice_search_and_tube_are_the_same_with_and_without_kernels(seed: int
     request["airspace"] = _zones(100 + seed, bench=seed % 2 == 0)
     problem = problem_from_request(request)
     for relax in (0.0, 1.0):
-        pure, compiled = _both(lattice_search, problem, relax)
+        pure, compiled = both(lattice_search, problem, relax)
         assert (pure is None) == (compiled is None)
         if pure is None:
             continue
         assert np.array_equal(pure, compiled)
         if relax == 0.0:
-            refined_pure, refined = _both(tube_refine, problem, pure, 4.0, 6)
+            refined_pure, refined = both(tube_refine, problem, pure, 4.0, 6)
             assert np.array_equal(refined_pure, refined)
             assert not np.array_equal(refined, pure)  # the refinement moved the path
 
@@ -319,7 +308,7 @@ def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None
     patch = float(rng.uniform(0.5, 6.0))
     cand = q[1:-1, None, :] + patch * offsets[None]
     cand[:, centre] = q[1:-1]
-    pure, compiled = _both(_tube_masks, geom, q, cand, patch * math.sqrt(2.0), centre)
+    pure, compiled = both(_tube_masks, geom, q, cand, patch * math.sqrt(2.0), centre)
     for a, b in zip(pure, compiled, strict=True):
         assert np.array_equal(a, b)
     # every kept candidate clears its lines by the margin, in exact terms too

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -22,27 +21,12 @@ from planner.bounds import _lens_problems, upper_bound
 from planner.certificate import best_within, certified_bound, path_upper_bound
 from planner.channel import ChannelModel
 from planner.power import min_total_power, slot_scorer
-from tests.planner.conftest import paper_request
+from tests.planner.conftest import both, paper_request
 
 pytestmark = pytest.mark.skipif(not _jit.AVAILABLE, reason="numba is not installed")
 
 
-@contextmanager
-def jit(on: bool) -> Iterator[None]:
-    previous = _jit.set_enabled(on)
-    try:
-        yield
-    finally:
-        _jit.set_enabled(previous)
-
-
-def both(func: Any, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
-    """``func`` on the numpy twin, then on the kernels."""
-    with jit(False):
-        twin = func(*args, **kwargs)
-    with jit(True):
-        compiled = func(*args, **kwargs)
-    return twin, compiled
+jit = _jit.switched
 
 
 def _trees(rng: np.random.Generator, k: int, g: int, u: int) -> Trees:

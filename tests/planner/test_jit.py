@@ -20,11 +20,8 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture
 def pure() -> Iterator[None]:
     """The numpy twins only, for the duration of a test."""
-    previous = _jit.set_enabled(False)
-    try:
+    with _jit.switched(False):
         yield
-    finally:
-        _jit.set_enabled(previous)
 
 
 def test_kernels_are_on_by_default_where_numba_is_installed() -> None:

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from planner import _jit
 from planner._lattice_kernels import (
     receding_tube_round,
     receding_tube_step,
@@ -38,19 +37,7 @@ from planner.power import slot_scorer_columns
 from planner.problem import Problem, problem_from_request
 from planner.receding import _candidates, _lattice_plan, _patch, _tube_round, tube
 from planner.slot_search import slot_values
-from tests.planner.conftest import paper_request
-
-
-def _both(func: object, *args: object) -> tuple[object, object]:
-    """``func(*args)`` with the kernels off, then on (the switch restored after)."""
-    assert callable(func)
-    previous = _jit.set_enabled(False)
-    try:
-        pure = func(*args)
-        _jit.set_enabled(True)
-        return pure, func(*args)
-    finally:
-        _jit.set_enabled(previous)
+from tests.planner.conftest import both, paper_request
 
 
 def _grids(rng: np.random.Generator) -> Iterator[np.ndarray]:
@@ -73,7 +60,7 @@ REACHES = [0.4, 1.0, 1.5, 2.999, 3.0, 4.2, 7.99999999, 8.0, 11.3]
 def test_disk_max_kernel_equals_the_filter_and_the_twin(reach: float) -> None:
     rng = np.random.default_rng(int(reach * 1000))
     for values in _grids(rng):
-        pure, compiled = _both(disk_max, values, reach)
+        pure, compiled = both(disk_max, values, reach)
         np.testing.assert_array_equal(compiled, pure)
         if values.size:
             ref = ndimage.maximum_filter(
@@ -90,7 +77,7 @@ def test_disk_dilation_kernel_equals_the_twin(reach: float) -> None:
     for values in _grids(rng):
         if not values.size:
             continue  # the twin's sparse table needs one cell
-        pure, compiled = _both(disk_dilation, values, reach)
+        pure, compiled = both(disk_dilation, values, reach)
         np.testing.assert_array_equal(compiled, pure)
 
 
@@ -200,7 +187,7 @@ def test_tube_refine_many_and_receding_tube_are_the_same_with_and_without_kernel
     line = problem.start_m + t * (problem.end_m - problem.start_m)
     paths = np.stack([line, line + 0.3 * rng.normal(size=line.shape)])
     paths[:, [0, -1]] = line[[0, -1]]
-    pure, compiled = _both(tube_refine_many, problem, paths, 3.0, 6)
+    pure, compiled = both(tube_refine_many, problem, paths, 3.0, 6)
     assert not np.array_equal(np.asarray(pure)[0], line)  # the rounds moved the path
     np.testing.assert_array_equal(compiled, pure)
 
@@ -210,7 +197,7 @@ def test_tube_refine_many_and_receding_tube_are_the_same_with_and_without_kernel
         d = (users[..., 0, None] - x) ** 2 + (users[..., 1, None] - y) ** 2
         return np.asarray(-np.log1p(d.max(axis=0)).sum(axis=0))
 
-    pure, compiled = _both(tube, values, line, problem.max_step_m, problem.max_step_m)
+    pure, compiled = both(tube, values, line, problem.max_step_m, problem.max_step_m)
     assert not np.array_equal(np.asarray(pure), line)
     np.testing.assert_array_equal(compiled, pure)
 
@@ -307,12 +294,12 @@ def test_receding_lattice_plan_and_tube_are_the_same_with_and_without_kernels(se
     step = problem.max_step_m
     ends = np.stack([problem.start_m, problem.end_m])
     for slots in (2, 3, 5, 6, 9):
-        pure, compiled = _both(_lattice_plan, values, ends, slots, step, box)
+        pure, compiled = both(_lattice_plan, values, ends, slots, step, box)
         if slots <= 4:  # the ends are 80 m apart: no lattice path in so few slots
             assert pure is None and compiled is None
             continue
         assert pure is not None and compiled is not None
         np.testing.assert_array_equal(compiled, pure)
-        refined = _both(tube, values, pure, step, step)
+        refined = both(tube, values, pure, step, step)
         assert not np.array_equal(np.asarray(refined[0]), pure)
         np.testing.assert_array_equal(refined[1], refined[0])

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import numpy as np
 import pytest
 
@@ -40,13 +37,7 @@ SEARCH = {"rel_gap": 1e-4, "max_depth": 16, "initial_grid": 8, "split": 4}
 FINE = {"iterations": 3, "ticks": FINE_POLISH_TICKS, "shrink": 0.25}
 
 
-@contextmanager
-def jit(on: bool) -> Iterator[None]:
-    previous = _jit.set_enabled(on)
-    try:
-        yield
-    finally:
-        _jit.set_enabled(previous)
+jit = _jit.switched
 
 
 def _instance(rng: np.random.Generator, kind: int) -> tuple[SlotRegion, np.ndarray]:

@@ -13,7 +13,7 @@ from planner._worst_users import worst_candidates
 from planner.asm import _slackened, _socp_call
 from planner.evaluation import evaluate, straight_line
 from planner.problem import problem_from_request
-from tests.planner.conftest import paper_request
+from tests.planner.conftest import both, paper_request
 
 
 def _groups(rng: np.random.Generator, rows: int, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -133,14 +133,8 @@ def test_kernel_equals_numpy_twin(seed: int) -> None:
     users, centre, wanted = _random_rows(rng, rows, width)
     lens = _lens(rng, rows)
     for trust, region in [(t, None) for t in (None, 0.0, 0.7, 5.0, 60.0, np.inf)] + [(None, lens)]:
-        previous = _jit.set_enabled(False)
-        try:
-            with np.errstate(invalid="ignore"):  # inf - inf in the twin
-                twin = worst_candidates(users, centre, wanted, trust, region)
-            _jit.set_enabled(True)
-            compiled = worst_candidates(users, centre, wanted, trust, region)
-        finally:
-            _jit.set_enabled(previous)
+        with np.errstate(invalid="ignore"):  # inf - inf in the twin
+            twin, compiled = both(worst_candidates, users, centre, wanted, trust, region)
         assert compiled.dtype == np.bool_ and compiled.shape == wanted.shape
         assert np.array_equal(compiled, twin), trust
     if rows == 40 and width == 10:
