@@ -64,6 +64,23 @@ def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: fl
 
 
 @_jit.kernel
+def _crossing(
+    ax: float, ay: float, bx: float, by: float, cx: float, cy: float, dx: float, dy: float
+) -> float:
+    """Where ``a -> b`` strictly crosses ``c -> d`` (each segment's ends strictly on either
+    side of the other's line), as the fraction along ``a -> b``; -1.0 when they do not."""
+    o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    if ((o1 > 0.0 and o2 < 0.0) or (o1 < 0.0 and o2 > 0.0)) and (
+        (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0)
+    ):
+        return o3 / (o3 - o4)
+    return -1.0
+
+
+@_jit.kernel
 def _segments_near(
     ax: float,
     ay: float,
@@ -76,13 +93,7 @@ def _segments_near(
     tol: float,
 ) -> bool:
     """Segments ``a -> b`` and ``c -> d`` cross or come within ``tol`` (conservative)."""
-    o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-    o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
-    o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
-    o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
-    if ((o1 > 0.0 and o2 < 0.0) or (o1 < 0.0 and o2 > 0.0)) and (
-        (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0)
-    ):
+    if _crossing(ax, ay, bx, by, cx, cy, dx, dy) >= 0.0:
         return True
     if _point_segment(cx, cy, ax, ay, bx, by) <= tol:
         return True
@@ -241,14 +252,8 @@ def _segment_triangle(
     for e in range(3):
         cx, cy = tri[t, 2 * e], tri[t, 2 * e + 1]
         dx, dy = tri[t, (2 * e + 2) % 6], tri[t, (2 * e + 3) % 6]
-        o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
-        o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
-        o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
-        if ((o1 > 0.0 and o2 < 0.0) or (o1 < 0.0 and o2 > 0.0)) and (
-            (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0)
-        ):
-            f = o3 / (o3 - o4)  # where a -> b crosses the edge
+        f = _crossing(ax, ay, bx, by, cx, cy, dx, dy)
+        if f >= 0.0:
             ux, uy = ax + f * (bx - ax), ay + f * (by - ay)
             return 0.0, ux, uy, ux, uy
         d, ux, uy = _closest_on_segment(cx, cy, ax, ay, bx, by)
