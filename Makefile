@@ -1,43 +1,93 @@
 # skycast: the two commands a fresh machine needs are `make run` and `make test`.
+#
+# Every package comes from requirements.lock (exact versions and hashes, made by `make lock`
+# from pyproject.toml's ranges); the project itself is installed on top without dependencies.
 PYTHON ?= python3
-VENV := .venv
+VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+LOCK := requirements.lock
+RUNTIME_LOCK := deploy/runtime.lock
 HOST ?= 127.0.0.1
 PORT ?= 8000
+# The lock tool, itself pinned; it lives in its own venv and is only needed by `make lock`.
+UV_VERSION := 0.13.15
+TOOLS := .venv-tools
+LATEST := .venv-latest
+# `make lock` takes the newest versions pyproject.toml allows; `make lock LOCK_UPGRADE=`
+# keeps every pin that still satisfies it (to add one package and move nothing else).
+LOCK_UPGRADE ?= --upgrade
+LOCK_TARGET := --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
+	--generate-hashes --custom-compile-command "make lock" --quiet
 
-.PHONY: install test lint typecheck run plan-demo bench clean browser warm
+.PHONY: install test check lint run plan-demo bench clean browser warm lock test-latest
 
-$(STAMP): pyproject.toml
+# The venv is made anew whenever the lock or the project's metadata changes, so that it
+# holds exactly the lock (pip cannot remove what a newer lock no longer lists).
+$(STAMP): $(LOCK) pyproject.toml
+	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plots,dask]'
+	$(PY) -m pip install --quiet --disable-pip-version-check --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+install: $(STAMP)
+
+lock:
+	@test -x $(TOOLS)/bin/uv && $(TOOLS)/bin/uv --version | grep -q " $(UV_VERSION) " || { \
+	  rm -rf $(TOOLS) && $(PYTHON) -m venv $(TOOLS) \
+	  && $(TOOLS)/bin/pip install --quiet --disable-pip-version-check uv==$(UV_VERSION); }
+	$(TOOLS)/bin/uv pip compile pyproject.toml --extra dev --extra plots --extra dask \
+	  --extra postgres $(LOCK_TARGET) $(LOCK_UPGRADE) -o $(LOCK)
+	$(TOOLS)/bin/uv pip compile pyproject.toml deploy/build-requirements.in --extra postgres \
+	  --constraint $(LOCK) $(LOCK_TARGET) $(LOCK_UPGRADE) -o $(RUNTIME_LOCK)
+	@echo "make: $(LOCK) and $(RUNTIME_LOCK) written; run 'make test' before committing them"
 
 # Compile (or load from numba's cache) the planner's kernels once, before the suite, so
 # that no test's subprocess or server start pays the compiler (planner/_jit.py).
 warm: $(STAMP)
 	@$(PY) -c "import planner; print(f'planner kernels ready in {planner.warm_up():.1f} s')"
 
-install: $(STAMP)
-
 # The dashboard's browser tests drive the system Chromium (Debian's package; Playwright's
 # own browser download cannot work offline).  CI runs as root on a fresh machine, so it is
-# installed here when missing; elsewhere the browser tests skip and say why.
-browser:
+# installed here when missing, apt's output kept in a log; elsewhere the browser tests skip
+# and say why.
+browser: $(STAMP)
 	@command -v chromium >/dev/null 2>&1 || { \
+	  log=$(VENV)/apt-chromium.log; \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
-	      || echo "make: could not install chromium; the browser tests will skip"; \
+	    if { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; } \
+	        >"$$log" 2>&1; then \
+	      echo "make: installed Debian's $$(chromium --version 2>/dev/null) (apt's log: $$log)"; \
+	    else echo "make: could not install chromium; the browser tests will skip. End of $$log:"; \
+	      tail -n 25 "$$log"; fi; \
 	  else echo "make: chromium is missing and this is not root; the browser tests will skip"; fi; }
 
 # Lint and types first, so that style and types cannot drift from the suite.
-test: $(STAMP) lint browser warm
+test: $(STAMP)
+	@$(MAKE) --no-print-directory check
+
+check: lint browser warm
 	$(PY) -m pytest -q
 
-lint: $(STAMP)
+lint:
 	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench
 	$(PY) -m mypy
+
+# Not part of CI: the newest versions pyproject.toml allows, in a venv of their own, through
+# the same lint and suite.  It shows drift (a new mypy, a solver release) before a lock
+# update brings it in.
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade \
+	  --upgrade-strategy eager -e '.[dev,plots,dask,postgres]'
+	touch $(LATEST)/.installed-stamp
+	@$(LATEST)/bin/python -m pip list --outdated --disable-pip-version-check 2>/dev/null \
+	  | tail -n +3 | sed 's/^/make: not the newest: /' || true
+	SKYCAST_UNLOCKED=1 NUMBA_CACHE_DIR=$(CURDIR)/$(LATEST)/numba-cache \
+	  $(MAKE) --no-print-directory VENV=$(LATEST) check
 
 # The service on $(HOST):$(PORT) with the embedded SQLite (./var) and a mock autopilot
 # configured as vehicle "uav1"; prints the API docs URL.  Ctrl-C stops both.
@@ -51,4 +101,4 @@ bench: $(STAMP)
 	$(PY) bench/bench_planner.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(LATEST) $(TOOLS) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

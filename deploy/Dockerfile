@@ -3,14 +3,17 @@
 #   docker build -f deploy/Dockerfile -t skycast .
 # Stage 1 builds the wheel; stage 2 installs only the wheel (no compilers, no sources).
 
+# Every package, build backend included, comes from deploy/runtime.lock: the versions (and
+# hashes) of requirements.lock that the runtime needs, which `make test` ran with.
 FROM python:3.11-slim AS build
 WORKDIR /src
-RUN pip install --no-cache-dir build
+COPY deploy/runtime.lock /tmp/runtime.lock
+RUN pip install --no-cache-dir --require-hashes --no-deps -r /tmp/runtime.lock
 COPY pyproject.toml README.md ./
 COPY planner ./planner
 COPY service ./service
 COPY mavlink_bridge ./mavlink_bridge
-RUN python -m build --wheel --outdir /dist
+RUN pip wheel --no-cache-dir --no-deps --no-build-isolation --wheel-dir /dist .
 
 FROM python:3.11-slim AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -21,8 +24,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 RUN useradd --system --uid 10001 --home-dir /var/lib/skycast --shell /usr/sbin/nologin skycast \
     && mkdir -p /var/lib/skycast && chown skycast:skycast /var/lib/skycast
 COPY --from=build /dist/*.whl /tmp/wheels/
-# psycopg: so that SKYCAST_DATABASE_URL=postgresql+psycopg://... works in the same image.
-RUN pip install --no-cache-dir /tmp/wheels/*.whl "psycopg[binary]>=3.1" && rm -rf /tmp/wheels
+COPY deploy/runtime.lock /tmp/runtime.lock
+# The lock (with psycopg, so that SKYCAST_DATABASE_URL=postgresql+psycopg://... works in the
+# same image), then skycast itself without dependencies.
+RUN pip install --no-cache-dir --require-hashes --no-deps -r /tmp/runtime.lock \
+    && pip install --no-cache-dir --no-deps /tmp/wheels/*.whl && rm -rf /tmp/wheels /tmp/runtime.lock
 # The planner's compiled kernels (numba), built once into the image; the service user may
 # add to the cache (a kernel meeting new argument types compiles and is kept).
 ENV NUMBA_CACHE_DIR=/var/cache/skycast/numba

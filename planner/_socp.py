@@ -188,7 +188,9 @@ def socp_trajectory_step(
                 minlength=n_q,
             ),
             c_row[~single],
-        ]
+        ],
+        # bincount's stub says intp; with weights it is float64, which the solver needs.
+        dtype=np.float64,
     )
 
     blocks_a: list[Triplets | sparse.coo_matrix] = []

@@ -232,7 +232,8 @@ def lattice_search(
     if not np.isfinite(last.max()):
         return None
     # Backtrack through the stages.
-    picks = [np.unravel_index(int(np.argmax(last)), last.shape)]
+    i_last, j_last = np.unravel_index(int(np.argmax(last)), last.shape)
+    picks: list[tuple[int, int]] = [(int(i_last), int(j_last))]
     for s in range(len(inner) - 1, 0, -1):
         i, j = picks[-1]
         carried = carry(s)

@@ -20,6 +20,7 @@ from planner.energy import (
     least_power_speed_mps,
 )
 from tests.planner.conftest import paper_request
+from tests.utils.solver_tolerance import assert_result_close, for_method
 
 BASELINE = Path(__file__).parent / "data" / "baseline_before_issue12.json"
 
@@ -99,15 +100,17 @@ def _without_time(result: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("case", ["paper3_global", "paper3_asm", "paper3_paper", "issue_global"])
-def test_default_request_gives_yesterdays_result_bit_for_bit(case: str) -> None:
+def test_default_request_gives_yesterdays_result(case: str) -> None:
+    # Clarabel's output: compared to its stated accuracy (tests/utils/solver_tolerance.py).
     stored = json.loads(BASELINE.read_text())[case]
     result = _without_time(plan_request(copy.deepcopy(stored["request"])))
-    for key, value in stored["result"].items():
-        if key == "upper_bound_bps_hz" and value is not None:
-            # Issue 11 tightened global's certificate: never looser, still above the plan.
-            assert result["total_rate_bps_hz"] <= result[key] <= value, key
-            continue
-        assert result[key] == value, key
+    want = dict(stored["result"])
+    bound = want.pop("upper_bound_bps_hz")
+    assert_result_close(result, want, stored["result"]["method"])
+    if bound is not None:
+        # Issue 11 tightened global's certificate: never looser, still above the plan.
+        loosest = bound * (1 + for_method(want["method"]).total_rtol)
+        assert result["total_rate_bps_hz"] <= result["upper_bound_bps_hz"] <= loosest
     # New result keys since the baseline: issue 12's propulsion, issue 11's optimality_gap,
     # issue 9's airspace (null without one).
     assert set(result) - set(stored["result"]) == {
