@@ -61,7 +61,9 @@ from mavlink_bridge.flight_encoding import (
     MAV_MODE_FLAG_SAFETY_ARMED,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_IN_PROGRESS,
+    MAV_STATE_BOOT,
     MAV_TYPE_GCS,
+    POSITION_TARGET_GLOBAL_INT_ID,
     Command,
     echo_matches,
     enu_of,
@@ -102,9 +104,13 @@ __all__ = [
 
 REASONS = 10  # STATUSTEXTs kept
 # Commands of the preparation, kept across a link loss (they are re-sent after it).
-PREPARING_PURPOSES = frozenset({"guided", "arm", "takeoff", "interval", "home"})
+PREPARING_PURPOSES = frozenset({"guided", "arm", "takeoff", "interval", "echo", "home"})
 # Commands whose failure does not stop the flight.
-MINOR_PURPOSES = frozenset({"interval", "home", "hold", "finish", "abort"})
+MINOR_PURPOSES = frozenset({"interval", "echo", "home", "hold", "finish", "abort"})
+BOOT_REASON = "waiting for the vehicle to boot (HEARTBEAT system_status BOOT)"
+# Without echoes a target is confirmed once the vehicle is this much closer to it.
+MOTION_CONFIRM_M = 1.0
+ECHO_INTERVAL_MAX_S = 0.25  # POSITION_TARGET_GLOBAL_INT asked at least at 4 Hz
 
 
 class FlightController(FlightControllerBase):
@@ -193,15 +199,34 @@ class FlightController(FlightControllerBase):
         self._event("flight", now, state=str(self._state), slot=0, reason=None)
         self._phase, self._phase_since = "connect", now
         if self.target_system is not None:
-            return self._begin_control(now)
+            return self._connect(now)
         return []
+
+    def _connect(self, now: float) -> list[Message]:
+        """A HEARTBEAT in connect / boot: take control unless the vehicle still boots.
+
+        ArduCopter accepts a mode while it boots and its end of boot ("ArduPilot
+        Ready") sets the initial mode again: nothing is asked until then.
+        """
+        if self.system_status == MAV_STATE_BOOT:
+            if self._phase != "boot":
+                self._goto_phase("boot", now)
+                self._enter(FlightState.PREPARING, now, BOOT_REASON)
+            return []
+        if self._phase == "boot":
+            self._reason = None
+            self._event("status", now, text="vehicle booted")
+        return self._begin_control(now)
 
     def _phase_budget_s(self) -> float:
         s = self.settings
         if self._phase in ("idle", "connect"):
             return s.heartbeat_timeout_s
+        if self._phase == "boot":
+            return s.boot_timeout_s
         if self._phase == "arm":
             return s.arm_timeout_s
+
         if self._phase in ("climb", "q0"):
             return s.takeoff_timeout_s
         return (s.command_retries + 1) * s.command_timeout_s + s.command_timeout_s
@@ -211,16 +236,7 @@ class FlightController(FlightControllerBase):
 
     def _begin_control(self, now: float) -> list[Message]:
         """Heartbeat known: ask for telemetry and home, then set the control mode."""
-        rate_us = 1e6 / self.settings.position_rate_hz
-        out = self._command(
-            new_command(
-                MAV_CMD_SET_MESSAGE_INTERVAL,
-                [GLOBAL_POSITION_INT_ID, rate_us],
-                "SET_MESSAGE_INTERVAL",
-                "interval",
-                now,
-            )
-        )
+        out = self._request_telemetry(now)
         out += self._command(
             new_command(MAV_CMD_REQUEST_MESSAGE, [HOME_POSITION_ID], "REQUEST_MESSAGE", "home", now)
         )
@@ -231,6 +247,79 @@ class FlightController(FlightControllerBase):
             return out + self._arm(now)
         self._goto_phase("mode", now)
         return out + self._set_mode("GUIDED", "guided", now)
+
+    def _request_telemetry(self, now: float) -> list[Message]:
+        """GLOBAL_POSITION_INT at ``position_rate_hz``; its answer asks for the echo next."""
+        rate_us = 1e6 / self.settings.position_rate_hz
+        return self._command(
+            new_command(
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                [GLOBAL_POSITION_INT_ID, rate_us],
+                "SET_MESSAGE_INTERVAL",
+                "interval",
+                now,
+            )
+        )
+
+    def _request_echo(self, now: float) -> list[Message]:
+        """Ask for POSITION_TARGET_GLOBAL_INT: ArduCopter sends it only to a link that asks.
+
+        Sent once the GLOBAL_POSITION_INT request is answered (a COMMAND_ACK
+        does not say which message it is for).  The interval is a quarter of
+        ``echo_timeout_s`` or 250 ms, whichever is shorter, so that several
+        echoes can come within the echo check's time.
+        """
+        if self.px4 or self._state in TERMINAL_STATES:
+            return []
+        interval_s = min(self.settings.echo_timeout_s / 4.0, ECHO_INTERVAL_MAX_S)
+        if self.echo_state == "unknown":
+            self.echo_state = "requested"
+        return self._command(
+            new_command(
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                [POSITION_TARGET_GLOBAL_INT_ID, interval_s * 1e6],
+                "SET_MESSAGE_INTERVAL POSITION_TARGET_GLOBAL_INT",
+                "echo",
+                now,
+            )
+        )
+
+    def _echo_unavailable(self, reason: str, now: float) -> None:
+        if self.echo_state in ("unavailable", "streaming"):
+            return
+        self.echo_state, self.echo_reason = "unavailable", reason
+        self._event(
+            "status",
+            now,
+            text=f"target echoes unavailable ({reason}): targets are confirmed by the "
+            "vehicle's motion towards them",
+        )
+
+    def _minor_answered(self, cmd: Command, result: int | None, now: float) -> list[Message]:
+        """A telemetry request was answered (``result``) or given up (None)."""
+        if cmd.purpose == "interval":
+            return self._request_echo(now)
+        if cmd.purpose == "echo" and result != MAV_RESULT_ACCEPTED:
+            why = "no COMMAND_ACK" if result is None else f"refused with MAV_RESULT {result}"
+            self._echo_unavailable(f"SET_MESSAGE_INTERVAL for message 87 {why}", now)
+        return []
+
+    def _mode_lost(self, reason: str, now: float) -> list[Message]:
+        """The mode left GUIDED before the flight armed: no override, ask again (bounded)."""
+        self._pending.pop(MAV_CMD_COMPONENT_ARM_DISARM, None)
+        self._next_arm = None
+        self._mode_attempts += 1
+        if self._mode_attempts > self.settings.command_retries:
+            last = f": {self.reasons[-1]}" if self.reasons else ""
+            return self._fail(
+                f"vehicle did not stay in GUIDED before arming ({reason}; GUIDED asked "
+                f"{self._mode_attempts} times){last}",
+                now,
+                hold=False,
+            )
+        self._event("status", now, text=f"{reason}: GUIDED asked again")
+        self._goto_phase("mode", now)
+        return self._set_mode("GUIDED", "guided", now)
 
     def _arm(self, now: float) -> list[Message]:
         if self.armed:
@@ -243,6 +332,7 @@ class FlightController(FlightControllerBase):
     def _after_arm(self, now: float) -> list[Message]:
         s = self.settings
         self._next_arm = None
+        self._control_armed = True
         if s.takeoff and self.position_m is None:
             # Whether to take off depends on where the vehicle is (a resumed
             # flight may find it in the air): wait for its first position.
@@ -319,11 +409,15 @@ class FlightController(FlightControllerBase):
         previous_mode = self._vehicle_mode()
         self.custom_mode = int(msg.custom_mode)
         was_armed, self.armed = self.armed, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        self.system_status = int(msg.system_status)
         lost = self._state is FlightState.LINK_LOST
         self.last_heartbeat = now
         out: list[Message] = []
-        if self._phase == "connect":
-            out += self._begin_control(now)
+        if self._phase in ("connect", "boot"):
+            out += self._connect(now)
+        if self._telemetry_on_heartbeat and self._state not in TERMINAL_STATES:
+            self._telemetry_on_heartbeat = False
+            out += self._request_telemetry(now)
         if lost:
             out += self._recover(now)
         if self._state in TERMINAL_STATES:
@@ -335,6 +429,9 @@ class FlightController(FlightControllerBase):
             if mode == "GUIDED" and previous_mode != "GUIDED" and self._current is not None:
                 out += self._resend(now, "GUIDED re-entered")  # ArduCopter reset its speed
         elif self._mode_confirmed and not in_control:
+            if not (self._control_armed or self._accepted):
+                # Not an override: e.g. ArduCopter's end of boot set its initial mode.
+                return out + self._mode_lost(f"mode changed to {mode} before arming", now)
             return out + self._overridden(f"mode changed to {mode} by someone else", now)
         if was_armed and not self.armed:
             if self._state is FlightState.FINISHING:
@@ -363,6 +460,7 @@ class FlightController(FlightControllerBase):
         e, n = enu_of(self.origin, lat, lon)
         self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
+        self._check_motion(now)
         self._event(
             "position",
             now,
@@ -429,6 +527,8 @@ class FlightController(FlightControllerBase):
 
     def _accepted_command(self, cmd: Command, now: float) -> list[Message]:
         purpose = cmd.purpose
+        if purpose in ("interval", "echo"):
+            return self._minor_answered(cmd, MAV_RESULT_ACCEPTED, now)
         if purpose == "guided" and self._phase == "mode":
             self._goto_phase("arm", now)
             return self._arm(now)
@@ -459,9 +559,9 @@ class FlightController(FlightControllerBase):
                 command=cmd.command,
                 result=result,
             )
-        if purpose in ("interval", "home"):
+        if purpose in ("interval", "echo", "home"):
             self._event("status", now, text=f"{name} not accepted (MAV_RESULT {result})")
-            return []
+            return self._minor_answered(cmd, result, now)
         if self._state in TERMINAL_STATES:
             return []
         if purpose in ("hold", "finish", "abort"):
@@ -478,6 +578,8 @@ class FlightController(FlightControllerBase):
 
     def _on_echo(self, msg: Message, now: float) -> list[Message]:
         target = self._current
+        if self.echo_state != "streaming":
+            self.echo_state, self.echo_reason = "streaming", None
         if self._state is FlightState.PREPARING and self._phase == "q0":
             lat_e7, lon_e7 = self._geodetic_e7(*self.start_enu_m)
         elif target is not None and target.sent_at is not None:
@@ -542,6 +644,7 @@ class FlightController(FlightControllerBase):
                 del self._pending[cmd.command]
                 if cmd.purpose in MINOR_PURPOSES or self._state in TERMINAL_STATES:
                     self._event("status", now, text=f"no COMMAND_ACK for {cmd.name}")
+                    out += self._minor_answered(cmd, None, now)
                     continue
                 return out + self._fail(
                     f"no COMMAND_ACK for {cmd.name} after {cmd.tries} attempts",
@@ -567,6 +670,15 @@ class FlightController(FlightControllerBase):
                 kind="timeout",
                 hold=False,
             )
+        if self._phase == "boot":
+            return self._fail(
+                f"vehicle still booting after {self.settings.boot_timeout_s:g} s "
+                "(HEARTBEAT system_status BOOT)",
+                now,
+                kind="timeout",
+                hold=False,
+            )
+
         if self._phase == "arm" and "arm" not in {c.purpose for c in self._pending.values()}:
             last = f": {self.reasons[-1]}" if self.reasons else ""
             return self._fail(
@@ -586,17 +698,59 @@ class FlightController(FlightControllerBase):
         self._echo_deadline = None
         if self.px4:
             return []
+        slot = self._current.slot if self._current is not None else 0
+        if self.echo_state == "unavailable":
+            if not self._echo_resent:
+                self._echo_resent = True
+                return self._resend(now, "no motion towards the target")
+            return self._fail(
+                f"target of slot {slot} not flown by the vehicle (no motion towards it within "
+                f"{self.settings.echo_timeout_s:g} s of being sent; target echoes unavailable: "
+                f"{self.echo_reason}; mode {self._vehicle_mode()})",
+                now,
+                kind="dropped",
+            )
         if not self._echo_resent:
             # One re-send covers a lost message; a second silence is a drop.
             self._echo_resent = True
             return self._resend(now, "no POSITION_TARGET_GLOBAL_INT echo")
-        slot = self._current.slot if self._current is not None else 0
+        if self.echo_state != "streaming":
+            # Not one echo on this link although asked for: the vehicle does not
+            # send them.  The re-sent target gets a motion check instead.
+            self._echo_unavailable("no POSITION_TARGET_GLOBAL_INT came although asked for", now)
+            self._echo_deadline = now + self.settings.echo_timeout_s
+            self._check_motion(now)
+            return []
         return self._fail(
             f"target of slot {slot} silently dropped by the vehicle "
             f"(no POSITION_TARGET_GLOBAL_INT echo; mode {self._vehicle_mode()})",
             now,
             kind="dropped",
         )
+
+    def _check_motion(self, now: float) -> None:
+        """Without echoes, confirm the sent target by the vehicle's motion towards it.
+
+        Confirmed once the vehicle is :data:`MOTION_CONFIRM_M` closer to the
+        target than when it was sent, or within ``acceptance_radius_m`` of it.
+        """
+        if self.echo_state != "unavailable" or self._echo_deadline is None:
+            return
+        if self._sent_target_m is None:
+            return
+        distance = self._distance_to(self._sent_target_m)
+        if distance is None:
+            return
+        if self._sent_distance_m is None:
+            self._sent_distance_m = distance  # the first position after sending
+            return
+        closer = self._sent_distance_m - distance >= MOTION_CONFIRM_M
+        if closer or distance <= self.settings.acceptance_radius_m:
+            self._echo_deadline = None
+            self._echo_resent = False
+            if self._current is not None and self._current.target_m == self._sent_target_m:
+                self._current.echoed = True
+            self._event("status", now, text="target confirmed by the vehicle's motion")
 
     def _resend(self, now: float, why: str) -> list[Message]:
         """Re-send the GUIDED speed and the target being flown."""

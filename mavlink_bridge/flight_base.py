@@ -82,7 +82,20 @@ class FlightControllerBase:
         self.position_m: tuple[float, float, float] | None = None  # east, north, up
         self.velocity_mps: tuple[float, float] = (0.0, 0.0)  # east, north (GLOBAL_POSITION_INT)
         self.reasons: list[str] = []
+        self.system_status: int | None = None  # HEARTBEAT system_status (MAV_STATE)
+        # POSITION_TARGET_GLOBAL_INT on this link: "unknown" (not asked yet),
+        # "requested", "streaming" (one came), "unavailable" (then targets
+        # are confirmed by the vehicle's motion towards them; echo_reason why).
+        self.echo_state = "unknown"
+        self.echo_reason: str | None = None
+        self._sent_target_m: tuple[float, float] | None = None
+        self._sent_distance_m: float | None = None
+        self._telemetry_on_heartbeat = False  # a restored flight asks its new link again
         # Control.
+        self._mode_attempts = 0  # SET_MODE sent again after the mode changed before arming
+        self._control_armed = (
+            False  # armed by (or for) this flight: from now a mode change overrides
+        )
         self._control_modes: frozenset[str] = frozenset()
         self._mode_confirmed = False
         self._pending: dict[int, Command] = {}
@@ -192,7 +205,20 @@ class FlightControllerBase:
             position_target(self.target_system or 1, self.target_component, lat_e7, lon_e7, alt)
         )
         self._echo_deadline = now + self.settings.echo_timeout_s
+        # Where the vehicle was from it: the motion check's start (no echoes).
+        self._sent_target_m, self._sent_distance_m = target_m, self._distance_to(target_m)
         return out, lat_e7, lon_e7
+
+    def _target_confirmation(self) -> dict[str, Any]:
+        """How sent targets are confirmed: ``by`` echo / motion / ack (PX4), and why."""
+        by: str | None
+        if self.autopilot is None:
+            by = None
+        elif self.px4:
+            by = "ack"
+        else:
+            by = "motion" if self.echo_state == "unavailable" else "echo"
+        return {"by": by, "echo": self.echo_state, "reason": self.echo_reason}
 
     def _hold_mode(self) -> str:
         return "HOLD" if self.px4 else "LOITER"
@@ -236,6 +262,7 @@ class FlightControllerBase:
             "targets": [self.targets[n].row() for n in sorted(self.targets)],
             "events": list(self._history),
             "reason": self._reason,
+            "target_confirmation": self._target_confirmation(),
         }
 
     def snapshot(self) -> dict[str, Any]:
@@ -320,6 +347,9 @@ class FlightControllerBase:
             raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
         # The link is judged afresh: one link timeout from now.
         flight.last_heartbeat = now if flight.target_system is not None else None
+        # A new link: the streams the flight reads are asked for on it again.
+        flight._telemetry_on_heartbeat = True
+        flight._control_armed = flight._accepted
         if flight._state is FlightState.PREPARING and flight._phase not in ("idle", "connect"):
             # Re-run the preparation from the top: every step is idempotent.
             flight._phase = "connect"

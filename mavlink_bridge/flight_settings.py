@@ -112,11 +112,17 @@ class FlightSettings:
         leg of length d is flown in d/v + v/a within the slot.
     echo_timeout_s : float
         Wall seconds within which ArduPilot must echo a sent target
-        (POSITION_TARGET_GLOBAL_INT) before the target counts as dropped.
+        (POSITION_TARGET_GLOBAL_INT, asked for at four times that rate or
+        4 Hz, whichever is faster) before the target is re-sent, once, and
+        then counts as dropped.  Where the vehicle sends no echo, the same
+        time is given to its motion towards the target instead.
     takeoff_timeout_s : float
         Wall seconds allowed to reach q[0] (climb and first leg).
     heartbeat_timeout_s : float
         Wall seconds to wait for the first autopilot HEARTBEAT.
+    boot_timeout_s : float
+        Wall seconds to wait for a vehicle still booting (HEARTBEAT
+        ``system_status`` BOOT) before taking control.
     arm_retry_s : float
         Wall seconds between arming attempts while the vehicle refuses.
     min_speed_mps : float
@@ -142,6 +148,7 @@ class FlightSettings:
     echo_timeout_s: float = 3.0
     takeoff_timeout_s: float = 300.0
     heartbeat_timeout_s: float = 10.0
+    boot_timeout_s: float = 60.0
     arm_retry_s: float = 2.0
     min_speed_mps: float = 0.5
 
@@ -160,6 +167,7 @@ class FlightSettings:
             "echo_timeout_s",
             "takeoff_timeout_s",
             "heartbeat_timeout_s",
+            "boot_timeout_s",
             "arm_retry_s",
             "min_speed_mps",
         )

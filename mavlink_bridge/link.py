@@ -51,6 +51,8 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 COPTER_MODE_GUIDED = 4
 HEARTBEAT_PERIOD_S = 1.0
 ARM_RETRY_S = 2.0
+MODE_ATTEMPTS = 3  # SET_MODE GUIDED sent at most this often before arming
+MODE_CONFIRM_S = 3.0  # wait for a HEARTBEAT in the mode asked
 logger = logging.getLogger(__name__)
 
 
@@ -491,21 +493,43 @@ class VehicleLink:
             vehicle's last reason, ``reasons`` holds them all.
         """
         with self._op_lock:
-            # Not _wait_ready: a booting vehicle refuses to arm and says why.
             target = self._target()
+            if self._tracker.booting():
+                # ArduCopter's end of boot sets its initial mode again: a mode
+                # asked for before that is lost, so nothing is asked until then.
+                if on_refusal is not None:
+                    on_refusal("vehicle still booting (HEARTBEAT system_status BOOT)")
+                if not self._wait_for(lambda: not self._tracker.booting(), arm_timeout_s):
+                    raise VehicleRefusedError(
+                        f"vehicle still in MAV_STATE_BOOT after {arm_timeout_s:g} s",
+                        list(self.status().status_texts),
+                    )
             status = self.status()
             if status.autopilot == "ardupilot":
-                self._command(
-                    target,
-                    MAV_CMD_DO_SET_MODE,
-                    [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED],
-                    "SET_MODE GUIDED",
-                )
+                self._guided_until_confirmed(target)
             self._tracker.reset_progress()
             if arm and not status.armed:
                 self._arm_when_ready(target, arm_timeout_s, on_refusal)
             self._command(target, MAV_CMD_MISSION_START, [0, 0], "MISSION_START")
             return self.status()
+
+    def _guided_until_confirmed(self, target: tuple[int, int]) -> None:
+        """GUIDED, until a HEARTBEAT says so (a mode change before arming is no override)."""
+        for _ in range(MODE_ATTEMPTS):
+            self._command(
+                target,
+                MAV_CMD_DO_SET_MODE,
+                [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED],
+                "SET_MODE GUIDED",
+            )
+            if self._wait_for(lambda: self.status().mode == "GUIDED", MODE_CONFIRM_S):
+                return
+        raise VehicleRefusedError(
+            f"vehicle did not stay in GUIDED after {MODE_ATTEMPTS} accepted SET_MODE "
+            f"(mode {self.status().mode})",
+            list(self.status().status_texts),
+            MAV_CMD_DO_SET_MODE,
+        )
 
     def _texts_after(self, count: int) -> bool:
         return self._tracker.texts_received > count

@@ -19,12 +19,49 @@ import pymap3d
 
 from mavlink_bridge.encoding import MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_NAV_WAYPOINT, MissionItem
 
-__all__ = ["breaking_point_timeline"]
+__all__ = ["breaking_point_timeline", "nav_reached"]
+
+MAV_CMD_DO_FIRST = 176  # DO commands: 176 and up
 
 
 def _distance_m(a: MissionItem, b: MissionItem) -> float:
     e, n, _ = pymap3d.geodetic2enu(b.x / 1e7, b.y / 1e7, 0.0, a.x / 1e7, a.y / 1e7, 0.0)
     return math.hypot(float(e), float(n))
+
+
+def nav_reached(
+    items: Sequence[MissionItem], reached_at_s: Mapping[int, float]
+) -> dict[int, float]:
+    """Which NAV items were reached, and when, from MISSION_ITEM_REACHED as the vehicle sent it.
+
+    ArduCopter completes the DO commands that follow a NAV command in the same
+    loop, and its one pending MISSION_ITEM_REACHED then names the last of
+    them: a waypoint at seq 2 followed by DO_CHANGE_SPEED at 3 comes as 3.  A
+    reported DO command therefore stands for the NAV item before it; the first
+    report of each NAV item (in arrival order) gives its time.  Reports that
+    already name the NAV item (PX4, or a waypoint with a hold, which ArduCopter
+    reports on arrival) are kept as they are.
+
+    Parameters
+    ----------
+    items : sequence of MissionItem
+        The mission as stored on the vehicle (seq order).
+    reached_at_s : mapping
+        Vehicle clock (s) of each reported seq, in arrival order.
+
+    Returns
+    -------
+    dict
+        NAV seq -> vehicle clock (s), in arrival order.
+    """
+    by_seq = {item.seq: item for item in items}
+    reached: dict[int, float] = {}
+    for seq, at_s in reached_at_s.items():
+        nav = seq
+        while nav > 0 and nav in by_seq and by_seq[nav].command >= MAV_CMD_DO_FIRST:
+            nav -= 1
+        reached.setdefault(nav, at_s)
+    return reached
 
 
 def breaking_point_timeline(
@@ -37,7 +74,8 @@ def breaking_point_timeline(
     items : sequence of MissionItem
         The mission as stored on the vehicle (seq order).
     reached_at_s : mapping
-        Vehicle clock (s) at which each seq was reported reached.
+        Vehicle clock (s) at which each seq was reported reached, as the
+        vehicle numbered it (mapped to NAV items by :func:`nav_reached`).
     first_seq : int
         Seq from which waypoints count (1 skips ArduPilot's home).
 
@@ -51,6 +89,7 @@ def breaking_point_timeline(
         has no DO_CHANGE_SPEED (tau cannot be recovered) or q[0] was not
         reached.
     """
+    reached_at_s = nav_reached(items, reached_at_s)
     waypoints = [i for i in items if i.command == MAV_CMD_NAV_WAYPOINT and i.seq >= first_seq]
     # Each speed item is one leg / tau: the mean over the legs, to the
     # millisecond, averages out the centimetre rounding of the positions.

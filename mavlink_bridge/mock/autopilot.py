@@ -11,6 +11,7 @@ safe to call from other threads.
 from __future__ import annotations
 
 import contextlib
+import math
 import random
 import re
 import selectors
@@ -53,6 +54,10 @@ class _Peer:
         self.codec = Codec(1, 1)
         self.inbound: FaultyPipe[Message] = FaultyPipe(faults, rng)
         self.outbound: FaultyPipe[bytes] = FaultyPipe(faults, rng)
+        # Streams this link asked for (ArduPilot keeps them per link):
+        # message id -> interval in vehicle seconds (inf: off), and when each last went.
+        self.intervals: dict[int, float] = {}
+        self.last_sent: dict[int, float] = {}
 
 
 class MockAutopilot:
@@ -73,15 +78,22 @@ class MockAutopilot:
         Vehicle clock rate relative to the wall clock (flight only).
     faults : FaultConfig, optional
     boot_time_s : float
-        Seconds in ``MAV_STATE_BOOT`` (missions refused with NO_SPACE).
+        Wall seconds in ``MAV_STATE_BOOT`` from :meth:`start` (1 s by
+        default; ArduCopter SITL boots in about 1.4 s).  Missions are refused
+        with NO_SPACE and arming with a reason meanwhile; a mode command is
+        accepted, but ArduPilot's end of boot sets the initial mode
+        (STABILIZE) again and says "ArduPilot Ready", as ArduCopter does.
     home : Origin, optional
     capacity : int
         Largest mission accepted.
     rerequest_interval_s, upload_timeout_s : float
         The vehicle side's re-request period and upload give-up time.
     telemetry_hz : float
-        GLOBAL_POSITION_INT rate (wall clock) until a SET_MESSAGE_INTERVAL
-        sets one (in vehicle time, so it scales with ``speedup``).
+        GLOBAL_POSITION_INT rate (wall clock) on a link until that link's
+        SET_MESSAGE_INTERVAL sets one (in vehicle time, so it scales with
+        ``speedup``).  POSITION_TARGET_GLOBAL_INT (the guided target, ArduPilot
+        only) goes only to a link that asked for it, by SET_MESSAGE_INTERVAL
+        or REQUEST_DATA_STREAM of its group (EXTENDED_STATUS), at that rate.
     system_id : int
     max_speed_mps, acceleration_mps2 : float
         The vehicle's speed cap and the acceleration of guided legs.
@@ -107,7 +119,7 @@ class MockAutopilot:
         flavor: str = "ardupilot",
         speedup: float = 1.0,
         faults: FaultConfig | None = None,
-        boot_time_s: float = 3.0,
+        boot_time_s: float = 1.0,
         *,
         home: Origin = DEFAULT_HOME,
         capacity: int = 700,
@@ -437,17 +449,25 @@ class MockAutopilot:
         if getattr(msg, "target_system", 0) not in (0, self.system_id):
             return []
         kind = msg.get_type()
+        peer = self._peers.get(link)
+        if kind == "REQUEST_DATA_STREAM":
+            if peer is not None:
+                _request_stream(peer.intervals, msg)
+            return []
+        if (
+            kind in ("COMMAND_LONG", "COMMAND_INT")
+            and int(msg.command) == guided.MAV_CMD_SET_MESSAGE_INTERVAL
+            and peer is not None
+        ):
+            return [(link, m) for m in guided.message_interval(peer.intervals, msg)]
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             out = self.sim.command(msg)
             if kind == "COMMAND_INT" and int(msg.command) == guided.MAV_CMD_DO_REPOSITION:
                 self._log_target(msg, "DO_REPOSITION", now, int(out[-1].result) == 0)
             return [(link, m) for m in out]
         if kind == "SET_POSITION_TARGET_GLOBAL_INT":
-            before = self.sim.guided_target
-            echo = guided.position_target(self.sim, msg)
-            accepted = bool(echo) or self.sim.guided_target is not before
-            self._log_target(msg, kind, now, accepted)
-            return [(None, m) for m in echo]
+            self._log_target(msg, kind, now, guided.position_target(self.sim, msg))
+            return []
         if kind == "SET_MODE":
             self.sim.set_mode(int(msg.custom_mode))
             return []
@@ -510,27 +530,50 @@ class MockAutopilot:
                     out += self._handle(due, link, now)
         return out
 
-    def _position_period_s(self) -> float:
-        interval = self.sim.message_intervals_s.get(guided.GLOBAL_POSITION_INT_ID)
+    def _period_s(self, peer: _Peer, message_id: int, default_s: float) -> float:
+        """Wall seconds between two ``message_id`` on ``peer`` (inf: not sent)."""
+        interval = peer.intervals.get(message_id)
         if interval is None:
-            return self.telemetry_period_s
-        return min(interval / self.speedup, 3600.0)
+            return default_s
+        return interval / self.speedup
 
-    def _target_stream(self) -> list[Message]:
-        # ArduCopter streams its guided target; PX4 has no such echo.
+    def _streams(self, now: float) -> list[tuple[Hashable, Message]]:
+        """Each link's streams at the rate it asked: positions, the guided target."""
+        out: list[tuple[Hashable, Message]] = []
         sim = self.sim
-        if sim.flavor == "ardupilot" and sim.mode == "GUIDED" and sim.guided_target is not None:
-            return [guided.target_echo(sim)]
-        return []
+        # ArduCopter streams its guided target (if asked); PX4 has no such echo.
+        echo = sim.flavor == "ardupilot" and sim.mode == "GUIDED" and sim.guided_target is not None
+        for link, peer in self._peers.items():
+            for message_id, default_s, wanted in (
+                (guided.GLOBAL_POSITION_INT_ID, self.telemetry_period_s, True),
+                (guided.POSITION_TARGET_GLOBAL_INT_ID, math.inf, echo),
+            ):
+                period = self._period_s(peer, message_id, default_s)
+                last = peer.last_sent.get(message_id, now - period)
+                if not wanted or not math.isfinite(period) or now < last + period:
+                    continue
+                position = message_id == guided.GLOBAL_POSITION_INT_ID
+                msg = sim.position_msg() if position else guided.target_echo(sim)
+                out.append((link, msg))
+                # Keep the asked rate on average (the loop ticks every TICK_S).
+                peer.last_sent[message_id] = max(last + period, now - period)
+        return out
+
+    def _end_boot(self) -> list[tuple[Hashable, Message]]:
+        """ArduCopter's end of boot: the initial mode is set again, whatever was asked."""
+        if self.flavor != "ardupilot":
+            return []
+        self.sim.set_mode_name("STABILIZE")
+        return [(None, guided.statustext("ArduPilot Ready", guided.MAV_SEVERITY_INFO))]
 
     def _loop(self) -> None:
         assert self._sock is not None
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._sock, selectors.EVENT_READ, None)
         start = last = time.monotonic()
-        next_heartbeat = next_current = next_home = next_echo = next_fence = start
-        last_position = start - self.telemetry_period_s
+        next_heartbeat = next_current = next_home = next_fence = start
         last_state: tuple[bool, bool, str] | None = None
+        was_booting = self.boot_time_s > 0
         try:
             while not self._stop.is_set():
                 events = self._selector.select(timeout=TICK_S)
@@ -548,6 +591,9 @@ class MockAutopilot:
                     self._step_sim((now - last) * self.speedup)
                     last = now
                     out: list[tuple[Hashable, Message]] = []
+                    if was_booting and not booting:
+                        out += self._end_boot()
+                    was_booting = booting
                     for key, _ in events:
                         out += self._receive(key, now)
                     for link, peer in list(self._peers.items()):
@@ -571,14 +617,7 @@ class MockAutopilot:
                         out.append((None, self.sim.heartbeat(booting)))
                         next_heartbeat, last_state = now + 1.0, state
                     # Re-evaluated every tick so a new SET_MESSAGE_INTERVAL applies at once.
-                    period = self._position_period_s()
-                    if now >= last_position + period:
-                        out.append((None, self.sim.position_msg()))
-                        # Keep the asked rate on average (the loop ticks every TICK_S).
-                        last_position = max(last_position + period, now - period)
-                    if now >= next_echo:
-                        out += [(None, m) for m in self._target_stream()]
-                        next_echo = now + 1.0
+                    out += self._streams(now)
                     if now >= next_current or self.sim.current_changed:
                         out.append((None, self.sim.mission_current_msg()))
                         self.sim.current_changed = False
@@ -589,3 +628,23 @@ class MockAutopilot:
                     self._emit(out, now)
         finally:
             self._selector.close()
+
+
+# REQUEST_DATA_STREAM groups (ArduCopter's) of the messages the mock streams.
+MAV_DATA_STREAM_ALL, MAV_DATA_STREAM_EXTENDED_STATUS, MAV_DATA_STREAM_POSITION = 0, 2, 6
+_STREAM_GROUPS = {
+    MAV_DATA_STREAM_EXTENDED_STATUS: (guided.POSITION_TARGET_GLOBAL_INT_ID,),
+    MAV_DATA_STREAM_POSITION: (guided.GLOBAL_POSITION_INT_ID,),
+}
+
+
+def _request_stream(intervals_s: dict[int, float], msg: Message) -> None:
+    """REQUEST_DATA_STREAM: a group's messages at ``req_message_rate`` Hz, or off."""
+    stream, rate = int(msg.req_stream_id), float(msg.req_message_rate)
+    if stream == MAV_DATA_STREAM_ALL:
+        ids = tuple(i for group in _STREAM_GROUPS.values() for i in group)
+    else:
+        ids = _STREAM_GROUPS.get(stream, ())
+    for message_id in ids:
+        on = int(msg.start_stop) != 0 and rate > 0
+        intervals_s[message_id] = 1.0 / rate if on else math.inf

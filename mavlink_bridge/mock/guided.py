@@ -14,14 +14,17 @@ ArduCopter does (and PX4 with the ``px4`` flavour):
 * ``MAV_CMD_DO_CHANGE_SPEED`` sets the guided (or mission) ground speed in
   GUIDED / AUTO, capped at the vehicle's maximum; entering GUIDED resets it.
 * ``SET_POSITION_TARGET_GLOBAL_INT`` (frames 5 and 6) is flown in GUIDED
-  (PX4: OFFBOARD) and echoed as ``POSITION_TARGET_GLOBAL_INT`` in frame 0
-  (AMSL); in any other mode it is ignored without an answer, as ArduCopter
-  does.  Only position targets are modelled.
+  (PX4: OFFBOARD); in any other mode it is ignored without an answer, as
+  ArduCopter does.  It is never answered at once: ArduCopter streams its
+  target as ``POSITION_TARGET_GLOBAL_INT`` (frame 0, AMSL) only on a link that
+  asked for message 87, at the rate asked (the autopilot's streams).  Only
+  position targets are modelled.
 * ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT): fly to x/y/z at param1 (ground
   speed, < 0 default); param2 bit 0 switches mode (ArduPilot GUIDED, PX4
   Hold).  PX4 reads z as AMSL whatever the frame says.
 * ``MAV_CMD_SET_MESSAGE_INTERVAL``: param1 message id, param2 interval in
-  microseconds of vehicle time (0 default, -1 off).
+  microseconds of vehicle time (0 default, -1 off), per link as in
+  ArduPilot (:func:`message_interval` on that link's table).
 
 Guided legs accelerate and brake at ``acceleration_mps2`` and stop at each
 target, so a leg of length d at speed v takes about d/v + v/a from a
@@ -63,6 +66,7 @@ MAV_FRAME_GLOBAL = 0
 GLOBAL_AMSL_FRAMES = frozenset({0, 5})
 GLOBAL_RELATIVE_FRAMES = frozenset({3, 6})
 GLOBAL_POSITION_INT_ID = 33
+POSITION_TARGET_GLOBAL_INT_ID = 87
 PX4_TAKEOFF_DEFAULT_M = 2.5
 ON_GROUND_M = 0.1
 # Modes that arm (ArduCopter: not AUTO/RTL/LAND without options; PX4: not Land/RTL).
@@ -99,7 +103,7 @@ def command(sim: VehicleSim, msg: Message) -> list[Message]:
         return _change_speed(sim, msg)
     if cmd == MAV_CMD_DO_REPOSITION:
         return _reposition(sim, msg)
-    return _message_interval(sim, msg)
+    return message_interval(sim.message_intervals_s, msg)
 
 
 def _arm(sim: VehicleSim, msg: Message) -> list[Message]:
@@ -158,14 +162,17 @@ def _change_speed(sim: VehicleSim, msg: Message) -> list[Message]:
     return [_ack(cmd, MAV_RESULT_ACCEPTED)]
 
 
-def _message_interval(sim: VehicleSim, msg: Message) -> list[Message]:
+def message_interval(intervals_s: dict[int, float], msg: Message) -> list[Message]:
+    """SET_MESSAGE_INTERVAL into one link's table: seconds of vehicle time, inf off."""
     message_id, interval_us = int(msg.param1), float(msg.param2)
+    if not math.isfinite(interval_us):
+        return [_ack(MAV_CMD_SET_MESSAGE_INTERVAL, MAV_RESULT_FAILED)]
     if interval_us == 0:
-        sim.message_intervals_s.pop(message_id, None)
+        intervals_s.pop(message_id, None)
     elif interval_us < 0:
-        sim.message_intervals_s[message_id] = math.inf
+        intervals_s[message_id] = math.inf
     else:
-        sim.message_intervals_s[message_id] = interval_us / 1e6
+        intervals_s[message_id] = interval_us / 1e6
     return [_ack(MAV_CMD_SET_MESSAGE_INTERVAL, MAV_RESULT_ACCEPTED)]
 
 
@@ -202,22 +209,25 @@ def _reposition(sim: VehicleSim, msg: Message) -> list[Message]:
     return [_ack(cmd, MAV_RESULT_ACCEPTED)]
 
 
-def position_target(sim: VehicleSim, msg: Message) -> list[Message]:
-    """SET_POSITION_TARGET_GLOBAL_INT: fly it in GUIDED (PX4: OFFBOARD), else ignore silently."""
+def position_target(sim: VehicleSim, msg: Message) -> bool:
+    """SET_POSITION_TARGET_GLOBAL_INT: fly it in GUIDED (PX4: OFFBOARD), else ignore silently.
+
+    Returns whether the target is flown; nothing is ever answered.
+    """
     if sim.mode != GUIDED_MODE[sim.flavor] or not sim.armed:
-        return []
+        return False
     frame = int(msg.coordinate_frame)
     if sim.flavor == "px4" or frame in GLOBAL_AMSL_FRAMES:
         up = float(msg.alt) - sim.home.alt_m
     elif frame in GLOBAL_RELATIVE_FRAMES:
         up = float(msg.alt)
     else:
-        return []  # terrain frames etc.: not modelled, ignored
+        return False  # terrain frames etc.: not modelled, ignored
     if int(msg.type_mask) & 0b111:  # position ignored: velocity/acceleration targets
-        return []
+        return False
     lat_e7, lon_e7 = int(msg.lat_int), int(msg.lon_int)
     sim.fly_to(_enu(sim, lat_e7, lon_e7, up), lat_e7, lon_e7)
-    return [target_echo(sim)] if sim.flavor == "ardupilot" else []
+    return True
 
 
 def target_echo(sim: VehicleSim) -> Message:

@@ -10,9 +10,12 @@ east-north-up frame at home converted with pymap3d.  Its clock runs
 ``speedup`` times faster than the wall clock and is advanced in small fixed
 steps, so arrival times are exact to the step whatever the host's load;
 ``MISSION_ITEM_REACHED`` is preceded by a ``GLOBAL_POSITION_INT`` stamped
-with the arrival time.  Mission semantics follow ArduCopter: DO commands run
-when reached in sequence, a waypoint's param1 is a hold in seconds, the
-mission ends hovering at its last waypoint (or landed after LAND/RTL).
+with the arrival time, and numbered as ArduCopter numbers it: home is seq 0,
+and a NAV item followed by DO commands is reported by the last of them (the
+DO commands complete in the same loop; see :meth:`VehicleSim._complete`).
+Mission semantics follow ArduCopter: DO commands run when reached in
+sequence, a waypoint's param1 is a hold in seconds, the mission ends
+hovering at its last waypoint (or landed after LAND/RTL).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ PX4_MODES = {
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
 MISSION_STATE_COMPLETE = 5
+MAV_CMD_DO_FIRST = 176  # DO commands (176 and up) complete at once
 
 
 @dataclass
@@ -354,15 +358,37 @@ class VehicleSim:
         if leg.seq is None or not self.running:
             self.leg = _Leg()
             return
-        saved, self.time_s = self.time_s, at_s
-        self.outbox += [self.position_msg(), mavlink.MAVLink_mission_item_reached_message(leg.seq)]
-        self.time_s = saved
         item = self.items[leg.seq]
         hold = item.param1 if item.command == 16 and not math.isnan(item.param1) else 0.0
         if hold > 0:
+            # ArduCopter reports a waypoint with a hold on arrival, and again when it completes.
+            self._report_reached(leg.seq, at_s)
             leg.target, leg.hold_until_s = None, at_s + hold
         else:
-            self._advance()
+            self._complete(leg.seq, at_s)
+
+    def _report_reached(self, seq: int, at_s: float) -> None:
+        saved, self.time_s = self.time_s, at_s
+        self.outbox += [self.position_msg(), mavlink.MAVLink_mission_item_reached_message(seq)]
+        self.time_s = saved
+
+    def _complete(self, seq: int, at_s: float) -> None:
+        """The NAV item ``seq`` is done: report it as ArduCopter does, then go on.
+
+        ArduCopter runs the DO commands that follow a completed NAV command in
+        the same loop, and each completed command overwrites the one pending
+        MISSION_ITEM_REACHED: the report names the last of those DO commands
+        (a waypoint followed by DO_CHANGE_SPEED at 3 is reported as 3).
+        """
+        last = seq
+        while (
+            self.flavor == "ardupilot"
+            and last + 1 < len(self.items)
+            and self.items[last + 1].command >= MAV_CMD_DO_FIRST
+        ):
+            last += 1
+        self._report_reached(last, at_s)
+        self._advance()
 
     def _advance(self) -> None:
         self.current += 1
@@ -383,7 +409,10 @@ class VehicleSim:
                 used = max(leg.hold_until_s - t0, 0.0)
                 leg.hold_until_s = None
                 self.time_s = t0 + used
-                self._advance()
+                if leg.seq is not None:
+                    self._complete(leg.seq, self.time_s)
+                else:
+                    self._advance()
                 return
             self.time_s = t0 + dt
             return

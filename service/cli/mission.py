@@ -292,7 +292,7 @@ def _fly(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from mavlink_bridge import BridgeInputError, TransferSettings
-    from mavlink_bridge.timeline import breaking_point_timeline
+    from mavlink_bridge.timeline import breaking_point_timeline, nav_reached
 
     if not (math.isfinite(args.arm_timeout_s) and args.arm_timeout_s > 0):
         raise CliError(f"--arm-timeout-s: must be > 0, got {args.arm_timeout_s!r}")
@@ -313,6 +313,7 @@ def _fly(args: argparse.Namespace) -> int:
             raise CliError("the vehicle holds no mission to fly; upload one first", 5)
         last = len(items) - 1
         first = 1 if link.wait_heartbeat().autopilot == "ardupilot" else 0
+        _request_streams(link, console)
         # Only NAV commands (ids below 100) are ever reported as reached.
         navigation = [i.seq for i in items if i.command < 100 and i.seq >= first]
 
@@ -330,7 +331,8 @@ def _fly(args: argparse.Namespace) -> int:
             task = bar.add_task("flying", total=len(navigation), seq="-")
 
             def show(status: Any) -> None:
-                reached = [s for s in status.reached_items if s in navigation]
+                # ArduCopter names a waypoint by the DO command after it (nav_reached).
+                reached = [s for s in nav_reached(items, status.reached_at_s) if s in navigation]
                 bar.update(
                     task,
                     completed=len(reached),
@@ -363,3 +365,19 @@ def _fly(args: argparse.Namespace) -> int:
     }
     _write(json.dumps(summary) + "\n", None)
     return 0
+
+
+# What `mission fly` reads, asked for on its own link: ArduCopter streams a
+# message on a link only when that link asked (GLOBAL_POSITION_INT stamps the
+# reached items with the vehicle clock; MISSION_CURRENT feeds the progress).
+FLY_STREAMS = ((33, "GLOBAL_POSITION_INT", 100_000.0), (42, "MISSION_CURRENT", 1_000_000.0))
+
+
+def _request_streams(link: Any, console: Any) -> None:
+    from mavlink_bridge import BridgeError
+
+    for message_id, name, interval_us in FLY_STREAMS:
+        try:
+            link.command(511, [message_id, interval_us], f"SET_MESSAGE_INTERVAL {name}")
+        except BridgeError as exc:
+            console.print(f"{name} not requested: {exc}", markup=False)

@@ -26,6 +26,7 @@ from fence_helpers import (
 from mavlink_bridge import FaultConfig, MockAutopilot, VehicleLink, build_mission, errors
 from mavlink_bridge.encoding import MissionItem
 from mavlink_bridge.fence import build_fence, fence_for_result
+from mavlink_bridge.timeline import nav_reached
 
 Factory = Callable[..., MockAutopilot]
 RALLY = [
@@ -127,7 +128,7 @@ def fly(
         while time.monotonic() < end and link.status().fence_breach_count is None:
             time.sleep(0.05)
         seen = link.status()
-    assert set(mission.waypoint_seq) <= set(status.reached_items)
+    assert set(mission.waypoint_seq) <= set(nav_reached(mission.items, status.reached_at_s))
     return mock, {"breached": seen.fence_breached, "count": seen.fence_breach_count}
 
 

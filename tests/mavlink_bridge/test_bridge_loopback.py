@@ -23,6 +23,7 @@ from mavlink_bridge import (
     upload_mission,
 )
 from mavlink_bridge.codec import Codec, mavlink
+from mavlink_bridge.timeline import nav_reached
 
 Factory = Callable[..., MockAutopilot]
 
@@ -234,12 +235,14 @@ def test_flight_reaches_every_breaking_point_on_schedule(mock_factory: Factory) 
     with VehicleLink(mock.connection) as link:
         link.start()
         status = link.wait_reached(len(mission.items) - 1, timeout_s=20)
-    t0 = status.reached_at_s[mission.waypoint_seq[0]]
+    # Reported as ArduCopter does (a waypoint by the DO_CHANGE_SPEED after it).
+    reached_at_s = nav_reached(mission.items, status.reached_at_s)
+    t0 = reached_at_s[mission.waypoint_seq[0]]
     for n, seq in enumerate(mission.waypoint_seq):
         if n and mission.waypoint_seq[n - 1] == seq:
             continue  # the hover: reached once, at its first breaking point
         scheduled = mission.scheduled_s[n]
-        actual = status.reached_at_s[seq] - t0
+        actual = reached_at_s[seq] - t0
         assert abs(actual - scheduled) <= 0.05 * max(scheduled, mission.slot_duration_s), (
             n,
             actual,

@@ -47,12 +47,14 @@ def test_preparation_sequence_ardupilot() -> None:
         ("COMMAND_LONG", 511),  # SET_MESSAGE_INTERVAL
         ("COMMAND_LONG", 512),  # REQUEST_MESSAGE HOME_POSITION
         ("COMMAND_LONG", 176),  # GUIDED
+        ("COMMAND_LONG", 511),  # SET_MESSAGE_INTERVAL POSITION_TARGET_GLOBAL_INT
         ("COMMAND_LONG", 400),  # ARM
         ("COMMAND_LONG", 22),  # NAV_TAKEOFF
         ("COMMAND_LONG", 178),  # DO_CHANGE_SPEED before q[0]
     ]
-    interval = of(sent, "COMMAND_LONG", 511)[0]
+    interval, echo = of(sent, "COMMAND_LONG", 511)
     assert (interval.param1, interval.param2) == (33, 250_000)  # GLOBAL_POSITION_INT at 4 Hz
+    assert (echo.param1, echo.param2) == (87, 250_000)  # the echo at 4 Hz, asked after its ACK
     mode = of(sent, "COMMAND_LONG", 176)[0]
     assert (mode.param1, mode.param2) == (1, 4)
     takeoff = of(sent, "COMMAND_LONG", 22)[0]
@@ -431,7 +433,9 @@ def test_snapshot_restores_in_another_process_without_flying_twice() -> None:
     r = FlightController.restore(snap, T0 + 5)
     assert r.state == "flying" and r.slot == 1
     assert r.decide(1, (20.0, 0.0), T0 + 6) == []  # already flown
-    assert feed(r, v, v.heartbeat(), T0 + 6) == []  # nothing re-sent on re-attach
+    # Nothing flown again on re-attach: only the streams are asked for on the new link.
+    again = feed(r, v, v.heartbeat(), T0 + 6)
+    assert [(int(m.command), m.param1) for m in again] == [(511, 33), (511, 87)]
     out = r.decide(2, (20.0, 20.0), T0 + 10)
     assert of(out, "SET_POSITION_TARGET_GLOBAL_INT")
     assert [t["slot"] for t in r.view()["targets"]] == [1, 2]
@@ -461,7 +465,11 @@ def test_view_shape() -> None:
     c, _v = ready()
     c.decide(1, (20.0, 0.0), T0)
     view = c.view()
-    assert set(view) == {"state", "slot", "position_m", "position", "targets", "events", "reason"}
+    assert set(view) == {
+        "state", "slot", "position_m", "position", "targets", "events", "reason",
+        "target_confirmation",
+    }  # fmt: skip
+    assert view["target_confirmation"] == {"by": "echo", "echo": "streaming", "reason": None}
     assert set(view["targets"][0]) == {
         "slot", "target_m", "sent_at", "reached_at", "scheduled_at", "late_s", "miss_m"
     }  # fmt: skip

@@ -123,7 +123,8 @@ def test_link_loss_and_recovery(fly: Any) -> None:
 
 
 def test_vehicle_not_armable_surfaces_its_reasons(fly: Any) -> None:
-    _, flight, _ = fly(mock_kw={"boot_time_s": 60.0}, arm_timeout_s=1.0, arm_retry_s=0.3)
+    # Booted (STANDBY) but refusing to arm while its estimator settles, as SITL does.
+    _, flight, _ = fly(mock_kw={"ekf_settle_s": 60.0}, arm_timeout_s=1.0, arm_retry_s=0.3)
     flight.start()
     with pytest.raises(VehicleRefusedError, match="Arm: Need Position Estimate") as err:
         flight.wait_accepted(10.0)

@@ -143,11 +143,25 @@ def test_position_target_ignored_without_ack_outside_guided(peer_factory: Any) -
     assert "COMMAND_ACK" not in kinds
 
 
+def kinds_heard(peer: Peer, wait_s: float) -> list[str]:
+    """The types of everything ``peer`` heard from now on for ``wait_s``."""
+    while not peer.inbox.empty():
+        peer.inbox.get()
+    time.sleep(wait_s)
+    kinds = []
+    while not peer.inbox.empty():
+        kinds.append(peer.inbox.get().get_type())
+    return kinds
+
+
 @pytest.mark.parametrize("frame", [5, 6])
 def test_position_target_is_flown_and_echoed_in_frame_0_amsl(peer_factory: Any, frame: int) -> None:
     peer = peer_factory(speedup=20.0)
     peer.airborne(10.0)
     peer.target(15.0, -5.0, 10.0, frame=frame)
+    # ArduCopter echoes its target only on a link that asked for message 87.
+    assert "POSITION_TARGET_GLOBAL_INT" not in kinds_heard(peer, 0.3)
+    assert peer.command(INTERVAL, 87, 250_000).result == 0
     echo = peer.expect("POSITION_TARGET_GLOBAL_INT")
     assert echo.coordinate_frame == 0
     assert echo.type_mask == 3576
@@ -251,3 +265,37 @@ def test_link_command_surfaces_refusal(peer_factory: Any) -> None:
     peer = peer_factory()
     with pytest.raises(CommandFailedError, match="MAV_RESULT 4"):
         peer.link.command(TAKEOFF, [0, 0, 0, 0, 0, 0, 10], "TAKEOFF")
+
+
+def test_target_echo_only_on_the_link_that_asked_at_its_rate(peer_factory: Any) -> None:
+    asking = peer_factory(speedup=1.0)
+    other = Peer(asking.mock)
+    try:
+        asking.airborne(5.0)
+        asking.target(10.0, 0.0, 5.0)
+        assert asking.command(INTERVAL, 87, 100_000).result == 0  # 10 Hz
+        heard = kinds_heard(asking, 1.0)
+        assert 7 <= heard.count("POSITION_TARGET_GLOBAL_INT") <= 12, heard
+        assert "POSITION_TARGET_GLOBAL_INT" not in kinds_heard(other, 0.5)
+        # REQUEST_DATA_STREAM of its group (EXTENDED_STATUS, 2) at 4 Hz, then off.
+        other.link.send(mavlink.MAVLink_request_data_stream_message(1, 1, 2, 4, 1))
+        heard = kinds_heard(other, 1.0)
+        assert 3 <= heard.count("POSITION_TARGET_GLOBAL_INT") <= 6, heard
+        other.link.send(mavlink.MAVLink_request_data_stream_message(1, 1, 2, 4, 0))
+        time.sleep(0.2)
+        assert "POSITION_TARGET_GLOBAL_INT" not in kinds_heard(other, 0.5)
+    finally:
+        other.close()
+
+
+def test_boot_resets_a_mode_set_during_it_and_says_ready(peer_factory: Any) -> None:
+    peer = peer_factory(boot_time_s=1.0)
+    assert peer.expect("HEARTBEAT").system_status == 1  # MAV_STATE_BOOT
+    assert peer.command(SET_MODE, 1, 4).result == 0  # accepted while booting, as ArduCopter
+    assert peer.expect("HEARTBEAT", custom_mode=4).system_status == 1
+    assert peer.expect("STATUSTEXT", timeout_s=3.0).text == "ArduPilot Ready"
+    beat = peer.expect("HEARTBEAT", custom_mode=0)  # STABILIZE again, STANDBY
+    assert beat.system_status == 3
+    assert peer.command(SET_MODE, 1, 4).result == 0  # after boot, GUIDED stays
+    time.sleep(1.2)
+    assert peer.mock.state()["mode"] == "GUIDED"
