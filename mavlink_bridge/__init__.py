@@ -54,7 +54,7 @@ Vehicle operations (:mod:`mavlink_bridge.api`, :mod:`mavlink_bridge.link`), conn
 
 Mock autopilot (:mod:`mavlink_bridge.mock`)
     ``MockAutopilot(listen="tcp:127.0.0.1:5760", flavor="ardupilot",
-    speedup=1.0, faults=None, boot_time_s=3.0, ...)`` with ``.start()``,
+    speedup=1.0, faults=None, boot_time_s=1.0, ...)`` with ``.start()``,
     ``.stop()``, context manager, ``.port`` (the bound port, also for port 0),
     ``.connection`` (what to pass to the functions above), ``.go_silent()``,
     ``.resume()``, ``.fence()``, ``.rally()``, ``.fence_status()``; fence and

@@ -460,6 +460,7 @@ class FlightController(FlightControllerBase):
         e, n = enu_of(self.origin, lat, lon)
         self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
+        self._probe_echo(now)
         self._check_motion(now)
         self._event(
             "position",
@@ -727,6 +728,20 @@ class FlightController(FlightControllerBase):
             now,
             kind="dropped",
         )
+
+    def _probe_echo(self, now: float) -> None:
+        """No echo at all within ``echo_timeout_s`` of the first target: none will come.
+
+        ArduCopter streams its target, once asked, at the asked rate from the
+        first target on; a vehicle that sent none by then does not send them.
+        """
+        first = self._first_target_at
+        if self.px4 or self.echo_state not in ("unknown", "requested") or first is None:
+            return
+        if now - first >= self.settings.echo_timeout_s:
+            self._echo_unavailable("no POSITION_TARGET_GLOBAL_INT came although asked for", now)
+            if self._echo_deadline is not None:
+                self._echo_deadline = max(self._echo_deadline, now + self.settings.echo_timeout_s)
 
     def _check_motion(self, now: float) -> None:
         """Without echoes, confirm the sent target by the vehicle's motion towards it.

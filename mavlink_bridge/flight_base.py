@@ -90,6 +90,7 @@ class FlightControllerBase:
         self.echo_reason: str | None = None
         self._sent_target_m: tuple[float, float] | None = None
         self._sent_distance_m: float | None = None
+        self._first_target_at: float | None = None  # on this link (for the echo probe)
         self._telemetry_on_heartbeat = False  # a restored flight asks its new link again
         # Control.
         self._mode_attempts = 0  # SET_MODE sent again after the mode changed before arming
@@ -207,6 +208,8 @@ class FlightControllerBase:
         self._echo_deadline = now + self.settings.echo_timeout_s
         # Where the vehicle was from it: the motion check's start (no echoes).
         self._sent_target_m, self._sent_distance_m = target_m, self._distance_to(target_m)
+        if self._first_target_at is None:
+            self._first_target_at = now
         return out, lat_e7, lon_e7
 
     def _target_confirmation(self) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from collections.abc import Hashable
 from types import TracebackType
 from typing import Any
 
-from mavlink_bridge.codec import Codec, Message
+from mavlink_bridge.codec import Codec, Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin
 from mavlink_bridge.errors import BridgeInputError, LinkError
 from mavlink_bridge.fence import MAV_MISSION_TYPE_RALLY, PX4_MAX_FENCE_ITEMS
@@ -41,6 +41,8 @@ from mavlink_bridge.protocol import MissionServer, ServerConfig
 
 DEFAULT_HOME = Origin(47.397742, 8.545594, 488.0)
 TICK_S = 0.005
+TARGET_ECHO = ("on_request", "never", "refused")
+TARGET_ID = guided.POSITION_TARGET_GLOBAL_INT_ID
 _LISTEN = re.compile(r"^(tcp|udp|tcpin|udpin|udpout):([^:]+):(\d{1,5})$")
 
 
@@ -101,6 +103,10 @@ class MockAutopilot:
         Seconds after boot during which arming is still refused ("Arm: Need
         Position Estimate") although the vehicle reports STANDBY, as
         ArduCopter SITL does for about 40 s while its EKF settles.
+    target_echo : {"on_request", "never", "refused"}
+        POSITION_TARGET_GLOBAL_INT: streamed to a link that asks (ArduCopter),
+        never streamed although the request is accepted, or the request
+        refused with MAV_RESULT_DENIED (a vehicle without the echo).
     fence_capacity, rally_capacity : int or None
         Largest fence / rally upload accepted (beyond it NO_SPACE).  The fence
         default is a knob, not a measured board limit: 255 items for
@@ -132,6 +138,7 @@ class MockAutopilot:
         ekf_settle_s: float = 0.0,
         fence_capacity: int | None = None,
         rally_capacity: int = 100,
+        target_echo: str = "on_request",
     ) -> None:
         match = _LISTEN.match(listen)
         if match is None:
@@ -141,6 +148,11 @@ class MockAutopilot:
             )
         if not speedup > 0:
             raise BridgeInputError("speedup", f"must be > 0, got {speedup!r}")
+        if target_echo not in TARGET_ECHO:
+            raise BridgeInputError(
+                "target_echo", f"must be one of {', '.join(TARGET_ECHO)}, got {target_echo!r}"
+            )
+        self.target_echo = target_echo
         if boot_time_s < 0:
             raise BridgeInputError("boot_time_s", f"must be >= 0, got {boot_time_s!r}")
         for store, size in (("fence_capacity", fence_capacity), ("rally_capacity", rally_capacity)):
@@ -459,6 +471,8 @@ class MockAutopilot:
             and int(msg.command) == guided.MAV_CMD_SET_MESSAGE_INTERVAL
             and peer is not None
         ):
+            if self.target_echo == "refused" and int(msg.param1) == TARGET_ID:
+                return [(link, mavlink.MAVLink_command_ack_message(int(msg.command), 2))]
             return [(link, m) for m in guided.message_interval(peer.intervals, msg)]
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             out = self.sim.command(msg)
@@ -542,7 +556,12 @@ class MockAutopilot:
         out: list[tuple[Hashable, Message]] = []
         sim = self.sim
         # ArduCopter streams its guided target (if asked); PX4 has no such echo.
-        echo = sim.flavor == "ardupilot" and sim.mode == "GUIDED" and sim.guided_target is not None
+        echo = (
+            self.target_echo == "on_request"
+            and sim.flavor == "ardupilot"
+            and sim.mode == "GUIDED"
+            and sim.guided_target is not None
+        )
         for link, peer in self._peers.items():
             for message_id, default_s, wanted in (
                 (guided.GLOBAL_POSITION_INT_ID, self.telemetry_period_s, True),

@@ -98,6 +98,9 @@ def flight_settings(
         finish=body.finish,
         takeoff=body.takeoff,
         arm_timeout_s=arm_timeout_s,
+        # A vehicle still booting is waited for as long as arming is (the
+        # request answers within the arming wait and 30 s more).
+        boot_timeout_s=arm_timeout_s,
     )
 
 

@@ -446,6 +446,19 @@ class FlightTarget(_Out):
     miss_m: float | None = None
 
 
+class TargetConfirmation(_Out):
+    """How the vehicle confirms the targets it is sent."""
+
+    by: Literal["echo", "motion", "ack"] | None = Field(
+        default=None,
+        description="echo: POSITION_TARGET_GLOBAL_INT (ArduPilot); motion: the vehicle's "
+        "motion towards the target, where echoes are unavailable; ack: the COMMAND_ACK "
+        "(PX4); null before the vehicle is known",
+    )
+    echo: Literal["unknown", "requested", "streaming", "unavailable"] = "unknown"
+    reason: str | None = Field(default=None, description="why echoes are unavailable")
+
+
 class FlightOut(_Out):
     """A live flight (``GET /v1/sessions/{id}/flight``)."""
 
@@ -459,6 +472,7 @@ class FlightOut(_Out):
     targets: list[FlightTarget]
     events: list[dict[str, Any]]
     reason: str | None = None
+    target_confirmation: TargetConfirmation | None = None
 
 
 class UploadOut(_Out):

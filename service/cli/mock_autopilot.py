@@ -27,8 +27,16 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--boot-time-s",
         type=float,
-        default=3.0,
-        help="seconds in MAV_STATE_BOOT before missions are accepted",
+        default=1.0,
+        help="seconds in MAV_STATE_BOOT from start (1); a mode set meanwhile is reset to "
+        "STABILIZE at its end with 'ArduPilot Ready', as ArduCopter does",
+    )
+    p.add_argument(
+        "--target-echo",
+        choices=("on_request", "never", "refused"),
+        default="on_request",
+        help="POSITION_TARGET_GLOBAL_INT: to a link that asks (ArduCopter), never sent, or "
+        "its request refused (default on_request)",
     )
     p.add_argument(
         "--ekf-settle-s",
@@ -120,6 +128,7 @@ def _run(args: argparse.Namespace) -> int:
             ekf_settle_s=args.ekf_settle_s,
             max_speed_mps=args.max_speed_mps,
             acceleration_mps2=args.acceleration_mps2,
+            target_echo=args.target_echo,
         )
     except BridgeInputError as exc:
         raise CliError(f"--{exc.field.replace('_', '-')}: {exc.message}", EXIT_BAD_INPUT) from exc

@@ -42,6 +42,7 @@ class ScriptedVehicle:
         self.velocity_enu = (0.0, 0.0, 0.0)  # m/s, reported in GLOBAL_POSITION_INT
         self.refuse_arm: list[str] = []  # STATUSTEXT reasons; one is used per refusal
         self.echo = True
+        self.system_status = 3  # MAV_STATE_STANDBY (1: BOOT)
         self.sent: list[Message] = []  # everything the controller sent, in order
         self._tx = Codec(1, 1)
         self._rx = Codec(255, 190)
@@ -53,7 +54,9 @@ class ScriptedVehicle:
         base = 1 | (128 if self.armed else 0)
         if self.flavor == "ardupilot":
             return self._wire(
-                mavlink.MAVLink_heartbeat_message(2, 3, base, COPTER[self.mode], 3, 3)
+                mavlink.MAVLink_heartbeat_message(
+                    2, 3, base, COPTER[self.mode], self.system_status, 3
+                )
             )
         main, sub = PX4[self.mode]
         return self._wire(

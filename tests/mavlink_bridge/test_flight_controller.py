@@ -533,3 +533,85 @@ def test_restore_while_climbing_does_not_take_off_again() -> None:
     assert of(sent, "SET_POSITION_TARGET_GLOBAL_INT")
     sent = feed(r, v, v.position(), T0 + 9.5)
     assert r.state == "ready"
+
+
+# -- issue 19: a booting vehicle, a mode change before arming ------------------------
+def test_a_booting_vehicle_is_waited_for_and_nothing_is_asked_meanwhile() -> None:
+    c = FlightController(settings(boot_timeout_s=30.0), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    v.system_status = 1  # MAV_STATE_BOOT
+    assert run(c, v, c.start(T0), T0) == []
+    assert feed(c, v, v.heartbeat(), T0) == []
+    assert c.state == "preparing"
+    assert c.reason == "waiting for the vehicle to boot (HEARTBEAT system_status BOOT)"
+    assert tick(c, v, T0 + 10.0) == []
+    v.system_status = 3
+    sent = feed(c, v, v.heartbeat(), T0 + 11.0)
+    assert of(sent, "COMMAND_LONG", 176) and of(sent, "COMMAND_LONG", 400)
+    assert c.reason is None and v.mode == "GUIDED" and v.armed
+
+
+def test_a_vehicle_booting_too_long_fails_without_a_command() -> None:
+    c = FlightController(settings(boot_timeout_s=5.0), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    v.system_status = 1
+    run(c, v, c.start(T0), T0)
+    feed(c, v, v.heartbeat(), T0)
+    assert tick(c, v, T0 + 6.0) == []
+    assert c.state == "failed" and "still booting after 5 s" in (c.reason or "")
+    assert v.sent == []
+
+
+def test_a_mode_change_before_arming_is_no_override_and_guided_is_asked_again() -> None:
+    c = FlightController(settings(command_retries=2), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    v.refuse_arm = ["Arm: System not initialised"] * 10
+    run(c, v, c.start(T0), T0)
+    feed(c, v, v.heartbeat(), T0)  # GUIDED accepted; arming refused
+    feed(c, v, v.heartbeat(), T0)  # GUIDED confirmed
+    for attempt in range(1, 3):
+        v.mode = "STABILIZE"  # e.g. the end of ArduCopter's boot
+        out = feed(c, v, v.heartbeat(), T0 + attempt)
+        assert c.state == "preparing", c.reason
+        assert of(out, "COMMAND_LONG", 176) and v.mode == "GUIDED"
+        feed(c, v, v.heartbeat(), T0 + attempt)
+    statuses = [e["text"] for e in c.drain_events() if e["type"] == "status"]
+    assert "mode changed to STABILIZE before arming: GUIDED asked again" in statuses
+    v.mode = "STABILIZE"
+    feed(c, v, v.heartbeat(), T0 + 3)
+    assert c.state == "failed"
+    assert c.reason is not None and "did not stay in GUIDED" in c.reason
+    assert c.failure is not None and "Arm: System not initialised" in c.failure["reasons"]
+    assert not of(v.sent[-1:], "COMMAND_LONG", 176)  # and nothing more asked
+
+
+def test_a_mode_change_after_arming_is_an_override() -> None:
+    c = FlightController(settings(), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    run(c, v, c.start(T0), T0)
+    feed(c, v, v.heartbeat(), T0)
+    feed(c, v, v.heartbeat(), T0)
+    assert v.armed and not c.accepted  # armed, the take-off not yet acknowledged
+    v.mode = "LOITER"
+    assert feed(c, v, v.heartbeat(), T0 + 1) == []
+    assert c.state == "overridden"
+
+
+def test_without_echoes_a_target_is_confirmed_by_motion_then_a_still_vehicle_fails() -> None:
+    c = FlightController(settings(), ORIGIN, (0.0, 0.0), T0)
+    v = ScriptedVehicle()
+    v.echo = False
+    fly_to_ready(c, v, T0)
+    feed(c, v, v.position(), T0 + 3.1)  # no echo at all within echo_timeout_s of the first
+    assert c.view()["target_confirmation"]["by"] == "motion"
+    run(c, v, c.decide(1, (20.0, 0.0), T0 + 4), T0 + 4)
+    v.at(1.5, 0.0, 30.0)
+    feed(c, v, v.position(), T0 + 5)  # 1.5 m closer: confirmed
+    assert tick(c, v, T0 + 8) == [] and c.state == "flying"  # past the echo time: fine
+    run(c, v, c.decide(2, (20.0, 20.0), T0 + 10), T0 + 10)
+    feed(c, v, v.position(), T0 + 11)  # the vehicle does not move
+    again = tick(c, v, T0 + 13.1)
+    assert of(again, "SET_POSITION_TARGET_GLOBAL_INT")  # one re-send
+    out = tick(c, v, T0 + 16.2)
+    assert c.state == "failed" and "no motion towards it" in (c.reason or "")
+    assert of(out, "COMMAND_LONG", 176)  # left holding (LOITER)

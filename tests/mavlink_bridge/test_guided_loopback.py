@@ -155,3 +155,79 @@ def test_resume_from_a_snapshot_on_a_new_link(fly: Any) -> None:
             assert len(mock.targets_received()) == sent + 1
         finally:
             resumed.close()
+
+
+# -- issue 19: what a real ArduCopter does that the mock once did not -------------------
+def test_a_flight_started_while_the_vehicle_boots_waits_and_flies(fly: Any) -> None:
+    """ArduCopter accepts GUIDED while booting and its end of boot sets STABILIZE again."""
+    mock, flight, events = fly(mock_kw={"boot_time_s": 1.5})
+    flight.start()  # at once: the mock is still in MAV_STATE_BOOT
+    flight.wait_ready(20.0)
+    slot_wall = flight.controller.settings.slot_wall_s
+    fly_slots(flight, range(1, len(POINTS)), slot_wall, time.time())
+    view = flight.wait_state({"done"}, 10.0)
+    assert all(t["reached_at"] is not None for t in view["targets"])
+    reasons = [e.get("reason") for e in events if e["type"] == "flight"]
+    assert "waiting for the vehicle to boot (HEARTBEAT system_status BOOT)" in reasons
+    texts = [e["text"] for e in events if e["type"] == "status"]
+    assert "ArduPilot Ready" in texts and "vehicle booted" in texts
+    # Control was taken after the boot: nothing overrode, GUIDED asked once.
+    assert not any("GUIDED asked again" in t for t in texts)
+    assert view["target_confirmation"] == {"by": "echo", "echo": "streaming", "reason": None}
+    assert mock.state()["mode"] == "GUIDED"  # hovering at the end, as asked
+
+
+def test_a_real_override_after_arming_still_ends_overridden(fly: Any) -> None:
+    mock, flight, _ = fly(mock_kw={"boot_time_s": 1.0})
+    flight.start()
+    flight.wait_ready(20.0)
+    assert mock.state()["armed"] and mock.state()["mode"] == "GUIDED"
+    flight.decide(1, POINTS[1])
+    time.sleep(0.1)
+    mock.switch_mode("LOITER")
+    view = flight.wait_state({"overridden"}, 5.0)
+    assert view["reason"] == "mode changed to LOITER by someone else"
+    time.sleep(0.3)
+    assert mock.state()["mode"] == "LOITER"  # never fought
+
+
+@pytest.mark.parametrize(
+    ("target_echo", "why"),
+    [
+        ("never", "no POSITION_TARGET_GLOBAL_INT came although asked for"),
+        ("refused", "SET_MESSAGE_INTERVAL for message 87 refused with MAV_RESULT 2"),
+    ],
+)
+def test_a_vehicle_that_never_streams_the_echo_is_flown_by_its_motion(
+    fly: Any, target_echo: str, why: str
+) -> None:
+    mock, flight, events = fly(mock_kw={"target_echo": target_echo}, echo_timeout_s=1.0)
+    flight.start()
+    flight.wait_ready(30.0)
+    slot_wall = flight.controller.settings.slot_wall_s
+    fly_slots(flight, range(1, len(POINTS)), slot_wall, time.time())
+    view = flight.wait_state({"done", "failed"}, 15.0)
+    assert view["state"] == "done", view["reason"]
+    assert view["target_confirmation"] == {"by": "motion", "echo": "unavailable", "reason": why}
+    assert all(t["reached_at"] is not None for t in view["targets"])
+    texts = [e["text"] for e in events if e["type"] == "status"]
+    assert any(t.startswith("target echoes unavailable") for t in texts)
+    assert texts.count("target confirmed by the vehicle's motion") >= len(POINTS) - 1
+    assert all(r["accepted"] for r in mock.targets_received())
+
+
+def test_a_target_the_vehicle_does_not_fly_fails_by_motion_without_echoes(fly: Any) -> None:
+    mock, flight, _ = fly(mock_kw={"target_echo": "refused"}, echo_timeout_s=1.0)
+    flight.start()
+    flight.wait_ready(30.0)
+    # The vehicle ignores targets from now on (outside GUIDED it ignores them silently;
+    # here the mock is told to take no target while still reporting GUIDED).
+    with mock._lock:
+        mock.sim.fly_to = lambda *_args: None  # type: ignore[method-assign]
+    flight.decide(1, POINTS[1])
+    view = flight.wait_state({"failed"}, 10.0)
+    assert "no motion towards it" in view["reason"]
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end and mock.state()["mode"] != "LOITER":
+        time.sleep(0.02)
+    assert mock.state()["mode"] == "LOITER"  # left holding

@@ -78,3 +78,35 @@ def test_timeline_recovers_tau_and_hovers_from_the_items() -> None:
     assert rows[3]["late_s"] == pytest.approx(0.0, abs=0.01)
     assert rows[2]["held"] and rows[2]["late_s"] == 0.0
     assert breaking_point_timeline(list(mission.items), {}) == []
+
+
+# -- issue 19: ArduCopter's item numbering ------------------------------------------
+def test_fly_reports_each_breaking_point_on_arducopters_item_numbering(
+    mock_factory: Factory, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mock = mock_factory(speedup=20.0, boot_time_s=1.0)  # booting when the upload starts
+    upload(mock, tmp_path, capsys)
+    code = main(["mission", "fly", "--connect", mock.connection, "--max-time-s", "30"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    summary = json.loads(captured.out)
+    # 0 home, 1 take-off, 2 wp, 3 speed, 4 wp (hover), 5 speed, 6 wp, 7 speed, 8 wp: a
+    # waypoint comes as the DO_CHANGE_SPEED after it, a hover on arrival and at its end.
+    assert summary["reached_items"] == [1, 3, 4, 5, 7, 8]
+    rows = summary["breaking_points"]
+    assert [r["n"] for r in rows] == [0, 1, 2, 3, 4]
+    assert [r["seq"] for r in rows] == [2, 4, 4, 6, 8]
+    for row in rows:
+        assert row["reached_s"] is not None and abs(row["late_s"]) <= 0.05 * 4.0, row
+
+
+def test_timeline_on_the_real_vehicles_report_of_the_paper_example() -> None:
+    """SITL reported items 1, 3, 5, ..., 13, 14 for a 15-item mission (7 points, no hover)."""
+    points = [[0, 0], [20, 0], [40, 0], [40, 20], [20, 20], [0, 20], [0, 0]]
+    mission = build_mission(plan_result(points, slot_s=5.0), ORIGIN)
+    assert len(mission.items) == 15 and mission.waypoint_seq == (2, 4, 6, 8, 10, 12, 14)
+    reported = {1: 90.0, 3: 100.0, 5: 105.2, 7: 110.1, 9: 115.0, 11: 120.3, 13: 125.0, 14: 130.4}
+    rows = breaking_point_timeline(list(mission.items), reported)
+    assert [r["seq"] for r in rows] == list(mission.waypoint_seq)
+    assert [r["reached_s"] for r in rows] == pytest.approx([0, 5.2, 10.1, 15.0, 20.3, 25.0, 30.4])
+    assert [r["late_s"] for r in rows] == pytest.approx([0, 0.2, 0.1, 0, 0.3, 0, 0.4], abs=0.01)

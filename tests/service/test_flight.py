@@ -136,7 +136,8 @@ def test_telemetry_streams_positions_without_a_flight_at_most_10_hz(
 def test_a_vehicle_that_refuses_to_arm_is_409_with_its_own_words(
     client: httpx.Client, vehicle: Vehicle
 ) -> None:
-    name, _ = vehicle(boot_time_s=600.0)  # still booting: ArduPilot refuses to arm
+    # Booted, but refusing to arm while its estimator settles, as ArduCopter SITL does.
+    name, _ = vehicle(ekf_settle_s=600.0)
     sid = new_session(client)
     response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
     assert response.status_code == 409, response.text
@@ -154,6 +155,24 @@ def test_a_vehicle_that_does_not_answer_is_504(client: httpx.Client, vehicle: Ve
     response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
     assert response.status_code == 504, response.text
     assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+
+
+def test_a_flight_started_while_the_vehicle_boots_is_no_override(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    """Issue 19: ArduCopter's end of boot sets STABILIZE again; the flight waits for it."""
+    name, mock = vehicle(boot_time_s=1.5)
+    sid = new_session(client)
+    ready = _ready(client, sid, name)
+    assert mock.state()["mode"] == "GUIDED" and mock.state()["armed"]
+    events = ready["events"]
+    assert any(
+        e["type"] == "flight" and e["reason"] == "waiting for the vehicle to boot "
+        "(HEARTBEAT system_status BOOT)"
+        for e in events
+    )
+    assert any(e["type"] == "status" and e.get("text") == "ArduPilot Ready" for e in events)
+    assert ready["target_confirmation"]["by"] == "echo"
 
 
 # -- flying ------------------------------------------------------------------------
