@@ -226,7 +226,6 @@ class FlightController(FlightControllerBase):
             return s.boot_timeout_s
         if self._phase == "arm":
             return s.arm_timeout_s
-
         if self._phase in ("climb", "q0"):
             return s.takeoff_timeout_s
         return (s.command_retries + 1) * s.command_timeout_s + s.command_timeout_s
@@ -236,6 +235,7 @@ class FlightController(FlightControllerBase):
 
     def _begin_control(self, now: float) -> list[Message]:
         """Heartbeat known: ask for telemetry and home, then set the control mode."""
+        self._telemetry_on_heartbeat = False
         out = self._request_telemetry(now)
         out += self._command(
             new_command(MAV_CMD_REQUEST_MESSAGE, [HOME_POSITION_ID], "REQUEST_MESSAGE", "home", now)
@@ -679,7 +679,6 @@ class FlightController(FlightControllerBase):
                 kind="timeout",
                 hold=False,
             )
-
         if self._phase == "arm" and "arm" not in {c.purpose for c in self._pending.values()}:
             last = f": {self.reasons[-1]}" if self.reasons else ""
             return self._fail(

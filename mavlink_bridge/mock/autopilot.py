@@ -80,8 +80,9 @@ class MockAutopilot:
         Vehicle clock rate relative to the wall clock (flight only).
     faults : FaultConfig, optional
     boot_time_s : float
-        Wall seconds in ``MAV_STATE_BOOT`` from :meth:`start` (1 s by
-        default; ArduCopter SITL boots in about 1.4 s).  Missions are refused
+        Wall seconds in ``MAV_STATE_BOOT`` from the first client's
+        connection, as SITL waits for its first client before it boots (1 s
+        by default; ArduCopter SITL boots in about 1.4 s).  Missions are refused
         with NO_SPACE and arming with a reason meanwhile; a mode command is
         accepted, but ArduPilot's end of boot sets the initial mode
         (STABILIZE) again and says "ArduPilot Ready", as ArduCopter does.
@@ -590,6 +591,7 @@ class MockAutopilot:
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._sock, selectors.EVENT_READ, None)
         start = last = time.monotonic()
+        powered: float | None = None
         next_heartbeat = next_current = next_home = next_fence = start
         last_state: tuple[bool, bool, str] | None = None
         was_booting = self.boot_time_s > 0
@@ -600,9 +602,13 @@ class MockAutopilot:
                     now = time.monotonic()
                     if self._silent_until is not None and now >= self._silent_until:
                         self._silent, self._silent_until = False, None
-                    booting = now - start < self.boot_time_s
+                    if powered is None and self._peers:
+                        powered = now  # SITL boots when its first client connects
+                    since = -1.0 if powered is None else now - powered
+                    booting = self.boot_time_s > 0 and not since >= self.boot_time_s
                     self.sim.booted = not booting
-                    self.sim.armable = now - start >= self.boot_time_s + self.ekf_settle_s
+                    settle = self.boot_time_s + self.ekf_settle_s
+                    self.sim.armable = settle == 0 or since >= settle
                     for server in self._servers():
                         server.ready = not booting
                     # The vehicle is brought to `now` before the messages that

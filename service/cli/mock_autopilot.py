@@ -28,7 +28,8 @@ def register(subparsers: Any) -> None:
         "--boot-time-s",
         type=float,
         default=1.0,
-        help="seconds in MAV_STATE_BOOT from start (1); a mode set meanwhile is reset to "
+        help="seconds in MAV_STATE_BOOT from the first client's connection (1); a mode set "
+        "meanwhile is reset to "
         "STABILIZE at its end with 'ArduPilot Ready', as ArduCopter does",
     )
     p.add_argument(

@@ -160,7 +160,7 @@ def test_resume_from_a_snapshot_on_a_new_link(fly: Any) -> None:
 # -- issue 19: what a real ArduCopter does that the mock once did not -------------------
 def test_a_flight_started_while_the_vehicle_boots_waits_and_flies(fly: Any) -> None:
     """ArduCopter accepts GUIDED while booting and its end of boot sets STABILIZE again."""
-    mock, flight, events = fly(mock_kw={"boot_time_s": 1.5})
+    mock, flight, events = fly(mock_kw={"boot_time_s": 3.0})
     flight.start()  # at once: the mock is still in MAV_STATE_BOOT
     flight.wait_ready(20.0)
     slot_wall = flight.controller.settings.slot_wall_s

@@ -289,11 +289,12 @@ def test_target_echo_only_on_the_link_that_asked_at_its_rate(peer_factory: Any) 
 
 
 def test_boot_resets_a_mode_set_during_it_and_says_ready(peer_factory: Any) -> None:
-    peer = peer_factory(boot_time_s=1.0)
+    # The boot starts with the first client (as SITL's); 4 s leave room on a loaded host.
+    peer = peer_factory(boot_time_s=4.0)
     assert peer.expect("HEARTBEAT").system_status == 1  # MAV_STATE_BOOT
     assert peer.command(SET_MODE, 1, 4).result == 0  # accepted while booting, as ArduCopter
     assert peer.expect("HEARTBEAT", custom_mode=4).system_status == 1
-    assert peer.expect("STATUSTEXT", timeout_s=3.0).text == "ArduPilot Ready"
+    assert peer.expect("STATUSTEXT", timeout_s=6.0).text == "ArduPilot Ready"
     beat = peer.expect("HEARTBEAT", custom_mode=0)  # STABILIZE again, STANDBY
     assert beat.system_status == 3
     assert peer.command(SET_MODE, 1, 4).result == 0  # after boot, GUIDED stays
