@@ -81,6 +81,11 @@ class Settings(Limits):
     database_url : str
         SQLAlchemy URL (``SKYCAST_DATABASE_URL``); SQLite file under ``./var``
         by default (WAL), ``postgresql+psycopg://...`` works too.
+    db_auto_upgrade : bool
+        ``SKYCAST_DB_AUTO_UPGRADE=1``: the service upgrades a database whose schema
+        is behind this release's when it starts.  Without it (the default) it refuses
+        to start on one (``skycast serve`` exits 2 naming ``skycast db upgrade``); an
+        empty database is created at the newest schema either way.
     vehicles : dict of str to str
         Vehicle name to MAVLink connection string, as JSON in the environment:
         ``SKYCAST_VEHICLES='{"uav1": "tcp:127.0.0.1:5760"}'``.
@@ -133,6 +138,7 @@ class Settings(Limits):
 
     api_token: SecretStr | None = None
     database_url: str = DEFAULT_DATABASE_URL
+    db_auto_upgrade: bool = False
     vehicles: dict[str, str] = Field(default_factory=dict)
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)

@@ -81,7 +81,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     metrics: Metrics = app.state.metrics
     engine = make_engine(settings.database_url, sqlite_synchronous=settings.sqlite_synchronous)
     repo = Repository(engine)
-    await asyncio.to_thread(repo.create_schema)
+    await asyncio.to_thread(repo.prepare_schema, settings.db_auto_upgrade)
     plan_pool = WorkerPool("plan", settings.plan_workers, nice=settings.plan_worker_nice)
     slot_pool = WorkerPool("slot", settings.slot_workers)
     await asyncio.gather(plan_pool.start(wait=False), slot_pool.start(wait=False))

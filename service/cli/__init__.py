@@ -41,6 +41,7 @@ _COMMAND_MODULES = (
     "mission",
     "mock_autopilot",
     "serve",
+    "db",
     "demo",
 )
 

@@ -48,6 +48,22 @@ def register(subparsers: Any) -> None:
     p.set_defaults(handler=_serve)
 
 
+def _check_schema(settings: Any) -> None:
+    """Refuse (exit 2) a database whose schema is behind, unless SKYCAST_DB_AUTO_UPGRADE=1;
+    create an empty one at head (the lifespan checks again: an embedding app does too)."""
+    from service.db import make_engine
+    from service.db.schema import SchemaError, prepare
+
+    engine = make_engine(settings.database_url, sqlite_synchronous=settings.sqlite_synchronous)
+    try:
+        state = prepare(engine, auto_upgrade=settings.db_auto_upgrade)
+    except SchemaError as exc:
+        raise CliError(str(exc), EXIT_BAD_INPUT) from exc
+    finally:
+        engine.dispose()
+    print(f"skycast: database schema {state.describe()}", flush=True)
+
+
 def _serve(args: argparse.Namespace) -> int:
     from service.api.app import create_app
     from service.api.server import bind, serve_forever
@@ -58,6 +74,7 @@ def _serve(args: argparse.Namespace) -> int:
         check_settings(settings)
     except SettingsProblem as exc:
         raise CliError(str(exc), EXIT_BAD_INPUT) from exc
+    _check_schema(settings)
     host = args.host or settings.host
     port = settings.port if args.port is None else args.port
     root_path = args.root_path.rstrip("/")

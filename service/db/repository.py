@@ -10,7 +10,7 @@ the same code.
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,8 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.db.base import Store, aware
+from service.db import schema
+from service.db.base import R, Store, aware
 from service.db.cache import SessionCache
 from service.db.flights import FlightStore
 from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
@@ -181,14 +182,28 @@ class Repository(Store):
             yield session
 
     def create_schema(self, attempts: int = 3) -> None:
-        """Create missing tables (two replicas starting together may race: retried)."""
-        for attempt in range(attempts):
+        """Bring the database to this release's schema (:func:`service.db.schema.upgrade`):
+        an empty one is created at head, one that is behind is upgraded."""
+        self._schema(lambda: schema.upgrade(self.engine), attempts)
+
+    def prepare_schema(self, auto_upgrade: bool, attempts: int = 3) -> schema.SchemaState:
+        """The service's start (:func:`service.db.schema.prepare`): an empty database is
+        created at head; one that is behind raises :class:`~service.db.schema.SchemaBehindError`
+        unless ``auto_upgrade``."""
+        return self._schema(
+            lambda: schema.prepare(self.engine, auto_upgrade=auto_upgrade), attempts
+        )
+
+    def _schema(self, step: Callable[[], R], attempts: int) -> R:
+        # The migration lock serialises replicas; a connection lost on the way is retried.
+        attempt = 1
+        while True:
             try:
-                Base.metadata.create_all(self.engine)
-                return
+                return step()
             except OperationalError:
-                if attempt == attempts - 1:
+                if attempt >= attempts:
                     raise
+                attempt += 1
 
     def ping(self) -> None:
         """Run a trivial query (readiness)."""

@@ -60,7 +60,8 @@ def write(out: Path) -> None:
             assert ended.status_code == 201, ended.text
             eid = ended.json()["id"]
             for n in (1, 2):
-                assert client.post(f"/v1/sessions/{eid}/slots", json=slot_body(n)).status_code == 200
+                answer = client.post(f"/v1/sessions/{eid}/slots", json=slot_body(n))
+                assert answer.status_code == 200, answer.text
             assert client.delete(f"/v1/sessions/{eid}").status_code == 200
     finally:
         server.stop()
