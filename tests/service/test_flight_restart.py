@@ -21,6 +21,7 @@ import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from mavlink_bridge import MockAutopilot
+from service.db import Repository, make_engine
 from tests.service.conftest import AUTH, TOKEN, slot_body
 from tests.service.flight_helpers import (
     SPEEDUP,
@@ -126,7 +127,13 @@ def _messages_until(
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    return postgres_url()
+    url = postgres_url()
+    # The machine's shared database may hold tables an older skycast wrote (no
+    # alembic_version): bring it to head first, as an operator runs `skycast db upgrade`.
+    repo = Repository(make_engine(url))
+    repo.create_schema()
+    repo.dispose()
+    return url
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
