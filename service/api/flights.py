@@ -578,12 +578,12 @@ class FlightManager:
                 self._retire(live)
 
     def _adopt_orphans(self, lease_s: float) -> None:
-        for claim in self.repo.flights.claims():
+        # Expired by the database's clock, checked again in the take-over's own statement:
+        # this replica's clock may be wrong by any amount.
+        for claim in self.repo.flights.expired_claims(lease_s):
             if claim.owner == self.owner or claim.vehicle not in self.fleet.vehicles:
                 continue
-            if claim.age_s() < lease_s:
-                continue
-            taken = self.repo.flights.take_over(claim, self.owner)
+            taken = self.repo.flights.take_over(claim, self.owner, expired_after_s=lease_s)
             if taken is not None:
                 self._resume(taken)
 

@@ -7,8 +7,11 @@ from contextlib import AbstractContextManager
 from datetime import UTC, datetime
 from typing import Any, Protocol, TypeVar
 
-from sqlalchemy import ColumnElement, Select, select
+from sqlalchemy import ColumnElement, DateTime, Select, literal, select
+from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session
+from sqlalchemy.sql.compiler import SQLCompiler
+from sqlalchemy.sql.functions import FunctionElement
 
 R = TypeVar("R")
 
@@ -27,6 +30,58 @@ def aware(moment: datetime) -> datetime:
 def aware_or_none(moment: datetime | None) -> datetime | None:
     """:func:`aware`, None staying None."""
     return aware(moment) if moment is not None else None
+
+
+class db_now(FunctionElement[datetime]):  # noqa: N801 (an SQL function, named like one)
+    """The database's clock, read in the statement that uses it.
+
+    Replicas on several machines disagree about the time; the database is one.  On
+    PostgreSQL ``now()`` (the transaction's start; the transactions here are short); on
+    SQLite, whose one writer is one machine, ``'now'`` to the millisecond, in the text
+    form SQLAlchemy stores times in (so that stored times compare as text).
+    """
+
+    type = DateTime(timezone=True)
+    inherit_cache = True
+
+
+class db_now_minus(FunctionElement[datetime]):  # noqa: N801
+    """The database's clock less ``seconds`` (see :class:`db_now`)."""
+
+    type = DateTime(timezone=True)
+    inherit_cache = True
+
+    def __init__(self, seconds: float) -> None:
+        super().__init__(literal(float(seconds)))
+
+
+_SQLITE_TIME = "'%Y-%m-%d %H:%M:%f000'"  # SQLAlchemy's text form: microseconds, 6 digits
+
+
+@compiles(db_now)
+def _now(element: db_now, compiler: SQLCompiler, **kw: Any) -> str:
+    return "CURRENT_TIMESTAMP"
+
+
+@compiles(db_now, "postgresql")
+def _now_postgresql(element: db_now, compiler: SQLCompiler, **kw: Any) -> str:
+    return "now()"
+
+
+@compiles(db_now, "sqlite")
+def _now_sqlite(element: db_now, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"strftime({_SQLITE_TIME}, 'now')"
+
+
+@compiles(db_now_minus)
+def _now_minus(element: db_now_minus, compiler: SQLCompiler, **kw: Any) -> str:
+    return f"(now() - {compiler.process(element.clauses, **kw)} * interval '1 second')"
+
+
+@compiles(db_now_minus, "sqlite")
+def _now_minus_sqlite(element: db_now_minus, compiler: SQLCompiler, **kw: Any) -> str:
+    seconds = compiler.process(element.clauses, **kw)
+    return f"strftime({_SQLITE_TIME}, julianday('now') - {seconds} / 86400.0)"
 
 
 class Store:

@@ -9,6 +9,11 @@ when the lease runs out (the process was killed), another instance takes the
 claim over with a compare-and-set on ``epoch`` and resumes the flight from
 its stored snapshot.  The claim is deleted in the same transaction that
 stores the flight's final state.
+
+Leases are timed by the database's clock (:class:`~service.db.base.db_now`), never a
+replica's: a renewal stores the database's time, and "expired" is decided in the same
+statement as the take-over, so replicas whose clocks disagree still never fly one
+vehicle twice.
 """
 
 from __future__ import annotations
@@ -18,10 +23,10 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, insert, select, update
 from sqlalchemy.exc import IntegrityError
 
-from service.db.base import Store, aware, aware_or_none
+from service.db.base import Store, aware, aware_or_none, db_now, db_now_minus
 from service.db.models import FlightRow, VehicleClaimRow, utcnow
 
 
@@ -84,7 +89,8 @@ class ClaimRecord:
     renewed_at: datetime
 
     def age_s(self, now: datetime | None = None) -> float:
-        """Seconds since the owner last renewed the claim."""
+        """Seconds since the owner last renewed the claim, by this process's clock (for
+        display: leases are decided by the database's, :meth:`FlightStore.expired_claims`)."""
         return ((now or utcnow()) - self.renewed_at).total_seconds()
 
 
@@ -147,18 +153,17 @@ class FlightStore(Store):
             with self._tx() as s:
                 # The claim is written first: it takes SQLite's write lock before any read,
                 # so a racing replica waits (busy timeout) and then meets the primary key.
-                s.add(
-                    VehicleClaimRow(
+                s.execute(
+                    insert(VehicleClaimRow).values(
                         vehicle=vehicle,
                         session_id=session_id,
                         flight_id=flight_id,
                         owner=owner,
                         epoch=0,
-                        claimed_at=now,
-                        renewed_at=now,
+                        claimed_at=db_now(),
+                        renewed_at=db_now(),
                     )
                 )
-                s.flush()
                 current = s.scalar(
                     select(FlightRow).where(
                         FlightRow.session_pk == session_pk, FlightRow.ended_at.is_(None)
@@ -273,7 +278,7 @@ class FlightStore(Store):
             s.execute(
                 update(VehicleClaimRow)
                 .where(VehicleClaimRow.owner == owner, VehicleClaimRow.flight_id.in_(ids))
-                .values(renewed_at=utcnow())
+                .values(renewed_at=db_now())
             )
             held = s.scalars(
                 select(VehicleClaimRow.flight_id).where(
@@ -282,24 +287,46 @@ class FlightStore(Store):
             )
             return set(held)
 
-    def take_over(self, claim: ClaimRecord, owner: str) -> ClaimRecord | None:
+    def expired_claims(self, lease_s: float) -> list[ClaimRecord]:
+        """The claims not renewed for ``lease_s`` by the database's clock, by vehicle name."""
+        return self._all(
+            select(VehicleClaimRow)
+            .where(VehicleClaimRow.renewed_at < db_now_minus(lease_s))
+            .order_by(VehicleClaimRow.vehicle),
+            _claim,
+        )
+
+    def take_over(
+        self, claim: ClaimRecord, owner: str, *, expired_after_s: float | None = None
+    ) -> ClaimRecord | None:
         """Make ``owner`` the driver of a claim seen as ``claim`` (compare-and-set on epoch).
+
+        Parameters
+        ----------
+        claim : ClaimRecord
+            The claim as read; it is taken only if nobody changed it since.
+        owner : str
+        expired_after_s : float, optional
+            Take it only if it has not been renewed for this long, by the database's
+            clock, in the same statement (how a replica adopts an orphan).
 
         Returns
         -------
         ClaimRecord or None
-            The new claim, or None when someone else changed it first.
+            The new claim, or None when someone else changed it first (or it is live).
         """
-        now = utcnow()
+        unchanged = [
+            VehicleClaimRow.vehicle == claim.vehicle,
+            VehicleClaimRow.flight_id == claim.flight_id,
+            VehicleClaimRow.epoch == claim.epoch,
+        ]
+        if expired_after_s is not None:
+            unchanged.append(VehicleClaimRow.renewed_at < db_now_minus(expired_after_s))
         with self._tx() as s:
             result = s.execute(
                 update(VehicleClaimRow)
-                .where(
-                    VehicleClaimRow.vehicle == claim.vehicle,
-                    VehicleClaimRow.flight_id == claim.flight_id,
-                    VehicleClaimRow.epoch == claim.epoch,
-                )
-                .values(owner=owner, epoch=claim.epoch + 1, renewed_at=now)
+                .where(*unchanged)
+                .values(owner=owner, epoch=claim.epoch + 1, renewed_at=db_now())
             )
             if not getattr(result, "rowcount", 0):
                 return None

@@ -13,8 +13,6 @@ import shutil
 import subprocess
 import sys
 import threading
-import uuid
-from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +25,7 @@ from service.cli import main
 from service.db import make_engine, schema
 from service.db.models import Base
 from tests.service.data.make_release_db import serve_and_read, stored_ids
-from tests.service.flight_helpers import postgres_url
+from tests.service.db_helpers import NewDatabase, engines, new_database, open_engine
 
 DATA = Path(__file__).parent / "data"
 RELEASE_DB = DATA / "release-0.1.0.db"
@@ -36,50 +34,7 @@ RELEASE_DB = DATA / "release-0.1.0.db"
 RELEASE_ANSWERS = DATA / "release-0.1.0.json"
 RELEASE_PG_DDL = DATA / "release-0.1.0.postgresql.sql"
 BACKENDS = ["sqlite", "postgresql"]
-
-NewDatabase = Callable[[], str]
-
-
-@pytest.fixture
-def new_database(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[NewDatabase]:
-    """Makes empty databases of the test's backend; PostgreSQL schemas are dropped after."""
-    backend = request.param
-    schemas: list[str] = []
-    base = postgres_url() if backend == "postgresql" else ""
-
-    def new() -> str:
-        if backend == "sqlite":
-            return f"sqlite:///{tmp_path / f'{uuid.uuid4().hex[:8]}.db'}"
-        name = f"skycast_migrations_{uuid.uuid4().hex[:10]}"
-        admin = create_engine(base)
-        with admin.begin() as conn:
-            conn.execute(text(f'CREATE SCHEMA "{name}"'))
-        admin.dispose()
-        schemas.append(name)
-        return f"{base}&options=-csearch_path%3D{name}"
-
-    yield new
-    if schemas:
-        admin = create_engine(base)
-        with admin.begin() as conn:
-            for name in schemas:
-                conn.execute(text(f'DROP SCHEMA "{name}" CASCADE'))
-        admin.dispose()
-
-
-def _engine(url: str, engines: list[Engine]) -> Engine:
-    engine = make_engine(url)
-    engines.append(engine)
-    return engine
-
-
-@pytest.fixture
-def engines() -> Iterator[list[Engine]]:
-    """Engines a test opened, disposed after it (before its schemas are dropped)."""
-    opened: list[Engine] = []
-    yield opened
-    for engine in opened:
-        engine.dispose()
+__all__ = ["engines", "new_database"]  # fixtures
 
 
 def _reflected(engine: Engine) -> dict[str, Any]:
@@ -127,13 +82,13 @@ def test_migrated_schema_equals_the_models_metadata(
     new_database: NewDatabase, engines: list[Engine]
 ) -> None:
     """A model changed without a revision fails here (autogenerate finds the difference)."""
-    migrated = _engine(new_database(), engines)
+    migrated = open_engine(new_database(), engines)
     before, after = schema.upgrade(migrated)
     assert (before.kind, after.kind) == ("empty", "current")
     with migrated.connect() as conn:
         difference = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert difference == [], f"the models differ from the migrations' head: {difference}"
-    created = _engine(new_database(), engines)
+    created = open_engine(new_database(), engines)
     Base.metadata.create_all(created)
     assert _reflected(migrated) == _reflected(created)
     assert set(inspect(migrated).get_table_names()) == {*Base.metadata.tables, "alembic_version"}
@@ -155,7 +110,7 @@ def test_the_baseline_tables_constant_is_the_baseline_revision(tmp_path: Path) -
 def _release_database(url: str, engines: list[Engine]) -> Engine:
     """``url`` (empty) made into 0.1.0's database: the fixture file, or on PostgreSQL 0.1.0's
     DDL and every row of the fixture file copied in."""
-    engine = _engine(url, engines)
+    engine = open_engine(url, engines)
     if engine.dialect.name == "sqlite":
         assert engine.url.database is not None
         shutil.copy(RELEASE_DB, engine.url.database)
@@ -224,7 +179,7 @@ def test_an_empty_database_is_created_at_head_by_the_service(
     url = new_database()
     answers = serve_and_read(url, tmp_path, [], [])
     assert answers["/v1/plans?limit=100"]["body"]["total"] == 0
-    state = schema.schema_state(_engine(url, engines))
+    state = schema.schema_state(open_engine(url, engines))
     assert (state.kind, state.revision) == ("current", schema.head())
 
 
@@ -233,7 +188,7 @@ def test_replicas_starting_together_on_an_empty_database_migrate_it_once(
     new_database: NewDatabase, engines: list[Engine]
 ) -> None:
     url = new_database()
-    replicas = [_engine(url, engines) for _ in range(3)]
+    replicas = [open_engine(url, engines) for _ in range(3)]
     barrier = threading.Barrier(len(replicas))
     outcomes: list[str] = []
 
@@ -302,7 +257,7 @@ def test_serve_refuses_a_database_that_is_behind_with_exit_2(tmp_path: Path) -> 
 def test_a_revision_this_release_does_not_know_is_left_alone(
     new_database: NewDatabase, engines: list[Engine]
 ) -> None:
-    engine = _engine(new_database(), engines)
+    engine = open_engine(new_database(), engines)
     schema.upgrade(engine)
     with engine.begin() as conn:
         conn.execute(text("UPDATE alembic_version SET version_num = '9999_from_the_future'"))
@@ -316,7 +271,7 @@ def test_a_revision_this_release_does_not_know_is_left_alone(
 def test_skycast_tables_that_are_not_the_baseline_are_not_stamped(
     new_database: NewDatabase, engines: list[Engine]
 ) -> None:
-    engine = _engine(new_database(), engines)
+    engine = open_engine(new_database(), engines)
     with engine.begin() as conn:
         conn.execute(text("CREATE TABLE plans (pk INTEGER PRIMARY KEY, id VARCHAR(32))"))
     assert schema.schema_state(engine).kind == "unversioned"
