@@ -85,7 +85,7 @@ test-latest:
 	  --upgrade-strategy eager -e '.[dev,plots,dask,postgres]'
 	touch $(LATEST)/.installed-stamp
 	@$(LATEST)/bin/python -m pip list --outdated --disable-pip-version-check 2>/dev/null \
-	  | tail -n +3 | sed 's/^/make: not the newest: /' || true
+	  | tail -n +3 | grep -v '^skycast ' | sed 's/^/make: held back by a range: /' || true
 	SKYCAST_UNLOCKED=1 NUMBA_CACHE_DIR=$(CURDIR)/$(LATEST)/numba-cache \
 	  $(MAKE) --no-print-directory VENV=$(LATEST) check
 
