@@ -84,8 +84,9 @@ class Settings(Limits):
     db_auto_upgrade : bool
         ``SKYCAST_DB_AUTO_UPGRADE=1``: the service upgrades a database whose schema
         is behind this release's when it starts.  Without it (the default) it refuses
-        to start on one (``skycast serve`` exits 2 naming ``skycast db upgrade``); an
-        empty database is created at the newest schema either way.
+        to start on one that holds data (``skycast serve`` exits 2 naming ``skycast db
+        upgrade``); an empty database, or one without a row, is brought to the newest
+        schema either way (nothing can be lost).
     vehicles : dict of str to str
         Vehicle name to MAVLink connection string, as JSON in the environment:
         ``SKYCAST_VEHICLES='{"uav1": "tcp:127.0.0.1:5760"}'``.

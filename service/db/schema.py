@@ -11,9 +11,10 @@ installed skycast can upgrade its own database).  A database is in one of five s
     migrations (``create_all``).  Its tables must be the baseline's; :func:`upgrade`
     stamps it as the baseline, then upgrades it.  ``serve`` counts it as behind.
 ``behind``
-    an older revision of this release's history: ``serve`` refuses to start
+    an older revision of this release's history.  ``serve`` refuses to start on a
+    database that is behind (or unversioned) and holds rows
     (:class:`SchemaBehindError`, naming ``skycast db upgrade``) unless
-    ``SKYCAST_DB_AUTO_UPGRADE=1``.
+    ``SKYCAST_DB_AUTO_UPGRADE=1``; one without a row it upgrades (nothing to lose).
 ``current``
     at head.
 ``unknown``
@@ -37,7 +38,8 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Connection, Engine, inspect, text
+from sqlalchemy import Connection, Engine, inspect, literal, select, text
+from sqlalchemy import table as sa_table
 from sqlalchemy.engine import make_url
 
 __all__ = [
@@ -201,6 +203,18 @@ def _check_baseline(conn: Connection) -> None:
         )
 
 
+def _has_rows(conn: Connection) -> bool:
+    """Any row in any of skycast's tables (the ones of this release and of the baseline)."""
+    from service.db.models import Base
+
+    present = set(inspect(conn).get_table_names())
+    for name in sorted((set(Base.metadata.tables) | set(BASELINE_TABLES)) & present):
+        table = sa_table(name)
+        if conn.execute(select(literal(1)).select_from(table).limit(1)).first() is not None:
+            return True
+    return False
+
+
 def upgrade(
     engine: Engine, revision: str = "head", *, only_if_empty: bool = False
 ) -> tuple[SchemaState, SchemaState]:
@@ -212,7 +226,8 @@ def upgrade(
     revision : str
         Target revision (``head`` by default).
     only_if_empty : bool
-        Change only an empty database; one that is behind raises
+        Change only a database that holds no row (no tables, or tables without rows:
+        nothing can be lost); one that is behind with rows in it raises
         :class:`SchemaBehindError` (what ``serve`` does without auto-upgrade).
 
     Raises
@@ -226,7 +241,7 @@ def upgrade(
                 f"the database {where(engine)} is {before.describe()}: written by a newer "
                 "skycast? Run that release, or restore a backup"
             )
-        if only_if_empty and before.kind in ("behind", "unversioned"):
+        if only_if_empty and before.kind in ("behind", "unversioned") and _has_rows(conn):
             raise SchemaBehindError(before, where(engine))
         config = _config(conn)
         if before.kind == "unversioned":

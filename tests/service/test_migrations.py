@@ -254,6 +254,18 @@ def test_serve_refuses_a_database_that_is_behind_with_exit_2(tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("new_database", ["sqlite"], indirect=True)
+def test_tables_without_a_row_are_upgraded_at_start_like_an_empty_database(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    """0.1.0's tables, every row deleted: nothing can be lost, so the start upgrades it."""
+    engine = _release_database(new_database(), engines)
+    with engine.begin() as conn:
+        for name in ("session_slots", "flights", "vehicle_claims", "uploads", "sessions", "plans"):
+            conn.execute(text(f"DELETE FROM {name}"))
+    assert schema.prepare(engine, auto_upgrade=False).kind == "current"
+
+
+@pytest.mark.parametrize("new_database", ["sqlite"], indirect=True)
 def test_a_revision_this_release_does_not_know_is_left_alone(
     new_database: NewDatabase, engines: list[Engine]
 ) -> None:
