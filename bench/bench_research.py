@@ -17,6 +17,13 @@ by ``global`` in these variants, alternately per seed (same machine load):
 Printed: median and mean solve time per variant, the ratio of medians to
 ``plain`` (targets: ``budget`` and ``range`` at most 3x), and the mean rates.
 Solve time is the planner's own ``solve_time_s``.
+
+Issue 26: ``range urban`` is also planned with the continuous altitude
+refinement switched off (the grid programme alone, as before the issue),
+in the same run, in turn with the refined plan (which goes first alternates
+per seed).  Printed per seed: the rate and the optimality gap without and with
+the refinement and both solve times; then the mean rate gain and the ratio of
+median solve times (target: at most 1.5x).
 """
 
 from __future__ import annotations
@@ -34,8 +41,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_planner import kernels_ready
 
-from planner import plan, problem_from_request
+from planner import _altitude_refine, plan, problem_from_request
 from planner.budget import least_energy
+from planner.plan import PlanResult
 
 
 def paper_request(seed: int) -> dict[str, Any]:
@@ -82,6 +90,41 @@ def variants(seed: int) -> dict[str, dict[str, Any]]:
     return out
 
 
+def refinement_pair(request: dict[str, Any], refined_first: bool) -> tuple[PlanResult, PlanResult]:
+    """``request`` planned with the altitude refinement off and on (in the order asked)."""
+    out: dict[bool, PlanResult] = {}
+    for on in (True, False) if refined_first else (False, True):
+        with _altitude_refine.switched(on):
+            out[on] = plan(problem_from_request(request))
+    return out[False], out[True]
+
+
+def print_refinement(pairs: list[tuple[PlanResult, PlanResult]]) -> None:
+    print()
+    print("range urban: the altitude grid programme alone (off) and refined (on), issue 26")
+    print(
+        f"{'seed':>4} {'rate off':>11} {'rate on':>11} {'gain':>9} {'gap off':>9} "
+        f"{'gap on':>9} {'s off':>7} {'s on':>7}"
+    )
+    for seed, (off, on) in enumerate(pairs):
+        print(
+            f"{seed:4d} {off.total_rate_bps_hz:11.6f} {on.total_rate_bps_hz:11.6f} "
+            f"{on.total_rate_bps_hz - off.total_rate_bps_hz:9.2e} {off.optimality_gap or 0.0:9.6f} "
+            f"{on.optimality_gap or 0.0:9.6f} {off.solve_time_s:7.3f} {on.solve_time_s:7.3f}"
+        )
+    gains = [on.total_rate_bps_hz - off.total_rate_bps_hz for off, on in pairs]
+    grew = sum((on.optimality_gap or 0.0) > (off.optimality_gap or 0.0) for off, on in pairs)
+    t_off = statistics.median(off.solve_time_s for off, _ in pairs)
+    t_on = statistics.median(on.solve_time_s for _, on in pairs)
+    print(
+        f"mean rate off {statistics.mean(off.total_rate_bps_hz for off, _ in pairs):.6f}, "
+        f"on {statistics.mean(on.total_rate_bps_hz for _, on in pairs):.6f}; rate gain mean "
+        f"{statistics.mean(gains):.2e}, min {min(gains):.2e}, max {max(gains):.2e}; "
+        f"gap grew on {grew} of {len(pairs)} seeds"
+    )
+    print(f"median solve time off {t_off:.3f} s, on {t_on:.3f} s: on / off {t_on / t_off:.2f}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
@@ -89,9 +132,14 @@ def main() -> int:
     kernels_ready()
     times: dict[str, list[float]] = {}
     rates: dict[str, list[float]] = {}
+    pairs: list[tuple[PlanResult, PlanResult]] = []
     for seed in range(args.seeds):
         for name, request in variants(seed).items():
-            result = plan(problem_from_request(request))
+            if name == "range urban":
+                pairs.append(refinement_pair(request, refined_first=seed % 2 == 0))
+                result = pairs[-1][1]
+            else:
+                result = plan(problem_from_request(request))
             times.setdefault(name, []).append(result.solve_time_s)
             rates.setdefault(name, []).append(result.total_rate_bps_hz)
             if name == "plain":
@@ -114,6 +162,7 @@ def main() -> int:
     print(
         f"range urban / plain urban (median): {statistics.median(times['range urban']) / urban:.2f}"
     )
+    print_refinement(pairs)
     return 0
 
 

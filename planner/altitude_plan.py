@@ -4,9 +4,12 @@ Block-coordinate ascent over the horizontal path ``q`` and the altitude
 profile ``z``, every step judged on the true model and kept only when it
 does not lower the total rate:
 
-* the altitude step is exact on a fine grid: for a fixed ``q`` the objective
-  is :math:`\sum_n R_n(q[n], z[n])` linked only by the climb limit, solved by
-  a dynamic programme (:func:`planner.altitude.best_profile`);
+* the altitude step: for a fixed ``q`` the objective is
+  :math:`\sum_n R_n(q[n], z[n])` linked only by the climb limit, solved exactly
+  on a 241-level grid by a dynamic programme (:func:`planner.altitude.best_profile`),
+  then refined continuously (issue 26, :mod:`planner._altitude_refine`: zoomed
+  programmes over per-point windows, to 1e-7 m), the refined profile kept when
+  the true total rate does not fall;
 * the horizontal step at a fixed profile is the machinery of the fixed
   altitude (tube refinement for ``global``, the SOCP trajectory step with the
   closed-form power for ``asm``), each slot at its own altitude.
@@ -25,6 +28,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from planner import _altitude_refine
 from planner.altitude import AltitudeRange, best_profile, lowest_profile
 from planner.asm import AsmOutcome, alternate
 from planner.bounds import diagnose, upper_bound
@@ -34,6 +38,8 @@ from planner.model import FloatArray, worst_sq_range
 from planner.power import slot_scorer
 from planner.problem import Problem
 
+#: Levels of the altitude grid programme (then refined, issue 26).
+GRID_LEVELS = 241
 #: Rounds of (horizontal step, altitude step).
 ROUNDS = 4
 TUBE_ROUNDS = 6
@@ -45,23 +51,45 @@ def at_profile(problem: Problem, z: FloatArray) -> Problem:
 
 
 def profile_for(problem: Problem, q: FloatArray) -> FloatArray | None:
-    """The best altitude profile for the horizontal path ``q`` (grid DP)."""
+    """The best altitude profile for the horizontal path ``q``.
+
+    Free space: the lowest admissible profile.  Otherwise the grid programme
+    (:func:`planner.altitude.best_profile`), then refined continuously
+    (:func:`planner._altitude_refine.refine_profile`, issue 26) unless that is
+    switched off; the refined profile is kept when the true total rate does not fall.
+    """
     spec = problem.altitude_range
     assert spec is not None
-
-    def slot_values(grid: FloatArray) -> FloatArray:
-        # The worst horizontal distances do not depend on the altitude: once, then every level.
-        d2 = worst_sq_range(q[1:], problem.users_m, 0.0)  # (N, G)
-        z = grid[None, :, None]
-        gains = problem.channel_model.gains(problem.gamma0, z, z * z + d2[:, None, :])
-        gains = np.where(problem.present[:, None, :], gains, 0.0)
-        return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
-
     if problem.channel_model.free_space:
         # Every gain falls with the altitude: the lowest admissible profile is optimal.
-        z = lowest_profile(spec, problem.slots, problem.slot_duration_s)
-        return z if _evaluate(problem, q, z).feasible else None
-    return best_profile(spec, problem.slots, problem.slot_duration_s, slot_values, 241)
+        lowest = lowest_profile(spec, problem.slots, problem.slot_duration_s)
+        return lowest if _evaluate(problem, q, lowest).feasible else None
+    # The worst horizontal distances do not depend on the altitude: once, then every level.
+    d2 = worst_sq_range(q[1:], problem.users_m, 0.0)  # (N, G)
+    scorer = slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)
+
+    def per_slot_values(levels: FloatArray) -> FloatArray:
+        # levels (N, K): slot n's candidate altitudes in row n - 1.
+        z = levels[:, :, None]
+        gains = problem.channel_model.gains(problem.gamma0, z, z * z + d2[:, None, :])
+        return scorer(np.where(problem.present[:, None, :], gains, 0.0))
+
+    def slot_values(grid: FloatArray) -> FloatArray:
+        return per_slot_values(np.broadcast_to(grid, (problem.slots, grid.size)))
+
+    grid_z = best_profile(spec, problem.slots, problem.slot_duration_s, slot_values, GRID_LEVELS)
+    if grid_z is None or not _altitude_refine.enabled():
+        return grid_z
+    # Issue 26: past the grid, to the continuous optimum of the same objective.
+    spacing = (spec.max_m - spec.min_m) / (GRID_LEVELS - 1)
+    refined = _altitude_refine.refine_profile(
+        spec, problem.slots, problem.slot_duration_s, per_slot_values, grid_z, spacing
+    )
+    # Kept only when the true total rate does not fall (as every step of the ascent).
+    before, after = _evaluate(problem, q, grid_z), _evaluate(problem, q, refined)
+    if after.feasible and after.total_rate_bps_hz >= before.total_rate_bps_hz:
+        return refined
+    return grid_z
 
 
 def _evaluate(problem: Problem, q: FloatArray, z: FloatArray) -> Evaluation:
@@ -124,6 +152,11 @@ def plan_altitude(
         f"altitude {spec.min_m:g}-{spec.max_m:g} m: start {best_name}; rounds of "
         f"{'tube refinement, ' if problem.method == 'global' else ''}asm steps at a fixed "
         "profile and the exact altitude DP (grid)"
+        + (
+            ", refined continuously"
+            if _altitude_refine.enabled() and not problem.channel_model.free_space
+            else ""
+        )
     )
     if spec.start_m is None:
         # z[0] earns nothing (slot n flies at z[n]): start at z[1], no climb energy.

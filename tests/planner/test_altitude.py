@@ -6,13 +6,13 @@ import copy
 import math
 from typing import Any
 
-import numpy as np
 import pytest
 
 from planner import InvalidProblem, plan_request, problem_from_request
 from planner.channel import ENVIRONMENTS
 from planner.energy import DEFAULT_PROPULSION
 from tests.planner.conftest import paper_request
+from tests.utils.altitude_search import best_altitude
 
 
 def los_gain(h: float, r: float, env: str) -> float:
@@ -76,14 +76,12 @@ def _hover_request(env: str, method: str) -> dict[str, Any]:
 @pytest.mark.parametrize("method", ["global", "asm"])
 def test_los_altitude_is_the_interior_optimum_of_a_fine_search(env: str, method: str) -> None:
     result = plan_request(_hover_request(env, method))
-    grid = np.arange(10.0, 300.0, 0.01)
-    gains = np.array([los_gain(h, 60.0, env) for h in grid])
-    h_best = float(grid[int(np.argmax(gains))])
+    h_best, slot_best = best_altitude(60.0, 10.0, 300.0, env, 2.0)  # tests.utils.altitude_search
     assert 12.0 < h_best < 290.0  # interior
-    rate_best = 3 * math.log2(1 + 2.0 * gains.max())
+    rate_best = 3 * slot_best
     for z in result["altitudes_m"][1:]:
-        assert z == pytest.approx(h_best, abs=2.5)  # the altitude grid is 1.2 m
-    assert result["total_rate_bps_hz"] == pytest.approx(rate_best, rel=2e-4)
+        assert z == pytest.approx(h_best, abs=1e-3)  # refined past the 1.2 m grid (issue 26)
+    assert result["total_rate_bps_hz"] == pytest.approx(rate_best, rel=1e-6)
     if method == "global":
         assert result["upper_bound_bps_hz"] >= rate_best * (1 - 1e-9)
 
