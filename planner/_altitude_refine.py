@@ -110,7 +110,8 @@ def refine_profile(
             score = total[rows, back[n]] + values[n - 1]
         pick = int(score.argmax())
         if not np.isfinite(score[pick]):
-            break  # cannot happen from a feasible profile; keep it
+            # Not from a feasible profile (its clipping moved it off a climb limit): keep it.
+            return np.asarray(z_m, dtype=np.float64)
         chosen = np.empty(slots + 1, dtype=np.intp)
         for n in range(slots, -1, -1):
             chosen[n] = pick

@@ -137,6 +137,18 @@ def test_refinement_moves_points_held_together_by_the_climb_limit() -> None:
     assert abs(z[2] - z[1]) <= 1.0 * (1 + 1e-12) and abs(z[1] - z[0]) <= 1.0 * (1 + 1e-12)
 
 
+def test_refinement_returns_a_profile_it_cannot_improve_unchanged() -> None:
+    """A profile off the climb limit has no feasible candidates: it comes back as it was."""
+    spec = AltitudeRange(0.0, 100.0, max_climb_mps=1.0)
+    start = np.array([6.0, 6.0, 9.0])  # 3 m in one slot, the limit is 1 m
+
+    def values(levels: FloatArray) -> FloatArray:
+        return -((levels - 5.0) ** 2)
+
+    z = _altitude_refine.refine_profile(spec, 2, 1.0, values, start, 0.1)
+    assert z.tolist() == start.tolist()
+
+
 def _without_time(result: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in result.items() if k != "solve_time_s"}
 
