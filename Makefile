@@ -73,6 +73,7 @@ check: lint browser warm
 lint:
 	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench
 	$(PY) -m mypy
+	$(VENV)/bin/lint-imports --no-logo --no-cache
 
 # Not part of CI: the newest versions pyproject.toml allows, in a venv of their own, through
 # the same lint and suite.  It shows drift (a new mypy, a solver release) before a lock

@@ -44,8 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner import OnlineConfig, _jit, decide, plan, problem_from_request, warm_up
 from planner.model import normalised_gains
+from planner.online.receding import lattice_receding_plan, receding_plan_free
 from planner.power import slot_scorer
-from planner.receding import lattice_receding_plan, receding_plan_free
 from tests.planner.conftest import paper_request
 
 Row = dict[str, Any]
@@ -293,7 +293,7 @@ def online_decisions(
     With ``baseline_dir`` the older planner decides at every same state right after
     this one (alternately, so that both see the same load): time ratios and the
     change of the slot's total rate are printed.  For ``receding`` without zones,
-    the planned horizon value of :func:`planner.receding.receding_plan_free` is
+    the planned horizon value of :func:`planner.online.receding.receding_plan_free` is
     compared with the offline search's plan from the same state.
     """
     baseline = OnlineBaseline(baseline_dir) if baseline_dir else None

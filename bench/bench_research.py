@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_planner import kernels_ready
 
 from planner import plan, problem_from_request
-from planner.budget import least_energy
+from planner.research.budget import least_energy
 
 
 def paper_request(seed: int) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 Public API (stable; the service and the CLI call these)
 --------------------------------------------------------
-Mission encoding (:mod:`mavlink_bridge.encoding`, :mod:`mavlink_bridge.exports`)
+Mission encoding (:mod:`mavlink_bridge.encoding`, :mod:`mavlink_bridge.mission.exports`)
     ``Origin(lat_deg, lon_deg, alt_m)``
     ``build_mission(result, origin, *, takeoff=True, finish="hover",
     include_home=True, whole_second_holds=True, merge_tolerance_m=0.05) -> Mission``
@@ -16,7 +16,7 @@ Mission encoding (:mod:`mavlink_bridge.encoding`, :mod:`mavlink_bridge.exports`)
     ``to_qgc_plan(mission) -> dict``  (QGroundControl ``.plan``)
     ``to_wpl(mission) -> str``  (``QGC WPL 110``)
 
-Geofence (:mod:`mavlink_bridge.fence`)
+Geofence (:mod:`mavlink_bridge.fence.items`)
     ``build_fence(airspace, origin) -> Fence``: the plan's ``airspace``
     (``boundary_m``, ``no_fly`` polygons / circles, local metres) as
     ``MISSION_ITEM_INT`` fence items (``mission_type`` 1, frame 0): 5001 for
@@ -69,9 +69,9 @@ Errors (:mod:`mavlink_bridge.errors`)
     ``ProtocolError``, ``TransferCancelledError``, ``CommandFailedError``,
     ``BridgeInputError``.
 
-The protocol itself is a sans-IO state machine in :mod:`mavlink_bridge.protocol`
-(:class:`~mavlink_bridge.protocol.MissionClient` for the ground,
-:class:`~mavlink_bridge.protocol.MissionServer` for the vehicle).
+The protocol itself is a sans-IO state machine in :mod:`mavlink_bridge.mission.protocol`
+(:class:`~mavlink_bridge.mission.protocol.MissionClient` for the ground,
+:class:`~mavlink_bridge.mission.protocol.MissionServer` for the vehicle).
 """
 
 from mavlink_bridge.api import download_mission, read_status, start_mission, upload_mission
@@ -92,14 +92,20 @@ from mavlink_bridge.errors import (
     TransferTimeoutError,
     VerificationMismatchError,
 )
-from mavlink_bridge.exports import to_qgc_plan, to_wpl
-from mavlink_bridge.fence import Fence, FenceCircle, FencePolygon, build_fence, fence_for_result
-from mavlink_bridge.fence_geometry import FenceGeometry, airspace_target_check
+from mavlink_bridge.fence.geometry import FenceGeometry, airspace_target_check
+from mavlink_bridge.fence.items import (
+    Fence,
+    FenceCircle,
+    FencePolygon,
+    build_fence,
+    fence_for_result,
+)
 from mavlink_bridge.link import VehicleLink
+from mavlink_bridge.mission.exports import to_qgc_plan, to_wpl
+from mavlink_bridge.mission.protocol import TransferSettings
+from mavlink_bridge.mission.verify import UploadReport
 from mavlink_bridge.mock import FaultConfig, MockAutopilot
-from mavlink_bridge.protocol import TransferSettings
 from mavlink_bridge.status import Position, VehicleStatus
-from mavlink_bridge.verify import UploadReport
 
 __all__ = [
     "BridgeError",

@@ -7,11 +7,11 @@ Each function wraps a :class:`~mavlink_bridge.link.VehicleLink`; keep a
 from __future__ import annotations
 
 from mavlink_bridge.encoding import Mission, MissionItem
-from mavlink_bridge.fence import Fence
+from mavlink_bridge.fence.items import Fence
 from mavlink_bridge.link import VehicleLink
-from mavlink_bridge.protocol import TransferSettings
+from mavlink_bridge.mission.protocol import TransferSettings
+from mavlink_bridge.mission.verify import UploadReport
 from mavlink_bridge.status import VehicleStatus
-from mavlink_bridge.verify import UploadReport
 
 
 def upload_mission(

@@ -4,7 +4,7 @@
 message (telemetry goes to a :class:`~mavlink_bridge.status.StatusTracker`),
 sends a GCS HEARTBEAT once a second, and hands messages to the one operation
 running at a time, which drives a sans-IO machine from
-:mod:`mavlink_bridge.protocol`.  Every wait is bounded; the module-level
+:mod:`mavlink_bridge.mission.protocol`.  Every wait is bounded; the module-level
 functions open a link, do one thing and close it.
 """
 
@@ -36,11 +36,16 @@ from mavlink_bridge.errors import (
     VehicleRefusedError,
     VerificationMismatchError,
 )
-from mavlink_bridge.fence import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY, Fence
-from mavlink_bridge.protocol import CommandClient, MissionClient, TransferResult, TransferSettings
+from mavlink_bridge.fence.items import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY, Fence
+from mavlink_bridge.mission.protocol import (
+    CommandClient,
+    MissionClient,
+    TransferResult,
+    TransferSettings,
+)
+from mavlink_bridge.mission.verify import UploadReport, compare_items
 from mavlink_bridge.status import Position, StatusTracker, VehicleStatus
 from mavlink_bridge.transport import MavlinkTransport
-from mavlink_bridge.verify import UploadReport, compare_items
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400

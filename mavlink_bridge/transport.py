@@ -3,7 +3,7 @@
 Accepted connection strings: ``tcp:HOST:PORT`` (connect to a TCP server, e.g.
 SITL's 5760), ``udpin:HOST:PORT`` (listen; the vehicle sends to us) and
 ``udpout:HOST:PORT`` (send to a vehicle listening there).  The protocol logic
-is elsewhere (:mod:`mavlink_bridge.protocol`); this only moves messages.
+is elsewhere (:mod:`mavlink_bridge.mission.protocol`); this only moves messages.
 """
 
 from __future__ import annotations

@@ -25,7 +25,6 @@ certified upper bound).  Units: metres (local east-north), seconds, watts,
 dB / dBW for the channel, bit/s/Hz for rates.
 """
 
-from planner._jit import warm_up
 from planner.errors import (
     AirspaceInfeasible,
     Infeasible,
@@ -35,10 +34,12 @@ from planner.errors import (
     SolverFailed,
 )
 from planner.evaluation import Evaluation, evaluate
-from planner.online import OnlineConfig, OnlinePlanner, SlotDecision, decide
+from planner.online.config import OnlineConfig
+from planner.online.decision import OnlinePlanner, SlotDecision, decide
 from planner.plan import PlanResult, plan, plan_request
 from planner.problem import METHODS, Problem, check_finite, pack_users, problem_from_request
-from planner.simulate import simulate
+from planner.simulation.simulate import simulate
+from planner.warmup import warm_up
 
 __all__ = [
     "METHODS",

@@ -22,10 +22,14 @@ Usage, in a planner module::
 Kernels compile lazily on first call and are cached on disk (numba's
 ``cache=True``: beside the source, or in the user's cache directory where the
 package is read-only), so only a machine's first call pays the compilation.
-:func:`warm_up` plans a small problem with every method, which compiles (or
+:func:`planner.warmup.warm_up` plans a small problem with every method, which compiles (or
 loads) every kernel with the argument types the planner really uses; the
 service calls it in every process before it reports ready, so that no request
 and no live-flight decision waits for the compiler.
+
+This module is a leaf of the import graph (it imports no other planner
+module), so that every kernel module can import it; what exercises the
+kernels sits above them, in :mod:`planner.warmup`.
 
 Kernels are compiled without ``fastmath``: IEEE arithmetic as numpy does it,
 so that a kernel differs from its twin only by the order of additions.
@@ -34,7 +38,6 @@ so that a kernel differs from its twin only by the order of additions.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
@@ -100,16 +103,3 @@ def kernel(func: F) -> F:
         compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
     return cast(F, compiled)
 
-
-def warm_up() -> float:
-    """Compile or load every kernel by planning small problems; returns the seconds taken.
-
-    Does nothing (and returns 0.0) when the kernels are off.
-    """
-    if not _enabled:
-        return 0.0
-    started = time.perf_counter()
-    from planner.warmup import exercise
-
-    exercise()
-    return time.perf_counter() - started

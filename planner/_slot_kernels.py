@@ -1,9 +1,10 @@
-r"""Compiled kernels of the one-slot search (:mod:`planner.slot_search`), free-space channel.
+r"""Compiled kernels of the one-slot search (:mod:`planner.online.slot_search`), free-space channel.
 
-:func:`maximise_kernel` and :func:`polish_kernel` are :func:`planner.slot_search.maximise_one`
-and :func:`~planner.slot_search.polish_one` as plain loops: the same cells in the same
-order, the same probes, bounds, pruning and budget, the same arithmetic operation by
-operation (the gain bound of a cell, the radial projections, the disk tests, the closed-form
+:func:`maximise_kernel` and :func:`polish_kernel` are
+:func:`planner.online.slot_search.maximise_one` and
+:func:`~planner.online.slot_search.polish_one` as plain loops: the same cells in the same order,
+the same probes, bounds, pruning and budget, the same arithmetic operation by operation (the
+gain bound of a cell, the radial projections, the disk tests, the closed-form
 value of :func:`planner.power.slot_scorer`).  They differ from their numpy twins only where
 numpy's ``log2`` and ``exp2`` (vectorised, SIMD) round differently from the C library's
 (by one unit in the last place, on about 0.1 % of arguments), which can reorder two
@@ -94,11 +95,11 @@ def grid_parts(
     ys: FloatArray,
     scorer: FloatArray,
 ) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """:meth:`planner.slot_search.SlotValues.grid` with equal minimum rates, but the ``log2``:
-    at the points ``(xs[k, a], ys[k, b])``, flattened ``(K * A * B,)``, the argument of the
-    strongest group's ``log2``, the rate of the others and whether the point is feasible.
-    The caller takes numpy's ``log2`` (the twin's, to the bit).  ``users (2, G, U)``, the
-    other inputs as :func:`maximise_kernel`'s."""
+    """:meth:`planner.online.slot_search.SlotValues.grid` with equal minimum rates, but
+    the ``log2``: at the points ``(xs[k, a], ys[k, b])``, flattened ``(K * A * B,)``, the
+    argument of the strongest group's ``log2``, the rate of the others and whether the point
+    is feasible.  The caller takes numpy's ``log2`` (the twin's, to the bit).
+    ``users (2, G, U)``, the other inputs as :func:`maximise_kernel`'s."""
     _, groups, size = users.shape
     rows, cols_a = xs.shape
     cols_b = ys.shape[1]
@@ -187,7 +188,7 @@ def _box_gains(
     a: FloatArray,
 ) -> None:
     """``a (G,)``: the worst-user gains over the box ``[x -+ hx] x [y -+ hy]`` (at the point
-    when both half-widths are 0), as :meth:`planner.slot_search._Prepared.gains`.
+    when both half-widths are 0), as :meth:`planner.online.slot_search._Prepared.gains`.
 
     The kernels call this and :func:`_uniform_parts` directly from their loops, not through
     a function that calls them: each nested call of a compiled function with arrays costs
@@ -207,7 +208,7 @@ def _box_gains(
 
 @_jit.kernel
 def _holds_box(x0: float, y0: float, x1: float, y1: float, disks: FloatArray) -> bool:
-    """:meth:`planner.slot_search._Prepared.holds_box`."""
+    """:meth:`planner.online.slot_search._Prepared.holds_box`."""
     for d in range(disks.shape[1]):
         cx, cy, r = disks[0, d], disks[1, d], disks[2, d]
         dx = max(cx - x0, x1 - cx)
@@ -219,7 +220,7 @@ def _holds_box(x0: float, y0: float, x1: float, y1: float, disks: FloatArray) ->
 
 @_jit.kernel
 def _inside(x: float, y: float, disks: FloatArray) -> bool:
-    """:meth:`planner.slot_search._Prepared.inside` of one point."""
+    """:meth:`planner.online.slot_search._Prepared.inside` of one point."""
     for d in range(disks.shape[1]):
         dx = x - disks[0, d]
         dy = y - disks[1, d]
@@ -233,7 +234,7 @@ def _inside(x: float, y: float, disks: FloatArray) -> bool:
 def binding_disks(
     centres: FloatArray, radii: FloatArray, box: FloatArray, grow_m: float, projects: bool
 ) -> FloatArray:
-    """:func:`planner.slot_search._binding_disks`, the kept disks as ``(3, D)``: the centres'
+    """:func:`planner.online.slot_search._binding_disks`, the kept disks as ``(3, D)``: the centres'
     x, y and the radii (``centres (D, 2)``, ``radii (D,)``, ``box (4,)``)."""
     count = radii.shape[0]
     keep = np.ones(count, dtype=np.bool_)
@@ -286,7 +287,7 @@ def maximise_kernel(
     gaps: FloatArray,
     limits: IntArray,
 ) -> FloatArray:
-    """:func:`planner.slot_search.maximise_one`: ``[x, y, value, upper]`` (NaN point and
+    """:func:`planner.online.slot_search.maximise_one`: ``[x, y, value, upper]`` (NaN point and
     ``-inf`` value when nothing is feasible).
 
     ``users (2, G, U)``, ``present (G,)``, ``channel``: ``[H^2, gamma0]``, ``rates (G,)``,
@@ -418,8 +419,8 @@ def polish_kernel(
     radii_m: FloatArray,
     iterations: int,
 ) -> FloatArray:
-    """:func:`planner.slot_search.polish_one`: ``[x, y, value]``; ``zoom``: ``[step, shrink]``,
-    the other inputs as :func:`maximise_kernel`'s."""
+    """:func:`planner.online.slot_search.polish_one`: ``[x, y, value]``;
+    ``zoom``: ``[step, shrink]``, the other inputs as :func:`maximise_kernel`'s."""
     around = np.array([point[0], point[1], point[0], point[1]])
     disks = binding_disks(centres, radii_m, around, 3.0 * zoom[0], True)
     a = np.empty(users.shape[1])

@@ -23,7 +23,7 @@ on input; every environment of the paper has it) the gain at a given
 altitude falls with the horizontal distance (a farther user sees a lower
 elevation, hence a lower LoS probability, hence a larger excess loss), so
 the least gain of a group is that of its farthest user and every bound of
-:mod:`planner.bnb` (the gain is largest where the distance is least) stays
+:mod:`planner.certificate.bnb` (the gain is largest where the distance is least) stays
 valid.  Gains are functions of the altitude and of the squared slant range
 :math:`L = H^2 + r^2`, as in the rest of the planner.
 """

@@ -24,17 +24,30 @@ Conventions
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from planner.channel import ChannelModel
-
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
+
+
+class GainModel(Protocol):
+    """What :func:`normalised_gains` asks of a channel (:class:`planner.channel.ChannelModel`).
+
+    A protocol rather than an import, so that this module stays at the bottom
+    of the planner's imports: :mod:`planner.channel` builds on it, not the
+    other way round.
+    """
+
+    @property
+    def free_space(self) -> bool: ...
+
+    def gains(
+        self, gamma0: float, altitude_m: FloatArray | float, sq_range_m2: FloatArray
+    ) -> FloatArray: ...
 
 
 def db_to_linear(value_db: float) -> float:
@@ -99,7 +112,7 @@ def normalised_gains(
     present: BoolArray,
     altitude_m: float | FloatArray,
     gamma0: float,
-    channel: ChannelModel | None = None,
+    channel: GainModel | None = None,
 ) -> FloatArray:
     r"""Normalised worst-user gains :math:`a_g = \gamma_0 / L_g` (0 for an empty group).
 

@@ -10,26 +10,21 @@ from typing import Any
 
 import numpy as np
 
-from planner._socp import project_to_speed_limit
-from planner.airspace import Airspace, geometry, path_clearance_m, resample_path
-from planner.altitude_plan import plan_altitude
-from planner.asm import AsmOutcome, Rival, alternate, paper_initial_power
-from planner.bounds import diagnose
-from planner.budget import budget_start, check_budget
-from planner.certificate import certified_bound
+from planner.airspace.zones import Airspace, geometry, path_clearance_m, resample_path
+from planner.alternation._socp import project_to_speed_limit
+from planner.alternation.alternate import AsmOutcome, Rival, alternate, paper_initial_power
+from planner.certificate.bounds import diagnose
+from planner.certificate.certify import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
-from planner.lattice import (
-    lattice_search,
-    plan_lattice,
-    search_box,
-    tube_refine,
-    tube_refine_many,
-)
+from planner.lattice.grid import plan_lattice, search_box
+from planner.lattice.search import lattice_search, tube_refine, tube_refine_many
 from planner.model import FloatArray
-from planner.online import greedy_path
+from planner.online.decision import greedy_path
 from planner.problem import Problem, problem_from_request
+from planner.research.altitude_plan import plan_altitude
+from planner.research.budget import budget_start, check_budget
 
 
 @dataclass(frozen=True)
@@ -334,10 +329,10 @@ def plan(problem: Problem) -> PlanResult:
     started = time.perf_counter()
     notes: list[str] = []
     bound: float | None = None
-    if problem.energy_budget_j is not None:  # issue 12: planner.budget
+    if problem.energy_budget_j is not None:  # issue 12: planner.research.budget
         outcome, bound = _plan_with_budget(problem, notes)
         return _result(problem, outcome, bound, notes, started)
-    if problem.altitude_range is not None:  # issue 12: planner.altitude_plan
+    if problem.altitude_range is not None:  # issue 12: planner.research.altitude_plan
         outcome, altitudes, bound = plan_altitude(problem, notes)
         return _result(problem, outcome, bound, notes, started, altitudes)
     gap = float(np.linalg.norm(problem.end_m - problem.start_m))
@@ -453,7 +448,10 @@ def _result(
 
 
 def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, float | None]:
-    """Issue 12: ``global`` and ``asm`` under ``uav.energy_budget_j`` (:mod:`planner.budget`)."""
+    """Issue 12: ``global`` and ``asm`` under ``uav.energy_budget_j``.
+
+    The budget's planner is :mod:`planner.research.budget`.
+    """
     least = check_budget(problem)
     budget = problem.energy_budget_j
     assert budget is not None

@@ -243,7 +243,7 @@ def slot_scorer_columns(
 ) -> Callable[[FloatArray], FloatArray]:
     """:func:`slot_scorer` for gains laid out ``(G, P)``, one column per point.
 
-    The layout of :mod:`planner.slot_search`: numpy reduces and sorts along a
+    The layout of :mod:`planner.online.slot_search`: numpy reduces and sorts along a
     short last axis many times slower than it combines whole rows, so here the
     groups are sorted by a network of row-wise maxima and minima.  With equal
     minimum rates the arithmetic is the row layout's, in the same order (the

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.airspace import Airspace, check_endpoint, geometry, parse_airspace
+from planner.airspace.zones import Airspace, check_endpoint, geometry, parse_airspace
 from planner.altitude import AltitudeRange, parse_altitude
 from planner.altitude import check_reachable as check_climb_reachable
 from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
@@ -92,7 +92,7 @@ class Platform:
     channel_model: ChannelModel = field(default=FREE_SPACE, kw_only=True)
     altitude_range: AltitudeRange | None = field(default=None, kw_only=True)
     #: A fixed altitude profile for slots 1..N (N values) that replaces ``altitude_m``
-    #: (set by planner.altitude_plan while it searches; never parsed from a request).
+    #: (set by planner.research.altitude_plan while it searches; never parsed from a request).
     slot_altitudes_m: FloatArray | None = field(default=None, kw_only=True)
     # --- end issue 12
 
@@ -399,7 +399,7 @@ def check_reachable(platform: Platform) -> None:
 
 def shortest_length_m(airspace: Airspace, start_m: FloatArray, end_m: FloatArray) -> float:
     """The length of the shortest allowed path from ``start_m`` to ``end_m`` (``inf``: cut
-    off), over the visibility graph without step rings (:func:`planner.airspace.geometry`).
+    off), over the visibility graph without step rings (:func:`planner.airspace.zones.geometry`).
 
     Remembered per airspace and end points (their exact floats): requests that share
     them (one operating area, one depot) do not search the graph again.

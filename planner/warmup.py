@@ -1,20 +1,26 @@
-"""Small problems that run every compiled kernel once (see :func:`planner._jit.warm_up`).
+"""The warm-up: small problems that run every compiled kernel once (:func:`warm_up`).
 
 The bundled paper example (``planner/examples/paper.json``) is planned with
 ``global`` with and without an airspace, and one online decision of each
 policy is taken, so that every kernel meets the argument types it meets in
 service.  What the plans say is not used.
+
+It sits at the top of the planner's import graph, above everything it
+exercises; the kernel decorator (:mod:`planner._jit`) stays a leaf.
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import time
 from importlib import resources
 from typing import Any
 
-from planner.certificate import path_upper_bound
-from planner.online import POLICIES, OnlineConfig, decide
+from planner import _jit
+from planner.certificate.certify import path_upper_bound
+from planner.online.config import POLICIES, OnlineConfig
+from planner.online.decision import decide
 from planner.plan import plan
 from planner.problem import problem_from_request
 
@@ -52,3 +58,15 @@ def exercise() -> None:
             users = [problem.users_m[0, g] for g in range(problem.n_groups)]
             decision = decide(config, 1, config.start_m, users)
             decide(config, 2, decision.breaking_point_m, users)
+
+
+def warm_up() -> float:
+    """Compile or load every kernel by planning small problems; returns the seconds taken.
+
+    Does nothing (and returns 0.0) when the kernels are off (:func:`planner._jit.enabled`).
+    """
+    if not _jit.enabled():
+        return 0.0
+    started = time.perf_counter()
+    exercise()
+    return time.perf_counter() - started

@@ -19,7 +19,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from mavlink_bridge.encoding import MissionItem, Origin
-from mavlink_bridge.fence import (
+from mavlink_bridge.fence.items import (
     FENCE_POLYGON_COMMANDS,
     MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
     MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,

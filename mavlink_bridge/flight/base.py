@@ -1,13 +1,13 @@
 """What a live flight's controller knows and says: its state, its messages, its outputs.
 
 :class:`FlightControllerBase` holds everything
-:class:`mavlink_bridge.flight.FlightController` learns and keeps (the vehicle
+:class:`mavlink_bridge.flight.controller.FlightController` learns and keeps (the vehicle
 as its messages describe it, the commands awaiting an answer, the decided
 slots and their targets, the events), builds the commands it sends, and
 gives its outputs: :meth:`~FlightControllerBase.view`, the events and the
 :meth:`~FlightControllerBase.snapshot` that another process resumes from.
 The transitions (inputs, deadlines, failsafes) are all in
-:mod:`mavlink_bridge.flight`; nothing here changes the flight's state
+:mod:`mavlink_bridge.flight.controller`; nothing here changes the flight's state
 except :meth:`~FlightControllerBase.restore`, which rebuilds it.
 """
 
@@ -20,7 +20,7 @@ from typing import Any, Self
 from mavlink_bridge.codec import Message
 from mavlink_bridge.encoding import Origin
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight_encoding import (
+from mavlink_bridge.flight.encoding import (
     MAV_CMD_DO_SET_MODE,
     Command,
     change_speed,
@@ -32,8 +32,8 @@ from mavlink_bridge.flight_encoding import (
     position_target,
     reposition,
 )
-from mavlink_bridge.flight_settings import FlightSettings, FlightState, TargetCheck
-from mavlink_bridge.flight_targets import Target, iso, point
+from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
+from mavlink_bridge.flight.targets import Target, iso, point
 
 __all__ = ["HISTORY", "SNAPSHOT_VERSION", "FlightControllerBase"]
 
@@ -42,9 +42,9 @@ SNAPSHOT_VERSION = 1
 
 
 class FlightControllerBase:
-    """The state and the outputs of a :class:`~mavlink_bridge.flight.FlightController`.
+    """The state and the outputs of a :class:`~mavlink_bridge.flight.controller.FlightController`.
 
-    Parameters are those of :class:`~mavlink_bridge.flight.FlightController`.
+    Parameters are those of :class:`~mavlink_bridge.flight.controller.FlightController`.
     """
 
     def __init__(

@@ -4,7 +4,7 @@
 touches a socket or reads a clock: every method takes ``now`` (wall-clock
 seconds, ``time.time()``, so that a :meth:`FlightController.snapshot` taken
 by one process can be resumed by another) and returns the MAVLink messages to
-send.  A driver (:class:`mavlink_bridge.guided.GuidedFlight`) feeds it every
+send.  A driver (:class:`mavlink_bridge.flight.guided.GuidedFlight`) feeds it every
 received message, calls :meth:`FlightController.poll` when
 :meth:`FlightController.deadline` passes and sends what comes back.
 
@@ -34,10 +34,10 @@ left GUIDED: nothing is ever sent again), ``aborted`` (the operator took the
 vehicle back), ``failed`` (a refused command, a target that fails its check,
 a target the vehicle silently dropped).
 
-The pieces around this core: :mod:`mavlink_bridge.flight_settings`
+The pieces around this core: :mod:`mavlink_bridge.flight.settings`
 (:class:`FlightSettings`, :class:`FlightState`),
-:mod:`mavlink_bridge.flight_targets` (the target records, their speed and
-reach check) and :mod:`mavlink_bridge.flight_encoding` (the ArduPilot and
+:mod:`mavlink_bridge.flight.targets` (the target records, their speed and
+reach check) and :mod:`mavlink_bridge.flight.encoding` (the ArduPilot and
 PX4 messages); their public names are importable from here as well.
 """
 
@@ -48,8 +48,8 @@ from typing import Any
 
 from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight_base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
-from mavlink_bridge.flight_encoding import (
+from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
+from mavlink_bridge.flight.encoding import (
     GLOBAL_POSITION_INT_ID,
     HOME_POSITION_ID,
     MAV_AUTOPILOT_INVALID,
@@ -69,7 +69,7 @@ from mavlink_bridge.flight_encoding import (
     new_command,
     takeoff_params,
 )
-from mavlink_bridge.flight_settings import (
+from mavlink_bridge.flight.settings import (
     ABORT_ACTIONS,
     ACTIVE_STATES,
     FINISH_ACTIONS,
@@ -80,7 +80,7 @@ from mavlink_bridge.flight_settings import (
     PlanTiming,
     TargetCheck,
 )
-from mavlink_bridge.flight_targets import Target, iso, point, reach_check, required_speed_mps
+from mavlink_bridge.flight.targets import Target, iso, point, reach_check, required_speed_mps
 
 __all__ = [
     "ABORT_ACTIONS",

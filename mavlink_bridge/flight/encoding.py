@@ -1,7 +1,7 @@
 """The guided-control encoding of a live flight, for ArduPilot and PX4: numbers and messages.
 
 Pure functions and one record (:class:`Command`) that the controller
-(:mod:`mavlink_bridge.flight`) uses to build what it sends and to read what
+(:mod:`mavlink_bridge.flight.controller`) uses to build what it sends and to read what
 the vehicle echoes; no state of the flight lives here.
 
 ArduPilot (the default): ``MAV_CMD_DO_CHANGE_SPEED`` (param1 = 1 ground

@@ -1,7 +1,7 @@
 """A live guided flight driven over an open :class:`~mavlink_bridge.link.VehicleLink`.
 
 :class:`GuidedFlight` is the thin driver of a
-:class:`~mavlink_bridge.flight.FlightController`: a background thread feeds
+:class:`~mavlink_bridge.flight.controller.FlightController`: a background thread feeds
 it every message the link receives (through
 :meth:`VehicleLink.add_listener`), calls ``poll`` at its deadlines (bounded
 waits), sends what it returns over the same link (no second connection) and
@@ -20,7 +20,7 @@ from typing import Any
 from mavlink_bridge.codec import Message
 from mavlink_bridge.encoding import Origin
 from mavlink_bridge.errors import BridgeError, TransferTimeoutError, VehicleRefusedError
-from mavlink_bridge.flight import (
+from mavlink_bridge.flight.controller import (
     TERMINAL_STATES,
     FlightController,
     FlightSettings,

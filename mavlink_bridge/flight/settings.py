@@ -1,7 +1,7 @@
 """What a live flight is told and where it is: :class:`FlightSettings` and :class:`FlightState`.
 
-Plain data shared by the controller (:mod:`mavlink_bridge.flight`), its
-driver (:mod:`mavlink_bridge.guided`) and the service: the settings of one
+Plain data shared by the controller (:mod:`mavlink_bridge.flight.controller`), its
+driver (:mod:`mavlink_bridge.flight.guided`) and the service: the settings of one
 flight, validated once, and the states a flight goes through (the ``state``
 field of ``GET .../flight``).
 """

@@ -14,7 +14,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight_settings import FlightSettings
+from mavlink_bridge.flight.settings import FlightSettings
 
 __all__ = ["Target", "iso", "point", "reach_check", "required_speed_mps"]
 

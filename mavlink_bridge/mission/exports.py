@@ -5,7 +5,7 @@ The ``.plan`` keeps home out of the item list (it is ``plannedHomePosition``)
 and writes positions in degrees with the non-INT frame, as QGroundControl
 does; the WPL file lists every item, home first, one tab-separated line each.
 
-The ``.plan`` also carries the plan's geofence (:class:`~mavlink_bridge.fence.Fence`)
+The ``.plan`` also carries the plan's geofence (:class:`~mavlink_bridge.fence.items.Fence`)
 in its ``geoFence`` section, version 2, as QGroundControl writes it: each
 polygon ``{"inclusion": bool, "polygon": [[lat, lon], ...], "version": 1}``,
 each circle ``{"circle": {"center": [lat, lon], "radius": r}, "inclusion":
@@ -28,7 +28,7 @@ from mavlink_bridge.encoding import (
     MissionItem,
     home_item,
 )
-from mavlink_bridge.fence import Fence
+from mavlink_bridge.fence.items import Fence
 
 # The plan files carry float degrees, so the *_INT frames become their float twins.
 _FLOAT_FRAME = {

@@ -39,7 +39,7 @@ from mavlink_bridge.errors import (
     TransferTimeoutError,
     error_for_result,
 )
-from mavlink_bridge.fence import (
+from mavlink_bridge.fence.items import (
     ARDUPILOT_MAX_POLYGON_VERTICES,
     FENCE_COMMANDS,
     FENCE_POLYGON_COMMANDS,

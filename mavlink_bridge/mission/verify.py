@@ -18,7 +18,7 @@ from typing import Any
 
 from mavlink_bridge.codec import FLOAT_FRAME_OF_INT
 from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.protocol import NON_POSITIONAL_COMMANDS
+from mavlink_bridge.mission.protocol import NON_POSITIONAL_COMMANDS
 
 LATLON_TOLERANCE_E7 = 1
 ALTITUDE_TOLERANCE_M = 0.01 + 1e-4  # 1 cm, plus float32 slack at a few hundred metres

@@ -1,6 +1,6 @@
 """A mock autopilot speaking real MAVLink 2 over loopback TCP or UDP.
 
-It runs the vehicle side of :mod:`mavlink_bridge.protocol` (the same module
+It runs the vehicle side of :mod:`mavlink_bridge.mission.protocol` (the same module
 the ground side uses) with ArduPilot's behaviour by default or PX4's, flies
 missions with :class:`~mavlink_bridge.mock.vehicle.VehicleSim`, and puts every
 message through :class:`~mavlink_bridge.mock.faults.FaultyPipe` in both
@@ -24,7 +24,8 @@ from typing import Any
 from mavlink_bridge.codec import Codec, Message
 from mavlink_bridge.encoding import MissionItem, Origin
 from mavlink_bridge.errors import BridgeInputError, LinkError
-from mavlink_bridge.fence import MAV_MISSION_TYPE_RALLY, PX4_MAX_FENCE_ITEMS
+from mavlink_bridge.fence.items import MAV_MISSION_TYPE_RALLY, PX4_MAX_FENCE_ITEMS
+from mavlink_bridge.mission.protocol import MissionServer, ServerConfig
 from mavlink_bridge.mock import guided
 from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe
 from mavlink_bridge.mock.geofence import FenceMonitor
@@ -36,7 +37,6 @@ from mavlink_bridge.mock.vehicle import (
     SIM_STEP_S,
     VehicleSim,
 )
-from mavlink_bridge.protocol import MissionServer, ServerConfig
 
 DEFAULT_HOME = Origin(47.397742, 8.545594, 488.0)
 TICK_S = 0.005
@@ -95,7 +95,7 @@ class MockAutopilot:
         ArduPilot, PX4's 64 for PX4.
 
     Fence (``mission_type`` 1) and rally points (2) are stored by their own
-    :class:`~mavlink_bridge.protocol.MissionServer` each, apart from the
+    :class:`~mavlink_bridge.mission.protocol.MissionServer` each, apart from the
     mission; while a fence is stored the vehicle checks its path against it
     (:class:`~mavlink_bridge.mock.geofence.FenceMonitor`) and sends
     ``FENCE_STATUS`` at 1 Hz and at once when the breach status changes.
@@ -438,8 +438,13 @@ class MockAutopilot:
             return []
         kind = msg.get_type()
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            out = self.sim.command(msg)
-            if kind == "COMMAND_INT" and int(msg.command) == guided.MAV_CMD_DO_REPOSITION:
+            command = int(msg.command)
+            out = (
+                guided.command(self.sim, msg)
+                if command in guided.COMMANDS
+                else self.sim.command(msg)
+            )
+            if kind == "COMMAND_INT" and command == guided.MAV_CMD_DO_REPOSITION:
                 self._log_target(msg, "DO_REPOSITION", now, int(out[-1].result) == 0)
             return [(link, m) for m in out]
         if kind == "SET_POSITION_TARGET_GLOBAL_INT":

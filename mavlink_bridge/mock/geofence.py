@@ -1,7 +1,7 @@
 """The mock autopilot's geofence check and its ``FENCE_STATUS``.
 
 :class:`FenceMonitor` turns the stored fence items (``mission_type`` 1) into
-a :class:`~mavlink_bridge.fence_geometry.FenceGeometry` in the vehicle's
+a :class:`~mavlink_bridge.fence.geometry.FenceGeometry` in the vehicle's
 east-north frame at home (pymap3d, as the vehicle simulation does) and
 checks every piece of the flown path against
 it: the straight chord between two consecutive position samples of the
@@ -27,7 +27,7 @@ import pymap3d
 
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin
-from mavlink_bridge.fence_geometry import FenceGeometry
+from mavlink_bridge.fence.geometry import FenceGeometry
 
 FENCE_BREACH_NONE = 0
 FENCE_BREACH_BOUNDARY = 3

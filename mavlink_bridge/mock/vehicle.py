@@ -24,7 +24,6 @@ import pymap3d
 
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin, home_item
-from mavlink_bridge.mock import guided
 
 CLIMB_M_S = 2.5
 DESCENT_M_S = 1.5
@@ -206,10 +205,14 @@ class VehicleSim:
         return True
 
     def command(self, msg: Message) -> list[Message]:
-        """Handle COMMAND_LONG; returns COMMAND_ACK (and any requested message)."""
+        """Handle COMMAND_LONG; returns COMMAND_ACK (and any requested message).
+
+        The guided commands (:data:`mavlink_bridge.mock.guided.COMMANDS`) are
+        answered by :func:`mavlink_bridge.mock.guided.command`, which the
+        autopilot calls instead (that module builds on this one, not the
+        other way round).
+        """
         cmd = int(msg.command)
-        if cmd in guided.COMMANDS:
-            return guided.command(self, msg)
         if cmd == 176:  # DO_SET_MODE
             mode = (
                 int(msg.param2)

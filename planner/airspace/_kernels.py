@@ -1,6 +1,6 @@
 r"""Compiled segment and point tests of the airspace (issue 11; see :mod:`planner._jit`).
 
-The planner asks :class:`planner.airspace.AirspaceGeometry` whether a few
+The planner asks :class:`planner.airspace.zones.AirspaceGeometry` whether a few
 thousand short segments keep out of a handful of disks and polygons.  shapely
 answers exactly but spends most of its time building one ``LineString`` per
 segment; these loops answer the same question from the polygons' edges.
@@ -25,7 +25,7 @@ a segment that meets it.  Why this covers every rounding error:
 * a point is in the convex hull (closed) only if it is at least :math:`\tau_s`
   inside every edge's line.
 
-The numpy twins are shapely's exact tests in :mod:`planner.airspace`.
+The numpy twins are shapely's exact tests in :mod:`planner.airspace.zones`.
 """
 
 from __future__ import annotations
@@ -214,7 +214,7 @@ def _blocker_clearance_loop(
 def _point_segment_distance_loop(
     centre: FloatArray, a: FloatArray, b: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """:func:`planner.airspace._point_segment_distance` as loops (the same operations)."""
+    """:func:`planner.airspace.zones._point_segment_distance` as loops (the same operations)."""
     n, m = a.shape[0], centre.shape[0]
     dist = np.empty((n, m))
     tt = np.empty((n, m))
@@ -306,7 +306,7 @@ def _halfplanes_loop(
     tri_reach: float,
     gap: float,
 ) -> tuple[IntArray, FloatArray, FloatArray, IntArray]:
-    """:meth:`planner.airspace.AirspaceGeometry._halfplanes` as loops: the separating lines
+    """:meth:`planner.airspace.zones.AirspaceGeometry._halfplanes` as loops: the separating lines
     of the disks (segment-major), then of the triangles (segment-major), and the touching
     segments (in the order found)."""
     n, nd, nt = a.shape[0], centres.shape[0], tris.shape[0]
@@ -492,6 +492,6 @@ class Packed:
 def point_segment_distance(
     centre: FloatArray, a: FloatArray, b: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """The kernel of :func:`planner.airspace._point_segment_distance`."""
+    """The kernel of :func:`planner.airspace.zones._point_segment_distance`."""
     dist, t = _point_segment_distance_loop(_plain(centre), _plain(a), _plain(b))
     return np.asarray(dist), np.asarray(t)

@@ -66,7 +66,8 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.validation import explain_validity
 
-from planner import _airspace_kernels, _jit
+from planner import _jit
+from planner.airspace import _kernels as _airspace_kernels
 from planner.errors import InvalidProblem
 from planner.model import BoolArray, FloatArray, IntArray
 from planner.strict import check_keys
@@ -483,7 +484,7 @@ class AirspaceGeometry:
         """``(S,)``: the segments keep out of every (planning) disk; exact."""
         if not len(self.disk_radii_m) or not len(a):
             return np.ones(len(a), dtype=bool)
-        if _jit.enabled():  # conservative by a hair (see planner._airspace_kernels)
+        if _jit.enabled():  # conservative by a hair (see planner.airspace._kernels)
             return self._packed.segments_allowed(a, b, hull=False, blockers=False)
         dist, _ = _point_segment_distance(self.disk_centres_m, a, b)
         return np.asarray(np.all(dist >= self.disk_radii_m, axis=1))
@@ -496,7 +497,7 @@ class AirspaceGeometry:
         ok = np.ones(len(a), dtype=bool)
         if not self.blockers or not len(a):
             return ok
-        if _jit.enabled():  # conservative by a hair (see planner._airspace_kernels)
+        if _jit.enabled():  # conservative by a hair (see planner.airspace._kernels)
             return self._packed.segments_allowed(a, b, disks=False, hull=False)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         boxes = self.blocker_boxes

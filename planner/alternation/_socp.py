@@ -35,8 +35,8 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from planner._energy_cone import EnergyBudget, energy_rows
-from planner._worst_users import worst_candidates
+from planner.alternation._energy_cone import EnergyBudget, energy_rows
+from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains, worst_sq_range
@@ -77,12 +77,12 @@ def socp_trajectory_step(
     r"""One trajectory step (see module docstring); returns the new ``q[0..N]``.
 
     ``halfplanes = (segment, normal, offset, frozen)`` (airspace, from
-    :meth:`planner.airspace.AirspaceGeometry.separating_halfplanes`) adds the
+    :meth:`planner.airspace.zones.AirspaceGeometry.separating_halfplanes`) adds the
     linear constraints ``normal[k] . q[s] >= offset[k]`` for both ends ``s`` of
     segment ``segment[k]`` and keeps the breaking points ``frozen`` where they are.
 
     ``energy`` (issue 12) adds the propulsion-energy budget as a convex
-    restriction (:mod:`planner._energy_cone`).  ``channel`` (issue 12) replaces
+    restriction (:mod:`planner.alternation._energy_cone`).  ``channel`` (issue 12) replaces
     the free-space gain: the weights are then the slopes of the true rate in
     ``L`` at the current point (a first-order model, not a minorant: the ASM's
     acceptance test on the true model keeps the iterates feasible and
@@ -92,7 +92,7 @@ def socp_trajectory_step(
     The SIC order is frozen at ``breaking_points_m``; ``q[0]`` and ``q[N]``
     stay fixed.  With ``trust_radius_m`` every point moves at most that far.
     Only users that can be their group's worst somewhere the step may go get
-    a cone (:func:`planner._worst_users.worst_candidates`), and a row (slot,
+    a cone (:func:`planner.alternation._worst_users.worst_candidates`), and a row (slot,
     group) left with one such user has no ``L`` variable: its term is the
     quadratic :math:`w (H^2 + \lVert q - r \rVert^2)` in the objective and its
     minimum rate a cone on ``q`` alone, dropped where no point of the trust
@@ -134,7 +134,7 @@ def socp_trajectory_step(
     scale = trust_radius_m if trust_radius_m is not None else unit
     k_move = scale / unit
 
-    # The users that can be their group's worst within reach (planner._worst_users).
+    # The users that can be their group's worst within reach (planner.alternation._worst_users).
     exists = np.ones((len(rows_n), n_users), dtype=bool)
     exists[:, 1:] = np.any(users_m[rows_n, rows_g, 1:] != users_m[rows_n, rows_g, :1], axis=-1)
     # Without a trust region, q[n] stays within n S_max of q[0] and (N - n) S_max of q[N].

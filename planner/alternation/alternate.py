@@ -2,13 +2,13 @@ r"""The alternating search method (ASM, Algorithm 1) with two choices of steps.
 
 ``paper``
     Algorithm 1 as published: the trajectory by SCA + geometric programming
-    (:mod:`planner._paper_gp`, eq. ``gptransform``) with the powers fixed, then
-    the powers by SCA + D.C. (:mod:`planner._paper_dc`, eq.
+    (:mod:`planner.paper._gp`, eq. ``gptransform``) with the powers fixed, then
+    the powers by SCA + D.C. (:mod:`planner.paper._dc`, eq.
     ``optmiationproblempowermaingp``) with the trajectory fixed, until
     :math:`\lVert Q^t - Q^{t-1} \rVert \le \varepsilon_1` and
     :math:`\lVert p^t - p^{t-1} \rVert \le \varepsilon_2`.
 ``asm``
-    The same alternation with the trajectory step of :mod:`planner._socp`
+    The same alternation with the trajectory step of :mod:`planner.alternation._socp`
     (one SOCP per iteration) and the exact closed-form power of
     :mod:`planner.power`.  The trajectory step sees the closed-form powers
     for minimum rates raised by :data:`STEP_SLACK_BPS_HZ`: the exact powers
@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner._energy_cone import EnergyBudget
-from planner._socp import socp_trajectory_step
-from planner.airspace import geometry
+from planner.airspace.zones import geometry
+from planner.alternation._energy_cone import EnergyBudget
+from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
 from planner.model import FloatArray
@@ -146,7 +146,7 @@ def _socp_call(
 
 def _gp_step(problem: Problem, q: FloatArray, power_w: FloatArray) -> FloatArray:
     """Steps 2.1.1-2.1.9.  A GP that cannot improve on ``q`` (every solve rejected) keeps it."""
-    from planner._paper_gp import gp_trajectory_step
+    from planner.paper._gp import gp_trajectory_step
 
     try:
         result = gp_trajectory_step(
@@ -167,7 +167,7 @@ def _gp_step(problem: Problem, q: FloatArray, power_w: FloatArray) -> FloatArray
 
 def _dc_step(problem: Problem, q: FloatArray, power_w: FloatArray) -> FloatArray:
     """Steps 2.2.1-2.2.6.  A D.C. step that cannot improve on ``power_w`` keeps it."""
-    from planner._paper_dc import dc_power_step
+    from planner.paper._dc import dc_power_step
 
     try:
         result = dc_power_step(

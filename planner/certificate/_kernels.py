@@ -1,18 +1,18 @@
-r"""Compiled kernels of the certificates (:mod:`planner.certificate`, :mod:`planner.bnb`).
+r"""Compiled kernels of the certificates (:mod:`planner.certificate.certify` and ``bnb``).
 
 Each kernel does the arithmetic of its numpy twin in the same order, so that
-the values are the same to the bit (``tests/planner/test_cert_kernels.py``
+the values are the same to the bit (``tests/planner/certificate/test_cert_kernels.py``
 runs both on the same inputs):
 
-* :func:`gain_bounds` -- :func:`planner.bnb.cell_gain_bound` with the
+* :func:`gain_bounds` -- :func:`planner.certificate.bnb.cell_gain_bound` with the
   free-space channel at one altitude, and, in the same output,
   :func:`planner.model.normalised_gains` at probe points: the two arrays the
   branch and bound scores in one call;
-* :func:`best_within` -- :func:`planner.certificate.best_within`'s range
+* :func:`best_within` -- :func:`planner.certificate.certify.best_within`'s range
   maximum, and :func:`chain_forward` / :func:`chain_backward`, the path
   programme of one level over every slot's cells at once;
-* :func:`shared_step` -- one depth of :func:`planner.bnb.maximise` in the
-  shared layout (``planner.bnb._shared_step`` with ``_SharedDisks``).
+* :func:`shared_step` -- one depth of :func:`planner.certificate.bnb.maximise` in the
+  shared layout (``planner.certificate.bnb._shared_step`` with ``_SharedDisks``).
 
 Maxima follow ``np.maximum``: a NaN propagates (:func:`_maximum`).
 """

@@ -31,7 +31,8 @@ from typing import Protocol
 
 import numpy as np
 
-from planner import _cert_kernels, _jit
+from planner import _jit
+from planner.certificate import _kernels as _cert_kernels
 from planner.channel import ChannelModel
 from planner.model import BoolArray, FloatArray, IntArray, max_last_axis, normalised_gains
 
@@ -39,7 +40,8 @@ Score = Callable[[FloatArray], FloatArray]
 
 
 class AllowedRegion(Protocol):
-    """What :func:`maximise` asks of an airspace (:class:`planner.airspace.AirspaceGeometry`)."""
+    """What :func:`maximise` asks of an airspace (:class:`planner.airspace.zones.AirspaceGeometry`).
+    """
 
     def points_allowed(self, points_m: FloatArray) -> BoolArray: ...
 
@@ -379,11 +381,11 @@ class _SharedDisks:
     """The problems' disks in the shared layout (one tree, every problem tested per cell).
 
     When every problem has the same disk centres (the per-slot lens of
-    :mod:`planner.bounds`: the start and the end, with radii per slot) a cell's
+    :mod:`planner.certificate.bounds`: the start and the end, with radii per slot) a cell's
     distance to a centre is computed once and compared with every problem's
     radius; otherwise per (cell, problem) pair.  Both are the same operations
     on the same operands, so the comparisons are the same bits either way
-    (``tests/planner/test_bnb_shared.py``).
+    (``tests/planner/certificate/test_bnb_shared.py``).
     """
 
     def __init__(self, disks: Disks, *, common: bool | None = None) -> None:
@@ -392,7 +394,7 @@ class _SharedDisks:
         self.common = common
         self.centres = disks.centres[:1] if common else disks.centres  # (1 or B, D, 2)
         self.radii_sq = disks.radii**2  # (B, D)
-        # Contiguous float64 copies for the compiled step (planner._cert_kernels.shared_step).
+        # Contiguous float64 copies for the compiled step (certificate._kernels.shared_step).
         self.centres_c = np.ascontiguousarray(self.centres, dtype=np.float64)
         self.radii_sq_c = np.ascontiguousarray(self.radii_sq, dtype=np.float64)
 

@@ -19,10 +19,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from planner.airspace import AirspaceGeometry, geometry
-from planner.bnb import Disks, Trees, maximise
+from planner.airspace.zones import AirspaceGeometry, geometry
+from planner.certificate.bnb import Disks, Trees, maximise
 from planner.errors import Infeasible, SlotInfeasibility
-from planner.lattice import lattice_search, search_box
+from planner.lattice.grid import search_box
+from planner.lattice.search import lattice_search
 from planner.model import normalised_gains
 from planner.power import groups_short_of_power, max_common_rate, min_total_power, slot_scorer
 from planner.problem import Problem

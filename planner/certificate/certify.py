@@ -8,7 +8,7 @@ With the exact power (:mod:`planner.power`) the problem of eq.
 
 where :math:`R_n` is slot n's optimal sum rate at breaking point q[n]
 (``-inf`` where the minimum rates cannot be met).  The sum of per-slot maxima
-(:func:`planner.bounds.upper_bound`) ignores that consecutive points must be
+(:func:`planner.certificate.bounds.upper_bound`) ignores that consecutive points must be
 close; this module keeps that coupling.
 
 Why the bound is valid
@@ -22,7 +22,7 @@ Why the bound is valid
     2. *Cells.* Cover the box with closed square cells.  For a cell
        :math:`B`, :math:`\bar R_n(B) = R_n(\bar a(B))` with the gain bound
        :math:`\bar a_g(B) = \gamma_0 / (H^2 + \max_u \operatorname{dist}^2(B,
-       r_{g,u}))` of :mod:`planner.bnb` satisfies :math:`R_n(q) \le \bar
+       r_{g,u}))` of :mod:`planner.certificate.bnb` satisfies :math:`R_n(q) \le \bar
        R_n(B)` for every :math:`q \in B` (monotonicity again).
     3. *Moves.* Map a feasible path to cells :math:`B_n \ni q[n]`.  Then
        :math:`\operatorname{dist}(B_{n-1}, B_n) \le \lVert q[n] - q[n-1]
@@ -70,10 +70,11 @@ import math
 
 import numpy as np
 
-from planner import _cert_kernels, _jit
-from planner.bnb import Trees, cell_gain_bound, free_space_gains
-from planner.bounds import upper_bound
-from planner.lattice import search_box
+from planner import _jit
+from planner.certificate import _kernels as _cert_kernels
+from planner.certificate.bnb import Trees, cell_gain_bound, free_space_gains
+from planner.certificate.bounds import upper_bound
+from planner.lattice.grid import search_box
 from planner.model import BoolArray, FloatArray
 from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer
 from planner.problem import Problem
@@ -105,7 +106,8 @@ _CHILDREN = np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]])
 
 
 def _trees(problem: Problem) -> Trees:
-    """The problem's users, channel and altitude (range) as :mod:`planner.bnb` bounds them."""
+    """The problem's users, channel and altitude (range) as :mod:`planner.certificate.bnb`
+    bounds them."""
     spec = getattr(problem, "altitude_range", None)
     return Trees(
         problem.users_m,
@@ -123,7 +125,7 @@ def _cell_scores(
 ) -> FloatArray:
     """:math:`\bar R_n(B)` of square cells of half-side ``half`` at ``centre (C, 2)``.
 
-    The gain bound is :func:`planner.bnb.cell_gain_bound`'s, so that it covers
+    The gain bound is :func:`planner.certificate.bnb.cell_gain_bound`'s, so that it covers
     every channel model and altitude range the branch and bound covers.
     """
     trees = _trees(problem)
@@ -149,7 +151,7 @@ def best_within(
     double in size, and a destination is settled by the first source in reach
     (no later one can beat it).  In the programme's tubes most destinations are
     settled by the first few sources, so the work stays near linear.
-    The compiled kernel (:func:`planner._cert_kernels.best_within`) settles each
+    The compiled kernel (:func:`planner.certificate._kernels.best_within`) settles each
     destination by the first source in reach the same way, one source at a time.
     """
     if _jit.enabled():
@@ -285,7 +287,7 @@ def _path_levels_compiled(
     Every slot's cells sit in one array, slot after slot (``layer`` is the slot
     index, ``bounds`` where each slot's cells begin), so that a level scores its
     cells in one call and runs its whole programme in two kernels
-    (:func:`planner._cert_kernels.chain_forward` and ``chain_backward``).
+    (:func:`planner.certificate._kernels.chain_forward` and ``chain_backward``).
     """
     n = problem.slots
     reach = lens_step = problem.max_step_m * (1.0 + DIST_SLACK)
@@ -371,7 +373,7 @@ def _floats(values: FloatArray) -> FloatArray:
 def certified_bound(problem: Problem, total_bps_hz: float) -> float:
     """``global``'s certificate for a plan of total ``total_bps_hz``.
 
-    The per-slot bound (:func:`planner.bounds.upper_bound`) first; when it
+    The per-slot bound (:func:`planner.certificate.bounds.upper_bound`) first; when it
     leaves more than :data:`TARGET_GAP`, the path-coupled bound
     (:func:`path_upper_bound`, up to :data:`PATH_BOUND_MAX_SLOTS` slots), and
     the smaller of the two (both are valid).  With an airspace (issue 9) the

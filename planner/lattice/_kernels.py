@@ -1,8 +1,8 @@
 r"""Compiled kernels of the lattice and tube searches (:mod:`planner._jit`).
 
 Each kernel does, loop by loop, the arithmetic of a numpy twin that stays in
-its caller (:mod:`planner.lattice`, :mod:`planner.lattice_airspace`,
-:mod:`planner.receding`, :mod:`planner.dilation`), so that the two give the
+its caller (:mod:`planner.lattice.search`, :mod:`planner.lattice.airspace`,
+:mod:`planner.online.receding`, :mod:`planner.lattice.dilation`), so that the two give the
 same floats and the same choices:
 
 * a maximum is exact, whatever the order its operands are met in, so the
@@ -61,7 +61,7 @@ def _masked_first_max(score: FloatArray, mask: BoolArray) -> tuple[int, float]:
 def tube_round_many(
     cand: FloatArray, vals: FloatArray, start: FloatArray, end: FloatArray, step: float
 ) -> tuple[FloatArray, BoolArray]:
-    r"""One round of :func:`planner.lattice.tube_refine_many` after the values.
+    r"""One round of :func:`planner.lattice.search.tube_refine_many` after the values.
 
     ``cand (B, K, M, 2)`` candidates of the inner points of each path, ``vals (B, K, M)``
     their values.  Returns the best path ``(B, K, 2)`` through the candidates (moves
@@ -120,7 +120,7 @@ def receding_tube_round(
     spread: FloatArray,
     centre: int,
 ) -> IntArray:
-    r"""One round of :func:`planner.receding.tube` after the values: the candidate index of
+    r"""One round of :func:`planner.online.receding.tube` after the values: the candidate index of
     each inner point on the best plan, ``(inner,)``, or ``-1`` everywhere if none is finite.
 
     ``cx, cy, vals (inner, W)``; ``ends (2, 2)`` the plan's first and last points;
@@ -273,7 +273,7 @@ def _disk_at(rows: FloatArray, widths: IntArray, i: int, j: int) -> float:
 @_jit.kernel
 def row_dilation(values: FloatArray, widths: IntArray, out: FloatArray) -> None:
     r"""``out[i, j] = max(values[i + d, j + e])`` over the footprint rows ``d = -r..r``,
-    ``|e| <= widths[d + r]`` (``-inf`` off the grid): :func:`planner.lattice.disk_max`."""
+    ``|e| <= widths[d + r]`` (``-inf`` off the grid): :func:`planner.lattice.search.disk_max`."""
     rows = _row_maxima(values, widths)
     for i in range(values.shape[0]):
         for j in range(values.shape[1]):
@@ -289,9 +289,9 @@ def receding_forward(
     slots: int,
     widths: IntArray,
 ) -> FloatArray:
-    r"""The forward pass of :func:`planner.receding._lattice_plan`: ``best (slots - 1, nx, ny)``,
-    ``best[k - 1]`` the best value of ``k`` slots ending in each cell of the lens
-    ``d_start <= k move, d_end <= (slots - k) move`` (``-inf`` elsewhere)."""
+    r"""The forward pass of :func:`planner.online.receding._lattice_plan`:
+    ``best (slots - 1, nx, ny)``, ``best[k - 1]`` the best value of ``k`` slots ending in
+    each cell of the lens ``d_start <= k move, d_end <= (slots - k) move`` (``-inf`` elsewhere)."""
     n0, n1 = value.shape
     best = np.empty((max(slots - 1, 1), n0, n1))
     for i in range(n0):
@@ -340,7 +340,7 @@ def worst_sq_distance(points: FloatArray, users: FloatArray) -> FloatArray:
 def move_pairs(
     usable: BoolArray, offsets: IntArray, upper: BoolArray
 ) -> tuple[IntArray, IntArray, IntArray]:
-    """The moves of :func:`planner.lattice_airspace.move_mask` to test: ``(move, destination,
+    """The moves of :func:`planner.lattice.airspace.move_mask` to test: ``(move, destination,
     source)`` of every move by an ``upper`` offset between two usable cells (flat cell
     indices ``i * ny + j``), offset by offset, the destinations in C order (as
     ``np.nonzero`` lists them)."""
@@ -408,7 +408,7 @@ def fill_move_mask(
     src: IntArray,
     good: BoolArray,
 ) -> BoolArray:
-    """``ok (O, nx, ny)`` of :func:`planner.lattice_airspace.move_mask` from the tested pairs: each
+    """``ok (O, nx, ny)`` of :func:`planner.lattice.airspace.move_mask` from the tested pairs: each
     pair's move into its destination and the reverse move (offset ``back[o]``) into its
     source; staying put (offset ``zero``, ``-1`` if none) is allowed in every usable cell."""
     nx, ny = usable.shape
@@ -438,7 +438,7 @@ def tube_round_masked(
     step: float,
     centre: int,
 ) -> tuple[FloatArray, bool]:
-    r"""The DP of one round of :func:`planner.lattice._tube_refine_sequential` with an
+    r"""The DP of one round of :func:`planner.lattice.search._tube_refine_sequential` with an
     airspace (no energy): ``cand (K, M, 2)``, ``vals (K, M)`` and the first slot's
     ``score0 (M)`` with the dropped candidates at ``-inf``; the move from ``cand[k-1, j]``
     to ``cand[k, i]`` is linked when within ``step`` and ``head_ok[k, i]``,
@@ -490,7 +490,7 @@ def masked_stage(
     values: FloatArray,
     head: float,
 ) -> FloatArray:
-    r"""One stage of :func:`planner.lattice_airspace._lattice_search_airspace`: in the cells of
+    r"""One stage of :func:`planner.lattice.airspace._lattice_search_airspace`: in the cells of
     ``lens``, the max of ``carried`` over the allowed moves into the cell plus ``head``
     times its value, ``-inf`` elsewhere (``np.where(lens, dilated + head * values, -inf)``
     with the masked dilation).  ``ok_cells (nx, ny, O)``: the move by ``offsets[o]`` into
@@ -522,7 +522,7 @@ def best_move(
 ) -> int:
     """The first ``k`` maximising ``carried`` at the source of the move ``offsets[sel[k]]``
     into cell ``(i, j)`` (``-inf`` where not allowed or off the grid): ``np.argmax`` of
-    :func:`planner.lattice_airspace._gather`'s column."""
+    :func:`planner.lattice.airspace._gather`'s column."""
     nx, ny = carried.shape
     moves = np.full(sel.shape[0], -np.inf)
     for k in range(sel.shape[0]):
@@ -547,7 +547,7 @@ def halfplane_sides(
     (``cand[s, i]``, for ``q[s+1]``) where the candidate is not on the free side of a line
     ``normal[r] . x >= offset[r]`` of segment ``s = segment[r]`` by the margin
     :math:`\mathrm{tol}\,(1 + |x_0| + |x_1| + |b|)`
-    (:func:`planner.lattice_airspace._tube_masks`)."""
+    (:func:`planner.lattice.airspace._tube_masks`)."""
     k_slots, m, _ = cand.shape
     for r in range(segment.shape[0]):
         s = segment[r]

@@ -1,7 +1,7 @@
-r"""The lattice DP and the tube refinement of :mod:`planner.lattice` with an airspace.
+r"""The lattice DP and the tube refinement of :mod:`planner.lattice.search` with an airspace.
 
-With no-fly zones and a boundary (:mod:`planner.airspace`) the dynamic programme
-of :func:`planner.lattice.lattice_search` keeps only the allowed cells and moves:
+With no-fly zones and a boundary (:mod:`planner.airspace.zones`) the dynamic programme
+of :func:`planner.lattice.search.lattice_search` keeps only the allowed cells and moves:
 
 .. math:: V_n(q) = R_n(q) + \max_{q' \in A(q)} V_{n-1}(q'),
    \quad A(q) = \{q' : \lVert q' - q \rVert \le S_{\max},\ [q', q]
@@ -10,14 +10,14 @@ of :func:`planner.lattice.lattice_search` keeps only the allowed cells and moves
 * :func:`move_mask` tests every lattice move once against the zones (a move of a
   stage flown in several slots is one straight line, tested whole); the
   dilation becomes a max over each cell's allowed moves
-  (:func:`_masked_dilate`, or :func:`planner._lattice_kernels.masked_stage`).
-* The tube refinement (:func:`planner.lattice.tube_refine`) keeps, per round,
+  (:func:`_masked_dilate`, or :func:`planner.lattice._kernels.masked_stage`).
+* The tube refinement (:func:`planner.lattice.search.tube_refine`) keeps, per round,
   the candidates on the free side of the current segments' separating lines
-  (:meth:`planner.airspace.AirspaceGeometry.separating_halfplanes`), so a
+  (:meth:`planner.airspace.zones.AirspaceGeometry.separating_halfplanes`), so a
   refined path stays allowed (:func:`_tube_airspace`, or
-  :func:`planner._lattice_kernels.tube_round_masked`).
+  :func:`planner.lattice._kernels.tube_round_masked`).
 
-:mod:`planner.lattice` dispatches here when ``problem.airspace`` is set; this
+:mod:`planner.lattice.search` dispatches here when ``problem.airspace`` is set; this
 module uses its lattice plan and stage values, so the plans are those the
 search made before the split.
 """
@@ -29,7 +29,9 @@ import math
 import numpy as np
 
 from planner import _jit
-from planner._lattice_kernels import (
+from planner.airspace.zones import AirspaceGeometry, geometry
+from planner.evaluation import straight_line
+from planner.lattice._kernels import (
     best_move,
     fill_move_mask,
     halfplane_sides,
@@ -38,9 +40,7 @@ from planner._lattice_kernels import (
     pairs_to_test,
     tube_round_masked,
 )
-from planner.airspace import AirspaceGeometry, geometry
-from planner.evaluation import straight_line
-from planner.lattice import (
+from planner.lattice.grid import (
     MOVE_SHRINK,
     _interpolate,
     _stage_values,
@@ -240,7 +240,7 @@ def _cell_major(
     memo: dict[float, tuple[IntArray, BoolArray]],
 ) -> tuple[IntArray, BoolArray]:
     """The moves of length <= ``reach_cells`` and their mask cell-major ``(nx, ny, O')``
-    (the argument of :func:`planner._lattice_kernels.masked_stage`), made once per reach."""
+    (the argument of :func:`planner.lattice._kernels.masked_stage`), made once per reach."""
     found = memo.get(reach_cells)
     if found is None:
         sel = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) <= reach_cells)
@@ -266,7 +266,7 @@ def _gather(
 def _lattice_search_airspace(
     problem: Problem, relax_cells: float, values_memo: dict[bytes, FloatArray] | None = None
 ) -> FloatArray | None:
-    """:func:`planner.lattice.lattice_search` with an airspace: cells and moves outside it
+    """:func:`planner.lattice.search.lattice_search` with an airspace: cells and moves outside it
     are excluded.
 
     The same stages and lenses as without zones; the dilation becomes a max over
@@ -376,9 +376,9 @@ def _tube_round_compiled(
     centre: int,
     end_step: tuple[FloatArray, float],
 ) -> FloatArray | None:
-    """One airspace round of :func:`planner.lattice._tube_refine_sequential` (no energy) by
-    :func:`planner._lattice_kernels.tube_round_masked`: the links formed and masked inside
-    the kernel as :func:`planner.lattice._links` and :func:`_tube_airspace` form them, the
+    """One airspace round of :func:`planner.lattice.search._tube_refine_sequential` (no energy) by
+    :func:`planner.lattice._kernels.tube_round_masked`: the links formed and masked inside
+    the kernel as :func:`planner.lattice.search._links` and :func:`_tube_airspace` form them, the
     same DP; ``end_step`` is the end point and ``S_max``.  Returns the new path, or None if
     the round found none."""
     masks = _tube_masks(geom, q, cand, patch_m * math.sqrt(2.0), centre)
@@ -446,7 +446,7 @@ HALFPLANE_TOL = 1e-12
 def _free_side(points: FloatArray, normal: FloatArray, offset: FloatArray) -> BoolArray:
     """``(M,)``: each point is on the free side of every line ``normal[r] . x >= offset[r]``
     by the margin of :data:`HALFPLANE_TOL` (the arithmetic of
-    :func:`planner._lattice_kernels.halfplane_sides`)."""
+    :func:`planner.lattice._kernels.halfplane_sides`)."""
     x0, x1 = points[:, 0, None], points[:, 1, None]
     margin = HALFPLANE_TOL * (1.0 + np.abs(x0) + np.abs(x1) + np.abs(offset[None, :]))
     side = x0 * normal[None, :, 0] + x1 * normal[None, :, 1] - offset[None, :]

@@ -1,6 +1,6 @@
 r"""Grey-scale dilation of a lattice by a disk, exact, for the receding searches.
 
-:func:`disk_dilation` equals :func:`planner.lattice.disk_max` (and
+:func:`disk_dilation` equals :func:`planner.lattice.search.disk_max` (and
 ``scipy.ndimage.maximum_filter`` with the disk footprint) to the last bit: a
 max is exact, so any decomposition of the footprint into pieces whose union
 it is gives the same result.  Here the pieces are the rectangles of the
@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from planner import _jit
-from planner._lattice_kernels import row_dilation
+from planner.lattice._kernels import row_dilation
 from planner.model import FloatArray, IntArray
 
 
@@ -49,7 +49,7 @@ def _row_widths(reach_cells: float) -> IntArray:
 
 def disk_dilation(values: FloatArray, reach_cells: float) -> FloatArray:
     """Max of ``values`` over the disk of ``reach_cells`` around every cell (``-inf`` off the
-    grid), as :func:`planner.lattice.disk_max`: the disk is the union of the rectangles of
+    grid), as :func:`planner.lattice.search.disk_max`: the disk is the union of the rectangles of
     :func:`_staircase` (a max is exact, so the result is the same to the last bit).
 
     A two-dimensional sparse table: the maxima over blocks of ``2**a x 2**b`` cells by

@@ -9,7 +9,7 @@ only by the speed limit :math:`\lVert q[n] - q[n-1] \rVert \le S_{\max}`, so
 solved over a lattice of candidate positions finds a near-global trajectory.
 
 * The lattice covers the bounding box of the users, the start and the end
-  (a path outside it is never better, see :mod:`planner.bnb`), with a spacing
+  (a path outside it is never better, see :mod:`planner.certificate.bnb`), with a spacing
   chosen from ``S_max`` so that one move spans a few cells.  When ``S_max`` is
   small against the area (many short slots), consecutive slots are grouped
   into *stages* flown in a straight line, and the stage reward is estimated
@@ -24,126 +24,32 @@ solved over a lattice of candidate positions finds a near-global trajectory.
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from planner import _jit
-from planner._lattice_kernels import (
-    row_dilation,
-    tube_round_many,
-    worst_sq_distance,
+from planner.airspace.zones import geometry
+from planner.evaluation import straight_line, values_at
+from planner.lattice._kernels import tube_round_many, worst_sq_distance
+from planner.lattice.airspace import (
+    _lattice_search_airspace,
+    _tube_airspace,
+    _tube_round_compiled,
 )
-from planner.airspace import geometry
-from planner.evaluation import lattice_values, straight_line, values_at
+from planner.lattice.grid import (
+    MOVE_SHRINK,
+    _footprint,
+    _interpolate,
+    _stage_values,
+    disk_max,
+    plan_lattice,
+    search_box,
+)
 from planner.model import BoolArray, FloatArray, IntArray
 from planner.power import slot_scorer
 from planner.problem import Problem
-
-#: Lattice points over the search box (about).
-TARGET_POINTS = 2000
-#: Most lattice cells one stage may move (footprint radius).
-MAX_CELLS_PER_STAGE = 8
-#: Fewest lattice cells one stage must be able to move.
-MIN_CELLS_PER_STAGE = 3
-#: Most DP stages on the lattice.
-MAX_STAGES = 150
-#: Moves are kept this much inside the speed limit so rounding never breaks it.
-MOVE_SHRINK = 1.0 - 1e-9
-
-
-@dataclass(frozen=True)
-class LatticePlan:
-    spacing_m: float
-    stage_ends: np.ndarray  # (K+1,) slot index of each stage's end, 0 .. N
-
-
-def search_box(problem: Problem) -> FloatArray:
-    """``[xmin, ymin, xmax, ymax]`` of users (all slots), start and end."""
-    users = problem.users_m[np.broadcast_to(problem.present[..., None], problem.users_m.shape[:-1])]
-    pts = np.vstack([users.reshape(-1, 2), problem.start_m[None], problem.end_m[None]])
-    return np.concatenate([pts.min(axis=0), pts.max(axis=0)])
-
-
-def plan_lattice(problem: Problem, box: FloatArray) -> LatticePlan:
-    """Choose the lattice spacing and the stages (see module docstring)."""
-    n, step = problem.slots, problem.max_step_m
-    width, height = box[2] - box[0], box[3] - box[1]
-    area = max(width * height, (max(width, height, step) ** 2) / TARGET_POINTS * 4)
-    spacing = math.sqrt(area / TARGET_POINTS)
-    ratio = step / spacing
-    if ratio >= MAX_CELLS_PER_STAGE:
-        spacing, per_stage = step / MAX_CELLS_PER_STAGE, 1
-    elif ratio >= MIN_CELLS_PER_STAGE:
-        per_stage = 1
-    else:
-        per_stage = math.ceil(MIN_CELLS_PER_STAGE * spacing / step)
-    stages = math.ceil(n / per_stage)
-    if stages > MAX_STAGES:
-        stages = MAX_STAGES
-        per_stage = math.ceil(n / stages)
-        spacing = max(spacing, per_stage * step / MAX_CELLS_PER_STAGE)
-    stages = min(n, math.ceil(n / per_stage))
-    ends = np.unique(np.round(np.linspace(0, n, stages + 1)).astype(int))
-    return LatticePlan(spacing_m=spacing, stage_ends=ends)
-
-
-def _footprint(reach_cells: float) -> np.ndarray:
-    r = math.floor(reach_cells)
-    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
-    return np.asarray((ii**2 + jj**2) <= reach_cells**2)
-
-
-@functools.lru_cache(maxsize=64)
-def _row_widths(reach_cells: float) -> tuple[int, ...]:
-    """Half-width of every row of :func:`_footprint` (row ``di + r``: ``|jj| <= width``)."""
-    foot = _footprint(reach_cells)
-    r = foot.shape[0] // 2
-    return tuple(int(np.flatnonzero(row).max()) - r for row in foot)
-
-
-@functools.lru_cache(maxsize=64)
-def _widths(reach_cells: float) -> IntArray:
-    """:func:`_row_widths` as a read-only array (the kernel's argument)."""
-    widths = np.array(_row_widths(reach_cells), dtype=np.intp)
-    widths.flags.writeable = False
-    return widths
-
-
-def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
-    """Max of ``values`` over the disk :func:`_footprint` around every cell (``-inf`` outside).
-
-    Equal to ``ndimage.maximum_filter(values, footprint=_footprint(reach_cells),
-    mode="constant", cval=-inf)``, computed row by row of the disk: each row
-    of the footprint is an interval, a one-dimensional running maximum
-    (linear time in the grid whatever its width), shifted into place.  A max
-    is exact, so the result is the same to the last bit.
-    """
-    if _jit.enabled():
-        out = np.empty(values.shape)
-        row_dilation(np.ascontiguousarray(values, dtype=np.float64), _widths(reach_cells), out)
-        return out
-    widths = _row_widths(reach_cells)
-    r = len(widths) // 2
-    out = np.full(values.shape, -np.inf)
-    rows: dict[int, FloatArray] = {}
-    for di in range(-min(r, len(out) - 1), min(r, len(out) - 1) + 1):
-        width = widths[di + r]
-        if width not in rows:
-            rows[width] = np.asarray(
-                ndimage.maximum_filter1d(
-                    values, 2 * width + 1, axis=1, mode="constant", cval=-np.inf
-                )
-            )
-        row = rows[width]
-        if di >= 0:  # out[i] sees values[i + di]
-            np.maximum(out[: len(out) - di], row[di:], out=out[: len(out) - di])
-        else:
-            np.maximum(out[-di:], row[: len(row) + di], out=out[-di:])
-    return out
 
 
 def lattice_search(
@@ -157,22 +63,20 @@ def lattice_search(
 
     With ``energy_weight`` :math:`\lambda > 0` (issue 12) every stage also pays
     :math:`\lambda` times its propulsion energy (a Lagrangian relaxation of the
-    energy budget, :mod:`planner.budget`): the flat dilation becomes a non-flat
+    energy budget, :mod:`planner.research.budget`): the flat dilation becomes a non-flat
     one whose structuring element is minus the energy of each move.
 
     With ``relax_cells > 0`` every move may exceed its limit by that many
     lattice cells: a lattice path then keeps up with a UAV flying at full
     speed (which a strict lattice cannot: its moves fall short of ``S_max`` by
     up to a cell), at the price of a path that must be projected back onto
-    the speed limit (:func:`planner._socp.project_to_speed_limit`).
+    the speed limit (:func:`planner.alternation._socp.project_to_speed_limit`).
 
     ``memo`` (a dict the caller keeps for one problem) holds the lattice's slot
     values, so that searches of the same problem with other ``relax_cells``
     value the grid once (the grid depends on the problem only).
     """
     if problem.airspace is not None:
-        from planner.lattice_airspace import _lattice_search_airspace  # imports this module
-
         return _lattice_search_airspace(problem, relax_cells, memo)
     n = problem.slots
     if n == 1:
@@ -248,24 +152,6 @@ def lattice_search(
     return _interpolate(stage_points, ends)
 
 
-def _stage_values(
-    problem: Problem,
-    inner: np.ndarray,
-    grid: FloatArray,
-    box: FloatArray,
-    memo: dict[bytes, FloatArray] | None,
-) -> FloatArray:
-    """Slot values ``(stages, nx, ny)`` of the lattice ``grid`` at the interior stage ends."""
-    key = np.concatenate([box, grid.shape, grid[:2, :2].ravel(), inner]).tobytes()
-    values = None if memo is None else memo.get(key)
-    if values is None:
-        flat = grid.reshape(-1, 2)
-        values = lattice_values(problem, inner - 1, flat).reshape(len(inner), *grid.shape[:2])
-        if memo is not None:
-            memo[key] = values
-    return values
-
-
 class _StageCost:
     r"""Issue 12: :math:`\lambda` times the propulsion energy of a stage's straight move."""
 
@@ -294,18 +180,6 @@ class _StageCost:
         return -np.asarray(self.of(stage, np.hypot(ii, jj) * self.spacing_m))
 
 
-def _interpolate(stage_points: FloatArray, ends: np.ndarray) -> FloatArray:
-    """Breaking points ``q[0..N]`` flying straight between consecutive stage points."""
-    q = np.empty((ends[-1] + 1, 2))
-    for s in range(len(ends) - 1):
-        t = (np.arange(ends[s], ends[s + 1] + 1) - ends[s]) / (ends[s + 1] - ends[s])
-        q[ends[s] : ends[s + 1] + 1] = stage_points[s] + t[:, None] * (
-            stage_points[s + 1] - stage_points[s]
-        )
-    q[0], q[-1] = stage_points[0], stage_points[-1]
-    return q
-
-
 def tube_refine(
     problem: Problem,
     q: FloatArray,
@@ -332,8 +206,6 @@ def _tube_refine_sequential(
     energy_weight: float,
 ) -> FloatArray:
     """:func:`tube_refine` one path at a time, with an airspace and energy penalties too."""
-    from planner.lattice_airspace import _tube_airspace, _tube_round_compiled  # imports this
-
     tau = problem.slot_duration_s
 
     def penalty(distance_m: FloatArray) -> FloatArray:
@@ -415,7 +287,7 @@ def _tube_values(problem: Problem, inner: IntArray, cand: FloatArray) -> FloatAr
 
 def _compiled_values(problem: Problem, rows: IntArray, points_m: FloatArray) -> FloatArray:
     """:func:`planner.evaluation.values_at` with the worst users' squared distances from
-    :func:`planner._lattice_kernels.worst_sq_distance`: the same operands, the same floats
+    :func:`planner.lattice._kernels.worst_sq_distance`: the same operands, the same floats
     (the altitude, the gains and the scorer as :func:`planner.model.normalised_gains` and
     ``values_at`` apply them)."""
     altitude = (
@@ -488,7 +360,7 @@ def _tube_round_many(
 ) -> tuple[FloatArray, BoolArray]:
     """The DP of one round of :func:`tube_refine_many` over candidates ``(B, K, M, 2)`` of
     values ``(B, K, M)``: the best path ``(B, K, 2)`` of each batch entry, and whether it
-    is finite (the numpy twin of :func:`planner._lattice_kernels.tube_round_many`)."""
+    is finite (the numpy twin of :func:`planner.lattice._kernels.tube_round_many`)."""
     batch, k_slots, m = vals.shape
     seeds = np.arange(batch)
     first_move = np.linalg.norm(cand[:, 0] - start_m, axis=-1)

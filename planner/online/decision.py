@@ -8,7 +8,7 @@ current positions (groups may change size or be empty).  Policies:
     over :math:`\lVert q - q[n-1] \rVert \le S_{\max}` and the reachability
     constraint :math:`\lVert q - q[N] \rVert \le S_{\max}(N - n)` (eq.
     ``qmobile``).  With the exact power the slot value is a function of ``q``
-    alone; it is maximised globally by branch and bound (:mod:`planner.bnb`)
+    alone; it is maximised globally by branch and bound (:mod:`planner.certificate.bnb`)
     and polished by a zoom search.
 ``receding`` (beyond the paper)
     plan the whole remaining horizon as if the users stayed where they are
@@ -30,14 +30,16 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
-from planner.airspace import geometry, path_clearance_m, resample_path
+from planner.airspace.zones import geometry, path_clearance_m, resample_path
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
+from planner.online.config import OnlineConfig
+from planner.online.receding import lattice_receding_plan, receding_plan_free
+from planner.online.slot_search import FINE_POLISH_TICKS, SlotRegion, maximise_one, polish_one
 from planner.power import (
     groups_short_of_power,
     max_common_rate,
@@ -46,56 +48,7 @@ from planner.power import (
     slot_scorer,
     slot_scorer_columns,
 )
-from planner.problem import PLATFORM_KEYS, Platform, Problem, pack_users, parse_platform
-from planner.receding import lattice_receding_plan, receding_plan_free
-from planner.slot_search import FINE_POLISH_TICKS, SlotRegion, maximise_one, polish_one
-
-POLICIES = ("greedy", "receding")
-#: Top-level keys of an online session request (planner.strict: anything else is an error).
-SESSION_KEYS = PLATFORM_KEYS | {"policy", "reachability"}
-
-
-@dataclass(frozen=True)
-class OnlineConfig(Platform):
-    """Everything an online session fixes at creation (no users)."""
-
-    policy: str = "greedy"
-    reachability: bool = True
-
-    def __post_init__(self) -> None:
-        if self.policy not in POLICIES:
-            raise InvalidProblem(
-                "policy", f"must be one of {', '.join(POLICIES)}, got {self.policy!r}"
-            )
-        if not self.reachability and self.policy != "greedy":
-            raise InvalidProblem("reachability", "can only be dropped with the greedy policy")
-
-    @classmethod
-    def from_request(cls, request: Any) -> OnlineConfig:
-        """Build from a session request: ``uav``, ``horizon``, ``channel``, ``groups``
-        (``name``, ``min_rate_bps_hz``, optional ``users``), optional ``policy``
-        (``"greedy"`` default, ``"receding"``) and ``reachability`` (default true).
-        """
-        platform, _ = parse_platform(request, users_required=False, top_keys=SESSION_KEYS)
-        if platform.energy_budget_j is not None:
-            raise InvalidProblem(
-                "uav.energy_budget_j", "is not supported by online sessions (offline plans only)"
-            )
-        if platform.altitude_range is not None:
-            raise InvalidProblem(
-                "uav.altitude_m", "online sessions fly at a fixed altitude (a number)"
-            )
-        policy = request.get("policy", "greedy")
-        reachability = request.get("reachability", True)
-        if not isinstance(reachability, bool):
-            raise InvalidProblem("reachability", "must be true or false")
-        return cls(**platform.fields(), policy=policy, reachability=reachability)
-
-    @classmethod
-    def from_problem(
-        cls, problem: Problem, policy: str = "greedy", reachability: bool = True
-    ) -> OnlineConfig:
-        return cls(**problem.fields(), policy=policy, reachability=reachability)
+from planner.problem import Problem, pack_users
 
 
 @dataclass(frozen=True)
@@ -352,7 +305,7 @@ def _airspace_point(
     Allowed: the segment from ``q[n-1]`` stays in the airspace and, with
     reachability, the end can still be reached around the zones in the
     remaining :math:`N - n` slots (eq. ``qmobile`` with the zones:
-    :meth:`planner.airspace.AirspaceGeometry.slots_to_end`).  The
+    :meth:`planner.airspace.zones.AirspaceGeometry.slots_to_end`).  The
     unconstrained maximiser is kept when it is allowed (it is then optimal);
     otherwise the best allowed point among rings of candidates within
     :math:`S_{\max}` is zoomed in on.  When no candidate is allowed the UAV

@@ -9,13 +9,13 @@ step.  The users being fixed, every slot of the plan has the same value
           \lVert q_k - q_{k-1} \rVert \le S_{\max},\; q_m = q[N]
 
 (eq. ``optimizationproblemmain`` restricted to the horizon; the last slot's
-value is a constant).  As :func:`planner.lattice.lattice_search` and
-:func:`planner.lattice.tube_refine` do for a whole plan, a dynamic programme
+value is a constant).  As :func:`planner.lattice.search.lattice_search` and
+:func:`planner.lattice.search.tube_refine` do for a whole plan, a dynamic programme
 over a lattice finds the plan's shape and a tube refinement its detail, but
 the fixed users make both cheaper:
 
 * ``V`` is computed once on the lattice, in the column layout of
-  :mod:`planner.slot_search`;
+  :mod:`planner.online.slot_search`;
 * the lattice need only resolve a move into a few cells
   (:data:`CELLS_PER_STEP`, the least the offline lattice allows), since the
   tube refinement starts from a patch of two cells; it covers the horizon's
@@ -38,24 +38,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner import _jit
-from planner._lattice_kernels import receding_forward, receding_tube_step
-from planner.airspace import geometry
-from planner.dilation import _row_widths, disk_dilation
-from planner.lattice import (
-    MOVE_SHRINK,
-    lattice_search,
-    plan_lattice,
-    search_box,
-    tube_refine,
-)
+from planner.airspace.zones import geometry
+from planner.lattice._kernels import receding_forward, receding_tube_step
+from planner.lattice.dilation import _row_widths, disk_dilation
+from planner.lattice.grid import MOVE_SHRINK, plan_lattice, search_box
+from planner.lattice.search import lattice_search, tube_refine
 from planner.model import BoolArray, FloatArray, IntArray
+from planner.online.receding_airspace import airspace_lattice_plan, session_lattice
+from planner.online.slot_search import SlotValues, slot_values
 from planner.power import slot_scorer_columns
 from planner.problem import Problem
-from planner.receding_airspace import airspace_lattice_plan, session_lattice
-from planner.slot_search import SlotValues, slot_values
 
 if TYPE_CHECKING:
-    from planner.online import OnlineConfig
+    from planner.online.config import OnlineConfig
 
 #: Lattice cells one move spans (the plan's shape only; the tube refines it).
 CELLS_PER_STEP = 8.0
@@ -83,7 +78,7 @@ def receding_plan(
     """The plan ``q_0..q_m`` (``(m+1, 2)``, ``m = slots``) from ``start_m`` to ``end_m``.
 
     ``box`` (``xmin, ymin, xmax, ymax``) holds the users and both ends: no plan
-    leaving it is better (:mod:`planner.bnb`: projecting onto it shortens every
+    leaving it is better (:mod:`planner.certificate.bnb`: projecting onto it shortens every
     user distance and every move).  None when the lattice holds no path (the
     lens of the horizon is thinner than a cell); the caller then decides otherwise.
     """
@@ -156,7 +151,7 @@ def _lattice_plan(
 
 
 def _dilate_onto(carried: FloatArray, lens: BoolArray, reach_cells: float, r: int) -> FloatArray:
-    """:func:`planner.lattice.disk_max` of ``carried``, exact on the cells of ``lens`` (and
+    """:func:`planner.lattice.search.disk_max` of ``carried``, exact on the cells of ``lens`` (and
     ``-inf`` away from them): only the box of the lens grown by the footprint is dilated."""
     out = np.full(carried.shape, -np.inf)
     ii, jj = np.nonzero(lens)
@@ -261,7 +256,7 @@ def _tube_round(
     centre: int,
 ) -> IntArray:
     """One round's DP over the patches (the numpy twin of
-    :func:`planner._lattice_kernels.receding_tube_round`): the candidate picked for each
+    :func:`planner.lattice._kernels.receding_tube_round`): the candidate picked for each
     inner point, ``-1`` everywhere when no plan is finite."""
     inner = len(vals)
     first = (cx[0] - ends[0, 0]) ** 2 + (cy[0] - ends[0, 1]) ** 2 <= s2
@@ -310,8 +305,8 @@ def receding_plan_free(
 def lattice_receding_plan(
     config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: BoolArray
 ) -> FloatArray | None:
-    """The receding plan ``q[n-1..N]`` by the offline search (:func:`planner.lattice.
-    lattice_search` and :func:`~planner.lattice.tube_refine`): with an airspace, and the
+    """The receding plan ``q[n-1..N]`` by the offline search (:func:`planner.lattice.search.
+    lattice_search` and :func:`~planner.lattice.search.tube_refine`): with an airspace, and the
     reference the benchmark compares :func:`receding_plan_free` with."""
     remaining = config.slots - n + 1
     sub = Problem(
@@ -349,8 +344,9 @@ def lattice_receding_plan(
 def _airspace_path(
     config: OnlineConfig, sub: Problem, users_m: FloatArray, present: BoolArray
 ) -> FloatArray | None:
-    """The lattice plan with zones, on the session's lattice (:mod:`planner.receding_airspace`):
-    within the box of the users, both ends and the zones' graph vertices a plan can use."""
+    """The lattice plan with zones, on the session's lattice
+    (:mod:`planner.online.receding_airspace`): within the box of the users, both ends and the
+    zones' graph vertices a plan can use."""
     assert config.airspace is not None
     step = config.max_step_m
     geom = geometry(config.airspace, step)

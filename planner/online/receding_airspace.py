@@ -1,11 +1,11 @@
 r"""The receding-horizon decision with an airspace: the lattice and its allowed moves
 prepared once per session.
 
-The offline search (:func:`planner.lattice.lattice_search`) lays its lattice over each
+The offline search (:func:`planner.lattice.search.lattice_search`) lays its lattice over each
 problem's own box and tests every move against the zones anew (or from a one-entry
 cache).  A receding decision poses a new problem every slot, from a new start, so that
 work was repeated every slot.  Here the lattice is anchored at the origin, with a fixed
-spacing :math:`h = S_{\max} / 8` (:data:`planner.receding.CELLS_PER_STEP`), over the
+spacing :math:`h = S_{\max} / 8` (:data:`planner.online.receding.CELLS_PER_STEP`), over the
 session's whole ellipse :math:`|q - q_0| + |q - q_N| \le N S_{\max}` (every breaking
 point of the session lies in it), and its allowed moves are tested once per session
 configuration and process (:func:`session_lattice`, cached on the immutable airspace,
@@ -13,7 +13,7 @@ step and ends).  Each decision then takes the cells of its horizon's lens, value
 once (the users are fixed over the horizon), and runs the dynamic programme with the
 dilation restricted to the allowed moves; only the moves from the UAV's position and to
 the end, off the lattice, are tested per decision.  The plan is refined as before
-(:func:`planner.lattice.tube_refine` with its separating lines).
+(:func:`planner.lattice.search.tube_refine` with its separating lines).
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.airspace import Airspace, AirspaceGeometry, geometry
-from planner.dilation import disk_dilation
-from planner.lattice import MOVE_SHRINK
-from planner.lattice_airspace import move_mask
+from planner.airspace.zones import Airspace, AirspaceGeometry, geometry
+from planner.lattice.airspace import move_mask
+from planner.lattice.dilation import disk_dilation
+from planner.lattice.grid import MOVE_SHRINK
 from planner.model import BoolArray, FloatArray, IntArray
 
 

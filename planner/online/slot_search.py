@@ -1,13 +1,13 @@
 r"""One slot's certified maximisation, lean: the online greedy decision's hot path.
 
-The online greedy policy (:mod:`planner.online`) maximises one slot's value
+The online greedy policy (:mod:`planner.online.decision`) maximises one slot's value
 :math:`V(a(q))` over the intersection of a few disks (the speed limit and the
-reachability constraint, eq. ``qmobile``) and a box.  :func:`planner.bnb.maximise`
+reachability constraint, eq. ``qmobile``) and a box.  :func:`planner.certificate.bnb.maximise`
 solves that, and many problems at once; with a single problem most of its time
 is numpy's per-call overhead, not arithmetic.  :func:`maximise_one` runs the
 same branch and bound (the same cells, probes, bounds, pruning and budget, so
 the same point, value and bound to the last bit, see
-``tests/planner/test_slot_search.py``; only a thin box starts from near-square
+``tests/planner/online/test_slot_search.py``; only a thin box starts from near-square
 cells, :func:`_grid_counts`) with the per-problem constants prepared once and
 every depth in a few calls:
 
@@ -22,7 +22,7 @@ every depth in a few calls:
   out ``(G, P)``, one column per point, and ``score`` takes them so
   (:func:`planner.power.slot_scorer_columns`).
 
-:func:`polish_one` is :func:`planner.bnb.polish` for one problem.
+:func:`polish_one` is :func:`planner.certificate.bnb.polish` for one problem.
 """
 
 from __future__ import annotations
@@ -213,7 +213,8 @@ class _Prepared:
         return True
 
     def project(self, pts: FloatArray) -> FloatArray:
-        """One pass of radial projections onto the disks (as :func:`planner.bnb._project`)."""
+        """One pass of radial projections onto the disks (as
+        :func:`planner.certificate.bnb._project`)."""
         for centre, radius in zip(self.disk_centres, self.radii, strict=True):
             off = pts - centre
             sq = off * off
@@ -248,7 +249,7 @@ def maximise_one(
     max_cells: int = 8192,
     split: int = 2,
 ) -> SlotOptimum:
-    """:func:`planner.bnb.maximise` for one problem (one tree, one set of disks).
+    """:func:`planner.certificate.bnb.maximise` for one problem (one tree, one set of disks).
 
     The returned ``upper`` bounds ``score(a(q))`` over the region whatever the
     budget (cells dropped by ``max_cells`` keep counting with their bounds).
@@ -324,7 +325,7 @@ def polish_one(
     ticks: tuple[float, ...] = POLISH_TICKS,
     shrink: float = 0.5,
 ) -> tuple[FloatArray, float]:
-    """:func:`planner.bnb.polish` for one problem: a zoom search that never leaves the
+    """:func:`planner.certificate.bnb.polish` for one problem: a zoom search that never leaves the
     region and never worsens (by default a 5 x 5 stencil, the step halved each iteration;
     ``ticks`` and ``shrink`` give another stencil, e.g. :data:`FINE_POLISH_TICKS` with
     ``shrink=0.25``: the same final resolution in half the iterations)."""

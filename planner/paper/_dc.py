@@ -77,7 +77,7 @@ _RATE_MARGIN_BPS_HZ = 1e-6
 _BUDGET_SHRINK = 1.0 - 1e-9
 _VALUE_RTOL = 1e-9  # no iterate may lower the true sum rate by more (relative)
 #: Clarabel settings tried in turn when a solve fails or its point is rejected
-#: (shared with :mod:`planner._paper_gp`).
+#: (shared with :mod:`planner.paper._gp`).
 CLARABEL_ATTEMPTS: tuple[dict[str, float], ...] = (
     {},
     {
@@ -176,7 +176,7 @@ class _DC:
         try:
             with warnings.catch_warnings():
                 # An inaccurate status is handled by the caller; no warm start, as in
-                # planner._paper_gp (fresh solver objects, deterministic iterates).
+                # planner.paper._gp (fresh solver objects, deterministic iterates).
                 warnings.filterwarnings("ignore", "Solution may be inaccurate", UserWarning)
                 self.problem.solve(  # type: ignore[no-untyped-call]
                     solver=cp.CLARABEL, warm_start=False, **settings

@@ -77,10 +77,10 @@ from cvxpy.atoms.elementwise.power import power as cvx_power
 from cvxpy.atoms.gmatmul import gmatmul
 from numpy.typing import NDArray
 
-from planner._paper_dc import first_acceptable
 from planner.errors import InvalidProblem, SolverFailed
 from planner.evaluation import RATE_ATOL_BPS_HZ
 from planner.model import BoolArray, FloatArray, normalised_gains, segment_lengths
+from planner.paper._dc import first_acceptable
 from planner.problem import DISTANCE_RTOL
 
 IntArray = NDArray[np.intp]

@@ -13,8 +13,8 @@ does not lower the total rate:
 
 ``global`` starts from the lattice DP whose point values are the best over
 an altitude grid (the climb limit relaxed), and reports the certified upper
-bound of :mod:`planner.bounds` with cells bounded over the whole altitude
-range (:func:`planner.bnb._range_gain_bound`).  ``asm`` starts from the straight
+bound of :mod:`planner.certificate.bounds` with cells bounded over the whole altitude
+range (:func:`planner.certificate.bnb._range_gain_bound`).  ``asm`` starts from the straight
 line.  Under ``free_space`` every gain falls with the altitude, so the
 lowest admissible profile is optimal for any ``q``; the altitude step finds it.
 """
@@ -25,11 +25,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from planner.alternation.alternate import AsmOutcome, alternate
 from planner.altitude import AltitudeRange, best_profile, lowest_profile
-from planner.asm import AsmOutcome, alternate
-from planner.bounds import diagnose, upper_bound
+from planner.certificate.bounds import diagnose, upper_bound
 from planner.evaluation import Evaluation, evaluate, straight_line
-from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
+from planner.lattice.grid import plan_lattice, search_box
+from planner.lattice.search import lattice_search, tube_refine
 from planner.model import FloatArray, worst_sq_range
 from planner.power import slot_scorer
 from planner.problem import Problem

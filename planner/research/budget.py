@@ -11,7 +11,7 @@ r"""Issue 12: plans under a propulsion-energy budget (``uav.energy_budget_j``).
        and the straight line are further candidates.
     4. The best candidate that keeps the budget and every minimum rate is refined
        by ``asm`` iterations whose trajectory step keeps the budget
-       (:mod:`planner._energy_cone`).
+       (:mod:`planner.alternation._energy_cone`).
     The reported upper bound is the plain one (it ignores the budget, so it
     stays valid, but it is not tightened by it).
 ``asm``
@@ -29,7 +29,8 @@ import numpy as np
 from planner.energy import least_energy_j, least_energy_path, least_energy_speed_mps
 from planner.errors import Infeasible
 from planner.evaluation import Evaluation, evaluate, propulsion_energy_j, straight_line
-from planner.lattice import lattice_search, plan_lattice, search_box, tube_refine
+from planner.lattice.grid import plan_lattice, search_box
+from planner.lattice.search import lattice_search, tube_refine
 from planner.model import FloatArray
 from planner.problem import Problem
 

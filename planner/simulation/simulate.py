@@ -1,6 +1,6 @@
 """Online planning against simulated users, compared with the offline oracle.
 
-:func:`simulate` realises user tracks (:mod:`planner.mobility`), runs the
+:func:`simulate` realises user tracks (:mod:`planner.simulation.mobility`), runs the
 online policy slot by slot on them, then plans offline on the same realised
 tracks (the oracle that knew them in advance).  Both results have the shape
 of the plan result, plus the tracks so that anyone can re-evaluate them.
@@ -21,10 +21,11 @@ from typing import Any
 import numpy as np
 
 from planner.errors import InvalidProblem
-from planner.mobility import Area, simulate_tracks, user_tracks_json
-from planner.online import OnlineConfig, OnlinePlanner, SlotDecision
+from planner.online.config import OnlineConfig
+from planner.online.decision import OnlinePlanner, SlotDecision
 from planner.plan import plan
 from planner.problem import Problem, pack_users
+from planner.simulation.mobility import Area, simulate_tracks, user_tracks_json
 
 
 def simulate(

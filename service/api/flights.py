@@ -1,4 +1,4 @@
-"""Live flights: the service drives one :class:`~mavlink_bridge.guided.GuidedFlight` per flying
+"""Live flights: the service drives one :class:`~mavlink_bridge.flight.GuidedFlight` per flying
 session, persists it on every change and shares it with the other replicas.
 
 Who flies what is decided in the database, not in memory: a flight and its
@@ -41,8 +41,8 @@ from typing import Any
 
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
-from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, TargetCheck
-from mavlink_bridge.guided import GuidedFlight
+from mavlink_bridge.flight.controller import TERMINAL_STATES, FlightSettings, TargetCheck
+from mavlink_bridge.flight.guided import GuidedFlight
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
-from planner.airspace import parse_airspace, path_clearance_m
+from planner.airspace.zones import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
 from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits

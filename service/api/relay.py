@@ -3,7 +3,7 @@
 The replica that drives a flight publishes the flight's events (``flight``,
 ``target``, ``reached``) to its own telemetry clients as they happen, and
 stores them in the flight's view (``view["events"]``, the controller's last
-:data:`~mavlink_bridge.flight.HISTORY` events, in order).  A replica that does
+:data:`~mavlink_bridge.flight.controller.HISTORY` events, in order).  A replica that does
 not drive the flight relays them to its clients from there.
 
 Each followed vehicle has a :class:`Cursor`: which flight it follows and which

@@ -72,7 +72,7 @@ def _online(
 ) -> dict[str, Any]:
     import numpy as np
 
-    from planner.mobility import Area, rwp_step
+    from planner.simulation.mobility import Area, rwp_step
 
     session = {k: request[k] for k in ("uav", "horizon", "channel")}
     session["groups"] = [

@@ -68,7 +68,7 @@ def fly_live(
     import numpy as np
 
     from mavlink_bridge.mock import DEFAULT_HOME
-    from planner.mobility import Area, rwp_step
+    from planner.simulation.mobility import Area, rwp_step
 
     slots = int(request["horizon"]["slots"])
     session: dict[str, Any] = {k: dict(request[k]) for k in ("uav", "horizon", "channel")}

@@ -1,7 +1,7 @@
 """``skycast simulate ... --fly CONN``: the online simulation flown in closed loop on a vehicle.
 
 Each slot's decision becomes the vehicle's next target the moment it is made
-(:class:`~mavlink_bridge.guided.GuidedFlight` over one
+(:class:`~mavlink_bridge.flight.guided.GuidedFlight` over one
 :class:`~mavlink_bridge.link.VehicleLink`); the simulation then waits for the
 slot's real time, tau / speedup, before deciding the next one, exactly as a
 live session would.  One progress line per slot goes to standard error; the
@@ -65,8 +65,8 @@ def fly(
     from rich.console import Console
 
     from mavlink_bridge import BridgeError, BridgeInputError, VehicleLink
-    from mavlink_bridge.flight import FlightSettings
-    from mavlink_bridge.guided import GuidedFlight
+    from mavlink_bridge.flight.controller import FlightSettings
+    from mavlink_bridge.flight.guided import GuidedFlight
 
     origin = _origin(args.origin)
     for name in ("speedup", "acceptance_radius_m", "arm_timeout_s"):

@@ -292,7 +292,7 @@ def _fly(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from mavlink_bridge import BridgeInputError, TransferSettings
-    from mavlink_bridge.timeline import breaking_point_timeline
+    from mavlink_bridge.mission.timeline import breaking_point_timeline
 
     if not (math.isfinite(args.arm_timeout_s) and args.arm_timeout_s > 0):
         raise CliError(f"--arm-timeout-s: must be > 0, got {args.arm_timeout_s!r}")

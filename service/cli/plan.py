@@ -180,7 +180,7 @@ def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from planner import problem_from_request, simulate
-    from planner.mobility import Area
+    from planner.simulation.mobility import Area
 
     speed = _speed_range(args.user_speed)
     if args.poisson is not None and not (math.isfinite(args.poisson) and args.poisson >= 0):

@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 
-from planner.mobility import present_users
+from planner.simulation.mobility import present_users
 from service.reproduce.claims import Row, curve, ok_rows
 from service.reproduce.experiments import EXPERIMENTS, METHODS
 

@@ -39,15 +39,15 @@ from planner import (
     problem_from_request,
     simulate,
 )
-from planner.altitude_plan import at_profile
-from planner.mobility import (
+from planner.model import FloatArray
+from planner.research.altitude_plan import at_profile
+from planner.simulation.mobility import (
     Area,
     MaybePoint,
     present_users,
     simulate_tracks,
     user_tracks_json,
 )
-from planner.model import FloatArray
 
 #: Statuses of an :class:`Outcome`.
 OK, INFEASIBLE, INVALID, FAILED, ERROR = "ok", "infeasible", "invalid", "solver_failed", "error"

@@ -6,9 +6,9 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from bridge_helpers import ORIGIN, FakeClock
 
 from mavlink_bridge import MockAutopilot, Origin
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, FakeClock
 
 
 @pytest.fixture

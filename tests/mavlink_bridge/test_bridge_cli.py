@@ -7,10 +7,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from bridge_helpers import plan_result
 
 from mavlink_bridge import MockAutopilot
 from service.cli import main
+from tests.mavlink_bridge.bridge_helpers import plan_result
 
 ORIGIN_ARG = "47.397742,8.545594,488"
 Factory = Callable[..., MockAutopilot]

@@ -8,7 +8,6 @@ from typing import Any
 
 import pymap3d
 import pytest
-from bridge_helpers import ORIGIN, plan_result
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +20,7 @@ from mavlink_bridge import (
     to_wpl,
 )
 from mavlink_bridge.errors import BridgeInputError
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, plan_result
 
 WAYPOINT, TAKEOFF, LAND, RTL, SPEED = 16, 22, 21, 20, 178
 

@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bridge_helpers import ORIGIN, mission_of_size, plan_result
 from pymavlink import mavwp
 
 from mavlink_bridge import (
@@ -21,7 +20,8 @@ from mavlink_bridge import (
     upload_mission,
 )
 from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.verify import compare_items
+from mavlink_bridge.mission.verify import compare_items
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, mission_of_size, plan_result
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem  # noqa: E402

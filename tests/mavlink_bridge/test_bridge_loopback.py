@@ -9,7 +9,6 @@ import time
 from collections.abc import Callable
 
 import pytest
-from bridge_helpers import FAST, ORIGIN, mission_of_size, plan_result
 
 from mavlink_bridge import (
     FaultConfig,
@@ -23,6 +22,7 @@ from mavlink_bridge import (
     upload_mission,
 )
 from mavlink_bridge.codec import Codec, mavlink
+from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN, mission_of_size, plan_result
 
 Factory = Callable[..., MockAutopilot]
 

@@ -9,10 +9,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from bridge_helpers import plan_result
 
 from mavlink_bridge import MockAutopilot, VehicleLink
 from service.cli import main
+from tests.mavlink_bridge.bridge_helpers import plan_result
 
 HOME = "47.397742,8.545594,488"
 FAR = "47.406742,8.545594,488"  # about 1 km north of the mock's home

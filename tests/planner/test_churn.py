@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from planner import InvalidProblem, evaluate, plan, problem_from_request
-from planner.mobility import present_users, user_tracks_json
+from planner.simulation.mobility import present_users, user_tracks_json
 from tests.planner.conftest import paper_request
 from tests.utils.reference import check_result
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from planner import _jit, plan, problem_from_request
-from planner.warmup import example_request
+from planner.warmup import example_request, warm_up
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -60,9 +60,9 @@ def test_set_enabled_returns_the_previous_setting(pure: None) -> None:
 
 
 def test_warm_up_plans_the_example_and_says_how_long(pure: None) -> None:
-    assert _jit.warm_up() == 0.0  # off: nothing to compile
+    assert warm_up() == 0.0  # off: nothing to compile
     _jit.set_enabled(True)
-    seconds = _jit.warm_up()
+    seconds = warm_up()
     assert 0.0 < seconds < 300.0
 
 

@@ -99,7 +99,7 @@ def test_single_slot() -> None:
 def test_asm_alternation_against_a_rival(seed: int) -> None:
     """A rival far above stops the alternation after one iteration; one far below changes
     nothing (the same iterates as without a rival)."""
-    from planner.asm import Rival, alternate
+    from planner.alternation.alternate import Rival, alternate
     from planner.evaluation import evaluate, straight_line
 
     problem = problem_from_request(paper_request(seed, method="asm"))
@@ -125,7 +125,7 @@ def test_asm_alternation_against_a_rival(seed: int) -> None:
 
 
 def test_asm_alternation_from_a_given_evaluation_is_the_same() -> None:
-    from planner.asm import alternate
+    from planner.alternation.alternate import alternate
     from planner.evaluation import evaluate, straight_line
 
     problem = problem_from_request(paper_request(1, method="asm"))

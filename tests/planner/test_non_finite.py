@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from planner import InvalidProblem, plan, problem_from_request
-from planner.online import OnlineConfig
+from planner.online.config import OnlineConfig
 from service.cli import main
 from tests.utils.requests import rich_plan_request, rich_session_request, with_altitude_range
 from tests.utils.schema_walk import dotted, numeric_leaves, replaced

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from planner import problem_from_request
-from planner.airspace import AirspaceGeometry, geometry, parse_airspace, resample_path
+from planner.airspace.zones import AirspaceGeometry, geometry, parse_airspace, resample_path
 from planner.errors import AirspaceInfeasible
-from planner.lattice import tube_refine
+from planner.lattice.search import tube_refine
 from planner.model import FloatArray
 from planner.problem import Problem, shortest_length_m
 from tests.planner.conftest import paper_request

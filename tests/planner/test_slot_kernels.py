@@ -15,10 +15,9 @@ from planner._slot_kernels import (
     scorer_parts,
 )
 from planner.channel import ChannelModel
-from planner.online import POLICIES, OnlineConfig, decide, greedy_path
-from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer, slot_scorer_columns
-from planner.problem import problem_from_request
-from planner.slot_search import (
+from planner.online.config import POLICIES, OnlineConfig
+from planner.online.decision import decide, greedy_path
+from planner.online.slot_search import (
     FINE_POLISH_TICKS,
     SlotOptimum,
     SlotRegion,
@@ -28,7 +27,9 @@ from planner.slot_search import (
     polish_one,
     slot_values,
 )
-from planner.warmup import example_request
+from planner.power import QOS_MARGIN_BPS_HZ, slot_scorer, slot_scorer_columns
+from planner.problem import problem_from_request
+from planner.warmup import example_request, warm_up
 
 pytestmark = pytest.mark.skipif(not _jit.AVAILABLE, reason="numba is not installed")
 
@@ -165,7 +166,7 @@ def test_the_kernels_are_taken_only_where_they_apply() -> None:
 
 def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> None:
     with jit(True):
-        _jit.warm_up()
+        warm_up()
         kernels = (maximise_kernel, polish_kernel, grid_parts, scorer_parts)
         compiled = [list(k.signatures) for k in kernels]  # type: ignore[attr-defined]
         assert all(len(s) == 1 for s in compiled), [[str(x) for x in s] for s in compiled]

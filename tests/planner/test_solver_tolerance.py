@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-import planner._paper_dc as paper_dc
-import planner._socp as socp
+import planner.alternation._socp as socp
+import planner.paper._dc as paper_dc
 from planner import plan_request
 from tests.utils.solver_tolerance import assert_result_close, for_method
 

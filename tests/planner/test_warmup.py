@@ -20,11 +20,13 @@ import planner
 from numba.core.registry import CPUDispatcher
 from planner import OnlineConfig, decide, plan, problem_from_request, warm_up
 from tests.planner.conftest import paper_request
-from tests.planner.test_airspace_kernels import _airspaces
+from tests.planner.airspace.test_airspace_kernels import _airspaces
 
 warm_up()
-names = [m.name for m in pkgutil.iter_modules(planner.__path__)]
-modules = [importlib.import_module(f"planner.{name}") for name in names]
+# Every module of the planner, its subpackages' too (the kernels live in the families).
+names = [m.name for m in pkgutil.walk_packages(planner.__path__, "planner.")]
+modules = [importlib.import_module(name) for name in names]
+assert len(modules) > 40 and "planner.lattice._kernels" in names, names
 
 def signatures():
     return {

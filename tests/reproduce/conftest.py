@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import planner
-from planner.mobility import Area
+from planner.simulation.mobility import Area
 from service.reproduce.experiments import Settings, request, user_pool
 
 #: Start and end of the small instances (those of ``skycast reproduce``).

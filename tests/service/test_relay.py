@@ -14,7 +14,7 @@ from service.api.relay import TelemetryRelay, event_key, new_events
 from service.db import ClaimRecord, FlightRecord, FlightStatus
 
 T0 = datetime(2026, 12, 15, tzinfo=UTC)
-WINDOW = 50  # the controller's stored history (mavlink_bridge.flight.HISTORY)
+WINDOW = 50  # the controller's stored history (mavlink_bridge.flight.controller.HISTORY)
 
 
 class FakeStore:

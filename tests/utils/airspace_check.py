@@ -1,6 +1,6 @@
 """Independent airspace check for tests: shapely directly on the request's ``airspace`` object.
 
-It shares no code with :mod:`planner.airspace` (no offsets, no prepared
+It shares no code with :mod:`planner.airspace.zones` (no offsets, no prepared
 geometry, no visibility graph): every segment of a path is a shapely
 ``LineString`` measured against the zones as the request states them (circles
 exactly, as a distance to the centre), so a planner bug cannot hide in a

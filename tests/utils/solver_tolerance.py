@@ -9,7 +9,7 @@ path, within the solver's stated accuracy, and a stored value can only be compar
 The tolerances, from the stated accuracies:
 
 - Clarabel stops at a relative duality gap and feasibility of 1e-8 (its ``tol_gap_rel`` /
-  ``tol_feas`` defaults, which ``planner._socp`` sets explicitly).  An optimum's *value* is
+  ``tol_feas`` defaults, which ``alternation._socp`` sets explicitly).  An optimum's *value* is
   fixed to that; its *argument* only to about the square root (the objective is flat to
   first order there), 1e-4 of the problem's length scale, 1e-2 m on the 100 m of these
   instances.  ``asm`` accepts a step by skycast's own evaluation, so the total rate of a

@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 import pymap3d
-from bridge_helpers import ORIGIN, plan_result
 
 from mavlink_bridge import Origin
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, plan_result
 
 # The request contract's example (issue 9), in the plan's east-north metres.
 AIRSPACE: dict[str, Any] = {

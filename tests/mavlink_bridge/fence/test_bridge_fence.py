@@ -1,7 +1,7 @@
 """The geofence: airspace -> fence items, the fence transfer on a fake clock, the mock's check.
 
 Protocol cases cross real MAVLink 2 bytes one byte at a time
-(:func:`bridge_helpers.wire`), and every message of every transfer is
+(:func:`tests.mavlink_bridge.bridge_helpers.wire`), and every message of every transfer is
 recorded so the tests can check that each one carries ``mission_type`` 1.
 """
 
@@ -14,22 +14,27 @@ import math
 import pymap3d
 import pytest
 import shapely
-from bridge_helpers import ORIGIN, FakeClock, mission_of_size, wire
-from fence_helpers import AIRSPACE, AROUND
 
 from mavlink_bridge import errors
 from mavlink_bridge.codec import Codec, Message, mission_ack
 from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.fence import (
+from mavlink_bridge.fence.items import (
     MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
     MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
     MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
     build_fence,
     fence_for_result,
 )
+from mavlink_bridge.mission.protocol import (
+    MissionClient,
+    MissionServer,
+    ServerConfig,
+    TransferSettings,
+)
+from mavlink_bridge.mission.verify import compare_items
 from mavlink_bridge.mock.geofence import FenceMonitor
-from mavlink_bridge.protocol import MissionClient, MissionServer, ServerConfig, TransferSettings
-from mavlink_bridge.verify import compare_items
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, FakeClock, mission_of_size, wire
+from tests.mavlink_bridge.fence.fence_helpers import AIRSPACE, AROUND
 
 FENCE_SETTINGS = TransferSettings(mission_type=1)
 

@@ -15,8 +15,6 @@ from typing import Any
 
 import pymap3d
 import pytest
-from bridge_helpers import ORIGIN
-from fence_helpers import AIRSPACE, AROUND, THROUGH_SCHOOL, airspace_result, geodetic
 
 from mavlink_bridge import (
     MockAutopilot,
@@ -26,8 +24,16 @@ from mavlink_bridge import (
     to_qgc_plan,
 )
 from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.verify import compare_items
+from mavlink_bridge.mission.verify import compare_items
 from service.cli import main
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
+from tests.mavlink_bridge.fence.fence_helpers import (
+    AIRSPACE,
+    AROUND,
+    THROUGH_SCHOOL,
+    airspace_result,
+    geodetic,
+)
 
 ORIGIN_ARG = f"{ORIGIN.lat_deg},{ORIGIN.lon_deg},{ORIGIN.alt_m}"
 Factory = Callable[..., MockAutopilot]

@@ -6,12 +6,12 @@ import itertools
 from typing import Any
 
 import pytest
-from bridge_helpers import ORIGIN
-from fence_helpers import AIRSPACE, AROUND
-from flight_helpers import ScriptedVehicle, fly_to_ready, of, settings
 
 from mavlink_bridge import airspace_target_check, errors
-from mavlink_bridge.flight import FlightController
+from mavlink_bridge.flight.controller import FlightController
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
+from tests.mavlink_bridge.fence.fence_helpers import AIRSPACE, AROUND
+from tests.mavlink_bridge.flight.flight_helpers import ScriptedVehicle, fly_to_ready, of, settings
 
 T0 = 1_800_000_000.0
 

@@ -12,8 +12,12 @@ import time
 from collections.abc import Callable
 
 import pytest
-from bridge_helpers import FAST, ORIGIN, mission_of_size
-from fence_helpers import (
+
+from mavlink_bridge import FaultConfig, MockAutopilot, VehicleLink, build_mission, errors
+from mavlink_bridge.encoding import MissionItem
+from mavlink_bridge.fence.items import build_fence, fence_for_result
+from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN, mission_of_size
+from tests.mavlink_bridge.fence.fence_helpers import (
     AIRSPACE,
     AROUND,
     OUT_OF_BOUNDARY,
@@ -22,10 +26,6 @@ from fence_helpers import (
     airspace_result,
     geodetic,
 )
-
-from mavlink_bridge import FaultConfig, MockAutopilot, VehicleLink, build_mission, errors
-from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.fence import build_fence, fence_for_result
 
 Factory = Callable[..., MockAutopilot]
 RALLY = [

@@ -6,10 +6,10 @@ import math
 from typing import Any
 
 import pymap3d
-from bridge_helpers import ORIGIN
 
 from mavlink_bridge.codec import Codec, Message, mavlink
-from mavlink_bridge.flight import FlightController, FlightSettings
+from mavlink_bridge.flight.controller import FlightController, FlightSettings
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
 COPTER = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
 PX4 = {"POSCTL": (3, 0), "TAKEOFF": (4, 2), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6)}

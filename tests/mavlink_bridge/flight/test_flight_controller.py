@@ -8,12 +8,19 @@ import random
 
 import pymap3d
 import pytest
-from bridge_helpers import ORIGIN
-from flight_helpers import ScriptedVehicle, feed, fly_to_ready, of, run, settings
 
 from mavlink_bridge.codec import Codec, mavlink
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight import FlightController, FlightSettings, required_speed_mps
+from mavlink_bridge.flight.controller import FlightController, FlightSettings, required_speed_mps
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
+from tests.mavlink_bridge.flight.flight_helpers import (
+    ScriptedVehicle,
+    feed,
+    fly_to_ready,
+    of,
+    run,
+    settings,
+)
 
 T0 = 1_800_000_000.0  # wall clock of the tests
 

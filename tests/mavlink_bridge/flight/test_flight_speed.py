@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from bridge_helpers import ORIGIN
-from flight_helpers import ScriptedVehicle, feed, fly_to_ready, settings
 
-from mavlink_bridge.flight import FlightController, required_speed_mps
+from mavlink_bridge.flight.controller import FlightController, required_speed_mps
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
+from tests.mavlink_bridge.flight.flight_helpers import ScriptedVehicle, feed, fly_to_ready, settings
 
 T0 = 1_800_000_000.0
 A = 2.5

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mavlink_bridge.flight_targets import Target, iso
+from mavlink_bridge.flight.targets import Target, iso
 
 T0 = 1_800_000_000.0
 

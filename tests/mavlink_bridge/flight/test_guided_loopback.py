@@ -7,12 +7,12 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
-from bridge_helpers import FAST, ORIGIN
 
 from mavlink_bridge import MockAutopilot, VehicleLink
 from mavlink_bridge.errors import VehicleRefusedError
-from mavlink_bridge.flight import FlightSettings
-from mavlink_bridge.guided import GuidedFlight
+from mavlink_bridge.flight.controller import FlightSettings
+from mavlink_bridge.flight.guided import GuidedFlight
+from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN
 
 Factory = Callable[..., MockAutopilot]
 POINTS = [(0.0, 0.0), (20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)]

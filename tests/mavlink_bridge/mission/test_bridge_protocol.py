@@ -1,7 +1,7 @@
 """The sans-IO mission protocol, ground and vehicle side, on a fake clock.
 
 Case names follow MAVSDK's mission-transfer checklist; every message crosses
-real MAVLink 2 bytes (one byte at a time) through :func:`bridge_helpers.wire`.
+real MAVLink 2 bytes (one byte at a time) through :func:`tests.mavlink_bridge.bridge_helpers.wire`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ import math
 import random
 
 import pytest
-from bridge_helpers import FakeClock, mission_of_size, wire
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -25,13 +24,14 @@ from mavlink_bridge.codec import (
     mission_count,
 )
 from mavlink_bridge.encoding import MissionItem
-from mavlink_bridge.protocol import (
+from mavlink_bridge.mission.protocol import (
     CommandClient,
     MissionClient,
     MissionServer,
     ServerConfig,
     TransferSettings,
 )
+from tests.mavlink_bridge.bridge_helpers import FakeClock, mission_of_size, wire
 
 GCS = Codec(255, 190)
 VEHICLE = Codec(1, 1)

@@ -7,12 +7,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from bridge_helpers import plan_result
 
 from mavlink_bridge import MockAutopilot, build_mission
 from mavlink_bridge.encoding import Origin
-from mavlink_bridge.timeline import breaking_point_timeline
+from mavlink_bridge.mission.timeline import breaking_point_timeline
 from service.cli import main
+from tests.mavlink_bridge.bridge_helpers import plan_result
 
 ORIGIN_ARG = "47.397742,8.545594,488"
 ORIGIN = Origin(47.397742, 8.545594, 488.0)

@@ -10,11 +10,11 @@ from typing import Any
 
 import pymap3d
 import pytest
-from bridge_helpers import FAST, ORIGIN
 
 from mavlink_bridge import BridgeInputError, MockAutopilot, VehicleLink
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.errors import CommandFailedError
+from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN
 
 Factory = Callable[..., MockAutopilot]
 ARM, TAKEOFF, SET_MODE, CHANGE_SPEED, REPOSITION, INTERVAL = 400, 22, 176, 178, 192, 511

@@ -6,9 +6,9 @@ import math
 from collections.abc import Callable
 
 import pytest
-from bridge_helpers import ORIGIN
 
 from mavlink_bridge.mock.vehicle import VehicleSim
+from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
 A_MPS2, V_MPS = 2.5, 4.0
 

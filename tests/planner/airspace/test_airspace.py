@@ -1,7 +1,7 @@
 """Airspace (issue 9): parsing, infeasibility, plans and online decisions that stay allowed.
 
 Every path is checked by :mod:`tests.utils.airspace_check` (shapely on the
-request's own zones, independent of :mod:`planner.airspace`).
+request's own zones, independent of :mod:`planner.airspace.zones`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-import planner.airspace
+import planner.airspace.zones
 from planner import (
     Infeasible,
     InvalidProblem,
@@ -101,13 +101,13 @@ def test_bad_airspace_names_the_field(airspace: dict[str, Any], field: str) -> N
 def test_normalised_airspace_is_a_valid_request_and_round_trips() -> None:
     raw = copy.deepcopy(AIRSPACE)
     raw["no_fly"][0]["polygon_m"].append([-22, -6])  # a closed ring is accepted
-    parsed = planner.airspace.parse_airspace(raw)
+    parsed = planner.airspace.zones.parse_airspace(raw)
     assert parsed is not None
     echoed = parsed.to_dict()
     assert echoed["no_fly"][0]["polygon_m"] == AIRSPACE["no_fly"][0]["polygon_m"]
-    assert planner.airspace.parse_airspace(echoed) == parsed
+    assert planner.airspace.zones.parse_airspace(echoed) == parsed
     assert (
-        planner.airspace.parse_airspace(
+        planner.airspace.zones.parse_airspace(
             {"no_fly": [{"center_m": [0, 30], "radius_m": 1}]}
         ).to_dict()["no_fly"][0]["name"]
         == "zone 1"
@@ -151,13 +151,13 @@ def test_without_airspace_no_airspace_code_runs(monkeypatch: pytest.MonkeyPatch)
         raise AssertionError("airspace code ran for a request without airspace")
 
     for name in ("geometry", "path_clearance_m", "check_endpoint", "resample_path"):
-        monkeypatch.setattr(planner.airspace, name, boom)
+        monkeypatch.setattr(planner.airspace.zones, name, boom)
     for module in (
-        "planner.lattice",
-        "planner.lattice_airspace",
+        "planner.lattice.search",
+        "planner.lattice.airspace",
         "planner.plan",
-        "planner.online",
-        "planner.asm",
+        "planner.online.decision",
+        "planner.alternation.alternate",
         "planner.problem",
     ):
         mod = __import__(module, fromlist=["_"])
@@ -193,7 +193,7 @@ def test_plans_go_around_the_zones_and_echo_the_airspace(method: str) -> None:
     clearance = assert_path_clear(AIRSPACE, result["breaking_points_m"])
     assert result["airspace_clearance_m"] == pytest.approx(clearance, abs=1e-9)
     assert result["airspace_clearance_m"] >= AIRSPACE["margin_m"] - 1e-6
-    assert result["airspace"] == planner.airspace.parse_airspace(AIRSPACE).to_dict()  # type: ignore[union-attr]
+    assert result["airspace"] == planner.airspace.zones.parse_airspace(AIRSPACE).to_dict()  # type: ignore[union-attr]
     # The straight line crosses the zones, so the plan must have left it.
     straight = np.linspace([-40.0, 0.0], [40.0, 0.0], 7)
     assert min(segment_clearances_m(AIRSPACE, straight)) < 0

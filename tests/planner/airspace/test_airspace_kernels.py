@@ -1,4 +1,4 @@
-"""The airspace kernels (planner._airspace_kernels) against shapely's exact tests.
+"""The airspace kernels (planner.airspace._kernels) against shapely's exact tests.
 
 The kernels may only be more conservative than shapely: every segment or point
 shapely calls blocked stays blocked; one the kernel blocks and shapely allows
@@ -19,8 +19,8 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Point
 
 from planner import _jit
-from planner._airspace_kernels import REL_TOL, point_segment_distance, triangles_within
-from planner.airspace import (
+from planner.airspace._kernels import REL_TOL, point_segment_distance, triangles_within
+from planner.airspace.zones import (
     RING_STEPS,
     TOUCH_TOL_M,
     AirspaceGeometry,

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from scipy import sparse
 
-from planner import _jit, _socp
-from planner._worst_users import worst_candidates
-from planner.asm import _slackened, _socp_call
+from planner import _jit
+from planner.alternation import _socp
+from planner.alternation._worst_users import worst_candidates
+from planner.alternation.alternate import _slackened, _socp_call
 from planner.evaluation import evaluate, straight_line
 from planner.problem import problem_from_request
 from tests.planner.conftest import both, paper_request

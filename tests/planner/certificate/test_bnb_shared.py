@@ -1,4 +1,4 @@
-"""planner.bnb.maximise, shared layout: disks with common centres (the per-slot lens)
+"""planner.certificate.bnb.maximise, shared layout: disks with common centres (the per-slot lens)
 are tested with one distance per cell, and that gives the per-pair result bit for bit."""
 
 from __future__ import annotations
@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner import bnb, problem_from_request
-from planner.bnb import maximise
-from planner.bounds import _lens_problems
+from planner import problem_from_request
+from planner.certificate import bnb
+from planner.certificate.bnb import maximise
+from planner.certificate.bounds import _lens_problems
 from planner.power import min_total_power, slot_scorer
 from tests.planner.conftest import paper_request
 

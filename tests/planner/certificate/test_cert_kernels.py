@@ -1,4 +1,4 @@
-"""The certificates' compiled kernels (planner._cert_kernels) against their numpy twins.
+"""The certificates' compiled kernels (planner.certificate._kernels) against their numpy twins.
 
 Every comparison is to the bit: the kernels do the twins' arithmetic in the same
 order, so the bounds ``global`` reports do not depend on whether numba runs.
@@ -15,10 +15,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner import _cert_kernels, _jit, bnb, plan, problem_from_request
-from planner.bnb import Trees, _gains, cell_gain_bound, free_space_gains, maximise
-from planner.bounds import _lens_problems, upper_bound
-from planner.certificate import best_within, certified_bound, path_upper_bound
+from planner import _jit, plan, problem_from_request
+from planner.certificate import _kernels as _cert_kernels
+from planner.certificate import bnb
+from planner.certificate.bnb import Trees, _gains, cell_gain_bound, free_space_gains, maximise
+from planner.certificate.bounds import _lens_problems, upper_bound
+from planner.certificate.certify import best_within, certified_bound, path_upper_bound
 from planner.channel import ChannelModel
 from planner.power import min_total_power, slot_scorer
 from tests.planner.conftest import both, paper_request

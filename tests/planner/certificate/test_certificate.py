@@ -13,10 +13,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner import plan, problem_from_request
-from planner.bounds import upper_bound
-from planner.certificate import best_within, path_upper_bound
+from planner.certificate.bounds import upper_bound
+from planner.certificate.certify import best_within, path_upper_bound
 from planner.evaluation import values_at
-from planner.lattice import search_box
+from planner.lattice.grid import search_box
 from planner.problem import Problem
 from tests.planner.conftest import paper_request
 

@@ -1,4 +1,4 @@
-"""Branch and bound (planner.bnb), the lattice search and the certified upper bound."""
+"""Branch and bound (planner.certificate.bnb), the lattice search and the certified upper bound."""
 
 from __future__ import annotations
 
@@ -6,21 +6,20 @@ import numpy as np
 from scipy import ndimage, sparse
 
 from planner import evaluate, plan, problem_from_request
-from planner._socp import Triplets, _diagonal_csc, _stack_csc
-from planner.bnb import Disks, Trees, maximise, polish
-from planner.bounds import upper_bound
+from planner.alternation._socp import Triplets, _diagonal_csc, _stack_csc
+from planner.certificate.bnb import Disks, Trees, maximise, polish
+from planner.certificate.bounds import upper_bound
 from planner.evaluation import values_at
-from planner.lattice import (
-    _footprint,
+from planner.lattice.airspace import _gather, _masked_dilate
+from planner.lattice.grid import _footprint, disk_max
+from planner.lattice.search import (
     _links,
     _tube_refine_sequential,
     _tube_values,
-    disk_max,
     lattice_search,
     tube_refine,
     tube_refine_many,
 )
-from planner.lattice_airspace import _gather, _masked_dilate
 from planner.model import normalised_gains
 from planner.power import slot_scorer
 from tests.planner.conftest import paper_request

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from planner import _jit
-from planner._lattice_kernels import best_move, masked_stage
-from planner.airspace import AirspaceGeometry, geometry, parse_airspace
-from planner.lattice import lattice_search, tube_refine
-from planner.lattice_airspace import _cell_major, _gather, _masked_dilate, move_mask
+from planner.airspace.zones import AirspaceGeometry, geometry, parse_airspace
+from planner.lattice._kernels import best_move, masked_stage
+from planner.lattice.airspace import _cell_major, _gather, _masked_dilate, move_mask
+from planner.lattice.search import lattice_search, tube_refine
 from planner.problem import problem_from_request
 from tests.planner.conftest import both, paper_request
 
@@ -133,7 +133,7 @@ def _stage_twin(
     values: np.ndarray,
     head: float,
 ) -> np.ndarray:
-    """The numpy stage of :func:`planner.lattice_airspace._lattice_search_airspace` (its memo
+    """The numpy stage of :func:`planner.lattice.airspace._lattice_search_airspace` (its memo
     used twice, as there)."""
     previous = _jit.set_enabled(False)
     try:
@@ -237,10 +237,10 @@ def _masked_round_reference(
     step: float,
     centre: int,
 ) -> tuple[np.ndarray, bool]:
-    """The numpy DP of :func:`planner.lattice._tube_refine_sequential` with the links of
-    :func:`planner.lattice._links` masked as
-    :func:`planner.lattice_airspace._tube_airspace` does."""
-    from planner.lattice import _links
+    """The numpy DP of :func:`planner.lattice.search._tube_refine_sequential` with the links of
+    :func:`planner.lattice.search._links` masked as
+    :func:`planner.lattice.airspace._tube_airspace` does."""
+    from planner.lattice.search import _links
 
     k_slots, m = vals.shape
     linked = _links(cand, step)
@@ -264,8 +264,8 @@ def _masked_round_reference(
 
 @pytest.mark.parametrize("slots", [1, 2, 5, 9])
 def test_tube_round_masked_kernel_equals_the_reference(slots: int) -> None:
-    from planner._lattice_kernels import tube_round_masked
-    from planner.lattice import _patch_offsets
+    from planner.lattice._kernels import tube_round_masked
+    from planner.lattice.search import _patch_offsets
 
     rng = np.random.default_rng(slots)
     offsets, centre = _patch_offsets()
@@ -296,8 +296,8 @@ def test_tube_round_masked_kernel_equals_the_reference(slots: int) -> None:
 
 @pytest.mark.parametrize("seed", range(8))
 def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None:
-    from planner.lattice import _patch_offsets
-    from planner.lattice_airspace import HALFPLANE_TOL, _tube_masks
+    from planner.lattice.airspace import HALFPLANE_TOL, _tube_masks
+    from planner.lattice.search import _patch_offsets
 
     rng = np.random.default_rng(seed)
     geom = _geometry(seed)
@@ -325,8 +325,8 @@ def test_tube_masks_kernel_equals_the_twin_and_keeps_a_margin(seed: int) -> None
 
 def test_free_side_drops_a_point_on_the_line() -> None:
     """A point exactly on the line, or within the margin, is not on the free side."""
-    from planner._lattice_kernels import halfplane_sides
-    from planner.lattice_airspace import HALFPLANE_TOL, _free_side
+    from planner.lattice._kernels import halfplane_sides
+    from planner.lattice.airspace import HALFPLANE_TOL, _free_side
 
     points = np.array([[[1.0, 0.0], [1.0 + 1e-14, 5.0], [1.5, -2.0], [0.5, 0.0]]])
     normal, offset = np.array([[1.0, 0.0]]), np.array([1.0])

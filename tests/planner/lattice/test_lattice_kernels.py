@@ -1,4 +1,4 @@
-"""The lattice and tube kernels (planner._lattice_kernels) against their numpy twins.
+"""The lattice and tube kernels (planner.lattice._kernels) against their numpy twins.
 
 Every kernel must give the twin's floats and choices exactly: the dilations are
 maxima, the DPs take the first maximum as numpy's argmax does.
@@ -14,29 +14,27 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from planner._lattice_kernels import (
+from planner.evaluation import values_at
+from planner.lattice._kernels import (
     receding_tube_round,
     receding_tube_step,
     row_dilation,
     tube_round_many,
     worst_sq_distance,
 )
-from planner.dilation import disk_dilation
-from planner.evaluation import values_at
-from planner.lattice import (
+from planner.lattice.dilation import disk_dilation
+from planner.lattice.grid import _footprint, _widths, disk_max
+from planner.lattice.search import (
     _compiled_values,
-    _footprint,
     _patch_offsets,
     _tube_round_many,
-    _widths,
-    disk_max,
     tube_refine_many,
 )
 from planner.model import worst_sq_range
+from planner.online.receding import _candidates, _lattice_plan, _patch, _tube_round, tube
+from planner.online.slot_search import slot_values
 from planner.power import slot_scorer_columns
 from planner.problem import Problem, problem_from_request
-from planner.receding import _candidates, _lattice_plan, _patch, _tube_round, tube
-from planner.slot_search import slot_values
 from tests.planner.conftest import both, paper_request
 
 

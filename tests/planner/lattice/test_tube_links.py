@@ -1,11 +1,11 @@
-"""The tube's links on patch grids (planner.lattice._links_patches) equal the plain kernel."""
+"""The tube's links on patch grids (lattice.search._links_patches) equal the plain kernel."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from planner.lattice import TUBE_BLOCK_ELEMENTS, _links, _links_many, _patch_offsets
+from planner.lattice.search import TUBE_BLOCK_ELEMENTS, _links, _links_many, _patch_offsets
 
 
 @pytest.mark.parametrize("slots", [2, 3, 7, 2 + TUBE_BLOCK_ELEMENTS // 81**2 * 3])

@@ -14,7 +14,7 @@ from planner import (
     problem_from_request,
     simulate,
 )
-from planner.mobility import Area, simulate_tracks
+from planner.simulation.mobility import Area, simulate_tracks
 from tests.planner.conftest import paper_request
 from tests.utils.reference import rates as reference_rates
 

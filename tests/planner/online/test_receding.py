@@ -1,4 +1,4 @@
-"""The receding-horizon decision without an airspace (planner.receding)."""
+"""The receding-horizon decision without an airspace (planner.online.receding)."""
 
 from __future__ import annotations
 
@@ -6,19 +6,19 @@ import numpy as np
 import pytest
 
 from planner import OnlineConfig, decide, problem_from_request
-from planner.airspace import geometry
-from planner.dilation import disk_dilation
-from planner.lattice import disk_max
+from planner.airspace.zones import geometry
+from planner.lattice.dilation import disk_dilation
+from planner.lattice.grid import disk_max
 from planner.model import normalised_gains
-from planner.power import slot_scorer, slot_scorer_columns
-from planner.receding import (
+from planner.online.receding import (
     _lattice_plan,
     lattice_receding_plan,
     receding_plan,
     tube,
 )
-from planner.receding_airspace import _gather, _partial_moves_max, session_lattice
-from planner.slot_search import slot_values
+from planner.online.receding_airspace import _gather, _partial_moves_max, session_lattice
+from planner.online.slot_search import slot_values
+from planner.power import slot_scorer, slot_scorer_columns
 from tests.planner.conftest import paper_request
 
 

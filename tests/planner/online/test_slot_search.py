@@ -1,4 +1,4 @@
-"""The lean one-slot search (planner.slot_search) against the reference branch and bound."""
+"""The lean one-slot search (planner.online.slot_search) against the reference branch and bound."""
 
 from __future__ import annotations
 
@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 
 from planner import _jit
-from planner.bnb import Disks, Trees, maximise, polish
+from planner.certificate.bnb import Disks, Trees, maximise, polish
 from planner.channel import ChannelModel
 from planner.model import max_last_axis, normalised_gains
-from planner.power import slot_scorer, slot_scorer_columns
-from planner.slot_search import (
+from planner.online.slot_search import (
     FINE_POLISH_TICKS,
     SlotRegion,
     _binding_disks,
@@ -20,6 +19,7 @@ from planner.slot_search import (
     polish_one,
     slot_values,
 )
+from planner.power import slot_scorer, slot_scorer_columns
 
 GAMMA0 = 1e6
 SEARCH = {"rel_gap": 1e-4, "max_depth": 16, "initial_grid": 8, "split": 4}

@@ -1,4 +1,4 @@
-"""The paper's inner procedures: SCA-GP trajectory and SCA-D.C. power (planner._paper_gp, _dc).
+"""The paper's inner procedures: SCA-GP trajectory and SCA-D.C. power (planner.paper._gp, _dc).
 
 Instances are the paper's scenario (tests/planner/conftest.py) at small sizes.
 The GP is slow to compile (about 1.5 s per step), so each GP instance is run
@@ -14,12 +14,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner._paper_dc import dc_iterates, dc_power_step
-from planner._paper_gp import gp_iterates, gp_trajectory_step
-from planner.asm import paper_initial_power
+from planner.alternation.alternate import paper_initial_power
 from planner.errors import InvalidProblem
 from planner.evaluation import straight_line, trajectory_gains
 from planner.model import BoolArray, FloatArray, rates_bps_hz, segment_lengths
+from planner.paper._dc import dc_iterates, dc_power_step
+from planner.paper._gp import gp_iterates, gp_trajectory_step
 from planner.power import optimal_power
 from planner.problem import Problem, problem_from_request
 from tests.planner.conftest import paper_request
