@@ -44,7 +44,7 @@ lock:
 	@echo "make: $(LOCK) and $(RUNTIME_LOCK) written; run 'make test' before committing them"
 
 # Compile (or load from numba's cache) the planner's kernels once, before the suite, so
-# that no test's subprocess or server start pays the compiler (planner/_jit.py).
+# that no test's subprocess or server start pays the compiler (planner/warmup.py).
 warm: $(STAMP)
 	@$(PY) -c "import planner; print(f'planner kernels ready in {planner.warm_up():.1f} s')"
 

@@ -33,8 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_bridge import MockAutopilot, Origin, TransferSettings, VehicleLink
-from mavlink_bridge.flight.controller import FlightSettings
-from mavlink_bridge.flight.guided import GuidedFlight
+from mavlink_bridge.flight import FlightSettings, GuidedFlight
 from planner import problem_from_request, simulate
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)

@@ -41,8 +41,7 @@ from typing import Any
 
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
-from mavlink_bridge.flight.controller import TERMINAL_STATES, FlightSettings, TargetCheck
-from mavlink_bridge.flight.guided import GuidedFlight
+from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics

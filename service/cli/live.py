@@ -65,8 +65,7 @@ def fly(
     from rich.console import Console
 
     from mavlink_bridge import BridgeError, BridgeInputError, VehicleLink
-    from mavlink_bridge.flight.controller import FlightSettings
-    from mavlink_bridge.flight.guided import GuidedFlight
+    from mavlink_bridge.flight import FlightSettings, GuidedFlight
 
     origin = _origin(args.origin)
     for name in ("speedup", "acceptance_radius_m", "arm_timeout_s"):

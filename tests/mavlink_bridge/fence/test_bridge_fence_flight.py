@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from mavlink_bridge import airspace_target_check, errors
-from mavlink_bridge.flight.controller import FlightController
+from mavlink_bridge.flight import FlightController
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 from tests.mavlink_bridge.fence.fence_helpers import AIRSPACE, AROUND
 from tests.mavlink_bridge.flight.flight_helpers import ScriptedVehicle, fly_to_ready, of, settings

@@ -8,7 +8,7 @@ from typing import Any
 import pymap3d
 
 from mavlink_bridge.codec import Codec, Message, mavlink
-from mavlink_bridge.flight.controller import FlightController, FlightSettings
+from mavlink_bridge.flight import FlightController, FlightSettings
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
 COPTER = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}

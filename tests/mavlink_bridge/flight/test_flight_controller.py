@@ -11,7 +11,7 @@ import pytest
 
 from mavlink_bridge.codec import Codec, mavlink
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight.controller import FlightController, FlightSettings, required_speed_mps
+from mavlink_bridge.flight import FlightController, FlightSettings, required_speed_mps
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 from tests.mavlink_bridge.flight.flight_helpers import (
     ScriptedVehicle,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mavlink_bridge.flight.controller import FlightController, required_speed_mps
+from mavlink_bridge.flight import FlightController, required_speed_mps
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 from tests.mavlink_bridge.flight.flight_helpers import ScriptedVehicle, feed, fly_to_ready, settings
 

@@ -10,8 +10,7 @@ import pytest
 
 from mavlink_bridge import MockAutopilot, VehicleLink
 from mavlink_bridge.errors import VehicleRefusedError
-from mavlink_bridge.flight.controller import FlightSettings
-from mavlink_bridge.flight.guided import GuidedFlight
+from mavlink_bridge.flight import FlightSettings, GuidedFlight
 from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN
 
 Factory = Callable[..., MockAutopilot]
