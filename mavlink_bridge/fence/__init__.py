@@ -5,6 +5,7 @@
 answers whether a segment stays allowed (:class:`~mavlink_bridge.fence.geometry.FenceGeometry`,
 the live flight's target check).
 
-Why here: the fence builds on the mission encoding only; the mission transfer
-(which uploads it), the mock autopilot and the live flight build on it.
+Why here: the fence builds on the mission encoding and the errors only; the mission
+transfer (which uploads it), the link, the mock autopilot and the service build on it (a
+live flight gets its target check from the service, as a plain callable).
 """
