@@ -41,8 +41,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_planner import kernels_ready
 
-from planner import _altitude_refine, plan, problem_from_request
+from planner import plan, problem_from_request
 from planner.plan import PlanResult
+from planner.research import _altitude_refine
 from planner.research.budget import least_energy
 
 

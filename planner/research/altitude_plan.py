@@ -28,7 +28,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from planner import _altitude_refine
 from planner.alternation.alternate import AsmOutcome, alternate
 from planner.altitude import AltitudeRange, best_profile, lowest_profile
 from planner.certificate.bounds import diagnose, upper_bound
@@ -38,6 +37,7 @@ from planner.lattice.search import lattice_search, tube_refine
 from planner.model import FloatArray, worst_sq_range
 from planner.power import slot_scorer
 from planner.problem import Problem
+from planner.research import _altitude_refine
 
 #: Levels of the altitude grid programme (then refined, issue 26).
 GRID_LEVELS = 241

@@ -9,9 +9,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import _altitude_refine, plan_request
+from planner import plan_request
 from planner.altitude import AltitudeRange
 from planner.model import FloatArray
+from planner.research import _altitude_refine
 from tests.planner.conftest import paper_request
 from tests.utils.altitude_search import best_altitude, slot_rate
 
