@@ -44,7 +44,7 @@ lock:
 	@echo "make: $(LOCK) and $(RUNTIME_LOCK) written; run 'make test' before committing them"
 
 # Compile (or load from numba's cache) the planner's kernels once, before the suite, so
-# that no test's subprocess or server start pays the compiler (planner/_jit.py).
+# that no test's subprocess or server start pays the compiler (planner/warmup.py).
 warm: $(STAMP)
 	@$(PY) -c "import planner; print(f'planner kernels ready in {planner.warm_up():.1f} s')"
 
@@ -73,6 +73,7 @@ check: lint browser warm
 lint:
 	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench
 	$(PY) -m mypy
+	$(VENV)/bin/lint-imports --no-logo --no-cache
 
 # Not part of CI: the newest versions pyproject.toml allows, in a venv of their own, through
 # the same lint and suite.  It shows drift (a new mypy, a solver release) before a lock

@@ -9,7 +9,6 @@ import time
 from collections.abc import Callable
 
 import pytest
-from bridge_helpers import FAST, ORIGIN, mission_of_size, plan_result
 
 from mavlink_bridge import (
     FaultConfig,
@@ -23,7 +22,8 @@ from mavlink_bridge import (
     upload_mission,
 )
 from mavlink_bridge.codec import Codec, mavlink
-from mavlink_bridge.timeline import nav_reached
+from mavlink_bridge.mission.timeline import nav_reached
+from tests.mavlink_bridge.bridge_helpers import FAST, ORIGIN, mission_of_size, plan_result
 
 Factory = Callable[..., MockAutopilot]
 
