@@ -20,7 +20,7 @@ LOCK_UPGRADE ?= --upgrade
 LOCK_TARGET := --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
 	--generate-hashes --custom-compile-command "make lock" --quiet
 
-.PHONY: install test check lint run plan-demo bench clean browser warm lock test-latest
+.PHONY: install test check lint docs run plan-demo bench clean browser warm lock test-latest
 
 # The venv is made anew whenever the lock or the project's metadata changes, so that it
 # holds exactly the lock (pip cannot remove what a newer lock no longer lists).
@@ -67,12 +67,18 @@ browser: $(STAMP)
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
-check: lint browser warm
+check: lint docs browser warm
 	$(PY) -m pytest -q
 
 lint:
-	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench
+	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench docs
 	$(PY) -m mypy
+
+# The reference site (docs/, mkdocs.yml) into site/, warnings as errors: a broken link or
+# anchor, an API name or repository path that no longer exists, or a page that would load
+# anything from the network fails it (docs/hooks.py).  Part of `make test`.
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict
 
 # Not part of CI: the newest versions pyproject.toml allows, in a venv of their own, through
 # the same lint and suite.  It shows drift (a new mypy, a solver release) before a lock
@@ -101,4 +107,4 @@ bench: $(STAMP)
 	$(PY) bench/bench_planner.py
 
 clean:
-	rm -rf $(VENV) $(LATEST) $(TOOLS) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(LATEST) $(TOOLS) build site *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -94,6 +94,8 @@ class MockAutopilot:
         default is a knob, not a measured board limit: 255 items for
         ArduPilot, PX4's 64 for PX4.
 
+    Notes
+    -----
     Fence (``mission_type`` 1) and rally points (2) are stored by their own
     :class:`~mavlink_bridge.protocol.MissionServer` each, apart from the
     mission; while a fence is stored the vehicle checks its path against it
