@@ -1,14 +1,13 @@
-"""MkDocs hooks of `make docs`: no stale file path, and nothing loaded from the network.
+"""MkDocs hooks of `make docs`: nothing stale, nothing loaded from the network.
 
 - Every repository path the pages name in code (`` `planner/examples/paper.json` ``,
   `` `tests/utils/reference.py` ``, `` `service/api/routes/` ``) must exist, so that a
   moved or deleted file fails the build instead of leaving the reference stale (names
-  of the API are checked by mkdocstrings' cross-references the same way).
-- Every script, stylesheet, image and font a page loads must come from the site itself,
-  so that the reference reads offline like the dashboard.
-
+  of the API are checked the same way by mkdocstrings' cross-references).
 - Every relative link of the repository's ``README.md`` (which is not part of the site)
   names a file that exists and, for a page of the site, a heading that it has.
+- Every script, stylesheet, image and font a page loads must come from the site itself,
+  so that the reference reads offline like the dashboard.
 
 Each stops the build, naming the page and what is wrong.
 """
@@ -19,11 +18,21 @@ import re
 from pathlib import Path
 from typing import Any
 
-from markdown.extensions.toc import slugify
+from markdown.extensions.toc import slugify  # type: ignore[import-untyped]
 from mkdocs.exceptions import PluginError
 
+ROOT = Path(__file__).resolve().parent.parent
+# A code span that starts with one of the repository's top-level folders names a path.
+_PATH = re.compile(r"`((?:planner|mavlink_bridge|service|tests|bench|deploy|docs)/[\w./-]*)`")
+# Made by the test run, git-ignored: named on purpose, absent from a fresh clone.
+GENERATED = frozenset({"tests/artifacts/"})
+
+_LINK = re.compile(r"\]\(([^)\s]+)\)")
+_HEADING = re.compile(r"^#{1,6}\s+(.+?)\s*$", re.MULTILINE)
+_FENCE = re.compile(r"^```.*?^```", re.MULTILINE | re.DOTALL)
+
 # What a browser fetches by itself: <script src>, <img src>, <link href> (stylesheets,
-# icons, preloads) and url(...) / @import in inline styles.  Plain <a href> links are fine.
+# icons, preloads) and url(...) / @import in styles.  Plain <a href> links are fine.
 _LOADED = re.compile(
     r"""<(?:script|img|iframe|source)\b[^>]*\bsrc\s*=\s*["']?((?:https?:)?//[^"'\s>]+)"""
     r"""|<link\b[^>]*\bhref\s*=\s*["']?((?:https?:)?//[^"'\s>]+)"""
@@ -33,19 +42,46 @@ _LOADED = re.compile(
 )
 
 
-ROOT = Path(__file__).resolve().parent.parent
-# A code span that starts with one of the repository's top-level folders names a path.
-_PATH = re.compile(
-    r"`((?:planner|mavlink_bridge|service|tests|bench|deploy|docs)/[\w./-]*)`"
-)
-
-# Made by the test run, git-ignored: named on purpose, absent from a fresh clone.
-GENERATED = frozenset({"tests/artifacts/"})
-
-
 def missing_paths(markdown: str, root: Path = ROOT) -> list[str]:
     """The repository paths named in ``markdown``'s code spans that do not exist."""
-    return sorted({p for p in _PATH.findall(markdown) if p not in GENERATED and not (root / p).exists()})
+    named = set(_PATH.findall(markdown)) - GENERATED
+    return sorted(p for p in named if not (root / p).exists())
+
+
+def anchors(markdown: str) -> set[str]:
+    """The ids MkDocs gives the headings of ``markdown`` (Python-Markdown's toc slugs)."""
+    text = _FENCE.sub("", markdown)
+    return {slugify(h.replace("`", ""), "-") for h in _HEADING.findall(text)}
+
+
+def broken_links(markdown: str, root: Path = ROOT) -> list[str]:
+    """The relative links of ``markdown`` (paths from ``root``) that lead nowhere."""
+    broken = []
+    for target in _LINK.findall(markdown):
+        if "://" in target:
+            continue
+        path, _, anchor = target.partition("#")
+        file = root / path
+        lost_anchor = (
+            bool(anchor)
+            and file.suffix == ".md"
+            and file.exists()
+            and anchor not in anchors(file.read_text(encoding="utf-8"))
+        )
+        if not file.exists() or lost_anchor:
+            broken.append(target)
+    return broken
+
+
+def external_loads(html: str) -> list[str]:
+    """The addresses on other hosts that ``html`` makes a browser load."""
+    return [next(g for g in m.groups() if g) for m in _LOADED.finditer(html)]
+
+
+def on_pre_build(config: Any) -> None:
+    broken = broken_links((ROOT / "README.md").read_text(encoding="utf-8"))
+    if broken:
+        raise PluginError(f"README.md links to what does not exist: {broken}")
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
@@ -55,45 +91,7 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     return markdown
 
 
-_LINK = re.compile(r"\]\(([^)\s]+)\)")
-_HEADING = re.compile(r"^#{1,6}\s+(.+?)\s*$", re.MULTILINE)
-_FENCE = re.compile(r"^```.*?^```", re.MULTILINE | re.DOTALL)
-
-
-def anchors(markdown: str) -> set[str]:
-    """The ids MkDocs gives the headings of ``markdown`` (Python-Markdown's toc slugs)."""
-    text = _FENCE.sub("", markdown)
-    return {slugify(h.replace("`", ""), "-") for h in _HEADING.findall(text)}
-
-
-def broken_readme_links(root: Path = ROOT) -> list[str]:
-    """The relative links of ``README.md`` whose file or heading does not exist."""
-    broken = []
-    for target in _LINK.findall((root / "README.md").read_text(encoding="utf-8")):
-        if "://" in target:
-            continue
-        path, _, anchor = target.partition("#")
-        file = root / path
-        if not file.exists():
-            broken.append(target)
-        elif anchor and file.suffix == ".md":
-            if anchor not in anchors(file.read_text(encoding="utf-8")):
-                broken.append(target)
-    return broken
-
-
-def on_pre_build(config: Any) -> None:
-    broken = broken_readme_links()
-    if broken:
-        raise PluginError(f"README.md links to what does not exist: {broken}")
-
-
-def external_loads(html: str) -> list[str]:
-    """The addresses on other hosts that ``html`` makes a browser load."""
-    return [next(g for g in m.groups() if g) for m in _LOADED.finditer(html)]
-
-
-def on_post_page(output: str, page: Any, config: Any, **kwargs: Any) -> str:
+def on_post_page(output: str, page: Any, config: Any) -> str:
     loads = external_loads(output)
     if loads:
         raise PluginError(f"{page.file.src_uri} loads from the network: {', '.join(loads)}")
