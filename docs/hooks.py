@@ -9,7 +9,8 @@
 - Every script, stylesheet, image and font a page loads must come from the site itself,
   so that the reference reads offline like the dashboard.
 
-Each stops the build, naming the page and what is wrong.
+Each is a warning naming the page and what is wrong, so `mkdocs build --strict` fails
+with all of them listed.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from markdown.extensions.toc import slugify  # type: ignore[import-untyped]
-from mkdocs.exceptions import PluginError
+from mkdocs.plugins import get_plugin_logger
+
+log = get_plugin_logger("skycast-docs")
 
 ROOT = Path(__file__).resolve().parent.parent
 # A code span that starts with one of the repository's top-level folders names a path.
@@ -80,19 +83,19 @@ def external_loads(html: str) -> list[str]:
 
 def on_pre_build(config: Any) -> None:
     broken = broken_links((ROOT / "README.md").read_text(encoding="utf-8"))
-    if broken:
-        raise PluginError(f"README.md links to what does not exist: {broken}")
+    for target in broken:
+        log.warning(f"README.md links to {target}, which does not exist")
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     missing = missing_paths(markdown)
-    if missing:
-        raise PluginError(f"{page.file.src_uri} names paths that do not exist: {missing}")
+    for path in missing:
+        log.warning(f"{page.file.src_uri} names {path}, which does not exist")
     return markdown
 
 
 def on_post_page(output: str, page: Any, config: Any) -> str:
     loads = external_loads(output)
-    if loads:
-        raise PluginError(f"{page.file.src_uri} loads from the network: {', '.join(loads)}")
+    for address in loads:
+        log.warning(f"{page.file.src_uri} loads {address} from the network")
     return output
