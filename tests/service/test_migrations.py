@@ -32,6 +32,24 @@ RELEASE_DB = DATA / "release-0.1.0.db"
 #: What 0.1.0's GET routes answered over RELEASE_DB, and the DDL its create_all emits on
 #: PostgreSQL (both made with that release's code: make_release_db read / ddl).
 RELEASE_ANSWERS = DATA / "release-0.1.0.json"
+
+#: Keys that views gained after 0.1.0, with what they say of a record 0.1.0 wrote.  Every
+#: other key must read back exactly as 0.1.0 answered it; a new key must be listed here.
+ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
+    "/flight": {"target_confirmation": None},  # issue 19: how targets were confirmed
+}
+
+
+def release_answers() -> dict[str, Any]:
+    """0.1.0's GET answers, with the keys added since (``ADDED_SINCE_0_1_0``) as they read."""
+    answers: dict[str, Any] = json.loads(RELEASE_ANSWERS.read_text())
+    for path, answer in answers.items():
+        for suffix, added in ADDED_SINCE_0_1_0.items():
+            if path.endswith(suffix) and answer["status"] == 200:
+                answer["body"].update(added)
+    return answers
+
+
 RELEASE_PG_DDL = DATA / "release-0.1.0.postgresql.sql"
 BACKENDS = ["sqlite", "postgresql"]
 __all__ = ["engines", "new_database"]  # fixtures
@@ -152,7 +170,7 @@ def test_a_database_written_by_0_1_0_upgrades_and_reads_back_unchanged(
     before, after = schema.upgrade(engine)
     assert (before.kind, after.kind, after.revision) == ("unversioned", "current", schema.head())
     assert _counts(engine) == counts
-    expected = json.loads(RELEASE_ANSWERS.read_text())
+    expected = release_answers()
     answers = serve_and_read(url, tmp_path, *stored_ids(RELEASE_DB))
     assert answers.keys() == expected.keys()
     for path, answer in expected.items():
@@ -168,7 +186,7 @@ def test_auto_upgrade_lets_the_service_start_on_a_database_that_is_behind(
     url = new_database()
     engine = _release_database(url, engines)
     answers = serve_and_read(url, tmp_path, *stored_ids(RELEASE_DB), db_auto_upgrade=True)
-    assert answers == json.loads(RELEASE_ANSWERS.read_text())
+    assert answers == release_answers()
     assert schema.schema_state(engine).kind == "current"
 
 
