@@ -35,12 +35,17 @@ def flight_settings(**kw: Any) -> FlightSettings:
 def fly(mock_factory: Factory) -> Any:
     opened: list[tuple[VehicleLink, GuidedFlight]] = []
 
-    def make(flavor: str = "ardupilot", mock_kw: dict[str, Any] | None = None, **kw: Any) -> Any:
-        mock = mock_factory(home=ORIGIN, flavor=flavor, speedup=SPEEDUP, **(mock_kw or {}))
+    def make(
+        flavor: str = "ardupilot",
+        mock_kw: dict[str, Any] | None = None,
+        speedup: float = SPEEDUP,
+        **kw: Any,
+    ) -> Any:
+        mock = mock_factory(home=ORIGIN, flavor=flavor, speedup=speedup, **(mock_kw or {}))
         link = VehicleLink(mock.connection, settings=FAST)
         events: list[dict[str, Any]] = []
         flight = GuidedFlight(
-            link, flight_settings(**kw), ORIGIN, POINTS[0], on_event=events.append
+            link, flight_settings(speedup=speedup, **kw), ORIGIN, POINTS[0], on_event=events.append
         )
         opened.append((link, flight))
         return mock, flight, events
@@ -60,7 +65,9 @@ def fly_slots(flight: GuidedFlight, slots: range, slot_wall_s: float, t1: float)
 
 @pytest.mark.parametrize("flavor", ["ardupilot", "px4"])
 def test_end_to_end_every_breaking_point_is_reached(fly: Any, flavor: str) -> None:
-    mock, flight, events = fly(flavor)
+    # 5x, not 10x: a 6 s leg in a 10 s slot leaves 0.8 s of wall time for this process's own
+    # scheduling of each decision (0.4 s at 10x was once too little late in the suite).
+    mock, flight, events = fly(flavor, speedup=5.0)
     flight.start()
     flight.wait_accepted(10.0)
     flight.wait_ready(20.0)
