@@ -1,0 +1,37 @@
+"""Engines opened at once on a new SQLite file all enter WAL (replicas starting together)."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+from sqlalchemy import text
+
+from service.db import make_engine
+
+
+def test_engines_opened_at_once_on_a_new_file_all_switch_to_wal(tmp_path: Path) -> None:
+    # A bare PRAGMA journal_mode=WAL from several connections at once failed with "database is
+    # locked" in 87 of 300 rounds here: the switch does not wait for a busy timeout.
+    for round_ in range(150):
+        url = f"sqlite:///{tmp_path / f'new-{round_}.db'}"
+        barrier = threading.Barrier(4)
+        modes: list[str] = []
+
+        def open_one() -> None:
+            engine = make_engine(url)
+            barrier.wait(timeout=10)
+            try:
+                with engine.connect() as conn:
+                    modes.append(str(conn.execute(text("PRAGMA journal_mode")).scalar()))
+            except Exception as exc:  # reported in the assertion below
+                modes.append(repr(exc))
+            finally:
+                engine.dispose()
+
+        threads = [threading.Thread(target=open_one) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=30)
+        assert modes == ["wal"] * 4, (round_, modes)
