@@ -9,29 +9,36 @@ from sqlalchemy import text
 
 from service.db import make_engine
 
+ENGINES = 4
+
+
+def _open_at_once(url: str) -> list[str]:
+    """The journal mode each of ``ENGINES`` engines opened at the same moment ends in."""
+    barrier = threading.Barrier(ENGINES)
+    modes: list[str] = []
+
+    def open_one() -> None:
+        engine = make_engine(url)
+        barrier.wait(timeout=10)
+        try:
+            with engine.connect() as conn:
+                modes.append(str(conn.execute(text("PRAGMA journal_mode")).scalar()))
+        except Exception as exc:  # reported in the assertion of the caller
+            modes.append(repr(exc))
+        finally:
+            engine.dispose()
+
+    threads = [threading.Thread(target=open_one) for _ in range(ENGINES)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    return modes
+
 
 def test_engines_opened_at_once_on_a_new_file_all_switch_to_wal(tmp_path: Path) -> None:
-    # A bare PRAGMA journal_mode=WAL from several connections at once failed with "database is
-    # locked" in 87 of 300 rounds here: the switch does not wait for a busy timeout.
+    # A bare PRAGMA journal_mode=WAL from several connections at once fails with "database
+    # is locked" (the switch does not wait for a busy timeout): this failed without the retry.
     for round_ in range(150):
-        url = f"sqlite:///{tmp_path / f'new-{round_}.db'}"
-        barrier = threading.Barrier(4)
-        modes: list[str] = []
-
-        def open_one() -> None:
-            engine = make_engine(url)
-            barrier.wait(timeout=10)
-            try:
-                with engine.connect() as conn:
-                    modes.append(str(conn.execute(text("PRAGMA journal_mode")).scalar()))
-            except Exception as exc:  # reported in the assertion below
-                modes.append(repr(exc))
-            finally:
-                engine.dispose()
-
-        threads = [threading.Thread(target=open_one) for _ in range(4)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=30)
-        assert modes == ["wal"] * 4, (round_, modes)
+        modes = _open_at_once(f"sqlite:///{tmp_path / f'new-{round_}.db'}")
+        assert modes == ["wal"] * ENGINES, (round_, modes)
