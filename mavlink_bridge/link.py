@@ -250,6 +250,11 @@ class VehicleLink:
         """The connection string this link was opened with."""
         return self._transport.connection
 
+    @property
+    def target(self) -> tuple[int, int] | None:
+        """(system, component) of the autopilot heard on this link (None before its HEARTBEAT)."""
+        return self._tracker.target
+
     # -- operations ----------------------------------------------------------
     def status(self) -> VehicleStatus:
         """Return the latest :class:`VehicleStatus` (never blocks)."""

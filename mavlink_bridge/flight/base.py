@@ -34,6 +34,7 @@ from mavlink_bridge.flight.encoding import (
 )
 from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
 from mavlink_bridge.flight.targets import Target, iso, point
+from mavlink_bridge.flight.transit import Transit, TransitPlanner
 
 __all__ = ["HISTORY", "SNAPSHOT_VERSION", "FlightControllerBase"]
 
@@ -55,6 +56,7 @@ class FlightControllerBase:
         now: float,
         *,
         target_check: TargetCheck | None = None,
+        transit_planner: TransitPlanner | None = None,
     ) -> None:
         if not isinstance(settings, FlightSettings):
             raise BridgeInputError("settings", "must be a FlightSettings")
@@ -64,6 +66,13 @@ class FlightControllerBase:
         self.origin = origin
         self.start_enu_m = point(start_enu_m, "start_enu_m")
         self.target_check = target_check
+        # Planned transits (the hop to q[0], the way home): mavlink_bridge.flight.transit.
+        self.transit_planner = transit_planner
+        self._transit: Transit | None = None
+        self._transits: dict[str, dict[str, Any]] = {}  # kind -> the planned path (view)
+        self.home_m: tuple[float, float] | None = None  # HOME_POSITION, else the launch point
+        # The latest FENCE_STATUS: breach_status, breach_count, breach_type (None: none heard).
+        self.fence_status: dict[str, int] | None = None
         self.created_at = now
         self._state = FlightState.PREPARING
         self._phase = "idle"  # preparing: idle, connect, mode, arm, takeoff, climb, q0
@@ -266,7 +275,17 @@ class FlightControllerBase:
             "events": list(self._history),
             "reason": self._reason,
             "target_confirmation": self._target_confirmation(),
+            **self._transit_view(),
         }
+
+    def _transit_view(self) -> dict[str, Any]:
+        """``transits`` in the view, only for a flight with a transit planner."""
+        if self.transit_planner is None:
+            return {}
+        transits = dict(self._transits)
+        if self._transit is not None:
+            transits[self._transit.kind] = self._transit.view()
+        return {"transits": transits}
 
     def snapshot(self) -> dict[str, Any]:
         """Everything needed to resume this flight in another process (JSON-able)."""
@@ -294,6 +313,16 @@ class FlightControllerBase:
             "targets": [t.snapshot() for t in self.targets.values()],
             "history": list(self._history),
             "reasons": list(self.reasons),
+            **self._transit_snapshot(),
+        }
+
+    def _transit_snapshot(self) -> dict[str, Any]:
+        if self.transit_planner is None:
+            return {}
+        return {
+            "transit": None if self._transit is None else self._transit.snapshot(),
+            "transits": dict(self._transits),
+            "home_m": None if self.home_m is None else list(self.home_m),
         }
 
     @classmethod
@@ -303,6 +332,7 @@ class FlightControllerBase:
         now: float,
         *,
         target_check: TargetCheck | None = None,
+        transit_planner: TransitPlanner | None = None,
     ) -> Self:
         """Rebuild a controller from :meth:`snapshot` (the vehicle held its target meanwhile).
 
@@ -322,6 +352,7 @@ class FlightControllerBase:
                 tuple(snapshot["start_enu_m"]),
                 snapshot["created_at"],
                 target_check=target_check,
+                transit_planner=transit_planner,
             )
             flight._state = FlightState(snapshot["state"])
             flight._phase = snapshot["phase"]
@@ -346,6 +377,11 @@ class FlightControllerBase:
             flight._current = flight.targets.get(flight._slot)
             flight._history = list(snapshot["history"])
             flight.reasons = list(snapshot["reasons"])
+            if snapshot.get("transit") is not None:
+                flight._transit = Transit.from_snapshot(snapshot["transit"])
+            flight._transits = dict(snapshot.get("transits") or {})
+            home = snapshot.get("home_m")
+            flight.home_m = None if home is None else (float(home[0]), float(home[1]))
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
         # The link is judged afresh: one link timeout from now.

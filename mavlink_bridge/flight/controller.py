@@ -71,6 +71,7 @@ from mavlink_bridge.flight.encoding import (
     new_command,
     takeoff_params,
 )
+from mavlink_bridge.flight.fence import override_reason
 from mavlink_bridge.flight.settings import (
     ABORT_ACTIONS,
     ACTIVE_STATES,
@@ -83,6 +84,7 @@ from mavlink_bridge.flight.settings import (
     TargetCheck,
 )
 from mavlink_bridge.flight.targets import Target, iso, point, reach_check, required_speed_mps
+from mavlink_bridge.flight.transit import Transit
 
 __all__ = [
     "ABORT_ACTIONS",
@@ -357,6 +359,20 @@ class FlightController(FlightControllerBase):
         if self.px4 and self._vehicle_mode() == "TAKEOFF":
             return []  # PX4 switches to Hold at the top; DO_REPOSITION before that is refused
         self._goto_phase("q0", now)
+        here = (float(self.position_m[0]), float(self.position_m[1]))
+        if self.home_m is None:
+            self.home_m = here  # the climb was vertical: where it launched
+        if self.transit_planner is not None:
+            transit = Transit.plan("hop", self.transit_planner, here, self.start_enu_m)
+            if transit is None:
+                return self._fail(
+                    f"q[0] refused: no allowed path from ({here[0]:.1f}, {here[1]:.1f}) to "
+                    f"q[0] ({self.start_enu_m[0]:.1f}, {self.start_enu_m[1]:.1f})",
+                    now,
+                    kind="check",
+                )
+            self._transit = transit
+            return self._send_transit_leg(now)
         check = self._run_check(self.position_m[:2], self.start_enu_m)
         if check is not None:
             return self._fail(f"q[0] refused: {check}", now, kind="check")
@@ -373,6 +389,76 @@ class FlightController(FlightControllerBase):
             scheduled_at=None,
         )
         return out
+
+    # ------------------------------------------------------------------------
+    # planned transits (mavlink_bridge.flight.transit)
+    # ------------------------------------------------------------------------
+    def _send_transit_leg(self, now: float) -> list[Message]:
+        """Check and send the current leg of the transit, at ``max_speed_mps``."""
+        transit = self._transit
+        assert transit is not None
+        check = self._run_check(transit.previous_m, transit.current_m)
+        if check is not None:
+            if transit.kind == "hop":
+                return self._fail(f"q[0] refused: {transit.label}: {check}", now, kind="check")
+            return self._land_here(f"{transit.label} refused: {check}", now)
+        speed = self.settings.max_speed_mps
+        out, _, _ = self._speed_and_target(transit.current_m, speed, now)
+        transit.sent[transit.index] = True
+        if transit.kind == "hop":
+            self._q0_sent_at = now
+        self._event(
+            "target",
+            now,
+            slot=0 if transit.kind == "hop" else self._slot,
+            target_m=list(transit.current_m),
+            speed_mps=speed,
+            sent_at=iso(now),
+            scheduled_at=None,
+            transit=transit.kind,
+            leg=transit.label,
+        )
+        return out
+
+    def _transit_target(self) -> tuple[float, float] | None:
+        """The transit waypoint being flown (None: no transit is)."""
+        transit = self._transit
+        if transit is None:
+            return None
+        if transit.kind == "hop" and self._state is FlightState.PREPARING and self._phase == "q0":
+            return transit.current_m
+        if transit.kind == "home" and self._state is FlightState.FINISHING:
+            return transit.current_m
+        return None
+
+    def _transit_reached(self, now: float) -> list[Message]:
+        """A position came: the next leg once the current waypoint is within the radius."""
+        transit = self._transit
+        assert transit is not None
+        distance = self._distance_to(transit.current_m)
+        if distance is None or distance > self.settings.acceptance_radius_m:
+            return []
+        self._event("status", now, text=f"{transit.label} reached at {list(transit.current_m)}")
+        if not transit.last:
+            transit.advance()
+            return self._send_transit_leg(now)
+        if transit.kind == "home":
+            # Home by the planned path: land there (ArduPilot's RTL would fly straight).
+            self._transits["home"] = transit.view()
+            self._transit = None
+            self._echo_deadline = None
+            return self._set_mode(self._action_mode("land"), "finish", now)
+        return []
+
+    def _land_here(self, reason: str, now: float) -> list[Message]:
+        """No allowed way home: land where the vehicle is (it is in allowed airspace)."""
+        if self._transit is not None:
+            self._transits[self._transit.kind] = self._transit.view()
+        self._transit = None
+        self._echo_deadline = None
+        self._event("status", now, text=f"{reason}: landing where the vehicle is")
+        self._reason = f"{reason}: landed where it was"
+        return self._set_mode(self._action_mode("land"), "finish", now)
 
     def receive(self, msg: Message, now: float) -> list[Message]:
         """Take in one message from the vehicle (anything else is ignored)."""
@@ -392,6 +478,16 @@ class FlightController(FlightControllerBase):
             return []
         if kind == "HOME_POSITION":
             self.home_amsl_m = msg.altitude / 1000.0
+            if msg.latitude or msg.longitude:
+                self.home_m = enu_of(self.origin, msg.latitude / 1e7, msg.longitude / 1e7)
+            return []
+        if kind == "FENCE_STATUS":
+            self.fence_status = {
+                "breach_status": int(msg.breach_status),
+                "breach_count": int(msg.breach_count),
+                "breach_type": int(msg.breach_type),
+                "breach_time": int(msg.breach_time),
+            }
             return []
         if kind == "POSITION_TARGET_GLOBAL_INT":
             return self._on_echo(msg, now)
@@ -432,7 +528,8 @@ class FlightController(FlightControllerBase):
             if not (self._control_armed or self._accepted):
                 # Not an override: e.g. ArduCopter's end of boot set its initial mode.
                 return out + self._mode_lost(f"mode changed to {mode} before arming", now)
-            return out + self._overridden(f"mode changed to {mode} by someone else", now)
+            why = override_reason(mode, self.fence_status, self.reasons)
+            return out + self._overridden(why, now)
         if was_armed and not self.armed:
             if self._state is FlightState.FINISHING:
                 self._finish_deadline = None
@@ -475,11 +572,21 @@ class FlightController(FlightControllerBase):
                 out += self._after_arm(now)
             elif self._phase == "climb":
                 out += self._check_climb(now)
+            elif (
+                self._phase == "q0"
+                and self._transit is not None
+                and self._transit.kind == "hop"
+                and not self._transit.last
+            ):
+                out += self._transit_reached(now)
             elif self._phase == "q0" and self._q0_sent_at is not None:
                 distance = self._distance_to(self.start_enu_m)
                 if distance is not None and distance <= self.settings.acceptance_radius_m:
                     self._q0_reached = True
                     self._echo_deadline = None
+                    if self._transit is not None:
+                        self._transits["hop"] = self._transit.view()
+                        self._transit = None
                     self._enter(FlightState.READY, now)
                     self._event(
                         "reached",
@@ -492,6 +599,8 @@ class FlightController(FlightControllerBase):
                     )
                     out += self._fly_latest(now)
             return out
+        if self._transit_target() is not None:
+            return out + self._transit_reached(now)
         target = self._current
         if target is not None and target.sent_at is not None:
             distance = self._distance_to(target.target_m)
@@ -581,7 +690,11 @@ class FlightController(FlightControllerBase):
         target = self._current
         if self.echo_state != "streaming":
             self.echo_state, self.echo_reason = "streaming", None
-        if self._state is FlightState.PREPARING and self._phase == "q0":
+        transit_m = self._transit_target()
+        if transit_m is not None:
+            lat_e7, lon_e7 = self._geodetic_e7(*transit_m)
+            target = None
+        elif self._state is FlightState.PREPARING and self._phase == "q0":
             lat_e7, lon_e7 = self._geodetic_e7(*self.start_enu_m)
         elif target is not None and target.sent_at is not None:
             lat_e7, lon_e7 = target.lat_e7, target.lon_e7
@@ -768,7 +881,10 @@ class FlightController(FlightControllerBase):
 
     def _resend(self, now: float, why: str) -> list[Message]:
         """Re-send the GUIDED speed and the target being flown."""
-        if self._state is FlightState.PREPARING and self._phase == "q0":
+        transit_m = self._transit_target()
+        if transit_m is not None:
+            out, _, _ = self._speed_and_target(transit_m, self.settings.max_speed_mps, now)
+        elif self._state is FlightState.PREPARING and self._phase == "q0":
             out, _, _ = self._speed_and_target(self.start_enu_m, self.settings.max_speed_mps, now)
         elif self._current is not None and self._current.sent_at is not None:
             target = self._current
@@ -976,7 +1092,26 @@ class FlightController(FlightControllerBase):
             return []
         # Done when the vehicle disarms on the ground (bounded).
         self._finish_deadline = now + self.settings.takeoff_timeout_s
+        if action == "rtl" and self.transit_planner is not None and self.position_m is not None:
+            return self._fly_home(now)
         return self._set_mode(self._action_mode(action), "finish", now)
+
+    def _fly_home(self, now: float) -> list[Message]:
+        """``finish: rtl`` with an airspace: the planned path home in GUIDED, then LAND."""
+        assert self.position_m is not None
+        here = (float(self.position_m[0]), float(self.position_m[1]))
+        home = self.home_m if self.home_m is not None else here
+        planner = self.transit_planner
+        assert planner is not None
+        transit = Transit.plan("home", planner, here, home)
+        if transit is None:
+            return self._land_here(
+                f"no allowed path home from ({here[0]:.1f}, {here[1]:.1f}) to "
+                f"({home[0]:.1f}, {home[1]:.1f})",
+                now,
+            )
+        self._transit = transit
+        return self._send_transit_leg(now)
 
     def abort(self, action: str, now: float) -> list[Message]:
         """The operator takes the vehicle back: ``"hold"``, ``"rtl"`` or ``"land"``."""

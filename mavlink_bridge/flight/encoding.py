@@ -66,7 +66,15 @@ GLOBAL_POSITION_INT_ID = 33.0
 POSITION_TARGET_GLOBAL_INT_ID = 87.0
 MAV_STATE_BOOT = 1
 HOME_POSITION_ID = 242.0
-COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
+COPTER_MODES = {
+    "STABILIZE": 0,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "LAND": 9,
+    "BRAKE": 17,  # a fence action (FENCE_ACTION 4)
+}
 # PX4 (main mode, sub mode) as DO_SET_MODE params 2 and 3 take them.
 PX4_MAIN_AUTO = 4
 PX4_MODE_PARAMS = {

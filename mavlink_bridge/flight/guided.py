@@ -27,6 +27,7 @@ from mavlink_bridge.flight.controller import (
     FlightState,
     TargetCheck,
 )
+from mavlink_bridge.flight.transit import TransitPlanner
 from mavlink_bridge.link import VehicleLink
 
 __all__ = ["GuidedFlight"]
@@ -54,6 +55,9 @@ class GuidedFlight:
         :meth:`abort`.  It must be quick and must not raise.
     target_check : callable, optional
         Passed to the controller.
+    transit_planner : callable, optional
+        Passed to the controller: the planned hop to q[0] and way home
+        (:mod:`mavlink_bridge.flight.transit`).
     clock : callable, optional
         Wall clock (``time.time``).
     controller : FlightController, optional
@@ -71,11 +75,17 @@ class GuidedFlight:
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
         controller: FlightController | None = None,
+        transit_planner: TransitPlanner | None = None,
     ) -> None:
         self.link = link
         self._clock = clock or time.time
         self.controller = controller or FlightController(
-            settings, origin, start_enu_m, self._clock(), target_check=target_check
+            settings,
+            origin,
+            start_enu_m,
+            self._clock(),
+            target_check=target_check,
+            transit_planner=transit_planner,
         )
         self._on_event = on_event
         self._inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
@@ -94,6 +104,7 @@ class GuidedFlight:
         on_event: EventCallback | None = None,
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
+        transit_planner: TransitPlanner | None = None,
     ) -> GuidedFlight:
         """Re-attach to a flight from :meth:`snapshot` (after a restart); already running.
 
@@ -101,7 +112,9 @@ class GuidedFlight:
         and the next decided slot is flown as usual.
         """
         now = (clock or time.time)()
-        controller = FlightController.restore(snapshot, now, target_check=target_check)
+        controller = FlightController.restore(
+            snapshot, now, target_check=target_check, transit_planner=transit_planner
+        )
         flight = cls(
             link,
             controller.settings,

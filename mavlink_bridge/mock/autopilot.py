@@ -28,8 +28,14 @@ from mavlink_bridge.errors import BridgeInputError, LinkError
 from mavlink_bridge.fence.items import MAV_MISSION_TYPE_RALLY, PX4_MAX_FENCE_ITEMS
 from mavlink_bridge.mission.protocol import MissionServer, ServerConfig
 from mavlink_bridge.mock import guided
-from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe
-from mavlink_bridge.mock.geofence import FenceMonitor
+from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe, Gust
+from mavlink_bridge.mock.geofence import (
+    BREACH_TEXT,
+    MAV_CMD_DO_FENCE_ENABLE,
+    FenceMonitor,
+    fence_enable_command,
+)
+from mavlink_bridge.mock.params import ParamTable
 from mavlink_bridge.mock.vehicle import (
     ACCELERATION_M_S2,
     COPTER_MODES,
@@ -120,6 +126,11 @@ class MockAutopilot:
     mission; while a fence is stored the vehicle checks its path against it
     (:class:`~mavlink_bridge.mock.geofence.FenceMonitor`) and sends
     ``FENCE_STATUS`` at 1 Hz and at once when the breach status changes.
+    Once the fence is enabled (``MAV_CMD_DO_FENCE_ENABLE`` or the parameter)
+    a breach is acted on as ArduCopter does for its ``FENCE_ACTION``
+    (:mod:`mavlink_bridge.mock.geofence`).  Parameters (:attr:`params`, a
+    :class:`~mavlink_bridge.mock.params.ParamTable`) answer
+    PARAM_REQUEST_READ / PARAM_SET / PARAM_REQUEST_LIST.
     """
 
     def __init__(
@@ -186,6 +197,8 @@ class MockAutopilot:
         self.sim = VehicleSim(
             flavor, home, max_speed_mps=max_speed_mps, acceleration_mps2=acceleration_mps2
         )
+        self.params = ParamTable.for_flavor(flavor)
+        self._gust: Gust | None = None
         self.server = MissionServer(config, self.sim.home_item)
         self.server.error_ack = self.faults.error_ack
         self.server.on_item = self._on_item
@@ -309,6 +322,16 @@ class MockAutopilot:
         with self._lock:
             self.sim.set_mode_name(mode)
 
+    def gust(self, east_mps: float, north_mps: float, duration_s: float) -> None:
+        """Push the vehicle at [east, north] m/s for ``duration_s`` vehicle seconds, from now.
+
+        A fault for tests (a wind gust the position controller cannot hold
+        against): while armed and airborne the vehicle is carried along on
+        top of its own motion, e.g. across a fence on purpose.
+        """
+        with self._lock:
+            self._gust = Gust((float(east_mps), float(north_mps)), self.sim.time_s, duration_s)
+
     def state(self) -> dict[str, Any]:
         """The vehicle as the mock sees it: mode, armed, east/north/up metres, speed."""
         with self._lock:
@@ -406,18 +429,34 @@ class MockAutopilot:
         return (self.server, self.fence_server, self.rally_server)
 
     def _step_sim(self, dt_s: float) -> None:
-        """Advance the vehicle; with a fence, in 10 ms steps, each chord checked."""
-        if not self.fence_monitor.active:
+        """Advance the vehicle; with a fence or a gust, in 10 ms steps, each chord checked."""
+        if self._gust is not None and self._gust.over(self.sim.time_s):
+            self._gust = None
+        if not self.fence_monitor.active and self._gust is None:
             self.sim.step(dt_s)
             return
         left = dt_s
         while left > 1e-12:
             step = min(SIM_STEP_S, left)
             before = (self.sim.enu[0], self.sim.enu[1])
+            t0 = self.sim.time_s
             self.sim.step(step)
+            if self._gust is not None and self.sim.armed and self.sim.enu[2] > guided.ON_GROUND_M:
+                push_e, push_n = self._gust.displacement_m(t0, step)
+                self.sim.enu[0] += push_e
+                self.sim.enu[1] += push_n
             after = (self.sim.enu[0], self.sim.enu[1])
             self.fence_monitor.update(before, after, self.sim.time_s, self.sim.armed)
+            self._fence_response()
             left -= step
+
+    def _fence_response(self) -> None:
+        """A new breach of an enabled fence: the vehicle's FENCE_ACTION (ArduCopter's)."""
+        mode = self.fence_monitor.response(self.flavor, self.params)
+        if mode is None or not self.sim.armed or self.sim.mode == mode:
+            return
+        self.sim.set_mode_name(mode)
+        self.sim.outbox.append(guided.statustext(BREACH_TEXT, guided.MAV_SEVERITY_CRITICAL))
 
     def _on_item(self, seq: int) -> None:
         limit = self.faults.silent_after_items
@@ -465,6 +504,8 @@ class MockAutopilot:
             return []
         kind = msg.get_type()
         peer = self._peers.get(link)
+        if kind in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
+            return [(link, m) for m in self.params.handle(msg)]
         if kind == "REQUEST_DATA_STREAM":
             if peer is not None:
                 _request_stream(peer.intervals, msg)
@@ -479,6 +520,8 @@ class MockAutopilot:
             return [(link, m) for m in guided.message_interval(peer.intervals, msg)]
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             command = int(msg.command)
+            if command == MAV_CMD_DO_FENCE_ENABLE:
+                return [(link, m) for m in fence_enable_command(self.flavor, self.params, msg)]
             out = (
                 guided.command(self.sim, msg)
                 if command in guided.COMMANDS

@@ -64,6 +64,38 @@ class FaultConfig:
         return bool(self.drop or self.duplicate or self.reorder or self.delay_ms)
 
 
+@dataclass(frozen=True)
+class Gust:
+    """A push on the vehicle (a wind gust): ``velocity_mps`` [east, north] added to its motion.
+
+    Applied while the vehicle is armed and airborne, for ``duration_s`` of
+    vehicle time from ``start_s``, on top of whatever its position
+    controller does: a gust faster than the vehicle can fly carries it along
+    (``MockAutopilot.gust``; the way a test flies a fence breach on purpose).
+    """
+
+    velocity_mps: tuple[float, float]
+    start_s: float
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in self.velocity_mps):
+            raise BridgeInputError("velocity_mps", f"must be finite, got {self.velocity_mps!r}")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise BridgeInputError("duration_s", f"must be > 0, got {self.duration_s!r}")
+
+    def displacement_m(self, t0_s: float, dt_s: float) -> tuple[float, float]:
+        """How far the gust carries the vehicle over [t0, t0 + dt] (vehicle seconds)."""
+        overlap = min(t0_s + dt_s, self.start_s + self.duration_s) - max(t0_s, self.start_s)
+        if overlap <= 0:
+            return 0.0, 0.0
+        return self.velocity_mps[0] * overlap, self.velocity_mps[1] * overlap
+
+    def over(self, time_s: float) -> bool:
+        """True once the gust has passed."""
+        return time_s >= self.start_s + self.duration_s
+
+
 class FaultyPipe(Generic[T]):
     """One direction of a link: messages in, (possibly) faulted messages out.
 

@@ -35,7 +35,15 @@ MAX_SPEED_M_S = 15.0
 ACCELERATION_M_S2 = 2.5
 SIM_STEP_S = 0.01
 ARRIVAL_M = 1e-6
-COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
+COPTER_MODES = {
+    "STABILIZE": 0,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "LAND": 9,
+    "BRAKE": 17,  # a fence action (FENCE_ACTION 4)
+}
 # PX4 custom_mode = main << 16 | sub << 24.
 PX4_MODES = {
     "POSCTL": 3 << 16,

@@ -42,12 +42,16 @@ from typing import Any
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
+from mavlink_bridge.flight.encoding import enu_of
+from mavlink_bridge.flight.fence import enable_fence
+from mavlink_bridge.link import VehicleLink
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
 from service.api.relay import TelemetryRelay
 from service.api.schemas import FlightRequest
 from service.api.telemetry import Subscriber, TelemetryHub
+from service.api.transit import check_transits, transit_planner_for
 from service.db import (
     ClaimRecord,
     FlightRecord,
@@ -78,6 +82,26 @@ def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
     altitude) always runs.
     """
     return airspace_target_check(config.get("airspace"))
+
+
+def _vehicle_and_home_m(
+    link: VehicleLink, origin: Origin, wait_s: float = 2.0
+) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+    """Where the vehicle is and its home, [east, north] m of ``origin`` (None: not reported)."""
+    link.wait_heartbeat()
+    end = time.monotonic() + wait_s
+    status = link.status()
+    while status.position is None and time.monotonic() < end:
+        time.sleep(0.05)
+        status = link.status()
+    home = link.home(wait_s)
+    vehicle_m = (
+        None
+        if status.position is None
+        else enu_of(origin, status.position.lat_deg, status.position.lon_deg)
+    )
+    home_m = None if home is None else enu_of(origin, home.lat_deg, home.lon_deg)
+    return vehicle_m, home_m
 
 
 def flight_settings(
@@ -119,6 +143,7 @@ class LiveFlight:
     saved_at: float = 0.0
     retired: bool = False
     abort_applied: str | None = None
+    fence: dict[str, Any] | None = None  # the geofence read back before take-off
 
     def view(self) -> dict[str, Any]:
         """The ``GET .../flight`` body."""
@@ -128,6 +153,7 @@ class LiveFlight:
             "id": self.id,
             "session": self.session_id,
             "vehicle": self.vehicle,
+            "fence": self.fence,
         }
 
 
@@ -262,18 +288,36 @@ class FlightManager:
         live = LiveFlight(flight_id, session_id, session.pk, body.vehicle, settings.slot_wall_s)
         try:
             link = self.fleet.link(body.vehicle)
+            check = target_check_for(config)
+            planner = transit_planner_for(config)
+            if planner is not None:
+                # Nothing is sent before the transits are known to exist (409 naming the leg).
+                vehicle_m, home_m = _vehicle_and_home_m(link, origin)
+                check_transits(
+                    planner,
+                    check,
+                    vehicle_m=vehicle_m,
+                    start_m=start_m,
+                    end_m=(float(config["uav"]["end_m"][0]), float(config["uav"]["end_m"][1])),
+                    home_m=home_m,
+                    finish=body.finish,
+                )
             # The session's airspace becomes the vehicle's geofence before it takes off
-            # (verified by read-back; a failure fails the start like any bridge error).
-            fence = fence_for_result(config, origin) if body.fence else None
+            # (verified by read-back; a failure fails the start like any bridge error),
+            # and is enabled and read back (FENCE_ENABLE / FENCE_TYPE / FENCE_ACTION).
+            mode = body.fence_mode
+            fence = fence_for_result(config, origin) if mode != "none" else None
             if fence is not None:
                 link.upload_fence(fence)
+                live.fence = enable_fence(link, mode).view()
             live.guided = GuidedFlight(
                 link,
                 settings,
                 origin,
                 start_m,
                 on_event=self._listener(live),
-                target_check=target_check_for(config),
+                target_check=check,
+                transit_planner=planner,
             )
             self._register(live, origin)
             live.guided.start()
@@ -328,9 +372,7 @@ class FlightManager:
         local = None
         if live is not None and live.guided is not None:
             local = (live.id, live.guided.view()["events"])
-        return self.relay.subscribe(
-            vehicle, lambda: self.telemetry.subscribe(vehicle, loop), local
-        )
+        return self.relay.subscribe(vehicle, lambda: self.telemetry.subscribe(vehicle, loop), local)
 
     # -- events and persistence --------------------------------------------------
     def _listener(self, live: LiveFlight) -> Callable[[dict[str, Any]], None]:
@@ -621,7 +663,9 @@ class FlightManager:
                 record.snapshot,
                 on_event=self._listener(live),
                 target_check=target_check_for(config),
+                transit_planner=transit_planner_for(config),
             )
+            live.fence = record.view.get("fence")
         except BridgeError as exc:
             # Not registered, so the claim is not renewed: tried again once the lease runs out.
             log.warning("flight %s: cannot resume on %s yet: %s", record.id, record.vehicle, exc)

@@ -62,7 +62,6 @@ class StrictIn(BaseModel):
         return data
 
 
-
 class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -416,10 +415,21 @@ class FlightRequest(StrictIn):
     on_stall: Literal["hold", "rtl", "land"] = "hold"
     stall_slots: Annotated[int, Field(ge=1, le=1000)] = 3
     speedup: Annotated[float, Field(gt=0, le=1000)] = 1.0
-    fence: bool = Field(
-        default=True,
-        description="upload the session's airspace as the vehicle's geofence before take-off",
+    fence: Literal["enable", "upload_only", "none"] | bool = Field(
+        default="enable",
+        description="with an airspace in the session: enable (upload the airspace as the "
+        "vehicle's geofence, enable it and read it back before take-off; a read-back that "
+        "does not show it enabled refuses the flight), upload_only (upload, read back, "
+        "never enable or refuse), none (leave the vehicle's fence alone); true and false "
+        "(the former boolean) mean enable and none",
     )
+
+    @property
+    def fence_mode(self) -> str:
+        """``fence`` as one of enable / upload_only / none (the booleans of 0.1.0 mapped)."""
+        if isinstance(self.fence, bool):
+            return "enable" if self.fence else "none"
+        return self.fence
 
 
 class AbortRequest(StrictIn):
@@ -459,6 +469,27 @@ class TargetConfirmation(_Out):
     reason: str | None = Field(default=None, description="why echoes are unavailable")
 
 
+class FenceOut(_Out):
+    """The vehicle's geofence as read back before take-off (PARAM_REQUEST_READ)."""
+
+    mode: Literal["enable", "upload_only"]
+    enabled: bool = Field(description="the read-back shows a fence that acts on a breach")
+    type: int | None = Field(default=None, description="FENCE_TYPE (null on PX4)")
+    action: int | None = Field(default=None, description="FENCE_ACTION (PX4: GF_ACTION)")
+    parameters: dict[str, float] = Field(default_factory=dict, description="as read")
+    reason: str | None = Field(default=None, description="why it is not enabled")
+
+
+class TransitOut(_Out):
+    """A planned transit (the hop to q[0], the way home): its path and the leg flown."""
+
+    kind: Literal["hop", "home"]
+    path_m: list[list[float]]
+    length_m: float
+    leg: int
+    legs: int
+
+
 class FlightOut(_Out):
     """A live flight (``GET /v1/sessions/{id}/flight``)."""
 
@@ -473,6 +504,13 @@ class FlightOut(_Out):
     events: list[dict[str, Any]]
     reason: str | None = None
     target_confirmation: TargetConfirmation | None = None
+    fence: FenceOut | None = Field(
+        default=None, description="the geofence read back; null without airspace or fence none"
+    )
+    transits: dict[str, TransitOut] | None = Field(
+        default=None,
+        description="planned transits (hop, home) of a flight with an airspace; null without",
+    )
 
 
 class UploadOut(_Out):
