@@ -87,6 +87,15 @@ def register(subparsers: Any) -> None:
         help="largest geofence upload accepted, beyond it NO_SPACE (default 255; px4 64)",
     )
     p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set one of the vehicle's parameters (repeatable), e.g. FENCE_ACTION=4 (brake on "
+        "a breach) or FENCE_ENABLE=1; the names a vehicle of the flavour has (ArduPilot "
+        "FENCE_*, PX4 GF_*)",
+    )
+    p.add_argument(
         "--duration-s", type=float, help="stop after this many seconds (default: run until Ctrl-C)"
     )
     p.set_defaults(handler=_run)
@@ -133,6 +142,19 @@ def _run(args: argparse.Namespace) -> int:
         )
     except BridgeInputError as exc:
         raise CliError(f"--{exc.field.replace('_', '-')}: {exc.message}", EXIT_BAD_INPUT) from exc
+    for text in args.param:
+        name, _, value = text.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = float("nan")
+        if not mock.params.set(name, number):
+            known = ", ".join(mock.params.names())
+            raise CliError(
+                f"--param: expected NAME=VALUE with a known NAME ({known}) and a finite "
+                f"number, got {text!r}",
+                EXIT_BAD_INPUT,
+            )
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with mock:

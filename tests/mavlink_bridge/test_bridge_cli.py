@@ -183,3 +183,16 @@ def test_mock_autopilot_command_runs_and_validates(capsys: pytest.CaptureFixture
     assert "connect with udpout:127.0.0.1:" in capsys.readouterr().err
     assert main(["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--drop", "1.5"]) == 2
     assert "--drop" in capsys.readouterr().err
+
+
+def test_cli_mock_autopilot_sets_parameters_and_names_a_bad_one(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--duration-s", "0.1"]
+    assert main([*args, "--param", "FENCE_ACTION=4", "--param", "FENCE_ENABLE=1"]) == 0
+    capsys.readouterr()
+    assert main([*args, "--param", "NO_SUCH=1"]) == 2
+    err = capsys.readouterr().err
+    assert "--param" in err and "NO_SUCH=1" in err and "FENCE_ACTION" in err
+    assert main([*args, "--param", "FENCE_ACTION=x"]) == 2
+    assert "FENCE_ACTION=x" in capsys.readouterr().err

@@ -141,16 +141,21 @@ def fly_all_slots(client: httpx.Client, sid: str, slots: int) -> None:
         wait_until(lambda n=n: reached(client, sid, n), what=f"slot {n} reached")
 
 
+def start_fenced(
+    client: httpx.Client, name: str, airspace: dict[str, Any], **body: Any
+) -> tuple[str, httpx.Response]:
+    """A 6-slot session with ``airspace`` and its flight request: (session id, the answer)."""
+    session = flight_session(6)
+    session["airspace"] = airspace
+    sid = client.post("/v1/sessions", json=session).json()["id"]
+    return sid, client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, **body))
+
+
 def test_transits_detour_around_zones_and_rtl_is_the_planned_path_then_land(
     client: httpx.Client, mock: tuple[str, MockAutopilot]
 ) -> None:
     name, vehicle = mock
-    session = flight_session(6)
-    session["airspace"] = DETOUR
-    sid = client.post("/v1/sessions", json=session).json()["id"]
-    started = client.post(
-        f"/v1/sessions/{sid}/flight", json=flight_body(name, finish="rtl", stall_slots=200)
-    )
+    sid, started = start_fenced(client, name, DETOUR, finish="rtl", stall_slots=200)
     assert started.status_code == 202, started.text
     # The fence was enabled before take-off, and the view says what the vehicle read back.
     fence = started.json()["fence"]
@@ -185,14 +190,9 @@ def test_no_allowed_transit_is_a_409_naming_the_leg_before_anything_is_sent(
     client: httpx.Client, mock: tuple[str, MockAutopilot]
 ) -> None:
     name, vehicle = mock
-    session = flight_session(6)
     # The take-off point (the origin) stands in a zone: no allowed hop to q[0].
-    session["airspace"] = {
-        "no_fly": [{"name": "pad", "center_m": [0, 0], "radius_m": 5}],
-        "margin_m": 1,
-    }
-    sid = client.post("/v1/sessions", json=session).json()["id"]
-    refused = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    pad = {"no_fly": [{"name": "pad", "center_m": [0, 0], "radius_m": 5}], "margin_m": 1}
+    sid, refused = start_fenced(client, name, pad)
     assert refused.status_code == 409, refused.text
     body = refused.json()
     assert body["leg"] == "transit.hop" and "no allowed path" in body["detail"], body
@@ -205,11 +205,7 @@ def test_upload_only_uploads_and_reads_back_without_enabling(
     client: httpx.Client, mock: tuple[str, MockAutopilot]
 ) -> None:
     name, vehicle = mock
-    session = flight_session(6)
-    session["airspace"] = AIRSPACE
-    sid = client.post("/v1/sessions", json=session).json()["id"]
-    body = flight_body(name, fence="upload_only", stall_slots=200)
-    started = client.post(f"/v1/sessions/{sid}/flight", json=body)
+    sid, started = start_fenced(client, name, AIRSPACE, fence="upload_only", stall_slots=200)
     assert started.status_code == 202, started.text
     assert len(vehicle.fence()) == 9
     fence = client.get(f"/v1/sessions/{sid}/flight").json()["fence"]
@@ -228,10 +224,7 @@ def test_a_read_back_that_does_not_show_the_fence_acting_refuses_take_off(
 ) -> None:
     name, vehicle = mock
     assert vehicle.params.set(param, value)
-    session = flight_session(6)
-    session["airspace"] = AIRSPACE
-    sid = client.post("/v1/sessions", json=session).json()["id"]
-    refused = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    sid, refused = start_fenced(client, name, AIRSPACE)
     assert refused.status_code == 409, refused.text
     assert said in refused.json()["detail"] and "not taking off" in refused.json()["detail"]
     assert not vehicle.state()["armed"]
@@ -245,10 +238,7 @@ def test_a_breach_on_purpose_ends_the_flight_overridden_by_the_vehicle(
 ) -> None:
     name, vehicle = mock
     assert vehicle.params.set("FENCE_ACTION", action)
-    session = flight_session(6)
-    session["airspace"] = AIRSPACE
-    sid = client.post("/v1/sessions", json=session).json()["id"]
-    started = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, stall_slots=200))
+    sid, started = start_fenced(client, name, AIRSPACE, stall_slots=200)
     assert started.status_code == 202, started.text
     assert started.json()["fence"]["action"] == action
     wait_flight(client, sid, {"ready"}, timeout_s=60)

@@ -110,9 +110,9 @@ def test_without_a_planner_the_hop_is_one_straight_target_and_no_transits_key() 
     assert "transits" not in c.view() and "transit" not in c.snapshot()
 
 
-def test_rtl_with_a_planner_flies_the_path_home_then_lands() -> None:
-    s = settings(slots=1, finish="rtl")
-    c = FlightController(s, ORIGIN, Q0, 0.0, transit_planner=planner)
+def at_the_end(finish: str = "rtl") -> tuple[FlightController, ScriptedVehicle, list[Message]]:
+    """A one-slot flight with a planner, hop flown, slot 1 (= N) reached: what it sent then."""
+    c = FlightController(settings(slots=1, finish=finish), ORIGIN, Q0, 0.0, transit_planner=planner)
     v = ScriptedVehicle()
     climbed(c, v, 0.0)
     for point in [*DETOUR, Q0]:
@@ -121,7 +121,11 @@ def test_rtl_with_a_planner_flies_the_path_home_then_lands() -> None:
     assert c.state is FlightState.READY
     run(c, v, c.decide(1, (-40.0, 20.0), 2.0), 2.0)
     v.at(-40.0, 20.0, 30.0)
-    sent = feed(c, v, v.position(), 3.0)  # slot 1 (= N) reached: finish
+    return c, v, feed(c, v, v.position(), 3.0)
+
+
+def test_rtl_with_a_planner_flies_the_path_home_then_lands() -> None:
+    c, v, sent = at_the_end()
     assert c.state is FlightState.FINISHING and v.mode == "GUIDED"  # not the autopilot's RTL
     assert targets(sent) == [(-10.0, 10.0)]
     v.at(-10.0, 10.0, 30.0)
@@ -142,16 +146,7 @@ def test_rtl_with_a_planner_flies_the_path_home_then_lands() -> None:
 
 
 def test_a_transit_survives_a_snapshot() -> None:
-    s = settings(slots=1, finish="rtl")
-    c = FlightController(s, ORIGIN, Q0, 0.0, transit_planner=planner)
-    v = ScriptedVehicle()
-    climbed(c, v, 0.0)
-    for point in [*DETOUR, Q0]:
-        v.at(*point, 30.0)
-        feed(c, v, v.position(), 1.0)
-    run(c, v, c.decide(1, (-40.0, 20.0), 2.0), 2.0)
-    v.at(-40.0, 20.0, 30.0)
-    feed(c, v, v.position(), 3.0)
+    c, v, _ = at_the_end()
     snap = c.snapshot()
     assert snap["transit"]["kind"] == "home" and snap["transit"]["index"] == 0
     again = FlightController.restore(snap, 4.0, transit_planner=planner)
