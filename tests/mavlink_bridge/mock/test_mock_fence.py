@@ -20,6 +20,15 @@ def start(flavor: str = "ardupilot") -> MockAutopilot:
     return MockAutopilot("tcp:127.0.0.1:0", flavor=flavor, boot_time_s=0.1, speedup=10).start()
 
 
+def circle_at_home(mock: MockAutopilot) -> MissionItem:
+    """An inclusion circle of 20 m at home (5003), as the fence server would store it."""
+    home = mock.sim.home
+    return MissionItem(
+        0, 0, 5003, 0, 1, 20.0, 0.0, 0.0, 0.0,
+        round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), 0.0, mission_type=1,
+    )  # fmt: skip
+
+
 def test_param_table_answers_by_name_index_set_and_list() -> None:
     table = ParamTable.for_flavor("ardupilot")
     read = mavlink.MAVLink_param_request_read_message(1, 1, b"FENCE_TYPE", -1)
@@ -88,27 +97,51 @@ def test_px4_reads_gf_action_and_refuses_a_warning_only_geofence() -> None:
         mock.stop()
 
 
-def test_a_breach_of_an_enabled_fence_acts_and_reports_fence_status() -> None:
-    mock = start()
-    home = mock.sim.home
-    # An inclusion circle of 20 m at home (5003), as the fence server would store it.
-    circle = MissionItem(
-        0, 0, 5003, 0, 1, 20.0, 0.0, 0.0, 0.0,
-        round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), 0.0, mission_type=1,
-    )  # fmt: skip
+@pytest.mark.parametrize(
+    ("flavor", "params", "mode"),
+    [
+        ("ardupilot", {"FENCE_ENABLE": 1, "FENCE_ACTION": 2}, "LAND"),  # always land
+        ("ardupilot", {"FENCE_ENABLE": 1, "FENCE_ACTION": 3}, "RTL"),  # SmartRTL: RTL here
+        ("px4", {"GF_ACTION": 3}, "AUTO.RTL"),  # Return
+    ],
+)
+def test_a_breach_of_an_enabled_fence_acts_and_reports_fence_status(
+    flavor: str, params: dict[str, float], mode: str
+) -> None:
+    mock = start(flavor)
+    circle = circle_at_home(mock)
+    guided = "GUIDED" if flavor == "ardupilot" else "OFFBOARD"
     try:
-        mock.params.set("FENCE_ENABLE", 1)
-        mock.params.set("FENCE_ACTION", 2)  # always land
-        with mock._lock:  # a vehicle hovering at home, 10 m up, in GUIDED
+        for name, value in params.items():
+            assert mock.params.set(name, value)
+        with mock._lock:  # a vehicle hovering at home, 10 m up, under guided control
             mock.fence_monitor.load([circle])
-            mock.sim.armed, mock.sim.mode, mock.sim.enu = True, "GUIDED", [0.0, 0.0, 10.0]
+            mock.sim.armed, mock.sim.mode, mock.sim.enu = True, guided, [0.0, 0.0, 10.0]
         mock.gust(10.0, 0.0, 5.0)
         end = time.monotonic() + 5.0
-        while mock.state()["mode"] != "LAND" and time.monotonic() < end:
+        while mock.state()["mode"] != mode and time.monotonic() < end:
             time.sleep(0.02)
-        assert mock.state()["mode"] == "LAND"
+        assert mock.state()["mode"] == mode
         status = mock.fence_status()
         assert status["breach_count"] == 1
         assert 19.0 < status["breaches"][0][1] < 21.0  # where it crossed the circle
+    finally:
+        mock.stop()
+
+
+def test_a_breach_of_a_fence_not_enabled_is_reported_never_acted_on() -> None:
+    mock = start()
+    circle = circle_at_home(mock)
+    try:
+        with mock._lock:
+            mock.fence_monitor.load([circle])
+            mock.sim.armed, mock.sim.mode, mock.sim.enu = True, "GUIDED", [0.0, 0.0, 10.0]
+        mock.gust(10.0, 0.0, 3.0)
+        end = time.monotonic() + 5.0
+        while mock.fence_status()["breach_count"] == 0 and time.monotonic() < end:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        assert mock.fence_status()["breach_count"] == 1
+        assert mock.state()["mode"] == "GUIDED"  # FENCE_ENABLE 0: nothing done
     finally:
         mock.stop()
