@@ -32,6 +32,7 @@ from mavlink_bridge.flight.encoding import (
     position_target,
     reposition,
 )
+from mavlink_bridge.flight.limits import LimitsCheck, LimitsReader
 from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
 from mavlink_bridge.flight.targets import Target, iso, point
 
@@ -55,6 +56,7 @@ class FlightControllerBase:
         now: float,
         *,
         target_check: TargetCheck | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> None:
         if not isinstance(settings, FlightSettings):
             raise BridgeInputError("settings", "must be a FlightSettings")
@@ -64,6 +66,9 @@ class FlightControllerBase:
         self.origin = origin
         self.start_enu_m = point(start_enu_m, "start_enu_m")
         self.target_check = target_check
+        # The vehicle's limits, read before arming (mavlink_bridge.flight.limits).
+        self.limits = LimitsReader()
+        self.limits_check = limits_check
         self.created_at = now
         self._state = FlightState.PREPARING
         self._phase = "idle"  # preparing: idle, connect, mode, arm, takeoff, climb, q0
@@ -266,6 +271,7 @@ class FlightControllerBase:
             "events": list(self._history),
             "reason": self._reason,
             "target_confirmation": self._target_confirmation(),
+            "vehicle_limits": self.limits.view(),
         }
 
     def snapshot(self) -> dict[str, Any]:
@@ -294,6 +300,7 @@ class FlightControllerBase:
             "targets": [t.snapshot() for t in self.targets.values()],
             "history": list(self._history),
             "reasons": list(self.reasons),
+            "vehicle_limits": self.limits.view(),
         }
 
     @classmethod
@@ -346,6 +353,7 @@ class FlightControllerBase:
             flight._current = flight.targets.get(flight._slot)
             flight._history = list(snapshot["history"])
             flight.reasons = list(snapshot["reasons"])
+            flight.limits.restore(snapshot.get("vehicle_limits"))  # absent before issue 21
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
         # The link is judged afresh: one link timeout from now.

@@ -49,6 +49,7 @@ from typing import Any
 from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
 from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
+from mavlink_bridge.flight import limits as vehicle_limits
 from mavlink_bridge.flight.encoding import (
     GLOBAL_POSITION_INT_ID,
     HOME_POSITION_ID,
@@ -148,6 +149,9 @@ class FlightController(FlightControllerBase):
             times.append(self._echo_deadline)
         if self._finish_deadline is not None:
             times.append(self._finish_deadline)
+        limits_due = self.limits.deadline()
+        if limits_due is not None:
+            times.append(limits_due)
         nxt = self._next_slot_deadline()
         if nxt is not None:
             times.append(nxt)
@@ -240,11 +244,14 @@ class FlightController(FlightControllerBase):
         out += self._command(
             new_command(MAV_CMD_REQUEST_MESSAGE, [HOME_POSITION_ID], "REQUEST_MESSAGE", "home", now)
         )
+        # The vehicle's limits are read meanwhile; arming waits for them.
+        out += self.limits.start(
+            self.autopilot or "ardupilot", self.target_system or 1, self.target_component, now
+        )
         if self.px4:
             # PX4 flies DO_REPOSITION in Hold; arming happens in the mode it is in.
             self._control_modes = frozenset(self._mode_key(m) for m in ("HOLD", "TAKEOFF"))
-            self._goto_phase("arm", now)
-            return out + self._arm(now)
+            return out + self._limits_gate(now)
         self._goto_phase("mode", now)
         return out + self._set_mode("GUIDED", "guided", now)
 
@@ -321,6 +328,31 @@ class FlightController(FlightControllerBase):
         self._goto_phase("mode", now)
         return self._set_mode("GUIDED", "guided", now)
 
+    def _limits_gate(self, now: float) -> list[Message]:
+        """Arm once the vehicle's limits are read; refuse (nothing armed) if they forbid it."""
+        if not self.limits.done:
+            self._goto_phase("limits", now)
+            return []
+        limits = self.limits.limits
+        if limits is not None:
+            check = self.limits_check or (
+                lambda lim: vehicle_limits.refusal(lim, self.settings.max_speed_mps)
+            )
+            reason = check(limits)
+            if reason is not None:
+                return self._fail(f"refused before take-off: {reason}", now, hold=False)
+        self._goto_phase("arm", now)
+        return self._arm(now)
+
+    def _limits_read(self, done: bool, now: float) -> list[Message]:
+        """The limits read ended (``done``): say what was read, go on arming if waiting."""
+        if not done:
+            return []
+        self._event("status", now, text=self.limits.summary())
+        if self._state is FlightState.PREPARING and self._phase == "limits":
+            return self._limits_gate(now)
+        return []
+
     def _arm(self, now: float) -> list[Message]:
         if self.armed:
             return self._after_arm(now)
@@ -395,6 +427,8 @@ class FlightController(FlightControllerBase):
             return []
         if kind == "POSITION_TARGET_GLOBAL_INT":
             return self._on_echo(msg, now)
+        if kind == "PARAM_VALUE":
+            return self._limits_read(self.limits.receive(msg, now), now)
         return []
 
     def _on_heartbeat(self, msg: Message, now: float) -> list[Message]:
@@ -531,8 +565,7 @@ class FlightController(FlightControllerBase):
         if purpose in ("interval", "echo"):
             return self._minor_answered(cmd, MAV_RESULT_ACCEPTED, now)
         if purpose == "guided" and self._phase == "mode":
-            self._goto_phase("arm", now)
-            return self._arm(now)
+            return self._limits_gate(now)
         if purpose == "arm" and self._phase == "arm":
             self.armed = True
             return self._after_arm(now)
@@ -622,6 +655,10 @@ class FlightController(FlightControllerBase):
         if self._state is FlightState.LINK_LOST:
             return []
         out += self._retry_pending(now)
+        if self._state in TERMINAL_STATES:
+            return out
+        resent, ended = self.limits.poll(now)
+        out += resent + self._limits_read(ended, now)
         if self._state in TERMINAL_STATES:
             return out
         if self._state is FlightState.PREPARING:

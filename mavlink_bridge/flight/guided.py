@@ -27,6 +27,7 @@ from mavlink_bridge.flight.controller import (
     FlightState,
     TargetCheck,
 )
+from mavlink_bridge.flight.limits import LimitsCheck
 from mavlink_bridge.link import VehicleLink
 
 __all__ = ["GuidedFlight"]
@@ -54,6 +55,11 @@ class GuidedFlight:
         :meth:`abort`.  It must be quick and must not raise.
     target_check : callable, optional
         Passed to the controller.
+    limits_check : callable, optional
+        Passed to the controller: the vehicle's limits read before arming
+        (:class:`~mavlink_bridge.flight.limits.VehicleLimits`) -> a reason to
+        refuse the flight, or None (default: the plan's speed against the
+        vehicle's, and GUID_OPTIONS bit 6).
     clock : callable, optional
         Wall clock (``time.time``).
     controller : FlightController, optional
@@ -71,11 +77,17 @@ class GuidedFlight:
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
         controller: FlightController | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> None:
         self.link = link
         self._clock = clock or time.time
         self.controller = controller or FlightController(
-            settings, origin, start_enu_m, self._clock(), target_check=target_check
+            settings,
+            origin,
+            start_enu_m,
+            self._clock(),
+            target_check=target_check,
+            limits_check=limits_check,
         )
         self._on_event = on_event
         self._inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()

@@ -30,6 +30,7 @@ from mavlink_bridge.mission.protocol import MissionServer, ServerConfig
 from mavlink_bridge.mock import guided
 from mavlink_bridge.mock.faults import FaultConfig, FaultyPipe
 from mavlink_bridge.mock.geofence import FenceMonitor
+from mavlink_bridge.mock.params import ParamTable, VehicleParams
 from mavlink_bridge.mock.vehicle import (
     ACCELERATION_M_S2,
     COPTER_MODES,
@@ -99,7 +100,17 @@ class MockAutopilot:
         or REQUEST_DATA_STREAM of its group (EXTENDED_STATUS), at that rate.
     system_id : int
     max_speed_mps, acceleration_mps2 : float
-        The vehicle's speed cap and the acceleration of guided legs.
+        The vehicle's speed cap (DO_CHANGE_SPEED above it is capped) and the
+        acceleration of guided legs (WPNAV_ACCEL, 2.5 m/s^2).
+    wpnav_speed_mps, jerk_mps3, angle_max_deg, guid_options
+        The other guided parameters: WPNAV_SPEED (10 m/s, the speed GUIDED
+        starts with), PSC_JERK_XY (5 m/s^3), ANGLE_MAX (45 degrees) and
+        GUID_OPTIONS (0).
+    param_names : {"4.6", "4.7", "px4", "none"}, optional
+        How the parameters are spelt to PARAM_REQUEST_READ / PARAM_SET
+        (:data:`mavlink_bridge.mock.params.SPELLINGS`): ArduCopter up to 4.6
+        (the ardupilot default), 4.7+ (WP_SPD, WP_ACC, PSC_NE_JERK,
+        ATC_ANGLE_MAX), PX4 (the px4 default), or no parameters at all.
     ekf_settle_s : float
         Seconds after boot during which arming is still refused ("Arm: Need
         Position Estimate") although the vehicle reports STANDBY, as
@@ -142,6 +153,11 @@ class MockAutopilot:
         fence_capacity: int | None = None,
         rally_capacity: int = 100,
         target_echo: str = "on_request",
+        wpnav_speed_mps: float = 10.0,
+        jerk_mps3: float = 5.0,
+        angle_max_deg: float = 45.0,
+        guid_options: int = 0,
+        param_names: str | None = None,
     ) -> None:
         match = _LISTEN.match(listen)
         if match is None:
@@ -183,9 +199,15 @@ class MockAutopilot:
         if not ekf_settle_s >= 0:
             raise BridgeInputError("ekf_settle_s", f"must be >= 0, got {ekf_settle_s!r}")
         self.ekf_settle_s = float(ekf_settle_s)
-        self.sim = VehicleSim(
-            flavor, home, max_speed_mps=max_speed_mps, acceleration_mps2=acceleration_mps2
-        )
+        try:
+            values = VehicleParams(
+                wpnav_speed_mps, acceleration_mps2, jerk_mps3, angle_max_deg, guid_options
+            )
+        except BridgeInputError as exc:
+            field = {"speed_mps": "wpnav_speed_mps", "accel_mps2": "acceleration_mps2"}
+            raise BridgeInputError(field.get(exc.field, exc.field), exc.message) from None
+        self.params = ParamTable(values, param_names or ("px4" if flavor == "px4" else "4.6"))
+        self.sim = VehicleSim(flavor, home, max_speed_mps=max_speed_mps, params=self.params.values)
         self.server = MissionServer(config, self.sim.home_item)
         self.server.error_ack = self.faults.error_ack
         self.server.on_item = self._on_item
@@ -493,6 +515,12 @@ class MockAutopilot:
         if kind == "SET_MODE":
             self.sim.set_mode(int(msg.custom_mode))
             return []
+        if kind == "PARAM_REQUEST_READ":
+            return [(link, m) for m in self.params.read(msg)]
+        if kind == "PARAM_REQUEST_LIST":
+            return [(link, m) for m in self.params.read_all()]
+        if kind == "PARAM_SET":
+            return [(None, m) for m in self.params.set(msg)]  # ArduPilot tells every link
         if kind == "MISSION_SET_CURRENT":
             self.sim.set_current(int(msg.seq))
             return [(None, self.sim.mission_current_msg())]

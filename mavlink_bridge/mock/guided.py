@@ -17,8 +17,13 @@ ArduCopter does (and PX4 with the ``px4`` flavour):
   (PX4: OFFBOARD); in any other mode it is ignored without an answer, as
   ArduCopter does.  It is never answered at once: ArduCopter streams its
   target as ``POSITION_TARGET_GLOBAL_INT`` (frame 0, AMSL) only on a link that
-  asked for message 87, at the rate asked (the autopilot's streams).  Only
-  position targets are modelled.
+  asked for message 87, at the rate asked (the autopilot's streams).
+  A position-only target (type_mask 3576) is a place to stop; with the
+  velocity and acceleration fields used (type_mask 3072: vx/afx north,
+  vy/afy east, NED) it is one sample of a stream, tracked with feed-forward
+  (:meth:`~mavlink_bridge.mock.vehicle.VehicleSim.track`).  Targets that
+  ignore the position (velocity or acceleration only) are not modelled and
+  ignored.
 * ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT): fly to x/y/z at param1 (ground
   speed, < 0 default); param2 bit 0 switches mode (ArduPilot GUIDED, PX4
   Hold).  PX4 reads z as AMSL whatever the frame says.
@@ -26,10 +31,11 @@ ArduCopter does (and PX4 with the ``px4`` flavour):
   microseconds of vehicle time (0 default, -1 off), per link as in
   ArduPilot (:func:`message_interval` on that link's table).
 
-Guided legs accelerate and brake at ``acceleration_mps2`` and stop at each
-target, so a leg of length d at speed v takes about d/v + v/a from a
-standstill; a target that arrives in flight starts from the velocity the
-vehicle has (a vector: turning costs acceleration too), as in ArduCopter.
+Guided targets are flown by ArduCopter's jerk-limited position shaping
+(:mod:`mavlink_bridge.mock.poscontrol`) within WPNAV_SPEED (or the
+DO_CHANGE_SPEED speed), WPNAV_ACCEL and PSC_JERK_XY; a target that arrives
+in flight starts from the velocity and acceleration the vehicle has (a
+vector: turning costs acceleration too), as in ArduCopter.
 """
 
 from __future__ import annotations
@@ -62,6 +68,9 @@ MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED = 0, 2, 4
 MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO = 2, 6
 FORCE_DISARM_MAGIC = 21196
 POSITION_ONLY_MASK = 3576
+POSITION_IGNORED = 0b111  # type_mask bits 0-2: x, y, z ignored
+VELOCITY_IGNORED = 0b111 << 3
+ACCEL_IGNORED = 0b111 << 6
 MAV_FRAME_GLOBAL = 0
 GLOBAL_AMSL_FRAMES = frozenset({0, 5})
 GLOBAL_RELATIVE_FRAMES = frozenset({3, 6})
@@ -223,10 +232,22 @@ def position_target(sim: VehicleSim, msg: Message) -> bool:
         up = float(msg.alt)
     else:
         return False  # terrain frames etc.: not modelled, ignored
-    if int(msg.type_mask) & 0b111:  # position ignored: velocity/acceleration targets
+    mask = int(msg.type_mask)
+    if mask & POSITION_IGNORED:  # velocity/acceleration-only targets: not modelled
         return False
     lat_e7, lon_e7 = int(msg.lat_int), int(msg.lon_int)
-    sim.fly_to(_enu(sim, lat_e7, lon_e7, up), lat_e7, lon_e7)
+    target = _enu(sim, lat_e7, lon_e7, up)
+    if mask & VELOCITY_IGNORED == VELOCITY_IGNORED:
+        sim.fly_to(target, lat_e7, lon_e7)
+        return True
+    velocity = (float(msg.vy), float(msg.vx))  # NED: vx north, vy east -> east, north
+    accel = (0.0, 0.0)
+    if mask & ACCEL_IGNORED != ACCEL_IGNORED:
+        accel = (float(msg.afy), float(msg.afx))
+    values = (*velocity, *accel)
+    if not all(math.isfinite(v) for v in values):
+        return False
+    sim.track(target, lat_e7, lon_e7, velocity, accel)
     return True
 
 

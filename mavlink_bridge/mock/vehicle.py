@@ -1,10 +1,13 @@
 """Kinematic copter for the mock autopilot: commands, modes and mission flight.
 
 Mission legs are flown in straight lines at the commanded ground speed (no
-acceleration: the mission timing tests pin that model); guided legs
-(:mod:`mavlink_bridge.mock.guided`) accelerate and brake at
-``acceleration_mps2`` (a limit on the change of the velocity vector) and
-stop at each target.  The vehicle climbs at 2.5 m/s and descends at 1.5 m/s,
+acceleration: the mission timing tests pin that model); guided targets
+(:mod:`mavlink_bridge.mock.guided`) are flown by ArduCopter's position
+shaping (:mod:`mavlink_bridge.mock.poscontrol`) within the vehicle's
+parameters (:class:`~mavlink_bridge.mock.params.VehicleParams`: WPNAV_SPEED,
+WPNAV_ACCEL, PSC_JERK_XY, ANGLE_MAX): a position-only target is a place to
+stop, a position + velocity + acceleration stream is tracked with
+feed-forward.  The vehicle climbs at 2.5 m/s and descends at 1.5 m/s,
 in a local
 east-north-up frame at home converted with pymap3d.  Its clock runs
 ``speedup`` times faster than the wall clock and is advanced in small fixed
@@ -27,6 +30,8 @@ import pymap3d
 
 from mavlink_bridge.codec import Message, mavlink
 from mavlink_bridge.encoding import MissionItem, Origin, home_item
+from mavlink_bridge.mock.params import VehicleParams
+from mavlink_bridge.mock.poscontrol import PosControl, ShapingLimits
 
 CLIMB_M_S = 2.5
 DESCENT_M_S = 1.5
@@ -34,6 +39,8 @@ DEFAULT_SPEED_M_S = 5.0
 MAX_SPEED_M_S = 15.0
 ACCELERATION_M_S2 = 2.5
 SIM_STEP_S = 0.01
+GUIDED_TIMEOUT_S = 3.0  # GUID_TIMEOUT: a stream not renewed for this long stops there
+SETTLED_M = 0.01  # a position target is reached once this close and this still (m, m/s)
 ARRIVAL_M = 1e-6
 COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
 # PX4 custom_mode = main << 16 | sub << 24.
@@ -63,6 +70,7 @@ class _Leg:
     lands: bool = False
     guided: bool = False
     accelerates: bool = False
+    stream: bool = False  # a position + velocity + acceleration stream (type_mask 3072)
 
 
 class VehicleSim:
@@ -76,7 +84,10 @@ class VehicleSim:
     max_speed_mps : float
         Commanded speeds above this are capped.
     acceleration_mps2 : float
-        Acceleration and braking of guided legs.
+        WPNAV_ACCEL of guided legs, m/s^2 (when ``params`` is not given).
+    params : VehicleParams, optional
+        The guided limits (WPNAV_SPEED, WPNAV_ACCEL, PSC_JERK_XY, ANGLE_MAX,
+        GUID_OPTIONS); read every step, so a PARAM_SET applies at once.
     """
 
     def __init__(
@@ -86,7 +97,9 @@ class VehicleSim:
         *,
         max_speed_mps: float = MAX_SPEED_M_S,
         acceleration_mps2: float = ACCELERATION_M_S2,
+        params: VehicleParams | None = None,
     ) -> None:
+        self.params = params if params is not None else VehicleParams(accel_mps2=acceleration_mps2)
         self.flavor = flavor
         self.home = home
         self.time_s = 0.0
@@ -104,14 +117,25 @@ class VehicleSim:
         self.armable = True  # False while the estimator settles after boot
         self.current_changed = True
         self.max_speed_mps = max_speed_mps
-        self.acceleration_mps2 = acceleration_mps2
-        self.guided_speed_mps = DEFAULT_SPEED_M_S
+        self.guided_speed_mps = self._default_guided_speed()
         # (lat * 1e7, lon * 1e7, metres above home) of the guided target.
         self.guided_target: tuple[int, int, float] | None = None
         self.message_intervals_s: dict[int, float] = {}
         # Velocity east/north/up (m/s) on guided legs: kept when a new target
         # arrives, as ArduCopter's position controller keeps it.
         self.velocity_mps = [0.0, 0.0, 0.0]
+        self.accel_en = [0.0, 0.0]  # horizontal acceleration of the shaping, m/s^2
+        self._control: PosControl | None = None
+        self._stream_at_s = 0.0  # vehicle time of the last stream sample
+
+    @property
+    def acceleration_mps2(self) -> float:
+        """The horizontal acceleration guided legs use (WPNAV_ACCEL within ANGLE_MAX)."""
+        return self.params.horizontal_accel_mps2
+
+    def _default_guided_speed(self) -> float:
+        # ArduCopter starts GUIDED at WPNAV_SPEED (capped at the vehicle's maximum).
+        return min(self.params.speed_mps, self.max_speed_mps)
 
     @property
     def ground_speed_mps(self) -> float:
@@ -198,8 +222,9 @@ class VehicleSim:
         self.mode, self.running = name, False
         self.guided_target = None
         self.velocity_mps = [0.0, 0.0, 0.0]
+        self.accel_en, self._control = [0.0, 0.0], None
         if name == "GUIDED":
-            self.guided_speed_mps = DEFAULT_SPEED_M_S  # ArduCopter resets it on entry
+            self.guided_speed_mps = self._default_guided_speed()  # ArduCopter resets it
         if name in ("LAND", "AUTO.LAND"):
             self.leg = _Leg((self.enu[0], self.enu[1], 0.0), DESCENT_M_S, lands=True)
         elif name in ("RTL", "AUTO.RTL"):
@@ -254,21 +279,56 @@ class VehicleSim:
         """Stop where the vehicle is (hold position)."""
         self.leg = _Leg()
         self.velocity_mps = [0.0, 0.0, 0.0]
+        self.accel_en, self._control = [0.0, 0.0], None
 
     def climb_to(self, up_m: float) -> None:
         """Climb (or descend) vertically to ``up_m`` above home."""
         self.velocity_mps = [0.0, 0.0, 0.0]  # the climb is modelled at constant rate
+        self.accel_en, self._control = [0.0, 0.0], None
         self.leg = _Leg((self.enu[0], self.enu[1], up_m), CLIMB_M_S, guided=True)
 
     def fly_to(self, target_enu: tuple[float, float, float], lat_e7: int, lon_e7: int) -> None:
-        """Fly to a guided target at the guided speed, accelerating and braking.
+        """Fly to a position-only guided target at the guided speed: a place to stop.
 
-        The velocity the vehicle has is kept: a target that arrives in flight
-        is turned towards within the acceleration limit, not at once.
+        The velocity and acceleration the vehicle has are kept: a target that
+        arrives in flight is turned towards within the acceleration and jerk
+        limits, not at once.
         """
+        self._guided_leg(target_enu, lat_e7, lon_e7)
+        assert self._control is not None
+        self._control.set_input([target_enu[0], target_enu[1]])
+
+    def track(
+        self,
+        target_enu: tuple[float, float, float],
+        lat_e7: int,
+        lon_e7: int,
+        velocity_en: tuple[float, float],
+        accel_en: tuple[float, float],
+    ) -> None:
+        """One sample of a position + velocity + acceleration stream (east, north).
+
+        The input moves on with the sample's velocity and acceleration until
+        the next one; a stream not renewed for :data:`GUIDED_TIMEOUT_S`
+        (GUID_TIMEOUT) stops where its input then is, as ArduCopter does.
+        """
+        self._guided_leg(target_enu, lat_e7, lon_e7)
+        assert self._control is not None
+        self.leg.stream = True
+        self._stream_at_s = self.time_s
+        self._control.set_input(
+            [target_enu[0], target_enu[1]], list(velocity_en), list(accel_en)
+        )
+
+    def _guided_leg(self, target_enu: tuple[float, float, float], lat_e7: int, lon_e7: int) -> None:
         self.guided_target = (lat_e7, lon_e7, target_enu[2])
         speed = min(self.guided_speed_mps, self.max_speed_mps)
         self.leg = _Leg(target_enu, speed, guided=True, accelerates=True)
+        if self._control is None:
+            self._control = PosControl(
+                [self.enu[0], self.enu[1]], [self.velocity_mps[0], self.velocity_mps[1]]
+            )
+            self._control.acc = list(self.accel_en)
 
     def set_current(self, seq: int) -> None:
         """MISSION_SET_CURRENT: jump to ``seq``."""
@@ -422,11 +482,11 @@ class VehicleSim:
         if leg.target is None or not self.armed:
             self.time_s = t0 + dt
             return
+        if leg.accelerates:
+            self._guided_substep(dt)
+            return
         delta = [leg.target[i] - self.enu[i] for i in range(3)]
         dist = math.sqrt(sum(d * d for d in delta))
-        if leg.accelerates:
-            self._guided_substep(delta, dist, dt)
-            return
         if dist <= leg.speed_m_s * dt or dist < ARRIVAL_M:
             used = dist / leg.speed_m_s if leg.speed_m_s > 0 else 0.0
             self.enu = list(leg.target)
@@ -439,30 +499,26 @@ class VehicleSim:
         self.enu = [self.enu[i] + delta[i] * scale for i in range(3)]
         self.time_s = t0 + dt
 
-    def _guided_substep(self, delta: list[float], dist: float, dt: float) -> None:
-        # ArduCopter's position controller: the velocity vector is steered
-        # towards the target at the commanded speed, braking so as to stop
-        # there (|v| <= sqrt(2 a d)), and it changes by at most a * dt per step
-        # in any direction, so a new target arriving in flight is turned
-        # towards with the vehicle's momentum (never at once).  On a straight
-        # leg from a standstill this is the trapezoid d/v + v/a.
-        leg, a = self.leg, self.acceleration_mps2
-        wanted = min(leg.speed_m_s, math.sqrt(2.0 * a * dist))
-        v_des = [d / dist * wanted for d in delta] if dist > 0 else [0.0, 0.0, 0.0]
-        dv = [v_des[i] - self.velocity_mps[i] for i in range(3)]
-        dv_norm = math.sqrt(sum(d * d for d in dv))
-        if dv_norm > a * dt:
-            dv = [d * a * dt / dv_norm for d in dv]
-        self.velocity_mps = [self.velocity_mps[i] + dv[i] for i in range(3)]
-        speed = self.ground_speed_mps
+    def _guided_substep(self, dt: float) -> None:
+        # ArduCopter's position shaping (mavlink_bridge.mock.poscontrol) moves
+        # the horizontal state; the height follows at the climb / descent rate.
+        leg, control, p = self.leg, self._control, self.params
+        assert leg.target is not None and control is not None
         t0 = self.time_s
-        step = max(speed, a * dt) * dt  # never stall just short of the target
-        braked = speed <= math.sqrt(2.0 * a * dist) + 2.0 * a * dt
-        if dist < ARRIVAL_M or (dist <= step and braked):
-            self.enu = list(leg.target) if leg.target is not None else self.enu
-            self.velocity_mps = [0.0, 0.0, 0.0]
-            self.time_s = t0 + min(dist / max(speed, a * dt), dt)
-            self._reached(self.time_s)
-            return
-        self.enu = [self.enu[i] + self.velocity_mps[i] * dt for i in range(3)]
+        if leg.stream and t0 - self._stream_at_s > GUIDED_TIMEOUT_S:
+            control.stop_input()
+            leg.stream = False
+        control.pos = [self.enu[0], self.enu[1]]
+        control.step(dt, ShapingLimits(leg.speed_m_s, self.acceleration_mps2, p.jerk_mps3))
+        dz = leg.target[2] - self.enu[2]
+        rate = CLIMB_M_S if dz > 0 else DESCENT_M_S
+        vz = math.copysign(min(rate, math.sqrt(2.0 * self.acceleration_mps2 * abs(dz)), abs(dz) / dt), dz)
+        self.enu = [control.pos[0], control.pos[1], self.enu[2] + vz * dt]
+        self.velocity_mps = [control.vel[0], control.vel[1], vz]
+        self.accel_en = list(control.acc)
         self.time_s = t0 + dt
+        if not leg.stream and control.settled(SETTLED_M) and abs(dz) <= SETTLED_M:
+            self.enu = [control.in_pos[0], control.in_pos[1], leg.target[2]]
+            self.velocity_mps = [0.0, 0.0, 0.0]
+            self.accel_en, self._control = [0.0, 0.0], None
+            self._reached(self.time_s)

@@ -12,6 +12,20 @@ from mavlink_bridge.flight import FlightController, FlightSettings
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
 COPTER = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
+# What ArduCopter 4.6 and PX4 answer by default (value as sent, MAV_PARAM_TYPE).
+ARDUCOPTER_46_PARAMS = {
+    "WPNAV_SPEED": (1000.0, 9),
+    "WPNAV_ACCEL": (250.0, 9),
+    "PSC_JERK_XY": (5.0, 9),
+    "ANGLE_MAX": (4500.0, 4),
+    "GUID_OPTIONS": (0.0, 6),
+}
+PX4_PARAMS = {
+    "MPC_XY_VEL_MAX": (12.0, 9),
+    "MPC_ACC_HOR": (3.0, 9),
+    "MPC_JERK_AUTO": (4.0, 9),
+    "MPC_TILTMAX_AIR": (45.0, 9),
+}
 PX4 = {"POSCTL": (3, 0), "TAKEOFF": (4, 2), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6)}
 
 
@@ -44,6 +58,10 @@ class ScriptedVehicle:
         self.echo = True
         self.system_status = 3  # MAV_STATE_STANDBY (1: BOOT)
         self.sent: list[Message] = []  # everything the controller sent, in order
+        # PARAM_REQUEST_READ answers: name -> (value, param_type); unknown names: silence.
+        self.params: dict[str, tuple[float, int]] = (
+            dict(ARDUCOPTER_46_PARAMS) if flavor == "ardupilot" else dict(PX4_PARAMS)
+        )
         self._tx = Codec(1, 1)
         self._rx = Codec(255, 190)
 
@@ -97,6 +115,21 @@ class ScriptedVehicle:
             )
         )
 
+    def param_value(self, raw_name: Any) -> list[Message]:
+        name = raw_name.decode() if isinstance(raw_name, bytes) else str(raw_name)
+        name = name.rstrip("\x00")
+        if name not in self.params:
+            return []
+        value, ptype = self.params[name]
+        index = sorted(self.params).index(name)
+        return [
+            self._wire(
+                mavlink.MAVLink_param_value_message(
+                    name.encode(), value, ptype, len(self.params), index
+                )
+            )
+        ]
+
     def text(self, text: str) -> Message:
         return self._wire(mavlink.MAVLink_statustext_message(2, text.encode()))
 
@@ -114,6 +147,8 @@ class ScriptedVehicle:
             kind = msg.get_type()
             if kind in ("COMMAND_LONG", "COMMAND_INT"):
                 replies += self._command(msg)
+            elif kind == "PARAM_REQUEST_READ":
+                replies += self.param_value(msg.param_id)
             elif kind == "SET_POSITION_TARGET_GLOBAL_INT" and self.echo and self.mode == "GUIDED":
                 replies.append(
                     self._wire(

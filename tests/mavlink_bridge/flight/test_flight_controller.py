@@ -474,9 +474,14 @@ def test_view_shape() -> None:
     view = c.view()
     assert set(view) == {
         "state", "slot", "position_m", "position", "targets", "events", "reason",
-        "target_confirmation",
+        "target_confirmation", "vehicle_limits",
     }  # fmt: skip
     assert view["target_confirmation"] == {"by": "echo", "echo": "streaming", "reason": None}
+    assert view["vehicle_limits"] == {
+        "max_speed_mps": 10.0, "max_accel_mps2": 2.5, "max_jerk_mps3": 5.0, "max_angle_deg": 45.0,
+        "parameters": {"WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "PSC_JERK_XY": 5.0,
+                       "ANGLE_MAX": 4500, "GUID_OPTIONS": 0},
+    }  # fmt: skip
     assert set(view["targets"][0]) == {
         "slot", "target_m", "sent_at", "reached_at", "scheduled_at", "late_s", "miss_m"
     }  # fmt: skip

@@ -176,29 +176,34 @@ def test_change_speed_in_guided_reset_on_guided_entry_capped(peer_factory: Any) 
     assert peer.mock.state()["guided_speed_mps"] == 3.0
     assert peer.command(CHANGE_SPEED, 1, 50.0, -1).result == 0
     assert peer.mock.state()["guided_speed_mps"] == 8.0
+    assert peer.command(CHANGE_SPEED, 1, 3.0, -1).result == 0
     peer.mock.switch_mode("LOITER")
-    assert peer.command(CHANGE_SPEED, 1, 3.0, -1).result == 4  # not in LOITER
+    assert peer.command(CHANGE_SPEED, 1, 4.0, -1).result == 4  # not in LOITER
     assert peer.command(SET_MODE, 1, 4).result == 0
-    assert peer.mock.state()["guided_speed_mps"] == 5.0
+    # ArduCopter starts GUIDED at WPNAV_SPEED (10 m/s), here capped at the vehicle's 8.
+    assert peer.mock.state()["guided_speed_mps"] == 8.0
 
 
-def test_guided_leg_takes_d_over_v_plus_v_over_a(peer_factory: Any) -> None:
-    """A 30 m leg at 5 m/s with 2.5 m/s^2: 6 s cruising + 2 s speeding up and braking."""
+def test_guided_leg_is_flown_as_arducopter_sitl_flew_it(peer_factory: Any) -> None:
+    """30 m at 5 m/s from a standstill: SITL entered the 2 m radius after 6.6 s (+-0.5)."""
     peer = peer_factory(speedup=10.0)
     peer.airborne(10.0)
     assert peer.command(CHANGE_SPEED, 1, 5.0, -1).result == 0
     t0 = peer.mock.state()["time_s"]
     peer.target(30.0, 0.0, 10.0)
     speeds: list[float] = []
+    entered: list[float] = []
 
     def arrived() -> bool:
         state = peer.mock.state()
         speeds.append(state["ground_speed_mps"])
+        if not entered and math.dist(state["enu_m"][:2], (30.0, 0.0)) <= 2.0:
+            entered.append(state["time_s"] - t0)
         return bool(state["enu_m"][0] >= 29.98 and state["ground_speed_mps"] == 0.0)
 
     wait_until(arrived, 5.0)
-    elapsed = peer.mock.state()["time_s"] - t0
-    assert 7.8 <= elapsed <= 8.4, elapsed
+    # The wall clock's 5 ms ticks are 50 ms of vehicle time at 10x.
+    assert entered and 6.1 <= entered[0] <= 7.1 + 0.1, entered
     assert max(speeds) <= 5.0 + 1e-9
 
 

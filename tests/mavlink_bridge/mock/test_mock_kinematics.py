@@ -1,4 +1,4 @@
-"""The mock copter's guided kinematics on its own clock (no sockets): ArduCopter-like momentum."""
+"""The mock copter's guided kinematics on its own clock (no sockets): ArduCopter-like shaping."""
 
 from __future__ import annotations
 
@@ -7,19 +7,19 @@ from collections.abc import Callable
 
 import pytest
 
+from mavlink_bridge.mock.params import VehicleParams
 from mavlink_bridge.mock.vehicle import VehicleSim
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
-A_MPS2, V_MPS = 2.5, 4.0
+A_MPS2, V_MPS, J_MPS3 = 2.5, 4.0, 5.0
 
 
 def cruising_east() -> VehicleSim:
     """A vehicle in GUIDED at 10 m, cruising east at 4 m/s (50 m into a 100 m leg)."""
-    sim = VehicleSim("ardupilot", ORIGIN, acceleration_mps2=A_MPS2)
-    sim.armed, sim.mode, sim.enu, sim.guided_speed_mps = True, "GUIDED", [0.0, 0.0, 10.0], V_MPS
+    sim = hovering(V_MPS, accel_mps2=A_MPS2)
     sim.fly_to((100.0, 0.0, 10.0), 0, 0)
     until(sim, lambda s: s.enu[0] >= 50.0)
-    assert sim.velocity_mps == pytest.approx([V_MPS, 0.0, 0.0])
+    assert sim.velocity_mps == pytest.approx([V_MPS, 0.0, 0.0], abs=1e-3)
     return sim
 
 
@@ -36,12 +36,64 @@ def within(point: tuple[float, float, float], radius_m: float) -> Callable[[Vehi
     return lambda s: math.dist(s.enu, point) <= radius_m
 
 
-def test_leg_from_a_standstill_enters_2_m_after_trapezoid_time() -> None:
-    sim = VehicleSim("ardupilot", ORIGIN, acceleration_mps2=A_MPS2)
-    sim.armed, sim.mode, sim.enu, sim.guided_speed_mps = True, "GUIDED", [0.0, 0.0, 10.0], V_MPS
+def hovering(speed_mps: float, **params: float) -> VehicleSim:
+    """A vehicle in GUIDED at rest at 10 m, DO_CHANGE_SPEED ``speed_mps`` done."""
+    sim = VehicleSim("ardupilot", ORIGIN, params=VehicleParams(**params))
+    sim.armed, sim.mode, sim.enu, sim.guided_speed_mps = True, "GUIDED", [0.0, 0.0, 10.0], speed_mps
+    return sim
+
+
+@pytest.mark.parametrize(("speed_mps", "sitl_s"), [(5.0, 6.6), (3.0, 10.6)])
+def test_calibration_against_arducopter_sitl(speed_mps: float, sitl_s: float) -> None:
+    """From a standstill, 30 m away: SITL entered the 2 m radius after 6.6 s / 10.6 s."""
+    sim = hovering(speed_mps)
+    sim.fly_to((30.0, 0.0, 10.0), 0, 0)
+    entered = until(sim, within((30.0, 0.0, 10.0), 2.0))
+    assert entered == pytest.approx(sitl_s, abs=0.5)
+    # Harder than the jerk-free trapezoid d/v + v/2a - r/v would be.
+    assert entered > 30.0 / speed_mps + speed_mps / (2 * A_MPS2) - 2.0 / speed_mps
+
+
+def test_position_target_is_a_place_to_stop_within_speed_accel_and_jerk() -> None:
+    sim = hovering(V_MPS)
     sim.fly_to((20.0, 0.0, 10.0), 0, 0)
-    # 1.6 s to 4 m/s (3.2 m), cruise to the braking point at 16.8 m, 0.34 s braking to 18 m.
-    assert until(sim, within((20.0, 0.0, 10.0), 2.0)) == pytest.approx(5.33, abs=0.03)
+    speeds, accels, jerks, prev = [], [], [], [0.0, 0.0]
+    while sim.leg.target is not None:
+        sim.step(0.01)
+        speeds.append(sim.ground_speed_mps)
+        accels.append(math.hypot(*sim.accel_en))
+        jerks.append(math.dist(sim.accel_en, prev) / 0.01)
+        prev = list(sim.accel_en)
+        assert sim.time_s < 30.0
+    assert max(speeds) <= V_MPS + 1e-9
+    assert max(speeds) > V_MPS - 0.01  # it does cruise
+    assert max(accels) <= A_MPS2 + 1e-9
+    assert max(jerks) <= J_MPS3 + 1e-6
+    assert sim.enu == [20.0, 0.0, 10.0] and sim.velocity_mps == [0.0, 0.0, 0.0]
+
+
+def test_parameters_drive_the_motion() -> None:
+    """A lower WPNAV_ACCEL / PSC_JERK_XY is slower; a low ANGLE_MAX caps the acceleration."""
+    times = {}
+    for name, params in {
+        "default": {},
+        "accel": {"accel_mps2": 1.0},
+        "jerk": {"jerk_mps3": 1.0},
+        "angle": {"angle_max_deg": 5.0},  # g tan 5 deg = 0.86 m/s^2
+    }.items():
+        sim = hovering(5.0, **params)
+        sim.fly_to((30.0, 0.0, 10.0), 0, 0)
+        peak = 0.0
+        t0 = sim.time_s
+        while not within((30.0, 0.0, 10.0), 2.0)(sim):
+            sim.step(0.01)
+            peak = max(peak, math.hypot(*sim.accel_en))
+        times[name] = sim.time_s - t0
+        if name == "angle":
+            assert peak <= 9.80665 * math.tan(math.radians(5.0)) + 1e-9
+    assert times["accel"] > times["default"] + 1.0
+    assert times["jerk"] > times["default"] + 0.5
+    assert times["angle"] > times["accel"]
 
 
 def test_target_behind_a_moving_vehicle_costs_the_braking() -> None:
@@ -54,9 +106,11 @@ def test_target_behind_a_moving_vehicle_costs_the_braking() -> None:
     while not within(target, 2.0)(sim):
         farthest = max(farthest, sim.enu[0])
         sim.step(0.01)
-    # It keeps going east until its 4 m/s are braked away (v^2 / 2a = 3.2 m).
-    assert farthest - x0 == pytest.approx(V_MPS**2 / (2 * A_MPS2), abs=0.05)
-    assert sim.time_s - t0 > 5.33 + V_MPS / A_MPS2  # the stop and the way back on top
+    # It keeps going east until its 4 m/s are braked away, jerk-limited:
+    # v (v/A + A/J) / 2 = 4.2 m (without the jerk limit v^2 / 2A = 3.2 m).
+    braking_m = V_MPS * (V_MPS / A_MPS2 + A_MPS2 / J_MPS3) / 2
+    assert farthest - x0 == pytest.approx(braking_m, abs=0.1)
+    assert sim.time_s - t0 > 5.67 + V_MPS / A_MPS2  # the stop and the way back on top
 
 
 def test_turn_is_flown_with_the_momentum_not_at_once() -> None:
