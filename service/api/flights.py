@@ -42,6 +42,7 @@ from typing import Any
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
+from mavlink_bridge.flight.limits import LimitsCheck, VehicleLimits, refusal
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
 from service.api.metrics import Metrics
@@ -78,6 +79,26 @@ def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
     altitude) always runs.
     """
     return airspace_target_check(config.get("airspace"))
+
+
+def limits_check_for(config: dict[str, Any]) -> LimitsCheck:
+    """The refusal of a session (or plan) against the vehicle's limits read before arming.
+
+    Refused (409 with the reason, before the vehicle arms): ``uav.max_speed_mps``
+    above the vehicle's speed limit (WPNAV_SPEED / WP_SPD / MPC_XY_VEL_MAX),
+    ``uav.max_accel_mps2`` (when the request has it) above its acceleration
+    limit, or GUID_OPTIONS bit 6 set.  A limit the vehicle did not answer is
+    not checked (:func:`mavlink_bridge.flight.limits.refusal`).
+    """
+    uav = config["uav"]
+    speed = float(uav["max_speed_mps"])
+    accel = uav.get("max_accel_mps2")
+    accel_mps2 = None if accel is None else float(accel)
+
+    def check(limits: VehicleLimits) -> str | None:
+        return refusal(limits, speed, accel_mps2)
+
+    return check
 
 
 def flight_settings(
@@ -274,6 +295,7 @@ class FlightManager:
                 start_m,
                 on_event=self._listener(live),
                 target_check=target_check_for(config),
+                limits_check=limits_check_for(config),
             )
             self._register(live, origin)
             live.guided.start()

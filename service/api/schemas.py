@@ -459,6 +459,20 @@ class TargetConfirmation(_Out):
     reason: str | None = Field(default=None, description="why echoes are unavailable")
 
 
+class VehicleLimitsOut(_Out):
+    """The vehicle's limits as read before take-off (SI units; null: not answered)."""
+
+    max_speed_mps: float | None = None
+    max_accel_mps2: float | None = None
+    max_jerk_mps3: float | None = None
+    max_angle_deg: float | None = None
+    parameters: dict[str, float] = Field(
+        default_factory=dict,
+        description="every parameter that answered, by name, as the vehicle sent it "
+        "(WPNAV_SPEED in cm/s, WP_SPD in m/s, ...); empty when none answered",
+    )
+
+
 class FlightOut(_Out):
     """A live flight (``GET /v1/sessions/{id}/flight``)."""
 
@@ -473,6 +487,11 @@ class FlightOut(_Out):
     events: list[dict[str, Any]]
     reason: str | None = None
     target_confirmation: TargetConfirmation | None = None
+    vehicle_limits: VehicleLimitsOut | None = Field(
+        default=None,
+        description="the vehicle's limits read before take-off; null before the read "
+        "ended (or for flights stored before issue 21)",
+    )
 
 
 class UploadOut(_Out):

@@ -51,9 +51,37 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--acceleration-mps2",
         type=float,
-        default=2.5,
-        help="acceleration and braking of guided legs (2.5 m/s^2, ArduCopter-like)",
+        help="WPNAV_ACCEL in m/s^2: acceleration and braking of guided legs (2.5)",
     )
+    limits = p.add_argument_group(
+        "guided parameters (answered to PARAM_REQUEST_READ, used by the motion)"
+    )
+    limits.add_argument(
+        "--wpnav-speed", type=float, default=1000.0, metavar="CM_S",
+        help="WPNAV_SPEED, cm/s: the speed GUIDED starts with and the position correction's "
+        "cap (1000)",
+    )  # fmt: skip
+    limits.add_argument(
+        "--wpnav-accel", type=float, metavar="CM_S2",
+        help="WPNAV_ACCEL, cm/s^2 (250; the same as --acceleration-mps2 x 100)",
+    )  # fmt: skip
+    limits.add_argument(
+        "--psc-jerk-xy", type=float, default=5.0, metavar="M_S3", help="PSC_JERK_XY, m/s^3 (5)"
+    )
+    limits.add_argument(
+        "--angle-max", type=float, default=4500.0, metavar="CDEG",
+        help="ANGLE_MAX, centidegrees (4500)",
+    )  # fmt: skip
+    limits.add_argument(
+        "--guid-options", type=int, default=0, metavar="BITS",
+        help="GUID_OPTIONS (0; bit 6 = 64: waypoint navigation for position targets)",
+    )  # fmt: skip
+    limits.add_argument(
+        "--param-names", choices=("4.6", "4.7", "px4", "none"),
+        help="spelling answered: ArduCopter <= 4.6 (WPNAV_SPEED cm/s ..., the ardupilot "
+        "default), 4.7+ (WP_SPD m/s, WP_ACC m/s^2, PSC_NE_JERK, ATC_ANGLE_MAX deg), PX4 "
+        "(MPC_XY_VEL_MAX ..., the px4 default) or none (no parameter answers)",
+    )  # fmt: skip
     p.add_argument("--home", metavar="LAT,LON,ALT", help="home position (deg, deg, m AMSL)")
     p.add_argument(
         "--drop",
@@ -107,9 +135,30 @@ def _home(text: str | None) -> Any:
         ) from exc
 
 
+_PARAM_FLAGS = {
+    "wpnav_speed_mps": "--wpnav-speed",
+    "acceleration_mps2": "--wpnav-accel",
+    "jerk_mps3": "--psc-jerk-xy",
+    "angle_max_deg": "--angle-max",
+    "guid_options": "--guid-options",
+}
+
+
+def _acceleration_mps2(args: argparse.Namespace) -> float:
+    if args.acceleration_mps2 is not None and args.wpnav_accel is not None:
+        raise CliError(
+            "--wpnav-accel: give it or --acceleration-mps2, not both (the same WPNAV_ACCEL)",
+            EXIT_BAD_INPUT,
+        )
+    if args.wpnav_accel is not None:
+        return float(args.wpnav_accel) / 100.0
+    return 2.5 if args.acceleration_mps2 is None else float(args.acceleration_mps2)
+
+
 def _run(args: argparse.Namespace) -> int:
     from mavlink_bridge import BridgeInputError, FaultConfig, MockAutopilot
 
+    acceleration = _acceleration_mps2(args)
     try:
         faults = FaultConfig(
             drop=args.drop,
@@ -128,11 +177,19 @@ def _run(args: argparse.Namespace) -> int:
             fence_capacity=args.fence_capacity,
             ekf_settle_s=args.ekf_settle_s,
             max_speed_mps=args.max_speed_mps,
-            acceleration_mps2=args.acceleration_mps2,
+            acceleration_mps2=acceleration,
             target_echo=args.target_echo,
+            wpnav_speed_mps=args.wpnav_speed / 100.0,
+            jerk_mps3=args.psc_jerk_xy,
+            angle_max_deg=args.angle_max / 100.0,
+            guid_options=args.guid_options,
+            param_names=args.param_names,
         )
     except BridgeInputError as exc:
-        raise CliError(f"--{exc.field.replace('_', '-')}: {exc.message}", EXIT_BAD_INPUT) from exc
+        flag = _PARAM_FLAGS.get(exc.field, f"--{exc.field.replace('_', '-')}")
+        if exc.field == "acceleration_mps2" and args.wpnav_accel is None:
+            flag = "--acceleration-mps2"
+        raise CliError(f"{flag}: {exc.message}", EXIT_BAD_INPUT) from exc
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with mock:
@@ -148,6 +205,12 @@ def _run(args: argparse.Namespace) -> int:
             pass
         finally:
             signal.signal(signal.SIGTERM, previous)
+        values = [f"{m.param_id}={m.param_value:g}" for m in mock.params.read_all()]
+        print(
+            f"parameters ({mock.params.spelling}): {', '.join(values) or 'none'}",
+            file=sys.stderr,
+            flush=True,
+        )
         fence = mock.fence_status()
         if fence["active"]:
             print(

@@ -183,3 +183,45 @@ def test_mock_autopilot_command_runs_and_validates(capsys: pytest.CaptureFixture
     assert "connect with udpout:127.0.0.1:" in capsys.readouterr().err
     assert main(["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--drop", "1.5"]) == 2
     assert "--drop" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "printed"),
+    [
+        ([], "parameters (4.6): ANGLE_MAX=4500, GUID_OPTIONS=0, PSC_JERK_XY=5, "
+             "WPNAV_ACCEL=250, WPNAV_SPEED=1000"),
+        (["--wpnav-speed", "800", "--wpnav-accel", "150", "--psc-jerk-xy", "3",
+          "--angle-max", "3000", "--guid-options", "64"],
+         "parameters (4.6): ANGLE_MAX=3000, GUID_OPTIONS=64, PSC_JERK_XY=3, "
+         "WPNAV_ACCEL=150, WPNAV_SPEED=800"),
+        (["--param-names", "4.7", "--wpnav-speed", "800", "--acceleration-mps2", "1.5"],
+         "parameters (4.7): ATC_ANGLE_MAX=45, GUID_OPTIONS=0, PSC_NE_JERK=5, WP_ACC=1.5, "
+         "WP_SPD=8"),
+        (["--param-names", "none"], "parameters (none): none"),
+    ],
+)  # fmt: skip
+def test_mock_autopilot_parameters_from_the_command_line(
+    flags: list[str], printed: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["mock-autopilot", "--listen", "tcp:127.0.0.1:0", "--duration-s", "0.05", *flags]
+    assert main(args) == 0
+    assert printed in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--wpnav-speed", "0"], "--wpnav-speed"),
+        (["--wpnav-accel", "-1"], "--wpnav-accel"),
+        (["--acceleration-mps2", "0"], "--acceleration-mps2"),
+        (["--wpnav-accel", "100", "--acceleration-mps2", "1"], "--wpnav-accel"),
+        (["--psc-jerk-xy", "0"], "--psc-jerk-xy"),
+        (["--angle-max", "9500"], "--angle-max"),
+        (["--guid-options", "-1"], "--guid-options"),
+    ],
+)
+def test_mock_autopilot_bad_parameters_name_the_flag(
+    flags: list[str], named: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["mock-autopilot", "--listen", "tcp:127.0.0.1:0", *flags]) == 2
+    assert named in capsys.readouterr().err

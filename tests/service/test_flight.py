@@ -20,6 +20,8 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot
+from mavlink_bridge.flight.limits import VehicleLimits
+from service.api.flights import limits_check_for
 from service.api.server import ServerThread
 from tests.service.conftest import AUTH, TOKEN, paper_request, slot_body
 from tests.service.flight_helpers import (
@@ -32,6 +34,7 @@ from tests.service.flight_helpers import (
     flight_body,
     flight_client,
     flight_server,
+    flight_session,
     new_session,
     reached,
     telemetry_url,
@@ -390,3 +393,83 @@ def test_mission_upload_and_start_are_409_while_a_live_flight_controls_the_vehic
     start = client.post(f"/v1/vehicles/{name}/start")
     assert start.status_code == 409 and sid in start.json()["detail"]
     client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "land"})
+
+
+# -- the vehicle's limits, read before take-off ------------------------------------
+def test_the_vehicle_limits_are_read_before_take_off_in_the_view(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle(param_names="4.7", wpnav_speed_mps=8.0)
+    sid = new_session(client)
+    started = _start(client, sid, name)
+    limits = started["vehicle_limits"]
+    assert limits["max_speed_mps"] == 8.0 and limits["max_accel_mps2"] == 2.5
+    assert limits["max_jerk_mps3"] == 5.0 and limits["max_angle_deg"] == 45.0
+    assert limits["parameters"]["WP_SPD"] == 8.0 and limits["parameters"]["GUID_OPTIONS"] == 0
+    client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "hold"})
+
+
+@pytest.mark.parametrize(
+    ("options", "said"),
+    [
+        ({"wpnav_speed_mps": 4.0}, "uav.max_speed_mps 5 exceeds the vehicle's speed limit 4 m/s"),
+        ({"guid_options": 64}, "GUID_OPTIONS 64 (bit 6"),
+    ],
+)
+def test_a_plan_beyond_the_vehicle_limits_is_409_before_arming(
+    client: httpx.Client, vehicle: Vehicle, options: dict[str, Any], said: str
+) -> None:
+    name, mock = vehicle(**options)
+    sid = new_session(client)  # 5 m/s
+    response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    assert response.status_code == 409, response.text
+    assert response.json()["error"] == "vehicle_error" and said in response.json()["detail"]
+    flight = client.get(f"/v1/sessions/{sid}/flight").json()
+    assert flight["state"] == "failed" and said in flight["reason"]
+    assert flight["vehicle_limits"]["parameters"]
+    assert not mock.state()["armed"]  # refused before arming
+    assert client.get(f"/v1/vehicles/{name}").json()["controlled_by"] is None
+
+
+def test_a_plan_accelerating_beyond_the_vehicle_is_409(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle(acceleration_mps2=1.5)
+    body = flight_session()
+    body["uav"]["max_accel_mps2"] = 2.0  # another session adds the field to the request
+    response = client.post("/v1/sessions", json=body, headers=AUTH)
+    if response.status_code == 422 and "max_accel_mps2" in response.text:
+        pytest.skip("uav.max_accel_mps2 is not a request field on this branch yet")
+    assert response.status_code == 201, response.text
+    sid = response.json()["id"]
+    response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name))
+    assert response.status_code == 409, response.text
+    assert "uav.max_accel_mps2 2 exceeds the vehicle's acceleration limit 1.5" in response.text
+    assert not mock.state()["armed"]
+
+
+def test_a_vehicle_answering_no_limit_is_flown_with_the_limits_null(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle(param_names="none")
+    sid = new_session(client)
+    started = _start(client, sid, name)
+    assert started["vehicle_limits"] == {
+        "max_speed_mps": None,
+        "max_accel_mps2": None,
+        "max_jerk_mps3": None,
+        "max_angle_deg": None,
+        "parameters": {},
+    }
+    texts = [e.get("text", "") for e in started["events"] if e["type"] == "status"]
+    assert any(t.startswith("vehicle limits unknown") for t in texts)
+    wait_flight(client, sid, {"ready"})
+    client.post(f"/v1/sessions/{sid}/flight/abort", json={"action": "hold"})
+
+
+def test_limits_check_for_reads_the_acceleration_only_when_the_request_has_it() -> None:
+    limits = VehicleLimits(max_speed_mps=10.0, max_accel_mps2=2.5)
+    with_accel = {"uav": {"max_speed_mps": 5.0, "max_accel_mps2": 3.0}}
+    assert "max_accel_mps2 3 exceeds" in str(limits_check_for(with_accel)(limits))
+    assert limits_check_for({"uav": {"max_speed_mps": 5.0}})(limits) is None
+    assert "max_speed_mps 12 exceeds" in str(limits_check_for({"uav": {"max_speed_mps": 12}})(limits))

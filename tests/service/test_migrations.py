@@ -36,7 +36,8 @@ RELEASE_ANSWERS = DATA / "release-0.1.0.json"
 #: Keys that views gained after 0.1.0, with what they say of a record 0.1.0 wrote.  Every
 #: other key must read back exactly as 0.1.0 answered it; a new key must be listed here.
 ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
-    "/flight": {"target_confirmation": None},  # issue 19: how targets were confirmed
+    # issue 19: how targets were confirmed; issue 21: the vehicle's limits read before take-off
+    "/flight": {"target_confirmation": None, "vehicle_limits": None},
 }
 
 

@@ -305,3 +305,33 @@ def test_boot_resets_a_mode_set_during_it_and_says_ready(peer_factory: Any) -> N
     assert peer.command(SET_MODE, 1, 4).result == 0  # after boot, GUIDED stays
     time.sleep(1.2)
     assert peer.mock.state()["mode"] == "GUIDED"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name", "value", "ptype", "unknown"),
+    [
+        ({}, "WPNAV_SPEED", 1000.0, 9, "WP_SPD"),
+        ({"param_names": "4.7", "wpnav_speed_mps": 8.0}, "WP_SPD", 8.0, 9, "WPNAV_SPEED"),
+        ({"angle_max_deg": 30.0}, "ANGLE_MAX", 3000.0, 4, "ATC_ANGLE_MAX"),
+        ({"flavor": "px4"}, "MPC_ACC_HOR", 2.5, 9, "WPNAV_ACCEL"),
+    ],
+)
+def test_param_request_read_over_the_link(
+    peer_factory: Any, kwargs: dict[str, Any], name: str, value: float, ptype: int, unknown: str
+) -> None:
+    peer = peer_factory(**kwargs)
+    peer.link.send(mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+    answer = peer.expect("PARAM_VALUE")
+    assert (answer.param_id, answer.param_value, answer.param_type) == (name, value, ptype)
+    # ArduPilot does not answer a name it does not have.
+    peer.link.send(mavlink.MAVLink_param_request_read_message(1, 1, unknown.encode(), -1))
+    assert "PARAM_VALUE" not in kinds_heard(peer, 0.3)
+
+
+def test_param_set_over_the_link_changes_the_guided_speed(peer_factory: Any) -> None:
+    peer = peer_factory()
+    peer.link.send(mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 600.0, 9))
+    assert peer.expect("PARAM_VALUE").param_value == 600.0
+    assert peer.mock.params.values.speed_mps == 6.0
+    assert peer.command(SET_MODE, 1, 4).result == 0
+    assert peer.mock.state()["guided_speed_mps"] == 6.0  # GUIDED starts at WPNAV_SPEED
