@@ -48,8 +48,8 @@ from typing import Any
 
 from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
 from mavlink_bridge.flight import limits as vehicle_limits
+from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
 from mavlink_bridge.flight.encoding import (
     GLOBAL_POSITION_INT_ID,
     HOME_POSITION_ID,

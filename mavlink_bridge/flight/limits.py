@@ -198,7 +198,7 @@ class LimitsReader:
         value = float(msg.param_value)
         if not math.isfinite(value):
             return False
-        self._answers[name] = int(round(value)) if int(msg.param_type) in INTEGER_TYPES else value
+        self._answers[name] = round(value) if int(msg.param_type) in INTEGER_TYPES else value
         self._wanted -= {GUID_OPTIONS} if name == GUID_OPTIONS else set()
         self._wanted -= {row[1] for row in self._names if row[0] == name}
         if not self._wanted:

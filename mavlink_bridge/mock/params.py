@@ -163,7 +163,7 @@ class ParamTable:
         if math.isfinite(value):
             new = value / scale
             if ptype in INTEGER_TYPES and attr == "guid_options":
-                new = int(round(value))
+                new = round(value)
             old = getattr(self.values, attr)
             setattr(self.values, attr, new)
             try:

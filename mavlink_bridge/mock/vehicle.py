@@ -512,7 +512,8 @@ class VehicleSim:
         control.step(dt, ShapingLimits(leg.speed_m_s, self.acceleration_mps2, p.jerk_mps3))
         dz = leg.target[2] - self.enu[2]
         rate = CLIMB_M_S if dz > 0 else DESCENT_M_S
-        vz = math.copysign(min(rate, math.sqrt(2.0 * self.acceleration_mps2 * abs(dz)), abs(dz) / dt), dz)
+        braking = math.sqrt(2.0 * self.acceleration_mps2 * abs(dz))
+        vz = math.copysign(min(rate, braking, abs(dz) / dt), dz)
         self.enu = [control.pos[0], control.pos[1], self.enu[2] + vz * dt]
         self.velocity_mps = [control.vel[0], control.vel[1], vz]
         self.accel_en = list(control.acc)

@@ -472,4 +472,5 @@ def test_limits_check_for_reads_the_acceleration_only_when_the_request_has_it() 
     with_accel = {"uav": {"max_speed_mps": 5.0, "max_accel_mps2": 3.0}}
     assert "max_accel_mps2 3 exceeds" in str(limits_check_for(with_accel)(limits))
     assert limits_check_for({"uav": {"max_speed_mps": 5.0}})(limits) is None
-    assert "max_speed_mps 12 exceeds" in str(limits_check_for({"uav": {"max_speed_mps": 12}})(limits))
+    too_fast = {"uav": {"max_speed_mps": 12}}
+    assert "max_speed_mps 12 exceeds" in str(limits_check_for(too_fast)(limits))
