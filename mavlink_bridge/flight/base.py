@@ -310,6 +310,7 @@ class FlightControllerBase:
         now: float,
         *,
         target_check: TargetCheck | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> Self:
         """Rebuild a controller from :meth:`snapshot` (the vehicle held its target meanwhile).
 
@@ -329,6 +330,7 @@ class FlightControllerBase:
                 tuple(snapshot["start_enu_m"]),
                 snapshot["created_at"],
                 target_check=target_check,
+                limits_check=limits_check,
             )
             flight._state = FlightState(snapshot["state"])
             flight._phase = snapshot["phase"]

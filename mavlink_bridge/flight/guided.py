@@ -106,6 +106,7 @@ class GuidedFlight:
         on_event: EventCallback | None = None,
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> GuidedFlight:
         """Re-attach to a flight from :meth:`snapshot` (after a restart); already running.
 
@@ -113,7 +114,9 @@ class GuidedFlight:
         and the next decided slot is flown as usual.
         """
         now = (clock or time.time)()
-        controller = FlightController.restore(snapshot, now, target_check=target_check)
+        controller = FlightController.restore(
+            snapshot, now, target_check=target_check, limits_check=limits_check
+        )
         flight = cls(
             link,
             controller.settings,

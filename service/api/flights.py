@@ -643,6 +643,7 @@ class FlightManager:
                 record.snapshot,
                 on_event=self._listener(live),
                 target_check=target_check_for(config),
+                limits_check=limits_check_for(config),
             )
         except BridgeError as exc:
             # Not registered, so the claim is not renewed: tried again once the lease runs out.
