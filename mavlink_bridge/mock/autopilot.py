@@ -332,7 +332,11 @@ class MockAutopilot:
             self.sim.set_mode_name(mode)
 
     def state(self) -> dict[str, Any]:
-        """The vehicle as the mock sees it: mode, armed, east/north/up metres, speed."""
+        """The vehicle as the mock sees it: mode, armed, east/north/up metres, speed.
+
+        ``accel_en_mps2`` is the horizontal acceleration of the guided
+        position control (east, north).
+        """
         with self._lock:
             sim = self.sim
             return {
@@ -341,6 +345,7 @@ class MockAutopilot:
                 "enu_m": tuple(sim.enu),
                 "ground_speed_mps": sim.ground_speed_mps,
                 "velocity_enu_mps": tuple(sim.velocity_mps),
+                "accel_en_mps2": tuple(sim.accel_en),
                 "guided_speed_mps": sim.guided_speed_mps,
                 "time_s": sim.time_s,
             }

@@ -335,3 +335,27 @@ def test_param_set_over_the_link_changes_the_guided_speed(peer_factory: Any) -> 
     assert peer.mock.params.values.speed_mps == 6.0
     assert peer.command(SET_MODE, 1, 4).result == 0
     assert peer.mock.state()["guided_speed_mps"] == 6.0  # GUIDED starts at WPNAV_SPEED
+
+
+def test_a_3072_stream_over_the_link_is_tracked(peer_factory: Any) -> None:
+    """Samples of a line east at 3 m/s, sent at 10 Hz of vehicle time: the vehicle follows."""
+    peer = peer_factory(speedup=5.0)
+    peer.airborne(10.0)
+    t0 = peer.mock.state()["time_s"]
+    errors = []
+    while (t := peer.mock.state()["time_s"] - t0) < 8.0:
+        lat, lon, _ = pymap3d.enu2geodetic(3.0 * t, 0.0, 0.0, ORIGIN.lat_deg, ORIGIN.lon_deg, 0.0)
+        peer.link.send(
+            mavlink.MAVLink_set_position_target_global_int_message(
+                0, 1, 1, 6, 3072, round(lat * 1e7), round(lon * 1e7), 10.0,
+                0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            )
+        )  # fmt: skip
+        state = peer.mock.state()
+        if t > 4.0:  # caught up after the start from rest
+            errors.append(abs(state["enu_m"][0] - 3.0 * (state["time_s"] - t0)))
+        time.sleep(0.02)  # 0.1 s of vehicle time
+    streamed = [t for t in peer.mock.targets_received() if t["type_mask"] == 3072]
+    assert streamed and all(t["accepted"] for t in streamed)
+    assert peer.mock.state()["velocity_enu_mps"][0] == pytest.approx(3.0, abs=0.1)
+    assert max(errors) < 0.5, max(errors)
