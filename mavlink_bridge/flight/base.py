@@ -32,6 +32,7 @@ from mavlink_bridge.flight.encoding import (
     position_target,
     reposition,
 )
+from mavlink_bridge.flight.limits import LimitsCheck, LimitsReader
 from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
 from mavlink_bridge.flight.targets import Target, iso, point
 from mavlink_bridge.flight.transit import Transit, TransitPlanner
@@ -57,6 +58,7 @@ class FlightControllerBase:
         *,
         target_check: TargetCheck | None = None,
         transit_planner: TransitPlanner | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> None:
         if not isinstance(settings, FlightSettings):
             raise BridgeInputError("settings", "must be a FlightSettings")
@@ -73,6 +75,9 @@ class FlightControllerBase:
         self.home_m: tuple[float, float] | None = None  # HOME_POSITION, else the launch point
         # The latest FENCE_STATUS: breach_status, breach_count, breach_type (None: none heard).
         self.fence_status: dict[str, int] | None = None
+        # The vehicle's limits, read before arming (mavlink_bridge.flight.limits).
+        self.limits = LimitsReader()
+        self.limits_check = limits_check
         self.created_at = now
         self._state = FlightState.PREPARING
         self._phase = "idle"  # preparing: idle, connect, mode, arm, takeoff, climb, q0
@@ -276,6 +281,7 @@ class FlightControllerBase:
             "reason": self._reason,
             "target_confirmation": self._target_confirmation(),
             **self._transit_view(),
+            "vehicle_limits": self.limits.view(),
         }
 
     def _transit_view(self) -> dict[str, Any]:
@@ -313,6 +319,7 @@ class FlightControllerBase:
             "targets": [t.snapshot() for t in self.targets.values()],
             "history": list(self._history),
             "reasons": list(self.reasons),
+            "vehicle_limits": self.limits.view(),
             **self._transit_snapshot(),
         }
 
@@ -333,6 +340,7 @@ class FlightControllerBase:
         *,
         target_check: TargetCheck | None = None,
         transit_planner: TransitPlanner | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> Self:
         """Rebuild a controller from :meth:`snapshot` (the vehicle held its target meanwhile).
 
@@ -353,6 +361,7 @@ class FlightControllerBase:
                 snapshot["created_at"],
                 target_check=target_check,
                 transit_planner=transit_planner,
+                limits_check=limits_check,
             )
             flight._state = FlightState(snapshot["state"])
             flight._phase = snapshot["phase"]
@@ -382,6 +391,7 @@ class FlightControllerBase:
             flight._transits = dict(snapshot.get("transits") or {})
             home = snapshot.get("home_m")
             flight.home_m = None if home is None else (float(home[0]), float(home[1]))
+            flight.limits.restore(snapshot.get("vehicle_limits"))  # absent before issue 21
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise BridgeInputError("snapshot", f"not a FlightController snapshot: {exc!r}") from exc
         # The link is judged afresh: one link timeout from now.

@@ -27,6 +27,7 @@ from mavlink_bridge.flight.controller import (
     FlightState,
     TargetCheck,
 )
+from mavlink_bridge.flight.limits import LimitsCheck
 from mavlink_bridge.flight.transit import TransitPlanner
 from mavlink_bridge.link import VehicleLink
 
@@ -58,6 +59,11 @@ class GuidedFlight:
     transit_planner : callable, optional
         Passed to the controller: the planned hop to q[0] and way home
         (:mod:`mavlink_bridge.flight.transit`).
+    limits_check : callable, optional
+        Passed to the controller: the vehicle's limits read before arming
+        (:class:`~mavlink_bridge.flight.limits.VehicleLimits`) -> a reason to
+        refuse the flight, or None (default: the plan's speed against the
+        vehicle's, and GUID_OPTIONS bit 6).
     clock : callable, optional
         Wall clock (``time.time``).
     controller : FlightController, optional
@@ -76,6 +82,7 @@ class GuidedFlight:
         clock: Callable[[], float] | None = None,
         controller: FlightController | None = None,
         transit_planner: TransitPlanner | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> None:
         self.link = link
         self._clock = clock or time.time
@@ -86,6 +93,7 @@ class GuidedFlight:
             self._clock(),
             target_check=target_check,
             transit_planner=transit_planner,
+            limits_check=limits_check,
         )
         self._on_event = on_event
         self._inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
@@ -105,6 +113,7 @@ class GuidedFlight:
         target_check: TargetCheck | None = None,
         clock: Callable[[], float] | None = None,
         transit_planner: TransitPlanner | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> GuidedFlight:
         """Re-attach to a flight from :meth:`snapshot` (after a restart); already running.
 
@@ -113,7 +122,11 @@ class GuidedFlight:
         """
         now = (clock or time.time)()
         controller = FlightController.restore(
-            snapshot, now, target_check=target_check, transit_planner=transit_planner
+            snapshot,
+            now,
+            target_check=target_check,
+            transit_planner=transit_planner,
+            limits_check=limits_check,
         )
         flight = cls(
             link,

@@ -44,6 +44,7 @@ from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
 from mavlink_bridge.flight.encoding import enu_of
 from mavlink_bridge.flight.fence import enable_fence
+from mavlink_bridge.flight.limits import LimitsCheck, VehicleLimits, refusal
 from mavlink_bridge.link import VehicleLink
 from service.api.errors import ConflictError, NotFoundError
 from service.api.fleet import Fleet
@@ -102,6 +103,26 @@ def _vehicle_and_home_m(
     )
     home_m = None if home is None else enu_of(origin, home.lat_deg, home.lon_deg)
     return vehicle_m, home_m
+
+
+def limits_check_for(config: dict[str, Any]) -> LimitsCheck:
+    """The refusal of a session (or plan) against the vehicle's limits read before arming.
+
+    Refused (409 with the reason, before the vehicle arms): ``uav.max_speed_mps``
+    above the vehicle's speed limit (WPNAV_SPEED / WP_SPD / MPC_XY_VEL_MAX),
+    ``uav.max_accel_mps2`` (when the request has it) above its acceleration
+    limit, or GUID_OPTIONS bit 6 set.  A limit the vehicle did not answer is
+    not checked (:func:`mavlink_bridge.flight.limits.refusal`).
+    """
+    uav = config["uav"]
+    speed = float(uav["max_speed_mps"])
+    accel = uav.get("max_accel_mps2")
+    accel_mps2 = None if accel is None else float(accel)
+
+    def check(limits: VehicleLimits) -> str | None:
+        return refusal(limits, speed, accel_mps2)
+
+    return check
 
 
 def flight_settings(
@@ -318,6 +339,7 @@ class FlightManager:
                 on_event=self._listener(live),
                 target_check=check,
                 transit_planner=planner,
+                limits_check=limits_check_for(config),
             )
             self._register(live, origin)
             live.guided.start()
@@ -664,6 +686,7 @@ class FlightManager:
                 on_event=self._listener(live),
                 target_check=target_check_for(config),
                 transit_planner=transit_planner_for(config),
+                limits_check=limits_check_for(config),
             )
             live.fence = record.view.get("fence")
         except BridgeError as exc:

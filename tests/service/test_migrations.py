@@ -40,6 +40,7 @@ ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
         "target_confirmation": None,  # issue 19: how targets were confirmed
         "fence": None,  # issue 24 §3: the geofence read back before take-off
         "transits": None,  # issue 24 §3: the planned hop and way home
+        "vehicle_limits": None,  # issue 21: the vehicle's limits read before take-off
     },
 }
 

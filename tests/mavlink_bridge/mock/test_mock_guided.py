@@ -176,29 +176,34 @@ def test_change_speed_in_guided_reset_on_guided_entry_capped(peer_factory: Any) 
     assert peer.mock.state()["guided_speed_mps"] == 3.0
     assert peer.command(CHANGE_SPEED, 1, 50.0, -1).result == 0
     assert peer.mock.state()["guided_speed_mps"] == 8.0
+    assert peer.command(CHANGE_SPEED, 1, 3.0, -1).result == 0
     peer.mock.switch_mode("LOITER")
-    assert peer.command(CHANGE_SPEED, 1, 3.0, -1).result == 4  # not in LOITER
+    assert peer.command(CHANGE_SPEED, 1, 4.0, -1).result == 4  # not in LOITER
     assert peer.command(SET_MODE, 1, 4).result == 0
-    assert peer.mock.state()["guided_speed_mps"] == 5.0
+    # ArduCopter starts GUIDED at WPNAV_SPEED (10 m/s), here capped at the vehicle's 8.
+    assert peer.mock.state()["guided_speed_mps"] == 8.0
 
 
-def test_guided_leg_takes_d_over_v_plus_v_over_a(peer_factory: Any) -> None:
-    """A 30 m leg at 5 m/s with 2.5 m/s^2: 6 s cruising + 2 s speeding up and braking."""
+def test_guided_leg_is_flown_as_arducopter_sitl_flew_it(peer_factory: Any) -> None:
+    """30 m at 5 m/s from a standstill: SITL entered the 2 m radius after 6.6 s (+-0.5)."""
     peer = peer_factory(speedup=10.0)
     peer.airborne(10.0)
     assert peer.command(CHANGE_SPEED, 1, 5.0, -1).result == 0
     t0 = peer.mock.state()["time_s"]
     peer.target(30.0, 0.0, 10.0)
     speeds: list[float] = []
+    entered: list[float] = []
 
     def arrived() -> bool:
         state = peer.mock.state()
         speeds.append(state["ground_speed_mps"])
+        if not entered and math.dist(state["enu_m"][:2], (30.0, 0.0)) <= 2.0:
+            entered.append(state["time_s"] - t0)
         return bool(state["enu_m"][0] >= 29.98 and state["ground_speed_mps"] == 0.0)
 
     wait_until(arrived, 5.0)
-    elapsed = peer.mock.state()["time_s"] - t0
-    assert 7.8 <= elapsed <= 8.4, elapsed
+    # The wall clock's 5 ms ticks are 50 ms of vehicle time at 10x.
+    assert entered and 6.1 <= entered[0] <= 7.1 + 0.1, entered
     assert max(speeds) <= 5.0 + 1e-9
 
 
@@ -300,3 +305,57 @@ def test_boot_resets_a_mode_set_during_it_and_says_ready(peer_factory: Any) -> N
     assert peer.command(SET_MODE, 1, 4).result == 0  # after boot, GUIDED stays
     time.sleep(1.2)
     assert peer.mock.state()["mode"] == "GUIDED"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name", "value", "ptype", "unknown"),
+    [
+        ({}, "WPNAV_SPEED", 1000.0, 9, "WP_SPD"),
+        ({"param_names": "4.7", "wpnav_speed_mps": 8.0}, "WP_SPD", 8.0, 9, "WPNAV_SPEED"),
+        ({"angle_max_deg": 30.0}, "ANGLE_MAX", 3000.0, 4, "ATC_ANGLE_MAX"),
+        ({"flavor": "px4"}, "MPC_ACC_HOR", 2.5, 9, "WPNAV_ACCEL"),
+    ],
+)
+def test_param_request_read_over_the_link(
+    peer_factory: Any, kwargs: dict[str, Any], name: str, value: float, ptype: int, unknown: str
+) -> None:
+    peer = peer_factory(**kwargs)
+    peer.link.send(mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+    answer = peer.expect("PARAM_VALUE")
+    assert (answer.param_id, answer.param_value, answer.param_type) == (name, value, ptype)
+    # ArduPilot does not answer a name it does not have.
+    peer.link.send(mavlink.MAVLink_param_request_read_message(1, 1, unknown.encode(), -1))
+    assert "PARAM_VALUE" not in kinds_heard(peer, 0.3)
+
+
+def test_param_set_over_the_link_changes_the_guided_speed(peer_factory: Any) -> None:
+    peer = peer_factory()
+    peer.link.send(mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 600.0, 9))
+    assert peer.expect("PARAM_VALUE").param_value == 600.0
+    assert peer.mock.params.values.speed_mps == 6.0
+    assert peer.command(SET_MODE, 1, 4).result == 0
+    assert peer.mock.state()["guided_speed_mps"] == 6.0  # GUIDED starts at WPNAV_SPEED
+
+
+def test_a_3072_stream_over_the_link_is_tracked(peer_factory: Any) -> None:
+    """Samples of a line east at 3 m/s, sent at 10 Hz of vehicle time: the vehicle follows."""
+    peer = peer_factory(speedup=5.0)
+    peer.airborne(10.0)
+    t0 = peer.mock.state()["time_s"]
+    errors = []
+    while (t := peer.mock.state()["time_s"] - t0) < 8.0:
+        lat, lon, _ = pymap3d.enu2geodetic(3.0 * t, 0.0, 0.0, ORIGIN.lat_deg, ORIGIN.lon_deg, 0.0)
+        peer.link.send(
+            mavlink.MAVLink_set_position_target_global_int_message(
+                0, 1, 1, 6, 3072, round(lat * 1e7), round(lon * 1e7), 10.0,
+                0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            )
+        )  # fmt: skip
+        state = peer.mock.state()
+        if t > 4.0:  # caught up after the start from rest
+            errors.append(abs(state["enu_m"][0] - 3.0 * (state["time_s"] - t0)))
+        time.sleep(0.02)  # 0.1 s of vehicle time
+    streamed = [t for t in peer.mock.targets_received() if t["type_mask"] == 3072]
+    assert streamed and all(t["accepted"] for t in streamed)
+    assert peer.mock.state()["velocity_enu_mps"][0] == pytest.approx(3.0, abs=0.1)
+    assert max(errors) < 0.5, max(errors)
