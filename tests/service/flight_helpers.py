@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import math
 import time
 import uuid
@@ -153,3 +154,41 @@ def postgres_url() -> str:
     finally:
         engine.dispose()
     return PG_URL
+
+
+_SCHEMAS: list[str] = []
+
+
+def postgres_schema_url() -> str:
+    """A schema of its own in the machine's PostgreSQL (``search_path``), or skip.
+
+    The shared ``test`` database's public schema may hold any other checkout's
+    revision; a test that migrates or claims must not depend on it.  The schemas are
+    dropped when the test process exits.
+    """
+    base = postgres_url()
+    from sqlalchemy import create_engine, text
+
+    name = f"skycast_test_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(base)
+    with admin.begin() as conn:
+        conn.execute(text(f'CREATE SCHEMA "{name}"'))
+    admin.dispose()
+    if not _SCHEMAS:
+        atexit.register(_drop_schemas, base)
+    _SCHEMAS.append(name)
+    return f"{base}&options=-csearch_path%3D{name}"
+
+
+def _drop_schemas(base: str) -> None:
+    from sqlalchemy import create_engine, text
+
+    admin = create_engine(base)
+    try:
+        with admin.begin() as conn:
+            for name in _SCHEMAS:
+                conn.execute(text(f'DROP SCHEMA IF EXISTS "{name}" CASCADE'))
+    except Exception:  # the server went away: nothing left to tidy
+        pass
+    finally:
+        admin.dispose()

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from service.db import Repository, SessionFlyingError, VehicleClaimedError, make_engine
-from tests.service.flight_helpers import postgres_url
+from tests.service.flight_helpers import postgres_schema_url
 
 ROUNDS = 12
 
@@ -84,7 +84,7 @@ def test_two_processes_claiming_one_vehicle_on_sqlite_exactly_one_wins(tmp_path:
 
 @pytest.fixture(scope="module")
 def machine_postgres() -> str:
-    return postgres_url()
+    return postgres_schema_url()
 
 
 def test_two_processes_claiming_one_vehicle_on_postgresql_exactly_one_wins(

@@ -29,7 +29,7 @@ from tests.service.flight_helpers import (
     decide,
     flight_body,
     new_session,
-    postgres_url,
+    postgres_schema_url,
     reached,
     telemetry_url,
     wait_flight,
@@ -127,7 +127,7 @@ def _messages_until(
 def _database(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    url = postgres_url()
+    url = postgres_schema_url()
     # The machine's shared database may hold tables an older skycast wrote (no
     # alembic_version): bring it to head first, as an operator runs `skycast db upgrade`.
     repo = Repository(make_engine(url))

@@ -13,7 +13,7 @@ import pytest
 
 from service.db import DecisionRecord, Repository, SlotTakenError, make_engine
 from service.db.cache import SessionCache
-from tests.service.flight_helpers import postgres_url
+from tests.service.flight_helpers import postgres_schema_url
 
 CONFIG = {"uav": {"start_m": [-40.0, 0.0]}, "horizon": {"duration_s": 10, "slots": 6}}
 
@@ -34,7 +34,7 @@ def _decision(slot: int, digest: str = "a") -> DecisionRecord:
 def _url(backend: str, tmp_path: Path) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    return postgres_url()
+    return postgres_schema_url()
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
