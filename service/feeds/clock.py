@@ -1,0 +1,179 @@
+"""A ``wall`` session's clock and what it decides from: pure, the time passed in.
+
+The session's slot ``n`` is due at ``t0 + (n - 1) * slot_s`` (``slot_s`` = tau divided by
+``clock_speedup``).  :meth:`WallClock.step` is the whole state machine: given the last
+decided slot and the time, it answers what to do now (decide a slot, late by how much) or
+when to look again.  :func:`select_users` picks, at a deadline, the fresh fixes of the
+session's users (fix age within ``max_age_s`` wall seconds, accuracy within
+``max_accuracy_m``) and turns them into local east-north metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import pymap3d
+
+#: A fix more than this far in the future (s, by the receiving clock) is refused.
+FUTURE_TOLERANCE_S = 5.0
+
+
+@dataclass(frozen=True)
+class Decide:
+    """Decide ``slot`` now; its deadline was ``deadline_s`` (UNIX), ``late_s`` ago."""
+
+    slot: int
+    deadline_s: float
+    late_s: float
+
+
+@dataclass(frozen=True)
+class Wait:
+    """Nothing is due; the next deadline is at ``until_s`` (UNIX)."""
+
+    until_s: float
+
+
+@dataclass(frozen=True)
+class Done:
+    """Every slot is decided."""
+
+
+Step = Decide | Wait | Done
+
+
+@dataclass(frozen=True)
+class WallClock:
+    """The deadlines of one session (all times UNIX seconds, wall clock)."""
+
+    t0_s: float
+    slot_s: float
+    slots: int
+
+    def deadline_s(self, slot: int) -> float:
+        """When ``slot`` is decided: ``t0 + (slot - 1) * slot_s``."""
+        return self.t0_s + (slot - 1) * self.slot_s
+
+    def step(self, last_slot: int, now_s: float) -> Step:
+        """What is due at ``now_s`` after ``last_slot`` was decided."""
+        upcoming = last_slot + 1
+        if upcoming > self.slots:
+            return Done()
+        deadline = self.deadline_s(upcoming)
+        if now_s >= deadline:
+            return Decide(upcoming, deadline, now_s - deadline)
+        return Wait(deadline)
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """A wall session's stored ``clock`` settings (``config["clock"]``)."""
+
+    t0_s: float
+    slot_s: float
+    roster: dict[str, str]
+    unknown_users: str | None
+    max_age_s: float
+    max_accuracy_m: float
+    origin: tuple[float, float, float]
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ClockConfig:
+        origin = data["origin"]
+        return cls(
+            t0_s=float(data["t0_s"]),
+            slot_s=float(data["slot_s"]),
+            roster={str(r["user"]): str(r["group"]) for r in data.get("roster", [])},
+            unknown_users=None if data["unknown_users"] == "ignore" else str(data["unknown_users"]),
+            max_age_s=float(data["max_age_s"]),
+            max_accuracy_m=float(data["max_accuracy_m"]),
+            origin=(float(origin["lat_deg"]), float(origin["lon_deg"]), float(origin["alt_m"])),
+        )
+
+    def clock(self, slots: int) -> WallClock:
+        return WallClock(self.t0_s, self.slot_s, slots)
+
+    def group_of(self, user: str) -> str | None:
+        """The group a user reports into, or None when the session does not take it."""
+        return self.roster.get(user, self.unknown_users)
+
+
+@dataclass(frozen=True)
+class StoredFix:
+    """A user's latest fix as stored (times UNIX seconds)."""
+
+    user: str
+    time_s: float
+    lat_deg: float | None
+    lon_deg: float | None
+    alt_m: float | None
+    position_m: tuple[float, float] | None
+    accuracy_m: float | None
+    source: str
+
+
+@dataclass
+class Selection:
+    """The users of one deadline: positions per group, and the record of what was used."""
+
+    users: dict[str, list[tuple[str, tuple[float, float]]]] = field(default_factory=dict)
+    used: list[dict[str, Any]] = field(default_factory=list)
+    absent: list[dict[str, Any]] = field(default_factory=list)
+
+
+def local_m(fix: StoredFix, origin: tuple[float, float, float]) -> tuple[float, float]:
+    """The fix in the session's east-north frame (m)."""
+    if fix.position_m is not None:
+        return fix.position_m
+    assert fix.lat_deg is not None and fix.lon_deg is not None
+    east, north, _ = pymap3d.geodetic2enu(
+        fix.lat_deg, fix.lon_deg, origin[2], origin[0], origin[1], origin[2]
+    )
+    return float(east), float(north)
+
+
+def freshness(fix: StoredFix, config: ClockConfig, now_s: float) -> str | None:
+    """Why ``fix`` does not count at ``now_s`` (``stale``, ``inaccurate``), or None."""
+    if now_s - fix.time_s > config.max_age_s:
+        return "stale"
+    if fix.time_s - now_s > FUTURE_TOLERANCE_S:
+        return "future"
+    if fix.accuracy_m is not None and fix.accuracy_m > config.max_accuracy_m:
+        return "inaccurate"
+    return None
+
+
+def select_users(
+    fixes: Iterable[StoredFix], config: ClockConfig, groups: Sequence[str], now_s: float
+) -> Selection:
+    """The fresh fixes of the session's users at ``now_s``, by group (sorted by user)."""
+    out = Selection(users={g: [] for g in groups})
+    seen: set[str] = set()
+    for fix in sorted(fixes, key=lambda f: f.user):
+        seen.add(fix.user)
+        group = config.group_of(fix.user)
+        if group is None or group not in out.users:
+            continue
+        age_s = round(now_s - fix.time_s, 3)
+        reason = freshness(fix, config, now_s)
+        if reason is not None:
+            out.absent.append({"user": fix.user, "group": group, "age_s": age_s, "reason": reason})
+            continue
+        east, north = local_m(fix, config.origin)
+        out.users[group].append((fix.user, (east, north)))
+        out.used.append(
+            {
+                "user": fix.user,
+                "group": group,
+                "age_s": age_s,
+                "accuracy_m": fix.accuracy_m,
+                "source": fix.source,
+            }
+        )
+    for user in sorted(set(config.roster) - seen):
+        out.absent.append(
+            {"user": user, "group": config.roster[user], "age_s": None, "reason": "no_fix"}
+        )
+    return out
