@@ -14,10 +14,10 @@ import json
 import os
 import re
 from functools import lru_cache
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 from pydantic import Field, SecretStr, ValidationError, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict, SettingsError
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
 
 DEFAULT_DATABASE_URL = "sqlite:///./var/skycast.db"
 
@@ -133,6 +133,19 @@ class Settings(Limits):
         A mission upload whose origin is farther than this from the vehicle's
         home position is refused (409) unless the request says
         ``"allow_origin_offset": true``.
+    mqtt_url : str or None
+        Issue 23: ``mqtt://host:port`` (or ``mqtts://``, user and password in the URL) of
+        the broker the OwnTracks feed subscribes to; unset: no MQTT feed.
+    mqtt_topics : list of str
+        The topic filters subscribed to (JSON list or comma-separated; default
+        ``owntracks/+/+``).
+    feed_history_per_user : int
+        How many fixes per user the database keeps for the dashboard.
+    clock_lease_s : float
+        The longest lease of a wall session's deciding replica (a session's own is at
+        most half its slot, so another replica takes over within one slot).
+    clock_poll_s : float
+        How often a replica lists the wall sessions and renews its leases.
     """
 
     model_config = _CONFIG
@@ -157,6 +170,20 @@ class Settings(Limits):
     flight_poll_s: float = Field(default=0.25, gt=0)
     flight_late_fraction: float = Field(default=0.15, ge=0)
     max_origin_offset_m: float = Field(default=500.0, gt=0)
+    mqtt_url: str | None = None
+    mqtt_topics: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["owntracks/+/+"])
+    feed_history_per_user: int = Field(default=200, ge=1)
+    clock_lease_s: float = Field(default=5.0, gt=0)
+    clock_poll_s: float = Field(default=0.25, gt=0)
+
+    @field_validator("mqtt_topics", mode="before")
+    @classmethod
+    def _topics_from_text(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            if value.lstrip().startswith("["):
+                return json.loads(value)
+            return [t.strip() for t in value.split(",") if t.strip()]
+        return value
 
     @field_validator("api_token")
     @classmethod

@@ -105,9 +105,7 @@ class Store:
         self, model: Any, condition: ColumnElement[bool], record: Callable[[Any], R]
     ) -> R | None:
         """The newest row of ``model`` (highest ``pk``) meeting ``condition``, or None."""
-        return self._one(
-            select(model).where(condition).order_by(model.pk.desc()).limit(1), record
-        )
+        return self._one(select(model).where(condition).order_by(model.pk.desc()).limit(1), record)
 
     def _all(self, statement: Select[Any], record: Callable[[Any], R]) -> list[R]:
         """Every row of ``statement`` as a record."""

@@ -36,6 +36,7 @@ from service.db import schema
 from service.db.base import R, Store, aware
 from service.db.cache import SessionCache
 from service.db.flights import FlightStore
+from service.db.positions import PositionStore
 from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
 from service.db.records import (
     DecisionRecord,
@@ -195,6 +196,7 @@ class Repository(Store):
         super().__init__(self._begin)
         self.cache = SessionCache()
         self.flights = FlightStore(self._tx)
+        self.positions = PositionStore(self._tx)
 
     @contextmanager
     def _begin(self) -> Iterator[Session]:
@@ -261,14 +263,18 @@ class Repository(Store):
             return [plan_record(r) for r in rows], int(total)
 
     # -- sessions ----------------------------------------------------------------
-    def create_session(self, config: dict[str, Any], slots: int) -> SessionRecord:
-        """Store a new active session."""
+    def create_session(
+        self, config: dict[str, Any], slots: int, *, wall_clock: bool = False
+    ) -> SessionRecord:
+        """Store a new active session (with its clock's lease row when ``wall_clock``)."""
         with self._tx() as s:
             row = SessionRow(
                 id=new_id(), created_at=utcnow(), config=config, slots=slots, status="active"
             )
             s.add(row)
             s.flush()
+            if wall_clock:
+                self.positions.add_clock(s, row.pk, row.id)
             pk, session_id, created_at = row.pk, row.id, aware(row.created_at)
         fixed = self.cache.put(pk, session_id, dict(config), slots, created_at)
         return SessionRecord(pk, session_id, created_at, fixed.config, slots, "active", 0)

@@ -1,0 +1,260 @@
+"""Position feeds and wall clocks in the database, so that every replica sees them.
+
+``feed_fixes`` holds each user's latest fix (one row per user, replaced only by a fix
+that is not older), ``feed_fix_history`` a bounded history for the dashboard (pruned to
+the newest rows per user), ``session_clocks`` one row per ``wall`` session: the lease
+of the replica that decides its deadlines.  Like the vehicle claims
+(:mod:`service.db.flights`) the lease is timed by the database's clock: a replica holds
+it while it renews it; one whose lease ran out (it died) is replaced in the same
+statement that decides "expired", so replicas whose clocks disagree never both hold it.
+Exactly one decision per slot is kept by the decisions' own unique ``(session, slot)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from sqlalchemy import (
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    and_,
+    case,
+    delete,
+    func,
+    insert,
+    or_,
+    select,
+    update,
+)
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.orm import Mapped, Session, mapped_column
+
+from service.db.base import Store, db_now, db_now_minus
+from service.db.models import Base, SessionRow
+from service.feeds.clock import StoredFix
+from service.feeds.record import Fix
+
+
+class _FixColumns:
+    user: Mapped[str]
+    source: Mapped[str] = mapped_column(String(16))
+    time_s: Mapped[float] = mapped_column(Float)
+    received_s: Mapped[float] = mapped_column(Float)
+    lat_deg: Mapped[float | None] = mapped_column(Float, nullable=True)
+    lon_deg: Mapped[float | None] = mapped_column(Float, nullable=True)
+    alt_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    east_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    north_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    accuracy_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    speed_mps: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class FixRow(_FixColumns, Base):
+    """A user's latest fix (times UNIX seconds: ``time_s`` the fix's, ``received_s`` the
+    arrival by the receiving replica's clock)."""
+
+    __tablename__ = "feed_fixes"
+
+    user: Mapped[str] = mapped_column(String(128), primary_key=True)
+
+
+class FixHistoryRow(_FixColumns, Base):
+    """Every stored fix, pruned to the newest per user (:meth:`PositionStore.prune`)."""
+
+    __tablename__ = "feed_fix_history"
+    __table_args__ = (Index("ix_feed_fix_history_user_pk", "user", "pk"),)
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    user: Mapped[str] = mapped_column(String(128))
+
+
+class SessionClockRow(Base):
+    """A ``wall`` session's lease: which replica decides its deadlines."""
+
+    __tablename__ = "session_clocks"
+
+    session_pk: Mapped[int] = mapped_column(
+        ForeignKey("sessions.pk", ondelete="CASCADE"), primary_key=True
+    )
+    session_id: Mapped[str] = mapped_column(String(32), unique=True)
+    owner: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    epoch: Mapped[int] = mapped_column(Integer, default=0)
+    renewed_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    finished: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+def _values(fix: Fix, received_s: float, position_m: tuple[float, float] | None) -> dict[str, Any]:
+    east, north = position_m if position_m is not None else (None, None)
+    return {
+        "user": fix.user,
+        "source": fix.source,
+        "time_s": fix.time_s if fix.time_s is not None else received_s,
+        "received_s": received_s,
+        "lat_deg": fix.lat_deg,
+        "lon_deg": fix.lon_deg,
+        "alt_m": fix.alt_m,
+        "east_m": east,
+        "north_m": north,
+        "accuracy_m": fix.accuracy_m,
+        "speed_mps": fix.speed_mps,
+    }
+
+
+def _stored(row: Any) -> StoredFix:
+    local = (row.east_m, row.north_m) if row.east_m is not None else None
+    return StoredFix(
+        row.user,
+        row.time_s,
+        row.lat_deg,
+        row.lon_deg,
+        row.alt_m,
+        local,
+        row.accuracy_m,
+        row.source,
+    )
+
+
+class PositionStore(Store):
+    """Blocking access to the fixes and the wall-session leases (one transaction per call)."""
+
+    def add_fixes(self, fixes: Sequence[tuple[Fix, float]]) -> int:
+        """Store ``(fix, received_s)`` pairs: history rows, and each user's latest fix
+        unless the stored one is newer (messages may arrive out of order).  The count."""
+        if not fixes:
+            return 0
+        rows = [_values(fix, received, fix.position_m) for fix, received in fixes]
+        latest: dict[str, dict[str, Any]] = {}
+        for row in rows:  # one upsert per user and batch: the newest of the batch
+            if row["user"] not in latest or row["time_s"] >= latest[row["user"]]["time_s"]:
+                latest[row["user"]] = row
+        with self._tx() as s:
+            s.execute(insert(FixHistoryRow), rows)
+            s.execute(_upsert(s), list(latest.values()))
+        return len(rows)
+
+    def latest(self, users: Iterable[str] | None = None) -> list[StoredFix]:
+        """The latest fix of each of ``users`` that has one (every user's when None)."""
+        query = select(FixRow)
+        if users is not None:
+            wanted = sorted(set(users))
+            if not wanted:
+                return []
+            query = query.where(FixRow.user.in_(wanted))
+        with self._tx() as s:
+            return [_stored(r) for r in s.scalars(query)]
+
+    def history(self, user: str, limit: int) -> list[StoredFix]:
+        """A user's newest stored fixes, newest first."""
+        query = (
+            select(FixHistoryRow)
+            .where(FixHistoryRow.user == user)
+            .order_by(FixHistoryRow.pk.desc())
+            .limit(limit)
+        )
+        with self._tx() as s:
+            return [_stored(r) for r in s.scalars(query)]
+
+    def prune(self, keep_per_user: int) -> int:
+        """Delete history rows beyond the newest ``keep_per_user`` of each user; the count."""
+        ranked = select(
+            FixHistoryRow.pk,
+            func.row_number()
+            .over(partition_by=FixHistoryRow.user, order_by=FixHistoryRow.pk.desc())
+            .label("rank"),
+        ).subquery()
+        old = select(ranked.c.pk).where(ranked.c.rank > keep_per_user)
+        with self._tx() as s:
+            result = s.execute(delete(FixHistoryRow).where(FixHistoryRow.pk.in_(old)))
+            return int(getattr(result, "rowcount", 0) or 0)
+
+    # -- wall clocks -------------------------------------------------------------
+    def add_clock(self, s: Session, session_pk: int, session_id: str) -> None:
+        """The lease row of a new wall session (in the session's own transaction)."""
+        s.add(SessionClockRow(session_pk=session_pk, session_id=session_id, epoch=0))
+
+    def open_clocks(self) -> list[tuple[int, str]]:
+        """``(session_pk, session_id)`` of every wall session not finished and not ended."""
+        query = (
+            select(SessionClockRow.session_pk, SessionClockRow.session_id)
+            .join(SessionRow, SessionRow.pk == SessionClockRow.session_pk)
+            .where(SessionClockRow.finished.is_(False), SessionRow.status == "active")
+            .order_by(SessionClockRow.session_pk)
+        )
+        with self._tx() as s:
+            return [(int(pk), str(sid)) for pk, sid in s.execute(query)]
+
+    def hold(self, session_pk: int, owner: str, lease_s: float) -> bool:
+        """Take or renew the session's lease for ``owner``; False when another holds it.
+
+        Free, already ``owner``'s, or not renewed for ``lease_s`` by the database's clock:
+        one statement decides and writes, so two replicas never both get True.
+        """
+        row = SessionClockRow
+        statement = (
+            update(row)
+            .where(
+                row.session_pk == session_pk,
+                row.finished.is_(False),
+                or_(
+                    row.owner.is_(None),
+                    row.owner == owner,
+                    row.renewed_at < db_now_minus(lease_s),
+                ),
+            )
+            .values(
+                owner=owner,
+                renewed_at=db_now(),
+                epoch=row.epoch + case((row.owner == owner, 0), else_=1),
+            )
+        )
+        with self._tx() as s:
+            return bool(getattr(s.execute(statement), "rowcount", 0))
+
+    def finish(self, session_pk: int, owner: str) -> None:
+        """Every slot is decided: the lease is released for good."""
+        with self._tx() as s:
+            s.execute(
+                update(SessionClockRow)
+                .where(and_(SessionClockRow.session_pk == session_pk))
+                .values(finished=True, owner=None)
+            )
+
+    def clock(self, session_pk: int) -> dict[str, Any] | None:
+        """The lease as JSON (``owner``, ``epoch``, ``finished``), or None."""
+        with self._tx() as s:
+            row = s.get(SessionClockRow, session_pk)
+            if row is None:
+                return None
+            return {"owner": row.owner, "epoch": row.epoch, "finished": row.finished}
+
+
+def _upsert(s: Session) -> Any:
+    dialect = s.get_bind().dialect.name
+    module: Any = postgresql if dialect == "postgresql" else sqlite
+    statement = module.insert(FixRow)
+    columns = {c: getattr(statement.excluded, c) for c in _FIXED_COLUMNS}
+    return statement.on_conflict_do_update(
+        index_elements=[FixRow.user],
+        set_=columns,
+        where=statement.excluded.time_s >= FixRow.time_s,
+    )
+
+
+_FIXED_COLUMNS = (
+    "source",
+    "time_s",
+    "received_s",
+    "lat_deg",
+    "lon_deg",
+    "alt_m",
+    "east_m",
+    "north_m",
+    "accuracy_m",
+    "speed_mps",
+)
