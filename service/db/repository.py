@@ -36,8 +36,8 @@ from service.db import schema
 from service.db.base import R, Store, aware
 from service.db.cache import SessionCache
 from service.db.flights import FlightStore
-from service.db.positions import PositionStore
 from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
+from service.db.positions import PositionStore
 from service.db.records import (
     DecisionRecord,
     PlanRecord,
