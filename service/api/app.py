@@ -24,7 +24,8 @@ from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
-from service.api.routes import events, flights, health, plans, sessions, ui, vehicles
+from service.api.routes import events, feeds, flights, health, plans, sessions, ui, vehicles
+from service.api.scheduler import WallScheduler
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
 from service.settings import Settings, get_settings
@@ -91,7 +92,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
     live = FlightManager(settings, repo, fleet, metrics).start()
-    app.state.skycast = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
+    app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
+    wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()
     # Everything imported and built so far lives as long as the process: out of the
     # collector's sight, a full collection walks only what requests create.  With the
     # planner, FastAPI and pymavlink loaded, each full collection otherwise held the
@@ -102,6 +104,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     try:
         yield
     finally:
+        await wall.close()
         await asyncio.to_thread(live.close)
         await asyncio.gather(plan_pool.close(), slot_pool.close())
         await asyncio.to_thread(fleet.close)
@@ -139,7 +142,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.given_settings = settings
     app.state.metrics = metrics = Metrics()
     install_error_handlers(app)
-    for module in (health, plans, sessions, flights, vehicles):
+    for module in (health, plans, sessions, feeds, flights, vehicles):
         app.include_router(module.router)
     app.include_router(sessions.stream_router)
     app.include_router(vehicles.stream_router)

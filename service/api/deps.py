@@ -33,6 +33,7 @@ from service.api.errors import (
     UnauthorizedError,
 )
 from service.api.feed import SessionFeed
+from service.api.feedstate import FeedStatus
 from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
@@ -59,6 +60,8 @@ class AppState:
         The live flights this instance drives (and the vehicle telemetry hub).
     feed : SessionFeed
         Wakes this process's watchers of a session's event feed.
+    feeds : FeedStatus
+        Issue 23: the position feeds' state (MQTT), for ``/healthz`` and the dashboard.
     """
 
     settings: Settings
@@ -69,6 +72,7 @@ class AppState:
     metrics: Metrics
     flights: FlightManager
     feed: SessionFeed = field(default_factory=SessionFeed)
+    feeds: FeedStatus = field(default_factory=FeedStatus)
 
 
 _bearer = HTTPBearer(auto_error=False, description="the value of SKYCAST_API_TOKEN")
@@ -195,7 +199,28 @@ async def require_vehicle_control(state: StateDep) -> None:
         )
 
 
+async def require_feed_token(state: StateDep, conn: HTTPConnection) -> None:
+    """The position feeds: the bearer token, or the same token as HTTP Basic's password
+    (all that OwnTracks and OsmAnd clients can send); 401 otherwise."""
+    header = conn.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    presented: str | None = None
+    if scheme.lower() == "bearer":
+        presented = value.strip()
+    elif scheme.lower() == "basic":
+        try:
+            presented = base64.b64decode(value.strip(), validate=True).decode().partition(":")[2]
+        except (binascii.Error, UnicodeDecodeError):
+            presented = None
+    if not token_matches(state.settings, presented):
+        raise UnauthorizedError(
+            "a valid token is required (Authorization: Bearer <token>, or HTTP Basic with "
+            "the token as the password)"
+        )
+
+
 Authorized = Depends(require_token)
+FeedAuthorized = Depends(require_feed_token)
 VehicleControl = Depends(require_vehicle_control)
 
 
@@ -208,6 +233,8 @@ RepoDep = Annotated[Repository, Depends(get_repo)]
 
 
 _QUERY_KEYS: dict[int, frozenset[str]] = {}
+#: ``openapi_extra`` key of a route that takes any query parameter (issue 23's OsmAnd feed).
+ANY_QUERY = "x-skycast-any-query"
 
 
 def query_keys(route: APIRoute) -> frozenset[str]:
@@ -240,6 +267,8 @@ async def reject_unknown_query(conn: HTTPConnection) -> None:
         return
     if not route.include_in_schema:
         return  # pages for browsers (/docs, /redoc, /ui/): not part of the API contract
+    if (route.openapi_extra or {}).get(ANY_QUERY):
+        return  # a position feed: real clients send parameters of their own
     allowed = query_keys(route)
     for key in conn.query_params:
         if key not in allowed:

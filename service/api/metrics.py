@@ -135,6 +135,25 @@ class Metrics:
             buckets=LATENCY_BUCKETS_S,
             registry=self.registry,
         )
+        # Issue 23: position feeds and wall-clock sessions.
+        self.feed_messages = Counter(
+            "skycast_feed_messages_total",
+            "Position messages by feed (owntracks_mqtt, owntracks, osmand, traccar, positions) "
+            "and outcome (stored, ignored, invalid, rejected)",
+            ["feed", "outcome"],
+            registry=self.registry,
+        )
+        self.wall_decisions = Counter(
+            "skycast_wall_decisions_total",
+            "Slots of wall sessions decided at their deadline by this instance",
+            registry=self.registry,
+        )
+        self.wall_decision_late_seconds = Histogram(
+            "skycast_wall_decision_late_seconds",
+            "A wall session's slot: its deadline -> its decision committed",
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
 
     def render(self) -> bytes:
         """The text exposition format."""

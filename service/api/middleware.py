@@ -124,15 +124,24 @@ class JsonBodyMiddleware:
     A body sent without ``Content-Type: application/json`` (curl's ``--data`` alone
     says ``application/x-www-form-urlencoded``) would otherwise be validated as
     bytes and answered with a puzzling "valid dictionary" error.  Requests without
-    a body (``Content-Length: 0`` or none) pass.
+    a body (``Content-Length: 0`` or none) pass.  Paths under ``exempt`` (the position
+    feeds, which real phone apps post to as forms) pass too.
     """
 
-    def __init__(self, app: ASGIApp, prefix: str = "/v1/") -> None:
+    def __init__(
+        self, app: ASGIApp, prefix: str = "/v1/", exempt: tuple[str, ...] = ("/v1/feeds/",)
+    ) -> None:
         self.app = app
         self.prefix = prefix
+        self.exempt = exempt
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or not str(scope.get("path", "")).startswith(self.prefix):
+        path = str(scope.get("path", ""))
+        if (
+            scope["type"] != "http"
+            or not path.startswith(self.prefix)
+            or path.startswith(self.exempt)
+        ):
             await self.app(scope, receive, send)
             return
         headers = dict(scope.get("headers", ()))

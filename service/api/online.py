@@ -33,6 +33,7 @@ from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
+from service.api.wallclock import clock_json, planner_config, refuse_hand_posted, take_clock
 from service.db import DecisionRecord, SessionRecord, SlotTakenError
 
 
@@ -84,10 +85,15 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
     check_finite(body.model_dump(exclude_unset=True))  # JSON mode would write NaN as null
     config = body.model_dump(mode="json", exclude_unset=True)
     config.setdefault("policy", body.policy)
+    clock = take_clock(config, time.time())  # issue 23: None for a client session
     check_request_limits(config, request_limits(state))
     online = OnlineConfig.from_request(config)
-    record = await asyncio.to_thread(state.repo.create_session, config, online.slots)
-    return {
+    if clock is not None:
+        config["clock"] = clock
+    record = await asyncio.to_thread(
+        state.repo.create_session, config, online.slots, wall_clock=clock is not None
+    )
+    answer: dict[str, Any] = {
         "id": record.id,
         "slot": 0,
         "position_m": [float(v) for v in online.start_m],
@@ -96,6 +102,9 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
         "groups": list(online.group_names),
         "status": "active",
     }
+    if clock is not None:
+        answer["clock"] = clock_json(clock, online.slots, 0)
+    return answer
 
 
 def _group_names(config: dict[str, Any]) -> list[str]:
@@ -213,7 +222,12 @@ def answer_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict
     return {**decision_json(decisions[-1]), **answer_extras(config, decisions)}
 
 
-async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> dict[str, Any]:
+async def decide_slot(
+    state: AppState,
+    session_id: str,
+    update: SlotUpdate,
+    clock_record: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Decide (or replay) one slot of a session; the decision JSON.
 
     When this instance flies the session live, the stored decision (the
@@ -223,10 +237,13 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     Issue 12: the answer also has ``propulsion_power_w`` (this slot's, W) and
     ``propulsion_energy_j`` (the session's energy up to this slot, J, like the
     cumulative ``total_rate_bps_hz``), recomputed from the stored breaking points.
+
+    Issue 23: ``clock_record`` is a wall session's own decision (its scheduler's record of
+    the users used, stored in the slot body as ``clock``); without it such a session is 409.
     """
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
-    record, answer = await _decide_slot(state, session_id, update)
+    record, answer = await _decide_slot(state, session_id, update, clock_record)
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.
@@ -242,12 +259,16 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
 
 
 async def _decide_slot(
-    state: AppState, session_id: str, update: SlotUpdate
+    state: AppState, session_id: str, update: SlotUpdate, clock_record: dict[str, Any] | None
 ) -> tuple[SessionRecord, dict[str, Any]]:
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
+    if clock_record is None:
+        refuse_hand_posted(record.config, slot, record.last_slot)
     body = update.model_dump(mode="json")
     digest = body_digest(body)
+    if clock_record is not None:
+        body["clock"] = clock_record
     # The body is checked against the session first (422 for an unknown or repeated
     # group), so a bad body for a decided slot is a 422 too, not a 409.
     users = users_by_group(state, _group_names(record.config), update)
@@ -274,7 +295,8 @@ async def _decide_slot(
     previous_m = (
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )
-    payload = {"config": record.config, "slot": slot, "previous_m": previous_m, "users": users}
+    config = planner_config(record.config)
+    payload = {"config": config, "slot": slot, "previous_m": previous_m, "users": users}
     policy = str(record.config.get("policy", "greedy"))
     started = time.perf_counter()
     try:

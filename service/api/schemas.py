@@ -62,7 +62,6 @@ class StrictIn(BaseModel):
         return data
 
 
-
 class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -261,8 +260,19 @@ class SessionGroup(StrictIn):
     )
 
 
+class RosterEntry(StrictIn):
+    """Which group a reporting user belongs to (issue 23)."""
+
+    user: Annotated[str, Field(min_length=1, max_length=128)]
+    group: Annotated[str, Field(min_length=1)]
+
+
 class SessionRequest(StrictIn):
-    """An online session: the platform, the groups' minimum rates and the policy."""
+    """An online session: the platform, the groups' minimum rates and the policy.
+
+    Issue 23: ``clock: "wall"`` makes the session decide each slot at its deadline from the
+    users' reported positions (docs/feeds.md); the other clock fields go with it only.
+    """
 
     uav: Uav
     horizon: Horizon
@@ -271,6 +281,27 @@ class SessionRequest(StrictIn):
     policy: Literal["greedy", "receding"] = "greedy"
     reachability: bool = True
     airspace: AirspaceIn | None = None
+    clock: Literal["client", "wall"] = Field(
+        default="client", description="client: slots posted by a client; wall: decided at deadlines"
+    )
+    start_at: str | None = Field(default=None, description="wall: t0, ISO-8601 UTC")
+    lead_s: NonNegativeFloat | None = Field(
+        default=None, description="wall: t0 = creation + lead_s (default one slot)"
+    )
+    clock_speedup: Annotated[float, Field(gt=0, le=1000)] | None = Field(
+        default=None, description="wall: divides the slot duration (tests, demos)"
+    )
+    roster: list[RosterEntry] | None = Field(default=None, description="wall: user to group")
+    unknown_users: Annotated[str, Field(min_length=1)] | None = Field(
+        default=None, description='wall: "ignore" (default) or the group unlisted users join'
+    )
+    max_age_s: PositiveFloat | None = Field(
+        default=None, description="wall: oldest fix that counts, wall seconds (default 2 tau)"
+    )
+    max_accuracy_m: PositiveFloat | None = Field(
+        default=None, description="wall: worst reported accuracy that counts (default 50)"
+    )
+    origin: OriginIn | None = Field(default=None, description="wall: the local frame's anchor")
 
 
 class SessionCreated(_Out):
@@ -523,3 +554,6 @@ class ErrorOut(_Out):
 
     error: str
     detail: str
+
+
+SessionRequest.model_rebuild()

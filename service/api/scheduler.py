@@ -1,0 +1,147 @@
+"""The scheduler of ``wall`` sessions (issue 23): decides each slot at its deadline.
+
+Several replicas: each runs a :class:`WallScheduler`; the one holding a session's lease
+(:meth:`service.db.positions.PositionStore.hold`, on the database's clock) decides its
+deadlines, and the decisions' unique ``(session, slot)`` keeps any slot from being
+decided twice.  A session's lease runs out after half a slot (at most
+``SKYCAST_CLOCK_LEASE_S``), so a dead replica's next deadline is decided by another within
+one slot.  A replica that finds a slot overdue (all were down) decides it at once, late,
+and records by how much.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import socket
+import time
+import uuid
+from typing import Any
+
+from service.api import online
+from service.api.deps import AppState
+from service.api.errors import ConflictError
+from service.api.schemas import SlotUpdate
+from service.api.wallclock import iso
+from service.feeds.clock import ClockConfig, Decide, Done, Selection, Wait, select_users
+
+log = logging.getLogger("skycast.wallclock")
+
+
+def instance_name() -> str:
+    """This process's name in the leases (host, pid and a random tail)."""
+    return f"{socket.gethostname()[:32]}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+def slot_update(selection: Selection, slot: int) -> dict[str, Any]:
+    """The decision's slot body (``SlotUpdate``'s shape, users named)."""
+    return {
+        "slot": slot,
+        "groups": [
+            {"name": g, "users": [{"name": u, "position_m": [e, n]} for u, (e, n) in users]}
+            for g, users in selection.users.items()
+        ],
+    }
+
+
+class WallScheduler:
+    """Decides the deadlines of the wall sessions whose lease this instance holds.
+
+    Parameters
+    ----------
+    state : AppState
+    lease_s : float
+        The longest lease (a session's is at most half its slot).
+    poll_s : float
+        How often the open sessions are listed and the leases renewed.
+    """
+
+    def __init__(self, state: AppState, lease_s: float, poll_s: float) -> None:
+        self.state = state
+        self.owner = instance_name()
+        self.lease_s = lease_s
+        self.poll_s = poll_s
+        self.decided = 0
+        self.late_s: list[float] = []  # commit time minus deadline of every slot decided here
+        self._task: asyncio.Task[None] | None = None
+        self._last_prune = 0.0
+
+    def start(self) -> WallScheduler:
+        self._task = asyncio.get_running_loop().create_task(self._run(), name="wall-scheduler")
+        return self
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    async def _run(self) -> None:
+        while True:
+            try:
+                wake = await self.tick(time.time())
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # a database hiccup must not stop the clocks
+                log.exception("wall scheduler tick failed")
+                wake = time.time() + self.poll_s
+            await asyncio.sleep(max(0.0, min(wake, time.time() + self.poll_s) - time.time()))
+
+    async def tick(self, now_s: float) -> float:
+        """One pass: renew leases, decide what is due; when to pass again (UNIX s)."""
+        repo = self.state.repo
+        wake = now_s + self.poll_s
+        for session_pk, session_id in await asyncio.to_thread(repo.positions.open_clocks):
+            record = await asyncio.to_thread(repo.get_session, session_id)
+            if record is None or record.status != "active" or "clock" not in record.config:
+                continue
+            config = ClockConfig.from_json(record.config["clock"])
+            lease_s = min(self.lease_s, config.slot_s / 2)
+            if not await asyncio.to_thread(repo.positions.hold, session_pk, self.owner, lease_s):
+                continue
+            step = config.clock(record.slots).step(record.last_slot, time.time())
+            if isinstance(step, Done):
+                await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
+                continue
+            if isinstance(step, Decide):
+                await self._decide(session_id, record.config, config, step)
+                step = config.clock(record.slots).step(step.slot, time.time())
+            wake = min(wake, step.until_s) if isinstance(step, Wait) else time.time()
+        if now_s - self._last_prune > 60.0:
+            self._last_prune = now_s
+            keep = self.state.settings.feed_history_per_user
+            await asyncio.to_thread(repo.positions.prune, keep)
+        return wake
+
+    async def _decide(
+        self, session_id: str, stored: dict[str, Any], config: ClockConfig, step: Decide
+    ) -> None:
+        repo = self.state.repo
+        users = None if config.unknown_users is not None else list(config.roster)
+        now_s = time.time()
+        fixes = await asyncio.to_thread(repo.positions.latest, users)
+        groups = [str(g["name"]) for g in stored["groups"]]
+        selection = select_users(fixes, config, groups, now_s)
+        record = {
+            "deadline": iso(step.deadline_s),
+            "selected_at": iso(now_s),
+            "late_s": round(now_s - step.deadline_s, 4),
+            "used": selection.used,
+            "absent": selection.absent,
+        }
+        update = SlotUpdate.model_validate(slot_update(selection, step.slot))
+        try:
+            await online.decide_slot(self.state, session_id, update, clock_record=record)
+        except ConflictError as exc:
+            log.info("session %s slot %d: %s (another replica)", session_id, step.slot, exc)
+            return
+        except Exception as exc:  # infeasible, timeout: the next tick tries again
+            log.warning("session %s slot %d not decided: %s", session_id, step.slot, exc)
+            return
+        self.decided += 1
+        late_s = time.time() - step.deadline_s
+        self.late_s.append(late_s)
+        self.state.metrics.wall_decisions.inc()
+        self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
