@@ -20,7 +20,7 @@ LOCK_UPGRADE ?= --upgrade
 LOCK_TARGET := --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
 	--generate-hashes --custom-compile-command "make lock" --quiet
 
-.PHONY: install test check lint docs run plan-demo bench clean browser warm lock test-latest
+.PHONY: install test check lint docs run plan-demo bench clean browser warm lock test-latest mosquitto
 
 # The venv is made anew whenever the lock or the project's metadata changes, so that it
 # holds exactly the lock (pip cannot remove what a newer lock no longer lists).
@@ -63,11 +63,31 @@ browser: $(STAMP)
 	      tail -n 25 "$$log"; fi; \
 	  else echo "make: chromium is missing and this is not root; the browser tests will skip"; fi; }
 
+# The MQTT feed's tests (issue 23) publish to a Mosquitto at 127.0.0.1:1883: one is started
+# when none listens there (Debian's mosquitto, installed when missing as chromium is; its
+# log in the venv); elsewhere the MQTT tests skip and say why.
+mosquitto: $(STAMP)
+	@$(PY) -c "import socket,sys; s=socket.socket(); s.settimeout(0.5); \
+	  sys.exit(s.connect_ex(('127.0.0.1', 1883)))" 2>/dev/null || { \
+	  log=$(VENV)/mosquitto.log; \
+	  if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then \
+	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	      { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y mosquitto; } \
+	        >"$(VENV)/apt-mosquitto.log" 2>&1 \
+	        || { echo "make: could not install mosquitto; the MQTT tests will skip"; \
+	             tail -n 25 "$(VENV)/apt-mosquitto.log"; }; \
+	    else echo "make: mosquitto is missing and this is not root; the MQTT tests will skip"; fi; \
+	  fi; \
+	  bin=$$(command -v mosquitto || echo /usr/sbin/mosquitto); \
+	  if [ -x "$$bin" ]; then \
+	    "$$bin" -d -p 1883 >"$$log" 2>&1 && sleep 0.5 \
+	      && echo "make: started $$bin on 127.0.0.1:1883 (log: $$log)"; fi; }
+
 # Lint and types first, so that style and types cannot drift from the suite.
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
-check: lint docs browser warm
+check: lint docs browser mosquitto warm
 	$(PY) -m pytest -q
 
 lint:

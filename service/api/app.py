@@ -24,6 +24,7 @@ from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
+from service.api.mqtt import MqttFeed
 from service.api.routes import events, feeds, flights, health, plans, sessions, ui, vehicles
 from service.api.scheduler import WallScheduler
 from service.api.workers import WorkerPool
@@ -94,6 +95,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     live = FlightManager(settings, repo, fleet, metrics).start()
     app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()
+    mqtt = (
+        MqttFeed(state, settings.mqtt_url, settings.mqtt_topics).start()
+        if settings.mqtt_url
+        else None
+    )
     # Everything imported and built so far lives as long as the process: out of the
     # collector's sight, a full collection walks only what requests create.  With the
     # planner, FastAPI and pymavlink loaded, each full collection otherwise held the
@@ -104,6 +110,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     try:
         yield
     finally:
+        if mqtt is not None:
+            await mqtt.close()
         await wall.close()
         await asyncio.to_thread(live.close)
         await asyncio.gather(plan_pool.close(), slot_pool.close())

@@ -16,9 +16,17 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", summary="Liveness: the event loop answers")
-async def healthz() -> dict[str, str]:
-    """Always 200 while the process serves requests (it does no I/O)."""
-    return {"status": "ok"}
+async def healthz(request: Request) -> dict[str, Any]:
+    """Always 200 while the process serves requests (it does no I/O).
+
+    Issue 23: ``feeds`` is the position feeds' state (``mqtt``: ``disabled``,
+    ``connecting``, ``connected`` or ``reconnecting``, with counts and the last error).
+    """
+    state = getattr(request.app.state, "skycast", None)
+    body: dict[str, Any] = {"status": "ok"}
+    if state is not None:
+        body["feeds"] = state.feeds.as_json()
+    return body
 
 
 @router.get(
