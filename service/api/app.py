@@ -95,6 +95,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     live = FlightManager(settings, repo, fleet, metrics).start()
     app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()
+    app.state.wall_scheduler = wall  # issue 23: its lease name and figures (tests, benches)
     mqtt = (
         MqttFeed(state, settings.mqtt_url, settings.mqtt_topics).start()
         if settings.mqtt_url
