@@ -21,6 +21,7 @@ nav:
   - Getting started: getting-started.md
   - Dashboard: dashboard.md
   - HTTP service: http.md
+  - Position feeds and wall clocks: feeds.md
   - Command line: cli.md
   - Request and result: request.md
   - Methods: methods.md
