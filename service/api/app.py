@@ -101,6 +101,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.mqtt_url
         else None
     )
+    app.state.mqtt_feed = mqtt  # issue 23: None without SKYCAST_MQTT_URL
     # Everything imported and built so far lives as long as the process: out of the
     # collector's sight, a full collection walks only what requests create.  With the
     # planner, FastAPI and pymavlink loaded, each full collection otherwise held the

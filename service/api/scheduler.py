@@ -28,6 +28,8 @@ from service.api.wallclock import iso
 from service.feeds.clock import ClockConfig, Decide, Done, Selection, Wait, select_users
 
 log = logging.getLogger("skycast.wallclock")
+#: A pass starts this long before a deadline (lease and session read beforehand).
+PREPARE_S = 0.05
 
 
 def instance_name() -> str:
@@ -101,14 +103,20 @@ class WallScheduler:
             lease_s = min(self.lease_s, config.slot_s / 2)
             if not await asyncio.to_thread(repo.positions.hold, session_pk, self.owner, lease_s):
                 continue
-            step = config.clock(record.slots).step(record.last_slot, time.time())
+            clock = config.clock(record.slots)
+            step = clock.step(record.last_slot, time.time())
+            if isinstance(step, Wait) and step.until_s - time.time() <= PREPARE_S:
+                # The lease is held and the session read: wait out the last milliseconds
+                # here, so that the users are read at the deadline, not a poll after it.
+                await asyncio.sleep(max(0.0, step.until_s - time.time()))
+                step = clock.step(record.last_slot, time.time())
             if isinstance(step, Done):
                 await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
                 continue
             if isinstance(step, Decide):
                 await self._decide(session_id, record.config, config, step)
                 step = config.clock(record.slots).step(step.slot, time.time())
-            wake = min(wake, step.until_s) if isinstance(step, Wait) else time.time()
+            wake = min(wake, step.until_s - PREPARE_S) if isinstance(step, Wait) else time.time()
         if now_s - self._last_prune > 60.0:
             self._last_prune = now_s
             keep = self.state.settings.feed_history_per_user

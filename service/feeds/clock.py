@@ -14,6 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import pymap3d
 
 #: A fix more than this far in the future (s, by the receiving clock) is refused.
@@ -151,6 +152,7 @@ def select_users(
     """The fresh fixes of the session's users at ``now_s``, by group (sorted by user)."""
     out = Selection(users={g: [] for g in groups})
     seen: set[str] = set()
+    fresh: list[tuple[StoredFix, str, float]] = []
     for fix in sorted(fixes, key=lambda f: f.user):
         seen.add(fix.user)
         group = config.group_of(fix.user)
@@ -161,8 +163,11 @@ def select_users(
         if reason is not None:
             out.absent.append({"user": fix.user, "group": group, "age_s": age_s, "reason": reason})
             continue
-        east, north = local_m(fix, config.origin)
-        out.users[group].append((fix.user, (east, north)))
+        fresh.append((fix, group, age_s))
+    for (fix, group, age_s), point in zip(
+        fresh, local_points([f for f, _, _ in fresh], config.origin), strict=True
+    ):
+        out.users[group].append((fix.user, point))
         out.used.append(
             {
                 "user": fix.user,
@@ -177,3 +182,20 @@ def select_users(
             {"user": user, "group": config.roster[user], "age_s": None, "reason": "no_fix"}
         )
     return out
+
+
+def local_points(
+    fixes: Sequence[StoredFix], origin: tuple[float, float, float]
+) -> list[tuple[float, float]]:
+    """:func:`local_m` of many fixes, the geodetic ones converted in one vectorised call."""
+    points: list[tuple[float, float] | None] = [f.position_m for f in fixes]
+    geodetic = [i for i, p in enumerate(points) if p is None]
+    if geodetic:
+        lat = np.array([fixes[i].lat_deg for i in geodetic], dtype=float)
+        lon = np.array([fixes[i].lon_deg for i in geodetic], dtype=float)
+        east, north, _ = pymap3d.geodetic2enu(
+            lat, lon, np.full_like(lat, origin[2]), origin[0], origin[1], origin[2]
+        )
+        for k, i in enumerate(geodetic):
+            points[i] = (float(east[k]), float(north[k]))
+    return [p for p in points if p is not None]

@@ -1,0 +1,286 @@
+"""Position feeds at scale (issue 23): OwnTracks over MQTT into a wall session.
+
+Everything real on loopback: Mosquitto at 127.0.0.1:1883 (``make test`` starts one), the
+service in this process (its lifespan: solver process, MQTT listener, wall scheduler, a
+temporary SQLite file), paho-mqtt publishers in processes of their own.  ``--users``
+simulated users move
+by random way point (1-2 m/s, in a 200 m square around the origin) and each publishes one
+OwnTracks ``location`` at ``--rate-hz`` (QoS 1) to ``bench-<id>/<user>/phone``; one wall
+session with ``--slot-s`` slots (``--slots`` of them) has them all in its roster, spread
+over the paper's three groups.
+
+Printed:
+
+- message-to-stored latency (publish, stamped in the message, to the batch holding it
+  committed: both ``time.time()`` in this process), p50 / p99 / max;
+- each deadline's lateness: the users read (``selected_at``) and the decision committed,
+  minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
+  many users);
+- messages published, delivered by the broker to the listener, stored, invalid, and lost
+  (delivered but not stored; 0 expected).
+
+    .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
+    .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
+    .venv/bin/python bench/bench_feeds.py --users 200 --slots 4 --slot-s 2 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import multiprocessing
+import random
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+ORIGIN = (48.8566, 2.3522, 35.0)
+
+
+class Walker:
+    """Random way point in a square of ``half_m`` around the origin."""
+
+    def __init__(self, rng: random.Random, half_m: float = 100.0) -> None:
+        self.rng, self.half_m = rng, half_m
+        self.at = [rng.uniform(-half_m, half_m), rng.uniform(-half_m, half_m)]
+        self._pick()
+
+    def _pick(self) -> None:
+        self.goal = [self.rng.uniform(-self.half_m, self.half_m) for _ in range(2)]
+        self.speed = self.rng.uniform(1.0, 2.0)
+
+    def step(self, dt_s: float) -> list[float]:
+        de, dn = self.goal[0] - self.at[0], self.goal[1] - self.at[1]
+        dist = math.hypot(de, dn)
+        move = self.speed * dt_s
+        if dist <= move:
+            self.at = list(self.goal)
+            self._pick()
+        else:
+            self.at = [self.at[0] + de / dist * move, self.at[1] + dn / dist * move]
+        return self.at
+
+
+def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: Any) -> None:
+    """One publishing process (the service's process is left to the service)."""
+    import paho.mqtt.client as mqtt
+
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+    client.max_inflight_messages_set(1000)
+    client.max_queued_messages_set(0)
+    client.connect("127.0.0.1", 1883)
+    client.loop_start()
+    rng = random.Random(hash(names[0]))
+    walkers = [Walker(rng) for _ in names]
+    period = 1.0 / rate_hz
+    next_at = time.monotonic()
+    published = 0
+    while not stop.is_set():
+        points = np.array([w.step(period) for w in walkers])
+        lat, lon, _ = pymap3d.enu2geodetic(
+            points[:, 0], points[:, 1], np.zeros(len(names)), *ORIGIN
+        )
+        for i, name in enumerate(names):
+            now = time.time()
+            message = {
+                "_type": "location",
+                "lat": float(lat[i]),
+                "lon": float(lon[i]),
+                "alt": 35,
+                "acc": 5,
+                "tst": int(now),
+                "batt": 80,
+                "tid": "b",
+                "sent_s": now,
+            }
+            client.publish(f"{prefix}/{name}/phone", json.dumps(message), qos=1)
+            published += 1
+        count.value = published
+        next_at += period
+        time.sleep(max(0.0, next_at - time.monotonic()))
+    time.sleep(1.0)  # let the in-flight messages reach the broker
+    client.loop_stop()
+    client.disconnect()
+    count.value = published
+
+
+def percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "n": 0}
+    array = np.asarray(values) * 1000.0
+    return {
+        "p50_ms": round(float(np.percentile(array, 50)), 2),
+        "p99_ms": round(float(np.percentile(array, 99)), 2),
+        "max_ms": round(float(array.max()), 2),
+        "n": len(values),
+    }
+
+
+def session_body(users: list[str], slots: int, slot_s: float) -> dict[str, Any]:
+    from tests.service.conftest import session_request
+
+    body = session_request(slots=6)
+    tau_s = body["horizon"]["duration_s"] / 6
+    body["horizon"]["slots"] = slots
+    body["horizon"]["duration_s"] = tau_s * slots
+    body["uav"]["end_m"] = list(body["uav"]["start_m"])  # a loop: any N is reachable
+    groups = [g["name"] for g in body["groups"]]
+    for group in body["groups"]:
+        group["min_rate_bps_hz"] = 0.0  # many users: feasible whatever the positions
+    body.update(
+        clock="wall",
+        clock_speedup=tau_s / slot_s,
+        lead_s=slot_s,
+        roster=[{"user": f"{u}/phone", "group": groups[i % 3]} for i, u in enumerate(users)],
+        max_age_s=3.0,
+        origin={"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1], "alt_m": ORIGIN[2]},
+    )
+    return body
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from service.api.app import create_app
+    from service.settings import Settings
+
+    prefix = f"bench-{uuid.uuid4().hex[:8]}"
+    tmp = Path(tempfile.mkdtemp(prefix="bench-feeds-"))
+    latencies: list[float] = []
+    arrivals: list[float] = []
+
+    def observe(data: dict[str, Any], received_s: float, stored_s: float) -> None:
+        if isinstance(data.get("sent_s"), float):
+            latencies.append(stored_s - data["sent_s"])
+            arrivals.append(received_s - data["sent_s"])
+
+    settings = Settings(
+        database_url=f"sqlite:///{tmp / 'skycast.db'}",
+        plan_workers=1,
+        slot_workers=1,
+        mqtt_url="mqtt://127.0.0.1:1883",
+        mqtt_topics=[f"{prefix}/+/+"],
+        max_users_per_group=args.users,
+        max_body_bytes=50_000_000,
+        slot_timeout_s=60.0,
+    )
+    app = create_app(settings)
+    loop = asyncio.new_event_loop()
+    threading.Thread(target=loop.run_forever, daemon=True).start()
+
+    def call(coro: Any, timeout: float = 180) -> Any:
+        return asyncio.run_coroutine_threadsafe(coro, loop).result(timeout)
+
+    lifespan = app.router.lifespan_context(app)
+    call(lifespan.__aenter__())
+    state = app.state.skycast
+    end = time.monotonic() + 10
+    while state.feeds.mqtt != "connected" and time.monotonic() < end:
+        time.sleep(0.05)
+    app.state.mqtt_feed.observe = observe  # the lifespan's listener; watched, not replaced
+    users = [f"u{i:05d}" for i in range(args.users)]
+    from service.api import online
+    from service.api.schemas import SessionRequest
+
+    body = session_body(users, args.slots, args.slot_s)
+    created = call(online.create_session(state, SessionRequest.model_validate(body)))
+    sid = created["id"]
+    context = multiprocessing.get_context("spawn")
+    stop = context.Event()
+    counts = [context.Value("q", 0) for _ in range(args.publishers)]
+    chunks = [users[i :: args.publishers] for i in range(args.publishers)]
+    threads = [
+        context.Process(target=publisher, args=(c, prefix, args.rate_hz, stop, counts[k]))
+        for k, c in enumerate(chunks)
+    ]
+    for thread in threads:
+        thread.start()
+    record = state.repo.get_session(sid)
+    deadline_total = args.slot_s * (args.slots + 1) + 60
+    end = time.monotonic() + deadline_total
+    while time.monotonic() < end and state.repo.get_session(sid).last_slot < args.slots:
+        time.sleep(0.2)
+    stop.set()
+    for thread in threads:
+        thread.join(30)
+    time.sleep(2.0)  # the last deliveries stored
+    decided = state.repo.decisions_after(record.pk, 0)
+    selected = [float(b["clock"]["late_s"]) for _, b in decided]
+    committed = list(app.state.wall_scheduler.late_s)  # commit time - deadline, per slot
+    used = [len(b["clock"]["used"]) for _, b in decided]
+    published = sum(int(c.value) for c in counts)
+    feeds = state.feeds.as_json()
+    call(lifespan.__aexit__(None, None, None))
+    loop.call_soon_threadsafe(loop.stop)
+    return {
+        "users": args.users,
+        "rate_hz": args.rate_hz,
+        "slots": args.slots,
+        "slot_s": args.slot_s,
+        "publishers": args.publishers,
+        "slots_decided": len(decided),
+        "users_used_per_slot": {"min": min(used, default=0), "max": max(used, default=0)},
+        "message_to_stored": percentiles(latencies),
+        "message_to_listener": percentiles(arrivals),
+        "deadline_users_read": percentiles(selected),
+        "deadline_decision_committed": percentiles(committed),
+        "messages": {
+            "published": published,
+            "delivered": feeds["received"],
+            "stored": feeds["stored"],
+            "invalid": feeds["invalid"],
+            "lost_after_delivery": feeds["received"] - feeds["stored"] - feeds["invalid"],
+        },
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--users", type=int, default=1000)
+    parser.add_argument("--rate-hz", type=float, default=1.0)
+    parser.add_argument("--slots", type=int, default=20)
+    parser.add_argument("--slot-s", type=float, default=5.0)
+    parser.add_argument("--publishers", type=int, default=1)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    result = run(args)
+    if args.json:
+        print(json.dumps(result))
+        return
+    print(
+        f"{result['users']} users at {result['rate_hz']} Hz, {result['publishers']} publisher "
+        f"process(es); wall session of {result['slots']} x {result['slot_s']} s slots, "
+        f"{result['slots_decided']} decided, users used per slot "
+        f"{result['users_used_per_slot']['min']}..{result['users_used_per_slot']['max']}"
+    )
+    for key in (
+        "message_to_stored",
+        "message_to_listener",
+        "deadline_users_read",
+        "deadline_decision_committed",
+    ):
+        f = result[key]
+        print(
+            f"  {key:28s} p50 {f['p50_ms']} ms  p99 {f['p99_ms']} ms  max {f['max_ms']} ms"
+            f"  (n={f['n']})"
+        )
+    m = result["messages"]
+    print(
+        f"  messages: published {m['published']}, delivered {m['delivered']}, stored "
+        f"{m['stored']}, invalid {m['invalid']}, lost after delivery "
+        f"{m['lost_after_delivery']}"
+    )
+
+
+if __name__ == "__main__":
+    main()
