@@ -17,7 +17,8 @@ Printed:
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
   many users);
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
-  (delivered but not stored; 0 expected).
+  (delivered but not stored; 0 expected).  Published but not delivered are the broker's
+  (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default).
 
     .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
     .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
@@ -219,8 +220,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     committed = list(app.state.wall_scheduler.late_s)  # commit time - deadline, per slot
     used = [len(b["clock"]["used"]) for _, b in decided]
     published = sum(int(c.value) for c in counts)
+    call(lifespan.__aexit__(None, None, None))  # the listener's last batch is stored
     feeds = state.feeds.as_json()
-    call(lifespan.__aexit__(None, None, None))
     loop.call_soon_threadsafe(loop.stop)
     return {
         "users": args.users,

@@ -33,7 +33,13 @@ from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.schemas import SessionRequest, SlotUpdate
-from service.api.wallclock import clock_json, planner_config, refuse_hand_posted, take_clock
+from service.api.wallclock import (
+    clock_json,
+    planner_config,
+    refuse_hand_posted,
+    take_clock,
+    wall_history,
+)
 from service.db import DecisionRecord, SessionRecord, SlotTakenError
 
 
@@ -364,6 +370,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         "created_at": record.created_at,
         **_flight_json(config, decisions),
         **_airspace_json(config, decisions),
+        **wall_history(config, record.slots, record.last_slot),  # issue 23: wall only
     }
 
 

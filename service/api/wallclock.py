@@ -139,3 +139,10 @@ def clock_json(clock: dict[str, Any], slots: int, last_slot: int) -> dict[str, A
         if upcoming <= slots
         else None,
     }
+
+
+def wall_history(config: dict[str, Any], slots: int, last_slot: int) -> dict[str, Any]:
+    """What a wall session's history adds (``clock``); nothing for a client session."""
+    if "clock" not in config:
+        return {}
+    return {"clock": clock_json(config["clock"], slots, last_slot)}

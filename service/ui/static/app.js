@@ -667,6 +667,7 @@
       if (type === "session") {
         state.history = data;
         state.slotGroups = data.slot_groups || [];
+        if (data.clock && !state.users) state.users = followUsers(id, controller.signal);
       } else if (type === "decision" && state.history && data.slot === state.history.slot + 1) {
         const h = state.history;
         h.slot = data.slot;
@@ -733,8 +734,45 @@
         else showBanner("");
       }
     };
+    $("#session-feed").hidden = true;
     follow();
     await drawn; // the view is ready once the session is drawn; the feed goes on
+  }
+
+  // Issue 23: a wall session's users, their latest fixes and ages, and the MQTT feed's
+  // state, from GET /v1/sessions/{id}/feed once a second (wall sessions only).
+  function ageText(s) {
+    if (s === null || s === undefined) return "never";
+    return s < 120 ? `${fmt(s, 1)} s` : `${fmt(s / 60, 1)} min`;
+  }
+
+  async function followUsers(id, signal) {
+    const box = $("#session-feed");
+    while (!signal.aborted) {
+      let view;
+      try {
+        view = await api(`v1/sessions/${id}/feed`);
+      } catch (err) {
+        if (err instanceof ApiError && err.status === 404) return; // ended
+        view = null;
+      }
+      if (view && !signal.aborted) {
+        box.hidden = false;
+        const mqtt = view.feed.mqtt;
+        const fresh = view.users.filter((u) => u.fresh).length;
+        const state = $("#session-feed-state");
+        state.textContent = `${fresh} of ${view.users.length} fresh · MQTT ${mqtt}` +
+          (view.feed.last_error && mqtt !== "connected" ? ` (${view.feed.last_error})` : "") +
+          (view.clock.next_deadline ? ` · slot ${view.clock.next_slot} at ${when(view.clock.next_deadline)}` : "");
+        state.classList.toggle("down", mqtt === "reconnecting");
+        $("#session-feed-table tbody").replaceChildren(...view.users.map((u) => el("tr", { class: u.fresh ? "" : "stale" },
+          el("td", { text: u.user }), el("td", { text: u.group }), el("td", { text: u.source || "" }),
+          el("td", { class: "num", text: ageText(u.age_s) }),
+          el("td", { class: "num", text: u.accuracy_m === null ? "" : `${fmt(u.accuracy_m, 0)} m` }),
+          el("td", { text: u.fresh ? "yes" : u.reason }))));
+      }
+      await new Promise((r) => setTimeout(r, 1000));
+    }
   }
 
   // ---------------------------------------------------------------- vehicles
