@@ -69,6 +69,7 @@ class WallScheduler:
         self.late_s: list[float] = []  # commit time minus deadline of every slot decided here
         self._task: asyncio.Task[None] | None = None
         self._last_prune = 0.0
+        self._failing: dict[str, int] = {}
 
     def start(self) -> WallScheduler:
         self._task = asyncio.get_running_loop().create_task(self._run(), name="wall-scheduler")
@@ -146,8 +147,16 @@ class WallScheduler:
             log.info("session %s slot %d: %s (another replica)", session_id, step.slot, exc)
             return
         except Exception as exc:  # infeasible, timeout: the next tick tries again
-            log.warning("session %s slot %d not decided: %s", session_id, step.slot, exc)
+            if self._failing.get(session_id) != step.slot:  # logged once per slot
+                self._failing[session_id] = step.slot
+                log.warning(
+                    "session %s slot %d not decided (retried on each pass): %s",
+                    session_id,
+                    step.slot,
+                    exc,
+                )
             return
+        self._failing.pop(session_id, None)
         self.decided += 1
         late_s = time.time() - step.deadline_s
         self.late_s.append(late_s)
