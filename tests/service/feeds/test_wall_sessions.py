@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import base64
+import json
 import time
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from typing import Any
 
 import pytest
 
-from tests.service.conftest import AUTH, TOKEN, AsgiClient, make_settings, slot_body
+from tests.service.conftest import (
+    AUTH,
+    TOKEN,
+    AsgiClient,
+    make_settings,
+    session_request,
+    slot_body,
+)
 from tests.service.feeds.helpers import geodetic, user_positions, wait_until, wall_session
+from tests.service.feeds.test_adapters import FORWARD, TRACCAR_CLIENT_9
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +63,6 @@ def test_wall_session_settings_are_checked_naming_the_field(
 
 
 def test_a_client_session_stores_exactly_what_it_stored_before(wall_api: AsgiClient) -> None:
-    from tests.service.conftest import session_request
-
     body = session_request()
     created = wall_api.post("/v1/sessions", json={**body, "clock": "client"}).json()
     before = wall_api.post("/v1/sessions", json=body).json()
@@ -217,6 +225,20 @@ def test_feed_routes_take_the_token_as_basic_password_and_store_nothing_without_
     assert {f.user for f in repo.positions.latest(["osm-1", "osm-2", "osm-3", "osm-4"])} == {
         "osm-1",
         "osm-2",
+    }
+    forwarded = json.loads(json.dumps(FORWARD))
+    forwarded["position"]["fixTime"] = datetime.now(UTC).isoformat()
+    bearer = wall_api.post("/v1/feeds/traccar", json=forwarded)  # the usual Bearer header
+    assert (bearer.status_code, bearer.json()["user"]) == (200, "352093081234567")
+    client9 = json.loads(json.dumps(TRACCAR_CLIENT_9))
+    client9["location"]["timestamp"] = datetime.now(UTC).isoformat()
+    posted = wall_api.post("/v1/feeds/osmand", json=client9, headers=_basic(TOKEN))
+    assert (posted.status_code, posted.json()["user"]) == (200, "48241179")
+    invalid = wall_api.post("/v1/feeds/traccar", json={**forwarded, "device": {"name": "x"}})
+    assert invalid.status_code == 422 and invalid.json()["field"] == "device.uniqueId"
+    assert {f.user for f in repo.positions.latest(["352093081234567", "48241179"])} == {
+        "352093081234567",
+        "48241179",
     }
     no_token = wall_api.request("POST", "/v1/feeds/traccar", json={}, headers={"Authorization": ""})
     assert no_token.status_code == 401
