@@ -146,7 +146,7 @@ class MqttFeed:
             await asyncio.to_thread(
                 self.state.repo.positions.add_fixes, [(fix, at) for fix, at, _ in batch]
             )
-        except Exception:
+        except BaseException:  # a failure, or the listener closing mid-write
             self._pending[:0] = batch  # kept for the next attempt, in order
             raise
         stored_s = time.time()

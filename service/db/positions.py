@@ -134,8 +134,9 @@ class PositionStore(Store):
             if row["user"] not in latest or row["time_s"] >= latest[row["user"]]["time_s"]:
                 latest[row["user"]] = row
         with self._tx() as s:
-            s.execute(insert(FixHistoryRow), rows)
-            s.execute(_upsert(s), list(latest.values()))
+            # Core statements on the tables (not the ORM's bulk path): a third of the time.
+            s.connection().execute(insert(_HISTORY), rows)
+            s.connection().execute(_upsert(s), list(latest.values()))
         return len(rows)
 
     def latest(self, users: Iterable[str] | None = None) -> list[StoredFix]:
@@ -234,15 +235,20 @@ class PositionStore(Store):
             return {"owner": row.owner, "epoch": row.epoch, "finished": row.finished}
 
 
+_HISTORY = Base.metadata.tables[FixHistoryRow.__tablename__]
+_LATEST = Base.metadata.tables[FixRow.__tablename__]
+
+
 def _upsert(s: Session) -> Any:
     dialect = s.get_bind().dialect.name
     module: Any = postgresql if dialect == "postgresql" else sqlite
-    statement = module.insert(FixRow)
+    table = _LATEST
+    statement = module.insert(table)
     columns = {c: getattr(statement.excluded, c) for c in _FIXED_COLUMNS}
     return statement.on_conflict_do_update(
-        index_elements=[FixRow.user],
+        index_elements=[table.c.user],
         set_=columns,
-        where=statement.excluded.time_s >= FixRow.time_s,
+        where=statement.excluded.time_s >= table.c.time_s,
     )
 
 
