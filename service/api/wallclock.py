@@ -30,6 +30,8 @@ CLOCK_KEYS = (
     "origin",
 )
 DEFAULT_MAX_ACCURACY_M = 50.0
+#: The farthest start a wall session may have (s).
+MAX_LEAD_S = 366 * 86400.0
 
 
 def iso(seconds: float) -> str:
@@ -67,6 +69,9 @@ def take_clock(config: dict[str, Any], now_s: float) -> dict[str, Any] | None:
     else:
         lead = given.get("lead_s")
         t0_s = now_s + (float(lead) if lead is not None else slot_s)
+    if t0_s - now_s > MAX_LEAD_S:
+        where = "start_at" if given.get("start_at") is not None else "lead_s"
+        raise RequestInvalidError(where, "the session would start more than a year from now")
     groups = [str(g["name"]) for g in config["groups"]]
     roster = list(given.get("roster") or [])
     seen: set[str] = set()

@@ -44,6 +44,8 @@ def wall_api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[AsgiClient]:
         ({"roster": [], "unknown_users": "ignore"}, "roster"),
         ({"start_at": "2001-01-01T00:00:00Z", "lead_s": None}, "start_at"),
         ({"start_at": "tomorrow", "lead_s": None}, "start_at"),
+        ({"start_at": "9999-01-01T00:00:00Z", "lead_s": None}, "start_at"),
+        ({"lead_s": 1e300}, "lead_s"),
         ({"clock": "client"}, "clock_speedup"),
         ({"clock": "sundial"}, "clock"),
     ],
