@@ -198,6 +198,13 @@ def test_feed_routes_take_the_token_as_basic_password_and_store_nothing_without_
     ok = wall_api.post("/v1/feeds/owntracks", json=message, headers={**headers, **_basic(TOKEN)})
     assert (ok.status_code, ok.json()) == (200, [])
     assert repo.positions.latest(["zed/phone"])[0].accuracy_m == 9
+    by_query = wall_api.post(
+        "/v1/feeds/owntracks?u=amy&d=tab", json=message, headers=_basic(TOKEN, user="amy")
+    )
+    assert (by_query.status_code, by_query.json()) == (200, [])
+    assert [f.user for f in repo.positions.latest(["amy/tab"])] == ["amy/tab"]
+    lwt = wall_api.post("/v1/feeds/owntracks", json={"_type": "lwt"}, headers={**headers})
+    assert (lwt.status_code, lwt.json()) == (200, [])  # not a position: ignored
     query = wall_api.get(
         "/v1/feeds/osmand",
         params={
