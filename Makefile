@@ -80,8 +80,12 @@ mosquitto: $(STAMP)
 	  fi; \
 	  bin=$$(command -v mosquitto || echo /usr/sbin/mosquitto); \
 	  if [ -x "$$bin" ]; then \
-	    "$$bin" -d -p 1883 >"$$log" 2>&1 && sleep 0.5 \
-	      && echo "make: started $$bin on 127.0.0.1:1883 (log: $$log)"; fi; }
+	    printf 'listener 1883 127.0.0.1\nallow_anonymous true\npersistence false\n' \
+	      >$(VENV)/mosquitto.conf; \
+	    setsid nohup "$$bin" -c $(VENV)/mosquitto.conf >"$$log" 2>&1 </dev/null & \
+	    for i in 1 2 3 4 5 6 7 8 9 10; do $(PY) -c "import socket,sys; s=socket.socket(); \
+	      sys.exit(s.connect_ex(('127.0.0.1', 1883)))" 2>/dev/null && break; sleep 0.5; done; \
+	    echo "make: started $$bin on 127.0.0.1:1883 (log: $$log)"; fi; }
 
 # Lint and types first, so that style and types cannot drift from the suite.
 test: $(STAMP)
