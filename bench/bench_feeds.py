@@ -3,11 +3,11 @@
 Everything real on loopback: Mosquitto at 127.0.0.1:1883 (``make test`` starts one), the
 service in this process (its lifespan: solver process, MQTT listener, wall scheduler, a
 temporary SQLite file), paho-mqtt publishers in processes of their own.  ``--users``
-simulated users move
-by random way point (1-2 m/s, in a 200 m square around the origin) and each publishes one
-OwnTracks ``location`` at ``--rate-hz`` (QoS 1) to ``bench-<id>/<user>/phone``; one wall
-session with ``--slot-s`` slots (``--slots`` of them) has them all in its roster, spread
-over the paper's three groups.
+simulated users move by random way point (1-2 m/s, in a 200 m square around the origin)
+and each publishes one OwnTracks ``location`` at ``--rate-hz`` (QoS 1, each user at its
+own phase of the period) to ``bench-<id>/<user>/phone``; one wall session with
+``--slot-s`` slots (``--slots`` of them) has them all in its roster, spread over the
+paper's three groups.
 
 Printed:
 
@@ -94,6 +94,8 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             points[:, 0], points[:, 1], np.zeros(len(names)), *ORIGIN
         )
         for i, name in enumerate(names):
+            # Each user at its own phase of the period, as phones are, not all at once.
+            time.sleep(max(0.0, next_at + i * period / len(names) - time.monotonic()))
             now = time.time()
             message = {
                 "_type": "location",
