@@ -48,7 +48,7 @@ from typing import Any
 
 from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
-from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
+from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION
 from mavlink_bridge.flight.encoding import (
     GLOBAL_POSITION_INT_ID,
     HOME_POSITION_ID,
@@ -82,6 +82,7 @@ from mavlink_bridge.flight.settings import (
     PlanTiming,
     TargetCheck,
 )
+from mavlink_bridge.flight.streaming import StreamingController
 from mavlink_bridge.flight.targets import Target, iso, point, reach_check, required_speed_mps
 
 __all__ = [
@@ -113,7 +114,7 @@ MOTION_CONFIRM_M = 1.0
 ECHO_INTERVAL_MAX_S = 0.25  # POSITION_TARGET_GLOBAL_INT asked at least at 4 Hz
 
 
-class FlightController(FlightControllerBase):
+class FlightController(StreamingController):
     """The ground side of one live guided flight (sans-IO).
 
     Parameters
@@ -151,6 +152,9 @@ class FlightController(FlightControllerBase):
         nxt = self._next_slot_deadline()
         if nxt is not None:
             times.append(nxt)
+        stream = self._stream_deadline()  # trajectory guidance: the next setpoint
+        if stream is not None:
+            times.append(stream)
         return min(times) if times else None
 
     # ------------------------------------------------------------------------
@@ -460,6 +464,7 @@ class FlightController(FlightControllerBase):
         e, n = enu_of(self.origin, lat, lon)
         self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
+        self._record_flown(now)
         self._probe_echo(now)
         self._check_motion(now)
         self._event(
@@ -481,6 +486,7 @@ class FlightController(FlightControllerBase):
                     self._q0_reached = True
                     self._echo_deadline = None
                     self._enter(FlightState.READY, now)
+                    out += self._stream_start(now)
                     self._event(
                         "reached",
                         now,
@@ -632,6 +638,7 @@ class FlightController(FlightControllerBase):
             self._finish_deadline = None
             self._enter(FlightState.DONE, now, "finish action not confirmed by a landing")
         out += self._poll_slots(now)
+        out += self._stream_tick(now)
         return out
 
     def _retry_pending(self, now: float) -> list[Message]:
@@ -767,7 +774,9 @@ class FlightController(FlightControllerBase):
             self._event("status", now, text="target confirmed by the vehicle's motion")
 
     def _resend(self, now: float, why: str) -> list[Message]:
-        """Re-send the GUIDED speed and the target being flown."""
+        """Re-send the GUIDED speed and the target being flown (a stream needs none)."""
+        if self._streaming:
+            return []
         if self._state is FlightState.PREPARING and self._phase == "q0":
             out, _, _ = self._speed_and_target(self.start_enu_m, self.settings.max_speed_mps, now)
         elif self._current is not None and self._current.sent_at is not None:
@@ -865,8 +874,19 @@ class FlightController(FlightControllerBase):
         )
         return reason if reason is not None else self._run_check(prev_m, target_m)
 
-    def decide(self, slot: int, target_enu_m: tuple[float, float], now: float) -> list[Message]:
+    def decide(
+        self,
+        slot: int,
+        target_enu_m: tuple[float, float],
+        now: float,
+        trajectory: dict[str, Any] | None = None,
+    ) -> list[Message]:
         """The session decided slot ``slot`` (1..N): fly to its target.
+
+        ``trajectory`` (trajectory guidance): the slot's planned segment,
+        ``{"dt_s", "position_m", "velocity_mps", "acceleration_mps2"}`` from
+        (slot-1) tau to slot tau; checked against V_max, A and J before it is
+        kept (a failing one fails the flight like a refused target).
 
         Idempotent: a slot already decided is ignored.  Before q[0] is
         reached the decision is kept and flown at once when it is; while the
@@ -892,6 +912,8 @@ class FlightController(FlightControllerBase):
         if self.t1 is None:  # the flight's clock starts with slot 1's decision
             self.t1 = now - (slot - 1) * self.settings.slot_wall_s
         check = self._check_target(slot, target)
+        if check is None:
+            check = self._take_segment(slot, target, trajectory)
         self.decisions[slot] = target
         record = Target(slot, target, now, scheduled_at=self._scheduled(slot))
         self.targets[slot] = record
@@ -938,7 +960,12 @@ class FlightController(FlightControllerBase):
             across_mps=across,
         )
         speed = min(max(speed, s.min_speed_mps), s.max_speed_mps)
-        out, lat_e7, lon_e7 = self._speed_and_target(target.target_m, speed, now)
+        if self.stream is not None:  # trajectory guidance: the stream follows the segment
+            out: list[Message] = []
+            self._stream_fly(latest, target.target_m, now)
+            lat_e7, lon_e7 = self._geodetic_e7(*target.target_m)
+        else:
+            out, lat_e7, lon_e7 = self._speed_and_target(target.target_m, speed, now)
         target.sent_at, target.speed_mps = now, speed
         target.lat_e7, target.lon_e7 = lat_e7, lon_e7
         self._echo_resent = False
@@ -970,13 +997,15 @@ class FlightController(FlightControllerBase):
         self._echo_deadline = None
         if self._current is not None and self._current.miss_m is None:
             self._current.miss_m = self._distance_to(self._current.target_m)
+        hover_at = self._current.target_m if action == "hover" and self._current else None
+        out = self._stream_stop(now, hover_at)
         self._enter(FlightState.FINISHING, now)
         if action == "hover":
             self._enter(FlightState.DONE, now)
-            return []
+            return out
         # Done when the vehicle disarms on the ground (bounded).
         self._finish_deadline = now + self.settings.takeoff_timeout_s
-        return self._set_mode(self._action_mode(action), "finish", now)
+        return out + self._set_mode(self._action_mode(action), "finish", now)
 
     def abort(self, action: str, now: float) -> list[Message]:
         """The operator takes the vehicle back: ``"hold"``, ``"rtl"`` or ``"land"``."""

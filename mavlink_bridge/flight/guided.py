@@ -252,16 +252,28 @@ class GuidedFlight:
                 self._changed.wait(min(left, 0.1))
             return self.controller.view()
 
-    def decide(self, slot: int, target_enu_m: tuple[float, float]) -> None:
+    def decide(
+        self,
+        slot: int,
+        target_enu_m: tuple[float, float],
+        trajectory: dict[str, Any] | None = None,
+    ) -> None:
         """Fly slot ``slot``'s decided target at once (idempotent per slot).
+
+        ``trajectory``: the slot's planned segment (trajectory guidance).
 
         Raises
         ------
         BridgeInputError
-            A slot outside 1..N or a malformed target.
+            A slot outside 1..N, a malformed target or trajectory.
         """
         with self._lock:
-            self._after(self.controller.decide(slot, target_enu_m, self._clock()))
+            self._after(self.controller.decide(slot, target_enu_m, self._clock(), trajectory))
+
+    def flown(self, since: int = 0) -> list[tuple[float, float, float, float]]:
+        """The positions flown from index ``since`` on: (wall s, east, north, up) (thread-safe)."""
+        with self._lock:
+            return self.controller.flown[since:]
 
     def abort(self, action: str = "hold") -> None:
         """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"``."""

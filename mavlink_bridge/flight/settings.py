@@ -20,6 +20,7 @@ __all__ = [
     "ABORT_ACTIONS",
     "ACTIVE_STATES",
     "FINISH_ACTIONS",
+    "GUIDANCES",
     "MIN_POSITION_RATE_HZ",
     "STALL_ACTIONS",
     "TERMINAL_STATES",
@@ -72,6 +73,8 @@ TERMINAL_STATES = frozenset(
 ACTIVE_STATES = frozenset({FlightState.FLYING, FlightState.WAITING})
 
 MIN_POSITION_RATE_HZ = 4.0
+GUIDANCES = ("position", "trajectory")
+MIN_SETPOINT_RATE_HZ = 2.0
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,16 @@ class FlightSettings:
         Wall seconds between arming attempts while the vehicle refuses.
     min_speed_mps : float
         Floor of the commanded speed (a hover slot still sends a speed).
+    guidance : str
+        ``"position"`` (one position target per slot, the default) or
+        ``"trajectory"`` (a stream of position + velocity + acceleration
+        setpoints sampled from the planned trajectory,
+        :mod:`mavlink_bridge.flight.trajectory`; needs ``max_accel_mps2``).
+    setpoint_rate_hz : float
+        Trajectory guidance: setpoints per vehicle second (>= 2; sent at
+        ``setpoint_rate_hz * speedup`` per wall second).
+    max_accel_mps2, max_jerk_mps3 : float or None
+        The plan's A and J (trajectory guidance: no setpoint breaks them).
     """
 
     altitude_m: float
@@ -151,6 +164,10 @@ class FlightSettings:
     boot_timeout_s: float = 60.0
     arm_retry_s: float = 2.0
     min_speed_mps: float = 0.5
+    guidance: str = "position"
+    setpoint_rate_hz: float = 10.0
+    max_accel_mps2: float | None = None
+    max_jerk_mps3: float | None = None
 
     def __post_init__(self) -> None:
         positive = (
@@ -189,11 +206,45 @@ class FlightSettings:
             raise BridgeInputError("finish", f"must be one of {', '.join(FINISH_ACTIONS)}")
         if self.command_retries < 0:
             raise BridgeInputError("command_retries", "must be >= 0")
+        self._check_guidance()
         if self.position_rate_hz < MIN_POSITION_RATE_HZ:
             raise BridgeInputError(
                 "position_rate_hz",
                 f"must be >= {MIN_POSITION_RATE_HZ:g} Hz (reached is judged on it), "
                 f"got {self.position_rate_hz!r}",
+            )
+
+    def _check_guidance(self) -> None:
+        if self.guidance not in GUIDANCES:
+            raise BridgeInputError("guidance", f"must be one of {', '.join(GUIDANCES)}")
+        rate = self.setpoint_rate_hz
+        if (
+            isinstance(rate, bool)
+            or not isinstance(rate, (int, float))
+            or not math.isfinite(rate)
+            or rate < MIN_SETPOINT_RATE_HZ
+        ):
+            raise BridgeInputError(
+                "setpoint_rate_hz",
+                f"must be a number >= {MIN_SETPOINT_RATE_HZ:g} Hz (PX4 needs >= 2 Hz), "
+                f"got {rate!r}",
+            )
+        for name in ("max_accel_mps2", "max_jerk_mps3"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value <= 0
+            ):
+                raise BridgeInputError(name, f"must be a finite number > 0 or null, got {value!r}")
+        if self.max_jerk_mps3 is not None and self.max_accel_mps2 is None:
+            raise BridgeInputError("max_jerk_mps3", "needs max_accel_mps2")
+        if self.guidance == "trajectory" and self.max_accel_mps2 is None:
+            raise BridgeInputError(
+                "guidance", "trajectory guidance needs the plan's max_accel_mps2 (kinematics)"
             )
 
     @classmethod

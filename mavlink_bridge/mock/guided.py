@@ -190,7 +190,7 @@ def _reposition(sim: VehicleSim, msg: Message) -> list[Message]:
     if not sim.armed or sim.enu[2] <= ON_GROUND_M:
         return [_ack(cmd, MAV_RESULT_FAILED)]
     frame = int(msg.frame)
-    if sim.flavor == "px4" or frame in GLOBAL_AMSL_FRAMES:
+    if frame in GLOBAL_AMSL_FRAMES:
         up = float(msg.z) - sim.home.alt_m
     elif frame in GLOBAL_RELATIVE_FRAMES:
         up = float(msg.z)
@@ -217,7 +217,7 @@ def position_target(sim: VehicleSim, msg: Message) -> bool:
     if sim.mode != GUIDED_MODE[sim.flavor] or not sim.armed:
         return False
     frame = int(msg.coordinate_frame)
-    if sim.flavor == "px4" or frame in GLOBAL_AMSL_FRAMES:
+    if frame in GLOBAL_AMSL_FRAMES:
         up = float(msg.alt) - sim.home.alt_m
     elif frame in GLOBAL_RELATIVE_FRAMES:
         up = float(msg.alt)

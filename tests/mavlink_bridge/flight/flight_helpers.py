@@ -12,7 +12,14 @@ from mavlink_bridge.flight import FlightController, FlightSettings
 from tests.mavlink_bridge.bridge_helpers import ORIGIN
 
 COPTER = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
-PX4 = {"POSCTL": (3, 0), "TAKEOFF": (4, 2), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6)}
+PX4 = {
+    "POSCTL": (3, 0),
+    "TAKEOFF": (4, 2),
+    "HOLD": (4, 3),
+    "RTL": (4, 5),
+    "LAND": (4, 6),
+    "OFFBOARD": (6, 0),
+}
 
 
 def settings(**kw: Any) -> FlightSettings:
