@@ -498,8 +498,7 @@ class FlightController(StreamingController):
                     )
                     out += self._fly_latest(now)
             return out
-        target = self._current
-        if target is not None and target.sent_at is not None:
+        for target in self._reach_candidates():
             distance = self._distance_to(target.target_m)
             if distance is not None:
                 target.miss_m = distance if target.miss_m is None else min(target.miss_m, distance)
@@ -518,6 +517,21 @@ class FlightController(StreamingController):
                     if target.slot == self.settings.slots and self._state in ACTIVE_STATES:
                         out += self._finish(now)
         return out
+
+    def _reach_candidates(self) -> list[Target]:
+        """The targets a position can reach: the one flown (and, streaming, the one before).
+
+        With trajectory guidance the next slot's segment starts at the previous
+        target's schedule, when the vehicle is just getting there: it may still reach
+        it (within the acceptance radius) on the next segment's first metres.
+        """
+        current = self._current
+        if current is None or current.sent_at is None:
+            return []
+        previous = self.targets.get(current.slot - 1) if self._streaming else None
+        if previous is not None and previous.sent_at is not None and previous.reached_at is None:
+            return [previous, current]
+        return [current]
 
     def _on_ack(self, msg: Message, now: float) -> list[Message]:
         cmd = self._pending.get(int(msg.command))
