@@ -42,8 +42,9 @@ from typing import Any
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
-from service.api.errors import ConflictError, NotFoundError
+from service.api.errors import ConflictError, NotFoundError, RequestInvalidError
 from service.api.fleet import Fleet
+from service.api.flown import FlownRates, SlotPlan
 from service.api.metrics import Metrics
 from service.api.relay import TelemetryRelay
 from service.api.schemas import FlightRequest
@@ -63,6 +64,8 @@ TERMINAL = frozenset(str(s) for s in TERMINAL_STATES)
 SOFT_SAVE_PERIOD_S = 1.0  # positions alone refresh the stored view at most this often
 ABORT_WAIT_S = 5.0
 IN_FLIGHT_GRACE_S = 2.0  # a slot update being decided here is not also fed from the database
+FLOWN_POSITION_RATE_HZ = 10.0  # GLOBAL_POSITION_INT asked for the flown rate (issue 21)
+FLOWN_TOTALS = ("planned_rate_bps_hz", "path_rate_bps_hz", "flown_rate_bps_hz", "tracking_error_m")
 
 
 def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
@@ -83,8 +86,24 @@ def target_check_for(config: dict[str, Any]) -> TargetCheck | None:
 def flight_settings(
     config: dict[str, Any], slots: int, body: FlightRequest, arm_timeout_s: float = 120.0
 ) -> FlightSettings:
-    """The controller's settings from a session's stored configuration and the flight request."""
+    """The controller's settings from a session's stored configuration and the flight request.
+
+    Issue 21: ``guidance`` defaults to ``trajectory`` when the session has
+    kinematics (``uav.max_accel_mps2``), else ``position``; ``trajectory``
+    without kinematics is a 422 naming ``guidance``.  Positions are asked at
+    10 Hz (the flown rate's samples).
+    """
     uav, horizon = config["uav"], config["horizon"]
+    kinematics = "max_accel_mps2" in uav
+    guidance = body.guidance or ("trajectory" if kinematics else "position")
+    if guidance == "trajectory" and not kinematics:
+        raise RequestInvalidError(
+            "guidance",
+            "trajectory guidance needs a plan with kinematics (uav.max_accel_mps2); "
+            "this one has none: use position",
+        )
+    accel = uav.get("max_accel_mps2")
+    jerk = uav.get("max_jerk_mps3")
     return FlightSettings(
         altitude_m=float(uav["altitude_m"]),
         max_speed_mps=float(uav["max_speed_mps"]),
@@ -100,6 +119,11 @@ def flight_settings(
         # A vehicle still booting is waited for as long as arming is (the
         # request answers within the arming wait and 30 s more).
         boot_timeout_s=arm_timeout_s,
+        position_rate_hz=FLOWN_POSITION_RATE_HZ,
+        guidance=guidance,
+        setpoint_rate_hz=body.setpoint_rate_hz,
+        max_accel_mps2=None if accel is None else float(accel),
+        max_jerk_mps3=None if jerk is None else float(jerk),
     )
 
 
@@ -119,16 +143,72 @@ class LiveFlight:
     saved_at: float = 0.0
     retired: bool = False
     abort_applied: str | None = None
+    rates: FlownRates | None = None  # issue 21: the flown rate (None: not computable)
+    points: dict[int, tuple[float, float]] = field(default_factory=dict)  # decided q[n]
+    start_m: tuple[float, float] = (0.0, 0.0)  # q[0]
+    _rates_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def view(self) -> dict[str, Any]:
-        """The ``GET .../flight`` body."""
+        """The ``GET .../flight`` body, with the flown-rate figures (issue 21)."""
         assert self.guided is not None
-        return {
-            **self.guided.view(),
-            "id": self.id,
-            "session": self.session_id,
-            "vehicle": self.vehicle,
-        }
+        view = self.guided.view()
+        per_slot, totals = self.flown_figures()
+        for row in view["targets"]:
+            row.update(per_slot.get(row["slot"], {}))
+        return {**view, **totals, "id": self.id, "session": self.session_id,
+                "vehicle": self.vehicle}  # fmt: skip
+
+    def flown_figures(self) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
+        """Per-slot figures and totals (:mod:`service.api.flown`) of the positions so far."""
+        empty: dict[str, Any] = dict.fromkeys(FLOWN_TOTALS)
+        if self.guided is None or self.rates is None:
+            return {}, empty
+        flown = self.guided.flown()
+        t1 = self.guided.controller.t1
+        with self._rates_lock:
+            try:
+                return self.rates.view(t1, flown)
+            except Exception:  # the figures must never break a flight's view
+                log.exception("flight %s: flown rate not computed", self.id)
+                return {}, empty
+
+    def slot_figures(self, slot: int) -> dict[str, Any]:
+        """Slot ``slot``'s figures now (for the telemetry ``reached`` message; null if none yet).
+
+        A target reached before any position of its slot came (a target already
+        within the acceptance radius) has null figures there; the view has them
+        once the slot is flown.
+        """
+        figures = self.flown_figures()[0].get(slot)
+        if figures is None:
+            return {**dict.fromkeys(FLOWN_TOTALS), "complete": False}
+        return figures
+
+    def plan_slot(
+        self,
+        slot: int,
+        target_m: tuple[float, float],
+        answer: dict[str, Any] | None,
+        users: list[list[list[float]]] | None,
+    ) -> None:
+        """Keep what slot ``slot`` planned (its answer and users) for its flown rate."""
+        self.points[slot] = target_m
+        if self.rates is None or answer is None or users is None:
+            return
+        previous = self.points.get(slot - 1, self.start_m if slot == 1 else None)
+        if previous is None:
+            return
+        plan = SlotPlan(
+            slot=slot,
+            start_m=previous,
+            end_m=target_m,
+            users=users,
+            power_w=[float(p) for p in answer["power_w"]],
+            planned_rate_bps_hz=float(answer["slot_rate_bps_hz"]),
+            trajectory=answer.get("trajectory"),
+        )
+        with self._rates_lock:
+            self.rates.add(plan)
 
 
 def stored_view(record: FlightRecord) -> dict[str, Any]:
@@ -260,6 +340,8 @@ class FlightManager:
                 session=session_id,
             ) from None
         live = LiveFlight(flight_id, session_id, session.pk, body.vehicle, settings.slot_wall_s)
+        live.rates = FlownRates(config, settings.slot_duration_s, settings.speedup)
+        live.start_m = start_m
         try:
             link = self.fleet.link(body.vehicle)
             # The session's airspace becomes the vehicle's geofence before it takes off
@@ -328,9 +410,7 @@ class FlightManager:
         local = None
         if live is not None and live.guided is not None:
             local = (live.id, live.guided.view()["events"])
-        return self.relay.subscribe(
-            vehicle, lambda: self.telemetry.subscribe(vehicle, loop), local
-        )
+        return self.relay.subscribe(vehicle, lambda: self.telemetry.subscribe(vehicle, loop), local)
 
     # -- events and persistence --------------------------------------------------
     def _listener(self, live: LiveFlight) -> Callable[[dict[str, Any]], None]:
@@ -344,6 +424,9 @@ class FlightManager:
                         time.perf_counter() - arrived
                     )
             elif kind == "reached":
+                if isinstance(event.get("slot"), int) and event["slot"] > 0:
+                    # Issue 21: the slot's rates and tracking error so far.
+                    event = {**event, **live.slot_figures(event["slot"])}
                 self.metrics.flight_targets_reached.labels(live.vehicle).inc()
                 late_s = event.get("late_s")
                 tolerance_s = self.settings.flight_late_fraction * live.slot_wall_s
@@ -422,14 +505,30 @@ class FlightManager:
         live.received.setdefault(slot, arrived)
         return True
 
-    def decided(self, session_id: str, slot: int, target_m: list[float], arrived: float) -> None:
-        """A stored decision of ``session_id`` (blocking, quick): fly it if this instance drives."""
+    def decided(
+        self,
+        session_id: str,
+        slot: int,
+        target_m: list[float],
+        arrived: float,
+        answer: dict[str, Any] | None = None,
+        users: list[list[list[float]]] | None = None,
+    ) -> None:
+        """A stored decision of ``session_id`` (blocking, quick): fly it if this instance drives.
+
+        ``answer`` (the slot answer: powers, rate, ``trajectory`` with kinematics) and
+        ``users`` (per group) are kept for the slot's flown rate; the answer's
+        ``trajectory`` is the segment trajectory guidance streams.
+        """
         live = self.live_for_session(session_id)
         if live is None or live.guided is None:
             return
         live.received.setdefault(slot, arrived)
+        target = (float(target_m[0]), float(target_m[1]))
+        live.plan_slot(slot, target, answer, users)
+        trajectory = answer.get("trajectory") if answer is not None else None
         try:
-            live.guided.decide(slot, (float(target_m[0]), float(target_m[1])))
+            live.guided.decide(slot, target, trajectory)
         except BridgeError as exc:
             log.warning("flight %s: slot %d not flown: %s", live.id, slot, exc)
 
@@ -445,6 +544,7 @@ class FlightManager:
             if arrived is not None and now - arrived < IN_FLIGHT_GRACE_S:
                 continue  # its request is about to hand it over itself
             east_m, north_m = decision.breaking_point_m
+            live.points.setdefault(decision.slot, (east_m, north_m))
             guided.decide(decision.slot, (east_m, north_m))
 
     def view(self, session_id: str) -> dict[str, Any]:
@@ -614,6 +714,10 @@ class FlightManager:
         live = LiveFlight(
             record.id, record.session_id, record.session_pk, record.vehicle, slot_wall_s
         )
+        if session is not None:  # the flown rate of the slots decided from now on
+            resumed = flight_settings(config, session.slots, request)
+            live.rates = FlownRates(config, resumed.slot_duration_s, resumed.speedup)
+            live.start_m = (float(config["uav"]["start_m"][0]), float(config["uav"]["start_m"][1]))
         try:
             link = self.fleet.link(record.vehicle)
             live.guided = GuidedFlight.resume(

@@ -229,8 +229,12 @@ async def decide_slot(state: AppState, session_id: str, update: SlotUpdate) -> d
     record, answer = await _decide_slot(state, session_id, update)
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
-        # (microseconds), and a thread hop would add to the command latency.
-        state.flights.decided(session_id, answer["slot"], answer["breaking_point_m"], arrived)
+        # (microseconds), and a thread hop would add to the command latency.  The users
+        # and the answer are kept for the slot's flown rate (issue 21).
+        users = users_by_group(state, _group_names(record.config), update)
+        state.flights.decided(
+            session_id, answer["slot"], answer["breaking_point_m"], arrived, answer, users
+        )
     # Slots 1..slot are decided (and immutable): known here, else read once.
     decisions = state.repo.known_decisions(record.pk, update.slot)
     if decisions is None:

@@ -62,7 +62,6 @@ class StrictIn(BaseModel):
         return data
 
 
-
 class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -420,6 +419,16 @@ class FlightRequest(StrictIn):
         default=True,
         description="upload the session's airspace as the vehicle's geofence before take-off",
     )
+    guidance: Literal["trajectory", "position"] | None = Field(
+        default=None,
+        description="trajectory: stream the planned trajectory (position + velocity + "
+        "acceleration setpoints, type_mask 3072); position: one position target per slot. "
+        "Default: trajectory when the session or plan has kinematics (uav.max_accel_mps2), "
+        "else position; trajectory without kinematics is 422",
+    )
+    setpoint_rate_hz: float = Field(
+        default=10.0, ge=2, le=50, description="trajectory guidance: setpoints per vehicle second"
+    )
 
 
 class AbortRequest(StrictIn):
@@ -473,6 +482,18 @@ class FlightOut(_Out):
     events: list[dict[str, Any]]
     reason: str | None = None
     target_confirmation: TargetConfirmation | None = None
+    planned_rate_bps_hz: float | None = Field(
+        default=None, description="sum of the flown slots' decided rates (issue 21)"
+    )
+    path_rate_bps_hz: float | None = Field(
+        default=None, description="sum of their rates averaged along the planned path"
+    )
+    flown_rate_bps_hz: float | None = Field(
+        default=None, description="sum of their rates averaged along the path flown"
+    )
+    tracking_error_m: dict[str, float] | None = Field(
+        default=None, description="rms and max of flown minus planned position"
+    )
 
 
 class UploadOut(_Out):

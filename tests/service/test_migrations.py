@@ -36,7 +36,14 @@ RELEASE_ANSWERS = DATA / "release-0.1.0.json"
 #: Keys that views gained after 0.1.0, with what they say of a record 0.1.0 wrote.  Every
 #: other key must read back exactly as 0.1.0 answered it; a new key must be listed here.
 ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
-    "/flight": {"target_confirmation": None},  # issue 19: how targets were confirmed
+    "/flight": {
+        "target_confirmation": None,  # issue 19: how targets were confirmed
+        # issue 21: the flown rate's totals (per slot: in the target rows of new flights)
+        "planned_rate_bps_hz": None,
+        "path_rate_bps_hz": None,
+        "flown_rate_bps_hz": None,
+        "tracking_error_m": None,
+    },
 }
 
 

@@ -1,0 +1,130 @@
+"""Issue 21 through the service: the flown rate of a session flight on the mock.
+
+A 6-slot session is flown live (position guidance: the sessions have no
+kinematics until the planner's kinematic fields are merged); every target row
+of ``GET .../flight`` and every telemetry ``reached`` message carries the
+slot's planned, path and flown rates and its tracking error, and the view has
+the totals.  ``guidance: trajectory`` without kinematics is a 422.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx
+import pytest
+from websockets.sync.client import connect
+
+from mavlink_bridge import MockAutopilot
+from service.api.server import ServerThread
+from tests.service.conftest import AUTH
+from tests.service.flight_helpers import (
+    decide,
+    fleet_mock,
+    flight_body,
+    flight_client,
+    flight_server,
+    new_session,
+    telemetry_url,
+    wait_flight,
+)
+
+Vehicle = Callable[..., tuple[str, MockAutopilot]]
+SLOT_KEYS = {"planned_rate_bps_hz", "path_rate_bps_hz", "flown_rate_bps_hz", "tracking_error_m"}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    yield from flight_server(tmp_path_factory.mktemp("flown"))
+
+
+@pytest.fixture
+def client(server: ServerThread) -> Iterator[httpx.Client]:
+    yield from flight_client(server)
+
+
+@pytest.fixture
+def vehicle(server: ServerThread) -> Iterator[Vehicle]:
+    mocks: list[MockAutopilot] = []
+
+    def make(**kwargs: Any) -> tuple[str, MockAutopilot]:
+        name, mock = fleet_mock(server, **kwargs)
+        mocks.append(mock)
+        return name, mock
+
+    yield make
+    for mock in mocks:
+        mock.stop()
+
+
+def test_trajectory_guidance_without_kinematics_is_422(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle()
+    sid = new_session(client)
+    response = client.post(
+        f"/v1/sessions/{sid}/flight", json=flight_body(name, guidance="trajectory")
+    )
+    assert response.status_code == 422, response.text
+    assert response.json()["field"] == "guidance"
+    response = client.post(f"/v1/sessions/{sid}/flight", json=flight_body(name, setpoint_rate_hz=1))
+    assert response.status_code == 422, response.text
+
+
+def test_session_flight_reports_planned_path_and_flown_rate_per_slot_and_in_total(
+    client: httpx.Client, server: ServerThread, vehicle: Vehicle
+) -> None:
+    name, _ = vehicle(speedup=10.0)
+    sid = new_session(client)
+    body = flight_body(name, speedup=10.0, stall_slots=50)
+    with connect(telemetry_url(server.url, name), additional_headers=AUTH, open_timeout=10) as ws:
+        response = client.post(f"/v1/sessions/{sid}/flight", json=body)
+        assert response.status_code == 202, response.text
+        ready = wait_flight(client, sid, {"ready"})
+        assert ready["flown_rate_bps_hz"] is None  # nothing flown yet
+        decisions = []
+        t1 = time.time()
+        for n in range(1, 7):  # on the session's schedule: slot n at t1 + (n-1) tau
+            time.sleep(max(t1 + (n - 1) * 0.5 - time.time(), 0.0))
+            decisions.append(decide(client, sid, n))
+        done = wait_flight(client, sid, {"done"}, timeout_s=30.0)
+        reached_messages: list[dict[str, Any]] = []
+        end = time.monotonic() + 5
+        while time.monotonic() < end and len(reached_messages) < 6:
+            message = json.loads(ws.recv(timeout=5))
+            if message["type"] == "reached" and message.get("slot", 0) > 0:
+                reached_messages.append(message)
+    time.sleep(0.6)  # a slot reached early is complete half a slot later
+    view = client.get(f"/v1/sessions/{sid}/flight").json()
+    rows = {t["slot"]: t for t in view["targets"]}
+    assert sorted(rows) == [1, 2, 3, 4, 5, 6], done
+    for n, decision in enumerate(decisions, start=1):
+        row = rows[n]
+        assert set(row) >= SLOT_KEYS, row
+        assert row["planned_rate_bps_hz"] == pytest.approx(decision["slot_rate_bps_hz"])
+        assert math.isfinite(row["path_rate_bps_hz"]) and row["path_rate_bps_hz"] > 0
+        assert math.isfinite(row["flown_rate_bps_hz"]) and row["flown_rate_bps_hz"] > 0
+        error = row["tracking_error_m"]
+        assert 0 <= error["rms"] <= error["max"]
+    complete = [rows[n] for n in rows if rows[n]["complete"]]
+    assert len(complete) >= 5
+    assert view["planned_rate_bps_hz"] == pytest.approx(
+        sum(r["planned_rate_bps_hz"] for r in complete)
+    )
+    assert view["flown_rate_bps_hz"] == pytest.approx(sum(r["flown_rate_bps_hz"] for r in complete))
+    assert view["tracking_error_m"]["max"] == pytest.approx(
+        max(r["tracking_error_m"]["max"] for r in complete)
+    )
+    assert reached_messages, "telemetry reached messages"
+    for message in reached_messages:
+        assert set(message) >= SLOT_KEYS, message
+    with_figures = [m for m in reached_messages if m["flown_rate_bps_hz"] is not None]
+    assert with_figures
+    for message in with_figures:
+        assert message["planned_rate_bps_hz"] == pytest.approx(
+            decisions[message["slot"] - 1]["slot_rate_bps_hz"]
+        )
