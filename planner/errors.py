@@ -108,5 +108,25 @@ class AirspaceInfeasible(Infeasible):
         )
 
 
+@dataclass(init=False)
+class KinematicsInfeasible(Infeasible):
+    """Issue 21: the kinematic limits cannot hold (``field_name`` names what cannot).
+
+    E.g. a start velocity above V_max, or an end that no trajectory of the
+    parametrisation (:mod:`planner.kinematics.spline`) reaches in T under A (and J).
+    """
+
+    field_name: str = ""
+    reason: str = ""
+
+    def __init__(self, field_name: str, reason: str) -> None:
+        self.field_name = field_name
+        self.reason = reason
+        Infeasible.__init__(self, slots=[], max_common_min_rate_bps_hz=0.0, detail=reason)
+
+    def __str__(self) -> str:
+        return f"infeasible kinematics: {self.field_name} {self.reason}"
+
+
 class SolverFailed(PlannerError):
     """A convex solver did not return a usable solution."""

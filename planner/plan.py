@@ -18,6 +18,8 @@ from planner.certificate.certify import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line
+from planner.kinematic_plan import kinematic_plan
+from planner.kinematics.result import KinematicResult
 from planner.lattice.grid import plan_lattice, search_box
 from planner.lattice.search import lattice_search, tube_refine, tube_refine_many
 from planner.model import FloatArray
@@ -51,6 +53,8 @@ class PlanResult:
     propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
     propulsion_energy_j: float = field(default=0.0, kw_only=True)
     altitudes_m: FloatArray | None = field(default=None, kw_only=True)  # N+1, altitude range only
+    #: Issue 21: velocities, the sampled trajectory and the path rates (kinematics only).
+    kinematic: KinematicResult | None = field(default=None, kw_only=True)
 
     @property
     def optimality_gap(self) -> float | None:
@@ -91,6 +95,7 @@ class PlanResult:
             "propulsion_energy_j": self.propulsion_energy_j,
             "propulsion_power_w": self.propulsion_power_w.tolist(),
             **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
+            **({} if self.kinematic is None else self.kinematic.to_dict()),
         }
 
 
@@ -417,6 +422,8 @@ def _result(
     altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     final = outcome.evaluation
+    if problem.kinematics is not None:  # issue 21: the kinematically feasible trajectory
+        return _kinematic_result(problem, outcome, bound, notes, started)
     clearance = None
     if problem.airspace is not None:
         if not _airspace_ok(problem, final.breaking_points_m):
@@ -444,6 +451,35 @@ def _result(
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
         altitudes_m=altitudes_m,
+    )
+
+
+def _kinematic_result(
+    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: float
+) -> PlanResult:
+    """Issue 21: the plan's breaking points made kinematically feasible
+    (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields."""
+    kin = kinematic_plan(problem, outcome.evaluation, notes)
+    final = kin.evaluation
+    return PlanResult(
+        method=problem.method,
+        status="converged" if outcome.converged else "iteration_limit",
+        breaking_points_m=final.breaking_points_m,
+        power_w=final.power_w,
+        rates_bps_hz=final.rates_bps_hz,
+        total_rate_bps_hz=final.total_rate_bps_hz,
+        upper_bound_bps_hz=bound,
+        slot_duration_s=problem.slot_duration_s,
+        altitude_m=problem.altitude_m,
+        group_names=problem.group_names,
+        iterations=outcome.history,
+        solve_time_s=time.perf_counter() - started,
+        notes=notes,
+        airspace=problem.airspace,
+        airspace_clearance_m=kin.airspace_clearance_m,
+        propulsion_power_w=kin.propulsion_power_w,
+        propulsion_energy_j=float(kin.propulsion_power_w.sum() * problem.slot_duration_s),
+        kinematic=kin.result,
     )
 
 

@@ -39,7 +39,9 @@ from planner.altitude import AltitudeRange, parse_altitude
 from planner.altitude import check_reachable as check_climb_reachable
 from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
 from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
-from planner.errors import AirspaceInfeasible, InvalidProblem
+from planner.errors import AirspaceInfeasible, InvalidProblem, KinematicsInfeasible
+from planner.kinematics import KINEMATIC_KEYS, Kinematics, parse_kinematics
+from planner.kinematics.fit import Boundary, Limits, fit
 from planner.model import BoolArray, FloatArray, db_to_linear
 from planner.strict import check_keys
 
@@ -59,6 +61,7 @@ UAV_KEYS = frozenset(
     {"start_m", "end_m", "altitude_m", "max_speed_mps", "max_power_w"}
     | {"propulsion", "energy_budget_j"}  # issue 12
     | {"max_climb_mps", "start_altitude_m", "end_altitude_m"}  # issue 12: altitude range
+    | KINEMATIC_KEYS  # issue 21
 )
 HORIZON_KEYS = frozenset({"duration_s", "slots"})
 CHANNEL_KEYS = frozenset(
@@ -95,6 +98,31 @@ class Platform:
     #: (set by planner.research.altitude_plan while it searches; never parsed from a request).
     slot_altitudes_m: FloatArray | None = field(default=None, kw_only=True)
     # --- end issue 12
+    #: Issue 21: acceleration (and jerk) limits, start and end velocity; None: the paper's
+    #: velocity-limited point mass (every result as before).
+    kinematics: Kinematics | None = field(default=None, kw_only=True)
+
+    def kinematic_limits(self) -> Limits:
+        """Issue 21: V, A, J and tau for :mod:`planner.kinematics.fit` (kinematics only)."""
+        assert self.kinematics is not None
+        return Limits(
+            self.max_speed_mps,
+            self.kinematics.max_accel_mps2,
+            self.kinematics.max_jerk_mps3,
+            self.slot_duration_s,
+        )
+
+    def kinematic_boundary(self) -> Boundary:
+        """Issue 21: the start and end state of the whole horizon (kinematics only)."""
+        assert self.kinematics is not None
+        return Boundary(
+            start_m=self.start_m,
+            start_velocity_mps=self.kinematics.start_velocity_mps,
+            start_accel_mps2=np.zeros(2),
+            end_m=self.end_m,
+            end_velocity_mps=self.kinematics.end_velocity_mps,
+            end_at_rest_accel=True,
+        )
 
     @property
     def n_groups(self) -> int:
@@ -349,6 +377,7 @@ def parse_platform(
             f"is {gap:.6g} m from uav.start_m but at most {speed * duration:.6g} m "
             f"can be flown in {duration:g} s at {speed:g} m/s",
         )
+    kinematics = parse_kinematics(uav, speed)  # issue 21
     airspace = parse_airspace(request.get("airspace"))
     if airspace is not None:
         check_endpoint(airspace, start, "uav.start_m")
@@ -370,12 +399,48 @@ def parse_platform(
         energy_budget_j=budget,
         channel_model=channel_model,
         altitude_range=altitude_range,
+        kinematics=kinematics,
     )
+    if kinematics is not None:
+        check_kinematics_reachable(platform)
     if altitude_range is not None:
         check_climb_reachable(altitude_range, slots, duration / slots)
     if airspace is not None:
         check_reachable(platform)
     return platform, list(groups)
+
+
+def check_kinematics_reachable(platform: Platform) -> None:
+    """Issue 21: raise :class:`KinematicsInfeasible` when no trajectory of the parametrisation
+    (:mod:`planner.kinematics.spline`) joins the start state to the end state in T."""
+    kin = platform.kinematics
+    assert kin is not None
+    if kin.max_jerk_mps3 is not None and kin.end_velocity_mps is not None and platform.slots < 3:
+        raise KinematicsInfeasible(
+            "horizon.slots",
+            "must be at least 3 with uav.max_jerk_mps3 and a fixed end velocity (each slot is "
+            "one cubic piece; the end position, velocity and zero acceleration need three)",
+        )
+    t = np.linspace(0.0, 1.0, platform.slots + 1)[:, None]
+    line = platform.start_m + t * (platform.end_m - platform.start_m)
+    if (
+        fit(
+            line,
+            np.ones(platform.slots + 1),
+            platform.kinematic_limits(),
+            platform.kinematic_boundary(),
+        )
+        is None
+    ):
+        end_v = "free" if kin.end_velocity_mps is None else f"{kin.end_velocity_mps.tolist()} m/s"
+        raise KinematicsInfeasible(
+            "uav.end_m",
+            f"cannot be reached in {platform.duration_s:g} s from uav.start_m with the start "
+            f"velocity {kin.start_velocity_mps.tolist()} m/s, end velocity {end_v}, "
+            f"max_speed_mps {platform.max_speed_mps:g}, max_accel_mps2 {kin.max_accel_mps2:g}"
+            + ("" if kin.max_jerk_mps3 is None else f", max_jerk_mps3 {kin.max_jerk_mps3:g}")
+            + " (one cubic piece per slot, limits certified at every instant)",
+        )
 
 
 def check_reachable(platform: Platform) -> None:
@@ -451,6 +516,8 @@ def problem_from_request(request: Any) -> Problem:
             "uav.energy_budget_j",
             "is not supported by the paper method (use global or asm)",
         )
+    if platform.kinematics is not None:  # issue 21
+        _check_kinematic_options(platform, method)
     if platform.airspace is not None and platform.altitude_range is not None:  # issue 12 + 9
         raise InvalidProblem(
             "uav.altitude_m", "a range is not supported together with an airspace (yet)"
@@ -477,6 +544,24 @@ def problem_from_request(request: Any) -> Problem:
         max_iterations=max_iterations,
         user_names=tuple(user_names),
     )
+
+
+def _check_kinematic_options(platform: Platform, method: str) -> None:
+    """Issue 21: the combinations kinematics do not support (2 / 422 with the reason)."""
+    if method == "paper":
+        raise InvalidProblem(
+            "solver.method",
+            "paper does not support kinematics (its geometric programme has no velocity or "
+            "acceleration); use global or asm",
+        )
+    if platform.energy_budget_j is not None:
+        raise InvalidProblem(
+            "uav.energy_budget_j", "is not supported together with uav.max_accel_mps2 (yet)"
+        )
+    if platform.altitude_range is not None:
+        raise InvalidProblem(
+            "uav.altitude_m", "a range is not supported together with uav.max_accel_mps2 (yet)"
+        )
 
 
 def _solver_options(solver: Any) -> tuple[str, int]:

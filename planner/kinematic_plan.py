@@ -1,0 +1,124 @@
+"""Issue 21: a plan's breaking points made kinematically feasible, with its path figures.
+
+``global`` and ``asm`` plan the paper's velocity-limited point mass first (their
+lattice, refinement and cone steps, and the certified bound, unchanged); this
+module then finds the trajectory of :mod:`planner.kinematics.spline` nearest to
+those breaking points under V, A and J (:func:`planner.kinematics.fit.fit`) and
+evaluates it with the exact optimal power.  The velocity-only problem's upper
+bound stays an upper bound (the kinematics only restrict), so the reported gap
+is honest, only wider.  When the nearest trajectory misses a minimum rate, the
+slots that miss get more weight (they are pulled back towards their breaking
+points) and the fit is solved again, a few times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.airspace.zones import path_clearance_m
+from planner.errors import InvalidProblem, KinematicsInfeasible
+from planner.evaluation import Evaluation, evaluate
+from planner.kinematics.fit import fit
+from planner.kinematics.path import SlotSamples, path_propulsion_power_w, path_rates_bps_hz
+from planner.kinematics.result import KinematicResult
+from planner.kinematics.spline import Spline, samples_per_slot
+from planner.model import FloatArray
+from planner.problem import Problem
+
+#: Refits with more weight on the slots that miss a minimum rate, and the weight factor.
+REWEIGHT_ROUNDS = 6
+REWEIGHT_FACTOR = 10.0
+
+
+@dataclass(frozen=True)
+class KinematicPlan:
+    evaluation: Evaluation
+    spline: Spline
+    result: KinematicResult
+    propulsion_power_w: FloatArray
+    airspace_clearance_m: float | None
+
+
+def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> KinematicPlan:
+    """The kinematically feasible trajectory nearest to ``plan``'s breaking points."""
+    target = plan.breaking_points_m
+    weights = np.ones(problem.slots + 1)
+    limits, boundary = problem.kinematic_limits(), problem.kinematic_boundary()
+    best: tuple[Evaluation, Spline] | None = None
+    for _ in range(REWEIGHT_ROUNDS):
+        spline = fit(target, weights, limits, boundary)
+        if spline is None:
+            raise KinematicsInfeasible(
+                "uav.end_m", "cannot be reached under the kinematic limits (fit infeasible)"
+            )
+        evaluation = evaluate(problem, spline.q)
+        if evaluation.feasible:
+            best = (evaluation, spline)
+            break
+        required = np.where(problem.present, problem.min_rate_bps_hz, 0.0)
+        missing = np.flatnonzero((evaluation.rates_bps_hz < required - 1e-12).any(axis=1))
+        weights[missing + 1] *= REWEIGHT_FACTOR
+    if best is None:
+        raise KinematicsInfeasible(
+            "groups",
+            "cannot keep every minimum rate along a kinematically feasible trajectory near the "
+            f"velocity-limited plan (slots {', '.join(str(int(n) + 1) for n in missing)} miss)",
+        )
+    evaluation, spline = best
+    moved = float(np.linalg.norm(spline.q - target, axis=1).max())
+    notes.append(
+        f"kinematic fit (cubic Hermite pieces, limits certified at every instant): breaking "
+        f"points moved by at most {moved:.4g} m; total rate {plan.total_rate_bps_hz:.6g} -> "
+        f"{evaluation.total_rate_bps_hz:.6g} bit/s/Hz"
+    )
+    m = samples_per_slot(problem.slot_duration_s)
+    pos, vel = spline.slot_samples(m)
+    slots = SlotSamples(pos, vel)
+    clearance = _clearance(problem, spline, m)
+    result = KinematicResult(
+        velocities_mps=spline.v,
+        trajectory=spline.sample(m),
+        path_rates_bps_hz=path_rates_bps_hz(
+            slots,
+            problem.users_m,
+            problem.present,
+            problem.altitude_m,
+            problem.gamma0,
+            problem.channel_model,
+            evaluation.power_w,
+        ),
+    )
+    return KinematicPlan(
+        evaluation=evaluation,
+        spline=spline,
+        result=result,
+        propulsion_power_w=path_propulsion_power_w(slots, problem.propulsion),
+        airspace_clearance_m=clearance,
+    )
+
+
+def _clearance(problem: Problem, spline: Spline, m: int) -> float | None:
+    r"""With an airspace: the sampled path's clearance, every point of p(t) checked.
+
+    Between two samples ``d`` apart the curve leaves their chord by at most
+    :math:`A d^2 / 8`, so a sampled polyline that clears the zones (grown by the
+    margin) by that much keeps every point of the trajectory out of them.
+    """
+    if problem.airspace is None:
+        return None
+    assert problem.kinematics is not None
+    samples = spline.sample(m)
+    clearance = path_clearance_m(problem.airspace, samples.position_m)
+    if clearance is None:
+        return None
+    sag = problem.kinematics.max_accel_mps2 * samples.dt_s**2 / 8.0
+    if clearance < problem.airspace.margin_m + sag:
+        raise InvalidProblem(
+            "airspace",
+            f"the kinematic trajectory near the plan passes {clearance:.4g} m from a zone or "
+            f"the boundary (it needs {problem.airspace.margin_m + sag:.4g} m); airspace with "
+            "uav.max_accel_mps2 is supported only when the fitted curve keeps clear (yet)",
+        )
+    return clearance - sag

@@ -1,0 +1,216 @@
+r"""The kinematically feasible trajectory nearest to given breaking points (one SOCP).
+
+Variables are the breaking points and their velocities :math:`(q[0..N], v[0..N])`,
+scaled to :math:`q / (V\tau)` and :math:`v / V` (data of order one).  The
+programme
+
+.. math:: \min \sum_n w_n \lVert q[n] - t[n] \rVert^2
+          + \lambda \sum_{\text{slots}} (\lVert a_0\rVert^2 + \lVert a_1\rVert^2)
+
+subject to the start and end state, the hull cones of
+:mod:`planner.kinematics.spline` (speed, acceleration and, with J, jerk at every
+instant) and, with J, continuity of the acceleration at every breaking point,
+is convex; it is assembled directly for Clarabel (as the ``asm`` step is).  An
+infeasible programme means that no trajectory of the parametrisation joins the
+start state to the end state in the horizon under the limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+from scipy import sparse
+
+from planner.errors import SolverFailed
+from planner.kinematics.spline import Spline
+from planner.model import FloatArray
+
+#: The limits inside the programme, relative: solver tolerances never push past the true ones.
+LIMIT_SHRINK = 1.0 - 1e-6
+#: Weight of the acceleration term (relative to the squared distances in units of V tau).
+SMOOTHING = 1e-3
+#: Relative tolerance of the check of a fitted trajectory against the true limits.
+CHECK_RTOL = 1e-9
+_SOC3 = clarabel.SecondOrderConeT(3)
+
+# (coefficient of q[i+1] - q[i], of v[i], of v[i+1]) of each scaled slot quantity.
+_A0 = (6.0, -4.0, -2.0)
+_A1 = (-6.0, 2.0, 4.0)
+_VM = (3.0, -1.0, -1.0)
+_JERK = (-12.0, 6.0, 6.0)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """V, A and optional J (SI units) and the slot duration."""
+
+    max_speed_mps: float
+    max_accel_mps2: float
+    max_jerk_mps3: float | None
+    tau: float
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """The fixed state at both ends: start position, velocity and (with J) acceleration;
+    end position, velocity (None: free) and whether the end acceleration is zero."""
+
+    start_m: FloatArray
+    start_velocity_mps: FloatArray
+    start_accel_mps2: FloatArray | None
+    end_m: FloatArray
+    end_velocity_mps: FloatArray | None
+    end_at_rest_accel: bool
+
+
+def _slot_rows(coef: tuple[float, float, float], slots: int, n_points: int) -> sparse.csr_matrix:
+    """Rows ``2k + c`` give component c of the quantity of slot k (scaled variables)."""
+    dq, cv0, cv1 = coef
+    k = np.repeat(np.arange(slots), 2)
+    c = np.tile(np.arange(2), slots)
+    rows = np.arange(2 * slots)
+    vq = 2 * n_points
+    cols = np.concatenate([2 * (k + 1) + c, 2 * k + c, vq + 2 * k + c, vq + 2 * (k + 1) + c])
+    vals = np.concatenate(
+        [
+            np.full(2 * slots, dq),
+            np.full(2 * slots, -dq),
+            np.full(2 * slots, cv0),
+            np.full(2 * slots, cv1),
+        ]
+    )
+    return sparse.csr_matrix((vals, (np.tile(rows, 4), cols)), shape=(2 * slots, 4 * n_points))
+
+
+def _select(points: list[int], n_points: int, velocity: bool) -> sparse.csr_matrix:
+    """Rows picking the two components of the given points' positions (or velocities)."""
+    base = 2 * n_points if velocity else 0
+    cols = np.array([base + 2 * p + c for p in points for c in range(2)], dtype=np.intp)
+    return sparse.csr_matrix(
+        (np.ones(len(cols)), (np.arange(len(cols)), cols)), shape=(len(cols), 4 * n_points)
+    )
+
+
+def _soc_block(m: sparse.csr_matrix, bound: float) -> tuple[sparse.csr_matrix, FloatArray, int]:
+    """``||M_k z|| <= bound`` for every pair of rows of M, as Clarabel's ``b - A z in SOC``."""
+    count = m.shape[0] // 2
+    coo = m.tocoo()
+    rows = 3 * (coo.row // 2) + 1 + coo.row % 2
+    a = sparse.csr_matrix((-coo.data, (rows, coo.col)), shape=(3 * count, m.shape[1]))
+    b = np.zeros(3 * count)
+    b[0::3] = bound
+    return a, b, count
+
+
+def fit(
+    target_m: FloatArray,
+    weights: FloatArray,
+    limits: Limits,
+    boundary: Boundary,
+) -> Spline | None:
+    """The feasible trajectory nearest to ``target_m`` (N+1, 2) in the weighted least squares,
+    None when none exists (the programme is infeasible)."""
+    n_slots = len(target_m) - 1
+    n_points = n_slots + 1
+    tau, speed = limits.tau, limits.max_speed_mps
+    unit = speed * tau
+    origin = np.asarray(boundary.start_m, dtype=np.float64)
+    accel = limits.max_accel_mps2 * tau / speed
+    jerk = None if limits.max_jerk_mps3 is None else limits.max_jerk_mps3 * tau**2 / speed
+    a0 = _slot_rows(_A0, n_slots, n_points)
+    a1 = _slot_rows(_A1, n_slots, n_points)
+
+    # Equalities: the end states, and with J the acceleration's continuity.
+    eq_rows = [_select([0, n_slots], n_points, velocity=False)]
+    eq_rhs = [np.concatenate([np.zeros(2), (boundary.end_m - origin) / unit])]
+    eq_rows.append(_select([0], n_points, velocity=True))
+    eq_rhs.append(np.asarray(boundary.start_velocity_mps) / speed)
+    free_v = list(range(1, n_slots))
+    if boundary.end_velocity_mps is not None:
+        eq_rows.append(_select([n_slots], n_points, velocity=True))
+        eq_rhs.append(np.asarray(boundary.end_velocity_mps) / speed)
+    else:
+        free_v.append(n_slots)
+    skip_first_a0 = False
+    if jerk is not None:
+        if n_slots > 1:
+            eq_rows.append(a1[: 2 * (n_slots - 1)] - a0[2:])
+            eq_rhs.append(np.zeros(2 * (n_slots - 1)))
+        if boundary.start_accel_mps2 is not None:
+            eq_rows.append(a0[:2])
+            eq_rhs.append(np.asarray(boundary.start_accel_mps2) * tau / speed)
+            skip_first_a0 = True
+        if boundary.end_at_rest_accel and boundary.end_velocity_mps is not None:
+            eq_rows.append(a1[-2:])
+            eq_rhs.append(np.zeros(2))
+    e = sparse.vstack(eq_rows).tocsr()
+    eb = np.concatenate(eq_rhs)
+
+    socs: list[tuple[sparse.csr_matrix, FloatArray, int]] = []
+    if free_v:
+        socs.append(_soc_block(_select(free_v, n_points, velocity=True), LIMIT_SHRINK))
+    socs.append(_soc_block(_slot_rows(_VM, n_slots, n_points), LIMIT_SHRINK))
+    socs.append(_soc_block(a0[2:] if skip_first_a0 else a0, accel * LIMIT_SHRINK))
+    socs.append(_soc_block(a1, accel * LIMIT_SHRINK))
+    if jerk is not None:
+        socs.append(_soc_block(_slot_rows(_JERK, n_slots, n_points), jerk * LIMIT_SHRINK))
+    socs = [s for s in socs if s[2] > 0]
+
+    # Objective: weighted squared distances of the positions plus the smoothing term.
+    n_var = 4 * n_points
+    w = np.zeros(n_var)
+    w[: 2 * n_points] = np.repeat(np.asarray(weights, dtype=np.float64), 2)
+    p = sparse.diags(2.0 * w) + 2.0 * SMOOTHING / n_slots * (a0.T @ a0 + a1.T @ a1)
+    p = p + sparse.diags(np.full(n_var, 1e-9))
+    t = np.zeros(n_var)
+    t[: 2 * n_points] = ((np.asarray(target_m, dtype=np.float64) - origin) / unit).ravel()
+    lin = -2.0 * w * t
+
+    a_mat = sparse.vstack([e] + [s[0] for s in socs]).tocsc()
+    b = np.concatenate([eb] + [s[1] for s in socs])
+    cones: list[object] = [clarabel.ZeroConeT(e.shape[0])]
+    for s in socs:
+        cones.extend([_SOC3] * s[2])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = 1e-9
+    settings.tol_feas = 1e-9
+    settings.presolve_enable = False
+    solver = clarabel.DefaultSolver(sparse.triu(p).tocsc(), lin, a_mat, b, cones, settings)
+    sol = solver.solve()
+    status = str(sol.status)
+    if "Infeasible" in status:
+        return None
+    if status not in ("Solved", "AlmostSolved"):
+        raise SolverFailed(f"kinematic fit: Clarabel ended with {status}")
+    x = np.asarray(sol.x)
+    q = origin + unit * x[: 2 * n_points].reshape(-1, 2)
+    v = speed * x[2 * n_points :].reshape(-1, 2)
+    q[0], q[-1] = boundary.start_m, boundary.end_m
+    v[0] = boundary.start_velocity_mps
+    if boundary.end_velocity_mps is not None:
+        v[-1] = boundary.end_velocity_mps
+    spline = Spline(q, v, tau)
+    if not within_limits(spline, limits):
+        return None if status == "AlmostSolved" else _failed(spline, limits)
+    return spline
+
+
+def within_limits(spline: Spline, limits: Limits, rtol: float = CHECK_RTOL) -> bool:
+    """The hull maxima (every instant) are within V, A and J."""
+    speed, accel, jerk = spline.hull_maxima()
+    ok = speed <= limits.max_speed_mps * (1 + rtol) and accel <= limits.max_accel_mps2 * (1 + rtol)
+    if limits.max_jerk_mps3 is not None:
+        ok = ok and jerk <= limits.max_jerk_mps3 * (1 + rtol)
+    return bool(ok)
+
+
+def _failed(spline: Spline, limits: Limits) -> Spline:
+    speed, accel, jerk = spline.hull_maxima()
+    raise SolverFailed(
+        f"kinematic fit: the solution breaks a limit (speed {speed:.9g} of "
+        f"{limits.max_speed_mps:g}, acceleration {accel:.9g} of {limits.max_accel_mps2:g}, "
+        f"jerk {jerk:.9g})"
+    )
