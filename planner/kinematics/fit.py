@@ -93,7 +93,9 @@ def _select(points: list[int], n_points: int, velocity: bool) -> sparse.csr_matr
     )
 
 
-def _soc_block(m: sparse.csr_matrix, bound: float) -> tuple[sparse.csr_matrix, FloatArray, int]:
+def _soc_block(
+    m: sparse.csr_matrix, bound: float | FloatArray
+) -> tuple[sparse.csr_matrix, FloatArray, int]:
     """``||M_k z|| <= bound`` for every pair of rows of M, as Clarabel's ``b - A z in SOC``."""
     count = m.shape[0] // 2
     coo = m.tocoo()
@@ -109,9 +111,14 @@ def fit(
     weights: FloatArray,
     limits: Limits,
     boundary: Boundary,
+    slot_shrink: FloatArray | None = None,
 ) -> Spline | None:
     """The feasible trajectory nearest to ``target_m`` (N+1, 2) in the weighted least squares,
-    None when none exists (the programme is infeasible)."""
+    None when none exists (the programme is infeasible).
+
+    ``slot_shrink`` (N,), optional: each slot's limits (and its end velocity's) are
+    multiplied by it (online decisions keep the later slots of their tail strictly
+    inside the limits: :data:`planner.online.decision.TAIL_MARGIN`)."""
     n_slots = len(target_m) - 1
     n_points = n_slots + 1
     tau, speed = limits.tau, limits.max_speed_mps
@@ -148,14 +155,16 @@ def fit(
     e = sparse.vstack(eq_rows).tocsr()
     eb = np.concatenate(eq_rhs)
 
+    shrink = LIMIT_SHRINK * (np.ones(n_slots) if slot_shrink is None else slot_shrink)
     socs: list[tuple[sparse.csr_matrix, FloatArray, int]] = []
     if free_v:
-        socs.append(_soc_block(_select(free_v, n_points, velocity=True), LIMIT_SHRINK))
-    socs.append(_soc_block(_slot_rows(_VM, n_slots, n_points), LIMIT_SHRINK))
-    socs.append(_soc_block(a0[2:] if skip_first_a0 else a0, accel * LIMIT_SHRINK))
-    socs.append(_soc_block(a1, accel * LIMIT_SHRINK))
+        point_shrink = shrink[np.asarray(free_v) - 1]
+        socs.append(_soc_block(_select(free_v, n_points, velocity=True), point_shrink))
+    socs.append(_soc_block(_slot_rows(_VM, n_slots, n_points), shrink))
+    socs.append(_soc_block(a0[2:] if skip_first_a0 else a0, accel * shrink[int(skip_first_a0) :]))
+    socs.append(_soc_block(a1, accel * shrink))
     if jerk is not None:
-        socs.append(_soc_block(_slot_rows(_JERK, n_slots, n_points), jerk * LIMIT_SHRINK))
+        socs.append(_soc_block(_slot_rows(_JERK, n_slots, n_points), jerk * shrink))
     socs = [s for s in socs if s[2] > 0]
 
     # Objective: weighted squared distances of the positions plus the smoothing term.
@@ -181,11 +190,18 @@ def fit(
     solver = clarabel.DefaultSolver(sparse.triu(p).tocsc(), lin, a_mat, b, cones, settings)
     sol = solver.solve()
     status = str(sol.status)
-    if "Infeasible" in status:
+    if status in ("Solved", "AlmostSolved"):
+        x = np.asarray(sol.x)
+    elif n_var <= EQUALITY_FALLBACK_MAX_VARS:
+        # A horizon the equalities (nearly) determine, e.g. the last slot of a session:
+        # Clarabel's interior point has no interior to work in.  Solve the equality-
+        # constrained least squares directly; the cones are checked on the result below.
+        x = _equality_solution(p, lin, e, eb)
+        status = "AlmostSolved"
+    elif "Infeasible" in status:
         return None
-    if status not in ("Solved", "AlmostSolved"):
+    else:
         raise SolverFailed(f"kinematic fit: Clarabel ended with {status}")
-    x = np.asarray(sol.x)
     q = origin + unit * x[: 2 * n_points].reshape(-1, 2)
     v = speed * x[2 * n_points :].reshape(-1, 2)
     q[0], q[-1] = boundary.start_m, boundary.end_m
@@ -196,6 +212,24 @@ def fit(
     if not within_limits(spline, limits):
         return None if status == "AlmostSolved" else _failed(spline, limits)
     return spline
+
+
+#: Largest programme whose equality-constrained least squares is solved directly when
+#: Clarabel cannot (nearly determined horizons).
+EQUALITY_FALLBACK_MAX_VARS = 64
+
+
+def _equality_solution(
+    p: sparse.spmatrix, lin: FloatArray, e: sparse.spmatrix, eb: FloatArray
+) -> FloatArray:
+    """argmin 1/2 x'Px + lin'x subject to E x = eb (the KKT system, least squares)."""
+    n_var, n_eq = p.shape[0], e.shape[0]
+    kkt = np.zeros((n_var + n_eq, n_var + n_eq))
+    kkt[:n_var, :n_var] = p.toarray()
+    kkt[:n_var, n_var:] = e.toarray().T
+    kkt[n_var:, :n_var] = e.toarray()
+    rhs = np.concatenate([-lin, eb])
+    return np.asarray(np.linalg.lstsq(kkt, rhs, rcond=None)[0][:n_var])
 
 
 def within_limits(spline: Spline, limits: Limits, rtol: float = CHECK_RTOL) -> bool:

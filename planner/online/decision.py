@@ -35,7 +35,10 @@ import numpy as np
 
 from planner.airspace.zones import geometry, path_clearance_m, resample_path
 from planner.energy import slot_energy_j
-from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
+from planner.errors import Infeasible, InvalidProblem, KinematicsInfeasible, SlotInfeasibility
+from planner.kinematics.fit import Boundary, fit
+from planner.kinematics.path import SlotSamples, path_propulsion_power_w
+from planner.kinematics.spline import Samples, Spline, samples_per_slot
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
 from planner.online.config import OnlineConfig
 from planner.online.receding import lattice_receding_plan, receding_plan_free
@@ -66,6 +69,14 @@ class SlotDecision:
     # issue 12: propulsion of this slot's flight from the previous breaking point
     propulsion_power_w: float = 0.0
     propulsion_energy_j: float = 0.0
+    #: Issue 21 (kinematics only): p'(n tau) and the slot's samples, (n-1) tau .. n tau.
+    velocity_mps: FloatArray | None = None
+    trajectory: Samples | None = None
+
+    @property
+    def acceleration_mps2(self) -> FloatArray | None:
+        """p''(n tau) (kinematics only): the last sample of the slot's acceleration."""
+        return None if self.trajectory is None else self.trajectory.acceleration_mps2[-1]
 
     @property
     def total_rate_bps_hz(self) -> float:
@@ -88,14 +99,28 @@ def _slot_users(config: OnlineConfig, users: Sequence[FloatArray]) -> tuple[Floa
 
 
 def decide(
-    config: OnlineConfig, slot: int, previous_m: FloatArray, users: Sequence[FloatArray]
+    config: OnlineConfig,
+    slot: int,
+    previous_m: FloatArray,
+    users: Sequence[FloatArray],
+    previous_velocity_mps: FloatArray | None = None,
+    previous_accel_mps2: FloatArray | None = None,
 ) -> SlotDecision:
     """The decision for ``slot`` (1..N) from ``q[slot-1] = previous_m`` and the current users.
 
     ``users[g]`` is an ``(U_g, 2)`` array of group g's positions (may be empty).
     Raises :class:`~planner.errors.Infeasible` when no position the UAV may
     fly to serves every group's minimum rate.
+
+    Issue 21: with kinematics the previous decided state also holds the velocity
+    ``previous_velocity_mps`` (default: the start velocity at slot 1) and, with a jerk
+    limit, the acceleration ``previous_accel_mps2`` (default 0 at slot 1); the decision
+    is a pure function of them too (:func:`_kinematic_decision`).
     """
+    if config.kinematics is not None:
+        return _kinematic_decision(
+            config, slot, previous_m, users, previous_velocity_mps, previous_accel_mps2
+        )
     n, total = slot, config.slots
     if not 1 <= n <= total:
         raise InvalidProblem("slot", f"must be between 1 and {total}, got {n}")
@@ -134,6 +159,90 @@ def decide(
         airspace_clearance_m=clearance,
         propulsion_power_w=energy / config.slot_duration_s,
         propulsion_energy_j=energy,
+    )
+
+
+#: Weight of the rest of the horizon (towards the straight line to the end) against the
+#: decided point in the online kinematic fit.
+TAIL_WEIGHT = 1e-3
+#: The online fit plans slot j of its tail with the limits (1 - TAIL_MARGIN (j - n) / N),
+#: slot n the decided one: a slot's limits loosen as it comes closer, so the rest of the
+#: previous decision's trajectory lies strictly inside the next decision's programme
+#: (recursive feasibility with room for the solver), at most 1 % conservative.
+TAIL_MARGIN = 1e-2
+
+
+def _kinematic_decision(
+    config: OnlineConfig,
+    slot: int,
+    previous_m: FloatArray,
+    users: Sequence[FloatArray],
+    previous_velocity_mps: FloatArray | None,
+    previous_accel_mps2: FloatArray | None,
+) -> SlotDecision:
+    """Issue 21: today's decision, then the kinematically feasible point nearest to it.
+
+    The fit runs over the whole remaining horizon, from the previous decided state
+    (q, v and, with J, a) to the end state: the decided slot is the first piece of a
+    trajectory that reaches the end on time under V, A and J (stopping included when
+    the end velocity is zero), so the next decision always has a feasible answer
+    (the rest of this one's).
+    """
+    kin = config.kinematics
+    assert kin is not None
+    n, total = slot, config.slots
+    previous_m = np.asarray(previous_m, dtype=np.float64)
+    if previous_velocity_mps is None:
+        if n != 1:
+            raise InvalidProblem("previous_velocity_mps", "is required after slot 1")
+        previous_velocity_mps = kin.start_velocity_mps
+    velocity = np.asarray(previous_velocity_mps, dtype=np.float64)
+    accel = None
+    if kin.max_jerk_mps3 is not None:
+        accel = np.zeros(2) if previous_accel_mps2 is None else np.asarray(previous_accel_mps2)
+    plain = decide(replace(config, kinematics=None), slot, previous_m, users)
+    users_m, present = _slot_users(config, users)
+    remaining = total - n + 1
+    t = np.linspace(0.0, 1.0, remaining)[:, None]
+    target = np.vstack(
+        [previous_m, plain.breaking_point_m + t * (config.end_m - plain.breaking_point_m)]
+    )
+    weights = np.full(remaining + 1, TAIL_WEIGHT)
+    weights[1] = 1.0
+    boundary = Boundary(previous_m, velocity, accel, config.end_m, kin.end_velocity_mps, True)
+    shrink = 1.0 - TAIL_MARGIN * np.arange(remaining) / total
+    spline = fit(target, weights, config.kinematic_limits(), boundary, shrink)
+    if spline is None:
+        raise KinematicsInfeasible(
+            "slot",
+            f"{n}: the end state cannot be reached from the previous decided state "
+            f"(q {previous_m.tolist()}, v {velocity.tolist()}) under the kinematic limits",
+        )
+    point = spline.q[1]
+    gains = normalised_gains(
+        point, users_m, present, config.altitude_m, config.gamma0, config.channel_model
+    )
+    power_w, feasible = point_power(gains, config.min_rate_bps_hz, config.max_power_w)
+    if not feasible:
+        raise _slot_infeasible(config, n, gains)
+    piece = Spline(spline.q[:2], spline.v[:2], spline.tau)
+    m = samples_per_slot(config.slot_duration_s)
+    segment = piece.sample_slot(1, m)
+    power = float(
+        path_propulsion_power_w(
+            SlotSamples(segment.position_m[None], segment.velocity_mps[None]), config.propulsion
+        )[0]
+    )
+    return SlotDecision(
+        slot=n,
+        breaking_point_m=point,
+        power_w=power_w,
+        rates_bps_hz=rates_bps_hz(gains, power_w),
+        end_miss_m=float(np.linalg.norm(config.end_m - point)) if n == total else 0.0,
+        propulsion_power_w=power,
+        propulsion_energy_j=power * config.slot_duration_s,
+        velocity_mps=spline.v[1],
+        trajectory=segment,
     )
 
 
@@ -451,7 +560,15 @@ class OnlinePlanner:
         """Decide the next slot from the users' current positions (one array per group)."""
         if self.slot >= self.config.slots:
             raise InvalidProblem("slot", f"all {self.config.slots} slots are decided")
-        decision = decide(self.config, self.slot + 1, self.position_m, users)
+        last = self.decisions[-1] if self.decisions else None
+        decision = decide(
+            self.config,
+            self.slot + 1,
+            self.position_m,
+            users,
+            None if last is None else last.velocity_mps,
+            None if last is None else last.acceleration_mps2,
+        )
         self.decisions.append(decision)
         return decision
 

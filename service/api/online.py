@@ -76,6 +76,7 @@ def decision_json(record: DecisionRecord) -> dict[str, Any]:
         "total_rate_bps_hz": record.total_rate_bps_hz,
         "slot_rate_bps_hz": record.slot_rate_bps_hz,
         "end_miss_m": record.end_miss_m,
+        **(record.kinematics or {}),  # issue 21: velocity_mps, trajectory
     }
 
 
@@ -275,6 +276,10 @@ async def _decide_slot(
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )
     payload = {"config": record.config, "slot": slot, "previous_m": previous_m, "users": users}
+    if previous is not None and previous.kinematics is not None:
+        # Issue 21: the previous decided state (q, v, a): the decision is a function of it.
+        payload["previous_velocity_mps"] = previous.kinematics["velocity_mps"]
+        payload["previous_accel_mps2"] = previous.kinematics["trajectory"]["acceleration_mps2"][-1]
     policy = str(record.config.get("policy", "greedy"))
     started = time.perf_counter()
     try:
@@ -300,6 +305,9 @@ async def _decide_slot(
         slot_rate_bps_hz=result["slot_rate_bps_hz"],
         total_rate_bps_hz=cumulative,
         end_miss_m=result["end_miss_m"],
+        kinematics={"velocity_mps": result["velocity_mps"], "trajectory": result["trajectory"]}
+        if "velocity_mps" in result
+        else None,
     )
     try:
         stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)

@@ -62,7 +62,6 @@ class StrictIn(BaseModel):
         return data
 
 
-
 class _Out(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -123,6 +122,13 @@ class Uav(StrictIn):
     max_climb_mps: AltitudeOption = None
     start_altitude_m: AltitudeOption = None
     end_altitude_m: AltitudeOption = None
+    # Issue 21: kinematics (the planner checks them and names the field).
+    max_accel_mps2: PositiveFloat | None = Field(default=None, description="A, m/s^2")
+    max_jerk_mps3: PositiveFloat | None = Field(default=None, description="J, m/s^3 (with A)")
+    start_velocity_mps: Point | None = Field(default=None, description="[e, n], default [0, 0]")
+    end_velocity_mps: Point | None = Field(
+        default=None, description="[e, n], default [0, 0]; null: free"
+    )
 
 
 class Horizon(StrictIn):

@@ -59,8 +59,25 @@ def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
     config = OnlineConfig.from_request(payload["config"])
     users = [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in payload["users"]]
     previous = np.asarray(payload["previous_m"], dtype=np.float64)
-    decision = decide(config, int(payload["slot"]), previous, users)
+    # Issue 21: the previous decided state's velocity and acceleration (kinematics only).
+    velocity = payload.get("previous_velocity_mps")
+    accel = payload.get("previous_accel_mps2")
+    decision = decide(
+        config,
+        int(payload["slot"]),
+        previous,
+        users,
+        None if velocity is None else np.asarray(velocity, dtype=np.float64),
+        None if accel is None else np.asarray(accel, dtype=np.float64),
+    )
+    kinematic: dict[str, Any] = {}
+    if decision.velocity_mps is not None and decision.trajectory is not None:
+        kinematic = {
+            "velocity_mps": [float(v) for v in decision.velocity_mps],
+            "trajectory": decision.trajectory.to_dict(),
+        }
     return {
+        **kinematic,
         "slot": decision.slot,
         "breaking_point_m": [float(v) for v in decision.breaking_point_m],
         "power_w": [float(v) for v in decision.power_w],

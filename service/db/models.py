@@ -79,6 +79,8 @@ class DecisionRow(Base):
     total_rate_bps_hz: Mapped[float] = mapped_column(Float)
     end_miss_m: Mapped[float] = mapped_column(Float, default=0.0)
     decided_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    #: Issue 21: the slot's velocity and trajectory samples (sessions with kinematics only).
+    kinematics: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
 
 class UploadRow(Base):

@@ -49,6 +49,8 @@ class DecisionRecord:
     slot_rate_bps_hz: float
     total_rate_bps_hz: float
     end_miss_m: float
+    #: Issue 21 (sessions with kinematics): {"velocity_mps", "trajectory"}; None without.
+    kinematics: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ def decision_record(row: Any) -> DecisionRecord:
         slot_rate_bps_hz=row.slot_rate_bps_hz,
         total_rate_bps_hz=row.total_rate_bps_hz,
         end_miss_m=row.end_miss_m,
+        kinematics=row.kinematics,
     )
 
 

@@ -69,6 +69,7 @@ DECISION_COLUMNS = (
     DecisionRow.slot_rate_bps_hz,
     DecisionRow.total_rate_bps_hz,
     DecisionRow.end_miss_m,
+    DecisionRow.kinematics,
 )
 
 
@@ -399,6 +400,7 @@ class Repository(Store):
             "slot_rate_bps_hz": record.slot_rate_bps_hz,
             "total_rate_bps_hz": record.total_rate_bps_hz,
             "end_miss_m": record.end_miss_m,
+            "kinematics": record.kinematics,
             "decided_at": utcnow(),
         }
         with self.engine.connect() as conn, conn.begin() as transaction:
