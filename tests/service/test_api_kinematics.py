@@ -1,0 +1,73 @@
+"""Issue 21 over HTTP: sessions with kinematics answer velocity_mps and the slot trajectory."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from tests.service.conftest import AsgiClient, session_request, slot_body
+from tests.utils.kinematics_check import check_trajectory
+
+
+def _kin_session(**uav: object) -> dict:
+    body = session_request(slots=6)
+    body["horizon"]["duration_s"] = 20.0  # 80 m from rest to rest at 2.5 m/s^2 needs > 12 s
+    body["uav"].update({"max_accel_mps2": 2.5, **uav})
+    return body
+
+
+def test_slot_answers_carry_velocity_and_trajectory(api: AsgiClient) -> None:
+    created = api.post("/v1/sessions", json=_kin_session(max_jerk_mps3=5.0))
+    assert created.status_code == 201, created.text
+    url = f"/v1/sessions/{created.json()['id']}/slots"
+    answers = []
+    for n in range(1, 7):
+        response = api.post(url, json=slot_body(n, shift_m=1.0))
+        assert response.status_code == 200, response.text
+        answers.append(response.json())
+    again = api.post(url, json=slot_body(6, shift_m=1.0))  # idempotent re-send
+    assert again.status_code == 200 and again.json() == answers[-1]
+    segments = [a["trajectory"] for a in answers]
+    tau = 20.0 / 6
+    traj = {
+        "dt_s": segments[0]["dt_s"],
+        "position_m": segments[0]["position_m"][:1]
+        + [p for s in segments for p in s["position_m"][1:]],
+        "velocity_mps": segments[0]["velocity_mps"][:1]
+        + [v for s in segments for v in s["velocity_mps"][1:]],
+        "acceleration_mps2": [a for s in segments for a in s["acceleration_mps2"][:-1]]
+        + segments[-1]["acceleration_mps2"][-1:],
+    }
+    q = [[-40.0, 0.0]] + [a["breaking_point_m"] for a in answers]
+    vel = [[0.0, 0.0]] + [a["velocity_mps"] for a in answers]
+    check_trajectory(traj, q, vel, tau, 10.0, 2.5, 5.0)
+    for prev, nxt in itertools.pairwise(segments):  # C2 across the answers
+        np.testing.assert_allclose(
+            nxt["acceleration_mps2"][0], prev["acceleration_mps2"][-1], atol=1e-6
+        )
+
+
+def test_without_kinematics_no_new_key(api: AsgiClient) -> None:
+    created = api.post("/v1/sessions", json=session_request(slots=6))
+    url = f"/v1/sessions/{created.json()['id']}/slots"
+    answer = api.post(url, json=slot_body(1)).json()
+    assert "velocity_mps" not in answer and "trajectory" not in answer
+
+
+def test_bad_and_infeasible_kinematics_are_422(api: AsgiClient) -> None:
+    bad = api.post("/v1/sessions", json=_kin_session(max_accel_mps2=-2.0))
+    assert bad.status_code == 422 and "max_accel_mps2" in bad.text
+    fast = api.post("/v1/sessions", json=_kin_session(start_velocity_mps=[20.0, 0.0]))
+    assert fast.status_code == 422, fast.text
+    assert "start_velocity_mps" in fast.text
+    far = api.post("/v1/sessions", json=_kin_session(max_accel_mps2=0.5))
+    assert far.status_code == 422 and "uav.end_m" in far.text
+    body = {
+        **_kin_session(),
+        "groups": [{"name": "g1", "min_rate_bps_hz": 0.1, "users": [{"position_m": [0.0, 0.0]}]}],
+        "solver": {"method": "paper"},
+    }
+    body.pop("policy")
+    paper = api.post("/v1/plans", json=body)
+    assert paper.status_code == 422 and "solver.method" in paper.text
