@@ -12,6 +12,9 @@
    ``optimality_gap``; then the summary the issues' targets are stated in.
    The same with U_g=10 (``global`` and ``asm``).
 2. One online slot decision, in process, for both policies.
+4. (issue 21) Kinematics: global and asm with A and J vs without (time ratio,
+   rate given up, path-averaged over breaking-point rate), and online decisions
+   with kinematics (median time).  ``--only kinematics`` runs just this.
 3. Scale of ``global``: N = 10, 100, 1000 slots with G=4, U_g=10, both with
    the horizon fixed (T = 10 s, slots get shorter) and with the slot length
    fixed (T = N * 10/6 s); then users per group at N = 100.
@@ -452,13 +455,63 @@ def scale(baseline: Baseline | None) -> None:
     print("target: N = 1000, G = 4, U_g = 10, T = 10 s in <= 1 s")
 
 
+def kinematics(seeds: int) -> None:
+    """Issue 21: planning with kinematics vs without, and online decisions with kinematics."""
+    print("\n== 4. Kinematics (issue 21): G=3, U_g=5, N=6, T=20 s, A 2.5 m/s^2, J 5 m/s^3 ==")
+    print(
+        f"{'method':>7} {'seeds':>5} {'median s':>9} {'kin median s':>13} {'ratio':>6} "
+        f"{'rate loss':>10} {'path/bp':>8}"
+    )
+    for method in ("global", "asm"):
+        plain_s, kin_s, loss, path = [], [], [], []
+        for seed in range(seeds):
+            request = paper_request(seed, slots=6, duration_s=20.0, method=method)
+            kin = json.loads(json.dumps(request))
+            kin["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+            base = plan(problem_from_request(request))  # warm (and the reference)
+            started = time.perf_counter()
+            plan(problem_from_request(request))
+            plain_s.append(time.perf_counter() - started)
+            started = time.perf_counter()
+            result = plan(problem_from_request(kin))
+            kin_s.append(time.perf_counter() - started)
+            loss.append(1.0 - result.total_rate_bps_hz / base.total_rate_bps_hz)
+            assert result.kinematic is not None
+            path.append(float(result.kinematic.path_rates_bps_hz.sum()) / result.total_rate_bps_hz)
+        a, b = statistics.median(plain_s), statistics.median(kin_s)
+        print(
+            f"{method:>7} {seeds:5d} {a:9.4f} {b:13.4f} {b / a:6.2f} "
+            f"{statistics.mean(loss):10.2%} {statistics.mean(path):8.4f}"
+        )
+    print("target: kinematics cost <= 2x the time without (ratio of medians, warm, in process)")
+    for policy in ("greedy", "receding"):
+        times: list[float] = []
+        for seed in range(seeds):
+            request = paper_request(seed, slots=6, duration_s=20.0)
+            request.pop("solver")
+            request["policy"] = policy
+            request["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+            config = OnlineConfig.from_request(request)
+            users = [np.array([u["position_m"] for u in g["users"]]) for g in request["groups"]]
+            q, v, acc = config.start_m, None, None
+            for n in range(1, config.slots + 1):
+                started = time.perf_counter()
+                d = decide(config, n, q, users, v, acc)
+                times.append(time.perf_counter() - started)
+                q, v, acc = d.breaking_point_m, d.velocity_mps, d.acceleration_mps2
+        print(
+            f"online {policy:>8} with kinematics: median {statistics.median(times) * 1e3:.2f} ms, "
+            f"max {max(times) * 1e3:.2f} ms over {len(times)} decisions (target: median <= 2 ms)"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--no-paper", action="store_true", help="skip the slow paper method")
-    parser.add_argument("--only", choices=("paper", "online", "scale"))
+    parser.add_argument("--only", choices=("paper", "online", "scale", "kinematics"))
     parser.add_argument("--baseline", metavar="DIR", help="an older checkout to compare with")
     parser.add_argument(
         "--twins",
@@ -480,6 +533,8 @@ def main() -> None:
             online(min(args.seeds, 10), args.baseline)
         if args.only in (None, "scale"):
             scale(baseline)
+        if args.only in (None, "kinematics"):
+            kinematics(min(args.seeds, 10))
     finally:
         if baseline is not None:
             baseline.close()
