@@ -485,23 +485,32 @@ def kinematics(seeds: int) -> None:
         )
     print("target: kinematics cost <= 2x the time without (ratio of medians, warm, in process)")
     for policy in ("greedy", "receding"):
-        times: list[float] = []
-        for seed in range(seeds):
-            request = paper_request(seed, slots=6, duration_s=20.0)
-            request.pop("solver")
-            request["policy"] = policy
-            request["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
-            config = OnlineConfig.from_request(request)
-            users = [np.array([u["position_m"] for u in g["users"]]) for g in request["groups"]]
-            q, v, acc = config.start_m, None, None
-            for n in range(1, config.slots + 1):
-                started = time.perf_counter()
-                d = decide(config, n, q, users, v, acc)
-                times.append(time.perf_counter() - started)
-                q, v, acc = d.breaking_point_m, d.velocity_mps, d.acceleration_mps2
+        figures = {}
+        for kinematic in (False, True):
+            times: list[float] = []
+            for seed in range(seeds):
+                request = paper_request(seed, slots=6, duration_s=20.0)
+                request.pop("solver")
+                request["policy"] = policy
+                if kinematic:
+                    request["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+                config = OnlineConfig.from_request(request)
+                users = [np.array([u["position_m"] for u in g["users"]]) for g in request["groups"]]
+                for timed in (False, True):  # the second pass is timed (warm)
+                    q, v, acc = config.start_m, None, None
+                    for n in range(1, config.slots + 1):
+                        started = time.perf_counter()
+                        d = decide(config, n, q, users, v, acc)
+                        elapsed = time.perf_counter() - started
+                        q, v, acc = d.breaking_point_m, d.velocity_mps, d.acceleration_mps2
+                        if timed:
+                            times.append(elapsed)
+            figures[kinematic] = (statistics.median(times), max(times), len(times))
+        (a, _, _), (b, worst, count) = figures[False], figures[True]
         print(
-            f"online {policy:>8} with kinematics: median {statistics.median(times) * 1e3:.2f} ms, "
-            f"max {max(times) * 1e3:.2f} ms over {len(times)} decisions (target: median <= 2 ms)"
+            f"online {policy:>8}: median {a * 1e3:.2f} ms without kinematics, "
+            f"{b * 1e3:.2f} ms with (max {worst * 1e3:.2f} ms, {count} decisions); "
+            "target: median <= 2 ms with kinematics"
         )
 
 

@@ -17,6 +17,7 @@ start state to the end state in the horizon under the limits.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import clarabel
@@ -106,6 +107,68 @@ def _soc_block(
     return a, b, count
 
 
+@dataclass(frozen=True)
+class _Structure:
+    """What a programme's size and options fix: the constraint matrix, the cones, the
+    objective's smoothing part (upper triangle, CSC, with its diagonal's positions)."""
+
+    a_mat: sparse.csc_matrix
+    e: sparse.csr_matrix
+    cones: list[object]
+    p_base: sparse.csc_matrix
+    diag_index: np.ndarray
+    free_v: np.ndarray
+    n_soc: int
+
+
+@functools.lru_cache(maxsize=256)
+def _structure(
+    n_slots: int, has_jerk: bool, end_fixed: bool, start_a: bool, end_rest: bool
+) -> _Structure:
+    n_points = n_slots + 1
+    a0 = _slot_rows(_A0, n_slots, n_points)
+    a1 = _slot_rows(_A1, n_slots, n_points)
+    # Equalities: the end states, and with J the acceleration's continuity.
+    eq_rows = [_select([0, n_slots], n_points, velocity=False)]
+    eq_rows.append(_select([0], n_points, velocity=True))
+    free_v = list(range(1, n_slots))
+    if end_fixed:
+        eq_rows.append(_select([n_slots], n_points, velocity=True))
+    else:
+        free_v.append(n_slots)
+    if has_jerk and n_slots > 1:
+        eq_rows.append(a1[: 2 * (n_slots - 1)] - a0[2:])
+    if start_a:
+        eq_rows.append(a0[:2])
+    if end_rest:
+        eq_rows.append(a1[-2:])
+    e = sparse.vstack(eq_rows).tocsr()
+    blocks = [
+        _select(free_v, n_points, velocity=True),
+        _slot_rows(_VM, n_slots, n_points),
+        a0[2:] if start_a else a0,
+        a1,
+    ]
+    if has_jerk:
+        blocks.append(_slot_rows(_JERK, n_slots, n_points))
+    socs = [_soc_block(m, 0.0) for m in blocks if m.shape[0] > 0]
+    n_soc = sum(c for _, _, c in socs)
+    a_mat = sparse.vstack([e] + [s[0] for s in socs]).tocsc()
+    n_var = 4 * n_points
+    smooth = 2.0 * SMOOTHING / n_slots * (a0.T @ a0 + a1.T @ a1)
+    p_base = sparse.triu(smooth + sparse.diags(np.full(n_var, 1e-9))).tocsc()
+    p_base.sort_indices()
+    diag_index = np.array(
+        [
+            p_base.indptr[j]
+            + int(np.searchsorted(p_base.indices[p_base.indptr[j] : p_base.indptr[j + 1]], j))
+            for j in range(n_var)
+        ]
+    )
+    cones: list[object] = [clarabel.ZeroConeT(e.shape[0])] + [_SOC3] * n_soc
+    return _Structure(a_mat, e, cones, p_base, diag_index, np.asarray(free_v, dtype=np.intp), n_soc)
+
+
 def fit(
     target_m: FloatArray,
     weights: FloatArray,
@@ -126,68 +189,47 @@ def fit(
     origin = np.asarray(boundary.start_m, dtype=np.float64)
     accel = limits.max_accel_mps2 * tau / speed
     jerk = None if limits.max_jerk_mps3 is None else limits.max_jerk_mps3 * tau**2 / speed
-    a0 = _slot_rows(_A0, n_slots, n_points)
-    a1 = _slot_rows(_A1, n_slots, n_points)
+    end_fixed = boundary.end_velocity_mps is not None
+    start_a = jerk is not None and boundary.start_accel_mps2 is not None
+    end_rest = jerk is not None and boundary.end_at_rest_accel and end_fixed
+    st = _structure(n_slots, jerk is not None, end_fixed, start_a, end_rest)
 
-    # Equalities: the end states, and with J the acceleration's continuity.
-    eq_rows = [_select([0, n_slots], n_points, velocity=False)]
-    eq_rhs = [np.concatenate([np.zeros(2), (boundary.end_m - origin) / unit])]
-    eq_rows.append(_select([0], n_points, velocity=True))
+    # Right-hand sides, in the order of _structure's rows.
+    eq_rhs = [np.zeros(2), (boundary.end_m - origin) / unit]
     eq_rhs.append(np.asarray(boundary.start_velocity_mps) / speed)
-    free_v = list(range(1, n_slots))
-    if boundary.end_velocity_mps is not None:
-        eq_rows.append(_select([n_slots], n_points, velocity=True))
+    if end_fixed:
         eq_rhs.append(np.asarray(boundary.end_velocity_mps) / speed)
-    else:
-        free_v.append(n_slots)
-    skip_first_a0 = False
-    if jerk is not None:
-        if n_slots > 1:
-            eq_rows.append(a1[: 2 * (n_slots - 1)] - a0[2:])
-            eq_rhs.append(np.zeros(2 * (n_slots - 1)))
-        if boundary.start_accel_mps2 is not None:
-            eq_rows.append(a0[:2])
-            eq_rhs.append(np.asarray(boundary.start_accel_mps2) * tau / speed)
-            skip_first_a0 = True
-        if boundary.end_at_rest_accel and boundary.end_velocity_mps is not None:
-            eq_rows.append(a1[-2:])
-            eq_rhs.append(np.zeros(2))
-    e = sparse.vstack(eq_rows).tocsr()
+    if jerk is not None and n_slots > 1:
+        eq_rhs.append(np.zeros(2 * (n_slots - 1)))
+    if start_a:
+        eq_rhs.append(np.asarray(boundary.start_accel_mps2) * tau / speed)
+    if end_rest:
+        eq_rhs.append(np.zeros(2))
     eb = np.concatenate(eq_rhs)
-
     shrink = LIMIT_SHRINK * (np.ones(n_slots) if slot_shrink is None else slot_shrink)
-    socs: list[tuple[sparse.csr_matrix, FloatArray, int]] = []
-    if free_v:
-        point_shrink = shrink[np.asarray(free_v) - 1]
-        socs.append(_soc_block(_select(free_v, n_points, velocity=True), point_shrink))
-    socs.append(_soc_block(_slot_rows(_VM, n_slots, n_points), shrink))
-    socs.append(_soc_block(a0[2:] if skip_first_a0 else a0, accel * shrink[int(skip_first_a0) :]))
-    socs.append(_soc_block(a1, accel * shrink))
+    bounds = [shrink[st.free_v - 1], shrink, accel * shrink[int(start_a) :], accel * shrink]
     if jerk is not None:
-        socs.append(_soc_block(_slot_rows(_JERK, n_slots, n_points), jerk * shrink))
-    socs = [s for s in socs if s[2] > 0]
+        bounds.append(jerk * shrink)
+    soc_b = np.zeros(3 * st.n_soc)
+    soc_b[0::3] = np.concatenate(bounds)
+    b = np.concatenate([eb, soc_b])
 
     # Objective: weighted squared distances of the positions plus the smoothing term.
     n_var = 4 * n_points
     w = np.zeros(n_var)
     w[: 2 * n_points] = np.repeat(np.asarray(weights, dtype=np.float64), 2)
-    p = sparse.diags(2.0 * w) + 2.0 * SMOOTHING / n_slots * (a0.T @ a0 + a1.T @ a1)
-    p = p + sparse.diags(np.full(n_var, 1e-9))
+    p = st.p_base.copy()
+    p.data[st.diag_index] += 2.0 * w
     t = np.zeros(n_var)
     t[: 2 * n_points] = ((np.asarray(target_m, dtype=np.float64) - origin) / unit).ravel()
     lin = -2.0 * w * t
-
-    a_mat = sparse.vstack([e] + [s[0] for s in socs]).tocsc()
-    b = np.concatenate([eb] + [s[1] for s in socs])
-    cones: list[object] = [clarabel.ZeroConeT(e.shape[0])]
-    for s in socs:
-        cones.extend([_SOC3] * s[2])
+    a_mat, e, cones = st.a_mat, st.e, st.cones
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = 1e-9
     settings.tol_feas = 1e-9
     settings.presolve_enable = False
-    solver = clarabel.DefaultSolver(sparse.triu(p).tocsc(), lin, a_mat, b, cones, settings)
+    solver = clarabel.DefaultSolver(p, lin, a_mat, b, cones, settings)
     sol = solver.solve()
     status = str(sol.status)
     if status in ("Solved", "AlmostSolved"):
