@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.airspace.zones import path_clearance_m
+from planner.alternation.alternate import alternate
 from planner.errors import InvalidProblem, KinematicsInfeasible
 from planner.evaluation import Evaluation, evaluate
 from planner.kinematics.fit import fit
@@ -68,9 +69,12 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
         )
     evaluation, spline = best
     moved = float(np.linalg.norm(spline.q - target, axis=1).max())
+    fitted_rate = evaluation.total_rate_bps_hz
+    evaluation, spline = _refine(problem, evaluation, spline)
     notes.append(
         f"kinematic fit (cubic Hermite pieces, limits certified at every instant): breaking "
         f"points moved by at most {moved:.4g} m; total rate {plan.total_rate_bps_hz:.6g} -> "
+        f"{fitted_rate:.6g} bit/s/Hz; then asm iterations with the kinematic cones: "
         f"{evaluation.total_rate_bps_hz:.6g} bit/s/Hz"
     )
     m = samples_per_slot(problem.slot_duration_s)
@@ -97,6 +101,47 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
         propulsion_power_w=path_propulsion_power_w(slots, problem.propulsion),
         airspace_clearance_m=clearance,
     )
+
+
+#: The asm iterations with the kinematic cones: at most this many, stopping once one gains
+#: less than this fraction (bench/bench_planner.py --only kinematics: the time ratio).
+KINEMATIC_ITERATIONS = 8
+KINEMATIC_MIN_GAIN_REL = 1e-5
+#: Weight of the breaking points when the velocities of a refined path are recomputed.
+REFIT_WEIGHT = 1e4
+
+
+def _refine(problem: Problem, start: Evaluation, spline: Spline) -> tuple[Evaluation, Spline]:
+    """``asm`` iterations whose trajectory steps carry the kinematic cones, from the fit;
+    the velocities of the path reached are recomputed by a fit that holds its breaking
+    points (nearly) fixed.  The better feasible of the two is kept."""
+    if problem.airspace is not None:  # the separating lines and the cones: not together (yet)
+        return start, spline
+    outcome = alternate(
+        problem,
+        start.breaking_points_m,
+        start.power_w,
+        "asm",
+        min(problem.max_iterations, KINEMATIC_ITERATIONS),
+        min_gain_rel=KINEMATIC_MIN_GAIN_REL,
+        evaluated=start,
+        kinematic=True,
+    )
+    if outcome.evaluation.total_rate_bps_hz <= start.total_rate_bps_hz:
+        return start, spline
+    q = outcome.evaluation.breaking_points_m
+    refit = fit(
+        q,
+        np.full(problem.slots + 1, REFIT_WEIGHT),
+        problem.kinematic_limits(),
+        problem.kinematic_boundary(),
+    )
+    if refit is None:
+        return start, spline
+    evaluation = evaluate(problem, refit.q)
+    if not evaluation.feasible or evaluation.total_rate_bps_hz <= start.total_rate_bps_hz:
+        return start, spline
+    return evaluation, refit
 
 
 def _clearance(problem: Problem, spline: Spline, m: int) -> float | None:

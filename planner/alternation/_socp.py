@@ -36,6 +36,7 @@ import numpy as np
 from scipy import sparse
 
 from planner.alternation._energy_cone import EnergyBudget, energy_rows
+from planner.alternation._kinematic_cone import KinematicCone, kinematic_rows
 from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
@@ -73,8 +74,13 @@ def socp_trajectory_step(
     halfplanes: tuple[IntArray, FloatArray, FloatArray, IntArray] | None = None,
     energy: EnergyBudget | None = None,
     channel: ChannelModel | None = None,
+    kinematic: KinematicCone | None = None,
 ) -> FloatArray:
     r"""One trajectory step (see module docstring); returns the new ``q[0..N]``.
+
+    ``kinematic`` (issue 21) adds the velocities and the kinematic hull cones
+    (:mod:`planner.alternation._kinematic_cone`): the new path is one a trajectory
+    within V, A (and J) at every instant can fly.
 
     ``halfplanes = (segment, normal, offset, frozen)`` (airspace, from
     :meth:`planner.airspace.zones.AirspaceGeometry.separating_halfplanes`) adds the
@@ -266,6 +272,13 @@ def socp_trajectory_step(
         blocks_a += e_blocks  # the earlier rows have no entries in the new columns
         blocks_b += e_rhs
         cones.extend(e_cones)
+        p_diag = np.concatenate([p_diag, np.zeros(n_new)])
+        lin = np.concatenate([lin, np.zeros(n_new)])
+    if kinematic is not None:  # --- issue 21: the velocities and the kinematic cones
+        n_new, k_blocks, k_rhs, k_cones = kinematic_rows(q0, kinematic, scale, len(lin))
+        blocks_a += k_blocks
+        blocks_b += k_rhs
+        cones.extend(k_cones)
         p_diag = np.concatenate([p_diag, np.zeros(n_new)])
         lin = np.concatenate([lin, np.zeros(n_new)])
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from planner.airspace.zones import geometry
 from planner.alternation._energy_cone import EnergyBudget
+from planner.alternation._kinematic_cone import KinematicCone
 from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
@@ -101,8 +102,19 @@ def _exact_power(problem: Problem, q: FloatArray, _previous: FloatArray) -> Floa
 
 
 def _socp_step(
-    problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None = None
+    problem: Problem,
+    q: FloatArray,
+    power_w: FloatArray,
+    trust_m: float | None = None,
+    kinematic: bool = False,
 ) -> FloatArray:
+    if kinematic:
+        # Issue 21: a step the solver cannot take keeps the trajectory (the alternation
+        # then stops); the start is kinematically feasible, so there is always one.
+        try:
+            return _socp_call(problem, q, power_w, trust_m, kinematic)
+        except SolverFailed:
+            return q
     if problem.energy_budget_j is not None:
         # Issue 12: a budget met with equality leaves the programme almost empty; a step
         # the solver cannot take keeps the trajectory (the alternation then stops).
@@ -114,7 +126,11 @@ def _socp_step(
 
 
 def _socp_call(
-    problem: Problem, q: FloatArray, power_w: FloatArray, trust_m: float | None
+    problem: Problem,
+    q: FloatArray,
+    power_w: FloatArray,
+    trust_m: float | None,
+    kinematic: bool = False,
 ) -> FloatArray:
     halfplanes = None
     if problem.airspace is not None:
@@ -141,6 +157,20 @@ def _socp_call(
         if problem.energy_budget_j is None
         else EnergyBudget(problem.propulsion, problem.slot_duration_s, problem.energy_budget_j),
         channel=problem.channel_model,
+        kinematic=_kinematic_cone(problem) if kinematic else None,
+    )
+
+
+def _kinematic_cone(problem: Problem) -> KinematicCone:
+    kin = problem.kinematics
+    assert kin is not None
+    return KinematicCone(
+        problem.max_speed_mps,
+        kin.max_accel_mps2,
+        kin.max_jerk_mps3,
+        problem.slot_duration_s,
+        kin.start_velocity_mps,
+        kin.end_velocity_mps,
     )
 
 
@@ -243,6 +273,7 @@ def alternate(
     step_slack_bps_hz: float | None = None,
     rival: Rival | None = None,
     evaluated: Evaluation | None = None,
+    kinematic: bool = False,
 ) -> AsmOutcome:
     """Run the ASM from a feasible ``(q, power_w)`` (see module docstring).
 
@@ -259,13 +290,15 @@ def alternate(
     ``rival`` (a plan another start reached) also stops the iterations once
     :meth:`Rival.beats` says this alternation is lost to it; the caller keeps
     the rival then.  ``evaluated`` is ``evaluate(problem, q, power_w)`` when the
-    caller has it (the same object is then not computed again).
+    caller has it (the same object is then not computed again).  ``kinematic``
+    (issue 21, ``asm`` only) adds the kinematic cones to every trajectory step; the
+    start must then be a kinematically feasible path.
     """
     if step_slack_bps_hz is None:
         step_slack_bps_hz = STEP_SLACK_BPS_HZ
     trajectory_step, power_step = STEPS[method]
-    if trust_radius_m is not None and method == "asm":
-        trajectory_step = functools.partial(_socp_step, trust_m=trust_radius_m)
+    if (trust_radius_m is not None or kinematic) and method == "asm":
+        trajectory_step = functools.partial(_socp_step, trust_m=trust_radius_m, kinematic=kinematic)
     given = evaluated is not None and evaluated.breaking_points_m is q
     if evaluated is None or not given or evaluated.power_w is not power_w:
         evaluated = evaluate(problem, q, power_w)

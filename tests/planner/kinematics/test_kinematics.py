@@ -206,3 +206,26 @@ def test_online_kinematics_refuse_dropped_reachability() -> None:
     with pytest.raises(InvalidProblem) as err:
         OnlineConfig.from_request(request)
     assert err.value.field == "reachability"
+
+
+@pytest.mark.parametrize("jerk", [None, 5.0])
+@pytest.mark.parametrize("end", [None, [1.0, -2.0]])
+def test_asm_kinematic_rows_template_equals_the_direct_build(jerk, end) -> None:
+    from planner.alternation import _kinematic_cone as kc
+
+    rng = np.random.default_rng(0)
+    q0 = rng.normal(size=(7, 2)) * 10
+    spec = kc.KinematicCone(
+        10.0, 2.5, jerk, 2.0, np.array([1.0, 0.5]), None if end is None else np.array(end)
+    )
+    n_new, blocks, rhs, cones = kc.kinematic_rows(q0, spec, 3.0, 11)
+    ref_blocks, ref_rhs, ref_cones = kc._build(q0, spec, 3.0 / 20.0, 11)
+    from scipy import sparse
+
+    ref = sparse.vstack(ref_blocks).toarray()
+    got = sparse.coo_matrix(
+        (blocks[0].data, (blocks[0].row, blocks[0].col)), shape=blocks[0].shape
+    ).toarray()
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    np.testing.assert_allclose(rhs[0], np.concatenate(ref_rhs), atol=1e-12)
+    assert n_new == 14 and len(cones) == len(ref_cones)
