@@ -62,12 +62,12 @@ class StreamingController(FlightControllerBase):
         super().__init__(*args, **kwargs)
         s = self.settings
         self.trajectory_guidance = s.guidance == "trajectory"
-        self.limits: Limits | None = None
+        self.plan_limits: Limits | None = None
         if s.max_accel_mps2 is not None:
-            self.limits = Limits(s.max_speed_mps, s.max_accel_mps2, s.max_jerk_mps3)
+            self.plan_limits = Limits(s.max_speed_mps, s.max_accel_mps2, s.max_jerk_mps3)
         self.stream: SetpointStream | None = (
-            SetpointStream(self.limits, s.slot_duration_s)
-            if self.trajectory_guidance and self.limits is not None
+            SetpointStream(self.plan_limits, s.slot_duration_s)
+            if self.trajectory_guidance and self.plan_limits is not None
             else None
         )
         self._segments: dict[int, Segment] = {}
@@ -109,11 +109,11 @@ class StreamingController(FlightControllerBase):
         BridgeInputError
             A malformed ``trajectory``.
         """
-        if trajectory is None or self.limits is None:
+        if trajectory is None or self.plan_limits is None:
             return None
         tau = self.settings.slot_duration_s
         segment = Segment.from_json(trajectory, (slot - 1) * tau)
-        reason = check_segment(segment, self.limits, target_m, tau)
+        reason = check_segment(segment, self.plan_limits, target_m, tau)
         if reason is not None:
             return f"slot {slot}: {reason}"
         self._segments[slot] = segment
@@ -176,8 +176,8 @@ class StreamingController(FlightControllerBase):
                 setpoint, _ = stream.step(t_s)
                 if setpoint is last:
                     return []
-                assert self.limits is not None
-                reason = check_setpoint(last, setpoint, self.limits)
+                assert self.plan_limits is not None
+                reason = check_setpoint(last, setpoint, self.plan_limits)
                 if reason is not None:
                     self._streaming = False
                     return self._fail(f"setpoint refused at plan time {t_s:.2f} s: {reason}", now,

@@ -38,6 +38,7 @@ RELEASE_ANSWERS = DATA / "release-0.1.0.json"
 ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
     "/flight": {
         "target_confirmation": None,  # issue 19: how targets were confirmed
+        "vehicle_limits": None,  # issue 21: the vehicle's limits read before take-off
         # issue 21: the flown rate's totals (per slot: in the target rows of new flights)
         "planned_rate_bps_hz": None,
         "path_rate_bps_hz": None,

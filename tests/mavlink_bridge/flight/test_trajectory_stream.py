@@ -196,7 +196,7 @@ def test_a_setpoint_that_breaks_a_limit_is_never_sent_and_the_flight_holds() -> 
     assert c.stream is not None and c.stream.last is not None
     # The check before sending is independent of the generator: with a far tighter J than
     # the generator's (as a generator bug would look), the next setpoint is refused.
-    c.limits = Limits(V, A, 0.01)
+    c.plan_limits = Limits(V, A, 0.01)
     after = stream(c, v, T0 + 1.0, T0 + 1.5)
     assert c.state == "failed" and "setpoint refused" in str(c.reason)
     assert "jerk" in str(c.reason)
