@@ -567,7 +567,8 @@ class FlightManager:
                 continue  # its request is about to hand it over itself
             east_m, north_m = decision.breaking_point_m
             live.points.setdefault(decision.slot, (east_m, north_m))
-            guided.decide(decision.slot, (east_m, north_m))
+            trajectory = (decision.kinematics or {}).get("trajectory")  # issue 21
+            guided.decide(decision.slot, (east_m, north_m), trajectory)
 
     def view(self, session_id: str) -> dict[str, Any]:
         """``GET /v1/sessions/{id}/flight``: the live view here, else the stored one."""

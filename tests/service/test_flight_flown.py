@@ -1,7 +1,7 @@
 """Issue 21 through the service: the flown rate of a session flight on the mock.
 
-A 6-slot session is flown live (position guidance: the sessions have no
-kinematics until the planner's kinematic fields are merged); every target row
+A 6-slot session is flown live, without kinematics (position guidance) and
+with them (trajectory guidance, the default then); every target row
 of ``GET .../flight`` and every telemetry ``reached`` message carries the
 slot's planned, path and flown rates and its tracking error, and the view has
 the totals.  ``guidance: trajectory`` without kinematics is a 422.
@@ -24,6 +24,7 @@ from service.api.server import ServerThread
 from tests.service.conftest import AUTH
 from tests.service.flight_helpers import (
     decide,
+    flight_session,
     fleet_mock,
     flight_body,
     flight_client,
@@ -128,3 +129,37 @@ def test_session_flight_reports_planned_path_and_flown_rate_per_slot_and_in_tota
         assert message["planned_rate_bps_hz"] == pytest.approx(
             decisions[message["slot"] - 1]["slot_rate_bps_hz"]
         )
+
+
+def test_kinematic_session_is_flown_as_a_trajectory_stream_by_default(
+    client: httpx.Client, vehicle: Vehicle
+) -> None:
+    name, mock = vehicle(speedup=10.0)
+    body = flight_session(6)
+    body["horizon"]["duration_s"] = 30.0
+    body["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+    created = client.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    response = client.post(
+        f"/v1/sessions/{sid}/flight", json=flight_body(name, speedup=10.0, stall_slots=50)
+    )
+    assert response.status_code == 202, response.text
+    wait_flight(client, sid, {"ready"})
+    time.sleep(0.3)
+    t1 = time.time()
+    decisions = []
+    for n in range(1, 7):
+        time.sleep(max(t1 + (n - 1) * 0.5 - time.time(), 0.0))
+        decisions.append(decide(client, sid, n))
+        assert "trajectory" in decisions[-1]
+    wait_flight(client, sid, {"done"}, timeout_s=30.0)
+    time.sleep(0.6)
+    view = client.get(f"/v1/sessions/{sid}/flight").json()
+    assert view["guidance"] == "trajectory" and view["setpoints_sent"] > 100
+    streamed = [t for t in mock.targets_received() if t.get("type_mask") == 3072]
+    assert len(streamed) >= 100 and all(t["frame"] == 6 for t in streamed)
+    rows = {t["slot"]: t for t in view["targets"]}
+    assert all(rows[n]["reached_at"] for n in range(1, 7)), view["targets"]
+    assert view["tracking_error_m"]["rms"] < 3.0
+    assert view["flown_rate_bps_hz"] == pytest.approx(view["path_rate_bps_hz"], rel=0.05)
