@@ -32,9 +32,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mavlink_bridge import MockAutopilot, Origin, TransferSettings, VehicleLink
 from mavlink_bridge.flight import FlightSettings, GuidedFlight
-from planner import problem_from_request, simulate
+from planner import OnlineConfig, OnlinePlanner, problem_from_request, simulate
+from planner.simulation.mobility import Area, simulate_tracks
+from service.api.flown import FlownRates, SlotPlan
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 EXAMPLE = Path(__file__).resolve().parent.parent / "planner" / "examples" / "paper.json"
@@ -100,10 +104,18 @@ def wait_at_rest(mock: MockAutopilot, timeout_s: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--mode",
+        choices=("guidance", "timeliness"),
+        default="guidance",
+        help="guidance (issue 21: trajectory vs position guidance on one kinematic session, "
+        "V 10 by default) or timeliness (issue 19: position guidance, V 4 by default)",
+    )
     p.add_argument("--slots", type=int, default=30)
     p.add_argument("--slot-s", type=float, default=5.0)
-    p.add_argument("--max-speed-mps", type=float, default=4.0)
+    p.add_argument("--max-speed-mps", type=float, default=None)
     p.add_argument("--accel-mps2", type=float, default=2.5)
+    p.add_argument("--jerk-mps3", type=float, default=5.0)
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--user-speed-mps", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=0)
@@ -115,6 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         help="GLOBAL_POSITION_INT rate asked, vehicle time (20; reached is judged on it)",
     )
     args = p.parse_args(argv)
+    if args.max_speed_mps is None:
+        args.max_speed_mps = 10.0 if args.mode == "guidance" else 4.0
+    if args.mode == "guidance":
+        return compare(args)
 
     problem = problem_from_request(request(args.slots, args.slot_s, args.max_speed_mps))
     mock = MockAutopilot(
@@ -254,6 +270,128 @@ def report(
         f"vehicle at <= {v:g} m/s and <= {a:g} m/s^2 from the state it was in when the target "
         f"arrived (best possible {best:.1%} on this flight)"
     )
+
+
+# -- issue 21: trajectory against position guidance on one session --------------------
+def kinematic_request(args: argparse.Namespace) -> dict[str, Any]:
+    """The issue's session: 30 slots of 5 s, V 10 m/s, A 2.5 m/s^2, J 5 m/s^3."""
+    req = request(args.slots, args.slot_s, args.max_speed_mps)
+    req["uav"].update({"max_accel_mps2": args.accel_mps2, "max_jerk_mps3": args.jerk_mps3})
+    return req
+
+
+def decide_session(req: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The greedy session's decisions with random way point users (one realisation)."""
+    problem = problem_from_request(req)
+    rng = np.random.default_rng(args.seed)
+    initial = [problem.users_m[0, g] for g in range(problem.n_groups)]
+    area = Area(centre_m=np.zeros(2), radius_m=50.0)
+    speed = (args.user_speed_mps, args.user_speed_mps)
+    tracks = simulate_tracks(
+        rng, initial, problem.slots, problem.slot_duration_s, speed, area, None
+    )
+    online = OnlinePlanner(OnlineConfig.from_problem(problem, policy="greedy"))
+    out = []
+    for users in tracks:
+        d = online.step(users)
+        out.append(
+            {
+                "slot": d.slot,
+                "point": (float(d.breaking_point_m[0]), float(d.breaking_point_m[1])),
+                "trajectory": None if d.trajectory is None else d.trajectory.to_dict(),
+                "users": [np.asarray(u).reshape(-1, 2).tolist() for u in users],
+                "power_w": d.power_w.tolist(),
+                "rate": float(d.rates_bps_hz.sum()),
+            }
+        )
+    return out
+
+
+def fly_session(
+    req: dict[str, Any],
+    decisions: list[dict[str, Any]],
+    guidance: str,
+    args: argparse.Namespace,
+) -> dict[str, Any]:
+    """Fly the decisions on a fresh mock on their schedule; the figures of the flight."""
+    problem = problem_from_request(req)
+    mock = MockAutopilot("tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=0.0, home=ORIGIN)
+    mock.start()
+    settings = FlightSettings.from_plan(
+        problem,
+        speedup=args.speedup,
+        position_rate_hz=10.0,
+        guidance=guidance,
+        max_accel_mps2=args.accel_mps2,
+        max_jerk_mps3=args.jerk_mps3,
+        stall_slots=50,
+    )
+    start = (float(problem.start_m[0]), float(problem.start_m[1]))
+    rates = FlownRates(req, problem.slot_duration_s, args.speedup)
+    try:
+        with VehicleLink(mock.connection, settings=TransferSettings()) as link:
+            flight = GuidedFlight(link, settings, ORIGIN, start)
+            flight.start()
+            flight.wait_ready(120.0)
+            wait_at_rest(mock, 10.0)
+            time.sleep(1.5)  # PX4 would switch to OFFBOARD here; ArduPilot streams a hover
+            t1 = time.time()
+            previous = start
+            for d in decisions:
+                time.sleep(max(t1 + (d["slot"] - 1) * settings.slot_wall_s - time.time(), 0.0))
+                flight.decide(
+                    d["slot"], d["point"], d["trajectory"] if guidance == "trajectory" else None
+                )
+                rates.add(
+                    SlotPlan(d["slot"], previous, d["point"], d["users"], d["power_w"], d["rate"],
+                             d["trajectory"])
+                )  # fmt: skip
+                previous = d["point"]
+            view = flight.wait_state({"done", "failed", "overridden", "stalled"}, 120.0)
+            time.sleep(settings.slot_wall_s)  # the last slot's window is flown to its end
+            per_slot, totals = rates.view(flight.controller.t1, flight.flown())
+            flight.close()
+    finally:
+        mock.stop()
+    targets = view["targets"]
+    tolerance_s = args.tolerance * settings.slot_wall_s
+    on_time = [t for t in targets if t["late_s"] is not None and t["late_s"] <= tolerance_s]
+    return {
+        "state": view["state"],
+        "on_time": len(on_time) / problem.slots,
+        "reached": sum(t["reached_at"] is not None for t in targets),
+        "rms": totals["tracking_error_m"]["rms"] if totals["tracking_error_m"] else math.nan,
+        "max": totals["tracking_error_m"]["max"] if totals["tracking_error_m"] else math.nan,
+        "planned": totals["planned_rate_bps_hz"],
+        "path": totals["path_rate_bps_hz"],
+        "flown": totals["flown_rate_bps_hz"],
+        "complete": sum(1 for f in per_slot.values() if f["complete"]),
+        "setpoints": view.get("setpoints_sent", 0),
+    }
+
+
+def compare(args: argparse.Namespace) -> int:
+    """The issue's benchmark: one session, flown with trajectory and with position guidance."""
+    req = kinematic_request(args)
+    started = time.perf_counter()
+    decisions = decide_session(req, args)
+    print(
+        f"session: {args.slots} slots of {args.slot_s:g} s, V {args.max_speed_mps:g} m/s, "
+        f"A {args.accel_mps2:g} m/s^2, J {args.jerk_mps3:g} m/s^3, greedy, users random way "
+        f"point at {args.user_speed_mps:g} m/s (seed {args.seed}); decided in "
+        f"{time.perf_counter() - started:.2f} s; mock at speedup {args.speedup:g}"
+    )
+    for guidance in ("trajectory", "position"):
+        r = fly_session(req, decisions, guidance, args)
+        print(
+            f"{guidance:10s}: {r['state']}, reached within {args.tolerance:.0%} of a slot "
+            f"{r['on_time']:.1%} ({r['reached']}/{args.slots} reached), tracking error RMS "
+            f"{r['rms']:.2f} m (max {r['max']:.2f} m), flown/path rate "
+            f"{r['flown'] / r['path']:.1%} (flown {r['flown']:.2f}, path {r['path']:.2f}, "
+            f"breaking points {r['planned']:.2f} bit/s/Hz over {r['complete']} slots)"
+            + (f", {r['setpoints']} setpoints" if guidance == "trajectory" else "")
+        )
+    return 0
 
 
 if __name__ == "__main__":

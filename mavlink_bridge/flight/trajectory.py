@@ -15,8 +15,10 @@ a tracker of the reference:
   commanded state follows it with feed-forward (exactly, up to the
   integration's few millimetres);
 * when the next decision is late (the plan time is past the last decided
-  segment), the reference is a stop: the commanded state brakes to a hover at
-  no more than A (and J) from where it was;
+  segment by more than :data:`LATE_GRACE_S`, 0.5 vehicle s, or a tenth of a
+  slot if less: until then the state coasts on the planned end velocity, where
+  the next segment starts), the reference is a stop: the commanded state
+  brakes to a hover at no more than A (and J) from where it was;
 * a late decision's segment is then joined *from the commanded state* (where
   the vehicle is): the tracker closes the gap with a square-root shaped
   velocity (it can always stop within A/2), limited by V_max, A and J; a
@@ -54,6 +56,8 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 # Tracker gains (1/s): position error -> velocity, velocity error -> acceleration.
 POSITION_GAIN = 1.0
 VELOCITY_GAIN = 2.0
+LATE_GRACE_S = 0.5  # vehicle seconds of coasting before a missing decision is late
+LATE_GRACE_FRACTION = 0.1  # ... and at most this fraction of a slot
 BRAKE_RADIUS_M = 2.0  # past a segment's end within this of it: brake; farther: fly to it
 HOVER_SPEED_MPS = 0.02  # below this speed and HOVER_ACCEL_MPS2 the brake has stopped
 HOVER_ACCEL_MPS2 = 0.05
@@ -297,6 +301,9 @@ class SetpointStream:
         self.points: dict[int, Vec] = {}  # decided slots without a trajectory: points to stop at
         self.last: Setpoint | None = None  # the last commanded (sent) setpoint
         self._after_end: dict[int, str] = {}  # slot -> "brake" | "point" past its segment
+        # Past a segment's end the next decision counts as late after this much vehicle
+        # time (a decision made at its due time still arrives a little after it).
+        self.grace_s = min(LATE_GRACE_S, LATE_GRACE_FRACTION * slot_duration_s)
 
     def begin(self, t_s: float, position_m: Vec) -> None:
         """Start (or restart) from a hover at ``position_m`` (where the vehicle is)."""
@@ -338,24 +345,26 @@ class SetpointStream:
             return "point", Setpoint(t_s, start, (0.0, 0.0), (0.0, 0.0))
         if t_s <= segment.end_s + 1e-9:
             return "segment", segment.sample(t_s)
+        over = t_s - segment.end_s
+        end, end_v = segment.position_m[-1], segment.velocity_mps[-1]
+        if over <= self.grace_s and latest not in self._after_end:
+            # Not late yet: coast on the planned end velocity (the next segment starts
+            # there, so a decision that comes now is joined without a jolt).
+            coast = _add(end, _scale(end_v, over))
+            return "coast", Setpoint(t_s, coast, end_v, (0.0, 0.0))
         kind = self._after_end.get(latest)
         if kind is None:
-            end = segment.position_m[-1]
-            near = self.last is not None and math.dist(self.last.position_m, end) <= BRAKE_RADIUS_M
+            planned = _add(end, _scale(end_v, min(over, self.grace_s)))
+            near = (
+                self.last is not None
+                and math.dist(self.last.position_m, planned) <= BRAKE_RADIUS_M
+            )
             kind = "brake" if near else "point"
             if latch:
                 self._after_end[latest] = kind
         if kind == "brake":
             return "brake", None
         return "point", Setpoint(t_s, segment.position_m[-1], (0.0, 0.0), (0.0, 0.0))
-
-    def _segment_state(self, t_s: float) -> Setpoint:
-        """The planned state at ``t_s`` from the decided segment whose window holds it."""
-        for slot in sorted(self.segments, reverse=True):
-            segment = self.segments[slot]
-            if segment.t0_s - 1e-9 <= t_s <= segment.end_s + 1e-9:
-                return segment.sample(t_s)
-        return self.segments[max(self.segments)].sample(t_s)
 
     def step(self, t_s: float) -> tuple[Setpoint, str]:
         """The next setpoint at plan time ``t_s`` and the reference kind it follows.
@@ -379,7 +388,12 @@ class SetpointStream:
             v_des: Vec = (0.0, 0.0)
             a_ff: Vec = (0.0, 0.0)
         else:
-            base = self._segment_state(last.t_s) if kind == "segment" else ref
+            if kind in ("segment", "coast"):
+                # The plan at the previous time: what the state is compared with.
+                held_kind, held = self._reference(last.t_s)
+                base = held if held is not None and held_kind in ("segment", "coast") else ref
+            else:
+                base = ref
             error = _sub(base.position_m, last.position_m)
             distance = _norm(error)
             if distance > 0:

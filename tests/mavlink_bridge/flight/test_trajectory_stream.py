@@ -172,11 +172,13 @@ def test_late_decision_brakes_to_a_hover_waiting_then_joins_from_there() -> None
     assert c.state == "waiting"
     speeds = [math.hypot(m.vx, m.vy) for _, m in late]
     assert speeds[-1] == 0.0 and max(math.hypot(m.afx, m.afy) for _, m in late) <= A + 1e-6
-    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(speeds))  # only slows
+    assert max(speeds) <= speeds[0] + 0.02  # coasts, then only slows
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(speeds[6:]))
     independent_limits(setpoints + late)
     hover = enu(late[-1][1].lat_int, late[-1][1].lon_int)
-    # From 4 m/s at <= 2.5 m/s^2 (jerk 5): 3.2 m at least, and not far past that.
-    assert 3.2 <= hover[0] - points[2][0] <= 6.0
+    # 0.5 s of coasting at 4 m/s (the grace before a decision is late), then from 4 m/s
+    # at <= 2.5 m/s^2 (jerk 5): 3.2 m at least, and not far past that.
+    assert 2.0 + 3.2 <= hover[0] - points[2][0] <= 8.0
     # The late decision's segment is joined from where the vehicle is (the hover).
     t_late = T0 + 2 * TAU + 4.0
     run(c, v, c.decide(3, points[3], t_late, seg[2]), t_late)
