@@ -119,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--user-speed-mps", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--verbose", action="store_true", help="guidance: per-slot tracking error")
     p.add_argument("--tolerance", type=float, default=0.15, help="fraction of a slot (0.15)")
     p.add_argument(
         "--position-rate-hz",
@@ -367,6 +368,7 @@ def fly_session(
         "flown": totals["flown_rate_bps_hz"],
         "complete": sum(1 for f in per_slot.values() if f["complete"]),
         "setpoints": view.get("setpoints_sent", 0),
+        "slot_rms": [round(per_slot[n]["tracking_error_m"]["rms"], 1) for n in sorted(per_slot)],
     }
 
 
@@ -391,6 +393,8 @@ def compare(args: argparse.Namespace) -> int:
             f"breaking points {r['planned']:.2f} bit/s/Hz over {r['complete']} slots)"
             + (f", {r['setpoints']} setpoints" if guidance == "trajectory" else "")
         )
+        if args.verbose:
+            print(f"  tracking error RMS per slot (m): {r['slot_rms']}")
     return 0
 
 

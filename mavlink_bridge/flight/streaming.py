@@ -18,8 +18,8 @@ the finish) and everything of ``guidance="trajectory"`` lives here.
   sent; OFFBOARD is the control mode from then on (leaving it is an override).
 * Every setpoint is checked (:func:`~mavlink_bridge.flight.trajectory.check_setpoint`)
   from the last one sent; a failing one is not sent: ``failed``, LOITER / Hold.
-* After a gap in the stream (a lost link) it restarts from the vehicle's
-  reported position at rest.
+* After a gap of more than :data:`STREAM_RESTART_S` (1 vehicle s; a lost
+  link) it restarts from the vehicle's reported position and velocity.
 * The finish (``hover``): the stream stops; ArduPilot gets a position-only
   target at the end point (it holds there), PX4 is put in Hold.
 
@@ -44,6 +44,7 @@ from mavlink_bridge.flight.trajectory import (
     SetpointStream,
     check_segment,
     check_setpoint,
+    clip_norm,
     trajectory_target,
 )
 
@@ -51,7 +52,9 @@ __all__ = ["FLOWN_KEPT", "OFFBOARD_LEAD_S", "StreamingController"]
 
 OFFBOARD_LEAD_S = 1.0  # wall seconds of stream before PX4 is asked for OFFBOARD
 FLOWN_KEPT = 100_000  # positions kept for the flown rate (2.8 h at 10 Hz)
-STREAM_GAP_PERIODS = 5  # a stream silent this many periods restarts from the vehicle
+# A stream silent this long (vehicle seconds; ArduCopter's GUID_TIMEOUT is 3 s) restarts
+# from the vehicle's reported state; a shorter gap (a busy machine) is stepped over.
+STREAM_RESTART_S = 1.0
 STREAMING_STATES = frozenset({FlightState.READY, FlightState.FLYING, FlightState.WAITING})
 
 
@@ -167,9 +170,13 @@ class StreamingController(FlightControllerBase):
             stream.last = None
         else:
             last = stream.last
-            gap = STREAM_GAP_PERIODS * period * self.settings.speedup
-            if last is None or t_s - last.t_s > gap:
-                stream.begin(t_s, self._vehicle_enu())  # from where the vehicle is, at rest
+            if last is None or t_s - last.t_s > STREAM_RESTART_S:
+                # From where the vehicle is, as it moves (a first setpoint, or one after a
+                # silence the vehicle may have timed out on).
+                velocity = (0.0, 0.0) if last is None else self.velocity_mps
+                stream.begin(
+                    t_s, self._vehicle_enu(), clip_norm(velocity, self.settings.max_speed_mps)
+                )
                 assert stream.last is not None
                 setpoint = stream.last
             else:

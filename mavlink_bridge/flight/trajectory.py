@@ -15,10 +15,11 @@ a tracker of the reference:
   commanded state follows it with feed-forward (exactly, up to the
   integration's few millimetres);
 * when the next decision is late (the plan time is past the last decided
-  segment by more than :data:`LATE_GRACE_S`, 0.5 vehicle s, or a tenth of a
-  slot if less: until then the state coasts on the planned end velocity, where
-  the next segment starts), the reference is a stop: the commanded state
-  brakes to a hover at no more than A (and J) from where it was;
+  segment by more than 15 % of a slot -- what the issue counts as on time --
+  or :data:`LATE_GRACE_S`, 1 vehicle s, if less: until then the state coasts on
+  the planned end velocity, where the next segment starts), the reference is
+  a stop: the commanded state brakes to a hover at no more than A (and J)
+  from where it was;
 * a late decision's segment is then joined *from the commanded state* (where
   the vehicle is): the tracker closes the gap with a square-root shaped
   velocity (it can always stop within A/2), limited by V_max, A and J; a
@@ -48,6 +49,7 @@ __all__ = [
     "SetpointStream",
     "check_segment",
     "check_setpoint",
+    "clip_norm",
     "trajectory_target",
 ]
 
@@ -56,8 +58,8 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 # Tracker gains (1/s): position error -> velocity, velocity error -> acceleration.
 POSITION_GAIN = 1.0
 VELOCITY_GAIN = 2.0
-LATE_GRACE_S = 0.5  # vehicle seconds of coasting before a missing decision is late
-LATE_GRACE_FRACTION = 0.1  # ... and at most this fraction of a slot
+LATE_GRACE_S = 1.0  # vehicle seconds of coasting before a missing decision is late
+LATE_GRACE_FRACTION = 0.15  # ... and at most this fraction of a slot (the issue's on time)
 BRAKE_RADIUS_M = 2.0  # past a segment's end within this of it: brake; farther: fly to it
 HOVER_SPEED_MPS = 0.02  # below this speed and HOVER_ACCEL_MPS2 the brake has stopped
 HOVER_ACCEL_MPS2 = 0.05
@@ -86,6 +88,11 @@ def _scale(a: Vec, k: float) -> Vec:
 def _clip(v: Vec, limit: float) -> Vec:
     n = _norm(v)
     return v if n <= limit or n == 0 else _scale(v, limit / n)
+
+
+def clip_norm(v: Vec, limit: float) -> Vec:
+    """``v`` scaled down to a norm of at most ``limit``."""
+    return _clip(v, limit)
 
 
 @dataclass(frozen=True)
@@ -305,9 +312,9 @@ class SetpointStream:
         # time (a decision made at its due time still arrives a little after it).
         self.grace_s = min(LATE_GRACE_S, LATE_GRACE_FRACTION * slot_duration_s)
 
-    def begin(self, t_s: float, position_m: Vec) -> None:
-        """Start (or restart) from a hover at ``position_m`` (where the vehicle is)."""
-        self.last = Setpoint(t_s, position_m, (0.0, 0.0), (0.0, 0.0))
+    def begin(self, t_s: float, position_m: Vec, velocity_mps: Vec = (0.0, 0.0)) -> None:
+        """Start (or restart) at ``position_m`` moving at ``velocity_mps`` (the vehicle's)."""
+        self.last = Setpoint(t_s, position_m, velocity_mps, (0.0, 0.0))
 
     def decide(self, slot: int, end_m: Vec, segment: Segment | None, t_s: float | None) -> None:
         """Slot ``slot`` decided at plan time ``t_s``: its segment, or a point to stop at.
@@ -356,8 +363,7 @@ class SetpointStream:
         if kind is None:
             planned = _add(end, _scale(end_v, min(over, self.grace_s)))
             near = (
-                self.last is not None
-                and math.dist(self.last.position_m, planned) <= BRAKE_RADIUS_M
+                self.last is not None and math.dist(self.last.position_m, planned) <= BRAKE_RADIUS_M
             )
             kind = "brake" if near else "point"
             if latch:

@@ -24,6 +24,7 @@ from service.api.fleet import Fleet
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
+from service.api.plan_flights import PlanFlights
 from service.api.routes import events, flights, health, plans, sessions, ui, vehicles
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
@@ -91,6 +92,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
     live = FlightManager(settings, repo, fleet, metrics).start()
+    live.plans = PlanFlights(repo, live)  # issue 21: POST /v1/plans/{id}/flight
     app.state.skycast = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     # Everything imported and built so far lives as long as the process: out of the
     # collector's sight, a full collection walks only what requests create.  With the
@@ -141,6 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     for module in (health, plans, sessions, flights, vehicles):
         app.include_router(module.router)
+    app.include_router(flights.plan_router)
     app.include_router(sessions.stream_router)
     app.include_router(vehicles.stream_router)
     app.include_router(events.router)

@@ -265,6 +265,9 @@ class FlightManager:
         self.relay = TelemetryRelay(repo.flights, self.telemetry.publish)
         self._cv = threading.Condition()
         self._stop = threading.Event()
+        # Issue 21: offline plans flown on their schedule (service.api.plan_flights), set
+        # by the application once built (it builds on this manager).
+        self.plans: Any = None
         self._threads = [
             threading.Thread(target=self._write_loop, name="flight-writer", daemon=True),
             threading.Thread(target=self._supervise_loop, name="flight-supervisor", daemon=True),

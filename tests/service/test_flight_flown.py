@@ -9,6 +9,7 @@ the totals.  ``guidance: trajectory`` without kinematics is a 422.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -21,14 +22,14 @@ from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot
 from service.api.server import ServerThread
-from tests.service.conftest import AUTH
+from tests.service.conftest import AUTH, paper_request
 from tests.service.flight_helpers import (
     decide,
-    flight_session,
     fleet_mock,
     flight_body,
     flight_client,
     flight_server,
+    flight_session,
     new_session,
     telemetry_url,
     wait_flight,
@@ -163,3 +164,60 @@ def test_kinematic_session_is_flown_as_a_trajectory_stream_by_default(
     assert all(rows[n]["reached_at"] for n in range(1, 7)), view["targets"]
     assert view["tracking_error_m"]["rms"] < 3.0
     assert view["flown_rate_bps_hz"] == pytest.approx(view["path_rate_bps_hz"], rel=0.05)
+
+
+@pytest.mark.parametrize("kinematics", [False, True])
+def test_an_offline_plan_is_flown_on_its_schedule_through_the_session_machinery(
+    client: httpx.Client, vehicle: Vehicle, kinematics: bool
+) -> None:
+    name, mock = vehicle(speedup=10.0)
+    request = paper_request()
+    request["horizon"]["duration_s"] = 30.0  # 6 slots of 5 s: legs a multicopter can fly
+    if kinematics:
+        request["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+    created = client.post("/v1/plans", json=request)
+    assert created.status_code == 201, created.text
+    plan = created.json()
+    pid = plan["id"]
+    assert client.get(f"/v1/plans/{pid}/flight").status_code == 404  # not flown yet
+    response = client.post(
+        f"/v1/plans/{pid}/flight", json=flight_body(name, speedup=10.0, stall_slots=50)
+    )
+    assert response.status_code == 202, response.text
+    started = response.json()
+    assert started["plan"] == pid and started["state"] == "preparing"
+    again = client.post(f"/v1/plans/{pid}/flight", json=flight_body(name, speedup=10.0))
+    assert again.status_code == 409, again.text
+    end = time.monotonic() + 40
+    view = started
+    while time.monotonic() < end and view["state"] != "done":
+        view = client.get(f"/v1/plans/{pid}/flight").json()
+        time.sleep(0.1)
+    assert view["state"] == "done", view
+    time.sleep(0.6)
+    view = client.get(f"/v1/plans/{pid}/flight").json()
+    if kinematics:
+        assert view["guidance"] == "trajectory"
+    rows = {t["slot"]: t for t in view["targets"]}
+    assert sorted(rows) == [1, 2, 3, 4, 5, 6]
+    for n in range(1, 7):
+        assert rows[n]["target_m"] == plan["breaking_points_m"][n]
+        assert rows[n]["planned_rate_bps_hz"] == pytest.approx(sum(plan["rates_bps_hz"][n - 1]))
+        # Position guidance stops at each target: legs of up to V tau are not all reached.
+        assert rows[n]["reached_at"] is not None or not kinematics
+    # On the plan's schedule: slot n was sent half a second (tau / speedup) after slot n-1.
+    sent = [rows[n]["sent_at"] for n in range(1, 7)]
+    gaps = [(_iso(b) - _iso(a)) for a, b in itertools.pairwise(sent)]
+    assert all(0.4 <= g <= 0.8 for g in gaps), gaps
+    assert view["flown_rate_bps_hz"] is not None
+    if kinematics:
+        assert view["setpoints_sent"] > 100
+        assert any(t.get("type_mask") == 3072 for t in mock.targets_received())
+    session = client.get(f"/v1/sessions/{view['session']}/flight").json()
+    assert session["id"] == view["id"]
+
+
+def _iso(text: str) -> float:
+    from datetime import datetime
+
+    return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()

@@ -1,4 +1,8 @@
-"""``/v1/sessions/{id}/flight``: an online session flown live on a configured vehicle."""
+"""``/v1/sessions/{id}/flight``: an online session flown live on a configured vehicle.
+
+``/v1/plans/{id}/flight`` (issue 21): an offline plan flown live on its schedule, through
+the same machinery (:mod:`service.api.plan_flights`).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,8 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from service.api.deps import Authorized, StateDep, VehicleControl
+from service.api.deps import AppState, Authorized, StateDep, VehicleControl
+from service.api.plan_flights import PlanFlights
 from service.api.schemas import AbortRequest, ErrorOut, FlightOut, FlightRequest
 
 router = APIRouter(prefix="/v1/sessions", tags=["flights"], dependencies=[Authorized])
@@ -66,3 +71,67 @@ async def abort_flight(
     """Hold (LOITER), RTL or land now; the flight ends ``aborted`` and frees the vehicle."""
     action = body.action if body is not None else "hold"
     return await asyncio.to_thread(state.flights.abort, session_id, action)
+
+
+plan_router = APIRouter(prefix="/v1/plans", tags=["flights"], dependencies=[Authorized])
+
+
+def _plans(state: AppState) -> PlanFlights:
+    plans = state.flights.plans
+    assert isinstance(plans, PlanFlights)
+    return plans
+
+
+@plan_router.post(
+    "/{plan_id}/flight",
+    status_code=202,
+    response_model=FlightOut,
+    summary="Fly an offline plan live on its schedule",
+    responses={
+        **ERRORS,
+        403: {"model": ErrorOut},
+        409: {
+            "model": ErrorOut,
+            "description": "another flight holds the vehicle, the plan already flies, or the "
+            "vehicle refused (``detail`` has its own words)",
+        },
+        422: {"model": ErrorOut, "description": "a bad field, or a plan no session can fly"},
+        502: {"model": ErrorOut},
+        504: {"model": ErrorOut},
+    },
+    dependencies=[VehicleControl],
+)
+async def start_plan_flight(plan_id: str, body: FlightRequest, state: StateDep) -> dict[str, Any]:
+    """The session flight's body and answers; slot n's breaking point is due at n tau.
+
+    The plan becomes a session of its own (``session`` in the answer); once the vehicle is
+    at q[0], slot n's decision (the plan's q[n], powers, trajectory) is flown at
+    ``(n-1) tau / speedup`` after that.
+    """
+    return await asyncio.to_thread(_plans(state).start, plan_id, body)
+
+
+@plan_router.get(
+    "/{plan_id}/flight",
+    response_model=FlightOut,
+    summary="The plan's live flight",
+    responses=ERRORS,
+)
+async def get_plan_flight(plan_id: str, state: StateDep) -> dict[str, Any]:
+    """As ``GET /v1/sessions/{id}/flight`` of the plan's session, with ``plan``."""
+    return await asyncio.to_thread(_plans(state).view, plan_id)
+
+
+@plan_router.post(
+    "/{plan_id}/flight/abort",
+    response_model=FlightOut,
+    summary="Take the vehicle back from a plan's flight",
+    responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
+    dependencies=[VehicleControl],
+)
+async def abort_plan_flight(
+    plan_id: str, state: StateDep, body: AbortRequest | None = None
+) -> dict[str, Any]:
+    """Hold (LOITER), RTL or land now, as the session flight's abort."""
+    action = body.action if body is not None else "hold"
+    return await asyncio.to_thread(_plans(state).abort, plan_id, action)

@@ -176,9 +176,9 @@ def test_late_decision_brakes_to_a_hover_waiting_then_joins_from_there() -> None
     assert all(b <= a + 1e-9 for a, b in itertools.pairwise(speeds[6:]))
     independent_limits(setpoints + late)
     hover = enu(late[-1][1].lat_int, late[-1][1].lon_int)
-    # 0.5 s of coasting at 4 m/s (the grace before a decision is late), then from 4 m/s
+    # 0.75 s of coasting at 4 m/s (the grace before a decision is late), then from 4 m/s
     # at <= 2.5 m/s^2 (jerk 5): 3.2 m at least, and not far past that.
-    assert 2.0 + 3.2 <= hover[0] - points[2][0] <= 8.0
+    assert 3.0 + 3.2 <= hover[0] - points[2][0] <= 9.0
     # The late decision's segment is joined from where the vehicle is (the hover).
     t_late = T0 + 2 * TAU + 4.0
     run(c, v, c.decide(3, points[3], t_late, seg[2]), t_late)

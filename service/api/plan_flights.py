@@ -1,0 +1,218 @@
+"""Offline plans flown live on their schedule (issue 21): ``POST /v1/plans/{id}/flight``.
+
+A mission in AUTO keeps only the plan's path; this keeps its times.  The
+flight is the session flight machinery itself (:class:`~service.api.flights.FlightManager`),
+not a copy: the plan becomes an online session of its own (its platform,
+channel and groups, policy ``greedy`` -- never asked for a decision), the
+flight of that session is started with the same body, states, failsafes,
+vehicle claim, telemetry and flown rate, and once the vehicle is at q[0]
+(state ``ready``) a feeder stores slot n's decision -- the plan's breaking
+point q[n], its powers and rates and, with kinematics, its velocity and
+trajectory segment -- at ``t_ready + (n-1) tau / speedup`` and hands it to the
+flight, exactly as a session's slot update would be: slot n's target is due
+at n tau.
+
+The plan -> flight mapping is kept by the instance that started it (the
+answers carry ``session``: the flight stays readable and abortable as that
+session's flight from any replica); a flight taken over by another instance
+keeps flying the decisions stored so far and then stalls (``on_stall``), since
+the feeder ran in the instance that died.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planner import InvalidProblem, OnlineConfig, problem_from_request
+from service.api.errors import ConflictError, NotFoundError, RequestInvalidError
+from service.api.flights import TERMINAL, FlightManager
+from service.api.schemas import FlightRequest
+from service.db import DecisionRecord, Repository
+
+__all__ = ["PlanFlights", "session_config"]
+
+log = logging.getLogger("skycast.flights")
+READY_WAIT_S = 600.0  # the feeder waits this long (wall) for the vehicle to reach q[0]
+
+
+def session_config(request: dict[str, Any]) -> dict[str, Any]:
+    """The online session of an offline plan's request: its platform, channel and groups."""
+    config: dict[str, Any] = {
+        "uav": dict(request["uav"]),
+        "horizon": dict(request["horizon"]),
+        "groups": [
+            {"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]} for g in request["groups"]
+        ],
+        "policy": "greedy",
+    }
+    for key in ("channel", "airspace"):
+        if key in request:
+            config[key] = request[key]
+    return config
+
+
+def slot_segment(trajectory: dict[str, Any], slot: int, slots: int) -> dict[str, Any]:
+    """Slot ``slot``'s rows of an offline result's ``trajectory`` (both ends)."""
+    steps = (len(trajectory["position_m"]) - 1) // slots
+    lo, hi = (slot - 1) * steps, slot * steps + 1
+    return {
+        "dt_s": trajectory["dt_s"],
+        "position_m": trajectory["position_m"][lo:hi],
+        "velocity_mps": trajectory["velocity_mps"][lo:hi],
+        "acceleration_mps2": trajectory["acceleration_mps2"][lo:hi],
+    }
+
+
+@dataclass
+class _PlanSlot:
+    decision: DecisionRecord
+    users: list[list[list[float]]]
+
+
+class PlanFlights:
+    """The plan flights of one instance (plan id -> its session's flight)."""
+
+    def __init__(self, repo: Repository, flights: FlightManager) -> None:
+        self.repo = repo
+        self.flights = flights
+        self._sessions: dict[str, str] = {}
+        self._lock = threading.Lock()
+
+    def _slots(
+        self, plan_id: str, request: dict[str, Any], result: dict[str, Any]
+    ) -> list[_PlanSlot]:
+        problem = problem_from_request(request)
+        points = result["breaking_points_m"]
+        slots = len(points) - 1
+        out: list[_PlanSlot] = []
+        cumulative = 0.0
+        for n in range(1, slots + 1):
+            rates = [float(r) for r in result["rates_bps_hz"][n - 1]]
+            cumulative += sum(rates)
+            kinematics = None
+            if "trajectory" in result:
+                kinematics = {
+                    "velocity_mps": result["velocities_mps"][n],
+                    "trajectory": slot_segment(result["trajectory"], n, slots),
+                }
+            body = {"plan": plan_id, "slot": n}
+            digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+            decision = DecisionRecord(
+                slot=n,
+                body_sha256=digest,
+                breaking_point_m=[float(v) for v in points[n]],
+                power_w=[float(p) for p in result["power_w"][n - 1]],
+                rates_bps_hz=rates,
+                slot_rate_bps_hz=sum(rates),
+                total_rate_bps_hz=cumulative,
+                end_miss_m=0.0,
+                kinematics=kinematics,
+            )
+            users = []
+            for g in range(problem.n_groups):
+                row = np.asarray(problem.users_m[n - 1, g])
+                users.append(row.tolist() if problem.present[n - 1, g] else [])
+            out.append(_PlanSlot(decision, users))
+        return out
+
+    def start(self, plan_id: str, body: FlightRequest) -> dict[str, Any]:
+        """``POST /v1/plans/{id}/flight`` (blocking): a session of the plan, flown on schedule."""
+        record = self.repo.get_plan(plan_id)
+        if record is None:
+            raise NotFoundError(f"no plan {plan_id!r}")
+        live = self._live_session(plan_id)
+        if live is not None:
+            raise ConflictError(f"plan {plan_id} already flies (session {live})", session=live)
+        config = session_config(record.request)
+        try:
+            online = OnlineConfig.from_request(config)
+            slots = self._slots(plan_id, record.request, record.result)
+        except InvalidProblem as exc:
+            raise RequestInvalidError(
+                exc.field, f"this plan cannot be flown live: {exc.message}"
+            ) from None
+        session = self.repo.create_session(config, online.slots)
+        view = self.flights.start_flight(session.id, body)
+        with self._lock:
+            self._sessions[plan_id] = session.id
+        threading.Thread(
+            target=self._feed,
+            args=(session.id, slots, online.slot_duration_s / body.speedup),
+            name=f"plan-flight-{plan_id[:8]}",
+            daemon=True,
+        ).start()
+        return {**view, "plan": plan_id}
+
+    def _live_session(self, plan_id: str) -> str | None:
+        with self._lock:
+            sid = self._sessions.get(plan_id)
+        if sid is None:
+            return None
+        live = self.flights.live_for_session(sid)
+        return sid if live is not None and live.guided is not None else None
+
+    def _feed(self, session_id: str, slots: list[_PlanSlot], slot_wall_s: float) -> None:
+        """Store and fly slot n's decision at t_ready + (n-1) tau (the plan's schedule)."""
+        end = time.monotonic() + READY_WAIT_S
+        live = self.flights.live_for_session(session_id)
+        while live is not None and live.guided is not None and time.monotonic() < end:
+            state = live.guided.state
+            if state in TERMINAL:
+                return
+            if state != "preparing":
+                break
+            time.sleep(0.01)
+        else:
+            return
+        t1 = time.time()
+        session = self.repo.get_session(session_id)
+        if session is None:
+            return
+        for item in slots:
+            decision = item.decision
+            time.sleep(max(t1 + (decision.slot - 1) * slot_wall_s - time.time(), 0.0))
+            if live.guided is None or live.guided.state in TERMINAL or live.retired:
+                return
+            arrived = time.perf_counter()
+            body = {"plan": session_id, "slot": decision.slot}
+            try:
+                if not self.repo.add_decision(session.pk, body, decision):
+                    return  # the session was ended
+            except Exception:
+                log.exception("plan flight %s: slot %d not stored", session_id, decision.slot)
+                return
+            answer = {
+                "slot": decision.slot,
+                "breaking_point_m": decision.breaking_point_m,
+                "power_w": decision.power_w,
+                "slot_rate_bps_hz": decision.slot_rate_bps_hz,
+                **(decision.kinematics or {}),
+            }
+            self.flights.decided(
+                session_id, decision.slot, decision.breaking_point_m, arrived, answer, item.users
+            )
+
+    def _session_of(self, plan_id: str) -> str:
+        if self.repo.get_plan(plan_id) is None:
+            raise NotFoundError(f"no plan {plan_id!r}")
+        with self._lock:
+            sid = self._sessions.get(plan_id)
+        if sid is None:
+            raise NotFoundError(f"plan {plan_id} has no flight started by this instance")
+        return sid
+
+    def view(self, plan_id: str) -> dict[str, Any]:
+        """``GET /v1/plans/{id}/flight``."""
+        return {**self.flights.view(self._session_of(plan_id)), "plan": plan_id}
+
+    def abort(self, plan_id: str, action: str) -> dict[str, Any]:
+        """``POST /v1/plans/{id}/flight/abort``."""
+        return {**self.flights.abort(self._session_of(plan_id), action), "plan": plan_id}
