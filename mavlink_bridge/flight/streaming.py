@@ -33,10 +33,12 @@ from __future__ import annotations
 from typing import Any, Self
 
 from mavlink_bridge.codec import Message
+from mavlink_bridge.encoding import Origin
 from mavlink_bridge.errors import BridgeInputError
 from mavlink_bridge.flight.base import FlightControllerBase
 from mavlink_bridge.flight.encoding import position_target
-from mavlink_bridge.flight.settings import FlightState, TargetCheck
+from mavlink_bridge.flight.limits import LimitsCheck
+from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
 from mavlink_bridge.flight.trajectory import (
     Limits,
     Segment,
@@ -61,8 +63,20 @@ STREAMING_STATES = frozenset({FlightState.READY, FlightState.FLYING, FlightState
 class StreamingController(FlightControllerBase):
     """Trajectory guidance and the flown positions (hooks of the flight controller)."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self,
+        settings: FlightSettings,
+        origin: Origin,
+        start_enu_m: tuple[float, float],
+        now: float,
+        *,
+        target_check: TargetCheck | None = None,
+        limits_check: LimitsCheck | None = None,
+    ) -> None:
+        super().__init__(
+            settings, origin, start_enu_m, now, target_check=target_check,
+            limits_check=limits_check,
+        )  # fmt: skip
         s = self.settings
         self.trajectory_guidance = s.guidance == "trajectory"
         self.plan_limits: Limits | None = None
