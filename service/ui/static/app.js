@@ -229,6 +229,14 @@
       marker: { symbol: "square", size: 13, color: "#D55E00", line: { color: "#1b1f24", width: 1.5 } },
       hovertext: [pointText("end qN", spec.end)], hoverinfo: "text", meta: { kind: "end" },
     });
+    if (spec.planned && spec.planned.length > 1) {
+      // Issue 21: the planned trajectory (the slot answers' samples), beside the chords.
+      traces.push({
+        type: "scatter", mode: "lines", name: "planned trajectory", x: spec.planned.map((p) => p[0]),
+        y: spec.planned.map((p) => p[1]), line: { color: "#0072B2", width: 2, dash: "dash" },
+        hoverinfo: "skip", meta: { kind: "planned_trajectory" },
+      });
+    }
     if (spec.vehicle && spec.vehicle.trail.length) {
       const t = spec.vehicle.trail;
       const now = t[t.length - 1];
@@ -634,11 +642,36 @@
     const out = [["flight", `${view.state}${view.reason ? ` (${view.reason})` : ""}`], ["vehicle", view.vehicle],
       ["targets reached", `${reached.length} / ${targets.length}`]];
     if (late !== null && late !== undefined) out.push(["last target late", `${fmt(late, 2)} s`]);
+    // Issue 21: the flown rate against the planned one, over the slots flown to their end.
+    if (view.flown_rate_bps_hz !== null && view.flown_rate_bps_hz !== undefined) {
+      out.push(["planned / flown rate", `${fmt(view.planned_rate_bps_hz)} / ${fmt(view.flown_rate_bps_hz)} bit/s/Hz`]);
+      if (view.tracking_error_m) out.push(["tracking error", `RMS ${fmt(view.tracking_error_m.rms, 2)} m`]);
+    }
+    if (view.guidance) out.push(["guidance", view.guidance]);
     return out;
   }
 
+  // Issue 21: one row per slot with its planned, path and flown rate (GET .../flight).
+  function flownTable(table, view) {
+    const rows = ((view && view.targets) || []).filter((t) => t.planned_rate_bps_hz !== undefined);
+    table.hidden = rows.length === 0;
+    const body = table.querySelector("tbody");
+    body.replaceChildren(...rows.map((t) => {
+      const tr = document.createElement("tr");
+      tr.dataset.slot = String(t.slot);
+      const cells = [t.slot, fmt(t.planned_rate_bps_hz), fmt(t.path_rate_bps_hz), fmt(t.flown_rate_bps_hz),
+        t.tracking_error_m ? fmt(t.tracking_error_m.rms, 2) : "–", t.late_s === null || t.late_s === undefined ? "–" : fmt(t.late_s, 2)];
+      for (const c of cells) {
+        const td = document.createElement("td");
+        td.textContent = c === null || c === undefined ? "–" : String(c);
+        tr.append(td);
+      }
+      return tr;
+    }));
+  }
+
   async function showSession(id) {
-    const state = { history: null, slotGroups: [], ended: null, flight: null, trail: [], socket: null };
+    const state = { history: null, slotGroups: [], ended: null, flight: null, trail: [], socket: null, planned: [] };
     const redraw = async () => {
       const h = state.history;
       facts($("#session-facts"), [
@@ -651,7 +684,9 @@
         points: h.breaking_points_m, start: h.start_m || h.breaking_points_m[0], end: h.end_m || h.breaking_points_m[0],
         groups: h.groups, users: sessionUsers(h.groups, state.slotGroups), airspace: h.airspace,
         pending: h.slot < h.slots && h.end_m, title: `session: ${h.slot} of ${h.slots} slots decided`, vehicle,
+        planned: state.planned,
       });
+      flownTable($("#session-flown"), state.flight);
       await drawCharts("session", {
         groups: h.groups, slots: h.slots, rates: h.rates_bps_hz, powers: h.power_w, minRates: h.min_rates_bps_hz,
         pmax: h.max_power_w, upperBound: null, slotDuration: h.slot_duration_s,
@@ -675,6 +710,11 @@
         h.rates_bps_hz.push(data.rates_bps_hz);
         h.total_rate_bps_hz = data.total_rate_bps_hz;
         h.status = data.slot >= h.slots ? "complete" : "active";
+        if (data.trajectory && data.trajectory.position_m) {
+          // Issue 21 (kinematics): the slot's planned samples, both ends (drop the shared one).
+          const samples = data.trajectory.position_m;
+          state.planned.push(...(state.planned.length ? samples.slice(1) : samples));
+        }
         state.slotGroups.push(data.groups || []);
       } else if (type === "end") {
         state.ended = data.status;

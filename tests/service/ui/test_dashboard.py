@@ -425,6 +425,15 @@ def test_a_live_flight_shows_its_state_and_the_vehicle_on_the_session_map(
         facts.filter(has_text="done").wait_for(timeout=15_000)
         assert fact(page, "session-facts", "targets reached") == "4 / 4"
         points = client.get(f"/v1/sessions/{sid}").json()["breaking_points_m"]
+        # Issue 21: the planned and flown rate per slot, as GET .../flight reports them.
+        page.wait_for_function(
+            "() => document.querySelectorAll('#session-flown tbody tr').length === 4",
+            timeout=15_000,
+        )
+        flown = client.get(f"/v1/sessions/{sid}/flight").json()["targets"]
+        first = page.locator("#session-flown tbody tr[data-slot='1'] td").all_inner_texts()
+        assert first[1] == f"{flown[0]['planned_rate_bps_hz']:.3f}"
+        assert "planned / flown rate" in page.locator("#session-facts").inner_text()
     # The trail follows the decided breaking points: every sample within 3 m of the path
     # q0 → q4, and it gets to the last leg (telemetry is at most 10 Hz of wall time while
     # the mock flies 20 times faster, so the samples are metres apart).
