@@ -28,6 +28,7 @@ import numpy as np
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
 from planner.airspace.zones import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
+from planner.kinematics.path import trapezoid_mean
 from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
@@ -159,9 +160,35 @@ def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dic
         [list(config["uav"]["start_m"])] + [d.breaking_point_m for d in decisions], dtype=float
     )
     flight = flight_energy(_propulsion(config), points, tau)
+    if decisions and all(d.kinematics is not None for d in decisions):
+        # Issue 21: the speed varies within a slot; the model integrated over its samples.
+        power = np.array([_slot_power_w(config, d.kinematics) for d in decisions if d.kinematics])
+        return {
+            "propulsion_power_w": power.tolist(),
+            "propulsion_energy_j": float(power.sum() * tau),
+        }
     return {
         "propulsion_power_w": flight.power_w.tolist(),
         "propulsion_energy_j": flight.energy_j,
+    }
+
+
+def _slot_power_w(config: dict[str, Any], kinematics: dict[str, Any]) -> float:
+    """Issue 21: a slot's mean propulsion power along its trajectory samples (trapezoid)."""
+    speeds = np.linalg.norm(np.asarray(kinematics["trajectory"]["velocity_mps"], float), axis=1)
+    return float(trapezoid_mean(_propulsion(config).power_w(speeds)[None])[0])
+
+
+def _kinematics_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """Issue 21 (sessions with kinematics): the decided velocities (the start's first) and
+    every decided slot's trajectory samples; nothing for other sessions."""
+    if "max_accel_mps2" not in config["uav"]:
+        return {}
+    start = config["uav"].get("start_velocity_mps") or [0.0, 0.0]
+    return {
+        "velocities_mps": [list(start)]
+        + [d.kinematics["velocity_mps"] for d in decisions if d.kinematics],
+        "trajectories": [d.kinematics["trajectory"] for d in decisions if d.kinematics],
     }
 
 
@@ -350,6 +377,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         "created_at": record.created_at,
         **_flight_json(config, decisions),
         **_airspace_json(config, decisions),
+        **_kinematics_json(config, decisions),
     }
 
 

@@ -42,6 +42,10 @@ def test_slot_answers_carry_velocity_and_trajectory(api: AsgiClient) -> None:
     q = [[-40.0, 0.0]] + [a["breaking_point_m"] for a in answers]
     vel = [[0.0, 0.0]] + [a["velocity_mps"] for a in answers]
     check_trajectory(traj, q, vel, tau, 10.0, 2.5, 5.0)
+    history = api.get(f"/v1/sessions/{created.json()['id']}").json()
+    assert history["velocities_mps"] == vel
+    assert history["trajectories"] == segments
+    assert len(history["propulsion_power_w"]) == 6
     for prev, nxt in itertools.pairwise(segments):  # C2 across the answers
         np.testing.assert_allclose(
             nxt["acceleration_mps2"][0], prev["acceleration_mps2"][-1], atol=1e-6
