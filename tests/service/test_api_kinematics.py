@@ -5,8 +5,9 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 
-from tests.service.conftest import AsgiClient, session_request, slot_body
+from tests.service.conftest import AsgiClient, paper_request, session_request, slot_body
 from tests.utils.kinematics_check import check_trajectory
 
 
@@ -75,3 +76,19 @@ def test_bad_and_infeasible_kinematics_are_422(api: AsgiClient) -> None:
     body.pop("policy")
     paper = api.post("/v1/plans", json=body)
     assert paper.status_code == 422 and "solver.method" in paper.text
+
+
+@pytest.mark.parametrize(
+    ("accel", "code", "words"), [(2.5, 3, "uav.end_m"), (-2.5, 2, "uav.max_accel_mps2")]
+)
+def test_cli_plan_exit_codes(tmp_path, capsys, accel: float, code: int, words: str) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from service.cli import main
+
+    request = paper_request()
+    request["uav"]["max_accel_mps2"] = accel  # 80 m from rest to rest in 10 s: infeasible
+    path = tmp_path / "request.json"
+    path.write_text(json.dumps(request))
+    assert main(["plan", str(path)]) == code
+    assert words in capsys.readouterr().err
