@@ -55,16 +55,24 @@ def _quantity(
     """Rows ``2i + c`` of slot i's quantity as ``M z + m`` (z = (x, L..., y))."""
     n_slots = len(q0) - 1
     dq, c0, c1 = coef
-    rows, cols, vals = [], [], []
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+
+    def put(r: int, col: int, val: float) -> None:
+        rows.append(r)
+        cols.append(col)
+        vals.append(val)
+
     for i in range(n_slots):
         for c in range(2):
             r = 2 * i + c
             if i + 1 <= n_slots - 1:  # x of q[i+1]
-                rows.append(r), cols.append(2 * i + c), vals.append(dq * k)
+                put(r, 2 * i + c, dq * k)
             if i >= 1:  # x of q[i]
-                rows.append(r), cols.append(2 * (i - 1) + c), vals.append(-dq * k)
-            rows.append(r), cols.append(n_before + 2 * i + c), vals.append(c0)
-            rows.append(r), cols.append(n_before + 2 * (i + 1) + c), vals.append(c1)
+                put(r, 2 * (i - 1) + c, -dq * k)
+            put(r, n_before + 2 * i + c, c0)
+            put(r, n_before + 2 * (i + 1) + c, c1)
     width = n_before + 2 * (n_slots + 1)
     m = sparse.coo_matrix((vals, (rows, cols)), shape=(2 * n_slots, width))
     const = dq * (np.diff(q0, axis=0) / unit).ravel()
