@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.airspace.zones import path_clearance_m
+from planner.airspace.zones import geometry, path_clearance_m
 from planner.alternation.alternate import alternate
 from planner.errors import InvalidProblem, KinematicsInfeasible
 from planner.evaluation import Evaluation, evaluate
@@ -48,8 +48,14 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
     weights = np.ones(problem.slots + 1)
     limits, boundary = problem.kinematic_limits(), problem.kinematic_boundary()
     best: tuple[Evaluation, Spline] | None = None
+    halfplanes = _halfplanes(problem, target)
     for _ in range(REWEIGHT_ROUNDS):
-        spline = fit(target, weights, limits, boundary)
+        spline = fit(target, weights, limits, boundary, halfplanes=halfplanes)
+        if spline is None and halfplanes is not None:
+            # The separating lines of the plan's segments leave no room for the curve
+            # (a plan that hugs a zone): fit without them; the clearance check decides.
+            halfplanes = None
+            spline = fit(target, weights, limits, boundary)
         if spline is None:
             raise KinematicsInfeasible(
                 "uav.end_m", "cannot be reached under the kinematic limits (fit infeasible)"
@@ -70,14 +76,16 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
     evaluation, spline = best
     moved = float(np.linalg.norm(spline.q - target, axis=1).max())
     fitted_rate = evaluation.total_rate_bps_hz
-    evaluation, spline = _refine(problem, evaluation, spline)
+    m = samples_per_slot(problem.slot_duration_s)
+    refined, refined_spline = _refine(problem, evaluation, spline)
+    if refined_spline is not spline and _clear(problem, refined_spline, m):
+        evaluation, spline = refined, refined_spline
     notes.append(
         f"kinematic fit (cubic Hermite pieces, limits certified at every instant): breaking "
         f"points moved by at most {moved:.4g} m; total rate {plan.total_rate_bps_hz:.6g} -> "
         f"{fitted_rate:.6g} bit/s/Hz; then asm iterations with the kinematic cones: "
         f"{evaluation.total_rate_bps_hz:.6g} bit/s/Hz"
     )
-    m = samples_per_slot(problem.slot_duration_s)
     pos, vel = spline.slot_samples(m)
     slots = SlotSamples(pos, vel)
     clearance = _clearance(problem, spline, m)
@@ -115,8 +123,6 @@ def _refine(problem: Problem, start: Evaluation, spline: Spline) -> tuple[Evalua
     """``asm`` iterations whose trajectory steps carry the kinematic cones, from the fit;
     the velocities of the path reached are recomputed by a fit that holds its breaking
     points (nearly) fixed.  The better feasible of the two is kept."""
-    if problem.airspace is not None:  # the separating lines and the cones: not together (yet)
-        return start, spline
     outcome = alternate(
         problem,
         start.breaking_points_m,
@@ -142,6 +148,33 @@ def _refine(problem: Problem, start: Evaluation, spline: Spline) -> tuple[Evalua
     if not evaluation.feasible or evaluation.total_rate_bps_hz <= start.total_rate_bps_hz:
         return start, spline
     return evaluation, refit
+
+
+def _halfplanes(
+    problem: Problem, q: FloatArray
+) -> tuple[np.ndarray, FloatArray, FloatArray] | None:
+    r"""With an airspace: the separating lines of ``q``'s segments from the zones' pieces
+    (:meth:`planner.airspace.zones.AirspaceGeometry.separating_halfplanes`), each moved
+    :math:`2 A d^2 / 8` further out so that the sampled chords keep the check of
+    :func:`_clearance` (a chord is at most :math:`A d^2/8` inside the curve)."""
+    if problem.airspace is None:
+        return None
+    assert problem.kinematics is not None
+    geom = geometry(problem.airspace, problem.max_step_m)
+    segment, normal, offset, _ = geom.separating_halfplanes(q, 4.0 * problem.max_step_m)
+    d = problem.slot_duration_s / samples_per_slot(problem.slot_duration_s)
+    sag = problem.kinematics.max_accel_mps2 * d**2 / 8.0
+    norms = np.linalg.norm(normal, axis=1)
+    return segment, normal / norms[:, None], offset / norms + 2.0 * sag
+
+
+def _clear(problem: Problem, spline: Spline, m: int) -> bool:
+    """Whether every point of the trajectory keeps the airspace (True without one)."""
+    try:
+        _clearance(problem, spline, m)
+    except InvalidProblem:
+        return False
+    return True
 
 
 def _clearance(problem: Problem, spline: Spline, m: int) -> float | None:

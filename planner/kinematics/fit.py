@@ -175,13 +175,19 @@ def fit(
     limits: Limits,
     boundary: Boundary,
     slot_shrink: FloatArray | None = None,
+    halfplanes: tuple[np.ndarray, FloatArray, FloatArray] | None = None,
 ) -> Spline | None:
-    """The feasible trajectory nearest to ``target_m`` (N+1, 2) in the weighted least squares,
+    r"""The feasible trajectory nearest to ``target_m`` (N+1, 2) in the weighted least squares,
     None when none exists (the programme is infeasible).
 
     ``slot_shrink`` (N,), optional: each slot's limits (and its end velocity's) are
     multiplied by it (online decisions keep the later slots of their tail strictly
-    inside the limits: :data:`planner.online.decision.TAIL_MARGIN`)."""
+    inside the limits: :data:`planner.online.decision.TAIL_MARGIN`).
+
+    ``halfplanes = (segment, normal, offset)`` (airspace): every Bezier control point of
+    slot ``segment[k] + 1``'s position, :math:`q_0, q_0 + \tau v_0 / 3, q_1 - \tau v_1 / 3,
+    q_1`, keeps :math:`normal_k \cdot P \ge offset_k` (the fixed end points excepted):
+    the whole piece, its convex hull, stays on the free side of the line."""
     n_slots = len(target_m) - 1
     n_points = n_slots + 1
     tau, speed = limits.tau, limits.max_speed_mps
@@ -224,6 +230,11 @@ def fit(
     t[: 2 * n_points] = ((np.asarray(target_m, dtype=np.float64) - origin) / unit).ravel()
     lin = -2.0 * w * t
     a_mat, e, cones = st.a_mat, st.e, st.cones
+    if halfplanes is not None and len(halfplanes[0]):
+        rows, rhs = _halfplane_rows(halfplanes, n_slots, origin, unit, speed * tau / 3.0)
+        a_mat = sparse.vstack([a_mat, rows]).tocsc()
+        b = np.concatenate([b, rhs])
+        cones = [*cones, clarabel.NonnegativeConeT(rows.shape[0])]
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = 1e-9
@@ -254,6 +265,48 @@ def fit(
     if not within_limits(spline, limits):
         return None if status == "AlmostSolved" else _failed(spline, limits)
     return spline
+
+
+def _halfplane_rows(
+    halfplanes: tuple[np.ndarray, FloatArray, FloatArray],
+    n_slots: int,
+    origin: FloatArray,
+    unit: float,
+    reach: float,
+) -> tuple[sparse.csr_matrix, FloatArray]:
+    """``normal . P >= offset`` for the control points P of each listed slot, as rows of
+    ``b - A z >= 0`` (z the scaled variables; ``reach`` = V tau / 3 in metres per unit v)."""
+    segment, normal, offset = halfplanes
+    n_points = n_slots + 1
+    vq = 2 * n_points
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+    rhs: list[float] = []
+    for s, nrm, off in zip(segment, normal, offset, strict=True):
+        base = float(off - nrm @ origin)
+        # (point, its coefficient in units of unit, velocity point, its sign) per control point
+        for point, vpoint, sign in (
+            (s, None, 0.0),
+            (s, s, 1.0),
+            (s + 1, s + 1, -1.0),
+            (s + 1, None, 0.0),
+        ):
+            fixed = point in (0, n_slots) and vpoint is None
+            if fixed:
+                continue
+            r = len(rhs)
+            for c in range(2):
+                rows.append(r)
+                cols.append(2 * point + c)
+                vals.append(-unit * nrm[c])
+                if vpoint is not None:
+                    rows.append(r)
+                    cols.append(vq + 2 * vpoint + c)
+                    vals.append(-sign * reach * nrm[c])
+            rhs.append(-base)
+    mat = sparse.csr_matrix((vals, (rows, cols)), shape=(len(rhs), 4 * n_points))
+    return mat, np.asarray(rhs)
 
 
 #: Largest programme whose equality-constrained least squares is solved directly when

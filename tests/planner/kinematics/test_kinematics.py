@@ -229,3 +229,17 @@ def test_asm_kinematic_rows_template_equals_the_direct_build(jerk, end) -> None:
     np.testing.assert_allclose(got, ref, atol=1e-12)
     np.testing.assert_allclose(rhs[0], np.concatenate(ref_rhs), atol=1e-12)
     assert n_new == 14 and len(cones) == len(ref_cones)
+
+
+@pytest.mark.parametrize("method", ["global", "asm"])
+def test_airspace_near_the_path_every_point_of_the_curve_clear(method: str) -> None:
+    # The velocity-only plan passes within a few metres of the zone: the fit keeps every
+    # Bezier control polygon on the free side of the plan's separating lines.
+    request = paper_request(1, slots=10, duration_s=20.0, method=method)
+    zone = {"center_m": [0.0, 5.0], "radius_m": 8.0}
+    request["airspace"] = {"no_fly": [zone], "margin_m": 1.0}
+    request["uav"]["max_accel_mps2"] = 2.5
+    result = plan_request(copy.deepcopy(request))
+    _check_result(request, result)
+    sag = 2.5 * result["trajectory"]["dt_s"] ** 2 / 8
+    assert check_clearance(result["trajectory"]["position_m"], [zone], sag) >= 1.0
