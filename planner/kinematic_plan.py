@@ -113,7 +113,7 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
 
 #: The asm iterations with the kinematic cones: at most this many, stopping once one gains
 #: less than this fraction (bench/bench_planner.py --only kinematics: the time ratio).
-KINEMATIC_ITERATIONS = 8
+KINEMATIC_ITERATIONS = 4
 KINEMATIC_MIN_GAIN_REL = 1e-5
 #: Weight of the breaking points when the velocities of a refined path are recomputed.
 REFIT_WEIGHT = 1e4
