@@ -243,3 +243,44 @@ def test_airspace_near_the_path_every_point_of_the_curve_clear(method: str) -> N
     _check_result(request, result)
     sag = 2.5 * result["trajectory"]["dt_s"] ** 2 / 8
     assert check_clearance(result["trajectory"]["position_m"], [zone], sag) >= 1.0
+
+
+def test_online_start_velocity_and_free_end() -> None:
+    request = paper_request(3, slots=8, duration_s=24.0)
+    request.pop("solver")
+    request["uav"].update(
+        {"max_accel_mps2": 2.0, "start_velocity_mps": [3.0, -1.0], "end_velocity_mps": None}
+    )
+    config = OnlineConfig.from_request(request)
+    users = [np.array([u["position_m"] for u in g["users"]]) for g in request["groups"]]
+    planner = OnlinePlanner(config)
+    for _ in range(config.slots):
+        planner.step(users)
+    segments = [d.trajectory for d in planner.decisions]
+    assert all(s is not None for s in segments)
+    traj = {
+        "dt_s": segments[0].dt_s,  # type: ignore[union-attr]
+        "position_m": np.vstack(
+            [segments[0].position_m[:1]] + [s.position_m[1:] for s in segments]  # type: ignore[union-attr]
+        ).tolist(),
+        "velocity_mps": np.vstack(
+            [segments[0].velocity_mps[:1]] + [s.velocity_mps[1:] for s in segments]  # type: ignore[union-attr]
+        ).tolist(),
+        "acceleration_mps2": np.vstack(
+            [s.acceleration_mps2[:-1] for s in segments]  # type: ignore[union-attr]
+            + [segments[-1].acceleration_mps2[-1:]]  # type: ignore[union-attr]
+        ).tolist(),
+    }
+    vel = np.vstack([[3.0, -1.0]] + [d.velocity_mps for d in planner.decisions])
+    check_trajectory(
+        traj,
+        planner.breaking_points_m.tolist(),
+        vel.tolist(),
+        3.0,
+        10.0,
+        2.0,
+        None,
+        [3.0, -1.0],
+        None,
+    )
+    np.testing.assert_array_equal(planner.breaking_points_m[-1], config.end_m)
