@@ -17,13 +17,15 @@ from planner.certificate.bounds import diagnose
 from planner.certificate.certify import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
-from planner.evaluation import Evaluation, evaluate, straight_line
+from planner.evaluation import Evaluation, evaluate, straight_line, trajectory_gains
 from planner.kinematic_plan import kinematic_plan
 from planner.kinematics.result import KinematicResult
+from planner.kinematics.spline import samples_per_slot
 from planner.lattice.grid import plan_lattice, search_box
 from planner.lattice.search import lattice_search, tube_refine, tube_refine_many
-from planner.model import FloatArray
+from planner.model import FloatArray, rates_bps_hz
 from planner.online.decision import greedy_path
+from planner.path_model import chord_samples, path_search, slot_path
 from planner.problem import Problem, problem_from_request
 from planner.research.altitude_plan import plan_altitude
 from planner.research.budget import budget_start, check_budget
@@ -55,6 +57,8 @@ class PlanResult:
     altitudes_m: FloatArray | None = field(default=None, kw_only=True)  # N+1, altitude range only
     #: Issue 21: velocities, the sampled trajectory and the path rates (kinematics only).
     kinematic: KinematicResult | None = field(default=None, kw_only=True)
+    #: Issue 21, ``solver.rate_model: path`` without kinematics: the path-averaged rates.
+    path_rates_bps_hz: FloatArray | None = field(default=None, kw_only=True)
 
     @property
     def optimality_gap(self) -> float | None:
@@ -96,6 +100,14 @@ class PlanResult:
             "propulsion_power_w": self.propulsion_power_w.tolist(),
             **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
             **({} if self.kinematic is None else self.kinematic.to_dict()),
+            **(
+                {}
+                if self.path_rates_bps_hz is None
+                else {
+                    "path_rates_bps_hz": self.path_rates_bps_hz.tolist(),
+                    "path_total_rate_bps_hz": float(self.path_rates_bps_hz.sum()),
+                }
+            ),
         }
 
 
@@ -421,9 +433,13 @@ def _result(
     started: float,
     altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
-    final = outcome.evaluation
     if problem.kinematics is not None:  # issue 21: the kinematically feasible trajectory
         return _kinematic_result(problem, outcome, bound, notes, started)
+    path_rates = None
+    if problem.rate_model == "path":  # issue 21: rates averaged along the chords
+        outcome, path_rates = _path_outcome(problem, outcome, notes)
+        bound = None
+    final = outcome.evaluation
     clearance = None
     if problem.airspace is not None:
         if not _airspace_ok(problem, final.breaking_points_m):
@@ -451,6 +467,7 @@ def _result(
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
         altitudes_m=altitudes_m,
+        path_rates_bps_hz=path_rates,
     )
 
 
@@ -461,6 +478,19 @@ def _kinematic_result(
     (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields."""
     kin = kinematic_plan(problem, outcome.evaluation, notes)
     final = kin.evaluation
+    result = kin.result
+    if problem.rate_model == "path":  # issue 21: the powers for the path-averaged rates
+        m = samples_per_slot(problem.slot_duration_s)
+        power, path_rates = slot_path(
+            problem, final.breaking_points_m, kin.spline.slot_samples(m)[0]
+        )
+        final = _with_power(problem, final.breaking_points_m, power)
+        result = replace(result, path_rates_bps_hz=path_rates)
+        bound = None
+        notes.append(
+            "rate_model path: powers for the path-averaged minimum rates along the cubic "
+            "pieces (the trajectory is the breaking-point plan's); no certified bound"
+        )
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -479,8 +509,34 @@ def _kinematic_result(
         airspace_clearance_m=kin.airspace_clearance_m,
         propulsion_power_w=kin.propulsion_power_w,
         propulsion_energy_j=float(kin.propulsion_power_w.sum() * problem.slot_duration_s),
-        kinematic=kin.result,
+        kinematic=result,
     )
+
+
+def _with_power(problem: Problem, q: FloatArray, power: FloatArray) -> Evaluation:
+    """``q`` with the given powers: the breaking-point rates (the path model's minimums hold
+    for the path averages, not necessarily at the breaking points)."""
+    rates = rates_bps_hz(trajectory_gains(problem, q), power)
+    return Evaluation(q, power, rates, True, float(rates.sum()))
+
+
+def _path_outcome(
+    problem: Problem, outcome: AsmOutcome, notes: list[str]
+) -> tuple[AsmOutcome, FloatArray]:
+    """Issue 21, ``rate_model: path`` without kinematics: the pattern search on the
+    path-averaged totals along the chords (:mod:`planner.path_model`) from the plan."""
+    start = outcome.evaluation.breaking_points_m
+    m = samples_per_slot(problem.slot_duration_s)
+    _, before = slot_path(problem, start, chord_samples(start, m))
+    q = path_search(problem, start)
+    power, path_rates = slot_path(problem, q, chord_samples(q, m))
+    notes.append(
+        f"rate_model path: path-averaged total {float(before.sum()):.6g} -> "
+        f"{float(path_rates.sum()):.6g} bit/s/Hz by a pattern search along the chords; "
+        "no certified bound"
+    )
+    final = _with_power(problem, q, power)
+    return AsmOutcome(final, [*outcome.history], outcome.converged), path_rates
 
 
 def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, float | None]:

@@ -69,7 +69,9 @@ CHANNEL_KEYS = frozenset(
 )
 GROUP_KEYS = frozenset({"name", "min_rate_bps_hz", "users"})
 USER_KEYS = frozenset({"name", "position_m", "track_m"})
-SOLVER_KEYS = frozenset({"method", "max_iterations"})
+SOLVER_KEYS = frozenset({"method", "max_iterations"} | {"rate_model"})  # issue 21
+#: Issue 21: what ``global`` and ``asm`` maximise (``solver.rate_model``).
+RATE_MODELS = ("breaking_points", "path")
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,9 @@ class Problem(Platform):
     present: BoolArray
     method: str = DEFAULT_METHOD
     max_iterations: int = 50
+    #: Issue 21: ``breaking_points`` (the paper's rates at q[n]) or ``path`` (each slot's
+    #: rates time-averaged along the flown path; :mod:`planner.path_model`).
+    rate_model: str = field(default="breaking_points", kw_only=True)
     user_names: tuple[tuple[str, ...], ...] = field(default=())
 
     @property
@@ -496,6 +501,7 @@ def problem_from_request(request: Any) -> Problem:
         tracks_by_group.append(tracks)
         user_names.append(tuple(unames))
     method, max_iterations = _solver_options(request.get("solver", {}))
+    rate_model = _rate_model(request.get("solver", {}), method)
     if method == "paper" and platform.airspace is not None:
         raise InvalidProblem(
             "solver.method",
@@ -543,7 +549,24 @@ def problem_from_request(request: Any) -> Problem:
         method=method,
         max_iterations=max_iterations,
         user_names=tuple(user_names),
+        rate_model=rate_model,
     )
+
+
+def _rate_model(solver: Mapping[str, Any], method: str) -> str:
+    """Issue 21: ``solver.rate_model`` (checked after ``_solver_options``)."""
+    model = solver.get("rate_model", RATE_MODELS[0])
+    if model not in RATE_MODELS:
+        raise InvalidProblem(
+            "solver.rate_model", f"must be one of {', '.join(RATE_MODELS)}, got {model!r}"
+        )
+    if model == "path" and method == "paper":
+        raise InvalidProblem(
+            "solver.rate_model",
+            "path is not supported by the paper method (its programmes rate the breaking "
+            "points only); use global or asm",
+        )
+    return str(model)
 
 
 def _check_kinematic_options(platform: Platform, method: str) -> None:

@@ -174,6 +174,10 @@ class PlanGroup(StrictIn):
 class Solver(StrictIn):
     method: Literal["global", "asm", "paper"] = "global"
     max_iterations: Annotated[int, Field(ge=1)] | None = None
+    rate_model: Literal["breaking_points", "path"] = Field(
+        default="breaking_points",
+        description="what global and asm maximise: the breaking-point rates or the path averages",
+    )
 
 
 class NoFlyZone(StrictIn):
