@@ -281,10 +281,17 @@ class StreamingController(FlightControllerBase):
 
     @classmethod
     def restore(
-        cls, snapshot: dict[str, Any], now: float, *, target_check: TargetCheck | None = None
+        cls,
+        snapshot: dict[str, Any],
+        now: float,
+        *,
+        target_check: TargetCheck | None = None,
+        limits_check: LimitsCheck | None = None,
     ) -> Self:
         """The base restore plus the stream; the stream restarts from the vehicle's position."""
-        flight = super().restore(snapshot, now, target_check=target_check)
+        flight = super().restore(
+            snapshot, now, target_check=target_check, limits_check=limits_check
+        )
         data = snapshot.get("stream")
         if data is not None and flight.stream is not None:
             try:
