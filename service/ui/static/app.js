@@ -702,6 +702,12 @@
       if (type === "session") {
         state.history = data;
         state.slotGroups = data.slot_groups || [];
+        // Issue 21 (kinematics): the decided slots' planned samples, in order.
+        state.planned = [];
+        for (const seg of data.trajectories || []) {
+          const samples = seg.position_m || [];
+          state.planned.push(...(state.planned.length ? samples.slice(1) : samples));
+        }
       } else if (type === "decision" && state.history && data.slot === state.history.slot + 1) {
         const h = state.history;
         h.slot = data.slot;
