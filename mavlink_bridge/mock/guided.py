@@ -199,7 +199,7 @@ def _reposition(sim: VehicleSim, msg: Message) -> list[Message]:
     if not sim.armed or sim.enu[2] <= ON_GROUND_M:
         return [_ack(cmd, MAV_RESULT_FAILED)]
     frame = int(msg.frame)
-    if frame in GLOBAL_AMSL_FRAMES:
+    if sim.flavor == "px4" or frame in GLOBAL_AMSL_FRAMES:  # PX4 reads z as AMSL
         up = float(msg.z) - sim.home.alt_m
     elif frame in GLOBAL_RELATIVE_FRAMES:
         up = float(msg.z)
