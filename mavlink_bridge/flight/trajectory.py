@@ -12,8 +12,10 @@ What is streamed is the *commanded state* (p, v, a) of :class:`SetpointStream`,
 a tracker of the reference:
 
 * on schedule, the reference is the decided segment at the plan time and the
-  commanded state follows it with feed-forward (exactly, up to the
-  integration's few millimetres);
+  commanded state *is* the plan (its samples, with their velocity and
+  acceleration as feed-forward) as long as it is within 10 cm and 0.1 m/s of
+  it and the step passes :func:`check_setpoint`; otherwise a tracker brings it
+  back (below);
 * when the next decision is late (the plan time is past the last decided
   segment by more than 15 % of a slot -- what the issue counts as on time --
   or :data:`LATE_GRACE_S`, 1 vehicle s, if less: until then the state coasts on
@@ -60,6 +62,8 @@ POSITION_GAIN = 1.0
 VELOCITY_GAIN = 2.0
 LATE_GRACE_S = 1.0  # vehicle seconds of coasting before a missing decision is late
 LATE_GRACE_FRACTION = 0.15  # ... and at most this fraction of a slot (the issue's on time)
+LOCK_M = 0.1  # within this of the plan (and LOCK_MPS of its velocity) the plan is sent as is
+LOCK_MPS = 0.1
 BRAKE_RADIUS_M = 2.0  # past a segment's end within this of it: brake; farther: fly to it
 HOVER_SPEED_MPS = 0.02  # below this speed and HOVER_ACCEL_MPS2 the brake has stopped
 HOVER_ACCEL_MPS2 = 0.05
@@ -398,6 +402,14 @@ class SetpointStream:
                 # The plan at the previous time: what the state is compared with.
                 held_kind, held = self._reference(last.t_s)
                 base = held if held is not None and held_kind in ("segment", "coast") else ref
+                on_plan = (
+                    math.dist(last.position_m, base.position_m) <= LOCK_M
+                    and _norm(_sub(last.velocity_mps, base.velocity_mps)) <= LOCK_MPS
+                )
+                if on_plan and check_setpoint(last, ref, lim) is None:
+                    # On the plan: the plan itself, whatever the step (no integration lag
+                    # when a busy machine spaces the setpoints out).
+                    return ref, kind
             else:
                 base = ref
             error = _sub(base.position_m, last.position_m)
