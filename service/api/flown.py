@@ -29,6 +29,7 @@ sums them), the RMS and max over every slot's grid.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -121,12 +122,12 @@ class FlownRates:
 
     def slot_figures(self, slot: int, t1: float | None, flown: np.ndarray) -> dict[str, Any] | None:
         """Slot ``slot``'s figures from ``flown`` ``(S, 4)`` (wall s, east, north, up), or None."""
-        plan = self.plans.get(slot)
-        if plan is None or t1 is None or len(flown) == 0:
-            return None
         cached = self.figures.get(slot)
         if cached is not None:
             return cached
+        plan = self.plans.get(slot)
+        if plan is None or t1 is None or len(flown) == 0:
+            return None
         tau = self.slot_duration_s
         offsets, planned = plan.path(tau)
         wall = t1 + ((slot - 1) * tau + offsets) / self.speedup
@@ -165,7 +166,13 @@ class FlownRates:
         self, t1: float | None, flown: list[Sample]
     ) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
         """Per-slot figures (public keys) and the totals over the complete slots."""
-        samples = np.asarray(flown, dtype=float).reshape(-1, 4)
+        pending = [n for n in self.plans if n not in self.figures]
+        if pending and t1 is not None and flown:
+            # Complete slots are kept: only the positions of the others are read (a long
+            # flight's view stays cheap), from a second before the first of them.
+            since = t1 + ((min(pending) - 1) * self.slot_duration_s) / self.speedup - 1.0
+            flown = flown[max(bisect.bisect_left(flown, (since,)) - 1, 0) :]
+        samples = np.asarray(flown if pending else [], dtype=float).reshape(-1, 4)
         per_slot: dict[int, dict[str, Any]] = {}
         planned = path = flown_total = 0.0
         sq, count, worst = 0.0, 0, 0.0

@@ -122,6 +122,9 @@ def test_flown_path_rates_and_tracking_error_match_an_independent_recomputation(
     assert totals["tracking_error_m"]["rms"] == pytest.approx(
         math.sqrt(sum(squares) / len(squares))
     )
+    # Complete slots are kept: a later view (more positions, or none new) says the same.
+    again_slots, again_totals = rates.view(T1, samples[-5:])
+    assert again_slots == per_slot and again_totals == totals
 
 
 def test_a_trajectory_slot_is_measured_along_its_samples_and_a_slot_in_progress_is_partial() -> (
