@@ -49,7 +49,7 @@ from typing import Any
 from mavlink_bridge.codec import Message
 from mavlink_bridge.errors import BridgeInputError
 from mavlink_bridge.flight import limits as vehicle_limits
-from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION, FlightControllerBase
+from mavlink_bridge.flight.base import HISTORY, SNAPSHOT_VERSION
 from mavlink_bridge.flight.encoding import (
     GLOBAL_POSITION_INT_ID,
     HOME_POSITION_ID,
@@ -84,6 +84,7 @@ from mavlink_bridge.flight.settings import (
     PlanTiming,
     TargetCheck,
 )
+from mavlink_bridge.flight.streaming import StreamingController
 from mavlink_bridge.flight.targets import Target, iso, point, reach_check, required_speed_mps
 from mavlink_bridge.flight.transit import Transit
 
@@ -116,7 +117,7 @@ MOTION_CONFIRM_M = 1.0
 ECHO_INTERVAL_MAX_S = 0.25  # POSITION_TARGET_GLOBAL_INT asked at least at 4 Hz
 
 
-class FlightController(FlightControllerBase):
+class FlightController(StreamingController):
     """The ground side of one live guided flight (sans-IO).
 
     Parameters
@@ -157,6 +158,9 @@ class FlightController(FlightControllerBase):
         nxt = self._next_slot_deadline()
         if nxt is not None:
             times.append(nxt)
+        stream = self._stream_deadline()  # trajectory guidance: the next setpoint
+        if stream is not None:
+            times.append(stream)
         return min(times) if times else None
 
     # ------------------------------------------------------------------------
@@ -591,6 +595,7 @@ class FlightController(FlightControllerBase):
         e, n = enu_of(self.origin, lat, lon)
         self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
+        self._record_flown(now)
         self._probe_echo(now)
         self._check_motion(now)
         self._event(
@@ -622,6 +627,7 @@ class FlightController(FlightControllerBase):
                         self._transits["hop"] = self._transit.view()
                         self._transit = None
                     self._enter(FlightState.READY, now)
+                    out += self._stream_start(now)
                     self._event(
                         "reached",
                         now,
@@ -635,8 +641,7 @@ class FlightController(FlightControllerBase):
             return out
         if self._transit_target() is not None:
             return out + self._transit_reached(now)
-        target = self._current
-        if target is not None and target.sent_at is not None:
+        for target in self._reach_candidates():
             distance = self._distance_to(target.target_m)
             if distance is not None:
                 target.miss_m = distance if target.miss_m is None else min(target.miss_m, distance)
@@ -655,6 +660,21 @@ class FlightController(FlightControllerBase):
                     if target.slot == self.settings.slots and self._state in ACTIVE_STATES:
                         out += self._finish(now)
         return out
+
+    def _reach_candidates(self) -> list[Target]:
+        """The targets a position can reach: the one flown (and, streaming, the one before).
+
+        With trajectory guidance the next slot's segment starts at the previous
+        target's schedule, when the vehicle is just getting there: it may still reach
+        it (within the acceptance radius) on the next segment's first metres.
+        """
+        current = self._current
+        if current is None or current.sent_at is None:
+            return []
+        previous = self.targets.get(current.slot - 1) if self._streaming else None
+        if previous is not None and previous.sent_at is not None and previous.reached_at is None:
+            return [previous, current]
+        return [current]
 
     def _on_ack(self, msg: Message, now: float) -> list[Message]:
         cmd = self._pending.get(int(msg.command))
@@ -782,6 +802,7 @@ class FlightController(FlightControllerBase):
             self._finish_deadline = None
             self._enter(FlightState.DONE, now, "finish action not confirmed by a landing")
         out += self._poll_slots(now)
+        out += self._stream_tick(now)
         return out
 
     def _retry_pending(self, now: float) -> list[Message]:
@@ -917,10 +938,12 @@ class FlightController(FlightControllerBase):
             self._event("status", now, text="target confirmed by the vehicle's motion")
 
     def _resend(self, now: float, why: str) -> list[Message]:
-        """Re-send the GUIDED speed and the target being flown."""
+        """Re-send the GUIDED speed and the target being flown (a stream needs none)."""
         transit_m = self._transit_target()
         if transit_m is not None:
             out, _, _ = self._speed_and_target(transit_m, self.settings.max_speed_mps, now)
+        elif self._streaming:
+            return []
         elif self._state is FlightState.PREPARING and self._phase == "q0":
             out, _, _ = self._speed_and_target(self.start_enu_m, self.settings.max_speed_mps, now)
         elif self._current is not None and self._current.sent_at is not None:
@@ -1018,8 +1041,19 @@ class FlightController(FlightControllerBase):
         )
         return reason if reason is not None else self._run_check(prev_m, target_m)
 
-    def decide(self, slot: int, target_enu_m: tuple[float, float], now: float) -> list[Message]:
+    def decide(
+        self,
+        slot: int,
+        target_enu_m: tuple[float, float],
+        now: float,
+        trajectory: dict[str, Any] | None = None,
+    ) -> list[Message]:
         """The session decided slot ``slot`` (1..N): fly to its target.
+
+        ``trajectory`` (trajectory guidance): the slot's planned segment,
+        ``{"dt_s", "position_m", "velocity_mps", "acceleration_mps2"}`` from
+        (slot-1) tau to slot tau; checked against V_max, A and J before it is
+        kept (a failing one fails the flight like a refused target).
 
         Idempotent: a slot already decided is ignored.  Before q[0] is
         reached the decision is kept and flown at once when it is; while the
@@ -1045,6 +1079,8 @@ class FlightController(FlightControllerBase):
         if self.t1 is None:  # the flight's clock starts with slot 1's decision
             self.t1 = now - (slot - 1) * self.settings.slot_wall_s
         check = self._check_target(slot, target)
+        if check is None:
+            check = self._take_segment(slot, target, trajectory)
         self.decisions[slot] = target
         record = Target(slot, target, now, scheduled_at=self._scheduled(slot))
         self.targets[slot] = record
@@ -1091,7 +1127,12 @@ class FlightController(FlightControllerBase):
             across_mps=across,
         )
         speed = min(max(speed, s.min_speed_mps), s.max_speed_mps)
-        out, lat_e7, lon_e7 = self._speed_and_target(target.target_m, speed, now)
+        if self.stream is not None:  # trajectory guidance: the stream follows the segment
+            out: list[Message] = []
+            self._stream_fly(latest, target.target_m, now)
+            lat_e7, lon_e7 = self._geodetic_e7(*target.target_m)
+        else:
+            out, lat_e7, lon_e7 = self._speed_and_target(target.target_m, speed, now)
         target.sent_at, target.speed_mps = now, speed
         target.lat_e7, target.lon_e7 = lat_e7, lon_e7
         self._echo_resent = False
@@ -1123,15 +1164,17 @@ class FlightController(FlightControllerBase):
         self._echo_deadline = None
         if self._current is not None and self._current.miss_m is None:
             self._current.miss_m = self._distance_to(self._current.target_m)
+        hover_at = self._current.target_m if action == "hover" and self._current else None
+        out = self._stream_stop(now, hover_at)
         self._enter(FlightState.FINISHING, now)
         if action == "hover":
             self._enter(FlightState.DONE, now)
-            return []
+            return out
         # Done when the vehicle disarms on the ground (bounded).
         self._finish_deadline = now + self.settings.takeoff_timeout_s
         if action == "rtl" and self.transit_planner is not None and self.position_m is not None:
-            return self._fly_home(now)
-        return self._set_mode(self._action_mode(action), "finish", now)
+            return out + self._fly_home(now)
+        return out + self._set_mode(self._action_mode(action), "finish", now)
 
     def _fly_home(self, now: float) -> list[Message]:
         """``finish: rtl`` with an airspace: the planned path home in GUIDED, then LAND."""

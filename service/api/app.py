@@ -25,6 +25,7 @@ from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
 from service.api.mqtt import MqttFeed
+from service.api.plan_flights import PlanFlights
 from service.api.routes import events, feeds, flights, health, plans, sessions, ui, vehicles
 from service.api.scheduler import WallScheduler
 from service.api.workers import WorkerPool
@@ -93,6 +94,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
     live = FlightManager(settings, repo, fleet, metrics).start()
+    live.plans = PlanFlights(repo, live)  # issue 21: POST /v1/plans/{id}/flight
     app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()
     app.state.wall_scheduler = wall  # issue 23: its lease name and figures (tests, benches)
@@ -154,6 +156,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     for module in (health, plans, sessions, feeds, flights, vehicles):
         app.include_router(module.router)
+    app.include_router(flights.plan_router)
     app.include_router(sessions.stream_router)
     app.include_router(vehicles.stream_router)
     app.include_router(events.router)

@@ -28,6 +28,7 @@ import numpy as np
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
 from planner.airspace.zones import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
+from planner.kinematics.path import trapezoid_mean
 from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
@@ -83,6 +84,7 @@ def decision_json(record: DecisionRecord) -> dict[str, Any]:
         "total_rate_bps_hz": record.total_rate_bps_hz,
         "slot_rate_bps_hz": record.slot_rate_bps_hz,
         "end_miss_m": record.end_miss_m,
+        **(record.kinematics or {}),  # issue 21: velocity_mps, trajectory
     }
 
 
@@ -173,9 +175,35 @@ def _flight_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dic
         [list(config["uav"]["start_m"])] + [d.breaking_point_m for d in decisions], dtype=float
     )
     flight = flight_energy(_propulsion(config), points, tau)
+    if decisions and all(d.kinematics is not None for d in decisions):
+        # Issue 21: the speed varies within a slot; the model integrated over its samples.
+        power = np.array([_slot_power_w(config, d.kinematics) for d in decisions if d.kinematics])
+        return {
+            "propulsion_power_w": power.tolist(),
+            "propulsion_energy_j": float(power.sum() * tau),
+        }
     return {
         "propulsion_power_w": flight.power_w.tolist(),
         "propulsion_energy_j": flight.energy_j,
+    }
+
+
+def _slot_power_w(config: dict[str, Any], kinematics: dict[str, Any]) -> float:
+    """Issue 21: a slot's mean propulsion power along its trajectory samples (trapezoid)."""
+    speeds = np.linalg.norm(np.asarray(kinematics["trajectory"]["velocity_mps"], float), axis=1)
+    return float(trapezoid_mean(_propulsion(config).power_w(speeds)[None])[0])
+
+
+def _kinematics_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
+    """Issue 21 (sessions with kinematics): the decided velocities (the start's first) and
+    every decided slot's trajectory samples; nothing for other sessions."""
+    if "max_accel_mps2" not in config["uav"]:
+        return {}
+    start = config["uav"].get("start_velocity_mps") or [0.0, 0.0]
+    return {
+        "velocities_mps": [list(start)]
+        + [d.kinematics["velocity_mps"] for d in decisions if d.kinematics],
+        "trajectories": [d.kinematics["trajectory"] for d in decisions if d.kinematics],
     }
 
 
@@ -252,8 +280,12 @@ async def decide_slot(
     record, answer = await _decide_slot(state, session_id, update, clock_record)
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
-        # (microseconds), and a thread hop would add to the command latency.
-        state.flights.decided(session_id, answer["slot"], answer["breaking_point_m"], arrived)
+        # (microseconds), and a thread hop would add to the command latency.  The users
+        # and the answer are kept for the slot's flown rate (issue 21).
+        users = users_by_group(state, _group_names(record.config), update)
+        state.flights.decided(
+            session_id, answer["slot"], answer["breaking_point_m"], arrived, answer, users
+        )
     # Slots 1..slot are decided (and immutable): known here, else read once.
     decisions = state.repo.known_decisions(record.pk, update.slot)
     if decisions is None:
@@ -303,6 +335,10 @@ async def _decide_slot(
     )
     config = planner_config(record.config)
     payload = {"config": config, "slot": slot, "previous_m": previous_m, "users": users}
+    if previous is not None and previous.kinematics is not None:
+        # Issue 21: the previous decided state (q, v, a): the decision is a function of it.
+        payload["previous_velocity_mps"] = previous.kinematics["velocity_mps"]
+        payload["previous_accel_mps2"] = previous.kinematics["trajectory"]["acceleration_mps2"][-1]
     policy = str(record.config.get("policy", "greedy"))
     started = time.perf_counter()
     try:
@@ -328,6 +364,9 @@ async def _decide_slot(
         slot_rate_bps_hz=result["slot_rate_bps_hz"],
         total_rate_bps_hz=cumulative,
         end_miss_m=result["end_miss_m"],
+        kinematics={"velocity_mps": result["velocity_mps"], "trajectory": result["trajectory"]}
+        if "velocity_mps" in result
+        else None,
     )
     try:
         stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)
@@ -371,6 +410,7 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         **_flight_json(config, decisions),
         **_airspace_json(config, decisions),
         **wall_history(config, record.slots, record.last_slot),  # issue 23: wall only
+        **_kinematics_json(config, decisions),
     }
 
 

@@ -122,6 +122,13 @@ class Uav(StrictIn):
     max_climb_mps: AltitudeOption = None
     start_altitude_m: AltitudeOption = None
     end_altitude_m: AltitudeOption = None
+    # Issue 21: kinematics (the planner checks them and names the field).
+    max_accel_mps2: PositiveFloat | None = Field(default=None, description="A, m/s^2")
+    max_jerk_mps3: PositiveFloat | None = Field(default=None, description="J, m/s^3 (with A)")
+    start_velocity_mps: Point | None = Field(default=None, description="[e, n], default [0, 0]")
+    end_velocity_mps: Point | None = Field(
+        default=None, description="[e, n], default [0, 0]; null: free"
+    )
 
 
 class Horizon(StrictIn):
@@ -167,6 +174,10 @@ class PlanGroup(StrictIn):
 class Solver(StrictIn):
     method: Literal["global", "asm", "paper"] = "global"
     max_iterations: Annotated[int, Field(ge=1)] | None = None
+    rate_model: Literal["breaking_points", "path"] = Field(
+        default="breaking_points",
+        description="what global and asm maximise: the breaking-point rates or the path averages",
+    )
 
 
 class NoFlyZone(StrictIn):
@@ -455,6 +466,16 @@ class FlightRequest(StrictIn):
         "never enable or refuse), none (leave the vehicle's fence alone); true and false "
         "(the former boolean) mean enable and none",
     )
+    guidance: Literal["trajectory", "position"] | None = Field(
+        default=None,
+        description="trajectory: stream the planned trajectory (position + velocity + "
+        "acceleration setpoints, type_mask 3072); position: one position target per slot. "
+        "Default: trajectory when the session or plan has kinematics (uav.max_accel_mps2), "
+        "else position; trajectory without kinematics is 422",
+    )
+    setpoint_rate_hz: float = Field(
+        default=10.0, ge=2, le=50, description="trajectory guidance: setpoints per vehicle second"
+    )
 
     @property
     def fence_mode(self) -> str:
@@ -561,6 +582,18 @@ class FlightOut(_Out):
         default=None,
         description="the vehicle's limits read before take-off; null before the read "
         "ended (or for flights stored before issue 21)",
+    )
+    planned_rate_bps_hz: float | None = Field(
+        default=None, description="sum of the flown slots' decided rates (issue 21)"
+    )
+    path_rate_bps_hz: float | None = Field(
+        default=None, description="sum of their rates averaged along the planned path"
+    )
+    flown_rate_bps_hz: float | None = Field(
+        default=None, description="sum of their rates averaged along the path flown"
+    )
+    tracking_error_m: dict[str, float] | None = Field(
+        default=None, description="rms and max of flown minus planned position"
     )
 
 

@@ -41,6 +41,11 @@ ADDED_SINCE_0_1_0: dict[str, dict[str, Any]] = {
         "fence": None,  # issue 24 §3: the geofence read back before take-off
         "transits": None,  # issue 24 §3: the planned hop and way home
         "vehicle_limits": None,  # issue 21: the vehicle's limits read before take-off
+        # issue 21: the flown rate's totals (per slot: in the target rows of new flights)
+        "planned_rate_bps_hz": None,
+        "path_rate_bps_hz": None,
+        "flown_rate_bps_hz": None,
+        "tracking_error_m": None,
     },
 }
 

@@ -26,7 +26,14 @@ PX4_PARAMS = {
     "MPC_JERK_AUTO": (4.0, 9),
     "MPC_TILTMAX_AIR": (45.0, 9),
 }
-PX4 = {"POSCTL": (3, 0), "TAKEOFF": (4, 2), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6)}
+PX4 = {
+    "POSCTL": (3, 0),
+    "TAKEOFF": (4, 2),
+    "HOLD": (4, 3),
+    "RTL": (4, 5),
+    "LAND": (4, 6),
+    "OFFBOARD": (6, 0),
+}
 
 
 def settings(**kw: Any) -> FlightSettings:

@@ -1,7 +1,7 @@
 """Position feeds (issue 23): each user's latest fix, a bounded history, wall-clock leases.
 
-Revision ID: 0002_feeds_positions
-Revises: 0001_baseline
+Revision ID: 0003_feeds_positions
+Revises: 0002_kinplan_slot_kinematics
 Create Date: 2026-12-24
 
 New tables only: every existing row reads back unchanged.  The downgrade drops them
@@ -15,8 +15,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0002_feeds_positions"
-down_revision: str | None = "0001_baseline"
+revision: str = "0003_feeds_positions"
+down_revision: str | None = "0002_kinplan_slot_kinematics"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
