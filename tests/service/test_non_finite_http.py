@@ -27,6 +27,7 @@ from tests.utils.requests import (
     rich_slot_update,
     valid_session_request,
     with_altitude_range,
+    with_kinematics,
 )
 from tests.utils.schema_walk import (
     dotted,
@@ -53,7 +54,7 @@ def test_rich_requests_cover_every_numeric_field_of_the_schema(
     model: type[BaseModel], doc: dict
 ) -> None:
     schema = schema_numeric_fields(model.model_json_schema())
-    forms = [doc, with_altitude_range(doc)] if "uav" in doc else [doc]
+    forms = [doc, with_altitude_range(doc), with_kinematics(doc)] if "uav" in doc else [doc]
     leaves = {shape(p) for form in forms for p in numeric_leaves(form)}
     assert schema, "the schema walk found no numeric field"
     assert schema <= leaves, f"numeric fields not exercised: {sorted(schema - leaves)}"
@@ -72,6 +73,23 @@ def test_plans_and_sessions_name_non_finite_altitude_range_fields(api: AsgiClien
     ):
         for leaf, constant in _cases(base):
             if "altitude" not in dotted(leaf) and "climb" not in dotted(leaf):
+                continue
+            text = json.dumps(replaced(base, leaf, CONSTANTS[constant]))
+            _check(api.post(url, content=text, headers=JSON), leaf)
+
+
+def test_plans_and_sessions_name_non_finite_kinematic_fields(api: AsgiClient) -> None:
+    """Issue 21: a non-finite kinematic number is 422 naming its field."""
+    for url, base in (
+        ("/v1/plans", with_kinematics(rich_plan_request())),
+        ("/v1/sessions", with_kinematics(rich_session_request())),
+    ):
+        for leaf, constant in _cases(base):
+            if (
+                "velocity" not in dotted(leaf)
+                and "accel" not in dotted(leaf)
+                and "jerk" not in dotted(leaf)
+            ):
                 continue
             text = json.dumps(replaced(base, leaf, CONSTANTS[constant]))
             _check(api.post(url, content=text, headers=JSON), leaf)

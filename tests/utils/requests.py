@@ -119,3 +119,17 @@ def with_altitude_range(request: dict[str, Any]) -> dict[str, Any]:
         end_altitude_m=25.0,
     )
     return out
+
+
+def with_kinematics(request: dict[str, Any]) -> dict[str, Any]:
+    """Issue 21: the kinematic fields of ``uav`` (not combined with an energy budget, so
+    it is dropped); a form of its own for the schema walk, as the altitude range is."""
+    out = copy.deepcopy(request)
+    out["uav"].pop("energy_budget_j", None)
+    out["uav"].update(
+        max_accel_mps2=2.5,
+        max_jerk_mps3=5.0,
+        start_velocity_mps=[0.5, 0.0],
+        end_velocity_mps=[0.0, 0.0],
+    )
+    return out
