@@ -30,6 +30,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mavlink_bridge.errors import BridgeError
 from planner import AirspaceInfeasible, Infeasible, InvalidProblem, PlannerError, SolverFailed
+from planner.errors import KinematicsInfeasible
 from service.api.schemas import UNKNOWN_FIELD
 from service.api.tasks import WorkerError
 
@@ -228,6 +229,8 @@ def infeasible_body(exc: Infeasible) -> dict[str, Any]:
             exc.shortest_path_m if math.isfinite(exc.shortest_path_m) else None
         )
         body["infeasible"]["max_path_m"] = exc.max_path_m
+    if isinstance(exc, KinematicsInfeasible):  # issue 21: what cannot hold
+        body["infeasible"]["field"] = exc.field_name
     return body
 
 

@@ -30,6 +30,7 @@ from planner import (
     plan_request,
     warm_up,
 )
+from planner.errors import KinematicsInfeasible
 
 ErrorTuple = tuple[str, dict[str, Any]]
 
@@ -128,6 +129,10 @@ def encode_error(exc: BaseException) -> ErrorTuple:
             "airspace": [exc.shortest_path_m, exc.max_path_m]
             if isinstance(exc, AirspaceInfeasible)
             else None,
+            # issue 21: the kinematic limits cannot hold (the field, the reason)
+            "kinematics": [exc.field_name, exc.reason]
+            if isinstance(exc, KinematicsInfeasible)
+            else None,
         }
     if isinstance(exc, SolverFailed):
         return "solver_failed", {"message": str(exc)}
@@ -142,6 +147,8 @@ def decode_error(kind: str, data: dict[str, Any]) -> Exception:
         return InvalidProblem(data["field"], data["message"])
     if kind == "infeasible":
         slots = [SlotInfeasibility(int(s), tuple(g), float(p)) for s, g, p in data["slots"]]
+        if data.get("kinematics") is not None:
+            return KinematicsInfeasible(*data["kinematics"])
         if data.get("airspace") is not None:
             shortest, longest = data["airspace"]
             return AirspaceInfeasible(

@@ -68,6 +68,16 @@ def test_bad_and_infeasible_kinematics_are_422(api: AsgiClient) -> None:
     assert "start_velocity_mps" in fast.text
     far = api.post("/v1/sessions", json=_kin_session(max_accel_mps2=0.5))
     assert far.status_code == 422 and "uav.end_m" in far.text
+    assert far.json()["infeasible"]["field"] == "uav.end_m"
+    # a plan (solved in a worker process): the same diagnosis crosses the process boundary
+    plan = {**_kin_session(max_accel_mps2=0.5), "solver": {"method": "asm"}}
+    plan.pop("policy")
+    plan["groups"] = [{"name": "g1", "min_rate_bps_hz": 0.1, "users": [{"position_m": [0.0, 0.0]}]}]
+    far_plan = api.post("/v1/plans", json=plan)
+    assert far_plan.status_code == 422, far_plan.text
+    assert far_plan.json()["error"] == "infeasible"
+    assert far_plan.json()["infeasible"]["field"] == "uav.end_m"
+    assert far_plan.json()["detail"].startswith("infeasible kinematics: uav.end_m")
     body = {
         **_kin_session(),
         "groups": [{"name": "g1", "min_rate_bps_hz": 0.1, "users": [{"position_m": [0.0, 0.0]}]}],
@@ -92,3 +102,13 @@ def test_cli_plan_exit_codes(tmp_path, capsys, accel: float, code: int, words: s
     path.write_text(json.dumps(request))
     assert main(["plan", str(path)]) == code
     assert words in capsys.readouterr().err
+
+
+def test_kinematic_infeasibility_crosses_the_worker_boundary() -> None:
+    from planner.errors import KinematicsInfeasible
+    from service.api.tasks import decode_error, encode_error
+
+    exc = KinematicsInfeasible("uav.start_velocity_mps", "its speed 12 m/s is above 10 m/s")
+    back = decode_error(*encode_error(exc))
+    assert isinstance(back, KinematicsInfeasible)
+    assert (back.field_name, back.reason, str(back)) == (exc.field_name, exc.reason, str(exc))
