@@ -31,6 +31,13 @@ This module is a leaf of the import graph (it imports no other planner
 module), so that every kernel module can import it; what exercises the
 kernels sits above them, in :mod:`planner.warmup`.
 
+Loading is not solving (issue 22): in a fresh process the first call of each kernel
+loads its machine code from the cache (or compiles it), and the first of all sets up
+numba's CPU target.  :func:`prepare` does the set-up before a solve's clock starts, and
+:func:`loading_seconds` counts every second spent in numba's compiler (numba's own
+event timer on its compiler lock: cache loads and compilations, in any thread), so
+that :func:`planner.plan.plan` reports it apart from ``solve_time_s``.
+
 Kernels are compiled without ``fastmath``: IEEE arithmetic as numpy does it,
 so that a kernel differs from its twin only by the order of additions.
 """
@@ -38,6 +45,7 @@ so that a kernel differs from its twin only by the order of additions.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
@@ -57,6 +65,46 @@ except ImportError:  # pragma: no cover - exercised by SKYCAST_JIT=0 instead
 #: Whether numba imported at all (independent of the switch).
 AVAILABLE = _numba is not None
 _enabled = AVAILABLE and os.environ.get(ENV, "1").strip() != "0"
+
+_timer: Any = None
+if _numba is not None:
+    from numba.core import event as _event
+
+    # numba's documented event API: the compiler lock is held while a kernel is loaded
+    # from the cache or compiled (and while the CPU target is first set up for it).
+    _timer = _event.TimingListener()
+    _event.register("numba:compiler_lock", _timer)
+_prepared = False
+
+
+def loading_seconds() -> float:
+    """Seconds this process has spent loading or compiling kernels (0.0 without numba).
+
+    Cumulative, in every thread: a caller takes the difference over what it times.
+    """
+    if _timer is None or not _timer.done:
+        return 0.0
+    return float(_timer.duration)
+
+
+def prepare() -> float:
+    """Set up numba's CPU target once per process (the largest part of a first kernel
+    load, about 0.3 s idle); returns the seconds it took (0.0 when done or kernels off).
+
+    Called before a solve's clock starts; what is left (each kernel's own cache load,
+    a few milliseconds) is counted by :func:`loading_seconds` as it happens.
+    """
+    global _prepared
+    if _prepared or not _enabled:
+        return 0.0
+    started = time.perf_counter()
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.core.registry import cpu_target
+
+    with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
+        cpu_target.target_context.refresh()
+    _prepared = True
+    return time.perf_counter() - started
 
 
 def enabled() -> bool:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from planner import _jit
 from planner.airspace.zones import Airspace, geometry, path_clearance_m, resample_path
 from planner.alternation._socp import project_to_speed_limit
 from planner.alternation.alternate import AsmOutcome, Rival, alternate, paper_initial_power
@@ -42,7 +43,7 @@ class PlanResult:
     altitude_m: float
     group_names: tuple[str, ...]
     iterations: list[float]  # true total rate after each ASM iteration (entry 0: start point)
-    solve_time_s: float
+    solve_time_s: float  # the solve only: without kernel_load_s
     notes: list[str] = field(default_factory=list)
     #: The request's airspace (echoed) and the flown path's smallest distance to it (m).
     airspace: Airspace | None = None
@@ -51,6 +52,9 @@ class PlanResult:
     propulsion_power_w: FloatArray = field(default_factory=lambda: np.zeros(0), kw_only=True)
     propulsion_energy_j: float = field(default=0.0, kw_only=True)
     altitudes_m: FloatArray | None = field(default=None, kw_only=True)  # N+1, altitude range only
+    #: issue 22: seconds this call spent loading or compiling kernels (0.0 once a process
+    #: has them, e.g. after :func:`planner.warm_up`); not part of ``solve_time_s``.
+    kernel_load_s: float = field(default=0.0, kw_only=True)
 
     @property
     def optimality_gap(self) -> float | None:
@@ -85,6 +89,8 @@ class PlanResult:
                 {"iteration": k, "total_rate_bps_hz": v} for k, v in enumerate(self.iterations)
             ],
             "solve_time_s": self.solve_time_s,
+            # only where this call paid it: a warm process's results are as before
+            **({"kernel_load_s": self.kernel_load_s} if self.kernel_load_s > 0.0 else {}),
             "notes": list(self.notes),
             "airspace_clearance_m": self.airspace_clearance_m,
             "airspace": None if self.airspace is None else self.airspace.to_dict(),
@@ -92,6 +98,30 @@ class PlanResult:
             "propulsion_power_w": self.propulsion_power_w.tolist(),
             **({} if self.altitudes_m is None else {"altitudes_m": self.altitudes_m.tolist()}),
         }
+
+
+@dataclass(frozen=True)
+class _Clock:
+    """The solve's clock (issue 22): kernel loading is not solving.
+
+    Started after :func:`planner._jit.prepare`; a kernel loaded (or compiled) during the
+    solve is taken out of the solve time and counted in ``kernel_load_s`` instead."""
+
+    started: float
+    loaded_at_entry: float  # planner._jit.loading_seconds() before the set-up
+    loaded_at_start: float  # and when the clock started
+
+    @classmethod
+    def start(cls) -> _Clock:
+        entry = _jit.loading_seconds()
+        _jit.prepare()  # timed by the same counter (numba's compiler lock)
+        return cls(time.perf_counter(), entry, _jit.loading_seconds())
+
+    def split(self) -> tuple[float, float]:
+        """``(solve_time_s, kernel_load_s)`` now."""
+        elapsed = time.perf_counter() - self.started
+        loaded = _jit.loading_seconds()
+        return max(0.0, elapsed - (loaded - self.loaded_at_start)), loaded - self.loaded_at_entry
 
 
 def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -> FloatArray | None:
@@ -326,7 +356,7 @@ def plan(problem: Problem) -> PlanResult:
     SolverFailed
         when a convex sub-problem cannot be solved.
     """
-    started = time.perf_counter()
+    started = _Clock.start()  # before the clock: numba's CPU target (once per process)
     notes: list[str] = []
     bound: float | None = None
     if problem.energy_budget_j is not None:  # issue 12: planner.research.budget
@@ -413,7 +443,7 @@ def _result(
     outcome: AsmOutcome,
     bound: float | None,
     notes: list[str],
-    started: float,
+    started: _Clock,
     altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     final = outcome.evaluation
@@ -425,6 +455,7 @@ def _result(
     flight = flight_energy(
         problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m
     )
+    solve_time_s, kernel_load_s = started.split()
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -437,13 +468,14 @@ def _result(
         altitude_m=problem.altitude_m if altitudes_m is None else float(altitudes_m[0]),
         group_names=problem.group_names,
         iterations=outcome.history,
-        solve_time_s=time.perf_counter() - started,
+        solve_time_s=solve_time_s,
         notes=notes,
         airspace=problem.airspace,
         airspace_clearance_m=clearance,
         propulsion_power_w=flight.power_w,
         propulsion_energy_j=flight.energy_j,
         altitudes_m=altitudes_m,
+        kernel_load_s=kernel_load_s,
     )
 
 

@@ -23,7 +23,7 @@ from tests.planner.conftest import paper_request
 from tests.utils.reference import check_result
 
 #: Result fields that depend on the wall clock only.
-TIMING = {"solve_time_s"}
+TIMING = {"solve_time_s", "kernel_load_s"}  # kernel_load_s: where a process paid it
 
 
 def churn_request(doc: dict[str, Any], request: dict[str, Any]) -> dict[str, Any]:

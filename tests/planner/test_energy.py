@@ -96,6 +96,7 @@ def test_least_energy_is_flying_at_the_least_power_speed_or_the_line() -> None:
 def _without_time(result: dict[str, Any]) -> dict[str, Any]:
     out = dict(result)
     out.pop("solve_time_s")
+    out.pop("kernel_load_s", None)  # issue 22: only where this process loaded kernels
     return out
 
 

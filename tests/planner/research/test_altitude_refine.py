@@ -151,7 +151,7 @@ def test_refinement_returns_a_profile_it_cannot_improve_unchanged() -> None:
 
 
 def _without_time(result: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in result.items() if k != "solve_time_s"}
+    return {k: v for k, v in result.items() if k not in ("solve_time_s", "kernel_load_s")}
 
 
 @pytest.mark.parametrize("method", ["global", "asm"])

@@ -1,0 +1,68 @@
+"""Issue 22: a fresh process's first plan (kernel loading apart, lazy imports, no cache).
+
+Each check runs in a fresh interpreter (a subprocess), since what is pinned here is what
+a process pays before its first plan; nothing is timed against a threshold.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner import _jit
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Plan the bundled example twice in one fresh process; print both results and the wall
+#: time around the first plan() call.
+_TWICE = r"""
+import json, sys, time
+from planner import plan, problem_from_request
+request = json.loads(open("planner/examples/paper.json").read())
+request.setdefault("solver", {})["method"] = sys.argv[1]
+problem = problem_from_request(request)
+started = time.perf_counter()
+first = plan(problem).to_dict()
+wall = time.perf_counter() - started
+second = plan(problem_from_request(request)).to_dict()
+print(json.dumps({"first": first, "second": second, "wall": wall}))
+"""
+
+
+def fresh(script: str, *args: str, env: dict[str, str] | None = None) -> Any:
+    """Run ``script`` in a fresh interpreter at the repository root; its last line as JSON."""
+    done = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=None if env is None else {**os.environ, **env},
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _without_timing(result: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in result.items() if k not in ("solve_time_s", "kernel_load_s")}
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+@pytest.mark.parametrize("method", ["global", "asm"])
+def test_a_fresh_process_reports_kernel_loading_apart_from_the_solve(method: str) -> None:
+    out = fresh(_TWICE, method)
+    first, second = out["first"], out["second"]
+    # The first plan of the process loaded kernels (from the cache or by compiling them):
+    # reported apart, and not inside solve_time_s (both fit in the call's wall time).
+    assert first["kernel_load_s"] > 0.0
+    assert first["solve_time_s"] + first["kernel_load_s"] <= out["wall"]
+    # The second plan loads nothing: no key, as in a warm process (results as before).
+    assert "kernel_load_s" not in second
+    assert _without_timing(first) == _without_timing(second)
