@@ -74,7 +74,7 @@ if _numba is not None:
     # from the cache or compiled (and while the CPU target is first set up for it).
     _timer = _event.TimingListener()
     _event.register("numba:compiler_lock", _timer)
-_prepared = False
+_prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
 
 
 def loading_seconds() -> float:
@@ -94,7 +94,6 @@ def prepare() -> float:
     Called before a solve's clock starts; what is left (each kernel's own cache load,
     a few milliseconds) is counted by :func:`loading_seconds` as it happens.
     """
-    global _prepared
     if _prepared or not _enabled:
         return 0.0
     started = time.perf_counter()
@@ -103,7 +102,7 @@ def prepare() -> float:
 
     with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
         cpu_target.target_context.refresh()
-    _prepared = True
+    _prepared.add("cpu")
     return time.perf_counter() - started
 
 
@@ -150,4 +149,3 @@ def kernel(func: F) -> F:
         # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
         compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
     return cast(F, compiled)
-

@@ -6,12 +6,11 @@ import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from planner import _jit
-from planner.airspace.zones import Airspace, geometry, path_clearance_m, resample_path
 from planner.alternation._socp import project_to_speed_limit
 from planner.alternation.alternate import AsmOutcome, Rival, alternate, paper_initial_power
 from planner.certificate.bounds import diagnose
@@ -26,6 +25,9 @@ from planner.online.decision import greedy_path
 from planner.problem import Problem, problem_from_request
 from planner.research.altitude_plan import plan_altitude
 from planner.research.budget import budget_start, check_budget
+
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import Airspace
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,8 @@ def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -
     each bend and the spare slots spread over the longest moves (None if it needs > N).
 
     ``checked`` (see :func:`_airspace_ok`) records the path's check."""
+    from planner.airspace.zones import resample_path
+
     assert problem.airspace is not None
     polyline = _fewest_slot_polyline(
         problem.airspace,
@@ -149,6 +153,8 @@ def _fewest_slot_polyline(
     """The fewest-slot allowed polyline between two points (their exact floats), remembered
     per airspace and step: plans in one operating area between the same points (a depot)
     do not search the visibility graph again.  Read-only (it is shared)."""
+    from planner.airspace.zones import geometry
+
     geom = geometry(airspace, step_m)
     _, polyline = geom.shortest_path(np.frombuffer(start), np.frombuffer(end), step_m)
     if polyline is not None:
@@ -166,6 +172,8 @@ def _airspace_ok(
     a function of the path's floats alone)."""
     if q is None or problem.airspace is None:
         return q is not None
+    from planner.airspace.zones import geometry
+
     if checked is None:
         return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
     key = np.ascontiguousarray(q, dtype=np.float64).tobytes()
@@ -212,6 +220,8 @@ def _feasible_start_airspace(problem: Problem, notes: list[str]) -> Evaluation:
 
 def _airspace_diagnosis(problem: Problem) -> PlannerError:
     """Infeasible with an airspace: the path cannot fit (slots), or the QoS diagnosis."""
+    from planner.airspace.zones import geometry
+
     assert problem.airspace is not None
     geom = geometry(problem.airspace, problem.max_step_m)
     slots, _ = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
@@ -370,6 +380,8 @@ def plan(problem: Problem) -> PlanResult:
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
         line = evaluate(problem, straight_line(problem))
         if problem.airspace is not None and not _airspace_ok(problem, line.breaking_points_m):
+            from planner.airspace.zones import geometry
+
             length, _ = geometry(problem.airspace).shortest_path(problem.start_m, problem.end_m)
             raise AirspaceInfeasible(
                 slots=[],
@@ -451,6 +463,8 @@ def _result(
     if problem.airspace is not None:
         if not _airspace_ok(problem, final.breaking_points_m):
             raise PlannerError("internal: the planned path leaves the allowed airspace")
+        from planner.airspace.zones import path_clearance_m
+
         clearance = path_clearance_m(problem.airspace, final.breaking_points_m)
     flight = flight_energy(
         problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m

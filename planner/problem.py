@@ -30,11 +30,10 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from planner.airspace.zones import Airspace, check_endpoint, geometry, parse_airspace
 from planner.altitude import AltitudeRange, parse_altitude
 from planner.altitude import check_reachable as check_climb_reachable
 from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
@@ -42,6 +41,9 @@ from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import AirspaceInfeasible, InvalidProblem
 from planner.model import BoolArray, FloatArray, db_to_linear
 from planner.strict import check_keys
+
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import Airspace
 
 METHODS = ("global", "asm", "paper")
 DEFAULT_METHOD = "global"
@@ -349,7 +351,11 @@ def parse_platform(
             f"is {gap:.6g} m from uav.start_m but at most {speed * duration:.6g} m "
             f"can be flown in {duration:g} s at {speed:g} m/s",
         )
-    airspace = parse_airspace(request.get("airspace"))
+    airspace = None
+    if request.get("airspace") is not None:  # shapely and scipy load only for one (issue 22)
+        from planner.airspace.zones import check_endpoint, parse_airspace
+
+        airspace = parse_airspace(request.get("airspace"))
     if airspace is not None:
         check_endpoint(airspace, start, "uav.start_m")
         check_endpoint(airspace, end, "uav.end_m")
@@ -411,6 +417,8 @@ def shortest_length_m(airspace: Airspace, start_m: FloatArray, end_m: FloatArray
 
 @functools.lru_cache(maxsize=256)
 def _shortest_length_m(airspace: Airspace, start: bytes, end: bytes) -> float:
+    from planner.airspace.zones import geometry
+
     length, _ = geometry(airspace).shortest_path(np.frombuffer(start), np.frombuffer(end))
     return length
 

@@ -14,6 +14,7 @@ the budget with :class:`~planner.errors.InvalidProblem` naming the limit.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -21,6 +22,16 @@ from typing import Any
 from planner.errors import InvalidProblem
 
 MIB = 2**20
+
+
+def machine_memory_bytes() -> int:
+    """Physical memory of this machine (bytes); 8 GiB when the OS does not say."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
 #: Resident memory of a solver process before it solves (numpy, scipy, cvxpy imported),
 #: rounded up from the 66-84 MiB measured at N = 100.
 BASE_BYTES = 100 * MIB

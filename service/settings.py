@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import os
 import re
 from functools import lru_cache
 from typing import Any, TypeVar
@@ -19,19 +18,13 @@ from typing import Any, TypeVar
 from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict, SettingsError
 
+from planner.resources import machine_memory_bytes  # (it was defined here; the CLI needs it light)
+
 DEFAULT_DATABASE_URL = "sqlite:///./var/skycast.db"
 
 
 PREFIX = "SKYCAST_"
 _CONFIG = SettingsConfigDict(env_prefix=PREFIX, env_file=".env", extra="ignore", frozen=True)
-
-
-def machine_memory_bytes() -> int:
-    """Physical memory of this machine (bytes); 8 GiB when the OS does not say."""
-    try:
-        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 8 * 2**30
 
 
 class Limits(BaseSettings):

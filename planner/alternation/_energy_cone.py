@@ -25,13 +25,16 @@ is therefore feasible.  The cones are Clarabel power cones
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import clarabel
 import numpy as np
-from scipy import sparse
 
 from planner.energy import Propulsion
 from planner.model import FloatArray
+
+if TYPE_CHECKING:  # scipy loads with the first budget row (issue 22: 0.1-0.4 s per process)
+    from scipy import sparse
 
 #: The budget inside the cone programme, relative: solver tolerances never exceed the true one.
 _BUDGET_SHRINK = 1.0 - 1e-7
@@ -146,6 +149,8 @@ def energy_rows(
 def _coo(
     rows: list[np.ndarray], cols: list[np.ndarray], vals: list[np.ndarray], n_rows: int, width: int
 ) -> sparse.coo_matrix:
+    from scipy import sparse
+
     return sparse.coo_matrix(
         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_rows, width)
     )

@@ -29,17 +29,19 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import clarabel
 import numpy as np
-from scipy import sparse
 
 from planner.alternation._energy_cone import EnergyBudget, energy_rows
 from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
 from planner.model import BoolArray, FloatArray, IntArray, normalised_gains, worst_sq_range
+
+if TYPE_CHECKING:  # scipy loads only for airspace rows (issue 22: 0.1-0.4 s per process)
+    from scipy import sparse
 
 #: Speed limit used inside the cone programme, relative: solver tolerances
 #: never push a move past the true limit.
@@ -315,6 +317,8 @@ class Csc(NamedTuple):
     has_canonical_format: bool = True
 
     def to_scipy(self) -> sparse.csc_matrix:
+        from scipy import sparse
+
         return sparse.csc_matrix(
             (np.array(self.data), np.array(self.indices), np.array(self.indptr)),
             shape=self.shape,
@@ -361,6 +365,8 @@ def _halfplane_rows(
     n_slots = len(q0) - 1
     movable = (index >= 1) & (index <= n_slots - 1)
     index, normal, offset = index[movable], normal[movable], offset[movable]
+    from scipy import sparse
+
     if len(index):
         k = len(index)
         rows = np.concatenate([np.arange(k), np.arange(k)])

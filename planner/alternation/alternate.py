@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.airspace.zones import geometry
 from planner.alternation._energy_cone import EnergyBudget
 from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
@@ -121,6 +120,8 @@ def _socp_call(
         # Separating lines at the current iterate for every zone piece the step can reach:
         # within the trust radius, or (no trust region) anywhere the path can go.
         reach = trust_m if trust_m is not None else problem.slots * problem.max_step_m
+        from planner.airspace.zones import geometry  # lazily (issue 22)
+
         halfplanes = geometry(problem.airspace, problem.max_step_m).separating_halfplanes(
             q, 2.0 * reach
         )
@@ -341,9 +342,15 @@ def _accept_trajectory(
         # asm: evaluate's own exact power, i.e. _exact_power's, from gains computed once.
         check = evaluate(problem, trial, p_old if method == "paper" else None)
         if check.feasible and check.total_rate_bps_hz >= value_old - 1e-12:
-            if problem.airspace is not None and not geometry(
-                problem.airspace, problem.max_step_m
-            ).path_allowed(trial):
+            if problem.airspace is not None and not _allowed(problem, trial):
                 continue  # the separating lines keep it allowed; this is the exact check
             return check
     return None
+
+
+def _allowed(problem: Problem, q: FloatArray) -> bool:
+    """Every point and segment of ``q`` in the problem's airspace (the stack loads lazily)."""
+    from planner.airspace.zones import geometry
+
+    assert problem.airspace is not None
+    return geometry(problem.airspace, problem.max_step_m).path_allowed(q)

@@ -16,10 +16,10 @@ Diagnosis
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner.airspace.zones import AirspaceGeometry, geometry
 from planner.certificate.bnb import Disks, Trees, maximise
 from planner.errors import Infeasible, SlotInfeasibility
 from planner.lattice.grid import search_box
@@ -27,6 +27,9 @@ from planner.lattice.search import lattice_search
 from planner.model import normalised_gains
 from planner.power import groups_short_of_power, max_common_rate, min_total_power, slot_scorer
 from planner.problem import Problem
+
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import AirspaceGeometry
 
 
 def _range(problem: Problem) -> tuple[float, float] | None:
@@ -74,6 +77,8 @@ def _allowed(problem: Problem) -> AirspaceGeometry | None:
     ``global`` does not: the bound without zones is valid and cheaper)."""
     if problem.airspace is None:
         return None
+    from planner.airspace.zones import geometry  # the airspace stack loads lazily (issue 22)
+
     return geometry(problem.airspace, problem.max_step_m)
 
 

@@ -25,11 +25,11 @@ search made before the split.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner import _jit
-from planner.airspace.zones import AirspaceGeometry, geometry
 from planner.evaluation import straight_line
 from planner.lattice._kernels import (
     best_move,
@@ -50,6 +50,9 @@ from planner.lattice.grid import (
 )
 from planner.model import BoolArray, FloatArray, IntArray
 from planner.problem import Problem
+
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import AirspaceGeometry
 
 
 def _airspace_box(problem: Problem, geom: AirspaceGeometry) -> FloatArray:
@@ -273,6 +276,8 @@ def _lattice_search_airspace(
     the allowed moves of each cell (a move of a stage flown in several slots is
     one straight line, tested whole).
     """
+    from planner.airspace.zones import geometry
+
     assert problem.airspace is not None
     step = problem.max_step_m
     geom = geometry(problem.airspace, step)

@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from planner import _jit
 from planner.evaluation import lattice_values
@@ -109,6 +108,8 @@ def disk_max(values: FloatArray, reach_cells: float) -> FloatArray:
         out = np.empty(values.shape)
         row_dilation(np.ascontiguousarray(values, dtype=np.float64), _widths(reach_cells), out)
         return out
+    from scipy import ndimage  # the numpy twin only: scipy loads lazily (issue 22)
+
     widths = _row_widths(reach_cells)
     r = len(widths) // 2
     out = np.full(values.shape, -np.inf)

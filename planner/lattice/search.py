@@ -27,10 +27,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from planner import _jit
-from planner.airspace.zones import geometry
 from planner.evaluation import straight_line, values_at
 from planner.lattice._kernels import tube_round_many, worst_sq_distance
 from planner.lattice.airspace import (
@@ -120,7 +118,9 @@ def lattice_search(
 
     for s in range(1, len(inner)):
         carried = carry(s)
-        if cost.active:
+        if cost.active:  # an energy budget only: scipy loads lazily (issue 22)
+            from scipy import ndimage
+
             dilated = ndimage.grey_dilation(
                 carried,
                 footprint=_footprint(reach[s] / h),
@@ -214,7 +214,11 @@ def _tube_refine_sequential(
     n, step = problem.slots, problem.max_step_m
     offsets, centre = _patch_offsets()  # centre: offset (0, 0), the current path
     inner = np.arange(1, n)
-    geom = None if problem.airspace is None else geometry(problem.airspace, step)
+    geom = None
+    if problem.airspace is not None:  # the airspace stack loads lazily (issue 22)
+        from planner.airspace.zones import geometry
+
+        geom = geometry(problem.airspace, step)
     for _ in range(rounds):
         if n < 2:
             break

@@ -33,7 +33,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.airspace.zones import geometry, path_clearance_m, resample_path
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SlotInfeasibility
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
@@ -122,7 +121,9 @@ def decide(
     if not feasible:
         raise _slot_infeasible(config, n, gains)
     clearance = None
-    if config.airspace is not None:
+    if config.airspace is not None:  # the airspace stack loads lazily (issue 22)
+        from planner.airspace.zones import path_clearance_m
+
         clearance = path_clearance_m(config.airspace, np.stack([previous_m, point]))
     energy = slot_energy_j(config.propulsion, previous_m, point, config.slot_duration_s)
     return SlotDecision(
@@ -274,6 +275,8 @@ def _end_still_reachable(config: OnlineConfig, n: int, point_m: FloatArray) -> b
     the slot count of the zones' graph (a lattice path may round a zone more tightly)."""
     if config.airspace is None or not config.reachability:
         return True
+    from planner.airspace.zones import geometry
+
     geom = geometry(config.airspace, config.max_step_m)
     reach = geom.end_reach(config.end_m, config.max_step_m)
     return bool(geom.slots_to_end(point_m[None], reach, config.slots - n)[0] <= config.slots - n)
@@ -311,6 +314,8 @@ def _airspace_point(
     :math:`S_{\max}` is zoomed in on.  When no candidate is allowed the UAV
     flies one slot along the allowed path with the fewest slots.
     """
+    from planner.airspace.zones import geometry
+
     assert config.airspace is not None
     step = config.max_step_m
     geom = geometry(config.airspace, step)
@@ -380,6 +385,8 @@ def _airspace_fallback(
     config: OnlineConfig, n: int, previous_m: FloatArray, users_m: FloatArray, present: np.ndarray
 ) -> FloatArray:
     """One slot along the allowed path with the fewest slots (QoS checked by the caller)."""
+    from planner.airspace.zones import geometry, resample_path
+
     assert config.airspace is not None
     step = config.max_step_m
     geom = geometry(config.airspace, step)
@@ -396,6 +403,8 @@ def _airspace_fallback(
 def _airspace_last_point(config: OnlineConfig, previous_m: FloatArray) -> tuple[FloatArray, float]:
     """Slot N with an airspace: the end if it can be flown to, else as far along the
     allowed path to it as one move goes (without reachability); and the miss."""
+    from planner.airspace.zones import geometry
+
     assert config.airspace is not None
     step = config.max_step_m
     geom = geometry(config.airspace, step)

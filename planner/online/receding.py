@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner import _jit
-from planner.airspace.zones import geometry
 from planner.lattice._kernels import receding_forward, receding_tube_step
 from planner.lattice.dilation import _row_widths, disk_dilation
 from planner.lattice.grid import MOVE_SHRINK, plan_lattice, search_box
@@ -347,6 +346,8 @@ def _airspace_path(
     """The lattice plan with zones, on the session's lattice
     (:mod:`planner.online.receding_airspace`): within the box of the users, both ends and the
     zones' graph vertices a plan can use."""
+    from planner.airspace.zones import geometry
+
     assert config.airspace is not None
     step = config.max_step_m
     geom = geometry(config.airspace, step)

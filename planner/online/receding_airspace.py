@@ -22,14 +22,17 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner.airspace.zones import Airspace, AirspaceGeometry, geometry
 from planner.lattice.airspace import move_mask
 from planner.lattice.dilation import disk_dilation
 from planner.lattice.grid import MOVE_SHRINK
 from planner.model import BoolArray, FloatArray, IntArray
+
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import Airspace, AirspaceGeometry
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,8 @@ def session_lattice(
     cells_per_step: float,
 ) -> SessionLattice:
     """The lattice of a session from ``start`` to ``end`` within ``span_m = N S_max``."""
+    from planner.airspace.zones import geometry
+
     geom = geometry(airspace, step_m)
     h = step_m / cells_per_step
     q0, qn = np.array(start), np.array(end)

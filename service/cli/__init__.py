@@ -25,6 +25,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -87,12 +88,26 @@ def glue_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+class _VersionAction(argparse.Action):
+    """``--version``, read from the package metadata only when asked (issue 22: reading it
+    costs every command's start 0.02-0.07 s)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(
+            option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show the version"
+        )
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+        sys.stdout.write(f"skycast {package_version()}\n")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="skycast",
         description="Plan, serve and fly NOMA multicast UAV trajectories.",
     )
-    parser.add_argument("--version", action="version", version=f"skycast {package_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in _COMMAND_MODULES:
         try:

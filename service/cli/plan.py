@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,17 +40,55 @@ def add_limit_flags(parser: argparse.ArgumentParser) -> None:
         )
 
 
+#: :class:`service.settings.Limits`' defaults (``tests/service/test_settings_cli.py`` checks
+#: that they agree): with no limit flag, no ``SKYCAST_*`` limit variable and no ``.env``
+#: file, nothing can change them, and ``skycast plan`` needs no pydantic (issue 22: its
+#: import is 0.15-0.5 s of a one-shot process).
+LIMIT_DEFAULTS: dict[str, int] = {
+    "max_body_bytes": 1_000_000,
+    "max_slots": 1000,
+    "max_groups": 16,
+    "max_users_per_group": 200,
+}  # and memory_budget_mb unset: half of the machine's memory
+
+
+@dataclass(frozen=True)
+class DefaultLimits:
+    """The defaults of :class:`service.settings.Limits`, without reading any setting."""
+
+    max_body_bytes: int
+    max_slots: int
+    max_groups: int
+    max_users_per_group: int
+    memory_budget_bytes: int
+
+
+def _default_limits(given: dict[str, Any]) -> DefaultLimits | None:
+    """The defaults when nothing can override them (else None: read the settings)."""
+    if any(v is not None for v in given.values()) or Path(".env").exists():
+        return None
+    variables = {f"SKYCAST_{attr.upper()}" for _, attr, _, _ in LIMIT_FLAGS}
+    if any(name.upper() in variables for name in os.environ):
+        return None
+    from planner.resources import machine_memory_bytes
+
+    return DefaultLimits(**LIMIT_DEFAULTS, memory_budget_bytes=machine_memory_bytes() // 2)
+
+
 def limits_from(args: argparse.Namespace) -> tuple[Any, Any]:
     """``(Limits, RequestLimits)``: the flags over the ``SKYCAST_*`` settings, named."""
     from planner.resources import RequestLimits
-    from service.settings import SettingsProblem, load_limits
 
     given = {attr: getattr(args, attr) for _, attr, _, _ in LIMIT_FLAGS}
-    try:
-        limits = load_limits(**{k: v for k, v in given.items() if v is not None})
-    except SettingsProblem as exc:
-        flag = next(f for f, a, _, _ in LIMIT_FLAGS if exc.variable == f"SKYCAST_{a.upper()}")
-        raise CliError(f"{exc.variable} / {flag}: {exc.message}") from exc
+    limits: Any = _default_limits(given)
+    if limits is None:
+        from service.settings import SettingsProblem, load_limits
+
+        try:
+            limits = load_limits(**{k: v for k, v in given.items() if v is not None})
+        except SettingsProblem as exc:
+            flag = next(f for f, a, _, _ in LIMIT_FLAGS if exc.variable == f"SKYCAST_{a.upper()}")
+            raise CliError(f"{exc.variable} / {flag}: {exc.message}") from exc
 
     def name(attr: str) -> str:
         flag = next(f for f, a, _, _ in LIMIT_FLAGS if a == attr)

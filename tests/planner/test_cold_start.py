@@ -66,3 +66,46 @@ def test_a_fresh_process_reports_kernel_loading_apart_from_the_solve(method: str
     # The second plan loads nothing: no key, as in a warm process (results as before).
     assert "kernel_load_s" not in second
     assert _without_timing(first) == _without_timing(second)
+
+
+#: Plan and decide without an airspace; print which heavy packages got imported.
+_IMPORTS = r"""
+import json, sys
+from planner import OnlineConfig, decide, plan, problem_from_request
+request = json.loads(open("planner/examples/paper.json").read())
+for method in ("global", "asm"):
+    request.setdefault("solver", {})["method"] = method
+    problem = problem_from_request(request)
+    plan(problem)
+for policy in ("greedy", "receding"):
+    config = OnlineConfig.from_problem(problem, policy=policy)
+    users = [problem.users_m[0, g] for g in range(problem.n_groups)]
+    decide(config, 1, config.start_m, users)
+heavy = ("shapely", "cvxpy", "scipy.sparse", "scipy.ndimage", "planner.airspace.zones",
+         "planner.paper", "pydantic", "fastapi")
+print(json.dumps(sorted(h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules))))
+"""
+
+
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_planning_without_an_airspace_loads_neither_the_airspace_stack_nor_cvxpy(
+    jit: str,
+) -> None:
+    """The airspace stack (shapely, scipy.sparse's graphs), cvxpy (``paper``), scipy.ndimage
+    (the numpy twins' filters) load only for a request that uses them."""
+    assert fresh(_IMPORTS, env={_jit.ENV: jit}) == (
+        ["scipy.ndimage"] if jit == "0" else []  # the twin of the lattice's row maxima
+    )
+
+
+def test_an_airspace_or_paper_still_loads_what_it_needs() -> None:
+    script = r"""
+import json, sys
+from planner import plan, problem_from_request
+from planner.warmup import _AIRSPACE
+request = json.loads(open("planner/examples/paper.json").read())
+request["airspace"] = _AIRSPACE
+plan(problem_from_request(request))
+print(json.dumps(sorted(m for m in ("shapely", "scipy.sparse.csgraph", "cvxpy") if m in sys.modules)))
+"""
+    assert fresh(script) == ["scipy.sparse.csgraph", "shapely"]

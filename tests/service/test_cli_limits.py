@@ -133,3 +133,59 @@ def test_the_estimate_grows_with_slots_groups_and_users_and_the_check_names_the_
         check_memory("asm", 10**6, 3, 5, 2**30, "SKYCAST_MEMORY_BUDGET_MB")
     assert info.value.field == "horizon.slots"
     assert "over SKYCAST_MEMORY_BUDGET_MB of 1,024 MiB" in info.value.message
+
+
+def test_the_plan_commands_default_limits_are_the_settings_defaults(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Issue 22: without a flag, a limit variable or a .env file, ``skycast plan`` takes the
+    limits without pydantic; they must be exactly what :class:`Limits` would read."""
+    import argparse
+
+    from planner.resources import machine_memory_bytes
+    from service.cli.plan import LIMIT_DEFAULTS, LIMIT_FLAGS, _default_limits, limits_from
+    from service.settings import Limits
+
+    monkeypatch.chdir(tmp_path)
+    for _, attr, _, _ in LIMIT_FLAGS:
+        monkeypatch.delenv(f"SKYCAST_{attr.upper()}", raising=False)
+    read = Limits(_env_file=None)
+    for attr, value in LIMIT_DEFAULTS.items():
+        assert getattr(read, attr) == value, attr
+    assert read.memory_budget_mb is None
+    none = argparse.Namespace(**{attr: None for _, attr, _, _ in LIMIT_FLAGS})
+    fast, _ = limits_from(none)
+    assert fast == _default_limits(vars(none))
+    assert fast.memory_budget_bytes == read.memory_budget_bytes == machine_memory_bytes() // 2
+    # Anything that could change a limit goes through the settings (and their errors).
+    monkeypatch.setenv("skycast_max_slots", "7")
+    assert _default_limits(vars(none)) is None
+    assert limits_from(none)[0].max_slots == 7
+    monkeypatch.delenv("skycast_max_slots")
+    (tmp_path / ".env").write_text("SKYCAST_MAX_GROUPS=3\n")
+    assert _default_limits(vars(none)) is None
+    assert limits_from(none)[0].max_groups == 3
+
+
+def test_skycast_plan_does_not_import_the_service_stack() -> None:
+    """Issue 22: the plan command of a one-shot process loads neither pydantic nor fastapi."""
+    script = (
+        "import sys, runpy\n"
+        f"sys.argv = ['skycast', 'plan', {str(EXAMPLE)!r}, '-o', '/dev/null']\n"
+        "from service.cli import main\n"
+        "assert main() == 0\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'pydantic', 'pydantic_settings', 'fastapi', 'sqlalchemy', 'pymavlink'}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.upper().startswith("SKYCAST_MAX")}
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        cwd=EXAMPLE.parent,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
