@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -83,7 +84,8 @@ for policy in ("greedy", "receding"):
     decide(config, 1, config.start_m, users)
 heavy = ("shapely", "cvxpy", "scipy.sparse", "scipy.ndimage", "planner.airspace.zones",
          "planner.paper", "pydantic", "fastapi")
-print(json.dumps(sorted(h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules))))
+loaded = [h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules)]
+print(json.dumps(sorted(loaded)))
 """
 
 
@@ -106,6 +108,94 @@ from planner.warmup import _AIRSPACE
 request = json.loads(open("planner/examples/paper.json").read())
 request["airspace"] = _AIRSPACE
 plan(problem_from_request(request))
-print(json.dumps(sorted(m for m in ("shapely", "scipy.sparse.csgraph", "cvxpy") if m in sys.modules)))
+loaded = [m for m in ("shapely", "scipy.sparse.csgraph", "cvxpy") if m in sys.modules]
+print(json.dumps(sorted(loaded)))
 """
     assert fresh(script) == ["scipy.sparse.csgraph", "shapely"]
+
+
+#: Plan the example with the package found first on sys.path; what ran and what it cost.
+_PLAN_FROM = r"""
+import json, sys
+import planner
+from planner import plan, problem_from_request
+from planner.lattice import _kernels
+request = json.loads(open(sys.argv[1]).read())
+request.setdefault("solver", {})["method"] = sys.argv[2]
+result = plan(problem_from_request(request)).to_dict()
+cache = getattr(_kernels.tube_round_many, "_cache", None)
+print(json.dumps({"package": planner.__file__, "result": result,
+                  "cache": None if cache is None else type(cache).__name__}))
+"""
+
+
+def _read_only_run(copy: Path, method: str, jit: str) -> Any:
+    """:data:`_PLAN_FROM` on a copy of the package mounted read-only (a mount namespace of
+    its own), with a read-only home and cache directory: no cache location is writable."""
+    home = copy / "home"
+    mount = f"mount --bind {copy} {copy} && mount -o remount,ro,bind {copy}"
+    env = {
+        "HOME": str(home),
+        "XDG_CACHE_HOME": str(home),
+        "PYTHONPATH": str(copy),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        _jit.ENV: jit,
+    }
+    exports = " ".join(f"{k}={v}" for k, v in env.items())
+    command = (
+        f"{mount} && cd {copy} && env -u NUMBA_CACHE_DIR {exports} {sys.executable} "
+        f"-c '{_PLAN_FROM}' {ROOT / 'planner/examples/paper.json'} {method}"
+    )
+    done = subprocess.run(
+        ["unshare", "-m", "sh", "-c", command],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _can_mount_read_only(tmp_path: Path) -> bool:
+    probe = tmp_path / "probe"
+    probe.mkdir()
+    try:
+        done = subprocess.run(
+            ["unshare", "-m", "sh", "-c",
+             f"mount --bind {probe} {probe} && mount -o remount,ro,bind {probe} && "
+             f"! touch {probe}/x 2>/dev/null"],
+            capture_output=True, timeout=60, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return done.returncode == 0
+
+
+def test_a_read_only_install_without_any_writable_cache_still_plans_the_same(
+    tmp_path: Path,
+) -> None:
+    """Issue 22: numba cannot cache anywhere (package, home and cache directory read-only):
+    each process compiles the kernels it uses (``kernel_load_s``, outside ``solve_time_s``)
+    and plans exactly what a process with a cache plans; ``SKYCAST_JIT=0`` runs the numpy
+    twins there as anywhere."""
+    if not _can_mount_read_only(tmp_path):
+        pytest.skip("no mount namespace here (unshare -m) for a read-only file system")
+    copy = tmp_path / "install"
+    skip = shutil.ignore_patterns("__pycache__")
+    shutil.copytree(ROOT / "planner", copy / "planner", ignore=skip)
+    (copy / "home").mkdir()
+    method = "asm"  # the fewest kernels to compile: the check is about where they come from
+    here = fresh(_PLAN_FROM, str(ROOT / "planner/examples/paper.json"), method)
+    there = _read_only_run(copy, method, "1")
+    assert there["package"].startswith(str(copy)) and here["package"].startswith(str(ROOT))
+    if _jit.enabled():
+        assert there["cache"] == "NullCache"  # compiled in the process, cached nowhere
+        assert there["result"]["kernel_load_s"] > 0.0
+    assert _without_timing(there["result"]) == _without_timing(here["result"])
+    assert not any((copy / "planner").rglob("*.nbi"))  # nothing was written
+    pure_here = fresh(_PLAN_FROM, str(ROOT / "planner/examples/paper.json"), method,
+                      env={_jit.ENV: "0"})  # fmt: skip
+    pure_there = _read_only_run(copy, method, "0")
+    assert "kernel_load_s" not in pure_there["result"]
+    assert _without_timing(pure_there["result"]) == _without_timing(pure_here["result"])
