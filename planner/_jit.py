@@ -74,6 +74,9 @@ if _numba is not None:
     # from the cache or compiled (and while the CPU target is first set up for it).
     _timer = _event.TimingListener()
     _event.register("numba:compiler_lock", _timer)
+#: Whether cached kernels load without numba's full target set-up (:func:`_load_only_cache`);
+#: ``SKYCAST_JIT_FAST_LOAD=0`` loads them numba's own way.
+_FAST_LOAD = os.environ.get("SKYCAST_JIT_FAST_LOAD", "1").strip() != "0"
 _prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
 
 
@@ -88,8 +91,8 @@ def loading_seconds() -> float:
 
 
 def prepare() -> float:
-    """Set up numba's CPU target once per process (the largest part of a first kernel
-    load, about 0.3 s idle); returns the seconds it took (0.0 when done or kernels off).
+    """Set up what loading a cached kernel needs, once per process (numba's runtime for
+    the arrays kernels allocate); returns the seconds it took (0.0 when done or off).
 
     Called before a solve's clock starts; what is left (each kernel's own cache load,
     a few milliseconds) is counted by :func:`loading_seconds` as it happens.
@@ -99,11 +102,39 @@ def prepare() -> float:
     started = time.perf_counter()
     from numba.core.compiler_lock import global_compiler_lock
     from numba.core.registry import cpu_target
+    from numba.core.runtime import nrt
 
     with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
-        cpu_target.target_context.refresh()
+        nrt.rtsys.initialize(cpu_target.target_context)
     _prepared.add("cpu")
     return time.perf_counter() - started
+
+
+def _load_only_cache(func: Callable[..., Any]) -> Any:
+    """numba's cache of ``func``, loading without the target's full set-up (issue 22).
+
+    numba's :meth:`~numba.core.caching.Cache.load_overload` first *refreshes* the CPU
+    target: it imports and installs every typing and lowering registry numba has (its
+    ``np.linalg`` pulls in scipy.linalg, its cffi support pycparser), about 0.3 s of an
+    idle fresh process and most of a first plan's kernel loading, though machine code
+    loaded from the cache needs none of it: only numba's runtime (NRT, for the arrays a
+    kernel allocates), which :func:`prepare` starts.  This cache loads the same files the
+    same way and refreshes the target only on a miss, before numba compiles (its
+    compiler refreshes again itself).  The loaded code is the cached code: the same
+    results to the bit (``tests/planner/test_cold_start.py`` compares).
+    """
+    from numba.core.caching import FunctionCache
+    from numba.core.runtime import nrt
+
+    class LoadOnlyCache(FunctionCache):  # type: ignore[misc]
+        def load_overload(self, sig: Any, target_context: Any) -> Any:
+            nrt.rtsys.initialize(target_context)
+            data = self._load_overload(sig, target_context)
+            if data is None:  # a miss: numba compiles next, from a refreshed target
+                target_context.refresh()
+            return data
+
+    return LoadOnlyCache(func)
 
 
 def enabled() -> bool:
@@ -144,6 +175,8 @@ def kernel(func: F) -> F:
         return func
     try:
         compiled = _numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+        if _FAST_LOAD:
+            compiled._cache = _load_only_cache(func)
     except RuntimeError:  # pragma: no cover - no writable cache location at all
         # numba refuses cache=True when neither the package's __pycache__ nor the
         # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.

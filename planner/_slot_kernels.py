@@ -380,7 +380,15 @@ def maximise_kernel(
             remaining = -np.inf
             break
         if live * kids > max_cells:
-            idx = np.flatnonzero(active)
+            # np.flatnonzero, as a loop: its implementation lives in numba.np.arraymath,
+            # whose import (scipy.linalg for BLAS) would cost every fresh process that
+            # loads this kernel from the cache about 0.3 s (issue 22)
+            idx = np.empty(live, dtype=np.int64)
+            k = 0
+            for i in range(count):
+                if active[i]:
+                    idx[k] = i
+                    k += 1
             ranked = idx[np.argsort(-upper[idx], kind="mergesort")]
             for i in ranked[max_cells // kids :]:
                 active[i] = False

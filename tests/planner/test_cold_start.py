@@ -82,8 +82,8 @@ for policy in ("greedy", "receding"):
     config = OnlineConfig.from_problem(problem, policy=policy)
     users = [problem.users_m[0, g] for g in range(problem.n_groups)]
     decide(config, 1, config.start_m, users)
-heavy = ("shapely", "cvxpy", "scipy.sparse", "scipy.ndimage", "planner.airspace.zones",
-         "planner.paper", "pydantic", "fastapi")
+heavy = ("shapely", "cvxpy", "scipy.sparse", "scipy.ndimage", "scipy.linalg",
+         "numba.np.arraymath", "planner.airspace.zones", "planner.paper", "pydantic", "fastapi")
 loaded = [h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules)]
 print(json.dumps(sorted(loaded)))
 """
@@ -94,7 +94,8 @@ def test_planning_without_an_airspace_loads_neither_the_airspace_stack_nor_cvxpy
     jit: str,
 ) -> None:
     """The airspace stack (shapely, scipy.sparse's graphs), cvxpy (``paper``), scipy.ndimage
-    (the numpy twins' filters) load only for a request that uses them."""
+    (the numpy twins' filters) load only for a request that uses them; loading the kernels
+    from the cache imports neither numba's ``np.linalg`` support nor scipy.linalg."""
     assert fresh(_IMPORTS, env={_jit.ENV: jit}) == (
         ["scipy.ndimage"] if jit == "0" else []  # the twin of the lattice's row maxima
     )
@@ -199,3 +200,21 @@ def test_a_read_only_install_without_any_writable_cache_still_plans_the_same(
     pure_there = _read_only_run(copy, method, "0")
     assert "kernel_load_s" not in pure_there["result"]
     assert _without_timing(pure_there["result"]) == _without_timing(pure_here["result"])
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+def test_loading_without_numbas_target_set_up_gives_the_same_plans(tmp_path: Path) -> None:
+    """``planner._jit``'s load-only cache against numba's own loading (and compiling): a
+    cache directory of its own, empty (every kernel misses and compiles), then loaded by
+    the load-only cache, then by numba's own way; every plan equal to the last bit."""
+    example = str(ROOT / "planner/examples/paper.json")
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    compiled = fresh(_PLAN_FROM, example, "asm", env=env)
+    assert any((tmp_path / "cache").rglob("*.nbi"))
+    loaded = fresh(_PLAN_FROM, example, "asm", env=env)
+    numbas = fresh(_PLAN_FROM, example, "asm", env={**env, "SKYCAST_JIT_FAST_LOAD": "0"})
+    assert compiled["cache"] == loaded["cache"] == "LoadOnlyCache"
+    assert numbas["cache"] == "FunctionCache"
+    assert compiled["result"]["kernel_load_s"] > 0.0 and loaded["result"]["kernel_load_s"] > 0.0
+    want = _without_timing(compiled["result"])
+    assert _without_timing(loaded["result"]) == want == _without_timing(numbas["result"])
