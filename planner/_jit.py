@@ -68,10 +68,11 @@ _enabled = AVAILABLE and os.environ.get(ENV, "1").strip() != "0"
 
 _timer: Any = None
 if _numba is not None:
-    from numba.core import event as _event
+    from numba.core import event
 
     # numba's documented event API: the compiler lock is held while a kernel is loaded
     # from the cache or compiled (and while the CPU target is first set up for it).
+    _event: Any = event
     _timer = _event.TimingListener()
     _event.register("numba:compiler_lock", _timer)
 #: Whether cached kernels load without numba's full target set-up (:func:`_load_only_cache`);
@@ -126,15 +127,15 @@ def _load_only_cache(func: Callable[..., Any]) -> Any:
     from numba.core.caching import FunctionCache
     from numba.core.runtime import nrt
 
-    class LoadOnlyCache(FunctionCache):  # type: ignore[misc]
+    class LoadOnlyCache(FunctionCache):
         def load_overload(self, sig: Any, target_context: Any) -> Any:
             nrt.rtsys.initialize(target_context)
-            data = self._load_overload(sig, target_context)
+            data = self._load_overload(sig, target_context)  # type: ignore[no-untyped-call]
             if data is None:  # a miss: numba compiles next, from a refreshed target
                 target_context.refresh()
             return data
 
-    return LoadOnlyCache(func)
+    return LoadOnlyCache(func)  # type: ignore[no-untyped-call]
 
 
 def enabled() -> bool:
