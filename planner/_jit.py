@@ -93,7 +93,8 @@ def loading_seconds() -> float:
 
 def prepare() -> float:
     """Set up what loading a cached kernel needs, once per process (numba's runtime for
-    the arrays kernels allocate); returns the seconds it took (0.0 when done or off).
+    the arrays kernels allocate, its extension entry points); returns the seconds it
+    took (0.0 when done or off).
 
     Called before a solve's clock starts; what is left (each kernel's own cache load,
     a few milliseconds) is counted by :func:`loading_seconds` as it happens.
@@ -101,12 +102,16 @@ def prepare() -> float:
     if _prepared or not _enabled:
         return 0.0
     started = time.perf_counter()
+    from numba.core import entrypoints
     from numba.core.compiler_lock import global_compiler_lock
     from numba.core.registry import cpu_target
     from numba.core.runtime import nrt
 
     with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
         nrt.rtsys.initialize(cpu_target.target_context)
+        # A kernel's first call scans every installed distribution for numba extensions
+        # (importlib.metadata), before numba takes its lock: done here, off the clock.
+        entrypoints.init_all()
     _prepared.add("cpu")
     return time.perf_counter() - started
 
