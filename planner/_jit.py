@@ -111,7 +111,7 @@ def prepare() -> float:
         nrt.rtsys.initialize(cpu_target.target_context)
         # A kernel's first call scans every installed distribution for numba extensions
         # (importlib.metadata), before numba takes its lock: done here, off the clock.
-        entrypoints.init_all()
+        entrypoints.init_all()  # type: ignore[no-untyped-call]
     _prepared.add("cpu")
     return time.perf_counter() - started
 
