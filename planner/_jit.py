@@ -31,6 +31,13 @@ This module is a leaf of the import graph (it imports no other planner
 module), so that every kernel module can import it; what exercises the
 kernels sits above them, in :mod:`planner.warmup`.
 
+Loading is not solving (issue 22): in a fresh process the first call of each kernel
+loads its machine code from the cache (or compiles it), and the first of all sets up
+numba's CPU target.  :func:`prepare` does the set-up before a solve's clock starts, and
+:func:`loading_seconds` counts every second spent in numba's compiler (numba's own
+event timer on its compiler lock: cache loads and compilations, in any thread), so
+that :func:`planner.plan.plan` reports it apart from ``solve_time_s``.
+
 Kernels are compiled without ``fastmath``: IEEE arithmetic as numpy does it,
 so that a kernel differs from its twin only by the order of additions.
 """
@@ -38,6 +45,7 @@ so that a kernel differs from its twin only by the order of additions.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
@@ -57,6 +65,82 @@ except ImportError:  # pragma: no cover - exercised by SKYCAST_JIT=0 instead
 #: Whether numba imported at all (independent of the switch).
 AVAILABLE = _numba is not None
 _enabled = AVAILABLE and os.environ.get(ENV, "1").strip() != "0"
+
+_timer: Any = None
+if _numba is not None:
+    from numba.core import event
+
+    # numba's documented event API: the compiler lock is held while a kernel is loaded
+    # from the cache or compiled (and while the CPU target is first set up for it).
+    _event: Any = event
+    _timer = _event.TimingListener()
+    _event.register("numba:compiler_lock", _timer)
+#: Whether cached kernels load without numba's full target set-up (:func:`_load_only_cache`);
+#: ``SKYCAST_JIT_FAST_LOAD=0`` loads them numba's own way.
+_FAST_LOAD = os.environ.get("SKYCAST_JIT_FAST_LOAD", "1").strip() != "0"
+_prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
+
+
+def loading_seconds() -> float:
+    """Seconds this process has spent loading or compiling kernels (0.0 without numba).
+
+    Cumulative, in every thread: a caller takes the difference over what it times.
+    """
+    if _timer is None or not _timer.done:
+        return 0.0
+    return float(_timer.duration)
+
+
+def prepare() -> float:
+    """Set up what loading a cached kernel needs, once per process (numba's runtime for
+    the arrays kernels allocate, its extension entry points); returns the seconds it
+    took (0.0 when done or off).
+
+    Called before a solve's clock starts; what is left (each kernel's own cache load,
+    a few milliseconds) is counted by :func:`loading_seconds` as it happens.
+    """
+    if _prepared or not _enabled:
+        return 0.0
+    started = time.perf_counter()
+    from numba.core import entrypoints
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.core.registry import cpu_target
+    from numba.core.runtime import nrt
+
+    with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
+        nrt.rtsys.initialize(cpu_target.target_context)
+        # A kernel's first call scans every installed distribution for numba extensions
+        # (importlib.metadata), before numba takes its lock: done here, off the clock.
+        entrypoints.init_all()  # type: ignore[no-untyped-call]
+    _prepared.add("cpu")
+    return time.perf_counter() - started
+
+
+def _load_only_cache(func: Callable[..., Any]) -> Any:
+    """numba's cache of ``func``, loading without the target's full set-up (issue 22).
+
+    numba's :meth:`~numba.core.caching.Cache.load_overload` first *refreshes* the CPU
+    target: it imports and installs every typing and lowering registry numba has (its
+    ``np.linalg`` pulls in scipy.linalg, its cffi support pycparser), about 0.3 s of an
+    idle fresh process and most of a first plan's kernel loading, though machine code
+    loaded from the cache needs none of it: only numba's runtime (NRT, for the arrays a
+    kernel allocates), which :func:`prepare` starts.  This cache loads the same files the
+    same way and refreshes the target only on a miss, before numba compiles (its
+    compiler refreshes again itself).  The loaded code is the cached code: the same
+    results to the bit (``tests/planner/test_cold_start.py`` compares).
+    """
+    from numba.core.caching import FunctionCache
+    from numba.core.runtime import nrt
+
+    class LoadOnlyCache(FunctionCache):
+        def load_overload(self, sig: Any, target_context: Any) -> Any:
+            nrt.rtsys.initialize(target_context)
+            data = self._load_overload(sig, target_context)  # type: ignore[no-untyped-call]
+            if data is None:  # a miss: numba compiles next, from a refreshed target
+                target_context.refresh()
+            return data
+
+    return LoadOnlyCache(func)  # type: ignore[no-untyped-call]
 
 
 def enabled() -> bool:
@@ -97,9 +181,10 @@ def kernel(func: F) -> F:
         return func
     try:
         compiled = _numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+        if _FAST_LOAD:
+            compiled._cache = _load_only_cache(func)
     except RuntimeError:  # pragma: no cover - no writable cache location at all
         # numba refuses cache=True when neither the package's __pycache__ nor the
         # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
         compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
     return cast(F, compiled)
-

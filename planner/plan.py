@@ -6,11 +6,11 @@ import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from planner.airspace.zones import Airspace, geometry, path_clearance_m, resample_path
+from planner import _jit
 from planner.alternation._socp import project_to_speed_limit
 from planner.alternation.alternate import AsmOutcome, Rival, alternate, paper_initial_power
 from planner.certificate.bounds import diagnose
@@ -30,6 +30,9 @@ from planner.problem import Problem, problem_from_request
 from planner.research.altitude_plan import plan_altitude
 from planner.research.budget import budget_start, check_budget
 
+if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
+    from planner.airspace.zones import Airspace
+
 
 @dataclass(frozen=True)
 class PlanResult:
@@ -46,7 +49,7 @@ class PlanResult:
     altitude_m: float
     group_names: tuple[str, ...]
     iterations: list[float]  # true total rate after each ASM iteration (entry 0: start point)
-    solve_time_s: float
+    solve_time_s: float  # the solve only: without kernel_load_s
     notes: list[str] = field(default_factory=list)
     #: The request's airspace (echoed) and the flown path's smallest distance to it (m).
     airspace: Airspace | None = None
@@ -59,6 +62,9 @@ class PlanResult:
     kinematic: KinematicResult | None = field(default=None, kw_only=True)
     #: Issue 21, ``solver.rate_model: path`` without kinematics: the path-averaged rates.
     path_rates_bps_hz: FloatArray | None = field(default=None, kw_only=True)
+    #: issue 22: seconds this call spent loading or compiling kernels (0.0 once a process
+    #: has them, e.g. after :func:`planner.warm_up`); not part of ``solve_time_s``.
+    kernel_load_s: float = field(default=0.0, kw_only=True)
 
     @property
     def optimality_gap(self) -> float | None:
@@ -93,6 +99,8 @@ class PlanResult:
                 {"iteration": k, "total_rate_bps_hz": v} for k, v in enumerate(self.iterations)
             ],
             "solve_time_s": self.solve_time_s,
+            # only where this call paid it: a warm process's results are as before
+            **({"kernel_load_s": self.kernel_load_s} if self.kernel_load_s > 0.0 else {}),
             "notes": list(self.notes),
             "airspace_clearance_m": self.airspace_clearance_m,
             "airspace": None if self.airspace is None else self.airspace.to_dict(),
@@ -111,11 +119,37 @@ class PlanResult:
         }
 
 
+@dataclass(frozen=True)
+class _Clock:
+    """The solve's clock (issue 22): kernel loading is not solving.
+
+    Started after :func:`planner._jit.prepare`; a kernel loaded (or compiled) during the
+    solve is taken out of the solve time and counted in ``kernel_load_s`` instead."""
+
+    started: float
+    loaded_at_entry: float  # planner._jit.loading_seconds() before the set-up
+    loaded_at_start: float  # and when the clock started
+
+    @classmethod
+    def start(cls) -> _Clock:
+        entry = _jit.loading_seconds()
+        _jit.prepare()  # timed by the same counter (numba's compiler lock)
+        return cls(time.perf_counter(), entry, _jit.loading_seconds())
+
+    def split(self) -> tuple[float, float]:
+        """``(solve_time_s, kernel_load_s)`` now."""
+        elapsed = time.perf_counter() - self.started
+        loaded = _jit.loading_seconds()
+        return max(0.0, elapsed - (loaded - self.loaded_at_start)), loaded - self.loaded_at_entry
+
+
 def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -> FloatArray | None:
     """Airspace only: the allowed path with the fewest slots, flown with a breaking point at
     each bend and the spare slots spread over the longest moves (None if it needs > N).
 
     ``checked`` (see :func:`_airspace_ok`) records the path's check."""
+    from planner.airspace.zones import resample_path
+
     assert problem.airspace is not None
     polyline = _fewest_slot_polyline(
         problem.airspace,
@@ -136,6 +170,8 @@ def _fewest_slot_polyline(
     """The fewest-slot allowed polyline between two points (their exact floats), remembered
     per airspace and step: plans in one operating area between the same points (a depot)
     do not search the visibility graph again.  Read-only (it is shared)."""
+    from planner.airspace.zones import geometry
+
     geom = geometry(airspace, step_m)
     _, polyline = geom.shortest_path(np.frombuffer(start), np.frombuffer(end), step_m)
     if polyline is not None:
@@ -153,6 +189,8 @@ def _airspace_ok(
     a function of the path's floats alone)."""
     if q is None or problem.airspace is None:
         return q is not None
+    from planner.airspace.zones import geometry
+
     if checked is None:
         return geometry(problem.airspace, problem.max_step_m).path_allowed(q)
     key = np.ascontiguousarray(q, dtype=np.float64).tobytes()
@@ -199,6 +237,8 @@ def _feasible_start_airspace(problem: Problem, notes: list[str]) -> Evaluation:
 
 def _airspace_diagnosis(problem: Problem) -> PlannerError:
     """Infeasible with an airspace: the path cannot fit (slots), or the QoS diagnosis."""
+    from planner.airspace.zones import geometry
+
     assert problem.airspace is not None
     geom = geometry(problem.airspace, problem.max_step_m)
     slots, _ = geom.shortest_path(problem.start_m, problem.end_m, problem.max_step_m)
@@ -343,7 +383,7 @@ def plan(problem: Problem) -> PlanResult:
     SolverFailed
         when a convex sub-problem cannot be solved.
     """
-    started = time.perf_counter()
+    started = _Clock.start()  # before the clock: numba's CPU target (once per process)
     notes: list[str] = []
     bound: float | None = None
     if problem.energy_budget_j is not None:  # issue 12: planner.research.budget
@@ -357,6 +397,8 @@ def plan(problem: Problem) -> PlanResult:
         # Start and end are N * S_max apart: the straight line at full speed is the only path.
         line = evaluate(problem, straight_line(problem))
         if problem.airspace is not None and not _airspace_ok(problem, line.breaking_points_m):
+            from planner.airspace.zones import geometry
+
             length, _ = geometry(problem.airspace).shortest_path(problem.start_m, problem.end_m)
             raise AirspaceInfeasible(
                 slots=[],
@@ -430,7 +472,7 @@ def _result(
     outcome: AsmOutcome,
     bound: float | None,
     notes: list[str],
-    started: float,
+    started: _Clock,
     altitudes_m: FloatArray | None = None,
 ) -> PlanResult:
     if problem.kinematics is not None:  # issue 21: the kinematically feasible trajectory
@@ -444,10 +486,13 @@ def _result(
     if problem.airspace is not None:
         if not _airspace_ok(problem, final.breaking_points_m):
             raise PlannerError("internal: the planned path leaves the allowed airspace")
+        from planner.airspace.zones import path_clearance_m
+
         clearance = path_clearance_m(problem.airspace, final.breaking_points_m)
     flight = flight_energy(
         problem.propulsion, final.breaking_points_m, problem.slot_duration_s, altitudes_m
     )
+    solve_time_s, kernel_load_s = started.split()
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -460,7 +505,7 @@ def _result(
         altitude_m=problem.altitude_m if altitudes_m is None else float(altitudes_m[0]),
         group_names=problem.group_names,
         iterations=outcome.history,
-        solve_time_s=time.perf_counter() - started,
+        solve_time_s=solve_time_s,
         notes=notes,
         airspace=problem.airspace,
         airspace_clearance_m=clearance,
@@ -468,11 +513,12 @@ def _result(
         propulsion_energy_j=flight.energy_j,
         altitudes_m=altitudes_m,
         path_rates_bps_hz=path_rates,
+        kernel_load_s=kernel_load_s,
     )
 
 
 def _kinematic_result(
-    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: float
+    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: _Clock
 ) -> PlanResult:
     """Issue 21: the plan's breaking points made kinematically feasible
     (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields."""
@@ -491,6 +537,7 @@ def _kinematic_result(
             "rate_model path: powers for the path-averaged minimum rates along the cubic "
             "pieces (the trajectory is the breaking-point plan's); no certified bound"
         )
+    solve_time_s, kernel_load_s = started.split()
     return PlanResult(
         method=problem.method,
         status="converged" if outcome.converged else "iteration_limit",
@@ -503,13 +550,14 @@ def _kinematic_result(
         altitude_m=problem.altitude_m,
         group_names=problem.group_names,
         iterations=outcome.history,
-        solve_time_s=time.perf_counter() - started,
+        solve_time_s=solve_time_s,
         notes=notes,
         airspace=problem.airspace,
         airspace_clearance_m=kin.airspace_clearance_m,
         propulsion_power_w=kin.propulsion_power_w,
         propulsion_energy_j=float(kin.propulsion_power_w.sum() * problem.slot_duration_s),
         kinematic=result,
+        kernel_load_s=kernel_load_s,
     )
 
 

@@ -1,0 +1,220 @@
+"""Issue 22: a fresh process's first plan (kernel loading apart, lazy imports, no cache).
+
+Each check runs in a fresh interpreter (a subprocess), since what is pinned here is what
+a process pays before its first plan; nothing is timed against a threshold.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner import _jit
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Plan the bundled example twice in one fresh process; print both results and the wall
+#: time around the first plan() call.
+_TWICE = r"""
+import json, sys, time
+from planner import plan, problem_from_request
+request = json.loads(open("planner/examples/paper.json").read())
+request.setdefault("solver", {})["method"] = sys.argv[1]
+problem = problem_from_request(request)
+started = time.perf_counter()
+first = plan(problem).to_dict()
+wall = time.perf_counter() - started
+second = plan(problem_from_request(request)).to_dict()
+print(json.dumps({"first": first, "second": second, "wall": wall}))
+"""
+
+
+def fresh(script: str, *args: str, env: dict[str, str] | None = None) -> Any:
+    """Run ``script`` in a fresh interpreter at the repository root; its last line as JSON."""
+    done = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=None if env is None else {**os.environ, **env},
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _without_timing(result: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in result.items() if k not in ("solve_time_s", "kernel_load_s")}
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+@pytest.mark.parametrize("method", ["global", "asm"])
+def test_a_fresh_process_reports_kernel_loading_apart_from_the_solve(method: str) -> None:
+    out = fresh(_TWICE, method)
+    first, second = out["first"], out["second"]
+    # The first plan of the process loaded kernels (from the cache or by compiling them):
+    # reported apart, and not inside solve_time_s (both fit in the call's wall time).
+    assert first["kernel_load_s"] > 0.0
+    assert first["solve_time_s"] + first["kernel_load_s"] <= out["wall"]
+    # The second plan loads nothing: no key, as in a warm process (results as before).
+    assert "kernel_load_s" not in second
+    assert _without_timing(first) == _without_timing(second)
+
+
+#: Plan and decide without an airspace; print which heavy packages got imported.
+_IMPORTS = r"""
+import json, sys
+from planner import OnlineConfig, decide, plan, problem_from_request
+request = json.loads(open("planner/examples/paper.json").read())
+for method in ("global", "asm"):
+    request.setdefault("solver", {})["method"] = method
+    problem = problem_from_request(request)
+    plan(problem)
+for policy in ("greedy", "receding"):
+    config = OnlineConfig.from_problem(problem, policy=policy)
+    users = [problem.users_m[0, g] for g in range(problem.n_groups)]
+    decide(config, 1, config.start_m, users)
+heavy = ("shapely", "cvxpy", "scipy.sparse", "scipy.ndimage", "scipy.linalg",
+         "numba.np.arraymath", "planner.airspace.zones", "planner.paper", "pydantic", "fastapi")
+loaded = [h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules)]
+print(json.dumps(sorted(loaded)))
+"""
+
+
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_planning_without_an_airspace_loads_neither_the_airspace_stack_nor_cvxpy(
+    jit: str,
+) -> None:
+    """The airspace stack (shapely, scipy.sparse's graphs), cvxpy (``paper``), scipy.ndimage
+    (the numpy twins' filters) load only for a request that uses them; loading the kernels
+    from the cache imports neither numba's ``np.linalg`` support nor scipy.linalg."""
+    assert fresh(_IMPORTS, env={_jit.ENV: jit}) == (
+        ["scipy.ndimage"] if jit == "0" else []  # the twin of the lattice's row maxima
+    )
+
+
+def test_an_airspace_or_paper_still_loads_what_it_needs() -> None:
+    script = r"""
+import json, sys
+from planner import plan, problem_from_request
+from planner.warmup import _AIRSPACE
+request = json.loads(open("planner/examples/paper.json").read())
+request["airspace"] = _AIRSPACE
+plan(problem_from_request(request))
+loaded = [m for m in ("shapely", "scipy.sparse.csgraph", "cvxpy") if m in sys.modules]
+print(json.dumps(sorted(loaded)))
+"""
+    assert fresh(script) == ["scipy.sparse.csgraph", "shapely"]
+
+
+#: Plan the example with the package found first on sys.path; what ran and what it cost.
+_PLAN_FROM = r"""
+import json, sys
+import planner
+from planner import plan, problem_from_request
+from planner.lattice import _kernels
+request = json.loads(open(sys.argv[1]).read())
+request.setdefault("solver", {})["method"] = sys.argv[2]
+result = plan(problem_from_request(request)).to_dict()
+cache = getattr(_kernels.tube_round_many, "_cache", None)
+print(json.dumps({"package": planner.__file__, "result": result,
+                  "cache": None if cache is None else type(cache).__name__}))
+"""
+
+
+def _read_only_run(copy: Path, method: str, jit: str) -> Any:
+    """:data:`_PLAN_FROM` on a copy of the package mounted read-only (a mount namespace of
+    its own), with a read-only home and cache directory: no cache location is writable."""
+    home = copy / "home"
+    mount = f"mount --bind {copy} {copy} && mount -o remount,ro,bind {copy}"
+    env = {
+        "HOME": str(home),
+        "XDG_CACHE_HOME": str(home),
+        "PYTHONPATH": str(copy),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        _jit.ENV: jit,
+    }
+    exports = " ".join(f"{k}={v}" for k, v in env.items())
+    command = (
+        f"{mount} && cd {copy} && env -u NUMBA_CACHE_DIR {exports} {sys.executable} "
+        f"-c '{_PLAN_FROM}' {ROOT / 'planner/examples/paper.json'} {method}"
+    )
+    done = subprocess.run(
+        ["unshare", "-m", "sh", "-c", command],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _can_mount_read_only(tmp_path: Path) -> bool:
+    probe = tmp_path / "probe"
+    probe.mkdir()
+    try:
+        done = subprocess.run(
+            ["unshare", "-m", "sh", "-c",
+             f"mount --bind {probe} {probe} && mount -o remount,ro,bind {probe} && "
+             f"! touch {probe}/x 2>/dev/null"],
+            capture_output=True, timeout=60, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return done.returncode == 0
+
+
+def test_a_read_only_install_without_any_writable_cache_still_plans_the_same(
+    tmp_path: Path,
+) -> None:
+    """Issue 22: numba cannot cache anywhere (package, home and cache directory read-only):
+    each process compiles the kernels it uses (``kernel_load_s``, outside ``solve_time_s``)
+    and plans exactly what a process with a cache plans; ``SKYCAST_JIT=0`` runs the numpy
+    twins there as anywhere."""
+    if not _can_mount_read_only(tmp_path):
+        pytest.skip("no mount namespace here (unshare -m) for a read-only file system")
+    copy = tmp_path / "install"
+    skip = shutil.ignore_patterns("__pycache__")
+    shutil.copytree(ROOT / "planner", copy / "planner", ignore=skip)
+    (copy / "home").mkdir()
+    method = "asm"  # the fewest kernels to compile: the check is about where they come from
+    here = fresh(_PLAN_FROM, str(ROOT / "planner/examples/paper.json"), method)
+    there = _read_only_run(copy, method, "1")
+    assert there["package"].startswith(str(copy)) and here["package"].startswith(str(ROOT))
+    if _jit.enabled():
+        assert there["cache"] == "NullCache"  # compiled in the process, cached nowhere
+        assert there["result"]["kernel_load_s"] > 0.0
+    assert _without_timing(there["result"]) == _without_timing(here["result"])
+    assert not any((copy / "planner").rglob("*.nbi"))  # nothing was written
+    pure_here = fresh(_PLAN_FROM, str(ROOT / "planner/examples/paper.json"), method,
+                      env={_jit.ENV: "0"})  # fmt: skip
+    pure_there = _read_only_run(copy, method, "0")
+    assert "kernel_load_s" not in pure_there["result"]
+    assert _without_timing(pure_there["result"]) == _without_timing(pure_here["result"])
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+def test_loading_without_numbas_target_set_up_gives_the_same_plans(tmp_path: Path) -> None:
+    """``planner._jit``'s load-only cache against numba's own loading (and compiling): a
+    cache directory of its own, empty (every kernel misses and compiles), then loaded by
+    the load-only cache, then by numba's own way; every plan equal to the last bit."""
+    example = str(ROOT / "planner/examples/paper.json")
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    compiled = fresh(_PLAN_FROM, example, "asm", env=env)
+    assert any((tmp_path / "cache").rglob("*.nbi"))
+    loaded = fresh(_PLAN_FROM, example, "asm", env=env)
+    numbas = fresh(_PLAN_FROM, example, "asm", env={**env, "SKYCAST_JIT_FAST_LOAD": "0"})
+    assert compiled["cache"] == loaded["cache"] == "LoadOnlyCache"
+    assert numbas["cache"] == "FunctionCache"
+    assert compiled["result"]["kernel_load_s"] > 0.0 and loaded["result"]["kernel_load_s"] > 0.0
+    want = _without_timing(compiled["result"])
+    assert _without_timing(loaded["result"]) == want == _without_timing(numbas["result"])
