@@ -93,8 +93,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     except TimeoutError:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
-    live = FlightManager(settings, repo, fleet, metrics).start()
-    live.plans = PlanFlights(repo, live)  # issue 21: POST /v1/plans/{id}/flight
+    live = FlightManager(settings, repo, fleet, metrics)
+    # Issue 21: POST /v1/plans/{id}/flight; set before the supervisor starts, which may
+    # take a plan's flight over at once (and must then feed it).
+    live.plans = PlanFlights(repo, live)
+    live.start()
     app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()
     app.state.wall_scheduler = wall  # issue 23: its lease name and figures (tests, benches)

@@ -807,3 +807,5 @@ class FlightManager:
         self._register(live, origin)
         log.info("flight %s: resumed on %s at state %s", record.id, record.vehicle, record.state)
         self._poll_flight(live)
+        if self.plans is not None:  # issue 21: a plan's flight is fed by whoever drives it
+            self.plans.resumed(live)

@@ -33,6 +33,7 @@ from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
+from service.api.plan_flights import refuse_plan_slot
 from service.api.schemas import SessionRequest, SlotUpdate
 from service.api.wallclock import (
     clock_json,
@@ -303,6 +304,13 @@ async def _decide_slot(
     record, previous, existing = await _load(state, session_id, slot)
     if clock_record is None:
         refuse_hand_posted(record.config, slot, record.last_slot)
+        # Issue 21: a plan's session is fed by its flight (one read per session, cached).
+        if state.repo.plan_known(record.pk):
+            refuse_plan_slot(state.repo, record.pk, slot, record.last_slot)
+        else:
+            await asyncio.to_thread(
+                refuse_plan_slot, state.repo, record.pk, slot, record.last_slot
+            )
     body = update.model_dump(mode="json")
     digest = body_digest(body)
     if clock_record is not None:

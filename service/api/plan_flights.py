@@ -12,11 +12,15 @@ trajectory segment -- at ``t_ready + (n-1) tau / speedup`` and hands it to the
 flight, exactly as a session's slot update would be: slot n's target is due
 at n tau.
 
-The plan -> flight mapping is kept by the instance that started it (the
-answers carry ``session``: the flight stays readable and abortable as that
-session's flight from any replica); a flight taken over by another instance
-keeps flying the decisions stored so far and then stalls (``on_stall``), since
-the feeder ran in the instance that died.
+The plan -> session link is stored with the session (table ``plan_flights``,
+written in the session's own transaction): every replica, and a restarted one,
+answers ``GET`` and ``/abort`` (the session's flight, live here or through the
+database).  The slots are fed by whoever drives the flight -- the instance
+holding the vehicle's claim: after a take-over the new owner resumes the flight
+and starts a feeder of its own (:meth:`PlanFlights.resumed`), on the flight's
+own clock (slot n at t1 + (n-1) tau / speedup, t1 from the resumed snapshot),
+so the slots due while nobody drove are posted at once and the rest on time.
+A slot posted by hand to a plan's session is 409 (:func:`refuse_plan_slot`).
 """
 
 from __future__ import annotations
@@ -33,11 +37,11 @@ import numpy as np
 
 from planner import InvalidProblem, OnlineConfig, problem_from_request
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError
-from service.api.flights import TERMINAL, FlightManager
+from service.api.flights import TERMINAL, FlightManager, LiveFlight
 from service.api.schemas import FlightRequest
-from service.db import DecisionRecord, Repository
+from service.db import DecisionRecord, Repository, SlotTakenError
 
-__all__ = ["PlanFlights", "session_config"]
+__all__ = ["PlanFlights", "refuse_plan_slot", "session_config"]
 
 log = logging.getLogger("skycast.flights")
 READY_WAIT_S = 600.0  # the feeder waits this long (wall) for the vehicle to reach q[0]
@@ -57,6 +61,20 @@ def session_config(request: dict[str, Any]) -> dict[str, Any]:
         if key in request:
             config[key] = request[key]
     return config
+
+
+def refuse_plan_slot(repo: Repository, session_pk: int, slot: int, last_slot: int) -> None:
+    """A slot posted by hand (HTTP or WebSocket) to a plan's session: 409 naming the plan."""
+    plan_id = repo.plan_of_session(session_pk)
+    if plan_id is not None:
+        raise ConflictError(
+            f"this session flies plan {plan_id}: its slots are the plan's, fed on the plan's "
+            "schedule by the instance flying it; nobody may post them "
+            f"(see /v1/plans/{plan_id}/flight)",
+            slot=slot,
+            last_slot=last_slot,
+            plan=plan_id,
+        )
 
 
 def slot_segment(trajectory: dict[str, Any], slot: int, slots: int) -> dict[str, Any]:
@@ -83,8 +101,6 @@ class PlanFlights:
     def __init__(self, repo: Repository, flights: FlightManager) -> None:
         self.repo = repo
         self.flights = flights
-        self._sessions: dict[str, str] = {}
-        self._lock = threading.Lock()
 
     def _slots(
         self, plan_id: str, request: dict[str, Any], result: dict[str, Any]
@@ -139,32 +155,59 @@ class PlanFlights:
             raise RequestInvalidError(
                 exc.field, f"this plan cannot be flown live: {exc.message}"
             ) from None
-        session = self.repo.create_session(config, online.slots)
+        session = self.repo.create_session(config, online.slots, plan_id=plan_id)
         view = self.flights.start_flight(session.id, body)
-        with self._lock:
-            self._sessions[plan_id] = session.id
+        live_flight = self.flights.live_for_session(session.id)
+        if live_flight is not None:
+            self._start_feeder(plan_id, live_flight, slots)
+        return {**view, "plan": plan_id}
+
+    def resumed(self, live: LiveFlight) -> None:
+        """A flight this instance took over (or resumed after a restart): if it is a plan's,
+        feed the plan's slots not stored yet, on the flight's own schedule."""
+        plan_id = self.repo.plan_of_session(live.session_pk)
+        if plan_id is None:
+            return
+        record = self.repo.get_plan(plan_id)
+        if record is None:
+            log.warning("plan flight %s: plan %s is gone; nothing to feed", live.id, plan_id)
+            return
+        try:
+            slots = self._slots(plan_id, record.request, record.result)
+        except InvalidProblem:
+            log.exception("plan flight %s: plan %s cannot be fed", live.id, plan_id)
+            return
+        log.info("plan flight %s: feeding plan %s after a take-over", live.id, plan_id)
+        self._start_feeder(plan_id, live, slots)
+
+    def _start_feeder(self, plan_id: str, live: LiveFlight, slots: list[_PlanSlot]) -> None:
         threading.Thread(
             target=self._feed,
-            args=(session.id, slots, online.slot_duration_s / body.speedup),
+            args=(plan_id, live, slots),
             name=f"plan-flight-{plan_id[:8]}",
             daemon=True,
         ).start()
-        return {**view, "plan": plan_id}
 
     def _live_session(self, plan_id: str) -> str | None:
-        with self._lock:
-            sid = self._sessions.get(plan_id)
-        if sid is None:
-            return None
-        live = self.flights.live_for_session(sid)
-        return sid if live is not None and live.guided is not None else None
+        """The plan's session whose flight has not ended (by the database), or None."""
+        for session_id in self.repo.plan_sessions(plan_id):
+            flight = self.repo.flights.latest(session_id)
+            if flight is not None and flight.ended_at is None:
+                return session_id
+        return None
 
-    def _feed(self, session_id: str, slots: list[_PlanSlot], slot_wall_s: float) -> None:
-        """Store and fly slot n's decision at t_ready + (n-1) tau (the plan's schedule)."""
+    def _feed(self, plan_id: str, live: LiveFlight, slots: list[_PlanSlot]) -> None:
+        """Store and fly slot n's decision at t1 + (n-1) tau (the plan's schedule).
+
+        t1 is the flight's own clock (slot 1's decision, kept in its snapshot); before
+        slot 1 it is the moment the vehicle is ready at q[0].  Slots already stored
+        (by the instance that drove before) are skipped; the feeder stops as soon as
+        this instance no longer drives the flight (``retired``: its claim was lost).
+        """
         end = time.monotonic() + READY_WAIT_S
-        live = self.flights.live_for_session(session_id)
-        while live is not None and live.guided is not None and time.monotonic() < end:
-            state = live.guided.state
+        guided = live.guided
+        while guided is not None and not live.retired and time.monotonic() < end:
+            state = guided.state
             if state in TERMINAL:
                 return
             if state != "preparing":
@@ -172,22 +215,28 @@ class PlanFlights:
             time.sleep(0.01)
         else:
             return
-        t1 = time.time()
-        session = self.repo.get_session(session_id)
+        t1 = guided.controller.t1
+        if t1 is None:
+            t1 = time.time()
+        session = self.repo.get_session(live.session_id)
         if session is None:
             return
         for item in slots:
             decision = item.decision
-            time.sleep(max(t1 + (decision.slot - 1) * slot_wall_s - time.time(), 0.0))
-            if live.guided is None or live.guided.state in TERMINAL or live.retired:
+            if decision.slot <= session.last_slot:
+                continue  # stored before (a take-over): the flight reads it from the database
+            time.sleep(max(t1 + (decision.slot - 1) * live.slot_wall_s - time.time(), 0.0))
+            if guided.state in TERMINAL or live.retired:
                 return
             arrived = time.perf_counter()
-            body = {"plan": session_id, "slot": decision.slot}
+            body = {"plan": plan_id, "slot": decision.slot}
             try:
                 if not self.repo.add_decision(session.pk, body, decision):
                     return  # the session was ended
+            except SlotTakenError:
+                pass  # stored by the previous driver in its last instant: the same decision
             except Exception:
-                log.exception("plan flight %s: slot %d not stored", session_id, decision.slot)
+                log.exception("plan flight %s: slot %d not stored", session.id, decision.slot)
                 return
             answer = {
                 "slot": decision.slot,
@@ -197,22 +246,21 @@ class PlanFlights:
                 **(decision.kinematics or {}),
             }
             self.flights.decided(
-                session_id, decision.slot, decision.breaking_point_m, arrived, answer, item.users
+                session.id, decision.slot, decision.breaking_point_m, arrived, answer, item.users
             )
 
     def _session_of(self, plan_id: str) -> str:
         if self.repo.get_plan(plan_id) is None:
             raise NotFoundError(f"no plan {plan_id!r}")
-        with self._lock:
-            sid = self._sessions.get(plan_id)
-        if sid is None:
-            raise NotFoundError(f"plan {plan_id} has no flight started by this instance")
-        return sid
+        sessions = self.repo.plan_sessions(plan_id)
+        if not sessions:
+            raise NotFoundError(f"plan {plan_id} has no flight")
+        return sessions[0]
 
     def view(self, plan_id: str) -> dict[str, Any]:
-        """``GET /v1/plans/{id}/flight``."""
+        """``GET /v1/plans/{id}/flight``: the plan's latest flight, from any replica."""
         return {**self.flights.view(self._session_of(plan_id)), "plan": plan_id}
 
     def abort(self, plan_id: str, action: str) -> dict[str, Any]:
-        """``POST /v1/plans/{id}/flight/abort``."""
+        """``POST /v1/plans/{id}/flight/abort``: here, or through the driving instance."""
         return {**self.flights.abort(self._session_of(plan_id), action), "plan": plan_id}

@@ -128,6 +128,25 @@ class FlightRow(Base):
     abort_action: Mapped[str | None] = mapped_column(String(8), nullable=True)
 
 
+class PlanFlightRow(Base):
+    """Issue 21: an offline plan flown live -- the plan and the session its flight is.
+
+    Written in the transaction that creates the session, never changed: every
+    replica answers ``GET /v1/plans/{id}/flight`` and ``/abort`` from it, and the
+    instance holding the vehicle's claim knows that the session's slots are the
+    plan's (it feeds them; nobody may post them by hand).
+    """
+
+    __tablename__ = "plan_flights"
+
+    session_pk: Mapped[int] = mapped_column(
+        ForeignKey("sessions.pk", ondelete="CASCADE"), primary_key=True
+    )
+    session_id: Mapped[str] = mapped_column(String(32), unique=True)
+    plan_id: Mapped[str] = mapped_column(String(32), index=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
 class VehicleClaimRow(Base):
     """Which flight controls a vehicle; the primary key is the vehicle's name.
 

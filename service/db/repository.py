@@ -10,8 +10,10 @@ the same code.
 from __future__ import annotations
 
 import sqlite3
+import threading
 import time
 import uuid
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -36,7 +38,15 @@ from service.db import schema
 from service.db.base import R, Store, aware
 from service.db.cache import SessionCache
 from service.db.flights import FlightStore
-from service.db.models import Base, DecisionRow, PlanRow, SessionRow, UploadRow, utcnow
+from service.db.models import (
+    Base,
+    DecisionRow,
+    PlanFlightRow,
+    PlanRow,
+    SessionRow,
+    UploadRow,
+    utcnow,
+)
 from service.db.positions import PositionStore
 from service.db.records import (
     DecisionRecord,
@@ -196,6 +206,10 @@ class Repository(Store):
         self._sessions = sessionmaker(engine, expire_on_commit=False)
         super().__init__(self._begin)
         self.cache = SessionCache()
+        # Issue 21: session pk -> its plan's id (None: not a plan's); never changes once the
+        # session exists (the link is written in the session's own transaction).
+        self._plan_of: OrderedDict[int, str | None] = OrderedDict()
+        self._plan_lock = threading.Lock()
         self.flights = FlightStore(self._tx)
         self.positions = PositionStore(self._tx)
 
@@ -265,9 +279,15 @@ class Repository(Store):
 
     # -- sessions ----------------------------------------------------------------
     def create_session(
-        self, config: dict[str, Any], slots: int, *, wall_clock: bool = False
+        self,
+        config: dict[str, Any],
+        slots: int,
+        *,
+        wall_clock: bool = False,
+        plan_id: str | None = None,
     ) -> SessionRecord:
-        """Store a new active session (with its clock's lease row when ``wall_clock``)."""
+        """Store a new active session (with its clock's lease row when ``wall_clock``; with
+        its link to the plan it flies when ``plan_id``, issue 21)."""
         with self._tx() as s:
             row = SessionRow(
                 id=new_id(), created_at=utcnow(), config=config, slots=slots, status="active"
@@ -276,7 +296,10 @@ class Repository(Store):
             s.flush()
             if wall_clock:
                 self.positions.add_clock(s, row.pk, row.id)
+            if plan_id is not None:
+                s.add(PlanFlightRow(session_pk=row.pk, session_id=row.id, plan_id=plan_id))
             pk, session_id, created_at = row.pk, row.id, aware(row.created_at)
+        self._remember_plan(pk, plan_id)
         fixed = self.cache.put(pk, session_id, dict(config), slots, created_at)
         return SessionRecord(pk, session_id, created_at, fixed.config, slots, "active", 0)
 
@@ -320,6 +343,41 @@ class Repository(Store):
                 for row, last_slot in rows
             ]
             return records, int(total)
+
+    def plan_sessions(self, plan_id: str) -> list[str]:
+        """Issue 21: the sessions flying plan ``plan_id``, newest first."""
+        with self._tx() as s:
+            rows = s.scalars(
+                select(PlanFlightRow.session_id)
+                .where(PlanFlightRow.plan_id == plan_id)
+                .order_by(PlanFlightRow.session_pk.desc())
+            )
+            return list(rows)
+
+    def plan_of_session(self, session_pk: int) -> str | None:
+        """Issue 21: the plan session ``session_pk`` flies, or None (a plain session)."""
+        with self._plan_lock:
+            if session_pk in self._plan_of:
+                self._plan_of.move_to_end(session_pk)
+                return self._plan_of[session_pk]
+        with self._tx() as s:
+            plan_id = s.scalar(
+                select(PlanFlightRow.plan_id).where(PlanFlightRow.session_pk == session_pk)
+            )
+        self._remember_plan(session_pk, plan_id)
+        return plan_id
+
+    def plan_known(self, session_pk: int) -> bool:
+        """Whether :meth:`plan_of_session` answers ``session_pk`` without a read."""
+        with self._plan_lock:
+            return session_pk in self._plan_of
+
+    def _remember_plan(self, session_pk: int, plan_id: str | None) -> None:
+        with self._plan_lock:
+            self._plan_of[session_pk] = plan_id
+            self._plan_of.move_to_end(session_pk)
+            while len(self._plan_of) > self.cache.max_sessions:
+                self._plan_of.popitem(last=False)
 
     def get_session(self, session_id: str) -> SessionRecord | None:
         """The session (with its last decided slot), or None."""
