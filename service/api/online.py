@@ -308,9 +308,7 @@ async def _decide_slot(
         if state.repo.plan_known(record.pk):
             refuse_plan_slot(state.repo, record.pk, slot, record.last_slot)
         else:
-            await asyncio.to_thread(
-                refuse_plan_slot, state.repo, record.pk, slot, record.last_slot
-            )
+            await asyncio.to_thread(refuse_plan_slot, state.repo, record.pk, slot, record.last_slot)
     body = update.model_dump(mode="json")
     digest = body_digest(body)
     if clock_record is not None:

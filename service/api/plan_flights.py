@@ -206,7 +206,9 @@ class PlanFlights:
         """
         end = time.monotonic() + READY_WAIT_S
         guided = live.guided
-        while guided is not None and not live.retired and time.monotonic() < end:
+        if guided is None:
+            return
+        while not live.retired and time.monotonic() < end:
             state = guided.state
             if state in TERMINAL:
                 return
@@ -252,10 +254,12 @@ class PlanFlights:
     def _session_of(self, plan_id: str) -> str:
         if self.repo.get_plan(plan_id) is None:
             raise NotFoundError(f"no plan {plan_id!r}")
-        sessions = self.repo.plan_sessions(plan_id)
-        if not sessions:
-            raise NotFoundError(f"plan {plan_id} has no flight")
-        return sessions[0]
+        # The newest session with a flight (a start refused before its flight was stored,
+        # e.g. the vehicle held by another, leaves a session without one).
+        for session_id in self.repo.plan_sessions(plan_id):
+            if self.repo.flights.latest(session_id) is not None:
+                return session_id
+        raise NotFoundError(f"plan {plan_id} has no flight")
 
     def view(self, plan_id: str) -> dict[str, Any]:
         """``GET /v1/plans/{id}/flight``: the plan's latest flight, from any replica."""

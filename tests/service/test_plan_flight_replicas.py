@@ -14,6 +14,7 @@ from __future__ import annotations
 import signal
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -66,6 +67,7 @@ def mock() -> Iterator[MockAutopilot]:
         yield vehicle
 
 
+@contextmanager
 def _replicas(tmp_path: Path, url: str) -> Iterator[tuple[ServerThread, ServerThread]]:
     servers: list[ServerThread] = []
     try:
@@ -87,7 +89,7 @@ def test_another_replica_answers_the_plan_flight_and_aborts_it_hand_posted_slots
     tmp_path: Path, mock: MockAutopilot, backend: str
 ) -> None:
     url = _database(backend, tmp_path)
-    for a, b in _replicas(tmp_path, url):
+    with _replicas(tmp_path, url) as (a, b):
         for server in (a, b):  # test-only: the fleet's table is SKYCAST_VEHICLES otherwise
             server.app.state.skycast.fleet.vehicles["uav1"] = mock.connection
         with (
