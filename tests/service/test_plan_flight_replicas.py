@@ -25,15 +25,13 @@ import pytest
 from mavlink_bridge import MockAutopilot
 from service.api.app import create_app
 from service.api.server import ServerThread
-from service.db import Repository, make_engine
 from tests.service.conftest import AUTH, make_settings, paper_request, slot_body
 from tests.service.flight_helpers import (
     accepted_targets,
     flight_body,
-    postgres_schema_url,
     wait_until,
 )
-from tests.service.test_flight_restart import _serve
+from tests.service.test_flight_restart import _database, _serve
 from tests.utils.serve import stop_process
 
 SLOT_S = 5.0  # the plan's tau (30 s, 6 slots)
@@ -49,16 +47,6 @@ def _plan(client: httpx.Client) -> dict[str, Any]:
 
 def _iso(text: str) -> float:
     return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()
-
-
-def _database(backend: str, tmp_path: Path) -> str:
-    if backend == "sqlite":
-        return f"sqlite:///{tmp_path / 'shared.sqlite'}"
-    url = postgres_schema_url()
-    repo = Repository(make_engine(url))
-    repo.create_schema()
-    repo.dispose()
-    return url
 
 
 @pytest.fixture
@@ -144,15 +132,21 @@ def test_another_replica_answers_the_plan_flight_and_aborts_it_hand_posted_slots
         server.stop()
 
 
-def test_after_a_kill_the_new_owner_keeps_feeding_the_plan_on_its_schedule(
+def test_after_a_kill_the_standby_replica_keeps_feeding_the_plan_on_its_schedule(
     tmp_path: Path, mock: MockAutopilot
 ) -> None:
     speedup = 2.0  # 2.5 s a slot: the take-over (lease 1.5 s) happens mid-plan
     slot_wall_s = SLOT_S / speedup
     vehicles = {"uav1": mock.connection}
-    process, url = _serve(tmp_path, vehicles)
+    database = f"sqlite:///{tmp_path / 'shared.sqlite'}"
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+    first, first_url = _serve(tmp_path / "a", vehicles, database)
+    second: Any = None
     try:
-        with httpx.Client(base_url=url, headers=AUTH, timeout=60) as client:
+        # The standby replica is up (and supervising) before the first one dies.
+        second, url = _serve(tmp_path / "b", vehicles, database)
+        with httpx.Client(base_url=first_url, headers=AUTH, timeout=60) as client:
             plan = _plan(client)
             pid = plan["id"]
             body = flight_body("uav1", speedup=speedup, stall_slots=1000)
@@ -164,12 +158,8 @@ def test_after_a_kill_the_new_owner_keeps_feeding_the_plan_on_its_schedule(
                 ),
                 what="slot 1 sent",
             )
-    finally:
-        stop_process(process, signal.SIGKILL)  # no graceful shutdown: the claim stays
-    killed_at = time.time()
-    sent_before = accepted_targets(mock)
-    process, url = _serve(tmp_path, vehicles)
-    try:
+        stop_process(first, signal.SIGKILL)  # no graceful shutdown: the claim stays
+        sent_before = accepted_targets(mock)
         with httpx.Client(base_url=url, headers=AUTH, timeout=60) as client:
             end = time.monotonic() + 60
             view: dict[str, Any] = {}
@@ -183,12 +173,14 @@ def test_after_a_kill_the_new_owner_keeps_feeding_the_plan_on_its_schedule(
             hand = client.post(f"/v1/sessions/{view['session']}/slots", json=slot_body(6))
             assert hand.status_code == 409, hand.text
     finally:
-        stop_process(process, signal.SIGTERM)
+        stop_process(first, signal.SIGKILL)
+        if second is not None:
+            stop_process(second, signal.SIGTERM)
     rows = {t["slot"]: t for t in view["targets"]}
     assert sorted(rows) == [1, 2, 3, 4, 5, 6]
     for n in range(1, 7):
         assert rows[n]["target_m"] == plan["breaking_points_m"][n]
-    # Each slot sent once; slot 1 before the kill, the rest by the new owner.
+    # Slot 1 (and perhaps 2) before the kill, the rest by the new owner, each once.
     sent = accepted_targets(mock)
     assert sent[: len(sent_before)] == sent_before
     assert len(sent) - len(sent_before) <= 5
@@ -196,7 +188,7 @@ def test_after_a_kill_the_new_owner_keeps_feeding_the_plan_on_its_schedule(
     t1 = _iso(rows[1]["sent_at"])
     resumed_at = max(_iso(e["time"]) for e in view["events"] if "resumed" in str(e.get("text")))
     on_time = [n for n in range(2, 7) if t1 + (n - 1) * slot_wall_s > resumed_at + 0.3]
-    assert len(on_time) >= 2, (resumed_at - killed_at, on_time)
+    assert len(on_time) >= 2, (resumed_at - t1, on_time)
     for n in on_time:
         late_s = _iso(rows[n]["sent_at"]) - (t1 + (n - 1) * slot_wall_s)
         assert -0.2 <= late_s <= 0.5, (n, late_s)
