@@ -32,6 +32,7 @@ import asyncio
 import json
 import math
 import multiprocessing
+import os
 import random
 import sys
 import tempfile
@@ -220,10 +221,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     decided = state.repo.decisions_after(record.pk, 0)
     selected = [float(b["clock"]["late_s"]) for _, b in decided]
     committed = list(app.state.wall_scheduler.late_s)  # commit time - deadline, per slot
+    in_hand = list(app.state.wall_scheduler.read_late_s)  # fixes read - deadline, per slot
     used = [len(b["clock"]["used"]) for _, b in decided]
     published = sum(int(c.value) for c in counts)
     call(lifespan.__aexit__(None, None, None))  # the listener's last batch is stored
     feeds = state.feeds.as_json()
+    batches = app.state.mqtt_feed.writer.batches
     loop.call_soon_threadsafe(loop.stop)
     return {
         "users": args.users,
@@ -236,6 +239,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "message_to_stored": percentiles(latencies),
         "message_to_listener": percentiles(arrivals),
         "deadline_users_read": percentiles(selected),
+        "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
         "messages": {
             "published": published,
@@ -243,7 +247,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "stored": feeds["stored"],
             "invalid": feeds["invalid"],
             "lost_after_delivery": feeds["received"] - feeds["stored"] - feeds["invalid"],
+            "write_batches": batches,
         },
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }
 
 
@@ -270,6 +276,7 @@ def main() -> None:
         "message_to_stored",
         "message_to_listener",
         "deadline_users_read",
+        "deadline_fixes_in_hand",
         "deadline_decision_committed",
     ):
         f = result[key]
@@ -281,8 +288,9 @@ def main() -> None:
     print(
         f"  messages: published {m['published']}, delivered {m['delivered']}, stored "
         f"{m['stored']}, invalid {m['invalid']}, lost after delivery "
-        f"{m['lost_after_delivery']}"
+        f"{m['lost_after_delivery']}, in {m['write_batches']} write batches"
     )
+    print(f"  load average (1, 5, 15 min) at the end: {result['load_average']}")
 
 
 if __name__ == "__main__":

@@ -15,8 +15,10 @@ their users go stale.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -24,6 +26,7 @@ from typing import Any
 from urllib.parse import unquote, urlsplit
 
 import aiomqtt
+from paho.mqtt import client as mqtt_client
 
 from service.api.deps import AppState
 from service.api.positions import check_time
@@ -33,9 +36,22 @@ log = logging.getLogger("skycast.mqtt")
 
 FEED = "owntracks_mqtt"
 BACKOFF_S = (0.2, 10.0)
+#: The writer lingers this long after the first message of an idle spell (s) ...
+FLUSH_S = 0.005
+#: ... and writes at most this many messages per transaction.
+BATCH_MAX = 2000
+#: A failed write is retried after this long (s), until it succeeds; once the feed is
+#: closing, at most this many times.
+RETRY_S = 0.5
+CLOSING_ATTEMPTS = 5
 
-#: ``observe(payload, received_s, stored_s)`` for each stored message (benchmarks).
+#: ``observe(payload, received_s, stored_s)`` for each stored message (benchmarks; called
+#: in the writer's thread).
 Observer = Callable[[dict[str, Any], float, float], None]
+#: A received message: topic, payload, arrival (UNIX s).
+Received = tuple[str, bytes, float]
+#: A parsed one: the fix, its arrival, the decoded payload.
+Parsed = tuple[Fix, float, dict[str, Any]]
 
 
 def broker(url: str) -> dict[str, Any]:
@@ -54,53 +70,76 @@ def broker(url: str) -> dict[str, Any]:
 
 
 class MqttFeed:
-    """The subscriber and its batch writer (both tasks on the event loop)."""
+    """The subscriber (a task on the event loop) and its writer (a thread of its own).
+
+    The event loop only receives: each message aiomqtt reads is handed over as it is read
+    (its ``queue_type`` hook, no task or ``await`` per message) to the :class:`FixWriter`,
+    which parses and stores them in batches off the loop.
+    """
 
     def __init__(
-        self, state: AppState, url: str, topics: list[str], observe: Observer | None = None
+        self,
+        state: AppState,
+        url: str,
+        topics: list[str],
+        observe: Observer | None = None,
+        *,
+        flush_s: float = FLUSH_S,
+        batch_max: int = BATCH_MAX,
     ) -> None:
         self.state = state
         self.url = url
         self.topics = topics
-        self.observe = observe
-        self._pending: list[tuple[Fix, float, dict[str, Any]]] = []
-        self._wake = asyncio.Event()
-        self._tasks: list[asyncio.Task[None]] = []
+        self.writer = FixWriter(state, flush_s=flush_s, batch_max=batch_max)
+        self._task: asyncio.Task[None] | None = None
         status = state.feeds
         status.url, status.topics = urlsplit(url)._replace(netloc=_host(url)).geturl(), topics
         status.set("connecting")
+        self.observe = observe
+
+    @property
+    def observe(self) -> Observer | None:
+        return self.writer.observe
+
+    @observe.setter
+    def observe(self, value: Observer | None) -> None:
+        self.writer.observe = value
 
     def start(self) -> MqttFeed:
-        loop = asyncio.get_running_loop()
-        self._tasks = [
-            loop.create_task(self._listen(), name="mqtt-listen"),
-            loop.create_task(self._write(), name="mqtt-write"),
-        ]
+        self.writer.start()
+        self._task = asyncio.get_running_loop().create_task(self._listen(), name="mqtt-listen")
         return self
 
     async def close(self) -> None:
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
+        if self._task is not None:
+            self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
-                await task
-        await self._flush()
+                await self._task
+        await asyncio.to_thread(self.writer.close)  # what was received is stored first
 
     async def _listen(self) -> None:
         status = self.state.feeds
         backoff = BACKOFF_S[0]
         identifier = f"skycast-{uuid.uuid4().hex[:12]}"
+        inbox = _inbox(self.handle)
         while True:
             try:
                 async with aiomqtt.Client(
-                    **broker(self.url), identifier=identifier, keepalive=10, timeout=5
+                    **broker(self.url),
+                    identifier=identifier,
+                    keepalive=10,
+                    timeout=5,
+                    queue_type=inbox,
                 ) as client:
                     for topic in self.topics:
                         await client.subscribe(topic, qos=1)
+                    _acknowledge_at_once(client)
                     status.set("connected")
                     backoff = BACKOFF_S[0]
-                    async for message in client.messages:
-                        self.handle(str(message.topic), _bytes(message.payload))
+                    # The messages never reach aiomqtt's queue (the inbox hands them to
+                    # the writer); iterating only waits for the disconnection.
+                    async for _ in client.messages:
+                        pass
             except aiomqtt.MqttError as exc:
                 status.set("reconnecting", f"{type(exc).__name__}: {exc}")
                 status.reconnects += 1
@@ -109,52 +148,158 @@ class MqttFeed:
                 backoff = min(backoff * 2, BACKOFF_S[1])
 
     def handle(self, topic: str, payload: bytes) -> None:
-        """One message: queued for the writer, ignored, or counted invalid (never raises)."""
-        status, counter = self.state.feeds, self.state.metrics.feed_messages
-        status.received += 1
-        received_s = time.time()
-        try:
-            data = owntracks.decode(payload)
-            fix = owntracks.parse_location(data, owntracks.user_from_topic(topic))
-            if fix is not None:
-                fix = check_time(fix, received_s, "tst")
-        except Rejected as exc:
-            counter.labels(FEED, "invalid").inc()
-            status.invalid_from(topic, str(exc))
-            return
-        if fix is None:
-            counter.labels(FEED, "ignored").inc()
-            return
-        self._pending.append((fix, received_s, data))
-        self._wake.set()
+        """One received message, queued for the writer as it is (never raises)."""
+        self.state.feeds.received += 1
+        self.writer.put(topic, payload, time.time())
 
-    async def _write(self) -> None:
+
+class FixWriter:
+    """Parses and stores received messages in batches, in a thread of its own.
+
+    A batch is what arrived during the previous write, plus ``flush_s`` of lingering after
+    the first message of an idle spell, at most ``batch_max`` messages: one transaction
+    (history insert and latest-fix upsert, :meth:`PositionStore.add_fixes`).  Batches are
+    written one after the other in arrival order, and a failed one (the database went
+    away) is retried before any later message, so no user's fixes are lost or reordered.
+    """
+
+    def __init__(self, state: AppState, *, flush_s: float, batch_max: int) -> None:
+        self.state = state
+        self.flush_s = flush_s
+        self.batch_max = batch_max
+        self.observe: Observer | None = None
+        self.batches = 0
+        self._pending: collections.deque[Received] = collections.deque()
+        self._ready = threading.Condition()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="mqtt-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def put(self, topic: str, payload: bytes, received_s: float) -> None:
+        """A received message (any thread; the loop's in the service)."""
+        with self._ready:
+            self._pending.append((topic, payload, received_s))
+            if len(self._pending) == 1 or len(self._pending) >= self.batch_max:
+                self._ready.notify()
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Store what is pending, then stop the thread (blocking)."""
+        with self._ready:
+            self._stopping = True
+            self._ready.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        else:  # never started: store here
+            self._drain()
+
+    def _run(self) -> None:
+        idle = True  # the previous write left nothing pending
         while True:
-            await self._wake.wait()
-            self._wake.clear()
-            try:
-                await self._flush()
-            except Exception:  # the database went away: the next batch tries again
-                log.exception("storing MQTT positions failed")
-                await asyncio.sleep(0.5)
+            with self._ready:
+                while not self._pending and not self._stopping:
+                    self._ready.wait()
+                if not self._pending:
+                    return
+                linger = idle and len(self._pending) < self.batch_max and not self._stopping
+            if linger and self.flush_s > 0:
+                time.sleep(self.flush_s)  # gather the messages of the next few ms
+            idle = not self._write_one()
 
-    async def _flush(self) -> None:
-        batch, self._pending = self._pending, []
-        if not batch:
-            return
-        try:
-            await asyncio.to_thread(
-                self.state.repo.positions.add_fixes, [(fix, at) for fix, at, _ in batch]
-            )
-        except BaseException:  # a failure, or the listener closing mid-write
-            self._pending[:0] = batch  # kept for the next attempt, in order
-            raise
+    def _drain(self) -> None:
+        while self._write_one():
+            pass
+
+    def _write_one(self) -> bool:
+        """Parse and store the oldest batch pending; whether more is pending after it."""
+        with self._ready:
+            count = min(len(self._pending), self.batch_max)
+            batch = [self._pending.popleft() for _ in range(count)]
+        if batch:
+            self._store(self.parse(batch))
+        with self._ready:
+            return bool(self._pending)
+
+    def parse(self, batch: list[Received]) -> list[Parsed]:
+        """The location fixes of ``batch``; the others counted (ignored or invalid)."""
+        status, counter = self.state.feeds, self.state.metrics.feed_messages
+        fixes: list[Parsed] = []
+        ignored = 0
+        for topic, payload, received_s in batch:
+            try:
+                data = owntracks.decode(payload)
+                fix = owntracks.parse_location(data, owntracks.user_from_topic(topic))
+                if fix is not None:
+                    fix = check_time(fix, received_s, "tst")
+            except Rejected as exc:
+                counter.labels(FEED, "invalid").inc()
+                status.invalid_from(topic, str(exc))
+                continue
+            if fix is None:
+                ignored += 1
+                continue
+            fixes.append((fix, received_s, data))
+        if ignored:
+            counter.labels(FEED, "ignored").inc(ignored)
+        return fixes
+
+    def _store(self, fixes: list[Parsed]) -> None:
+        pairs = [(fix, at) for fix, at, _ in fixes]
+        attempts = 0
+        while pairs:
+            try:
+                self.state.repo.positions.add_fixes(pairs)
+                break
+            except Exception:  # the database went away: this batch again, before any other
+                attempts += 1
+                log.exception("storing %d MQTT positions failed (attempt %d)", len(pairs), attempts)
+                with self._ready:
+                    if self._stopping and attempts >= CLOSING_ATTEMPTS:
+                        log.error("closing: %d MQTT positions not stored", len(pairs))
+                        return
+                time.sleep(RETRY_S)
         stored_s = time.time()
-        self.state.feeds.stored += len(batch)
-        self.state.metrics.feed_messages.labels(FEED, "stored").inc(len(batch))
+        self.batches += 1
+        self.state.feeds.stored += len(fixes)
+        self.state.metrics.feed_messages.labels(FEED, "stored").inc(len(fixes))
         if self.observe is not None:
-            for _, received_s, data in batch:
+            for _, received_s, data in fixes:
                 self.observe(data, received_s, stored_s)
+
+
+def _acknowledge_at_once(client: aiomqtt.Client) -> None:
+    """Send each QoS 1 acknowledgement as it is made, from the loop's own read callback.
+
+    aiomqtt has paho ask the loop to watch the socket for writing for every PUBACK
+    (a thread-safe wake-up, two ``epoll_ctl`` and a loop pass each: a third of the
+    listener's time at 1,000 messages a second).  Once connected every paho call is on
+    the loop's thread, so the acknowledgement is written there and then; only when the
+    socket would block is aiomqtt's way (wait until writable) taken.
+    """
+    paho = getattr(client, "_client", None)  # aiomqtt 2's paho client
+    if not isinstance(paho, mqtt_client.Client):
+        return
+    wait_writable = paho.on_socket_register_write
+    if wait_writable is None:
+        return
+
+    def write_now(c: mqtt_client.Client, userdata: Any, sock: Any) -> None:
+        c.loop_write()
+        if c.want_write():  # the socket's buffer is full: write when it drains
+            wait_writable(c, userdata, sock)
+
+    paho.on_socket_register_write = write_now
+
+
+def _inbox(take: Callable[[str, bytes], None]) -> Any:
+    """aiomqtt's ``queue_type``: a queue whose ``put_nowait`` hands the message to ``take``."""
+
+    class Inbox(asyncio.Queue):  # type: ignore[type-arg]
+        def put_nowait(self, item: Any) -> None:
+            take(str(item.topic), _bytes(item.payload))
+
+    return Inbox
 
 
 def _host(url: str) -> str:

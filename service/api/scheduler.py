@@ -28,8 +28,9 @@ from service.api.wallclock import iso
 from service.feeds.clock import ClockConfig, Decide, Done, Selection, Wait, select_users
 
 log = logging.getLogger("skycast.wallclock")
-#: A pass starts this long before a deadline (lease and session read beforehand).
-PREPARE_S = 0.05
+#: A pass starts this long before a deadline (lease and session read beforehand; at
+#: most a quarter of the session's lease), then sleeps to the deadline itself.
+PREPARE_S = 0.25
 
 
 def instance_name() -> str:
@@ -67,6 +68,9 @@ class WallScheduler:
         self.poll_s = poll_s
         self.decided = 0
         self.late_s: list[float] = []  # commit time minus deadline of every slot decided here
+        #: when the deadline's fixes were in hand (read from the database) minus the
+        #: deadline, of every slot decided here (the reading started at ``selected_at``)
+        self.read_late_s: list[float] = []
         self._task: asyncio.Task[None] | None = None
         self._last_prune = 0.0
         self._failing: dict[str, int] = {}
@@ -106,7 +110,8 @@ class WallScheduler:
                 continue
             clock = config.clock(record.slots)
             step = clock.step(record.last_slot, time.time())
-            if isinstance(step, Wait) and step.until_s - time.time() <= PREPARE_S:
+            prepare_s = min(PREPARE_S, lease_s / 4)
+            if isinstance(step, Wait) and step.until_s - time.time() <= prepare_s:
                 # The lease is held and the session read: wait out the last milliseconds
                 # here, so that the users are read at the deadline, not a poll after it.
                 await asyncio.sleep(max(0.0, step.until_s - time.time()))
@@ -117,7 +122,7 @@ class WallScheduler:
             if isinstance(step, Decide):
                 await self._decide(session_id, record.config, config, step)
                 step = config.clock(record.slots).step(step.slot, time.time())
-            wake = min(wake, step.until_s - PREPARE_S) if isinstance(step, Wait) else time.time()
+            wake = min(wake, step.until_s - prepare_s) if isinstance(step, Wait) else time.time()
         if now_s - self._last_prune > 60.0:
             self._last_prune = now_s
             keep = self.state.settings.feed_history_per_user
@@ -131,6 +136,7 @@ class WallScheduler:
         users = None if config.unknown_users is not None else list(config.roster)
         now_s = time.time()
         fixes = await asyncio.to_thread(repo.positions.latest, users)
+        read_late_s = time.time() - step.deadline_s
         groups = [str(g["name"]) for g in stored["groups"]]
         selection = select_users(fixes, config, groups, now_s)
         record = {
@@ -158,6 +164,7 @@ class WallScheduler:
             return
         self._failing.pop(session_id, None)
         self.decided += 1
+        self.read_late_s.append(read_late_s)
         late_s = time.time() - step.deadline_s
         self.late_s.append(late_s)
         self.state.metrics.wall_decisions.inc()

@@ -134,21 +134,30 @@ class PositionStore(Store):
             if row["user"] not in latest or row["time_s"] >= latest[row["user"]]["time_s"]:
                 latest[row["user"]] = row
         with self._tx() as s:
-            # Core statements on the tables (not the ORM's bulk path): a third of the time.
-            s.connection().execute(insert(_HISTORY), rows)
-            s.connection().execute(_upsert(s), list(latest.values()))
+            # The driver's executemany of statements compiled once (no per-row work in
+            # SQLAlchemy): 1,000 rows in a few ms instead of tens.
+            connection = s.connection()
+            dialect = connection.dialect
+            for statement, values in (
+                (_driver_statement(dialect, "history"), rows),
+                (_driver_statement(dialect, "latest"), list(latest.values())),
+            ):
+                sql, keys = statement
+                params = [tuple(v[k] for k in keys) for v in values] if keys else values
+                connection.exec_driver_sql(sql, params)
         return len(rows)
 
     def latest(self, users: Iterable[str] | None = None) -> list[StoredFix]:
         """The latest fix of each of ``users`` that has one (every user's when None)."""
-        query = select(FixRow)
+        table = _LATEST
+        query = select(*(table.c[c] for c in _STORED_COLUMNS))  # rows, not ORM objects
         if users is not None:
             wanted = sorted(set(users))
             if not wanted:
                 return []
-            query = query.where(FixRow.user.in_(wanted))
+            query = query.where(table.c.user.in_(wanted))
         with self._tx() as s:
-            return [_stored(r) for r in s.scalars(query)]
+            return [_stored(r) for r in s.execute(query)]
 
     def history(self, user: str, limit: int) -> list[StoredFix]:
         """A user's newest stored fixes, newest first."""
@@ -239,8 +248,34 @@ _HISTORY = Base.metadata.tables[FixHistoryRow.__tablename__]
 _LATEST = Base.metadata.tables[FixRow.__tablename__]
 
 
-def _upsert(s: Session) -> Any:
-    dialect = s.get_bind().dialect.name
+_STORED_COLUMNS = (
+    "user",
+    "time_s",
+    "lat_deg",
+    "lon_deg",
+    "alt_m",
+    "east_m",
+    "north_m",
+    "accuracy_m",
+    "source",
+)
+_COMPILED: dict[tuple[str, str], tuple[str, tuple[str, ...] | None]] = {}
+
+
+def _driver_statement(dialect: Any, which: str) -> tuple[str, tuple[str, ...] | None]:
+    """``(sql, keys)``: the history insert or the latest-fix upsert compiled for ``dialect``
+    (cached); ``keys`` orders a row's values for a positional driver, None: by name."""
+    key = (dialect.name, which)
+    if key not in _COMPILED:
+        statement = insert(_HISTORY) if which == "history" else _upsert(dialect.name)
+        columns = ["user", *_FIXED_COLUMNS]
+        compiled = statement.compile(dialect=dialect, column_keys=columns)
+        order = compiled.positiontup
+        _COMPILED[key] = (str(compiled), tuple(order) if order is not None else None)
+    return _COMPILED[key]
+
+
+def _upsert(dialect: str) -> Any:
     module: Any = postgresql if dialect == "postgresql" else sqlite
     table = _LATEST
     statement = module.insert(table)
