@@ -3,8 +3,9 @@ goes away.  A thin driver around :mod:`service.feeds.owntracks`.
 
 With ``SKYCAST_MQTT_URL`` set, each replica subscribes to ``SKYCAST_MQTT_TOPICS`` (default
 ``owntracks/+/+``; every replica storing the same fix is harmless: the latest fix is
-replaced only by one that is not older).  ``_type: "location"`` messages are stored in
-batches (what arrived while the previous batch was written), other types are ignored; an
+replaced only by one that is not older).  The event loop only receives; a writer thread
+(:class:`FixWriter`) parses and stores ``_type: "location"`` messages in batches (what
+arrived while the previous batch was written, in arrival order), other types are ignored; an
 undecodable or invalid message is counted (``skycast_feed_messages_total{feed=
 "owntracks_mqtt", outcome="invalid"}``) and logged once per topic, and never stops the
 listener.  When the broker goes away the state (``GET /healthz``) says ``reconnecting``

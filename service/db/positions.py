@@ -24,6 +24,7 @@ from sqlalchemy import (
     Integer,
     String,
     and_,
+    bindparam,
     case,
     delete,
     func,
@@ -151,13 +152,21 @@ class PositionStore(Store):
         """The latest fix of each of ``users`` that has one (every user's when None)."""
         table = _LATEST
         query = select(*(table.c[c] for c in _STORED_COLUMNS))  # rows, not ORM objects
+        params: dict[str, Any] = {}
         if users is not None:
             wanted = sorted(set(users))
             if not wanted:
                 return []
-            query = query.where(table.c.user.in_(wanted))
+            # One expanding parameter (cached statement), not a literal per user.
+            query = query.where(table.c.user.in_(bindparam("users", expanding=True)))
+            params["users"] = wanted
         with self._tx() as s:
-            return [_stored(r) for r in s.execute(query)]
+            rows = s.execute(query, params).all()
+        # Unpacked by position: a Row's attributes by name cost more than the query.
+        return [
+            StoredFix(user, t, lat, lon, alt, (e, n) if e is not None else None, acc, source)
+            for user, t, lat, lon, alt, e, n, acc, source in rows
+        ]
 
     def history(self, user: str, limit: int) -> list[StoredFix]:
         """A user's newest stored fixes, newest first."""
