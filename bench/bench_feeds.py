@@ -13,12 +13,14 @@ Printed:
 
 - message-to-stored latency (publish, stamped in the message, to the batch holding it
   committed: both ``time.time()`` in this process), p50 / p99 / max;
-- each deadline's lateness: the users read (``selected_at``) and the decision committed,
+- each deadline's lateness: the users read (``selected_at``, when the read that the
+  decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
   many users);
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
-  (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default).
+  (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
+  the writer's batches, and the load average at the end.
 
     .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
     .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
