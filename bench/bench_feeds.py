@@ -13,12 +13,14 @@ Printed:
 
 - message-to-stored latency (publish, stamped in the message, to the batch holding it
   committed: both ``time.time()`` in this process), p50 / p99 / max;
-- each deadline's lateness: the users read (``selected_at``) and the decision committed,
+- each deadline's lateness: the users read (``selected_at``, when the read that the
+  decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
   many users);
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
-  (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default).
+  (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
+  the writer's batches, and the load average at the end.
 
     .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
     .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
@@ -32,6 +34,7 @@ import asyncio
 import json
 import math
 import multiprocessing
+import os
 import random
 import sys
 import tempfile
@@ -220,10 +223,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     decided = state.repo.decisions_after(record.pk, 0)
     selected = [float(b["clock"]["late_s"]) for _, b in decided]
     committed = list(app.state.wall_scheduler.late_s)  # commit time - deadline, per slot
+    in_hand = list(app.state.wall_scheduler.read_late_s)  # fixes read - deadline, per slot
     used = [len(b["clock"]["used"]) for _, b in decided]
     published = sum(int(c.value) for c in counts)
     call(lifespan.__aexit__(None, None, None))  # the listener's last batch is stored
     feeds = state.feeds.as_json()
+    batches = app.state.mqtt_feed.writer.batches
     loop.call_soon_threadsafe(loop.stop)
     return {
         "users": args.users,
@@ -236,6 +241,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "message_to_stored": percentiles(latencies),
         "message_to_listener": percentiles(arrivals),
         "deadline_users_read": percentiles(selected),
+        "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
         "messages": {
             "published": published,
@@ -243,7 +249,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "stored": feeds["stored"],
             "invalid": feeds["invalid"],
             "lost_after_delivery": feeds["received"] - feeds["stored"] - feeds["invalid"],
+            "write_batches": batches,
         },
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }
 
 
@@ -270,6 +278,7 @@ def main() -> None:
         "message_to_stored",
         "message_to_listener",
         "deadline_users_read",
+        "deadline_fixes_in_hand",
         "deadline_decision_committed",
     ):
         f = result[key]
@@ -281,8 +290,9 @@ def main() -> None:
     print(
         f"  messages: published {m['published']}, delivered {m['delivered']}, stored "
         f"{m['stored']}, invalid {m['invalid']}, lost after delivery "
-        f"{m['lost_after_delivery']}"
+        f"{m['lost_after_delivery']}, in {m['write_batches']} write batches"
     )
+    print(f"  load average (1, 5, 15 min) at the end: {result['load_average']}")
 
 
 if __name__ == "__main__":
