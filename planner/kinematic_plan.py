@@ -112,9 +112,12 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
 
 
 #: The asm iterations with the kinematic cones: at most this many, stopping once one gains
-#: less than this fraction (bench/bench_planner.py --only kinematics: the time ratio).
+#: less than this fraction (bench/bench_planner.py --only kinematics: the time ratio).  From
+#: the fit they converge fast: on the bench's cases the first gains 0.07-0.6 % and the
+#: second at most 1e-6 of the rate, so an iteration gaining under 1 % ends them (each is
+#: one SOCP solve and the model's evaluation, about a quarter of the kinematic cost).
 KINEMATIC_ITERATIONS = 4
-KINEMATIC_MIN_GAIN_REL = 1e-5
+KINEMATIC_MIN_GAIN_REL = 1e-2
 #: Weight of the breaking points when the velocities of a refined path are recomputed.
 REFIT_WEIGHT = 1e4
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import clarabel
 import numpy as np
@@ -107,6 +108,35 @@ def _soc_block(
     return a, b, count
 
 
+class _Csc(NamedTuple):
+    """A matrix in canonical CSC form as Clarabel's Python interface reads it (the
+    attributes of a scipy ``csc_matrix``, as lists, without scipy's construction checks:
+    the fit runs at every online decision)."""
+
+    data: list[float]
+    indices: list[int]
+    indptr: list[int]
+    nnz: int
+    shape: tuple[int, int]
+    has_canonical_format: bool = True
+
+    @classmethod
+    def of(cls, m: sparse.csc_matrix) -> _Csc:
+        m = m.tocsc()
+        m.sort_indices()
+        return cls(m.data.tolist(), m.indices.tolist(), m.indptr.tolist(), m.nnz, m.shape)
+
+    def to_scipy(self) -> sparse.csc_matrix:
+        return sparse.csc_matrix(
+            (np.array(self.data), np.array(self.indices), np.array(self.indptr)),
+            shape=self.shape,
+        )
+
+
+def _scipy(m: sparse.csc_matrix | _Csc) -> sparse.csc_matrix:
+    return m.to_scipy() if isinstance(m, _Csc) else m
+
+
 @dataclass(frozen=True)
 class _Structure:
     """What a programme's size and options fix: the constraint matrix, the cones, the
@@ -119,6 +149,14 @@ class _Structure:
     diag_index: np.ndarray
     free_v: np.ndarray
     n_soc: int
+    #: Dense copies for the direct solve (:func:`_unconstrained_cones`): the full
+    #: objective matrix without the weights, the KKT matrix with it, the cone rows.
+    p_dense: FloatArray
+    kkt: FloatArray
+    soc_dense: FloatArray
+    #: The constraint matrix and the objective's pattern as Clarabel reads them.
+    a_lists: _Csc
+    p_lists: _Csc
 
 
 @functools.lru_cache(maxsize=256)
@@ -166,7 +204,28 @@ def _structure(
         ]
     )
     cones: list[object] = [clarabel.ZeroConeT(e.shape[0])] + [_SOC3] * n_soc
-    return _Structure(a_mat, e, cones, p_base, diag_index, np.asarray(free_v, dtype=np.intp), n_soc)
+    p_dense = (smooth + sparse.diags(np.full(n_var, 1e-9))).toarray()
+    e_dense = e.toarray()
+    n_eq = e.shape[0]
+    kkt = np.zeros((n_var + n_eq, n_var + n_eq))
+    kkt[:n_var, :n_var] = p_dense
+    kkt[:n_var, n_var:] = e_dense.T
+    kkt[n_var:, :n_var] = e_dense
+    soc_dense = a_mat.toarray()[n_eq:]
+    return _Structure(
+        a_mat,
+        e,
+        cones,
+        p_base,
+        diag_index,
+        np.asarray(free_v, dtype=np.intp),
+        n_soc,
+        p_dense,
+        kkt,
+        soc_dense,
+        _Csc.of(a_mat),
+        _Csc.of(p_base),
+    )
 
 
 def fit(
@@ -224,15 +283,22 @@ def fit(
     n_var = 4 * n_points
     w = np.zeros(n_var)
     w[: 2 * n_points] = np.repeat(np.asarray(weights, dtype=np.float64), 2)
-    p = st.p_base.copy()
-    p.data[st.diag_index] += 2.0 * w
+    p_data = st.p_base.data.copy()
+    p_data[st.diag_index] += 2.0 * w
     t = np.zeros(n_var)
     t[: 2 * n_points] = ((np.asarray(target_m, dtype=np.float64) - origin) / unit).ravel()
     lin = -2.0 * w * t
-    a_mat, e, cones = st.a_mat, st.e, st.cones
+    if halfplanes is None or not len(halfplanes[0]):
+        x_eq = _unconstrained_cones(st, 2.0 * w, lin, eb, b)
+        if x_eq is not None:
+            spline = _spline(x_eq, n_points, origin, unit, speed, tau, boundary)
+            if within_limits(spline, limits):
+                return spline
+    e, cones = st.e, st.cones
+    a_mat: sparse.csc_matrix | _Csc = st.a_lists
     if halfplanes is not None and len(halfplanes[0]):
         rows, rhs = _halfplane_rows(halfplanes, n_slots, origin, unit, speed * tau / 3.0)
-        a_mat = sparse.vstack([a_mat, rows]).tocsc()
+        a_mat = sparse.vstack([st.a_mat, rows]).tocsc()
         b = np.concatenate([b, rhs])
         cones = [*cones, clarabel.NonnegativeConeT(rows.shape[0])]
     settings = clarabel.DefaultSettings()
@@ -240,7 +306,11 @@ def fit(
     settings.tol_gap_abs = settings.tol_gap_rel = 1e-9
     settings.tol_feas = 1e-9
     settings.presolve_enable = False
-    solver = clarabel.DefaultSolver(p, lin, a_mat, b, cones, settings)
+    p = _Csc(p_data.tolist(), st.p_lists.indices, st.p_lists.indptr, len(p_data), st.p_lists.shape)
+    try:
+        solver = clarabel.DefaultSolver(p, lin.tolist(), a_mat, b.tolist(), cones, settings)
+    except (TypeError, AttributeError):  # a Clarabel that wants scipy's own matrices
+        solver = clarabel.DefaultSolver(p.to_scipy(), lin, _scipy(a_mat), b, cones, settings)
     sol = solver.solve()
     status = str(sol.status)
     if status in ("Solved", "AlmostSolved"):
@@ -249,22 +319,74 @@ def fit(
         # A horizon the equalities (nearly) determine, e.g. the last slot of a session:
         # Clarabel's interior point has no interior to work in.  Solve the equality-
         # constrained least squares directly; the cones are checked on the result below.
-        x = _equality_solution(p, lin, e, eb)
+        x = _equality_solution(p.to_scipy(), lin, e, eb)
         status = "AlmostSolved"
     elif "Infeasible" in status:
         return None
     else:
         raise SolverFailed(f"kinematic fit: Clarabel ended with {status}")
+    spline = _spline(x, n_points, origin, unit, speed, tau, boundary)
+    if not within_limits(spline, limits):
+        return None if status == "AlmostSolved" else _failed(spline, limits)
+    return spline
+
+
+def _spline(
+    x: FloatArray,
+    n_points: int,
+    origin: FloatArray,
+    unit: float,
+    speed: float,
+    tau: float,
+    boundary: Boundary,
+) -> Spline:
+    """The trajectory of the scaled solution ``x``, its fixed end states exactly."""
     q = origin + unit * x[: 2 * n_points].reshape(-1, 2)
     v = speed * x[2 * n_points :].reshape(-1, 2)
     q[0], q[-1] = boundary.start_m, boundary.end_m
     v[0] = boundary.start_velocity_mps
     if boundary.end_velocity_mps is not None:
         v[-1] = boundary.end_velocity_mps
-    spline = Spline(q, v, tau)
-    if not within_limits(spline, limits):
-        return None if status == "AlmostSolved" else _failed(spline, limits)
-    return spline
+    return Spline(q, v, tau)
+
+
+#: Largest programme (variables) for which the equality-constrained optimum is tried first.
+DIRECT_MAX_VARS = 256
+#: Slack of the direct solution's cone check (scaled units: far below the limits' shrink).
+DIRECT_CONE_SLACK = 1e-12
+#: Largest residual of the equalities (scaled units) a direct solution may have.
+DIRECT_EQ_TOL = 1e-9
+
+
+def _unconstrained_cones(
+    st: _Structure, w2: FloatArray, lin: FloatArray, eb: FloatArray, b: FloatArray
+) -> FloatArray | None:
+    r"""The optimum when no cone is active, else None.
+
+    The programme minus its cones is an equality-constrained least squares: one dense
+    KKT solve (the horizon is small).  When its solution keeps every cone (checked on
+    the programme's own rows, the limits' shrink included) it is also the optimum of
+    the conic programme, which only adds constraints it already meets; Clarabel is not
+    needed then (online decisions far from the limits, the smooth middle of a plan)."""
+    n_var = st.p_dense.shape[0]
+    if n_var > DIRECT_MAX_VARS:
+        return None
+    kkt = st.kkt.copy()
+    kkt[np.arange(n_var), np.arange(n_var)] += w2
+    rhs = np.concatenate([-lin, eb])
+    try:
+        x = np.linalg.solve(kkt, rhs)[:n_var]
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(x)):
+        return None
+    n_eq = st.e.shape[0]
+    if n_eq and np.abs(st.kkt[n_var:, :n_var] @ x - eb).max() > DIRECT_EQ_TOL:
+        return None  # a (nearly) singular KKT matrix: dependent equalities
+    slack = (b[n_eq:] - st.soc_dense @ x).reshape(-1, 3)
+    if np.any(slack[:, 0] + DIRECT_CONE_SLACK < np.hypot(slack[:, 1], slack[:, 2])):
+        return None
+    return np.asarray(x)
 
 
 def _halfplane_rows(

@@ -129,30 +129,35 @@ class Spline:
 
     def sample(self, m: int) -> Samples:
         """The whole trajectory at t = k tau / m, k = 0..N m (every breaking point a sample)."""
-        n_slots = self.slots
-        s = np.arange(m, dtype=np.float64) / m
-        parts = [self._sample(i, s, m) for i in range(n_slots)]
-        last = self._sample(n_slots - 1, np.array([1.0]), m)
-        parts.append(last)
+        s = np.arange(m + 1, dtype=np.float64) / m
+        pos, vel, acc = self._sample_all(s)
+        # Each slot's samples but its last (the next slot's first), then the end.
         return Samples(
             dt_s=self.tau / m,
-            position_m=np.vstack([p.position_m for p in parts]),
-            velocity_mps=np.vstack([p.velocity_mps for p in parts]),
-            acceleration_mps2=np.vstack([p.acceleration_mps2 for p in parts]),
+            position_m=np.vstack([pos[:, :m].reshape(-1, 2), pos[-1, m:]]),
+            velocity_mps=np.vstack([vel[:, :m].reshape(-1, 2), vel[-1, m:]]),
+            acceleration_mps2=np.vstack([acc[:, :m].reshape(-1, 2), acc[-1, m:]]),
         )
 
     def slot_samples(self, m: int) -> tuple[FloatArray, FloatArray]:
         """Every slot's ``m + 1`` samples: positions and velocities, each ``(N, m + 1, 2)``."""
         s = np.arange(m + 1, dtype=np.float64) / m
-        parts = [self._sample(i, s, m) for i in range(self.slots)]
-        return (
-            np.stack([p.position_m for p in parts]),
-            np.stack([p.velocity_mps for p in parts]),
-        )
+        pos, vel, _ = self._sample_all(s)
+        return pos, vel
 
     def _sample(self, i: int, s: FloatArray, m: int) -> Samples:
+        pos, vel, acc = self._sample_all(s, slice(i, i + 1))
+        return Samples(self.tau / m, pos[0], vel[0], acc[0])
+
+    def _sample_all(
+        self, s: FloatArray, slots: slice = slice(None)
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Position, velocity and acceleration of the given slots at the fractions ``s``
+        of each, every one ``(slots, len(s), 2)`` (all slots at once, vectorised)."""
         tau = self.tau
-        q0, q1, v0, v1 = self.q[i], self.q[i + 1], self.v[i], self.v[i + 1]
+        q, v = self.q, self.v
+        q0, q1 = q[:-1][slots][:, None, :], q[1:][slots][:, None, :]
+        v0, v1 = v[:-1][slots][:, None, :], v[1:][slots][:, None, :]
         s2, s3 = s * s, s * s * s
         h00, h10 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s
         h01, h11 = -2 * s3 + 3 * s2, s3 - s2
@@ -165,6 +170,7 @@ class Spline:
         a1 = (-6.0 * (q1 - q0) + tau * (2.0 * v0 + 4.0 * v1)) / tau**2
         acc = (1 - s)[:, None] * a0 + s[:, None] * a1
         # The breaking points exactly (no rounding of the polynomial at s = 0 or 1).
-        pos[s == 0.0], vel[s == 0.0] = q0, v0
-        pos[s == 1.0], vel[s == 1.0] = q1, v1
-        return Samples(tau / m, pos, vel, acc)
+        first, last = s == 0.0, s == 1.0
+        pos[:, first], vel[:, first] = q0, v0
+        pos[:, last], vel[:, last] = q1, v1
+        return pos, vel, acc
