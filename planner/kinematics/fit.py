@@ -18,7 +18,7 @@ start state to the end state in the horizon under the limits.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import clarabel
@@ -157,6 +157,7 @@ class _Structure:
     #: The constraint matrix and the objective's pattern as Clarabel reads them.
     a_lists: _Csc
     p_lists: _Csc
+    inverses: dict[bytes, FloatArray | None] = field(default_factory=dict, compare=False)
 
 
 @functools.lru_cache(maxsize=256)
@@ -371,13 +372,10 @@ def _unconstrained_cones(
     n_var = st.p_dense.shape[0]
     if n_var > DIRECT_MAX_VARS:
         return None
-    kkt = st.kkt.copy()
-    kkt[np.arange(n_var), np.arange(n_var)] += w2
-    rhs = np.concatenate([-lin, eb])
-    try:
-        x = np.linalg.solve(kkt, rhs)[:n_var]
-    except np.linalg.LinAlgError:
+    inverse = _kkt_inverse(st, w2)
+    if inverse is None:
         return None
+    x = inverse @ np.concatenate([-lin, eb])
     if not np.all(np.isfinite(x)):
         return None
     n_eq = st.e.shape[0]
@@ -387,6 +385,32 @@ def _unconstrained_cones(
     if np.any(slack[:, 0] + DIRECT_CONE_SLACK < np.hypot(slack[:, 1], slack[:, 2])):
         return None
     return np.asarray(x)
+
+
+#: How many KKT inverses a structure keeps (by weights, :func:`_kkt_inverse`).
+_INVERSES_MAX = 64
+
+
+def _kkt_inverse(st: _Structure, w2: FloatArray) -> FloatArray | None:
+    """The first ``n_var`` rows of the KKT matrix's inverse for the weights ``w2``, None when
+    it is singular.  Kept by the structure: an online session's decisions repeat the same
+    weights at every slot with the same remaining horizon, so each is factorised once."""
+    key = w2.tobytes()
+    cache = st.inverses
+    known = cache.get(key, False)
+    if known is not False:
+        return known
+    n_var = st.p_dense.shape[0]
+    kkt = st.kkt.copy()
+    kkt[np.arange(n_var), np.arange(n_var)] += w2
+    try:
+        inverse: FloatArray | None = np.linalg.inv(kkt)[:n_var]
+    except np.linalg.LinAlgError:
+        inverse = None
+    if len(cache) >= _INVERSES_MAX:
+        cache.clear()
+    cache[key] = inverse
+    return inverse
 
 
 def _halfplane_rows(
