@@ -428,10 +428,13 @@ def check_kinematics_reachable(platform: Platform) -> None:
         )
     t = np.linspace(0.0, 1.0, platform.slots + 1)[:, None]
     line = platform.start_m + t * (platform.end_m - platform.start_m)
+    # Feasibility only: with zero weights the objective is the smoothing term alone, whose
+    # optimum (the least-acceleration trajectory) usually keeps every cone, which the fit's
+    # direct solve proves without a conic solve (bench_planner.py --only kinematics).
     if (
         fit(
             line,
-            np.ones(platform.slots + 1),
+            np.zeros(platform.slots + 1),
             platform.kinematic_limits(),
             platform.kinematic_boundary(),
         )

@@ -397,14 +397,13 @@ def _kkt_inverse(st: _Structure, w2: FloatArray) -> FloatArray | None:
     weights at every slot with the same remaining horizon, so each is factorised once."""
     key = w2.tobytes()
     cache = st.inverses
-    known = cache.get(key, False)
-    if known is not False:
-        return known
+    if key in cache:
+        return cache.get(key)  # (a clear() in another thread between the two: None, no harm)
     n_var = st.p_dense.shape[0]
     kkt = st.kkt.copy()
     kkt[np.arange(n_var), np.arange(n_var)] += w2
     try:
-        inverse: FloatArray | None = np.linalg.inv(kkt)[:n_var]
+        inverse: FloatArray | None = np.asarray(np.linalg.inv(kkt)[:n_var], dtype=np.float64)
     except np.linalg.LinAlgError:
         inverse = None
     if len(cache) >= _INVERSES_MAX:
