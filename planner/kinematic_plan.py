@@ -18,10 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.airspace.zones import geometry, path_clearance_m
+from planner.alternation._kinematic_cone import STEP_VELOCITIES
 from planner.alternation.alternate import alternate
 from planner.errors import InvalidProblem, KinematicsInfeasible
 from planner.evaluation import Evaluation, evaluate
-from planner.kinematics.fit import fit
+from planner.kinematics.fit import fit, within_limits
 from planner.kinematics.path import SlotSamples, path_propulsion_power_w, path_rates_bps_hz
 from planner.kinematics.result import KinematicResult
 from planner.kinematics.spline import Spline, samples_per_slot
@@ -126,19 +127,27 @@ def _refine(problem: Problem, start: Evaluation, spline: Spline) -> tuple[Evalua
     """``asm`` iterations whose trajectory steps carry the kinematic cones, from the fit;
     the velocities of the path reached are recomputed by a fit that holds its breaking
     points (nearly) fixed.  The better feasible of the two is kept."""
-    outcome = alternate(
-        problem,
-        start.breaking_points_m,
-        start.power_w,
-        "asm",
-        min(problem.max_iterations, KINEMATIC_ITERATIONS),
-        min_gain_rel=KINEMATIC_MIN_GAIN_REL,
-        evaluated=start,
-        kinematic=True,
-    )
+    steps: list[tuple[FloatArray, FloatArray]] = []
+    token = STEP_VELOCITIES.set(steps)
+    try:
+        outcome = alternate(
+            problem,
+            start.breaking_points_m,
+            start.power_w,
+            "asm",
+            min(problem.max_iterations, KINEMATIC_ITERATIONS),
+            min_gain_rel=KINEMATIC_MIN_GAIN_REL,
+            evaluated=start,
+            kinematic=True,
+        )
+    finally:
+        STEP_VELOCITIES.reset(token)
     if outcome.evaluation.total_rate_bps_hz <= start.total_rate_bps_hz:
         return start, spline
     q = outcome.evaluation.breaking_points_m
+    stepped = _step_spline(problem, q, steps)
+    if stepped is not None:  # the step's own velocities fly the path reached: no refit
+        return outcome.evaluation, stepped
     refit = fit(
         q,
         np.full(problem.slots + 1, REFIT_WEIGHT),
@@ -151,6 +160,40 @@ def _refine(problem: Problem, start: Evaluation, spline: Spline) -> tuple[Evalua
     if not evaluation.feasible or evaluation.total_rate_bps_hz <= start.total_rate_bps_hz:
         return start, spline
     return evaluation, refit
+
+
+#: Tolerance of the acceleration's continuity (with J) of a step's own velocities, relative
+#: to A: the trajectory step's solver tolerance is far inside it.
+STEP_CONTINUITY_RTOL = 1e-7
+
+
+def _step_spline(
+    problem: Problem, q: FloatArray, steps: list[tuple[FloatArray, FloatArray]]
+) -> Spline | None:
+    """The trajectory of the kinematic step that reached ``q`` (a whole step accepted), with
+    that step's velocities, when they keep every limit (the hull maxima) and, with J, the
+    acceleration's continuity; None otherwise (the caller refits the velocities)."""
+    kin = problem.kinematics
+    assert kin is not None
+    found = [v for q_step, v in steps if q_step.shape == q.shape and np.array_equal(q_step, q)]
+    if not found:
+        return None
+    v = np.array(found[-1], dtype=np.float64)
+    v[0] = kin.start_velocity_mps
+    if kin.end_velocity_mps is not None:
+        v[-1] = kin.end_velocity_mps
+    spline = Spline(np.array(q, dtype=np.float64), v, problem.slot_duration_s)
+    if not within_limits(spline, problem.kinematic_limits()):
+        return None
+    if kin.max_jerk_mps3 is not None:
+        a0, a1 = spline.end_accelerations()
+        ends = [a1[:-1] - a0[1:], a0[:1]]
+        if kin.end_velocity_mps is not None:
+            ends.append(a1[-1:])
+        gap = float(np.abs(np.concatenate(ends)).max())
+        if gap > STEP_CONTINUITY_RTOL * kin.max_accel_mps2:
+            return None
+    return spline
 
 
 def _halfplanes(

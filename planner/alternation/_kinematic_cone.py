@@ -20,6 +20,7 @@ recomputed afterwards (:func:`planner.kinematics.fit.fit`).
 from __future__ import annotations
 
 import functools
+from contextvars import ContextVar
 from dataclasses import dataclass
 
 import clarabel
@@ -29,6 +30,13 @@ from scipy import sparse
 from planner.model import FloatArray
 
 _SHRINK = 1.0 - 1e-6
+#: Issue 21: where the kinematic trajectory steps leave their solution's path and velocities
+#: (``(q, v)`` pairs, SI units) when the caller sets a list (``planner.kinematic_plan``: the
+#: velocities of the path reached need no refit then).  A context variable: plans in
+#: several threads or tasks each see their own.
+STEP_VELOCITIES: ContextVar[list[tuple[FloatArray, FloatArray]] | None] = ContextVar(
+    "kinematic_step_velocities", default=None
+)
 _SOC3 = clarabel.SecondOrderConeT(3)
 # (coefficient of Delta / (V tau), of y_i, of y_{i+1}).
 _A0 = (6.0, -4.0, -2.0)

@@ -36,7 +36,7 @@ import numpy as np
 from scipy import sparse
 
 from planner.alternation._energy_cone import EnergyBudget, energy_rows
-from planner.alternation._kinematic_cone import KinematicCone, kinematic_rows
+from planner.alternation._kinematic_cone import STEP_VELOCITIES, KinematicCone, kinematic_rows
 from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
@@ -274,6 +274,7 @@ def socp_trajectory_step(
         cones.extend(e_cones)
         p_diag = np.concatenate([p_diag, np.zeros(n_new)])
         lin = np.concatenate([lin, np.zeros(n_new)])
+    k_first = len(lin)
     if kinematic is not None:  # --- issue 21: the velocities and the kinematic cones
         n_new, k_blocks, k_rhs, k_cones = kinematic_rows(q0, kinematic, scale, len(lin))
         blocks_a += k_blocks
@@ -296,6 +297,10 @@ def socp_trajectory_step(
     if np.any(np.linalg.norm(np.diff(q, axis=0), axis=1) > max_step_m):
         # A solution of reduced accuracy may overstep the limit by a hair: pull it back.
         q = project_to_speed_limit(q, max_step_m)
+    elif kinematic is not None and (sink := STEP_VELOCITIES.get()) is not None:
+        # Issue 21: the velocities that fly this path (y = v / V; not after a projection).
+        n_v = 2 * len(q0)
+        sink.append((q, kinematic.max_speed_mps * x[k_first : k_first + n_v].reshape(-1, 2)))
     return q
 
 
