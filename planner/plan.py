@@ -18,14 +18,12 @@ from planner.certificate.certify import certified_bound
 from planner.energy import flight_energy
 from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
 from planner.evaluation import Evaluation, evaluate, straight_line, trajectory_gains
-from planner.kinematic_plan import kinematic_plan
 from planner.kinematics.result import KinematicResult
 from planner.kinematics.spline import samples_per_slot
 from planner.lattice.grid import plan_lattice, search_box
 from planner.lattice.search import lattice_search, tube_refine, tube_refine_many
 from planner.model import FloatArray, rates_bps_hz
 from planner.online.decision import greedy_path
-from planner.path_model import chord_samples, path_search, slot_path
 from planner.problem import Problem, problem_from_request
 from planner.research.altitude_plan import plan_altitude
 from planner.research.budget import budget_start, check_budget
@@ -522,6 +520,9 @@ def _kinematic_result(
 ) -> PlanResult:
     """Issue 21: the plan's breaking points made kinematically feasible
     (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields."""
+    from planner.kinematic_plan import kinematic_plan  # kinematics only (scipy, clarabel)
+    from planner.path_model import slot_path
+
     kin = kinematic_plan(problem, outcome.evaluation, notes)
     final = kin.evaluation
     result = kin.result
@@ -573,6 +574,8 @@ def _path_outcome(
 ) -> tuple[AsmOutcome, FloatArray]:
     """Issue 21, ``rate_model: path`` without kinematics: the pattern search on the
     path-averaged totals along the chords (:mod:`planner.path_model`) from the plan."""
+    from planner.path_model import chord_samples, path_search, slot_path
+
     start = outcome.evaluation.breaking_points_m
     m = samples_per_slot(problem.slot_duration_s)
     _, before = slot_path(problem, start, chord_samples(start, m))

@@ -40,7 +40,7 @@ from planner.channel import FREE_SPACE, ChannelModel, parse_channel_model
 from planner.energy import DEFAULT_PROPULSION, Propulsion, parse_propulsion
 from planner.errors import AirspaceInfeasible, InvalidProblem, KinematicsInfeasible
 from planner.kinematics import KINEMATIC_KEYS, Kinematics, parse_kinematics
-from planner.kinematics.fit import Boundary, Limits, fit
+from planner.kinematics.limits import Boundary, Limits
 from planner.model import BoolArray, FloatArray, db_to_linear
 from planner.strict import check_keys
 
@@ -424,6 +424,8 @@ def parse_platform(
 def check_kinematics_reachable(platform: Platform) -> None:
     """Issue 21: raise :class:`KinematicsInfeasible` when no trajectory of the parametrisation
     (:mod:`planner.kinematics.spline`) joins the start state to the end state in T."""
+    from planner.kinematics.fit import fit  # scipy.sparse and clarabel: kinematics only
+
     kin = platform.kinematics
     assert kin is not None
     if kin.max_jerk_mps3 is not None and kin.end_velocity_mps is not None and platform.slots < 3:

@@ -35,7 +35,6 @@ import clarabel
 import numpy as np
 
 from planner.alternation._energy_cone import EnergyBudget, energy_rows
-from planner.alternation._kinematic_cone import STEP_VELOCITIES, KinematicCone, kinematic_rows
 from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
@@ -43,6 +42,8 @@ from planner.model import BoolArray, FloatArray, IntArray, normalised_gains, wor
 
 if TYPE_CHECKING:  # scipy loads only for airspace rows (issue 22: 0.1-0.4 s per process)
     from scipy import sparse
+
+    from planner.alternation._kinematic_cone import KinematicCone  # kinematics only, as scipy
 
 #: Speed limit used inside the cone programme, relative: solver tolerances
 #: never push a move past the true limit.
@@ -278,6 +279,8 @@ def socp_trajectory_step(
         lin = np.concatenate([lin, np.zeros(n_new)])
     k_first = len(lin)
     if kinematic is not None:  # --- issue 21: the velocities and the kinematic cones
+        from planner.alternation._kinematic_cone import kinematic_rows
+
         n_new, k_blocks, k_rhs, k_cones = kinematic_rows(q0, kinematic, scale, len(lin))
         blocks_a += k_blocks
         blocks_b += k_rhs
@@ -299,7 +302,7 @@ def socp_trajectory_step(
     if np.any(np.linalg.norm(np.diff(q, axis=0), axis=1) > max_step_m):
         # A solution of reduced accuracy may overstep the limit by a hair: pull it back.
         q = project_to_speed_limit(q, max_step_m)
-    elif kinematic is not None and (sink := STEP_VELOCITIES.get()) is not None:
+    elif kinematic is not None and (sink := _step_velocities().get()) is not None:
         # Issue 21: the velocities that fly this path (y = v / V; not after a projection).
         n_v = 2 * len(q0)
         sink.append((q, kinematic.max_speed_mps * x[k_first : k_first + n_v].reshape(-1, 2)))
@@ -531,3 +534,12 @@ def project_to_speed_limit(target_m: FloatArray, max_step_m: float) -> FloatArra
     q = target_m.copy()
     q[1:-1] += x.reshape(-1, 2) * max_step_m
     return q
+
+
+def _step_velocities() -> Any:
+    """The kinematic step's velocity sink
+    (:data:`planner.alternation._kinematic_cone.STEP_VELOCITIES`), imported with
+    kinematics only (scipy.sparse)."""
+    from planner.alternation._kinematic_cone import STEP_VELOCITIES
+
+    return STEP_VELOCITIES

@@ -29,17 +29,20 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner.alternation._energy_cone import EnergyBudget
-from planner.alternation._kinematic_cone import KinematicCone
 from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
 from planner.model import FloatArray
 from planner.power import QOS_MARGIN_BPS_HZ, max_common_rate, min_total_power, optimal_power
 from planner.problem import Problem
+
+if TYPE_CHECKING:  # scipy.sparse and clarabel load with kinematics only (issue 22)
+    from planner.alternation._kinematic_cone import KinematicCone
 
 #: Stopping rules of Algorithm 1 (metres, watts).
 EPS_TRAJECTORY_M = 1e-2
@@ -163,6 +166,8 @@ def _socp_call(
 
 
 def _kinematic_cone(problem: Problem) -> KinematicCone:
+    from planner.alternation._kinematic_cone import KinematicCone  # scipy, clarabel
+
     kin = problem.kinematics
     assert kin is not None
     return KinematicCone(

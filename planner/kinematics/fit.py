@@ -26,6 +26,7 @@ import numpy as np
 from scipy import sparse
 
 from planner.errors import SolverFailed
+from planner.kinematics.limits import Boundary, Limits
 from planner.kinematics.spline import Spline
 from planner.model import FloatArray
 
@@ -42,29 +43,6 @@ _A0 = (6.0, -4.0, -2.0)
 _A1 = (-6.0, 2.0, 4.0)
 _VM = (3.0, -1.0, -1.0)
 _JERK = (-12.0, 6.0, 6.0)
-
-
-@dataclass(frozen=True)
-class Limits:
-    """V, A and optional J (SI units) and the slot duration."""
-
-    max_speed_mps: float
-    max_accel_mps2: float
-    max_jerk_mps3: float | None
-    tau: float
-
-
-@dataclass(frozen=True)
-class Boundary:
-    """The fixed state at both ends: start position, velocity and (with J) acceleration;
-    end position, velocity (None: free) and whether the end acceleration is zero."""
-
-    start_m: FloatArray
-    start_velocity_mps: FloatArray
-    start_accel_mps2: FloatArray | None
-    end_m: FloatArray
-    end_velocity_mps: FloatArray | None
-    end_at_rest_accel: bool
 
 
 def _slot_rows(coef: tuple[float, float, float], slots: int, n_points: int) -> sparse.csr_matrix:

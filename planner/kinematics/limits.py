@@ -104,3 +104,26 @@ def parse_kinematics(uav: Mapping[str, Any], max_speed_mps: float) -> Kinematics
                 f"uav.max_speed_mps = {max_speed_mps:g} m/s",
             )
     return Kinematics(accel, jerk, start, end)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """V, A and optional J (SI units) and the slot duration."""
+
+    max_speed_mps: float
+    max_accel_mps2: float
+    max_jerk_mps3: float | None
+    tau: float
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """The fixed state at both ends: start position, velocity and (with J) acceleration;
+    end position, velocity (None: free) and whether the end acceleration is zero."""
+
+    start_m: FloatArray
+    start_velocity_mps: FloatArray
+    start_accel_mps2: FloatArray | None
+    end_m: FloatArray
+    end_velocity_mps: FloatArray | None
+    end_at_rest_accel: bool

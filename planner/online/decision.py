@@ -35,7 +35,7 @@ import numpy as np
 
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, KinematicsInfeasible, SlotInfeasibility
-from planner.kinematics.fit import Boundary, fit
+from planner.kinematics.limits import Boundary
 from planner.kinematics.path import SlotSamples, path_propulsion_power_w
 from planner.kinematics.spline import Samples, Spline, samples_per_slot
 from planner.model import FloatArray, normalised_gains, rates_bps_hz
@@ -189,6 +189,8 @@ def _kinematic_decision(
     the end velocity is zero), so the next decision always has a feasible answer
     (the rest of this one's).
     """
+    from planner.kinematics.fit import fit  # scipy.sparse and clarabel: kinematics only
+
     kin = config.kinematics
     assert kin is not None
     n, total = slot, config.slots

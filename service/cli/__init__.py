@@ -25,6 +25,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 EXIT_OK = 0
@@ -53,6 +54,27 @@ class CliError(Exception):
     def __init__(self, message: str, exit_code: int = EXIT_BAD_INPUT) -> None:
         super().__init__(message)
         self.exit_code = exit_code
+
+
+def write_output(text: str, output: str) -> None:
+    """Write ``text`` to the file ``output`` without ever leaving it half-written.
+
+    A regular file (or a new one) is written beside it and renamed over it.  Anything
+    else that exists there -- ``/dev/null``, ``/dev/stdout``, a named pipe -- is written
+    in place: renaming over it would replace the device with a regular file (as root,
+    ``-o /dev/null`` once turned the machine's ``/dev/null`` into a file).
+    """
+    target = Path(output)
+    try:
+        if target.exists() and not target.is_file():
+            with target.open("w", encoding="utf-8") as stream:
+                stream.write(text)
+            return
+        tmp = target.with_name(target.name + ".tmp")
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(target)
+    except OSError as exc:
+        raise CliError(f"{output}: cannot write: {exc.strerror}", EXIT_BAD_INPUT) from exc
 
 
 def package_version() -> str:

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from service.cli import EXIT_BAD_INPUT, EXIT_VEHICLE, CliError
+from service.cli import EXIT_BAD_INPUT, EXIT_VEHICLE, CliError, write_output
 
 if TYPE_CHECKING:
     from mavlink_bridge import Fence, Mission, TransferSettings
@@ -136,13 +136,7 @@ def _write(text: str, output: str | None) -> None:
     if not output:
         sys.stdout.write(text)
         return
-    target = Path(output)
-    tmp = target.with_name(target.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(target)  # never leave a half-written file
-    except OSError as exc:
-        raise CliError(f"{output}: cannot write: {exc.strerror}", EXIT_BAD_INPUT) from exc
+    write_output(text, output)
 
 
 def _origin(text: str) -> tuple[float, float, float]:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from service.cli import EXIT_BAD_INPUT, CliError, live
+from service.cli import EXIT_BAD_INPUT, CliError, live, write_output
 
 #: The limit flags: (flag, attribute of service.settings.Limits, type, help); each defaults
 #: to the setting SKYCAST_<ATTRIBUTE>.
@@ -171,10 +171,7 @@ def read_json(path: str, max_bytes: int | None = None, limit_name: str = "the li
 def write_json(document: Any, output: str | None) -> None:
     text = json.dumps(document, indent=2, allow_nan=False)
     if output:
-        target = Path(output)
-        tmp = target.with_name(target.name + ".tmp")
-        tmp.write_text(text + "\n", encoding="utf-8")
-        tmp.replace(target)  # never leave a half-written result
+        write_output(text + "\n", output)
     else:
         sys.stdout.write(text + "\n")
 

@@ -106,3 +106,32 @@ def test_reproduce_that_empties_an_experiment_is_exit_2_naming_the_option(
     assert err.startswith("error: --start/--end: fig9 would run no instance with --start -20,0 ")
     assert "--end 500,0" in err and err.count("\n") == 1
     assert not (out / "report.md").exists()
+
+
+def test_output_to_a_device_or_pipe_writes_in_place_and_keeps_it(tmp_path: Path) -> None:
+    """``-o /dev/null`` (or a named pipe) is written, never renamed over: as root the
+    rename once replaced the machine's ``/dev/null`` with a regular file."""
+    import os
+    import stat
+    import threading
+
+    from service.cli import write_output
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got: list[str] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text(encoding="utf-8")))
+    reader.start()
+    write_output('{"a": 1}\n', str(fifo))
+    reader.join(timeout=10)
+    assert got == ['{"a": 1}\n']
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    assert not (tmp_path / "pipe.tmp").exists()
+    write_output("x\n", os.devnull)
+    assert stat.S_ISCHR(os.stat(os.devnull).st_mode)
+    # A regular file is still replaced whole.
+    plain = tmp_path / "out.json"
+    plain.write_text("old", encoding="utf-8")
+    write_output("new\n", str(plain))
+    assert plain.read_text(encoding="utf-8") == "new\n"
+    assert not (tmp_path / "out.json.tmp").exists()

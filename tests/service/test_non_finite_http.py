@@ -28,6 +28,7 @@ from tests.utils.requests import (
     valid_session_request,
     with_altitude_range,
     with_kinematics,
+    with_wall_clock,
 )
 from tests.utils.schema_walk import (
     dotted,
@@ -55,6 +56,8 @@ def test_rich_requests_cover_every_numeric_field_of_the_schema(
 ) -> None:
     schema = schema_numeric_fields(model.model_json_schema())
     forms = [doc, with_altitude_range(doc), with_kinematics(doc)] if "uav" in doc else [doc]
+    if model is SessionRequest:
+        forms.append(with_wall_clock(doc))
     leaves = {shape(p) for form in forms for p in numeric_leaves(form)}
     assert schema, "the schema walk found no numeric field"
     assert schema <= leaves, f"numeric fields not exercised: {sorted(schema - leaves)}"
@@ -93,6 +96,18 @@ def test_plans_and_sessions_name_non_finite_kinematic_fields(api: AsgiClient) ->
                 continue
             text = json.dumps(replaced(base, leaf, CONSTANTS[constant]))
             _check(api.post(url, content=text, headers=JSON), leaf)
+
+
+def test_wall_sessions_name_non_finite_clock_fields(api: AsgiClient) -> None:
+    """Issue 23: a non-finite clock number (lead, speed-up, age, accuracy, origin) is 422
+    naming its field."""
+    base = with_wall_clock(rich_session_request())
+    plain = {dotted(leaf) for leaf in numeric_leaves(rich_session_request())}
+    cases = [(leaf, c) for leaf, c in _cases(base) if dotted(leaf) not in plain]
+    assert {dotted(leaf) for leaf, _ in cases} >= {"lead_s", "clock_speedup", "origin.lat_deg"}
+    for leaf, constant in cases:
+        text = json.dumps(replaced(base, leaf, CONSTANTS[constant]))
+        _check(api.post("/v1/sessions", content=text, headers=JSON), leaf)
 
 
 def _check(response: httpx.Response, leaf: tuple) -> None:

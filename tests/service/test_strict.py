@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from service.api.app import create_app
+from service.api.wallclock import CLOCK_KEYS
 from tests.service.conftest import AsgiClient, make_settings, paper_request, session_request
 
 _OPENAPI = create_app(make_settings(Path(tempfile.mkdtemp(prefix="skycast-strict-")))).openapi()
@@ -122,6 +123,8 @@ def _body_cases() -> list[tuple[str, str, str]]:
 
 
 BODY_CASES = _body_cases()
+#: The wall clock's objects: an unknown key there is the schema's 422 before the clock's check.
+WALL_OBJECTS = ("origin", "roster")
 
 
 def _url(route: str) -> str:
@@ -175,7 +178,13 @@ def test_an_unknown_key_in_any_request_object_is_422_naming_it(
     schema = _operation(method, route)["requestBody"]["content"]["application/json"]["schema"]
     build, known = dict(_objects(schema))[path]
     assume(key not in known)
-    response = api.request(method.upper(), _url(route), json=build(key))
+    body = build(key)
+    if route == "/v1/sessions" and not path.startswith(WALL_OBJECTS):
+        # The skeleton fills every optional field; a client session with the wall clock's
+        # fields is itself a 422 (issue 23), which would hide the unknown key.
+        for name in CLOCK_KEYS:
+            body.pop(name, None)
+    response = api.request(method.upper(), _url(route), json=body)
     assert response.status_code == 422, response.text
     body = response.json()
     expected = _join(path, key)
@@ -186,11 +195,14 @@ def test_an_unknown_key_in_any_request_object_is_422_naming_it(
 
 
 def _query_cases() -> list[tuple[str, str]]:
+    """Every route's query, except the position feeds': real phone apps and trackers send
+    keys of their own there, which those routes take and ignore (issue 23; tested in
+    tests/service/feeds/)."""
     return [
         (method, route)
         for route, ops in _OPENAPI["paths"].items()
         for method in ops
-        if method in ("get", "delete", "post")
+        if method in ("get", "delete", "post") and not route.startswith("/v1/feeds/")
     ]
 
 

@@ -133,3 +133,21 @@ def with_kinematics(request: dict[str, Any]) -> dict[str, Any]:
         end_velocity_mps=[0.0, 0.0],
     )
     return out
+
+
+def with_wall_clock(request: dict[str, Any]) -> dict[str, Any]:
+    """Issue 23: a session that keeps its own clock, with every clock field (a form of its
+    own for the schema walk: those fields go with ``clock: "wall"`` only)."""
+    out = copy.deepcopy(request)
+    groups = [g["name"] for g in out["groups"]]
+    out.update(
+        clock="wall",
+        lead_s=1.5,
+        clock_speedup=10.0,
+        roster=[{"user": "alice/phone", "group": groups[0]}],
+        unknown_users=groups[-1],
+        max_age_s=4.0,
+        max_accuracy_m=25.0,
+        origin={"lat_deg": -33.86, "lon_deg": 151.21, "alt_m": 20.0},
+    )
+    return out

@@ -3,6 +3,7 @@ stale ones greyed, and the feed's state; in the system Chromium against ``skycas
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Any
 
@@ -45,6 +46,8 @@ def test_a_wall_session_shows_each_users_fix_and_age_and_greys_the_stale(
     age = float(rows["g2-u1"]["cells"][3].split()[0])
     assert 19 <= age < 60 and not rows["g2-u1"]["stale"]
     state = page.text_content("#session-feed-state")
-    assert "2 of 15 fresh" in state and "MQTT disabled" in state and "slot 1 at" in state
+    # The next deadline: slot 1, or later on a machine slow enough that one already passed.
+    assert "2 of 15 fresh" in state and "MQTT disabled" in state
+    assert re.search(r"\bslot \d+ at ", state), state
     screenshot(page, "wall-session-users.png")
     httpx.delete(f"{served.url}/v1/sessions/{sid}", headers=served.auth())
