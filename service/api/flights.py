@@ -366,12 +366,16 @@ class FlightManager:
         guided = live.guided
         if guided is None:
             return
+        started = time.perf_counter()
         state = guided.state
         view = live.view()
         ended = state in TERMINAL
-        self.repo.flights.save(
-            live.id, state=state, view=view, snapshot=guided.snapshot(), ended=ended
-        )
+        snapshot = guided.snapshot()
+        writing = time.perf_counter()
+        self.repo.flights.save(live.id, state=state, view=view, snapshot=snapshot, ended=ended)
+        done = time.perf_counter()
+        self.metrics.flight_store_seconds.labels("write").observe(done - writing)
+        self.metrics.flight_store_seconds.labels("save").observe(done - started)
         live.saved_at = time.monotonic()
         if ended:
             log.info("flight %s ended: %s (%s)", live.id, state, view.get("reason"))

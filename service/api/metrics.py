@@ -70,6 +70,10 @@ class Metrics:
     flight_command_seconds : Histogram
         ``skycast_flight_command_latency_seconds{vehicle}``: from the slot update's
         arrival (HTTP or WebSocket) to its SET_POSITION_TARGET leaving the service.
+    flight_store_seconds : Histogram
+        ``skycast_flight_store_seconds{part}``: one stored flight state, ``part``
+        ``write`` (the database transaction) or ``save`` (the controller's view and
+        snapshot taken, then written); ``bench/bench_flight_store.py`` reads it.
     """
 
     def __init__(self) -> None:
@@ -132,6 +136,13 @@ class Metrics:
             "skycast_flight_command_latency_seconds",
             "Slot update received -> its position target sent to the vehicle",
             ["vehicle"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.flight_store_seconds = Histogram(
+            "skycast_flight_store_seconds",
+            "One flight state stored: the database write, or the whole save",
+            ["part"],
             buckets=LATENCY_BUCKETS_S,
             registry=self.registry,
         )

@@ -10,6 +10,11 @@ claim over with a compare-and-set on ``epoch`` and resumes the flight from
 its stored snapshot.  The claim is deleted in the same transaction that
 stores the flight's final state.
 
+What grows with a flight -- its targets, decisions and events -- is stored as rows,
+one per slot and one per event, and a save writes only the slots that changed and the
+new events (:mod:`service.db.flight_layout`): an event costs the same at slot 2,000 as at
+slot 2.  The records read back are the whole view and snapshot, as they were given.
+
 Leases are timed by the database's clock (:class:`~service.db.base.db_now`), never a
 replica's: a renewal stores the database's time, and "expired" is decided in the same
 statement as the take-over, so replicas whose clocks disagree still never fly one
@@ -18,16 +23,31 @@ vehicle twice.
 
 from __future__ import annotations
 
+import json
+import threading
+import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
 from sqlalchemy import delete, insert, select, update
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
 
-from service.db.base import Store, aware, aware_or_none, db_now, db_now_minus
-from service.db.models import FlightRow, VehicleClaimRow, utcnow
+from service.db import flight_layout
+from service.db.base import Store, Transactions, aware, aware_or_none, db_now, db_now_minus
+from service.db.models import FlightEventRow, FlightRow, FlightSlotRow, VehicleClaimRow, utcnow
+
+#: Stored events a writer keeps in memory to find which of a view's window are new
+#: (more than a window: the controller keeps 50).
+EVENT_TAIL = 200
+#: A save compares the last RECENT_SLOTS slots of a flight with what it stored (the
+#: controller changes its current target only); every FULL_EVERY_S, at the flight's end
+#: and on a writer's first save it compares them all, so that any other change is
+#: stored within that time.
+RECENT_SLOTS = 64
+FULL_EVERY_S = 5.0
 
 
 class VehicleClaimedError(Exception):
@@ -94,7 +114,61 @@ class ClaimRecord:
         return ((now or utcnow()) - self.renewed_at).total_seconds()
 
 
-def _flight(row: FlightRow) -> FlightRecord:
+def event_key(event: dict[str, Any]) -> str:
+    """An event's identity: its canonical JSON (events carry their time to the ms)."""
+    return json.dumps(event, sort_keys=True, separators=(",", ":"), default=str)
+
+
+@dataclass
+class _Written:
+    """What this process last stored of a flight it writes (to write only the changes)."""
+
+    pk: int
+    cols: dict[str, dict[int, Any]] = field(default_factory=dict)  # column -> slot -> doc
+    tail: list[dict[str, Any]] = field(default_factory=list)  # last events, oldest first
+    keys: list[str] = field(default_factory=list)  # their event_key
+    seq: int = 0  # the last event's number
+    full_at: float = float("-inf")  # time.monotonic() of the last whole comparison
+
+
+
+def _slot_docs(s: Session, flight_pk: int) -> dict[int, dict[str, Any]]:
+    rows = s.execute(
+        select(FlightSlotRow.slot, FlightSlotRow.target, FlightSlotRow.record,
+               FlightSlotRow.decision).where(FlightSlotRow.flight_pk == flight_pk)
+    )  # fmt: skip
+    return {
+        r.slot: {c: v for c, v in zip(flight_layout.SLOT_COLUMNS, r[1:], strict=True)
+                 if v is not None}
+        for r in rows
+    }  # fmt: skip
+
+
+def _columns(slots: dict[int, dict[str, Any]]) -> dict[str, dict[int, Any]]:
+    cols: dict[str, dict[int, Any]] = {c: {} for c in flight_layout.SLOT_COLUMNS}
+    for slot in sorted(slots):
+        for column, doc in slots[slot].items():
+            cols[column][slot] = doc
+    return cols
+
+
+def _last_events(s: Session, flight_pk: int, n: int) -> tuple[list[dict[str, Any]], int]:
+    """The last ``n`` events of a flight (oldest first) and the last one's number."""
+    rows = s.execute(
+        select(FlightEventRow.seq, FlightEventRow.event)
+        .where(FlightEventRow.flight_pk == flight_pk)
+        .order_by(FlightEventRow.seq.desc())
+        .limit(max(n, 1))
+    ).all()
+    seq = rows[0].seq if rows else 0
+    return [r.event for r in reversed(rows)][-n:] if n else [], seq
+
+
+def _flight(s: Session, row: FlightRow) -> FlightRecord:
+    stored_view = dict(row.view)
+    stored_snapshot = dict(row.snapshot) if row.snapshot is not None else None
+    events, _ = _last_events(s, row.pk, flight_layout.events_needed(stored_view, stored_snapshot))
+    view, snapshot = flight_layout.join(stored_view, stored_snapshot, _slot_docs(s, row.pk), events)
     return FlightRecord(
         pk=row.pk,
         id=row.id,
@@ -103,8 +177,8 @@ def _flight(row: FlightRow) -> FlightRecord:
         vehicle=row.vehicle,
         state=row.state,
         request=dict(row.request),
-        snapshot=dict(row.snapshot) if row.snapshot is not None else None,
-        view=dict(row.view),
+        snapshot=snapshot,
+        view=view,
         created_at=aware(row.created_at),
         updated_at=aware(row.updated_at),
         ended_at=aware_or_none(row.ended_at),
@@ -124,8 +198,76 @@ def _claim(row: VehicleClaimRow) -> ClaimRecord:
     )
 
 
+_MISSING = object()
+
+
+def write_rows(
+    s: Session,
+    written: _Written,
+    parts: flight_layout.Split,
+    new_events: list[dict[str, Any]],
+) -> _Written:
+    """Store the slot documents of ``parts`` that differ from ``written`` and append
+    ``new_events``; ``written`` becomes what is stored (the caller forgets it when the
+    transaction fails)."""
+    cols = written.cols
+    changed: dict[int, dict[str, Any]] = {}  # slot -> column -> new doc (None: removed)
+    for column, docs in parts.cols.items():
+        old = cols.get(column, {})
+        for slot, doc in docs.items():
+            if old.get(slot, _MISSING) != doc:
+                changed.setdefault(slot, {})[column] = doc
+        if parts.full:
+            for slot in [n for n in old if n not in docs]:
+                changed.setdefault(slot, {})[column] = None
+    for slot in sorted(changed):
+        values = changed[slot]
+        exists = any(slot in docs for docs in cols.values())
+        for column, doc in values.items():
+            if doc is None:
+                cols.setdefault(column, {}).pop(slot, None)
+            else:
+                cols.setdefault(column, {})[slot] = doc
+        if exists:
+            s.execute(
+                update(FlightSlotRow)
+                .where(FlightSlotRow.flight_pk == written.pk, FlightSlotRow.slot == slot)
+                .values(**values)
+            )
+        else:
+            s.execute(insert(FlightSlotRow).values(flight_pk=written.pk, slot=slot, **values))
+    seq = written.seq
+    if new_events:
+        s.execute(
+            insert(FlightEventRow),
+            [{"flight_pk": written.pk, "seq": seq + i, "event": e}
+             for i, e in enumerate(new_events, start=1)],
+        )  # fmt: skip
+        seq += len(new_events)
+    written.tail = [*written.tail, *new_events][-EVENT_TAIL:]
+    written.keys = [*written.keys, *(event_key(e) for e in new_events)][-EVENT_TAIL:]
+    written.seq = seq
+    return written
+
+
 class FlightStore(Store):
-    """Blocking access to ``flights`` and ``vehicle_claims`` (one transaction per call)."""
+    """Blocking access to ``flights`` and ``vehicle_claims`` (one transaction per call).
+
+    A flight's writer (the instance driving it) keeps what it last stored of it in
+    memory, so that a save writes only the changes; a take-over forgets it.
+    """
+
+    def __init__(self, tx: Transactions) -> None:
+        super().__init__(tx)
+        self._written: dict[str, _Written] = {}
+        self._write_lock = threading.Lock()
+
+    def _load(self, s: Session, flight_id: str) -> _Written | None:
+        pk = s.scalar(select(FlightRow.pk).where(FlightRow.id == flight_id))
+        if pk is None:
+            return None
+        tail, seq = _last_events(s, pk, EVENT_TAIL)
+        return _Written(pk, _columns(_slot_docs(s, pk)), tail, [event_key(e) for e in tail], seq)
 
     def create(
         self,
@@ -183,15 +325,27 @@ class FlightStore(Store):
                     snapshot=None,
                     view=view,
                 )
+                parts = flight_layout.split(view, None)
+                new_events = flight_layout.split_events(parts, [], event_key)
+                row.view = parts.view
                 s.add(row)
                 s.flush()
-                return _flight(row)
+                written = write_rows(s, _Written(row.pk), parts, new_events)
+                record = _flight(s, row)
+            with self._write_lock:
+                self._written[flight_id] = written
+            return record
         except IntegrityError as exc:
             raise VehicleClaimedError(self.claim(vehicle)) from exc
 
+    def _records(self, statement: Any) -> list[FlightRecord]:
+        with self._tx() as s:
+            return [_flight(s, row) for row in s.scalars(statement)]
+
     def get(self, flight_id: str) -> FlightRecord | None:
         """The flight with this id, or None."""
-        return self._one(select(FlightRow).where(FlightRow.id == flight_id), _flight)
+        found = self._records(select(FlightRow).where(FlightRow.id == flight_id))
+        return found[0] if found else None
 
     def status(self, flight_id: str) -> FlightStatus | None:
         """State, update time, end and asked abort of a flight (its JSON is not read)."""
@@ -208,12 +362,18 @@ class FlightStore(Store):
 
     def latest(self, session_id: str) -> FlightRecord | None:
         """The session's most recent flight, or None."""
-        return self._newest(FlightRow, FlightRow.session_id == session_id, _flight)
+        found = self._records(
+            select(FlightRow)
+            .where(FlightRow.session_id == session_id)
+            .order_by(FlightRow.pk.desc())
+            .limit(1)
+        )
+        return found[0] if found else None
 
     def unended(self) -> list[FlightRecord]:
         """Every flight that has not ended, oldest first."""
-        return self._all(
-            select(FlightRow).where(FlightRow.ended_at.is_(None)).order_by(FlightRow.pk), _flight
+        return self._records(
+            select(FlightRow).where(FlightRow.ended_at.is_(None)).order_by(FlightRow.pk)
         )
 
     def save(
@@ -233,20 +393,70 @@ class FlightStore(Store):
             False when the flight does not exist or had already ended.
         """
         now = utcnow()
-        with self._tx() as s:
-            values: dict[str, Any] = {"state": state, "view": view, "updated_at": now}
-            if snapshot is not None:
-                values["snapshot"] = snapshot
+        with self._write_lock:
+            try:
+                with self._tx() as s:
+                    written = self._written.get(flight_id) or self._load(s, flight_id)
+                    if written is None:
+                        return False
+                    parts = self._split(written, view, snapshot, ended)
+                    new_events = flight_layout.split_events(parts, written.keys, event_key)
+                    values: dict[str, Any] = {"state": state, "view": parts.view,
+                                              "updated_at": now}  # fmt: skip
+                    if parts.snapshot is not None:
+                        values["snapshot"] = parts.snapshot
+                    elif new_events:
+                        self._keep_history(s, written, values)
+                    if ended:
+                        values["ended_at"] = now
+                    result = s.execute(
+                        update(FlightRow)
+                        .where(FlightRow.pk == written.pk, FlightRow.ended_at.is_(None))
+                        .values(**values)
+                    )
+                    if not getattr(result, "rowcount", 0):
+                        self._written.pop(flight_id, None)
+                        return False
+                    stored = write_rows(s, written, parts, new_events)
+                    if ended:
+                        s.execute(
+                            delete(VehicleClaimRow).where(VehicleClaimRow.flight_id == flight_id)
+                        )
+            except BaseException:
+                self._written.pop(flight_id, None)  # read afresh next time
+                raise
             if ended:
-                values["ended_at"] = now
-            result = s.execute(
-                update(FlightRow)
-                .where(FlightRow.id == flight_id, FlightRow.ended_at.is_(None))
-                .values(**values)
-            )
-            if ended:
-                s.execute(delete(VehicleClaimRow).where(VehicleClaimRow.flight_id == flight_id))
-            return bool(getattr(result, "rowcount", 0))
+                self._written.pop(flight_id, None)
+            else:
+                self._written[flight_id] = stored
+            return True
+
+    @staticmethod
+    def _split(
+        written: _Written, view: dict[str, Any], snapshot: dict[str, Any] | None, ended: bool
+    ) -> flight_layout.Split:
+        """``view`` and ``snapshot`` split: only their last :data:`RECENT_SLOTS` slots,
+        unless the whole comparison is due (every :data:`FULL_EVERY_S`, at the end, for
+        a flight this process has not compared yet) or the recent ones do not fit."""
+        clock = time.monotonic()
+        if not ended and clock - written.full_at < FULL_EVERY_S:
+            parts = flight_layout.split(view, snapshot, RECENT_SLOTS)
+            if all(parts.counts[c] >= len(written.cols.get(c, ())) for c in parts.cols):
+                return parts
+        written.full_at = clock
+        return flight_layout.split(view, snapshot)
+
+    @staticmethod
+    def _keep_history(s: Session, written: _Written, values: dict[str, Any]) -> None:
+        """A save without a snapshot appends events: the stored snapshot's history, a
+        count of the last events, is written out whole first (it would shift)."""
+        snapshot = s.scalar(select(FlightRow.snapshot).where(FlightRow.pk == written.pk))
+        if snapshot is None:
+            return
+        count = snapshot.get(flight_layout.SNAPSHOT_HISTORY)
+        if isinstance(count, int) and not isinstance(count, bool):
+            history = written.tail[max(len(written.tail) - count, 0) :] if count else []
+            values["snapshot"] = {**snapshot, flight_layout.SNAPSHOT_HISTORY: history}
 
     def request_abort(self, flight_id: str, action: str) -> bool:
         """Ask the instance driving the flight to abort it; False when it has ended."""
@@ -322,6 +532,8 @@ class FlightStore(Store):
         ]
         if expired_after_s is not None:
             unchanged.append(VehicleClaimRow.renewed_at < db_now_minus(expired_after_s))
+        with self._write_lock:
+            self._written.pop(claim.flight_id, None)  # the new driver reads it afresh
         with self._tx() as s:
             result = s.execute(
                 update(VehicleClaimRow)

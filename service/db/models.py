@@ -2,8 +2,9 @@
 and vehicle claims.
 
 Rows are append-only except ``sessions.status`` / ``ended_at``, a flight's
-state columns (rewritten on every state change) and the claims (one row per
-vehicle while a flight controls it).  Every other table
+state columns (rewritten on every state change), its slot rows (rewritten when
+that slot's target changes) and the claims (one row per vehicle while a flight
+controls it).  Every other table
 has an integer surrogate key ``pk`` (insertion order: "newest first" without
 relying on clock resolution) and a public string ``id``.  JSON columns hold
 the planner's own request/result documents unchanged.
@@ -100,9 +101,11 @@ class FlightRow(Base):
     """One live flight of an online session on a configured vehicle.
 
     ``snapshot`` is the flight controller's own resumable state and ``view``
-    the last ``GET .../flight`` body (targets and events included); both are
-    rewritten on every state change, target sent and target reached, so that
-    another process can show the flight or resume it after a restart.
+    the last ``GET .../flight`` body, both without what grows with the flight:
+    the targets, decisions and events are rows of ``flight_slots`` and
+    ``flight_events`` (:mod:`service.db.flight_layout`).  They are stored on
+    every state change, target sent and target reached, so that another
+    process can show the flight or resume it after a restart.
     ``abort_action`` is an operator's abort asked on a replica that does not
     drive the flight; the driving instance carries it out.
     """
@@ -124,6 +127,37 @@ class FlightRow(Base):
     snapshot: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     view: Mapped[dict[str, Any]] = mapped_column(JSON)
     abort_action: Mapped[str | None] = mapped_column(String(8), nullable=True)
+
+
+class FlightSlotRow(Base):
+    """One slot of a flight: its view row, its snapshot record and its decision.
+
+    What grows with a flight is stored a row per slot (:mod:`service.db.flight_layout`);
+    a save rewrites only the slots that changed.  Each column holds the flight's own
+    JSON document, so keys added to a target row need no schema change.
+    """
+
+    __tablename__ = "flight_slots"
+    __table_args__ = (UniqueConstraint("flight_pk", "slot", name="uq_flight_slot"),)
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    flight_pk: Mapped[int] = mapped_column(ForeignKey("flights.pk", ondelete="CASCADE"))
+    slot: Mapped[int] = mapped_column(Integer)
+    target: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    record: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    decision: Mapped[Any | None] = mapped_column(JSON, nullable=True)
+
+
+class FlightEventRow(Base):
+    """One event of a flight's view (state change, target sent, reached, ...), appended once."""
+
+    __tablename__ = "flight_events"
+    __table_args__ = (UniqueConstraint("flight_pk", "seq", name="uq_flight_event"),)
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    flight_pk: Mapped[int] = mapped_column(ForeignKey("flights.pk", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    event: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
 class VehicleClaimRow(Base):

@@ -1,0 +1,322 @@
+"""Cost of a long live flight's record (issue 24 section 2), on SQLite and PostgreSQL.
+
+A greedy session of ``--slots`` (2,000) one-second slots is flown through ``skycast serve``
+(a subprocess) on the mock autopilot at ``--speedup`` (20x); the decisions are posted a
+few slots ahead of the vehicle.  At slot ``--kill-at`` (1,900) the service is SIGKILLed
+and started again on the same database; it resumes the flight (after the lease) and the
+rest is flown.  Printed for each backend:
+
+* the time to store one flight event (``skycast_flight_store_seconds`` from ``/metrics``):
+  the database write alone, and the whole save (view and snapshot taken, then written),
+  mean over slots 50-250 and over the last 200 slots before the kill, and their ratio
+  (target: within 1.5x);
+* the database's size per slot (bytes), from slot 0 to 1,000 and from 1,000 to the kill
+  (linear: the two agree);
+* the restart: every slot's target flown (sent) once (one re-send of the last target on
+  resume allowed), each stored target where its decision put it, the flight ``done``, and
+  how long the vehicle waited.
+
+    .venv/bin/python bench/bench_flight_store.py                     # both backends
+    .venv/bin/python bench/bench_flight_store.py --backends sqlite --slots 500 --kill-at 450
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import httpx
+from sqlalchemy import create_engine, text
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mavlink_bridge import MockAutopilot  # noqa: E402
+from mavlink_bridge.mock import DEFAULT_HOME  # noqa: E402
+
+EXAMPLE = ROOT / "planner" / "examples" / "paper.json"
+PG_URL = os.environ.get(
+    "SKYCAST_BENCH_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
+)
+TOKEN = "bench-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+URL = re.compile(r"serving on (http://\S+)")
+METRIC = re.compile(r'^skycast_flight_store_seconds_(sum|count)\{part="(\w+)"\} (\S+)$', re.M)
+
+
+def paper() -> dict[str, Any]:
+    return dict(json.loads(EXAMPLE.read_text(encoding="utf-8")))
+
+
+def session_body(slots: int, slot_s: float) -> dict[str, Any]:
+    base = paper()
+    body = {k: base[k] for k in ("uav", "horizon", "channel")}
+    body["uav"]["max_speed_mps"] = 5.0
+    body["horizon"] = {"duration_s": slots * slot_s, "slots": slots}
+    body["groups"] = [{"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]}
+                      for g in base["groups"]]  # fmt: skip
+    body["policy"] = "greedy"
+    return body
+
+
+def slot_update(slot: int) -> dict[str, Any]:
+    groups = [{"name": g["name"], "users": [{"name": u["name"], "position_m": u["position_m"]}
+                                            for u in g["users"]]}
+              for g in paper()["groups"]]  # fmt: skip
+    return {"slot": slot, "groups": groups}
+
+
+def serve(env: dict[str, str], cwd: Path) -> tuple[subprocess.Popen[str], str]:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0",
+         "--log-level", "warning"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=cwd,
+    )  # fmt: skip
+    assert process.stdout is not None
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line and process.poll() is not None:
+            break
+        match = URL.search(line)
+        if match:
+            return process, match.group(1)
+    process.kill()
+    raise SystemExit("skycast serve did not start")
+
+
+def store_metrics(client: httpx.Client) -> dict[tuple[str, str], float]:
+    return {(part, kind): float(v) for kind, part, v in METRIC.findall(client.get("/metrics").text)}
+
+
+def mean_ms(a: dict[tuple[str, str], float], b: dict[tuple[str, str], float], part: str) -> float:
+    n = b.get((part, "count"), 0.0) - a.get((part, "count"), 0.0)
+    s = b.get((part, "sum"), 0.0) - a.get((part, "sum"), 0.0)
+    return 1e3 * s / n if n > 0 else float("nan")
+
+
+class Database:
+    """An empty database of the backend (a PostgreSQL schema of its own) and its size."""
+
+    def __init__(self, backend: str, tmp: Path) -> None:
+        self.backend = backend
+        if backend == "sqlite":
+            self.path = tmp / "bench.db"
+            self.url = f"sqlite:///{self.path}"
+            return
+        self.schema = f"skycast_bench_{uuid.uuid4().hex[:10]}"
+        self.admin = create_engine(PG_URL)
+        with self.admin.begin() as conn:
+            conn.execute(text(f'CREATE SCHEMA "{self.schema}"'))
+        self.url = f"{PG_URL}&options=-csearch_path%3D{self.schema}"
+
+    def size_bytes(self) -> int:
+        if self.backend == "sqlite":
+            with sqlite3.connect(self.path) as conn:  # the WAL's pages included
+                pages = conn.execute("PRAGMA page_count").fetchone()[0]
+                free = conn.execute("PRAGMA freelist_count").fetchone()[0]
+                size = conn.execute("PRAGMA page_size").fetchone()[0]
+            return int((pages - free) * size)
+        with self.admin.connect() as conn:
+            return int(conn.scalar(text(
+                "SELECT coalesce(sum(pg_total_relation_size(c.oid)), 0) FROM pg_class c "
+                "JOIN pg_namespace n ON n.oid = c.relnamespace "
+                "WHERE n.nspname = :s AND c.relkind = 'r'"), {"s": self.schema}) or 0)  # fmt: skip
+
+    def close(self) -> None:
+        if self.backend == "postgresql":
+            with self.admin.begin() as conn:
+                conn.execute(text(f'DROP SCHEMA "{self.schema}" CASCADE'))
+            self.admin.dispose()
+
+
+def flown(mock: MockAutopilot, before: int) -> int:
+    return sum(1 for t in mock.targets_received() if t["accepted"]) - before
+
+
+def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_flight_store_"))
+    db = Database(backend, tmp)
+    mock = MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=0.3)
+    mock.__enter__()
+    env = dict(
+        os.environ,
+        SKYCAST_DATABASE_URL=db.url,
+        SKYCAST_API_TOKEN=TOKEN,
+        SKYCAST_PLAN_WORKERS="1",
+        SKYCAST_SLOT_WORKERS="1",
+        SKYCAST_MAX_SLOTS=str(args.slots),
+        SKYCAST_VEHICLES=json.dumps({"uav1": mock.connection}),
+        SKYCAST_FLIGHT_LEASE_S="1.5",
+        SKYCAST_FLIGHT_POLL_S="0.1",
+        SKYCAST_FLIGHT_ARM_TIMEOUT_S="30",
+    )
+    out: dict[str, Any] = {"backend": backend}
+    process, url = serve(env, tmp)
+    try:
+        client = httpx.Client(base_url=url, headers=AUTH, timeout=60)
+        made = client.post("/v1/sessions", json=session_body(args.slots, args.slot_s))
+        made.raise_for_status()
+        sid = made.json()["id"]
+        home = {"lat_deg": DEFAULT_HOME.lat_deg, "lon_deg": DEFAULT_HOME.lon_deg,
+                "alt_m": DEFAULT_HOME.alt_m}  # fmt: skip
+        body = {"vehicle": "uav1", "origin": home, "takeoff": True, "finish": "hover",
+                "acceptance_radius_m": 2, "on_stall": "hold", "stall_slots": 1000,
+                "speedup": args.speedup}  # fmt: skip
+        client.post(f"/v1/sessions/{sid}/flight", json=body).raise_for_status()
+        end = time.monotonic() + 120
+        while client.get(f"/v1/sessions/{sid}/flight").json()["state"] != "ready":
+            if time.monotonic() > end:
+                raise SystemExit("the flight did not become ready")
+            time.sleep(0.1)
+        before = flown(mock, 0)
+        decisions: dict[int, list[float]] = {}
+        marks: dict[str, Any] = {}
+        mid = min(1000, args.kill_at // 2)
+        size_at: dict[int, int] = {0: db.size_bytes()}
+        windows = {50: "start0", 250: "start1", args.kill_at - 200: "end0", args.kill_at: "end1"}
+        slot, killed_at, resumed_after, resumed_event = 1, None, None, False
+        t0 = time.monotonic()
+        while slot <= args.slots:
+            n = flown(mock, before)
+            if slot > n + args.ahead:
+                time.sleep(0.005)
+            else:
+                try:
+                    answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(slot))
+                    answer.raise_for_status()
+                except httpx.TransportError:
+                    time.sleep(0.05)
+                    continue
+                decisions[slot] = answer.json()["breaking_point_m"]
+                slot += 1
+            for at, name in windows.items():
+                if name not in marks and n >= at:
+                    marks[name] = store_metrics(client)
+            if mid not in size_at and n >= mid:
+                size_at[mid] = db.size_bytes()
+            if killed_at is None and n >= args.kill_at:
+                size_at[args.kill_at] = db.size_bytes()
+                killed_at = n
+                process.send_signal(signal.SIGKILL)
+                process.wait(timeout=30)
+                kill_time = time.monotonic()
+                process, url = serve(env, tmp)
+                client.close()
+                client = httpx.Client(base_url=url, headers=AUTH, timeout=60)
+                # Idempotent re-sends of what was decided last: replayed, not flown again.
+                for again in range(max(1, slot - 3), slot):
+                    replay = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(again))
+                    assert replay.json()["breaking_point_m"] == decisions[again], again
+                while flown(mock, before) <= killed_at and time.monotonic() - kill_time < 60:
+                    if slot <= args.slots and slot <= flown(mock, before) + args.ahead:
+                        answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(slot))
+                        answer.raise_for_status()
+                        decisions[slot] = answer.json()["breaking_point_m"]
+                        slot += 1
+                    time.sleep(0.01)
+                resumed_after = time.monotonic() - kill_time
+                events = client.get(f"/v1/sessions/{sid}/flight").json()["events"]
+                resumed_event = any("resumed" in str(e.get("text", "")) for e in events)
+        end = time.monotonic() + 120
+        view = client.get(f"/v1/sessions/{sid}/flight").json()
+        while view["state"] not in ("done", "failed", "stalled", "overridden", "aborted"):
+            if time.monotonic() > end:
+                break
+            time.sleep(0.5)
+            view = client.get(f"/v1/sessions/{sid}/flight").json()
+        out["flight_s"] = time.monotonic() - t0
+        out["state"] = view["state"]
+        targets = {t["slot"]: t for t in view["targets"]}
+        out["targets_stored"] = len(targets)
+        out["targets_where_decided"] = sum(
+            1 for n, d in decisions.items() if n in targets and targets[n]["target_m"] == d
+        )
+        out["targets_reached"] = sum(1 for t in targets.values() if t["reached_at"] is not None)
+        out["sent"] = flown(mock, before)
+        out["resumed_event"] = resumed_event
+        out["killed_at"] = killed_at
+        out["resumed_after_s"] = resumed_after
+        for part in ("write", "save"):
+            start = mean_ms(marks.get("start0", {}), marks.get("start1", {}), part)
+            last = mean_ms(marks.get("end0", {}), marks.get("end1", {}), part)
+            out[f"{part}_ms"] = (start, last, last / start if start else float("nan"))
+        k = args.kill_at
+        out["mid"] = mid
+        out["bytes_per_slot"] = (
+            (size_at[mid] - size_at[0]) / mid if mid in size_at else float("nan"),
+            (size_at[k] - size_at[mid]) / (k - mid) if k in size_at and mid in size_at
+            else float("nan"),
+        )  # fmt: skip
+        out["db_bytes_at_kill"] = size_at.get(k)
+        client.close()
+    finally:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+        mock.__exit__(None, None, None)
+        db.close()
+    return out
+
+
+def report(out: dict[str, Any], slots: int) -> bool:
+    ok = (
+        out["state"] == "done"
+        and out["targets_stored"] == slots
+        and out["targets_where_decided"] == slots
+        and slots <= out["sent"] <= slots + 1
+        and out["resumed_event"]
+    )
+    print(f"== {out['backend']}: {slots} slots flown in {out['flight_s']:.1f} s wall")
+    for part in ("write", "save"):
+        start, last, ratio = out[f"{part}_ms"]
+        print(f"  {part:5s} per event: slots 50-250 {start:.3f} ms, last 200 before the kill "
+              f"{last:.3f} ms, ratio {ratio:.2f} (target <= 1.5)")  # fmt: skip
+    a, b = out["bytes_per_slot"]
+    print(
+        f"  database bytes per slot: slots 0-{out['mid']} {a:.0f},"
+        f" {out['mid']}-{out['killed_at']} {b:.0f}"
+        f" ({out['db_bytes_at_kill']} bytes at the kill)"
+    )
+    print(f"  SIGKILL at slot {out['killed_at']}: flying after {out['resumed_after_s']:.1f} s;"
+          f" state {out['state']}, {out['targets_stored']} targets stored,"
+          f" {out['targets_where_decided']} where decided, {out['targets_reached']} reached,"
+          f" {out['sent']} sent (allowed {slots}..{slots + 1}), resumed event"
+          f" {out['resumed_event']}: {'OK' if ok else 'FAILED'}")  # fmt: skip
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--slots", type=int, default=2000)
+    parser.add_argument("--kill-at", type=int, default=1900)
+    parser.add_argument("--slot-s", type=float, default=1.0)
+    parser.add_argument("--speedup", type=float, default=20.0)
+    parser.add_argument(
+        "--ahead", type=int, default=5, help="decisions posted ahead of the vehicle"
+    )
+    parser.add_argument("--backends", default="sqlite,postgresql")
+    args = parser.parse_args(argv)
+    if not 450 <= args.kill_at < args.slots:
+        parser.error("--kill-at must be at least 450 and below --slots")
+    ok = True
+    for backend in args.backends.split(","):
+        ok = report(run(backend, args), args.slots) and ok
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
