@@ -190,7 +190,8 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         t0 = time.monotonic()
         while slot <= args.slots:
             n = flown(mock, before)
-            if slot > n + args.ahead:
+            due = (time.monotonic() - t0) * args.speedup / args.slot_s  # the vehicle's slot now
+            if slot > due + args.ahead:
                 time.sleep(0.005)
             else:
                 try:
@@ -220,7 +221,8 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                     replay = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(again))
                     assert replay.json()["breaking_point_m"] == decisions[again], again
                 while flown(mock, before) <= killed_at and time.monotonic() - kill_time < 60:
-                    if slot <= args.slots and slot <= flown(mock, before) + args.ahead:
+                    due = (time.monotonic() - t0) * args.speedup / args.slot_s
+                    if slot <= args.slots and slot <= due + args.ahead:
                         answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(slot))
                         answer.raise_for_status()
                         decisions[slot] = answer.json()["breaking_point_m"]
@@ -306,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--slot-s", type=float, default=1.0)
     parser.add_argument("--speedup", type=float, default=20.0)
     parser.add_argument(
-        "--ahead", type=int, default=5, help="decisions posted ahead of the vehicle"
+        "--ahead", type=int, default=40, help="decisions posted this many slots ahead of time"
     )
     parser.add_argument("--backends", default="sqlite,postgresql")
     args = parser.parse_args(argv)

@@ -1,0 +1,349 @@
+"""Load and kill (issue 24 section 5): online sessions against ``skycast serve`` replicas.
+
+One asyncio process drives every client (no thread per client).  Half of the sessions
+post their slots over HTTP, half over their WebSocket stream.
+
+* **paced**: ``--sessions`` (100) sessions each send one slot per second for
+  ``--duration`` (60 s) against two replicas on one database; at ``--kill-at`` (30 s) one
+  replica is SIGKILLed and its clients reconnect to the other and re-send the slot they
+  were waiting for (idempotent: the same body answers the stored decision).  Printed:
+  slots decided, round trip p50 / p99 before and after the kill, errors by kind, and the
+  checks: every session's history holds each slot exactly once, every answer a client
+  got is in it (nothing lost), no 5xx (connection resets at the kill are counted apart).
+* **saturation**: closed-loop clients (each sends its next slot as soon as its answer
+  comes), for each of ``--closed`` (10, 50, 100, 200) sessions: slots per second, p99.
+
+Backends: the machine's PostgreSQL (two replicas) and SQLite (one replica: the kill
+there is of the only replica, so SQLite runs the saturation only unless ``--sqlite-kill``
+gives it a second replica on the same file).
+
+    .venv/bin/python bench/bench_load.py                      # the issue's figures
+    .venv/bin/python bench/bench_load.py --backends sqlite --sessions 10 --duration 10 \\
+        --kill-at 5 --closed 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+from websockets.asyncio.client import ClientConnection, connect
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_flight_store import AUTH, TOKEN, Database, paper, serve, slot_update
+
+
+def session_body(slots: int) -> dict[str, Any]:
+    """The paper's greedy session (its horizon and speeds) cut into ``slots`` slots."""
+    base = paper()
+    body = {k: base[k] for k in ("uav", "horizon", "channel")}
+    body["horizon"] = {**base["horizon"], "slots": slots}
+    body["groups"] = [{"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]}
+                      for g in base["groups"]]  # fmt: skip
+    body["policy"] = "greedy"
+    return body
+
+
+def percentile(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+@dataclass
+class Replica:
+    env: dict[str, str]
+    cwd: Path
+    process: subprocess.Popen[str] | None = None
+    url: str = ""
+
+    def start(self) -> Replica:
+        self.process, self.url = serve(self.env, self.cwd)
+        return self
+
+    def kill(self) -> None:
+        assert self.process is not None
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait(timeout=30)
+
+    def stop(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+
+@dataclass
+class Client:
+    """One session's client: where it sends, what it got back."""
+
+    sid: str
+    websocket: bool
+    replica: int
+    answers: dict[int, list[float]] = field(default_factory=dict)
+    ws: ClientConnection | None = None
+
+
+@dataclass
+class Tally:
+    rtt_before: list[float] = field(default_factory=list)
+    rtt_after: list[float] = field(default_factory=list)
+    errors: Counter[str] = field(default_factory=Counter)
+    decided: int = 0
+    resends: int = 0
+
+
+class Load:
+    """The clients of one run and the replicas they talk to."""
+
+    def __init__(self, replicas: list[Replica], http: httpx.AsyncClient) -> None:
+        self.replicas = replicas
+        self.http = http
+        self.killed: int | None = None
+        self.killed_at: float | None = None
+
+    def base(self, client: Client) -> str:
+        return self.replicas[client.replica].url
+
+    def fail_over(self, client: Client) -> None:
+        """After a transport error: the client tries the next replica (as a client that
+        knows two addresses does); the WebSocket is opened again."""
+        client.replica = (client.replica + 1) % len(self.replicas)
+        client.ws = None
+
+    def alive_base(self) -> str:
+        return next(r.url for r in self.replicas if r.alive)
+
+    async def new_session(self, index: int, slots: int, websocket: bool) -> Client:
+        replica = index % len(self.replicas)
+        made = await self.http.post(
+            f"{self.replicas[replica].url}/v1/sessions", json=session_body(slots)
+        )
+        made.raise_for_status()
+        return Client(made.json()["id"], websocket, replica)
+
+    async def send(self, client: Client, slot: int, tally: Tally) -> float:
+        """Send one slot until it is answered (re-sent after a reset); its round trip (s)."""
+        body = slot_update(slot)
+        while True:
+            base = self.base(client)
+            started = time.perf_counter()
+            try:
+                if client.websocket:
+                    if client.ws is None:
+                        ws_url = base.replace("http://", "ws://", 1)
+                        client.ws = await connect(
+                            f"{ws_url}/v1/sessions/{client.sid}/stream?token={TOKEN}"
+                        )
+                    await client.ws.send(json.dumps(body))
+                    answer = json.loads(await client.ws.recv())
+                    status = int(answer.get("status", 200))
+                else:
+                    response = await self.http.post(
+                        f"{base}/v1/sessions/{client.sid}/slots", json=body
+                    )
+                    status, answer = response.status_code, response.json()
+            except Exception as exc:
+                kind = type(exc).__name__ + (" after the kill" if self.killed is not None else "")
+                tally.errors[f"{'ws' if client.websocket else 'http'}: {kind}"] += 1
+                self.fail_over(client)
+                tally.resends += 1
+                await asyncio.sleep(0.05)
+                continue
+            elapsed = time.perf_counter() - started
+            if status != 200:
+                tally.errors[f"{'ws' if client.websocket else 'http'}: {status}"] += 1
+                if status >= 500:
+                    await asyncio.sleep(0.05)
+                    continue
+                return elapsed
+            client.answers[slot] = answer["breaking_point_m"]
+            tally.decided += 1
+            return elapsed
+
+
+async def paced(load: Load, clients: list[Client], args: argparse.Namespace) -> Tally:
+    tally = Tally()
+    t0 = time.perf_counter() + 1.0
+    slots = int(args.duration)
+
+    async def run(client: Client) -> None:
+        phase = random.random()
+        for slot in range(1, slots + 1):
+            await asyncio.sleep(max(0.0, t0 + slot - 1 + phase - time.perf_counter()))
+            rtt = await load.send(client, slot, tally)
+            after = load.killed_at is not None
+            (tally.rtt_after if after else tally.rtt_before).append(rtt)
+
+    async def killer() -> None:
+        await asyncio.sleep(max(0.0, t0 + args.kill_at - time.perf_counter()))
+        load.killed = 0
+        load.replicas[0].kill()
+        load.killed_at = time.perf_counter()
+
+    tasks = [asyncio.create_task(run(c)) for c in clients]
+    if args.kill_at and len(load.replicas) > 1:
+        tasks.append(asyncio.create_task(killer()))
+    await asyncio.gather(*tasks)
+    return tally
+
+
+async def check(load: Load, clients: list[Client], slots: int) -> list[str]:
+    """Each session's history: every slot once, every answer given in it."""
+    problems = []
+    base = load.alive_base()
+    for client in clients:
+        history = (await load.http.get(f"{base}/v1/sessions/{client.sid}")).json()
+        points = history["breaking_points_m"][1:]
+        if history["slot"] != slots or len(points) != slots:
+            problems.append(f"{client.sid}: {len(points)} slots stored, {slots} sent")
+        for slot, answer in client.answers.items():
+            if slot > len(points) or points[slot - 1] != answer:
+                problems.append(f"{client.sid}: slot {slot} answered {answer}, stored otherwise")
+        missing = [n for n in range(1, slots + 1) if n not in client.answers]
+        if missing:
+            problems.append(f"{client.sid}: slots {missing[:5]} never answered")
+    return problems
+
+
+async def closed_loop(load: Load, sessions: int, seconds: float) -> tuple[float, float, int]:
+    clients = [await load.new_session(i, 1000, i % 2 == 1) for i in range(sessions)]
+    tally = Tally()
+    end = time.perf_counter() + seconds
+    rtts: list[float] = []
+
+    async def run(client: Client) -> None:
+        slot = 1
+        while time.perf_counter() < end and slot <= 1000:
+            rtts.append(await load.send(client, slot, tally))
+            slot += 1
+
+    started = time.perf_counter()
+    await asyncio.gather(*(run(c) for c in clients))
+    elapsed = time.perf_counter() - started
+    for c in clients:
+        if c.ws is not None:
+            await c.ws.close()
+    return tally.decided / elapsed, percentile(rtts, 0.99), sum(tally.errors.values())
+
+
+def replicas_for(
+    backend: str, count: int, tmp: Path, workers: int
+) -> tuple[Database, list[Replica]]:
+    db = Database(backend, tmp)
+    env = dict(
+        os.environ,
+        SKYCAST_DATABASE_URL=db.url,
+        SKYCAST_API_TOKEN=TOKEN,
+        SKYCAST_PLAN_WORKERS="1",
+        SKYCAST_SLOT_WORKERS=str(workers),
+        SKYCAST_VEHICLES="{}",
+    )
+    env.pop("SKYCAST_DB_AUTO_UPGRADE", None)
+    first = Replica(env, tmp).start()  # creates the schema alone, then the others start
+    return db, [first, *(Replica(env, tmp).start() for _ in range(count - 1))]
+
+
+async def run_backend(backend: str, args: argparse.Namespace) -> dict[str, Any]:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_load_"))
+    out: dict[str, Any] = {"backend": backend}
+    count = 2 if backend == "postgresql" or args.sqlite_kill else 1
+    db, replicas = replicas_for(backend, count, tmp, args.slot_workers)
+    limits = httpx.Limits(max_connections=1000, max_keepalive_connections=1000)
+    try:
+        async with httpx.AsyncClient(headers=AUTH, timeout=60, limits=limits) as http:
+            load = Load(replicas, http)
+            if args.duration > 0:
+                clients = [
+                    await load.new_session(i, int(args.duration), i % 2 == 1)
+                    for i in range(args.sessions)
+                ]
+                tally = await paced(load, clients, args if count > 1 else _no_kill(args))
+                for c in clients:
+                    if c.ws is not None:
+                        await c.ws.close()
+                out["paced"] = tally
+                out["problems"] = await check(load, clients, int(args.duration))
+            out["closed"] = {}
+            for n in args.closed:
+                live = Load([r for r in replicas if r.alive], http)
+                out["closed"][n] = await closed_loop(live, n, args.closed_s)
+    finally:
+        for r in replicas:
+            r.stop()
+        db.close()
+    return out
+
+
+def _no_kill(args: argparse.Namespace) -> argparse.Namespace:
+    return argparse.Namespace(**{**vars(args), "kill_at": 0})
+
+
+def report(out: dict[str, Any], args: argparse.Namespace) -> bool:
+    ok = True
+    print(f"== {out['backend']}")
+    tally: Tally | None = out.get("paced")
+    if tally is not None:
+        before, after = tally.rtt_before, tally.rtt_after
+        print(f"  paced: {args.sessions} sessions x 1 slot/s for {args.duration:.0f} s:"
+              f" {tally.decided} slots decided, {tally.resends} re-sends")  # fmt: skip
+        print(
+            f"    round trip before the kill: p50 {1e3 * percentile(before, 0.5):.1f} ms,"
+            f" p99 {1e3 * percentile(before, 0.99):.1f} ms (n={len(before)}, target p99 <= 25)"
+        )
+        if after:
+            print(f"    round trip after the kill:  p50 {1e3 * percentile(after, 0.5):.1f} ms,"
+                  f" p99 {1e3 * percentile(after, 0.99):.1f} ms (n={len(after)})")  # fmt: skip
+        print(f"    errors by kind: {dict(tally.errors) or 'none'}")
+        server_errors = {k: v for k, v in tally.errors.items() if k.split(": ")[1][:1] == "5"}
+        problems = out["problems"]
+        verdict = "every slot exactly once, nothing lost" if not problems else problems[:5]
+        print(f"    checks: {verdict}; 5xx: {server_errors or 'none'}")
+        ok = not problems and not server_errors
+    for n, (rate, p99, errors) in out["closed"].items():
+        print(f"  closed loop {n:4d} sessions: {rate:7.1f} slots/s, p99 {1e3 * p99:7.1f} ms,"
+              f" errors {errors}")  # fmt: skip
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--backends", default="postgresql,sqlite")
+    parser.add_argument("--sessions", type=int, default=100)
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--kill-at", type=float, default=30.0)
+    parser.add_argument("--closed", type=lambda s: [int(x) for x in s.split(",") if x],
+                        default=[10, 50, 100, 200])  # fmt: skip
+    parser.add_argument("--closed-s", type=float, default=10.0)
+    parser.add_argument("--slot-workers", type=int, default=2)
+    parser.add_argument("--sqlite-kill", action="store_true",
+                        help="two replicas on the SQLite file too, and the kill")  # fmt: skip
+    args = parser.parse_args(argv)
+    ok = True
+    for backend in args.backends.split(","):
+        ok = report(asyncio.run(run_backend(backend, args)), args) and ok
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
