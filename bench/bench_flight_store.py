@@ -23,6 +23,7 @@ rest is flown.  Printed for each backend:
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import re
@@ -55,8 +56,14 @@ URL = re.compile(r"serving on (http://\S+)")
 METRIC = re.compile(r'^skycast_flight_store_seconds_(sum|count)\{part="(\w+)"\} (\S+)$', re.M)
 
 
+@functools.cache
+def _paper_text() -> str:
+    return EXAMPLE.read_text(encoding="utf-8")
+
+
 def paper() -> dict[str, Any]:
-    return dict(json.loads(EXAMPLE.read_text(encoding="utf-8")))
+    """The paper's example request (a fresh copy; the file is read once)."""
+    return dict(json.loads(_paper_text()))
 
 
 def session_body(slots: int, slot_s: float) -> dict[str, Any]:
@@ -71,10 +78,15 @@ def session_body(slots: int, slot_s: float) -> dict[str, Any]:
 
 
 def slot_update(slot: int) -> dict[str, Any]:
+    return {"slot": slot, "groups": _groups()}
+
+
+@functools.cache
+def _groups() -> list[dict[str, Any]]:
     groups = [{"name": g["name"], "users": [{"name": u["name"], "position_m": u["position_m"]}
                                             for u in g["users"]]}
               for g in paper()["groups"]]  # fmt: skip
-    return {"slot": slot, "groups": groups}
+    return groups
 
 
 def serve(env: dict[str, str], cwd: Path) -> tuple[subprocess.Popen[str], str]:
@@ -293,7 +305,9 @@ def report(out: dict[str, Any], slots: int) -> bool:
         f" {out['mid']}-{out['killed_at']} {b:.0f}"
         f" ({out['db_bytes_at_kill']} bytes at the kill)"
     )
-    print(f"  SIGKILL at slot {out['killed_at']}: flying after {out['resumed_after_s']:.1f} s;"
+    after = out["resumed_after_s"]
+    waited = f"{after:.1f} s" if after is not None else "(no kill: the vehicle never got there)"
+    print(f"  SIGKILL at slot {out['killed_at']}: flying after {waited};"
           f" state {out['state']}, {out['targets_stored']} targets stored,"
           f" {out['targets_where_decided']} where decided, {out['targets_reached']} reached,"
           f" {out['sent']} sent (allowed {slots}..{slots + 1}), resumed event"

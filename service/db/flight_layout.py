@@ -188,10 +188,10 @@ def split_events(parts: Split, stored_keys: list[str], key: Any) -> list[dict[st
 
 def events_needed(view: dict[str, Any], snapshot: dict[str, Any] | None) -> int:
     """How many of the last stored events the markers of a stored rest read."""
-    counts = [view.get(VIEW_EVENTS)]
+    markers = [view.get(VIEW_EVENTS)]
     if snapshot is not None:
-        counts.append(snapshot.get(SNAPSHOT_HISTORY))
-    return max((c for c in counts if _is_count(c)), default=0)
+        markers.append(snapshot.get(SNAPSHOT_HISTORY))
+    return max((c for c in markers if isinstance(c, int) and not isinstance(c, bool)), default=0)
 
 
 def _is_count(value: Any) -> bool:

@@ -312,7 +312,7 @@ class FlightStore(Store):
                     )
                 )
                 if current is not None:
-                    raise SessionFlyingError(_flight(current))  # rolls the claim back
+                    raise SessionFlyingError(_flight(s, current))  # rolls the claim back
                 row = FlightRow(
                     id=flight_id,
                     session_pk=session_pk,

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 from sqlalchemy import Engine, func, inspect, select, text
 
-from service.db import FlightStore, Repository, schema
+from service.db import Repository, schema
 from service.db.flight_layout import event_overlap, join, split, split_events
 from service.db.flights import event_key
 from service.db.models import FlightEventRow, FlightRow, FlightSlotRow
@@ -77,7 +77,11 @@ class FakeFlight:
             "slot": self.slot,
             "decisions": {str(n): [n * 1.5, -n / 3] for n in range(1, self.slot + 2)},
             "targets": [
-                {"slot": n, "sent_at": n * 1.0, "reached_at": n + 0.5 if n in self.reached else None}
+                {
+                    "slot": n,
+                    "sent_at": n * 1.0,
+                    "reached_at": n + 0.5 if n in self.reached else None,
+                }
                 for n in range(1, self.slot + 1)
             ],
             "history": list(self.history),
