@@ -135,7 +135,9 @@ class Load:
         return next(r.url for r in self.replicas if r.alive)
 
     async def new_session(self, index: int, slots: int, websocket: bool) -> Client:
-        replica = index % len(self.replicas)
+        # Sessions 2k and 2k+1 (one HTTP, one WebSocket) on the same replica: each
+        # replica, the killed one too, has both kinds of clients.
+        replica = (index // 2) % len(self.replicas)
         made = await self.http.post(
             f"{self.replicas[replica].url}/v1/sessions", json=session_body(slots)
         )
