@@ -199,11 +199,16 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         size_at: dict[int, int] = {0: db.size_bytes()}
         windows = {50: "start0", 250: "start1", args.kill_at - 200: "end0", args.kill_at: "end1"}
         slot, killed_at, resumed_after, resumed_event = 1, None, None, False
+        last_flown, moved_at = 0, time.monotonic()
         t0 = time.monotonic()
         while slot <= args.slots:
             n = flown(mock, before)
-            due = (time.monotonic() - t0) * args.speedup / args.slot_s  # the vehicle's slot now
-            if slot > due + args.ahead:
+            if n != last_flown:
+                last_flown, moved_at = n, time.monotonic()
+            # A few slots ahead of the targets flown; when none has been flown for a few
+            # slots' time, the next one anyway (a slot the flight skipped is not awaited).
+            stuck = time.monotonic() - moved_at > 3 * args.slot_s / args.speedup
+            if slot > n + args.ahead and not stuck:
                 time.sleep(0.005)
             else:
                 try:
@@ -233,8 +238,7 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                     replay = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(again))
                     assert replay.json()["breaking_point_m"] == decisions[again], again
                 while flown(mock, before) <= killed_at and time.monotonic() - kill_time < 60:
-                    due = (time.monotonic() - t0) * args.speedup / args.slot_s
-                    if slot <= args.slots and slot <= due + args.ahead:
+                    if slot <= args.slots and slot <= flown(mock, before) + args.ahead:
                         answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_update(slot))
                         answer.raise_for_status()
                         decisions[slot] = answer.json()["breaking_point_m"]
@@ -322,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--slot-s", type=float, default=1.0)
     parser.add_argument("--speedup", type=float, default=20.0)
     parser.add_argument(
-        "--ahead", type=int, default=40, help="decisions posted this many slots ahead of time"
+        "--ahead", type=int, default=5, help="decisions posted ahead of the targets flown"
     )
     parser.add_argument("--backends", default="sqlite,postgresql")
     args = parser.parse_args(argv)
