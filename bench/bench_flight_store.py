@@ -14,7 +14,13 @@ rest is flown.  Printed for each backend:
   (linear: the two agree);
 * the restart: every slot's target flown (sent) once (one re-send of the last target on
   resume allowed), each stored target where its decision put it, the flight ``done``, and
-  how long the vehicle waited.
+  how long the vehicle waited;
+* the pace: decisions posted per second against the ``speedup / slot_s`` the flight's
+  clock asks for, and how many slots behind that clock the bench fell at most.  One
+  client posts the decisions one after the other, so a host that serves fewer than
+  ``speedup / slot_s`` slot updates a second falls behind for good, and the flight stalls
+  ("no decision for slot N for 1000 slots") once it is ``stall_slots`` (1,000) behind:
+  the bench then stops and says so (lower ``--speedup``), it is not the store's doing.
 
     .venv/bin/python bench/bench_flight_store.py                     # both backends
     .venv/bin/python bench/bench_flight_store.py --backends sqlite --slots 500 --kill-at 450
@@ -51,6 +57,8 @@ PG_URL = os.environ.get(
     "SKYCAST_BENCH_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test?connect_timeout=3"
 )
 TOKEN = "bench-token"
+STALL_SLOTS = 1000  # the flight holds once it waited this many slots for a decision
+TERMINAL = ("done", "failed", "stalled", "overridden", "aborted")
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 URL = re.compile(r"serving on (http://\S+)")
 METRIC = re.compile(r'^skycast_flight_store_seconds_(sum|count)\{part="(\w+)"\} (\S+)$', re.M)
@@ -184,7 +192,7 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         home = {"lat_deg": DEFAULT_HOME.lat_deg, "lon_deg": DEFAULT_HOME.lon_deg,
                 "alt_m": DEFAULT_HOME.alt_m}  # fmt: skip
         body = {"vehicle": "uav1", "origin": home, "takeoff": True, "finish": "hover",
-                "acceptance_radius_m": 2, "on_stall": "hold", "stall_slots": 1000,
+                "acceptance_radius_m": 2, "on_stall": "hold", "stall_slots": STALL_SLOTS,
                 "speedup": args.speedup}  # fmt: skip
         client.post(f"/v1/sessions/{sid}/flight", json=body).raise_for_status()
         end = time.monotonic() + 120
@@ -201,8 +209,19 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         slot, killed_at, resumed_after, resumed_event = 1, None, None, False
         last_flown, moved_at = 0, time.monotonic()
         t0 = time.monotonic()
+        # The flight's clock starts with slot 1's decision: slot k is due at
+        # t1 + (k - 1) tau; ``behind`` is how many slots late the bench posted one.
+        slot_wall_s = args.slot_s / args.speedup
+        t1: float | None = None
+        behind, looked_at, cut_short = 0.0, t0, None
         while slot <= args.slots:
             n = flown(mock, before)
+            if killed_at is None and time.monotonic() - looked_at > 2.0:
+                looked_at = time.monotonic()
+                state = client.get(f"/v1/sessions/{sid}/flight").json()
+                if state["state"] in TERMINAL:
+                    cut_short = (slot, state["state"], state.get("reason"))
+                    break
             if n != last_flown:
                 last_flown, moved_at = n, time.monotonic()
             # A few slots ahead of the targets flown; when none has been flown for a few
@@ -218,6 +237,9 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                     time.sleep(0.05)
                     continue
                 decisions[slot] = answer.json()["breaking_point_m"]
+                posted = time.monotonic()
+                t1 = posted if t1 is None else t1
+                behind = max(behind, (posted - t1) / slot_wall_s - (slot - 1))
                 slot += 1
             for at, name in windows.items():
                 if name not in marks and n >= at:
@@ -247,15 +269,21 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                 resumed_after = time.monotonic() - kill_time
                 events = client.get(f"/v1/sessions/{sid}/flight").json()["events"]
                 resumed_event = any("resumed" in str(e.get("text", "")) for e in events)
+        posting_s = time.monotonic() - (t1 or t0)
+        out["posted_per_s"] = (slot - 2) / posting_s if posting_s > 0 and slot > 2 else 0.0
+        out["needed_per_s"] = 1.0 / slot_wall_s
+        out["behind_slots"] = behind
+        out["cut_short"] = cut_short
         end = time.monotonic() + 120
         view = client.get(f"/v1/sessions/{sid}/flight").json()
-        while view["state"] not in ("done", "failed", "stalled", "overridden", "aborted"):
+        while view["state"] not in TERMINAL and cut_short is None:
             if time.monotonic() > end:
                 break
             time.sleep(0.5)
             view = client.get(f"/v1/sessions/{sid}/flight").json()
         out["flight_s"] = time.monotonic() - t0
         out["state"] = view["state"]
+        out["reason"] = view.get("reason")
         targets = {t["slot"]: t for t in view["targets"]}
         out["targets_stored"] = len(targets)
         out["targets_where_decided"] = sum(
@@ -298,7 +326,16 @@ def report(out: dict[str, Any], slots: int) -> bool:
         and slots <= out["sent"] <= slots + 1
         and out["resumed_event"]
     )
-    print(f"== {out['backend']}: {slots} slots flown in {out['flight_s']:.1f} s wall")
+    print(f"== {out['backend']}: {slots} slots, {out['flight_s']:.1f} s wall")
+    print(f"  pace: {out['posted_per_s']:.1f} decisions posted per second, the flight's clock"
+          f" needs {out['needed_per_s']:.1f}; at most {out['behind_slots']:.0f} slots behind it"
+          f" (the flight stalls {STALL_SLOTS} behind)")  # fmt: skip
+    if out["cut_short"] is not None:
+        at, state, reason = out["cut_short"]
+        print(f"  FAILED: the flight went {state} ({reason}) while the bench was posting slot {at}:"
+              " the bench fell behind the flight's clock (the host serves too few slot updates"
+              " a second for --speedup; lower it)")  # fmt: skip
+        return False
     for part in ("write", "save"):
         start, last, ratio = out[f"{part}_ms"]
         print(f"  {part:5s} per event: slots 50-250 {start:.3f} ms, last 200 before the kill "

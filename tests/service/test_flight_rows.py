@@ -16,7 +16,7 @@ from sqlalchemy import Engine, func, inspect, select, text
 
 from service.db import Repository, schema
 from service.db.flight_layout import event_overlap, join, split, split_events
-from service.db.flights import event_key
+from service.db.flights import RECENT_SLOTS, event_key
 from service.db.models import FlightEventRow, FlightRow, FlightSlotRow
 from tests.service.db_helpers import NewDatabase, engines, new_database, open_engine
 
@@ -165,6 +165,46 @@ def test_every_save_reads_back_whole_and_the_rows_grow_one_per_slot(
     assert other.flights.claim("v1") is None
     assert not other.flights.save(flight_id, state="done", view=ended_view, snapshot=None,
                                   ended=True)  # fmt: skip
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_a_flight_longer_than_the_recent_window_reads_back_whole_after_every_save(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    """Past RECENT_SLOTS slots a save compares only the last ones: the earlier slots read
+    back as stored, and another process restores the flight exactly; a change to a slot
+    before the window is stored by the next whole comparison (here: the flight's end)."""
+    url = new_database()
+    repo = _repo(url, engines)
+    flight_id, _ = _new_flight(repo)
+    fake = FakeFlight()
+    fake.event("flight", state="flying")
+    slots = 3 * RECENT_SLOTS + 7
+    for step in range(1, 2 * slots + 1):
+        fake.send() if step % 2 else fake.reach()
+        view, snapshot = fake.view(), fake.snapshot()
+        assert repo.flights.save(flight_id, state="flying", view=view, snapshot=snapshot,
+                                 ended=False)  # fmt: skip
+        record = repo.flights.get(flight_id)
+        assert record is not None
+        assert (record.view, record.snapshot) == (view, snapshot), step
+    with repo._tx() as s:
+        assert s.scalar(select(func.count()).select_from(FlightSlotRow)) == slots + 1
+    # Restored by another process's store (a restart), slot for slot.
+    other = Repository(open_engine(url, engines))
+    restored = other.flights.get(flight_id)
+    assert restored is not None
+    assert (restored.view, restored.snapshot) == (fake.view(), fake.snapshot())
+    assert [t["slot"] for t in restored.view["targets"]] == list(range(1, slots + 1))
+    assert list(restored.snapshot["decisions"]) == [str(n) for n in range(1, slots + 2)]
+    # Slot 1 changes long after the window passed it: stored at the end, read back.
+    fake.reached.discard(1)
+    ended_view = {**fake.view(), "state": "done"}
+    ended_snapshot = fake.snapshot()
+    assert repo.flights.save(flight_id, state="done", view=ended_view, snapshot=ended_snapshot,
+                             ended=True)  # fmt: skip
+    final = other.flights.get(flight_id)
+    assert final is not None and (final.view, final.snapshot) == (ended_view, ended_snapshot)
 
 
 def test_what_does_not_read_back_exactly_stays_whole() -> None:
