@@ -353,6 +353,11 @@ def report(out: dict[str, Any], slots: int) -> bool:
           f" {out['targets_where_decided']} where decided, {out['targets_reached']} reached,"
           f" {out['sent']} sent (allowed {slots}..{slots + 1}), resumed event"
           f" {out['resumed_event']}: {'OK' if ok else 'FAILED'}")  # fmt: skip
+    if out["state"] == "stalled":
+        why = ("the bench fell behind its clock (lower --speedup)"
+               if out["behind_slots"] >= STALL_SLOTS
+               else "with the bench on time: not its pace, look at the flight")  # fmt: skip
+        print(f"  the flight stalled ({out['reason']}) {why}")
     return ok
 
 
