@@ -2,7 +2,7 @@
 
 A greedy session of ``--slots`` (2,000) one-second slots is flown through ``skycast serve``
 (a subprocess) on the mock autopilot at ``--speedup`` (20x); the decisions are posted a
-few slots ahead of the vehicle.  At slot ``--kill-at`` (1,900) the service is SIGKILLed
+few slots before they are due.  At slot ``--kill-at`` (1,900) the service is SIGKILLed
 and started again on the same database; it resumes the flight (after the lease) and the
 rest is flown.  Printed for each backend:
 
@@ -207,7 +207,6 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         size_at: dict[int, int] = {0: db.size_bytes()}
         windows = {50: "start0", 250: "start1", args.kill_at - 200: "end0", args.kill_at: "end1"}
         slot, killed_at, resumed_after, resumed_event = 1, None, None, False
-        last_flown, moved_at = 0, time.monotonic()
         t0 = time.monotonic()
         # The flight's clock starts with slot 1's decision: slot k is due at
         # t1 + (k - 1) tau; ``behind`` is how many slots late the bench posted one.
@@ -222,12 +221,10 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                 if state["state"] in TERMINAL:
                     cut_short = (slot, state["state"], state.get("reason"))
                     break
-            if n != last_flown:
-                last_flown, moved_at = n, time.monotonic()
-            # A few slots ahead of the targets flown; when none has been flown for a few
-            # slots' time, the next one anyway (a slot the flight skipped is not awaited).
-            stuck = time.monotonic() - moved_at > 3 * args.slot_s / args.speedup
-            if slot > n + args.ahead and not stuck:
+            # Paced on the flight's clock, a few slots ahead of it (the controller flies
+            # each decision as it comes, so the targets flown cannot pace: they are the
+            # decisions posted); a bench behind the clock posts as fast as it can.
+            if t1 is not None and time.monotonic() < t1 + (slot - 1 - args.ahead) * slot_wall_s:
                 time.sleep(0.005)
             else:
                 try:
@@ -368,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--slot-s", type=float, default=1.0)
     parser.add_argument("--speedup", type=float, default=20.0)
     parser.add_argument(
-        "--ahead", type=int, default=5, help="decisions posted ahead of the targets flown"
+        "--ahead", type=int, default=5, help="decisions posted this many slots before they are due"
     )
     parser.add_argument("--backends", default="sqlite,postgresql")
     args = parser.parse_args(argv)
