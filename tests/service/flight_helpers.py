@@ -6,7 +6,7 @@ import atexit
 import math
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +125,23 @@ def fleet_mock(server: ServerThread, **options: Any) -> tuple[str, MockAutopilot
     # Test-only: the fleet's table is the configured one (SKYCAST_VEHICLES) otherwise.
     server.app.state.skycast.fleet.vehicles[name] = mock.connection
     return name, mock
+
+
+Vehicle = Callable[..., tuple[str, MockAutopilot]]
+
+
+def fleet_mocks(server: ServerThread) -> Iterator[Vehicle]:
+    """A ``vehicle`` fixture's body: start mocks in the server's fleet, stop them after."""
+    mocks: list[MockAutopilot] = []
+
+    def make(**kwargs: Any) -> tuple[str, MockAutopilot]:
+        name, mock = fleet_mock(server, **kwargs)
+        mocks.append(mock)
+        return name, mock
+
+    yield make
+    for mock in mocks:
+        mock.stop()
 
 
 def reached(client: httpx.Client, sid: str, slot: int) -> bool:

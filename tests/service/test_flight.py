@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import httpx
@@ -27,10 +27,11 @@ from tests.service.conftest import AUTH, TOKEN, paper_request, slot_body
 from tests.service.flight_helpers import (
     ORIGIN,
     SPEEDUP,
+    Vehicle,
     accepted_targets,
     decide,
     distance_m,
-    fleet_mock,
+    fleet_mocks,
     flight_body,
     flight_client,
     flight_server,
@@ -41,8 +42,6 @@ from tests.service.flight_helpers import (
     wait_flight,
     wait_until,
 )
-
-Vehicle = Callable[..., tuple[str, MockAutopilot]]
 
 
 @pytest.fixture(scope="module")
@@ -58,16 +57,7 @@ def client(server: ServerThread) -> Iterator[httpx.Client]:
 @pytest.fixture
 def vehicle(server: ServerThread) -> Iterator[Vehicle]:
     """Start a mock and add it to the running server's fleet under a fresh name."""
-    mocks: list[MockAutopilot] = []
-
-    def make(**kwargs: Any) -> tuple[str, MockAutopilot]:
-        name, mock = fleet_mock(server, **kwargs)
-        mocks.append(mock)
-        return name, mock
-
-    yield make
-    for mock in mocks:
-        mock.stop()
+    yield from fleet_mocks(server)
 
 
 def _start(client: httpx.Client, sid: str, name: str, **overrides: Any) -> dict[str, Any]:
@@ -170,8 +160,8 @@ def test_a_flight_started_while_the_vehicle_boots_is_no_override(
     assert mock.state()["mode"] == "GUIDED" and mock.state()["armed"]
     events = ready["events"]
     assert any(
-        e["type"] == "flight" and e["reason"] == "waiting for the vehicle to boot "
-        "(HEARTBEAT system_status BOOT)"
+        e["type"] == "flight"
+        and e["reason"] == "waiting for the vehicle to boot (HEARTBEAT system_status BOOT)"
         for e in events
     )
     assert any(e["type"] == "status" and e.get("text") == "ArduPilot Ready" for e in events)

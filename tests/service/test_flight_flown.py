@@ -13,19 +13,19 @@ import itertools
 import json
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import pytest
 from websockets.sync.client import connect
 
-from mavlink_bridge import MockAutopilot
 from service.api.server import ServerThread
 from tests.service.conftest import AUTH, paper_request
 from tests.service.flight_helpers import (
+    Vehicle,
     decide,
-    fleet_mock,
+    fleet_mocks,
     flight_body,
     flight_client,
     flight_server,
@@ -35,7 +35,6 @@ from tests.service.flight_helpers import (
     wait_flight,
 )
 
-Vehicle = Callable[..., tuple[str, MockAutopilot]]
 SLOT_KEYS = {"planned_rate_bps_hz", "path_rate_bps_hz", "flown_rate_bps_hz", "tracking_error_m"}
 
 
@@ -51,16 +50,7 @@ def client(server: ServerThread) -> Iterator[httpx.Client]:
 
 @pytest.fixture
 def vehicle(server: ServerThread) -> Iterator[Vehicle]:
-    mocks: list[MockAutopilot] = []
-
-    def make(**kwargs: Any) -> tuple[str, MockAutopilot]:
-        name, mock = fleet_mock(server, **kwargs)
-        mocks.append(mock)
-        return name, mock
-
-    yield make
-    for mock in mocks:
-        mock.stop()
+    yield from fleet_mocks(server)
 
 
 def test_trajectory_guidance_without_kinematics_is_422(
