@@ -17,11 +17,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.airspace.zones import geometry, path_clearance_m
 from planner.alternation._kinematic_cone import STEP_VELOCITIES
 from planner.alternation.alternate import alternate
 from planner.errors import InvalidProblem, KinematicsInfeasible
 from planner.evaluation import Evaluation, evaluate
+from planner.kinematics.clearance import (
+    chord_sag_m,
+    sampled_clearance_m,
+    separating_halfplanes,
+)
 from planner.kinematics.fit import fit, within_limits
 from planner.kinematics.path import SlotSamples, path_propulsion_power_w, path_rates_bps_hz
 from planner.kinematics.result import KinematicResult
@@ -200,18 +204,16 @@ def _halfplanes(
     problem: Problem, q: FloatArray
 ) -> tuple[np.ndarray, FloatArray, FloatArray] | None:
     r"""With an airspace: the separating lines of ``q``'s segments from the zones' pieces
-    (:meth:`planner.airspace.zones.AirspaceGeometry.separating_halfplanes`), each moved
+    (:func:`planner.kinematics.clearance.separating_halfplanes`), each moved
     :math:`2 A d^2 / 8` further out so that the sampled chords keep the check of
     :func:`_clearance` (a chord is at most :math:`A d^2/8` inside the curve)."""
     if problem.airspace is None:
         return None
     assert problem.kinematics is not None
-    geom = geometry(problem.airspace, problem.max_step_m)
-    segment, normal, offset, _ = geom.separating_halfplanes(q, 4.0 * problem.max_step_m)
     d = problem.slot_duration_s / samples_per_slot(problem.slot_duration_s)
-    sag = problem.kinematics.max_accel_mps2 * d**2 / 8.0
-    norms = np.linalg.norm(normal, axis=1)
-    return segment, normal / norms[:, None], offset / norms + 2.0 * sag
+    return separating_halfplanes(
+        problem.airspace, problem.max_step_m, problem.kinematics.max_accel_mps2, d, q
+    )
 
 
 def _clear(problem: Problem, spline: Spline, m: int) -> bool:
@@ -234,15 +236,18 @@ def _clearance(problem: Problem, spline: Spline, m: int) -> float | None:
         return None
     assert problem.kinematics is not None
     samples = spline.sample(m)
-    clearance = path_clearance_m(problem.airspace, samples.position_m)
-    if clearance is None:
+    checked = sampled_clearance_m(
+        problem.airspace, samples.position_m, problem.kinematics.max_accel_mps2, samples.dt_s
+    )
+    if checked is None:
         return None
-    sag = problem.kinematics.max_accel_mps2 * samples.dt_s**2 / 8.0
-    if clearance < problem.airspace.margin_m + sag:
+    clearance, needed = checked
+    sag = chord_sag_m(problem.kinematics.max_accel_mps2, samples.dt_s)
+    if clearance < needed:
         raise InvalidProblem(
             "airspace",
             f"the kinematic trajectory near the plan passes {clearance:.4g} m from a zone or "
-            f"the boundary (it needs {problem.airspace.margin_m + sag:.4g} m); airspace with "
+            f"the boundary (it needs {needed:.4g} m); airspace with "
             "uav.max_accel_mps2 is supported only when the fitted curve keeps clear (yet)",
         )
     return clearance - sag

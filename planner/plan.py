@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -16,8 +17,19 @@ from planner.alternation.alternate import AsmOutcome, Rival, alternate, paper_in
 from planner.certificate.bounds import diagnose
 from planner.certificate.certify import certified_bound
 from planner.energy import flight_energy
-from planner.errors import AirspaceInfeasible, InvalidProblem, PlannerError
-from planner.evaluation import Evaluation, evaluate, straight_line, trajectory_gains
+from planner.errors import (
+    AirspaceInfeasible,
+    Infeasible,
+    InvalidProblem,
+    PlannerError,
+)
+from planner.evaluation import (
+    ENERGY_RTOL,
+    Evaluation,
+    evaluate,
+    straight_line,
+    trajectory_gains,
+)
 from planner.kinematics.result import KinematicResult
 from planner.kinematics.spline import samples_per_slot
 from planner.lattice.grid import plan_lattice, search_box
@@ -384,6 +396,8 @@ def plan(problem: Problem) -> PlanResult:
     started = _Clock.start()  # before the clock: numba's CPU target (once per process)
     notes: list[str] = []
     bound: float | None = None
+    if problem.energy_budget_j is not None and problem.kinematics is not None:  # 12 + 21
+        return _plan_kinematic_budget(problem, notes, started)
     if problem.energy_budget_j is not None:  # issue 12: planner.research.budget
         outcome, bound = _plan_with_budget(problem, notes)
         return _result(problem, outcome, bound, notes, started)
@@ -651,6 +665,59 @@ def _plan_with_budget(problem: Problem, notes: list[str]) -> tuple[AsmOutcome, f
     )
     notes.append("then asm iterations that keep the budget")
     return outcome, bound
+
+
+#: Issue 12 + 21: re-plans with a tighter chord budget while the kinematic trajectory is over
+#: the budget and its energy still falls, at most this many in all.
+KINEMATIC_BUDGET_ROUNDS = 3
+
+
+def _plan_kinematic_budget(problem: Problem, notes: list[str], started: _Clock) -> PlanResult:
+    r"""Issue 12 + 21: ``uav.energy_budget_j`` with kinematics.
+
+    The budget's planner (:func:`_plan_with_budget`) works on the straight constant-speed
+    chords; the kinematic fit (:func:`_kinematic_result`) then moves the breaking points
+    and the speed varies within each slot (from rest, to rest).  The budget is kept by the
+    energy integrated along the kinematic trajectory's samples (the result's
+    ``propulsion_energy_j``).  While that is over the budget and still falling, the chord
+    budget is scaled by budget / path energy and the plan made again.  A budget that the
+    trajectory still breaks is refused (2 / 422 naming ``uav.energy_budget_j``): the chord
+    energy is a poor proxy of the path energy (the speed profile's slow start and stop
+    dominate it, which the chord budget does not move), and an energy term in the
+    kinematic fit itself is not built.
+    """
+    budget = problem.energy_budget_j
+    assert budget is not None
+    along = replace(problem, energy_budget_j=None)  # the fit keeps rates, not the chords' J
+    chord_budget = budget
+    used = math.inf
+    for _ in range(KINEMATIC_BUDGET_ROUNDS):
+        round_notes = list(notes)
+        chord = replace(problem, kinematics=None, energy_budget_j=chord_budget)
+        try:
+            outcome, bound = _plan_with_budget(chord, round_notes)
+        except Infeasible:
+            if chord_budget == budget:
+                raise
+            break  # the tightened chord budget is below any plan's
+        result = _kinematic_result(along, outcome, bound, round_notes, started)
+        if result.propulsion_energy_j <= budget * (1.0 + ENERGY_RTOL):
+            round_notes.append(
+                f"energy along the kinematic trajectory {result.propulsion_energy_j:.6g} J "
+                f"keeps the budget (chords planned to {chord_budget:.6g} J)"
+            )
+            notes[:] = round_notes
+            return result
+        if result.propulsion_energy_j >= used:
+            break  # a tighter chord budget no longer lowers the path's energy
+        used = result.propulsion_energy_j
+        chord_budget *= budget / used * (1.0 - 1e-6)
+    raise InvalidProblem(
+        "uav.energy_budget_j",
+        f"is {budget:.6g} J; the kinematic trajectory near the best plan uses {used:.6g} J: "
+        "a budget binding along the kinematic trajectory is not supported (yet); the "
+        "budget is planned on the chords and checked along the trajectory",
+    )
 
 
 def plan_request(request: Mapping[str, Any]) -> dict[str, Any]:

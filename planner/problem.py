@@ -590,13 +590,13 @@ def _check_kinematic_options(platform: Platform, method: str) -> None:
             "paper does not support kinematics (its geometric programme has no velocity or "
             "acceleration); use global or asm",
         )
-    if platform.energy_budget_j is not None:
-        raise InvalidProblem(
-            "uav.energy_budget_j", "is not supported together with uav.max_accel_mps2 (yet)"
-        )
     if platform.altitude_range is not None:
+        # The kinematic pieces are horizontal (the flight streams vz = 0): a climb between
+        # slots has no vertical velocity, acceleration or jerk limit to keep.
         raise InvalidProblem(
-            "uav.altitude_m", "a range is not supported together with uav.max_accel_mps2 (yet)"
+            "uav.altitude_m",
+            "a range is not supported together with uav.max_accel_mps2 (the vertical "
+            "kinematics are not modelled; use a fixed altitude)",
         )
 
 

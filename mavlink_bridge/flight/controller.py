@@ -598,6 +598,7 @@ class FlightController(StreamingController):
         self._record_flown(now)
         self._probe_echo(now)
         self._check_motion(now)
+        self._stream_motion(now)
         self._event(
             "position",
             now,
@@ -743,6 +744,8 @@ class FlightController(StreamingController):
         target = self._current
         if self.echo_state != "streaming":
             self.echo_state, self.echo_reason = "streaming", None
+        if self._stream_echo(msg, now):  # trajectory guidance: the setpoint stream's echo
+            return []
         transit_m = self._transit_target()
         if transit_m is not None:
             lat_e7, lon_e7 = self._geodetic_e7(*transit_m)

@@ -20,6 +20,15 @@ the finish) and everything of ``guidance="trajectory"`` lives here.
   from the last one sent; a failing one is not sent: ``failed``, LOITER / Hold.
 * After a gap of more than :data:`STREAM_RESTART_S` (1 vehicle s; a lost
   link) it restarts from the vehicle's reported position and velocity.
+* Confirmation (ArduPilot; PX4 has no echo and is confirmed by its ACKs): the vehicle
+  echoes ``POSITION_TARGET_GLOBAL_INT`` (asked for as in position guidance).  An echo
+  that matches a setpoint sent within the last ``echo_timeout_s`` confirms the stream.
+  No matching echo for ``echo_timeout_s``: once a grace (one lost echo), then the
+  stream was dropped: ``failed`` (kind ``dropped``), LOITER.  A vehicle that refuses
+  or never sends the echo (``echo_state`` ``unavailable``, as for position targets) is
+  confirmed by its motion instead: it is within :func:`stream_track_tolerance_m` of a
+  setpoint sent within the window, or it moved :data:`STREAM_MOTION_M` closer to the
+  latest one since the window began.
 * The finish (``hover``): the stream stops; ArduPilot gets a position-only
   target at the end point (it holds there), PX4 is put in Hold.
 
@@ -30,13 +39,15 @@ the service computes the flown rate and the tracking error from them.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from typing import Any, Self
 
 from mavlink_bridge.codec import Message
 from mavlink_bridge.encoding import Origin
 from mavlink_bridge.errors import BridgeInputError
 from mavlink_bridge.flight.base import FlightControllerBase
-from mavlink_bridge.flight.encoding import position_target
+from mavlink_bridge.flight.encoding import echo_matches, position_target
 from mavlink_bridge.flight.limits import LimitsCheck
 from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCheck
 from mavlink_bridge.flight.trajectory import (
@@ -59,6 +70,18 @@ FLOWN_KEPT = 100_000  # positions kept for the flown rate (2.8 h at 10 Hz)
 # from the vehicle's reported state; a shorter gap (a busy machine) is stepped over.
 STREAM_RESTART_S = 1.0
 STREAMING_STATES = frozenset({FlightState.READY, FlightState.FLYING, FlightState.WAITING})
+# Echo confirmation of the stream: setpoints sent within the last echo_timeout_s are kept
+# (at most this many) for matching; without echoes, the vehicle confirms the stream by
+# being within STREAM_TRACK_S of flight at V_max (or the acceptance radius) of one of
+# them, or by getting STREAM_MOTION_M closer to the latest one.
+STREAM_SENT_KEPT = 4096
+STREAM_TRACK_S = 1.0
+STREAM_MOTION_M = 1.0
+
+
+def stream_track_tolerance_m(settings: FlightSettings) -> float:
+    """How near a sent setpoint the vehicle must be to confirm the stream without echoes."""
+    return max(settings.acceptance_radius_m, STREAM_TRACK_S * settings.max_speed_mps)
 
 
 class StreamingController(FlightControllerBase):
@@ -97,6 +120,14 @@ class StreamingController(FlightControllerBase):
         self._offboard = False
         self.setpoints_sent = 0
         self.flown: list[tuple[float, float, float, float]] = []  # wall s, east, north, up
+        # Echo confirmation (ArduPilot): (wall s, lat_e7, lon_e7, east, north) sent lately.
+        self._stream_sent: deque[tuple[float, int, int, float, float]] = deque(
+            maxlen=STREAM_SENT_KEPT
+        )
+        self._stream_echo_deadline: float | None = None
+        self._stream_echo_missed = False
+        self._stream_window_distance_m: float | None = None
+        self.stream_confirmed_at: float | None = None
 
     # -- hooks called by the controller ------------------------------------------
     def _fail(
@@ -172,8 +203,13 @@ class StreamingController(FlightControllerBase):
             or not self._streaming
             or self._state not in STREAMING_STATES
             or self._stream_next is None
-            or now < self._stream_next
         ):
+            return []
+        if self._stream_echo_deadline is not None and now >= self._stream_echo_deadline:
+            failed = self._stream_echo_missing(now)
+            if failed:
+                return failed
+        if now < self._stream_next:
             return []
         period = self._period_s
         # On time: the next one a period after this one's due time; behind: a period from now.
@@ -206,13 +242,109 @@ class StreamingController(FlightControllerBase):
                     return self._fail(f"setpoint refused at plan time {t_s:.2f} s: {reason}", now,
                                       kind="check")  # fmt: skip
                 stream.commit(setpoint)
-        out.append(self._setpoint_message(setpoint, now))
+        message = self._setpoint_message(setpoint, now)
+        out.append(message)
         self.setpoints_sent += 1
+        if self._offboard and not self.px4:
+            self._stream_sent_one(message, setpoint, now)
         if self._offboard_at is not None and now >= self._offboard_at and not self._offboard:
             self._offboard_at = None
             self._offboard = True
             out += self._set_mode("OFFBOARD", "offboard", now)
         return out
+
+    # -- echo confirmation of the stream (ArduPilot) ----------------------------------
+    def _stream_sent_one(self, message: Message, setpoint: Setpoint, now: float) -> None:
+        """Keep a sent setpoint for the echo match; the first one opens the window."""
+        e, n = setpoint.position_m
+        self._stream_sent.append((now, int(message.lat_int), int(message.lon_int), e, n))
+        if self._stream_echo_deadline is None:
+            self._stream_window(now)
+
+    def _stream_window(self, now: float) -> None:
+        """A new confirmation window of ``echo_timeout_s`` from ``now``."""
+        self._stream_echo_deadline = now + self.settings.echo_timeout_s
+        latest = self._stream_sent[-1] if self._stream_sent else None
+        self._stream_window_distance_m = (
+            None
+            if latest is None or self.position_m is None
+            else math.dist(self.position_m[:2], latest[3:])
+        )
+
+    def _stream_recent(self, now: float) -> list[tuple[float, int, int, float, float]]:
+        horizon = now - self.settings.echo_timeout_s
+        while self._stream_sent and self._stream_sent[0][0] < horizon:
+            self._stream_sent.popleft()
+        return list(self._stream_sent)
+
+    def _stream_confirmed(self, now: float) -> None:
+        self.stream_confirmed_at = now
+        self._stream_echo_missed = False
+        self._stream_window(now)
+
+    def _stream_echo(self, msg: Message, now: float) -> bool:
+        """An echo while streaming: True when it is the stream's (then it is handled here)."""
+        if not self._streaming or self._stream_echo_deadline is None:
+            return False
+        alt_amsl = self._home_amsl() + self.settings.altitude_m
+        for _, lat_e7, lon_e7, _, _ in self._stream_recent(now):
+            if echo_matches(msg, lat_e7, lon_e7, alt_amsl):
+                self._stream_confirmed(now)
+                break
+        return True
+
+    def _stream_motion(self, now: float) -> None:
+        """Without echoes: a position near a recent setpoint (or closing on the latest one)."""
+        if (
+            self.echo_state != "unavailable"
+            or self._stream_echo_deadline is None
+            or self.position_m is None
+        ):
+            return
+        recent = self._stream_recent(now)
+        if not recent:
+            return
+        here = self.position_m[:2]
+        near = min(math.dist(here, r[3:]) for r in recent)
+        start = self._stream_window_distance_m
+        latest = math.dist(here, recent[-1][3:])
+        if start is None:
+            self._stream_window_distance_m = latest
+        if near <= stream_track_tolerance_m(self.settings) or (
+            start is not None and start - latest >= STREAM_MOTION_M
+        ):
+            self._stream_confirmed(now)
+
+    def _stream_echo_missing(self, now: float) -> list[Message]:
+        """No confirmation within ``echo_timeout_s``: a grace once, then ``failed`` (dropped)."""
+        s = self.settings
+        if self.echo_state in ("unknown", "requested"):
+            # Not one echo on this link although asked for: the vehicle does not send them
+            # (as for position targets); the stream is confirmed by its motion from now.
+            self._echo_unavailable("no POSITION_TARGET_GLOBAL_INT came although asked for", now)
+        if not self._stream_echo_missed:
+            self._stream_echo_missed = True
+            self._stream_window(now)
+            self._stream_motion(now)
+            return []
+        self._stream_echo_deadline = None
+        self._streaming = False
+        if self.echo_state == "unavailable":
+            why = (
+                f"the vehicle stayed farther than {stream_track_tolerance_m(s):g} m from every "
+                f"setpoint for {2 * s.echo_timeout_s:g} s; target echoes unavailable: "
+                f"{self.echo_reason}"
+            )
+        else:
+            why = f"no POSITION_TARGET_GLOBAL_INT echo of it for {2 * s.echo_timeout_s:g} s"
+        return self._fail(
+            f"setpoint stream not followed by the vehicle ({why}; mode {self._vehicle_mode()})",
+            now,
+            kind="dropped",
+        )
+
+    def _echo_unavailable(self, reason: str, now: float) -> None:  # pragma: no cover
+        raise NotImplementedError  # the controller's
 
     def _vehicle_enu(self) -> tuple[float, float]:
         if self.position_m is None:
@@ -238,6 +370,7 @@ class StreamingController(FlightControllerBase):
             return []
         self._streaming = False
         self._stream_next = None
+        self._stream_echo_deadline = None
         if hover_at is None or self.target_system is None:
             return []
         if self.px4:
@@ -312,6 +445,7 @@ class StreamingController(FlightControllerBase):
                 why = f"not a stream snapshot: {exc!r}"
                 raise BridgeInputError("snapshot.stream", why) from exc
             flight.stream.last = None  # a new link: start again from where the vehicle is
+            # The echo check starts afresh with the setpoints sent on the new link.
             if flight._streaming:
                 flight._stream_next = now
         return flight

@@ -52,17 +52,12 @@ class OnlineConfig(Platform):
         reachability = request.get("reachability", True)
         if not isinstance(reachability, bool):
             raise InvalidProblem("reachability", "must be true or false")
-        if platform.kinematics is not None:  # issue 21
-            if not reachability:
-                raise InvalidProblem(
-                    "reachability",
-                    "cannot be dropped with uav.max_accel_mps2 (every decision keeps the end, "
-                    "stopping included, reachable)",
-                )
-            if platform.airspace is not None:
-                raise InvalidProblem(
-                    "airspace", "is not supported together with uav.max_accel_mps2 online (yet)"
-                )
+        if platform.kinematics is not None and not reachability:  # issue 21
+            raise InvalidProblem(
+                "reachability",
+                "cannot be dropped with uav.max_accel_mps2 (every decision keeps the end, "
+                "stopping included, reachable)",
+            )
         return cls(**platform.fields(), policy=policy, reachability=reachability)
 
     @classmethod

@@ -214,7 +214,11 @@ def _kinematic_decision(
     weights[1] = 1.0
     boundary = Boundary(previous_m, velocity, accel, config.end_m, kin.end_velocity_mps, True)
     shrink = 1.0 - TAIL_MARGIN * np.arange(remaining) / total
-    spline = fit(target, weights, config.kinematic_limits(), boundary, shrink)
+    m = samples_per_slot(config.slot_duration_s)
+    if config.airspace is not None:
+        spline = _airspace_fit(config, target, weights, boundary, shrink, m)
+    else:
+        spline = fit(target, weights, config.kinematic_limits(), boundary, shrink)
     if spline is None:
         raise KinematicsInfeasible(
             "slot",
@@ -229,8 +233,10 @@ def _kinematic_decision(
     if not feasible:
         raise _slot_infeasible(config, n, gains)
     piece = Spline(spline.q[:2], spline.v[:2], spline.tau)
-    m = samples_per_slot(config.slot_duration_s)
     segment = piece.sample_slot(1, m)
+    clearance = None
+    if config.airspace is not None:
+        clearance = _piece_clearance(config, n, segment)
     power = float(
         path_propulsion_power_w(
             SlotSamples(segment.position_m[None], segment.velocity_mps[None]), config.propulsion
@@ -242,11 +248,121 @@ def _kinematic_decision(
         power_w=power_w,
         rates_bps_hz=rates_bps_hz(gains, power_w),
         end_miss_m=float(np.linalg.norm(config.end_m - point)) if n == total else 0.0,
+        airspace_clearance_m=clearance,
         propulsion_power_w=power,
         propulsion_energy_j=power * config.slot_duration_s,
         velocity_mps=spline.v[1],
         trajectory=segment,
     )
+
+
+def _airspace_fit(
+    config: OnlineConfig,
+    target: FloatArray,
+    weights: FloatArray,
+    boundary: Boundary,
+    shrink: FloatArray,
+    m: int,
+) -> Spline | None:
+    r"""The online fit with an airspace; None when no piece from the previous state keeps clear.
+
+    Targets, in order: today's decision then the shortest allowed path from it to the
+    end; and, when no trajectory near that keeps clear (a greedy point that lingered
+    where the detour round a zone no longer fits the kinematics), the shortest allowed
+    path from the previous decided point itself, i.e. heading for the end.  For each,
+    every piece of the remaining horizon keeps its Bezier hull on the free side of the
+    target polyline's separating lines
+    (:func:`planner.kinematics.clearance.separating_halfplanes`), and the decided piece's
+    samples are checked (:func:`_piece_clearance`); a fit without the lines, checked the
+    same way, is the last resort.  A line that the fixed start of the piece (``q[n-1]``
+    and ``q[n-1] + tau v[n-1] / 3``) already breaks is dropped.
+    """
+    from planner.airspace.zones import geometry, resample_path
+    from planner.kinematics.fit import fit
+
+    assert config.airspace is not None and config.kinematics is not None
+    limits = config.kinematic_limits()
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+
+    def along_shortest(first: int) -> FloatArray | None:
+        """target[:first + 1] then the shortest allowed path from target[first] to the end."""
+        slots = len(target) - 1 - first
+        if slots <= 0:
+            return target
+        _, polyline = geom.shortest_path(target[first], config.end_m)
+        if polyline is None:
+            return None
+        tail = resample_path(polyline, slots, step)
+        return None if tail is None else np.vstack([target[:first], tail])
+
+    targets = [t for t in (along_shortest(1), along_shortest(0)) if t is not None]
+    if not targets:
+        targets = [target]
+    fits: list[Spline] = []
+    for candidate in targets:
+        halfplanes = _start_halfplanes(config, candidate, boundary, m)
+        spline = fit(candidate, weights, limits, boundary, shrink, halfplanes=halfplanes)
+        if spline is not None and _piece_clear(config, spline, m):
+            return spline
+    for candidate in targets:
+        spline = fit(candidate, weights, limits, boundary, shrink)
+        if spline is not None and _piece_clear(config, spline, m):
+            return spline
+        if spline is not None:
+            fits.append(spline)
+    return fits[0] if fits else None  # not clear: _piece_clearance names the airspace
+
+
+def _start_halfplanes(
+    config: OnlineConfig, target: FloatArray, boundary: Boundary, m: int
+) -> tuple[np.ndarray, FloatArray, FloatArray]:
+    """The separating lines of ``target``'s segments, less those the fixed start breaks."""
+    from planner.kinematics.clearance import separating_halfplanes
+
+    assert config.airspace is not None and config.kinematics is not None
+    d = config.slot_duration_s / m
+    seg, normal, offset = separating_halfplanes(
+        config.airspace, config.max_step_m, config.kinematics.max_accel_mps2, d, target
+    )
+    start = boundary.start_m
+    handle = start + config.slot_duration_s * np.asarray(boundary.start_velocity_mps) / 3.0
+    broken = (seg == 0) & (
+        (normal @ start < offset - 1e-9) | (normal @ handle < offset - 1e-9)
+    )
+    keep = ~broken
+    return seg[keep], normal[keep], offset[keep]
+
+
+def _piece_clear(config: OnlineConfig, spline: Spline, m: int) -> bool:
+    """Whether the first piece of ``spline`` keeps every point clear (sampled check)."""
+    try:
+        piece = Spline(spline.q[:2], spline.v[:2], spline.tau)
+        _piece_clearance(config, 0, piece.sample_slot(1, m))
+    except KinematicsInfeasible:
+        return False
+    return True
+
+
+def _piece_clearance(config: OnlineConfig, slot: int, segment: Samples) -> float | None:
+    """The decided piece's certified clearance (every point of p(t), the chord sag taken off);
+    a piece that cannot keep the margin is ``infeasible`` naming ``airspace``."""
+    from planner.kinematics.clearance import chord_sag_m, sampled_clearance_m
+
+    assert config.airspace is not None and config.kinematics is not None
+    accel = config.kinematics.max_accel_mps2
+    checked = sampled_clearance_m(config.airspace, segment.position_m, accel, segment.dt_s)
+    if checked is None:
+        return None
+    clearance, needed = checked
+    if clearance < needed:
+        raise KinematicsInfeasible(
+            "airspace",
+            f"slot {slot}: no trajectory piece from the previous decided state keeps every "
+            f"point clear (the nearest passes {clearance:.4g} m from a zone or the boundary, "
+            f"it needs {needed:.4g} m)",
+        )
+    return clearance - chord_sag_m(accel, segment.dt_s)
 
 
 def _slot_infeasible(config: OnlineConfig, slot: int, gains: FloatArray) -> Infeasible:

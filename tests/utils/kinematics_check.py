@@ -113,3 +113,20 @@ def check_clearance(
         nearest = a + t[:, None] * ab
         best = min(best, float(np.linalg.norm(nearest - c, axis=1).min()) - zone["radius_m"])
     return best - sag_m
+
+
+def joined_segments(segments: list[Any]) -> dict[str, Any]:
+    """Online slot segments (``Samples``, m + 1 samples each) joined into one trajectory:
+    the sample at a breaking point carries the next slot's start acceleration."""
+    return {
+        "dt_s": segments[0].dt_s,
+        "position_m": np.vstack(
+            [segments[0].position_m[:1]] + [s.position_m[1:] for s in segments]
+        ).tolist(),
+        "velocity_mps": np.vstack(
+            [segments[0].velocity_mps[:1]] + [s.velocity_mps[1:] for s in segments]
+        ).tolist(),
+        "acceleration_mps2": np.vstack(
+            [s.acceleration_mps2[:-1] for s in segments] + [segments[-1].acceleration_mps2[-1:]]
+        ).tolist(),
+    }

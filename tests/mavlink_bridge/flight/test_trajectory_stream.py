@@ -55,8 +55,7 @@ def settings(**kw: Any) -> Any:
 
 def ready(flavor: str = "ardupilot", **kw: Any) -> tuple[FlightController, ScriptedVehicle]:
     c = FlightController(settings(**kw), ORIGIN, (0.0, 0.0), T0)
-    v = ScriptedVehicle(flavor)
-    v.echo = False
+    v = ScriptedVehicle(flavor)  # it echoes every setpoint it takes (the stream's check)
     fly_to_ready(c, v, T0)
     assert c.state == "ready", c.view()
     return c, v

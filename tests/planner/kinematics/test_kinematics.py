@@ -14,7 +14,7 @@ from planner.online.config import OnlineConfig
 from planner.online.decision import OnlinePlanner, decide
 from planner.plan import plan_request
 from tests.planner.conftest import paper_request
-from tests.utils.kinematics_check import check_clearance, check_trajectory
+from tests.utils.kinematics_check import check_clearance, check_trajectory, joined_segments
 
 NEW_KEYS = {"velocities_mps", "trajectory", "path_rates_bps_hz", "path_total_rate_bps_hz"}
 
@@ -158,19 +158,7 @@ def test_online_decisions_join_into_a_checked_trajectory(policy: str, jerk: floa
     segments = [x.trajectory for x in d]
     assert all(s is not None for s in segments)
     m = len(segments[0].position_m) - 1
-    traj = {
-        "dt_s": segments[0].dt_s,
-        "position_m": np.vstack(
-            [segments[0].position_m[:1]] + [s.position_m[1:] for s in segments]
-        ).tolist(),
-        "velocity_mps": np.vstack(
-            [segments[0].velocity_mps[:1]] + [s.velocity_mps[1:] for s in segments]
-        ).tolist(),
-        # the sample at a breaking point carries the next slot's start acceleration
-        "acceleration_mps2": np.vstack(
-            [s.acceleration_mps2[:-1] for s in segments] + [segments[-1].acceleration_mps2[-1:]]
-        ).tolist(),
-    }
+    traj = joined_segments(segments)
     assert m == 30  # tau = 3 s: dt = 0.1 s
     q = planner.breaking_points_m
     vel = np.vstack([np.zeros(2)] + [x.velocity_mps for x in d])
@@ -258,19 +246,7 @@ def test_online_start_velocity_and_free_end() -> None:
         planner.step(users)
     segments = [d.trajectory for d in planner.decisions]
     assert all(s is not None for s in segments)
-    traj = {
-        "dt_s": segments[0].dt_s,  # type: ignore[union-attr]
-        "position_m": np.vstack(
-            [segments[0].position_m[:1]] + [s.position_m[1:] for s in segments]  # type: ignore[union-attr]
-        ).tolist(),
-        "velocity_mps": np.vstack(
-            [segments[0].velocity_mps[:1]] + [s.velocity_mps[1:] for s in segments]  # type: ignore[union-attr]
-        ).tolist(),
-        "acceleration_mps2": np.vstack(
-            [s.acceleration_mps2[:-1] for s in segments]  # type: ignore[union-attr]
-            + [segments[-1].acceleration_mps2[-1:]]  # type: ignore[union-attr]
-        ).tolist(),
-    }
+    traj = joined_segments(segments)
     vel = np.vstack([[3.0, -1.0]] + [d.velocity_mps for d in planner.decisions])
     check_trajectory(
         traj,
