@@ -16,6 +16,11 @@ arrived (the mock logs both), and the least time any vehicle limited to
 ``max_speed_mps`` and ``accel_mps2`` would need from there to enter the
 acceptance radius, against the time it had before the next target replaced it.
 
+With ``--mode guidance`` (the default, issue 21) the trajectory flight gets each
+decision ``--lead`` (a quarter) of a slot before its window (the stream keeps it until
+then); with 0 it comes at the window's very start, where a stall of this process longer
+than the 15 % grace (75 ms of wall time at speedup 10) makes it late.
+
     .venv/bin/python bench/bench_flight.py                 # the issue's setting
     .venv/bin/python bench/bench_flight.py --seed 4 --speedup 5
 """
@@ -121,6 +126,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verbose", action="store_true", help="guidance: per-slot tracking error")
     p.add_argument("--tolerance", type=float, default=0.15, help="fraction of a slot (0.15)")
+    p.add_argument(
+        "--lead",
+        type=float,
+        default=0.25,
+        help="guidance: each decision is handed to the trajectory flight this fraction of a slot "
+        "before "
+        "its window starts (0.25; 0 = at the window's start, the edge of late: at speedup 10 "
+        "a 75 ms stall of the bench's own thread then makes it late)",
+    )
     p.add_argument(
         "--position-rate-hz",
         type=float,
@@ -339,7 +353,11 @@ def fly_session(
             t1 = time.time()
             previous = start
             for d in decisions:
-                time.sleep(max(t1 + (d["slot"] - 1) * settings.slot_wall_s - time.time(), 0.0))
+                # Trajectory guidance keeps an early decision until its window; position
+                # guidance flies the latest decision at once, so it gets none (as before).
+                lead = args.lead if guidance == "trajectory" else 0.0
+                due = t1 + (d["slot"] - 1 - lead) * settings.slot_wall_s
+                time.sleep(max(due - time.time(), 0.0))
                 flight.decide(
                     d["slot"], d["point"], d["trajectory"] if guidance == "trajectory" else None
                 )
@@ -381,7 +399,8 @@ def compare(args: argparse.Namespace) -> int:
         f"session: {args.slots} slots of {args.slot_s:g} s, V {args.max_speed_mps:g} m/s, "
         f"A {args.accel_mps2:g} m/s^2, J {args.jerk_mps3:g} m/s^3, greedy, users random way "
         f"point at {args.user_speed_mps:g} m/s (seed {args.seed}); decided in "
-        f"{time.perf_counter() - started:.2f} s; mock at speedup {args.speedup:g}"
+        f"{time.perf_counter() - started:.2f} s; mock at speedup {args.speedup:g}; each "
+        f"trajectory decision handed over {args.lead:.0%} of a slot before its window"
     )
     for guidance in ("trajectory", "position"):
         r = fly_session(req, decisions, guidance, args)

@@ -95,6 +95,9 @@ class FlightControllerBase:
         self.position: dict[str, float] | None = None  # lat_deg, lon_deg, alt_m, relative_alt_m
         self.position_m: tuple[float, float, float] | None = None  # east, north, up
         self.velocity_mps: tuple[float, float] = (0.0, 0.0)  # east, north (GLOBAL_POSITION_INT)
+        # The vehicle's clock (GLOBAL_POSITION_INT time_boot_ms, wall s) and its offset to ours.
+        self._boot_seen_s: float | None = None
+        self._clock_offset_s: float | None = None
         self.reasons: list[str] = []
         self.system_status: int | None = None  # HEARTBEAT system_status (MAV_STATE)
         # POSITION_TARGET_GLOBAL_INT on this link: "unknown" (not asked yet),

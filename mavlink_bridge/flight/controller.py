@@ -584,6 +584,28 @@ class FlightController(StreamingController):
         self._enter(FlightState.OVERRIDDEN, now, reason)
         return []
 
+    def _position_stamp(self, time_boot_ms: int, now: float) -> float:
+        """When the vehicle was at the position it reports: its ``time_boot_ms`` on our clock.
+
+        The offset of the two clocks is the least ``now - boot / speedup`` seen (the message
+        that came fastest); a position is then stamped ``boot / speedup + offset``, at most
+        ``now``.  A loaded host takes a while to handle a message (at speedup 10 every
+        10 ms of it is 1 m at 10 m/s): stamped on arrival, that delay showed up as tracking
+        error and lateness.  A clock that does not advance is not used (the position is
+        stamped ``now``); one that goes back (a reboot) starts the offset again.
+        """
+        boot_s = time_boot_ms / 1000.0 / self.settings.speedup
+        last = self._boot_seen_s
+        self._boot_seen_s = boot_s
+        if last is not None and boot_s < last:
+            self._clock_offset_s = None  # the vehicle rebooted: its clock started again
+        if last is None or boot_s <= last:
+            return now
+        offset = now - boot_s
+        if self._clock_offset_s is None or offset < self._clock_offset_s:
+            self._clock_offset_s = offset
+        return min(boot_s + self._clock_offset_s, now)
+
     def _on_position(self, msg: Message, now: float) -> list[Message]:
         lat, lon = msg.lat / 1e7, msg.lon / 1e7
         self.position = {
@@ -595,7 +617,8 @@ class FlightController(StreamingController):
         e, n = enu_of(self.origin, lat, lon)
         self.position_m = (e, n, msg.relative_alt / 1000.0)
         self.velocity_mps = (msg.vy / 100.0, msg.vx / 100.0)  # vx is north, vy east (cm/s)
-        self._record_flown(now)
+        stamp = self._position_stamp(int(msg.time_boot_ms), now)
+        self._record_flown(stamp)
         self._probe_echo(now)
         self._check_motion(now)
         self._stream_motion(now)
@@ -647,7 +670,8 @@ class FlightController(StreamingController):
             if distance is not None:
                 target.miss_m = distance if target.miss_m is None else min(target.miss_m, distance)
                 if target.reached_at is None and distance <= self.settings.acceptance_radius_m:
-                    target.reached_at = now
+                    # When the vehicle was there (its own clock), not before it was sent.
+                    target.reached_at = max(stamp, target.sent_at or stamp)
                     row = target.row()
                     self._event(
                         "reached",

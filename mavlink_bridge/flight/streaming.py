@@ -18,8 +18,11 @@ the finish) and everything of ``guidance="trajectory"`` lives here.
   sent; OFFBOARD is the control mode from then on (leaving it is an override).
 * Every setpoint is checked (:func:`~mavlink_bridge.flight.trajectory.check_setpoint`)
   from the last one sent; a failing one is not sent: ``failed``, LOITER / Hold.
-* After a gap of more than :data:`STREAM_RESTART_S` (1 vehicle s; a lost
-  link) it restarts from the vehicle's reported position and velocity.
+* After a gap of more than :data:`STREAM_RESTART_S` (2 vehicle s; a lost
+  link: the vehicle may be near its GUID_TIMEOUT of 3 s) it restarts from the
+  vehicle's reported position and velocity; a shorter gap (a busy machine: at
+  speedup 10 one vehicle second is 100 ms of wall time) is stepped over, since the
+  vehicle's input moved on with the last setpoint's velocity and acceleration.
 * Confirmation (ArduPilot; PX4 has no echo and is confirmed by its ACKs): the vehicle
   echoes ``POSITION_TARGET_GLOBAL_INT`` (asked for as in position guidance).  An echo
   that matches a setpoint sent within the last ``echo_timeout_s`` confirms the stream.
@@ -67,8 +70,11 @@ __all__ = ["FLOWN_KEPT", "OFFBOARD_LEAD_S", "StreamingController"]
 OFFBOARD_LEAD_S = 1.0  # wall seconds of stream before PX4 is asked for OFFBOARD
 FLOWN_KEPT = 100_000  # positions kept for the flown rate (2.8 h at 10 Hz)
 # A stream silent this long (vehicle seconds; ArduCopter's GUID_TIMEOUT is 3 s) restarts
-# from the vehicle's reported state; a shorter gap (a busy machine) is stepped over.
-STREAM_RESTART_S = 1.0
+# from the vehicle's reported state; a shorter gap (a busy machine) is stepped over.  It was
+# 1 s: on a loaded machine at speedup 10 a 100 ms stall of the flight's thread restarted
+# the stream from the vehicle's (stale) reported position, and from behind a plan that
+# cruises near V_max the commanded state could not catch up again (bench_flight.py).
+STREAM_RESTART_S = 2.0
 STREAMING_STATES = frozenset({FlightState.READY, FlightState.FLYING, FlightState.WAITING})
 # Echo confirmation of the stream: setpoints sent within the last echo_timeout_s are kept
 # (at most this many) for matching; without echoes, the vehicle confirms the stream by
