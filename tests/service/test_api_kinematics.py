@@ -112,3 +112,23 @@ def test_kinematic_infeasibility_crosses_the_worker_boundary() -> None:
     back = decode_error(*encode_error(exc))
     assert isinstance(back, KinematicsInfeasible)
     assert (back.field_name, back.reason, str(back)) == (exc.field_name, exc.reason, str(exc))
+
+
+def test_session_with_airspace_and_kinematics_keeps_every_point_clear(api: AsgiClient) -> None:
+    from tests.utils.kinematics_check import check_clearance
+
+    zone = {"center_m": [0.0, 0.0], "radius_m": 8.0}
+    body = _kin_session(max_jerk_mps3=5.0)
+    body["airspace"] = {"no_fly": [zone], "margin_m": 1.0}
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text  # 422 before
+    url = f"/v1/sessions/{created.json()['id']}/slots"
+    for n in range(1, 7):
+        response = api.post(url, json=slot_body(n, shift_m=1.0))
+        assert response.status_code == 200, response.text
+        answer = response.json()
+        seg = answer["trajectory"]
+        sag = 2.5 * seg["dt_s"] ** 2 / 8
+        assert check_clearance(seg["position_m"], [zone], sag) >= 1.0 - 1e-6
+        assert answer["airspace_clearance_m"] >= 1.0 - 1e-9
+    assert answer["breaking_point_m"] == body["uav"]["end_m"]
