@@ -296,16 +296,18 @@ def _airspace_fit(
         tail = resample_path(polyline, slots, step)
         return None if tail is None else np.vstack([target[:first], tail])
 
-    targets = [t for t in (along_shortest(1), along_shortest(0)) if t is not None]
-    if not targets:
-        targets = [target]
-    fits: list[Spline] = []
-    for candidate in targets:
+    targets: list[FloatArray] = []
+    for first in (1, 0):  # the fallback's shortest path only when the first fails
+        candidate = along_shortest(first)
+        if candidate is None:
+            continue
+        targets.append(candidate)
         halfplanes = _start_halfplanes(config, candidate, boundary, m)
         spline = fit(candidate, weights, limits, boundary, shrink, halfplanes=halfplanes)
         if spline is not None and _piece_clear(config, spline, m):
             return spline
-    for candidate in targets:
+    fits: list[Spline] = []
+    for candidate in targets or [target]:
         spline = fit(candidate, weights, limits, boundary, shrink)
         if spline is not None and _piece_clear(config, spline, m):
             return spline
