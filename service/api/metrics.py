@@ -152,6 +152,13 @@ class Metrics:
             "Slots of wall sessions decided at their deadline by this instance",
             registry=self.registry,
         )
+        self.wall_fallbacks = Counter(
+            "skycast_wall_fallbacks_total",
+            "Slots of wall sessions not decided as asked, by kind (degraded, skipped) and "
+            "reason (infeasible, timeout, error)",
+            ["kind", "reason"],
+            registry=self.registry,
+        )
         self.wall_decision_late_seconds = Histogram(
             "skycast_wall_decision_late_seconds",
             "A wall session's slot: its deadline -> its decision committed",

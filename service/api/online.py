@@ -35,6 +35,8 @@ from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.plan_flights import refuse_plan_slot
 from service.api.schemas import SessionRequest, SlotUpdate
+from service.api.slotfallback import Fallback, outcome_json, waive_min_rates
+from service.api.tasks import hold_slot
 from service.api.wallclock import (
     clock_json,
     planner_config,
@@ -262,6 +264,7 @@ async def decide_slot(
     session_id: str,
     update: SlotUpdate,
     clock_record: dict[str, Any] | None = None,
+    fallback: Fallback | None = None,
 ) -> dict[str, Any]:
     """Decide (or replay) one slot of a session; the decision JSON.
 
@@ -275,10 +278,13 @@ async def decide_slot(
 
     Issue 23: ``clock_record`` is a wall session's own decision (its scheduler's record of
     the users used, stored in the slot body as ``clock``); without it such a session is 409.
+    With it the stored record and the answer get ``outcome`` (:func:`outcome_json`): how the
+    slot was decided, ``fallback`` the scheduler's rung after a failure
+    (:mod:`service.api.slotfallback`).
     """
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
-    record, answer = await _decide_slot(state, session_id, update, clock_record)
+    record, answer = await _decide_slot(state, session_id, update, clock_record, fallback)
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.  The users
@@ -298,7 +304,11 @@ async def decide_slot(
 
 
 async def _decide_slot(
-    state: AppState, session_id: str, update: SlotUpdate, clock_record: dict[str, Any] | None
+    state: AppState,
+    session_id: str,
+    update: SlotUpdate,
+    clock_record: dict[str, Any] | None,
+    fallback: Fallback | None = None,
 ) -> tuple[SessionRecord, dict[str, Any]]:
     slot = update.slot
     record, previous, existing = await _load(state, session_id, slot)
@@ -311,8 +321,6 @@ async def _decide_slot(
             await asyncio.to_thread(refuse_plan_slot, state.repo, record.pk, slot, record.last_slot)
     body = update.model_dump(mode="json")
     digest = body_digest(body)
-    if clock_record is not None:
-        body["clock"] = clock_record
     # The body is checked against the session first (422 for an unknown or repeated
     # group), so a bad body for a decided slot is a 422 too, not a 409.
     users = users_by_group(state, _group_names(record.config), update)
@@ -339,8 +347,9 @@ async def _decide_slot(
     previous_m = (
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )
-    config = planner_config(record.config)
-    payload = {"config": config, "slot": slot, "previous_m": previous_m, "users": users}
+    config = waive_min_rates(planner_config(record.config), fallback)
+    served = [[] for _ in users] if fallback is not None and fallback.no_users else users
+    payload = {"config": config, "slot": slot, "previous_m": previous_m, "users": served}
     if previous is not None and previous.kinematics is not None:
         # Issue 21: the previous decided state (q, v, a): the decision is a function of it.
         payload["previous_velocity_mps"] = previous.kinematics["velocity_mps"]
@@ -348,7 +357,10 @@ async def _decide_slot(
     policy = str(record.config.get("policy", "greedy"))
     started = time.perf_counter()
     try:
-        result = await state.slot_pool.run("slot", payload, state.settings.slot_timeout_s)
+        if fallback is not None and fallback.hold:  # issue 23: no solver (it may be what is slow)
+            result = await asyncio.to_thread(hold_slot, payload)
+        else:
+            result = await state.slot_pool.run("slot", payload, state.settings.slot_timeout_s)
     except (Infeasible, InvalidProblem, SolveTimeoutError) as exc:
         outcome = {Infeasible: "infeasible", InvalidProblem: "invalid"}.get(type(exc), "timeout")
         state.metrics.solves.labels("slot", outcome).inc()
@@ -358,6 +370,10 @@ async def _decide_slot(
         raise
     state.metrics.solve_seconds.labels("slot", policy).observe(time.perf_counter() - started)
     state.metrics.solves.labels("slot", "ok").inc()
+    slot_outcome = None
+    if clock_record is not None:
+        slot_outcome = outcome_json(record.config, users, result["rates_bps_hz"], fallback)
+        body["clock"] = {**clock_record, "outcome": slot_outcome}
     cumulative = (previous.total_rate_bps_hz if previous is not None else 0.0) + result[
         "slot_rate_bps_hz"
     ]
@@ -386,7 +402,10 @@ async def _decide_slot(
     if not stored:
         raise NotFoundError(f"session {session_id!r} was ended")
     state.feed.publish(session_id)
-    return record, decision_json(decision)
+    answer = decision_json(decision)
+    if slot_outcome is not None:
+        answer["outcome"] = slot_outcome
+    return record, answer
 
 
 def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict[str, Any]:

@@ -20,10 +20,17 @@ import time
 import uuid
 from typing import Any
 
+from planner import Infeasible
 from service.api import online
 from service.api.deps import AppState
-from service.api.errors import ConflictError
+from service.api.errors import (
+    ConflictError,
+    NotFoundError,
+    ServiceUnavailableError,
+    SolveTimeoutError,
+)
 from service.api.schemas import SlotUpdate
+from service.api.slotfallback import Fallback, after_failure, after_infeasible
 from service.api.wallclock import iso
 from service.feeds.clock import ClockConfig, Decide, Done, Selection, Wait, select_users
 
@@ -147,20 +154,7 @@ class WallScheduler:
             "absent": selection.absent,
         }
         update = SlotUpdate.model_validate(slot_update(selection, step.slot))
-        try:
-            await online.decide_slot(self.state, session_id, update, clock_record=record)
-        except ConflictError as exc:
-            log.info("session %s slot %d: %s (another replica)", session_id, step.slot, exc)
-            return
-        except Exception as exc:  # infeasible, timeout: the next tick tries again
-            if self._failing.get(session_id) != step.slot:  # logged once per slot
-                self._failing[session_id] = step.slot
-                log.warning(
-                    "session %s slot %d not decided (retried on each pass): %s",
-                    session_id,
-                    step.slot,
-                    exc,
-                )
+        if not await self._decide_with_fallback(session_id, stored, update, record):
             return
         self._failing.pop(session_id, None)
         self.decided += 1
@@ -169,3 +163,58 @@ class WallScheduler:
         self.late_s.append(late_s)
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
+
+    async def _decide_with_fallback(
+        self,
+        session_id: str,
+        stored: dict[str, Any],
+        update: SlotUpdate,
+        record: dict[str, Any],
+    ) -> bool:
+        """Decide the slot, down the ladder of :mod:`service.api.slotfallback` on failure.
+
+        False when it is not decided here: another replica decided it, the session ended,
+        the solver pool is unavailable, or even the skip failed (then the next pass tries
+        again, logged once per slot).
+        """
+        fallback: Fallback | None = None
+        # Each failure moves one rung down: at most one waiver per group, then a skip.
+        for _ in range(len(stored["groups"]) + 3):
+            try:
+                await online.decide_slot(
+                    self.state, session_id, update, clock_record=record, fallback=fallback
+                )
+            except ConflictError as exc:
+                log.info("session %s slot %d: %s (another replica)", session_id, update.slot, exc)
+                return False
+            except (NotFoundError, ServiceUnavailableError) as exc:
+                log.info("session %s slot %d not decided: %s", session_id, update.slot, exc)
+                return False
+            except Infeasible as exc:
+                fallback = after_infeasible(stored, fallback, exc)
+            except SolveTimeoutError as exc:
+                fallback = after_failure(stored, fallback, "timeout", str(exc))
+            except Exception as exc:  # a solver or worker error: skip the slot, say why
+                fallback = after_failure(stored, fallback, "error", f"{type(exc).__name__}: {exc}")
+            else:
+                if fallback is not None:
+                    self.state.metrics.wall_fallbacks.labels(fallback.kind, fallback.reason).inc()
+                    log.warning(
+                        "session %s slot %d %s (%s): %s",
+                        session_id,
+                        update.slot,
+                        fallback.kind,
+                        fallback.reason,
+                        fallback.detail,
+                    )
+                return True
+            if fallback is None:
+                break
+        if self._failing.get(session_id) != update.slot:  # logged once per slot
+            self._failing[session_id] = update.slot
+            log.error(
+                "session %s slot %d not decided, not even skipped (retried on each pass)",
+                session_id,
+                update.slot,
+            )
+        return False

@@ -31,6 +31,8 @@ from planner import (
     warm_up,
 )
 from planner.errors import KinematicsInfeasible
+from planner.online.decision import SlotDecision
+from planner.online.hold import hold
 
 ErrorTuple = tuple[str, dict[str, Any]]
 
@@ -71,6 +73,22 @@ def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
         None if velocity is None else np.asarray(velocity, dtype=np.float64),
         None if accel is None else np.asarray(accel, dtype=np.float64),
     )
+    return slot_json(decision)
+
+
+def hold_slot(payload: dict[str, Any]) -> dict[str, Any]:
+    """Issue 23: the slot held (zero power, :func:`planner.online.hold.hold`), no solver.
+
+    Cheap enough to run in the service process, so a slot whose solve timed out is still
+    decided when the solver workers are what is slow.
+    """
+    config = OnlineConfig.from_request(payload["config"])
+    previous = np.asarray(payload["previous_m"], dtype=np.float64)
+    return slot_json(hold(config, int(payload["slot"]), previous))
+
+
+def slot_json(decision: SlotDecision) -> dict[str, Any]:
+    """A slot decision as plain data (what :func:`decide_slot` answers)."""
     kinematic: dict[str, Any] = {}
     if decision.velocity_mps is not None and decision.trajectory is not None:
         kinematic = {
@@ -109,6 +127,7 @@ def crash(code: int) -> None:
 TASKS: dict[str, Callable[[Any], Any]] = {
     "plan": solve_plan,
     "slot": decide_slot,
+    "hold": hold_slot,
     "ping": ping,
     "sleep": sleep,
     "crash": crash,

@@ -110,6 +110,8 @@ async def _stream(state: StateDep, record: SessionRecord) -> AsyncIterator[str]:
                     **answer_json(record.config, decisions),
                     "groups": body.get("groups", []),
                 }
+                if "outcome" in body.get("clock", {}):  # issue 23: how a wall slot was decided
+                    message["outcome"] = body["clock"]["outcome"]
                 yield sse("decision", message, decision.slot)
                 last = decision.slot
                 quiet_since = time.monotonic()
