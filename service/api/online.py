@@ -311,7 +311,15 @@ async def _decide_slot(
     fallback: Fallback | None = None,
 ) -> tuple[SessionRecord, dict[str, Any]]:
     slot = update.slot
-    record, previous, existing = await _load(state, session_id, slot)
+    # The next slot of a session this process knows (the usual case): no read before the
+    # solve, so one database transaction and one thread hop per slot instead of two; the
+    # write's unique (session, slot) and status check find what another replica did.
+    known = state.repo.next_slot_state(session_id, slot) if clock_record is None else None
+    if known is not None:
+        record, previous = known
+        existing: DecisionRecord | None = None
+    else:
+        record, previous, existing = await _load(state, session_id, slot)
     if clock_record is None:
         refuse_hand_posted(record.config, slot, record.last_slot)
         # Issue 21: a plan's session is fed by its flight (one read per session, cached).

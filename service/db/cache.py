@@ -41,6 +41,8 @@ class CachedSession:
     created_at: datetime
     decisions: dict[int, DecisionRecord] = field(default_factory=dict)
     through: int = 0
+    #: Ended by this process (another replica's end is seen by the write's status check).
+    ended: bool = False
 
 
 class SessionCache:
@@ -55,6 +57,7 @@ class SessionCache:
         self.max_sessions = max_sessions
         self._lock = threading.Lock()
         self._sessions: OrderedDict[int, CachedSession] = OrderedDict()
+        self._pk_of: dict[str, int] = {}
 
     def session(self, pk: int, session_id: str) -> CachedSession | None:
         """The cached session ``pk`` (None when not cached, or cached under another id)."""
@@ -72,12 +75,47 @@ class SessionCache:
         with self._lock:
             entry = self._sessions.get(pk)
             if entry is None or entry.id != session_id:
+                if entry is not None:
+                    self._pk_of.pop(entry.id, None)
                 entry = CachedSession(session_id, config, slots, created_at)
                 self._sessions[pk] = entry
+                self._pk_of[session_id] = pk
             self._sessions.move_to_end(pk)
             while len(self._sessions) > self.max_sessions:
-                self._sessions.popitem(last=False)
+                _, gone = self._sessions.popitem(last=False)
+                self._pk_of.pop(gone.id, None)
             return entry
+
+    def next_slot(
+        self, session_id: str, slot: int
+    ) -> tuple[int, CachedSession, DecisionRecord | None] | None:
+        """``(pk, session, decision of slot - 1)`` when ``slot`` is the next slot as known here.
+
+        That is: the session is cached and not ended here, ``slot`` exists, slot ``slot - 1``
+        is known decided (or ``slot`` is 1) and ``slot`` is not known decided.  Whether
+        another replica decided ``slot`` meanwhile is for the write to find out (the unique
+        ``(session, slot)``), whether the session was ended elsewhere too (its status check).
+        """
+        with self._lock:
+            pk = self._pk_of.get(session_id)
+            entry = self._sessions.get(pk) if pk is not None else None
+            if pk is None or entry is None or entry.id != session_id or entry.ended:
+                return None
+            if not 1 <= slot <= entry.slots or slot in entry.decisions:
+                return None
+            previous = entry.decisions.get(slot - 1)
+            if slot > 1 and previous is None:
+                return None
+            self._sessions.move_to_end(pk)
+            return pk, entry, previous
+
+    def ended(self, session_id: str) -> None:
+        """Session ``session_id`` was ended here: its slots take the reading path again."""
+        with self._lock:
+            pk = self._pk_of.get(session_id)
+            entry = self._sessions.get(pk) if pk is not None else None
+            if entry is not None and entry.id == session_id:
+                entry.ended = True
 
     def add(self, pk: int, records: Iterable[DecisionRecord]) -> None:
         """Remember stored decisions of session ``pk`` (ignored when it is not cached)."""
@@ -117,4 +155,6 @@ class SessionCache:
     def forget(self, pk: int) -> None:
         """Drop session ``pk`` (it has ended here)."""
         with self._lock:
-            self._sessions.pop(pk, None)
+            gone = self._sessions.pop(pk, None)
+            if gone is not None:
+                self._pk_of.pop(gone.id, None)

@@ -402,6 +402,25 @@ class Repository(Store):
                 known.update({d.slot: d for d in fetched})
             return record, known.get(slot - 1), known.get(slot)
 
+    def next_slot_state(
+        self, session_id: str, slot: int
+    ) -> tuple[SessionRecord, DecisionRecord | None] | None:
+        """:meth:`session_state` for the next slot of a session known here, without blocking.
+
+        None unless the cache knows the session and slot ``slot - 1`` decided and not
+        ``slot`` (:meth:`SessionCache.next_slot`); the record then says ``active`` with
+        ``slot - 1`` decided, which :meth:`add_decision` checks when it writes (another
+        replica's decision of ``slot`` is its :class:`SlotTakenError`, an end its False).
+        """
+        found = self.cache.next_slot(session_id, slot)
+        if found is None:
+            return None
+        pk, fixed, previous = found
+        record = SessionRecord(
+            pk, session_id, fixed.created_at, fixed.config, fixed.slots, "active", slot - 1
+        )
+        return record, previous
+
     def known_decisions(self, session_pk: int, through_slot: int) -> list[DecisionRecord] | None:
         """Slots 1..``through_slot`` from the cache without blocking; None when one is missing."""
         known = self.cache.decisions(session_pk, 0, through_slot)
@@ -487,6 +506,7 @@ class Repository(Store):
             if row is None or row.status != "active":
                 return None
             row.status, row.ended_at = "ended", utcnow()
+        self.cache.ended(session_id)
         return self.get_session(session_id)
 
     # -- uploads -----------------------------------------------------------------
