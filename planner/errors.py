@@ -108,6 +108,14 @@ class AirspaceInfeasible(Infeasible):
         )
 
 
+class SeparationInfeasible(Infeasible):
+    """Issue 25: no reachable breaking points keep every pair of UAVs of a fleet
+    ``min_separation_m`` apart (``detail`` names the slot and the pair)."""
+
+    def __str__(self) -> str:
+        return f"infeasible separation: {self.detail}"
+
+
 @dataclass(init=False)
 class KinematicsInfeasible(Infeasible):
     """Issue 21: the kinematic limits cannot hold (``field_name`` names what cannot).

@@ -36,12 +36,13 @@ import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from planner.energy import slot_energy_j
-from planner.errors import Infeasible, InvalidProblem
-from planner.fleet.session import FleetSessionConfig
+from planner.errors import Infeasible, InvalidProblem, SeparationInfeasible
+from planner.fleet.session import FleetSessionConfig, fleet_session_from_request
 from planner.model import FloatArray, IntArray, normalised_gains, rates_bps_hz
 from planner.online.config import OnlineConfig
 from planner.online.decision import SlotDecision, decide
@@ -59,13 +60,6 @@ RING_ANGLES = 16
 NEAR_FRACTIONS = (0.05, 0.15, 0.35)
 NEAR_ANGLES = 12
 MAX_CANDIDATES = 48
-
-
-class SeparationInfeasible(Infeasible):
-    """No reachable breaking points keep every pair of UAVs ``min_separation_m`` apart."""
-
-    def __str__(self) -> str:
-        return f"infeasible separation: {self.detail}"
 
 
 @dataclass(frozen=True)
@@ -435,3 +429,47 @@ def _decision_at(
         propulsion_power_w=energy / uav.slot_duration_s,
         propulsion_energy_j=energy,
     )
+
+
+def fleet_slot_json(
+    request: Any,
+    slot: int,
+    previous_m: Sequence[Sequence[float]],
+    users: Sequence[Sequence[Sequence[float]]],
+    previous_association: Sequence[str] | None,
+) -> dict[str, Any]:
+    """:func:`decide_fleet` from plain data (a stored fleet session request, the previous
+    points, the users per group, the previous association by UAV name): the slot answer's
+    fleet fields (/work/wt/CONTRACTS.md, "Sessions")."""
+    config = fleet_session_from_request(request)
+    if config is None:
+        raise InvalidProblem("uavs", "is not a fleet session")
+    names = config.names
+    previous = None
+    if previous_association is not None:
+        previous = [names.index(name) for name in previous_association]
+    decision = decide_fleet(
+        config,
+        slot,
+        np.asarray(previous_m, dtype=np.float64),
+        [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in users],
+        previous,
+    )
+    return {
+        "slot": decision.slot,
+        "uavs": [
+            {
+                "name": name,
+                "breaking_point_m": [float(v) for v in d.breaking_point_m],
+                "power_w": [float(v) for v in d.power_w],
+                "rates_bps_hz": [float(v) for v in d.rates_bps_hz],
+                "propulsion_power_w": float(d.propulsion_power_w),
+            }
+            for name, d in zip(names, decision.uavs, strict=True)
+        ],
+        "association": [names[k] for k in decision.association],
+        "rates_bps_hz": [float(v) for v in decision.rates_bps_hz],
+        "slot_rate_bps_hz": decision.total_rate_bps_hz,
+        "min_separation_m": decision.min_separation_m,
+        "end_miss_m": float(decision.end_miss_m),
+    }

@@ -246,7 +246,7 @@ def fleet_session_from_request(
             raise InvalidProblem(
                 f"uavs[{i}].max_accel_mps2", "fleet sessions with kinematics are not built yet"
             )
-    if configs[0].airspace is not None and len(entries) > 1:
+    if configs[0].airspace is not None and not one:
         raise InvalidProblem("airspace", "fleet sessions with an airspace are not built yet")
     return FleetSessionConfig(
         names=names,

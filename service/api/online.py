@@ -28,9 +28,15 @@ import numpy as np
 from planner import Infeasible, InvalidProblem, OnlineConfig, check_finite
 from planner.airspace.zones import parse_airspace, path_clearance_m
 from planner.energy import DEFAULT_PROPULSION, Propulsion, flight_energy, parse_propulsion
+from planner.fleet.session import (
+    fleet_session_from_request,
+    is_fleet_request,
+    single_session_request,
+)
 from planner.kinematics.path import trapezoid_mean
 from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits
+from service.api import fleet_sessions
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.plan_flights import refuse_plan_slot
@@ -96,6 +102,11 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
     config.setdefault("policy", body.policy)
     clock = take_clock(config, time.time())  # issue 23: None for a client session
     check_request_limits(config, request_limits(state))
+    if is_fleet_request(config):  # issue 25: a fleet of one is today's session
+        single = single_session_request(config)
+        if single is None:
+            return await _create_fleet(state, config, clock)
+        config = single
     online = OnlineConfig.from_request(config)
     if clock is not None:
         config["clock"] = clock
@@ -113,6 +124,23 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
     }
     if clock is not None:
         answer["clock"] = clock_json(clock, online.slots, 0)
+    return answer
+
+
+async def _create_fleet(
+    state: AppState, config: dict[str, Any], clock: dict[str, Any] | None
+) -> dict[str, Any]:
+    """Issue 25: store a fleet session (the request as given, validated as a fleet)."""
+    fleet = fleet_session_from_request(config)
+    assert fleet is not None
+    if clock is not None:
+        config["clock"] = clock
+    record = await asyncio.to_thread(
+        state.repo.create_session, config, fleet.slots, wall_clock=clock is not None
+    )
+    answer = fleet_sessions.created_json(record, fleet)
+    if clock is not None:
+        answer["clock"] = clock_json(clock, fleet.slots, 0)
     return answer
 
 
@@ -254,6 +282,8 @@ def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> di
 def answer_json(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
     """The slot answer for the last of ``decisions`` (slots 1..n, in order), as
     :func:`decide_slot` gives it; the session event feed sends the same."""
+    if fleet_sessions.is_fleet(config):
+        return fleet_sessions.answer_json(config, decisions)
     return {**decision_json(decisions[-1]), **answer_extras(config, decisions)}
 
 
@@ -279,6 +309,10 @@ async def decide_slot(
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
     record, answer = await _decide_slot(state, session_id, update, clock_record)
+    if fleet_sessions.is_fleet(record.config):  # issue 25: no fleet flight hand-over yet
+        decided = await fleet_sessions.previous_decisions(state, record, update.slot)
+        answer.update(fleet_sessions.answer_extras(record.config, decided))
+        return answer
     if flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.  The users
@@ -318,7 +352,7 @@ async def _decide_slot(
     users = users_by_group(state, _group_names(record.config), update)
     if existing is not None:
         if existing.body_sha256 == digest:
-            return record, decision_json(existing)
+            return record, _decision_json(record, existing)
         raise ConflictError(
             f"slot {slot} was already decided with a different body",
             slot=slot,
@@ -336,6 +370,45 @@ async def _decide_slot(
             slot=slot,
             last_slot=record.last_slot,
         )
+    if fleet_sessions.is_fleet(record.config):
+        policy = str(record.config.get("policy", "greedy"))
+        payload = fleet_sessions.slot_payload(
+            planner_config(record.config), slot, previous, users
+        )
+        result = await fleet_sessions.solve(state, payload, policy)
+        decision = fleet_sessions.decision_record(slot, digest, result, previous)
+    else:
+        decision = await _decide_single(state, record, slot, digest, previous, users)
+    try:
+        stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)
+    except SlotTakenError:
+        _, _, winner = await _load(state, session_id, slot)
+        if winner is not None and winner.body_sha256 == digest:
+            return record, _decision_json(record, winner)
+        raise ConflictError(
+            f"slot {slot} was decided concurrently with a different body", slot=slot
+        ) from None
+    if not stored:
+        raise NotFoundError(f"session {session_id!r} was ended")
+    state.feed.publish(session_id)
+    return record, _decision_json(record, decision)
+
+
+def _decision_json(record: SessionRecord, decision: DecisionRecord) -> dict[str, Any]:
+    if fleet_sessions.is_fleet(record.config):
+        return fleet_sessions.decision_json(decision)
+    return decision_json(decision)
+
+
+async def _decide_single(
+    state: AppState,
+    record: SessionRecord,
+    slot: int,
+    digest: str,
+    previous: DecisionRecord | None,
+    users: list[list[list[float]]],
+) -> DecisionRecord:
+    """Today's single-UAV decision of ``slot`` (not stored yet)."""
     previous_m = (
         previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
     )
@@ -361,7 +434,7 @@ async def _decide_slot(
     cumulative = (previous.total_rate_bps_hz if previous is not None else 0.0) + result[
         "slot_rate_bps_hz"
     ]
-    decision = DecisionRecord(
+    return DecisionRecord(
         slot=slot,
         body_sha256=digest,
         breaking_point_m=result["breaking_point_m"],
@@ -374,19 +447,6 @@ async def _decide_slot(
         if "velocity_mps" in result
         else None,
     )
-    try:
-        stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)
-    except SlotTakenError:
-        _, _, winner = await _load(state, session_id, slot)
-        if winner is not None and winner.body_sha256 == digest:
-            return record, decision_json(winner)
-        raise ConflictError(
-            f"slot {slot} was decided concurrently with a different body", slot=slot
-        ) from None
-    if not stored:
-        raise NotFoundError(f"session {session_id!r} was ended")
-    state.feed.publish(session_id)
-    return record, decision_json(decision)
 
 
 def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict[str, Any]:
@@ -398,21 +458,30 @@ def history_json(record: SessionRecord, decisions: list[DecisionRecord]) -> dict
         status = record.status
     else:
         status = "complete" if record.last_slot >= record.slots else "active"
-    return {
+    whole = {
         "id": record.id,
         "status": status,
         "slot": record.last_slot,
         "slots": record.slots,
         "policy": str(config.get("policy", "greedy")),
         "groups": _group_names(config),
-        "breaking_points_m": [list(config["uav"]["start_m"])]
-        + [d.breaking_point_m for d in decisions],
         "power_w": [d.power_w for d in decisions],
         "rates_bps_hz": [d.rates_bps_hz for d in decisions],
         "total_rate_bps_hz": last.total_rate_bps_hz if last is not None else 0.0,
         "slot_duration_s": float(horizon["duration_s"]) / int(horizon["slots"]),
-        "altitude_m": float(config["uav"]["altitude_m"]),
         "created_at": record.created_at,
+    }
+    if fleet_sessions.is_fleet(config):  # issue 25
+        return {
+            **whole,
+            **fleet_sessions.history_fields(config, decisions),
+            **wall_history(config, record.slots, record.last_slot),
+        }
+    return {
+        **whole,
+        "breaking_points_m": [list(config["uav"]["start_m"])]
+        + [d.breaking_point_m for d in decisions],
+        "altitude_m": float(config["uav"]["altitude_m"]),
         **_flight_json(config, decisions),
         **_airspace_json(config, decisions),
         **wall_history(config, record.slots, record.last_slot),  # issue 23: wall only

@@ -278,14 +278,38 @@ class RosterEntry(StrictIn):
     group: Annotated[str, Field(min_length=1)]
 
 
+class FleetUav(Uav):
+    """Issue 25: one UAV of a fleet, ``uav``'s fields and a unique name."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64)]
+
+
+class FleetIn(StrictIn):
+    """Issue 25: how a fleet shares the groups and the sky (docs/fleet-sessions.md)."""
+
+    bands: Literal["orthogonal", "shared"] = "orthogonal"
+    min_separation_m: PositiveFloat = Field(
+        default=10.0, description="least distance between any two UAVs at any time (m)"
+    )
+    association: Literal["auto"] | dict[str, str] = Field(
+        default="auto", description='"auto" or {GROUP: UAV_NAME} for every group'
+    )
+    reassociate: bool = Field(default=False, description="auto: choose again every slot")
+
+
 class SessionRequest(StrictIn):
     """An online session: the platform, the groups' minimum rates and the policy.
 
     Issue 23: ``clock: "wall"`` makes the session decide each slot at its deadline from the
     users' reported positions (docs/feeds.md); the other clock fields go with it only.
+    Issue 25: ``uavs`` (named UAVs) and ``fleet`` in place of ``uav`` make a fleet session.
     """
 
-    uav: Uav
+    uav: Uav | None = Field(default=None, description="one UAV (or uavs, a fleet)")
+    uavs: Annotated[list[FleetUav], Field(min_length=1)] | None = Field(
+        default=None, description="issue 25: a fleet of named UAVs (instead of uav)"
+    )
+    fleet: FleetIn | None = Field(default=None, description="issue 25: with uavs only")
     horizon: Horizon
     channel: Channel
     groups: Annotated[list[SessionGroup], Field(min_length=1)]
@@ -315,6 +339,11 @@ class SessionRequest(StrictIn):
     origin: OriginIn | None = Field(default=None, description="wall: the local frame's anchor")
 
 
+class FleetPosition(_Out):
+    name: str
+    position_m: list[float]
+
+
 class SessionCreated(_Out):
     id: str
     slot: int
@@ -323,6 +352,9 @@ class SessionCreated(_Out):
     policy: str
     groups: list[str]
     status: str
+    uavs: list[FleetPosition] | None = Field(
+        default=None, description="a fleet: every UAV at its start (position_m: the first's)"
+    )
 
 
 class SlotUser(StrictIn):
@@ -342,21 +374,39 @@ class SlotUpdate(StrictIn):
     groups: list[SlotGroup] = []
 
 
+class FleetSlotUav(_Out):
+    name: str
+    breaking_point_m: list[float]
+    power_w: list[float]
+    rates_bps_hz: list[float]
+
+
 class SlotDecisionOut(_Out):
     """One slot's decision; ``total_rate_bps_hz`` is cumulative over the session."""
 
     slot: int
-    breaking_point_m: list[float]
-    power_w: list[float]
+    breaking_point_m: list[float] | None = Field(default=None, description="absent for a fleet")
+    power_w: list[float] | None = Field(default=None, description="absent for a fleet")
     rates_bps_hz: list[float]
     total_rate_bps_hz: float
     slot_rate_bps_hz: float
     end_miss_m: float
+    uavs: list[FleetSlotUav] | None = Field(default=None, description="a fleet: every UAV")
+    association: list[str] | None = Field(default=None, description="a fleet: UAV per group")
+    min_separation_m: float | None = Field(
+        default=None, description="a fleet: least distance of two UAVs along this slot's chords"
+    )
     propulsion_power_w: float | None = None
     propulsion_energy_j: float | None = None
     airspace_clearance_m: float | None = Field(
         default=None, description="this slot's segment's smallest distance to a zone or boundary"
     )
+
+
+class FleetSessionUav(_Out):
+    name: str
+    breaking_points_m: list[list[float]]
+    power_w: list[list[float]]
 
 
 class SessionOut(_Out):
@@ -382,6 +432,10 @@ class SessionOut(_Out):
         default=None, description="the flown path's smallest distance to a zone or boundary"
     )
     slot_clearance_m: list[float | None] = Field(default=[], description="per decided slot (m)")
+    uavs: list[FleetSessionUav] | None = Field(default=None, description="a fleet: every UAV")
+    association: list[list[str]] | None = Field(
+        default=None, description="a fleet: the UAV serving each group, per decided slot"
+    )
 
 
 class SessionSummary(_Out):

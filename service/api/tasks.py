@@ -30,7 +30,8 @@ from planner import (
     plan_request,
     warm_up,
 )
-from planner.errors import KinematicsInfeasible
+from planner.errors import KinematicsInfeasible, SeparationInfeasible
+from planner.fleet.online import fleet_slot_json
 
 ErrorTuple = tuple[str, dict[str, Any]]
 
@@ -88,6 +89,19 @@ def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def decide_fleet_slot(payload: dict[str, Any]) -> dict[str, Any]:
+    """Issue 25: one fleet decision from ``config`` (a stored fleet session request),
+    ``slot``, ``previous_m`` (one point per UAV), ``users`` and ``previous_association``
+    (the previous slot's UAV names per group, or None); the slot answer's fleet fields."""
+    return fleet_slot_json(
+        payload["config"],
+        int(payload["slot"]),
+        payload["previous_m"],
+        payload["users"],
+        payload.get("previous_association"),
+    )
+
+
 def ping(_payload: Any) -> str:
     """A no-op task (tests and warm-up)."""
     return "pong"
@@ -109,6 +123,7 @@ def crash(code: int) -> None:
 TASKS: dict[str, Callable[[Any], Any]] = {
     "plan": solve_plan,
     "slot": decide_slot,
+    "fleet_slot": decide_fleet_slot,
     "ping": ping,
     "sleep": sleep,
     "crash": crash,
@@ -133,6 +148,7 @@ def encode_error(exc: BaseException) -> ErrorTuple:
             "kinematics": [exc.field_name, exc.reason]
             if isinstance(exc, KinematicsInfeasible)
             else None,
+            "separation": isinstance(exc, SeparationInfeasible),  # issue 25
         }
     if isinstance(exc, SolverFailed):
         return "solver_failed", {"message": str(exc)}
@@ -149,6 +165,8 @@ def decode_error(kind: str, data: dict[str, Any]) -> Exception:
         slots = [SlotInfeasibility(int(s), tuple(g), float(p)) for s, g, p in data["slots"]]
         if data.get("kinematics") is not None:
             return KinematicsInfeasible(*data["kinematics"])
+        if data.get("separation"):
+            return SeparationInfeasible(slots, 0.0, data.get("detail", ""))
         if data.get("airspace") is not None:
             shortest, longest = data["airspace"]
             return AirspaceInfeasible(

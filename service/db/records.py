@@ -51,6 +51,16 @@ class DecisionRecord:
     end_miss_m: float
     #: Issue 21 (sessions with kinematics): {"velocity_mps", "trajectory"}; None without.
     kinematics: dict[str, Any] | None = None
+    #: Issue 25 (fleet sessions): {"uavs": [{"name", "breaking_point_m", "power_w",
+    #: "rates_bps_hz", "propulsion_power_w"}], "association": [G names], "min_separation_m"};
+    #: stored in the ``kinematics`` JSON column under the key ``"fleet"`` (fleet sessions have
+    #: no kinematics), so no revision is needed.  The top-level fields hold the first UAV's
+    #: breaking point, each group's power from its server and the fleet's rates.
+    fleet: dict[str, Any] | None = None
+
+    def stored_kinematics(self) -> dict[str, Any] | None:
+        """The ``kinematics`` column's value."""
+        return {"fleet": self.fleet} if self.fleet is not None else self.kinematics
 
 
 @dataclass(frozen=True)
@@ -77,8 +87,13 @@ def decision_record(row: Any) -> DecisionRecord:
         slot_rate_bps_hz=row.slot_rate_bps_hz,
         total_rate_bps_hz=row.total_rate_bps_hz,
         end_miss_m=row.end_miss_m,
-        kinematics=row.kinematics,
+        kinematics=None if _fleet(row.kinematics) else row.kinematics,
+        fleet=row.kinematics["fleet"] if _fleet(row.kinematics) else None,
     )
+
+
+def _fleet(column: Any) -> bool:
+    return isinstance(column, dict) and "fleet" in column
 
 
 def plan_record(row: PlanRow) -> PlanRecord:

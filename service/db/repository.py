@@ -464,7 +464,7 @@ class Repository(Store):
             "slot_rate_bps_hz": record.slot_rate_bps_hz,
             "total_rate_bps_hz": record.total_rate_bps_hz,
             "end_miss_m": record.end_miss_m,
-            "kinematics": record.kinematics,
+            "kinematics": record.stored_kinematics(),
             "decided_at": utcnow(),
         }
         with self.engine.connect() as conn, conn.begin() as transaction:

@@ -151,3 +151,23 @@ def with_wall_clock(request: dict[str, Any]) -> dict[str, Any]:
         origin={"lat_deg": -33.86, "lon_deg": 151.21, "alt_m": 20.0},
     )
     return out
+
+
+def with_fleet(request: dict[str, Any]) -> dict[str, Any]:
+    """Issue 25: ``uav`` replaced by named ``uavs`` (its three forms: as given, with an
+    altitude range, with kinematics) and a ``fleet`` with every field; a form of its own for
+    the schema walk (the fleet's UAVs take every field ``uav`` does)."""
+    out = copy.deepcopy(request)
+    forms = [request, with_altitude_range(request), with_kinematics(request)]
+    out.pop("uav")
+    out["uavs"] = [{**copy.deepcopy(f["uav"]), "name": f"uav{i}"} for i, f in enumerate(forms)]
+    for i, uav in enumerate(out["uavs"]):
+        uav["start_m"] = [uav["start_m"][0], uav["start_m"][1] + 30.0 * i]
+        uav["end_m"] = [uav["end_m"][0], uav["end_m"][1] + 30.0 * i]
+    out["fleet"] = {
+        "bands": "orthogonal",
+        "min_separation_m": 12.5,
+        "association": "auto",
+        "reassociate": True,
+    }
+    return out

@@ -58,7 +58,7 @@ def snapshot(
     """The ``session`` event: the history plus what a drawing needs from the configuration."""
     config = record.config
     history = history_json(record, [d for d, _ in decided])
-    uav = config["uav"]
+    uav = config["uav"] if config.get("uav") is not None else config["uavs"][0]  # issue 25
     return {
         **history,
         "start_m": list(uav["start_m"]),

@@ -43,6 +43,7 @@ WS_CLOSE_NOT_FOUND = 4404
     "",
     status_code=201,
     response_model=SessionCreated,
+    response_model_exclude_unset=True,  # issue 25: a fleet's answer has no breaking_point_m
     summary="Start an online session",
     responses=ERRORS,
 )
@@ -82,6 +83,7 @@ async def list_sessions(
 @router.post(
     "/{session_id}/slots",
     response_model=SlotDecisionOut,
+    response_model_exclude_unset=True,  # issue 25: a fleet's answer has no breaking_point_m
     summary="Decide the next slot",
     responses={**ERRORS, 409: {"model": ErrorOut}, 504: {"model": ErrorOut}},
 )
@@ -96,7 +98,11 @@ async def post_slot(session_id: str, body: SlotUpdate, state: StateDep) -> dict[
 
 
 @router.get(
-    "/{session_id}", response_model=SessionOut, summary="A session's history", responses=ERRORS
+    "/{session_id}",
+    response_model=SessionOut,
+    response_model_exclude_unset=True,
+    summary="A session's history",
+    responses=ERRORS,
 )
 async def get_session(session_id: str, state: StateDep) -> dict[str, Any]:
     """Every decided slot in the plan result's shape (``breaking_points_m`` starts at the start)."""
@@ -104,7 +110,11 @@ async def get_session(session_id: str, state: StateDep) -> dict[str, Any]:
 
 
 @router.delete(
-    "/{session_id}", response_model=SessionOut, summary="End a session", responses=ERRORS
+    "/{session_id}",
+    response_model=SessionOut,
+    response_model_exclude_unset=True,
+    summary="End a session",
+    responses=ERRORS,
 )
 async def delete_session(session_id: str, state: StateDep) -> dict[str, Any]:
     """End the session (its rows stay in the database); afterwards its routes answer 404.

@@ -13,7 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner import InvalidProblem, OnlineConfig, decide
-from planner.fleet.online import FleetSlotDecision, SeparationInfeasible, decide_fleet
+from planner.errors import SeparationInfeasible
+from planner.fleet.online import FleetSlotDecision, decide_fleet
 from planner.fleet.session import (
     FleetSessionConfig,
     fleet_session_from_request,

@@ -1,0 +1,190 @@
+"""Fleet sessions over HTTP (issue 25): ``uavs`` + ``fleet`` in, the fleet slot answer out,
+the history, a restart that continues the session, a fleet of one equal to today's session,
+and bad input named."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
+
+
+def fleet_session(k: int = 3, gap_m: float = 20.0, **fleet: Any) -> dict[str, Any]:
+    """The paper's session with K UAVs side by side ``gap_m`` apart (crowded on purpose)."""
+    body = session_request(6)
+    uav = body.pop("uav")
+    body["uavs"] = []
+    for i in range(k):
+        entry = copy.deepcopy(uav)
+        entry["name"] = f"uav{i}"
+        entry["start_m"][1] += gap_m * (i - (k - 1) / 2)
+        entry["end_m"][1] += gap_m * (i - (k - 1) / 2)
+        body["uavs"].append(entry)
+    body["fleet"] = {"min_separation_m": 20.0, **fleet}
+    return body
+
+
+def _separated(before: list[list[float]], after: list[list[float]], d: float) -> None:
+    t = np.linspace(0.0, 1.0, 2001)[:, None]
+    a0, a1 = np.array(before), np.array(after)
+    for i, j in itertools.combinations(range(len(a0)), 2):
+        pi = a0[i] + t * (a1[i] - a0[i])
+        pj = a0[j] + t * (a1[j] - a0[j])
+        assert np.hypot(*(pi - pj).T).min() >= d * (1 - 1e-9)
+
+
+def test_a_fleet_session_decides_every_uav_in_the_fleet_shape(api: AsgiClient) -> None:
+    created = api.post("/v1/sessions", json=fleet_session(reassociate=True))
+    assert created.status_code == 201, created.text
+    info = created.json()
+    assert [u["name"] for u in info["uavs"]] == ["uav0", "uav1", "uav2"]
+    assert info["position_m"] == info["uavs"][0]["position_m"]
+    sid = info["id"]
+    previous = [u["position_m"] for u in info["uavs"]]
+    total = 0.0
+    for n in range(1, 7):
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n, shift_m=2.0))
+        assert response.status_code == 200, response.text
+        answer = response.json()
+        assert "breaking_point_m" not in answer and "power_w" not in answer
+        points = [u["breaking_point_m"] for u in answer["uavs"]]
+        _separated(previous, points, 20.0)
+        assert answer["min_separation_m"] >= 20.0 * (1 - 1e-9)
+        assert set(answer["association"]) <= {"uav0", "uav1", "uav2"}
+        rates = np.zeros(3)
+        for u in answer["uavs"]:
+            assert sum(u["power_w"]) <= 2.0 * (1 + 1e-9)
+            serves = [a == u["name"] for a in answer["association"]]
+            assert all(p == 0.0 for p, s in zip(u["power_w"], serves, strict=True) if not s)
+            rates += u["rates_bps_hz"]
+        np.testing.assert_allclose(answer["rates_bps_hz"], rates)
+        assert min(answer["rates_bps_hz"]) >= 0.25 - 1e-9
+        total += answer["slot_rate_bps_hz"]
+        assert answer["total_rate_bps_hz"] == pytest.approx(total)
+        previous = points
+    assert answer["end_miss_m"] == 0.0
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert history["status"] == "complete" and history["slot"] == 6
+    assert [u["breaking_points_m"][-1] for u in history["uavs"]] == previous
+    assert len(history["association"]) == 6 and len(history["association"][0]) == 3
+    assert all(len(u["power_w"]) == 6 for u in history["uavs"])
+    assert history["total_rate_bps_hz"] == answer["total_rate_bps_hz"]
+    replay = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(6, shift_m=2.0))
+    assert replay.json() == answer
+    assert api.post(f"/v1/sessions/{sid}/slots", json=slot_body(6)).status_code == 409
+
+
+def test_a_fixed_association_is_kept(api: AsgiClient) -> None:
+    association = {"g1": "uav1", "g2": "uav0", "g3": "uav1"}
+    sid = api.post(
+        "/v1/sessions", json=fleet_session(k=2, gap_m=40.0, association=association)
+    ).json()["id"]
+    for n in range(1, 4):
+        answer = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n)).json()
+        assert answer["association"] == ["uav1", "uav0", "uav1"]
+        assert answer["uavs"][0]["power_w"][0] == 0.0 and answer["uavs"][1]["power_w"][1] == 0.0
+
+
+def test_a_fleet_of_one_is_todays_session(api: AsgiClient) -> None:
+    single = session_request(6)
+    one = copy.deepcopy(single)
+    one["uavs"] = [{**one.pop("uav"), "name": "solo"}]
+    a = api.post("/v1/sessions", json=single).json()
+    b = api.post("/v1/sessions", json=one).json()
+    assert {k: v for k, v in a.items() if k != "id"} == {k: v for k, v in b.items() if k != "id"}
+    for n in range(1, 7):
+        ra = api.post(
+            f"/v1/sessions/{a['id']}/slots", json=slot_body(n, drop="g2" if n == 3 else None)
+        )
+        rb = api.post(
+            f"/v1/sessions/{b['id']}/slots", json=slot_body(n, drop="g2" if n == 3 else None)
+        )
+        assert ra.status_code == rb.status_code == 200
+        assert ra.json() == rb.json()
+    ha, hb = (api.get(f"/v1/sessions/{s['id']}").json() for s in (a, b))
+    for h in (ha, hb):
+        del h["id"], h["created_at"]
+    assert ha == hb
+
+
+def test_a_restart_continues_a_fleet_session(tmp_path: Path) -> None:
+    settings = make_settings(tmp_path)
+    client = AsgiClient(settings, headers=AUTH)
+    try:
+        sid = client.post("/v1/sessions", json=fleet_session()).json()["id"]
+        before = [
+            client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n)).json() for n in (1, 2, 3)
+        ]
+    finally:
+        client.close()
+    client = AsgiClient(settings, headers=AUTH)
+    try:
+        history = client.get(f"/v1/sessions/{sid}").json()
+        assert history["slot"] == 3
+        assert [u["breaking_points_m"][1:] for u in history["uavs"]] == [
+            [b["uavs"][k]["breaking_point_m"] for b in before] for k in range(3)
+        ]
+        assert history["association"] == [b["association"] for b in before]
+        assert client.post(f"/v1/sessions/{sid}/slots", json=slot_body(3)).json() == before[-1]
+        for n in (4, 5, 6):
+            response = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+            assert response.status_code == 200, response.text
+            # auto without reassociate: slot 1's association kept across the restart
+            assert response.json()["association"] == before[0]["association"]
+        ends = [u["end_m"] for u in fleet_session()["uavs"]]
+        assert [u["breaking_point_m"] for u in response.json()["uavs"]] == ends
+    finally:
+        client.close()
+
+
+def _bad(change: Any) -> dict[str, Any]:
+    body = fleet_session()
+    change(body)
+    return body
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        (lambda b: b.update(uav=copy.deepcopy(session_request()["uav"])), "uavs"),
+        (lambda b: [b.pop("uavs"), b.pop("fleet")], "uav"),
+        (lambda b: b["uavs"][2].update(name="uav0"), "uavs[2].name"),
+        (lambda b: b["uavs"][1].update(start_m=[-40.0, -5.0]), "uavs[1].start_m"),
+        (lambda b: b["uavs"][0].update(max_accel_mps2=20.0), "uavs[0].max_accel_mps2"),
+        (lambda b: b["uavs"][1].update(energy_budget_j=1e4), "uavs[1].energy_budget_j"),
+        (lambda b: b["fleet"].update(bands="shared"), "fleet.bands"),
+        (lambda b: b["fleet"].update(min_separation_m=-1.0), "fleet.min_separation_m"),
+        (lambda b: b["fleet"].update(association={"g1": "uav0"}), "fleet.association.g2"),
+        (
+            lambda b: b["fleet"].update(association={"g1": "x", "g2": "uav0", "g3": "uav0"}),
+            "fleet.association.g1",
+        ),
+        (
+            lambda b: b["fleet"].update(
+                association={"g1": "uav0", "g2": "uav0", "g3": "uav0"}, reassociate=True
+            ),
+            "fleet.reassociate",
+        ),
+        (lambda b: b["uavs"][0].update(nmae="x"), "uavs[0].nmae"),
+        (lambda b: b.update(airspace={"no_fly": []}), "airspace"),
+    ],
+)
+def test_bad_fleet_sessions_are_422_naming_the_field(
+    api: AsgiClient, change: Any, field: str
+) -> None:
+    response = api.post("/v1/sessions", json=_bad(change))
+    assert response.status_code == 422, response.text
+    assert response.json()["field"] == field, response.json()
+
+
+def test_fleet_without_uavs_is_422_naming_fleet(api: AsgiClient) -> None:
+    body = session_request()
+    body["fleet"] = {"min_separation_m": 5.0}
+    response = api.post("/v1/sessions", json=body)
+    assert response.status_code == 422 and response.json()["field"] == "fleet"
