@@ -142,7 +142,8 @@ def _association(raw: Any, groups: Sequence[str], names: Sequence[str]) -> tuple
     for key, value in raw.items():
         if key not in groups:
             raise InvalidProblem(
-                f"fleet.association.{key}", f"unknown group; the groups are {', '.join(groups)}"
+                f"fleet.association.{key}",
+                f"unknown field: no group is named {key!r}; the groups are {', '.join(groups)}",
             )
         if value not in names:
             raise InvalidProblem(
@@ -196,6 +197,11 @@ def fleet_session_from_request(
     entries = _entries(request)
     names = tuple(str(e["name"]) for e in entries)
     fleet = _fleet_object(request)
+    raw_groups = request.get("groups")
+    if isinstance(raw_groups, Sequence) and all(
+        isinstance(g, Mapping) and isinstance(g.get("name"), str) for g in raw_groups
+    ):  # the association's keys first: an unknown one is named before the platform's checks
+        _association(fleet.get("association", "auto"), [g["name"] for g in raw_groups], names)
     shared = {k: v for k, v in request.items() if k not in ("uavs", "fleet", "uav")}
     configs = []
     for i, entry in enumerate(entries):

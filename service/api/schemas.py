@@ -291,7 +291,7 @@ class FleetIn(StrictIn):
     min_separation_m: PositiveFloat = Field(
         default=10.0, description="least distance between any two UAVs at any time (m)"
     )
-    association: Literal["auto"] | dict[str, str] = Field(
+    association: Literal["auto"] | dict[str, Any] = Field(
         default="auto", description='"auto" or {GROUP: UAV_NAME} for every group'
     )
     reassociate: bool = Field(default=False, description="auto: choose again every slot")

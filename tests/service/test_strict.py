@@ -184,6 +184,10 @@ def test_an_unknown_key_in_any_request_object_is_422_naming_it(
         # fields is itself a 422 (issue 23), which would hide the unknown key.
         for name in CLOCK_KEYS:
             body.pop(name, None)
+    if route == "/v1/sessions":
+        # Issue 25: the skeleton fills both uav and uavs (a request has one or the other).
+        for name in ("uav",) if path.startswith(("uavs", "fleet")) else ("uavs", "fleet"):
+            body.pop(name, None)
     response = api.request(method.upper(), _url(route), json=body)
     assert response.status_code == 422, response.text
     body = response.json()
