@@ -32,6 +32,15 @@ if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace 
     from planner.airspace.zones import Airspace
 
 
+def relative_gap(bound: float | None, total: float) -> float | None:
+    """``(bound - total) / bound`` (at least 0; 0 for a bound <= 0), None without a bound."""
+    if bound is None:
+        return None
+    if bound <= 0.0:
+        return 0.0
+    return max(0.0, (bound - total) / bound)
+
+
 @dataclass(frozen=True)
 class PlanResult:
     """The outcome of :func:`plan` (the result JSON of ``skycast plan``)."""
@@ -72,12 +81,7 @@ class PlanResult:
         continuous problem) and :math:`R` the plan's total rate; the optimum
         lies in :math:`[R, \bar R]`, so the plan is within this fraction of it.
         """
-        bound = self.upper_bound_bps_hz
-        if bound is None:
-            return None
-        if bound <= 0.0:
-            return 0.0
-        return max(0.0, (bound - self.total_rate_bps_hz) / bound)
+        return relative_gap(self.upper_bound_bps_hz, self.total_rate_bps_hz)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (the result schema of the README)."""

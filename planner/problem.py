@@ -43,6 +43,7 @@ from planner.kinematics import KINEMATIC_KEYS, Kinematics, parse_kinematics
 from planner.kinematics.limits import Boundary, Limits
 from planner.model import BoolArray, FloatArray, db_to_linear
 from planner.strict import check_keys
+from planner.uavs import parse_uavs, renamed, single_request
 
 if TYPE_CHECKING:  # the airspace stack (shapely, scipy) loads with an airspace only (issue 22)
     from planner.airspace.zones import Airspace
@@ -56,7 +57,10 @@ DISTANCE_RTOL = 1e-9
 # The keys each request object may hold (planner.strict: anything else is an error).
 # A parser that reads a new field adds its name here, next to the code that reads it.
 #: Top-level keys shared by plan requests and online sessions.
-PLATFORM_KEYS = frozenset({"uav", "horizon", "channel", "groups", "airspace"})  # airspace: issue 9
+PLATFORM_KEYS = frozenset(
+    {"uav", "horizon", "channel", "groups", "airspace"}  # airspace: issue 9
+    | {"uavs", "fleet"}  # issue 25: a fleet (planner.uavs)
+)
 #: Top-level keys of a plan request (``skycast plan``, ``POST /v1/plans``).
 REQUEST_KEYS = PLATFORM_KEYS | {"solver"}
 UAV_KEYS = frozenset(
@@ -311,6 +315,26 @@ def _users(
     return tracks, names
 
 
+def _fleet_of_one(request: Any, top_keys: frozenset[str]) -> dict[str, Any] | None:
+    """Issue 25: a request with ``uavs`` of one entry as today's request (``uav`` = the
+    entry minus ``name``); None without ``uavs``.  More than one UAV is an error here:
+    a fleet is planned by :mod:`planner.fleet` (:func:`planner.fleet.fleet_from_request`)."""
+    check_finite(request)
+    if not isinstance(request, Mapping):
+        raise InvalidProblem("request", "must be a JSON object")
+    check_keys(request, top_keys, "")
+    fleet = parse_uavs(request)
+    if fleet is None:
+        return None
+    if len(fleet.names) > 1:
+        raise InvalidProblem(
+            "uavs",
+            f"has {len(fleet.names)} UAVs: a fleet is planned by planner.fleet "
+            "(planner.plan_request), not as one single-UAV problem",
+        )
+    return single_request(request, 0)
+
+
 def parse_platform(
     request: Any, *, users_required: bool = True, top_keys: frozenset[str] = REQUEST_KEYS
 ) -> tuple[Platform, list[Any]]:
@@ -320,10 +344,10 @@ def parse_platform(
     With ``users_required=False`` (online sessions) a group's ``users`` may be absent.
     ``top_keys`` are the top-level keys the caller accepts (every other one is an error).
     """
-    check_finite(request)
-    if not isinstance(request, Mapping):
-        raise InvalidProblem("request", "must be a JSON object")
-    check_keys(request, top_keys, "")
+    single = _fleet_of_one(request, top_keys)
+    if single is not None:  # issue 25: today's request with uav = the one entry
+        with renamed(0):
+            return parse_platform(single, users_required=users_required, top_keys=top_keys)
     uav = _get(request, "uav", "")
     check_keys(uav, UAV_KEYS, "uav")
     start = _point(_get(uav, "start_m", "uav"), "uav.start_m")
@@ -506,6 +530,10 @@ def problem_from_request(request: Any) -> Problem:
     InvalidProblem
         naming the first offending field, e.g. ``groups[0].users[1].track_m``.
     """
+    single = _fleet_of_one(request, REQUEST_KEYS)
+    if single is not None:  # issue 25: a fleet of one is today's request, by construction
+        with renamed(0):
+            return problem_from_request(single)
     platform, groups = parse_platform(request)
     tracks_by_group: list[list[FloatArray]] = []
     user_names: list[tuple[str, ...]] = []
