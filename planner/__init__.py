@@ -34,9 +34,10 @@ from planner.errors import (
     SolverFailed,
 )
 from planner.evaluation import Evaluation, evaluate
+from planner.fleet.plan import plan_request  # issue 25: a fleet request goes to plan_fleet
 from planner.online.config import OnlineConfig
 from planner.online.decision import OnlinePlanner, SlotDecision, decide
-from planner.plan import PlanResult, plan, plan_request
+from planner.plan import PlanResult, plan
 from planner.problem import METHODS, Problem, check_finite, pack_users, problem_from_request
 from planner.simulation.simulate import simulate
 from planner.warmup import warm_up

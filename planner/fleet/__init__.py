@@ -7,10 +7,13 @@ single-UAV planner on the sub-problem of the groups it serves, with an associati
 today's request (:func:`planner.problem.problem_from_request`), planned as today.
 
 Modules, bottom up: :mod:`~planner.fleet.problem` (the request), :mod:`~planner.fleet.evaluate`
-(rates in both band modes, separation in closed form), :mod:`~planner.fleet.result`.
+(rates in both band modes, separation in closed form), :mod:`~planner.fleet.result`,
+:mod:`~planner.fleet.power`, :mod:`~planner.fleet.association`,
+:mod:`~planner.fleet.separation`, :mod:`~planner.fleet.plan` (``global`` and the dispatch).
 """
 
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, pair_min_distance_m
+from planner.fleet.plan import plan_fleet, plan_request
 from planner.fleet.problem import (
     FleetPlatform,
     FleetProblem,
@@ -29,4 +32,6 @@ __all__ = [
     "fleet_platform_from_request",
     "fleet_rates",
     "pair_min_distance_m",
+    "plan_fleet",
+    "plan_request",
 ]

@@ -1,0 +1,68 @@
+"""Fleet requests for the tests: the paper's scale per UAV (6 slots, 10 s, 10 m/s, 2 W)."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PAPER = Path(__file__).resolve().parents[3] / "planner" / "examples" / "paper.json"
+
+
+def paper_request() -> dict[str, Any]:
+    """The paper example (one UAV, three groups of five users)."""
+    return json.loads(PAPER.read_text())
+
+
+def fleet_request(
+    n_uavs: int = 3,
+    n_groups: int = 6,
+    users: int = 5,
+    *,
+    spacing_m: float = 40.0,
+    seed: int = 0,
+    fleet: dict[str, Any] | None = None,
+    method: str = "global",
+) -> dict[str, Any]:
+    """``n_uavs`` UAVs flying west to east in lanes ``spacing_m`` apart, over ``n_groups``
+    groups of ``users`` users scattered along the lanes (the paper's UAV per lane)."""
+    base = paper_request()
+    uav = base["uav"]
+    rng = np.random.default_rng(seed)
+    lanes = (np.arange(n_uavs) - (n_uavs - 1) / 2.0) * spacing_m
+    uavs = [
+        {
+            **copy.deepcopy(uav),
+            "name": f"uav{k + 1}",
+            "start_m": [-40.0, float(y)],
+            "end_m": [40.0, float(y)],
+        }
+        for k, y in enumerate(lanes)
+    ]
+    groups = []
+    for g in range(n_groups):
+        centre = np.array([rng.uniform(-50, 50), rng.uniform(lanes[0] - 20, lanes[-1] + 20)])
+        pts = centre + rng.normal(0.0, 8.0, size=(users, 2))
+        groups.append(
+            {
+                "name": f"g{g + 1}",
+                "min_rate_bps_hz": 0.25,
+                "users": [
+                    {"name": f"u{u + 1}", "position_m": [float(x), float(y)]}
+                    for u, (x, y) in enumerate(pts)
+                ],
+            }
+        )
+    request: dict[str, Any] = {
+        "uavs": uavs,
+        "horizon": base["horizon"],
+        "channel": base["channel"],
+        "groups": groups,
+        "solver": {"method": method},
+    }
+    if fleet is not None:
+        request["fleet"] = fleet
+    return request
