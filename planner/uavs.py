@@ -31,6 +31,8 @@ FLEET_KEYS = frozenset({"bands", "min_separation_m", "association", "reassociate
 BANDS = ("orthogonal", "shared")
 DEFAULT_MIN_SEPARATION_M = 10.0
 MAX_NAME_CHARS = 64
+#: Most UAVs in one request (every UAV is a single-UAV plan, the association search K^G).
+MAX_UAVS = 16
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,8 @@ def parse_uavs(request: Mapping[str, Any]) -> UavList | None:
     raw = request["uavs"]
     if not isinstance(raw, Sequence) or isinstance(raw, str) or not raw:
         raise InvalidProblem("uavs", "must be a non-empty list of UAV objects")
+    if len(raw) > MAX_UAVS:
+        raise InvalidProblem("uavs", f"at most {MAX_UAVS} UAVs are allowed, got {len(raw)}")
     names: list[str] = []
     for i, entry in enumerate(raw):
         if not isinstance(entry, Mapping):

@@ -16,7 +16,14 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 from planner.strict import unknown_key_message
@@ -131,6 +138,40 @@ class Uav(StrictIn):
     )
 
 
+class FleetUavIn(Uav):
+    """Issue 25: one UAV of a fleet (``uavs``): a name and every field of ``uav``."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64, description="unique in the fleet")]
+
+
+#: Issue 25: ``fleet.association`` is ``"auto"`` or ``{GROUP: UAV_NAME}``; the planner checks
+#: the names and names the field (``fleet.association.<group>``).
+AssociationIn = Annotated[
+    Any,
+    Field(
+        default="auto",
+        description='"auto" (the planner chooses) or {GROUP: UAV_NAME, ...}, every group once',
+        json_schema_extra={
+            "anyOf": [
+                {"const": "auto"},
+                {"description": "{GROUP: UAV_NAME}", "additionalProperties": {"type": "string"}},
+            ]
+        },
+    ),
+]
+
+
+class FleetIn(StrictIn):
+    """Issue 25: how a fleet shares the band, keeps apart and shares the groups out."""
+
+    bands: Literal["orthogonal", "shared"] = "orthogonal"
+    min_separation_m: PositiveFloat = Field(
+        default=10.0, description="least distance of any two UAVs at any time, m"
+    )
+    association: AssociationIn = "auto"
+    reassociate: bool = Field(default=False, description="the association may change per slot")
+
+
 class Horizon(StrictIn):
     duration_s: PositiveFloat
     slots: Annotated[int, Field(ge=1)]
@@ -199,9 +240,12 @@ class AirspaceIn(StrictIn):
 
 
 class PlanRequest(StrictIn):
-    """The planner's request schema (``skycast plan`` input)."""
+    """The planner's request schema (``skycast plan`` input): ``uav``, or ``uavs`` (issue 25:
+    a fleet, with ``fleet``); the planner refuses both or neither, naming the field."""
 
-    uav: Uav
+    uav: Uav | None = None
+    uavs: list[FleetUavIn] | None = Field(default=None, description="a fleet (issue 25)")
+    fleet: FleetIn | None = None
     horizon: Horizon
     channel: Channel
     groups: Annotated[list[PlanGroup], Field(min_length=1)]
@@ -221,14 +265,15 @@ class PlanOut(_Out):
     created_at: datetime
     status: str
     method: str
-    breaking_points_m: list[list[float]]
-    power_w: list[list[float]]
+    # A fleet plan (issue 25) has no top-level path, power or altitude: its ``uavs`` do.
+    breaking_points_m: list[list[float]] | None = None
+    power_w: list[list[float]] | None = None
     rates_bps_hz: list[list[float]]
     total_rate_bps_hz: float
     upper_bound_bps_hz: float | None = None
     optimality_gap: float | None = None
     slot_duration_s: float
-    altitude_m: float
+    altitude_m: float | None = None
     groups: list[str]
     iterations: list[Iteration]
     solve_time_s: float
@@ -240,6 +285,32 @@ class PlanOut(_Out):
     propulsion_energy_j: float | None = None
     propulsion_power_w: list[float] | None = None
     # ``altitudes_m`` (N+1 values) passes through (extra keys) when the altitude is a range.
+    # Issue 25, a fleet plan: per UAV its path, powers and rates; who serves whom.
+    uavs: list[dict[str, Any]] | None = Field(
+        default=None, description="fleet: name, breaking_points_m, power_w, rates_bps_hz, ..."
+    )
+    association: list[list[str]] | None = Field(
+        default=None, description="fleet: N x G, the serving UAV's name"
+    )
+    min_separation_m: float | None = Field(
+        default=None, description="fleet: least distance of any two UAVs over the horizon"
+    )
+    fleet: dict[str, Any] | None = Field(default=None, description="fleet: the options")
+
+    # Unannotated on purpose: a return annotation would replace the model's response schema.
+    @model_serializer(mode="wrap")
+    def _one_shape(self, handler: SerializerFunctionWrapHandler):  # type: ignore[no-untyped-def]
+        """A plan has one shape: a single UAV's keys or a fleet's, never the other's nulls."""
+        data = handler(self)
+        for key in (*_FLEET_ONLY, *_SINGLE_ONLY):
+            if key in data and data[key] is None:
+                del data[key]
+        return data
+
+
+#: Issue 25: the PlanOut keys of one shape only (dropped from the other when null).
+_FLEET_ONLY = ("uavs", "association", "min_separation_m", "fleet")
+_SINGLE_ONLY = ("breaking_points_m", "power_w", "altitude_m")
 
 
 class PlanSummary(_Out):
@@ -251,6 +322,15 @@ class PlanSummary(_Out):
     groups: list[str]
     total_rate_bps_hz: float
     solve_time_s: float
+    uavs: list[str] | None = Field(default=None, description="a fleet plan's UAV names")
+
+    @model_serializer(mode="wrap")
+    def _one_shape(self, handler: SerializerFunctionWrapHandler):  # type: ignore[no-untyped-def]
+        """A single UAV's summary has no ``uavs`` key (as before issue 25)."""
+        data = handler(self)
+        if data.get("uavs") is None:
+            data.pop("uavs", None)
+        return data
 
 
 class PlanPage(_Out):

@@ -27,6 +27,7 @@ from tests.utils.requests import (
     rich_slot_update,
     valid_session_request,
     with_altitude_range,
+    with_fleet,
     with_kinematics,
     with_wall_clock,
 )
@@ -58,6 +59,8 @@ def test_rich_requests_cover_every_numeric_field_of_the_schema(
     forms = [doc, with_altitude_range(doc), with_kinematics(doc)] if "uav" in doc else [doc]
     if model is SessionRequest:
         forms.append(with_wall_clock(doc))
+    if model is PlanRequest:  # issue 25: every form as a fleet too (uavs[].*, fleet.*)
+        forms += [with_fleet(form) for form in forms]
     leaves = {shape(p) for form in forms for p in numeric_leaves(form)}
     assert schema, "the schema walk found no numeric field"
     assert schema <= leaves, f"numeric fields not exercised: {sorted(schema - leaves)}"

@@ -125,6 +125,8 @@ def _body_cases() -> list[tuple[str, str, str]]:
 BODY_CASES = _body_cases()
 #: The wall clock's objects: an unknown key there is the schema's 422 before the clock's check.
 WALL_OBJECTS = ("origin", "roster")
+#: Issue 25: the objects of a fleet request (the skeleton's ``uav`` goes when one is the case).
+FLEET_OBJECTS = ("uavs", "fleet")
 
 
 def _url(route: str) -> str:
@@ -183,6 +185,11 @@ def test_an_unknown_key_in_any_request_object_is_422_naming_it(
         # The skeleton fills every optional field; a client session with the wall clock's
         # fields is itself a 422 (issue 23), which would hide the unknown key.
         for name in CLOCK_KEYS:
+            body.pop(name, None)
+    if isinstance(body, dict) and "uav" in body and "uavs" in body:
+        # Issue 25: the skeleton fills both uav and uavs; a request with both is itself a 422
+        # (naming uavs), which would hide the unknown key: keep the one the path is in.
+        for name in ("uav",) if path.startswith(FLEET_OBJECTS) else ("uavs", "fleet"):
             body.pop(name, None)
     response = api.request(method.upper(), _url(route), json=body)
     assert response.status_code == 422, response.text

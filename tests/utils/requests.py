@@ -151,3 +151,21 @@ def with_wall_clock(request: dict[str, Any]) -> dict[str, Any]:
         origin={"lat_deg": -33.86, "lon_deg": 151.21, "alt_m": 20.0},
     )
     return out
+
+
+def with_fleet(request: dict[str, Any]) -> dict[str, Any]:
+    """Issue 25: ``uav`` as a fleet of two (``uavs``, the second 15 m north) with every
+    ``fleet`` field; a form of its own for the schema walk."""
+    out = copy.deepcopy(request)
+    uav = out.pop("uav")
+    second = copy.deepcopy(uav)
+    second["start_m"] = [uav["start_m"][0], uav["start_m"][1] + 15.0]
+    second["end_m"] = [uav["end_m"][0], uav["end_m"][1] + 15.0]
+    out["uavs"] = [{"name": "a", **uav}, {"name": "b", **second}]
+    out["fleet"] = {
+        "bands": "orthogonal",
+        "min_separation_m": 10.0,
+        "association": "auto",
+        "reassociate": False,
+    }
+    return out

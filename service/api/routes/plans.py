@@ -85,10 +85,11 @@ async def list_plans(
             created_at=r.created_at,
             method=r.method,
             status=str(r.result.get("status")),
-            slots=len(r.result.get("power_w", [])),
+            slots=len(r.result.get("rates_bps_hz", [])),
             groups=list(r.result.get("groups", [])),
             total_rate_bps_hz=float(r.result.get("total_rate_bps_hz", 0.0)),
             solve_time_s=float(r.result.get("solve_time_s", 0.0)),
+            uavs=[u["name"] for u in r.result["uavs"]] if "uavs" in r.result else None,
         )
         for r in records
     ]
