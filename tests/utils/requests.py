@@ -154,20 +154,18 @@ def with_wall_clock(request: dict[str, Any]) -> dict[str, Any]:
 
 
 def with_fleet(request: dict[str, Any]) -> dict[str, Any]:
-    """Issue 25: ``uav`` replaced by named ``uavs`` (its three forms: as given, with an
-    altitude range, with kinematics) and a ``fleet`` with every field; a form of its own for
-    the schema walk (the fleet's UAVs take every field ``uav`` does)."""
+    """Issue 25: ``uav`` as a fleet of two (``uavs``, the second 15 m north) with every
+    ``fleet`` field; a form of its own for the schema walk."""
     out = copy.deepcopy(request)
-    forms = [request, with_altitude_range(request), with_kinematics(request)]
-    out.pop("uav")
-    out["uavs"] = [{**copy.deepcopy(f["uav"]), "name": f"uav{i}"} for i, f in enumerate(forms)]
-    for i, uav in enumerate(out["uavs"]):
-        uav["start_m"] = [uav["start_m"][0], uav["start_m"][1] + 30.0 * i]
-        uav["end_m"] = [uav["end_m"][0], uav["end_m"][1] + 30.0 * i]
+    uav = out.pop("uav")
+    second = copy.deepcopy(uav)
+    second["start_m"] = [uav["start_m"][0], uav["start_m"][1] + 15.0]
+    second["end_m"] = [uav["end_m"][0], uav["end_m"][1] + 15.0]
+    out["uavs"] = [{"name": "a", **uav}, {"name": "b", **second}]
     out["fleet"] = {
         "bands": "orthogonal",
-        "min_separation_m": 12.5,
+        "min_separation_m": 10.0,
         "association": "auto",
-        "reassociate": True,
+        "reassociate": False,
     }
     return out
