@@ -3,7 +3,6 @@ the minimum rates, the association rules, and a fleet of one equal to today's se
 
 from __future__ import annotations
 
-import copy
 import itertools
 from typing import Any
 
@@ -115,11 +114,9 @@ def test_a_fleet_of_one_decides_what_todays_session_decides(policy: str) -> None
     single = single_session_request(request)
     assert single is not None and "uavs" not in single and "name" not in single["uav"]
     today = OnlineConfig.from_request(single)
-    # The fleet path itself with K = 1 (a fixed association is a fleet request).
-    fixed = copy.deepcopy(request)
-    fixed["fleet"]["association"] = {"g1": "uav0", "g2": "uav0", "g3": "uav0"}
-    config = fleet_session_from_request(fixed)
-    assert config is not None
+    assert fleet_session_from_request(request) is None  # a fleet of one is not a fleet
+    # The fleet decision itself with K = 1 decides today's decision.
+    config = FleetSessionConfig(names=("uav0",), uavs=(today,))
     decisions, _ = _fly(config, _paper_users)
     previous = today.start_m
     for n, fleet in enumerate(decisions, start=1):
