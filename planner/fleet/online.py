@@ -14,9 +14,14 @@ best point is today's single-UAV decision (:func:`planner.online.decision.decide
   its previous point and around its own point, all inside its reachable region
   :math:`\lVert q - q_k[n-1] \rVert \le S_{\max}`, :math:`\lVert q - q_k[N] \rVert \le
   S_{\max}(N - n)`, eq. ``qmobile``) valued by the slot's rate over its groups, and a
-  branch and bound over the UAVs picks the separated combination of largest total
-  (:func:`_joint_choice`).  At slot ``N - 1`` the chords of the last slot (to the fixed end
-  points) must be separated too, so the last slot never fails for want of room.
+  search over the pairwise separation tables picks the separated combination of largest
+  total (:func:`_joint_choice`; exact up to :data:`MAX_PARTIAL` partial combinations, so
+  always for 3 UAVs).
+* **lookahead**: the chosen points' *straight continuations* (each UAV flying on to its end
+  at constant speed over the remaining slots) must be separated too whenever some choice
+  allows it; such a choice keeps a separated choice for the next slot (the next step of
+  the continuations, always a candidate), so a fleet started on separated straight lines
+  never runs out of room.  At slot ``N - 1`` this is the last slot itself (required).
 * **association** (``auto``): every assignment of groups to UAVs (exhaustively while there
   are at most :data:`MAX_ASSOCIATIONS`, else each group to its best UAV) is scored by the
   fleet's slot rate with the UAVs where they are; the best ones are tried in order until
@@ -55,11 +60,13 @@ MAX_ASSOCIATIONS = 4096
 ASSOCIATION_TRIES = 4
 #: Candidates per UAV in the joint choice: rings around the previous point (fractions of
 #: S_max) times angles, and rings around the UAV's own point.
-RING_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
-RING_ANGLES = 16
-NEAR_FRACTIONS = (0.05, 0.15, 0.35)
-NEAR_ANGLES = 12
-MAX_CANDIDATES = 48
+RING_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)
+RING_ANGLES = 12
+NEAR_FRACTIONS = (0.1, 0.3)
+NEAR_ANGLES = 8
+MAX_CANDIDATES = 40
+#: Partial combinations the joint choice carries from one UAV to the next (exact below).
+MAX_PARTIAL = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -312,6 +319,7 @@ def _candidates(
     onward = previous_m + (uav.end_m - previous_m) / remaining  # the straight continuation
     pts = np.vstack(
         [
+            previous_m[None],
             previous_m
             + (np.array(RING_FRACTIONS)[:, None, None] * step * ring[None]).reshape(-1, 2),
             own.breaking_point_m
@@ -357,8 +365,8 @@ def _joint_choice(
     ends_m: FloatArray | None,
     cands: list[tuple[FloatArray, FloatArray]],
 ) -> list[int]:
-    """The separated combination of candidates with the largest total value (branch and
-    bound over the UAVs; the last UAV's choice vectorised)."""
+    """The separated combination of candidates with the largest total value (ties: the
+    earlier candidates, the UAVs' own points first), by pairwise separation tables."""
     d = config.min_separation_m
     k_uavs = len(cands)
     ok: dict[tuple[int, int], np.ndarray] = {}
@@ -373,34 +381,22 @@ def _joint_choice(
             )
         ok[(i, j)] = dist >= d
     values = [v for _, v in cands]
-    # Candidates best first for the bound (the own point sits first, maybe not the best).
-    orders = [np.argsort(-v, kind="stable") for v in values]
-    rest = np.concatenate([np.cumsum([v.max() for v in values][::-1])[::-1][1:], [0.0]])
-    best_value, best_pick = -np.inf, None
-    chosen: list[int] = []
-
-    def search(k: int, partial: float) -> None:
-        nonlocal best_value, best_pick
-        if k == k_uavs - 1:
-            mask = np.ones(len(values[k]), dtype=bool)
-            for i, c in enumerate(chosen):
-                mask &= ok[(i, k)][c]
-            if mask.any():
-                masked = np.where(mask, values[k], -np.inf)
-                j = int(np.argmax(masked))
-                if partial + masked[j] > best_value:
-                    best_value, best_pick = partial + masked[j], [*chosen, j]
-            return
-        for c in orders[k]:
-            value = partial + values[k][c]
-            if value + rest[k] <= best_value:
-                break  # sorted: no later candidate of this UAV does better
-            if all(ok[(i, k)][chosen[i], c] for i in range(k)):
-                chosen.append(int(c))
-                search(k + 1, value)
-                chosen.pop()
-
-    search(0, 0.0)
+    # Combinations grown one UAV at a time, only the separated ones kept: exact while there
+    # are at most MAX_PARTIAL of them (always for 3 UAVs of MAX_CANDIDATES), else the best
+    # MAX_PARTIAL partial ones go on (said in the docs).
+    combos = np.arange(len(values[0]))[:, None]
+    total = values[0]
+    for k in range(1, k_uavs):
+        feasible = np.ones((len(combos), len(values[k])), dtype=bool)
+        for i in range(k):
+            feasible &= ok[(i, k)][combos[:, i]]
+        rows, cols = np.nonzero(feasible)
+        total = total[rows] + values[k][cols]
+        combos = np.column_stack([combos[rows], cols])
+        if len(combos) > MAX_PARTIAL:
+            keep = np.sort(np.argsort(-total, kind="stable")[:MAX_PARTIAL])
+            combos, total = combos[keep], total[keep]
+    best_pick = [int(c) for c in combos[int(np.argmax(total))]] if len(combos) else None
     if best_pick is None:
         own = np.stack([c[0][0] for c in cands])
         dist = _pair_distances(previous_m, own, ends_m)
