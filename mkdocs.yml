@@ -22,6 +22,7 @@ nav:
   - Dashboard: dashboard.md
   - HTTP service: http.md
   - Position feeds and wall clocks: feeds.md
+  - Fleet sessions: fleet-sessions.md
   - Command line: cli.md
   - Request and result: request.md
   - Methods: methods.md
