@@ -188,3 +188,34 @@ def test_fleet_without_uavs_is_422_naming_fleet(api: AsgiClient) -> None:
     body["fleet"] = {"min_separation_m": 5.0}
     response = api.post("/v1/sessions", json=body)
     assert response.status_code == 422 and response.json()["field"] == "fleet"
+
+
+def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> None:
+    from tests.service.feeds.helpers import user_positions, wait_until, wall_session
+
+    body = wall_session(slots=4)
+    fleet = fleet_session(k=2, gap_m=40.0)
+    body.pop("uav")
+    body.update(uavs=fleet["uavs"], fleet=fleet["fleet"])
+    client = AsgiClient(make_settings(tmp_path, clock_poll_s=0.05), headers=AUTH)
+    try:
+        created = client.post("/v1/sessions", json=body)
+        assert created.status_code == 201, created.text
+        sid = created.json()["id"]
+        assert created.json()["clock"]["next_slot"] == 1
+
+        def complete() -> bool:
+            positions = [
+                {"user": user, "position_m": position}
+                for user, position in user_positions().items()
+            ]
+            client.post(f"/v1/sessions/{sid}/positions", json={"positions": positions})
+            return bool(client.get(f"/v1/sessions/{sid}").json()["status"] == "complete")
+
+        assert wait_until(complete, timeout_s=30, step_s=0.2)
+        history = client.get(f"/v1/sessions/{sid}").json()
+        assert [len(u["breaking_points_m"]) for u in history["uavs"]] == [5, 5]
+        assert history["min_separation_m"] >= 20.0 * (1 - 1e-9)
+        assert history["uavs"][1]["breaking_points_m"][-1] == fleet["uavs"][1]["end_m"]
+    finally:
+        client.close()
