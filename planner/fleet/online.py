@@ -27,7 +27,11 @@ best point is today's single-UAV decision (:func:`planner.online.decision.decide
   fleet's slot rate with the UAVs where they are; the best ones are tried in order until
   every UAV's decision is feasible.  Without ``reassociate`` it is chosen at slot 1 and kept.
 * **powers**: each UAV's exact closed-form power over its groups at its point
-  (:func:`planner.power.point_power`), zero for the groups it does not serve.
+  (:func:`planner.power.point_power`), zero for the groups it does not serve.  With a
+  shared band the points and association are chosen so (interference ignored), then the
+  powers come from :func:`planner.fleet.power.fleet_power` and the rates from
+  :func:`planner.fleet.evaluate.fleet_rates` (:func:`_shared_band`); an association that
+  misses a minimum rate there gives way to the next.
 
 A fleet of one is today's decision by construction: its one UAV's decision over every
 group, unchanged.  Every decision is a pure function of the configuration, the slot, the
@@ -219,7 +223,14 @@ def decide_fleet(
             continue
         if len(own) == 1:
             return FleetSlotDecision(slot, own, association, None)
-        return _separated(config, slot, previous_m, groups, association, own)
+        decision = _separated(config, slot, previous_m, groups, association, own)
+        if config.bands == "shared":
+            try:
+                return _shared_band(config, slot, previous_m, groups, decision)
+            except Infeasible as exc:
+                failure = failure or exc
+                continue
+        return decision
     assert failure is not None
     raise failure
 
@@ -403,6 +414,66 @@ def _joint_choice(
         a, b = np.unravel_index(int(np.argmin(dist)), dist.shape)
         raise _apart(config, slot, int(a), int(b), float(dist[a, b]))
     return best_pick
+
+
+def _shared_band(
+    config: FleetSessionConfig,
+    slot: int,
+    previous_m: FloatArray,
+    groups: list[FloatArray],
+    decision: FleetSlotDecision,
+) -> FleetSlotDecision:
+    """One shared band: the chosen points and association kept, every UAV's power by
+    :func:`planner.fleet.power.fleet_power` (the other UAVs' signals are interference) and
+    the rates by :func:`planner.fleet.evaluate.fleet_rates`, on a one-slot fleet problem."""
+    from dataclasses import replace
+
+    from planner.fleet.evaluate import fleet_rates
+    from planner.fleet.power import fleet_power
+    from planner.fleet.problem import FleetProblem
+    from planner.problem import Problem
+
+    packed, present = pack_users([groups])
+    points = decision.breaking_points_m
+    problems = tuple(
+        Problem(
+            **{
+                **uav.fields(),
+                "start_m": previous_m[k],
+                "end_m": points[k],
+                "duration_s": uav.slot_duration_s,
+                "slots": 1,
+            },
+            users_m=packed,
+            present=present,
+        )
+        for k, uav in enumerate(config.uavs)
+    )
+    fp = FleetProblem(config.names, problems, "shared", config.min_separation_m, None, False)
+    q_m = np.stack([previous_m, points], axis=1)  # (K, 2, 2)
+    assoc = decision.association[None]
+    power, feasible = fleet_power(fp, q_m, assoc)
+    rates = fleet_rates(fp, q_m, assoc, power)[0]
+    if not feasible[0]:
+        short = present[0] & (rates < config.uavs[0].min_rate_bps_hz - 1e-9)
+        names = ", ".join(g for g, s in zip(config.group_names, short, strict=True) if s)
+        raise Infeasible(
+            slots=[],
+            max_common_min_rate_bps_hz=0.0,
+            detail=f"slot {slot}: groups {names or 'all'} miss their minimum rate in the shared "
+            "band (the other UAVs' interference; not computed: the largest common rate)",
+        )
+    uavs = []
+    for k, own in enumerate(decision.uavs):
+        mine = decision.association == k
+        uavs.append(
+            replace(
+                own,
+                power_w=np.where(mine, power[k, 0], 0.0),
+                rates_bps_hz=np.where(mine, rates, 0.0),
+            )
+        )
+    return replace(decision, uavs=tuple(uavs))
 
 
 def _decision_at(

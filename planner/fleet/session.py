@@ -135,8 +135,6 @@ def fleet_session_from_request(request: Any) -> FleetSessionConfig | None:
     if configs[0].airspace is not None:
         raise InvalidProblem("airspace", "fleet sessions with an airspace are not built yet")
     options = fleet.options
-    if options.bands == "shared":
-        raise InvalidProblem("fleet.bands", "fleet sessions with shared bands are not built yet")
     check_separated(fleet, tuple(configs))
     association = None
     if options.association is not None:

@@ -158,7 +158,7 @@ def _bad(change: Any) -> dict[str, Any]:
         (lambda b: b["uavs"][1].update(start_m=[-40.0, -5.0]), "uavs[1].start_m"),
         (lambda b: b["uavs"][0].update(max_accel_mps2=20.0), "uavs[0].max_accel_mps2"),
         (lambda b: b["uavs"][1].update(energy_budget_j=1e4), "uavs[1].energy_budget_j"),
-        (lambda b: b["fleet"].update(bands="shared"), "fleet.bands"),
+        (lambda b: b["fleet"].update(bands="both"), "fleet.bands"),
         (lambda b: b["fleet"].update(min_separation_m=-1.0), "fleet.min_separation_m"),
         (lambda b: b["fleet"].update(association={"g1": "uav0"}), "fleet.association.g2"),
         (
@@ -219,3 +219,22 @@ def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> Non
         assert history["uavs"][1]["breaking_points_m"][-1] == fleet["uavs"][1]["end_m"]
     finally:
         client.close()
+
+
+def test_a_shared_band_fleet_session(api: AsgiClient) -> None:
+    body = fleet_session(k=2, gap_m=60.0, bands="shared", reassociate=True)
+    for group in body["groups"]:
+        group["min_rate_bps_hz"] = 0.05
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    for n in range(1, 7):
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+        assert response.status_code == 200, response.text
+        answer = response.json()
+        assert min(answer["rates_bps_hz"]) >= 0.05 - 1e-9
+        np.testing.assert_allclose(
+            answer["rates_bps_hz"], np.sum([u["rates_bps_hz"] for u in answer["uavs"]], axis=0)
+        )
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert history["fleet"]["bands"] == "shared" and history["slot"] == 6

@@ -202,6 +202,60 @@ def test_no_room_to_separate_is_a_separation_error() -> None:
         _fly(swapped, _paper_users)
 
 
+def _shared_rates(
+    config: FleetSessionConfig, q: np.ndarray, decision: FleetSlotDecision, users: list[Any]
+) -> np.ndarray:
+    """The contract's shared-band SINR, user by user (free space), independent of the
+    planner's evaluator."""
+    power = decision.power_w  # (K, G)
+    total = power.sum(axis=1)
+
+    def h(uav_index: int, user: Any) -> float:
+        uav = config.uavs[uav_index]
+        dist2 = float(np.sum((np.asarray(user) - q[uav_index]) ** 2))
+        return float(uav.gamma0 / (uav.altitude_m**2 + dist2))
+
+    out = np.zeros(len(users))
+    for g, group in enumerate(users):
+        if not len(group):
+            continue
+        k = int(decision.association[g])
+        gain = {j: min(h(k, u) for u in users[j]) for j in range(len(users)) if len(users[j])}
+        stronger = [
+            j for j in gain if j != g and decision.association[j] == k and gain[j] > gain[g]
+        ]
+        rates = []
+        for user in group:
+            own = h(k, user)
+            heard = sum(total[o] * h(o, user) for o in range(len(config.uavs)) if o != k)
+            sinr = power[k, g] * own / (own * sum(power[k, j] for j in stronger) + heard + 1.0)
+            rates.append(np.log2(1.0 + sinr))
+        out[g] = min(rates)
+    return out
+
+
+def test_a_shared_band_fleet_meets_the_rates_under_interference() -> None:
+    request = fleet_request(k=2, gap_m=60.0)
+    request["fleet"] = {"bands": "shared", "min_separation_m": 20.0, "reassociate": True}
+    request["groups"] = [{"name": f"g{g + 1}", "min_rate_bps_hz": 0.05} for g in range(3)]
+    config = fleet_session_from_request(request)
+    assert config is not None and config.bands == "shared"
+
+    def users_at(n: int) -> list[list[list[float]]]:
+        users = _paper_users(n)
+        users[2] = [[x, y + 60.0] for x, y in users[2]]  # one group under the other UAV
+        return users
+
+    decisions, q = _fly(config, users_at)
+    for n, decision in enumerate(decisions, start=1):
+        expected = _shared_rates(config, q[n], decision, users_at(n))
+        np.testing.assert_allclose(decision.rates_bps_hz, expected, rtol=1e-9, atol=1e-12)
+        assert np.all(expected >= 0.05 - 1e-9)
+        for k, uav in enumerate(config.uavs):
+            assert decision.power_w[k].sum() <= uav.max_power_w * (1 + 1e-9)
+        assert decision.min_separation_m is not None and decision.min_separation_m >= 20.0
+
+
 @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
 @given(
     seed=st.integers(0, 10**6),
@@ -241,7 +295,6 @@ def test_random_fleets_keep_every_rule(
         (lambda r: r["uavs"][0].pop("altitude_m"), "uavs[0].altitude_m"),
         (lambda r: r["uavs"][1].update(max_accel_mps2=20.0), "uavs[1].max_accel_mps2"),
         (lambda r: r["fleet"].update(bands="both"), "fleet.bands"),
-        (lambda r: r["fleet"].update(bands="shared"), "fleet.bands"),
         (lambda r: r["fleet"].update(min_separation_m=0), "fleet.min_separation_m"),
         (lambda r: r["fleet"].update(reassociate="yes"), "fleet.reassociate"),
         (lambda r: r["fleet"].update(association={"g1": "uav0"}), "fleet.association.g2"),
