@@ -77,20 +77,6 @@ class FleetSessionConfig:
         """``(K, 2)``: every UAV's end point."""
         return np.stack([c.end_m for c in self.uavs])
 
-    def fleet_json(self) -> dict[str, Any]:
-        """The result's ``fleet`` object: the rules as requested, names for the association."""
-        association: Any = "auto"
-        if self.association is not None:
-            association = {
-                g: self.names[k] for g, k in zip(self.group_names, self.association, strict=True)
-            }
-        return {
-            "bands": self.bands,
-            "min_separation_m": self.min_separation_m,
-            "association": association,
-            "reassociate": self.reassociate,
-        }
-
 
 def is_fleet_request(request: Any) -> bool:
     """The request names ``uavs`` (a fleet, of one or more)."""

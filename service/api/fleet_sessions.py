@@ -13,19 +13,17 @@ points and association, and the body's users, so a restarted service continues a
 from __future__ import annotations
 
 import asyncio
-import time
 from typing import Any
 
 import numpy as np
 
-from planner import Infeasible, InvalidProblem
 from planner.energy import DEFAULT_PROPULSION, flight_energy, parse_propulsion
 from planner.fleet.session import FleetSessionConfig
 from service.api.deps import AppState
-from service.api.errors import SolveTimeoutError
 from service.db import DecisionRecord, SessionRecord
 
-SOLVE = "fleet_slot"
+#: The worker task of a fleet decision (:func:`service.api.tasks.decide_fleet_slot`).
+TASK = "fleet_slot"
 
 
 def is_fleet(config: dict[str, Any]) -> bool:
@@ -68,27 +66,6 @@ def slot_payload(
         "users": users,
         "previous_association": association,
     }
-
-
-async def solve(state: AppState, payload: dict[str, Any], policy: str) -> dict[str, Any]:
-    """Run one fleet decision in a solver process, counted as the single slots are."""
-    started = time.perf_counter()
-    try:
-        result: dict[str, Any] = await state.slot_pool.run(
-            SOLVE, payload, state.settings.slot_timeout_s
-        )
-    except (Infeasible, InvalidProblem, SolveTimeoutError) as exc:
-        outcome = "timeout" if isinstance(exc, SolveTimeoutError) else "infeasible"
-        if isinstance(exc, InvalidProblem):
-            outcome = "invalid"
-        state.metrics.solves.labels("slot", outcome).inc()
-        raise
-    except Exception:
-        state.metrics.solves.labels("slot", "error").inc()
-        raise
-    state.metrics.solve_seconds.labels("slot", policy).observe(time.perf_counter() - started)
-    state.metrics.solves.labels("slot", "ok").inc()
-    return result
 
 
 def decision_record(

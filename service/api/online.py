@@ -375,7 +375,7 @@ async def _decide_slot(
         payload = fleet_sessions.slot_payload(
             planner_config(record.config), slot, previous, users
         )
-        result = await fleet_sessions.solve(state, payload, policy)
+        result = await _run_slot(state, fleet_sessions.TASK, payload, policy)
         decision = fleet_sessions.decision_record(slot, digest, result, previous)
     else:
         decision = await _decide_single(state, record, slot, digest, previous, users)
@@ -392,6 +392,29 @@ async def _decide_slot(
         raise NotFoundError(f"session {session_id!r} was ended")
     state.feed.publish(session_id)
     return record, _decision_json(record, decision)
+
+
+async def _run_slot(
+    state: AppState, task: str, payload: dict[str, Any], policy: str
+) -> dict[str, Any]:
+    """One decision in a solver process (``slot``, or issue 25's ``fleet_slot``), counted."""
+    started = time.perf_counter()
+    try:
+        result: dict[str, Any] = await state.slot_pool.run(
+            task, payload, state.settings.slot_timeout_s
+        )
+    except (Infeasible, InvalidProblem, SolveTimeoutError) as exc:
+        outcome = "timeout" if isinstance(exc, SolveTimeoutError) else "infeasible"
+        if isinstance(exc, InvalidProblem):
+            outcome = "invalid"
+        state.metrics.solves.labels("slot", outcome).inc()
+        raise
+    except Exception:
+        state.metrics.solves.labels("slot", "error").inc()
+        raise
+    state.metrics.solve_seconds.labels("slot", policy).observe(time.perf_counter() - started)
+    state.metrics.solves.labels("slot", "ok").inc()
+    return result
 
 
 def _decision_json(record: SessionRecord, decision: DecisionRecord) -> dict[str, Any]:
@@ -419,18 +442,7 @@ async def _decide_single(
         payload["previous_velocity_mps"] = previous.kinematics["velocity_mps"]
         payload["previous_accel_mps2"] = previous.kinematics["trajectory"]["acceleration_mps2"][-1]
     policy = str(record.config.get("policy", "greedy"))
-    started = time.perf_counter()
-    try:
-        result = await state.slot_pool.run("slot", payload, state.settings.slot_timeout_s)
-    except (Infeasible, InvalidProblem, SolveTimeoutError) as exc:
-        outcome = {Infeasible: "infeasible", InvalidProblem: "invalid"}.get(type(exc), "timeout")
-        state.metrics.solves.labels("slot", outcome).inc()
-        raise
-    except Exception:
-        state.metrics.solves.labels("slot", "error").inc()
-        raise
-    state.metrics.solve_seconds.labels("slot", policy).observe(time.perf_counter() - started)
-    state.metrics.solves.labels("slot", "ok").inc()
+    result = await _run_slot(state, "slot", payload, policy)
     cumulative = (previous.total_rate_bps_hz if previous is not None else 0.0) + result[
         "slot_rate_bps_hz"
     ]
