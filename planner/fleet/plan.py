@@ -245,15 +245,11 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         assoc = _assoc(fp, cand)
         evaluated = _evaluate(fp, q, assoc)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
-        repaired = repair(q, steps, d)
-        if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
+        fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+        if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
-        evaluated = _evaluate(fp, repaired, assoc)
-        if evaluated is None:
-            worst = worst or closest_violation(q, d)
-            continue
-        power, rates = evaluated
+        repaired, power, rates = fixed
         moved = not np.array_equal(repaired, q)
         if moved:
             notes.append(
@@ -281,6 +277,28 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}) and "
         "the separation repair found no paths that keep it and every minimum rate",
     )
+
+
+def _repaired(
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, steps: FloatArray, masks: list[int]
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """The separation repair, giving way in turn: the UAVs that serve nobody first, then
+    all alike, then each UAV alone; the first repair that keeps the airspace and every
+    minimum rate, with its powers and rates (None: none does)."""
+    if closest_violation(q, fp.min_separation_m) is None:
+        evaluated = _evaluate(fp, q, assoc)
+        return None if evaluated is None else (q, *evaluated)
+    idle = np.array([m == 0 for m in masks], dtype=np.float64)
+    tries = ([idle] if idle.any() else []) + [np.ones(fp.n_uavs)]
+    tries += [np.eye(fp.n_uavs)[k] for k in range(fp.n_uavs) if masks[k]]
+    for weights in tries:
+        repaired = repair(q, steps, fp.min_separation_m, weights)
+        if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
+            continue
+        evaluated = _evaluate(fp, repaired, assoc)
+        if evaluated is not None:
+            return (repaired, *evaluated)
+    return None
 
 
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:

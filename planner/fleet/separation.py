@@ -67,8 +67,11 @@ def _direction(pk: FloatArray, pj: FloatArray, vk: FloatArray, vj: FloatArray) -
     return np.array([1.0, 0.0])
 
 
-def _push(q: FloatArray, d: float) -> bool:
-    """One round of pushes in place; False when nothing is closer than the target."""
+def _push(q: FloatArray, d: float, weights_k: FloatArray) -> bool:
+    """One round of pushes in place; False when nothing is closer than the target.
+
+    ``weights_k`` share each shortfall between the two UAVs of a pair (UAV k moves by the
+    fraction ``w_k / (w_k + w_j)`` of it; half each when both are 0)."""
     target = d * (1.0 + PUSH_MARGIN)
     dist = chord_min_distances(q)
     n_slots = q.shape[1] - 1
@@ -83,28 +86,34 @@ def _push(q: FloatArray, d: float) -> bool:
         vv = float(v @ v)
         t = 0.0 if vv == 0.0 else min(1.0, max(0.0, -float(r0 @ v) / vv))
         u = _direction(a0 + t * (a1 - a0), b0 + t * (b1 - b0), a1 - a0, b1 - b0)
-        need = 0.5 * (target - float(dist[k, j, n]))
+        shortfall = target - float(dist[k, j, n])
+        pair = float(weights_k[k] + weights_k[j])
+        share_k = 0.5 if pair <= 0.0 else float(weights_k[k]) / pair
         weights = {n: 1.0 - t, n + 1: t}
         free = [i for i in weights if 0 < i < n_slots]
         total = max(MIN_WEIGHT, sum(weights[i] for i in free))
-        for who, sign in ((k, 1.0), (j, -1.0)):
+        for who, part in ((k, share_k), (j, share_k - 1.0)):
             for i in free:
-                shifts[who, i] += sign * need / total * u
+                shifts[who, i] += part * shortfall / total * u
     q += shifts
     return pushed
 
 
-def repair(q_m: FloatArray, max_step_m: FloatArray, d: float) -> FloatArray | None:
-    """Paths ``(K, N+1, 2)`` at least ``d`` apart along every chord, or None.
+def repair(
+    q_m: FloatArray, max_step_m: FloatArray, d: float, weights_k: FloatArray | None = None
+) -> FloatArray | None:
+    r"""Paths ``(K, N+1, 2)`` at least ``d`` apart along every chord, or None.
 
-    ``max_step_m[k]`` is UAV k's :math:`S_{\\max}`; the start and end of every UAV stay.
-    The input is returned unchanged (a copy) when it already keeps ``d``.
+    ``max_step_m[k]`` is UAV k's :math:`S_{\max}`; the start and end of every UAV stay.
+    ``weights_k`` (default: all 1) say which UAVs give way (see :func:`_push`).  The input
+    is returned unchanged (a copy) when it already keeps ``d``.
     """
     q = np.array(q_m, dtype=np.float64)
     if closest_violation(q, d) is None:
         return q
+    weights = np.ones(len(q)) if weights_k is None else np.asarray(weights_k, dtype=np.float64)
     for _ in range(MAX_ROUNDS):
-        if not _push(q, d):
+        if not _push(q, d, weights):
             break
         for k in range(len(q)):
             if np.any(segment_lengths(q[k]) > max_step_m[k] * (1.0 + DISTANCE_RTOL)):
