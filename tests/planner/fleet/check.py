@@ -67,7 +67,7 @@ def expected_rates(request: dict[str, Any], result: dict[str, Any]) -> np.ndarra
                 h = gain(k, u)
                 intra = h * sum(power[k][j] for j in stronger)
                 inter = (
-                    sum(totals[l] * gain(l, u) for l in range(len(names)) if l != k)
+                    sum(totals[o] * gain(o, u) for o in range(len(names)) if o != k)
                     if bands == "shared"
                     else 0.0
                 )

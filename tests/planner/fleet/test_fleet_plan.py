@@ -15,7 +15,7 @@ from planner import plan_request
 from planner.errors import Infeasible, InvalidProblem
 from planner.fleet import chord_min_distances, fleet_from_request, pair_min_distance_m
 from tests.planner.conftest import paper_request
-from tests.planner.fleet.check import chord_distance, check_fleet_result
+from tests.planner.fleet.check import check_fleet_result, chord_distance
 from tests.planner.fleet.requests import PAPER, fleet_request
 
 TIMING = ("solve_time_s", "kernel_load_s")
