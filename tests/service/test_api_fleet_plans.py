@@ -103,3 +103,18 @@ def test_skycast_plan_plans_a_fleet_and_refuses_paper_with_exit_2(
     path.write_text(json.dumps(paper))
     assert main(["plan", str(path), "-o", str(out)]) == 2
     assert "solver.method" in capsys.readouterr().err
+
+
+def test_a_fleet_plans_mission_is_per_uav(api: AsgiClient, plan: dict) -> None:
+    url = f"/v1/plans/{plan['id']}/mission"
+    where = {"lat": 47.397742, "lon": 8.545594, "alt": 488.0}
+    missing = api.get(url, params=where)
+    assert missing.status_code == 422 and missing.json()["field"] == "uav"
+    assert "uav1, uav2" in missing.json()["detail"]
+    for name in ("uav1", "uav2"):
+        items = api.get(url, params={**where, "uav": name})
+        assert items.status_code == 200, items.text
+        assert len(items.json()) >= len(plan["rates_bps_hz"]) + 1
+    single = api.post("/v1/plans", json=paper_request()).json()
+    wrong = api.get(f"/v1/plans/{single['id']}/mission", params={**where, "uav": "uav1"})
+    assert wrong.status_code == 422 and wrong.json()["field"] == "uav"

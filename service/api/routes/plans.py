@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from mavlink_bridge import Origin, build_mission, mission_items_json, to_qgc_plan, to_wpl
 from planner import Infeasible, InvalidProblem, check_finite
 from service.api.deps import Authorized, RepoDep, StateDep
-from service.api.errors import NotFoundError, SolveTimeoutError
+from service.api.errors import NotFoundError, RequestInvalidError, SolveTimeoutError
 from service.api.fleet import plan_fence
 from service.api.online import check_plan_limits
 from service.api.schemas import ErrorOut, PlanOut, PlanPage, PlanRequest, PlanSummary
@@ -131,6 +131,22 @@ async def get_plan_request(plan_id: str, repo: RepoDep) -> dict[str, Any]:
     return (await _plan(repo, plan_id)).request
 
 
+def _one_uav(result: dict[str, Any], uav: str | None) -> dict[str, Any]:
+    """Issue 25: a fleet plan seen as the plan of its UAV ``uav`` (its path, powers and
+    altitude over the shared fields); a single UAV's plan as it is."""
+    if "uavs" not in result:
+        if uav is not None:
+            raise RequestInvalidError("uav", "is for fleet plans only (this plan has one UAV)")
+        return result
+    names = [u["name"] for u in result["uavs"]]
+    if uav not in names:
+        raise RequestInvalidError(
+            "uav", f"a fleet plan's mission is per UAV: give uav, one of {', '.join(names)}"
+        )
+    entry = result["uavs"][names.index(uav)]
+    return {**{k: v for k, v in result.items() if k != "uavs"}, **entry}
+
+
 @router.get(
     "/{plan_id}/mission",
     summary="The plan as a MAVLink mission: items, QGroundControl .plan or QGC WPL 110",
@@ -157,6 +173,9 @@ async def plan_mission(
     fence: Annotated[
         bool, Query(description="qgc-plan: write the plan's airspace as the geoFence")
     ] = True,
+    uav: Annotated[
+        str | None, Query(max_length=64, description="a fleet plan: the UAV (by name) to encode")
+    ] = None,
 ) -> Response:
     """Encode the stored plan anchored at (lat, lon, alt); ``wpl`` is text, the others JSON.
 
@@ -166,7 +185,7 @@ async def plan_mission(
     record = await _plan(repo, plan_id)
     origin = Origin(lat, lon, alt)
     mission = build_mission(
-        record.result,
+        _one_uav(record.result, uav),
         origin,
         takeoff=takeoff,
         finish=finish,
