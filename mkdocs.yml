@@ -25,6 +25,7 @@ nav:
   - Command line: cli.md
   - Request and result: request.md
   - Methods: methods.md
+  - Fleets: fleet.md
   - Airspace: airspace.md
   - Reproducing the paper: reproduce.md
   - Missions and geofence: missions.md
