@@ -296,9 +296,12 @@ def _refine_trust_radius_m(problem: Problem) -> float:
     """
     box = search_box(problem)
     spacing = plan_lattice(problem, box).spacing_m
-    return min(
+    radius = min(
         spacing, 4.0 * problem.max_step_m, 0.02 * float(np.hypot(box[2] - box[0], box[3] - box[1]))
     )
+    # A box of no size (start, end and every user at one point): the search left the path
+    # where it is best, but a zero radius would divide the cone programme's scale by zero.
+    return radius if radius > 0.0 else problem.max_step_m
 
 
 def _global_start(problem: Problem, notes: list[str]) -> Evaluation:

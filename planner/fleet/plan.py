@@ -36,7 +36,7 @@ import numpy as np
 
 from planner.energy import flight_energy
 from planner.errors import Infeasible, InvalidProblem, PlannerError
-from planner.evaluation import evaluate, straight_line
+from planner.evaluation import evaluate, straight_line, trajectory_gains
 from planner.fleet.association import (
     ENUMERATION_LIMIT,
     Candidate,
@@ -258,7 +258,9 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             )
         converged = all(r is None or r.status == "converged" for r in results)
         history = [_pre_value(fp, subplans, cand), total] + ([float(rates.sum())] if moved else [])
-        bound = _bound(fp, slot_bounds, subplans, exact)
+        bound = _checked_bound(
+            fp, repaired, assoc, float(rates.sum()), _bound(fp, slot_bounds, subplans, exact), notes
+        )
         result = _result(fp, repaired, assoc, power, rates, bound, notes)
         return replace(
             result, status="converged" if converged else "iteration_limit", iterations=history
@@ -299,6 +301,37 @@ def _repaired(
         if evaluated is not None:
             return (repaired, *evaluated)
     return None
+
+
+def _checked_bound(
+    fp: FleetProblem,
+    q: FloatArray,
+    assoc: IntArray,
+    total: float,
+    bound: float | None,
+    notes: list[str],
+) -> float | None:
+    """The bound, or None (with a note) where it does not cover the plan: the model's SIC
+    order is strict, so two groups of one UAV with exactly equal gains do not interfere,
+    and their rates exceed the closed form's (which both bounds build on)."""
+    for k, problem in enumerate(fp.uavs):
+        gains = np.where(assoc == k, trajectory_gains(problem, q[k]), 0.0)
+        for row in gains:
+            served = row[row > 0.0]
+            if len(np.unique(served)) < len(served):
+                notes.append(
+                    f"no bound: UAV {fp.names[k]!r} serves groups of exactly equal gain in a "
+                    "slot (no SIC between them in the model), which the closed-form bounds "
+                    "do not cover"
+                )
+                return None
+    if bound is not None and bound < total:
+        notes.append(
+            f"no bound: the bound {bound:.9g} is below the plan's total {total:.9g} (the "
+            "single-UAV certificate's rounding)"
+        )
+        return None
+    return bound
 
 
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:

@@ -244,3 +244,41 @@ def test_chord_distance_in_closed_form_is_the_least_of_the_samples(
     assert sampled - exact <= 1e-3 * max(1.0, float(np.ptp(np.array([a0, a1, b0, b1]))))
     q = np.array([[a0, a1], [b0, b1]], dtype=np.float64)
     assert chord_min_distances(q)[0, 1, 0] == pytest.approx(exact, abs=1e-9)
+
+
+def _tied_fleet() -> dict[str, Any]:
+    """Two hovering UAVs, each exactly between two one-user groups (equal gains: the model's
+    strict SIC order has no interference between them)."""
+    groups = [
+        {"name": f"g{i + 1}", "min_rate_bps_hz": 0.1, "users": [{"name": "u", "position_m": p}]}
+        for i, p in enumerate([[-100.0, 0.0], [100.0, 0.0], [-100.0, 300.0], [100.0, 300.0]])
+    ]
+    uav = {"altitude_m": 100.0, "max_speed_mps": 20.0, "max_power_w": 0.1}
+    return {
+        "uavs": [
+            {"name": "a", "start_m": [0.0, 0.0], "end_m": [0.0, 0.0], **uav},
+            {"name": "b", "start_m": [0.0, 300.0], "end_m": [0.0, 300.0], **uav},
+        ],
+        "horizon": {"duration_s": 20.0, "slots": 4},
+        "channel": {"ref_gain_db": -60.0, "noise_power_dbw": -140.0},
+        "groups": groups,
+    }
+
+
+def test_a_plan_on_exact_gain_ties_reports_no_bound_below_its_total() -> None:
+    request = _tied_fleet()
+    result = plan_request(request)
+    check_fleet_result(request, result)  # bound None or >= total
+    if result["upper_bound_bps_hz"] is None:
+        assert any("equal gain" in note or "below" in note for note in result["notes"])
+
+
+def test_a_uav_hovering_on_its_only_user_plans() -> None:
+    # The single-UAV planner's refinement radius was 0 there (a box of no size).
+    request = _tied_fleet()
+    single = {k: v for k, v in request.items() if k != "uavs"}
+    single["uav"] = {k: v for k, v in request["uavs"][0].items() if k != "name"}
+    single["uav"]["start_m"] = single["uav"]["end_m"] = [-100.0, 0.0]
+    single["groups"] = request["groups"][:1]
+    result = plan_request(single)
+    assert result["breaking_points_m"][1] == [-100.0, 0.0]
