@@ -36,7 +36,7 @@ import numpy as np
 
 from planner.energy import flight_energy
 from planner.errors import Infeasible, InvalidProblem, PlannerError
-from planner.evaluation import evaluate, straight_line
+from planner.evaluation import evaluate, straight_line, trajectory_gains
 from planner.fleet.association import (
     ENUMERATION_LIMIT,
     Candidate,
@@ -245,15 +245,11 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         assoc = _assoc(fp, cand)
         evaluated = _evaluate(fp, q, assoc)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
-        repaired = repair(q, steps, d)
-        if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
+        fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+        if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
-        evaluated = _evaluate(fp, repaired, assoc)
-        if evaluated is None:
-            worst = worst or closest_violation(q, d)
-            continue
-        power, rates = evaluated
+        repaired, power, rates = fixed
         moved = not np.array_equal(repaired, q)
         if moved:
             notes.append(
@@ -262,7 +258,9 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             )
         converged = all(r is None or r.status == "converged" for r in results)
         history = [_pre_value(fp, subplans, cand), total] + ([float(rates.sum())] if moved else [])
-        bound = _bound(fp, slot_bounds, subplans, exact)
+        bound = _checked_bound(
+            fp, repaired, assoc, float(rates.sum()), _bound(fp, slot_bounds, subplans, exact), notes
+        )
         result = _result(fp, repaired, assoc, power, rates, bound, notes)
         return replace(
             result, status="converged" if converged else "iteration_limit", iterations=history
@@ -281,6 +279,59 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}) and "
         "the separation repair found no paths that keep it and every minimum rate",
     )
+
+
+def _repaired(
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, steps: FloatArray, masks: list[int]
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """The separation repair, giving way in turn: the UAVs that serve nobody first, then
+    all alike, then each UAV alone; the first repair that keeps the airspace and every
+    minimum rate, with its powers and rates (None: none does)."""
+    if closest_violation(q, fp.min_separation_m) is None:
+        evaluated = _evaluate(fp, q, assoc)
+        return None if evaluated is None else (q, *evaluated)
+    idle = np.array([m == 0 for m in masks], dtype=np.float64)
+    tries = ([idle] if idle.any() else []) + [np.ones(fp.n_uavs)]
+    tries += [np.eye(fp.n_uavs)[k] for k in range(fp.n_uavs) if masks[k]]
+    for weights in tries:
+        repaired = repair(q, steps, fp.min_separation_m, weights)
+        if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
+            continue
+        evaluated = _evaluate(fp, repaired, assoc)
+        if evaluated is not None:
+            return (repaired, *evaluated)
+    return None
+
+
+def _checked_bound(
+    fp: FleetProblem,
+    q: FloatArray,
+    assoc: IntArray,
+    total: float,
+    bound: float | None,
+    notes: list[str],
+) -> float | None:
+    """The bound, or None (with a note) where it does not cover the plan: the model's SIC
+    order is strict, so two groups of one UAV with exactly equal gains do not interfere,
+    and their rates exceed the closed form's (which both bounds build on)."""
+    for k, problem in enumerate(fp.uavs):
+        gains = np.where(assoc == k, trajectory_gains(problem, q[k]), 0.0)
+        for row in gains:
+            served = row[row > 0.0]
+            if len(np.unique(served)) < len(served):
+                notes.append(
+                    f"no bound: UAV {fp.names[k]!r} serves groups of exactly equal gain in a "
+                    "slot (no SIC between them in the model), which the closed-form bounds "
+                    "do not cover"
+                )
+                return None
+    if bound is not None and bound < total:
+        notes.append(
+            f"no bound: the bound {bound:.9g} is below the plan's total {total:.9g} (the "
+            "single-UAV certificate's rounding)"
+        )
+        return None
+    return bound
 
 
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:
