@@ -160,6 +160,7 @@ def history_fields(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
                 "breaking_points_m": [list(uav["start_m"])] + [u["breaking_point_m"] for u in mine],
                 "power_w": [u["power_w"] for u in mine],
                 "rates_bps_hz": [u["rates_bps_hz"] for u in mine],
+                "total_rate_bps_hz": float(sum(sum(u["rates_bps_hz"]) for u in mine)),
                 "altitude_m": float(uav["altitude_m"]),
                 **energy[k],
             }

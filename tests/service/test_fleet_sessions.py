@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.planner.fleet.check import check_fleet_result
 from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
 
 
@@ -28,6 +29,39 @@ def fleet_session(k: int = 3, gap_m: float = 20.0, **fleet: Any) -> dict[str, An
         body["uavs"].append(entry)
     body["fleet"] = {"min_separation_m": 20.0, **fleet}
     return body
+
+
+def check_history(
+    body: dict[str, Any], bodies: list[dict[str, Any]], history: dict[str, Any]
+) -> None:
+    """fleetplan's independent fleet checker on a complete session: the session as a plan
+    request whose users follow the slot bodies (tracks), its history as the result."""
+    groups = []
+    for group in body["groups"]:
+        names = sorted(
+            {
+                u["name"]
+                for b in bodies
+                for g in b["groups"]
+                if g["name"] == group["name"]
+                for u in g["users"]
+            }
+        )
+        users = []
+        for name in names:
+            track = []
+            for b in bodies:
+                found = [
+                    u["position_m"]
+                    for g in b["groups"]
+                    if g["name"] == group["name"]
+                    for u in g["users"]
+                    if u["name"] == name
+                ]
+                track.append(found[0] if found else None)
+            users.append({"name": name, "track_m": track})
+        groups.append({**group, "users": users})
+    check_fleet_result({**body, "groups": groups}, {**history, "upper_bound_bps_hz": None})
 
 
 def _separated(before: list[list[float]], after: list[list[float]], d: float) -> None:
@@ -71,6 +105,9 @@ def test_a_fleet_session_decides_every_uav_in_the_fleet_shape(api: AsgiClient) -
     assert answer["end_miss_m"] == 0.0
     history = api.get(f"/v1/sessions/{sid}").json()
     assert history["status"] == "complete" and history["slot"] == 6
+    check_history(
+        fleet_session(reassociate=True), [slot_body(n, shift_m=2.0) for n in range(1, 7)], history
+    )
     assert [u["breaking_points_m"][-1] for u in history["uavs"]] == previous
     assert len(history["association"]) == 6 and len(history["association"][0]) == 3
     assert all(len(u["power_w"]) == 6 for u in history["uavs"])
@@ -238,3 +275,4 @@ def test_a_shared_band_fleet_session(api: AsgiClient) -> None:
         )
     history = api.get(f"/v1/sessions/{sid}").json()
     assert history["fleet"]["bands"] == "shared" and history["slot"] == 6
+    check_history(body, [slot_body(n) for n in range(1, 7)], history)
