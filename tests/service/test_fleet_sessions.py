@@ -276,3 +276,18 @@ def test_a_shared_band_fleet_session(api: AsgiClient) -> None:
     history = api.get(f"/v1/sessions/{sid}").json()
     assert history["fleet"]["bands"] == "shared" and history["slot"] == 6
     check_history(body, [slot_body(n) for n in range(1, 7)], history)
+
+
+def test_the_session_feed_draws_a_fleet(api: AsgiClient) -> None:
+    from service.api.online import answer_json
+    from service.api.routes.events import snapshot
+
+    sid = api.post("/v1/sessions", json=fleet_session(k=2, gap_m=40.0)).json()["id"]
+    answers = [api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n)).json() for n in (1, 2)]
+    repo = api.app.state.skycast.repo
+    record = repo.get_session(sid)
+    decided = repo.decisions_after(record.pk, 0)
+    view = snapshot(record, decided)
+    assert [u["name"] for u in view["uavs"]] == ["uav0", "uav1"]
+    assert view["start_m"] == view["uavs"][0]["breaking_points_m"][0]
+    assert answer_json(record.config, [d for d, _ in decided]) == answers[-1]
