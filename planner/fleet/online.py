@@ -223,13 +223,13 @@ def decide_fleet(
             continue
         if len(own) == 1:
             return FleetSlotDecision(slot, own, association, None)
-        decision = _separated(config, slot, previous_m, groups, association, own)
-        if config.bands == "shared":
-            try:
-                return _shared_band(config, slot, previous_m, groups, decision)
-            except Infeasible as exc:
-                failure = failure or exc
-                continue
+        try:  # the next association when this one cannot keep apart or (shared) serve
+            decision = _separated(config, slot, previous_m, groups, association, own)
+            if config.bands == "shared":
+                decision = _shared_band(config, slot, previous_m, groups, decision)
+        except Infeasible as exc:
+            failure = failure or exc
+            continue
         return decision
     assert failure is not None
     raise failure
