@@ -48,7 +48,7 @@ from planner.fleet.evaluate import chord_min_distances, fleet_rates
 from planner.fleet.power import fleet_power
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
-from planner.fleet.separation import Violation, closest_violation, repair
+from planner.fleet.separation import Violation, closest_violation, repair, retimed
 from planner.lattice.search import lattice_search
 from planner.model import FloatArray, IntArray
 from planner.plan import PlanResult, plan
@@ -57,6 +57,9 @@ from planner.problem import Problem
 
 #: How many of the best-scored associations get the full single-UAV plans.
 KEEP = 3
+#: The time shifts the separation repair tries (fractions of the horizon; > 0 waits at the
+#: start, < 0 at the end), after the pushes alone fail.
+RETIME_DELAYS_SLOTS = (0.1, -0.1, 0.2, -0.2)
 
 
 def sub_problem(problem: Problem, mask: int) -> Problem:
@@ -293,8 +296,18 @@ def _repaired(
     idle = np.array([m == 0 for m in masks], dtype=np.float64)
     tries = ([idle] if idle.any() else []) + [np.ones(fp.n_uavs)]
     tries += [np.eye(fp.n_uavs)[k] for k in range(fp.n_uavs) if masks[k]]
-    for weights in tries:
-        repaired = repair(q, steps, fp.min_separation_m, weights)
+    starts = [(q, weights) for weights in tries]
+    # Then time shifts: a UAV waits at its start (or at its end) and flies its path faster,
+    # so that it passes the crossing before or after the other; the pushes finish the job.
+    for k in sorted(range(fp.n_uavs), key=lambda k: masks[k] != 0):
+        for delay in RETIME_DELAYS_SLOTS:
+            shifted = retimed(q[k], float(steps[k]), delay * fp.slots)
+            if shifted is not None:
+                moved = q.copy()
+                moved[k] = shifted
+                starts.append((moved, np.eye(fp.n_uavs)[k]))
+    for start, weights in starts:
+        repaired = repair(start, steps, fp.min_separation_m, weights)
         if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
             continue
         evaluated = _evaluate(fp, repaired, assoc)

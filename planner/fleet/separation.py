@@ -23,8 +23,10 @@ from planner.fleet.evaluate import chord_min_distances
 from planner.model import FloatArray, segment_lengths
 from planner.problem import DISTANCE_RTOL
 
-#: Rounds of pushes and projections before the repair gives up.
-MAX_ROUNDS = 60
+#: Rounds of pushes and projections before the repair gives up; it also stops when the
+#: least distance has not grown for STALL_ROUNDS rounds.
+MAX_ROUNDS = 40
+STALL_ROUNDS = 6
 #: The pushes aim this much beyond ``d`` (relative), so that rounding keeps ``d``.
 PUSH_MARGIN = 1e-3
 #: The least weight of a chord's free end points at the closest time (pushes near a fixed
@@ -112,6 +114,7 @@ def repair(
     if closest_violation(q, d) is None:
         return q
     weights = np.ones(len(q)) if weights_k is None else np.asarray(weights_k, dtype=np.float64)
+    best, stalled = -np.inf, 0
     for _ in range(MAX_ROUNDS):
         if not _push(q, d, weights):
             break
@@ -119,6 +122,13 @@ def repair(
             if np.any(segment_lengths(q[k]) > max_step_m[k] * (1.0 + DISTANCE_RTOL)):
                 q[k] = project_to_speed_limit(q[k], float(max_step_m[k]))
                 _clip_steps(q[k], float(max_step_m[k]))
+        least = float(chord_min_distances(q).min())
+        if least >= d * (1.0 - DISTANCE_RTOL):
+            break
+        stalled = 0 if least > best + 1e-6 * d else stalled + 1
+        best = max(best, least)
+        if stalled >= STALL_ROUNDS:
+            break
     if closest_violation(q, d) is not None:
         return None
     if any(
@@ -139,3 +149,23 @@ def _clip_steps(q: FloatArray, step_m: float) -> None:
 
 
 __all__ = ["MAX_ROUNDS", "Violation", "closest_violation", "repair"]
+
+
+def retimed(q: FloatArray, max_step_m: float, delay_slots: float) -> FloatArray | None:
+    """UAV path ``q`` (N+1, 2) flown along the same polyline on another schedule: with
+    ``delay_slots`` > 0 it waits that long at the start, then flies at a constant speed to
+    the end; < 0, it flies at a constant speed and waits at the end for ``-delay_slots``.
+    None when that speed breaks the limit."""
+    n_slots = len(q) - 1
+    steps = np.linalg.norm(np.diff(q, axis=0), axis=-1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    length = float(arc[-1])
+    moving = n_slots - abs(delay_slots)
+    if moving <= 0.0 or length / moving > max_step_m * (1.0 - 1e-9):
+        return None
+    n = np.arange(n_slots + 1, dtype=np.float64)
+    start = max(delay_slots, 0.0)
+    s = length * np.clip((n - start) / moving, 0.0, 1.0)
+    out = np.column_stack([np.interp(s, arc, q[:, 0]), np.interp(s, arc, q[:, 1])])
+    out[0], out[-1] = q[0], q[-1]
+    return np.asarray(out, dtype=np.float64)
