@@ -44,7 +44,7 @@ from planner.fleet.association import (
     search,
     subset_bounds,
 )
-from planner.fleet.evaluate import chord_min_distances, fleet_rates
+from planner.fleet.evaluate import chord_min_distances, fleet_rates, sampled_min_distances
 from planner.fleet.power import fleet_power
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
@@ -94,6 +94,10 @@ class _Subplans:
 
     def _score(self, k: int, mask: int) -> float:
         if mask == 0:
+            if self.fp.uavs[k].kinematics is not None:
+                # an idle UAV's kinematic trajectory is not built yet: every UAV serves
+                self.lattice[(k, mask)] = None
+                return -np.inf
             self.lattice[(k, mask)] = self.idle_path(k)
             return 0.0
         sub = sub_problem(self.fp.uavs[k], mask)
@@ -151,11 +155,15 @@ def _masks(assoc: tuple[int, ...], n_uavs: int) -> list[int]:
 
 
 def _refuse(fp: FleetProblem) -> None:
-    for i, p in enumerate(fp.uavs):
-        if p.kinematics is not None:
-            raise InvalidProblem(
-                f"uavs[{i}].max_accel_mps2", "fleets with kinematics are not built yet"
-            )
+    with_kinematics = [p.kinematics is not None for p in fp.uavs]
+    if any(with_kinematics) and not all(with_kinematics):
+        i = with_kinematics.index(False)
+        raise InvalidProblem(
+            f"uavs[{i}].max_accel_mps2",
+            "is required on every UAV of a fleet with kinematics (mixed fleets with "
+            "kinematics are not built yet)",
+        )
+    for p in fp.uavs:
         if p.rate_model != "breaking_points":
             raise InvalidProblem(
                 "solver.rate_model", "path is not built yet for fleets (breaking_points only)"
@@ -248,7 +256,14 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         assoc = _assoc(fp, cand)
         evaluated = _evaluate(fp, q, assoc)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
-        fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+        if _kinematic(fp):
+            violation = _sampled_violation(fp, results)
+            if violation is not None:
+                worst = worst or violation
+                continue
+            fixed = None if evaluated is None else (q, *evaluated)
+        else:
+            fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
         if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
@@ -264,7 +279,7 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         bound = _checked_bound(
             fp, repaired, assoc, float(rates.sum()), _bound(fp, slot_bounds, subplans, exact), notes
         )
-        result = _result(fp, repaired, assoc, power, rates, bound, notes)
+        result = _result(fp, repaired, assoc, power, rates, bound, notes, results)
         return replace(
             result, status="converged" if converged else "iteration_limit", iterations=history
         )
@@ -279,8 +294,13 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         [],
         0.0,
         f"UAVs {fp.names[worst.first]!r} and {fp.names[worst.second]!r} come "
-        f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}) and "
-        "the separation repair found no paths that keep it and every minimum rate",
+        f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}); "
+        + (
+            "no repair is built for kinematic trajectories (every association planned "
+            "came closer)"
+            if _kinematic(fp)
+            else "the separation repair found no paths that keep it and every minimum rate"
+        ),
     )
 
 
@@ -347,6 +367,27 @@ def _checked_bound(
     return bound
 
 
+def _kinematic(fp: FleetProblem) -> bool:
+    return fp.uavs[0].kinematics is not None
+
+
+def _sampled_violation(fp: FleetProblem, plans: list[PlanResult | None]) -> Violation | None:
+    """Kinematics: the closest pair over the trajectories' common samples when closer than
+    d (no repair: moving a point would undo the kinematic fit), else None."""
+    points = []
+    for result in plans:
+        if result is None or result.kinematic is None:
+            return Violation(0, 1, 0, 0.0)
+        points.append(result.kinematic.trajectory.position_m)
+    dist = sampled_min_distances(np.stack(points))
+    k, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    if dist[k, j] >= fp.min_separation_m * (1.0 - 1e-9):
+        return None
+    samples = np.linalg.norm(points[k] - points[j], axis=-1)
+    slot = 1 + int(np.argmin(samples)) * fp.slots // max(1, len(samples) - 1)
+    return Violation(int(min(k, j)), int(max(k, j)), min(slot, fp.slots), float(dist[k, j]))
+
+
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:
     return np.array(
         np.broadcast_to(np.array(cand.association, dtype=np.intp), (fp.slots, fp.n_groups))
@@ -379,11 +420,13 @@ def _result(
     rates: FloatArray,
     bound: float | None,
     notes: list[str],
+    plans: list[PlanResult | None],
 ) -> FleetResult:
     uavs = []
     for k, (name, problem) in enumerate(zip(fp.names, fp.uavs, strict=True)):
         served = assoc == k
         flight = flight_energy(problem.propulsion, q[k], problem.slot_duration_s)
+        kin = None if plans[k] is None else plans[k].kinematic  # type: ignore[union-attr]
         uavs.append(
             FleetUav(
                 name=name,
@@ -391,11 +434,21 @@ def _result(
                 power_w=np.where(served, power[k], 0.0),
                 rates_bps_hz=np.where(served, rates, 0.0),
                 altitude_m=problem.altitude_m,
-                propulsion_energy_j=flight.energy_j,
-                propulsion_power_w=flight.power_w,
+                propulsion_energy_j=flight.energy_j
+                if kin is None
+                else float(plans[k].propulsion_energy_j),  # type: ignore[union-attr]
+                propulsion_power_w=flight.power_w
+                if kin is None
+                else plans[k].propulsion_power_w,  # type: ignore[union-attr]
+                velocities_mps=None if kin is None else kin.velocities_mps,
+                trajectory=None if kin is None else kin.trajectory,
             )
         )
-    separation = float(chord_min_distances(q).min())
+    if _kinematic(fp):  # issue 21's trajectories: separation on their samples
+        samples = np.stack([u.trajectory.position_m for u in uavs])  # type: ignore[union-attr]
+        separation = float(sampled_min_distances(samples).min())
+    else:
+        separation = float(chord_min_distances(q).min())
     if separation < fp.min_separation_m * (1.0 - 1e-9):
         raise PlannerError("internal: a fleet plan closer than min_separation_m")
     return FleetResult(

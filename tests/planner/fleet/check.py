@@ -123,6 +123,13 @@ def check_fleet_result(request: dict[str, Any], result: dict[str, Any]) -> None:
         assert np.all(power >= 0.0)
         assert np.all(power.sum(axis=1) <= uav["max_power_w"] * (1 + 1e-12))
         for j in range(k):
+            if "trajectory" in result["uavs"][k]:  # kinematics: the sampled trajectories
+                a = np.array(result["uavs"][k]["trajectory"]["position_m"])
+                b = np.array(result["uavs"][j]["trajectory"]["position_m"])
+                dist = float(np.linalg.norm(a - b, axis=1).min())
+                assert dist >= d * (1 - 1e-9), (names[k], names[j], dist)
+                least = min(least, dist)
+                continue
             p = np.array(result["uavs"][j]["breaking_points_m"])
             for n in range(n_slots):
                 dist = chord_distance(q[n], q[n + 1], p[n], p[n + 1])

@@ -133,13 +133,25 @@ def test_paper_refuses_a_fleet_with_its_reason() -> None:
         plan_request(request)
 
 
-def test_kinematics_in_a_fleet_are_refused_naming_the_uav() -> None:
+def test_kinematics_on_some_uavs_only_are_refused_naming_the_first_without() -> None:
     request = _two()
-    request["uavs"][1]["max_accel_mps2"] = 10.0
+    request["uavs"][0]["max_accel_mps2"] = 10.0
     with pytest.raises(InvalidProblem) as err:
         plan_request(request)
     assert err.value.field == "uavs[1].max_accel_mps2"
     assert "not built yet" in err.value.message
+
+
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_a_fleet_with_kinematics_keeps_d_on_its_sampled_trajectories(bands: str) -> None:
+    request = fleet_request(2, 3, seed=1, fleet={"bands": bands})
+    request["horizon"] = {"duration_s": 16.0, "slots": 8}
+    for uav in request["uavs"]:
+        uav["max_accel_mps2"] = 2.5
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    for uav in result["uavs"]:
+        assert {"velocities_mps", "trajectory"} <= set(uav)
 
 
 def test_starts_closer_than_d_name_both_uavs() -> None:
