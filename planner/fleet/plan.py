@@ -45,7 +45,7 @@ from planner.fleet.association import (
     subset_bounds,
 )
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, sampled_min_distances
-from planner.fleet.power import fleet_power
+from planner.fleet.power import fleet_power, full_power_shared
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
 from planner.fleet.separation import Violation, closest_violation, repair, retimed
@@ -204,10 +204,16 @@ def _paths(
 
 
 def _evaluate(
-    fp: FleetProblem, q: FloatArray, assoc: IntArray
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, *, quick: bool = False
 ) -> tuple[FloatArray, FloatArray] | None:
-    """``(power, rates)`` for paths and association, None when a minimum rate fails."""
-    power, feasible = fleet_power(fp, q, assoc)
+    """``(power, rates)`` for paths and association, None when a minimum rate fails.
+
+    ``quick`` (ranking candidates): a shared band's powers by the full-power allocation
+    alone, not the SCA (which runs on the plan that is returned)."""
+    if quick and fp.bands == "shared":
+        power, feasible = full_power_shared(fp, q, np.asarray(assoc, dtype=np.intp))
+    else:
+        power, feasible = fleet_power(fp, q, assoc)
     if not feasible.all():
         return None
     return power, fleet_rates(fp, q, assoc, power)
@@ -254,13 +260,14 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             continue
         q, results = found
         assoc = _assoc(fp, cand)
-        evaluated = _evaluate(fp, q, assoc)
+        evaluated = _evaluate(fp, q, assoc, quick=True)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
         if _kinematic(fp):
             violation = _sampled_violation(fp, results)
             if violation is not None:
                 worst = worst or violation
                 continue
+            evaluated = _evaluate(fp, q, assoc)
             fixed = None if evaluated is None else (q, *evaluated)
         else:
             fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
@@ -406,7 +413,7 @@ def _pre_value(fp: FleetProblem, subplans: _Subplans, cand: Candidate) -> float:
         value = -np.inf
         if all(p is not None for p in paths):
             q = np.stack([p for p in paths if p is not None])
-            evaluated = _evaluate(fp, q, _assoc(fp, cand))
+            evaluated = _evaluate(fp, q, _assoc(fp, cand), quick=True)
             value = -np.inf if evaluated is None else float(evaluated[1].sum())
         subplans.shared_values[key] = value
     return subplans.shared_values[key]
