@@ -15,8 +15,8 @@ best point is today's single-UAV decision (:func:`planner.online.decision.decide
   :math:`\lVert q - q_k[n-1] \rVert \le S_{\max}`, :math:`\lVert q - q_k[N] \rVert \le
   S_{\max}(N - n)`, eq. ``qmobile``) valued by the slot's rate over its groups, and a
   search over the pairwise separation tables picks the separated combination of largest
-  total (:func:`_joint_choice`; exact up to :data:`MAX_PARTIAL` partial combinations, so
-  always for 3 UAVs).
+  total (:func:`planner.fleet._separation_choice.joint_choice`; exact up to 65,536 partial
+  combinations, so always for 3 UAVs).
 * **lookahead**: the chosen points' *straight continuations* (each UAV flying on to its end
   at constant speed over the remaining slots) must be separated too whenever some choice
   allows it; such a choice keeps a separated choice for the next slot (the next step of
@@ -51,6 +51,7 @@ import numpy as np
 
 from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SeparationInfeasible
+from planner.fleet._separation_choice import apart, joint_choice, pair_distances
 from planner.fleet.session import FleetSessionConfig, fleet_session_from_request
 from planner.model import FloatArray, IntArray, normalised_gains, rates_bps_hz
 from planner.online.config import OnlineConfig
@@ -69,8 +70,6 @@ RING_ANGLES = 12
 NEAR_FRACTIONS = (0.1, 0.3)
 NEAR_ANGLES = 8
 MAX_CANDIDATES = 40
-#: Partial combinations the joint choice carries from one UAV to the next (exact below).
-MAX_PARTIAL = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -106,21 +105,6 @@ class FleetSlotDecision:
     @property
     def end_miss_m(self) -> float:
         return max(d.end_miss_m for d in self.uavs)
-
-
-def chord_min_distance_m(
-    a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray
-) -> FloatArray:
-    r"""The least distance over a slot between two constant-speed chords ``a0 -> a1`` and
-    ``b0 -> b1`` (arrays ``(..., 2)``, broadcast): the relative position
-    :math:`r(t) = r_0 + t v`, :math:`t \in [0, 1]`, is linear, so the minimum is at
-    :math:`t^* = \mathrm{clip}(-r_0 \cdot v / \lVert v \rVert^2, 0, 1)`."""
-    r0 = np.asarray(a0, dtype=np.float64) - b0
-    v = (np.asarray(a1, dtype=np.float64) - a0) - (np.asarray(b1, dtype=np.float64) - b0)
-    vv = np.einsum("...i,...i->...", v, v)
-    t = np.clip(-np.einsum("...i,...i->...", r0, v) / np.where(vv > 0.0, vv, 1.0), 0.0, 1.0)
-    closest = r0 + t[..., None] * v
-    return np.asarray(np.hypot(closest[..., 0], closest[..., 1]))
 
 
 def _users(config: FleetSessionConfig, users: Sequence[FloatArray]) -> list[FloatArray]:
@@ -235,21 +219,6 @@ def decide_fleet(
     raise failure
 
 
-def _pair_distances(
-    previous_m: FloatArray, points_m: FloatArray, ends_m: FloatArray | None
-) -> FloatArray:
-    """``(K, K)``: least distance of every pair along the slot's chords (and, with
-    ``ends_m``, along the next slot's chords to the ends); the diagonal is inf."""
-    a0, a1 = previous_m[:, None], points_m[:, None]
-    dist = chord_min_distance_m(a0, a1, previous_m[None], points_m[None])
-    if ends_m is not None:
-        dist = np.minimum(
-            dist, chord_min_distance_m(a1, ends_m[:, None], points_m[None], ends_m[None])
-        )
-    np.fill_diagonal(dist, np.inf)
-    return dist
-
-
 def _separated(
     config: FleetSessionConfig,
     slot: int,
@@ -262,25 +231,25 @@ def _separated(
     last = slot == config.slots
     points = np.stack([o.breaking_point_m for o in own])
     ahead = None if last else config.ends_m
-    dist = _pair_distances(previous_m, points, ahead)
+    dist = pair_distances(previous_m, points, ahead)
     if dist.min() >= d:
         return FleetSlotDecision(slot, own, association, _least(previous_m, points))
     if last:
         i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
-        raise _apart(config, slot, int(i), int(j), float(dist[i, j]))
+        raise apart(config, slot, int(i), int(j), float(dist[i, j]))
     cands = [
         _candidates(uav, slot, previous_m[k], own[k], _served(groups, association, k))
         for k, uav in enumerate(config.uavs)
     ]
     try:
-        picks = _joint_choice(config, slot, previous_m, ahead, cands)
+        picks = joint_choice(config, slot, previous_m, ahead, cands)
     except SeparationInfeasible:
         if slot == config.slots - 1:
             raise  # the continuation is the last slot itself
         # No choice keeps the straight continuations apart: this slot's chords only.
-        if _pair_distances(previous_m, points, None).min() >= d:
+        if pair_distances(previous_m, points, None).min() >= d:
             return FleetSlotDecision(slot, own, association, _least(previous_m, points))
-        picks = _joint_choice(config, slot, previous_m, None, cands)
+        picks = joint_choice(config, slot, previous_m, None, cands)
     decisions = []
     for k, (uav, (pts, _)) in enumerate(zip(config.uavs, cands, strict=True)):
         point = pts[picks[k]]
@@ -295,21 +264,7 @@ def _separated(
 
 
 def _least(previous_m: FloatArray, points_m: FloatArray) -> float:
-    return float(_pair_distances(previous_m, points_m, None).min())
-
-
-def _apart(
-    config: FleetSessionConfig, slot: int, i: int, j: int, gap_m: float
-) -> SeparationInfeasible:
-    a, b = config.names[min(i, j)], config.names[max(i, j)]
-    return SeparationInfeasible(
-        slots=[],
-        max_common_min_rate_bps_hz=0.0,
-        detail=(
-            f"slot {slot}: no reachable breaking points keep UAVs {a!r} and {b!r} "
-            f"{config.min_separation_m:g} m apart (closest {gap_m:.6g} m)"
-        ),
-    )
+    return float(pair_distances(previous_m, points_m, None).min())
 
 
 def _candidates(
@@ -367,53 +322,6 @@ def _candidates(
         np.vstack([own.breaking_point_m[None], *extra, pts[order]]),
         np.concatenate([[own_value], [onward_value] if extra else [], values[order]]),
     )
-
-
-def _joint_choice(
-    config: FleetSessionConfig,
-    slot: int,
-    previous_m: FloatArray,
-    ends_m: FloatArray | None,
-    cands: list[tuple[FloatArray, FloatArray]],
-) -> list[int]:
-    """The separated combination of candidates with the largest total value (ties: the
-    earlier candidates, the UAVs' own points first), by pairwise separation tables."""
-    d = config.min_separation_m
-    k_uavs = len(cands)
-    ok: dict[tuple[int, int], np.ndarray] = {}
-    for i, j in itertools.combinations(range(k_uavs), 2):
-        pi, pj = cands[i][0], cands[j][0]
-        dist = chord_min_distance_m(
-            previous_m[i][None, None], pi[:, None], previous_m[j][None, None], pj[None]
-        )
-        if ends_m is not None:
-            dist = np.minimum(
-                dist, chord_min_distance_m(pi[:, None], ends_m[i], pj[None], ends_m[j])
-            )
-        ok[(i, j)] = dist >= d
-    values = [v for _, v in cands]
-    # Combinations grown one UAV at a time, only the separated ones kept: exact while there
-    # are at most MAX_PARTIAL of them (always for 3 UAVs of MAX_CANDIDATES), else the best
-    # MAX_PARTIAL partial ones go on (said in the docs).
-    combos = np.arange(len(values[0]))[:, None]
-    total = values[0]
-    for k in range(1, k_uavs):
-        feasible = np.ones((len(combos), len(values[k])), dtype=bool)
-        for i in range(k):
-            feasible &= ok[(i, k)][combos[:, i]]
-        rows, cols = np.nonzero(feasible)
-        total = total[rows] + values[k][cols]
-        combos = np.column_stack([combos[rows], cols])
-        if len(combos) > MAX_PARTIAL:
-            keep = np.sort(np.argsort(-total, kind="stable")[:MAX_PARTIAL])
-            combos, total = combos[keep], total[keep]
-    best_pick = [int(c) for c in combos[int(np.argmax(total))]] if len(combos) else None
-    if best_pick is None:
-        own = np.stack([c[0][0] for c in cands])
-        dist = _pair_distances(previous_m, own, ends_m)
-        a, b = np.unravel_index(int(np.argmin(dist)), dist.shape)
-        raise _apart(config, slot, int(a), int(b), float(dist[a, b]))
-    return best_pick
 
 
 def _shared_band(
