@@ -22,9 +22,11 @@ nav:
   - Dashboard: dashboard.md
   - HTTP service: http.md
   - Position feeds and wall clocks: feeds.md
+  - Fleet sessions: fleet-sessions.md
   - Command line: cli.md
   - Request and result: request.md
   - Methods: methods.md
+  - Fleets: fleet.md
   - Airspace: airspace.md
   - Reproducing the paper: reproduce.md
   - Missions and geofence: missions.md
