@@ -54,7 +54,9 @@ def skip(config: dict[str, Any], reason: str, detail: str) -> Fallback:
     """The last rung: hold position (or, with kinematics or an airspace, serve nobody)."""
     # A fleet (issue 25) has no straight hold either: its skip serves nobody.
     uav = config.get("uav")
-    planned_hold = uav is not None and "max_accel_mps2" not in uav and config.get("airspace") is None
+    planned_hold = (
+        uav is not None and "max_accel_mps2" not in uav and config.get("airspace") is None
+    )
     groups = tuple(str(g["name"]) for g in config["groups"])
     return Fallback("skipped", reason, detail, groups, hold=planned_hold, no_users=not planned_hold)
 
