@@ -78,8 +78,13 @@ def socp_trajectory_step(
     energy: EnergyBudget | None = None,
     channel: ChannelModel | None = None,
     kinematic: KinematicCone | None = None,
+    point_halfplanes: tuple[IntArray, FloatArray, FloatArray] | None = None,
 ) -> FloatArray:
     r"""One trajectory step (see module docstring); returns the new ``q[0..N]``.
+
+    ``point_halfplanes = (point, normal, offset)`` (issue 25, a fleet's separation
+    linearised around the other UAVs' paths) adds ``normal[k] . q[point[k]] >= offset[k]``
+    for the movable points among them (q[0] and q[N] do not move).
 
     ``kinematic`` (issue 21) adds the velocities and the kinematic hull cones
     (:mod:`planner.alternation._kinematic_cone`): the new path is one a trajectory
@@ -270,6 +275,8 @@ def socp_trajectory_step(
 
     if halfplanes is not None:
         _halfplane_rows(halfplanes, q0, scale, n_q + n_l, blocks_a, blocks_b, cones)
+    if point_halfplanes is not None:
+        _point_rows(point_halfplanes, q0, scale, blocks_a, blocks_b, cones)
     if energy is not None:  # --- issue 12: the energy budget's rows and variables
         n_new, e_blocks, e_rhs, e_cones = energy_rows(q0, energy, scale, n_q + n_l)
         blocks_a += e_blocks  # the earlier rows have no entries in the new columns
@@ -403,6 +410,29 @@ def _halfplane_rows(
         blocks_a.append(sparse.coo_matrix((np.ones(k), (np.arange(k), cols)), shape=(k, n_vars)))
         blocks_b.append(np.zeros(k))
         cones.append(clarabel.ZeroConeT(k))
+
+
+def _point_rows(
+    point_halfplanes: tuple[IntArray, FloatArray, FloatArray],
+    q0: FloatArray,
+    scale: float,
+    blocks_a: list[Triplets | sparse.coo_matrix],
+    blocks_b: list[FloatArray],
+    cones: list[object],
+) -> None:
+    """Rows ``a . (q0[i] + scale x_i) >= b`` as ``b' - A x >= 0`` for the movable points i."""
+    index, normal, offset = point_halfplanes
+    movable = (index >= 1) & (index <= len(q0) - 2)
+    index, normal, offset = index[movable], normal[movable], offset[movable]
+    k = len(index)
+    if not k:
+        return
+    rows = np.concatenate([np.arange(k), np.arange(k)])
+    cols = np.concatenate([2 * (index - 1), 2 * (index - 1) + 1])
+    vals = np.concatenate([-scale * normal[:, 0], -scale * normal[:, 1]])
+    blocks_a.append(Triplets(rows, cols, vals, k))
+    blocks_b.append(np.einsum("kd,kd->k", normal, q0[index]) - offset)
+    cones.append(clarabel.NonnegativeConeT(k))
 
 
 @functools.lru_cache(maxsize=64)

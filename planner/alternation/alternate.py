@@ -37,7 +37,7 @@ from planner.alternation._energy_cone import EnergyBudget
 from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
-from planner.model import FloatArray
+from planner.model import FloatArray, IntArray
 from planner.power import QOS_MARGIN_BPS_HZ, max_common_rate, min_total_power, optimal_power
 from planner.problem import Problem
 
@@ -64,6 +64,12 @@ RIVAL_REL = 1e-4
 RIVAL_GAINS = 10.0
 
 TrajectoryStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
+#: Issue 25: a fleet's separation from the other UAVs, for one UAV's trajectory step: the
+#: linearised rows at the current path, ``(point, normal, offset)`` with
+#: ``normal . q[point] >= offset`` (:func:`planner.alternation._socp.socp_trajectory_step`),
+#: and the exact check of a trial path.
+SeparationRows = Callable[[FloatArray], tuple[IntArray, FloatArray, FloatArray]]
+SeparationCheck = Callable[[FloatArray], bool]
 PowerStep = Callable[[Problem, FloatArray, FloatArray], FloatArray]
 
 
@@ -109,7 +115,14 @@ def _socp_step(
     power_w: FloatArray,
     trust_m: float | None = None,
     kinematic: bool = False,
+    separation: SeparationRows | None = None,
 ) -> FloatArray:
+    rows = None if separation is None else separation(q)
+    if rows is not None:  # issue 25: a fleet's separation, as the energy budget below
+        try:
+            return _socp_call(problem, q, power_w, trust_m, kinematic, rows)
+        except SolverFailed:
+            return q
     if kinematic:
         # Issue 21: a step the solver cannot take keeps the trajectory (the alternation
         # then stops); the start is kinematically feasible, so there is always one.
@@ -133,6 +146,7 @@ def _socp_call(
     power_w: FloatArray,
     trust_m: float | None,
     kinematic: bool = False,
+    point_halfplanes: tuple[IntArray, FloatArray, FloatArray] | None = None,
 ) -> FloatArray:
     halfplanes = None
     if problem.airspace is not None:
@@ -162,6 +176,7 @@ def _socp_call(
         else EnergyBudget(problem.propulsion, problem.slot_duration_s, problem.energy_budget_j),
         channel=problem.channel_model,
         kinematic=_kinematic_cone(problem) if kinematic else None,
+        point_halfplanes=point_halfplanes,
     )
 
 
@@ -280,6 +295,7 @@ def alternate(
     rival: Rival | None = None,
     evaluated: Evaluation | None = None,
     kinematic: bool = False,
+    separation: tuple[SeparationRows, SeparationCheck] | None = None,
 ) -> AsmOutcome:
     """Run the ASM from a feasible ``(q, power_w)`` (see module docstring).
 
@@ -298,13 +314,20 @@ def alternate(
     the rival then.  ``evaluated`` is ``evaluate(problem, q, power_w)`` when the
     caller has it (the same object is then not computed again).  ``kinematic``
     (issue 21, ``asm`` only) adds the kinematic cones to every trajectory step; the
-    start must then be a kinematically feasible path.
+    start must then be a kinematically feasible path.  ``separation`` (issue 25, ``asm``
+    only) adds a fleet's linearised separation rows to every trajectory step and its exact
+    check to the acceptance of every shortened step.
     """
     if step_slack_bps_hz is None:
         step_slack_bps_hz = STEP_SLACK_BPS_HZ
     trajectory_step, power_step = STEPS[method]
-    if (trust_radius_m is not None or kinematic) and method == "asm":
-        trajectory_step = functools.partial(_socp_step, trust_m=trust_radius_m, kinematic=kinematic)
+    if (trust_radius_m is not None or kinematic or separation is not None) and method == "asm":
+        trajectory_step = functools.partial(
+            _socp_step,
+            trust_m=trust_radius_m,
+            kinematic=kinematic,
+            separation=None if separation is None else separation[0],
+        )
     given = evaluated is not None and evaluated.breaking_points_m is q
     if evaluated is None or not given or evaluated.power_w is not power_w:
         evaluated = evaluate(problem, q, power_w)
@@ -322,7 +345,13 @@ def alternate(
         # The accepted point, evaluated with the power it was judged with: for asm the
         # exact power, i.e. already the power step's result.
         accepted = _accept_trajectory(
-            problem, q_old, q_new, p_old, method, current.total_rate_bps_hz
+            problem,
+            q_old,
+            q_new,
+            p_old,
+            method,
+            current.total_rate_bps_hz,
+            None if separation is None else separation[1],
         )
         judged = current if accepted is None else accepted
         q_new = judged.breaking_points_m
@@ -367,6 +396,7 @@ def _accept_trajectory(
     p_old: FloatArray,
     method: str,
     value_old: float,
+    separated: SeparationCheck | None = None,
 ) -> Evaluation | None:
     """Shorten the step until it is feasible and does not lower the true objective.
 
@@ -382,6 +412,8 @@ def _accept_trajectory(
         if check.feasible and check.total_rate_bps_hz >= value_old - 1e-12:
             if problem.airspace is not None and not _allowed(problem, trial):
                 continue  # the separating lines keep it allowed; this is the exact check
+            if separated is not None and not separated(trial):
+                continue
             return check
     return None
 

@@ -226,7 +226,7 @@ def shared_power(
 #: Levels of each UAV's total power (fractions of its budget) in the grid of
 #: :func:`totals_search`, and the coordinate-search rounds that refine the best.
 GRID_LEVELS = (0.0, 0.01, 0.03, 0.06, 0.1, 0.18, 0.3, 0.45, 0.6, 0.8, 1.0)
-REFINE_ROUNDS = 24
+REFINE_ROUNDS = 16
 #: Most grid points per slot (more UAVs: a coarser grid, then the coordinate search).
 GRID_POINTS = 4096
 
@@ -299,26 +299,44 @@ def _closed_forms(
     interference = heard - own[..., None] * h  # the other UAVs only
     effective = np.where(present, (h / (1.0 + interference)).min(axis=-1), 0.0)  # (C, N, G)
     group_gain = np.where(present, h.min(axis=-1), 0.0)
-    values = np.zeros(totals.shape[:2])
-    powers = np.zeros((*totals.shape[:2], n_groups))
-    for n in range(n_slots):
-        for k in range(n_uavs):
-            mine = np.flatnonzero((assoc[n] == k) & present[n])
-            if not len(mine):
-                continue
-            chain = mine[np.argsort(-group_gain[n, mine], kind="stable")]  # SIC order
-            value, power = _chain_best(
-                effective[:, n, chain], target_bps_hz[n, chain], totals[:, n, k]
-            )
-            powers[:, n, chain] = power
-            values[:, n] += value
+    # Every (slot, UAV) chain at once, padded: a pad has c = 0 and no inverse gain, so it
+    # moves neither the climb nor the descent, and never takes the rest.
+    chains = _chains(present, assoc, group_gain, n_uavs)  # (P, m), -1 pads
+    pad = chains < 0
+    pair_n = np.repeat(np.arange(n_slots), n_uavs)
+    pair_k = np.tile(np.arange(n_uavs), n_slots)
+    safe = np.maximum(chains, 0)
+    e = effective[:, pair_n[:, None], safe]  # (C, P, m)
+    c = np.where(pad, 0.0, target_bps_hz[pair_n[:, None], safe])
+    value, power = _chain_best(e, c, ~pad, totals[:, pair_n, pair_k])
+    values = value.reshape(len(totals), n_slots, n_uavs).sum(axis=-1)
+    powers = np.zeros((len(totals), n_slots, n_groups))
+    rows, cols = np.nonzero(~pad)
+    powers[:, pair_n[rows], chains[rows, cols]] = power[:, rows, cols]
     return values, np.maximum(powers, 0.0)
 
 
-def _chain_best(e: FloatArray, c: FloatArray, total_w: FloatArray) -> tuple[FloatArray, FloatArray]:
-    r"""One UAV's best vertex: every group of its SIC chain (``e`` (C, m) strongest by
-    :math:`h` first, minimum rates ``c`` (m,)) at its minimum but one, which gets the rest of
-    ``total_w`` (C,).  Values (C,) (``-inf`` where none is feasible) and powers (C, m).
+def _chains(present: BoolArray, assoc: IntArray, group_gain: FloatArray, n_uavs: int) -> IntArray:
+    """Each (slot, UAV)'s present groups in SIC order (strongest first), padded with -1."""
+    n_slots, n_groups = present.shape
+    key = np.where(present, group_gain, -np.inf)
+    out = np.full((n_slots * n_uavs, n_groups), -1, dtype=np.intp)
+    for k in range(n_uavs):
+        mine = present & (assoc == k)
+        order = np.argsort(np.where(mine, -key, np.inf), axis=1, kind="stable")
+        taken = np.take_along_axis(mine, order, axis=1)
+        out[k::n_uavs] = np.where(taken, order, -1)
+    width = max(1, int((out >= 0).sum(axis=1).max(initial=0)))
+    return out[:, :width]
+
+
+def _chain_best(
+    e: FloatArray, c: FloatArray, real: BoolArray, total_w: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    r"""Each UAV's best vertex: every group of its SIC chain (``e`` (C, P, m) strongest by
+    :math:`h` first, minimum rates ``c`` (P, m), ``real`` False on pads) at its minimum but
+    one, which gets the rest of ``total_w`` (C, P).  Values (C, P) (``-inf`` where none is
+    feasible, 0 for an empty chain) and powers (C, P, m).
 
     With :math:`S_i` the power of the first i groups, the first groups at their minimum
     climb :math:`F_i = 2^{c_i} F_{i-1} + (2^{c_i} - 1)/e_i` from 0 and the last ones descend
@@ -327,28 +345,33 @@ def _chain_best(e: FloatArray, c: FloatArray, total_w: FloatArray) -> tuple[Floa
     single-UAV closed form; otherwise a later j can be better (a weak group that hears less
     of the other UAVs).
     """
-    n_pts, m = e.shape
+    m = e.shape[-1]
     grow = np.exp2(c)
-    inv_e = 1.0 / e
-    forward = np.zeros((n_pts, m + 1))
+    inv_e = np.where(real, 1.0 / np.where(real, e, 1.0), 0.0)
+    forward = np.zeros((*e.shape[:-1], m + 1))
     for i in range(m):
-        forward[:, i + 1] = grow[i] * forward[:, i] + (grow[i] - 1.0) * inv_e[:, i]
-    backward = np.empty((n_pts, m + 1))
-    backward[:, m] = total_w
+        forward[..., i + 1] = grow[:, i] * forward[..., i] + (grow[:, i] - 1.0) * inv_e[..., i]
+    backward = np.empty_like(forward)
+    backward[..., m] = total_w
     for i in range(m - 1, -1, -1):
-        backward[:, i] = backward[:, i + 1] / grow[i] - (1.0 - 1.0 / grow[i]) * inv_e[:, i]
-    best = np.full(n_pts, -np.inf)
-    power = np.zeros((n_pts, m))
+        backward[..., i] = (
+            backward[..., i + 1] / grow[:, i] - (1.0 - 1.0 / grow[:, i]) * inv_e[..., i]
+        )
+    best = np.where(real.any(axis=-1), -np.inf, 0.0) * np.ones(e.shape[:-1])
+    power = np.zeros(e.shape)
+    total_c = c.sum(axis=-1)
     for j in range(m):
-        ok = backward[:, j + 1] >= forward[:, j + 1] * (1.0 + 1e-12)
+        ok = (backward[..., j + 1] >= forward[..., j + 1] * (1.0 + 1e-12)) & real[:, j]
         with np.errstate(invalid="ignore", divide="ignore"):
-            rate = np.log2((1.0 + e[:, j] * backward[:, j + 1]) / (1.0 + e[:, j] * forward[:, j]))
-        value = np.where(ok, c.sum() - c[j] + rate, -np.inf)
+            rate = np.log2(
+                (1.0 + e[..., j] * backward[..., j + 1]) / (1.0 + e[..., j] * forward[..., j])
+            )
+        value = np.where(ok, total_c - c[:, j] + rate, -np.inf)
         take = value > best
         if not take.any():
             continue
-        level = np.concatenate([forward[:, : j + 1], backward[:, j + 1 :]], axis=1)
-        power[take] = np.diff(level, axis=1)[take]
+        level = np.concatenate([forward[..., : j + 1], backward[..., j + 1 :]], axis=-1)
+        power[take] = np.diff(level, axis=-1)[take]
         best = np.where(take, value, best)
     return best, power
 

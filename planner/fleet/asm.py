@@ -1,0 +1,418 @@
+r"""Issue 25, ``solver.method: asm`` for a fleet: block coordinate ascent.
+
+In the spirit of Wu, Zeng, Zhang (arXiv 1705.02723), each iteration updates one block at
+a time with the others fixed, and keeps a block's update only when the fleet's true total
+does not fall and every constraint holds:
+
+1. **Association** (``auto``; every iteration with ``reassociate``, else once, at the first
+   iteration, for the whole horizon).  Orthogonal bands: with the paths fixed each UAV's
+   slot value for a set of groups is the single-UAV closed form
+   (:func:`planner.power.slot_value`), so the best association is exact, by enumeration of
+   the :math:`K^G` assignments over a table of :math:`K 2^G` subset values.  Shared band:
+   the association of the start is kept (its value is not separable by UAV).
+2. **Trajectories**, one UAV after the other (Gauss-Seidel), by the single-UAV SOCP step
+   (:mod:`planner.alternation._socp`) over the UAV's own groups, with the separation from
+   every other UAV's (fixed) path linearised around the current iterate.  For slot n and
+   another UAV j let :math:`c` be the point of least distance of the current relative chord
+   :math:`r(t) = q_k(t) - q_j(t)` and :math:`\nu = c / \lVert c \rVert`; the rows
+
+   .. math:: \nu \cdot (q_k[s] - q_j[s]) \ge d, \qquad s \in \{n-1, n\},
+
+   hold at the current iterate (the least point of a convex function on a segment is
+   where :math:`\nu \cdot r` is least) and, being linear along the chord, give
+   :math:`\lVert r(t) \rVert \ge \nu \cdot r(t) \ge d` at every instant of the slot, not
+   only at breaking points.  Every shortened step is checked with the exact chord distances
+   (:func:`planner.fleet.evaluate.chord_min_distances`).
+3. **Power**: orthogonal, each UAV's exact closed form (the single-UAV ASM's own power
+   step, :func:`planner.alternation.alternate.alternate` with one iteration); shared, the
+   SCA of :mod:`planner.fleet._shared_sca` started from the current powers.
+
+A fleet of one with orthogonal bands runs exactly the single-UAV ``asm`` (the same calls,
+no separation rows), iterate for iterate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.alternation.alternate import (
+    EPS_TRAJECTORY_M,
+    SeparationCheck,
+    SeparationRows,
+    _allowed,
+    _socp_step,
+    alternate,
+)
+from planner.errors import InvalidProblem, PlannerError
+from planner.evaluation import (
+    Evaluation,
+    evaluate,
+    straight_line,
+    trajectory_gains,
+    within_energy_budget,
+)
+from planner.fleet._shared_sca import shared_power
+from planner.fleet.evaluate import chord_min_distances, fleet_rates, user_gains
+from planner.fleet.problem import FleetProblem
+from planner.model import FloatArray, IntArray, segment_lengths
+from planner.power import slot_value
+from planner.problem import DISTANCE_RTOL, Problem
+
+#: The linearised separation rows ask for this much more than ``d`` (relative), so that the
+#: solver's tolerances never leave a chord a hair closer than ``d``.
+ROW_MARGIN = 1e-6
+#: The exact acceptance test: ``d`` less this relative slack (CONTRACTS: ``d - 1e-9 d``).
+SEPARATION_RTOL = 1e-9
+#: Most assignments (``K ** G``) the association step enumerates; more keep the start's.
+MAX_ASSIGNMENTS = 200_000
+_BACKTRACKS = 8
+#: SCA steps of the shared band's power step at the end of every iteration.
+SCA_STEPS = 8
+#: The shared band's iterations stop once one gains less than this fraction of the total.
+SHARED_MIN_GAIN_REL = 1e-4
+
+
+@dataclass(frozen=True)
+class FleetState:
+    """A fleet plan: paths (K, N+1, 2), association (N, G) and powers (K, N, G).
+
+    ``history`` is the true total after every iteration (entry 0: the start).
+    """
+
+    q_m: FloatArray
+    assoc: IntArray
+    power_w: FloatArray
+    history: tuple[float, ...] = ()
+    converged: bool = False
+
+
+def own_problem(problem: Problem, assoc: IntArray, k: int) -> Problem:
+    """UAV k's single-UAV problem over the groups it serves (per slot)."""
+    return dataclasses.replace(problem, present=problem.present & (assoc == k))
+
+
+def min_separation_m(q_m: FloatArray) -> float:
+    """The least distance between any two UAVs over every slot's chords."""
+    return float(chord_min_distances(q_m).min()) if len(q_m) > 1 else float("inf")
+
+
+def fleet_total(fp: FleetProblem, state: FleetState) -> float:
+    return float(fleet_rates(fp, state.q_m, state.assoc, state.power_w).sum())
+
+
+def asm_fleet(fp: FleetProblem, start: FleetState) -> FleetState:
+    """Block coordinate ascent from a feasible ``start`` (module docstring).
+
+    Raises :class:`~planner.errors.PlannerError` when the start is not feasible (closer
+    than ``d`` somewhere, or a minimum rate or budget broken) and
+    :class:`~planner.errors.InvalidProblem` for kinematics (not planned by the fleet
+    ``asm``; ``global`` plans them).
+    """
+    if any(p.kinematics is not None for p in fp.uavs):
+        raise InvalidProblem("solver.method", "the fleet asm plans no kinematics; use global")
+    _check_start(fp, start)
+    if fp.bands == "shared":
+        return _shared(fp, start)
+    return _orthogonal(fp, start)
+
+
+def _check_start(fp: FleetProblem, start: FleetState) -> None:
+    d = fp.min_separation_m
+    if fp.n_uavs > 1 and min_separation_m(start.q_m) < d * (1.0 - SEPARATION_RTOL):
+        raise PlannerError("internal: the fleet asm start is closer than min_separation_m")
+    rates = fleet_rates(fp, start.q_m, start.assoc, start.power_w)
+    present = fp.uavs[0].present
+    if np.any(rates < np.where(present, fp.uavs[0].min_rate_bps_hz, 0.0) - 1e-12):
+        raise PlannerError("internal: the fleet asm start breaks a minimum rate")
+
+
+def _separation(
+    fp: FleetProblem, q_m: FloatArray, k: int
+) -> tuple[SeparationRows, SeparationCheck] | None:
+    """UAV k's linearised separation rows and exact check against the others' paths."""
+    if fp.n_uavs < 2:
+        return None
+    others = np.delete(q_m, k, axis=0)  # (K-1, N+1, 2), fixed during k's step
+    d = fp.min_separation_m
+
+    def rows(q: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
+        r0 = q[None, :-1] - others[:, :-1]  # (K-1, N, 2) relative positions at slot starts
+        v = np.diff(q, axis=0)[None] - np.diff(others, axis=1)
+        vv = np.einsum("jni,jni->jn", v, v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(vv > 0.0, np.clip(-np.einsum("jni,jni->jn", r0, v) / vv, 0.0, 1.0), 0.0)
+        closest = r0 + t[..., None] * v
+        gap = np.linalg.norm(closest, axis=-1)
+        normal = closest / np.maximum(gap, 1e-300)[..., None]
+        need = np.minimum(d * (1.0 + ROW_MARGIN), gap)  # the current iterate keeps its rows
+        n_slots = q.shape[0] - 1
+        seg = np.broadcast_to(np.arange(n_slots), gap.shape)
+        point = np.concatenate([seg.ravel(), seg.ravel() + 1])
+        nu = np.concatenate([normal.reshape(-1, 2)] * 2)
+        other_at = np.concatenate([others[:, :-1].reshape(-1, 2), others[:, 1:].reshape(-1, 2)])
+        offset = np.concatenate([need.ravel()] * 2) + np.einsum("ki,ki->k", nu, other_at)
+        return point.astype(np.intp), nu, offset
+
+    def check(q: FloatArray) -> bool:
+        trial = q_m.copy()
+        trial[k] = q
+        return bool(chord_min_distances(trial)[k].min() >= d * (1.0 - SEPARATION_RTOL))
+
+    return rows, check
+
+
+# --------------------------------------------------------------------------- orthogonal
+
+
+def _orthogonal(fp: FleetProblem, start: FleetState) -> FleetState:
+    q_m = np.array(start.q_m, dtype=np.float64)
+    assoc = np.asarray(start.assoc, dtype=np.intp)
+    power = np.array(start.power_w, dtype=np.float64)
+    evals = [evaluate(own_problem(p, assoc, k), q_m[k], power[k]) for k, p in enumerate(fp.uavs)]
+    history = [sum(e.total_rate_bps_hz for e in evals)]
+    converged = False
+    for iteration in range(fp.uavs[0].max_iterations):
+        changed = False
+        if fp.association is None and fp.n_uavs > 1 and (fp.reassociate or iteration == 0):
+            new_assoc = _best_association(fp, q_m, assoc)
+            if new_assoc is not None and not np.array_equal(new_assoc, assoc):
+                trial = [
+                    evaluate(own_problem(p, new_assoc, k), q_m[k]) for k, p in enumerate(fp.uavs)
+                ]
+                value = sum(e.total_rate_bps_hz for e in trial)
+                if all(e.feasible for e in trial) and value >= history[-1] - 1e-12:
+                    assoc, evals, changed = new_assoc, trial, True
+        settled = True
+        for k, problem in enumerate(fp.uavs):
+            mine = own_problem(problem, assoc, k)
+            outcome = alternate(
+                mine,
+                evals[k].breaking_points_m,
+                evals[k].power_w,
+                "asm",
+                1,
+                evaluated=evals[k],
+                separation=_separation(fp, q_m, k),
+            )
+            settled &= outcome.converged
+            evals[k] = outcome.evaluation
+            q_m[k] = evals[k].breaking_points_m
+        history.append(sum(e.total_rate_bps_hz for e in evals))
+        if settled and not changed:
+            converged = True
+            break
+    power = np.stack([e.power_w for e in evals])
+    return FleetState(q_m, assoc, power, tuple(history), converged)
+
+
+def _subset_values(fp: FleetProblem, q_m: FloatArray) -> FloatArray:
+    """``table[k, n, s]``: UAV k's best slot-n value serving the groups of bitmask s."""
+    n_groups = fp.n_groups
+    bits = (np.arange(2**n_groups)[:, None] >> np.arange(n_groups)) & 1  # (S, G)
+    table = []
+    for k, problem in enumerate(fp.uavs):
+        gains = trajectory_gains(problem, q_m[k])  # (N, G), 0 where absent
+        masked = np.where(bits[:, None, :] > 0, gains[None], 0.0)  # (S, N, G)
+        table.append(slot_value(masked, problem.min_rate_bps_hz, problem.max_power_w).T)
+    return np.stack(table)  # (K, N, S)
+
+
+def _best_association(fp: FleetProblem, q_m: FloatArray, assoc: IntArray) -> IntArray | None:
+    """The best association at the paths ``q_m`` (orthogonal; module docstring), fixed or
+    per slot as the fleet asks; None when there are too many assignments to enumerate."""
+    n_uavs, n_groups = fp.n_uavs, fp.n_groups
+    if n_uavs**n_groups > MAX_ASSIGNMENTS:
+        return None
+    table = _subset_values(fp, q_m)  # (K, N, S)
+    choices = np.array(list(itertools.product(range(n_uavs), repeat=n_groups)), dtype=np.intp)
+    weights = 1 << np.arange(n_groups)
+    masks = np.stack([((choices == k) * weights).sum(axis=1) for k in range(n_uavs)])  # (K, A)
+    values = sum(table[k][:, masks[k]] for k in range(n_uavs))  # (N, A)
+    assert isinstance(values, np.ndarray)
+    if fp.reassociate:
+        best = np.argmax(values, axis=1)
+        if not np.all(np.isfinite(values[np.arange(len(best)), best])):
+            return None
+        return np.asarray(choices[best], dtype=np.intp)
+    total = values.sum(axis=0)
+    best_one = int(np.argmax(total))
+    if not np.isfinite(total[best_one]):
+        return None
+    return np.broadcast_to(choices[best_one], assoc.shape).copy()
+
+
+# --------------------------------------------------------------------------- shared
+
+
+def _shared(fp: FleetProblem, start: FleetState) -> FleetState:
+    q_m = np.array(start.q_m, dtype=np.float64)
+    assoc = np.asarray(start.assoc, dtype=np.intp)
+    power = np.array(start.power_w, dtype=np.float64)
+    present = fp.uavs[0].present
+    required = np.where(present, fp.uavs[0].min_rate_bps_hz, 0.0)
+    budgets = np.array([p.max_power_w for p in fp.uavs])
+
+    def score(q: FloatArray, p: FloatArray) -> float:
+        """The true total, or -inf when a minimum rate is broken."""
+        rates = fleet_rates(fp, q, assoc, p)
+        return float(rates.sum()) if np.all(rates >= required - 1e-12) else -np.inf
+
+    def repowered(q: FloatArray, start_w: FloatArray, sca_steps: int) -> FloatArray | None:
+        gains = np.stack([user_gains(p, q[k]) for k, p in enumerate(fp.uavs)])
+        new_power, feasible = shared_power(
+            gains,
+            present,
+            assoc,
+            fp.uavs[0].min_rate_bps_hz,
+            budgets,
+            start_w,
+            max_iterations=sca_steps,
+        )
+        return new_power if feasible.all() else None
+
+    def judge(q: FloatArray, state: list[FloatArray]) -> float:
+        """The true total at ``q`` with the current powers, else with powers re-optimised
+        (no SCA steps: the totals search and the current powers); keeps the best in state."""
+        state[1] = state[0]
+        fixed = score(q, state[0])
+        if fixed > value:
+            return fixed
+        trial = repowered(q, state[0], 0)
+        if trial is None:
+            return -np.inf
+        best = score(q, trial)
+        if best > fixed:
+            state[1] = trial
+        return max(best, fixed)
+
+    value = score(q_m, power)
+    history = [value]
+    converged = False
+    for _ in range(fp.uavs[0].max_iterations):
+        moved = 0.0
+        for k, problem in enumerate(fp.uavs):
+            mine = own_problem(problem, assoc, k)
+            q_new = _socp_step(mine, q_m[k], power[k], separation=_step_rows(fp, q_m, k))
+            state = [power, power]
+            step, new_value = _shorten(
+                fp, mine, q_m, k, q_new, functools.partial(judge, state=state), value
+            )
+            if step > 0.0:
+                power, value = state[1], new_value
+            moved = max(moved, step)
+        new_power = repowered(q_m, power, SCA_STEPS)
+        candidate = -np.inf if new_power is None else score(q_m, new_power)
+        gain = 0.0
+        if new_power is not None and candidate >= value:
+            gain = candidate - value
+            power, value = new_power, candidate
+        history.append(value)
+        if (moved <= EPS_TRAJECTORY_M and gain <= 1e-9 * abs(value)) or history[-1] - history[
+            -2
+        ] < SHARED_MIN_GAIN_REL * abs(value):
+            converged = True
+            break
+    return FleetState(q_m, assoc, power, tuple(history), converged)
+
+
+def _step_rows(fp: FleetProblem, q_m: FloatArray, k: int) -> SeparationRows | None:
+    pair = _separation(fp, q_m, k)
+    return None if pair is None else pair[0]
+
+
+def _shorten(
+    fp: FleetProblem,
+    mine: Problem,
+    q_m: FloatArray,
+    k: int,
+    q_new: FloatArray,
+    score: Callable[[FloatArray], float],
+    value: float,
+) -> tuple[float, float]:
+    """Take the longest halving of UAV k's step that keeps every constraint and does not
+    lower the true total (powers fixed); updates ``q_m[k]``, returns (move, new value)."""
+    pair = _separation(fp, q_m, k)
+    q_old = q_m[k].copy()
+    for i in range(_BACKTRACKS + 1):
+        trial = q_old + 0.5**i * (q_new - q_old)
+        trial[0], trial[-1] = mine.start_m, mine.end_m
+        if not _path_ok(mine, trial) or (pair is not None and not pair[1](trial)):
+            continue
+        fleet_q = q_m.copy()
+        fleet_q[k] = trial
+        candidate = score(fleet_q)
+        if candidate >= value:
+            q_m[k] = trial
+            return float(np.linalg.norm(trial - q_old)), candidate
+    return 0.0, value
+
+
+def _path_ok(problem: Problem, q: FloatArray) -> bool:
+    """Speed, energy and airspace of one UAV's path (its rates are judged fleet-wide)."""
+    if np.any(segment_lengths(q) > problem.max_step_m * (1.0 + DISTANCE_RTOL)):
+        return False
+    if not within_energy_budget(problem, q):
+        return False
+    return problem.airspace is None or _allowed(problem, q)
+
+
+def evaluations(fp: FleetProblem, state: FleetState) -> list[Evaluation]:
+    """Each UAV's single-UAV evaluation over its own groups (orthogonal figures)."""
+    return [
+        evaluate(own_problem(p, state.assoc, k), state.q_m[k], state.power_w[k])
+        for k, p in enumerate(fp.uavs)
+    ]
+
+
+def simple_start(fp: FleetProblem) -> FleetState:
+    """A feasible start without the global method: straight lines, the best association on
+    them (orthogonal; shared: each group to the UAV of largest summed gain), exact powers.
+
+    Raises :class:`~planner.errors.PlannerError` naming why when the straight lines are
+    closer than ``d``, leave the airspace, or cannot meet the minimum rates.
+    """
+    q_m = np.stack([straight_line(p) for p in fp.uavs])
+    if fp.n_uavs > 1 and min_separation_m(q_m) < fp.min_separation_m * (1 - SEPARATION_RTOL):
+        raise PlannerError("fleet asm start: the straight lines come closer than the separation")
+    if not all(_path_ok(p, q_m[k]) for k, p in enumerate(fp.uavs)):
+        raise PlannerError("fleet asm start: a straight line leaves the airspace or budget")
+    shape = fp.uavs[0].present.shape
+    if fp.association is not None:
+        assoc = np.broadcast_to(np.asarray(fp.association, dtype=np.intp), shape).copy()
+    elif fp.bands == "shared":
+        score = np.stack([trajectory_gains(p, q_m[k]).sum(axis=0) for k, p in enumerate(fp.uavs)])
+        assoc = np.broadcast_to(np.argmax(score, axis=0), shape).copy()
+    else:
+        found = _best_association(fp, q_m, np.zeros(shape, dtype=np.intp))
+        if found is None:
+            raise PlannerError("fleet asm start: no association meets the minimum rates")
+        assoc = found
+    if fp.bands == "shared":
+        gains = np.stack([user_gains(p, q_m[k]) for k, p in enumerate(fp.uavs)])
+        budgets = np.array([p.max_power_w for p in fp.uavs])
+        power, feasible = shared_power(
+            gains, fp.uavs[0].present, assoc, fp.uavs[0].min_rate_bps_hz, budgets
+        )
+        if not feasible.all():
+            raise PlannerError("fleet asm start: the minimum rates cannot be met (shared band)")
+        return FleetState(q_m, assoc, power)
+    evals = [evaluate(own_problem(p, assoc, k), q_m[k]) for k, p in enumerate(fp.uavs)]
+    if not all(e.feasible for e in evals):
+        raise PlannerError("fleet asm start: the minimum rates cannot be met on straight lines")
+    return FleetState(q_m, assoc, np.stack([e.power_w for e in evals]))
+
+
+__all__ = [
+    "FleetState",
+    "asm_fleet",
+    "evaluations",
+    "min_separation_m",
+    "own_problem",
+    "simple_start",
+]
