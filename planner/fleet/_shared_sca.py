@@ -225,10 +225,10 @@ def shared_power(
 
 #: Levels of each UAV's total power (fractions of its budget) in the grid of
 #: :func:`totals_search`, and the coordinate-search rounds that refine the best.
-GRID_LEVELS = (0.0, 0.01, 0.03, 0.06, 0.1, 0.18, 0.3, 0.45, 0.6, 0.8, 1.0)
+GRID_LEVELS = (0.0, 0.02, 0.06, 0.15, 0.3, 0.5, 0.75, 1.0)
 REFINE_ROUNDS = 16
 #: Most grid points per slot (more UAVs: a coarser grid, then the coordinate search).
-GRID_POINTS = 4096
+GRID_POINTS = 512
 
 
 def totals_search(
@@ -256,7 +256,26 @@ def totals_search(
     fractions = np.broadcast_to(grid[:, None, :], (len(grid), n_slots, n_uavs))
     own = _loads(p_min, assoc, n_uavs) / budgets  # (N, K)
     fractions = np.concatenate([fractions, own[None]], axis=0)
-    values, powers = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, fractions)
+    # The optimum usually holds some UAVs at the least total their groups' minimum rates
+    # allow (given the others'): each grid point also with one, then two UAVs there.
+    values, powers, least = _closed_forms(
+        gains_knu, present, assoc, target_bps_hz, budgets, fractions
+    )
+    sets = [(fractions, values, powers)]
+    frontier = [(fractions, least, -1)]
+    for _ in range(min(2, n_uavs - 1)):
+        grown = []
+        for base, base_least, after in frontier:
+            for k in range(after + 1, n_uavs):
+                moved = base.copy()
+                moved[..., k] = np.minimum(base_least[..., k] * (1.0 + 1e-10), 1.0)
+                v, p, lst = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, moved)
+                sets.append((moved, v, p))
+                grown.append((moved, lst, k))
+        frontier = grown
+    fractions = np.concatenate([x[0] for x in sets])
+    values = np.concatenate([x[1] for x in sets])
+    powers = np.concatenate([x[2] for x in sets])
     best = np.argmax(values, axis=0)
     slot = np.arange(n_slots)
     frac, value, power = fractions[best, slot], values[best, slot], powers[best, slot]
@@ -269,7 +288,21 @@ def totals_search(
                 moved[:, k] = np.clip(moved[:, k] + sign * step[:, k], 0.0, 1.0)
                 trials.append(moved)
         t_frac = np.stack(trials)
-        t_val, t_pow = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, t_frac)
+        t_val, t_pow, t_least = _closed_forms(
+            gains_knu, present, assoc, target_bps_hz, budgets, t_frac
+        )
+        # The same moves with every other UAV at its least total for them (a move along
+        # the ridge where their groups sit at their minimum rates).
+        snapped = np.minimum(t_least * (1.0 + 1e-10), 1.0)
+        for i in range(len(trials)):
+            k = i // 2
+            keep = snapped[i].copy()
+            keep[:, k] = t_frac[i][:, k]
+            snapped[i] = keep
+        s_val, s_pow, _ = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, snapped)
+        t_frac = np.concatenate([t_frac, snapped])
+        t_val = np.concatenate([t_val, s_val])
+        t_pow = np.concatenate([t_pow, s_pow])
         pick = np.argmax(t_val, axis=0)
         improved = t_val[pick, slot] > value
         frac = np.where(improved[:, None], t_frac[pick, slot], frac)
@@ -286,9 +319,10 @@ def _closed_forms(
     target_bps_hz: FloatArray,
     budgets: FloatArray,
     fractions: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Values (C, N) and powers (C, N, G) of the closed form at the totals ``fractions``
-    (C, N, K) of the budgets (``-inf`` where infeasible); see :func:`totals_search`."""
+    (C, N, K) of the budgets (``-inf`` where infeasible), and each UAV's least total
+    (C, N, K, a fraction) given the others'; see :func:`totals_search`."""
     n_uavs, n_slots, n_groups, _ = gains_knu.shape
     totals = fractions * budgets  # (C, N, K)
     slot_i = np.arange(n_slots)[:, None]
@@ -308,12 +342,13 @@ def _closed_forms(
     safe = np.maximum(chains, 0)
     e = effective[:, pair_n[:, None], safe]  # (C, P, m)
     c = np.where(pad, 0.0, target_bps_hz[pair_n[:, None], safe])
-    value, power = _chain_best(e, c, ~pad, totals[:, pair_n, pair_k])
+    value, power, least = _chain_best(e, c, ~pad, totals[:, pair_n, pair_k])
     values = value.reshape(len(totals), n_slots, n_uavs).sum(axis=-1)
+    least_fraction = least.reshape(len(totals), n_slots, n_uavs) / budgets
     powers = np.zeros((len(totals), n_slots, n_groups))
     rows, cols = np.nonzero(~pad)
     powers[:, pair_n[rows], chains[rows, cols]] = power[:, rows, cols]
-    return values, np.maximum(powers, 0.0)
+    return values, np.maximum(powers, 0.0), least_fraction
 
 
 def _chains(present: BoolArray, assoc: IntArray, group_gain: FloatArray, n_uavs: int) -> IntArray:
@@ -332,11 +367,12 @@ def _chains(present: BoolArray, assoc: IntArray, group_gain: FloatArray, n_uavs:
 
 def _chain_best(
     e: FloatArray, c: FloatArray, real: BoolArray, total_w: FloatArray
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     r"""Each UAV's best vertex: every group of its SIC chain (``e`` (C, P, m) strongest by
     :math:`h` first, minimum rates ``c`` (P, m), ``real`` False on pads) at its minimum but
     one, which gets the rest of ``total_w`` (C, P).  Values (C, P) (``-inf`` where none is
-    feasible, 0 for an empty chain) and powers (C, P, m).
+    feasible, 0 for an empty chain), powers (C, P, m) and the least total (C, P) that meets
+    every minimum of the chain.
 
     With :math:`S_i` the power of the first i groups, the first groups at their minimum
     climb :math:`F_i = 2^{c_i} F_{i-1} + (2^{c_i} - 1)/e_i` from 0 and the last ones descend
@@ -361,7 +397,7 @@ def _chain_best(
     power = np.zeros(e.shape)
     total_c = c.sum(axis=-1)
     for j in range(m):
-        ok = (backward[..., j + 1] >= forward[..., j + 1] * (1.0 + 1e-12)) & real[:, j]
+        ok = (backward[..., j + 1] >= forward[..., j + 1] * (1.0 - 1e-12)) & real[:, j]
         with np.errstate(invalid="ignore", divide="ignore"):
             rate = np.log2(
                 (1.0 + e[..., j] * backward[..., j + 1]) / (1.0 + e[..., j] * forward[..., j])
@@ -373,7 +409,7 @@ def _chain_best(
         level = np.concatenate([forward[..., : j + 1], backward[..., j + 1 :]], axis=-1)
         power[take] = np.diff(level, axis=-1)[take]
         best = np.where(take, value, best)
-    return best, power
+    return best, power, forward[..., m]
 
 
 def _meets(
