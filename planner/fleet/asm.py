@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -49,6 +50,7 @@ from planner.alternation.alternate import (
     _socp_step,
     alternate,
 )
+from planner.energy import flight_energy
 from planner.errors import InvalidProblem, PlannerError
 from planner.evaluation import (
     Evaluation,
@@ -60,6 +62,7 @@ from planner.evaluation import (
 from planner.fleet._shared_sca import shared_power
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, user_gains
 from planner.fleet.problem import FleetProblem
+from planner.fleet.result import FleetResult, FleetUav
 from planner.model import FloatArray, IntArray, segment_lengths
 from planner.power import slot_value
 from planner.problem import DISTANCE_RTOL, Problem
@@ -379,9 +382,9 @@ def simple_start(fp: FleetProblem) -> FleetState:
     """
     q_m = np.stack([straight_line(p) for p in fp.uavs])
     if fp.n_uavs > 1 and min_separation_m(q_m) < fp.min_separation_m * (1 - SEPARATION_RTOL):
-        raise PlannerError("fleet asm start: the straight lines come closer than the separation")
+        raise NoSimpleStart("fleet asm start: the straight lines come closer than the separation")
     if not all(_path_ok(p, q_m[k]) for k, p in enumerate(fp.uavs)):
-        raise PlannerError("fleet asm start: a straight line leaves the airspace or budget")
+        raise NoSimpleStart("fleet asm start: a straight line leaves the airspace or budget")
     shape = fp.uavs[0].present.shape
     if fp.association is not None:
         assoc = np.broadcast_to(np.asarray(fp.association, dtype=np.intp), shape).copy()
@@ -391,7 +394,7 @@ def simple_start(fp: FleetProblem) -> FleetState:
     else:
         found = _best_association(fp, q_m, np.zeros(shape, dtype=np.intp))
         if found is None:
-            raise PlannerError("fleet asm start: no association meets the minimum rates")
+            raise NoSimpleStart("fleet asm start: no association meets the minimum rates")
         assoc = found
     if fp.bands == "shared":
         gains = np.stack([user_gains(p, q_m[k]) for k, p in enumerate(fp.uavs)])
@@ -400,19 +403,87 @@ def simple_start(fp: FleetProblem) -> FleetState:
             gains, fp.uavs[0].present, assoc, fp.uavs[0].min_rate_bps_hz, budgets
         )
         if not feasible.all():
-            raise PlannerError("fleet asm start: the minimum rates cannot be met (shared band)")
+            raise NoSimpleStart("fleet asm start: the minimum rates cannot be met (shared band)")
         return FleetState(q_m, assoc, power)
     evals = [evaluate(own_problem(p, assoc, k), q_m[k]) for k, p in enumerate(fp.uavs)]
     if not all(e.feasible for e in evals):
-        raise PlannerError("fleet asm start: the minimum rates cannot be met on straight lines")
+        raise NoSimpleStart("fleet asm start: the minimum rates cannot be met on straight lines")
     return FleetState(q_m, assoc, np.stack([e.power_w for e in evals]))
+
+
+class NoSimpleStart(PlannerError):
+    """:func:`simple_start` found no feasible start (the caller may start from ``global``)."""
+
+
+def state_from_result(result: FleetResult) -> FleetState:
+    """A fleet plan (e.g. ``global``'s) as a start for :func:`asm_fleet`."""
+    q_m = np.stack([u.breaking_points_m for u in result.uavs])
+    power = np.stack([u.power_w for u in result.uavs])
+    return FleetState(q_m, np.asarray(result.association, dtype=np.intp), power)
+
+
+def plan_asm(fp: FleetProblem, start: FleetState | None = None) -> FleetResult:
+    """``solver.method: asm`` for a fleet: :func:`asm_fleet` from ``start`` (None: the
+    :func:`simple_start`, which raises :class:`NoSimpleStart` when it finds none), as a
+    :class:`~planner.fleet.result.FleetResult` (no bound: ``upper_bound_bps_hz`` null)."""
+    started = time.perf_counter()
+    notes = []
+    if start is None:
+        start = simple_start(fp)
+        notes.append("asm start: straight lines, the best association on them, exact powers")
+    else:
+        notes.append("asm start: the given plan")
+    if fp.bands == "shared" and fp.association is None:
+        notes.append("asm, shared band: the association of the start is kept")
+    elif fp.association is None and fp.n_uavs**fp.n_groups > MAX_ASSIGNMENTS:
+        notes.append(f"asm: {fp.n_uavs}^{fp.n_groups} associations: the start's is kept")
+    elif fp.association is None and not fp.reassociate:
+        notes.append("asm: one association for every slot, the best on the first iterate")
+    state = asm_fleet(fp, start)
+    rates = fleet_rates(fp, state.q_m, state.assoc, state.power_w)
+    uavs = []
+    for k, (name, problem) in enumerate(zip(fp.names, fp.uavs, strict=True)):
+        served = state.assoc == k
+        flight = flight_energy(problem.propulsion, state.q_m[k], problem.slot_duration_s)
+        uavs.append(
+            FleetUav(
+                name=name,
+                breaking_points_m=state.q_m[k],
+                power_w=np.where(served, state.power_w[k], 0.0),
+                rates_bps_hz=np.where(served, rates, 0.0),
+                altitude_m=problem.altitude_m,
+                propulsion_energy_j=flight.energy_j,
+                propulsion_power_w=flight.power_w,
+            )
+        )
+    separation = min_separation_m(state.q_m)
+    if separation < fp.min_separation_m * (1.0 - SEPARATION_RTOL):
+        raise PlannerError("internal: a fleet asm plan closer than min_separation_m")
+    return FleetResult(
+        method="asm",
+        status="converged" if state.converged else "iteration_limit",
+        group_names=fp.group_names,
+        slot_duration_s=fp.uavs[0].slot_duration_s,
+        uavs=tuple(uavs),
+        association=state.assoc,
+        rates_bps_hz=rates,
+        min_separation_m=separation,
+        upper_bound_bps_hz=None,
+        fleet=fp.options_dict(),
+        iterations=list(state.history),
+        solve_time_s=time.perf_counter() - started,
+        notes=notes,
+    )
 
 
 __all__ = [
     "FleetState",
+    "NoSimpleStart",
     "asm_fleet",
     "evaluations",
     "min_separation_m",
     "own_problem",
+    "plan_asm",
     "simple_start",
+    "state_from_result",
 ]
