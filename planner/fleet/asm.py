@@ -388,27 +388,45 @@ def simple_start(fp: FleetProblem) -> FleetState:
     shape = fp.uavs[0].present.shape
     if fp.association is not None:
         assoc = np.broadcast_to(np.asarray(fp.association, dtype=np.intp), shape).copy()
-    elif fp.bands == "shared":
-        score = np.stack([trajectory_gains(p, q_m[k]).sum(axis=0) for k, p in enumerate(fp.uavs)])
-        assoc = np.broadcast_to(np.argmax(score, axis=0), shape).copy()
     else:
         found = _best_association(fp, q_m, np.zeros(shape, dtype=np.intp))
-        if found is None:
+        if found is None and fp.bands != "shared":
             raise NoSimpleStart("fleet asm start: no association meets the minimum rates")
-        assoc = found
+        assoc = np.zeros(shape, dtype=np.intp) if found is None else found
     if fp.bands == "shared":
-        gains = np.stack([user_gains(p, q_m[k]) for k, p in enumerate(fp.uavs)])
-        budgets = np.array([p.max_power_w for p in fp.uavs])
-        power, feasible = shared_power(
-            gains, fp.uavs[0].present, assoc, fp.uavs[0].min_rate_bps_hz, budgets
-        )
-        if not feasible.all():
-            raise NoSimpleStart("fleet asm start: the minimum rates cannot be met (shared band)")
-        return FleetState(q_m, assoc, power)
+        return _shared_start(fp, q_m, assoc)
     evals = [evaluate(own_problem(p, assoc, k), q_m[k]) for k, p in enumerate(fp.uavs)]
     if not all(e.feasible for e in evals):
         raise NoSimpleStart("fleet asm start: the minimum rates cannot be met on straight lines")
     return FleetState(q_m, assoc, np.stack([e.power_w for e in evals]))
+
+
+def _shared_start(fp: FleetProblem, q_m: FloatArray, assoc: IntArray) -> FleetState:
+    """The best shared-band start on the straight lines among the given association (auto:
+    the orthogonal bands' best), each group to the UAV of largest summed gain, and (auto)
+    one UAV serving every group (no interference between UAVs)."""
+    shape = assoc.shape
+    candidates = [assoc]
+    if fp.association is None:
+        score = np.stack([trajectory_gains(p, q_m[k]).sum(axis=0) for k, p in enumerate(fp.uavs)])
+        candidates.append(np.broadcast_to(np.argmax(score, axis=0), shape).copy())
+        candidates += [np.full(shape, k, dtype=np.intp) for k in range(fp.n_uavs)]
+    gains = np.stack([user_gains(p, q_m[k]) for k, p in enumerate(fp.uavs)])
+    budgets = np.array([p.max_power_w for p in fp.uavs])
+    best: FleetState | None = None
+    best_value = -np.inf
+    for candidate in candidates:
+        power, feasible = shared_power(
+            gains, fp.uavs[0].present, candidate, fp.uavs[0].min_rate_bps_hz, budgets
+        )
+        if not feasible.all():
+            continue
+        value = float(fleet_rates(fp, q_m, candidate, power).sum())
+        if value > best_value:
+            best, best_value = FleetState(q_m, candidate, power), value
+    if best is None:
+        raise NoSimpleStart("fleet asm start: the minimum rates cannot be met (shared band)")
+    return best
 
 
 class NoSimpleStart(PlannerError):
