@@ -28,8 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.fleet.plan import plan_request  # noqa: E402
-from planner.plan import plan_request as plan_single  # noqa: E402
+from planner.fleet.plan import plan_request
+from planner.plan import plan_request as plan_single
 
 PAPER = Path(__file__).resolve().parents[1] / "planner" / "examples" / "paper.json"
 
@@ -118,7 +118,8 @@ def main() -> None:
         if times:
             print(
                 f"{bands}: median asm {statistics.median(times):.3f} s (max {max(times):.3f}) "
-                f"over {len(times)} seeds; median fleet/best-single {statistics.median(ratios):.3f}; "
+                f"over {len(times)} seeds; median fleet/best-single "
+                f"{statistics.median(ratios):.3f}; "
                 f"median asm/global {statistics.median(vs_global):.4f}"
             )
 

@@ -44,9 +44,11 @@ import numpy as np
 
 from planner.alternation.alternate import (
     EPS_TRAJECTORY_M,
+    STEP_SLACK_BPS_HZ,
     SeparationCheck,
     SeparationRows,
     _allowed,
+    _slackened,
     _socp_step,
     alternate,
 )
@@ -76,7 +78,7 @@ SEPARATION_RTOL = 1e-9
 MAX_ASSIGNMENTS = 200_000
 _BACKTRACKS = 8
 #: SCA steps of the shared band's power step at the end of every iteration.
-SCA_STEPS = 8
+SCA_STEPS = 4
 #: The shared band's iterations stop once one gains less than this fraction of the total.
 SHARED_MIN_GAIN_REL = 1e-4
 
@@ -194,6 +196,8 @@ def _orthogonal(fp: FleetProblem, start: FleetState) -> FleetState:
         settled = True
         for k, problem in enumerate(fp.uavs):
             mine = own_problem(problem, assoc, k)
+            if not mine.present.any():
+                continue  # it serves nobody: its path changes no rate (and keeps the separation)
             outcome = alternate(
                 mine,
                 evals[k].breaking_points_m,
@@ -301,7 +305,12 @@ def _shared(fp: FleetProblem, start: FleetState) -> FleetState:
         moved = 0.0
         for k, problem in enumerate(fp.uavs):
             mine = own_problem(problem, assoc, k)
-            q_new = _socp_step(mine, q_m[k], power[k], separation=_step_rows(fp, q_m, k))
+            if not mine.present.any():
+                continue  # it serves nobody: its path changes no rate (and keeps the separation)
+            # The step sees UAV k's closed-form powers with the single-UAV ASM's slack (no
+            # other UAV's interference: a first-order model; the true total judges the step).
+            slack = _slackened(mine, q_m[k], power[k], STEP_SLACK_BPS_HZ)
+            q_new = _socp_step(mine, q_m[k], slack, separation=_step_rows(fp, q_m, k))
             state = [power, power]
             step, new_value = _shorten(
                 fp, mine, q_m, k, q_new, functools.partial(judge, state=state), value
