@@ -42,6 +42,7 @@ from typing import Any
 import clarabel
 import numpy as np
 
+from planner.alternation._socp import Triplets, _diagonal_csc, _new_solver, _stack_csc
 from planner.model import BoolArray, FloatArray, IntArray
 
 #: The minimum rates the programmes aim at are raised by this much (bit/s/Hz), so that the
@@ -250,9 +251,14 @@ def totals_search(
     Slots where no total is feasible keep ``p_min``.
     """
     n_uavs, n_slots, _n_groups, _ = gains_knu.shape
-    per_axis = max(2, min(len(GRID_LEVELS), int(GRID_POINTS ** (1.0 / n_uavs))))
+    # A UAV that serves nobody transmits nothing: only the others' totals are searched.
+    active = np.flatnonzero([np.any(present & (assoc == k)) for k in range(n_uavs)])
+    if not len(active):
+        return p_min
+    per_axis = max(2, min(len(GRID_LEVELS), int(GRID_POINTS ** (1.0 / len(active)))))
     levels = np.asarray(GRID_LEVELS)[np.linspace(0, len(GRID_LEVELS) - 1, per_axis).astype(int)]
-    grid = np.stack(np.meshgrid(*[levels] * n_uavs, indexing="ij"), axis=-1).reshape(-1, n_uavs)
+    axes = [levels if k in active else np.zeros(1) for k in range(n_uavs)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n_uavs)
     fractions = np.broadcast_to(grid[:, None, :], (len(grid), n_slots, n_uavs))
     own = _loads(p_min, assoc, n_uavs) / budgets  # (N, K)
     fractions = np.concatenate([fractions, own[None]], axis=0)
@@ -263,10 +269,10 @@ def totals_search(
     )
     sets = [(fractions, values, powers)]
     frontier = [(fractions, least, -1)]
-    for _ in range(min(2, n_uavs - 1)):
+    for _ in range(min(2, len(active) - 1)):
         grown = []
         for base, base_least, after in frontier:
-            for k in range(after + 1, n_uavs):
+            for k in active[active > after]:
                 moved = base.copy()
                 moved[..., k] = np.minimum(base_least[..., k] * (1.0 + 1e-10), 1.0)
                 v, p, lst = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, moved)
@@ -282,7 +288,7 @@ def totals_search(
     step = np.full((n_slots, n_uavs), 0.05)
     for _ in range(REFINE_ROUNDS):
         trials = []
-        for k in range(n_uavs):
+        for k in active:
             for sign in (1.0, -1.0):
                 moved = frac.copy()
                 moved[:, k] = np.clip(moved[:, k] + sign * step[:, k], 0.0, 1.0)
@@ -295,7 +301,7 @@ def totals_search(
         # the ridge where their groups sit at their minimum rates).
         snapped = np.minimum(t_least * (1.0 + 1e-10), 1.0)
         for i in range(len(trials)):
-            k = i // 2
+            k = active[i // 2]
             keep = snapped[i].copy()
             keep[:, k] = t_frac[i][:, k]
             snapped[i] = keep
@@ -538,11 +544,9 @@ def _sca_step(
     cones.extend([_EXP] * mu)
     n_rows = n_lin + 3 * mu
 
-    from scipy import sparse
-
-    a = sparse.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(n_rows, n_x),
+    # Assembled as the trajectory step's programme is (no scipy: it costs a second to load).
+    a = _stack_csc(
+        [Triplets(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), n_rows)], n_x
     )
     q = np.zeros(n_x)
     q[r0 : r0 + m] = -1.0
@@ -550,8 +554,8 @@ def _sca_step(
     settings.verbose = False
     settings.max_iter = 100
     try:
-        solution = clarabel.DefaultSolver(
-            sparse.csc_matrix((n_x, n_x)), q, a, np.concatenate(rhs), cones, settings
+        solution = _new_solver(
+            _diagonal_csc(np.zeros(n_x)), q, a, np.concatenate(rhs), cones, settings
         ).solve()
     except Exception:  # Clarabel raises plain exceptions on bad data
         return None

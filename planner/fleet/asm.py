@@ -426,7 +426,12 @@ def _shared_start(fp: FleetProblem, q_m: FloatArray, assoc: IntArray) -> FleetSt
     best_value = -np.inf
     for candidate in candidates:
         power, feasible = shared_power(
-            gains, fp.uavs[0].present, candidate, fp.uavs[0].min_rate_bps_hz, budgets
+            gains,
+            fp.uavs[0].present,
+            candidate,
+            fp.uavs[0].min_rate_bps_hz,
+            budgets,
+            max_iterations=0,  # the asm's own power steps run the SCA
         )
         if not feasible.all():
             continue
