@@ -15,8 +15,10 @@ from planner.errors import InvalidProblem
 from planner.evaluation import evaluate, straight_line
 from planner.fleet.asm import FleetState, asm_fleet, simple_start
 from planner.fleet.evaluate import chord_min_distances, fleet_rates
+from planner.fleet.plan import plan_request
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.problem import problem_from_request
+from tests.planner.fleet.check import check_fleet_result
 
 PAPER = Path(__file__).resolve().parents[3] / "planner" / "examples" / "paper.json"
 
@@ -162,3 +164,15 @@ def test_kinematics_are_refused_by_name() -> None:
     assoc = np.zeros(fp.uavs[0].present.shape, dtype=np.intp)
     with pytest.raises(InvalidProblem, match=r"solver\.method"):
         asm_fleet(fp, FleetState(q, assoc, np.zeros((2, *assoc.shape))))
+
+
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_asm_requests_pass_the_independent_fleet_check(bands: str) -> None:
+    request = _request([-20.0, 0.0, 20.0], SIX, bands=bands, users=3)
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    assert result["method"] == "asm"
+    assert result["upper_bound_bps_hz"] is None
+    totals = [row["total_rate_bps_hz"] for row in result["iterations"]]
+    assert totals == sorted(totals)
+    assert totals[-1] == pytest.approx(result["total_rate_bps_hz"], rel=1e-12)
