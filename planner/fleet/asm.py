@@ -77,6 +77,8 @@ SEPARATION_RTOL = 1e-9
 #: Most assignments (``K ** G``) the association step enumerates; more keep the start's.
 MAX_ASSIGNMENTS = 200_000
 _BACKTRACKS = 8
+#: An orthogonal fleet's iterations stop once one gains less than this fraction of the total.
+FLEET_MIN_GAIN_REL = 1e-6
 #: SCA steps of the shared band's power step at the end of every iteration.
 SCA_STEPS = 4
 #: The shared band's iterations stop once one gains less than this fraction of the total.
@@ -211,7 +213,10 @@ def _orthogonal(fp: FleetProblem, start: FleetState) -> FleetState:
             evals[k] = outcome.evaluation
             q_m[k] = evals[k].breaking_points_m
         history.append(sum(e.total_rate_bps_hz for e in evals))
-        if settled and not changed:
+        # A fleet also stops once an iteration gains less than FLEET_MIN_GAIN_REL of the
+        # total (a fleet of one keeps the single-UAV asm's rules exactly).
+        small = fp.n_uavs > 1 and history[-1] - history[-2] < FLEET_MIN_GAIN_REL * abs(history[-1])
+        if (settled or small) and not changed:
             converged = True
             break
     power = np.stack([e.power_w for e in evals])
