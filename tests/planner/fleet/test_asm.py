@@ -9,11 +9,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from planner.alternation.alternate import alternate
 from planner.errors import InvalidProblem
 from planner.evaluation import evaluate, straight_line
-from planner.fleet.asm import FleetState, asm_fleet, simple_start
+from planner.fleet.asm import FleetState, NoSimpleStart, asm_fleet, simple_start
 from planner.fleet.evaluate import chord_min_distances, fleet_rates
 from planner.fleet.plan import plan_request
 from planner.fleet.problem import FleetProblem, fleet_from_request
@@ -176,3 +178,21 @@ def test_asm_requests_pass_the_independent_fleet_check(bands: str) -> None:
     totals = [row["total_rate_bps_hz"] for row in result["iterations"]]
     assert totals == sorted(totals)
     assert totals[-1] == pytest.approx(result["total_rate_bps_hz"], rel=1e-12)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    gap_m=st.floats(10.0, 40.0),
+    bands=st.sampled_from(["orthogonal", "shared"]),
+)
+def test_random_two_uav_fleets_keep_the_separation(seed: int, gap_m: float, bands: str) -> None:
+    rng = np.random.default_rng(seed)
+    centres = [(float(x), float(y)) for x, y in rng.uniform(-60.0, 60.0, (3, 2))]
+    request = _request([gap_m / 2, -gap_m / 2], centres, bands=bands, users=2)
+    fp = _fleet(request)
+    try:
+        start = simple_start(fp)
+    except NoSimpleStart:
+        return  # no straight-line start (rates): nothing to check
+    _check(fp, asm_fleet(fp, start))
