@@ -65,6 +65,7 @@ from planner.fleet._shared_sca import shared_power
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, user_gains
 from planner.fleet.problem import FleetProblem
 from planner.fleet.result import FleetResult, FleetUav
+from planner.fleet.separation import repair
 from planner.model import FloatArray, IntArray, segment_lengths
 from planner.power import slot_value
 from planner.problem import DISTANCE_RTOL, Problem
@@ -388,30 +389,50 @@ def evaluations(fp: FleetProblem, state: FleetState) -> list[Evaluation]:
 
 
 def simple_start(fp: FleetProblem) -> FleetState:
-    """A feasible start without the global method: straight lines, the best association on
-    them (orthogonal; shared: each group to the UAV of largest summed gain), exact powers.
+    """A feasible start without the global method: straight lines (pushed apart by the
+    separation repair of :mod:`planner.fleet.separation` where they cross), the best
+    association on them (orthogonal; shared: see :func:`_shared_start`), exact powers.
 
-    Raises :class:`~planner.errors.PlannerError` naming why when the straight lines are
-    closer than ``d``, leave the airspace, or cannot meet the minimum rates.
+    Raises :class:`NoSimpleStart` naming why when the lines cannot be kept ``d`` apart,
+    leave the airspace or the energy budget, or cannot meet the minimum rates.
     """
     q_m = np.stack([straight_line(p) for p in fp.uavs])
     if fp.n_uavs > 1 and min_separation_m(q_m) < fp.min_separation_m * (1 - SEPARATION_RTOL):
-        raise NoSimpleStart("fleet asm start: the straight lines come closer than the separation")
+        # Straight lines that cross: the global method's separation repair pushes them apart.
+        steps = np.array([p.max_step_m for p in fp.uavs])
+        repaired = repair(q_m, steps, fp.min_separation_m)
+        if repaired is None or min_separation_m(repaired) < fp.min_separation_m * (
+            1 - SEPARATION_RTOL
+        ):
+            raise NoSimpleStart(
+                "fleet asm start: the straight lines come closer than min_separation_m and "
+                "the separation repair found no way round (try solver.method global)"
+            )
+        q_m = repaired
     if not all(_path_ok(p, q_m[k]) for k, p in enumerate(fp.uavs)):
-        raise NoSimpleStart("fleet asm start: a straight line leaves the airspace or budget")
+        raise NoSimpleStart(
+            "fleet asm start: a straight line leaves the airspace or the energy budget "
+            "(try solver.method global)"
+        )
     shape = fp.uavs[0].present.shape
     if fp.association is not None:
         assoc = np.broadcast_to(np.asarray(fp.association, dtype=np.intp), shape).copy()
     else:
         found = _best_association(fp, q_m, np.zeros(shape, dtype=np.intp))
         if found is None and fp.bands != "shared":
-            raise NoSimpleStart("fleet asm start: no association meets the minimum rates")
+            raise NoSimpleStart(
+                "fleet asm start: no association meets the minimum rates on straight lines "
+                "(try solver.method global)"
+            )
         assoc = np.zeros(shape, dtype=np.intp) if found is None else found
     if fp.bands == "shared":
         return _shared_start(fp, q_m, assoc)
     evals = [evaluate(own_problem(p, assoc, k), q_m[k]) for k, p in enumerate(fp.uavs)]
     if not all(e.feasible for e in evals):
-        raise NoSimpleStart("fleet asm start: the minimum rates cannot be met on straight lines")
+        raise NoSimpleStart(
+            "fleet asm start: the minimum rates cannot be met on straight lines "
+            "(try solver.method global)"
+        )
     return FleetState(q_m, assoc, np.stack([e.power_w for e in evals]))
 
 
@@ -444,7 +465,10 @@ def _shared_start(fp: FleetProblem, q_m: FloatArray, assoc: IntArray) -> FleetSt
         if value > best_value:
             best, best_value = FleetState(q_m, candidate, power), value
     if best is None:
-        raise NoSimpleStart("fleet asm start: the minimum rates cannot be met (shared band)")
+        raise NoSimpleStart(
+            "fleet asm start: the minimum rates cannot be met on straight lines (shared "
+            "band; try solver.method global)"
+        )
     return best
 
 

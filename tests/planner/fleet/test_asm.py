@@ -196,3 +196,14 @@ def test_random_two_uav_fleets_keep_the_separation(seed: int, gap_m: float, band
     except NoSimpleStart:
         return  # no straight-line start (rates): nothing to check
     _check(fp, asm_fleet(fp, start))
+
+
+def test_crossing_straight_lines_start_from_the_separation_repair() -> None:
+    # The lanes swap: a0 flies (-40, 6) -> (40, -6), a1 the mirror; their straight lines meet.
+    request = _request([6.0, -6.0], [(0.0, -40.0), (0.0, 40.0)])
+    request["uavs"][0]["end_m"] = [40.0, -6.0]
+    request["uavs"][1]["end_m"] = [40.0, 6.0]
+    fp = _fleet(request)
+    start = simple_start(fp)
+    assert chord_min_distances(start.q_m).min() >= 10.0 * (1 - 1e-9)
+    _check(fp, asm_fleet(fp, start))
