@@ -228,6 +228,8 @@ def shared_power(
 #: :func:`totals_search`, and the coordinate-search rounds that refine the best.
 GRID_LEVELS = (0.0, 0.02, 0.06, 0.15, 0.3, 0.5, 0.75, 1.0)
 REFINE_ROUNDS = 16
+#: How many families' best points (by value) the coordinate search starts from, per slot.
+REFINE_STARTS = 7
 #: Most grid points per slot (more UAVs: a coarser grid, then the coordinate search).
 GRID_POINTS = 512
 
@@ -279,12 +281,49 @@ def totals_search(
                 sets.append((moved, v, p))
                 grown.append((moved, lst, k))
         frontier = grown
-    fractions = np.concatenate([x[0] for x in sets])
-    values = np.concatenate([x[1] for x in sets])
-    powers = np.concatenate([x[2] for x in sets])
-    best = np.argmax(values, axis=0)
+    # Every family of candidates (the grid, one UAV at its least, two) has its own basin:
+    # the best point of each family per slot, and the best few of those are refined.
     slot = np.arange(n_slots)
-    frac, value, power = fractions[best, slot], values[best, slot], powers[best, slot]
+    tops = [np.argmax(v, axis=0) for _, v, _ in sets]
+    fractions = np.stack([f[i, slot] for (f, _, _), i in zip(sets, tops, strict=True)])
+    values = np.stack([v[i, slot] for (_, v, _), i in zip(sets, tops, strict=True)])
+    powers = np.stack([p[i, slot] for (_, _, p), i in zip(sets, tops, strict=True)])
+    order = np.argsort(-values, axis=0, kind="stable")
+    value = np.full(n_slots, -np.inf)
+    power = p_min.copy()
+    for m in range(min(REFINE_STARTS, len(values))):
+        pick = order[m]
+        v, p = _refine(
+            gains_knu,
+            present,
+            assoc,
+            target_bps_hz,
+            budgets,
+            active,
+            fractions[pick, slot],
+            values[pick, slot],
+            powers[pick, slot],
+        )
+        better = v > value
+        value = np.where(better, v, value)
+        power = np.where(better[:, None], p, power)
+    return np.where(np.isfinite(value)[:, None], power, p_min)
+
+
+def _refine(
+    gains_knu: FloatArray,
+    present: BoolArray,
+    assoc: IntArray,
+    target_bps_hz: FloatArray,
+    budgets: FloatArray,
+    active: IntArray,
+    frac: FloatArray,
+    value: FloatArray,
+    power: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Coordinate search of :func:`totals_search` from ``frac`` (N, K): values and powers."""
+    n_slots, n_uavs = frac.shape
+    slot = np.arange(n_slots)
     step = np.full((n_slots, n_uavs), 0.05)
     for _ in range(REFINE_ROUNDS):
         trials = []
@@ -315,7 +354,7 @@ def totals_search(
         power = np.where(improved[:, None], t_pow[pick, slot], power)
         value = np.where(improved, t_val[pick, slot], value)
         step = np.where(improved[:, None], step, 0.5 * step)
-    return np.where(np.isfinite(value)[:, None], power, p_min)
+    return value, power
 
 
 def _closed_forms(
