@@ -294,3 +294,25 @@ def test_a_uav_hovering_on_its_only_user_plans() -> None:
     single["groups"] = request["groups"][:1]
     result = plan_request(single)
     assert result["breaking_points_m"][1] == [-100.0, 0.0]
+
+
+def test_fleet_platform_from_request_reads_a_session_request() -> None:
+    from planner import OnlineConfig
+    from planner.fleet import fleet_platform_from_request
+    from planner.online.config import SESSION_KEYS
+
+    request = _two()
+    del request["solver"]
+    request["policy"] = "greedy"
+    for group in request["groups"]:
+        del group["users"]
+    platform = fleet_platform_from_request(request, top_keys=SESSION_KEYS)
+    assert platform is not None
+    assert platform.names == ("uav1", "uav2") and len(platform.platforms) == 2
+    assert platform.platforms[1].start_m.tolist() == request["uavs"][1]["start_m"]
+    assert [g["name"] for g in platform.groups] == ["g1", "g2", "g3"]
+    one = copy.deepcopy(request)
+    one["uavs"] = one["uavs"][:1]
+    assert fleet_platform_from_request(one, top_keys=SESSION_KEYS) is None
+    config = OnlineConfig.from_request(one)  # a fleet of one is today's session
+    assert config.start_m.tolist() == one["uavs"][0]["start_m"]
