@@ -44,11 +44,11 @@ from planner.fleet.association import (
     search,
     subset_bounds,
 )
-from planner.fleet.evaluate import chord_min_distances, fleet_rates
-from planner.fleet.power import fleet_power
+from planner.fleet.evaluate import chord_min_distances, fleet_rates, sampled_min_distances
+from planner.fleet.power import fleet_power, full_power_shared
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
-from planner.fleet.separation import Violation, closest_violation, repair
+from planner.fleet.separation import Violation, closest_violation, repair, retimed
 from planner.lattice.search import lattice_search
 from planner.model import FloatArray, IntArray
 from planner.plan import PlanResult, plan
@@ -57,6 +57,9 @@ from planner.problem import Problem
 
 #: How many of the best-scored associations get the full single-UAV plans.
 KEEP = 3
+#: The time shifts the separation repair tries (fractions of the horizon; > 0 waits at the
+#: start, < 0 at the end), after the pushes alone fail.
+RETIME_DELAYS_SLOTS = (0.1, -0.1, 0.2, -0.2)
 
 
 def sub_problem(problem: Problem, mask: int) -> Problem:
@@ -91,6 +94,10 @@ class _Subplans:
 
     def _score(self, k: int, mask: int) -> float:
         if mask == 0:
+            if self.fp.uavs[k].kinematics is not None:
+                # an idle UAV's kinematic trajectory is not built yet: every UAV serves
+                self.lattice[(k, mask)] = None
+                return -np.inf
             self.lattice[(k, mask)] = self.idle_path(k)
             return 0.0
         sub = sub_problem(self.fp.uavs[k], mask)
@@ -148,11 +155,15 @@ def _masks(assoc: tuple[int, ...], n_uavs: int) -> list[int]:
 
 
 def _refuse(fp: FleetProblem) -> None:
-    for i, p in enumerate(fp.uavs):
-        if p.kinematics is not None:
-            raise InvalidProblem(
-                f"uavs[{i}].max_accel_mps2", "fleets with kinematics are not built yet"
-            )
+    with_kinematics = [p.kinematics is not None for p in fp.uavs]
+    if any(with_kinematics) and not all(with_kinematics):
+        i = with_kinematics.index(False)
+        raise InvalidProblem(
+            f"uavs[{i}].max_accel_mps2",
+            "is required on every UAV of a fleet with kinematics (mixed fleets with "
+            "kinematics are not built yet)",
+        )
+    for p in fp.uavs:
         if p.rate_model != "breaking_points":
             raise InvalidProblem(
                 "solver.rate_model", "path is not built yet for fleets (breaking_points only)"
@@ -193,10 +204,16 @@ def _paths(
 
 
 def _evaluate(
-    fp: FleetProblem, q: FloatArray, assoc: IntArray
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, *, quick: bool = False
 ) -> tuple[FloatArray, FloatArray] | None:
-    """``(power, rates)`` for paths and association, None when a minimum rate fails."""
-    power, feasible = fleet_power(fp, q, assoc)
+    """``(power, rates)`` for paths and association, None when a minimum rate fails.
+
+    ``quick`` (ranking candidates): a shared band's powers by the full-power allocation
+    alone, not the SCA (which runs on the plan that is returned)."""
+    if quick and fp.bands == "shared":
+        power, feasible = full_power_shared(fp, q, np.asarray(assoc, dtype=np.intp))
+    else:
+        power, feasible = fleet_power(fp, q, assoc)
     if not feasible.all():
         return None
     return power, fleet_rates(fp, q, assoc, power)
@@ -243,9 +260,17 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             continue
         q, results = found
         assoc = _assoc(fp, cand)
-        evaluated = _evaluate(fp, q, assoc)
+        evaluated = _evaluate(fp, q, assoc, quick=True)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
-        fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+        if _kinematic(fp):
+            violation = _sampled_violation(fp, results)
+            if violation is not None:
+                worst = worst or violation
+                continue
+            evaluated = _evaluate(fp, q, assoc)
+            fixed = None if evaluated is None else (q, *evaluated)
+        else:
+            fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
         if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
@@ -261,7 +286,7 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         bound = _checked_bound(
             fp, repaired, assoc, float(rates.sum()), _bound(fp, slot_bounds, subplans, exact), notes
         )
-        result = _result(fp, repaired, assoc, power, rates, bound, notes)
+        result = _result(fp, repaired, assoc, power, rates, bound, notes, results)
         return replace(
             result, status="converged" if converged else "iteration_limit", iterations=history
         )
@@ -276,8 +301,13 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         [],
         0.0,
         f"UAVs {fp.names[worst.first]!r} and {fp.names[worst.second]!r} come "
-        f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}) and "
-        "the separation repair found no paths that keep it and every minimum rate",
+        f"{worst.distance_m:.6g} m close in slot {worst.slot} (min_separation_m {d:g}); "
+        + (
+            "no repair is built for kinematic trajectories (every association planned "
+            "came closer)"
+            if _kinematic(fp)
+            else "the separation repair found no paths that keep it and every minimum rate"
+        ),
     )
 
 
@@ -293,8 +323,18 @@ def _repaired(
     idle = np.array([m == 0 for m in masks], dtype=np.float64)
     tries = ([idle] if idle.any() else []) + [np.ones(fp.n_uavs)]
     tries += [np.eye(fp.n_uavs)[k] for k in range(fp.n_uavs) if masks[k]]
-    for weights in tries:
-        repaired = repair(q, steps, fp.min_separation_m, weights)
+    starts = [(q, weights) for weights in tries]
+    # Then time shifts: a UAV waits at its start (or at its end) and flies its path faster,
+    # so that it passes the crossing before or after the other; the pushes finish the job.
+    for k in sorted(range(fp.n_uavs), key=lambda k: masks[k] != 0):
+        for delay in RETIME_DELAYS_SLOTS:
+            shifted = retimed(q[k], float(steps[k]), delay * fp.slots)
+            if shifted is not None:
+                moved = q.copy()
+                moved[k] = shifted
+                starts.append((moved, np.eye(fp.n_uavs)[k]))
+    for start, weights in starts:
+        repaired = repair(start, steps, fp.min_separation_m, weights)
         if repaired is None or not all(_allowed(p, repaired[k]) for k, p in enumerate(fp.uavs)):
             continue
         evaluated = _evaluate(fp, repaired, assoc)
@@ -334,6 +374,27 @@ def _checked_bound(
     return bound
 
 
+def _kinematic(fp: FleetProblem) -> bool:
+    return fp.uavs[0].kinematics is not None
+
+
+def _sampled_violation(fp: FleetProblem, plans: list[PlanResult | None]) -> Violation | None:
+    """Kinematics: the closest pair over the trajectories' common samples when closer than
+    d (no repair: moving a point would undo the kinematic fit), else None."""
+    points = []
+    for result in plans:
+        if result is None or result.kinematic is None:
+            return Violation(0, 1, 0, 0.0)
+        points.append(result.kinematic.trajectory.position_m)
+    dist = sampled_min_distances(np.stack(points))
+    k, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    if dist[k, j] >= fp.min_separation_m * (1.0 - 1e-9):
+        return None
+    samples = np.linalg.norm(points[k] - points[j], axis=-1)
+    slot = 1 + int(np.argmin(samples)) * fp.slots // max(1, len(samples) - 1)
+    return Violation(int(min(k, j)), int(max(k, j)), min(slot, fp.slots), float(dist[k, j]))
+
+
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:
     return np.array(
         np.broadcast_to(np.array(cand.association, dtype=np.intp), (fp.slots, fp.n_groups))
@@ -352,7 +413,7 @@ def _pre_value(fp: FleetProblem, subplans: _Subplans, cand: Candidate) -> float:
         value = -np.inf
         if all(p is not None for p in paths):
             q = np.stack([p for p in paths if p is not None])
-            evaluated = _evaluate(fp, q, _assoc(fp, cand))
+            evaluated = _evaluate(fp, q, _assoc(fp, cand), quick=True)
             value = -np.inf if evaluated is None else float(evaluated[1].sum())
         subplans.shared_values[key] = value
     return subplans.shared_values[key]
@@ -366,11 +427,13 @@ def _result(
     rates: FloatArray,
     bound: float | None,
     notes: list[str],
+    plans: list[PlanResult | None],
 ) -> FleetResult:
     uavs = []
     for k, (name, problem) in enumerate(zip(fp.names, fp.uavs, strict=True)):
         served = assoc == k
         flight = flight_energy(problem.propulsion, q[k], problem.slot_duration_s)
+        kin = None if plans[k] is None else plans[k].kinematic  # type: ignore[union-attr]
         uavs.append(
             FleetUav(
                 name=name,
@@ -378,11 +441,21 @@ def _result(
                 power_w=np.where(served, power[k], 0.0),
                 rates_bps_hz=np.where(served, rates, 0.0),
                 altitude_m=problem.altitude_m,
-                propulsion_energy_j=flight.energy_j,
-                propulsion_power_w=flight.power_w,
+                propulsion_energy_j=flight.energy_j
+                if kin is None
+                else float(plans[k].propulsion_energy_j),  # type: ignore[union-attr]
+                propulsion_power_w=flight.power_w
+                if kin is None
+                else plans[k].propulsion_power_w,  # type: ignore[union-attr]
+                velocities_mps=None if kin is None else kin.velocities_mps,
+                trajectory=None if kin is None else kin.trajectory,
             )
         )
-    separation = float(chord_min_distances(q).min())
+    if _kinematic(fp):  # issue 21's trajectories: separation on their samples
+        samples = np.stack([u.trajectory.position_m for u in uavs])  # type: ignore[union-attr]
+        separation = float(sampled_min_distances(samples).min())
+    else:
+        separation = float(chord_min_distances(q).min())
     if separation < fp.min_separation_m * (1.0 - 1e-9):
         raise PlannerError("internal: a fleet plan closer than min_separation_m")
     return FleetResult(

@@ -133,13 +133,25 @@ def test_paper_refuses_a_fleet_with_its_reason() -> None:
         plan_request(request)
 
 
-def test_kinematics_in_a_fleet_are_refused_naming_the_uav() -> None:
+def test_kinematics_on_some_uavs_only_are_refused_naming_the_first_without() -> None:
     request = _two()
-    request["uavs"][1]["max_accel_mps2"] = 10.0
+    request["uavs"][0]["max_accel_mps2"] = 10.0
     with pytest.raises(InvalidProblem) as err:
         plan_request(request)
     assert err.value.field == "uavs[1].max_accel_mps2"
     assert "not built yet" in err.value.message
+
+
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_a_fleet_with_kinematics_keeps_d_on_its_sampled_trajectories(bands: str) -> None:
+    request = fleet_request(2, 3, seed=1, fleet={"bands": bands})
+    request["horizon"] = {"duration_s": 16.0, "slots": 8}
+    for uav in request["uavs"]:
+        uav["max_accel_mps2"] = 2.5
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    for uav in result["uavs"]:
+        assert {"velocities_mps", "trajectory"} <= set(uav)
 
 
 def test_starts_closer_than_d_name_both_uavs() -> None:
@@ -282,3 +294,25 @@ def test_a_uav_hovering_on_its_only_user_plans() -> None:
     single["groups"] = request["groups"][:1]
     result = plan_request(single)
     assert result["breaking_points_m"][1] == [-100.0, 0.0]
+
+
+def test_fleet_platform_from_request_reads_a_session_request() -> None:
+    from planner import OnlineConfig
+    from planner.fleet import fleet_platform_from_request
+    from planner.online.config import SESSION_KEYS
+
+    request = _two()
+    del request["solver"]
+    request["policy"] = "greedy"
+    for group in request["groups"]:
+        del group["users"]
+    platform = fleet_platform_from_request(request, top_keys=SESSION_KEYS)
+    assert platform is not None
+    assert platform.names == ("uav1", "uav2") and len(platform.platforms) == 2
+    assert platform.platforms[1].start_m.tolist() == request["uavs"][1]["start_m"]
+    assert [g["name"] for g in platform.groups] == ["g1", "g2", "g3"]
+    one = copy.deepcopy(request)
+    one["uavs"] = one["uavs"][:1]
+    assert fleet_platform_from_request(one, top_keys=SESSION_KEYS) is None
+    config = OnlineConfig.from_request(one)  # a fleet of one is today's session
+    assert config.start_m.tolist() == one["uavs"][0]["start_m"]
