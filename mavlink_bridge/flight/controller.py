@@ -1193,8 +1193,12 @@ class FlightController(StreamingController):
         self._transit = transit
         return self._send_transit_leg(now)
 
-    def abort(self, action: str, now: float) -> list[Message]:
-        """The operator takes the vehicle back: ``"hold"``, ``"rtl"`` or ``"land"``."""
+    def abort(self, action: str, now: float, reason: str | None = None) -> list[Message]:
+        """The operator takes the vehicle back: ``"hold"``, ``"rtl"`` or ``"land"``.
+
+        ``reason``: why, when it is not the operator (a fleet flight holding this
+        vehicle because of another, :mod:`mavlink_bridge.flight.fleet`).
+        """
         if action not in ABORT_ACTIONS:
             raise BridgeInputError("action", f"must be one of {', '.join(ABORT_ACTIONS)}")
         if self._state in (FlightState.OVERRIDDEN, FlightState.DONE, FlightState.ABORTED):
@@ -1205,5 +1209,5 @@ class FlightController(StreamingController):
         self._pending = {k: c for k, c in self._pending.items() if c.purpose == "abort"}
         self._echo_deadline = self._finish_deadline = None
         self._next_arm = None
-        self._enter(FlightState.ABORTED, now, f"aborted by the operator: {action}")
+        self._enter(FlightState.ABORTED, now, reason or f"aborted by the operator: {action}")
         return out

@@ -301,10 +301,10 @@ class GuidedFlight:
         with self._lock:
             return self.controller.flown[since:]
 
-    def abort(self, action: str = "hold") -> None:
-        """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"``."""
+    def abort(self, action: str = "hold", reason: str | None = None) -> None:
+        """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"`` (``reason``: why)."""
         with self._lock:
-            self._after(self.controller.abort(action, self._clock()))
+            self._after(self.controller.abort(action, self._clock(), reason))
 
     @property
     def state(self) -> str:

@@ -21,6 +21,7 @@ from fastapi_offline import FastAPIOffline
 from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
+from service.api.fleet_flights import FleetFlights
 from service.api.flights import FlightManager
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimitMiddleware, JsonBodyMiddleware, MetricsMiddleware
@@ -96,7 +97,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     live = FlightManager(settings, repo, fleet, metrics)
     # Issue 21: POST /v1/plans/{id}/flight; set before the supervisor starts, which may
     # take a plan's flight over at once (and must then feed it).
-    live.plans = PlanFlights(repo, live)
+    # Issue 25: a fleet plan's flight (FleetFlights), a one-UAV plan's through PlanFlights.
+    live.plans = FleetFlights(repo, live, PlanFlights(repo, live))
     live.start()
     app.state.skycast = state = AppState(settings, repo, plan_pool, slot_pool, fleet, metrics, live)
     wall = WallScheduler(state, settings.clock_lease_s, settings.clock_poll_s).start()

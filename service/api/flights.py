@@ -57,6 +57,7 @@ from service.api.transit import check_transits, transit_planner_for
 from service.db import (
     ClaimRecord,
     FlightRecord,
+    NewFlight,
     Repository,
     SessionFlyingError,
     VehicleClaimedError,
@@ -192,6 +193,8 @@ class LiveFlight:
     rates: FlownRates | None = None  # issue 21: the flown rate (None: not computable)
     points: dict[int, tuple[float, float]] = field(default_factory=dict)  # decided q[n]
     start_m: tuple[float, float] = (0.0, 0.0)  # q[0]
+    uav: str | None = None  # issue 25: the UAV of a fleet flight this vehicle flies
+    fleet_id: str | None = None  # ... and that fleet flight's id
     _rates_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def view(self) -> dict[str, Any]:
@@ -201,8 +204,9 @@ class LiveFlight:
         per_slot, totals = self.flown_figures()
         for row in view["targets"]:
             row.update(per_slot.get(row["slot"], {}))
+        fleet = {} if self.fleet_id is None else {"uav": self.uav, "fleet_flight": self.fleet_id}
         return {**view, **totals, "id": self.id, "session": self.session_id,
-                "vehicle": self.vehicle, "fence": self.fence}  # fmt: skip
+                "vehicle": self.vehicle, "fence": self.fence, **fleet}  # fmt: skip
 
     def flown_figures(self) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
         """Per-slot figures and totals (:mod:`service.api.flown`) of the positions so far."""
@@ -255,6 +259,34 @@ class LiveFlight:
         )
         with self._rates_lock:
             self.rates.add(plan)
+
+
+def single_vehicle(body: FlightRequest) -> str:
+    """``body.vehicle`` of a one-UAV flight: ``vehicles`` there is a 422 naming it."""
+    if body.vehicles is not None:
+        raise RequestInvalidError(
+            "vehicles", "vehicles is for a fleet's flight; this one flies one UAV: give vehicle"
+        )
+    if body.vehicle is None:
+        raise RequestInvalidError("vehicle", "required: the configured vehicle to fly")
+    return body.vehicle
+
+
+@dataclass
+class PreparedFlight:
+    """A flight checked and not yet claimed (:meth:`FlightManager.prepare`)."""
+
+    session_id: str
+    session_pk: int
+    vehicle: str
+    body: FlightRequest
+    config: dict[str, Any]
+    settings: FlightSettings
+    origin: Origin
+    start_m: tuple[float, float]
+    initial: dict[str, Any]
+    flight_id: str
+    uav: str | None = None
 
 
 def stored_view(record: FlightRecord) -> dict[str, Any]:
@@ -343,7 +375,33 @@ class FlightManager:
         session = self.repo.get_session(session_id)
         if session is None or session.status != "active":
             raise NotFoundError(f"no active session {session_id!r}")
-        self.fleet.connection(body.vehicle)  # 404 for an unknown vehicle
+        if "uavs" in session.config:
+            if body.vehicles is None:
+                raise RequestInvalidError(
+                    "vehicle", "this session is a fleet's: give vehicles {UAV_NAME: VEHICLE_NAME}"
+                )
+            # Refused loudly rather than flown half: a fleet session's decisions are not
+            # split per UAV here yet (fly a fleet plan: POST /v1/plans/{id}/flight).
+            raise RequestInvalidError(
+                "vehicles",
+                "a fleet session cannot be flown live yet; a fleet plan can "
+                "(POST /v1/plans/{id}/flight with vehicles)",
+            )
+        vehicle = single_vehicle(body)
+        prepared = self.prepare(session_id, body.model_copy(update={"vehicle": vehicle}))
+        live = self.claim([prepared])[0]
+        self.take_control(live, prepared)
+        return live.view()
+
+    def prepare(
+        self, session_id: str, body: FlightRequest, uav: str | None = None
+    ) -> PreparedFlight:
+        """Check a flight of ``session_id`` on ``body.vehicle`` before anything is claimed."""
+        session = self.repo.get_session(session_id)
+        if session is None or session.status != "active":
+            raise NotFoundError(f"no active session {session_id!r}")
+        vehicle = single_vehicle(body)
+        self.fleet.connection(vehicle)  # 404 for an unknown vehicle
         if session.last_slot != 0:
             raise ConflictError(
                 f"a live flight starts at slot 0; session {session_id} is at slot "
@@ -354,8 +412,7 @@ class FlightManager:
         settings = flight_settings(config, session.slots, body, self.settings.flight_arm_timeout_s)
         origin = Origin(body.origin.lat_deg, body.origin.lon_deg, body.origin.alt_m)
         start_m = (float(config["uav"]["start_m"][0]), float(config["uav"]["start_m"][1]))
-        flight_id = new_id()
-        initial = {
+        initial: dict[str, Any] = {
             "state": "preparing",
             "slot": 0,
             "position_m": None,
@@ -364,35 +421,68 @@ class FlightManager:
             "events": [],
             "reason": None,
         }
+        return PreparedFlight(
+            session_id, session.pk, vehicle, body, config, settings, origin, start_m, initial,
+            new_id(), uav,
+        )  # fmt: skip
+
+    def claim(
+        self, prepared: list[PreparedFlight], fleet_id: str | None = None
+    ) -> list[LiveFlight]:
+        """Store the flights and claim their vehicles, all or none (409 naming the holder)."""
+        if fleet_id is not None:
+            for p in prepared:
+                p.initial.update({"uav": p.uav, "fleet_flight": fleet_id})
         try:
-            self.repo.flights.create(
-                flight_id=flight_id,
-                session_pk=session.pk,
-                session_id=session_id,
-                vehicle=body.vehicle,
+            self.repo.flights.create_many(
+                [
+                    NewFlight(
+                        flight_id=p.flight_id,
+                        session_pk=p.session_pk,
+                        session_id=p.session_id,
+                        vehicle=p.vehicle,
+                        request=p.body.model_dump(mode="json"),
+                        view=p.initial,
+                    )
+                    for p in prepared
+                ],
                 owner=self.owner,
                 state="preparing",
-                request=body.model_dump(mode="json"),
-                view=initial,
             )
         except VehicleClaimedError as exc:
             holder = exc.claim.session_id if exc.claim is not None else None
+            vehicle = exc.claim.vehicle if exc.claim is not None else prepared[0].vehicle
             raise ConflictError(
-                f"vehicle {body.vehicle!r} is controlled by session {holder}",
-                vehicle=body.vehicle,
+                f"vehicle {vehicle!r} is controlled by session {holder}"
+                + ("; nothing was claimed" if len(prepared) > 1 else ""),
+                vehicle=vehicle,
                 session=holder,
             ) from None
         except SessionFlyingError as exc:
             raise ConflictError(
-                f"session {session_id} already flies vehicle {exc.flight.vehicle!r}",
+                f"session {exc.flight.session_id} already flies vehicle {exc.flight.vehicle!r}",
                 vehicle=exc.flight.vehicle,
-                session=session_id,
+                session=exc.flight.session_id,
             ) from None
-        live = LiveFlight(flight_id, session_id, session.pk, body.vehicle, settings.slot_wall_s)
-        live.rates = FlownRates(config, settings.slot_duration_s, settings.speedup)
-        live.start_m = start_m
+        lives = []
+        for p in prepared:
+            live = LiveFlight(
+                p.flight_id, p.session_id, p.session_pk, p.vehicle, p.settings.slot_wall_s
+            )
+            live.rates = FlownRates(p.config, p.settings.slot_duration_s, p.settings.speedup)
+            live.start_m = p.start_m
+            live.uav, live.fleet_id = p.uav, fleet_id
+            lives.append(live)
+        return lives
+
+    def take_control(self, live: LiveFlight, p: PreparedFlight) -> None:
+        """Fence, GUIDED, arm, take off: returns once the vehicle accepted control.
+
+        A failure fails the flight (stored, claim released) and is raised.
+        """
+        config, body, origin, start_m = p.config, p.body, p.origin, p.start_m
         try:
-            link = self.fleet.link(body.vehicle)
+            link = self.fleet.link(live.vehicle)
             check = target_check_for(config)
             planner = transit_planner_for(config)
             if planner is not None:
@@ -417,7 +507,7 @@ class FlightManager:
                 live.fence = enable_fence(link, mode).view()
             live.guided = GuidedFlight(
                 link,
-                settings,
+                p.settings,
                 origin,
                 start_m,
                 on_event=self._listener(live),
@@ -430,9 +520,8 @@ class FlightManager:
             self._save(live)
             live.guided.wait_accepted(self.settings.flight_arm_timeout_s + 30.0)
         except BaseException as exc:
-            self._fail_start(live, initial, exc)
+            self._fail_start(live, p.initial, exc)
             raise
-        return live.view()
 
     def _fail_start(self, live: LiveFlight, initial: dict[str, Any], exc: BaseException) -> None:
         reason = " ".join(str(exc).split()) or type(exc).__name__
@@ -787,6 +876,7 @@ class FlightManager:
         live = LiveFlight(
             record.id, record.session_id, record.session_pk, record.vehicle, slot_wall_s
         )
+        live.uav, live.fleet_id = record.view.get("uav"), record.view.get("fleet_flight")
         if session is not None:  # the flown rate of the slots decided from now on
             resumed = flight_settings(config, session.slots, request)
             live.rates = FlownRates(config, resumed.slot_duration_s, resumed.speedup)

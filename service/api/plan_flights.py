@@ -41,7 +41,7 @@ from service.api.flights import TERMINAL, FlightManager, LiveFlight
 from service.api.schemas import FlightRequest
 from service.db import DecisionRecord, Repository, SlotTakenError
 
-__all__ = ["PlanFlights", "refuse_plan_slot", "session_config"]
+__all__ = ["PlanFlights", "refuse_plan_slot", "session_config", "slot_answer"]
 
 log = logging.getLogger("skycast.flights")
 READY_WAIT_S = 600.0  # the feeder waits this long (wall) for the vehicle to reach q[0]
@@ -86,6 +86,17 @@ def slot_segment(trajectory: dict[str, Any], slot: int, slots: int) -> dict[str,
         "position_m": trajectory["position_m"][lo:hi],
         "velocity_mps": trajectory["velocity_mps"][lo:hi],
         "acceleration_mps2": trajectory["acceleration_mps2"][lo:hi],
+    }
+
+
+def slot_answer(decision: DecisionRecord) -> dict[str, Any]:
+    """What a flight keeps of a plan's stored slot decision (as a session's slot answer)."""
+    return {
+        "slot": decision.slot,
+        "breaking_point_m": decision.breaking_point_m,
+        "power_w": decision.power_w,
+        "slot_rate_bps_hz": decision.slot_rate_bps_hz,
+        **(decision.kinematics or {}),
     }
 
 
@@ -240,13 +251,7 @@ class PlanFlights:
             except Exception:
                 log.exception("plan flight %s: slot %d not stored", session.id, decision.slot)
                 return
-            answer = {
-                "slot": decision.slot,
-                "breaking_point_m": decision.breaking_point_m,
-                "power_w": decision.power_w,
-                "slot_rate_bps_hz": decision.slot_rate_bps_hz,
-                **(decision.kinematics or {}),
-            }
+            answer = slot_answer(decision)
             self.flights.decided(
                 session.id, decision.slot, decision.breaking_point_m, arrived, answer, item.users
             )

@@ -448,9 +448,24 @@ class FlightOrigin(OriginIn):
 
 
 class FlightRequest(StrictIn):
-    """Fly an online session live on a configured vehicle, slot by slot."""
+    """Fly an online session live on a configured vehicle, slot by slot.
 
-    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    A fleet (issue 25) gives ``vehicles`` (UAV name -> vehicle name, every UAV once,
+    the vehicles distinct) instead of ``vehicle``.
+    """
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    vehicles: (
+        dict[
+            Annotated[str, Field(min_length=1, max_length=64)],
+            Annotated[str, Field(min_length=1, max_length=64)],
+        ]
+        | None
+    ) = Field(
+        default=None,
+        description="a fleet's flight: its vehicle per UAV name (every UAV exactly once, the "
+        "vehicles distinct), instead of vehicle",
+    )
     origin: FlightOrigin
     takeoff: bool = True
     finish: Literal["hover", "land", "rtl"] = "hover"
@@ -595,6 +610,21 @@ class FlightOut(_Out):
     tracking_error_m: dict[str, float] | None = Field(
         default=None, description="rms and max of flown minus planned position"
     )
+
+
+class FleetFlightOut(_Out):
+    """A fleet's live flight (issue 25): one of today's flights per UAV."""
+
+    id: str
+    session: str | None = None
+    plan: str | None = None
+    state: str = Field(description="the worst of the members' states, or holding")
+    fleet: Literal[True] = True
+    reason: str | None = None
+    flights: dict[str, FlightOut] = Field(description="UAV name -> its vehicle's flight")
+    coordinator: str | None = None
+    released_slot: int | None = None
+    min_segment_distance_m: float | None = None
 
 
 class UploadOut(_Out):

@@ -124,6 +124,15 @@ def register(subparsers: Any) -> None:
         "FENCE_*, PX4 GF_*)",
     )
     p.add_argument(
+        "--vehicles",
+        type=int,
+        default=1,
+        metavar="K",
+        help="run K independent vehicles (default 1): vehicle i (1-based) has MAVLink system "
+        "id i and listens on the --listen port + (i-1) (port 0: each its own free port); "
+        "each is printed as one vehicle is",
+    )
+    p.add_argument(
         "--duration-s", type=float, help="stop after this many seconds (default: run until Ctrl-C)"
     )
     p.set_defaults(handler=_run)
@@ -164,9 +173,22 @@ def _acceleration_mps2(args: argparse.Namespace) -> float:
     return 2.5 if args.acceleration_mps2 is None else float(args.acceleration_mps2)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _listen_of(listen: str, index: int) -> str:
+    """Vehicle ``index``'s (0-based) address: the --listen port + index (0 stays 0)."""
+    scheme, sep, rest = listen.partition(":")
+    host, colon, port = rest.rpartition(":")
+    if not (sep and colon and port.isdigit()):
+        return listen  # malformed: the mock's own check names it
+    number = int(port)
+    if number and number + index > 65535:
+        raise CliError(
+            f"--vehicles: port {number} + {index} is beyond 65535", EXIT_BAD_INPUT
+        )
+    return f"{scheme}:{host}:{number + index if number else 0}"
+
+
+def _mock(args: argparse.Namespace, listen: str, system_id: int) -> Any:
     from mavlink_bridge import BridgeInputError, FaultConfig, MockAutopilot
-    from mavlink_bridge.mock.params import SPELLINGS
 
     acceleration = _acceleration_mps2(args)
     try:
@@ -178,7 +200,7 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
         mock = MockAutopilot(
-            args.listen,
+            listen,
             args.flavor,
             args.speedup,
             faults,
@@ -194,6 +216,7 @@ def _run(args: argparse.Namespace) -> int:
             angle_max_deg=args.angle_max / 100.0,
             guid_options=args.guid_options,
             param_names=args.param_names,
+            system_id=system_id,
         )
     except BridgeInputError as exc:
         flag = _PARAM_FLAGS.get(exc.field, f"--{exc.field.replace('_', '-')}")
@@ -213,36 +236,63 @@ def _run(args: argparse.Namespace) -> int:
                 f"number, got {text!r}",
                 EXIT_BAD_INPUT,
             )
+    return mock
+
+
+def _summary(args: argparse.Namespace, mock: Any, label: str) -> None:
+    from mavlink_bridge.mock.params import SPELLINGS
+
+    limits = {row[0] for row in SPELLINGS[mock.params.spelling]}
+    values = [
+        f"{m.param_id}={m.param_value:g}" for m in mock.params.read_all() if m.param_id in limits
+    ]
+    print(
+        f"{label}parameters ({mock.params.spelling}): {', '.join(values) or 'none'}",
+        file=sys.stderr,
+        flush=True,
+    )
+    fence = mock.fence_status()
+    if fence["active"]:
+        print(
+            f"{label}geofence: {len(mock.fence())} items, {fence['breach_count']} breach(es)",
+            file=sys.stderr,
+        )
+
+
+def _run(args: argparse.Namespace) -> int:
+    if not 1 <= args.vehicles <= 255:
+        raise CliError(
+            f"--vehicles: must be between 1 and 255 (MAVLink system ids), got {args.vehicles}",
+            EXIT_BAD_INPUT,
+        )
+    mocks = [_mock(args, _listen_of(args.listen, i), i + 1) for i in range(args.vehicles)]
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with mock:
-        print(
-            f"mock autopilot ({args.flavor}) listening on {args.listen.split(':')[0]}:"
-            f"{mock.host}:{mock.port}; connect with {mock.connection}",
-            file=sys.stderr,
-            flush=True,
-        )
+    started: list[Any] = []
+    try:
+        for mock in mocks:
+            mock.start()
+            started.append(mock)
+            # One vehicle prints exactly as before; K of them say which is which.
+            label = ""
+            if len(mocks) > 1:
+                label = f"vehicle {mock.system_id} (system id {mock.system_id}): "
+            print(
+                f"{label}mock autopilot ({args.flavor}) listening on "
+                f"{args.listen.split(':')[0]}:{mock.host}:{mock.port}; connect with "
+                f"{mock.connection}",
+                file=sys.stderr,
+                flush=True,
+            )
         try:
             stop.wait(args.duration_s)
         except KeyboardInterrupt:
             pass
         finally:
             signal.signal(signal.SIGTERM, previous)
-        limits = {row[0] for row in SPELLINGS[mock.params.spelling]}
-        values = [
-            f"{m.param_id}={m.param_value:g}"
-            for m in mock.params.read_all()
-            if m.param_id in limits
-        ]
-        print(
-            f"parameters ({mock.params.spelling}): {', '.join(values) or 'none'}",
-            file=sys.stderr,
-            flush=True,
-        )
-        fence = mock.fence_status()
-        if fence["active"]:
-            print(
-                f"geofence: {len(mock.fence())} items, {fence['breach_count']} breach(es)",
-                file=sys.stderr,
-            )
+        for mock in mocks:
+            _summary(args, mock, f"vehicle {mock.system_id}: " if len(mocks) > 1 else "")
+    finally:
+        for mock in started:
+            mock.stop()
     return 0

@@ -5,7 +5,10 @@ command and the systemd unit all run it, and the restart tests start it as a
 subprocess.  Settings come from the environment (``SKYCAST_*``); ``--host``
 and ``--port`` override ``SKYCAST_HOST`` / ``SKYCAST_PORT``.  With
 ``--mock-vehicle NAME`` a mock ArduPilot autopilot runs in-process on a
-loopback port and is added to the configured vehicles as ``NAME``.
+loopback port and is added to the configured vehicles as ``NAME``; the option
+is repeatable (``--mock-vehicle uav1 --mock-vehicle uav2``: one independent
+mock each, the i-th with MAVLink system id i, on a free port of its own), as
+a fleet flight needs one vehicle per UAV.
 """
 
 from __future__ import annotations
@@ -27,14 +30,17 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--mock-vehicle",
         metavar="NAME",
-        help="also run a mock autopilot in-process, configured as vehicle NAME",
+        action="append",
+        default=[],
+        help="also run a mock autopilot in-process, configured as vehicle NAME (repeatable: "
+        "one mock per NAME, the i-th with MAVLink system id i)",
     )
     p.add_argument(
         "--mock-speedup",
         type=float,
         default=5.0,
         metavar="X",
-        help="flight speed-up of the mock vehicle (default 5)",
+        help="flight speed-up of the mock vehicles (default 5)",
     )
     p.add_argument(
         "--root-path",
@@ -82,16 +88,24 @@ def _serve(args: argparse.Namespace) -> int:
         raise CliError(f"--root-path: must start with '/', got {args.root_path!r}")
     if not 0 <= port <= 65535:
         raise CliError(f"--port: must be between 0 and 65535, got {port}")
-    mock = None
     vehicles = dict(settings.vehicles)
+    if len(set(args.mock_vehicle)) != len(args.mock_vehicle):
+        raise CliError(f"--mock-vehicle: names must differ, got {args.mock_vehicle}")
+    mocks: list[Any] = []
     if args.mock_vehicle:
         from mavlink_bridge import MockAutopilot
 
-        mock = MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.mock_speedup).start()
-        vehicles[args.mock_vehicle] = mock.connection
+        for index, name in enumerate(args.mock_vehicle):
+            mock = MockAutopilot(
+                listen="tcp:127.0.0.1:0", speedup=args.mock_speedup, system_id=index + 1
+            ).start()
+            mocks.append(mock)
+            vehicles[name] = mock.connection
     try:
         sock = bind(host, port)
     except OSError as exc:
+        for mock in mocks:
+            mock.stop()
         raise CliError(f"cannot listen on {host}:{port}: {exc.strerror}", EXIT_BAD_INPUT) from exc
     settings = settings.model_copy(
         update={"host": host, "port": sock.getsockname()[1], "vehicles": vehicles}
@@ -118,6 +132,6 @@ def _serve(args: argparse.Namespace) -> int:
         )
     finally:
         sock.close()
-        if mock is not None:
+        for mock in mocks:
             mock.stop()
     return 0

@@ -5,6 +5,7 @@ from service.db.flights import (
     FlightRecord,
     FlightStatus,
     FlightStore,
+    NewFlight,
     SessionFlyingError,
     VehicleClaimedError,
 )
@@ -24,6 +25,7 @@ __all__ = [
     "FlightRecord",
     "FlightStatus",
     "FlightStore",
+    "NewFlight",
     "PlanRecord",
     "Repository",
     "SessionFlyingError",

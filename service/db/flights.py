@@ -59,6 +59,18 @@ class VehicleClaimedError(Exception):
         self.claim = claim
 
 
+@dataclass(frozen=True)
+class NewFlight:
+    """One flight to store with its vehicle's claim (:meth:`FlightStore.create_many`)."""
+
+    flight_id: str
+    session_pk: int
+    session_id: str
+    vehicle: str
+    request: dict[str, Any]
+    view: dict[str, Any]
+
+
 class SessionFlyingError(Exception):
     """The session already has a flight that has not ended (``flight`` is it)."""
 
@@ -290,53 +302,88 @@ class FlightStore(Store):
         SessionFlyingError
             The session already has a flight that has not ended.
         """
-        now = utcnow()
-        try:
-            with self._tx() as s:
-                # The claim is written first: it takes SQLite's write lock before any read,
-                # so a racing replica waits (busy timeout) and then meets the primary key.
-                s.execute(
-                    insert(VehicleClaimRow).values(
-                        vehicle=vehicle,
-                        session_id=session_id,
-                        flight_id=flight_id,
-                        owner=owner,
-                        epoch=0,
-                        claimed_at=db_now(),
-                        renewed_at=db_now(),
-                    )
-                )
-                current = s.scalar(
-                    select(FlightRow).where(
-                        FlightRow.session_pk == session_pk, FlightRow.ended_at.is_(None)
-                    )
-                )
-                if current is not None:
-                    raise SessionFlyingError(_flight(s, current))  # rolls the claim back
-                row = FlightRow(
-                    id=flight_id,
+        return self.create_many(
+            [
+                NewFlight(
+                    flight_id=flight_id,
                     session_pk=session_pk,
                     session_id=session_id,
                     vehicle=vehicle,
-                    created_at=now,
-                    updated_at=now,
-                    state=state,
                     request=request,
-                    snapshot=None,
                     view=view,
                 )
-                parts = flight_layout.split(view, None)
-                new_events = flight_layout.split_events(parts, [], event_key)
-                row.view = parts.view
-                s.add(row)
-                s.flush()
-                written = write_rows(s, _Written(row.pk), parts, new_events)
-                record = _flight(s, row)
+            ],
+            owner=owner,
+            state=state,
+        )[0]
+
+    def create_many(
+        self, flights: list[NewFlight], *, owner: str, state: str
+    ) -> list[FlightRecord]:
+        """Store new flights and claim all their vehicles in one transaction: all or none.
+
+        A fleet flight (issue 25) claims every vehicle this way: a conflict on any one
+        stores and claims nothing.
+
+        Raises
+        ------
+        VehicleClaimedError
+            Another flight holds one of the vehicles (``claim`` is the first such).
+        SessionFlyingError
+            One of the sessions already has a flight that has not ended.
+        """
+        now = utcnow()
+        try:
+            records: list[FlightRecord] = []
+            written: dict[str, _Written] = {}
+            with self._tx() as s:
+                # The claims are written first: they take SQLite's write lock before any
+                # read, so a racing replica waits (busy timeout) and then meets the key.
+                for new in flights:
+                    s.execute(
+                        insert(VehicleClaimRow).values(
+                            vehicle=new.vehicle,
+                            session_id=new.session_id,
+                            flight_id=new.flight_id,
+                            owner=owner,
+                            epoch=0,
+                            claimed_at=db_now(),
+                            renewed_at=db_now(),
+                        )
+                    )
+                for new in flights:
+                    current = s.scalar(
+                        select(FlightRow).where(
+                            FlightRow.session_pk == new.session_pk, FlightRow.ended_at.is_(None)
+                        )
+                    )
+                    if current is not None:
+                        raise SessionFlyingError(_flight(s, current))  # rolls the claims back
+                    row = FlightRow(
+                        id=new.flight_id,
+                        session_pk=new.session_pk,
+                        session_id=new.session_id,
+                        vehicle=new.vehicle,
+                        created_at=now,
+                        updated_at=now,
+                        state=state,
+                        request=new.request,
+                        snapshot=None,
+                        view=new.view,
+                    )
+                    parts = flight_layout.split(new.view, None)
+                    new_events = flight_layout.split_events(parts, [], event_key)
+                    row.view = parts.view
+                    s.add(row)
+                    s.flush()
+                    written[new.flight_id] = write_rows(s, _Written(row.pk), parts, new_events)
+                    records.append(_flight(s, row))
             with self._write_lock:
-                self._written[flight_id] = written
-            return record
+                self._written.update(written)
+            return records
         except IntegrityError as exc:
-            raise VehicleClaimedError(self.claim(vehicle)) from exc
+            holders = (self.claim(new.vehicle) for new in flights)
+            raise VehicleClaimedError(next((c for c in holders if c is not None), None)) from exc
 
     def _records(self, statement: Any) -> list[FlightRecord]:
         with self._tx() as s:

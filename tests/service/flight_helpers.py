@@ -61,10 +61,17 @@ def wait_flight(
     client: httpx.Client, sid: str, states: set[str], timeout_s: float = 30.0
 ) -> dict[str, Any]:
     """Poll ``GET .../flight`` until its state is one of ``states`` (bounded)."""
+    return wait_state(client, f"/v1/sessions/{sid}/flight", states, timeout_s)
+
+
+def wait_state(
+    client: httpx.Client, path: str, states: set[str], timeout_s: float = 30.0
+) -> dict[str, Any]:
+    """Poll ``GET path`` (a flight's view) until its state is one of ``states`` (bounded)."""
     end = time.monotonic() + timeout_s
     flight: dict[str, Any] = {}
     while time.monotonic() < end:
-        response = client.get(f"/v1/sessions/{sid}/flight", headers=AUTH)
+        response = client.get(path, headers=AUTH)
         assert response.status_code == 200, response.text
         flight = response.json()
         if flight["state"] in states:

@@ -12,8 +12,8 @@ from typing import Any
 from fastapi import APIRouter
 
 from service.api.deps import AppState, Authorized, StateDep, VehicleControl
-from service.api.plan_flights import PlanFlights
-from service.api.schemas import AbortRequest, ErrorOut, FlightOut, FlightRequest
+from service.api.fleet_flights import FleetFlights
+from service.api.schemas import AbortRequest, ErrorOut, FleetFlightOut, FlightOut, FlightRequest
 
 router = APIRouter(prefix="/v1/sessions", tags=["flights"], dependencies=[Authorized])
 ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"model": ErrorOut}}
@@ -76,17 +76,17 @@ async def abort_flight(
 plan_router = APIRouter(prefix="/v1/plans", tags=["flights"], dependencies=[Authorized])
 
 
-def _plans(state: AppState) -> PlanFlights:
+def _plans(state: AppState) -> FleetFlights:
     plans = state.flights.plans
-    assert isinstance(plans, PlanFlights)
+    assert isinstance(plans, FleetFlights)
     return plans
 
 
 @plan_router.post(
     "/{plan_id}/flight",
     status_code=202,
-    response_model=FlightOut,
-    summary="Fly an offline plan live on its schedule",
+    response_model=FlightOut | FleetFlightOut,
+    summary="Fly an offline plan live on its schedule (a fleet plan: one vehicle per UAV)",
     responses={
         **ERRORS,
         403: {"model": ErrorOut},
@@ -107,13 +107,19 @@ async def start_plan_flight(plan_id: str, body: FlightRequest, state: StateDep) 
     The plan becomes a session of its own (``session`` in the answer); once the vehicle is
     at q[0], slot n's decision (the plan's q[n], powers, trajectory) is flown at
     ``(n-1) tau / speedup`` after that.
+
+    A fleet plan (issue 25) takes ``vehicles: {UAV_NAME: VEHICLE_NAME}`` instead of
+    ``vehicle``: every vehicle is claimed (all or none: 409 and nothing armed), each UAV
+    flown as a plan's flight of its own, every pair of next segments checked against
+    ``min_separation_m`` before any is sent; the answer has ``fleet: true`` and
+    ``flights`` (UAV name -> flight).
     """
     return await asyncio.to_thread(_plans(state).start, plan_id, body)
 
 
 @plan_router.get(
     "/{plan_id}/flight",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="The plan's live flight",
     responses=ERRORS,
 )
@@ -124,7 +130,7 @@ async def get_plan_flight(plan_id: str, state: StateDep) -> dict[str, Any]:
 
 @plan_router.post(
     "/{plan_id}/flight/abort",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Take the vehicle back from a plan's flight",
     responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
     dependencies=[VehicleControl],

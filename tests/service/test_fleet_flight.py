@@ -1,0 +1,332 @@
+"""Issue 25 through the service: a fleet plan flown live on three mocks, on a real uvicorn.
+
+The plans are stored fleet results in the CONTRACTS shape (``uavs`` in the request and the
+result), three UAVs on parallel lanes 40 m apart; each mock's home is its UAV's q[0], so
+that take-off needs no hop and the mocks' own positions can be checked for separation for
+the whole flight.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import itertools
+import math
+import threading
+import time
+from collections.abc import Iterator
+from functools import partial
+from typing import Any
+
+import httpx
+import pytest
+
+from mavlink_bridge import MockAutopilot, Origin
+from mavlink_bridge.flight.encoding import geodetic_e7
+from service.api.server import ServerThread
+from tests.service.conftest import paper_request
+from tests.service.flight_helpers import (
+    ORIGIN,
+    fleet_mock,
+    flight_body,
+    flight_client,
+    flight_server,
+    new_session,
+    wait_state,
+    wait_until,
+)
+
+NAMES = ("uav1", "uav2", "uav3")
+LANE_M = 40.0
+SEPARATION_M = 10.0
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    yield from flight_server(tmp_path_factory.mktemp("fleet"))
+
+
+@pytest.fixture
+def client(server: ServerThread) -> Iterator[httpx.Client]:
+    yield from flight_client(server)
+
+
+def lanes(slots: int, step_m: float = 15.0) -> dict[str, list[list[float]]]:
+    """Breaking points q[0..N] of each UAV: east along its own lane."""
+    return {
+        name: [[n * step_m, k * LANE_M] for n in range(slots + 1)] for k, name in enumerate(NAMES)
+    }
+
+
+def fleet_plan(server: ServerThread, points: dict[str, list[list[float]]]) -> str:
+    """Store a fleet plan (request and result in the CONTRACTS shape) with these paths."""
+    slots = len(next(iter(points.values()))) - 1
+    request = paper_request()
+    request["horizon"].update({"slots": slots, "duration_s": 5.0 * slots})
+    groups = [g["name"] for g in request["groups"]]
+    uav = request.pop("uav")
+    uav["max_speed_mps"] = 5.0
+    request["uavs"] = [
+        {**copy.deepcopy(uav), "name": name, "start_m": path[0], "end_m": path[-1]}
+        for name, path in points.items()
+    ]
+    request["fleet"] = {"min_separation_m": SEPARATION_M}
+    request["solver"] = {"method": "global"}
+    zeros = [[0.0] * len(groups) for _ in range(slots)]
+    result = {
+        "status": "optimal",
+        "method": "global",
+        "groups": groups,
+        "slot_duration_s": 5.0,
+        "uavs": [
+            {
+                "name": name,
+                "breaking_points_m": path,
+                "power_w": [[0.02] * len(groups) for _ in range(slots)],
+                "rates_bps_hz": [[0.5] * len(groups) for _ in range(slots)],
+                "total_rate_bps_hz": 0.5 * len(groups) * slots,
+                "altitude_m": uav["altitude_m"],
+            }
+            for name, path in points.items()
+        ],
+        "association": [[NAMES[0]] * len(groups) for _ in range(slots)],
+        "rates_bps_hz": zeros,
+        "total_rate_bps_hz": 0.0,
+        "min_separation_m": LANE_M,
+        "fleet": {
+            "bands": "orthogonal",
+            "min_separation_m": SEPARATION_M,
+            "association": "auto",
+            "reassociate": False,
+        },
+    }
+    record = server.app.state.skycast.repo.create_plan("global", request, result)
+    return record.id
+
+
+@contextlib.contextmanager
+def mocks_at(server: ServerThread, points: dict[str, list[list[float]]], **options: Any
+             ) -> Iterator[dict[str, tuple[str, MockAutopilot]]]:  # fmt: skip
+    """One mock per UAV, its home at the UAV's q[0], system ids 1..3; stopped after."""
+    origin = Origin(ORIGIN["lat_deg"], ORIGIN["lon_deg"], ORIGIN["alt_m"])
+    made: dict[str, tuple[str, MockAutopilot]] = {}
+    try:
+        for index, (uav, path) in enumerate(points.items(), start=1):
+            lat_e7, lon_e7 = geodetic_e7(origin, path[0][0], path[0][1])
+            home = Origin(lat_e7 / 1e7, lon_e7 / 1e7, ORIGIN["alt_m"])
+            made[uav] = fleet_mock(server, home=home, system_id=index, **options)
+        yield made
+    finally:
+        for _, mock in made.values():
+            mock.stop()
+
+
+@pytest.fixture
+def three(server: ServerThread) -> Iterator[dict[str, tuple[str, MockAutopilot]]]:
+    with mocks_at(server, lanes(3)) as made:
+        yield made
+
+
+def fleet_body(vehicles: dict[str, str], **overrides: Any) -> dict[str, Any]:
+    body = flight_body("x", **overrides)
+    del body["vehicle"]
+    body["vehicles"] = vehicles
+    return body
+
+
+class Sampler:
+    """The mocks' own positions, all three read at one instant, many times a second."""
+
+    def __init__(self, mocks: dict[str, tuple[str, MockAutopilot]],
+                 starts: dict[str, list[float]]) -> None:  # fmt: skip
+        self.mocks, self.starts = mocks, starts
+        self.least_m = math.inf
+        self.samples = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            here = {}
+            for uav, (_, mock) in self.mocks.items():
+                east, north = mock.state()["enu_m"][:2]
+                here[uav] = (self.starts[uav][0] + east, self.starts[uav][1] + north)
+            for a, b in itertools.combinations(here.values(), 2):
+                self.least_m = min(self.least_m, math.dist(a, b))
+            self.samples += 1
+            time.sleep(0.005)
+
+    def __enter__(self) -> Sampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def wait_fleet(
+    client: httpx.Client, pid: str, states: set[str], timeout_s: float = 40.0
+) -> dict[str, Any]:
+    return wait_state(client, f"/v1/plans/{pid}/flight", states, timeout_s)
+
+
+def at(mock: MockAutopilot, start: list[float], point: list[float]) -> bool:
+    """The mock (its home at ``start``) is within 3 m of ``point``."""
+    east, north = mock.state()["enu_m"][:2]
+    return math.dist((start[0] + east, start[1] + north), point) < 3.0
+
+
+def in_mode(mock: MockAutopilot, mode: str) -> bool:
+    return bool(mock.state()["mode"] == mode)
+
+
+def claims_released(server: ServerThread, vehicles: list[str]) -> bool:
+    flights = server.app.state.skycast.repo.flights
+    return all(flights.claim(v) is None for v in vehicles)
+
+
+def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
+    client: httpx.Client, server: ServerThread, three: dict[str, tuple[str, MockAutopilot]]
+) -> None:
+    points = lanes(3)
+    pid = fleet_plan(server, points)
+    vehicles = {uav: name for uav, (name, _) in three.items()}
+    with Sampler(three, {u: p[0] for u, p in points.items()}) as sampler:
+        response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+        assert response.status_code == 202, response.text
+        started = response.json()
+        assert started["fleet"] is True and started["plan"] == pid
+        assert sorted(started["flights"]) == sorted(NAMES)
+        assert {u: f["vehicle"] for u, f in started["flights"].items()} == vehicles
+        again = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+        assert again.status_code == 409, again.text
+        view = wait_fleet(client, pid, {"done", "holding", "failed"})
+        for uav, (_, mock) in three.items():  # each at its own end point
+            wait_until(partial(at, mock, points[uav][0], points[uav][-1]), what=f"{uav} at end")
+    assert view["state"] == "done", view
+    assert view["reason"] is None and view["released_slot"] == 3
+    assert view["min_segment_distance_m"] == pytest.approx(LANE_M)
+    for uav, flight in view["flights"].items():
+        assert flight["uav"] == uav and flight["fleet_flight"] == view["id"]
+        rows = {t["slot"]: t for t in flight["targets"]}
+        assert sorted(rows) == [1, 2, 3]
+        assert [rows[n]["target_m"] for n in (1, 2, 3)] == points[uav][1:]
+    assert sampler.samples > 10 and sampler.least_m >= SEPARATION_M, sampler.least_m
+    wait_until(lambda: claims_released(server, list(vehicles.values())), what="claims released")
+
+
+def test_a_vehicle_held_by_another_flight_is_409_and_nothing_is_claimed_or_armed(
+    client: httpx.Client, server: ServerThread, three: dict[str, tuple[str, MockAutopilot]]
+) -> None:
+    pid = fleet_plan(server, lanes(3))
+    vehicles = {uav: name for uav, (name, _) in three.items()}
+    other = new_session(client)
+    held = client.post(f"/v1/sessions/{other}/flight", json=flight_body(vehicles["uav2"]))
+    assert held.status_code == 202, held.text
+    response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+    assert response.status_code == 409, response.text
+    assert response.json()["vehicle"] == vehicles["uav2"]
+    assert response.json()["session"] == other
+    flights = server.app.state.skycast.repo.flights
+    for uav in ("uav1", "uav3"):
+        assert flights.claim(vehicles[uav]) is None
+        assert three[uav][1].state()["armed"] is False
+    assert client.get(f"/v1/plans/{pid}/flight").status_code == 404
+    client.post(f"/v1/sessions/{other}/flight/abort", json={"action": "land"})
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"vehicle": "v"}, "vehicle"),
+        ({}, "vehicles"),
+        ({"vehicles": {"uav1": "a", "uav2": "b"}}, "vehicles"),
+        ({"vehicles": {"uav1": "a", "uav2": "b", "uav3": "c", "uav4": "d"}}, "vehicles"),
+        ({"vehicles": {"uav1": "a", "uav2": "b", "uav3": "a"}}, "vehicles.uav3"),
+    ],
+)
+def test_vehicles_rules_are_422_naming_the_field(
+    client: httpx.Client, server: ServerThread, body: dict[str, Any], field: str
+) -> None:
+    pid = fleet_plan(server, lanes(3))
+    flight = {**flight_body("x"), **body}
+    if "vehicle" not in body:
+        del flight["vehicle"]
+    response = client.post(f"/v1/plans/{pid}/flight", json=flight)
+    assert response.status_code == 422, response.text
+    assert response.json()["field"] == field
+
+
+def test_vehicles_on_a_single_uav_session_is_422(client: httpx.Client) -> None:
+    sid = new_session(client)
+    response = client.post(f"/v1/sessions/{sid}/flight", json=fleet_body({"uav1": "a"}))
+    assert response.status_code == 422 and response.json()["field"] == "vehicles"
+
+
+def test_crossing_paths_hold_every_vehicle_before_the_slot_is_sent(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    points = lanes(3)
+    # Slot 2: uav1 and uav2 swap lanes (their chords cross); every other leg is fine.
+    points["uav1"][2], points["uav2"][2] = [30.0, LANE_M], [30.0, 0.0]
+    points["uav1"][3], points["uav2"][3] = [45.0, LANE_M], [45.0, 0.0]
+    with mocks_at(server, points) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        pid = fleet_plan(server, points)
+        response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+        assert response.status_code == 202, response.text
+        view = wait_fleet(client, pid, {"holding", "done", "failed"})
+        assert view["state"] == "holding", view
+        assert "uav1 and uav2" in view["reason"] and "slot 2" in view["reason"]
+        assert view["released_slot"] == 1
+        wait_until(lambda: all(f["state"] == "aborted" for f in
+                               client.get(f"/v1/plans/{pid}/flight").json()["flights"].values()),
+                   what="every vehicle held")  # fmt: skip
+        view = client.get(f"/v1/plans/{pid}/flight").json()
+        for flight in view["flights"].values():
+            assert [t["slot"] for t in flight["targets"]] == [1]  # slot 2 never sent
+            assert "fleet hold" in flight["reason"]
+        for _, mock in made.values():
+            wait_until(partial(in_mode, mock, "LOITER"), what="LOITER")
+        wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")
+
+
+@pytest.mark.parametrize("failsafe", ["override", "link_lost"])
+def test_a_failsafe_on_one_vehicle_holds_the_others_where_they_are(
+    client: httpx.Client, server: ServerThread, failsafe: str
+) -> None:
+    points = lanes(8, step_m=5.0)
+    with mocks_at(server, points) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        pid = fleet_plan(server, points)
+        body = fleet_body(vehicles, speedup=5.0, stall_slots=200)
+        response = client.post(f"/v1/plans/{pid}/flight", json=body)
+        assert response.status_code == 202, response.text
+        wait_until(
+            lambda: all(f["slot"] >= 1 for f in
+                        client.get(f"/v1/plans/{pid}/flight").json()["flights"].values()),
+            what="slot 1 flown",
+        )  # fmt: skip
+        culprit = made["uav2"][1]
+        if failsafe == "override":
+            culprit.switch_mode("LOITER")
+        else:
+            culprit.go_silent(5.0)
+        expected = "overridden" if failsafe == "override" else "link_lost"
+        # The fleet's state is the worst of its members': the culprit's, else holding.
+        view = wait_fleet(client, pid, {"holding", expected, "done"}, timeout_s=20)
+        assert view["state"] in ("holding", expected), view
+        assert view["coordinator"] == "holding"
+        assert view["reason"].startswith(f"uav2 {expected}"), view["reason"]
+        for uav in ("uav1", "uav3"):
+            mock = made[uav][1]
+            wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
+            flight = client.get(f"/v1/plans/{pid}/flight").json()["flights"][uav]
+            assert flight["state"] == "aborted" and "uav2" in flight["reason"]
+            assert max(t["slot"] for t in flight["targets"]) < 8  # held before the end
+        if failsafe == "link_lost":
+            culprit.resume()
+        client.post(f"/v1/plans/{pid}/flight/abort", json={"action": "hold"})
+        wait_until(lambda: claims_released(server, list(vehicles.values())), timeout_s=30,
+                   what="released")  # fmt: skip
