@@ -162,6 +162,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, plans, sessions, feeds, flights, vehicles):
         app.include_router(module.router)
     app.include_router(flights.plan_router)
+    app.include_router(flights.plan_stream_router)
     app.include_router(sessions.stream_router)
     app.include_router(vehicles.stream_router)
     app.include_router(events.router)

@@ -590,8 +590,10 @@ class FlightManager:
                 if isinstance(late_s, (int, float)) and late_s > tolerance_s:
                     self.metrics.flight_targets_late.labels(live.vehicle).inc()
             if kind != "position":  # positions come from the link listener, thinned
+                fleet = {} if live.uav is None else {"uav": live.uav}  # issue 25
                 self.telemetry.publish(
-                    live.vehicle, {**event, "vehicle": live.vehicle, "session": live.session_id}
+                    live.vehicle,
+                    {**event, "vehicle": live.vehicle, "session": live.session_id, **fleet},
                 )
             with self._cv:
                 if kind == "position":

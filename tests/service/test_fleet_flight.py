@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import itertools
+import json
 import math
 import threading
 import time
@@ -20,11 +21,12 @@ from typing import Any
 
 import httpx
 import pytest
+from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot, Origin
 from mavlink_bridge.flight.encoding import geodetic_e7
 from service.api.server import ServerThread
-from tests.service.conftest import paper_request
+from tests.service.conftest import TOKEN, paper_request
 from tests.service.flight_helpers import (
     ORIGIN,
     fleet_mock,
@@ -181,6 +183,23 @@ def in_mode(mock: MockAutopilot, mode: str) -> bool:
     return bool(mock.state()["mode"] == mode)
 
 
+def fleet_telemetry(server: ServerThread, pid: str, limit: int = 400) -> dict[str, Any]:
+    """``WS /v1/plans/{id}/flight/telemetry``: its first message and a position per UAV."""
+    url = server.url.replace("http://", "ws://") + f"/v1/plans/{pid}/flight/telemetry"
+    seen: dict[str, Any] = {"positions": {}}
+    with connect(f"{url}?token={TOKEN}") as ws:
+        seen["fleet"] = json.loads(ws.recv(timeout=10))
+        assert seen["fleet"]["type"] == "fleet"
+        for _ in range(limit):
+            message = json.loads(ws.recv(timeout=10))
+            assert message["uav"] in NAMES and message["vehicle"]
+            if message["type"] == "position" and message.get("position_m"):
+                seen["positions"][message["uav"]] = message["position_m"]
+            if len(seen["positions"]) == len(NAMES):
+                break
+    return seen
+
+
 def claims_released(server: ServerThread, vehicles: list[str]) -> bool:
     flights = server.app.state.skycast.repo.flights
     return all(flights.claim(v) is None for v in vehicles)
@@ -201,6 +220,10 @@ def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
         assert {u: f["vehicle"] for u, f in started["flights"].items()} == vehicles
         again = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
         assert again.status_code == 409, again.text
+        seen = fleet_telemetry(server, pid)
+        assert seen["fleet"]["id"] == started["id"]
+        assert {u: f["vehicle"] for u, f in seen["fleet"]["flights"].items()} == vehicles
+        assert set(seen["positions"]) == set(NAMES)  # every vehicle, in the flight's frame
         view = wait_fleet(client, pid, {"done", "holding", "failed"})
         for uav, (_, mock) in three.items():  # each at its own end point
             wait_until(partial(at, mock, points[uav][0], points[uav][-1]), what=f"{uav} at end")

@@ -7,12 +7,23 @@ the same machinery (:mod:`service.api.plan_flights`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from service.api.deps import AppState, Authorized, StateDep, VehicleControl
+from service.api.deps import (
+    AppState,
+    Authorized,
+    StateDep,
+    VehicleControl,
+    accepted_subprotocol,
+    state_of,
+    websocket_allowed,
+)
+from service.api.errors import NotFoundError, error_response
 from service.api.fleet_flights import FleetFlights
+from service.api.routes.vehicles import WS_CLOSE_NOT_FOUND, WS_CLOSE_UNAVAILABLE, _drain
 from service.api.schemas import AbortRequest, ErrorOut, FleetFlightOut, FlightOut, FlightRequest
 
 router = APIRouter(prefix="/v1/sessions", tags=["flights"], dependencies=[Authorized])
@@ -141,3 +152,70 @@ async def abort_plan_flight(
     """Hold (LOITER), RTL or land now, as the session flight's abort."""
     action = body.action if body is not None else "hold"
     return await asyncio.to_thread(_plans(state).abort, plan_id, action)
+
+
+plan_stream_router = APIRouter(prefix="/v1/plans", tags=["flights"])
+
+
+@plan_stream_router.websocket("/{plan_id}/flight/telemetry")
+async def plan_flight_telemetry(websocket: WebSocket, plan_id: str) -> None:
+    """Every vehicle of the plan's flight in one stream (issue 25), as JSON text messages.
+
+    First a ``fleet`` message (``id``, ``state``, ``flights``: UAV name -> ``vehicle``,
+    ``state``); then each vehicle's telemetry as ``WS /v1/vehicles/{name}/telemetry``
+    sends it (``position``, ``flight``, ``target``, ``reached``, ``status``), each with
+    ``uav`` (the UAV's name) and ``vehicle``.  A one-UAV plan's flight streams its one
+    vehicle, ``uav`` null.  Same token rules as the vehicle stream; a plan without a
+    flight gets an error message and close code 4404.
+    """
+    state = state_of(websocket)
+    if not await websocket_allowed(websocket, state.settings):
+        return
+    await websocket.accept(subprotocol=accepted_subprotocol(websocket))
+    try:
+        view = await asyncio.to_thread(_plans(state).view, plan_id)
+    except NotFoundError as exc:
+        status, body, _ = error_response(exc)
+        await websocket.send_json({**body, "status": status})
+        await websocket.close(code=WS_CLOSE_NOT_FOUND)
+        return
+    flights = view["flights"] if view.get("fleet") else {None: view}
+    members = {uav: str(f["vehicle"]) for uav, f in flights.items()}
+    loop = asyncio.get_running_loop()
+    subscribers: dict[Any, Any] = {}
+    try:
+        for uav, vehicle in members.items():
+            subscribers[uav] = await asyncio.to_thread(state.flights.subscribe, vehicle, loop)
+    except Exception as exc:
+        for subscriber in subscribers.values():
+            state.flights.telemetry.unsubscribe(subscriber)
+        status, body, _ = error_response(exc)
+        await websocket.send_json({**body, "status": status})
+        await websocket.close(code=WS_CLOSE_UNAVAILABLE)
+        return
+    receiver = asyncio.create_task(_drain(websocket))
+    getters: dict[asyncio.Task[Any], Any] = {}
+    try:
+        summary = {
+            uav: {"vehicle": members[uav], "state": f["state"]} for uav, f in flights.items()
+        }
+        first = {"type": "fleet", "id": view["id"], "plan": plan_id, "state": view["state"]}
+        await websocket.send_json({**first, "flights": summary})
+        getters = {asyncio.create_task(s.queue.get()): uav for uav, s in subscribers.items()}
+        while not receiver.done():
+            done, _ = await asyncio.wait({*getters, receiver}, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is receiver:
+                    continue
+                uav = getters.pop(task)
+                await websocket.send_json({**task.result(), "uav": uav, "vehicle": members[uav]})
+                getters[asyncio.create_task(subscribers[uav].queue.get())] = uav
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        for task in [*getters, receiver]:
+            task.cancel()
+        for subscriber in subscribers.values():
+            state.flights.telemetry.unsubscribe(subscriber)
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await receiver
