@@ -29,6 +29,7 @@ nav:
   - Reproducing the paper: reproduce.md
   - Missions and geofence: missions.md
   - Live flight: flight.md
+  - Fleet flight: fleet-flight.md
   - Benchmarks and kernels: benchmarks.md
   - Architecture and deploy: architecture.md
   - API:

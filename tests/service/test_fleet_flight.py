@@ -9,7 +9,6 @@ the whole flight.
 from __future__ import annotations
 
 import contextlib
-import copy
 import itertools
 import json
 import math
@@ -23,12 +22,18 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from mavlink_bridge import MockAutopilot, Origin
-from mavlink_bridge.flight.encoding import geodetic_e7
+from mavlink_bridge import MockAutopilot
 from service.api.server import ServerThread
-from tests.service.conftest import TOKEN, paper_request
+from tests.service.conftest import TOKEN
+from tests.service.fleet_helpers import (
+    LANE_M,
+    NAMES,
+    SEPARATION_M,
+    fleet_plan_parts,
+    homes,
+    lanes,
+)
 from tests.service.flight_helpers import (
-    ORIGIN,
     fleet_mock,
     flight_body,
     flight_client,
@@ -37,10 +42,6 @@ from tests.service.flight_helpers import (
     wait_state,
     wait_until,
 )
-
-NAMES = ("uav1", "uav2", "uav3")
-LANE_M = 40.0
-SEPARATION_M = 10.0
 
 
 @pytest.fixture(scope="module")
@@ -53,69 +54,19 @@ def client(server: ServerThread) -> Iterator[httpx.Client]:
     yield from flight_client(server)
 
 
-def lanes(slots: int, step_m: float = 15.0) -> dict[str, list[list[float]]]:
-    """Breaking points q[0..N] of each UAV: east along its own lane."""
-    return {
-        name: [[n * step_m, k * LANE_M] for n in range(slots + 1)] for k, name in enumerate(NAMES)
-    }
-
-
 def fleet_plan(server: ServerThread, points: dict[str, list[list[float]]]) -> str:
     """Store a fleet plan (request and result in the CONTRACTS shape) with these paths."""
-    slots = len(next(iter(points.values()))) - 1
-    request = paper_request()
-    request["horizon"].update({"slots": slots, "duration_s": 5.0 * slots})
-    groups = [g["name"] for g in request["groups"]]
-    uav = request.pop("uav")
-    uav["max_speed_mps"] = 5.0
-    request["uavs"] = [
-        {**copy.deepcopy(uav), "name": name, "start_m": path[0], "end_m": path[-1]}
-        for name, path in points.items()
-    ]
-    request["fleet"] = {"min_separation_m": SEPARATION_M}
-    request["solver"] = {"method": "global"}
-    zeros = [[0.0] * len(groups) for _ in range(slots)]
-    result = {
-        "status": "optimal",
-        "method": "global",
-        "groups": groups,
-        "slot_duration_s": 5.0,
-        "uavs": [
-            {
-                "name": name,
-                "breaking_points_m": path,
-                "power_w": [[0.02] * len(groups) for _ in range(slots)],
-                "rates_bps_hz": [[0.5] * len(groups) for _ in range(slots)],
-                "total_rate_bps_hz": 0.5 * len(groups) * slots,
-                "altitude_m": uav["altitude_m"],
-            }
-            for name, path in points.items()
-        ],
-        "association": [[NAMES[0]] * len(groups) for _ in range(slots)],
-        "rates_bps_hz": zeros,
-        "total_rate_bps_hz": 0.0,
-        "min_separation_m": LANE_M,
-        "fleet": {
-            "bands": "orthogonal",
-            "min_separation_m": SEPARATION_M,
-            "association": "auto",
-            "reassociate": False,
-        },
-    }
-    record = server.app.state.skycast.repo.create_plan("global", request, result)
-    return record.id
+    request, result = fleet_plan_parts(points)
+    return server.app.state.skycast.repo.create_plan("global", request, result).id
 
 
 @contextlib.contextmanager
 def mocks_at(server: ServerThread, points: dict[str, list[list[float]]], **options: Any
              ) -> Iterator[dict[str, tuple[str, MockAutopilot]]]:  # fmt: skip
     """One mock per UAV, its home at the UAV's q[0], system ids 1..3; stopped after."""
-    origin = Origin(ORIGIN["lat_deg"], ORIGIN["lon_deg"], ORIGIN["alt_m"])
     made: dict[str, tuple[str, MockAutopilot]] = {}
     try:
-        for index, (uav, path) in enumerate(points.items(), start=1):
-            lat_e7, lon_e7 = geodetic_e7(origin, path[0][0], path[0][1])
-            home = Origin(lat_e7 / 1e7, lon_e7 / 1e7, ORIGIN["alt_m"])
+        for index, (uav, home) in enumerate(homes(points).items(), start=1):
             made[uav] = fleet_mock(server, home=home, system_id=index, **options)
         yield made
     finally:

@@ -940,9 +940,119 @@
     if (route().view === "vehicles") vehicleTimer = setTimeout(pollVehicles, 1000);
   }
 
+  // ---------------------------------------------------------------- a plan's live flight
+  // Issue 25: every vehicle of a plan's flight (a fleet: one per UAV), from GET
+  // v1/plans/{id}/flight and WS v1/plans/{id}/flight/telemetry (positions tagged with uav).
+  let fleetWatch = null;
+
+  function closeFleet() {
+    if (!fleetWatch) return;
+    fleetWatch.socket.close();
+    clearTimeout(fleetWatch.timer);
+    clearTimeout(fleetWatch.poll);
+    fleetWatch = null;
+  }
+
+  function fleetMembers(view) {
+    if (view.fleet) return view.flights;
+    return { [view.vehicle]: view };
+  }
+
+  async function drawFleet(w) {
+    const members = fleetMembers(w.view);
+    const traces = [];
+    Object.keys(members).forEach((uav, k) => {
+      const f = members[uav];
+      const targets = (f.targets || []).map((t) => t.target_m);
+      if (targets.length) {
+        traces.push({
+          type: "scatter", mode: "lines+markers", name: `${uav} targets`, legendgroup: uav,
+          x: targets.map((p) => p[0]), y: targets.map((p) => p[1]),
+          line: { color: colour(k), width: 1.5, dash: "dot" }, marker: { color: colour(k), size: 6, symbol: symbol(k) },
+          hoverinfo: "skip", meta: { kind: "fleet_targets", uav },
+        });
+      }
+      const trail = w.trails[uav] || [];
+      if (trail.length) {
+        const now = trail[trail.length - 1];
+        traces.push({
+          type: "scatter", mode: "lines", name: `${uav} track`, legendgroup: uav,
+          x: trail.map((p) => p[0]), y: trail.map((p) => p[1]),
+          line: { color: colour(k), width: 2.5 }, hoverinfo: "skip", meta: { kind: "fleet_track", uav },
+        });
+        traces.push({
+          type: "scatter", mode: "markers+text", name: `${uav} (${f.vehicle})`, legendgroup: uav,
+          x: [now[0]], y: [now[1]], text: [uav], textposition: "top center", textfont: { size: 13 },
+          marker: { symbol: symbol(k), size: 16, color: colour(k), line: { color: "#1b1f24", width: 1.5 } },
+          hovertext: [pointText(`${uav} on ${f.vehicle}`, now)], hoverinfo: "text",
+          meta: { kind: "fleet_vehicle", uav, vehicle: f.vehicle },
+        });
+      }
+    });
+    const layout = {
+      margin: { l: 60, r: 16, t: 30, b: 40 },
+      title: { text: `flight of plan ${w.id}: ${w.view.state}`, font: { size: 14 } },
+      xaxis: { title: { text: "east (m)" }, showgrid: true, gridcolor: "#e4e8ec", zeroline: false },
+      yaxis: { title: { text: "north (m)" }, showgrid: true, gridcolor: "#e4e8ec", zeroline: false, scaleanchor: "x", scaleratio: 1 },
+      legend: { orientation: "h", x: 0, y: -0.2, yanchor: "top", font: { size: 11 } },
+      hovermode: "closest", plot_bgcolor: "#fff",
+    };
+    await Plotly.react($("#fleet-map"), traces, layout, PLOT_CONFIG);
+  }
+
+  function fleetFacts(w) {
+    const v = w.view;
+    const pairs = [["state", `${v.state}${v.reason ? ` (${v.reason})` : ""}`], ["vehicles", String(Object.keys(fleetMembers(v)).length)]];
+    if (v.fleet) pairs.push(["released slot", String(v.released_slot ?? "–")], ["least segment distance", v.min_segment_distance_m === null || v.min_segment_distance_m === undefined ? "–" : `${fmt(v.min_segment_distance_m, 1)} m`]);
+    facts($("#fleet-facts"), pairs);
+    const body = $("#fleet-table tbody");
+    body.replaceChildren(...Object.entries(fleetMembers(v)).map(([uav, f]) => el("tr", { "data-uav": uav },
+      el("td", { text: uav }), el("td", { text: f.vehicle }), el("td", { text: f.state }),
+      el("td", { text: String(f.slot) }), el("td", { text: f.reason || "" }))));
+  }
+
+  async function showFleet(id) {
+    closeFleet();
+    const w = { id, view: await api(`v1/plans/${id}/flight`), trails: {}, timer: null, poll: null };
+    $("#fleet-title").textContent = `Plan ${id}: live flight`;
+    for (const uav of Object.keys(fleetMembers(w.view))) w.trails[uav] = [];
+    fleetWatch = w;
+    const redraw = () => {
+      if (fleetWatch !== w || w.timer) return;
+      w.timer = setTimeout(() => { w.timer = null; if (fleetWatch === w) { fleetFacts(w); drawFleet(w); } }, 250);
+    };
+    const refresh = async () => {
+      try { w.view = await api(`v1/plans/${id}/flight`); } catch (err) { /* keep the last view */ }
+      redraw();
+    };
+    w.socket = openSocket(`v1/plans/${encodeURIComponent(id)}/flight/telemetry`);
+    w.socket.addEventListener("message", (ev) => {
+      const msg = JSON.parse(ev.data);
+      const uav = msg.uav === null || msg.uav === undefined ? msg.vehicle : msg.uav;
+      if (msg.type === "position" && msg.position_m && w.trails[uav]) {
+        const t = w.trails[uav];
+        const last = t[t.length - 1];
+        if (!last || Math.hypot(last[0] - msg.position_m[0], last[1] - msg.position_m[1]) > 0.2) t.push(msg.position_m);
+        w.trails[uav] = t.slice(-3000);
+        redraw();
+      } else if (["flight", "target", "reached"].includes(msg.type)) {
+        refresh();
+      }
+    });
+    const poll = async () => {
+      if (fleetWatch !== w) return;
+      await refresh();
+      w.poll = setTimeout(poll, 1000);
+    };
+    w.poll = setTimeout(poll, 1000);
+    fleetFacts(w);
+    await drawFleet(w);
+  }
+
   // ---------------------------------------------------------------- routing
   function route() {
     const parts = window.location.hash.replace(/^#\/?/, "").split("/").filter(Boolean);
+    if (parts[0] === "plans" && parts[1] && parts[2] === "flight") return { view: "fleet", id: parts[1] };
     if (parts[0] === "plans" && parts[1]) return { view: "plan", id: parts[1] };
     if (parts[0] === "sessions" && parts[1]) return { view: "session", id: parts[1] };
     if (["plans", "new", "sessions", "vehicles"].includes(parts[0])) return { view: parts[0] };
@@ -954,9 +1064,10 @@
     if (feed) { feed.abort(); feed = null; }
     clearTimeout(vehicleTimer);
     if (r.view !== "vehicles") closeTelemetry();
+    if (r.view !== "fleet") closeFleet();
     showBanner("");
     document.querySelectorAll("main > section").forEach((s) => { s.hidden = s.dataset.view !== r.view; });
-    const tab = { plan: "plans", session: "sessions" }[r.view] || r.view;
+    const tab = { plan: "plans", session: "sessions", fleet: "plans" }[r.view] || r.view;
     document.querySelectorAll(".top nav a").forEach((a) => {
       if (a.dataset.view === tab) a.setAttribute("aria-current", "page"); else a.removeAttribute("aria-current");
     });
@@ -964,6 +1075,7 @@
     try {
       if (r.view === "plans") await showPlans();
       else if (r.view === "plan") await showPlan(r.id);
+      else if (r.view === "fleet") await showFleet(r.id);
       else if (r.view === "new") { if (!$("#editor").value) await loadExample(); }
       else if (r.view === "sessions") await showSessions();
       else if (r.view === "session") await showSession(r.id);
