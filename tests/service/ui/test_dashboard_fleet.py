@@ -70,13 +70,16 @@ def test_the_plan_flight_view_shows_every_vehicle_labelled_with_its_uav(
     page.on("console", console.on_console)
     page.on("pageerror", console.on_error)
     try:
+        # The page (and plotly.js) loaded first: the flight is a few seconds long.
+        page.goto(f"{served.url}/ui/", timeout=120_000)  # plotly.js parsed: seconds if loaded
+        page.wait_for_selector("body[data-ready]", timeout=120_000)
         with httpx.Client(base_url=served.url, headers=served.auth(), timeout=60) as client:
-            body = flight_body("x", speedup=10.0, stall_slots=200)
+            body = flight_body("x", speedup=5.0, stall_slots=200)
             del body["vehicle"]
             body["vehicles"] = {uav: f"v{i}" for i, uav in enumerate(NAMES, start=1)}
             started = client.post(f"/v1/plans/{pid}/flight", json=body)
             assert started.status_code == 202, started.text
-            page.goto(f"{served.url}/ui/#/plans/{pid}/flight")
+            page.evaluate("(hash) => { location.hash = hash; }", f"#/plans/{pid}/flight")
             page.wait_for_selector("body[data-ready=fleet]")
             page.wait_for_function(
                 """(names) => { const d = document.getElementById('fleet-map').data || [];
@@ -103,7 +106,9 @@ def test_the_plan_flight_view_shows_every_vehicle_labelled_with_its_uav(
         rows = page.locator("#fleet-table tbody tr").all_inner_texts()
         assert len(rows) == 3 and all("done" in r for r in rows), rows
         # The labels are drawn as SVG text on the map.
-        labels = page.locator("#fleet-map text").all_inner_texts()
+        labels = page.evaluate(
+            "() => Array.from(document.querySelectorAll('#fleet-map text'), (t) => t.textContent)"
+        )
         assert all(uav in labels for uav in NAMES), labels
         screenshot(page, "fleet-flight.png")
         assert console.errors == [], console.errors
