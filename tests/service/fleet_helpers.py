@@ -70,6 +70,23 @@ def fleet_plan_parts(
     return request, result
 
 
+def fleet_request(slots: int = 3, length_m: float = 45.0) -> dict[str, Any]:
+    """A fleet plan request (``POST /v1/plans``): the paper's groups, three UAVs flying east
+    on lanes ``LANE_M`` apart, ``slots`` slots of 5 s at 5 m/s, solved with ``global``."""
+    request = paper_request()
+    uav = request.pop("uav")
+    uav["max_speed_mps"] = 5.0
+    request["horizon"].update({"slots": slots, "duration_s": 5.0 * slots})
+    request["uavs"] = [
+        {**copy.deepcopy(uav), "name": name, "start_m": [0.0, k * LANE_M],
+         "end_m": [length_m, k * LANE_M]}
+        for k, name in enumerate(NAMES)
+    ]  # fmt: skip
+    request["fleet"] = {"min_separation_m": SEPARATION_M}
+    request["solver"] = {"method": "global"}
+    return request
+
+
 def homes(points: dict[str, list[list[float]]]) -> dict[str, Origin]:
     """Each UAV's q[0] as a mock's home (geodetic, about the tests' origin)."""
     origin = Origin(ORIGIN["lat_deg"], ORIGIN["lon_deg"], ORIGIN["alt_m"])

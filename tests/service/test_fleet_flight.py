@@ -30,6 +30,7 @@ from tests.service.fleet_helpers import (
     NAMES,
     SEPARATION_M,
     fleet_plan_parts,
+    fleet_request,
     homes,
     lanes,
 )
@@ -157,12 +158,20 @@ def claims_released(server: ServerThread, vehicles: list[str]) -> bool:
 
 
 def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
-    client: httpx.Client, server: ServerThread, three: dict[str, tuple[str, MockAutopilot]]
+    client: httpx.Client, server: ServerThread
 ) -> None:
-    points = lanes(3)
-    pid = fleet_plan(server, points)
-    vehicles = {uav: name for uav, (name, _) in three.items()}
-    with Sampler(three, {u: p[0] for u, p in points.items()}) as sampler:
+    """The headline: a fleet plan solved by the service (``global``), flown on three mocks."""
+    created = client.post("/v1/plans", json=fleet_request())
+    assert created.status_code == 201, created.text
+    plan = created.json()
+    pid = plan["id"]
+    points = {u["name"]: u["breaking_points_m"] for u in plan["uavs"]}
+    assert plan["min_separation_m"] >= SEPARATION_M
+    with (
+        mocks_at(server, points) as three,
+        Sampler(three, {u: p[0] for u, p in points.items()}) as sampler,
+    ):
+        vehicles = {uav: name for uav, (name, _) in three.items()}
         response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
         assert response.status_code == 202, response.text
         started = response.json()
@@ -180,7 +189,7 @@ def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
             wait_until(partial(at, mock, points[uav][0], points[uav][-1]), what=f"{uav} at end")
     assert view["state"] == "done", view
     assert view["reason"] is None and view["released_slot"] == 3
-    assert view["min_segment_distance_m"] == pytest.approx(LANE_M)
+    assert view["min_segment_distance_m"] == pytest.approx(plan["min_separation_m"], abs=1e-6)
     for uav, flight in view["flights"].items():
         assert flight["uav"] == uav and flight["fleet_flight"] == view["id"]
         rows = {t["slot"]: t for t in flight["targets"]}
