@@ -10,6 +10,8 @@ Modules, bottom up: :mod:`~planner.fleet.problem` (the request), :mod:`~planner.
 (rates in both band modes, separation in closed form), :mod:`~planner.fleet.result`,
 :mod:`~planner.fleet.power`, :mod:`~planner.fleet.association`,
 :mod:`~planner.fleet.separation`, :mod:`~planner.fleet.plan` (``global`` and the dispatch).
+Online (fleet sessions): :mod:`~planner.fleet.session` (what a session fixes) and
+:mod:`~planner.fleet.online` (one slot's decision for every UAV).
 """
 
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, pair_min_distance_m
