@@ -23,6 +23,8 @@ another instance (its lease ran out) is held there, not flown on alone.
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import logging
 import threading
 import time
@@ -43,7 +45,7 @@ from service.api.errors import ConflictError, NotFoundError, RequestInvalidError
 from service.api.flights import TERMINAL, FlightManager, LiveFlight, PreparedFlight
 from service.api.plan_flights import PlanFlights, _PlanSlot, session_config, slot_answer
 from service.api.schemas import FlightRequest
-from service.db import Repository, SlotTakenError
+from service.db import DecisionRecord, Repository, SlotTakenError
 
 __all__ = ["FleetFlights", "is_fleet_result", "member_plan"]
 
@@ -85,13 +87,20 @@ class LiveFleet:
     """A fleet flight this instance drives."""
 
     id: str
-    plan_id: str
+    plan_id: str | None
     members: dict[str, LiveFlight]  # UAV name -> its flight, in the plan's order
     slots: dict[str, list[_PlanSlot]]
     coordinator: FleetCoordinator
     slot_wall_s: float
     seen: dict[str, str] = field(default_factory=dict)  # member states the driver saw
     t_ready: float | None = None
+    # A fleet session's flight (plan_id is then None): its decisions, as they come.
+    session_id: str | None = None
+    session_pk: int | None = None
+    inbox: list[tuple[int, list[dict[str, Any]]]] = field(default_factory=list)
+    fed: int = 0  # the last session slot handed to the coordinator
+    polled_at: float = 0.0
+    totals: dict[str, float] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -226,31 +235,142 @@ class FleetFlights:
             raise RequestInvalidError(
                 field_, f"this fleet plan cannot be flown live: {message}"
             ) from None
+        configs = {name: (parts[name][0], parts[name][1].slots) for name in names}
+        fleet = self._launch(
+            names, vehicles, configs, body, separation_of(request, result), plan_id=plan_id
+        )
+        fleet.slots = {name: parts[name][2] for name in names}
+        self._run(fleet)
+        return self._view(fleet)
+
+    def _launch(
+        self,
+        names: list[str],
+        vehicles: dict[str, str],
+        configs: dict[str, tuple[dict[str, Any], int]],
+        body: FlightRequest,
+        min_separation_m: float,
+        *,
+        plan_id: str | None = None,
+    ) -> LiveFleet:
+        """A member session per UAV, every claim (all or none), every vehicle in control."""
         fleet_id = uuid.uuid4().hex
         prepared: list[PreparedFlight] = []
         for name in names:
-            config, online, _ = parts[name]
-            session = self.repo.create_session(config, online.slots, plan_id=plan_id)
+            config, slots = configs[name]
+            session = self.repo.create_session(config, slots, plan_id=plan_id)
             member_body = body.model_copy(update={"vehicle": vehicles[name], "vehicles": None})
             prepared.append(self.flights.prepare(session.id, member_body, uav=name))
         lives = self.flights.claim(prepared, fleet_id)  # all or none (409)
         self._take_control(lives, prepared)
         starts = {p.uav or "": p.start_m for p in prepared}
-        slots = prepared[0].settings.slots
-        fleet = LiveFleet(
+        return LiveFleet(
             fleet_id,
             plan_id,
             {name: live for name, live in zip(names, lives, strict=True)},
-            {name: parts[name][2] for name in names},
-            FleetCoordinator(starts, separation_of(request, result), slots),
+            {},
+            FleetCoordinator(starts, min_separation_m, prepared[0].settings.slots),
             prepared[0].settings.slot_wall_s,
         )
+
+    def _run(self, fleet: LiveFleet) -> None:
         with self._lock:
-            self._fleets[fleet_id] = fleet
+            self._fleets[fleet.id] = fleet
         threading.Thread(
-            target=self._drive, args=(fleet,), name=f"fleet-flight-{fleet_id[:8]}", daemon=True
+            target=self._drive, args=(fleet,), name=f"fleet-flight-{fleet.id[:8]}", daemon=True
         ).start()
+
+    # -- fleet sessions ------------------------------------------------------------------
+    def start_session(self, session_id: str, body: FlightRequest) -> dict[str, Any]:
+        """``POST /v1/sessions/{id}/flight`` of a fleet session: one vehicle per UAV.
+
+        Each slot answer's UAV parts go to the coordinator as they are decided (and from
+        the database, for slots decided on another replica).
+        """
+        session = self.repo.get_session(session_id)
+        if session is None or session.status != "active":
+            raise NotFoundError(f"no active session {session_id!r}")
+        config = session.config
+        names = [str(u.get("name")) for u in config["uavs"]]
+        vehicles = self._vehicles(names, body)
+        if self._fleet_of_session(session_id) is not None:
+            raise ConflictError(f"session {session_id} already flies", session=session_id)
+        if session.last_slot != 0:
+            raise ConflictError(
+                f"a live flight starts at slot 0; session {session_id} is at slot "
+                f"{session.last_slot}",
+                slot=session.last_slot,
+            )
+        for vehicle in vehicles.values():
+            self.flights.fleet.connection(vehicle)  # 404 for an unknown vehicle
+        configs: dict[str, tuple[dict[str, Any], int]] = {}
+        try:
+            for entry in config["uavs"]:
+                single = {k: v for k, v in config.items() if k not in ("uavs", "fleet")}
+                single["uav"] = {k: v for k, v in entry.items() if k != "name"}
+                configs[str(entry["name"])] = (single, OnlineConfig.from_request(single).slots)
+        except InvalidProblem as exc:
+            raise RequestInvalidError(
+                exc.field, f"this fleet session cannot be flown live: {exc.message}"
+            ) from None
+        fleet_config = config.get("fleet") or {}
+        separation = float(fleet_config.get("min_separation_m", DEFAULT_SEPARATION_M))
+        fleet = self._launch(names, vehicles, configs, body, separation)
+        fleet.session_id, fleet.session_pk = session_id, session.pk
+        self._run(fleet)
         return self._view(fleet)
+
+    def session_decided(self, session_id: str, slot: int, answer: dict[str, Any]) -> None:
+        """A fleet session's slot answer (non-blocking): queued for its flight's driver."""
+        fleet = self._fleet_of_session(session_id)
+        if fleet is None or not isinstance(answer.get("uavs"), list):
+            return
+        with self._lock:
+            fleet.inbox.append((slot, list(answer["uavs"])))
+
+    def session_view(self, session_id: str) -> dict[str, Any]:
+        """``GET /v1/sessions/{id}/flight`` of a fleet session (the driving instance's)."""
+        fleet = self._fleet_of_session(session_id, ended=True)
+        if fleet is None:
+            raise NotFoundError(f"session {session_id} has no flight here")
+        return self._view(fleet)
+
+    def session_abort(self, session_id: str, action: str) -> dict[str, Any]:
+        """``POST /v1/sessions/{id}/flight/abort`` of a fleet session: every vehicle."""
+        fleet = self._fleet_of_session(session_id, ended=True)
+        if fleet is None:
+            raise NotFoundError(f"session {session_id} has no flight here")
+        self._abort_fleet(fleet, action)
+        return self._view(fleet)
+
+    def session_ended(self, session_id: str) -> bool:
+        """``DELETE /v1/sessions/{id}``: a fleet session's flight is held; True if it had one."""
+        fleet = self._fleet_of_session(session_id)
+        if fleet is None:
+            return False
+        self._abort_fleet(fleet, "hold")
+        return True
+
+    def _abort_fleet(self, fleet: LiveFleet, action: str) -> None:
+        with fleet.lock:
+            fleet.coordinator.abort(f"aborted by the operator: {action}", time.time())
+        for live in fleet.members.values():
+            if live.guided is not None and live.guided.state not in TERMINAL:
+                with contextlib.suppress(ConflictError, NotFoundError):
+                    self.flights.abort(live.session_id, action, require_active=False)
+
+    def _fleet_of_session(self, session_id: str, ended: bool = False) -> LiveFleet | None:
+        """This instance's fleet flight of ``session_id`` (not ended, unless ``ended``)."""
+        with self._lock:
+            fleets = [f for f in self._fleets.values() if f.session_id == session_id]
+        for fleet in reversed(fleets):
+            running = any(
+                live.guided is not None and live.guided.state not in TERMINAL
+                for live in fleet.members.values()
+            )
+            if running or ended:
+                return fleet
+        return None
 
     def _take_control(self, lives: list[LiveFlight], prepared: list[PreparedFlight]) -> None:
         """Every vehicle at once; one that fails holds (aborts) the others, and is raised."""
@@ -307,6 +427,9 @@ class FleetFlights:
                     self._apply(fleet, coordinator.member(uav, state, reason, now))
             if all(s in TERMINAL for s in states.values()):
                 return True
+            if fleet.session_pk is not None:
+                self._feed_session(fleet, now)
+                return False
             if fleet.t_ready is None and all(s != "preparing" for s in states.values()):
                 fleet.t_ready = now  # every vehicle at its q[0]: slot 1 is due now
             if fleet.t_ready is None or coordinator.state is not FleetState.FLYING:
@@ -319,6 +442,52 @@ class FleetFlights:
                 point = item.decision.breaking_point_m
                 self._apply(fleet, coordinator.decide(uav, slot, (point[0], point[1]), now, item))
         return False
+
+    def _feed_session(self, fleet: LiveFleet, now: float) -> None:
+        """A fleet session's decisions (the inbox, and the database now and then) to the
+        coordinator, in slot order."""
+        decided: dict[int, list[dict[str, Any]]] = {}
+        with self._lock:
+            for slot, uavs in fleet.inbox:
+                decided[slot] = uavs
+            fleet.inbox.clear()
+        if now - fleet.polled_at >= self.flights.settings.flight_poll_s:
+            fleet.polled_at = now
+            assert fleet.session_pk is not None
+            for record in self.repo.decisions(fleet.session_pk, after_slot=fleet.fed):
+                if record.fleet is not None:
+                    decided.setdefault(record.slot, record.fleet["uavs"])
+        coordinator = fleet.coordinator
+        while fleet.fed + 1 in decided and coordinator.state is FleetState.FLYING:
+            slot = fleet.fed + 1
+            fleet.fed = slot
+            for part in decided[slot]:
+                uav = str(part["name"])
+                if uav not in fleet.members:
+                    continue
+                item = self._member_slot(fleet, slot, uav, part)
+                point = item.decision.breaking_point_m
+                self._apply(fleet, coordinator.decide(uav, slot, (point[0], point[1]), now, item))
+
+    def _member_slot(
+        self, fleet: LiveFleet, slot: int, uav: str, part: dict[str, Any]
+    ) -> _PlanSlot:
+        """A UAV's part of a fleet session's slot answer as its member session's decision."""
+        rates = [float(r) for r in part["rates_bps_hz"]]
+        fleet.totals[uav] = fleet.totals.get(uav, 0.0) + sum(rates)
+        body = {"fleet_session": fleet.session_id, "slot": slot, "uav": uav}
+        digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+        decision = DecisionRecord(
+            slot=slot,
+            body_sha256=digest,
+            breaking_point_m=[float(v) for v in part["breaking_point_m"]],
+            power_w=[float(p) for p in part["power_w"]],
+            rates_bps_hz=rates,
+            slot_rate_bps_hz=sum(rates),
+            total_rate_bps_hz=fleet.totals[uav],
+            end_miss_m=0.0,
+        )
+        return _PlanSlot(decision, None)
 
     def _apply(self, fleet: LiveFleet, commands: list[SendTarget | HoldVehicle]) -> None:
         for command in commands:
@@ -351,7 +520,7 @@ class FleetFlights:
         try:
             self.flights.decided(
                 live.session_id, decision.slot, decision.breaking_point_m, arrived, answer,
-                item.users,
+                item.users, released=True,
             )  # fmt: skip
         except BridgeError as exc:
             log.warning("fleet flight %s: %s slot %d not flown: %s", fleet.id, command.uav,
@@ -383,7 +552,7 @@ class FleetFlights:
         return {
             "id": fleet.id,
             "plan": fleet.plan_id,
-            "session": None,
+            "session": fleet.session_id,
             "state": state,
             "fleet": True,
             "flights": flights,

@@ -375,18 +375,8 @@ class FlightManager:
         session = self.repo.get_session(session_id)
         if session is None or session.status != "active":
             raise NotFoundError(f"no active session {session_id!r}")
-        if "uavs" in session.config:
-            if body.vehicles is None:
-                raise RequestInvalidError(
-                    "vehicle", "this session is a fleet's: give vehicles {UAV_NAME: VEHICLE_NAME}"
-                )
-            # Refused loudly rather than flown half: a fleet session's decisions are not
-            # split per UAV here yet (fly a fleet plan: POST /v1/plans/{id}/flight).
-            raise RequestInvalidError(
-                "vehicles",
-                "a fleet session cannot be flown live yet; a fleet plan can "
-                "(POST /v1/plans/{id}/flight with vehicles)",
-            )
+        if "uavs" in session.config:  # issue 25: one vehicle per UAV (FleetFlights)
+            return dict(self.plans.start_session(session_id, body))
         vehicle = single_vehicle(body)
         prepared = self.prepare(session_id, body.model_copy(update={"vehicle": vehicle}))
         live = self.claim([prepared])[0]
@@ -676,8 +666,13 @@ class FlightManager:
         arrived: float,
         answer: dict[str, Any] | None = None,
         users: list[list[list[float]]] | None = None,
+        *,
+        released: bool = False,
     ) -> None:
         """A stored decision of ``session_id`` (blocking, quick): fly it if this instance drives.
+
+        ``released``: from a fleet flight's coordinator (a fleet member's flight takes
+        nothing else, :mod:`service.api.fleet_flights`).
 
         ``answer`` (the slot answer: powers, rate, ``trajectory`` with kinematics) and
         ``users`` (per group) are kept for the slot's flown rate; the answer's
@@ -686,6 +681,8 @@ class FlightManager:
         live = self.live_for_session(session_id)
         if live is None or live.guided is None:
             return
+        if live.fleet_id is not None and not released:
+            return  # a fleet member flies what its fleet's coordinator releases, nothing else
         live.received.setdefault(slot, arrived)
         target = (float(target_m[0]), float(target_m[1]))
         live.plan_slot(slot, target, answer, users)
@@ -714,6 +711,8 @@ class FlightManager:
     def view(self, session_id: str) -> dict[str, Any]:
         """``GET /v1/sessions/{id}/flight``: the live view here, else the stored one."""
         session = self.repo.get_session(session_id)
+        if session is not None and "uavs" in session.config:  # issue 25
+            return dict(self.plans.session_view(session_id))
         if session is None or session.status != "active":
             raise NotFoundError(f"no active session {session_id!r}")
         live = self.live_for_session(session_id)
@@ -730,6 +729,8 @@ class FlightManager:
             session = self.repo.get_session(session_id)
             if session is None or session.status != "active":
                 raise NotFoundError(f"no active session {session_id!r}")
+            if "uavs" in session.config:  # issue 25
+                return dict(self.plans.session_abort(session_id, action))
         live = self.live_for_session(session_id)
         if live is not None and live.guided is not None:
             live.guided.abort(action)
@@ -763,6 +764,8 @@ class FlightManager:
 
     def end_session(self, session_id: str) -> None:
         """``DELETE /v1/sessions/{id}``: a flight that has not ended is aborted with hold first."""
+        if self.plans is not None and self.plans.session_ended(session_id):
+            return  # issue 25: a fleet session's flight, every vehicle held
         live = self.live_for_session(session_id)
         record = self.repo.flights.latest(session_id)
         if live is None and (record is None or record.ended_at is not None):
@@ -832,7 +835,7 @@ class FlightManager:
             live.abort_applied = "hold"
             guided.abort("hold")
             return
-        if guided.state not in TERMINAL:
+        if guided.state not in TERMINAL and live.fleet_id is None:  # members: coordinator only
             self._feed_stored(live)
 
     def _renew(self) -> None:

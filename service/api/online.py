@@ -309,7 +309,9 @@ async def decide_slot(
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
     record, answer = await _decide_slot(state, session_id, update, clock_record)
-    if fleet_sessions.is_fleet(record.config):  # issue 25: no fleet flight hand-over yet
+    if fleet_sessions.is_fleet(record.config):
+        # Issue 25: a fleet flight's coordinator takes it (queued, never blocking here).
+        state.flights.plans.session_decided(session_id, update.slot, answer)
         decided = await fleet_sessions.previous_decisions(state, record, update.slot)
         answer.update(fleet_sessions.answer_extras(record.config, decided))
         return answer

@@ -103,7 +103,7 @@ def slot_answer(decision: DecisionRecord) -> dict[str, Any]:
 @dataclass
 class _PlanSlot:
     decision: DecisionRecord
-    users: list[list[list[float]]]
+    users: list[list[list[float]]] | None
 
 
 class PlanFlights:

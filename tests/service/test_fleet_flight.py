@@ -24,7 +24,7 @@ from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot
 from service.api.server import ServerThread
-from tests.service.conftest import TOKEN
+from tests.service.conftest import TOKEN, slot_body
 from tests.service.fleet_helpers import (
     LANE_M,
     NAMES,
@@ -313,3 +313,37 @@ def test_a_failsafe_on_one_vehicle_holds_the_others_where_they_are(
         client.post(f"/v1/plans/{pid}/flight/abort", json={"action": "hold"})
         wait_until(lambda: claims_released(server, list(vehicles.values())), timeout_s=30,
                    what="released")  # fmt: skip
+
+
+def test_a_fleet_session_is_flown_slot_by_slot_through_the_coordinator(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    """``POST /v1/sessions/{id}/flight`` of a fleet session: each slot answer's UAV parts."""
+    request = fleet_request()
+    body = {k: request[k] for k in ("uavs", "fleet", "horizon", "channel")}
+    body["groups"] = [{"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]}
+                      for g in request["groups"]]  # fmt: skip
+    created = client.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    starts = {u["name"]: u["position_m"] for u in created.json()["uavs"]}
+    with mocks_at(server, {u: [p] for u, p in starts.items()}) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        single = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("x"))
+        assert single.status_code == 422 and single.json()["field"] == "vehicle"
+        response = client.post(f"/v1/sessions/{sid}/flight", json=fleet_body(vehicles))
+        assert response.status_code == 202, response.text
+        assert response.json()["fleet"] is True and response.json()["session"] == sid
+        answers = []
+        for n in (1, 2, 3):
+            answer = client.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+            assert answer.status_code == 200, answer.text
+            answers.append(answer.json())
+        view = wait_state(client, f"/v1/sessions/{sid}/flight", {"done", "holding"}, 40)
+        assert view["state"] == "done", view
+        for uav, flight in view["flights"].items():
+            rows = [t["target_m"] for t in flight["targets"] if t["slot"] >= 1]
+            planned = [next(u["breaking_point_m"] for u in a["uavs"] if u["name"] == uav)
+                       for a in answers]  # fmt: skip
+            assert rows == planned
+        wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")

@@ -33,7 +33,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"mode
 @router.post(
     "/{session_id}/flight",
     status_code=202,
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Fly the session live on a vehicle",
     responses={
         **ERRORS,
@@ -52,6 +52,10 @@ ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"mode
 async def start_flight(session_id: str, body: FlightRequest, state: StateDep) -> dict[str, Any]:
     """Claim the vehicle and take control: GUIDED, arm, take off, fly to q[0].
 
+    A fleet session (issue 25) takes ``vehicles: {UAV_NAME: VEHICLE_NAME}``: every vehicle
+    claimed (all or none), each UAV's part of every slot answer flown on its vehicle once
+    every pair of next segments keeps ``min_separation_m``; the answer has ``fleet: true``.
+
     Answered once the vehicle accepted control (state ``preparing``; ``ready``
     at q[0]).  From then on every decided slot is the vehicle's next target.
     """
@@ -60,7 +64,7 @@ async def start_flight(session_id: str, body: FlightRequest, state: StateDep) ->
 
 @router.get(
     "/{session_id}/flight",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="The session's live flight",
     responses=ERRORS,
 )
@@ -71,7 +75,7 @@ async def get_flight(session_id: str, state: StateDep) -> dict[str, Any]:
 
 @router.post(
     "/{session_id}/flight/abort",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Take the vehicle back",
     responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
     dependencies=[VehicleControl],
