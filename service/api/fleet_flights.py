@@ -414,17 +414,9 @@ class FleetFlights:
 
     def _step(self, fleet: LiveFleet, now: float) -> bool:
         """One look: member states, then the next slot if due; True once every member ended."""
-        states: dict[str, str] = {}
         with fleet.lock:
             coordinator = fleet.coordinator
-            for uav, live in fleet.members.items():
-                guided = live.guided
-                state = "failed" if guided is None else guided.state
-                states[uav] = state
-                if fleet.seen.get(uav) != state:
-                    fleet.seen[uav] = state
-                    reason = None if guided is None else guided.view().get("reason")
-                    self._apply(fleet, coordinator.member(uav, state, reason, now))
+            states = self._watch(fleet, now)
             if all(s in TERMINAL for s in states.values()):
                 return True
             if fleet.session_pk is not None:
@@ -437,11 +429,32 @@ class FleetFlights:
             slot = coordinator.released + 1
             if now < fleet.t_ready + (slot - 1) * fleet.slot_wall_s:
                 return False
+            self._watch(fleet, now)
+            if coordinator.state is not FleetState.FLYING:
+                return False
             for uav in fleet.members:
                 item = fleet.slots[uav][slot - 1]
                 point = item.decision.breaking_point_m
                 self._apply(fleet, coordinator.decide(uav, slot, (point[0], point[1]), now, item))
         return False
+
+    def _watch(self, fleet: LiveFleet, now: float) -> dict[str, str]:
+        """Every member's state; a change goes to the coordinator (a failsafe holds the rest).
+
+        Called again just before a slot is released, so that a member that failed meanwhile
+        holds the fleet before the others are sent a slot it will not fly (the window left
+        is between this look and the send, a few milliseconds).
+        """
+        states: dict[str, str] = {}
+        for uav, live in fleet.members.items():
+            guided = live.guided
+            state = "failed" if guided is None else guided.state
+            states[uav] = state
+            if fleet.seen.get(uav) != state:
+                fleet.seen[uav] = state
+                reason = None if guided is None else guided.view().get("reason")
+                self._apply(fleet, fleet.coordinator.member(uav, state, reason, now))
+        return states
 
     def _feed_session(self, fleet: LiveFleet, now: float) -> None:
         """A fleet session's decisions (the inbox, and the database now and then) to the
@@ -458,6 +471,8 @@ class FleetFlights:
                 if record.fleet is not None:
                     decided.setdefault(record.slot, record.fleet["uavs"])
         coordinator = fleet.coordinator
+        if fleet.fed + 1 in decided:
+            self._watch(fleet, now)
         while fleet.fed + 1 in decided and coordinator.state is FleetState.FLYING:
             slot = fleet.fed + 1
             fleet.fed = slot

@@ -12,6 +12,7 @@ import contextlib
 import itertools
 import json
 import math
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -315,23 +316,30 @@ def test_a_failsafe_on_one_vehicle_holds_the_others_where_they_are(
                    what="released")  # fmt: skip
 
 
+def fleet_session(client: httpx.Client) -> tuple[str, dict[str, list[float]]]:
+    """A fleet session (``uavs`` + ``fleet``) on fleet_request's lanes: its id and starts."""
+    request = fleet_request()
+    body = {k: request[k] for k in ("uavs", "fleet", "horizon", "channel")}
+    body["groups"] = [
+        {"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]} for g in request["groups"]
+    ]
+    created = client.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    return created.json()["id"], {u["name"]: u["position_m"] for u in created.json()["uavs"]}
+
+
 def test_a_fleet_session_is_flown_slot_by_slot_through_the_coordinator(
     client: httpx.Client, server: ServerThread
 ) -> None:
     """``POST /v1/sessions/{id}/flight`` of a fleet session: each slot answer's UAV parts."""
-    request = fleet_request()
-    body = {k: request[k] for k in ("uavs", "fleet", "horizon", "channel")}
-    body["groups"] = [{"name": g["name"], "min_rate_bps_hz": g["min_rate_bps_hz"]}
-                      for g in request["groups"]]  # fmt: skip
-    created = client.post("/v1/sessions", json=body)
-    assert created.status_code == 201, created.text
-    sid = created.json()["id"]
-    starts = {u["name"]: u["position_m"] for u in created.json()["uavs"]}
+    sid, starts = fleet_session(client)
     with mocks_at(server, {u: [p] for u, p in starts.items()}) as made:
         vehicles = {uav: name for uav, (name, _) in made.items()}
         single = client.post(f"/v1/sessions/{sid}/flight", json=flight_body("x"))
         assert single.status_code == 422 and single.json()["field"] == "vehicle"
-        response = client.post(f"/v1/sessions/{sid}/flight", json=fleet_body(vehicles))
+        # stall_slots=200: a fleet decision may take longer than a 0.25 s slot when loaded.
+        body = fleet_body(vehicles, stall_slots=200)
+        response = client.post(f"/v1/sessions/{sid}/flight", json=body)
         assert response.status_code == 202, response.text
         assert response.json()["fleet"] is True and response.json()["session"] == sid
         answers = []
@@ -346,4 +354,25 @@ def test_a_fleet_session_is_flown_slot_by_slot_through_the_coordinator(
             planned = [next(u["breaking_point_m"] for u in a["uavs"] if u["name"] == uav)
                        for a in answers]  # fmt: skip
             assert rows == planned
+        wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")
+
+
+def test_a_stall_holds_the_fleet_where_it_is(client: httpx.Client, server: ServerThread) -> None:
+    """No decision after slot 1: the first member to stall holds the others (LOITER)."""
+    sid, starts = fleet_session(client)
+    with mocks_at(server, {u: [p] for u, p in starts.items()}) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        body = fleet_body(vehicles, stall_slots=2, on_stall="hold")
+        response = client.post(f"/v1/sessions/{sid}/flight", json=body)
+        assert response.status_code == 202, response.text
+        assert client.post(f"/v1/sessions/{sid}/slots", json=slot_body(1)).status_code == 200
+        path = f"/v1/sessions/{sid}/flight"
+        view = wait_state(client, path, {"stalled", "holding", "done"}, 40)
+        assert view["state"] in ("stalled", "holding"), view
+        wait_until(lambda: client.get(path).json()["coordinator"] == "holding", what="fleet held")
+        view = client.get(path).json()
+        assert re.match(r"uav\d stalled", view["reason"]), view["reason"]
+        for _, mock in made.values():
+            wait_until(partial(in_mode, mock, "LOITER"), what="LOITER")
+        client.post(f"{path}/abort", json={"action": "hold"})
         wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")
