@@ -197,6 +197,12 @@ def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
         assert sorted(rows) == [1, 2, 3]
         assert [rows[n]["target_m"] for n in (1, 2, 3)] == points[uav][1:]
     assert sampler.samples > 10 and sampler.least_m >= SEPARATION_M, sampler.least_m
+    # What another replica answers: the member rows, linked by the fleet flight's id.
+    stored = server.app.state.skycast.flights.plans._stored_view(pid)
+    assert stored["id"] == view["id"] and stored["fleet"] is True
+    assert {u: f["id"] for u, f in stored["flights"].items()} == {
+        u: f["id"] for u, f in view["flights"].items()
+    }
     wait_until(lambda: claims_released(server, list(vehicles.values())), what="claims released")
 
 
