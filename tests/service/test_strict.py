@@ -87,6 +87,8 @@ def _objects(schema: dict[str, Any], path: str = "", depth: int = 0) -> Iterator
         for option in schema.get(union, []):
             yield from _objects(option, path, depth + 1)
     kind = schema.get("type")
+    if kind == "object" and isinstance(schema.get("additionalProperties"), dict):
+        return  # a map (issue 25's vehicles: UAV name -> vehicle): its keys are data
     if kind == "object" or "properties" in schema:
         props = schema.get("properties", {})
         base = {k: _skeleton(v, depth + 1) for k, v in props.items()}
