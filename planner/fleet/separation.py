@@ -23,8 +23,10 @@ from planner.fleet.evaluate import chord_min_distances
 from planner.model import FloatArray, segment_lengths
 from planner.problem import DISTANCE_RTOL
 
-#: Rounds of pushes and projections before the repair gives up.
-MAX_ROUNDS = 60
+#: Rounds of pushes and projections before the repair gives up; it also stops when the
+#: least distance has not grown for STALL_ROUNDS rounds.
+MAX_ROUNDS = 40
+STALL_ROUNDS = 6
 #: The pushes aim this much beyond ``d`` (relative), so that rounding keeps ``d``.
 PUSH_MARGIN = 1e-3
 #: The least weight of a chord's free end points at the closest time (pushes near a fixed
@@ -67,8 +69,11 @@ def _direction(pk: FloatArray, pj: FloatArray, vk: FloatArray, vj: FloatArray) -
     return np.array([1.0, 0.0])
 
 
-def _push(q: FloatArray, d: float) -> bool:
-    """One round of pushes in place; False when nothing is closer than the target."""
+def _push(q: FloatArray, d: float, weights_k: FloatArray) -> bool:
+    """One round of pushes in place; False when nothing is closer than the target.
+
+    ``weights_k`` share each shortfall between the two UAVs of a pair (UAV k moves by the
+    fraction ``w_k / (w_k + w_j)`` of it; half each when both are 0)."""
     target = d * (1.0 + PUSH_MARGIN)
     dist = chord_min_distances(q)
     n_slots = q.shape[1] - 1
@@ -83,33 +88,47 @@ def _push(q: FloatArray, d: float) -> bool:
         vv = float(v @ v)
         t = 0.0 if vv == 0.0 else min(1.0, max(0.0, -float(r0 @ v) / vv))
         u = _direction(a0 + t * (a1 - a0), b0 + t * (b1 - b0), a1 - a0, b1 - b0)
-        need = 0.5 * (target - float(dist[k, j, n]))
+        shortfall = target - float(dist[k, j, n])
+        pair = float(weights_k[k] + weights_k[j])
+        share_k = 0.5 if pair <= 0.0 else float(weights_k[k]) / pair
         weights = {n: 1.0 - t, n + 1: t}
         free = [i for i in weights if 0 < i < n_slots]
         total = max(MIN_WEIGHT, sum(weights[i] for i in free))
-        for who, sign in ((k, 1.0), (j, -1.0)):
+        for who, part in ((k, share_k), (j, share_k - 1.0)):
             for i in free:
-                shifts[who, i] += sign * need / total * u
+                shifts[who, i] += part * shortfall / total * u
     q += shifts
     return pushed
 
 
-def repair(q_m: FloatArray, max_step_m: FloatArray, d: float) -> FloatArray | None:
-    """Paths ``(K, N+1, 2)`` at least ``d`` apart along every chord, or None.
+def repair(
+    q_m: FloatArray, max_step_m: FloatArray, d: float, weights_k: FloatArray | None = None
+) -> FloatArray | None:
+    r"""Paths ``(K, N+1, 2)`` at least ``d`` apart along every chord, or None.
 
-    ``max_step_m[k]`` is UAV k's :math:`S_{\\max}`; the start and end of every UAV stay.
-    The input is returned unchanged (a copy) when it already keeps ``d``.
+    ``max_step_m[k]`` is UAV k's :math:`S_{\max}`; the start and end of every UAV stay.
+    ``weights_k`` (default: all 1) say which UAVs give way (see :func:`_push`).  The input
+    is returned unchanged (a copy) when it already keeps ``d``.
     """
     q = np.array(q_m, dtype=np.float64)
     if closest_violation(q, d) is None:
         return q
+    weights = np.ones(len(q)) if weights_k is None else np.asarray(weights_k, dtype=np.float64)
+    best, stalled = -np.inf, 0
     for _ in range(MAX_ROUNDS):
-        if not _push(q, d):
+        if not _push(q, d, weights):
             break
         for k in range(len(q)):
             if np.any(segment_lengths(q[k]) > max_step_m[k] * (1.0 + DISTANCE_RTOL)):
                 q[k] = project_to_speed_limit(q[k], float(max_step_m[k]))
                 _clip_steps(q[k], float(max_step_m[k]))
+        least = float(chord_min_distances(q).min())
+        if least >= d * (1.0 - DISTANCE_RTOL):
+            break
+        stalled = 0 if least > best + 1e-6 * d else stalled + 1
+        best = max(best, least)
+        if stalled >= STALL_ROUNDS:
+            break
     if closest_violation(q, d) is not None:
         return None
     if any(
@@ -130,3 +149,23 @@ def _clip_steps(q: FloatArray, step_m: float) -> None:
 
 
 __all__ = ["MAX_ROUNDS", "Violation", "closest_violation", "repair"]
+
+
+def retimed(q: FloatArray, max_step_m: float, delay_slots: float) -> FloatArray | None:
+    """UAV path ``q`` (N+1, 2) flown along the same polyline on another schedule: with
+    ``delay_slots`` > 0 it waits that long at the start, then flies at a constant speed to
+    the end; < 0, it flies at a constant speed and waits at the end for ``-delay_slots``.
+    None when that speed breaks the limit."""
+    n_slots = len(q) - 1
+    steps = np.linalg.norm(np.diff(q, axis=0), axis=-1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    length = float(arc[-1])
+    moving = n_slots - abs(delay_slots)
+    if moving <= 0.0 or length / moving > max_step_m * (1.0 - 1e-9):
+        return None
+    n = np.arange(n_slots + 1, dtype=np.float64)
+    start = max(delay_slots, 0.0)
+    s = length * np.clip((n - start) / moving, 0.0, 1.0)
+    out = np.column_stack([np.interp(s, arc, q[:, 0]), np.interp(s, arc, q[:, 1])])
+    out[0], out[-1] = q[0], q[-1]
+    return np.asarray(out, dtype=np.float64)
