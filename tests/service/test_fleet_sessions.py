@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.planner.fleet.check import check_fleet_result
 from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
 
 
@@ -28,6 +29,39 @@ def fleet_session(k: int = 3, gap_m: float = 20.0, **fleet: Any) -> dict[str, An
         body["uavs"].append(entry)
     body["fleet"] = {"min_separation_m": 20.0, **fleet}
     return body
+
+
+def check_history(
+    body: dict[str, Any], bodies: list[dict[str, Any]], history: dict[str, Any]
+) -> None:
+    """fleetplan's independent fleet checker on a complete session: the session as a plan
+    request whose users follow the slot bodies (tracks), its history as the result."""
+    groups = []
+    for group in body["groups"]:
+        names = sorted(
+            {
+                u["name"]
+                for b in bodies
+                for g in b["groups"]
+                if g["name"] == group["name"]
+                for u in g["users"]
+            }
+        )
+        users = []
+        for name in names:
+            track = []
+            for b in bodies:
+                found = [
+                    u["position_m"]
+                    for g in b["groups"]
+                    if g["name"] == group["name"]
+                    for u in g["users"]
+                    if u["name"] == name
+                ]
+                track.append(found[0] if found else None)
+            users.append({"name": name, "track_m": track})
+        groups.append({**group, "users": users})
+    check_fleet_result({**body, "groups": groups}, {**history, "upper_bound_bps_hz": None})
 
 
 def _separated(before: list[list[float]], after: list[list[float]], d: float) -> None:
@@ -71,6 +105,9 @@ def test_a_fleet_session_decides_every_uav_in_the_fleet_shape(api: AsgiClient) -
     assert answer["end_miss_m"] == 0.0
     history = api.get(f"/v1/sessions/{sid}").json()
     assert history["status"] == "complete" and history["slot"] == 6
+    check_history(
+        fleet_session(reassociate=True), [slot_body(n, shift_m=2.0) for n in range(1, 7)], history
+    )
     assert [u["breaking_points_m"][-1] for u in history["uavs"]] == previous
     assert len(history["association"]) == 6 and len(history["association"][0]) == 3
     assert all(len(u["power_w"]) == 6 for u in history["uavs"])
@@ -158,7 +195,7 @@ def _bad(change: Any) -> dict[str, Any]:
         (lambda b: b["uavs"][1].update(start_m=[-40.0, -5.0]), "uavs[1].start_m"),
         (lambda b: b["uavs"][0].update(max_accel_mps2=20.0), "uavs[0].max_accel_mps2"),
         (lambda b: b["uavs"][1].update(energy_budget_j=1e4), "uavs[1].energy_budget_j"),
-        (lambda b: b["fleet"].update(bands="shared"), "fleet.bands"),
+        (lambda b: b["fleet"].update(bands="both"), "fleet.bands"),
         (lambda b: b["fleet"].update(min_separation_m=-1.0), "fleet.min_separation_m"),
         (lambda b: b["fleet"].update(association={"g1": "uav0"}), "fleet.association.g2"),
         (
@@ -188,3 +225,69 @@ def test_fleet_without_uavs_is_422_naming_fleet(api: AsgiClient) -> None:
     body["fleet"] = {"min_separation_m": 5.0}
     response = api.post("/v1/sessions", json=body)
     assert response.status_code == 422 and response.json()["field"] == "fleet"
+
+
+def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> None:
+    from tests.service.feeds.helpers import user_positions, wait_until, wall_session
+
+    body = wall_session(slots=4)
+    fleet = fleet_session(k=2, gap_m=40.0)
+    body.pop("uav")
+    body.update(uavs=fleet["uavs"], fleet=fleet["fleet"])
+    client = AsgiClient(make_settings(tmp_path, clock_poll_s=0.05), headers=AUTH)
+    try:
+        created = client.post("/v1/sessions", json=body)
+        assert created.status_code == 201, created.text
+        sid = created.json()["id"]
+        assert created.json()["clock"]["next_slot"] == 1
+
+        def complete() -> bool:
+            positions = [
+                {"user": user, "position_m": position}
+                for user, position in user_positions().items()
+            ]
+            client.post(f"/v1/sessions/{sid}/positions", json={"positions": positions})
+            return bool(client.get(f"/v1/sessions/{sid}").json()["status"] == "complete")
+
+        assert wait_until(complete, timeout_s=30, step_s=0.2)
+        history = client.get(f"/v1/sessions/{sid}").json()
+        assert [len(u["breaking_points_m"]) for u in history["uavs"]] == [5, 5]
+        assert history["min_separation_m"] >= 20.0 * (1 - 1e-9)
+        assert history["uavs"][1]["breaking_points_m"][-1] == fleet["uavs"][1]["end_m"]
+    finally:
+        client.close()
+
+
+def test_a_shared_band_fleet_session(api: AsgiClient) -> None:
+    body = fleet_session(k=2, gap_m=60.0, bands="shared", reassociate=True)
+    for group in body["groups"]:
+        group["min_rate_bps_hz"] = 0.05
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    for n in range(1, 7):
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n))
+        assert response.status_code == 200, response.text
+        answer = response.json()
+        assert min(answer["rates_bps_hz"]) >= 0.05 - 1e-9
+        np.testing.assert_allclose(
+            answer["rates_bps_hz"], np.sum([u["rates_bps_hz"] for u in answer["uavs"]], axis=0)
+        )
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert history["fleet"]["bands"] == "shared" and history["slot"] == 6
+    check_history(body, [slot_body(n) for n in range(1, 7)], history)
+
+
+def test_the_session_feed_draws_a_fleet(api: AsgiClient) -> None:
+    from service.api.online import answer_json
+    from service.api.routes.events import snapshot
+
+    sid = api.post("/v1/sessions", json=fleet_session(k=2, gap_m=40.0)).json()["id"]
+    answers = [api.post(f"/v1/sessions/{sid}/slots", json=slot_body(n)).json() for n in (1, 2)]
+    repo = api.app.state.skycast.repo
+    record = repo.get_session(sid)
+    decided = repo.decisions_after(record.pk, 0)
+    view = snapshot(record, decided)
+    assert [u["name"] for u in view["uavs"]] == ["uav0", "uav1"]
+    assert view["start_m"] == view["uavs"][0]["breaking_points_m"][0]
+    assert answer_json(record.config, [d for d, _ in decided]) == answers[-1]
