@@ -7,13 +7,24 @@ the same machinery (:mod:`service.api.plan_flights`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from service.api.deps import AppState, Authorized, StateDep, VehicleControl
-from service.api.plan_flights import PlanFlights
-from service.api.schemas import AbortRequest, ErrorOut, FlightOut, FlightRequest
+from service.api.deps import (
+    AppState,
+    Authorized,
+    StateDep,
+    VehicleControl,
+    accepted_subprotocol,
+    state_of,
+    websocket_allowed,
+)
+from service.api.errors import NotFoundError, error_response
+from service.api.fleet_flights import FleetFlights
+from service.api.routes.vehicles import WS_CLOSE_NOT_FOUND, WS_CLOSE_UNAVAILABLE, _drain
+from service.api.schemas import AbortRequest, ErrorOut, FleetFlightOut, FlightOut, FlightRequest
 
 router = APIRouter(prefix="/v1/sessions", tags=["flights"], dependencies=[Authorized])
 ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"model": ErrorOut}}
@@ -22,7 +33,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"mode
 @router.post(
     "/{session_id}/flight",
     status_code=202,
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Fly the session live on a vehicle",
     responses={
         **ERRORS,
@@ -41,6 +52,10 @@ ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorOut}, 404: {"mode
 async def start_flight(session_id: str, body: FlightRequest, state: StateDep) -> dict[str, Any]:
     """Claim the vehicle and take control: GUIDED, arm, take off, fly to q[0].
 
+    A fleet session (issue 25) takes ``vehicles: {UAV_NAME: VEHICLE_NAME}``: every vehicle
+    claimed (all or none), each UAV's part of every slot answer flown on its vehicle once
+    every pair of next segments keeps ``min_separation_m``; the answer has ``fleet: true``.
+
     Answered once the vehicle accepted control (state ``preparing``; ``ready``
     at q[0]).  From then on every decided slot is the vehicle's next target.
     """
@@ -49,7 +64,7 @@ async def start_flight(session_id: str, body: FlightRequest, state: StateDep) ->
 
 @router.get(
     "/{session_id}/flight",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="The session's live flight",
     responses=ERRORS,
 )
@@ -60,7 +75,7 @@ async def get_flight(session_id: str, state: StateDep) -> dict[str, Any]:
 
 @router.post(
     "/{session_id}/flight/abort",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Take the vehicle back",
     responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
     dependencies=[VehicleControl],
@@ -76,17 +91,17 @@ async def abort_flight(
 plan_router = APIRouter(prefix="/v1/plans", tags=["flights"], dependencies=[Authorized])
 
 
-def _plans(state: AppState) -> PlanFlights:
+def _plans(state: AppState) -> FleetFlights:
     plans = state.flights.plans
-    assert isinstance(plans, PlanFlights)
+    assert isinstance(plans, FleetFlights)
     return plans
 
 
 @plan_router.post(
     "/{plan_id}/flight",
     status_code=202,
-    response_model=FlightOut,
-    summary="Fly an offline plan live on its schedule",
+    response_model=FlightOut | FleetFlightOut,
+    summary="Fly an offline plan live on its schedule (a fleet plan: one vehicle per UAV)",
     responses={
         **ERRORS,
         403: {"model": ErrorOut},
@@ -107,13 +122,19 @@ async def start_plan_flight(plan_id: str, body: FlightRequest, state: StateDep) 
     The plan becomes a session of its own (``session`` in the answer); once the vehicle is
     at q[0], slot n's decision (the plan's q[n], powers, trajectory) is flown at
     ``(n-1) tau / speedup`` after that.
+
+    A fleet plan (issue 25) takes ``vehicles: {UAV_NAME: VEHICLE_NAME}`` instead of
+    ``vehicle``: every vehicle is claimed (all or none: 409 and nothing armed), each UAV
+    flown as a plan's flight of its own, every pair of next segments checked against
+    ``min_separation_m`` before any is sent; the answer has ``fleet: true`` and
+    ``flights`` (UAV name -> flight).
     """
     return await asyncio.to_thread(_plans(state).start, plan_id, body)
 
 
 @plan_router.get(
     "/{plan_id}/flight",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="The plan's live flight",
     responses=ERRORS,
 )
@@ -124,7 +145,7 @@ async def get_plan_flight(plan_id: str, state: StateDep) -> dict[str, Any]:
 
 @plan_router.post(
     "/{plan_id}/flight/abort",
-    response_model=FlightOut,
+    response_model=FlightOut | FleetFlightOut,
     summary="Take the vehicle back from a plan's flight",
     responses={**ERRORS, 409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
     dependencies=[VehicleControl],
@@ -135,3 +156,70 @@ async def abort_plan_flight(
     """Hold (LOITER), RTL or land now, as the session flight's abort."""
     action = body.action if body is not None else "hold"
     return await asyncio.to_thread(_plans(state).abort, plan_id, action)
+
+
+plan_stream_router = APIRouter(prefix="/v1/plans", tags=["flights"])
+
+
+@plan_stream_router.websocket("/{plan_id}/flight/telemetry")
+async def plan_flight_telemetry(websocket: WebSocket, plan_id: str) -> None:
+    """Every vehicle of the plan's flight in one stream (issue 25), as JSON text messages.
+
+    First a ``fleet`` message (``id``, ``state``, ``flights``: UAV name -> ``vehicle``,
+    ``state``); then each vehicle's telemetry as ``WS /v1/vehicles/{name}/telemetry``
+    sends it (``position``, ``flight``, ``target``, ``reached``, ``status``), each with
+    ``uav`` (the UAV's name) and ``vehicle``.  A one-UAV plan's flight streams its one
+    vehicle, ``uav`` null.  Same token rules as the vehicle stream; a plan without a
+    flight gets an error message and close code 4404.
+    """
+    state = state_of(websocket)
+    if not await websocket_allowed(websocket, state.settings):
+        return
+    await websocket.accept(subprotocol=accepted_subprotocol(websocket))
+    try:
+        view = await asyncio.to_thread(_plans(state).view, plan_id)
+    except NotFoundError as exc:
+        status, body, _ = error_response(exc)
+        await websocket.send_json({**body, "status": status})
+        await websocket.close(code=WS_CLOSE_NOT_FOUND)
+        return
+    flights = view["flights"] if view.get("fleet") else {None: view}
+    members = {uav: str(f["vehicle"]) for uav, f in flights.items()}
+    loop = asyncio.get_running_loop()
+    subscribers: dict[Any, Any] = {}
+    try:
+        for uav, vehicle in members.items():
+            subscribers[uav] = await asyncio.to_thread(state.flights.subscribe, vehicle, loop)
+    except Exception as exc:
+        for subscriber in subscribers.values():
+            state.flights.telemetry.unsubscribe(subscriber)
+        status, body, _ = error_response(exc)
+        await websocket.send_json({**body, "status": status})
+        await websocket.close(code=WS_CLOSE_UNAVAILABLE)
+        return
+    receiver = asyncio.create_task(_drain(websocket))
+    getters: dict[asyncio.Task[Any], Any] = {}
+    try:
+        summary = {
+            uav: {"vehicle": members[uav], "state": f["state"]} for uav, f in flights.items()
+        }
+        first = {"type": "fleet", "id": view["id"], "plan": plan_id, "state": view["state"]}
+        await websocket.send_json({**first, "flights": summary})
+        getters = {asyncio.create_task(s.queue.get()): uav for uav, s in subscribers.items()}
+        while not receiver.done():
+            done, _ = await asyncio.wait({*getters, receiver}, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is receiver:
+                    continue
+                uav = getters.pop(task)
+                await websocket.send_json({**task.result(), "uav": uav, "vehicle": members[uav]})
+                getters[asyncio.create_task(subscribers[uav].queue.get())] = uav
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        for task in [*getters, receiver]:
+            task.cancel()
+        for subscriber in subscribers.values():
+            state.flights.telemetry.unsubscribe(subscriber)
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await receiver
