@@ -1,0 +1,296 @@
+"""An independent check of a fleet plan (issue 25), written from the model in CONTRACTS.md.
+
+It does not import the planner.  From a fleet request (``uavs`` + ``fleet``) and a
+fleet result it recomputes, loop by loop,
+
+* every group's rate from its server's breaking point and the powers, in both band
+  modes: ``orthogonal`` (each UAV its own band: today's NOMA rate among the UAV's own
+  groups, SIC order by group gain from that UAV) and ``shared`` (one band: per user
+
+  .. math:: \\mathrm{SINR}_u = \\frac{p_g h_{ku}}{h_{ku} \\sum_{j \\in O^k_g} p_j
+            + \\sum_{l \\ne k} P_l[n] h_{lu} + 1},
+
+  the group's rate the least over its present users of ``log2(1 + SINR_u)``);
+* the reported per-UAV, per-group and total rates, the power budgets, zero power
+  (and zero rate) where a UAV does not serve, the minimum rates;
+* the association rules (a known server per slot and group; a fixed association
+  respected; no change between slots unless ``reassociate``);
+* each UAV's reachability (V_max·τ per slot, its start and end);
+* the separation: the least distance between every pair of constant-speed chords
+  of every slot (closed form) is at least ``d`` and ``min_separation_m`` is the
+  least of them (with kinematics: the sampled trajectories, sample by sample).
+
+A fleet of one is today's single-UAV result: it is checked by
+:func:`tests.utils.reference.check_result` on the request with ``uav`` = that entry.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from tests.utils.reference import check_result, db, slot_users
+
+Point = Sequence[float]
+#: Relative slack of the separation and budget checks (the contract's ``d - 1e-9 d``).
+SEPARATION_RTOL = 1e-9
+FLEET_DEFAULTS: dict[str, Any] = {
+    "bands": "orthogonal",
+    "min_separation_m": 10.0,
+    "association": "auto",
+    "reassociate": False,
+}
+
+
+def fleet_settings(request: dict[str, Any]) -> dict[str, Any]:
+    """The request's ``fleet`` object with the contract's defaults filled in."""
+    return {**FLEET_DEFAULTS, **(request.get("fleet") or {})}
+
+
+def pair_min_distance_m(a0: Point, a1: Point, b0: Point, b1: Point) -> float:
+    """Least distance between two points moving at constant speed a0->a1 and b0->b1 over [0, 1].
+
+    The relative position ``w(t) = w0 + t dw`` is linear in t, so the least of ``|w|``
+    is at ``t* = clip(-w0·dw / |dw|², 0, 1)``.
+    """
+    w0 = (a0[0] - b0[0], a0[1] - b0[1])
+    dw = (a1[0] - a0[0] - (b1[0] - b0[0]), a1[1] - a0[1] - (b1[1] - b0[1]))
+    dd = dw[0] ** 2 + dw[1] ** 2
+    t = 0.0 if dd == 0.0 else min(1.0, max(0.0, -(w0[0] * dw[0] + w0[1] * dw[1]) / dd))
+    return math.hypot(w0[0] + t * dw[0], w0[1] + t * dw[1])
+
+
+def _altitude(uav_request: dict[str, Any], uav_result: dict[str, Any], slot: int) -> float:
+    """UAV altitude in ``slot`` (1-based): the request's, or the result's for an altitude range."""
+    fixed = uav_request.get("altitude_m")
+    if isinstance(fixed, (int, float)):
+        return float(fixed)
+    profile = uav_result.get("altitudes_m")
+    if profile is not None:
+        return float(profile[slot] if len(profile) > slot else profile[slot - 1])
+    return float(uav_result["altitude_m"])
+
+
+def user_gain(q: Point, user: Point, altitude_m: float, mu0: float, sigma2: float) -> float:
+    """Normalised free-space gain h = μ0 / ((H² + |q - r|²) σ²)."""
+    return mu0 / ((altitude_m**2 + (q[0] - user[0]) ** 2 + (q[1] - user[1]) ** 2) * sigma2)
+
+
+def slot_rates(
+    bands: str,
+    points: Sequence[Point],
+    altitudes_m: Sequence[float],
+    users: list[list[Point]],
+    server: Sequence[int],
+    power_w: Sequence[Sequence[float]],
+    mu0: float,
+    sigma2: float,
+) -> list[float]:
+    """Each group's rate in one slot, from its server ``server[g]`` (0 for an absent group).
+
+    ``points[k]`` and ``altitudes_m[k]`` are UAV k's position and altitude,
+    ``power_w[k][g]`` its power to group g.
+    """
+    n_uavs, n_groups = len(points), len(users)
+    # gain[k][g][u] of every user from every UAV; group gain from k = its worst user's
+    gain = [
+        [[user_gain(points[k], r, altitudes_m[k], mu0, sigma2) for r in group] for group in users]
+        for k in range(n_uavs)
+    ]
+    group_gain = [[min(gs) if gs else 0.0 for gs in gain[k]] for k in range(n_uavs)]
+    total_w = [sum(power_w[k][g] for g in range(n_groups)) for k in range(n_uavs)]
+    out = []
+    for g in range(n_groups):
+        if not users[g]:
+            out.append(0.0)
+            continue
+        k = server[g]
+        own = [j for j in range(n_groups) if server[j] == k and users[j]]
+        stronger = sum(power_w[k][j] for j in own if group_gain[k][j] > group_gain[k][g])
+        best = math.inf
+        for u in range(len(users[g])):
+            h = gain[k][g][u]
+            other = 0.0
+            if bands == "shared":
+                other = sum(total_w[m] * gain[m][g][u] for m in range(n_uavs) if m != k)
+            sinr = power_w[k][g] * h / (h * stronger + other + 1.0)
+            best = min(best, math.log2(1.0 + sinr))
+        out.append(best)
+    return out
+
+
+def _close(got: float, want: float, rtol: float) -> bool:
+    return math.isclose(got, want, rel_tol=rtol, abs_tol=1e-9)
+
+
+def _check_association(
+    request: dict[str, Any], result: dict[str, Any], names: list[str], n: int
+) -> list[list[int]]:
+    settings = fleet_settings(request)
+    groups = [g["name"] for g in request["groups"]]
+    assoc = result["association"]
+    assert len(assoc) == n and all(len(row) == len(groups) for row in assoc), (
+        f"association: shape is not {n} x {len(groups)}"
+    )
+    server = []
+    for s, row in enumerate(assoc):
+        for g, who in enumerate(row):
+            assert who in names, f"association[{s}][{g}]: {who!r} is not a UAV of the fleet"
+        server.append([names.index(who) for who in row])
+    fixed = settings["association"]
+    if isinstance(fixed, dict):
+        for g, group in enumerate(groups):
+            for s in range(n):
+                assert assoc[s][g] == fixed[group], (
+                    f"association: slot {s + 1} group {group} served by {assoc[s][g]}, "
+                    f"fixed to {fixed[group]}"
+                )
+    if not settings["reassociate"]:
+        for g, group in enumerate(groups):
+            changed = {assoc[s][g] for s in range(n)}
+            assert len(changed) == 1, (
+                f"association: group {group} changes server between slots ({sorted(changed)}) "
+                "with reassociate false"
+            )
+    assert result["fleet"]["bands"] == settings["bands"], "fleet.bands: not the requested bands"
+    assert math.isclose(result["fleet"]["min_separation_m"], settings["min_separation_m"]), (
+        "fleet.min_separation_m: not the requested d"
+    )
+    assert result["fleet"]["reassociate"] == settings["reassociate"], "fleet.reassociate"
+    return server
+
+
+def _check_reachability(request: dict[str, Any], result: dict[str, Any], n: int) -> None:
+    horizon = request["horizon"]
+    tau = horizon["duration_s"] / n
+    for k, (spec, got) in enumerate(zip(request["uavs"], result["uavs"], strict=True)):
+        q = got["breaking_points_m"]
+        assert len(q) == n + 1, f"uavs[{k}].breaking_points_m: {len(q)} points, not {n + 1}"
+        assert math.dist(q[0], spec["start_m"]) <= 1e-9, f"reachability: uavs[{k}] not at start"
+        assert math.dist(q[-1], spec["end_m"]) <= 1e-9, f"reachability: uavs[{k}] not at end"
+        step = spec["max_speed_mps"] * tau
+        for s in range(1, n + 1):
+            length = math.dist(q[s], q[s - 1])
+            assert length <= step * (1 + 1e-9), (
+                f"reachability: uavs[{k}] slot {s} flies {length:.6g} m > V_max·τ = {step:.6g} m"
+            )
+
+
+def _sampled(result: dict[str, Any]) -> bool:
+    return any("trajectory" in uav for uav in result["uavs"])
+
+
+def least_separation_m(result: dict[str, Any]) -> tuple[float, str]:
+    """The least distance between any two UAVs over the horizon, and where it is."""
+    uavs = result["uavs"]
+    best, where = math.inf, "no pair"
+    for i in range(len(uavs)):
+        for j in range(i + 1, len(uavs)):
+            if _sampled(result):
+                pi = uavs[i]["trajectory"]["position_m"]
+                pj = uavs[j]["trajectory"]["position_m"]
+                for s, (a, b) in enumerate(zip(pi, pj, strict=True)):
+                    d = math.dist(a, b)
+                    if d < best:
+                        best, where = d, f"{uavs[i]['name']}/{uavs[j]['name']} sample {s}"
+                continue
+            qi, qj = uavs[i]["breaking_points_m"], uavs[j]["breaking_points_m"]
+            for s in range(1, len(qi)):
+                d = pair_min_distance_m(qi[s - 1], qi[s], qj[s - 1], qj[s])
+                if d < best:
+                    best, where = d, f"{uavs[i]['name']}/{uavs[j]['name']} slot {s}"
+    return best, where
+
+
+def _check_separation(request: dict[str, Any], result: dict[str, Any], rtol: float) -> None:
+    d = float(fleet_settings(request)["min_separation_m"])
+    least, where = least_separation_m(result)
+    assert least >= d * (1 - SEPARATION_RTOL), (
+        f"separation: {where} comes {least:.6g} m close, below d = {d:g} m"
+    )
+    assert math.isclose(result["min_separation_m"], least, rel_tol=rtol, abs_tol=1e-9), (
+        f"min_separation_m: reported {result['min_separation_m']!r}, least distance {least!r}"
+    )
+
+
+def check_fleet_result(
+    request: dict[str, Any], result: dict[str, Any], *, rtol: float = 1e-6
+) -> float:
+    """Assert that ``result`` is a valid plan of the fleet ``request``; return the recomputed total.
+
+    Raises
+    ------
+    AssertionError
+        naming the first check that fails (``rate``, ``power budget``, ``unserved power``,
+        ``min rate``, ``association``, ``reachability``, ``separation``,
+        ``min_separation_m``, ``total``).
+    """
+    if len(request["uavs"]) == 1:  # a fleet of one is today's request and result
+        assert "uavs" not in result, "fleet of one: result is not today's single-UAV shape"
+        single = {k: v for k, v in request.items() if k not in ("uavs", "fleet")}
+        single["uav"] = {k: v for k, v in request["uavs"][0].items() if k != "name"}
+        return check_result(single, result, rtol=rtol)
+    channel = request["channel"]
+    model = channel.get("model", "free_space")
+    assert model == "free_space", f"fleet_check: channel model {model!r} is not modelled here"
+    mu0, sigma2 = db(channel["ref_gain_db"]), db(channel["noise_power_dbw"])
+    bands = fleet_settings(request)["bands"]
+    n = request["horizon"]["slots"]
+    names = [u["name"] for u in request["uavs"]]
+    assert [u["name"] for u in result["uavs"]] == names, "uavs: not the request's UAVs in order"
+    assert result["groups"] == [g["name"] for g in request["groups"]], "groups: names differ"
+    server = _check_association(request, result, names, n)
+    _check_reachability(request, result, n)
+    _check_separation(request, result, rtol)
+    uavs = result["uavs"]
+    total, own_totals = 0.0, [0.0] * len(uavs)
+    for s in range(1, n + 1):
+        present = slot_users(request, s)
+        power = [uav["power_w"][s - 1] for uav in uavs]
+        for k, spec in enumerate(request["uavs"]):
+            assert all(p >= 0.0 for p in power[k]), f"power: uavs[{k}] slot {s} negative power"
+            used = sum(power[k])
+            assert used <= spec["max_power_w"] * (1 + 1e-9), (
+                f"power budget: uavs[{k}] slot {s} uses {used:.9g} W > {spec['max_power_w']} W"
+            )
+            for g in range(len(present)):
+                if server[s - 1][g] != k:
+                    assert power[k][g] == 0.0, (
+                        f"unserved power: uavs[{k}] slot {s} gives {power[k][g]} W to group "
+                        f"{g} it does not serve"
+                    )
+                    assert uavs[k]["rates_bps_hz"][s - 1][g] == 0.0, (
+                        f"rate: uavs[{k}] slot {s} reports a rate for group {g} it does not serve"
+                    )
+        points = [uav["breaking_points_m"][s] for uav in uavs]
+        heights = [_altitude(spec, uav, s) for spec, uav in zip(request["uavs"], uavs, strict=True)]
+        got = slot_rates(bands, points, heights, present, server[s - 1], power, mu0, sigma2)
+        for g, group in enumerate(request["groups"]):
+            k = server[s - 1][g]
+            assert _close(got[g], result["rates_bps_hz"][s - 1][g], rtol), (
+                f"rate: slot {s} group {group['name']} reported "
+                f"{result['rates_bps_hz'][s - 1][g]!r}, the model gives {got[g]!r}"
+            )
+            assert _close(got[g], uavs[k]["rates_bps_hz"][s - 1][g], rtol), (
+                f"rate: uavs[{k}] slot {s} group {group['name']} reported "
+                f"{uavs[k]['rates_bps_hz'][s - 1][g]!r}, the model gives {got[g]!r}"
+            )
+            assert not present[g] or got[g] >= group["min_rate_bps_hz"] - 1e-9, (
+                f"min rate: slot {s} group {group['name']} at {got[g]:.6g} below "
+                f"{group['min_rate_bps_hz']}"
+            )
+            own_totals[k] += got[g]
+        total += sum(got)
+    for k, uav in enumerate(uavs):
+        assert _close(uav["total_rate_bps_hz"], own_totals[k], rtol), (
+            f"total: uavs[{k}].total_rate_bps_hz {uav['total_rate_bps_hz']!r}, "
+            f"the model gives {own_totals[k]!r}"
+        )
+    assert _close(result["total_rate_bps_hz"], total, rtol), (
+        f"total: total_rate_bps_hz {result['total_rate_bps_hz']!r}, the model gives {total!r}"
+    )
+    bound = result.get("upper_bound_bps_hz")
+    if bound is not None:
+        assert bound >= total * (1 - rtol), f"total: upper bound {bound!r} below the total {total}"
+    return total
