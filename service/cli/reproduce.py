@@ -23,6 +23,8 @@ NAMES = {
     "fig13new": "Poisson-varying groups: total rate vs P_max and λ",
     "energy": "extension: total rate vs propulsion-energy budget",
     "altitude": "extension: total rate vs altitude range per environment",
+    "fleet": "fleet: total and least group rate vs 1-4 UAVs, groups 300 m apart",
+    "fleet_wzz": "fleet in Wu-Zeng-Zhang's setting (6 users) beside their TDMA bound",
 }
 DEFAULT_SEEDS = 5
 #: Distinct ``paper`` instances per run (Algorithm 1 takes tens of seconds each).

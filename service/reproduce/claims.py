@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -290,6 +291,86 @@ def altitude_verdict(rows: Sequence[Row]) -> Verdict:
     return Verdict("altitude", experiment.claim, "; ".join(parts), _grade(good_all, total_all))
 
 
+def _fleet_curve(rows: Sequence[Row], variant: str, least: bool) -> list[tuple[float, float]]:
+    """``(K, mean over seeds)`` of the total (or the least group's mean) rate."""
+    by_k: dict[float, list[float]] = defaultdict(list)
+    for r in ok_rows(rows, variant):
+        o = r.outcome
+        by_k[r.run.params["K"]].append(o.least_group_rate_bps_hz if least else o.total_rate_bps_hz)
+    return [(k, float(np.mean(v))) for k, v in sorted(by_k.items())]
+
+
+def _fmt_pairs(points: Sequence[tuple[float, float]]) -> str:
+    return ", ".join(f"{k:g}: {v:.3f}" for k, v in points) or "no result"
+
+
+def _unverified(rows: Sequence[Row]) -> str:
+    bad = sum(not (r.outcome.ok and r.outcome.verified) for r in rows)
+    if not bad:
+        return ""
+    return f"; {bad} run(s) failed or not confirmed by the fleet evaluation (see the CSV)"
+
+
+def fleet_verdict(rows: Sequence[Row]) -> Verdict:
+    """Issue 25: per seed, the total non-decreasing in K and the least group's rate higher at
+    the largest K than with one UAV; judged on both band modes."""
+    from service.reproduce.experiments import BANDS
+
+    parts, good, total = [], 0, 0
+    for bands in BANDS:
+        mine = ok_rows(rows, bands)
+        g, t, worst = monotone(rows, bands, "K", True)
+        least: dict[int, dict[float, float]] = defaultdict(dict)
+        for r in mine:
+            least[r.run.seed][r.run.params["K"]] = r.outcome.least_group_rate_bps_hz
+        raised = sum(
+            1
+            for series in least.values()
+            if len(series) > 1 and series[max(series)] > series[min(series)]
+        )
+        seps = [r.outcome.min_separation_m for r in mine if r.outcome.min_separation_m is not None]
+        good, total = good + g + raised, total + t + len(least)
+        parts.append(
+            f"`{bands}`: mean total by K ({_fmt_pairs(_fleet_curve(rows, bands, False))}), "
+            f"non-decreasing on {g}/{t} seeds (worst step against {100 * worst:.2f} %); "
+            f"mean least group rate by K ({_fmt_pairs(_fleet_curve(rows, bands, True))}), "
+            f"raised on {raised}/{len(least)} seeds"
+            + (f"; least UAV distance {min(seps):.1f} m" if seps else "")
+        )
+    measured = "; ".join(parts) + _unverified(rows)
+    return Verdict("fleet", EXPERIMENTS["fleet"].claim, measured, _grade(good, total))
+
+
+def wzz_verdict(rows: Sequence[Row]) -> Verdict:
+    """Issue 25: Wu–Zeng–Zhang's bound beside the fleet's per-user rates (NOMA multicast)."""
+    from service.reproduce.experiments import BANDS
+    from service.reproduce.fleet_scenarios import WZZ_USERS, wzz_tdma_bound_bps_hz
+
+    bound = wzz_tdma_bound_bps_hz()
+    parts, good, total = [f"TDMA bound for one UAV {bound:.4f} bit/s/Hz per user"], 0, 0
+    for bands in BANDS:
+        least = _fleet_curve(rows, bands, True)
+        mean = [(k, v / WZZ_USERS) for k, v in _fleet_curve(rows, bands, False)]
+        if not least:
+            parts.append(f"`{bands}`: no result")
+            continue
+        one = dict(least).get(1.0)
+        ratio = f"; one UAV's least user / bound {one / bound:.3f}" if one is not None else ""
+        parts.append(
+            f"`{bands}`: least user's mean rate by K ({_fmt_pairs(least)}), per-user mean by K "
+            f"({_fmt_pairs(mean)}){ratio}"
+        )
+        values = [v for _, v in least]
+        good += int(all(b >= a * (1 - MONOTONE_RTOL) for a, b in pairwise(values)))
+        total += 1
+    parts.append(
+        "skycast maximises the sum rate above a per-group floor by NOMA superposition, "
+        "not the least user's rate by TDMA: an operating point beside the bound, not a bound check"
+    )
+    measured = "; ".join(parts) + _unverified(rows)
+    return Verdict("fleet_wzz", EXPERIMENTS["fleet_wzz"].claim, measured, _grade(good, total))
+
+
 def verdicts(rows_by_experiment: dict[str, list[Row]], methods: Sequence[str]) -> list[Verdict]:
     """One :class:`Verdict` per experiment present in ``rows_by_experiment``."""
 
@@ -307,5 +388,7 @@ def verdicts(rows_by_experiment: dict[str, list[Row]], methods: Sequence[str]) -
         "fig13new": poisson_verdict,
         "energy": energy_verdict,  # issue 12
         "altitude": altitude_verdict,
+        "fleet": fleet_verdict,  # issue 25
+        "fleet_wzz": wzz_verdict,
     }
     return [judges[name](rows) for name, rows in rows_by_experiment.items()]

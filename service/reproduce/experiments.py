@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from service.reproduce.fleet_scenarios import MAX_UAVS, WZZ_USERS, wide_request, wzz_request
 from service.reproduce.tasks import Mobility, Task
 
 METHODS = ("paper", "asm", "global")
@@ -327,6 +328,34 @@ def altitude(s: Settings) -> list[Run]:
     return runs
 
 
+# --- issue 25: fleets
+#: The fleet experiments' variants: the band mode (every plan by ``global``).
+BANDS = ("orthogonal", "shared")
+#: Fleet sizes of ``fleet_wzz`` (at most one UAV per two of its six users).
+WZZ_FLEETS = (1, 2, 3)
+
+
+def fleet(s: Settings) -> list[Run]:
+    """Total and least group rate vs the number of UAVs (1 to 4) on the wide scenario."""
+    runs = []
+    for seed in s.seeds:
+        for k in range(1, MAX_UAVS + 1):
+            for bands in BANDS:
+                task = Task("fleet", wide_request(seed, k, bands))
+                runs.append(Run("fleet", seed, {"K": float(k)}, bands, task))
+    return runs
+
+
+def fleet_wzz(s: Settings) -> list[Run]:
+    """Wu–Zeng–Zhang's K = 6 single-user groups (deterministic: the first seed only)."""
+    seed = s.seeds[0] if s.seeds else 0
+    return [
+        Run("fleet_wzz", seed, {"K": float(k)}, bands, Task("fleet", wzz_request(k, bands)))
+        for k in WZZ_FLEETS
+        for bands in BANDS
+    ]
+
+
 def limit_paper(runs: dict[str, list[Run]], budget: int | None) -> dict[str, list[Run]]:
     """Keep at most ``budget`` distinct ``paper`` instances, spread over the experiments.
 
@@ -428,6 +457,24 @@ EXPERIMENTS: dict[str, Experiment] = {
             "UAV climbs in denser environments.",
             "H_max_m",
             altitude,
+        ),
+        Experiment(
+            "fleet",
+            "Fleet (issue 25): total and least group rate vs the number of UAVs, "
+            "groups 300 m apart",
+            "More UAVs never lower the total rate, and they raise the least group's rate: one "
+            "UAV cannot serve groups 300 m apart well.",
+            "K",
+            fleet,
+        ),
+        Experiment(
+            "fleet_wzz",
+            f"Fleet (issue 25) in Wu–Zeng–Zhang's setting: {WZZ_USERS} single-user groups, "
+            "H = 100 m, P = 0.1 W",
+            "Wu–Zeng–Zhang (TDMA unicast) bound one UAV's max-min rate by "
+            "log2(1 + Pρ0/(H²σ²))/K = 1.6612 bit/s/Hz; more UAVs raise the per-user rate.",
+            "K",
+            fleet_wzz,
         ),
     )
 }

@@ -431,6 +431,70 @@ def altitude_figure(name: str, rows: Sequence[Row]) -> Any:
     return fig
 
 
+def _fleet_paths(ax: Any, row: Row, title: str) -> None:
+    """Every UAV's breaking points over the users, start triangles and end squares."""
+    _users(ax, _slot_users(row), label=False)
+    shades = colormaps["Dark2"](np.arange(max(1, len(row.outcome.uav_breaking_points_m))))
+    for k, (points, shade) in enumerate(
+        zip(row.outcome.uav_breaking_points_m, shades, strict=True)
+    ):
+        q = np.asarray(points, float)
+        ax.plot(q[:, 0], q[:, 1], marker=".", color=shade, lw=1.5, label=f"UAV {k + 1}")
+        ax.plot(*q[0], marker="^", color=shade, ms=8, ls="none")
+        ax.plot(*q[-1], marker="s", color=shade, ms=7, ls="none", mfc="none")
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    _legend_below(ax, ncol=4)
+
+
+def _fleet_rates(ax: Any, rows: Sequence[Row], least: bool, ylabel: str) -> None:
+    from service.reproduce.experiments import BANDS
+
+    for bands, colour in zip(BANDS, ("tab:blue", "tab:orange"), strict=True):
+        by_k: dict[float, list[float]] = {}
+        for r in ok_rows(rows, bands):
+            o = r.outcome
+            value = o.least_group_rate_bps_hz if least else o.total_rate_bps_hz
+            by_k.setdefault(r.run.params["K"], []).append(value)
+        if by_k:
+            ks = sorted(by_k)
+            points = np.array(
+                [(k, np.mean(by_k[k]), np.min(by_k[k]), np.max(by_k[k])) for k in ks], float
+            )
+            _band(ax, points, colour, f"{bands} bands")
+    ax.set_xlabel("number of UAVs K")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    _legend_below(ax, ncol=2, fontsize=7)
+
+
+def fleet_figure(name: str, rows: Sequence[Row]) -> Any:
+    """Issue 25: the largest fleet's paths, then total and least group rate vs K."""
+    fig = _figure(14, 4.8)
+    paths, totals, leasts = fig.subplots(1, 3)
+    top = max((r.run.params["K"] for r in ok_rows(rows, "orthogonal")), default=None)
+    shown = _first(rows, "orthogonal", K=top) if top is not None else None
+    if shown is not None:
+        _fleet_paths(paths, shown, f"{name}: {top:g} UAVs (orthogonal), seed {shown.run.seed}")
+    _fleet_rates(totals, rows, False, "total rate (bit/s/Hz)")
+    totals.set_title(f"{name}: total rate vs K (mean, min-max over seeds)", fontsize=9)
+    per_user = name == "fleet_wzz"
+    _fleet_rates(leasts, rows, True, "least group's mean rate (bit/s/Hz)")
+    if per_user:
+        from service.reproduce.fleet_scenarios import wzz_tdma_bound_bps_hz
+
+        bound = wzz_tdma_bound_bps_hz()
+        leasts.axhline(bound, color="0.3", ls=":", lw=1)
+        leasts.annotate(
+            f"TDMA bound, one UAV: {bound:.4f}", (0.02, bound), xycoords=("axes fraction", "data"),
+            fontsize=7, va="bottom",
+        )
+    leasts.set_title(f"{name}: least {'user' if per_user else 'group'} rate vs K", fontsize=9)
+    return fig
+
+
 DRAW: dict[str, Callable[[str, Sequence[Row]], Any]] = {
     "fig3new": sweep_figure,
     "fig5new": sweep_figure,
@@ -442,6 +506,8 @@ DRAW: dict[str, Callable[[str, Sequence[Row]], Any]] = {
     "fig13new": poisson_figure,
     "energy": energy_figure,
     "altitude": altitude_figure,
+    "fleet": fleet_figure,  # issue 25
+    "fleet_wzz": fleet_figure,
 }
 
 

@@ -35,6 +35,8 @@ CSV_FIELDS = (
     "message",
     "propulsion_energy_j",
     "altitudes_m",
+    "least_group_rate_bps_hz",
+    "min_separation_m",
 )
 
 
@@ -71,6 +73,8 @@ def write_csv(path: Path, rows: Sequence[Row]) -> None:
                 o.message,
                 o.propulsion_energy_j,
                 " ".join(f"{z:.3f}" for z in o.altitudes_m),
+                o.least_group_rate_bps_hz if o.group_rates_bps_hz else None,
+                o.min_separation_m,
             ]
             writer.writerow(
                 [

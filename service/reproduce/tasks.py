@@ -17,11 +17,17 @@ Two kinds of task exist:
 ``online``
     :func:`planner.simulate` with a policy; its ``offline`` part (the
     request's method on the same realised tracks) is kept for the ratio.
+``fleet``
+    (issue 25) :func:`planner.plan_request` on a fleet request (``uavs``; a
+    fleet of one is today's ``uav`` request and result); verified by the
+    planner's fleet evaluation (``planner.fleet.evaluate.fleet_rates``).
 """
 
 from __future__ import annotations
 
+import importlib
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -36,6 +42,7 @@ from planner import (
     evaluate,
     pack_users,
     plan,
+    plan_request,
     problem_from_request,
     simulate,
 )
@@ -115,6 +122,15 @@ class Outcome:
     # issue 12: the plan's propulsion energy and (altitude range) its profile
     propulsion_energy_j: float | None = None
     altitudes_m: list[float] = field(default_factory=list)
+    # issue 25: a fleet's UAVs, each group's mean rate over the slots, the least distance
+    uav_breaking_points_m: list[list[list[float]]] = field(default_factory=list)
+    group_rates_bps_hz: list[float] = field(default_factory=list)
+    min_separation_m: float | None = None
+
+    @property
+    def least_group_rate_bps_hz(self) -> float:
+        """The least over the groups of a group's mean rate over the slots (NaN without)."""
+        return min(self.group_rates_bps_hz) if self.group_rates_bps_hz else float("nan")
 
     @property
     def ok(self) -> bool:
@@ -224,9 +240,61 @@ def _run_online(task: Task) -> Outcome:
     )
 
 
+def _verify_fleet(request: dict[str, Any], result: dict[str, Any]) -> bool:
+    """The planner's fleet evaluation confirms the rates, the total and the separation."""
+    # Imported by name: the fleet package is the planner's, this module only calls it.
+    problem_mod: Any = importlib.import_module("planner.fleet.problem")
+    evaluate_mod: Any = importlib.import_module("planner.fleet.evaluate")
+    fp = problem_mod.fleet_from_request(request)
+    names = [u["name"] for u in result["uavs"]]
+    q_m = np.array([u["breaking_points_m"] for u in result["uavs"]], float)
+    power_w = np.array([u["power_w"] for u in result["uavs"]], float)
+    assoc = np.array([[names.index(a) for a in row] for row in result["association"]])
+    rates = np.asarray(evaluate_mod.fleet_rates(fp, q_m, assoc, power_w), float)
+    reported = np.asarray(result["rates_bps_hz"], float)
+    total = float(result["total_rate_bps_hz"])
+    least = float(np.min(evaluate_mod.chord_min_distances(q_m)[np.triu_indices(len(names), 1)]))
+    d = float(result["fleet"]["min_separation_m"])
+    return (
+        bool(np.allclose(rates, reported, rtol=VERIFY_RTOL, atol=1e-9))
+        and abs(float(rates.sum()) - total) <= VERIFY_RTOL * max(1.0, abs(total))
+        and least >= d * (1 - 1e-9)
+    )
+
+
+def _run_fleet(task: Task) -> Outcome:
+    result = plan_request(task.request)
+    rates = np.asarray(result["rates_bps_hz"], float)
+    if "uavs" not in result:  # a fleet of one: today's request and result
+        problem = problem_from_request(task.request)
+        verified = _verify(
+            problem, result["breaking_points_m"], result["power_w"], result["total_rate_bps_hz"]
+        )
+        points = [result["breaking_points_m"]]
+        separation = None
+    else:
+        verified = _verify_fleet(task.request, result)
+        points = [u["breaking_points_m"] for u in result["uavs"]]
+        separation = float(result["min_separation_m"])
+    bound = result.get("upper_bound_bps_hz")
+    return Outcome(
+        status=OK,
+        total_rate_bps_hz=float(result["total_rate_bps_hz"]),
+        solve_time_s=float(result["solve_time_s"]),
+        upper_bound_bps_hz=None if bound is None else float(bound),
+        breaking_points_m=points[0],
+        verified=verified,
+        uav_breaking_points_m=points,
+        group_rates_bps_hz=[float(x) for x in rates.mean(axis=0)],
+        min_separation_m=None if separation is None or math.isinf(separation) else separation,
+    )
+
+
 def execute(task: Task) -> Outcome:
     """Run one task in the current process; every failure becomes a status, never an exception."""
     try:
+        if task.kind == "fleet":
+            return _run_fleet(task)
         return _run_online(task) if task.kind == "online" else _run_plan(task)
     except Infeasible as exc:
         return Outcome(status=INFEASIBLE, message=" ".join(str(exc).split()))

@@ -43,6 +43,15 @@ FLEET_DEFAULTS: dict[str, Any] = {
 }
 
 
+def fleet_planner_present() -> bool:
+    """Whether the fleet planner (``planner.fleet``, issue 25) is installed in this tree."""
+    try:
+        import planner.fleet  # noqa: F401 - only asked whether it imports
+    except ImportError:
+        return False
+    return True
+
+
 def fleet_settings(request: dict[str, Any]) -> dict[str, Any]:
     """The request's ``fleet`` object with the contract's defaults filled in."""
     return {**FLEET_DEFAULTS, **(request.get("fleet") or {})}

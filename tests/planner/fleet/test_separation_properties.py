@@ -1,0 +1,129 @@
+"""Hypothesis: random 2–3 UAV fleets planned by ``global`` pass the independent fleet check.
+
+Small on purpose (2–3 slots, 2–3 groups of 1–2 users): every plan, in both band
+modes and at any minimum separation, must be separated along every slot's chords
+(closed form), reachable, within budgets and report the rates the model gives
+(:func:`tests.utils.fleet_check.check_fleet_result`).  A fleet that cannot be
+separated may be refused as infeasible, never planned closer than d.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+import planner
+from tests.utils.fleet_check import check_fleet_result, fleet_planner_present
+
+coordinate = st.floats(-60.0, 60.0, allow_nan=False).map(lambda v: round(v, 3))
+point = st.tuples(coordinate, coordinate)
+
+
+@st.composite
+def fleet_requests(draw: Any) -> dict[str, Any]:
+    k = draw(st.integers(2, 3))
+    slots = draw(st.integers(2, 3))
+    d = draw(st.sampled_from([5.0, 10.0, 20.0]))
+    duration_s = 2.0 * slots
+    uavs = []
+    for i in range(k):
+        start = draw(point)
+        # an end within reach: at most V_max T from the start (V_max = 10 m/s)
+        angle = draw(st.floats(0.0, 2.0 * math.pi))
+        reach = draw(st.floats(0.0, 0.9)) * 10.0 * duration_s
+        end = (
+            round(start[0] + reach * math.cos(angle), 3),
+            round(start[1] + reach * math.sin(angle), 3),
+        )
+        uavs.append(
+            {
+                "name": f"u{i}",
+                "start_m": list(start),
+                "end_m": list(end),
+                "altitude_m": 25.0,
+                "max_speed_mps": 10.0,
+                "max_power_w": draw(st.sampled_from([1.0, 2.0])),
+            }
+        )
+    for key in ("start_m", "end_m"):
+        for i in range(k):
+            for j in range(i):
+                assume(math.dist(uavs[i][key], uavs[j][key]) >= d * 1.01)
+    groups = [
+        {
+            "name": f"g{g}",
+            "min_rate_bps_hz": 0.01,
+            "users": [
+                {"name": f"v{u}", "position_m": list(draw(point))}
+                for u in range(draw(st.integers(1, 2)))
+            ],
+        }
+        for g in range(draw(st.integers(2, 3)))
+    ]
+    return {
+        "uavs": uavs,
+        "fleet": {"bands": draw(st.sampled_from(["orthogonal", "shared"])), "min_separation_m": d},
+        "horizon": {"duration_s": duration_s, "slots": slots},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "groups": groups,
+        "solver": {"method": "global"},
+    }
+
+
+# Needs the fleet planner (issue 25, branch fleetplan): skipped, loudly, without it.
+pytestmark = pytest.mark.skipif(
+    not fleet_planner_present(), reason="planner.fleet (fleetplan's global) is not merged"
+)
+
+
+@settings(
+    max_examples=12,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
+@given(fleet_requests())
+def test_random_fleets_are_separated_along_their_chords(request):
+    try:
+        result = planner.plan_request(request)
+    except planner.Infeasible:
+        return  # refused: never a plan closer than d
+    check_fleet_result(request, result)
+
+
+def test_two_uavs_whose_straight_chords_cross_are_planned_apart():
+    """Straight lines would meet at the origin mid-horizon; the plan must keep d."""
+    request = {
+        "uavs": [
+            {
+                "name": "a",
+                "start_m": [-30.0, 0.0],
+                "end_m": [30.0, 0.0],
+                "altitude_m": 25.0,
+                "max_speed_mps": 10.0,
+                "max_power_w": 2.0,
+            },
+            {
+                "name": "b",
+                "start_m": [0.0, -30.0],
+                "end_m": [0.0, 30.0],
+                "altitude_m": 25.0,
+                "max_speed_mps": 10.0,
+                "max_power_w": 2.0,
+            },
+        ],
+        "fleet": {"bands": "orthogonal", "min_separation_m": 10.0},
+        "horizon": {"duration_s": 8.0, "slots": 4},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "groups": [
+            {"name": "g1", "min_rate_bps_hz": 0.1, "users": [{"name": "v", "position_m": [0, 0]}]},
+            {"name": "g2", "min_rate_bps_hz": 0.1, "users": [{"name": "v", "position_m": [5, 5]}]},
+        ],
+        "solver": {"method": "global"},
+    }
+    result = planner.plan_request(request)
+    check_fleet_result(request, result)
+    assert result["min_separation_m"] >= 10.0 * (1 - 1e-9)
