@@ -15,7 +15,8 @@ fleet result it recomputes, loop by loop,
   (and zero rate) where a UAV does not serve, the minimum rates;
 * the association rules (a known server per slot and group; a fixed association
   respected; no change between slots unless ``reassociate``);
-* each UAV's reachability (V_max·τ per slot, its start and end);
+* each UAV's reachability (V_max·τ per slot, its start and end) and, with an
+  ``airspace``, its path clear of it (:mod:`tests.utils.airspace_check`);
 * the separation: the least distance between every pair of constant-speed chords
   of every slot (closed form) is at least ``d`` and ``min_separation_m`` is the
   least of them (with kinematics: the sampled trajectories, sample by sample).
@@ -30,6 +31,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from tests.utils.airspace_check import assert_path_clear
 from tests.utils.reference import check_result, db, slot_users
 
 Point = Sequence[float]
@@ -184,6 +186,11 @@ def _check_reachability(request: dict[str, Any], result: dict[str, Any], n: int)
             assert length <= step * (1 + 1e-9), (
                 f"reachability: uavs[{k}] slot {s} flies {length:.6g} m > V_max·τ = {step:.6g} m"
             )
+        if request.get("airspace"):
+            try:
+                assert_path_clear(request["airspace"], q)
+            except AssertionError as exc:
+                raise AssertionError(f"airspace: uavs[{k}]: {exc}") from exc
 
 
 def _sampled(result: dict[str, Any]) -> bool:

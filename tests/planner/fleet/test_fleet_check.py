@@ -172,6 +172,8 @@ def _broken(change: str) -> tuple[dict[str, Any], dict[str, Any]]:
         b["breaking_points_m"] = [[50.0, 0.0], [71.0, 0.0], [50.0, 0.0]]
     elif change == "start":
         req["uavs"][0]["start_m"] = [-49.0, 0.0]
+    elif change == "airspace":
+        req["airspace"] = {"no_fly": [{"center_m": [50.0, 5.0], "radius_m": 10.0}]}
     elif change == "min_separation_m":
         res["min_separation_m"] = 99.0
     return req, res
@@ -193,6 +195,7 @@ def _broken(change: str) -> tuple[dict[str, Any], dict[str, Any]]:
         ("reach", r"reachability: uavs\[1\] slot 1 flies 21 m > V_max·τ = 20 m"),
         ("start", r"reachability: uavs\[0\] not at start"),
         ("min_separation_m", "min_separation_m: reported 99.0, least distance 100.0"),
+        ("airspace", r"airspace: uavs\[1\]: segments"),
     ],
 )
 def test_each_kind_of_wrong_result_fails_with_its_message(change, message):
