@@ -19,6 +19,7 @@ from service.reproduce.fleet_scenarios import (
 )
 from service.reproduce.report import write_csv
 from service.reproduce.tasks import Outcome, execute
+from tests.utils.fleet_check import fleet_planner_present
 
 
 def test_wzz_bound_is_their_1_6612():
@@ -148,3 +149,15 @@ def test_a_fleet_task_of_one_uav_is_todays_plan_verified():
     assert len(outcome.uav_breaking_points_m) == 1 and outcome.min_separation_m is None
     assert len(outcome.group_rates_bps_hz) == 4
     assert outcome.least_group_rate_bps_hz >= 0.05 - 1e-9  # every slot keeps the minimum
+
+
+@pytest.mark.skipif(not fleet_planner_present(), reason="planner.fleet is not merged")
+def test_fleet_verification_accepts_a_right_result_and_rejects_a_wrong_rate():
+    from service.reproduce.tasks import _verify_fleet
+    from tests.planner.fleet.test_fleet_check import fleet_request, hovering_result
+
+    for bands in ("orthogonal", "shared"):
+        assert _verify_fleet(fleet_request(bands), hovering_result(bands))
+    wrong = hovering_result()
+    wrong["rates_bps_hz"][0][0] *= 1.01
+    assert not _verify_fleet(fleet_request(), wrong)

@@ -15,7 +15,13 @@ import numpy as np
 import pytest
 
 import planner
-from tests.utils.fleet_check import check_fleet_result, pair_min_distance_m
+from tests.utils.fleet_check import (
+    check_fleet_result,
+    fleet_planner_present,
+    pair_min_distance_m,
+    slot_rates,
+)
+from tests.utils.reference import slot_users
 
 NEAR, FAR = 1e6 / 625.0, 1e6 / 10625.0
 
@@ -251,3 +257,35 @@ def test_fleet_of_one_is_checked_as_todays_result():
     wrong["uavs"] = []
     with pytest.raises(AssertionError, match="fleet of one"):
         check_fleet_result(req, wrong)
+
+
+@pytest.mark.skipif(not fleet_planner_present(), reason="planner.fleet is not merged")
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_the_planners_fleet_rates_agree_with_the_independent_model(bands):
+    """Random positions, associations and powers: planner.fleet.evaluate = fleet_check."""
+    from planner.fleet import evaluate, problem
+
+    rng = np.random.default_rng(2502)
+    for trial in range(20):
+        req = fleet_request(bands, reassociate=True)
+        req["uavs"].append({**req["uavs"][0], "name": "c", "start_m": [0, 40], "end_m": [0, 40]})
+        req["groups"].append(
+            {
+                "name": "g3",
+                "min_rate_bps_hz": 0.0,
+                "users": [
+                    {"name": f"v{u}", "position_m": list(rng.uniform(-80, 80, 2))} for u in range(3)
+                ],
+            }
+        )
+        fp = problem.fleet_from_request(req)
+        q_m = rng.uniform(-60, 60, size=(3, 3, 2))
+        assoc = rng.integers(0, 3, size=(2, 3))
+        power_w = rng.uniform(0, 0.5, size=(3, 2, 3)) * (assoc[None] == np.arange(3)[:, None, None])
+        want = evaluate.fleet_rates(fp, q_m, assoc, power_w)
+        for n in range(2):
+            users = slot_users(req, n + 1)
+            got = slot_rates(
+                bands, q_m[:, n + 1], [25.0] * 3, users, assoc[n], power_w[:, n], 1e-3, 1e-9
+            )
+            np.testing.assert_allclose(got, want[n], rtol=1e-10, err_msg=f"trial {trial}")
