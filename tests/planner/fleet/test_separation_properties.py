@@ -13,7 +13,7 @@ import math
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import planner
@@ -81,7 +81,7 @@ pytestmark = pytest.mark.skipif(
 
 
 @settings(
-    max_examples=12,
+    max_examples=25,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
@@ -90,7 +90,9 @@ def test_random_fleets_are_separated_along_their_chords(request):
     try:
         result = planner.plan_request(request)
     except planner.Infeasible:
+        event("refused as infeasible")
         return  # refused: never a plan closer than d
+    event("planned")
     check_fleet_result(request, result)
 
 
