@@ -20,6 +20,8 @@ from service.reproduce.experiments import EXPERIMENTS, Run
 from service.reproduce.tasks import Outcome
 
 MONOTONE_RTOL = 2e-3
+#: Issue 25: a reported upper bound below the total by more than this (relative) is invalid.
+BOUND_RTOL = 1e-6
 #: fig8: online and offline count as "the same" within these (rate ratio, breaking points).
 SAME_RATE_RTOL = 1e-2
 SAME_POINT_M = 2.0
@@ -306,9 +308,16 @@ def _fmt_pairs(points: Sequence[tuple[float, float]]) -> str:
 
 def _unverified(rows: Sequence[Row]) -> str:
     bad = sum(not (r.outcome.ok and r.outcome.verified) for r in rows)
-    if not bad:
-        return ""
-    return f"; {bad} run(s) failed or not confirmed by the fleet evaluation (see the CSV)"
+    above = sum(
+        r.outcome.ok
+        and r.outcome.upper_bound_bps_hz is not None
+        and r.outcome.total_rate_bps_hz > r.outcome.upper_bound_bps_hz * (1 + BOUND_RTOL)
+        for r in rows
+    )
+    text = f"; {bad} run(s) failed or not confirmed by the fleet evaluation" if bad else ""
+    if above:
+        text += f"; on {above} run(s) the total exceeds the reported upper bound (an invalid bound)"
+    return text + (" (see the CSV)" if text else "")
 
 
 def fleet_verdict(rows: Sequence[Row]) -> Verdict:
@@ -350,15 +359,21 @@ def wzz_verdict(rows: Sequence[Row]) -> Verdict:
     parts, good, total = [f"TDMA bound for one UAV {bound:.4f} bit/s/Hz per user"], 0, 0
     for bands in BANDS:
         least = _fleet_curve(rows, bands, True)
-        mean = [(k, v / WZZ_USERS) for k, v in _fleet_curve(rows, bands, False)]
+        slots = rows[0].run.task.request["horizon"]["slots"] if rows else 1
+        mean = [(k, v / (WZZ_USERS * slots)) for k, v in _fleet_curve(rows, bands, False)]
         if not least:
             parts.append(f"`{bands}`: no result")
             continue
-        one = dict(least).get(1.0)
-        ratio = f"; one UAV's least user / bound {one / bound:.3f}" if one is not None else ""
+        one, one_mean = dict(least).get(1.0), dict(mean).get(1.0)
+        ratio = (
+            f"; one UAV's least user / bound {one / bound:.3f}, its mean per user / bound "
+            f"{one_mean / bound:.3f}"
+            if one is not None and one_mean is not None
+            else ""
+        )
         parts.append(
-            f"`{bands}`: least user's mean rate by K ({_fmt_pairs(least)}), per-user mean by K "
-            f"({_fmt_pairs(mean)}){ratio}"
+            f"`{bands}`: least user's mean rate by K ({_fmt_pairs(least)}), mean over users "
+            f"and slots by K ({_fmt_pairs(mean)}){ratio}"
         )
         values = [v for _, v in least]
         good += int(all(b >= a * (1 - MONOTONE_RTOL) for a, b in pairwise(values)))

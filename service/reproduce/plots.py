@@ -464,6 +464,7 @@ def _fleet_rates(ax: Any, rows: Sequence[Row], least: bool, ylabel: str) -> None
                 [(k, np.mean(by_k[k]), np.min(by_k[k]), np.max(by_k[k])) for k in ks], float
             )
             _band(ax, points, colour, f"{bands} bands")
+            ax.set_xticks(ks)
     ax.set_xlabel("number of UAVs K")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)

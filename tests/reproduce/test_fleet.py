@@ -125,7 +125,9 @@ def test_wzz_verdict_states_the_bound_and_the_difference():
     ]
     verdict = wzz_verdict(rows)
     assert "TDMA bound for one UAV 1.6612 bit/s/Hz per user" in verdict.measured
-    assert "one UAV's least user / bound 0.301" in verdict.measured
+    assert "one UAV's least user / bound 0.301, its mean per user / bound 0.050" in verdict.measured
+    rows[-1].outcome.upper_bound_bps_hz = 17.0  # below its total of 18
+    assert "on 1 run(s) the total exceeds the reported upper bound" in wzz_verdict(rows).measured
     assert "NOMA superposition" in verdict.measured
     assert verdict.verdict == HELD
 
