@@ -196,14 +196,16 @@ def wzz_request(
     duration_s: float = 60.0,
     min_rate_bps_hz: float = 0.1,
 ) -> dict[str, Any]:
-    """Wu–Zeng–Zhang's K = 6 users on a ring of 400 m, one group each (see the module docstring).
+    """Wu–Zeng–Zhang's K = 6 users on a ring of about 400 m, one group each (see the module docstring).
 
     UAVs start and end (closed paths) between users; 50 m/s over T/N = 5 s reaches 250 m.
     """
+    # Radii 400, 405, ... m: an exactly symmetric ring puts a UAV equidistant from two users,
+    # groups of equal gain, which the strict SIC order lets not interfere (a degenerate tie).
     ring = [
         (
-            WZZ_RING_M * math.cos(2 * math.pi * u / WZZ_USERS),
-            WZZ_RING_M * math.sin(2 * math.pi * u / WZZ_USERS),
+            (WZZ_RING_M + 5.0 * u) * math.cos(2 * math.pi * u / WZZ_USERS),
+            (WZZ_RING_M + 5.0 * u) * math.sin(2 * math.pi * u / WZZ_USERS),
         )
         for u in range(WZZ_USERS)
     ]

@@ -19,7 +19,7 @@ from service.reproduce.fleet_scenarios import (
 )
 from service.reproduce.report import write_csv
 from service.reproduce.tasks import Outcome, execute
-from tests.utils.fleet_check import fleet_planner_present
+from tests.utils.fleet_check import check_fleet_result, fleet_planner_present
 
 
 def test_wzz_bound_is_their_1_6612():
@@ -163,3 +163,20 @@ def test_fleet_verification_accepts_a_right_result_and_rejects_a_wrong_rate():
     wrong = hovering_result()
     wrong["rates_bps_hz"][0][0] *= 1.01
     assert not _verify_fleet(fleet_request(), wrong)
+
+
+@pytest.mark.skipif(not fleet_planner_present(), reason="planner.fleet is not merged")
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_a_two_uav_fleet_task_runs_verified_and_passes_the_independent_check(bands):
+    run = next(
+        r
+        for r in EXPERIMENTS["fleet"].build(Settings(seeds=(0,)))
+        if r.params["K"] == 2.0 and r.variant == bands
+    )
+    outcome = execute(run.task)
+    assert outcome.ok and outcome.verified, outcome.message
+    assert len(outcome.uav_breaking_points_m) == 2
+    assert outcome.min_separation_m is not None and outcome.min_separation_m >= 10.0
+    import planner
+
+    check_fleet_result(run.task.request, planner.plan_request(run.task.request))

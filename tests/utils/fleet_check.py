@@ -242,6 +242,8 @@ def check_fleet_result(
         ``min rate``, ``association``, ``reachability``, ``separation``,
         ``min_separation_m``, ``total``).
     """
+    if "uavs" not in request:  # today's single-UAV request
+        return check_result(request, result, rtol=rtol)
     if len(request["uavs"]) == 1:  # a fleet of one is today's request and result
         assert "uavs" not in result, "fleet of one: result is not today's single-UAV shape"
         single = {k: v for k, v in request.items() if k not in ("uavs", "fleet")}

@@ -9,11 +9,12 @@ separated may be refused as infeasible, never planned closer than d.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, note, settings
 from hypothesis import strategies as st
 
 import planner
@@ -64,6 +65,13 @@ def fleet_requests(draw: Any) -> dict[str, Any]:
         }
         for g in range(draw(st.integers(2, 3)))
     ]
+    # Off the model's degenerate cases, each pinned in tests/planner/test_degenerate_cases.py:
+    # two groups of exactly equal gain (the strict SIC order lets them not interfere) and a
+    # user exactly below a hovering UAV.
+    points = [tuple(u["position_m"]) for g in groups for u in g["users"]]
+    hover = [tuple(u["start_m"]) for u in uavs] + [tuple(u["end_m"]) for u in uavs]
+    for i, a in enumerate(points):
+        assume(all(math.dist(a, b) > 1e-3 for b in points[:i] + hover))
     return {
         "uavs": uavs,
         "fleet": {"bands": draw(st.sampled_from(["orthogonal", "shared"])), "min_separation_m": d},
@@ -86,14 +94,15 @@ pytestmark = pytest.mark.skipif(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
 @given(fleet_requests())
-def test_random_fleets_are_separated_along_their_chords(request):
+def test_random_fleets_are_separated_along_their_chords(fleet):
+    note(json.dumps(fleet))  # the request, printed when the case fails
     try:
-        result = planner.plan_request(request)
+        result = planner.plan_request(fleet)
     except planner.Infeasible:
         event("refused as infeasible")
         return  # refused: never a plan closer than d
     event("planned")
-    check_fleet_result(request, result)
+    check_fleet_result(fleet, result)
 
 
 def test_two_uavs_whose_straight_chords_cross_are_planned_apart():
