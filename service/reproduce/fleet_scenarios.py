@@ -196,7 +196,7 @@ def wzz_request(
     duration_s: float = 60.0,
     min_rate_bps_hz: float = 0.1,
 ) -> dict[str, Any]:
-    """Wu–Zeng–Zhang's K = 6 users on a ring of about 400 m, one group each (see the module docstring).
+    """Wu–Zeng–Zhang's K = 6 users on a ring of about 400 m, one group each (module docstring).
 
     UAVs start and end (closed paths) between users; 50 m/s over T/N = 5 s reaches 250 m.
     """
