@@ -6,14 +6,16 @@
 The scenario is :func:`service.reproduce.fleet_scenarios.bench_request`: three
 clusters 300 m apart (a triangle), two groups of five users in a 50 m disk
 each, UAV k on the paper's chord over cluster k (N = 6, T = 10 s, H = 25 m,
-V_max = 10 m/s, P_max = 2 W), orthogonal bands.  Printed:
+V_max = 10 m/s, P_max = 2 W, C_min = 0.05 bit/s/Hz so that one UAV alone is
+feasible).  Printed:
 
-1. ``global`` and ``asm``: the median solve time, warm (in this process, after
-   the planner's warm-up, every seed) and fresh (a new Python process per run:
-   import, warm-up from the compiled-kernel cache and the first plan, the plan
-   timed on its own); the targets are global <= 1 s and asm <= 2 s (median).
-2. The ratio of the fleet's total rate (``global``) to the best single UAV's on
-   the same scenario (each UAV alone with all six groups, the best of three).
+1. ``global`` and ``asm``, orthogonal and shared bands: the median solve time, warm
+   (in this process, after the planner's warm-up, every seed) and fresh (a new Python
+   process per run: import, warm-up from the compiled-kernel cache and the first plan,
+   the plan timed on its own); the targets are global <= 1 s and asm <= 2 s (median).
+2. The ratio of the fleet's total rate (``global``, each band mode) to the best single
+   UAV's on the same scenario (each UAV alone with all six groups, the best of three).
+   With orthogonal bands the fleet uses three bands of the same width, one per UAV.
 3. The online fleet decision (median, target <= 5 ms): ``bench/bench_fleet_online.py``
    (fleetonline's), run as it is, when present.
 
@@ -39,6 +41,7 @@ from service.reproduce.fleet_scenarios import bench_request, single_uav_request
 from tests.utils.fleet_check import check_fleet_result
 
 ROOT = Path(__file__).resolve().parents[1]
+BANDS = ("orthogonal", "shared")
 TARGETS_S = {"global": 1.0, "asm": 2.0}
 ONLINE_TARGET_MS = 5.0
 
@@ -88,30 +91,40 @@ def best_single(request: dict[str, Any]) -> tuple[float, str]:
     return best, who
 
 
-def bench_method(method: str, seeds: list[int], n_fresh: int) -> dict[int, dict[str, Any]]:
+def with_bands(request: dict[str, Any], bands: str) -> dict[str, Any]:
+    return {**request, "fleet": {**request["fleet"], "bands": bands}}
+
+
+def bench_method(
+    method: str, seeds: list[int], n_fresh: int, bands: str = "orthogonal"
+) -> dict[int, dict[str, Any]]:
     warm_s, results = [], {}
+    label = f"{method} ({bands})"
     for seed in seeds:
-        request = bench_request(seed, method)
+        request = with_bands(bench_request(seed, method), bands)
         elapsed, result = timed(request)
         check_fleet_result(request, result)
         warm_s.append(elapsed)
         results[seed] = result
         print(
-            f"  {method:6s} seed {seed}: {elapsed:.3f} s, total {result['total_rate_bps_hz']:.3f}"
+            f"  {label} seed {seed}: {elapsed:.3f} s, total {result['total_rate_bps_hz']:.3f}"
             f" bit/s/Hz, min separation {result['min_separation_m']:.1f} m"
         )
-    cold = [fresh(bench_request(seeds[i % len(seeds)], method)) for i in range(n_fresh)]
+    cold = [
+        fresh(with_bands(bench_request(seeds[i % len(seeds)], method), bands))
+        for i in range(n_fresh)
+    ]
     median = statistics.median(warm_s)
     verdict = "met" if median <= TARGETS_S[method] else "MISSED"
     print(
-        f"{method}: warm median {median:.3f} s over {len(warm_s)} seeds (max {max(warm_s):.3f});"
+        f"{label}: warm median {median:.3f} s over {len(warm_s)} seeds (max {max(warm_s):.3f});"
         f" target <= {TARGETS_S[method]:g} s: {verdict}"
     )
     if cold:
         plans = [c["plan_s"] for c in cold]
         ready = [c["ready_s"] for c in cold]
         print(
-            f"{method}: fresh process median {statistics.median(plans):.3f} s for the first plan "
+            f"{label}: fresh process median {statistics.median(plans):.3f} s for the first plan "
             f"over {len(cold)} processes (import + warm-up before it: median "
             f"{statistics.median(ready):.2f} s)"
         )
@@ -126,22 +139,25 @@ def main() -> int:
     args = parser.parse_args()
     seeds = list(range(args.seeds))
     print(f"planner warm-up {warm_up():.1f} s; 3 UAVs, 6 groups x 5 users, N = 6, T = 10 s")
-    results = bench_method("global", seeds, args.fresh)
-    bench_method("asm", seeds, args.fresh)
-    ratios = []
-    for seed in seeds:
-        single, who = best_single(bench_request(seed))
-        fleet_total = float(results[seed]["total_rate_bps_hz"])
-        ratios.append(fleet_total / single)
+    results = {bands: bench_method("global", seeds, args.fresh, bands) for bands in BANDS}
+    for bands in BANDS:
+        bench_method("asm", seeds, args.fresh, bands)
+    singles = {seed: best_single(bench_request(seed)) for seed in seeds}
+    for bands in BANDS:
+        ratios = []
+        for seed in seeds:
+            single, who = singles[seed]
+            fleet_total = float(results[bands][seed]["total_rate_bps_hz"])
+            ratios.append(fleet_total / single)
+            print(
+                f"  {bands} seed {seed}: fleet {fleet_total:.3f} / best single UAV ({who}) "
+                f"{single:.3f} = {fleet_total / single:.2f}"
+            )
         print(
-            f"  seed {seed}: fleet {fleet_total:.3f} / best single UAV ({who}) {single:.3f} "
-            f"= {fleet_total / single:.2f}"
+            f"fleet / best single UAV (global, {bands} bands): "
+            f"median {statistics.median(ratios):.2f}"
+            f" (min {min(ratios):.2f}, max {max(ratios):.2f})"
         )
-    print(
-        "fleet / best single UAV (global, orthogonal bands): "
-        f"median {statistics.median(ratios):.2f}"
-        f" (min {min(ratios):.2f}, max {max(ratios):.2f})"
-    )
     online = ROOT / "bench" / "bench_fleet_online.py"
     if args.no_online:
         return 0
