@@ -1,7 +1,8 @@
-"""Known failures of today's single-UAV ``global`` on degenerate inputs, found by the fleet
-property tests (issue 25, tests/planner/fleet/test_separation_properties.py).
+"""Today's single-UAV ``global`` on degenerate inputs, found by the fleet property tests
+(issue 25, tests/planner/fleet/test_separation_properties.py).
 
-Strict xfails: each fails loudly (XPASS) once fixed, so that the mark is removed then.
+A known failure is a strict xfail: it fails loudly (XPASS) once fixed, so that the mark is
+removed then.
 """
 
 from __future__ import annotations
@@ -36,12 +37,17 @@ def _request(groups: int, start: tuple[float, float]) -> dict[str, Any]:
     }
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason="trust radius 0 in _socp")
 def test_one_user_below_a_hovering_uav_is_planned():
-    planner.plan_request(_request(1, (0.0, 0.0)))
+    """It divided by zero in the SOCP step (a search box of no size; fixed on fleetplan)."""
+    result = planner.plan_request(_request(1, (0.0, 0.0)))
+    assert result["upper_bound_bps_hz"] >= result["total_rate_bps_hz"] * (1 - 1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="groups of equal gain do not interfere (strict O_g)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="groups of equal gain do not interfere (strict O_g), above the closed-form bound; "
+    "the fleet bound is withheld there (planner.fleet), the single-UAV one is not",
+)
 def test_the_bound_holds_for_groups_of_equal_gain():
     result = planner.plan_request(_request(3, (0.0, 1.0)))
     assert result["upper_bound_bps_hz"] >= result["total_rate_bps_hz"] * (1 - 1e-9)

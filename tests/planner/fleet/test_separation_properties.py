@@ -105,7 +105,9 @@ def test_random_fleets_are_separated_along_their_chords(fleet):
     check_fleet_result(fleet, result)
 
 
-def test_two_uavs_whose_straight_chords_cross_are_planned_apart():
+@pytest.mark.parametrize("method", ["global", "asm"])
+@pytest.mark.parametrize("bands", ["orthogonal", "shared"])
+def test_two_uavs_whose_straight_chords_cross_are_planned_apart(method, bands):
     """Straight lines would meet at the origin mid-horizon; the plan must keep d."""
     request = {
         "uavs": [
@@ -126,14 +128,14 @@ def test_two_uavs_whose_straight_chords_cross_are_planned_apart():
                 "max_power_w": 2.0,
             },
         ],
-        "fleet": {"bands": "orthogonal", "min_separation_m": 10.0},
+        "fleet": {"bands": bands, "min_separation_m": 10.0},
         "horizon": {"duration_s": 8.0, "slots": 4},
         "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
         "groups": [
             {"name": "g1", "min_rate_bps_hz": 0.1, "users": [{"name": "v", "position_m": [0, 0]}]},
             {"name": "g2", "min_rate_bps_hz": 0.1, "users": [{"name": "v", "position_m": [5, 5]}]},
         ],
-        "solver": {"method": "global"},
+        "solver": {"method": method},
     }
     result = planner.plan_request(request)
     check_fleet_result(request, result)
