@@ -15,8 +15,9 @@ fleet result it recomputes, loop by loop,
   (and zero rate) where a UAV does not serve, the minimum rates;
 * the association rules (a known server per slot and group; a fixed association
   respected; no change between slots unless ``reassociate``);
-* each UAV's reachability (V_max·τ per slot, its start and end) and, with an
-  ``airspace``, its path clear of it (:mod:`tests.utils.airspace_check`);
+* each UAV's reachability (V_max·τ per slot, its start and end), with kinematics its
+  sampled trajectory (:mod:`tests.utils.kinematics_check`) and, with an ``airspace``,
+  its path clear of it (:mod:`tests.utils.airspace_check`);
 * the separation: the least distance between every pair of constant-speed chords
   of every slot (closed form) is at least ``d`` and ``min_separation_m`` is the
   least of them (with kinematics: the sampled trajectories, sample by sample).
@@ -32,6 +33,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from tests.utils.airspace_check import assert_path_clear
+from tests.utils.kinematics_check import check_trajectory
 from tests.utils.reference import check_result, db, slot_users
 
 Point = Sequence[float]
@@ -186,6 +188,22 @@ def _check_reachability(request: dict[str, Any], result: dict[str, Any], n: int)
             assert length <= step * (1 + 1e-9), (
                 f"reachability: uavs[{k}] slot {s} flies {length:.6g} m > V_max·τ = {step:.6g} m"
             )
+        if "max_accel_mps2" in spec:  # kinematics: the UAV's sampled trajectory (issue 21)
+            assert "trajectory" in got, f"kinematics: uavs[{k}] has no trajectory"
+            try:
+                check_trajectory(
+                    got["trajectory"],
+                    q,
+                    got["velocities_mps"],
+                    tau,
+                    spec["max_speed_mps"],
+                    spec["max_accel_mps2"],
+                    spec.get("max_jerk_mps3"),
+                    spec.get("start_velocity_mps", [0.0, 0.0]),
+                    spec.get("end_velocity_mps", [0.0, 0.0]),
+                )
+            except AssertionError as exc:
+                raise AssertionError(f"kinematics: uavs[{k}]: {exc}") from exc
         if request.get("airspace"):
             try:
                 assert_path_clear(request["airspace"], q)

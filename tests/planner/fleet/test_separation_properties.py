@@ -140,3 +140,29 @@ def test_two_uavs_whose_straight_chords_cross_are_planned_apart(method, bands):
     result = planner.plan_request(request)
     check_fleet_result(request, result)
     assert result["min_separation_m"] >= 10.0 * (1 - 1e-9)
+
+
+def test_a_kinematic_fleet_is_separated_on_its_samples():
+    """With max_accel_mps2 the separation and min_separation_m are the sampled trajectories'."""
+    uav = {"altitude_m": 25.0, "max_speed_mps": 10.0, "max_power_w": 1.0, "max_accel_mps2": 4.0}
+    request = {
+        "uavs": [
+            {"name": "a", "start_m": [-30.0, 0.0], "end_m": [-10.0, 0.0], **uav},
+            {"name": "b", "start_m": [10.0, 0.0], "end_m": [30.0, 0.0], **uav},
+        ],
+        "fleet": {"bands": "orthogonal", "min_separation_m": 10.0},
+        "horizon": {"duration_s": 6.0, "slots": 3},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "groups": [
+            {
+                "name": "g1",
+                "min_rate_bps_hz": 0.1,
+                "users": [{"name": "v", "position_m": [-15, 5]}],
+            },
+            {"name": "g2", "min_rate_bps_hz": 0.1, "users": [{"name": "v", "position_m": [15, 5]}]},
+        ],
+        "solver": {"method": "global"},
+    }
+    result = planner.plan_request(request)
+    assert all("trajectory" in u for u in result["uavs"])
+    check_fleet_result(request, result)
