@@ -60,10 +60,11 @@ print(json.dumps({"plan_s": time.perf_counter() - t0, "ready_s": ready,
 """
 
 
-def timed(request: dict[str, Any]) -> tuple[float, dict[str, Any]]:
-    started = time.perf_counter()
+def timed(request: dict[str, Any]) -> tuple[float, float, dict[str, Any]]:
+    """Wall and CPU seconds of one plan (the CPU time shows the plan's own cost on a busy host)."""
+    started, cpu = time.perf_counter(), time.process_time()
     result = plan_request(request)
-    return time.perf_counter() - started, result
+    return time.perf_counter() - started, time.process_time() - cpu, result
 
 
 def fresh(request: dict[str, Any]) -> dict[str, float]:
@@ -98,13 +99,14 @@ def with_bands(request: dict[str, Any], bands: str) -> dict[str, Any]:
 def bench_method(
     method: str, seeds: list[int], n_fresh: int, bands: str = "orthogonal"
 ) -> dict[int, dict[str, Any]]:
-    warm_s, results = [], {}
+    warm_s, cpu_s, results = [], [], {}
     label = f"{method} ({bands})"
     for seed in seeds:
         request = with_bands(bench_request(seed, method), bands)
-        elapsed, result = timed(request)
+        elapsed, cpu, result = timed(request)
         check_fleet_result(request, result)
         warm_s.append(elapsed)
+        cpu_s.append(cpu)
         results[seed] = result
         print(
             f"  {label} seed {seed}: {elapsed:.3f} s, total {result['total_rate_bps_hz']:.3f}"
@@ -117,8 +119,9 @@ def bench_method(
     median = statistics.median(warm_s)
     verdict = "met" if median <= TARGETS_S[method] else "MISSED"
     print(
-        f"{label}: warm median {median:.3f} s over {len(warm_s)} seeds (max {max(warm_s):.3f});"
-        f" target <= {TARGETS_S[method]:g} s: {verdict}"
+        f"{label}: warm median {median:.3f} s over {len(warm_s)} seeds (max {max(warm_s):.3f};"
+        f" CPU median {statistics.median(cpu_s):.3f} s); target <= {TARGETS_S[method]:g} s"
+        f" (wall): {verdict}"
     )
     if cold:
         plans = [c["plan_s"] for c in cold]
