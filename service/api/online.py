@@ -36,6 +36,7 @@ from planner.fleet.session import (
 from planner.kinematics.path import trapezoid_mean
 from planner.problem import DEFAULT_METHOD
 from planner.resources import RequestLimits, check_request_limits
+from planner.uavs import renamed
 from service.api import fleet_sessions
 from service.api.deps import AppState
 from service.api.errors import ConflictError, NotFoundError, RequestInvalidError, SolveTimeoutError
@@ -109,7 +110,10 @@ async def create_session(state: AppState, body: SessionRequest) -> dict[str, Any
         if single is None:
             return await _create_fleet(state, config, clock)
         config = single
-    online = OnlineConfig.from_request(config)
+        with renamed(0):  # errors name the field the client sent: uavs[0].*
+            online = OnlineConfig.from_request(config)
+    else:
+        online = OnlineConfig.from_request(config)
     if clock is not None:
         config["clock"] = clock
     record = await asyncio.to_thread(
