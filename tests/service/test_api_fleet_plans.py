@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from service.cli import main
-from tests.planner.fleet.check import check_fleet_result
 from tests.planner.fleet.requests import fleet_request
 from tests.service.conftest import AsgiClient, paper_request
+from tests.utils.fleet_check import check_fleet_result
 
 FLEET_KEYS = {"uavs", "association", "min_separation_m", "fleet"}
 

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.planner.fleet.check import check_fleet_result
 from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
+from tests.utils.fleet_check import check_fleet_result
 
 
 def fleet_session(k: int = 3, gap_m: float = 20.0, **fleet: Any) -> dict[str, Any]:

@@ -20,7 +20,7 @@ from planner.fleet.evaluate import chord_min_distances, fleet_rates
 from planner.fleet.plan import plan_request
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.problem import problem_from_request
-from tests.planner.fleet.check import check_fleet_result
+from tests.utils.fleet_check import check_fleet_result
 
 PAPER = Path(__file__).resolve().parents[3] / "planner" / "examples" / "paper.json"
 

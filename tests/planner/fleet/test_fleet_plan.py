@@ -15,10 +15,18 @@ from planner import plan_request
 from planner.errors import Infeasible, InvalidProblem
 from planner.fleet import chord_min_distances, fleet_from_request, pair_min_distance_m
 from tests.planner.conftest import paper_request
-from tests.planner.fleet.check import check_fleet_result, chord_distance
 from tests.planner.fleet.requests import PAPER, fleet_request
+from tests.utils.fleet_check import check_fleet_result
 
 TIMING = ("solve_time_s", "kernel_load_s")
+
+
+def chord_distance(a0: Any, a1: Any, b0: Any, b1: Any, samples: int = 400) -> float:
+    """The least distance of two constant-speed chords, by sampling (an upper estimate)."""
+    t = np.linspace(0.0, 1.0, samples + 1)[:, None]
+    a = np.asarray(a0) + t * (np.asarray(a1) - np.asarray(a0))
+    b = np.asarray(b0) + t * (np.asarray(b1) - np.asarray(b0))
+    return float(np.linalg.norm(a - b, axis=1).min())
 
 
 def _as_fleet_of_one(request: dict[str, Any], **fleet: Any) -> dict[str, Any]:
