@@ -305,9 +305,14 @@ def test_a_failsafe_on_one_vehicle_holds_the_others_where_they_are(
             culprit.go_silent(5.0)
         expected = "overridden" if failsafe == "override" else "link_lost"
         # The fleet's state is the worst of its members': the culprit's, else holding.
-        view = wait_fleet(client, pid, {"holding", expected, "done"}, timeout_s=20)
+        wait_fleet(client, pid, {"holding", expected, "done"}, timeout_s=20)
+        # The member's state shows first; the coordinator acts on it a moment later.
+        wait_until(
+            lambda: client.get(f"/v1/plans/{pid}/flight").json()["coordinator"] == "holding",
+            what="the coordinator holding",
+        )
+        view = client.get(f"/v1/plans/{pid}/flight").json()
         assert view["state"] in ("holding", expected), view
-        assert view["coordinator"] == "holding"
         assert view["reason"].startswith(f"uav2 {expected}"), view["reason"]
         for uav in ("uav1", "uav3"):
             mock = made[uav][1]
