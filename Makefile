@@ -91,8 +91,13 @@ mosquitto: $(STAMP)
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
+# The suite runs on pytest-xdist workers, more than the cores since most tests wait on
+# sockets, subprocesses and clocks; the browser tests share one worker (tests/conftest.py).
+# `make test PYTEST_ARGS=` runs it in one process (docs/getting-started.md, "The test suite").
+PYTEST_ARGS ?= -n 4 --dist loadgroup
+
 check: lint docs browser mosquitto warm
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint:
 	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench docs

@@ -51,7 +51,10 @@ for request in requests:
         config = OnlineConfig.from_problem(problem, policy=policy)
         users = [problem.users_m[0, g] for g in range(problem.n_groups)]
         q = config.start_m
-        for n in range(1, min(config.slots, 6) + 1):
+        # Six slots each, but receding at N=100 decides its first slot only: each of its
+        # slots re-plans ~100 slots (15 s on a loaded machine) through the same kernels.
+        last = 1 if policy == "receding" and config.slots > 6 else min(config.slots, 6)
+        for n in range(1, last + 1):
             q = decide(config, n, q, users).breaking_point_m
 after = signatures()
 print(json.dumps({k: v for k, v in after.items() if v != before.get(k)}))
