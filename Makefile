@@ -91,10 +91,11 @@ mosquitto: $(STAMP)
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
-# The suite runs on pytest-xdist workers, more than the cores since most tests wait on
-# sockets, subprocesses and clocks; the browser tests share one worker (tests/conftest.py).
-# `make test PYTEST_ARGS=` runs it in one process (docs/getting-started.md, "The test suite").
-PYTEST_ARGS ?= -n 4 --dist loadgroup
+# Extra pytest arguments: `make test PYTEST_ARGS="-n 4 --dist loadgroup"` runs the suite on
+# pytest-xdist workers (the browser tests share one, tests/conftest.py).  Serial by default
+# until the parallel run has passed cleanly on CI's machine (docs/getting-started.md,
+# "The test suite").
+PYTEST_ARGS ?=
 
 check: lint docs browser mosquitto warm
 	$(PY) -m pytest -q $(PYTEST_ARGS)
