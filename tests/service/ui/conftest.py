@@ -81,9 +81,14 @@ def stop_serve(served: Served) -> None:
     stop_process(served.process, signal.SIGTERM)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def chromium() -> Iterator[Any]:
-    """A headless system Chromium (skips with the reason when there is none)."""
+    """A headless system Chromium (skips with the reason when there is none).
+
+    Package-scoped, not session: Playwright's sync API runs an event loop in this thread
+    while it is open, and any later test of the process that calls ``asyncio.run`` (as
+    ``test_concurrency.py`` does) would fail; it closes after the last browser test.
+    """
     path = shutil.which("chromium")
     if path is None:
         pytest.skip("no chromium on PATH (make test installs Debian's chromium when run as root)")
@@ -168,7 +173,7 @@ def token_context(chromium: Any, **options: Any) -> Any:
     return context
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def shared_page(chromium: Any, served: Served) -> Iterator[Any]:
     """One page for the tests that only move between views (hash routes, no reload).
 
