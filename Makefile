@@ -91,8 +91,14 @@ mosquitto: $(STAMP)
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
+# Extra pytest arguments: `make test PYTEST_ARGS="-n 4 --dist loadgroup"` runs the suite on
+# pytest-xdist workers (the browser tests share one, tests/conftest.py).  Serial by default
+# until the parallel run has passed cleanly on CI's machine (docs/getting-started.md,
+# "The test suite").
+PYTEST_ARGS ?=
+
 check: lint docs browser mosquitto warm
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint:
 	$(VENV)/bin/ruff check planner service mavlink_bridge tests bench docs
