@@ -12,14 +12,12 @@ points and association, and the body's users, so a restarted service continues a
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 import numpy as np
 
 from planner.energy import DEFAULT_PROPULSION, flight_energy, parse_propulsion
 from planner.fleet.session import FleetSessionConfig
-from service.api.deps import AppState
 from service.db import DecisionRecord, SessionRecord
 
 #: The worker task of a fleet decision (:func:`service.api.tasks.decide_fleet_slot`).
@@ -194,12 +192,3 @@ def _fleet_rules(config: dict[str, Any]) -> dict[str, Any]:
         "reassociate": bool(fleet.get("reassociate", False)),
     }
 
-
-async def previous_decisions(
-    state: AppState, record: SessionRecord, slot: int
-) -> list[DecisionRecord]:
-    """Slots 1..``slot`` (decided), from the cache when it has them."""
-    decisions = state.repo.known_decisions(record.pk, slot)
-    if decisions is None:
-        decisions = await asyncio.to_thread(state.repo.decisions, record.pk, 0, through_slot=slot)
-    return decisions

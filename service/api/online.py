@@ -319,13 +319,11 @@ async def decide_slot(
     arrived = time.perf_counter()
     flying = state.flights.arriving(session_id, update.slot, arrived)
     record, answer = await _decide_slot(state, session_id, update, clock_record, fallback)
-    if fleet_sessions.is_fleet(record.config):
+    fleet = fleet_sessions.is_fleet(record.config)
+    if fleet:
         # Issue 25: a fleet flight's coordinator takes it (queued, never blocking here).
         state.flights.plans.session_decided(session_id, update.slot, answer)
-        decided = await fleet_sessions.previous_decisions(state, record, update.slot)
-        answer.update(fleet_sessions.answer_extras(record.config, decided))
-        return answer
-    if flying:
+    elif flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.  The users
         # and the answer are kept for the slot's flown rate (issue 21).
@@ -339,7 +337,8 @@ async def decide_slot(
         decisions = await asyncio.to_thread(
             state.repo.decisions, record.pk, 0, through_slot=update.slot
         )
-    answer.update(answer_extras(record.config, decisions))
+    extras = fleet_sessions.answer_extras if fleet else answer_extras
+    answer.update(extras(record.config, decisions))
     return answer
 
 
