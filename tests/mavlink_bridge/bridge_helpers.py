@@ -6,7 +6,7 @@ from typing import Any
 
 from mavlink_bridge import Origin, TransferSettings, build_mission
 from mavlink_bridge.codec import Codec, Message
-from mavlink_bridge.encoding import Mission
+from mavlink_bridge.encoding import Mission, MissionItem
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 
@@ -73,3 +73,12 @@ def wire(messages: list[Message], sender: Codec, receiver: Codec) -> list[Messag
         for byte in sender.pack(msg):
             out += receiver.feed(bytes([byte]))
     return out
+
+
+_ITEM_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "param1", "param2",
+                "param3", "param4", "x", "y", "z", "mission_type")  # fmt: skip
+
+
+def from_raw(raw: Any) -> MissionItem:
+    """A MAVSDK MissionRaw item (or anything with the same attributes) as the bridge's item."""
+    return MissionItem(*(getattr(raw, name) for name in _ITEM_FIELDS))

@@ -41,3 +41,27 @@ def mock_factory() -> Iterator[Callable[..., MockAutopilot]]:
 def mock(mock_factory: Callable[..., MockAutopilot]) -> MockAutopilot:
     """An ArduPilot-flavoured mock, already booted."""
     return mock_factory()
+
+
+@pytest.fixture
+def mission_raw_for() -> Iterator[Callable[[MockAutopilot], Any]]:
+    """Connect a MAVSDK ground station to a mock; yields its MissionRaw plugin."""
+    mavsdk = pytest.importorskip("mavsdk")
+    from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
+
+    instances: list[Any] = []
+
+    def connect(mock: MockAutopilot) -> Any:
+        config = mavsdk.Configuration.create_with_component_type(
+            mavsdk.ComponentType.GROUND_STATION
+        )
+        sdk = mavsdk.Mavsdk(config)
+        instances.append(sdk)
+        assert sdk.add_any_connection(mock.mavsdk_url) == mavsdk.ConnectionResult.SUCCESS
+        system = sdk.first_autopilot(5.0)
+        assert system is not None, "MAVSDK did not discover the mock autopilot"
+        return MissionRaw(system)
+
+    yield connect
+    for sdk in instances:
+        sdk.destroy()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,56 +21,17 @@ from mavlink_bridge import (
 )
 from mavlink_bridge.encoding import MissionItem
 from mavlink_bridge.mission.verify import compare_items
-from tests.mavlink_bridge.bridge_helpers import ORIGIN, mission_of_size, plan_result
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, from_raw, mission_of_size, plan_result
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem  # noqa: E402
-from mavsdk.plugins.mission_raw.mission_raw import MissionRaw  # noqa: E402
 
 Factory = Callable[..., MockAutopilot]
-
-
-def from_raw(raw: Any) -> MissionItem:
-    return MissionItem(
-        raw.seq,
-        raw.frame,
-        raw.command,
-        raw.current,
-        raw.autocontinue,
-        raw.param1,
-        raw.param2,
-        raw.param3,
-        raw.param4,
-        raw.x,
-        raw.y,
-        raw.z,
-        raw.mission_type,
-    )
 
 
 def to_raw(item: MissionItem) -> Any:
     return RawItem(**item.__dict__)
 
-
-@pytest.fixture
-def mission_raw_for() -> Iterator[Callable[[MockAutopilot], Any]]:
-    """Connect a MAVSDK ground station to a mock; yields its MissionRaw plugin."""
-    instances: list[Any] = []
-
-    def connect(mock: MockAutopilot) -> Any:
-        config = mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.GROUND_STATION
-        )
-        sdk = mavsdk.Mavsdk(config)
-        instances.append(sdk)
-        assert sdk.add_any_connection(mock.mavsdk_url) == mavsdk.ConnectionResult.SUCCESS
-        system = sdk.first_autopilot(5.0)
-        assert system is not None, "MAVSDK did not discover the mock autopilot"
-        return MissionRaw(system)
-
-    yield connect
-    for sdk in instances:
-        sdk.destroy()
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])

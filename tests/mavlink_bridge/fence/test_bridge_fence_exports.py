@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,10 +23,9 @@ from mavlink_bridge import (
     fence_for_result,
     to_qgc_plan,
 )
-from mavlink_bridge.encoding import MissionItem
 from mavlink_bridge.mission.verify import compare_items
 from service.cli import main
-from tests.mavlink_bridge.bridge_helpers import ORIGIN
+from tests.mavlink_bridge.bridge_helpers import ORIGIN, from_raw
 from tests.mavlink_bridge.fence.fence_helpers import (
     AIRSPACE,
     AROUND,
@@ -77,34 +76,6 @@ def test_qgc_plan_geofence_is_the_request() -> None:
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem  # noqa: E402
-from mavsdk.plugins.mission_raw.mission_raw import MissionRaw  # noqa: E402
-
-
-def from_raw(raw: Any) -> MissionItem:
-    fields = ("seq", "frame", "command", "current", "autocontinue", "param1", "param2",
-              "param3", "param4", "x", "y", "z", "mission_type")  # fmt: skip
-    return MissionItem(*(getattr(raw, name) for name in fields))
-
-
-@pytest.fixture
-def mission_raw_for() -> Iterator[Callable[[MockAutopilot], Any]]:
-    """Connect a MAVSDK ground station to a mock; yields its MissionRaw plugin."""
-    instances: list[Any] = []
-
-    def connect(mock: MockAutopilot) -> Any:
-        config = mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.GROUND_STATION
-        )
-        sdk = mavsdk.Mavsdk(config)
-        instances.append(sdk)
-        assert sdk.add_any_connection(mock.mavsdk_url) == mavsdk.ConnectionResult.SUCCESS
-        system = sdk.first_autopilot(5.0)
-        assert system is not None, "MAVSDK did not discover the mock autopilot"
-        return MissionRaw(system)
-
-    yield connect
-    for sdk in instances:
-        sdk.destroy()
 
 
 def test_qgc_plan_with_geofence_imports_in_mavsdk(
