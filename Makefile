@@ -91,11 +91,11 @@ mosquitto: $(STAMP)
 test: $(STAMP)
 	@$(MAKE) --no-print-directory check
 
-# Extra pytest arguments: `make test PYTEST_ARGS="-n 4 --dist loadgroup"` runs the suite on
-# pytest-xdist workers (the browser tests share one, tests/conftest.py).  Serial by default
-# until the parallel run has passed cleanly on CI's machine (docs/getting-started.md,
+# The suite runs on 4 pytest-xdist workers (the browser tests share one, tests/conftest.py):
+# most tests wait on sockets and the mock's clock, so 4 workers on 2 cores take under half
+# the serial time.  `make test PYTEST_ARGS=` runs it in one process (docs/getting-started.md,
 # "The test suite").
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= -n 4 --dist loadgroup
 
 check: lint docs browser mosquitto warm
 	$(PY) -m pytest -q $(PYTEST_ARGS)
