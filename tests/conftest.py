@@ -1,6 +1,6 @@
 """Suite-wide hooks: which tests must share one pytest-xdist worker.
 
-``make test PYTEST_ARGS="-n 4 --dist loadgroup"`` runs the suite on several workers (see
+``make test`` runs the suite on several workers (``-n 4 --dist loadgroup``, the Makefile; see
 "The test suite" in docs/getting-started.md).  Tests are handed out one by one, except
 those of an ``xdist_group``, which all run on one worker:
 
