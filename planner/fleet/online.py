@@ -33,6 +33,12 @@ best point is today's single-UAV decision (:func:`planner.online.decision.decide
   :func:`planner.fleet.evaluate.fleet_rates` (:func:`_shared_band`); an association that
   misses a minimum rate there gives way to the next.
 
+* **kinematics and an airspace** (issue 21, issue 9): with an airspace every UAV's own point
+  and every candidate obey the single session's airspace rule
+  (:func:`planner.online.decision.airspace_allowed`); with kinematics the separated points
+  are the targets of each UAV's kinematic step (:func:`planner.online.decision.kinematic_plan`)
+  and separation is required along the fitted cubic pieces (:func:`_kinematic`).
+
 A fleet of one is today's decision by construction: its one UAV's decision over every
 group, unchanged.  Every decision is a pure function of the configuration, the slot, the
 previous points, the previous association and the users, so a stored session resumes in
@@ -44,7 +50,7 @@ from __future__ import annotations
 import functools
 import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -53,9 +59,16 @@ from planner.energy import slot_energy_j
 from planner.errors import Infeasible, InvalidProblem, SeparationInfeasible
 from planner.fleet._separation_choice import apart, joint_choice, pair_distances
 from planner.fleet.session import FleetSessionConfig, fleet_session_from_request
+from planner.kinematics.spline import Spline
 from planner.model import FloatArray, IntArray, normalised_gains, rates_bps_hz
 from planner.online.config import OnlineConfig
-from planner.online.decision import SlotDecision, decide
+from planner.online.decision import (
+    SlotDecision,
+    airspace_allowed,
+    decide,
+    kinematic_plan,
+    previous_state,
+)
 from planner.power import point_power, slot_scorer
 from planner.problem import pack_users
 
@@ -180,6 +193,8 @@ def decide_fleet(
     previous_m: FloatArray,
     users: Sequence[FloatArray],
     previous_association: Sequence[int] | None = None,
+    previous_velocity_mps: FloatArray | None = None,
+    previous_accel_mps2: FloatArray | None = None,
 ) -> FleetSlotDecision:
     """The fleet's decision for ``slot`` (1..N) from ``q_k[slot-1] = previous_m[k]`` (``(K, 2)``).
 
@@ -188,27 +203,40 @@ def decide_fleet(
     slot 1 for ``auto`` without ``reassociate``).  Raises
     :class:`~planner.errors.Infeasible` when no association meets every group's minimum
     rate, :class:`SeparationInfeasible` when no reachable points keep the UAVs apart.
+
+    Issue 21 (UAVs with kinematics): ``previous_velocity_mps`` and, with a jerk limit,
+    ``previous_accel_mps2`` (``(K, 2)``, rows of UAVs without kinematics ignored; default
+    the start state at slot 1) are the previous decided state; see :func:`_kinematic`.
     """
     total = config.slots
     if not 1 <= slot <= total:
         raise InvalidProblem("slot", f"must be between 1 and {total}, got {slot}")
     previous_m = np.asarray(previous_m, dtype=np.float64).reshape(len(config.uavs), 2)
     groups = _users(config, users)
+    states = _states(config, slot, previous_velocity_mps, previous_accel_mps2)
+    plain = _plain(config)
     tries = _association_for(config, slot, previous_m, groups, previous_association)
     failure: Infeasible | None = None
     for association in tries:
         try:
             own = tuple(
                 decide(uav, slot, previous_m[k], _served(groups, association, k))
-                for k, uav in enumerate(config.uavs)
+                for k, uav in enumerate(plain.uavs)
             )
         except Infeasible as exc:
             failure = failure or exc
             continue
         if len(own) == 1:
+            if states is not None:  # a fleet of one: today's kinematic decision
+                own = (
+                    _piece(config, slot, 0, previous_m, groups, association, states[0], own[0])
+                    .decision,
+                )
             return FleetSlotDecision(slot, own, association, None)
         try:  # the next association when this one cannot keep apart or (shared) serve
-            decision = _separated(config, slot, previous_m, groups, association, own)
+            decision = _separated(plain, slot, previous_m, groups, association, own)
+            if states is not None:
+                decision = _kinematic(config, slot, previous_m, groups, decision, states)
             if config.bands == "shared":
                 decision = _shared_band(config, slot, previous_m, groups, decision)
         except Infeasible as exc:
@@ -217,6 +245,324 @@ def decide_fleet(
         return decision
     assert failure is not None
     raise failure
+
+
+def _plain(config: FleetSessionConfig) -> FleetSessionConfig:
+    """The fleet as velocity-limited point masses (the kinematics dropped): its separated
+    points are what each kinematic UAV's fit aims at."""
+    if all(u.kinematics is None for u in config.uavs):
+        return config
+    return replace(config, uavs=tuple(replace(u, kinematics=None) for u in config.uavs))
+
+
+State = tuple[FloatArray, FloatArray | None] | None
+
+
+def _states(
+    config: FleetSessionConfig,
+    slot: int,
+    velocity_mps: FloatArray | None,
+    accel_mps2: FloatArray | None,
+) -> list[State] | None:
+    """Every kinematic UAV's previous decided (v, a) (None for a UAV without kinematics);
+    None for a fleet without kinematics."""
+    if all(u.kinematics is None for u in config.uavs):
+        return None
+    states: list[State] = []
+    for k, uav in enumerate(config.uavs):
+        if uav.kinematics is None:
+            states.append(None)
+            continue
+        v = None if velocity_mps is None or velocity_mps[k] is None else velocity_mps[k]
+        a = None if accel_mps2 is None or accel_mps2[k] is None else accel_mps2[k]
+        try:
+            states.append(
+                previous_state(
+                    uav,
+                    slot,
+                    None if v is None else np.asarray(v, dtype=np.float64).reshape(2),
+                    None if a is None else np.asarray(a, dtype=np.float64).reshape(2),
+                )
+            )
+        except InvalidProblem as exc:
+            raise InvalidProblem(f"{exc.field}[{k}]", exc.message) from exc
+    return states
+
+
+def _cubic(previous_m: FloatArray, decision: SlotDecision, tau_s: float) -> FloatArray:
+    """``(4, 2)``: the slot's planned position as a cubic in :math:`s = t / \\tau \\in [0, 1]`
+    (coefficients of :math:`1, s, s^2, s^3`): the Hermite piece of the kinematic fit
+    (:class:`planner.kinematics.spline.Spline`, its samples' curve), else the constant-speed
+    chord."""
+    q1 = decision.breaking_point_m
+    if decision.trajectory is None or decision.velocity_mps is None:
+        return np.stack([previous_m, q1 - previous_m, np.zeros(2), np.zeros(2)])
+    q0 = decision.trajectory.position_m[0]
+    v0, v1 = tau_s * decision.trajectory.velocity_mps[0], tau_s * decision.velocity_mps
+    return np.stack([q0, v0, 3.0 * (q1 - q0) - 2.0 * v0 - v1, 2.0 * (q0 - q1) + v0 + v1])
+
+
+def piece_distance_m(a: FloatArray, b: FloatArray) -> float:
+    r"""The least distance over the slot between two cubic pieces (:func:`_cubic`), exact:
+    :math:`\lVert r(s) \rVert^2` of the relative position is a polynomial of degree 6,
+    minimised over its stationary points in [0, 1] and the ends."""
+    return _closest(a, b)[0]
+
+
+def _closest(a: FloatArray, b: FloatArray) -> tuple[float, FloatArray]:
+    """:func:`piece_distance_m` and the relative position ``a - b`` where it is reached."""
+    r = a - b  # (4, 2), coefficients of 1 .. s^3
+    sq = np.convolve(r[:, 0], r[:, 0]) + np.convolve(r[:, 1], r[:, 1])  # degree 6, low first
+    deriv = sq[1:] * np.arange(1, 7)
+    s = np.array([0.0, 1.0])
+    if np.any(deriv[1:] != 0.0):
+        roots = np.roots(deriv[::-1])  # highest first; leading zeros stripped
+        real = roots.real[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))]
+        s = np.concatenate([s, np.clip(real, 0.0, 1.0)])
+    value = np.polyval(sq[::-1], s)
+    best = int(np.argmin(value))
+    at = s[best] ** np.arange(4) @ r
+    return float(np.sqrt(max(float(value[best]), 0.0))), np.asarray(at)
+
+
+def _tail_cubics(
+    uav: OnlineConfig, slot: int, decision: SlotDecision, spline: Spline | None
+) -> FloatArray | None:
+    """``(N - n, 4, 2)``: the rest of the horizon's planned pieces as cubics (the kinematic
+    fit's later pieces, else the straight continuation to the end at constant speed); None
+    at the last slot."""
+    rest = uav.slots - slot
+    if rest <= 0:
+        return None
+    q1 = decision.breaking_point_m
+    if spline is None:
+        step = (uav.end_m - q1) / rest
+        starts = q1 + np.arange(rest)[:, None] * step
+        zeros = np.zeros((rest, 2))
+        return np.stack([starts, np.broadcast_to(step, (rest, 2)), zeros, zeros], axis=1)
+    tau = spline.tau
+    q0, q2 = spline.q[1:-1], spline.q[2:]
+    v0, v1 = tau * spline.v[1:-1], tau * spline.v[2:]
+    return np.stack([q0, v0, 3.0 * (q2 - q0) - 2.0 * v0 - v1, 2.0 * (q0 - q2) + v0 + v1], axis=1)
+
+
+#: Kinematic targets per UAV when pushing apart fails: the separated point's fit and the best
+#: of its candidates (:func:`_candidates`).
+REPAIR_TARGETS = 8
+#: Rounds of pushing the targets of pieces that come too close apart, and the extra room
+#: (a fraction of d) each push asks for beyond the shortfall.
+PUSH_ROUNDS = 6
+PUSH_ROOM = 0.05
+#: Each UAV's target moves by this times the shortfall (a fit follows its target only in
+#: part: its weight against the kinematic limits).
+PUSH_GAIN = 3.0
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """One UAV's option for the slot: its decision, this slot's cubic and the rest's."""
+
+    decision: SlotDecision
+    cubic: FloatArray
+    ahead: FloatArray | None  # (N - n, 4, 2)
+
+
+def _piece(
+    config: FleetSessionConfig,
+    slot: int,
+    k: int,
+    previous_m: FloatArray,
+    groups: list[FloatArray],
+    association: IntArray,
+    state: State,
+    plain: SlotDecision,
+    target_m: FloatArray | None = None,
+) -> _Piece:
+    """UAV ``k``'s piece: the single UAV's kinematic step towards ``target_m`` (default its
+    separated point; :func:`planner.online.decision.kinematic_plan`), or its plain decision
+    without kinematics."""
+    uav = config.uavs[k]
+    tau = config.slot_duration_s
+    if state is None:
+        cubic = _cubic(previous_m[k], plain, tau)
+        return _Piece(plain, cubic, _tail_cubics(uav, slot, plain, None))
+    target = plain.breaking_point_m if target_m is None else target_m
+    served = _served(groups, association, k)
+    decision, spline = kinematic_plan(uav, slot, previous_m[k], served, *state, target)
+    return _Piece(
+        decision, _cubic(previous_m[k], decision, tau), _tail_cubics(uav, slot, decision, spline)
+    )
+
+
+def _conflicts(
+    pieces: Sequence[_Piece], d: float, room: float
+) -> tuple[float, float, list[tuple[int, int, float, FloatArray]]]:
+    """The least distance of any pair this slot and in the rest of their planned
+    trajectories, and every pair closer than ``room`` this slot or later (its gap and the
+    relative position at its closest, from the second to the first, in the first such
+    slot)."""
+    least, ahead, out = np.inf, np.inf, []
+    for i, j in itertools.combinations(range(len(pieces)), 2):
+        gap, at = _closest(pieces[i].cubic, pieces[j].cubic)
+        least = min(least, gap)
+        first: tuple[float, FloatArray] | None = (gap, at) if gap < room else None
+        a, b = pieces[i].ahead, pieces[j].ahead
+        if a is not None and b is not None:
+            for x, y in zip(a, b, strict=True):
+                later, where = _closest(x, y)
+                ahead = min(ahead, later)
+                if first is None and later < room:
+                    first = (later, where)
+        if first is not None:
+            out.append((i, j, *first))
+    return least, ahead, out
+
+
+def _kinematic(
+    config: FleetSessionConfig,
+    slot: int,
+    previous_m: FloatArray,
+    groups: list[FloatArray],
+    decision: FleetSlotDecision,
+    states: list[State],
+) -> FleetSlotDecision:
+    """Issue 21 for a fleet: each kinematic UAV's fit towards its separated point (reachable
+    from its previous decided state, the end reachable, stopping included, and clear of the
+    airspace: the single UAV's step, :func:`planner.online.decision.kinematic_plan`), then
+    separation along the slot's pieces (:func:`piece_distance_m`, exact for the cubic
+    pieces the samples are taken from: required) and along the rest of the planned
+    trajectories to the ends (the lookahead: kept whenever it can be).
+
+    Pieces too close are pushed apart: the targets of the two UAVs move away from each
+    other along their relative position at the closest instant (this slot's, else the
+    first later slot's where they are closer than :math:`(1 + \\mathrm{room}) d`), each
+    by :data:`PUSH_GAIN` times the shortfall to that (a UAV without kinematics stays), and
+    are fitted again, for :data:`PUSH_ROUNDS` rounds; without a lookahead kept, the round
+    separated now whose rest comes least close is taken.  When the slot itself is still not
+    separated, every kinematic UAV fits up to :data:`REPAIR_TARGETS` candidates and the
+    separated combination of largest slot total is chosen (ties: the earlier).
+    """
+    d = config.min_separation_m
+    association = decision.association
+    k_uavs = len(config.uavs)
+
+    def fit(k: int, target: FloatArray | None = None) -> _Piece:
+        return _piece(
+            config, slot, k, previous_m, groups, association, states[k], decision.uavs[k], target
+        )
+
+    pieces = [fit(k) for k in range(k_uavs)]
+    targets = [p.breaking_point_m for p in decision.uavs]
+    room = d * (1.0 + PUSH_ROOM)
+    last_but_one = slot == config.slots - 1
+    fallback: tuple[list[_Piece], float, float] | None = None
+    for round_ in range(PUSH_ROUNDS + 1):
+        least, ahead, close = _conflicts(pieces, d, room)
+        if least >= d and ahead >= d:
+            return _fleet_decision(slot, pieces, association, least)
+        if least >= d and last_but_one:
+            pass  # the rest is the last slot itself, fixed then: required
+        elif least >= d and (fallback is None or ahead > fallback[2]):
+            fallback = (list(pieces), least, ahead)  # separated now, the lookahead not kept
+        if round_ == PUSH_ROUNDS:
+            break
+        moves = [np.zeros(2) for _ in range(k_uavs)]
+        for i, j, gap, at in close:
+            away = at / max(float(np.linalg.norm(at)), 1e-9)
+            need = PUSH_GAIN * (room - gap)
+            if states[i] is not None:
+                moves[i] = moves[i] + need * away
+            if states[j] is not None:
+                moves[j] = moves[j] - need * away
+        for k in range(k_uavs):
+            if not moves[k].any():
+                continue
+            try:
+                moved = fit(k, targets[k] + moves[k])
+            except Infeasible:  # the moved target misses a minimum rate: keep the piece
+                continue
+            pieces[k], targets[k] = moved, targets[k] + moves[k]
+    if fallback is not None:
+        return _fleet_decision(slot, fallback[0], association, fallback[1])
+    return _repair(config, slot, previous_m, groups, decision, states, pieces)
+
+
+def _fleet_decision(
+    slot: int, pieces: Sequence[_Piece], association: IntArray, least: float
+) -> FleetSlotDecision:
+    return FleetSlotDecision(slot, tuple(p.decision for p in pieces), association, float(least))
+
+
+def _repair(
+    config: FleetSessionConfig,
+    slot: int,
+    previous_m: FloatArray,
+    groups: list[FloatArray],
+    decision: FleetSlotDecision,
+    states: list[State],
+    pushed: list[_Piece],
+) -> FleetSlotDecision:
+    """The last resort of :func:`_kinematic`: candidates' fits, the separated combination of
+    largest total (this slot's separation only)."""
+    d = config.min_separation_m
+    association = decision.association
+    plain = _plain(config)
+    options: list[list[_Piece]] = [[p] for p in pushed]
+    for k, state in enumerate(states):
+        if state is None or slot == config.slots:  # the last slot's fit ends at the end
+            continue
+        served = _served(groups, association, k)
+        pts, _ = _candidates(plain.uavs[k], slot, previous_m[k], decision.uavs[k], served)
+        for point in pts[:REPAIR_TARGETS]:
+            try:
+                option = _piece(
+                    config, slot, k, previous_m, groups, association, state, decision.uavs[k], point
+                )
+            except Infeasible:
+                continue
+            options[k].append(option)
+    least = _pieces_least(options, slot == config.slots - 1)
+    values = [np.array([x.decision.total_rate_bps_hz for x in opts]) for opts in options]
+    total = functools.reduce(np.add.outer, values)
+    total = np.where(least >= d, total, -np.inf)
+    if not np.isfinite(total).any():
+        i, j, gap = _closest_pair(pushed, slot == config.slots - 1)
+        raise apart(config, slot, i, j, gap)
+    pick = np.unravel_index(int(np.argmax(total)), total.shape)  # first of the largest
+    chosen = [options[k][int(c)] for k, c in enumerate(pick)]
+    return _fleet_decision(slot, chosen, association, float(least[pick]))
+
+
+def _pieces_least(options: list[list[_Piece]], with_rest: bool = False) -> FloatArray:
+    """``(C_0, ..., C_K-1)``: the least distance of any pair over the slot (and, with
+    ``with_rest``, the rest of their planned trajectories) for every combination of the
+    UAVs' options (:func:`piece_distance_m`)."""
+
+    def gap(a: _Piece, b: _Piece) -> float:
+        out = piece_distance_m(a.cubic, b.cubic)
+        if with_rest and a.ahead is not None and b.ahead is not None:
+            for x, y in zip(a.ahead, b.ahead, strict=True):
+                out = min(out, piece_distance_m(x, y))
+        return out
+
+    k_uavs = len(options)
+    least = np.full(tuple(len(o) for o in options), np.inf)
+    for i, j in itertools.combinations(range(k_uavs), 2):
+        table = np.array([[gap(a, b) for b in options[j]] for a in options[i]])
+        shape = [1] * k_uavs
+        shape[i], shape[j] = table.shape
+        least = np.minimum(least, table.reshape(shape))
+    return least
+
+
+def _closest_pair(pieces: Sequence[_Piece], with_rest: bool) -> tuple[int, int, float]:
+    """The closest pair of the pieces (and their rests) and their distance."""
+    best = (0, 1, np.inf)
+    for i, j in itertools.combinations(range(len(pieces)), 2):
+        gap = float(_pieces_least([[pieces[i]], [pieces[j]]], with_rest).min())
+        if gap < best[2]:
+            best = (i, j, gap)
+    return best
 
 
 def _separated(
@@ -307,6 +653,8 @@ def _candidates(
     for centre, radius in zip(centres, radii, strict=True):
         inside &= np.hypot(*(pts - centre).T) <= radius
     pts = pts[inside]
+    if uav.airspace is not None and len(pts):  # the single UAV's rule: allowed, end reachable
+        pts = pts[airspace_allowed(uav, slot, previous_m, pts)]
     values = _score(uav)(_gains(uav, pts, served)) if len(pts) else np.zeros(0)
     keep = np.isfinite(values)
     pts, values = pts[keep], values[keep]
@@ -317,6 +665,8 @@ def _candidates(
     # The straight continuation stays a candidate whatever its value: a choice whose
     # continuations are apart keeps one for the next slot too (the rest of them).
     onward_value = float(_score(uav)(_gains(uav, onward, served)))
+    if uav.airspace is not None and not airspace_allowed(uav, slot, previous_m, onward[None])[0]:
+        onward_value = -np.inf
     extra = [onward[None]] if np.isfinite(onward_value) else []
     return (
         np.vstack([own.breaking_point_m[None], *extra, pts[order]]),
@@ -396,11 +746,17 @@ def _decision_at(
     power_w, feasible = point_power(gains, uav.min_rate_bps_hz, uav.max_power_w)
     assert feasible  # candidates are scored finite (feasible) only
     energy = slot_energy_j(uav.propulsion, previous_m, point_m, uav.slot_duration_s)
+    clearance = None
+    if uav.airspace is not None:
+        from planner.airspace.zones import path_clearance_m
+
+        clearance = path_clearance_m(uav.airspace, np.stack([previous_m, point_m]))
     return SlotDecision(
         slot=slot,
         breaking_point_m=np.asarray(point_m, dtype=np.float64),
         power_w=power_w,
         rates_bps_hz=rates_bps_hz(gains, power_w),
+        airspace_clearance_m=clearance,
         propulsion_power_w=energy / uav.slot_duration_s,
         propulsion_energy_j=energy,
     )
@@ -412,10 +768,14 @@ def fleet_slot_json(
     previous_m: Sequence[Sequence[float]],
     users: Sequence[Sequence[Sequence[float]]],
     previous_association: Sequence[str] | None,
+    previous_velocity_mps: Sequence[Sequence[float] | None] | None = None,
+    previous_accel_mps2: Sequence[Sequence[float] | None] | None = None,
 ) -> dict[str, Any]:
     """:func:`decide_fleet` from plain data (a stored fleet session request, the previous
-    points, the users per group, the previous association by UAV name): the slot answer's
-    fleet fields (/work/wt/CONTRACTS.md, "Sessions")."""
+    points, the users per group, the previous association by UAV name and, with kinematics,
+    the previous velocities and accelerations per UAV): the slot answer's fleet fields
+    (/work/wt/CONTRACTS.md, "Sessions"); with kinematics each UAV's ``velocity_mps`` and
+    ``trajectory`` (issue 21), with an airspace its ``airspace_clearance_m``."""
     config = fleet_session_from_request(request)
     if config is None:
         raise InvalidProblem("uavs", "is not a fleet session")
@@ -429,6 +789,8 @@ def fleet_slot_json(
         np.asarray(previous_m, dtype=np.float64),
         [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in users],
         previous,
+        previous_velocity_mps,  # type: ignore[arg-type]
+        previous_accel_mps2,  # type: ignore[arg-type]
     )
     return {
         "slot": decision.slot,
@@ -439,6 +801,7 @@ def fleet_slot_json(
                 "power_w": [float(v) for v in d.power_w],
                 "rates_bps_hz": [float(v) for v in d.rates_bps_hz],
                 "propulsion_power_w": float(d.propulsion_power_w),
+                **_uav_extras(d),
             }
             for name, d in zip(names, decision.uavs, strict=True)
         ],
@@ -448,3 +811,14 @@ def fleet_slot_json(
         "min_separation_m": decision.min_separation_m,
         "end_miss_m": float(decision.end_miss_m),
     }
+
+
+def _uav_extras(decision: SlotDecision) -> dict[str, Any]:
+    """A UAV's issue 21 and issue 9 fields, only where it has kinematics or an airspace."""
+    out: dict[str, Any] = {}
+    if decision.velocity_mps is not None and decision.trajectory is not None:
+        out["velocity_mps"] = [float(v) for v in decision.velocity_mps]
+        out["trajectory"] = decision.trajectory.to_dict()
+    if decision.airspace_clearance_m is not None:
+        out["airspace_clearance_m"] = float(decision.airspace_clearance_m)
+    return out

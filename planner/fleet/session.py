@@ -113,13 +113,7 @@ def fleet_session_from_request(request: Any) -> FleetSessionConfig | None:
         except KinematicsInfeasible as exc:
             reason = exc.reason.replace("uav.", f"uavs[{i}].")
             raise KinematicsInfeasible(rename_field(exc.field_name, i), reason) from exc
-        if config.kinematics is not None:
-            raise InvalidProblem(
-                f"uavs[{i}].max_accel_mps2", "fleet sessions with kinematics are not built yet"
-            )
         configs.append(config)
-    if configs[0].airspace is not None:
-        raise InvalidProblem("airspace", "fleet sessions with an airspace are not built yet")
     options = fleet.options
     check_separated(fleet, tuple(configs))
     association = None

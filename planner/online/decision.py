@@ -189,27 +189,57 @@ def _kinematic_decision(
     the end velocity is zero), so the next decision always has a feasible answer
     (the rest of this one's).
     """
-    from planner.kinematics.fit import fit  # scipy.sparse and clarabel: kinematics only
+    previous_m = np.asarray(previous_m, dtype=np.float64)
+    velocity, accel = previous_state(config, slot, previous_velocity_mps, previous_accel_mps2)
+    plain = decide(replace(config, kinematics=None), slot, previous_m, users)
+    point = plain.breaking_point_m
+    return kinematic_plan(config, slot, previous_m, users, velocity, accel, point)[0]
 
+
+def previous_state(
+    config: OnlineConfig,
+    slot: int,
+    previous_velocity_mps: FloatArray | None,
+    previous_accel_mps2: FloatArray | None,
+) -> tuple[FloatArray, FloatArray | None]:
+    """The previous decided state's velocity and (with J) acceleration, the start's at slot 1."""
     kin = config.kinematics
     assert kin is not None
-    n, total = slot, config.slots
-    previous_m = np.asarray(previous_m, dtype=np.float64)
     if previous_velocity_mps is None:
-        if n != 1:
+        if slot != 1:
             raise InvalidProblem("previous_velocity_mps", "is required after slot 1")
         previous_velocity_mps = kin.start_velocity_mps
     velocity = np.asarray(previous_velocity_mps, dtype=np.float64)
     accel = None
     if kin.max_jerk_mps3 is not None:
         accel = np.zeros(2) if previous_accel_mps2 is None else np.asarray(previous_accel_mps2)
-    plain = decide(replace(config, kinematics=None), slot, previous_m, users)
+    return velocity, accel
+
+
+def kinematic_plan(
+    config: OnlineConfig,
+    slot: int,
+    previous_m: FloatArray,
+    users: Sequence[FloatArray],
+    velocity: FloatArray,
+    accel: FloatArray | None,
+    point_m: FloatArray,
+) -> tuple[SlotDecision, Spline]:
+    """Issue 21's kinematic decision towards a given velocity-limited point ``point_m`` (today's
+    decision in :func:`_kinematic_decision`; a fleet's separated point in
+    :func:`planner.fleet.online.decide_fleet`) from the previous decided state (q, v, a), and
+    the fitted trajectory of the whole remaining horizon (its first piece the decided slot's;
+    the rest what the next decisions can still fly)."""
+    from planner.kinematics.fit import fit  # scipy.sparse and clarabel: kinematics only
+
+    kin = config.kinematics
+    assert kin is not None
+    n, total = slot, config.slots
+    previous_m = np.asarray(previous_m, dtype=np.float64)
     users_m, present = _slot_users(config, users)
     remaining = total - n + 1
     t = np.linspace(0.0, 1.0, remaining)[:, None]
-    target = np.vstack(
-        [previous_m, plain.breaking_point_m + t * (config.end_m - plain.breaking_point_m)]
-    )
+    target = np.vstack([previous_m, point_m + t * (config.end_m - point_m)])
     weights = np.full(remaining + 1, TAIL_WEIGHT)
     weights[1] = 1.0
     boundary = Boundary(previous_m, velocity, accel, config.end_m, kin.end_velocity_mps, True)
@@ -253,7 +283,7 @@ def _kinematic_decision(
         propulsion_energy_j=power * config.slot_duration_s,
         velocity_mps=spline.v[1],
         trajectory=segment,
-    )
+    ), spline
 
 
 def _airspace_fit(
@@ -553,13 +583,7 @@ def _airspace_point(
     score = slot_scorer(config.min_rate_bps_hz, config.max_power_w)
 
     def allowed(points: FloatArray) -> np.ndarray:
-        # A segment is allowed only if its end point is: one test covers both.
-        ok = geom.segments_allowed(np.broadcast_to(previous_m, points.shape), points)
-        if reach is not None:
-            idx = np.flatnonzero(ok)
-            counts = geom.slots_to_end(points[idx], reach, remaining, max_rounds=AIR_ROUNDS)
-            ok[idx] = counts <= remaining
-        return ok
+        return airspace_allowed(config, n, previous_m, points)
 
     def values(points: FloatArray) -> FloatArray:
         gains = normalised_gains(
@@ -608,6 +632,27 @@ def _airspace_point(
                 best, best_val = trial[k], float(trial_vals[k])
         radius /= AIR_ZOOM_GRID - 1
     return best
+
+
+def airspace_allowed(
+    config: OnlineConfig, n: int, previous_m: FloatArray, points: FloatArray
+) -> np.ndarray:
+    """``(C,)``: the segments ``q[n-1] -> points`` stay in the airspace and, with
+    reachability, the end can still be reached around the zones in the remaining slots."""
+    from planner.airspace.zones import geometry
+
+    assert config.airspace is not None
+    step = config.max_step_m
+    geom = geometry(config.airspace, step)
+    remaining = config.slots - n
+    # A segment is allowed only if its end point is: one test covers both.
+    ok = geom.segments_allowed(np.broadcast_to(previous_m, points.shape), points)
+    if config.reachability:
+        reach = geom.end_reach(config.end_m, step)
+        idx = np.flatnonzero(ok)
+        counts = geom.slots_to_end(points[idx], reach, remaining, max_rounds=AIR_ROUNDS)
+        ok[idx] = counts <= remaining
+    return np.asarray(ok)
 
 
 def _airspace_fallback(

@@ -57,13 +57,21 @@ def slot_payload(
         assert previous.fleet is not None
         previous_m = [u["breaking_point_m"] for u in previous.fleet["uavs"]]
         association = previous.fleet["association"]
-    return {
+    payload = {
         "config": config,
         "slot": slot,
         "previous_m": previous_m,
         "users": users,
         "previous_association": association,
     }
+    uavs = [] if previous is None or previous.fleet is None else previous.fleet["uavs"]
+    if any("velocity_mps" in u for u in uavs):
+        # Issue 21: every kinematic UAV's previous decided state (q, v, a), None for the others.
+        payload["previous_velocity_mps"] = [u.get("velocity_mps") for u in uavs]
+        payload["previous_accel_mps2"] = [
+            u["trajectory"]["acceleration_mps2"][-1] if "trajectory" in u else None for u in uavs
+        ]
+    return payload
 
 
 def decision_record(
@@ -92,6 +100,19 @@ def decision_record(
     )
 
 
+#: A UAV's keys in a fleet slot answer (velocity_mps, trajectory: kinematics only, issue 21;
+#: airspace_clearance_m: with an airspace only).
+ANSWER_KEYS = (
+    "name",
+    "breaking_point_m",
+    "power_w",
+    "rates_bps_hz",
+    "velocity_mps",
+    "trajectory",
+    "airspace_clearance_m",
+)
+
+
 def decision_json(record: DecisionRecord) -> dict[str, Any]:
     """The answer to a fleet slot update (/work/wt/CONTRACTS.md, "Sessions")."""
     fleet = record.fleet
@@ -99,7 +120,7 @@ def decision_json(record: DecisionRecord) -> dict[str, Any]:
     return {
         "slot": record.slot,
         "uavs": [
-            {k: u[k] for k in ("name", "breaking_point_m", "power_w", "rates_bps_hz")}
+            {k: u[k] for k in ANSWER_KEYS if k in u}  # issue 21 and 9's keys where present
             for u in fleet["uavs"]
         ],
         "association": fleet["association"],
@@ -122,12 +143,36 @@ def _energy(config: dict[str, Any], decisions: list[DecisionRecord]) -> list[dic
             + [d.fleet["uavs"][k]["breaking_point_m"] for d in decisions if d.fleet],
             dtype=float,
         )
+        if "max_accel_mps2" in uav:  # issue 21: each slot's power along its trajectory
+            power = [float(d.fleet["uavs"][k]["propulsion_power_w"]) for d in decisions if d.fleet]
+            out.append({"propulsion_power_w": power, "propulsion_energy_j": sum(power) * tau})
+            continue
         model = parse_propulsion(uav["propulsion"]) if "propulsion" in uav else DEFAULT_PROPULSION
         flight = flight_energy(model, points, tau)
         out.append(
             {"propulsion_power_w": flight.power_w.tolist(), "propulsion_energy_j": flight.energy_j}
         )
     return out
+
+
+def _slot_clearance_m(decision: DecisionRecord) -> float | None:
+    """Issue 9: a slot's least airspace clearance over the UAVs (None without an airspace)."""
+    assert decision.fleet is not None
+    uavs = decision.fleet["uavs"]
+    found = [u["airspace_clearance_m"] for u in uavs if "airspace_clearance_m" in u]
+    return float(min(found)) if found else None
+
+
+def _kinematics(uav: dict[str, Any], mine: list[dict[str, Any]]) -> dict[str, Any]:
+    """Issue 21, a kinematic UAV's history: its velocities (the start's first) and every
+    decided slot's trajectory samples; nothing for a UAV without kinematics."""
+    if "max_accel_mps2" not in uav:
+        return {}
+    start = uav.get("start_velocity_mps") or [0.0, 0.0]
+    return {
+        "velocities_mps": [list(start)] + [u["velocity_mps"] for u in mine],
+        "trajectories": [u["trajectory"] for u in mine],
+    }
 
 
 def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> dict[str, Any]:
@@ -137,7 +182,7 @@ def answer_extras(config: dict[str, Any], decisions: list[DecisionRecord]) -> di
     return {
         "propulsion_power_w": float(sum(e["propulsion_power_w"][-1] for e in energy)),
         "propulsion_energy_j": float(sum(e["propulsion_energy_j"] for e in energy)),
-        "airspace_clearance_m": None,
+        "airspace_clearance_m": _slot_clearance_m(decisions[-1]),
     }
 
 
@@ -161,9 +206,12 @@ def history_fields(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
                 "total_rate_bps_hz": float(sum(sum(u["rates_bps_hz"]) for u in mine)),
                 "altitude_m": float(uav["altitude_m"]),
                 **energy[k],
+                **_kinematics(uav, mine),
             }
         )
     n = len(decisions)
+    per_slot = [_slot_clearance_m(d) for d in decisions if d.fleet]
+    clear = [c for c in per_slot if c is not None]
     return {
         "breaking_points_m": uavs[0]["breaking_points_m"],
         "altitude_m": uavs[0]["altitude_m"],
@@ -177,10 +225,20 @@ def history_fields(config: dict[str, Any], decisions: list[DecisionRecord]) -> d
             float(sum(e["propulsion_power_w"][i] for e in energy)) for i in range(n)
         ],
         "propulsion_energy_j": float(sum(e["propulsion_energy_j"] for e in energy)),
-        "airspace": None,
-        "airspace_clearance_m": None,
-        "slot_clearance_m": [None] * n,
+        **_airspace(config),
+        "airspace_clearance_m": min(clear) if clear else None,
+        "slot_clearance_m": per_slot,
     }
+
+
+def _airspace(config: dict[str, Any]) -> dict[str, Any]:
+    """Issue 9: the fleet session's airspace, normalised (None without one)."""
+    if config.get("airspace") is None:
+        return {"airspace": None}
+    from planner.airspace.zones import parse_airspace
+
+    airspace = parse_airspace(config["airspace"])
+    return {"airspace": None if airspace is None else airspace.to_dict()}
 
 
 def _fleet_rules(config: dict[str, Any]) -> dict[str, Any]:

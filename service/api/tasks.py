@@ -117,6 +117,8 @@ def decide_fleet_slot(payload: dict[str, Any]) -> dict[str, Any]:
         payload["previous_m"],
         payload["users"],
         payload.get("previous_association"),
+        payload.get("previous_velocity_mps"),  # issue 21: kinematic UAVs only
+        payload.get("previous_accel_mps2"),
     )
 
 

@@ -193,7 +193,7 @@ def _bad(change: Any) -> dict[str, Any]:
         (lambda b: [b.pop("uavs"), b.pop("fleet")], "uav"),
         (lambda b: b["uavs"][2].update(name="uav0"), "uavs[2].name"),
         (lambda b: b["uavs"][1].update(start_m=[-40.0, -5.0]), "uavs[1].start_m"),
-        (lambda b: b["uavs"][0].update(max_accel_mps2=20.0), "uavs[0].max_accel_mps2"),
+        (lambda b: b["uavs"][0].update(max_accel_mps2=-1.0), "uavs[0].max_accel_mps2"),
         (lambda b: b["uavs"][1].update(energy_budget_j=1e4), "uavs[1].energy_budget_j"),
         (lambda b: b["fleet"].update(bands="both"), "fleet.bands"),
         (lambda b: b["fleet"].update(min_separation_m=-1.0), "fleet.min_separation_m"),
@@ -209,7 +209,10 @@ def _bad(change: Any) -> dict[str, Any]:
             "fleet.reassociate",
         ),
         (lambda b: b["uavs"][0].update(nmae="x"), "uavs[0].nmae"),
-        (lambda b: b.update(airspace={"no_fly": []}), "airspace"),
+        (
+            lambda b: b.update(airspace={"no_fly": [{"center_m": [0, 0], "radius_m": -1}]}),
+            "airspace.no_fly[0].radius_m",
+        ),
     ],
 )
 def test_bad_fleet_sessions_are_422_naming_the_field(
@@ -291,3 +294,96 @@ def test_the_session_feed_draws_a_fleet(api: AsgiClient) -> None:
     assert [u["name"] for u in view["uavs"]] == ["uav0", "uav1"]
     assert view["start_m"] == view["uavs"][0]["breaking_points_m"][0]
     assert answer_json(record.config, [d for d, _ in decided]) == answers[-1]
+
+
+def _users_sent(body: dict[str, Any], slot: dict[str, Any]) -> list[list[list[float]]]:
+    """A slot body's users per group, in the session's group order (absent: empty)."""
+    sent = {g["name"]: [u["position_m"] for u in g["users"]] for g in slot["groups"]}
+    return [sent.get(g["name"], []) for g in body["groups"]]
+
+
+def kinematic_fleet_session(**fleet: Any) -> dict[str, Any]:
+    body = fleet_session(**fleet)
+    body["horizon"]["duration_s"] = 20.0  # 80 m from rest to rest at A = 2.5 m/s^2
+    for uav in body["uavs"]:
+        uav.update(max_accel_mps2=2.5, max_jerk_mps3=5.0)
+    return body
+
+
+@pytest.mark.parametrize("policy", ["greedy", "receding"])
+def test_a_kinematic_fleet_session_over_http(api: AsgiClient, policy: str) -> None:
+    from tests.utils.fleet_check import check_fleet_session
+
+    body = kinematic_fleet_session(reassociate=True)
+    body["policy"] = policy
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    slots = [slot_body(n, shift_m=2.0) for n in range(1, 7)]
+    answers = []
+    for slot in slots:
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot)
+        assert response.status_code == 200, response.text
+        answers.append(response.json())
+    check_fleet_session(body, [_users_sent(body, s) for s in slots], answers)
+    assert all("velocity_mps" in u and "trajectory" in u for a in answers for u in a["uavs"])
+    # an identical re-send is the stored answer; the restart path reads the stored state
+    assert api.post(f"/v1/sessions/{sid}/slots", json=slots[-1]).json() == answers[-1]
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert history["status"] == "complete"
+    for k, uav in enumerate(history["uavs"]):
+        assert uav["velocities_mps"][0] == [0.0, 0.0]
+        assert uav["velocities_mps"][1:] == [a["uavs"][k]["velocity_mps"] for a in answers]
+        assert uav["trajectories"] == [a["uavs"][k]["trajectory"] for a in answers]
+    # propulsion along the trajectories (issue 21): the slot's power is its samples' mean
+    assert history["propulsion_power_w"] == [a["propulsion_power_w"] for a in answers]
+    still = answers[0]["uavs"][0]["trajectory"]["velocity_mps"][0]
+    assert still == [0.0, 0.0]
+
+
+def test_a_kinematic_fleet_session_resumes_after_a_restart(tmp_path: Path) -> None:
+    from tests.utils.fleet_check import check_fleet_session
+
+    body = kinematic_fleet_session()
+    slots = [slot_body(n) for n in range(1, 7)]
+    settings = make_settings(tmp_path)
+    client = AsgiClient(settings, headers=AUTH)
+    try:
+        sid = client.post("/v1/sessions", json=body).json()["id"]
+        answers = [client.post(f"/v1/sessions/{sid}/slots", json=s).json() for s in slots[:3]]
+    finally:
+        client.close()
+    client = AsgiClient(settings, headers=AUTH)
+    try:
+        for s in slots[3:]:
+            response = client.post(f"/v1/sessions/{sid}/slots", json=s)
+            assert response.status_code == 200, response.text
+            answers.append(response.json())
+    finally:
+        client.close()
+    check_fleet_session(body, [_users_sent(body, s) for s in slots], answers)
+
+
+def test_an_airspace_fleet_session_keeps_every_uav_clear(api: AsgiClient) -> None:
+    from tests.utils.fleet_check import check_fleet_session
+
+    body = kinematic_fleet_session(reassociate=True)
+    body["fleet"]["min_separation_m"] = 10.0
+    body["airspace"] = {"no_fly": [{"center_m": [0.0, -12.0], "radius_m": 4.0}], "margin_m": 1.0}
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = created.json()["id"]
+    slots = [slot_body(n) for n in range(1, 7)]
+    answers = []
+    for slot in slots:
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot)
+        assert response.status_code == 200, response.text
+        answers.append(response.json())
+    check_fleet_session(body, [_users_sent(body, s) for s in slots], answers)
+    assert answers[-1]["airspace_clearance_m"] == min(
+        u["airspace_clearance_m"] for u in answers[-1]["uavs"]
+    )
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert history["airspace"]["no_fly"][0]["radius_m"] == 4.0
+    assert len(history["slot_clearance_m"]) == 6
+    assert history["airspace_clearance_m"] == min(history["slot_clearance_m"]) >= 1.0 - 1e-9

@@ -32,7 +32,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from tests.utils.airspace_check import assert_path_clear
+from tests.utils.airspace_check import assert_path_clear, segment_clearances_m
 from tests.utils.kinematics_check import check_trajectory
 from tests.utils.reference import check_result, db, slot_users
 
@@ -330,3 +330,269 @@ def check_fleet_result(
     if bound is not None:
         assert bound >= total * (1 - rtol), f"total: upper bound {bound!r} below the total {total}"
     return total
+
+
+# --- Online fleet sessions (issue 25 "Online", issue 21 "Online sessions") -----------------
+
+#: Absolute tolerance of positions and velocities joined between slots.
+STATE_ATOL = 1e-6
+
+
+#: Points between two samples where the Hermite cubic through them is evaluated.
+BETWEEN = [i / 8 for i in range(9)]
+
+
+def _sampled_pair_least_m(
+    a: tuple[list[Point], list[Point]], b: tuple[list[Point], list[Point]], dt: float
+) -> float:
+    """Two segments sampled at the same times (positions, velocities): the least distance at
+    the samples and, between them, along the cubics through each pair of samples' positions
+    and velocities (the curve itself when the trajectory is piecewise cubic; the chord
+    without kinematics), at :data:`BETWEEN`."""
+
+    def at(p: list[Point], v: list[Point], k: int, s: float) -> tuple[float, float]:
+        h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+        h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+        return (
+            h00 * p[k - 1][0] + h10 * dt * v[k - 1][0] + h01 * p[k][0] + h11 * dt * v[k][0],
+            h00 * p[k - 1][1] + h10 * dt * v[k - 1][1] + h01 * p[k][1] + h11 * dt * v[k][1],
+        )
+
+    return min(
+        math.dist(at(*a, k, s), at(*b, k, s)) for k in range(1, len(a[0])) for s in BETWEEN
+    )
+
+
+def _segment(
+    previous: Point, answer_uav: dict[str, Any], m: int, tau: float
+) -> tuple[list[Point], list[Point]]:
+    """The slot's positions and velocities every τ/m (the chord at constant speed without
+    kinematics)."""
+    if "trajectory" in answer_uav:
+        traj = answer_uav["trajectory"]
+        return [list(p) for p in traj["position_m"]], [list(v) for v in traj["velocity_mps"]]
+    q = answer_uav["breaking_point_m"]
+    speed = [(q[0] - previous[0]) / tau, (q[1] - previous[1]) / tau]
+    return [
+        [previous[0] + s / m * (q[0] - previous[0]), previous[1] + s / m * (q[1] - previous[1])]
+        for s in range(m + 1)
+    ], [speed] * (m + 1)
+
+
+def _check_end_reachable(
+    spec: dict[str, Any], k: int, slot: int, n: int, tau: float, q: Point, v: Point
+) -> None:
+    """Necessary conditions for the end state to stay reachable from (q, v) in the remaining
+    time T_r under ‖p''‖ ≤ A and ‖p'‖ ≤ V: ‖end − q − v T_r‖ ≤ A T_r²/2,
+    ‖v_end − v‖ ≤ A T_r and ‖end − q‖ ≤ V T_r (every such trajectory meets them)."""
+    rest = (n - slot) * tau
+    end, accel, speed = spec["end_m"], spec["max_accel_mps2"], spec["max_speed_mps"]
+    drift = math.dist(end, (q[0] + v[0] * rest, q[1] + v[1] * rest))
+    assert drift <= accel * rest**2 / 2 * (1 + 1e-6) + 1e-6, (
+        f"kinematics: uavs[{k}] slot {slot}: the end is out of reach from (q, v) "
+        f"(drift {drift:.6g} m > A T²/2)"
+    )
+    assert math.dist(end, q) <= speed * rest * (1 + 1e-9) + 1e-6, (
+        f"kinematics: uavs[{k}] slot {slot}: the end is farther than V_max allows"
+    )
+    end_v = spec.get("end_velocity_mps", [0.0, 0.0])
+    if end_v is not None:
+        assert math.dist(end_v, v) <= accel * rest * (1 + 1e-6) + 1e-6, (
+            f"kinematics: uavs[{k}] slot {slot}: the end velocity (stopping) is out of reach"
+        )
+
+
+def check_fleet_session(
+    request: dict[str, Any],
+    users_per_slot: Sequence[Sequence[Sequence[Point]]],
+    answers: Sequence[dict[str, Any]],
+    *,
+    rtol: float = 1e-6,
+) -> float:
+    """Assert that ``answers`` (the slot answers of slots 1, 2, ..., in order: ``uavs`` with
+    ``breaking_point_m``, ``power_w``, ``rates_bps_hz`` and, with kinematics,
+    ``velocity_mps`` and ``trajectory``; ``association`` by name; ``rates_bps_hz``;
+    ``min_separation_m``) are valid decisions of the fleet session ``request`` for the users
+    sent (``users_per_slot[s - 1][g]``: group g's positions); return the recomputed total.
+
+    Checked, each named in the failure: ``association``, ``reachability`` (V_max·τ per slot,
+    the end within V_max·τ per remaining slot, the end at slot N), ``kinematics`` (each
+    slot's samples start at the previous decided state (q, v, a with J) and end at the
+    answer's point and ``velocity_mps``; the joined trajectory by
+    :func:`tests.utils.kinematics_check.check_trajectory`; the end reachable from every
+    decided state), ``separation`` (every pair, every slot, at the samples and between them
+    on the cubics through their positions and velocities; ``min_separation_m`` at least d
+    and no more than the least found), ``airspace`` (each segment's samples clear by the margin plus
+    the sag), ``rate``, ``power budget``, ``unserved power``, ``min rate``."""
+    channel = request["channel"]
+    assert channel.get("model", "free_space") == "free_space", "fleet_check: free space only"
+    mu0, sigma2 = db(channel["ref_gain_db"]), db(channel["noise_power_dbw"])
+    settings = fleet_settings(request)
+    d = float(settings["min_separation_m"])
+    specs = request["uavs"]
+    names = [u["name"] for u in specs]
+    n = int(request["horizon"]["slots"])
+    tau = float(request["horizon"]["duration_s"]) / n
+    m = 10
+    while tau / m > 0.1 + 1e-15:
+        m += 1
+    dt = tau / m
+    assert len(answers) == len(users_per_slot) <= n, "answers: one per slot sent"
+    previous = [list(u["start_m"]) for u in specs]
+    velocity = [list(u.get("start_velocity_mps", [0.0, 0.0])) for u in specs]
+    accel: list[Point] = [[0.0, 0.0] for _ in specs]
+    points: list[list[Point]] = [[p] for p in previous]
+    velocities: list[list[Point]] = [[v] for v in velocity]
+    segments: list[list[list[Point]]] = [[] for _ in specs]
+    last_server: list[int] | None = None
+    total = 0.0
+    for s, (answer, users) in enumerate(zip(answers, users_per_slot, strict=True), start=1):
+        assert answer["slot"] == s, f"slot: answer {answer['slot']} for slot {s}"
+        got = answer["uavs"]
+        assert [u["name"] for u in got] == names, "uavs: not the request's UAVs in order"
+        # association
+        assoc = answer["association"]
+        assert len(assoc) == len(request["groups"]) and all(a in names for a in assoc), (
+            f"association: slot {s} {assoc!r}"
+        )
+        server = [names.index(a) for a in assoc]
+        fixed = settings["association"]
+        if isinstance(fixed, dict):
+            want = [fixed[g["name"]] for g in request["groups"]]
+            assert assoc == want, f"association: slot {s} {assoc!r}, fixed {want!r}"
+        elif last_server is not None and not settings["reassociate"]:
+            assert server == last_server, f"association: slot {s} changed without reassociate"
+        last_server = server
+        segs = [_segment(previous[k], uav, m, tau) for k, uav in enumerate(got)]
+        # separation along the sampled segments
+        least = math.inf
+        for i in range(len(specs)):
+            for j in range(i + 1, len(specs)):
+                gap = _sampled_pair_least_m(segs[i], segs[j], dt)
+                assert gap >= d * (1 - SEPARATION_RTOL), (
+                    f"separation: {names[i]}/{names[j]} slot {s} come {gap:.6g} m close, "
+                    f"below d = {d:g} m"
+                )
+                least = min(least, gap)
+        reported = answer["min_separation_m"]
+        assert reported >= d * (1 - SEPARATION_RTOL) and reported <= least + 1e-6 * max(1, least), (
+            f"min_separation_m: slot {s} reported {reported!r}, least sampled {least!r}, d {d}"
+        )
+        # reachability and kinematics, per UAV
+        for k, (spec, uav) in enumerate(zip(specs, got, strict=True)):
+            q = uav["breaking_point_m"]
+            step = spec["max_speed_mps"] * tau
+            assert math.dist(q, previous[k]) <= step * (1 + 1e-9), (
+                f"reachability: uavs[{k}] slot {s} flies {math.dist(q, previous[k]):.6g} m"
+            )
+            if request.get("reachability", True):
+                left = math.dist(q, spec["end_m"])
+                assert left <= step * (n - s) * (1 + 1e-9) + 1e-9 or (s == n and left <= 1e-6), (
+                    f"reachability: uavs[{k}] slot {s} leaves the end {left:.6g} m away"
+                )
+            if "max_accel_mps2" in spec:
+                assert "velocity_mps" in uav and "trajectory" in uav, (
+                    f"kinematics: uavs[{k}] slot {s} has no velocity_mps or trajectory"
+                )
+                traj = uav["trajectory"]
+                assert math.isclose(traj["dt_s"], dt, rel_tol=1e-12), (
+                    f"kinematics: uavs[{k}] slot {s} dt_s {traj['dt_s']} is not τ/{m}"
+                )
+                pos, vel, acc = traj["position_m"], traj["velocity_mps"], traj["acceleration_mps2"]
+                assert len(pos) == len(vel) == len(acc) == m + 1, (
+                    f"kinematics: uavs[{k}] slot {s} has {len(pos)} samples, not {m + 1}"
+                )
+                starts = [(pos[0], previous[k], "q"), (vel[0], velocity[k], "v")]
+                if spec.get("max_jerk_mps3") is not None:
+                    starts.append((acc[0], accel[k], "a"))
+                ends = [(pos[-1], q, "q"), (vel[-1], uav["velocity_mps"], "v")]
+                for got_x, want_x, what in starts:
+                    assert math.dist(got_x, want_x) <= STATE_ATOL * max(1.0, math.hypot(*want_x)), (
+                        f"kinematics: uavs[{k}] slot {s} starts at {what} {got_x}, "
+                        f"not the previous decided {want_x}"
+                    )
+                for got_x, want_x, what in ends:
+                    assert math.dist(got_x, want_x) <= STATE_ATOL * max(1.0, math.hypot(*want_x)), (
+                        f"kinematics: uavs[{k}] slot {s} ends at {what} {got_x}, not {want_x}"
+                    )
+                velocity[k], accel[k] = list(uav["velocity_mps"]), list(acc[-1])
+                velocities[k].append(velocity[k])
+                segments[k].append(traj)
+                _check_end_reachable(spec, k, s, n, tau, q, velocity[k])
+            points[k].append(q)
+        if s == n:
+            for k, spec in enumerate(specs):
+                assert math.dist(points[k][-1], spec["end_m"]) <= 1e-6 or not request.get(
+                    "reachability", True
+                ), f"reachability: uavs[{k}] not at its end after slot {n}"
+        # airspace, every UAV's samples (the chord's ends without kinematics)
+        if request.get("airspace"):
+            margin = float(request["airspace"].get("margin_m", 0.0))
+            for k, (spec, seg) in enumerate(zip(specs, segs, strict=True)):
+                path = seg[0] if "max_accel_mps2" in spec else [seg[0][0], seg[0][-1]]
+                sag = spec.get("max_accel_mps2", 0.0) * dt**2 / 8
+                clear = min(segment_clearances_m(request["airspace"], path)) - sag
+                assert clear >= margin - 1e-6, (
+                    f"airspace: uavs[{k}] slot {s} clears {clear:.6g} m < margin {margin}"
+                )
+        # rates, budgets, unserved power, minimum rates
+        present = [[list(p) for p in group] for group in users]
+        power = [u["power_w"] for u in got]
+        for k, spec in enumerate(specs):
+            assert sum(power[k]) <= spec["max_power_w"] * (1 + 1e-9), (
+                f"power budget: uavs[{k}] slot {s} uses {sum(power[k]):.9g} W"
+            )
+            for g in range(len(present)):
+                if server[g] != k:
+                    assert power[k][g] == 0.0, f"unserved power: uavs[{k}] slot {s} group {g}"
+        heights = [float(spec["altitude_m"]) for spec in specs]
+        pts = [u["breaking_point_m"] for u in got]
+        rates = slot_rates(settings["bands"], pts, heights, present, server, power, mu0, sigma2)
+        for g, group in enumerate(request["groups"]):
+            assert _close(rates[g], answer["rates_bps_hz"][g], rtol), (
+                f"rate: slot {s} group {group['name']} reported {answer['rates_bps_hz'][g]!r}, "
+                f"the model gives {rates[g]!r}"
+            )
+            assert not present[g] or rates[g] >= group["min_rate_bps_hz"] - 1e-9, (
+                f"min rate: slot {s} group {group['name']} at {rates[g]:.6g}"
+            )
+        total += sum(rates)
+        previous = [list(u["breaking_point_m"]) for u in got]
+    complete = len(answers) == n
+    for k, spec in enumerate(specs):
+        if "max_accel_mps2" not in spec or not segments[k]:
+            continue
+        try:
+            check_trajectory(
+                joined_segments_json(segments[k]),
+                points[k],
+                velocities[k],
+                tau,
+                spec["max_speed_mps"],
+                spec["max_accel_mps2"],
+                spec.get("max_jerk_mps3"),
+                spec.get("start_velocity_mps", [0.0, 0.0]),
+                spec.get("end_velocity_mps", [0.0, 0.0]) if complete else None,
+            )
+        except AssertionError as exc:
+            raise AssertionError(f"kinematics: uavs[{k}]: {exc}") from exc
+    return total
+
+
+def joined_segments_json(segments: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Slot segments as sent (``trajectory`` objects, m + 1 samples each) joined into one
+    trajectory; the sample at a breaking point carries the next slot's start acceleration."""
+    position = [segments[0]["position_m"][0]]
+    velocity = [segments[0]["velocity_mps"][0]]
+    acceleration: list[Point] = []
+    for seg in segments:
+        position += seg["position_m"][1:]
+        velocity += seg["velocity_mps"][1:]
+        acceleration += seg["acceleration_mps2"][:-1]
+    acceleration.append(segments[-1]["acceleration_mps2"][-1])
+    return {
+        "dt_s": segments[0]["dt_s"],
+        "position_m": position,
+        "velocity_mps": velocity,
+        "acceleration_mps2": acceleration,
+    }

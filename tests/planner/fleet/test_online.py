@@ -293,7 +293,7 @@ def test_random_fleets_keep_every_rule(
         (lambda r: r["uavs"][2].update(end_m=[40.0, 10.0]), "uavs[2].end_m"),
         (lambda r: r["uavs"][2].update(max_speed_mps=-1), "uavs[2].max_speed_mps"),
         (lambda r: r["uavs"][0].pop("altitude_m"), "uavs[0].altitude_m"),
-        (lambda r: r["uavs"][1].update(max_accel_mps2=20.0), "uavs[1].max_accel_mps2"),
+        (lambda r: r["uavs"][1].update(max_accel_mps2=-1.0), "uavs[1].max_accel_mps2"),
         (lambda r: r["fleet"].update(bands="both"), "fleet.bands"),
         (lambda r: r["fleet"].update(min_separation_m=0), "fleet.min_separation_m"),
         (lambda r: r["fleet"].update(reassociate="yes"), "fleet.reassociate"),
@@ -313,7 +313,14 @@ def test_random_fleets_keep_every_rule(
             "fleet.reassociate",
         ),
         (lambda r: r["fleet"].update(seperation=3), "fleet.seperation"),
-        (lambda r: r.update(airspace={"no_fly": []}), "airspace"),
+        (
+            lambda r: r.update(airspace={"no_fly": [{"center_m": [0, 0], "radius_m": -1}]}),
+            "airspace.no_fly[0].radius_m",
+        ),
+        (
+            lambda r: r.update(airspace={"no_fly": [{"center_m": [-40, 0], "radius_m": 5}]}),
+            "uavs[1].start_m",
+        ),
     ],
 )
 def test_bad_fleet_requests_name_the_field(change: Any, field: str) -> None:
