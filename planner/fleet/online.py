@@ -150,23 +150,49 @@ def _gains(config: OnlineConfig, points: FloatArray, users: list[FloatArray]) ->
     )
 
 
+@functools.lru_cache(maxsize=16)
+def _association_table(k_uavs: int, n_groups: int) -> tuple[IntArray, IntArray, FloatArray]:
+    """Every assignment of ``n_groups`` groups to ``k_uavs`` UAVs ``(K^G, G)``; per UAV and
+    assignment the subset of groups the UAV serves, as an index into the ``2^G`` subsets
+    ``(K, K^G)``; and the subsets' masks ``(2^G, G)`` (built once per fleet shape)."""
+    table = np.array(list(itertools.product(range(k_uavs), repeat=n_groups)), dtype=np.intp)
+    bits = 1 << np.arange(n_groups)
+    subset = np.stack([(table == k) @ bits for k in range(k_uavs)])
+    masks = (np.arange(1 << n_groups)[:, None] & bits) != 0
+    for array in (table, subset, masks):
+        array.flags.writeable = False
+    return table, subset, masks
+
+
 def _associations(
     config: FleetSessionConfig, previous_m: FloatArray, users: list[FloatArray]
 ) -> list[IntArray]:
     """Assignments of groups to UAVs, best first by the fleet's slot rate with every UAV at its
-    previous point (the feasible ones; else the best-gain assignment alone)."""
+    previous point (the feasible ones; else the best-gain assignment alone).
+
+    A UAV's value depends only on the subset of groups it serves, so each UAV is scored on
+    the ``2^G`` subsets once and every assignment sums its UAVs' values (row by row the same
+    arithmetic as scoring every assignment)."""
     k_uavs, n_groups = len(config.uavs), len(config.group_names)
-    gains = np.stack([_gains(c, previous_m[k], users) for k, c in enumerate(config.uavs)])  # (K, G)
+    packed, present = pack_users([users])
+    gains = np.stack(
+        [
+            normalised_gains(
+                previous_m[k], packed[0], present[0], c.altitude_m, c.gamma0, c.channel_model
+            )
+            for k, c in enumerate(config.uavs)
+        ]
+    )  # (K, G)
     best_gain = np.argmax(gains, axis=0)
     if k_uavs**n_groups > MAX_ASSOCIATIONS:
         return [best_gain]
-    table = np.array(list(itertools.product(range(k_uavs), repeat=n_groups)), dtype=np.intp)
+    table, subset, masks = _association_table(k_uavs, n_groups)
     total = np.zeros(len(table))
     for k, uav in enumerate(config.uavs):
-        total += _score(uav)(np.where(table == k, gains[k], 0.0))
+        total += _score(uav)(np.where(masks, gains[k], 0.0))[subset[k]]
     order = np.argsort(-total, kind="stable")
     order = order[np.isfinite(total[order])][:ASSOCIATION_TRIES]
-    return [table[i] for i in order] if len(order) else [best_gain]
+    return [np.array(table[i]) for i in order] if len(order) else [best_gain]
 
 
 def _association_for(
@@ -352,7 +378,7 @@ REPAIR_TARGETS = 8
 #: Rounds of pushing the targets of pieces that come too close apart, and the extra room
 #: (a fraction of d) each push asks for beyond the shortfall.
 PUSH_ROUNDS = 6
-PUSH_ROOM = 0.05
+PUSH_ROOM = 0.1
 #: Each UAV's target moves by this times the shortfall (a fit follows its target only in
 #: part: its weight against the kinematic limits).
 PUSH_GAIN = 3.0
@@ -398,23 +424,22 @@ def _conflicts(
     pieces: Sequence[_Piece], d: float, room: float
 ) -> tuple[float, float, list[tuple[int, int, float, FloatArray]]]:
     """The least distance of any pair this slot and in the rest of their planned
-    trajectories, and every pair closer than ``room`` this slot or later (its gap and the
-    relative position at its closest, from the second to the first, in the first such
-    slot)."""
+    trajectories, and every pair closer than ``room`` this slot or later (its least gap
+    and the relative position where it is reached, from the second to the first)."""
     least, ahead, out = np.inf, np.inf, []
     for i, j in itertools.combinations(range(len(pieces)), 2):
         gap, at = _closest(pieces[i].cubic, pieces[j].cubic)
         least = min(least, gap)
-        first: tuple[float, FloatArray] | None = (gap, at) if gap < room else None
+        worst = (gap, at)
         a, b = pieces[i].ahead, pieces[j].ahead
         if a is not None and b is not None:
             for x, y in zip(a, b, strict=True):
                 later, where = _closest(x, y)
                 ahead = min(ahead, later)
-                if first is None and later < room:
-                    first = (later, where)
-        if first is not None:
-            out.append((i, j, *first))
+                if later < worst[0]:
+                    worst = (later, where)
+        if worst[0] < room:
+            out.append((i, j, *worst))
     return least, ahead, out
 
 
@@ -434,8 +459,8 @@ def _kinematic(
     trajectories to the ends (the lookahead: kept whenever it can be).
 
     Pieces too close are pushed apart: the targets of the two UAVs move away from each
-    other along their relative position at the closest instant (this slot's, else the
-    first later slot's where they are closer than :math:`(1 + \\mathrm{room}) d`), each
+    other along their relative position at their closest instant (this slot's or a later
+    one's, when closer than :math:`(1 + \\mathrm{room}) d`), each
     by :data:`PUSH_GAIN` times the shortfall to that (a UAV without kinematics stays), and
     are fitted again, for :data:`PUSH_ROUNDS` rounds; without a lookahead kept, the round
     separated now whose rest comes least close is taken.  When the slot itself is still not
@@ -613,6 +638,19 @@ def _least(previous_m: FloatArray, points_m: FloatArray) -> float:
     return float(pair_distances(previous_m, points_m, None).min())
 
 
+def _unit_circle(count: int, offset: float) -> FloatArray:
+    angles = 2.0 * np.pi * (np.arange(count) + offset) / count
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+#: The candidates' rings (constants, built once): fractions of S_max and unit directions,
+#: round the previous point and round the UAV's own point.
+_RING_FRACTIONS = np.array(RING_FRACTIONS)[:, None, None]
+_RING = _unit_circle(RING_ANGLES, 0.0)[None]
+_NEAR_FRACTIONS = np.array(NEAR_FRACTIONS)[:, None, None]
+_NEAR = _unit_circle(NEAR_ANGLES, 0.5)[None]
+
+
 def _candidates(
     uav: OnlineConfig,
     slot: int,
@@ -623,19 +661,13 @@ def _candidates(
     """UAV's candidate points ``(C, 2)`` (its own point first) and their slot values ``(C,)``,
     best first after the own point; only reachable points meeting the minimum rates."""
     step = uav.max_step_m
-    angles = 2.0 * np.pi * np.arange(RING_ANGLES) / RING_ANGLES
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    near_angles = 2.0 * np.pi * (np.arange(NEAR_ANGLES) + 0.5) / NEAR_ANGLES
-    near = np.stack([np.cos(near_angles), np.sin(near_angles)], axis=1)
     remaining = uav.slots - slot + 1
     onward = previous_m + (uav.end_m - previous_m) / remaining  # the straight continuation
     pts = np.vstack(
         [
             previous_m[None],
-            previous_m
-            + (np.array(RING_FRACTIONS)[:, None, None] * step * ring[None]).reshape(-1, 2),
-            own.breaking_point_m
-            + (np.array(NEAR_FRACTIONS)[:, None, None] * step * near[None]).reshape(-1, 2),
+            previous_m + (_RING_FRACTIONS * step * _RING).reshape(-1, 2),
+            own.breaking_point_m + (_NEAR_FRACTIONS * step * _NEAR).reshape(-1, 2),
         ]
     )
     centres = [previous_m]
@@ -644,27 +676,33 @@ def _candidates(
         centres.append(uav.end_m)
         radii.append(step * (uav.slots - slot))
     for _ in range(3):  # alternate radial projections onto the disks (inside afterwards)
+        moved = False
         for centre, radius in zip(centres, radii, strict=True):
             off = pts - centre
             dist = np.hypot(off[:, 0], off[:, 1])
-            scale = radius * (1.0 - 1e-12) / np.maximum(dist, 1e-300)
-            pts = np.where((dist > radius)[:, None], centre + off * scale[:, None], pts)
+            outside = dist > radius
+            if outside.any():  # else the projection leaves every point where it is
+                scale = radius * (1.0 - 1e-12) / np.maximum(dist, 1e-300)
+                pts = np.where(outside[:, None], centre + off * scale[:, None], pts)
+                moved = True
+        if not moved:  # a pass that moves nothing is followed by ones that move nothing
+            break
     inside = np.ones(len(pts), dtype=bool)
     for centre, radius in zip(centres, radii, strict=True):
         inside &= np.hypot(*(pts - centre).T) <= radius
     pts = pts[inside]
     if uav.airspace is not None and len(pts):  # the single UAV's rule: allowed, end reachable
         pts = pts[airspace_allowed(uav, slot, previous_m, pts)]
-    values = _score(uav)(_gains(uav, pts, served)) if len(pts) else np.zeros(0)
+    # One evaluation of the candidates, the own point and the continuation (row by row).
+    scored = _score(uav)(_gains(uav, np.vstack([pts, own.breaking_point_m, onward]), served))
+    values, own_value, onward_value = scored[:-2], float(scored[-2]), float(scored[-1])
     keep = np.isfinite(values)
     pts, values = pts[keep], values[keep]
     order = np.argsort(-values, kind="stable")[: MAX_CANDIDATES - 2]
-    own_value = float(_score(uav)(_gains(uav, own.breaking_point_m, served)))
     if uav.policy == "receding":  # the receding step first among equals: kept when it can be
         own_value = max(own_value, float(values.max()) if len(values) else own_value)
     # The straight continuation stays a candidate whatever its value: a choice whose
     # continuations are apart keeps one for the next slot too (the rest of them).
-    onward_value = float(_score(uav)(_gains(uav, onward, served)))
     if uav.airspace is not None and not airspace_allowed(uav, slot, previous_m, onward[None])[0]:
         onward_value = -np.inf
     extra = [onward[None]] if np.isfinite(onward_value) else []

@@ -230,13 +230,10 @@ def test_fleet_without_uavs_is_422_naming_fleet(api: AsgiClient) -> None:
     assert response.status_code == 422 and response.json()["field"] == "fleet"
 
 
-def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> None:
-    from tests.service.feeds.helpers import user_positions, wait_until, wall_session
+def _wall_fleet(tmp_path: Path, body: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    """A wall-clock fleet session fed the paper's positions until complete: its history."""
+    from tests.service.feeds.helpers import user_positions, wait_until
 
-    body = wall_session(slots=4)
-    fleet = fleet_session(k=2, gap_m=40.0)
-    body.pop("uav")
-    body.update(uavs=fleet["uavs"], fleet=fleet["fleet"])
     client = AsgiClient(make_settings(tmp_path, clock_poll_s=0.05), headers=AUTH)
     try:
         created = client.post("/v1/sessions", json=body)
@@ -252,13 +249,23 @@ def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> Non
             client.post(f"/v1/sessions/{sid}/positions", json={"positions": positions})
             return bool(client.get(f"/v1/sessions/{sid}").json()["status"] == "complete")
 
-        assert wait_until(complete, timeout_s=30, step_s=0.2)
-        history = client.get(f"/v1/sessions/{sid}").json()
-        assert [len(u["breaking_points_m"]) for u in history["uavs"]] == [5, 5]
-        assert history["min_separation_m"] >= 20.0 * (1 - 1e-9)
-        assert history["uavs"][1]["breaking_points_m"][-1] == fleet["uavs"][1]["end_m"]
+        assert wait_until(complete, timeout_s=timeout_s, step_s=0.2)
+        return dict(client.get(f"/v1/sessions/{sid}").json())
     finally:
         client.close()
+
+
+def test_a_wall_clock_fleet_session_decides_its_deadlines(tmp_path: Path) -> None:
+    from tests.service.feeds.helpers import wall_session
+
+    body = wall_session(slots=4)
+    fleet = fleet_session(k=2, gap_m=40.0)
+    body.pop("uav")
+    body.update(uavs=fleet["uavs"], fleet=fleet["fleet"])
+    history = _wall_fleet(tmp_path, body, timeout_s=30)
+    assert [len(u["breaking_points_m"]) for u in history["uavs"]] == [5, 5]
+    assert history["min_separation_m"] >= 20.0 * (1 - 1e-9)
+    assert history["uavs"][1]["breaking_points_m"][-1] == fleet["uavs"][1]["end_m"]
 
 
 def test_a_shared_band_fleet_session(api: AsgiClient) -> None:
@@ -387,3 +394,38 @@ def test_an_airspace_fleet_session_keeps_every_uav_clear(api: AsgiClient) -> Non
     assert history["airspace"]["no_fly"][0]["radius_m"] == 4.0
     assert len(history["slot_clearance_m"]) == 6
     assert history["airspace_clearance_m"] == min(history["slot_clearance_m"]) >= 1.0 - 1e-9
+
+
+def test_a_wall_clock_fleet_session_with_kinematics(tmp_path: Path) -> None:
+    """Issue 23 with issue 21: the wall scheduler passes each UAV's decided state on."""
+    from tests.service.feeds.helpers import wall_session
+    from tests.utils.fleet_check import _sampled_pair_least_m, joined_segments_json
+    from tests.utils.kinematics_check import check_trajectory
+
+    body = wall_session(slots=4, speedup=8.0)
+    body["horizon"]["duration_s"] = 20.0  # 2.5 s of wall time at speedup 8
+    fleet = kinematic_fleet_session(k=2, gap_m=40.0)
+    body.pop("uav")
+    body.update(uavs=fleet["uavs"], fleet=fleet["fleet"])
+    history = _wall_fleet(tmp_path, body, timeout_s=60)
+    tau = 20.0 / 4
+    segments = []
+    for spec, uav in zip(body["uavs"], history["uavs"], strict=True):
+        assert len(uav["trajectories"]) == 4 and len(uav["velocities_mps"]) == 5
+        check_trajectory(
+            joined_segments_json(uav["trajectories"]),
+            uav["breaking_points_m"],
+            uav["velocities_mps"],
+            tau,
+            spec["max_speed_mps"],
+            spec["max_accel_mps2"],
+            spec["max_jerk_mps3"],
+        )
+        assert uav["breaking_points_m"][-1] == spec["end_m"]
+        segments.append(uav["trajectories"])
+    for a, b in zip(*segments, strict=True):
+        gap = _sampled_pair_least_m(
+            (a["position_m"], a["velocity_mps"]), (b["position_m"], b["velocity_mps"]), a["dt_s"]
+        )
+        assert gap >= 20.0 * (1 - 1e-9)
+    assert history["min_separation_m"] >= 20.0 * (1 - 1e-9)
