@@ -274,3 +274,13 @@ def test_the_checker_fails_an_end_out_of_reach() -> None:
     _check_end_reachable(spec, 0, 5, 6, 20.0 / 6, [38.0, 0.0], [1.0, 0.0])  # fine
     with pytest.raises(AssertionError, match="out of reach"):  # too fast to stop at the end
         _check_end_reachable(spec, 0, 5, 6, 20.0 / 6, [38.0, 0.0], [9.0, 0.0])
+
+
+def test_a_shared_band_kinematic_fleet_meets_the_rates_under_interference() -> None:
+    request = kinematic_request(k=2, gap_m=60.0, separation_m=20.0)
+    request["fleet"]["bands"] = "shared"
+    for group in request["groups"]:
+        group["min_rate_bps_hz"] = 0.05
+    users = users_per_slot(request, seed=6, spread_m=40.0)
+    answers = fly(request, users)
+    check_fleet_session(request, users, answers)  # rates recomputed with the interference
