@@ -143,10 +143,27 @@ def _score(config: OnlineConfig) -> Callable[[FloatArray], FloatArray]:
     return _scorer(config.min_rate_bps_hz.tobytes(), float(config.max_power_w))
 
 
-def _gains(config: OnlineConfig, points: FloatArray, users: list[FloatArray]) -> FloatArray:
-    packed, present = pack_users([users])
+#: The slot's users packed once (``(G, U, 2)`` and the present mask ``(G,)``) with the groups
+#: a UAV does not serve masked out: :func:`_served_packed`.
+Packed = tuple[FloatArray, np.ndarray]
+
+
+def _pack(groups: list[FloatArray]) -> Packed:
+    packed, present = pack_users([groups])
+    return packed[0], present[0]
+
+
+def _served_packed(packed: Packed, association: IntArray, k: int) -> Packed:
+    """UAV ``k``'s view of the slot (:func:`_pack`): every group's users, only its own
+    present.  The gains are those of packing :func:`_served` (padding repeats a group's
+    first user, so the widest group's width changes no worst-user gain; the groups it does
+    not serve have gain 0)."""
+    return packed[0], packed[1] & (association == k)
+
+
+def _gains(config: OnlineConfig, points: FloatArray, served: Packed) -> FloatArray:
     return normalised_gains(
-        points, packed[0], present[0], config.altitude_m, config.gamma0, config.channel_model
+        points, served[0], served[1], config.altitude_m, config.gamma0, config.channel_model
     )
 
 
@@ -536,8 +553,8 @@ def _repair(
     for k, state in enumerate(states):
         if state is None or slot == config.slots:  # the last slot's fit ends at the end
             continue
-        served = _served(groups, association, k)
-        pts, _ = _candidates(plain.uavs[k], slot, previous_m[k], decision.uavs[k], served)
+        view = _served_packed(_pack(groups), association, k)
+        pts, _ = _candidates(plain.uavs[k], slot, previous_m[k], decision.uavs[k], view)
         for point in pts[:REPAIR_TARGETS]:
             try:
                 option = _piece(
@@ -608,8 +625,9 @@ def _separated(
     if last:
         i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
         raise apart(config, slot, int(i), int(j), float(dist[i, j]))
+    packed = _pack(groups)  # once for every UAV's candidates and decisions
     cands = [
-        _candidates(uav, slot, previous_m[k], own[k], _served(groups, association, k))
+        _candidates(uav, slot, previous_m[k], own[k], _served_packed(packed, association, k))
         for k, uav in enumerate(config.uavs)
     ]
     try:
@@ -628,7 +646,9 @@ def _separated(
             decisions.append(own[k])
         else:
             decisions.append(
-                _decision_at(uav, slot, previous_m[k], point, _served(groups, association, k))
+                _decision_at(
+                    uav, slot, previous_m[k], point, _served_packed(packed, association, k)
+                )
             )
     final = np.stack([x.breaking_point_m for x in decisions])
     return FleetSlotDecision(slot, tuple(decisions), association, _least(previous_m, final))
@@ -656,7 +676,7 @@ def _candidates(
     slot: int,
     previous_m: FloatArray,
     own: SlotDecision,
-    served: list[FloatArray],
+    served: Packed,
 ) -> tuple[FloatArray, FloatArray]:
     """UAV's candidate points ``(C, 2)`` (its own point first) and their slot values ``(C,)``,
     best first after the own point; only reachable points meeting the minimum rates."""
@@ -777,7 +797,7 @@ def _decision_at(
     slot: int,
     previous_m: FloatArray,
     point_m: FloatArray,
-    served: list[FloatArray],
+    served: Packed,
 ) -> SlotDecision:
     """UAV's decision at a given point: its exact power over its groups there."""
     gains = _gains(uav, point_m, served)
