@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from planner import OnlineConfig, decide
 from planner.fleet.online import decide_fleet, fleet_slot_json
@@ -284,3 +287,39 @@ def test_a_shared_band_kinematic_fleet_meets_the_rates_under_interference() -> N
     users = users_per_slot(request, seed=6, spread_m=40.0)
     answers = fly(request, users)
     check_fleet_session(request, users, answers)  # rates recomputed with the interference
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    gap=st.floats(20.0, 40.0),
+    separation=st.floats(5.0, 20.0),
+    policy=st.sampled_from(["greedy", "receding"]),
+    jerk=st.sampled_from([None, 5.0]),
+)
+def test_random_kinematic_fleets_never_answer_a_broken_decision(
+    seed: int, gap: float, separation: float, policy: str, jerk: float | None
+) -> None:
+    """Every slot answered keeps every rule; a session may stop only with a separation
+    (or rate) refusal that names its slot."""
+    from planner.errors import Infeasible
+
+    request = kinematic_request(policy=policy, gap_m=gap, separation_m=separation, jerk=jerk)
+    users = users_per_slot(request, seed=seed, spread_m=40.0)
+    answers: list[dict[str, Any]] = []
+    previous = [u["start_m"] for u in request["uavs"]]
+    association = velocity = accel = None
+    for n in range(1, len(users) + 1):
+        try:
+            answer = fleet_slot_json(
+                request, n, previous, users[n - 1], association, velocity, accel
+            )
+        except Infeasible as exc:
+            assert re.search(rf"slot:? {n}\b", str(exc)), exc
+            break
+        answers.append(answer)
+        previous = [u["breaking_point_m"] for u in answer["uavs"]]
+        association = answer["association"]
+        velocity = [u["velocity_mps"] for u in answer["uavs"]]
+        accel = [u["trajectory"]["acceleration_mps2"][-1] for u in answer["uavs"]]
+    check_fleet_session(request, users[: len(answers)], answers)
