@@ -23,6 +23,8 @@ def run(uavs: int, slots: int) -> list[float]:
     names = [f"uav{k + 1}" for k in range(uavs)]
     starts = {name: (0.0, 40.0 * k) for k, name in enumerate(names)}
     coordinator = FleetCoordinator(starts, 10.0, slots)
+    for name in names:  # every vehicle at its q[0]
+        coordinator.member(name, "ready", None, 0.0)
     costs = []
     for n in range(1, slots + 1):
         began = time.perf_counter()

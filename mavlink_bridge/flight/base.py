@@ -106,6 +106,7 @@ class FlightControllerBase:
         self.echo_state = "unknown"
         self.echo_reason: str | None = None
         self._sent_target_m: tuple[float, float] | None = None
+        self._commanded: tuple[tuple[float, float], float] | None = None  # target, speed
         self._sent_distance_m: float | None = None
         self._first_target_at: float | None = None  # on this link (for the echo probe)
         self._telemetry_on_heartbeat = False  # a restored flight asks its new link again
@@ -153,6 +154,16 @@ class FlightControllerBase:
     def reason(self) -> str | None:
         """Why the flight is stalled / failed / overridden / aborted (None otherwise)."""
         return self._reason
+
+    def motion(self) -> dict[str, Any]:
+        """Issue 25: where the vehicle is ([east, north] m, None before its first position),
+        the target it was last sent and at what speed (trajectory guidance: the slot's
+        target at ``max_speed_mps``), for a fleet's separation by telemetry."""
+        here = None if self.position_m is None else (self.position_m[0], self.position_m[1])
+        target, speed = self._commanded or (None, None)
+        if getattr(self, "_streaming", False) and self._current is not None:
+            target, speed = self._current.target_m, self.settings.max_speed_mps
+        return {"position_m": here, "target_m": target, "speed_mps": speed}
 
     @property
     def accepted(self) -> bool:
@@ -214,6 +225,7 @@ class FlightControllerBase:
         """The guided-control encoding of one target (speed first, then the position)."""
         lat_e7, lon_e7 = self._geodetic_e7(*target_m)
         alt = self.settings.altitude_m
+        self._commanded = (target_m, speed_mps)  # issue 25: the fleet's lag prediction
         if self.px4:
             z = self._home_amsl() + alt
             out = self._command(reposition(speed_mps, lat_e7, lon_e7, z, now))

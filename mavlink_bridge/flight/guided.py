@@ -301,6 +301,11 @@ class GuidedFlight:
         with self._lock:
             return self.controller.flown[since:]
 
+    def motion(self) -> dict[str, Any]:
+        """:meth:`FlightController.motion` (thread-safe)."""
+        with self._lock:
+            return self.controller.motion()
+
     def abort(self, action: str = "hold", reason: str | None = None) -> None:
         """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"`` (``reason``: why)."""
         with self._lock:

@@ -195,6 +195,12 @@ class LiveFlight:
     start_m: tuple[float, float] = (0.0, 0.0)  # q[0]
     uav: str | None = None  # issue 25: the UAV of a fleet flight this vehicle flies
     fleet_id: str | None = None  # ... and that fleet flight's id
+    # Issue 25, set by the fleet's driver: its coordinator's part of the fleet view (stored
+    # with the member, so that any replica answers the fleet's GET), the member's flown
+    # figures as the fleet computes them (shared bands), and a wake-up on state changes.
+    fleet_part: dict[str, Any] | None = None
+    fleet_figures: tuple[dict[int, dict[str, Any]], dict[str, Any]] | None = None
+    on_state: Callable[[], None] | None = None
     _rates_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def view(self) -> dict[str, Any]:
@@ -204,13 +210,19 @@ class LiveFlight:
         per_slot, totals = self.flown_figures()
         for row in view["targets"]:
             row.update(per_slot.get(row["slot"], {}))
-        fleet = {} if self.fleet_id is None else {"uav": self.uav, "fleet_flight": self.fleet_id}
+        fleet: dict[str, Any] = (
+            {} if self.fleet_id is None else {"uav": self.uav, "fleet_flight": self.fleet_id}
+        )
+        if self.fleet_part is not None:
+            fleet["fleet_coordinator"] = self.fleet_part
         return {**view, **totals, "id": self.id, "session": self.session_id,
                 "vehicle": self.vehicle, "fence": self.fence, **fleet}  # fmt: skip
 
     def flown_figures(self) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
         """Per-slot figures and totals (:mod:`service.api.flown`) of the positions so far."""
         empty: dict[str, Any] = dict.fromkeys(FLOWN_TOTALS)
+        if self.fleet_figures is not None:  # issue 25: the fleet's (shared band)
+            return self.fleet_figures
         if self.guided is None or self.rates is None:
             return {}, empty
         flown = self.guided.flown()
@@ -579,6 +591,8 @@ class FlightManager:
                 tolerance_s = self.settings.flight_late_fraction * live.slot_wall_s
                 if isinstance(late_s, (int, float)) and late_s > tolerance_s:
                     self.metrics.flight_targets_late.labels(live.vehicle).inc()
+            if kind == "flight" and live.on_state is not None:
+                live.on_state()  # issue 25: the fleet's driver looks at once
             if kind != "position":  # positions come from the link listener, thinned
                 fleet = {} if live.uav is None else {"uav": live.uav}  # issue 25
                 self.telemetry.publish(

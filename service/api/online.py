@@ -322,7 +322,8 @@ async def decide_slot(
     fleet = fleet_sessions.is_fleet(record.config)
     if fleet:
         # Issue 25: a fleet flight's coordinator takes it (queued, never blocking here).
-        state.flights.plans.session_decided(session_id, update.slot, answer)
+        users = users_by_group(state, _group_names(record.config), update)
+        state.flights.plans.session_decided(session_id, update.slot, answer, users)
     elif flying:
         # Inline, not in a thread: handing over is a locked, non-blocking socket send
         # (microseconds), and a thread hop would add to the command latency.  The users
