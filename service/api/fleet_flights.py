@@ -195,11 +195,21 @@ class FleetFlights:
             return
         if live.guided is not None and live.guided.state not in TERMINAL:
             log.warning("fleet flight %s: member %s taken over: held", live.fleet_id, live.uav)
-            live.guided.abort(
-                "hold",
-                f"fleet flight {live.fleet_id}: taken over by another instance; a fleet "
-                "member is held, never flown on without its fleet",
+            reason = (
+                f"fleet flight {live.fleet_id}: {live.uav} taken over by another instance "
+                "(its coordinator is gone); every member taken over is held where it is, "
+                "never flown on without its fleet"
             )
+            record = self.repo.flights.get(live.id)
+            previous = (record.view.get("fleet_coordinator") if record is not None else None) or {}
+            # Stored with the member before it ends: any replica's fleet view says why.
+            live.fleet_part = {
+                **previous,
+                "coordinator": "holding",
+                "reason": reason,
+                "seq": int(previous.get("seq", 0)) + 1,
+            }
+            live.guided.abort("hold", reason)
 
     # -- starting --------------------------------------------------------------------
     def _vehicles(self, names: list[str], body: FlightRequest) -> dict[str, str]:

@@ -197,6 +197,15 @@ def test_three_vehicles_fly_a_fleet_plan_separated_and_release_their_claims(
         assert sorted(rows) == [1, 2, 3]
         assert [rows[n]["target_m"] for n in (1, 2, 3)] == points[uav][1:]
     assert sampler.samples > 10 and sampler.least_m >= SEPARATION_M, sampler.least_m
+    assert view["min_flown_distance_m"] >= SEPARATION_M  # the telemetry check's least
+    # Issue 21's flown figures per vehicle (orthogonal bands: each its own) and in total.
+    final = client.get(f"/v1/plans/{pid}/flight").json()
+    for key in ("planned_rate_bps_hz", "path_rate_bps_hz", "flown_rate_bps_hz"):
+        per_vehicle = [f[key] for f in final["flights"].values()]
+        if None not in per_vehicle:
+            assert final[key] == pytest.approx(sum(per_vehicle))
+        else:
+            assert final[key] is None
     # What another replica answers: the member rows, linked by the fleet flight's id.
     stored = server.app.state.skycast.flights.plans._stored_view(pid)
     assert stored["id"] == view["id"] and stored["fleet"] is True
@@ -387,3 +396,125 @@ def test_a_stall_holds_the_fleet_where_it_is(client: httpx.Client, server: Serve
             wait_until(partial(in_mode, mock, "LOITER"), what="LOITER")
         client.post(f"{path}/abort", json={"action": "hold"})
         wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")
+
+
+def test_crossing_hops_to_q0_are_409_naming_the_pair_and_nothing_is_armed(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    """Gap 1: uav1's vehicle stands at uav2's q[0] and the other way round: their hops
+    cross.  Refused before anything is claimed or armed, naming the pair."""
+    points = lanes(3)
+    stands = {"uav1": [points["uav2"][0]], "uav2": [points["uav1"][0]],
+              "uav3": [points["uav3"][0]]}  # fmt: skip
+    with mocks_at(server, stands) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        pid = fleet_plan(server, points)
+        response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+        assert response.status_code == 409, response.text
+        detail = response.json()["detail"]
+        assert "hops to q[0]" in detail and "uav1 and uav2" in detail, detail
+        assert "nothing was armed" in detail
+        assert response.json()["uavs"] == ["uav1", "uav2"]
+        assert claims_released(server, list(vehicles.values()))
+        assert all(mock.state()["armed"] is False for _, mock in made.values())
+        assert client.get(f"/v1/plans/{pid}/flight").status_code == 404
+
+
+def test_rtl_legs_home_that_cross_are_409_before_anything_is_armed(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    """Gap 1, the finish legs: uav1 ends over uav2's home and uav2 over uav1's: with
+    ``finish: rtl`` their straight ways home cross."""
+    points = lanes(3)
+    points["uav1"][-1], points["uav2"][-1] = [45.0, LANE_M], [45.0, 0.0]
+    points["uav1"][-2], points["uav2"][-2] = [30.0, 0.0], [30.0, LANE_M]
+    # Homes 45 m east of q[0]: each vehicle then flies its hop to q[0] (parallel lanes).
+    stands = {u: [[45.0, p[0][1]]] for u, p in points.items()}
+    with mocks_at(server, stands) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        pid = fleet_plan(server, points)
+        body = fleet_body(vehicles, finish="rtl")
+        response = client.post(f"/v1/plans/{pid}/flight", json=body)
+        assert response.status_code == 409, response.text
+        assert "finish (rtl) legs of uav1 and uav2" in response.json()["detail"]
+        assert all(mock.state()["armed"] is False for _, mock in made.values())
+        assert claims_released(server, list(vehicles.values()))
+
+
+def test_a_lagging_vehicle_holds_the_fleet_before_the_one_behind_closes_in(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    """Gap 2: uav2 follows uav1 along one line, 15 m behind (d = 10 m): the plan keeps
+    15 m at every instant.  uav1's vehicle accelerates at 0.2 m/s^2 (the mock's limit):
+    it lags, uav2 (on time) closes in, and the telemetry check holds every vehicle with
+    the pair named before they meet."""
+    points = lanes(4)
+    points["uav1"] = [[15.0 + 15.0 * n, 0.0] for n in range(5)]
+    points["uav2"] = [[15.0 * n, 0.0] for n in range(5)]
+    made: dict[str, tuple[str, MockAutopilot]] = {}
+    try:
+        for index, (uav, home) in enumerate(homes(points).items(), start=1):
+            slow = {"acceleration_mps2": 0.2} if uav == "uav1" else {}
+            made[uav] = fleet_mock(server, home=home, system_id=index, **slow)
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        pid = fleet_plan(server, points)
+        body = fleet_body(vehicles, stall_slots=200)
+        response = client.post(f"/v1/plans/{pid}/flight", json=body)
+        assert response.status_code == 202, response.text
+        wait_until(
+            lambda: client.get(f"/v1/plans/{pid}/flight").json()["coordinator"] == "holding",
+            timeout_s=40,
+            what="the fleet held",
+        )
+        view = client.get(f"/v1/plans/{pid}/flight").json()
+        assert view["reason"].startswith("separation (flown): uav1 and uav2"), view["reason"]
+        assert view["released_slot"] < 4
+        assert view["min_flown_distance_m"] < 15.0
+        for uav, (_, mock) in made.items():
+            wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
+        wait_until(lambda: claims_released(server, list(vehicles.values())), what="released")
+    finally:
+        for _, mock in made.values():
+            mock.stop()
+
+
+def test_shared_band_flown_rates_use_the_other_vehicles_flown_positions(
+    client: httpx.Client, server: ServerThread
+) -> None:
+    """Gap 3: a shared band: each vehicle's flown rate per slot is below what it would be
+    alone in its band (the same positions without the others' interference), and the
+    fleet's totals are the sums of the vehicles'."""
+    points = lanes(3)
+    request, result = fleet_plan_parts(points)
+    request["fleet"]["bands"] = result["fleet"]["bands"] = "shared"
+    pid = server.app.state.skycast.repo.create_plan("global", request, result).id
+    with mocks_at(server, points) as made:
+        vehicles = {uav: name for uav, (name, _) in made.items()}
+        response = client.post(f"/v1/plans/{pid}/flight", json=fleet_body(vehicles))
+        assert response.status_code == 202, response.text
+        view = wait_fleet(client, pid, {"done", "holding", "failed"})
+        assert view["state"] == "done", view
+        wait_until(lambda: client.get(f"/v1/plans/{pid}/flight").json()["flown_rate_bps_hz"]
+                   is not None, what="the fleet's flown totals")  # fmt: skip
+        view = client.get(f"/v1/plans/{pid}/flight").json()
+    assert view["bands"] == "shared"
+    fleet = next(f for f in server.app.state.skycast.flights.plans._fleets.values()
+                 if f.id == view["id"])  # fmt: skip
+    for uav, flight in view["flights"].items():
+        live = fleet.members[uav]
+        assert live.rates is not None and live.guided is not None
+        alone, _ = live.rates.view(live.guided.controller.t1, live.guided.flown())
+        rows = [t for t in flight["targets"] if t.get("complete")]
+        assert rows, flight["targets"]
+        for row in rows:
+            assert row["flown_rate_bps_hz"] < alone[row["slot"]]["flown_rate_bps_hz"]
+            assert row["path_rate_bps_hz"] < alone[row["slot"]]["path_rate_bps_hz"]
+            assert row["tracking_error_m"] == alone[row["slot"]]["tracking_error_m"]
+        assert flight["flown_rate_bps_hz"] == pytest.approx(
+            sum(r["flown_rate_bps_hz"] for r in rows)
+        )
+    for key in ("planned_rate_bps_hz", "path_rate_bps_hz", "flown_rate_bps_hz"):
+        assert view[key] == pytest.approx(sum(f[key] for f in view["flights"].values()))
+    assert view["tracking_error_m"]["max"] == max(
+        f["tracking_error_m"]["max"] for f in view["flights"].values()
+    )
