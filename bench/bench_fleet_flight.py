@@ -4,7 +4,10 @@ Each slot, :class:`mavlink_bridge.flight.fleet.FleetCoordinator` waits for the K
 decisions and checks the K (K-1) / 2 pairs of next segments (closed form) before it
 releases them; that is on the path of every target a fleet flies.  Printed per K: the
 median and 95th percentile of one slot's K decisions (the last one releases), in
-microseconds, over ``--slots`` slots of UAVs flying east on lanes 40 m apart.
+microseconds, over ``--slots`` slots of UAVs flying east on lanes 40 m apart; and the
+cost of one look of the telemetry check (:meth:`FleetCoordinator.observe`: K reported
+positions, each pair's distance now and predicted to its target), which the fleet's
+driver runs 50 times a second.
 
     .venv/bin/python bench/bench_fleet_flight.py
     .venv/bin/python bench/bench_fleet_flight.py --uavs 2 3 8 --slots 5000
@@ -16,7 +19,7 @@ import argparse
 import statistics
 import time
 
-from mavlink_bridge.flight.fleet import FleetCoordinator, SendTarget
+from mavlink_bridge.flight.fleet import FleetCoordinator, MemberMotion, SendTarget
 
 
 def run(uavs: int, slots: int) -> list[float]:
@@ -36,6 +39,24 @@ def run(uavs: int, slots: int) -> list[float]:
     return costs
 
 
+def looks(uavs: int, count: int) -> list[float]:
+    names = [f"uav{k + 1}" for k in range(uavs)]
+    coordinator = FleetCoordinator({n: (0.0, 40.0 * k) for k, n in enumerate(names)}, 10.0, 1)
+    for name in names:
+        coordinator.member(name, "flying", None, 0.0)
+    costs = []
+    for i in range(count):
+        motions = {
+            n: MemberMotion((0.01 * i, 40.0 * k), (5.0 + 0.01 * i, 40.0 * k), 3.0)
+            for k, n in enumerate(names)
+        }
+        began = time.perf_counter()
+        out = coordinator.observe(motions, float(i))
+        costs.append((time.perf_counter() - began) * 1e6)
+        assert out == []
+    return costs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--uavs", type=int, nargs="+", default=[2, 3, 4, 8])
@@ -44,6 +65,14 @@ def main() -> None:
     print(f"fleet coordinator: one slot released to K UAVs, {args.slots} slots")
     for k in args.uavs:
         costs = sorted(run(k, args.slots))
+        p95 = costs[int(0.95 * (len(costs) - 1))]
+        print(
+            f"  K={k:2d} ({k * (k - 1) // 2:2d} pairs): median {statistics.median(costs):7.1f} us,"
+            f" p95 {p95:7.1f} us"
+        )
+    print(f"telemetry check: one look at K reported positions, {args.slots} looks")
+    for k in args.uavs:
+        costs = sorted(looks(k, args.slots))
         p95 = costs[int(0.95 * (len(costs) - 1))]
         print(
             f"  K={k:2d} ({k * (k - 1) // 2:2d} pairs): median {statistics.median(costs):7.1f} us,"

@@ -13,11 +13,22 @@ new sits above them:
   :class:`~mavlink_bridge.flight.fleet.FleetCoordinator`, which releases a slot only when
   every pair of next segments keeps ``min_separation_m`` and holds every vehicle otherwise,
   and holds the others where they are when one member enters a failsafe;
-* the member flights are stored as today's rows, each view carrying ``uav`` and
-  ``fleet_flight`` (the fleet flight's id), so any replica answers ``GET``.
+* before anything is claimed or armed, the hops from each vehicle to its q[0] and the
+  finish legs are checked pairwise (:meth:`FleetFlights._check_transits`, 409 naming
+  the pair); no slot goes out before every vehicle is at its q[0]; at every look the
+  members' reported positions are checked (too close, or predicted too close on the way
+  to their targets, holds every vehicle);
+* the member flights are stored as today's rows, each view carrying ``uav``,
+  ``fleet_flight`` (the fleet flight's id) and ``fleet_coordinator`` (the coordinator's
+  part of the fleet view), and the member sessions are linked to the plan or the fleet
+  session (``plan_flights``), so any replica answers ``GET`` and carries out an abort
+  through the database;
+* with a shared band, each member's path and flown rates take the other vehicles'
+  planned and flown positions as interference (:func:`shared_figures`).
 
 The coordinator lives with the instance that started the flight: a member taken over by
-another instance (its lease ran out) is held there, not flown on alone.
+another instance (its lease ran out) is held there, with the reason stored for the fleet
+view, not flown on alone.
 """
 
 from __future__ import annotations
@@ -132,6 +143,7 @@ class LiveFleet:
     bands: str = "orthogonal"
     figures_at: float = 0.0
     part: dict[str, Any] | None = None  # the coordinator's part last handed to the members
+    shared_cache: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict)
 
 
 class FleetFlights:
@@ -769,7 +781,7 @@ class FleetFlights:
             return
         fleet.figures_at = now
         try:
-            figures = shared_figures(fleet.members)
+            figures = shared_figures(fleet.members, fleet.shared_cache)
         except Exception:  # the figures must never stop a flight
             log.exception("fleet flight %s: shared-band flown rates not computed", fleet.id)
             return
@@ -942,6 +954,7 @@ def _at(wall: np.ndarray, samples: np.ndarray) -> np.ndarray:
 
 def shared_figures(
     members: dict[str, LiveFlight],
+    cache: dict[tuple[str, int], dict[str, Any]] | None = None,
 ) -> dict[str, tuple[dict[int, dict[str, Any]], dict[str, Any]]]:
     """Each member's flown figures with one shared band (issue 21's names, per slot and
     in total): its own ``planned_rate_bps_hz`` and ``tracking_error_m``, and its
@@ -949,7 +962,9 @@ def shared_figures(
     positions at the same instants (and their slot powers) as interference.
 
     A slot is counted once every member has it planned and positions over its window.
+    ``cache``: the complete slots' rows, kept between calls (a long flight stays cheap).
     """
+    cache = {} if cache is None else cache
     own: dict[str, tuple[FlownRates, np.ndarray, float | None, dict[int, dict[str, Any]]]] = {}
     for uav, live in members.items():
         if live.guided is None or live.rates is None:
@@ -966,6 +981,13 @@ def shared_figures(
         sums = {"planned_rate_bps_hz": 0.0, "path_rate_bps_hz": 0.0, "flown_rate_bps_hz": 0.0}
         complete = 0
         for slot, figures in sorted(per_slot.items()):
+            cached = cache.get((uav, slot))
+            if cached is not None:
+                rows[slot] = cached
+                complete += 1
+                for key in sums:
+                    sums[key] += float(cached[key])
+                continue
             plan = rates.plans.get(slot)
             others = [(o[0].plans.get(slot), o[1]) for u, o in own.items() if u != uav]
             if plan is None or t1 is None or any(p is None or len(f) == 0 for p, f in others):
@@ -1000,6 +1022,7 @@ def shared_figures(
             }
             rows[slot] = row
             if row["complete"]:
+                cache[(uav, slot)] = row
                 complete += 1
                 for key in sums:
                     sums[key] += float(row[key])

@@ -12,31 +12,20 @@ from pathlib import Path
 import httpx
 
 from mavlink_bridge import MockAutopilot
-from service.api.app import create_app
 from service.api.server import ServerThread
-from tests.service.conftest import AUTH, make_settings, slot_body
+from tests.service.conftest import AUTH, slot_body
 from tests.service.fleet_helpers import NAMES, homes, lanes
 from tests.service.flight_helpers import wait_state, wait_until
 from tests.service.test_fleet_flight import fleet_body, fleet_plan, fleet_session, in_mode
 from tests.service.test_flight_restart import _database
+from tests.service.test_plan_flight_replicas import _replicas
 
 
 @contextmanager
 def replicas(tmp_path: Path, **options: float) -> Iterator[tuple[ServerThread, ServerThread]]:
-    url = _database("sqlite", tmp_path)
-    servers: list[ServerThread] = []
-    try:
-        for name in ("a", "b"):
-            path = tmp_path / name
-            path.mkdir()
-            settings = make_settings(
-                path, database_url=url, flight_arm_timeout_s=3.0, flight_poll_s=0.1, **options
-            )
-            servers.append(ServerThread(create_app(settings)).start())
-        yield servers[0], servers[1]
-    finally:
-        for server in servers:
-            server.stop()
+    """Two app instances on one SQLite file."""
+    with _replicas(tmp_path, _database("sqlite", tmp_path), **options) as pair:
+        yield pair
 
 
 @contextmanager

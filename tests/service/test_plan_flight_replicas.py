@@ -56,14 +56,16 @@ def mock() -> Iterator[MockAutopilot]:
 
 
 @contextmanager
-def _replicas(tmp_path: Path, url: str) -> Iterator[tuple[ServerThread, ServerThread]]:
+def _replicas(
+    tmp_path: Path, url: str, **options: float
+) -> Iterator[tuple[ServerThread, ServerThread]]:
     servers: list[ServerThread] = []
     try:
         for name in ("a", "b"):
             path = tmp_path / name
             path.mkdir()
             settings = make_settings(
-                path, database_url=url, flight_arm_timeout_s=3.0, flight_poll_s=0.1
+                path, database_url=url, flight_arm_timeout_s=3.0, flight_poll_s=0.1, **options
             )
             servers.append(ServerThread(create_app(settings)).start())
         yield servers[0], servers[1]
