@@ -62,23 +62,18 @@ def main() -> None:
     parser.add_argument("--uavs", type=int, nargs="+", default=[2, 3, 4, 8])
     parser.add_argument("--slots", type=int, default=2000)
     args = parser.parse_args()
-    print(f"fleet coordinator: one slot released to K UAVs, {args.slots} slots")
-    for k in args.uavs:
-        costs = sorted(run(k, args.slots))
-        p95 = costs[int(0.95 * (len(costs) - 1))]
-        print(
-            f"  K={k:2d} ({k * (k - 1) // 2:2d} pairs): median {statistics.median(costs):7.1f} us,"
-            f" p95 {p95:7.1f} us"
-        )
-    print(f"telemetry check: one look at K reported positions, {args.slots} looks")
-    for k in args.uavs:
-        costs = sorted(looks(k, args.slots))
-        p95 = costs[int(0.95 * (len(costs) - 1))]
-        print(
-            f"  K={k:2d} ({k * (k - 1) // 2:2d} pairs): median {statistics.median(costs):7.1f} us,"
-            f" p95 {p95:7.1f} us"
-        )
-
+    tables = (
+        (f"fleet coordinator: one slot released to K UAVs, {args.slots} slots", run),
+        (f"telemetry check: one look at K reported positions, {args.slots} looks", looks),
+    )
+    for title, measure in tables:
+        print(title)
+        for k in args.uavs:
+            costs = sorted(measure(k, args.slots))
+            p95 = costs[int(0.95 * (len(costs) - 1))]
+            median = statistics.median(costs)
+            print(f"  K={k:2d} ({k * (k - 1) // 2:2d} pairs): median {median:7.1f} us,"
+                  f" p95 {p95:7.1f} us")  # fmt: skip
 
 if __name__ == "__main__":
     main()
