@@ -20,10 +20,17 @@ from functools import partial
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from websockets.sync.client import connect
 
 from mavlink_bridge import MockAutopilot
+from planner import OnlineConfig
+from service.api.fleet_flights import shared_rates
+from service.api.flown import SlotPlan
+from service.api.plan_flights import session_config
 from service.api.server import ServerThread
 from tests.service.conftest import TOKEN, slot_body
 from tests.service.fleet_helpers import (
@@ -44,6 +51,8 @@ from tests.service.flight_helpers import (
     wait_state,
     wait_until,
 )
+from tests.utils.fleet_check import slot_rates
+from tests.utils.reference import db, slot_users
 
 
 @pytest.fixture(scope="module")
@@ -518,3 +527,33 @@ def test_shared_band_flown_rates_use_the_other_vehicles_flown_positions(
     assert view["tracking_error_m"]["max"] == max(
         f["tracking_error_m"]["max"] for f in view["flights"].values()
     )
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-150, 150), st.floats(-150, 150)), min_size=3, max_size=3),
+       st.lists(st.floats(0.0, 0.1), min_size=6, max_size=6))  # fmt: skip
+def test_the_shared_band_rate_is_the_independent_evaluators(
+    points: list[tuple[float, float]], powers: list[float]
+) -> None:
+    """Gap 3's model against tests/utils/fleet_check.slot_rates (written apart from it):
+    three UAVs, the paper's groups split between them (groups g served by UAV g mod 3)."""
+    request, _ = fleet_plan_parts(lanes(1))
+    config = session_config({**{k: v for k, v in request.items() if k != "uavs"},
+                             "uav": {k: v for k, v in request["uavs"][0].items()
+                                     if k != "name"}})  # fmt: skip
+    cfg = OnlineConfig.from_request(config)
+    channel = request["channel"]
+    mu0, sigma2 = db(channel["ref_gain_db"]), db(channel["noise_power_dbw"])
+    users = [[(float(u[0]), float(u[1])) for u in g] for g in slot_users(request, 1)]
+    groups = len(users)
+    server = [g % 3 for g in range(groups)]
+    power = [[powers[g % len(powers)] if server[g] == k else 0.0 for g in range(groups)]
+             for k in range(3)]  # fmt: skip
+    want = slot_rates("shared", points, [cfg.altitude_m] * 3, users, server, power, mu0, sigma2)
+    for k in range(3):
+        plan = SlotPlan(1, points[k], points[k], [list(map(list, g)) for g in users], power[k],
+                        0.0)  # fmt: skip
+        others = [(np.asarray([points[m]]), float(sum(power[m]))) for m in range(3) if m != k]
+        got = shared_rates(cfg, plan, np.asarray([points[k]]), others)
+        served = sum(want[g] for g in range(groups) if server[g] == k and power[k][g] > 0)
+        assert float(got[0]) == pytest.approx(served, rel=1e-9, abs=1e-12)
