@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.flight.encoding import GLOBAL_POSITION_INT_ID, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.flight.fleet import (
     FleetCoordinator,
     FleetState,
@@ -358,7 +359,12 @@ class FleetFlights:
         homes: dict[str, list[tuple[float, float]]] = {}
         for p in prepared:
             uav = p.uav or p.vehicle
-            vehicle_m, home_m = _vehicle_and_home_m(self.flights.fleet.link(p.vehicle), p.origin)
+            link = self.flights.fleet.link(p.vehicle)
+            vehicle_m, home_m = _vehicle_and_home_m(link, p.origin)
+            if vehicle_m is None:  # not streamed unasked (ArduPilot's SRx rates): ask once
+                with contextlib.suppress(BridgeError):
+                    link.command(MAV_CMD_SET_MESSAGE_INTERVAL, [GLOBAL_POSITION_INT_ID, 1e5])
+                vehicle_m, home_m = _vehicle_and_home_m(link, p.origin)
             if vehicle_m is None:
                 raise ConflictError(
                     f"{uav}: vehicle {p.vehicle!r} reports no position, so its hop to q[0] "
