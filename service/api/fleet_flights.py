@@ -515,9 +515,15 @@ class FleetFlights:
     def session_ended(self, session_id: str) -> bool:
         """``DELETE /v1/sessions/{id}``: a fleet session's flight is held; True if it had one."""
         fleet = self._fleet_of_session(session_id)
-        if fleet is None:
-            return False
-        self._abort_fleet(fleet, "hold")
+        if fleet is not None:
+            self._abort_fleet(fleet, "hold")
+            return True
+        # Driven by another replica (or nobody): every open member held through the database.
+        members = self._stored_members(session_id)
+        if all(v["state"] in TERMINAL for v in members.values()):
+            return bool(members)
+        with contextlib.suppress(ConflictError, NotFoundError):  # it ended meanwhile
+            self._abort_stored(session_id, "hold")
         return True
 
     def _abort_fleet(self, fleet: LiveFleet, action: str) -> None:

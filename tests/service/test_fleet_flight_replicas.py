@@ -110,3 +110,32 @@ def test_a_replica_taking_over_a_dead_coordinators_claims_holds_every_vehicle(
                 assert max(t["slot"] for t in flight["targets"]) < 8
             for uav, (_, mock) in made.items():
                 wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
+
+
+def test_deleting_a_fleet_session_on_another_replica_holds_every_vehicle(
+    tmp_path: Path,
+) -> None:
+    with (
+        replicas(tmp_path) as (a, b),
+        httpx.Client(base_url=a.url, headers=AUTH, timeout=60) as ca,
+        httpx.Client(base_url=b.url, headers=AUTH, timeout=60) as cb,
+    ):
+        sid, starts = fleet_session(ca)
+        with mocks({u: [p] for u, p in starts.items()}, a) as made:
+            vehicles = {uav: name for uav, (name, _) in made.items()}
+            started = ca.post(
+                f"/v1/sessions/{sid}/flight", json=fleet_body(vehicles, stall_slots=200)
+            )
+            assert started.status_code == 202, started.text
+            members = started.json()["flights"]
+            assert cb.delete(f"/v1/sessions/{sid}").status_code in (200, 204)
+            for uav, flight in members.items():  # each member's own row, read on b
+                wait_until(
+                    lambda m=flight: (
+                        cb.get(f"/v1/sessions/{m['session']}/flight").json()["state"] == "aborted"
+                    ),
+                    timeout_s=30,
+                    what=f"{uav} held",
+                )
+            for uav, (_, mock) in made.items():
+                wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
