@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -46,9 +48,20 @@ def mocks(points: dict[str, list[list[float]]], *servers: ServerThread
             mock.stop()
 
 
-def test_another_replica_answers_a_fleet_sessions_flight_and_aborts_every_vehicle(
-    tmp_path: Path,
-) -> None:
+@dataclass
+class Flying:
+    """A fleet session flown on replica ``a`` (``ca``), watched from ``b`` (``cb``)."""
+
+    ca: httpx.Client
+    cb: httpx.Client
+    sid: str
+    made: dict[str, tuple[str, MockAutopilot]]
+    started: dict[str, Any]
+
+
+@contextmanager
+def flying_session(tmp_path: Path) -> Iterator[Flying]:
+    """Two replicas, a fleet session on a, its flight started on a (not seen by b before)."""
     with (
         replicas(tmp_path) as (a, b),
         httpx.Client(base_url=a.url, headers=AUTH, timeout=60) as ca,
@@ -61,25 +74,34 @@ def test_another_replica_answers_a_fleet_sessions_flight_and_aborts_every_vehicl
             vehicles = {uav: name for uav, (name, _) in made.items()}
             started = ca.post(path, json=fleet_body(vehicles, stall_slots=200))
             assert started.status_code == 202, started.text
-            assert ca.post(f"/v1/sessions/{sid}/slots", json=slot_body(1)).status_code == 200
-            wait_until(lambda: cb.get(path).json().get("released_slot") == 1, timeout_s=40,
-                       what="slot 1 released, seen on b")  # fmt: skip
-            seen = cb.get(path).json()
-            assert seen["id"] == started.json()["id"] and seen["session"] == sid
-            assert seen["fleet"] is True and sorted(seen["flights"]) == sorted(NAMES)
-            assert seen["coordinator"] == "flying"
-            aborted = cb.post(f"{path}/abort", json={"action": "land"})
-            assert aborted.status_code == 200, aborted.text
-            view = wait_state(cb, path, {"aborted"}, 30)
-            assert all(f["state"] == "aborted" for f in view["flights"].values()), view
-            wait_until(lambda: cb.get(path).json()["coordinator"] == "aborted",
-                       what="the coordinator aborted, seen on b")  # fmt: skip
-            assert "land" in cb.get(path).json()["reason"]
-            for uav, (_, mock) in made.items():  # the operator's action, not a fleet hold
-                wait_until(partial(in_mode, mock, "LAND"), what=f"{uav} LAND")
-            again = cb.post(f"{path}/abort", json={"action": "land"})
-            assert again.status_code == 409, again.text
-            assert ca.get(path).json()["state"] == "aborted"
+            yield Flying(ca, cb, sid, made, started.json())
+
+
+def test_another_replica_answers_a_fleet_sessions_flight_and_aborts_every_vehicle(
+    tmp_path: Path,
+) -> None:
+    with flying_session(tmp_path) as f:
+        ca, cb, sid, made = f.ca, f.cb, f.sid, f.made
+        path = f"/v1/sessions/{sid}/flight"
+        assert ca.post(f"/v1/sessions/{sid}/slots", json=slot_body(1)).status_code == 200
+        wait_until(lambda: cb.get(path).json().get("released_slot") == 1, timeout_s=40,
+                   what="slot 1 released, seen on b")  # fmt: skip
+        seen = cb.get(path).json()
+        assert seen["id"] == f.started["id"] and seen["session"] == sid
+        assert seen["fleet"] is True and sorted(seen["flights"]) == sorted(NAMES)
+        assert seen["coordinator"] == "flying"
+        aborted = cb.post(f"{path}/abort", json={"action": "land"})
+        assert aborted.status_code == 200, aborted.text
+        view = wait_state(cb, path, {"aborted"}, 30)
+        assert all(m["state"] == "aborted" for m in view["flights"].values()), view
+        wait_until(lambda: cb.get(path).json()["coordinator"] == "aborted",
+                   what="the coordinator aborted, seen on b")  # fmt: skip
+        assert "land" in cb.get(path).json()["reason"]
+        for uav, (_, mock) in made.items():  # the operator's action, not a fleet hold
+            wait_until(partial(in_mode, mock, "LAND"), what=f"{uav} LAND")
+        again = cb.post(f"{path}/abort", json={"action": "land"})
+        assert again.status_code == 409, again.text
+        assert ca.get(path).json()["state"] == "aborted"
 
 
 def test_a_replica_taking_over_a_dead_coordinators_claims_holds_every_vehicle(
@@ -115,27 +137,15 @@ def test_a_replica_taking_over_a_dead_coordinators_claims_holds_every_vehicle(
 def test_deleting_a_fleet_session_on_another_replica_holds_every_vehicle(
     tmp_path: Path,
 ) -> None:
-    with (
-        replicas(tmp_path) as (a, b),
-        httpx.Client(base_url=a.url, headers=AUTH, timeout=60) as ca,
-        httpx.Client(base_url=b.url, headers=AUTH, timeout=60) as cb,
-    ):
-        sid, starts = fleet_session(ca)
-        with mocks({u: [p] for u, p in starts.items()}, a) as made:
-            vehicles = {uav: name for uav, (name, _) in made.items()}
-            started = ca.post(
-                f"/v1/sessions/{sid}/flight", json=fleet_body(vehicles, stall_slots=200)
+    with flying_session(tmp_path) as f:
+        assert f.cb.delete(f"/v1/sessions/{f.sid}").status_code in (200, 204)
+        for uav, flight in f.started["flights"].items():  # each member's own row, read on b
+            wait_until(
+                lambda m=flight: (
+                    f.cb.get(f"/v1/sessions/{m['session']}/flight").json()["state"] == "aborted"
+                ),
+                timeout_s=30,
+                what=f"{uav} held",
             )
-            assert started.status_code == 202, started.text
-            members = started.json()["flights"]
-            assert cb.delete(f"/v1/sessions/{sid}").status_code in (200, 204)
-            for uav, flight in members.items():  # each member's own row, read on b
-                wait_until(
-                    lambda m=flight: (
-                        cb.get(f"/v1/sessions/{m['session']}/flight").json()["state"] == "aborted"
-                    ),
-                    timeout_s=30,
-                    what=f"{uav} held",
-                )
-            for uav, (_, mock) in made.items():
-                wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
+        for uav, (_, mock) in f.made.items():
+            wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
