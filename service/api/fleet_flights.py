@@ -206,23 +206,46 @@ class FleetFlights:
         if live.fleet_id is None:
             self.plans.resumed(live)
             return
+        log.warning("fleet flight %s: member %s taken over: held", live.fleet_id, live.uav)
+        reason = (
+            f"fleet flight {live.fleet_id}: {live.uav} taken over by another instance "
+            "(its coordinator is gone); every member is held where it is, never flown on "
+            "without its fleet"
+        )
+        record = self.repo.flights.get(live.id)
+        previous = (record.view.get("fleet_coordinator") if record is not None else None) or {}
+        # Stored with the member (before it ends): any replica's fleet view says why.
+        live.fleet_part = {
+            **previous,
+            "coordinator": "holding",
+            "reason": reason,
+            "seq": int(previous.get("seq", 0)) + 1,
+        }
+        self._touch(live)
         if live.guided is not None and live.guided.state not in TERMINAL:
-            log.warning("fleet flight %s: member %s taken over: held", live.fleet_id, live.uav)
-            reason = (
-                f"fleet flight {live.fleet_id}: {live.uav} taken over by another instance "
-                "(its coordinator is gone); every member taken over is held where it is, "
-                "never flown on without its fleet"
-            )
-            record = self.repo.flights.get(live.id)
-            previous = (record.view.get("fleet_coordinator") if record is not None else None) or {}
-            # Stored with the member before it ends: any replica's fleet view says why.
-            live.fleet_part = {
-                **previous,
-                "coordinator": "holding",
-                "reason": reason,
-                "seq": int(previous.get("seq", 0)) + 1,
-            }
-            live.guided.abort("hold", reason)
+            live.guided.abort("hold", reason)  # (already held when the hold came first)
+        self._hold_the_rest(live)
+
+    def _hold_the_rest(self, live: LiveFlight) -> None:
+        """The fleet's other open members: hold asked through the database, so that the
+        instance driving (or next taking over) each holds it at once, even one whose
+        vehicle this instance cannot reach."""
+        key = self.repo.plan_of_session(live.session_pk)
+        if key is None:
+            return
+        try:
+            members = self._stored_members(key)
+        except Exception:  # a hold of the rest must never break the take-over
+            log.exception("fleet flight %s: its other members not held", live.fleet_id)
+            return
+        for uav, view in members.items():
+            if (
+                view.get("fleet_flight") == live.fleet_id
+                and view.get("id") != live.id
+                and view["state"] not in TERMINAL
+            ):
+                log.warning("fleet flight %s: hold asked for %s", live.fleet_id, uav)
+                self.repo.flights.request_abort(str(view["id"]), "hold")
 
     # -- starting --------------------------------------------------------------------
     def _vehicles(self, names: list[str], body: FlightRequest) -> dict[str, str]:

@@ -117,21 +117,29 @@ def test_a_replica_taking_over_a_dead_coordinators_claims_holds_every_vehicle(
             assert started.status_code == 202, started.text
             wait_until(lambda: ca.get(f"/v1/plans/{pid}/flight").json()["released_slot"]
                        >= 1, timeout_s=40, what="slot 1 released")  # fmt: skip
+        # b cannot reach uav3's vehicle: it cannot take that member over.
+        del b.app.state.skycast.fleet.vehicles[made["uav3"][0]]
         a.stop()  # its coordinator is gone; the claims stay until their lease runs out
+        reachable = ("uav1", "uav2")
         with httpx.Client(base_url=b.url, headers=AUTH, timeout=60) as cb:
             path = f"/v1/plans/{pid}/flight"
             view = wait_state(cb, path, {"holding", "aborted", "failed", "done"}, 40)
-            wait_until(lambda: all(f["state"] == "aborted" for f in
-                                   cb.get(path).json()["flights"].values()),
-                       timeout_s=40, what="every member held by b")  # fmt: skip
+            wait_until(lambda: all(cb.get(path).json()["flights"][u]["state"] == "aborted"
+                                   for u in reachable),
+                       timeout_s=40, what="uav1 and uav2 held by b")  # fmt: skip
             view = cb.get(path).json()
             assert view["coordinator"] == "holding", view
             assert "taken over by another instance" in view["reason"]
             for flight in view["flights"].values():
-                assert "taken over" in flight["reason"]
                 assert max(t["slot"] for t in flight["targets"]) < 8
-            for uav, (_, mock) in made.items():
-                wait_until(partial(in_mode, mock, "LOITER"), what=f"{uav} LOITER")
+            # The first taken over holds with its reason, and asks the rest to hold at once.
+            assert any("taken over" in view["flights"][u]["reason"] for u in reachable)
+            for uav in reachable:
+                wait_until(partial(in_mode, made[uav][1], "LOITER"), what=f"{uav} LOITER")
+            # uav3: nobody drives it now; its hold is asked in the database, for whoever
+            # takes it over next (applied before anything else: FlightManager._resume).
+            uav3 = b.app.state.skycast.repo.flights.status(view["flights"]["uav3"]["id"])
+            assert uav3 is not None and uav3.abort_action == "hold"
 
 
 def test_deleting_a_fleet_session_on_another_replica_holds_every_vehicle(
