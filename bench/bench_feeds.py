@@ -12,7 +12,10 @@ paper's three groups.
 Printed:
 
 - message-to-stored latency (publish, stamped in the message, to the batch holding it
-  committed: both ``time.time()`` in this process), p50 / p99 / max;
+  committed: both ``time.time()`` in this process), p50 / p99 / max, and where it goes:
+  publish -> the listener has it (publisher, broker, the listener's thread), the listener
+  -> the writer takes its batch (queue and linger), the batch's parse, its write and
+  commit; the writer's batch sizes;
 - each deadline's lateness: the users read (``selected_at``, when the read that the
   decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
@@ -20,7 +23,9 @@ Printed:
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
   (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
-  the writer's batches, and the load average at the end.
+  the writer's batches, the CPU each part used while the session ran (cores busy: the
+  service's loop, the listener and writer threads, the solver worker, the broker, the
+  publishers), and the load average at the end.
 
     .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
     .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import multiprocessing
@@ -51,6 +57,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 ORIGIN = (48.8566, 2.3522, 35.0)
+#: A publisher sleeps only when its next user is due more than this far ahead (s).
+TICK_S = 0.005
 
 
 class Walker:
@@ -97,8 +105,11 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             points[:, 0], points[:, 1], np.zeros(len(names)), *ORIGIN
         )
         for i, name in enumerate(names):
-            # Each user at its own phase of the period, as phones are, not all at once.
-            time.sleep(max(0.0, next_at + i * period / len(names) - time.monotonic()))
+            # Each user at its own phase of the period, as phones are, not all at once
+            # (to the next 5 ms: one sleep per few users, not per message, at 10,000).
+            due = next_at + i * period / len(names)
+            if due - time.monotonic() > TICK_S:
+                time.sleep(max(0.0, due - time.monotonic()))
             now = time.time()
             message = {
                 "_type": "location",
@@ -134,6 +145,57 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
     }
 
 
+class CpuWatch:
+    """CPU seconds per wall second over the run: this process by thread, the broker, the
+    publishers (psutil; ``/proc`` underneath)."""
+
+    def __init__(self, publisher_pids: list[int]) -> None:
+        import psutil
+
+        self.start_s = time.monotonic()
+        self.me = psutil.Process()
+        brokers = [p for p in psutil.process_iter(["name"]) if p.info["name"] == "mosquitto"]
+        self.others = {"broker": brokers, "publishers": [psutil.Process(p) for p in publisher_pids]}
+        self.before = self._sample()
+
+    def _sample(self) -> dict[str, float]:
+        import psutil
+
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        out: dict[str, float] = {}
+        for t in self.me.threads():
+            name = names.get(t.id, "other")
+            name = (
+                name
+                if name in ("mqtt-listen", "mqtt-writer", "MainThread")
+                else ("service-loop" if t.id == LOOP_THREAD[0] else "other (pools, workers)")
+            )
+            out[name] = out.get(name, 0.0) + t.user_time + t.system_time
+        for key, processes in self.others.items():
+            total = 0.0
+            for process in processes:
+                with contextlib.suppress(psutil.Error):
+                    times = process.cpu_times()
+                    total += times.user + times.system
+            out[key] = total
+        for child in self.me.children(recursive=True):  # the solver worker
+            if child.pid in {p.pid for p in self.others["publishers"]}:
+                continue
+            with contextlib.suppress(psutil.Error):
+                times = child.cpu_times()
+                out["solver workers"] = out.get("solver workers", 0.0) + times.user + times.system
+        return out
+
+    def used(self) -> dict[str, float]:
+        after = self._sample()
+        wall = time.monotonic() - self.start_s
+        return {k: round((v - self.before.get(k, 0.0)) / wall, 3) for k, v in after.items()}
+
+
+#: The native id of the thread running the service's event loop.
+LOOP_THREAD = [0]
+
+
 def session_body(users: list[str], slots: int, slot_s: float) -> dict[str, Any]:
     from tests.service.conftest import session_request
 
@@ -164,11 +226,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="bench-feeds-"))
     latencies: list[float] = []
     arrivals: list[float] = []
+    queued: list[float] = []  # received -> its batch taken by the writer (queue + linger)
+    parse_s: list[float] = []  # per batch: taken -> parsed
+    write_s: list[float] = []  # per batch: parsed -> committed
+    sizes: list[int] = []
 
-    def observe(data: dict[str, Any], received_s: float, stored_s: float) -> None:
-        if isinstance(data.get("sent_s"), float):
-            latencies.append(stored_s - data["sent_s"])
-            arrivals.append(received_s - data["sent_s"])
+    def observe(batch: Any) -> None:
+        parse_s.append(batch.parsed_s - batch.taken_s)
+        write_s.append(batch.stored_s - batch.parsed_s)
+        sizes.append(len(batch.messages))
+        for data, received_s in batch.messages:
+            if isinstance(data.get("sent_s"), float):
+                latencies.append(batch.stored_s - data["sent_s"])
+                arrivals.append(received_s - data["sent_s"])
+                queued.append(batch.taken_s - received_s)
 
     settings = Settings(
         database_url=f"sqlite:///{tmp / 'skycast.db'}",
@@ -182,7 +253,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     )
     app = create_app(settings)
     loop = asyncio.new_event_loop()
-    threading.Thread(target=loop.run_forever, daemon=True).start()
+
+    def serve() -> None:
+        LOOP_THREAD[0] = threading.get_native_id()
+        loop.run_forever()
+
+    threading.Thread(target=serve, daemon=True).start()
 
     def call(coro: Any, timeout: float = 180) -> Any:
         return asyncio.run_coroutine_threadsafe(coro, loop).result(timeout)
@@ -211,11 +287,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ]
     for thread in threads:
         thread.start()
+    cpu = CpuWatch([p.pid for p in threads])
     record = state.repo.get_session(sid)
     deadline_total = args.slot_s * (args.slots + 1) + 60
     end = time.monotonic() + deadline_total
     while time.monotonic() < end and state.repo.get_session(sid).last_slot < args.slots:
         time.sleep(0.2)
+    cpu_s = cpu.used()  # while the session ran, before the publishers stop
     stop.set()
     for thread in threads:
         thread.join(30)
@@ -240,6 +318,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "users_used_per_slot": {"min": min(used, default=0), "max": max(used, default=0)},
         "message_to_stored": percentiles(latencies),
         "message_to_listener": percentiles(arrivals),
+        "listener_to_writer": percentiles(queued),
+        "batch_parse": percentiles(parse_s),
+        "batch_write_commit": percentiles(write_s),
+        "batch_size": {
+            "mean": round(float(np.mean(sizes)), 1) if sizes else None,
+            "max": max(sizes, default=0),
+        },
+        "cpu_share": cpu_s,
         "deadline_users_read": percentiles(selected),
         "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
@@ -277,6 +363,9 @@ def main() -> None:
     for key in (
         "message_to_stored",
         "message_to_listener",
+        "listener_to_writer",
+        "batch_parse",
+        "batch_write_commit",
         "deadline_users_read",
         "deadline_fixes_in_hand",
         "deadline_decision_committed",
@@ -292,6 +381,12 @@ def main() -> None:
         f"{m['stored']}, invalid {m['invalid']}, lost after delivery "
         f"{m['lost_after_delivery']}, in {m['write_batches']} write batches"
     )
+    print(
+        f"  writer batches: mean {result['batch_size']['mean']} messages, max "
+        f"{result['batch_size']['max']}"
+    )
+    shares = ", ".join(f"{k} {v:.2f}" for k, v in sorted(result["cpu_share"].items()))
+    print(f"  CPU (cores busy, while the session ran): {shares}")
     print(f"  load average (1, 5, 15 min) at the end: {result['load_average']}")
 
 

@@ -147,6 +147,23 @@ class Metrics:
             ["feed", "outcome"],
             registry=self.registry,
         )
+        self.feed_queue = Gauge(
+            "skycast_feed_queue_messages",
+            "MQTT messages received and not yet stored (the listener's queue to its writer)",
+            registry=self.registry,
+        )
+        self.feed_queue_full_seconds = Counter(
+            "skycast_feed_queue_full_seconds_total",
+            "Time the MQTT listener waited for room in its full queue (the broker holds the "
+            "messages meanwhile)",
+            registry=self.registry,
+        )
+        self.feed_store_seconds = Histogram(
+            "skycast_feed_store_seconds",
+            "An MQTT batch: its oldest message received -> the batch committed",
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
         self.wall_decisions = Counter(
             "skycast_wall_decisions_total",
             "Slots of wall sessions decided at their deadline by this instance",

@@ -3,9 +3,11 @@ goes away.  A thin driver around :mod:`service.feeds.owntracks`.
 
 With ``SKYCAST_MQTT_URL`` set, each replica subscribes to ``SKYCAST_MQTT_TOPICS`` (default
 ``owntracks/+/+``; every replica storing the same fix is harmless: the latest fix is
-replaced only by one that is not older).  The event loop only receives; a writer thread
-(:class:`FixWriter`) parses and stores ``_type: "location"`` messages in batches (what
-arrived while the previous batch was written, in arrival order), other types are ignored; an
+replaced only by one that is not older).  The listener runs on an event loop of its own,
+in a thread of its own (the service's loop, its deadlines and requests never delay a
+message), and only receives; a writer thread (:class:`FixWriter`) parses and stores
+``_type: "location"`` messages in batches (what arrived while the previous batch was
+written, in arrival order), other types are ignored; an
 undecodable or invalid message is counted (``skycast_feed_messages_total{feed=
 "owntracks_mqtt", outcome="invalid"}``) and logged once per topic, and never stops the
 listener.  When the broker goes away the state (``GET /healthz``) says ``reconnecting``
@@ -23,6 +25,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
@@ -41,14 +44,29 @@ BACKOFF_S = (0.2, 10.0)
 FLUSH_S = 0.005
 #: ... and writes at most this many messages per transaction.
 BATCH_MAX = 2000
+#: At most this many received messages wait for the writer; the listener then waits for
+#: room (the socket is not read: the broker holds the messages), counted in
+#: ``skycast_feed_queue_full_seconds_total``.
+QUEUE_MAX = 50_000
 #: A failed write is retried after this long (s), until it succeeds; once the feed is
 #: closing, at most this many times.
 RETRY_S = 0.5
 CLOSING_ATTEMPTS = 5
 
-#: ``observe(payload, received_s, stored_s)`` for each stored message (benchmarks; called
-#: in the writer's thread).
-Observer = Callable[[dict[str, Any], float, float], None]
+
+@dataclass(frozen=True)
+class Batch:
+    """One stored batch, for benchmarks: its messages ``(payload, received_s)`` and when
+    it was taken off the queue, parsed, and committed (UNIX s)."""
+
+    messages: list[tuple[dict[str, Any], float]]
+    taken_s: float
+    parsed_s: float
+    stored_s: float
+
+
+#: ``observe(batch)`` for each stored batch (benchmarks; called in the writer's thread).
+Observer = Callable[[Batch], None]
 #: A received message: topic, payload, arrival (UNIX s).
 Received = tuple[str, bytes, float]
 #: A parsed one: the fix, its arrival, the decoded payload.
@@ -71,11 +89,13 @@ def broker(url: str) -> dict[str, Any]:
 
 
 class MqttFeed:
-    """The subscriber (a task on the event loop) and its writer (a thread of its own).
+    """The subscriber (an event loop in a thread of its own) and its writer (another).
 
-    The event loop only receives: each message aiomqtt reads is handed over as it is read
-    (its ``queue_type`` hook, no task or ``await`` per message) to the :class:`FixWriter`,
-    which parses and stores them in batches off the loop.
+    The listener's loop only receives: each message aiomqtt reads is handed over as it is
+    read (its ``queue_type`` hook, no task or ``await`` per message) to the
+    :class:`FixWriter`, which parses and stores them in batches.  Neither runs on the
+    service's loop, so a deadline's decision or a burst of requests there never holds a
+    message back (only the interpreter's lock is shared, given up every few ms).
     """
 
     def __init__(
@@ -87,12 +107,16 @@ class MqttFeed:
         *,
         flush_s: float = FLUSH_S,
         batch_max: int = BATCH_MAX,
+        queue_max: int = QUEUE_MAX,
     ) -> None:
         self.state = state
         self.url = url
         self.topics = topics
-        self.writer = FixWriter(state, flush_s=flush_s, batch_max=batch_max)
+        self.writer = FixWriter(state, flush_s=flush_s, batch_max=batch_max, queue_max=queue_max)
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task[None] | None = None
+        self._started = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="mqtt-listen", daemon=True)
         status = state.feeds
         status.url, status.topics = urlsplit(url)._replace(netloc=_host(url)).geturl(), topics
         status.set("connecting")
@@ -108,15 +132,32 @@ class MqttFeed:
 
     def start(self) -> MqttFeed:
         self.writer.start()
-        self._task = asyncio.get_running_loop().create_task(self._listen(), name="mqtt-listen")
+        self._thread.start()
+        self._started.wait(10.0)
         return self
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        loop, task = self._loop, self._task
+        if loop is not None and task is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # its loop stopped meanwhile
+                loop.call_soon_threadsafe(task.cancel)
+        await asyncio.to_thread(self._thread.join, 30.0)
         await asyncio.to_thread(self.writer.close)  # what was received is stored first
+
+    def _serve(self) -> None:
+        """The listener thread: its own loop, until :meth:`close` cancels the listener."""
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            self._task = loop.create_task(self._listen(), name="mqtt-listen")
+            self._started.set()
+            with contextlib.suppress(asyncio.CancelledError):
+                loop.run_until_complete(self._task)
+        finally:
+            self._started.set()
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.run_until_complete(loop.shutdown_default_executor())
+            loop.close()
 
     async def _listen(self) -> None:
         status = self.state.feeds
@@ -164,14 +205,19 @@ class FixWriter:
     away) is retried before any later message, so no user's fixes are lost or reordered.
     """
 
-    def __init__(self, state: AppState, *, flush_s: float, batch_max: int) -> None:
+    def __init__(
+        self, state: AppState, *, flush_s: float, batch_max: int, queue_max: int = QUEUE_MAX
+    ) -> None:
         self.state = state
         self.flush_s = flush_s
         self.batch_max = batch_max
+        self.queue_max = max(queue_max, batch_max)
         self.observe: Observer | None = None
         self.batches = 0
         self._pending: collections.deque[Received] = collections.deque()
-        self._ready = threading.Condition()
+        lock = threading.Lock()
+        self._ready = threading.Condition(lock)  # messages pending (the writer waits)
+        self._room = threading.Condition(lock)  # room in the queue (the listener waits)
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="mqtt-writer", daemon=True)
 
@@ -181,15 +227,25 @@ class FixWriter:
     def put(self, topic: str, payload: bytes, received_s: float) -> None:
         """A received message (any thread; the loop's in the service)."""
         with self._ready:
+            if len(self._pending) >= self.queue_max and not self._stopping:
+                self._wait_for_room()
             self._pending.append((topic, payload, received_s))
             if len(self._pending) == 1 or len(self._pending) >= self.batch_max:
                 self._ready.notify()
+
+    def _wait_for_room(self) -> None:
+        """Block the listener (the lock held) until the writer has room; counted."""
+        started = time.monotonic()
+        while len(self._pending) >= self.queue_max and not self._stopping:
+            self._room.wait(1.0)
+        self.state.metrics.feed_queue_full_seconds.inc(time.monotonic() - started)
 
     def close(self, timeout_s: float = 30.0) -> None:
         """Store what is pending, then stop the thread (blocking)."""
         with self._ready:
             self._stopping = True
             self._ready.notify()
+            self._room.notify_all()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
         else:  # never started: store here
@@ -217,9 +273,12 @@ class FixWriter:
         with self._ready:
             count = min(len(self._pending), self.batch_max)
             batch = [self._pending.popleft() for _ in range(count)]
+            self._room.notify()
         if batch:
-            self._store(self.parse(batch))
+            taken_s = time.time()
+            self._store(self.parse(batch), batch[0][2], taken_s)
         with self._ready:
+            self.state.metrics.feed_queue.set(len(self._pending))
             return bool(self._pending)
 
     def parse(self, batch: list[Received]) -> list[Parsed]:
@@ -245,7 +304,8 @@ class FixWriter:
             counter.labels(FEED, "ignored").inc(ignored)
         return fixes
 
-    def _store(self, fixes: list[Parsed]) -> None:
+    def _store(self, fixes: list[Parsed], oldest_s: float, taken_s: float) -> None:
+        parsed_s = time.time()
         pairs = [(fix, at) for fix, at, _ in fixes]
         attempts = 0
         while pairs:
@@ -263,10 +323,12 @@ class FixWriter:
         stored_s = time.time()
         self.batches += 1
         self.state.feeds.stored += len(fixes)
-        self.state.metrics.feed_messages.labels(FEED, "stored").inc(len(fixes))
+        metrics = self.state.metrics
+        metrics.feed_messages.labels(FEED, "stored").inc(len(fixes))
+        metrics.feed_store_seconds.observe(max(0.0, stored_s - oldest_s))
         if self.observe is not None:
-            for _, received_s, data in fixes:
-                self.observe(data, received_s, stored_s)
+            messages = [(data, received_s) for _, received_s, data in fixes]
+            self.observe(Batch(messages, taken_s, parsed_s, stored_s))
 
 
 def _acknowledge_at_once(client: aiomqtt.Client) -> None:
@@ -277,8 +339,15 @@ def _acknowledge_at_once(client: aiomqtt.Client) -> None:
     listener's time at 1,000 messages a second).  Once connected every paho call is on
     the loop's thread, so the acknowledgement is written there and then; only when the
     socket would block is aiomqtt's way (wait until writable) taken.
+
+    The one use of aiomqtt's private ``Client._client`` (its paho client), kept here: aiomqtt
+    offers no public way to it (2.5.1, the locked version; its maintainers decline to expose
+    the paho client, empicano/aiomqtt issue 191, since changing its callbacks can break
+    aiomqtt) and no option for how acknowledgements are written.  Should a later aiomqtt
+    rename it, this is skipped (the ``isinstance`` check) and only the speed-up is lost:
+    aiomqtt's own write path still acknowledges every message.
     """
-    paho = getattr(client, "_client", None)  # aiomqtt 2's paho client
+    paho = getattr(client, "_client", None)  # private: see above
     if not isinstance(paho, mqtt_client.Client):
         return
     wait_writable = paho.on_socket_register_write

@@ -48,6 +48,7 @@ from service.api.wallclock import (
     clock_json,
     planner_config,
     refuse_hand_posted,
+    slot_outcomes,
     take_clock,
     wall_history,
 )
@@ -546,7 +547,15 @@ async def session_history(state: AppState, session_id: str) -> dict[str, Any]:
     if record is None or record.status != "active":
         raise NotFoundError(f"no active session {session_id!r}")
     decisions = await asyncio.to_thread(state.repo.decisions, record.pk)
-    return history_json(record, decisions)
+    return {**history_json(record, decisions), **await _wall_outcomes(state, record)}
+
+
+async def _wall_outcomes(state: AppState, record: SessionRecord) -> dict[str, Any]:
+    """Issue 23: a wall session's ``slot_outcomes`` (nothing for a client session)."""
+    if "clock" not in record.config:
+        return {}
+    outcomes = await asyncio.to_thread(state.repo.positions.outcomes, record.pk)
+    return slot_outcomes(record.config, outcomes)
 
 
 async def end_session(state: AppState, session_id: str) -> dict[str, Any]:

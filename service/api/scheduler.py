@@ -119,10 +119,10 @@ class WallScheduler:
             step = clock.step(record.last_slot, time.time())
             prepare_s = min(PREPARE_S, lease_s / 4)
             if isinstance(step, Wait) and step.until_s - time.time() <= prepare_s:
-                # The lease is held and the session read: wait out the last milliseconds
-                # here, so that the users are read at the deadline, not a poll after it.
-                await asyncio.sleep(max(0.0, step.until_s - time.time()))
-                step = clock.step(record.last_slot, time.time())
+                # The lease is held and the session read: the last milliseconds are waited
+                # out by the thread that reads the users (:meth:`_read_at`), so that they
+                # are read at the deadline, not a loop wake-up and a thread hop after it.
+                step = clock.step(record.last_slot, step.until_s)
             if isinstance(step, Done):
                 await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
                 continue
@@ -139,13 +139,11 @@ class WallScheduler:
     async def _decide(
         self, session_id: str, stored: dict[str, Any], config: ClockConfig, step: Decide
     ) -> None:
-        repo = self.state.repo
-        users = None if config.unknown_users is not None else list(config.roster)
-        now_s = time.time()
-        fixes = await asyncio.to_thread(repo.positions.latest, users)
-        read_late_s = time.time() - step.deadline_s
         groups = [str(g["name"]) for g in stored["groups"]]
-        selection = select_users(fixes, config, groups, now_s)
+        now_s, in_hand_s, selection, update = await asyncio.to_thread(
+            self._read_at, config, groups, step
+        )
+        read_late_s = in_hand_s - step.deadline_s
         record = {
             "deadline": iso(step.deadline_s),
             "selected_at": iso(now_s),
@@ -153,7 +151,6 @@ class WallScheduler:
             "used": selection.used,
             "absent": selection.absent,
         }
-        update = SlotUpdate.model_validate(slot_update(selection, step.slot))
         if not await self._decide_with_fallback(session_id, stored, update, record):
             return
         self._failing.pop(session_id, None)
@@ -163,6 +160,23 @@ class WallScheduler:
         self.late_s.append(late_s)
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
+
+    def _read_at(
+        self, config: ClockConfig, groups: list[str], step: Decide
+    ) -> tuple[float, float, Selection, SlotUpdate]:
+        """In a worker thread: sleep to the deadline, read the users' latest fixes, select.
+
+        ``(read_at_s, in_hand_s, selection, update)``: when the read started (at or just
+        after the deadline) and ended, the fresh users by group, and the slot's body.
+        """
+        time.sleep(max(0.0, step.deadline_s - time.time()))
+        users = None if config.unknown_users is not None else list(config.roster)
+        now_s = time.time()
+        fixes = self.state.repo.positions.latest(users)
+        in_hand_s = time.time()
+        selection = select_users(fixes, config, groups, now_s)
+        update = SlotUpdate.model_validate(slot_update(selection, step.slot))
+        return now_s, in_hand_s, selection, update
 
     async def _decide_with_fallback(
         self,

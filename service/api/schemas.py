@@ -497,6 +497,11 @@ class SessionOut(_Out):
     association: list[list[str]] | None = Field(
         default=None, description="a fleet: the UAV serving each group, per decided slot"
     )
+    slot_outcomes: list[dict[str, Any]] | None = Field(
+        default=None,
+        description="a wall session: each decided slot's outcome (slot, kind decided, degraded "
+        "or skipped, reason, unmet_groups, waived_groups, detail)",
+    )
 
 
 class SessionSummary(_Out):

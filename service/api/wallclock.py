@@ -151,3 +151,29 @@ def wall_history(config: dict[str, Any], slots: int, last_slot: int) -> dict[str
     if "clock" not in config:
         return {}
     return {"clock": clock_json(config["clock"], slots, last_slot)}
+
+
+def slot_outcomes(
+    config: dict[str, Any], outcomes: list[tuple[int, dict[str, Any] | None]]
+) -> dict[str, Any]:
+    """What a wall session's ``GET /v1/sessions/{id}`` adds: ``slot_outcomes``, each decided
+    slot's ``outcome`` (``kind`` decided, degraded or skipped, ``reason``, ``unmet_groups``,
+    ``waived_groups``, ``detail``) as its stored ``clock`` record has it; nothing for a
+    client session.  A slot stored without an outcome (decided before outcomes were
+    recorded) is listed with ``kind`` null."""
+    if "clock" not in config:
+        return {}
+    rows = []
+    for slot, outcome in outcomes:
+        given = outcome or {}
+        rows.append(
+            {
+                "slot": slot,
+                "kind": given.get("kind"),
+                "reason": given.get("reason"),
+                "unmet_groups": list(given.get("unmet_groups") or []),
+                "waived_groups": list(given.get("waived_groups") or []),
+                "detail": given.get("detail"),
+            }
+        )
+    return {"slot_outcomes": rows}

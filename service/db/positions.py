@@ -37,7 +37,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from service.db.base import Store, db_now, db_now_minus
-from service.db.models import Base, SessionRow
+from service.db.models import Base, DecisionRow, SessionRow
 from service.feeds.clock import StoredFix
 from service.feeds.record import Fix
 
@@ -191,6 +191,22 @@ class PositionStore(Store):
         with self._tx() as s:
             result = s.execute(delete(FixHistoryRow).where(FixHistoryRow.pk.in_(old)))
             return int(getattr(result, "rowcount", 0) or 0)
+
+    def outcomes(self, session_pk: int) -> list[tuple[int, dict[str, Any] | None]]:
+        """``(slot, outcome)`` of every decided slot of a session, in slot order: only the
+        ``outcome`` of each slot body's ``clock`` record (None when it has none), read in
+        the database, not the whole bodies (a wall slot's lists every user it used)."""
+        outcome = DecisionRow.body[("clock", "outcome")]
+        query = (
+            select(DecisionRow.slot, outcome)
+            .where(DecisionRow.session_pk == session_pk)
+            .order_by(DecisionRow.slot)
+        )
+        with self._tx() as s:
+            return [
+                (int(slot), value if isinstance(value, dict) else None)
+                for slot, value in s.execute(query)
+            ]
 
     # -- wall clocks -------------------------------------------------------------
     def add_clock(self, s: Session, session_pk: int, session_id: str) -> None:

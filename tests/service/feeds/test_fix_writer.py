@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import random
+import threading
 from types import SimpleNamespace
 from typing import Any
 
@@ -123,3 +124,37 @@ def test_invalid_and_other_types_in_a_batch_are_counted_and_the_rest_stored(
     fixes.close()  # never started: close stores what is pending
     assert (state.feeds.stored, state.feeds.invalid, fixes.batches) == (2, 2, 1)
     assert sorted(f.user for f in state.repo.positions.latest()) == ["u1/phone", "u2/phone"]
+
+
+@pytest.mark.parametrize("new_database", ["sqlite"], indirect=True)
+def test_a_full_queue_holds_the_listener_back_and_loses_nothing(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    fixes, state = writer(new_database, engines, batch_max=4, queue_max=10)
+    messages = burst(30, users=3, seed=3)
+    for topic, payload, at in messages[:10]:  # the queue is full; the writer not started
+        fixes.put(topic, payload, at)
+
+    def listener() -> None:
+        for topic, payload, at in messages[10:]:
+            fixes.put(topic, payload, at)
+
+    putting = threading.Thread(target=listener, daemon=True)
+    putting.start()
+    putting.join(0.3)
+    assert putting.is_alive()  # waiting for room, not dropping or growing the queue
+    assert state.feeds.stored == 0
+    fixes.start()
+    putting.join(30)
+    assert not putting.is_alive()
+    fixes.close()
+    assert state.feeds.stored == 30
+    check_stored(state, messages)
+    metrics = state.metrics.render().decode()
+    waited = [
+        float(line.split()[-1])
+        for line in metrics.splitlines()
+        if line.startswith("skycast_feed_queue_full_seconds_total")
+    ]
+    assert waited and waited[0] > 0
+    assert "skycast_feed_queue_messages 0.0" in metrics

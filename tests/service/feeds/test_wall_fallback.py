@@ -13,7 +13,7 @@ import pytest
 
 from service.api.errors import SolveTimeoutError
 from service.feeds.record import unix_time
-from tests.service.conftest import AUTH, AsgiClient, make_settings
+from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request
 from tests.service.feeds.helpers import user_positions, wait_until, wall_session
 
 FAR_M = [1e5, 1e5]  # 100 km out: no power within the budget serves this user's group
@@ -80,6 +80,11 @@ def test_an_infeasible_wall_slot_is_degraded_for_the_short_group_and_the_session
             "waived_groups": [],
         }
         assert all(r >= m - 1e-9 for r, m in zip(slot_rates, minimum, strict=True))
+    # GET /v1/sessions/{id} shows the same outcomes, one per decided slot.
+    assert history["slot_outcomes"] == [
+        {"slot": s["slot"], "detail": None, **s["outcome"]} for s in slots
+    ]
+    assert history["slot_outcomes"][0]["kind"] == "degraded"
 
 
 def test_a_wall_slot_whose_solve_times_out_is_held_with_zero_power_and_recorded(
@@ -117,7 +122,22 @@ def test_a_wall_slot_whose_solve_times_out_is_held_with_zero_power_and_recorded(
         assert left_m == pytest.approx(2 * step_m, rel=1e-9)
         assert float(np.linalg.norm(after - before)) <= step_m * (1 + 1e-9)
     assert [s["outcome"]["kind"] for s in slots] == ["decided", "skipped", "decided", "decided"]
+    outcomes = history["slot_outcomes"]
+    assert [(o["slot"], o["kind"]) for o in outcomes] == [
+        (1, "decided"),
+        (2, "skipped"),
+        (3, "decided"),
+        (4, "decided"),
+    ]
+    assert outcomes[1] == {"slot": 2, **held}
     assert points[-1] == body["uav"]["end_m"]
     # The counter an operator alerts on.
     metrics = api.get("/metrics").text
     assert 'skycast_wall_fallbacks_total{kind="skipped",reason="timeout"} 1.0' in metrics
+
+
+def test_a_client_sessions_history_has_no_slot_outcomes(api: AsgiClient) -> None:
+    sid = api.post("/v1/sessions", json=session_request(slots=3)).json()["id"]
+    history = api.get(f"/v1/sessions/{sid}").json()
+    assert "slot_outcomes" not in history and "clock" not in history
+    assert history["slot"] == 0
