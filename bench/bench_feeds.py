@@ -42,6 +42,9 @@ import math
 import multiprocessing
 import os
 import random
+import shutil
+import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -85,15 +88,21 @@ class Walker:
         return self.at
 
 
-def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: Any) -> None:
+def publisher(
+    names: list[str], prefix: str, rate_hz: float, stop: Any, count: Any, port: int
+) -> None:
     """One publishing process (the service's process is left to the service)."""
     import paho.mqtt.client as mqtt
 
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
     client.max_inflight_messages_set(1000)
     client.max_queued_messages_set(0)
-    client.connect("127.0.0.1", 1883)
+    client.connect("127.0.0.1", port)
     client.loop_start()
+
+    def wait_until(at: float) -> None:
+        time.sleep(max(0.0, at - time.monotonic()))
+
     rng = random.Random(hash(names[0]))
     walkers = [Walker(rng) for _ in names]
     period = 1.0 / rate_hz
@@ -109,7 +118,7 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             # (to the next 5 ms: one sleep per few users, not per message, at 10,000).
             due = next_at + i * period / len(names)
             if due - time.monotonic() > TICK_S:
-                time.sleep(max(0.0, due - time.monotonic()))
+                wait_until(due)
             now = time.time()
             message = {
                 "_type": "location",
@@ -126,7 +135,7 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             published += 1
         count.value = published
         next_at += period
-        time.sleep(max(0.0, next_at - time.monotonic()))
+        wait_until(next_at)
     time.sleep(1.0)  # let the in-flight messages reach the broker
     client.loop_stop()
     client.disconnect()
@@ -218,12 +227,37 @@ def session_body(users: list[str], slots: int, slot_s: float) -> dict[str, Any]:
     return body
 
 
+#: ``--broker tuned``: a Mosquitto of the bench's own that neither limits the QoS 1
+#: messages in flight to the listener (20 by default) nor drops beyond 1,000 queued.
+TUNED_BROKER = "max_inflight_messages 0\nmax_queued_messages 0\npersistence false\n"
+
+
+def own_broker(tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
+    """``mosquitto -c`` with :data:`TUNED_BROKER` on a free loopback port."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    config = tmp / "mosquitto.conf"
+    config.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n{TUNED_BROKER}")
+    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+    process = subprocess.Popen([binary, "-c", str(config)], stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return process, port
+        time.sleep(0.05)
+    process.kill()
+    raise RuntimeError("mosquitto did not start")
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from service.api.app import create_app
     from service.settings import Settings
 
     prefix = f"bench-{uuid.uuid4().hex[:8]}"
     tmp = Path(tempfile.mkdtemp(prefix="bench-feeds-"))
+    broker, port = own_broker(tmp) if args.broker == "tuned" else (None, 1883)
     latencies: list[float] = []
     arrivals: list[float] = []
     queued: list[float] = []  # received -> its batch taken by the writer (queue + linger)
@@ -245,12 +279,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         database_url=f"sqlite:///{tmp / 'skycast.db'}",
         plan_workers=1,
         slot_workers=1,
-        mqtt_url="mqtt://127.0.0.1:1883",
+        mqtt_url=f"mqtt://127.0.0.1:{port}",
         mqtt_topics=[f"{prefix}/+/+"],
         max_users_per_group=args.users,
         max_body_bytes=50_000_000,
         slot_timeout_s=60.0,
     )
+    from service.api import mqtt
+
+    if args.qos is not None:
+        mqtt.SUBSCRIBE_QOS = args.qos
     app = create_app(settings)
     loop = asyncio.new_event_loop()
 
@@ -270,6 +308,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     while state.feeds.mqtt != "connected" and time.monotonic() < end:
         time.sleep(0.05)
     app.state.mqtt_feed.observe = observe  # the lifespan's listener; watched, not replaced
+    if args.flush_ms is not None:
+        app.state.mqtt_feed.writer.flush_s = args.flush_ms / 1000.0
     users = [f"u{i:05d}" for i in range(args.users)]
     from service.api import online
     from service.api.schemas import SessionRequest
@@ -282,7 +322,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     counts = [context.Value("q", 0) for _ in range(args.publishers)]
     chunks = [users[i :: args.publishers] for i in range(args.publishers)]
     threads = [
-        context.Process(target=publisher, args=(c, prefix, args.rate_hz, stop, counts[k]))
+        context.Process(target=publisher, args=(c, prefix, args.rate_hz, stop, counts[k], port))
         for k, c in enumerate(chunks)
     ]
     for thread in threads:
@@ -308,7 +348,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     feeds = state.feeds.as_json()
     batches = app.state.mqtt_feed.writer.batches
     loop.call_soon_threadsafe(loop.stop)
+    if broker is not None:
+        broker.terminate()
+        broker.wait(10)
     return {
+        "broker": args.broker,
+        "flush_ms": app.state.mqtt_feed.writer.flush_s * 1000.0,
+        "qos": mqtt.SUBSCRIBE_QOS,
         "users": args.users,
         "rate_hz": args.rate_hz,
         "slots": args.slots,
@@ -348,6 +394,19 @@ def main() -> None:
     parser.add_argument("--slots", type=int, default=20)
     parser.add_argument("--slot-s", type=float, default=5.0)
     parser.add_argument("--publishers", type=int, default=1)
+    parser.add_argument(
+        "--broker",
+        choices=("shared", "tuned"),
+        default="shared",
+        help="shared: the machine's Mosquitto at 127.0.0.1:1883 as configured; tuned: one "
+        "of the bench's own without the in-flight and queue limits",
+    )
+    parser.add_argument(
+        "--flush-ms", type=float, default=None, help="the writer's linger (default: the service's)"
+    )
+    parser.add_argument(
+        "--qos", type=int, choices=(0, 1), default=None, help="the listener's subscription QoS"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = run(args)
@@ -356,7 +415,9 @@ def main() -> None:
         return
     print(
         f"{result['users']} users at {result['rate_hz']} Hz, {result['publishers']} publisher "
-        f"process(es); wall session of {result['slots']} x {result['slot_s']} s slots, "
+        f"process(es), {result['broker']} broker, subscribed at QoS {result['qos']}, "
+        f"writer linger {result['flush_ms']:g} ms; "
+        f"wall session of {result['slots']} x {result['slot_s']} s slots, "
         f"{result['slots_decided']} decided, users used per slot "
         f"{result['users_used_per_slot']['min']}..{result['users_used_per_slot']['max']}"
     )

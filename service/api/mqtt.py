@@ -39,6 +39,8 @@ from service.feeds import Fix, Rejected, owntracks
 log = logging.getLogger("skycast.mqtt")
 
 FEED = "owntracks_mqtt"
+#: The subscriptions' QoS.
+SUBSCRIBE_QOS = 1
 BACKOFF_S = (0.2, 10.0)
 #: The writer lingers this long after the first message of an idle spell (s) ...
 FLUSH_S = 0.005
@@ -174,8 +176,9 @@ class MqttFeed:
                     queue_type=inbox,
                 ) as client:
                     for topic in self.topics:
-                        await client.subscribe(topic, qos=1)
-                    _acknowledge_at_once(client)
+                        await client.subscribe(topic, qos=SUBSCRIBE_QOS)
+                    if SUBSCRIBE_QOS > 0:
+                        _acknowledge_at_once(client)
                     status.set("connected")
                     backoff = BACKOFF_S[0]
                     # The messages never reach aiomqtt's queue (the inbox hands them to
