@@ -106,3 +106,36 @@ def test_a_broker_restart_mid_session_makes_users_stale_then_fresh_again(tmp_pat
         publisher.close()
         api.close()
         broker.stop()
+
+
+def test_replicas_on_a_shared_subscription_split_the_messages_and_store_every_one(
+    tmp_path: Path,
+) -> None:
+    url = shared_broker()
+    prefix = f"skycast-test-{uuid.uuid4().hex[:8]}"
+    topics = [f"$share/skycast-{prefix}/{prefix}/+/+"]
+    database = f"sqlite:///{tmp_path / 'shared.sqlite'}"
+    settings = make_settings(tmp_path, mqtt_url=url, mqtt_topics=topics, database_url=database)
+    replicas = [AsgiClient(settings, headers=AUTH) for _ in range(2)]
+    publisher = Publisher()
+    try:
+        for api in replicas:
+            assert wait_until(
+                lambda api=api: api.get("/healthz").json()["feeds"]["mqtt"] == "connected", 10
+            )
+        users = [f"u{i}/phone" for i in range(40)]
+        for user in users:
+            publisher.publish(f"{prefix}/{user}", location([1.0, 2.0]))
+        repo = replicas[0].app.state.skycast.repo
+        assert wait_until(lambda: len(repo.positions.latest(users)) == len(users), 15)
+        received = [api.get("/healthz").json()["feeds"]["received"] for api in replicas]
+        assert sum(received) == len(users)  # each message to one replica only
+        assert all(r > 0 for r in received), received  # both took a share
+        # The user is the message's own topic, not the subscription's filter.
+        assert {f.user for f in replicas[1].app.state.skycast.repo.positions.latest(users)} == set(
+            users
+        )
+    finally:
+        publisher.close()
+        for api in replicas:
+            api.close()
