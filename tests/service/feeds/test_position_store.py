@@ -7,7 +7,7 @@ import time
 import pytest
 from sqlalchemy import Engine
 
-from service.db import Repository
+from service.db import DecisionRecord, Repository
 from service.feeds.record import Fix
 from tests.service.conftest import session_request
 from tests.service.db_helpers import NewDatabase, engines, new_database, open_engine
@@ -75,3 +75,25 @@ def test_one_replica_holds_a_wall_lease_until_it_stops_renewing(
     second.positions.finish(record.pk, "two")
     assert first.positions.open_clocks() == []
     assert not second.positions.hold(record.pk, "two", lease_s=0.4)
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_outcomes_are_read_from_each_slot_bodys_clock_record_in_slot_order(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    repo = repository(new_database, engines)
+    record = repo.create_session(session_request(slots=3), 3, wall_clock=True)
+    skipped = {"kind": "skipped", "reason": "timeout", "unmet_groups": ["g1"], "detail": "x"}
+    bodies = {
+        2: {"slot": 2, "clock": {"used": [], "outcome": skipped}},
+        1: {"slot": 1, "clock": {"used": [], "outcome": {"kind": "decided", "reason": None}}},
+        3: {"slot": 3},  # no clock record (a slot stored before outcomes were)
+    }
+    for slot in (1, 2, 3):
+        decision = DecisionRecord(slot, f"{slot:064d}", [0.0, 0.0], [1.0], [1.0], 1.0, 1.0, 0.0)
+        assert repo.add_decision(record.pk, bodies[slot], decision)
+    assert repo.positions.outcomes(record.pk) == [
+        (1, {"kind": "decided", "reason": None}),
+        (2, skipped),
+        (3, None),
+    ]
