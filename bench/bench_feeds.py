@@ -12,7 +12,10 @@ paper's three groups.
 Printed:
 
 - message-to-stored latency (publish, stamped in the message, to the batch holding it
-  committed: both ``time.time()`` in this process), p50 / p99 / max;
+  committed: both ``time.time()`` in this process), p50 / p99 / max, and where it goes:
+  publish -> the listener has it (publisher, broker, the listener's thread), the listener
+  -> the writer takes its batch (queue and linger), the batch's parse, its write and
+  commit; the writer's batch sizes;
 - each deadline's lateness: the users read (``selected_at``, when the read that the
   decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
@@ -20,7 +23,9 @@ Printed:
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
   (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
-  the writer's batches, and the load average at the end.
+  the writer's batches, the CPU each part used while the session ran (cores busy: the
+  service's loop, the listener and writer threads, the solver worker, the broker, the
+  publishers), and the load average at the end.
 
     .venv/bin/python bench/bench_feeds.py                       # 1,000 users, 20 x 5 s
     .venv/bin/python bench/bench_feeds.py --users 10000 --publishers 4
@@ -31,11 +36,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import multiprocessing
 import os
 import random
+import shutil
+import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -51,6 +60,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 ORIGIN = (48.8566, 2.3522, 35.0)
+#: A publisher sleeps only when its next user is due more than this far ahead (s).
+TICK_S = 0.005
 
 
 class Walker:
@@ -77,15 +88,21 @@ class Walker:
         return self.at
 
 
-def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: Any) -> None:
+def publisher(
+    names: list[str], prefix: str, rate_hz: float, stop: Any, count: Any, port: int
+) -> None:
     """One publishing process (the service's process is left to the service)."""
     import paho.mqtt.client as mqtt
 
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
     client.max_inflight_messages_set(1000)
     client.max_queued_messages_set(0)
-    client.connect("127.0.0.1", 1883)
+    client.connect("127.0.0.1", port)
     client.loop_start()
+
+    def wait_until(at: float) -> None:
+        time.sleep(max(0.0, at - time.monotonic()))
+
     rng = random.Random(hash(names[0]))
     walkers = [Walker(rng) for _ in names]
     period = 1.0 / rate_hz
@@ -97,8 +114,11 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             points[:, 0], points[:, 1], np.zeros(len(names)), *ORIGIN
         )
         for i, name in enumerate(names):
-            # Each user at its own phase of the period, as phones are, not all at once.
-            time.sleep(max(0.0, next_at + i * period / len(names) - time.monotonic()))
+            # Each user at its own phase of the period, as phones are, not all at once
+            # (to the next 5 ms: one sleep per few users, not per message, at 10,000).
+            due = next_at + i * period / len(names)
+            if due - time.monotonic() > TICK_S:
+                wait_until(due)
             now = time.time()
             message = {
                 "_type": "location",
@@ -115,7 +135,7 @@ def publisher(names: list[str], prefix: str, rate_hz: float, stop: Any, count: A
             published += 1
         count.value = published
         next_at += period
-        time.sleep(max(0.0, next_at - time.monotonic()))
+        wait_until(next_at)
     time.sleep(1.0)  # let the in-flight messages reach the broker
     client.loop_stop()
     client.disconnect()
@@ -132,6 +152,57 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
         "max_ms": round(float(array.max()), 2),
         "n": len(values),
     }
+
+
+class CpuWatch:
+    """CPU seconds per wall second over the run: this process by thread, the broker, the
+    publishers (psutil; ``/proc`` underneath)."""
+
+    def __init__(self, publisher_pids: list[int]) -> None:
+        import psutil
+
+        self.start_s = time.monotonic()
+        self.me = psutil.Process()
+        brokers = [p for p in psutil.process_iter(["name"]) if p.info["name"] == "mosquitto"]
+        self.others = {"broker": brokers, "publishers": [psutil.Process(p) for p in publisher_pids]}
+        self.before = self._sample()
+
+    def _sample(self) -> dict[str, float]:
+        import psutil
+
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        out: dict[str, float] = {}
+        for t in self.me.threads():
+            name = names.get(t.id, "other")
+            name = (
+                name
+                if name in ("mqtt-listen", "mqtt-writer", "MainThread")
+                else ("service-loop" if t.id == LOOP_THREAD[0] else "other (pools, workers)")
+            )
+            out[name] = out.get(name, 0.0) + t.user_time + t.system_time
+        for key, processes in self.others.items():
+            total = 0.0
+            for process in processes:
+                with contextlib.suppress(psutil.Error):
+                    times = process.cpu_times()
+                    total += times.user + times.system
+            out[key] = total
+        for child in self.me.children(recursive=True):  # the solver worker
+            if child.pid in {p.pid for p in self.others["publishers"]}:
+                continue
+            with contextlib.suppress(psutil.Error):
+                times = child.cpu_times()
+                out["solver workers"] = out.get("solver workers", 0.0) + times.user + times.system
+        return out
+
+    def used(self) -> dict[str, float]:
+        after = self._sample()
+        wall = time.monotonic() - self.start_s
+        return {k: round((v - self.before.get(k, 0.0)) / wall, 3) for k, v in after.items()}
+
+
+#: The native id of the thread running the service's event loop.
+LOOP_THREAD = [0]
 
 
 def session_body(users: list[str], slots: int, slot_s: float) -> dict[str, Any]:
@@ -156,33 +227,76 @@ def session_body(users: list[str], slots: int, slot_s: float) -> dict[str, Any]:
     return body
 
 
+#: ``--broker tuned``: a Mosquitto of the bench's own that neither limits the QoS 1
+#: messages in flight to the listener (20 by default) nor drops beyond 1,000 queued.
+TUNED_BROKER = "max_inflight_messages 0\nmax_queued_messages 0\npersistence false\n"
+
+
+def own_broker(tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
+    """``mosquitto -c`` with :data:`TUNED_BROKER` on a free loopback port."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    config = tmp / "mosquitto.conf"
+    config.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n{TUNED_BROKER}")
+    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+    process = subprocess.Popen([binary, "-c", str(config)], stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return process, port
+        time.sleep(0.05)
+    process.kill()
+    raise RuntimeError("mosquitto did not start")
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from service.api.app import create_app
     from service.settings import Settings
 
     prefix = f"bench-{uuid.uuid4().hex[:8]}"
     tmp = Path(tempfile.mkdtemp(prefix="bench-feeds-"))
+    broker, port = own_broker(tmp) if args.broker == "tuned" else (None, 1883)
     latencies: list[float] = []
     arrivals: list[float] = []
+    queued: list[float] = []  # received -> its batch taken by the writer (queue + linger)
+    parse_s: list[float] = []  # per batch: taken -> parsed
+    write_s: list[float] = []  # per batch: parsed -> committed
+    sizes: list[int] = []
 
-    def observe(data: dict[str, Any], received_s: float, stored_s: float) -> None:
-        if isinstance(data.get("sent_s"), float):
-            latencies.append(stored_s - data["sent_s"])
-            arrivals.append(received_s - data["sent_s"])
+    def observe(batch: Any) -> None:
+        parse_s.append(batch.parsed_s - batch.taken_s)
+        write_s.append(batch.stored_s - batch.parsed_s)
+        sizes.append(len(batch.messages))
+        for data, received_s in batch.messages:
+            if isinstance(data.get("sent_s"), float):
+                latencies.append(batch.stored_s - data["sent_s"])
+                arrivals.append(received_s - data["sent_s"])
+                queued.append(batch.taken_s - received_s)
 
     settings = Settings(
         database_url=f"sqlite:///{tmp / 'skycast.db'}",
         plan_workers=1,
         slot_workers=1,
-        mqtt_url="mqtt://127.0.0.1:1883",
+        mqtt_url=f"mqtt://127.0.0.1:{port}",
         mqtt_topics=[f"{prefix}/+/+"],
         max_users_per_group=args.users,
         max_body_bytes=50_000_000,
         slot_timeout_s=60.0,
     )
+    from service.api import mqtt
+
+    if args.qos is not None:
+        mqtt.SUBSCRIBE_QOS = args.qos
     app = create_app(settings)
     loop = asyncio.new_event_loop()
-    threading.Thread(target=loop.run_forever, daemon=True).start()
+
+    def serve() -> None:
+        LOOP_THREAD[0] = threading.get_native_id()
+        loop.run_forever()
+
+    threading.Thread(target=serve, daemon=True).start()
 
     def call(coro: Any, timeout: float = 180) -> Any:
         return asyncio.run_coroutine_threadsafe(coro, loop).result(timeout)
@@ -194,6 +308,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     while state.feeds.mqtt != "connected" and time.monotonic() < end:
         time.sleep(0.05)
     app.state.mqtt_feed.observe = observe  # the lifespan's listener; watched, not replaced
+    if args.flush_ms is not None:
+        app.state.mqtt_feed.writer.flush_s = args.flush_ms / 1000.0
     users = [f"u{i:05d}" for i in range(args.users)]
     from service.api import online
     from service.api.schemas import SessionRequest
@@ -206,16 +322,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     counts = [context.Value("q", 0) for _ in range(args.publishers)]
     chunks = [users[i :: args.publishers] for i in range(args.publishers)]
     threads = [
-        context.Process(target=publisher, args=(c, prefix, args.rate_hz, stop, counts[k]))
+        context.Process(target=publisher, args=(c, prefix, args.rate_hz, stop, counts[k], port))
         for k, c in enumerate(chunks)
     ]
     for thread in threads:
         thread.start()
+    cpu = CpuWatch([p.pid for p in threads])
     record = state.repo.get_session(sid)
     deadline_total = args.slot_s * (args.slots + 1) + 60
     end = time.monotonic() + deadline_total
     while time.monotonic() < end and state.repo.get_session(sid).last_slot < args.slots:
         time.sleep(0.2)
+    cpu_s = cpu.used()  # while the session ran, before the publishers stop
     stop.set()
     for thread in threads:
         thread.join(30)
@@ -230,7 +348,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     feeds = state.feeds.as_json()
     batches = app.state.mqtt_feed.writer.batches
     loop.call_soon_threadsafe(loop.stop)
+    if broker is not None:
+        broker.terminate()
+        broker.wait(10)
     return {
+        "broker": args.broker,
+        "flush_ms": app.state.mqtt_feed.writer.flush_s * 1000.0,
+        "qos": mqtt.SUBSCRIBE_QOS,
         "users": args.users,
         "rate_hz": args.rate_hz,
         "slots": args.slots,
@@ -240,6 +364,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "users_used_per_slot": {"min": min(used, default=0), "max": max(used, default=0)},
         "message_to_stored": percentiles(latencies),
         "message_to_listener": percentiles(arrivals),
+        "listener_to_writer": percentiles(queued),
+        "batch_parse": percentiles(parse_s),
+        "batch_write_commit": percentiles(write_s),
+        "batch_size": {
+            "mean": round(float(np.mean(sizes)), 1) if sizes else None,
+            "max": max(sizes, default=0),
+        },
+        "cpu_share": cpu_s,
         "deadline_users_read": percentiles(selected),
         "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
@@ -262,6 +394,19 @@ def main() -> None:
     parser.add_argument("--slots", type=int, default=20)
     parser.add_argument("--slot-s", type=float, default=5.0)
     parser.add_argument("--publishers", type=int, default=1)
+    parser.add_argument(
+        "--broker",
+        choices=("shared", "tuned"),
+        default="shared",
+        help="shared: the machine's Mosquitto at 127.0.0.1:1883 as configured; tuned: one "
+        "of the bench's own without the in-flight and queue limits",
+    )
+    parser.add_argument(
+        "--flush-ms", type=float, default=None, help="the writer's linger (default: the service's)"
+    )
+    parser.add_argument(
+        "--qos", type=int, choices=(0, 1), default=None, help="the listener's subscription QoS"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = run(args)
@@ -270,13 +415,18 @@ def main() -> None:
         return
     print(
         f"{result['users']} users at {result['rate_hz']} Hz, {result['publishers']} publisher "
-        f"process(es); wall session of {result['slots']} x {result['slot_s']} s slots, "
+        f"process(es), {result['broker']} broker, subscribed at QoS {result['qos']}, "
+        f"writer linger {result['flush_ms']:g} ms; "
+        f"wall session of {result['slots']} x {result['slot_s']} s slots, "
         f"{result['slots_decided']} decided, users used per slot "
         f"{result['users_used_per_slot']['min']}..{result['users_used_per_slot']['max']}"
     )
     for key in (
         "message_to_stored",
         "message_to_listener",
+        "listener_to_writer",
+        "batch_parse",
+        "batch_write_commit",
         "deadline_users_read",
         "deadline_fixes_in_hand",
         "deadline_decision_committed",
@@ -292,6 +442,12 @@ def main() -> None:
         f"{m['stored']}, invalid {m['invalid']}, lost after delivery "
         f"{m['lost_after_delivery']}, in {m['write_batches']} write batches"
     )
+    print(
+        f"  writer batches: mean {result['batch_size']['mean']} messages, max "
+        f"{result['batch_size']['max']}"
+    )
+    shares = ", ".join(f"{k} {v:.2f}" for k, v in sorted(result["cpu_share"].items()))
+    print(f"  CPU (cores busy, while the session ran): {shares}")
     print(f"  load average (1, 5, 15 min) at the end: {result['load_average']}")
 
 
