@@ -24,6 +24,7 @@ Conventions
 
 from __future__ import annotations
 
+import functools
 from typing import Protocol
 
 import numpy as np
@@ -135,11 +136,33 @@ def interference(gains: FloatArray, power_w: FloatArray) -> FloatArray:
 
     Eqs. ``interference`` and ``ordering``.
 
-    :math:`O_g = \{ j : \hat h_j > \hat h_g \}` with a *strict* inequality:
-    groups with equal gains do not interfere with each other.
+    :math:`O_g = \{ j : \hat h_j > \hat h_g \}`, and on an exact tie
+    :math:`\hat h_j = \hat h_g` the group of lower index counts as the stronger
+    (:math:`j < g \Rightarrow j \in O_g`): the SIC order is a total order, the one
+    :func:`planner.power.optimal_power` sorts by.  Read with the strict inequality
+    alone, two groups of equal gain would not interfere with each other, which no
+    receiver achieves (a user of g cannot cancel j's signal, sent at the rate j's
+    users decode it without g's interference, while hearing g's) and which would put
+    the achieved rates above the closed form that the certified bounds build on.
+    Off exact ties the two readings are the same, to the bit.
     """
-    stronger = gains[..., None, :] > gains[..., :, None]  # [..., g, j]: j stronger than g
+    stronger = sic_stronger(gains)
     return np.asarray(gains * np.einsum("...gj,...j->...g", stronger.astype(np.float64), power_w))
+
+
+def sic_stronger(gains: FloatArray) -> BoolArray:
+    """``[..., g, j]``: whether j is in :math:`O_g` (j decoded after g, so g hears it): the
+    larger gain, or on an exact tie the lower index (:func:`interference`)."""
+    ga, gb = gains[..., None, :], gains[..., :, None]  # j's gain, g's gain
+    return np.asarray((ga > gb) | ((ga == gb) & _lower_index(gains.shape[-1])))
+
+
+@functools.lru_cache(maxsize=64)
+def _lower_index(groups: int) -> BoolArray:
+    """``[g, j]``: j < g, the tie-break of the SIC order (read-only, cached per size)."""
+    mask = np.tri(groups, groups, -1, dtype=bool)
+    mask.setflags(write=False)
+    return mask
 
 
 def rates_bps_hz(gains: FloatArray, power_w: FloatArray) -> FloatArray:

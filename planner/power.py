@@ -27,9 +27,10 @@ allocation for downlink non-orthogonal multiple access systems", IEEE JSAC
 The value :math:`V(a) = \sum_{k \ge 2} c_{(k)} + \log_2(1 + a_{(1)} S_1)` is
 continuous across ties of the order and non-decreasing in every gain, which
 is what makes the bounds in :mod:`planner.search` valid.  On an exact tie the
-sort is stable (lower group index counts as stronger); the allocation is then
-still feasible under the model's strict order and its true rates (computed by
-:func:`planner.model.rates_bps_hz`) are at least the ones assumed here.
+sort is stable (lower group index counts as stronger), the SIC order of
+:func:`planner.model.interference`, so the true rates (computed by
+:func:`planner.model.rates_bps_hz`) are exactly the ones assumed here and a bound
+built on :math:`V` covers ties too.
 
 Groups with no user (gain 0) get no power, no rate and no requirement.
 """

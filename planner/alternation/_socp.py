@@ -38,7 +38,14 @@ from planner.alternation._energy_cone import EnergyBudget, energy_rows
 from planner.alternation._worst_users import worst_candidates
 from planner.channel import ChannelModel
 from planner.errors import SolverFailed
-from planner.model import BoolArray, FloatArray, IntArray, normalised_gains, worst_sq_range
+from planner.model import (
+    BoolArray,
+    FloatArray,
+    IntArray,
+    normalised_gains,
+    sic_stronger,
+    worst_sq_range,
+)
 
 if TYPE_CHECKING:  # scipy loads only for airspace rows (issue 22: 0.1-0.4 s per process)
     from scipy import sparse
@@ -123,7 +130,7 @@ def socp_trajectory_step(
     alt_col: float | FloatArray = np.asarray(altitude_m)[:, None] if per_slot else altitude_m
     unit = float(np.mean(altitude_m)) if per_slot else float(altitude_m)
     gains = normalised_gains(q0[1:], users_m, present, alt_col, gamma0)
-    stronger = gains[:, None, :] > gains[:, :, None]
+    stronger = sic_stronger(gains)
     interf = np.einsum("ngj,nj->ng", stronger.astype(np.float64), power_w)  # A_g[n], W
     beta = 1.0 / gamma0
     l0 = gamma0 / np.where(present, gains, 1.0)  # current L (m^2) of present groups
@@ -133,7 +140,7 @@ def socp_trajectory_step(
     if los:  # --- issue 12: u = 1 / a(L) and its slope replace beta * L and beta
         assert channel is not None
         gains = normalised_gains(q0[1:], users_m, present, alt_col, gamma0, channel)
-        stronger = gains[:, None, :] > gains[:, :, None]
+        stronger = sic_stronger(gains)
         interf = np.einsum("ngj,nj->ng", stronger.astype(np.float64), power_w)
         l0 = worst_sq_range(q0[1:], users_m, alt_col)
         u0, slope = channel.inverse_gain_slope(gamma0, alt_col, l0)

@@ -24,11 +24,15 @@ gain = st.floats(min_value=1.0, max_value=5e4, allow_nan=False)
 rate = st.floats(min_value=0.0, max_value=2.0, allow_nan=False)
 
 
-def test_interference_uses_strictly_stronger_groups_only() -> None:
+def test_interference_follows_a_total_sic_order_ties_broken_by_index() -> None:
     gains = np.array([[10.0, 10.0, 5.0]])
     power = np.array([[1.0, 2.0, 4.0]])
-    # Groups 0 and 1 tie: neither hears the other; group 2 hears both.
-    assert interference(gains, power).tolist() == [[0.0, 0.0, 5.0 * 3.0]]
+    # Groups 0 and 1 tie: group 0 counts as the stronger (the closed form's stable sort),
+    # so group 1 hears group 0 and group 0 hears nobody; group 2 hears both.
+    assert interference(gains, power).tolist() == [[0.0, 10.0 * 1.0, 5.0 * 3.0]]
+    # Off ties only the strictly stronger groups are heard.
+    gains = np.array([[10.0, 20.0, 5.0]])
+    assert interference(gains, power).tolist() == [[10.0 * 2.0, 0.0, 5.0 * 3.0]]
 
 
 def test_rates_match_the_reference_model() -> None:
@@ -109,7 +113,8 @@ def test_ties_still_give_a_feasible_allocation() -> None:
     alloc = optimal_power(gains, rates, 2.0)
     got = rates_bps_hz(gains, alloc.power_w)[0]
     assert alloc.feasible[0] and np.all(got >= rates - 1e-12)
-    assert got.sum() >= alloc.value_bps_hz[0] - 1e-12  # the model's strict order only helps
+    # the SIC order breaks the tie as the closed form sorts: its value exactly
+    assert got.sum() == pytest.approx(alloc.value_bps_hz[0], rel=1e-12)
 
 
 def test_min_power_and_common_rate_agree() -> None:

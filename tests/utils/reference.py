@@ -41,7 +41,8 @@ def rates(
     mu0_db: float,
     noise_dbw: float,
 ) -> list[float]:
-    """C_g = log2(1 + p_g h_g / (h_g * sum_{j: h_j > h_g} p_j + sigma^2)).
+    """C_g = log2(1 + p_g h_g / (h_g * sum_{j in O_g} p_j + sigma^2)), O_g = {j: h_j > h_g,
+    or h_j = h_g and j < g}.
 
     h_g is the gain of the group's worst user.
     """
@@ -58,7 +59,9 @@ def rates(
         if h == 0.0:
             out.append(0.0)
             continue
-        interference = h * sum(power_w[j] for j, hj in enumerate(gains) if hj > h)
+        # the SIC order: the larger gain, on an exact tie the lower index (planner.model)
+        stronger = (j for j, hj in enumerate(gains) if hj > h or (hj == h and j < g))
+        interference = h * sum(power_w[j] for j in stronger)
         out.append(math.log2(1.0 + power_w[g] * h / (interference + sigma2)))
     return out
 
