@@ -15,6 +15,10 @@
 4. (issue 21) Kinematics: global and asm with A and J vs without (time ratio,
    rate given up, path-averaged over breaking-point rate), and online decisions
    with kinematics (median time).  ``--only kinematics`` runs just this.
+5. (issue 21) ``rate_model: path`` with kinematics: the path-averaged total of the
+   search on the curve against the breaking-point plan's trajectory with the path
+   powers chosen again (what ``path`` did before), per seed, and the time of both.
+   ``--only path`` runs just this.
 3. Scale of ``global``: N = 10, 100, 1000 slots with G=4, U_g=10, both with
    the horizon fixed (T = 10 s, slots get shorter) and with the slot length
    fixed (T = N * 10/6 s); then users per group at N = 100.
@@ -514,13 +518,76 @@ def kinematics(seeds: int) -> None:
         )
 
 
+def path_model(seeds: int) -> None:
+    """Issue 21: ``rate_model: path`` with kinematics, the search on the curve against the
+    breaking-point plan (its own path total, and the same trajectory with the path powers
+    chosen again, which is what ``path`` did before the search), warm, in process."""
+    from planner.path_model import slot_path
+
+    print(
+        "\n== 5. rate_model path with kinematics (issue 21): G=3, U_g=5, N=8, T=16 s, "
+        "A 2.5 m/s^2 (J 5 m/s^3 where shown) =="
+    )
+    print(
+        f"{'method':>7} {'J':>4} {'seed':>4} {'bp path':>9} {'powers':>9} {'search':>9} "
+        f"{'gain %':>7} {'bp ms':>8} {'path ms':>8} {'ratio':>6}"
+    )
+    for method in ("global", "asm"):
+        for jerk in (None, 5.0):
+            gains, bp_s, path_s = [], [], []
+            for seed in range(seeds):
+                request = paper_request(seed, slots=8, duration_s=16.0, method=method)
+                request["uav"]["max_accel_mps2"] = 2.5
+                if jerk is not None:
+                    request["uav"]["max_jerk_mps3"] = jerk
+                path = json.loads(json.dumps(request))
+                path["solver"]["rate_model"] = "path"
+                problem = problem_from_request(request)
+                plan(problem)  # warm
+                started = time.perf_counter()
+                base = plan(problem)
+                bp_s.append(time.perf_counter() - started)
+                assert base.kinematic is not None
+                traj = base.kinematic.trajectory.position_m
+                m = (len(traj) - 1) // problem.slots
+                slots = np.stack([traj[n * m : n * m + m + 1] for n in range(problem.slots)])
+                _, rechosen = slot_path(problem, base.breaking_points_m, slots)
+                path_problem = problem_from_request(path)
+                started = time.perf_counter()
+                searched = plan(path_problem)
+                path_s.append(time.perf_counter() - started)
+                assert searched.kinematic is not None
+                before = float(rechosen.sum())
+                after = float(searched.kinematic.path_rates_bps_hz.sum())
+                gains.append(after / before - 1.0)
+                print(
+                    f"{method:>7} {'-' if jerk is None else f'{jerk:g}':>4} {seed:4d} "
+                    f"{float(base.kinematic.path_rates_bps_hz.sum()):9.4f} {before:9.4f} "
+                    f"{after:9.4f} {gains[-1] * 100:7.3f} {bp_s[-1] * 1e3:8.1f} "
+                    f"{path_s[-1] * 1e3:8.1f} {path_s[-1] / bp_s[-1]:6.1f}",
+                    flush=True,
+                )
+            a, b = statistics.median(bp_s), statistics.median(path_s)
+            print(
+                f"{method:>7} {'-' if jerk is None else f'{jerk:g}':>4}  all: path total gain "
+                f"over the re-chosen powers median {statistics.median(gains) * 100:.3f} % "
+                f"(min {min(gains) * 100:.3f} %, max {max(gains) * 100:.3f} %); time median "
+                f"{a * 1e3:.1f} ms breaking_points, {b * 1e3:.1f} ms path (x{b / a:.1f})"
+            )
+    print(
+        "columns: bp path = path total of the breaking_points plan (its powers); powers = the "
+        "same trajectory with the path powers (rate_model path before the search); search = "
+        "rate_model path now"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--no-paper", action="store_true", help="skip the slow paper method")
-    parser.add_argument("--only", choices=("paper", "online", "scale", "kinematics"))
+    parser.add_argument("--only", choices=("paper", "online", "scale", "kinematics", "path"))
     parser.add_argument("--baseline", metavar="DIR", help="an older checkout to compare with")
     parser.add_argument(
         "--twins",
@@ -544,6 +611,8 @@ def main() -> None:
             scale(baseline)
         if args.only in (None, "kinematics"):
             kinematics(min(args.seeds, 10))
+        if args.only in (None, "path"):
+            path_model(min(args.seeds, 6))
     finally:
         if baseline is not None:
             baseline.close()

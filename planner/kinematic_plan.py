@@ -91,6 +91,13 @@ def kinematic_plan(problem: Problem, plan: Evaluation, notes: list[str]) -> Kine
         f"{fitted_rate:.6g} bit/s/Hz; then asm iterations with the kinematic cones: "
         f"{evaluation.total_rate_bps_hz:.6g} bit/s/Hz"
     )
+    return describe(problem, evaluation, spline)
+
+
+def describe(problem: Problem, evaluation: Evaluation, spline: Spline) -> KinematicPlan:
+    """The result's kinematic figures of ``spline`` flown with ``evaluation``'s powers
+    (its samples, path-averaged rates, propulsion along the samples, clearance)."""
+    m = samples_per_slot(problem.slot_duration_s)
     pos, vel = spline.slot_samples(m)
     slots = SlotSamples(pos, vel)
     clearance = _clearance(problem, spline, m)

@@ -18,11 +18,16 @@ Neither is certified: ``upper_bound_bps_hz`` is null under this model.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from planner.airspace.zones import geometry
 from planner.errors import Infeasible
-from planner.kinematics.spline import samples_per_slot
+from planner.kinematics.clearance import sampled_clearance_m
+from planner.kinematics.fit import fit, within_limits
+from planner.kinematics.path import SlotSamples, path_propulsion_power_w
+from planner.kinematics.spline import Spline, samples_per_slot
 from planner.model import BoolArray, FloatArray, normalised_gains, rates_bps_hz
 from planner.power import optimal_power
 from planner.problem import Problem
@@ -154,4 +159,213 @@ def path_search(problem: Problem, q: FloatArray) -> FloatArray:
     return q
 
 
-__all__ = ["chord_samples", "path_power", "path_search", "slot_path"]
+#: The search on the curve (with kinematics, :func:`kinematic_path_search`).  Gradient
+#: stage: rounds at most, the forward-difference step and the first line-search step
+#: (fractions of S_max), halvings of a line search.  Pattern stage: sweeps at most, first
+#: and smallest step (fractions of S_max).  Refits at most in all, and the weight that
+#: holds every breaking point of a candidate's refit (the velocities are refitted, the
+#: points stay where the move put them unless a limit makes the fit move them).
+KIN_GRADIENT_ROUNDS = 8
+KIN_GRADIENT_EPS = 1e-3
+KIN_GRADIENT_STEP = 0.125
+KIN_LINE_HALVINGS = 5
+KIN_SEARCH_SWEEPS = 16
+KIN_SEARCH_STEP = 0.125
+KIN_SEARCH_MIN_STEP = 2e-3
+KIN_SEARCH_MAX_FITS = 640
+KIN_REFIT_WEIGHT = 1e4
+#: Relative slack of the energy check (the budget's, :data:`planner.plan.ENERGY_RTOL`).
+ENERGY_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class KinematicPath:
+    """What :func:`kinematic_path_search` found: the trajectory, its slots' path powers and
+    path-averaged rates (N, G), the start's path total, and the search's counts."""
+
+    spline: Spline
+    power_w: FloatArray
+    path_rates_bps_hz: FloatArray
+    start_total_bps_hz: float
+    fits: int
+    accepted: int
+
+
+class _CurveSearch:
+    """The state of :func:`kinematic_path_search`: the best trajectory so far, its path
+    powers, rates and total, and the checks every candidate passes."""
+
+    def __init__(self, problem: Problem, spline: Spline, energy_cap_j: float | None) -> None:
+        self.problem = problem
+        self.m = samples_per_slot(problem.slot_duration_s)
+        self.rows = np.arange(problem.slots)
+        self.limits, self.boundary = problem.kinematic_limits(), problem.kinematic_boundary()
+        self.weights = np.full(problem.slots + 1, KIN_REFIT_WEIGHT)
+        pos, vel = spline.slot_samples(self.m)
+        start_energy = _energy_j(problem, pos, vel)
+        self.cap = None if energy_cap_j is None else max(energy_cap_j, start_energy)
+        # raises Infeasible when the start's path averages cannot meet the minimums
+        self.power, self.rates = slot_path(problem, spline.q, pos)
+        self.best, self.value = spline, float(self.rates.sum())
+        self.fits = self.accepted = 0
+
+    @property
+    def spent(self) -> bool:
+        return self.fits >= KIN_SEARCH_MAX_FITS
+
+    def refit(self, target: FloatArray) -> Spline | None:
+        """The whole horizon fitted to ``target``, when it passes every check but the rates."""
+        self.fits += 1
+        candidate = fit(target, self.weights, self.limits, self.boundary)
+        if candidate is None or not within_limits(candidate, self.limits):
+            return None
+        problem, m = self.problem, self.m
+        pos, vel = candidate.slot_samples(m)
+        if self.cap is not None and _energy_j(problem, pos, vel) > self.cap * (1 + ENERGY_RTOL):
+            return None
+        if problem.airspace is not None:
+            assert problem.kinematics is not None
+            samples = candidate.sample(m)
+            checked = sampled_clearance_m(
+                problem.airspace,
+                samples.position_m,
+                problem.kinematics.max_accel_mps2,
+                samples.dt_s,
+            )
+            if checked is not None and checked[0] < checked[1]:
+                return None
+        return candidate
+
+    def totals(self, candidates: list[Spline]) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Path totals (C,) (-inf where a path-averaged minimum fails), powers and rates
+        (N, C, G) of the candidates, all slots of all of them in one batch."""
+        problem, rows = self.problem, self.rows
+        points = np.stack([c.q[1:] for c in candidates], axis=1)  # (N, C, 2)
+        samples = np.stack([c.slot_samples(self.m)[0] for c in candidates], axis=1)
+        power, rates, ok = path_power(
+            problem, rows, _gains(problem, rows, points), _gains(problem, rows, samples)
+        )
+        return np.where(ok.all(axis=0), rates.sum(axis=(0, 2)), -np.inf), power, rates
+
+    def take_best(self, candidates: list[Spline]) -> bool:
+        """Move to the best candidate when its path total is above the current one."""
+        if not candidates:
+            return False
+        totals, power, rates = self.totals(candidates)
+        k = int(np.argmax(totals))
+        if not totals[k] > self.value + RATE_ATOL:
+            return False
+        self.best, self.value = candidates[k], float(totals[k])
+        self.power, self.rates = power[:, k], rates[:, k]
+        self.accepted += 1
+        return True
+
+    def gradient_stage(self) -> None:
+        """Steps along the forward-difference gradient of the path total in the breaking
+        points (each partial one refit), with a halving line search from the last step."""
+        problem = self.problem
+        eps = KIN_GRADIENT_EPS * problem.max_step_m
+        step = KIN_GRADIENT_STEP * problem.max_step_m
+        inner = [(n, c) for n in range(1, problem.slots) for c in range(2)]
+        for _ in range(KIN_GRADIENT_ROUNDS):
+            if self.fits + len(inner) + KIN_LINE_HALVINGS > KIN_SEARCH_MAX_FITS:
+                return
+            probes: list[tuple[int, int, Spline]] = []
+            for n, c in inner:
+                target = self.best.q.copy()
+                target[n, c] += eps
+                probe = self.refit(target)
+                if probe is not None:
+                    probes.append((n, c, probe))
+            if not probes:
+                return
+            totals, _, _ = self.totals([p for _, _, p in probes])
+            grad = np.zeros_like(self.best.q)
+            for (n, c, _), total in zip(probes, totals, strict=True):
+                if np.isfinite(total):
+                    grad[n, c] = (total - self.value) / eps
+            norm = float(np.linalg.norm(grad))
+            if norm == 0.0:
+                return
+            for _ in range(KIN_LINE_HALVINGS):
+                moved = self.refit(self.best.q + step * grad / norm)
+                if moved is not None and self.take_best([moved]):
+                    step *= 2.0
+                    break
+                step /= 2.0
+            else:
+                return
+
+    def pattern_stage(self) -> None:
+        """Each breaking point in turn moved by h in eight directions, the best kept; h
+        halves after a sweep without a gain."""
+        problem = self.problem
+        h = KIN_SEARCH_STEP * problem.max_step_m
+        for _ in range(KIN_SEARCH_SWEEPS):
+            improved = False
+            for n in range(1, problem.slots):
+                candidates: list[Spline] = []
+                for direction in _DIRECTIONS:
+                    target = self.best.q.copy()
+                    target[n] += h * direction
+                    candidate = self.refit(target)
+                    if candidate is not None:
+                        candidates.append(candidate)
+                improved |= self.take_best(candidates)
+                if self.spent:
+                    return
+            if not improved:
+                h /= 2.0
+                if h < KIN_SEARCH_MIN_STEP * problem.max_step_m:
+                    return
+
+
+def kinematic_path_search(
+    problem: Problem, spline: Spline, energy_cap_j: float | None = None
+) -> KinematicPath:
+    r"""With kinematics: the path-averaged total maximised over the breaking points.
+
+    From ``spline`` (the breaking-point plan's trajectory), every candidate is the whole
+    horizon refitted (:func:`planner.kinematics.fit.fit`: velocities, and with J the
+    acceleration's continuity, over every slot, the breaking points held by
+    :data:`KIN_REFIT_WEIGHT`) to moved breaking points, and it is kept only when
+
+    * the fit exists and keeps V, A (and J) at every instant (the hull cones, checked
+      again by :func:`planner.kinematics.fit.within_limits`), the start and end states;
+    * with an airspace, its samples clear every zone by the margin plus the chord sag
+      (every point of p(t), :func:`planner.kinematics.clearance.sampled_clearance_m`);
+    * its propulsion energy along the samples keeps ``energy_cap_j`` (or, when the
+      start does not, the start's energy);
+    * every slot's path-averaged minimum rates hold with the path powers
+      (:func:`path_power`), and the path-averaged total is above the best so far.
+
+    Two stages share :data:`KIN_SEARCH_MAX_FITS` refits: steps along the
+    forward-difference gradient of the path total in ``q[1..N-1]`` (a halving line
+    search each), then a pattern search (each point in turn in eight directions, the
+    best of them kept, the step halving after a sweep without a gain).  The start is
+    scored the same way, so the result is never below it.
+    """
+    assert problem.kinematics is not None
+    search = _CurveSearch(problem, spline, energy_cap_j)
+    start_total = search.value
+    search.gradient_stage()
+    search.pattern_stage()
+    return KinematicPath(
+        search.best, search.power, search.rates, start_total, search.fits, search.accepted
+    )
+
+
+def _energy_j(problem: Problem, pos: FloatArray, vel: FloatArray) -> float:
+    """The propulsion energy along the slots' samples (the result's ``propulsion_energy_j``)."""
+    power = path_propulsion_power_w(SlotSamples(pos, vel), problem.propulsion)
+    return float(power.sum() * problem.slot_duration_s)
+
+
+__all__ = [
+    "KinematicPath",
+    "chord_samples",
+    "kinematic_path_search",
+    "path_power",
+    "path_search",
+    "slot_path",
+]

@@ -537,27 +537,37 @@ def _result(
 
 
 def _kinematic_result(
-    problem: Problem, outcome: AsmOutcome, bound: float | None, notes: list[str], started: _Clock
+    problem: Problem,
+    outcome: AsmOutcome,
+    bound: float | None,
+    notes: list[str],
+    started: _Clock,
+    energy_cap_j: float | None = None,
 ) -> PlanResult:
     """Issue 21: the plan's breaking points made kinematically feasible
-    (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields."""
-    from planner.kinematic_plan import kinematic_plan  # kinematics only (scipy, clarabel)
-    from planner.path_model import slot_path
+    (:func:`planner.kinematics.plan.kinematic_plan`), with the result's new fields.
+
+    ``rate_model: path``: then the path-averaged total maximised over the breaking points
+    (:func:`planner.path_model.kinematic_path_search`), every candidate refitted and
+    checked, keeping ``energy_cap_j`` (the budget, which ``problem`` does not carry here)."""
+    from planner.kinematic_plan import describe, kinematic_plan  # kinematics only (clarabel)
+    from planner.path_model import kinematic_path_search
 
     kin = kinematic_plan(problem, outcome.evaluation, notes)
     final = kin.evaluation
     result = kin.result
-    if problem.rate_model == "path":  # issue 21: the powers for the path-averaged rates
-        m = samples_per_slot(problem.slot_duration_s)
-        power, path_rates = slot_path(
-            problem, final.breaking_points_m, kin.spline.slot_samples(m)[0]
-        )
-        final = _with_power(problem, final.breaking_points_m, power)
-        result = replace(result, path_rates_bps_hz=path_rates)
+    if problem.rate_model == "path":  # issue 21: the path-averaged total, on the curve
+        found = kinematic_path_search(problem, kin.spline, energy_cap_j)
+        final = _with_power(problem, found.spline.q, found.power_w)
+        kin = describe(problem, final, found.spline)
+        result = replace(kin.result, path_rates_bps_hz=found.path_rates_bps_hz)
         bound = None
         notes.append(
-            "rate_model path: powers for the path-averaged minimum rates along the cubic "
-            "pieces (the trajectory is the breaking-point plan's); no certified bound"
+            "rate_model path: path-averaged total along the cubic pieces "
+            f"{found.start_total_bps_hz:.6g} (the breaking-point plan's trajectory, path "
+            f"powers) -> {float(found.path_rates_bps_hz.sum()):.6g} bit/s/Hz by a pattern "
+            f"search over the breaking points ({found.fits} refits of the whole horizon, "
+            f"{found.accepted} moves kept); no certified bound"
         )
     solve_time_s, kernel_load_s = started.split()
     return PlanResult(
@@ -700,14 +710,21 @@ def _plan_kinematic_budget(problem: Problem, notes: list[str], started: _Clock) 
     used = math.inf
     for _ in range(KINEMATIC_BUDGET_ROUNDS):
         round_notes = list(notes)
-        chord = replace(problem, kinematics=None, energy_budget_j=chord_budget)
+        # The chords are planned on the paper's objective: rate_model path is the search
+        # on the curve (_kinematic_result), not the chord search of _path_outcome.
+        chord = replace(
+            problem,
+            kinematics=None,
+            energy_budget_j=chord_budget,
+            rate_model="breaking_points",
+        )
         try:
             outcome, bound = _plan_with_budget(chord, round_notes)
         except Infeasible:
             if chord_budget == budget:
                 raise
             break  # the tightened chord budget is below any plan's
-        result = _kinematic_result(along, outcome, bound, round_notes, started)
+        result = _kinematic_result(along, outcome, bound, round_notes, started, budget)
         if result.propulsion_energy_j <= budget * (1.0 + ENERGY_RTOL):
             round_notes.append(
                 f"energy along the kinematic trajectory {result.propulsion_energy_j:.6g} J "
