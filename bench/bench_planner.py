@@ -518,6 +518,57 @@ def kinematics(seeds: int) -> None:
         )
 
 
+def _airspace_session(
+    config: OnlineConfig, users: list[np.ndarray], timed: tuple[list[float], list[float]] | None
+) -> None:
+    """One session of :func:`online_airspace_kinematics`, its users moving east 1 m a slot."""
+    q, v, acc = config.start_m, None, None
+    for n in range(1, config.slots + 1):
+        moved = [u + np.array([1.0 * (n - 1), 0.0]) for u in users]
+        started, cpu0 = time.perf_counter(), time.process_time()
+        d = decide(config, n, q, moved, v, acc)
+        if timed is not None:
+            timed[0].append(time.perf_counter() - started)
+            timed[1].append(time.process_time() - cpu0)
+        q, v, acc = d.breaking_point_m, d.velocity_mps, d.acceleration_mps2
+
+
+def online_airspace_kinematics(seeds: int) -> None:
+    """Issue 21: online decisions with an airspace (a disk of 8 m across the straight line)
+    and kinematics (A 2.5 m/s^2, J 5 m/s^3): median wall and CPU time, and the Python
+    calls per decision (a load-independent count, cProfile)."""
+    import cProfile
+    import pstats
+
+    print("\n== 4b. Online decisions with an airspace and kinematics (issue 21) ==")
+    for policy in ("greedy", "receding"):
+        wall: list[float] = []
+        cpu: list[float] = []
+        calls = 0.0
+        for seed in range(seeds):
+            request = paper_request(seed, slots=10, duration_s=30.0)
+            request.pop("solver")
+            request["policy"] = policy
+            request["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+            zone = {"center_m": [0.0, 0.0], "radius_m": 8.0}
+            request["airspace"] = {"no_fly": [zone], "margin_m": 1.0}
+            config = OnlineConfig.from_request(request)
+            users = [np.array([u["position_m"] for u in g["users"]]) for g in request["groups"]]
+
+            _airspace_session(config, users, None)  # warm
+            _airspace_session(config, users, (wall, cpu))
+            profile = cProfile.Profile()
+            profile.enable()
+            _airspace_session(config, users, None)
+            profile.disable()
+            calls += pstats.Stats(profile).total_calls / config.slots  # type: ignore[attr-defined]
+        print(
+            f"online {policy:>8} with airspace: median {statistics.median(wall) * 1e3:.2f} ms "
+            f"wall, {statistics.median(cpu) * 1e3:.2f} ms CPU ({len(wall)} decisions), "
+            f"{calls / seeds:.0f} Python calls per decision; target: median <= 2 ms"
+        )
+
+
 def path_model(seeds: int) -> None:
     """Issue 21: ``rate_model: path`` with kinematics, the search on the curve against the
     breaking-point plan (its own path total, and the same trajectory with the path powers
@@ -611,6 +662,7 @@ def main() -> None:
             scale(baseline)
         if args.only in (None, "kinematics"):
             kinematics(min(args.seeds, 10))
+            online_airspace_kinematics(min(args.seeds, 5))
         if args.only in (None, "path"):
             path_model(min(args.seeds, 6))
     finally:

@@ -135,6 +135,8 @@ class _Structure:
     #: The constraint matrix and the objective's pattern as Clarabel reads them.
     a_lists: _Csc
     p_lists: _Csc
+    #: The constraint matrix's entries (row, column, value), for appending rows.
+    a_coo: tuple[np.ndarray, np.ndarray, FloatArray]
     inverses: dict[bytes, FloatArray | None] = field(default_factory=dict, compare=False)
 
 
@@ -204,7 +206,14 @@ def _structure(
         soc_dense,
         _Csc.of(a_mat),
         _Csc.of(p_base),
+        _coo(a_mat),
     )
+
+
+def _coo(m: sparse.csc_matrix) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+    """A canonical CSC matrix's entries: rows, columns, values (column-major order)."""
+    cols = np.repeat(np.arange(m.shape[1]), np.diff(m.indptr))
+    return m.indices.astype(np.intp), cols, np.asarray(m.data, dtype=np.float64)
 
 
 def fit(
@@ -277,9 +286,9 @@ def fit(
     a_mat: sparse.csc_matrix | _Csc = st.a_lists
     if halfplanes is not None and len(halfplanes[0]):
         rows, rhs = _halfplane_rows(halfplanes, n_slots, origin, unit, speed * tau / 3.0)
-        a_mat = sparse.vstack([st.a_mat, rows]).tocsc()
+        a_mat = _appended(st, rows, len(rhs))
         b = np.concatenate([b, rhs])
-        cones = [*cones, clarabel.NonnegativeConeT(rows.shape[0])]
+        cones = [*cones, clarabel.NonnegativeConeT(len(rhs))]
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = 1e-9
@@ -396,40 +405,59 @@ def _halfplane_rows(
     origin: FloatArray,
     unit: float,
     reach: float,
-) -> tuple[sparse.csr_matrix, FloatArray]:
+) -> tuple[tuple[np.ndarray, np.ndarray, FloatArray], FloatArray]:
     """``normal . P >= offset`` for the control points P of each listed slot, as rows of
-    ``b - A z >= 0`` (z the scaled variables; ``reach`` = V tau / 3 in metres per unit v)."""
+    ``b - A z >= 0`` (z the scaled variables; ``reach`` = V tau / 3 in metres per unit v):
+    the rows' entries (row, column, value) and right-hand sides.
+
+    A segment's control points are ``q[s]``, ``q[s] + reach v[s]``, ``q[s+1] - reach
+    v[s+1]`` and ``q[s+1]``; a fixed end point (q[0] or q[N] alone) gives no row."""
     segment, normal, offset = halfplanes
     n_points = n_slots + 1
     vq = 2 * n_points
-    rows: list[int] = []
-    cols: list[int] = []
-    vals: list[float] = []
-    rhs: list[float] = []
-    for s, nrm, off in zip(segment, normal, offset, strict=True):
-        base = float(off - nrm @ origin)
-        # (point, its coefficient in units of unit, velocity point, its sign) per control point
-        for point, vpoint, sign in (
-            (s, None, 0.0),
-            (s, s, 1.0),
-            (s + 1, s + 1, -1.0),
-            (s + 1, None, 0.0),
-        ):
-            fixed = point in (0, n_slots) and vpoint is None
-            if fixed:
-                continue
-            r = len(rhs)
-            for c in range(2):
-                rows.append(r)
-                cols.append(2 * point + c)
-                vals.append(-unit * nrm[c])
-                if vpoint is not None:
-                    rows.append(r)
-                    cols.append(vq + 2 * vpoint + c)
-                    vals.append(-sign * reach * nrm[c])
-            rhs.append(-base)
-    mat = sparse.csr_matrix((vals, (rows, cols)), shape=(len(rhs), 4 * n_points))
-    return mat, np.asarray(rhs)
+    seg = np.asarray(segment, dtype=np.intp)
+    point = np.stack([seg, seg, seg + 1, seg + 1], axis=1)  # (K, 4) control points
+    has_v = np.array([False, True, True, False])
+    sign = np.array([0.0, 1.0, -1.0, 0.0])
+    keep = has_v[None, :] | ((point != 0) & (point != n_slots))
+    k_idx, j_idx = np.nonzero(keep)  # row-major: the rows in order
+    pts = point[k_idx, j_idx]
+    nrm = np.asarray(normal, dtype=np.float64)[k_idx]  # (R, 2)
+    r = np.arange(len(k_idx))
+    rows_q = np.repeat(r, 2)
+    cols_q = (2 * pts[:, None] + np.arange(2)[None, :]).ravel()
+    vals_q = (-unit * nrm).ravel()
+    with_v = has_v[j_idx]
+    rows_v = np.repeat(r[with_v], 2)
+    cols_v = (vq + 2 * pts[with_v][:, None] + np.arange(2)[None, :]).ravel()
+    vals_v = ((-sign[j_idx][with_v] * reach)[:, None] * nrm[with_v]).ravel()
+    # per row, as the dot products were taken one by one (bit for bit)
+    base = np.array([float(off - n_k @ origin) for n_k, off in zip(normal, offset, strict=True)])
+    rows = np.concatenate([rows_q, rows_v])
+    cols = np.concatenate([cols_q, cols_v])
+    vals = np.concatenate([vals_q, vals_v])
+    return (rows, cols, vals), np.asarray(-base[k_idx], dtype=np.float64)
+
+
+def _appended(
+    st: _Structure, rows: tuple[np.ndarray, np.ndarray, FloatArray], count: int
+) -> _Csc:
+    """The structure's constraint matrix with ``count`` rows appended below it, in
+    canonical CSC (columns in order, rows sorted in each; no entry is repeated)."""
+    a_rows, a_cols, a_vals = st.a_coo
+    n_rows, n_cols = st.a_mat.shape
+    all_rows = np.concatenate([a_rows, rows[0] + n_rows])
+    all_cols = np.concatenate([a_cols, rows[1]])
+    all_vals = np.concatenate([a_vals, rows[2]])
+    order = np.lexsort((all_rows, all_cols))
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(all_cols, minlength=n_cols))])
+    return _Csc(
+        all_vals[order].tolist(),
+        all_rows[order].tolist(),
+        indptr.tolist(),
+        len(order),
+        (n_rows + count, n_cols),
+    )
 
 
 #: Largest programme whose equality-constrained least squares is solved directly when

@@ -116,3 +116,48 @@ def test_an_unreachable_end_is_still_none(monkeypatch: pytest.MonkeyPatch) -> No
         monkeypatch, True, _line(200.0, slots), np.zeros(slots + 1), LIMITS, boundary
     )
     assert spline is None and ran
+
+
+@pytest.mark.parametrize("n_slots", [1, 3, 6])
+def test_airspace_rows_are_the_control_points_half_planes_appended_in_canonical_csc(
+    n_slots: int,
+) -> None:
+    """The half-plane rows (vectorised) and the matrix they are appended to, against a
+    row-by-row build of the contract (each control point of each listed slot, the fixed
+    end points q[0] and q[N] alone excepted) stacked by scipy."""
+    from scipy import sparse
+
+    rng = np.random.default_rng(n_slots)
+    k = 7
+    segment = rng.integers(0, n_slots, size=k)
+    normal = rng.normal(size=(k, 2))
+    normal[0, 1] = 0.0  # an exact zero coefficient stays an entry, as scipy keeps it
+    offset = rng.normal(size=k)
+    origin, unit, reach = np.array([3.0, -2.0]), 20.0, 20.0 / 3.0
+    n_points = n_slots + 1
+    dense_rows, rhs_ref = [], []
+    for s, nrm, off in zip(segment, normal, offset, strict=True):
+        for point, vsign in ((s, None), (s, 1.0), (s + 1, -1.0), (s + 1, None)):
+            if vsign is None and point in (0, n_slots):
+                continue
+            row = np.zeros(4 * n_points)
+            row[2 * point : 2 * point + 2] = -unit * nrm
+            if vsign is not None:
+                v = 2 * n_points + 2 * point
+                row[v : v + 2] = -vsign * reach * nrm
+            dense_rows.append(row)
+            rhs_ref.append(-(off - nrm @ origin))
+    triplets, rhs = fit_module._halfplane_rows(
+        (segment, normal, offset), n_slots, origin, unit, reach
+    )
+    np.testing.assert_array_equal(rhs, np.asarray(rhs_ref))
+    st = fit_module._structure(n_slots, True, True, True, True)
+    shape = (len(rhs), 4 * n_points)
+    rows = sparse.csr_matrix((triplets[2], (triplets[0], triplets[1])), shape=shape)
+    np.testing.assert_array_equal(rows.toarray(), np.asarray(dense_rows))
+    got = fit_module._appended(st, triplets, len(rhs)).to_scipy()
+    want = sparse.vstack([st.a_mat, rows]).tocsc()
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got.indptr, want.indptr)
+    np.testing.assert_array_equal(got.indices, want.indices)
+    np.testing.assert_array_equal(got.data, want.data)
