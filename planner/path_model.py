@@ -19,13 +19,14 @@ Neither is certified: ``upper_bound_bps_hz`` is null under this model.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from planner.airspace.zones import geometry
 from planner.errors import Infeasible
 from planner.kinematics.clearance import sampled_clearance_m
-from planner.kinematics.fit import fit, within_limits
+from planner.kinematics.fit import fit
 from planner.kinematics.path import SlotSamples, path_propulsion_power_w
 from planner.kinematics.spline import Spline, samples_per_slot
 from planner.model import BoolArray, FloatArray, normalised_gains, rates_bps_hz
@@ -191,6 +192,13 @@ class KinematicPath:
     accepted: int
 
 
+class _Candidate(NamedTuple):
+    """A refitted trajectory and its slots' sampled positions (N, m + 1, 2)."""
+
+    spline: Spline
+    position_m: FloatArray
+
+
 class _CurveSearch:
     """The state of :func:`kinematic_path_search`: the best trajectory so far, its path
     powers, rates and total, and the checks every candidate passes."""
@@ -213,11 +221,14 @@ class _CurveSearch:
     def spent(self) -> bool:
         return self.fits >= KIN_SEARCH_MAX_FITS
 
-    def refit(self, target: FloatArray) -> Spline | None:
-        """The whole horizon fitted to ``target``, when it passes every check but the rates."""
+    def refit(self, target: FloatArray) -> _Candidate | None:
+        """The whole horizon fitted to ``target``, when it passes every check but the rates.
+
+        :func:`planner.kinematics.fit.fit` returns only trajectories whose hull maxima keep
+        V, A and J (:func:`planner.kinematics.fit.within_limits`), else None."""
         self.fits += 1
         candidate = fit(target, self.weights, self.limits, self.boundary)
-        if candidate is None or not within_limits(candidate, self.limits):
+        if candidate is None:
             return None
         problem, m = self.problem, self.m
         pos, vel = candidate.slot_samples(m)
@@ -234,20 +245,20 @@ class _CurveSearch:
             )
             if checked is not None and checked[0] < checked[1]:
                 return None
-        return candidate
+        return _Candidate(candidate, pos)
 
-    def totals(self, candidates: list[Spline]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def totals(self, candidates: list[_Candidate]) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Path totals (C,) (-inf where a path-averaged minimum fails), powers and rates
         (N, C, G) of the candidates, all slots of all of them in one batch."""
         problem, rows = self.problem, self.rows
-        points = np.stack([c.q[1:] for c in candidates], axis=1)  # (N, C, 2)
-        samples = np.stack([c.slot_samples(self.m)[0] for c in candidates], axis=1)
+        points = np.stack([c.spline.q[1:] for c in candidates], axis=1)  # (N, C, 2)
+        samples = np.stack([c.position_m for c in candidates], axis=1)  # (N, C, m + 1, 2)
         power, rates, ok = path_power(
             problem, rows, _gains(problem, rows, points), _gains(problem, rows, samples)
         )
         return np.where(ok.all(axis=0), rates.sum(axis=(0, 2)), -np.inf), power, rates
 
-    def take_best(self, candidates: list[Spline]) -> bool:
+    def take_best(self, candidates: list[_Candidate]) -> bool:
         """Move to the best candidate when its path total is above the current one."""
         if not candidates:
             return False
@@ -255,7 +266,7 @@ class _CurveSearch:
         k = int(np.argmax(totals))
         if not totals[k] > self.value + RATE_ATOL:
             return False
-        self.best, self.value = candidates[k], float(totals[k])
+        self.best, self.value = candidates[k].spline, float(totals[k])
         self.power, self.rates = power[:, k], rates[:, k]
         self.accepted += 1
         return True
@@ -270,7 +281,7 @@ class _CurveSearch:
         for _ in range(KIN_GRADIENT_ROUNDS):
             if self.fits + len(inner) + KIN_LINE_HALVINGS > KIN_SEARCH_MAX_FITS:
                 return
-            probes: list[tuple[int, int, Spline]] = []
+            probes: list[tuple[int, int, _Candidate]] = []
             for n, c in inner:
                 target = self.best.q.copy()
                 target[n, c] += eps
@@ -304,7 +315,7 @@ class _CurveSearch:
         for _ in range(KIN_SEARCH_SWEEPS):
             improved = False
             for n in range(1, problem.slots):
-                candidates: list[Spline] = []
+                candidates: list[_Candidate] = []
                 for direction in _DIRECTIONS:
                     target = self.best.q.copy()
                     target[n] += h * direction
