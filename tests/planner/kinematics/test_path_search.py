@@ -131,3 +131,12 @@ def test_an_energy_budget_holds_along_the_searched_trajectory() -> None:
     assert _energy_along(result["trajectory"]) <= budget * (1 + 1e-9)
     assert result["propulsion_energy_j"] <= budget * (1 + 1e-9)
     assert result["path_total_rate_bps_hz"] >= _baseline(request) - 1e-9
+
+
+def test_a_moving_start_and_a_free_end_hold_for_the_searched_trajectory() -> None:
+    request = _request("asm", 1, None)
+    request["uav"].update({"start_velocity_mps": [5.0, 0.0], "end_velocity_mps": None})
+    request["solver"]["rate_model"] = "path"
+    result = plan_request(copy.deepcopy(request))
+    independent = _check_path_result(request, result)  # start velocity checked, end free
+    assert independent.sum() >= _baseline(request) - 1e-9
