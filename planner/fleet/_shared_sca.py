@@ -43,7 +43,7 @@ import clarabel
 import numpy as np
 
 from planner.alternation._socp import Triplets, _diagonal_csc, _new_solver, _stack_csc
-from planner.model import BoolArray, FloatArray, IntArray
+from planner.model import BoolArray, FloatArray, IntArray, sic_stronger
 
 #: The minimum rates the programmes aim at are raised by this much (bit/s/Hz), so that the
 #: solver's tolerances never leave a true rate below its minimum.
@@ -71,7 +71,7 @@ def coefficients(
     h = _server_gains(gains_knu, assoc)
     group_gain = np.where(present, h.min(axis=-1), 0.0)
     same = assoc[:, :, None] == assoc[:, None, :]  # [n, g, j]
-    stronger = same & (group_gain[:, None, :] > group_gain[:, :, None]) & present[:, None, :]
+    stronger = same & sic_stronger(group_gain) & present[:, None, :]  # planner.model's order
     # gains of j's server at g's users: gains_knu[assoc[n, j], n, g, u] -> [n, g, u, j]
     cross = gains_knu[
         assoc[:, None, None, :],

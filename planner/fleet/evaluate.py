@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner.evaluation import trajectory_gains
-from planner.model import FloatArray, IntArray, rates_bps_hz
+from planner.model import FloatArray, IntArray, rates_bps_hz, sic_stronger
 
 if TYPE_CHECKING:
     from planner.fleet.problem import FleetProblem
@@ -75,7 +75,7 @@ def shared_rates(
     group_gain = np.where(present, h_own.min(axis=-1), 0.0)  # (N, G)
     own_power = power[assoc, n_idx, g_idx]  # (N, G)
     same_uav = assoc[:, :, None] == assoc[:, None, :]  # (N, g, j)
-    stronger = same_uav & (group_gain[:, None, :] > group_gain[:, :, None])
+    stronger = same_uav & sic_stronger(group_gain)  # planner.model's SIC order
     intra = np.einsum("ngj,nj->ng", stronger.astype(np.float64), own_power)
     sinr = own_power[..., None] * h_own / (h_own * intra[..., None] + others + 1.0)
     rates = np.log2(1.0 + sinr).min(axis=-1)

@@ -120,7 +120,9 @@ def slot_rates(
             continue
         k = server[g]
         own = [j for j in range(n_groups) if server[j] == k and users[j]]
-        stronger = sum(power_w[k][j] for j in own if group_gain[k][j] > group_gain[k][g])
+        # the SIC order: the larger gain, on an exact tie the lower index (planner.model)
+        gg = group_gain[k]
+        stronger = sum(power_w[k][j] for j in own if gg[j] > gg[g] or (gg[j] == gg[g] and j < g))
         best = math.inf
         for u in range(len(users[g])):
             h = gain[k][g][u]
