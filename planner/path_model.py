@@ -203,7 +203,13 @@ class _CurveSearch:
     """The state of :func:`kinematic_path_search`: the best trajectory so far, its path
     powers, rates and total, and the checks every candidate passes."""
 
-    def __init__(self, problem: Problem, spline: Spline, energy_cap_j: float | None) -> None:
+    def __init__(
+        self,
+        problem: Problem,
+        spline: Spline,
+        energy_cap_j: float | None,
+        start_power_w: FloatArray | None,
+    ) -> None:
         self.problem = problem
         self.m = samples_per_slot(problem.slot_duration_s)
         self.rows = np.arange(problem.slots)
@@ -214,8 +220,24 @@ class _CurveSearch:
         self.cap = None if energy_cap_j is None else max(energy_cap_j, start_energy)
         # raises Infeasible when the start's path averages cannot meet the minimums
         self.power, self.rates = slot_path(problem, spline.q, pos)
+        if start_power_w is not None:
+            self._keep_better_start_powers(pos, start_power_w)
         self.best, self.value = spline, float(self.rates.sum())
         self.fits = self.accepted = 0
+
+    def _keep_better_start_powers(self, pos: FloatArray, power_w: FloatArray) -> None:
+        """Per slot, the start's own powers (the breaking-point plan's) where they meet the
+        path-averaged minimums and give a larger path-averaged slot total."""
+        problem, rows = self.problem, self.rows
+        gains = _gains(problem, rows, pos)  # (N, m + 1, G)
+        flat = rates_bps_hz(gains, np.asarray(power_w)[:, None, :])
+        k = flat.shape[-2]
+        rates = (flat.sum(axis=-2) - 0.5 * (flat[..., 0, :] + flat[..., -1, :])) / (k - 1)
+        required = np.where(problem.present, problem.min_rate_bps_hz, 0.0)
+        ok = np.all(required - rates <= RATE_ATOL, axis=-1)
+        better = ok & (rates.sum(axis=-1) > self.rates.sum(axis=-1))
+        self.power = np.where(better[:, None], power_w, self.power)
+        self.rates = np.where(better[:, None], rates, self.rates)
 
     @property
     def spent(self) -> bool:
@@ -332,7 +354,10 @@ class _CurveSearch:
 
 
 def kinematic_path_search(
-    problem: Problem, spline: Spline, energy_cap_j: float | None = None
+    problem: Problem,
+    spline: Spline,
+    energy_cap_j: float | None = None,
+    start_power_w: FloatArray | None = None,
 ) -> KinematicPath:
     r"""With kinematics: the path-averaged total maximised over the breaking points.
 
@@ -354,10 +379,13 @@ def kinematic_path_search(
     forward-difference gradient of the path total in ``q[1..N-1]`` (a halving line
     search each), then a pattern search (each point in turn in eight directions, the
     best of them kept, the step halving after a sweep without a gain).  The start is
-    scored the same way, so the result is never below it.
+    scored the same way, so the result is never below it; with ``start_power_w`` (the
+    breaking-point plan's powers) a start slot keeps those where they meet the
+    path-averaged minimums and give more, so the result is not below that plan's path
+    total either.
     """
     assert problem.kinematics is not None
-    search = _CurveSearch(problem, spline, energy_cap_j)
+    search = _CurveSearch(problem, spline, energy_cap_j, start_power_w)
     start_total = search.value
     search.gradient_stage()
     search.pattern_stage()

@@ -557,15 +557,16 @@ def _kinematic_result(
     final = kin.evaluation
     result = kin.result
     if problem.rate_model == "path":  # issue 21: the path-averaged total, on the curve
-        found = kinematic_path_search(problem, kin.spline, energy_cap_j)
+        found = kinematic_path_search(problem, kin.spline, energy_cap_j, final.power_w)
         final = _with_power(problem, found.spline.q, found.power_w)
         kin = describe(problem, final, found.spline)
         result = replace(kin.result, path_rates_bps_hz=found.path_rates_bps_hz)
         bound = None
         notes.append(
             "rate_model path: path-averaged total along the cubic pieces "
-            f"{found.start_total_bps_hz:.6g} (the breaking-point plan's trajectory, path "
-            f"powers) -> {float(found.path_rates_bps_hz.sum()):.6g} bit/s/Hz by a pattern "
+            f"{found.start_total_bps_hz:.6g} (the breaking-point plan's trajectory, per slot "
+            "the better of its powers and the path powers) -> "
+            f"{float(found.path_rates_bps_hz.sum()):.6g} bit/s/Hz by a gradient and pattern "
             f"search over the breaking points ({found.fits} refits of the whole horizon, "
             f"{found.accepted} moves kept); no certified bound"
         )

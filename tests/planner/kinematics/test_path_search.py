@@ -41,13 +41,18 @@ def _slot_samples(result: dict[str, Any], slots: int) -> np.ndarray:
 
 def _baseline(request: dict[str, Any]) -> float:
     """The re-chosen-powers baseline: the breaking-point plan's trajectory, path powers."""
+    return _baselines(request)[0]
+
+
+def _baselines(request: dict[str, Any]) -> tuple[float, float]:
+    """The re-chosen-powers baseline, and the breaking-point plan's own path total."""
     plain = copy.deepcopy(request)
     plain["solver"].pop("rate_model", None)
     result = plan_request(plain)
     problem = problem_from_request(plain)
     q = np.asarray(result["breaking_points_m"])
     _, rates = slot_path(problem, q, _slot_samples(result, problem.slots))
-    return float(rates.sum())
+    return float(rates.sum()), float(result["path_total_rate_bps_hz"])
 
 
 def _check_path_result(request: dict[str, Any], result: dict[str, Any]) -> np.ndarray:
@@ -85,10 +90,17 @@ def test_the_path_total_never_falls_below_the_rechosen_powers_baseline(
     request["solver"]["rate_model"] = "path"
     result = plan_request(copy.deepcopy(request))
     independent = _check_path_result(request, result)
-    baseline = _baseline(request)
-    assert independent.sum() >= baseline - 1e-9
-    note = next(n for n in result["notes"] if n.startswith("rate_model path"))
-    assert f"{baseline:.6g}" in note  # the search starts from the baseline
+    rechosen, own = _baselines(request)
+    assert independent.sum() >= rechosen - 1e-9
+    # the breaking-point plan's path total (its own powers, where they keep the path
+    # minimums) is not beaten by the path model's start either
+    plain = copy.deepcopy(request)
+    plain["solver"].pop("rate_model")
+    plain_result = plan_request(plain)
+    plain_path = _path_rates(plain, plain_result, _slot_samples(plain_result, 8))
+    if plain_path.min() >= request["groups"][0]["min_rate_bps_hz"]:
+        assert independent.sum() >= own - 1e-9
+    assert any(n.startswith("rate_model path") for n in result["notes"])
 
 
 def test_the_search_gains_on_the_paper_instance() -> None:
