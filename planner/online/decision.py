@@ -215,8 +215,10 @@ def _kinematic_decision(
     boundary = Boundary(previous_m, velocity, accel, config.end_m, kin.end_velocity_mps, True)
     shrink = 1.0 - TAIL_MARGIN * np.arange(remaining) / total
     m = samples_per_slot(config.slot_duration_s)
+    known: float | None = None  # the decided piece's clearance, when the fit checked it
     if config.airspace is not None:
-        spline = _airspace_fit(config, target, weights, boundary, shrink, m)
+        fitted = _airspace_fit(config, target, weights, boundary, shrink, m)
+        spline, known = (None, None) if fitted is None else fitted
     else:
         spline = fit(target, weights, config.kinematic_limits(), boundary, shrink)
     if spline is None:
@@ -234,8 +236,8 @@ def _kinematic_decision(
         raise _slot_infeasible(config, n, gains)
     piece = Spline(spline.q[:2], spline.v[:2], spline.tau)
     segment = piece.sample_slot(1, m)
-    clearance = None
-    if config.airspace is not None:
+    clearance = known
+    if config.airspace is not None and known is None:
         clearance = _piece_clearance(config, n, segment)
     power = float(
         path_propulsion_power_w(
@@ -263,8 +265,9 @@ def _airspace_fit(
     boundary: Boundary,
     shrink: FloatArray,
     m: int,
-) -> Spline | None:
-    r"""The online fit with an airspace; None when no piece from the previous state keeps clear.
+) -> tuple[Spline, float | None] | None:
+    r"""The online fit with an airspace and its decided piece's certified clearance (None when
+    not checked clear: the caller checks it); None when no fit exists.
 
     Targets, in order: today's decision then the shortest allowed path from it to the
     end; and, when no trajectory near that keeps clear (a greedy point that lingered
@@ -304,16 +307,20 @@ def _airspace_fit(
         targets.append(candidate)
         halfplanes = _start_halfplanes(config, candidate, boundary, m)
         spline = fit(candidate, weights, limits, boundary, shrink, halfplanes=halfplanes)
-        if spline is not None and _piece_clear(config, spline, m):
-            return spline
+        if spline is not None:
+            clear, clearance = _piece_clear(config, spline, m)
+            if clear:
+                return spline, clearance
     fits: list[Spline] = []
     for candidate in targets or [target]:
         spline = fit(candidate, weights, limits, boundary, shrink)
-        if spline is not None and _piece_clear(config, spline, m):
-            return spline
         if spline is not None:
+            clear, clearance = _piece_clear(config, spline, m)
+            if clear:
+                return spline, clearance
             fits.append(spline)
-    return fits[0] if fits else None  # not clear: _piece_clearance names the airspace
+    # not clear: the decision's _piece_clearance names the airspace
+    return (fits[0], None) if fits else None
 
 
 def _start_halfplanes(
@@ -336,14 +343,16 @@ def _start_halfplanes(
     return seg[keep], normal[keep], offset[keep]
 
 
-def _piece_clear(config: OnlineConfig, spline: Spline, m: int) -> bool:
-    """Whether the first piece of ``spline`` keeps every point clear (sampled check)."""
+def _piece_clear(config: OnlineConfig, spline: Spline, m: int) -> tuple[bool, float | None]:
+    """Whether the first piece of ``spline`` keeps every point clear (sampled check), and
+    its certified clearance when it does (:func:`_piece_clearance` of the same samples,
+    kept so that the decision does not compute it again)."""
     try:
         piece = Spline(spline.q[:2], spline.v[:2], spline.tau)
-        _piece_clearance(config, 0, piece.sample_slot(1, m))
+        clearance = _piece_clearance(config, 0, piece.sample_slot(1, m))
     except KinematicsInfeasible:
-        return False
-    return True
+        return False, None
+    return True, clearance
 
 
 def _piece_clearance(config: OnlineConfig, slot: int, segment: Samples) -> float | None:
