@@ -239,10 +239,6 @@ class _CurveSearch:
         self.power = np.where(better[:, None], power_w, self.power)
         self.rates = np.where(better[:, None], rates, self.rates)
 
-    @property
-    def spent(self) -> bool:
-        return self.fits >= KIN_SEARCH_MAX_FITS
-
     def refit(self, target: FloatArray) -> _Candidate | None:
         """The whole horizon fitted to ``target``, when it passes every check but the rates.
 
@@ -337,6 +333,8 @@ class _CurveSearch:
         for _ in range(KIN_SEARCH_SWEEPS):
             improved = False
             for n in range(1, problem.slots):
+                if self.fits + len(_DIRECTIONS) > KIN_SEARCH_MAX_FITS:
+                    return
                 candidates: list[_Candidate] = []
                 for direction in _DIRECTIONS:
                     target = self.best.q.copy()
@@ -345,8 +343,6 @@ class _CurveSearch:
                     if candidate is not None:
                         candidates.append(candidate)
                 improved |= self.take_best(candidates)
-                if self.spent:
-                    return
             if not improved:
                 h /= 2.0
                 if h < KIN_SEARCH_MIN_STEP * problem.max_step_m:

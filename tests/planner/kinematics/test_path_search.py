@@ -11,12 +11,13 @@ the path powers chosen again (:func:`planner.path_model.slot_path`).
 from __future__ import annotations
 
 import copy
+import re
 from typing import Any
 
 import numpy as np
 import pytest
 
-from planner.path_model import slot_path
+from planner.path_model import KIN_SEARCH_MAX_FITS, slot_path
 from planner.plan import plan_request
 from planner.problem import problem_from_request
 from tests.planner.conftest import paper_request
@@ -100,7 +101,9 @@ def test_the_path_total_never_falls_below_the_rechosen_powers_baseline(
     plain_path = _path_rates(plain, plain_result, _slot_samples(plain_result, 8))
     if plain_path.min() >= request["groups"][0]["min_rate_bps_hz"]:
         assert independent.sum() >= own - 1e-9
-    assert any(n.startswith("rate_model path") for n in result["notes"])
+    note = next(n for n in result["notes"] if n.startswith("rate_model path"))
+    refits = int(re.search(r"\((\d+) refits", note).group(1))  # type: ignore[union-attr]
+    assert 0 < refits <= KIN_SEARCH_MAX_FITS
 
 
 def test_the_search_gains_on_the_paper_instance() -> None:
