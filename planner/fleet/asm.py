@@ -61,6 +61,7 @@ from planner.evaluation import (
     trajectory_gains,
     within_energy_budget,
 )
+from planner.fleet._prioritised import Uav, prioritised
 from planner.fleet._shared_sca import shared_power
 from planner.fleet.evaluate import chord_min_distances, fleet_rates, user_gains
 from planner.fleet.problem import FleetProblem
@@ -401,12 +402,21 @@ def simple_start(fp: FleetProblem) -> FleetState:
         # Straight lines that cross: the global method's separation repair pushes them apart.
         steps = np.array([p.max_step_m for p in fp.uavs])
         repaired = repair(q_m, steps, fp.min_separation_m)
+        if repaired is None or not all(_path_ok(p, repaired[k]) for k, p in enumerate(fp.uavs)):
+            # the complete fallback: each UAV in turn round the lines fixed before it
+            lines = [Uav(p, None, q_m[k]) for k, p in enumerate(fp.uavs)]
+            repaired = prioritised(
+                lines,
+                fp.min_separation_m,
+                lambda q: all(_path_ok(p, q[k]) for k, p in enumerate(fp.uavs)),
+            )
         if repaired is None or min_separation_m(repaired) < fp.min_separation_m * (
             1 - SEPARATION_RTOL
         ):
             raise NoSimpleStart(
                 "fleet asm start: the straight lines come closer than min_separation_m and "
-                "the separation repair found no way round (try solver.method global)"
+                "neither the separation repair nor prioritised re-planning found a way round "
+                "(try solver.method global)"
             )
         q_m = repaired
     if not all(_path_ok(p, q_m[k]) for k, p in enumerate(fp.uavs)):

@@ -37,6 +37,7 @@ import numpy as np
 from planner.energy import flight_energy
 from planner.errors import Infeasible, InvalidProblem, PlannerError
 from planner.evaluation import evaluate, straight_line, trajectory_gains
+from planner.fleet._prioritised import Uav, forced_conflict, prioritised
 from planner.fleet.association import (
     ENUMERATION_LIMIT,
     Candidate,
@@ -221,6 +222,7 @@ def _evaluate(
 
 def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     """``global`` (module docstring); the result without its solve time."""
+    _refuse_forced(fp)
     slot_bounds = subset_bounds(fp)
     subplans = _Subplans(fp)
     candidates, exact = search(fp, slot_bounds.sum(axis=-1), subplans.score, KEEP)
@@ -306,9 +308,53 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             "no repair is built for kinematic trajectories (every association planned "
             "came closer)"
             if _kinematic(fp)
-            else "the separation repair found no paths that keep it and every minimum rate"
+            else "neither the local separation repair (pushes, time shifts) nor prioritised "
+            "re-planning (each UAV in turn around the paths fixed before it, on a lattice of "
+            "its reachable set, every priority order tried) found paths that keep it, the "
+            "airspace and every minimum rate; " + _why_apart(fp, worst)
         ),
     )
+
+
+def _why_apart(fp: FleetProblem, worst: Violation) -> str:
+    """Why the pair stays close: whether separated paths exist at all when the minimum
+    rates are ignored (prioritised planning from the straight lines), and the pair's spare
+    path (``N S_max`` less the start-to-end distance)."""
+    lines = [Uav(p, None, straight_line(p)) for p in fp.uavs]
+    allowed = prioritised(
+        lines, fp.min_separation_m, lambda q: all(_allowed(p, q[k]) for k, p in enumerate(fp.uavs))
+    )
+    spare = []
+    for k in (worst.first, worst.second):
+        p = fp.uavs[k]
+        length = p.slots * p.max_step_m - float(np.linalg.norm(p.end_m - p.start_m))
+        spare.append(f"{fp.names[k]!r} {length:.3g} m")
+    if allowed is not None:
+        return (
+            "separated paths exist when the minimum rates are ignored, so the minimum rates "
+            "(with the UAVs' own paths kept near their groups) are what cannot hold together"
+        )
+    return (
+        "no separated paths were found even ignoring the minimum rates: each UAV may fly "
+        f"only so much beyond its straight line (spare path: {', '.join(spare)}) to wait or "
+        "detour"
+    )
+
+
+def _refuse_forced(fp: FleetProblem) -> None:
+    """Infeasible when the ends force a conflict (:func:`forced_conflict`): a pair that no
+    speed-limited flight between its starts and ends can keep ``d`` apart."""
+    forced = forced_conflict(fp.uavs, fp.min_separation_m)
+    if forced is not None:
+        i, j, t = forced
+        raise Infeasible(
+            [],
+            0.0,
+            f"UAVs {fp.names[i]!r} and {fp.names[j]!r} cannot keep min_separation_m "
+            f"{fp.min_separation_m:g}: their starts, ends and speeds force it; at t = {t:.6g} s "
+            "every point either can reach (from its start, still reaching its end in time) "
+            "is closer than that to every point the other can reach",
+        )
 
 
 def _repaired(
@@ -340,7 +386,31 @@ def _repaired(
         evaluated = _evaluate(fp, repaired, assoc)
         if evaluated is not None:
             return (repaired, *evaluated)
-    return None
+    return _prioritised_repair(fp, q, assoc, masks)
+
+
+def _prioritised_repair(
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, masks: list[int]
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """The complete fallback of the repair: prioritised planning on each UAV's reachable
+    lattice (:mod:`planner.fleet._prioritised`), the first order whose paths keep the
+    airspace and every minimum rate."""
+    found: list[tuple[FloatArray, FloatArray]] = []
+
+    def accept(paths: FloatArray) -> bool:
+        if not all(_allowed(p, paths[k]) for k, p in enumerate(fp.uavs)):
+            return False
+        evaluated = _evaluate(fp, paths, assoc)
+        if evaluated is not None:
+            found.append(evaluated)
+        return evaluated is not None
+
+    uavs = [
+        Uav(p, sub_problem(p, m) if m else None, q[k])
+        for k, (p, m) in enumerate(zip(fp.uavs, masks, strict=True))
+    ]
+    paths = prioritised(uavs, fp.min_separation_m, accept)
+    return None if paths is None else (paths, *found[-1])
 
 
 def _checked_bound(

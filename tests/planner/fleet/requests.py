@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,39 @@ PAPER = Path(__file__).resolve().parents[3] / "planner" / "examples" / "paper.js
 def paper_request() -> dict[str, Any]:
     """The paper example (one UAV, three groups of five users)."""
     return json.loads(PAPER.read_text())
+
+
+def ends_apart(uavs: list[dict[str, Any]], d: float) -> bool:
+    """Every two UAVs' starts, and every two ends, at least ``d`` (1 % more) apart."""
+    return all(
+        math.dist(uavs[i][key], uavs[j][key]) >= d * 1.01
+        for key in ("start_m", "end_m")
+        for i in range(len(uavs))
+        for j in range(i)
+    )
+
+
+def off_degenerate(uavs: list[dict[str, Any]], groups: list[dict[str, Any]]) -> bool:
+    """Off the model's degenerate cases, each pinned in tests/planner/test_degenerate_cases.py:
+    two groups of exactly equal gain (the strict SIC order lets them not interfere) and a
+    user exactly below a hovering UAV."""
+    points = [tuple(u["position_m"]) for g in groups for u in g["users"]]
+    hover = [tuple(u["start_m"]) for u in uavs] + [tuple(u["end_m"]) for u in uavs]
+    return all(math.dist(a, b) > 1e-3 for i, a in enumerate(points) for b in points[:i] + hover)
+
+
+def small_fleet(
+    uavs: list[dict[str, Any]], groups: list[dict[str, Any]], d: float, bands: str, slots: int
+) -> dict[str, Any]:
+    """The hypothesis tests' request: 2 s slots, a strong channel, ``global``."""
+    return {
+        "uavs": uavs,
+        "fleet": {"bands": bands, "min_separation_m": d},
+        "horizon": {"duration_s": 2.0 * slots, "slots": slots},
+        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "groups": groups,
+        "solver": {"method": "global"},
+    }
 
 
 def fleet_request(

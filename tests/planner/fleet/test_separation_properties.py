@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, assume, event, given, note, settings
 from hypothesis import strategies as st
 
 import planner
+from tests.planner.fleet.requests import ends_apart, off_degenerate, small_fleet
 from tests.utils.fleet_check import check_fleet_result, fleet_planner_present
 
 coordinate = st.floats(-60.0, 60.0, allow_nan=False).map(lambda v: round(v, 3))
@@ -50,10 +51,7 @@ def fleet_requests(draw: Any) -> dict[str, Any]:
                 "max_power_w": draw(st.sampled_from([1.0, 2.0])),
             }
         )
-    for key in ("start_m", "end_m"):
-        for i in range(k):
-            for j in range(i):
-                assume(math.dist(uavs[i][key], uavs[j][key]) >= d * 1.01)
+    assume(ends_apart(uavs, d))
     groups = [
         {
             "name": f"g{g}",
@@ -65,21 +63,9 @@ def fleet_requests(draw: Any) -> dict[str, Any]:
         }
         for g in range(draw(st.integers(2, 3)))
     ]
-    # Off the model's degenerate cases, each pinned in tests/planner/test_degenerate_cases.py:
-    # two groups of exactly equal gain (the strict SIC order lets them not interfere) and a
-    # user exactly below a hovering UAV.
-    points = [tuple(u["position_m"]) for g in groups for u in g["users"]]
-    hover = [tuple(u["start_m"]) for u in uavs] + [tuple(u["end_m"]) for u in uavs]
-    for i, a in enumerate(points):
-        assume(all(math.dist(a, b) > 1e-3 for b in points[:i] + hover))
-    return {
-        "uavs": uavs,
-        "fleet": {"bands": draw(st.sampled_from(["orthogonal", "shared"])), "min_separation_m": d},
-        "horizon": {"duration_s": duration_s, "slots": slots},
-        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
-        "groups": groups,
-        "solver": {"method": "global"},
-    }
+    assume(off_degenerate(uavs, groups))
+    bands = draw(st.sampled_from(["orthogonal", "shared"]))
+    return small_fleet(uavs, groups, d, bands, slots)
 
 
 # Needs the fleet planner (issue 25, branch fleetplan): skipped, loudly, without it.
