@@ -27,6 +27,7 @@ rates.  With ``reassociate`` the per-slot subset bounds are maximised slot by sl
 from __future__ import annotations
 
 import importlib
+import itertools
 import time
 from collections.abc import Mapping
 from dataclasses import replace
@@ -256,7 +257,10 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     worst: Violation | None = None
     steps = np.array([p.max_step_m for p in fp.uavs])
     bound = None
-    for cand in ranked:
+    # Every candidate with the local repair first (today's plans), then, only when none
+    # is repaired, every candidate again with the complete fallback.
+    passes = [False] if _kinematic(fp) else [False, True]
+    for complete, cand in itertools.product(passes, ranked):
         found = _paths(fp, subplans, cand)
         if found is None:
             continue
@@ -272,12 +276,22 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             evaluated = _evaluate(fp, q, assoc)
             fixed = None if evaluated is None else (q, *evaluated)
         else:
-            fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+            masks = _masks(cand.association, fp.n_uavs)
+            fixed = (
+                _prioritised_repair(fp, q, assoc, masks)
+                if complete
+                else _repaired(fp, q, assoc, steps, masks)
+            )
         if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
         repaired, power, rates = fixed
         moved = not np.array_equal(repaired, q)
+        if complete:
+            notes.append(
+                "separation: the local repair kept no candidate apart; prioritised "
+                "re-planning did (each UAV in turn around the paths fixed before it)"
+            )
         if moved:
             notes.append(
                 f"separation repair moved the paths: total {total:.6g} -> "
@@ -386,7 +400,7 @@ def _repaired(
         evaluated = _evaluate(fp, repaired, assoc)
         if evaluated is not None:
             return (repaired, *evaluated)
-    return _prioritised_repair(fp, q, assoc, masks)
+    return None
 
 
 def _prioritised_repair(
@@ -395,9 +409,16 @@ def _prioritised_repair(
     """The complete fallback of the repair: prioritised planning on each UAV's reachable
     lattice (:mod:`planner.fleet._prioritised`), the first order whose paths keep the
     airspace and every minimum rate."""
+    if closest_violation(q, fp.min_separation_m) is None:
+        return None  # apart already: the local pass judged these paths
     found: list[tuple[FloatArray, FloatArray]] = []
+    judged: set[bytes] = set()
 
     def accept(paths: FloatArray) -> bool:
+        key = paths.tobytes()
+        if key in judged:
+            return False
+        judged.add(key)
         if not all(_allowed(p, paths[k]) for k, p in enumerate(fp.uavs)):
             return False
         evaluated = _evaluate(fp, paths, assoc)

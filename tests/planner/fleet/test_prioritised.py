@@ -79,10 +79,21 @@ def test_the_local_repair_failing_falls_back_to_prioritised_planning(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     calls = _counting(monkeypatch)
-    request = swapped(1, "orthogonal")  # the local pushes and time shifts fail here
+    request = three_crossing(1, "orthogonal", speed_mps=11.0)  # local repair fails here
     result = plan_request(request)
     check_fleet_result(request, result)
     assert calls, "the fallback was not needed: pick another case"
+    assert any("prioritised re-planning did" in note for note in result["notes"])
+
+
+def test_what_the_local_repair_plans_is_planned_as_before(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    calls = _counting(monkeypatch)
+    request = swapped(1, "orthogonal")  # one candidate fails locally, the next is repaired
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    assert not calls
 
 
 @pytest.mark.parametrize("bands", ["orthogonal", "shared"])
