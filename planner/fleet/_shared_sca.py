@@ -266,9 +266,8 @@ def totals_search(
     fractions = np.concatenate([fractions, own[None]], axis=0)
     # The optimum usually holds some UAVs at the least total their groups' minimum rates
     # allow (given the others'): each grid point also with one, then two UAVs there.
-    values, powers, least = _closed_forms(
-        gains_knu, present, assoc, target_bps_hz, budgets, fractions
-    )
+    forms = _ClosedForms(gains_knu, present, assoc, target_bps_hz, budgets)
+    values, powers, least = forms(fractions)
     sets = [(fractions, values, powers)]
     frontier = [(fractions, least, -1)]
     for _ in range(min(2, len(active) - 1)):
@@ -277,7 +276,7 @@ def totals_search(
             for k in active[active > after]:
                 moved = base.copy()
                 moved[..., k] = np.minimum(base_least[..., k] * (1.0 + 1e-10), 1.0)
-                v, p, lst = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, moved)
+                v, p, lst = forms(moved)
                 sets.append((moved, v, p))
                 grown.append((moved, lst, k))
         frontier = grown
@@ -289,111 +288,106 @@ def totals_search(
     values = np.stack([v[i, slot] for (_, v, _), i in zip(sets, tops, strict=True)])
     powers = np.stack([p[i, slot] for (_, _, p), i in zip(sets, tops, strict=True)])
     order = np.argsort(-values, axis=0, kind="stable")
-    value = np.full(n_slots, -np.inf)
-    power = p_min.copy()
-    for m in range(min(REFINE_STARTS, len(values))):
-        pick = order[m]
-        v, p = _refine(
-            gains_knu,
-            present,
-            assoc,
-            target_bps_hz,
-            budgets,
-            active,
-            fractions[pick, slot],
-            values[pick, slot],
-            powers[pick, slot],
-        )
-        better = v > value
-        value = np.where(better, v, value)
-        power = np.where(better[:, None], p, power)
+    picks = order[: min(REFINE_STARTS, len(values))]  # (S, N): the starts of every slot
+    v, p = _refine(forms, active, fractions[picks, slot], values[picks, slot], powers[picks, slot])
+    # The first start of the largest value (as one start after the other, strictly better).
+    best = np.argmax(v, axis=0)
+    value, power = v[best, slot], p[best, slot]
     return np.where(np.isfinite(value)[:, None], power, p_min)
 
 
 def _refine(
-    gains_knu: FloatArray,
-    present: BoolArray,
-    assoc: IntArray,
-    target_bps_hz: FloatArray,
-    budgets: FloatArray,
+    forms: _ClosedForms,
     active: IntArray,
     frac: FloatArray,
     value: FloatArray,
     power: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
-    """Coordinate search of :func:`totals_search` from ``frac`` (N, K): values and powers."""
-    n_slots, n_uavs = frac.shape
-    slot = np.arange(n_slots)
-    step = np.full((n_slots, n_uavs), 0.05)
+    """Coordinate search of :func:`totals_search` from every start at once: ``frac``
+    (S, N, K), ``value`` (S, N), ``power`` (S, N, G); each start's own search (the same
+    moves as alone), values and powers (S, N), (S, N, G) at its end."""
+    n_starts, n_slots, n_uavs = frac.shape
+    start_i = np.arange(n_starts)[:, None]
+    slot_i = np.arange(n_slots)[None, :]
+    step = np.full((n_starts, n_slots, n_uavs), 0.05)
+    n_moves = 2 * len(active)
     for _ in range(REFINE_ROUNDS):
-        trials = []
-        for k in active:
-            for sign in (1.0, -1.0):
-                moved = frac.copy()
-                moved[:, k] = np.clip(moved[:, k] + sign * step[:, k], 0.0, 1.0)
-                trials.append(moved)
-        t_frac = np.stack(trials)
-        t_val, t_pow, t_least = _closed_forms(
-            gains_knu, present, assoc, target_bps_hz, budgets, t_frac
-        )
+        t_frac = np.repeat(frac[:, None], n_moves, axis=1)  # (S, T, N, K)
+        for i, k in enumerate(active):
+            t_frac[:, 2 * i, :, k] = np.clip(frac[..., k] + step[..., k], 0.0, 1.0)
+            t_frac[:, 2 * i + 1, :, k] = np.clip(frac[..., k] - step[..., k], 0.0, 1.0)
+        flat = t_frac.reshape(n_starts * n_moves, n_slots, n_uavs)
+        t_val, t_pow, t_least = forms(flat)
         # The same moves with every other UAV at its least total for them (a move along
         # the ridge where their groups sit at their minimum rates).
-        snapped = np.minimum(t_least * (1.0 + 1e-10), 1.0)
-        for i in range(len(trials)):
-            k = active[i // 2]
-            keep = snapped[i].copy()
-            keep[:, k] = t_frac[i][:, k]
-            snapped[i] = keep
-        s_val, s_pow, _ = _closed_forms(gains_knu, present, assoc, target_bps_hz, budgets, snapped)
-        t_frac = np.concatenate([t_frac, snapped])
-        t_val = np.concatenate([t_val, s_val])
-        t_pow = np.concatenate([t_pow, s_pow])
-        pick = np.argmax(t_val, axis=0)
-        improved = t_val[pick, slot] > value
-        frac = np.where(improved[:, None], t_frac[pick, slot], frac)
-        power = np.where(improved[:, None], t_pow[pick, slot], power)
-        value = np.where(improved, t_val[pick, slot], value)
-        step = np.where(improved[:, None], step, 0.5 * step)
+        snapped = np.minimum(t_least * (1.0 + 1e-10), 1.0).reshape(t_frac.shape)
+        for i, k in enumerate(active):
+            snapped[:, 2 * i : 2 * i + 2, :, k] = t_frac[:, 2 * i : 2 * i + 2, :, k]
+        s_val, s_pow, _ = forms(snapped.reshape(flat.shape))
+        shape = (n_starts, n_moves, n_slots)
+        t_frac = np.concatenate([t_frac, snapped], axis=1)
+        t_val = np.concatenate([t_val.reshape(shape), s_val.reshape(shape)], axis=1)
+        t_pow = np.concatenate([t_pow.reshape(*shape, -1), s_pow.reshape(*shape, -1)], axis=1)
+        pick = np.argmax(t_val, axis=1)  # (S, N)
+        best = t_val[start_i, pick, slot_i]
+        improved = best > value
+        frac = np.where(improved[..., None], t_frac[start_i, pick, slot_i], frac)
+        power = np.where(improved[..., None], t_pow[start_i, pick, slot_i], power)
+        value = np.where(improved, best, value)
+        step = np.where(improved[..., None], step, 0.5 * step)
     return value, power
 
 
-def _closed_forms(
-    gains_knu: FloatArray,
-    present: BoolArray,
-    assoc: IntArray,
-    target_bps_hz: FloatArray,
-    budgets: FloatArray,
-    fractions: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Values (C, N) and powers (C, N, G) of the closed form at the totals ``fractions``
-    (C, N, K) of the budgets (``-inf`` where infeasible), and each UAV's least total
-    (C, N, K, a fraction) given the others'; see :func:`totals_search`."""
-    n_uavs, n_slots, n_groups, _ = gains_knu.shape
-    totals = fractions * budgets  # (C, N, K)
-    slot_i = np.arange(n_slots)[:, None]
-    group_i = np.arange(n_groups)[None, :]
-    heard = np.einsum("cnk,kngu->cngu", totals, gains_knu)  # every UAV's power at every user
-    h = gains_knu[assoc, slot_i, group_i]  # (N, G, U)
-    own = np.take_along_axis(totals, np.broadcast_to(assoc, totals.shape[:1] + assoc.shape), 2)
-    interference = heard - own[..., None] * h  # the other UAVs only
-    effective = np.where(present, (h / (1.0 + interference)).min(axis=-1), 0.0)  # (C, N, G)
-    group_gain = np.where(present, h.min(axis=-1), 0.0)
-    # Every (slot, UAV) chain at once, padded: a pad has c = 0 and no inverse gain, so it
-    # moves neither the climb nor the descent, and never takes the rest.
-    chains = _chains(present, assoc, group_gain, n_uavs)  # (P, m), -1 pads
-    pad = chains < 0
-    pair_n = np.repeat(np.arange(n_slots), n_uavs)
-    pair_k = np.tile(np.arange(n_uavs), n_slots)
-    safe = np.maximum(chains, 0)
-    e = effective[:, pair_n[:, None], safe]  # (C, P, m)
-    c = np.where(pad, 0.0, target_bps_hz[pair_n[:, None], safe])
-    value, power, least = _chain_best(e, c, ~pad, totals[:, pair_n, pair_k])
-    values = value.reshape(len(totals), n_slots, n_uavs).sum(axis=-1)
-    least_fraction = least.reshape(len(totals), n_slots, n_uavs) / budgets
-    powers = np.zeros((len(totals), n_slots, n_groups))
-    rows, cols = np.nonzero(~pad)
-    powers[:, pair_n[rows], chains[rows, cols]] = power[:, rows, cols]
-    return values, np.maximum(powers, 0.0), least_fraction
+class _ClosedForms:
+    """Values, powers and least totals of the closed form at given totals (see
+    :func:`totals_search`), with what does not depend on the totals prepared once."""
+
+    def __init__(
+        self,
+        gains_knu: FloatArray,
+        present: BoolArray,
+        assoc: IntArray,
+        target_bps_hz: FloatArray,
+        budgets: FloatArray,
+    ) -> None:
+        n_uavs, n_slots, n_groups, _ = gains_knu.shape
+        self.gains_knu, self.present, self.assoc, self.budgets = gains_knu, present, assoc, budgets
+        self.shape = (n_uavs, n_slots, n_groups)
+        slot_i = np.arange(n_slots)[:, None]
+        group_i = np.arange(n_groups)[None, :]
+        self.h = gains_knu[assoc, slot_i, group_i]  # (N, G, U)
+        group_gain = np.where(present, self.h.min(axis=-1), 0.0)
+        # Every (slot, UAV) chain at once, padded: a pad has c = 0 and no inverse gain, so
+        # it moves neither the climb nor the descent, and never takes the rest.
+        self.chains = _chains(present, assoc, group_gain, n_uavs)  # (P, m), -1 pads
+        self.pad = self.chains < 0
+        self.pair_n = np.repeat(np.arange(n_slots), n_uavs)
+        self.pair_k = np.tile(np.arange(n_uavs), n_slots)
+        self.safe = np.maximum(self.chains, 0)
+        self.c = np.where(self.pad, 0.0, target_bps_hz[self.pair_n[:, None], self.safe])
+        self.rows, self.cols = np.nonzero(~self.pad)
+
+    def __call__(self, fractions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Values (C, N) and powers (C, N, G) of the closed form at the totals ``fractions``
+        (C, N, K) of the budgets (``-inf`` where infeasible), and each UAV's least total
+        (C, N, K, a fraction) given the others'."""
+        n_uavs, n_slots, n_groups = self.shape
+        totals = fractions * self.budgets  # (C, N, K)
+        # every UAV's power at every user
+        heard = np.einsum("cnk,kngu->cngu", totals, self.gains_knu)
+        assoc = self.assoc
+        own = np.take_along_axis(totals, np.broadcast_to(assoc, totals.shape[:1] + assoc.shape), 2)
+        interference = heard - own[..., None] * self.h  # the other UAVs only
+        effective = np.where(self.present, (self.h / (1.0 + interference)).min(axis=-1), 0.0)
+        e = effective[:, self.pair_n[:, None], self.safe]  # (C, P, m)
+        value, power, least = _chain_best(e, self.c, ~self.pad, totals[:, self.pair_n, self.pair_k])
+        values = value.reshape(len(totals), n_slots, n_uavs).sum(axis=-1)
+        least_fraction = least.reshape(len(totals), n_slots, n_uavs) / self.budgets
+        powers = np.zeros((len(totals), n_slots, n_groups))
+        powers[:, self.pair_n[self.rows], self.chains[self.rows, self.cols]] = power[
+            :, self.rows, self.cols
+        ]
+        return values, np.maximum(powers, 0.0), least_fraction
 
 
 def _chains(present: BoolArray, assoc: IntArray, group_gain: FloatArray, n_uavs: int) -> IntArray:
