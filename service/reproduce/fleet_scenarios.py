@@ -47,6 +47,11 @@ WZZ_SPEED_MPS = 50.0
 WZZ_RING_M = 400.0
 
 
+#: The paper's horizon and channel (``planner/examples/paper.json``), every fleet scenario's.
+PAPER_HORIZON: dict[str, Any] = {"duration_s": 10.0, "slots": 6}
+PAPER_CHANNEL: dict[str, Any] = {"ref_gain_db": -30.0, "noise_power_dbw": -90.0}
+
+
 def _uav(
     name: str, start: tuple[float, float], end: tuple[float, float], **kw: Any
 ) -> dict[str, Any]:
@@ -124,7 +129,7 @@ def wide_request(
     return {
         **fleet_part([wide_uav(k) for k in range(n_uavs)], bands),
         "horizon": {"duration_s": duration_s, "slots": slots},
-        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "channel": dict(PAPER_CHANNEL),
         "groups": wide_groups(seed, users, per_cluster),
         "solver": {"method": method},
     }
@@ -143,8 +148,8 @@ def bench_request(seed: int, method: str = "global", n_uavs: int = 3) -> dict[st
     """
     return {
         **fleet_part([wide_uav(k, BENCH_CENTRES_M) for k in range(n_uavs)], "orthogonal"),
-        "horizon": {"duration_s": 10.0, "slots": 6},
-        "channel": {"ref_gain_db": -30.0, "noise_power_dbw": -90.0},
+        "horizon": dict(PAPER_HORIZON),
+        "channel": dict(PAPER_CHANNEL),
         "groups": wide_groups(seed, 5, 2, BENCH_CENTRES_M),
         "solver": {"method": method},
     }

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from service.reproduce.fleet_scenarios import PAPER_CHANNEL, PAPER_HORIZON, wide_uav
 
 PAPER = Path(__file__).resolve().parents[3] / "planner" / "examples" / "paper.json"
 
@@ -63,19 +64,10 @@ def fleet_request(
 ) -> dict[str, Any]:
     """``n_uavs`` UAVs flying west to east in lanes ``spacing_m`` apart, over ``n_groups``
     groups of ``users`` users scattered along the lanes (the paper's UAV per lane)."""
-    base = paper_request()
-    uav = base["uav"]
     rng = np.random.default_rng(seed)
     lanes = (np.arange(n_uavs) - (n_uavs - 1) / 2.0) * spacing_m
-    uavs = [
-        {
-            **copy.deepcopy(uav),
-            "name": f"uav{k + 1}",
-            "start_m": [-40.0, float(y)],
-            "end_m": [40.0, float(y)],
-        }
-        for k, y in enumerate(lanes)
-    ]
+    # the paper's UAV on each lane (the reproduce scenarios' builder)
+    uavs = [wide_uav(k, tuple((0.0, float(y)) for y in lanes)) for k in range(n_uavs)]
     groups = []
     for g in range(n_groups):
         centre = np.array([rng.uniform(-50, 50), rng.uniform(lanes[0] - 20, lanes[-1] + 20)])
@@ -92,8 +84,8 @@ def fleet_request(
         )
     request: dict[str, Any] = {
         "uavs": uavs,
-        "horizon": base["horizon"],
-        "channel": base["channel"],
+        "horizon": dict(PAPER_HORIZON),
+        "channel": dict(PAPER_CHANNEL),
         "groups": groups,
         "solver": {"method": method},
     }
