@@ -39,6 +39,7 @@ import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -53,7 +54,7 @@ from planner.alternation.alternate import (
     alternate,
 )
 from planner.energy import flight_energy
-from planner.errors import InvalidProblem, PlannerError
+from planner.errors import Infeasible, InvalidProblem, KinematicsInfeasible, PlannerError
 from planner.evaluation import (
     Evaluation,
     evaluate,
@@ -63,13 +64,23 @@ from planner.evaluation import (
 )
 from planner.fleet._prioritised import Uav, prioritised
 from planner.fleet._shared_sca import shared_power
-from planner.fleet.evaluate import chord_min_distances, fleet_rates, user_gains
+from planner.fleet.evaluate import (
+    chord_min_distances,
+    fleet_rates,
+    mixed_min_distances,
+    user_gains,
+)
+from planner.fleet.power import fleet_power
 from planner.fleet.problem import FleetProblem
 from planner.fleet.result import FleetResult, FleetUav
 from planner.fleet.separation import repair
+from planner.kinematics.spline import samples_per_slot
 from planner.model import FloatArray, IntArray, segment_lengths
 from planner.power import slot_value
 from planner.problem import DISTANCE_RTOL, Problem
+
+if TYPE_CHECKING:
+    from planner.kinematic_plan import KinematicPlan
 
 #: The linearised separation rows ask for this much more than ``d`` (relative), so that the
 #: solver's tolerances never leave a chord a hair closer than ``d``.
@@ -482,6 +493,111 @@ def _shared_start(fp: FleetProblem, q_m: FloatArray, assoc: IntArray) -> FleetSt
     return best
 
 
+#: Re-plans of the chords with a wider separation when the fitted trajectories of a
+#: kinematic fleet come closer than d: each widens the chords' d by this factor times the
+#: shortfall of the trajectories.
+KINEMATIC_SEPARATION_ROUNDS = 5
+WIDEN_FACTOR = 1.5
+
+
+def _chord_problem(fp: FleetProblem, d: float) -> FleetProblem:
+    """The velocity-limited fleet (no kinematics) at least ``d`` apart: what the asm plans
+    before each kinematic UAV's trajectory is fitted to its breaking points."""
+    uavs = tuple(dataclasses.replace(p, kinematics=None) for p in fp.uavs)
+    return dataclasses.replace(fp, uavs=uavs, min_separation_m=d)
+
+
+def _fleet_distances(
+    fp: FleetProblem, q_m: FloatArray, fits: list[KinematicPlan | None]
+) -> FloatArray:
+    """Every pair's least distance: chords in closed form between UAVs without kinematics,
+    else the sampled trajectories (a UAV without kinematics sampled along its chords)."""
+    samples = [None if f is None else f.result.trajectory.position_m for f in fits]
+    return mixed_min_distances(q_m, samples, samples_per_slot(fp.uavs[0].slot_duration_s))
+
+
+def _fit(fp: FleetProblem, state: FleetState, notes: list[str]) -> list[KinematicPlan | None]:
+    """Each kinematic UAV's trajectory nearest to its breaking points on its own groups
+    (:func:`planner.kinematic_plan.kinematic_plan`, as for one UAV)."""
+    from planner.kinematic_plan import kinematic_plan  # kinematics only (scipy, clarabel)
+
+    fits: list[KinematicPlan | None] = []
+    for k, problem in enumerate(fp.uavs):
+        if problem.kinematics is None:
+            fits.append(None)
+            continue
+        mine = own_problem(problem, state.assoc, k)
+        own: list[str] = []
+        try:
+            fits.append(kinematic_plan(mine, evaluate(mine, state.q_m[k]), own))
+        except KinematicsInfeasible as exc:
+            field = exc.field_name.removeprefix("uav.")
+            raise KinematicsInfeasible(
+                f"uavs[{k}].{field}" if exc.field_name.startswith("uav.") else field,
+                f"UAV {fp.names[k]!r}: {exc.reason}",
+            ) from exc
+        notes += [f"UAV {fp.names[k]!r}: {note}" for note in own]
+    return fits
+
+
+def _fitted(
+    fp: FleetProblem, state: FleetState, notes: list[str]
+) -> tuple[FleetState, list[KinematicPlan | None]]:
+    """Kinematics: the fitted trajectories' breaking points, the fleet's powers on them and
+    the fits, separated on the samples (``d`` along the sampled trajectories).  When the
+    fits come closer than d, the chords are planned again with their d widened by
+    :data:`WIDEN_FACTOR` times the shortfall (at most :data:`KINEMATIC_SEPARATION_ROUNDS`)."""
+    d = planned_d = fp.min_separation_m
+    for _ in range(KINEMATIC_SEPARATION_ROUNDS + 1):
+        fits = _fit(fp, state, notes)
+        q = np.stack(
+            [
+                state.q_m[k] if f is None else f.evaluation.breaking_points_m
+                for k, f in enumerate(fits)
+            ]
+        )
+        power, feasible = fleet_power(fp, q, state.assoc)
+        if not feasible.all():
+            slots = ", ".join(str(int(n) + 1) for n in np.flatnonzero(~feasible))
+            raise Infeasible(
+                [],
+                0.0,
+                f"slots {slots}: the minimum rates cannot all hold along the fitted kinematic "
+                "trajectories (the fleet's powers on their breaking points); try solver.method "
+                "global",
+            )
+        dist = _fleet_distances(fp, q, fits)
+        if float(dist.min()) >= d * (1.0 - SEPARATION_RTOL):
+            converged = state.converged
+            total = float(fleet_rates(fp, q, state.assoc, power).sum())
+            notes.append(
+                f"kinematics: trajectories fitted to the asm's breaking points, total "
+                f"{state.history[-1]:.6g} -> {total:.6g} bit/s/Hz, separation on the samples"
+            )
+            fitted = FleetState(q, state.assoc, power, (*state.history, total), converged)
+            return fitted, fits
+        i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        planned_d = planned_d + WIDEN_FACTOR * (d - float(dist[i, j])) + 1e-3 * d
+        notes.append(
+            f"kinematics: UAVs {fp.names[min(i, j)]!r} and {fp.names[max(i, j)]!r} came "
+            f"{float(dist[i, j]):.6g} m close on the fitted trajectories; the chords planned "
+            f"again {planned_d:.6g} m apart"
+        )
+        try:
+            chords = _chord_problem(fp, planned_d)
+            state = asm_fleet(chords, simple_start(chords))
+        except NoSimpleStart:
+            break
+    i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    raise Infeasible(
+        [],
+        0.0,
+        f"UAVs {fp.names[min(i, j)]!r} and {fp.names[max(i, j)]!r} come {float(dist[i, j]):.6g} m "
+        f"close on their fitted kinematic trajectories (min_separation_m {d:g}), also with the "
+        "chords planned farther apart; try solver.method global",
+    )
+
+
 class NoSimpleStart(PlannerError):
     """:func:`simple_start` found no feasible start (the caller may start from ``global``)."""
 
@@ -497,10 +613,18 @@ def plan_asm(fp: FleetProblem, start: FleetState | None = None) -> FleetResult:
     """``solver.method: asm`` for a fleet: :func:`asm_fleet` from ``start`` (None: the
     :func:`simple_start`, which raises :class:`NoSimpleStart` when it finds none), as a
     :class:`~planner.fleet.result.FleetResult` (no bound: ``upper_bound_bps_hz`` null)."""
+    for k, p in enumerate(fp.uavs):
+        if p.kinematics is not None and p.energy_budget_j is not None:
+            raise InvalidProblem(
+                f"uavs[{k}].energy_budget_j",
+                "with kinematics is planned by the fleet global only (use solver.method global)",
+            )
     started = time.perf_counter()
     notes = []
+    kinematic = any(p.kinematics is not None for p in fp.uavs)
+    chords = _chord_problem(fp, fp.min_separation_m) if kinematic else fp
     if start is None:
-        start = simple_start(fp)
+        start = simple_start(chords)
         notes.append("asm start: straight lines, the best association on them, exact powers")
     else:
         notes.append("asm start: the given plan")
@@ -510,12 +634,16 @@ def plan_asm(fp: FleetProblem, start: FleetState | None = None) -> FleetResult:
         notes.append(f"asm: {fp.n_uavs}^{fp.n_groups} associations: the start's is kept")
     elif fp.association is None and not fp.reassociate:
         notes.append("asm: one association for every slot, the best on the first iterate")
-    state = asm_fleet(fp, start)
+    state = asm_fleet(chords, start)
+    fits: list[KinematicPlan | None] = [None] * fp.n_uavs
+    if kinematic:
+        state, fits = _fitted(fp, state, notes)
     rates = fleet_rates(fp, state.q_m, state.assoc, state.power_w)
     uavs = []
     for k, (name, problem) in enumerate(zip(fp.names, fp.uavs, strict=True)):
         served = state.assoc == k
         flight = flight_energy(problem.propulsion, state.q_m[k], problem.slot_duration_s)
+        kin = fits[k]
         uavs.append(
             FleetUav(
                 name=name,
@@ -523,11 +651,17 @@ def plan_asm(fp: FleetProblem, start: FleetState | None = None) -> FleetResult:
                 power_w=np.where(served, state.power_w[k], 0.0),
                 rates_bps_hz=np.where(served, rates, 0.0),
                 altitude_m=problem.altitude_m,
-                propulsion_energy_j=flight.energy_j,
-                propulsion_power_w=flight.power_w,
+                propulsion_energy_j=flight.energy_j
+                if kin is None
+                else float(kin.propulsion_power_w.sum() * problem.slot_duration_s),
+                propulsion_power_w=flight.power_w if kin is None else kin.propulsion_power_w,
+                velocities_mps=None if kin is None else kin.result.velocities_mps,
+                trajectory=None if kin is None else kin.result.trajectory,
             )
         )
     separation = min_separation_m(state.q_m)
+    if kinematic:
+        separation = float(_fleet_distances(fp, state.q_m, fits).min())
     if separation < fp.min_separation_m * (1.0 - SEPARATION_RTOL):
         raise PlannerError("internal: a fleet asm plan closer than min_separation_m")
     return FleetResult(

@@ -140,9 +140,39 @@ def sampled_min_distances(points_m: FloatArray) -> FloatArray:
     return np.asarray(dist)
 
 
+def chord_samples(q_m: FloatArray, per_slot: int) -> FloatArray:
+    """A UAV flying the constant-speed chords of ``q_m`` (N+1, 2), sampled as a kinematic
+    trajectory is (``per_slot`` samples a slot, every breaking point a sample): (N m + 1, 2)."""
+    q = np.asarray(q_m, dtype=np.float64)
+    t = np.arange((len(q) - 1) * per_slot + 1, dtype=np.float64) / per_slot
+    slot = np.arange(len(q), dtype=np.float64)
+    return np.column_stack([np.interp(t, slot, q[:, 0]), np.interp(t, slot, q[:, 1])])
+
+
+def mixed_min_distances(
+    q_m: FloatArray, samples_m: list[FloatArray | None], per_slot: int
+) -> FloatArray:
+    """``(K, K)``: the least distance of every pair, on the chords in closed form when
+    neither UAV has kinematics, else on the common samples (``samples_m[k]``: UAV k's
+    sampled trajectory, None for chords, sampled then by :func:`chord_samples`)."""
+    q = np.asarray(q_m, dtype=np.float64)
+    dist = chord_min_distances(q).min(axis=-1)
+    if all(s is None for s in samples_m):
+        return np.asarray(dist)
+    points = np.stack(
+        [chord_samples(q[k], per_slot) if s is None else s for k, s in enumerate(samples_m)]
+    )
+    sampled = sampled_min_distances(points)
+    kin = np.array([s is not None for s in samples_m])
+    either = kin[:, None] | kin[None, :]
+    return np.asarray(np.where(either, sampled, dist))
+
+
 __all__ = [
     "chord_min_distances",
+    "chord_samples",
     "fleet_rates",
+    "mixed_min_distances",
     "orthogonal_rates",
     "pair_min_distance_m",
     "sampled_min_distances",

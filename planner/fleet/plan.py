@@ -46,7 +46,12 @@ from planner.fleet.association import (
     search,
     subset_bounds,
 )
-from planner.fleet.evaluate import chord_min_distances, fleet_rates, sampled_min_distances
+from planner.fleet.evaluate import (
+    chord_min_distances,
+    chord_samples,
+    fleet_rates,
+    mixed_min_distances,
+)
 from planner.fleet.power import fleet_power, full_power_shared
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
@@ -157,14 +162,6 @@ def _masks(assoc: tuple[int, ...], n_uavs: int) -> list[int]:
 
 
 def _refuse(fp: FleetProblem) -> None:
-    with_kinematics = [p.kinematics is not None for p in fp.uavs]
-    if any(with_kinematics) and not all(with_kinematics):
-        i = with_kinematics.index(False)
-        raise InvalidProblem(
-            f"uavs[{i}].max_accel_mps2",
-            "is required on every UAV of a fleet with kinematics (mixed fleets with "
-            "kinematics are not built yet)",
-        )
     for p in fp.uavs:
         if p.rate_model != "breaking_points":
             raise InvalidProblem(
@@ -269,7 +266,7 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         evaluated = _evaluate(fp, q, assoc, quick=True)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
         if _kinematic(fp):
-            violation = _sampled_violation(fp, results)
+            violation = _sampled_violation(fp, q, results)
             if violation is not None:
                 worst = worst or violation
                 continue
@@ -466,24 +463,50 @@ def _checked_bound(
 
 
 def _kinematic(fp: FleetProblem) -> bool:
-    return fp.uavs[0].kinematics is not None
+    """Some UAV has kinematics (issue 21): separation on the sampled trajectories."""
+    return any(p.kinematics is not None for p in fp.uavs)
 
 
-def _sampled_violation(fp: FleetProblem, plans: list[PlanResult | None]) -> Violation | None:
-    """Kinematics: the closest pair over the trajectories' common samples when closer than
-    d (no repair: moving a point would undo the kinematic fit), else None."""
-    points = []
-    for result in plans:
-        if result is None or result.kinematic is None:
-            return Violation(0, 1, 0, 0.0)
-        points.append(result.kinematic.trajectory.position_m)
-    dist = sampled_min_distances(np.stack(points))
+def _min_distances(fp: FleetProblem, q: FloatArray, samples: list[FloatArray | None]) -> FloatArray:
+    """Every pair's least distance: on the chords when neither has kinematics, else on the
+    sampled trajectories (a UAV without kinematics sampled along its chords)."""
+    from planner.kinematics.spline import samples_per_slot
+
+    return mixed_min_distances(q, samples, samples_per_slot(fp.uavs[0].slot_duration_s))
+
+
+def _sampled_violation(
+    fp: FleetProblem, q: FloatArray, plans: list[PlanResult | None]
+) -> Violation | None:
+    """Kinematics: the closest pair (sampled trajectories, chords between UAVs without
+    kinematics) when closer than d (no repair: moving a point would undo the kinematic
+    fit), else None."""
+    samples: list[FloatArray | None] = []
+    for problem, result in zip(fp.uavs, plans, strict=True):
+        if problem.kinematics is None:
+            samples.append(None)
+        elif result is None or result.kinematic is None:
+            return Violation(0, 1, 0, 0.0)  # an idle kinematic UAV has no trajectory yet
+        else:
+            samples.append(result.kinematic.trajectory.position_m)
+    dist = _min_distances(fp, q, samples)
     k, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
     if dist[k, j] >= fp.min_separation_m * (1.0 - 1e-9):
         return None
-    samples = np.linalg.norm(points[k] - points[j], axis=-1)
-    slot = 1 + int(np.argmin(samples)) * fp.slots // max(1, len(samples) - 1)
+    if samples[k] is None and samples[j] is None:
+        violation = closest_violation(q[[k, j]], fp.min_separation_m)
+        slot = fp.slots if violation is None else violation.slot
+    else:
+        from planner.kinematics.spline import samples_per_slot
+
+        per_slot = samples_per_slot(fp.uavs[0].slot_duration_s)
+        pk, pj = (_samples_of(q[i], samples[i], per_slot) for i in (k, j))
+        slot = 1 + int(np.argmin(np.linalg.norm(pk - pj, axis=-1))) // per_slot
     return Violation(int(min(k, j)), int(max(k, j)), min(slot, fp.slots), float(dist[k, j]))
+
+
+def _samples_of(q: FloatArray, samples: FloatArray | None, per_slot: int) -> FloatArray:
+    return chord_samples(q, per_slot) if samples is None else samples
 
 
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:
@@ -543,8 +566,8 @@ def _result(
             )
         )
     if _kinematic(fp):  # issue 21's trajectories: separation on their samples
-        samples = np.stack([u.trajectory.position_m for u in uavs])  # type: ignore[union-attr]
-        separation = float(sampled_min_distances(samples).min())
+        samples = [None if u.trajectory is None else u.trajectory.position_m for u in uavs]
+        separation = float(_min_distances(fp, q, samples).min())
     else:
         separation = float(chord_min_distances(q).min())
     if separation < fp.min_separation_m * (1.0 - 1e-9):

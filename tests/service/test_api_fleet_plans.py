@@ -77,7 +77,7 @@ def test_a_fleet_of_one_over_http_is_todays_plan(api: AsgiClient) -> None:
         (lambda r: r.update(fleet={"association": {"g1": "uav1"}}), "fleet.association.g2"),
         (lambda r: r.update(fleet={"bands": "tdma"}), "fleet.bands"),
         (lambda r: r.update(solver={"method": "paper"}), "solver.method"),
-        (lambda r: r["uavs"][0].update(max_accel_mps2=10.0), "uavs[1].max_accel_mps2"),
+        (lambda r: r["solver"].update(rate_model="path"), "solver.rate_model"),
     ],
 )
 def test_fleet_errors_are_422_naming_the_field(

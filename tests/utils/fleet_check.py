@@ -211,8 +211,23 @@ def _check_reachability(request: dict[str, Any], result: dict[str, Any], n: int)
                 raise AssertionError(f"airspace: uavs[{k}]: {exc}") from exc
 
 
-def _sampled(result: dict[str, Any]) -> bool:
-    return any("trajectory" in uav for uav in result["uavs"])
+def _positions(result: dict[str, Any], uav: dict[str, Any]) -> list[list[float]]:
+    """A UAV's sampled trajectory; without kinematics (a mixed fleet) its constant-speed
+    chords sampled at the same instants as the fleet's trajectories."""
+    if "trajectory" in uav:
+        return list(uav["trajectory"]["position_m"])
+    dt = next(u["trajectory"]["dt_s"] for u in result["uavs"] if "trajectory" in u)
+    per_slot = round(result["slot_duration_s"] / dt)
+    q = uav["breaking_points_m"]
+    out = []
+    for s in range((len(q) - 1) * per_slot + 1):
+        n, r = divmod(s, per_slot)
+        if n == len(q) - 1:
+            out.append(list(q[-1]))
+            continue
+        f = r / per_slot
+        out.append([q[n][c] + f * (q[n + 1][c] - q[n][c]) for c in range(2)])
+    return out
 
 
 def least_separation_m(result: dict[str, Any]) -> tuple[float, str]:
@@ -221,9 +236,8 @@ def least_separation_m(result: dict[str, Any]) -> tuple[float, str]:
     best, where = math.inf, "no pair"
     for i in range(len(uavs)):
         for j in range(i + 1, len(uavs)):
-            if _sampled(result):
-                pi = uavs[i]["trajectory"]["position_m"]
-                pj = uavs[j]["trajectory"]["position_m"]
+            if "trajectory" in uavs[i] or "trajectory" in uavs[j]:
+                pi, pj = _positions(result, uavs[i]), _positions(result, uavs[j])
                 for s, (a, b) in enumerate(zip(pi, pj, strict=True)):
                     d = math.dist(a, b)
                     if d < best:

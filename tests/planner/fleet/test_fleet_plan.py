@@ -141,12 +141,12 @@ def test_paper_refuses_a_fleet_with_its_reason() -> None:
         plan_request(request)
 
 
-def test_kinematics_on_some_uavs_only_are_refused_naming_the_first_without() -> None:
+def test_rate_model_path_in_a_fleet_is_refused_by_name() -> None:
     request = _two()
-    request["uavs"][0]["max_accel_mps2"] = 10.0
+    request["solver"] = {"method": "global", "rate_model": "path"}
     with pytest.raises(InvalidProblem) as err:
         plan_request(request)
-    assert err.value.field == "uavs[1].max_accel_mps2"
+    assert err.value.field == "solver.rate_model"
     assert "not built yet" in err.value.message
 
 
