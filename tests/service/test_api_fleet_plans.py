@@ -118,3 +118,15 @@ def test_a_fleet_plans_mission_is_per_uav(api: AsgiClient, plan: dict) -> None:
     single = api.post("/v1/plans", json=paper_request()).json()
     wrong = api.get(f"/v1/plans/{single['id']}/mission", params={**where, "uav": "uav1"})
     assert wrong.status_code == 422 and wrong.json()["field"] == "uav"
+
+
+def test_a_mixed_kinematic_fleet_asm_plan_is_solved_stored_and_checked(api: AsgiClient) -> None:
+    body = fleet_request(2, 3, seed=1, method="asm", fleet={"bands": "orthogonal"})
+    body["horizon"] = {"duration_s": 16.0, "slots": 8}
+    body["uavs"][0]["max_accel_mps2"] = 2.5  # the other UAV flies chords
+    response = api.post("/v1/plans", json=body)
+    assert response.status_code == 201, response.text
+    plan = response.json()
+    check_fleet_result(body, {k: v for k, v in plan.items() if k not in ("id", "created_at")})
+    assert "trajectory" in plan["uavs"][0] and "trajectory" not in plan["uavs"][1]
+    assert api.get(f"/v1/plans/{plan['id']}").json() == plan
