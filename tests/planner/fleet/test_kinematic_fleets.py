@@ -7,10 +7,13 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, assume, event, given, note, settings
+from hypothesis import strategies as st
 
 from planner import plan_request
-from planner.errors import InvalidProblem
+from planner.errors import Infeasible, InvalidProblem
 from tests.planner.fleet.requests import fleet_request
+from tests.planner.fleet.test_separation_properties import fleet_requests
 from tests.utils.fleet_check import check_fleet_result, least_separation_m
 
 
@@ -80,3 +83,32 @@ def test_an_energy_budget_with_kinematics_in_the_fleet_asm_is_refused_by_name() 
         plan_request(request)
     assert err.value.field == "uavs[1].energy_budget_j"
     assert "global" in err.value.message
+
+
+@settings(
+    max_examples=12,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
+@given(
+    fleet=fleet_requests(),
+    which=st.lists(st.booleans(), min_size=3, max_size=3),
+    method=st.sampled_from(["global", "asm"]),
+)
+def test_random_fleets_with_kinematics_on_some_uavs_keep_d_on_their_samples(
+    fleet: dict[str, Any], which: list[bool], method: str
+) -> None:
+    assume(any(which[: len(fleet["uavs"])]))
+    for uav, kinematic in zip(fleet["uavs"], which, strict=False):
+        if kinematic:
+            uav["max_accel_mps2"] = 6.0
+    fleet["solver"] = {"method": method}
+    note(repr(fleet))
+    try:
+        result = plan_request(fleet)
+    except Infeasible as exc:
+        event("refused")
+        assert str(exc)
+        return
+    event("planned")
+    check_fleet_result(fleet, result)
