@@ -27,7 +27,6 @@ rates.  With ``reassociate`` the per-slot subset bounds are maximised slot by sl
 from __future__ import annotations
 
 import importlib
-import itertools
 import time
 from collections.abc import Mapping
 from dataclasses import replace
@@ -242,13 +241,7 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     if fp.bands == "shared" and fp.association is None:
         # A shared band can be better served by fewer UAVs (no interference): each UAV
         # serving every group is a candidate too.
-        for k in range(fp.n_uavs):
-            one = tuple([k] * fp.n_groups)
-            if all(c.association != one for c in candidates):
-                mask = (1 << fp.n_groups) - 1
-                score = subplans.score(k, mask)
-                if np.isfinite(score):
-                    candidates.append(Candidate(one, score, float("inf")))
+        candidates += _single_servers(fp, subplans, candidates)
     ranked = sorted(candidates, key=lambda c: -_pre_value(fp, subplans, c))
     d = fp.min_separation_m
     worst: Violation | None = None
@@ -256,8 +249,14 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     bound = None
     # Every candidate with the local repair first (today's plans), then, only when none
     # is repaired, every candidate again with the complete fallback.
-    passes = [False] if _kinematic(fp) else [False, True]
-    for complete, cand in itertools.product(passes, ranked):
+    tries = [(False, cand) for cand in ranked]
+    if not _kinematic(fp):
+        # The fallback's candidates also include one UAV serving every group: the others
+        # serve nobody and may wait or detour freely.
+        extra = [] if fp.association is not None else _single_servers(fp, subplans, ranked)
+        tries += [(True, cand) for cand in ranked]
+        tries += [(False, cand) for cand in extra] + [(True, cand) for cand in extra]
+    for complete, cand in tries:
         found = _paths(fp, subplans, cand)
         if found is None:
             continue
@@ -332,9 +331,19 @@ def _why_apart(fp: FleetProblem, worst: Violation) -> str:
     rates are ignored (prioritised planning from the straight lines), and the pair's spare
     path (``N S_max`` less the start-to-end distance)."""
     lines = [Uav(p, None, straight_line(p)) for p in fp.uavs]
-    allowed = prioritised(
-        lines, fp.min_separation_m, lambda q: all(_allowed(p, q[k]) for k, p in enumerate(fp.uavs))
-    )
+
+    def clear(q: FloatArray) -> bool:
+        return all(_allowed(p, q[k]) for k, p in enumerate(fp.uavs))
+
+    allowed = prioritised(lines, fp.min_separation_m, clear)
+    if allowed is None:  # the local repair of the straight lines, every UAV giving way in turn
+        q = np.stack([u.path_m for u in lines])
+        steps = np.array([p.max_step_m for p in fp.uavs])
+        for weights in [np.ones(fp.n_uavs), *np.eye(fp.n_uavs)]:
+            allowed = repair(q, steps, fp.min_separation_m, weights)
+            if allowed is not None and clear(allowed):
+                break
+            allowed = None
     spare = []
     for k in (worst.first, worst.second):
         p = fp.uavs[k]
@@ -350,6 +359,20 @@ def _why_apart(fp: FleetProblem, worst: Violation) -> str:
         f"only so much beyond its straight line (spare path: {', '.join(spare)}) to wait or "
         "detour"
     )
+
+
+def _single_servers(
+    fp: FleetProblem, subplans: _Subplans, candidates: list[Candidate]
+) -> list[Candidate]:
+    """Each UAV serving every group alone, where it can and where ``candidates`` lack it."""
+    out = []
+    for k in range(fp.n_uavs):
+        one = tuple([k] * fp.n_groups)
+        if all(c.association != one for c in candidates):
+            score = subplans.score(k, (1 << fp.n_groups) - 1)
+            if np.isfinite(score):
+                out.append(Candidate(one, score, float("inf")))
+    return out
 
 
 def _refuse_forced(fp: FleetProblem) -> None:

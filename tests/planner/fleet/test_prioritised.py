@@ -84,6 +84,15 @@ def test_the_local_repair_failing_falls_back_to_prioritised_planning(
     check_fleet_result(request, result)
     assert calls, "the fallback was not needed: pick another case"
     assert any("prioritised re-planning did" in note for note in result["notes"])
+    assert len({name for row in result["association"] for name in row}) == 3
+    # the same with that association fixed by the request
+    calls.clear()
+    groups = [g["name"] for g in request["groups"]]
+    request["fleet"]["association"] = dict(zip(groups, result["association"][0], strict=True))
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    assert calls, "the fallback was not needed: pick another case"
+    assert any("prioritised re-planning did" in note for note in result["notes"])
 
 
 def test_what_the_local_repair_plans_is_planned_as_before(
@@ -244,3 +253,13 @@ def test_random_crossing_fleets_are_planned_apart_or_refused_with_a_reason(
         return
     event("planned")
     check_fleet_result(request, result)
+
+
+def test_when_no_association_is_repaired_one_uav_may_serve_every_group() -> None:
+    # Each UAV serving its own groups keeps no separated paths here; one UAV serving every
+    # group lets the other two, idle, give way (orthogonal bands: a plan, if a poorer one).
+    request = three_crossing(0, "orthogonal", speed_mps=10.5)
+    result = plan_request(request)
+    check_fleet_result(request, result)
+    servers = {name for row in result["association"] for name in row}
+    assert len(servers) == 1
