@@ -626,6 +626,7 @@ def plan_fleet(fp: FleetProblem) -> FleetResult:
     started = time.perf_counter()
     notes: list[str] = []
     if fp.method == "asm":
+        _refuse_forced(fp)
         try:
             entry = getattr(importlib.import_module("planner.fleet.asm"), "plan_asm", None)
         except ModuleNotFoundError:

@@ -145,10 +145,12 @@ def test_ends_that_force_the_conflict_are_infeasible_at_once() -> None:
     fp = fleet_from_request(request)
     assert fp is not None
     assert forced_conflict(fp.uavs, 10.0) is not None
-    with pytest.raises(Infeasible) as err:
-        plan_request(request)
-    text = str(err.value)
-    assert "'uav1'" in text and "'uav2'" in text and "force" in text
+    for method in ("global", "asm"):
+        request["solver"] = {"method": method}
+        with pytest.raises(Infeasible) as err:
+            plan_request(request)
+        text = str(err.value)
+        assert "'uav1'" in text and "'uav2'" in text and "force" in text
 
 
 def test_separated_ends_with_slack_are_not_called_forced() -> None:
