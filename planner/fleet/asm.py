@@ -29,6 +29,11 @@ does not fall and every constraint holds:
 
 A fleet of one with orthogonal bands runs exactly the single-UAV ``asm`` (the same calls,
 no separation rows), iterate for iterate.
+
+Kinematics (on some or every UAV): the ascent plans the velocity-limited chords, then each
+kinematic UAV's trajectory is fitted to its breaking points (:func:`_fitted`), the powers
+recomputed on the fitted points and the separation checked on the sampled trajectories;
+the chords are planned again farther apart while the fits come closer than ``d``.
 """
 
 from __future__ import annotations

@@ -618,9 +618,11 @@ def plan_fleet(fp: FleetProblem) -> FleetResult:
     Raises
     ------
     InvalidProblem
-        for what fleets do not support yet (kinematics, ``rate_model: path``).
+        for what fleets do not support yet (``rate_model: path``, altitude ranges; with
+        ``asm`` an energy budget on a kinematic UAV).
     Infeasible
-        when no association meets every minimum rate, or no repair keeps ``d``.
+        when no association meets every minimum rate, when the ends force a conflict, or
+        when no repair keeps ``d``.
     """
     _refuse(fp)
     started = time.perf_counter()
