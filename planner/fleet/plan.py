@@ -37,6 +37,7 @@ import numpy as np
 from planner.energy import flight_energy
 from planner.errors import Infeasible, InvalidProblem, PlannerError
 from planner.evaluation import evaluate, straight_line, trajectory_gains
+from planner.fleet._prioritised import Uav, forced_conflict, prioritised
 from planner.fleet.association import (
     ENUMERATION_LIMIT,
     Candidate,
@@ -44,7 +45,12 @@ from planner.fleet.association import (
     search,
     subset_bounds,
 )
-from planner.fleet.evaluate import chord_min_distances, fleet_rates, sampled_min_distances
+from planner.fleet.evaluate import (
+    chord_min_distances,
+    chord_samples,
+    fleet_rates,
+    mixed_min_distances,
+)
 from planner.fleet.power import fleet_power, full_power_shared
 from planner.fleet.problem import FleetProblem, fleet_from_request
 from planner.fleet.result import FleetResult, FleetUav
@@ -155,14 +161,6 @@ def _masks(assoc: tuple[int, ...], n_uavs: int) -> list[int]:
 
 
 def _refuse(fp: FleetProblem) -> None:
-    with_kinematics = [p.kinematics is not None for p in fp.uavs]
-    if any(with_kinematics) and not all(with_kinematics):
-        i = with_kinematics.index(False)
-        raise InvalidProblem(
-            f"uavs[{i}].max_accel_mps2",
-            "is required on every UAV of a fleet with kinematics (mixed fleets with "
-            "kinematics are not built yet)",
-        )
     for p in fp.uavs:
         if p.rate_model != "breaking_points":
             raise InvalidProblem(
@@ -221,6 +219,7 @@ def _evaluate(
 
 def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     """``global`` (module docstring); the result without its solve time."""
+    _refuse_forced(fp)
     slot_bounds = subset_bounds(fp)
     subplans = _Subplans(fp)
     candidates, exact = search(fp, slot_bounds.sum(axis=-1), subplans.score, KEEP)
@@ -242,19 +241,22 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
     if fp.bands == "shared" and fp.association is None:
         # A shared band can be better served by fewer UAVs (no interference): each UAV
         # serving every group is a candidate too.
-        for k in range(fp.n_uavs):
-            one = tuple([k] * fp.n_groups)
-            if all(c.association != one for c in candidates):
-                mask = (1 << fp.n_groups) - 1
-                score = subplans.score(k, mask)
-                if np.isfinite(score):
-                    candidates.append(Candidate(one, score, float("inf")))
+        candidates += _single_servers(fp, subplans, candidates)
     ranked = sorted(candidates, key=lambda c: -_pre_value(fp, subplans, c))
     d = fp.min_separation_m
     worst: Violation | None = None
     steps = np.array([p.max_step_m for p in fp.uavs])
     bound = None
-    for cand in ranked:
+    # Every candidate with the local repair first (today's plans), then, only when none
+    # is repaired, every candidate again with the complete fallback.
+    tries = [(False, cand) for cand in ranked]
+    if not _kinematic(fp):
+        # The fallback's candidates also include one UAV serving every group: the others
+        # serve nobody and may wait or detour freely.
+        extra = [] if fp.association is not None else _single_servers(fp, subplans, ranked)
+        tries += [(True, cand) for cand in ranked]
+        tries += [(False, cand) for cand in extra] + [(True, cand) for cand in extra]
+    for complete, cand in tries:
         found = _paths(fp, subplans, cand)
         if found is None:
             continue
@@ -263,19 +265,29 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
         evaluated = _evaluate(fp, q, assoc, quick=True)
         total = -np.inf if evaluated is None else float(evaluated[1].sum())
         if _kinematic(fp):
-            violation = _sampled_violation(fp, results)
+            violation = _sampled_violation(fp, q, results)
             if violation is not None:
                 worst = worst or violation
                 continue
             evaluated = _evaluate(fp, q, assoc)
             fixed = None if evaluated is None else (q, *evaluated)
         else:
-            fixed = _repaired(fp, q, assoc, steps, _masks(cand.association, fp.n_uavs))
+            masks = _masks(cand.association, fp.n_uavs)
+            fixed = (
+                _prioritised_repair(fp, q, assoc, masks)
+                if complete
+                else _repaired(fp, q, assoc, steps, masks)
+            )
         if fixed is None:
             worst = worst or closest_violation(q, d)
             continue
         repaired, power, rates = fixed
         moved = not np.array_equal(repaired, q)
+        if complete:
+            notes.append(
+                "separation: the local repair kept no candidate apart; prioritised "
+                "re-planning did (each UAV in turn around the paths fixed before it)"
+            )
         if moved:
             notes.append(
                 f"separation repair moved the paths: total {total:.6g} -> "
@@ -306,9 +318,77 @@ def _global(fp: FleetProblem, notes: list[str]) -> FleetResult:
             "no repair is built for kinematic trajectories (every association planned "
             "came closer)"
             if _kinematic(fp)
-            else "the separation repair found no paths that keep it and every minimum rate"
+            else "neither the local separation repair (pushes, time shifts) nor prioritised "
+            "re-planning (each UAV in turn around the paths fixed before it, on a lattice of "
+            "its reachable set, every priority order tried) found paths that keep it, the "
+            "airspace and every minimum rate; " + _why_apart(fp, worst)
         ),
     )
+
+
+def _why_apart(fp: FleetProblem, worst: Violation) -> str:
+    """Why the pair stays close: whether separated paths exist at all when the minimum
+    rates are ignored (prioritised planning from the straight lines), and the pair's spare
+    path (``N S_max`` less the start-to-end distance)."""
+    lines = [Uav(p, None, straight_line(p)) for p in fp.uavs]
+
+    def clear(q: FloatArray) -> bool:
+        return all(_allowed(p, q[k]) for k, p in enumerate(fp.uavs))
+
+    allowed = prioritised(lines, fp.min_separation_m, clear)
+    if allowed is None:  # the local repair of the straight lines, every UAV giving way in turn
+        q = np.stack([u.path_m for u in lines])
+        steps = np.array([p.max_step_m for p in fp.uavs])
+        for weights in [np.ones(fp.n_uavs), *np.eye(fp.n_uavs)]:
+            allowed = repair(q, steps, fp.min_separation_m, weights)
+            if allowed is not None and clear(allowed):
+                break
+            allowed = None
+    spare = []
+    for k in (worst.first, worst.second):
+        p = fp.uavs[k]
+        length = p.slots * p.max_step_m - float(np.linalg.norm(p.end_m - p.start_m))
+        spare.append(f"{fp.names[k]!r} {length:.3g} m")
+    if allowed is not None:
+        return (
+            "separated paths exist when the minimum rates are ignored, so the minimum rates "
+            "(with the UAVs' own paths kept near their groups) are what cannot hold together"
+        )
+    return (
+        "no separated paths were found even ignoring the minimum rates: each UAV may fly "
+        f"only so much beyond its straight line (spare path: {', '.join(spare)}) to wait or "
+        "detour"
+    )
+
+
+def _single_servers(
+    fp: FleetProblem, subplans: _Subplans, candidates: list[Candidate]
+) -> list[Candidate]:
+    """Each UAV serving every group alone, where it can and where ``candidates`` lack it."""
+    out = []
+    for k in range(fp.n_uavs):
+        one = tuple([k] * fp.n_groups)
+        if all(c.association != one for c in candidates):
+            score = subplans.score(k, (1 << fp.n_groups) - 1)
+            if np.isfinite(score):
+                out.append(Candidate(one, score, float("inf")))
+    return out
+
+
+def _refuse_forced(fp: FleetProblem) -> None:
+    """Infeasible when the ends force a conflict (:func:`forced_conflict`): a pair that no
+    speed-limited flight between its starts and ends can keep ``d`` apart."""
+    forced = forced_conflict(fp.uavs, fp.min_separation_m)
+    if forced is not None:
+        i, j, t = forced
+        raise Infeasible(
+            [],
+            0.0,
+            f"UAVs {fp.names[i]!r} and {fp.names[j]!r} cannot keep min_separation_m "
+            f"{fp.min_separation_m:g}: their starts, ends and speeds force it; at t = {t:.6g} s "
+            "every point either can reach (from its start, still reaching its end in time) "
+            "is closer than that to every point the other can reach",
+        )
 
 
 def _repaired(
@@ -343,6 +423,37 @@ def _repaired(
     return None
 
 
+def _prioritised_repair(
+    fp: FleetProblem, q: FloatArray, assoc: IntArray, masks: list[int]
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """The complete fallback of the repair: prioritised planning on each UAV's reachable
+    lattice (:mod:`planner.fleet._prioritised`), the first order whose paths keep the
+    airspace and every minimum rate."""
+    if closest_violation(q, fp.min_separation_m) is None:
+        return None  # apart already: the local pass judged these paths
+    found: list[tuple[FloatArray, FloatArray]] = []
+    judged: set[bytes] = set()
+
+    def accept(paths: FloatArray) -> bool:
+        key = paths.tobytes()
+        if key in judged:
+            return False
+        judged.add(key)
+        if not all(_allowed(p, paths[k]) for k, p in enumerate(fp.uavs)):
+            return False
+        evaluated = _evaluate(fp, paths, assoc)
+        if evaluated is not None:
+            found.append(evaluated)
+        return evaluated is not None
+
+    uavs = [
+        Uav(p, sub_problem(p, m) if m else None, q[k])
+        for k, (p, m) in enumerate(zip(fp.uavs, masks, strict=True))
+    ]
+    paths = prioritised(uavs, fp.min_separation_m, accept)
+    return None if paths is None else (paths, *found[-1])
+
+
 def _checked_bound(
     fp: FleetProblem,
     q: FloatArray,
@@ -375,24 +486,50 @@ def _checked_bound(
 
 
 def _kinematic(fp: FleetProblem) -> bool:
-    return fp.uavs[0].kinematics is not None
+    """Some UAV has kinematics (issue 21): separation on the sampled trajectories."""
+    return any(p.kinematics is not None for p in fp.uavs)
 
 
-def _sampled_violation(fp: FleetProblem, plans: list[PlanResult | None]) -> Violation | None:
-    """Kinematics: the closest pair over the trajectories' common samples when closer than
-    d (no repair: moving a point would undo the kinematic fit), else None."""
-    points = []
-    for result in plans:
-        if result is None or result.kinematic is None:
-            return Violation(0, 1, 0, 0.0)
-        points.append(result.kinematic.trajectory.position_m)
-    dist = sampled_min_distances(np.stack(points))
+def _min_distances(fp: FleetProblem, q: FloatArray, samples: list[FloatArray | None]) -> FloatArray:
+    """Every pair's least distance: on the chords when neither has kinematics, else on the
+    sampled trajectories (a UAV without kinematics sampled along its chords)."""
+    from planner.kinematics.spline import samples_per_slot
+
+    return mixed_min_distances(q, samples, samples_per_slot(fp.uavs[0].slot_duration_s))
+
+
+def _sampled_violation(
+    fp: FleetProblem, q: FloatArray, plans: list[PlanResult | None]
+) -> Violation | None:
+    """Kinematics: the closest pair (sampled trajectories, chords between UAVs without
+    kinematics) when closer than d (no repair: moving a point would undo the kinematic
+    fit), else None."""
+    samples: list[FloatArray | None] = []
+    for problem, result in zip(fp.uavs, plans, strict=True):
+        if problem.kinematics is None:
+            samples.append(None)
+        elif result is None or result.kinematic is None:
+            return Violation(0, 1, 0, 0.0)  # an idle kinematic UAV has no trajectory yet
+        else:
+            samples.append(result.kinematic.trajectory.position_m)
+    dist = _min_distances(fp, q, samples)
     k, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
     if dist[k, j] >= fp.min_separation_m * (1.0 - 1e-9):
         return None
-    samples = np.linalg.norm(points[k] - points[j], axis=-1)
-    slot = 1 + int(np.argmin(samples)) * fp.slots // max(1, len(samples) - 1)
+    if samples[k] is None and samples[j] is None:
+        violation = closest_violation(q[[k, j]], fp.min_separation_m)
+        slot = fp.slots if violation is None else violation.slot
+    else:
+        from planner.kinematics.spline import samples_per_slot
+
+        per_slot = samples_per_slot(fp.uavs[0].slot_duration_s)
+        pk, pj = (_samples_of(q[i], samples[i], per_slot) for i in (k, j))
+        slot = 1 + int(np.argmin(np.linalg.norm(pk - pj, axis=-1))) // per_slot
     return Violation(int(min(k, j)), int(max(k, j)), min(slot, fp.slots), float(dist[k, j]))
+
+
+def _samples_of(q: FloatArray, samples: FloatArray | None, per_slot: int) -> FloatArray:
+    return chord_samples(q, per_slot) if samples is None else samples
 
 
 def _assoc(fp: FleetProblem, cand: Candidate) -> IntArray:
@@ -452,8 +589,8 @@ def _result(
             )
         )
     if _kinematic(fp):  # issue 21's trajectories: separation on their samples
-        samples = np.stack([u.trajectory.position_m for u in uavs])  # type: ignore[union-attr]
-        separation = float(sampled_min_distances(samples).min())
+        samples = [None if u.trajectory is None else u.trajectory.position_m for u in uavs]
+        separation = float(_min_distances(fp, q, samples).min())
     else:
         separation = float(chord_min_distances(q).min())
     if separation < fp.min_separation_m * (1.0 - 1e-9):
@@ -481,14 +618,17 @@ def plan_fleet(fp: FleetProblem) -> FleetResult:
     Raises
     ------
     InvalidProblem
-        for what fleets do not support yet (kinematics, ``rate_model: path``).
+        for what fleets do not support yet (``rate_model: path``, altitude ranges; with
+        ``asm`` an energy budget on a kinematic UAV).
     Infeasible
-        when no association meets every minimum rate, or no repair keeps ``d``.
+        when no association meets every minimum rate, when the ends force a conflict, or
+        when no repair keeps ``d``.
     """
     _refuse(fp)
     started = time.perf_counter()
     notes: list[str] = []
     if fp.method == "asm":
+        _refuse_forced(fp)
         try:
             entry = getattr(importlib.import_module("planner.fleet.asm"), "plan_asm", None)
         except ModuleNotFoundError:
