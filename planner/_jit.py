@@ -109,11 +109,38 @@ def prepare() -> float:
 
     with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
         nrt.rtsys.initialize(cpu_target.target_context)
+        # numba's typeof of the first array argument asks for np.ma.MaskedArray, which
+        # imports numpy.ma (10-15 ms, outside numba's lock): here, off the clock.
+        import numpy.ma  # noqa: F401
         # A kernel's first call scans every installed distribution for numba extensions
         # (importlib.metadata), before numba takes its lock: done here, off the clock.
         entrypoints.init_all()  # type: ignore[no-untyped-call]
     _prepared.add("cpu")
     return time.perf_counter() - started
+
+
+@contextmanager
+def _quiet_llvm_lock() -> Iterator[None]:
+    """llvmlite's lock without numba's callbacks for the duration (issue 22).
+
+    numba registers a pair of callbacks on llvmlite's lock that broadcast a
+    ``numba:llvm_lock`` event on every LLVM C-API call: reading a cached library's
+    symbols makes about 3000 such calls, and the events cost about a tenth of a first
+    plan's kernel loading.  The event only feeds numba's own compile-time statistics;
+    the loading is timed anyway, by the compiler lock's event (:func:`loading_seconds`).
+    Held under numba's compiler lock, so no other compilation runs meanwhile.
+    """
+    from llvmlite.binding import ffi  # type: ignore[import-untyped]
+
+    lock: Any = getattr(ffi.lib, "_lock", None)  # llvmlite's _LLVMLock
+    callbacks = list(getattr(lock, "_cblist", ()))  # its (acquire, release) pairs
+    for pair in callbacks:
+        ffi.unregister_lock_callback(*pair)
+    try:
+        yield
+    finally:
+        for pair in callbacks:
+            ffi.register_lock_callback(*pair)
 
 
 def _load_only_cache(func: Callable[..., Any]) -> Any:
@@ -135,7 +162,8 @@ def _load_only_cache(func: Callable[..., Any]) -> Any:
     class LoadOnlyCache(FunctionCache):
         def load_overload(self, sig: Any, target_context: Any) -> Any:
             nrt.rtsys.initialize(target_context)
-            data = self._load_overload(sig, target_context)  # type: ignore[no-untyped-call]
+            with _quiet_llvm_lock():
+                data = self._load_overload(sig, target_context)  # type: ignore[no-untyped-call]
             if data is None:  # a miss: numba compiles next, from a refreshed target
                 target_context.refresh()
             return data

@@ -196,7 +196,31 @@ def _read_limited(args: argparse.Namespace, method_of: bool) -> Any:
     return request
 
 
+def import_planner_once() -> None:
+    """Import the planner for a one-shot command, the garbage collector kept out of it.
+
+    Issue 22: the import creates a few hundred thousand objects (numba's type system
+    most), all of which live until the process ends; the collector, run every 700
+    allocations, scans them again and again while they are being created -- a third of
+    a ``skycast plan``'s CPU time on a loaded machine.  Collection is off during the
+    import, and :func:`gc.freeze` then moves what exists to the permanent generation, so
+    that the collections of the plan itself scan only what the plan allocates.  What a
+    plan computes does not depend on when objects are collected.
+    """
+    import gc
+
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        import planner  # noqa: F401
+    finally:
+        if was_enabled:
+            gc.enable()
+    gc.freeze()
+
+
 def _plan(args: argparse.Namespace) -> int:
+    import_planner_once()
     from planner import plan_request
 
     write_json(plan_request(_read_limited(args, method_of=True)), args.output)
@@ -214,6 +238,7 @@ def _speed_range(text: str) -> tuple[float, float]:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    import_planner_once()
     import numpy as np
 
     from planner import problem_from_request, simulate
