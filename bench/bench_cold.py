@@ -19,8 +19,16 @@ min / median / max of
 Then the warm in-process figures of ``bench/bench_planner.py`` measured in this run
 (this process, after :func:`planner.warm_up`): the same example, and ``global``'s
 median over the paper setting's seeds; and the ratio of each cold figure to them.
-Last, ``global`` against ``paper`` through the CLI on the same instances (seeds not in
-the suite), as a user sees it: ``solve_time_s`` and wall time of each call.
+Then ``global`` against ``paper`` through the CLI on the same instances (seeds not in
+the suite), as a user sees it: ``solve_time_s`` and wall time of each call.  Last,
+``--no-cache-runs`` fresh processes whose kernels must compile (an empty
+``NUMBA_CACHE_DIR`` of their own): what a process with no writable cache pays on every
+start (``kernel_load_s``), and that it plans the same.
+
+The first lines say what the figures depend on besides the load: numba's version and
+cache location, and whether the project's byte-code is written (where
+``PYTHONDONTWRITEBYTECODE`` is set and ``make warm`` has not written it, every process
+compiles the planner's and the CLI's sources first, about 0.2 s).
 """
 
 from __future__ import annotations
@@ -230,6 +238,57 @@ def global_vs_paper(seeds: int) -> None:
     )
 
 
+def environment() -> None:
+    """What the figures depend on besides the machine's load."""
+    import importlib.util
+
+    import numba
+
+    sources = [
+        path
+        for package in ("planner", "service")
+        for path in (ROOT / package).rglob("*.py")
+        if "__pycache__" not in path.parts
+    ]
+    stale = 0
+    for path in sources:
+        cached = Path(importlib.util.cache_from_source(str(path)))
+        if not cached.exists() or cached.stat().st_mtime < path.stat().st_mtime:
+            stale = stale + 1
+    cache = os.environ.get("NUMBA_CACHE_DIR") or "beside the sources (__pycache__)"
+    print(
+        f"numba {numba.__version__}, cache {cache}; PYTHONDONTWRITEBYTECODE="
+        f"{os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}; byte-code missing or older than "
+        f"its source: {stale} of {len(sources)} planner/service modules"
+        + (" (make warm writes it)" if stale else "")
+    )
+
+
+def no_cache(runs: int) -> None:
+    """Fresh processes whose kernels compile: an empty cache directory of their own."""
+    if runs <= 0:
+        return
+    print(f"\n== without a cache: {runs} fresh process(es), global, kernels compiled ==")
+    example = json.loads(EXAMPLE.read_text())
+    with tempfile.TemporaryDirectory() as tmp:
+        for run in range(runs):
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / f"cache{run}")}
+            cpu, started = _children_cpu(), time.perf_counter()
+            done = subprocess.run(
+                [sys.executable, "-m", "service", "plan", str(EXAMPLE)],
+                capture_output=True, text=True, cwd=ROOT, env=env, check=True,
+            )  # fmt: skip
+            wall, cpu = time.perf_counter() - started, _children_cpu() - cpu
+            result = json.loads(done.stdout)
+            print(
+                f"skycast plan: {wall:.1f} s wall, {cpu:.1f} s CPU; kernel_load_s "
+                f"{result.get('kernel_load_s', 0.0):.1f}, solve_time_s "
+                f"{result['solve_time_s'] * 1e3:.1f} ms; total_rate_bps_hz "
+                f"{result['total_rate_bps_hz']!r}"
+            )
+    print(f"(example's method {example.get('solver', {}).get('method', 'global')!r})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -237,13 +296,20 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=10, help="fresh processes per case")
     parser.add_argument("--seeds", type=int, default=10, help="warm paper-setting seeds")
     parser.add_argument("--paper-seeds", type=int, default=3, help="CLI global vs paper")
+    parser.add_argument(
+        "--no-cache-runs", type=int, default=1, help="processes that compile (0: none)"
+    )
     args = parser.parse_args()
     load = os.getloadavg()
     print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} cores")
+    environment()
     rows = cold(args.runs)
     ratios(rows, warm(args.seeds))
     if args.paper_seeds:
         global_vs_paper(args.paper_seeds)
+    no_cache(args.no_cache_runs)
+    load = os.getloadavg()
+    print(f"\nload average at the end {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
 
 
 if __name__ == "__main__":

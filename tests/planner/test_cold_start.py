@@ -218,3 +218,109 @@ def test_loading_without_numbas_target_set_up_gives_the_same_plans(tmp_path: Pat
     assert compiled["result"]["kernel_load_s"] > 0.0 and loaded["result"]["kernel_load_s"] > 0.0
     want = _without_timing(compiled["result"])
     assert _without_timing(loaded["result"]) == want == _without_timing(numbas["result"])
+
+
+#: What ``import planner`` loads, and what each public name is once asked for.
+_PACKAGE = r"""
+import json, sys
+import planner
+loaded = sorted(m for m in ("planner.fleet", "planner.simulation", "planner.warmup")
+                if m in sys.modules)
+names = {name: type(getattr(planner, name)).__name__ for name in planner.__all__}
+try:
+    planner.no_such_name
+    missing = None
+except AttributeError as exc:
+    missing = str(exc)
+print(json.dumps({"loaded": loaded, "names": names, "missing": missing,
+                  "dir": all(name in dir(planner) for name in planner.__all__),
+                  "plan": planner.plan.__module__, "warm_up": planner.warm_up.__module__}))
+"""
+
+
+def test_the_package_loads_the_fleet_the_simulation_and_the_warm_up_on_first_use() -> None:
+    """Issue 22: ``import planner`` (every single-UAV plan, every ``skycast plan``) does not
+    import what only fleets, simulations and the warm-up use; each public name is still
+    there, the one its module defines (``planner.plan`` is the function, not the module)."""
+    out = fresh(_PACKAGE)
+    assert out["loaded"] == []
+    assert out["plan"] == "planner.plan" and out["warm_up"] == "planner.warmup"
+    assert out["names"]["plan"] == "function" and out["names"]["plan_request"] == "function"
+    assert out["names"]["OnlineConfig"] == "type"
+    assert "module" not in out["names"].values()
+    assert out["dir"] is True
+    assert out["missing"] is not None and "no_such_name" in out["missing"]
+
+
+def test_the_lazy_names_are_the_defining_modules_objects() -> None:
+    import planner
+    from planner.fleet.plan import plan_request
+    from planner.online.decision import decide
+    from planner.simulation.simulate import simulate
+    from planner.warmup import warm_up
+
+    assert planner.plan_request is plan_request and planner.decide is decide
+    assert planner.simulate is simulate and planner.warm_up is warm_up
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+def test_the_set_up_before_the_clock_imports_what_a_first_kernel_call_would() -> None:
+    """numba's typeof of an array argument imports numpy.ma on first use (10-15 ms): the
+    set-up (:func:`planner._jit.prepare`, before a solve's clock) does it, timed as
+    loading; a process that plans has it either way."""
+    script = r"""
+import json, sys
+from planner import _jit
+before = "numpy.ma" in sys.modules
+took = _jit.prepare()
+print(json.dumps([before, "numpy.ma" in sys.modules, took > 0.0, _jit.prepare()]))
+"""
+    assert fresh(script) == [False, True, True, 0.0]
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+def test_loading_quiets_numbas_llvm_lock_events_and_puts_them_back() -> None:
+    from llvmlite.binding import ffi
+
+    lock = ffi.lib._lock
+    callbacks = list(lock._cblist)
+    assert callbacks, "numba registers its llvm_lock event callbacks on import"
+    with _jit._quiet_llvm_lock():
+        assert lock._cblist == []
+    assert lock._cblist == callbacks
+    with pytest.raises(KeyError), _jit._quiet_llvm_lock():
+        raise KeyError("a failed load")
+    assert lock._cblist == callbacks
+
+
+#: ``skycast plan`` of a request in a fresh process, and the collector's state after the
+#: import it does.
+_CLI_GC = r"""
+import gc, json, sys
+from service.cli.plan import import_planner_once
+gc.disable()
+import_planner_once()
+disabled_stays = not gc.isenabled()
+gc.enable()
+import_planner_once()
+print(json.dumps([disabled_stays, gc.isenabled(), gc.get_freeze_count() > 0]))
+"""
+
+
+def test_the_cli_imports_the_planner_without_the_collector_and_plans_the_same(
+    tmp_path: Path,
+) -> None:
+    """Issue 22: ``skycast plan`` imports the planner with the collector off, then freezes
+    what the import made (a one-shot process); the collector is back on afterwards (left
+    off where it was off), and the CLI's result is an in-process plan's, to the bit."""
+    assert fresh(_CLI_GC) == [True, True, True]
+    request = json.loads((ROOT / "planner/examples/paper.json").read_text())
+    out = tmp_path / "result.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "service", "plan", "planner/examples/paper.json", "-o", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    from planner import plan_request
+
+    assert _without_timing(json.loads(out.read_text())) == _without_timing(plan_request(request))
