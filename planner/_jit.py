@@ -33,7 +33,8 @@ kernels sits above them, in :mod:`planner.warmup`.
 
 Loading is not solving (issue 22): in a fresh process the first call of each kernel
 loads its machine code from the cache (or compiles it), and the first of all sets up
-numba's CPU target.  :func:`prepare` does the set-up before a solve's clock starts, and
+numba's CPU target.  :func:`prepare` does the set-up before a solve's clock starts
+(:func:`preload` loads the kernels a plain ``global`` plan calls there too), and
 :func:`loading_seconds` counts every second spent in numba's compiler (numba's own
 event timer on its compiler lock: cache loads and compilations, in any thread), so
 that :func:`planner.plan.plan` reports it apart from ``solve_time_s``.
@@ -46,7 +47,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
 from typing import Any, TypeVar, cast
@@ -79,6 +80,9 @@ if _numba is not None:
 #: ``SKYCAST_JIT_FAST_LOAD=0`` loads them numba's own way.
 _FAST_LOAD = os.environ.get("SKYCAST_JIT_FAST_LOAD", "1").strip() != "0"
 _prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
+#: Every kernel made by :func:`kernel`, by ``module.name`` (for :func:`preload`).
+_KERNELS: dict[str, Any] = {}
+_preloaded: set[str] = set()  # the names :func:`preload` has seen
 
 
 def loading_seconds() -> float:
@@ -112,6 +116,7 @@ def prepare() -> float:
         # numba's typeof of the first array argument asks for np.ma.MaskedArray, which
         # imports numpy.ma (10-15 ms, outside numba's lock): here, off the clock.
         import numpy.ma  # noqa: F401
+
         # A kernel's first call scans every installed distribution for numba extensions
         # (importlib.metadata), before numba takes its lock: done here, off the clock.
         entrypoints.init_all()  # type: ignore[no-untyped-call]
@@ -141,6 +146,38 @@ def _quiet_llvm_lock() -> Iterator[None]:
     finally:
         for pair in callbacks:
             ffi.register_lock_callback(*pair)
+
+
+def preload(names: Iterable[str]) -> None:
+    """Load the named kernels' cached machine code now, before a solve's clock (issue 22).
+
+    ``names`` are ``module.name`` of kernels (as :func:`kernel` registers them) that the
+    solve about to start calls; each loads every signature its cache holds for this
+    machine and this source (numba's own index key), under numba's compiler lock, so
+    that the time counts in :func:`loading_seconds`.  A kernel loaded on first call
+    instead costs the solve a few milliseconds besides its (subtracted) loading: its
+    loading evicts the solve's working set from the CPU caches.  Each name is tried once
+    per process; a name with nothing cached (an empty or read-only cache, a kernel not
+    compiled yet) is left to load or compile on first call, counted apart as before.
+    """
+    if not _enabled:
+        return
+    todo = [name for name in names if name not in _preloaded]
+    if not todo:
+        return
+    from numba.core.registry import cpu_target
+
+    codegen = cpu_target.target_context.codegen()
+    for name in todo:
+        _preloaded.add(name)
+        dispatcher = _KERNELS.get(name)
+        cache = getattr(dispatcher, "_cache", None)
+        index_file = getattr(cache, "_cache_file", None)  # absent where nothing caches
+        if dispatcher is None or index_file is None or dispatcher.overloads:
+            continue
+        for key in index_file._load_index():
+            if cache._index_key(key[0], codegen) == key:  # type: ignore[union-attr]
+                dispatcher.compile(key[0])
 
 
 def _load_only_cache(func: Callable[..., Any]) -> Any:
@@ -215,4 +252,5 @@ def kernel(func: F) -> F:
         # numba refuses cache=True when neither the package's __pycache__ nor the
         # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
         compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
+    _KERNELS[f"{func.__module__}.{func.__name__}"] = compiled
     return cast(F, compiled)

@@ -137,17 +137,21 @@ class PlanResult:
 class _Clock:
     """The solve's clock (issue 22): kernel loading is not solving.
 
-    Started after :func:`planner._jit.prepare`; a kernel loaded (or compiled) during the
-    solve is taken out of the solve time and counted in ``kernel_load_s`` instead."""
+    Started after :func:`planner._jit.prepare` (and, for a plain ``global`` plan, after
+    :func:`planner._jit.preload` of :data:`GLOBAL_KERNELS`); a kernel loaded (or compiled)
+    during the solve is taken out of the solve time and counted in ``kernel_load_s``
+    instead, as the set-up is."""
 
     started: float
     loaded_at_entry: float  # planner._jit.loading_seconds() before the set-up
     loaded_at_start: float  # and when the clock started
 
     @classmethod
-    def start(cls) -> _Clock:
+    def start(cls, problem: Problem | None = None) -> _Clock:
         entry = _jit.loading_seconds()
         _jit.prepare()  # timed by the same counter (numba's compiler lock)
+        if problem is not None and _plain_global(problem):
+            _jit.preload(GLOBAL_KERNELS)
         return cls(time.perf_counter(), entry, _jit.loading_seconds())
 
     def split(self) -> tuple[float, float]:
@@ -155,6 +159,33 @@ class _Clock:
         elapsed = time.perf_counter() - self.started
         loaded = _jit.loading_seconds()
         return max(0.0, elapsed - (loaded - self.loaded_at_start)), loaded - self.loaded_at_entry
+
+
+#: The kernels a plain ``global`` plan calls (no airspace, kinematics, energy budget,
+#: altitude range or path rate model): loaded before its clock (:func:`planner._jit.preload`).
+#: ``tests/planner/test_cold_start.py`` checks that such a plan loads nothing else.
+GLOBAL_KERNELS = (
+    "planner._slot_kernels.scorer_parts",
+    "planner._slot_kernels.maximise_kernel",
+    "planner._slot_kernels.polish_kernel",
+    "planner.lattice._kernels.row_dilation",
+    "planner.lattice._kernels.worst_sq_distance",
+    "planner.lattice._kernels.tube_round_many",
+    "planner.alternation._worst_users._candidates_loop",
+    "planner.certificate._kernels.gain_bounds",
+    "planner.certificate._kernels.shared_step",
+)
+
+
+def _plain_global(problem: Problem) -> bool:
+    return (
+        problem.method == "global"
+        and problem.airspace is None
+        and problem.kinematics is None
+        and problem.energy_budget_j is None
+        and problem.altitude_range is None
+        and problem.rate_model == "breaking_points"
+    )
 
 
 def _airspace_path(problem: Problem, checked: dict[bytes, bool] | None = None) -> FloatArray | None:
@@ -400,7 +431,7 @@ def plan(problem: Problem) -> PlanResult:
     SolverFailed
         when a convex sub-problem cannot be solved.
     """
-    started = _Clock.start()  # before the clock: numba's CPU target (once per process)
+    started = _Clock.start(problem)  # before the clock: numba's set-up, global's kernels
     notes: list[str] = []
     bound: float | None = None
     if problem.energy_budget_j is not None and problem.kinematics is not None:  # 12 + 21

@@ -324,3 +324,37 @@ def test_the_cli_imports_the_planner_without_the_collector_and_plans_the_same(
     from planner import plan_request
 
     assert _without_timing(json.loads(out.read_text())) == _without_timing(plan_request(request))
+
+
+#: A plain ``global`` plan in a fresh process: which kernels it loaded, and whether the
+#: solve itself loaded any (the preload before the clock should have them all).
+_PRELOAD = r"""
+import json, sys
+from planner import _jit, plan, problem_from_request
+listed = sys.modules["planner.plan"].GLOBAL_KERNELS
+request = json.loads(open("planner/examples/paper.json").read())
+problem = problem_from_request(request)
+seen = []
+original = _jit.preload
+def preload(names):
+    original(names)
+    seen.append(sorted(k for k, d in _jit._KERNELS.items() if d.overloads))
+_jit.preload = preload
+result = plan(problem).to_dict()
+after = sorted(k for k, d in _jit._KERNELS.items() if d.overloads)
+print(json.dumps({"listed": sorted(listed), "at_clock_start": seen, "after": after,
+                  "unknown": sorted(set(listed) - set(_jit._KERNELS)),
+                  "kernel_load_s": result.get("kernel_load_s", 0.0)}))
+"""
+
+
+@pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
+def test_a_plain_global_plan_loads_its_kernels_before_the_clock_and_no_others() -> None:
+    """Issue 22: ``planner.plan.GLOBAL_KERNELS`` is what a plain ``global`` plan calls; they
+    load before its clock starts (counted in ``kernel_load_s``), and the solve loads no
+    other kernel (a kernel added to the path or renamed fails here)."""
+    out = fresh(_PRELOAD)
+    assert out["unknown"] == []
+    assert out["at_clock_start"] == [out["listed"]]  # all loaded before the clock
+    assert out["after"] == out["listed"]  # and the solve loaded nothing else
+    assert out["kernel_load_s"] > 0.0
