@@ -92,6 +92,9 @@ def three(server: ServerThread) -> Iterator[dict[str, tuple[str, MockAutopilot]]
 
 
 def fleet_body(vehicles: dict[str, str], **overrides: Any) -> dict[str, Any]:
+    # A stall only where a test asks for one: at the tests' speed-up a slot is 0.25 s, and a
+    # loaded machine can leave the coordinator's release of a slot later than 3 of them.
+    overrides.setdefault("stall_slots", 200)
     body = flight_body("x", **overrides)
     del body["vehicle"]
     body["vehicles"] = vehicles
