@@ -14,7 +14,8 @@ except :meth:`~FlightControllerBase.restore`, which rebuilds it.
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from collections.abc import Iterable
+from dataclasses import dataclass, fields
 from typing import Any, Self
 
 from mavlink_bridge.codec import Message
@@ -37,10 +38,29 @@ from mavlink_bridge.flight.settings import FlightSettings, FlightState, TargetCh
 from mavlink_bridge.flight.targets import Target, iso, point
 from mavlink_bridge.flight.transit import Transit, TransitPlanner
 
-__all__ = ["HISTORY", "SNAPSHOT_VERSION", "FlightControllerBase"]
+__all__ = ["HISTORY", "SNAPSHOT_VERSION", "FlightChanges", "FlightControllerBase"]
 
 HISTORY = 50  # events kept in the view
 SNAPSHOT_VERSION = 1
+
+
+@dataclass
+class FlightChanges:
+    """What changed since :meth:`FlightControllerBase.changes` was last asked, in a size that
+    does not grow with the flight (what a store writes on every event).
+
+    ``view`` and ``snapshot`` are :meth:`~FlightControllerBase.view` and
+    :meth:`~FlightControllerBase.snapshot` with ``None`` in place of what grows by slot
+    (``targets``; the snapshot's ``targets`` and ``decisions``); ``targets`` (the view's
+    rows), ``records`` (the snapshot's) and ``decisions`` hold those of the slots that
+    changed, by slot.
+    """
+
+    view: dict[str, Any]
+    snapshot: dict[str, Any]
+    targets: dict[int, dict[str, Any]]
+    records: dict[int, dict[str, Any]]
+    decisions: dict[int, list[float]]
 
 
 class FlightControllerBase:
@@ -126,6 +146,7 @@ class FlightControllerBase:
         self.t1: float | None = None
         self.decisions: dict[int, tuple[float, float]] = {}
         self.targets: dict[int, Target] = {}
+        self._touched: set[int] = set()  # slots changed since changes() (Target.track)
         self._slot = 0  # last slot whose target was sent
         self._current: Target | None = None  # the target being flown (slot >= 1)
         self._q0_sent_at: float | None = None
@@ -265,8 +286,38 @@ class FlightControllerBase:
     # ------------------------------------------------------------------------
     # outputs
     # ------------------------------------------------------------------------
-    def view(self) -> dict[str, Any]:
-        """The ``GET .../flight`` body minus what only the service knows."""
+    def _track(self, target: Target) -> None:
+        """Keep ``target`` as its slot's record; its changes are noted for :meth:`changes`."""
+        self.targets[target.slot] = target
+        target.track(self._touched)
+
+    def changes(self, extra: Iterable[int] = ()) -> FlightChanges:
+        """The view and snapshot without their slot collections, and the rows of the slots
+        changed since the last call (with those of ``extra``, slots the caller wants too).
+
+        The cost does not grow with the flight: a store writes this on every event.
+        """
+        slots = self.take_changed() | set(extra)
+        targets = {n: self.targets[n] for n in sorted(slots) if n in self.targets}
+        return FlightChanges(
+            view=self.view(rows=False),
+            snapshot=self.snapshot(rows=False),
+            targets={n: t.row() for n, t in targets.items()},
+            records={n: t.snapshot() for n, t in targets.items()},
+            decisions={n: list(self.decisions[n]) for n in sorted(slots) if n in self.decisions},
+        )
+
+    def take_changed(self) -> set[int]:
+        """The slots whose target or decision changed since the last call (then forgotten)."""
+        changed = set(self._touched)
+        self._touched.clear()  # cleared in place: the targets hold this set
+        return changed
+
+    def view(self, *, rows: bool = True) -> dict[str, Any]:
+        """The ``GET .../flight`` body minus what only the service knows.
+
+        ``rows=False``: ``targets`` is None (:meth:`changes`).
+        """
         position = None
         if self.position is not None:
             position = {k: self.position[k] for k in ("lat_deg", "lon_deg", "alt_m")}
@@ -279,7 +330,7 @@ class FlightControllerBase:
                 else [round(self.position_m[0], 3), round(self.position_m[1], 3)]
             ),
             "position": position,
-            "targets": [self.targets[n].row() for n in sorted(self.targets)],
+            "targets": [self.targets[n].row() for n in sorted(self.targets)] if rows else None,
             "events": list(self._history),
             "reason": self._reason,
             "target_confirmation": self._target_confirmation(),
@@ -296,8 +347,11 @@ class FlightControllerBase:
             transits[self._transit.kind] = self._transit.view()
         return {"transits": transits}
 
-    def snapshot(self) -> dict[str, Any]:
-        """Everything needed to resume this flight in another process (JSON-able)."""
+    def snapshot(self, *, rows: bool = True) -> dict[str, Any]:
+        """Everything needed to resume this flight in another process (JSON-able).
+
+        ``rows=False``: ``decisions`` and ``targets`` are None (:meth:`changes`).
+        """
         s = self.settings
         return {
             "version": SNAPSHOT_VERSION,
@@ -318,8 +372,8 @@ class FlightControllerBase:
             "resume_state": None if self._resume_state is None else str(self._resume_state),
             "t1": self.t1,
             "slot": self._slot,
-            "decisions": {str(k): list(v) for k, v in self.decisions.items()},
-            "targets": [t.snapshot() for t in self.targets.values()],
+            "decisions": ({str(k): list(v) for k, v in self.decisions.items()} if rows else None),
+            "targets": [t.snapshot() for t in self.targets.values()] if rows else None,
             "history": list(self._history),
             "reasons": list(self.reasons),
             "vehicle_limits": self.limits.view(),
@@ -384,8 +438,7 @@ class FlightControllerBase:
             flight._slot = snapshot["slot"]
             flight.decisions = {int(k): (v[0], v[1]) for k, v in snapshot["decisions"].items()}
             for row in snapshot["targets"]:
-                target = Target.from_snapshot(row)
-                flight.targets[target.slot] = target
+                flight._track(Target.from_snapshot(row))
             flight._current = flight.targets.get(flight._slot)
             flight._history = list(snapshot["history"])
             flight.reasons = list(snapshot["reasons"])

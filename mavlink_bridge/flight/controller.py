@@ -1110,7 +1110,7 @@ class FlightController(StreamingController):
             check = self._take_segment(slot, target, trajectory)
         self.decisions[slot] = target
         record = Target(slot, target, now, scheduled_at=self._scheduled(slot))
-        self.targets[slot] = record
+        self._track(record)
         if check is not None:
             if self._state in TERMINAL_STATES:
                 return []

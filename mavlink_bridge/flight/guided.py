@@ -10,16 +10,18 @@ hands every telemetry event and state change to ``on_event``.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from mavlink_bridge.codec import Message
 from mavlink_bridge.encoding import Origin
 from mavlink_bridge.errors import BridgeError, TransferTimeoutError, VehicleRefusedError
+from mavlink_bridge.flight.base import FlightChanges
 from mavlink_bridge.flight.controller import (
     TERMINAL_STATES,
     FlightController,
@@ -301,6 +303,13 @@ class GuidedFlight:
         with self._lock:
             return self.controller.flown[since:]
 
+    def flown_after(self, wall_s: float) -> list[tuple[float, float, float, float]]:
+        """The positions flown from the last one before ``wall_s`` on (thread-safe): what a
+        caller that keeps the figures of earlier positions reads (not the whole record)."""
+        with self._lock:
+            flown = self.controller.flown
+            return flown[max(bisect.bisect_left(flown, (wall_s,)) - 1, 0) :]
+
     def abort(self, action: str = "hold", reason: str | None = None) -> None:
         """Give the vehicle back with ``"hold"``, ``"rtl"`` or ``"land"`` (``reason``: why)."""
         with self._lock:
@@ -321,6 +330,24 @@ class GuidedFlight:
         """:meth:`FlightController.snapshot` (thread-safe)."""
         with self._lock:
             return self.controller.snapshot()
+
+    @property
+    def slot(self) -> int:
+        """The last slot whose target was sent (thread-safe; the view is not built)."""
+        with self._lock:
+            return self.controller.slot
+
+    def outputs(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The view and the snapshot at one instant; the changes noted so far are
+        forgotten (:meth:`changes` reports those after it) (thread-safe)."""
+        with self._lock:
+            self.controller.take_changed()
+            return self.controller.view(), self.controller.snapshot()
+
+    def changes(self, extra: Iterable[int] = ()) -> FlightChanges:
+        """:meth:`FlightController.changes` (thread-safe)."""
+        with self._lock:
+            return self.controller.changes(extra)
 
     def close(self) -> None:
         """Stop the driver thread (the link stays open; the vehicle keeps its target)."""

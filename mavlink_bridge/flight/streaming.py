@@ -398,17 +398,17 @@ class StreamingController(FlightControllerBase):
             del self.flown[: len(self.flown) - FLOWN_KEPT]
 
     # -- outputs ------------------------------------------------------------------
-    def view(self) -> dict[str, Any]:
+    def view(self, *, rows: bool = True) -> dict[str, Any]:
         """The base view; trajectory guidance adds ``guidance`` and ``setpoints_sent``."""
-        view = super().view()
+        view = super().view(rows=rows)
         if self.trajectory_guidance:
             view["guidance"] = self.settings.guidance
             view["setpoints_sent"] = self.setpoints_sent
         return view
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self, *, rows: bool = True) -> dict[str, Any]:
         """The base snapshot plus the stream (the segments not flown yet, the last setpoint)."""
-        snap = super().snapshot()
+        snap = super().snapshot(rows=rows)
         if self.stream is not None:
             snap["stream"] = {
                 **self.stream.snapshot(self._slot - 1),  # the one flown may be the previous

@@ -37,6 +37,21 @@ class Target:
     _row: tuple[tuple[Any, ...], dict[str, Any]] | None = field(
         default=None, repr=False, compare=False
     )
+    _touched: set[int] | None = field(default=None, repr=False, compare=False)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # A change to what the row or the snapshot show is noted in the controller's set
+        # (:meth:`track`): a save then stores only the slots that changed.
+        object.__setattr__(self, name, value)
+        if name in _RECORDED:
+            touched = self.__dict__.get("_touched")
+            if touched is not None:
+                touched.add(self.slot)
+
+    def track(self, touched: set[int]) -> None:
+        """Note this slot in ``touched`` now and at every later change of its record."""
+        object.__setattr__(self, "_touched", touched)
+        touched.add(self.slot)
 
     def row(self) -> dict[str, Any]:
         """The row of ``targets`` in ``GET .../flight`` (a new dict at every call)."""
@@ -94,6 +109,13 @@ class Target:
             row["lon_e7"],
             echoed=True,
         )
+
+
+#: The fields :meth:`Target.row` and :meth:`Target.snapshot` show.
+_RECORDED = frozenset(
+    {"slot", "target_m", "decided_at", "sent_at", "reached_at", "scheduled_at", "miss_m",
+     "speed_mps", "lat_e7", "lon_e7"}
+)  # fmt: skip
 
 
 def iso(t: float | None) -> str | None:

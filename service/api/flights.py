@@ -42,6 +42,7 @@ from typing import Any
 from mavlink_bridge import Origin, airspace_target_check, fence_for_result
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.flight import TERMINAL_STATES, FlightSettings, GuidedFlight, TargetCheck
+from mavlink_bridge.flight.base import FlightChanges
 from mavlink_bridge.flight.encoding import enu_of
 from mavlink_bridge.flight.fence import enable_fence
 from mavlink_bridge.flight.limits import LimitsCheck, VehicleLimits, refusal
@@ -61,6 +62,7 @@ from service.db import (
     Repository,
     SessionFlyingError,
     VehicleClaimedError,
+    WholeSaveNeeded,
 )
 from service.db.repository import new_id
 from service.settings import Settings
@@ -186,6 +188,7 @@ class LiveFlight:
     received: dict[int, float] = field(default_factory=dict)  # slot -> perf_counter at arrival
     dirty: bool = True
     soft: bool = False
+    whole_next: bool = True  # the next save stores the whole view (first, after a failure)
     saved_at: float = 0.0
     retired: bool = False
     abort_applied: str | None = None
@@ -196,31 +199,75 @@ class LiveFlight:
     uav: str | None = None  # issue 25: the UAV of a fleet flight this vehicle flies
     fleet_id: str | None = None  # ... and that fleet flight's id
     _rates_lock: threading.Lock = field(default_factory=threading.Lock)
+    # One save at a time (the writer thread, a start, a shutdown): changes taken by one
+    # save must be written before the next takes its own.
+    save_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def view(self) -> dict[str, Any]:
         """The ``GET .../flight`` body, with the flown-rate figures (issue 21)."""
         assert self.guided is not None
-        view = self.guided.view()
+        return self._whole(self.guided.view())
+
+    def outputs(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The view and the controller's snapshot at one instant (a whole save)."""
+        assert self.guided is not None
+        view, snapshot = self.guided.outputs()
+        with self._rates_lock:
+            if self.rates is not None:
+                self.rates.take_changed()  # the whole view holds them
+        return self._whole(view), snapshot
+
+    def _whole(self, view: dict[str, Any]) -> dict[str, Any]:
         per_slot, totals = self.flown_figures()
         for row in view["targets"]:
             row.update(per_slot.get(row["slot"], {}))
+        return self._outer(view, totals)
+
+    def _outer(self, view: dict[str, Any], totals: dict[str, Any]) -> dict[str, Any]:
         fleet = {} if self.fleet_id is None else {"uav": self.uav, "fleet_flight": self.fleet_id}
         return {**view, **totals, "id": self.id, "session": self.session_id,
                 "vehicle": self.vehicle, "fence": self.fence, **fleet}  # fmt: skip
 
-    def flown_figures(self) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
-        """Per-slot figures and totals (:mod:`service.api.flown`) of the positions so far."""
-        empty: dict[str, Any] = dict.fromkeys(FLOWN_TOTALS)
+    def changes(self) -> FlightChanges:
+        """What changed since the last :meth:`changes` or :meth:`outputs`, in a size that
+        does not grow with the flight: the view and snapshot without their slot rows, and
+        the rows of the slots whose target, decision or flown figures changed."""
+        assert self.guided is not None
+        _, totals = self._update_figures()
+        with self._rates_lock:
+            changed = self.rates.take_changed() if self.rates is not None else set()
+        changes = self.guided.changes(changed)
+        with self._rates_lock:
+            if self.rates is not None:
+                for slot, row in changes.targets.items():
+                    row.update(self.rates.public_of(slot))
+        changes.view = self._outer(changes.view, totals)
+        return changes
+
+    def _update_figures(self) -> tuple[bool, dict[str, Any]]:
+        """Bring the flown figures up to date with the positions since the slots not
+        complete yet; the totals (null when not computable)."""
         if self.guided is None or self.rates is None:
-            return {}, empty
-        flown = self.guided.flown()
+            return False, dict.fromkeys(FLOWN_TOTALS)
         t1 = self.guided.controller.t1
         with self._rates_lock:
+            since = self.rates.since(t1)
+        flown = [] if since is None else self.guided.flown_after(since)
+        with self._rates_lock:
             try:
-                return self.rates.view(t1, flown)
+                self.rates.update(t1, flown)
+                return True, self.rates.totals()
             except Exception:  # the figures must never break a flight's view
                 log.exception("flight %s: flown rate not computed", self.id)
-                return {}, empty
+                return False, dict.fromkeys(FLOWN_TOTALS)
+
+    def flown_figures(self) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
+        """Per-slot figures and totals (:mod:`service.api.flown`) of the positions so far."""
+        computed, totals = self._update_figures()
+        if not computed or self.rates is None:
+            return {}, totals
+        with self._rates_lock:
+            return self.rates.per_slot(), totals
 
     def slot_figures(self, slot: int) -> dict[str, Any]:
         """Slot ``slot``'s figures now (for the telemetry ``reached`` message; null if none yet).
@@ -229,10 +276,12 @@ class LiveFlight:
         within the acceptance radius) has null figures there; the view has them
         once the slot is flown.
         """
-        figures = self.flown_figures()[0].get(slot)
-        if figures is None:
+        self._update_figures()
+        with self._rates_lock:
+            figures = self.rates.public_of(slot) if self.rates is not None else {}
+        if not figures:
             return {**dict.fromkeys(FLOWN_TOTALS), "complete": False}
-        return figures
+        return dict(figures)
 
     def plan_slot(
         self,
@@ -598,20 +647,47 @@ class FlightManager:
         guided = live.guided
         if guided is None:
             return
-        started = time.perf_counter()
-        state = guided.state
-        view = live.view()
-        ended = state in TERMINAL
-        snapshot = guided.snapshot()
-        writing = time.perf_counter()
-        self.repo.flights.save(live.id, state=state, view=view, snapshot=snapshot, ended=ended)
-        done = time.perf_counter()
+        with live.save_lock:
+            started = time.perf_counter()
+            state = guided.state
+            ended = state in TERMINAL
+            try:
+                view, writing = self._store(live, state, ended)
+            except BaseException:
+                live.whole_next = True  # the changes taken are lost to the next save
+                raise
+            done = time.perf_counter()
         self.metrics.flight_store_seconds.labels("write").observe(done - writing)
         self.metrics.flight_store_seconds.labels("save").observe(done - started)
         live.saved_at = time.monotonic()
         if ended:
             log.info("flight %s ended: %s (%s)", live.id, state, view.get("reason"))
             self._retire(live)
+
+    def _store(self, live: LiveFlight, state: str, ended: bool) -> tuple[dict[str, Any], float]:
+        """Store ``live``: what changed since its last save (issue 24 section 2: a write that
+        costs the same at slot 2,000 as at slot 2), or the whole view and snapshot on its
+        first save here, at its end and after a failed save.  The view stored (whole or the
+        changes' rest) and when the write began."""
+        flights = self.repo.flights
+        if not (live.whole_next or ended):
+            changes = live.changes()
+            writing = time.perf_counter()
+            slots: dict[str, dict[int, Any]] = {
+                "target": changes.targets, "record": changes.records,
+                "decision": changes.decisions,
+            }  # fmt: skip
+            try:
+                flights.save_changes(live.id, state=state, view=changes.view,
+                                     snapshot=changes.snapshot, slots=slots)  # fmt: skip
+                return changes.view, writing
+            except WholeSaveNeeded:
+                pass
+        live.whole_next = False
+        view, snapshot = live.outputs()
+        writing = time.perf_counter()
+        flights.save(live.id, state=state, view=view, snapshot=snapshot, ended=ended)
+        return view, writing
 
     def _due(self, now: float) -> list[LiveFlight]:
         due = []
@@ -697,7 +773,7 @@ class FlightManager:
         guided = live.guided
         if guided is None:
             return
-        flown = int(guided.view().get("slot") or 0)
+        flown = guided.slot
         now = time.perf_counter()
         for decision in self.repo.decisions(live.session_pk, after_slot=flown):
             arrived = live.received.get(decision.slot)

@@ -85,6 +85,10 @@ def _trapezoid_mean(values: np.ndarray, times: np.ndarray) -> float:
 class FlownRates:
     """Per-slot flown-rate figures of one flight (not thread-safe: the caller locks).
 
+    The figures are kept as the positions come (:meth:`update`): a complete slot's are
+    computed once and added to the totals, and only the slots not complete yet are
+    looked at again, so that a long flight's update costs what a short one's does.
+
     Parameters
     ----------
     config : dict
@@ -98,6 +102,10 @@ class FlownRates:
     plans: dict[int, SlotPlan] = field(default_factory=dict)
     figures: dict[int, dict[str, Any]] = field(default_factory=dict)  # complete slots only
     _online: OnlineConfig | None = None
+    _pending: set[int] = field(default_factory=set)  # planned, not complete, may still be
+    _public: dict[int, dict[str, Any]] = field(default_factory=dict)  # slot -> public figures
+    _changed: set[int] = field(default_factory=set)  # slots whose public figures changed
+    _sums: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
     def _channel(self) -> OnlineConfig:
         if self._online is None:
@@ -106,7 +114,9 @@ class FlownRates:
 
     def add(self, plan: SlotPlan) -> None:
         """A decided slot (idempotent)."""
-        self.plans.setdefault(plan.slot, plan)
+        if plan.slot not in self.plans:
+            self.plans[plan.slot] = plan
+            self._pending.add(plan.slot)
 
     def rates_at(self, plan: SlotPlan, points_m: np.ndarray) -> np.ndarray:
         """The slot's sum rate (bit/s/Hz) at each of ``points_m`` ``(K, 2)``, its powers."""
@@ -122,21 +132,28 @@ class FlownRates:
 
     def slot_figures(self, slot: int, t1: float | None, flown: np.ndarray) -> dict[str, Any] | None:
         """Slot ``slot``'s figures from ``flown`` ``(S, 4)`` (wall s, east, north, up), or None."""
+        return self._figures(slot, t1, flown)[0]
+
+    def _figures(
+        self, slot: int, t1: float | None, flown: np.ndarray
+    ) -> tuple[dict[str, Any] | None, bool]:
+        """:meth:`slot_figures`, and whether a None is for good (positions began after the
+        slot did: none can come for its start any more)."""
         cached = self.figures.get(slot)
         if cached is not None:
-            return cached
+            return cached, False
         plan = self.plans.get(slot)
         if plan is None or t1 is None or len(flown) == 0:
-            return None
+            return None, False
         tau = self.slot_duration_s
         offsets, planned = plan.path(tau)
         wall = t1 + ((slot - 1) * tau + offsets) / self.speedup
         times = flown[:, 0]
         if times[0] > wall[0] + 0.5 * tau / self.speedup:
-            return None  # no position near the slot's start (the record began later)
+            return None, True  # no position near the slot's start (the record began later)
         usable = wall <= times[-1]
         if not usable.any():
-            return None
+            return None, False
         count = int(np.count_nonzero(usable))
         wall, offsets, planned = wall[:count], offsets[:count], planned[:count]
         flown_m = np.stack(
@@ -160,43 +177,74 @@ class FlownRates:
         }
         if complete:
             self.figures[slot] = figures
-        return figures
+        return figures, False
 
-    def view(
-        self, t1: float | None, flown: list[Sample]
-    ) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
-        """Per-slot figures (public keys) and the totals over the complete slots."""
-        pending = [n for n in self.plans if n not in self.figures]
-        if pending and t1 is not None and flown:
-            # Complete slots are kept: only the positions of the others are read (a long
-            # flight's view stays cheap), from a second before the first of them.
-            since = t1 + ((min(pending) - 1) * self.slot_duration_s) / self.speedup - 1.0
-            flown = flown[max(bisect.bisect_left(flown, (since,)) - 1, 0) :]
-        samples = np.asarray(flown if pending else [], dtype=float).reshape(-1, 4)
-        per_slot: dict[int, dict[str, Any]] = {}
-        planned = path = flown_total = 0.0
-        sq, count, worst = 0.0, 0, 0.0
-        for slot in sorted(self.plans):
-            fig = self.slot_figures(slot, t1, samples)
-            if fig is None:
-                continue
-            per_slot[slot] = public(fig)
-            if not fig["complete"]:
-                continue
-            planned += fig["planned_rate_bps_hz"]
-            path += fig["path_rate_bps_hz"]
-            flown_total += fig["flown_rate_bps_hz"]
-            s, n = fig["_sq"]
-            sq, count = sq + s, count + n
-            worst = max(worst, fig["tracking_error_m"]["max"])
+    def since(self, t1: float | None) -> float | None:
+        """The wall time from which :meth:`update` reads positions (a second before the
+        first slot not complete), or None when it reads none."""
+        if not self._pending or t1 is None:
+            return None
+        return t1 + ((min(self._pending) - 1) * self.slot_duration_s) / self.speedup - 1.0
+
+    def update(self, t1: float | None, flown: list[Sample]) -> None:
+        """Look at the slots not complete yet with the positions ``flown`` (from the last one
+        before :meth:`since` on, at least); a slot that completes joins the totals."""
+        since = self.since(t1)
+        if since is None or not flown:
+            return
+        flown = flown[max(bisect.bisect_left(flown, (since,)) - 1, 0) :]
+        samples = np.asarray(flown, dtype=float).reshape(-1, 4)
+        for slot in sorted(self._pending):
+            fig, for_good = self._figures(slot, t1, samples)
+            public_fig = None if fig is None else public(fig)
+            if public_fig != self._public.get(slot):
+                self._changed.add(slot)
+                if public_fig is None:
+                    del self._public[slot]
+                else:
+                    self._public[slot] = public_fig
+            if fig is not None and fig["complete"]:
+                self._pending.discard(slot)
+                s, n = fig["_sq"]
+                sums = self._sums
+                sums[0] += fig["planned_rate_bps_hz"]
+                sums[1] += fig["path_rate_bps_hz"]
+                sums[2] += fig["flown_rate_bps_hz"]
+                sums[3], sums[4] = sums[3] + s, sums[4] + n
+                sums[5] = max(sums[5], fig["tracking_error_m"]["max"])
+            elif for_good:
+                self._pending.discard(slot)  # it never has figures
+
+    def public_of(self, slot: int) -> dict[str, Any]:
+        """Slot ``slot``'s figures as the view shows them ({} when it has none)."""
+        return self._public.get(slot, {})
+
+    def take_changed(self) -> set[int]:
+        """The slots whose figures changed since the last call (then forgotten)."""
+        changed, self._changed = self._changed, set()
+        return changed
+
+    def totals(self) -> dict[str, Any]:
+        """The totals over the complete slots (null before the first)."""
+        planned, path, flown_total, sq, count, worst = self._sums
         done = count > 0
-        totals: dict[str, Any] = {
+        return {
             "planned_rate_bps_hz": planned if done else None,
             "path_rate_bps_hz": path if done else None,
             "flown_rate_bps_hz": flown_total if done else None,
             "tracking_error_m": {"rms": math.sqrt(sq / count), "max": worst} if done else None,
         }
-        return per_slot, totals
+
+    def view(
+        self, t1: float | None, flown: list[Sample]
+    ) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
+        """Per-slot figures (public keys) and the totals over the complete slots."""
+        self.update(t1, flown)
+        return self.per_slot(), self.totals()
+
+    def per_slot(self) -> dict[int, dict[str, Any]]:
+        """Every slot's figures as the view shows them, by slot (those that have some)."""
+        return {n: self._public[n] for n in sorted(self._public)}
 
 
 def public(figures: dict[str, Any]) -> dict[str, Any]:

@@ -8,6 +8,7 @@ from service.db.flights import (
     NewFlight,
     SessionFlyingError,
     VehicleClaimedError,
+    WholeSaveNeeded,
 )
 from service.db.repository import (
     DecisionRecord,
@@ -33,5 +34,6 @@ __all__ = [
     "SlotTakenError",
     "UploadRecord",
     "VehicleClaimedError",
+    "WholeSaveNeeded",
     "make_engine",
 ]

@@ -38,6 +38,8 @@ __all__ = [
     "event_overlap",
     "events_needed",
     "join",
+    "partial",
+    "row_columns",
     "split",
     "split_events",
 ]
@@ -148,6 +150,34 @@ def split(
     view_rest = docs["view"]
     assert view_rest is not None
     return Split(view_rest, docs["snapshot"], cols, recent is None, counts)
+
+
+def row_columns(view: dict[str, Any], snapshot: dict[str, Any] | None) -> set[str]:
+    """The slot columns a stored rest reads from ``flight_slots`` (its ``None`` markers)."""
+    docs = {"view": view, "snapshot": snapshot}
+    out = set()
+    for column, (doc_name, key) in SLOT_COLUMNS.items():
+        doc = docs[doc_name]
+        if doc is not None and key in doc and doc[key] is None:
+            out.add(column)
+    return out
+
+
+def partial(
+    view: dict[str, Any], snapshot: dict[str, Any] | None, cols: dict[str, dict[int, Any]]
+) -> Split:
+    """A save of some slots only: ``view`` / ``snapshot`` already carry ``None`` in place of
+    their slot collections, and ``cols`` (column -> slot -> document) holds the documents of
+    the slots that changed; the others are as stored.  Like :func:`split`'s output, the
+    event windows are left to :func:`split_events`.
+    """
+    columns = row_columns(view, snapshot)
+    return Split(
+        dict(view),
+        dict(snapshot) if snapshot is not None else None,
+        {c: dict(cols.get(c, {})) for c in columns},
+        full=False,
+    )
 
 
 def event_overlap(stored_tail: list[str], window: list[str]) -> int:

@@ -141,6 +141,17 @@ class _Written:
     keys: list[str] = field(default_factory=list)  # their event_key
     seq: int = 0  # the last event's number
     full_at: float = float("-inf")  # time.monotonic() of the last whole comparison
+    rows: set[str] = field(default_factory=set)  # the slot columns stored as rows
+
+    def key_of(self) -> Any:
+        """:func:`event_key`, known at once for the events stored from this process (the
+        window's events are the very objects stored: an event is never changed)."""
+        known = {id(e): k for e, k in zip(self.tail, self.keys, strict=True)}
+
+        def key(event: dict[str, Any]) -> str:
+            return known.get(id(event)) or event_key(event)
+
+        return key
 
 
 
@@ -262,6 +273,11 @@ def write_rows(
     return written
 
 
+class WholeSaveNeeded(Exception):
+    """:meth:`FlightStore.save_changes` cannot store only the changes (this process has not
+    stored the flight whole yet, or its rows are laid out otherwise): save it whole."""
+
+
 class FlightStore(Store):
     """Blocking access to ``flights`` and ``vehicle_claims`` (one transaction per call).
 
@@ -279,7 +295,11 @@ class FlightStore(Store):
         if pk is None:
             return None
         tail, seq = _last_events(s, pk, EVENT_TAIL)
-        return _Written(pk, _columns(_slot_docs(s, pk)), tail, [event_key(e) for e in tail], seq)
+        rest = s.execute(select(FlightRow.view, FlightRow.snapshot).where(FlightRow.pk == pk)).one()
+        keys = [event_key(e) for e in tail]
+        written = _Written(pk, _columns(_slot_docs(s, pk)), tail, keys, seq)
+        written.rows = flight_layout.row_columns(rest.view, rest.snapshot)
+        return written
 
     def create(
         self,
@@ -439,6 +459,67 @@ class FlightStore(Store):
         bool
             False when the flight does not exist or had already ended.
         """
+
+        def parts(written: _Written) -> flight_layout.Split:
+            parts = self._split(written, view, snapshot, ended)
+            written.rows = set(parts.cols)
+            return parts
+
+        return self._store(flight_id, state, ended, parts)
+
+    def save_changes(
+        self,
+        flight_id: str,
+        *,
+        state: str,
+        view: dict[str, Any],
+        snapshot: dict[str, Any],
+        slots: dict[str, dict[int, Any]],
+        ended: bool = False,
+    ) -> bool:
+        """Store a flight's state from what changed since this process last stored it: a
+        write whose cost does not grow with the flight (issue 24 section 2).
+
+        Parameters
+        ----------
+        view, snapshot : dict
+            The view and snapshot with ``None`` in place of their slot collections (the
+            view's and the snapshot's ``targets``, the snapshot's ``decisions``).
+        slots : dict
+            The documents of the slots that changed: ``"target"`` (the view's rows),
+            ``"record"`` (the snapshot's), ``"decision"``, each slot -> document.
+
+        Returns
+        -------
+        bool
+            As :meth:`save`.
+
+        Raises
+        ------
+        WholeSaveNeeded
+            This process has not stored the flight whole since it last failed to store
+            it (or ever), or the stored rows are laid out otherwise: nothing was written;
+            :meth:`save` it whole.
+        """
+        parts = flight_layout.partial(view, snapshot, slots)
+
+        def checked(written: _Written) -> flight_layout.Split:
+            if set(parts.cols) != written.rows:
+                raise WholeSaveNeeded(f"flight {flight_id}: its rows are laid out otherwise")
+            return parts
+
+        with self._write_lock:
+            if flight_id not in self._written:
+                raise WholeSaveNeeded(f"flight {flight_id}: not stored whole from here yet")
+        return self._store(flight_id, state, ended, checked)
+
+    def _store(
+        self,
+        flight_id: str,
+        state: str,
+        ended: bool,
+        make_parts: Any,
+    ) -> bool:
         now = utcnow()
         with self._write_lock:
             try:
@@ -446,8 +527,8 @@ class FlightStore(Store):
                     written = self._written.get(flight_id) or self._load(s, flight_id)
                     if written is None:
                         return False
-                    parts = self._split(written, view, snapshot, ended)
-                    new_events = flight_layout.split_events(parts, written.keys, event_key)
+                    parts: flight_layout.Split = make_parts(written)
+                    new_events = flight_layout.split_events(parts, written.keys, written.key_of())
                     values: dict[str, Any] = {"state": state, "view": parts.view,
                                               "updated_at": now}  # fmt: skip
                     if parts.snapshot is not None:
@@ -469,6 +550,8 @@ class FlightStore(Store):
                         s.execute(
                             delete(VehicleClaimRow).where(VehicleClaimRow.flight_id == flight_id)
                         )
+            except WholeSaveNeeded:
+                raise  # nothing written; what this process stored is still as it was
             except BaseException:
                 self._written.pop(flight_id, None)  # read afresh next time
                 raise

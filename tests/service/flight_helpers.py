@@ -51,8 +51,12 @@ def flight_body(vehicle: str, **overrides: Any) -> dict[str, Any]:
     return body
 
 
-def new_session(client: httpx.Client, slots: int = 6) -> str:
-    response = client.post("/v1/sessions", json=flight_session(slots), headers=AUTH)
+def new_session(client: httpx.Client, slots: int = 6, *, kinematics: bool = False) -> str:
+    """A new :func:`flight_session` (with ``kinematics``: A 2.5 m/s², J 5 m/s³); its id."""
+    body = flight_session(slots)
+    if kinematics:
+        body["uav"].update({"max_accel_mps2": 2.5, "max_jerk_mps3": 5.0})
+    response = client.post("/v1/sessions", json=body, headers=AUTH)
     assert response.status_code == 201, response.text
     return str(response.json()["id"])
 
@@ -149,6 +153,24 @@ def fleet_mocks(server: ServerThread) -> Iterator[Vehicle]:
     yield make
     for mock in mocks:
         mock.stop()
+
+
+@pytest.fixture(scope="module", name="server")
+def flight_server_fixture(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    """``server``: a module's :func:`flight_server` (import it into the test module)."""
+    yield from flight_server(tmp_path_factory.mktemp("flights"))
+
+
+@pytest.fixture(name="client")
+def flight_client_fixture(server: ServerThread) -> Iterator[httpx.Client]:
+    """``client``: :func:`flight_client` of the module's ``server``."""
+    yield from flight_client(server)
+
+
+@pytest.fixture(name="vehicle")
+def fleet_mocks_fixture(server: ServerThread) -> Iterator[Vehicle]:
+    """``vehicle``: :func:`fleet_mocks` of the module's ``server``."""
+    yield from fleet_mocks(server)
 
 
 def reached(client: httpx.Client, sid: str, slot: int) -> bool:

@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import Engine, func, inspect, select, text
+from sqlalchemy import Engine, event, func, inspect, select, text
 
-from service.db import Repository, schema
+from service.db import Repository, WholeSaveNeeded, schema
 from service.db.flight_layout import event_overlap, join, split, split_events
 from service.db.flights import RECENT_SLOTS, event_key
 from service.db.models import FlightEventRow, FlightRow, FlightSlotRow
@@ -87,6 +87,34 @@ class FakeFlight:
             "history": list(self.history),
             "reasons": [],
         }
+
+
+def _changes(
+    fake: FakeFlight, slots: set[int]
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, dict[int, Any]]]:
+    """What a controller's changes give for ``slots``: the rest with markers, their rows."""
+    view, snapshot = fake.view(), fake.snapshot()
+    targets = {t["slot"]: t for t in view["targets"] if t["slot"] in slots}
+    records = {t["slot"]: t for t in snapshot["targets"] if t["slot"] in slots}
+    decisions = {int(k): d for k, d in snapshot["decisions"].items() if int(k) in slots}
+    view["targets"] = None
+    snapshot["targets"] = snapshot["decisions"] = None
+    return view, snapshot, {"target": targets, "record": records, "decision": decisions}
+
+
+class Statements:
+    """The statements an engine runs and the bytes of their parameters, while counting."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.count = 0
+        self.bytes = 0
+        self.on = False
+        event.listen(engine, "before_cursor_execute", self._seen)
+
+    def _seen(self, conn: Any, cursor: Any, statement: str, parameters: Any, *_: Any) -> None:
+        if self.on:
+            self.count += 1
+            self.bytes += len(statement) + len(repr(parameters))
 
 
 def _new_flight(repo: Repository) -> tuple[str, dict[str, Any]]:
@@ -260,3 +288,51 @@ def test_0_1_0_flights_are_split_by_the_upgrade_and_whole_again_after_the_downgr
 def _flight_id(engine: Engine) -> str:
     with engine.connect() as conn:
         return str(conn.scalar(text("SELECT id FROM flights")))
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_a_save_of_changes_costs_the_same_at_slot_400_as_at_slot_20_and_reads_back_whole(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    """The write of an event is O(1): as many statements, as many bytes sent, at the end of a
+    long flight as near its start (counted, not timed); the record reads back whole."""
+    url = new_database()
+    engine = open_engine(url, engines)
+    schema.upgrade(engine)
+    repo = Repository(engine)
+    flight_id, _ = _new_flight(repo)
+    fake = FakeFlight()
+    fake.event("flight", state="flying")
+    view, snapshot = fake.view(), fake.snapshot()
+    with pytest.raises(WholeSaveNeeded):  # not stored whole from this process yet
+        repo.flights.save_changes(flight_id, state="flying", view={**view, "targets": None},
+                                  snapshot={**snapshot, "targets": None, "decisions": None},
+                                  slots={})  # fmt: skip
+    assert repo.flights.save(flight_id, state="flying", view=view, snapshot=snapshot,
+                             ended=False)  # fmt: skip
+    seen = Statements(engine)
+    cost: dict[int, list[tuple[int, int]]] = {}
+    for step in range(1, 801):
+        fake.send() if step % 2 else fake.reach()
+        changed = {fake.slot, fake.slot + 1}  # its target; the next decision
+        rest_view, rest_snapshot, slots = _changes(fake, changed)
+        seen.on, seen.count, seen.bytes = True, 0, 0
+        assert repo.flights.save_changes(flight_id, state="flying", view=rest_view,
+                                         snapshot=rest_snapshot, slots=slots)  # fmt: skip
+        seen.on = False
+        cost.setdefault(fake.slot, []).append((seen.count, seen.bytes))
+        if step in (40, 41, 799, 800):
+            record = repo.flights.get(flight_id)
+            assert record is not None
+            assert (record.view, record.snapshot) == (fake.view(), fake.snapshot()), step
+    early = [c for n in range(15, 25) for c in cost[n]]
+    late = [c for n in range(395, 401) for c in cost[n]]
+    assert max(n for n, _ in late) == max(n for n, _ in early) <= 6
+    # The bytes differ only in the digits of the growing numbers (slots, events).
+    assert max(b for _, b in late) <= 1.05 * max(b for _, b in early)
+    # Another process (a restart, a take-over) reads it whole.
+    other = Repository(open_engine(url, engines))
+    restored = other.flights.get(flight_id)
+    assert restored is not None and (restored.view, restored.snapshot) == (
+        fake.view(), fake.snapshot()
+    )  # fmt: skip
