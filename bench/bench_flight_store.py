@@ -51,6 +51,7 @@ sys.path.insert(0, str(ROOT))
 
 from mavlink_bridge import MockAutopilot  # noqa: E402
 from mavlink_bridge.mock import DEFAULT_HOME  # noqa: E402
+from tests.utils.serve import start_serve, stop_process  # noqa: E402
 
 EXAMPLE = ROOT / "planner" / "examples" / "paper.json"
 PG_URL = os.environ.get(
@@ -60,7 +61,6 @@ TOKEN = "bench-token"
 STALL_SLOTS = 1000  # the flight holds once it waited this many slots for a decision
 TERMINAL = ("done", "failed", "stalled", "overridden", "aborted")
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-URL = re.compile(r"serving on (http://\S+)")
 METRIC = re.compile(r'^skycast_flight_store_seconds_(sum|count)\{part="(\w+)"\} (\S+)$', re.M)
 
 
@@ -98,22 +98,11 @@ def _groups() -> list[dict[str, Any]]:
 
 
 def serve(env: dict[str, str], cwd: Path) -> tuple[subprocess.Popen[str], str]:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0",
-         "--log-level", "warning"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=cwd,
-    )  # fmt: skip
-    assert process.stdout is not None
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line and process.poll() is not None:
-            break
-        match = URL.search(line)
-        if match:
-            return process, match.group(1)
-    process.kill()
-    raise SystemExit("skycast serve did not start")
+    """``skycast serve`` started as the tests start it (:mod:`tests.utils.serve`)."""
+    try:
+        return start_serve(env, cwd, timeout_s=120.0)
+    except AssertionError as exc:
+        raise SystemExit(f"skycast serve did not start: {exc}") from exc
 
 
 def store_metrics(client: httpx.Client) -> dict[tuple[str, str], float]:
@@ -305,11 +294,7 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
         out["db_bytes_at_kill"] = size_at.get(k)
         client.close()
     finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
+        stop_process(process, signal.SIGTERM)
         mock.__exit__(None, None, None)
         db.close()
     return out

@@ -318,3 +318,37 @@ def test_skycast_tables_that_are_not_the_baseline_are_not_stamped(
     with pytest.raises(schema.SchemaUnknownError, match=r"plans\.method is missing"):
         schema.upgrade(engine)
     assert schema.schema_state(engine).kind == "unversioned"
+
+
+def _flight_blobs(engine: Engine) -> list[tuple[Any, Any]]:
+    """Every flight's view and snapshot as JSON values (SQLite gives text, PostgreSQL JSON)."""
+
+    def value(v: Any) -> Any:
+        return json.loads(v) if isinstance(v, str) else v
+
+    with engine.connect() as conn:
+        rows = conn.execute(text("SELECT view, snapshot FROM flights ORDER BY pk"))
+        return [(value(v), value(s)) for v, s in rows]
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_a_downgrade_to_the_baseline_keeps_every_row_and_upgrades_again_unchanged(
+    new_database: NewDatabase, engines: list[Engine], tmp_path: Path
+) -> None:
+    """Every revision after the baseline has a downgrade that keeps the data (0005 writes a
+    flight's rows back into its blobs): 0.1.0's database, upgraded to head and taken back to
+    the baseline, holds 0.1.0's rows and tables again, and upgraded once more every GET
+    answers as 0.1.0 answered -- on SQLite and on the machine's PostgreSQL."""
+    url = new_database()
+    engine = _release_database(url, engines)
+    counts, blobs = _counts(engine), _flight_blobs(engine)
+    schema.upgrade(engine)
+    before, after = schema.downgrade(engine, schema.BASELINE)
+    assert before.revision == schema.head()
+    assert (after.kind, after.revision) == ("behind", schema.BASELINE)
+    assert _counts(engine) == counts
+    assert _flight_blobs(engine) == blobs
+    assert set(inspect(engine).get_table_names()) == {*schema.BASELINE_TABLES, "alembic_version"}
+    schema.upgrade(engine)
+    answers = serve_and_read(url, tmp_path, *stored_ids(RELEASE_DB))
+    assert answers == release_answers()

@@ -13,9 +13,10 @@ URL = re.compile(r"serving on (http://\S+)")
 
 
 def start_serve(
-    env: Mapping[str, str], cwd: Path, extra_args: Sequence[str] = ()
+    env: Mapping[str, str], cwd: Path, extra_args: Sequence[str] = (), timeout_s: float = 90.0
 ) -> tuple[subprocess.Popen[str], str]:
-    """Start ``skycast serve`` on a free loopback port; wait (bounded) for the URL it prints."""
+    """Start ``skycast serve`` on a free loopback port; wait (at most ``timeout_s``) for the
+    URL it prints (the tests and the benches that kill it share this)."""
     process = subprocess.Popen(
         [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "0",
          "--log-level", "warning", *extra_args],
@@ -25,7 +26,7 @@ def start_serve(
         env=dict(env),
         cwd=cwd,
     )  # fmt: skip
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + timeout_s
     assert process.stdout is not None
     while time.monotonic() < deadline:
         line = process.stdout.readline()
