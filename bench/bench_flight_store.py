@@ -24,6 +24,7 @@ rest is flown.  Printed for each backend:
 
     .venv/bin/python bench/bench_flight_store.py                     # both backends
     .venv/bin/python bench/bench_flight_store.py --backends sqlite --slots 500 --kill-at 450
+    .venv/bin/python bench/bench_flight_store.py --cpu   # the writer's CPU per save only
 """
 
 from __future__ import annotations
@@ -150,6 +151,25 @@ class Database:
             self.admin.dispose()
 
 
+def start_flight(client: httpx.Client, args: argparse.Namespace) -> str:
+    """A new session flown on ``uav1`` (the mock), waited for until it is ready; its id."""
+    made = client.post("/v1/sessions", json=session_body(args.slots, args.slot_s))
+    made.raise_for_status()
+    sid = str(made.json()["id"])
+    home = {"lat_deg": DEFAULT_HOME.lat_deg, "lon_deg": DEFAULT_HOME.lon_deg,
+            "alt_m": DEFAULT_HOME.alt_m}  # fmt: skip
+    body = {"vehicle": "uav1", "origin": home, "takeoff": True, "finish": "hover",
+            "acceptance_radius_m": 2, "on_stall": "hold", "stall_slots": STALL_SLOTS,
+            "speedup": args.speedup}  # fmt: skip
+    client.post(f"/v1/sessions/{sid}/flight", json=body).raise_for_status()
+    end = time.monotonic() + 120
+    while client.get(f"/v1/sessions/{sid}/flight").json()["state"] != "ready":
+        if time.monotonic() > end:
+            raise SystemExit("the flight did not become ready")
+        time.sleep(0.1)
+    return sid
+
+
 def flown(mock: MockAutopilot, before: int) -> int:
     return sum(1 for t in mock.targets_received() if t["accepted"]) - before
 
@@ -175,26 +195,15 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
     process, url = serve(env, tmp)
     try:
         client = httpx.Client(base_url=url, headers=AUTH, timeout=60)
-        made = client.post("/v1/sessions", json=session_body(args.slots, args.slot_s))
-        made.raise_for_status()
-        sid = made.json()["id"]
-        home = {"lat_deg": DEFAULT_HOME.lat_deg, "lon_deg": DEFAULT_HOME.lon_deg,
-                "alt_m": DEFAULT_HOME.alt_m}  # fmt: skip
-        body = {"vehicle": "uav1", "origin": home, "takeoff": True, "finish": "hover",
-                "acceptance_radius_m": 2, "on_stall": "hold", "stall_slots": STALL_SLOTS,
-                "speedup": args.speedup}  # fmt: skip
-        client.post(f"/v1/sessions/{sid}/flight", json=body).raise_for_status()
-        end = time.monotonic() + 120
-        while client.get(f"/v1/sessions/{sid}/flight").json()["state"] != "ready":
-            if time.monotonic() > end:
-                raise SystemExit("the flight did not become ready")
-            time.sleep(0.1)
+        sid = start_flight(client, args)
         before = flown(mock, 0)
         decisions: dict[int, list[float]] = {}
         marks: dict[str, Any] = {}
         mid = min(1000, args.kill_at // 2)
         size_at: dict[int, int] = {0: db.size_bytes()}
-        windows = {50: "start0", 250: "start1", args.kill_at - 200: "end0", args.kill_at: "end1"}
+        # (slot, mark): a list, since the end window may begin where the start one ends.
+        windows = [(50, "start0"), (250, "start1"), (args.kill_at - 200, "end0"),
+                   (args.kill_at, "end1")]  # fmt: skip
         slot, killed_at, resumed_after, resumed_event = 1, None, None, False
         t0 = time.monotonic()
         # The flight's clock starts with slot 1's decision: slot k is due at
@@ -227,7 +236,7 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                 t1 = posted if t1 is None else t1
                 behind = max(behind, (posted - t1) / slot_wall_s - (slot - 1))
                 slot += 1
-            for at, name in windows.items():
+            for at, name in windows:
                 if name not in marks and n >= at:
                     marks[name] = store_metrics(client)
             if mid not in size_at and n >= mid:
@@ -343,6 +352,66 @@ def report(out: dict[str, Any], slots: int) -> bool:
     return ok
 
 
+def cpu_per_save(args: argparse.Namespace) -> bool:
+    """``--cpu``: the same flight on SQLite, its service in this process (no kill), and the
+    writer thread's CPU time per save (``time.thread_time``, waits excluded: a figure a
+    loaded machine distorts less than the wall times), slots 50-250 against the last 200."""
+    from service.api import flights
+    from service.api.app import create_app
+    from service.api.server import ServerThread
+    from service.settings import Settings
+
+    cpu: list[tuple[int, float]] = []
+    save = flights.FlightManager._save
+
+    def timed(manager: flights.FlightManager, live: flights.LiveFlight) -> None:
+        slot = live.guided.slot if live.guided is not None else 0
+        started = time.thread_time()
+        save(manager, live)
+        cpu.append((slot, time.thread_time() - started))
+
+    flights.FlightManager._save = timed  # type: ignore[method-assign]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_flight_store_cpu_"))
+    with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=0.3) as mock:
+        settings = Settings(
+            database_url=f"sqlite:///{tmp / 'bench.db'}", api_token=TOKEN, plan_workers=1,
+            slot_workers=1, max_slots=args.slots, vehicles={"uav1": mock.connection},
+            flight_lease_s=1.5, flight_poll_s=0.1, flight_arm_timeout_s=30,
+        )  # fmt: skip
+        server = ServerThread(create_app(settings)).start()
+        try:
+            client = httpx.Client(base_url=server.url, headers=AUTH, timeout=60)
+            sid = start_flight(client, args)
+            slot_wall_s = args.slot_s / args.speedup
+            t1: float | None = None
+            for slot in range(1, args.slots + 1):
+                while t1 is not None and time.monotonic() < t1 + (slot - 1 - args.ahead) * (
+                    slot_wall_s
+                ):
+                    time.sleep(0.003)
+                client.post(f"/v1/sessions/{sid}/slots", json=slot_update(slot)).raise_for_status()
+                t1 = time.monotonic() if t1 is None else t1
+            end = time.monotonic() + 120
+            state = client.get(f"/v1/sessions/{sid}/flight").json()["state"]
+            while state not in TERMINAL and time.monotonic() < end:
+                time.sleep(0.2)
+                state = client.get(f"/v1/sessions/{sid}/flight").json()["state"]
+            client.close()
+        finally:
+            server.stop()
+            flights.FlightManager._save = save  # type: ignore[method-assign]
+
+    def mean_ms(a: int, b: int) -> float:
+        part = [c for n, c in cpu if a <= n < b]
+        return 1e3 * sum(part) / len(part) if part else float("nan")
+
+    start, last = mean_ms(50, 250), mean_ms(args.slots - 200, args.slots)
+    print(f"== in process, sqlite: {args.slots} slots, flight {state}, {len(cpu)} saves")
+    print(f"  writer CPU per save: slots 50-250 {start:.3f} ms, last 200 {last:.3f} ms,"
+          f" ratio {last / start:.2f} (target <= 1.5)")  # fmt: skip
+    return state == "done" and last <= 1.5 * start
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--slots", type=int, default=2000)
@@ -353,9 +422,14 @@ def main(argv: list[str] | None = None) -> int:
         "--ahead", type=int, default=5, help="decisions posted this many slots before they are due"
     )
     parser.add_argument("--backends", default="sqlite,postgresql")
+    parser.add_argument(
+        "--cpu", action="store_true", help="only the writer's CPU per save, in process, SQLite"
+    )
     args = parser.parse_args(argv)
     if not 450 <= args.kill_at < args.slots:
         parser.error("--kill-at must be at least 450 and below --slots")
+    if args.cpu:
+        return 0 if cpu_per_save(args) else 1
     ok = True
     for backend in args.backends.split(","):
         ok = report(run(backend, args), args.slots) and ok
