@@ -64,6 +64,65 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int, thread: int | None = None) -> float:
+    """User + system CPU seconds of process ``pid`` (of its thread ``thread``) so far (0 once
+    it is gone)."""
+    path = f"/proc/{pid}/stat" if thread is None else f"/proc/{pid}/task/{thread}/stat"
+    try:
+        fields = Path(path).read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+
+
+def children(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (a replica's solver workers)."""
+    found: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):  # each thread's own children
+        try:
+            found.extend(int(c) for c in (task / "children").read_text().split())
+        except OSError:
+            continue
+    return found
+
+
+@dataclass
+class Cpu:
+    """CPU seconds of the replicas' own processes (event loop, threads) and of their
+    solver workers, between two readings."""
+
+    service_s: float = 0.0
+    loop_s: float = 0.0  # the service's main thread: its event loop
+    workers_s: float = 0.0
+
+    @staticmethod
+    def read(replicas: list[Replica]) -> Cpu:
+        cpu = Cpu()
+        for r in replicas:
+            if r.alive and r.process is not None:
+                pid = r.process.pid
+                cpu.service_s += cpu_s(pid)
+                cpu.loop_s += cpu_s(pid, pid)
+                cpu.workers_s += sum(cpu_s(c) for c in children(pid))
+        return cpu
+
+    def __sub__(self, other: Cpu) -> Cpu:
+        return Cpu(
+            self.service_s - other.service_s,
+            self.loop_s - other.loop_s,
+            self.workers_s - other.workers_s,
+        )
+
+    def per_slot_ms(self, slots: int) -> str:
+        n = max(1, slots)
+        return (f"CPU per slot: service {1e3 * self.service_s / n:.2f} ms"
+                f" (event loop {1e3 * self.loop_s / n:.2f}),"
+                f" solver workers {1e3 * self.workers_s / n:.2f} ms")  # fmt: skip
+
+
 @dataclass
 class Replica:
     env: dict[str, str]
@@ -74,6 +133,10 @@ class Replica:
     def start(self) -> Replica:
         self.process, self.url = serve(self.env, self.cwd)
         return self
+
+    def signal(self, number: int) -> None:
+        assert self.process is not None
+        self.process.send_signal(number)
 
     def kill(self) -> None:
         assert self.process is not None
@@ -111,6 +174,8 @@ class Tally:
     errors: Counter[str] = field(default_factory=Counter)
     decided: int = 0
     resends: int = 0
+    cpu_before: Cpu | None = None  # the replicas' CPU up to the kill (the whole run without)
+    decided_before: int = 0
 
 
 class Load:
@@ -199,14 +264,20 @@ async def paced(load: Load, clients: list[Client], args: argparse.Namespace) -> 
 
     async def killer() -> None:
         await asyncio.sleep(max(0.0, t0 + args.kill_at - time.perf_counter()))
+        tally.cpu_before = Cpu.read(load.replicas) - cpu
+        tally.decided_before = tally.decided
         load.killed = 0
         load.replicas[0].kill()
         load.killed_at = time.perf_counter()
 
+    cpu = Cpu.read(load.replicas)
     tasks = [asyncio.create_task(run(c)) for c in clients]
     if args.kill_at and len(load.replicas) > 1:
         tasks.append(asyncio.create_task(killer()))
     await asyncio.gather(*tasks)
+    if tally.cpu_before is None:
+        tally.cpu_before = Cpu.read(load.replicas) - cpu
+        tally.decided_before = tally.decided
     return tally
 
 
@@ -228,7 +299,18 @@ async def check(load: Load, clients: list[Client], slots: int) -> list[str]:
     return problems
 
 
-async def closed_loop(load: Load, sessions: int, seconds: float) -> tuple[float, float, int]:
+@dataclass
+class Closed:
+    """One closed-loop run's figures."""
+
+    rate: float
+    p99_s: float
+    errors: int
+    decided: int
+    cpu: Cpu
+
+
+async def closed_loop(load: Load, sessions: int, seconds: float) -> Closed:
     clients = [await load.new_session(i, 1000, i % 2 == 1) for i in range(sessions)]
     tally = Tally()
     end = time.perf_counter() + seconds
@@ -240,17 +322,39 @@ async def closed_loop(load: Load, sessions: int, seconds: float) -> tuple[float,
             rtts.append(await load.send(client, slot, tally))
             slot += 1
 
+    cpu = Cpu.read(load.replicas)
     started = time.perf_counter()
     await asyncio.gather(*(run(c) for c in clients))
     elapsed = time.perf_counter() - started
+    cpu = Cpu.read(load.replicas) - cpu
     for c in clients:
         if c.ws is not None:
             await c.ws.close()
-    return tally.decided / elapsed, percentile(rtts, 0.99), sum(tally.errors.values())
+    return Closed(
+        tally.decided / elapsed,
+        percentile(rtts, 0.99),
+        sum(tally.errors.values()),
+        tally.decided,
+        cpu,
+    )
+
+
+#: ``--profile``: a ``sitecustomize`` that lets cProfile measure the replica's main thread
+#: (its event loop) in CPU time of that thread, from SIGUSR1 (the closed loops' start) to
+#: SIGUSR2 (their end), and writes the profile then; the variable is dropped so that the
+#: solver workers the replica starts are not profiled.
+PROFILE_HOOK = """\
+import cProfile, os, signal, time
+_out = os.environ.pop("SKYCAST_BENCH_PROFILE", None)
+if _out:
+    _profile = cProfile.Profile(time.thread_time)
+    signal.signal(signal.SIGUSR1, lambda *_: _profile.enable())
+    signal.signal(signal.SIGUSR2, lambda *_: (_profile.disable(), _profile.dump_stats(_out)))
+"""
 
 
 def replicas_for(
-    backend: str, count: int, tmp: Path, workers: int
+    backend: str, count: int, tmp: Path, workers: int, profile: str | None = None
 ) -> tuple[Database, list[Replica]]:
     db = Database(backend, tmp)
     env = dict(
@@ -262,7 +366,12 @@ def replicas_for(
         SKYCAST_VEHICLES="{}",
     )
     env.pop("SKYCAST_DB_AUTO_UPGRADE", None)
-    first = Replica(env, tmp).start()  # creates the schema alone, then the others start
+    first_env = env
+    if profile:  # the first replica (the one killed in the paced run) is profiled
+        (tmp / "sitecustomize.py").write_text(PROFILE_HOOK)
+        path = os.pathsep.join(p for p in (str(tmp), env.get("PYTHONPATH", "")) if p)
+        first_env = dict(env, PYTHONPATH=path, SKYCAST_BENCH_PROFILE=str(Path(profile).resolve()))
+    first = Replica(first_env, tmp).start()  # creates the schema alone, then the others start
     return db, [first, *(Replica(env, tmp).start() for _ in range(count - 1))]
 
 
@@ -270,7 +379,10 @@ async def run_backend(backend: str, args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="bench_load_"))
     out: dict[str, Any] = {"backend": backend}
     count = 2 if backend == "postgresql" or args.sqlite_kill else 1
-    db, replicas = replicas_for(backend, count, tmp, args.slot_workers)
+    profile = getattr(args, "profile", None)
+    if profile and len(args.backends.split(",")) > 1:
+        profile = f"{profile}.{backend}"
+    db, replicas = replicas_for(backend, count, tmp, args.slot_workers, profile)
     limits = httpx.Limits(max_connections=1000, max_keepalive_connections=1000)
     try:
         async with httpx.AsyncClient(headers=AUTH, timeout=60, limits=limits) as http:
@@ -287,9 +399,14 @@ async def run_backend(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                 out["paced"] = tally
                 out["problems"] = await check(load, clients, int(args.duration))
             out["closed"] = {}
+            live = Load([r for r in replicas if r.alive], http)
+            if profile and replicas[0].alive:
+                replicas[0].signal(signal.SIGUSR1)
             for n in args.closed:
-                live = Load([r for r in replicas if r.alive], http)
                 out["closed"][n] = await closed_loop(live, n, args.closed_s)
+            if profile and replicas[0].alive:
+                replicas[0].signal(signal.SIGUSR2)
+                await asyncio.sleep(1.0)  # the profile is written
     finally:
         for r in replicas:
             r.stop()
@@ -316,15 +433,17 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> bool:
         if after:
             print(f"    round trip after the kill:  p50 {1e3 * percentile(after, 0.5):.1f} ms,"
                   f" p99 {1e3 * percentile(after, 0.99):.1f} ms (n={len(after)})")  # fmt: skip
+        if tally.cpu_before is not None:
+            print(f"    before the kill: {tally.cpu_before.per_slot_ms(tally.decided_before)}")
         print(f"    errors by kind: {dict(tally.errors) or 'none'}")
         server_errors = {k: v for k, v in tally.errors.items() if k.split(": ")[1][:1] == "5"}
         problems = out["problems"]
         verdict = "every slot exactly once, nothing lost" if not problems else problems[:5]
         print(f"    checks: {verdict}; 5xx: {server_errors or 'none'}")
         ok = not problems and not server_errors
-    for n, (rate, p99, errors) in out["closed"].items():
-        print(f"  closed loop {n:4d} sessions: {rate:7.1f} slots/s, p99 {1e3 * p99:7.1f} ms,"
-              f" errors {errors}")  # fmt: skip
+    for n, c in out["closed"].items():
+        print(f"  closed loop {n:4d} sessions: {c.rate:7.1f} slots/s, p99 {1e3 * c.p99_s:7.1f} ms,"
+              f" errors {c.errors}; {c.cpu.per_slot_ms(c.decided)}")  # fmt: skip
     return ok
 
 
@@ -338,6 +457,9 @@ def main(argv: list[str] | None = None) -> int:
                         default=[10, 50, 100, 200])  # fmt: skip
     parser.add_argument("--closed-s", type=float, default=10.0)
     parser.add_argument("--slot-workers", type=int, default=2)
+    parser.add_argument("--profile", metavar="PATH",
+                        help="cProfile the first replica's main thread into PATH (.BACKEND"
+                             " appended with several backends); read it with pstats")  # fmt: skip
     parser.add_argument("--sqlite-kill", action="store_true",
                         help="two replicas on the SQLite file too, and the kill")  # fmt: skip
     args = parser.parse_args(argv)

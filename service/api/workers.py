@@ -30,6 +30,14 @@ from service.api.tasks import decode_error
 log = logging.getLogger("skycast.workers")
 READY_TIMEOUT_S = 120.0
 MAX_START_FAILURES = 3
+#: How long a killed worker is waited for (in a thread) before it is left to the OS.
+REAP_TIMEOUT_S = 1.0
+
+
+def _reap(process: subprocess.Popen[bytes]) -> None:
+    """Wait for a killed worker (off the event loop), so that it leaves no zombie."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(timeout=REAP_TIMEOUT_S)
 
 
 @dataclass(eq=False)
@@ -67,6 +75,7 @@ class WorkerPool:
         self._waiting: set[asyncio.Future[_Worker]] = set()
         self._start_failures = 0
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._reapers: set[asyncio.Future[None]] = set()
 
     # -- lifecycle ---------------------------------------------------------------
     async def start(self, wait: bool = True) -> None:
@@ -158,8 +167,12 @@ class WorkerPool:
             worker.conn.close()
         if worker.process.poll() is None:
             worker.process.kill()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            worker.process.wait(timeout=1.0)
+        if worker.process.poll() is None:
+            # Reaped in a thread: this runs on the event loop (a timeout's finally, a
+            # reader callback), and a killed process under load can take a while to go.
+            reaper = self._loop.run_in_executor(None, _reap, worker.process)
+            self._reapers.add(reaper)
+            reaper.add_done_callback(self._reapers.discard)
 
     def _replace(self) -> None:
         if self._closed:
@@ -191,6 +204,8 @@ class WorkerPool:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 await asyncio.to_thread(worker.process.wait, max(0.01, deadline - time.monotonic()))
             self._retire(worker)
+        if self._reapers:  # killed workers still being reaped (bounded by REAP_TIMEOUT_S)
+            await asyncio.wait(list(self._reapers), timeout=REAP_TIMEOUT_S + 1.0)
 
     # -- running tasks -----------------------------------------------------------
     async def run(self, task: str, payload: Any, timeout_s: float) -> Any:

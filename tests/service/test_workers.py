@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import sqlite3
+import threading
 
 import pytest
 from sqlalchemy.exc import OperationalError
@@ -42,6 +43,37 @@ def test_pool_runs_tasks_kills_a_stuck_one_and_recovers() -> None:
             await pool.run("ping", None, 1)
 
     asyncio.run(asyncio.wait_for(scenario(), 120))
+
+
+def test_a_timed_out_worker_is_reaped_while_the_event_loop_runs_on() -> None:
+    """The kill after a timeout does not wait for the process on the event loop: here its
+    reaping cannot end until the loop itself releases it, which it does only if it runs."""
+    released = threading.Event()
+    reaped_after_release: list[bool] = []
+
+    async def scenario() -> None:
+        pool = WorkerPool("test", 1)
+        await pool.start()
+        try:
+            process = next(iter(pool._workers)).process
+            real_wait = process.wait
+
+            def slow_wait(timeout: float | None = None) -> int:
+                reaped_after_release.append(released.wait(30.0))  # a process slow to go
+                return real_wait(timeout)
+
+            process.wait = slow_wait  # type: ignore[method-assign]
+            with pytest.raises(SolveTimeoutError):
+                await pool.run("sleep", 30.0, 0.3)
+            await asyncio.sleep(0)  # the loop runs callbacks again: it was not held
+            released.set()
+            assert await pool.run("ping", None, 60) == "pong"  # the replacement serves
+        finally:
+            released.set()
+            await pool.close()
+
+    asyncio.run(asyncio.wait_for(scenario(), 120))
+    assert reaped_after_release == [True]
 
 
 def test_queued_request_past_its_limit_is_a_timeout() -> None:
