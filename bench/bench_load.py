@@ -353,12 +353,23 @@ if _out:
 """
 
 
+#: ``--path old``: the settings that restore the slot path as it was before issue 24's
+#: CPU work (every decision in a solver process).
+OLD_PATH = {"SKYCAST_SLOT_INLINE_MAX_USERS": "0"}
+
+
 def replicas_for(
-    backend: str, count: int, tmp: Path, workers: int, profile: str | None = None
+    backend: str,
+    count: int,
+    tmp: Path,
+    workers: int,
+    profile: str | None = None,
+    extra: dict[str, str] | None = None,
 ) -> tuple[Database, list[Replica]]:
     db = Database(backend, tmp)
     env = dict(
         os.environ,
+        **(extra or {}),
         SKYCAST_DATABASE_URL=db.url,
         SKYCAST_API_TOKEN=TOKEN,
         SKYCAST_PLAN_WORKERS="1",
@@ -375,14 +386,15 @@ def replicas_for(
     return db, [first, *(Replica(env, tmp).start() for _ in range(count - 1))]
 
 
-async def run_backend(backend: str, args: argparse.Namespace) -> dict[str, Any]:
+async def run_backend(backend: str, args: argparse.Namespace, old: bool = False) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="bench_load_"))
-    out: dict[str, Any] = {"backend": backend}
+    out: dict[str, Any] = {"backend": backend + (" (old path)" if old else "")}
     count = 2 if backend == "postgresql" or args.sqlite_kill else 1
     profile = getattr(args, "profile", None)
-    if profile and len(args.backends.split(",")) > 1:
-        profile = f"{profile}.{backend}"
-    db, replicas = replicas_for(backend, count, tmp, args.slot_workers, profile)
+    if profile:
+        profile = f"{profile}.{backend}{'.old' if old else ''}"
+    extra = OLD_PATH if old else None
+    db, replicas = replicas_for(backend, count, tmp, args.slot_workers, profile, extra)
     limits = httpx.Limits(max_connections=1000, max_keepalive_connections=1000)
     try:
         async with httpx.AsyncClient(headers=AUTH, timeout=60, limits=limits) as http:
@@ -458,14 +470,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--closed-s", type=float, default=10.0)
     parser.add_argument("--slot-workers", type=int, default=2)
     parser.add_argument("--profile", metavar="PATH",
-                        help="cProfile the first replica's main thread into PATH (.BACKEND"
-                             " appended with several backends); read it with pstats")  # fmt: skip
+                        help="cProfile the first replica's main thread into PATH.BACKEND"
+                             " (.old appended for the old path); read it with pstats")  # fmt: skip
     parser.add_argument("--sqlite-kill", action="store_true",
                         help="two replicas on the SQLite file too, and the kill")  # fmt: skip
+    parser.add_argument("--path", choices=("new", "old", "both"), default="new",
+                        help="old: the slot path before issue 24's CPU work (OLD_PATH's"
+                             " settings); both: old then new, per backend")  # fmt: skip
     args = parser.parse_args(argv)
     ok = True
+    olds = {"new": [False], "old": [True], "both": [True, False]}[args.path]
     for backend in args.backends.split(","):
-        ok = report(asyncio.run(run_backend(backend, args)), args) and ok
+        for old in olds:
+            ok = report(asyncio.run(run_backend(backend, args, old)), args) and ok
     return 0 if ok else 1
 
 

@@ -91,6 +91,11 @@ class Settings(Limits):
         Time limit of one online slot decision; 504 past it.
     plan_workers, slot_workers : int
         Processes solving offline plans and online slot decisions.
+    slot_inline_max_users : int
+        Issue 24: a ``greedy`` slot without kinematics or an airspace and with at most this
+        many users (default 32) is decided in the service process (well under a millisecond)
+        instead of a solver process, once the planner's kernels are loaded there; 0: always
+        in a solver process.
     plan_worker_nice : int
         Niceness added to plan workers (default 10): long solves yield the CPU
         to the event loop and to online decisions.
@@ -153,6 +158,7 @@ class Settings(Limits):
     slot_timeout_s: float = Field(default=10.0, gt=0)
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
+    slot_inline_max_users: int = Field(default=32, ge=0, le=1000)
     plan_worker_nice: int = Field(default=10, ge=0, le=19)
     page_size_max: int = Field(default=100, ge=1)
     cors_origins: list[str] = Field(default_factory=list)

@@ -11,8 +11,9 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -29,6 +30,7 @@ from service.api.mqtt import MqttFeed
 from service.api.plan_flights import PlanFlights
 from service.api.routes import events, feeds, flights, health, plans, sessions, ui, vehicles
 from service.api.scheduler import WallScheduler
+from service.api.tasks import cheap_slot
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
 from service.settings import Settings, get_settings
@@ -87,7 +89,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     repo = Repository(engine)
     await asyncio.to_thread(repo.prepare_schema, settings.db_auto_upgrade)
     plan_pool = WorkerPool("plan", settings.plan_workers, nice=settings.plan_worker_nice)
-    slot_pool = WorkerPool("slot", settings.slot_workers)
+    slot_pool = WorkerPool("slot", settings.slot_workers, inline=_inline_rule(settings))
     await asyncio.gather(plan_pool.start(wait=False), slot_pool.start(wait=False))
     try:
         await asyncio.gather(plan_pool.wait_ready(), slot_pool.wait_ready())
@@ -126,6 +128,14 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.gather(plan_pool.close(), slot_pool.close())
         await asyncio.to_thread(fleet.close)
         await asyncio.to_thread(repo.dispose)
+
+
+def _inline_rule(settings: Settings) -> Callable[[str, Any], bool] | None:
+    """Issue 24: which slot tasks run in the service process (None: none)."""
+    limit = settings.slot_inline_max_users
+    if limit <= 0:
+        return None
+    return lambda task, payload: task == "slot" and cheap_slot(payload, limit)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

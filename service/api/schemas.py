@@ -49,10 +49,16 @@ class StrictIn(BaseModel):
 
     @classmethod
     def allowed_keys(cls) -> frozenset[str]:
-        """The keys this model accepts (field names and their aliases)."""
-        keys = set(cls.model_fields)
-        keys.update(f.alias for f in cls.model_fields.values() if f.alias)
-        return frozenset(keys)
+        """The keys this model accepts (field names and their aliases), built once per class
+        (issue 24: a slot update checks about twenty objects)."""
+        keys = cls.__dict__.get("_allowed_keys_cache")
+        if keys is None:
+            names = set(cls.model_fields)
+            names.update(f.alias for f in cls.model_fields.values() if f.alias)
+            keys = frozenset(names)
+            type.__setattr__(cls, "_allowed_keys_cache", keys)
+        assert isinstance(keys, frozenset)
+        return keys
 
     @model_validator(mode="before")
     @classmethod

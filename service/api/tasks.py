@@ -77,6 +77,22 @@ def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
     return slot_json(decision)
 
 
+def cheap_slot(payload: dict[str, Any], max_users: int) -> bool:
+    """Issue 24: whether :func:`decide_slot` of ``payload`` is known to be cheap (well under
+    a millisecond): the ``greedy`` policy, no kinematics, no airspace, at most ``max_users``.
+
+    Such a decision may run in the service process; any other stays in a solver process,
+    where its time limit can kill it.
+    """
+    config = payload["config"]
+    return (
+        config.get("policy", "greedy") == "greedy"
+        and "airspace" not in config
+        and "max_accel_mps2" not in config["uav"]
+        and sum(len(group) for group in payload["users"]) <= max_users
+    )
+
+
 def hold_slot(payload: dict[str, Any]) -> dict[str, Any]:
     """Issue 23: the slot held (zero power, :func:`planner.online.hold.hold`), no solver.
 

@@ -19,19 +19,24 @@ import logging
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
 
 from service.api.errors import ServiceUnavailableError, SolveTimeoutError
-from service.api.tasks import decode_error
+from service.api.tasks import TASKS, decode_error, encode_error
 
 log = logging.getLogger("skycast.workers")
 READY_TIMEOUT_S = 120.0
 MAX_START_FAILURES = 3
 #: How long a killed worker is waited for (in a thread) before it is left to the OS.
 REAP_TIMEOUT_S = 1.0
+#: A task the pool's ``inline`` rule names cheap runs in this process only once a trial run
+#: here (which also loads the planner's kernels, off the event loop) took at most this long.
+INLINE_BUDGET_S = 0.005
 
 
 def _reap(process: subprocess.Popen[bytes]) -> None:
@@ -62,12 +67,27 @@ class WorkerPool:
         Added to the workers' scheduling niceness: long plans at a lower
         priority leave the CPU to the event loop (and to slot decisions)
         whenever those wake up, on a machine with as many cores as solvers.
+    inline : callable, optional
+        ``inline(task, payload)``: whether the task is known to be cheap (issue 24: a greedy
+        slot takes well under a millisecond, less than the hop to a worker and back).  Such
+        a task runs in this process, on the caller's thread, with its errors passed through
+        the same encoding as a worker's; the first one goes to a worker while a thread here
+        tries it once (loading the planner's kernels), and tasks stay in workers if that
+        trial took more than :data:`INLINE_BUDGET_S`.
     """
 
-    def __init__(self, name: str, size: int, nice: int = 0) -> None:
+    def __init__(
+        self,
+        name: str,
+        size: int,
+        nice: int = 0,
+        inline: Callable[[str, Any], bool] | None = None,
+    ) -> None:
         self.name = name
         self.size = size
         self.nice = nice
+        self.inline = inline
+        self._inline_state = "cold"  # then "trying", and "on" or "off"
         self._idle: asyncio.Queue[_Worker] = asyncio.Queue()
         self._workers: set[_Worker] = set()
         self._closed = False
@@ -207,7 +227,35 @@ class WorkerPool:
         if self._reapers:  # killed workers still being reaped (bounded by REAP_TIMEOUT_S)
             await asyncio.wait(list(self._reapers), timeout=REAP_TIMEOUT_S + 1.0)
 
+    @property
+    def inline_state(self) -> str:
+        """``cold`` (no cheap task seen), ``trying``, ``on`` or ``off`` (see ``inline``)."""
+        return self._inline_state
+
     # -- running tasks -----------------------------------------------------------
+    def _runs_inline(self, task: str, payload: Any) -> bool:
+        if self.inline is None or self._inline_state == "off" or not self.inline(task, payload):
+            return False
+        if self._inline_state == "cold":
+            self._inline_state = "trying"
+            threading.Thread(
+                target=self._try_inline, args=(task, payload), name=f"{self.name}-inline",
+                daemon=True,
+            ).start()  # fmt: skip
+        return self._inline_state == "on"
+
+    def _try_inline(self, task: str, payload: Any) -> None:
+        """Run ``task`` here twice (the first loads kernels); inline from now on if the
+        second took at most :data:`INLINE_BUDGET_S` of CPU."""
+        took = 0.0
+        for _ in range(2):
+            started = time.thread_time()
+            with contextlib.suppress(Exception):  # a planner error is an answer too
+                TASKS[task](payload)
+            took = time.thread_time() - started
+        self._inline_state = "on" if took <= INLINE_BUDGET_S else "off"
+        log.info("%s tasks in process: %s (%.2f ms)", self.name, self._inline_state, 1e3 * took)
+
     async def run(self, task: str, payload: Any, timeout_s: float) -> Any:
         """Run ``task`` on an idle worker within ``timeout_s`` (waiting for a worker included).
 
@@ -224,6 +272,11 @@ class WorkerPool:
             raise ServiceUnavailableError(
                 self._aborted or f"the {self.name} pool is shut down"
             )
+        if self._runs_inline(task, payload):
+            try:
+                return TASKS[task](payload)
+            except Exception as exc:  # as a worker would answer it
+                raise decode_error(*encode_error(exc)) from None
         started = time.monotonic()
         getter = asyncio.ensure_future(self._idle.get())
         self._waiting.add(getter)

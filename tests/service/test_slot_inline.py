@@ -1,0 +1,76 @@
+"""Issue 24 section 5: a cheap greedy slot is decided in the service process, not in a
+solver process, and answers what a solver process answers, to the last bit (errors too)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from service.api.tasks import cheap_slot
+from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
+
+
+def _payload(config: dict[str, Any], users: int = 15) -> dict[str, Any]:
+    return {"config": config, "slot": 1, "previous_m": [0.0, 0.0], "users": [[[0, 0]] * users]}
+
+
+def test_only_greedy_slots_without_kinematics_or_airspace_and_few_users_are_cheap() -> None:
+    greedy = session_request()
+    assert cheap_slot(_payload(greedy), 32)
+    assert not cheap_slot(_payload(greedy, users=33), 32)
+    assert not cheap_slot(_payload(session_request(policy="receding")), 32)
+    zoned = {**greedy, "airspace": {"no_fly": []}}
+    assert not cheap_slot(_payload(zoned), 32)
+    kinematic = {**greedy, "uav": {**greedy["uav"], "max_accel_mps2": 2.0}}
+    assert not cheap_slot(_payload(kinematic), 32)
+
+
+@pytest.fixture
+def apis(tmp_path: Path) -> Iterator[tuple[AsgiClient, AsgiClient]]:
+    (tmp_path / "inline").mkdir()
+    (tmp_path / "workers").mkdir()
+    inline = AsgiClient(make_settings(tmp_path / "inline"), headers=AUTH)
+    workers = AsgiClient(make_settings(tmp_path / "workers", slot_inline_max_users=0), headers=AUTH)
+    yield inline, workers
+    inline.close()
+    workers.close()
+
+
+def _wait_tried(api: AsgiClient) -> str:
+    pool = api.app.state.skycast.slot_pool
+    deadline = time.monotonic() + 120
+    while pool.inline_state == "trying" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return str(pool.inline_state)
+
+
+def test_slots_decided_in_process_answer_what_a_solver_process_answers(
+    apis: tuple[AsgiClient, AsgiClient],
+) -> None:
+    inline, workers = apis
+    answers: dict[str, list[Any]] = {"inline": [], "workers": []}
+    for name, api in (("inline", inline), ("workers", workers)):
+        sid = api.post("/v1/sessions", json=session_request(slots=6)).json()["id"]
+        short = session_request(slots=6)
+        short["groups"][0]["min_rate_bps_hz"] = 50.0  # more than any power can give
+        hopeless = api.post("/v1/sessions", json=short).json()["id"]
+        first = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(1, shift_m=3.0))
+        answers[name].append((first.status_code, first.json()))
+        state = _wait_tried(api)
+        assert state == ("on" if name == "inline" else "cold")
+        for slot in range(2, 7):
+            got = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(slot, shift_m=3.0))
+            answers[name].append((got.status_code, got.json()))
+        again = api.post(f"/v1/sessions/{sid}/slots", json=slot_body(3, shift_m=3.0))
+        answers[name].append((again.status_code, again.json()))  # a re-send: the stored one
+        refused = api.post(f"/v1/sessions/{hopeless}/slots", json=slot_body(1))
+        answers[name].append((refused.status_code, refused.json()))
+        history = api.get(f"/v1/sessions/{sid}").json()
+        answers[name].append({k: v for k, v in history.items() if k not in ("id", "created_at")})
+    assert [a[0] for a in answers["inline"][:7]] == [200] * 7
+    assert answers["inline"][7][0] == 422 and answers["inline"][7][1]["error"] == "infeasible"
+    assert answers["inline"] == answers["workers"]
