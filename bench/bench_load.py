@@ -354,8 +354,13 @@ if _out:
 
 
 #: ``--path old``: the settings that restore the slot path as it was before issue 24's
-#: CPU work (every decision in a solver process).
-OLD_PATH = {"SKYCAST_SLOT_INLINE_MAX_USERS": "0"}
+#: CPU work (every decision in a solver process, each written in its own transaction, on
+#: asyncio's own event loop).
+OLD_PATH = {
+    "SKYCAST_SLOT_INLINE_MAX_USERS": "0",
+    "SKYCAST_DB_GROUP_COMMIT": "0",
+    "SKYCAST_EVENT_LOOP": "asyncio",
+}
 
 
 def replicas_for(
@@ -412,6 +417,8 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
                 out["problems"] = await check(load, clients, int(args.duration))
             out["closed"] = {}
             live = Load([r for r in replicas if r.alive], http)
+            if args.closed:  # warm: connections, caches, a first trial of in-process slots
+                await closed_loop(live, 10, 3.0)
             if profile and replicas[0].alive:
                 replicas[0].signal(signal.SIGUSR1)
             for n in args.closed:

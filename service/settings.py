@@ -96,6 +96,12 @@ class Settings(Limits):
         many users (default 32) is decided in the service process (well under a millisecond)
         instead of a solver process, once the planner's kernels are loaded there; 0: always
         in a solver process.
+    event_loop : str
+        Issue 24: the event loop of ``skycast serve``: ``auto`` (uvloop when installed, as
+        uvicorn chooses), ``asyncio`` or ``uvloop``.
+    db_group_commit : bool
+        Issue 24: slot decisions are written by one thread, every decision waiting when
+        it is free in one transaction (default); false: each in a transaction of its own.
     plan_worker_nice : int
         Niceness added to plan workers (default 10): long solves yield the CPU
         to the event loop and to online decisions.
@@ -159,6 +165,8 @@ class Settings(Limits):
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
     slot_inline_max_users: int = Field(default=32, ge=0, le=1000)
+    db_group_commit: bool = True
+    event_loop: str = Field(default="auto", pattern="^(auto|asyncio|uvloop)$")
     plan_worker_nice: int = Field(default=10, ge=0, le=19)
     page_size_max: int = Field(default=100, ge=1)
     cors_origins: list[str] = Field(default_factory=list)

@@ -409,7 +409,7 @@ async def _decide_slot(
         slot_outcome = outcome_json(record.config, users, decision.rates_bps_hz, fallback)
         body["clock"] = {**clock_record, "outcome": slot_outcome}
     try:
-        stored = await asyncio.to_thread(state.repo.add_decision, record.pk, body, decision)
+        stored = await _store_decision(state, record.pk, body, decision)
     except SlotTakenError:
         _, _, winner = await _load(state, session_id, slot)
         if winner is not None and winner.body_sha256 == digest:
@@ -424,6 +424,22 @@ async def _decide_slot(
     if slot_outcome is not None:
         answer["outcome"] = slot_outcome
     return record, answer
+
+
+async def _store_decision(
+    state: AppState, session_pk: int, body: dict[str, Any], decision: DecisionRecord
+) -> bool:
+    """Commit a decision (False: the session was ended); issue 24: with other sessions' in
+    one transaction (:mod:`service.db.writer`) unless ``SKYCAST_DB_GROUP_COMMIT=0``.
+
+    Raises :class:`SlotTakenError` when the slot was decided elsewhere first.
+    """
+    if not state.settings.db_group_commit:
+        return await asyncio.to_thread(state.repo.add_decision, session_pk, body, decision)
+    outcome = await asyncio.wrap_future(state.repo.write_decision(session_pk, body, decision))
+    if outcome is None:
+        raise SlotTakenError(str(decision.slot))
+    return outcome
 
 
 async def _run_slot(

@@ -111,14 +111,18 @@ def make_server(
     log_level: str = "warning",
     ws_max_size: int = 16 * 2**20,
     root_path: str = "",
+    loop: str = "auto",
 ) -> uvicorn.Server:
     """A uvicorn server for ``app`` (no signal handlers when run off the main thread).
 
-    ``root_path`` is the path prefix a reverse proxy serves the app under (and strips).
+    ``root_path`` is the path prefix a reverse proxy serves the app under (and strips);
+    ``loop`` the event loop :func:`serve_forever` runs (uvicorn's ``auto``: uvloop when
+    installed).
     """
     install_log_redaction()
     config = uvicorn.Config(
         app,
+        loop=loop,
         root_path=root_path,
         log_level=log_level,
         ws_max_size=ws_max_size,
@@ -134,9 +138,14 @@ def serve_forever(
     on_started: Callable[[str], None],
     log_level: str = "info",
     root_path: str = "",
+    loop: str = "auto",
 ) -> None:
-    """Serve on ``sock`` until SIGINT/SIGTERM; call ``on_started(url)`` once up."""
-    server = make_server(app, log_level, root_path=root_path)
+    """Serve on ``sock`` until SIGINT/SIGTERM; call ``on_started(url)`` once up.
+
+    Issue 24: on the event loop uvicorn itself would run (``loop``, ``SKYCAST_EVENT_LOOP``:
+    uvloop when installed, about half the loop's own cost per request).
+    """
+    server = make_server(app, log_level, root_path=root_path, loop=loop)
 
     async def main() -> None:
         task = asyncio.create_task(server.serve(sockets=[sock]))
@@ -146,7 +155,8 @@ def serve_forever(
             on_started(base_url(sock))
         await task
 
-    asyncio.run(main())
+    with asyncio.Runner(loop_factory=server.config.get_loop_factory()) as runner:
+        runner.run(main())
 
 
 class ServerThread:

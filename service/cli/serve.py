@@ -128,7 +128,12 @@ def _serve(args: argparse.Namespace) -> int:
 
     try:
         serve_forever(
-            create_app(settings), sock, started, log_level=args.log_level, root_path=root_path
+            create_app(settings),
+            sock,
+            started,
+            log_level=args.log_level,
+            root_path=root_path,
+            loop=settings.event_loop,
         )
     finally:
         sock.close()

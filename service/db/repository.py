@@ -9,12 +9,14 @@ the same code.
 
 from __future__ import annotations
 
+import functools
 import sqlite3
 import threading
 import time
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -24,12 +26,14 @@ from sqlalchemy import (
     Engine,
     bindparam,
     create_engine,
+    delete,
     event,
     func,
     insert,
     select,
     text,
 )
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
@@ -57,6 +61,7 @@ from service.db.records import (
     plan_record,
     upload_record,
 )
+from service.db.writer import DecisionWriter, PendingDecision
 
 __all__ = [
     "DecisionRecord",
@@ -189,6 +194,44 @@ _DECISIONS_BETWEEN = (
 _INSERT_DECISION = insert(Base.metadata.tables[DecisionRow.__tablename__])
 
 
+_ACTIVE_SESSIONS = select(SessionRow.pk).where(
+    SessionRow.pk.in_(bindparam("pks", expanding=True)), SessionRow.status == "active"
+)
+_DECISIONS_TABLE = Base.metadata.tables[DecisionRow.__tablename__]
+_DELETE_DECISION = delete(_DECISIONS_TABLE).where(
+    _DECISIONS_TABLE.c.session_pk == bindparam("pk"), _DECISIONS_TABLE.c.slot == bindparam("slot")
+)
+
+
+@functools.cache
+def _insert_new_decisions(dialect: str) -> Any:
+    """``INSERT ... ON CONFLICT (session_pk, slot) DO NOTHING RETURNING session_pk, slot``."""
+    table = _DECISIONS_TABLE
+    stmt: Any = (postgresql.insert if dialect == "postgresql" else sqlite.insert)(table)
+    return stmt.on_conflict_do_nothing(index_elements=["session_pk", "slot"]).returning(
+        table.c.session_pk, table.c.slot
+    )
+
+
+def _decision_values(
+    session_pk: int, body: dict[str, Any], record: DecisionRecord, now: Any
+) -> dict[str, Any]:
+    return {
+        "session_pk": session_pk,
+        "slot": record.slot,
+        "body_sha256": record.body_sha256,
+        "body": body,
+        "breaking_point_m": record.breaking_point_m,
+        "power_w": record.power_w,
+        "rates_bps_hz": record.rates_bps_hz,
+        "slot_rate_bps_hz": record.slot_rate_bps_hz,
+        "total_rate_bps_hz": record.total_rate_bps_hz,
+        "end_miss_m": record.end_miss_m,
+        "kinematics": record.stored_kinematics(),
+        "decided_at": now,
+    }
+
+
 class Repository(Store):
     """Blocking data access over one engine.
 
@@ -212,6 +255,7 @@ class Repository(Store):
         self._plan_lock = threading.Lock()
         self.flights = FlightStore(self._tx)
         self.positions = PositionStore(self._tx)
+        self.writer = DecisionWriter(self.add_decisions)
 
     @contextmanager
     def _begin(self) -> Iterator[Session]:
@@ -248,7 +292,8 @@ class Repository(Store):
             conn.execute(text("SELECT 1"))
 
     def dispose(self) -> None:
-        """Close pooled connections."""
+        """Write the decisions still queued, then close pooled connections."""
+        self.writer.close()
         self.engine.dispose()
 
     # -- plans -------------------------------------------------------------------
@@ -472,20 +517,7 @@ class Repository(Store):
         SlotTakenError
             When a decision for this slot exists already (another replica won).
         """
-        values = {
-            "session_pk": session_pk,
-            "slot": record.slot,
-            "body_sha256": record.body_sha256,
-            "body": body,
-            "breaking_point_m": record.breaking_point_m,
-            "power_w": record.power_w,
-            "rates_bps_hz": record.rates_bps_hz,
-            "slot_rate_bps_hz": record.slot_rate_bps_hz,
-            "total_rate_bps_hz": record.total_rate_bps_hz,
-            "end_miss_m": record.end_miss_m,
-            "kinematics": record.stored_kinematics(),
-            "decided_at": utcnow(),
-        }
+        values = _decision_values(session_pk, body, record, utcnow())
         with self.engine.connect() as conn, conn.begin() as transaction:
             try:
                 # The insert comes first: it takes SQLite's write lock before the status
@@ -498,6 +530,47 @@ class Repository(Store):
                 return False
         self.cache.add(session_pk, [record])
         return True
+
+    def write_decision(
+        self, session_pk: int, body: dict[str, Any], record: DecisionRecord
+    ) -> Future[bool | None]:
+        """:meth:`add_decision` through the group-committing writer (issue 24): the future
+        gives True (stored), False (the session was ended) or None (the slot was taken)."""
+        return self.writer.submit(session_pk, body, record)
+
+    def add_decisions(self, batch: Sequence[PendingDecision]) -> list[bool | None]:
+        """Commit several sessions' decisions in one transaction; per decision True (stored),
+        False (its session was ended meanwhile: not stored) or None (its slot was taken).
+
+        Each outcome is what :meth:`add_decision` alone would give: the inserts skip a slot
+        that exists (the unique ``(session, slot)``, a later duplicate in the batch too),
+        then, as there, the status is read after the insert took the write lock, and the
+        rows of sessions no longer active are deleted before the commit.
+        """
+        now = utcnow()
+        rows = [_decision_values(p.session_pk, p.body, p.record, now) for p in batch]
+        dialect = self.engine.dialect.name
+        with self.engine.connect() as conn, conn.begin():
+            inserted = {
+                (int(pk), int(slot))
+                for pk, slot in conn.execute(_insert_new_decisions(dialect), rows)
+            }
+            pks = sorted({p.session_pk for p in batch})
+            active = {int(pk) for (pk,) in conn.execute(_ACTIVE_SESSIONS, {"pks": pks})}
+            for key in sorted(k for k in inserted if k[0] not in active):
+                conn.execute(_DELETE_DECISION, {"pk": key[0], "slot": key[1]})
+        outcomes: list[bool | None] = []
+        for pending in batch:
+            key = (pending.session_pk, pending.record.slot)
+            if key not in inserted:
+                outcomes.append(None)
+            elif pending.session_pk not in active:
+                outcomes.append(False)
+            else:
+                inserted.discard(key)  # a duplicate later in the batch was not inserted
+                self.cache.add(pending.session_pk, [pending.record])
+                outcomes.append(True)
+        return outcomes
 
     def end_session(self, session_id: str) -> SessionRecord | None:
         """Mark an active session ended; None when it does not exist or was ended."""

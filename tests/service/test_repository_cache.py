@@ -13,6 +13,7 @@ import pytest
 
 from service.db import DecisionRecord, Repository, SlotTakenError, make_engine
 from service.db.cache import SessionCache
+from service.db.writer import PendingDecision
 from tests.service.flight_helpers import postgres_schema_url
 
 CONFIG = {"uav": {"start_m": [-40.0, 0.0]}, "horizon": {"duration_s": 10, "slots": 6}}
@@ -125,3 +126,37 @@ def test_the_cache_keeps_the_contiguous_slots_it_knows() -> None:
     assert cache.through(2) == 0
 
 
+# Issue 24 section 5: decisions written together in one transaction (group commit) each
+# keep the outcome they would have alone: stored, slot taken, session ended.
+def test_one_batch_stores_each_decision_once_and_says_which_were_taken_or_ended(
+    replicas: tuple[Repository, Repository],
+) -> None:
+    a, b = replicas
+    live, other, ended = (a.create_session(CONFIG, 6) for _ in range(3))
+    assert b.add_decision(other.pk, {"slot": 1}, _decision(1, "b"))  # another replica won
+    assert b.end_session(ended.id) is not None
+    batch = [
+        PendingDecision(live.pk, {"slot": 1}, _decision(1)),
+        PendingDecision(other.pk, {"slot": 1}, _decision(1)),
+        PendingDecision(ended.pk, {"slot": 1}, _decision(1)),
+        PendingDecision(live.pk, {"slot": 2}, _decision(2)),
+        PendingDecision(live.pk, {"slot": 2}, _decision(2, "c")),  # the same slot again
+    ]
+    assert a.add_decisions(batch) == [True, None, False, True, None]
+    assert [(d.slot, d.body_sha256[0]) for d in b.decisions(live.pk)] == [(1, "a"), (2, "a")]
+    assert [d.body_sha256[0] for d in b.decisions(other.pk)] == ["b"]
+    assert b.decisions(ended.pk) == []  # nothing stored for the ended session
+    assert a.known_decisions(live.pk, 2) == [_decision(1), _decision(2)]
+
+
+def test_the_writer_thread_answers_every_waiter(
+    replicas: tuple[Repository, Repository],
+) -> None:
+    a, b = replicas
+    sessions = [a.create_session(CONFIG, 6) for _ in range(5)]
+    futures = [a.write_decision(s.pk, {"slot": n}, _decision(n)) for n in (1, 2) for s in sessions]
+    again = a.write_decision(sessions[0].pk, {"slot": 1}, _decision(1))
+    assert [f.result(timeout=60) for f in futures] == [True] * 10
+    assert again.result(timeout=60) is None
+    for s in sessions:
+        assert [d.slot for d in b.decisions(s.pk)] == [1, 2]
