@@ -399,6 +399,8 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
     if profile:
         profile = f"{profile}.{backend}{'.old' if old else ''}"
     extra = OLD_PATH if old else None
+    if not old and getattr(args, "inline_max_users", None) is not None:
+        extra = {"SKYCAST_SLOT_INLINE_MAX_USERS": str(args.inline_max_users)}
     db, replicas = replicas_for(backend, count, tmp, args.slot_workers, profile, extra)
     limits = httpx.Limits(max_connections=1000, max_keepalive_connections=1000)
     try:
@@ -484,6 +486,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--path", choices=("new", "old", "both"), default="new",
                         help="old: the slot path before issue 24's CPU work (OLD_PATH's"
                              " settings); both: old then new, per backend")  # fmt: skip
+    parser.add_argument("--inline-max-users", type=int, metavar="N",
+                        help="the new path with SKYCAST_SLOT_INLINE_MAX_USERS=N (greedy"
+                             " slots decided in the service process; default 0)")  # fmt: skip
     args = parser.parse_args(argv)
     ok = True
     olds = {"new": [False], "old": [True], "both": [True, False]}[args.path]

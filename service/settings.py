@@ -93,9 +93,11 @@ class Settings(Limits):
         Processes solving offline plans and online slot decisions.
     slot_inline_max_users : int
         Issue 24: a ``greedy`` slot without kinematics or an airspace and with at most this
-        many users (default 32) is decided in the service process (well under a millisecond)
-        instead of a solver process, once the planner's kernels are loaded there; 0: always
-        in a solver process.
+        many users is decided in the service process (well under a millisecond) instead of
+        a solver process, once the planner's kernels are loaded there (a trial in a thread,
+        at the first such slot); 0 (the default): always in a solver process.  Less CPU per
+        slot in all, but more on the event loop, and the trial's kernel loading competes
+        with the first seconds of slots: on a loaded 2-core host the paced p99 was worse.
     event_loop : str
         Issue 24: the event loop of ``skycast serve``: ``auto`` (uvloop when installed, as
         uvicorn chooses), ``asyncio`` or ``uvloop``.
@@ -164,7 +166,7 @@ class Settings(Limits):
     slot_timeout_s: float = Field(default=10.0, gt=0)
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
-    slot_inline_max_users: int = Field(default=32, ge=0, le=1000)
+    slot_inline_max_users: int = Field(default=0, ge=0, le=1000)
     db_group_commit: bool = True
     event_loop: str = Field(default="auto", pattern="^(auto|asyncio|uvloop)$")
     plan_worker_nice: int = Field(default=10, ge=0, le=19)

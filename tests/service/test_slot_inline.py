@@ -33,7 +33,7 @@ def test_only_greedy_slots_without_kinematics_or_airspace_and_few_users_are_chea
 def apis(tmp_path: Path) -> Iterator[tuple[AsgiClient, AsgiClient]]:
     (tmp_path / "inline").mkdir()
     (tmp_path / "workers").mkdir()
-    inline = AsgiClient(make_settings(tmp_path / "inline"), headers=AUTH)
+    inline = AsgiClient(make_settings(tmp_path / "inline", slot_inline_max_users=32), headers=AUTH)
     workers = AsgiClient(make_settings(tmp_path / "workers", slot_inline_max_users=0), headers=AUTH)
     yield inline, workers
     inline.close()
