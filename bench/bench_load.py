@@ -13,11 +13,18 @@ post their slots over HTTP, half over their WebSocket stream.
 * **saturation**: closed-loop clients (each sends its next slot as soon as its answer
   comes), for each of ``--closed`` (10, 50, 100, 200) sessions: slots per second, p99.
 
+Each figure line also prints the replicas' CPU per decided slot (from /proc): the service
+process, its main thread (the event loop) apart, and its solver workers.  ``--path old``
+runs the slot path as it was before issue 24's CPU work (:data:`OLD_PATH`), ``--path both``
+old then new; ``--profile PATH`` writes a cProfile of one replica's event loop over the
+closed loops.
+
 Backends: the machine's PostgreSQL (two replicas) and SQLite (one replica: the kill
 there is of the only replica, so SQLite runs the saturation only unless ``--sqlite-kill``
 gives it a second replica on the same file).
 
     .venv/bin/python bench/bench_load.py                      # the issue's figures
+    .venv/bin/python bench/bench_load.py --path both          # and the old path's, before
     .venv/bin/python bench/bench_load.py --backends sqlite --sessions 10 --duration 10 \\
         --kill-at 5 --closed 10
 """
