@@ -12,6 +12,7 @@ Exactly one decision per slot is kept by the decisions' own unique ``(session, s
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -24,7 +25,6 @@ from sqlalchemy import (
     Integer,
     String,
     and_,
-    bindparam,
     case,
     delete,
     func,
@@ -149,19 +149,29 @@ class PositionStore(Store):
         return len(rows)
 
     def latest(self, users: Iterable[str] | None = None) -> list[StoredFix]:
-        """The latest fix of each of ``users`` that has one (every user's when None)."""
-        table = _LATEST
-        query = select(*(table.c[c] for c in _STORED_COLUMNS))  # rows, not ORM objects
-        params: dict[str, Any] = {}
+        """The latest fix of each of ``users`` that has one (every user's when None).
+
+        One statement of the driver's own (:func:`_latest_sql`): the users go as one
+        parameter (a JSON array for SQLite, an array for PostgreSQL), not one bound
+        parameter per user, and the rows come back as the driver's tuples.  At a wall
+        deadline with 1,000 users this is the read the decision waits for.
+        """
+        wanted: list[str] | None = None
         if users is not None:
             wanted = sorted(set(users))
             if not wanted:
                 return []
-            # One expanding parameter (cached statement), not a literal per user.
-            query = query.where(table.c.user.in_(bindparam("users", expanding=True)))
-            params["users"] = wanted
         with self._tx() as s:
-            rows = s.execute(query, params).all()
+            connection = s.connection()
+            name = connection.dialect.name
+            sql = _latest_sql(name, wanted is not None)
+            if wanted is None:
+                params: Any = ()
+            elif name == "postgresql":
+                params = (wanted,)
+            else:
+                params = (json.dumps(wanted),)
+            rows = connection.exec_driver_sql(sql, params).fetchall()
         # Unpacked by position: a Row's attributes by name cost more than the query.
         return [
             StoredFix(user, t, lat, lon, alt, (e, n) if e is not None else None, acc, source)
@@ -285,6 +295,23 @@ _STORED_COLUMNS = (
     "source",
 )
 _COMPILED: dict[tuple[str, str], tuple[str, tuple[str, ...] | None]] = {}
+
+
+def _latest_sql(dialect: str, by_user: bool) -> str:
+    """The latest fixes' query in the driver's own SQL: every row, or the rows of the users
+    in the one parameter (``unnest`` of an array in PostgreSQL, ``json_each`` in SQLite)."""
+    columns = ", ".join(f'"{c}"' for c in _STORED_COLUMNS)
+    sql = f"SELECT {columns} FROM {_LATEST.name}"
+    if not by_user:
+        return sql
+    if dialect == "postgresql":
+        # A hash join with the array, not ``= ANY``: that compares each row with every
+        # element (1,000 users: a million comparisons).
+        return (
+            f'SELECT {", ".join(f"f.{c}" for c in columns.split(", "))} FROM {_LATEST.name} f '
+            'JOIN unnest(%s::varchar[]) AS w(u) ON f."user" = w.u'
+        )
+    return sql + ' WHERE "user" IN (SELECT value FROM json_each(?))'
 
 
 def _driver_statement(dialect: Any, which: str) -> tuple[str, tuple[str, ...] | None]:

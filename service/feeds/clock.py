@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pymap3d
@@ -101,9 +101,9 @@ class ClockConfig:
         return self.roster.get(user, self.unknown_users)
 
 
-@dataclass(frozen=True)
-class StoredFix:
-    """A user's latest fix as stored (times UNIX seconds)."""
+class StoredFix(NamedTuple):
+    """A user's latest fix as stored (times UNIX seconds); a named tuple, built a thousand
+    at a time at a deadline (a third of a frozen dataclass's cost)."""
 
     user: str
     time_s: float

@@ -97,3 +97,25 @@ def test_outcomes_are_read_from_each_slot_bodys_clock_record_in_slot_order(
         (2, skipped),
         (3, None),
     ]
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_latest_by_roster_in_one_parameter_is_the_same_rows_as_filtering_every_row(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    """The deadline's read (users in one parameter, more than SQLite's old 999 bound
+    parameters) gives exactly the rows of those users, quotes and all."""
+    repo = repository(new_database, engines)
+    users = [f"u{i:04d}/phone" for i in range(1500)] + ['o\'brien/"x"', "ünï/ç"]
+    repo.positions.add_fixes(
+        [(fix(u, 100.0 + i, 48.0 + i * 1e-6), 200.0) for i, u in enumerate(users)]
+    )
+    repo.positions.add_fixes([(Fix("local", "skycast", 150.0, position_m=(1.5, -2.5)), 151.0)])
+    every = {f.user: f for f in repo.positions.latest()}
+    assert len(every) == len(users) + 1
+    wanted = [*users[::3], "local", "nobody", users[0]]
+    got = repo.positions.latest(wanted)
+    assert sorted(f.user for f in got) == sorted(set(wanted) - {"nobody"})
+    assert {f.user: f for f in got} == {u: every[u] for u in set(wanted) - {"nobody"}}
+    assert every["local"].position_m == (1.5, -2.5) and every['o\'brien/"x"'].time_s == 1600.0
+    assert repo.positions.latest([]) == []
