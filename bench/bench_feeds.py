@@ -19,7 +19,11 @@ Printed:
 - each deadline's lateness: the users read (``selected_at``, when the read that the
   decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
-  many users);
+  many users); and where the time after the deadline goes, per slot (``deadline_read``
+  the latest fixes read, ``deadline_select`` the users chosen and the slot's body built,
+  ``deadline_hop`` back to the service's loop, ``deadline_decide`` the solver and the
+  commit), with the reading thread's CPU time in the first two (``deadline_read_cpu``,
+  ``deadline_select_cpu``: what a loaded host distorts least);
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
   (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
@@ -342,6 +346,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     selected = [float(b["clock"]["late_s"]) for _, b in decided]
     committed = list(app.state.wall_scheduler.late_s)  # commit time - deadline, per slot
     in_hand = list(app.state.wall_scheduler.read_late_s)  # fixes read - deadline, per slot
+    phases = list(app.state.wall_scheduler.phases_s)  # after the deadline, per slot
     used = [len(b["clock"]["used"]) for _, b in decided]
     published = sum(int(c.value) for c in counts)
     call(lifespan.__aexit__(None, None, None))  # the listener's last batch is stored
@@ -375,6 +380,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "deadline_users_read": percentiles(selected),
         "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
+        **{
+            f"deadline_{name}": percentiles([p[name] for p in phases])
+            for name in ("read", "select", "hop", "decide", "read_cpu", "select_cpu")
+        },
         "messages": {
             "published": published,
             "delivered": feeds["received"],
@@ -430,6 +439,12 @@ def main() -> None:
         "deadline_users_read",
         "deadline_fixes_in_hand",
         "deadline_decision_committed",
+        "deadline_read",
+        "deadline_select",
+        "deadline_hop",
+        "deadline_decide",
+        "deadline_read_cpu",
+        "deadline_select_cpu",
     ):
         f = result[key]
         print(

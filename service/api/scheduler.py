@@ -78,6 +78,12 @@ class WallScheduler:
         #: when the deadline's fixes were in hand (read from the database) minus the
         #: deadline, of every slot decided here (the reading started at ``selected_at``)
         self.read_late_s: list[float] = []
+        #: where each slot decided here spent its time after the deadline (s): ``read``
+        #: the latest fixes, ``select`` the users and the slot's body, ``hop`` back to the
+        #: loop, ``decide`` the solver and the commit (:func:`online.decide_slot`); and the
+        #: reading thread's CPU time in the first two (``read_cpu``, ``select_cpu``: less
+        #: distorted by a loaded host than the wall times)
+        self.phases_s: list[dict[str, float]] = []
         self._task: asyncio.Task[None] | None = None
         self._last_prune = 0.0
         self._failing: dict[str, int] = {}
@@ -140,9 +146,11 @@ class WallScheduler:
         self, session_id: str, stored: dict[str, Any], config: ClockConfig, step: Decide
     ) -> None:
         groups = [str(g["name"]) for g in stored["groups"]]
-        now_s, in_hand_s, selection, update = await asyncio.to_thread(
-            self._read_at, config, groups, step
+        users = None if config.unknown_users is not None else sorted(config.roster)
+        now_s, in_hand_s, built_s, cpu_s, selection, update = await asyncio.to_thread(
+            self._read_at, config, groups, step, users
         )
+        back_s = time.time()
         read_late_s = in_hand_s - step.deadline_s
         record = {
             "deadline": iso(step.deadline_s),
@@ -156,27 +164,42 @@ class WallScheduler:
         self._failing.pop(session_id, None)
         self.decided += 1
         self.read_late_s.append(read_late_s)
-        late_s = time.time() - step.deadline_s
+        committed_s = time.time()
+        late_s = committed_s - step.deadline_s
         self.late_s.append(late_s)
+        self.phases_s.append(
+            {
+                "read": in_hand_s - now_s,
+                "select": built_s - in_hand_s,
+                "hop": back_s - built_s,
+                "decide": committed_s - back_s,
+                "read_cpu": cpu_s[0],
+                "select_cpu": cpu_s[1],
+            }
+        )
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
 
     def _read_at(
-        self, config: ClockConfig, groups: list[str], step: Decide
-    ) -> tuple[float, float, Selection, SlotUpdate]:
-        """In a worker thread: sleep to the deadline, read the users' latest fixes, select.
+        self, config: ClockConfig, groups: list[str], step: Decide, users: list[str] | None
+    ) -> tuple[float, float, float, tuple[float, float], Selection, SlotUpdate]:
+        """In a worker thread: sleep to the deadline, read the latest fixes of ``users``
+        (the roster, sorted before the deadline; None: every user's), select.
 
-        ``(read_at_s, in_hand_s, selection, update)``: when the read started (at or just
-        after the deadline) and ended, the fresh users by group, and the slot's body.
+        ``(read_at_s, in_hand_s, built_s, (read_cpu_s, select_cpu_s), selection, update)``:
+        when the read started (at or just after the deadline) and ended, when the body was
+        built, this thread's CPU time in each, the fresh users by group, and the body.
         """
         time.sleep(max(0.0, step.deadline_s - time.time()))
-        users = None if config.unknown_users is not None else list(config.roster)
         now_s = time.time()
+        cpu0 = time.thread_time()
         fixes = self.state.repo.positions.latest(users)
         in_hand_s = time.time()
+        cpu1 = time.thread_time()
         selection = select_users(fixes, config, groups, now_s)
         update = SlotUpdate.model_validate(slot_update(selection, step.slot))
-        return now_s, in_hand_s, selection, update
+        cpu2 = time.thread_time()
+        return now_s, in_hand_s, time.time(), (cpu1 - cpu0, cpu2 - cpu1), selection, update
 
     async def _decide_with_fallback(
         self,

@@ -149,26 +149,43 @@ def freshness(fix: StoredFix, config: ClockConfig, now_s: float) -> str | None:
 def select_users(
     fixes: Iterable[StoredFix], config: ClockConfig, groups: Sequence[str], now_s: float
 ) -> Selection:
-    """The fresh fixes of the session's users at ``now_s``, by group (sorted by user)."""
+    """The fresh fixes of the session's users at ``now_s``, by group (sorted by user).
+
+    :func:`freshness` and :meth:`ClockConfig.group_of` inlined: this runs at the deadline,
+    over every user of the roster (1,000 fixes: a loop of lookups and comparisons).
+    """
     out = Selection(users={g: [] for g in groups})
+    taken = out.users
+    absent = out.absent
+    roster_get = config.roster.get
+    unknown = config.unknown_users
+    max_age_s = config.max_age_s
+    max_accuracy_m = config.max_accuracy_m
     seen: set[str] = set()
     fresh: list[tuple[StoredFix, str, float]] = []
-    for fix in sorted(fixes, key=lambda f: f.user):
-        seen.add(fix.user)
-        group = config.group_of(fix.user)
-        if group is None or group not in out.users:
+    for fix in sorted(fixes, key=_user_of):
+        user = fix.user
+        seen.add(user)
+        group = roster_get(user, unknown)
+        if group is None or group not in taken:
             continue
-        age_s = round(now_s - fix.time_s, 3)
-        reason = freshness(fix, config, now_s)
-        if reason is not None:
-            out.absent.append({"user": fix.user, "group": group, "age_s": age_s, "reason": reason})
+        time_s = fix.time_s
+        age_s = round(now_s - time_s, 3)
+        if now_s - time_s > max_age_s:
+            reason: str | None = "stale"
+        elif time_s - now_s > FUTURE_TOLERANCE_S:
+            reason = "future"
+        elif fix.accuracy_m is not None and fix.accuracy_m > max_accuracy_m:
+            reason = "inaccurate"
+        else:
+            fresh.append((fix, group, age_s))
             continue
-        fresh.append((fix, group, age_s))
-    for (fix, group, age_s), point in zip(
-        fresh, local_points([f for f, _, _ in fresh], config.origin), strict=True
-    ):
-        out.users[group].append((fix.user, point))
-        out.used.append(
+        absent.append({"user": user, "group": group, "age_s": age_s, "reason": reason})
+    points = local_points([f for f, _, _ in fresh], config.origin)
+    used = out.used
+    for (fix, group, age_s), point in zip(fresh, points, strict=True):
+        taken[group].append((fix.user, point))
+        used.append(
             {
                 "user": fix.user,
                 "group": group,
@@ -177,11 +194,14 @@ def select_users(
                 "source": fix.source,
             }
         )
-    for user in sorted(set(config.roster) - seen):
-        out.absent.append(
-            {"user": user, "group": config.roster[user], "age_s": None, "reason": "no_fix"}
-        )
+    roster = config.roster
+    for user in sorted(set(roster) - seen):
+        absent.append({"user": user, "group": roster[user], "age_s": None, "reason": "no_fix"})
     return out
+
+
+def _user_of(fix: StoredFix) -> str:
+    return fix.user
 
 
 def local_points(

@@ -92,3 +92,59 @@ def test_a_fix_from_the_future_beyond_the_tolerance_does_not_count() -> None:
     assert chosen.users["g1"] == []
     assert [u for u, _ in chosen.users["g2"]] == ["b"]
     assert chosen.absent[0]["reason"] == "future"
+
+
+def test_the_selection_is_what_freshness_and_the_roster_say_of_each_fix() -> None:
+    """:func:`select_users` (its checks inlined for speed) against the plain rule: each fix
+    of a user the session takes counts when :func:`freshness` has no reason, in user order;
+    the roster's users without a fix are absent with ``no_fix``."""
+    from service.feeds.clock import freshness, local_m
+
+    now = 5000.0
+    fixes = [
+        fix(
+            f"u{i:03d}",
+            now - (i % 7) * 2.0 + (7.0 if i % 11 == 0 else 0.0),
+            48.0 + i * 1e-5,
+            accuracy=None if i % 5 == 0 else float(i % 90),
+        )
+        for i in range(120)
+    ][::-1]
+    fixes.append(StoredFix("local", now - 1.0, None, None, None, (3.0, 4.0), None, "skycast"))
+    roster = [{"user": f"u{i:03d}", "group": f"g{i % 3}"} for i in range(0, 130, 2)]
+    for unknown in ("ignore", "g1"):
+        cfg = config(roster=roster, unknown_users=unknown, max_age_s=9.0)
+        got = select_users(fixes, cfg, ["g0", "g1"], now)
+        users: dict[str, list[tuple[str, tuple[float, float]]]] = {"g0": [], "g1": []}
+        used, absent = [], []
+        for f in sorted(fixes, key=lambda f: f.user):
+            group = cfg.group_of(f.user)
+            if group is None or group not in users:
+                continue
+            age = round(now - f.time_s, 3)
+            reason = freshness(f, cfg, now)
+            if reason is not None:
+                absent.append({"user": f.user, "group": group, "age_s": age, "reason": reason})
+                continue
+            users[group].append((f.user, local_m(f, cfg.origin)))
+            used.append(
+                {
+                    "user": f.user,
+                    "group": group,
+                    "age_s": age,
+                    "accuracy_m": f.accuracy_m,
+                    "source": f.source,
+                }
+            )
+        seen = {f.user for f in fixes}
+        absent += [
+            {"user": u, "group": cfg.roster[u], "age_s": None, "reason": "no_fix"}
+            for u in sorted(set(cfg.roster) - seen)
+        ]
+        assert {"stale", "future", "inaccurate", "no_fix"} <= {a["reason"] for a in absent}
+        assert used and got.used == used and got.absent == absent
+        assert got.users.keys() == users.keys()
+        for group, expected in users.items():
+            assert [u for u, _ in got.users[group]] == [u for u, _ in expected]
+            for (_, p), (_, q) in zip(got.users[group], expected, strict=True):
+                assert p == pytest.approx(q, abs=1e-6)
