@@ -35,7 +35,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import DBAPIError, IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db import schema
@@ -256,6 +256,14 @@ class Repository(Store):
         self.flights = FlightStore(self._tx)
         self.positions = PositionStore(self._tx)
         self.writer = DecisionWriter(self.add_decisions)
+        # Issue 24: the writer's own pool on PostgreSQL, without the pre-ping (a round trip,
+        # about a fifth of a batch's); a connection found dead retries its batch once
+        # (:meth:`add_decisions`).  SQLite has no server to lose.
+        self._write_engine = engine
+        if engine.dialect.name == "postgresql":
+            self._write_engine = create_engine(
+                engine.url, pool_pre_ping=False, pool_size=1, max_overflow=1
+            )
 
     @contextmanager
     def _begin(self) -> Iterator[Session]:
@@ -294,6 +302,8 @@ class Repository(Store):
     def dispose(self) -> None:
         """Write the decisions still queued, then close pooled connections."""
         self.writer.close()
+        if self._write_engine is not self.engine:
+            self._write_engine.dispose()
         self.engine.dispose()
 
     # -- plans -------------------------------------------------------------------
@@ -549,16 +559,17 @@ class Repository(Store):
         """
         now = utcnow()
         rows = [_decision_values(p.session_pk, p.body, p.record, now) for p in batch]
-        dialect = self.engine.dialect.name
-        with self.engine.connect() as conn, conn.begin():
-            inserted = {
-                (int(pk), int(slot))
-                for pk, slot in conn.execute(_insert_new_decisions(dialect), rows)
-            }
-            pks = sorted({p.session_pk for p in batch})
-            active = {int(pk) for (pk,) in conn.execute(_ACTIVE_SESSIONS, {"pks": pks})}
-            for key in sorted(k for k in inserted if k[0] not in active):
-                conn.execute(_DELETE_DECISION, {"pk": key[0], "slot": key[1]})
+        pks = sorted({p.session_pk for p in batch})
+        try:
+            inserted, active = self._insert_batch(rows, pks)
+        except DBAPIError as exc:
+            if not exc.connection_invalidated:
+                raise
+            # The pooled connection was dead (a database restart: the writer does not
+            # pre-ping).  Once more on a new one; a batch whose commit did reach the
+            # database finds its slots taken, and each caller replays the stored decision
+            # of the same body (service.api.online), so nothing is lost or written twice.
+            inserted, active = self._insert_batch(rows, pks)
         outcomes: list[bool | None] = []
         for pending in batch:
             key = (pending.session_pk, pending.record.slot)
@@ -571,6 +582,21 @@ class Repository(Store):
                 self.cache.add(pending.session_pk, [pending.record])
                 outcomes.append(True)
         return outcomes
+
+    def _insert_batch(
+        self, rows: list[dict[str, Any]], pks: list[int]
+    ) -> tuple[set[tuple[int, int]], set[int]]:
+        """One transaction of :meth:`add_decisions`: the keys inserted, the sessions active."""
+        dialect = self.engine.dialect.name
+        with self._write_engine.connect() as conn, conn.begin():
+            inserted = {
+                (int(pk), int(slot))
+                for pk, slot in conn.execute(_insert_new_decisions(dialect), rows)
+            }
+            active = {int(pk) for (pk,) in conn.execute(_ACTIVE_SESSIONS, {"pks": pks})}
+            for key in sorted(k for k in inserted if k[0] not in active):
+                conn.execute(_DELETE_DECISION, {"pk": key[0], "slot": key[1]})
+        return inserted, active
 
     def end_session(self, session_id: str) -> SessionRecord | None:
         """Mark an active session ended; None when it does not exist or was ended."""
