@@ -10,6 +10,7 @@ the same code.
 from __future__ import annotations
 
 import functools
+import json
 import sqlite3
 import threading
 import time
@@ -18,6 +19,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future
 from contextlib import contextmanager
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -213,6 +215,31 @@ def _insert_new_decisions(dialect: str) -> Any:
     )
 
 
+#: Issue 24: a PostgreSQL batch of decisions in one statement, so one round trip in
+#: autocommit (no BEGIN, no COMMIT, no status read after it): the batch is one JSON array
+#: parameter (a fixed text, so psycopg prepares it); only the rows of sessions still active
+#: are inserted, their session rows share-locked, so an end of the session committed first
+#: is seen and one arriving meanwhile waits for this insert (as the status read after the
+#: insert did in one transaction).  The JSON values are stored as the text given, as the
+#: driver would have bound them.
+_INSERT_ACTIVE_BATCH = text(
+    "INSERT INTO session_slots (session_pk, slot, body_sha256, body, breaking_point_m,"
+    " power_w, rates_bps_hz, slot_rate_bps_hz, total_rate_bps_hz, end_miss_m, decided_at,"
+    " kinematics)"
+    " SELECT s.pk, (b.e->>'slot')::int, b.e->>'body_sha256', b.e->'body',"
+    " b.e->'breaking_point_m', b.e->'power_w', b.e->'rates_bps_hz',"
+    " (b.e->>'slot_rate_bps_hz')::float8, (b.e->>'total_rate_bps_hz')::float8,"
+    " (b.e->>'end_miss_m')::float8, (b.e->>'decided_at')::timestamptz, b.e->'kinematics'"
+    " FROM json_array_elements(CAST(:batch AS json)) WITH ORDINALITY AS b(e, n)"
+    " JOIN sessions s ON s.pk = (b.e->>'session_pk')::int"
+    " WHERE s.status = 'active' ORDER BY b.n FOR SHARE OF s"
+    " ON CONFLICT (session_pk, slot) DO NOTHING RETURNING session_pk, slot"
+)
+_DECISION_EXISTS = select(_DECISIONS_TABLE.c.pk).where(
+    _DECISIONS_TABLE.c.session_pk == bindparam("pk"), _DECISIONS_TABLE.c.slot == bindparam("slot")
+)
+
+
 def _decision_values(
     session_pk: int, body: dict[str, Any], record: DecisionRecord, now: Any
 ) -> dict[str, Any]:
@@ -230,6 +257,12 @@ def _decision_values(
         "kinematics": record.stored_kinematics(),
         "decided_at": now,
     }
+
+
+def _json_time(value: Any) -> str:
+    if isinstance(value, datetime):
+        return value.isoformat()
+    raise TypeError(f"not JSON: {type(value).__name__}")
 
 
 class Repository(Store):
@@ -262,7 +295,11 @@ class Repository(Store):
         self._write_engine = engine
         if engine.dialect.name == "postgresql":
             self._write_engine = create_engine(
-                engine.url, pool_pre_ping=False, pool_size=1, max_overflow=1
+                engine.url,
+                pool_pre_ping=False,
+                pool_size=1,
+                max_overflow=1,
+                isolation_level="AUTOCOMMIT",  # its statements are whole transactions
             )
 
     @contextmanager
@@ -559,9 +596,11 @@ class Repository(Store):
         """
         now = utcnow()
         rows = [_decision_values(p.session_pk, p.body, p.record, now) for p in batch]
-        pks = sorted({p.session_pk for p in batch})
+        write = self._insert_batch
+        if self._write_engine is not self.engine:
+            write = self._insert_batch_statement
         try:
-            inserted, active = self._insert_batch(rows, pks)
+            inserted, ended = write(rows)
         except DBAPIError as exc:
             if not exc.connection_invalidated:
                 raise
@@ -569,14 +608,14 @@ class Repository(Store):
             # pre-ping).  Once more on a new one; a batch whose commit did reach the
             # database finds its slots taken, and each caller replays the stored decision
             # of the same body (service.api.online), so nothing is lost or written twice.
-            inserted, active = self._insert_batch(rows, pks)
+            inserted, ended = write(rows)
         outcomes: list[bool | None] = []
         for pending in batch:
             key = (pending.session_pk, pending.record.slot)
-            if key not in inserted:
-                outcomes.append(None)
-            elif pending.session_pk not in active:
+            if key in ended:
                 outcomes.append(False)
+            elif key not in inserted:
+                outcomes.append(None)
             else:
                 inserted.discard(key)  # a duplicate later in the batch was not inserted
                 self.cache.add(pending.session_pk, [pending.record])
@@ -584,19 +623,43 @@ class Repository(Store):
         return outcomes
 
     def _insert_batch(
-        self, rows: list[dict[str, Any]], pks: list[int]
-    ) -> tuple[set[tuple[int, int]], set[int]]:
-        """One transaction of :meth:`add_decisions`: the keys inserted, the sessions active."""
+        self, rows: list[dict[str, Any]]
+    ) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        """One transaction of :meth:`add_decisions`: the keys stored, and those not stored
+        because their session is not active (a key in neither was taken)."""
         dialect = self.engine.dialect.name
-        with self._write_engine.connect() as conn, conn.begin():
+        pks = sorted({int(r["session_pk"]) for r in rows})
+        with self.engine.connect() as conn, conn.begin():
             inserted = {
                 (int(pk), int(slot))
                 for pk, slot in conn.execute(_insert_new_decisions(dialect), rows)
             }
             active = {int(pk) for (pk,) in conn.execute(_ACTIVE_SESSIONS, {"pks": pks})}
-            for key in sorted(k for k in inserted if k[0] not in active):
+            ended = {k for k in inserted if k[0] not in active}
+            for key in sorted(ended):
                 conn.execute(_DELETE_DECISION, {"pk": key[0], "slot": key[1]})
-        return inserted, active
+        return inserted - ended, ended
+
+    def _insert_batch_statement(
+        self, rows: list[dict[str, Any]]
+    ) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        """:meth:`_insert_batch` on PostgreSQL as :data:`_INSERT_ACTIVE_BATCH`, one round
+        trip; a key not inserted is looked up (rare: a re-send, another replica, an end)."""
+        try:
+            batch = json.dumps(rows, default=_json_time, allow_nan=False)
+        except ValueError:  # a non-finite float: bound as the driver binds it
+            return self._insert_batch(rows)
+        with self._write_engine.connect() as conn:
+            inserted = {
+                (int(pk), int(slot))
+                for pk, slot in conn.execute(_INSERT_ACTIVE_BATCH, {"batch": batch})
+            }
+            ended: set[tuple[int, int]] = set()
+            for key in {(int(r["session_pk"]), int(r["slot"])) for r in rows} - inserted:
+                found = conn.execute(_DECISION_EXISTS, {"pk": key[0], "slot": key[1]})
+                if found.first() is None:
+                    ended.add(key)
+        return inserted, ended
 
     def end_session(self, session_id: str) -> SessionRecord | None:
         """Mark an active session ended; None when it does not exist or was ended."""
