@@ -14,7 +14,9 @@ post their slots over HTTP, half over their WebSocket stream.
   comes), for each of ``--closed`` (10, 50, 100, 200) sessions: slots per second, p99.
 
 Each figure line also prints the replicas' CPU per decided slot (from /proc): the service
-process, its main thread (the event loop) apart, and its solver workers.  ``--path old``
+process, its main thread (the event loop) apart, and its solver workers; and their database
+work per slot (:data:`COUNT_HOOK`: statements, pre-pings, BEGIN/COMMIT pairs, and the round
+trips they make).  ``--path old``
 runs the slot path as it was before issue 24's CPU work (:data:`OLD_PATH`), ``--path both``
 old then new; ``--profile PATH`` writes a cProfile of one replica's event loop over the
 closed loops.
@@ -97,6 +99,40 @@ def children(pid: int) -> list[int]:
 
 
 @dataclass
+class Statements:
+    """The replicas' database work (:data:`COUNT_HOOK`) between two readings."""
+
+    statements: int = 0
+    pings: int = 0
+    ends: int = 0  # explicit COMMIT / ROLLBACK, each with its BEGIN
+
+    @staticmethod
+    def read(folder: Path) -> Statements:
+        total = Statements()
+        for path in folder.glob("*.json"):
+            try:
+                n = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            total.statements += n["statements"]
+            total.pings += n["pings"]
+            total.ends += n["ends"]
+        return total
+
+    def __sub__(self, other: Statements) -> Statements:
+        return Statements(
+            self.statements - other.statements, self.pings - other.pings, self.ends - other.ends
+        )
+
+    def per_slot(self, slots: int) -> str:
+        n = max(1, slots)
+        trips = self.statements + self.pings + 2 * self.ends
+        return (f"DB per slot: {self.statements / n:.2f} statements, {self.pings / n:.2f}"
+                f" pre-pings, {self.ends / n:.2f} BEGIN/COMMIT pairs;"
+                f" {trips / n:.2f} round trips")  # fmt: skip
+
+
+@dataclass
 class Cpu:
     """CPU seconds of the replicas' own processes (event loop, threads) and of their
     solver workers, between two readings."""
@@ -104,10 +140,13 @@ class Cpu:
     service_s: float = 0.0
     loop_s: float = 0.0  # the service's main thread: its event loop
     workers_s: float = 0.0
+    db: Statements = field(default_factory=Statements)
 
     @staticmethod
     def read(replicas: list[Replica]) -> Cpu:
         cpu = Cpu()
+        if replicas:
+            cpu.db = Statements.read(replicas[0].cwd / "counts")
         for r in replicas:
             if r.alive and r.process is not None:
                 pid = r.process.pid
@@ -121,13 +160,15 @@ class Cpu:
             self.service_s - other.service_s,
             self.loop_s - other.loop_s,
             self.workers_s - other.workers_s,
+            self.db - other.db,
         )
 
     def per_slot_ms(self, slots: int) -> str:
         n = max(1, slots)
         return (f"CPU per slot: service {1e3 * self.service_s / n:.2f} ms"
                 f" (event loop {1e3 * self.loop_s / n:.2f}),"
-                f" solver workers {1e3 * self.workers_s / n:.2f} ms")  # fmt: skip
+                f" solver workers {1e3 * self.workers_s / n:.2f} ms;"
+                f" {self.db.per_slot(slots)}")  # fmt: skip
 
 
 @dataclass
@@ -359,6 +400,37 @@ if _out:
     signal.signal(signal.SIGUSR2, lambda *_: (_profile.disable(), _profile.dump_stats(_out)))
 """
 
+#: A ``sitecustomize`` for every replica: counts its database work with SQLAlchemy's
+#: events (statements sent, pre-pings, commits and rollbacks outside autocommit: each a
+#: BEGIN and its end on the wire) and writes the counts to ``$SKYCAST_BENCH_COUNTS/<pid>.json``
+#: every 0.1 s (a replica SIGKILLed keeps its last counts).
+COUNT_HOOK = """\
+import json, os, threading, time
+_dir = os.environ.pop("SKYCAST_BENCH_COUNTS", None)
+if _dir:
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+    from sqlalchemy.pool import Pool
+    _n = {"statements": 0, "pings": 0, "ends": 0}
+    def _st(*_a): _n["statements"] += 1
+    def _ck(_c, _record, fairy):
+        if getattr(fairy._pool, "_pre_ping", False): _n["pings"] += 1
+    def _end(conn, *_a):  # an autocommit connection's end sends nothing
+        if not getattr(conn.connection.dbapi_connection, "autocommit", False): _n["ends"] += 1
+    event.listen(Engine, "before_cursor_execute", _st)
+    event.listen(Pool, "checkout", _ck)
+    event.listen(Engine, "commit", _end)
+    event.listen(Engine, "rollback", _end)
+    def _write():
+        path = os.path.join(_dir, f"{os.getpid()}.json")
+        while True:
+            with open(path + ".tmp", "w") as f: json.dump(_n, f)
+            os.replace(path + ".tmp", path)
+            time.sleep(0.1)
+    threading.Thread(target=_write, daemon=True, name="bench-counts").start()
+"""
+
+
 
 #: ``--path old``: the settings that restore the slot path as it was before issue 24's
 #: CPU work (every decision in a solver process, each written in its own transaction, on
@@ -389,11 +461,13 @@ def replicas_for(
         SKYCAST_VEHICLES="{}",
     )
     env.pop("SKYCAST_DB_AUTO_UPGRADE", None)
+    (tmp / "sitecustomize.py").write_text(PROFILE_HOOK + COUNT_HOOK)
+    (tmp / "counts").mkdir(exist_ok=True)
+    path = os.pathsep.join(p for p in (str(tmp), env.get("PYTHONPATH", "")) if p)
+    env.update(PYTHONPATH=path, SKYCAST_BENCH_COUNTS=str(tmp / "counts"))
     first_env = env
     if profile:  # the first replica (the one killed in the paced run) is profiled
-        (tmp / "sitecustomize.py").write_text(PROFILE_HOOK)
-        path = os.pathsep.join(p for p in (str(tmp), env.get("PYTHONPATH", "")) if p)
-        first_env = dict(env, PYTHONPATH=path, SKYCAST_BENCH_PROFILE=str(Path(profile).resolve()))
+        first_env = dict(env, SKYCAST_BENCH_PROFILE=str(Path(profile).resolve()))
     first = Replica(first_env, tmp).start()  # creates the schema alone, then the others start
     return db, [first, *(Replica(env, tmp).start() for _ in range(count - 1))]
 
