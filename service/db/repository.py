@@ -218,7 +218,8 @@ def _insert_new_decisions(dialect: str) -> Any:
 #: Issue 24: a PostgreSQL batch of decisions in one statement, so one round trip in
 #: autocommit (no BEGIN, no COMMIT, no status read after it): the batch is one JSON array
 #: parameter (a fixed text, so psycopg prepares it); only the rows of sessions still active
-#: are inserted, their session rows share-locked, so an end of the session committed first
+#: are inserted (each looked up by its primary key: a join would scan every session), their
+#: session rows share-locked, so an end of the session committed first
 #: is seen and one arriving meanwhile waits for this insert (as the status read after the
 #: insert did in one transaction).  The JSON values are stored as the text given, as the
 #: driver would have bound them.
@@ -231,8 +232,9 @@ _INSERT_ACTIVE_BATCH = text(
     " (b.e->>'slot_rate_bps_hz')::float8, (b.e->>'total_rate_bps_hz')::float8,"
     " (b.e->>'end_miss_m')::float8, (b.e->>'decided_at')::timestamptz, b.e->'kinematics'"
     " FROM json_array_elements(CAST(:batch AS json)) WITH ORDINALITY AS b(e, n)"
-    " JOIN sessions s ON s.pk = (b.e->>'session_pk')::int"
-    " WHERE s.status = 'active' ORDER BY b.n FOR SHARE OF s"
+    " CROSS JOIN LATERAL (SELECT sessions.pk FROM sessions"
+    " WHERE sessions.pk = (b.e->>'session_pk')::int AND sessions.status = 'active'"
+    " FOR SHARE) AS s ORDER BY b.n"
     " ON CONFLICT (session_pk, slot) DO NOTHING RETURNING session_pk, slot"
 )
 _DECISION_EXISTS = select(_DECISIONS_TABLE.c.pk).where(
