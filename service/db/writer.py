@@ -6,7 +6,9 @@ process's CPU (the driver's round trips: begin, insert, status read, commit) and
 the server's log; under many sessions at once the decisions queue anyway, so the writer
 takes all that wait (up to :data:`MAX_BATCH`) and commits them together.  Each decision's
 outcome is its own (stored, slot taken by another writer, session ended), exactly as if it
-had been written alone (:meth:`service.db.repository.Repository.add_decisions`).
+had been written alone (:meth:`service.db.repository.Repository.add_decisions`).  On
+PostgreSQL the batch is one statement in autocommit on a pool of its own without the
+pre-ping: one round trip a batch (a connection found dead retries the batch once).
 """
 
 from __future__ import annotations
