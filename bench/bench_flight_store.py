@@ -24,7 +24,7 @@ rest is flown.  Printed for each backend:
 
     .venv/bin/python bench/bench_flight_store.py                     # both backends
     .venv/bin/python bench/bench_flight_store.py --backends sqlite --slots 500 --kill-at 450
-    .venv/bin/python bench/bench_flight_store.py --cpu   # the writer's CPU per save only
+    .venv/bin/python bench/bench_flight_store.py --cpu --backends postgresql  # per save only
 """
 
 from __future__ import annotations
@@ -39,13 +39,14 @@ import sqlite3
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
 import httpx
-from sqlalchemy import create_engine, text
+from sqlalchemy import Engine, create_engine, text
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -352,29 +353,44 @@ def report(out: dict[str, Any], slots: int) -> bool:
     return ok
 
 
-def cpu_per_save(args: argparse.Namespace) -> bool:
-    """``--cpu``: the same flight on SQLite, its service in this process (no kill), and the
-    writer thread's CPU time per save (``time.thread_time``, waits excluded: a figure a
-    loaded machine distorts less than the wall times), slots 50-250 against the last 200."""
+def cpu_per_save(args: argparse.Namespace, backend: str) -> bool:
+    """``--cpu``: the same flight, its service in this process (no kill), and per save of
+    the writer thread: its CPU time (``time.thread_time``, waits excluded: a figure a
+    loaded machine distorts less than the wall times), its wall time and the SQL
+    statements it issued, slots 50-250 against the last 200."""
+    from sqlalchemy import event
+
     from service.api import flights
     from service.api.app import create_app
     from service.api.server import ServerThread
     from service.settings import Settings
 
-    cpu: list[tuple[int, float]] = []
+    cpu: list[tuple[int, float, float, int]] = []  # slot, CPU s, wall s, statements
     save = flights.FlightManager._save
+    counting = threading.local()
+
+    def count(*_: Any) -> None:
+        if getattr(counting, "on", False):
+            counting.n += 1
+
+    event.listen(Engine, "before_cursor_execute", count)
 
     def timed(manager: flights.FlightManager, live: flights.LiveFlight) -> None:
         slot = live.guided.slot if live.guided is not None else 0
-        started = time.thread_time()
-        save(manager, live)
-        cpu.append((slot, time.thread_time() - started))
+        counting.on, counting.n = True, 0
+        started, wall = time.thread_time(), time.perf_counter()
+        try:
+            save(manager, live)
+        finally:
+            counting.on = False
+        cpu.append((slot, time.thread_time() - started, time.perf_counter() - wall, counting.n))
 
     flights.FlightManager._save = timed  # type: ignore[method-assign]
     tmp = Path(tempfile.mkdtemp(prefix="bench_flight_store_cpu_"))
+    db = Database(backend, tmp)
     with MockAutopilot(listen="tcp:127.0.0.1:0", speedup=args.speedup, boot_time_s=0.3) as mock:
         settings = Settings(
-            database_url=f"sqlite:///{tmp / 'bench.db'}", api_token=TOKEN, plan_workers=1,
+            database_url=db.url, api_token=TOKEN, plan_workers=1,
             slot_workers=1, max_slots=args.slots, vehicles={"uav1": mock.connection},
             flight_lease_s=1.5, flight_poll_s=0.1, flight_arm_timeout_s=30,
         )  # fmt: skip
@@ -400,16 +416,23 @@ def cpu_per_save(args: argparse.Namespace) -> bool:
         finally:
             server.stop()
             flights.FlightManager._save = save  # type: ignore[method-assign]
+            event.remove(Engine, "before_cursor_execute", count)
+            db.close()
 
-    def mean_ms(a: int, b: int) -> float:
-        part = [c for n, c in cpu if a <= n < b]
-        return 1e3 * sum(part) / len(part) if part else float("nan")
+    def mean(column: int, a: int, b: int) -> float:
+        part = [row[column] for row in cpu if a <= row[0] < b]
+        return sum(part) / len(part) if part else float("nan")
 
-    start, last = mean_ms(50, 250), mean_ms(args.slots - 200, args.slots)
-    print(f"== in process, sqlite: {args.slots} slots, flight {state}, {len(cpu)} saves")
-    print(f"  writer CPU per save: slots 50-250 {start:.3f} ms, last 200 {last:.3f} ms,"
-          f" ratio {last / start:.2f} (target <= 1.5)")  # fmt: skip
-    return state == "done" and last <= 1.5 * start
+    print(f"== in process, {backend}: {args.slots} slots, flight {state}, {len(cpu)} saves")
+    ok = state == "done"
+    for column, what, scale, unit in ((1, "writer CPU per save", 1e3, " ms"),
+                                      (2, "wall per save      ", 1e3, " ms"),
+                                      (3, "statements per save", 1, "")):  # fmt: skip
+        start, last = mean(column, 50, 250), mean(column, args.slots - 200, args.slots)
+        print(f"  {what}: slots 50-250 {scale * start:.3f}{unit}, last 200 {scale * last:.3f}"
+              f"{unit}, ratio {last / start:.2f} (target <= 1.5)")  # fmt: skip
+        ok = ok and (column == 2 or last <= 1.5 * start)
+    return ok
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -423,14 +446,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--backends", default="sqlite,postgresql")
     parser.add_argument(
-        "--cpu", action="store_true", help="only the writer's CPU per save, in process, SQLite"
+        "--cpu", action="store_true",
+        help="only the writer's CPU, wall and statements per save, in process (each backend)",
     )
     args = parser.parse_args(argv)
     if not 450 <= args.kill_at < args.slots:
         parser.error("--kill-at must be at least 450 and below --slots")
-    if args.cpu:
-        return 0 if cpu_per_save(args) else 1
     ok = True
+    if args.cpu:
+        for backend in args.backends.split(","):
+            ok = cpu_per_save(args, backend) and ok
+        return 0 if ok else 1
     for backend in args.backends.split(","):
         ok = report(run(backend, args), args.slots) and ok
     return 0 if ok else 1

@@ -113,6 +113,11 @@ class FlightRow(Base):
     """
 
     __tablename__ = "flights"
+    # Updated on every flight event: kept inline and untoasted, with room in its page for
+    # a HOT update (revision 0006_pgstore_flights_hot; PostgreSQL only).
+    __table_args__ = {  # noqa: RUF012 (SQLAlchemy reads it once, at class creation)
+        "postgresql_with": {"fillfactor": 50, "toast_tuple_target": 8160}
+    }
 
     pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     id: Mapped[str] = mapped_column(String(32), unique=True, index=True)

@@ -352,3 +352,30 @@ def test_a_downgrade_to_the_baseline_keeps_every_row_and_upgrades_again_unchange
     schema.upgrade(engine)
     answers = serve_and_read(url, tmp_path, *stored_ids(RELEASE_DB))
     assert answers == release_answers()
+
+
+def _flights_options(engine: Engine) -> list[str]:
+    with engine.connect() as conn:
+        options = conn.scalar(
+            text("SELECT reloptions FROM pg_class WHERE oid = 'flights'::regclass")
+        )
+    return sorted(options or [])
+
+
+@pytest.mark.parametrize("new_database", ["postgresql"], indirect=True)
+def test_the_flights_row_is_kept_inline_with_room_for_hot_updates_on_postgresql(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    """The row stored on every flight event is neither toasted nor left without room for its
+    next version (0006): migrated or created from the models, and reset by the downgrade."""
+    wanted = ["fillfactor=50", "toast_tuple_target=8160"]
+    migrated = open_engine(new_database(), engines)
+    schema.upgrade(migrated)
+    assert _flights_options(migrated) == wanted
+    schema.downgrade(migrated, "0005_store_flight_rows")
+    assert _flights_options(migrated) == []
+    schema.upgrade(migrated)
+    assert _flights_options(migrated) == wanted
+    created = open_engine(new_database(), engines)
+    Base.metadata.create_all(created)
+    assert _flights_options(created) == wanted
