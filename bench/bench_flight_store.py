@@ -12,6 +12,8 @@ rest is flown.  Printed for each backend:
   (target: within 1.5x);
 * the database's size per slot (bytes), from slot 0 to 1,000 and from 1,000 to the kill
   (linear: the two agree);
+* PostgreSQL: the ``flights`` row's updates until the kill, the share of them HOT and the
+  TOAST tuples written per update (counted; 0 since revision 0006_pgstore_flights_hot);
 * the restart: every slot's target flown (sent) once (one re-send of the last target on
   resume allowed), each stored target where its decision put it, the flight ``done``, and
   how long the vehicle waited;
@@ -145,6 +147,21 @@ class Database:
                 "JOIN pg_namespace n ON n.oid = c.relnamespace "
                 "WHERE n.nspname = :s AND c.relkind = 'r'"), {"s": self.schema}) or 0)  # fmt: skip
 
+    def flights_row_stats(self) -> dict[str, int] | None:
+        """PostgreSQL: the ``flights`` table's updates, HOT updates and the tuples written
+        to its TOAST relation (counted: what a loaded host does not distort)."""
+        if self.backend != "postgresql":
+            return None
+        with self.admin.connect() as conn:
+            row = conn.execute(text(
+                "SELECT t.n_tup_upd, t.n_tup_hot_upd, coalesce(x.n_tup_ins, 0) "
+                "FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+                "JOIN pg_stat_all_tables t ON t.relid = c.oid "
+                "LEFT JOIN pg_stat_all_tables x ON x.relid = c.reltoastrelid "
+                "WHERE n.nspname = :s AND c.relname = 'flights'"),
+                {"s": self.schema}).one()  # fmt: skip
+        return {"updates": int(row[0]), "hot": int(row[1]), "toast_written": int(row[2])}
+
     def close(self) -> None:
         if self.backend == "postgresql":
             with self.admin.begin() as conn:
@@ -244,6 +261,7 @@ def run(backend: str, args: argparse.Namespace) -> dict[str, Any]:
                 size_at[mid] = db.size_bytes()
             if killed_at is None and n >= args.kill_at:
                 size_at[args.kill_at] = db.size_bytes()
+                out["flights_row"] = db.flights_row_stats()
                 killed_at = n
                 process.send_signal(signal.SIGKILL)
                 process.wait(timeout=30)
@@ -338,6 +356,12 @@ def report(out: dict[str, Any], slots: int) -> bool:
         f" {out['mid']}-{out['killed_at']} {b:.0f}"
         f" ({out['db_bytes_at_kill']} bytes at the kill)"
     )
+    row = out.get("flights_row")
+    if row is not None and row["updates"]:
+        print(f"  flights row until the kill: {row['updates']} updates,"
+              f" {100 * row['hot'] / row['updates']:.1f} % HOT,"
+              f" {row['toast_written'] / row['updates']:.2f} TOAST tuples written per"
+              " update")  # fmt: skip
     after = out["resumed_after_s"]
     waited = f"{after:.1f} s" if after is not None else "(no kill: the vehicle never got there)"
     print(f"  SIGKILL at slot {out['killed_at']}: flying after {waited};"
