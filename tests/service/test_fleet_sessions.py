@@ -309,6 +309,21 @@ def _users_sent(body: dict[str, Any], slot: dict[str, Any]) -> list[list[list[fl
     return [sent.get(g["name"], []) for g in body["groups"]]
 
 
+def _decide_all(
+    api: AsgiClient, body: dict[str, Any], slots: list[dict[str, Any]]
+) -> tuple[str, list[dict[str, Any]]]:
+    """Create the session and post every slot; its id and the answers (each a 200)."""
+    created = api.post("/v1/sessions", json=body)
+    assert created.status_code == 201, created.text
+    sid = str(created.json()["id"])
+    answers = []
+    for slot in slots:
+        response = api.post(f"/v1/sessions/{sid}/slots", json=slot)
+        assert response.status_code == 200, response.text
+        answers.append(response.json())
+    return sid, answers
+
+
 def kinematic_fleet_session(**fleet: Any) -> dict[str, Any]:
     body = fleet_session(**fleet)
     body["horizon"]["duration_s"] = 20.0  # 80 m from rest to rest at A = 2.5 m/s^2
@@ -323,15 +338,8 @@ def test_a_kinematic_fleet_session_over_http(api: AsgiClient, policy: str) -> No
 
     body = kinematic_fleet_session(reassociate=True)
     body["policy"] = policy
-    created = api.post("/v1/sessions", json=body)
-    assert created.status_code == 201, created.text
-    sid = created.json()["id"]
     slots = [slot_body(n, shift_m=2.0) for n in range(1, 7)]
-    answers = []
-    for slot in slots:
-        response = api.post(f"/v1/sessions/{sid}/slots", json=slot)
-        assert response.status_code == 200, response.text
-        answers.append(response.json())
+    sid, answers = _decide_all(api, body, slots)
     check_fleet_session(body, [_users_sent(body, s) for s in slots], answers)
     assert all("velocity_mps" in u and "trajectory" in u for a in answers for u in a["uavs"])
     # an identical re-send is the stored answer; the restart path reads the stored state
@@ -377,15 +385,8 @@ def test_an_airspace_fleet_session_keeps_every_uav_clear(api: AsgiClient) -> Non
     body = kinematic_fleet_session(reassociate=True)
     body["fleet"]["min_separation_m"] = 10.0
     body["airspace"] = {"no_fly": [{"center_m": [0.0, -12.0], "radius_m": 4.0}], "margin_m": 1.0}
-    created = api.post("/v1/sessions", json=body)
-    assert created.status_code == 201, created.text
-    sid = created.json()["id"]
     slots = [slot_body(n) for n in range(1, 7)]
-    answers = []
-    for slot in slots:
-        response = api.post(f"/v1/sessions/{sid}/slots", json=slot)
-        assert response.status_code == 200, response.text
-        answers.append(response.json())
+    sid, answers = _decide_all(api, body, slots)
     check_fleet_session(body, [_users_sent(body, s) for s in slots], answers)
     assert answers[-1]["airspace_clearance_m"] == min(
         u["airspace_clearance_m"] for u in answers[-1]["uavs"]
