@@ -44,11 +44,13 @@ lock:
 	@echo "make: $(LOCK) and $(RUNTIME_LOCK) written; run 'make test' before committing them"
 
 # Compile (or load from numba's cache) the planner's kernels once, before the suite, so
-# that no test's subprocess or server start pays the compiler (planner/warmup.py); and
+# that no test's subprocess or server start pays the compiler (planner/warmup.py; the
+# numba versions of the C extension's kernels too, for the fallback and the tests); and
 # write the three packages' byte-code, which Python does not write where
 # PYTHONDONTWRITEBYTECODE is set (issue 22: compiling them costs each process ~0.2 s).
 warm: $(STAMP)
-	@$(PY) -c "import planner; print(f'planner kernels ready in {planner.warm_up():.1f} s')"
+	@$(PY) -c "import planner; from planner import _jit; \
+	  print(f'planner kernels ready in {planner.warm_up(every_path=True):.1f} s ({_jit.path()})')"
 	@$(PY) -m compileall -q planner service mavlink_bridge
 
 # The dashboard's browser tests drive the system Chromium (Debian's package; Playwright's

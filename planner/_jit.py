@@ -45,11 +45,13 @@ so that a kernel differs from its twin only by the order of additions.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from types import ModuleType
 from typing import Any, TypeVar, cast
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -57,55 +59,242 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: Environment variable that switches the compiled kernels off ("0").
 ENV = "SKYCAST_JIT"
 
-_numba: ModuleType | None
-try:  # numba is a dependency; the pure path covers a machine where it cannot load
-    import numba as _numba
-except ImportError:  # pragma: no cover - exercised by SKYCAST_JIT=0 instead
-    _numba = None
+#: Environment variable that switches the C extension off ("0"): the numba kernels then
+#: serve every call (for comparisons and benchmarks; the results are the same).
+NATIVE_ENV = "SKYCAST_JIT_NATIVE"
 
-#: Whether numba imported at all (independent of the switch).
-AVAILABLE = _numba is not None
+#: Whether numba is installed (found, not imported: importing it costs a fresh process
+#: about 0.25 s, which a plan served by the C extension does not pay).
+AVAILABLE = importlib.util.find_spec("numba") is not None
 _enabled = AVAILABLE and os.environ.get(ENV, "1").strip() != "0"
 
-_timer: Any = None
-if _numba is not None:
-    from numba.core import event
+_native_kernels: dict[str, Callable[..., Any]] = {}
+if os.environ.get(NATIVE_ENV, "1").strip() != "0":
+    try:  # built at install from planner/_native.pyx where a C compiler was found
+        # By name: the module imports only numpy (a leaf below this one), and the import
+        # graph's linter, which reads Python sources, would see ``from planner import``.
+        _native: Any = importlib.import_module("planner._native")
+        _native_kernels = dict(_native.KERNELS)
+    except ImportError:  # pragma: no cover - no compiler at install: numba serves them all
+        pass
+#: Whether the C extension imported (and is not switched off by ``SKYCAST_JIT_NATIVE=0``).
+NATIVE = bool(_native_kernels)
+_native_on = NATIVE
 
-    # numba's documented event API: the compiler lock is held while a kernel is loaded
-    # from the cache or compiled (and while the CPU target is first set up for it).
-    _event: Any = event
-    _timer = _event.TimingListener()
-    _event.register("numba:compiler_lock", _timer)
+
+class _Numba:
+    """numba, once a kernel needs it (:func:`_materialise`), and what loading it cost."""
+
+    module: Any = None
+    timer: Any = None  # numba's TimingListener on its compiler lock
+    materialise_s = 0.0  # seconds spent importing numba and making its dispatchers
+
+
 #: Whether cached kernels load without numba's full target set-up (:func:`_load_only_cache`);
 #: ``SKYCAST_JIT_FAST_LOAD=0`` loads them numba's own way.
 _FAST_LOAD = os.environ.get("SKYCAST_JIT_FAST_LOAD", "1").strip() != "0"
 _prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
-#: Every kernel made by :func:`kernel`, by ``module.name`` (for :func:`preload`).
-_KERNELS: dict[str, Any] = {}
 _preloaded: set[str] = set()  # the names :func:`preload` has seen
 
 
-def loading_seconds() -> float:
-    """Seconds this process has spent loading or compiling kernels (0.0 without numba).
+class Kernel:
+    """A kernel as the planner calls it: the C extension's function where there is one,
+    else numba's dispatcher, made (with every other kernel's) on the first call.
 
-    Cumulative, in every thread: a caller takes the difference over what it times.
+    Callers hold this object (``from planner._slot_kernels import scorer_parts``), so a
+    switch (:func:`set_native`, or numba materialising) changes what it calls for all of
+    them.  The numba dispatcher is :func:`compiled`; the plain function ``py_func``.
     """
-    if _timer is None or not _timer.done:
-        return 0.0
-    return float(_timer.duration)
+
+    def __init__(self, func: Callable[..., Any]) -> None:
+        self.py_func = func
+        self.name = f"{func.__module__}.{func.__name__}"
+        self.native = _native_kernels.get(self.name)
+        self.dispatcher: Any = None
+        self.impl: Callable[..., Any] = self._first_call
+        self.__name__ = func.__name__
+        self.__qualname__ = func.__qualname__
+        self.__module__ = func.__module__
+        self.__doc__ = func.__doc__
+        self.__wrapped__ = func
+        self._route()
+
+    def __call__(self, *args: Any) -> Any:
+        return self.impl(*args)
+
+    def __repr__(self) -> str:
+        return f"<planner kernel {self.name} ({self.path})>"
+
+    @property
+    def path(self) -> str:
+        """``"C extension"``, ``"numba"`` or ``"numba (not loaded yet)"``: what a call runs."""
+        if self.native is not None and _native_on:
+            return "C extension"
+        return "numba" if self.dispatcher is not None else "numba (not loaded yet)"
+
+    def _route(self) -> None:
+        if self.native is not None and _native_on:
+            self.impl = self.native
+        elif self.dispatcher is not None:
+            self.impl = self.dispatcher
+        else:
+            self.impl = self._first_call
+
+    def _first_call(self, *args: Any) -> Any:
+        _materialise()
+        return self.impl(*args)
 
 
-def prepare() -> float:
+#: Every kernel made by :func:`kernel`, by ``module.name`` (for :func:`preload`).
+_KERNELS: dict[str, Kernel] = {}
+
+
+def _materialise() -> None:
+    """Import numba and make every registered kernel's dispatcher at once (issue 22).
+
+    Kernels call one another inside nopython code by their module globals, so each
+    module's global is rebound to its dispatcher before any of them compiles; the
+    kernels the C extension serves keep their :class:`Kernel` there (no numba kernel
+    calls them: :func:`_check_callers`), so that module-level callers keep the C path.
+    Timed into :func:`loading_seconds`.
+    """
+    if _Numba.module is not None:
+        return
+    if not AVAILABLE:  # pragma: no cover - callers take the numpy twins
+        raise RuntimeError("numba is not installed: the compiled kernels are unavailable")
+    started = time.perf_counter()
+    import numba
+    from numba.core import event
+
+    _Numba.module = numba
+    _check_callers()
+    for entry in _KERNELS.values():
+        _make_dispatcher(entry)
+    # A kernel may call another module's kernel by the name it imported it as.
+    for name, module in list(sys.modules.items()):
+        if name.startswith("planner.") and module is not None:
+            for key, held in list(vars(module).items()):
+                if isinstance(held, Kernel) and held.native is None:
+                    setattr(module, key, held.dispatcher)
+    # numba's documented event API: the compiler lock is held while a kernel is loaded
+    # from the cache or compiled (and while the CPU target is first set up for it).
+    # Registered last, so that nothing above counts twice.
+    _event: Any = event
+    _Numba.timer = _event.TimingListener()
+    _event.register("numba:compiler_lock", _Numba.timer)
+    _Numba.materialise_s += time.perf_counter() - started
+
+
+def _make_dispatcher(entry: Kernel) -> None:
+    func = entry.py_func
+    try:
+        compiled = _Numba.module.njit(cache=True, nogil=True, error_model="numpy")(func)
+        if _FAST_LOAD:
+            compiled._cache = _load_only_cache(func)
+    except RuntimeError:  # pragma: no cover - no writable cache location at all
+        # numba refuses cache=True when neither the package's __pycache__ nor the
+        # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
+        compiled = _Numba.module.njit(cache=False, nogil=True, error_model="numpy")(func)
+    entry.dispatcher = compiled
+    if entry.native is None:
+        setattr(sys.modules[func.__module__], func.__name__, compiled)
+    entry._route()
+
+
+def _check_callers() -> None:
+    """Fail loudly where a numba kernel calls one the C extension serves (its module
+    global stays the :class:`Kernel`, which nopython code cannot call)."""
+    for entry in _KERNELS.values():
+        for called in entry.py_func.__code__.co_names:
+            held = entry.py_func.__globals__.get(called)
+            if isinstance(held, Kernel) and held.native is not None:  # pragma: no cover
+                raise RuntimeError(f"{entry.name} calls {held.name}, a C kernel")
+
+
+def loaded() -> bool:
+    """Whether this process has imported numba for its kernels (:func:`_materialise`)."""
+    return _Numba.module is not None
+
+
+def loading_seconds() -> float:
+    """Seconds this process has spent loading or compiling kernels (0.0 while every
+    kernel called was the C extension's: loading that is the package's import).
+
+    Importing numba and making its dispatchers counts, then numba's own compiler-lock
+    time (cache loads and compilations). Cumulative, in every thread: a caller takes the
+    difference over what it times.
+    """
+    timer = _Numba.timer
+    if timer is None or not timer.done:
+        return _Numba.materialise_s
+    return _Numba.materialise_s + float(timer.duration)
+
+
+def served_natively(names: Iterable[str]) -> bool:
+    """Whether every named kernel (``module.name``) runs the C extension now."""
+    return _native_on and all(
+        name in _KERNELS and _KERNELS[name].native is not None for name in names
+    )
+
+
+def path(names: Iterable[str] | None = None) -> str:
+    """The kernel path the named kernels (all by default) take now: ``"C extension"``,
+    ``"numba"``, ``"C extension + numba"`` (some of each) or ``"numpy"`` (switched off)."""
+    if not _enabled:
+        return "numpy"
+    entries = [_KERNELS[n] for n in names if n in _KERNELS] if names else _KERNELS.values()
+    paths = {"C extension" if e.path == "C extension" else "numba" for e in entries}
+    return " + ".join(sorted(paths)) or "numba"
+
+
+def compiled(kernel: Any) -> Any:
+    """numba's dispatcher of ``kernel`` (materialising numba if needed): for tests that
+    compare the C extension with numba."""
+    _materialise()
+    entry = _KERNELS[kernel.name] if isinstance(kernel, Kernel) else None
+    if entry is None:
+        raise TypeError(f"{kernel!r} is not a planner kernel")
+    return entry.dispatcher
+
+
+def set_native(on: bool) -> bool:
+    """Let the C extension serve its kernels (or numba all of them); returns the previous
+    setting.  Switching on where the extension did not import raises ``RuntimeError``."""
+    global _native_on
+    if on and not NATIVE:
+        raise RuntimeError("planner._native (the C kernels) did not import")
+    previous, _native_on = _native_on, on
+    for entry in _KERNELS.values():
+        entry._route()
+    return previous
+
+
+@contextmanager
+def native_switched(on: bool) -> Iterator[None]:
+    """The C extension on (or off) for the duration of a ``with`` block."""
+    previous = set_native(on)
+    try:
+        yield
+    finally:
+        set_native(previous)
+
+
+def prepare(names: Iterable[str] | None = None) -> float:
     """Set up what loading a cached kernel needs, once per process (numba's runtime for
     the arrays kernels allocate, its extension entry points); returns the seconds it
     took (0.0 when done or off).
 
     Called before a solve's clock starts; what is left (each kernel's own cache load,
-    a few milliseconds) is counted by :func:`loading_seconds` as it happens.
+    a few milliseconds) is counted by :func:`loading_seconds` as it happens.  With
+    ``names`` (the kernels the solve calls) all served by the C extension, numba is left
+    unimported and nothing is done.
     """
     if _prepared or not _enabled:
         return 0.0
+    if names is not None and served_natively(names := list(names)):
+        return 0.0
     started = time.perf_counter()
+    _materialise()
     from numba.core import entrypoints
     from numba.core.compiler_lock import global_compiler_lock
     from numba.core.registry import cpu_target
@@ -163,14 +352,17 @@ def preload(names: Iterable[str]) -> None:
     if not _enabled:
         return
     todo = [name for name in names if name not in _preloaded]
+    todo = [name for name in todo if not served_natively([name])]
     if not todo:
         return
+    _materialise()
     from numba.core.registry import cpu_target
 
     codegen = cpu_target.target_context.codegen()
     for name in todo:
         _preloaded.add(name)
-        dispatcher = _KERNELS.get(name)
+        entry = _KERNELS.get(name)
+        dispatcher = None if entry is None else entry.dispatcher
         cache = getattr(dispatcher, "_cache", None)
         index_file = getattr(cache, "_cache_file", None)  # absent where nothing caches
         if dispatcher is None or index_file is None or dispatcher.overloads:
@@ -237,20 +429,14 @@ def switched(on: bool) -> Iterator[None]:
 
 
 def kernel(func: F) -> F:
-    """Compile ``func`` with numba's nopython mode (lazily, cached on disk).
+    """Register ``func`` as a kernel: the C extension's function of the same name where
+    there is one, else numba's nopython mode (made lazily, cached on disk).
 
-    Without numba the function is returned as it is (it would run as plain,
-    slow Python; callers take their numpy twin instead, see :func:`enabled`).
+    Without numba the :class:`Kernel` still stands for it (callers take their numpy twin
+    instead, see :func:`enabled`).
     """
-    if _numba is None:  # pragma: no cover
-        return func
-    try:
-        compiled = _numba.njit(cache=True, nogil=True, error_model="numpy")(func)
-        if _FAST_LOAD:
-            compiled._cache = _load_only_cache(func)
-    except RuntimeError:  # pragma: no cover - no writable cache location at all
-        # numba refuses cache=True when neither the package's __pycache__ nor the
-        # user's cache directory (NUMBA_CACHE_DIR) is writable: compile per process.
-        compiled = _numba.njit(cache=False, nogil=True, error_model="numpy")(func)
-    _KERNELS[f"{func.__module__}.{func.__name__}"] = compiled
-    return cast(F, compiled)
+    entry = Kernel(func)
+    _KERNELS[entry.name] = entry
+    if _Numba.module is not None:  # pragma: no cover - a kernel module imported after the rest
+        _make_dispatcher(entry)
+    return cast(F, entry)

@@ -149,8 +149,11 @@ class _Clock:
     @classmethod
     def start(cls, problem: Problem | None = None) -> _Clock:
         entry = _jit.loading_seconds()
-        _jit.prepare()  # timed by the same counter (numba's compiler lock)
-        if problem is not None and _plain_global(problem):
+        plain = problem is not None and _plain_global(problem)
+        # timed by the same counter; nothing (not even numba's import) where the C
+        # extension serves every kernel of a plain global plan
+        _jit.prepare(GLOBAL_KERNELS if plain else None)
+        if plain:
             _jit.preload(GLOBAL_KERNELS)
         return cls(time.perf_counter(), entry, _jit.loading_seconds())
 
@@ -174,6 +177,8 @@ GLOBAL_KERNELS = (
     "planner.alternation._worst_users._candidates_loop",
     "planner.certificate._kernels.gain_bounds",
     "planner.certificate._kernels.shared_step",
+    "planner.certificate._kernels.chain_forward",
+    "planner.certificate._kernels.chain_backward",
 )
 
 

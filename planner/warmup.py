@@ -60,13 +60,19 @@ def exercise() -> None:
             decide(config, 2, decision.breaking_point_m, users)
 
 
-def warm_up() -> float:
+def warm_up(*, every_path: bool = False) -> float:
     """Compile or load every kernel by planning small problems; returns the seconds taken.
 
     Does nothing (and returns 0.0) when the kernels are off (:func:`planner._jit.enabled`).
+    The kernels the C extension serves need no warming (they load with the package);
+    ``every_path`` also compiles their numba versions (``make warm``: the fallback, and
+    the tests that compare the two, find them in numba's cache).
     """
     if not _jit.enabled():
         return 0.0
     started = time.perf_counter()
     exercise()
+    if every_path and _jit.NATIVE:
+        with _jit.native_switched(False):
+            exercise()
     return time.perf_counter() - started

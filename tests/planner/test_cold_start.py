@@ -58,10 +58,10 @@ def _without_timing(result: dict[str, Any]) -> dict[str, Any]:
 @pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
 @pytest.mark.parametrize("method", ["global", "asm"])
 def test_a_fresh_process_reports_kernel_loading_apart_from_the_solve(method: str) -> None:
-    out = fresh(_TWICE, method)
+    out = fresh(_TWICE, method, env={_jit.NATIVE_ENV: "0"})
     first, second = out["first"], out["second"]
-    # The first plan of the process loaded kernels (from the cache or by compiling them):
-    # reported apart, and not inside solve_time_s (both fit in the call's wall time).
+    # The first plan of the process loaded numba's kernels (from the cache or by compiling
+    # them): reported apart, and not inside solve_time_s (both fit in the call's wall time).
     assert first["kernel_load_s"] > 0.0
     assert first["solve_time_s"] + first["kernel_load_s"] <= out["wall"]
     # The second plan loads nothing: no key, as in a warm process (results as before).
@@ -124,7 +124,9 @@ from planner.lattice import _kernels
 request = json.loads(open(sys.argv[1]).read())
 request.setdefault("solver", {})["method"] = sys.argv[2]
 result = plan(problem_from_request(request)).to_dict()
-cache = getattr(_kernels.tube_round_many, "_cache", None)
+from planner import _jit
+numba_kernel = _jit._KERNELS["planner.lattice._kernels.tube_round_many"].dispatcher
+cache = getattr(numba_kernel, "_cache", None)
 print(json.dumps({"package": planner.__file__, "result": result,
                   "cache": None if cache is None else type(cache).__name__}))
 """
@@ -208,7 +210,7 @@ def test_loading_without_numbas_target_set_up_gives_the_same_plans(tmp_path: Pat
     cache directory of its own, empty (every kernel misses and compiles), then loaded by
     the load-only cache, then by numba's own way; every plan equal to the last bit."""
     example = str(ROOT / "planner/examples/paper.json")
-    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), _jit.NATIVE_ENV: "0"}
     compiled = fresh(_PLAN_FROM, example, "asm", env=env)
     assert any((tmp_path / "cache").rglob("*.nbi"))
     loaded = fresh(_PLAN_FROM, example, "asm", env=env)
@@ -280,6 +282,7 @@ print(json.dumps([before, "numpy.ma" in sys.modules, took > 0.0, _jit.prepare()]
 
 @pytest.mark.skipif(not _jit.enabled(), reason="the compiled kernels are off")
 def test_loading_quiets_numbas_llvm_lock_events_and_puts_them_back() -> None:
+    import numba  # noqa: F401 - the kernels import it lazily (issue 22)
     from llvmlite.binding import ffi
 
     lock = ffi.lib._lock
@@ -338,10 +341,12 @@ seen = []
 original = _jit.preload
 def preload(names):
     original(names)
-    seen.append(sorted(k for k, d in _jit._KERNELS.items() if d.overloads))
+    seen.append(loaded())
+def loaded():
+    return sorted(k for k, d in _jit._KERNELS.items() if d.dispatcher and d.dispatcher.overloads)
 _jit.preload = preload
 result = plan(problem).to_dict()
-after = sorted(k for k, d in _jit._KERNELS.items() if d.overloads)
+after = loaded()
 print(json.dumps({"listed": sorted(listed), "at_clock_start": seen, "after": after,
                   "unknown": sorted(set(listed) - set(_jit._KERNELS)),
                   "kernel_load_s": result.get("kernel_load_s", 0.0)}))
@@ -352,8 +357,9 @@ print(json.dumps({"listed": sorted(listed), "at_clock_start": seen, "after": aft
 def test_a_plain_global_plan_loads_its_kernels_before_the_clock_and_no_others() -> None:
     """Issue 22: ``planner.plan.GLOBAL_KERNELS`` is what a plain ``global`` plan calls; they
     load before its clock starts (counted in ``kernel_load_s``), and the solve loads no
-    other kernel (a kernel added to the path or renamed fails here)."""
-    out = fresh(_PRELOAD)
+    other kernel (a kernel added to the path or renamed fails here).  On the numba path:
+    with the C extension nothing loads (``tests/planner/test_native.py``)."""
+    out = fresh(_PRELOAD, env={_jit.NATIVE_ENV: "0"})
     assert out["unknown"] == []
     assert out["at_clock_start"] == [out["listed"]]  # all loaded before the clock
     assert out["after"] == out["listed"]  # and the solve loaded nothing else

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import numpy as np
 import pytest
 
@@ -165,10 +167,10 @@ def test_the_kernels_are_taken_only_where_they_apply() -> None:
 
 
 def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> None:
-    with jit(True):
-        warm_up()
+    with jit(True), _jit.native_switched(False) if _jit.NATIVE else nullcontext():
+        warm_up()  # the numba path (the C extension's kernels have no signatures to make)
         kernels = (maximise_kernel, polish_kernel, grid_parts, scorer_parts)
-        compiled = [list(k.signatures) for k in kernels]  # type: ignore[attr-defined]
+        compiled = [list(_jit.compiled(k).signatures) for k in kernels]
         assert all(len(s) == 1 for s in compiled), [[str(x) for x in s] for s in compiled]
         request = example_request()
         request["groups"][0]["min_rate_bps_hz"] = 0.1  # unequal rates: the general value
@@ -184,7 +186,7 @@ def test_the_warm_up_compiles_the_signatures_that_plans_and_decisions_use() -> N
         frozen = np.frombuffer(rates.tobytes(), dtype=np.float64)
         found = maximise_one(region, slot_scorer_columns(frozen, 2.0), **SEARCH)
         polish_one(region, slot_scorer_columns(frozen, 2.0), found.point_m, 0.2, **FINE)
-        assert [list(k.signatures) for k in kernels] == compiled  # type: ignore[attr-defined]
+        assert [list(_jit.compiled(k).signatures) for k in kernels] == compiled
 
 
 def test_the_compiled_binding_disks_are_the_python_ones() -> None:
