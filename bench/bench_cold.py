@@ -26,7 +26,9 @@ the suite), as a user sees it: ``solve_time_s`` and wall time of each call.  Las
 start (``kernel_load_s``), and that it plans the same.
 
 The first lines say what the figures depend on besides the load: numba's version and
-cache location, and whether the project's byte-code is written (where
+cache location, whether the C extension (planner/_native.pyx) was built, which kernel
+path ``skycast plan`` took on the example (C extension / numba / numpy) and whether its
+process imported numba, and whether the project's byte-code is written (where
 ``PYTHONDONTWRITEBYTECODE`` is set and ``make warm`` has not written it, every process
 compiles the planner's and the CLI's sources first, about 0.2 s).
 """
@@ -244,6 +246,8 @@ def environment() -> None:
 
     import numba
 
+    from planner import _jit
+
     sources = [
         path
         for package in ("planner", "service")
@@ -261,6 +265,40 @@ def environment() -> None:
         f"{os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}; byte-code missing or older than "
         f"its source: {stale} of {len(sources)} planner/service modules"
         + (" (make warm writes it)" if stale else "")
+    )
+    native = "built and imported" if _jit.NATIVE else "not available (numba serves every kernel)"
+    print(f"C extension planner._native: {native}")
+
+
+#: ``skycast plan FILE -o OUT`` as the console script runs it, then (on stderr) which
+#: kernel path the plan's kernels took and whether the process imported numba.
+_CLI_PATH = r"""
+import json, sys
+from service.cli import main
+sys.argv = ["skycast", "plan", sys.argv[1], "-o", sys.argv[2]]
+try:
+    main()
+except SystemExit as stop:
+    if stop.code:
+        raise
+from planner import _jit
+names = sys.modules["planner.plan"].GLOBAL_KERNELS
+print(json.dumps({"path": _jit.path(names), "numba": "numba" in sys.modules}), file=sys.stderr)
+"""
+
+
+def kernel_path() -> None:
+    """Which kernels ``skycast plan`` ran on the example (``global``) and whether its
+    process imported numba (issue 22: the C extension serves a plain global plan)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        done = subprocess.run(
+            [sys.executable, "-c", _CLI_PATH, str(EXAMPLE), str(Path(tmp) / "out.json")],
+            capture_output=True, text=True, cwd=ROOT, check=True,
+        )  # fmt: skip
+    seen = json.loads(done.stderr.strip().splitlines()[-1])
+    print(
+        f"kernel path of skycast plan (global, the example): {seen['path']}; "
+        f"numba imported in that process: {'yes' if seen['numba'] else 'no'}"
     )
 
 
@@ -303,6 +341,7 @@ def main() -> None:
     load = os.getloadavg()
     print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} cores")
     environment()
+    kernel_path()
     rows = cold(args.runs)
     ratios(rows, warm(args.seeds))
     if args.paper_seeds:

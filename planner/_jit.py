@@ -93,7 +93,9 @@ class _Numba:
 #: Whether cached kernels load without numba's full target set-up (:func:`_load_only_cache`);
 #: ``SKYCAST_JIT_FAST_LOAD=0`` loads them numba's own way.
 _FAST_LOAD = os.environ.get("SKYCAST_JIT_FAST_LOAD", "1").strip() != "0"
-_prepared: set[str] = set()  # {"cpu"} once numba's CPU target is set up
+#: "cpu" once numba's CPU target is set up, "native" once a plan served by the C
+#: extension had its (smaller) set-up.
+_prepared: set[str] = set()
 _preloaded: set[str] = set()  # the names :func:`preload` has seen
 
 
@@ -287,13 +289,22 @@ def prepare(names: Iterable[str] | None = None) -> float:
     Called before a solve's clock starts; what is left (each kernel's own cache load,
     a few milliseconds) is counted by :func:`loading_seconds` as it happens.  With
     ``names`` (the kernels the solve calls) all served by the C extension, numba is left
-    unimported and nothing is done.
+    unimported: only numpy.ma is imported (which np.unique imports on first use).
     """
-    if _prepared or not _enabled:
+    if "cpu" in _prepared or not _enabled:
         return 0.0
-    if names is not None and served_natively(names := list(names)):
+    native = names is not None and served_natively(names)
+    if native and "native" in _prepared:
         return 0.0
     started = time.perf_counter()
+    # numba's typeof of the first array argument asks for np.ma.MaskedArray, and so does
+    # np.unique (which the lattice calls): either imports numpy.ma on first use (10-20 ms
+    # of module loading): here, off the clock, on either path.
+    import numpy.ma  # noqa: F401
+
+    if native:  # nothing else: numba stays unimported
+        _prepared.add("native")
+        return time.perf_counter() - started
     _materialise()
     from numba.core import entrypoints
     from numba.core.compiler_lock import global_compiler_lock
@@ -302,10 +313,6 @@ def prepare(names: Iterable[str] | None = None) -> float:
 
     with global_compiler_lock:  # as numba's own cache load does it (and timed by it)
         nrt.rtsys.initialize(cpu_target.target_context)
-        # numba's typeof of the first array argument asks for np.ma.MaskedArray, which
-        # imports numpy.ma (10-15 ms, outside numba's lock): here, off the clock.
-        import numpy.ma  # noqa: F401
-
         # A kernel's first call scans every installed distribution for numba extensions
         # (importlib.metadata), before numba takes its lock: done here, off the clock.
         entrypoints.init_all()  # type: ignore[no-untyped-call]
