@@ -6,6 +6,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+NATIVE := $(VENV)/.native-stamp
 LOCK := requirements.lock
 RUNTIME_LOCK := deploy/runtime.lock
 HOST ?= 127.0.0.1
@@ -29,9 +30,16 @@ $(STAMP): $(LOCK) pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check --require-hashes --no-deps -r $(LOCK)
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
-	touch $(STAMP)
+	touch $(STAMP) && touch $(NATIVE)
 
-install: $(STAMP)
+# The C kernels (planner/_native.pyx, issue 22) are built by the editable install above,
+# in place; an edit of their source rebuilds them (setup.py: without a C compiler the
+# install goes on, and numba serves those kernels).
+$(NATIVE): $(STAMP) planner/_native.pyx setup.py
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(NATIVE)
+
+install: $(NATIVE)
 
 lock:
 	@test -x $(TOOLS)/bin/uv && $(TOOLS)/bin/uv --version | grep -q " $(UV_VERSION) " || { \
@@ -48,7 +56,7 @@ lock:
 # numba versions of the C extension's kernels too, for the fallback and the tests); and
 # write the three packages' byte-code, which Python does not write where
 # PYTHONDONTWRITEBYTECODE is set (issue 22: compiling them costs each process ~0.2 s).
-warm: $(STAMP)
+warm: install
 	@$(PY) -c "import planner; from planner import _jit; \
 	  print(f'planner kernels ready in {planner.warm_up(every_path=True):.1f} s ({_jit.path()})')"
 	@$(PY) -m compileall -q planner service mavlink_bridge

@@ -41,6 +41,15 @@ that :func:`planner.plan.plan` reports it apart from ``solve_time_s``.
 
 Kernels are compiled without ``fastmath``: IEEE arithmetic as numpy does it,
 so that a kernel differs from its twin only by the order of additions.
+
+The C extension (issue 22): the kernels a plain ``global`` plan calls also exist in
+:mod:`planner._native`, built at install from ``planner/_native.pyx`` (the same loops,
+the same floats to the bit).  :func:`kernel` returns a :class:`Kernel`, which calls the
+C function where there is one and numba's dispatcher otherwise; numba is imported only
+when a kernel without a C version is first needed (:func:`_materialise`, which makes
+every dispatcher at once), so a plain ``global`` plan never imports it.  Dispatch: the
+C extension if it imported (and ``SKYCAST_JIT_NATIVE`` is not ``0``), else numba, else
+(``SKYCAST_JIT=0`` or numba missing: :func:`enabled` false) the numpy twins.
 """
 
 from __future__ import annotations

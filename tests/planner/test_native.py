@@ -299,3 +299,23 @@ def test_the_kernels_path_follows_the_switches() -> None:
             env={**__import__("os").environ, **env},
         )  # fmt: skip
         assert done.stdout.strip() == want, done.stderr
+
+
+def test_without_a_c_compiler_the_build_goes_on_and_says_so(tmp_path: Path) -> None:
+    """setup.py's build of the extension is optional: with a compiler that fails (``CC``
+    set to ``false``) the build still succeeds, writes no extension and warns; the
+    planner then runs numba's kernels (``SKYCAST_JIT_NATIVE=0`` is that path)."""
+    env = {
+        **__import__("os").environ,
+        "CC": "false",
+        "LDSHARED": "false",
+        "PYTHONDONTWRITEBYTECODE": "1",
+    }
+    done = subprocess.run(
+        [sys.executable, "setup.py", "-q", "build_ext",
+         "--build-lib", str(tmp_path / "lib"), "--build-temp", str(tmp_path / "tmp")],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env=env, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "planner._native (the C kernels) was not built" in done.stderr
+    assert not list((tmp_path / "lib").rglob("_native*.so"))
