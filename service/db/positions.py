@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import (
+    JSON,
     Boolean,
     DateTime,
     Float,
@@ -25,7 +27,9 @@ from sqlalchemy import (
     Integer,
     String,
     and_,
+    bindparam,
     case,
+    cast,
     delete,
     func,
     insert,
@@ -34,10 +38,12 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from service.db.base import Store, db_now, db_now_minus
-from service.db.models import Base, DecisionRow, SessionRow
+from service.db.models import Base, DecisionRow, SessionRow, utcnow
+from service.db.records import DecisionRecord
 from service.feeds.clock import StoredFix
 from service.feeds.record import Fix
 
@@ -178,6 +184,45 @@ class PositionStore(Store):
             for user, t, lat, lon, alt, e, n, acc, source in rows
         ]
 
+    def latest_since(
+        self, users: Sequence[str], cursor: FixCursor | None = None
+    ) -> tuple[list[StoredFix], FixCursor]:
+        """The latest fixes of ``users`` (``cursor`` None), or of every user whose latest fix
+        may have changed since the read that gave ``cursor``; and this read's cursor.
+
+        What a wall session's scheduler keeps between deadlines (issue 23): it reads the
+        roster's fixes once, then only what changed, up to the deadline itself.  Each read
+        is one statement, so its rows and its cursor come from one snapshot of the
+        database, whoever committed meanwhile (:class:`FixCursor` says why nothing is
+        missed).  A changed read may also name users outside ``users`` and users whose fix
+        did not change (a superset: reading a fix again is harmless).
+        """
+        with self._tx() as s:
+            connection = s.connection()
+            name = connection.dialect.name
+            if cursor is None:
+                wanted = sorted(set(users))
+                params: tuple[Any, ...] = (
+                    (wanted,) if name == "postgresql" else (json.dumps(wanted),)
+                )
+                sql = _since_sql(name, changed=False)
+            elif name == "postgresql":
+                params = (list(cursor.xip), cursor.xmax)
+                sql = _since_sql(name, changed=True)
+            else:
+                params = (cursor.history_pk,)
+                sql = _since_sql(name, changed=True)
+            rows = connection.exec_driver_sql(sql, params).fetchall()
+        fixes: list[StoredFix] = []
+        mark: Any = None
+        for user, t, lat, lon, alt, e, n, acc, source, head in rows:
+            if user is None:  # the header row: this snapshot's cursor
+                mark = head
+                continue
+            position = (e, n) if e is not None else None
+            fixes.append(StoredFix(user, t, lat, lon, alt, position, acc, source))
+        return fixes, FixCursor.parse(name, mark)
+
     def history(self, user: str, limit: int) -> list[StoredFix]:
         """A user's newest stored fixes, newest first."""
         query = (
@@ -217,6 +262,44 @@ class PositionStore(Store):
                 (int(slot), value if isinstance(value, dict) else None)
                 for slot, value in s.execute(query)
             ]
+
+    def add_wall_decision(
+        self, session_pk: int, body_json: str, record: DecisionRecord
+    ) -> bool | None:
+        """Commit a wall slot's decision whose body is JSON text already (issue 23's fast
+        path, :mod:`service.api.wallslot`: the body's positions are serialised once, for
+        the digest and the row alike); True stored, False the session was ended (nothing
+        stored), None the slot was decided already (another replica's).
+
+        As :meth:`service.db.repository.Repository.add_decision`: the insert first (it
+        takes SQLite's write lock), then the session's status, in one transaction.
+        """
+        values = {
+            "session_pk": session_pk,
+            "slot": record.slot,
+            "body_sha256": record.body_sha256,
+            "body_json": body_json,
+            "breaking_point_m": record.breaking_point_m,
+            "power_w": record.power_w,
+            "rates_bps_hz": record.rates_bps_hz,
+            "slot_rate_bps_hz": record.slot_rate_bps_hz,
+            "total_rate_bps_hz": record.total_rate_bps_hz,
+            "end_miss_m": record.end_miss_m,
+            "kinematics": record.stored_kinematics(),
+            "decided_at": utcnow(),
+        }
+        try:
+            with self._tx() as s:
+                connection = s.connection()
+                connection.execute(_wall_insert(connection.dialect.name), values)
+                status = connection.execute(_STATUS, {"pk": session_pk}).scalar()
+                if status != "active":
+                    raise _Ended
+        except IntegrityError:
+            return None
+        except _Ended:
+            return False
+        return True
 
     # -- wall clocks -------------------------------------------------------------
     def add_clock(self, s: Session, session_pk: int, session_id: str) -> None:
@@ -308,10 +391,92 @@ def _latest_sql(dialect: str, by_user: bool) -> str:
         # A hash join with the array, not ``= ANY``: that compares each row with every
         # element (1,000 users: a million comparisons).
         return (
-            f'SELECT {", ".join(f"f.{c}" for c in columns.split(", "))} FROM {_LATEST.name} f '
+            f"SELECT {', '.join(f'f.{c}' for c in columns.split(', '))} FROM {_LATEST.name} f "
             'JOIN unnest(%s::varchar[]) AS w(u) ON f."user" = w.u'
         )
     return sql + ' WHERE "user" IN (SELECT value FROM json_each(?))'
+
+
+class _Ended(Exception):
+    """The session was ended before the decision's commit: roll it back."""
+
+
+_STATUS = select(SessionRow.status).where(SessionRow.pk == bindparam("pk"))
+_WALL_INSERTS: dict[str, Any] = {}
+
+
+def _wall_insert(dialect: str) -> Any:
+    """The decision insert with the body bound as JSON text: as given on SQLite (the column
+    holds text), cast on PostgreSQL."""
+    if dialect not in _WALL_INSERTS:
+        text = bindparam("body_json", type_=String())
+        body = cast(text, JSON) if dialect == "postgresql" else text
+        table = Base.metadata.tables[DecisionRow.__tablename__]
+        _WALL_INSERTS[dialect] = insert(table).values(body=body)
+    return _WALL_INSERTS[dialect]
+
+
+@dataclass(frozen=True)
+class FixCursor:
+    """Where a read of the latest fixes stood, so that the next reads only what changed.
+
+    SQLite: ``history_pk``, the highest ``feed_fix_history.pk`` the read's snapshot held.
+    Every stored fix adds a history row in the transaction that upserts the latest fix,
+    and SQLite has one writer at a time: a later commit's rows get higher keys than any
+    an earlier snapshot held (the key is the largest plus one, and the largest row, the
+    newest of its user, is never pruned).  So a user whose latest fix changed after the
+    read has a history row above ``history_pk``, whatever the commit order of replicas.
+
+    PostgreSQL: keys come from a sequence before the commit, so a key order is not a
+    commit order (a transaction may take key 10, commit after one that took 11 and was
+    read).  The cursor is instead the read's snapshot (``pg_current_snapshot()`` of the
+    statement, low 32 bits of its ``xmax`` and in-progress ``xip``): a latest-fix row
+    version written after it has an ``xmin`` that the snapshot did not see, one of its
+    ``xip`` or at or after its ``xmax`` (modulo 2^32, within 2^31).  Fixes are written
+    without savepoints (:meth:`PositionStore.add_fixes`), so ``xmin`` is a top-level
+    transaction's.  A row's ``xmin`` that is older than 2^31 transactions (frozen) may
+    read as changed: read once more, harmless.
+    """
+
+    history_pk: int = 0
+    xmax: int = 0
+    xip: tuple[int, ...] = ()
+
+    @classmethod
+    def parse(cls, dialect: str, mark: Any) -> FixCursor:
+        """The cursor from a read's header value (max history key, or snapshot text)."""
+        if dialect != "postgresql":
+            return cls(history_pk=int(mark or 0))
+        _, xmax, xip = str(mark).split(":")
+        low = 0xFFFFFFFF
+        return cls(xmax=int(xmax) & low, xip=tuple(int(x) & low for x in xip.split(",") if x))
+
+
+def _since_sql(dialect: str, changed: bool) -> str:
+    """:meth:`PositionStore.latest_since`'s statement: a header row holding the cursor (the
+    user null), then the fixes, in one statement (one snapshot)."""
+    columns = ", ".join(f'f."{c}"' for c in _STORED_COLUMNS)
+    if dialect == "postgresql":
+        header = (
+            "SELECT NULL::varchar, NULL::float8, NULL::float8, NULL::float8, NULL::float8,"
+            " NULL::float8, NULL::float8, NULL::float8, NULL::varchar,"
+            " pg_current_snapshot()::text"
+        )
+        if not changed:
+            where = 'JOIN unnest(%s::varchar[]) AS w(u) ON f."user" = w.u'
+        else:
+            xid = "f.xmin::text::bigint"
+            where = (
+                f"WHERE {xid} = ANY(%s::bigint[])"
+                f" OR mod(mod({xid} - %s, 4294967296) + 4294967296, 4294967296) < 2147483648"
+            )
+        return f"{header} UNION ALL SELECT {columns}, NULL FROM {_LATEST.name} f {where}"
+    header = "SELECT " + "NULL, " * len(_STORED_COLUMNS) + f"(SELECT max(pk) FROM {_HISTORY.name})"
+    if not changed:
+        where = 'WHERE f."user" IN (SELECT value FROM json_each(?))'
+    else:
+        where = f'WHERE f."user" IN (SELECT "user" FROM {_HISTORY.name} WHERE pk > ?)'
+    return f"{header} UNION ALL SELECT {columns}, NULL FROM {_LATEST.name} f {where}"
 
 
 def _driver_statement(dialect: Any, which: str) -> tuple[str, tuple[str, ...] | None]:
