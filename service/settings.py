@@ -152,6 +152,13 @@ class Settings(Limits):
         most half its slot, so another replica takes over within one slot).
     clock_poll_s : float
         How often a replica lists the wall sessions and renews its leases.
+    wall_fast_path : bool
+        Issue 23: the replica deciding a wall session keeps its roster's fixes (refreshed
+        from the database up to each deadline, only what changed) and decides a cheap
+        slot (single UAV, ``greedy``, no kinematics or airspace, a roster without
+        ``unknown_users``, not flown here) in the scheduler's thread, with the same
+        decision as the general path; false: every deadline takes the general path
+        (session re-read, solver process, decision writer).
     """
 
     model_config = _CONFIG
@@ -184,6 +191,7 @@ class Settings(Limits):
     feed_history_per_user: int = Field(default=200, ge=1)
     clock_lease_s: float = Field(default=5.0, gt=0)
     clock_poll_s: float = Field(default=0.25, gt=0)
+    wall_fast_path: bool = True
 
     @field_validator("mqtt_topics", mode="before")
     @classmethod

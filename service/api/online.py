@@ -488,18 +488,35 @@ async def _decide_single(
     fallback: Fallback | None = None,
 ) -> DecisionRecord:
     """Today's single-UAV decision of ``slot`` (not stored yet); ``users`` are those served."""
-    previous_m = (
-        previous.breaking_point_m if previous is not None else record.config["uav"]["start_m"]
-    )
-    config = waive_min_rates(planner_config(record.config), fallback)
-    payload = {"config": config, "slot": slot, "previous_m": previous_m, "users": users}
+    payload = single_payload(record.config, slot, previous, users, fallback)
+    policy = str(record.config.get("policy", "greedy"))
+    hold = fallback is not None and fallback.hold
+    result = await _run_slot(state, "slot", payload, policy, hold)
+    return single_decision(slot, digest, previous, result)
+
+
+def single_payload(
+    config: dict[str, Any],
+    slot: int,
+    previous: DecisionRecord | None,
+    users: Any,
+    fallback: Fallback | None = None,
+) -> dict[str, Any]:
+    """The solver's ``slot`` task for a single-UAV session (``users`` per group)."""
+    previous_m = previous.breaking_point_m if previous is not None else config["uav"]["start_m"]
+    planner = waive_min_rates(planner_config(config), fallback)
+    payload = {"config": planner, "slot": slot, "previous_m": previous_m, "users": users}
     if previous is not None and previous.kinematics is not None:
         # Issue 21: the previous decided state (q, v, a): the decision is a function of it.
         payload["previous_velocity_mps"] = previous.kinematics["velocity_mps"]
         payload["previous_accel_mps2"] = previous.kinematics["trajectory"]["acceleration_mps2"][-1]
-    policy = str(record.config.get("policy", "greedy"))
-    hold = fallback is not None and fallback.hold
-    result = await _run_slot(state, "slot", payload, policy, hold)
+    return payload
+
+
+def single_decision(
+    slot: int, digest: str, previous: DecisionRecord | None, result: dict[str, Any]
+) -> DecisionRecord:
+    """The decision record of a single-UAV ``slot`` task's ``result`` (not stored yet)."""
     cumulative = (previous.total_rate_bps_hz if previous is not None else 0.0) + result[
         "slot_rate_bps_hz"
     ]

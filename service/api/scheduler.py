@@ -21,7 +21,7 @@ import uuid
 from typing import Any
 
 from planner import Infeasible
-from service.api import online
+from service.api import fleet_sessions, online, wallslot
 from service.api.deps import AppState
 from service.api.errors import (
     ConflictError,
@@ -31,8 +31,10 @@ from service.api.errors import (
 )
 from service.api.schemas import SlotUpdate
 from service.api.slotfallback import Fallback, after_failure, after_infeasible
-from service.api.wallclock import iso
+from service.api.tasks import cheap_slot
+from service.api.wallclock import iso, planner_config
 from service.feeds.clock import ClockConfig, Decide, Done, Selection, Wait, select_users
+from service.feeds.roster import RosterFixes
 
 log = logging.getLogger("skycast.wallclock")
 #: A pass starts this long before a deadline (lease and session read beforehand; at
@@ -74,7 +76,9 @@ class WallScheduler:
         self.lease_s = lease_s
         self.poll_s = poll_s
         self.decided = 0
-        self.late_s: list[float] = []  # commit time minus deadline of every slot decided here
+        #: commit time minus deadline of every slot decided here (the general path's: when
+        #: :func:`online.decide_slot` returned, its answer built after the commit)
+        self.late_s: list[float] = []
         #: when the deadline's fixes were in hand (read from the database) minus the
         #: deadline, of every slot decided here (the reading started at ``selected_at``)
         self.read_late_s: list[float] = []
@@ -82,8 +86,14 @@ class WallScheduler:
         #: the latest fixes, ``select`` the users and the slot's body, ``hop`` back to the
         #: loop, ``decide`` the solver and the commit (:func:`online.decide_slot`); and the
         #: reading thread's CPU time in the first two (``read_cpu``, ``select_cpu``: less
-        #: distorted by a loaded host than the wall times)
+        #: distorted by a loaded host than the wall times).  A slot of the fast path
+        #: (:mod:`service.api.wallslot`): ``read`` only what changed since the last look,
+        #: ``select`` includes the body's digest, ``decide`` the solver in the thread,
+        #: ``commit`` the insert and commit, ``hop`` after the commit back to the loop; with
+        #: the CPU time of each (``*_cpu``)
         self.phases_s: list[dict[str, float]] = []
+        #: the fixes of the sessions decided here on the fast path, kept between deadlines
+        self._kept: dict[str, RosterFixes] = {}
         self._task: asyncio.Task[None] | None = None
         self._last_prune = 0.0
         self._failing: dict[str, int] = {}
@@ -120,6 +130,7 @@ class WallScheduler:
             config = ClockConfig.from_json(record.config["clock"])
             lease_s = min(self.lease_s, config.slot_s / 2)
             if not await asyncio.to_thread(repo.positions.hold, session_pk, self.owner, lease_s):
+                self._kept.pop(session_id, None)
                 continue
             clock = config.clock(record.slots)
             step = clock.step(record.last_slot, time.time())
@@ -130,6 +141,7 @@ class WallScheduler:
                 # are read at the deadline, not a loop wake-up and a thread hop after it.
                 step = clock.step(record.last_slot, step.until_s)
             if isinstance(step, Done):
+                self._kept.pop(session_id, None)
                 await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
                 continue
             if isinstance(step, Decide):
@@ -145,6 +157,9 @@ class WallScheduler:
     async def _decide(
         self, session_id: str, stored: dict[str, Any], config: ClockConfig, step: Decide
     ) -> None:
+        if self._fast(session_id, stored, config):
+            await self._decide_fast(session_id, stored, config, step)
+            return
         groups = [str(g["name"]) for g in stored["groups"]]
         users = None if config.unknown_users is not None else sorted(config.roster)
         now_s, in_hand_s, built_s, cpu_s, selection, update = await asyncio.to_thread(
@@ -161,24 +176,111 @@ class WallScheduler:
         }
         if not await self._decide_with_fallback(session_id, stored, update, record):
             return
-        self._failing.pop(session_id, None)
-        self.decided += 1
-        self.read_late_s.append(read_late_s)
-        committed_s = time.time()
-        late_s = committed_s - step.deadline_s
-        self.late_s.append(late_s)
-        self.phases_s.append(
+        self._decided(
+            session_id,
+            step,
+            read_late_s,
+            time.time(),
             {
                 "read": in_hand_s - now_s,
                 "select": built_s - in_hand_s,
                 "hop": back_s - built_s,
-                "decide": committed_s - back_s,
+                "decide": time.time() - back_s,
                 "read_cpu": cpu_s[0],
                 "select_cpu": cpu_s[1],
-            }
+            },
         )
+
+    def _decided(
+        self,
+        session_id: str,
+        step: Decide,
+        read_late_s: float,
+        committed_s: float,
+        phases: dict[str, float],
+    ) -> None:
+        self._failing.pop(session_id, None)
+        self.decided += 1
+        self.read_late_s.append(read_late_s)
+        late_s = committed_s - step.deadline_s
+        self.late_s.append(late_s)
+        self.phases_s.append(phases)
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
+
+    def _fast(self, session_id: str, stored: dict[str, Any], config: ClockConfig) -> bool:
+        """Whether the session's deadlines take :mod:`service.api.wallslot`."""
+        return (
+            self.state.settings.wall_fast_path
+            and config.unknown_users is None
+            and not fleet_sessions.is_fleet(stored)
+            and cheap_slot({"config": planner_config(stored), "users": []}, 1)
+            and self.state.flights.live_for_session(session_id) is None
+        )
+
+    async def _decide_fast(
+        self, session_id: str, stored: dict[str, Any], config: ClockConfig, step: Decide
+    ) -> None:
+        """The deadline in one thread (:func:`wallslot.decide_at`); what it hands back goes
+        down the general path's ladder from where it stopped."""
+        repo = self.state.repo
+        known = repo.next_slot_state(session_id, step.slot)
+        if known is None:  # not the next slot as known here: read before the deadline
+            found = await asyncio.to_thread(repo.session_state, session_id, step.slot)
+            if found is None or found[0].status != "active" or found[2] is not None:
+                return  # ended, or decided elsewhere: the next pass sees it
+            known = found[0], found[1]
+        record, previous = known
+        kept = self._kept.get(session_id)
+        if kept is None:
+            groups = [str(g["name"]) for g in stored["groups"]]
+            kept = self._kept[session_id] = RosterFixes(config, groups)
+        prepared = wallslot.Prepared(
+            session_id, record.pk, stored, step.slot, step.deadline_s, previous
+        )
+        handed = await asyncio.to_thread(wallslot.decide_at, self.state, kept, prepared)
+        back_s = time.time()
+        t = handed.times
+        if handed.kind == "decided":
+            self.state.feed.publish(session_id)
+            phases = {
+                "read": t["read"] - t["read_at"],
+                "select": t["select"] - t["read"],
+                "decide": t["decide"] - t["select"],
+                "commit": t["commit"] - t["decide"],
+                "hop": back_s - t["commit"],
+                **{f"{k}_cpu": t[f"{k}_cpu"] for k in ("read", "select", "decide", "commit")},
+            }
+            self._decided(session_id, step, t["read"] - step.deadline_s, t["commit"], phases)
+            return
+        if handed.kind in ("taken", "ended"):
+            log.info("session %s slot %d not decided here: %s", session_id, step.slot, handed.kind)
+            return
+        fallback: Fallback | None = None
+        if handed.kind in ("infeasible", "error"):
+            exc = handed.error
+            assert exc is not None
+            if isinstance(exc, Infeasible):
+                fallback = after_infeasible(stored, None, exc)
+            else:
+                fallback = after_failure(stored, None, "error", f"{type(exc).__name__}: {exc}")
+            if fallback is None:
+                self._not_decided(session_id, step.slot)
+                return
+        update = SlotUpdate.model_validate(handed.body)
+        if not await self._decide_with_fallback(
+            session_id, stored, update, handed.record, fallback
+        ):
+            return
+        committed_s = time.time()
+        phases = {
+            "read": t["read"] - t["read_at"],
+            "select": 0.0,
+            "hop": 0.0,
+            "decide": committed_s - back_s,
+            "read_cpu": t["read_cpu"],
+        }
+        self._decided(session_id, step, t["read"] - step.deadline_s, committed_s, phases)
 
     def _read_at(
         self, config: ClockConfig, groups: list[str], step: Decide, users: list[str] | None
@@ -207,14 +309,15 @@ class WallScheduler:
         stored: dict[str, Any],
         update: SlotUpdate,
         record: dict[str, Any],
+        fallback: Fallback | None = None,
     ) -> bool:
-        """Decide the slot, down the ladder of :mod:`service.api.slotfallback` on failure.
+        """Decide the slot, down the ladder of :mod:`service.api.slotfallback` on failure
+        (from ``fallback``'s rung: the fast path's failure).
 
         False when it is not decided here: another replica decided it, the session ended,
         the solver pool is unavailable, or even the skip failed (then the next pass tries
         again, logged once per slot).
         """
-        fallback: Fallback | None = None
         # Each failure moves one rung down: at most one waiver per group, then a skip.
         for _ in range(len(stored["groups"]) + 3):
             try:
@@ -247,11 +350,14 @@ class WallScheduler:
                 return True
             if fallback is None:
                 break
-        if self._failing.get(session_id) != update.slot:  # logged once per slot
-            self._failing[session_id] = update.slot
+        self._not_decided(session_id, update.slot)
+        return False
+
+    def _not_decided(self, session_id: str, slot: int) -> None:
+        if self._failing.get(session_id) != slot:  # logged once per slot
+            self._failing[session_id] = slot
             log.error(
                 "session %s slot %d not decided, not even skipped (retried on each pass)",
                 session_id,
-                update.slot,
+                slot,
             )
-        return False

@@ -87,9 +87,20 @@ def test_an_infeasible_wall_slot_is_degraded_for_the_short_group_and_the_session
     assert history["slot_outcomes"][0]["kind"] == "degraded"
 
 
+@pytest.fixture
+def general_api(tmp_path: Path) -> Iterator[AsgiClient]:
+    """The general path only: a solve that can time out is one in a solver process (the
+    fast path decides a cheap slot in the scheduler's thread, where nothing times out)."""
+    settings = make_settings(tmp_path, clock_poll_s=0.05, wall_fast_path=False)
+    client = AsgiClient(settings, headers=AUTH)
+    yield client
+    client.close()
+
+
 def test_a_wall_slot_whose_solve_times_out_is_held_with_zero_power_and_recorded(
-    api: AsgiClient,
+    general_api: AsgiClient,
 ) -> None:
+    api = general_api
     pool = api.app.state.skycast.slot_pool
     solve = pool.run
     timed_out: list[int] = []
