@@ -19,11 +19,16 @@ Printed:
 - each deadline's lateness: the users read (``selected_at``, when the read that the
   decision uses starts), the fixes in hand (that read done) and the decision committed,
   minus the deadline, p50 / p99 / max (the decision includes the solver's time with that
-  many users); and where the time after the deadline goes, per slot (``deadline_read``
-  the latest fixes read, ``deadline_select`` the users chosen and the slot's body built,
-  ``deadline_hop`` back to the service's loop, ``deadline_decide`` the solver and the
-  commit), with the reading thread's CPU time in the first two (``deadline_read_cpu``,
-  ``deadline_select_cpu``: what a loaded host distorts least);
+  many users); and where the time after the deadline goes, per slot.  On the fast path
+  (the default, :mod:`service.api.wallslot`; ``--general-path`` for the other):
+  ``deadline_read`` the fixes changed since the last look, ``deadline_select`` the users
+  chosen, the body built and its digest, ``deadline_decide`` the solver in the
+  scheduler's thread, ``deadline_commit`` the insert and commit, ``deadline_hop`` after
+  the commit back to the service's loop; each with the thread's CPU time
+  (``deadline_*_cpu``: what a loaded host distorts least).  On the general path:
+  ``deadline_read`` the latest fixes read, ``deadline_select`` the users chosen and the
+  body built, ``deadline_hop`` back to the loop, ``deadline_decide`` the solver and the
+  commit (:func:`online.decide_slot`), with the CPU time of the first two;
 - messages published, delivered by the broker to the listener, stored, invalid, and lost
   (delivered but not stored; 0 expected).  Published but not delivered are the broker's
   (Mosquitto drops QoS 1 messages beyond a slow subscriber's queue, 1000 by default);
@@ -205,6 +210,19 @@ class CpuWatch:
         return {k: round((v - self.before.get(k, 0.0)) / wall, 3) for k, v in after.items()}
 
 
+#: The scheduler's phases after each deadline (:attr:`WallScheduler.phases_s`; ``commit``
+#: and the ``*_cpu`` of the last two on the fast path only).
+PHASES = (
+    "read",
+    "select",
+    "decide",
+    "commit",
+    "hop",
+    "read_cpu",
+    "select_cpu",
+    "decide_cpu",
+    "commit_cpu",
+)
 #: The native id of the thread running the service's event loop.
 LOOP_THREAD = [0]
 
@@ -288,6 +306,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         max_users_per_group=args.users,
         max_body_bytes=50_000_000,
         slot_timeout_s=60.0,
+        wall_fast_path=not args.general_path,
     )
     from service.api import mqtt
 
@@ -358,6 +377,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         broker.wait(10)
     return {
         "broker": args.broker,
+        "path": "general" if args.general_path else "fast",
         "flush_ms": app.state.mqtt_feed.writer.flush_s * 1000.0,
         "qos": mqtt.SUBSCRIBE_QOS,
         "users": args.users,
@@ -381,8 +401,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
         **{
-            f"deadline_{name}": percentiles([p[name] for p in phases])
-            for name in ("read", "select", "hop", "decide", "read_cpu", "select_cpu")
+            f"deadline_{name}": percentiles([p[name] for p in phases if name in p])
+            for name in PHASES
         },
         "messages": {
             "published": published,
@@ -416,6 +436,11 @@ def main() -> None:
     parser.add_argument(
         "--qos", type=int, choices=(0, 1), default=None, help="the listener's subscription QoS"
     )
+    parser.add_argument(
+        "--general-path",
+        action="store_true",
+        help="decide every deadline on the general path (SKYCAST_WALL_FAST_PATH=0), to compare",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = run(args)
@@ -425,7 +450,7 @@ def main() -> None:
     print(
         f"{result['users']} users at {result['rate_hz']} Hz, {result['publishers']} publisher "
         f"process(es), {result['broker']} broker, subscribed at QoS {result['qos']}, "
-        f"writer linger {result['flush_ms']:g} ms; "
+        f"writer linger {result['flush_ms']:g} ms, the {result['path']} path; "
         f"wall session of {result['slots']} x {result['slot_s']} s slots, "
         f"{result['slots_decided']} decided, users used per slot "
         f"{result['users_used_per_slot']['min']}..{result['users_used_per_slot']['max']}"
@@ -439,12 +464,7 @@ def main() -> None:
         "deadline_users_read",
         "deadline_fixes_in_hand",
         "deadline_decision_committed",
-        "deadline_read",
-        "deadline_select",
-        "deadline_hop",
-        "deadline_decide",
-        "deadline_read_cpu",
-        "deadline_select_cpu",
+        *(f"deadline_{name}" for name in PHASES),
     ):
         f = result[key]
         print(
