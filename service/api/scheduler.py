@@ -144,6 +144,8 @@ class WallScheduler:
                 self._kept.pop(session_id, None)
                 await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
                 continue
+            if isinstance(step, Wait) and session_id not in self._kept:
+                await self._keep(session_id, record.config, config)
             if isinstance(step, Decide):
                 await self._decide(session_id, record.config, config, step)
                 step = config.clock(record.slots).step(step.slot, time.time())
@@ -207,6 +209,17 @@ class WallScheduler:
         self.phases_s.append(phases)
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
+
+    async def _keep(self, session_id: str, stored: dict[str, Any], config: ClockConfig) -> None:
+        """A session this replica now decides, on the fast path: its roster's fixes read
+        and the solver's kernels loaded here, well before its deadline."""
+        if not self._fast(session_id, stored, config):
+            return
+        groups = [str(g["name"]) for g in stored["groups"]]
+        kept = RosterFixes(config, groups)
+        await asyncio.to_thread(wallslot.warm, stored, len(groups))
+        await asyncio.to_thread(wallslot.refresh, self.state, kept)
+        self._kept[session_id] = kept
 
     def _fast(self, session_id: str, stored: dict[str, Any], config: ClockConfig) -> bool:
         """Whether the session's deadlines take :mod:`service.api.wallslot`."""

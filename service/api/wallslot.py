@@ -22,7 +22,6 @@ scheduler's fallback ladder goes on from there.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import threading
@@ -82,30 +81,20 @@ class Handed:
     times: dict[str, float] = field(default_factory=dict)
 
 
-def body_json(body: dict[str, Any]) -> tuple[str, str]:
-    """``(groups, digest)``: the JSON of a :class:`RosterFixes` body's ``groups``, and the
-    body's :func:`online.body_digest`, the positions serialised once for both (and for the
-    stored row).  Below the top the body's keys are in sorted order already (``name`` before
-    ``users``, ``name`` before ``position_m``), so the canonical text is put together here."""
-    groups = json.dumps(body["groups"], separators=(",", ":"))
-    canonical = f'{{"groups":{groups},"slot":{int(body["slot"])}}}'
-    return groups, hashlib.sha256(canonical.encode()).hexdigest()
-
-
 def refresh(state: AppState, kept: RosterFixes) -> None:
     """Bring the kept fixes up to date (the whole roster the first time)."""
     fixes, cursor = state.repo.positions.latest_since(kept.users, kept.cursor)
     kept.update(fixes, cursor)
 
 
-def warm(prepared: Prepared, groups: int) -> None:
+def warm(config: dict[str, Any], groups: int) -> None:
     """Load the solver's kernels in this process (once; the first decision here would pay
     it at its deadline): a decision of one user per group, its answer dropped."""
     if _WARMED.is_set():
         return
     _WARMED.set()
     users = [np.zeros((1, 2)) for _ in range(groups)]
-    payload = online.single_payload(prepared.config, prepared.slot, prepared.previous, users)
+    payload = online.single_payload(config, 1, None, users)
     try:
         decide_slot(payload)
     except Exception as exc:  # an infeasible toy slot loads the kernels too
@@ -119,7 +108,7 @@ def decide_at(state: AppState, kept: RosterFixes, prepared: Prepared) -> Handed:
     """Blocking, in the scheduler's thread: keep the fixes fresh up to the deadline, then
     read what changed, select, decide and commit (see the module's docstring)."""
     deadline_s = prepared.deadline_s
-    warm(prepared, len(kept.groups))
+    warm(prepared.config, len(kept.groups))  # done already unless kept just now
     refresh(state, kept)
     while (left := deadline_s - time.time()) > REFRESH_LEAD_S:
         time.sleep(min(left - REFRESH_LEAD_S, REFRESH_EVERY_S))
@@ -132,35 +121,42 @@ def decide_at(state: AppState, kept: RosterFixes, prepared: Prepared) -> Handed:
     _mark(times, "read", cpu)
     cpu = time.thread_time()
     selection = kept.select(prepared.slot, now_s)
-    record = {
+    handed = _decide(state, prepared, selection, now_s, times, cpu)
+    handed.times = times
+    return handed
+
+
+def _record(selection: RosterSelection, deadline_s: float, now_s: float) -> dict[str, Any]:
+    """The clock's record of the slot (the scheduler's, as the general path stores it)."""
+    return {
         "deadline": iso(deadline_s),
         "selected_at": iso(now_s),
         "late_s": round(now_s - deadline_s, 4),
-        "used": selection.used,
-        "absent": selection.absent,
+        "used": selection.used(),
+        "absent": selection.absent(),
     }
-    handed = _decide(state, prepared, selection, record, times, cpu)
-    handed.times = times
-    return handed
 
 
 def _decide(
     state: AppState,
     prepared: Prepared,
     selection: RosterSelection,
-    record: dict[str, Any],
+    now_s: float,
     times: dict[str, float],
     cpu: float,
 ) -> Handed:
-    body = selection.body
+    deadline_s = prepared.deadline_s
+
+    def handed(kind: str, error: Exception | None = None) -> Handed:
+        return Handed(kind, selection.body(), _record(selection, deadline_s, now_s), error)
+
     limit = state.settings.max_users_per_group
     if not selection.finite or any(len(u) > limit for u in selection.users):
-        return Handed("general", body, record)  # the general path answers it (422, skip)
+        return handed("general")  # the general path answers it (422, skip)
     config = prepared.config
-    groups_json, digest = body_json(body)
     payload = online.single_payload(config, prepared.slot, prepared.previous, selection.users)
     if not cheap_slot(payload, INLINE_MAX_USERS):
-        return Handed("general", body, record)
+        return handed("general")
     _mark(times, "select", cpu)
     cpu = time.thread_time()
     policy = str(config.get("policy", "greedy"))
@@ -169,17 +165,16 @@ def _decide(
         result = decide_slot(payload)
     except Infeasible as exc:
         state.metrics.solves.labels("slot", "infeasible").inc()
-        return Handed("infeasible", body, record, exc)
+        return handed("infeasible", exc)
     except Exception as exc:  # as the solver process would answer it
         state.metrics.solves.labels("slot", "error").inc()
-        return Handed("error", body, record, exc)
+        return handed("error", exc)
     state.metrics.solve_seconds.labels("slot", policy).observe(time.perf_counter() - started)
     state.metrics.solves.labels("slot", "ok").inc()
-    decision = online.single_decision(prepared.slot, digest, prepared.previous, result)
+    decision = online.single_decision(prepared.slot, selection.digest, prepared.previous, result)
     present = [range(len(u)) for u in selection.users]  # only whether a group has users
     outcome = outcome_json(config, present, decision.rates_bps_hz, None)
-    clock = json.dumps({**record, "outcome": outcome}, separators=(",", ":"))
-    stored = f'{{"slot":{prepared.slot},"groups":{groups_json},"clock":{clock}}}'
+    stored = stored_json(selection, deadline_s, now_s, outcome)
     _mark(times, "decide", cpu)
     cpu = time.thread_time()
     try:
@@ -188,12 +183,30 @@ def _decide(
         log.warning(
             "session %s slot %d: commit failed (%r)", prepared.session_id, prepared.slot, exc
         )
-        return Handed("general", body, record)
+        return handed("general")
     if written:
         state.repo.cache.add(prepared.session_pk, [decision])
     _mark(times, "commit", cpu)
     kind = {True: "decided", False: "ended", None: "taken"}[written]
-    return Handed(kind, body, record)
+    return Handed(kind, {}, {})
+
+
+def stored_json(
+    selection: RosterSelection, deadline_s: float, now_s: float, outcome: dict[str, Any]
+) -> str:
+    """The stored slot body as JSON text: the body and the clock's record with its outcome,
+    as the general path stores them (``{**body, "clock": {**record, "outcome": ...}}``)."""
+    head = json.dumps(
+        {
+            "deadline": iso(deadline_s),
+            "selected_at": iso(now_s),
+            "late_s": round(now_s - deadline_s, 4),
+        },
+        separators=(",", ":"),
+    )
+    rest = json.dumps({"absent": selection.absent(), "outcome": outcome}, separators=(",", ":"))
+    clock = f'{head[:-1]},"used":{selection.used_json},{rest[1:]}'
+    return f'{{"slot":{selection.slot},"groups":{selection.groups_json},"clock":{clock}}}'
 
 
 def _mark(times: dict[str, float], name: str, cpu_since: float) -> None:

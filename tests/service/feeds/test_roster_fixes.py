@@ -5,6 +5,7 @@ body, digest and decision as the general path for the same stored fixes."""
 from __future__ import annotations
 
 import contextlib
+import json
 import random
 import time
 from collections.abc import Iterator
@@ -22,8 +23,7 @@ from service.api import online, wallslot
 from service.api.scheduler import slot_update
 from service.api.schemas import SlotUpdate
 from service.api.tasks import decide_slot
-from service.api.wallclock import take_clock
-from service.api.wallslot import body_json
+from service.api.wallclock import iso, take_clock
 from service.db import Repository
 from service.db.positions import PositionStore
 from service.feeds.clock import ClockConfig, StoredFix, select_users
@@ -145,12 +145,26 @@ def test_the_kept_fixes_select_and_decide_as_the_general_path(seed: int) -> None
     update = SlotUpdate.model_validate(slot_update(general, 3))
     fast = kept.select(3, now_s)
 
-    assert fast.used == general.used and fast.absent == general.absent
-    assert {r["reason"] for r in fast.absent} == {"stale", "future", "inaccurate", "no_fix"}
-    assert fast.body == update.model_dump(mode="json")
-    _, digest = body_json(fast.body)
-    assert digest == online.body_digest(update)
+    assert fast.used() == general.used and fast.absent() == general.absent
+    assert {r["reason"] for r in fast.absent()} == {"stale", "future", "inaccurate", "no_fix"}
+    body = update.model_dump(mode="json")
+    assert fast.body() == body
+    assert fast.digest == online.body_digest(update)
+    assert fast.groups_json == json.dumps(body["groups"], separators=(",", ":"))
     assert fast.finite
+    # The stored row's text is the general path's stored body.
+    outcome = {"kind": "decided", "reason": None, "unmet_groups": [], "waived_groups": []}
+    deadline_s = now_s - 0.001
+    record = {
+        "deadline": iso(deadline_s),
+        "selected_at": iso(now_s),
+        "late_s": round(now_s - deadline_s, 4),
+        "used": general.used,
+        "absent": general.absent,
+        "outcome": outcome,
+    }
+    text = wallslot.stored_json(fast, deadline_s, now_s, outcome)
+    assert json.loads(text) == {**body, "clock": record}
     request = wall_session(roster=[{"user": u, "group": config.roster[u]} for u in users])
     request["clock"] = take_clock(request, now_s)
     state = SimpleNamespace(settings=SimpleNamespace(max_users_per_group=1000))
