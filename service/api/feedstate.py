@@ -7,11 +7,50 @@ the other.
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 log = logging.getLogger("skycast.feeds")
+
+
+#: The longest the fix writer holds off for a deadline being decided (s).
+HOLD_MAX_S = 0.05
+
+
+class DeadlineGate:
+    """The wall deadlines being decided in this process, from their read to their commit.
+
+    The MQTT fix writer holds off its next batch while one is (at most :data:`HOLD_MAX_S`):
+    a deadline's few milliseconds of work then neither share the interpreter with the
+    writer's parsing nor wait for SQLite's write lock behind its transaction.  The fixes
+    the decision uses are those stored by its read, as without the gate; the messages
+    that arrive meanwhile are stored right after it.
+    """
+
+    def __init__(self) -> None:
+        self._deciding = 0
+        self._idle = threading.Condition()
+
+    @contextmanager
+    def deciding(self) -> Iterator[None]:
+        with self._idle:
+            self._deciding += 1
+        try:
+            yield
+        finally:
+            with self._idle:
+                self._deciding -= 1
+                self._idle.notify_all()
+
+    def wait(self, max_s: float = HOLD_MAX_S) -> None:
+        """Return when no deadline is being decided, or after ``max_s``."""
+        with self._idle:
+            if self._deciding:
+                self._idle.wait_for(lambda: self._deciding == 0, max_s)
 
 
 @dataclass
@@ -31,6 +70,8 @@ class FeedStatus:
     received: int = 0
     stored: int = 0
     invalid: int = 0
+    #: issue 23: the wall deadlines being decided here (the fix writer holds off)
+    gate: DeadlineGate = field(default_factory=DeadlineGate)
     _logged: set[str] = field(default_factory=set)
 
     def set(self, state: str, error: str | None = None) -> None:

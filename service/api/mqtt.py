@@ -273,6 +273,7 @@ class FixWriter:
 
     def _write_one(self) -> bool:
         """Parse and store the oldest batch pending; whether more is pending after it."""
+        self.state.feeds.gate.wait()  # a wall deadline being decided goes first
         with self._ready:
             count = min(len(self._pending), self.batch_max)
             batch = [self._pending.popleft() for _ in range(count)]

@@ -114,14 +114,15 @@ def decide_at(state: AppState, kept: RosterFixes, prepared: Prepared) -> Handed:
         time.sleep(min(left - REFRESH_LEAD_S, REFRESH_EVERY_S))
         refresh(state, kept)
     time.sleep(max(0.0, deadline_s - time.time()))
-    now_s = time.time()
-    times = {"read_at": now_s}
-    cpu = time.thread_time()
-    refresh(state, kept)
-    _mark(times, "read", cpu)
-    cpu = time.thread_time()
-    selection = kept.select(prepared.slot, now_s)
-    handed = _decide(state, prepared, selection, now_s, times, cpu)
+    with state.feeds.gate.deciding():  # the fix writer holds off until the commit
+        now_s = time.time()
+        times = {"read_at": now_s}
+        cpu = time.thread_time()
+        refresh(state, kept)
+        _mark(times, "read", cpu)
+        cpu = time.thread_time()
+        selection = kept.select(prepared.slot, now_s)
+        handed = _decide(state, prepared, selection, now_s, times, cpu)
     handed.times = times
     return handed
 
