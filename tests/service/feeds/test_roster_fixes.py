@@ -24,7 +24,7 @@ from service.api.scheduler import slot_update
 from service.api.schemas import SlotUpdate
 from service.api.tasks import decide_slot
 from service.api.wallclock import iso, take_clock
-from service.db import Repository
+from service.db import DecisionRecord, Repository
 from service.db.positions import PositionStore
 from service.feeds.clock import ClockConfig, StoredFix, select_users
 from service.feeds.roster import RosterFixes
@@ -234,3 +234,23 @@ def test_a_solver_error_on_the_fast_path_skips_the_slot_and_the_session_goes_on(
         ("decided", None),
     ]
     assert "kernel fault" in outcomes[1]["detail"]
+
+
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_a_wall_decision_with_its_body_as_text_is_stored_once_and_not_for_an_ended_session(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    repo = repository(new_database, engines)
+    record = repo.create_session(session_request(slots=3), 3, wall_clock=True)
+    body = {"slot": 1, "groups": [{"name": "g1", "users": []}], "clock": {"used": [], "x": 1.5}}
+    decision = DecisionRecord(1, "a" * 64, [1.0, 2.0], [0.5, 0.0, 0.0], [2.0, 0, 0], 2.0, 2.0, 0.0)
+    text = json.dumps(body, separators=(",", ":"))
+    assert repo.positions.add_wall_decision(record.pk, text, decision) is True
+    assert repo.positions.add_wall_decision(record.pk, text, decision) is None  # taken
+    ((stored, stored_body),) = repo.decisions_after(record.pk, 0)
+    assert stored_body == body and stored == decision
+    assert repo.positions.outcomes(record.pk) == [(1, None)]  # a JSON path reads into it
+    repo.end_session(record.id)
+    second = DecisionRecord(2, "b" * 64, [1.0, 2.0], [0.5, 0.0, 0.0], [2.0, 0, 0], 2.0, 4.0, 0.0)
+    assert repo.positions.add_wall_decision(record.pk, text, second) is False
+    assert [d.slot for d, _ in repo.decisions_after(record.pk, 0)] == [1]
