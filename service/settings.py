@@ -101,6 +101,10 @@ class Settings(Limits):
     event_loop : str
         Issue 24: the event loop of ``skycast serve``: ``auto`` (uvloop when installed, as
         uvicorn chooses), ``asyncio`` or ``uvloop``.
+    slot_fast_path : bool
+        Issue 24: the common ``POST /v1/sessions/{id}/slots`` is answered by a plain ASGI
+        handler (:mod:`service.api.slotpath`) with the route's parts, the same answer to the
+        byte for less CPU; anything unusual goes to the route.  False: every request to it.
     db_group_commit : bool
         Issue 24: slot decisions are written by one thread, every decision waiting when
         it is free in one transaction (default); false: each in a transaction of its own.
@@ -167,6 +171,7 @@ class Settings(Limits):
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
     slot_inline_max_users: int = Field(default=0, ge=0, le=1000)
+    slot_fast_path: bool = True
     db_group_commit: bool = True
     event_loop: str = Field(default="auto", pattern="^(auto|asyncio|uvloop)$")
     plan_worker_nice: int = Field(default=10, ge=0, le=19)

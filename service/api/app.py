@@ -30,6 +30,7 @@ from service.api.mqtt import MqttFeed
 from service.api.plan_flights import PlanFlights
 from service.api.routes import events, feeds, flights, health, plans, sessions, ui, vehicles
 from service.api.scheduler import WallScheduler
+from service.api.slotpath import SlotFastPath, slot_route
 from service.api.tasks import cheap_slot
 from service.api.workers import WorkerPool
 from service.db import Repository, make_engine
@@ -178,6 +179,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(events.router)
     app.include_router(ui.router)
     app.mount("/ui/static", ui.assets, name="ui-static")
+    # Innermost: the slot route's common case without FastAPI's per-request work (issue 24),
+    # inside every middleware below.
+    app.add_middleware(SlotFastPath, route=slot_route(sessions.router.routes))
     effective = settings or get_settings()
     if effective.cors_origins:
         app.add_middleware(
