@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import os
 import random
@@ -49,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from sqlalchemy import text
 from websockets.asyncio.client import ClientConnection, connect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -132,19 +134,38 @@ class Statements:
                 f" {trips / n:.2f} round trips")  # fmt: skip
 
 
+def postgres_backends(db: Database) -> list[int]:
+    """The PostgreSQL backends serving the replicas (their connections name the schema as
+    ``application_name``, :func:`replicas_for`); none for SQLite."""
+    if db.backend != "postgresql":
+        return []
+    with db.admin.connect() as conn:
+        rows = conn.execute(
+            text("SELECT pid FROM pg_stat_activity WHERE application_name = :name"),
+            {"name": db.schema},
+        )
+        return [int(pid) for (pid,) in rows]
+
+
 @dataclass
 class Cpu:
-    """CPU seconds of the replicas' own processes (event loop, threads) and of their
-    solver workers, between two readings."""
+    """CPU seconds of the replicas' own processes (event loop, threads), of their solver
+    workers, of their PostgreSQL backends and of this load generator, between two readings.
+
+    The backends are those alive at the later reading (one that exits in between, as the
+    killed replica's do, is not counted): a lower bound at a kill.
+    """
 
     service_s: float = 0.0
     loop_s: float = 0.0  # the service's main thread: its event loop
     workers_s: float = 0.0
     db: Statements = field(default_factory=Statements)
+    generator_s: float = 0.0  # this process (the clients), all its threads
+    postgres: dict[int, float] = field(default_factory=dict)  # backend pid -> CPU s
 
     @staticmethod
-    def read(replicas: list[Replica]) -> Cpu:
-        cpu = Cpu()
+    def read(replicas: list[Replica], database: Database | None = None) -> Cpu:
+        cpu = Cpu(generator_s=time.process_time())
         if replicas:
             cpu.db = Statements.read(replicas[0].cwd / "counts")
         for r in replicas:
@@ -153,6 +174,8 @@ class Cpu:
                 cpu.service_s += cpu_s(pid)
                 cpu.loop_s += cpu_s(pid, pid)
                 cpu.workers_s += sum(cpu_s(c) for c in children(pid))
+        if database is not None:
+            cpu.postgres = {pid: cpu_s(pid) for pid in postgres_backends(database)}
         return cpu
 
     def __sub__(self, other: Cpu) -> Cpu:
@@ -161,13 +184,18 @@ class Cpu:
             self.loop_s - other.loop_s,
             self.workers_s - other.workers_s,
             self.db - other.db,
+            self.generator_s - other.generator_s,
+            {p: s - other.postgres.get(p, 0.0) for p, s in self.postgres.items() if s > 0},
         )
 
     def per_slot_ms(self, slots: int) -> str:
         n = max(1, slots)
+        postgres = (f", PostgreSQL backends {1e3 * sum(self.postgres.values()) / n:.2f} ms"
+                    if self.postgres else "")  # fmt: skip
         return (f"CPU per slot: service {1e3 * self.service_s / n:.2f} ms"
                 f" (event loop {1e3 * self.loop_s / n:.2f}),"
-                f" solver workers {1e3 * self.workers_s / n:.2f} ms;"
+                f" solver workers {1e3 * self.workers_s / n:.2f} ms{postgres},"
+                f" load generator {1e3 * self.generator_s / n:.2f} ms;"
                 f" {self.db.per_slot(slots)}")  # fmt: skip
 
 
@@ -204,6 +232,57 @@ class Replica:
         return self.process is not None and self.process.poll() is None
 
 
+@functools.cache
+def slot_text(slot: int) -> str:
+    """The JSON of slot ``slot``'s update (the same for every session: encoded once)."""
+    return json.dumps(slot_update(slot))
+
+
+@functools.cache
+def slot_bytes(slot: int) -> bytes:
+    return slot_text(slot).encode()
+
+
+class Http1:
+    """A keep-alive HTTP/1.1 connection for one client's slot updates: a request is one
+    write, its answer read by ``Content-Length``.  A fraction of httpx's CPU per request:
+    the load generator shares the cores it measures."""
+
+    def __init__(self) -> None:
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+        self.base = ""
+
+    async def post(self, base: str, path: str, body: bytes) -> tuple[int, bytes]:
+        """POST ``body`` (JSON) to ``base + path``: the status and the body of the answer."""
+        if self.writer is None or base != self.base:
+            self.close()
+            host, port = base.removeprefix("http://").rsplit(":", 1)
+            self.reader, self.writer = await asyncio.open_connection(host, int(port))
+            self.base = base
+        assert self.reader is not None
+        try:
+            self.writer.write(
+                b"POST %s HTTP/1.1\r\nHost: %s\r\nAuthorization: Bearer %s\r\n"
+                b"Content-Type: application/json\r\nContent-Length: %d\r\n\r\n%s"
+                % (path.encode(), self.base[7:].encode(), TOKEN.encode(), len(body), body)
+            )
+            head = (await self.reader.readuntil(b"\r\n\r\n")).lower()
+            at = head.index(b"\r\ncontent-length:") + 17
+            data = await self.reader.readexactly(int(head[at : head.index(b"\r\n", at)]))
+        except BaseException:
+            self.close()
+            raise
+        if b"\r\nconnection: close" in head:
+            self.close()
+        return int(head[9:12]), data
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        self.reader = self.writer = None
+
+
 @dataclass
 class Client:
     """One session's client: where it sends, what it got back."""
@@ -213,6 +292,12 @@ class Client:
     replica: int
     answers: dict[int, list[float]] = field(default_factory=dict)
     ws: ClientConnection | None = None
+    http1: Http1 = field(default_factory=Http1)
+
+    async def close(self) -> None:
+        if self.ws is not None:
+            await self.ws.close()
+        self.http1.close()
 
 
 @dataclass
@@ -229,11 +314,18 @@ class Tally:
 class Load:
     """The clients of one run and the replicas they talk to."""
 
-    def __init__(self, replicas: list[Replica], http: httpx.AsyncClient) -> None:
+    def __init__(
+        self, replicas: list[Replica], http: httpx.AsyncClient, database: Database | None = None
+    ) -> None:
         self.replicas = replicas
         self.http = http
+        self.database = database
         self.killed: int | None = None
         self.killed_at: float | None = None
+
+    def cpu(self) -> Cpu:
+        """The CPU used so far by the live replicas, their workers and backends, and us."""
+        return Cpu.read([r for r in self.replicas if r.alive], self.database)
 
     def base(self, client: Client) -> str:
         return self.replicas[client.replica].url
@@ -243,6 +335,7 @@ class Load:
         knows two addresses does); the WebSocket is opened again."""
         client.replica = (client.replica + 1) % len(self.replicas)
         client.ws = None
+        client.http1.close()
 
     def alive_base(self) -> str:
         return next(r.url for r in self.replicas if r.alive)
@@ -259,7 +352,6 @@ class Load:
 
     async def send(self, client: Client, slot: int, tally: Tally) -> float:
         """Send one slot until it is answered (re-sent after a reset); its round trip (s)."""
-        body = slot_update(slot)
         while True:
             base = self.base(client)
             started = time.perf_counter()
@@ -270,14 +362,13 @@ class Load:
                         client.ws = await connect(
                             f"{ws_url}/v1/sessions/{client.sid}/stream?token={TOKEN}"
                         )
-                    await client.ws.send(json.dumps(body))
+                    await client.ws.send(slot_text(slot))
                     answer = json.loads(await client.ws.recv())
                     status = int(answer.get("status", 200))
                 else:
-                    response = await self.http.post(
-                        f"{base}/v1/sessions/{client.sid}/slots", json=body
-                    )
-                    status, answer = response.status_code, response.json()
+                    path = f"/v1/sessions/{client.sid}/slots"
+                    status, data = await client.http1.post(base, path, slot_bytes(slot))
+                    answer = json.loads(data)
             except Exception as exc:
                 kind = type(exc).__name__ + (" after the kill" if self.killed is not None else "")
                 tally.errors[f"{'ws' if client.websocket else 'http'}: {kind}"] += 1
@@ -312,19 +403,19 @@ async def paced(load: Load, clients: list[Client], args: argparse.Namespace) -> 
 
     async def killer() -> None:
         await asyncio.sleep(max(0.0, t0 + args.kill_at - time.perf_counter()))
-        tally.cpu_before = Cpu.read(load.replicas) - cpu
+        tally.cpu_before = load.cpu() - cpu
         tally.decided_before = tally.decided
         load.killed = 0
         load.replicas[0].kill()
         load.killed_at = time.perf_counter()
 
-    cpu = Cpu.read(load.replicas)
+    cpu = load.cpu()
     tasks = [asyncio.create_task(run(c)) for c in clients]
     if args.kill_at and len(load.replicas) > 1:
         tasks.append(asyncio.create_task(killer()))
     await asyncio.gather(*tasks)
     if tally.cpu_before is None:
-        tally.cpu_before = Cpu.read(load.replicas) - cpu
+        tally.cpu_before = load.cpu() - cpu
         tally.decided_before = tally.decided
     return tally
 
@@ -370,14 +461,13 @@ async def closed_loop(load: Load, sessions: int, seconds: float) -> Closed:
             rtts.append(await load.send(client, slot, tally))
             slot += 1
 
-    cpu = Cpu.read(load.replicas)
+    cpu = load.cpu()
     started = time.perf_counter()
     await asyncio.gather(*(run(c) for c in clients))
     elapsed = time.perf_counter() - started
-    cpu = Cpu.read(load.replicas) - cpu
+    cpu = load.cpu() - cpu
     for c in clients:
-        if c.ws is not None:
-            await c.ws.close()
+        await c.close()
     return Closed(
         tally.decided / elapsed,
         percentile(rtts, 0.99),
@@ -431,7 +521,6 @@ if _dir:
 """
 
 
-
 #: ``--path old``: the settings that restore the slot path as it was before issue 24's
 #: CPU work (every decision in a solver process, each written in its own transaction, on
 #: asyncio's own event loop).
@@ -439,6 +528,7 @@ OLD_PATH = {
     "SKYCAST_SLOT_INLINE_MAX_USERS": "0",
     "SKYCAST_DB_GROUP_COMMIT": "0",
     "SKYCAST_EVENT_LOOP": "asyncio",
+    "SKYCAST_SLOT_FAST_PATH": "0",
 }
 
 
@@ -454,7 +544,10 @@ def replicas_for(
     env = dict(
         os.environ,
         **(extra or {}),
-        SKYCAST_DATABASE_URL=db.url,
+        # PostgreSQL: the schema's name as the connections' application_name, which
+        # finds the replicas' backends (their CPU, :class:`Cpu`).
+        SKYCAST_DATABASE_URL=db.url
+        + (f"&application_name={db.schema}" if backend == "postgresql" else ""),
         SKYCAST_API_TOKEN=TOKEN,
         SKYCAST_PLAN_WORKERS="1",
         SKYCAST_SLOT_WORKERS=str(workers),
@@ -486,7 +579,7 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
     limits = httpx.Limits(max_connections=1000, max_keepalive_connections=1000)
     try:
         async with httpx.AsyncClient(headers=AUTH, timeout=60, limits=limits) as http:
-            load = Load(replicas, http)
+            load = Load(replicas, http, db)
             if args.duration > 0:
                 clients = [
                     await load.new_session(i, int(args.duration), i % 2 == 1)
@@ -494,12 +587,11 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
                 ]
                 tally = await paced(load, clients, args if count > 1 else _no_kill(args))
                 for c in clients:
-                    if c.ws is not None:
-                        await c.ws.close()
+                    await c.close()
                 out["paced"] = tally
                 out["problems"] = await check(load, clients, int(args.duration))
             out["closed"] = {}
-            live = Load([r for r in replicas if r.alive], http)
+            live = Load([r for r in replicas if r.alive], http, db)
             if args.closed:  # warm: connections, caches, a first trial of in-process slots
                 await closed_loop(live, 10, 3.0)
             if profile and replicas[0].alive:
