@@ -94,10 +94,9 @@ class Settings(Limits):
     slot_inline_max_users : int
         Issue 24: a ``greedy`` slot without kinematics or an airspace and with at most this
         many users is decided in the service process (well under a millisecond) instead of
-        a solver process, once the planner's kernels are loaded there (a trial in a thread,
-        at the first such slot); 0 (the default): always in a solver process.  Less CPU per
-        slot in all, but more on the event loop, and the trial's kernel loading competes
-        with the first seconds of slots: on a loaded 2-core host the paced p99 was worse.
+        a solver process, once the planner's kernels are loaded there (a trial in a thread
+        while the service starts, before it answers); 0 (the default): always in a solver
+        process.  Less CPU per slot in all, but more on the event loop.
     event_loop : str
         Issue 24: the event loop of ``skycast serve``: ``auto`` (uvloop when installed, as
         uvicorn chooses), ``asyncio`` or ``uvloop``.

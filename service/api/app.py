@@ -19,6 +19,7 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi_offline import FastAPIOffline
 
+from planner.warmup import example_request
 from service.api.deps import AppState, StrictQuery
 from service.api.errors import install_error_handlers
 from service.api.fleet import Fleet
@@ -93,7 +94,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     slot_pool = WorkerPool("slot", settings.slot_workers, inline=_inline_rule(settings))
     await asyncio.gather(plan_pool.start(wait=False), slot_pool.start(wait=False))
     try:
-        await asyncio.gather(plan_pool.wait_ready(), slot_pool.wait_ready())
+        await asyncio.gather(
+            plan_pool.wait_ready(), slot_pool.wait_ready(), slot_pool.try_inline(*_inline_trial())
+        )
     except TimeoutError:
         log.error("solver workers did not start in time; /readyz reports it")
     fleet = Fleet(settings.vehicles, settings.vehicle_status_wait_s)
@@ -137,6 +140,21 @@ def _inline_rule(settings: Settings) -> Callable[[str, Any], bool] | None:
     if limit <= 0:
         return None
     return lambda task, payload: task == "slot" and cheap_slot(payload, limit)
+
+
+def _inline_trial() -> tuple[str, dict[str, Any]]:
+    """Issue 24: a cheap slot task for the in-process trial at start (the bundled paper
+    example's first greedy slot)."""
+    example = example_request()
+    config = {k: example[k] for k in ("uav", "horizon", "channel", "groups")}
+    config["policy"] = "greedy"
+    users = [[list(user["position_m"]) for user in g["users"]] for g in example["groups"]]
+    return "slot", {
+        "config": config,
+        "slot": 1,
+        "previous_m": config["uav"]["start_m"],
+        "users": users,
+    }
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -233,6 +233,19 @@ class WorkerPool:
         return self._inline_state
 
     # -- running tasks -----------------------------------------------------------
+    async def try_inline(self, task: str, payload: Any) -> str:
+        """Issue 24: the in-process trial of ``inline`` now, on ``payload`` (a sample cheap
+        task, in a thread), instead of at the first cheap task; the state it leaves.
+
+        The trial loads the planner's kernels into this process: done before the service
+        answers (from the lifespan), that load does not compete with the first slots.
+        """
+        if self.inline is None or self._inline_state != "cold" or not self.inline(task, payload):
+            return self._inline_state
+        self._inline_state = "trying"
+        await asyncio.to_thread(self._try_inline, task, payload)
+        return self._inline_state
+
     def _runs_inline(self, task: str, payload: Any) -> bool:
         if self.inline is None or self._inline_state == "off" or not self.inline(task, payload):
             return False
@@ -269,9 +282,7 @@ class WorkerPool:
             The task's own error, rebuilt by :func:`~service.api.tasks.decode_error`.
         """
         if self._closed or self._aborted is not None:
-            raise ServiceUnavailableError(
-                self._aborted or f"the {self.name} pool is shut down"
-            )
+            raise ServiceUnavailableError(self._aborted or f"the {self.name} pool is shut down")
         if self._runs_inline(task, payload):
             try:
                 return TASKS[task](payload)

@@ -74,3 +74,15 @@ def test_slots_decided_in_process_answer_what_a_solver_process_answers(
     assert [a[0] for a in answers["inline"][:7]] == [200] * 7
     assert answers["inline"][7][0] == 422 and answers["inline"][7][1]["error"] == "infeasible"
     assert answers["inline"] == answers["workers"]
+
+
+def test_the_in_process_trial_runs_before_the_service_answers(tmp_path: Path) -> None:
+    """The trial (which loads the planner's kernels here) is over when the lifespan is: it
+    does not compete with the first slots; without the rule there is none."""
+    for limit, states in ((32, {"on", "off"}), (0, {"cold"})):
+        (tmp_path / str(limit)).mkdir()
+        api = AsgiClient(make_settings(tmp_path / str(limit), slot_inline_max_users=limit))
+        try:
+            assert api.app.state.skycast.slot_pool.inline_state in states
+        finally:
+            api.close()
