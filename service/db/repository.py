@@ -303,6 +303,12 @@ class Repository(Store):
                 max_overflow=1,
                 isolation_level="AUTOCOMMIT",  # its statements are whole transactions
             )
+        # The batch statement as the driver's SQL, sent with exec_driver_sql: no statement
+        # cache lookup, bind processing or typed result per batch (about a third of the
+        # writer thread's CPU per batch, held under the GIL the event loop needs too).
+        self._insert_batch_sql = str(
+            _INSERT_ACTIVE_BATCH.compile(dialect=self._write_engine.dialect)
+        )
 
     @contextmanager
     def _begin(self) -> Iterator[Session]:
@@ -654,7 +660,7 @@ class Repository(Store):
         with self._write_engine.connect() as conn:
             inserted = {
                 (int(pk), int(slot))
-                for pk, slot in conn.execute(_INSERT_ACTIVE_BATCH, {"batch": batch})
+                for pk, slot in conn.exec_driver_sql(self._insert_batch_sql, {"batch": batch})
             }
             ended: set[tuple[int, int]] = set()
             for key in {(int(r["session_pk"]), int(r["slot"])) for r in rows} - inserted:
