@@ -9,9 +9,13 @@ error handler maps them to HTTP answers.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import signal
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
@@ -52,6 +56,39 @@ def solve_plan(request: dict[str, Any]) -> dict[str, Any]:
     return plan_request(request)
 
 
+#: Issue 24: the parsed configurations of the sessions seen last (by their canonical JSON).
+CONFIG_CACHE_SIZE = 256
+_configs: OrderedDict[str, OnlineConfig] = OrderedDict()
+_configs_lock = threading.Lock()  # the service's in-process slots and its trial thread
+
+
+def online_config(request: dict[str, Any]) -> OnlineConfig:
+    """:meth:`OnlineConfig.from_request` of a session's stored request, parsed once per
+    distinct request (a session's is the same at every slot): its canonical JSON, the key,
+    costs a fifth of the parse.  The cached configuration's arrays are read-only, so that
+    a decision cannot change the next one's.
+    """
+    try:
+        key = json.dumps(request, sort_keys=True)
+    except (TypeError, ValueError):  # not plain JSON: parsed every time
+        return OnlineConfig.from_request(request)
+    with _configs_lock:
+        config = _configs.get(key)
+        if config is not None:
+            _configs.move_to_end(key)
+            return config
+    config = OnlineConfig.from_request(request)  # an invalid request raises every time
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    with _configs_lock:
+        _configs[key] = config
+        if len(_configs) > CONFIG_CACHE_SIZE:
+            _configs.popitem(last=False)
+    return config
+
+
 def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
     """One online decision from ``config``, ``slot``, ``previous_m`` and ``users``.
 
@@ -60,7 +97,7 @@ def decide_slot(payload: dict[str, Any]) -> dict[str, Any]:
     ``users`` holds one list of ``[east_m, north_m]`` per group, in the
     configuration's group order.
     """
-    config = OnlineConfig.from_request(payload["config"])
+    config = online_config(payload["config"])
     users = [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in payload["users"]]
     previous = np.asarray(payload["previous_m"], dtype=np.float64)
     # Issue 21: the previous decided state's velocity and acceleration (kinematics only).

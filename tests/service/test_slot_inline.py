@@ -3,13 +3,17 @@ solver process, and answers what a solver process answers, to the last bit (erro
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from planner import OnlineConfig
+from service.api import tasks
 from service.api.tasks import cheap_slot
 from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
 
@@ -86,3 +90,27 @@ def test_the_in_process_trial_runs_before_the_service_answers(tmp_path: Path) ->
             assert api.app.state.skycast.slot_pool.inline_state in states
         finally:
             api.close()
+
+
+def test_a_parsed_session_config_is_reused_and_decides_as_a_fresh_parse() -> None:
+    """Issue 24: :func:`online_config` parses a session's request once; every policy's
+    decisions from the cached configuration equal those from a fresh parse, to the bit, slot
+    after slot (a decision that wrote into the configuration's arrays would fail here)."""
+    for policy in ("greedy", "receding"):
+        config = session_request(slots=6, policy=policy)
+        assert tasks.online_config(config) is tasks.online_config(json.loads(json.dumps(config)))
+        previous: list[float] = config["uav"]["start_m"]
+        for slot in range(1, 4):
+            users = [[u["position_m"] for u in g["users"]] for g in slot_body(slot, 2.0)["groups"]]
+            payload = {"config": config, "slot": slot, "previous_m": previous, "users": users}
+            cached = tasks.decide_slot(payload)
+            fresh = tasks.slot_json(
+                tasks.decide(
+                    OnlineConfig.from_request(config),
+                    slot,
+                    np.asarray(previous, dtype=np.float64),
+                    [np.asarray(u, dtype=np.float64) for u in users],
+                )
+            )
+            assert cached == fresh
+            previous = cached["breaking_point_m"]
