@@ -3,13 +3,17 @@ solver process, and answers what a solver process answers, to the last bit (erro
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from planner import OnlineConfig
+from service.api import tasks
 from service.api.tasks import cheap_slot
 from tests.service.conftest import AUTH, AsgiClient, make_settings, session_request, slot_body
 
@@ -74,3 +78,39 @@ def test_slots_decided_in_process_answer_what_a_solver_process_answers(
     assert [a[0] for a in answers["inline"][:7]] == [200] * 7
     assert answers["inline"][7][0] == 422 and answers["inline"][7][1]["error"] == "infeasible"
     assert answers["inline"] == answers["workers"]
+
+
+def test_the_in_process_trial_runs_before_the_service_answers(tmp_path: Path) -> None:
+    """The trial (which loads the planner's kernels here) is over when the lifespan is: it
+    does not compete with the first slots; without the rule there is none."""
+    for limit, states in ((32, {"on", "off"}), (0, {"cold"})):
+        (tmp_path / str(limit)).mkdir()
+        api = AsgiClient(make_settings(tmp_path / str(limit), slot_inline_max_users=limit))
+        try:
+            assert api.app.state.skycast.slot_pool.inline_state in states
+        finally:
+            api.close()
+
+
+def test_a_parsed_session_config_is_reused_and_decides_as_a_fresh_parse() -> None:
+    """Issue 24: :func:`online_config` parses a session's request once; every policy's
+    decisions from the cached configuration equal those from a fresh parse, to the bit, slot
+    after slot (a decision that wrote into the configuration's arrays would fail here)."""
+    for policy in ("greedy", "receding"):
+        config = session_request(slots=6, policy=policy)
+        assert tasks.online_config(config) is tasks.online_config(json.loads(json.dumps(config)))
+        previous: list[float] = config["uav"]["start_m"]
+        for slot in range(1, 4):
+            users = [[u["position_m"] for u in g["users"]] for g in slot_body(slot, 2.0)["groups"]]
+            payload = {"config": config, "slot": slot, "previous_m": previous, "users": users}
+            cached = tasks.decide_slot(payload)
+            fresh = tasks.slot_json(
+                tasks.decide(
+                    OnlineConfig.from_request(config),
+                    slot,
+                    np.asarray(previous, dtype=np.float64),
+                    [np.asarray(u, dtype=np.float64) for u in users],
+                )
+            )
+            assert cached == fresh
+            previous = cached["breaking_point_m"]
