@@ -262,10 +262,12 @@ def compiled(kernel: Any) -> Any:
     """numba's dispatcher of ``kernel`` (materialising numba if needed): for tests that
     compare the C extension with numba."""
     _materialise()
-    entry = _KERNELS[kernel.name] if isinstance(kernel, Kernel) else None
-    if entry is None:
+    if isinstance(kernel, Kernel):
+        return _KERNELS[kernel.name].dispatcher
+    held = [e for e in _KERNELS.values() if e.dispatcher is kernel]  # a module's global
+    if not held:
         raise TypeError(f"{kernel!r} is not a planner kernel")
-    return entry.dispatcher
+    return kernel
 
 
 def set_native(on: bool) -> bool:

@@ -987,13 +987,38 @@ def gain_bounds(
     return out_a
 
 
+cdef inline idx_t _bucket(double v, double lo, double width, idx_t buckets) noexcept nogil:
+    """The bucket of ``v`` on an axis of ``buckets`` from ``lo`` (clamped; NaN: the first)."""
+    cdef double at
+    if buckets <= 1:
+        return 0
+    at = (v - lo) / width
+    if not at >= 0.0:
+        return 0
+    if at >= buckets - 1:
+        return buckets - 1
+    return <idx_t>at
+
+
 cdef void _best_within_into(const double[:, :] cells, double* value, idx_t src_lo, idx_t src_hi,
                             idx_t dst_lo, idx_t dst_hi, double half, double reach,
                             double* out) noexcept nogil:
     """``_best_within_into``: for each destination cell, the best finite source value in
-    reach (``-inf`` if none).  ``value`` and ``out`` are indexed by cell."""
-    cdef idx_t n = src_hi - src_lo, count = 0, i, j
-    cdef double x, y, best, gx, gy, side = 2.0 * half, limit = reach * reach
+    reach (``-inf`` if none).  ``value`` and ``out`` are indexed by cell.
+
+    numba's kernel ranks the sources best first and gives each destination the first
+    source in reach: about 200 tests per destination on the paper setting's seed 101,
+    whose best sources lie far from most cells.  Here (past a few thousand pairs) the
+    sources go the other way round, best first, each claiming the destinations in its
+    reach that no better source claimed: the destinations are filed in a grid of buckets
+    about the reach wide, a source tests only the unclaimed ones in the buckets within
+    its reach (with a margin of 1e-6: a bucket skipped holds no destination that passes),
+    and the sources stop once every destination is claimed.  Each destination is claimed
+    by the first source in rank order that passes the same test on the same floats: the
+    source numba's kernel finds, so the same value.
+    """
+    cdef idx_t n = src_hi - src_lo, n_dst = dst_hi - dst_lo, count = 0, i, j, r
+    cdef double x, y, gx, gy, side = 2.0 * half, limit = reach * reach
     cdef i64* order = <i64*>malloc(max(n, 1) * sizeof(i64))
     cdef i64* tmp = <i64*>malloc(max(n, 1) * sizeof(i64))
     cdef double* sx = <double*>malloc(max(n, 1) * sizeof(double))
@@ -1009,22 +1034,142 @@ cdef void _best_within_into(const double[:, :] cells, double* value, idx_t src_l
         sx[i] = cells[order[i], 0]
         sy[i] = cells[order[i], 1]
         ranked[i] = value[order[i]]
-    for j in range(dst_lo, dst_hi):
-        x = cells[j, 0]
-        y = cells[j, 1]
-        best = -INFINITY
-        for i in range(count):
-            gx = _pymax(fabs(x - sx[i]) - side, 0.0)
-            gy = _pymax(fabs(y - sy[i]) - side, 0.0)
-            if gx * gx + gy * gy <= limit:
-                best = ranked[i]
-                break
-        out[j] = best
+    if count * n_dst > 4096 and _claimed(cells, dst_lo, dst_hi, sx, sy, ranked, count, side,
+                                         reach, out):
+        pass
+    else:
+        for j in range(dst_lo, dst_hi):
+            x = cells[j, 0]
+            y = cells[j, 1]
+            out[j] = -INFINITY
+            for r in range(count):
+                gx = _pymax(fabs(x - sx[r]) - side, 0.0)
+                gy = _pymax(fabs(y - sy[r]) - side, 0.0)
+                if gx * gx + gy * gy <= limit:
+                    out[j] = ranked[r]
+                    break
     free(order)
     free(tmp)
     free(sx)
     free(sy)
     free(ranked)
+
+
+cdef inline double _gap(double lo, double hi, double v, double side) noexcept nogil:
+    """The kernel's ``max(abs(x - v) - side, 0)`` at the nearer end of ``[lo, hi]`` (0 inside):
+    a lower bound of it for every ``x`` in ``[lo, hi]``, rounding included (subtraction,
+    ``abs`` and ``max`` are monotone in ``x``)."""
+    if v < lo:
+        return _pymax(fabs(lo - v) - side, 0.0)
+    if v > hi:
+        return _pymax(fabs(hi - v) - side, 0.0)
+    return 0.0
+
+
+cdef bint _claimed(const double[:, :] cells, idx_t dst_lo, idx_t dst_hi, double* sx,
+                   double* sy, double* ranked, idx_t count, double side, double reach,
+                   double* out) noexcept nogil:
+    """:func:`_best_within_into`'s sources claiming destinations (``False``: not done, where
+    the coordinates or the reach are not finite; the caller scans instead)."""
+    cdef idx_t n_dst = dst_hi - dst_lo, nbx, nby, b, j, k, r, left, bi, bj
+    cdef idx_t x0, x1, y0, y1, end
+    cdef double lo_x = INFINITY, lo_y = INFINITY, hi_x = -INFINITY, hi_y = -INFINITY
+    cdef double x, y, gx, gy, limit = reach * reach, width_x, width_y, most
+    cdef double span = (side + reach) * (1.0 + 1e-6) + 1e-9
+    cdef idx_t* start
+    cdef idx_t* fill
+    cdef idx_t* filed
+    cdef idx_t* home
+    cdef double* box  # per bucket: the min and max x and y of the destinations filed there
+    for j in range(dst_lo, dst_hi):
+        x = cells[j, 0]
+        y = cells[j, 1]
+        if not (isfinite(x) and isfinite(y)):
+            return False
+        lo_x = _pymin(lo_x, x)
+        hi_x = _pymax(hi_x, x)
+        lo_y = _pymin(lo_y, y)
+        hi_y = _pymax(hi_y, y)
+    for r in range(count):
+        if not (isfinite(sx[r]) and isfinite(sy[r])):
+            return False
+    if not isfinite(span):
+        return False
+    # Buckets an eighth of the reach wide, but no more than about one per destination
+    # (and 128 a side): a source looks at the buckets within its reach and skips those
+    # whose destinations are all out of it.
+    most = min(128.0, sqrt(<double>n_dst) + 1.0)
+    nbx = <idx_t>min(most, 8.0 * (hi_x - lo_x) / span + 1.0)
+    nby = <idx_t>min(most, 8.0 * (hi_y - lo_y) / span + 1.0)
+    width_x = (hi_x - lo_x) / nbx if nbx > 1 else 1.0
+    width_y = (hi_y - lo_y) / nby if nby > 1 else 1.0
+    start = <idx_t*>malloc((nbx * nby + 1) * sizeof(idx_t))
+    fill = <idx_t*>malloc((nbx * nby) * sizeof(idx_t))
+    box = <double*>malloc(4 * nbx * nby * sizeof(double))
+    filed = <idx_t*>malloc(max(n_dst, 1) * sizeof(idx_t))
+    home = <idx_t*>malloc(max(n_dst, 1) * sizeof(idx_t))
+    for b in range(nbx * nby + 1):
+        start[b] = 0
+    for b in range(nbx * nby):
+        fill[b] = 0
+        box[4 * b] = INFINITY
+        box[4 * b + 1] = -INFINITY
+        box[4 * b + 2] = INFINITY
+        box[4 * b + 3] = -INFINITY
+    for j in range(dst_lo, dst_hi):
+        out[j] = -INFINITY
+        x = cells[j, 0]
+        y = cells[j, 1]
+        b = _bucket(x, lo_x, width_x, nbx) * nby + _bucket(y, lo_y, width_y, nby)
+        home[j - dst_lo] = b
+        start[b + 1] += 1
+        box[4 * b] = _pymin(box[4 * b], x)
+        box[4 * b + 1] = _pymax(box[4 * b + 1], x)
+        box[4 * b + 2] = _pymin(box[4 * b + 2], y)
+        box[4 * b + 3] = _pymax(box[4 * b + 3], y)
+    for b in range(nbx * nby):
+        start[b + 1] += start[b]
+    for j in range(dst_lo, dst_hi):
+        b = home[j - dst_lo]
+        filed[start[b] + fill[b]] = j
+        fill[b] += 1
+    left = n_dst
+    for r in range(count):  # best first
+        if left == 0:
+            break
+        x0 = _bucket(sx[r] - span, lo_x, width_x, nbx)
+        x1 = _bucket(sx[r] + span, lo_x, width_x, nbx)
+        y0 = _bucket(sy[r] - span, lo_y, width_y, nby)
+        y1 = _bucket(sy[r] + span, lo_y, width_y, nby)
+        for bi in range(x0, x1 + 1):
+            for bj in range(y0, y1 + 1):
+                b = bi * nby + bj
+                if fill[b] == 0:
+                    continue
+                gx = _gap(box[4 * b], box[4 * b + 1], sx[r], side)
+                gy = _gap(box[4 * b + 2], box[4 * b + 3], sy[r], side)
+                if not gx * gx + gy * gy <= limit:  # no destination there is in reach
+                    continue
+                k = start[b]
+                end = start[b] + fill[b]
+                while k < end:
+                    j = filed[k]
+                    gx = _pymax(fabs(cells[j, 0] - sx[r]) - side, 0.0)
+                    gy = _pymax(fabs(cells[j, 1] - sy[r]) - side, 0.0)
+                    if gx * gx + gy * gy <= limit:  # the kernel's test, on the same floats
+                        out[j] = ranked[r]
+                        end -= 1
+                        filed[k] = filed[end]  # claimed: out of the bucket
+                        left -= 1
+                    else:
+                        k += 1
+                fill[b] = end - start[b]
+    free(start)
+    free(fill)
+    free(box)
+    free(filed)
+    free(home)
+    return True
 
 
 def chain_forward(const double[:, :] cells, const i64[:] bounds, const double[:] values,

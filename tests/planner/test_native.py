@@ -217,6 +217,28 @@ def test_certificate_kernels_with_empty_layers_and_non_finite_values(seed: int) 
         both(cert.shared_step, centre, half, upper, value, centres, radii_sq, *state, 1e-4, 1e-9)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_chain_kernels_on_layers_large_enough_for_the_bucketed_search(seed: int) -> None:
+    """Past a few thousand source-destination pairs the C kernels let the sources claim
+    the destinations in their reach, best first (planner/_native.pyx): the same values as
+    numba's scan, with clustered good cells, ties, -inf and NaN values, cells far apart
+    or all within reach, and non-finite coordinates (which take the scan)."""
+    rng = np.random.default_rng(seed)
+    sizes = [0, 150, 700, 900, 400, 1200]
+    bounds = np.cumsum(sizes).astype(np.int64)
+    n = int(bounds[-1])
+    cells = rng.uniform(-40.0, 40.0, (n, 2))
+    values = np.round(rng.normal(3.0, 1.0, n), 1)  # ties
+    values[cells[:, 0] > 25.0] += 5.0  # the best cells far to one side
+    values[rng.random(n) < 0.05] = -np.inf
+    for reach in (0.3, 4.0, 16.7, 200.0):
+        for v in (values, _poison(rng, values, 0.05)):
+            forward = both(cert.chain_forward, cells, bounds, v, 0.2, reach, -40.0, 0.0)
+            last = forward[bounds[-2] : bounds[-1]].copy()
+            both(cert.chain_backward, cells, bounds, v, 0.2, reach, last)
+    both(cert.chain_forward, _poison(rng, cells, 0.01), bounds, values, 0.2, 16.7, -40.0, 0.0)
+
+
 def _slot_inputs(rng: np.random.Generator, uniform: bool) -> tuple[Any, ...]:
     groups = 3
     users = rng.normal(0.0, 25.0, (2, groups, 5))
