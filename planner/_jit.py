@@ -58,6 +58,7 @@ import importlib
 import importlib.util
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -95,6 +96,8 @@ class _Numba:
     """numba, once a kernel needs it (:func:`_materialise`), and what loading it cost."""
 
     module: Any = None
+    ready = False  # every registered kernel has its dispatcher
+    lock = threading.Lock()  # two threads' first kernel calls materialise once
     timer: Any = None  # numba's TimingListener on its compiler lock
     materialise_s = 0.0  # seconds spent importing numba and making its dispatchers
 
@@ -169,10 +172,17 @@ def _materialise() -> None:
     calls them: :func:`_check_callers`), so that module-level callers keep the C path.
     Timed into :func:`loading_seconds`.
     """
-    if _Numba.module is not None:
+    if _Numba.ready:
         return
     if not AVAILABLE:  # pragma: no cover - callers take the numpy twins
         raise RuntimeError("numba is not installed: the compiled kernels are unavailable")
+    with _Numba.lock:
+        if not _Numba.ready:
+            _make_dispatchers()
+
+
+def _make_dispatchers() -> None:
+    """:func:`_materialise`'s work, under its lock."""
     started = time.perf_counter()
     import numba
     from numba.core import event
@@ -194,6 +204,7 @@ def _materialise() -> None:
     _Numba.timer = _event.TimingListener()
     _event.register("numba:compiler_lock", _Numba.timer)
     _Numba.materialise_s += time.perf_counter() - started
+    _Numba.ready = True
 
 
 def _make_dispatcher(entry: Kernel) -> None:
@@ -224,7 +235,7 @@ def _check_callers() -> None:
 
 def loaded() -> bool:
     """Whether this process has imported numba for its kernels (:func:`_materialise`)."""
-    return _Numba.module is not None
+    return _Numba.ready
 
 
 def loading_seconds() -> float:
@@ -455,6 +466,6 @@ def kernel(func: F) -> F:
     """
     entry = Kernel(func)
     _KERNELS[entry.name] = entry
-    if _Numba.module is not None:  # pragma: no cover - a kernel module imported after the rest
+    if _Numba.ready:  # pragma: no cover - a kernel module imported after the rest
         _make_dispatcher(entry)
     return cast(F, entry)

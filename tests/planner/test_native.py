@@ -341,3 +341,33 @@ def test_without_a_c_compiler_the_build_goes_on_and_says_so(tmp_path: Path) -> N
     assert done.returncode == 0, done.stderr
     assert "planner._native (the C kernels) was not built" in done.stderr
     assert not list((tmp_path / "lib").rglob("_native*.so"))
+
+
+_THREADS = r"""
+import json, threading
+import numpy as np
+from planner import _jit
+from planner.lattice import _kernels
+row = np.array([1.0, 3.0, 2.0])
+barrier, got = threading.Barrier(4), []
+def first_call():
+    barrier.wait()
+    got.append(int(_kernels._first_max(row)))  # no C version: numba, made on this call
+threads = [threading.Thread(target=first_call) for _ in range(4)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+print(json.dumps({"got": got, "loaded": _jit.loaded()}))
+"""
+
+
+def test_threads_calling_numba_kernels_first_at_once_make_the_dispatchers_once() -> None:
+    """Four threads' first calls of a numba kernel in a fresh process: one makes every
+    dispatcher (under a lock), the others wait for it; all get the kernel's answer."""
+    done = subprocess.run(
+        [sys.executable, "-c", _THREADS],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == {"got": [1] * 4, "loaded": True}
