@@ -35,9 +35,12 @@ $(STAMP): $(LOCK) pyproject.toml
 # The C kernels (planner/_native.pyx, issue 22) are built by the editable install above,
 # in place; an edit of their source rebuilds them (setup.py: without a C compiler the
 # install goes on, and numba serves those kernels).
-$(NATIVE): $(STAMP) planner/_native.pyx setup.py
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
-	touch $(NATIVE)
+# (The venv's own install above touches the stamp: no second build right after it.)
+$(NATIVE): planner/_native.pyx setup.py | $(STAMP)
+	@if [ $(NATIVE) -nt planner/_native.pyx ] && [ $(NATIVE) -nt setup.py ]; then :; else \
+	  echo "make: rebuilding planner/_native (the C kernels)"; \
+	  $(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+	    -e . && touch $(NATIVE); fi
 
 install: $(NATIVE)
 
