@@ -9,6 +9,9 @@ value of :func:`planner.power.slot_scorer`).  They differ from their numpy twins
 numpy's ``log2`` and ``exp2`` (vectorised, SIMD) round differently from the C library's
 (by one unit in the last place, on about 0.1 % of arguments), which can reorder two
 values equal to ~1e-16 relative; ``tests/planner/test_slot_kernels.py`` compares them.
+:func:`scorer_parts`, :func:`maximise_kernel` and :func:`polish_kernel` also exist in the
+C extension ``planner/_native.pyx``, which serves them where it was built (the same
+floats to the bit: ``tests/planner/test_native.py``).
 
 The value of one point (:func:`_value`) takes its gains ``a (G,)``:
 

@@ -66,7 +66,8 @@ def worst_candidates(
     (centre_a, radius_a, centre_b, radius_b)`` (``(M, 2)``, ``(M,)`` each) may
     say that each row's point stays in the intersection of two disks (the
     speed limit's reach from both ends).  See the module docstring.  With the
-    compiled kernels on, :func:`_candidates_loop` does the same arithmetic.
+    compiled kernels on, :func:`_candidates_loop` does the same arithmetic (in the C
+    extension ``planner/_native.pyx`` where it was built, else numba).
     """
     n_rows = len(wanted)
     if lens is None or trust_radius_m is not None:

@@ -14,7 +14,11 @@ runs both on the same inputs):
 * :func:`shared_step` -- one depth of :func:`planner.certificate.bnb.maximise` in the
   shared layout (``planner.certificate.bnb._shared_step`` with ``_SharedDisks``).
 
-Maxima follow ``np.maximum``: a NaN propagates (:func:`_maximum`).
+Maxima follow ``np.maximum``: a NaN propagates (:func:`_maximum`).  :func:`gain_bounds`,
+:func:`shared_step`, :func:`chain_forward` and :func:`chain_backward` also exist in the C
+extension ``planner/_native.pyx``, which serves them where it was built (the same floats
+to the bit, ``tests/planner/test_native.py``; its chain kernels find the same first
+source in reach through a grid of buckets).
 """
 
 from __future__ import annotations

@@ -14,7 +14,10 @@ same floats and the same choices:
 
 The numpy twins spend most of their time in per-call overhead at the
 planner's sizes (a few dozen slots of 81 candidates, lattices of a few
-thousand cells); these loops do the same work in one call.
+thousand cells); these loops do the same work in one call.  :func:`row_dilation`,
+:func:`worst_sq_distance` and :func:`tube_round_many` also exist in the C extension
+``planner/_native.pyx``, which serves them where it was built (the same floats to the
+bit: ``tests/planner/test_native.py``).
 """
 
 from __future__ import annotations
