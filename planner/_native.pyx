@@ -129,7 +129,7 @@ cdef double _value(double* a, double* order, idx_t n, const double[:] rates,
                    const double[:] scorer) noexcept nogil:
     """``_value``: the slot value of the gains ``a`` (sorted in place)."""
     cdef bint uniform = scorer[0] != 0.0
-    cdef double rate = scorer[1], budget = scorer[4], margin = scorer[5]
+    cdef double budget = scorer[4], margin = scorer[5]
     cdef idx_t i, j, k
     cdef double x, c, total, inv, inv0, rest, required
     if uniform:
