@@ -306,7 +306,10 @@ def no_cache(runs: int) -> None:
     """Fresh processes whose kernels compile: an empty cache directory of their own."""
     if runs <= 0:
         return
-    print(f"\n== without a cache: {runs} fresh process(es), global, kernels compiled ==")
+    print(
+        f"\n== without a cache: {runs} fresh process(es), global, numba's kernels compiled "
+        "where it runs any (the C extension needs no cache) =="
+    )
     example = json.loads(EXAMPLE.read_text())
     with tempfile.TemporaryDirectory() as tmp:
         for run in range(runs):
