@@ -217,6 +217,28 @@ def test_certificate_kernels_with_empty_layers_and_non_finite_values(seed: int) 
         both(cert.shared_step, centre, half, upper, value, centres, radii_sq, *state, 1e-4, 1e-9)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_chain_kernels_on_layers_large_enough_for_the_bucketed_search(seed: int) -> None:
+    """Past a few thousand source-destination pairs the C kernels let the sources claim
+    the destinations in their reach, best first (planner/_native.pyx): the same values as
+    numba's scan, with clustered good cells, ties, -inf and NaN values, cells far apart
+    or all within reach, and non-finite coordinates (which take the scan)."""
+    rng = np.random.default_rng(seed)
+    sizes = [0, 150, 700, 900, 400, 1200]
+    bounds = np.cumsum(sizes).astype(np.int64)
+    n = int(bounds[-1])
+    cells = rng.uniform(-40.0, 40.0, (n, 2))
+    values = np.round(rng.normal(3.0, 1.0, n), 1)  # ties
+    values[cells[:, 0] > 25.0] += 5.0  # the best cells far to one side
+    values[rng.random(n) < 0.05] = -np.inf
+    for reach in (0.3, 4.0, 16.7, 200.0):
+        for v in (values, _poison(rng, values, 0.05)):
+            forward = both(cert.chain_forward, cells, bounds, v, 0.2, reach, -40.0, 0.0)
+            last = forward[bounds[-2] : bounds[-1]].copy()
+            both(cert.chain_backward, cells, bounds, v, 0.2, reach, last)
+    both(cert.chain_forward, _poison(rng, cells, 0.01), bounds, values, 0.2, 16.7, -40.0, 0.0)
+
+
 def _slot_inputs(rng: np.random.Generator, uniform: bool) -> tuple[Any, ...]:
     groups = 3
     users = rng.normal(0.0, 25.0, (2, groups, 5))
@@ -319,3 +341,33 @@ def test_without_a_c_compiler_the_build_goes_on_and_says_so(tmp_path: Path) -> N
     assert done.returncode == 0, done.stderr
     assert "planner._native (the C kernels) was not built" in done.stderr
     assert not list((tmp_path / "lib").rglob("_native*.so"))
+
+
+_THREADS = r"""
+import json, threading
+import numpy as np
+from planner import _jit
+from planner.lattice import _kernels
+row = np.array([1.0, 3.0, 2.0])
+barrier, got = threading.Barrier(4), []
+def first_call():
+    barrier.wait()
+    got.append(int(_kernels._first_max(row)))  # no C version: numba, made on this call
+threads = [threading.Thread(target=first_call) for _ in range(4)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+print(json.dumps({"got": got, "loaded": _jit.loaded()}))
+"""
+
+
+def test_threads_calling_numba_kernels_first_at_once_make_the_dispatchers_once() -> None:
+    """Four threads' first calls of a numba kernel in a fresh process: one makes every
+    dispatcher (under a lock), the others wait for it; all get the kernel's answer."""
+    done = subprocess.run(
+        [sys.executable, "-c", _THREADS],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == {"got": [1] * 4, "loaded": True}
