@@ -660,8 +660,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="old: the slot path before issue 24's CPU work (OLD_PATH's"
                              " settings); both: old then new, per backend")  # fmt: skip
     parser.add_argument("--inline-max-users", type=int, metavar="N",
-                        help="the new path with SKYCAST_SLOT_INLINE_MAX_USERS=N (greedy"
-                             " slots decided in the service process; default 0)")  # fmt: skip
+                        help="the new path with SKYCAST_SLOT_INLINE_MAX_USERS=N (greedy slots"
+                             " decided in the service process; default 32)")  # fmt: skip
     args = parser.parse_args(argv)
     ok = True
     olds = {"new": [False], "old": [True], "both": [True, False]}[args.path]

@@ -95,8 +95,10 @@ class Settings(Limits):
         Issue 24: a ``greedy`` slot without kinematics or an airspace and with at most this
         many users is decided in the service process (well under a millisecond) instead of
         a solver process, once the planner's kernels are loaded there (a trial in a thread
-        while the service starts, before it answers); 0 (the default): always in a solver
-        process.  Less CPU per slot in all, but more on the event loop.
+        while the service starts, before it answers); default 32; 0: always in a solver
+        process.  A solver process's hop (pickling, two socket wakeups, its own CPU) costs
+        more than such a decision: in process, a slot takes about a millisecond less CPU
+        in all, a little more on the event loop.
     event_loop : str
         Issue 24: the event loop of ``skycast serve``: ``auto`` (uvloop when installed, as
         uvicorn chooses), ``asyncio`` or ``uvloop``.
@@ -169,7 +171,7 @@ class Settings(Limits):
     slot_timeout_s: float = Field(default=10.0, gt=0)
     plan_workers: int = Field(default=2, ge=1, le=64)
     slot_workers: int = Field(default=1, ge=1, le=64)
-    slot_inline_max_users: int = Field(default=0, ge=0, le=1000)
+    slot_inline_max_users: int = Field(default=32, ge=0, le=1000)
     slot_fast_path: bool = True
     db_group_commit: bool = True
     event_loop: str = Field(default="auto", pattern="^(auto|asyncio|uvloop)$")
