@@ -22,6 +22,9 @@ class MetricsMiddleware:
     def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
         self.app = app
         self.metrics = metrics
+        # Each label set's child, looked up once (``labels()`` costs tens of microseconds,
+        # on every request otherwise; issue 24).
+        self._observers: dict[tuple[str, str, str], Callable[[float], None]] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -41,9 +44,11 @@ class MetricsMiddleware:
         finally:
             route = scope.get("route")
             template = getattr(route, "path", None) or "unmatched"
-            self.metrics.request_seconds.labels(scope["method"], template, str(status)).observe(
-                time.perf_counter() - started
-            )
+            key = (scope["method"], template, str(status))
+            observe = self._observers.get(key)
+            if observe is None:
+                observe = self._observers[key] = self.metrics.request_seconds.labels(*key).observe
+            observe(time.perf_counter() - started)
 
 
 class BodyTooLarge(HTTPException):

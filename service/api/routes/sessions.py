@@ -164,13 +164,14 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
         await websocket.close(code=WS_CLOSE_NOT_FOUND)
         return
     counter = state.metrics.websocket_messages
+    ok, failed = counter.labels("ok"), counter.labels("error")  # looked up once per socket
     while True:
         try:
             text = await websocket.receive_text()
         except (WebSocketDisconnect, RuntimeError):
             return
         except KeyError:  # a binary frame: receive_text() finds no "text"
-            counter.labels("error").inc()
+            failed.inc()
             await websocket.send_json(
                 _error_message(
                     RequestValidationError(
@@ -183,11 +184,11 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
             update = _parse(text, state.settings.max_body_bytes)
             answer = await online.decide_slot(state, session_id, update)
         except Exception as exc:
-            counter.labels("error").inc()
+            failed.inc()
             await websocket.send_json(_error_message(exc))
             if isinstance(exc, NotFoundError):
                 await websocket.close(code=WS_CLOSE_NOT_FOUND)
                 return
             continue
-        counter.labels("ok").inc()
+        ok.inc()
         await websocket.send_json(answer)
