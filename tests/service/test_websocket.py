@@ -148,3 +148,21 @@ def test_query_token_never_reaches_the_log(server: ServerThread) -> None:
     assert any("stream" in line for line in collect.lines), collect.lines
     assert not any(TOKEN in line for line in collect.lines)
     assert any("token=***" in line for line in collect.lines)
+
+
+def test_messages_are_counted_by_outcome(tmp_path: Path) -> None:
+    """``skycast_websocket_messages_total{outcome}``: one per answered message, ok or error."""
+    thread = ServerThread(create_app(make_settings(tmp_path))).start()
+    try:
+        sid = _session(thread)
+        with connect(
+            _ws(thread, f"/v1/sessions/{sid}/stream"), additional_headers=AUTH, open_timeout=10
+        ) as ws:
+            for text in (json.dumps(slot_body(1)), "{not json", json.dumps(slot_body(2))):
+                ws.send(text)
+                ws.recv(timeout=15)
+        metrics = httpx.get(f"{thread.url}/metrics", headers=AUTH).text
+    finally:
+        thread.stop()
+    assert 'skycast_websocket_messages_total{outcome="ok"} 2.0' in metrics
+    assert 'skycast_websocket_messages_total{outcome="error"} 1.0' in metrics
