@@ -24,14 +24,15 @@ HOLD_MAX_S = 0.05
 class DeadlineGate:
     """The wall deadlines being decided in this process, from their read to their commit.
 
-    The MQTT fix writer holds off its next batch while one is (at most :data:`HOLD_MAX_S`):
+    The MQTT fix writer holds off its next batch while one is (at most ``hold_max_s``):
     a deadline's few milliseconds of work then neither share the interpreter with the
     writer's parsing nor wait for SQLite's write lock behind its transaction.  The fixes
     the decision uses are those stored by its read, as without the gate; the messages
     that arrive meanwhile are stored right after it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, hold_max_s: float = HOLD_MAX_S) -> None:
+        self.hold_max_s = hold_max_s
         self._deciding = 0
         self._idle = threading.Condition()
 
@@ -46,11 +47,13 @@ class DeadlineGate:
                 self._deciding -= 1
                 self._idle.notify_all()
 
-    def wait(self, max_s: float = HOLD_MAX_S) -> None:
-        """Return when no deadline is being decided, or after ``max_s``."""
+    def wait(self, max_s: float | None = None) -> None:
+        """Return when no deadline is being decided, or after ``max_s`` (default: the
+        gate's ``hold_max_s``)."""
         with self._idle:
             if self._deciding:
-                self._idle.wait_for(lambda: self._deciding == 0, max_s)
+                limit = self.hold_max_s if max_s is None else max_s
+                self._idle.wait_for(lambda: self._deciding == 0, limit)
 
 
 @dataclass

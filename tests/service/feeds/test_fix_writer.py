@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import random
 import threading
+import time
 from types import SimpleNamespace
 from typing import Any
 
@@ -14,7 +15,7 @@ import pytest
 from sqlalchemy import Engine
 
 from service.api import mqtt
-from service.api.feedstate import FeedStatus
+from service.api.feedstate import DeadlineGate, FeedStatus
 from service.api.metrics import Metrics
 from service.db import Repository
 from tests.service.db_helpers import NewDatabase, engines, new_database, open_engine
@@ -158,3 +159,42 @@ def test_a_full_queue_holds_the_listener_back_and_loses_nothing(
     ]
     assert waited and waited[0] > 0
     assert "skycast_feed_queue_messages 0.0" in metrics
+
+
+@pytest.mark.parametrize("new_database", ["sqlite"], indirect=True)
+def test_the_writer_holds_its_next_batch_while_a_wall_deadline_is_decided(
+    new_database: NewDatabase, engines: list[Engine]
+) -> None:
+    fixes, state = writer(new_database, engines, flush_s=0.0)
+    state.feeds.gate = DeadlineGate(hold_max_s=10.0)  # a long hold: not timing-sensitive
+    fixes.start()
+    try:
+        with state.feeds.gate.deciding():
+            fixes.put(*message(1, NOW, 48.1), NOW)
+            time.sleep(0.2)
+            assert state.repo.positions.latest(["u1/phone"]) == []
+        end = time.monotonic() + 10
+        while not state.repo.positions.latest(["u1/phone"]) and time.monotonic() < end:
+            time.sleep(0.005)
+        assert [f.lat_deg for f in state.repo.positions.latest(["u1/phone"])] == [48.1]
+    finally:
+        fixes.close()
+
+
+def test_a_deadline_gate_holds_for_at_most_its_longest_hold() -> None:
+    gate = DeadlineGate()
+    started = time.monotonic()
+    gate.wait(1.0)  # nothing decided: at once
+    assert time.monotonic() - started < 0.5
+    with gate.deciding():
+        started = time.monotonic()
+        gate.wait(0.05)  # a deadline that overruns does not stop the writer for long
+        assert 0.04 <= time.monotonic() - started < 0.5
+    released: list[float] = []
+    with gate.deciding():
+        waiter = threading.Thread(target=lambda: (gate.wait(5.0), released.append(1.0)))
+        waiter.start()
+        time.sleep(0.05)
+        assert released == []
+    waiter.join(5)
+    assert released == [1.0]
