@@ -400,6 +400,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "deadline_users_read": percentiles(selected),
         "deadline_fixes_in_hand": percentiles(in_hand),
         "deadline_decision_committed": percentiles(committed),
+        "deadline_decision_committed_each_ms": [round(1000.0 * v, 2) for v in committed],
         **{
             f"deadline_{name}": percentiles([p[name] for p in phases if name in p])
             for name in PHASES
@@ -471,6 +472,8 @@ def main() -> None:
             f"  {key:28s} p50 {f['p50_ms']} ms  p99 {f['p99_ms']} ms  max {f['max_ms']} ms"
             f"  (n={f['n']})"
         )
+    each = ", ".join(f"{v:g}" for v in result["deadline_decision_committed_each_ms"])
+    print(f"  each deadline's decision committed after it (ms, in slot order): {each}")
     m = result["messages"]
     print(
         f"  messages: published {m['published']}, delivered {m['delivered']}, stored "

@@ -145,7 +145,7 @@ class WallScheduler:
                 await asyncio.to_thread(repo.positions.finish, session_pk, self.owner)
                 continue
             if isinstance(step, Wait) and session_id not in self._kept:
-                await self._keep(session_id, record.config, config)
+                await self._keep(session_pk, session_id, record.config, config)
             if isinstance(step, Decide):
                 await self._decide(session_id, record.config, config, step)
                 step = config.clock(record.slots).step(step.slot, time.time())
@@ -210,15 +210,19 @@ class WallScheduler:
         self.state.metrics.wall_decisions.inc()
         self.state.metrics.wall_decision_late_seconds.observe(max(0.0, late_s))
 
-    async def _keep(self, session_id: str, stored: dict[str, Any], config: ClockConfig) -> None:
-        """A session this replica now decides, on the fast path: its roster's fixes read
-        and the solver's kernels loaded here, well before its deadline."""
+    async def _keep(
+        self, session_pk: int, session_id: str, stored: dict[str, Any], config: ClockConfig
+    ) -> None:
+        """A session this replica now decides, on the fast path: its roster's fixes read,
+        the solver's kernels loaded here and the commit's statements compiled, well before
+        its deadline."""
         if not self._fast(session_id, stored, config):
             return
         groups = [str(g["name"]) for g in stored["groups"]]
         kept = RosterFixes(config, groups)
-        await asyncio.to_thread(wallslot.warm, stored, len(groups))
+        await asyncio.to_thread(wallslot.warm, stored, kept)
         await asyncio.to_thread(wallslot.refresh, self.state, kept)
+        await asyncio.to_thread(self.state.repo.positions.warm_wall_decision, session_pk)
         self._kept[session_id] = kept
 
     def _fast(self, session_id: str, stored: dict[str, Any], config: ClockConfig) -> bool:

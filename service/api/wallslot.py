@@ -87,13 +87,14 @@ def refresh(state: AppState, kept: RosterFixes) -> None:
     kept.update(fixes, cursor)
 
 
-def warm(config: dict[str, Any], groups: int) -> None:
+def warm(config: dict[str, Any], kept: RosterFixes) -> None:
     """Load the solver's kernels in this process (once; the first decision here would pay
-    it at its deadline): a decision of one user per group, its answer dropped."""
+    it at its deadline): a decision with as many users as the roster, at the origin, its
+    answer dropped."""
     if _WARMED.is_set():
         return
     _WARMED.set()
-    users = [np.zeros((1, 2)) for _ in range(groups)]
+    users = [np.zeros((kept.group_of.count(k), 2)) for k in range(len(kept.groups))]
     payload = online.single_payload(config, 1, None, users)
     try:
         decide_slot(payload)
@@ -108,8 +109,9 @@ def decide_at(state: AppState, kept: RosterFixes, prepared: Prepared) -> Handed:
     """Blocking, in the scheduler's thread: keep the fixes fresh up to the deadline, then
     read what changed, select, decide and commit (see the module's docstring)."""
     deadline_s = prepared.deadline_s
-    warm(prepared.config, len(kept.groups))  # done already unless kept just now
+    warm(prepared.config, kept)  # done already unless kept just now
     refresh(state, kept)
+    state.repo.positions.checkpoint()  # not on the deadline's commit
     while (left := deadline_s - time.time()) > REFRESH_LEAD_S:
         time.sleep(min(left - REFRESH_LEAD_S, REFRESH_EVERY_S))
         refresh(state, kept)

@@ -264,7 +264,7 @@ class PositionStore(Store):
             ]
 
     def add_wall_decision(
-        self, session_pk: int, body_json: str, record: DecisionRecord
+        self, session_pk: int, body_json: str, record: DecisionRecord, warm_only: bool = False
     ) -> bool | None:
         """Commit a wall slot's decision whose body is JSON text already (issue 23's fast
         path, :mod:`service.api.wallslot`: the body's positions are serialised once, for
@@ -272,7 +272,8 @@ class PositionStore(Store):
         stored), None the slot was decided already (another replica's).
 
         As :meth:`service.db.repository.Repository.add_decision`: the insert first (it
-        takes SQLite's write lock), then the session's status, in one transaction.
+        takes SQLite's write lock), then the session's status, in one transaction
+        (``warm_only``: then rolled back, see :meth:`warm_wall_decision`).
         """
         values = {
             "session_pk": session_pk,
@@ -293,13 +294,33 @@ class PositionStore(Store):
                 connection = s.connection()
                 connection.execute(_wall_insert(connection.dialect.name), values)
                 status = connection.execute(_STATUS, {"pk": session_pk}).scalar()
-                if status != "active":
+                if status != "active" or warm_only:
                     raise _Ended
         except IntegrityError:
             return None
         except _Ended:
             return False
         return True
+
+    def warm_wall_decision(self, session_pk: int) -> None:
+        """:meth:`add_wall_decision` of a slot 0 rolled back: its statements compiled and
+        cached before the first deadline (the first compile costs milliseconds)."""
+        record = DecisionRecord(0, "0" * 64, [0.0, 0.0], [0.0], [0.0], 0.0, 0.0, 0.0)
+        self.add_wall_decision(session_pk, "{}", record, warm_only=True)
+
+    def checkpoint(self) -> None:
+        """SQLite: copy the write-ahead log into the database now (``PASSIVE``: waits for
+        no one), so that the next commits restart a short log; PostgreSQL: nothing.
+
+        A wall deadline's scheduler calls it a quarter second ahead: SQLite checkpoints
+        on the commit that takes the log past 1,000 pages (about a second of 1,000 users'
+        fixes here), two file syncs that would otherwise land, now and then, on the
+        deadline's own commit.
+        """
+        with self._tx() as s:
+            connection = s.connection()
+            if connection.dialect.name == "sqlite":
+                connection.exec_driver_sql("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
 
     # -- wall clocks -------------------------------------------------------------
     def add_clock(self, s: Session, session_pk: int, session_id: str) -> None:
