@@ -123,7 +123,10 @@ class WallScheduler:
         """One pass: renew leases, decide what is due; when to pass again (UNIX s)."""
         repo = self.state.repo
         wake = now_s + self.poll_s
-        for session_pk, session_id in await asyncio.to_thread(repo.positions.open_clocks):
+        clocks = await asyncio.to_thread(repo.positions.open_clocks)
+        for gone in set(self._kept) - {session_id for _, session_id in clocks}:
+            del self._kept[gone]  # finished, or ended (by any replica)
+        for session_pk, session_id in clocks:
             record = await asyncio.to_thread(repo.get_session, session_id)
             if record is None or record.status != "active" or "clock" not in record.config:
                 continue

@@ -197,6 +197,8 @@ def test_a_fast_wall_slot_is_stored_as_the_general_path_would_store_it(tmp_path:
         assert wait_until(lambda: _complete(api, sid), timeout_s=30, step_s=0.2)
         phases = api.app.state.wall_scheduler.phases_s
         assert len(phases) == 3 and all("commit" in p for p in phases)  # the fast path
+        scheduler = api.app.state.wall_scheduler
+        assert wait_until(lambda: sid not in scheduler._kept, 5)  # let go once complete
         repo = api.app.state.skycast.repo
         stored = repo.decisions_after(repo.get_session(sid).pk, 0)
         # The same body decides the same slot on a client session of the same config.
