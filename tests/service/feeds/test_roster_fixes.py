@@ -189,8 +189,11 @@ def _complete(client: AsgiClient, sid: str) -> bool:
     return bool(client.get(f"/v1/sessions/{sid}").json()["status"] == "complete")
 
 
-def test_a_fast_wall_slot_is_stored_as_the_general_path_would_store_it(tmp_path: Path) -> None:
-    settings = make_settings(tmp_path, clock_poll_s=0.05)
+@pytest.mark.parametrize("new_database", BACKENDS, indirect=True)
+def test_a_fast_wall_slot_is_stored_as_the_general_path_would_store_it(
+    tmp_path: Path, new_database: NewDatabase
+) -> None:
+    settings = make_settings(tmp_path, clock_poll_s=0.05, database_url=new_database())
     with contextlib.closing(AsgiClient(settings, headers=AUTH)) as api:
         body = wall_session(slots=3)
         sid = api.post("/v1/sessions", json=body).json()["id"]
