@@ -13,6 +13,7 @@ Exactly one decision per slot is kept by the decisions' own unique ``(session, s
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,10 +39,11 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
-from service.db.base import Store, db_now, db_now_minus
+from service.db.base import Store, Transactions, db_now, db_now_minus
 from service.db.models import Base, DecisionRow, SessionRow, utcnow
 from service.db.records import DecisionRecord
 from service.feeds.clock import StoredFix
@@ -129,6 +131,12 @@ def _stored(row: Any) -> StoredFix:
 
 class PositionStore(Store):
     """Blocking access to the fixes and the wall-session leases (one transaction per call)."""
+
+    def __init__(self, tx: Transactions) -> None:
+        super().__init__(tx)
+        self._wall_lock = threading.Lock()
+        self._wall: Connection | None = None  # SQLite: the wall decisions' own connection
+        self._wall_engine: Engine | None = None  # SQLite: its engine (None: not seen yet)
 
     def add_fixes(self, fixes: Sequence[tuple[Fix, float]]) -> int:
         """Store ``(fix, received_s)`` pairs: history rows, and each user's latest fix
@@ -289,18 +297,60 @@ class PositionStore(Store):
             "kinematics": record.stored_kinematics(),
             "decided_at": utcnow(),
         }
+        if self._wall_engine is not None:  # SQLite, seen before
+            return self._add_wall_sqlite(self._wall_engine, session_pk, values, warm_only)
         try:
             with self._tx() as s:
                 connection = s.connection()
-                connection.execute(_wall_insert(connection.dialect.name), values)
-                status = connection.execute(_STATUS, {"pk": session_pk}).scalar()
-                if status != "active" or warm_only:
-                    raise _Ended
+                if connection.dialect.name == "sqlite":
+                    # Not in this pooled connection: on the wall decisions' own, which
+                    # never checkpoints (below).
+                    self._wall_engine = connection.engine
+                else:
+                    self._insert_wall(connection, session_pk, values, warm_only)
         except IntegrityError:
             return None
         except _Ended:
             return False
+        if self._wall_engine is not None:
+            return self._add_wall_sqlite(self._wall_engine, session_pk, values, warm_only)
         return True
+
+    def _add_wall_sqlite(
+        self, engine: Engine, session_pk: int, values: dict[str, Any], warm_only: bool
+    ) -> bool | None:
+        """SQLite checkpoints its write-ahead log on the commit that takes it past 1,000
+        pages, whichever connection commits: two file syncs and megabytes of copying, now
+        and then on a deadline's commit.  The wall decisions commit on a connection of
+        their own with ``wal_autocheckpoint`` 0, so the feed's writes checkpoint instead
+        (and :meth:`checkpoint` before a deadline)."""
+        with self._wall_lock:
+            if self._wall is None:
+                self._wall = engine.connect()
+                self._wall.exec_driver_sql("PRAGMA wal_autocheckpoint=0")
+                self._wall.commit()  # the statement's autobegun transaction
+            connection = self._wall
+            try:
+                with connection.begin():
+                    self._insert_wall(connection, session_pk, values, warm_only)
+            except IntegrityError:
+                return None
+            except _Ended:
+                return False
+            except Exception:
+                self._wall = None  # a broken connection: a new one next time
+                connection.invalidate()
+                raise
+        return True
+
+    @staticmethod
+    def _insert_wall(
+        connection: Connection, session_pk: int, values: dict[str, Any], warm_only: bool
+    ) -> None:
+        connection.execute(_wall_insert(connection.dialect.name), values)
+        status = connection.execute(_STATUS, {"pk": session_pk}).scalar()
+        if status != "active" or warm_only:
+            raise _Ended
 
     def warm_wall_decision(self, session_pk: int) -> None:
         """:meth:`add_wall_decision` of a slot 0 rolled back: its statements compiled and
