@@ -11,7 +11,9 @@ post their slots over HTTP, half over their WebSocket stream.
   checks: every session's history holds each slot exactly once, every answer a client
   got is in it (nothing lost), no 5xx (connection resets at the kill are counted apart).
 * **saturation**: closed-loop clients (each sends its next slot as soon as its answer
-  comes), for each of ``--closed`` (10, 50, 100, 200) sessions: slots per second, p99.
+  comes), for each of ``--closed`` (10, 50, 100, 200) sessions: slots per second, p99;
+  against every replica (the one killed in the paced run is started again first, as the
+  service manager restarts it).
 
 Each figure line also prints the replicas' CPU per decided slot (from /proc): the service
 process, its main thread (the event loop) apart, and its solver workers; and their database
@@ -591,7 +593,14 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
                 out["paced"] = tally
                 out["problems"] = await check(load, clients, int(args.duration))
             out["closed"] = {}
-            live = Load([r for r in replicas if r.alive], http, db)
+            # The replica killed in the paced run is started again, as the service manager
+            # does (deploy/skycast.service: Restart=), so that the saturation measures the
+            # deployment of ``count`` replicas, not the one left after the kill.
+            for r in replicas if args.closed else ():
+                if not r.alive:
+                    r.start()
+            live = Load(replicas, http, db)
+            out["closed_replicas"] = len(replicas)
             if args.closed:  # warm: connections, caches, a first trial of in-process slots
                 await closed_loop(live, 10, 3.0)
             if profile and replicas[0].alive:
@@ -635,6 +644,9 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> bool:
         verdict = "every slot exactly once, nothing lost" if not problems else problems[:5]
         print(f"    checks: {verdict}; 5xx: {server_errors or 'none'}")
         ok = not problems and not server_errors
+    if out["closed"]:
+        print(f"  closed loops against {out['closed_replicas']} replica(s)"
+              " (the one killed in the paced run started again):")  # fmt: skip
     for n, c in out["closed"].items():
         print(f"  closed loop {n:4d} sessions: {c.rate:7.1f} slots/s, p99 {1e3 * c.p99_s:7.1f} ms,"
               f" errors {c.errors}; {c.cpu.per_slot_ms(c.decided)}")  # fmt: skip
