@@ -283,20 +283,7 @@ class PositionStore(Store):
         takes SQLite's write lock), then the session's status, in one transaction
         (``warm_only``: then rolled back, see :meth:`warm_wall_decision`).
         """
-        values = {
-            "session_pk": session_pk,
-            "slot": record.slot,
-            "body_sha256": record.body_sha256,
-            "body_json": body_json,
-            "breaking_point_m": record.breaking_point_m,
-            "power_w": record.power_w,
-            "rates_bps_hz": record.rates_bps_hz,
-            "slot_rate_bps_hz": record.slot_rate_bps_hz,
-            "total_rate_bps_hz": record.total_rate_bps_hz,
-            "end_miss_m": record.end_miss_m,
-            "kinematics": record.stored_kinematics(),
-            "decided_at": utcnow(),
-        }
+        values = {**record.row_values(session_pk, utcnow()), "body_json": body_json}
         if self._wall_engine is not None:  # SQLite, seen before
             return self._add_wall_sqlite(self._wall_engine, session_pk, values, warm_only)
         try:

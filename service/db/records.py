@@ -62,6 +62,23 @@ class DecisionRecord:
         """The ``kinematics`` column's value."""
         return {"fleet": self.fleet} if self.fleet is not None else self.kinematics
 
+    def row_values(self, session_pk: int, decided_at: Any) -> dict[str, Any]:
+        """The ``session_slots`` row's columns but the body (``body``, or ``body_json``
+        where the body is JSON text already), as every writer of a decision stores them."""
+        return {
+            "session_pk": session_pk,
+            "slot": self.slot,
+            "body_sha256": self.body_sha256,
+            "breaking_point_m": self.breaking_point_m,
+            "power_w": self.power_w,
+            "rates_bps_hz": self.rates_bps_hz,
+            "slot_rate_bps_hz": self.slot_rate_bps_hz,
+            "total_rate_bps_hz": self.total_rate_bps_hz,
+            "end_miss_m": self.end_miss_m,
+            "kinematics": self.stored_kinematics(),
+            "decided_at": decided_at,
+        }
+
 
 @dataclass(frozen=True)
 class UploadRecord:

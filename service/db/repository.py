@@ -245,20 +245,7 @@ _DECISION_EXISTS = select(_DECISIONS_TABLE.c.pk).where(
 def _decision_values(
     session_pk: int, body: dict[str, Any], record: DecisionRecord, now: Any
 ) -> dict[str, Any]:
-    return {
-        "session_pk": session_pk,
-        "slot": record.slot,
-        "body_sha256": record.body_sha256,
-        "body": body,
-        "breaking_point_m": record.breaking_point_m,
-        "power_w": record.power_w,
-        "rates_bps_hz": record.rates_bps_hz,
-        "slot_rate_bps_hz": record.slot_rate_bps_hz,
-        "total_rate_bps_hz": record.total_rate_bps_hz,
-        "end_miss_m": record.end_miss_m,
-        "kinematics": record.stored_kinematics(),
-        "decided_at": now,
-    }
+    return {**record.row_values(session_pk, now), "body": body}
 
 
 def _json_time(value: Any) -> str:
