@@ -596,11 +596,9 @@ async def run_backend(backend: str, args: argparse.Namespace, old: bool = False)
             # The replica killed in the paced run is started again, as the service manager
             # does (deploy/skycast.service: Restart=), so that the saturation measures the
             # deployment of ``count`` replicas, not the one left after the kill.
-            for r in replicas if args.closed else ():
-                if not r.alive:
-                    r.start()
+            restarted = [r.start() for r in replicas if args.closed and not r.alive]
             live = Load(replicas, http, db)
-            out["closed_replicas"] = len(replicas)
+            out["closed_replicas"] = (len(replicas), len(restarted))
             if args.closed:  # warm: connections, caches, a first trial of in-process slots
                 await closed_loop(live, 10, 3.0)
             if profile and replicas[0].alive:
@@ -645,8 +643,9 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> bool:
         print(f"    checks: {verdict}; 5xx: {server_errors or 'none'}")
         ok = not problems and not server_errors
     if out["closed"]:
-        print(f"  closed loops against {out['closed_replicas']} replica(s)"
-              " (the one killed in the paced run started again):")  # fmt: skip
+        count, restarted = out["closed_replicas"]
+        again = f", {restarted} killed in the paced run started again" if restarted else ""
+        print(f"  closed loops against {count} replica(s){again}:")
     for n, c in out["closed"].items():
         print(f"  closed loop {n:4d} sessions: {c.rate:7.1f} slots/s, p99 {1e3 * c.p99_s:7.1f} ms,"
               f" errors {c.errors}; {c.cpu.per_slot_ms(c.decided)}")  # fmt: skip
