@@ -466,6 +466,11 @@ def kernel(func: F) -> F:
     """
     entry = Kernel(func)
     _KERNELS[entry.name] = entry
-    if _Numba.ready:  # pragma: no cover - a kernel module imported after the rest
+    if _Numba.ready:  # a kernel module imported after numba was materialised
         _make_dispatcher(entry)
+        if entry.native is None:
+            # The name this returns is the module's global, which the module's other
+            # kernels call in nopython code: the dispatcher, as _make_dispatchers binds
+            # the globals of the modules imported before (a Kernel there cannot be typed).
+            return cast(F, entry.dispatcher)
     return cast(F, entry)

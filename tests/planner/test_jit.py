@@ -76,3 +76,38 @@ def test_the_pure_path_plans_the_example_as_the_kernels_do() -> None:
         _jit.set_enabled(previous)
     assert twin["total_rate_bps_hz"] == pytest.approx(compiled["total_rate_bps_hz"], rel=1e-9)
     assert twin["upper_bound_bps_hz"] == pytest.approx(compiled["upper_bound_bps_hz"], rel=1e-9)
+
+
+#: A fresh process: numba is materialised by a kernel of one module, then a kernel module
+#: imported only afterwards (the airspace's, as a plan with an airspace imports it) must
+#: compile its kernels that call its other kernels (``_segments_allowed_loop`` calls
+#: ``_scale``), from an empty cache.
+_LATE_MODULE = r"""
+import sys
+import numpy as np
+from planner import _jit
+from planner.lattice import _kernels as lattice
+assert "planner.airspace._kernels" not in sys.modules
+lattice._first_max(np.array([1.0, 3.0, 2.0]))  # a numba kernel: materialises numba
+assert _jit.loaded()
+from planner.airspace import _kernels as airspace
+assert not isinstance(airspace._scale, _jit.Kernel), airspace._scale
+a = np.array([[0.0, 0.0]]); b = np.array([[10.0, 0.0]])
+ok = airspace._segments_allowed_loop(
+    a, b, np.array([[5.0, 0.0]]), np.array([1.0]), np.empty((0, 4)), np.empty((0, 4)),
+    np.zeros(1, dtype=np.intp), np.empty((0, 4)), 1.0, 1e-9,
+)
+print(bool(ok[0]))
+"""
+
+
+def test_a_kernel_module_imported_after_numba_compiles_its_kernels_calls(
+    tmp_path: Path,
+) -> None:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "SKYCAST_JIT": "1"}
+    done = subprocess.run(
+        [sys.executable, "-c", _LATE_MODULE], capture_output=True, text=True, env=env,
+        timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "False"  # the segment crosses the disk at (5, 0)
