@@ -37,6 +37,7 @@ Groups with no user (gain 0) get no power, no rate and no requirement.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -64,11 +65,35 @@ class PowerAllocation:
 def _sorted(gains: FloatArray, min_rate: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
     """Gains and requirements sorted strongest first; also the sorting indices."""
     order = np.argsort(-gains, axis=-1, kind="stable")
-    a = np.take_along_axis(gains, order, axis=-1)
-    c = np.take_along_axis(np.broadcast_to(min_rate, gains.shape), order, axis=-1)
+    if gains.ndim == 2 and min_rate.shape == gains.shape[-1:]:
+        # A trajectory's slots with one rate per group, the common case: the same gathers
+        # as take_along_axis's, without its index set-up (numpy calls dominate at this size).
+        a = gains[_row_index(len(gains)), order]
+        c = min_rate[order]
+    else:
+        a = np.take_along_axis(gains, order, axis=-1)
+        c = np.take_along_axis(np.broadcast_to(min_rate, gains.shape), order, axis=-1)
     # An empty group (gain 0) has nobody to serve: no requirement.
     c = np.where(a > 0.0, c, 0.0)
     return a, c, order
+
+
+@functools.lru_cache(maxsize=64)
+def _row_index(rows: int) -> IntArray:
+    """``arange(rows)[:, None]``, the row index of a gather along the last axis (read-only)."""
+    index = np.arange(rows)[:, None]
+    index.setflags(write=False)
+    return index
+
+
+def _put_sorted(sorted_values: FloatArray, order: IntArray) -> FloatArray:
+    """``sorted_values`` put back in group order: ``np.put_along_axis(out, order, ...)``."""
+    out = np.empty_like(sorted_values)
+    if sorted_values.ndim == 2:
+        out[_row_index(len(out)), order] = sorted_values
+    else:
+        np.put_along_axis(out, order, sorted_values, axis=-1)
+    return out
 
 
 def _safe_inverse(a: FloatArray) -> FloatArray:
@@ -100,14 +125,15 @@ def optimal_power(
         )
     strongest_needs = (2.0 ** c[..., 0] - 1.0) * inv_a[..., 0]
     feasible = (cumulative[..., 0] >= strongest_needs) & (cumulative[..., 0] >= 0.0)
-    sorted_power = np.diff(cumulative, axis=-1, prepend=0.0)
+    # np.diff(cumulative, prepend=0.0), whose first difference is cumulative[..., 0] - 0.0
+    sorted_power = np.empty_like(cumulative)
+    sorted_power[..., 0] = cumulative[..., 0]
+    np.subtract(cumulative[..., 1:], cumulative[..., :-1], out=sorted_power[..., 1:])
     sorted_power = np.where(a > 0.0, np.maximum(sorted_power, 0.0), 0.0)
     # Telescoping differences can round a hair above the budget; take it from the strongest.
     excess = np.maximum(sorted_power.sum(axis=-1) - max_power_w, 0.0)
     sorted_power[..., 0] = np.maximum(sorted_power[..., 0] - excess, 0.0)
-    power = np.empty_like(sorted_power)
-    np.put_along_axis(power, order, sorted_power, axis=-1)
-    power = np.where(feasible[..., None], power, 0.0)
+    power = np.where(feasible[..., None], _put_sorted(sorted_power, order), 0.0)
     with np.errstate(invalid="ignore"):
         value = c[..., 1:].sum(axis=-1) + np.log2(
             1.0 + a[..., 0] * np.maximum(cumulative[..., 0], 0.0)

@@ -152,3 +152,23 @@ def test_point_power_is_optimal_power_to_the_bit() -> None:
         assert np.array_equal(np.signbit(power), np.signbit(reference.power_w))
         feasible += ok
     assert 400 < feasible < 3600  # both outcomes exercised
+
+
+def test_slot_rows_power_is_the_general_layouts_to_the_bit() -> None:
+    """A trajectory's ``(N, G)`` gains with ``(G,)`` rates (gathered by row index) get the
+    same powers, values and signs of zero as the same slots laid out ``(1, N, G)``."""
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        n_groups = int(rng.integers(1, 7))
+        gains = 10.0 ** rng.uniform(-4, 1, (int(rng.integers(1, 12)), n_groups))
+        gains[rng.random(gains.shape) < 0.15] = 0.0  # empty groups
+        if n_groups > 1:
+            gains[rng.random(len(gains)) < 0.2, 1] = gains[0, 0]  # ties in the SIC order
+        rates = rng.choice([0.0, 0.1, 0.5, 2.0, rng.uniform(0, 3)], size=n_groups)
+        budget = float(10.0 ** rng.uniform(-2, 1))
+        rows = optimal_power(gains, rates, budget)
+        general = optimal_power(gains[None], np.broadcast_to(rates, gains.shape), budget)
+        np.testing.assert_array_equal(rows.power_w, general.power_w[0])
+        assert np.array_equal(np.signbit(rows.power_w), np.signbit(general.power_w[0]))
+        np.testing.assert_array_equal(rows.value_bps_hz, general.value_bps_hz[0])
+        np.testing.assert_array_equal(rows.feasible, general.feasible[0])
