@@ -158,20 +158,22 @@ def within_energy_budget(problem: Problem, q: FloatArray) -> bool:
 
 def is_feasible(problem: Problem, q: FloatArray, power_w: FloatArray, rates: FloatArray) -> bool:
     """All constraints of eq. ``optimizationproblemmain`` hold (rates in bit/s/Hz)."""
-    if q.shape != (problem.slots + 1, 2) or not np.all(np.isfinite(q)):
+    # Array methods rather than np.all / np.any / np.array_equal: the same tests, without
+    # the wrappers' cost, which on these small arrays is most of the time (every ASM trial).
+    if q.shape != (problem.slots + 1, 2) or not np.isfinite(q).all():
         return False
-    if not (np.array_equal(q[0], problem.start_m) and np.array_equal(q[-1], problem.end_m)):
+    if not ((q[0] == problem.start_m).all() and (q[-1] == problem.end_m).all()):
         return False
-    if np.any(segment_lengths(q) > problem.max_step_m * (1.0 + DISTANCE_RTOL)):
+    if (segment_lengths(q) > problem.max_step_m * (1.0 + DISTANCE_RTOL)).any():
         return False
     if not within_energy_budget(problem, q):  # issue 12
         return False
-    if np.any(power_w < 0.0) or np.any(
+    if (power_w < 0.0).any() or (
         power_w.sum(axis=1) > problem.max_power_w * (1.0 + POWER_RTOL)
-    ):
+    ).any():
         return False
     required = np.where(problem.present, problem.min_rate_bps_hz, 0.0)
-    return bool(np.all(rates >= required - RATE_ATOL_BPS_HZ))
+    return bool((rates >= required - RATE_ATOL_BPS_HZ).all())
 
 
 def straight_line(problem: Problem) -> FloatArray:

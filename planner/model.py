@@ -179,4 +179,8 @@ def rates_bps_hz(gains: FloatArray, power_w: FloatArray) -> FloatArray:
 
 def segment_lengths(breaking_points_m: FloatArray) -> FloatArray:
     r""":math:`\lVert q[n] - q[n-1] \rVert`, n = 1..N (eq. ``speed``)."""
-    return np.asarray(np.linalg.norm(np.diff(breaking_points_m, axis=0), axis=-1))
+    # np.linalg.norm(np.diff(q, axis=0), axis=-1), which is sqrt(add.reduce(d * d, -1)): over
+    # two coordinates that sum is dx^2 + dy^2 in any order, so the same floats, in fewer calls.
+    d = breaking_points_m[1:] - breaking_points_m[:-1]
+    d *= d
+    return np.sqrt(d[..., 0] + d[..., 1])

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planner.model import interference, normalised_gains, rates_bps_hz
+from planner.model import interference, normalised_gains, rates_bps_hz, segment_lengths
 from planner.power import (
     groups_short_of_power,
     max_common_rate,
@@ -172,3 +172,12 @@ def test_slot_rows_power_is_the_general_layouts_to_the_bit() -> None:
         assert np.array_equal(np.signbit(rows.power_w), np.signbit(general.power_w[0]))
         np.testing.assert_array_equal(rows.value_bps_hz, general.value_bps_hz[0])
         np.testing.assert_array_equal(rows.feasible, general.feasible[0])
+
+
+def test_segment_lengths_are_the_norms_of_the_moves_to_the_bit() -> None:
+    rng = np.random.default_rng(2)
+    q = rng.normal(0.0, 10.0 ** rng.uniform(-6, 4, (200, 1)), (200, 2))
+    q[5] = q[4]  # a move of zero
+    q[9, 0] = q[8, 0] = -0.0
+    expected = np.linalg.norm(np.diff(q, axis=0), axis=-1)
+    np.testing.assert_array_equal(segment_lengths(q), expected)
