@@ -135,9 +135,22 @@ def _cell_scores(
 
 
 def _point_dist(centre: FloatArray, half: float, point: FloatArray) -> FloatArray:
-    """Distance from every cell to a point."""
-    g = np.maximum(np.abs(centre - point) - half, 0.0)
-    return np.asarray(np.sqrt((g * g).sum(axis=-1)))
+    """Distance from every cell to a point.
+
+    Per coordinate: ``sqrt((g * g).sum(axis=-1))`` of the gaps ``g``, whose sum over two
+    coordinates is ``gx^2 + gy^2`` in any order (the same floats), without numpy's slow
+    reduction along a short last axis.
+    """
+    gx = np.abs(centre[:, 0] - point[0])
+    gx -= half
+    np.maximum(gx, 0.0, out=gx)
+    gx *= gx
+    gy = np.abs(centre[:, 1] - point[1])
+    gy -= half
+    np.maximum(gy, 0.0, out=gy)
+    gy *= gy
+    gx += gy
+    return np.asarray(np.sqrt(gx))
 
 
 def best_within(

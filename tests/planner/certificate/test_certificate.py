@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from planner import plan, problem_from_request
 from planner.certificate.bounds import upper_bound
-from planner.certificate.certify import best_within, path_upper_bound
+from planner.certificate.certify import _point_dist, best_within, path_upper_bound
 from planner.evaluation import values_at
 from planner.lattice.grid import search_box
 from planner.problem import Problem
@@ -147,3 +147,14 @@ def test_best_within_equals_brute_force_over_grid_cells(
     within = (gap**2).sum(axis=-1) <= reach * reach
     expected = np.where(within, value[None], -np.inf).max(axis=1, initial=-np.inf)
     np.testing.assert_array_equal(got, expected)
+
+
+def test_point_dist_is_the_norm_of_the_gaps_to_the_bit() -> None:
+    """Cells' distances to a point, per coordinate, are the norm of the gap vectors."""
+    rng = np.random.default_rng(3)
+    centre = rng.normal(0.0, 30.0, (500, 2))
+    centre[:10] = [-40.0, 0.0]  # cells on the point
+    for half in (0.0, 0.7, 25.0):
+        gap = np.maximum(np.abs(centre - np.array([-40.0, 0.0])) - half, 0.0)
+        expected = np.sqrt((gap * gap).sum(axis=-1))
+        np.testing.assert_array_equal(_point_dist(centre, half, np.array([-40.0, 0.0])), expected)
