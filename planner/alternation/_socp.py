@@ -43,6 +43,7 @@ from planner.model import (
     FloatArray,
     IntArray,
     normalised_gains,
+    segment_lengths,
     sic_stronger,
     worst_sq_range,
 )
@@ -157,7 +158,8 @@ def socp_trajectory_step(
 
     # The users that can be their group's worst within reach (planner.alternation._worst_users).
     exists = np.ones((len(rows_n), n_users), dtype=bool)
-    exists[:, 1:] = np.any(users_m[rows_n, rows_g, 1:] != users_m[rows_n, rows_g, :1], axis=-1)
+    row_users = users_m[rows_n, rows_g]
+    exists[:, 1:] = (row_users[:, 1:] != row_users[:, :1]).any(axis=-1)
     # Without a trust region, q[n] stays within n S_max of q[0] and (N - n) S_max of q[N].
     slot = (rows_n + 1).astype(np.float64)
     lens = None
@@ -168,9 +170,7 @@ def socp_trajectory_step(
             np.repeat(q0[-1:], len(rows_n), axis=0),
             (n_slots - slot) * max_step_m,
         )
-    wanted = worst_candidates(
-        users_m[rows_n, rows_g], q0[1:-1][rows_n], exists, trust_radius_m, lens
-    )
+    wanted = worst_candidates(row_users, q0[1:-1][rows_n], exists, trust_radius_m, lens)
     single = (wanted.sum(axis=1) == 1) & SINGLE_ROWS_AS_QUADRATICS
     n_l = int((~single).sum())
     l_col = np.full(len(rows_n), -1)
@@ -195,7 +195,7 @@ def socp_trajectory_step(
     # Objective.  A row with one candidate has L = H^2 + ||k x - r||^2 at the optimum
     # (w >= 0 pushes L down onto its only cone), so c L is written as that quadratic
     # in x: c (h2 + |r|^2) - 2 c k r . x + c k^2 |x|^2 (the constant dropped).
-    r_single = (users_m[rows_n, rows_g, np.argmax(wanted, axis=1)] - q0[1:-1][rows_n]) / unit
+    r_single = (row_users[np.arange(len(rows_n)), wanted.argmax(axis=1)] - q0[1:-1][rows_n]) / unit
     s_n = rows_n[single]
     c_s = c_row[single]
     curv = np.bincount(s_n, weights=2.0 * c_s * k_move**2, minlength=n_slots - 1)
@@ -313,7 +313,7 @@ def socp_trajectory_step(
     )
     q = q0.copy()
     q[1:-1] += x[:n_q].reshape(-1, 2) * scale
-    if np.any(np.linalg.norm(np.diff(q, axis=0), axis=1) > max_step_m):
+    if (segment_lengths(q) > max_step_m).any():  # np.linalg.norm(np.diff(q)), to the bit
         # A solution of reduced accuracy may overstep the limit by a hair: pull it back.
         q = project_to_speed_limit(q, max_step_m)
     elif kinematic is not None and (sink := _step_velocities().get()) is not None:
