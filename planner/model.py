@@ -177,10 +177,18 @@ def rates_bps_hz(gains: FloatArray, power_w: FloatArray) -> FloatArray:
     return np.log2(1.0 + power_w * gains / (interference(gains, power_w) + 1.0))
 
 
+def planar_norm(vectors: FloatArray) -> FloatArray:
+    """``np.linalg.norm(vectors, axis=-1)`` of planar vectors ``(..., 2)``, the same floats.
+
+    numpy's norm is ``sqrt(add.reduce(v * v, axis=-1))``, and a sum of two terms is
+    ``x^2 + y^2`` whatever the order; written per coordinate it skips numpy's slow
+    reduction along a short last axis (on a search's lattice about four times faster).
+    """
+    x = vectors[..., 0] * vectors[..., 0]
+    x += vectors[..., 1] * vectors[..., 1]
+    return np.asarray(np.sqrt(x))
+
+
 def segment_lengths(breaking_points_m: FloatArray) -> FloatArray:
     r""":math:`\lVert q[n] - q[n-1] \rVert`, n = 1..N (eq. ``speed``)."""
-    # np.linalg.norm(np.diff(q, axis=0), axis=-1), which is sqrt(add.reduce(d * d, -1)): over
-    # two coordinates that sum is dx^2 + dy^2 in any order, so the same floats, in fewer calls.
-    d = breaking_points_m[1:] - breaking_points_m[:-1]
-    d *= d
-    return np.sqrt(d[..., 0] + d[..., 1])
+    return planar_norm(breaking_points_m[1:] - breaking_points_m[:-1])

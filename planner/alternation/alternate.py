@@ -37,7 +37,7 @@ from planner.alternation._energy_cone import EnergyBudget
 from planner.alternation._socp import socp_trajectory_step
 from planner.errors import PlannerError, SolverFailed
 from planner.evaluation import Evaluation, evaluate, trajectory_gains
-from planner.model import FloatArray, IntArray
+from planner.model import FloatArray, IntArray, planar_norm
 from planner.power import QOS_MARGIN_BPS_HZ, max_common_rate, min_total_power, optimal_power
 from planner.problem import Problem
 
@@ -93,7 +93,7 @@ class Rival:
         deficit = self.total_bps_hz - value
         if deficit > RIVAL_REL * abs(self.total_bps_hz) or deficit > RIVAL_GAINS * gain:
             return True
-        near = float(np.linalg.norm(q - self.path_m, axis=1).max()) <= self.radius_m
+        near = float(planar_norm(q - self.path_m).max()) <= self.radius_m
         return deficit >= 0.0 and near
 
 

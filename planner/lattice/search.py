@@ -45,7 +45,7 @@ from planner.lattice.grid import (
     plan_lattice,
     search_box,
 )
-from planner.model import BoolArray, FloatArray, IntArray
+from planner.model import BoolArray, FloatArray, IntArray, planar_norm
 from planner.power import slot_scorer
 from planner.problem import Problem
 
@@ -92,8 +92,8 @@ def lattice_search(
     inner = ends[1:-1]  # slots at interior stage ends
     values = _stage_values(problem, inner, grid, box, memo)
     step = problem.max_step_m
-    d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
-    d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
+    d_start = planar_norm(grid - problem.start_m)
+    d_end = planar_norm(grid - problem.end_m)
     # Stage s (1-based) goes from ends[s-1] to ends[s]; interior point value
     # weights: the slots of stage s are shared between its two end points.
     head = (lengths + 1) / 2.0  # weight of the stage's end point
@@ -144,7 +144,7 @@ def lattice_search(
         r = math.floor(reach[s] / h)
         lo_i, lo_j = max(0, i - r), max(0, j - r)
         window = carried[lo_i : i + r + 1, lo_j : j + r + 1]
-        near = np.linalg.norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j], axis=-1)
+        near = planar_norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j])
         window = np.where(near <= reach[s], window - cost.of(s, near), -np.inf)
         k = np.unravel_index(int(np.argmax(window)), window.shape)
         picks.append((lo_i + int(k[0]), lo_j + int(k[1])))

@@ -8,7 +8,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planner.model import interference, normalised_gains, rates_bps_hz, segment_lengths
+from planner.model import (
+    interference,
+    normalised_gains,
+    planar_norm,
+    rates_bps_hz,
+    segment_lengths,
+)
 from planner.power import (
     groups_short_of_power,
     max_common_rate,
@@ -181,3 +187,11 @@ def test_segment_lengths_are_the_norms_of_the_moves_to_the_bit() -> None:
     q[9, 0] = q[8, 0] = -0.0
     expected = np.linalg.norm(np.diff(q, axis=0), axis=-1)
     np.testing.assert_array_equal(segment_lengths(q), expected)
+
+
+def test_planar_norm_is_numpys_norm_to_the_bit() -> None:
+    rng = np.random.default_rng(4)
+    grid = rng.normal(0.0, 10.0 ** rng.uniform(-6, 4, (30, 40, 1)), (30, 40, 2))
+    grid[0, 0] = [0.0, -0.0]
+    grid[1, :, 1] = np.nan
+    np.testing.assert_array_equal(planar_norm(grid), np.linalg.norm(grid, axis=-1))
