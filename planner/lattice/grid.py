@@ -45,7 +45,11 @@ class LatticePlan:
 
 def search_box(problem: Problem) -> FloatArray:
     """``[xmin, ymin, xmax, ymax]`` of users (all slots), start and end."""
-    users = problem.users_m[np.broadcast_to(problem.present[..., None], problem.users_m.shape[:-1])]
+    if problem.present.all():  # the mask would take every user, in this order
+        users = problem.users_m.reshape(-1, 2)
+    else:
+        present = np.broadcast_to(problem.present[..., None], problem.users_m.shape[:-1])
+        users = problem.users_m[present]
     pts = np.vstack([users.reshape(-1, 2), problem.start_m[None], problem.end_m[None]])
     return np.concatenate([pts.min(axis=0), pts.max(axis=0)])
 

@@ -24,6 +24,7 @@ solved over a lattice of candidate positions finds a near-global trajectory.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -315,10 +316,13 @@ def _compiled_values(problem: Problem, rows: IntArray, points_m: FloatArray) -> 
     return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
 
+@functools.cache
 def _patch_offsets() -> tuple[FloatArray, int]:
-    """The 81 offsets of a 9 x 9 patch (in patch units) and the index of ``(0, 0)``."""
+    """The 81 offsets of a 9 x 9 patch (in patch units) and the index of ``(0, 0)``
+    (made once: read-only)."""
     ticks = np.arange(-4, 5) / 4.0
     offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
+    offsets.setflags(write=False)
     return offsets, len(offsets) // 2
 
 
