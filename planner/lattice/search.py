@@ -24,6 +24,7 @@ solved over a lattice of candidate positions finds a near-global trajectory.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -45,7 +46,7 @@ from planner.lattice.grid import (
     plan_lattice,
     search_box,
 )
-from planner.model import BoolArray, FloatArray, IntArray
+from planner.model import BoolArray, FloatArray, IntArray, planar_norm
 from planner.power import slot_scorer
 from planner.problem import Problem
 
@@ -92,8 +93,8 @@ def lattice_search(
     inner = ends[1:-1]  # slots at interior stage ends
     values = _stage_values(problem, inner, grid, box, memo)
     step = problem.max_step_m
-    d_start = np.linalg.norm(grid - problem.start_m, axis=-1)
-    d_end = np.linalg.norm(grid - problem.end_m, axis=-1)
+    d_start = planar_norm(grid - problem.start_m)
+    d_end = planar_norm(grid - problem.end_m)
     # Stage s (1-based) goes from ends[s-1] to ends[s]; interior point value
     # weights: the slots of stage s are shared between its two end points.
     head = (lengths + 1) / 2.0  # weight of the stage's end point
@@ -144,7 +145,7 @@ def lattice_search(
         r = math.floor(reach[s] / h)
         lo_i, lo_j = max(0, i - r), max(0, j - r)
         window = carried[lo_i : i + r + 1, lo_j : j + r + 1]
-        near = np.linalg.norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j], axis=-1)
+        near = planar_norm(grid[lo_i : i + r + 1, lo_j : j + r + 1] - grid[i, j])
         window = np.where(near <= reach[s], window - cost.of(s, near), -np.inf)
         k = np.unravel_index(int(np.argmax(window)), window.shape)
         picks.append((lo_i + int(k[0]), lo_j + int(k[1])))
@@ -315,10 +316,13 @@ def _compiled_values(problem: Problem, rows: IntArray, points_m: FloatArray) -> 
     return slot_scorer(problem.min_rate_bps_hz, problem.max_power_w)(gains)
 
 
+@functools.cache
 def _patch_offsets() -> tuple[FloatArray, int]:
-    """The 81 offsets of a 9 x 9 patch (in patch units) and the index of ``(0, 0)``."""
+    """The 81 offsets of a 9 x 9 patch (in patch units) and the index of ``(0, 0)``
+    (made once: read-only)."""
     ticks = np.arange(-4, 5) / 4.0
     offsets = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 2)
+    offsets.setflags(write=False)
     return offsets, len(offsets) // 2
 
 

@@ -8,7 +8,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planner.model import interference, normalised_gains, rates_bps_hz
+from planner.model import (
+    interference,
+    normalised_gains,
+    planar_norm,
+    rates_bps_hz,
+    segment_lengths,
+)
 from planner.power import (
     groups_short_of_power,
     max_common_rate,
@@ -152,3 +158,40 @@ def test_point_power_is_optimal_power_to_the_bit() -> None:
         assert np.array_equal(np.signbit(power), np.signbit(reference.power_w))
         feasible += ok
     assert 400 < feasible < 3600  # both outcomes exercised
+
+
+def test_slot_rows_power_is_the_general_layouts_to_the_bit() -> None:
+    """A trajectory's ``(N, G)`` gains with ``(G,)`` rates (gathered by row index) get the
+    same powers, values and signs of zero as the same slots laid out ``(1, N, G)``."""
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        n_groups = int(rng.integers(1, 7))
+        gains = 10.0 ** rng.uniform(-4, 1, (int(rng.integers(1, 12)), n_groups))
+        gains[rng.random(gains.shape) < 0.15] = 0.0  # empty groups
+        if n_groups > 1:
+            gains[rng.random(len(gains)) < 0.2, 1] = gains[0, 0]  # ties in the SIC order
+        rates = rng.choice([0.0, 0.1, 0.5, 2.0, rng.uniform(0, 3)], size=n_groups)
+        budget = float(10.0 ** rng.uniform(-2, 1))
+        rows = optimal_power(gains, rates, budget)
+        general = optimal_power(gains[None], np.broadcast_to(rates, gains.shape), budget)
+        np.testing.assert_array_equal(rows.power_w, general.power_w[0])
+        assert np.array_equal(np.signbit(rows.power_w), np.signbit(general.power_w[0]))
+        np.testing.assert_array_equal(rows.value_bps_hz, general.value_bps_hz[0])
+        np.testing.assert_array_equal(rows.feasible, general.feasible[0])
+
+
+def test_segment_lengths_are_the_norms_of_the_moves_to_the_bit() -> None:
+    rng = np.random.default_rng(2)
+    q = rng.normal(0.0, 10.0 ** rng.uniform(-6, 4, (200, 1)), (200, 2))
+    q[5] = q[4]  # a move of zero
+    q[9, 0] = q[8, 0] = -0.0
+    expected = np.linalg.norm(np.diff(q, axis=0), axis=-1)
+    np.testing.assert_array_equal(segment_lengths(q), expected)
+
+
+def test_planar_norm_is_numpys_norm_to_the_bit() -> None:
+    rng = np.random.default_rng(4)
+    grid = rng.normal(0.0, 10.0 ** rng.uniform(-6, 4, (30, 40, 1)), (30, 40, 2))
+    grid[0, 0] = [0.0, -0.0]
+    grid[1, :, 1] = np.nan
+    np.testing.assert_array_equal(planar_norm(grid), np.linalg.norm(grid, axis=-1))
